@@ -1,0 +1,51 @@
+# psdbake developer entry points. `make demo` and `make test` are all a new user needs.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+DEVSTAMP := $(VENV)/.installed-dev
+NODE_DIR := tests/node
+NODE_STAMP := $(NODE_DIR)/node_modules/.installed
+
+.PHONY: demo test lint fixtures bench quality goldens clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+$(STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e .
+	touch $@
+
+$(DEVSTAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $@ $(STAMP)
+
+$(NODE_STAMP): $(NODE_DIR)/package.json $(NODE_DIR)/package-lock.json
+	cd $(NODE_DIR) && npm ci --no-audit --no-fund --loglevel=error
+	touch $@
+
+demo: $(STAMP)
+	@mkdir -p out
+	$(BIN)/psdbake inspect fixtures/elbow/elbow.glb
+	$(BIN)/psdbake bake fixtures/elbow/elbow.glb fixtures/elbow/elbow.psd.yaml -o out/elbow_baked.glb --report out/elbow_report.json
+	@echo "demo: baked glTF written to out/elbow_baked.glb (report: out/elbow_report.json)"
+
+test: $(DEVSTAMP) $(NODE_STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q
+
+lint: $(DEVSTAMP)
+	$(BIN)/ruff check .
+
+fixtures: $(STAMP)
+	$(BIN)/python fixtures/make_fixtures.py
+
+bench: $(DEVSTAMP)
+	$(BIN)/python bench/run.py
+
+quality: $(DEVSTAMP)
+	$(BIN)/python bench/quality.py
+
+clean:
+	rm -rf $(VENV) $(NODE_DIR)/node_modules out

@@ -1,0 +1,1 @@
+"""psdbake.gltf."""
