@@ -1,0 +1,293 @@
+"""The glTF document model, lossless load and save of .gltf and .glb.
+
+The model is the raw glTF JSON (``json.loads`` of the file, key order preserved) plus the
+resolved bytes of every buffer. Untouched content therefore survives load/save by
+construction. pygltflib is deliberately not used here: its ``save()`` drops
+``asset.copyright``/``asset.extras``, rewrites ``asset.generator`` and adds default fields.
+
+What save() rewrites, and nothing else:
+
+* **Buffers.** All buffers are merged into one (``packing.pack``: each source buffer starts
+  at a multiple of 8 bytes; ``bufferView.buffer``/``byteOffset`` rewritten). It is the GLB
+  BIN chunk, or ``<stem>.bin`` beside a ``.gltf``. Buffer 0's other fields (name, extras,
+  extensions) are kept; the other buffer objects disappear. When ``Document.repack`` is set
+  (by ``accessors.remove_accessors``) only bytes that bufferViews still use are written.
+* **Image URIs.** A relative image URI is rewritten relative to the output's folder so it
+  still names the same file (images are not copied). ``data:`` URIs and absolute URIs are
+  kept as they are. Images stored in bufferViews follow their bufferView.
+
+JSON is written compactly (no spaces), UTF-8 without escaping (``ensure_ascii=False``), keys
+in their loaded order: the same document always gives the same bytes. Writes are atomic: a
+temporary file in the target folder is renamed over the target (for .gltf the .bin first).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import secrets
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from os import PathLike
+from pathlib import Path
+from urllib.parse import quote
+
+import numpy as np
+
+from psdbake.errors import GltfError
+from psdbake.gltf import uris
+from psdbake.gltf.container import MAGIC, build_glb, parse_glb
+from psdbake.gltf.packing import pack
+
+_VERSION = re.compile(r"2\.\d+")
+
+
+@dataclass
+class Document:
+    """A glTF asset: its JSON (the single source of truth) and its buffers' bytes.
+
+    ``json``: the glTF JSON as read. ``buffers[i]``: bytes of ``json["buffers"][i]``, exactly
+    ``byteLength`` long. ``path``: the file it was loaded from; relative URIs (images) are
+    relative to its folder (None for a document built in memory: URIs are then written as
+    they are). ``resources``: every file read (the .gltf/.glb, .bin files, images found on
+    disk), for depfiles. ``repack``: set when bufferViews were removed, so save() writes only
+    the bytes bufferViews still reference.
+    """
+
+    json: dict
+    buffers: list[bytearray] = field(default_factory=list)
+    path: Path | None = None
+    resources: list[Path] = field(default_factory=list)
+    repack: bool = False
+
+
+# ---------------------------------------------------------------------------------- load
+
+
+def _read(path: Path, what: str, doc_path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise GltfError(f"{what}: missing file {str(path)!r}", path=doc_path) from None
+    except OSError as exc:
+        reason = exc.strerror or exc
+        raise GltfError(f"{what}: cannot read {str(path)!r} ({reason})", path=doc_path) from None
+
+
+def _parse_json(raw: bytes, path: Path, what: str) -> dict:
+    """The glTF JSON object, checked to be a glTF 2.x asset."""
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise GltfError(f"{what} is not UTF-8 text (byte {exc.start})", path=path) from None
+    text = text.removeprefix("\ufeff")  # a BOM is invalid glTF, but harmless to skip
+
+    def _no_constants(name: str):
+        raise ValueError(f"{name} is not valid JSON")
+
+    try:
+        gltf = json.loads(text, parse_constant=_no_constants)
+    except json.JSONDecodeError as exc:
+        raise GltfError(
+            f"{what} is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}",
+            path=path,
+        ) from None
+    except (ValueError, RecursionError) as exc:
+        raise GltfError(f"{what} is not valid JSON: {exc}", path=path) from None
+    if not isinstance(gltf, dict):
+        raise GltfError(f"not a glTF file: {what} is a JSON {type(gltf).__name__}", path=path)
+    asset = gltf.get("asset")
+    if not isinstance(asset, dict) or "version" not in asset:
+        raise GltfError("not a glTF file: no asset.version", path=path)
+    version = asset["version"]
+    if not isinstance(version, str) or not _VERSION.fullmatch(version):
+        raise GltfError(f"not a glTF 2.x file: asset.version is {version!r}", path=path)
+    return gltf
+
+
+def _buffer_bytes(
+    i: int, buf: object, bin_chunk: bytes | None, path: Path, resources: list[Path]
+) -> bytearray:
+    """Resolve buffer ``i``: GLB BIN chunk, data: URI or a file relative to ``path``."""
+    if not isinstance(buf, dict) or not isinstance(buf.get("byteLength"), int):
+        raise GltfError(f"buffer {i} has no integer byteLength", path=path)
+    length = buf["byteLength"]
+    uri = buf.get("uri")
+    if uri is None:
+        if i != 0 or bin_chunk is None:
+            where = "and the GLB has no BIN chunk" if i == 0 else "(only buffer 0 may use GLB BIN)"
+            raise GltfError(f"buffer {i} has no uri {where}", path=path)
+        data, source = bin_chunk, "the GLB BIN chunk"
+    elif not isinstance(uri, str):
+        raise GltfError(f"buffer {i} uri is not a string", path=path)
+    elif uris.is_data_uri(uri):
+        try:
+            data = uris.decode_data_uri(uri)
+        except ValueError as exc:
+            raise GltfError(f"buffer {i}: {exc}", path=path) from None
+        source = "its data: URI"
+    elif uris.is_relative_reference(uri):
+        file = uris.resolve(uri, path.parent)
+        data = _read(file, f"buffer {i}", path)
+        resources.append(file)
+        source = repr(str(file))
+    else:
+        raise GltfError(
+            f"buffer {i} uri {uri[:60]!r} is neither a relative path nor a data: URI", path=path
+        )
+    if len(data) < length:
+        raise GltfError(
+            f"buffer {i}: byteLength is {length} but {source} has only {len(data)} bytes",
+            path=path,
+        )
+    # The BIN chunk carries up to 3 bytes of padding; a .bin may be longer: keep byteLength.
+    return bytearray(data[:length])
+
+
+def load(path: str | PathLike[str]) -> Document:
+    """Load a .gltf (external .bin files, data: URIs) or .glb file.
+
+    The format is recognized by the GLB magic, so a misnamed file still loads. Raises
+    :class:`GltfError` naming the file for unreadable, truncated or non-glTF input and for a
+    missing or short buffer file. Missing images are not an error (they are not recorded in
+    ``resources``).
+    """
+    path = Path(path)
+    data = _read(path, "glTF", path)
+    if data[:4] == MAGIC or path.suffix.lower() == ".glb":
+        json_raw, bin_chunk = parse_glb(data, path)
+        gltf = _parse_json(json_raw, path, "GLB JSON chunk")
+    else:
+        bin_chunk = None
+        gltf = _parse_json(data, path, "file")
+    resources = [path]
+    buffers_json = gltf.get("buffers", [])
+    if not isinstance(buffers_json, list):
+        raise GltfError("buffers is not a list", path=path)
+    buffers = [_buffer_bytes(i, b, bin_chunk, path, resources) for i, b in enumerate(buffers_json)]
+    for image in gltf.get("images", []) if isinstance(gltf.get("images"), list) else []:
+        uri = image.get("uri") if isinstance(image, dict) else None
+        if isinstance(uri, str) and uris.is_relative_reference(uri):
+            file = uris.resolve(uri, path.parent)
+            if file.is_file():
+                resources.append(file)
+    return Document(json=gltf, buffers=buffers, path=path, resources=resources)
+
+
+# ---------------------------------------------------------------------------------- save
+
+
+def _json_default(obj: object) -> object:
+    # numpy scalars slip into JSON easily (min/max, counts); write them as plain numbers.
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"{type(obj).__name__} is not JSON serializable")
+
+
+def _dump_json(gltf: dict, path: Path | None) -> bytes:
+    try:
+        text = json.dumps(
+            gltf, ensure_ascii=False, separators=(",", ":"), allow_nan=False, default=_json_default
+        )
+    except (TypeError, ValueError) as exc:
+        raise GltfError(f"cannot write the document JSON: {exc}", path=path) from None
+    return text.encode("utf-8")
+
+
+def _output_json(doc: Document, out_dir: Path | None, bin_uri: str | None) -> tuple[dict, bytes]:
+    """A rewritten shallow copy of ``doc.json`` for writing, and the merged binary blob.
+
+    Only the lists that change (buffers, bufferViews, images) are copied; doc.json is not
+    touched. ``bin_uri`` None means GLB (buffer 0 without uri).
+    """
+    src = doc.json
+    out = dict(src)
+    views, blob = pack(src.get("bufferViews", []), doc.buffers, repack=doc.repack, path=doc.path)
+    if "bufferViews" in src:
+        out["bufferViews"] = views
+    if src.get("buffers"):
+        if blob or views:
+            first = src["buffers"][0]
+            buffer: dict = {} if bin_uri is None or "uri" in first else {"uri": bin_uri}
+            for key, value in first.items():
+                if key == "uri":
+                    if bin_uri is not None:
+                        buffer["uri"] = bin_uri
+                elif key == "byteLength":
+                    buffer["byteLength"] = len(blob)
+                else:
+                    buffer[key] = value
+            buffer.setdefault("byteLength", len(blob))
+            out["buffers"] = [buffer]
+        else:
+            del out["buffers"]  # nothing left to store
+    if "images" in src:
+        src_dir = doc.path.parent if doc.path is not None else None
+        images = []
+        for image in src["images"]:
+            uri = image.get("uri") if isinstance(image, dict) else None
+            if isinstance(uri, str):
+                image = {**image, "uri": uris.rebase(uri, src_dir, out_dir)}
+            images.append(image)
+        out["images"] = images
+    return out, blob
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to a temporary file beside ``path``, then rename it over ``path``."""
+    folder = path.parent
+    if not folder.is_dir():
+        raise GltfError(f"output folder {str(folder)!r} does not exist", path=path)
+    tmp = folder / f".{path.name}.{secrets.token_hex(6)}.tmp"
+    try:
+        # os.open with 0o666 so the umask applies as for a normally created file
+        # (tempfile.mkstemp would leave it 0o600).
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise GltfError(f"cannot write: {exc.strerror or exc}", path=path) from None
+
+
+def to_glb_bytes(doc: Document) -> bytes:
+    """The document as GLB bytes (image URIs stay relative to ``doc.path``'s folder)."""
+    out_dir = doc.path.parent if doc.path is not None else None
+    gltf, blob = _output_json(doc, out_dir, bin_uri=None)
+    return build_glb(_dump_json(gltf, doc.path), blob if "buffers" in gltf else None)
+
+
+def _write_glb(doc: Document, path: Path) -> None:
+    gltf, blob = _output_json(doc, path.parent, bin_uri=None)
+    data = build_glb(_dump_json(gltf, doc.path), blob if "buffers" in gltf else None)
+    _atomic_write(path, data)
+
+
+def _write_gltf(doc: Document, path: Path) -> None:
+    bin_path = path.with_suffix(".bin")
+    gltf, blob = _output_json(doc, path.parent, bin_uri=quote(bin_path.name))
+    text = _dump_json(gltf, doc.path)
+    if "buffers" in gltf:
+        _atomic_write(bin_path, blob)  # first, so the .gltf never names a stale .bin
+    _atomic_write(path, text)
+
+
+WRITERS: dict[str, Callable[[Document, Path], None]] = {".glb": _write_glb, ".gltf": _write_gltf}
+
+
+def save(doc: Document, path: str | PathLike[str]) -> None:
+    """Write ``doc`` to ``path``, format chosen by extension (:data:`WRITERS`).
+
+    See the module docstring for what is rewritten. ``doc`` is not modified. Raises
+    :class:`GltfError` for an unknown extension or a failed write.
+    """
+    path = Path(path)
+    writer = WRITERS.get(path.suffix.lower())
+    if writer is None:
+        known = ", ".join(WRITERS)
+        raise GltfError(f"cannot write {path.suffix or 'no extension'!r}: use {known}", path=path)
+    writer(doc, path)
