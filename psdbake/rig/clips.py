@@ -1,0 +1,251 @@
+"""Animations: reading channels and sampling them per the glTF 2.0 spec.
+
+Each channel pairs a sampler's ``input`` (K,) keyframe times in seconds with ``output``
+values: (K, W) for LINEAR/STEP, (3K, W) for CUBICSPLINE laid out per key as
+(in-tangent a_k, value v_k, out-tangent b_k). W = 3 (translation, scale), 4 (rotation xyzw)
+or the target count of the node's mesh (weights).
+
+Sampling at time t, with k the last key with t_k <= t, ``td = t_{k+1} - t_k`` and
+``s = (t - t_k) / td``:
+
+- STEP: ``v_k``;
+- LINEAR: ``(1 - s) v_k + s v_{k+1}``; rotations use slerp along the shortest arc
+  (q and -q are the same rotation);
+- CUBICSPLINE: Hermite ``(2s^3 - 3s^2 + 1) v_k + td (s^3 - 2s^2 + s) b_k
+  + (-2s^3 + 3s^2) v_{k+1} + td (s^3 - s^2) a_{k+1}``; rotations normalized afterwards;
+- before the first key the first value, after the last key the last value.
+
+Everything is vectorized over the sample times (``np.searchsorted``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from psdbake.errors import GltfError
+from psdbake.gltf.accessors import read_accessor
+from psdbake.gltf.document import Document
+from psdbake.rig.skeleton import NodePose, Skeleton
+
+PATH_WIDTHS = {"translation": 3, "rotation": 4, "scale": 3}
+INTERPOLATIONS = ("LINEAR", "STEP", "CUBICSPLINE")
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One animated property: ``node``, ``path`` (translation|rotation|scale|weights),
+    ``interpolation``, ``input`` (K,) seconds, ``output`` (K, W) or (3K, W) for CUBICSPLINE."""
+
+    node: int
+    path: str
+    interpolation: str
+    input: np.ndarray
+    output: np.ndarray
+
+    @property
+    def width(self) -> int:
+        return int(self.output.shape[1])
+
+    def values(self) -> np.ndarray:
+        """The keyframe values (K, W) (the middle rows of CUBICSPLINE triplets)."""
+        if self.interpolation == "CUBICSPLINE":
+            return self.output[1::3]
+        return self.output
+
+
+@dataclass(frozen=True)
+class Clip:
+    """A glTF animation: ``name`` (fallback ``animation_<i>``), ``index``, ``channels``."""
+
+    name: str
+    index: int
+    channels: list[Channel]
+    notes: list[str] = field(default_factory=list)
+
+    def keyframe_times(self) -> np.ndarray:
+        """Sorted unique union of every channel's keyframe times (seconds)."""
+        if not self.channels:
+            return np.zeros(0)
+        return np.unique(np.concatenate([c.input for c in self.channels]))
+
+    @property
+    def start(self) -> float:
+        """Earliest keyframe time (seconds; 0.0 for an empty clip)."""
+        times = self.keyframe_times()
+        return float(times[0]) if times.size else 0.0
+
+    @property
+    def duration(self) -> float:
+        """Latest keyframe time, i.e. clip length from t = 0 as engines play it (seconds)."""
+        times = self.keyframe_times()
+        return float(times[-1]) if times.size else 0.0
+
+    @property
+    def nodes(self) -> list[int]:
+        """Animated nodes, sorted."""
+        return sorted({c.node for c in self.channels})
+
+
+def _mesh_target_count(doc: Document, node: dict) -> int | None:
+    if "mesh" not in node:
+        return None
+    prims = doc.json["meshes"][node["mesh"]].get("primitives", [])
+    return max((len(p.get("targets", [])) for p in prims), default=0)
+
+
+def read_clips(doc: Document) -> list[Clip]:
+    """Every animation of ``doc``. Channels without a target node (extensions such as
+    KHR_animation_pointer) are skipped and noted on the clip."""
+    nodes = doc.json.get("nodes", [])
+    clips: list[Clip] = []
+    for ai, anim in enumerate(doc.json.get("animations", [])):
+        name = anim.get("name") or f"animation_{ai}"
+        samplers = anim.get("samplers", [])
+        channels: list[Channel] = []
+        notes: list[str] = []
+        for ci, ch in enumerate(anim.get("channels", [])):
+            target = ch.get("target", {})
+            path = target.get("path")
+            if "node" not in target:
+                notes.append(f"channel {ci} ({path}) has no target node: skipped")
+                continue
+            node = target["node"]
+            if not 0 <= node < len(nodes):
+                raise GltfError(f"animation {name!r} channel {ci}: node {node} out of range",
+                                path=doc.path)
+            if path not in (*PATH_WIDTHS, "weights"):
+                notes.append(f"channel {ci}: path {path!r} not supported: skipped")
+                continue
+            si = ch.get("sampler")
+            if si is None or not 0 <= si < len(samplers):
+                raise GltfError(f"animation {name!r} channel {ci}: sampler {si} out of range",
+                                path=doc.path)
+            sampler = samplers[si]
+            interp = sampler.get("interpolation", "LINEAR")
+            if interp not in INTERPOLATIONS:
+                raise GltfError(f"animation {name!r} sampler {si}: unknown interpolation "
+                                f"{interp!r}", path=doc.path)
+            times = np.asarray(read_accessor(doc, sampler["input"]), dtype=np.float64)
+            times = times.reshape(-1)
+            values = np.asarray(read_accessor(doc, sampler["output"]), dtype=np.float64)
+            rows = times.size * (3 if interp == "CUBICSPLINE" else 1)
+            if path == "weights":
+                width = _mesh_target_count(doc, nodes[node])
+                if width is None:
+                    width = values.size // rows if rows else 0
+                values = values.reshape(-1)
+            else:
+                width = PATH_WIDTHS[path]
+            if rows == 0 or values.size != rows * width:
+                raise GltfError(
+                    f"animation {name!r} channel {ci} ({path} of node {node}): "
+                    f"{values.size} output values for {times.size} keys x {width}"
+                    + (" x 3 (CUBICSPLINE)" if interp == "CUBICSPLINE" else ""),
+                    path=doc.path,
+                )
+            if np.any(np.diff(times) < 0):
+                raise GltfError(f"animation {name!r} channel {ci}: input times decrease",
+                                path=doc.path)
+            channels.append(Channel(node, path, interp, times, values.reshape(rows, width)))
+        clips.append(Clip(name, ai, channels, notes))
+    return clips
+
+
+def find_clip(clips: Sequence[Clip], ref: int | str, *, path: object = None) -> Clip:
+    """Clip by index or name."""
+    if isinstance(ref, int | np.integer) and not isinstance(ref, bool):
+        if 0 <= ref < len(clips):
+            return clips[int(ref)]
+        raise GltfError(f"animation {ref} out of range ({len(clips)} animations)", path=path)
+    for clip in clips:
+        if clip.name == ref:
+            return clip
+    names = ", ".join(c.name for c in clips) or "none"
+    raise GltfError(f"animation {ref!r} not found (animations: {names})", path=path)
+
+
+def _segments(keys: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Segment index k (M,), normalized s in [0, 1] (M,), and td (M,) for each time.
+
+    Times outside [t_0, t_last] clamp (s = 0 on the first segment, s = 1 on the last), which
+    yields the first / last value for every interpolation.
+    """
+    k = np.clip(np.searchsorted(keys, times, side="right") - 1, 0, keys.size - 2)
+    td = keys[k + 1] - keys[k]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(td > 0, (times - keys[k]) / td, 1.0)
+    return k, np.clip(s, 0.0, 1.0), td
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Shortest-arc slerp of (M, 4) quaternion pairs at fractions s (M,), via scipy.
+
+    ``q(s) = q0 * exp(s * log(q0^-1 q1))``; scipy's rotation vector has angle in [0, pi], so
+    the arc is the short one whatever the signs of q0, q1. Result signs follow q0 so that
+    s = 0 returns the key as stored.
+    """
+    r0 = Rotation.from_quat(q0)
+    rel = (r0.inv() * Rotation.from_quat(q1)).as_rotvec()
+    out = (r0 * Rotation.from_rotvec(rel * s[:, None])).as_quat()
+    flip = np.sum(out * q0, axis=1) < 0
+    out[flip] = -out[flip]
+    return out
+
+
+def sample_channel(channel: Channel, times: np.ndarray | float) -> np.ndarray:
+    """Values (M, W) of ``channel`` at ``times`` (M,) seconds (see module doc for the math)."""
+    times = np.atleast_1d(np.asarray(times, dtype=np.float64))
+    keys = channel.input
+    vals = channel.values()
+    if keys.size == 1:
+        return np.repeat(vals[:1], times.size, axis=0)
+    if channel.interpolation == "STEP":
+        k = np.clip(np.searchsorted(keys, times, side="right") - 1, 0, keys.size - 1)
+        return vals[k].copy()
+    k, s, td = _segments(keys, times)
+    rotation = channel.path == "rotation"
+    if channel.interpolation == "LINEAR":
+        if rotation:
+            return _slerp(vals[k], vals[k + 1], s)
+        return vals[k] * (1 - s)[:, None] + vals[k + 1] * s[:, None]
+    # CUBICSPLINE: tangents a (in) and b (out) are per unit s after scaling by td.
+    a = channel.output[0::3]
+    b = channel.output[2::3]
+    s2, s3 = s * s, s * s * s
+    h00 = 2 * s3 - 3 * s2 + 1
+    h10 = (s3 - 2 * s2 + s) * td
+    h01 = -2 * s3 + 3 * s2
+    h11 = (s3 - s2) * td
+    out = (h00[:, None] * vals[k] + h10[:, None] * b[k]
+           + h01[:, None] * vals[k + 1] + h11[:, None] * a[k + 1])
+    if rotation:
+        norm = np.linalg.norm(out, axis=1, keepdims=True)
+        out = np.divide(out, norm, out=np.tile([0.0, 0.0, 0.0, 1.0], (out.shape[0], 1)),
+                        where=norm > 0)
+    return out
+
+
+def sample_clip(skeleton: Skeleton, clip: Clip, times: np.ndarray | float) -> NodePose:
+    """Pose (T = len(times)) of every node: animated channels sampled, the rest at rest.
+
+    Morph weights of mesh nodes not animated by the clip come from node.weights, else
+    mesh.weights, else zeros (``Skeleton.default_weights``). An animated node given by a
+    ``matrix`` (invalid per spec, but seen) switches to its TRS decomposition.
+    """
+    times = np.atleast_1d(np.asarray(times, dtype=np.float64))
+    pose = skeleton.rest_pose(times.size)
+    trs = {"translation": pose.translation, "rotation": pose.rotation, "scale": pose.scale}
+    weights = dict(pose.weights)
+    mask = pose.use_rest_matrix
+    for ch in clip.channels:
+        value = sample_channel(ch, times)
+        if ch.path == "weights":
+            weights[ch.node] = value
+        else:
+            trs[ch.path][:, ch.node] = value
+            mask[ch.node] = False
+    return NodePose(pose.translation, pose.rotation, pose.scale, weights, mask)

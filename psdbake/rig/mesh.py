@@ -1,0 +1,254 @@
+"""A glTF mesh as one vertex array: all primitives concatenated in primitive order.
+
+The concatenated order (``MeshData.primitive_ranges``) is the vertex order the whole tool uses
+(pose output, sculpt files, targets, reports). Positions are in mesh space, in the file's
+units (metres per the spec).
+
+Attributes missing from some primitives but present in others are filled (zeros for normals,
+tangents, morph deltas; zero weights for skin influences) and the fill is noted in
+``MeshData.notes``. Skin influences from JOINTS_n/WEIGHTS_n for any n are concatenated to
+(V, 4n) with n the largest set count of any primitive.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from psdbake.errors import GltfError
+from psdbake.gltf.accessors import read_accessor
+from psdbake.gltf.document import Document
+
+TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN = 4, 5, 6
+
+
+@dataclass(frozen=True)
+class MeshData:
+    """Concatenated vertex data of one glTF mesh.
+
+    ``positions`` (V, 3) float64; ``normals`` (V, 3) | None (None only if no primitive has
+    NORMAL); ``tangents`` (V, 4) | None; ``joints`` (V, K) int64 indices into the skin's joint
+    list | None; ``weights`` (V, K) float64 | None (as stored, not renormalized);
+    ``targets[t]``: attribute name -> (V, 3) deltas (zeros where a primitive lacks it);
+    ``target_names`` (T,); ``default_weights`` (T,) from mesh.weights (else zeros);
+    ``primitive_ranges``: (start, stop) per primitive; ``triangles`` (F, 3) int64 into the
+    concatenated order (points and lines contribute none); ``skin`` index used by the nodes
+    instancing the mesh | None; ``nodes`` those node indices.
+    """
+
+    index: int
+    name: str
+    positions: np.ndarray
+    normals: np.ndarray | None
+    tangents: np.ndarray | None
+    joints: np.ndarray | None
+    weights: np.ndarray | None
+    targets: list[dict[str, np.ndarray]]
+    target_names: list[str]
+    default_weights: np.ndarray
+    primitive_ranges: list[tuple[int, int]]
+    triangles: np.ndarray
+    skin: int | None
+    nodes: list[int]
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def vertex_count(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def target_count(self) -> int:
+        return len(self.targets)
+
+    def target_positions(self) -> np.ndarray:
+        """POSITION deltas of every target stacked, (T, V, 3)."""
+        if not self.targets:
+            return np.zeros((0, self.vertex_count, 3))
+        return np.stack([t.get("POSITION", np.zeros((self.vertex_count, 3)))
+                         for t in self.targets])
+
+
+def _mesh_name(mesh: dict, index: int) -> str:
+    name = mesh.get("name")
+    return name if isinstance(name, str) and name else f"mesh_{index}"
+
+
+def find_mesh(doc: Document, ref: int | str) -> int:
+    """Mesh index from an index or a name."""
+    meshes = doc.json.get("meshes", [])
+    names = [_mesh_name(m, i) for i, m in enumerate(meshes)]
+    if isinstance(ref, int | np.integer) and not isinstance(ref, bool):
+        if 0 <= ref < len(meshes):
+            return int(ref)
+        raise GltfError(f"mesh {ref} out of range ({len(meshes)} meshes)", path=doc.path)
+    hits = [i for i, n in enumerate(names) if n == ref]
+    if len(hits) == 1:
+        return hits[0]
+    if hits:
+        raise GltfError(f"mesh name {ref!r} is ambiguous (meshes {hits}); use an index",
+                        path=doc.path)
+    listed = ", ".join(names) if names else "none"
+    raise GltfError(f"mesh {ref!r} not found (meshes: {listed})", path=doc.path)
+
+
+def mesh_nodes(doc: Document, mesh_index: int) -> list[int]:
+    """Indices of the nodes that instance mesh ``mesh_index``."""
+    return [i for i, n in enumerate(doc.json.get("nodes", [])) if n.get("mesh") == mesh_index]
+
+
+def _triangles(mode: int, index: np.ndarray) -> np.ndarray:
+    """Triangle list (F, 3) for a primitive's vertex index sequence, per the spec's
+    primitive-mode rules (strips alternate winding; fans pivot on the first vertex)."""
+    n = index.size
+    if mode == TRIANGLES:
+        return index[: n - n % 3].reshape(-1, 3)
+    if n < 3:
+        return np.zeros((0, 3), dtype=np.int64)
+    i = np.arange(n - 2)
+    if mode == TRIANGLE_STRIP:
+        # p_i = {v_i, v_{i+(1+i%2)}, v_{i+(2-i%2)}}: odd triangles swap to keep the winding.
+        odd = i % 2
+        return np.stack([index[i], index[i + 1 + odd], index[i + 2 - odd]], axis=1)
+    if mode == TRIANGLE_FAN:
+        # p_i = {v_{i+1}, v_{i+2}, v_0}
+        return np.stack([index[i + 1], index[i + 2], np.full_like(i, index[0])], axis=1)
+    return np.zeros((0, 3), dtype=np.int64)
+
+
+def _set_count(attrs: dict, prefix: str) -> int:
+    n = 0
+    while f"{prefix}_{n}" in attrs:
+        n += 1
+    return n
+
+
+def read_mesh(doc: Document, mesh_index: int) -> MeshData:
+    """Read mesh ``mesh_index`` into one :class:`MeshData` (see module doc)."""
+    meshes = doc.json.get("meshes", [])
+    if not 0 <= mesh_index < len(meshes):
+        raise GltfError(f"mesh {mesh_index} out of range ({len(meshes)} meshes)",
+                        path=doc.path)
+    md = meshes[mesh_index]
+    name = _mesh_name(md, mesh_index)
+    prims = md.get("primitives", [])
+    if not prims:
+        raise GltfError(f"mesh {name!r} has no primitives", path=doc.path)
+    notes: list[str] = []
+
+    target_counts = {len(p.get("targets", [])) for p in prims}
+    if len(target_counts) > 1:
+        raise GltfError(f"mesh {name!r}: primitives have different morph target counts "
+                        f"{sorted(target_counts)}", path=doc.path)
+    n_targets = target_counts.pop()
+    sets = max(min(_set_count(p["attributes"], "JOINTS"), _set_count(p["attributes"], "WEIGHTS"))
+               for p in prims)
+
+    pos, nrm, tan, jnt, wgt, tris = [], [], [], [], [], []
+    tgt: list[dict[str, list[np.ndarray | None]]] = [{} for _ in range(n_targets)]
+    ranges: list[tuple[int, int]] = []
+    start = 0
+    for pi, prim in enumerate(prims):
+        attrs = prim.get("attributes", {})
+        if "POSITION" not in attrs:
+            raise GltfError(f"mesh {name!r} primitive {pi} has no POSITION", path=doc.path)
+        p = np.asarray(read_accessor(doc, attrs["POSITION"]), dtype=np.float64)
+        count = p.shape[0]
+        pos.append(p)
+        nrm.append(read_accessor(doc, attrs["NORMAL"]) if "NORMAL" in attrs else None)
+        tan.append(read_accessor(doc, attrs["TANGENT"]) if "TANGENT" in attrs else None)
+        pj = np.zeros((count, 4 * sets), dtype=np.int64)
+        pw = np.zeros((count, 4 * sets))
+        have = min(_set_count(attrs, "JOINTS"), _set_count(attrs, "WEIGHTS"))
+        for s in range(have):
+            pj[:, 4 * s: 4 * s + 4] = read_accessor(doc, attrs[f"JOINTS_{s}"])
+            pw[:, 4 * s: 4 * s + 4] = read_accessor(doc, attrs[f"WEIGHTS_{s}"])
+        if sets and have < sets:
+            notes.append(f"primitive {pi}: {have} of {sets} JOINTS/WEIGHTS sets; "
+                         "missing influences filled with weight 0")
+        jnt.append(pj)
+        wgt.append(pw)
+        for t, target in enumerate(prim.get("targets", [])):
+            for attr, acc in target.items():
+                tgt[t].setdefault(attr, [None] * len(prims))[pi] = np.asarray(
+                    read_accessor(doc, acc), dtype=np.float64)
+        mode = prim.get("mode", TRIANGLES)
+        if "indices" in prim:
+            index = np.asarray(read_accessor(doc, prim["indices"]), dtype=np.int64).reshape(-1)
+            if index.size and (index.min() < 0 or index.max() >= count):
+                raise GltfError(f"mesh {name!r} primitive {pi}: index out of range "
+                                f"({count} vertices)", path=doc.path)
+        else:
+            index = np.arange(count, dtype=np.int64)
+        if mode not in (TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN):
+            notes.append(f"primitive {pi}: mode {mode} (points/lines) has no faces")
+        tris.append(_triangles(mode, index) + start)
+        ranges.append((start, start + count))
+        start += count
+
+    counts = [b - a for a, b in ranges]
+
+    def fill(parts: list[np.ndarray | None], width: int, label: str) -> np.ndarray | None:
+        if all(x is None for x in parts):
+            return None
+        missing = [i for i, x in enumerate(parts) if x is None]
+        if missing:
+            notes.append(f"{label} missing on primitives {missing}: filled with zeros")
+        return np.concatenate([
+            np.zeros((c, width)) if x is None else np.asarray(x, dtype=np.float64)
+            for x, c in zip(parts, counts, strict=True)
+        ])
+
+    targets: list[dict[str, np.ndarray]] = []
+    for t in range(n_targets):
+        td: dict[str, np.ndarray] = {}
+        for attr, parts in tgt[t].items():
+            width = next(x.shape[1] for x in parts if x is not None)
+            td[attr] = fill(parts, width, f"target {t} {attr}")
+        targets.append(td)
+
+    extras = md.get("extras")
+    names = extras.get("targetNames") if isinstance(extras, dict) else None
+    if not (isinstance(names, list) and len(names) == n_targets
+            and all(isinstance(x, str) for x in names)):
+        if names is not None:
+            notes.append("extras.targetNames does not match the target count: ignored")
+        names = [f"target_{i}" for i in range(n_targets)]
+    default = np.asarray(md.get("weights", np.zeros(n_targets)), dtype=np.float64)
+    if default.shape != (n_targets,):
+        raise GltfError(f"mesh {name!r}: {default.size} weights for {n_targets} targets",
+                        path=doc.path)
+
+    nodes = mesh_nodes(doc, mesh_index)
+    skins = sorted({doc.json["nodes"][i]["skin"] for i in nodes if "skin" in doc.json["nodes"][i]})
+    if len(skins) > 1:
+        raise GltfError(f"mesh {name!r} is instanced with different skins {skins}; "
+                        "instance it once per skin", path=doc.path)
+    skin = skins[0] if skins else None
+    if skin is not None and len(skins) == 1:
+        unskinned = [i for i in nodes if "skin" not in doc.json["nodes"][i]]
+        if unskinned:
+            notes.append(f"nodes {unskinned} instance mesh {name!r} without its skin {skin}")
+    if skin is not None and not sets:
+        raise GltfError(f"mesh {name!r} is skinned (skin {skin}) but has no JOINTS_0/WEIGHTS_0",
+                        path=doc.path)
+
+    joints = np.concatenate(jnt) if sets else None
+    weights = np.concatenate(wgt) if sets else None
+    return MeshData(
+        index=mesh_index,
+        name=name,
+        positions=np.concatenate(pos),
+        normals=fill(nrm, 3, "NORMAL"),
+        tangents=fill(tan, 4, "TANGENT"),
+        joints=joints,
+        weights=weights,
+        targets=targets,
+        target_names=list(names),
+        default_weights=default,
+        primitive_ranges=ranges,
+        triangles=np.concatenate(tris).astype(np.int64),
+        skin=skin,
+        nodes=nodes,
+        notes=notes,
+    )

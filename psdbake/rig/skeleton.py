@@ -1,0 +1,369 @@
+"""Node hierarchy, batched poses, forward kinematics and skins.
+
+A :class:`Skeleton` covers *all* nodes of the document (glTF has no separate bone type; any
+node may be a joint). A :class:`NodePose` holds local TRS for every node at ``T`` poses
+(frames), shapes (T, N, 3) / (T, N, 4) / (T, N, 3), plus morph weights per mesh node.
+Quaternions are glTF order (x, y, z, w). Matrices are math convention (``M @ v``), row-major.
+
+Forward kinematics: ``G_n = G_parent(n) @ L_n`` with ``L_n = T(t) R(q) S(s)``, vectorized over
+all poses and over every node of one depth level, looping over depth levels only.
+
+Nodes given by ``matrix`` keep that exact matrix at rest (``NodePose.use_rest_matrix``):
+decomposing and recomposing would lose shear and round, and FK must reproduce the file. Their
+TRS decomposition is still provided (for pose features and overrides); a pose that overrides
+such a node switches it to TRS.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from psdbake.errors import GltfError
+from psdbake.gltf.accessors import read_accessor
+from psdbake.gltf.document import Document
+
+IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
+
+
+def compose_trs(translation: np.ndarray, rotation: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """``T(t) @ R(q) @ S(s)``: (..., 3), (..., 4) xyzw, (..., 3) -> (..., 4, 4).
+
+    Quaternions are normalized (scipy does); a zero quaternion is a GltfError upstream.
+    """
+    lead = translation.shape[:-1]
+    rot = Rotation.from_quat(np.asarray(rotation, dtype=np.float64).reshape(-1, 4)).as_matrix()
+    out = np.zeros((*lead, 4, 4))
+    out[..., :3, :3] = rot.reshape(*lead, 3, 3) * scale[..., None, :]
+    out[..., :3, 3] = translation
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def decompose_matrix(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Split a 4x4 affine matrix into (translation, rotation xyzw, scale, exact).
+
+    ``M = T R S``: scale = column norms of the 3x3 block; a negative determinant (mirror) is
+    folded into a negative x scale; rotation = nearest rotation to the normalized block (scipy
+    orthonormalizes). ``exact`` is False when the block has shear (the recomposed TRS differs
+    from the matrix by more than 1e-9 relative), which TRS cannot represent.
+    """
+    m = np.asarray(matrix, dtype=np.float64)
+    lin = m[:3, :3]
+    scale = np.linalg.norm(lin, axis=0)
+    if np.linalg.det(lin) < 0:
+        scale[0] = -scale[0]
+    safe = np.where(scale == 0, 1.0, scale)
+    rot = lin / safe[None, :]
+    if np.any(scale == 0):
+        quat = IDENTITY_QUAT.copy()  # degenerate scale: no rotation recoverable
+    else:
+        quat = Rotation.from_matrix(rot).as_quat()
+    translation = m[:3, 3].copy()
+    recomposed = compose_trs(translation, quat, scale)
+    exact = bool(
+        np.allclose(recomposed, m, rtol=0, atol=1e-9 * max(1.0, float(np.abs(m).max())))
+    )
+    return translation, quat, scale, exact
+
+
+@dataclass(frozen=True)
+class NodePose:
+    """Local TRS of every node at T poses, plus morph weights of mesh nodes.
+
+    ``translation`` (T, N, 3), ``rotation`` (T, N, 4) xyzw, ``scale`` (T, N, 3);
+    ``weights``: node index -> (T, targets) morph weights; ``use_rest_matrix`` (N,) bool: node
+    uses its exact rest ``matrix`` from the file instead of the TRS arrays (cleared by any
+    override of that node).
+    """
+
+    translation: np.ndarray
+    rotation: np.ndarray
+    scale: np.ndarray
+    weights: dict[int, np.ndarray] = field(default_factory=dict)
+    use_rest_matrix: np.ndarray | None = None
+
+    @property
+    def frames(self) -> int:
+        """Number of poses T."""
+        return int(self.translation.shape[0])
+
+    @property
+    def node_count(self) -> int:
+        return int(self.translation.shape[1])
+
+    def _set(self, attr: str, node: int, value: np.ndarray, width: int) -> NodePose:
+        value = np.asarray(value, dtype=np.float64)
+        if value.shape not in ((width,), (self.frames, width)):
+            raise ValueError(f"{attr} for node {node}: expected ({width},) or "
+                             f"({self.frames}, {width}), got {value.shape}")
+        arr = getattr(self, attr).copy()
+        arr[:, node] = value
+        mask = None if self.use_rest_matrix is None else self.use_rest_matrix.copy()
+        if mask is not None:
+            mask[node] = False
+        return replace(self, **{attr: arr}, use_rest_matrix=mask)
+
+    def with_translation(self, node: int, translation: np.ndarray) -> NodePose:
+        """Copy with node's local translation set: (3,) for every pose or (T, 3)."""
+        return self._set("translation", node, translation, 3)
+
+    def with_rotation(self, node: int, rotation: np.ndarray | Rotation) -> NodePose:
+        """Copy with node's local rotation set: quaternion(s) xyzw (4,) / (T, 4) or a Rotation."""
+        if isinstance(rotation, Rotation):
+            rotation = rotation.as_quat()
+        return self._set("rotation", node, rotation, 4)
+
+    def with_scale(self, node: int, scale: np.ndarray) -> NodePose:
+        """Copy with node's local scale set: (3,) or (T, 3)."""
+        return self._set("scale", node, scale, 3)
+
+    def with_weights(self, node: int, weights: np.ndarray) -> NodePose:
+        """Copy with node's morph weights set: (targets,) or (T, targets)."""
+        w = np.asarray(weights, dtype=np.float64)
+        w = np.broadcast_to(w, (self.frames, w.shape[-1])).copy()
+        return replace(self, weights={**self.weights, node: w})
+
+    def frame(self, index: int | np.ndarray | slice) -> NodePose:
+        """Sub-pose of the given frame(s) (keeps the frame axis)."""
+        if isinstance(index, int | np.integer):
+            index = slice(int(index), int(index) + 1)
+        return replace(
+            self,
+            translation=self.translation[index],
+            rotation=self.rotation[index],
+            scale=self.scale[index],
+            weights={n: w[index] for n, w in self.weights.items()},
+        )
+
+    def local_matrices(self, rest_matrix: np.ndarray | None = None) -> np.ndarray:
+        """Local matrices (T, N, 4, 4); nodes flagged ``use_rest_matrix`` take ``rest_matrix``."""
+        local = compose_trs(self.translation, self.rotation, self.scale)
+        if self.use_rest_matrix is not None and rest_matrix is not None:
+            local[:, self.use_rest_matrix] = rest_matrix[self.use_rest_matrix]
+        return local
+
+
+@dataclass(frozen=True)
+class Skeleton:
+    """All nodes of a document: hierarchy and rest transforms.
+
+    ``parents`` (N,) int64 (-1 for roots); ``order`` (N,) a topological order (parents first);
+    ``depth`` (N,) distance from the root; ``rest_translation`` (N, 3), ``rest_rotation``
+    (N, 4) xyzw, ``rest_scale`` (N, 3); ``rest_matrix`` (N, 4, 4) the exact local rest matrix;
+    ``has_matrix`` (N,) node was given as ``matrix``; ``mesh`` / ``skin`` (N,) indices or -1;
+    ``default_weights``: mesh node -> its morph weights at rest (node.weights, else
+    mesh.weights, else zeros).
+    """
+
+    names: list[str]
+    parents: np.ndarray
+    order: np.ndarray
+    depth: np.ndarray
+    rest_translation: np.ndarray
+    rest_rotation: np.ndarray
+    rest_scale: np.ndarray
+    rest_matrix: np.ndarray
+    has_matrix: np.ndarray
+    mesh: np.ndarray
+    skin: np.ndarray
+    default_weights: dict[int, np.ndarray] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def node_count(self) -> int:
+        return len(self.names)
+
+    def children(self, node: int) -> np.ndarray:
+        return np.flatnonzero(self.parents == node)
+
+    def rest_pose(self, frames: int = 1) -> NodePose:
+        """The rest pose repeated ``frames`` times."""
+        t = np.repeat(self.rest_translation[None], frames, axis=0)
+        r = np.repeat(self.rest_rotation[None], frames, axis=0)
+        s = np.repeat(self.rest_scale[None], frames, axis=0)
+        w = {n: np.repeat(v[None], frames, axis=0) for n, v in self.default_weights.items()}
+        return NodePose(t, r, s, w, self.has_matrix.copy())
+
+    def global_matrices(self, pose: NodePose) -> np.ndarray:
+        """World matrices (T, N, 4, 4): ``G_n = G_parent @ L_n``, roots ``G = L``.
+
+        Scene-root transforms are the node's own; glTF scenes add no transform.
+        """
+        if pose.node_count != self.node_count:
+            raise ValueError(f"pose has {pose.node_count} nodes, skeleton {self.node_count}")
+        glob = pose.local_matrices(self.rest_matrix)
+        # One matmul per depth level: every node of a level has its parent already final.
+        for level in range(1, int(self.depth.max(initial=0)) + 1):
+            nodes = np.flatnonzero(self.depth == level)
+            glob[:, nodes] = glob[:, self.parents[nodes]] @ glob[:, nodes]
+        return glob
+
+
+def _node_name(node: dict, index: int) -> str:
+    name = node.get("name")
+    return name if isinstance(name, str) and name else f"node_{index}"
+
+
+def _mesh_target_count(doc: Document, mesh_index: int) -> int:
+    prims = doc.json["meshes"][mesh_index].get("primitives", [])
+    return max((len(p.get("targets", [])) for p in prims), default=0)
+
+
+def read_skeleton(doc: Document) -> Skeleton:
+    """Build the :class:`Skeleton` of every node in ``doc.json["nodes"]``.
+
+    Errors: a node listed as child of two parents, a child index out of range, a cycle.
+    """
+    nodes = doc.json.get("nodes", [])
+    n = len(nodes)
+    parents = np.full(n, -1, dtype=np.int64)
+    for i, node in enumerate(nodes):
+        for c in node.get("children", []):
+            if not 0 <= c < n:
+                raise GltfError(f"node {i} has child {c} out of range ({n} nodes)", path=doc.path)
+            if parents[c] != -1:
+                raise GltfError(
+                    f"node {c} has two parents ({int(parents[c])} and {i})", path=doc.path
+                )
+            parents[c] = i
+    depth = np.full(n, -1, dtype=np.int64)
+    frontier = np.flatnonzero(parents == -1)
+    level = 0
+    while frontier.size:  # breadth-first over levels (loop over depth, not vertices)
+        depth[frontier] = level
+        frontier = np.flatnonzero(np.isin(parents, frontier))
+        level += 1
+    if (depth < 0).any():
+        bad = np.flatnonzero(depth < 0)[:5].tolist()
+        raise GltfError(f"node hierarchy has a cycle (nodes {bad})", path=doc.path)
+    order = np.argsort(depth, kind="stable")
+
+    trans = np.zeros((n, 3))
+    rot = np.tile(IDENTITY_QUAT, (n, 1))
+    scale = np.ones((n, 3))
+    has_matrix = np.zeros(n, dtype=bool)
+    notes: list[str] = []
+    matrices: dict[int, np.ndarray] = {}
+    for i, node in enumerate(nodes):
+        if "matrix" in node:
+            # glTF stores matrices column-major: reshape gives the transpose.
+            m = np.asarray(node["matrix"], dtype=np.float64).reshape(4, 4).T
+            t, q, s, exact = decompose_matrix(m)
+            trans[i], rot[i], scale[i] = t, q, s
+            has_matrix[i] = True
+            matrices[i] = m
+            if not exact:
+                notes.append(f"node {_node_name(node, i)!r}: matrix has shear; its TRS "
+                             "decomposition is approximate (rest keeps the exact matrix)")
+        else:
+            trans[i] = node.get("translation", (0.0, 0.0, 0.0))
+            q = np.asarray(node.get("rotation", IDENTITY_QUAT), dtype=np.float64)
+            if not np.linalg.norm(q) > 0:
+                raise GltfError(f"node {_node_name(node, i)!r} has a zero rotation quaternion",
+                                path=doc.path)
+            rot[i] = q
+            scale[i] = node.get("scale", (1.0, 1.0, 1.0))
+    rest = compose_trs(trans, rot, scale)
+    for i, m in matrices.items():
+        rest[i] = m
+
+    mesh = np.array([node.get("mesh", -1) for node in nodes], dtype=np.int64)
+    skin = np.array([node.get("skin", -1) for node in nodes], dtype=np.int64)
+    default_weights: dict[int, np.ndarray] = {}
+    for i in np.flatnonzero(mesh >= 0):
+        count = _mesh_target_count(doc, int(mesh[i]))
+        if count == 0:
+            continue
+        w = nodes[i].get("weights", doc.json["meshes"][mesh[i]].get("weights"))
+        w = np.zeros(count) if w is None else np.asarray(w, dtype=np.float64)
+        if w.shape != (count,):
+            raise GltfError(f"node {_node_name(nodes[i], int(i))!r}: {w.size} morph weights for "
+                            f"{count} targets", path=doc.path)
+        default_weights[int(i)] = w
+    return Skeleton(
+        names=[_node_name(node, i) for i, node in enumerate(nodes)],
+        parents=parents,
+        order=order,
+        depth=depth,
+        rest_translation=trans,
+        rest_rotation=rot,
+        rest_scale=scale,
+        rest_matrix=rest,
+        has_matrix=has_matrix,
+        mesh=mesh,
+        skin=skin,
+        default_weights=default_weights,
+        notes=notes,
+    )
+
+
+def find_node(skeleton: Skeleton, ref: int | str, *, path: object = None) -> int:
+    """Node index from an index or a name (exact match; ambiguous names are an error)."""
+    if isinstance(ref, int | np.integer) and not isinstance(ref, bool):
+        if 0 <= ref < skeleton.node_count:
+            return int(ref)
+        raise GltfError(f"node {ref} out of range ({skeleton.node_count} nodes)", path=path)
+    hits = [i for i, name in enumerate(skeleton.names) if name == ref]
+    if len(hits) == 1:
+        return hits[0]
+    if hits:
+        raise GltfError(f"node name {ref!r} is ambiguous (nodes {hits}); use an index",
+                        path=path)
+    raise GltfError(f"node {ref!r} not found ({_sample_names(skeleton.names)})", path=path)
+
+
+def _sample_names(names: Sequence[str], limit: int = 12) -> str:
+    shown = ", ".join(names[:limit])
+    more = f", ... ({len(names)} in all)" if len(names) > limit else ""
+    return f"nodes: {shown}{more}" if names else "no nodes"
+
+
+@dataclass(frozen=True)
+class Skin:
+    """A glTF skin: ``joints`` (J,) node indices, ``inverse_binds`` (J, 4, 4) (identity when
+    the skin has no inverseBindMatrices), ``skeleton`` root node or None."""
+
+    index: int
+    name: str
+    joints: np.ndarray
+    inverse_binds: np.ndarray
+    skeleton: int | None = None
+
+    @property
+    def joint_count(self) -> int:
+        return int(self.joints.size)
+
+
+def read_skin(doc: Document, index: int) -> Skin:
+    """Read skin ``index``; errors on a bad index, out-of-range joints or a wrong IBM count."""
+    skins = doc.json.get("skins", [])
+    if not 0 <= index < len(skins):
+        raise GltfError(f"skin {index} out of range ({len(skins)} skins)", path=doc.path)
+    sd = skins[index]
+    joints = np.asarray(sd.get("joints", []), dtype=np.int64)
+    n_nodes = len(doc.json.get("nodes", []))
+    if joints.size and (joints.min() < 0 or joints.max() >= n_nodes):
+        raise GltfError(f"skin {index} has a joint out of range ({n_nodes} nodes)",
+                        path=doc.path)
+    if "inverseBindMatrices" in sd:
+        ibm = np.asarray(read_accessor(doc, sd["inverseBindMatrices"]), dtype=np.float64)
+        if ibm.shape != (joints.size, 4, 4):
+            raise GltfError(f"skin {index}: inverseBindMatrices has shape {ibm.shape}, "
+                            f"expected ({joints.size}, 4, 4)", path=doc.path)
+    else:
+        ibm = np.tile(np.eye(4), (joints.size, 1, 1))
+    name = sd.get("name") or f"skin_{index}"
+    return Skin(index, name, joints, ibm, sd.get("skeleton"))
+
+
+def joint_matrices(skin: Skin, globals_: np.ndarray) -> np.ndarray:
+    """Joint matrices (T, J, 4, 4) = ``global(joint) @ inverseBind``.
+
+    The skinned mesh node's own transform is ignored (glTF spec): the result maps bind-space
+    vertices straight to world (scene) space.
+    """
+    return globals_[:, skin.joints] @ skin.inverse_binds[None]

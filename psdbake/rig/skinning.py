@@ -1,0 +1,235 @@
+"""Linear blend skinning (LBS) and its per-vertex inverse, on plain arrays.
+
+Notation (column vectors, math convention ``M @ v``):
+
+- vertex ``i`` with bind position ``p_i`` (mesh units), influences ``k = 1..K`` with joint
+  indices ``j_ik`` (into the skin's joint list) and weights ``w_ik``;
+- joint matrices ``M_j`` (4x4, ``global(joint) @ inverseBindMatrix``);
+- blend matrix ``A_i = sum_k w_ik M_{j_ik}``, kept as its top 3x4 rows (the bottom row of an
+  affine blend is ``(0, 0, 0, sum_k w_ik)`` and is never needed);
+- skinned position ``A_i [p_i; 1]``; ``L_i`` is the 3x3 linear part of ``A_i``.
+
+Weights are used exactly as given: nothing here renormalizes them (a caller that wants
+normalized weights normalizes them itself, knowingly). Influences with weight 0 contribute
+nothing whatever their joint index.
+
+Everything is vectorized over vertices and processed in chunks of ``chunk`` vertices so that
+the (chunk, K, 3, 4) gather stays bounded for meshes of a million vertices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Vertices per chunk. (65536, 8, 3, 4) float64 gathers are ~50 MB: fast and bounded.
+DEFAULT_CHUNK = 65536
+
+#: Default bound on cond(L_i) above which ``invert_lbs`` regularizes a vertex. cond(L_i) is the
+#: worst-case amplification of the posed-space residual into the bind-space delta: 1e3 flags a
+#: 50/50 two-joint blend twisted beyond ~179.9 degrees (cond ~ 1/cos(theta/2)).
+DEFAULT_COND_LIMIT = 1e3
+
+
+def _chunks(n: int, chunk: int) -> range:
+    return range(0, n, max(int(chunk), 1))
+
+
+def _check_influences(joints: np.ndarray, weights: np.ndarray, joint_count: int) -> None:
+    if joints.shape != weights.shape or joints.ndim != 2:
+        raise ValueError(
+            f"joints {joints.shape} and weights {weights.shape} must both be (V, K)"
+        )
+    used = weights != 0
+    if used.any():
+        j = joints[used]
+        if j.min() < 0 or j.max() >= joint_count:
+            raise ValueError(
+                f"joint index out of range: {int(j.min())}..{int(j.max())} "
+                f"for {joint_count} joint matrices"
+            )
+
+
+def blend_matrices(
+    joints: np.ndarray,
+    weights: np.ndarray,
+    joint_mats: np.ndarray,
+    *,
+    chunk: int = DEFAULT_CHUNK,
+) -> np.ndarray:
+    """Per-vertex blend matrices ``A_i = sum_k w_ik M_{j_ik}``, top 3x4 rows.
+
+    ``joints`` (V, K) int, ``weights`` (V, K) float, ``joint_mats`` (J, 4, 4).
+    Returns (V, 3, 4) float64.
+    """
+    joints = np.asarray(joints)
+    weights = np.asarray(weights, dtype=np.float64)
+    mats = np.asarray(joint_mats, dtype=np.float64)[:, :3, :]
+    _check_influences(joints, weights, mats.shape[0])
+    # Unused influences may carry any index (validators allow it); point them at joint 0 so
+    # the gather stays in range; their weight is 0 so they add nothing.
+    safe = np.where(weights != 0, joints, 0)
+    out = np.empty((joints.shape[0], 3, 4))
+    for s in _chunks(joints.shape[0], chunk):
+        e = s + chunk
+        out[s:e] = np.einsum("vk,vkab->vab", weights[s:e], mats[safe[s:e]])
+    return out
+
+
+def apply_blend(blend: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """``A_i [p_i; 1]`` for (V, 3, 4) blends and (V, 3) points. Returns (V, 3)."""
+    return np.einsum("vab,vb->va", blend[:, :, :3], positions) + blend[:, :, 3]
+
+
+def lbs(
+    positions: np.ndarray,
+    joints: np.ndarray,
+    weights: np.ndarray,
+    joint_mats: np.ndarray,
+    *,
+    chunk: int = DEFAULT_CHUNK,
+) -> np.ndarray:
+    """Skinned positions ``A_i [p_i; 1]`` (V, 3), same units as ``positions``."""
+    positions = np.asarray(positions, dtype=np.float64)
+    out = np.empty_like(positions)
+    for s in _chunks(positions.shape[0], chunk):
+        e = s + chunk
+        out[s:e] = apply_blend(
+            blend_matrices(joints[s:e], weights[s:e], joint_mats, chunk=chunk), positions[s:e]
+        )
+    return out
+
+
+def _cofactor(m: np.ndarray) -> np.ndarray:
+    """Cofactor matrices of (V, 3, 3): ``cof(L) = det(L) L^-T``, defined even when singular."""
+    c0, c1, c2 = m[:, :, 0], m[:, :, 1], m[:, :, 2]
+    # Columns of cof(L) are cross products of the other two columns of L.
+    return np.stack([np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)], axis=2)
+
+
+def lbs_normals(
+    normals: np.ndarray,
+    joints: np.ndarray,
+    weights: np.ndarray,
+    joint_mats: np.ndarray,
+    *,
+    chunk: int = DEFAULT_CHUNK,
+) -> np.ndarray:
+    """Skinned unit normals ``normalize(L_i^-T n_i)`` (V, 3).
+
+    Computed as ``sign(det L_i) cof(L_i) n_i`` (``cof = det * inverse-transpose``), which is
+    the same direction but needs no inversion, so a singular blend yields a finite vector
+    instead of NaN. Zero-length results (fully collapsed blends) stay zero.
+    """
+    normals = np.asarray(normals, dtype=np.float64)
+    out = np.empty_like(normals)
+    for s in _chunks(normals.shape[0], chunk):
+        e = s + chunk
+        lin = blend_matrices(joints[s:e], weights[s:e], joint_mats, chunk=chunk)[:, :, :3]
+        sign = np.where(np.linalg.det(lin) < 0, -1.0, 1.0)
+        n = np.einsum("vab,vb->va", _cofactor(lin), normals[s:e]) * sign[:, None]
+        length = np.linalg.norm(n, axis=1, keepdims=True)
+        out[s:e] = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+    return out
+
+
+@dataclass(frozen=True)
+class InversionReport:
+    """What ``invert_lbs`` had to regularize.
+
+    ``condition`` holds cond(L_i) = sigma_max / sigma_min per vertex (inf when singular).
+    ``regularized`` lists the vertices with cond above ``cond_limit`` (their deltas are damped,
+    so ``lbs(p + e)`` misses the sculpt there by up to ``max_residual``, in mesh units).
+    """
+
+    vertex_count: int
+    cond_limit: float
+    condition: np.ndarray = field(repr=False)
+    regularized: np.ndarray
+    max_residual: float
+
+    @property
+    def count(self) -> int:
+        """Number of regularized vertices."""
+        return int(self.regularized.size)
+
+    @property
+    def worst_condition(self) -> float:
+        """Largest cond(L_i) over all vertices (0.0 for an empty mesh)."""
+        return float(self.condition.max()) if self.condition.size else 0.0
+
+    @property
+    def worst_vertex(self) -> int | None:
+        """Index of the vertex with the largest condition number."""
+        return int(np.argmax(self.condition)) if self.condition.size else None
+
+
+def invert_lbs(
+    sculpt: np.ndarray,
+    positions: np.ndarray,
+    joints: np.ndarray,
+    weights: np.ndarray,
+    joint_mats: np.ndarray,
+    *,
+    cond_limit: float = DEFAULT_COND_LIMIT,
+    chunk: int = DEFAULT_CHUNK,
+) -> tuple[np.ndarray, InversionReport]:
+    """Bind-space deltas ``e_i`` such that ``lbs(p + e) == sculpt``.
+
+    LBS is affine per vertex, ``A_i [p_i + e_i; 1] = A_i [p_i; 1] + L_i e_i``, so the exact
+    pre-skinning corrective is ``e_i = L_i^-1 r_i`` with ``r_i = s_i - A_i [p_i; 1]`` (posed
+    residual, mesh units). Solved in closed form, batched (``np.linalg.solve`` on (n, 3, 3)).
+
+    Where ``cond(L_i) > cond_limit`` (strong twists collapse the blend: a 50/50 blend of two
+    joints twisted 180 degrees apart has rank 1) the exact solve would amplify the residual
+    without bound, so those vertices use a damped pseudo-inverse ``L^+ = V diag(f(s)) U^T``
+    with ``f(s) = 1/s`` for ``s >= s_floor`` and ``f(s) = s / s_floor^2`` below, where
+    ``s_floor = sigma_max / cond_limit``: exact along well-determined directions, continuous
+    at the floor, and zero along fully collapsed ones (which no delta can reach anyway).
+    A vertex with an all-zero blend (no weight) gets ``e = 0`` and ``cond = inf``.
+
+    Returns ``(deltas (V, 3), InversionReport)``.
+    """
+    sculpt = np.asarray(sculpt, dtype=np.float64)
+    positions = np.asarray(positions, dtype=np.float64)
+    if sculpt.shape != positions.shape:
+        raise ValueError(f"sculpt {sculpt.shape} and positions {positions.shape} differ")
+    if not cond_limit > 1:
+        raise ValueError(f"cond_limit must be > 1, got {cond_limit}")
+    n = positions.shape[0]
+    deltas = np.zeros((n, 3))
+    condition = np.empty(n)
+    max_residual = 0.0
+    for s in _chunks(n, chunk):
+        e = s + chunk
+        blend = blend_matrices(joints[s:e], weights[s:e], joint_mats, chunk=chunk)
+        lin = blend[:, :, :3]
+        resid = sculpt[s:e] - apply_blend(blend, positions[s:e])
+        sv = np.linalg.svd(lin, compute_uv=False)  # descending
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cond = np.where(sv[:, 2] > 0, sv[:, 0] / sv[:, 2], np.inf)
+        condition[s:e] = cond
+        ok = cond <= cond_limit
+        if ok.any():
+            deltas[s:e][ok] = np.linalg.solve(lin[ok], resid[ok][:, :, None])[:, :, 0]
+        bad = ~ok
+        if bad.any():
+            u, sig, vt = np.linalg.svd(lin[bad])
+            floor = sig[:, :1] / cond_limit
+            with np.errstate(divide="ignore", invalid="ignore"):
+                f = np.where(sig >= floor, 1.0 / sig, sig / floor**2)
+            f = np.where((sig > 0) & np.isfinite(f), f, 0.0)
+            coeff = np.einsum("vba,vb->va", u, resid[bad]) * f  # U^T r scaled by f(s)
+            d = np.einsum("vab,va->vb", vt, coeff)  # V coeff
+            deltas[s:e][bad] = d
+            left = resid[bad] - np.einsum("vab,vb->va", lin[bad], d)
+            max_residual = max(max_residual, float(np.linalg.norm(left, axis=1).max()))
+    report = InversionReport(
+        vertex_count=n,
+        cond_limit=float(cond_limit),
+        condition=condition,
+        regularized=np.flatnonzero(condition > cond_limit),
+        max_residual=max_residual,
+    )
+    return deltas, report
