@@ -1,0 +1,219 @@
+"""Rotation syntax shared by ``psdbake pose --joint NAME=ROTATION`` and the bake spec.
+
+Text forms (``parse_rotation``), angles in degrees, whitespace around numbers allowed::
+
+    euler:X,Y,Z[:ORDER]     Euler angles; ORDER is a permutation of XYZ (default XYZ)
+    quat:x,y,z,w            a quaternion in glTF order (scalar last)
+    axis:x,y,z,ANGLE        ANGLE degrees about the axis (x, y, z), right-handed
+    identity                no rotation
+
+Mapping forms (``rotation_from_mapping``, for the YAML spec), exactly one of::
+
+    {euler_deg: [x, y, z], order: XYZ}       (order optional, default XYZ)
+    {quaternion: [x, y, z, w]}
+    {axis: [x, y, z], angle_deg: a}
+
+**Euler convention.** ORDER names the axes in the order they are *applied*, each about the
+parent's fixed axes (extrinsic rotations; the Blender and Maya convention): ``euler:a,b,c:XYZ``
+rotates by ``a`` about X first, then by ``b`` about Y, then by ``c`` about Z, so its matrix
+is ``Rz(c) @ Ry(b) @ Rx(a)``. The three numbers are always the X, Y and Z angles whatever
+ORDER is (``euler:10,20,30:ZYX`` applies 30 about Z, then 20 about Y, then 10 about X).
+ORDER is case-insensitive. In scipy terms this is ``Rotation.from_euler(order.lower(),
+[angles in ORDER's order], degrees=True)`` (lower case = extrinsic).
+
+**Quaternions** must be unit: a norm within 1e-3 of 1 is normalized silently (rounded input
+such as ``quat:0,0,0.7071,0.7071``); anything else is an error, as is the zero quaternion.
+``q`` and ``-q`` are the same rotation; quaternions returned here have ``w >= 0``.
+
+A ``pose --joint`` rotation *replaces* the joint's local rotation (rest or clip), as a glTF
+node's ``rotation`` does; it is not composed with it.
+
+Every malformed input raises :class:`~psdbake.errors.InputError` naming what was given and
+listing the allowed forms.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from psdbake.errors import InputError
+
+DEFAULT_ORDER = "XYZ"
+#: How far a quaternion's norm may be from 1 and still be normalized silently.
+UNIT_TOLERANCE = 1e-3
+#: The text forms, for error messages and help text.
+TEXT_FORMS = "euler:X,Y,Z[:ORDER] (degrees, ORDER e.g. XYZ), quat:x,y,z,w, axis:x,y,z,DEG, identity"
+MAPPING_FORMS = (
+    "{euler_deg: [x, y, z], order: XYZ}, {quaternion: [x, y, z, w]} or "
+    "{axis: [x, y, z], angle_deg: a}"
+)
+_AXES = "XYZ"
+
+
+def euler_rotation(angles_deg: Sequence[float], order: str = DEFAULT_ORDER) -> Rotation:
+    """Rotation from X, Y, Z angles in degrees applied in ``order`` about fixed axes."""
+    order = _check_order(order)
+    angles = _numbers(angles_deg, 3, "euler angles")
+    by_axis = dict(zip(_AXES, angles, strict=True))
+    return Rotation.from_euler(order.lower(), [by_axis[a] for a in order], degrees=True)
+
+
+def quaternion_rotation(quat: Sequence[float]) -> Rotation:
+    """Rotation from an (x, y, z, w) quaternion, normalized if its norm is within
+    :data:`UNIT_TOLERANCE` of 1."""
+    return Rotation.from_quat(normalize_quaternion(quat))
+
+
+def axis_angle_rotation(axis: Sequence[float], angle_deg: float) -> Rotation:
+    """Rotation of ``angle_deg`` degrees about ``axis`` (any non-zero length)."""
+    a = np.asarray(_numbers(axis, 3, "axis"))
+    norm = float(np.linalg.norm(a))
+    if norm == 0.0:
+        raise InputError("rotation axis is zero; give a direction such as 0,0,1")
+    (angle,) = _numbers([angle_deg], 1, "angle")
+    return Rotation.from_rotvec(a / norm * math.radians(angle))
+
+
+def normalize_quaternion(quat: Sequence[float], tolerance: float = UNIT_TOLERANCE) -> np.ndarray:
+    """Unit (x, y, z, w) quaternion with ``w >= 0``; error when the norm is off by more
+    than ``tolerance``."""
+    q = np.asarray(_numbers(quat, 4, "quaternion (x, y, z, w)"))
+    norm = float(np.linalg.norm(q))
+    if abs(norm - 1.0) > tolerance:
+        raise InputError(
+            f"quaternion {_fmt(q)} is not unit (norm {norm:.6g}); give x, y, z, w with "
+            f"norm 1 (within {tolerance:g})"
+        )
+    q = q / norm
+    return -q if q[3] < 0 else q
+
+
+def parse_rotation(text: str) -> Rotation:
+    """Rotation from one of the text forms in the module docstring."""
+    raw = text.strip()
+    kind, sep, rest = raw.partition(":")
+    kind = kind.strip().lower()
+    if kind == "identity" and not sep:
+        return Rotation.identity()
+    if not sep or kind not in ("euler", "quat", "axis"):
+        raise InputError(f"rotation {text!r} is not understood; use {TEXT_FORMS}")
+    try:
+        if kind == "euler":
+            numbers, osep, order = rest.partition(":")
+            return euler_rotation(_split(numbers), order.strip() if osep else DEFAULT_ORDER)
+        values = _split(rest)
+        if kind == "quat":
+            return quaternion_rotation(values)
+        if len(values) != 4:
+            raise InputError(f"axis needs 4 numbers x,y,z,DEG, got {len(values)}")
+        return axis_angle_rotation(values[:3], values[3])
+    except InputError as error:
+        raise InputError(f"rotation {text!r}: {error.message}; use {TEXT_FORMS}") from error
+
+
+def rotation_from_mapping(value: Mapping[str, Any]) -> Rotation:
+    """Rotation from one of the spec's mapping forms (see the module docstring)."""
+    if not isinstance(value, Mapping):
+        raise InputError(f"rotation {value!r} is not a mapping; use {MAPPING_FORMS}")
+    keys = set(value)
+    forms = {
+        "euler_deg": ({"euler_deg"}, {"order"}),
+        "quaternion": ({"quaternion"}, set()),
+        "axis": ({"axis", "angle_deg"}, set()),
+    }
+    chosen = [name for name in forms if name in keys]
+    if len(chosen) != 1:
+        raise InputError(f"rotation {dict(value)!r} needs exactly one of {MAPPING_FORMS}")
+    required, optional = forms[chosen[0]]
+    missing, extra = required - keys, keys - required - optional
+    if missing or extra:
+        problems = [f"missing {sorted(missing)}"] * bool(missing)
+        problems += [f"unknown {sorted(extra)}"] * bool(extra)
+        raise InputError(f"rotation {dict(value)!r}: {', '.join(problems)}; use {MAPPING_FORMS}")
+    try:
+        if chosen[0] == "euler_deg":
+            order = value.get("order", DEFAULT_ORDER)
+            if not isinstance(order, str):
+                raise InputError(f"order {order!r} is not text such as XYZ")
+            return euler_rotation(_sequence(value["euler_deg"]), order)
+        if chosen[0] == "quaternion":
+            return quaternion_rotation(_sequence(value["quaternion"]))
+        return axis_angle_rotation(_sequence(value["axis"]), value["angle_deg"])
+    except InputError as error:
+        raise InputError(f"rotation {dict(value)!r}: {error.message}") from error
+
+
+def to_rotation(value: str | Mapping[str, Any] | Rotation) -> Rotation:
+    """Any accepted form (text, mapping, or already a ``Rotation``) -> ``Rotation``."""
+    if isinstance(value, Rotation):
+        return value
+    if isinstance(value, str):
+        return parse_rotation(value)
+    return rotation_from_mapping(value)
+
+
+def as_quat(rotation: Rotation) -> np.ndarray:
+    """(x, y, z, w) float64 quaternion(s) with ``w >= 0`` (glTF order); (4,) or (N, 4)."""
+    q = np.asarray(rotation.as_quat(), dtype=np.float64)
+    return np.where(q[..., 3:] < 0, -q, q)
+
+
+def parse_joint_rotation(text: str) -> tuple[str, Rotation]:
+    """``NAME=ROTATION`` (the ``pose --joint`` argument) -> (name, rotation).
+
+    The name is everything before the first ``=`` (names may contain ``:``).
+    """
+    name, sep, rotation = text.partition("=")
+    if not sep or not name.strip():
+        raise InputError(f"--joint {text!r} is not NAME=ROTATION; ROTATION is one of {TEXT_FORMS}")
+    return name.strip(), parse_rotation(rotation)
+
+
+def format_rotation(rotation: Rotation, digits: int = 6) -> str:
+    """The ``quat:x,y,z,w`` text form of ``rotation`` (parseable by :func:`parse_rotation`)."""
+    return "quat:" + ",".join(f"{v:.{digits}g}" for v in as_quat(rotation))
+
+
+# ----------------------------------------------------------------------------- helpers
+def _check_order(order: str) -> str:
+    upper = order.upper()
+    if sorted(upper) != list(_AXES):
+        raise InputError(f"Euler order {order!r} is not a permutation of XYZ (e.g. XYZ, ZYX)")
+    return upper
+
+
+def _split(text: str) -> list[str]:
+    return [part.strip() for part in text.split(",")]
+
+
+def _sequence(value: Any) -> Sequence[Any]:
+    if isinstance(value, str | bytes) or not isinstance(value, Sequence):
+        raise InputError(f"{value!r} is not a list of numbers")
+    return value
+
+
+def _numbers(values: Sequence[Any], count: int, what: str) -> list[float]:
+    """``count`` finite floats from numbers or numeric strings."""
+    if len(values) != count:
+        raise InputError(f"{what} needs {count} numbers, got {len(values)}")
+    out = []
+    for v in values:
+        try:
+            if isinstance(v, bool):
+                raise ValueError
+            f = float(v)
+        except (TypeError, ValueError):
+            raise InputError(f"{what}: {v!r} is not a number") from None
+        if not math.isfinite(f):
+            raise InputError(f"{what}: {v!r} is not finite")
+        out.append(f)
+    return out
+
+
+def _fmt(q: np.ndarray) -> str:
+    return "(" + ", ".join(f"{v:g}" for v in q) + ")"
