@@ -1,0 +1,294 @@
+"""Vertex-position files: sculpts read back into psdbake, posed meshes written out.
+
+A registry by file extension (lower-cased suffix):
+
+========  ==========================================  ==========================================
+suffix    read (``read_positions``)                   write (``write_posed``)
+========  ==========================================  ==========================================
+``.obj``  ``v`` lines in file order (extra columns     ``v`` (+ ``vn``) lines and 1-based ``f``
+          such as vertex colours ignored; ``vt``,     faces, a ``#`` header naming the source
+          ``vn``, ``f``, groups ignored)
+``.npy``  a real (V, 3) array (``allow_pickle`` off)   float32 (V, 3)
+``.glb``  POSITION of the first mesh, primitives      a static mesh: POSITION (+ NORMAL) and
+          concatenated (psdbake's vertex order)       uint16/uint32 triangle indices
+``.gltf`` same as ``.glb`` (read only)
+========  ==========================================  ==========================================
+
+Vertex order is the contract: a sculpt must keep the vertex order of the file ``psdbake pose``
+wrote (in Blender, import OBJ with "Keep Vertex Order"/split off; most sculpting tools keep
+it). glTF positions are mesh-space POSITION values; the node transform is not applied.
+
+Reading errors (missing or unreadable file, malformed line, wrong shape, wrong vertex count,
+NaN or infinite values) raise :class:`~psdbake.errors.SculptError` naming the file; an
+unsupported extension raises :class:`~psdbake.errors.InputError` listing the supported ones.
+Writes are atomic (a temporary file in the target folder renamed over the target).
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+
+from psdbake.errors import InputError, PsdbakeError, SculptError
+
+PathArg = str | PathLike[str]
+
+
+@dataclass(frozen=True)
+class MeshFormat:
+    """One registered file format: what it is and how to read / write it."""
+
+    suffix: str
+    description: str
+    reader: Callable[[Path], np.ndarray] | None
+    writer: Callable[..., bytes] | None
+
+
+# ----------------------------------------------------------------------------- readers
+def _read_obj(path: Path) -> np.ndarray:
+    rows: list[list[float]] = []
+    text = _read_bytes(path).decode("utf-8", errors="replace")
+    for number, line in enumerate(text.splitlines(), start=1):
+        parts = line.split()
+        if not parts or parts[0] != "v":
+            continue
+        try:
+            rows.append([float(x) for x in parts[1:4]])
+        except ValueError:
+            raise SculptError(f"line {number}: bad vertex {line.strip()!r}", path=path) from None
+        if len(rows[-1]) != 3:
+            raise SculptError(f"line {number}: vertex needs x y z, got {line.strip()!r}",
+                              path=path)
+    if not rows:
+        raise SculptError("no vertices ('v' lines); is this an OBJ file?", path=path)
+    return np.asarray(rows, dtype=np.float64)
+
+
+def _read_npy(path: Path) -> np.ndarray:
+    try:
+        array = np.load(io.BytesIO(_read_bytes(path)), allow_pickle=False)
+    except (ValueError, OSError, EOFError) as error:
+        raise SculptError(f"not a readable .npy array ({error})", path=path) from None
+    if not isinstance(array, np.ndarray) or array.dtype.kind not in "fiu":
+        kind = getattr(array, "dtype", type(array))
+        raise SculptError(f"expected a real (V, 3) array, got {kind}", path=path)
+    if array.ndim != 2 or array.shape[1] != 3:
+        raise SculptError(f"expected shape (V, 3), got {array.shape}", path=path)
+    return array.astype(np.float64)
+
+
+def _read_gltf(path: Path) -> np.ndarray:
+    from psdbake.gltf.document import load
+    from psdbake.rig.mesh import read_mesh
+
+    try:
+        doc = load(path)
+        if not doc.json.get("meshes"):
+            raise SculptError("has no meshes", path=path)
+        return read_mesh(doc, 0).positions
+    except SculptError:
+        raise
+    except PsdbakeError as error:
+        raise SculptError(error.message, path=error.path or path) from error
+
+
+def _read_bytes(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise SculptError("no such file", path=path) from None
+    except IsADirectoryError:
+        raise SculptError("is a directory, not a file", path=path) from None
+    except OSError as error:
+        raise SculptError(f"cannot read ({error.strerror or error})", path=path) from None
+
+
+# ----------------------------------------------------------------------------- writers
+def _write_obj(
+    positions: np.ndarray, triangles: np.ndarray, normals: np.ndarray | None, header: str
+) -> bytes:
+    out = io.StringIO()
+    for line in header.splitlines() or [""]:
+        out.write(f"# {line}\n".replace("# \n", "#\n"))
+    out.write(f"# {len(positions)} vertices, {len(triangles)} triangles\n")
+    np.savetxt(out, positions, fmt="v %.9g %.9g %.9g")
+    if normals is not None:
+        np.savetxt(out, normals, fmt="vn %.6g %.6g %.6g")
+        np.savetxt(out, np.repeat(triangles + 1, 2, axis=1), fmt="f %d//%d %d//%d %d//%d")
+    else:
+        np.savetxt(out, triangles + 1, fmt="f %d %d %d")
+    return out.getvalue().encode("utf-8")
+
+
+def _write_npy(
+    positions: np.ndarray, triangles: np.ndarray, normals: np.ndarray | None, header: str
+) -> bytes:
+    out = io.BytesIO()
+    np.save(out, positions.astype(np.float32), allow_pickle=False)
+    return out.getvalue()
+
+
+def _write_glb(
+    positions: np.ndarray, triangles: np.ndarray, normals: np.ndarray | None, header: str
+) -> bytes:
+    import pygltflib as g
+
+    from psdbake import __version__
+
+    blob = bytearray()
+    views: list[g.BufferView] = []
+    accessors: list[g.Accessor] = []
+
+    def add(data: np.ndarray, kind: str, component: int, target: int, minmax: bool) -> int:
+        while len(blob) % 4:
+            blob.append(0)
+        views.append(g.BufferView(buffer=0, byteOffset=len(blob), byteLength=data.nbytes,
+                                  target=target))
+        blob.extend(data.tobytes())
+        accessor = g.Accessor(bufferView=len(views) - 1, componentType=component,
+                              count=len(data), type=kind)
+        if minmax:
+            accessor.min = [float(v) for v in data.min(axis=0)]
+            accessor.max = [float(v) for v in data.max(axis=0)]
+        accessors.append(accessor)
+        return len(accessors) - 1
+
+    p32 = positions.astype("<f4")
+    attributes = g.Attributes(POSITION=add(p32, g.VEC3, g.FLOAT, g.ARRAY_BUFFER, True))
+    if normals is not None:
+        n = normals.astype(np.float64)
+        length = np.linalg.norm(n, axis=1, keepdims=True)
+        n = np.divide(n, length, out=np.tile([0.0, 0.0, 1.0], (len(n), 1)), where=length > 0)
+        attributes.NORMAL = add(n.astype("<f4"), g.VEC3, g.FLOAT, g.ARRAY_BUFFER, False)
+    small = len(positions) < 65535
+    index = triangles.reshape(-1).astype("<u2" if small else "<u4")
+    indices = add(index, g.SCALAR, g.UNSIGNED_SHORT if small else g.UNSIGNED_INT,
+                  g.ELEMENT_ARRAY_BUFFER, False)
+    while len(blob) % 4:
+        blob.append(0)
+    name = header.splitlines()[0] if header else "posed"
+    gltf = g.GLTF2(
+        asset=g.Asset(version="2.0", generator=f"psdbake {__version__}"),
+        scene=0,
+        scenes=[g.Scene(nodes=[0])],
+        nodes=[g.Node(name="posed", mesh=0)],
+        meshes=[g.Mesh(name="posed", primitives=[g.Primitive(attributes=attributes,
+                                                             indices=indices, mode=4)],
+                       extras={"psdbake": name})],
+        accessors=accessors,
+        bufferViews=views,
+        buffers=[g.Buffer(byteLength=len(blob))],
+    )
+    gltf.set_binary_blob(bytes(blob))
+    return b"".join(gltf.save_to_bytes())
+
+
+FORMATS: dict[str, MeshFormat] = {
+    ".obj": MeshFormat(".obj", "Wavefront OBJ", _read_obj, _write_obj),
+    ".npy": MeshFormat(".npy", "NumPy float array (V, 3)", _read_npy, _write_npy),
+    ".glb": MeshFormat(".glb", "binary glTF", _read_gltf, _write_glb),
+    ".gltf": MeshFormat(".gltf", "glTF (read only)", _read_gltf, None),
+}
+
+
+def readable_suffixes() -> list[str]:
+    """Extensions ``read_positions`` accepts."""
+    return [s for s, f in FORMATS.items() if f.reader is not None]
+
+
+def writable_suffixes() -> list[str]:
+    """Extensions ``write_posed`` accepts."""
+    return [s for s, f in FORMATS.items() if f.writer is not None]
+
+
+def _format(path: Path, write: bool) -> MeshFormat:
+    fmt = FORMATS.get(path.suffix.lower())
+    if fmt is None or (fmt.writer if write else fmt.reader) is None:
+        allowed = ", ".join(writable_suffixes() if write else readable_suffixes())
+        verb = "write" if write else "read"
+        shown = path.suffix or "(no extension)"
+        raise InputError(f"cannot {verb} {shown} files; use one of {allowed}", path=path)
+    return fmt
+
+
+# ----------------------------------------------------------------------------- public API
+def read_positions(path: PathArg, expected_vertices: int | None = None) -> np.ndarray:
+    """Vertex positions (V, 3) float64 of a sculpt file, format by extension.
+
+    ``expected_vertices``: the mesh's vertex count; a different count is a SculptError.
+    """
+    path = Path(path)
+    fmt = _format(path, write=False)
+    assert fmt.reader is not None
+    positions = fmt.reader(path)
+    if expected_vertices is not None and len(positions) != expected_vertices:
+        raise SculptError(
+            f"has {len(positions)} vertices, the mesh has {expected_vertices} "
+            "(was the vertex order or count changed?)",
+            path=path,
+        )
+    bad = ~np.isfinite(positions).all(axis=1)
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        raise SculptError(f"{int(bad.sum())} vertices are NaN or infinite (first: vertex {first})",
+                          path=path)
+    return positions
+
+
+def write_posed(
+    path: PathArg,
+    positions: np.ndarray,
+    triangles: np.ndarray,
+    *,
+    normals: np.ndarray | None = None,
+    header: str = "",
+) -> Path:
+    """Write a posed mesh, format by extension (see the module table); returns the path.
+
+    ``positions`` (V, 3); ``triangles`` (F, 3) 0-based into ``positions``; ``normals`` (V, 3)
+    or None (OBJ and GLB store them, NPY ignores them); ``header``: text naming the source
+    (OBJ comment lines, the GLB mesh's ``extras.psdbake``).
+    """
+    path = Path(path)
+    fmt = _format(path, write=True)
+    assert fmt.writer is not None
+    positions = np.asarray(positions, dtype=np.float64)
+    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    if positions.ndim != 2 or positions.shape[1] != 3:
+        raise ValueError(f"positions must be (V, 3), got {positions.shape}")
+    if triangles.size and (triangles.min() < 0 or triangles.max() >= len(positions)):
+        raise ValueError("triangle index out of range")
+    if normals is not None:
+        normals = np.asarray(normals, dtype=np.float64)
+        if normals.shape != positions.shape:
+            raise ValueError(f"normals must be {positions.shape}, got {normals.shape}")
+    data = fmt.writer(positions, triangles, normals, header)
+    _atomic_write(path, data)
+    return path
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    folder = path.parent if str(path.parent) else Path(".")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    except FileNotFoundError:
+        raise InputError("cannot write: the folder does not exist", path=path) from None
+    except OSError as error:
+        raise InputError(f"cannot write ({error.strerror or error})", path=path) from None
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the usual permissions
+        os.replace(tmp, path)
+    except OSError as error:
+        Path(tmp).unlink(missing_ok=True)
+        raise InputError(f"cannot write ({error.strerror or error})", path=path) from None
