@@ -1,0 +1,458 @@
+"""glTF accessors: typed arrays <-> buffer bytes (glTF 2.0 spec, section 3.6 "Binary Data Storage").
+
+Decoding (:func:`read_accessor`):
+
+* float accessors -> float64; normalized integers -> float64 by the spec's formulas
+  ``f = max(c / 127, -1)`` (BYTE), ``c / 255`` (UNSIGNED_BYTE), ``max(c / 32767, -1)`` (SHORT),
+  ``c / 65535`` (UNSIGNED_SHORT); other integers -> int64.
+* SCALAR -> ``(count,)``, VECn -> ``(count, n)``, MATn -> ``(count, n, n)`` in math convention
+  (``M[k][row, col]``); glTF stores matrices column-major and the transpose happens here.
+* ``bufferView.byteStride`` (interleaving) is read through a strided numpy view, no loops.
+* sparse accessors (base from the bufferView, or zeros when there is none) and accessors with
+  no bufferView at all (zeros, spec: "MUST be initialized with zeros").
+
+Data alignment (spec 3.6.2.4): every element starts on a component-size boundary, and MAT2/MAT3
+columns with 1- or 2-byte components are padded to 4 bytes (MAT2 byte: 2+2 pad per column;
+MAT3 byte: 3+1; MAT3 short: 6+2). :func:`element_layout` encodes that rule.
+
+Encoding: :func:`add_accessor` appends to buffer 0 (created if absent); :func:`remove_accessors`
+is in ``references.py`` and re-exported here. Component and target constants come from
+pygltflib (its named constants are the only part of it used here).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pygltflib import (
+    ARRAY_BUFFER,
+    BYTE,
+    ELEMENT_ARRAY_BUFFER,
+    FLOAT,
+    SHORT,
+    UNSIGNED_BYTE,
+    UNSIGNED_INT,
+    UNSIGNED_SHORT,
+)
+
+from psdbake.errors import GltfError
+from psdbake.gltf.document import Document
+from psdbake.gltf.references import remove_accessors
+
+# componentType -> little-endian numpy dtype of one component.
+COMPONENT_DTYPES: dict[int, np.dtype] = {
+    BYTE: np.dtype("<i1"),  # 5120
+    UNSIGNED_BYTE: np.dtype("<u1"),  # 5121
+    SHORT: np.dtype("<i2"),  # 5122
+    UNSIGNED_SHORT: np.dtype("<u2"),  # 5123
+    UNSIGNED_INT: np.dtype("<u4"),  # 5125
+    FLOAT: np.dtype("<f4"),  # 5126
+}
+# accessor.type -> number of components.
+TYPE_SIZES: dict[str, int] = {
+    "SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16,
+}
+# MATn -> n (matrices are stored as n columns of n components).
+MATRIX_ORDER: dict[str, int] = {"MAT2": 2, "MAT3": 3, "MAT4": 4}
+# Normalized integers: float = max(c / NORMALIZED_SCALE, -1). (FLOAT and UNSIGNED_INT cannot be.)
+NORMALIZED_SCALE: dict[int, int] = {
+    BYTE: 127, UNSIGNED_BYTE: 255, SHORT: 32767, UNSIGNED_SHORT: 65535,
+}
+# Sparse indices: unsigned, smallest first (add_accessor picks the first that fits).
+SPARSE_INDEX_TYPES: tuple[int, ...] = (UNSIGNED_BYTE, UNSIGNED_SHORT, UNSIGNED_INT)
+TARGETS = (ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER)  # 34962 vertex data, 34963 indices
+
+SparseMode = Literal["never", "auto", "always"]
+
+
+def _align4(n: int) -> int:
+    return n + (-n % 4)
+
+
+def element_layout(
+    accessor_type: str, component_type: int
+) -> tuple[tuple[int, ...], tuple[int, ...], int]:
+    """``(shape, strides, nbytes)`` of one element as stored.
+
+    ``shape``/``strides`` (bytes) describe the components inside the element: ``(n,)`` for
+    SCALAR/VECn, ``(columns, rows)`` for MATn with the column stride padded to 4 bytes;
+    ``nbytes`` is the element's size including that padding (the tightly packed stride).
+    """
+    size = COMPONENT_DTYPES[component_type].itemsize
+    n = MATRIX_ORDER.get(accessor_type)
+    if n is None:
+        return (TYPE_SIZES[accessor_type],), (size,), TYPE_SIZES[accessor_type] * size
+    column = _align4(n * size)
+    return (n, n), (column, size), n * column
+
+
+# ------------------------------------------------------------------------------------ lookups
+
+
+def _item(doc: Document, kind: str, index: object) -> dict:
+    """``doc.json[kind][index]`` as a dict, or a GltfError naming what is missing."""
+    items = doc.json.get(kind)
+    n = len(items) if isinstance(items, list) else 0
+    if isinstance(index, bool) or not isinstance(index, int) or not 0 <= index < n:
+        raise GltfError(f"{kind[:-1]} {index!r} does not exist (the file has {n})", path=doc.path)
+    item = items[index]
+    if not isinstance(item, dict):
+        raise GltfError(f"{kind[:-1]} {index} is not an object", path=doc.path)
+    return item
+
+
+def _view_range(doc: Document, index: int) -> tuple[bytearray, int, int, int | None]:
+    """``(buffer bytes, start, byteLength, byteStride)`` of bufferView ``index``, checked."""
+    view = _item(doc, "bufferViews", index)
+    b, start, length = view.get("buffer"), view.get("byteOffset", 0), view.get("byteLength")
+    if not isinstance(b, int) or not 0 <= b < len(doc.buffers):
+        raise GltfError(f"bufferView {index} refers to missing buffer {b!r}", path=doc.path)
+    if not isinstance(length, int) or not isinstance(start, int) or start < 0 or length < 0:
+        raise GltfError(f"bufferView {index} has an invalid byteOffset/byteLength", path=doc.path)
+    size = len(doc.buffers[b])
+    if start + length > size:
+        raise GltfError(
+            f"bufferView {index} spans bytes {start}..{start + length} of buffer {b}, "
+            f"which has {size} bytes",
+            path=doc.path,
+        )
+    return doc.buffers[b], start, length, view.get("byteStride")
+
+
+def buffer_view_bytes(doc: Document, index: int) -> bytes:
+    """A copy of the bytes of bufferView ``index`` (a copy, so buffers stay resizable)."""
+    buf, start, length, _ = _view_range(doc, index)
+    return bytes(buf[start : start + length])
+
+
+# ------------------------------------------------------------------------------------ decoding
+
+
+def _strided(
+    buf: bytearray, offset: int, count: int, stride: int, shape, strides, dtype: np.dtype
+) -> np.ndarray:
+    """Writable ndarray of ``count`` elements over ``buf`` (no copy): shape (count, *shape)."""
+    return np.ndarray(
+        (count, *shape), dtype=dtype, buffer=buf, offset=offset, strides=(stride, *strides)
+    )
+
+
+def _read_elements(
+    doc: Document, what: str, view_index: int, byte_offset: int, count: int,
+    shape, strides, nbytes: int, dtype: np.dtype, *, allow_stride: bool = True,
+) -> np.ndarray:
+    """Copy of ``count`` elements starting ``byte_offset`` bytes into a bufferView."""
+    buf, start, length, byte_stride = _view_range(doc, view_index)
+    stride = byte_stride if (byte_stride and allow_stride) else nbytes
+    if stride < nbytes:
+        raise GltfError(
+            f"{what}: bufferView {view_index} byteStride {stride} is smaller than the "
+            f"{nbytes}-byte element",
+            path=doc.path,
+        )
+    end = byte_offset + stride * (count - 1) + nbytes if count else byte_offset
+    if byte_offset < 0 or end > length:
+        raise GltfError(
+            f"{what} reads bytes {byte_offset}..{end} of bufferView {view_index}, "
+            f"which has {length} bytes",
+            path=doc.path,
+        )
+    if count == 0:
+        return np.zeros((0, *shape), dtype)
+    return _strided(buf, start + byte_offset, count, stride, shape, strides, dtype).copy()
+
+
+def _accessor_meta(doc: Document, index: int) -> tuple[dict, str, int, int]:
+    """``(accessor, type, componentType, count)`` with each field checked."""
+    acc = _item(doc, "accessors", index)
+    atype, ctype, count = acc.get("type"), acc.get("componentType"), acc.get("count")
+    if atype not in TYPE_SIZES:
+        raise GltfError(f"accessor {index} has unknown type {atype!r}", path=doc.path)
+    if ctype not in COMPONENT_DTYPES:
+        raise GltfError(f"accessor {index} has unknown componentType {ctype!r}", path=doc.path)
+    if not isinstance(count, int) or count < 0:
+        raise GltfError(f"accessor {index} has invalid count {count!r}", path=doc.path)
+    return acc, atype, ctype, count
+
+
+def _apply_sparse(doc: Document, index: int, acc: dict, data: np.ndarray, layout, dtype) -> None:
+    """Substitute ``accessor.sparse`` values into ``data`` (stored dtype, in place)."""
+    sparse = acc["sparse"]
+    what = f"accessor {index} sparse"
+    try:
+        n = sparse["count"]
+        ind, val = sparse["indices"], sparse["values"]
+        ind_view, ind_type, val_view = ind["bufferView"], ind["componentType"], val["bufferView"]
+    except (KeyError, TypeError):
+        raise GltfError(f"{what} lacks count/indices/values", path=doc.path) from None
+    if ind_type not in SPARSE_INDEX_TYPES:
+        raise GltfError(f"{what} indices have componentType {ind_type!r}", path=doc.path)
+    if not isinstance(n, int) or n < 0:
+        raise GltfError(f"{what} has invalid count {n!r}", path=doc.path)
+    itype = COMPONENT_DTYPES[ind_type]
+    # Sparse bufferViews are tightly packed (the spec forbids byteStride on them).
+    indices = _read_elements(
+        doc, f"{what} indices", ind_view, ind.get("byteOffset", 0), n,
+        (), (), itype.itemsize, itype, allow_stride=False,
+    )
+    shape, strides, nbytes = layout
+    values = _read_elements(
+        doc, f"{what} values", val_view, val.get("byteOffset", 0), n,
+        shape, strides, nbytes, dtype, allow_stride=False,
+    )
+    if n and int(indices.max()) >= len(data):
+        raise GltfError(
+            f"{what} index {int(indices.max())} is out of range (count is {len(data)})",
+            path=doc.path,
+        )
+    data[indices.astype(np.int64)] = values
+
+
+def read_accessor(doc: Document, index: int) -> np.ndarray:
+    """Decode accessor ``index`` (see the module docstring for dtypes, shapes and formulas).
+
+    Raises :class:`GltfError` for a missing accessor/bufferView/buffer, unknown type or
+    componentType, or bytes outside the bufferView ("accessor 7 reads bytes 0..4800 of
+    bufferView 3, which has 4000 bytes").
+    """
+    acc, atype, ctype, count = _accessor_meta(doc, index)
+    dtype = COMPONENT_DTYPES[ctype]
+    layout = element_layout(atype, ctype)
+    shape, strides, nbytes = layout
+    view_index = acc.get("bufferView")
+    if view_index is None:
+        data = np.zeros((count, *shape), dtype)
+    else:
+        data = _read_elements(
+            doc, f"accessor {index}", view_index, acc.get("byteOffset", 0), count,
+            shape, strides, nbytes, dtype,
+        )
+    if acc.get("sparse") is not None:
+        _apply_sparse(doc, index, acc, data, layout, dtype)
+
+    if ctype == FLOAT:
+        out = data.astype(np.float64)
+    elif acc.get("normalized", False):
+        if ctype not in NORMALIZED_SCALE:
+            raise GltfError(
+                f"accessor {index} is normalized with componentType {ctype}, "
+                "which the spec does not allow",
+                path=doc.path,
+            )
+        out = np.maximum(data.astype(np.float64) / NORMALIZED_SCALE[ctype], -1.0)
+    else:
+        out = data.astype(np.int64)
+    if atype == "SCALAR":
+        return out.reshape(count)
+    if atype in MATRIX_ORDER:
+        # stored [k, column, row] -> math convention [k, row, column]
+        return np.ascontiguousarray(out.transpose(0, 2, 1))
+    return out
+
+
+# ------------------------------------------------------------------------------------ encoding
+
+
+def _infer_type(shape: tuple[int, ...]) -> str:
+    if len(shape) == 1:
+        return "SCALAR"
+    if len(shape) == 2 and 2 <= shape[1] <= 4:
+        return f"VEC{shape[1]}"
+    if len(shape) == 3 and shape[1] == shape[2] and 2 <= shape[1] <= 4:
+        return f"MAT{shape[1]}"
+    raise ValueError(f"cannot infer an accessor type from array shape {shape}")
+
+
+def _expected_shape(accessor_type: str, count: int) -> tuple[int, ...]:
+    if accessor_type == "SCALAR":
+        return (count,)
+    if accessor_type in MATRIX_ORDER:
+        n = MATRIX_ORDER[accessor_type]
+        return (count, n, n)
+    return (count, TYPE_SIZES[accessor_type])
+
+
+def _encode(data: np.ndarray, component_type: int, normalized: bool) -> np.ndarray:
+    """Values in the stored component dtype (same shape). Raises ValueError when they don't fit.
+
+    FLOAT: any real array, cast to float32, must be finite. Integer types: integer arrays
+    must fit the type's range; with ``normalized`` a float array is quantized by the spec's
+    inverse formulas ``c = round(f * scale)`` (f in [0, 1] unsigned, [-1, 1] signed).
+    """
+    dtype = COMPONENT_DTYPES[component_type]
+    if component_type == FLOAT:
+        if normalized:
+            raise ValueError("FLOAT accessors cannot be normalized")
+        if not (np.issubdtype(data.dtype, np.floating) or np.issubdtype(data.dtype, np.integer)):
+            raise ValueError(f"FLOAT accessor needs a real array, got {data.dtype}")
+        out = data.astype(dtype)
+        if not np.all(np.isfinite(out)):
+            raise ValueError("FLOAT accessor data has NaN or values beyond float32 range")
+        return out
+    info = np.iinfo(dtype)
+    if np.issubdtype(data.dtype, np.floating):
+        if not normalized or component_type not in NORMALIZED_SCALE:
+            raise ValueError(
+                f"componentType {component_type} needs integer data (or normalized=True)"
+            )
+        lo = -1.0 if info.min < 0 else 0.0
+        if data.size and (data.min() < lo or data.max() > 1.0 or not np.all(np.isfinite(data))):
+            raise ValueError(f"normalized data must lie in [{lo:g}, 1]")
+        return np.round(data * NORMALIZED_SCALE[component_type]).astype(dtype)
+    if not (np.issubdtype(data.dtype, np.integer) or data.dtype == np.bool_):
+        raise ValueError(f"componentType {component_type} needs integer data, got {data.dtype}")
+    if normalized and component_type not in NORMALIZED_SCALE:
+        raise ValueError(f"componentType {component_type} cannot be normalized")
+    if data.size and (data.min() < info.min or data.max() > info.max):
+        raise ValueError(
+            f"values {data.min()}..{data.max()} do not fit componentType {component_type} "
+            f"({info.min}..{info.max})"
+        )
+    return data.astype(dtype)
+
+
+def _pack(stored: np.ndarray, shape, strides, nbytes: int, stride: int) -> bytes:
+    """Bytes of ``stored`` (count, *shape) laid out with element ``stride`` and column padding."""
+    count = len(stored)
+    out = bytearray(count * stride)  # zero padding between columns/elements
+    if count:
+        _strided(out, 0, count, stride, shape, strides, stored.dtype)[...] = stored
+    return bytes(out)
+
+
+def _append_view(doc: Document, data: bytes, *, target: int | None = None,
+                 byte_stride: int | None = None) -> int:
+    """Append ``data`` to buffer 0 at a 4-byte aligned offset as a new bufferView; its index."""
+    if not doc.json.get("buffers"):
+        doc.json["buffers"] = [{"byteLength": 0}]
+        doc.buffers = [bytearray()]
+    if not isinstance(doc.buffers[0], bytearray):
+        doc.buffers[0] = bytearray(doc.buffers[0])
+    buf = doc.buffers[0]
+    buf.extend(b"\0" * (-len(buf) % 4))
+    view: dict = {"buffer": 0, "byteOffset": len(buf), "byteLength": len(data)}
+    buf.extend(data)
+    doc.json["buffers"][0]["byteLength"] = len(buf)
+    if byte_stride is not None:
+        view["byteStride"] = byte_stride
+    if target is not None:
+        view["target"] = target
+    views = doc.json.setdefault("bufferViews", [])
+    views.append(view)
+    return len(views) - 1
+
+
+def add_accessor(
+    doc: Document,
+    array: np.ndarray,
+    *,
+    accessor_type: str | None = None,
+    component_type: int = FLOAT,
+    normalized: bool = False,
+    target: int | None = None,
+    min_max: bool = False,
+    sparse: SparseMode = "never",
+    name: str | None = None,
+) -> int:
+    """Append ``array`` as a new accessor (and its bufferViews); return the accessor index.
+
+    ``array``: ``(count,)`` SCALAR, ``(count, n)`` VECn, ``(count, n, n)`` MATn in math
+    convention (stored column-major); ``accessor_type`` is inferred from the shape when None.
+    Data is encoded per :func:`_encode`. ``target``: ARRAY_BUFFER (34962) for vertex
+    attributes, ELEMENT_ARRAY_BUFFER (34963) for indices; vertex attributes are tightly packed
+    (no byteStride) unless an element is not a multiple of 4 bytes (e.g. VEC3 UNSIGNED_BYTE),
+    where the spec's 4-byte vertex alignment forces a padded byteStride. ``min_max``: write
+    per-component min/max of the stored values (required for POSITION and animation inputs;
+    raw stored values for normalized types, as the spec says; after sparse substitution).
+
+    ``sparse``: "never" writes dense data; "always" writes a sparse accessor without a base
+    bufferView (indices of the non-zero elements, the smallest unsigned index type that
+    fits); "auto" does that only when it takes fewer bytes. All-zero data with "auto" or
+    "always" becomes an accessor with no bufferView and no sparse (the spec requires
+    sparse.count >= 1; a missing bufferView means zeros).
+
+    Raises ValueError for a shape, dtype or value range that does not fit (a caller bug).
+    """
+    data = np.asarray(array)
+    accessor_type = accessor_type or _infer_type(data.shape)
+    if accessor_type not in TYPE_SIZES:
+        raise ValueError(f"unknown accessor type {accessor_type!r}")
+    if component_type not in COMPONENT_DTYPES:
+        raise ValueError(f"unknown componentType {component_type!r}")
+    if target is not None and target not in TARGETS:
+        raise ValueError(f"unknown bufferView target {target!r}")
+    if sparse not in ("never", "auto", "always"):
+        raise ValueError(f"sparse must be 'never', 'auto' or 'always', not {sparse!r}")
+    count = len(data) if data.ndim else 0
+    if data.shape != _expected_shape(accessor_type, count) or count == 0:
+        raise ValueError(
+            f"{accessor_type} accessor needs shape {_expected_shape(accessor_type, max(count, 1))}"
+            f" with count >= 1, got {data.shape}"
+        )
+    stored = _encode(data, component_type, normalized)
+    if accessor_type in MATRIX_ORDER:
+        stored = stored.transpose(0, 2, 1)  # math [k, row, col] -> stored [k, col, row]
+    elif accessor_type == "SCALAR":
+        stored = stored.reshape(count, 1)
+    shape, strides, nbytes = element_layout(accessor_type, component_type)
+    components = stored.reshape(count, -1)  # storage order, for min/max and zero tests
+
+    acc: dict = {}
+    nonzero = np.flatnonzero(np.any(components != 0, axis=1))
+    dense_stride = nbytes if (target != ARRAY_BUFFER or nbytes % 4 == 0) else _align4(nbytes)
+    use_sparse = False
+    if sparse != "never":
+        index_type = next(
+            t for t in SPARSE_INDEX_TYPES
+            if count - 1 <= np.iinfo(COMPONENT_DTYPES[t]).max
+        )
+        isize = COMPONENT_DTYPES[index_type].itemsize
+        sparse_bytes = _align4(len(nonzero) * isize) + len(nonzero) * nbytes
+        use_sparse = sparse == "always" or sparse_bytes < count * dense_stride
+    if use_sparse and len(nonzero) == 0:
+        pass  # all zeros: no bufferView, no sparse
+    elif use_sparse:
+        itype = COMPONENT_DTYPES[index_type]
+        ind_view = _append_view(doc, nonzero.astype(itype).tobytes())
+        val_view = _append_view(doc, _pack(stored[nonzero], shape, strides, nbytes, nbytes))
+        acc_sparse = {
+            "count": len(nonzero),
+            "indices": {"bufferView": ind_view, "componentType": index_type},
+            "values": {"bufferView": val_view},
+        }
+    else:
+        acc["bufferView"] = _append_view(
+            doc, _pack(stored, shape, strides, nbytes, dense_stride), target=target,
+            byte_stride=dense_stride if dense_stride != nbytes else None,
+        )
+    acc["componentType"] = component_type
+    if normalized:
+        acc["normalized"] = True
+    acc["count"] = count
+    acc["type"] = accessor_type
+    if min_max:
+        # tolist() turns float32 into the exactly equal Python float, as the spec asks.
+        acc["max"] = components.max(axis=0).tolist()
+        acc["min"] = components.min(axis=0).tolist()
+    if use_sparse and len(nonzero):
+        acc["sparse"] = acc_sparse
+    if name is not None:
+        acc["name"] = name
+    accessors = doc.json.setdefault("accessors", [])
+    accessors.append(acc)
+    return len(accessors) - 1
+
+
+__all__ = [
+    "COMPONENT_DTYPES",
+    "TYPE_SIZES",
+    "MATRIX_ORDER",
+    "NORMALIZED_SCALE",
+    "SPARSE_INDEX_TYPES",
+    "element_layout",
+    "buffer_view_bytes",
+    "read_accessor",
+    "add_accessor",
+    "remove_accessors",
+]
