@@ -1,0 +1,323 @@
+"""NORMAL and TANGENT deltas for new morph targets (pure numpy, no glTF).
+
+A corrective morph target moves vertices; shading only follows if the target also carries
+NORMAL (and, where the mesh has them, TANGENT) deltas. The deltas are recomputed *the way the
+mesh's normals were made*: :func:`detect_normal_scheme` finds which vertex-normal recipe
+(face-normal weighting, seam welding) reproduces the stored normals, and :func:`normal_deltas`
+applies that same recipe to the base and to the corrected shape.
+
+Conventions
+-----------
+* ``positions`` (V, 3) float, model units; ``triangles`` (F, 3) int indices into it, counter-
+  clockwise front faces (glTF), so the face normal is ``(p1 - p0) x (p2 - p0)`` normalised.
+* Normals are unit vectors (dimensionless); deltas are differences of unit vectors.
+* Programming errors (wrong shapes, non-finite input) raise ``ValueError``; the bake pipeline
+  validates user data before calling in here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Weighting = Literal["area", "angle", "uniform"]
+
+#: Candidate recipes in order of preference. When several reproduce the stored normals equally
+#: well (a regular grid gives the same normals under every weighting), the first one wins:
+#: area weighting is what three.js ``computeVertexNormals`` and most generators produce, and
+#: not welding is the cheaper and more common default.
+CANDIDATES: tuple[tuple[Weighting, bool], ...] = (
+    ("area", False),
+    ("angle", False),
+    ("uniform", False),
+    ("area", True),
+    ("angle", True),
+    ("uniform", True),
+)
+
+#: Two candidates whose mean angular errors differ by less than this (degrees) are treated as
+#: equally good, so the preference order above decides instead of rounding noise.
+_TIE_DEG = 1e-6
+
+
+@dataclass(frozen=True)
+class NormalScheme:
+    """How a mesh's stored normals were (most likely) computed.
+
+    ``weighting``: how face normals are weighted when summed at a vertex ("area": by triangle
+    area, "angle": by the corner angle at the vertex, "uniform": equally). ``weld``: vertices
+    with identical float32 positions share one normal (seams split for UVs stay smooth).
+    ``max_angle_deg`` / ``mean_angle_deg``: angle between the recomputed and the stored
+    normals (degrees) over the vertices where both are defined. ``reproduces``: the maximum
+    is within the detection tolerance. ``candidates``: (max, mean) for every recipe tried,
+    keyed by (weighting, weld), so a caller can report how clear-cut the choice was.
+    """
+
+    weighting: Weighting
+    weld: bool
+    max_angle_deg: float
+    mean_angle_deg: float
+    reproduces: bool
+    candidates: dict[tuple[Weighting, bool], tuple[float, float]] = field(default_factory=dict)
+
+
+def weld_groups(positions: ArrayLike) -> NDArray[np.int64]:
+    """Group id per vertex: vertices with bit-identical float32 positions share an id.
+
+    Positions are compared after a float32 cast (what a glTF file stores, so split seam
+    vertices written by an exporter compare equal) and with ``-0.0`` folded onto ``0.0``.
+    Ids are ``0..G-1``. Returns (V,) int64.
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    _check_positions(p)
+    # + 0.0 turns -0.0 into +0.0 so the two zeros weld.
+    key = p.astype(np.float32) + np.float32(0.0)
+    _, inverse = np.unique(key, axis=0, return_inverse=True)
+    return inverse.reshape(-1).astype(np.int64)
+
+
+def vertex_normals(
+    positions: ArrayLike,
+    triangles: ArrayLike,
+    *,
+    weighting: Weighting = "area",
+    weld: bool = False,
+    groups: NDArray[np.int64] | None = None,
+) -> NDArray[np.float64]:
+    """Unit vertex normals, ``n_v = normalize(sum_{f ∋ v} w_fv * nhat_f)``.
+
+    ``nhat_f`` is the unit face normal of triangle f (counter-clockwise winding) and the
+    weight ``w_fv`` is the triangle's area ("area"), its interior angle at v in radians
+    ("angle") or 1 ("uniform"). With ``weld=True`` the sum runs over every face touching any
+    vertex of v's weld group (:func:`weld_groups`, or the precomputed ``groups``) and all group
+    members get that one normal. Degenerate (zero-area) triangles contribute nothing.
+    Vertices in no (non-degenerate) triangle, and vertices whose weighted sum cancels
+    exactly, get the zero vector: they have no defined normal, and a zero here makes
+    :func:`normal_deltas` leave them untouched. Returns (V, 3) float64.
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    _check_positions(p)
+    _check_triangles(tri, len(p))
+    _check_weighting(weighting)
+    if weld:
+        group = weld_groups(p) if groups is None else np.asarray(groups, dtype=np.int64)
+    else:
+        group = np.arange(len(p), dtype=np.int64)
+    n_groups = int(group.max()) + 1 if len(group) else 0
+    sums = _accumulate(p, tri, group[tri], n_groups, weighting)
+    return _normalize(sums)[group]
+
+
+def detect_normal_scheme(
+    positions: ArrayLike,
+    triangles: ArrayLike,
+    normals: ArrayLike,
+    *,
+    tolerance_deg: float = 0.1,
+) -> NormalScheme:
+    """Find the recipe of :data:`CANDIDATES` that best reproduces the stored ``normals``.
+
+    Every candidate's normals are compared with the stored ones (normalised) by the angle
+    ``atan2(|a x b|, a . b)`` in degrees, over vertices where both are non-zero. The best
+    candidate has the smallest mean angle (ties within 1e-6 deg go to the earlier
+    candidate); ``reproduces`` is ``max_angle_deg <= tolerance_deg``. The default 0.1 deg
+    leaves room for float32 storage and exporters that compute in float32, and is far below
+    the differences between recipes on any curved mesh. A mesh whose normals match no recipe
+    (hard edges on shared vertices, custom or edited normals) still gets the closest recipe,
+    with ``reproduces=False``; its normal deltas then carry the shape change only
+    approximately. A mesh with nothing to compare (no triangles) gets ("area", False) with
+    NaN angles and ``reproduces=False``.
+
+    Not detected: stored normals pointing against the winding (they show up as ~180 deg and
+    ``reproduces=False``).
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    stored = np.asarray(normals, dtype=np.float64)
+    _check_positions(p)
+    _check_triangles(tri, len(p))
+    if stored.shape != p.shape or not np.all(np.isfinite(stored)):
+        raise ValueError(f"normals must be finite with shape {p.shape}, got {stored.shape}")
+    stored_unit = _normalize(stored)
+    groups = weld_groups(p)
+
+    results: dict[tuple[Weighting, bool], tuple[float, float]] = {}
+    for weighting, weld in CANDIDATES:
+        n = vertex_normals(p, tri, weighting=weighting, weld=weld, groups=groups)
+        valid = np.any(n != 0, axis=1) & np.any(stored_unit != 0, axis=1)
+        if not valid.any():
+            results[(weighting, weld)] = (float("nan"), float("nan"))
+            continue
+        a, b = n[valid], stored_unit[valid]
+        ang = np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1)))
+        results[(weighting, weld)] = (float(ang.max()), float(ang.mean()))
+
+    means = np.array([results[c][1] for c in CANDIDATES])
+    if np.all(np.isnan(means)):
+        return NormalScheme("area", False, float("nan"), float("nan"), False, results)
+    best_mean = np.nanmin(means)
+    # First candidate (preference order) that is within the tie band of the best.
+    best = CANDIDATES[int(np.flatnonzero(means <= best_mean + _TIE_DEG)[0])]
+    max_deg, mean_deg = results[best]
+    reproduces = bool(max_deg <= tolerance_deg)
+    return NormalScheme(best[0], best[1], max_deg, mean_deg, reproduces, results)
+
+
+def normal_deltas(
+    positions: ArrayLike,
+    triangles: ArrayLike,
+    position_deltas: ArrayLike,
+    scheme: NormalScheme,
+    *,
+    groups: NDArray[np.int64] | None = None,
+) -> NDArray[np.float64]:
+    """NORMAL morph-target deltas ``N(p + d) - N(p)`` with N the scheme's normal function.
+
+    Adding the delta to whatever normal the mesh stores carries the shape change onto it
+    (exactly the recomputed normal of the deformed mesh when the scheme reproduces). Only
+    vertices whose normal can change are computed: corners of triangles with a moved vertex
+    (``d != 0``), plus, when welding, the rest of their weld groups; both normals are summed
+    over just the triangles touching those vertices, so the cost scales with the corrected
+    region, not the mesh. Every other row is exactly 0.0 (sparse accessors rely on it), and so
+    is every row whose contributing triangles did not change. Weld groups always come from
+    the *base* positions: a corrective that moves two seam copies differently (a sculpt that
+    split the seam) still gives both copies one normal. ``groups`` lets a caller baking many
+    targets pass :func:`weld_groups` of the base once. Returns (V, 3) float64, dimensionless.
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    d = np.asarray(position_deltas, dtype=np.float64)
+    _check_positions(p)
+    _check_triangles(tri, len(p))
+    if d.shape != p.shape or not np.all(np.isfinite(d)):
+        raise ValueError(f"position_deltas must be finite with shape {p.shape}, got {d.shape}")
+    _check_weighting(scheme.weighting)
+    out = np.zeros_like(p)
+    moved = np.any(d != 0, axis=1)
+    if not moved.any() or len(tri) == 0:
+        return out
+
+    if scheme.weld:
+        group = weld_groups(p) if groups is None else np.asarray(groups, dtype=np.int64)
+    else:
+        group = np.arange(len(p), dtype=np.int64)
+
+    # Vertices whose normal may change: corners of triangles with a moved corner, closed over
+    # weld groups (a welded normal sums the faces of every group member).
+    touched = np.zeros(len(p), dtype=bool)
+    touched[tri[moved[tri].any(axis=1)]] = True
+    if scheme.weld:
+        g_touched = np.zeros(int(group.max()) + 1, dtype=bool)
+        g_touched[group[touched]] = True
+        touched = g_touched[group]
+    # Every triangle touching such a vertex is needed for its complete sum.
+    sub = tri[touched[tri].any(axis=1)]
+    # Compact group ids so the sums are sized by the region, not the mesh.
+    local_ids, local = np.unique(group[sub], return_inverse=True)
+    local = local.reshape(sub.shape)
+    before = _normalize(_accumulate(p, sub, local, len(local_ids), scheme.weighting))
+    after = _normalize(_accumulate(p + d, sub, local, len(local_ids), scheme.weighting))
+    rows = np.flatnonzero(touched)
+    out[rows] = (after - before)[np.searchsorted(local_ids, group[rows])]
+    return out
+
+
+def tangent_deltas(
+    normals: ArrayLike, tangents: ArrayLike, normal_deltas: ArrayLike
+) -> NDArray[np.float64]:
+    """TANGENT morph-target deltas (xyz) that keep the tangent frame orthonormal.
+
+    With ``n' = normalize(n + dn)`` the corrected normal, the stored tangent is
+    re-orthogonalised by Gram-Schmidt, ``t' = normalize(t - (n' . t) n')``, and the delta is
+    ``t' - t`` (xyz; glTF TANGENT targets are VEC3, the handedness ``w`` is unchanged). Rows
+    where ``dn`` is exactly zero get exactly zero. Where the tangent is (nearly) parallel to
+    the new normal (``|t - (n'.t) n'| < 1e-12``) there is no defined projection and the
+    delta is zero too. Returns (V, 3) float64, dimensionless.
+    """
+    n = np.asarray(normals, dtype=np.float64)
+    t4 = np.asarray(tangents, dtype=np.float64)
+    dn = np.asarray(normal_deltas, dtype=np.float64)
+    if n.ndim != 2 or n.shape[1] != 3 or dn.shape != n.shape:
+        raise ValueError(f"normals and normal_deltas must be (V, 3), got {n.shape}, {dn.shape}")
+    if t4.shape != (len(n), 4):
+        raise ValueError(f"tangents must be ({len(n)}, 4), got {t4.shape}")
+    out = np.zeros_like(n)
+    rows = np.flatnonzero(np.any(dn != 0, axis=1))
+    if len(rows) == 0:
+        return out
+    new_n = _normalize(n[rows] + dn[rows])
+    t = t4[rows, :3]
+    proj = t - np.sum(new_n * t, axis=1, keepdims=True) * new_n
+    length = np.linalg.norm(proj, axis=1, keepdims=True)
+    ok = length[:, 0] > 1e-12
+    new_t = np.where(ok[:, None], proj / np.where(ok[:, None], length, 1.0), t)
+    out[rows] = new_t - t
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def _accumulate(
+    p: NDArray[np.float64],
+    tri: NDArray[np.int64],
+    corner_ids: NDArray[np.int64],
+    n_ids: int,
+    weighting: str,
+) -> NDArray[np.float64]:
+    """Sum of weighted face normals per id; ``corner_ids`` (F, 3) maps each corner to an id."""
+    p0, p1, p2 = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
+    cross = np.cross(p1 - p0, p2 - p0)  # |cross| = 2 * area
+    if weighting == "area":
+        # The factor 2 is common to all faces and vanishes in the normalisation.
+        contrib = np.broadcast_to(cross[:, None, :], (len(tri), 3, 3))
+    else:
+        length = np.linalg.norm(cross, axis=1, keepdims=True)
+        unit = np.divide(cross, length, out=np.zeros_like(cross), where=length > 0)
+        if weighting == "uniform":
+            contrib = np.broadcast_to(unit[:, None, :], (len(tri), 3, 3))
+        else:
+            angles = np.stack(
+                [_corner_angle(p1 - p0, p2 - p0), _corner_angle(p2 - p1, p0 - p1),
+                 _corner_angle(p0 - p2, p1 - p2)],
+                axis=1,
+            )
+            contrib = unit[:, None, :] * angles[:, :, None]
+    ids = corner_ids.reshape(-1)
+    flat = contrib.reshape(-1, 3)
+    # bincount per component is a vectorised scatter-add (much faster than np.add.at); with no
+    # triangles it returns int64, hence the cast.
+    sums = [np.bincount(ids, weights=flat[:, k], minlength=n_ids) for k in range(3)]
+    return np.stack(sums, axis=1).astype(np.float64, copy=False)
+
+
+def _corner_angle(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Angle between edge vectors a and b (radians); atan2 stays accurate near 0 and pi."""
+    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1))
+
+
+def _normalize(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rows scaled to unit length; exactly-zero rows stay zero."""
+    length = np.linalg.norm(v, axis=1, keepdims=True)
+    return np.divide(v, length, out=np.zeros_like(v), where=length > 0)
+
+
+def _check_positions(p: NDArray[np.float64]) -> None:
+    if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
+        raise ValueError(f"positions must be finite with shape (V, 3), got {p.shape}")
+
+
+def _check_triangles(tri: NDArray[np.int64], n_vertices: int) -> None:
+    if tri.ndim != 2 or tri.shape[1] != 3:
+        raise ValueError(f"triangles must have shape (F, 3), got {tri.shape}")
+    if tri.size and (tri.min() < 0 or tri.max() >= n_vertices):
+        raise ValueError(f"triangle indices must lie in [0, {n_vertices})")
+
+
+def _check_weighting(weighting: str) -> None:
+    if weighting not in ("area", "angle", "uniform"):
+        raise ValueError(f"weighting must be 'area', 'angle' or 'uniform', got {weighting!r}")
