@@ -123,8 +123,38 @@ def _set_count(attrs: dict, prefix: str) -> int:
     return n
 
 
-def read_mesh(doc: Document, mesh_index: int) -> MeshData:
-    """Read mesh ``mesh_index`` into one :class:`MeshData` (see module doc)."""
+def _mesh_skin(
+    doc: Document, name: str, nodes: list[int], node: int | None, notes: list[str]
+) -> int | None:
+    """The skin the mesh is bound with: that of ``node`` when given, else the one skin all
+    instancing nodes agree on (error when they use different skins: pick a node)."""
+    all_nodes = doc.json.get("nodes", [])
+    if node is not None:
+        if node not in nodes:
+            raise GltfError(f"node {node} does not instance mesh {name!r} (nodes: {nodes})",
+                            path=doc.path)
+        return all_nodes[node].get("skin")
+    by_skin: dict[int | None, list[int]] = {}
+    for i in nodes:
+        by_skin.setdefault(all_nodes[i].get("skin"), []).append(i)
+    skins = sorted(s for s in by_skin if s is not None)
+    if len(skins) > 1:
+        shown = ", ".join(f"node {by_skin[s][0]} -> skin {s}" for s in skins[:4])
+        more = f", ... ({len(skins)} skins)" if len(skins) > 4 else ""
+        raise GltfError(f"mesh {name!r} is instanced with different skins ({shown}{more}); "
+                        "choose the instancing node", path=doc.path)
+    if skins and None in by_skin:
+        notes.append(f"nodes {by_skin[None]} instance mesh {name!r} without its skin "
+                     f"{skins[0]}")
+    return skins[0] if skins else None
+
+
+def read_mesh(doc: Document, mesh_index: int, *, node: int | None = None) -> MeshData:
+    """Read mesh ``mesh_index`` into one :class:`MeshData` (see module doc).
+
+    ``node``: the instancing node whose skin applies (needed only when the mesh is instanced
+    by nodes with different skins, as in RecursiveSkeletons).
+    """
     meshes = doc.json.get("meshes", [])
     if not 0 <= mesh_index < len(meshes):
         raise GltfError(f"mesh {mesh_index} out of range ({len(meshes)} meshes)",
@@ -220,15 +250,7 @@ def read_mesh(doc: Document, mesh_index: int) -> MeshData:
                         path=doc.path)
 
     nodes = mesh_nodes(doc, mesh_index)
-    skins = sorted({doc.json["nodes"][i]["skin"] for i in nodes if "skin" in doc.json["nodes"][i]})
-    if len(skins) > 1:
-        raise GltfError(f"mesh {name!r} is instanced with different skins {skins}; "
-                        "instance it once per skin", path=doc.path)
-    skin = skins[0] if skins else None
-    if skin is not None and len(skins) == 1:
-        unskinned = [i for i in nodes if "skin" not in doc.json["nodes"][i]]
-        if unskinned:
-            notes.append(f"nodes {unskinned} instance mesh {name!r} without its skin {skin}")
+    skin = _mesh_skin(doc, name, nodes, node, notes)
     if skin is not None and not sets:
         raise GltfError(f"mesh {name!r} is skinned (skin {skin}) but has no JOINTS_0/WEIGHTS_0",
                         path=doc.path)
