@@ -11,6 +11,11 @@ association (node, mesh, primitive) selects the slice ``primitive_ranges[primiti
 Times per clip: 0, a time strictly between two keys, the middle, the end, and past the end
 (clamp). Plus the rest pose. Tolerance: 1e-5 of the posed mesh's bounding-box diagonal
 (three keeps keyframes, interpolation buffers and vertices in float32).
+
+Beyond the Khronos samples (all LINEAR, no morphs on skinned meshes): the project fixtures
+(fixtures/*/*.glb; morphs.glb animates morph weights on a skinned mesh), and STEP and
+CUBICSPLINE variants of fixtures and samples written to a temporary folder (every sampler
+rewritten, with random tangents), so every interpolation is checked against three's.
 """
 
 from __future__ import annotations
@@ -23,7 +28,8 @@ import numpy as np
 import pytest
 from conftest import sample_files
 
-from psdbake.gltf.document import load
+from psdbake.gltf.accessors import add_accessor, read_accessor
+from psdbake.gltf.document import load, save
 from psdbake.rig.clips import read_clips, sample_clip
 from psdbake.rig.evaluate import pose_mesh_frames
 from psdbake.rig.mesh import read_mesh
@@ -45,6 +51,11 @@ def _skinned_samples() -> list[Path]:
 
 
 SKINNED = _skinned_samples()
+FIXTURES = sorted((Path(__file__).resolve().parent.parent / "fixtures").glob("*/*.glb"))
+
+
+def _ids(paths: list[Path]) -> list[str]:
+    return [str(p.relative_to(p.parents[2])) for p in paths]
 
 
 def _times(clip) -> list[float]:
@@ -63,18 +74,15 @@ def _run_three(node_dir: Path, path: Path, jobs: list[dict]) -> dict:
     return json.loads(proc.stdout)
 
 
-@pytest.mark.parametrize(
-    "path", SKINNED or [None], ids=[str(p.relative_to(p.parents[2])) for p in SKINNED] or ["none"]
-)
-def test_pose_matches_three(path: Path | None, node_tools: Path, samples_dir: Path) -> None:
-    if path is None:
-        pytest.skip("no skinned samples")
+def compare_with_three(node_dir: Path, path: Path) -> float:
+    """Pose every skinned mesh of ``path`` with psdbake and three.js; return the worst error
+    (fraction of the bounding-box diagonal), asserting it is within TOLERANCE."""
     doc = load(path)
     skeleton = read_skeleton(doc)
     clips = read_clips(doc)
     jobs = [{"clip": None, "times": [0.0]}]
     jobs += [{"clip": c.index, "times": _times(c)} for c in clips]
-    three = _run_three(node_tools, path, jobs)
+    three = _run_three(node_dir, path, jobs)
     assert three["meshes"], "three.js found no skinned mesh"
 
     poses = [skeleton.rest_pose()] + [sample_clip(skeleton, c, j["times"])
@@ -108,3 +116,58 @@ def test_pose_matches_three(path: Path | None, node_tools: Path, samples_dir: Pa
             )
     print(f"{path.name}: {len(three['meshes'])} skinned meshes, {len(frame_of)} frames, "
           f"max error {worst:.3g} of the bbox diagonal")
+    return worst
+
+
+@pytest.mark.parametrize("path", SKINNED or [None], ids=_ids(SKINNED) or ["none"])
+def test_pose_matches_three(path: Path | None, node_tools: Path, samples_dir: Path) -> None:
+    if path is None:
+        pytest.skip("no skinned samples")
+    compare_with_three(node_tools, path)
+
+
+@pytest.mark.parametrize("path", FIXTURES or [None], ids=_ids(FIXTURES) or ["none"])
+def test_fixture_pose_matches_three(path: Path | None, node_tools: Path) -> None:
+    if path is None:
+        pytest.skip("no fixtures generated")
+    compare_with_three(node_tools, path)
+
+
+def _rewrite_samplers(doc, interpolation: str, seed: int) -> None:
+    """Switch every sampler of ``doc`` to ``interpolation`` in place. CUBICSPLINE outputs are
+    (in-tangent, value, out-tangent) per key with random tangents of the values' scale;
+    rotation tangents are kept small so the normalized spline stays a sensible rotation."""
+    rng = np.random.default_rng(seed)
+    for anim in doc.json.get("animations", []):
+        paths = {ch["sampler"]: ch["target"]["path"] for ch in anim["channels"]}
+        for si, sampler in enumerate(anim["samplers"]):
+            sampler["interpolation"] = interpolation
+            if interpolation != "CUBICSPLINE":
+                continue
+            values = read_accessor(doc, sampler["output"])
+            flat = values.reshape(len(read_accessor(doc, sampler["input"])), -1)
+            spread = 0.3 if paths.get(si) == "rotation" else 1.0
+            scale = spread * (np.abs(flat).max() + 1e-3)
+            a = rng.normal(0, scale, flat.shape)
+            b = rng.normal(0, scale, flat.shape)
+            triplets = np.stack([a, flat, b], axis=1).reshape(-1, *values.shape[1:])
+            if values.ndim == 1:
+                triplets = triplets.reshape(-1)
+            sampler["output"] = add_accessor(doc, triplets)
+
+
+INTERPOLATED = [p for p in (FIXTURES + SKINNED) if p.suffix == ".glb"]
+
+
+@pytest.mark.parametrize("interpolation", ["STEP", "CUBICSPLINE"])
+@pytest.mark.parametrize("path", INTERPOLATED or [None], ids=_ids(INTERPOLATED) or ["none"])
+def test_interpolation_matches_three(
+    path: Path | None, interpolation: str, node_tools: Path, tmp_path: Path
+) -> None:
+    if path is None:
+        pytest.skip("no skinned files")
+    doc = load(path)
+    _rewrite_samplers(doc, interpolation, seed=len(path.name))
+    out = tmp_path / f"{path.stem}_{interpolation}.glb"
+    save(doc, out)
+    compare_with_three(node_tools, out)

@@ -116,11 +116,14 @@ async function main() {
   // glTF rotations are unit quaternions and psdbake normalizes what it reads; three uses them
   // as stored, so a slightly non-unit key (SimpleSkin: |q| = 1.00023) would otherwise show up
   // as a skinning difference (a non-unit q composes into a scaled matrix). Normalize both the
-  // node rotations and the rotation keyframes (three's slerp itself matches the spec's).
+  // node rotations and the LINEAR/STEP rotation keyframes (three's slerp itself matches the
+  // spec's). CUBICSPLINE tracks (in-tangent, value, out-tangent per key) stay as stored: the
+  // spec's spline uses the stored values and normalizes the result, as three does.
   scene.traverse((obj) => obj.quaternion.normalize());
   for (const clip of gltf.animations) {
     for (const track of clip.tracks) {
       if (track.ValueTypeName !== 'quaternion') continue;
+      if (track.values.length !== 4 * track.times.length) continue; // CUBICSPLINE triplets
       const q = track.values;
       for (let i = 0; i < q.length; i += 4) {
         const n = Math.hypot(q[i], q[i + 1], q[i + 2], q[i + 3]);
