@@ -1,0 +1,150 @@
+"""The ``psdbake`` command line (typer). Parsing, calls into the library, printing; no logic.
+
+Commands: ``inspect``, ``pose`` (more follow: bake, check, schema, diff). Global options
+``--version`` and ``--debug`` come before the command.
+
+Errors: a :class:`~psdbake.errors.PsdbakeError` prints one line ``psdbake: <message>`` on
+stderr (the message names the file) and exits with ``error.exit_code`` (2 for input errors,
+1 for a failed bake). Usage errors (unknown option, missing argument) exit 2 via click. Any
+other exception is a bug in psdbake: one line ``psdbake: internal error: ...`` asking to rerun
+with ``--debug``, exit 1. ``--debug`` lets every exception through with its traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import typer
+from rich.console import Console
+
+from psdbake import __version__
+from psdbake.errors import EXIT_FAILED, PsdbakeError
+from psdbake.gltf.document import load
+from psdbake.meshio import writable_suffixes
+from psdbake.posing import PoseOptions, pose_document, write_pose
+from psdbake.rig.rotation import TEXT_FORMS, parse_joint_rotation
+from psdbake.summary import render, summarize
+
+app = typer.Typer(
+    name="psdbake",
+    help="Bake pose space deformation (PSD / weighted PSD) into glTF morph targets.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"psdbake {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def root(
+    ctx: typer.Context,
+    debug: bool = typer.Option(False, "--debug", help="Show tracebacks instead of one line."),
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version."
+    ),
+) -> None:
+    """psdbake: bake pose space deformation into glTF."""
+    ctx.obj = {"debug": debug}
+
+
+@contextmanager
+def _reporting(ctx: typer.Context) -> Iterator[None]:
+    """Map library errors to one stderr line and an exit code (see the module docstring)."""
+    debug = bool((ctx.obj or {}).get("debug"))
+    try:
+        yield
+    except PsdbakeError as error:
+        if debug:
+            raise
+        typer.echo("psdbake: " + " ".join(str(error).split("\n")), err=True)
+        raise typer.Exit(error.exit_code) from None
+    except (typer.Exit, typer.Abort, KeyboardInterrupt):
+        raise
+    except Exception as error:  # a bug: never a bare traceback without --debug
+        if debug:
+            raise
+        typer.echo(
+            f"psdbake: internal error: {type(error).__name__}: {error} "
+            "(rerun with --debug for the traceback)",
+            err=True,
+        )
+        raise typer.Exit(EXIT_FAILED) from None
+
+
+@app.command()
+def inspect(
+    ctx: typer.Context,
+    file: Path = typer.Argument(..., help="A .gltf or .glb file."),
+    as_json: bool = typer.Option(
+        False, "--json", help="Print the documented JSON object (psdbake.summary) instead."
+    ),
+) -> None:
+    """Show meshes, morph targets, skins (joint trees) and animations of a glTF file."""
+    with _reporting(ctx):
+        summary = summarize(load(file), file=str(file))
+        if as_json:
+            typer.echo(json.dumps(summary.to_json(), indent=2))
+        else:
+            Console().print(render(summary))
+
+
+@app.command()
+def pose(
+    ctx: typer.Context,
+    file: Path = typer.Argument(..., help="A .gltf or .glb file with a skinned mesh."),
+    out: Path = typer.Option(
+        ..., "-o", "--out", help=f"Output mesh: {', '.join(writable_suffixes())} by extension."
+    ),
+    mesh: str | None = typer.Option(
+        None, "--mesh", help="Mesh name or index (default: the first skinned mesh)."
+    ),
+    node: str | None = typer.Option(
+        None, "--node", help="Instancing node whose skin applies (meshes shared by skins)."
+    ),
+    animation: str | None = typer.Option(
+        None, "--animation", "-a", help="Clip name or index to sample."
+    ),
+    time: float | None = typer.Option(None, "--time", "-t", help="Clip time in seconds."),
+    frame: int | None = typer.Option(
+        None, "--frame", "-f", help="Clip time as FRAME / FPS seconds (not a keyframe index)."
+    ),
+    fps: float | None = typer.Option(
+        None, "--fps", help=f"Frames per second for --frame (default {PoseOptions.fps:g})."
+    ),
+    joint: list[str] | None = typer.Option(
+        None,
+        "--joint",
+        "-j",
+        help=f"NAME=ROTATION, repeatable; replaces the joint's local rotation. "
+        f"ROTATION: {TEXT_FORMS}.",
+    ),
+) -> None:
+    """Write a mesh posed at a clip time and/or with joint rotations (OBJ, NPY or GLB)."""
+    with _reporting(ctx):
+        joints = dict(parse_joint_rotation(text) for text in joint or [])
+        given = {"mesh": mesh, "node": node, "animation": animation, "time": time, "frame": frame,
+                 "fps": fps}
+        options = PoseOptions(joints=joints, **{k: v for k, v in given.items() if v is not None})
+        posed = pose_document(load(file), options)
+        written = write_pose(posed, out, source=file)
+        typer.echo(f"wrote {written}: {posed.mesh.vertex_count} vertices, {posed.description}")
+
+
+def main() -> None:
+    """Console-script entry point (``psdbake`` and ``python -m psdbake``)."""
+    app(prog_name="psdbake")
+    sys.exit(0)
+
+
+if __name__ == "__main__":
+    main()

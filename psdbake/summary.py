@@ -1,0 +1,376 @@
+"""What ``psdbake inspect`` reports: a summary of a glTF rig, as JSON and as rich tables.
+
+:func:`summarize` reads a loaded :class:`~psdbake.gltf.document.Document` through
+``psdbake.rig`` (so vertex counts, triangle counts and target names are exactly what the rest
+of psdbake sees, and broken accessors fail here as everywhere else) into a :class:`Summary`;
+:meth:`Summary.to_json` gives the stable JSON object and :func:`render` the human view.
+
+JSON schema, version 1 (``psdbake inspect FILE --json``). Keys are always present (``null``
+when not applicable); new keys may be added in later versions without bumping the version,
+removals or meaning changes bump ``psdbake_inspect``::
+
+    {
+      "psdbake_inspect": 1,                 # schema version
+      "file": str,                          # the path as given
+      "format": "glb" | "gltf",
+      "asset": {"version": str, "generator": str|null, "copyright": str|null},
+      "counts": {"scenes", "nodes", "meshes", "skins", "animations", "materials",
+                 "textures", "images", "accessors", "buffers": int},
+      "extensions_used": [str], "extensions_required": [str],
+      "meshes": [{
+        "index": int, "name": str,          # name falls back to "mesh_<index>"
+        "vertices": int, "triangles": int,  # primitives concatenated (psdbake vertex order)
+        "nodes": [str],                     # names of the nodes instancing the mesh
+        "skins": [int],                     # skins those nodes use (sorted; [] = unskinned)
+        "primitives": [{
+          "index": int, "vertices": int, "triangles": int,
+          "first_vertex": int,              # offset in the concatenated vertex order
+          "mode": "TRIANGLES"|"TRIANGLE_STRIP"|"TRIANGLE_FAN"|"POINTS"|"LINES"|...,
+          "indexed": bool, "material": str|null,
+          "attributes": [str],              # sorted, e.g. ["JOINTS_0", "NORMAL", ...]
+          "target_attributes": [[str]]      # per morph target, sorted
+        }],
+        "morph_targets": [{"index": int, "name": str, "default_weight": float}],
+        "target_names_from_file": bool      # false: names are "target_<i>" fallbacks
+      }],
+      "skins": [{
+        "index": int, "name": str, "joint_count": int,
+        "inverse_bind_matrices": bool, "skeleton": str|null,
+        "joints": [{"name": str, "node": int, "children": [<joint>...]}]   # a forest:
+                                            # parent = nearest ancestor that is a joint
+      }],
+      "animations": [{
+        "index": int, "name": str,          # name falls back to "animation_<index>"
+        "start": float, "duration": float,  # seconds; duration = last keyframe time
+        "keyframes": int,                   # unique keyframe times over all channels
+        "interpolations": [str],            # sorted set
+        "channels": [{"node": str, "node_index": int, "path": str,
+                      "interpolation": str, "keyframes": int,
+                      "start": float, "end": float}]
+      }]
+    }
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from rich.console import Group, RenderableType
+from rich.table import Table
+from rich.text import Text
+from rich.tree import Tree
+
+from psdbake.gltf.document import Document
+from psdbake.rig.clips import read_clips
+from psdbake.rig.mesh import read_mesh
+from psdbake.rig.skeleton import Skeleton, read_skeleton, read_skin
+
+SCHEMA_VERSION = 1
+MODES = {0: "POINTS", 1: "LINES", 2: "LINE_LOOP", 3: "LINE_STRIP", 4: "TRIANGLES",
+         5: "TRIANGLE_STRIP", 6: "TRIANGLE_FAN"}
+COUNTED = ("scenes", "nodes", "meshes", "skins", "animations", "materials", "textures",
+           "images", "accessors", "buffers")
+
+
+@dataclass
+class PrimitiveSummary:
+    index: int
+    vertices: int
+    triangles: int
+    first_vertex: int
+    mode: str
+    indexed: bool
+    material: str | None
+    attributes: list[str]
+    target_attributes: list[list[str]]
+
+
+@dataclass
+class TargetSummary:
+    index: int
+    name: str
+    default_weight: float
+
+
+@dataclass
+class MeshSummary:
+    index: int
+    name: str
+    vertices: int
+    triangles: int
+    nodes: list[str]
+    skins: list[int]
+    primitives: list[PrimitiveSummary]
+    morph_targets: list[TargetSummary]
+    target_names_from_file: bool
+
+
+@dataclass
+class JointSummary:
+    name: str
+    node: int
+    children: list[JointSummary] = field(default_factory=list)
+
+
+@dataclass
+class SkinSummary:
+    index: int
+    name: str
+    joint_count: int
+    inverse_bind_matrices: bool
+    skeleton: str | None
+    joints: list[JointSummary]
+
+
+@dataclass
+class ChannelSummary:
+    node: str
+    node_index: int
+    path: str
+    interpolation: str
+    keyframes: int
+    start: float
+    end: float
+
+
+@dataclass
+class AnimationSummary:
+    index: int
+    name: str
+    start: float
+    duration: float
+    keyframes: int
+    interpolations: list[str]
+    channels: list[ChannelSummary]
+
+
+@dataclass
+class Summary:
+    """Everything ``inspect`` shows; :meth:`to_json` is the documented JSON object."""
+
+    file: str
+    format: str
+    asset: dict[str, str | None]
+    counts: dict[str, int]
+    extensions_used: list[str]
+    extensions_required: list[str]
+    meshes: list[MeshSummary]
+    skins: list[SkinSummary]
+    animations: list[AnimationSummary]
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON object of the module docstring (plain dicts, lists, str, int, float)."""
+        return {"psdbake_inspect": SCHEMA_VERSION, **asdict(self)}
+
+
+# ----------------------------------------------------------------------------- building
+def _name(obj: dict, fallback: str) -> str:
+    name = obj.get("name")
+    return name if isinstance(name, str) and name else fallback
+
+
+def _joint_forest(skeleton: Skeleton, joints: list[int]) -> list[JointSummary]:
+    """Joints as trees: each joint hangs under its nearest ancestor that is a joint."""
+    members = set(joints)
+    items = {j: JointSummary(skeleton.names[j], j) for j in joints}
+    roots: list[JointSummary] = []
+    for j in joints:
+        parent = int(skeleton.parents[j])
+        while parent >= 0 and parent not in members:
+            parent = int(skeleton.parents[parent])
+        (roots if parent < 0 else items[parent].children).append(items[j])
+    return roots
+
+
+def _mesh_summary(doc: Document, index: int, skeleton: Skeleton) -> MeshSummary:
+    all_nodes = doc.json.get("nodes", [])
+    nodes = [i for i, n in enumerate(all_nodes) if n.get("mesh") == index]
+    # One instancing node picks the skin, so meshes shared by several skins still read.
+    data = read_mesh(doc, index, node=nodes[0] if nodes else None)
+    md = doc.json["meshes"][index]
+    materials = doc.json.get("materials", [])
+    prims = []
+    for pi, (prim, (a, b)) in enumerate(zip(md["primitives"], data.primitive_ranges,
+                                            strict=True)):
+        tri = data.triangles
+        in_prim = int(((tri[:, 0] >= a) & (tri[:, 0] < b)).sum()) if len(tri) else 0
+        mat = prim.get("material")
+        prims.append(PrimitiveSummary(
+            index=pi,
+            vertices=b - a,
+            triangles=in_prim,
+            first_vertex=a,
+            mode=MODES.get(prim.get("mode", 4), str(prim.get("mode"))),
+            indexed="indices" in prim,
+            material=None if mat is None else _name(materials[mat], f"material_{mat}"),
+            attributes=sorted(prim.get("attributes", {})),
+            target_attributes=[sorted(t) for t in prim.get("targets", [])],
+        ))
+    extras = md.get("extras")
+    from_file = isinstance(extras, dict) and extras.get("targetNames") == data.target_names
+    return MeshSummary(
+        index=index,
+        name=data.name,
+        vertices=data.vertex_count,
+        triangles=int(len(data.triangles)),
+        nodes=[skeleton.names[n] for n in nodes],
+        skins=sorted({all_nodes[n]["skin"] for n in nodes if "skin" in all_nodes[n]}),
+        primitives=prims,
+        morph_targets=[
+            TargetSummary(t, name, float(data.default_weights[t]))
+            for t, name in enumerate(data.target_names)
+        ],
+        target_names_from_file=bool(from_file and data.target_count),
+    )
+
+
+def summarize(doc: Document, file: str | None = None) -> Summary:
+    """Summary of ``doc``; ``file`` is the path to report (default ``doc.path``)."""
+    gltf = doc.json
+    skeleton = read_skeleton(doc)
+    asset = gltf.get("asset", {})
+    path = file if file is not None else str(doc.path) if doc.path else ""
+    skins = []
+    for si in range(len(gltf.get("skins", []))):
+        skin = read_skin(doc, si)
+        sd = gltf["skins"][si]
+        root = sd.get("skeleton")
+        skins.append(SkinSummary(
+            index=si,
+            name=skin.name,
+            joint_count=skin.joint_count,
+            inverse_bind_matrices="inverseBindMatrices" in sd,
+            skeleton=None if root is None else skeleton.names[root],
+            joints=_joint_forest(skeleton, [int(j) for j in skin.joints]),
+        ))
+    animations = []
+    for clip in read_clips(doc):
+        channels = [
+            ChannelSummary(skeleton.names[c.node], c.node, c.path, c.interpolation,
+                           int(c.input.size), float(c.input[0]), float(c.input[-1]))
+            for c in clip.channels
+        ]
+        animations.append(AnimationSummary(
+            index=clip.index,
+            name=clip.name,
+            start=clip.start,
+            duration=clip.duration,
+            keyframes=int(clip.keyframe_times().size),
+            interpolations=sorted({c.interpolation for c in clip.channels}),
+            channels=channels,
+        ))
+    fmt = "glb" if doc.path is not None and doc.path.suffix.lower() == ".glb" else "gltf"
+    return Summary(
+        file=path,
+        format=fmt,
+        asset={"version": asset.get("version"), "generator": asset.get("generator"),
+               "copyright": asset.get("copyright")},
+        counts={k: len(gltf.get(k, [])) for k in COUNTED},
+        extensions_used=list(gltf.get("extensionsUsed", [])),
+        extensions_required=list(gltf.get("extensionsRequired", [])),
+        meshes=[_mesh_summary(doc, i, skeleton) for i in range(len(gltf.get("meshes", [])))],
+        skins=skins,
+        animations=animations,
+    )
+
+
+# ----------------------------------------------------------------------------- rendering
+def _seconds(t: float) -> str:
+    return f"{t:.3f} s"
+
+
+def _short(items: list, noun: str, limit: int = 2) -> str:
+    return ", ".join(str(x) for x in items) if len(items) <= limit else f"{len(items)} {noun}"
+
+
+def _tree(parent: Tree, joints: list[JointSummary]) -> None:
+    for joint in joints:
+        _tree(parent.add(Text(joint.name)), joint.children)
+
+
+def render(summary: Summary, max_skins: int = 8, max_channels: int = 40) -> RenderableType:
+    """The human view: overview, meshes, morph targets, skins (joint trees), animations.
+
+    Only the first ``max_skins`` joint trees and ``max_channels`` channels per animation are
+    drawn (the JSON has them all)."""
+    parts: list[RenderableType] = []
+    overview = Table(title="OVERVIEW", title_justify="left", show_header=False, box=None)
+    overview.add_column(style="bold")
+    overview.add_column()
+    overview.add_row("file", summary.file)
+    overview.add_row("format", summary.format)
+    for key in ("version", "generator", "copyright"):
+        if summary.asset.get(key):
+            overview.add_row(key, str(summary.asset[key]))
+    overview.add_row("contents", ", ".join(f"{k} {n}" for k, n in summary.counts.items() if n))
+    if summary.extensions_used:
+        overview.add_row("extensions", ", ".join(summary.extensions_used))
+    parts.append(overview)
+
+    if summary.meshes:
+        table = Table(title="MESHES", title_justify="left")
+        for col in ("#", "name", "prims", "vertices", "triangles", "targets", "skins", "nodes"):
+            right = col in ("#", "prims", "vertices", "triangles", "targets")
+            table.add_column(col, justify="right" if right else "left")
+        for m in summary.meshes:
+            table.add_row(str(m.index), m.name, str(len(m.primitives)), f"{m.vertices:,}",
+                          f"{m.triangles:,}", str(len(m.morph_targets)),
+                          _short(m.skins, "skins"), _short(m.nodes, "nodes"))
+        parts.append(table)
+        prims = Table(title="PRIMITIVES", title_justify="left")
+        for col in ("mesh", "#", "mode", "vertices", "material", "attributes"):
+            prims.add_column(col, justify="right" if col in ("#", "vertices") else "left",
+                             ratio=3 if col == "attributes" else None)
+        for m in summary.meshes:
+            for p in m.primitives:
+                prims.add_row(m.name, str(p.index), p.mode, f"{p.vertices:,}",
+                              p.material or "", ", ".join(p.attributes))
+        parts.append(prims)
+        morphed = [m for m in summary.meshes if m.morph_targets]
+        if morphed:
+            targets = Table(title="MORPH TARGETS", title_justify="left")
+            for col in ("mesh", "#", "name", "default", "attributes"):
+                targets.add_column(col, justify="right" if col in ("#", "default") else "left")
+            for m in morphed:
+                for t in m.morph_targets:
+                    attrs = sorted({a for p in m.primitives
+                                    for a in (p.target_attributes[t.index]
+                                              if t.index < len(p.target_attributes) else [])})
+                    targets.add_row(m.name, str(t.index), t.name, f"{t.default_weight:g}",
+                                    ", ".join(attrs))
+            parts.append(targets)
+
+    for s in summary.skins[:max_skins]:
+        ibm = "" if s.inverse_bind_matrices else ", no inverseBindMatrices"
+        tree = Tree(Text(f"SKIN {s.index} {s.name!r}: {s.joint_count} joints{ibm}",
+                         style="bold"))
+        _tree(tree, s.joints)
+        parts.append(tree)
+    if len(summary.skins) > max_skins:
+        hidden = len(summary.skins) - max_skins
+        parts.append(Text(f"... {hidden} more skins (--json lists every joint tree)",
+                          style="dim"))
+
+    if summary.animations:
+        table = Table(title="ANIMATIONS", title_justify="left")
+        for col in ("#", "name", "channels", "keyframes", "duration", "interpolation"):
+            table.add_column(col, justify="right" if col not in ("name", "interpolation")
+                             else "left")
+        for a in summary.animations:
+            table.add_row(str(a.index), a.name, str(len(a.channels)), str(a.keyframes),
+                          _seconds(a.duration), ", ".join(a.interpolations))
+        parts.append(table)
+        for a in summary.animations:
+            channels = Table(title=f"ANIMATION {a.index} {a.name!r}", title_justify="left")
+            for col in ("node", "path", "interpolation", "keys", "start", "end"):
+                channels.add_column(col, justify="right" if col in ("keys", "start", "end")
+                                    else "left")
+            for c in a.channels[:max_channels]:
+                channels.add_row(c.node, c.path, c.interpolation, str(c.keyframes),
+                                 _seconds(c.start), _seconds(c.end))
+            if len(a.channels) > max_channels:
+                channels.add_row(f"... {len(a.channels) - max_channels} more", "", "", "", "",
+                                 "", style="dim")
+            parts.append(channels)
+    return Group(*parts)
