@@ -259,7 +259,10 @@ class Control:
         degenerate = norm < _SMALL  # 180 deg swing: twist undefined, take identity
         safe = np.where(degenerate, 1.0, norm)
         twist_q = np.concatenate(
-            [np.where(degenerate, 0.0, vt / safe)[:, None] * t, np.where(degenerate, 1.0, w / safe)[:, None]],
+            [
+                np.where(degenerate, 0.0, vt / safe)[:, None] * t,
+                np.where(degenerate, 1.0, w / safe)[:, None],
+            ],
             axis=1,
         )
         tau = np.where(degenerate, 0.0, 2.0 * np.arctan2(vt, w))

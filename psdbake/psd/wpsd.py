@@ -1,0 +1,544 @@
+"""Weighted PSD (Kurihara & Miyata 2004): one kernel system per unique skin-weight row.
+
+Math. Vertex i has non-negative weights w_ic on the C controls (the caller maps joint skin
+weights to controls, and chooses the weight of scalar / translation controls). With the
+per-control squared distances d_c(x, x_k)^2 of :meth:`PoseSpace.control_sq_distances`:
+
+    r_ik(x)   = sqrt( sum_c w_ic d_c(x, x_k)^2 )             (feature units)
+    Phi_i,ab  = phi(r_i(x_a, x_b) / sigma) + lambda [a == b]
+    c_i(x)    = Phi_i^-1 phi_i(x)          (degree -1)        or the [[Phi, 1], [1^T, 0]]
+                                                              system for degree 0
+    c_i(x)   <- c_i(x) / sum_k c_ik(x)     (``normalize=True``, the default, per K&M)
+    delta_i(x) = sum_k c_ik(x) d_ik
+
+Equal rows on every control (w_ic = w for all c) give r = sqrt(w) * (the PSD distance),
+so WPSD then equals normalized PSD with sigma_PSD = sigma_WPSD / sqrt(w).
+
+Sharing. Vertices whose rows agree after rounding to ``row_tolerance`` (default 1e-9,
+absolute, on the weights) share one system: U unique rows, usually U << V for painted
+skins. The rows are found by hashing the rounded rows (verified exactly, falling back to
+``np.unique(axis=0)`` on a hash collision) because ``np.unique(axis=0)`` sorts whole rows
+and takes seconds for 1M vertices.
+
+Examples a vertex cannot tell apart. For a vertex bound only to the elbow, two examples that
+differ only at the shoulder are at distance 0 in its metric and Phi_i is singular. Such
+examples (distance on the vertex's *supported* controls <= duplicate_tolerance * sigma) are
+merged for that vertex: one system row per group, and the group's weight goes to the rest
+example when the group contains it (the rest pose stays untouched), else it is split
+equally (their correctives are averaged there: the least-squares answer for conflicting
+sculpts). Exact interpolation then holds for every example up to this merging;
+:attr:`WPSDSolver.merged_rows` counts the rows affected. A vertex with no weight on any
+control is therefore not driven at all (all weight on rest).
+
+Memory (8-byte floats; N examples, P poses, C controls, U unique rows):
+- solve: the stored per-row matrices U * N * N * 8 bytes when that fits ``cache_bytes``
+  (else they are recomputed chunk by chunk at evaluation), plus ~6 * chunk_rows * N * N * 8
+  bytes of work space with chunk_rows = chunk_bytes / (6 N^2 8).
+- evaluate_deltas: the output P * V * 3 * 8 (pass ``out`` to reuse it) plus at most about
+  ``chunk_bytes`` of work space (weights of a chunk of rows, gathered correctives) plus the
+  (V,) ordering arrays: peak ~ out + cache + 2 * chunk_bytes + 16 V.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.sparse.csgraph import connected_components
+
+from psdbake.errors import InputError
+from psdbake.psd.kernels import (
+    DEFAULT_KERNEL,
+    auto_sigma,
+    kernel_info,
+    resolve_degree,
+    validate_sigma,
+)
+from psdbake.psd.pose_space import PoseSpace
+from psdbake.psd.solve import (
+    DEFAULT_REST_NAME,
+    DUPLICATE_TOLERANCE,
+    MAX_CONDITION,
+    WARN_CONDITION,
+    Examples,
+    check_condition,
+    check_duplicates,
+    postprocess,
+    prepare_examples,
+)
+
+ROW_TOLERANCE = 1e-9
+CHUNK_BYTES = 64 * 2**20
+CACHE_BYTES = 512 * 2**20
+#: rows with at least this many vertices are applied with one BLAS product each; smaller
+#: ones are gathered into batched products.
+_LARGE_GROUP = 16
+
+
+def unique_rows(
+    weights: np.ndarray, tolerance: float = ROW_TOLERANCE
+) -> tuple[np.ndarray, np.ndarray]:
+    """Unique rows of ``weights`` (V, C) rounded to ``tolerance``: (rows (U, C), inverse (V,)).
+
+    ``rows[inverse]`` equals the rounded weights. Rows are ordered by a hash, not
+    lexicographically.
+    """
+    q = np.rint(weights / tolerance).astype(np.int64)
+    rng = np.random.default_rng(0x5EED)
+    mult = rng.integers(1, 2**62, size=q.shape[1], dtype=np.int64) | 1
+    with np.errstate(over="ignore"):
+        h = (q * mult).sum(axis=1)  # wraps modulo 2^64: a hash, verified below
+    _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
+    rows_q = q[first]
+    if not np.array_equal(rows_q[inverse], q):  # a hash collision: do it the slow way
+        rows_q, inverse = np.unique(q, axis=0, return_inverse=True)
+    return rows_q * tolerance, inverse.reshape(-1)
+
+
+@dataclass(frozen=True)
+class _Structure:
+    """How examples merge for rows with one support pattern: per example its group
+    ``label`` (N,), the group representatives ``reps`` (K,), and ``share`` (N,) of the
+    group's weight each example receives."""
+
+    labels: np.ndarray
+    reps: np.ndarray
+    share: np.ndarray
+
+    @property
+    def merged(self) -> bool:
+        return self.reps.shape[0] < self.labels.shape[0]
+
+
+def _structure(d2_support: np.ndarray, tol2: float, rest_index: int | None) -> _Structure:
+    adjacency = d2_support <= tol2
+    _, labels = connected_components(adjacency, directed=False)
+    # representatives: the first example of each group, groups numbered by first example
+    _, reps, labels = np.unique(labels, return_index=True, return_inverse=True)
+    order = np.argsort(reps)
+    relabel = np.empty_like(order)
+    relabel[order] = np.arange(order.size)
+    labels = relabel[labels.reshape(-1)]
+    reps = reps[order]
+    sizes = np.bincount(labels, minlength=reps.size).astype(np.float64)
+    share = 1.0 / sizes[labels]
+    if rest_index is not None:
+        group = labels == labels[rest_index]
+        share[group] = 0.0
+        share[rest_index] = 1.0
+    reps = reps.copy()
+    if rest_index is not None:  # rest represents its group, so rest stays exact
+        reps[labels[rest_index]] = rest_index
+    return _Structure(labels.astype(np.int64), reps.astype(np.int64), share)
+
+
+@dataclass(frozen=True)
+class WPSDSystem:
+    """Validated WPSD inputs, unique rows and merge structures. Create with :func:`build`."""
+
+    examples: Examples
+    kernel: str
+    sigma: float
+    degree: int
+    ridge: float
+    normalize: bool
+    clamp: bool
+    example_sq_distances: np.ndarray  # (N, N, C)
+    rows: np.ndarray  # (U, C) unique rows, sorted by structure
+    row_index: np.ndarray  # (V,) vertex -> unique row
+    row_structure: np.ndarray  # (U,) -> index into structures
+    structures: tuple[_Structure, ...]
+
+
+def build(
+    features: ArrayLike,
+    names: Sequence[str],
+    skin_weights: ArrayLike,
+    *,
+    space: PoseSpace | None = None,
+    kernel: str = DEFAULT_KERNEL,
+    sigma: float | None = None,
+    degree: int | None = None,
+    ridge: float = 0.0,
+    include_rest: bool = True,
+    rest_features: ArrayLike | None = None,
+    rest_name: str = DEFAULT_REST_NAME,
+    normalize: bool = True,
+    clamp: bool = False,
+    row_tolerance: float = ROW_TOLERANCE,
+    duplicate_tolerance: float = DUPLICATE_TOLERANCE,
+) -> WPSDSystem:
+    """Validate, find the unique weight rows and how examples merge for each.
+
+    ``features`` (N, D) example features in ``space`` (Euclidean columns = controls when
+    ``space`` is None); ``skin_weights`` (V, C) non-negative per-control weights.
+    ``sigma`` None: :func:`auto_sigma` on the full (unweighted) pose distances. Kernels are
+    limited to polynomial degree <= 0 (a constant), because higher tails would need a
+    per-vertex weighted feature embedding. Raises :class:`SolveError` for duplicate poses.
+    """
+    kernel_info(kernel)  # validates the name
+    deg = resolve_degree(kernel, degree)
+    if deg > 0:
+        raise InputError(
+            f"WPSD supports polynomial degree -1 or 0; kernel {kernel!r} with degree {deg} "
+            "needs a linear tail: use gaussian, inverse_multiquadric, wendland, linear or "
+            "multiquadric"
+        )
+
+    lam = float(ridge)
+    if not np.isfinite(lam) or lam < 0.0:
+        raise InputError(f"ridge lambda must be >= 0, got {ridge!r}")
+    tol = float(row_tolerance)
+    if not np.isfinite(tol) or tol <= 0.0:
+        raise InputError(f"row_tolerance must be > 0, got {row_tolerance!r}")
+    ex = prepare_examples(
+        features,
+        names,
+        space,
+        include_rest=include_rest,
+        rest_features=rest_features,
+        rest_name=rest_name,
+    )
+    w = np.asarray(skin_weights, dtype=np.float64)
+    c = ex.space.n_controls
+    if w.ndim != 2 or w.shape[1] != c:
+        raise InputError(
+            f"skin weights must be (V, {c}) for controls {', '.join(ex.space.control_names)}, "
+            f"got {w.shape}"
+        )
+    if not np.all(np.isfinite(w)):
+        raise InputError("skin weights must be finite")
+    if w.size and w.min() < -tol:
+        v = int(np.argmin(w.min(axis=1)))
+        raise InputError(f"skin weights must be >= 0 (vertex {v} has {w[v].min():.3g})")
+    w = np.clip(w, 0.0, None)
+
+    d2 = ex.space.control_sq_distances(ex.features, ex.features)
+    dist = np.sqrt(d2.sum(axis=-1))
+    s = auto_sigma(dist) if sigma is None else validate_sigma(sigma)
+    check_duplicates(dist, ex.names, duplicate_tolerance * s)
+
+    rows, row_index = unique_rows(w, tol)
+    support = rows > 0.0
+    supports, support_index = unique_rows(support.astype(np.float64), 0.5)
+    tol2 = (duplicate_tolerance * s) ** 2
+    structures: list[_Structure] = []
+    keys: dict[bytes, int] = {}
+    support_structure = np.empty(supports.shape[0], dtype=np.int64)
+    for i, sup in enumerate(supports > 0.5):  # loop over support patterns, not vertices
+        st = _structure(d2[:, :, sup].sum(axis=-1), tol2, ex.rest_index)
+        key = st.labels.tobytes()
+        if key not in keys:
+            keys[key] = len(structures)
+            structures.append(st)
+        support_structure[i] = keys[key]
+    row_structure = support_structure[support_index]
+    # sort rows by structure so that chunks of consecutive rows share few structures
+    order = np.argsort(row_structure, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return WPSDSystem(
+        examples=ex,
+        kernel=kernel,
+        sigma=s,
+        degree=deg,
+        ridge=lam,
+        normalize=bool(normalize),
+        clamp=bool(clamp),
+        example_sq_distances=d2,
+        rows=rows[order],
+        row_index=rank[row_index],
+        row_structure=row_structure[order],
+        structures=tuple(structures),
+    )
+
+
+def _row_matrices(
+    system: WPSDSystem, start: int, stop: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cardinal matrices of unique rows start..stop: A (u, N, N), b (u, N), cond (u,).
+
+    Row form: c_row(x) = phi_row(x) @ A_u + b_u, before normalization.
+    """
+    kfun = kernel_info(system.kernel).function
+    n = system.examples.features.shape[0]
+    u = stop - start
+    a_full = np.zeros((u, n, n))
+    b_full = np.zeros((u, n))
+    cond = np.empty(u)
+    struct_ids = system.row_structure[start:stop]
+    # runs of equal structure (rows are sorted by structure)
+    cuts = np.flatnonzero(np.diff(struct_ids)) + 1
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, u], strict=True):
+        st = system.structures[int(struct_ids[lo])]
+        reps = st.reps
+        k = reps.size
+        d2 = system.example_sq_distances[np.ix_(reps, reps)]  # (K, K, C)
+        w = system.rows[start + lo : start + hi]  # (h, C)
+        r2 = np.einsum("abc,uc->uab", d2, w)
+        phi = kfun(np.sqrt(r2) / system.sigma)
+        if system.ridge:
+            phi += system.ridge * np.eye(k)
+        if system.degree == 0:
+            m = np.ones((hi - lo, k + 1, k + 1))
+            m[:, :k, :k] = phi
+            m[:, k, k] = 0.0
+        else:
+            m = phi
+        try:
+            inv = np.linalg.inv(m)
+        except np.linalg.LinAlgError:
+            inv = np.full_like(m, np.inf)
+        # 1-norm condition number estimate from the inverse we need anyway
+        cond[lo:hi] = np.abs(m).sum(axis=1).max(axis=1) * np.abs(inv).sum(axis=1).max(axis=1)
+        a_red = inv[:, :k, :k]  # symmetric: rows = kernel entries, columns = groups
+        # expand groups to examples: example j gets share_j of its group's weight
+        a_full[lo:hi][:, reps, :] = a_red[:, :, st.labels] * st.share
+        if system.degree == 0:
+            b_full[lo:hi] = inv[:, k, :k][:, st.labels] * st.share
+    return a_full, b_full, cond
+
+
+def solve(
+    system: WPSDSystem,
+    *,
+    chunk_bytes: int = CHUNK_BYTES,
+    cache_bytes: int = CACHE_BYTES,
+    warn_condition: float = WARN_CONDITION,
+    max_condition: float = MAX_CONDITION,
+) -> WPSDSolver:
+    """Factor every unique row's system (batched, chunked); check their conditioning.
+
+    The per-row matrices are kept when U * N^2 * 8 <= ``cache_bytes``; otherwise they are
+    recomputed chunk by chunk at every evaluation (same results, bounded memory).
+    Raises :class:`SolveError` naming a vertex, its weights and its closest examples when a
+    row's condition number exceeds ``max_condition``.
+    """
+    n = system.examples.features.shape[0]
+    u_total = system.rows.shape[0]
+    chunk_rows = max(1, int(chunk_bytes // (6 * n * n * 8)))
+    keep = u_total * n * n * 8 <= cache_bytes
+    a_cache = np.empty((u_total, n, n)) if keep else None
+    b_cache = np.empty((u_total, n)) if keep else None
+    worst, worst_row = 0.0, -1
+    for start in range(0, u_total, chunk_rows):
+        stop = min(u_total, start + chunk_rows)
+        a, b, cond = _row_matrices(system, start, stop)
+        bad = ~np.isfinite(cond)
+        i = int(np.argmax(np.where(bad, np.inf, cond)))
+        if bad[i] or cond[i] > worst:
+            worst, worst_row = (np.inf if bad[i] else float(cond[i])), start + i
+        if keep:
+            a_cache[start:stop] = a  # type: ignore[index]
+            b_cache[start:stop] = b  # type: ignore[index]
+    solver = WPSDSolver(system, a_cache, b_cache, worst, chunk_bytes)
+    if worst_row >= 0:
+        check_condition(worst, _describe_row(system, worst_row), warn_condition, max_condition)
+    return solver
+
+
+def _describe_row(system: WPSDSystem, row: int) -> str:
+    vertex = int(np.flatnonzero(system.row_index == row)[0])
+    w = system.rows[row]
+    names = system.examples.space.control_names
+    weights = ", ".join(f"{names[c]}={w[c]:.3g}" for c in np.flatnonzero(w))
+    r2 = np.einsum("abc,c->ab", system.example_sq_distances, w)
+    np.fill_diagonal(r2, np.inf)
+    a, b = np.unravel_index(np.argmin(r2), r2.shape)
+    ex = system.examples.names
+    return (
+        f"the WPSD system of vertex {vertex} (weights {weights or 'none'}; closest examples "
+        f"{ex[a]!r} and {ex[b]!r} at weighted distance {np.sqrt(r2[a, b]):.3g})"
+    )
+
+
+class WPSDSolver:
+    """Per-unique-row cardinal weights and chunked evaluation of WPSD correctives.
+
+    ``rows`` (U, C), ``row_index`` (V,) vertex -> row, ``names`` / ``rest_index`` of the
+    examples, ``sigma``, ``kernel``, ``max_condition`` (worst 1-norm condition number).
+    """
+
+    def __init__(
+        self,
+        system: WPSDSystem,
+        a_cache: np.ndarray | None,
+        b_cache: np.ndarray | None,
+        max_condition: float,
+        chunk_bytes: int,
+    ) -> None:
+        self.system = system
+        self._a = a_cache
+        self._b = b_cache
+        self.max_condition = max_condition
+        self.chunk_bytes = int(chunk_bytes)
+        order = np.argsort(system.row_index, kind="stable")
+        counts = np.bincount(system.row_index, minlength=system.rows.shape[0])
+        self._vertex_order = order
+        self._row_offsets = np.concatenate([[0], np.cumsum(counts)])
+
+    # -- properties ---------------------------------------------------------------------
+
+    @property
+    def space(self) -> PoseSpace:
+        return self.system.examples.space
+
+    @property
+    def features(self) -> np.ndarray:
+        return self.system.examples.features
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.system.examples.names
+
+    @property
+    def rest_index(self) -> int | None:
+        return self.system.examples.rest_index
+
+    @property
+    def rows(self) -> np.ndarray:
+        return self.system.rows
+
+    @property
+    def row_index(self) -> np.ndarray:
+        return self.system.row_index
+
+    @property
+    def sigma(self) -> float:
+        return self.system.sigma
+
+    @property
+    def kernel(self) -> str:
+        return self.system.kernel
+
+    @property
+    def n_examples(self) -> int:
+        return self.features.shape[0]
+
+    @property
+    def n_vertices(self) -> int:
+        return self.system.row_index.shape[0]
+
+    @property
+    def cached(self) -> bool:
+        return self._a is not None
+
+    @property
+    def merged_rows(self) -> int:
+        """Unique rows for which some examples were merged (indistinguishable)."""
+        merged = np.array([s.merged for s in self.system.structures], dtype=bool)
+        return int(merged[self.system.row_structure].sum()) if merged.size else 0
+
+    # -- evaluation ---------------------------------------------------------------------
+
+    def _matrices(self, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
+        if self._a is not None and self._b is not None:
+            return self._a[start:stop], self._b[start:stop]
+        a, b, _ = _row_matrices(self.system, start, stop)
+        return a, b
+
+    def _chunk_rows(self, n_poses: int) -> int:
+        n = self.n_examples
+        per_row = 8 * n * (3 * n_poses + (0 if self.cached else 6 * n))
+        return max(1, int(self.chunk_bytes // per_row))
+
+    def _weights_chunk(self, dq: np.ndarray, start: int, stop: int) -> np.ndarray:
+        """Weights (u, P, N) for rows start..stop from query distances dq (P, N, C)."""
+        p, n, c = dq.shape
+        w = self.system.rows[start:stop]
+        r2 = (dq.reshape(p * n, c) @ w.T).T.reshape(stop - start, p, n)
+        phi = kernel_info(self.kernel).function(np.sqrt(np.maximum(r2, 0.0)) / self.sigma)
+        a, b = self._matrices(start, stop)
+        cw = np.matmul(phi, a)
+        cw += b[:, None, :]
+        return postprocess(cw, self.system.clamp, "always" if self.system.normalize else "none")
+
+    def evaluate_weights(self, x: ArrayLike, rows: ArrayLike | None = None) -> np.ndarray:
+        """Cardinal weights (P, U', N) at query features x (P, D) for unique ``rows``.
+
+        ``rows`` indexes :attr:`rows` (default: all U); a vertex v uses row
+        ``row_index[v]``. Memory: the output P * U' * N * 8 bytes plus one chunk.
+        """
+        xq = self.space.check_features(x, "query features")
+        dq = self.space.control_sq_distances(xq, self.features)
+        u_total = self.system.rows.shape[0]
+        sel = np.arange(u_total) if rows is None else np.asarray(rows, dtype=np.int64)
+        if sel.size and (sel.min() < 0 or sel.max() >= u_total):
+            raise InputError(f"rows must index the {u_total} unique weight rows")
+        out = np.empty((xq.shape[0], sel.size, self.n_examples))
+        step = self._chunk_rows(xq.shape[0])
+        order = np.argsort(sel, kind="stable")
+        sorted_sel = sel[order]
+        # compute contiguous row ranges covering the requested rows, chunk by chunk
+        i = 0
+        while i < sorted_sel.size:
+            start = int(sorted_sel[i])
+            stop = min(u_total, start + step)
+            j = int(np.searchsorted(sorted_sel, stop, side="left"))
+            cw = self._weights_chunk(dq, start, stop)
+            out[:, order[i:j], :] = cw[sorted_sel[i:j] - start].transpose(1, 0, 2)
+            i = j
+        return out
+
+    def evaluate_vertex_weights(self, x: ArrayLike, vertices: ArrayLike) -> np.ndarray:
+        """Cardinal weights (P, len(vertices), N) for a few vertices."""
+        v = np.asarray(vertices, dtype=np.int64)
+        return self.evaluate_weights(x, self.system.row_index[v])
+
+    def evaluate_deltas(
+        self,
+        x: ArrayLike,
+        correctives: ArrayLike,
+        *,
+        out: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """WPSD correctives delta_i(x) = sum_k c_ik(x) d_ik: (P, V, 3).
+
+        ``correctives`` (N, V, 3), one row per example (rest included, usually zeros).
+        Chunked over unique rows and vertices: peak memory ~ output + cache + 2 chunk_bytes
+        (see the module docstring), independent of P * V * N.
+        """
+        d = np.asarray(correctives, dtype=np.float64)
+        n, v_total = self.n_examples, self.n_vertices
+        if d.ndim != 3 or d.shape != (n, v_total, 3):
+            raise InputError(
+                f"correctives must be (N={n}, V={v_total}, 3) (one row per example, rest "
+                f"included), got {d.shape}"
+            )
+        xq = self.space.check_features(x, "query features")
+        p = xq.shape[0]
+        shape = (p, v_total, 3)
+        if out is None:
+            out = np.empty(shape)
+        elif out.shape != shape:
+            raise InputError(f"out must have shape {shape}, got {out.shape}")
+        dq = self.space.control_sq_distances(xq, self.features)
+        offsets, order = self._row_offsets, self._vertex_order
+        u_total = self.system.rows.shape[0]
+        step = self._chunk_rows(p)
+        # vertices per gathered piece so that gathered correctives + per-vertex weights fit
+        piece = max(1, int(self.chunk_bytes // (8 * (3 * n + p * n + 3 * p))))
+        counts = np.diff(offsets)
+        for start in range(0, u_total, step):
+            stop = min(u_total, start + step)
+            cw = self._weights_chunk(dq, start, stop)  # (u, P, N)
+            large = np.flatnonzero(counts[start:stop] >= _LARGE_GROUP)
+            for r in large:  # one BLAS product per shared row (pieces bound the gather)
+                verts = order[offsets[start + r] : offsets[start + r + 1]]
+                big_piece = max(1, int(self.chunk_bytes // (8 * 3 * (n + p))))
+                for lo in range(0, verts.size, big_piece):
+                    vv = verts[lo : lo + big_piece]
+                    res = cw[r] @ d[:, vv, :].reshape(n, -1)
+                    out[:, vv, :] = res.reshape(p, vv.size, 3)
+            # the remaining vertices of this chunk (rows shared by few vertices): gathered
+            # into batched (P, N) x (N, 3) products
+            verts = order[offsets[start] : offsets[stop]]
+            verts = verts[counts[self.system.row_index[verts]] < _LARGE_GROUP]
+            for lo in range(0, verts.size, piece):
+                vv = verts[lo : lo + piece]
+                wv = cw[self.system.row_index[vv] - start]  # (nv, P, N)
+                res = np.matmul(wv, d[:, vv, :].transpose(1, 0, 2))  # (nv, P, 3)
+                out[:, vv, :] = res.transpose(1, 0, 2)
+        return out
