@@ -7,6 +7,8 @@ import struct
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from psdbake.errors import GltfError
 from psdbake.gltf.accessors import (
@@ -465,3 +467,50 @@ def test_remove_keeps_shared_buffer_view():
     remove_accessors(doc, [ids["junk1"]])
     assert len(doc.json["bufferViews"]) == n_views  # the image still uses it
     assert not doc.repack
+
+
+def test_sparse_index_type_fits_largest_index():
+    data = np.zeros((5000, 3))
+    data[[2, 255]] = 1.0
+    doc = empty_doc()
+    i = add_accessor(doc, data, sparse="auto")
+    assert doc.json["accessors"][i]["sparse"]["indices"]["componentType"] == UBYTE
+    data[4999] = 2.0
+    i = add_accessor(doc, data, sparse="auto")
+    acc = doc.json["accessors"][i]
+    assert acc["sparse"]["indices"]["componentType"] == USHORT
+
+
+TYPE_SHAPES = {"SCALAR": (), "VEC2": (2,), "VEC3": (3,), "VEC4": (4,),
+               "MAT2": (2, 2), "MAT3": (3, 3), "MAT4": (4, 4)}
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    atype=st.sampled_from(sorted(TYPE_SHAPES)),
+    ctype=st.sampled_from([BYTE, UBYTE, SHORT, USHORT, UINT, FLOAT]),
+    count=st.integers(1, 40),
+    density=st.floats(0.0, 1.0),
+    mode=st.sampled_from(["never", "auto", "always"]),
+    seed=st.integers(0, 2**16),
+)
+def test_add_read_round_trip_property(atype, ctype, count, density, mode, seed):
+    rng = np.random.default_rng(seed)
+    shape = (count, *TYPE_SHAPES[atype])
+    if ctype == FLOAT:
+        data = rng.normal(size=shape).astype(np.float32).astype(np.float64)
+    else:
+        info = np.iinfo(COMPONENT_DTYPES[ctype])
+        data = rng.integers(info.min, info.max, size=shape, endpoint=True)
+    data[rng.random(count) > density] = 0  # whole elements zero, so sparse can pay off
+    doc = empty_doc()
+    add_accessor(doc, np.zeros(3), component_type=FLOAT)  # something before it in the buffer
+    i = add_accessor(doc, data, component_type=ctype, min_max=True, sparse=mode)
+    out = read_accessor(doc, i)
+    np.testing.assert_array_equal(out, data)
+    acc = doc.json["accessors"][i]
+    stored = data.transpose(0, 2, 1) if atype.startswith("MAT") else data
+    assert acc["min"] == stored.reshape(count, -1).min(axis=0).tolist()
+    assert all(v.get("byteOffset", 0) % 4 == 0 for v in doc.json["bufferViews"])
+    assert ("sparse" in acc) == (mode != "never" and bool(np.any(data)) and (
+        mode == "always" or "bufferView" not in acc))

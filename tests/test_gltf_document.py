@@ -304,3 +304,11 @@ def test_numpy_scalars_in_json_are_written_as_numbers(tmp_path):
     with pytest.raises(GltfError, match="cannot write the document JSON"):
         save(doc, tmp_path / "m2.gltf")
     assert not (tmp_path / "m2.gltf").exists()
+
+
+def test_glb_json_chunk_padded_with_nuls_still_loads(tmp_path):
+    text = json.dumps(minimal_json()).encode()
+    text += b"\0" * (-len(text) % 4 or 4)
+    path = tmp_path / "nul.glb"
+    path.write_bytes(build_glb(text, None))
+    assert load(path).json["asset"]["copyright"] == "© test"

@@ -404,9 +404,9 @@ def add_accessor(
     dense_stride = nbytes if (target != ARRAY_BUFFER or nbytes % 4 == 0) else _align4(nbytes)
     use_sparse = False
     if sparse != "never":
+        max_index = int(nonzero[-1]) if len(nonzero) else 0
         index_type = next(
-            t for t in SPARSE_INDEX_TYPES
-            if count - 1 <= np.iinfo(COMPONENT_DTYPES[t]).max
+            t for t in SPARSE_INDEX_TYPES if max_index <= np.iinfo(COMPONENT_DTYPES[t]).max
         )
         isize = COMPONENT_DTYPES[index_type].itemsize
         sparse_bytes = _align4(len(nonzero) * isize) + len(nonzero) * nbytes

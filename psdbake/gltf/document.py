@@ -157,6 +157,8 @@ def load(path: str | PathLike[str]) -> Document:
     data = _read(path, "glTF", path)
     if data[:4] == MAGIC or path.suffix.lower() == ".glb":
         json_raw, bin_chunk = parse_glb(data, path)
+        # Some exporters pad the JSON chunk with NULs instead of spaces: tolerate it on read.
+        json_raw = json_raw.rstrip(b"\0")
         gltf = _parse_json(json_raw, path, "GLB JSON chunk")
     else:
         bin_chunk = None
@@ -202,6 +204,12 @@ def _output_json(doc: Document, out_dir: Path | None, bin_uri: str | None) -> tu
     touched. ``bin_uri`` None means GLB (buffer 0 without uri).
     """
     src = doc.json
+    if len(src.get("buffers", [])) != len(doc.buffers):
+        raise GltfError(
+            f"document has {len(src.get('buffers', []))} buffers in its JSON but "
+            f"{len(doc.buffers)} in memory",
+            path=doc.path,
+        )
     out = dict(src)
     views, blob = pack(src.get("bufferViews", []), doc.buffers, repack=doc.repack, path=doc.path)
     if "bufferViews" in src:
@@ -258,12 +266,12 @@ def to_glb_bytes(doc: Document) -> bytes:
     """The document as GLB bytes (image URIs stay relative to ``doc.path``'s folder)."""
     out_dir = doc.path.parent if doc.path is not None else None
     gltf, blob = _output_json(doc, out_dir, bin_uri=None)
-    return build_glb(_dump_json(gltf, doc.path), blob if "buffers" in gltf else None)
+    return build_glb(_dump_json(gltf, doc.path), blob if gltf.get("buffers") else None)
 
 
 def _write_glb(doc: Document, path: Path) -> None:
     gltf, blob = _output_json(doc, path.parent, bin_uri=None)
-    data = build_glb(_dump_json(gltf, doc.path), blob if "buffers" in gltf else None)
+    data = build_glb(_dump_json(gltf, doc.path), blob if gltf.get("buffers") else None)
     _atomic_write(path, data)
 
 
@@ -271,7 +279,7 @@ def _write_gltf(doc: Document, path: Path) -> None:
     bin_path = path.with_suffix(".bin")
     gltf, blob = _output_json(doc, path.parent, bin_uri=quote(bin_path.name))
     text = _dump_json(gltf, doc.path)
-    if "buffers" in gltf:
+    if gltf.get("buffers"):
         _atomic_write(bin_path, blob)  # first, so the .gltf never names a stale .bin
     _atomic_write(path, text)
 
