@@ -7,13 +7,15 @@ Errors: a :class:`~psdbake.errors.PsdbakeError` prints one line ``psdbake: <mess
 stderr (the message names the file) and exits with ``error.exit_code`` (2 for input errors,
 1 for a failed bake). Usage errors (unknown option, missing argument) exit 2 via click. Any
 other exception is a bug in psdbake: one line ``psdbake: internal error: ...`` asking to rerun
-with ``--debug``, exit 1. ``--debug`` lets every exception through with its traceback.
+with ``--debug``, exit 1. With ``--debug`` the full traceback is printed instead (same exit
+codes: psdbake errors keep theirs, bugs exit 1).
 """
 
 from __future__ import annotations
 
 import json
 import sys
+import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -65,8 +67,9 @@ def _reporting(ctx: typer.Context) -> Iterator[None]:
         yield
     except PsdbakeError as error:
         if debug:
-            raise
-        typer.echo("psdbake: " + " ".join(str(error).split("\n")), err=True)
+            traceback.print_exc()
+        else:
+            typer.echo("psdbake: " + " ".join(str(error).split("\n")), err=True)
         raise typer.Exit(error.exit_code) from None
     except (typer.Exit, typer.Abort, KeyboardInterrupt):
         raise

@@ -110,7 +110,7 @@ def parse_rotation(text: str) -> Rotation:
         if kind == "quat":
             return quaternion_rotation(values)
         if len(values) != 4:
-            raise InputError(f"axis needs 4 numbers x,y,z,DEG, got {len(values)}")
+            raise InputError(f"axis: expected 4 numbers x,y,z,DEG, got {len(values)}")
         return axis_angle_rotation(values[:3], values[3])
     except InputError as error:
         raise InputError(f"rotation {text!r}: {error.message}; use {TEXT_FORMS}") from error
@@ -171,7 +171,10 @@ def parse_joint_rotation(text: str) -> tuple[str, Rotation]:
     name, sep, rotation = text.partition("=")
     if not sep or not name.strip():
         raise InputError(f"--joint {text!r} is not NAME=ROTATION; ROTATION is one of {TEXT_FORMS}")
-    return name.strip(), parse_rotation(rotation)
+    try:
+        return name.strip(), parse_rotation(rotation)
+    except InputError as error:
+        raise InputError(f"--joint {name.strip()}: {error.message}") from error
 
 
 def format_rotation(rotation: Rotation, digits: int = 6) -> str:
@@ -200,7 +203,7 @@ def _sequence(value: Any) -> Sequence[Any]:
 def _numbers(values: Sequence[Any], count: int, what: str) -> list[float]:
     """``count`` finite floats from numbers or numeric strings."""
     if len(values) != count:
-        raise InputError(f"{what} needs {count} numbers, got {len(values)}")
+        raise InputError(f"{what}: expected {count} numbers, got {len(values)}")
     out = []
     for v in values:
         try:
