@@ -5,7 +5,7 @@ weights to controls, and chooses the weight of scalar / translation controls). W
 per-control squared distances d_c(x, x_k)^2 of :meth:`PoseSpace.control_sq_distances`:
 
     r_ik(x)   = sqrt( sum_c w_ic d_c(x, x_k)^2 )             (feature units)
-    Phi_i,ab  = phi(r_i(x_a, x_b) / sigma) + lambda [a == b]
+    Phi_i,ab  = phi(r_i(x_a, x_b) / sigma_i) + lambda [a == b]
     c_i(x)    = Phi_i^-1 phi_i(x)          (degree -1)        or the [[Phi, 1], [1^T, 0]]
                                                               system for degree 0
     c_i(x)   <- c_i(x) / sum_k c_ik(x)     (``normalize=True``, the default, per K&M)
@@ -13,6 +13,14 @@ per-control squared distances d_c(x, x_k)^2 of :meth:`PoseSpace.control_sq_dista
 
 Equal rows on every control (w_ic = w for all c) give r = sqrt(w) * (the PSD distance),
 so WPSD then equals normalized PSD with sigma_PSD = sigma_WPSD / sqrt(w).
+
+Kernel scale. An explicit ``sigma`` is used for every vertex. The default (``sigma=None``)
+is a per-row automatic scale: sigma_i = mean pairwise weighted distance r_i(x_a, x_b) over
+the examples vertex i can tell apart. Why: a vertex bound to one joint sees only that
+joint's spread of the examples, which is much smaller than the full pose-space spread; a
+global sigma makes its Gaussian system nearly singular (condition numbers ~1e16 were seen
+on a 1-control row with 7 examples). With equal rows the per-row scale is sqrt(w) times
+PSD's automatic sigma, so the reduction to normalized PSD above holds for the defaults too.
 
 Sharing. Vertices whose rows agree after rounding to ``row_tolerance`` (default 1e-9,
 absolute, on the weights) share one system: U unique rows, usually U << V for painted
@@ -140,7 +148,7 @@ class WPSDSystem:
 
     examples: Examples
     kernel: str
-    sigma: float
+    sigma: float  # full-space scale: the duplicate test, and every row when given explicitly
     degree: int
     ridge: float
     normalize: bool
@@ -150,6 +158,7 @@ class WPSDSystem:
     row_index: np.ndarray  # (V,) vertex -> unique row
     row_structure: np.ndarray  # (U,) -> index into structures
     structures: tuple[_Structure, ...]
+    row_sigma: np.ndarray  # (U,) kernel scale per unique row
 
 
 def build(
@@ -174,7 +183,7 @@ def build(
 
     ``features`` (N, D) example features in ``space`` (Euclidean columns = controls when
     ``space`` is None); ``skin_weights`` (V, C) non-negative per-control weights.
-    ``sigma`` None: :func:`auto_sigma` on the full (unweighted) pose distances. Kernels are
+    ``sigma`` None: a per-row automatic scale (see the module docstring). Kernels are
     limited to polynomial degree <= 0 (a constant), because higher tails would need a
     per-vertex weighted feature embedding. Raises :class:`SolveError` for duplicate poses.
     """
@@ -239,6 +248,11 @@ def build(
     order = np.argsort(row_structure, kind="stable")
     rank = np.empty_like(order)
     rank[order] = np.arange(order.size)
+    rows, row_structure = rows[order], row_structure[order]
+    if sigma is None:
+        row_sigma = _row_auto_sigma(d2, rows, row_structure, structures)
+    else:
+        row_sigma = np.full(rows.shape[0], s)
     return WPSDSystem(
         examples=ex,
         kernel=kernel,
@@ -248,11 +262,40 @@ def build(
         normalize=bool(normalize),
         clamp=bool(clamp),
         example_sq_distances=d2,
-        rows=rows[order],
+        rows=rows,
         row_index=rank[row_index],
-        row_structure=row_structure[order],
+        row_structure=row_structure,
         structures=tuple(structures),
+        row_sigma=row_sigma,
     )
+
+
+def _structure_runs(struct_ids: np.ndarray) -> list[tuple[int, int]]:
+    """[lo, hi) runs of equal structure id."""
+    cuts = np.flatnonzero(np.diff(struct_ids)) + 1
+    return list(zip(np.r_[0, cuts].tolist(), np.r_[cuts, struct_ids.size].tolist(), strict=True))
+
+
+def _row_auto_sigma(
+    d2: np.ndarray,
+    rows: np.ndarray,
+    row_structure: np.ndarray,
+    structures: Sequence[_Structure],
+) -> np.ndarray:
+    """Per row: mean pairwise weighted distance between its distinguishable examples."""
+    out = np.ones(rows.shape[0])
+    for lo, hi in _structure_runs(row_structure):
+        reps = structures[int(row_structure[lo])].reps
+        k = reps.size
+        if k < 2:
+            continue  # nothing to tell apart: Phi = [phi(0)], any scale works
+        iu, ju = np.triu_indices(k, k=1)
+        pair_d2 = d2[reps[iu], reps[ju]]  # (pairs, C)
+        step = max(1, CHUNK_BYTES // (8 * pair_d2.shape[0]))
+        for a in range(lo, hi, step):
+            b = min(hi, a + step)
+            out[a:b] = np.sqrt(rows[a:b] @ pair_d2.T).mean(axis=1)
+    return out
 
 
 def _row_matrices(
@@ -269,16 +312,15 @@ def _row_matrices(
     b_full = np.zeros((u, n))
     cond = np.empty(u)
     struct_ids = system.row_structure[start:stop]
-    # runs of equal structure (rows are sorted by structure)
-    cuts = np.flatnonzero(np.diff(struct_ids)) + 1
-    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, u], strict=True):
+    for lo, hi in _structure_runs(struct_ids):  # rows are sorted by structure
         st = system.structures[int(struct_ids[lo])]
         reps = st.reps
         k = reps.size
         d2 = system.example_sq_distances[np.ix_(reps, reps)]  # (K, K, C)
         w = system.rows[start + lo : start + hi]  # (h, C)
         r2 = np.einsum("abc,uc->uab", d2, w)
-        phi = kfun(np.sqrt(r2) / system.sigma)
+        sig = system.row_sigma[start + lo : start + hi, None, None]
+        phi = kfun(np.sqrt(r2) / sig)
         if system.ridge:
             phi += system.ridge * np.eye(k)
         if system.degree == 0:
@@ -358,7 +400,8 @@ class WPSDSolver:
     """Per-unique-row cardinal weights and chunked evaluation of WPSD correctives.
 
     ``rows`` (U, C), ``row_index`` (V,) vertex -> row, ``names`` / ``rest_index`` of the
-    examples, ``sigma``, ``kernel``, ``max_condition`` (worst 1-norm condition number).
+    examples, ``sigma`` (full-space), ``row_sigma`` (U,), ``kernel``, ``max_condition``
+    (worst 1-norm condition number over the rows).
     """
 
     def __init__(
@@ -410,6 +453,10 @@ class WPSDSolver:
         return self.system.sigma
 
     @property
+    def row_sigma(self) -> np.ndarray:
+        return self.system.row_sigma
+
+    @property
     def kernel(self) -> str:
         return self.system.kernel
 
@@ -449,7 +496,8 @@ class WPSDSolver:
         p, n, c = dq.shape
         w = self.system.rows[start:stop]
         r2 = (dq.reshape(p * n, c) @ w.T).T.reshape(stop - start, p, n)
-        phi = kernel_info(self.kernel).function(np.sqrt(np.maximum(r2, 0.0)) / self.sigma)
+        sig = self.system.row_sigma[start:stop, None, None]
+        phi = kernel_info(self.kernel).function(np.sqrt(np.maximum(r2, 0.0)) / sig)
         a, b = self._matrices(start, stop)
         cw = np.matmul(phi, a)
         cw += b[:, None, :]
