@@ -446,6 +446,8 @@ def add_accessor(
 
 
 __all__ = [
+    "ARRAY_BUFFER",
+    "ELEMENT_ARRAY_BUFFER",
     "COMPONENT_DTYPES",
     "TYPE_SIZES",
     "MATRIX_ORDER",
