@@ -87,7 +87,7 @@ def _reporting(ctx: typer.Context) -> Iterator[None]:
 @app.command()
 def inspect(
     ctx: typer.Context,
-    file: Path = typer.Argument(..., help="A .gltf or .glb file."),
+    file: Path = typer.Argument(..., metavar="FILE", help="A .gltf or .glb file."),
     as_json: bool = typer.Option(
         False, "--json", help="Print the documented JSON object (psdbake.summary) instead."
     ),
@@ -104,30 +104,49 @@ def inspect(
 @app.command()
 def pose(
     ctx: typer.Context,
-    file: Path = typer.Argument(..., help="A .gltf or .glb file with a skinned mesh."),
+    file: Path = typer.Argument(
+        ..., metavar="FILE", help="A .gltf or .glb file with a skinned mesh."
+    ),
     out: Path = typer.Option(
-        ..., "-o", "--out", help=f"Output mesh: {', '.join(writable_suffixes())} by extension."
+        ...,
+        "-o",
+        "--out",
+        metavar="OUT",
+        help=f"Output mesh: {', '.join(writable_suffixes())} by extension.",
     ),
     mesh: str | None = typer.Option(
-        None, "--mesh", help="Mesh name or index (default: the first skinned mesh)."
+        None, "--mesh", metavar="MESH", help="Mesh name or index (default: the first skinned mesh)."
     ),
     node: str | None = typer.Option(
-        None, "--node", help="Instancing node whose skin applies (meshes shared by skins)."
+        None,
+        "--node",
+        metavar="NODE",
+        help="Instancing node whose skin applies (meshes shared by skins).",
     ),
     animation: str | None = typer.Option(
-        None, "--animation", "-a", help="Clip name or index to sample."
+        None, "--animation", "-a", metavar="CLIP", help="Clip name or index to sample."
     ),
-    time: float | None = typer.Option(None, "--time", "-t", help="Clip time in seconds."),
+    time: float | None = typer.Option(
+        None, "--time", "-t", metavar="SECONDS", help="Clip time in seconds."
+    ),
     frame: int | None = typer.Option(
-        None, "--frame", "-f", help="Clip time as FRAME / FPS seconds (not a keyframe index)."
+        None,
+        "--frame",
+        "-f",
+        metavar="FRAME",
+        help="Clip time as FRAME / FPS seconds (not a keyframe index).",
     ),
     fps: float | None = typer.Option(
-        None, "--fps", help=f"Frames per second for --frame (default {PoseOptions.fps:g})."
+        None,
+        "--fps",
+        metavar="FPS",
+        help=f"Frames per second for --frame (default {PoseOptions.fps:g}).",
     ),
     joint: list[str] | None = typer.Option(
         None,
         "--joint",
         "-j",
+        metavar="NAME=ROTATION",
         help=f"NAME=ROTATION, repeatable; replaces the joint's local rotation. "
         f"ROTATION: {TEXT_FORMS}.",
     ),
@@ -135,8 +154,14 @@ def pose(
     """Write a mesh posed at a clip time and/or with joint rotations (OBJ, NPY or GLB)."""
     with _reporting(ctx):
         joints = dict(parse_joint_rotation(text) for text in joint or [])
-        given = {"mesh": mesh, "node": node, "animation": animation, "time": time, "frame": frame,
-                 "fps": fps}
+        given = {
+            "mesh": mesh,
+            "node": node,
+            "animation": animation,
+            "time": time,
+            "frame": frame,
+            "fps": fps,
+        }
         options = PoseOptions(joints=joints, **{k: v for k, v in given.items() if v is not None})
         posed = pose_document(load(file), options)
         written = write_pose(posed, out, source=file)
