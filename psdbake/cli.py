@@ -14,7 +14,6 @@ codes: psdbake errors keep theirs, bugs exit 1).
 from __future__ import annotations
 
 import json
-import sys
 import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -170,8 +169,7 @@ def pose(
 
 def main() -> None:
     """Console-script entry point (``psdbake`` and ``python -m psdbake``)."""
-    app(prog_name="psdbake")
-    sys.exit(0)
+    app(prog_name="psdbake")  # standalone mode: exits with the command's status
 
 
 if __name__ == "__main__":
