@@ -488,7 +488,8 @@ class WPSDSolver:
 
     def _chunk_rows(self, n_poses: int) -> int:
         n = self.n_examples
-        per_row = 8 * n * (3 * n_poses + (0 if self.cached else 6 * n))
+        # ~8 (u, P, N) temporaries live at once in _weights_chunk (r2, phi, products, ...)
+        per_row = 8 * n * (8 * n_poses + (0 if self.cached else 6 * n))
         return max(1, int(self.chunk_bytes // per_row))
 
     def _weights_chunk(self, dq: np.ndarray, start: int, stop: int) -> np.ndarray:
