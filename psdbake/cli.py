@@ -1,6 +1,6 @@
 """The ``psdbake`` command line (typer). Parsing, calls into the library, printing; no logic.
 
-Commands: ``inspect``, ``pose`` (more follow: bake, check, schema, diff). Global options
+Commands: ``inspect``, ``pose``, ``bake``, ``check``, ``schema``. Global options
 ``--version`` and ``--debug`` come before the command.
 
 Errors: a :class:`~psdbake.errors.PsdbakeError` prints one line ``psdbake: <message>`` on
@@ -29,6 +29,7 @@ from psdbake.meshio import writable_suffixes
 from psdbake.posing import PoseOptions, pose_document, write_pose
 from psdbake.rig.rotation import TEXT_FORMS, parse_joint_rotation
 from psdbake.summary import render, summarize
+from psdbake.views import bake_progress, render_check, render_report
 
 app = typer.Typer(
     name="psdbake",
@@ -165,6 +166,62 @@ def pose(
         posed = pose_document(load(file), options)
         written = write_pose(posed, out, source=file)
         typer.echo(f"wrote {written}: {posed.mesh.vertex_count} vertices, {posed.description}")
+
+
+@app.command()
+def bake(
+    ctx: typer.Context,
+    file: Path = typer.Argument(..., metavar="IN", help="Input .gltf or .glb."),
+    spec: Path = typer.Argument(..., metavar="SPEC", help="The bake spec (YAML, psdbake: 1)."),
+    out: Path = typer.Option(..., "-o", "--out", metavar="OUT", help="Output .glb or .gltf."),
+    report: Path | None = typer.Option(
+        None, "--report", metavar="R.json", help="Write the JSON bake report here."
+    ),
+    force: bool = typer.Option(False, "--force", help="Allow OUT to be IN."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar and no summary."),
+    as_json: bool = typer.Option(False, "--json", help="Print the report JSON on stdout."),
+) -> None:
+    """Solve PSD/WPSD from SPEC and write corrective morph targets and driver curves."""
+    from psdbake.bake.pipeline import bake_file
+
+    with _reporting(ctx), bake_progress(enabled=not quiet) as on_stage:
+        result = bake_file(file, spec, out, force=force, on_stage=on_stage)
+    with _reporting(ctx):
+        data = result.to_json()
+        if report is not None:
+            from psdbake.views import write_json
+
+            write_json(report, data)
+        for warning in result.warnings:
+            typer.echo(f"psdbake: warning: {warning}", err=True)
+        if as_json:
+            typer.echo(json.dumps(data, indent=2))
+        elif not quiet:
+            Console().print(render_report(result))
+
+
+@app.command()
+def check(
+    ctx: typer.Context,
+    file: Path = typer.Argument(..., metavar="IN", help="Input .gltf or .glb."),
+    spec: Path = typer.Argument(..., metavar="SPEC", help="The bake spec (YAML, psdbake: 1)."),
+) -> None:
+    """Validate SPEC against IN (mesh, joints, clips, sculpts, solvability); write nothing."""
+    from psdbake.bake.pipeline import check_file
+
+    with _reporting(ctx):
+        prepared = check_file(file, spec)
+        for warning in prepared.warnings:
+            typer.echo(f"psdbake: warning: {warning}", err=True)
+        Console().print(render_check(prepared))
+
+
+@app.command()
+def schema() -> None:
+    """Print the bake spec's JSON Schema."""
+    from psdbake.spec import schema_text
+
+    typer.echo(schema_text())
 
 
 def main() -> None:

@@ -1,0 +1,195 @@
+"""From solved pose-space deformation to plain morph targets and per-frame target weights.
+
+PSD (exact). In cardinal form ``delta_i(x) = sum_k c_k(x) d_ik``: each non-rest example's
+corrective ``d_k`` is one morph target and ``c_k(x(t))`` is its weight at frame t. Nothing
+is approximated; the only losses are float32 storage and the curve reduction.
+
+WPSD (encoded). Each vertex has its own cardinal weights ``c_ik(x)``, which plain morph
+targets cannot express. The exact per-frame correctives ``Delta`` (F frames x 3|S| values,
+S = the vertices any example moves; frames = every sample of every baked clip plus every
+example pose) are factored with a truncated SVD, ``Delta ~ U_r (U_r^T Delta)``: r basis
+targets ``T = U_r^T Delta`` and per-frame weights ``U_r``. ``U_r^T Delta`` is accumulated
+through the Gram matrix ``G = Delta Delta^T`` (F x F) over vertex chunks, so memory is
+bounded by F^2 plus one chunk, not F x 3V. r is the smallest rank whose *max vertex error*
+over every frame is within the budget (found by bisection, each step measured exactly,
+not bounded through the Frobenius norm), capped by ``max_targets``. Columns are rescaled
+so each weight curve peaks at magnitude 1, which keeps the weights artist-readable.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from psdbake.errors import BakeFailed
+from psdbake.psd import wpsd
+from psdbake.psd.pose_space import PoseSpace
+from psdbake.psd.solve import PSDSolver
+
+#: bytes of exact WPSD correctives kept in memory between passes (else recomputed)
+CACHE_BYTES = 1 << 30
+#: bytes of one vertex chunk of exact correctives
+CHUNK_BYTES = 128 << 20
+
+
+@dataclass(frozen=True)
+class Encoding:
+    """Targets and their weights, on the support vertices.
+
+    ``support`` (S,) vertex indices; ``targets`` (M, S, 3) bind-space POSITION deltas;
+    ``frame_weights`` (F, M) target weights at every frame (clip samples then example
+    poses); ``example_weights`` (N, M) target weights when example k is fully on (rows in
+    the solver's example order, rest included); ``exact_error`` max vertex error of the
+    encoding itself over all frames (0 for PSD); ``error_of(weights)`` measures the max
+    vertex error of other weights (the reduced, float32 curves) against the exact result.
+    """
+
+    support: np.ndarray
+    targets: np.ndarray
+    frame_weights: np.ndarray
+    example_weights: np.ndarray
+    exact_error: float
+    error_of: Callable[[np.ndarray], np.ndarray]
+
+
+def support_of(correctives: np.ndarray) -> np.ndarray:
+    """Vertices (S,) moved by any example; correctives (N, V, 3)."""
+    return np.flatnonzero(np.any(correctives != 0.0, axis=(0, 2)))
+
+
+def encode_psd(solver: PSDSolver, correctives: np.ndarray, frames: np.ndarray) -> Encoding:
+    """One target per non-rest example; weights are the cardinal weights.
+
+    ``correctives`` (N, V, 3) in the solver's example order (rest row zeros); ``frames``
+    (F, D) pose features.
+    """
+    keep = [k for k in range(solver.n_examples) if k != solver.rest_index]
+    support = support_of(correctives)
+    targets = correctives[keep][:, support]
+    exact = solver.evaluate(frames)[:, keep]
+    example_weights = np.eye(solver.n_examples)[:, keep]
+    flat = targets.reshape(len(keep), -1)
+
+    def error_of(weights: np.ndarray) -> np.ndarray:
+        return _max_vertex_norm((weights - exact[: len(weights)]) @ flat)
+
+    return Encoding(support, targets, exact, example_weights, 0.0, error_of)
+
+
+def _max_vertex_norm(flat: np.ndarray) -> np.ndarray:
+    """Per-frame max over vertices of |delta| for (F, 3S) rows."""
+    if flat.shape[1] == 0:
+        return np.zeros(flat.shape[0])
+    return np.sqrt((flat.reshape(flat.shape[0], -1, 3) ** 2).sum(axis=2)).max(axis=1)
+
+
+class _ExactWPSD:
+    """Exact WPSD correctives (F, |chunk|, 3) over vertex chunks, cached when they fit."""
+
+    def __init__(self, build: Callable[[np.ndarray], wpsd.WPSDSolver], frames: np.ndarray,
+                 correctives: np.ndarray, support: np.ndarray) -> None:
+        self.build, self.frames, self.support = build, frames, support
+        self.correctives = correctives
+        per_vertex = frames.shape[0] * 3 * 8
+        size = max(1, CHUNK_BYTES // per_vertex)
+        self.chunks = [support[i:i + size] for i in range(0, support.size, size)]
+        self.cache: list[np.ndarray] | None = (
+            [] if support.size * per_vertex <= CACHE_BYTES else None)
+
+    def __iter__(self) -> Iterator[tuple[slice, np.ndarray]]:
+        start = 0
+        for i, verts in enumerate(self.chunks):
+            if self.cache is not None and i < len(self.cache):
+                block = self.cache[i]
+            else:
+                solver = self.build(verts)
+                block = solver.evaluate_deltas(self.frames, self.correctives[:, verts])
+                block = block.reshape(self.frames.shape[0], -1)
+                if self.cache is not None:
+                    self.cache.append(block)
+            yield slice(3 * start, 3 * (start + verts.size)), block
+            start += verts.size
+
+
+def encode_wpsd(
+    space: PoseSpace,
+    names: list[str],
+    example_features: np.ndarray,
+    correctives: np.ndarray,
+    skin_weights: np.ndarray,
+    frames: np.ndarray,
+    n_clip_frames: int,
+    *,
+    budget: float,
+    max_targets: int,
+    solver_options: dict,
+) -> Encoding:
+    """Low-rank encoding of exact WPSD (see the module docstring).
+
+    ``example_features`` (N, D) without rest (the solver adds it per ``solver_options``);
+    ``correctives`` (N', V, 3) in solver order (rest row included when the solver has one);
+    ``frames`` (F, D): clip samples first (``n_clip_frames``), then the example poses in
+    solver order. ``budget``: the max vertex error allowed for the encoding (model units).
+    """
+    support = support_of(correctives)
+    n_frames = frames.shape[0]
+    if support.size == 0:  # no example moves anything: nothing to encode
+        return Encoding(support, np.zeros((0, 0, 3)), np.zeros((n_frames, 0)),
+                        np.zeros((correctives.shape[0], 0)), 0.0,
+                        lambda w: np.zeros(w.shape[0]))
+
+    def build(verts: np.ndarray) -> wpsd.WPSDSolver:
+        return wpsd.solve(wpsd.build(example_features, names, skin_weights[verts],
+                                     space=space, **solver_options))
+
+    exact = _ExactWPSD(build, frames, correctives, support)
+    gram = np.zeros((n_frames, n_frames))
+    for _, block in exact:
+        gram += block @ block.T
+    eigenvalues, vectors = np.linalg.eigh(gram)
+    order = np.argsort(eigenvalues)[::-1]
+    eigenvalues, vectors = eigenvalues[order], vectors[:, order]
+    numeric_rank = int(np.sum(eigenvalues > eigenvalues[0] * 1e-24)) if n_frames else 0
+
+    def errors(rank: int) -> np.ndarray:
+        u = vectors[:, :rank]
+        worst = np.zeros(n_frames)
+        for _, block in exact:
+            worst = np.maximum(worst, _max_vertex_norm(block - u @ (u.T @ block)))
+        return worst
+
+    lo, hi = 0, min(max(numeric_rank, 1), max_targets)
+    if errors(hi).max() > budget:
+        raise BakeFailed(
+            f"WPSD needs more than {hi} targets to stay within {budget:.3g} model units "
+            f"(error with {hi}: {errors(hi).max():.3g}); raise output.max_targets or "
+            "output.tolerance, or use method: psd"
+        )
+    while hi - lo > 1:  # smallest rank within budget; errors(rank) is non-increasing
+        mid = (lo + hi) // 2
+        if errors(mid).max() <= budget:
+            hi = mid
+        else:
+            lo = mid
+    rank = hi
+    u = vectors[:, :rank]
+    scale = np.abs(u).max(axis=0)
+    scale[scale == 0] = 1.0
+    weights = u / scale
+    targets = np.zeros((rank, 3 * support.size))
+    for cols, block in exact:
+        targets[:, cols] = (u.T @ block) * scale[:, None]
+    exact_error = float(errors(rank).max())
+
+    def error_of(w: np.ndarray) -> np.ndarray:
+        worst = np.zeros(w.shape[0])
+        clip = slice(0, w.shape[0])
+        for cols, block in exact:
+            worst = np.maximum(worst, _max_vertex_norm(block[clip] - w @ targets[:, cols]))
+        return worst
+
+    example_weights = weights[n_clip_frames:]
+    return Encoding(support, targets.reshape(rank, support.size, 3), weights,
+                    example_weights, exact_error, error_of)

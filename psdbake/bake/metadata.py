@@ -1,0 +1,170 @@
+"""The driver metadata block in ``mesh.extras.psdbake``, and a live evaluator that uses only it.
+
+Block layout (format 1; all numbers plain JSON floats, matrices as nested row lists)::
+
+    {
+      "version": 1, "generator": "psdbake 0.1.0", "method": "psd" | "wpsd",
+      "targets": {"first": F, "count": M, "names": [...]},   # morph targets psdbake appended
+      "nodes": [...],            # nodes instancing the mesh (their weights were extended)
+      "created": {"extras": bool, "targetNames": bool, "weights": bool},
+      "channels": [...],         # weights channels created / widened (see bake.write)
+      "drivers": {
+        "controls": [{"name", "kind", "parameterization", "twist_axis", "swing_dims",
+                      "scale", "columns": [start, stop], "node", "node_name",
+                      "rest_rotation": [x, y, z, w], "rest_translation": [x, y, z],
+                      "target"}],
+        "kernel", "sigma", "degree", "ridge", "clamp", "normalize",
+        "examples": [names, rest first], "rest_index": 0 | null,
+        "features": N x D, "matrix": N x N (A), "powers": R x D, "poly_matrix": R x N (B),
+        "target_weights": N x M  # (E) row k: target weights when example k is fully on
+      }
+    }
+
+Evaluating the drivers at a pose (what an engine does live, every frame):
+
+1. per control, the value: rotation ``q_rel = q_rest^-1 q_local`` of the node's local
+   rotation (x, y, z, w); translation ``t_local - t_rest``; scalar: the morph weight of
+   target ``target``;
+2. features ``x`` (1 x D) from the values per the control's parameterization
+   (:mod:`psdbake.psd.pose_space`), times ``scale``;
+3. distances ``r_k`` from ``x`` to each row of ``features`` (per-control geodesic for
+   rotations, summed in quadrature), kernel ``phi(r_k)`` with ``sigma``
+   (:mod:`psdbake.psd.kernels`);
+4. cardinal weights ``c = phi A + p(x / sigma) B`` (``p``: the monomials ``powers``), then
+   clamp to [0, 1] if ``clamp``, then normalize per ``normalize``;
+5. target weights ``w = c E``.
+
+For PSD, ``E`` selects each example's own target (exact: the baked curves are step 5
+sampled along the clips). For WPSD the targets are a basis of the exact per-vertex result
+and row k of ``E`` is the basis coefficients at example k, so live evaluation at new poses
+is an approximation (PSD blending of the examples' WPSD shapes); baked clips hold the exact
+WPSD coefficients.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from psdbake import __version__
+from psdbake.bake.rigging import BakeRig, PoseSpaceBinding
+from psdbake.psd.pose_space import Control, PoseSpace
+from psdbake.psd.solve import PSDSolver, postprocess
+
+FORMAT_VERSION = 1
+
+
+def driver_block(solver: PSDSolver, binding: PoseSpaceBinding, rig: BakeRig,
+                 target_weights: np.ndarray) -> dict:
+    """The ``drivers`` member: ``solver.describe()`` plus the controls' nodes and rests."""
+    block = solver.describe()
+    controls = []
+    for described, c in zip(block["controls"], binding.controls, strict=True):
+        entry = dict(described)
+        entry["node"] = c.node
+        entry["node_name"] = None if c.node is None else rig.skeleton.names[c.node]
+        entry["target"] = c.target
+        if c.kind == "rotation":
+            entry["rest_rotation"] = rig.skeleton.rest_rotation[c.node].tolist()
+        if c.kind == "translation":
+            entry["rest_translation"] = rig.skeleton.rest_translation[c.node].tolist()
+        controls.append(entry)
+    block["controls"] = controls
+    block["target_weights"] = np.asarray(target_weights, dtype=np.float64).tolist()
+    return block
+
+
+def bake_block(*, method: str, first: int, names: list[str], nodes: list[int],
+               created: dict[str, bool], channels: list[dict], drivers: dict) -> dict:
+    return {
+        "version": FORMAT_VERSION,
+        "generator": f"psdbake {__version__}",
+        "method": method,
+        "targets": {"first": first, "count": len(names), "names": list(names)},
+        "nodes": list(nodes),
+        "created": created,
+        "channels": channels,
+        "drivers": drivers,
+    }
+
+
+@dataclass(frozen=True)
+class DriverEvaluator:
+    """Evaluates target weights from pose values using only a metadata ``drivers`` block."""
+
+    space: PoseSpace
+    controls: list[dict]
+    features: np.ndarray
+    kernel: str
+    sigma: float
+    matrix: np.ndarray
+    powers: np.ndarray
+    poly_matrix: np.ndarray
+    clamp: bool
+    normalize: str
+    target_weights: np.ndarray
+
+    @classmethod
+    def from_block(cls, drivers: dict) -> DriverEvaluator:
+        controls = drivers["controls"]
+        space = PoseSpace([
+            Control(
+                c["name"], kind=c["kind"],
+                parameterization=c["parameterization"] or "rotvec",
+                twist_axis=tuple(c["twist_axis"]) if c["twist_axis"] else "x",
+                swing_dims=int(c["swing_dims"]), scale=float(c["scale"]),
+            )
+            for c in controls
+        ])
+        n = len(drivers["features"])
+        return cls(
+            space, controls, np.asarray(drivers["features"], dtype=np.float64),
+            drivers["kernel"], float(drivers["sigma"]),
+            np.asarray(drivers["matrix"], dtype=np.float64).reshape(n, n),
+            np.asarray(drivers["powers"], dtype=np.int64).reshape(-1, space.n_features),
+            np.asarray(drivers["poly_matrix"], dtype=np.float64).reshape(-1, n),
+            bool(drivers["clamp"]), drivers["normalize"],
+            np.asarray(drivers["target_weights"], dtype=np.float64).reshape(n, -1),
+        )
+
+    def cardinal(self, values: list[ArrayLike]) -> np.ndarray:
+        """Cardinal weights (P, N) from per-control values (see the module docstring)."""
+        from psdbake.psd.kernels import evaluate_kernel, polynomial_matrix
+
+        x = self.space.features(values)
+        c = evaluate_kernel(self.kernel, self.space.distance_matrix(x, self.features),
+                            self.sigma) @ self.matrix
+        if self.powers.shape[0]:
+            c = c + polynomial_matrix(x / self.sigma, self.powers) @ self.poly_matrix
+        return postprocess(c, self.clamp, self.normalize)
+
+    def weights(self, values: list[ArrayLike]) -> np.ndarray:
+        """Target weights (P, M) of psdbake's targets."""
+        return self.cardinal(values) @ self.target_weights
+
+    def weights_from_locals(
+        self,
+        rotations: dict[str, ArrayLike] | None = None,
+        translations: dict[str, ArrayLike] | None = None,
+        morph_weights: ArrayLike | None = None,
+    ) -> np.ndarray:
+        """Target weights (P, M) from local node rotations (x, y, z, w), translations and the
+        mesh's morph weights, keyed by node name; unlisted nodes are at rest."""
+        from scipy.spatial.transform import Rotation
+
+        rotations, translations = rotations or {}, translations or {}
+        values: list[np.ndarray] = []
+        for c in self.controls:
+            if c["kind"] == "rotation":
+                rest = np.asarray(c["rest_rotation"])
+                local = np.atleast_2d(rotations.get(c["node_name"], rest))
+                values.append((Rotation.from_quat(rest).inv() * Rotation.from_quat(local))
+                              .as_quat())
+            elif c["kind"] == "translation":
+                rest = np.asarray(c["rest_translation"])
+                values.append(np.atleast_2d(translations.get(c["node_name"], rest)) - rest)
+            else:
+                values.append(np.atleast_2d(np.asarray(morph_weights))[:, c["target"]])
+        return self.weights(values)

@@ -1,0 +1,397 @@
+"""The bake: spec + rig + solver core -> new targets, driver curves and metadata.
+
+Stages (each timed for the report): ``load`` (glTF, spec, strip a previous bake),
+``examples`` (poses, sculpts pulled back through the skin), ``solve`` (the PSD system),
+``sample`` (clip frames -> pose features), ``encode`` (PSD targets, or the WPSD basis),
+``targets`` (POSITION/NORMAL/TANGENT deltas written), ``curves`` (reduction, channel
+merge), ``verify`` (error of what was written against the exact result, residuals at the
+example poses), ``save``.
+
+Error budget: ``tolerance`` (model units) bounds the max vertex error of the baked result
+against exact PSD / WPSD at every sampled frame. WPSD spends at most half of it on the
+basis; the curve reduction gets what remains (for PSD, all of it, less float32 headroom).
+The verify stage measures the error of the curves as written (float32, reduced) and the
+bake fails (exit 1) if it is over.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from psdbake.bake import drivers, metadata, write
+from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
+from psdbake.bake.examples import Example, residual, resolve_example
+from psdbake.bake.normals import detect_normal_scheme, normal_deltas, tangent_deltas
+from psdbake.bake.report import BakeReport, ClipReport, ExampleReport
+from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
+from psdbake.errors import BakeFailed, InputError, SpecError
+from psdbake.gltf.document import Document, load, save
+from psdbake.psd.solve import IllConditionedWarning, PSDSolver
+from psdbake.psd.solve import build as build_psd
+from psdbake.psd.solve import solve as solve_psd
+from psdbake.rig.clips import Clip, find_clip, sample_clip
+from psdbake.rig.mesh import find_mesh
+from psdbake.spec import Spec, load_spec
+
+#: tolerance: auto = this fraction of the bind-pose bounding-box diagonal
+AUTO_TOLERANCE = 1e-4
+#: share of the tolerance WPSD may spend on the low-rank basis
+WPSD_BASIS_SHARE = 0.5
+#: share of the remaining tolerance the curve reduction may use (the rest absorbs float32)
+REDUCTION_SHARE = 0.9
+#: driver weights outside [-WEIGHT_SLACK, 1 + WEIGHT_SLACK] are reported
+WEIGHT_SLACK = 0.5
+#: targets beyond which some engines' fixed morph paths drop targets (glTF's minimum of
+#: 8 morphed attributes; three.js WebGL1 and older engines)
+ENGINE_TARGET_LIMIT = 8
+
+Stage = Callable[[str], object]
+
+
+@dataclass
+class Prepared:
+    """Everything resolved before anything is written (what ``psdbake check`` verifies)."""
+
+    doc: Document
+    spec: Spec
+    spec_path: Path
+    rig: BakeRig
+    binding: PoseSpaceBinding
+    examples: list[Example]
+    solver: PSDSolver
+    clips: list[Clip]
+    tolerance: float
+    stripped: bool
+    warnings: list[str] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class ClipFrames:
+    clip: Clip
+    times: np.ndarray
+    features: np.ndarray
+
+
+class _Timer:
+    def __init__(self, on_stage: Stage | None) -> None:
+        self.seconds: dict[str, float] = {}
+        self.on_stage = on_stage
+
+    @contextmanager
+    def __call__(self, name: str) -> Iterator[None]:
+        if self.on_stage is not None:
+            self.on_stage(name)
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
+
+
+def prepare(doc: Document, spec: Spec, spec_path: Path, timer: _Timer | None = None
+            ) -> Prepared:
+    """Resolve the rig, the pose space, the examples and the PSD system (no writing)."""
+    timer = timer or _Timer(None)
+    with timer("load"):
+        mesh_index = find_mesh(doc, spec.mesh)
+        stripped = write.strip_bake(doc, mesh_index)
+        rig = load_rig(doc, mesh_index)
+        binding = bind_pose_space(spec, rig, spec_path)
+        tolerance = (AUTO_TOLERANCE * rig.bbox_diagonal() if spec.output.tolerance == "auto"
+                     else float(spec.output.tolerance))
+        if not tolerance > 0:
+            raise InputError(f"mesh {rig.mesh.name!r} has no extent: give output.tolerance",
+                             path=spec_path)
+        clips = _selected_clips(spec, rig, spec_path)
+    with timer("examples"):
+        examples = [resolve_example(e, i, rig, spec_path, tolerance)
+                    for i, e in enumerate(spec.examples)]
+    notes: list[str] = []
+    with timer("solve"):
+        solver = _solve_psd(spec, binding, rig, examples, notes)
+    return Prepared(doc, spec, spec_path, rig, binding, examples, solver, clips, tolerance,
+                    stripped, notes)
+
+
+def _selected_clips(spec: Spec, rig: BakeRig, spec_path: Path) -> list[Clip]:
+    if spec.output.animations == "all":
+        return list(rig.clips)
+    out = []
+    for i, ref in enumerate(spec.output.animations):
+        try:
+            out.append(find_clip(rig.clips, ref))
+        except InputError as exc:
+            raise SpecError(f"output.animations[{i}]: {exc.message}", path=spec_path) from None
+    return out
+
+
+def _solve_psd(spec: Spec, binding: PoseSpaceBinding, rig: BakeRig, examples: list[Example],
+               notes: list[str]) -> PSDSolver:
+    """The cardinal PSD system over the examples (also the WPSD drivers' live fallback)."""
+    s = spec.solver
+    features = np.concatenate([binding.features(rig, e.pose) for e in examples])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", IllConditionedWarning)
+        system = build_psd(
+            features, [e.name for e in examples], space=binding.space, kernel=s.kernel,
+            sigma=None if s.sigma == "auto" else float(s.sigma), degree=s.polynomial,
+            ridge=s.regularization, include_rest=s.rest_example, clamp=s.clamp,
+            normalize=s.normalize_mode() if s.method == "psd" else "none",
+        )
+        solver = solve_psd(system)
+    notes += [str(w.message) for w in caught]
+    return solver
+
+
+def _solver_correctives(solver: PSDSolver, examples: list[Example], vertices: int
+                        ) -> np.ndarray:
+    """(N, V, 3) correctives in solver order (rest first when present, zeros)."""
+    out = np.zeros((solver.n_examples, vertices, 3))
+    offset = 0 if solver.rest_index is None else 1
+    for k, e in enumerate(examples):
+        out[k + offset] = e.corrective
+    return out
+
+
+def _clip_frames(prep: Prepared) -> list[ClipFrames]:
+    out = []
+    for clip in prep.clips:
+        times = drivers.sample_times(clip.keyframe_times(), clip.start, clip.duration,
+                                     prep.spec.output.sample_rate)
+        pose = sample_clip(prep.rig.skeleton, clip, times)
+        out.append(ClipFrames(clip, times, prep.binding.features(prep.rig, pose)))
+    return out
+
+
+def _encode(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray) -> Encoding:
+    clip_features = (np.concatenate([f.features for f in frames]) if frames
+                     else np.zeros((0, prep.binding.space.n_features)))
+    s = prep.spec.solver
+    if s.method == "psd":
+        return encode_psd(prep.solver, correctives, clip_features)
+    example_features = prep.solver.features
+    names = list(prep.solver.names)
+    start = 0 if prep.solver.rest_index is None else 1
+    options = dict(kernel=s.kernel, sigma=prep.solver.sigma, degree=s.polynomial,
+                   ridge=s.regularization, include_rest=s.rest_example, clamp=s.clamp,
+                   normalize=s.normalize_mode() != "none")
+    return encode_wpsd(
+        prep.binding.space, names[start:], example_features[start:], correctives,
+        prep.binding.skin_weights(prep.rig), np.concatenate([clip_features, example_features]),
+        clip_features.shape[0], budget=WPSD_BASIS_SHARE * prep.tolerance,
+        max_targets=prep.spec.output.max_targets, solver_options=options,
+    )
+
+
+def _target_data(prep: Prepared, enc: Encoding, names: list[str]) -> list[write.TargetData]:
+    """Full-mesh POSITION deltas plus NORMAL/TANGENT deltas recomputed like the mesh's."""
+    mesh = prep.rig.mesh
+    scheme = None
+    if mesh.normals is not None and mesh.triangles.size:
+        scheme = detect_normal_scheme(mesh.positions, mesh.triangles, mesh.normals)
+        if not scheme.reproduces:
+            prep.warnings.append(
+                f"the mesh's normals match no standard recipe (closest: {scheme.weighting}"
+                f"{', welded' if scheme.weld else ''}, max {scheme.max_angle_deg:.2g} deg off);"
+                " normal deltas carry the shape change onto them")
+    out = []
+    for m, name in enumerate(names):
+        position = np.zeros((mesh.vertex_count, 3))
+        position[enc.support] = enc.targets[m]
+        # What is stored is float32: normals follow the stored shape, not the float64 one.
+        position = position.astype(np.float32).astype(np.float64)
+        attrs = {"POSITION": position}
+        if scheme is not None:
+            dn = normal_deltas(mesh.positions, mesh.triangles, position, scheme)
+            attrs["NORMAL"] = dn
+            if mesh.tangents is not None:
+                attrs["TANGENT"] = tangent_deltas(mesh.normals, mesh.tangents, dn)
+        out.append(write.TargetData(name, attrs))
+    return out
+
+
+def _lerp_keys(times: np.ndarray, kept: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """The stored (float32) LINEAR curves through the kept keys, at every sample time."""
+    kt = times[kept].astype(np.float32).astype(np.float64)
+    kv = values[kept].astype(np.float32).astype(np.float64)
+    t = times.astype(np.float32).astype(np.float64)
+    return np.stack([np.interp(t, kt, kv[:, m]) for m in range(values.shape[1])], axis=1) \
+        if values.shape[1] else np.zeros((len(times), 0))
+
+
+def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
+    """Write the bake into ``prep.doc`` (in memory) and return the report."""
+    timer = timer or _Timer(None)
+    rig, spec = prep.rig, prep.spec
+    mesh = rig.mesh
+    correctives = _solver_correctives(prep.solver, prep.examples, mesh.vertex_count)
+    with timer("sample"):
+        frames = _clip_frames(prep)
+    with timer("encode"):
+        enc = _encode(prep, frames, correctives)
+    n_targets = enc.targets.shape[0]
+    if spec.solver.method == "psd":
+        names = [f"{spec.output.target_prefix}{n}" for k, n in enumerate(prep.solver.names)
+                 if k != prep.solver.rest_index]
+    else:
+        names = [f"{spec.output.target_prefix}basis_{m}" for m in range(n_targets)]
+    bytes_before = sum(len(b) for b in prep.doc.buffers)
+    with timer("targets"):
+        targets = _target_data(prep, enc, names)
+        first = write.add_targets(prep.doc, mesh.index, mesh.primitive_ranges, targets,
+                                  sparse=spec.output.sparse)
+        created = write.extend_target_lists(prep.doc, mesh.index, mesh.nodes,
+                                            mesh.target_names, names)
+    scale = (np.sqrt((enc.targets ** 2).sum(axis=2)).max(axis=1) if enc.support.size
+             else np.zeros(n_targets))
+    budget = REDUCTION_SHARE * max(prep.tolerance - enc.exact_error, 0.0)
+    records: list[dict] = []
+    clip_reports: list[ClipReport] = []
+    baked_weights: list[np.ndarray] = []
+    offset = 0
+    with timer("curves"):
+        dead: list[int] = []
+        for f in frames:
+            w = enc.frame_weights[offset:offset + len(f.times)]
+            offset += len(f.times)
+            kept = drivers.reduce_keys(f.times, w, scale, budget)
+            baked_weights.append(_lerp_keys(f.times, kept, w))
+            for node in mesh.nodes:
+                default = rig.skeleton.default_weights.get(node, mesh.default_weights)
+                record, previous = write.widen_channel(
+                    prep.doc, f.clip.index, node, f.times[kept], w[kept], mesh.target_count,
+                    np.asarray(default, dtype=np.float64))
+                records.append(record)
+                dead += previous
+            clip_reports.append(ClipReport(f.clip.name, len(f.times), len(kept), 0.0,
+                                           _weight_range(w)))
+        write.drop_unused_accessors(prep.doc, dead)
+    with timer("verify"):
+        errors = (enc.error_of(np.concatenate(baked_weights)) if baked_weights
+                  else np.zeros(0))
+        offset = 0
+        for report in clip_reports:
+            report.max_error = float(errors[offset:offset + report.samples].max(initial=0.0))
+            offset += report.samples
+        example_reports = _example_reports(prep, enc)
+    drivers_meta = metadata.driver_block(prep.solver, prep.binding, rig, enc.example_weights)
+    block = metadata.bake_block(method=spec.solver.method, first=first, names=names,
+                                nodes=mesh.nodes, created=created, channels=records,
+                                drivers=drivers_meta)
+    prep.doc.json["meshes"][mesh.index].setdefault("extras", {})[write.META_KEY] = block
+    report = BakeReport(
+        method=spec.solver.method, mesh=mesh.name, vertices=mesh.vertex_count,
+        tolerance=prep.tolerance, sigma=prep.solver.sigma, kernel=prep.solver.kernel,
+        condition=prep.solver.condition, targets_added=n_targets,
+        total_targets=mesh.target_count + n_targets,
+        bytes_added=sum(len(b) for b in prep.doc.buffers) - bytes_before,
+        encoding_error=enc.exact_error,
+        max_bake_error=max([c.max_error for c in clip_reports], default=0.0),
+        examples=example_reports, clips=clip_reports, rebaked=prep.stripped,
+        warnings=list(prep.warnings),
+    )
+    _collect_warnings(prep, report)
+    if report.max_bake_error > prep.tolerance:
+        raise BakeFailed(f"baked result is {report.max_bake_error:.3g} from exact "
+                         f"{spec.solver.method.upper()}, over the tolerance "
+                         f"{prep.tolerance:.3g}")
+    return report
+
+
+def _weight_range(w: np.ndarray) -> tuple[float, float]:
+    return (float(w.min(initial=0.0)), float(w.max(initial=0.0)))
+
+
+def _example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
+    """Residual at each example's pose of the baked targets (float32) driven by the
+    example's exact target weights, against the sculpt."""
+    mesh = prep.rig.mesh
+    stored = enc.targets.astype(np.float32).astype(np.float64)
+    offset = 0 if prep.solver.rest_index is None else 1
+    out = []
+    for k, e in enumerate(prep.examples):
+        delta = np.zeros((mesh.vertex_count, 3))
+        if enc.support.size:
+            delta[enc.support] = np.tensordot(enc.example_weights[k + offset], stored, axes=1)
+        inv = e.inversion
+        out.append(ExampleReport(
+            name=e.name, source=e.source, residual=residual(prep.rig, e, delta),
+            vertices_touched=int(np.any(e.corrective != 0, axis=1).sum()),
+            regularized_vertices=0 if inv is None else int(inv.regularized.size),
+            worst_condition=None if inv is None else float(np.max(inv.condition[
+                np.isfinite(inv.condition)], initial=1.0)),
+        ))
+    return out
+
+
+def _collect_warnings(prep: Prepared, report: BakeReport) -> None:
+    for e in report.examples:
+        if e.regularized_vertices:
+            report.warnings.append(
+                f"example {e.name!r}: {e.regularized_vertices} vertices have a near-singular "
+                f"skin blend (worst condition {e.worst_condition:.3g}); their corrective was "
+                "regularized")
+        if e.residual > prep.tolerance:
+            report.warnings.append(
+                f"example {e.name!r}: the baked mesh is {e.residual:.3g} from the sculpt at "
+                f"its pose (tolerance {prep.tolerance:.3g}); see the inversion warnings")
+    for c in report.clips:
+        lo, hi = c.weight_range
+        if lo < -WEIGHT_SLACK or hi > 1 + WEIGHT_SLACK:
+            report.warnings.append(
+                f"clip {c.name!r}: driver weights reach [{lo:.3g}, {hi:.3g}], far outside "
+                "[0, 1] (poses far from every example, or sigma too small); consider "
+                "solver.clamp or a larger sigma")
+    if report.total_targets > ENGINE_TARGET_LIMIT:
+        report.warnings.append(
+            f"mesh {report.mesh!r} now has {report.total_targets} morph targets; engines "
+            f"limited to {ENGINE_TARGET_LIMIT} active targets (the glTF minimum, WebGL1 "
+            "paths) may drop some; three.js (WebGL2) and Babylon.js have no fixed cap")
+
+
+# --------------------------------------------------------------------------- files
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (b.exists() and os.path.samefile(a, b))
+    except OSError:
+        return False
+
+
+def check_file(input_path: Path, spec_path: Path) -> Prepared:
+    """Validate the spec against the file (everything up to the solve); writes nothing."""
+    spec = load_spec(spec_path)
+    return prepare(load(input_path), spec, Path(spec_path))
+
+
+def bake_file(input_path: Path, spec_path: Path, output_path: Path, *, force: bool = False,
+              on_stage: Stage | None = None) -> BakeReport:
+    """Bake ``input_path`` with ``spec_path`` into ``output_path`` (written atomically)."""
+    input_path, spec_path, output_path = Path(input_path), Path(spec_path), Path(output_path)
+    if _same_file(input_path, output_path) and not force:
+        raise InputError("output is the input file; pass --force to overwrite it",
+                         path=output_path)
+    if output_path.suffix.lower() not in (".glb", ".gltf"):
+        raise InputError("output must end in .glb or .gltf", path=output_path)
+    timer = _Timer(on_stage)
+    with timer("load"):
+        spec = load_spec(spec_path)
+        doc = load(input_path)
+    prep = prepare(doc, spec, spec_path, timer)
+    report = bake_document(prep, timer)
+    with timer("save"):
+        save(prep.doc, output_path)
+    report.seconds = dict(timer.seconds)
+    report.input, report.spec, report.output = str(input_path), str(spec_path), str(output_path)
+    report.read_files = [str(p) for p in doc.resources] + [str(spec_path)] + [
+        e.source for e in prep.examples if e.sculpt is not None]
+    return report

@@ -1,0 +1,67 @@
+"""The bake report: what was baked, how exact it is, and what to look at.
+
+``BakeReport.to_json()`` is the ``--report R.json`` document (format ``psdbake_report: 1``):
+per example its residual at its own pose (max vertex distance, model units, between the
+baked mesh posed morph-then-skin and the sculpt) and the vertices it touches; per clip the
+samples, the keys kept after reduction, the max vertex error against exact PSD/WPSD and the
+range of the driver weights; totals (targets added, bytes added to the binary buffer, max
+bake error, seconds per stage) and warnings.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+REPORT_VERSION = 1
+
+
+@dataclass
+class ExampleReport:
+    name: str
+    source: str
+    residual: float
+    vertices_touched: int
+    regularized_vertices: int
+    worst_condition: float | None
+
+
+@dataclass
+class ClipReport:
+    name: str
+    samples: int
+    keys: int
+    max_error: float
+    weight_range: tuple[float, float]
+
+
+@dataclass
+class BakeReport:
+    method: str
+    mesh: str
+    vertices: int
+    tolerance: float
+    sigma: float
+    kernel: str
+    condition: float
+    targets_added: int
+    total_targets: int
+    bytes_added: int
+    encoding_error: float
+    max_bake_error: float
+    examples: list[ExampleReport]
+    clips: list[ClipReport]
+    rebaked: bool
+    warnings: list[str] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)
+    input: str | None = None
+    spec: str | None = None
+    output: str | None = None
+    read_files: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        data = asdict(self)
+        totals = {k: data.pop(k) for k in ("targets_added", "total_targets", "bytes_added",
+                                           "max_bake_error", "encoding_error", "seconds")}
+        for clip in data["clips"]:
+            clip["weight_range"] = list(clip["weight_range"])
+        return {"psdbake_report": REPORT_VERSION, **data, "totals": totals}

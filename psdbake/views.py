@@ -1,0 +1,112 @@
+"""How bake results look on a terminal: rich tables, the progress display, JSON files.
+
+Kept apart from :mod:`psdbake.cli` so the CLI stays parsing and dispatch only, and apart
+from :mod:`psdbake.bake` so the library prints nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from rich.console import Console, Group
+from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from psdbake.bake.pipeline import Prepared
+from psdbake.bake.report import BakeReport
+from psdbake.errors import InputError
+
+STAGES = ("load", "examples", "solve", "sample", "encode", "targets", "curves", "verify",
+          "save")
+
+
+@contextmanager
+def bake_progress(enabled: bool = True) -> Iterator[Callable[[str], None] | None]:
+    """A transient progress display on stderr (only when it is a terminal)."""
+    if not enabled or not sys.stderr.isatty():
+        yield None
+        return
+    progress = Progress(SpinnerColumn(), TextColumn("{task.description}"),
+                        TimeElapsedColumn(), console=Console(stderr=True), transient=True)
+    task = progress.add_task("bake", total=len(STAGES))
+    seen: list[str] = []
+
+    def on_stage(name: str) -> None:
+        if name not in seen:
+            seen.append(name)
+            done = STAGES.index(name) if name in STAGES else len(seen)
+            progress.update(task, completed=done, description=f"bake: {name}")
+
+    with progress:
+        yield on_stage
+
+
+def _g(x: float) -> str:
+    return f"{x:.3g}"
+
+
+def render_report(report: BakeReport) -> Group:
+    head = Table.grid(padding=(0, 2))
+    head.add_row("mesh", f"{report.mesh} ({report.vertices} vertices)")
+    head.add_row("method", f"{report.method}, kernel {report.kernel}, sigma {_g(report.sigma)}")
+    head.add_row("targets", f"{report.targets_added} added ({report.total_targets} in all), "
+                 f"{report.bytes_added} bytes")
+    head.add_row("error", f"max {_g(report.max_bake_error)} (tolerance {_g(report.tolerance)})")
+    if report.output:
+        head.add_row("output", report.output)
+    examples = Table(title="examples", title_justify="left")
+    for col in ("name", "residual", "vertices", "regularized", "source"):
+        examples.add_column(col)
+    for e in report.examples:
+        examples.add_row(e.name, _g(e.residual), str(e.vertices_touched),
+                         str(e.regularized_vertices), e.source)
+    clips = Table(title="driver curves", title_justify="left")
+    for col in ("clip", "samples", "keys", "max error", "weights"):
+        clips.add_column(col)
+    for c in report.clips:
+        clips.add_row(c.name, str(c.samples), str(c.keys), _g(c.max_error),
+                      f"[{_g(c.weight_range[0])}, {_g(c.weight_range[1])}]")
+    return Group(head, examples, clips)
+
+
+def render_check(prep: Prepared) -> Group:
+    head = Table.grid(padding=(0, 2))
+    head.add_row("ok", f"{prep.spec_path} fits {prep.doc.path}")
+    head.add_row("mesh", f"{prep.rig.mesh.name} ({prep.rig.mesh.vertex_count} vertices)")
+    head.add_row("controls", ", ".join(c.name for c in prep.binding.controls))
+    head.add_row("solver", f"{prep.spec.solver.method}, sigma {_g(prep.solver.sigma)}, "
+                 f"condition {_g(prep.solver.condition)}")
+    head.add_row("clips", ", ".join(c.name for c in prep.clips) or "none")
+    examples = Table(title="examples", title_justify="left")
+    for col in ("name", "vertices", "regularized", "source"):
+        examples.add_column(col)
+    for e in prep.examples:
+        inv = e.inversion
+        examples.add_row(e.name, str(int((e.corrective != 0).any(axis=1).sum())),
+                         "0" if inv is None else str(inv.regularized.size), e.source)
+    return Group(head, examples)
+
+
+def write_json(path: Path, data: dict) -> None:
+    """Write ``data`` as JSON atomically (temporary file in the same folder, then rename)."""
+    path = Path(path)
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.")
+    except OSError as exc:
+        raise InputError(f"cannot write: {exc.strerror}", path=path) from None
+    done = False
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(data, f, indent=2)
+            f.write("\n")
+        os.replace(tmp, path)
+        done = True
+    finally:
+        if not done:  # never leave a half-written report behind
+            Path(tmp).unlink(missing_ok=True)
