@@ -312,3 +312,30 @@ def test_glb_json_chunk_padded_with_nuls_still_loads(tmp_path):
     path = tmp_path / "nul.glb"
     path.write_bytes(build_glb(text, None))
     assert load(path).json["asset"]["copyright"] == "© test"
+
+
+def test_repack_keeps_offsets_congruent_mod_8():
+    from psdbake.gltf.packing import pack
+
+    views = [{"buffer": 0, "byteOffset": 10, "byteLength": 2},
+             {"buffer": 1, "byteOffset": 4, "byteLength": 4, "name": "v"}]
+    buffers = [bytes(range(16)), bytes(range(100, 108))]
+    new_views, blob = pack(views, buffers, repack=True)
+    offsets = [v["byteOffset"] for v in new_views]
+    assert offsets == [2, 4]  # 10 % 8 and 4 % 8, packed as tightly as that allows
+    assert blob == bytes([0, 0, 10, 11, 104, 105, 106, 107])
+    assert new_views[1] == {"buffer": 0, "byteOffset": 4, "byteLength": 4, "name": "v"}
+    assert views[1]["buffer"] == 1  # input untouched
+
+
+@pytest.mark.parametrize("bad", [{"byteLength": "4"}, {"byteOffset": -4}, {"buffer": 3},
+                                 {"byteLength": 400}])
+def test_bad_buffer_view_fields_are_gltf_errors(tmp_path, bad):
+    doc = small_doc()
+    doc.path = tmp_path / "in.gltf"
+    doc.json["bufferViews"][0].update(bad)
+    with pytest.raises(GltfError, match="bufferView 0") as info:
+        read_accessor(doc, 0)
+    assert "in.gltf" in str(info.value)
+    with pytest.raises(GltfError, match="bufferView 0"):
+        save(doc, tmp_path / "out.glb")

@@ -102,14 +102,24 @@ def _item(doc: Document, kind: str, index: object) -> dict:
     return item
 
 
+def _uint(value: object, what: str, doc: Document) -> int:
+    """``value`` if it is a non-negative JSON integer, else a GltfError naming ``what``."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise GltfError(f"{what} is {value!r}, expected a non-negative integer", path=doc.path)
+    return value
+
+
 def _view_range(doc: Document, index: int) -> tuple[bytearray, int, int, int | None]:
     """``(buffer bytes, start, byteLength, byteStride)`` of bufferView ``index``, checked."""
     view = _item(doc, "bufferViews", index)
-    b, start, length = view.get("buffer"), view.get("byteOffset", 0), view.get("byteLength")
-    if not isinstance(b, int) or not 0 <= b < len(doc.buffers):
+    b = view.get("buffer")
+    if isinstance(b, bool) or not isinstance(b, int) or not 0 <= b < len(doc.buffers):
         raise GltfError(f"bufferView {index} refers to missing buffer {b!r}", path=doc.path)
-    if not isinstance(length, int) or not isinstance(start, int) or start < 0 or length < 0:
-        raise GltfError(f"bufferView {index} has an invalid byteOffset/byteLength", path=doc.path)
+    start = _uint(view.get("byteOffset", 0), f"bufferView {index} byteOffset", doc)
+    length = _uint(view.get("byteLength"), f"bufferView {index} byteLength", doc)
+    stride = view.get("byteStride")
+    if stride is not None:
+        stride = _uint(stride, f"bufferView {index} byteStride", doc)
     size = len(doc.buffers[b])
     if start + length > size:
         raise GltfError(
@@ -117,7 +127,7 @@ def _view_range(doc: Document, index: int) -> tuple[bytearray, int, int, int | N
             f"which has {size} bytes",
             path=doc.path,
         )
-    return doc.buffers[b], start, length, view.get("byteStride")
+    return doc.buffers[b], start, length, stride
 
 
 def buffer_view_bytes(doc: Document, index: int) -> bytes:
@@ -143,6 +153,7 @@ def _read_elements(
     shape, strides, nbytes: int, dtype: np.dtype, *, allow_stride: bool = True,
 ) -> np.ndarray:
     """Copy of ``count`` elements starting ``byte_offset`` bytes into a bufferView."""
+    byte_offset = _uint(byte_offset, f"{what} byteOffset", doc)
     buf, start, length, byte_stride = _view_range(doc, view_index)
     stride = byte_stride if (byte_stride and allow_stride) else nbytes
     if stride < nbytes:
@@ -152,7 +163,7 @@ def _read_elements(
             path=doc.path,
         )
     end = byte_offset + stride * (count - 1) + nbytes if count else byte_offset
-    if byte_offset < 0 or end > length:
+    if end > length:
         raise GltfError(
             f"{what} reads bytes {byte_offset}..{end} of bufferView {view_index}, "
             f"which has {length} bytes",
@@ -167,29 +178,26 @@ def _accessor_meta(doc: Document, index: int) -> tuple[dict, str, int, int]:
     """``(accessor, type, componentType, count)`` with each field checked."""
     acc = _item(doc, "accessors", index)
     atype, ctype, count = acc.get("type"), acc.get("componentType"), acc.get("count")
-    if atype not in TYPE_SIZES:
+    if not isinstance(atype, str) or atype not in TYPE_SIZES:
         raise GltfError(f"accessor {index} has unknown type {atype!r}", path=doc.path)
-    if ctype not in COMPONENT_DTYPES:
+    if isinstance(ctype, bool) or not isinstance(ctype, int) or ctype not in COMPONENT_DTYPES:
         raise GltfError(f"accessor {index} has unknown componentType {ctype!r}", path=doc.path)
-    if not isinstance(count, int) or count < 0:
-        raise GltfError(f"accessor {index} has invalid count {count!r}", path=doc.path)
-    return acc, atype, ctype, count
+    return acc, atype, ctype, _uint(count, f"accessor {index} count", doc)
 
 
 def _apply_sparse(doc: Document, index: int, acc: dict, data: np.ndarray, layout, dtype) -> None:
     """Substitute ``accessor.sparse`` values into ``data`` (stored dtype, in place)."""
     sparse = acc["sparse"]
     what = f"accessor {index} sparse"
-    try:
-        n = sparse["count"]
-        ind, val = sparse["indices"], sparse["values"]
-        ind_view, ind_type, val_view = ind["bufferView"], ind["componentType"], val["bufferView"]
-    except (KeyError, TypeError):
-        raise GltfError(f"{what} lacks count/indices/values", path=doc.path) from None
-    if ind_type not in SPARSE_INDEX_TYPES:
+    ind = sparse.get("indices") if isinstance(sparse, dict) else None
+    val = sparse.get("values") if isinstance(sparse, dict) else None
+    if not isinstance(ind, dict) or not isinstance(val, dict):
+        raise GltfError(f"{what} lacks indices/values objects", path=doc.path)
+    n = _uint(sparse.get("count"), f"{what} count", doc)
+    ind_view, val_view = ind.get("bufferView"), val.get("bufferView")
+    ind_type = ind.get("componentType")
+    if isinstance(ind_type, bool) or ind_type not in SPARSE_INDEX_TYPES:
         raise GltfError(f"{what} indices have componentType {ind_type!r}", path=doc.path)
-    if not isinstance(n, int) or n < 0:
-        raise GltfError(f"{what} has invalid count {n!r}", path=doc.path)
     itype = COMPONENT_DTYPES[ind_type]
     # Sparse bufferViews are tightly packed (the spec forbids byteStride on them).
     indices = _read_elements(
@@ -232,7 +240,8 @@ def read_accessor(doc: Document, index: int) -> np.ndarray:
         _apply_sparse(doc, index, acc, data, layout, dtype)
 
     if ctype == FLOAT:
-        out = data.astype(np.float64)
+        with np.errstate(invalid="ignore"):  # signalling NaNs in the file stay NaN, quietly
+            out = data.astype(np.float64)
     elif acc.get("normalized", False):
         if ctype not in NORMALIZED_SCALE:
             raise GltfError(

@@ -230,7 +230,7 @@ def _output_json(doc: Document, out_dir: Path | None, bin_uri: str | None) -> tu
             out["buffers"] = [buffer]
         else:
             del out["buffers"]  # nothing left to store
-    if "images" in src:
+    if isinstance(src.get("images"), list):
         src_dir = doc.path.parent if doc.path is not None else None
         images = []
         for image in src["images"]:

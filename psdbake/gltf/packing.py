@@ -21,17 +21,21 @@ from psdbake.errors import GltfError
 ALIGN = 8
 
 
-def _view_range(view: dict, index: int, sizes: list[int], path) -> tuple[int, int, int]:
+def _view_range(view: object, index: int, sizes: list[int], path) -> tuple[int, int, int]:
     """(buffer, start, end) of bufferView ``index``, checked against its buffer's size."""
-    try:
-        buf = view["buffer"]
-        start = view.get("byteOffset", 0)
-        end = start + view["byteLength"]
-    except (KeyError, TypeError):
-        raise GltfError(f"bufferView {index} lacks buffer/byteLength", path=path) from None
-    if not isinstance(buf, int) or not 0 <= buf < len(sizes):
-        raise GltfError(f"bufferView {index} refers to missing buffer {buf!r}", path=path)
-    if start < 0 or end > sizes[buf]:
+    if not isinstance(view, dict):
+        raise GltfError(f"bufferView {index} is not an object", path=path)
+    buf, start, length = view.get("buffer"), view.get("byteOffset", 0), view.get("byteLength")
+    for name, value in (("buffer", buf), ("byteOffset", start), ("byteLength", length)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise GltfError(
+                f"bufferView {index} {name} is {value!r}, expected a non-negative integer",
+                path=path,
+            )
+    if buf >= len(sizes):
+        raise GltfError(f"bufferView {index} refers to missing buffer {buf}", path=path)
+    end = start + length
+    if end > sizes[buf]:
         raise GltfError(
             f"bufferView {index} spans bytes {start}..{end} of buffer {buf}, "
             f"which has {sizes[buf]} bytes",
@@ -62,6 +66,8 @@ def pack(
     document in errors.
     """
     sizes = [len(b) for b in buffers]
+    if not isinstance(views_json, list):
+        raise GltfError("bufferViews is not a list", path=path)
     parts: list[bytes] = []
     cursor = 0
     new_views: list[dict] = []
