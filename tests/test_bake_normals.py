@@ -234,10 +234,26 @@ def test_stored_plus_delta_is_recomputed_normal_of_deformed_mesh(mesh, weighting
     # float32 storage of the base normals is the only error left (~6e-8).
     np.testing.assert_allclose(stored + delta, want, atol=1e-6, rtol=0)
 
-    # Sparsity: non-zero rows are exactly the vertices whose recomputed normal changed.
-    base = vertex_normals(pos, faces, weighting=weighting, weld=weld)
-    changed = np.any(want != base, axis=1)
-    assert np.array_equal(np.any(delta != 0, axis=1), changed)
+    # Sparsity: non-zero rows are the vertices whose recomputed normal changed by more than
+    # rounding noise (min_delta = 1e-7; the band around it is left to either side).
+    base = vertex_normals(pos, faces, weighting=weighting, weld=weld, groups=weld_groups(pos))
+    change = np.max(np.abs(want - base), axis=1)
+    nonzero = np.any(delta != 0, axis=1)
+    assert np.all(nonzero[change > 1.1e-7]) and not np.any(nonzero[change < 0.9e-7])
+    assert nonzero.sum() > 20
+
+
+def test_uniformly_scaled_region_keeps_its_normals_exactly_zero():
+    pos, faces = jittered_sphere(seam=True)
+    inside = pos[:, 2] > 0.3
+    d = np.where(inside[:, None], 0.01 * pos, 0.0)  # the cap scaled by 1.01 about the origin
+    for weighting, weld in CANDIDATES:
+        delta = normal_deltas(pos, faces, d, _scheme(weighting, weld))
+        nonzero = np.any(delta != 0, axis=1)
+        # Interior of the cap: same shape, same normals, exact zeros despite the recompute.
+        ring = np.zeros(len(pos), bool)
+        ring[faces[(~inside[faces]).any(axis=1)]] = True
+        assert nonzero.any() and not np.any(nonzero[inside & ~ring])
 
 
 def test_only_one_seam_copy_moved_still_welds():
@@ -270,17 +286,21 @@ def test_random_sparse_deformations_match_full_recompute(seed, frac, scale, sche
     moved = rng.random(len(pos)) < frac
     d = np.where(moved[:, None], scale * rng.standard_normal(pos.shape), 0.0)
     weighting, weld = CANDIDATES[scheme_i]
-    delta = normal_deltas(pos, faces, d, _scheme(weighting, weld))
     g = weld_groups(pos)  # the base mesh's groups: copies may now have moved apart
     base = vertex_normals(pos, faces, weighting=weighting, weld=weld, groups=g)
     want = vertex_normals(pos + d, faces, weighting=weighting, weld=weld, groups=g)
-    np.testing.assert_allclose(base + delta, want, atol=1e-12, rtol=0)
+    # Without the noise floor the local recompute equals the full one to rounding...
+    exact = normal_deltas(pos, faces, d, _scheme(weighting, weld), min_delta=0.0)
+    np.testing.assert_allclose(base + exact, want, atol=1e-12, rtol=0)
+    # ...and the default floor costs at most min_delta per component.
+    delta = normal_deltas(pos, faces, d, _scheme(weighting, weld))
+    np.testing.assert_allclose(base + delta, want, atol=1e-7 + 1e-12, rtol=0)
     # Nothing outside the one-ring of the moved vertices (closed over weld groups).
     ring = np.zeros(len(pos), bool)
     ring[faces[moved[faces].any(axis=1)]] = True
     if weld:
         ring = np.isin(g, g[ring])
-    assert not np.any(delta[~ring] != 0)
+    assert not np.any(exact[~ring] != 0)
 
 
 def test_rejects_bad_shapes_and_nan():

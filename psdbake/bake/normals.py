@@ -73,10 +73,19 @@ def weld_groups(positions: ArrayLike) -> NDArray[np.int64]:
     """
     p = np.asarray(positions, dtype=np.float64)
     _check_positions(p)
-    # + 0.0 turns -0.0 into +0.0 so the two zeros weld.
-    key = p.astype(np.float32) + np.float32(0.0)
-    _, inverse = np.unique(key, axis=0, return_inverse=True)
-    return inverse.reshape(-1).astype(np.int64)
+    if len(p) == 0:
+        return np.zeros(0, dtype=np.int64)
+    # + 0.0 turns -0.0 into +0.0 so the two zeros weld; then compare bit patterns. A lexsort
+    # on (x|y packed into 64 bits, z) is ~4x faster than np.unique(axis=0).
+    bits = np.ascontiguousarray(p.astype(np.float32) + np.float32(0.0)).view(np.uint32)
+    xy = (bits[:, 0].astype(np.uint64) << np.uint64(32)) | bits[:, 1].astype(np.uint64)
+    order = np.lexsort((bits[:, 2], xy))
+    xs, zs = xy[order], bits[order, 2]
+    starts = np.ones(len(p), dtype=bool)
+    starts[1:] = (xs[1:] != xs[:-1]) | (zs[1:] != zs[:-1])
+    group = np.empty(len(p), dtype=np.int64)
+    group[order] = np.cumsum(starts) - 1
+    return group
 
 
 def vertex_normals(
@@ -146,14 +155,24 @@ def detect_normal_scheme(
     groups = weld_groups(p)
 
     results: dict[tuple[Weighting, bool], tuple[float, float]] = {}
+    valid_stored = np.any(stored_unit != 0, axis=1)
+    vertex_ids = np.arange(len(p), dtype=np.int64)
+    n_groups = int(groups.max()) + 1 if len(groups) else 0
+    contrib: dict[str, NDArray[np.float64]] = {}
     for weighting, weld in CANDIDATES:
-        n = vertex_normals(p, tri, weighting=weighting, weld=weld, groups=groups)
-        valid = np.any(n != 0, axis=1) & np.any(stored_unit != 0, axis=1)
+        # Face contributions depend only on the weighting: compute each once.
+        if weighting not in contrib:
+            contrib[weighting] = _face_contributions(p, tri, weighting)
+        if weld:
+            n = _normalize(_scatter(contrib[weighting], groups[tri], n_groups))[groups]
+        else:
+            n = _normalize(_scatter(contrib[weighting], vertex_ids[tri], len(p)))
+        valid = np.any(n != 0, axis=1) & valid_stored
         if not valid.any():
             results[(weighting, weld)] = (float("nan"), float("nan"))
             continue
         a, b = n[valid], stored_unit[valid]
-        ang = np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1)))
+        ang = np.degrees(np.arctan2(np.linalg.norm(_cross(a, b), axis=1), np.sum(a * b, axis=1)))
         results[(weighting, weld)] = (float(ang.max()), float(ang.mean()))
 
     means = np.array([results[c][1] for c in CANDIDATES])
@@ -174,6 +193,7 @@ def normal_deltas(
     scheme: NormalScheme,
     *,
     groups: NDArray[np.int64] | None = None,
+    min_delta: float = 1e-7,
 ) -> NDArray[np.float64]:
     """NORMAL morph-target deltas ``N(p + d) - N(p)`` with N the scheme's normal function.
 
@@ -183,7 +203,11 @@ def normal_deltas(
     (``d != 0``), plus, when welding, the rest of their weld groups; both normals are summed
     over just the triangles touching those vertices, so the cost scales with the corrected
     region, not the mesh. Every other row is exactly 0.0 (sparse accessors rely on it), and so
-    is every row whose contributing triangles did not change. Weld groups always come from
+    is every row whose contributing triangles did not change, and every row whose largest
+    component is below ``min_delta``: the default 1e-7 is about one float32 ulp of a unit
+    vector, so such a delta is rounding noise (a region scaled uniformly keeps its normals
+    but recomputes them with ~1e-16 differences) and storing it would only defeat sparsity.
+    Weld groups always come from
     the *base* positions: a corrective that moves two seam copies differently (a sculpt that
     split the seam) still gives both copies one normal. ``groups`` lets a caller baking many
     targets pass :func:`weld_groups` of the base once. Returns (V, 3) float64, dimensionless.
@@ -222,7 +246,9 @@ def normal_deltas(
     before = _normalize(_accumulate(p, sub, local, len(local_ids), scheme.weighting))
     after = _normalize(_accumulate(p + d, sub, local, len(local_ids), scheme.weighting))
     rows = np.flatnonzero(touched)
-    out[rows] = (after - before)[np.searchsorted(local_ids, group[rows])]
+    delta = (after - before)[np.searchsorted(local_ids, group[rows])]
+    delta[np.max(np.abs(delta), axis=1) < min_delta] = 0.0
+    out[rows] = delta
     return out
 
 
@@ -270,34 +296,52 @@ def _accumulate(
     weighting: str,
 ) -> NDArray[np.float64]:
     """Sum of weighted face normals per id; ``corner_ids`` (F, 3) maps each corner to an id."""
+    return _scatter(_face_contributions(p, tri, weighting), corner_ids, n_ids)
+
+
+def _face_contributions(
+    p: NDArray[np.float64], tri: NDArray[np.int64], weighting: str
+) -> NDArray[np.float64]:
+    """Weighted face normal at each corner, (F * 3, 3) in face-major corner order."""
     p0, p1, p2 = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
-    cross = np.cross(p1 - p0, p2 - p0)  # |cross| = 2 * area
+    e1, e2, e3 = p1 - p0, p2 - p0, p2 - p1
+    cross = _cross(e1, e2)  # |cross| = 2 * area
     if weighting == "area":
         # The factor 2 is common to all faces and vanishes in the normalisation.
-        contrib = np.broadcast_to(cross[:, None, :], (len(tri), 3, 3))
-    else:
-        length = np.linalg.norm(cross, axis=1, keepdims=True)
-        unit = np.divide(cross, length, out=np.zeros_like(cross), where=length > 0)
-        if weighting == "uniform":
-            contrib = np.broadcast_to(unit[:, None, :], (len(tri), 3, 3))
-        else:
-            angles = np.stack(
-                [_corner_angle(p1 - p0, p2 - p0), _corner_angle(p2 - p1, p0 - p1),
-                 _corner_angle(p0 - p2, p1 - p2)],
-                axis=1,
-            )
-            contrib = unit[:, None, :] * angles[:, :, None]
+        return np.repeat(cross, 3, axis=0)
+    length = np.sqrt(np.einsum("ij,ij->i", cross, cross))
+    unit = np.divide(cross, length[:, None], out=np.zeros_like(cross), where=length[:, None] > 0)
+    if weighting == "uniform":
+        return np.repeat(unit, 3, axis=0)
+    # Corner angles: every pair of edges of a triangle spans |cross| = 2 * area, so
+    # angle_c = atan2(2 * area, dot of the two edges leaving corner c) (accurate near 0, pi).
+    dots = np.stack(
+        [np.einsum("ij,ij->i", e1, e2), -np.einsum("ij,ij->i", e1, e3),
+         np.einsum("ij,ij->i", e2, e3)],
+        axis=1,
+    )
+    angles = np.arctan2(length[:, None], dots)  # (F, 3)
+    return (unit[:, None, :] * angles[:, :, None]).reshape(-1, 3)
+
+
+def _scatter(
+    contrib: NDArray[np.float64], corner_ids: NDArray[np.int64], n_ids: int
+) -> NDArray[np.float64]:
+    """Scatter-add (F * 3, 3) corner contributions into (n_ids, 3)."""
     ids = corner_ids.reshape(-1)
-    flat = contrib.reshape(-1, 3)
     # bincount per component is a vectorised scatter-add (much faster than np.add.at); with no
     # triangles it returns int64, hence the cast.
-    sums = [np.bincount(ids, weights=flat[:, k], minlength=n_ids) for k in range(3)]
+    sums = [np.bincount(ids, weights=contrib[:, k], minlength=n_ids) for k in range(3)]
     return np.stack(sums, axis=1).astype(np.float64, copy=False)
 
 
-def _corner_angle(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Angle between edge vectors a and b (radians); atan2 stays accurate near 0 and pi."""
-    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1))
+def _cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Row-wise cross product (np.cross is several times slower on (N, 3) arrays)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 def _normalize(v: NDArray[np.float64]) -> NDArray[np.float64]:
