@@ -114,7 +114,8 @@ def reduce_keys(
     all that is known about the true curve). The first and last keys, and keys with
     ``keep=True``, are always kept. With ``stored_dtype`` (default float32) the line is built
     from the kept keys' times and values rounded to that type, so the bound describes the
-    curve the file will hold; ``None`` uses the values as given.
+    curve the file will hold; ``None`` uses the values as given. Pass float32-representable
+    times (as :func:`sample_times` returns) so that kept keys sit exactly at their samples.
 
     Greedy forward scan: from each kept key, the segment end is pushed forward by doubling
     the span until a check fails, then bisection; each candidate is checked vectorised over
