@@ -52,6 +52,10 @@ WEIGHT_SLACK = 0.5
 #: targets beyond which some engines' fixed morph paths drop targets (glTF's minimum of
 #: 8 morphed attributes; three.js WebGL1 and older engines)
 ENGINE_TARGET_LIMIT = 8
+#: share of the tolerance allowed for the chord error between two driver samples
+REFINE_SHARE = 0.5
+#: at most this many halvings of the sample spacing (30 Hz -> 960 Hz)
+REFINE_DEPTH = 5
 
 Stage = Callable[[str], object]
 
@@ -161,14 +165,42 @@ def _solver_correctives(solver: PSDSolver, examples: list[Example], vertices: in
     return out
 
 
-def _clip_frames(prep: Prepared) -> list[ClipFrames]:
+def _clip_frames(prep: Prepared, scale: np.ndarray) -> list[ClipFrames]:
+    """Sample times per clip: keyframes + the sample-rate grid, refined where needed.
+
+    Engines interpolate the weights linearly between keys, but c(x(t)) is curved, so a
+    30 Hz grid alone bounds the error only *at* the samples. Between two samples the chord
+    error is measured at the midpoint (vertex units: sum_k |c_k - lerp_k| * scale_k, the
+    PSD cardinal weights weighting each example's largest displacement) and the midpoint
+    is added where it exceeds the tolerance share, up to REFINE_DEPTH halvings.
+    """
     out = []
+    limit = REFINE_SHARE * prep.tolerance
     for clip in prep.clips:
         times = drivers.sample_times(clip.keyframe_times(), clip.start, clip.duration,
                                      prep.spec.output.sample_rate)
-        pose = sample_clip(prep.rig.skeleton, clip, times)
-        out.append(ClipFrames(clip, times, prep.binding.features(prep.rig, pose)))
+        weights = prep.solver.evaluate(_features_at(prep, clip, times))
+        for _ in range(REFINE_DEPTH):
+            mid = 0.5 * (times[:-1] + times[1:])
+            mid32 = mid.astype(np.float32).astype(np.float64)
+            usable = (mid32 > times[:-1]) & (mid32 < times[1:])
+            if not usable.any():
+                break
+            w_mid = prep.solver.evaluate(_features_at(prep, clip, mid32[usable]))
+            chord = 0.5 * (weights[:-1][usable] + weights[1:][usable])
+            bad = np.abs(w_mid - chord) @ scale > limit
+            if not bad.any():
+                break
+            times = np.concatenate([times, mid32[usable][bad]])
+            weights = np.concatenate([weights, w_mid[bad]])
+            order = np.argsort(times, kind="stable")
+            times, weights = times[order], weights[order]
+        out.append(ClipFrames(clip, times, _features_at(prep, clip, times)))
     return out
+
+
+def _features_at(prep: Prepared, clip: Clip, times: np.ndarray) -> np.ndarray:
+    return prep.binding.features(prep.rig, sample_clip(prep.rig.skeleton, clip, times))
 
 
 def _encode(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray) -> Encoding:
@@ -234,7 +266,8 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
     mesh = rig.mesh
     correctives = _solver_correctives(prep.solver, prep.examples, mesh.vertex_count)
     with timer("sample"):
-        frames = _clip_frames(prep)
+        example_scale = np.linalg.norm(correctives, axis=2).max(axis=1, initial=0.0)
+        frames = _clip_frames(prep, example_scale)
     with timer("encode"):
         enc = _encode(prep, frames, correctives)
     n_targets = enc.targets.shape[0]
@@ -340,10 +373,13 @@ def _collect_warnings(prep: Prepared, report: BakeReport) -> None:
                 f"skin blend (worst condition {e.worst_condition:.3g}); their corrective was "
                 "regularized")
         if e.residual > prep.tolerance:
+            why = ("vertices with no skin weight on the controls this example moves cannot "
+                   "follow it under WPSD: add controls or use method: psd"
+                   if report.method == "wpsd" else "see the inversion warnings")
             report.warnings.append(
                 f"example {e.name!r}: the baked mesh is {e.residual:.3g} from the sculpt at "
-                f"its pose (tolerance {prep.tolerance:.3g}); see the inversion warnings")
-    for c in report.clips:
+                f"its pose (tolerance {prep.tolerance:.3g}); {why}")
+    for c in report.clips if report.method == "psd" else ():  # wpsd weights are a basis
         lo, hi = c.weight_range
         if lo < -WEIGHT_SLACK or hi > 1 + WEIGHT_SLACK:
             report.warnings.append(

@@ -1,0 +1,207 @@
+"""End-to-end bakes: exactness at the examples, curves vs live drivers, validator, re-bake.
+
+Self-contained cases: the elbow and morphs fixtures with sculpts made here (the LBS-posed
+mesh plus a smooth bulge around the joint, so the correctives are known and local).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from gltf_validator import validator_codes
+from test_rig_three import compare_with_three
+
+from psdbake.bake.drivers import ExistingChannel, sample_existing
+from psdbake.bake.metadata import DriverEvaluator
+from psdbake.bake.pipeline import bake_file
+from psdbake.bake.write import read_channel
+from psdbake.gltf.document import load
+from psdbake.posing import PoseOptions, pose_document
+from psdbake.rig.clips import read_clips, sample_clip
+from psdbake.rig.evaluate import pose_mesh
+from psdbake.rig.mesh import find_mesh, read_mesh
+from psdbake.rig.rotation import parse_rotation
+from psdbake.rig.skeleton import read_skeleton, read_skin
+
+ROOT = Path(__file__).resolve().parent.parent
+ELBOW = ROOT / "fixtures" / "elbow" / "elbow.glb"
+MORPHS = ROOT / "fixtures" / "morphs" / "morphs.glb"
+ANGLES = (45, 90, 120)
+
+
+def _bulged(doc, joint: str, rotation: str, centre: np.ndarray, amount: float) -> np.ndarray:
+    posed = pose_document(doc, PoseOptions(joints={joint: parse_rotation(rotation)}))
+    pos = posed.positions.copy()
+    d = np.linalg.norm(posed.positions - centre, axis=1)
+    bump = amount * np.clip(1 - (d / 0.25) ** 2, 0, None) ** 2  # compact, smooth
+    pos[:, 2] += bump
+    return pos
+
+
+def write_case(tmp: Path, source: Path, joint: str, method: str = "psd",
+               extra: str = "") -> tuple[Path, Path]:
+    doc = load(source)
+    lines = [f"psdbake: 1", f"mesh: 0", f"solver: {{method: {method}}}",
+             "controls:", f"  - joint: {joint}", "examples:"]
+    centre = np.array([1.0, 0.0, 0.0])
+    for a in ANGLES:
+        np.save(tmp / f"s{a}.npy", _bulged(doc, joint, f"euler:0,0,{a}", centre,
+                                           0.05 * a / 90).astype(np.float32))
+        lines += [f"  - name: flex{a}",
+                  f"    pose: {{joints: {{{joint}: {{euler_deg: [0, 0, {a}]}}}}}}",
+                  f"    sculpt: s{a}.npy"]
+    spec = tmp / "spec.yaml"
+    spec.write_text("\n".join(lines) + "\n" + extra)
+    return source, spec
+
+
+def _rig(path: Path):
+    doc = load(path)
+    mesh = read_mesh(doc, find_mesh(doc, 0))
+    skeleton = read_skeleton(doc)
+    return doc, mesh, skeleton, read_skin(doc, mesh.skin)
+
+
+@pytest.fixture
+def elbow_psd(tmp_path: Path):
+    src, spec = write_case(tmp_path, ELBOW, "lowerarm")
+    out = tmp_path / "out.glb"
+    report = bake_file(src, spec, out)
+    return tmp_path, spec, out, report
+
+
+def test_psd_reproduces_every_sculpt_at_its_pose(elbow_psd) -> None:
+    """Output file, evaluated morph-then-skin with live driver weights at each example
+    pose, equals the sculpt within the tolerance (float32 storage is the only loss)."""
+    tmp, _, out, report = elbow_psd
+    doc, mesh, skeleton, skin = _rig(out)
+    block = doc.json["meshes"][0]["extras"]["psdbake"]
+    evaluator = DriverEvaluator.from_block(block["drivers"])
+    first = block["targets"]["first"]
+    for a in ANGLES:
+        rot = parse_rotation(f"euler:0,0,{a}").as_quat()
+        w = evaluator.weights_from_locals(rotations={"lowerarm": rot})[0]
+        # cardinal up to the default ridge: |c - e_k| <= lambda ||Phi^-1|| (1e-8 x ~30)
+        assert np.allclose(w, np.eye(len(ANGLES))[ANGLES.index(a)], atol=1e-6)
+        pose = skeleton.rest_pose().with_rotation(skeleton.names.index("lowerarm"), rot)
+        weights = np.zeros(mesh.target_count)
+        weights[first:first + len(w)] = w
+        pose = pose.with_weights(mesh.nodes[0], weights)
+        result = pose_mesh(mesh, skeleton, skin, pose)
+        sculpt = np.load(tmp / f"s{a}.npy").astype(np.float64)
+        err = np.linalg.norm(result - sculpt, axis=1).max()
+        assert err < 1e-3 * report.tolerance + 1e-6, (a, err)
+    assert all(e.residual < report.tolerance for e in report.examples)
+
+
+def test_baked_curves_follow_live_drivers(elbow_psd) -> None:
+    """Weights channel played by the glTF rules vs the metadata's live evaluator on the
+    clip's poses: within the tolerance in vertex units at every sample."""
+    _, _, out, report = elbow_psd
+    doc, mesh, skeleton, skin = _rig(out)
+    block = doc.json["meshes"][0]["extras"]["psdbake"]
+    evaluator = DriverEvaluator.from_block(block["drivers"])
+    clip = read_clips(doc)[0]
+    channel = read_channel(doc, clip.index, next(
+        c for c, ch in enumerate(doc.json["animations"][0]["channels"])
+        if ch["target"]["path"] == "weights"))
+    times = np.linspace(0, clip.duration, 241)
+    played = sample_existing(channel, times)[:, block["targets"]["first"]:]
+    pose = sample_clip(skeleton, clip, times)
+    rest = np.asarray(skeleton.rest_rotation[skeleton.names.index("lowerarm")])
+    from scipy.spatial.transform import Rotation
+
+    rel = (Rotation.from_quat(rest).inv() *
+           Rotation.from_quat(pose.rotation[:, skeleton.names.index("lowerarm")])).as_quat()
+    live = evaluator.weights([rel])
+    targets = np.stack([t["POSITION"] for t in mesh.targets[block["targets"]["first"]:]])
+    scale = np.linalg.norm(targets, axis=2).max(axis=1)
+    # between the 30 Hz samples the live curve is smooth and the channel linear: bound the
+    # weight error there by the tolerance plus the chord error of a 1/30 s segment
+    bound = np.abs(played - live) @ scale
+    assert bound.max() < 2 * report.tolerance, bound.max()
+    keys = channel.times.astype(np.float64)
+    at_keys = sample_existing(channel, keys)[:, block["targets"]["first"]:]
+    pose_k = sample_clip(skeleton, clip, keys)
+    rel_k = (Rotation.from_quat(rest).inv() *
+             Rotation.from_quat(pose_k.rotation[:, skeleton.names.index("lowerarm")])).as_quat()
+    assert (np.abs(at_keys - evaluator.weights([rel_k])) @ scale).max() <= report.tolerance
+
+
+def test_output_adds_no_validator_findings(elbow_psd, node_tools: Path) -> None:
+    _, _, out, _ = elbow_psd
+    before = {k: v for k, v in validator_codes(ELBOW).items() if k[0] in ("error", "warning")}
+    after = {k: v for k, v in validator_codes(out).items() if k[0] in ("error", "warning")}
+    assert after == before
+
+
+def test_three_js_plays_the_baked_file_like_psdbake(elbow_psd, node_tools: Path) -> None:
+    """An independent engine playing the clip (rotation + weights channels) agrees."""
+    _, _, out, _ = elbow_psd
+    assert compare_with_three(node_tools, out) < 1e-5
+
+
+def test_rebake_replaces_instead_of_duplicating(elbow_psd, tmp_path: Path) -> None:
+    _, spec, out, first = elbow_psd
+    again = tmp_path / "again.glb"
+    report = bake_file(out, spec, again)
+    assert report.rebaked and report.targets_added == first.targets_added
+    a, b = load(out).json, load(again).json
+    for key in ("meshes", "animations", "nodes", "accessors", "asset"):
+        assert a[key] == b[key], key
+    assert len(b["meshes"][0]["primitives"][0]["targets"]) == len(ANGLES)
+
+
+def test_existing_weights_channel_keeps_its_values(tmp_path: Path) -> None:
+    """morphs.glb animates 2 targets in clip Pump: after the bake, those columns at the
+    original keys are bit for bit the original floats, and play the same in between."""
+    doc0 = load(MORPHS)
+    mesh0 = read_mesh(doc0, 0)
+    joint = read_skeleton(doc0).names[int(read_skin(doc0, mesh0.skin).joints[-1])]
+    src, spec = write_case(tmp_path, MORPHS, joint)
+    out = tmp_path / "m.glb"
+    report = bake_file(src, spec, out)
+    doc1 = load(out)
+    anim = next(i for i, a in enumerate(doc0.json["animations"])
+                if any(c["target"]["path"] == "weights" for c in a["channels"]))
+    find = (lambda d: next(c for c, ch in enumerate(d.json["animations"][anim]["channels"])
+                           if ch["target"]["path"] == "weights"))
+    before, after = read_channel(doc0, anim, find(doc0)), read_channel(doc1, anim, find(doc1))
+    m0 = before.values.shape[-1]
+    assert after.values.shape[-1] == m0 + report.targets_added
+    idx = np.searchsorted(after.times, before.times)
+    assert np.array_equal(after.times[idx], before.times)
+    assert np.array_equal(after.values[idx][..., :m0], before.values)
+    t = np.linspace(0, float(before.times[-1]), 199)
+    narrowed = ExistingChannel(after.times, after.values[..., :m0], after.interpolation)
+    assert np.allclose(sample_existing(narrowed, t), sample_existing(before, t), atol=1e-6)
+    names = doc1.json["meshes"][0]["extras"]["targetNames"]
+    assert names[:m0] == mesh0.target_names and len(names) == m0 + report.targets_added
+
+
+def test_wpsd_bake_is_within_tolerance_and_reported(tmp_path: Path) -> None:
+    src, spec = write_case(tmp_path, ELBOW, "lowerarm", method="wpsd")
+    spec.write_text(spec.read_text().replace("  - joint: lowerarm",
+                                             "  - joint: lowerarm\n  - joint: upperarm"))
+    out = tmp_path / "w.glb"
+    report = bake_file(src, spec, out)
+    assert report.method == "wpsd"
+    assert 0 < report.targets_added <= 64
+    assert report.encoding_error <= 0.5 * report.tolerance
+    assert report.max_bake_error <= report.tolerance
+    block = load(out).json["meshes"][0]["extras"]["psdbake"]
+    assert block["method"] == "wpsd" and block["targets"]["count"] == report.targets_added
+
+
+def test_report_json_lists_examples_and_totals(elbow_psd) -> None:
+    _, _, _, report = elbow_psd
+    data = json.loads(json.dumps(report.to_json()))
+    assert data["psdbake_report"] == 1
+    assert [e["name"] for e in data["examples"]] == [f"flex{a}" for a in ANGLES]
+    assert all(e["vertices_touched"] > 0 for e in data["examples"])
+    totals = data["totals"]
+    assert totals["targets_added"] == len(ANGLES) and totals["bytes_added"] > 0
+    assert set(totals["seconds"]) >= {"load", "examples", "solve", "curves", "save"}
