@@ -44,7 +44,7 @@ def _bulged(doc, joint: str, rotation: str, centre: np.ndarray, amount: float) -
 def write_case(tmp: Path, source: Path, joint: str, method: str = "psd",
                extra: str = "") -> tuple[Path, Path]:
     doc = load(source)
-    lines = [f"psdbake: 1", f"mesh: 0", f"solver: {{method: {method}}}",
+    lines = ["psdbake: 1", "mesh: 0", f"solver: {{method: {method}}}",
              "controls:", f"  - joint: {joint}", "examples:"]
     centre = np.array([1.0, 0.0, 0.0])
     for a in ANGLES:
@@ -167,8 +167,10 @@ def test_existing_weights_channel_keeps_its_values(tmp_path: Path) -> None:
     doc1 = load(out)
     anim = next(i for i, a in enumerate(doc0.json["animations"])
                 if any(c["target"]["path"] == "weights" for c in a["channels"]))
-    find = (lambda d: next(c for c, ch in enumerate(d.json["animations"][anim]["channels"])
-                           if ch["target"]["path"] == "weights"))
+    def find(d) -> int:
+        return next(c for c, ch in enumerate(d.json["animations"][anim]["channels"])
+                    if ch["target"]["path"] == "weights")
+
     before, after = read_channel(doc0, anim, find(doc0)), read_channel(doc1, anim, find(doc1))
     m0 = before.values.shape[-1]
     assert after.values.shape[-1] == m0 + report.targets_added
