@@ -54,7 +54,15 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from psdbake.errors import SpecError
 
@@ -217,6 +225,22 @@ class Spec(_Model):
     controls: Literal["all"] | Annotated[list[ControlSpec], Field(min_length=1)] = "all"
     examples: Annotated[list[ExampleSpec], Field(min_length=1)]
     output: OutputSpec = Field(default_factory=OutputSpec)
+    _path: Path = PrivateAttr(default=Path("<spec>"))
+    _lines: dict[str, int] = PrivateAttr(default_factory=dict)
+
+    @property
+    def path(self) -> Path:
+        """The spec file (relative paths inside it are relative to its folder)."""
+        return self._path
+
+    def error(self, where: str, message: str) -> SpecError:
+        """A SpecError reading ``spec.yaml:LINE: where: message`` (line of ``where``, or of
+        its closest enclosing field)."""
+        field = where
+        while field and field not in self._lines:
+            field = field.rsplit("[", 1)[0] if field.endswith("]") else field.rpartition(".")[0]
+        line = self._lines.get(field)
+        return SpecError(f"{self._path}{f':{line}' if line else ''}: {where}: {message}")
 
     @model_validator(mode="after")
     def _unique_names(self) -> Spec:
@@ -286,7 +310,7 @@ def parse_spec(text: str, path: str | Path = "<spec>") -> Spec:
             path=path,
         )
     try:
-        return Spec.model_validate(data)
+        spec = Spec.model_validate(data)
     except ValidationError as exc:
         lines = dict(_node_lines(node)) if node is not None else {}
         # In a union (``"all" | [controls]``) the deepest error is the one about what the
@@ -301,6 +325,9 @@ def parse_spec(text: str, path: str | Path = "<spec>") -> Spec:
         more = f" (and {exc.error_count() - 1} more problems)" if exc.error_count() > 1 else ""
         where = f"{Path(path)}:{line}" if line else str(Path(path))
         raise SpecError(f"{where}: {_format_loc(loc)}: {msg}{more}") from exc
+    spec._path = Path(path)
+    spec._lines = {_format_loc(loc): line for loc, line in _node_lines(node)}
+    return spec
 
 
 def _allowed_fields(loc: tuple[Any, ...]) -> str:

@@ -20,7 +20,6 @@ bounded by that fraction of the tolerance and is included in the reported residu
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -32,7 +31,7 @@ from psdbake.rig.evaluate import morph_weights, morphed_positions
 from psdbake.rig.rotation import as_quat, rotation_from_mapping
 from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
 from psdbake.rig.skinning import InversionReport, invert_lbs, lbs
-from psdbake.spec import ExampleSpec, PoseSpec
+from psdbake.spec import ExampleSpec, PoseSpec, Spec
 
 NOISE_FLOOR = 1e-3
 
@@ -50,12 +49,12 @@ class Example:
     inversion: InversionReport | None
 
 
-def resolve_pose(pose: PoseSpec, rig: BakeRig, spec_path: Path, where: str) -> NodePose:
+def resolve_pose(pose: PoseSpec, rig: BakeRig, spec: Spec, where: str) -> NodePose:
     """The example's pose: the clip at its time (or the rest pose), then the listed joints'
     local rotations/translations and morph weights set over it."""
 
     def fail(exc: GltfError | InputError, field: str) -> SpecError:
-        return SpecError(f"{where}.{field}: {exc.message}", path=spec_path)
+        return spec.error(f"{where}.{field}", exc.message)
 
     skeleton = rig.skeleton
     if pose.animation is not None:
@@ -82,7 +81,7 @@ def resolve_pose(pose: PoseSpec, rig: BakeRig, spec_path: Path, where: str) -> N
     if pose.morph_weights:
         weights = morph_weights(rig.mesh, skeleton, result, rig.mesh_node)[0].copy()
         for ref, value in pose.morph_weights.items():
-            weights[find_target(rig.mesh, ref, spec_path, f"{where}.morph_weights")] = value
+            weights[find_target(rig.mesh, ref, spec, f"{where}.morph_weights.{ref}")] = value
         result = result.with_weights(rig.mesh_node, weights)
     return result
 
@@ -104,18 +103,18 @@ def posed(rig: BakeRig, pose: NodePose, delta: np.ndarray | None = None) -> np.n
 
 
 def resolve_example(
-    example: ExampleSpec, index: int, rig: BakeRig, spec_path: Path, tolerance: float
+    example: ExampleSpec, index: int, rig: BakeRig, spec: Spec, tolerance: float
 ) -> Example:
     where = f"examples[{index}]"
-    pose = resolve_pose(example.pose, rig, spec_path, f"{where}.pose")
+    pose = resolve_pose(example.pose, rig, spec, f"{where}.pose")
     mesh = rig.mesh
     if example.corrective is not None:
-        target = find_target(mesh, example.corrective.morph_target, spec_path,
+        target = find_target(mesh, example.corrective.morph_target, spec,
                              f"{where}.corrective.morph_target")
         delta = mesh.targets[target].get("POSITION", np.zeros_like(mesh.positions)).copy()
         return Example(example.name, pose, delta, f"morph_target:{mesh.target_names[target]}",
                        None, None)
-    sculpt_path = (spec_path.parent / example.sculpt).resolve()
+    sculpt_path = (spec.path.parent / example.sculpt).resolve()
     sculpt = read_positions(sculpt_path, expected_vertices=mesh.vertex_count)
     mats, base = skinning_at(rig, pose)
     delta, report = invert_lbs(sculpt, base, mesh.joints, mesh.weights, mats)

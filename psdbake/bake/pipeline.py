@@ -29,10 +29,15 @@ import numpy as np
 from psdbake.bake import drivers, metadata, write
 from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
 from psdbake.bake.examples import Example, residual, resolve_example
-from psdbake.bake.normals import detect_normal_scheme, normal_deltas, tangent_deltas
+from psdbake.bake.normals import (
+    detect_normal_scheme,
+    normal_deltas,
+    tangent_deltas,
+    weld_groups,
+)
 from psdbake.bake.report import BakeReport, ClipReport, ExampleReport
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
-from psdbake.errors import BakeFailed, InputError, SpecError
+from psdbake.errors import BakeFailed, GltfError, InputError, SolveError, SpecError
 from psdbake.gltf.document import Document, load, save
 from psdbake.psd.solve import IllConditionedWarning, PSDSolver
 from psdbake.psd.solve import build as build_psd
@@ -100,32 +105,45 @@ class _Timer:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
 
 
-def prepare(doc: Document, spec: Spec, spec_path: Path, timer: _Timer | None = None
-            ) -> Prepared:
+def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
     """Resolve the rig, the pose space, the examples and the PSD system (no writing)."""
     timer = timer or _Timer(None)
     with timer("load"):
-        mesh_index = find_mesh(doc, spec.mesh)
+        try:
+            mesh_index = find_mesh(doc, spec.mesh)
+        except GltfError as exc:
+            raise spec.error("mesh", f"{exc.message} in {doc.path}") from None
         stripped = write.strip_bake(doc, mesh_index)
         rig = load_rig(doc, mesh_index)
-        binding = bind_pose_space(spec, rig, spec_path)
+        binding = bind_pose_space(spec, rig)
         tolerance = (AUTO_TOLERANCE * rig.bbox_diagonal() if spec.output.tolerance == "auto"
                      else float(spec.output.tolerance))
         if not tolerance > 0:
-            raise InputError(f"mesh {rig.mesh.name!r} has no extent: give output.tolerance",
-                             path=spec_path)
-        clips = _selected_clips(spec, rig, spec_path)
+            raise spec.error("output.tolerance",
+                             f"mesh {rig.mesh.name!r} has no extent: give a tolerance")
+        clips = _selected_clips(spec, rig)
     with timer("examples"):
-        examples = [resolve_example(e, i, rig, spec_path, tolerance)
+        examples = [resolve_example(e, i, rig, spec, tolerance)
                     for i, e in enumerate(spec.examples)]
     notes: list[str] = []
-    with timer("solve"):
+    with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
-    return Prepared(doc, spec, spec_path, rig, binding, examples, solver, clips, tolerance,
+    return Prepared(doc, spec, spec.path, rig, binding, examples, solver, clips, tolerance,
                     stripped, notes)
 
 
-def _selected_clips(spec: Spec, rig: BakeRig, spec_path: Path) -> list[Clip]:
+@contextmanager
+def _in_spec(spec: Spec) -> Iterator[None]:
+    """Name the spec in solver errors (duplicate poses, singular systems, bad options)."""
+    try:
+        yield
+    except (SolveError, InputError) as exc:
+        if exc.path is not None:
+            raise
+        raise SpecError(exc.message, path=spec.path) from None
+
+
+def _selected_clips(spec: Spec, rig: BakeRig) -> list[Clip]:
     if spec.output.animations == "all":
         return list(rig.clips)
     out = []
@@ -133,7 +151,7 @@ def _selected_clips(spec: Spec, rig: BakeRig, spec_path: Path) -> list[Clip]:
         try:
             out.append(find_clip(rig.clips, ref))
         except InputError as exc:
-            raise SpecError(f"output.animations[{i}]: {exc.message}", path=spec_path) from None
+            raise spec.error(f"output.animations[{i}]", exc.message) from None
     return out
 
 
@@ -234,6 +252,7 @@ def _target_data(prep: Prepared, enc: Encoding, names: list[str]) -> list[write.
                 f"the mesh's normals match no standard recipe (closest: {scheme.weighting}"
                 f"{', welded' if scheme.weld else ''}, max {scheme.max_angle_deg:.2g} deg off);"
                 " normal deltas carry the shape change onto them")
+    groups = weld_groups(mesh.positions) if scheme is not None and scheme.weld else None
     out = []
     for m, name in enumerate(names):
         position = np.zeros((mesh.vertex_count, 3))
@@ -242,7 +261,8 @@ def _target_data(prep: Prepared, enc: Encoding, names: list[str]) -> list[write.
         position = position.astype(np.float32).astype(np.float64)
         attrs = {"POSITION": position}
         if scheme is not None:
-            dn = normal_deltas(mesh.positions, mesh.triangles, position, scheme)
+            dn = normal_deltas(mesh.positions, mesh.triangles, position, scheme,
+                               groups=groups)
             attrs["NORMAL"] = dn
             if mesh.tangents is not None:
                 attrs["TANGENT"] = tangent_deltas(mesh.normals, mesh.tangents, dn)
@@ -268,7 +288,7 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
     with timer("sample"):
         example_scale = np.linalg.norm(correctives, axis=2).max(axis=1, initial=0.0)
         frames = _clip_frames(prep, example_scale)
-    with timer("encode"):
+    with timer("encode"), _in_spec(spec):
         enc = _encode(prep, frames, correctives)
     n_targets = enc.targets.shape[0]
     if spec.solver.method == "psd":
@@ -384,8 +404,8 @@ def _collect_warnings(prep: Prepared, report: BakeReport) -> None:
         if lo < -WEIGHT_SLACK or hi > 1 + WEIGHT_SLACK:
             report.warnings.append(
                 f"clip {c.name!r}: driver weights reach [{lo:.3g}, {hi:.3g}], far outside "
-                "[0, 1] (poses far from every example, or sigma too small); consider "
-                "solver.clamp or a larger sigma")
+                "[0, 1]: examples close together for this sigma ring between them; consider "
+                "solver.clamp, examples farther apart, or a different sigma")
     if report.total_targets > ENGINE_TARGET_LIMIT:
         report.warnings.append(
             f"mesh {report.mesh!r} now has {report.total_targets} morph targets; engines "
@@ -406,7 +426,7 @@ def _same_file(a: Path, b: Path) -> bool:
 def check_file(input_path: Path, spec_path: Path) -> Prepared:
     """Validate the spec against the file (everything up to the solve); writes nothing."""
     spec = load_spec(spec_path)
-    return prepare(load(input_path), spec, Path(spec_path))
+    return prepare(load(input_path), spec)
 
 
 def bake_file(input_path: Path, spec_path: Path, output_path: Path, *, force: bool = False,
@@ -422,7 +442,7 @@ def bake_file(input_path: Path, spec_path: Path, output_path: Path, *, force: bo
     with timer("load"):
         spec = load_spec(spec_path)
         doc = load(input_path)
-    prep = prepare(doc, spec, spec_path, timer)
+    prep = prepare(doc, spec, timer)
     report = bake_document(prep, timer)
     with timer("save"):
         save(prep.doc, output_path)

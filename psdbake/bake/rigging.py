@@ -17,11 +17,10 @@ scalar controls, which act on the whole mesh.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from psdbake.errors import GltfError, SpecError
+from psdbake.errors import GltfError
 from psdbake.gltf.document import Document
 from psdbake.psd.pose_space import Control, PoseSpace
 from psdbake.rig.clips import Clip, read_clips
@@ -124,7 +123,7 @@ def _relative_rotation(rest: np.ndarray, local: np.ndarray) -> np.ndarray:
     return rel.as_quat()
 
 
-def bind_pose_space(spec: Spec, rig: BakeRig, spec_path: Path) -> PoseSpaceBinding:
+def bind_pose_space(spec: Spec, rig: BakeRig) -> PoseSpaceBinding:
     """The spec's controls (or ``all``: every skin joint, rotvec) bound to the rig."""
     controls = spec.controls
     if controls == "all":
@@ -134,19 +133,19 @@ def bind_pose_space(spec: Spec, rig: BakeRig, spec_path: Path) -> PoseSpaceBindi
     for i, c in enumerate(controls):
         where = f"controls[{i}]"
         if c.kind == "scalar":
-            target = find_target(rig.mesh, c.morph_weight, spec_path, where)
+            target = find_target(rig.mesh, c.morph_weight, spec, f"{where}.morph_weight")
             name = f"morph:{rig.mesh.target_names[target]}"
             binding = ControlBinding(c, name, "scalar", None, target)
         else:
             try:
                 node = find_node(rig.skeleton, c.ref)
             except GltfError as exc:
-                raise SpecError(f"{where}: {exc.message}", path=spec_path) from None
+                raise spec.error(where, exc.message) from None
             base = rig.skeleton.names[node]
             name = base if c.kind == "rotation" else f"translation:{base}"
             binding = ControlBinding(c, name, c.kind, node, None)
         if any(b.name == binding.name for b in bindings):
-            raise SpecError(f"{where}: control {binding.name!r} is listed twice", path=spec_path)
+            raise spec.error(where, f"control {binding.name!r} is listed twice")
         bindings.append(binding)
         psd_controls.append(
             Control(
@@ -160,17 +159,17 @@ def bind_pose_space(spec: Spec, rig: BakeRig, spec_path: Path) -> PoseSpaceBindi
     return PoseSpaceBinding(PoseSpace(psd_controls), tuple(bindings))
 
 
-def find_target(mesh: MeshData, ref: int | str, spec_path: Path, where: str) -> int:
+def find_target(mesh: MeshData, ref: int | str, spec: Spec, where: str) -> int:
     """Index of an existing morph target by name or index, or a SpecError naming ``where``."""
     names = mesh.target_names
     if isinstance(ref, int) and not isinstance(ref, bool):
         if 0 <= ref < len(names):
             return ref
-        raise SpecError(f"{where}: morph target {ref} out of range (mesh {mesh.name!r} has "
-                        f"{len(names)})", path=spec_path)
+        raise spec.error(where, f"morph target {ref} out of range (mesh {mesh.name!r} has "
+                                f"{len(names)})")
     if ref in names:
         return names.index(ref)
     shown = ", ".join(names) if names else "none"
-    raise SpecError(f"{where}: mesh {mesh.name!r} has no morph target {ref!r} (targets: "
-                    f"{shown})", path=spec_path)
+    raise spec.error(where, f"mesh {mesh.name!r} has no morph target {ref!r} (targets: "
+                            f"{shown})")
 
