@@ -68,7 +68,7 @@ def resolve_pose(pose: PoseSpec, rig: BakeRig, spec: Spec, where: str) -> NodePo
     for ref, rotation in pose.joints.items():
         try:
             node = find_node(skeleton, ref)
-            quat = as_quat(rotation_from_mapping(rotation.model_dump(exclude_none=True)))
+            quat = as_quat(rotation_from_mapping(rotation.model_dump(exclude_unset=True)))
         except (GltfError, InputError) as exc:
             raise fail(exc, f"joints.{ref}") from None
         result = result.with_rotation(node, quat)
