@@ -37,6 +37,7 @@ from psdbake.bake.normals import (
 )
 from psdbake.bake.report import BakeReport, ClipReport, ExampleReport
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
+from psdbake.bake.threads import fixed_blas_threads
 from psdbake.errors import BakeFailed, GltfError, InputError, SolveError, SpecError
 from psdbake.gltf.document import Document, load, save
 from psdbake.psd.solve import IllConditionedWarning, PSDSolver
@@ -442,8 +443,9 @@ def bake_file(input_path: Path, spec_path: Path, output_path: Path, *, force: bo
     with timer("load"):
         spec = load_spec(spec_path)
         doc = load(input_path)
-    prep = prepare(doc, spec, timer)
-    report = bake_document(prep, timer)
+    with fixed_blas_threads():  # the same bytes whatever the BLAS thread count
+        prep = prepare(doc, spec, timer)
+        report = bake_document(prep, timer)
     with timer("save"):
         save(prep.doc, output_path)
     report.seconds = dict(timer.seconds)

@@ -1,0 +1,37 @@
+"""A fixed BLAS thread count while baking, so the output bytes do not depend on it.
+
+OpenBLAS (numpy's and scipy's BLAS/LAPACK) partitions matrix products and eigen-solvers
+differently for different thread counts, so float64 sums come out in a different order.
+Measured: the WPSD Gram matrix ``block @ block.T`` (127 x 576) differs by up to 8e-17
+between OPENBLAS_NUM_THREADS=1 and 2, ``eigh`` then differs in the last bits, and the
+driver metadata (written as full float64 JSON numbers) differed between the two runs. The
+float32 buffers happened to agree, but any value near a float32 rounding boundary, and the
+curve reduction's keep/drop decisions at the tolerance, could differ too.
+
+:func:`fixed_blas_threads` pins every BLAS/OpenMP pool loaded in the process to
+:data:`BAKE_THREADS` for the duration of a bake (threadpoolctl), whatever
+OPENBLAS_NUM_THREADS, OMP_NUM_THREADS or MKL_NUM_THREADS say. Parallelism comes from
+running bakes side by side instead (``psdbake bake --manifest M -j N``, make -j, ninja).
+Without threadpoolctl installed the bake still runs, with the environment's thread count.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+#: BLAS/OpenMP threads used inside a bake (1: the result is the single-threaded one)
+BAKE_THREADS = 1
+
+
+@contextmanager
+def fixed_blas_threads(threads: int = BAKE_THREADS) -> Iterator[None]:
+    """Run the body with every loaded BLAS/OpenMP thread pool limited to ``threads``."""
+    try:
+        import scipy.linalg  # noqa: F401  (load scipy's own BLAS before limiting it)
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl is a dependency
+        yield
+        return
+    with threadpool_limits(limits=threads):
+        yield
