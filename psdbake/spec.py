@@ -141,16 +141,25 @@ class ControlSpec(_Model):
 
 
 class JointRotationSpec(_Model):
-    """A joint's local rotation: Euler degrees with an order, or a glTF (x, y, z, w) quaternion."""
+    """A joint's local rotation (it replaces the rest or clip rotation), one of:
+    ``euler_deg`` [x, y, z] with ``order`` (axes in the order applied, about the parent's
+    fixed axes: XYZ = X first; see :mod:`psdbake.rig.rotation`), a glTF ``quaternion``
+    [x, y, z, w], or ``axis`` [x, y, z] with ``angle_deg``."""
 
     euler_deg: Annotated[list[float], Field(min_length=3, max_length=3)] | None = None
     order: str = "XYZ"
     quaternion: Annotated[list[float], Field(min_length=4, max_length=4)] | None = None
+    axis: Annotated[list[float], Field(min_length=3, max_length=3)] | None = None
+    angle_deg: float | None = None
 
     @model_validator(mode="after")
     def _one_form(self) -> JointRotationSpec:
-        if (self.euler_deg is None) == (self.quaternion is None):
-            raise ValueError("give exactly one of 'euler_deg' (with 'order') or 'quaternion'")
+        forms = [self.euler_deg, self.quaternion, self.axis]
+        if sum(f is not None for f in forms) != 1:
+            raise ValueError("give exactly one of 'euler_deg' (with 'order'), 'quaternion', "
+                             "or 'axis' (with 'angle_deg')")
+        if (self.axis is None) != (self.angle_deg is None):
+            raise ValueError("'axis' and 'angle_deg' go together")
         if self.euler_deg is not None:
             order = self.order.upper()
             if sorted(order) != ["X", "Y", "Z"]:
