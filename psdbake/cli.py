@@ -1,6 +1,6 @@
 """The ``psdbake`` command line (typer). Parsing, calls into the library, printing; no logic.
 
-Commands: ``inspect``, ``pose``, ``bake``, ``check``, ``schema``. Global options
+Commands: ``inspect``, ``pose``, ``bake``, ``check``, ``schema``, ``diff``. Global options
 ``--version`` and ``--debug`` come before the command.
 
 Errors: a :class:`~psdbake.errors.PsdbakeError` prints one line ``psdbake: <message>`` on
@@ -18,12 +18,14 @@ import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import NoReturn
 
 import typer
 from rich.console import Console
 
 from psdbake import __version__
-from psdbake.errors import EXIT_FAILED, PsdbakeError
+from psdbake.diff import DEFAULT_TOLERANCE
+from psdbake.errors import EXIT_FAILED, EXIT_INPUT, PsdbakeError
 from psdbake.gltf.document import load
 from psdbake.meshio import writable_suffixes
 from psdbake.posing import PoseOptions, pose_document, write_pose
@@ -82,6 +84,12 @@ def _reporting(ctx: typer.Context) -> Iterator[None]:
             err=True,
         )
         raise typer.Exit(EXIT_FAILED) from None
+
+
+def _usage_error(message: str) -> NoReturn:
+    """A usage error found after parsing: one stderr line, exit 2 (like click's own)."""
+    typer.echo(f"psdbake: {message}", err=True)
+    raise typer.Exit(EXIT_INPUT)
 
 
 @app.command()
@@ -171,33 +179,124 @@ def pose(
 @app.command()
 def bake(
     ctx: typer.Context,
-    file: Path = typer.Argument(..., metavar="IN", help="Input .gltf or .glb."),
-    spec: Path = typer.Argument(..., metavar="SPEC", help="The bake spec (YAML, psdbake: 1)."),
-    out: Path = typer.Option(..., "-o", "--out", metavar="OUT", help="Output .glb or .gltf."),
+    file: Path | None = typer.Argument(None, metavar="IN", help="Input .gltf or .glb."),
+    spec: Path | None = typer.Argument(
+        None, metavar="SPEC", help="The bake spec (YAML, psdbake: 1)."
+    ),
+    out: Path | None = typer.Option(
+        None, "-o", "--out", metavar="OUT", help="Output .glb or .gltf (required with IN SPEC)."
+    ),
     report: Path | None = typer.Option(
         None, "--report", metavar="R.json", help="Write the JSON bake report here."
     ),
+    depfile: Path | None = typer.Option(
+        None,
+        "--depfile",
+        metavar="D",
+        help="Write a Make/Ninja depfile (OUT: every file read), after OUT.",
+    ),
+    manifest: Path | None = typer.Option(
+        None,
+        "--manifest",
+        metavar="M.yaml",
+        help="Run the jobs [{input, spec, output}] of M.yaml instead of IN SPEC -o OUT.",
+    ),
+    jobs: int = typer.Option(
+        1, "-j", "--jobs", metavar="N", min=1, help="Manifest jobs run in N processes."
+    ),
     force: bool = typer.Option(False, "--force", help="Allow OUT to be IN."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar and no summary."),
-    as_json: bool = typer.Option(False, "--json", help="Print the report JSON on stdout."),
+    as_json: bool = typer.Option(
+        False, "--json", help="Print the report JSON (manifest: the results JSON) on stdout."
+    ),
 ) -> None:
-    """Solve PSD/WPSD from SPEC and write corrective morph targets and driver curves."""
-    from psdbake.bake.pipeline import bake_file
+    """Solve PSD/WPSD from SPEC and write corrective morph targets and driver curves.
 
+    Exit 0 success, 1 bake failed (manifest: any job failed), 2 usage or input error.
+    """
+    from psdbake import buildtools
+
+    if manifest is not None:
+        given = [name for name, value in (("IN", file), ("SPEC", spec), ("-o", out),
+                 ("--report", report), ("--depfile", depfile)) if value is not None]
+        if given:
+            _usage_error(f"bake: --manifest cannot be combined with {', '.join(given)} "
+                         "(give report and depfile per job in the manifest)")
+        with _reporting(ctx):
+            job_list = buildtools.load_manifest(manifest)
+
+            def progress(result: buildtools.JobResult) -> None:
+                if not quiet and not as_json:
+                    typer.echo(f"psdbake: [{result.status}] {result.name} "
+                               f"({result.seconds:.1f} s)", err=True)
+
+            results = buildtools.run_jobs(job_list, jobs, force=force, on_done=progress)
+            for result in results:
+                for warning in result.warnings:
+                    typer.echo(f"psdbake: warning: {result.name}: {warning}", err=True)
+                if not result.ok:
+                    typer.echo(f"psdbake: {result.name}: {result.message}", err=True)
+            if as_json:
+                typer.echo(json.dumps(buildtools.results_json(results), indent=2))
+            elif not quiet:
+                Console().print(buildtools.render_results(results))
+        if not all(r.ok for r in results):
+            raise typer.Exit(EXIT_FAILED)
+        return
+    missing = [name for name, value in (("IN", file), ("SPEC", spec), ("-o OUT", out))
+               if value is None]
+    if missing:
+        _usage_error(f"bake: missing {' and '.join(missing)} (or give --manifest M.yaml); "
+                     "see psdbake bake -h")
+    assert file is not None and spec is not None and out is not None
     with _reporting(ctx), bake_progress(enabled=not quiet) as on_stage:
-        result = bake_file(file, spec, out, force=force, on_stage=on_stage)
+        result = buildtools.bake_outputs(file, spec, out, force=force, report=report,
+                                         depfile=depfile, on_stage=on_stage)
     with _reporting(ctx):
-        data = result.to_json()
-        if report is not None:
-            from psdbake.views import write_json
-
-            write_json(report, data)
         for warning in result.warnings:
             typer.echo(f"psdbake: warning: {warning}", err=True)
         if as_json:
-            typer.echo(json.dumps(data, indent=2))
+            typer.echo(json.dumps(result.to_json(), indent=2))
         elif not quiet:
             Console().print(render_report(result))
+
+
+@app.command()
+def diff(
+    ctx: typer.Context,
+    a: Path = typer.Argument(..., metavar="A", help="A .gltf or .glb file."),
+    b: Path = typer.Argument(..., metavar="B", help="The .gltf or .glb file to compare with."),
+    tol: float = typer.Option(
+        DEFAULT_TOLERANCE,
+        "--tol",
+        metavar="T",
+        min=0.0,
+        help="Absolute tolerance on every number (model units for geometry).",
+    ),
+    ignore: list[str] | None = typer.Option(
+        None,
+        "--ignore",
+        metavar="PATH",
+        help="Skip members whose JSON pointer matches this fnmatch pattern (repeatable).",
+    ),
+    as_json: bool = typer.Option(
+        False, "--json", help="Print the documented JSON object (psdbake.diff) instead."
+    ),
+) -> None:
+    """Compare two glTF files by meaning (geometry, targets, skins, sampled clips, JSON).
+
+    Exit 0 equal within T, 1 different, 2 input error.
+    """
+    from psdbake.diff import diff_files
+
+    with _reporting(ctx):
+        result = diff_files(a, b, tol=tol, ignore=ignore or ())
+        if as_json:
+            typer.echo(json.dumps(result.to_json(), indent=2))
+        else:
+            typer.echo("\n".join(result.summary_lines()))
+    if not result.equal:
+        raise typer.Exit(EXIT_FAILED)
 
 
 @app.command()
