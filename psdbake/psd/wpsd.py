@@ -49,7 +49,8 @@ Memory (8-byte floats; N examples, P poses, C controls, U unique rows):
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,6 +84,24 @@ CACHE_BYTES = 512 * 2**20
 #: rows with at least this many vertices are applied with one BLAS product each; smaller
 #: ones are gathered into batched products.
 _LARGE_GROUP = 16
+
+
+@contextmanager
+def _single_blas_thread() -> Iterator[None]:
+    """Limit BLAS to one thread while thousands of small products run.
+
+    Measured on the 2-vCPU bench machine: 4300 products of (100 x 33) x (33 x 600) took 45 s
+    with OpenBLAS's 2 threads and 6 s with 1 (thread hand-off dominates small products,
+    worse when other processes share the CPUs). threadpoolctl is optional: without it the
+    default threading is kept.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl is a dev dependency today
+        yield
+        return
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 def unique_rows(
@@ -564,22 +583,41 @@ class WPSDSolver:
         elif out.shape != shape:
             raise InputError(f"out must have shape {shape}, got {out.shape}")
         dq = self.space.control_sq_distances(xq, self.features)
-        offsets, order = self._row_offsets, self._vertex_order
-        u_total = self.system.rows.shape[0]
         step = self._chunk_rows(p)
-        # vertices per gathered piece so that gathered correctives + per-vertex weights fit
-        piece = max(1, int(self.chunk_bytes // (8 * (3 * n + p * n + 3 * p))))
+        big_piece = max(1, int(self.chunk_bytes // (8 * 3 * (n + p))))
+        gather = np.empty(n * big_piece * 3)  # reused: fresh buffers page-fault every call
+        result = np.empty(p * big_piece * 3)
+        with _single_blas_thread():
+            self._apply_rows(dq, d, out, step, big_piece, gather, result)
+        return out
+
+    def _apply_rows(
+        self,
+        dq: np.ndarray,
+        d: np.ndarray,
+        out: np.ndarray,
+        step: int,
+        big_piece: int,
+        gather: np.ndarray,
+        result: np.ndarray,
+    ) -> None:
+        n, p = self.n_examples, dq.shape[0]
+        offsets, order = self._row_offsets, self._vertex_order
         counts = np.diff(offsets)
+        u_total = self.system.rows.shape[0]
+        piece = max(1, int(self.chunk_bytes // (8 * (3 * n + p * n + 3 * p))))
         for start in range(0, u_total, step):
             stop = min(u_total, start + step)
             cw = self._weights_chunk(dq, start, stop)  # (u, P, N)
             large = np.flatnonzero(counts[start:stop] >= _LARGE_GROUP)
             for r in large:  # one BLAS product per shared row (pieces bound the gather)
                 verts = order[offsets[start + r] : offsets[start + r + 1]]
-                big_piece = max(1, int(self.chunk_bytes // (8 * 3 * (n + p))))
                 for lo in range(0, verts.size, big_piece):
                     vv = verts[lo : lo + big_piece]
-                    res = cw[r] @ d[:, vv, :].reshape(n, -1)
+                    g = gather[: n * vv.size * 3].reshape(n, vv.size, 3)
+                    np.take(d, vv, axis=1, out=g)
+                    res = result[: p * vv.size * 3].reshape(p, vv.size * 3)
+                    np.matmul(cw[r], g.reshape(n, -1), out=res)
                     out[:, vv, :] = res.reshape(p, vv.size, 3)
             # the remaining vertices of this chunk (rows shared by few vertices): gathered
             # into batched (P, N) x (N, 3) products
@@ -590,4 +628,3 @@ class WPSDSolver:
                 wv = cw[self.system.row_index[vv] - start]  # (nv, P, N)
                 res = np.matmul(wv, d[:, vv, :].transpose(1, 0, 2))  # (nv, P, 3)
                 out[:, vv, :] = res.transpose(1, 0, 2)
-        return out
