@@ -12,7 +12,6 @@ curve reduction's keep/drop decisions at the tolerance, could differ too.
 :data:`BAKE_THREADS` for the duration of a bake (threadpoolctl), whatever
 OPENBLAS_NUM_THREADS, OMP_NUM_THREADS or MKL_NUM_THREADS say. Parallelism comes from
 running bakes side by side instead (``psdbake bake --manifest M -j N``, make -j, ninja).
-Without threadpoolctl installed the bake still runs, with the environment's thread count.
 """
 
 from __future__ import annotations
@@ -27,11 +26,8 @@ BAKE_THREADS = 1
 @contextmanager
 def fixed_blas_threads(threads: int = BAKE_THREADS) -> Iterator[None]:
     """Run the body with every loaded BLAS/OpenMP thread pool limited to ``threads``."""
-    try:
-        import scipy.linalg  # noqa: F401  (load scipy's own BLAS before limiting it)
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - threadpoolctl is a dependency
-        yield
-        return
+    import scipy.linalg  # noqa: F401  (load scipy's own BLAS before limiting it)
+    from threadpoolctl import threadpool_limits
+
     with threadpool_limits(limits=threads):
         yield
