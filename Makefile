@@ -47,5 +47,10 @@ bench: $(DEVSTAMP)
 quality: $(DEVSTAMP)
 	$(BIN)/python bench/quality.py
 
+# Regenerate the golden bakes in tests/goldens/ (only for an intended change of output:
+# see docs/build-systems.md), then review `git diff --stat tests/goldens` and commit.
+goldens: $(STAMP)
+	$(BIN)/psdbake bake --manifest tests/goldens/manifest.yaml -j 2 --quiet
+
 clean:
 	rm -rf $(VENV) $(NODE_DIR)/node_modules out
