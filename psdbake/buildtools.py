@@ -8,7 +8,8 @@ Depfiles (``psdbake bake ... --depfile D``) are Make/Ninja dependency files::
       fixtures/elbow/sculpts/flex_45.npy
 
 one target (the output path as given) and every file the bake read (the glTF, its .bin
-files and images, the spec, the sculpts), in read order, duplicates removed. Escaping as
+files and images, the spec, the sculpts), in read order, duplicates removed; absolute paths
+inside the working directory are written relative to it (:func:`build_relative`). Escaping as
 GCC writes it and both Make and Ninja (``deps = gcc``) read it: a space is ``\\ ``, ``#`` is
 ``\\#``, ``$`` is ``$$``, and backslashes right before a space or ``#`` are doubled. A path with
 a newline cannot be written (InputError). The file is written atomically (temporary file in
@@ -220,8 +221,20 @@ def bake_outputs(input_path: Path, spec_path: Path, output: Path, *, force: bool
     if report is not None:
         write_json(report, result.to_json())
     if depfile is not None:
-        write_depfile(depfile, str(output), result.read_files)
+        write_depfile(depfile, str(output), [build_relative(f) for f in result.read_files])
     return result
+
+
+def build_relative(path: str) -> str:
+    """``path`` relative to the working directory when it is an absolute path inside it
+    (sculpt paths arrive resolved), else as it is: Ninja matches depfile entries to its
+    build graph by path text and its own paths are relative to the build folder."""
+    if not os.path.isabs(path):
+        return path
+    for cwd in dict.fromkeys((os.getcwd(), str(Path.cwd().resolve()))):
+        if path == cwd or path.startswith(cwd.rstrip(os.sep) + os.sep):
+            return os.path.relpath(path, cwd)
+    return path
 
 
 def run_job(job: Job, force: bool = False) -> JobResult:

@@ -17,6 +17,7 @@ from typer.testing import CliRunner
 
 from psdbake.bake.pipeline import bake_file
 from psdbake.buildtools import (
+    build_relative,
     depfile_text,
     escape_dep_path,
     load_manifest,
@@ -148,6 +149,16 @@ def test_depfile_not_written_when_the_bake_fails(tmp_path: Path) -> None:
     assert not dep.exists() and not (tmp_path / "x.glb").exists()
 
 
+def test_build_relative(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    inside = str(tmp_path.resolve() / "sculpts" / "a.npy")
+    assert build_relative(inside) == os.path.join("sculpts", "a.npy")
+    assert build_relative("rel/x.glb") == "rel/x.glb"
+    assert build_relative("/elsewhere/x.glb") == "/elsewhere/x.glb"
+    sibling = str(tmp_path.resolve()) + "2/x.glb"  # a prefix of the text, not a parent
+    assert build_relative(sibling) == sibling
+
+
 def test_write_depfile_is_atomic_and_replaces(tmp_path: Path) -> None:
     dep = tmp_path / "o.d"
     dep.write_text("stale: old\n")
@@ -244,7 +255,7 @@ def test_ninja_rebuilds_when_a_sculpt_changes_and_only_then(tmp_path: Path) -> N
     assert "no work to do" in ninja()
     deps = subprocess.run(["ninja", "-C", str(folder), "-t", "deps"], capture_output=True,
                           text=True, check=True).stdout
-    assert str(sculpt.relative_to(folder)) in deps or str(sculpt) in deps
+    assert f"    {sculpt.relative_to(folder)}\n" in deps  # relative to the build folder
 
 
 # ----------------------------------------------------------------------------- manifests
