@@ -146,6 +146,11 @@ def _run_loop(d: dict[str, Any], p: int, weighted: bool) -> dict[str, Any]:
     skin = d["skin"]
     corr = d["correctives"]
     out = np.empty((p, m, 3))
+    from threadpoolctl import threadpool_limits
+
+    # one BLAS thread, as in the library's small-product loop: 2 threads on small inverses
+    # only add hand-off time (and would flatter the comparison)
+    limit = threadpool_limits(limits=1, user_api="blas")
     t0, c0 = time.perf_counter(), time.process_time()
     for i in range(m):  # the baseline IS the per-vertex loop
         w = skin[i] if weighted else np.ones(N_CONTROLS)
@@ -155,6 +160,7 @@ def _run_loop(d: dict[str, Any], p: int, weighted: bool) -> dict[str, Any]:
         coeff = r_inv @ corr[:, i, :]  # wx, wy, wz
         out[:, i, :] = np.exp(-(dq @ w) / (2 * sigma**2)) @ coeff
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    limit.restore_original_limits()
     return dict(subsample=m, scaled_wall=wall * v / m, scaled_cpu=cpu * v / m)
 
 
@@ -192,7 +198,8 @@ def run_case(kind: str, v: int, n: int, p: int) -> dict[str, Any]:
     if kind in ("psd", "wpsd"):  # the (P, V, 3) output is the caller's, like the inputs
         # touched before timing: first-touch page faults of a fresh multi-GB buffer cost
         # seconds on a VM and measure the kernel, not the solver
-        d["out"] = np.zeros((p, v, 3))
+        d["out"] = np.empty((p, v, 3))
+        d["out"].fill(0.0)  # np.zeros would hand out lazily-mapped pages
     tracemalloc.start()
     base, _ = tracemalloc.get_traced_memory()
     tracemalloc.reset_peak()
