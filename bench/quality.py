@@ -14,10 +14,10 @@ then the mesh is posed morph-then-LBS and compared with the truth. Errors are ve
 distances relative to the bind-pose bounding-box diagonal: RMS over every vertex of every
 pose of the set, and the max.
 
-Sweeps: kernels x sigma rules x rotation parameterizations at the default N, and N for
-every kernel and parameterization at the automatic sigma. WPSD runs with two sigma bases:
-``row`` (the core's default: per skin-weight row mean pairwise weighted distance) and
-``global`` (one sigma for all rows, the PSD auto sigma: what ``psdbake bake`` passes).
+Sweeps: kernels x sigma rules x rotation parameterizations x numbers of examples N.
+WPSD runs with two sigma bases: ``row`` (the core's default: per skin-weight row mean
+pairwise weighted distance) and ``global`` (one sigma for all rows, the PSD auto sigma:
+what ``psdbake bake`` passes).
 
 Bake path: one configuration per rig is baked by ``psdbake.bake.pipeline.bake_file`` from
 sculpt files and a spec written to ``bench/out/quality/``, read back with psdbake's rig
@@ -70,6 +70,13 @@ SIGMA_RULES = ["mean", "0.5mean", "2mean", "nn"]
 PARAMS = ["rotvec", "swing_twist", "quaternion"]
 #: a far pose is "harmed" when the method's RMS or max error there exceeds LBS's by this
 HARM_RATIO = 1.05
+PLOT_LINES = [("psd", None, "gaussian", "mean", "o-"), ("psd", None, "gaussian", "nn", "o--"),
+              ("psd", None, "wendland", "mean", "o:"),
+              ("wpsd", "row", "gaussian", "mean", "s-"), ("wpsd", "row", "gaussian", "nn", "s--"),
+              ("wpsd", "global", "gaussian", "mean", "^-")]
+#: (kernel, sigma rule) rows of the number-of-examples table
+N_TABLE_CONFIGS = [("gaussian", "mean"), ("gaussian", "nn"), ("inverse_multiquadric", "nn"),
+                   ("wendland", "mean")]
 
 X, Y, Z = np.eye(3)
 MZ = -Z
@@ -117,7 +124,7 @@ def _elbow() -> Case:
            ("hyperextend_45", {"lowerarm": q(Z, -45)}),
            ("side_60_twist_60", {"lowerarm": qm(q(Y, 60), q(X, 60))})]
     return Case("elbow", "Arm", ["lowerarm"], "x", examples, [1, 2, 3, 4, 6, 8], 4, held, far,
-                (Bulge("lowerarm", 0.03),),
+                (Bulge("lowerarm", 0.03),), bake_methods=("psd", "wpsd"),
                 note="flex about z, examples evenly in (0, 140] deg")
 
 
@@ -482,12 +489,13 @@ def sweep(data: RigData, quick: bool) -> list[dict]:
                 add("psd", kernel, rule, param, n0, None)
                 for base in ("row", "global"):
                     add("wpsd", kernel, rule, param, n0, base)
-    for n in case.n_values if not quick else [n0]:  # N at the automatic sigma
+    for n in case.n_values if not quick else [n0]:  # every N: kernels x sigma rules
         for param in params:
             for kernel in kernels:
-                add("psd", kernel, "mean", param, n, None)
-                for base in ("row", "global"):
-                    add("wpsd", kernel, "mean", param, n, base)
+                for rule in rules:
+                    add("psd", kernel, rule, param, n, None)
+                    for base in ("row", "global"):
+                        add("wpsd", kernel, rule, param, n, base)
     return rows
 
 
@@ -594,14 +602,12 @@ def plot_error_vs_n(rows: list[dict], datas: dict[str, RigData]) -> Path | None:
         lbs = next(r for r in rows if r["rig"] == name and r["method"] == "lbs")
         for rowi, key in enumerate(("held_rms", "far_rms")):
             ax = axes[rowi, col]
-            for method, base, style in (("psd", None, "o-"), ("wpsd", "row", "s-"),
-                                        ("wpsd", "global", "^--")):
+            for method, base, kernel, rule, style in PLOT_LINES:
                 sel = sorted((r for r in rows if r["rig"] == name and r["method"] == method
-                              and r.get("sigma_base") == base and r.get("kernel") == "gaussian"
-                              and r.get("sigma_rule") == "mean" and r.get("param") == "rotvec"
-                              and r["status"] != "n/a" and not r["status"].startswith("n/a")),
-                             key=lambda r: r["n"])
-                label = method.upper() + (f" ({base} sigma)" if base else "")
+                              and r.get("sigma_base") == base and r.get("kernel") == kernel
+                              and r.get("sigma_rule") == rule and r.get("param") == "rotvec"
+                              and ok(r)), key=lambda r: r["n"])
+                label = (method.upper() + (f" {base}" if base else "") + f" {kernel} {rule}")
                 ax.plot([r["n"] for r in sel], [r[key] for r in sel], style, label=label)
             ax.axhline(lbs[key], color="k", lw=1, ls=":", label="LBS alone")
             ax.set_yscale("log")
@@ -611,7 +617,8 @@ def plot_error_vs_n(rows: list[dict], datas: dict[str, RigData]) -> Path | None:
                 ax.set_ylabel("RMS vertex error / bbox diagonal")
             ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
-    fig.suptitle("Error against number of examples (gaussian, sigma auto, rotvec)")
+    fig.suptitle("Error against number of examples (rotvec; WPSD row = per-row sigma, "
+                 "global = one sigma, what the bake passes)")
     fig.tight_layout()
     PLOTS.mkdir(parents=True, exist_ok=True)
     path = PLOTS / "error_vs_examples.png"
@@ -783,7 +790,7 @@ def tables(rows: list[dict], bakes: list[dict], datas: dict[str, RigData]) -> st
                 + " | ".join(cells) + " |")
     add("")
 
-    add("### Number of examples (gaussian, sigma auto, rotvec)\n")
+    add("### Number of examples (rotvec)\n")
     add("Held-out RMS (far RMS), `!k` far poses harmed.\n")
     for name, data in datas.items():
         ns = data.case.n_values
@@ -795,16 +802,18 @@ def tables(rows: list[dict], bakes: list[dict], datas: dict[str, RigData]) -> st
         add("| LBS alone | " + " | ".join(
             f"{lbs['held_rms']:.2e} ({lbs['far_rms']:.2e})" for _ in ns) + " |")
         for method, base in (("psd", None), ("wpsd", "row"), ("wpsd", "global")):
-            cells = []
-            for n in ns:
-                r = pick(rows, rig=name, method=method, sigma_base=base, kernel="gaussian",
-                         sigma_rule="mean", param="rotvec", n_arg=n)
-                if not ok(r):
-                    cells.append("n/a")
-                    continue
-                harm = f" !{r['far_harmed']}" if r["far_harmed"] else ""
-                cells.append(f"{r['held_rms']:.2e} ({r['far_rms']:.2e}){harm}")
-            add(f"| {method.upper()}{' ' + base if base else ''} | " + " | ".join(cells) + " |")
+            for kernel, rule in N_TABLE_CONFIGS:
+                cells = []
+                for n in ns:
+                    r = pick(rows, rig=name, method=method, sigma_base=base, kernel=kernel,
+                             sigma_rule=rule, param="rotvec", n_arg=n)
+                    if not ok(r):
+                        cells.append("n/a")
+                        continue
+                    harm = f" !{r['far_harmed']}" if r["far_harmed"] else ""
+                    cells.append(f"{r['held_rms']:.2e} ({r['far_rms']:.2e}){harm}")
+                add(f"| {method.upper()}{' ' + base if base else ''} {kernel} {rule} | "
+                    + " | ".join(cells) + " |")
         add("")
 
     add("### Defaults across rigs\n")
@@ -818,7 +827,23 @@ def tables(rows: list[dict], bakes: list[dict], datas: dict[str, RigData]) -> st
     for a in sorted(agg, key=lambda a: (a["method"], a["sigma_base"] or "", a["geo"])):
         add(f"| {a['method'].upper()}{' ' + a['sigma_base'] if a['sigma_base'] else ''} | "
             f"{a['kernel']} | {a['sigma_rule']} | {a['param']} | {a['geo']:.3f} | "
-            f"{a['worst_far']:.2f} | {a['harmed']} | {a['solved']}/5 |")
+            f"{a['worst_far']:.2f} | {a['harmed']} | {a['solved']}/{a['total']} |")
+    add("")
+
+    add("### Defaults across rigs and every N\n")
+    add("Same measures over every (rig, N) pair of the sweep ("
+        + str(sum(len(d.case.n_values) for d in datas.values())) + " pairs): geometric mean "
+        "of held-out RMS / LBS, worst far RMS / LBS, far poses harmed (of "
+        + str(sum(len(d.case.n_values) * len(d.far.names) for d in datas.values()))
+        + "), pairs solved.\n")
+    add("| method | kernel | sigma | param | held/LBS (geo-mean) | worst far/LBS | far harmed |"
+        " pairs solved |")
+    add("|---|---|---|---|---|---|---|---|")
+    agg = aggregate(rows, datas, every_n=True)
+    for a in sorted(agg, key=lambda a: (a["method"], a["sigma_base"] or "", a["geo"])):
+        add(f"| {a['method'].upper()}{' ' + a['sigma_base'] if a['sigma_base'] else ''} | "
+            f"{a['kernel']} | {a['sigma_rule']} | {a['param']} | {a['geo']:.3f} | "
+            f"{a['worst_far']:.2f} | {a['harmed']} | {a['solved']}/{a['total']} |")
     add("")
 
     if bakes:
@@ -836,12 +861,13 @@ def tables(rows: list[dict], bakes: list[dict], datas: dict[str, RigData]) -> st
     return "\n".join(out)
 
 
-def aggregate(rows: list[dict], datas: dict[str, RigData]) -> list[dict]:
+def aggregate(rows: list[dict], datas: dict[str, RigData], every_n: bool = False) -> list[dict]:
+    """Per configuration over rigs (default N) or over every (rig, N) pair."""
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         if r["method"] == "lbs" or r.get("param") == "twist":
             continue
-        if r["n_arg"] != datas[r["rig"]].case.n_default:
+        if not every_n and r["n_arg"] != datas[r["rig"]].case.n_default:
             continue
         key = (r["method"], r["sigma_base"], r["kernel"], r["sigma_rule"], r["param"])
         groups.setdefault(key, []).append(r)
@@ -856,11 +882,12 @@ def aggregate(rows: list[dict], datas: dict[str, RigData]) -> list[dict]:
             ratios.append(r["held_rms"] / lbs["held_rms"])
             far.append(r["far_rms"] / lbs["far_rms"])
         out.append({"method": method, "sigma_base": base, "kernel": kernel, "sigma_rule": rule,
-                    "param": param, "solved": len(good),
-                    "geo": float(math.exp(np.mean(np.log(ratios)))) if len(good) == 5
+                    "param": param, "solved": len(good), "total": len(rs),
+                    "geo": float(math.exp(np.mean(np.log(ratios)))) if len(good) == len(rs)
                     else float("nan"),
                     "worst_far": float(max(far)), "harmed": sum(r["far_harmed"] for r in good)})
-    return [a for a in out if a["solved"] == 5] + [a for a in out if a["solved"] < 5]
+    return [a for a in out if a["solved"] == a["total"]] + \
+        [a for a in out if a["solved"] < a["total"]]
 
 
 # ----------------------------------------------------------------------------- main
