@@ -391,7 +391,7 @@ class Solved:
 
 def solve_config(data: RigData, method: str, kernel: str, rule: str, param: str, n: int,
                  base: str | None, held: PoseSet | None = None,
-                 far: PoseSet | None = None) -> Solved:
+                 far: PoseSet | None = None, clamp: bool = False) -> Solved:
     names, values, corr, _ = data.examples(n)
     held = held or data.held
     far = far or data.far
@@ -405,7 +405,7 @@ def solve_config(data: RigData, method: str, kernel: str, rule: str, param: str,
         warnings.simplefilter("always", IllConditionedWarning)
         if method == "psd":
             solver = psd_solve(psd_build(fx, names, space=space, kernel=kernel, sigma=sigma,
-                                         ridge=RIDGE))
+                                         ridge=RIDGE, clamp=clamp))
             wh, wf = solver.evaluate(fh), solver.evaluate(ff)
             dh = solver.evaluate_deltas(fh, corr)
             df = solver.evaluate_deltas(ff, corr)
@@ -435,11 +435,12 @@ def summarize(err: np.ndarray, lbs: np.ndarray) -> dict[str, float]:
 
 
 def run_config(data: RigData, method: str, kernel: str, rule: str, param: str, n: int,
-               base: str | None) -> dict:
+               base: str | None, clamp: bool = False) -> dict:
     row = {"rig": data.case.name, "method": method, "kernel": kernel, "sigma_rule": rule,
-           "param": param, "n": len(data.examples(n)[0]), "n_arg": n, "sigma_base": base}
+           "param": param, "n": len(data.examples(n)[0]), "n_arg": n, "sigma_base": base,
+           "clamp": clamp}
     try:
-        s = solve_config(data, method, kernel, rule, param, n, base)
+        s = solve_config(data, method, kernel, rule, param, n, base, clamp=clamp)
     except PsdbakeError as exc:
         row["status"] = f"n/a: {exc.message if hasattr(exc, 'message') else exc}"[:160]
         return row
@@ -476,12 +477,13 @@ def sweep(data: RigData, quick: bool) -> list[dict]:
     params = ["rotvec"] if quick else case.params
     seen = set()
 
-    def add(method: str, kernel: str, rule: str, param: str, n: int, base: str | None) -> None:
-        key = (method, kernel, rule, param, n, base)
+    def add(method: str, kernel: str, rule: str, param: str, n: int, base: str | None,
+            clamp: bool = False) -> None:
+        key = (method, kernel, rule, param, n, base, clamp)
         if key in seen:
             return
         seen.add(key)
-        rows.append(run_config(data, method, kernel, rule, param, n, base))
+        rows.append(run_config(data, method, kernel, rule, param, n, base, clamp))
 
     for param in params:  # the grid at the default N
         for kernel in kernels:
@@ -496,6 +498,11 @@ def sweep(data: RigData, quick: bool) -> list[dict]:
                     add("psd", kernel, rule, param, n, None)
                     for base in ("row", "global"):
                         add("wpsd", kernel, rule, param, n, base)
+    if not quick:  # PSD with clamp: true (weights clipped to [0, 1])
+        for n in case.n_values:
+            for kernel in ("gaussian", "inverse_multiquadric", "wendland"):
+                for rule in ("mean", "0.5mean"):
+                    add("psd", kernel, rule, "rotvec", n, None, clamp=True)
     return rows
 
 
@@ -606,7 +613,7 @@ def plot_error_vs_n(rows: list[dict], datas: dict[str, RigData]) -> Path | None:
                 sel = sorted((r for r in rows if r["rig"] == name and r["method"] == method
                               and r.get("sigma_base") == base and r.get("kernel") == kernel
                               and r.get("sigma_rule") == rule and r.get("param") == "rotvec"
-                              and ok(r)), key=lambda r: r["n"])
+                              and not r.get("clamp") and ok(r)), key=lambda r: r["n"])
                 label = (method.upper() + (f" {base}" if base else "") + f" {kernel} {rule}")
                 ax.plot([r["n"] for r in sel], [r[key] for r in sel], style, label=label)
             ax.axhline(lbs[key], color="k", lw=1, ls=":", label="LBS alone")
@@ -629,7 +636,7 @@ def plot_error_vs_n(rows: list[dict], datas: dict[str, RigData]) -> Path | None:
 
 def plot_driver_weights(datas: dict[str, RigData]) -> Path | None:
     """Elbow: PSD cardinal weights over the fixture's Flex clip (0 -> 120 -> 0 deg) for three
-    sigma rules; and the fixture elbow spec baked, its weights channel read back."""
+    kernel / sigma choices; and the fixture elbow spec baked, its weights channel read back."""
     try:
         import matplotlib
 
@@ -649,16 +656,18 @@ def plot_driver_weights(datas: dict[str, RigData]) -> Path | None:
     data = datas["elbow"]
     names, ex_values, _, _ = data.examples(data.case.n_default)
     fig, axes = plt.subplots(1, 4, figsize=(17, 3.8))
-    for ax, rule in zip(axes[:3], ("0.5mean", "mean", "2mean"), strict=True):
+    panels = (("gaussian", "mean"), ("gaussian", "0.5mean"), ("wendland", "mean"))
+    for ax, (kernel, rule) in zip(axes[:3], panels, strict=True):
         space = data.space("rotvec")
         fx = space.features(ex_values)
         allx = np.concatenate([space.rest_features()[None], fx])
         sigma = rule_sigma(rule, space.distance_matrix(allx, allx))
-        solver = psd_solve(psd_build(fx, names, space=space, sigma=sigma, ridge=RIDGE))
+        solver = psd_solve(psd_build(fx, names, space=space, kernel=kernel, sigma=sigma,
+                                     ridge=RIDGE))
         w = solver.evaluate(space.features(values))
         for k, n in enumerate(solver.names):
             ax.plot(t, w[:, k], label=n)
-        ax.set_title(f"elbow PSD, gaussian, sigma {rule} = {sigma:.2f} rad", fontsize=10)
+        ax.set_title(f"elbow PSD N=4, {kernel}, sigma {rule} = {sigma:.2f} rad", fontsize=10)
         ax.set_xlabel("Flex clip time (s): 0 -> 120 deg -> 0")
         ax.axhline(0, color="k", lw=0.5)
         ax.grid(alpha=0.3)
@@ -698,7 +707,10 @@ def fmt(v: float | None) -> str:
 
 
 def pick(rows: list[dict], **kw) -> dict | None:
+    """First row matching ``kw`` (clamped PSD rows only when asked for with clamp=True)."""
     for r in rows:
+        if r.get("clamp") and not kw.get("clamp"):
+            continue
         if all(r.get(k) == v for k, v in kw.items()):
             return r
     return None
@@ -869,7 +881,8 @@ def aggregate(rows: list[dict], datas: dict[str, RigData], every_n: bool = False
             continue
         if not every_n and r["n_arg"] != datas[r["rig"]].case.n_default:
             continue
-        key = (r["method"], r["sigma_base"], r["kernel"], r["sigma_rule"], r["param"])
+        key = (r["method"] + (" clamp" if r.get("clamp") else ""), r["sigma_base"], r["kernel"],
+               r["sigma_rule"], r["param"])
         groups.setdefault(key, []).append(r)
     out = []
     for (method, base, kernel, rule, param), rs in groups.items():
