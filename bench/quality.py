@@ -730,7 +730,7 @@ def cell(r: dict | None) -> str:
 def tables(rows: list[dict], bakes: list[dict], datas: dict[str, RigData]) -> str:
     out: list[str] = []
     add = out.append
-    add("### Headline: default N, gaussian, sigma auto\n")
+    add("### Headline: default N, sigma auto (gaussian unless named)\n")
     add("Vertex error relative to the bbox diagonal. Far harmed: far poses where the method's "
         "RMS or max error exceeds LBS alone's by more than 5%.\n")
     add("| rig | N | method | held-out RMS | held-out max | far RMS | far max | far harmed |")
@@ -744,7 +744,12 @@ def tables(rows: list[dict], bakes: list[dict], datas: dict[str, RigData]) -> st
                    ("WPSD rotvec, row sigma (core default)",
                     pick(rows, method="wpsd", param="rotvec", sigma_base="row", **base)),
                    ("WPSD rotvec, global sigma (what bake does)",
-                    pick(rows, method="wpsd", param="rotvec", sigma_base="global", **base))]
+                    pick(rows, method="wpsd", param="rotvec", sigma_base="global", **base)),
+                   ("PSD rotvec, wendland", pick(rows, method="psd", param="rotvec",
+                                                 **{**base, "kernel": "wendland"})),
+                   ("WPSD rotvec, wendland, row sigma",
+                    pick(rows, method="wpsd", param="rotvec", sigma_base="row",
+                         **{**base, "kernel": "wendland"}))]
         for label, r in entries:
             if not ok(r):
                 add(f"| {name} | {len(data.examples(n0)[0])} | {label} | n/a | | | | |")
