@@ -39,6 +39,8 @@ sculpts). Exact interpolation then holds for every example up to this merging;
 control is therefore not driven at all (all weight on rest).
 
 Memory (8-byte floats; N examples, P poses, C controls, U unique rows):
+- build: ~3 * V * C * 8 bytes for the unique-row search (rounded int64 rows, hash
+  temporaries): measured ~400 MB peak for V = 1M, C = 16 (bench/README.md);
 - solve: the stored per-row matrices U * N * N * 8 bytes when that fits ``cache_bytes``
   (else they are recomputed chunk by chunk at evaluation), plus ~6 * chunk_rows * N * N * 8
   bytes of work space with chunk_rows = chunk_bytes / (6 N^2 8).
