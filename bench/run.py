@@ -1,0 +1,47 @@
+"""``make bench``: the solver-core benchmark, then the end-to-end bake benchmark.
+
+Not a test. ``python bench/run.py [--quick] [--only core|bake]``. ``--quick`` runs both at
+small sizes (a smoke run); without it the full sizes run (the bake bench alone takes
+several minutes on 2 cores). Figures and how to read them: ``bench/README.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parent
+ROOT = BENCH.parent
+for p in (str(ROOT), str(BENCH)):
+    if p not in sys.path:
+        sys.path.insert(0, p)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="small sizes (a smoke run)")
+    parser.add_argument("--only", choices=("core", "bake"), help="run one of the two")
+    args = parser.parse_args(argv)
+    flags = ["--quick"] if args.quick else []
+    status = 0
+    if args.only in (None, "core"):
+        import bench_core
+
+        t0 = time.perf_counter()
+        print("## solver core (bench/bench_core.py)\n", flush=True)
+        status |= int(bench_core.main(flags) or 0)
+        print(f"\n(solver core: {time.perf_counter() - t0:.0f} s)\n", flush=True)
+    if args.only in (None, "bake"):
+        import bench_bake
+
+        t0 = time.perf_counter()
+        print("## bake end to end (bench/bench_bake.py)\n", flush=True)
+        status |= int(bench_bake.main(flags) or 0)
+        print(f"\n(bake end to end: {time.perf_counter() - t0:.0f} s)", flush=True)
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
