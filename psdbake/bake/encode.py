@@ -151,6 +151,10 @@ def encode_wpsd(
     eigenvalues, vectors = np.linalg.eigh(gram)
     order = np.argsort(eigenvalues)[::-1]
     eigenvalues, vectors = eigenvalues[order], vectors[:, order]
+    # An eigenvector's sign is arbitrary (LAPACK builds differ): fix it so that each
+    # column's largest-magnitude entry is positive, which makes the basis reproducible.
+    peak = vectors[np.argmax(np.abs(vectors), axis=0), np.arange(vectors.shape[1])]
+    vectors = vectors * np.where(peak < 0, -1.0, 1.0)
     numeric_rank = int(np.sum(eigenvalues > eigenvalues[0] * 1e-24)) if n_frames else 0
 
     def errors(rank: int) -> np.ndarray:

@@ -12,7 +12,7 @@ Block layout (format 1; all numbers plain JSON floats, matrices as nested row li
         "controls": [{"name", "kind", "parameterization", "twist_axis", "swing_dims",
                       "scale", "columns": [start, stop], "node", "node_name",
                       "rest_rotation": [x, y, z, w], "rest_translation": [x, y, z],
-                      "target"}],
+                      "target", "rest_value"}],
         "kernel", "sigma", "degree", "ridge", "clamp", "normalize",
         "examples": [names, rest first], "rest_index": 0 | null,
         "features": N x D, "matrix": N x N (A), "powers": R x D, "poly_matrix": R x N (B),
@@ -70,6 +70,8 @@ def driver_block(solver: PSDSolver, binding: PoseSpaceBinding, rig: BakeRig,
             entry["rest_rotation"] = rig.skeleton.rest_rotation[c.node].tolist()
         if c.kind == "translation":
             entry["rest_translation"] = rig.skeleton.rest_translation[c.node].tolist()
+        if c.kind == "scalar":
+            entry["rest_value"] = binding.rest_value(rig, c)
         controls.append(entry)
     block["controls"] = controls
     block["target_weights"] = np.asarray(target_weights, dtype=np.float64).tolist()
@@ -166,5 +168,6 @@ class DriverEvaluator:
                 rest = np.asarray(c["rest_translation"])
                 values.append(np.atleast_2d(translations.get(c["node_name"], rest)) - rest)
             else:
-                values.append(np.atleast_2d(np.asarray(morph_weights))[:, c["target"]])
+                values.append(np.atleast_2d(np.asarray(morph_weights))[:, c["target"]]
+                              - c["rest_value"])
         return self.weights(values)

@@ -7,7 +7,8 @@ instancing nodes). ``PoseSpaceBinding`` ties the spec's controls to nodes and ta
   rest rotation, ``q_rel = q_rest^-1 * q_local`` (a rotation in the joint's rest frame, so
   the twist axis is a local axis of the joint);
 * translation control: ``t_local - t_rest`` (model units);
-* scalar control: an existing morph target's weight on the mesh node.
+* scalar control: an existing morph target's weight on the mesh node minus its default
+  (rest) weight.
 
 For weighted PSD, ``skin_weights`` gives each vertex's weight per control: the sum of the
 vertex's skin weights on that control's joint (0 for joints outside the skin), and 1 for
@@ -93,8 +94,15 @@ class PoseSpaceBinding:
             else:
                 if weights is None:
                     weights = morph_weights(rig.mesh, rig.skeleton, pose, rig.mesh_node)
-                out.append(weights[:, c.target])
+                out.append(weights[:, c.target] - self.rest_value(rig, c))
         return out
+
+    @staticmethod
+    def rest_value(rig: BakeRig, control: ControlBinding) -> float:
+        """A scalar control's value at rest (the mesh node's default weight), so that,
+        like rotations and translations, scalar features are offsets from rest."""
+        default = rig.skeleton.default_weights.get(rig.mesh_node, rig.mesh.default_weights)
+        return float(np.asarray(default)[control.target])
 
     def features(self, rig: BakeRig, pose: NodePose) -> np.ndarray:
         """Pose-space features (T, D) of every frame of ``pose``."""
