@@ -579,7 +579,7 @@ def bake_check(data: RigData, glb: Path, method: str) -> dict:
                        for t in range(len(times))])
     ps = PoseSet([n for n, _ in poses], values, blends, bases, truths, np.zeros((1, 1)))
     s = solve_config(data, method, "gaussian", "mean", "rotvec", case.n_default,
-                     "global" if method == "wpsd" else None, held=ps, far=ps)
+                     "row" if method == "wpsd" else None, held=ps, far=ps)
     memory = np.einsum("pvab,pvb->pva", blends[..., :3], bases + s.held) + blends[..., 3]
     diff = np.linalg.norm(baked - memory, axis=2).max()
     err_baked = np.linalg.norm(baked - truths, axis=2) / data.diag

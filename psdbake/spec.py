@@ -10,11 +10,11 @@ Example (every field, with its default where it has one)::
     mesh: Arm                     # mesh name or index; all its primitives are baked together
     solver:
       method: psd                 # psd | wpsd
-      kernel: gaussian            # see psdbake.psd.kernels.KERNELS
+      kernel: wendland            # see psdbake.psd.kernels.KERNELS (why: docs/defaults.md)
       sigma: auto                 # auto = mean pairwise distance of the example poses
       regularization: 1.0e-8      # ridge lambda added to the kernel matrix diagonal
       polynomial: null            # null = the kernel's minimum degree; or 0 / 1
-      normalize: null             # none | always | above_one; null = none for psd, always for wpsd
+      normalize: null             # none | always | above_one; null = none (psd), above_one (wpsd)
       clamp: false                # clamp driver weights to [0, 1]
       rest_example: true          # add the rest pose as an example with a zero corrective
     controls:                     # or the string "all": every joint of the skin, rotvec
@@ -65,6 +65,7 @@ from pydantic import (
 )
 
 from psdbake.errors import SpecError
+from psdbake.psd.kernels import DEFAULT_KERNEL
 
 SPEC_VERSION = 1
 Ref = str | int  # a name, or an index into the glTF array
@@ -78,7 +79,7 @@ class _Model(BaseModel):
 
 class SolverSpec(_Model):
     method: Literal["psd", "wpsd"] = "psd"
-    kernel: str = "gaussian"
+    kernel: str = DEFAULT_KERNEL
     sigma: Literal["auto"] | Annotated[float, Field(gt=0)] = "auto"
     regularization: Annotated[float, Field(ge=0)] = 1.0e-8
     polynomial: Literal[0, 1] | None = None
@@ -96,10 +97,11 @@ class SolverSpec(_Model):
         return value
 
     def normalize_mode(self) -> Normalize:
-        """The normalization in effect: the explicit one, else none (psd) / always (wpsd)."""
+        """The normalization in effect: the explicit one, else none (psd) / above_one (wpsd,
+        see :data:`psdbake.psd.wpsd.DEFAULT_NORMALIZE`)."""
         if self.normalize is not None:
             return self.normalize
-        return "always" if self.method == "wpsd" else "none"
+        return "above_one" if self.method == "wpsd" else "none"
 
 
 TwistAxis = Literal["x", "y", "z"] | Annotated[list[float], Field(min_length=3, max_length=3)]

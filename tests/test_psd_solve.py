@@ -109,10 +109,11 @@ def test_duplicate_poses_name_both_examples() -> None:
 def test_ill_conditioning_is_reported() -> None:
     x = np.array([[0.0], [1.0], [1.0 + 1e-4]])
     with pytest.raises(SolveError, match="condition number"):
-        solve(build(x, ["a", "b", "c"], sigma=50.0, include_rest=False))
+        solve(build(x, ["a", "b", "c"], kernel="gaussian", sigma=50.0, include_rest=False))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        solve(build(x, ["a", "b", "c"], sigma=50.0, ridge=1e-4, include_rest=False))
+        solve(build(x, ["a", "b", "c"], kernel="gaussian", sigma=50.0, ridge=1e-4,
+                    include_rest=False))
     assert not caught or all(issubclass(w.category, IllConditionedWarning) for w in caught)
 
 
@@ -134,23 +135,24 @@ def test_bad_options() -> None:
 
 def test_clamp_and_normalize() -> None:
     x = np.array([[0.0], [1.0], [2.0]])
+    GAUSS = dict(include_rest=False, kernel="gaussian", sigma=0.8)  # overshoots both ways
     q = np.linspace(-3, 5, 81)[:, None]
-    raw = solve(build(x, _names(3), include_rest=False, sigma=0.8)).evaluate(q)
+    raw = solve(build(x, _names(3), **GAUSS)).evaluate(q)
     assert raw.min() < 0 and raw.sum(1).max() > 1  # the data must exercise both options
-    clamped = solve(build(x, _names(3), include_rest=False, sigma=0.8, clamp=True)).evaluate(q)
+    clamped = solve(build(x, _names(3), **GAUSS, clamp=True)).evaluate(q)
     np.testing.assert_allclose(clamped, np.clip(raw, 0, 1))
-    always = solve(build(x, _names(3), include_rest=False, sigma=0.8, normalize="always")).evaluate(
+    always = solve(build(x, _names(3), **GAUSS, normalize="always")).evaluate(
         q
     )
     np.testing.assert_allclose(always.sum(1), 1.0)
     above = solve(
-        build(x, _names(3), include_rest=False, sigma=0.8, normalize="above_one")
+        build(x, _names(3), **GAUSS, normalize="above_one")
     ).evaluate(q)
     total = raw.sum(1)
     np.testing.assert_allclose(above[total <= 1], raw[total <= 1])
     np.testing.assert_allclose(above.sum(1)[total > 1], 1.0)
     for solver_opts in [dict(clamp=True), dict(normalize="always"), dict(normalize="above_one")]:
-        s = solve(build(x, _names(3), include_rest=False, sigma=0.8, **solver_opts))
+        s = solve(build(x, _names(3), **GAUSS, **solver_opts))
         np.testing.assert_allclose(s.evaluate(x), np.eye(3), atol=1e-12)
 
 

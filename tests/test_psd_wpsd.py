@@ -72,7 +72,7 @@ def test_equal_rows_reduce_to_normalized_psd() -> None:
     n_controls = 3
     w = np.full((50, n_controls), 1.0 / n_controls)
     sigma_w = 0.6
-    ws = wpsd.solve(wpsd.build(f, names, w, space=_space(), sigma=sigma_w))
+    ws = wpsd.solve(wpsd.build(f, names, w, space=_space(), sigma=sigma_w, normalize="always"))
     # r_wpsd^2 = (1/C) r_psd^2, so sigma_psd = sigma_wpsd * sqrt(C)
     ps = solve(
         build(f, names, space=_space(), sigma=sigma_w * np.sqrt(n_controls), normalize="always")
@@ -81,7 +81,7 @@ def test_equal_rows_reduce_to_normalized_psd() -> None:
     np.testing.assert_allclose(ws.evaluate_weights(q)[:, 0, :], ps.evaluate(q), atol=1e-10)
     assert ws.rows.shape[0] == 1
     # and with the automatic scales on both sides
-    ws = wpsd.solve(wpsd.build(f, names, w, space=_space()))
+    ws = wpsd.solve(wpsd.build(f, names, w, space=_space(), normalize="always"))
     ps = solve(build(f, names, space=_space(), normalize="always"))
     assert ws.row_sigma[0] * np.sqrt(n_controls) == pytest.approx(ps.sigma)
     np.testing.assert_allclose(ws.evaluate_weights(q)[:, 0, :], ps.evaluate(q), atol=1e-10)
@@ -90,12 +90,14 @@ def test_equal_rows_reduce_to_normalized_psd() -> None:
 @settings(max_examples=20, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.integers(2, 7), st.booleans())
 def test_sharing_equals_naive_and_partition_of_unity(seed: int, n: int, ridge: bool) -> None:
+    """Gaussian (never exactly zero), normalize always: weights sum to one at any pose."""
     f = _poses(n, seed)
     w = _weights(40, seed + 1)
     try:
         solver = wpsd.solve(
             wpsd.build(
-                f, [f"e{i}" for i in range(n)], w, space=_space(), ridge=1e-3 if ridge else 0.0
+                f, [f"e{i}" for i in range(n)], w, space=_space(), ridge=1e-3 if ridge else 0.0,
+                kernel="gaussian", normalize="always",  # K&M: a partition of unity everywhere
             )
         )
     except Exception as exc:  # colliding random poses are reported, not silently solved
@@ -156,3 +158,21 @@ def test_bad_inputs() -> None:
         wpsd.build(f, ["a", "b", "c"], -np.ones((4, 3)), space=_space())
     with pytest.raises(InputError, match="degree"):
         wpsd.build(f, ["a", "b", "c"], np.ones((4, 3)), space=_space(), kernel="cubic")
+
+
+def test_default_normalization_fades_to_zero_continuously() -> None:
+    """Default wendland + above_one: exact at the examples, all weights exactly zero beyond
+    every support, and no jump at a support's edge (with "always" the last example in
+    reach would be fully on just inside its edge and off just outside)."""
+    f = np.array([[0.0], [1.0]])
+    w = np.ones((1, 1))
+    solver = wpsd.solve(wpsd.build(f, ["a", "b"], w, include_rest=False, sigma=1.0))
+    assert solver.system.normalize == "above_one"
+    np.testing.assert_allclose(solver.evaluate_weights(f)[:, 0, :], np.eye(2), atol=1e-12)
+    x = np.linspace(1.9, 2.1, 401)[:, None]
+    c = solver.evaluate_weights(x)[:, 0, :]
+    assert np.all(c[x[:, 0] >= 2.0] == 0.0)
+    assert np.abs(np.diff(c, axis=0)).max() < 1e-4  # steps of 5e-4 in x: continuous
+    always = wpsd.solve(wpsd.build(f, ["a", "b"], w, include_rest=False, sigma=1.0,
+                                   normalize="always")).evaluate_weights(x)[:, 0, :]
+    assert np.abs(np.diff(always, axis=0)).max() > 0.5  # the jump "above_one" avoids

@@ -22,7 +22,7 @@ examples:
 def test_minimal_spec_takes_documented_defaults() -> None:
     spec = parse_spec(MINIMAL, "s.yaml")
     assert spec.solver.method == "psd"
-    assert spec.solver.kernel == "gaussian"
+    assert spec.solver.kernel == "wendland"
     assert spec.solver.sigma == "auto"
     assert spec.solver.regularization == 1e-8
     assert spec.solver.normalize_mode() == "none"
@@ -54,7 +54,7 @@ examples:
 output: {animations: all, sample_rate: 30, tolerance: auto}
 """
     spec = parse_spec(text)
-    assert spec.solver.normalize_mode() == "always"  # wpsd default
+    assert spec.solver.normalize_mode() == "above_one"  # wpsd default
     assert [c.kind for c in spec.controls] == ["rotation", "rotation", "scalar"]
     assert spec.controls[0].twist_axis == "y"
     assert spec.examples[1].pose.clip_time() == 0.5

@@ -236,7 +236,7 @@ def _encode(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray) -
     options = dict(kernel=s.kernel, sigma=None if s.sigma == "auto" else float(s.sigma),
                    degree=s.polynomial,
                    ridge=s.regularization, include_rest=s.rest_example, clamp=s.clamp,
-                   normalize=s.normalize_mode() != "none")
+                   normalize=s.normalize_mode())
     return encode_wpsd(
         prep.binding.space, names[start:], example_features[start:], correctives,
         prep.binding.skin_weights(prep.rig), np.concatenate([clip_features, example_features]),

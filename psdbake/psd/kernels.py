@@ -130,7 +130,7 @@ KERNELS: dict[str, KernelInfo] = {
     "quintic": KernelInfo(_quintic, 2, False, "quintic", 1.0),
 }
 
-DEFAULT_KERNEL = "gaussian"
+DEFAULT_KERNEL = "wendland"  # from evidence: docs/defaults.md
 
 
 def kernel_info(name: str) -> KernelInfo:

@@ -8,7 +8,8 @@ per-control squared distances d_c(x, x_k)^2 of :meth:`PoseSpace.control_sq_dista
     Phi_i,ab  = phi(r_i(x_a, x_b) / sigma_i) + lambda [a == b]
     c_i(x)    = Phi_i^-1 phi_i(x)          (degree -1)        or the [[Phi, 1], [1^T, 0]]
                                                               system for degree 0
-    c_i(x)   <- c_i(x) / sum_k c_ik(x)     (``normalize=True``, the default, per K&M)
+    c_i(x)   <- c_i(x) / sum_k c_ik(x)     (``normalize``: "always" per K&M; the default
+                                              "above_one" only where the sum exceeds 1)
     delta_i(x) = sum_k c_ik(x) d_ik
 
 Equal rows on every control (w_ic = w for all c) give r = sqrt(w) * (the PSD distance),
@@ -72,6 +73,7 @@ from psdbake.psd.solve import (
     DEFAULT_REST_NAME,
     DUPLICATE_TOLERANCE,
     MAX_CONDITION,
+    NORMALIZE_MODES,
     WARN_CONDITION,
     Examples,
     check_condition,
@@ -81,6 +83,12 @@ from psdbake.psd.solve import (
 )
 
 ROW_TOLERANCE = 1e-9
+#: Kurihara & Miyata normalize always; "above_one" keeps their partition of unity wherever
+#: the weights overshoot but lets them fade to zero away from the examples, which answers
+#: Lewis's objection (normalized weights saturate on the nearest, however far, example) and
+#: keeps compactly supported kernels continuous: with "always", a pose at the edge of the
+#: last support still gets that example's full corrective, and one step further none.
+DEFAULT_NORMALIZE = "above_one"
 CHUNK_BYTES = 64 * 2**20
 CACHE_BYTES = 512 * 2**20
 #: rows with at least this many vertices are applied with one BLAS product each; smaller
@@ -172,7 +180,7 @@ class WPSDSystem:
     sigma: float  # full-space scale: the duplicate test, and every row when given explicitly
     degree: int
     ridge: float
-    normalize: bool
+    normalize: str  # none | always | above_one
     clamp: bool
     example_sq_distances: np.ndarray  # (N, N, C)
     rows: np.ndarray  # (U, C) unique rows, sorted by structure
@@ -195,7 +203,7 @@ def build(
     include_rest: bool = True,
     rest_features: ArrayLike | None = None,
     rest_name: str = DEFAULT_REST_NAME,
-    normalize: bool = True,
+    normalize: bool | str = DEFAULT_NORMALIZE,
     clamp: bool = False,
     row_tolerance: float = ROW_TOLERANCE,
     duplicate_tolerance: float = DUPLICATE_TOLERANCE,
@@ -217,6 +225,10 @@ def build(
             "multiquadric"
         )
 
+    mode = {True: "always", False: "none"}.get(normalize, normalize)  # type: ignore[call-overload]
+    if mode not in NORMALIZE_MODES:
+        raise InputError(f"normalize must be one of {', '.join(NORMALIZE_MODES)}, "
+                         f"got {normalize!r}")
     lam = float(ridge)
     if not np.isfinite(lam) or lam < 0.0:
         raise InputError(f"ridge lambda must be >= 0, got {ridge!r}")
@@ -280,7 +292,7 @@ def build(
         sigma=s,
         degree=deg,
         ridge=lam,
-        normalize=bool(normalize),
+        normalize=mode,
         clamp=bool(clamp),
         example_sq_distances=d2,
         rows=rows,
@@ -523,7 +535,7 @@ class WPSDSolver:
         a, b = self._matrices(start, stop)
         cw = np.matmul(phi, a)
         cw += b[:, None, :]
-        return postprocess(cw, self.system.clamp, "always" if self.system.normalize else "none")
+        return postprocess(cw, self.system.clamp, self.system.normalize)
 
     def evaluate_weights(self, x: ArrayLike, rows: ArrayLike | None = None) -> np.ndarray:
         """Cardinal weights (P, U', N) at query features x (P, D) for unique ``rows``.
