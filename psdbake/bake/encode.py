@@ -10,9 +10,11 @@ S = the vertices any example moves; frames = every sample of every baked clip pl
 example pose) are factored with a truncated SVD, ``Delta ~ U_r (U_r^T Delta)``: r basis
 targets ``T = U_r^T Delta`` and per-frame weights ``U_r``. ``U_r^T Delta`` is accumulated
 through the Gram matrix ``G = Delta Delta^T`` (F x F) over vertex chunks, so memory is
-bounded by F^2 plus one chunk, not F x 3V. r is the smallest rank whose *max vertex error*
-over every frame is within the budget (found by bisection, each step measured exactly,
-not bounded through the Frobenius norm), capped by ``max_targets``. Columns are rescaled
+bounded by F^2 plus one chunk, not F x 3V (the exact chunks are kept, as float32, between
+passes when they fit in ``CACHE_BYTES``; otherwise every pass recomputes them). r is the
+smallest rank whose *max vertex error* over every frame is within the budget (found by
+bisection, each step measured exactly, not bounded through the Frobenius norm), capped by
+``max_targets``. Columns are rescaled
 so each weight curve peaks at magnitude 1, which keeps the weights artist-readable.
 """
 
@@ -28,10 +30,13 @@ from psdbake.psd import wpsd
 from psdbake.psd.pose_space import PoseSpace
 from psdbake.psd.solve import PSDSolver
 
-#: bytes of exact WPSD correctives kept in memory between passes (else recomputed)
-CACHE_BYTES = 1 << 30
-#: bytes of one vertex chunk of exact correctives
+#: bytes of exact WPSD correctives kept in memory between passes, stored as float32 (else
+#: recomputed every pass); float32 rounding (6e-8 relative) is far below any tolerance
+CACHE_BYTES = 3 << 30
+#: bytes of one vertex chunk of exact correctives (float64 while it is computed)
 CHUNK_BYTES = 128 << 20
+#: bytes of the temporaries of one error-measuring product
+BLOCK_BYTES = 32 << 20
 
 
 @dataclass(frozen=True)
@@ -67,22 +72,32 @@ def encode_psd(solver: PSDSolver, correctives: np.ndarray, frames: np.ndarray) -
     """
     keep = [k for k in range(solver.n_examples) if k != solver.rest_index]
     support = support_of(correctives)
-    targets = correctives[keep][:, support]
+    targets = np.ascontiguousarray(correctives[keep][:, support])
     exact = solver.evaluate(frames)[:, keep]
     example_weights = np.eye(solver.n_examples)[:, keep]
     flat = targets.reshape(len(keep), -1)
 
     def error_of(weights: np.ndarray) -> np.ndarray:
-        return _max_vertex_norm((weights - exact[: len(weights)]) @ flat)
+        diff = weights - exact[: len(weights)]
+        worst = np.zeros(len(weights))
+        step = 3 * _vertices_per_block(len(weights))
+        for lo in range(0, flat.shape[1], step):  # bounded memory: (F, block) at a time
+            worst = np.maximum(worst, _max_vertex_norm(diff @ flat[:, lo:lo + step]))
+        return worst
 
     return Encoding(support, targets, exact, example_weights, 0.0, error_of)
+
+
+def _vertices_per_block(frames: int) -> int:
+    return max(1, BLOCK_BYTES // (24 * max(frames, 1)))
 
 
 def _max_vertex_norm(flat: np.ndarray) -> np.ndarray:
     """Per-frame max over vertices of |delta| for (F, 3S) rows."""
     if flat.shape[1] == 0:
         return np.zeros(flat.shape[0])
-    return np.sqrt((flat.reshape(flat.shape[0], -1, 3) ** 2).sum(axis=2)).max(axis=1)
+    d = flat.reshape(flat.shape[0], -1, 3)
+    return np.sqrt(np.einsum("fvi,fvi->fv", d, d).max(axis=1))
 
 
 class _ExactWPSD:
@@ -96,19 +111,19 @@ class _ExactWPSD:
         size = max(1, CHUNK_BYTES // per_vertex)
         self.chunks = [support[i:i + size] for i in range(0, support.size, size)]
         self.cache: list[np.ndarray] | None = (
-            [] if support.size * per_vertex <= CACHE_BYTES else None)
+            [] if support.size * per_vertex // 2 <= CACHE_BYTES else None)
 
     def __iter__(self) -> Iterator[tuple[slice, np.ndarray]]:
         start = 0
         for i, verts in enumerate(self.chunks):
             if self.cache is not None and i < len(self.cache):
-                block = self.cache[i]
+                block = self.cache[i].astype(np.float64)
             else:
                 solver = self.build(verts)
                 block = solver.evaluate_deltas(self.frames, self.correctives[:, verts])
                 block = block.reshape(self.frames.shape[0], -1)
                 if self.cache is not None:
-                    self.cache.append(block)
+                    self.cache.append(block.astype(np.float32))
             yield slice(3 * start, 3 * (start + verts.size)), block
             start += verts.size
 
@@ -157,12 +172,20 @@ def encode_wpsd(
     vectors = vectors * np.where(peak < 0, -1.0, 1.0)
     numeric_rank = int(np.sum(eigenvalues > eigenvalues[0] * 1e-24)) if n_frames else 0
 
+    measured: dict[int, np.ndarray] = {}
+
     def errors(rank: int) -> np.ndarray:
-        u = vectors[:, :rank]
-        worst = np.zeros(n_frames)
-        for _, block in exact:
-            worst = np.maximum(worst, _max_vertex_norm(block - u @ (u.T @ block)))
-        return worst
+        """Per-frame max vertex error of the rank-``rank`` reconstruction (memoized)."""
+        if rank not in measured:
+            u = vectors[:, :rank]
+            worst = np.zeros(n_frames)
+            step = 3 * _vertices_per_block(n_frames)
+            for _, block in exact:
+                for lo in range(0, block.shape[1], step):
+                    b = block[:, lo:lo + step]
+                    worst = np.maximum(worst, _max_vertex_norm(b - u @ (u.T @ b)))
+            measured[rank] = worst
+        return measured[rank]
 
     lo, hi = 0, min(max(numeric_rank, 1), max_targets)
     if errors(hi).max() > budget:
@@ -189,9 +212,12 @@ def encode_wpsd(
 
     def error_of(w: np.ndarray) -> np.ndarray:
         worst = np.zeros(w.shape[0])
-        clip = slice(0, w.shape[0])
+        step = 3 * _vertices_per_block(w.shape[0])
         for cols, block in exact:
-            worst = np.maximum(worst, _max_vertex_norm(block[clip] - w @ targets[:, cols]))
+            t = targets[:, cols]
+            for lo in range(0, block.shape[1], step):
+                worst = np.maximum(worst, _max_vertex_norm(
+                    block[: w.shape[0], lo:lo + step] - w @ t[:, lo:lo + step]))
         return worst
 
     example_weights = weights[n_clip_frames:]

@@ -165,6 +165,45 @@ class InversionReport:
         return int(np.argmax(self.condition)) if self.condition.size else None
 
 
+def _condition(lin: np.ndarray, cond_limit: float) -> tuple[np.ndarray, np.ndarray,
+                                                               np.ndarray]:
+    """(2-norm condition numbers (n,), cofactors (n, 3, 3), determinants (n,)) of 3x3 L.
+
+    A batched SVD is the slow part of inverting a skin, so it is kept for the few vertices
+    that need it. The Frobenius condition ``||L||_F ||cof L||_F / |det L|`` bounds cond_2
+    from above (cond_2 <= cond_F <= 3 cond_2); where it is within ``cond_limit`` the exact
+    cond_2 = sqrt(l_max / l_min) comes from the closed-form eigenvalues of the symmetric
+    L^T L (Smith 1961), with l_min = det(L)^2 / (l_max l_mid) to avoid cancellation; it is
+    accurate there because l_max / l_min <= cond_limit^2. The others get the SVD.
+    """
+    cof = _cofactor(lin)
+    det = np.einsum("va,va->v", lin[:, :, 0], cof[:, :, 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = np.linalg.norm(lin, axis=(1, 2)) * np.linalg.norm(cof, axis=(1, 2)) / np.abs(det)
+    cond = np.full(lin.shape[0], np.inf)
+    easy = np.isfinite(bound) & (bound <= cond_limit)
+    if easy.any():
+        a = np.einsum("vki,vkj->vij", lin[easy], lin[easy])  # L^T L
+        q = np.trace(a, axis1=1, axis2=2) / 3.0
+        off = a[:, 0, 1] ** 2 + a[:, 0, 2] ** 2 + a[:, 1, 2] ** 2
+        diag = a[:, [0, 1, 2], [0, 1, 2]] - q[:, None]
+        p = np.sqrt(((diag**2).sum(axis=1) + 2.0 * off) / 6.0)
+        safe = np.where(p > 0, p, 1.0)
+        b = (a - q[:, None, None] * np.eye(3)) / safe[:, None, None]
+        r = np.clip(np.linalg.det(b) / 2.0, -1.0, 1.0)
+        phi = np.arccos(r) / 3.0
+        l_max = np.where(p > 0, q + 2.0 * p * np.cos(phi), q)
+        l_mid = np.where(p > 0, q + 2.0 * p * np.cos(phi + 4.0 * np.pi / 3.0), q)
+        l_min = det[easy] ** 2 / (l_max * l_mid)
+        cond[easy] = np.sqrt(l_max / l_min)
+    hard = ~easy
+    if hard.any():
+        sv = np.linalg.svd(lin[hard], compute_uv=False)  # descending
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cond[hard] = np.where(sv[:, 2] > 0, sv[:, 0] / sv[:, 2], np.inf)
+    return cond, cof, det
+
+
 def invert_lbs(
     sculpt: np.ndarray,
     positions: np.ndarray,
@@ -179,7 +218,7 @@ def invert_lbs(
 
     LBS is affine per vertex, ``A_i [p_i + e_i; 1] = A_i [p_i; 1] + L_i e_i``, so the exact
     pre-skinning corrective is ``e_i = L_i^-1 r_i`` with ``r_i = s_i - A_i [p_i; 1]`` (posed
-    residual, mesh units). Solved in closed form, batched (``np.linalg.solve`` on (n, 3, 3)).
+    residual, mesh units). Solved in closed form, batched: ``L^-1 = cof(L)^T / det(L)``.
 
     Where ``cond(L_i) > cond_limit`` (strong twists collapse the blend: a 50/50 blend of two
     joints twisted 180 degrees apart has rank 1) the exact solve would amplify the residual
@@ -206,13 +245,12 @@ def invert_lbs(
         blend = blend_matrices(joints[s:e], weights[s:e], joint_mats, chunk=chunk)
         lin = blend[:, :, :3]
         resid = sculpt[s:e] - apply_blend(blend, positions[s:e])
-        sv = np.linalg.svd(lin, compute_uv=False)  # descending
-        with np.errstate(divide="ignore", invalid="ignore"):
-            cond = np.where(sv[:, 2] > 0, sv[:, 0] / sv[:, 2], np.inf)
+        cond, cof, det = _condition(lin, cond_limit)
         condition[s:e] = cond
         ok = cond <= cond_limit
-        if ok.any():
-            deltas[s:e][ok] = np.linalg.solve(lin[ok], resid[ok][:, :, None])[:, :, 0]
+        if ok.any():  # e = L^-1 r = cof(L)^T r / det(L)
+            deltas[s:e][ok] = (np.einsum("vba,vb->va", cof[ok], resid[ok])
+                               / det[ok, None])
         bad = ~ok
         if bad.any():
             u, sig, vt = np.linalg.svd(lin[bad])
