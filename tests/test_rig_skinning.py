@@ -177,3 +177,25 @@ def test_zero_weight_vertex() -> None:
                            np.array([[0.0]]), mats)
     np.testing.assert_array_equal(e, 0.0)
     assert report.count == 1 and np.isinf(report.worst_condition)
+
+
+def test_floor_skips_vertices_that_cannot_reach_it() -> None:
+    """With a floor, vertices whose residual is too small to give a delta of that length
+    are not inverted (condition NaN) and every delta below the floor is exactly zero; the
+    rest equals the unfloored inversion."""
+    rng = np.random.default_rng(11)
+    mats = np.stack([np.eye(4), _affine(Rotation.from_euler("z", 70, degrees=True))])
+    v = 400
+    p = rng.normal(size=(v, 3))
+    j = np.tile([0, 1], (v, 1))
+    w = np.stack([np.linspace(0, 1, v), 1 - np.linspace(0, 1, v)], axis=1)
+    e0 = np.zeros((v, 3))
+    e0[:50] = rng.normal(size=(50, 3)) * 0.1
+    e0[50:60] = 1e-9  # below the floor
+    sculpt = lbs(p + e0, j, w, mats)
+    full, _ = invert_lbs(sculpt, p, j, w, mats)
+    floored, report = invert_lbs(sculpt, p, j, w, mats, floor=1e-6)
+    np.testing.assert_allclose(floored[:50], full[:50], atol=1e-12)
+    assert np.all(floored[50:] == 0.0)
+    assert np.isnan(report.condition[60:]).all() and np.isfinite(report.condition[:50]).all()
+    assert report.worst_condition == pytest.approx(np.nanmax(report.condition))

@@ -30,9 +30,10 @@ from psdbake.psd import wpsd
 from psdbake.psd.pose_space import PoseSpace
 from psdbake.psd.solve import PSDSolver
 
-#: bytes of exact WPSD correctives kept in memory between passes, stored as float32 (else
-#: recomputed every pass); float32 rounding (6e-8 relative) is far below any tolerance
-CACHE_BYTES = 3 << 30
+#: bytes of exact WPSD correctives kept in memory between passes: float64 up to this, else
+#: float32 (rounding 6e-8 relative, far below any tolerance) up to twice as many values,
+#: else recomputed every pass
+CACHE_BYTES = 4 << 30
 #: bytes of one vertex chunk of exact correctives (float64 while it is computed)
 CHUNK_BYTES = 128 << 20
 #: bytes of the temporaries of one error-measuring product
@@ -110,20 +111,22 @@ class _ExactWPSD:
         per_vertex = frames.shape[0] * 3 * 8
         size = max(1, CHUNK_BYTES // per_vertex)
         self.chunks = [support[i:i + size] for i in range(0, support.size, size)]
-        self.cache: list[np.ndarray] | None = (
-            [] if support.size * per_vertex // 2 <= CACHE_BYTES else None)
+        total = support.size * per_vertex
+        # float64 when it fits, else float32 (half the bytes), else recompute every pass
+        self.dtype = np.float64 if total <= CACHE_BYTES else np.float32
+        self.cache: list[np.ndarray] | None = [] if total // 2 <= CACHE_BYTES else None
 
     def __iter__(self) -> Iterator[tuple[slice, np.ndarray]]:
         start = 0
         for i, verts in enumerate(self.chunks):
             if self.cache is not None and i < len(self.cache):
-                block = self.cache[i].astype(np.float64)
+                block = self.cache[i].astype(np.float64, copy=False)
             else:
                 solver = self.build(verts)
                 block = solver.evaluate_deltas(self.frames, self.correctives[:, verts])
                 block = block.reshape(self.frames.shape[0], -1)
                 if self.cache is not None:
-                    self.cache.append(block.astype(np.float32))
+                    self.cache.append(block.astype(self.dtype, copy=False))
             yield slice(3 * start, 3 * (start + verts.size)), block
             start += verts.size
 
@@ -187,8 +190,14 @@ def encode_wpsd(
             measured[rank] = worst
         return measured[rank]
 
-    lo, hi = 0, min(max(numeric_rank, 1), max_targets)
-    if errors(hi).max() > budget:
+    # The Frobenius norm of the residual bounds its max vertex error: the smallest rank
+    # whose discarded energy sqrt(sum of the other eigenvalues) is within budget needs no
+    # measuring, and bounds the search from above.
+    tail = np.sqrt(np.maximum(np.cumsum(np.maximum(eigenvalues, 0.0)[::-1])[::-1], 0.0))
+    tail = np.append(tail, 0.0)  # tail[r] = energy left with r components
+    frobenius_rank = int(np.argmax(tail <= budget))
+    lo, hi = 0, min(max(numeric_rank, 1), max_targets, max(frobenius_rank, 1))
+    if hi < frobenius_rank and errors(hi).max() > budget:
         raise BakeFailed(
             f"WPSD needs more than {hi} targets to stay within {budget:.3g} model units "
             f"(error with {hi}: {errors(hi).max():.3g}); raise output.max_targets or "
@@ -201,6 +210,9 @@ def encode_wpsd(
         else:
             lo = mid
     rank = hi
+    cap = min(max(numeric_rank, 1), max_targets)
+    while errors(rank).max() > budget and rank < cap:  # eigenvalue rounding at the bound
+        rank += 1
     u = vectors[:, :rank]
     scale = np.abs(u).max(axis=0)
     scale[scale == 0] = 1.0

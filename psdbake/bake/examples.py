@@ -117,9 +117,8 @@ def resolve_example(
     sculpt_path = (spec.path.parent / example.sculpt).resolve()
     sculpt = read_positions(sculpt_path, expected_vertices=mesh.vertex_count)
     mats, base = skinning_at(rig, pose)
-    delta, report = invert_lbs(sculpt, base, mesh.joints, mesh.weights, mats)
-    floor = NOISE_FLOOR * tolerance
-    delta[np.linalg.norm(delta, axis=1) < floor] = 0.0
+    delta, report = invert_lbs(sculpt, base, mesh.joints, mesh.weights, mats,
+                               floor=NOISE_FLOOR * tolerance)
     return Example(example.name, pose, delta, str(sculpt_path), sculpt, report)
 
 

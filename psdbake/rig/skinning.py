@@ -138,7 +138,8 @@ def lbs_normals(
 class InversionReport:
     """What ``invert_lbs`` had to regularize.
 
-    ``condition`` holds cond(L_i) = sigma_max / sigma_min per vertex (inf when singular).
+    ``condition`` holds cond(L_i) = sigma_max / sigma_min per vertex (inf when singular, NaN
+    where a ``floor`` let ``invert_lbs`` skip the vertex).
     ``regularized`` lists the vertices with cond above ``cond_limit`` (their deltas are damped,
     so ``lbs(p + e)`` misses the sculpt there by up to ``max_residual``, in mesh units).
     """
@@ -156,13 +157,15 @@ class InversionReport:
 
     @property
     def worst_condition(self) -> float:
-        """Largest cond(L_i) over all vertices (0.0 for an empty mesh)."""
-        return float(self.condition.max()) if self.condition.size else 0.0
+        """Largest cond(L_i) over the inverted vertices (0.0 when none)."""
+        return float(np.nanmax(self.condition, initial=0.0))
 
     @property
     def worst_vertex(self) -> int | None:
         """Index of the vertex with the largest condition number."""
-        return int(np.argmax(self.condition)) if self.condition.size else None
+        if np.isnan(self.condition).all():
+            return None
+        return int(np.nanargmax(self.condition))
 
 
 def _condition(lin: np.ndarray, cond_limit: float) -> tuple[np.ndarray, np.ndarray,
@@ -213,6 +216,7 @@ def invert_lbs(
     *,
     cond_limit: float = DEFAULT_COND_LIMIT,
     chunk: int = DEFAULT_CHUNK,
+    floor: float = 0.0,
 ) -> tuple[np.ndarray, InversionReport]:
     """Bind-space deltas ``e_i`` such that ``lbs(p + e) == sculpt``.
 
@@ -227,6 +231,12 @@ def invert_lbs(
     ``s_floor = sigma_max / cond_limit``: exact along well-determined directions, continuous
     at the floor, and zero along fully collapsed ones (which no delta can reach anyway).
     A vertex with an all-zero blend (no weight) gets ``e = 0`` and ``cond = inf``.
+
+    ``floor`` (mesh units, default 0): deltas shorter than it are set to exactly 0, and
+    vertices whose posed residual cannot reach it are not inverted at all: with damping,
+    ``|e| <= cond_limit |r| / s_max <= sqrt(3) cond_limit |r| / ||L||_F``, so a vertex with
+    ``sqrt(3) cond_limit |r| < floor ||L||_F`` is skipped (``e = 0``, ``condition`` NaN: not
+    computed). A sculpt usually moves a region, so this skips most of the mesh.
 
     Returns ``(deltas (V, 3), InversionReport)``.
     """
@@ -245,24 +255,32 @@ def invert_lbs(
         blend = blend_matrices(joints[s:e], weights[s:e], joint_mats, chunk=chunk)
         lin = blend[:, :, :3]
         resid = sculpt[s:e] - apply_blend(blend, positions[s:e])
+        if floor > 0:
+            reach = np.sqrt(3.0) * cond_limit * np.linalg.norm(resid, axis=1)
+            active = np.flatnonzero(reach >= floor * np.linalg.norm(lin, axis=(1, 2)))
+            condition[s:e] = np.nan
+            lin, resid, rows = lin[active], resid[active], active + s
+        else:
+            rows = np.arange(s, min(e, n))
         cond, cof, det = _condition(lin, cond_limit)
-        condition[s:e] = cond
+        condition[rows] = cond
         ok = cond <= cond_limit
         if ok.any():  # e = L^-1 r = cof(L)^T r / det(L)
-            deltas[s:e][ok] = (np.einsum("vba,vb->va", cof[ok], resid[ok])
-                               / det[ok, None])
+            deltas[rows[ok]] = (np.einsum("vba,vb->va", cof[ok], resid[ok]) / det[ok, None])
         bad = ~ok
         if bad.any():
             u, sig, vt = np.linalg.svd(lin[bad])
-            floor = sig[:, :1] / cond_limit
+            s_floor = sig[:, :1] / cond_limit
             with np.errstate(divide="ignore", invalid="ignore"):
-                f = np.where(sig >= floor, 1.0 / sig, sig / floor**2)
+                f = np.where(sig >= s_floor, 1.0 / sig, sig / s_floor**2)
             f = np.where((sig > 0) & np.isfinite(f), f, 0.0)
             coeff = np.einsum("vba,vb->va", u, resid[bad]) * f  # U^T r scaled by f(s)
             d = np.einsum("vab,va->vb", vt, coeff)  # V coeff
-            deltas[s:e][bad] = d
+            deltas[rows[bad]] = d
             left = resid[bad] - np.einsum("vab,vb->va", lin[bad], d)
             max_residual = max(max_residual, float(np.linalg.norm(left, axis=1).max()))
+    if floor > 0:
+        deltas[np.linalg.norm(deltas, axis=1) < floor] = 0.0
     report = InversionReport(
         vertex_count=n,
         cond_limit=float(cond_limit),
