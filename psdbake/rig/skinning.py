@@ -168,9 +168,9 @@ class InversionReport:
         return int(np.nanargmax(self.condition))
 
 
-def _condition(lin: np.ndarray, cond_limit: float) -> tuple[np.ndarray, np.ndarray,
-                                                               np.ndarray]:
-    """(2-norm condition numbers (n,), cofactors (n, 3, 3), determinants (n,)) of 3x3 L.
+def _condition(lin: np.ndarray, cof: np.ndarray, det: np.ndarray, cond_limit: float
+               ) -> np.ndarray:
+    """2-norm condition numbers (n,) of 3x3 ``lin``, given its cofactors and determinants.
 
     A batched SVD is the slow part of inverting a skin, so it is kept for the few vertices
     that need it. The Frobenius condition ``||L||_F ||cof L||_F / |det L|`` bounds cond_2
@@ -179,8 +179,6 @@ def _condition(lin: np.ndarray, cond_limit: float) -> tuple[np.ndarray, np.ndarr
     L^T L (Smith 1961), with l_min = det(L)^2 / (l_max l_mid) to avoid cancellation; it is
     accurate there because l_max / l_min <= cond_limit^2. The others get the SVD.
     """
-    cof = _cofactor(lin)
-    det = np.einsum("va,va->v", lin[:, :, 0], cof[:, :, 0])
     with np.errstate(divide="ignore", invalid="ignore"):
         bound = np.linalg.norm(lin, axis=(1, 2)) * np.linalg.norm(cof, axis=(1, 2)) / np.abs(det)
     cond = np.full(lin.shape[0], np.inf)
@@ -204,7 +202,7 @@ def _condition(lin: np.ndarray, cond_limit: float) -> tuple[np.ndarray, np.ndarr
         sv = np.linalg.svd(lin[hard], compute_uv=False)  # descending
         with np.errstate(divide="ignore", invalid="ignore"):
             cond[hard] = np.where(sv[:, 2] > 0, sv[:, 0] / sv[:, 2], np.inf)
-    return cond, cof, det
+    return cond
 
 
 def invert_lbs(
@@ -233,10 +231,9 @@ def invert_lbs(
     A vertex with an all-zero blend (no weight) gets ``e = 0`` and ``cond = inf``.
 
     ``floor`` (mesh units, default 0): deltas shorter than it are set to exactly 0, and
-    vertices whose posed residual cannot reach it are not inverted at all: with damping,
-    ``|e| <= cond_limit |r| / s_max <= sqrt(3) cond_limit |r| / ||L||_F``, so a vertex with
-    ``sqrt(3) cond_limit |r| < floor ||L||_F`` is skipped (``e = 0``, ``condition`` NaN: not
-    computed). A sculpt usually moves a region, so this skips most of the mesh.
+    vertices whose exact delta is shorter are not examined further (``condition`` NaN: not
+    computed); damping only shortens a delta, so their result is zero either way. A sculpt
+    usually moves a region, so this skips the conditioning work on most of the mesh.
 
     Returns ``(deltas (V, 3), InversionReport)``.
     """
@@ -255,14 +252,21 @@ def invert_lbs(
         blend = blend_matrices(joints[s:e], weights[s:e], joint_mats, chunk=chunk)
         lin = blend[:, :, :3]
         resid = sculpt[s:e] - apply_blend(blend, positions[s:e])
+        cof = _cofactor(lin)
+        det = np.einsum("va,va->v", lin[:, :, 0], cof[:, :, 0])
         if floor > 0:
-            reach = np.sqrt(3.0) * cond_limit * np.linalg.norm(resid, axis=1)
-            active = np.flatnonzero(reach >= floor * np.linalg.norm(lin, axis=(1, 2)))
+            # The damped inverse never lengthens a delta (f(s) <= 1/s), so a vertex whose
+            # exact delta is below the floor ends at zero either way: skip it.
+            with np.errstate(divide="ignore", invalid="ignore"):
+                exact = np.einsum("vba,vb->va", cof, resid) / det[:, None]
+                short = np.einsum("va,va->v", exact, exact) < floor * floor
+            active = np.flatnonzero(~short)  # NaN / inf (singular) stay active
             condition[s:e] = np.nan
-            lin, resid, rows = lin[active], resid[active], active + s
+            lin, resid, cof, det = lin[active], resid[active], cof[active], det[active]
+            rows = active + s
         else:
             rows = np.arange(s, min(e, n))
-        cond, cof, det = _condition(lin, cond_limit)
+        cond = _condition(lin, cof, det, cond_limit)
         condition[rows] = cond
         ok = cond <= cond_limit
         if ok.any():  # e = L^-1 r = cof(L)^T r / det(L)
