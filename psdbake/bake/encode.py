@@ -30,10 +30,9 @@ from psdbake.psd import wpsd
 from psdbake.psd.pose_space import PoseSpace
 from psdbake.psd.solve import PSDSolver
 
-#: bytes of exact WPSD correctives kept in memory between passes: float64 up to this, else
-#: float32 (rounding 6e-8 relative, far below any tolerance) up to twice as many values,
-#: else recomputed every pass
-CACHE_BYTES = 4 << 30
+#: bytes of exact WPSD correctives kept in memory between passes, as float32 (rounding 6e-8
+#: relative, far below any tolerance); larger ones are recomputed every pass
+CACHE_BYTES = 3 << 30
 #: bytes of one vertex chunk of exact correctives (float64 while it is computed)
 CHUNK_BYTES = 128 << 20
 #: bytes of the temporaries of one error-measuring product
@@ -111,22 +110,22 @@ class _ExactWPSD:
         per_vertex = frames.shape[0] * 3 * 8
         size = max(1, CHUNK_BYTES // per_vertex)
         self.chunks = [support[i:i + size] for i in range(0, support.size, size)]
-        total = support.size * per_vertex
-        # float64 when it fits, else float32 (half the bytes), else recompute every pass
-        self.dtype = np.float64 if total <= CACHE_BYTES else np.float32
-        self.cache: list[np.ndarray] | None = [] if total // 2 <= CACHE_BYTES else None
+        total = support.size * per_vertex // 2  # float32
+        self.cache: list[np.ndarray] | None = [] if total <= CACHE_BYTES else None
 
     def __iter__(self) -> Iterator[tuple[slice, np.ndarray]]:
+        """(columns, block (F, 3 |chunk|)): float64 when just computed, float32 from the
+        cache; callers cast as their accuracy needs."""
         start = 0
         for i, verts in enumerate(self.chunks):
             if self.cache is not None and i < len(self.cache):
-                block = self.cache[i].astype(np.float64, copy=False)
+                block = self.cache[i]
             else:
                 solver = self.build(verts)
                 block = solver.evaluate_deltas(self.frames, self.correctives[:, verts])
                 block = block.reshape(self.frames.shape[0], -1)
                 if self.cache is not None:
-                    self.cache.append(block.astype(self.dtype, copy=False))
+                    self.cache.append(block.astype(np.float32))
             yield slice(3 * start, 3 * (start + verts.size)), block
             start += verts.size
 
@@ -165,7 +164,8 @@ def encode_wpsd(
     exact = _ExactWPSD(build, frames, correctives, support)
     gram = np.zeros((n_frames, n_frames))
     for _, block in exact:
-        gram += block @ block.T
+        b = block.astype(np.float64, copy=False)
+        gram += b @ b.T
     eigenvalues, vectors = np.linalg.eigh(gram)
     order = np.argsort(eigenvalues)[::-1]
     eigenvalues, vectors = eigenvalues[order], vectors[:, order]
@@ -180,12 +180,14 @@ def encode_wpsd(
     def errors(rank: int) -> np.ndarray:
         """Per-frame max vertex error of the rank-``rank`` reconstruction (memoized)."""
         if rank not in measured:
-            u = vectors[:, :rank]
+            # float32 products: their rounding (~1e-7 of the correctives) is far below any
+            # budget, and they halve the time of the passes the search makes
+            u = vectors[:, :rank].astype(np.float32)
             worst = np.zeros(n_frames)
             step = 3 * _vertices_per_block(n_frames)
             for _, block in exact:
                 for lo in range(0, block.shape[1], step):
-                    b = block[:, lo:lo + step]
+                    b = block[:, lo:lo + step].astype(np.float32, copy=False)
                     worst = np.maximum(worst, _max_vertex_norm(b - u @ (u.T @ b)))
             measured[rank] = worst
         return measured[rank]
@@ -219,7 +221,7 @@ def encode_wpsd(
     weights = u / scale
     targets = np.zeros((rank, 3 * support.size))
     for cols, block in exact:
-        targets[:, cols] = (u.T @ block) * scale[:, None]
+        targets[:, cols] = (u.T @ block.astype(np.float64, copy=False)) * scale[:, None]
     exact_error = float(errors(rank).max())
 
     def error_of(w: np.ndarray) -> np.ndarray:
@@ -228,8 +230,8 @@ def encode_wpsd(
         for cols, block in exact:
             t = targets[:, cols]
             for lo in range(0, block.shape[1], step):
-                worst = np.maximum(worst, _max_vertex_norm(
-                    block[: w.shape[0], lo:lo + step] - w @ t[:, lo:lo + step]))
+                b = block[: w.shape[0], lo:lo + step].astype(np.float64, copy=False)
+                worst = np.maximum(worst, _max_vertex_norm(b - w @ t[:, lo:lo + step]))
         return worst
 
     example_weights = weights[n_clip_frames:]
