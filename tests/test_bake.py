@@ -207,3 +207,20 @@ def test_report_json_lists_examples_and_totals(elbow_psd) -> None:
     totals = data["totals"]
     assert totals["targets_added"] == len(ANGLES) and totals["bytes_added"] > 0
     assert set(totals["seconds"]) >= {"load", "examples", "solve", "curves", "save"}
+
+
+def test_reported_residual_equals_a_full_posing(elbow_psd) -> None:
+    """The report poses only the moved vertices and takes the rest from the inversion:
+    the same number as posing the whole baked mesh and comparing with the sculpt."""
+    tmp, _, out, report = elbow_psd
+    doc, mesh, skeleton, skin = _rig(out)
+    first = doc.json["meshes"][0]["extras"]["psdbake"]["targets"]["first"]
+    for k, a in enumerate(ANGLES):
+        rot = parse_rotation(f"euler:0,0,{a}").as_quat()
+        weights = np.zeros(mesh.target_count)
+        weights[first + k] = 1.0
+        pose = skeleton.rest_pose().with_rotation(skeleton.names.index("lowerarm"), rot)
+        full = pose_mesh(mesh, skeleton, skin, pose.with_weights(mesh.nodes[0], weights))
+        sculpt = np.load(tmp / f"s{a}.npy").astype(np.float64)
+        brute = np.linalg.norm(full - sculpt, axis=1).max()
+        assert report.examples[k].residual == pytest.approx(brute, rel=1e-6, abs=1e-12)

@@ -94,14 +94,6 @@ def skinning_at(rig: BakeRig, pose: NodePose) -> tuple[np.ndarray, np.ndarray]:
     return mats, base
 
 
-def posed(rig: BakeRig, pose: NodePose, delta: np.ndarray | None = None) -> np.ndarray:
-    """Morph (plus an extra bind-space ``delta``), then skin: (V, 3) world positions."""
-    mats, base = skinning_at(rig, pose)
-    if delta is not None:
-        base = base + delta
-    return lbs(base, rig.mesh.joints, rig.mesh.weights, mats)
-
-
 def resolve_example(
     example: ExampleSpec, index: int, rig: BakeRig, spec: Spec, tolerance: float
 ) -> Example:
@@ -125,9 +117,20 @@ def resolve_example(
 def residual(rig: BakeRig, example: Example, delta: np.ndarray) -> float:
     """Max vertex distance between the sculpt and the mesh posed with ``delta`` (model units).
 
-    For a morph-target example, the reference is the pose with its own corrective.
+    For a morph-target example, the reference is the pose with its own corrective. Posed
+    exactly where ``delta`` or the example's corrective is non-zero; elsewhere both are zero
+    and the distance is the sculpt's unmatched residual, which the inversion measured
+    (``InversionReport.zero_residual``).
     """
-    result = posed(rig, example.pose, delta)
-    reference = example.sculpt if example.sculpt is not None else posed(
-        rig, example.pose, example.corrective)
-    return float(np.max(np.linalg.norm(result - reference, axis=1), initial=0.0))
+    moved = np.flatnonzero(np.any(delta != 0, axis=1) | np.any(example.corrective != 0, axis=1))
+    mats, base = skinning_at(rig, example.pose)
+    mesh = rig.mesh
+    j, w = mesh.joints[moved], mesh.weights[moved]
+    result = lbs(base[moved] + delta[moved], j, w, mats)
+    if example.sculpt is not None:
+        reference = example.sculpt[moved]
+    else:
+        reference = lbs(base[moved] + example.corrective[moved], j, w, mats)
+    inside = float(np.max(np.linalg.norm(result - reference, axis=1), initial=0.0))
+    outside = example.inversion.zero_residual if example.inversion is not None else 0.0
+    return max(inside, outside)

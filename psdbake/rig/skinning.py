@@ -142,6 +142,8 @@ class InversionReport:
     where a ``floor`` let ``invert_lbs`` skip the vertex).
     ``regularized`` lists the vertices with cond above ``cond_limit`` (their deltas are damped,
     so ``lbs(p + e)`` misses the sculpt there by up to ``max_residual``, in mesh units).
+    ``zero_residual``: the largest posed residual ``|s_i - lbs(p_i)|`` among vertices left
+    with ``e_i = 0`` (what the sculpt asked there and the result does not do), mesh units.
     """
 
     vertex_count: int
@@ -149,6 +151,7 @@ class InversionReport:
     condition: np.ndarray = field(repr=False)
     regularized: np.ndarray
     max_residual: float
+    zero_residual: float = 0.0
 
     @property
     def count(self) -> int:
@@ -247,6 +250,7 @@ def invert_lbs(
     deltas = np.zeros((n, 3))
     condition = np.empty(n)
     max_residual = 0.0
+    zero_residual = 0.0
     for s in _chunks(n, chunk):
         e = s + chunk
         blend = blend_matrices(joints[s:e], weights[s:e], joint_mats, chunk=chunk)
@@ -262,6 +266,9 @@ def invert_lbs(
                 short = np.einsum("va,va->v", exact, exact) < floor * floor
             active = np.flatnonzero(~short)  # NaN / inf (singular) stay active
             condition[s:e] = np.nan
+            if short.any():
+                zero_residual = max(zero_residual,
+                                    float(np.linalg.norm(resid[short], axis=1).max()))
             lin, resid, cof, det = lin[active], resid[active], cof[active], det[active]
             rows = active + s
         else:
@@ -284,12 +291,19 @@ def invert_lbs(
             left = resid[bad] - np.einsum("vab,vb->va", lin[bad], d)
             max_residual = max(max_residual, float(np.linalg.norm(left, axis=1).max()))
     if floor > 0:
-        deltas[np.linalg.norm(deltas, axis=1) < floor] = 0.0
+        below = np.linalg.norm(deltas, axis=1) < floor
+        below &= ~np.isnan(condition)  # the skipped ones are counted above
+        if below.any():
+            zero_residual = max(zero_residual, float(np.linalg.norm(
+                sculpt[below] - lbs(positions[below], joints[below], weights[below],
+                                    joint_mats), axis=1).max()))
+        deltas[below] = 0.0
     report = InversionReport(
         vertex_count=n,
         cond_limit=float(cond_limit),
         condition=condition,
         regularized=np.flatnonzero(condition > cond_limit),
         max_residual=max_residual,
+        zero_residual=zero_residual,
     )
     return deltas, report
