@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -160,28 +159,14 @@ def profile_bake(paths: dict[str, Path], method: str, top: int = 25) -> Path:
 
 
 def machine() -> dict[str, Any]:
-    import numpy as np
-    import scipy
-    from threadpoolctl import threadpool_info
+    """bench_core's machine description plus the pygltflib version (the floor's library)."""
+    from bench_core import machine as core_machine
 
-    model = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    blas = [f"{i.get('internal_api')} {i.get('version')} ({i.get('architecture')}, "
-            f"{i.get('num_threads')} threads)"
-            for i in threadpool_info() if i.get("user_api") == "blas"]
     try:
         gltf = version("pygltflib")
     except PackageNotFoundError:
         gltf = "?"
-    return dict(nproc=os.cpu_count(), cpu=model, python=platform.python_version(),
-                numpy=np.__version__, scipy=scipy.__version__, pygltflib=gltf,
-                blas="; ".join(blas))
+    return {**core_machine(), "pygltflib": gltf}
 
 
 def _median(runs: list[dict[str, Any]]) -> dict[str, Any]:
