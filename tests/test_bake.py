@@ -224,3 +224,38 @@ def test_reported_residual_equals_a_full_posing(elbow_psd) -> None:
         sculpt = np.load(tmp / f"s{a}.npy").astype(np.float64)
         brute = np.linalg.norm(full - sculpt, axis=1).max()
         assert report.examples[k].residual == pytest.approx(brute, rel=1e-6, abs=1e-12)
+
+
+def test_tangent_deltas_written_where_the_mesh_has_tangents(tmp_path: Path) -> None:
+    """A mesh with TANGENT gets TANGENT deltas that keep (t + dt) orthogonal to the
+    corrected normal (n + dn), and a normal delta wherever the shape changed."""
+    from psdbake.gltf.accessors import ARRAY_BUFFER, add_accessor
+    from psdbake.gltf.document import save
+
+    doc = load(ELBOW)
+    mesh0 = read_mesh(doc, 0)
+    n = mesh0.normals
+    t = np.cross(n, [0.0, 0.0, 1.0])
+    t[np.linalg.norm(t, axis=1) < 1e-6] = [1.0, 0.0, 0.0]
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    t -= (t * n).sum(1, keepdims=True) * n
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    tangents = np.concatenate([t, np.ones((len(t), 1))], axis=1)
+    prim = doc.json["meshes"][0]["primitives"][0]
+    prim["attributes"]["TANGENT"] = add_accessor(doc, tangents.astype(np.float32),
+                                                 target=ARRAY_BUFFER)
+    src = tmp_path / "tangent.glb"
+    save(doc, src)
+    _, spec = write_case(tmp_path, src, "lowerarm")
+    out = tmp_path / "out.glb"
+    bake_file(src, spec, out)
+    baked = read_mesh(load(out), 0)
+    assert all("TANGENT" in target for target in baked.targets)
+    for target in baked.targets:
+        moved = np.linalg.norm(target["NORMAL"], axis=1) > 0
+        assert moved.any()
+        n1 = baked.normals[moved] + target["NORMAL"][moved]
+        n1 /= np.linalg.norm(n1, axis=1, keepdims=True)
+        t1 = baked.tangents[moved, :3] + target["TANGENT"][moved]
+        assert np.abs((n1 * t1).sum(1)).max() < 1e-5  # float32 storage
+        assert np.allclose(np.linalg.norm(t1, axis=1), 1.0, atol=1e-5)
