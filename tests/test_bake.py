@@ -32,8 +32,14 @@ MORPHS = ROOT / "fixtures" / "morphs" / "morphs.glb"
 ANGLES = (45, 90, 120)
 
 
-def _bulged(doc, joint: str, rotation: str, centre: np.ndarray, amount: float) -> np.ndarray:
-    posed = pose_document(doc, PoseOptions(joints={joint: parse_rotation(rotation)}))
+def _bulged(doc, joint: str, rotation: str, amount: float) -> np.ndarray:
+    """The LBS-posed mesh plus a compact bump (radius 0.25) around the posed joint."""
+    rot = parse_rotation(rotation)
+    posed = pose_document(doc, PoseOptions(joints={joint: rot}))
+    skeleton = read_skeleton(doc)
+    node = skeleton.names.index(joint)
+    pose = skeleton.rest_pose().with_rotation(node, rot.as_quat())
+    centre = skeleton.global_matrices(pose)[0, node, :3, 3]
     pos = posed.positions.copy()
     d = np.linalg.norm(posed.positions - centre, axis=1)
     bump = amount * np.clip(1 - (d / 0.25) ** 2, 0, None) ** 2  # compact, smooth
@@ -46,9 +52,8 @@ def write_case(tmp: Path, source: Path, joint: str, method: str = "psd",
     doc = load(source)
     lines = ["psdbake: 1", "mesh: 0", f"solver: {{method: {method}}}",
              "controls:", f"  - joint: {joint}", "examples:"]
-    centre = np.array([1.0, 0.0, 0.0])
     for a in ANGLES:
-        np.save(tmp / f"s{a}.npy", _bulged(doc, joint, f"euler:0,0,{a}", centre,
+        np.save(tmp / f"s{a}.npy", _bulged(doc, joint, f"euler:0,0,{a}",
                                            0.05 * a / 90).astype(np.float32))
         lines += [f"  - name: flex{a}",
                   f"    pose: {{joints: {{{joint}: {{euler_deg: [0, 0, {a}]}}}}}}",
@@ -149,6 +154,7 @@ def test_rebake_replaces_instead_of_duplicating(elbow_psd, tmp_path: Path) -> No
     again = tmp_path / "again.glb"
     report = bake_file(out, spec, again)
     assert report.rebaked and report.targets_added == first.targets_added
+    assert any("replaced the previous psdbake bake" in w for w in report.warnings)
     a, b = load(out).json, load(again).json
     for key in ("meshes", "animations", "nodes", "accessors", "asset"):
         assert a[key] == b[key], key
@@ -259,3 +265,46 @@ def test_tangent_deltas_written_where_the_mesh_has_tangents(tmp_path: Path) -> N
         t1 = baked.tangents[moved, :3] + target["TANGENT"][moved]
         assert np.abs((n1 * t1).sum(1)).max() < 1e-5  # float32 storage
         assert np.allclose(np.linalg.norm(t1, axis=1), 1.0, atol=1e-5)
+
+
+def test_residuals_include_what_regularization_costs(tmp_path: Path) -> None:
+    """A large ridge makes the drivers miss their example: the report must say so."""
+    src, spec = write_case(tmp_path, ELBOW, "lowerarm")
+    spec.write_text(spec.read_text().replace("solver: {method: psd}",
+                                             "solver: {method: psd, regularization: 0.5}"))
+    report = bake_file(src, spec, tmp_path / "r.glb")
+    assert max(e.residual for e in report.examples) > 10 * report.tolerance
+    assert any("from the sculpt at its pose" in w for w in report.warnings)
+
+
+def test_driver_curves_jump_where_a_step_clip_jumps(tmp_path: Path) -> None:
+    """A STEP rotation channel: the new weights get a key one float32 step before each
+    jump, so they switch with the pose instead of ramping over the last sample interval."""
+    from psdbake.gltf.document import save
+
+    doc = load(ELBOW)
+    for sampler in doc.json["animations"][0]["samplers"]:
+        sampler["interpolation"] = "STEP"
+    stepped = tmp_path / "step.glb"
+    save(doc, stepped)
+    src, spec = write_case(tmp_path, stepped, "lowerarm")
+    out = tmp_path / "o.glb"
+    bake_file(src, spec, out)
+    baked = load(out)
+    clip = read_clips(baked)[0]
+    rotation = next(c for c in clip.channels if c.path == "rotation")
+    channel = read_channel(baked, clip.index, next(
+        i for i, ch in enumerate(baked.json["animations"][0]["channels"])
+        if ch["target"]["path"] == "weights"))
+    edges = np.nextafter(rotation.input[1:].astype(np.float32), np.float32(-np.inf))
+    assert np.isin(edges, channel.times).all()
+
+
+def test_live_drivers_default_unlisted_controls_to_rest(elbow_psd) -> None:
+    _, _, out, _ = elbow_psd
+    block = load(out).json["meshes"][0]["extras"]["psdbake"]
+    evaluator = DriverEvaluator.from_block(block["drivers"])
+    np.testing.assert_allclose(evaluator.weights_from_locals(), 0.0, atol=1e-6)  # rest
+    q = parse_rotation("euler:0,0,90").as_quat()
+    w = evaluator.weights_from_locals(rotations={"lowerarm": np.tile(q, (5, 1))})
+    assert w.shape == (5, len(ANGLES))

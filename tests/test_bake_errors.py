@@ -149,3 +149,82 @@ def test_warnings_go_to_stderr_and_report(case, tmp_path: Path) -> None:
     assert any("far outside [0, 1]" in w for w in data["warnings"]), data["warnings"]
     for warning in data["warnings"]:
         assert f"warning: {warning}" in proc.stderr
+
+
+MORPHS_DIR = Path(__file__).resolve().parent.parent / "fixtures" / "morphs"
+
+
+def _morphs_copy(tmp_path: Path, edit=None) -> tuple[Path, Path]:
+    """The morphs fixture (a clip animating weights and a morph_weight control) in tmp."""
+    import shutil
+
+    shutil.copytree(MORPHS_DIR, tmp_path / "m")
+    src, spec = tmp_path / "m" / "morphs.glb", tmp_path / "m" / "morphs.psd.yaml"
+    if edit is not None:
+        doc = load(src)
+        edit(doc.json)
+        save(doc, src)
+    return src, spec
+
+
+def test_clip_outside_the_selection_still_gets_every_target(tmp_path: Path,
+                                                            node_tools: Path) -> None:
+    """animations: [] adds no driver curves, but Pump animates the mesh's weights, so its
+    channel must be widened (new targets at 0) or the file is invalid."""
+    from gltf_validator import validator_codes
+
+    from psdbake.bake.write import read_channel
+
+    src, spec = _morphs_copy(tmp_path)
+    _edit(spec, "animations: all", "animations: []")
+    out = tmp_path / "out.glb"
+    proc = run("bake", str(src), str(spec), "-o", str(out), "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    assert not validator_codes(out), validator_codes(out)
+    channel = read_channel(load(out), 0, 0)
+    assert channel.values.shape[-1] == 2 + 4
+    assert np.all(channel.values[..., 2:] == 0.0)
+
+
+def test_nothing_to_bake_is_an_input_error(case) -> None:
+    src, spec, out = case
+    for a in (45, 90, 120):  # sculpt = the LBS pose itself: no corrective anywhere
+        from psdbake.posing import PoseOptions, pose_document
+        from psdbake.rig.rotation import parse_rotation
+
+        posed = pose_document(load(src), PoseOptions(
+            joints={"lowerarm": parse_rotation(f"euler:0,0,{a}")}))
+        np.save(spec.parent / f"s{a}.npy", posed.positions.astype(np.float32))
+    _edit(spec, "solver: {method: psd}", "solver: {method: wpsd}")
+    assert_input_error(run("bake", str(src), str(spec), "-o", str(out)), "spec.yaml",
+                       "nothing to bake")
+    assert not out.exists()
+
+
+def test_mesh_extras_that_are_not_an_object(tmp_path: Path) -> None:
+    src, spec = _morphs_copy(tmp_path, lambda j: j["meshes"][0].update(extras="tool X"))
+    assert_input_error(run("check", str(src), str(spec)), "morphs.glb", "extras is a str")
+
+
+def test_clip_listed_twice(tmp_path: Path) -> None:
+    src, spec = _morphs_copy(tmp_path)
+    _edit(spec, "animations: all", "animations: [Pump, 0]")
+    assert_input_error(run("check", str(src), str(spec)), "output.animations[1]",
+                       "listed twice")
+
+
+def test_morph_weight_control_on_a_mesh_with_two_instances(tmp_path: Path) -> None:
+    def second_instance(j: dict) -> None:
+        j["nodes"].append({"name": "Limb2", "mesh": 0, "skin": 0, "weights": [0.25, 0.0]})
+        j["scenes"][0]["nodes"].append(len(j["nodes"]) - 1)
+
+    src, spec = _morphs_copy(tmp_path, second_instance)
+    assert_input_error(run("check", str(src), str(spec)), "controls[1].morph_weight",
+                       "used by one node")
+
+
+def test_zero_twist_axis_names_the_spec_line(tmp_path: Path) -> None:
+    src, spec = _morphs_copy(tmp_path)
+    _edit(spec, "twist_axis: x", "twist_axis: [0, 0, 0]")
+    assert_input_error(run("check", str(src), str(spec)), "morphs.psd.yaml:14: controls[0]:",
+                       "twist_axis")

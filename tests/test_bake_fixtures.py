@@ -32,8 +32,8 @@ from psdbake.spec import load_spec
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from fixtures.truth import lbs_pose, truth_pose  # noqa: E402
 from fixtures.truth import load_rig as load_truth_rig  # noqa: E402
-from fixtures.truth import truth_pose  # noqa: E402
 
 SPECS = sorted((ROOT / "fixtures").glob("*/*.yaml"))
 
@@ -96,12 +96,17 @@ SAMPLE_RIGS = [("Fox", "glTF-Binary/Fox.glb"), ("CesiumMan", "glTF/CesiumMan.glt
 
 
 def _busiest_joint(rig) -> int:
-    """The skin joint that dominates the most vertices, excluding the first (the root)."""
-    dominant = rig.mesh.joints[np.arange(rig.mesh.vertex_count),
-                               np.argmax(rig.mesh.weights, axis=1)]
-    counts = np.bincount(dominant, minlength=rig.skin.joint_count)
-    counts[0] = 0
-    return int(rig.skin.joints[int(np.argmax(counts))])
+    """The skin joint (not the root) where a 40-degree bend makes DQS and LBS differ most,
+    so the sculpts carry a real corrective."""
+    from scipy.spatial.transform import Rotation
+
+    def gap(joint: int) -> float:
+        rest = Rotation.from_quat(rig.skeleton.rest_rotation[joint])
+        local = (rest * Rotation.from_euler("x", 40, degrees=True)).as_quat()
+        pose = rig.skeleton.rest_pose().with_rotation(joint, local)
+        return float(np.abs(truth_pose(rig, pose) - lbs_pose(rig, pose)).max())
+
+    return max((int(j) for j in rig.skin.joints[1:]), key=gap)
 
 
 @pytest.mark.parametrize(("model", "rel"), SAMPLE_RIGS, ids=[m for m, _ in SAMPLE_RIGS])

@@ -74,7 +74,9 @@ def encode_psd(solver: PSDSolver, correctives: np.ndarray, frames: np.ndarray) -
     support = support_of(correctives)
     targets = np.ascontiguousarray(correctives[keep][:, support])
     exact = solver.evaluate(frames)[:, keep]
-    example_weights = np.eye(solver.n_examples)[:, keep]
+    # What the drivers give at each example pose: one-hot up to the ridge, clamp and
+    # normalization, which the example residuals must include.
+    example_weights = solver.evaluate(solver.features)[:, keep]
     flat = targets.reshape(len(keep), -1)
 
     def error_of(weights: np.ndarray) -> np.ndarray:

@@ -156,18 +156,27 @@ class DriverEvaluator:
         mesh's morph weights, keyed by node name; unlisted nodes are at rest."""
         from scipy.spatial.transform import Rotation
 
-        rotations, translations = rotations or {}, translations or {}
+        rotations = {k: np.atleast_2d(v) for k, v in (rotations or {}).items()}
+        translations = {k: np.atleast_2d(v) for k, v in (translations or {}).items()}
+        given = [*rotations.values(), *translations.values()]
+        if morph_weights is not None:
+            given.append(np.atleast_2d(morph_weights))
+        poses = max((len(v) for v in given), default=1)
         values: list[np.ndarray] = []
         for c in self.controls:
             if c["kind"] == "rotation":
                 rest = np.asarray(c["rest_rotation"])
-                local = np.atleast_2d(rotations.get(c["node_name"], rest))
+                local = np.broadcast_to(rotations.get(c["node_name"], rest), (poses, 4))
                 values.append((Rotation.from_quat(rest).inv() * Rotation.from_quat(local))
                               .as_quat())
             elif c["kind"] == "translation":
                 rest = np.asarray(c["rest_translation"])
-                values.append(np.atleast_2d(translations.get(c["node_name"], rest)) - rest)
+                local = np.broadcast_to(translations.get(c["node_name"], rest), (poses, 3))
+                values.append(local - rest)
+            elif morph_weights is None:  # at rest: no offset from the rest weight
+                values.append(np.zeros(poses))
             else:
-                values.append(np.atleast_2d(np.asarray(morph_weights))[:, c["target"]]
-                              - c["rest_value"])
+                w = np.broadcast_to(np.atleast_2d(morph_weights), (poses, len(
+                    np.atleast_2d(morph_weights)[0])))
+                values.append(w[:, c["target"]] - c["rest_value"])
         return self.weights(values)

@@ -28,7 +28,7 @@ import numpy as np
 
 from psdbake.bake import drivers, metadata, write
 from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
-from psdbake.bake.examples import Example, residual, resolve_example
+from psdbake.bake.examples import NOISE_FLOOR, Example, residual, resolve_example
 from psdbake.bake.normals import (
     detect_normal_scheme,
     normal_deltas,
@@ -115,6 +115,9 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
         except GltfError as exc:
             raise spec.error("mesh", f"{exc.message} in {doc.path}") from None
         stripped = write.strip_bake(doc, mesh_index)
+        notes = [f"replaced the previous psdbake bake of mesh {mesh_index} ({stripped} "
+                 "targets with their driver curves); a bake holds every region of a mesh, "
+                 "so put all its examples in one spec"] if stripped else []
         rig = load_rig(doc, mesh_index)
         binding = bind_pose_space(spec, rig)
         tolerance = (AUTO_TOLERANCE * rig.bbox_diagonal() if spec.output.tolerance == "auto"
@@ -126,11 +129,10 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
     with timer("examples"):
         examples = [resolve_example(e, i, rig, spec, tolerance)
                     for i, e in enumerate(spec.examples)]
-    notes: list[str] = []
     with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
     return Prepared(doc, spec, spec.path, rig, binding, examples, solver, clips, tolerance,
-                    stripped, notes)
+                    bool(stripped), notes)
 
 
 @contextmanager
@@ -147,12 +149,16 @@ def _in_spec(spec: Spec) -> Iterator[None]:
 def _selected_clips(spec: Spec, rig: BakeRig) -> list[Clip]:
     if spec.output.animations == "all":
         return list(rig.clips)
-    out = []
+    out: list[Clip] = []
     for i, ref in enumerate(spec.output.animations):
         try:
-            out.append(find_clip(rig.clips, ref))
+            clip = find_clip(rig.clips, ref)
         except InputError as exc:
             raise spec.error(f"output.animations[{i}]", exc.message) from None
+        if any(c.index == clip.index for c in out):
+            raise spec.error(f"output.animations[{i}]", f"animation {clip.name!r} is listed "
+                             "twice")
+        out.append(clip)
     return out
 
 
@@ -198,6 +204,7 @@ def _clip_frames(prep: Prepared, scale: np.ndarray) -> list[ClipFrames]:
     for clip in prep.clips:
         times = drivers.sample_times(clip.keyframe_times(), clip.start, clip.duration,
                                      prep.spec.output.sample_rate)
+        times = _with_step_edges(clip, times)
         weights = prep.solver.evaluate(_features_at(prep, clip, times))
         for _ in range(REFINE_DEPTH):
             mid = 0.5 * (times[:-1] + times[1:])
@@ -216,6 +223,18 @@ def _clip_frames(prep: Prepared, scale: np.ndarray) -> list[ClipFrames]:
             times, weights = times[order], weights[order]
         out.append(ClipFrames(clip, times, _features_at(prep, clip, times)))
     return out
+
+
+def _with_step_edges(clip: Clip, times: np.ndarray) -> np.ndarray:
+    """Add the float32 time just before every STEP key, so driver curves jump where the
+    pose does (within one float32 step), as :func:`drivers.merge_weights` makes existing
+    STEP weights do; a LINEAR curve between two samples would otherwise ramp across it."""
+    edges = [c.input[1:] for c in clip.channels if c.interpolation == "STEP"]
+    if not edges:
+        return times
+    keys = np.unique(np.concatenate(edges)).astype(np.float32)
+    before = np.nextafter(keys, np.float32(-np.inf)).astype(np.float64)
+    return np.unique(np.concatenate([times, before[before >= times[0]]]))
 
 
 def _features_at(prep: Prepared, clip: Clip, times: np.ndarray) -> np.ndarray:
@@ -295,6 +314,10 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
     with timer("encode"), _in_spec(spec):
         enc = _encode(prep, frames, correctives)
     n_targets = enc.targets.shape[0]
+    if n_targets == 0 or not enc.support.size:
+        raise SpecError("no example moves any vertex (every corrective is below the noise "
+                        f"floor, {NOISE_FLOOR * prep.tolerance:.3g} model units): nothing "
+                        "to bake; are the sculpts the posed mesh itself?", path=spec.path)
     if spec.solver.method == "psd":
         names = [f"{spec.output.target_prefix}{n}" for k, n in enumerate(prep.solver.names)
                  if k != prep.solver.rest_index]
@@ -330,6 +353,22 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
                 dead += previous
             clip_reports.append(ClipReport(f.clip.name, len(f.times), len(kept), 0.0,
                                            _weight_range(w)))
+        # A clip outside output.animations that animates this mesh's weights must still
+        # write every target: the new ones hold 0 there (their default).
+        selected = {c.index for c in prep.clips}
+        for clip in rig.clips:
+            if clip.index in selected:
+                continue
+            for node in mesh.nodes:
+                if write.find_weights_channel(prep.doc, clip.index, node) is None:
+                    continue
+                default = rig.skeleton.default_weights.get(node, mesh.default_weights)
+                record, previous = write.widen_channel(
+                    prep.doc, clip.index, node, np.array([clip.start]),
+                    np.zeros((1, n_targets)), mesh.target_count,
+                    np.asarray(default, dtype=np.float64))
+                records.append(record)
+                dead += previous
         write.drop_unused_accessors(prep.doc, dead)
     with timer("verify"):
         errors = (enc.error_of(np.concatenate(baked_weights)) if baked_weights

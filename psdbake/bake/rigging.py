@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from psdbake.errors import GltfError
+from psdbake.errors import GltfError, InputError
 from psdbake.gltf.document import Document
 from psdbake.psd.pose_space import Control, PoseSpace
 from psdbake.rig.clips import Clip, read_clips
@@ -52,6 +52,11 @@ class BakeRig:
 def load_rig(doc: Document, mesh_ref: int | str) -> BakeRig:
     """Resolve the mesh to bake; it must be skinned and instanced by a node."""
     index = find_mesh(doc, mesh_ref)
+    extras = doc.json["meshes"][index].get("extras", {})
+    if not isinstance(extras, dict):
+        raise GltfError(f"mesh {index}'s extras is a {type(extras).__name__}, not an object; "
+                        "psdbake keeps targetNames and its driver metadata there",
+                        path=doc.path)
     mesh = read_mesh(doc, index)
     if not mesh.nodes:
         raise GltfError(f"mesh {mesh.name!r} is not used by any node", path=doc.path)
@@ -141,6 +146,11 @@ def bind_pose_space(spec: Spec, rig: BakeRig) -> PoseSpaceBinding:
     for i, c in enumerate(controls):
         where = f"controls[{i}]"
         if c.kind == "scalar":
+            if len(rig.mesh.nodes) > 1:
+                # one curve per mesh: instances could carry different morph weights
+                raise spec.error(f"{where}.morph_weight", "a morph_weight control needs a mesh "
+                                 f"used by one node; {rig.mesh.name!r} is used by nodes "
+                                 f"{rig.mesh.nodes}")
             target = find_target(rig.mesh, c.morph_weight, spec, f"{where}.morph_weight")
             name = f"morph:{rig.mesh.target_names[target]}"
             binding = ControlBinding(c, name, "scalar", None, target)
@@ -155,15 +165,17 @@ def bind_pose_space(spec: Spec, rig: BakeRig) -> PoseSpaceBinding:
         if any(b.name == binding.name for b in bindings):
             raise spec.error(where, f"control {binding.name!r} is listed twice")
         bindings.append(binding)
-        psd_controls.append(
-            Control(
+        try:
+            control = Control(
                 binding.name,
                 kind=binding.kind,
                 parameterization=c.rotation,
                 twist_axis=c.twist_axis if isinstance(c.twist_axis, str) else tuple(c.twist_axis),
                 scale=c.scale,
             )
-        )
+        except InputError as exc:
+            raise spec.error(where, exc.message) from None
+        psd_controls.append(control)
     return PoseSpaceBinding(PoseSpace(psd_controls), tuple(bindings))
 
 

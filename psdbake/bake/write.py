@@ -186,17 +186,18 @@ def drop_unused_accessors(doc: Document, candidates: Iterable[int]) -> None:
 # --------------------------------------------------------------------------- strip
 
 
-def strip_bake(doc: Document, mesh_index: int) -> bool:
-    """Take a previous psdbake bake out of the mesh; True when there was one.
+def strip_bake(doc: Document, mesh_index: int) -> int:
+    """Take a previous psdbake bake out of the mesh; return how many targets it had (0: none).
 
     Restores widened channels with :func:`~psdbake.bake.drivers.narrow`, deletes created
     channels, removes psdbake's targets from every primitive and from targetNames /
     mesh.weights / node.weights, and deletes the containers psdbake created.
     """
     mesh = doc.json["meshes"][mesh_index]
-    meta = mesh.get("extras", {}).get(META_KEY)
+    extras = mesh.get("extras")
+    meta = extras.get(META_KEY) if isinstance(extras, dict) else None
     if not isinstance(meta, dict) or "targets" not in meta:
-        return False
+        return 0
     first, count = int(meta["targets"]["first"]), int(meta["targets"]["count"])
     dead: list[int] = []
     for record in sorted(meta.get("channels", []), key=lambda r: -r["animation"]):
@@ -225,7 +226,7 @@ def strip_bake(doc: Document, mesh_index: int) -> bool:
         if "weights" in node:
             del node["weights"][first:first + count]
     drop_unused_accessors(doc, dead)
-    return True
+    return count
 
 
 def _restore_channel(doc: Document, record: dict, first: int) -> list[int]:
