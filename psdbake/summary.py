@@ -31,7 +31,12 @@ removals or meaning changes bump ``psdbake_inspect``::
           "target_attributes": [[str]]      # per morph target, sorted
         }],
         "morph_targets": [{"index": int, "name": str, "default_weight": float}],
-        "target_names_from_file": bool      # false: names are "target_<i>" fallbacks
+        "target_names_from_file": bool,     # false: names are "target_<i>" fallbacks
+        "psdbake": null | {                 # a psdbake bake of this mesh (mesh.extras.psdbake)
+          "method": "psd"|"wpsd", "generator": str, "first_target": int, "targets": int,
+          "controls": [str], "examples": [str], "kernel": str, "sigma": float,
+          "channels": int                   # weights channels it created or widened
+        }
       }],
       "skins": [{
         "index": int, "name": str, "joint_count": int,
@@ -104,6 +109,7 @@ class MeshSummary:
     primitives: list[PrimitiveSummary]
     morph_targets: list[TargetSummary]
     target_names_from_file: bool
+    psdbake: dict[str, Any] | None = None
 
 
 @dataclass
@@ -222,7 +228,29 @@ def _mesh_summary(doc: Document, index: int, skeleton: Skeleton) -> MeshSummary:
             for t, name in enumerate(data.target_names)
         ],
         target_names_from_file=bool(from_file and data.target_count),
+        psdbake=_bake_summary(extras.get("psdbake") if isinstance(extras, dict) else None),
     )
+
+
+def _bake_summary(block: object) -> dict[str, Any] | None:
+    """The headline of a psdbake metadata block (see psdbake.bake.metadata), if valid."""
+    if not isinstance(block, dict):
+        return None
+    try:
+        drivers = block["drivers"]
+        return {
+            "method": str(block["method"]),
+            "generator": str(block.get("generator", "")),
+            "first_target": int(block["targets"]["first"]),
+            "targets": int(block["targets"]["count"]),
+            "controls": [str(c["name"]) for c in drivers["controls"]],
+            "examples": [str(n) for n in drivers["examples"]],
+            "kernel": str(drivers["kernel"]),
+            "sigma": float(drivers["sigma"]),
+            "channels": len(block.get("channels", [])),
+        }
+    except (KeyError, TypeError, ValueError):
+        return None  # someone else's "psdbake" extras: not ours to describe
 
 
 def summarize(doc: Document, file: str | None = None) -> Summary:
@@ -340,6 +368,20 @@ def render(summary: Summary, max_skins: int = 8, max_channels: int = 40) -> Rend
                     targets.add_row(m.name, str(t.index), t.name, f"{t.default_weight:g}",
                                     ", ".join(attrs))
             parts.append(targets)
+        baked = [m for m in summary.meshes if m.psdbake]
+        if baked:
+            bakes = Table(title="PSDBAKE", title_justify="left")
+            for col in ("mesh", "method", "targets", "controls", "examples", "kernel",
+                        "sigma", "channels"):
+                bakes.add_column(col)
+            for m in baked:
+                b = m.psdbake
+                bakes.add_row(m.name, b["method"],
+                              f"{b['first_target']}..{b['first_target'] + b['targets'] - 1}",
+                              _short(b["controls"], "controls", 4),
+                              _short(b["examples"], "examples", 4), b["kernel"],
+                              f"{b['sigma']:.3g}", str(b["channels"]))
+            parts.append(bakes)
 
     for s in summary.skins[:max_skins]:
         ibm = "" if s.inverse_bind_matrices else ", no inverseBindMatrices"

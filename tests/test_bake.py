@@ -308,3 +308,15 @@ def test_live_drivers_default_unlisted_controls_to_rest(elbow_psd) -> None:
     q = parse_rotation("euler:0,0,90").as_quat()
     w = evaluator.weights_from_locals(rotations={"lowerarm": np.tile(q, (5, 1))})
     assert w.shape == (5, len(ANGLES))
+
+
+def test_inspect_describes_the_bake(elbow_psd) -> None:
+    """inspect --json reports the psdbake block of a baked mesh (and null elsewhere)."""
+    from psdbake.summary import summarize
+
+    _, _, out, report = elbow_psd
+    baked = summarize(load(out)).to_json()["meshes"][0]["psdbake"]
+    assert baked["method"] == "psd" and baked["targets"] == report.targets_added
+    assert baked["controls"] == ["lowerarm"] and baked["channels"] == 1
+    assert baked["examples"][1:] == [f"flex{a}" for a in ANGLES]
+    assert summarize(load(ELBOW)).to_json()["meshes"][0]["psdbake"] is None
