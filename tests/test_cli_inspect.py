@@ -19,7 +19,7 @@ runner = CliRunner()
 TOP_KEYS = {"psdbake_inspect", "file", "format", "asset", "counts", "extensions_used",
             "extensions_required", "meshes", "skins", "animations"}
 MESH_KEYS = {"index", "name", "vertices", "triangles", "nodes", "skins", "primitives",
-             "morph_targets", "target_names_from_file"}
+             "morph_targets", "target_names_from_file", "psdbake"}
 PRIM_KEYS = {"index", "vertices", "triangles", "first_vertex", "mode", "indexed", "material",
              "attributes", "target_attributes"}
 SKIN_KEYS = {"index", "name", "joint_count", "inverse_bind_matrices", "skeleton", "joints"}
