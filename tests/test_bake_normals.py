@@ -359,3 +359,21 @@ def test_tangent_parallel_to_new_normal_gets_zero_delta():
     dn = np.array([[1.0, 0.0, -1.0], [0.0, 0.0, 0.0]])  # first normal turns onto the tangent
     dt = tangent_deltas(n, tan, dn)
     assert np.array_equal(dt, np.zeros((2, 3)))
+
+
+def test_shared_region_gives_the_same_deltas_as_one_call_per_target() -> None:
+    """normal_deltas_shared == normal_deltas per target, bit for bit, for targets with
+    overlapping and disjoint supports, welded or not."""
+    from psdbake.bake.normals import normal_deltas_shared
+
+    rng = np.random.default_rng(5)
+    p, tri = jittered_sphere(n_lat=12, n_lon=16, seam=True, seed=3)
+    for weld in (False, True):
+        scheme = _scheme("angle", weld)
+        d = np.zeros((3, len(p), 3))
+        d[0, :40] = rng.normal(size=(40, 3)) * 0.01
+        d[1, 30:70] = rng.normal(size=(40, 3)) * 0.01
+        d[2, -10:] = rng.normal(size=(10, 3)) * 0.01
+        shared = normal_deltas_shared(p, tri, d, scheme)
+        for m in range(3):
+            assert np.array_equal(shared[m], normal_deltas(p, tri, d[m], scheme))

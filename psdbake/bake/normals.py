@@ -252,6 +252,55 @@ def normal_deltas(
     return out
 
 
+def normal_deltas_shared(
+    positions: ArrayLike,
+    triangles: ArrayLike,
+    position_deltas: ArrayLike,
+    scheme: NormalScheme,
+    *,
+    groups: NDArray[np.int64] | None = None,
+    min_delta: float = 1e-7,
+) -> NDArray[np.float64]:
+    """:func:`normal_deltas` of every target in ``position_deltas`` (M, V, 3), with the
+    touched region and the base normals N(p) computed once over the union of the targets'
+    moved vertices. The same numbers as one call per target (faces no corner of which a
+    target moves contribute identically to both sums, so their rows stay exactly zero),
+    faster when the targets share a support (a WPSD basis). Returns (M, V, 3).
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    d = np.asarray(position_deltas, dtype=np.float64)
+    _check_positions(p)
+    _check_triangles(tri, len(p))
+    if d.ndim != 3 or d.shape[1:] != p.shape or not np.all(np.isfinite(d)):
+        raise ValueError(f"position_deltas must be finite (M, {len(p)}, 3), got {d.shape}")
+    _check_weighting(scheme.weighting)
+    out = np.zeros(d.shape)
+    moved = np.any(d != 0, axis=(0, 2))
+    if not moved.any() or len(tri) == 0:
+        return out
+    group = ((weld_groups(p) if groups is None else np.asarray(groups, dtype=np.int64))
+             if scheme.weld else np.arange(len(p), dtype=np.int64))
+    touched = np.zeros(len(p), dtype=bool)
+    touched[tri[moved[tri].any(axis=1)]] = True
+    if scheme.weld:
+        g_touched = np.zeros(int(group.max()) + 1, dtype=bool)
+        g_touched[group[touched]] = True
+        touched = g_touched[group]
+    sub = tri[touched[tri].any(axis=1)]
+    local_ids, local = np.unique(group[sub], return_inverse=True)
+    local = local.reshape(sub.shape)
+    before = _normalize(_accumulate(p, sub, local, len(local_ids), scheme.weighting))
+    rows = np.flatnonzero(touched)
+    at = np.searchsorted(local_ids, group[rows])
+    for m in range(d.shape[0]):
+        after = _normalize(_accumulate(p + d[m], sub, local, len(local_ids), scheme.weighting))
+        delta = (after - before)[at]
+        delta[np.max(np.abs(delta), axis=1) < min_delta] = 0.0
+        out[m, rows] = delta
+    return out
+
+
 def tangent_deltas(
     normals: ArrayLike, tangents: ArrayLike, normal_deltas: ArrayLike
 ) -> NDArray[np.float64]:

@@ -32,6 +32,7 @@ from psdbake.bake.examples import NOISE_FLOOR, Example, residual, resolve_exampl
 from psdbake.bake.normals import (
     detect_normal_scheme,
     normal_deltas,
+    normal_deltas_shared,
     tangent_deltas,
     weld_groups,
 )
@@ -276,16 +277,21 @@ def _target_data(prep: Prepared, enc: Encoding, names: list[str]) -> list[write.
                 f"{', welded' if scheme.weld else ''}, max {scheme.max_angle_deg:.2g} deg off);"
                 " normal deltas carry the shape change onto them")
     groups = weld_groups(mesh.positions) if scheme is not None and scheme.weld else None
+    positions = np.zeros((len(names), mesh.vertex_count, 3))
+    positions[:, enc.support] = enc.targets
+    # What is stored is float32: normals follow the stored shape, not the float64 one.
+    positions = positions.astype(np.float32).astype(np.float64)
+    shared = None
+    if scheme is not None and prep.spec.solver.method == "wpsd":
+        # a WPSD basis: every target spans the same support, so share its region
+        shared = normal_deltas_shared(mesh.positions, mesh.triangles, positions, scheme,
+                                      groups=groups)
     out = []
     for m, name in enumerate(names):
-        position = np.zeros((mesh.vertex_count, 3))
-        position[enc.support] = enc.targets[m]
-        # What is stored is float32: normals follow the stored shape, not the float64 one.
-        position = position.astype(np.float32).astype(np.float64)
-        attrs = {"POSITION": position}
+        attrs = {"POSITION": positions[m]}
         if scheme is not None:
-            dn = normal_deltas(mesh.positions, mesh.triangles, position, scheme,
-                               groups=groups)
+            dn = shared[m] if shared is not None else normal_deltas(
+                mesh.positions, mesh.triangles, positions[m], scheme, groups=groups)
             attrs["NORMAL"] = dn
             if mesh.tangents is not None:
                 attrs["TANGENT"] = tangent_deltas(mesh.normals, mesh.tangents, dn)
