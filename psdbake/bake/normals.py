@@ -213,43 +213,11 @@ def normal_deltas(
     targets pass :func:`weld_groups` of the base once. Returns (V, 3) float64, dimensionless.
     """
     p = np.asarray(positions, dtype=np.float64)
-    tri = np.asarray(triangles, dtype=np.int64)
     d = np.asarray(position_deltas, dtype=np.float64)
-    _check_positions(p)
-    _check_triangles(tri, len(p))
-    if d.shape != p.shape or not np.all(np.isfinite(d)):
+    if d.shape != p.shape:
         raise ValueError(f"position_deltas must be finite with shape {p.shape}, got {d.shape}")
-    _check_weighting(scheme.weighting)
-    out = np.zeros_like(p)
-    moved = np.any(d != 0, axis=1)
-    if not moved.any() or len(tri) == 0:
-        return out
-
-    if scheme.weld:
-        group = weld_groups(p) if groups is None else np.asarray(groups, dtype=np.int64)
-    else:
-        group = np.arange(len(p), dtype=np.int64)
-
-    # Vertices whose normal may change: corners of triangles with a moved corner, closed over
-    # weld groups (a welded normal sums the faces of every group member).
-    touched = np.zeros(len(p), dtype=bool)
-    touched[tri[moved[tri].any(axis=1)]] = True
-    if scheme.weld:
-        g_touched = np.zeros(int(group.max()) + 1, dtype=bool)
-        g_touched[group[touched]] = True
-        touched = g_touched[group]
-    # Every triangle touching such a vertex is needed for its complete sum.
-    sub = tri[touched[tri].any(axis=1)]
-    # Compact group ids so the sums are sized by the region, not the mesh.
-    local_ids, local = np.unique(group[sub], return_inverse=True)
-    local = local.reshape(sub.shape)
-    before = _normalize(_accumulate(p, sub, local, len(local_ids), scheme.weighting))
-    after = _normalize(_accumulate(p + d, sub, local, len(local_ids), scheme.weighting))
-    rows = np.flatnonzero(touched)
-    delta = (after - before)[np.searchsorted(local_ids, group[rows])]
-    delta[np.max(np.abs(delta), axis=1) < min_delta] = 0.0
-    out[rows] = delta
-    return out
+    return normal_deltas_shared(p, triangles, d[None], scheme, groups=groups,
+                                min_delta=min_delta)[0]
 
 
 def normal_deltas_shared(
