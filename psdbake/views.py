@@ -77,7 +77,7 @@ def render_report(report: BakeReport) -> Group:
 
 def render_check(prep: Prepared) -> Group:
     head = Table.grid(padding=(0, 2))
-    head.add_row("ok", f"{prep.spec_path} fits {prep.doc.path}")
+    head.add_row("ok", f"{prep.spec.path} fits {prep.doc.path}")
     head.add_row("mesh", f"{prep.rig.mesh.name} ({prep.rig.mesh.vertex_count} vertices)")
     head.add_row("controls", ", ".join(c.name for c in prep.binding.controls))
     head.add_row("solver", f"{prep.spec.solver.method}, sigma {_g(prep.solver.sigma)}, "

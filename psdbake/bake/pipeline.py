@@ -73,7 +73,6 @@ class Prepared:
 
     doc: Document
     spec: Spec
-    spec_path: Path
     rig: BakeRig
     binding: PoseSpaceBinding
     examples: list[Example]
@@ -132,7 +131,7 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
                     for i, e in enumerate(spec.examples)]
     with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
-    return Prepared(doc, spec, spec.path, rig, binding, examples, solver, clips, tolerance,
+    return Prepared(doc, spec, rig, binding, examples, solver, clips, tolerance,
                     bool(stripped), notes)
 
 
@@ -308,6 +307,50 @@ def _lerp_keys(times: np.ndarray, kept: np.ndarray, values: np.ndarray) -> np.nd
         if values.shape[1] else np.zeros((len(times), 0))
 
 
+def _write_curves(prep: Prepared, enc: Encoding, frames: list[ClipFrames]
+                  ) -> tuple[list[dict], list[ClipReport], list[np.ndarray]]:
+    """Reduce each clip's target weights and merge them into its weights channels.
+
+    Returns the channel records for the metadata, per-clip reports (errors filled in by
+    the verify stage) and the baked (reduced, float32) weights at every sample.
+    """
+    mesh = prep.rig.mesh
+    n_targets = enc.targets.shape[0]
+    scale = np.sqrt((enc.targets ** 2).sum(axis=2)).max(axis=1)  # largest move per target
+    budget = REDUCTION_SHARE * max(prep.tolerance - enc.exact_error, 0.0)
+    records: list[dict] = []
+    dead: list[int] = []
+
+    def widen(clip: Clip, nodes: list[int], times: np.ndarray, values: np.ndarray) -> None:
+        for node in nodes:
+            default = prep.rig.skeleton.default_weights.get(node, mesh.default_weights)
+            record, previous = write.widen_channel(
+                prep.doc, clip.index, node, times, values, mesh.target_count,
+                np.asarray(default, dtype=np.float64))
+            records.append(record)
+            dead.extend(previous)
+
+    reports, baked = [], []
+    offset = 0
+    for f in frames:
+        w = enc.frame_weights[offset:offset + len(f.times)]
+        offset += len(f.times)
+        kept = drivers.reduce_keys(f.times, w, scale, budget)
+        baked.append(_lerp_keys(f.times, kept, w))
+        widen(f.clip, mesh.nodes, f.times[kept], w[kept])
+        reports.append(ClipReport(f.clip.name, len(f.times), len(kept), 0.0, _weight_range(w)))
+    # A clip outside output.animations that animates this mesh's weights must still write
+    # every target: the new ones hold 0 there (their default).
+    selected = {c.index for c in prep.clips}
+    for clip in prep.rig.clips:
+        if clip.index not in selected:
+            animated = [n for n in mesh.nodes
+                        if write.find_weights_channel(prep.doc, clip.index, n) is not None]
+            widen(clip, animated, np.array([clip.start]), np.zeros((1, n_targets)))
+    write.drop_unused_accessors(prep.doc, dead)
+    return records, reports, baked
+
+
 def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
     """Write the bake into ``prep.doc`` (in memory) and return the report."""
     timer = timer or _Timer(None)
@@ -336,46 +379,8 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
                                   sparse=spec.output.sparse)
         created = write.extend_target_lists(prep.doc, mesh.index, mesh.nodes,
                                             mesh.target_names, names)
-    scale = (np.sqrt((enc.targets ** 2).sum(axis=2)).max(axis=1) if enc.support.size
-             else np.zeros(n_targets))
-    budget = REDUCTION_SHARE * max(prep.tolerance - enc.exact_error, 0.0)
-    records: list[dict] = []
-    clip_reports: list[ClipReport] = []
-    baked_weights: list[np.ndarray] = []
-    offset = 0
     with timer("curves"):
-        dead: list[int] = []
-        for f in frames:
-            w = enc.frame_weights[offset:offset + len(f.times)]
-            offset += len(f.times)
-            kept = drivers.reduce_keys(f.times, w, scale, budget)
-            baked_weights.append(_lerp_keys(f.times, kept, w))
-            for node in mesh.nodes:
-                default = rig.skeleton.default_weights.get(node, mesh.default_weights)
-                record, previous = write.widen_channel(
-                    prep.doc, f.clip.index, node, f.times[kept], w[kept], mesh.target_count,
-                    np.asarray(default, dtype=np.float64))
-                records.append(record)
-                dead += previous
-            clip_reports.append(ClipReport(f.clip.name, len(f.times), len(kept), 0.0,
-                                           _weight_range(w)))
-        # A clip outside output.animations that animates this mesh's weights must still
-        # write every target: the new ones hold 0 there (their default).
-        selected = {c.index for c in prep.clips}
-        for clip in rig.clips:
-            if clip.index in selected:
-                continue
-            for node in mesh.nodes:
-                if write.find_weights_channel(prep.doc, clip.index, node) is None:
-                    continue
-                default = rig.skeleton.default_weights.get(node, mesh.default_weights)
-                record, previous = write.widen_channel(
-                    prep.doc, clip.index, node, np.array([clip.start]),
-                    np.zeros((1, n_targets)), mesh.target_count,
-                    np.asarray(default, dtype=np.float64))
-                records.append(record)
-                dead += previous
-        write.drop_unused_accessors(prep.doc, dead)
+        records, clip_reports, baked_weights = _write_curves(prep, enc, frames)
     with timer("verify"):
         errors = (enc.error_of(np.concatenate(baked_weights)) if baked_weights
                   else np.zeros(0))
