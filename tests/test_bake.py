@@ -320,3 +320,25 @@ def test_inspect_describes_the_bake(elbow_psd) -> None:
     assert baked["controls"] == ["lowerarm"] and baked["channels"] == 1
     assert baked["examples"][1:] == [f"flex{a}" for a in ANGLES]
     assert summarize(load(ELBOW)).to_json()["meshes"][0]["psdbake"] is None
+
+
+def test_live_drivers_equal_the_baked_curves_with_a_large_ridge(tmp_path: Path) -> None:
+    """With regularization 0.5 the cardinal weights are far from one-hot; the live
+    evaluator must still give exactly the curves the bake sampled (c_k(x(t)))."""
+    src, spec = write_case(tmp_path, ELBOW, "lowerarm")
+    spec.write_text(spec.read_text().replace("solver: {method: psd}",
+                                             "solver: {method: psd, regularization: 0.5}"))
+    out = tmp_path / "r.glb"
+    bake_file(src, spec, out)
+    doc = load(out)
+    block = doc.json["meshes"][0]["extras"]["psdbake"]
+    evaluator = DriverEvaluator.from_block(block["drivers"])
+    channel = read_channel(doc, 0, next(
+        i for i, ch in enumerate(doc.json["animations"][0]["channels"])
+        if ch["target"]["path"] == "weights"))
+    skeleton = read_skeleton(doc)
+    keys = channel.times.astype(np.float64)
+    pose = sample_clip(skeleton, read_clips(doc)[0], keys)
+    node = skeleton.names.index("lowerarm")
+    live = evaluator.weights_from_locals(rotations={"lowerarm": pose.rotation[:, node]})
+    np.testing.assert_allclose(channel.values[:, block["targets"]["first"]:], live, atol=1e-6)

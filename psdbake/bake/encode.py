@@ -45,16 +45,21 @@ class Encoding:
 
     ``support`` (S,) vertex indices; ``targets`` (M, S, 3) bind-space POSITION deltas;
     ``frame_weights`` (F, M) target weights at every frame (clip samples then example
-    poses); ``example_weights`` (N, M) target weights when example k is fully on (rows in
-    the solver's example order, rest included); ``exact_error`` max vertex error of the
-    encoding itself over all frames (0 for PSD); ``error_of(weights)`` measures the max
-    vertex error of other weights (the reduced, float32 curves) against the exact result.
+    poses); ``example_weights`` (N, M) the target weights the bake gives at each example
+    pose (rows in the solver's example order, rest included; what the example residuals
+    are measured with); ``mixing`` (N, M) the matrix E of live evaluation, target weights
+    = c(x) E with c the PSD cardinal weights: for PSD the selection of each example's own
+    target (exactly the baked curves), for WPSD the basis coefficients at each example;
+    ``exact_error`` max vertex error of the encoding itself over all frames (0 for PSD);
+    ``error_of(weights)`` measures the max vertex error of other weights (the reduced,
+    float32 curves) against the exact result.
     """
 
     support: np.ndarray
     targets: np.ndarray
     frame_weights: np.ndarray
     example_weights: np.ndarray
+    mixing: np.ndarray
     exact_error: float
     error_of: Callable[[np.ndarray], np.ndarray]
 
@@ -87,7 +92,8 @@ def encode_psd(solver: PSDSolver, correctives: np.ndarray, frames: np.ndarray) -
             worst = np.maximum(worst, _max_vertex_norm(diff @ flat[:, lo:lo + step]))
         return worst
 
-    return Encoding(support, targets, exact, example_weights, 0.0, error_of)
+    return Encoding(support, targets, exact, example_weights,
+                    np.eye(solver.n_examples)[:, keep], 0.0, error_of)
 
 
 def _vertices_per_block(frames: int) -> int:
@@ -155,9 +161,9 @@ def encode_wpsd(
     support = support_of(correctives)
     n_frames = frames.shape[0]
     if support.size == 0:  # no example moves anything: nothing to encode
-        return Encoding(support, np.zeros((0, 0, 3)), np.zeros((n_frames, 0)),
-                        np.zeros((correctives.shape[0], 0)), 0.0,
-                        lambda w: np.zeros(w.shape[0]))
+        empty = np.zeros((correctives.shape[0], 0))
+        return Encoding(support, np.zeros((0, 0, 3)), np.zeros((n_frames, 0)), empty, empty,
+                        0.0, lambda w: np.zeros(w.shape[0]))
 
     def build(verts: np.ndarray) -> wpsd.WPSDSolver:
         return wpsd.solve(wpsd.build(example_features, names, skin_weights[verts],
@@ -238,4 +244,4 @@ def encode_wpsd(
 
     example_weights = weights[n_clip_frames:]
     return Encoding(support, targets.reshape(rank, support.size, 3), weights,
-                    example_weights, exact_error, error_of)
+                    example_weights, example_weights, exact_error, error_of)

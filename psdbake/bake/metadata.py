@@ -16,7 +16,7 @@ Block layout (format 1; all numbers plain JSON floats, matrices as nested row li
         "kernel", "sigma", "degree", "ridge", "clamp", "normalize",
         "examples": [names, rest first], "rest_index": 0 | null,
         "features": N x D, "matrix": N x N (A), "powers": R x D, "poly_matrix": R x N (B),
-        "target_weights": N x M  # (E) row k: target weights when example k is fully on
+        "target_weights": N x M  # E: psdbake's target weights = c(x) E (step 5 below)
       }
     }
 

@@ -389,7 +389,7 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
             report.max_error = float(errors[offset:offset + report.samples].max(initial=0.0))
             offset += report.samples
         example_reports = _example_reports(prep, enc)
-    drivers_meta = metadata.driver_block(prep.solver, prep.binding, rig, enc.example_weights)
+    drivers_meta = metadata.driver_block(prep.solver, prep.binding, rig, enc.mixing)
     block = metadata.bake_block(method=spec.solver.method, first=first, names=names,
                                 nodes=mesh.nodes, created=created, channels=records,
                                 drivers=drivers_meta)
