@@ -342,3 +342,24 @@ def test_live_drivers_equal_the_baked_curves_with_a_large_ridge(tmp_path: Path) 
     node = skeleton.names.index("lowerarm")
     live = evaluator.weights_from_locals(rotations={"lowerarm": pose.rotation[:, node]})
     np.testing.assert_allclose(channel.values[:, block["targets"]["first"]:], live, atol=1e-6)
+
+
+def test_six_decimal_obj_rounding_is_not_a_corrective(tmp_path: Path) -> None:
+    """A sculpt exported with 6 decimals (a common OBJ default) moves only the vertices the
+    artist moved: the rounding of the others stays under the noise floor."""
+    doc = load(ELBOW)
+    rot = parse_rotation("euler:0,0,100")
+    posed = pose_document(doc, PoseOptions(joints={"lowerarm": rot})).positions
+    sculpt = posed.copy()
+    moved = np.abs(posed[:, 0] - 1.0) < 0.15
+    sculpt[moved, 2] += 0.03
+    with open(tmp_path / "six.obj", "w") as f:
+        for v in sculpt:
+            f.write(f"v {v[0]:.6f} {v[1]:.6f} {v[2]:.6f}\n")
+    spec = tmp_path / "spec.yaml"
+    spec.write_text("psdbake: 1\nmesh: Arm\ncontrols: [{joint: lowerarm}]\nexamples:\n"
+                    "  - {name: up, pose: {joints: {lowerarm: {euler_deg: [0, 0, 100]}}},"
+                    " sculpt: six.obj}\n")
+    report = bake_file(ELBOW, spec, tmp_path / "o.glb")
+    assert report.examples[0].vertices_touched == int(moved.sum())
+    assert report.examples[0].residual < report.tolerance

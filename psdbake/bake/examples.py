@@ -13,8 +13,12 @@ they are (already bind space).
 
 Deltas shorter than ``NOISE_FLOOR`` x tolerance are set to exactly zero: a sculpt file
 stores positions to finite precision, and without the floor every vertex of the mesh would
-carry a tiny inverted rounding error, defeating sparse storage. The floor's cost is
-bounded by that fraction of the tolerance and is included in the reported residuals.
+carry a tiny inverted rounding error, defeating sparse storage. 1% of the tolerance is
+1e-6 of the bounding-box diagonal with ``tolerance: auto``, above the 5e-7 rounding of an
+OBJ written with 6 decimals (Blender's default) for meshes of a unit or more (measured on
+the elbow fixture: 408 sculpted vertices kept, where a floor of 0.1% kept 888, the rest
+noise). The floor's cost is bounded by that fraction of the tolerance and is included in
+the reported residuals.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
 from psdbake.rig.skinning import InversionReport, invert_lbs, lbs
 from psdbake.spec import ExampleSpec, PoseSpec, Spec
 
-NOISE_FLOOR = 1e-3
+NOISE_FLOOR = 1e-2
 
 
 @dataclass(frozen=True)
