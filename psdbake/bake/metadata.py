@@ -49,7 +49,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from psdbake import __version__
-from psdbake.bake.rigging import BakeRig, PoseSpaceBinding
+from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, relative_rotation
 from psdbake.psd.pose_space import Control, PoseSpace
 from psdbake.psd.solve import PSDSolver, postprocess
 
@@ -154,8 +154,6 @@ class DriverEvaluator:
     ) -> np.ndarray:
         """Target weights (P, M) from local node rotations (x, y, z, w), translations and the
         mesh's morph weights, keyed by node name; unlisted nodes are at rest."""
-        from scipy.spatial.transform import Rotation
-
         rotations = {k: np.atleast_2d(v) for k, v in (rotations or {}).items()}
         translations = {k: np.atleast_2d(v) for k, v in (translations or {}).items()}
         given = [*rotations.values(), *translations.values()]
@@ -167,8 +165,7 @@ class DriverEvaluator:
             if c["kind"] == "rotation":
                 rest = np.asarray(c["rest_rotation"])
                 local = np.broadcast_to(rotations.get(c["node_name"], rest), (poses, 4))
-                values.append((Rotation.from_quat(rest).inv() * Rotation.from_quat(local))
-                              .as_quat())
+                values.append(relative_rotation(rest, local))
             elif c["kind"] == "translation":
                 rest = np.asarray(c["rest_translation"])
                 local = np.broadcast_to(translations.get(c["node_name"], rest), (poses, 3))

@@ -93,7 +93,7 @@ class PoseSpaceBinding:
         for c in self.controls:
             if c.kind == "rotation":
                 rest = rig.skeleton.rest_rotation[c.node]
-                out.append(_relative_rotation(rest, pose.rotation[:, c.node]))
+                out.append(relative_rotation(rest, pose.rotation[:, c.node]))
             elif c.kind == "translation":
                 out.append(pose.translation[:, c.node] - rig.skeleton.rest_translation[c.node])
             else:
@@ -128,8 +128,9 @@ class PoseSpaceBinding:
         return out
 
 
-def _relative_rotation(rest: np.ndarray, local: np.ndarray) -> np.ndarray:
-    """q_rest^-1 * q_local for quaternions (x, y, z, w); rest (4,), local (T, 4)."""
+def relative_rotation(rest: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """q_rest^-1 * q_local for quaternions (x, y, z, w); rest (4,), local (T, 4): a rotation
+    control's value (see the module docstring)."""
     from scipy.spatial.transform import Rotation
 
     rel = Rotation.from_quat(rest).inv() * Rotation.from_quat(local)

@@ -102,14 +102,10 @@ def _single_blas_thread() -> Iterator[None]:
 
     Measured on the 2-vCPU bench machine: 4300 products of (100 x 33) x (33 x 600) took 45 s
     with OpenBLAS's 2 threads and 6 s with 1 (thread hand-off dominates small products,
-    worse when other processes share the CPUs). threadpoolctl is optional: without it the
-    default threading is kept.
+    worse when other processes share the CPUs).
     """
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - threadpoolctl is a dev dependency today
-        yield
-        return
+    from threadpoolctl import threadpool_limits
+
     with threadpool_limits(limits=1, user_api="blas"):
         yield
 
