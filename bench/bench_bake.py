@@ -72,10 +72,16 @@ def measure(cmd: list[str], timeout: float) -> dict[str, Any]:
         proc.returncode = os.waitstatus_to_exitcode(status)
         out.seek(0)
         err.seek(0)
-        result = dict(wall=wall, cpu=usage.ru_utime + usage.ru_stime, user=usage.ru_utime,
-                      sys=usage.ru_stime, maxrss_mb=usage.ru_maxrss / 1024.0,
-                      rc=proc.returncode, stdout=out.read().decode(errors="replace"),
-                      stderr=err.read().decode(errors="replace"))
+        result = dict(
+            wall=wall,
+            cpu=usage.ru_utime + usage.ru_stime,
+            user=usage.ru_utime,
+            sys=usage.ru_stime,
+            maxrss_mb=usage.ru_maxrss / 1024.0,
+            rc=proc.returncode,
+            stdout=out.read().decode(errors="replace"),
+            stderr=err.read().decode(errors="replace"),
+        )
     if result["rc"] != 0:
         lines = result["stderr"].strip().splitlines()
         result["error"] = f"exit {result['rc']}: {lines[-1] if lines else ''}"
@@ -97,8 +103,10 @@ def floor_child(src: Path, dst: Path) -> None:
 
 def run_floor(paths: dict[str, Path], timeout: float) -> dict[str, Any]:
     dst = paths["glb"].with_name("floor_out.glb")
-    r = measure([sys.executable, str(Path(__file__).resolve()), "--floor",
-                 str(paths["glb"]), str(dst)], timeout)
+    r = measure(
+        [sys.executable, str(Path(__file__).resolve()), "--floor", str(paths["glb"]), str(dst)],
+        timeout,
+    )
     if "error" not in r:
         r["stages"] = json.loads(r["stdout"].strip().splitlines()[-1])
         r["output_bytes"] = dst.stat().st_size
@@ -108,8 +116,23 @@ def run_floor(paths: dict[str, Path], timeout: float) -> dict[str, Any]:
 def bake_cmd(paths: dict[str, Path], method: str) -> tuple[list[str], Path, Path]:
     out = paths["glb"].with_name(f"baked_{method}.glb")
     report = paths["glb"].with_name(f"report_{method}.json")
-    return ([sys.executable, "-m", "psdbake", "bake", str(paths["glb"]), str(paths[method]),
-             "-o", str(out), "--report", str(report), "--quiet"], out, report)
+    return (
+        [
+            sys.executable,
+            "-m",
+            "psdbake",
+            "bake",
+            str(paths["glb"]),
+            str(paths[method]),
+            "-o",
+            str(out),
+            "--report",
+            str(report),
+            "--quiet",
+        ],
+        out,
+        report,
+    )
 
 
 def run_bake(paths: dict[str, Path], method: str, timeout: float) -> dict[str, Any]:
@@ -121,10 +144,14 @@ def run_bake(paths: dict[str, Path], method: str, timeout: float) -> dict[str, A
     report = json.loads(report_path.read_text())
     totals = report["totals"]
     r.update(
-        stages=totals["seconds"], output_bytes=out.stat().st_size,
-        targets=totals["targets_added"], bytes_added=totals["bytes_added"],
-        max_bake_error=totals["max_bake_error"], encoding_error=totals["encoding_error"],
-        tolerance=report["tolerance"], vertices=report["vertices"],
+        stages=totals["seconds"],
+        output_bytes=out.stat().st_size,
+        targets=totals["targets_added"],
+        bytes_added=totals["bytes_added"],
+        max_bake_error=totals["max_bake_error"],
+        encoding_error=totals["encoding_error"],
+        tolerance=report["tolerance"],
+        vertices=report["vertices"],
         max_residual=max((e["residual"] for e in report["examples"]), default=0.0),
         touched=max((e["vertices_touched"] for e in report["examples"]), default=0),
         samples=sum(c["samples"] for c in report["clips"]),
@@ -140,8 +167,12 @@ def profile_bake(paths: dict[str, Path], method: str, top: int = 25) -> Path:
 
     cmd, _, _ = bake_cmd(paths, method)
     prof = OUT / f"profile_{method}.prof"
-    subprocess.run([sys.executable, "-m", "cProfile", "-o", str(prof), *cmd[1:]], cwd=ROOT,
-                   check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "cProfile", "-o", str(prof), *cmd[1:]],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+    )
     text = OUT / f"profile_{method}.txt"
     with text.open("w") as f:
         stats = pstats.Stats(str(prof), stream=f)
@@ -184,8 +215,10 @@ def _median(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 def table(results: dict[str, dict[str, Any]]) -> str:
     floor = results["floor"]
-    lines = ["| case | wall s | CPU s | peak RSS MB | x floor (wall) | goal | output MB |",
-             "|---|---:|---:|---:|---:|---|---:|"]
+    lines = [
+        "| case | wall s | CPU s | peak RSS MB | x floor (wall) | goal | output MB |",
+        "|---|---:|---:|---:|---:|---|---:|",
+    ]
     for case in ("floor", "psd", "wpsd"):
         r = results.get(case)
         if r is None:
@@ -195,10 +228,11 @@ def table(results: dict[str, dict[str, Any]]) -> str:
             continue
         ratio = r["wall"] / floor["wall"] if "wall" in floor else float("nan")
         goal = GOALS.get(case)
-        verdict = ("-" if goal is None else
-                   f"<= {goal:g}x: {'met' if ratio <= goal else 'NOT met'}")
-        lines.append(f"| {case} | {r['wall']:.2f} | {r['cpu']:.2f} | {r['maxrss_mb']:.0f} | "
-                     f"{ratio:.2f} | {verdict} | {r['output_bytes'] / 1e6:.1f} |")
+        verdict = "-" if goal is None else f"<= {goal:g}x: {'met' if ratio <= goal else 'NOT met'}"
+        lines.append(
+            f"| {case} | {r['wall']:.2f} | {r['cpu']:.2f} | {r['maxrss_mb']:.0f} | "
+            f"{ratio:.2f} | {verdict} | {r['output_bytes'] / 1e6:.1f} |"
+        )
     return "\n".join(lines)
 
 
@@ -208,8 +242,10 @@ def stage_table(results: dict[str, dict[str, Any]]) -> str:
         for k in results.get(case, {}).get("stages", {}):
             if k not in stages:
                 stages.append(k)
-    lines = ["| stage | " + " | ".join(c for c in ("psd", "wpsd") if c in results) + " |",
-             "|---|" + "---:|" * sum(c in results for c in ("psd", "wpsd"))]
+    lines = [
+        "| stage | " + " | ".join(c for c in ("psd", "wpsd") if c in results) + " |",
+        "|---|" + "---:|" * sum(c in results for c in ("psd", "wpsd")),
+    ]
     for k in [*stages, "sum of stages", "process (startup, imports, report)"]:
         row = []
         for case in ("psd", "wpsd"):
@@ -220,8 +256,13 @@ def stage_table(results: dict[str, dict[str, Any]]) -> str:
                 row.append("-")
                 continue
             total = sum(r["stages"].values())
-            value = (total if k == "sum of stages" else r["wall"] - total
-                     if k.startswith("process") else r["stages"].get(k, 0.0))
+            value = (
+                total
+                if k == "sum of stages"
+                else r["wall"] - total
+                if k.startswith("process")
+                else r["stages"].get(k, 0.0)
+            )
             row.append(f"{value:.2f}")
         lines.append(f"| {k} | " + " | ".join(row) + " |")
     return "\n".join(lines)
@@ -232,9 +273,11 @@ def details(results: dict[str, dict[str, Any]]) -> str:
     f = results["floor"]
     if "stages" in f:
         s = f["stages"]
-        out.append(f"floor (pygltflib {results['machine']['pygltflib']}): import "
-                   f"{s['import']:.2f} s, GLTF2.load {s['load']:.2f} s, save {s['save']:.2f} s "
-                   f"(in-process {s['load'] + s['save']:.2f} s)")
+        out.append(
+            f"floor (pygltflib {results['machine']['pygltflib']}): import "
+            f"{s['import']:.2f} s, GLTF2.load {s['load']:.2f} s, save {s['save']:.2f} s "
+            f"(in-process {s['load'] + s['save']:.2f} s)"
+        )
     for case in ("psd", "wpsd"):
         r = results.get(case)
         if r is None or "error" in r:
@@ -245,7 +288,8 @@ def details(results: dict[str, dict[str, Any]]) -> str:
             f"max bake error {r['max_bake_error']:.3g} (encoding {r['encoding_error']:.3g}, "
             f"tolerance {r['tolerance']:.3g}), max example residual {r['max_residual']:.3g}, "
             f"up to {r['touched']:,} vertices touched per example, "
-            f"{len(r['warnings'])} warning(s)")
+            f"{len(r['warnings'])} warning(s)"
+        )
         out += [f"  warning: {w}" for w in r["warnings"]]
         if "walls" in r and len(r["walls"]) > 1:
             out.append(f"  walls: {', '.join(f'{w:.2f}' for w in r['walls'])}")
@@ -256,12 +300,16 @@ def details(results: dict[str, dict[str, Any]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true",
-                        help="20k vertices, 2 s clips (a smoke run)")
+    parser.add_argument(
+        "--quick", action="store_true", help="20k vertices, 2 s clips (a smoke run)"
+    )
     parser.add_argument("--repeat", type=int, default=1, help="runs per case (median)")
     parser.add_argument("--cases", default="floor,psd,wpsd", help=argparse.SUPPRESS)
-    parser.add_argument("--profile", action="store_true",
-                        help="also profile each bake once (cProfile, bench/out/profile_*.txt)")
+    parser.add_argument(
+        "--profile",
+        action="store_true",
+        help="also profile each bake once (cProfile, bench/out/profile_*.txt)",
+    )
     parser.add_argument("--timeout", type=float, default=1800.0, help="seconds per run")
     parser.add_argument("--json", type=Path, help="also write the raw results here")
     parser.add_argument("--floor", nargs=2, type=Path, help=argparse.SUPPRESS)
@@ -275,22 +323,34 @@ def main(argv: list[str] | None = None) -> int:
     paths = make_big_rig.write_case(folder, size)
     info = machine()
     print("machine: " + ", ".join(f"{k}={v}" for k, v in info.items()), flush=True)
-    print(f"rig: {paths['glb']} ({paths['glb'].stat().st_size / 1e6:.1f} MB, "
-          f"{size.vertices:,} vertices in 2 primitives, {len(make_big_rig.joint_names(size))} "
-          f"joints, 2 clips x {size.clip_seconds:g} s at {size.fps:g} fps, "
-          f"{len(make_big_rig.examples(size))} examples; ready in "
-          f"{time.perf_counter() - t0:.1f} s)", flush=True)
+    print(
+        f"rig: {paths['glb']} ({paths['glb'].stat().st_size / 1e6:.1f} MB, "
+        f"{size.vertices:,} vertices in 2 primitives, {len(make_big_rig.joint_names(size))} "
+        f"joints, 2 clips x {size.clip_seconds:g} s at {size.fps:g} fps, "
+        f"{len(make_big_rig.examples(size))} examples; ready in "
+        f"{time.perf_counter() - t0:.1f} s)",
+        flush=True,
+    )
     cases = args.cases.split(",")
     runs: dict[str, list[dict[str, Any]]] = {c: [] for c in cases}
     for i in range(args.repeat):
         for case in cases:
-            r = (run_floor(paths, args.timeout) if case == "floor"
-                 else run_bake(paths, case, args.timeout))
+            r = (
+                run_floor(paths, args.timeout)
+                if case == "floor"
+                else run_bake(paths, case, args.timeout)
+            )
             runs[case].append(r)
-            print(f"  run {i + 1}/{args.repeat} {case:5s}: "
-                  + (r["error"] if "error" in r else
-                     f"wall {r['wall']:.2f} s, CPU {r['cpu']:.2f} s, "
-                     f"peak RSS {r['maxrss_mb']:.0f} MB"), flush=True)
+            print(
+                f"  run {i + 1}/{args.repeat} {case:5s}: "
+                + (
+                    r["error"]
+                    if "error" in r
+                    else f"wall {r['wall']:.2f} s, CPU {r['cpu']:.2f} s, "
+                    f"peak RSS {r['maxrss_mb']:.0f} MB"
+                ),
+                flush=True,
+            )
     results: dict[str, Any] = {c: _median(rs) for c, rs in runs.items()}
     results["machine"] = info
     results["size"] = size.__dict__ | {"rings": size.rings}

@@ -103,8 +103,13 @@ def make_inputs(v: int, n: int, p: int) -> dict[str, Any]:
     rng = np.random.default_rng(3)
     correctives = rng.standard_normal((n + 1, v, 3))
     correctives[0] = 0.0  # rest
-    return dict(space=space, examples=examples, queries=queries, correctives=correctives,
-                names=[f"pose{k}" for k in range(n)])
+    return dict(
+        space=space,
+        examples=examples,
+        queries=queries,
+        correctives=correctives,
+        names=[f"pose{k}" for k in range(n)],
+    )
 
 
 # ---------------------------------------------------------------------------------------
@@ -126,9 +131,13 @@ def _run_wpsd(d: dict[str, Any], p: int) -> dict[str, Any]:
     solver = wpsd.solve(wpsd.build(d["examples"], d["names"], d["skin"], space=d["space"]))
     # all P poses in one call: without the matrix cache, each call re-solves the rows
     res = solver.evaluate_deltas(d["queries"], d["correctives"], out=d["out"])
-    return dict(check=float(res[:, ::997].sum()), unique_rows=int(solver.rows.shape[0]),
-                cached=solver.cached, condition=solver.max_condition,
-                merged_rows=solver.merged_rows)
+    return dict(
+        check=float(res[:, ::997].sum()),
+        unique_rows=int(solver.rows.shape[0]),
+        cached=solver.cached,
+        condition=solver.max_condition,
+        merged_rows=solver.merged_rows,
+    )
 
 
 def _run_loop(d: dict[str, Any], p: int, weighted: bool) -> dict[str, Any]:
@@ -180,11 +189,12 @@ def _run_scipy(d: dict[str, Any], p: int) -> dict[str, Any]:
     sigma = float(dist[np.triu_indices(n, k=1)].mean())
     data = d["correctives"][:, :m, :].reshape(n, -1)
     t0, c0 = time.perf_counter(), time.process_time()
-    interp = RBFInterpolator(f, data, kernel="gaussian", epsilon=scipy_epsilon("gaussian", sigma),
-                             degree=-1)
+    interp = RBFInterpolator(
+        f, data, kernel="gaussian", epsilon=scipy_epsilon("gaussian", sigma), degree=-1
+    )
     check = 0.0
     for lo in range(0, p, POSE_BATCH):
-        check += float(interp(d["queries"][lo : lo + POSE_BATCH])[:, :: 997].sum())
+        check += float(interp(d["queries"][lo : lo + POSE_BATCH])[:, ::997].sum())
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     return dict(subsample=m, scaled_wall=wall * v / m, scaled_cpu=cpu * v / m, check=check)
 
@@ -220,8 +230,17 @@ def run_case(kind: str, v: int, n: int, p: int) -> dict[str, Any]:
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     maxrss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return dict(kind=kind, V=v, N=n, P=p, wall=wall, cpu=cpu, peak_mb=(peak - base) / 2**20,
-                maxrss_mb=maxrss, **info)
+    return dict(
+        kind=kind,
+        V=v,
+        N=n,
+        P=p,
+        wall=wall,
+        cpu=cpu,
+        peak_mb=(peak - base) / 2**20,
+        maxrss_mb=maxrss,
+        **info,
+    )
 
 
 def _subprocess_case(kind: str, v: int, n: int, p: int, timeout: float) -> dict[str, Any]:
@@ -258,9 +277,15 @@ def machine() -> dict[str, Any]:
         for i in threadpool_info()
         if i.get("user_api") == "blas"
     ]
-    return dict(nproc=os.cpu_count(), cpu=model, python=platform.python_version(),
-                numpy=np.__version__, scipy=scipy.__version__, blas="; ".join(blas),
-                openblas_coretype=os.environ.get("OPENBLAS_CORETYPE", "(unset)"))
+    return dict(
+        nproc=os.cpu_count(),
+        cpu=model,
+        python=platform.python_version(),
+        numpy=np.__version__,
+        scipy=scipy.__version__,
+        blas="; ".join(blas),
+        openblas_coretype=os.environ.get("OPENBLAS_CORETYPE", "(unset)"),
+    )
 
 
 def _fmt_time(r: dict[str, Any], scaled: bool = False) -> str:
@@ -322,11 +347,16 @@ def main(argv: list[str] | None = None) -> int:
             for kind in ("psd", "wpsd", "scipy", "loop_psd", "loop_wpsd"):
                 r = _subprocess_case(kind, v, n, args.poses, args.timeout)
                 results.append(r)
-                print(f"  {kind:9s} V={v:>9,} N={n:>3}: "
-                      + (str(r.get("error")) if "error" in r else
-                         f"wall {r['wall']:.3g} s, peak {r['peak_mb']:.0f} MB"
-                         + (f", unique rows {r['unique_rows']}" if "unique_rows" in r else "")),
-                      flush=True)
+                print(
+                    f"  {kind:9s} V={v:>9,} N={n:>3}: "
+                    + (
+                        str(r.get("error"))
+                        if "error" in r
+                        else f"wall {r['wall']:.3g} s, peak {r['peak_mb']:.0f} MB"
+                        + (f", unique rows {r['unique_rows']}" if "unique_rows" in r else "")
+                    ),
+                    flush=True,
+                )
     print()
     print(f"P = {args.poses} poses, C = {N_CONTROLS} rotation controls, rest included")
     print(table(results))

@@ -55,8 +55,16 @@ from fixtures.rigs import (  # noqa: E402
 
 X, Y, Z = np.eye(3)
 CONTROL_BONES = (2, 5, 8, 11)  # 1-based joint numbers on each chain used as controls
-PAIRS = [("L2", "L5"), ("L5", "L8"), ("L8", "L11"), ("R2", "R5"), ("R5", "R8"),
-         ("R8", "R11"), ("L2", "R2"), ("L11", "R11")]
+PAIRS = [
+    ("L2", "L5"),
+    ("L5", "L8"),
+    ("L8", "L11"),
+    ("R2", "R5"),
+    ("R5", "R8"),
+    ("R8", "R11"),
+    ("L2", "R2"),
+    ("L11", "R11"),
+]
 
 
 @dataclass(frozen=True)
@@ -123,16 +131,25 @@ def build_rig(size: Size) -> tuple[Rig, list[Clip]]:
             translations.append(axis * (size.gap if k == 1 else b))
     primitives = []
     for side, axis, first in (("L", X, 1), ("R", -X, 1 + n)):
-        pos, nrm, tri, s = tube(axis * size.gap, axis, Y, length, size.radius,
-                                size.segments, size.rings)
+        pos, nrm, tri, s = tube(
+            axis * size.gap, axis, Y, length, size.radius, size.segments, size.rings
+        )
         joints, weights = _limb_weights(s, size, first)
-        primitives.append(Primitive(_f32(pos), _f32(nrm), joints, weights, tri,
-                                    material=f"skin_{side}"))
+        primitives.append(
+            Primitive(_f32(pos), _f32(nrm), joints, weights, tri, material=f"skin_{side}")
+        )
     rig = Rig(
-        name="big", node_name="Body", mesh_name="Body", joint_names=names,
-        joint_parents=parents, joint_translations=_f32(np.array(translations)),
-        joint_rotations=np.tile(IDENTITY_QUAT, (len(names), 1)), primitives=primitives,
-        clip=_clip("Wave", size, 0), target_names=[], default_weights=[],
+        name="big",
+        node_name="Body",
+        mesh_name="Body",
+        joint_names=names,
+        joint_parents=parents,
+        joint_translations=_f32(np.array(translations)),
+        joint_rotations=np.tile(IDENTITY_QUAT, (len(names), 1)),
+        primitives=primitives,
+        clip=_clip("Wave", size, 0),
+        target_names=[],
+        default_weights=[],
     )
     return rig, [rig.clip, _clip("Reach", size, 1)]
 
@@ -145,11 +162,14 @@ def _clip(name: str, size: Size, variant: int) -> Clip:
         for k in range(1, size.bones + 1):
             phase = 0.7 * k + 1.3 * side_index + 2.1 * variant
             freq = (0.2 + 0.05 * (k % 3)) * (1.0 + 0.5 * variant)
-            bend = (35.0 if k in CONTROL_BONES else 15.0) * np.sin(
-                2 * np.pi * freq * times + phase)
+            bend = (35.0 if k in CONTROL_BONES else 15.0) * np.sin(2 * np.pi * freq * times + phase)
             swing = 12.0 * np.sin(2 * np.pi * 0.5 * freq * times + 0.5 * phase)
-            values = np.array([quat_mul(quat_axis_angle(Z, a), quat_axis_angle(Y, c))
-                               for a, c in zip(bend, swing, strict=True)])
+            values = np.array(
+                [
+                    quat_mul(quat_axis_angle(Z, a), quat_axis_angle(Y, c))
+                    for a, c in zip(bend, swing, strict=True)
+                ]
+            )
             for i in range(1, len(values)):  # hemisphere-continuous
                 if np.dot(values[i], values[i - 1]) < 0.0:
                     values[i] = -values[i]
@@ -169,10 +189,15 @@ def _gltf_with_clips(rig: Rig, clips: list[Clip]) -> bytes:
             t = b.add(ch.times, "SCALAR", FLOAT, min_max=True)
             v = b.add(ch.values, "VEC4", FLOAT)
             samplers.append({"input": t, "output": v, "interpolation": ch.interpolation})
-            channels.append({"sampler": len(samplers) - 1,
-                             "target": {"node": node_index[ch.target], "path": ch.path}})
+            channels.append(
+                {
+                    "sampler": len(samplers) - 1,
+                    "target": {"node": node_index[ch.target], "path": ch.path},
+                }
+            )
         document["animations"].append(
-            {"name": clip.name, "samplers": samplers, "channels": channels})
+            {"name": clip.name, "samplers": samplers, "channels": channels}
+        )
     while len(b.blob) % 4:
         b.blob.append(0)
     document["buffers"] = [{"byteLength": len(b.blob)}]
@@ -201,10 +226,18 @@ def examples(size: Size) -> list[dict]:
     for a, c in PAIRS:
         if a not in control_names(size) or c not in control_names(size):
             continue
-        out.append({"name": f"{a}_{c}_bend", "rotations": {a: _rotation("z", 45.0),
-                                                           c: _rotation("z", 45.0)}})
-        out.append({"name": f"{a}_{c}_mixed", "rotations": {a: _rotation("z", -40.0),
-                                                            c: _rotation("y", 40.0)}})
+        out.append(
+            {
+                "name": f"{a}_{c}_bend",
+                "rotations": {a: _rotation("z", 45.0), c: _rotation("z", 45.0)},
+            }
+        )
+        out.append(
+            {
+                "name": f"{a}_{c}_mixed",
+                "rotations": {a: _rotation("z", -40.0), c: _rotation("y", 40.0)},
+            }
+        )
     return out
 
 
@@ -215,8 +248,9 @@ def _globals(rig: Rig, rotations: dict[str, np.ndarray]) -> np.ndarray:
     return rig.global_matrices(rot)
 
 
-def _lbs(positions: np.ndarray, joints: np.ndarray, weights: np.ndarray,
-         mats: np.ndarray) -> np.ndarray:
+def _lbs(
+    positions: np.ndarray, joints: np.ndarray, weights: np.ndarray, mats: np.ndarray
+) -> np.ndarray:
     blended = np.einsum("vk,vkij->vij", weights, mats[joints])  # (V, 4, 4)
     return np.einsum("vij,vj->vi", blended[:, :3, :3], positions) + blended[:, :3, 3]
 
@@ -246,8 +280,9 @@ def corrective(rig: Rig, size: Size, rotations: dict[str, np.ndarray]) -> np.nda
             # the child bends towards ``inner``; the bulge is larger on the outer side
             inner = np.cross(axis, np.sign(p[:, 0:1]) * X)
             side_term = 0.5 - 0.5 * np.clip((radial * inner).sum(1), -1.0, 1.0)
-            out[offset:offset + n] += (size.bulge * angle * bump * (0.4 + 0.6 * side_term)
-                                       )[:, None] * radial
+            out[offset : offset + n] += (size.bulge * angle * bump * (0.4 + 0.6 * side_term))[
+                :, None
+            ] * radial
         offset += n
     return out
 
@@ -263,16 +298,27 @@ def sculpt(rig: Rig, size: Size, rotations: dict[str, np.ndarray]) -> np.ndarray
 
 
 def _spec(method: str, size: Size, exs: list[dict]) -> str:
-    lines = ["psdbake: 1", "mesh: Body", "solver:", f"  method: {method}",
-             "  kernel: gaussian", "  sigma: auto", "controls:"]
+    lines = [
+        "psdbake: 1",
+        "mesh: Body",
+        "solver:",
+        f"  method: {method}",
+        "  kernel: gaussian",
+        "  sigma: auto",
+        "controls:",
+    ]
     lines += [f"  - joint: {j}" for j in control_names(size)]
     lines.append("examples:")
     for e in exs:
         joints = ", ".join(
             f"{j}: {{euler_deg: [{', '.join(repr(degrees if a == axis else 0.0) for a in 'xyz')}]}}"
-            for j, (axis, degrees) in e["rotations"].items())
-        lines += [f"  - name: {e['name']}", f"    pose: {{joints: {{{joints}}}}}",
-                  f"    sculpt: sculpts/{e['name']}.npy"]
+            for j, (axis, degrees) in e["rotations"].items()
+        )
+        lines += [
+            f"  - name: {e['name']}",
+            f"    pose: {{joints: {{{joints}}}}}",
+            f"    sculpt: sculpts/{e['name']}.npy",
+        ]
     lines += ["output:", "  animations: all", "  sample_rate: 30", "  tolerance: auto"]
     return "\n".join(lines) + "\n"
 
@@ -285,8 +331,11 @@ def write_case(folder: Path, size: Size = FULL) -> dict[str, Path]:
     manifest = folder / "manifest.json"
     source = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
     wanted = json.dumps({**asdict(size), "generator": source}, sort_keys=True)
-    if manifest.exists() and manifest.read_text() == wanted and all(
-            p.exists() for p in paths.values()):
+    if (
+        manifest.exists()
+        and manifest.read_text() == wanted
+        and all(p.exists() for p in paths.values())
+    ):
         return paths
     manifest.unlink(missing_ok=True)
     rig, clips = build_rig(size)

@@ -70,13 +70,21 @@ SIGMA_RULES = ["mean", "0.5mean", "2mean", "nn"]
 PARAMS = ["rotvec", "swing_twist", "quaternion"]
 #: a far pose is "harmed" when the method's RMS or max error there exceeds LBS's by this
 HARM_RATIO = 1.05
-PLOT_LINES = [("psd", None, "gaussian", "mean", "o-"), ("psd", None, "gaussian", "nn", "o--"),
-              ("psd", None, "wendland", "mean", "o:"),
-              ("wpsd", "row", "gaussian", "mean", "s-"), ("wpsd", "row", "gaussian", "nn", "s--"),
-              ("wpsd", "global", "gaussian", "mean", "^-")]
+PLOT_LINES = [
+    ("psd", None, "gaussian", "mean", "o-"),
+    ("psd", None, "gaussian", "nn", "o--"),
+    ("psd", None, "wendland", "mean", "o:"),
+    ("wpsd", "row", "gaussian", "mean", "s-"),
+    ("wpsd", "row", "gaussian", "nn", "s--"),
+    ("wpsd", "global", "gaussian", "mean", "^-"),
+]
 #: (kernel, sigma rule) rows of the number-of-examples table
-N_TABLE_CONFIGS = [("gaussian", "mean"), ("gaussian", "nn"), ("inverse_multiquadric", "nn"),
-                   ("wendland", "mean")]
+N_TABLE_CONFIGS = [
+    ("gaussian", "mean"),
+    ("gaussian", "nn"),
+    ("inverse_multiquadric", "nn"),
+    ("wendland", "mean"),
+]
 
 X, Y, Z = np.eye(3)
 MZ = -Z
@@ -120,12 +128,26 @@ def _elbow() -> Case:
         return [(f"flex_{a:.0f}", {"lowerarm": q(Z, a)}) for a in 140.0 * np.arange(1, n + 1) / n]
 
     held = [(f"flex_{a}", {"lowerarm": q(Z, a)}) for a in (13, 29, 44, 61, 77, 92, 108, 123, 136)]
-    far = [("twist_90", {"lowerarm": q(X, 90)}), ("side_90", {"lowerarm": q(Y, 90)}),
-           ("hyperextend_45", {"lowerarm": q(Z, -45)}),
-           ("side_60_twist_60", {"lowerarm": qm(q(Y, 60), q(X, 60))})]
-    return Case("elbow", "Arm", ["lowerarm"], "x", examples, [1, 2, 3, 4, 6, 8], 4, held, far,
-                (Bulge("lowerarm", 0.03),), bake_methods=("psd", "wpsd"),
-                note="flex about z, examples evenly in (0, 140] deg")
+    far = [
+        ("twist_90", {"lowerarm": q(X, 90)}),
+        ("side_90", {"lowerarm": q(Y, 90)}),
+        ("hyperextend_45", {"lowerarm": q(Z, -45)}),
+        ("side_60_twist_60", {"lowerarm": qm(q(Y, 60), q(X, 60))}),
+    ]
+    return Case(
+        "elbow",
+        "Arm",
+        ["lowerarm"],
+        "x",
+        examples,
+        [1, 2, 3, 4, 6, 8],
+        4,
+        held,
+        far,
+        (Bulge("lowerarm", 0.03),),
+        bake_methods=("psd", "wpsd"),
+        note="flex about z, examples evenly in (0, 140] deg",
+    )
 
 
 def _forearm() -> Case:
@@ -134,14 +156,29 @@ def _forearm() -> Case:
         angles = [s * 150.0 * k / m for k in range(1, m + 1) for s in (1, -1)]
         return [(f"twist_{a:+.0f}", {"wrist": q(X, a)}) for a in angles]
 
-    held = [(f"twist_{a:+d}", {"wrist": q(X, a)})
-            for a in (-140, -115, -95, -60, -35, -15, 20, 40, 55, 85, 110, 130)]
-    far = [("flex_80", {"wrist": q(Z, 80)}), ("extend_70", {"wrist": q(Z, -70)}),
-           ("deviate_40", {"wrist": q(Y, 40)}),
-           ("flex_60_deviate_30", {"wrist": qm(q(Y, 30), q(Z, 60))})]
-    return Case("forearm", "Forearm", ["wrist"], "x", examples, [2, 4, 6, 8], 4, held, far,
-                params=[*PARAMS, "twist"],
-                note="twist about the bone axis, examples at +-150 k/m deg (DQS truth, no bulge)")
+    held = [
+        (f"twist_{a:+d}", {"wrist": q(X, a)})
+        for a in (-140, -115, -95, -60, -35, -15, 20, 40, 55, 85, 110, 130)
+    ]
+    far = [
+        ("flex_80", {"wrist": q(Z, 80)}),
+        ("extend_70", {"wrist": q(Z, -70)}),
+        ("deviate_40", {"wrist": q(Y, 40)}),
+        ("flex_60_deviate_30", {"wrist": qm(q(Y, 30), q(Z, 60))}),
+    ]
+    return Case(
+        "forearm",
+        "Forearm",
+        ["wrist"],
+        "x",
+        examples,
+        [2, 4, 6, 8],
+        4,
+        held,
+        far,
+        params=[*PARAMS, "twist"],
+        note="twist about the bone axis, examples at +-150 k/m deg (DQS truth, no bulge)",
+    )
 
 
 def _halton(i: int, base: int) -> float:
@@ -166,13 +203,30 @@ def _shoulder() -> Case:
             out.append((f"raise_{a:.0f}_swing_{b:+.0f}", {"upperarm": _arm(a, b)}))
         return out
 
-    held = [(f"raise_{a}_swing_{b:+d}", {"upperarm": _arm(a, b)})
-            for a in (10, 30, 50, 70) for b in (-45, -15, 15, 45)]
-    far = [("twist_90", {"upperarm": q(X, 90)}), ("down_60", {"upperarm": _arm(-60, 0)}),
-           ("raise_150", {"upperarm": _arm(150, 0)}), ("back_110", {"upperarm": _arm(0, -110)})]
-    return Case("shoulder", "Body", ["upperarm"], "y", examples, [2, 4, 6, 9, 12], 6, held, far,
-                (Bulge("upperarm", 0.015),),
-                note="raise 0..80 x swing -60..60 deg (Halton examples, 4x4 grid held out)")
+    held = [
+        (f"raise_{a}_swing_{b:+d}", {"upperarm": _arm(a, b)})
+        for a in (10, 30, 50, 70)
+        for b in (-45, -15, 15, 45)
+    ]
+    far = [
+        ("twist_90", {"upperarm": q(X, 90)}),
+        ("down_60", {"upperarm": _arm(-60, 0)}),
+        ("raise_150", {"upperarm": _arm(150, 0)}),
+        ("back_110", {"upperarm": _arm(0, -110)}),
+    ]
+    return Case(
+        "shoulder",
+        "Body",
+        ["upperarm"],
+        "y",
+        examples,
+        [2, 4, 6, 9, 12],
+        6,
+        held,
+        far,
+        (Bulge("upperarm", 0.015),),
+        note="raise 0..80 x swing -60..60 deg (Halton examples, 4x4 grid held out)",
+    )
 
 
 FINGER_MAX = (90.0, 100.0, 70.0)  # proximal, middle, distal curl
@@ -194,28 +248,47 @@ def _curl(chain: list[str], angles: tuple[float, float, float]) -> Pose:
 
 def _finger() -> Case:
     chain = ["finger_proximal", "finger_middle", "finger_distal"]
-    held = [("prox_30", _curl(chain, (30, 0, 0))), ("mid_60", _curl(chain, (0, 60, 0))),
-            ("dist_25", _curl(chain, (0, 0, 25))),
-            ("hook", _curl(chain, (0, 90, 60))), ("fist", _curl(chain, (70, 90, 60))),
-            ("half_fist", _curl(chain, (35, 45, 30))),
-            ("prox_50_mid_30", _curl(chain, (50, 30, 0))),
-            ("prox_80_dist_40", _curl(chain, (80, 0, 40)))]
+    held = [
+        ("prox_30", _curl(chain, (30, 0, 0))),
+        ("mid_60", _curl(chain, (0, 60, 0))),
+        ("dist_25", _curl(chain, (0, 0, 25))),
+        ("hook", _curl(chain, (0, 90, 60))),
+        ("fist", _curl(chain, (70, 90, 60))),
+        ("half_fist", _curl(chain, (35, 45, 30))),
+        ("prox_50_mid_30", _curl(chain, (50, 30, 0))),
+        ("prox_80_dist_40", _curl(chain, (80, 0, 40))),
+    ]
     # phalanges: bone along local +Y (Blender), curl about -Z, spread about X, twist about Y
-    far = [("hyperextend_30", {j: q(Z, 30) for j in chain}),
-           ("spread_30", {chain[0]: q(X, 30)}), ("twist_60", {chain[0]: q(Y, 60)}),
-           ("spread_30_twist_45", {chain[0]: qm(q(X, 30), q(Y, 45))})]
-    return Case("finger", "Finger", chain, "y", lambda k: _single_joint_examples([chain], k),
-                [1, 2, 3, 4], 2, held, far,
-                (Bulge("finger_proximal", 0.002), Bulge("finger_middle", 0.0015),
-                 Bulge("finger_distal", 0.001)),
-                bake_methods=("psd", "wpsd"),
-                note="examples curl one joint at a time (k angles per joint, N = 3k); held "
-                     "out: single joints between them and combinations")
+    far = [
+        ("hyperextend_30", {j: q(Z, 30) for j in chain}),
+        ("spread_30", {chain[0]: q(X, 30)}),
+        ("twist_60", {chain[0]: q(Y, 60)}),
+        ("spread_30_twist_45", {chain[0]: qm(q(X, 30), q(Y, 45))}),
+    ]
+    return Case(
+        "finger",
+        "Finger",
+        chain,
+        "y",
+        lambda k: _single_joint_examples([chain], k),
+        [1, 2, 3, 4],
+        2,
+        held,
+        far,
+        (
+            Bulge("finger_proximal", 0.002),
+            Bulge("finger_middle", 0.0015),
+            Bulge("finger_distal", 0.001),
+        ),
+        bake_methods=("psd", "wpsd"),
+        note="examples curl one joint at a time (k angles per joint, N = 3k); held "
+        "out: single joints between them and combinations",
+    )
 
 
 def _hand() -> Case:
     names = qr.hand_joint_names()[1:]
-    chains = [names[3 * i:3 * i + 3] for i in range(4)]
+    chains = [names[3 * i : 3 * i + 3] for i in range(4)]
 
     def pose(angles: list[tuple[float, float, float]]) -> Pose:
         out: Pose = {}
@@ -224,27 +297,53 @@ def _hand() -> Case:
         return out
 
     rng = np.random.default_rng(6)
-    held = [("fist", pose([(70, 90, 60)] * 4)), ("half_fist", pose([(35, 45, 30)] * 4)),
-            ("point", pose([(0, 0, 0)] + [(80, 95, 65)] * 3)),
-            ("roll", pose([(20, 20, 10), (40, 50, 30), (60, 70, 45), (80, 95, 65)])),
-            ("pinch", pose([(45, 50, 30), (0, 0, 0), (0, 0, 0), (0, 0, 0)]))]
+    held = [
+        ("fist", pose([(70, 90, 60)] * 4)),
+        ("half_fist", pose([(35, 45, 30)] * 4)),
+        ("point", pose([(0, 0, 0)] + [(80, 95, 65)] * 3)),
+        ("roll", pose([(20, 20, 10), (40, 50, 30), (60, 70, 45), (80, 95, 65)])),
+        ("pinch", pose([(45, 50, 30), (0, 0, 0), (0, 0, 0), (0, 0, 0)])),
+    ]
     for i in range(5):
-        held.append((f"random_{i}", pose([tuple(float(v) for v in rng.uniform(0, 1, 3)
-                                                * np.array(FINGER_MAX)) for _ in range(4)])))
+        held.append(
+            (
+                f"random_{i}",
+                pose(
+                    [
+                        tuple(float(v) for v in rng.uniform(0, 1, 3) * np.array(FINGER_MAX))
+                        for _ in range(4)
+                    ]
+                ),
+            )
+        )
     spread = (-20, -7, 7, 20)
-    far = [("spread", {c[0]: q(Y, s) for c, s in zip(chains, spread, strict=True)}),
-           ("hyperextend_25", {j: q(Z, 25) for j in names}),
-           ("twist_40", {c[0]: q(X, 40) for c in chains}),
-           ("spread_fist", {**pose([(70, 90, 60)] * 4),
-                            **{c[0]: qm(q(Y, s), q(MZ, 70)) for c, s in
-                               zip(chains, spread, strict=True)}})]
-    return Case("hand", "Hand", names, "x", lambda k: _single_joint_examples(chains, k),
-                [1, 2, 3], 2, held, far,
-                tuple(Bulge(j, g) for c in chains for j, g in
-                      zip(c, (0.002, 0.0015, 0.001), strict=True)),
-                bake_methods=("psd", "wpsd"),
-                note="4 fingers x 3 joints; examples curl one joint at a time (N = 12k); "
-                     "held out: several joints and fingers at once")
+    far = [
+        ("spread", {c[0]: q(Y, s) for c, s in zip(chains, spread, strict=True)}),
+        ("hyperextend_25", {j: q(Z, 25) for j in names}),
+        ("twist_40", {c[0]: q(X, 40) for c in chains}),
+        (
+            "spread_fist",
+            {
+                **pose([(70, 90, 60)] * 4),
+                **{c[0]: qm(q(Y, s), q(MZ, 70)) for c, s in zip(chains, spread, strict=True)},
+            },
+        ),
+    ]
+    return Case(
+        "hand",
+        "Hand",
+        names,
+        "x",
+        lambda k: _single_joint_examples(chains, k),
+        [1, 2, 3],
+        2,
+        held,
+        far,
+        tuple(Bulge(j, g) for c in chains for j, g in zip(c, (0.002, 0.0015, 0.001), strict=True)),
+        bake_methods=("psd", "wpsd"),
+        note="4 fingers x 3 joints; examples curl one joint at a time (N = 12k); "
+        "held out: several joints and fingers at once",
+    )
 
 
 CASES = [_elbow, _forearm, _shoulder, _finger, _hand]
@@ -334,8 +433,12 @@ class RigData:
         return self._examples[n]
 
     def space(self, param: str) -> PoseSpace:
-        return PoseSpace([Control(j, parameterization=param, twist_axis=self.case.twist_axis)
-                          for j in self.case.joints])
+        return PoseSpace(
+            [
+                Control(j, parameterization=param, twist_axis=self.case.twist_axis)
+                for j in self.case.joints
+            ]
+        )
 
 
 def errors(ps: PoseSet, deltas: np.ndarray, diag: float) -> np.ndarray:
@@ -389,9 +492,18 @@ class Solved:
     ill: bool
 
 
-def solve_config(data: RigData, method: str, kernel: str, rule: str, param: str, n: int,
-                 base: str | None, held: PoseSet | None = None,
-                 far: PoseSet | None = None, clamp: bool = False) -> Solved:
+def solve_config(
+    data: RigData,
+    method: str,
+    kernel: str,
+    rule: str,
+    param: str,
+    n: int,
+    base: str | None,
+    held: PoseSet | None = None,
+    far: PoseSet | None = None,
+    clamp: bool = False,
+) -> Solved:
     names, values, corr, _ = data.examples(n)
     held = held or data.held
     far = far or data.far
@@ -404,8 +516,11 @@ def solve_config(data: RigData, method: str, kernel: str, rule: str, param: str,
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", IllConditionedWarning)
         if method == "psd":
-            solver = psd_solve(psd_build(fx, names, space=space, kernel=kernel, sigma=sigma,
-                                         ridge=RIDGE, clamp=clamp))
+            solver = psd_solve(
+                psd_build(
+                    fx, names, space=space, kernel=kernel, sigma=sigma, ridge=RIDGE, clamp=clamp
+                )
+            )
             wh, wf = solver.evaluate(fh), solver.evaluate(ff)
             dh = solver.evaluate_deltas(fh, corr)
             df = solver.evaluate_deltas(ff, corr)
@@ -413,8 +528,15 @@ def solve_config(data: RigData, method: str, kernel: str, rule: str, param: str,
             wr = (float(both.min()), float(both.max()))
             cond = solver.condition
         else:
-            system = wpsd.build(fx, names, data.skin_weights, space=space, kernel=kernel,
-                                sigma=None if base == "row" else sigma, ridge=RIDGE)
+            system = wpsd.build(
+                fx,
+                names,
+                data.skin_weights,
+                space=space,
+                kernel=kernel,
+                sigma=None if base == "row" else sigma,
+                ridge=RIDGE,
+            )
             if base == "row":
                 system = replace(system, row_sigma=wpsd_row_sigma(system, rule))
             solver = wpsd.solve(system)
@@ -426,19 +548,39 @@ def solve_config(data: RigData, method: str, kernel: str, rule: str, param: str,
 
 
 def summarize(err: np.ndarray, lbs: np.ndarray) -> dict[str, float]:
-    rms_p = np.sqrt(np.mean(err ** 2, axis=1))
-    lrms_p = np.sqrt(np.mean(lbs ** 2, axis=1))
+    rms_p = np.sqrt(np.mean(err**2, axis=1))
+    lrms_p = np.sqrt(np.mean(lbs**2, axis=1))
     max_p, lmax_p = err.max(axis=1), lbs.max(axis=1)
     harmed = (rms_p > HARM_RATIO * lrms_p) | (max_p > HARM_RATIO * lmax_p)
-    return {"rms": float(np.sqrt(np.mean(err ** 2))), "max": float(err.max()),
-            "harmed": int(harmed.sum()), "worst_ratio": float(np.max(rms_p / lrms_p))}
+    return {
+        "rms": float(np.sqrt(np.mean(err**2))),
+        "max": float(err.max()),
+        "harmed": int(harmed.sum()),
+        "worst_ratio": float(np.max(rms_p / lrms_p)),
+    }
 
 
-def run_config(data: RigData, method: str, kernel: str, rule: str, param: str, n: int,
-               base: str | None, clamp: bool = False) -> dict:
-    row = {"rig": data.case.name, "method": method, "kernel": kernel, "sigma_rule": rule,
-           "param": param, "n": len(data.examples(n)[0]), "n_arg": n, "sigma_base": base,
-           "clamp": clamp}
+def run_config(
+    data: RigData,
+    method: str,
+    kernel: str,
+    rule: str,
+    param: str,
+    n: int,
+    base: str | None,
+    clamp: bool = False,
+) -> dict:
+    row = {
+        "rig": data.case.name,
+        "method": method,
+        "kernel": kernel,
+        "sigma_rule": rule,
+        "param": param,
+        "n": len(data.examples(n)[0]),
+        "n_arg": n,
+        "sigma_base": base,
+        "clamp": clamp,
+    }
     try:
         s = solve_config(data, method, kernel, rule, param, n, base, clamp=clamp)
     except PsdbakeError as exc:
@@ -447,25 +589,41 @@ def run_config(data: RigData, method: str, kernel: str, rule: str, param: str, n
     eh = errors(data.held, s.held, data.diag)
     ef = errors(data.far, s.far, data.diag)
     sh, sf = summarize(eh, data.held.lbs_err), summarize(ef, data.far.lbs_err)
-    row.update(status="ill-conditioned" if s.ill else "ok", sigma=s.sigma, condition=s.condition,
-               weight_range=s.weight_range,
-               held_rms=sh["rms"], held_max=sh["max"],
-               far_rms=sf["rms"], far_max=sf["max"], far_harmed=sf["harmed"],
-               far_worst_ratio=sf["worst_ratio"], far_poses=len(data.far.names),
-               held_per_pose=np.sqrt(np.mean(eh ** 2, axis=1)).tolist(),
-               far_per_pose=np.sqrt(np.mean(ef ** 2, axis=1)).tolist())
+    row.update(
+        status="ill-conditioned" if s.ill else "ok",
+        sigma=s.sigma,
+        condition=s.condition,
+        weight_range=s.weight_range,
+        held_rms=sh["rms"],
+        held_max=sh["max"],
+        far_rms=sf["rms"],
+        far_max=sf["max"],
+        far_harmed=sf["harmed"],
+        far_worst_ratio=sf["worst_ratio"],
+        far_poses=len(data.far.names),
+        held_per_pose=np.sqrt(np.mean(eh**2, axis=1)).tolist(),
+        far_per_pose=np.sqrt(np.mean(ef**2, axis=1)).tolist(),
+    )
     return row
 
 
 def lbs_row(data: RigData) -> dict:
     sh = summarize(data.held.lbs_err, data.held.lbs_err)
     sf = summarize(data.far.lbs_err, data.far.lbs_err)
-    return {"rig": data.case.name, "method": "lbs", "status": "ok",
-            "held_rms": sh["rms"], "held_max": sh["max"], "far_rms": sf["rms"],
-            "far_max": sf["max"], "far_harmed": 0, "far_worst_ratio": 1.0,
-            "far_poses": len(data.far.names),
-            "held_per_pose": np.sqrt(np.mean(data.held.lbs_err ** 2, axis=1)).tolist(),
-            "far_per_pose": np.sqrt(np.mean(data.far.lbs_err ** 2, axis=1)).tolist()}
+    return {
+        "rig": data.case.name,
+        "method": "lbs",
+        "status": "ok",
+        "held_rms": sh["rms"],
+        "held_max": sh["max"],
+        "far_rms": sf["rms"],
+        "far_max": sf["max"],
+        "far_harmed": 0,
+        "far_worst_ratio": 1.0,
+        "far_poses": len(data.far.names),
+        "held_per_pose": np.sqrt(np.mean(data.held.lbs_err**2, axis=1)).tolist(),
+        "far_per_pose": np.sqrt(np.mean(data.far.lbs_err**2, axis=1)).tolist(),
+    }
 
 
 def sweep(data: RigData, quick: bool) -> list[dict]:
@@ -477,8 +635,15 @@ def sweep(data: RigData, quick: bool) -> list[dict]:
     params = ["rotvec"] if quick else case.params
     seen = set()
 
-    def add(method: str, kernel: str, rule: str, param: str, n: int, base: str | None,
-            clamp: bool = False) -> None:
+    def add(
+        method: str,
+        kernel: str,
+        rule: str,
+        param: str,
+        n: int,
+        base: str | None,
+        clamp: bool = False,
+    ) -> None:
         key = (method, kernel, rule, param, n, base, clamp)
         if key in seen:
             return
@@ -516,9 +681,16 @@ def write_bake_inputs(data: RigData, method: str, folder: Path, param: str = "ro
     case = data.case
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "sculpts").mkdir(exist_ok=True)
-    lines = ["psdbake: 1", f"mesh: {case.mesh}", "solver:", f"  method: {method}",
-             "  kernel: gaussian", "  sigma: auto", f"  regularization: {RIDGE!r}",
-             "controls:"]
+    lines = [
+        "psdbake: 1",
+        f"mesh: {case.mesh}",
+        "solver:",
+        f"  method: {method}",
+        "  kernel: gaussian",
+        "  sigma: auto",
+        f"  regularization: {RIDGE!r}",
+        "controls:",
+    ]
     for j in case.joints:
         lines += [f"  - joint: {j}", f"    rotation: {param}", f"    twist_axis: {case.twist_axis}"]
     lines.append("examples:")
@@ -530,10 +702,18 @@ def write_bake_inputs(data: RigData, method: str, folder: Path, param: str = "ro
         for j in pose:
             node = data.rig.skeleton.names.index(j)
             joints[j] = {"quaternion": [float(v) for v in npose.rotation[0, node]]}
-        lines += [f"  - name: {name}", f"    pose: {_flow({'joints': joints})}",
-                  f"    sculpt: sculpts/{name}.npy"]
-    lines += ["output:", "  animations: all", "  sample_rate: 30", "  tolerance: auto",
-              "  max_targets: 256"]
+        lines += [
+            f"  - name: {name}",
+            f"    pose: {_flow({'joints': joints})}",
+            f"    sculpt: sculpts/{name}.npy",
+        ]
+    lines += [
+        "output:",
+        "  animations: all",
+        "  sample_rate: 30",
+        "  tolerance: auto",
+        "  max_targets: 256",
+    ]
     spec = folder / f"{case.name}.{method}.yaml"
     spec.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return spec
@@ -565,33 +745,56 @@ def bake_check(data: RigData, glb: Path, method: str) -> dict:
     baked_pose = sample_clip(skeleton, clip, times)
     baked = pose_mesh_frames(mesh, skeleton, skin, baked_pose, mesh.nodes[0])
     # the same joint transforms on the unbaked rig (whose mesh has no psdbake targets)
-    sampled = replace(data.rig.skeleton.rest_pose(len(times)),
-                      translation=baked_pose.translation.copy(),
-                      rotation=baked_pose.rotation.copy(), scale=baked_pose.scale.copy(),
-                      use_rest_matrix=baked_pose.use_rest_matrix)
+    sampled = replace(
+        data.rig.skeleton.rest_pose(len(times)),
+        translation=baked_pose.translation.copy(),
+        rotation=baked_pose.rotation.copy(),
+        scale=baked_pose.scale.copy(),
+        use_rest_matrix=baked_pose.use_rest_matrix,
+    )
     # in memory, same configuration, at the same (read-back) poses
     values = relative_values(data.rig, case.joints, sampled)
     mats_base = [skinning_inputs(data.rig, sampled.frame(t)) for t in range(len(times))]
-    blends = np.stack([blend_matrices(data.rig.mesh.joints, data.rig.mesh.weights, m)
-                       for m, _ in mats_base])
+    blends = np.stack(
+        [blend_matrices(data.rig.mesh.joints, data.rig.mesh.weights, m) for m, _ in mats_base]
+    )
     bases = np.stack([b for _, b in mats_base])
-    truths = np.stack([truth_pose(data.rig, sampled.frame(t), case.bulges)
-                       for t in range(len(times))])
+    truths = np.stack(
+        [truth_pose(data.rig, sampled.frame(t), case.bulges) for t in range(len(times))]
+    )
     ps = PoseSet([n for n, _ in poses], values, blends, bases, truths, np.zeros((1, 1)))
-    s = solve_config(data, method, "gaussian", "mean", "rotvec", case.n_default,
-                     "row" if method == "wpsd" else None, held=ps, far=ps)
+    s = solve_config(
+        data,
+        method,
+        "gaussian",
+        "mean",
+        "rotvec",
+        case.n_default,
+        "row" if method == "wpsd" else None,
+        held=ps,
+        far=ps,
+    )
     memory = np.einsum("pvab,pvb->pva", blends[..., :3], bases + s.held) + blends[..., 3]
     diff = np.linalg.norm(baked - memory, axis=2).max()
     err_baked = np.linalg.norm(baked - truths, axis=2) / data.diag
     n_held = len(case.held_out)
-    return {"rig": case.name, "method": method, "n": len(case.examples(case.n_default)),
-            "tolerance": report.tolerance, "max_diff": float(diff),
-            "max_diff_rel": float(diff / data.diag), "within": bool(diff <= report.tolerance),
-            "targets": report.targets_added, "reported_bake_error": report.max_bake_error,
-            "held_rms_baked": float(np.sqrt(np.mean(err_baked[1:1 + n_held] ** 2))),
-            "far_rms_baked": float(np.sqrt(np.mean(err_baked[1 + n_held:] ** 2))),
-            "frames": len(times), "seconds": seconds, "output": str(out.relative_to(ROOT)),
-            "warnings": report.warnings}
+    return {
+        "rig": case.name,
+        "method": method,
+        "n": len(case.examples(case.n_default)),
+        "tolerance": report.tolerance,
+        "max_diff": float(diff),
+        "max_diff_rel": float(diff / data.diag),
+        "within": bool(diff <= report.tolerance),
+        "targets": report.targets_added,
+        "reported_bake_error": report.max_bake_error,
+        "held_rms_baked": float(np.sqrt(np.mean(err_baked[1 : 1 + n_held] ** 2))),
+        "far_rms_baked": float(np.sqrt(np.mean(err_baked[1 + n_held :] ** 2))),
+        "frames": len(times),
+        "seconds": seconds,
+        "output": str(out.relative_to(ROOT)),
+        "warnings": report.warnings,
+    }
 
 
 # ----------------------------------------------------------------------------- plots
@@ -610,11 +813,22 @@ def plot_error_vs_n(rows: list[dict], datas: dict[str, RigData]) -> Path | None:
         for rowi, key in enumerate(("held_rms", "far_rms")):
             ax = axes[rowi, col]
             for method, base, kernel, rule, style in PLOT_LINES:
-                sel = sorted((r for r in rows if r["rig"] == name and r["method"] == method
-                              and r.get("sigma_base") == base and r.get("kernel") == kernel
-                              and r.get("sigma_rule") == rule and r.get("param") == "rotvec"
-                              and not r.get("clamp") and ok(r)), key=lambda r: r["n"])
-                label = (method.upper() + (f" {base}" if base else "") + f" {kernel} {rule}")
+                sel = sorted(
+                    (
+                        r
+                        for r in rows
+                        if r["rig"] == name
+                        and r["method"] == method
+                        and r.get("sigma_base") == base
+                        and r.get("kernel") == kernel
+                        and r.get("sigma_rule") == rule
+                        and r.get("param") == "rotvec"
+                        and not r.get("clamp")
+                        and ok(r)
+                    ),
+                    key=lambda r: r["n"],
+                )
+                label = method.upper() + (f" {base}" if base else "") + f" {kernel} {rule}"
                 ax.plot([r["n"] for r in sel], [r[key] for r in sel], style, label=label)
             ax.axhline(lbs[key], color="k", lw=1, ls=":", label="LBS alone")
             ax.set_yscale("log")
@@ -624,8 +838,10 @@ def plot_error_vs_n(rows: list[dict], datas: dict[str, RigData]) -> Path | None:
                 ax.set_ylabel("RMS vertex error / bbox diagonal")
             ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
-    fig.suptitle("Error against number of examples (rotvec; WPSD row = per-row sigma, "
-                 "global = one sigma, what the bake passes)")
+    fig.suptitle(
+        "Error against number of examples (rotvec; WPSD row = per-row sigma, "
+        "global = one sigma, what the bake passes)"
+    )
     fig.tight_layout()
     PLOTS.mkdir(parents=True, exist_ok=True)
     path = PLOTS / "error_vs_examples.png"
@@ -662,8 +878,9 @@ def plot_driver_weights(datas: dict[str, RigData]) -> Path | None:
         fx = space.features(ex_values)
         allx = np.concatenate([space.rest_features()[None], fx])
         sigma = rule_sigma(rule, space.distance_matrix(allx, allx))
-        solver = psd_solve(psd_build(fx, names, space=space, kernel=kernel, sigma=sigma,
-                                     ridge=RIDGE))
+        solver = psd_solve(
+            psd_build(fx, names, space=space, kernel=kernel, sigma=sigma, ridge=RIDGE)
+        )
         w = solver.evaluate(space.features(values))
         for k, n in enumerate(solver.names):
             ax.plot(t, w[:, k], label=n)
@@ -675,8 +892,12 @@ def plot_driver_weights(datas: dict[str, RigData]) -> Path | None:
     axes[0].legend(fontsize=7)
     # the fixture spec (5 examples, swing_twist) baked: curve keys as written vs exact
     out = OUT / "elbow_fixture_psd_baked.glb"
-    bake_file(ROOT / "fixtures" / "elbow" / "elbow.glb",
-              ROOT / "fixtures" / "elbow" / "elbow.psd.yaml", out, force=True)
+    bake_file(
+        ROOT / "fixtures" / "elbow" / "elbow.glb",
+        ROOT / "fixtures" / "elbow" / "elbow.psd.yaml",
+        out,
+        force=True,
+    )
     doc = load(out)
     mesh = read_mesh(doc, find_mesh(doc, "Arm"))
     baked_clip = find_clip(read_clips(doc), "Flex")
@@ -687,10 +908,13 @@ def plot_driver_weights(datas: dict[str, RigData]) -> Path | None:
     first = block.get("first_target", mesh.target_count - keys.shape[1])
     ax = axes[3]
     for m in range(first, mesh.target_count):
-        line, = ax.plot(t, dense[:, m], lw=1, label=mesh.target_names[m])
+        (line,) = ax.plot(t, dense[:, m], lw=1, label=mesh.target_names[m])
         ax.plot(ch.input, keys[:, m], ".", color=line.get_color(), ms=4)
-    ax.set_title("fixture elbow.psd.yaml baked: weights channel\n(lines: LINEAR playback, "
-                 f"dots: {len(ch.input)} keys)", fontsize=9)
+    ax.set_title(
+        "fixture elbow.psd.yaml baked: weights channel\n(lines: LINEAR playback, "
+        f"dots: {len(ch.input)} keys)",
+        fontsize=9,
+    )
     ax.set_xlabel("Flex clip time (s)")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
@@ -723,46 +947,69 @@ def ok(r: dict | None) -> bool:
 def cell(r: dict | None) -> str:
     if not ok(r):
         return "n/a"
-    return (f"{r['held_rms']:.2e} / {r['held_max']:.2e} | {r['far_rms']:.2e} / "
-            f"{r['far_max']:.2e} | {r['far_harmed']}/{r['far_poses']}")
+    return (
+        f"{r['held_rms']:.2e} / {r['held_max']:.2e} | {r['far_rms']:.2e} / "
+        f"{r['far_max']:.2e} | {r['far_harmed']}/{r['far_poses']}"
+    )
 
 
 def tables(rows: list[dict], bakes: list[dict], datas: dict[str, RigData]) -> str:
     out: list[str] = []
     add = out.append
     add("### Headline: default N, sigma auto (gaussian unless named)\n")
-    add("Vertex error relative to the bbox diagonal. Far harmed: far poses where the method's "
-        "RMS or max error exceeds LBS alone's by more than 5%.\n")
+    add(
+        "Vertex error relative to the bbox diagonal. Far harmed: far poses where the method's "
+        "RMS or max error exceeds LBS alone's by more than 5%.\n"
+    )
     add("| rig | N | method | held-out RMS | held-out max | far RMS | far max | far harmed |")
     add("|---|---|---|---|---|---|---|---|")
     for name, data in datas.items():
         n0 = data.case.n_default
         base = dict(rig=name, kernel="gaussian", sigma_rule="mean", n_arg=n0)
-        entries = [("LBS alone", pick(rows, rig=name, method="lbs")),
-                   ("PSD rotvec", pick(rows, method="psd", param="rotvec", **base)),
-                   ("PSD swing_twist", pick(rows, method="psd", param="swing_twist", **base)),
-                   ("WPSD rotvec, row sigma (core default)",
-                    pick(rows, method="wpsd", param="rotvec", sigma_base="row", **base)),
-                   ("WPSD rotvec, global sigma (what bake does)",
-                    pick(rows, method="wpsd", param="rotvec", sigma_base="global", **base)),
-                   ("PSD rotvec, wendland", pick(rows, method="psd", param="rotvec",
-                                                 **{**base, "kernel": "wendland"})),
-                   ("WPSD rotvec, wendland, row sigma",
-                    pick(rows, method="wpsd", param="rotvec", sigma_base="row",
-                         **{**base, "kernel": "wendland"}))]
+        entries = [
+            ("LBS alone", pick(rows, rig=name, method="lbs")),
+            ("PSD rotvec", pick(rows, method="psd", param="rotvec", **base)),
+            ("PSD swing_twist", pick(rows, method="psd", param="swing_twist", **base)),
+            (
+                "WPSD rotvec, row sigma (core default)",
+                pick(rows, method="wpsd", param="rotvec", sigma_base="row", **base),
+            ),
+            (
+                "WPSD rotvec, global sigma (what bake does)",
+                pick(rows, method="wpsd", param="rotvec", sigma_base="global", **base),
+            ),
+            (
+                "PSD rotvec, wendland",
+                pick(rows, method="psd", param="rotvec", **{**base, "kernel": "wendland"}),
+            ),
+            (
+                "WPSD rotvec, wendland, row sigma",
+                pick(
+                    rows,
+                    method="wpsd",
+                    param="rotvec",
+                    sigma_base="row",
+                    **{**base, "kernel": "wendland"},
+                ),
+            ),
+        ]
         for label, r in entries:
             if not ok(r):
                 add(f"| {name} | {len(data.examples(n0)[0])} | {label} | n/a | | | | |")
                 continue
-            add(f"| {name} | {len(data.examples(n0)[0])} | {label} | {r['held_rms']:.2e} | "
+            add(
+                f"| {name} | {len(data.examples(n0)[0])} | {label} | {r['held_rms']:.2e} | "
                 f"{r['held_max']:.2e} | {r['far_rms']:.2e} | {r['far_max']:.2e} | "
-                f"{r['far_harmed']}/{r['far_poses']} |")
+                f"{r['far_harmed']}/{r['far_poses']} |"
+            )
     add("")
 
     # kernel x sigma grid per rig (rotvec, default N): held-out RMS and far harm
     add("### Kernels x sigma rules (rotvec, default N)\n")
-    add("Held-out RMS (far RMS); `!k` = k far poses harmed; n/a = not solvable (WPSD has no "
-        "linear tail; ill-conditioned). LBS alone in the first row.\n")
+    add(
+        "Held-out RMS (far RMS); `!k` = k far poses harmed; n/a = not solvable (WPSD has no "
+        "linear tail; ill-conditioned). LBS alone in the first row.\n"
+    )
     for name, data in datas.items():
         lbs = pick(rows, rig=name, method="lbs")
         n0 = data.case.n_default
@@ -773,8 +1020,16 @@ def tables(rows: list[dict], bakes: list[dict], datas: dict[str, RigData]) -> st
             for kernel in KERNELS:
                 cells = []
                 for rule in SIGMA_RULES:
-                    r = pick(rows, rig=name, method=method, sigma_base=base, kernel=kernel,
-                             sigma_rule=rule, param="rotvec", n_arg=n0)
+                    r = pick(
+                        rows,
+                        rig=name,
+                        method=method,
+                        sigma_base=base,
+                        kernel=kernel,
+                        sigma_rule=rule,
+                        param="rotvec",
+                        n_arg=n0,
+                    )
                     if not ok(r):
                         cells.append("n/a")
                         continue
@@ -794,8 +1049,16 @@ def tables(rows: list[dict], bakes: list[dict], datas: dict[str, RigData]) -> st
         for method, base in (("psd", None), ("wpsd", "row"), ("wpsd", "global")):
             cells = []
             for param in [*PARAMS, "twist"]:
-                r = pick(rows, rig=name, method=method, sigma_base=base, kernel="gaussian",
-                         sigma_rule="mean", param=param, n_arg=data.case.n_default)
+                r = pick(
+                    rows,
+                    rig=name,
+                    method=method,
+                    sigma_base=base,
+                    kernel="gaussian",
+                    sigma_rule="mean",
+                    param=param,
+                    n_arg=data.case.n_default,
+                )
                 if r is None:
                     cells.append("")
                 elif not ok(r):
@@ -803,8 +1066,11 @@ def tables(rows: list[dict], bakes: list[dict], datas: dict[str, RigData]) -> st
                 else:
                     harm = f" !{r['far_harmed']}" if r["far_harmed"] else ""
                     cells.append(f"{r['held_rms']:.2e} ({r['far_rms']:.2e}){harm}")
-            add(f"| {name} | {method.upper()}{' ' + base if base else ''} | "
-                + " | ".join(cells) + " |")
+            add(
+                f"| {name} | {method.upper()}{' ' + base if base else ''} | "
+                + " | ".join(cells)
+                + " |"
+            )
     add("")
 
     add("### Number of examples (rotvec)\n")
@@ -816,64 +1082,97 @@ def tables(rows: list[dict], bakes: list[dict], datas: dict[str, RigData]) -> st
         add("| method | " + " | ".join(f"N={x}" for x in labels) + " |")
         add("|---|" + "---|" * len(ns))
         lbs = pick(rows, rig=name, method="lbs")
-        add("| LBS alone | " + " | ".join(
-            f"{lbs['held_rms']:.2e} ({lbs['far_rms']:.2e})" for _ in ns) + " |")
+        add(
+            "| LBS alone | "
+            + " | ".join(f"{lbs['held_rms']:.2e} ({lbs['far_rms']:.2e})" for _ in ns)
+            + " |"
+        )
         for method, base in (("psd", None), ("wpsd", "row"), ("wpsd", "global")):
             for kernel, rule in N_TABLE_CONFIGS:
                 cells = []
                 for n in ns:
-                    r = pick(rows, rig=name, method=method, sigma_base=base, kernel=kernel,
-                             sigma_rule=rule, param="rotvec", n_arg=n)
+                    r = pick(
+                        rows,
+                        rig=name,
+                        method=method,
+                        sigma_base=base,
+                        kernel=kernel,
+                        sigma_rule=rule,
+                        param="rotvec",
+                        n_arg=n,
+                    )
                     if not ok(r):
                         cells.append("n/a")
                         continue
                     harm = f" !{r['far_harmed']}" if r["far_harmed"] else ""
                     cells.append(f"{r['held_rms']:.2e} ({r['far_rms']:.2e}){harm}")
-                add(f"| {method.upper()}{' ' + base if base else ''} {kernel} {rule} | "
-                    + " | ".join(cells) + " |")
+                add(
+                    f"| {method.upper()}{' ' + base if base else ''} {kernel} {rule} | "
+                    + " | ".join(cells)
+                    + " |"
+                )
         add("")
 
     add("### Defaults across rigs\n")
-    add("Per configuration (default N): geometric mean over the 5 rigs of held-out RMS / LBS "
+    add(
+        "Per configuration (default N): geometric mean over the 5 rigs of held-out RMS / LBS "
         "held-out RMS (lower is better), worst far RMS / LBS far RMS over rigs, far poses "
-        "harmed in total (of " + str(sum(len(d.far.names) for d in datas.values())) + ").\n")
-    add("| method | kernel | sigma | param | held/LBS (geo-mean) | worst far/LBS | far harmed |"
-        " rigs solved |")
+        "harmed in total (of " + str(sum(len(d.far.names) for d in datas.values())) + ").\n"
+    )
+    add(
+        "| method | kernel | sigma | param | held/LBS (geo-mean) | worst far/LBS | far harmed |"
+        " rigs solved |"
+    )
     add("|---|---|---|---|---|---|---|---|")
     agg = aggregate(rows, datas)
     for a in sorted(agg, key=lambda a: (a["method"], a["sigma_base"] or "", a["geo"])):
-        add(f"| {a['method'].upper()}{' ' + a['sigma_base'] if a['sigma_base'] else ''} | "
+        add(
+            f"| {a['method'].upper()}{' ' + a['sigma_base'] if a['sigma_base'] else ''} | "
             f"{a['kernel']} | {a['sigma_rule']} | {a['param']} | {a['geo']:.3f} | "
-            f"{a['worst_far']:.2f} | {a['harmed']} | {a['solved']}/{a['total']} |")
+            f"{a['worst_far']:.2f} | {a['harmed']} | {a['solved']}/{a['total']} |"
+        )
     add("")
 
     add("### Defaults across rigs and every N\n")
-    add("Same measures over every (rig, N) pair of the sweep ("
-        + str(sum(len(d.case.n_values) for d in datas.values())) + " pairs): geometric mean "
+    add(
+        "Same measures over every (rig, N) pair of the sweep ("
+        + str(sum(len(d.case.n_values) for d in datas.values()))
+        + " pairs): geometric mean "
         "of held-out RMS / LBS, worst far RMS / LBS, far poses harmed (of "
         + str(sum(len(d.case.n_values) * len(d.far.names) for d in datas.values()))
-        + "), pairs solved.\n")
-    add("| method | kernel | sigma | param | held/LBS (geo-mean) | worst far/LBS | far harmed |"
-        " pairs solved |")
+        + "), pairs solved.\n"
+    )
+    add(
+        "| method | kernel | sigma | param | held/LBS (geo-mean) | worst far/LBS | far harmed |"
+        " pairs solved |"
+    )
     add("|---|---|---|---|---|---|---|---|")
     agg = aggregate(rows, datas, every_n=True)
     for a in sorted(agg, key=lambda a: (a["method"], a["sigma_base"] or "", a["geo"])):
-        add(f"| {a['method'].upper()}{' ' + a['sigma_base'] if a['sigma_base'] else ''} | "
+        add(
+            f"| {a['method'].upper()}{' ' + a['sigma_base'] if a['sigma_base'] else ''} | "
             f"{a['kernel']} | {a['sigma_rule']} | {a['param']} | {a['geo']:.3f} | "
-            f"{a['worst_far']:.2f} | {a['harmed']} | {a['solved']}/{a['total']} |")
+            f"{a['worst_far']:.2f} | {a['harmed']} | {a['solved']}/{a['total']} |"
+        )
     add("")
 
     if bakes:
-        add("### Bake path (glTF written by bake_file, read back, morph-then-skin at the "
-            "clip keys)\n")
-        add("| rig | method | N | targets | clip keys checked | max \\|baked - in-memory\\| | "
-            "tolerance | within | held-out RMS (baked) | far RMS (baked) | bake s |")
+        add(
+            "### Bake path (glTF written by bake_file, read back, morph-then-skin at the "
+            "clip keys)\n"
+        )
+        add(
+            "| rig | method | N | targets | clip keys checked | max \\|baked - in-memory\\| | "
+            "tolerance | within | held-out RMS (baked) | far RMS (baked) | bake s |"
+        )
         add("|---|---|---|---|---|---|---|---|---|---|---|")
         for b in bakes:
-            add(f"| {b['rig']} | {b['method'].upper()} | {b['n']} | {b['targets']} | "
+            add(
+                f"| {b['rig']} | {b['method'].upper()} | {b['n']} | {b['targets']} | "
                 f"{b['frames']} | {b['max_diff']:.2e} ({b['max_diff_rel']:.1e} diag) | "
                 f"{b['tolerance']:.2e} | {'yes' if b['within'] else 'NO'} | "
-                f"{b['held_rms_baked']:.2e} | {b['far_rms_baked']:.2e} | {b['seconds']:.1f} |")
+                f"{b['held_rms_baked']:.2e} | {b['far_rms_baked']:.2e} | {b['seconds']:.1f} |"
+            )
         add("")
     return "\n".join(out)
 
@@ -886,8 +1185,13 @@ def aggregate(rows: list[dict], datas: dict[str, RigData], every_n: bool = False
             continue
         if not every_n and r["n_arg"] != datas[r["rig"]].case.n_default:
             continue
-        key = (r["method"] + (" clamp" if r.get("clamp") else ""), r["sigma_base"], r["kernel"],
-               r["sigma_rule"], r["param"])
+        key = (
+            r["method"] + (" clamp" if r.get("clamp") else ""),
+            r["sigma_base"],
+            r["kernel"],
+            r["sigma_rule"],
+            r["param"],
+        )
         groups.setdefault(key, []).append(r)
     out = []
     for (method, base, kernel, rule, param), rs in groups.items():
@@ -899,20 +1203,33 @@ def aggregate(rows: list[dict], datas: dict[str, RigData], every_n: bool = False
             lbs = pick(rows, rig=r["rig"], method="lbs")
             ratios.append(r["held_rms"] / lbs["held_rms"])
             far.append(r["far_rms"] / lbs["far_rms"])
-        out.append({"method": method, "sigma_base": base, "kernel": kernel, "sigma_rule": rule,
-                    "param": param, "solved": len(good), "total": len(rs),
-                    "geo": float(math.exp(np.mean(np.log(ratios)))) if len(good) == len(rs)
-                    else float("nan"),
-                    "worst_far": float(max(far)), "harmed": sum(r["far_harmed"] for r in good)})
-    return [a for a in out if a["solved"] == a["total"]] + \
-        [a for a in out if a["solved"] < a["total"]]
+        out.append(
+            {
+                "method": method,
+                "sigma_base": base,
+                "kernel": kernel,
+                "sigma_rule": rule,
+                "param": param,
+                "solved": len(good),
+                "total": len(rs),
+                "geo": float(math.exp(np.mean(np.log(ratios))))
+                if len(good) == len(rs)
+                else float("nan"),
+                "worst_far": float(max(far)),
+                "harmed": sum(r["far_harmed"] for r in good),
+            }
+        )
+    return [a for a in out if a["solved"] == a["total"]] + [
+        a for a in out if a["solved"] < a["total"]
+    ]
 
 
 # ----------------------------------------------------------------------------- main
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="gaussian/wendland, auto sigma, "
-                        "rotvec, default N only")
+    parser.add_argument(
+        "--quick", action="store_true", help="gaussian/wendland, auto sigma, rotvec, default N only"
+    )
     parser.add_argument("--no-bake", action="store_true", help="skip the bake path")
     parser.add_argument("--rigs", nargs="*", default=None, help="subset of rigs")
     args = parser.parse_args(argv)
@@ -932,32 +1249,54 @@ def main(argv: list[str] | None = None) -> None:
         t1 = time.perf_counter()
         rs = sweep(data, args.quick)
         rows += rs
-        print(f"{case.name}: {data.vertices} vertices, {len(rs)} configurations, "
-              f"{time.perf_counter() - t1:.1f} s", flush=True)
+        print(
+            f"{case.name}: {data.vertices} vertices, {len(rs)} configurations, "
+            f"{time.perf_counter() - t1:.1f} s",
+            flush=True,
+        )
     bakes = []
     if not args.no_bake:
         for name, data in datas.items():
             for method in data.case.bake_methods:
                 b = bake_check(data, glbs[name], method)
                 bakes.append(b)
-                print(f"bake {name} {method}: max |baked - in-memory| = {b['max_diff']:.3g} "
-                      f"(tolerance {b['tolerance']:.3g}), {b['targets']} targets, "
-                      f"{b['seconds']:.1f} s", flush=True)
+                print(
+                    f"bake {name} {method}: max |baked - in-memory| = {b['max_diff']:.3g} "
+                    f"(tolerance {b['tolerance']:.3g}), {b['targets']} targets, "
+                    f"{b['seconds']:.1f} s",
+                    flush=True,
+                )
     text = tables(rows, bakes, datas)
     (OUT / "tables.md").write_text(text + "\n", encoding="utf-8")
     with open(OUT / "results.json", "w", encoding="utf-8") as fh:
-        json.dump({"rows": rows, "bakes": bakes,
-                   "cases": {n: {"note": d.case.note, "vertices": d.vertices,
-                                 "held_out": d.held.names, "far": d.far.names,
-                                 "diag": d.diag} for n, d in datas.items()}},
-                  fh, indent=1, default=float)
+        json.dump(
+            {
+                "rows": rows,
+                "bakes": bakes,
+                "cases": {
+                    n: {
+                        "note": d.case.note,
+                        "vertices": d.vertices,
+                        "held_out": d.held.names,
+                        "far": d.far.names,
+                        "diag": d.diag,
+                    }
+                    for n, d in datas.items()
+                },
+            },
+            fh,
+            indent=1,
+            default=float,
+        )
     print(text)
     if not args.quick and len(datas) == len(CASES):
         for p in (plot_error_vs_n(rows, datas), plot_driver_weights(datas)):
             if p is not None:
                 print(f"wrote {p.relative_to(ROOT)}")
-    print(f"results: {(OUT / 'results.json').relative_to(ROOT)}, tables: "
-          f"{(OUT / 'tables.md').relative_to(ROOT)}; {time.perf_counter() - t0:.1f} s total")
+    print(
+        f"results: {(OUT / 'results.json').relative_to(ROOT)}, tables: "
+        f"{(OUT / 'tables.md').relative_to(ROOT)}; {time.perf_counter() - t0:.1f} s total"
+    )
 
 
 if __name__ == "__main__":

@@ -60,13 +60,17 @@ HAND = {
 
 def build_forearm() -> fr.Rig:
     p = FOREARM
-    pos, nrm, tri, s = fr.tube(np.zeros(3), fr.X, fr.Y, p["length"], p["radius"],
-                               int(p["segments"]), int(p["rings"]))
+    pos, nrm, tri, s = fr.tube(
+        np.zeros(3), fr.X, fr.Y, p["length"], p["radius"], int(p["segments"]), int(p["rings"])
+    )
     joints, weights = fr.chain_weights(s, [p["wrist"]], p["blend"])
     rest = np.tile(fr.IDENTITY_QUAT, (2, 1))
     return fr.Rig(
-        name="forearm", node_name="Forearm", mesh_name="Forearm",
-        joint_names=["forearm", "wrist"], joint_parents=[-1, 0],
+        name="forearm",
+        node_name="Forearm",
+        mesh_name="Forearm",
+        joint_names=["forearm", "wrist"],
+        joint_parents=[-1, 0],
         joint_translations=np.array([[0.0, 0.0, 0.0], [p["wrist"], 0.0, 0.0]]),
         joint_rotations=rest,
         primitives=[fr.Primitive(pos, nrm, joints, weights, tri)],
@@ -97,8 +101,15 @@ def build_hand() -> fr.Rig:
         base = 1 + 3 * i
         parents += [0, base, base + 1]
         translations += [[palm, 0.0, z], [lengths[0], 0.0, 0.0], [lengths[1], 0.0, 0.0]]
-        pos, nrm, tri, s = fr.tube(np.array([0.0, 0.0, z]), fr.X, fr.Y, total, float(p["radius"]),
-                                   int(p["segments"]), int(p["rings"]))
+        pos, nrm, tri, s = fr.tube(
+            np.array([0.0, 0.0, z]),
+            fr.X,
+            fr.Y,
+            total,
+            float(p["radius"]),
+            int(p["segments"]),
+            int(p["rings"]),
+        )
         boundaries = list(np.cumsum([palm, *lengths[:-1]]))
         joints, weights = fr.chain_weights(s, boundaries, float(p["blend"]))
         remap = np.array([0, base, base + 1, base + 2])
@@ -109,13 +120,23 @@ def build_hand() -> fr.Rig:
         j_all.append(joints)
         w_all.append(weights)
         offset += len(pos)
-    prim = fr.Primitive(np.concatenate(pos_all), np.concatenate(nrm_all),
-                        np.concatenate(j_all), np.concatenate(w_all), np.concatenate(tri_all))
+    prim = fr.Primitive(
+        np.concatenate(pos_all),
+        np.concatenate(nrm_all),
+        np.concatenate(j_all),
+        np.concatenate(w_all),
+        np.concatenate(tri_all),
+    )
     return fr.Rig(
-        name="hand", node_name="Hand", mesh_name="Hand", joint_names=names,
-        joint_parents=parents, joint_translations=np.array(translations),
+        name="hand",
+        node_name="Hand",
+        mesh_name="Hand",
+        joint_names=names,
+        joint_parents=parents,
+        joint_translations=np.array(translations),
         joint_rotations=np.tile(fr.IDENTITY_QUAT, (len(names), 1)),
-        primitives=[prim], clip=fr.Clip("Quality", []),
+        primitives=[prim],
+        clip=fr.Clip("Quality", []),
     )
 
 

@@ -79,8 +79,9 @@ def atomic_write_text(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` via a temporary file in the same folder and a rename."""
     path = Path(path)
     try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".",
-                                   prefix=f".{path.name}.", suffix=".tmp")
+        fd, tmp = tempfile.mkstemp(
+            dir=path.parent if str(path.parent) else ".", prefix=f".{path.name}.", suffix=".tmp"
+        )
     except OSError as exc:
         raise InputError(f"cannot write: {exc.strerror or exc}", path=path) from None
     try:
@@ -138,12 +139,14 @@ def load_manifest(path: str | os.PathLike[str]) -> list[Job]:
     if isinstance(data, dict):
         unknown = sorted(set(data) - {"jobs"})
         if unknown:
-            raise InputError(f"unknown manifest member(s) {unknown}; expected 'jobs'",
-                             path=path)
+            raise InputError(f"unknown manifest member(s) {unknown}; expected 'jobs'", path=path)
         data = data.get("jobs")
     if not isinstance(data, list) or not data:
-        raise InputError("a manifest is a non-empty list of jobs {input, spec, output} "
-                         "(or a mapping with such a 'jobs' list)", path=path)
+        raise InputError(
+            "a manifest is a non-empty list of jobs {input, spec, output} "
+            "(or a mapping with such a 'jobs' list)",
+            path=path,
+        )
     base = path.parent
     jobs: list[Job] = []
     outputs: dict[Path, int] = {}
@@ -154,8 +157,7 @@ def load_manifest(path: str | os.PathLike[str]) -> list[Job]:
         unknown = sorted(set(entry) - set(JOB_FIELDS) - set(OPTIONAL_JOB_FIELDS))
         if unknown:
             allowed = ", ".join(JOB_FIELDS + OPTIONAL_JOB_FIELDS)
-            raise InputError(f"{where}: unknown field(s) {unknown}; allowed: {allowed}",
-                             path=path)
+            raise InputError(f"{where}: unknown field(s) {unknown}; allowed: {allowed}", path=path)
         values: dict[str, Path | None] = {}
         for key in JOB_FIELDS + ("report", "depfile"):
             value = entry.get(key)
@@ -165,8 +167,7 @@ def load_manifest(path: str | os.PathLike[str]) -> list[Job]:
                 values[key] = None
                 continue
             if not isinstance(value, str) or not value:
-                raise InputError(f"{where}.{key}: must be a path string, got {value!r}",
-                                 path=path)
+                raise InputError(f"{where}.{key}: must be a path string, got {value!r}", path=path)
             values[key] = base / value
         name = entry.get("name", None)
         if name is not None and not isinstance(name, str):
@@ -175,13 +176,23 @@ def load_manifest(path: str | os.PathLike[str]) -> list[Job]:
         assert out is not None
         key_out = Path(os.path.normpath(os.path.abspath(out)))
         if key_out in outputs:
-            raise InputError(f"{where}.output: {out} is also the output of "
-                             f"jobs[{outputs[key_out]}]", path=path)
+            raise InputError(
+                f"{where}.output: {out} is also the output of jobs[{outputs[key_out]}]", path=path
+            )
         outputs[key_out] = i
         inp, spec = values["input"], values["spec"]
         assert inp is not None and spec is not None
-        jobs.append(Job(index=i, name=name or str(entry["output"]), input=inp, spec=spec,
-                        output=out, report=values["report"], depfile=values["depfile"]))
+        jobs.append(
+            Job(
+                index=i,
+                name=name or str(entry["output"]),
+                input=inp,
+                spec=spec,
+                output=out,
+                report=values["report"],
+                depfile=values["depfile"],
+            )
+        )
     return jobs
 
 
@@ -208,9 +219,16 @@ class JobResult:
         return self.status == "ok"
 
 
-def bake_outputs(input_path: Path, spec_path: Path, output: Path, *, force: bool = False,
-                 report: Path | None = None, depfile: Path | None = None,
-                 on_stage: Callable[[str], object] | None = None):
+def bake_outputs(
+    input_path: Path,
+    spec_path: Path,
+    output: Path,
+    *,
+    force: bool = False,
+    report: Path | None = None,
+    depfile: Path | None = None,
+    on_stage: Callable[[str], object] | None = None,
+):
     """:func:`~psdbake.bake.pipeline.bake_file`, then the report and the depfile (in that
     order, each atomic; the depfile last, so its presence means the output is complete).
     Returns the BakeReport."""
@@ -241,19 +259,43 @@ def run_job(job: Job, force: bool = False) -> JobResult:
     """Run one job (never raises: errors become a failed JobResult)."""
     start = time.perf_counter()
     try:
-        result = bake_outputs(job.input, job.spec, job.output, force=force,
-                              report=job.report, depfile=job.depfile)
+        result = bake_outputs(
+            job.input, job.spec, job.output, force=force, report=job.report, depfile=job.depfile
+        )
     except PsdbakeError as error:
-        return JobResult(job.index, job.name, str(job.output), "failed", error.exit_code,
-                         time.perf_counter() - start, " ".join(str(error).split()))
+        return JobResult(
+            job.index,
+            job.name,
+            str(job.output),
+            "failed",
+            error.exit_code,
+            time.perf_counter() - start,
+            " ".join(str(error).split()),
+        )
     except Exception as error:  # a bug in psdbake: reported, the other jobs go on
-        return JobResult(job.index, job.name, str(job.output), "failed", EXIT_FAILED,
-                         time.perf_counter() - start,
-                         f"internal error: {type(error).__name__}: {error}")
-    message = (f"{result.targets_added} targets, max error {result.max_bake_error:.3g} "
-               f"(tolerance {result.tolerance:.3g})")
-    return JobResult(job.index, job.name, str(job.output), "ok", EXIT_OK,
-                     time.perf_counter() - start, message, list(result.warnings))
+        return JobResult(
+            job.index,
+            job.name,
+            str(job.output),
+            "failed",
+            EXIT_FAILED,
+            time.perf_counter() - start,
+            f"internal error: {type(error).__name__}: {error}",
+        )
+    message = (
+        f"{result.targets_added} targets, max error {result.max_bake_error:.3g} "
+        f"(tolerance {result.tolerance:.3g})"
+    )
+    return JobResult(
+        job.index,
+        job.name,
+        str(job.output),
+        "ok",
+        EXIT_OK,
+        time.perf_counter() - start,
+        message,
+        list(result.warnings),
+    )
 
 
 def _context() -> multiprocessing.context.BaseContext:
@@ -265,8 +307,13 @@ def _context() -> multiprocessing.context.BaseContext:
     return multiprocessing.get_context("spawn")
 
 
-def run_jobs(jobs: Sequence[Job], workers: int = 1, *, force: bool = False,
-             on_done: Callable[[JobResult], object] | None = None) -> list[JobResult]:
+def run_jobs(
+    jobs: Sequence[Job],
+    workers: int = 1,
+    *,
+    force: bool = False,
+    on_done: Callable[[JobResult], object] | None = None,
+) -> list[JobResult]:
     """Run every job, ``workers`` at a time, past failures; results in job order.
 
     ``on_done`` is called in this process as each job finishes (completion order).
@@ -285,18 +332,24 @@ def run_jobs(jobs: Sequence[Job], workers: int = 1, *, force: bool = False,
         for job in jobs:
             done(run_job(job, force))
     else:
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
-                                 mp_context=_context()) as pool:
+        with ProcessPoolExecutor(
+            max_workers=min(workers, len(jobs)), mp_context=_context()
+        ) as pool:
             futures = {pool.submit(run_job, job, force): job for job in jobs}
             for future in as_completed(futures):
                 job = futures[future]
                 try:
                     result = future.result()
                 except Exception as error:  # BrokenProcessPool and the like
-                    result = JobResult(job.index, job.name, str(job.output), "failed",
-                                       EXIT_FAILED, 0.0,
-                                       f"worker process failed: {type(error).__name__}: "
-                                       f"{error}")
+                    result = JobResult(
+                        job.index,
+                        job.name,
+                        str(job.output),
+                        "failed",
+                        EXIT_FAILED,
+                        0.0,
+                        f"worker process failed: {type(error).__name__}: {error}",
+                    )
                 done(result)
     return [results[job.index] for job in jobs]
 
@@ -318,8 +371,9 @@ def render_results(results: Sequence[JobResult]):
     failed = sum(not r.ok for r in results)
     table = Table(title=f"{len(results)} jobs, {failed} failed", title_justify="left")
     for column in ("job", "status", "seconds", "message"):
-        table.add_column(column, justify="right" if column == "seconds" else "left",
-                         overflow="fold")
+        table.add_column(
+            column, justify="right" if column == "seconds" else "left", overflow="fold"
+        )
     for r in results:
         status = "ok" if r.ok else f"[bold red]{r.status}[/] (exit {r.exit_code})"
         table.add_row(r.name, status, f"{r.seconds:.2f}", r.message)

@@ -217,18 +217,31 @@ def bake(
     from psdbake import buildtools
 
     if manifest is not None:
-        given = [name for name, value in (("IN", file), ("SPEC", spec), ("-o", out),
-                 ("--report", report), ("--depfile", depfile)) if value is not None]
+        given = [
+            name
+            for name, value in (
+                ("IN", file),
+                ("SPEC", spec),
+                ("-o", out),
+                ("--report", report),
+                ("--depfile", depfile),
+            )
+            if value is not None
+        ]
         if given:
-            _usage_error(f"bake: --manifest cannot be combined with {', '.join(given)} "
-                         "(give report and depfile per job in the manifest)")
+            _usage_error(
+                f"bake: --manifest cannot be combined with {', '.join(given)} "
+                "(give report and depfile per job in the manifest)"
+            )
         with _reporting(ctx):
             job_list = buildtools.load_manifest(manifest)
 
             def progress(result: buildtools.JobResult) -> None:
                 if not quiet and not as_json:
-                    typer.echo(f"psdbake: [{result.status}] {result.name} "
-                               f"({result.seconds:.1f} s)", err=True)
+                    typer.echo(
+                        f"psdbake: [{result.status}] {result.name} ({result.seconds:.1f} s)",
+                        err=True,
+                    )
 
             results = buildtools.run_jobs(job_list, jobs, force=force, on_done=progress)
             for result in results:
@@ -243,15 +256,19 @@ def bake(
         if not all(r.ok for r in results):
             raise typer.Exit(EXIT_FAILED)
         return
-    missing = [name for name, value in (("IN", file), ("SPEC", spec), ("-o OUT", out))
-               if value is None]
+    missing = [
+        name for name, value in (("IN", file), ("SPEC", spec), ("-o OUT", out)) if value is None
+    ]
     if missing:
-        _usage_error(f"bake: missing {' and '.join(missing)} (or give --manifest M.yaml); "
-                     "see psdbake bake -h")
+        _usage_error(
+            f"bake: missing {' and '.join(missing)} (or give --manifest M.yaml); "
+            "see psdbake bake -h"
+        )
     assert file is not None and spec is not None and out is not None
     with _reporting(ctx), bake_progress(enabled=not quiet) as on_stage:
-        result = buildtools.bake_outputs(file, spec, out, force=force, report=report,
-                                         depfile=depfile, on_stage=on_stage)
+        result = buildtools.bake_outputs(
+            file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage
+        )
     with _reporting(ctx):
         for warning in result.warnings:
             typer.echo(f"psdbake: warning: {warning}", err=True)

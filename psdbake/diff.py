@@ -88,8 +88,15 @@ class DiffResult:
     tolerance: float
     differences: list[Difference] = field(default_factory=list)
     compared: dict[str, int] = field(
-        default_factory=lambda: {"arrays": 0, "array_values": 0, "channels": 0,
-                                 "channel_samples": 0, "images": 0, "json_values": 0})
+        default_factory=lambda: {
+            "arrays": 0,
+            "array_values": 0,
+            "channels": 0,
+            "channel_samples": 0,
+            "images": 0,
+            "json_values": 0,
+        }
+    )
 
     @property
     def equal(self) -> bool:
@@ -122,14 +129,18 @@ class DiffResult:
         if len(self.differences) > limit:
             lines.append(f"... and {len(self.differences) - limit} more differences")
         c = self.compared
-        what = (f"{c['arrays']} arrays ({c['array_values']} values), {c['channels']} "
-                f"channels ({c['channel_samples']} samples), {c['images']} images, "
-                f"{c['json_values']} other JSON values")
+        what = (
+            f"{c['arrays']} arrays ({c['array_values']} values), {c['channels']} "
+            f"channels ({c['channel_samples']} samples), {c['images']} images, "
+            f"{c['json_values']} other JSON values"
+        )
         if self.equal:
             lines.append(f"equal within {self.tolerance:g}: {what}")
         else:
-            lines.append(f"{len(self.differences)} differences over tolerance "
-                         f"{self.tolerance:g}; compared {what}")
+            lines.append(
+                f"{len(self.differences)} differences over tolerance "
+                f"{self.tolerance:g}; compared {what}"
+            )
         return lines
 
 
@@ -217,8 +228,9 @@ class _Comparer:
 
     # ---------------------------------------------------------------- arrays
 
-    def arrays(self, path: str, a: np.ndarray, b: np.ndarray, *,
-               where_of=None, count_as: str = "arrays") -> None:
+    def arrays(
+        self, path: str, a: np.ndarray, b: np.ndarray, *, where_of=None, count_as: str = "arrays"
+    ) -> None:
         """Compare two numeric arrays elementwise within the tolerance."""
         if count_as == "arrays":
             self.result.compared["arrays"] += 1
@@ -241,9 +253,15 @@ class _Comparer:
         loc = np.unravel_index(flat, a.shape)
         where = where_of(loc) if where_of else _location(loc)
         va, vb = fa[loc], fb[loc]
-        self.add(path, "value", f"values differ (A {va:.9g}, B {vb:.9g} there)",
-                 max_abs=float(diff[loc]), where=where, count=int(over.sum()),
-                 total=int(a.size))
+        self.add(
+            path,
+            "value",
+            f"values differ (A {va:.9g}, B {vb:.9g} there)",
+            max_abs=float(diff[loc]),
+            where=where,
+            count=int(over.sum()),
+            total=int(a.size),
+        )
 
     # ---------------------------------------------------------------- JSON
 
@@ -328,8 +346,7 @@ class _Comparer:
         va, vb = sample_channel(a, times), sample_channel(b, times)
         self.result.compared["channel_samples"] += int(times.size)
         if va.shape != vb.shape:
-            self.add(path, "shape", f"{va.shape[1]} values per key in A, "
-                                    f"{vb.shape[1]} in B")
+            self.add(path, "shape", f"{va.shape[1]} values per key in A, {vb.shape[1]} in B")
             return
         if a.path == "rotation":  # q and -q are the same rotation
             flip = np.sum(va * vb, axis=1) < 0
@@ -404,9 +421,14 @@ def _show(x: object, limit: int = 60) -> str:
 # ----------------------------------------------------------------------------- entry
 
 
-def diff_documents(a: Document, b: Document, *, tol: float = DEFAULT_TOLERANCE,
-                   ignore: Sequence[str] = (), names: tuple[str, str] | None = None
-                   ) -> DiffResult:
+def diff_documents(
+    a: Document,
+    b: Document,
+    *,
+    tol: float = DEFAULT_TOLERANCE,
+    ignore: Sequence[str] = (),
+    names: tuple[str, str] | None = None,
+) -> DiffResult:
     """Compare two loaded documents by meaning (see the module docstring)."""
     if not (isinstance(tol, int | float) and math.isfinite(tol) and tol >= 0):
         raise InputError(f"tolerance must be a finite number >= 0, got {tol!r}")
@@ -418,7 +440,8 @@ def diff_documents(a: Document, b: Document, *, tol: float = DEFAULT_TOLERANCE,
     return result
 
 
-def diff_files(a: str | Path, b: str | Path, *, tol: float = DEFAULT_TOLERANCE,
-               ignore: Sequence[str] = ()) -> DiffResult:
+def diff_files(
+    a: str | Path, b: str | Path, *, tol: float = DEFAULT_TOLERANCE, ignore: Sequence[str] = ()
+) -> DiffResult:
     """Load and compare two .gltf/.glb files (GltfError, exit 2, if one cannot be read)."""
     return diff_documents(load(a), load(b), tol=tol, ignore=ignore, names=(str(a), str(b)))

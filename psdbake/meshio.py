@@ -64,8 +64,7 @@ def _read_obj(path: Path) -> np.ndarray:
         except ValueError:
             raise SculptError(f"line {number}: bad vertex {line.strip()!r}", path=path) from None
         if len(rows[-1]) != 3:
-            raise SculptError(f"line {number}: vertex needs x y z, got {line.strip()!r}",
-                              path=path)
+            raise SculptError(f"line {number}: vertex needs x y z, got {line.strip()!r}", path=path)
     if not rows:
         raise SculptError("no vertices ('v' lines); is this an OBJ file?", path=path)
     return np.asarray(rows, dtype=np.float64)
@@ -149,11 +148,13 @@ def _write_glb(
     def add(data: np.ndarray, kind: str, component: int, target: int, minmax: bool) -> int:
         while len(blob) % 4:
             blob.append(0)
-        views.append(g.BufferView(buffer=0, byteOffset=len(blob), byteLength=data.nbytes,
-                                  target=target))
+        views.append(
+            g.BufferView(buffer=0, byteOffset=len(blob), byteLength=data.nbytes, target=target)
+        )
         blob.extend(data.tobytes())
-        accessor = g.Accessor(bufferView=len(views) - 1, componentType=component,
-                              count=len(data), type=kind)
+        accessor = g.Accessor(
+            bufferView=len(views) - 1, componentType=component, count=len(data), type=kind
+        )
         if minmax:
             accessor.min = [float(v) for v in data.min(axis=0)]
             accessor.max = [float(v) for v in data.max(axis=0)]
@@ -169,8 +170,13 @@ def _write_glb(
         attributes.NORMAL = add(n.astype("<f4"), g.VEC3, g.FLOAT, g.ARRAY_BUFFER, False)
     small = len(positions) < 65535
     index = triangles.reshape(-1).astype("<u2" if small else "<u4")
-    indices = add(index, g.SCALAR, g.UNSIGNED_SHORT if small else g.UNSIGNED_INT,
-                  g.ELEMENT_ARRAY_BUFFER, False)
+    indices = add(
+        index,
+        g.SCALAR,
+        g.UNSIGNED_SHORT if small else g.UNSIGNED_INT,
+        g.ELEMENT_ARRAY_BUFFER,
+        False,
+    )
     while len(blob) % 4:
         blob.append(0)
     name = header.splitlines()[0] if header else "posed"
@@ -179,9 +185,13 @@ def _write_glb(
         scene=0,
         scenes=[g.Scene(nodes=[0])],
         nodes=[g.Node(name="posed", mesh=0)],
-        meshes=[g.Mesh(name="posed", primitives=[g.Primitive(attributes=attributes,
-                                                             indices=indices, mode=4)],
-                       extras={"psdbake": name})],
+        meshes=[
+            g.Mesh(
+                name="posed",
+                primitives=[g.Primitive(attributes=attributes, indices=indices, mode=4)],
+                extras={"psdbake": name},
+            )
+        ],
         accessors=accessors,
         bufferViews=views,
         buffers=[g.Buffer(byteLength=len(blob))],
@@ -237,8 +247,9 @@ def read_positions(path: PathArg, expected_vertices: int | None = None) -> np.nd
     bad = ~np.isfinite(positions).all(axis=1)
     if bad.any():
         first = int(np.flatnonzero(bad)[0])
-        raise SculptError(f"{int(bad.sum())} vertices are NaN or infinite (first: vertex {first})",
-                          path=path)
+        raise SculptError(
+            f"{int(bad.sum())} vertices are NaN or infinite (first: vertex {first})", path=path
+        )
     return positions
 
 

@@ -158,5 +158,6 @@ def write_pose(posed: PosedMesh, out: str | Path, source: str | Path | None = No
         f"vertex order: psdbake's (mesh primitives concatenated); "
         f"{posed.mesh.vertex_count} vertices"
     )
-    return write_posed(out, posed.positions, posed.mesh.triangles, normals=posed.normals,
-                       header=header)
+    return write_posed(
+        out, posed.positions, posed.mesh.triangles, normals=posed.normals, header=header
+    )

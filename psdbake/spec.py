@@ -158,8 +158,10 @@ class JointRotationSpec(_Model):
     def _one_form(self) -> JointRotationSpec:
         forms = [self.euler_deg, self.quaternion, self.axis]
         if sum(f is not None for f in forms) != 1:
-            raise ValueError("give exactly one of 'euler_deg' (with 'order'), 'quaternion', "
-                             "or 'axis' (with 'angle_deg')")
+            raise ValueError(
+                "give exactly one of 'euler_deg' (with 'order'), 'quaternion', "
+                "or 'axis' (with 'angle_deg')"
+            )
         if (self.axis is None) != (self.angle_deg is None):
             raise ValueError("'axis' and 'angle_deg' go together")
         if self.euler_deg is not None:

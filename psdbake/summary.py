@@ -72,10 +72,27 @@ from psdbake.rig.mesh import read_mesh
 from psdbake.rig.skeleton import Skeleton, read_skeleton, read_skin
 
 SCHEMA_VERSION = 1
-MODES = {0: "POINTS", 1: "LINES", 2: "LINE_LOOP", 3: "LINE_STRIP", 4: "TRIANGLES",
-         5: "TRIANGLE_STRIP", 6: "TRIANGLE_FAN"}
-COUNTED = ("scenes", "nodes", "meshes", "skins", "animations", "materials", "textures",
-           "images", "accessors", "buffers")
+MODES = {
+    0: "POINTS",
+    1: "LINES",
+    2: "LINE_LOOP",
+    3: "LINE_STRIP",
+    4: "TRIANGLES",
+    5: "TRIANGLE_STRIP",
+    6: "TRIANGLE_FAN",
+}
+COUNTED = (
+    "scenes",
+    "nodes",
+    "meshes",
+    "skins",
+    "animations",
+    "materials",
+    "textures",
+    "images",
+    "accessors",
+    "buffers",
+)
 
 
 @dataclass
@@ -197,22 +214,23 @@ def _mesh_summary(doc: Document, index: int, skeleton: Skeleton) -> MeshSummary:
     md = doc.json["meshes"][index]
     materials = doc.json.get("materials", [])
     prims = []
-    for pi, (prim, (a, b)) in enumerate(zip(md["primitives"], data.primitive_ranges,
-                                            strict=True)):
+    for pi, (prim, (a, b)) in enumerate(zip(md["primitives"], data.primitive_ranges, strict=True)):
         tri = data.triangles
         in_prim = int(((tri[:, 0] >= a) & (tri[:, 0] < b)).sum()) if len(tri) else 0
         mat = prim.get("material")
-        prims.append(PrimitiveSummary(
-            index=pi,
-            vertices=b - a,
-            triangles=in_prim,
-            first_vertex=a,
-            mode=MODES.get(prim.get("mode", 4), str(prim.get("mode"))),
-            indexed="indices" in prim,
-            material=None if mat is None else _name(materials[mat], f"material_{mat}"),
-            attributes=sorted(prim.get("attributes", {})),
-            target_attributes=[sorted(t) for t in prim.get("targets", [])],
-        ))
+        prims.append(
+            PrimitiveSummary(
+                index=pi,
+                vertices=b - a,
+                triangles=in_prim,
+                first_vertex=a,
+                mode=MODES.get(prim.get("mode", 4), str(prim.get("mode"))),
+                indexed="indices" in prim,
+                material=None if mat is None else _name(materials[mat], f"material_{mat}"),
+                attributes=sorted(prim.get("attributes", {})),
+                target_attributes=[sorted(t) for t in prim.get("targets", [])],
+            )
+        )
     extras = md.get("extras")
     from_file = isinstance(extras, dict) and extras.get("targetNames") == data.target_names
     return MeshSummary(
@@ -264,36 +282,50 @@ def summarize(doc: Document, file: str | None = None) -> Summary:
         skin = read_skin(doc, si)
         sd = gltf["skins"][si]
         root = sd.get("skeleton")
-        skins.append(SkinSummary(
-            index=si,
-            name=skin.name,
-            joint_count=skin.joint_count,
-            inverse_bind_matrices="inverseBindMatrices" in sd,
-            skeleton=None if root is None else skeleton.names[root],
-            joints=_joint_forest(skeleton, [int(j) for j in skin.joints]),
-        ))
+        skins.append(
+            SkinSummary(
+                index=si,
+                name=skin.name,
+                joint_count=skin.joint_count,
+                inverse_bind_matrices="inverseBindMatrices" in sd,
+                skeleton=None if root is None else skeleton.names[root],
+                joints=_joint_forest(skeleton, [int(j) for j in skin.joints]),
+            )
+        )
     animations = []
     for clip in read_clips(doc):
         channels = [
-            ChannelSummary(skeleton.names[c.node], c.node, c.path, c.interpolation,
-                           int(c.input.size), float(c.input[0]), float(c.input[-1]))
+            ChannelSummary(
+                skeleton.names[c.node],
+                c.node,
+                c.path,
+                c.interpolation,
+                int(c.input.size),
+                float(c.input[0]),
+                float(c.input[-1]),
+            )
             for c in clip.channels
         ]
-        animations.append(AnimationSummary(
-            index=clip.index,
-            name=clip.name,
-            start=clip.start,
-            duration=clip.duration,
-            keyframes=int(clip.keyframe_times().size),
-            interpolations=sorted({c.interpolation for c in clip.channels}),
-            channels=channels,
-        ))
+        animations.append(
+            AnimationSummary(
+                index=clip.index,
+                name=clip.name,
+                start=clip.start,
+                duration=clip.duration,
+                keyframes=int(clip.keyframe_times().size),
+                interpolations=sorted({c.interpolation for c in clip.channels}),
+                channels=channels,
+            )
+        )
     fmt = "glb" if doc.path is not None and doc.path.suffix.lower() == ".glb" else "gltf"
     return Summary(
         file=path,
         format=fmt,
-        asset={"version": asset.get("version"), "generator": asset.get("generator"),
-               "copyright": asset.get("copyright")},
+        asset={
+            "version": asset.get("version"),
+            "generator": asset.get("generator"),
+            "copyright": asset.get("copyright"),
+        },
         counts={k: len(gltf.get(k, [])) for k in COUNTED},
         extensions_used=list(gltf.get("extensionsUsed", [])),
         extensions_required=list(gltf.get("extensionsRequired", [])),
@@ -342,18 +374,34 @@ def render(summary: Summary, max_skins: int = 8, max_channels: int = 40) -> Rend
             right = col in ("#", "prims", "vertices", "triangles", "targets")
             table.add_column(col, justify="right" if right else "left")
         for m in summary.meshes:
-            table.add_row(str(m.index), m.name, str(len(m.primitives)), f"{m.vertices:,}",
-                          f"{m.triangles:,}", str(len(m.morph_targets)),
-                          _short(m.skins, "skins"), _short(m.nodes, "nodes"))
+            table.add_row(
+                str(m.index),
+                m.name,
+                str(len(m.primitives)),
+                f"{m.vertices:,}",
+                f"{m.triangles:,}",
+                str(len(m.morph_targets)),
+                _short(m.skins, "skins"),
+                _short(m.nodes, "nodes"),
+            )
         parts.append(table)
         prims = Table(title="PRIMITIVES", title_justify="left")
         for col in ("mesh", "#", "mode", "vertices", "material", "attributes"):
-            prims.add_column(col, justify="right" if col in ("#", "vertices") else "left",
-                             ratio=3 if col == "attributes" else None)
+            prims.add_column(
+                col,
+                justify="right" if col in ("#", "vertices") else "left",
+                ratio=3 if col == "attributes" else None,
+            )
         for m in summary.meshes:
             for p in m.primitives:
-                prims.add_row(m.name, str(p.index), p.mode, f"{p.vertices:,}",
-                              p.material or "", ", ".join(p.attributes))
+                prims.add_row(
+                    m.name,
+                    str(p.index),
+                    p.mode,
+                    f"{p.vertices:,}",
+                    p.material or "",
+                    ", ".join(p.attributes),
+                )
         parts.append(prims)
         morphed = [m for m in summary.meshes if m.morph_targets]
         if morphed:
@@ -362,57 +410,92 @@ def render(summary: Summary, max_skins: int = 8, max_channels: int = 40) -> Rend
                 targets.add_column(col, justify="right" if col in ("#", "default") else "left")
             for m in morphed:
                 for t in m.morph_targets:
-                    attrs = sorted({a for p in m.primitives
-                                    for a in (p.target_attributes[t.index]
-                                              if t.index < len(p.target_attributes) else [])})
-                    targets.add_row(m.name, str(t.index), t.name, f"{t.default_weight:g}",
-                                    ", ".join(attrs))
+                    attrs = sorted(
+                        {
+                            a
+                            for p in m.primitives
+                            for a in (
+                                p.target_attributes[t.index]
+                                if t.index < len(p.target_attributes)
+                                else []
+                            )
+                        }
+                    )
+                    targets.add_row(
+                        m.name, str(t.index), t.name, f"{t.default_weight:g}", ", ".join(attrs)
+                    )
             parts.append(targets)
         baked = [m for m in summary.meshes if m.psdbake]
         if baked:
             bakes = Table(title="PSDBAKE", title_justify="left")
-            for col in ("mesh", "method", "targets", "controls", "examples", "kernel",
-                        "sigma", "channels"):
+            for col in (
+                "mesh",
+                "method",
+                "targets",
+                "controls",
+                "examples",
+                "kernel",
+                "sigma",
+                "channels",
+            ):
                 bakes.add_column(col)
             for m in baked:
                 b = m.psdbake
-                bakes.add_row(m.name, b["method"],
-                              f"{b['first_target']}..{b['first_target'] + b['targets'] - 1}",
-                              _short(b["controls"], "controls", 4),
-                              _short(b["examples"], "examples", 4), b["kernel"],
-                              f"{b['sigma']:.3g}", str(b["channels"]))
+                bakes.add_row(
+                    m.name,
+                    b["method"],
+                    f"{b['first_target']}..{b['first_target'] + b['targets'] - 1}",
+                    _short(b["controls"], "controls", 4),
+                    _short(b["examples"], "examples", 4),
+                    b["kernel"],
+                    f"{b['sigma']:.3g}",
+                    str(b["channels"]),
+                )
             parts.append(bakes)
 
     for s in summary.skins[:max_skins]:
         ibm = "" if s.inverse_bind_matrices else ", no inverseBindMatrices"
-        tree = Tree(Text(f"SKIN {s.index} {s.name!r}: {s.joint_count} joints{ibm}",
-                         style="bold"))
+        tree = Tree(Text(f"SKIN {s.index} {s.name!r}: {s.joint_count} joints{ibm}", style="bold"))
         _tree(tree, s.joints)
         parts.append(tree)
     if len(summary.skins) > max_skins:
         hidden = len(summary.skins) - max_skins
-        parts.append(Text(f"... {hidden} more skins (--json lists every joint tree)",
-                          style="dim"))
+        parts.append(Text(f"... {hidden} more skins (--json lists every joint tree)", style="dim"))
 
     if summary.animations:
         table = Table(title="ANIMATIONS", title_justify="left")
         for col in ("#", "name", "channels", "keyframes", "duration", "interpolation"):
-            table.add_column(col, justify="right" if col not in ("name", "interpolation")
-                             else "left")
+            table.add_column(
+                col, justify="right" if col not in ("name", "interpolation") else "left"
+            )
         for a in summary.animations:
-            table.add_row(str(a.index), a.name, str(len(a.channels)), str(a.keyframes),
-                          _seconds(a.duration), ", ".join(a.interpolations))
+            table.add_row(
+                str(a.index),
+                a.name,
+                str(len(a.channels)),
+                str(a.keyframes),
+                _seconds(a.duration),
+                ", ".join(a.interpolations),
+            )
         parts.append(table)
         for a in summary.animations:
             channels = Table(title=f"ANIMATION {a.index} {a.name!r}", title_justify="left")
             for col in ("node", "path", "interpolation", "keys", "start", "end"):
-                channels.add_column(col, justify="right" if col in ("keys", "start", "end")
-                                    else "left")
+                channels.add_column(
+                    col, justify="right" if col in ("keys", "start", "end") else "left"
+                )
             for c in a.channels[:max_channels]:
-                channels.add_row(c.node, c.path, c.interpolation, str(c.keyframes),
-                                 _seconds(c.start), _seconds(c.end))
+                channels.add_row(
+                    c.node,
+                    c.path,
+                    c.interpolation,
+                    str(c.keyframes),
+                    _seconds(c.start),
+                    _seconds(c.end),
+                )
             if len(a.channels) > max_channels:
-                channels.add_row(f"... {len(a.channels) - max_channels} more", "", "", "", "",
-                                 "", style="dim")
+                channels.add_row(
+                    f"... {len(a.channels) - max_channels} more", "", "", "", "", "", style="dim"
+                )
             parts.append(channels)
     return Group(*parts)

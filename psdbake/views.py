@@ -22,8 +22,7 @@ from psdbake.bake.pipeline import Prepared
 from psdbake.bake.report import BakeReport
 from psdbake.errors import InputError
 
-STAGES = ("load", "examples", "solve", "sample", "encode", "targets", "curves", "verify",
-          "save")
+STAGES = ("load", "examples", "solve", "sample", "encode", "targets", "curves", "verify", "save")
 
 
 @contextmanager
@@ -32,8 +31,13 @@ def bake_progress(enabled: bool = True) -> Iterator[Callable[[str], None] | None
     if not enabled or not sys.stderr.isatty():
         yield None
         return
-    progress = Progress(SpinnerColumn(), TextColumn("{task.description}"),
-                        TimeElapsedColumn(), console=Console(stderr=True), transient=True)
+    progress = Progress(
+        SpinnerColumn(),
+        TextColumn("{task.description}"),
+        TimeElapsedColumn(),
+        console=Console(stderr=True),
+        transient=True,
+    )
     task = progress.add_task("bake", total=len(STAGES))
     seen: list[str] = []
 
@@ -55,8 +59,10 @@ def render_report(report: BakeReport) -> Group:
     head = Table.grid(padding=(0, 2))
     head.add_row("mesh", f"{report.mesh} ({report.vertices} vertices)")
     head.add_row("method", f"{report.method}, kernel {report.kernel}, sigma {_g(report.sigma)}")
-    head.add_row("targets", f"{report.targets_added} added ({report.total_targets} in all), "
-                 f"{report.bytes_added} bytes")
+    head.add_row(
+        "targets",
+        f"{report.targets_added} added ({report.total_targets} in all), {report.bytes_added} bytes",
+    )
     head.add_row("error", f"max {_g(report.max_bake_error)} (tolerance {_g(report.tolerance)})")
     if report.output:
         head.add_row("output", report.output)
@@ -64,14 +70,20 @@ def render_report(report: BakeReport) -> Group:
     for col in ("name", "residual", "vertices", "regularized", "source"):
         examples.add_column(col)
     for e in report.examples:
-        examples.add_row(e.name, _g(e.residual), str(e.vertices_touched),
-                         str(e.regularized_vertices), e.source)
+        examples.add_row(
+            e.name, _g(e.residual), str(e.vertices_touched), str(e.regularized_vertices), e.source
+        )
     clips = Table(title="driver curves", title_justify="left")
     for col in ("clip", "samples", "keys", "max error", "weights"):
         clips.add_column(col)
     for c in report.clips:
-        clips.add_row(c.name, str(c.samples), str(c.keys), _g(c.max_error),
-                      f"[{_g(c.weight_range[0])}, {_g(c.weight_range[1])}]")
+        clips.add_row(
+            c.name,
+            str(c.samples),
+            str(c.keys),
+            _g(c.max_error),
+            f"[{_g(c.weight_range[0])}, {_g(c.weight_range[1])}]",
+        )
     return Group(head, examples, clips)
 
 
@@ -80,16 +92,23 @@ def render_check(prep: Prepared) -> Group:
     head.add_row("ok", f"{prep.spec.path} fits {prep.doc.path}")
     head.add_row("mesh", f"{prep.rig.mesh.name} ({prep.rig.mesh.vertex_count} vertices)")
     head.add_row("controls", ", ".join(c.name for c in prep.binding.controls))
-    head.add_row("solver", f"{prep.spec.solver.method}, sigma {_g(prep.solver.sigma)}, "
-                 f"condition {_g(prep.solver.condition)}")
+    head.add_row(
+        "solver",
+        f"{prep.spec.solver.method}, sigma {_g(prep.solver.sigma)}, "
+        f"condition {_g(prep.solver.condition)}",
+    )
     head.add_row("clips", ", ".join(c.name for c in prep.clips) or "none")
     examples = Table(title="examples", title_justify="left")
     for col in ("name", "vertices", "regularized", "source"):
         examples.add_column(col)
     for e in prep.examples:
         inv = e.inversion
-        examples.add_row(e.name, str(int((e.corrective != 0).any(axis=1).sum())),
-                         "0" if inv is None else str(inv.regularized.size), e.source)
+        examples.add_row(
+            e.name,
+            str(int((e.corrective != 0).any(axis=1).sum())),
+            "0" if inv is None else str(inv.regularized.size),
+            e.source,
+        )
     return Group(head, examples)
 
 

@@ -50,13 +50,14 @@ def summarize(report: dict) -> dict:
     """
     if "fatal" in report:
         return {
-            "numErrors": 1, "numWarnings": 0, "numInfos": 0, "numHints": 0,
+            "numErrors": 1,
+            "numWarnings": 0,
+            "numInfos": 0,
+            "numHints": 0,
             "codes": collections.Counter({("error", "FATAL"): 1}),
         }
     issues = report["issues"]
-    codes = collections.Counter(
-        (SEVERITIES[m["severity"]], m["code"]) for m in issues["messages"]
-    )
+    codes = collections.Counter((SEVERITIES[m["severity"]], m["code"]) for m in issues["messages"])
     return {
         "numErrors": issues["numErrors"],
         "numWarnings": issues["numWarnings"],

@@ -47,17 +47,28 @@ def _bulged(doc, joint: str, rotation: str, amount: float) -> np.ndarray:
     return pos
 
 
-def write_case(tmp: Path, source: Path, joint: str, method: str = "psd",
-               extra: str = "") -> tuple[Path, Path]:
+def write_case(
+    tmp: Path, source: Path, joint: str, method: str = "psd", extra: str = ""
+) -> tuple[Path, Path]:
     doc = load(source)
-    lines = ["psdbake: 1", "mesh: 0", f"solver: {{method: {method}}}",
-             "controls:", f"  - joint: {joint}", "examples:"]
+    lines = [
+        "psdbake: 1",
+        "mesh: 0",
+        f"solver: {{method: {method}}}",
+        "controls:",
+        f"  - joint: {joint}",
+        "examples:",
+    ]
     for a in ANGLES:
-        np.save(tmp / f"s{a}.npy", _bulged(doc, joint, f"euler:0,0,{a}",
-                                           0.05 * a / 90).astype(np.float32))
-        lines += [f"  - name: flex{a}",
-                  f"    pose: {{joints: {{{joint}: {{euler_deg: [0, 0, {a}]}}}}}}",
-                  f"    sculpt: s{a}.npy"]
+        np.save(
+            tmp / f"s{a}.npy",
+            _bulged(doc, joint, f"euler:0,0,{a}", 0.05 * a / 90).astype(np.float32),
+        )
+        lines += [
+            f"  - name: flex{a}",
+            f"    pose: {{joints: {{{joint}: {{euler_deg: [0, 0, {a}]}}}}}}",
+            f"    sculpt: s{a}.npy",
+        ]
     spec = tmp / "spec.yaml"
     spec.write_text("\n".join(lines) + "\n" + extra)
     return source, spec
@@ -93,7 +104,7 @@ def test_psd_reproduces_every_sculpt_at_its_pose(elbow_psd) -> None:
         assert np.allclose(w, np.eye(len(ANGLES))[ANGLES.index(a)], atol=1e-6)
         pose = skeleton.rest_pose().with_rotation(skeleton.names.index("lowerarm"), rot)
         weights = np.zeros(mesh.target_count)
-        weights[first:first + len(w)] = w
+        weights[first : first + len(w)] = w
         pose = pose.with_weights(mesh.nodes[0], weights)
         result = pose_mesh(mesh, skeleton, skin, pose)
         sculpt = np.load(tmp / f"s{a}.npy").astype(np.float64)
@@ -110,29 +121,39 @@ def test_baked_curves_follow_live_drivers(elbow_psd) -> None:
     block = doc.json["meshes"][0]["extras"]["psdbake"]
     evaluator = DriverEvaluator.from_block(block["drivers"])
     clip = read_clips(doc)[0]
-    channel = read_channel(doc, clip.index, next(
-        c for c, ch in enumerate(doc.json["animations"][0]["channels"])
-        if ch["target"]["path"] == "weights"))
+    channel = read_channel(
+        doc,
+        clip.index,
+        next(
+            c
+            for c, ch in enumerate(doc.json["animations"][0]["channels"])
+            if ch["target"]["path"] == "weights"
+        ),
+    )
     times = np.linspace(0, clip.duration, 241)
-    played = sample_existing(channel, times)[:, block["targets"]["first"]:]
+    played = sample_existing(channel, times)[:, block["targets"]["first"] :]
     pose = sample_clip(skeleton, clip, times)
     rest = np.asarray(skeleton.rest_rotation[skeleton.names.index("lowerarm")])
     from scipy.spatial.transform import Rotation
 
-    rel = (Rotation.from_quat(rest).inv() *
-           Rotation.from_quat(pose.rotation[:, skeleton.names.index("lowerarm")])).as_quat()
+    rel = (
+        Rotation.from_quat(rest).inv()
+        * Rotation.from_quat(pose.rotation[:, skeleton.names.index("lowerarm")])
+    ).as_quat()
     live = evaluator.weights([rel])
-    targets = np.stack([t["POSITION"] for t in mesh.targets[block["targets"]["first"]:]])
+    targets = np.stack([t["POSITION"] for t in mesh.targets[block["targets"]["first"] :]])
     scale = np.linalg.norm(targets, axis=2).max(axis=1)
     # between the 30 Hz samples the live curve is smooth and the channel linear: bound the
     # weight error there by the tolerance plus the chord error of a 1/30 s segment
     bound = np.abs(played - live) @ scale
     assert bound.max() < 2 * report.tolerance, bound.max()
     keys = channel.times.astype(np.float64)
-    at_keys = sample_existing(channel, keys)[:, block["targets"]["first"]:]
+    at_keys = sample_existing(channel, keys)[:, block["targets"]["first"] :]
     pose_k = sample_clip(skeleton, clip, keys)
-    rel_k = (Rotation.from_quat(rest).inv() *
-             Rotation.from_quat(pose_k.rotation[:, skeleton.names.index("lowerarm")])).as_quat()
+    rel_k = (
+        Rotation.from_quat(rest).inv()
+        * Rotation.from_quat(pose_k.rotation[:, skeleton.names.index("lowerarm")])
+    ).as_quat()
     assert (np.abs(at_keys - evaluator.weights([rel_k])) @ scale).max() <= report.tolerance
 
 
@@ -171,11 +192,18 @@ def test_existing_weights_channel_keeps_its_values(tmp_path: Path) -> None:
     out = tmp_path / "m.glb"
     report = bake_file(src, spec, out)
     doc1 = load(out)
-    anim = next(i for i, a in enumerate(doc0.json["animations"])
-                if any(c["target"]["path"] == "weights" for c in a["channels"]))
+    anim = next(
+        i
+        for i, a in enumerate(doc0.json["animations"])
+        if any(c["target"]["path"] == "weights" for c in a["channels"])
+    )
+
     def find(d) -> int:
-        return next(c for c, ch in enumerate(d.json["animations"][anim]["channels"])
-                    if ch["target"]["path"] == "weights")
+        return next(
+            c
+            for c, ch in enumerate(d.json["animations"][anim]["channels"])
+            if ch["target"]["path"] == "weights"
+        )
 
     before, after = read_channel(doc0, anim, find(doc0)), read_channel(doc1, anim, find(doc1))
     m0 = before.values.shape[-1]
@@ -192,8 +220,9 @@ def test_existing_weights_channel_keeps_its_values(tmp_path: Path) -> None:
 
 def test_wpsd_bake_is_within_tolerance_and_reported(tmp_path: Path) -> None:
     src, spec = write_case(tmp_path, ELBOW, "lowerarm", method="wpsd")
-    spec.write_text(spec.read_text().replace("  - joint: lowerarm",
-                                             "  - joint: lowerarm\n  - joint: upperarm"))
+    spec.write_text(
+        spec.read_text().replace("  - joint: lowerarm", "  - joint: lowerarm\n  - joint: upperarm")
+    )
     out = tmp_path / "w.glb"
     report = bake_file(src, spec, out)
     assert report.method == "wpsd"
@@ -248,8 +277,9 @@ def test_tangent_deltas_written_where_the_mesh_has_tangents(tmp_path: Path) -> N
     t /= np.linalg.norm(t, axis=1, keepdims=True)
     tangents = np.concatenate([t, np.ones((len(t), 1))], axis=1)
     prim = doc.json["meshes"][0]["primitives"][0]
-    prim["attributes"]["TANGENT"] = add_accessor(doc, tangents.astype(np.float32),
-                                                 target=ARRAY_BUFFER)
+    prim["attributes"]["TANGENT"] = add_accessor(
+        doc, tangents.astype(np.float32), target=ARRAY_BUFFER
+    )
     src = tmp_path / "tangent.glb"
     save(doc, src)
     _, spec = write_case(tmp_path, src, "lowerarm")
@@ -270,8 +300,11 @@ def test_tangent_deltas_written_where_the_mesh_has_tangents(tmp_path: Path) -> N
 def test_residuals_include_what_regularization_costs(tmp_path: Path) -> None:
     """A large ridge makes the drivers miss their example: the report must say so."""
     src, spec = write_case(tmp_path, ELBOW, "lowerarm")
-    spec.write_text(spec.read_text().replace("solver: {method: psd}",
-                                             "solver: {method: psd, regularization: 0.5}"))
+    spec.write_text(
+        spec.read_text().replace(
+            "solver: {method: psd}", "solver: {method: psd, regularization: 0.5}"
+        )
+    )
     report = bake_file(src, spec, tmp_path / "r.glb")
     assert max(e.residual for e in report.examples) > 10 * report.tolerance
     assert any("from the sculpt at its pose" in w for w in report.warnings)
@@ -293,9 +326,15 @@ def test_driver_curves_jump_where_a_step_clip_jumps(tmp_path: Path) -> None:
     baked = load(out)
     clip = read_clips(baked)[0]
     rotation = next(c for c in clip.channels if c.path == "rotation")
-    channel = read_channel(baked, clip.index, next(
-        i for i, ch in enumerate(baked.json["animations"][0]["channels"])
-        if ch["target"]["path"] == "weights"))
+    channel = read_channel(
+        baked,
+        clip.index,
+        next(
+            i
+            for i, ch in enumerate(baked.json["animations"][0]["channels"])
+            if ch["target"]["path"] == "weights"
+        ),
+    )
     edges = np.nextafter(rotation.input[1:].astype(np.float32), np.float32(-np.inf))
     assert np.isin(edges, channel.times).all()
 
@@ -326,22 +365,31 @@ def test_live_drivers_equal_the_baked_curves_with_a_large_ridge(tmp_path: Path) 
     """With regularization 0.5 the cardinal weights are far from one-hot; the live
     evaluator must still give exactly the curves the bake sampled (c_k(x(t)))."""
     src, spec = write_case(tmp_path, ELBOW, "lowerarm")
-    spec.write_text(spec.read_text().replace("solver: {method: psd}",
-                                             "solver: {method: psd, regularization: 0.5}"))
+    spec.write_text(
+        spec.read_text().replace(
+            "solver: {method: psd}", "solver: {method: psd, regularization: 0.5}"
+        )
+    )
     out = tmp_path / "r.glb"
     bake_file(src, spec, out)
     doc = load(out)
     block = doc.json["meshes"][0]["extras"]["psdbake"]
     evaluator = DriverEvaluator.from_block(block["drivers"])
-    channel = read_channel(doc, 0, next(
-        i for i, ch in enumerate(doc.json["animations"][0]["channels"])
-        if ch["target"]["path"] == "weights"))
+    channel = read_channel(
+        doc,
+        0,
+        next(
+            i
+            for i, ch in enumerate(doc.json["animations"][0]["channels"])
+            if ch["target"]["path"] == "weights"
+        ),
+    )
     skeleton = read_skeleton(doc)
     keys = channel.times.astype(np.float64)
     pose = sample_clip(skeleton, read_clips(doc)[0], keys)
     node = skeleton.names.index("lowerarm")
     live = evaluator.weights_from_locals(rotations={"lowerarm": pose.rotation[:, node]})
-    np.testing.assert_allclose(channel.values[:, block["targets"]["first"]:], live, atol=1e-6)
+    np.testing.assert_allclose(channel.values[:, block["targets"]["first"] :], live, atol=1e-6)
 
 
 def test_six_decimal_obj_rounding_is_not_a_corrective(tmp_path: Path) -> None:
@@ -357,9 +405,11 @@ def test_six_decimal_obj_rounding_is_not_a_corrective(tmp_path: Path) -> None:
         for v in sculpt:
             f.write(f"v {v[0]:.6f} {v[1]:.6f} {v[2]:.6f}\n")
     spec = tmp_path / "spec.yaml"
-    spec.write_text("psdbake: 1\nmesh: Arm\ncontrols: [{joint: lowerarm}]\nexamples:\n"
-                    "  - {name: up, pose: {joints: {lowerarm: {euler_deg: [0, 0, 100]}}},"
-                    " sculpt: six.obj}\n")
+    spec.write_text(
+        "psdbake: 1\nmesh: Arm\ncontrols: [{joint: lowerarm}]\nexamples:\n"
+        "  - {name: up, pose: {joints: {lowerarm: {euler_deg: [0, 0, 100]}}},"
+        " sculpt: six.obj}\n"
+    )
     report = bake_file(ELBOW, spec, tmp_path / "o.glb")
     assert report.examples[0].vertices_touched == int(moved.sum())
     assert report.examples[0].residual < report.tolerance

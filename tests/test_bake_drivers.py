@@ -378,8 +378,9 @@ def test_step_becomes_linear_with_one_ulp_guards():
     want_times = np.sort(np.concatenate([times, [0.5, 2.5], guards]).astype(F32))
     assert np.array_equal(bits(merged.times), bits(want_times))
     # The merged LINEAR channel holds the old value up to the float32 before each step.
-    played = ref_linear(merged.times, merged.values[:, :1], np.array([0.999, float(guards[0]),
-                                                                       1.0, 2.999, 3.0]))
+    played = ref_linear(
+        merged.times, merged.values[:, :1], np.array([0.999, float(guards[0]), 1.0, 2.999, 3.0])
+    )
     assert played[:, 0].tolist() == [0.0, 0.0, 1.0, 1.0, 0.5]
 
 

@@ -16,8 +16,14 @@ from psdbake.gltf.document import load, save
 
 
 def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "psdbake", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=120, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "psdbake", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=120,
+        check=False,
+    )
 
 
 def assert_input_error(proc: subprocess.CompletedProcess, *needles: str) -> None:
@@ -46,21 +52,43 @@ def _edit(spec: Path, old: str, new: str) -> None:
     [
         ("mesh: 0", "mesh: Body", ("spec.yaml:2: mesh:", "'Body' not found")),
         ("  - joint: lowerarm", "  - joint: elbow_L", ("spec.yaml:5: controls[0]:", "elbow_L")),
-        ("{joints: {lowerarm: {euler_deg: [0, 0, 45]}}}", "{animation: Walk, time: 0.5}",
-         ("examples[0].pose.animation:", "Walk")),
-        ("{joints: {lowerarm: {euler_deg: [0, 0, 45]}}}",
-         "{joints: {lowerarm: {euler_deg: [0, 0, 90]}}}",
-         ("spec.yaml: ", "flex45", "flex90")),  # duplicate poses name both examples
-        ("sculpt: s45.npy", "corrective: {morph_target: fix}",
-         ("examples[0].corrective.morph_target:", "no morph target 'fix'")),
+        (
+            "{joints: {lowerarm: {euler_deg: [0, 0, 45]}}}",
+            "{animation: Walk, time: 0.5}",
+            ("examples[0].pose.animation:", "Walk"),
+        ),
+        (
+            "{joints: {lowerarm: {euler_deg: [0, 0, 45]}}}",
+            "{joints: {lowerarm: {euler_deg: [0, 0, 90]}}}",
+            ("spec.yaml: ", "flex45", "flex90"),
+        ),  # duplicate poses name both examples
+        (
+            "sculpt: s45.npy",
+            "corrective: {morph_target: fix}",
+            ("examples[0].corrective.morph_target:", "no morph target 'fix'"),
+        ),
         ("sculpt: s45.npy", "sculpt: missing.npy", ("missing.npy", "no such file")),
-        ("solver: {method: psd}", "solver: {method: psd, kernel: gauss}",
-         ("spec.yaml:3: solver.kernel:", "allowed: gaussian")),
-        ("solver: {method: psd}", "solver: {method: psd, kernel: thin_plate}",
-         ("spec.yaml: ", "polynomial term of degree 1")),
+        (
+            "solver: {method: psd}",
+            "solver: {method: psd, kernel: gauss}",
+            ("spec.yaml:3: solver.kernel:", "allowed: gaussian"),
+        ),
+        (
+            "solver: {method: psd}",
+            "solver: {method: psd, kernel: thin_plate}",
+            ("spec.yaml: ", "polynomial term of degree 1"),
+        ),
     ],
-    ids=["mesh", "joint", "clip", "duplicate-poses", "target", "sculpt-missing", "kernel",
-         "polynomial"],
+    ids=[
+        "mesh",
+        "joint",
+        "clip",
+        "duplicate-poses",
+        "target",
+        "sculpt-missing",
+        "kernel",
+        "polynomial",
+    ],
 )
 def test_spec_problems(case, old: str, new: str, needles: tuple[str, ...]) -> None:
     src, spec, out = case
@@ -73,8 +101,9 @@ def test_spec_problems(case, old: str, new: str, needles: tuple[str, ...]) -> No
 def test_sculpt_with_wrong_vertex_count(case) -> None:
     src, spec, out = case
     np.save(spec.parent / "s45.npy", np.zeros((10, 3), np.float32))
-    assert_input_error(run("bake", str(src), str(spec), "-o", str(out)), "s45.npy",
-                       "10 vertices", "960")
+    assert_input_error(
+        run("bake", str(src), str(spec), "-o", str(out)), "s45.npy", "10 vertices", "960"
+    )
     assert not out.exists()
 
 
@@ -94,8 +123,9 @@ def test_mesh_that_is_not_skinned(case, tmp_path: Path) -> None:
         node.pop("skin", None)
     unskinned = tmp_path / "unskinned.glb"
     save(doc, unskinned)
-    assert_input_error(run("bake", str(unskinned), str(spec), "-o", str(out)),
-                       "unskinned.glb", "not skinned")
+    assert_input_error(
+        run("bake", str(unskinned), str(spec), "-o", str(out)), "unskinned.glb", "not skinned"
+    )
 
 
 def test_unreadable_input_and_spec(case, tmp_path: Path) -> None:
@@ -103,8 +133,9 @@ def test_unreadable_input_and_spec(case, tmp_path: Path) -> None:
     garbage = tmp_path / "garbage.glb"
     garbage.write_bytes(b"glTF\x02\x00\x00\x00\xff\xff")
     assert_input_error(run("bake", str(garbage), str(spec), "-o", str(out)), "garbage.glb")
-    assert_input_error(run("bake", str(src), str(tmp_path / "nope.yaml"), "-o", str(out)),
-                       "nope.yaml")
+    assert_input_error(
+        run("bake", str(src), str(tmp_path / "nope.yaml"), "-o", str(out)), "nope.yaml"
+    )
     assert not out.exists()
 
 
@@ -167,8 +198,9 @@ def _morphs_copy(tmp_path: Path, edit=None) -> tuple[Path, Path]:
     return src, spec
 
 
-def test_clip_outside_the_selection_still_gets_every_target(tmp_path: Path,
-                                                            node_tools: Path) -> None:
+def test_clip_outside_the_selection_still_gets_every_target(
+    tmp_path: Path, node_tools: Path
+) -> None:
     """animations: [] adds no driver curves, but Pump animates the mesh's weights, so its
     channel must be widened (new targets at 0) or the file is invalid."""
     from gltf_validator import validator_codes
@@ -192,12 +224,14 @@ def test_nothing_to_bake_is_an_input_error(case) -> None:
         from psdbake.posing import PoseOptions, pose_document
         from psdbake.rig.rotation import parse_rotation
 
-        posed = pose_document(load(src), PoseOptions(
-            joints={"lowerarm": parse_rotation(f"euler:0,0,{a}")}))
+        posed = pose_document(
+            load(src), PoseOptions(joints={"lowerarm": parse_rotation(f"euler:0,0,{a}")})
+        )
         np.save(spec.parent / f"s{a}.npy", posed.positions.astype(np.float32))
     _edit(spec, "solver: {method: psd}", "solver: {method: wpsd}")
-    assert_input_error(run("bake", str(src), str(spec), "-o", str(out)), "spec.yaml",
-                       "nothing to bake")
+    assert_input_error(
+        run("bake", str(src), str(spec), "-o", str(out)), "spec.yaml", "nothing to bake"
+    )
     assert not out.exists()
 
 
@@ -209,8 +243,7 @@ def test_mesh_extras_that_are_not_an_object(tmp_path: Path) -> None:
 def test_clip_listed_twice(tmp_path: Path) -> None:
     src, spec = _morphs_copy(tmp_path)
     _edit(spec, "animations: all", "animations: [Pump, 0]")
-    assert_input_error(run("check", str(src), str(spec)), "output.animations[1]",
-                       "listed twice")
+    assert_input_error(run("check", str(src), str(spec)), "output.animations[1]", "listed twice")
 
 
 def test_morph_weight_control_on_a_mesh_with_two_instances(tmp_path: Path) -> None:
@@ -219,12 +252,14 @@ def test_morph_weight_control_on_a_mesh_with_two_instances(tmp_path: Path) -> No
         j["scenes"][0]["nodes"].append(len(j["nodes"]) - 1)
 
     src, spec = _morphs_copy(tmp_path, second_instance)
-    assert_input_error(run("check", str(src), str(spec)), "controls[1].morph_weight",
-                       "used by one node")
+    assert_input_error(
+        run("check", str(src), str(spec)), "controls[1].morph_weight", "used by one node"
+    )
 
 
 def test_zero_twist_axis_names_the_spec_line(tmp_path: Path) -> None:
     src, spec = _morphs_copy(tmp_path)
     _edit(spec, "twist_axis: x", "twist_axis: [0, 0, 0]")
-    assert_input_error(run("check", str(src), str(spec)), "morphs.psd.yaml:14: controls[0]:",
-                       "twist_axis")
+    assert_input_error(
+        run("check", str(src), str(spec)), "morphs.psd.yaml:14: controls[0]:", "twist_axis"
+    )

@@ -63,9 +63,10 @@ def check_output(src: Path, spec_path: Path, out: Path, tolerance: float) -> Non
         rotations = {skeleton.names[n]: pose.rotation[0, n] for n in range(skeleton.node_count)}
         base = pose.weights.get(mesh.nodes[0])
         w_base = (base[0] if base is not None else mesh.default_weights).copy()
-        w_new = drivers.weights_from_locals(rotations=rotations,
-                                            morph_weights=w_base[None, :first])[0]
-        w_base[first:first + len(w_new)] = w_new
+        w_new = drivers.weights_from_locals(
+            rotations=rotations, morph_weights=w_base[None, :first]
+        )[0]
+        w_base[first : first + len(w_new)] = w_new
         posed = pose_mesh(mesh, skeleton, skin, pose.with_weights(mesh.nodes[0], w_base))
         if example.sculpt is not None:
             target = read_positions(spec.path.parent / example.sculpt)
@@ -87,12 +88,16 @@ def test_fixture_spec_bakes_exactly(spec_path: Path, tmp_path: Path, node_tools:
     check_output(src, spec_path, out, report.tolerance)
     reports = validate_many([src, out], node_tools)
     assert _errors_and_warnings(reports[out.resolve()]) <= _errors_and_warnings(
-        reports[src.resolve()])
+        reports[src.resolve()]
+    )
     assert compare_with_three(node_tools, out) < 1e-5
 
 
-SAMPLE_RIGS = [("Fox", "glTF-Binary/Fox.glb"), ("CesiumMan", "glTF/CesiumMan.gltf"),
-               ("RiggedFigure", "glTF-Binary/RiggedFigure.glb")]
+SAMPLE_RIGS = [
+    ("Fox", "glTF-Binary/Fox.glb"),
+    ("CesiumMan", "glTF/CesiumMan.gltf"),
+    ("RiggedFigure", "glTF-Binary/RiggedFigure.glb"),
+]
 
 
 def _busiest_joint(rig) -> int:
@@ -110,15 +115,21 @@ def _busiest_joint(rig) -> int:
 
 
 @pytest.mark.parametrize(("model", "rel"), SAMPLE_RIGS, ids=[m for m, _ in SAMPLE_RIGS])
-def test_khronos_sample_bakes(model: str, rel: str, samples_dir: Path, tmp_path: Path,
-                              node_tools: Path) -> None:
+def test_khronos_sample_bakes(
+    model: str, rel: str, samples_dir: Path, tmp_path: Path, node_tools: Path
+) -> None:
     """Three DQS sculpts on the sample's busiest joint (bends about two axes)."""
     src = samples_dir / model / rel
     rig = load_truth_rig(src)
     joint = _busiest_joint(rig)
     name = rig.skeleton.names[joint]
-    lines = ["psdbake: 1", f"mesh: {rig.mesh.index}", "controls:", f"  - joint: {joint}",
-             "examples:"]
+    lines = [
+        "psdbake: 1",
+        f"mesh: {rig.mesh.index}",
+        "controls:",
+        f"  - joint: {joint}",
+        "examples:",
+    ]
     from scipy.spatial.transform import Rotation
 
     rest = Rotation.from_quat(rig.skeleton.rest_rotation[joint])
@@ -126,9 +137,11 @@ def test_khronos_sample_bakes(model: str, rel: str, samples_dir: Path, tmp_path:
         local = (rest * Rotation.from_euler(axis, angle, degrees=True)).as_quat()
         pose = rig.skeleton.rest_pose().with_rotation(joint, local)
         np.save(tmp_path / f"s{k}.npy", truth_pose(rig, pose).astype(np.float32))
-        lines += [f"  - name: ex{k}",
-                  f"    pose: {{joints: {{{joint}: {{quaternion: {local.tolist()}}}}}}}",
-                  f"    sculpt: s{k}.npy"]
+        lines += [
+            f"  - name: ex{k}",
+            f"    pose: {{joints: {{{joint}: {{quaternion: {local.tolist()}}}}}}}",
+            f"    sculpt: s{k}.npy",
+        ]
     spec_path = tmp_path / "spec.yaml"
     spec_path.write_text("\n".join(lines) + "\n")
     out = tmp_path / f"{model}_baked.glb"
@@ -138,7 +151,8 @@ def test_khronos_sample_bakes(model: str, rel: str, samples_dir: Path, tmp_path:
     check_output(src, spec_path, out, report.tolerance)
     reports = validate_many([src, out], node_tools)
     assert _errors_and_warnings(reports[out.resolve()]) <= _errors_and_warnings(
-        reports[src.resolve()])
+        reports[src.resolve()]
+    )
     assert compare_with_three(node_tools, out) < 1e-5
 
 

@@ -81,8 +81,10 @@ def jittered_sphere(n_lat=9, n_lon=14, *, seam=True, seed=1):
 
 def reference_normals(pos, faces, weighting, weld):
     """Naive loop implementation: the definition, written out independently."""
-    keys = [tuple(np.float32(x) + np.float32(0.0) for x in p) for p in pos] if weld else list(
-        range(len(pos))
+    keys = (
+        [tuple(np.float32(x) + np.float32(0.0) for x in p) for p in pos]
+        if weld
+        else list(range(len(pos)))
     )
     acc: dict = {}
     for f in faces:

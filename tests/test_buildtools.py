@@ -60,7 +60,7 @@ def parse_depfile(text: str) -> dict[str, list[str]]:
                     continue
                 word += "\\" * n
                 i = j
-            elif ch == "$" and line[i + 1:i + 2] == "$":
+            elif ch == "$" and line[i + 1 : i + 2] == "$":
                 word, i = word + "$", i + 2
             elif ch == " ":
                 if word:
@@ -78,14 +78,17 @@ def parse_depfile(text: str) -> dict[str, list[str]]:
 # ------------------------------------------------------------------------------ depfiles
 
 
-@pytest.mark.parametrize(("path", "escaped"), [
-    ("plain/file.glb", "plain/file.glb"),
-    ("my dir/a b.npy", "my\\ dir/a\\ b.npy"),
-    ("price$5.yaml", "price$$5.yaml"),
-    ("x#1.glb", "x\\#1.glb"),
-    ("back\\ slash", "back\\\\\\ slash"),  # backslash before a space is doubled, then escaped
-    ("C:\\dir\\f.glb", "C:\\dir\\f.glb"),  # other backslashes are kept
-])
+@pytest.mark.parametrize(
+    ("path", "escaped"),
+    [
+        ("plain/file.glb", "plain/file.glb"),
+        ("my dir/a b.npy", "my\\ dir/a\\ b.npy"),
+        ("price$5.yaml", "price$$5.yaml"),
+        ("x#1.glb", "x\\#1.glb"),
+        ("back\\ slash", "back\\\\\\ slash"),  # backslash before a space is doubled, then escaped
+        ("C:\\dir\\f.glb", "C:\\dir\\f.glb"),  # other backslashes are kept
+    ],
+)
 def test_escape_dep_path(path: str, escaped: str) -> None:
     assert escape_dep_path(path) == escaped
     assert parse_depfile(f"t: {escaped}\n") == {"t": [path]}
@@ -96,8 +99,9 @@ def test_depfile_rejects_newlines_and_round_trips_odd_names() -> None:
         escape_dep_path("a\nb")
     deps = ["a b/c.glb", "$HOME/x.bin", "s#1.npy", "dup.npy", "dup.npy", "t\\ u"]
     text = depfile_text("out dir/o.glb", deps)
-    assert parse_depfile(text) == {"out dir/o.glb": ["a b/c.glb", "$HOME/x.bin", "s#1.npy",
-                                                     "dup.npy", "t\\ u"]}
+    assert parse_depfile(text) == {
+        "out dir/o.glb": ["a b/c.glb", "$HOME/x.bin", "s#1.npy", "dup.npy", "t\\ u"]
+    }
     assert text.endswith("\n") and text.count("\n") == len(deps)  # one line per dep, deduped
 
 
@@ -114,11 +118,19 @@ def _weird_case(tmp_path: Path) -> tuple[Path, Path, set[str]]:
     spec_text = (ELBOW_DIR / "elbow.psd.yaml").read_text().replace("sculpts/", "sculpt s/")
     spec = folder / "el bow.psd.yaml"
     spec.write_text(spec_text)
-    sculpts = [str(folder / "sculpt s" / line.split("sculpt s/")[1].strip())
-               for line in spec_text.splitlines() if "sculpt: " in line]
+    sculpts = [
+        str(folder / "sculpt s" / line.split("sculpt s/")[1].strip())
+        for line in spec_text.splitlines()
+        if "sculpt: " in line
+    ]
     assert len(sculpts) >= 3
-    expected = {str(src), str(folder / "el bow.bin"), str(folder / "tex #1.png"), str(spec),
-                *sculpts}
+    expected = {
+        str(src),
+        str(folder / "el bow.bin"),
+        str(folder / "tex #1.png"),
+        str(spec),
+        *sculpts,
+    }
     return src, spec, expected
 
 
@@ -127,8 +139,9 @@ def test_depfile_lists_exactly_the_files_read(tmp_path: Path) -> None:
     out = tmp_path / "out dir" / "baked $.glb"
     out.parent.mkdir()
     dep = tmp_path / "out dir" / "baked.d"
-    result = runner.invoke(app, ["bake", str(src), str(spec), "-o", str(out),
-                                 "--depfile", str(dep), "--quiet"])
+    result = runner.invoke(
+        app, ["bake", str(src), str(spec), "-o", str(out), "--depfile", str(dep), "--quiet"]
+    )
     assert result.exit_code == 0, result.output
     parsed = parse_depfile(dep.read_text())
     assert list(parsed) == [str(out)]
@@ -143,8 +156,19 @@ def test_depfile_not_written_when_the_bake_fails(tmp_path: Path) -> None:
     src, spec, _ = _weird_case(tmp_path)
     spec.write_text(spec.read_text().replace("sculpt s/", "missing/"))
     dep = tmp_path / "x.d"
-    result = runner.invoke(app, ["bake", str(src), str(spec), "-o", str(tmp_path / "x.glb"),
-                                 "--depfile", str(dep), "--quiet"])
+    result = runner.invoke(
+        app,
+        [
+            "bake",
+            str(src),
+            str(spec),
+            "-o",
+            str(tmp_path / "x.glb"),
+            "--depfile",
+            str(dep),
+            "--quiet",
+        ],
+    )
     assert result.exit_code == 2
     assert not dep.exists() and not (tmp_path / "x.glb").exists()
 
@@ -173,8 +197,11 @@ def _build_tree(tmp_path: Path) -> tuple[Path, Path]:
     shutil.copytree(ELBOW_DIR / "sculpts", folder / "sculpts")
     shutil.copy(ELBOW_DIR / "elbow.glb", folder / "elbow.glb")
     spec = (ELBOW_DIR / "elbow.psd.yaml").read_text()
-    first = next(line.split("sculpts/")[1].strip() for line in spec.splitlines()
-                 if "sculpt: sculpts/" in line)
+    first = next(
+        line.split("sculpts/")[1].strip()
+        for line in spec.splitlines()
+        if "sculpt: sculpts/" in line
+    )
     spaced = first.replace(".", " copy.", 1)
     (folder / "sculpts" / first).rename(folder / "sculpts" / spaced)
     (folder / "elbow.psd.yaml").write_text(spec.replace(f"sculpts/{first}", f"sculpts/{spaced}"))
@@ -209,12 +236,14 @@ def test_make_rebuilds_when_a_sculpt_changes_and_only_then(tmp_path: Path) -> No
         "all: elbow.baked.glb\n"
         "%.baked.glb: %.glb %.psd.yaml\n"
         "\t$(PSDBAKE) bake $*.glb $*.psd.yaml -o $@ --depfile $@.d --quiet\n"
-        "-include elbow.baked.glb.d\n")
+        "-include elbow.baked.glb.d\n"
+    )
     out = folder / "elbow.baked.glb"
 
     def make(*args: str) -> subprocess.CompletedProcess:
-        return subprocess.run(["make", "-C", str(folder), *args], capture_output=True,
-                              text=True, timeout=120)
+        return subprocess.run(
+            ["make", "-C", str(folder), *args], capture_output=True, text=True, timeout=120
+        )
 
     assert make().returncode == 0 and out.exists() and (folder / "elbow.baked.glb.d").exists()
     first = out.stat().st_mtime_ns
@@ -238,11 +267,13 @@ def test_ninja_rebuilds_when_a_sculpt_changes_and_only_then(tmp_path: Path) -> N
         f"  command = {' '.join(PSDBAKE)} bake $in -o $out --depfile $out.d --quiet\n"
         "  depfile = $out.d\n"
         "  deps = gcc\n"
-        "build elbow.baked.glb: psdbake elbow.glb elbow.psd.yaml\n")
+        "build elbow.baked.glb: psdbake elbow.glb elbow.psd.yaml\n"
+    )
 
     def ninja() -> str:
-        proc = subprocess.run(["ninja", "-C", str(folder)], capture_output=True, text=True,
-                              timeout=120)
+        proc = subprocess.run(
+            ["ninja", "-C", str(folder)], capture_output=True, text=True, timeout=120
+        )
         assert proc.returncode == 0, proc.stdout + proc.stderr
         return proc.stdout
 
@@ -253,26 +284,33 @@ def test_ninja_rebuilds_when_a_sculpt_changes_and_only_then(tmp_path: Path) -> N
     _edit_after_build(sculpt, out)
     assert "no work to do" not in ninja()
     assert "no work to do" in ninja()
-    deps = subprocess.run(["ninja", "-C", str(folder), "-t", "deps"], capture_output=True,
-                          text=True, check=True).stdout
+    deps = subprocess.run(
+        ["ninja", "-C", str(folder), "-t", "deps"], capture_output=True, text=True, check=True
+    ).stdout
     assert f"    {sculpt.relative_to(folder)}\n" in deps  # relative to the build folder
 
 
 # ----------------------------------------------------------------------------- manifests
 
 
-@pytest.mark.parametrize(("text", "needle"), [
-    ("[]", "non-empty list"),
-    ("jobs: 3", "non-empty list"),
-    ("{jobz: []}", "unknown manifest member"),
-    ("- {input: a.glb, spec: s.yaml}", "jobs[0].output: missing"),
-    ("- {input: a.glb, spec: s.yaml, output: o.glb, colour: red}", "jobs[0]: unknown field"),
-    ("- {input: a.glb, spec: 3, output: o.glb}", "jobs[0].spec: must be a path"),
-    ("- [a.glb]", "jobs[0]: a job is a mapping"),
-    ("- {input: a.glb, spec: s.yaml, output: o.glb}\n"
-     "- {input: b.glb, spec: s.yaml, output: ./o.glb}", "jobs[1].output"),
-    ("jobs: [\n  {input: a", "not valid YAML at line"),
-])
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("[]", "non-empty list"),
+        ("jobs: 3", "non-empty list"),
+        ("{jobz: []}", "unknown manifest member"),
+        ("- {input: a.glb, spec: s.yaml}", "jobs[0].output: missing"),
+        ("- {input: a.glb, spec: s.yaml, output: o.glb, colour: red}", "jobs[0]: unknown field"),
+        ("- {input: a.glb, spec: 3, output: o.glb}", "jobs[0].spec: must be a path"),
+        ("- [a.glb]", "jobs[0]: a job is a mapping"),
+        (
+            "- {input: a.glb, spec: s.yaml, output: o.glb}\n"
+            "- {input: b.glb, spec: s.yaml, output: ./o.glb}",
+            "jobs[1].output",
+        ),
+        ("jobs: [\n  {input: a", "not valid YAML at line"),
+    ],
+)
 def test_invalid_manifests_name_the_problem(tmp_path: Path, text: str, needle: str) -> None:
     manifest = tmp_path / "m.yaml"
     manifest.write_text(text)
@@ -290,13 +328,16 @@ def test_invalid_manifest_exits_2(tmp_path: Path) -> None:
     assert missing.exit_code == 2 and "manifest not found" in missing.stderr
 
 
-@pytest.mark.parametrize("args", [
-    ["bake", "in.glb"],
-    ["bake", "in.glb", "spec.yaml"],
-    ["bake", "--manifest", "m.yaml", "-o", "x.glb"],
-    ["bake", "--manifest", "m.yaml", "in.glb"],
-    ["bake", "--manifest", "m.yaml", "--depfile", "x.d"],
-])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["bake", "in.glb"],
+        ["bake", "in.glb", "spec.yaml"],
+        ["bake", "--manifest", "m.yaml", "-o", "x.glb"],
+        ["bake", "--manifest", "m.yaml", "in.glb"],
+        ["bake", "--manifest", "m.yaml", "--depfile", "x.d"],
+    ],
+)
 def test_bake_usage_errors_exit_2(args: list[str]) -> None:
     result = runner.invoke(app, args)
     assert result.exit_code == 2
@@ -309,13 +350,24 @@ def _manifest_case(tmp_path: Path) -> Path:
     bad = (rig / "elbow.psd.yaml").read_text().replace("sculpts/", "nowhere/", 1)
     (rig / "broken.yaml").write_text(bad)
     (tmp_path / "out").mkdir()
-    jobs = {"jobs": [
-        {"input": "rig/elbow.glb", "spec": "rig/elbow.psd.yaml", "output": "out/psd.glb",
-         "report": "out/psd.json", "depfile": "out/psd.glb.d"},
-        {"input": "rig/elbow.glb", "spec": "rig/broken.yaml", "output": "out/broken.glb",
-         "name": "broken"},
-        {"input": "rig/elbow.glb", "spec": "rig/elbow.wpsd.yaml", "output": "out/wpsd.glb"},
-    ]}
+    jobs = {
+        "jobs": [
+            {
+                "input": "rig/elbow.glb",
+                "spec": "rig/elbow.psd.yaml",
+                "output": "out/psd.glb",
+                "report": "out/psd.json",
+                "depfile": "out/psd.glb.d",
+            },
+            {
+                "input": "rig/elbow.glb",
+                "spec": "rig/broken.yaml",
+                "output": "out/broken.glb",
+                "name": "broken",
+            },
+            {"input": "rig/elbow.glb", "spec": "rig/elbow.wpsd.yaml", "output": "out/wpsd.glb"},
+        ]
+    }
     manifest = tmp_path / "m.yaml"
     manifest.write_text(yaml.safe_dump(jobs))
     return manifest
@@ -333,8 +385,12 @@ def test_manifest_runs_in_parallel_past_a_failure(tmp_path: Path) -> None:
     """-j 2 in worker processes: exit 1, the good jobs written (same bytes as a direct bake),
     the failed one not, per-job report and depfile, JSON results in manifest order."""
     manifest = _manifest_case(tmp_path)
-    proc = subprocess.run([*PSDBAKE, "bake", "--manifest", str(manifest), "-j", "2", "--json"],
-                          capture_output=True, text=True, timeout=180)
+    proc = subprocess.run(
+        [*PSDBAKE, "bake", "--manifest", str(manifest), "-j", "2", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert proc.returncode == 1, proc.stderr
     data = json.loads(proc.stdout)
     assert data["psdbake_manifest_results"] == 1 and data["ok"] is False
@@ -357,8 +413,9 @@ def test_manifest_runs_in_parallel_past_a_failure(tmp_path: Path) -> None:
 
 def test_manifest_summary_table_in_process(tmp_path: Path) -> None:
     manifest = _manifest_case(tmp_path)
-    result = runner.invoke(app, ["bake", "--manifest", str(manifest), "-j", "1"],
-                           terminal_width=200)
+    result = runner.invoke(
+        app, ["bake", "--manifest", str(manifest), "-j", "1"], terminal_width=200
+    )
     assert result.exit_code == 1
     table = result.stdout
     assert "3 jobs, 1 failed" in table

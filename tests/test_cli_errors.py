@@ -21,9 +21,9 @@ runner = CliRunner()
 
 def split_glb(data: bytes) -> tuple[dict, bytes]:
     (length,) = struct.unpack_from("<I", data, 12)
-    doc = json.loads(data[20:20 + length])
+    doc = json.loads(data[20 : 20 + length])
     (bin_length,) = struct.unpack_from("<I", data, 20 + length)
-    return doc, data[28 + length:28 + length + bin_length]
+    return doc, data[28 + length : 28 + length + bin_length]
 
 
 def glb(doc: dict, blob: bytes) -> bytes:
@@ -71,8 +71,9 @@ def broken(tmp_path: Path) -> dict[str, Path]:
     return files
 
 
-@pytest.mark.parametrize("name", ["text.glb", "text.gltf", "truncated.glb", "missing_bin.gltf",
-                                  "accessor.glb"])
+@pytest.mark.parametrize(
+    "name", ["text.glb", "text.gltf", "truncated.glb", "missing_bin.gltf", "accessor.glb"]
+)
 @pytest.mark.parametrize("command", ["inspect", "pose"])
 def test_broken_files(broken: dict[str, Path], tmp_path: Path, name: str, command: str) -> None:
     args = [command, str(broken[name])]
@@ -139,11 +140,16 @@ def test_internal_errors_are_one_line_exit_1(monkeypatch: pytest.MonkeyPatch) ->
 
 def test_debug_shows_the_traceback(broken: dict[str, Path]) -> None:
     exe = [sys.executable, "-m", "psdbake"]
-    plain = subprocess.run([*exe, "inspect", str(broken["truncated.glb"])],
-                           capture_output=True, text=True, check=False)
+    plain = subprocess.run(
+        [*exe, "inspect", str(broken["truncated.glb"])], capture_output=True, text=True, check=False
+    )
     assert plain.returncode == 2 and "Traceback" not in plain.stderr
     assert plain.stderr.count("\n") == 1
-    debug = subprocess.run([*exe, "--debug", "inspect", str(broken["truncated.glb"])],
-                           capture_output=True, text=True, check=False)
+    debug = subprocess.run(
+        [*exe, "--debug", "inspect", str(broken["truncated.glb"])],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert debug.returncode == 2  # the error's own exit code, traceback added
     assert "Traceback" in debug.stderr and "GltfError" in debug.stderr

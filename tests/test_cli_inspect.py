@@ -12,16 +12,46 @@ from typer.testing import CliRunner
 from psdbake.cli import app
 
 ROOT = Path(__file__).resolve().parent.parent
-FIXTURES = {n: ROOT / "fixtures" / n / f"{n}.glb" for n in ("elbow", "shoulder", "finger",
-                                                           "morphs")}
+FIXTURES = {
+    n: ROOT / "fixtures" / n / f"{n}.glb" for n in ("elbow", "shoulder", "finger", "morphs")
+}
 runner = CliRunner()
 
-TOP_KEYS = {"psdbake_inspect", "file", "format", "asset", "counts", "extensions_used",
-            "extensions_required", "meshes", "skins", "animations"}
-MESH_KEYS = {"index", "name", "vertices", "triangles", "nodes", "skins", "primitives",
-             "morph_targets", "target_names_from_file", "psdbake"}
-PRIM_KEYS = {"index", "vertices", "triangles", "first_vertex", "mode", "indexed", "material",
-             "attributes", "target_attributes"}
+TOP_KEYS = {
+    "psdbake_inspect",
+    "file",
+    "format",
+    "asset",
+    "counts",
+    "extensions_used",
+    "extensions_required",
+    "meshes",
+    "skins",
+    "animations",
+}
+MESH_KEYS = {
+    "index",
+    "name",
+    "vertices",
+    "triangles",
+    "nodes",
+    "skins",
+    "primitives",
+    "morph_targets",
+    "target_names_from_file",
+    "psdbake",
+}
+PRIM_KEYS = {
+    "index",
+    "vertices",
+    "triangles",
+    "first_vertex",
+    "mode",
+    "indexed",
+    "material",
+    "attributes",
+    "target_attributes",
+}
 SKIN_KEYS = {"index", "name", "joint_count", "inverse_bind_matrices", "skeleton", "joints"}
 ANIM_KEYS = {"index", "name", "start", "duration", "keyframes", "interpolations", "channels"}
 CHANNEL_KEYS = {"node", "node_index", "path", "interpolation", "keyframes", "start", "end"}
@@ -65,17 +95,34 @@ def test_elbow_json() -> None:
     check_schema(data)
     assert data["format"] == "glb"
     (mesh,) = data["meshes"]
-    assert (mesh["name"], mesh["vertices"], mesh["skins"], mesh["nodes"]) == ("Arm", 960, [0],
-                                                                              ["Arm"])
+    assert (mesh["name"], mesh["vertices"], mesh["skins"], mesh["nodes"]) == (
+        "Arm",
+        960,
+        [0],
+        ["Arm"],
+    )
     assert mesh["primitives"][0]["attributes"] == ["JOINTS_0", "NORMAL", "POSITION", "WEIGHTS_0"]
     (skin,) = data["skins"]
-    assert skin["joints"] == [{"name": "upperarm", "node": 1, "children": [
-        {"name": "lowerarm", "node": 2, "children": []}]}]
+    assert skin["joints"] == [
+        {
+            "name": "upperarm",
+            "node": 1,
+            "children": [{"name": "lowerarm", "node": 2, "children": []}],
+        }
+    ]
     (anim,) = data["animations"]
     assert (anim["name"], anim["duration"], anim["keyframes"]) == ("Flex", 2.0, 9)
-    assert anim["channels"] == [{"node": "lowerarm", "node_index": 2, "path": "rotation",
-                                 "interpolation": "LINEAR", "keyframes": 9, "start": 0.0,
-                                 "end": 2.0}]
+    assert anim["channels"] == [
+        {
+            "node": "lowerarm",
+            "node_index": 2,
+            "path": "rotation",
+            "interpolation": "LINEAR",
+            "keyframes": 9,
+            "start": 0.0,
+            "end": 2.0,
+        }
+    ]
 
 
 def test_morphs_json() -> None:
@@ -107,8 +154,15 @@ def test_human_view(name: str) -> None:
     result = runner.invoke(app, ["inspect", str(FIXTURES[name])])
     assert result.exit_code == 0, result.output
     data = inspect_json(FIXTURES[name])
-    for word in ("OVERVIEW", "MESHES", "PRIMITIVES", "SKIN 0", "ANIMATIONS",
-                 data["meshes"][0]["name"], data["animations"][0]["name"]):
+    for word in (
+        "OVERVIEW",
+        "MESHES",
+        "PRIMITIVES",
+        "SKIN 0",
+        "ANIMATIONS",
+        data["meshes"][0]["name"],
+        data["animations"][0]["name"],
+    ):
         assert word in result.stdout
     for joint in _joints(data["skins"][0]["joints"]):
         assert joint["name"] in result.stdout
@@ -138,8 +192,9 @@ def test_samples_known_facts(samples_dir: Path) -> None:
     fox = inspect_json(samples_dir / "Fox" / "glTF-Binary" / "Fox.glb")
     assert [a["name"] for a in fox["animations"]] == ["Survey", "Walk", "Run"]
     assert fox["skins"][0]["joint_count"] == 24
-    recursive = inspect_json(samples_dir / "RecursiveSkeletons" / "glTF-Binary"
-                             / "RecursiveSkeletons.glb")
+    recursive = inspect_json(
+        samples_dir / "RecursiveSkeletons" / "glTF-Binary" / "RecursiveSkeletons.glb"
+    )
     assert len(recursive["skins"]) == 84 and len(recursive["meshes"][0]["skins"]) == 84
     morph = inspect_json(samples_dir / "MorphPrimitivesTest" / "glTF" / "MorphPrimitivesTest.gltf")
     assert len(morph["meshes"][0]["primitives"]) == 2

@@ -52,7 +52,7 @@ def reference_lbs(rig: rigs.Rig, key: int) -> np.ndarray:
     for prim in rig.primitives:
         n = len(prim.positions)
         for w, target in zip(weights, prim.targets, strict=False):
-            base[offset:offset + n] += w * target["POSITION"]
+            base[offset : offset + n] += w * target["POSITION"]
         offset += n
     mats = rig.global_matrices(rotations) @ rig.inverse_binds()
     blend = np.einsum("vk,vkij->vij", rig.weights, mats[rig.joints])
@@ -75,8 +75,15 @@ def test_clip_keyframes_match_the_fixture_rig(tmp_path: Path, name: str) -> None
     rig = rigs.BUILDERS[name]()
     times = rig.clip.channels[0].times
     for key in range(len(times)):
-        posed = pose(fixture_path(name), "-o", tmp_path / "k.npy", "--animation",
-                     rig.clip.name, "--time", repr(float(times[key])))
+        posed = pose(
+            fixture_path(name),
+            "-o",
+            tmp_path / "k.npy",
+            "--animation",
+            rig.clip.name,
+            "--time",
+            repr(float(times[key])),
+        )
         expected = reference_lbs(rig, key)
         err = np.abs(posed - expected).max() / bbox_diagonal(rig.positions)
         assert err < 1e-5, (name, key, err)
@@ -104,14 +111,14 @@ def test_joint_override_replaces_the_rotation(tmp_path: Path) -> None:
     by_euler = pose(ELBOW, "-o", tmp_path / "c.npy", "-j", "lowerarm=euler:0,0,120:ZYX")
     np.testing.assert_allclose(by_euler, at_key, atol=1e-6)
     # overriding the animated joint with its rest rotation gives the rest pose back
-    rest = pose(ELBOW, "-o", tmp_path / "d.npy", "-a", "Flex", "-t", "1", "-j",
-                "lowerarm=identity")
+    rest = pose(ELBOW, "-o", tmp_path / "d.npy", "-a", "Flex", "-t", "1", "-j", "lowerarm=identity")
     np.testing.assert_allclose(rest, rigs.build_elbow().positions, atol=1e-6)
     # wrist at the end of a 120 degree bend: (1 + cos 120, sin 120) on the axis
     rig = rigs.build_elbow()
     wrist = at_key[rig.positions[:, 0] == rig.positions[:, 0].max()].mean(axis=0)
-    np.testing.assert_allclose(wrist, [1 + np.cos(np.radians(120)), np.sin(np.radians(120)), 0],
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        wrist, [1 + np.cos(np.radians(120)), np.sin(np.radians(120)), 0], atol=1e-6
+    )
 
 
 def test_frame_is_time_times_fps(tmp_path: Path) -> None:
@@ -140,19 +147,26 @@ def test_console_script_and_module(tmp_path: Path) -> None:
     version = subprocess.run([str(exe), "--version"], capture_output=True, text=True, check=True)
     assert version.stdout.strip() == f"psdbake {__version__}"
     out = tmp_path / "m.obj"
-    run = subprocess.run([sys.executable, "-m", "psdbake", "pose", str(ELBOW), "-o", str(out)],
-                         capture_output=True, text=True, check=False)
+    run = subprocess.run(
+        [sys.executable, "-m", "psdbake", "pose", str(ELBOW), "-o", str(out)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert run.returncode == 0, run.stderr
     assert "wrote" in run.stdout and out.exists()
 
 
-SKINNED = [p for p in sample_files()
-           if p.parent.parent.name in ("CesiumMan", "Fox", "RiggedFigure", "RiggedSimple",
-                                       "SimpleSkin")]
+SKINNED = [
+    p
+    for p in sample_files()
+    if p.parent.parent.name in ("CesiumMan", "Fox", "RiggedFigure", "RiggedSimple", "SimpleSkin")
+]
 
 
-@pytest.mark.parametrize("path", SKINNED, ids=[f"{p.parent.parent.name}-{p.suffix}"
-                                               for p in SKINNED])
+@pytest.mark.parametrize(
+    "path", SKINNED, ids=[f"{p.parent.parent.name}-{p.suffix}" for p in SKINNED]
+)
 def test_pose_samples_round_trip(tmp_path: Path, path: Path, samples_dir: Path) -> None:
     npy = pose(path, "-o", tmp_path / "s.npy", "-a", "0", "-t", "0.5")
     obj = pose(path, "-o", tmp_path / "s.obj", "-a", "0", "-t", "0.5")

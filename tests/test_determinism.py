@@ -27,10 +27,18 @@ CASES = [
     ("finger/finger.glb", "finger/finger.wpsd.yaml", ".gltf"),
 ]
 ENVIRONMENTS = [
-    {"PYTHONHASHSEED": "0", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
-     "MKL_NUM_THREADS": "1"},
-    {"PYTHONHASHSEED": "1", "OPENBLAS_NUM_THREADS": "2", "OMP_NUM_THREADS": "2",
-     "MKL_NUM_THREADS": "2"},
+    {
+        "PYTHONHASHSEED": "0",
+        "OPENBLAS_NUM_THREADS": "1",
+        "OMP_NUM_THREADS": "1",
+        "MKL_NUM_THREADS": "1",
+    },
+    {
+        "PYTHONHASHSEED": "1",
+        "OPENBLAS_NUM_THREADS": "2",
+        "OMP_NUM_THREADS": "2",
+        "MKL_NUM_THREADS": "2",
+    },
 ]
 
 
@@ -38,19 +46,33 @@ def _bake_in_processes(src: Path, spec: Path, outs: list[Path]) -> None:
     procs = []
     for env_extra, out in zip(ENVIRONMENTS, outs, strict=True):
         env = {**os.environ, **env_extra}
-        cmd = [sys.executable, "-m", "psdbake", "bake", str(src), str(spec), "-o", str(out),
-               "--quiet"]
-        procs.append(subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
-                                      stderr=subprocess.PIPE, text=True))
+        cmd = [
+            sys.executable,
+            "-m",
+            "psdbake",
+            "bake",
+            str(src),
+            str(spec),
+            "-o",
+            str(out),
+            "--quiet",
+        ]
+        procs.append(
+            subprocess.Popen(
+                cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            )
+        )
     for proc in procs:
         stdout, stderr = proc.communicate(timeout=120)
         assert proc.returncode == 0, stderr
 
 
-@pytest.mark.parametrize(("source", "spec", "suffix"), CASES,
-                         ids=[f"{Path(s).stem}" for _, s, _ in CASES])
-def test_same_bytes_across_processes_seeds_and_threads(tmp_path: Path, source: str, spec: str,
-                                                       suffix: str) -> None:
+@pytest.mark.parametrize(
+    ("source", "spec", "suffix"), CASES, ids=[f"{Path(s).stem}" for _, s, _ in CASES]
+)
+def test_same_bytes_across_processes_seeds_and_threads(
+    tmp_path: Path, source: str, spec: str, suffix: str
+) -> None:
     src, spec_path = FIXTURES / source, FIXTURES / spec
     if not spec_path.exists():
         pytest.skip(f"fixture spec {spec} not generated")
@@ -74,8 +96,9 @@ def test_bake_pins_blas_threads() -> None:
     import scipy.linalg  # noqa: F401
 
     def blas_threads() -> list[int]:
-        return [i["num_threads"] for i in threadpoolctl.threadpool_info()
-                if i["user_api"] == "blas"]
+        return [
+            i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"
+        ]
 
     with threadpoolctl.threadpool_limits(limits=2):
         before = blas_threads()

@@ -65,8 +65,9 @@ def test_layout_changes_are_equal(baked: Path, tmp_path: Path) -> None:
     """Accessors reversed, sparse targets made dense, a .gltf + .bin elsewhere: equal at
     tolerance 0 (decoded values are bit-identical)."""
     doc = _doc(baked)
-    sparse_refs = [p for c, k, p in accessor_refs(doc.json)
-                   if "sparse" in doc.json["accessors"][c[k]]]
+    sparse_refs = [
+        p for c, k, p in accessor_refs(doc.json) if "sparse" in doc.json["accessors"][c[k]]
+    ]
     assert sparse_refs, "the bake wrote no sparse accessor: the test would prove nothing"
     for container, key, _ in list(accessor_refs(doc.json)):
         acc = doc.json["accessors"][container[key]]
@@ -80,8 +81,9 @@ def test_layout_changes_are_equal(baked: Path, tmp_path: Path) -> None:
     out = tmp_path / "sub" / "relaid.gltf"
     save(doc, out)
     again = load(out)
-    assert not any("sparse" in again.json["accessors"][c[k]]
-                   for c, k, _ in accessor_refs(again.json))
+    assert not any(
+        "sparse" in again.json["accessors"][c[k]] for c, k, _ in accessor_refs(again.json)
+    )
     result = diff_files(baked, out, tol=0.0)
     assert result.equal, result.summary_lines()
 
@@ -154,18 +156,36 @@ def test_weights_curve_change_and_missing_channel(baked: Path, tmp_path: Path) -
 
 def test_json_members_compared_structurally(baked: Path, tmp_path: Path) -> None:
     a, b = _doc(baked), _doc(baked)
-    a.json["materials"] = [{"name": "skin", "pbrMetallicRoughness": {
-        "baseColorFactor": [1.0, 0.5, 0.5, 1.0], "roughnessFactor": 0.75}}]
-    b.json["materials"] = [{"pbrMetallicRoughness": {  # other key order, same meaning
-        "roughnessFactor": 0.75, "baseColorFactor": [1, 0.5, 0.5, 1]}, "name": "skin"}]
+    a.json["materials"] = [
+        {
+            "name": "skin",
+            "pbrMetallicRoughness": {
+                "baseColorFactor": [1.0, 0.5, 0.5, 1.0],
+                "roughnessFactor": 0.75,
+            },
+        }
+    ]
+    b.json["materials"] = [
+        {
+            "pbrMetallicRoughness": {  # other key order, same meaning
+                "roughnessFactor": 0.75,
+                "baseColorFactor": [1, 0.5, 0.5, 1],
+            },
+            "name": "skin",
+        }
+    ]
     assert diff_documents(a, b).equal
     b.json["materials"][0]["pbrMetallicRoughness"]["baseColorFactor"][2] = 0.51
     b.json["nodes"][2]["name"] = "forearm"
     b.json["nodes"][2]["extras"] = {"note": 1}
     del a.json["scene"]
     found = {d.path: d for d in diff_documents(a, b).differences}
-    assert set(found) == {"/materials/0/pbrMetallicRoughness/baseColorFactor",
-                          "/nodes/2/name", "/nodes/2/extras", "/scene"}
+    assert set(found) == {
+        "/materials/0/pbrMetallicRoughness/baseColorFactor",
+        "/nodes/2/name",
+        "/nodes/2/extras",
+        "/scene",
+    }
     color = found["/materials/0/pbrMetallicRoughness/baseColorFactor"]
     assert color.max_abs == pytest.approx(0.01) and color.where == "element 2"
     assert found["/nodes/2/name"].kind == "text" and "forearm" in found["/nodes/2/name"].message
@@ -209,14 +229,16 @@ def test_images_compared_by_content(baked: Path, tmp_path: Path) -> None:
     save(load(near), other)
     doc_other = load(other)
     doc_other.json["images"][0]["uri"] = "tex/skin.png"  # same URI text, other bytes
-    assert [d.path for d in diff_documents(load(near), doc_other).differences] == [
-        "/images/0/data"]
+    assert [d.path for d in diff_documents(load(near), doc_other).differences] == ["/images/0/data"]
 
 
 def test_bad_tolerance_and_bad_input() -> None:
     with pytest.raises(InputError):
-        diff_documents(Document(json={"asset": {"version": "2.0"}}),
-                       Document(json={"asset": {"version": "2.0"}}), tol=-1)
+        diff_documents(
+            Document(json={"asset": {"version": "2.0"}}),
+            Document(json={"asset": {"version": "2.0"}}),
+            tol=-1,
+        )
     with pytest.raises(GltfError):
         diff_files(ELBOW / "nope.glb", ELBOW / "elbow.glb")
 
@@ -230,11 +252,22 @@ def test_cli_exit_codes_and_json(baked: Path, tmp_path: Path) -> None:
     assert data["psdbake_diff"] == DIFF_VERSION and data["equal"] is False
     assert data["tolerance"] == DEFAULT_TOLERANCE
     assert {"path", "kind", "message", "max_abs", "where", "count", "total"} <= set(
-        data["differences"][0])
+        data["differences"][0]
+    )
     text = runner.invoke(app, ["diff", str(ELBOW / "elbow.glb"), str(baked)])
     assert text.exit_code == 1 and "/meshes/0/primitives/0/targets: only in B" in text.stdout
-    ignored = runner.invoke(app, ["diff", str(ELBOW / "elbow.glb"), str(baked), "--ignore",
-                                  "/meshes/*", "--ignore", "/animations/*"])
+    ignored = runner.invoke(
+        app,
+        [
+            "diff",
+            str(ELBOW / "elbow.glb"),
+            str(baked),
+            "--ignore",
+            "/meshes/*",
+            "--ignore",
+            "/animations/*",
+        ],
+    )
     assert ignored.exit_code == 0, ignored.stdout
     missing = runner.invoke(app, ["diff", str(baked), str(tmp_path / "nope.glb")])
     assert missing.exit_code == 2 and missing.stderr.startswith("psdbake: ")

@@ -34,8 +34,10 @@ NAMES = list(sculpts.TABLES)
 
 @pytest.fixture(scope="module")
 def rigs() -> dict:
-    return {name: load_rig(sculpts.rig_path(FIXTURES, name), sculpts.TABLES[name].mesh)
-            for name in NAMES}
+    return {
+        name: load_rig(sculpts.rig_path(FIXTURES, name), sculpts.TABLES[name].mesh)
+        for name in NAMES
+    }
 
 
 def _rigid(rng: np.random.Generator, count: int) -> np.ndarray:
@@ -61,8 +63,9 @@ def test_dqs_equals_lbs_for_single_influences() -> None:
     joints = rng.integers(0, 5, size=(200, 4))
     weights = np.zeros((200, 4))
     weights[:, 0] = 1.0  # the other slots: weight 0 and any joint index
-    np.testing.assert_allclose(dqs(p, joints, weights, mats), lbs(p, joints, weights, mats),
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        dqs(p, joints, weights, mats), lbs(p, joints, weights, mats), rtol=0, atol=1e-12
+    )
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -87,10 +90,12 @@ def test_dqs_equals_lbs_at_rest(name: str, rigs) -> None:
     # result is p * sum(w)), DQS divides the sum out. With the sums made exact they agree.
     exact = m.weights / m.weights.sum(axis=1, keepdims=True)
     for w in (m.weights, exact):
-        np.testing.assert_allclose(dqs(m.positions, m.joints, w, identity), m.positions,
-                                   rtol=0, atol=1e-12)
-    np.testing.assert_allclose(lbs(m.positions, m.joints, exact, identity), m.positions,
-                               rtol=0, atol=1e-12)
+        np.testing.assert_allclose(
+            dqs(m.positions, m.joints, w, identity), m.positions, rtol=0, atol=1e-12
+        )
+    np.testing.assert_allclose(
+        lbs(m.positions, m.joints, exact, identity), m.positions, rtol=0, atol=1e-12
+    )
     # With the file's joint matrices (float32 inverse binds) the rest pose agrees to float32
     # precision, and the crease bulge is zero at rest.
     rest = rig.skeleton.rest_pose()
@@ -108,8 +113,7 @@ def test_dqs_blends_antipodal_quaternions_by_hemisphere() -> None:
     weights = np.full((2, 2), 0.5)
     real, _ = blend_dual_quaternions(joints, weights, mats)
     np.testing.assert_allclose(np.abs(real[:, 2]), 1.0, atol=1e-12)
-    np.testing.assert_allclose(dqs(p, joints, weights, mats), p * [-1.0, -1.0, 1.0],
-                               atol=1e-12)
+    np.testing.assert_allclose(dqs(p, joints, weights, mats), p * [-1.0, -1.0, 1.0], atol=1e-12)
     # LBS of the same blend collapses the points toward the axis (by cos(1 deg))
     assert np.linalg.norm(lbs(p, joints, weights, mats)[:, :2], axis=1)[0] < 1.0 - 1e-5
 
@@ -131,8 +135,10 @@ def test_dqs_keeps_the_elbow_cross_section_where_lbs_collapses(rigs) -> None:
     radius = float(np.linalg.norm(m.positions[0, 1:]))  # ring 0, vertex 0: (0, R, 0)
     segments = 24
     errors = {}
-    for kind, posed in (("dqs", dqs(base, m.joints, m.weights, mats)),
-                        ("lbs", lbs(base, m.joints, m.weights, mats))):
+    for kind, posed in (
+        ("dqs", dqs(base, m.joints, m.weights, mats)),
+        ("lbs", lbs(base, m.joints, m.weights, mats)),
+    ):
         rings = posed.reshape(-1, segments, 3)
         r = np.linalg.norm(rings - rings.mean(axis=1, keepdims=True), axis=2)
         errors[kind] = float(np.abs(r / radius - 1.0).max())
@@ -159,8 +165,11 @@ def test_bulge_only_in_the_drivers_blend_zone(rigs) -> None:
 @pytest.fixture(scope="module")
 def regenerated(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("fixtures")
-    subprocess.run([sys.executable, str(FIXTURES / "make_fixtures.py"), "--out", str(out)],
-                   check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, str(FIXTURES / "make_fixtures.py"), "--out", str(out)],
+        check=True,
+        capture_output=True,
+    )
     return out
 
 
@@ -193,14 +202,13 @@ def test_sculpts_load_and_hold_the_truth(name: str, rigs) -> None:
         truth = sculpts.truth_at(rig, name, ex.pose)
         assert np.array_equal(got.astype(np.float32), truth.astype(np.float32)), ex.name
         # a real corrective: the truth is visibly off LBS at every example pose
-        lbs_err = np.linalg.norm(truth - lbs_pose(rig, sculpts.pose_from_spec(rig, ex.pose)),
-                                 axis=1)
+        lbs_err = np.linalg.norm(
+            truth - lbs_pose(rig, sculpts.pose_from_spec(rig, ex.pose)), axis=1
+        )
         assert lbs_err.max() > 1e-3 * rig.bbox_diagonal(), ex.name
 
 
-@pytest.mark.parametrize(
-    "name, method", [(n, m) for n in NAMES for m in sculpts.spec_methods(n)]
-)
+@pytest.mark.parametrize("name, method", [(n, m) for n in NAMES for m in sculpts.spec_methods(n)])
 def test_specs_parse_and_match_the_table(name: str, method: str, rigs) -> None:
     path = FIXTURES / name / f"{name}.{method}.yaml"
     assert path.stat().st_size < 100_000
@@ -236,8 +244,14 @@ def test_example_poses_are_distinct_and_held_out_poses_resolve(name: str, rigs) 
         features.append(np.concatenate([q.ravel(), w]))
     rest = rig.skeleton.rest_pose()
     q0 = rest.rotation[0][rig.skin.joints]
-    features.append(np.concatenate([(q0 * np.where(q0[:, 3:] < 0, -1.0, 1.0)).ravel(),
-                                    rest.weights.get(rig.mesh_node, np.zeros((1, 0)))[0]]))
+    features.append(
+        np.concatenate(
+            [
+                (q0 * np.where(q0[:, 3:] < 0, -1.0, 1.0)).ravel(),
+                rest.weights.get(rig.mesh_node, np.zeros((1, 0)))[0],
+            ]
+        )
+    )
     f = np.array(features)
     gaps = np.linalg.norm(f[:, None] - f[None], axis=2) + np.eye(len(f)) * 10
     assert gaps.min() > 1e-2, "two example / held-out / rest poses coincide"

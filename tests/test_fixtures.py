@@ -77,8 +77,10 @@ def test_glb_matches_rig(name: str) -> None:
     assert [n["name"] for n in doc["nodes"]] == [rig.node_name, *rig.joint_names]
     assert doc["animations"][0]["name"] == rig.clip.name
     assert len(doc["meshes"][0]["primitives"]) == len(rig.primitives)
-    counts = [doc["accessors"][p["attributes"]["POSITION"]]["count"]
-              for p in doc["meshes"][0]["primitives"]]
+    counts = [
+        doc["accessors"][p["attributes"]["POSITION"]]["count"]
+        for p in doc["meshes"][0]["primitives"]
+    ]
     assert counts == [len(p.positions) for p in rig.primitives]
 
 

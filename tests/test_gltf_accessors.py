@@ -82,8 +82,15 @@ def test_normalized_formulas(ctype, raw, expected):
     doc = make_doc(
         values.tobytes() + b"\0" * (-values.nbytes % 4),
         [{"buffer": 0, "byteLength": values.nbytes}],
-        [{"bufferView": 0, "componentType": ctype, "normalized": True,
-          "count": len(raw), "type": "SCALAR"}],
+        [
+            {
+                "bufferView": 0,
+                "componentType": ctype,
+                "normalized": True,
+                "count": len(raw),
+                "type": "SCALAR",
+            }
+        ],
     )
     out = read_accessor(doc, 0)
     assert out.dtype == np.float64
@@ -92,9 +99,17 @@ def test_normalized_formulas(ctype, raw, expected):
 
 def test_normalized_uint_is_rejected():
     doc = make_doc(
-        b"\0" * 4, [{"buffer": 0, "byteLength": 4}],
-        [{"bufferView": 0, "componentType": UINT, "normalized": True,
-          "count": 1, "type": "SCALAR"}],
+        b"\0" * 4,
+        [{"buffer": 0, "byteLength": 4}],
+        [
+            {
+                "bufferView": 0,
+                "componentType": UINT,
+                "normalized": True,
+                "count": 1,
+                "type": "SCALAR",
+            }
+        ],
     )
     with pytest.raises(GltfError, match="normalized"):
         read_accessor(doc, 0)
@@ -111,8 +126,14 @@ def test_interleaved_byte_stride():
         [{"buffer": 0, "byteLength": data.nbytes, "byteStride": 20, "target": 34962}],
         [
             {"bufferView": 0, "componentType": FLOAT, "count": 4, "type": "VEC3"},
-            {"bufferView": 0, "byteOffset": 12, "componentType": USHORT, "normalized": True,
-             "count": 4, "type": "VEC2"},
+            {
+                "bufferView": 0,
+                "byteOffset": 12,
+                "componentType": USHORT,
+                "normalized": True,
+                "count": 4,
+                "type": "VEC2",
+            },
         ],
     )
     np.testing.assert_array_equal(read_accessor(doc, 0), data["p"].astype(np.float64))
@@ -134,11 +155,15 @@ def test_strided_read_with_offsets():
 
 
 def test_no_buffer_view_is_zeros():
-    doc = make_doc(b"", [], [
-        {"componentType": FLOAT, "count": 5, "type": "VEC3"},
-        {"componentType": USHORT, "count": 2, "type": "SCALAR"},
-        {"componentType": FLOAT, "count": 2, "type": "MAT3"},
-    ])
+    doc = make_doc(
+        b"",
+        [],
+        [
+            {"componentType": FLOAT, "count": 5, "type": "VEC3"},
+            {"componentType": USHORT, "count": 2, "type": "SCALAR"},
+            {"componentType": FLOAT, "count": 2, "type": "MAT3"},
+        ],
+    )
     out = read_accessor(doc, 0)
     assert out.dtype == np.float64 and out.shape == (5, 3) and not out.any()
     out = read_accessor(doc, 1)
@@ -160,9 +185,19 @@ def test_sparse_with_base(index_type):
             {"buffer": 0, "byteOffset": base.nbytes, "byteLength": idx.nbytes},
             {"buffer": 0, "byteOffset": base.nbytes + len(idx_bytes), "byteLength": vals.nbytes},
         ],
-        [{"bufferView": 0, "componentType": FLOAT, "count": 6, "type": "VEC2",
-          "sparse": {"count": 2, "indices": {"bufferView": 1, "componentType": index_type},
-                     "values": {"bufferView": 2}}}],
+        [
+            {
+                "bufferView": 0,
+                "componentType": FLOAT,
+                "count": 6,
+                "type": "VEC2",
+                "sparse": {
+                    "count": 2,
+                    "indices": {"bufferView": 1, "componentType": index_type},
+                    "values": {"bufferView": 2},
+                },
+            }
+        ],
     )
     expected = base.astype(np.float64)
     expected[[1, 4]] = vals
@@ -175,10 +210,18 @@ def test_sparse_without_base_and_byte_offsets():
     doc = make_doc(
         idx.tobytes() + vals.tobytes(),
         [{"buffer": 0, "byteLength": 8}, {"buffer": 0, "byteOffset": 8, "byteLength": 8}],
-        [{"componentType": SHORT, "count": 7, "type": "SCALAR",
-          "sparse": {"count": 2,
-                     "indices": {"bufferView": 0, "byteOffset": 4, "componentType": USHORT},
-                     "values": {"bufferView": 1, "byteOffset": 4}}}],
+        [
+            {
+                "componentType": SHORT,
+                "count": 7,
+                "type": "SCALAR",
+                "sparse": {
+                    "count": 2,
+                    "indices": {"bufferView": 0, "byteOffset": 4, "componentType": USHORT},
+                    "values": {"bufferView": 1, "byteOffset": 4},
+                },
+            }
+        ],
     )
     np.testing.assert_array_equal(read_accessor(doc, 0), [0, 0, 7, 0, 0, -9, 0])
 
@@ -187,9 +230,18 @@ def test_sparse_index_out_of_range():
     doc = make_doc(
         struct.pack("<BBBB", 9, 0, 0, 0) + struct.pack("<f", 1.0),
         [{"buffer": 0, "byteLength": 1}, {"buffer": 0, "byteOffset": 4, "byteLength": 4}],
-        [{"componentType": FLOAT, "count": 3, "type": "SCALAR",
-          "sparse": {"count": 1, "indices": {"bufferView": 0, "componentType": UBYTE},
-                     "values": {"bufferView": 1}}}],
+        [
+            {
+                "componentType": FLOAT,
+                "count": 3,
+                "type": "SCALAR",
+                "sparse": {
+                    "count": 1,
+                    "indices": {"bufferView": 0, "componentType": UBYTE},
+                    "values": {"bufferView": 1},
+                },
+            }
+        ],
     )
     with pytest.raises(GltfError, match="index 9 is out of range"):
         read_accessor(doc, 0)
@@ -207,8 +259,11 @@ def test_matrix_column_padding_layouts():
 def test_mat3_byte_padding_decodes():
     # one MAT3 of bytes: columns (1,2,3) (4,5,6) (7,8,9), each followed by one pad byte
     blob = bytes([1, 2, 3, 0xEE, 4, 5, 6, 0xEE, 7, 8, 9, 0xEE])
-    doc = make_doc(blob, [{"buffer": 0, "byteLength": 12}],
-                   [{"bufferView": 0, "componentType": BYTE, "count": 1, "type": "MAT3"}])
+    doc = make_doc(
+        blob,
+        [{"buffer": 0, "byteLength": 12}],
+        [{"bufferView": 0, "componentType": BYTE, "count": 1, "type": "MAT3"}],
+    )
     m = read_accessor(doc, 0)[0]
     np.testing.assert_array_equal(m, [[1, 4, 7], [2, 5, 8], [3, 6, 9]])  # columns -> columns
 
@@ -244,13 +299,18 @@ def test_out_of_range_messages():
     doc = make_doc(
         b"\0" * 40,
         [{"buffer": 0, "byteLength": 40}, {"buffer": 0, "byteOffset": 32, "byteLength": 16}],
-        [{"bufferView": 0, "componentType": FLOAT, "count": 4, "type": "VEC3"},
-         {"bufferView": 1, "componentType": FLOAT, "count": 1, "type": "SCALAR"},
-         {"bufferView": 7, "componentType": FLOAT, "count": 1, "type": "SCALAR"},
-         {"bufferView": 0, "componentType": 1234, "count": 1, "type": "SCALAR"}],
+        [
+            {"bufferView": 0, "componentType": FLOAT, "count": 4, "type": "VEC3"},
+            {"bufferView": 1, "componentType": FLOAT, "count": 1, "type": "SCALAR"},
+            {"bufferView": 7, "componentType": FLOAT, "count": 1, "type": "SCALAR"},
+            {"bufferView": 0, "componentType": 1234, "count": 1, "type": "SCALAR"},
+        ],
     )
-    with pytest.raises(GltfError, match=r"accessor 0 reads bytes 0\.\.48 of bufferView 0, "
-                                        r"which has 40 bytes"):
+    with pytest.raises(
+        GltfError,
+        match=r"accessor 0 reads bytes 0\.\.48 of bufferView 0, "
+        r"which has 40 bytes",
+    ):
         read_accessor(doc, 0)
     with pytest.raises(GltfError, match=r"bufferView 1 spans bytes 32\.\.48 of buffer 0"):
         read_accessor(doc, 1)
@@ -400,18 +460,35 @@ def rigged_doc() -> tuple[Document, dict[str, int]]:
         "val": add_accessor(doc, np.array([0.0, 1.0])),
         "inst": add_accessor(doc, np.ones((2, 3))),
     }
-    doc.json["meshes"] = [{"primitives": [{
-        "attributes": {"POSITION": ids["pos"]}, "indices": ids["idx"],
-        "targets": [{"POSITION": ids["tgt"]}],
-    }]}]
+    doc.json["meshes"] = [
+        {
+            "primitives": [
+                {
+                    "attributes": {"POSITION": ids["pos"]},
+                    "indices": ids["idx"],
+                    "targets": [{"POSITION": ids["tgt"]}],
+                }
+            ]
+        }
+    ]
     doc.json["skins"] = [{"joints": [0], "inverseBindMatrices": ids["ibm"]}]
-    doc.json["animations"] = [{"channels": [], "samplers": [
-        {"input": ids["time"], "output": ids["val"]},
-    ]}]
-    doc.json["nodes"] = [{"mesh": 0, "extensions": {
-        "EXT_mesh_gpu_instancing": {"attributes": {"TRANSLATION": ids["inst"]}}}}]
-    doc.json["images"] = [{"bufferView": doc.json["accessors"][ids["val"]]["bufferView"],
-                           "mimeType": "image/png"}]  # shares a bufferView with an accessor
+    doc.json["animations"] = [
+        {
+            "channels": [],
+            "samplers": [
+                {"input": ids["time"], "output": ids["val"]},
+            ],
+        }
+    ]
+    doc.json["nodes"] = [
+        {
+            "mesh": 0,
+            "extensions": {"EXT_mesh_gpu_instancing": {"attributes": {"TRANSLATION": ids["inst"]}}},
+        }
+    ]
+    doc.json["images"] = [
+        {"bufferView": doc.json["accessors"][ids["val"]]["bufferView"], "mimeType": "image/png"}
+    ]  # shares a bufferView with an accessor
     return doc, ids
 
 
@@ -428,12 +505,13 @@ def test_remove_accessors_reindexes_everything(tmp_path):
     g = doc.json
     prim = g["meshes"][0]["primitives"][0]
     refs = {
-        "pos": prim["attributes"]["POSITION"], "idx": prim["indices"],
-        "tgt": prim["targets"][0]["POSITION"], "ibm": g["skins"][0]["inverseBindMatrices"],
+        "pos": prim["attributes"]["POSITION"],
+        "idx": prim["indices"],
+        "tgt": prim["targets"][0]["POSITION"],
+        "ibm": g["skins"][0]["inverseBindMatrices"],
         "time": g["animations"][0]["samplers"][0]["input"],
         "val": g["animations"][0]["samplers"][0]["output"],
-        "inst": g["nodes"][0]["extensions"]["EXT_mesh_gpu_instancing"]["attributes"]
-        ["TRANSLATION"],
+        "inst": g["nodes"][0]["extensions"]["EXT_mesh_gpu_instancing"]["attributes"]["TRANSLATION"],
     }
     assert sorted(refs.values()) == list(range(len(keep)))
     for k in keep:
@@ -481,8 +559,15 @@ def test_sparse_index_type_fits_largest_index():
     assert acc["sparse"]["indices"]["componentType"] == USHORT
 
 
-TYPE_SHAPES = {"SCALAR": (), "VEC2": (2,), "VEC3": (3,), "VEC4": (4,),
-               "MAT2": (2, 2), "MAT3": (3, 3), "MAT4": (4, 4)}
+TYPE_SHAPES = {
+    "SCALAR": (),
+    "VEC2": (2,),
+    "VEC3": (3,),
+    "VEC4": (4,),
+    "MAT2": (2, 2),
+    "MAT3": (3, 3),
+    "MAT4": (4, 4),
+}
 
 
 @settings(max_examples=80, deadline=None)
@@ -512,5 +597,6 @@ def test_add_read_round_trip_property(atype, ctype, count, density, mode, seed):
     stored = data.transpose(0, 2, 1) if atype.startswith("MAT") else data
     assert acc["min"] == stored.reshape(count, -1).min(axis=0).tolist()
     assert all(v.get("byteOffset", 0) % 4 == 0 for v in doc.json["bufferViews"])
-    assert ("sparse" in acc) == (mode != "never" and bool(np.any(data)) and (
-        mode == "always" or "bufferView" not in acc))
+    assert ("sparse" in acc) == (
+        mode != "never" and bool(np.any(data)) and (mode == "always" or "bufferView" not in acc)
+    )

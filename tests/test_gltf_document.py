@@ -173,8 +173,10 @@ def test_load_gltf_with_external_data_and_images(tmp_path):
     gltf = minimal_json(
         buffers=[
             {"uri": "sub%20dir/b%201.bin", "byteLength": 8},
-            {"uri": "data:application/gltf-buffer;base64," + base64.b64encode(blob2).decode(),
-             "byteLength": 12},
+            {
+                "uri": "data:application/gltf-buffer;base64," + base64.b64encode(blob2).decode(),
+                "byteLength": 12,
+            },
         ],
         images=[{"uri": "tex.png"}, {"uri": "missing.png"}, {"uri": "data:image/png;base64,AA=="}],
     )
@@ -188,8 +190,7 @@ def test_load_gltf_with_external_data_and_images(tmp_path):
 
 def test_glb_extension_is_sniffed(tmp_path):
     # a GLB named .gltf still loads (recognized by magic)
-    path = write_glb(tmp_path / "misnamed.gltf", minimal_json(buffers=[{"byteLength": 3}]),
-                     b"abc")
+    path = write_glb(tmp_path / "misnamed.gltf", minimal_json(buffers=[{"byteLength": 3}]), b"abc")
     assert load(path).buffers == [bytearray(b"abc")]
 
 
@@ -235,8 +236,12 @@ def test_gltf_output_writes_stem_bin(tmp_path):
     save(doc, tmp_path / "my model.gltf")
     out = json.loads((tmp_path / "my model.gltf").read_text())
     assert out["buffers"] == [
-        {"uri": "my%20model.bin", "byteLength": len(doc.buffers[0]), "name": "main",
-         "extras": {"x": 1}}
+        {
+            "uri": "my%20model.bin",
+            "byteLength": len(doc.buffers[0]),
+            "name": "main",
+            "extras": {"x": 1},
+        }
     ]
     assert (tmp_path / "my model.bin").read_bytes() == bytes(doc.buffers[0])
     back = load(tmp_path / "my model.gltf")
@@ -246,14 +251,18 @@ def test_gltf_output_writes_stem_bin(tmp_path):
 
 
 def test_buffers_are_merged_with_8_byte_alignment(tmp_path):
-    views = [{"buffer": 0, "byteLength": 5}, {"buffer": 1, "byteOffset": 4, "byteLength": 3},
-             {"buffer": 2, "byteLength": 2}]
+    views = [
+        {"buffer": 0, "byteLength": 5},
+        {"buffer": 1, "byteOffset": 4, "byteLength": 3},
+        {"buffer": 2, "byteLength": 2},
+    ]
     gltf = minimal_json(
         buffers=[{"byteLength": 5, "name": "first"}, {"byteLength": 7}, {"byteLength": 2}],
         bufferViews=views,
     )
-    doc = Document(json=gltf, buffers=[bytearray(b"AAAAA"), bytearray(b"BBBBbbb"),
-                                       bytearray(b"CC")])
+    doc = Document(
+        json=gltf, buffers=[bytearray(b"AAAAA"), bytearray(b"BBBBbbb"), bytearray(b"CC")]
+    )
     save(doc, tmp_path / "m.glb")
     back = load(tmp_path / "m.glb")
     assert back.json["buffers"] == [{"byteLength": 18, "name": "first"}]
@@ -267,8 +276,13 @@ def test_image_uris_are_rebased(tmp_path):
     src = tmp_path / "src"
     (src / "tex").mkdir(parents=True)
     (src / "tex" / "a b.png").write_bytes(b"png")
-    gltf = minimal_json(images=[{"uri": "tex/a%20b.png"}, {"uri": "data:image/png;base64,AA=="},
-                                {"uri": "https://example.com/x.png"}])
+    gltf = minimal_json(
+        images=[
+            {"uri": "tex/a%20b.png"},
+            {"uri": "data:image/png;base64,AA=="},
+            {"uri": "https://example.com/x.png"},
+        ]
+    )
     (src / "m.gltf").write_text(json.dumps(gltf))
     doc = load(src / "m.gltf")
 
@@ -317,8 +331,10 @@ def test_glb_json_chunk_padded_with_nuls_still_loads(tmp_path):
 def test_repack_keeps_offsets_congruent_mod_8():
     from psdbake.gltf.packing import pack
 
-    views = [{"buffer": 0, "byteOffset": 10, "byteLength": 2},
-             {"buffer": 1, "byteOffset": 4, "byteLength": 4, "name": "v"}]
+    views = [
+        {"buffer": 0, "byteOffset": 10, "byteLength": 2},
+        {"buffer": 1, "byteOffset": 4, "byteLength": 4, "name": "v"},
+    ]
     buffers = [bytes(range(16)), bytes(range(100, 108))]
     new_views, blob = pack(views, buffers, repack=True)
     offsets = [v["byteOffset"] for v in new_views]
@@ -328,8 +344,9 @@ def test_repack_keeps_offsets_congruent_mod_8():
     assert views[1]["buffer"] == 1  # input untouched
 
 
-@pytest.mark.parametrize("bad", [{"byteLength": "4"}, {"byteOffset": -4}, {"buffer": 3},
-                                 {"byteLength": 400}])
+@pytest.mark.parametrize(
+    "bad", [{"byteLength": "4"}, {"byteOffset": -4}, {"buffer": 3}, {"byteLength": 400}]
+)
 def test_bad_buffer_view_fields_are_gltf_errors(tmp_path, bad):
     doc = small_doc()
     doc.path = tmp_path / "in.gltf"

@@ -28,8 +28,11 @@ from psdbake.gltf.document import load, save
 
 
 def _models() -> list[Path]:
-    fixtures = sorted(p for p in FIXTURES.rglob("*") if p.suffix in (".gltf", ".glb")) \
-        if FIXTURES.is_dir() else []
+    fixtures = (
+        sorted(p for p in FIXTURES.rglob("*") if p.suffix in (".gltf", ".glb"))
+        if FIXTURES.is_dir()
+        else []
+    )
     return sample_files() + fixtures
 
 

@@ -53,6 +53,7 @@ def test_bake_matches_golden(job, tmp_path: Path, record_property) -> None:
     assert result.equal, (
         f"{fresh.name} differs from its golden (tolerance {GOLDEN_TOL:g}); if the change "
         "is intended, run make goldens (docs/build-systems.md):\n"
-        + "\n".join(result.summary_lines()))
+        + "\n".join(result.summary_lines())
+    )
     assert result.compared["arrays"] > 0 and result.compared["channels"] > 0
     record_property("byte_identical", fresh.read_bytes() == job.output.read_bytes())

@@ -28,8 +28,13 @@ def _grid() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 @pytest.mark.parametrize("with_normals", [False, True])
 def test_round_trip(tmp_path: Path, suffix: str, with_normals: bool) -> None:
     positions, triangles, normals = _grid()
-    out = write_posed(tmp_path / f"posed{suffix}", positions, triangles,
-                      normals=normals if with_normals else None, header="test mesh\nline 2")
+    out = write_posed(
+        tmp_path / f"posed{suffix}",
+        positions,
+        triangles,
+        normals=normals if with_normals else None,
+        header="test mesh\nline 2",
+    )
     back = read_positions(out, expected_vertices=len(positions))
     assert back.dtype == np.float64 and back.shape == positions.shape
     np.testing.assert_allclose(back, positions.astype(np.float32), rtol=1e-7, atol=0)
@@ -58,8 +63,10 @@ def test_npy_is_float32(tmp_path: Path) -> None:
 
 def test_obj_reader_ignores_everything_but_v(tmp_path: Path) -> None:
     path = tmp_path / "s.obj"
-    path.write_text("# c\nmtllib a.mtl\no thing\nv 1 2 3\nvt 0.5 0.5\nvn 0 0 1\n"
-                    "v 4 5 6 0.1 0.2 0.3\ng grp\nf 1/1/1 2/1/1 1/1/1\n")
+    path.write_text(
+        "# c\nmtllib a.mtl\no thing\nv 1 2 3\nvt 0.5 0.5\nvn 0 0 1\n"
+        "v 4 5 6 0.1 0.2 0.3\ng grp\nf 1/1/1 2/1/1 1/1/1\n"
+    )
     np.testing.assert_array_equal(read_positions(path), [[1, 2, 3], [4, 5, 6]])
 
 
@@ -92,8 +99,9 @@ def test_glb_output_passes_the_validator(tmp_path: Path, node_tools: Path) -> No
         ("bad.glb", "not a glb", "glb|GLB|glTF"),
     ],
 )
-def test_unreadable_files_are_sculpt_errors(tmp_path: Path, name: str, content: str,
-                                            message: str) -> None:
+def test_unreadable_files_are_sculpt_errors(
+    tmp_path: Path, name: str, content: str, message: str
+) -> None:
     path = tmp_path / name
     path.write_text(content)
     with pytest.raises(SculptError, match=message) as info:
@@ -102,8 +110,11 @@ def test_unreadable_files_are_sculpt_errors(tmp_path: Path, name: str, content: 
 
 
 def test_npy_shape_and_dtype_checks(tmp_path: Path) -> None:
-    for array, message in ((np.zeros((4, 2)), "shape"), (np.array(["a", "b"]), "real"),
-                           (np.array([[np.inf, 0, 0]]), "infinite")):
+    for array, message in (
+        (np.zeros((4, 2)), "shape"),
+        (np.array(["a", "b"]), "real"),
+        (np.array([[np.inf, 0, 0]]), "infinite"),
+    ):
         path = tmp_path / "a.npy"
         np.save(path, array)
         with pytest.raises(SculptError, match=message):

@@ -112,8 +112,9 @@ def test_ill_conditioning_is_reported() -> None:
         solve(build(x, ["a", "b", "c"], kernel="gaussian", sigma=50.0, include_rest=False))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        solve(build(x, ["a", "b", "c"], kernel="gaussian", sigma=50.0, ridge=1e-4,
-                    include_rest=False))
+        solve(
+            build(x, ["a", "b", "c"], kernel="gaussian", sigma=50.0, ridge=1e-4, include_rest=False)
+        )
     assert not caught or all(issubclass(w.category, IllConditionedWarning) for w in caught)
 
 
@@ -141,13 +142,9 @@ def test_clamp_and_normalize() -> None:
     assert raw.min() < 0 and raw.sum(1).max() > 1  # the data must exercise both options
     clamped = solve(build(x, _names(3), **GAUSS, clamp=True)).evaluate(q)
     np.testing.assert_allclose(clamped, np.clip(raw, 0, 1))
-    always = solve(build(x, _names(3), **GAUSS, normalize="always")).evaluate(
-        q
-    )
+    always = solve(build(x, _names(3), **GAUSS, normalize="always")).evaluate(q)
     np.testing.assert_allclose(always.sum(1), 1.0)
-    above = solve(
-        build(x, _names(3), **GAUSS, normalize="above_one")
-    ).evaluate(q)
+    above = solve(build(x, _names(3), **GAUSS, normalize="above_one")).evaluate(q)
     total = raw.sum(1)
     np.testing.assert_allclose(above[total <= 1], raw[total <= 1])
     np.testing.assert_allclose(above.sum(1)[total > 1], 1.0)

@@ -96,8 +96,13 @@ def test_sharing_equals_naive_and_partition_of_unity(seed: int, n: int, ridge: b
     try:
         solver = wpsd.solve(
             wpsd.build(
-                f, [f"e{i}" for i in range(n)], w, space=_space(), ridge=1e-3 if ridge else 0.0,
-                kernel="gaussian", normalize="always",  # K&M: a partition of unity everywhere
+                f,
+                [f"e{i}" for i in range(n)],
+                w,
+                space=_space(),
+                ridge=1e-3 if ridge else 0.0,
+                kernel="gaussian",
+                normalize="always",  # K&M: a partition of unity everywhere
             )
         )
     except Exception as exc:  # colliding random poses are reported, not silently solved
@@ -173,6 +178,7 @@ def test_default_normalization_fades_to_zero_continuously() -> None:
     c = solver.evaluate_weights(x)[:, 0, :]
     assert np.all(c[x[:, 0] >= 2.0] == 0.0)
     assert np.abs(np.diff(c, axis=0)).max() < 1e-4  # steps of 5e-4 in x: continuous
-    always = wpsd.solve(wpsd.build(f, ["a", "b"], w, include_rest=False, sigma=1.0,
-                                   normalize="always")).evaluate_weights(x)[:, 0, :]
+    always = wpsd.solve(
+        wpsd.build(f, ["a", "b"], w, include_rest=False, sigma=1.0, normalize="always")
+    ).evaluate_weights(x)[:, 0, :]
     assert np.abs(np.diff(always, axis=0)).max() > 0.5  # the jump "above_one" avoids

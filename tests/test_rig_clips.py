@@ -72,22 +72,35 @@ def test_cubicspline_rotation_is_normalized() -> None:
 
 def _animated_doc(interp="LINEAR"):
     b = DocBuilder()
-    b.add("meshes", {"name": "M", "weights": [0.1, 0.2],
-                     "primitives": [{"attributes": {}, "targets": [{}, {}]}]})
+    b.add(
+        "meshes",
+        {
+            "name": "M",
+            "weights": [0.1, 0.2],
+            "primitives": [{"attributes": {}, "targets": [{}, {}]}],
+        },
+    )
     b.add("nodes", {"name": "a", "children": [1], "translation": [0, 1, 0]})
     b.add("nodes", {"name": "b", "mesh": 0, "weights": [0.3, 0.4]})
     b.add("nodes", {"name": "c", "matrix": np.eye(4).reshape(-1).tolist()})
     t = b.accessor(np.array([0.0, 1.0, 2.0]))
     tr = b.accessor(np.array([[0.0, 0, 0], [2, 0, 0], [4, 0, 0]]))
     w = b.accessor(np.array([0.0, 1.0, 1.0, 0.0, 0.5, 0.5]))
-    b.add("animations", {"name": "go", "samplers": [
-        {"input": t, "output": tr, "interpolation": interp},
-        {"input": t, "output": w},
-    ], "channels": [
-        {"sampler": 0, "target": {"node": 0, "path": "translation"}},
-        {"sampler": 1, "target": {"node": 1, "path": "weights"}},
-        {"sampler": 0, "target": {"path": "translation"}},  # no node: skipped
-    ]})
+    b.add(
+        "animations",
+        {
+            "name": "go",
+            "samplers": [
+                {"input": t, "output": tr, "interpolation": interp},
+                {"input": t, "output": w},
+            ],
+            "channels": [
+                {"sampler": 0, "target": {"node": 0, "path": "translation"}},
+                {"sampler": 1, "target": {"node": 1, "path": "weights"}},
+                {"sampler": 0, "target": {"path": "translation"}},  # no node: skipped
+            ],
+        },
+    )
     b.add("animations", {"samplers": [], "channels": []})
     return b.build()
 

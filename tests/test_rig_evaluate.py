@@ -21,9 +21,18 @@ def _doc(node_weights=None):
     weights = b.accessor(np.array([[1.0, 0, 0, 0], [1.0, 0, 0, 0]]))
     d0 = b.accessor(np.array([[0.0, 1, 0], [0, 0, 0]]))
     d1 = b.accessor(np.array([[0.0, 0, 0], [1, 0, 0]]))
-    b.add("meshes", {"weights": [0.25, 0.0], "primitives": [{
-        "attributes": {"POSITION": pos, "JOINTS_0": joints, "WEIGHTS_0": weights},
-        "targets": [{"POSITION": d0}, {"POSITION": d1}]}]})
+    b.add(
+        "meshes",
+        {
+            "weights": [0.25, 0.0],
+            "primitives": [
+                {
+                    "attributes": {"POSITION": pos, "JOINTS_0": joints, "WEIGHTS_0": weights},
+                    "targets": [{"POSITION": d0}, {"POSITION": d1}],
+                }
+            ],
+        },
+    )
     mesh_node = {"mesh": 0, "skin": 0, "translation": [100.0, 0, 0]}  # ignored by skinning
     if node_weights is not None:
         mesh_node["weights"] = node_weights
@@ -52,8 +61,9 @@ def test_morph_then_skin_in_world_space() -> None:
     mesh, sk = read_mesh(doc, 0), read_skeleton(doc)
     skin = read_skin(doc, mesh.skin)
     # Rest: joint matrices are identity, mesh weights (0.25, 0) apply, node transform ignored.
-    np.testing.assert_allclose(pose_mesh(mesh, sk, skin, sk.rest_pose()),
-                               [[1, 0.25, 0], [2, 0, 0]], atol=1e-7)
+    np.testing.assert_allclose(
+        pose_mesh(mesh, sk, skin, sk.rest_pose()), [[1, 0.25, 0], [2, 0, 0]], atol=1e-7
+    )
     # Rotate j0 by 90 deg about z: both vertices follow (j1 is its child); morph applies
     # before the rotation, so vertex 0's +y delta ends up along -x.
     pose = sk.rest_pose().with_rotation(2, Z90).with_weights(1, [1.0, 1.0])
@@ -83,5 +93,6 @@ def test_frames_batch_matches_single_frames_and_unskinned_is_mesh_space() -> Non
     for f in range(5):
         np.testing.assert_allclose(batch[f], pose_mesh(mesh, sk, skin, pose, frame=f))
     unskinned = pose_mesh_frames(mesh, sk, None, pose)
-    np.testing.assert_allclose(unskinned, np.broadcast_to(morphed_positions(mesh, [0.25, 0]),
-                                                          (5, 2, 3)))
+    np.testing.assert_allclose(
+        unskinned, np.broadcast_to(morphed_positions(mesh, [0.25, 0]), (5, 2, 3))
+    )

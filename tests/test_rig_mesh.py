@@ -35,18 +35,33 @@ def _two_prim_doc():
     j2 = b.accessor(np.array([[1, 0, 0, 0]] * 3), 5121)
     w2 = b.accessor(np.array([[1.0, 0, 0, 0]] * 3))
     dn = b.accessor(np.full((3, 3), 0.5))
-    b.add("meshes", {
-        "name": "Body",
-        "weights": [0.5],
-        "extras": {"targetNames": ["smile"]},
-        "primitives": [
-            {"attributes": {"POSITION": p0, "NORMAL": n0, "JOINTS_0": j0, "WEIGHTS_0": w0,
-                            "JOINTS_1": j1, "WEIGHTS_1": w1},
-             "indices": idx, "mode": 5, "targets": [{"POSITION": d0}]},
-            {"attributes": {"POSITION": p1, "JOINTS_0": j2, "WEIGHTS_0": w2},
-             "targets": [{"NORMAL": dn}]},
-        ],
-    })
+    b.add(
+        "meshes",
+        {
+            "name": "Body",
+            "weights": [0.5],
+            "extras": {"targetNames": ["smile"]},
+            "primitives": [
+                {
+                    "attributes": {
+                        "POSITION": p0,
+                        "NORMAL": n0,
+                        "JOINTS_0": j0,
+                        "WEIGHTS_0": w0,
+                        "JOINTS_1": j1,
+                        "WEIGHTS_1": w1,
+                    },
+                    "indices": idx,
+                    "mode": 5,
+                    "targets": [{"POSITION": d0}],
+                },
+                {
+                    "attributes": {"POSITION": p1, "JOINTS_0": j2, "WEIGHTS_0": w2},
+                    "targets": [{"NORMAL": dn}],
+                },
+            ],
+        },
+    )
     b.add("meshes", {"name": "Dots", "primitives": [{"attributes": {"POSITION": p1}, "mode": 0}]})
     b.add("nodes", {"mesh": 0, "skin": 0})
     b.add("nodes", {"mesh": 0, "skin": 0})
@@ -113,8 +128,11 @@ def _pygltflib_accessor(gltf: pygltflib.GLTF2, index: int) -> np.ndarray:
     """Independent dense decode (float/uint components, optional byteStride)."""
     acc = gltf.accessors[index]
     view = gltf.bufferViews[acc.bufferView]
-    data = gltf.binary_blob() if gltf.buffers[view.buffer].uri is None else \
-        gltf.get_data_from_buffer_uri(gltf.buffers[view.buffer].uri)
+    data = (
+        gltf.binary_blob()
+        if gltf.buffers[view.buffer].uri is None
+        else gltf.get_data_from_buffer_uri(gltf.buffers[view.buffer].uri)
+    )
     dtype = {5126: "<f4", 5125: "<u4", 5123: "<u2", 5121: "u1"}[acc.componentType]
     width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[acc.type]
     item = np.dtype(dtype).itemsize * width
@@ -135,16 +153,19 @@ def test_samples_match_pygltflib(path, samples_dir) -> None:
         m = read_mesh(doc, mi, node=nodes[0] if nodes else None)
         for pi, prim in enumerate(mesh.primitives):
             a, b = m.primitive_ranges[pi]
-            np.testing.assert_array_equal(m.positions[a:b],
-                                          _pygltflib_accessor(gltf, prim.attributes.POSITION))
+            np.testing.assert_array_equal(
+                m.positions[a:b], _pygltflib_accessor(gltf, prim.attributes.POSITION)
+            )
             if prim.attributes.WEIGHTS_0 is not None:
-                np.testing.assert_allclose(m.weights[a:b, :4],
-                                           _pygltflib_accessor(gltf, prim.attributes.WEIGHTS_0))
+                np.testing.assert_allclose(
+                    m.weights[a:b, :4], _pygltflib_accessor(gltf, prim.attributes.WEIGHTS_0)
+                )
             for ti, target in enumerate(prim.targets or []):
                 if "POSITION" in target:
                     np.testing.assert_array_equal(
                         m.targets[ti]["POSITION"][a:b],
-                        _pygltflib_accessor(gltf, target["POSITION"]))
+                        _pygltflib_accessor(gltf, target["POSITION"]),
+                    )
             if prim.indices is not None and (prim.mode or 4) == 4:
                 idx = _pygltflib_accessor(gltf, prim.indices).reshape(-1, 3) + a
                 assert np.isin(idx, m.triangles).all()

@@ -38,9 +38,9 @@ def test_fk_chain_known_answer() -> None:
     assert g.shape == (1, 3, 4, 4)
     # mid sits at (1, 1, 0) rotated 90 deg about z; tip's (2, 0, 0) maps to (0, 2, 0) there.
     np.testing.assert_allclose(g[0, 2, :3, 3], [1, 3, 0], atol=1e-15)
-    np.testing.assert_allclose(g[0, 2, :3, :3],
-                               2 * Rotation.from_euler("z", 90, degrees=True).as_matrix(),
-                               atol=1e-15)
+    np.testing.assert_allclose(
+        g[0, 2, :3, :3], 2 * Rotation.from_euler("z", 90, degrees=True).as_matrix(), atol=1e-15
+    )
 
 
 def test_fk_is_batched_over_poses() -> None:
@@ -87,8 +87,11 @@ def test_matrix_node_decomposed_and_kept_exact() -> None:
 
 
 def test_decompose_mirror() -> None:
-    m = compose_trs(np.zeros(3), Rotation.from_euler("y", 30, degrees=True).as_quat(),
-                    np.array([-2.0, 1.0, 1.0]))
+    m = compose_trs(
+        np.zeros(3),
+        Rotation.from_euler("y", 30, degrees=True).as_quat(),
+        np.array([-2.0, 1.0, 1.0]),
+    )
     t, q, s, exact = decompose_matrix(m)
     assert exact
     np.testing.assert_allclose(compose_trs(t, q, s), m, atol=1e-15)
@@ -137,9 +140,14 @@ def test_pose_overrides() -> None:
 
 def test_skin_joint_matrices() -> None:
     b = _chain_doc()
-    ibm = np.stack([np.linalg.inv(m) for m in
-                    read_skeleton(_chain_doc().build()).global_matrices(
-                        read_skeleton(_chain_doc().build()).rest_pose())[0][1:]])
+    ibm = np.stack(
+        [
+            np.linalg.inv(m)
+            for m in read_skeleton(_chain_doc().build()).global_matrices(
+                read_skeleton(_chain_doc().build()).rest_pose()
+            )[0][1:]
+        ]
+    )
     acc = b.accessor(ibm, mat4=True)
     b.add("skins", {"joints": [1, 2], "inverseBindMatrices": acc})
     b.add("skins", {"joints": [0]})

@@ -21,10 +21,12 @@ def _affine(rot: Rotation, t=(0.0, 0.0, 0.0), s=(1.0, 1.0, 1.0)) -> np.ndarray:
 def _random_rig(seed: int, v: int, j: int, k: int, scale: bool):
     rng = np.random.default_rng(seed)
     rots = Rotation.random(j, random_state=seed)
-    mats = np.stack([
-        _affine(rots[i], rng.normal(0, 2, 3), rng.uniform(0.5, 2.0, 3) if scale else (1, 1, 1))
-        for i in range(j)
-    ])
+    mats = np.stack(
+        [
+            _affine(rots[i], rng.normal(0, 2, 3), rng.uniform(0.5, 2.0, 3) if scale else (1, 1, 1))
+            for i in range(j)
+        ]
+    )
     joints = rng.integers(0, j, (v, k))
     weights = rng.uniform(0, 1, (v, k))
     weights[rng.uniform(size=(v, k)) < 0.3] = 0.0
@@ -43,8 +45,12 @@ def test_identity_joints_give_bind_positions() -> None:
 def test_lbs_known_answer() -> None:
     # Joint 0 translates by (1, 0, 0); joint 1 rotates 90 deg about z. A 50/50 vertex at
     # (1, 0, 0) goes to the mean of (2, 0, 0) and (0, 1, 0).
-    mats = np.stack([_affine(Rotation.identity(), (1, 0, 0)),
-                     _affine(Rotation.from_euler("z", 90, degrees=True))])
+    mats = np.stack(
+        [
+            _affine(Rotation.identity(), (1, 0, 0)),
+            _affine(Rotation.from_euler("z", 90, degrees=True)),
+        ]
+    )
     out = lbs(np.array([[1.0, 0, 0]]), np.array([[0, 1]]), np.array([[0.5, 0.5]]), mats)
     np.testing.assert_allclose(out, [[1.0, 0.5, 0.0]], atol=1e-15)
 
@@ -65,8 +71,9 @@ def test_unused_influences_may_hold_any_joint_index() -> None:
 
 def test_chunking_does_not_change_results() -> None:
     p, joints, weights, mats, _ = _random_rig(2, 101, 6, 4, True)
-    np.testing.assert_array_equal(lbs(p, joints, weights, mats, chunk=7),
-                                  lbs(p, joints, weights, mats))
+    np.testing.assert_array_equal(
+        lbs(p, joints, weights, mats, chunk=7), lbs(p, joints, weights, mats)
+    )
 
 
 def test_normals_use_inverse_transpose() -> None:
@@ -119,8 +126,7 @@ def test_unnormalized_weights_are_inverted_as_given() -> None:
     sculpt = rng.normal(size=(30, 3))
     deltas, report = invert_lbs(sculpt, p, joints, weights, mats)
     ok = np.setdiff1d(np.arange(30), report.regularized)
-    np.testing.assert_allclose(lbs(p + deltas, joints, weights, mats)[ok], sculpt[ok],
-                               atol=1e-9)
+    np.testing.assert_allclose(lbs(p + deltas, joints, weights, mats)[ok], sculpt[ok], atol=1e-9)
 
 
 def test_candy_wrapper_twist_is_detected_and_regularized() -> None:
@@ -160,8 +166,7 @@ def test_near_singular_damping_is_bounded_and_continuous() -> None:
         mats = np.stack([np.eye(4), _affine(Rotation.from_euler("x", theta, degrees=True))])
         p = np.zeros((1, 3))
         j, w = np.array([[0, 1]]), np.array([[0.5, 0.5]])
-        e, report = invert_lbs(lbs(p, j, w, mats) + residual, p, j, w, mats,
-                               cond_limit=cond_limit)
+        e, report = invert_lbs(lbs(p, j, w, mats) + residual, p, j, w, mats, cond_limit=cond_limit)
         cond = 1 / abs(np.cos(np.radians(theta) / 2))
         assert report.condition[0] == pytest.approx(cond, rel=1e-6)
         assert (report.count == 1) == (cond > cond_limit)
@@ -173,8 +178,9 @@ def test_near_singular_damping_is_bounded_and_continuous() -> None:
 
 def test_zero_weight_vertex() -> None:
     mats = np.tile(np.eye(4), (1, 1, 1))
-    e, report = invert_lbs(np.ones((1, 3)), np.zeros((1, 3)), np.array([[0]]),
-                           np.array([[0.0]]), mats)
+    e, report = invert_lbs(
+        np.ones((1, 3)), np.zeros((1, 3)), np.array([[0]]), np.array([[0.0]]), mats
+    )
     np.testing.assert_array_equal(e, 0.0)
     assert report.count == 1 and np.isinf(report.worst_condition)
 

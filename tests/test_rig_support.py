@@ -21,8 +21,9 @@ class DocBuilder:
         self.blob = bytearray()
         self.json: dict = {"asset": {"version": "2.0"}, "accessors": [], "bufferViews": []}
 
-    def accessor(self, array, component_type: int = 5126, *, mat4: bool = False,
-                 normalized: bool = False) -> int:
+    def accessor(
+        self, array, component_type: int = 5126, *, mat4: bool = False, normalized: bool = False
+    ) -> int:
         a = np.asarray(array)
         if mat4:
             # Math-convention (n, 4, 4) -> glTF column-major 16 floats per matrix.
@@ -34,10 +35,15 @@ class DocBuilder:
         while len(self.blob) % 4:
             self.blob.append(0)
         self.json["bufferViews"].append(
-            {"buffer": 0, "byteOffset": len(self.blob), "byteLength": len(data)})
+            {"buffer": 0, "byteOffset": len(self.blob), "byteLength": len(data)}
+        )
         self.blob += data
-        acc = {"bufferView": len(self.json["bufferViews"]) - 1, "componentType": component_type,
-               "count": count, "type": "MAT4" if mat4 else _TYPES[width]}
+        acc = {
+            "bufferView": len(self.json["bufferViews"]) - 1,
+            "componentType": component_type,
+            "count": count,
+            "type": "MAT4" if mat4 else _TYPES[width],
+        }
         if normalized:
             acc["normalized"] = True
         if width == 3 and not mat4 and component_type == 5126:
@@ -62,6 +68,6 @@ def test_builder_layout() -> None:
     doc = b.build()
     assert doc.json["accessors"][i]["type"] == "VEC3"
     view = doc.json["bufferViews"][doc.json["accessors"][m]["bufferView"]]
-    raw = np.frombuffer(bytes(doc.buffers[0][view["byteOffset"]:view["byteOffset"] + 64]), "<f4")
+    raw = np.frombuffer(bytes(doc.buffers[0][view["byteOffset"] : view["byteOffset"] + 64]), "<f4")
     # Column-major: the first four stored numbers are the first column.
     assert raw[:4].tolist() == [0.0, 4.0, 8.0, 12.0]

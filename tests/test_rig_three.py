@@ -68,7 +68,10 @@ def _times(clip) -> list[float]:
 def _run_three(node_dir: Path, path: Path, jobs: list[dict]) -> dict:
     proc = subprocess.run(
         ["node", str(node_dir / "three_pose.mjs"), str(path), json.dumps(jobs)],
-        capture_output=True, text=True, timeout=300, check=False,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
     )
     assert proc.returncode == 0, proc.stderr
     return json.loads(proc.stdout)
@@ -85,8 +88,9 @@ def compare_with_three(node_dir: Path, path: Path) -> float:
     three = _run_three(node_dir, path, jobs)
     assert three["meshes"], "three.js found no skinned mesh"
 
-    poses = [skeleton.rest_pose()] + [sample_clip(skeleton, c, j["times"])
-                                       for c, j in zip(clips, jobs[1:], strict=True)]
+    poses = [skeleton.rest_pose()] + [
+        sample_clip(skeleton, c, j["times"]) for c, j in zip(clips, jobs[1:], strict=True)
+    ]
     frame_of = []  # (job index, frame index) in three's output order
     for ji, job in enumerate(jobs):
         frame_of += [(ji, fi) for fi in range(len(job["times"]))]
@@ -99,8 +103,7 @@ def compare_with_three(node_dir: Path, path: Path) -> float:
         if node not in cache:
             mesh = read_mesh(doc, entry["mesh"], node=node)
             skin = read_skin(doc, mesh.skin)
-            cache[node] = (mesh, [pose_mesh_frames(mesh, skeleton, skin, p, node)
-                                  for p in poses])
+            cache[node] = (mesh, [pose_mesh_frames(mesh, skeleton, skin, p, node) for p in poses])
         mesh, ours = cache[node]
         start, stop = mesh.primitive_ranges[entry["primitive"]]
         assert entry["vertices"] == stop - start
@@ -114,8 +117,10 @@ def compare_with_three(node_dir: Path, path: Path) -> float:
                 f"node {node} primitive {entry['primitive']} clip {frame['clip']} "
                 f"t={frame['time']}: max error {err:.3g} of the diagonal"
             )
-    print(f"{path.name}: {len(three['meshes'])} skinned meshes, {len(frame_of)} frames, "
-          f"max error {worst:.3g} of the bbox diagonal")
+    print(
+        f"{path.name}: {len(three['meshes'])} skinned meshes, {len(frame_of)} frames, "
+        f"max error {worst:.3g} of the bbox diagonal"
+    )
     return worst
 
 

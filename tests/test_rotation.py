@@ -69,10 +69,12 @@ def test_xyz_order_applies_x_first_about_fixed_axes() -> None:
 def test_every_order_is_extrinsic_with_xyz_angles(order: str, matrix) -> None:
     a, b, c = 10.0, -35.0, 70.0
     expected = matrix(a, b, c)
-    np.testing.assert_allclose(parse_rotation(f"euler:{a},{b},{c}:{order}").as_matrix(),
-                               expected, atol=1e-12)
-    np.testing.assert_allclose(parse_rotation(f"euler:{a},{b},{c}:{order.lower()}").as_matrix(),
-                               expected, atol=1e-12)
+    np.testing.assert_allclose(
+        parse_rotation(f"euler:{a},{b},{c}:{order}").as_matrix(), expected, atol=1e-12
+    )
+    np.testing.assert_allclose(
+        parse_rotation(f"euler:{a},{b},{c}:{order.lower()}").as_matrix(), expected, atol=1e-12
+    )
     mapping = rotation_from_mapping({"euler_deg": [a, b, c], "order": order})
     np.testing.assert_allclose(mapping.as_matrix(), expected, atol=1e-12)
     # Blender/scipy: extrinsic lowercase sequence with angles in sequence order
@@ -84,9 +86,11 @@ def test_every_order_is_extrinsic_with_xyz_angles(order: str, matrix) -> None:
 def test_quat_and_axis_forms() -> None:
     q = as_quat(parse_rotation("quat:0,0,0.7071,0.7071"))  # rounded: normalized silently
     np.testing.assert_allclose(q, [0, 0, S, S], atol=1e-12)
-    np.testing.assert_allclose(as_quat(parse_rotation("quat: 0, 0, -0.7071067811865476, "
-                                                      "-0.7071067811865476")),
-                               [0, 0, S, S], atol=1e-12)  # w >= 0
+    np.testing.assert_allclose(
+        as_quat(parse_rotation("quat: 0, 0, -0.7071067811865476, -0.7071067811865476")),
+        [0, 0, S, S],
+        atol=1e-12,
+    )  # w >= 0
     r = parse_rotation("axis:0,0,2,90")
     np.testing.assert_allclose(r.apply(X), Y, atol=1e-12)
     assert parse_rotation("identity").magnitude() == 0
@@ -106,9 +110,24 @@ def test_joint_assignment() -> None:
 
 @pytest.mark.parametrize(
     "text",
-    ["", "euler", "euler:1,2", "euler:1,2,3,4", "euler:a,b,c", "euler:1,2,3:XXY",
-     "euler:1,2,3:XY", "euler:nan,0,0", "quat:0,0,0,0", "quat:0,0,0,2", "quat:1,2,3",
-     "axis:0,0,0,90", "axis:1,0,0", "rotvec:1,2,3", "90,0,0", "identity:1"],
+    [
+        "",
+        "euler",
+        "euler:1,2",
+        "euler:1,2,3,4",
+        "euler:a,b,c",
+        "euler:1,2,3:XXY",
+        "euler:1,2,3:XY",
+        "euler:nan,0,0",
+        "quat:0,0,0,0",
+        "quat:0,0,0,2",
+        "quat:1,2,3",
+        "axis:0,0,0,90",
+        "axis:1,0,0",
+        "rotvec:1,2,3",
+        "90,0,0",
+        "identity:1",
+    ],
 )
 def test_bad_text_is_an_input_error_naming_the_forms(text: str) -> None:
     with pytest.raises(InputError) as info:
@@ -118,10 +137,18 @@ def test_bad_text_is_an_input_error_naming_the_forms(text: str) -> None:
 
 @pytest.mark.parametrize(
     "value",
-    [{}, {"euler_deg": [1, 2, 3], "quaternion": [0, 0, 0, 1]}, {"euler_deg": [1, 2]},
-     {"euler_deg": "1,2,3"}, {"euler_deg": [1, 2, 3], "order": "XYX"},
-     {"euler_deg": [1, 2, 3], "oder": "XYZ"}, {"quaternion": [0, 0, 0, 3]},
-     {"axis": [0, 0, 1]}, {"euler_deg": [True, 0, 0]}, [1, 2, 3]],
+    [
+        {},
+        {"euler_deg": [1, 2, 3], "quaternion": [0, 0, 0, 1]},
+        {"euler_deg": [1, 2]},
+        {"euler_deg": "1,2,3"},
+        {"euler_deg": [1, 2, 3], "order": "XYX"},
+        {"euler_deg": [1, 2, 3], "oder": "XYZ"},
+        {"quaternion": [0, 0, 0, 3]},
+        {"axis": [0, 0, 1]},
+        {"euler_deg": [True, 0, 0]},
+        [1, 2, 3],
+    ],
 )
 def test_bad_mapping_is_an_input_error(value) -> None:
     with pytest.raises(InputError):
@@ -140,8 +167,10 @@ def test_normalize_tolerance() -> None:
         normalize_quaternion([0, 0, 0, 1.002])
 
 
-@given(st.lists(st.floats(-179, 179), min_size=3, max_size=3),
-       st.sampled_from(["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"]))
+@given(
+    st.lists(st.floats(-179, 179), min_size=3, max_size=3),
+    st.sampled_from(["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"]),
+)
 def test_format_round_trips(angles: list[float], order: str) -> None:
     r = euler_rotation(angles, order)
     back = to_rotation(format_rotation(r, digits=17))

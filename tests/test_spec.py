@@ -62,24 +62,49 @@ output: {animations: all, sample_rate: 30, tolerance: auto}
 
 
 def test_frame_is_converted_with_fps() -> None:
-    spec = parse_spec(MINIMAL.replace("{joints: {lowerarm: {euler_deg: [0, 0, 90]}}}",
-                                      "{animation: Flex, frame: 12, fps: 24}"))
+    spec = parse_spec(
+        MINIMAL.replace(
+            "{joints: {lowerarm: {euler_deg: [0, 0, 90]}}}", "{animation: Flex, frame: 12, fps: 24}"
+        )
+    )
     assert spec.examples[0].pose.clip_time() == pytest.approx(0.5)
 
 
 @pytest.mark.parametrize(
     ("text", "line", "field", "problem"),
     [
-        (MINIMAL.replace("mesh: Arm", "mesh: Arm\nsolver: {method: rbf}"), 3, "solver.method",
-         "'psd' or 'wpsd'"),
-        (MINIMAL.replace("sculpt: flex.obj", "sculpt: flex.obj\n    corrective: {morph_target: a}"),
-         4, "examples[0]", "exactly one of 'sculpt'"),
-        (MINIMAL.replace("euler_deg: [0, 0, 90]", "euler_deg: [0, 90]"), 5,
-         "examples[0].pose.joints.lowerarm.euler_deg", "at least 3"),
-        (MINIMAL + "output: {sample_rat: 30}\n", 7, "output.sample_rat",
-         "allowed here: animations, sample_rate"),
-        (MINIMAL.replace("mesh: Arm", "mesh: Arm\nsolver: {kernel: gauss}"), 3, "solver.kernel",
-         "allowed: gaussian"),
+        (
+            MINIMAL.replace("mesh: Arm", "mesh: Arm\nsolver: {method: rbf}"),
+            3,
+            "solver.method",
+            "'psd' or 'wpsd'",
+        ),
+        (
+            MINIMAL.replace(
+                "sculpt: flex.obj", "sculpt: flex.obj\n    corrective: {morph_target: a}"
+            ),
+            4,
+            "examples[0]",
+            "exactly one of 'sculpt'",
+        ),
+        (
+            MINIMAL.replace("euler_deg: [0, 0, 90]", "euler_deg: [0, 90]"),
+            5,
+            "examples[0].pose.joints.lowerarm.euler_deg",
+            "at least 3",
+        ),
+        (
+            MINIMAL + "output: {sample_rat: 30}\n",
+            7,
+            "output.sample_rat",
+            "allowed here: animations, sample_rate",
+        ),
+        (
+            MINIMAL.replace("mesh: Arm", "mesh: Arm\nsolver: {kernel: gauss}"),
+            3,
+            "solver.kernel",
+            "allowed: gaussian",
+        ),
     ],
 )
 def test_errors_name_file_line_and_field(text: str, line: int, field: str, problem: str) -> None:

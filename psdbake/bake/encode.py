@@ -89,11 +89,12 @@ def encode_psd(solver: PSDSolver, correctives: np.ndarray, frames: np.ndarray) -
         worst = np.zeros(len(weights))
         step = 3 * _vertices_per_block(len(weights))
         for lo in range(0, flat.shape[1], step):  # bounded memory: (F, block) at a time
-            worst = np.maximum(worst, _max_vertex_norm(diff @ flat[:, lo:lo + step]))
+            worst = np.maximum(worst, _max_vertex_norm(diff @ flat[:, lo : lo + step]))
         return worst
 
-    return Encoding(support, targets, exact, example_weights,
-                    np.eye(solver.n_examples)[:, keep], 0.0, error_of)
+    return Encoding(
+        support, targets, exact, example_weights, np.eye(solver.n_examples)[:, keep], 0.0, error_of
+    )
 
 
 def _vertices_per_block(frames: int) -> int:
@@ -111,13 +112,18 @@ def _max_vertex_norm(flat: np.ndarray) -> np.ndarray:
 class _ExactWPSD:
     """Exact WPSD correctives (F, |chunk|, 3) over vertex chunks, cached when they fit."""
 
-    def __init__(self, build: Callable[[np.ndarray], wpsd.WPSDSolver], frames: np.ndarray,
-                 correctives: np.ndarray, support: np.ndarray) -> None:
+    def __init__(
+        self,
+        build: Callable[[np.ndarray], wpsd.WPSDSolver],
+        frames: np.ndarray,
+        correctives: np.ndarray,
+        support: np.ndarray,
+    ) -> None:
         self.build, self.frames, self.support = build, frames, support
         self.correctives = correctives
         per_vertex = frames.shape[0] * 3 * 8
         size = max(1, CHUNK_BYTES // per_vertex)
-        self.chunks = [support[i:i + size] for i in range(0, support.size, size)]
+        self.chunks = [support[i : i + size] for i in range(0, support.size, size)]
         total = support.size * per_vertex // 2  # float32
         self.cache: list[np.ndarray] | None = [] if total <= CACHE_BYTES else None
 
@@ -162,12 +168,20 @@ def encode_wpsd(
     n_frames = frames.shape[0]
     if support.size == 0:  # no example moves anything: nothing to encode
         empty = np.zeros((correctives.shape[0], 0))
-        return Encoding(support, np.zeros((0, 0, 3)), np.zeros((n_frames, 0)), empty, empty,
-                        0.0, lambda w: np.zeros(w.shape[0]))
+        return Encoding(
+            support,
+            np.zeros((0, 0, 3)),
+            np.zeros((n_frames, 0)),
+            empty,
+            empty,
+            0.0,
+            lambda w: np.zeros(w.shape[0]),
+        )
 
     def build(verts: np.ndarray) -> wpsd.WPSDSolver:
-        return wpsd.solve(wpsd.build(example_features, names, skin_weights[verts],
-                                     space=space, **solver_options))
+        return wpsd.solve(
+            wpsd.build(example_features, names, skin_weights[verts], space=space, **solver_options)
+        )
 
     exact = _ExactWPSD(build, frames, correctives, support)
     gram = np.zeros((n_frames, n_frames))
@@ -195,7 +209,7 @@ def encode_wpsd(
             step = 3 * _vertices_per_block(n_frames)
             for _, block in exact:
                 for lo in range(0, block.shape[1], step):
-                    b = block[:, lo:lo + step].astype(np.float32, copy=False)
+                    b = block[:, lo : lo + step].astype(np.float32, copy=False)
                     worst = np.maximum(worst, _max_vertex_norm(b - u @ (u.T @ b)))
             measured[rank] = worst
         return measured[rank]
@@ -238,10 +252,17 @@ def encode_wpsd(
         for cols, block in exact:
             t = targets[:, cols]
             for lo in range(0, block.shape[1], step):
-                b = block[: w.shape[0], lo:lo + step].astype(np.float64, copy=False)
-                worst = np.maximum(worst, _max_vertex_norm(b - w @ t[:, lo:lo + step]))
+                b = block[: w.shape[0], lo : lo + step].astype(np.float64, copy=False)
+                worst = np.maximum(worst, _max_vertex_norm(b - w @ t[:, lo : lo + step]))
         return worst
 
     example_weights = weights[n_clip_frames:]
-    return Encoding(support, targets.reshape(rank, support.size, 3), weights,
-                    example_weights, example_weights, exact_error, error_of)
+    return Encoding(
+        support,
+        targets.reshape(rank, support.size, 3),
+        weights,
+        example_weights,
+        example_weights,
+        exact_error,
+        error_of,
+    )

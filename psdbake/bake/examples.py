@@ -93,8 +93,9 @@ def resolve_pose(pose: PoseSpec, rig: BakeRig, spec: Spec, where: str) -> NodePo
 def skinning_at(rig: BakeRig, pose: NodePose) -> tuple[np.ndarray, np.ndarray]:
     """(joint matrices (J, 4, 4), morphed bind positions (V, 3)) at a one-frame pose."""
     mats = joint_matrices(rig.skin, rig.skeleton.global_matrices(pose))[0]
-    base = morphed_positions(rig.mesh, morph_weights(rig.mesh, rig.skeleton, pose,
-                                                     rig.mesh_node)[0])
+    base = morphed_positions(
+        rig.mesh, morph_weights(rig.mesh, rig.skeleton, pose, rig.mesh_node)[0]
+    )
     return mats, base
 
 
@@ -105,16 +106,19 @@ def resolve_example(
     pose = resolve_pose(example.pose, rig, spec, f"{where}.pose")
     mesh = rig.mesh
     if example.corrective is not None:
-        target = find_target(mesh, example.corrective.morph_target, spec,
-                             f"{where}.corrective.morph_target")
+        target = find_target(
+            mesh, example.corrective.morph_target, spec, f"{where}.corrective.morph_target"
+        )
         delta = mesh.targets[target].get("POSITION", np.zeros_like(mesh.positions)).copy()
-        return Example(example.name, pose, delta, f"morph_target:{mesh.target_names[target]}",
-                       None, None)
+        return Example(
+            example.name, pose, delta, f"morph_target:{mesh.target_names[target]}", None, None
+        )
     sculpt_path = (spec.path.parent / example.sculpt).resolve()
     sculpt = read_positions(sculpt_path, expected_vertices=mesh.vertex_count)
     mats, base = skinning_at(rig, pose)
-    delta, report = invert_lbs(sculpt, base, mesh.joints, mesh.weights, mats,
-                               floor=NOISE_FLOOR * tolerance)
+    delta, report = invert_lbs(
+        sculpt, base, mesh.joints, mesh.weights, mats, floor=NOISE_FLOOR * tolerance
+    )
     return Example(example.name, pose, delta, str(sculpt_path), sculpt, report)
 
 

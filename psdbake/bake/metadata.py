@@ -56,8 +56,9 @@ from psdbake.psd.solve import PSDSolver, postprocess
 FORMAT_VERSION = 1
 
 
-def driver_block(solver: PSDSolver, binding: PoseSpaceBinding, rig: BakeRig,
-                 target_weights: np.ndarray) -> dict:
+def driver_block(
+    solver: PSDSolver, binding: PoseSpaceBinding, rig: BakeRig, target_weights: np.ndarray
+) -> dict:
     """The ``drivers`` member: ``solver.describe()`` plus the controls' nodes and rests."""
     block = solver.describe()
     controls = []
@@ -78,8 +79,16 @@ def driver_block(solver: PSDSolver, binding: PoseSpaceBinding, rig: BakeRig,
     return block
 
 
-def bake_block(*, method: str, first: int, names: list[str], nodes: list[int],
-               created: dict[str, bool], channels: list[dict], drivers: dict) -> dict:
+def bake_block(
+    *,
+    method: str,
+    first: int,
+    names: list[str],
+    nodes: list[int],
+    created: dict[str, bool],
+    channels: list[dict],
+    drivers: dict,
+) -> dict:
     return {
         "version": FORMAT_VERSION,
         "generator": f"psdbake {__version__}",
@@ -111,23 +120,31 @@ class DriverEvaluator:
     @classmethod
     def from_block(cls, drivers: dict) -> DriverEvaluator:
         controls = drivers["controls"]
-        space = PoseSpace([
-            Control(
-                c["name"], kind=c["kind"],
-                parameterization=c["parameterization"] or "rotvec",
-                twist_axis=tuple(c["twist_axis"]) if c["twist_axis"] else "x",
-                swing_dims=int(c["swing_dims"]), scale=float(c["scale"]),
-            )
-            for c in controls
-        ])
+        space = PoseSpace(
+            [
+                Control(
+                    c["name"],
+                    kind=c["kind"],
+                    parameterization=c["parameterization"] or "rotvec",
+                    twist_axis=tuple(c["twist_axis"]) if c["twist_axis"] else "x",
+                    swing_dims=int(c["swing_dims"]),
+                    scale=float(c["scale"]),
+                )
+                for c in controls
+            ]
+        )
         n = len(drivers["features"])
         return cls(
-            space, controls, np.asarray(drivers["features"], dtype=np.float64),
-            drivers["kernel"], float(drivers["sigma"]),
+            space,
+            controls,
+            np.asarray(drivers["features"], dtype=np.float64),
+            drivers["kernel"],
+            float(drivers["sigma"]),
             np.asarray(drivers["matrix"], dtype=np.float64).reshape(n, n),
             np.asarray(drivers["powers"], dtype=np.int64).reshape(-1, space.n_features),
             np.asarray(drivers["poly_matrix"], dtype=np.float64).reshape(-1, n),
-            bool(drivers["clamp"]), drivers["normalize"],
+            bool(drivers["clamp"]),
+            drivers["normalize"],
             np.asarray(drivers["target_weights"], dtype=np.float64).reshape(n, -1),
         )
 
@@ -136,8 +153,10 @@ class DriverEvaluator:
         from psdbake.psd.kernels import evaluate_kernel, polynomial_matrix
 
         x = self.space.features(values)
-        c = evaluate_kernel(self.kernel, self.space.distance_matrix(x, self.features),
-                            self.sigma) @ self.matrix
+        c = (
+            evaluate_kernel(self.kernel, self.space.distance_matrix(x, self.features), self.sigma)
+            @ self.matrix
+        )
         if self.powers.shape[0]:
             c = c + polynomial_matrix(x / self.sigma, self.powers) @ self.poly_matrix
         return postprocess(c, self.clamp, self.normalize)
@@ -173,7 +192,8 @@ class DriverEvaluator:
             elif morph_weights is None:  # at rest: no offset from the rest weight
                 values.append(np.zeros(poses))
             else:
-                w = np.broadcast_to(np.atleast_2d(morph_weights), (poses, len(
-                    np.atleast_2d(morph_weights)[0])))
+                w = np.broadcast_to(
+                    np.atleast_2d(morph_weights), (poses, len(np.atleast_2d(morph_weights)[0]))
+                )
                 values.append(w[:, c["target"]] - c["rest_value"])
         return self.weights(values)

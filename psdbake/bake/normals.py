@@ -216,8 +216,9 @@ def normal_deltas(
     d = np.asarray(position_deltas, dtype=np.float64)
     if d.shape != p.shape:
         raise ValueError(f"position_deltas must be finite with shape {p.shape}, got {d.shape}")
-    return normal_deltas_shared(p, triangles, d[None], scheme, groups=groups,
-                                min_delta=min_delta)[0]
+    return normal_deltas_shared(p, triangles, d[None], scheme, groups=groups, min_delta=min_delta)[
+        0
+    ]
 
 
 def normal_deltas_shared(
@@ -247,8 +248,11 @@ def normal_deltas_shared(
     moved = np.any(d != 0, axis=(0, 2))
     if not moved.any() or len(tri) == 0:
         return out
-    group = ((weld_groups(p) if groups is None else np.asarray(groups, dtype=np.int64))
-             if scheme.weld else np.arange(len(p), dtype=np.int64))
+    group = (
+        (weld_groups(p) if groups is None else np.asarray(groups, dtype=np.int64))
+        if scheme.weld
+        else np.arange(len(p), dtype=np.int64)
+    )
     touched = np.zeros(len(p), dtype=bool)
     touched[tri[moved[tri].any(axis=1)]] = True
     if scheme.weld:
@@ -333,8 +337,11 @@ def _face_contributions(
     # Corner angles: every pair of edges of a triangle spans |cross| = 2 * area, so
     # angle_c = atan2(2 * area, dot of the two edges leaving corner c) (accurate near 0, pi).
     dots = np.stack(
-        [np.einsum("ij,ij->i", e1, e2), -np.einsum("ij,ij->i", e1, e3),
-         np.einsum("ij,ij->i", e2, e3)],
+        [
+            np.einsum("ij,ij->i", e1, e2),
+            -np.einsum("ij,ij->i", e1, e3),
+            np.einsum("ij,ij->i", e2, e3),
+        ],
         axis=1,
     )
     angles = np.arctan2(length[:, None], dots)  # (F, 3)

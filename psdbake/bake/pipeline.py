@@ -115,24 +115,36 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
         except GltfError as exc:
             raise spec.error("mesh", f"{exc.message} in {doc.path}") from None
         stripped = write.strip_bake(doc, mesh_index)
-        notes = [f"replaced the previous psdbake bake of mesh {mesh_index} ({stripped} "
-                 "targets with their driver curves); a bake holds every region of a mesh, "
-                 "so put all its examples in one spec"] if stripped else []
+        notes = (
+            [
+                f"replaced the previous psdbake bake of mesh {mesh_index} ({stripped} "
+                "targets with their driver curves); a bake holds every region of a mesh, "
+                "so put all its examples in one spec"
+            ]
+            if stripped
+            else []
+        )
         rig = load_rig(doc, mesh_index)
         binding = bind_pose_space(spec, rig)
-        tolerance = (AUTO_TOLERANCE * rig.bbox_diagonal() if spec.output.tolerance == "auto"
-                     else float(spec.output.tolerance))
+        tolerance = (
+            AUTO_TOLERANCE * rig.bbox_diagonal()
+            if spec.output.tolerance == "auto"
+            else float(spec.output.tolerance)
+        )
         if not tolerance > 0:
-            raise spec.error("output.tolerance",
-                             f"mesh {rig.mesh.name!r} has no extent: give a tolerance")
+            raise spec.error(
+                "output.tolerance", f"mesh {rig.mesh.name!r} has no extent: give a tolerance"
+            )
         clips = _selected_clips(spec, rig)
     with timer("examples"):
-        examples = [resolve_example(e, i, rig, spec, tolerance)
-                    for i, e in enumerate(spec.examples)]
+        examples = [
+            resolve_example(e, i, rig, spec, tolerance) for i, e in enumerate(spec.examples)
+        ]
     with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
-    return Prepared(doc, spec, rig, binding, examples, solver, clips, tolerance,
-                    bool(stripped), notes)
+    return Prepared(
+        doc, spec, rig, binding, examples, solver, clips, tolerance, bool(stripped), notes
+    )
 
 
 @contextmanager
@@ -156,23 +168,29 @@ def _selected_clips(spec: Spec, rig: BakeRig) -> list[Clip]:
         except InputError as exc:
             raise spec.error(f"output.animations[{i}]", exc.message) from None
         if any(c.index == clip.index for c in out):
-            raise spec.error(f"output.animations[{i}]", f"animation {clip.name!r} is listed "
-                             "twice")
+            raise spec.error(f"output.animations[{i}]", f"animation {clip.name!r} is listed twice")
         out.append(clip)
     return out
 
 
-def _solve_psd(spec: Spec, binding: PoseSpaceBinding, rig: BakeRig, examples: list[Example],
-               notes: list[str]) -> PSDSolver:
+def _solve_psd(
+    spec: Spec, binding: PoseSpaceBinding, rig: BakeRig, examples: list[Example], notes: list[str]
+) -> PSDSolver:
     """The cardinal PSD system over the examples (also the WPSD drivers' live fallback)."""
     s = spec.solver
     features = np.concatenate([binding.features(rig, e.pose) for e in examples])
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", IllConditionedWarning)
         system = build_psd(
-            features, [e.name for e in examples], space=binding.space, kernel=s.kernel,
-            sigma=None if s.sigma == "auto" else float(s.sigma), degree=s.polynomial,
-            ridge=s.regularization, include_rest=s.rest_example, clamp=s.clamp,
+            features,
+            [e.name for e in examples],
+            space=binding.space,
+            kernel=s.kernel,
+            sigma=None if s.sigma == "auto" else float(s.sigma),
+            degree=s.polynomial,
+            ridge=s.regularization,
+            include_rest=s.rest_example,
+            clamp=s.clamp,
             normalize=s.normalize_mode() if s.method == "psd" else "none",
         )
         solver = solve_psd(system)
@@ -180,8 +198,7 @@ def _solve_psd(spec: Spec, binding: PoseSpaceBinding, rig: BakeRig, examples: li
     return solver
 
 
-def _solver_correctives(solver: PSDSolver, examples: list[Example], vertices: int
-                        ) -> np.ndarray:
+def _solver_correctives(solver: PSDSolver, examples: list[Example], vertices: int) -> np.ndarray:
     """(N, V, 3) correctives in solver order (rest first when present, zeros)."""
     out = np.zeros((solver.n_examples, vertices, 3))
     offset = 0 if solver.rest_index is None else 1
@@ -202,8 +219,9 @@ def _clip_frames(prep: Prepared, scale: np.ndarray) -> list[ClipFrames]:
     out = []
     limit = REFINE_SHARE * prep.tolerance
     for clip in prep.clips:
-        times = drivers.sample_times(clip.keyframe_times(), clip.start, clip.duration,
-                                     prep.spec.output.sample_rate)
+        times = drivers.sample_times(
+            clip.keyframe_times(), clip.start, clip.duration, prep.spec.output.sample_rate
+        )
         times = _with_step_edges(clip, times)
         weights = prep.solver.evaluate(_features_at(prep, clip, times))
         for _ in range(REFINE_DEPTH):
@@ -242,8 +260,11 @@ def _features_at(prep: Prepared, clip: Clip, times: np.ndarray) -> np.ndarray:
 
 
 def _encode(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray) -> Encoding:
-    clip_features = (np.concatenate([f.features for f in frames]) if frames
-                     else np.zeros((0, prep.binding.space.n_features)))
+    clip_features = (
+        np.concatenate([f.features for f in frames])
+        if frames
+        else np.zeros((0, prep.binding.space.n_features))
+    )
     s = prep.spec.solver
     if s.method == "psd":
         return encode_psd(prep.solver, correctives, clip_features)
@@ -252,15 +273,26 @@ def _encode(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray) -
     start = 0 if prep.solver.rest_index is None else 1
     # sigma auto: WPSD takes each weight row's own mean pairwise distance in its weighted
     # metric (a global sigma leaves vertices bound to one control near-singular).
-    options = dict(kernel=s.kernel, sigma=None if s.sigma == "auto" else float(s.sigma),
-                   degree=s.polynomial,
-                   ridge=s.regularization, include_rest=s.rest_example, clamp=s.clamp,
-                   normalize=s.normalize_mode())
+    options = dict(
+        kernel=s.kernel,
+        sigma=None if s.sigma == "auto" else float(s.sigma),
+        degree=s.polynomial,
+        ridge=s.regularization,
+        include_rest=s.rest_example,
+        clamp=s.clamp,
+        normalize=s.normalize_mode(),
+    )
     return encode_wpsd(
-        prep.binding.space, names[start:], example_features[start:], correctives,
-        prep.binding.skin_weights(prep.rig), np.concatenate([clip_features, example_features]),
-        clip_features.shape[0], budget=WPSD_BASIS_SHARE * prep.tolerance,
-        max_targets=prep.spec.output.max_targets, solver_options=options,
+        prep.binding.space,
+        names[start:],
+        example_features[start:],
+        correctives,
+        prep.binding.skin_weights(prep.rig),
+        np.concatenate([clip_features, example_features]),
+        clip_features.shape[0],
+        budget=WPSD_BASIS_SHARE * prep.tolerance,
+        max_targets=prep.spec.output.max_targets,
+        solver_options=options,
     )
 
 
@@ -274,7 +306,8 @@ def _target_data(prep: Prepared, enc: Encoding, names: list[str]) -> list[write.
             prep.warnings.append(
                 f"the mesh's normals match no standard recipe (closest: {scheme.weighting}"
                 f"{', welded' if scheme.weld else ''}, max {scheme.max_angle_deg:.2g} deg off);"
-                " normal deltas carry the shape change onto them")
+                " normal deltas carry the shape change onto them"
+            )
     groups = weld_groups(mesh.positions) if scheme is not None and scheme.weld else None
     positions = np.zeros((len(names), mesh.vertex_count, 3))
     positions[:, enc.support] = enc.targets
@@ -283,14 +316,20 @@ def _target_data(prep: Prepared, enc: Encoding, names: list[str]) -> list[write.
     shared = None
     if scheme is not None and prep.spec.solver.method == "wpsd":
         # a WPSD basis: every target spans the same support, so share its region
-        shared = normal_deltas_shared(mesh.positions, mesh.triangles, positions, scheme,
-                                      groups=groups)
+        shared = normal_deltas_shared(
+            mesh.positions, mesh.triangles, positions, scheme, groups=groups
+        )
     out = []
     for m, name in enumerate(names):
         attrs = {"POSITION": positions[m]}
         if scheme is not None:
-            dn = shared[m] if shared is not None else normal_deltas(
-                mesh.positions, mesh.triangles, positions[m], scheme, groups=groups)
+            dn = (
+                shared[m]
+                if shared is not None
+                else normal_deltas(
+                    mesh.positions, mesh.triangles, positions[m], scheme, groups=groups
+                )
+            )
             attrs["NORMAL"] = dn
             if mesh.tangents is not None:
                 attrs["TANGENT"] = tangent_deltas(mesh.normals, mesh.tangents, dn)
@@ -303,12 +342,16 @@ def _lerp_keys(times: np.ndarray, kept: np.ndarray, values: np.ndarray) -> np.nd
     kt = times[kept].astype(np.float32).astype(np.float64)
     kv = values[kept].astype(np.float32).astype(np.float64)
     t = times.astype(np.float32).astype(np.float64)
-    return np.stack([np.interp(t, kt, kv[:, m]) for m in range(values.shape[1])], axis=1) \
-        if values.shape[1] else np.zeros((len(times), 0))
+    return (
+        np.stack([np.interp(t, kt, kv[:, m]) for m in range(values.shape[1])], axis=1)
+        if values.shape[1]
+        else np.zeros((len(times), 0))
+    )
 
 
-def _write_curves(prep: Prepared, enc: Encoding, frames: list[ClipFrames]
-                  ) -> tuple[list[dict], list[ClipReport], list[np.ndarray]]:
+def _write_curves(
+    prep: Prepared, enc: Encoding, frames: list[ClipFrames]
+) -> tuple[list[dict], list[ClipReport], list[np.ndarray]]:
     """Reduce each clip's target weights and merge them into its weights channels.
 
     Returns the channel records for the metadata, per-clip reports (errors filled in by
@@ -316,7 +359,7 @@ def _write_curves(prep: Prepared, enc: Encoding, frames: list[ClipFrames]
     """
     mesh = prep.rig.mesh
     n_targets = enc.targets.shape[0]
-    scale = np.sqrt((enc.targets ** 2).sum(axis=2)).max(axis=1)  # largest move per target
+    scale = np.sqrt((enc.targets**2).sum(axis=2)).max(axis=1)  # largest move per target
     budget = REDUCTION_SHARE * max(prep.tolerance - enc.exact_error, 0.0)
     records: list[dict] = []
     dead: list[int] = []
@@ -325,15 +368,21 @@ def _write_curves(prep: Prepared, enc: Encoding, frames: list[ClipFrames]
         for node in nodes:
             default = prep.rig.skeleton.default_weights.get(node, mesh.default_weights)
             record, previous = write.widen_channel(
-                prep.doc, clip.index, node, times, values, mesh.target_count,
-                np.asarray(default, dtype=np.float64))
+                prep.doc,
+                clip.index,
+                node,
+                times,
+                values,
+                mesh.target_count,
+                np.asarray(default, dtype=np.float64),
+            )
             records.append(record)
             dead.extend(previous)
 
     reports, baked = [], []
     offset = 0
     for f in frames:
-        w = enc.frame_weights[offset:offset + len(f.times)]
+        w = enc.frame_weights[offset : offset + len(f.times)]
         offset += len(f.times)
         kept = drivers.reduce_keys(f.times, w, scale, budget)
         baked.append(_lerp_keys(f.times, kept, w))
@@ -344,8 +393,11 @@ def _write_curves(prep: Prepared, enc: Encoding, frames: list[ClipFrames]
     selected = {c.index for c in prep.clips}
     for clip in prep.rig.clips:
         if clip.index not in selected:
-            animated = [n for n in mesh.nodes
-                        if write.find_weights_channel(prep.doc, clip.index, n) is not None]
+            animated = [
+                n
+                for n in mesh.nodes
+                if write.find_weights_channel(prep.doc, clip.index, n) is not None
+            ]
             widen(clip, animated, np.array([clip.start]), np.zeros((1, n_targets)))
     write.drop_unused_accessors(prep.doc, dead)
     return records, reports, baked
@@ -364,52 +416,74 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         enc = _encode(prep, frames, correctives)
     n_targets = enc.targets.shape[0]
     if n_targets == 0 or not enc.support.size:
-        raise SpecError("no example moves any vertex (every corrective is below the noise "
-                        f"floor, {NOISE_FLOOR * prep.tolerance:.3g} model units): nothing "
-                        "to bake; are the sculpts the posed mesh itself?", path=spec.path)
+        raise SpecError(
+            "no example moves any vertex (every corrective is below the noise "
+            f"floor, {NOISE_FLOOR * prep.tolerance:.3g} model units): nothing "
+            "to bake; are the sculpts the posed mesh itself?",
+            path=spec.path,
+        )
     if spec.solver.method == "psd":
-        names = [f"{spec.output.target_prefix}{n}" for k, n in enumerate(prep.solver.names)
-                 if k != prep.solver.rest_index]
+        names = [
+            f"{spec.output.target_prefix}{n}"
+            for k, n in enumerate(prep.solver.names)
+            if k != prep.solver.rest_index
+        ]
     else:
         names = [f"{spec.output.target_prefix}basis_{m}" for m in range(n_targets)]
     bytes_before = sum(len(b) for b in prep.doc.buffers)
     with timer("targets"):
         targets = _target_data(prep, enc, names)
-        first = write.add_targets(prep.doc, mesh.index, mesh.primitive_ranges, targets,
-                                  sparse=spec.output.sparse)
-        created = write.extend_target_lists(prep.doc, mesh.index, mesh.nodes,
-                                            mesh.target_names, names)
+        first = write.add_targets(
+            prep.doc, mesh.index, mesh.primitive_ranges, targets, sparse=spec.output.sparse
+        )
+        created = write.extend_target_lists(
+            prep.doc, mesh.index, mesh.nodes, mesh.target_names, names
+        )
     with timer("curves"):
         records, clip_reports, baked_weights = _write_curves(prep, enc, frames)
     with timer("verify"):
-        errors = (enc.error_of(np.concatenate(baked_weights)) if baked_weights
-                  else np.zeros(0))
+        errors = enc.error_of(np.concatenate(baked_weights)) if baked_weights else np.zeros(0)
         offset = 0
         for report in clip_reports:
-            report.max_error = float(errors[offset:offset + report.samples].max(initial=0.0))
+            report.max_error = float(errors[offset : offset + report.samples].max(initial=0.0))
             offset += report.samples
         example_reports = _example_reports(prep, enc)
     drivers_meta = metadata.driver_block(prep.solver, prep.binding, rig, enc.mixing)
-    block = metadata.bake_block(method=spec.solver.method, first=first, names=names,
-                                nodes=mesh.nodes, created=created, channels=records,
-                                drivers=drivers_meta)
+    block = metadata.bake_block(
+        method=spec.solver.method,
+        first=first,
+        names=names,
+        nodes=mesh.nodes,
+        created=created,
+        channels=records,
+        drivers=drivers_meta,
+    )
     prep.doc.json["meshes"][mesh.index].setdefault("extras", {})[write.META_KEY] = block
     report = BakeReport(
-        method=spec.solver.method, mesh=mesh.name, vertices=mesh.vertex_count,
-        tolerance=prep.tolerance, sigma=prep.solver.sigma, kernel=prep.solver.kernel,
-        condition=prep.solver.condition, targets_added=n_targets,
+        method=spec.solver.method,
+        mesh=mesh.name,
+        vertices=mesh.vertex_count,
+        tolerance=prep.tolerance,
+        sigma=prep.solver.sigma,
+        kernel=prep.solver.kernel,
+        condition=prep.solver.condition,
+        targets_added=n_targets,
         total_targets=mesh.target_count + n_targets,
         bytes_added=sum(len(b) for b in prep.doc.buffers) - bytes_before,
         encoding_error=enc.exact_error,
         max_bake_error=max([c.max_error for c in clip_reports], default=0.0),
-        examples=example_reports, clips=clip_reports, rebaked=prep.stripped,
+        examples=example_reports,
+        clips=clip_reports,
+        rebaked=prep.stripped,
         warnings=list(prep.warnings),
     )
     _collect_warnings(prep, report)
     if report.max_bake_error > prep.tolerance:
-        raise BakeFailed(f"baked result is {report.max_bake_error:.3g} from exact "
-                         f"{spec.solver.method.upper()}, over the tolerance "
-                         f"{prep.tolerance:.3g}")
+        raise BakeFailed(
+            f"baked result is {report.max_bake_error:.3g} from exact "
+            f"{spec.solver.method.upper()}, over the tolerance "
+            f"{prep.tolerance:.3g}"
+        )
     return report
 
 
@@ -429,13 +503,18 @@ def _example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
         if enc.support.size:
             delta[enc.support] = np.tensordot(enc.example_weights[k + offset], stored, axes=1)
         inv = e.inversion
-        out.append(ExampleReport(
-            name=e.name, source=e.source, residual=residual(prep.rig, e, delta),
-            vertices_touched=int(np.any(e.corrective != 0, axis=1).sum()),
-            regularized_vertices=0 if inv is None else int(inv.regularized.size),
-            worst_condition=None if inv is None else float(np.max(inv.condition[
-                np.isfinite(inv.condition)], initial=1.0)),
-        ))
+        out.append(
+            ExampleReport(
+                name=e.name,
+                source=e.source,
+                residual=residual(prep.rig, e, delta),
+                vertices_touched=int(np.any(e.corrective != 0, axis=1).sum()),
+                regularized_vertices=0 if inv is None else int(inv.regularized.size),
+                worst_condition=None
+                if inv is None
+                else float(np.max(inv.condition[np.isfinite(inv.condition)], initial=1.0)),
+            )
+        )
     return out
 
 
@@ -445,26 +524,33 @@ def _collect_warnings(prep: Prepared, report: BakeReport) -> None:
             report.warnings.append(
                 f"example {e.name!r}: {e.regularized_vertices} vertices have a near-singular "
                 f"skin blend (worst condition {e.worst_condition:.3g}); their corrective was "
-                "regularized")
+                "regularized"
+            )
         if e.residual > prep.tolerance:
-            why = ("vertices with no skin weight on the controls this example moves cannot "
-                   "follow it under WPSD: add controls or use method: psd"
-                   if report.method == "wpsd" else "see the inversion warnings")
+            why = (
+                "vertices with no skin weight on the controls this example moves cannot "
+                "follow it under WPSD: add controls or use method: psd"
+                if report.method == "wpsd"
+                else "see the inversion warnings"
+            )
             report.warnings.append(
                 f"example {e.name!r}: the baked mesh is {e.residual:.3g} from the sculpt at "
-                f"its pose (tolerance {prep.tolerance:.3g}); {why}")
+                f"its pose (tolerance {prep.tolerance:.3g}); {why}"
+            )
     for c in report.clips if report.method == "psd" else ():  # wpsd weights are a basis
         lo, hi = c.weight_range
         if lo < -WEIGHT_SLACK or hi > 1 + WEIGHT_SLACK:
             report.warnings.append(
                 f"clip {c.name!r}: driver weights reach [{lo:.3g}, {hi:.3g}], far outside "
                 "[0, 1]: examples close together for this sigma ring between them; consider "
-                "solver.clamp, examples farther apart, or a different sigma")
+                "solver.clamp, examples farther apart, or a different sigma"
+            )
     if report.total_targets > ENGINE_TARGET_LIMIT:
         report.warnings.append(
             f"mesh {report.mesh!r} now has {report.total_targets} morph targets; engines "
             f"limited to {ENGINE_TARGET_LIMIT} active targets (the glTF minimum, WebGL1 "
-            "paths) may drop some; three.js (WebGL2) and Babylon.js have no fixed cap")
+            "paths) may drop some; three.js (WebGL2) and Babylon.js have no fixed cap"
+        )
 
 
 # --------------------------------------------------------------------------- files
@@ -483,13 +569,18 @@ def check_file(input_path: Path, spec_path: Path) -> Prepared:
     return prepare(load(input_path), spec)
 
 
-def bake_file(input_path: Path, spec_path: Path, output_path: Path, *, force: bool = False,
-              on_stage: Stage | None = None) -> BakeReport:
+def bake_file(
+    input_path: Path,
+    spec_path: Path,
+    output_path: Path,
+    *,
+    force: bool = False,
+    on_stage: Stage | None = None,
+) -> BakeReport:
     """Bake ``input_path`` with ``spec_path`` into ``output_path`` (written atomically)."""
     input_path, spec_path, output_path = Path(input_path), Path(spec_path), Path(output_path)
     if _same_file(input_path, output_path) and not force:
-        raise InputError("output is the input file; pass --force to overwrite it",
-                         path=output_path)
+        raise InputError("output is the input file; pass --force to overwrite it", path=output_path)
     if output_path.suffix.lower() not in (".glb", ".gltf"):
         raise InputError("output must end in .glb or .gltf", path=output_path)
     timer = _Timer(on_stage)
@@ -503,6 +594,9 @@ def bake_file(input_path: Path, spec_path: Path, output_path: Path, *, force: bo
         save(prep.doc, output_path)
     report.seconds = dict(timer.seconds)
     report.input, report.spec, report.output = str(input_path), str(spec_path), str(output_path)
-    report.read_files = [str(p) for p in doc.resources] + [str(spec_path)] + [
-        e.source for e in prep.examples if e.sculpt is not None]
+    report.read_files = (
+        [str(p) for p in doc.resources]
+        + [str(spec_path)]
+        + [e.source for e in prep.examples if e.sculpt is not None]
+    )
     return report

@@ -60,8 +60,17 @@ class BakeReport:
 
     def to_json(self) -> dict:
         data = asdict(self)
-        totals = {k: data.pop(k) for k in ("targets_added", "total_targets", "bytes_added",
-                                           "max_bake_error", "encoding_error", "seconds")}
+        totals = {
+            k: data.pop(k)
+            for k in (
+                "targets_added",
+                "total_targets",
+                "bytes_added",
+                "max_bake_error",
+                "encoding_error",
+                "seconds",
+            )
+        }
         for clip in data["clips"]:
             clip["weight_range"] = list(clip["weight_range"])
         return {"psdbake_report": REPORT_VERSION, **data, "totals": totals}

@@ -54,9 +54,11 @@ def load_rig(doc: Document, mesh_ref: int | str) -> BakeRig:
     index = find_mesh(doc, mesh_ref)
     extras = doc.json["meshes"][index].get("extras", {})
     if not isinstance(extras, dict):
-        raise GltfError(f"mesh {index}'s extras is a {type(extras).__name__}, not an object; "
-                        "psdbake keeps targetNames and its driver metadata there",
-                        path=doc.path)
+        raise GltfError(
+            f"mesh {index}'s extras is a {type(extras).__name__}, not an object; "
+            "psdbake keeps targetNames and its driver metadata there",
+            path=doc.path,
+        )
     mesh = read_mesh(doc, index)
     if not mesh.nodes:
         raise GltfError(f"mesh {mesh.name!r} is not used by any node", path=doc.path)
@@ -149,9 +151,12 @@ def bind_pose_space(spec: Spec, rig: BakeRig) -> PoseSpaceBinding:
         if c.kind == "scalar":
             if len(rig.mesh.nodes) > 1:
                 # one curve per mesh: instances could carry different morph weights
-                raise spec.error(f"{where}.morph_weight", "a morph_weight control needs a mesh "
-                                 f"used by one node; {rig.mesh.name!r} is used by nodes "
-                                 f"{rig.mesh.nodes}")
+                raise spec.error(
+                    f"{where}.morph_weight",
+                    "a morph_weight control needs a mesh "
+                    f"used by one node; {rig.mesh.name!r} is used by nodes "
+                    f"{rig.mesh.nodes}",
+                )
             target = find_target(rig.mesh, c.morph_weight, spec, f"{where}.morph_weight")
             name = f"morph:{rig.mesh.target_names[target]}"
             binding = ControlBinding(c, name, "scalar", None, target)
@@ -186,11 +191,10 @@ def find_target(mesh: MeshData, ref: int | str, spec: Spec, where: str) -> int:
     if isinstance(ref, int) and not isinstance(ref, bool):
         if 0 <= ref < len(names):
             return ref
-        raise spec.error(where, f"morph target {ref} out of range (mesh {mesh.name!r} has "
-                                f"{len(names)})")
+        raise spec.error(
+            where, f"morph target {ref} out of range (mesh {mesh.name!r} has {len(names)})"
+        )
     if ref in names:
         return names.index(ref)
     shown = ", ".join(names) if names else "none"
-    raise spec.error(where, f"mesh {mesh.name!r} has no morph target {ref!r} (targets: "
-                            f"{shown})")
-
+    raise spec.error(where, f"mesh {mesh.name!r} has no morph target {ref!r} (targets: {shown})")

@@ -61,15 +61,21 @@ def add_targets(
                 if attr != "POSITION" and attr not in prim["attributes"]:
                     continue
                 entry[attr] = add_accessor(
-                    doc, np.asarray(delta[start:stop], dtype=np.float32), target=ARRAY_BUFFER,
-                    min_max=attr == "POSITION", sparse=sparse,
+                    doc,
+                    np.asarray(delta[start:stop], dtype=np.float32),
+                    target=ARRAY_BUFFER,
+                    min_max=attr == "POSITION",
+                    sparse=sparse,
                 )
             prim_targets.append(entry)
     return first
 
 
 def extend_target_lists(
-    doc: Document, mesh_index: int, nodes: Iterable[int], old_names: list[str],
+    doc: Document,
+    mesh_index: int,
+    nodes: Iterable[int],
+    old_names: list[str],
     new_names: list[str],
 ) -> dict[str, bool]:
     """Extend targetNames, mesh.weights and node.weights with the new targets (weight 0).
@@ -120,8 +126,13 @@ def _sampler_users(anim: dict, sampler: int) -> int:
 
 
 def write_channel(
-    doc: Document, animation: int, node: int, times: np.ndarray, values: np.ndarray,
-    interpolation: str, channel: int | None,
+    doc: Document,
+    animation: int,
+    node: int,
+    times: np.ndarray,
+    values: np.ndarray,
+    interpolation: str,
+    channel: int | None,
 ) -> list[int]:
     """Store a weights channel for ``node`` (new, or replacing ``channel``'s sampler data).
 
@@ -153,8 +164,13 @@ def write_channel(
 
 
 def widen_channel(
-    doc: Document, animation: int, node: int, new_times: np.ndarray, new_values: np.ndarray,
-    n_existing: int, default_existing: np.ndarray,
+    doc: Document,
+    animation: int,
+    node: int,
+    new_times: np.ndarray,
+    new_values: np.ndarray,
+    n_existing: int,
+    default_existing: np.ndarray,
 ) -> tuple[dict, list[int]]:
     """Merge new driver curves into ``node``'s weights channel of ``animation``.
 
@@ -163,8 +179,9 @@ def widen_channel(
     channel = find_weights_channel(doc, animation, node)
     existing = read_channel(doc, animation, channel) if channel is not None else None
     merged = merge_weights(existing, new_times, new_values, n_existing, default_existing)
-    previous = write_channel(doc, animation, node, merged.times, merged.values,
-                             merged.interpolation, channel)
+    previous = write_channel(
+        doc, animation, node, merged.times, merged.values, merged.interpolation, channel
+    )
     record = {
         "animation": animation,
         "node": node,
@@ -203,8 +220,8 @@ def strip_bake(doc: Document, mesh_index: int) -> int:
     for record in sorted(meta.get("channels", []), key=lambda r: -r["animation"]):
         dead += _restore_channel(doc, record, first)
     for prim in mesh["primitives"]:
-        removed = prim["targets"][first:first + count]
-        del prim["targets"][first:first + count]
+        removed = prim["targets"][first : first + count]
+        del prim["targets"][first : first + count]
         dead += [acc for target in removed for acc in target.values()]
         if not prim["targets"]:
             del prim["targets"]
@@ -214,17 +231,17 @@ def strip_bake(doc: Document, mesh_index: int) -> int:
     if created.get("targetNames"):
         extras.pop("targetNames", None)
     elif "targetNames" in extras:
-        del extras["targetNames"][first:first + count]
+        del extras["targetNames"][first : first + count]
     if created.get("weights"):
         mesh.pop("weights", None)
     elif "weights" in mesh:
-        del mesh["weights"][first:first + count]
+        del mesh["weights"][first : first + count]
     if created.get("extras") and not extras:
         del mesh["extras"]
     for n in meta.get("nodes", []):
         node = doc.json["nodes"][n]
         if "weights" in node:
-            del node["weights"][first:first + count]
+            del node["weights"][first : first + count]
     drop_unused_accessors(doc, dead)
     return count
 
@@ -247,11 +264,15 @@ def _restore_channel(doc: Document, record: dict, first: int) -> list[int]:
         return [sampler["input"], sampler["output"]]
     stored = read_channel(doc, a, channel)
     merged = MergedChannel(
-        stored.times, stored.values, stored.interpolation,
-        np.asarray(record["original_keys"], dtype=np.int64), int(record["targets_before"]),
+        stored.times,
+        stored.values,
+        stored.interpolation,
+        np.asarray(record["original_keys"], dtype=np.int64),
+        int(record["targets_before"]),
         record["original_interpolation"],
     )
     original = narrow(merged)
     assert original is not None
-    return write_channel(doc, a, node, original.times, original.values,
-                         original.interpolation, channel)
+    return write_channel(
+        doc, a, node, original.times, original.values, original.interpolation, channel
+    )

@@ -51,13 +51,22 @@ COMPONENT_DTYPES: dict[int, np.dtype] = {
 }
 # accessor.type -> number of components.
 TYPE_SIZES: dict[str, int] = {
-    "SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16,
+    "SCALAR": 1,
+    "VEC2": 2,
+    "VEC3": 3,
+    "VEC4": 4,
+    "MAT2": 4,
+    "MAT3": 9,
+    "MAT4": 16,
 }
 # MATn -> n (matrices are stored as n columns of n components).
 MATRIX_ORDER: dict[str, int] = {"MAT2": 2, "MAT3": 3, "MAT4": 4}
 # Normalized integers: float = max(c / NORMALIZED_SCALE, -1). (FLOAT and UNSIGNED_INT cannot be.)
 NORMALIZED_SCALE: dict[int, int] = {
-    BYTE: 127, UNSIGNED_BYTE: 255, SHORT: 32767, UNSIGNED_SHORT: 65535,
+    BYTE: 127,
+    UNSIGNED_BYTE: 255,
+    SHORT: 32767,
+    UNSIGNED_SHORT: 65535,
 }
 # Sparse indices: unsigned, smallest first (add_accessor picks the first that fits).
 SPARSE_INDEX_TYPES: tuple[int, ...] = (UNSIGNED_BYTE, UNSIGNED_SHORT, UNSIGNED_INT)
@@ -149,8 +158,17 @@ def _strided(
 
 
 def _read_elements(
-    doc: Document, what: str, view_index: int, byte_offset: int, count: int,
-    shape, strides, nbytes: int, dtype: np.dtype, *, allow_stride: bool = True,
+    doc: Document,
+    what: str,
+    view_index: int,
+    byte_offset: int,
+    count: int,
+    shape,
+    strides,
+    nbytes: int,
+    dtype: np.dtype,
+    *,
+    allow_stride: bool = True,
 ) -> np.ndarray:
     """Copy of ``count`` elements starting ``byte_offset`` bytes into a bufferView."""
     byte_offset = _uint(byte_offset, f"{what} byteOffset", doc)
@@ -201,13 +219,29 @@ def _apply_sparse(doc: Document, index: int, acc: dict, data: np.ndarray, layout
     itype = COMPONENT_DTYPES[ind_type]
     # Sparse bufferViews are tightly packed (the spec forbids byteStride on them).
     indices = _read_elements(
-        doc, f"{what} indices", ind_view, ind.get("byteOffset", 0), n,
-        (), (), itype.itemsize, itype, allow_stride=False,
+        doc,
+        f"{what} indices",
+        ind_view,
+        ind.get("byteOffset", 0),
+        n,
+        (),
+        (),
+        itype.itemsize,
+        itype,
+        allow_stride=False,
     )
     shape, strides, nbytes = layout
     values = _read_elements(
-        doc, f"{what} values", val_view, val.get("byteOffset", 0), n,
-        shape, strides, nbytes, dtype, allow_stride=False,
+        doc,
+        f"{what} values",
+        val_view,
+        val.get("byteOffset", 0),
+        n,
+        shape,
+        strides,
+        nbytes,
+        dtype,
+        allow_stride=False,
     )
     if n and int(indices.max()) >= len(data):
         raise GltfError(
@@ -233,8 +267,15 @@ def read_accessor(doc: Document, index: int) -> np.ndarray:
         data = np.zeros((count, *shape), dtype)
     else:
         data = _read_elements(
-            doc, f"accessor {index}", view_index, acc.get("byteOffset", 0), count,
-            shape, strides, nbytes, dtype,
+            doc,
+            f"accessor {index}",
+            view_index,
+            acc.get("byteOffset", 0),
+            count,
+            shape,
+            strides,
+            nbytes,
+            dtype,
         )
     if acc.get("sparse") is not None:
         _apply_sparse(doc, index, acc, data, layout, dtype)
@@ -331,8 +372,9 @@ def _pack(stored: np.ndarray, shape, strides, nbytes: int, stride: int) -> bytes
     return bytes(out)
 
 
-def _append_view(doc: Document, data: bytes, *, target: int | None = None,
-                 byte_stride: int | None = None) -> int:
+def _append_view(
+    doc: Document, data: bytes, *, target: int | None = None, byte_stride: int | None = None
+) -> int:
     """Append ``data`` to buffer 0 at a 4-byte aligned offset as a new bufferView; its index."""
     if not doc.json.get("buffers"):
         doc.json["buffers"] = [{"byteLength": 0}]
@@ -433,7 +475,9 @@ def add_accessor(
         }
     else:
         acc["bufferView"] = _append_view(
-            doc, _pack(stored, shape, strides, nbytes, dense_stride), target=target,
+            doc,
+            _pack(stored, shape, strides, nbytes, dense_stride),
+            target=target,
             byte_stride=dense_stride if dense_stride != nbytes else None,
         )
     acc["componentType"] = component_type

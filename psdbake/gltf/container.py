@@ -32,9 +32,7 @@ def _pad4(n: int) -> int:
     return -n % 4
 
 
-def parse_glb(
-    data: bytes, path: str | PathLike[str] | None = None
-) -> tuple[bytes, bytes | None]:
+def parse_glb(data: bytes, path: str | PathLike[str] | None = None) -> tuple[bytes, bytes | None]:
     """Return ``(json_chunk, bin_chunk_or_None)`` of a GLB file's bytes.
 
     The JSON chunk is returned with its padding (trailing spaces are valid JSON whitespace);

@@ -45,8 +45,10 @@ def accessor_refs(gltf: dict) -> Iterator[Ref]:
     for n, node in enumerate(gltf.get("nodes", [])):
         inst = node.get("extensions", {}).get("EXT_mesh_gpu_instancing", {})
         for name in inst.get("attributes", {}):
-            yield inst["attributes"], name, (
-                f"/nodes/{n}/extensions/EXT_mesh_gpu_instancing/attributes/{name}"
+            yield (
+                inst["attributes"],
+                name,
+                (f"/nodes/{n}/extensions/EXT_mesh_gpu_instancing/attributes/{name}"),
             )
 
 
@@ -96,11 +98,7 @@ def remove_accessors(doc, indices: Iterable[int]) -> None:
         if container[key] in gone:
             raise ValueError(f"accessor {container[key]} is still used by {pointer}")
 
-    candidates = {
-        ref[0][ref[1]]
-        for i in gone
-        for ref in buffer_view_refs(accessors[i])
-    }
+    candidates = {ref[0][ref[1]] for i in gone for ref in buffer_view_refs(accessors[i])}
     n_views = len(gltf.get("bufferViews", []))
     missing = sorted(v for v in candidates if not 0 <= v < n_views)
     if missing:

@@ -223,8 +223,9 @@ def build(
 
     mode = {True: "always", False: "none"}.get(normalize, normalize)  # type: ignore[call-overload]
     if mode not in NORMALIZE_MODES:
-        raise InputError(f"normalize must be one of {', '.join(NORMALIZE_MODES)}, "
-                         f"got {normalize!r}")
+        raise InputError(
+            f"normalize must be one of {', '.join(NORMALIZE_MODES)}, got {normalize!r}"
+        )
     lam = float(ridge)
     if not np.isfinite(lam) or lam < 0.0:
         raise InputError(f"ridge lambda must be >= 0, got {ridge!r}")

@@ -115,20 +115,24 @@ def read_clips(doc: Document) -> list[Clip]:
                 continue
             node = target["node"]
             if not 0 <= node < len(nodes):
-                raise GltfError(f"animation {name!r} channel {ci}: node {node} out of range",
-                                path=doc.path)
+                raise GltfError(
+                    f"animation {name!r} channel {ci}: node {node} out of range", path=doc.path
+                )
             if path not in (*PATH_WIDTHS, "weights"):
                 notes.append(f"channel {ci}: path {path!r} not supported: skipped")
                 continue
             si = ch.get("sampler")
             if si is None or not 0 <= si < len(samplers):
-                raise GltfError(f"animation {name!r} channel {ci}: sampler {si} out of range",
-                                path=doc.path)
+                raise GltfError(
+                    f"animation {name!r} channel {ci}: sampler {si} out of range", path=doc.path
+                )
             sampler = samplers[si]
             interp = sampler.get("interpolation", "LINEAR")
             if interp not in INTERPOLATIONS:
-                raise GltfError(f"animation {name!r} sampler {si}: unknown interpolation "
-                                f"{interp!r}", path=doc.path)
+                raise GltfError(
+                    f"animation {name!r} sampler {si}: unknown interpolation {interp!r}",
+                    path=doc.path,
+                )
             times = np.asarray(read_accessor(doc, sampler["input"]), dtype=np.float64)
             times = times.reshape(-1)
             values = np.asarray(read_accessor(doc, sampler["output"]), dtype=np.float64)
@@ -148,8 +152,9 @@ def read_clips(doc: Document) -> list[Clip]:
                     path=doc.path,
                 )
             if np.any(np.diff(times) < 0):
-                raise GltfError(f"animation {name!r} channel {ci}: input times decrease",
-                                path=doc.path)
+                raise GltfError(
+                    f"animation {name!r} channel {ci}: input times decrease", path=doc.path
+                )
             channels.append(Channel(node, path, interp, times, values.reshape(rows, width)))
         clips.append(Clip(name, ai, channels, notes))
     return clips
@@ -220,12 +225,17 @@ def sample_channel(channel: Channel, times: np.ndarray | float) -> np.ndarray:
     h10 = (s3 - 2 * s2 + s) * td
     h01 = -2 * s3 + 3 * s2
     h11 = (s3 - s2) * td
-    out = (h00[:, None] * vals[k] + h10[:, None] * b[k]
-           + h01[:, None] * vals[k + 1] + h11[:, None] * a[k + 1])
+    out = (
+        h00[:, None] * vals[k]
+        + h10[:, None] * b[k]
+        + h01[:, None] * vals[k + 1]
+        + h11[:, None] * a[k + 1]
+    )
     if rotation:
         norm = np.linalg.norm(out, axis=1, keepdims=True)
-        out = np.divide(out, norm, out=np.tile([0.0, 0.0, 0.0, 1.0], (out.shape[0], 1)),
-                        where=norm > 0)
+        out = np.divide(
+            out, norm, out=np.tile([0.0, 0.0, 0.0, 1.0], (out.shape[0], 1)), where=norm > 0
+        )
     return out
 
 

@@ -28,8 +28,9 @@ def morphed_positions(mesh: MeshData, weights: np.ndarray) -> np.ndarray:
     """``p + sum_t w_t D_t``: (targets,) weights -> (V, 3); (F, targets) -> (F, V, 3)."""
     w = np.asarray(weights, dtype=np.float64)
     if w.shape[-1] != mesh.target_count:
-        raise ValueError(f"{w.shape[-1]} morph weights for {mesh.target_count} targets "
-                         f"of mesh {mesh.name!r}")
+        raise ValueError(
+            f"{w.shape[-1]} morph weights for {mesh.target_count} targets of mesh {mesh.name!r}"
+        )
     if mesh.target_count == 0:
         return np.broadcast_to(mesh.positions, (*w.shape[:-1], *mesh.positions.shape)).copy()
     deltas = mesh.target_positions()  # (T, V, 3)
@@ -75,7 +76,7 @@ def pose_mesh_frames(
     out = np.empty((pose.frames, mesh.vertex_count, 3))
     if skin is None:
         for s in range(0, pose.frames, frame_chunk):
-            out[s:s + frame_chunk] = morphed_positions(mesh, weights[s:s + frame_chunk])
+            out[s : s + frame_chunk] = morphed_positions(mesh, weights[s : s + frame_chunk])
         return out
     if mesh.joints is None or mesh.weights is None:
         raise ValueError(f"mesh {mesh.name!r} has no JOINTS/WEIGHTS to skin with")

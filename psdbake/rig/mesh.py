@@ -65,8 +65,7 @@ class MeshData:
         """POSITION deltas of every target stacked, (T, V, 3)."""
         if not self.targets:
             return np.zeros((0, self.vertex_count, 3))
-        return np.stack([t.get("POSITION", np.zeros((self.vertex_count, 3)))
-                         for t in self.targets])
+        return np.stack([t.get("POSITION", np.zeros((self.vertex_count, 3))) for t in self.targets])
 
 
 def _mesh_name(mesh: dict, index: int) -> str:
@@ -86,8 +85,9 @@ def find_mesh(doc: Document, ref: int | str) -> int:
     if len(hits) == 1:
         return hits[0]
     if hits:
-        raise GltfError(f"mesh name {ref!r} is ambiguous (meshes {hits}); use an index",
-                        path=doc.path)
+        raise GltfError(
+            f"mesh name {ref!r} is ambiguous (meshes {hits}); use an index", path=doc.path
+        )
     listed = ", ".join(names) if names else "none"
     raise GltfError(f"mesh {ref!r} not found (meshes: {listed})", path=doc.path)
 
@@ -131,8 +131,9 @@ def _mesh_skin(
     all_nodes = doc.json.get("nodes", [])
     if node is not None:
         if node not in nodes:
-            raise GltfError(f"node {node} does not instance mesh {name!r} (nodes: {nodes})",
-                            path=doc.path)
+            raise GltfError(
+                f"node {node} does not instance mesh {name!r} (nodes: {nodes})", path=doc.path
+            )
         return all_nodes[node].get("skin")
     by_skin: dict[int | None, list[int]] = {}
     for i in nodes:
@@ -141,11 +142,13 @@ def _mesh_skin(
     if len(skins) > 1:
         shown = ", ".join(f"node {by_skin[s][0]} -> skin {s}" for s in skins[:4])
         more = f", ... ({len(skins)} skins)" if len(skins) > 4 else ""
-        raise GltfError(f"mesh {name!r} is instanced with different skins ({shown}{more}); "
-                        "choose the instancing node", path=doc.path)
+        raise GltfError(
+            f"mesh {name!r} is instanced with different skins ({shown}{more}); "
+            "choose the instancing node",
+            path=doc.path,
+        )
     if skins and None in by_skin:
-        notes.append(f"nodes {by_skin[None]} instance mesh {name!r} without its skin "
-                     f"{skins[0]}")
+        notes.append(f"nodes {by_skin[None]} instance mesh {name!r} without its skin {skins[0]}")
     return skins[0] if skins else None
 
 
@@ -157,8 +160,7 @@ def read_mesh(doc: Document, mesh_index: int, *, node: int | None = None) -> Mes
     """
     meshes = doc.json.get("meshes", [])
     if not 0 <= mesh_index < len(meshes):
-        raise GltfError(f"mesh {mesh_index} out of range ({len(meshes)} meshes)",
-                        path=doc.path)
+        raise GltfError(f"mesh {mesh_index} out of range ({len(meshes)} meshes)", path=doc.path)
     md = meshes[mesh_index]
     name = _mesh_name(md, mesh_index)
     prims = md.get("primitives", [])
@@ -168,11 +170,15 @@ def read_mesh(doc: Document, mesh_index: int, *, node: int | None = None) -> Mes
 
     target_counts = {len(p.get("targets", [])) for p in prims}
     if len(target_counts) > 1:
-        raise GltfError(f"mesh {name!r}: primitives have different morph target counts "
-                        f"{sorted(target_counts)}", path=doc.path)
+        raise GltfError(
+            f"mesh {name!r}: primitives have different morph target counts {sorted(target_counts)}",
+            path=doc.path,
+        )
     n_targets = target_counts.pop()
-    sets = max(min(_set_count(p["attributes"], "JOINTS"), _set_count(p["attributes"], "WEIGHTS"))
-               for p in prims)
+    sets = max(
+        min(_set_count(p["attributes"], "JOINTS"), _set_count(p["attributes"], "WEIGHTS"))
+        for p in prims
+    )
 
     pos, nrm, tan, jnt, wgt, tris = [], [], [], [], [], []
     tgt: list[dict[str, list[np.ndarray | None]]] = [{} for _ in range(n_targets)]
@@ -191,23 +197,28 @@ def read_mesh(doc: Document, mesh_index: int, *, node: int | None = None) -> Mes
         pw = np.zeros((count, 4 * sets))
         have = min(_set_count(attrs, "JOINTS"), _set_count(attrs, "WEIGHTS"))
         for s in range(have):
-            pj[:, 4 * s: 4 * s + 4] = read_accessor(doc, attrs[f"JOINTS_{s}"])
-            pw[:, 4 * s: 4 * s + 4] = read_accessor(doc, attrs[f"WEIGHTS_{s}"])
+            pj[:, 4 * s : 4 * s + 4] = read_accessor(doc, attrs[f"JOINTS_{s}"])
+            pw[:, 4 * s : 4 * s + 4] = read_accessor(doc, attrs[f"WEIGHTS_{s}"])
         if sets and have < sets:
-            notes.append(f"primitive {pi}: {have} of {sets} JOINTS/WEIGHTS sets; "
-                         "missing influences filled with weight 0")
+            notes.append(
+                f"primitive {pi}: {have} of {sets} JOINTS/WEIGHTS sets; "
+                "missing influences filled with weight 0"
+            )
         jnt.append(pj)
         wgt.append(pw)
         for t, target in enumerate(prim.get("targets", [])):
             for attr, acc in target.items():
                 tgt[t].setdefault(attr, [None] * len(prims))[pi] = np.asarray(
-                    read_accessor(doc, acc), dtype=np.float64)
+                    read_accessor(doc, acc), dtype=np.float64
+                )
         mode = prim.get("mode", TRIANGLES)
         if "indices" in prim:
             index = np.asarray(read_accessor(doc, prim["indices"]), dtype=np.int64).reshape(-1)
             if index.size and (index.min() < 0 or index.max() >= count):
-                raise GltfError(f"mesh {name!r} primitive {pi}: index out of range "
-                                f"({count} vertices)", path=doc.path)
+                raise GltfError(
+                    f"mesh {name!r} primitive {pi}: index out of range ({count} vertices)",
+                    path=doc.path,
+                )
         else:
             index = np.arange(count, dtype=np.int64)
         if mode not in (TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN):
@@ -224,10 +235,12 @@ def read_mesh(doc: Document, mesh_index: int, *, node: int | None = None) -> Mes
         missing = [i for i, x in enumerate(parts) if x is None]
         if missing:
             notes.append(f"{label} missing on primitives {missing}: filled with zeros")
-        return np.concatenate([
-            np.zeros((c, width)) if x is None else np.asarray(x, dtype=np.float64)
-            for x, c in zip(parts, counts, strict=True)
-        ])
+        return np.concatenate(
+            [
+                np.zeros((c, width)) if x is None else np.asarray(x, dtype=np.float64)
+                for x, c in zip(parts, counts, strict=True)
+            ]
+        )
 
     targets: list[dict[str, np.ndarray]] = []
     for t in range(n_targets):
@@ -239,21 +252,26 @@ def read_mesh(doc: Document, mesh_index: int, *, node: int | None = None) -> Mes
 
     extras = md.get("extras")
     names = extras.get("targetNames") if isinstance(extras, dict) else None
-    if not (isinstance(names, list) and len(names) == n_targets
-            and all(isinstance(x, str) for x in names)):
+    if not (
+        isinstance(names, list)
+        and len(names) == n_targets
+        and all(isinstance(x, str) for x in names)
+    ):
         if names is not None:
             notes.append("extras.targetNames does not match the target count: ignored")
         names = [f"target_{i}" for i in range(n_targets)]
     default = np.asarray(md.get("weights", np.zeros(n_targets)), dtype=np.float64)
     if default.shape != (n_targets,):
-        raise GltfError(f"mesh {name!r}: {default.size} weights for {n_targets} targets",
-                        path=doc.path)
+        raise GltfError(
+            f"mesh {name!r}: {default.size} weights for {n_targets} targets", path=doc.path
+        )
 
     nodes = mesh_nodes(doc, mesh_index)
     skin = _mesh_skin(doc, name, nodes, node, notes)
     if skin is not None and not sets:
-        raise GltfError(f"mesh {name!r} is skinned (skin {skin}) but has no JOINTS_0/WEIGHTS_0",
-                        path=doc.path)
+        raise GltfError(
+            f"mesh {name!r} is skinned (skin {skin}) but has no JOINTS_0/WEIGHTS_0", path=doc.path
+        )
 
     joints = np.concatenate(jnt) if sets else None
     weights = np.concatenate(wgt) if sets else None

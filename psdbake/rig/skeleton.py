@@ -64,9 +64,7 @@ def decompose_matrix(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
         quat = Rotation.from_matrix(rot).as_quat()
     translation = m[:3, 3].copy()
     recomposed = compose_trs(translation, quat, scale)
-    exact = bool(
-        np.allclose(recomposed, m, rtol=0, atol=1e-9 * max(1.0, float(np.abs(m).max())))
-    )
+    exact = bool(np.allclose(recomposed, m, rtol=0, atol=1e-9 * max(1.0, float(np.abs(m).max()))))
     return translation, quat, scale, exact
 
 
@@ -98,8 +96,10 @@ class NodePose:
     def _set(self, attr: str, node: int, value: np.ndarray, width: int) -> NodePose:
         value = np.asarray(value, dtype=np.float64)
         if value.shape not in ((width,), (self.frames, width)):
-            raise ValueError(f"{attr} for node {node}: expected ({width},) or "
-                             f"({self.frames}, {width}), got {value.shape}")
+            raise ValueError(
+                f"{attr} for node {node}: expected ({width},) or "
+                f"({self.frames}, {width}), got {value.shape}"
+            )
         arr = getattr(self, attr).copy()
         arr[:, node] = value
         mask = None if self.use_rest_matrix is None else self.use_rest_matrix.copy()
@@ -257,14 +257,17 @@ def read_skeleton(doc: Document) -> Skeleton:
             has_matrix[i] = True
             matrices[i] = m
             if not exact:
-                notes.append(f"node {_node_name(node, i)!r}: matrix has shear; its TRS "
-                             "decomposition is approximate (rest keeps the exact matrix)")
+                notes.append(
+                    f"node {_node_name(node, i)!r}: matrix has shear; its TRS "
+                    "decomposition is approximate (rest keeps the exact matrix)"
+                )
         else:
             trans[i] = node.get("translation", (0.0, 0.0, 0.0))
             q = np.asarray(node.get("rotation", IDENTITY_QUAT), dtype=np.float64)
             if not np.linalg.norm(q) > 0:
-                raise GltfError(f"node {_node_name(node, i)!r} has a zero rotation quaternion",
-                                path=doc.path)
+                raise GltfError(
+                    f"node {_node_name(node, i)!r} has a zero rotation quaternion", path=doc.path
+                )
             rot[i] = q
             scale[i] = node.get("scale", (1.0, 1.0, 1.0))
     rest = compose_trs(trans, rot, scale)
@@ -281,8 +284,11 @@ def read_skeleton(doc: Document) -> Skeleton:
         w = nodes[i].get("weights", doc.json["meshes"][mesh[i]].get("weights"))
         w = np.zeros(count) if w is None else np.asarray(w, dtype=np.float64)
         if w.shape != (count,):
-            raise GltfError(f"node {_node_name(nodes[i], int(i))!r}: {w.size} morph weights for "
-                            f"{count} targets", path=doc.path)
+            raise GltfError(
+                f"node {_node_name(nodes[i], int(i))!r}: {w.size} morph weights for "
+                f"{count} targets",
+                path=doc.path,
+            )
         default_weights[int(i)] = w
     return Skeleton(
         names=[_node_name(node, i) for i, node in enumerate(nodes)],
@@ -311,8 +317,7 @@ def find_node(skeleton: Skeleton, ref: int | str, *, path: object = None) -> int
     if len(hits) == 1:
         return hits[0]
     if hits:
-        raise GltfError(f"node name {ref!r} is ambiguous (nodes {hits}); use an index",
-                        path=path)
+        raise GltfError(f"node name {ref!r} is ambiguous (nodes {hits}); use an index", path=path)
     raise GltfError(f"node {ref!r} not found ({_sample_names(skeleton.names)})", path=path)
 
 
@@ -347,13 +352,15 @@ def read_skin(doc: Document, index: int) -> Skin:
     joints = np.asarray(sd.get("joints", []), dtype=np.int64)
     n_nodes = len(doc.json.get("nodes", []))
     if joints.size and (joints.min() < 0 or joints.max() >= n_nodes):
-        raise GltfError(f"skin {index} has a joint out of range ({n_nodes} nodes)",
-                        path=doc.path)
+        raise GltfError(f"skin {index} has a joint out of range ({n_nodes} nodes)", path=doc.path)
     if "inverseBindMatrices" in sd:
         ibm = np.asarray(read_accessor(doc, sd["inverseBindMatrices"]), dtype=np.float64)
         if ibm.shape != (joints.size, 4, 4):
-            raise GltfError(f"skin {index}: inverseBindMatrices has shape {ibm.shape}, "
-                            f"expected ({joints.size}, 4, 4)", path=doc.path)
+            raise GltfError(
+                f"skin {index}: inverseBindMatrices has shape {ibm.shape}, "
+                f"expected ({joints.size}, 4, 4)",
+                path=doc.path,
+            )
     else:
         ibm = np.tile(np.eye(4), (joints.size, 1, 1))
     name = sd.get("name") or f"skin_{index}"

@@ -38,9 +38,7 @@ def _chunks(n: int, chunk: int) -> range:
 
 def _check_influences(joints: np.ndarray, weights: np.ndarray, joint_count: int) -> None:
     if joints.shape != weights.shape or joints.ndim != 2:
-        raise ValueError(
-            f"joints {joints.shape} and weights {weights.shape} must both be (V, K)"
-        )
+        raise ValueError(f"joints {joints.shape} and weights {weights.shape} must both be (V, K)")
     used = weights != 0
     if used.any():
         j = joints[used]
@@ -171,8 +169,7 @@ class InversionReport:
         return int(np.nanargmax(self.condition))
 
 
-def _condition(lin: np.ndarray, cof: np.ndarray, det: np.ndarray, cond_limit: float
-               ) -> np.ndarray:
+def _condition(lin: np.ndarray, cof: np.ndarray, det: np.ndarray, cond_limit: float) -> np.ndarray:
     """2-norm condition numbers (n,) of 3x3 ``lin``, given its cofactors and determinants.
 
     A batched SVD is the slow part of inverting a skin, so it is kept for the few vertices
@@ -267,8 +264,9 @@ def invert_lbs(
             active = np.flatnonzero(~short)  # NaN / inf (singular) stay active
             condition[s:e] = np.nan
             if short.any():
-                zero_residual = max(zero_residual,
-                                    float(np.linalg.norm(resid[short], axis=1).max()))
+                zero_residual = max(
+                    zero_residual, float(np.linalg.norm(resid[short], axis=1).max())
+                )
             lin, resid, cof, det = lin[active], resid[active], cof[active], det[active]
             rows = active + s
         else:
@@ -277,7 +275,7 @@ def invert_lbs(
         condition[rows] = cond
         ok = cond <= cond_limit
         if ok.any():  # e = L^-1 r = cof(L)^T r / det(L)
-            deltas[rows[ok]] = (np.einsum("vba,vb->va", cof[ok], resid[ok]) / det[ok, None])
+            deltas[rows[ok]] = np.einsum("vba,vb->va", cof[ok], resid[ok]) / det[ok, None]
         bad = ~ok
         if bad.any():
             u, sig, vt = np.linalg.svd(lin[bad])
@@ -294,9 +292,16 @@ def invert_lbs(
         below = np.linalg.norm(deltas, axis=1) < floor
         below &= ~np.isnan(condition)  # the skipped ones are counted above
         if below.any():
-            zero_residual = max(zero_residual, float(np.linalg.norm(
-                sculpt[below] - lbs(positions[below], joints[below], weights[below],
-                                    joint_mats), axis=1).max()))
+            zero_residual = max(
+                zero_residual,
+                float(
+                    np.linalg.norm(
+                        sculpt[below]
+                        - lbs(positions[below], joints[below], weights[below], joint_mats),
+                        axis=1,
+                    ).max()
+                ),
+            )
         deltas[below] = 0.0
     report = InversionReport(
         vertex_count=n,
