@@ -7,7 +7,7 @@ DEVSTAMP := $(VENV)/.installed-dev
 NODE_DIR := tests/node
 NODE_STAMP := $(NODE_DIR)/node_modules/.installed
 
-.PHONY: demo test lint fixtures bench quality goldens clean
+.PHONY: demo test test-fast lint fixtures bench quality goldens clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -31,9 +31,15 @@ demo: $(STAMP)
 	$(BIN)/psdbake bake fixtures/elbow/elbow.glb fixtures/elbow/elbow.psd.yaml -o out/elbow_baked.glb --report out/elbow_report.json
 	@echo "demo: baked glTF written to out/elbow_baked.glb (report: out/elbow_report.json)"
 
+# The whole suite, with derandomized property tests (hypothesis profile `ci`).
 test: $(DEVSTAMP) $(NODE_STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/ruff format --check .
+	HYPOTHESIS_PROFILE=ci $(BIN)/python -m pytest -q
+
+# The in-process subset (no subprocess CLI runs, no Node checkers): the edit-test loop.
+test-fast: $(DEVSTAMP)
+	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(BIN)/python -m pytest -q -m "not slow and not node"
 
 lint: $(DEVSTAMP)
 	$(BIN)/ruff check .

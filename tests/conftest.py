@@ -8,10 +8,22 @@ three.js) go through ``node_tools`` and skip when node or ``tests/node/node_modu
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
+
+# Hypothesis profiles. ``ci`` (the default, used by make test and .ci/run) is derandomized:
+# the same examples on every run, so a red CI always means a real, reproducible failure.
+# ``explore`` draws fresh random examples for local bug hunting
+# (``HYPOTHESIS_PROFILE=explore make test-fast``); pin what it finds with ``@example``.
+settings.register_profile(
+    "ci", derandomize=True, print_blob=True, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.register_profile("explore", derandomize=False, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 ROOT = Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared"
@@ -40,3 +52,10 @@ def node_tools() -> Path:
     if shutil.which("node") is None or not (NODE_DIR / "node_modules").is_dir():
         pytest.skip("node or tests/node/node_modules missing (run make test)")
     return NODE_DIR
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Tests that need node reference checkers are marked ``node`` (make test-fast skips them)."""
+    for item in items:
+        if "node_tools" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.node)

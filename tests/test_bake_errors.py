@@ -14,6 +14,9 @@ from test_bake import ELBOW, write_case
 
 from psdbake.gltf.document import load, save
 
+# Runs the installed command in subprocesses: make test-fast skips this module.
+pytestmark = pytest.mark.slow
+
 
 def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
     return subprocess.run(

@@ -28,6 +28,9 @@ from psdbake.cli import app
 from psdbake.errors import InputError
 from psdbake.gltf.document import load, save
 
+# Runs the installed command in subprocesses: make test-fast skips this module.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parent.parent
 ELBOW_DIR = ROOT / "fixtures" / "elbow"
 PSDBAKE = [sys.executable, "-m", "psdbake"]

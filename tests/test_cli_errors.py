@@ -14,6 +14,9 @@ from typer.testing import CliRunner
 import psdbake.cli
 from psdbake.cli import app
 
+# Runs the installed command in subprocesses: make test-fast skips this module.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parent.parent
 ELBOW = ROOT / "fixtures" / "elbow" / "elbow.glb"
 runner = CliRunner()

@@ -18,6 +18,9 @@ import pytest
 
 from psdbake.bake.threads import BAKE_THREADS, fixed_blas_threads
 
+# Runs the installed command in subprocesses: make test-fast skips this module.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parent.parent
 FIXTURES = ROOT / "fixtures"
 #: (input, spec, output suffix): one PSD and one WPSD bake, .gltf (JSON + .bin) for one

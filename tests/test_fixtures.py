@@ -17,6 +17,9 @@ if str(ROOT) not in sys.path:
 
 from fixtures import rigs  # noqa: E402
 
+# Runs the installed command in subprocesses: make test-fast skips this module.
+pytestmark = pytest.mark.slow
+
 NAMES = list(rigs.BUILDERS)
 COMMITTED = {name: ROOT / "fixtures" / name / f"{name}.glb" for name in NAMES}
 
