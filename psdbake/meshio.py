@@ -237,7 +237,28 @@ def read_positions(path: PathArg, expected_vertices: int | None = None) -> np.nd
     path = Path(path)
     fmt = _format(path, write=False)
     assert fmt.reader is not None
-    positions = fmt.reader(path)
+    return _checked(fmt.reader(path), path, expected_vertices)
+
+
+def map_positions(path: PathArg, expected_vertices: int | None = None) -> np.ndarray:
+    """:func:`read_positions`, but a ``.npy`` file is memory-mapped and returned in its own
+    float dtype (float32 or float64, read-only): nothing is copied, and a caller converting
+    slices to float64 gets the same values ``read_positions`` gives."""
+    path = Path(path)
+    if path.suffix.lower() != ".npy":
+        return read_positions(path, expected_vertices)
+    try:
+        array = np.load(path, mmap_mode="r", allow_pickle=False)
+    except (ValueError, OSError, EOFError):
+        array = None
+    if not isinstance(array, np.ndarray) or array.dtype.kind != "f" or array.ndim != 2:
+        return read_positions(path, expected_vertices)  # its errors, or integer conversion
+    if array.shape[1] != 3:
+        raise SculptError(f"expected shape (V, 3), got {array.shape}", path=path)
+    return _checked(array, path, expected_vertices)
+
+
+def _checked(positions: np.ndarray, path: Path, expected_vertices: int | None) -> np.ndarray:
     if expected_vertices is not None and len(positions) != expected_vertices:
         raise SculptError(
             f"has {len(positions)} vertices, the mesh has {expected_vertices} "

@@ -6,7 +6,7 @@ before skinning, so the sculpt is pulled back through linear blend skinning: per
 ``A_i = sum_j w_ij M_j`` is affine, and the bind-space corrective is
 ``e_i = L_i^-1 (s_i - A_i [b_i; 1])`` with ``L_i`` the 3x3 part of ``A_i`` and ``b_i`` the
 morphed bind position at that pose (``p_i + sum_t m_t T_ti``). Near-singular ``L_i`` (strong
-twists) are regularized by :func:`psdbake.rig.skinning.invert_lbs` and reported.
+twists) are regularized by :func:`psdbake.rig.skinning.invert_lbs_many` and reported.
 
 An example given as ``corrective: {morph_target: ...}`` uses that target's POSITION deltas as
 they are (already bind space).
@@ -23,19 +23,21 @@ the reported residuals.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
 from psdbake.bake.rigging import BakeRig, find_target
+from psdbake.bake.threads import worker_count
 from psdbake.errors import GltfError, InputError, SpecError
-from psdbake.meshio import read_positions
+from psdbake.meshio import map_positions
 from psdbake.rig.clips import find_clip, sample_clip
 from psdbake.rig.evaluate import morph_weights, morphed_positions
 from psdbake.rig.rotation import as_quat, rotation_from_mapping
 from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
-from psdbake.rig.skinning import InversionReport, invert_lbs, lbs
-from psdbake.spec import ExampleSpec, PoseSpec, Spec
+from psdbake.rig.skinning import InversionReport, invert_lbs_many, lbs
+from psdbake.spec import PoseSpec, Spec
 
 NOISE_FLOOR = 1e-2
 
@@ -99,27 +101,44 @@ def skinning_at(rig: BakeRig, pose: NodePose) -> tuple[np.ndarray, np.ndarray]:
     return mats, base
 
 
-def resolve_example(
-    example: ExampleSpec, index: int, rig: BakeRig, spec: Spec, tolerance: float
-) -> Example:
-    where = f"examples[{index}]"
-    pose = resolve_pose(example.pose, rig, spec, f"{where}.pose")
+def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example]:
+    """Every example of the spec: poses resolved, sculpts memory-mapped and pulled back
+    through the skin in one pass over the vertices (:func:`invert_lbs_many`, on
+    :func:`worker_count` threads; the result does not depend on their number)."""
     mesh = rig.mesh
-    if example.corrective is not None:
+    out: list[Example] = []
+    sculpted: list[tuple[int, Path, np.ndarray]] = []
+    for i, example in enumerate(spec.examples):
+        pose = resolve_pose(example.pose, rig, spec, f"examples[{i}].pose")
+        if example.corrective is None:
+            path = (spec.path.parent / example.sculpt).resolve()
+            sculpted.append((i, path, map_positions(path, expected_vertices=mesh.vertex_count)))
+            out.append(Example(example.name, pose, np.zeros((0, 3)), str(path), None, None))
+            continue
         target = find_target(
-            mesh, example.corrective.morph_target, spec, f"{where}.corrective.morph_target"
+            mesh, example.corrective.morph_target, spec, f"examples[{i}].corrective.morph_target"
         )
         delta = mesh.targets[target].get("POSITION", np.zeros_like(mesh.positions)).copy()
-        return Example(
-            example.name, pose, delta, f"morph_target:{mesh.target_names[target]}", None, None
+        out.append(
+            Example(
+                example.name, pose, delta, f"morph_target:{mesh.target_names[target]}", None, None
+            )
         )
-    sculpt_path = (spec.path.parent / example.sculpt).resolve()
-    sculpt = read_positions(sculpt_path, expected_vertices=mesh.vertex_count)
-    mats, base = skinning_at(rig, pose)
-    delta, report = invert_lbs(
-        sculpt, base, mesh.joints, mesh.weights, mats, floor=NOISE_FLOOR * tolerance
+    if not sculpted:
+        return out
+    rigs = [skinning_at(rig, out[i].pose) for i, _, _ in sculpted]
+    results = invert_lbs_many(
+        [sculpt for _, _, sculpt in sculpted],
+        [base for _, base in rigs],
+        mesh.joints,
+        mesh.weights,
+        np.stack([mats for mats, _ in rigs]),
+        floor=NOISE_FLOOR * tolerance,
+        workers=worker_count(),
     )
-    return Example(example.name, pose, delta, str(sculpt_path), sculpt, report)
+    for (i, _, sculpt), (delta, report) in zip(sculpted, results, strict=True):
+        out[i] = replace(out[i], corrective=delta, sculpt=sculpt, inversion=report)
+    return out
 
 
 def residual(rig: BakeRig, example: Example, delta: np.ndarray) -> float:

@@ -17,6 +17,7 @@ Conventions
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -162,7 +163,7 @@ def detect_normal_scheme(
     for weighting, weld in CANDIDATES:
         # Face contributions depend only on the weighting: compute each once.
         if weighting not in contrib:
-            contrib[weighting] = _face_contributions(p, tri, weighting)
+            contrib[weighting] = _face_contributions(p, tri, weighting, per_face=False)
         if weld:
             n = _normalize(_scatter(contrib[weighting], groups[tri], n_groups))[groups]
         else:
@@ -229,12 +230,15 @@ def normal_deltas_shared(
     *,
     groups: NDArray[np.int64] | None = None,
     min_delta: float = 1e-7,
+    workers: int = 1,
 ) -> NDArray[np.float64]:
     """:func:`normal_deltas` of every target in ``position_deltas`` (M, V, 3), with the
     touched region and the base normals N(p) computed once over the union of the targets'
     moved vertices. The same numbers as one call per target (faces no corner of which a
     target moves contribute identically to both sums, so their rows stay exactly zero),
-    faster when the targets share a support (a WPSD basis). Returns (M, V, 3).
+    faster when the targets share a support (a WPSD basis). The region's vertex-face
+    incidence is a sparse matrix built once; ``workers`` threads take the targets (the
+    result does not depend on their number). Returns (M, V, 3).
     """
     p = np.asarray(positions, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)
@@ -260,17 +264,68 @@ def normal_deltas_shared(
         g_touched[group[touched]] = True
         touched = g_touched[group]
     sub = tri[touched[tri].any(axis=1)]
+    # Compact the region: its vertices (local positions) and its normal ids (groups).
+    verts, corner_verts = np.unique(sub, return_inverse=True)
+    corner_verts = corner_verts.reshape(sub.shape)
     local_ids, local = np.unique(group[sub], return_inverse=True)
-    local = local.reshape(sub.shape)
-    before = _normalize(_accumulate(p, sub, local, len(local_ids), scheme.weighting))
+    scatter = _Scatter(local.reshape(sub.shape), len(local_ids), scheme.weighting)
+    base = p[verts]
+    before = _normalize(scatter(_face_contributions(base, corner_verts, scheme.weighting)))
     rows = np.flatnonzero(touched)
     at = np.searchsorted(local_ids, group[rows])
-    for m in range(d.shape[0]):
-        after = _normalize(_accumulate(p + d[m], sub, local, len(local_ids), scheme.weighting))
+
+    def one(m: int) -> None:
+        moved_p = base + d[m][verts]  # the same sums as (p + d[m])[verts]
+        after = _normalize(scatter(_face_contributions(moved_p, corner_verts, scheme.weighting)))
         delta = (after - before)[at]
         delta[np.max(np.abs(delta), axis=1) < min_delta] = 0.0
         out[m, rows] = delta
+
+    _run(one, range(d.shape[0]), workers)
     return out
+
+
+def _run(fn: Callable[[int], None], items: range, workers: int) -> None:
+    """``fn`` on every item, on ``workers`` threads (numpy and scipy.sparse release the GIL
+    in their loops); each item writes its own rows, so the result is the same either way."""
+    if workers > 1 and len(items) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            list(pool.map(fn, items))
+    else:
+        for i in items:
+            fn(i)
+
+
+class _Scatter:
+    """Sum of per-corner (or, for face-constant weightings, per-face) vectors into ids, as a
+    sparse (ids x faces) incidence product.
+
+    The incidence rows list each id's corners in increasing corner order, and a CSR product
+    adds a row's terms one after another from zero: exactly the order ``np.bincount`` adds
+    them in, so the sums are bit for bit those of :func:`_scatter`. Built once per region,
+    applied to every target; (F, 3) face contributions need no 3x repeat.
+    """
+
+    def __init__(self, corner_ids: NDArray[np.int64], n_ids: int, weighting: str) -> None:
+        import scipy.sparse  # here: keeps ``import psdbake`` light
+
+        ids = corner_ids.reshape(-1)
+        order = np.argsort(ids, kind="stable")
+        self.per_face = weighting != "angle"
+        cols = order // 3 if self.per_face else order
+        n_cols = corner_ids.shape[0] * (1 if self.per_face else 3)
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(ids, minlength=n_ids))])
+        self.matrix = scipy.sparse.csr_matrix(
+            (np.ones(len(ids)), cols.astype(np.int64), indptr), shape=(n_ids, n_cols)
+        )
+
+    def __call__(self, contrib: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(F * 3, 3) corner contributions in face-major order (or (F, 3) per face)."""
+        if self.per_face and len(contrib) == 3 * self.matrix.shape[1]:
+            contrib = contrib[::3]
+        return np.asarray(self.matrix @ contrib, dtype=np.float64)
 
 
 def tangent_deltas(
@@ -317,23 +372,24 @@ def _accumulate(
     weighting: str,
 ) -> NDArray[np.float64]:
     """Sum of weighted face normals per id; ``corner_ids`` (F, 3) maps each corner to an id."""
-    return _scatter(_face_contributions(p, tri, weighting), corner_ids, n_ids)
+    return _scatter(_face_contributions(p, tri, weighting, per_face=False), corner_ids, n_ids)
 
 
 def _face_contributions(
-    p: NDArray[np.float64], tri: NDArray[np.int64], weighting: str
+    p: NDArray[np.float64], tri: NDArray[np.int64], weighting: str, *, per_face: bool = True
 ) -> NDArray[np.float64]:
-    """Weighted face normal at each corner, (F * 3, 3) in face-major corner order."""
+    """Weighted face normal at each corner, (F * 3, 3) in face-major corner order; for the
+    face-constant weightings (area, uniform) and ``per_face``, once per face, (F, 3)."""
     p0, p1, p2 = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
     e1, e2, e3 = p1 - p0, p2 - p0, p2 - p1
     cross = _cross(e1, e2)  # |cross| = 2 * area
     if weighting == "area":
         # The factor 2 is common to all faces and vanishes in the normalisation.
-        return np.repeat(cross, 3, axis=0)
+        return cross if per_face else np.repeat(cross, 3, axis=0)
     length = np.sqrt(np.einsum("ij,ij->i", cross, cross))
     unit = np.divide(cross, length[:, None], out=np.zeros_like(cross), where=length[:, None] > 0)
     if weighting == "uniform":
-        return np.repeat(unit, 3, axis=0)
+        return unit if per_face else np.repeat(unit, 3, axis=0)
     # Corner angles: every pair of edges of a triangle spans |cross| = 2 * area, so
     # angle_c = atan2(2 * area, dot of the two edges leaving corner c) (accurate near 0, pi).
     dots = np.stack(

@@ -28,7 +28,7 @@ import numpy as np
 
 from psdbake.bake import drivers, metadata, write
 from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
-from psdbake.bake.examples import NOISE_FLOOR, Example, residual, resolve_example
+from psdbake.bake.examples import NOISE_FLOOR, Example, residual, resolve_examples
 from psdbake.bake.normals import (
     detect_normal_scheme,
     normal_deltas,
@@ -38,7 +38,7 @@ from psdbake.bake.normals import (
 )
 from psdbake.bake.report import BakeReport, ClipReport, ExampleReport
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
-from psdbake.bake.threads import fixed_blas_threads
+from psdbake.bake.threads import fixed_blas_threads, worker_count
 from psdbake.errors import BakeFailed, GltfError, InputError, SolveError, SpecError
 from psdbake.gltf.document import Document, load, save
 from psdbake.psd.solve import IllConditionedWarning, PSDSolver
@@ -63,6 +63,9 @@ ENGINE_TARGET_LIMIT = 8
 REFINE_SHARE = 0.5
 #: at most this many halvings of the sample spacing (30 Hz -> 960 Hz)
 REFINE_DEPTH = 5
+#: normal deltas share one region when the targets' union of moved vertices is at most
+#: this many times the largest target's (else each target gets its own, smaller region)
+SHARED_REGION = 2
 
 Stage = Callable[[str], object]
 
@@ -137,9 +140,7 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
             )
         clips = _selected_clips(spec, rig)
     with timer("examples"):
-        examples = [
-            resolve_example(e, i, rig, spec, tolerance) for i, e in enumerate(spec.examples)
-        ]
+        examples = resolve_examples(rig, spec, tolerance)
     with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
     return Prepared(
@@ -314,10 +315,18 @@ def _target_data(prep: Prepared, enc: Encoding, names: list[str]) -> list[write.
     # What is stored is float32: normals follow the stored shape, not the float64 one.
     positions = positions.astype(np.float32).astype(np.float64)
     shared = None
-    if scheme is not None and prep.spec.solver.method == "wpsd":
-        # a WPSD basis: every target spans the same support, so share its region
+    moved = np.any(positions != 0, axis=2)  # (M, V)
+    union = int(moved.any(axis=0).sum())
+    if scheme is not None and union <= SHARED_REGION * max(moved.sum(axis=1).max(initial=0), 1):
+        # the targets share most of their support (a WPSD basis, or examples that all move
+        # the same region): one region, one incidence matrix, the targets on both cores
         shared = normal_deltas_shared(
-            mesh.positions, mesh.triangles, positions, scheme, groups=groups
+            mesh.positions,
+            mesh.triangles,
+            positions,
+            scheme,
+            groups=groups,
+            workers=worker_count(),
         )
     out = []
     for m, name in enumerate(names):

@@ -16,11 +16,27 @@ running bakes side by side instead (``psdbake bake --manifest M -j N``, make -j,
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 
 #: BLAS/OpenMP threads used inside a bake (1: the result is the single-threaded one)
 BAKE_THREADS = 1
+#: environment variable overriding :func:`worker_count` (a positive integer)
+WORKERS_ENV = "PSDBAKE_THREADS"
+
+
+def worker_count() -> int:
+    """Threads for psdbake's own parallel loops (vertex chunks): the CPUs this process may
+    use, or ``$PSDBAKE_THREADS``. Each loop splits its work the same way whatever the
+    count, so the output bytes do not depend on it."""
+    text = os.environ.get(WORKERS_ENV, "")
+    if text.strip().isdigit() and int(text) > 0:
+        return int(text)
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
 
 
 @contextmanager

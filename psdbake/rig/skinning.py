@@ -19,12 +19,16 @@ the (chunk, K, 3, 4) gather stays bounded for meshes of a million vertices.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 #: Vertices per chunk. (65536, 8, 3, 4) float64 gathers are ~50 MB: fast and bounded.
 DEFAULT_CHUNK = 65536
+#: Rows (examples x vertices) per chunk of :func:`invert_lbs_many`: each temporary is a
+#: 256 kB row of float64, so the ~100 of them of a chunk stay in the CPU caches.
+MANY_ROWS = 32768
 
 #: Default bound on cond(L_i) above which ``invert_lbs`` regularizes a vertex. cond(L_i) is the
 #: worst-case amplification of the posed-space residual into the bind-space delta: 1e3 flags a
@@ -205,6 +209,165 @@ def _condition(lin: np.ndarray, cof: np.ndarray, det: np.ndarray, cond_limit: fl
     return cond
 
 
+def influence_matrix(joints: np.ndarray, weights: np.ndarray, joint_count: int):
+    """The skin weights as a (V, J) sparse matrix: row i holds ``w_ik`` at column ``j_ik``.
+
+    Every influence is stored (zero weights too, at joint 0, and repeated joints as repeated
+    entries, in influence order), so ``W @ M`` sums exactly the products
+    ``blend_matrices`` sums, in the same order: the two give the same bits.
+    """
+    import scipy.sparse  # here: keeps ``import psdbake`` light
+
+    joints = np.asarray(joints)
+    weights = np.asarray(weights, dtype=np.float64)
+    _check_influences(joints, weights, joint_count)
+    v, k = weights.shape
+    safe = np.where(weights != 0, joints, 0).astype(np.int32)
+    return scipy.sparse.csr_matrix(
+        (weights.reshape(-1), safe.reshape(-1), np.arange(0, v * k + 1, k, dtype=np.int64)),
+        shape=(v, joint_count),
+    )
+
+
+@dataclass
+class _Block:
+    """One vertex chunk's inversion, all examples stacked example-major (E * c rows)."""
+
+    deltas: np.ndarray
+    condition: np.ndarray
+    max_residual: np.ndarray  # (E,)
+    zero_residual: np.ndarray  # (E,)
+
+
+def _invert_rows(
+    m: np.ndarray, sculpt: np.ndarray, positions: np.ndarray, cond_limit: float, floor: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Invert n blends against n sculpts, structure of arrays: ``m`` (12, n) holds
+    ``A[a, b]`` in row ``4 a + b``, ``sculpt`` and ``positions`` (3, n).
+
+    Returns deltas (3, n), cond (n,) (NaN where skipped), and per row the residual the
+    damped inverse leaves and the residual left where the delta is zero (else 0).
+    The sums are ordered as numpy's einsum orders them for the (n, 3, 4) layout this
+    replaced, so the deltas are bit for bit the ones it gave.
+    """
+    n = m.shape[1]
+    col = [[m[4 * k + j] for k in range(3)] for j in range(3)]  # col[j][k] = L[k, j]
+    resid = [
+        sculpt[a]
+        - (
+            ((m[4 * a] * positions[0] + m[4 * a + 2] * positions[2]) + m[4 * a + 1] * positions[1])
+            + m[4 * a + 3]
+        )
+        for a in range(3)
+    ]
+    cof = [_cross3(col[1], col[2]), _cross3(col[2], col[0]), _cross3(col[0], col[1])]
+    det = (col[0][0] * cof[0][0] + col[0][1] * cof[0][1]) + col[0][2] * cof[0][2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        exact = np.stack(
+            [
+                ((cof[a][0] * resid[0] + cof[a][1] * resid[1]) + cof[a][2] * resid[2]) / det
+                for a in range(3)
+            ]
+        )
+    damped = np.zeros(n)
+    if floor > 0:
+        # The damped inverse never lengthens a delta (f(s) <= 1/s), so a vertex whose
+        # exact delta is below the floor ends at zero either way: skip it.
+        sq = exact * exact
+        active = ~((sq[0] + sq[2]) + sq[1] < floor * floor)  # NaN (singular) stays active
+    else:
+        active = np.ones(n, dtype=bool)
+    # Gathering rows costs as much as computing them: compact only a sparse active set.
+    condition = np.full(n, np.nan)
+    if active.sum() >= n // 2:
+        cond = _condition_soa(m, cof, det, cond_limit)
+        condition[active] = cond[active]
+    else:
+        rows = np.flatnonzero(active)
+        condition[rows] = _condition_soa(
+            m[:, rows], [[c[rows] for c in cc] for cc in cof], det[rows], cond_limit
+        )
+    ok = condition <= cond_limit
+    deltas = np.where(ok, exact, 0.0)  # e = L^-1 r = cof(L)^T r / det(L)
+    bad = np.flatnonzero(active & ~ok)
+    if bad.size:
+        lin = m[:, bad].reshape(3, 4, -1).transpose(2, 0, 1)[:, :, :3]
+        r = np.stack([x[bad] for x in resid], axis=1)
+        d = _damped_solve(lin, r, cond_limit)
+        deltas[:, bad] = d.T
+        damped[bad] = np.linalg.norm(r - np.einsum("vab,vb->va", lin, d), axis=1)
+    zero = np.zeros(n)
+    if floor > 0:
+        sq = deltas * deltas
+        below = np.sqrt((sq[0] + sq[1]) + sq[2]) < floor
+        below |= np.isnan(condition)
+        deltas[:, below] = 0.0
+        r2 = [x[below] * x[below] for x in resid]
+        zero[below] = np.sqrt((r2[0] + r2[1]) + r2[2])
+    return deltas, condition, damped, zero
+
+
+def _cross3(a: list[np.ndarray], b: list[np.ndarray]) -> list[np.ndarray]:
+    """``a x b`` for 3-vectors given as three arrays (numpy's own cross, term order)."""
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def _condition_soa(
+    m: np.ndarray, cof: list[list[np.ndarray]], det: np.ndarray, cond_limit: float
+) -> np.ndarray:
+    """:func:`_condition` on (12, n) blends (structure of arrays; see there for the math)."""
+    lin = [[m[4 * a + b] for b in range(3)] for a in range(3)]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        fro = sum(x * x for row in lin for x in row)
+        fro_cof = sum(x * x for row in cof for x in row)
+        bound = np.sqrt(fro) * np.sqrt(fro_cof) / np.abs(det)
+    cond = np.full(det.shape, np.inf)
+    easy = np.flatnonzero(np.isfinite(bound) & (bound <= cond_limit))
+    if easy.size:
+        cond[easy] = _closed_form_condition([[x[easy] for x in row] for row in lin], det[easy])
+    hard = np.flatnonzero(~(np.isfinite(bound) & (bound <= cond_limit)))
+    if hard.size:
+        sv = np.linalg.svd(
+            m[:, hard].reshape(3, 4, -1).transpose(2, 0, 1)[:, :, :3], compute_uv=False
+        )
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cond[hard] = np.where(sv[:, 2] > 0, sv[:, 0] / sv[:, 2], np.inf)
+    return cond
+
+
+def _closed_form_condition(lin: list[list[np.ndarray]], det: np.ndarray) -> np.ndarray:
+    """cond_2 = sqrt(l_max / l_min) from the closed-form eigenvalues of L^T L (Smith 1961),
+    l_min = det(L)^2 / (l_max l_mid) to avoid cancellation (``lin[a][b]`` = L[a, b])."""
+    a = [[sum(lin[k][i] * lin[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+    q = (a[0][0] + a[1][1] + a[2][2]) / 3.0
+    off = a[0][1] ** 2 + a[0][2] ** 2 + a[1][2] ** 2
+    d = [a[i][i] - q for i in range(3)]
+    p = np.sqrt((d[0] ** 2 + d[1] ** 2 + d[2] ** 2 + 2.0 * off) / 6.0)
+    inv = 1.0 / np.where(p > 0, p, 1.0)
+    b = [[(d[i] if i == j else a[i][j]) * inv for j in range(3)] for i in range(3)]
+    det_b = (
+        b[0][0] * (b[1][1] * b[2][2] - b[1][2] * b[2][1])
+        - b[0][1] * (b[1][0] * b[2][2] - b[1][2] * b[2][0])
+        + b[0][2] * (b[1][0] * b[2][1] - b[1][1] * b[2][0])
+    )
+    phi = np.arccos(np.clip(det_b / 2.0, -1.0, 1.0)) / 3.0
+    l_max = np.where(p > 0, q + 2.0 * p * np.cos(phi), q)
+    l_mid = np.where(p > 0, q + 2.0 * p * np.cos(phi + 4.0 * np.pi / 3.0), q)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.sqrt(l_max / (det**2 / (l_max * l_mid)))
+
+
+def _damped_solve(lin: np.ndarray, resid: np.ndarray, cond_limit: float) -> np.ndarray:
+    """``L^+ r`` with the damped pseudo-inverse of :func:`invert_lbs`."""
+    u, sig, vt = np.linalg.svd(lin)
+    s_floor = sig[:, :1] / cond_limit
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = np.where(sig >= s_floor, 1.0 / sig, sig / s_floor**2)
+    f = np.where((sig > 0) & np.isfinite(f), f, 0.0)
+    coeff = np.einsum("vba,vb->va", u, resid) * f  # U^T r scaled by f(s)
+    return np.einsum("vab,va->vb", vt, coeff)  # V coeff
+
+
 def invert_lbs(
     sculpt: np.ndarray,
     positions: np.ndarray,
@@ -235,80 +398,98 @@ def invert_lbs(
     computed); damping only shortens a delta, so their result is zero either way. A sculpt
     usually moves a region, so this skips the conditioning work on most of the mesh.
 
-    Returns ``(deltas (V, 3), InversionReport)``.
+    One example of :func:`invert_lbs_many`. Returns ``(deltas (V, 3), InversionReport)``.
     """
-    sculpt = np.asarray(sculpt, dtype=np.float64)
-    positions = np.asarray(positions, dtype=np.float64)
-    if sculpt.shape != positions.shape:
-        raise ValueError(f"sculpt {sculpt.shape} and positions {positions.shape} differ")
+    mats = np.asarray(joint_mats, dtype=np.float64)
+    return invert_lbs_many(
+        [sculpt],
+        [positions],
+        joints,
+        weights,
+        mats[None],
+        cond_limit=cond_limit,
+        chunk=chunk,
+        floor=floor,
+    )[0]
+
+
+def invert_lbs_many(
+    sculpts: Sequence[np.ndarray],
+    positions: Sequence[np.ndarray],
+    joints: np.ndarray,
+    weights: np.ndarray,
+    joint_mats: np.ndarray,
+    *,
+    cond_limit: float = DEFAULT_COND_LIMIT,
+    chunk: int | None = None,
+    floor: float = 0.0,
+    workers: int = 1,
+) -> list[tuple[np.ndarray, InversionReport]]:
+    """:func:`invert_lbs` of E sculpts at E poses in one pass over the vertices.
+
+    ``sculpts[e]`` and ``positions[e]`` (V, 3) (any float dtype: memory-mapped float32
+    sculpts are read one chunk at a time), ``joint_mats`` (E, J, 4, 4). Per vertex chunk
+    the blend matrices of every example come from one sparse product
+    ``W @ [M_1 .. M_E]`` (:func:`influence_matrix`: the same sums as
+    :func:`blend_matrices`), and every example's rows are inverted together. ``workers``
+    threads take interleaved chunks (numpy releases the GIL in its loops); every chunk is
+    computed the same way whatever their number, so the result is bit-identical.
+    ``chunk``: vertices per chunk (default: :data:`MANY_ROWS` / E).
+    """
+    mats = np.asarray(joint_mats, dtype=np.float64)
+    n_ex = len(sculpts)
+    if mats.ndim != 4 or mats.shape[0] != n_ex or len(positions) != n_ex:
+        raise ValueError(f"{n_ex} sculpts, {len(positions)} positions, mats {mats.shape}")
+    n = np.asarray(joints).shape[0]
+    for sc, p in zip(sculpts, positions, strict=True):
+        if sc.shape != (n, 3) or p.shape != (n, 3):
+            raise ValueError(f"sculpt {sc.shape} and positions {p.shape} differ from ({n}, 3)")
     if not cond_limit > 1:
         raise ValueError(f"cond_limit must be > 1, got {cond_limit}")
-    n = positions.shape[0]
-    deltas = np.zeros((n, 3))
-    condition = np.empty(n)
-    max_residual = 0.0
-    zero_residual = 0.0
-    for s in _chunks(n, chunk):
-        e = s + chunk
-        blend = blend_matrices(joints[s:e], weights[s:e], joint_mats, chunk=chunk)
-        lin = blend[:, :, :3]
-        resid = sculpt[s:e] - apply_blend(blend, positions[s:e])
-        cof = _cofactor(lin)
-        det = np.einsum("va,va->v", lin[:, :, 0], cof[:, :, 0])
-        if floor > 0:
-            # The damped inverse never lengthens a delta (f(s) <= 1/s), so a vertex whose
-            # exact delta is below the floor ends at zero either way: skip it.
-            with np.errstate(divide="ignore", invalid="ignore"):
-                exact = np.einsum("vba,vb->va", cof, resid) / det[:, None]
-                short = np.einsum("va,va->v", exact, exact) < floor * floor
-            active = np.flatnonzero(~short)  # NaN / inf (singular) stay active
-            condition[s:e] = np.nan
-            if short.any():
-                zero_residual = max(
-                    zero_residual, float(np.linalg.norm(resid[short], axis=1).max())
-                )
-            lin, resid, cof, det = lin[active], resid[active], cof[active], det[active]
-            rows = active + s
-        else:
-            rows = np.arange(s, min(e, n))
-        cond = _condition(lin, cof, det, cond_limit)
-        condition[rows] = cond
-        ok = cond <= cond_limit
-        if ok.any():  # e = L^-1 r = cof(L)^T r / det(L)
-            deltas[rows[ok]] = np.einsum("vba,vb->va", cof[ok], resid[ok]) / det[ok, None]
-        bad = ~ok
-        if bad.any():
-            u, sig, vt = np.linalg.svd(lin[bad])
-            s_floor = sig[:, :1] / cond_limit
-            with np.errstate(divide="ignore", invalid="ignore"):
-                f = np.where(sig >= s_floor, 1.0 / sig, sig / s_floor**2)
-            f = np.where((sig > 0) & np.isfinite(f), f, 0.0)
-            coeff = np.einsum("vba,vb->va", u, resid[bad]) * f  # U^T r scaled by f(s)
-            d = np.einsum("vab,va->vb", vt, coeff)  # V coeff
-            deltas[rows[bad]] = d
-            left = resid[bad] - np.einsum("vab,vb->va", lin[bad], d)
-            max_residual = max(max_residual, float(np.linalg.norm(left, axis=1).max()))
-    if floor > 0:
-        below = np.linalg.norm(deltas, axis=1) < floor
-        below &= ~np.isnan(condition)  # the skipped ones are counted above
-        if below.any():
-            zero_residual = max(
-                zero_residual,
-                float(
-                    np.linalg.norm(
-                        sculpt[below]
-                        - lbs(positions[below], joints[below], weights[below], joint_mats),
-                        axis=1,
-                    ).max()
-                ),
-            )
-        deltas[below] = 0.0
-    report = InversionReport(
-        vertex_count=n,
-        cond_limit=float(cond_limit),
-        condition=condition,
-        regularized=np.flatnonzero(condition > cond_limit),
-        max_residual=max_residual,
-        zero_residual=zero_residual,
-    )
-    return deltas, report
+    influence = influence_matrix(joints, weights, mats.shape[1])
+    chunk = max(1, int(chunk or MANY_ROWS // max(n_ex, 1)))
+    stacked = np.ascontiguousarray(mats[:, :, :3, :].transpose(1, 0, 2, 3)).reshape(
+        mats.shape[1], -1
+    )  # (J, E * 12)
+
+    def block(s: int) -> _Block:
+        e = min(s + chunk, n)
+        c = e - s
+        # (c, E * 12) -> (12, E * c): one row per blend entry, examples one after another
+        blend = (influence[s:e] @ stacked).reshape(c, n_ex, 12).transpose(2, 1, 0)
+        blend = np.ascontiguousarray(blend).reshape(12, n_ex * c)
+        sc = np.concatenate([np.asarray(x[s:e], dtype=np.float64).T for x in sculpts], axis=1)
+        ps = np.concatenate([np.asarray(x[s:e], dtype=np.float64).T for x in positions], axis=1)
+        d, cond, damped, zero = _invert_rows(blend, sc, ps, cond_limit, floor)
+        return _Block(
+            d.reshape(3, n_ex, c).transpose(1, 2, 0),
+            cond.reshape(n_ex, c),
+            damped.reshape(n_ex, c).max(axis=1, initial=0.0),
+            zero.reshape(n_ex, c).max(axis=1, initial=0.0),
+        )
+
+    starts = list(_chunks(n, chunk))
+    if workers > 1 and len(starts) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            blocks = list(pool.map(block, starts))
+    else:
+        blocks = [block(s) for s in starts]
+    out = []
+    for k in range(n_ex):
+        deltas = np.zeros((n, 3))
+        condition = np.empty(n)
+        for s, b in zip(starts, blocks, strict=True):
+            deltas[s : s + chunk] = b.deltas[k]
+            condition[s : s + chunk] = b.condition[k]
+        report = InversionReport(
+            vertex_count=n,
+            cond_limit=float(cond_limit),
+            condition=condition,
+            regularized=np.flatnonzero(condition > cond_limit),
+            max_residual=max((float(b.max_residual[k]) for b in blocks), default=0.0),
+            zero_residual=max((float(b.zero_residual[k]) for b in blocks), default=0.0),
+        )
+        out.append((deltas, report))
+    return out
