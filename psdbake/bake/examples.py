@@ -108,6 +108,9 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
     mesh = rig.mesh
     out: list[Example] = []
     sculpted: list[tuple[int, Path, np.ndarray]] = []
+    # Row 0 zeros (the rest example's corrective), row 1 + i example i's: the solver's
+    # layout, so the bake uses the block as it is (:func:`stacked_correctives`).
+    block = np.zeros((1 + len(spec.examples), mesh.vertex_count, 3))
     for i, example in enumerate(spec.examples):
         pose = resolve_pose(example.pose, rig, spec, f"examples[{i}].pose")
         if example.corrective is None:
@@ -118,10 +121,16 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
         target = find_target(
             mesh, example.corrective.morph_target, spec, f"examples[{i}].corrective.morph_target"
         )
-        delta = mesh.targets[target].get("POSITION", np.zeros_like(mesh.positions)).copy()
+        if "POSITION" in mesh.targets[target]:
+            block[1 + i] = mesh.targets[target]["POSITION"]
         out.append(
             Example(
-                example.name, pose, delta, f"morph_target:{mesh.target_names[target]}", None, None
+                example.name,
+                pose,
+                block[1 + i],
+                f"morph_target:{mesh.target_names[target]}",
+                None,
+                None,
             )
         )
     if not sculpted:
@@ -135,10 +144,28 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
         np.stack([mats for mats, _ in rigs]),
         floor=NOISE_FLOOR * tolerance,
         workers=worker_count(),
+        out=[block[1 + i] for i, _, _ in sculpted],
     )
     for (i, _, sculpt), (delta, report) in zip(sculpted, results, strict=True):
         out[i] = replace(out[i], corrective=delta, sculpt=sculpt, inversion=report)
     return out
+
+
+def stacked_correctives(examples: list[Example]) -> np.ndarray | None:
+    """The (1 + N, V, 3) block :func:`resolve_examples` keeps the correctives in (row 0
+    zeros, example k at row 1 + k), or None when ``examples`` do not come from one."""
+    if not examples:
+        return None
+    block = examples[0].corrective.base
+    if not isinstance(block, np.ndarray) or block.ndim != 3 or len(block) != 1 + len(examples):
+        return None
+    start = block.__array_interface__["data"][0]
+    step = block.strides[0]
+    for k, e in enumerate(examples):
+        c = e.corrective
+        if c.base is not block or c.__array_interface__["data"][0] != start + (1 + k) * step:
+            return None
+    return block
 
 
 def residual(rig: BakeRig, example: Example, delta: np.ndarray) -> float:

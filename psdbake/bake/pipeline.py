@@ -28,7 +28,13 @@ import numpy as np
 
 from psdbake.bake import drivers, metadata, write
 from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
-from psdbake.bake.examples import NOISE_FLOOR, Example, residual, resolve_examples
+from psdbake.bake.examples import (
+    NOISE_FLOOR,
+    Example,
+    residual,
+    resolve_examples,
+    stacked_correctives,
+)
 from psdbake.bake.normals import (
     detect_normal_scheme,
     normal_deltas,
@@ -200,12 +206,28 @@ def _solve_psd(
 
 
 def _solver_correctives(solver: PSDSolver, examples: list[Example], vertices: int) -> np.ndarray:
-    """(N, V, 3) correctives in solver order (rest first when present, zeros)."""
-    out = np.zeros((solver.n_examples, vertices, 3))
+    """(N, V, 3) correctives in solver order (rest first when present, zeros): the block
+    the examples' correctives already live in when its layout is that (no copy)."""
     offset = 0 if solver.rest_index is None else 1
+    block = stacked_correctives(examples)
+    if block is not None and offset == 1 and block.shape == (solver.n_examples, vertices, 3):
+        return block
+    out = np.zeros((solver.n_examples, vertices, 3))
     for k, e in enumerate(examples):
         out[k + offset] = e.corrective
     return out
+
+
+def _largest_moves(correctives: np.ndarray, block: int = 65536) -> np.ndarray:
+    """max_i |d_ki| per example of (N, V, 3) correctives, in vertex blocks; sqrt of the
+    largest squared length, which is the largest length bit for bit (sqrt is monotonic
+    and correctly rounded), with the squares summed in ``np.linalg.norm``'s order."""
+    out = np.zeros(correctives.shape[0])
+    for s in range(0, correctives.shape[1], block):
+        c = correctives[:, s : s + block]
+        sq = (c[..., 0] * c[..., 0] + c[..., 1] * c[..., 1]) + c[..., 2] * c[..., 2]
+        out = np.maximum(out, sq.max(axis=1, initial=0.0))
+    return np.sqrt(out)
 
 
 def _clip_frames(prep: Prepared, scale: np.ndarray) -> list[ClipFrames]:
@@ -311,9 +333,9 @@ def _target_data(prep: Prepared, enc: Encoding, names: list[str]) -> list[write.
             )
     groups = weld_groups(mesh.positions) if scheme is not None and scheme.weld else None
     positions = np.zeros((len(names), mesh.vertex_count, 3))
-    positions[:, enc.support] = enc.targets
-    # What is stored is float32: normals follow the stored shape, not the float64 one.
-    positions = positions.astype(np.float32).astype(np.float64)
+    for m in range(len(names)):  # one target at a time: no second full-size copy
+        # What is stored is float32: normals follow the stored shape, not the float64 one.
+        positions[m, enc.support] = enc.targets[m].astype(np.float32)
     shared = None
     moved = np.any(positions != 0, axis=2)  # (M, V)
     union = int(moved.any(axis=0).sum())
@@ -419,7 +441,7 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
     mesh = rig.mesh
     correctives = _solver_correctives(prep.solver, prep.examples, mesh.vertex_count)
     with timer("sample"):
-        example_scale = np.linalg.norm(correctives, axis=2).max(axis=1, initial=0.0)
+        example_scale = _largest_moves(correctives)
         frames = _clip_frames(prep, example_scale)
     with timer("encode"), _in_spec(spec):
         enc = _encode(prep, frames, correctives)

@@ -104,12 +104,19 @@ def build_glb(json_bytes: bytes, bin_bytes: bytes | None) -> bytes:
     JSON is padded with spaces and BIN with zeros to 4 bytes; the BIN chunk is omitted when
     ``bin_bytes`` is None (an empty blob still gets a zero-length chunk only if given as b"").
     """
-    parts = [b""]  # header placeholder
+    return b"".join(glb_parts(json_bytes, None if bin_bytes is None else [bin_bytes]))
+
+
+def glb_parts(json_bytes: bytes, bin_parts: list | None) -> list:
+    """:func:`build_glb` as pieces to write one after another; ``bin_parts`` are the pieces
+    of the blob (bytes or memoryviews, not copied), or None for no BIN chunk."""
     json_body = json_bytes + b" " * _pad4(len(json_bytes))
-    parts.append(struct.pack("<II", len(json_body), CHUNK_JSON) + json_body)
-    if bin_bytes is not None:
-        bin_body = bytes(bin_bytes) + b"\0" * _pad4(len(bin_bytes))
-        parts.append(struct.pack("<II", len(bin_body), CHUNK_BIN) + bin_body)
-    total = HEADER_SIZE + sum(len(p) for p in parts)
+    parts: list = [b"", struct.pack("<II", len(json_body), CHUNK_JSON), json_body]
+    total = HEADER_SIZE + CHUNK_HEADER_SIZE + len(json_body)
+    if bin_parts is not None:
+        size = sum(len(p) for p in bin_parts)
+        pad = _pad4(size)
+        parts += [struct.pack("<II", size + pad, CHUNK_BIN), *bin_parts, b"\0" * pad]
+        total += CHUNK_HEADER_SIZE + size + pad
     parts[0] = struct.pack("<4sII", MAGIC, VERSION, total)
-    return b"".join(parts)
+    return parts

@@ -19,6 +19,8 @@ What save() rewrites, and nothing else:
 JSON is written compactly (no spaces), UTF-8 without escaping (``ensure_ascii=False``), keys
 in their loaded order: the same document always gives the same bytes. Writes are atomic: a
 temporary file in the target folder is renamed over the target (for .gltf the .bin first).
+The binary data is streamed: the file is written piece by piece from views of the buffers
+(``packing.pack_parts``, ``container.glb_parts``), never joined into one copy in memory.
 """
 
 from __future__ import annotations
@@ -37,8 +39,8 @@ import numpy as np
 
 from psdbake.errors import GltfError
 from psdbake.gltf import uris
-from psdbake.gltf.container import MAGIC, build_glb, parse_glb
-from psdbake.gltf.packing import pack
+from psdbake.gltf.container import MAGIC, glb_parts, parse_glb
+from psdbake.gltf.packing import pack_parts
 
 _VERSION = re.compile(r"2\.\d+")
 
@@ -197,8 +199,11 @@ def _dump_json(gltf: dict, path: Path | None) -> bytes:
     return text.encode("utf-8")
 
 
-def _output_json(doc: Document, out_dir: Path | None, bin_uri: str | None) -> tuple[dict, bytes]:
-    """A rewritten shallow copy of ``doc.json`` for writing, and the merged binary blob.
+def _output_json(
+    doc: Document, out_dir: Path | None, bin_uri: str | None
+) -> tuple[dict, list[bytes | memoryview]]:
+    """A rewritten shallow copy of ``doc.json`` for writing, and the pieces of the merged
+    binary blob (``packing.pack_parts``: views of the buffers, not copies).
 
     Only the lists that change (buffers, bufferViews, images) are copied; doc.json is not
     touched. ``bin_uri`` None means GLB (buffer 0 without uri).
@@ -211,11 +216,14 @@ def _output_json(doc: Document, out_dir: Path | None, bin_uri: str | None) -> tu
             path=doc.path,
         )
     out = dict(src)
-    views, blob = pack(src.get("bufferViews", []), doc.buffers, repack=doc.repack, path=doc.path)
+    views, parts = pack_parts(
+        src.get("bufferViews", []), doc.buffers, repack=doc.repack, path=doc.path
+    )
+    size = sum(len(p) for p in parts)
     if "bufferViews" in src:
         out["bufferViews"] = views
     if src.get("buffers"):
-        if blob or views:
+        if size or views:
             first = src["buffers"][0]
             buffer: dict = {} if bin_uri is None or "uri" in first else {"uri": bin_uri}
             for key, value in first.items():
@@ -223,10 +231,10 @@ def _output_json(doc: Document, out_dir: Path | None, bin_uri: str | None) -> tu
                     if bin_uri is not None:
                         buffer["uri"] = bin_uri
                 elif key == "byteLength":
-                    buffer["byteLength"] = len(blob)
+                    buffer["byteLength"] = size
                 else:
                     buffer[key] = value
-            buffer.setdefault("byteLength", len(blob))
+            buffer.setdefault("byteLength", size)
             out["buffers"] = [buffer]
         else:
             del out["buffers"]  # nothing left to store
@@ -239,11 +247,12 @@ def _output_json(doc: Document, out_dir: Path | None, bin_uri: str | None) -> tu
                 image = {**image, "uri": uris.rebase(uri, src_dir, out_dir)}
             images.append(image)
         out["images"] = images
-    return out, blob
+    return out, parts
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to a temporary file beside ``path``, then rename it over ``path``."""
+def _atomic_write(path: Path, data: bytes | list[bytes | memoryview]) -> None:
+    """Write ``data`` (bytes, or pieces written one after another: nothing is joined in
+    memory) to a temporary file beside ``path``, then rename it over ``path``."""
     folder = path.parent
     if not folder.is_dir():
         raise GltfError(f"output folder {str(folder)!r} does not exist", path=path)
@@ -253,7 +262,8 @@ def _atomic_write(path: Path, data: bytes) -> None:
         # (tempfile.mkstemp would leave it 0o600).
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
         with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+            for part in [data] if isinstance(data, bytes | bytearray) else data:
+                fh.write(part)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -266,13 +276,14 @@ def to_glb_bytes(doc: Document) -> bytes:
     """The document as GLB bytes (image URIs stay relative to ``doc.path``'s folder)."""
     out_dir = doc.path.parent if doc.path is not None else None
     gltf, blob = _output_json(doc, out_dir, bin_uri=None)
-    return build_glb(_dump_json(gltf, doc.path), blob if gltf.get("buffers") else None)
+    return b"".join(glb_parts(_dump_json(gltf, doc.path), blob if gltf.get("buffers") else None))
 
 
 def _write_glb(doc: Document, path: Path) -> None:
     gltf, blob = _output_json(doc, path.parent, bin_uri=None)
-    data = build_glb(_dump_json(gltf, doc.path), blob if gltf.get("buffers") else None)
-    _atomic_write(path, data)
+    _atomic_write(
+        path, glb_parts(_dump_json(gltf, doc.path), blob if gltf.get("buffers") else None)
+    )
 
 
 def _write_gltf(doc: Document, path: Path) -> None:

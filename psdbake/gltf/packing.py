@@ -65,10 +65,24 @@ def pack(
     The caller builds the new buffer object (byteLength = len(blob)). ``path`` names the
     document in errors.
     """
+    views, parts = pack_parts(views_json, buffers, repack=repack, path=path)
+    return views, b"".join(parts)
+
+
+def pack_parts(
+    views_json: list[dict],
+    buffers: list[bytes | bytearray],
+    *,
+    repack: bool = False,
+    path=None,
+) -> tuple[list[dict], list[bytes | memoryview]]:
+    """:func:`pack` without building the blob: the pieces that, written one after another,
+    are the blob (zero-copy views of ``buffers`` and padding), so a writer can stream them.
+    """
     sizes = [len(b) for b in buffers]
     if not isinstance(views_json, list):
         raise GltfError("bufferViews is not a list", path=path)
-    parts: list[bytes] = []
+    parts: list[bytes | memoryview] = []
     cursor = 0
     new_views: list[dict] = []
     if not repack:
@@ -77,7 +91,7 @@ def pack(
             pad = -cursor % ALIGN
             parts.append(b"\0" * pad)
             starts.append(cursor + pad)
-            parts.append(bytes(data))
+            parts.append(memoryview(data))
             cursor += pad + len(data)
         for i, view in enumerate(views_json):
             buf, start, _ = _view_range(view, i, sizes, path)
@@ -87,7 +101,7 @@ def pack(
             buf, start, end = _view_range(view, i, sizes, path)
             pad = (start - cursor) % ALIGN
             parts.append(b"\0" * pad)
-            parts.append(bytes(buffers[buf][start:end]))
+            parts.append(memoryview(buffers[buf])[start:end])
             new_views.append(_set_offset(view, cursor + pad))
             cursor += pad + end - start
-    return new_views, b"".join(parts)
+    return new_views, parts

@@ -65,17 +65,15 @@ def blend_matrices(
     ``joints`` (V, K) int, ``weights`` (V, K) float, ``joint_mats`` (J, 4, 4).
     Returns (V, 3, 4) float64.
     """
-    joints = np.asarray(joints)
-    weights = np.asarray(weights, dtype=np.float64)
     mats = np.asarray(joint_mats, dtype=np.float64)[:, :3, :]
-    _check_influences(joints, weights, mats.shape[0])
-    # Unused influences may carry any index (validators allow it); point them at joint 0 so
-    # the gather stays in range; their weight is 0 so they add nothing.
-    safe = np.where(weights != 0, joints, 0)
-    out = np.empty((joints.shape[0], 3, 4))
-    for s in _chunks(joints.shape[0], chunk):
-        e = s + chunk
-        out[s:e] = np.einsum("vk,vkab->vab", weights[s:e], mats[safe[s:e]])
+    # One sparse product (W @ M, :func:`influence_matrix`): the sums of the per-vertex
+    # gather it replaced, in the same order, an order of magnitude faster.
+    influence = influence_matrix(joints, weights, mats.shape[0])
+    flat = np.ascontiguousarray(mats).reshape(mats.shape[0], 12)
+    out = np.empty((influence.shape[0], 3, 4))
+    for s in _chunks(influence.shape[0], chunk):
+        e = min(s + chunk, influence.shape[0])
+        out[s:e] = (influence[s:e] @ flat).reshape(e - s, 3, 4)
     return out
 
 
@@ -213,8 +211,9 @@ def influence_matrix(joints: np.ndarray, weights: np.ndarray, joint_count: int):
     """The skin weights as a (V, J) sparse matrix: row i holds ``w_ik`` at column ``j_ik``.
 
     Every influence is stored (zero weights too, at joint 0, and repeated joints as repeated
-    entries, in influence order), so ``W @ M`` sums exactly the products
-    ``blend_matrices`` sums, in the same order: the two give the same bits.
+    entries, in influence order), so a row of ``W @ M`` adds ``w_ik M_{j_ik}`` for
+    k = 1..K one after another from zero: the order of the per-vertex gather-and-sum
+    (``einsum("vk,vkab->vab")``) it replaces, so the blend matrices keep their bits.
     """
     import scipy.sparse  # here: keeps ``import psdbake`` light
 
@@ -227,16 +226,6 @@ def influence_matrix(joints: np.ndarray, weights: np.ndarray, joint_count: int):
         (weights.reshape(-1), safe.reshape(-1), np.arange(0, v * k + 1, k, dtype=np.int64)),
         shape=(v, joint_count),
     )
-
-
-@dataclass
-class _Block:
-    """One vertex chunk's inversion, all examples stacked example-major (E * c rows)."""
-
-    deltas: np.ndarray
-    condition: np.ndarray
-    max_residual: np.ndarray  # (E,)
-    zero_residual: np.ndarray  # (E,)
 
 
 def _invert_rows(
@@ -424,6 +413,7 @@ def invert_lbs_many(
     chunk: int | None = None,
     floor: float = 0.0,
     workers: int = 1,
+    out: Sequence[np.ndarray] | None = None,
 ) -> list[tuple[np.ndarray, InversionReport]]:
     """:func:`invert_lbs` of E sculpts at E poses in one pass over the vertices.
 
@@ -434,7 +424,8 @@ def invert_lbs_many(
     :func:`blend_matrices`), and every example's rows are inverted together. ``workers``
     threads take interleaved chunks (numpy releases the GIL in its loops); every chunk is
     computed the same way whatever their number, so the result is bit-identical.
-    ``chunk``: vertices per chunk (default: :data:`MANY_ROWS` / E).
+    ``chunk``: vertices per chunk (default: :data:`MANY_ROWS` / E). ``out``: E (V, 3)
+    float64 arrays to write the deltas into (returned as the deltas), else new ones.
     """
     mats = np.asarray(joint_mats, dtype=np.float64)
     n_ex = len(sculpts)
@@ -452,7 +443,12 @@ def invert_lbs_many(
         mats.shape[1], -1
     )  # (J, E * 12)
 
-    def block(s: int) -> _Block:
+    deltas = [np.zeros((n, 3)) for _ in range(n_ex)] if out is None else list(out)
+    conditions = [np.empty(n) for _ in range(n_ex)]
+
+    def block(s: int) -> tuple[np.ndarray, np.ndarray]:
+        """Invert vertices s..s+chunk of every example into its rows of the outputs;
+        returns the chunk's (E,) largest damped and zero-delta residuals."""
         e = min(s + chunk, n)
         c = e - s
         # (c, E * 12) -> (12, E * c): one row per blend entry, examples one after another
@@ -461,9 +457,12 @@ def invert_lbs_many(
         sc = np.concatenate([np.asarray(x[s:e], dtype=np.float64).T for x in sculpts], axis=1)
         ps = np.concatenate([np.asarray(x[s:e], dtype=np.float64).T for x in positions], axis=1)
         d, cond, damped, zero = _invert_rows(blend, sc, ps, cond_limit, floor)
-        return _Block(
-            d.reshape(3, n_ex, c).transpose(1, 2, 0),
-            cond.reshape(n_ex, c),
+        d = d.reshape(3, n_ex, c)
+        cond = cond.reshape(n_ex, c)
+        for k in range(n_ex):
+            deltas[k][s:e] = d[:, k].T
+            conditions[k][s:e] = cond[k]
+        return (
             damped.reshape(n_ex, c).max(axis=1, initial=0.0),
             zero.reshape(n_ex, c).max(axis=1, initial=0.0),
         )
@@ -473,23 +472,20 @@ def invert_lbs_many(
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(max_workers=workers) as pool:
-            blocks = list(pool.map(block, starts))
+            maxima = list(pool.map(block, starts))
     else:
-        blocks = [block(s) for s in starts]
-    out = []
+        maxima = [block(s) for s in starts]
+    damped_max = np.max([m[0] for m in maxima], axis=0, initial=0.0) if maxima else None
+    zero_max = np.max([m[1] for m in maxima], axis=0, initial=0.0) if maxima else None
+    results = []
     for k in range(n_ex):
-        deltas = np.zeros((n, 3))
-        condition = np.empty(n)
-        for s, b in zip(starts, blocks, strict=True):
-            deltas[s : s + chunk] = b.deltas[k]
-            condition[s : s + chunk] = b.condition[k]
         report = InversionReport(
             vertex_count=n,
             cond_limit=float(cond_limit),
-            condition=condition,
-            regularized=np.flatnonzero(condition > cond_limit),
-            max_residual=max((float(b.max_residual[k]) for b in blocks), default=0.0),
-            zero_residual=max((float(b.zero_residual[k]) for b in blocks), default=0.0),
+            condition=conditions[k],
+            regularized=np.flatnonzero(conditions[k] > cond_limit),
+            max_residual=0.0 if damped_max is None else float(damped_max[k]),
+            zero_residual=0.0 if zero_max is None else float(zero_max[k]),
         )
-        out.append((deltas, report))
-    return out
+        results.append((deltas[k], report))
+    return results
