@@ -1,29 +1,32 @@
-"""End-to-end bake benchmark: ``psdbake bake`` (PSD and WPSD) against the pygltflib floor.
+"""End-to-end bake benchmark: ``psdbake bake`` against the I/O floor, plus a scaling table.
 
-Not a test. ``python bench/bench_bake.py [--quick] [--repeat N] [--profile]``; ``main()`` is
-what ``bench/run.py`` calls. The input is the synthetic large rig of
-``bench/make_big_rig.py`` (500k vertices in two primitives, 25 joints, two 10 s clips keyed
-at 30 fps, 32 examples with sculpts, 8 rotation controls), generated once into
-``bench/out/big/`` (regenerated when its parameters or the generator change).
+Not a test. ``python bench/bench_bake.py [--quick] [--repeat N] [--profile] [--json F]
+[--no-wpsd] [--no-scaling] [--big]``; ``main()`` is what ``bench/run.py`` calls.
+
+**Rig** (issue 11): the random-pose chain tube of :mod:`fixtures.chain`, 500,250 vertices
+in two primitives, 3 joints, 32 examples at random poses (float32 ``.npy`` sculpts), two
+10 s clips keyed at 30 fps, ``kernel: gaussian``; written once into
+``bench/out/chain_<V>_<N>/`` (regenerated when the generator's sources change).
+``--big`` adds the older 25-joint rig of ``bench/make_big_rig.py``.
 
 Every measured run is its own subprocess, timed from outside with ``os.wait4`` (that
-child's own rusage, nothing else):
+child's own wall, CPU = user + system of all its threads, and peak RSS):
 
-- ``floor``: ``pygltflib.GLTF2.load(big.glb)`` then ``.save(out.glb)`` and nothing else;
-- ``psd`` / ``wpsd``: ``python -m psdbake bake big.glb {psd,wpsd}.yaml -o out.glb
-  --report r.json --quiet`` (the real CLI, interpreter start and imports included).
+- ``floor``: pygltflib ``GLTF2.load`` of the input, ``np.load`` of every sculpt, then
+  ``GLTF2.load`` and ``.save`` of the bake's output (the issue's floor: what reading and
+  writing the data costs with no bake at all);
+- ``psd`` / ``wpsd``: ``python -m psdbake bake IN SPEC -o OUT --report R --quiet`` (the
+  real CLI: interpreter start and imports included). Stage seconds from the report.
 
-Reported per run: wall seconds, CPU seconds (user + system of the child, all threads),
-peak RSS (the child's ``ru_maxrss``), the per-stage seconds from psdbake's report (or the
-floor's own load/save split), and the ratio of the bake's wall time to the floor's. With
-``--repeat N`` every case runs N times interleaved and the median is reported.
-``--profile`` also runs each bake once under cProfile and writes the top functions to
-``bench/out/profile_<method>.txt``.
+The ratio is bake wall / floor wall of the same case, measured in the same run.
+``--profile`` runs the 500k PSD bake once more under cProfile (top functions to
+``bench/out/profile_psd.txt``; worker threads are not seen by cProfile).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import statistics
@@ -41,10 +44,50 @@ for p in (str(ROOT), str(BENCH)):
     if p not in sys.path:
         sys.path.insert(0, p)
 
-import make_big_rig  # noqa: E402
-
 OUT = BENCH / "out"
-GOALS = {"psd": 2.0, "wpsd": 5.0}  # issue 4 item 11: bake wall / floor wall
+GOALS = {"psd": 2.0, "wpsd": 5.0}  # issue 11: bake wall / floor wall
+MAIN = (500_250, 32)  # vertices, examples of the headline case
+SCALING = [(50_000, 32), (200_000, 32), (500_250, 32), (200_000, 8), (200_000, 128)]
+QUICK_MAIN = (10_050, 8)
+QUICK_SCALING = [(10_050, 8), (20_000, 8), (10_050, 16)]
+SOURCES = ("fixtures/chain.py", "fixtures/rigs.py", "fixtures/truth.py")
+
+
+# ---------------------------------------------------------------------------------------
+# cases
+# ---------------------------------------------------------------------------------------
+
+
+def chain_case(vertices: int, examples: int, *, clip_seconds: float = 10.0) -> dict[str, Path]:
+    """The chain tube at this size (generated once; a stamp names its sources' hash)."""
+    from fixtures.chain import ChainCase, write_case
+
+    folder = OUT / f"chain_{vertices}_{examples}_{clip_seconds:g}s"
+    digest = hashlib.sha256()
+    for name in SOURCES:
+        digest.update((ROOT / name).read_bytes())
+    stamp = folder / "stamp.txt"
+    paths = {
+        "glb": folder / "chain.glb",
+        "psd": folder / "psd.yaml",
+        "wpsd": folder / "wpsd.yaml",
+        "sculpts": folder / "sculpts",
+    }
+    if not (stamp.exists() and stamp.read_text() == digest.hexdigest()):
+        case = ChainCase(
+            vertices=vertices, primitives=2, examples=examples, clip_seconds=clip_seconds
+        )
+        write_case(folder, case, kernel="gaussian")
+        stamp.write_text(digest.hexdigest())
+    return paths
+
+
+def big_case(quick: bool) -> dict[str, Path]:
+    import make_big_rig
+
+    size = make_big_rig.QUICK if quick else make_big_rig.FULL
+    paths = make_big_rig.write_case(OUT / ("big_quick" if quick else "big"), size)
+    return {**paths, "sculpts": paths["glb"].parent / "sculpts"}
 
 
 # ---------------------------------------------------------------------------------------
@@ -64,12 +107,11 @@ def measure(cmd: list[str], timeout: float) -> dict[str, Any]:
                 break
             if time.perf_counter() > deadline:
                 proc.kill()
-                _, status, usage = os.wait4(proc.pid, 0)
-                proc.returncode = -9
+                os.wait4(proc.pid, 0)
                 return dict(error=f"timeout after {timeout:.0f} s")
             time.sleep(0.01)
         wall = time.perf_counter() - t0
-        proc.returncode = os.waitstatus_to_exitcode(status)
+        rc = os.waitstatus_to_exitcode(status)
         out.seek(0)
         err.seek(0)
         result = dict(
@@ -78,61 +120,55 @@ def measure(cmd: list[str], timeout: float) -> dict[str, Any]:
             user=usage.ru_utime,
             sys=usage.ru_stime,
             maxrss_mb=usage.ru_maxrss / 1024.0,
-            rc=proc.returncode,
+            rc=rc,
             stdout=out.read().decode(errors="replace"),
             stderr=err.read().decode(errors="replace"),
         )
-    if result["rc"] != 0:
+    if rc != 0:
         lines = result["stderr"].strip().splitlines()
-        result["error"] = f"exit {result['rc']}: {lines[-1] if lines else ''}"
+        result["error"] = f"exit {rc}: {lines[-1] if lines else ''}"
     return result
 
 
-def floor_child(src: Path, dst: Path) -> None:
-    """The floor, in the child: pygltflib load + save of the same file, nothing else."""
+def floor_child(src: Path, sculpts: Path, baked: Path, dst: Path) -> None:
+    """The floor, in the child: pygltflib load of the input, every sculpt read, pygltflib
+    load + save of the baked output; nothing else."""
     t0 = time.perf_counter()
+    import numpy as np
     from pygltflib import GLTF2
 
     t1 = time.perf_counter()
-    gltf = GLTF2.load(str(src))
+    GLTF2.load(str(src))
     t2 = time.perf_counter()
-    gltf.save(str(dst))
+    total = 0.0
+    for f in sorted(sculpts.glob("*.npy")):
+        total += float(np.load(f)[0, 0])  # read whole, as a bake must
     t3 = time.perf_counter()
-    print(json.dumps({"import": t1 - t0, "load": t2 - t1, "save": t3 - t2}))
-
-
-def run_floor(paths: dict[str, Path], timeout: float) -> dict[str, Any]:
-    dst = paths["glb"].with_name("floor_out.glb")
-    r = measure(
-        [sys.executable, str(Path(__file__).resolve()), "--floor", str(paths["glb"]), str(dst)],
-        timeout,
+    out = GLTF2.load(str(baked))
+    t4 = time.perf_counter()
+    out.save(str(dst))
+    t5 = time.perf_counter()
+    stages = dict(
+        imports=t1 - t0, load_input=t2 - t1, sculpts=t3 - t2, load_output=t4 - t3, save=t5 - t4
     )
+    print(json.dumps(stages))
+
+
+def run_floor(paths: dict[str, Path], baked: Path, timeout: float) -> dict[str, Any]:
+    dst = baked.with_name("floor_out.glb")
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--floor"]
+    r = measure([*cmd, str(paths["glb"]), str(paths["sculpts"]), str(baked), str(dst)], timeout)
     if "error" not in r:
         r["stages"] = json.loads(r["stdout"].strip().splitlines()[-1])
-        r["output_bytes"] = dst.stat().st_size
+    dst.unlink(missing_ok=True)
     return r
 
 
 def bake_cmd(paths: dict[str, Path], method: str) -> tuple[list[str], Path, Path]:
-    out = paths["glb"].with_name(f"baked_{method}.glb")
-    report = paths["glb"].with_name(f"report_{method}.json")
-    return (
-        [
-            sys.executable,
-            "-m",
-            "psdbake",
-            "bake",
-            str(paths["glb"]),
-            str(paths[method]),
-            "-o",
-            str(out),
-            "--report",
-            str(report),
-            "--quiet",
-        ],
-        out,
-        report,
-    )
+    folder = paths["glb"].parent
+    out, report = folder / f"baked_{method}.glb", folder / f"report_{method}.json"
+    cmd = [sys.executable, "-m", "psdbake", "bake", str(paths["glb"]), str(paths[method])]
+    return [*cmd, "-o", str(out), "--report", str(report), "--quiet"], out, report
 
 
 def run_bake(paths: dict[str, Path], method: str, timeout: float) -> dict[str, Any]:
@@ -145,23 +181,21 @@ def run_bake(paths: dict[str, Path], method: str, timeout: float) -> dict[str, A
     totals = report["totals"]
     r.update(
         stages=totals["seconds"],
+        output=str(out),
         output_bytes=out.stat().st_size,
         targets=totals["targets_added"],
-        bytes_added=totals["bytes_added"],
         max_bake_error=totals["max_bake_error"],
         encoding_error=totals["encoding_error"],
         tolerance=report["tolerance"],
         vertices=report["vertices"],
-        max_residual=max((e["residual"] for e in report["examples"]), default=0.0),
-        touched=max((e["vertices_touched"] for e in report["examples"]), default=0),
         samples=sum(c["samples"] for c in report["clips"]),
         keys=sum(c["keys"] for c in report["clips"]),
-        warnings=report["warnings"],
+        sha256=hashlib.sha256(out.read_bytes()).hexdigest(),
     )
     return r
 
 
-def profile_bake(paths: dict[str, Path], method: str, top: int = 25) -> Path:
+def profile_bake(paths: dict[str, Path], method: str, top: int = 30) -> Path:
     """One bake under cProfile; the top functions by own and cumulative time to a file."""
     import pstats
 
@@ -184,20 +218,33 @@ def profile_bake(paths: dict[str, Path], method: str, top: int = 25) -> Path:
     return text
 
 
-# ---------------------------------------------------------------------------------------
-# report
-# ---------------------------------------------------------------------------------------
+def run_case(
+    paths: dict[str, Path], methods: list[str], repeat: int, timeout: float
+) -> dict[str, Any]:
+    """Bakes first (the floor needs their output), then the floor, ``repeat`` times."""
+    runs: dict[str, list[dict[str, Any]]] = {m: [] for m in [*methods, "floor"]}
+    for i in range(repeat):
+        for method in methods:
+            r = run_bake(paths, method, timeout)
+            runs[method].append(r)
+            _progress(paths, method, i, repeat, r)
+        baked = next((r["output"] for m in methods for r in runs[m][-1:] if "output" in r), None)
+        if baked is None:
+            runs["floor"].append(dict(error="no bake output to load and save"))
+            continue
+        r = run_floor(paths, Path(baked), timeout)
+        runs["floor"].append(r)
+        _progress(paths, "floor", i, repeat, r)
+    return {k: _median(v) for k, v in runs.items()}
 
 
-def machine() -> dict[str, Any]:
-    """bench_core's machine description plus the pygltflib version (the floor's library)."""
-    from bench_core import machine as core_machine
-
-    try:
-        gltf = version("pygltflib")
-    except PackageNotFoundError:
-        gltf = "?"
-    return {**core_machine(), "pygltflib": gltf}
+def _progress(paths, case: str, i: int, repeat: int, r: dict[str, Any]) -> None:
+    what = (
+        r["error"]
+        if "error" in r
+        else f"wall {r['wall']:.2f} s, CPU {r['cpu']:.2f} s, peak RSS {r['maxrss_mb']:.0f} MB"
+    )
+    print(f"  {paths['glb'].parent.name} run {i + 1}/{repeat} {case:5s}: {what}", flush=True)
 
 
 def _median(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -208,53 +255,63 @@ def _median(runs: list[dict[str, Any]]) -> dict[str, Any]:
     for key in ("wall", "cpu", "user", "sys", "maxrss_mb"):
         out[key] = statistics.median(r[key] for r in ok)
     out["stages"] = {k: statistics.median(r["stages"][k] for r in ok) for k in ok[-1]["stages"]}
-    out["runs"] = len(ok)
     out["walls"] = [r["wall"] for r in ok]
     return out
 
 
-def table(results: dict[str, dict[str, Any]]) -> str:
+# ---------------------------------------------------------------------------------------
+# report
+# ---------------------------------------------------------------------------------------
+
+
+def machine() -> dict[str, Any]:
+    """bench_core's machine description plus pygltflib's version and the load average."""
+    from bench_core import machine as core_machine
+
+    try:
+        gltf = version("pygltflib")
+    except PackageNotFoundError:
+        gltf = "?"
+    return {**core_machine(), "pygltflib": gltf, "loadavg": os.getloadavg()}
+
+
+def main_table(results: dict[str, Any]) -> str:
     floor = results["floor"]
     lines = [
-        "| case | wall s | CPU s | peak RSS MB | x floor (wall) | goal | output MB |",
-        "|---|---:|---:|---:|---:|---|---:|",
+        "| case | wall s | CPU s | peak RSS MB | x floor (wall) | goal | output MB "
+        "| RSS / output |",
+        "|---|---:|---:|---:|---:|---|---:|---:|",
     ]
     for case in ("floor", "psd", "wpsd"):
         r = results.get(case)
         if r is None:
             continue
         if "error" in r:
-            lines.append(f"| {case} | ({r['error']}) | | | | | |")
+            lines.append(f"| {case} | ({r['error'][:120]}) | | | | | | |")
             continue
         ratio = r["wall"] / floor["wall"] if "wall" in floor else float("nan")
         goal = GOALS.get(case)
         verdict = "-" if goal is None else f"<= {goal:g}x: {'met' if ratio <= goal else 'NOT met'}"
+        size = r.get("output_bytes")
+        out_mb = f"{size / 1e6:.1f}" if size else "-"
+        per = f"{r['maxrss_mb'] * 2**20 / size:.2f}" if size else "-"
         lines.append(
             f"| {case} | {r['wall']:.2f} | {r['cpu']:.2f} | {r['maxrss_mb']:.0f} | "
-            f"{ratio:.2f} | {verdict} | {r['output_bytes'] / 1e6:.1f} |"
+            f"{ratio:.2f} | {verdict} | {out_mb} | {per} |"
         )
     return "\n".join(lines)
 
 
-def stage_table(results: dict[str, dict[str, Any]]) -> str:
+def stage_table(results: dict[str, Any]) -> str:
+    cases = [c for c in ("psd", "wpsd") if "stages" in results.get(c, {})]
     stages: list[str] = []
-    for case in ("psd", "wpsd"):
-        for k in results.get(case, {}).get("stages", {}):
-            if k not in stages:
-                stages.append(k)
-    lines = [
-        "| stage | " + " | ".join(c for c in ("psd", "wpsd") if c in results) + " |",
-        "|---|" + "---:|" * sum(c in results for c in ("psd", "wpsd")),
-    ]
-    for k in [*stages, "sum of stages", "process (startup, imports, report)"]:
+    for c in cases:
+        stages += [k for k in results[c]["stages"] if k not in stages]
+    lines = ["| stage | " + " | ".join(cases) + " |", "|---|" + "---:|" * len(cases)]
+    for k in [*stages, "sum of stages", "process (start, imports, report)"]:
         row = []
-        for case in ("psd", "wpsd"):
-            r = results.get(case)
-            if r is None:
-                continue
-            if "stages" not in r:
-                row.append("-")
-                continue
+        for c in cases:
+            r = results[c]
             total = sum(r["stages"].values())
             value = (
                 total
@@ -265,112 +322,112 @@ def stage_table(results: dict[str, dict[str, Any]]) -> str:
             )
             row.append(f"{value:.2f}")
         lines.append(f"| {k} | " + " | ".join(row) + " |")
-    return "\n".join(lines)
-
-
-def details(results: dict[str, dict[str, Any]]) -> str:
-    out = []
     f = results["floor"]
     if "stages" in f:
         s = f["stages"]
-        out.append(
-            f"floor (pygltflib {results['machine']['pygltflib']}): import "
-            f"{s['import']:.2f} s, GLTF2.load {s['load']:.2f} s, save {s['save']:.2f} s "
-            f"(in-process {s['load'] + s['save']:.2f} s)"
+        lines.append("")
+        lines.append(
+            "floor: "
+            + ", ".join(f"{k} {v:.2f} s" for k, v in s.items())
+            + f" (wall {f['wall']:.2f} s incl. interpreter start)"
         )
+    return "\n".join(lines)
+
+
+def scaling_table(rows: list[tuple[int, int, dict[str, Any]]]) -> str:
+    lines = [
+        "| vertices | examples | PSD wall s | PSD CPU s | floor wall s | x floor | "
+        "peak RSS MB | output MB | CPU us / (vertex x example) |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for v, n, res in rows:
+        r, f = res.get("psd", {}), res.get("floor", {})
+        if "error" in r or "wall" not in r:
+            lines.append(f"| {v:,} | {n} | ({r.get('error', 'not run')}) | | | | | | |")
+            continue
+        v = r.get("vertices", v)
+        ratio = f"{r['wall'] / f['wall']:.2f}" if "wall" in f else "-"
+        floor = f"{f['wall']:.2f}" if "wall" in f else "-"
+        lines.append(
+            f"| {v:,} | {n} | {r['wall']:.2f} | {r['cpu']:.2f} | {floor} | {ratio} | "
+            f"{r['maxrss_mb']:.0f} | {r['output_bytes'] / 1e6:.1f} | "
+            f"{r['cpu'] * 1e6 / (v * n):.2f} |"
+        )
+    return "\n".join(lines)
+
+
+def details(results: dict[str, Any]) -> str:
+    out = []
     for case in ("psd", "wpsd"):
         r = results.get(case)
         if r is None or "error" in r:
             continue
         out.append(
             f"{case}: {r['vertices']:,} vertices, {r['targets']} targets, "
-            f"{r['bytes_added'] / 1e6:.1f} MB added, {r['samples']} samples -> {r['keys']} keys, "
-            f"max bake error {r['max_bake_error']:.3g} (encoding {r['encoding_error']:.3g}, "
-            f"tolerance {r['tolerance']:.3g}), max example residual {r['max_residual']:.3g}, "
-            f"up to {r['touched']:,} vertices touched per example, "
-            f"{len(r['warnings'])} warning(s)"
+            f"{r['samples']} samples -> {r['keys']} keys, max bake error "
+            f"{r['max_bake_error']:.3g} (encoding {r['encoding_error']:.3g}, tolerance "
+            f"{r['tolerance']:.3g}); output sha256 {r['sha256'][:16]}"
         )
-        out += [f"  warning: {w}" for w in r["warnings"]]
-        if "walls" in r and len(r["walls"]) > 1:
-            out.append(f"  walls: {', '.join(f'{w:.2f}' for w in r['walls'])}")
-    if "walls" in f and len(f["walls"]) > 1:
-        out.append(f"floor walls: {', '.join(f'{w:.2f}' for w in f['walls'])}")
     return "\n".join(out)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--quick", action="store_true", help="20k vertices, 2 s clips (a smoke run)"
-    )
+    parser.add_argument("--quick", action="store_true", help="small sizes (a smoke run)")
     parser.add_argument("--repeat", type=int, default=1, help="runs per case (median)")
-    parser.add_argument("--cases", default="floor,psd,wpsd", help=argparse.SUPPRESS)
-    parser.add_argument(
-        "--profile",
-        action="store_true",
-        help="also profile each bake once (cProfile, bench/out/profile_*.txt)",
-    )
+    parser.add_argument("--no-wpsd", action="store_true", help="skip the WPSD bake")
+    parser.add_argument("--no-scaling", action="store_true", help="skip the scaling table")
+    parser.add_argument("--big", action="store_true", help="also the 25-joint make_big_rig case")
+    parser.add_argument("--profile", action="store_true", help="cProfile the PSD bake once")
     parser.add_argument("--timeout", type=float, default=1800.0, help="seconds per run")
     parser.add_argument("--json", type=Path, help="also write the raw results here")
-    parser.add_argument("--floor", nargs=2, type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--floor", nargs=4, type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.floor:
         floor_child(*args.floor)
         return 0
-    size = make_big_rig.QUICK if args.quick else make_big_rig.FULL
-    folder = OUT / ("big_quick" if args.quick else "big")
-    t0 = time.perf_counter()
-    paths = make_big_rig.write_case(folder, size)
     info = machine()
     print("machine: " + ", ".join(f"{k}={v}" for k, v in info.items()), flush=True)
+    main_size = QUICK_MAIN if args.quick else MAIN
+    seconds = 2.0 if args.quick else 10.0
+    t0 = time.perf_counter()
+    paths = chain_case(*main_size, clip_seconds=seconds)
     print(
         f"rig: {paths['glb']} ({paths['glb'].stat().st_size / 1e6:.1f} MB, "
-        f"{size.vertices:,} vertices in 2 primitives, {len(make_big_rig.joint_names(size))} "
-        f"joints, 2 clips x {size.clip_seconds:g} s at {size.fps:g} fps, "
-        f"{len(make_big_rig.examples(size))} examples; ready in "
-        f"{time.perf_counter() - t0:.1f} s)",
+        f"ready in {time.perf_counter() - t0:.1f} s)",
         flush=True,
     )
-    cases = args.cases.split(",")
-    runs: dict[str, list[dict[str, Any]]] = {c: [] for c in cases}
-    for i in range(args.repeat):
-        for case in cases:
-            r = (
-                run_floor(paths, args.timeout)
-                if case == "floor"
-                else run_bake(paths, case, args.timeout)
-            )
-            runs[case].append(r)
-            print(
-                f"  run {i + 1}/{args.repeat} {case:5s}: "
-                + (
-                    r["error"]
-                    if "error" in r
-                    else f"wall {r['wall']:.2f} s, CPU {r['cpu']:.2f} s, "
-                    f"peak RSS {r['maxrss_mb']:.0f} MB"
-                ),
-                flush=True,
-            )
-    results: dict[str, Any] = {c: _median(rs) for c, rs in runs.items()}
-    results["machine"] = info
-    results["size"] = size.__dict__ | {"rings": size.rings}
-    print()
-    print(table(results))
-    print()
-    print(stage_table(results))
-    print()
-    print(details(results))
+    methods = ["psd"] if args.no_wpsd else ["psd", "wpsd"]
+    results: dict[str, Any] = {"main": run_case(paths, methods, args.repeat, args.timeout)}
+    print("\n" + main_table(results["main"]) + "\n\n" + stage_table(results["main"]))
+    print("\n" + details(results["main"]), flush=True)
     if args.profile:
-        for method in ("psd", "wpsd"):
-            if method in cases:
-                print(f"profile: {profile_bake(paths, method)}", flush=True)
+        print(f"profile: {profile_bake(paths, 'psd')}", flush=True)
+    rows = []
+    if not args.no_scaling:
+        for v, n in QUICK_SCALING if args.quick else SCALING:
+            if (v, n) == main_size:
+                rows.append((v, n, results["main"]))
+                continue
+            rows.append(
+                (v, n, run_case(chain_case(v, n, clip_seconds=seconds), ["psd"], 1, args.timeout))
+            )
+        results["scaling"] = [{"vertices": v, "examples": n, **res} for v, n, res in rows]
+        print("\n" + scaling_table(rows), flush=True)
+    if args.big:
+        results["big"] = run_case(big_case(args.quick), methods, args.repeat, args.timeout)
+        print("\nmake_big_rig case:\n" + main_table(results["big"]), flush=True)
+    results["machine"] = {**info, "loadavg_end": os.getloadavg()}
+    print(f"\nload average at start {info['loadavg']}, at end {os.getloadavg()}")
     if args.json:
-        for r in results.values():
-            if isinstance(r, dict):
-                r.pop("stdout", None)
-                r.pop("stderr", None)
-        args.json.write_text(json.dumps(results, indent=2, default=str))
-    failed = [c for c in cases if "error" in results[c]]
+
+        def clean(x: Any) -> Any:
+            if isinstance(x, dict):
+                return {k: clean(v) for k, v in x.items() if k not in ("stdout", "stderr")}
+            return [clean(v) for v in x] if isinstance(x, list) else x
+
+        args.json.write_text(json.dumps(clean(results), indent=2, default=str))
+    failed = "error" in results["main"].get("psd", {})
     return 1 if failed else 0
 
 

@@ -24,7 +24,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from psdbake.errors import GltfError
 from psdbake.gltf.accessors import read_accessor
@@ -193,6 +192,8 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, s: np.ndarray) -> np.ndarray:
     the arc is the short one whatever the signs of q0, q1. Result signs follow q0 so that
     s = 0 returns the key as stored.
     """
+    from scipy.spatial.transform import Rotation  # here: keeps `psdbake inspect` light
+
     r0 = Rotation.from_quat(q0)
     rel = (r0.inv() * Rotation.from_quat(q1)).as_rotvec()
     out = (r0 * Rotation.from_rotvec(rel * s[:, None])).as_quat()

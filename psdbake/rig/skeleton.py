@@ -18,13 +18,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from psdbake.errors import GltfError
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
 
@@ -35,6 +38,8 @@ def compose_trs(translation: np.ndarray, rotation: np.ndarray, scale: np.ndarray
     Quaternions are normalized (scipy does); a zero quaternion is a GltfError upstream.
     """
     lead = translation.shape[:-1]
+    from scipy.spatial.transform import Rotation  # here: keeps `psdbake inspect` light
+
     rot = Rotation.from_quat(np.asarray(rotation, dtype=np.float64).reshape(-1, 4)).as_matrix()
     out = np.zeros((*lead, 4, 4))
     out[..., :3, :3] = rot.reshape(*lead, 3, 3) * scale[..., None, :]
@@ -61,6 +66,8 @@ def decompose_matrix(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
     if np.any(scale == 0):
         quat = IDENTITY_QUAT.copy()  # degenerate scale: no rotation recoverable
     else:
+        from scipy.spatial.transform import Rotation
+
         quat = Rotation.from_matrix(rot).as_quat()
     translation = m[:3, 3].copy()
     recomposed = compose_trs(translation, quat, scale)
@@ -113,6 +120,8 @@ class NodePose:
 
     def with_rotation(self, node: int, rotation: np.ndarray | Rotation) -> NodePose:
         """Copy with node's local rotation set: quaternion(s) xyzw (4,) / (T, 4) or a Rotation."""
+        from scipy.spatial.transform import Rotation
+
         if isinstance(rotation, Rotation):
             rotation = rotation.as_quat()
         return self._set("rotation", node, rotation, 4)
