@@ -2,7 +2,8 @@
 
 Not a test. ``python bench/run.py [--quick] [--only core|bake]``. ``--quick`` runs both at
 small sizes (a smoke run); without it the full sizes run (the bake bench alone takes
-several minutes on 2 cores). Figures and how to read them: ``bench/README.md``.
+several minutes on 2 cores; it also writes ``bench/out/bake.json`` and the cProfile table
+``bench/out/profile_psd.txt``). Figures and how to read them: ``bench/README.md``.
 """
 
 from __future__ import annotations
@@ -38,7 +39,9 @@ def main(argv: list[str] | None = None) -> int:
 
         t0 = time.perf_counter()
         print("## bake end to end (bench/bench_bake.py)\n", flush=True)
-        status |= int(bench_bake.main(flags) or 0)
+        # the full run also profiles the 500k PSD bake and keeps the raw results
+        extra = [] if args.quick else ["--profile", "--json", str(BENCH / "out" / "bake.json")]
+        status |= int(bench_bake.main(flags + extra) or 0)
         print(f"\n(bake end to end: {time.perf_counter() - t0:.0f} s)", flush=True)
     return status
 
