@@ -21,17 +21,13 @@ from pathlib import Path
 from typing import NoReturn
 
 import typer
-from rich.console import Console
 
-from psdbake import __version__
 from psdbake.diff import DEFAULT_TOLERANCE
 from psdbake.errors import EXIT_FAILED, EXIT_INPUT, PsdbakeError
 from psdbake.gltf.document import load
 from psdbake.meshio import writable_suffixes
 from psdbake.posing import PoseOptions, pose_document, write_pose
 from psdbake.rig.rotation import TEXT_FORMS, parse_joint_rotation
-from psdbake.summary import render, summarize
-from psdbake.views import bake_progress, render_check, render_report
 
 app = typer.Typer(
     name="psdbake",
@@ -43,8 +39,17 @@ app = typer.Typer(
 )
 
 
+def _console():
+    """A rich console (imported here: rich is slow to import and --version needs none)."""
+    from rich.console import Console
+
+    return Console()
+
+
 def _version(value: bool) -> None:
     if value:
+        from psdbake import __version__
+
         typer.echo(f"psdbake {__version__}")
         raise typer.Exit()
 
@@ -101,12 +106,14 @@ def inspect(
     ),
 ) -> None:
     """Show meshes, morph targets, skins (joint trees) and animations of a glTF file."""
+    from psdbake.summary import render, summarize
+
     with _reporting(ctx):
         summary = summarize(load(file), file=str(file))
         if as_json:
             typer.echo(json.dumps(summary.to_json(), indent=2))
         else:
-            Console().print(render(summary))
+            _console().print(render(summary))
 
 
 @app.command()
@@ -252,7 +259,7 @@ def bake(
             if as_json:
                 typer.echo(json.dumps(buildtools.results_json(results), indent=2))
             elif not quiet:
-                Console().print(buildtools.render_results(results))
+                _console().print(buildtools.render_results(results))
         if not all(r.ok for r in results):
             raise typer.Exit(EXIT_FAILED)
         return
@@ -265,6 +272,8 @@ def bake(
             "see psdbake bake -h"
         )
     assert file is not None and spec is not None and out is not None
+    from psdbake.views import bake_progress, render_report
+
     with _reporting(ctx), bake_progress(enabled=not quiet) as on_stage:
         result = buildtools.bake_outputs(
             file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage
@@ -275,7 +284,7 @@ def bake(
         if as_json:
             typer.echo(json.dumps(result.to_json(), indent=2))
         elif not quiet:
-            Console().print(render_report(result))
+            _console().print(render_report(result))
 
 
 @app.command()
@@ -324,12 +333,13 @@ def check(
 ) -> None:
     """Validate SPEC against IN (mesh, joints, clips, sculpts, solvability); write nothing."""
     from psdbake.bake.pipeline import check_file
+    from psdbake.views import render_check
 
     with _reporting(ctx):
         prepared = check_file(file, spec)
         for warning in prepared.warnings:
             typer.echo(f"psdbake: warning: {warning}", err=True)
-        Console().print(render_check(prepared))
+        _console().print(render_check(prepared))
 
 
 @app.command()

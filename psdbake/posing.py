@@ -21,11 +21,10 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from psdbake import __version__
 from psdbake.errors import GltfError, InputError
 from psdbake.gltf.document import Document
 from psdbake.meshio import write_posed
@@ -35,6 +34,9 @@ from psdbake.rig.mesh import MeshData, find_mesh, read_mesh
 from psdbake.rig.rotation import as_quat, format_rotation
 from psdbake.rig.skeleton import find_node, joint_matrices, read_skeleton, read_skin
 from psdbake.rig.skinning import lbs_normals
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 
 @dataclass(frozen=True)
@@ -152,6 +154,8 @@ def pose_document(doc: Document, options: PoseOptions | None = None) -> PosedMes
 
 def write_pose(posed: PosedMesh, out: str | Path, source: str | Path | None = None) -> Path:
     """Write ``posed`` to ``out`` (format by extension, see :mod:`psdbake.meshio`)."""
+    from psdbake import __version__  # here: the version lookup is slow to import
+
     header = (
         f"posed by psdbake {__version__} from {source or 'a glTF document'}: "
         f"{posed.description}\n"

@@ -206,3 +206,40 @@ def test_bake_bytes_do_not_depend_on_the_thread_count(tmp_path: Path, monkeypatc
         bake_file(ROOT / "fixtures/elbow/elbow.glb", ROOT / "fixtures/elbow/elbow.psd.yaml", out)
         outputs.append(out.read_bytes())
     assert outputs[0] == outputs[1] == outputs[2]
+
+
+def test_gltf_constants_are_pygltflibs() -> None:
+    import pygltflib
+
+    from psdbake.gltf import accessors
+
+    for name in ("BYTE", "UNSIGNED_BYTE", "SHORT", "UNSIGNED_SHORT", "UNSIGNED_INT", "FLOAT"):
+        assert getattr(accessors, name) == getattr(pygltflib, name)
+    assert accessors.TARGETS == (pygltflib.ARRAY_BUFFER, pygltflib.ELEMENT_ARRAY_BUFFER)
+
+
+@pytest.mark.slow
+def test_version_and_inspect_import_no_heavy_library() -> None:
+    """Startup stays light: ``psdbake --version`` loads none of scipy, pydantic, yaml,
+    pygltflib, rich; ``psdbake inspect`` no YAML, pygltflib or bake modules (typer brings
+    pydantic when it runs a command, and a skin's rest matrices need scipy's Rotation)."""
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys, runpy; sys.argv = ['psdbake'] + sys.argv[1:]\n"
+        "try:\n    runpy.run_module('psdbake', run_name='__main__')\n"
+        "except SystemExit:\n    pass\n"
+        "heavy = {'scipy', 'pydantic', 'yaml', 'pygltflib', 'rich', 'psdbake.bake'}\n"
+        "names = {m.split('.')[0] for m in sys.modules} | {m[:12] for m in sys.modules}\n"
+        "print(sorted(names & heavy), file=sys.stderr)\n"
+    )
+    for args, allowed in (
+        (["--version"], set()),
+        (["inspect", str(ROOT / "fixtures/elbow/elbow.glb")], {"rich", "scipy", "pydantic"}),
+    ):
+        run = subprocess.run(
+            [sys.executable, "-c", probe, *args], capture_output=True, text=True, check=True
+        )
+        loaded = set(eval(run.stderr.strip().splitlines()[-1]))  # a printed list of names
+        assert loaded <= allowed, (args, loaded)

@@ -12,6 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 import psdbake.cli
+import psdbake.summary
 from psdbake.cli import app
 
 # Runs the installed command in subprocesses: make test-fast skips this module.
@@ -133,7 +134,7 @@ def test_internal_errors_are_one_line_exit_1(monkeypatch: pytest.MonkeyPatch) ->
     def boom(*args, **kwargs):
         raise ZeroDivisionError("simulated bug")
 
-    monkeypatch.setattr(psdbake.cli, "summarize", boom)
+    monkeypatch.setattr(psdbake.summary, "summarize", boom)  # cli imports it when run
     result = runner.invoke(app, ["inspect", str(ELBOW)])
     line = assert_one_line_error(result, "internal error", "simulated bug", "--debug", code=1)
     assert "ZeroDivisionError" in line

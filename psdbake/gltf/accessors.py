@@ -16,8 +16,9 @@ columns with 1- or 2-byte components are padded to 4 bytes (MAT2 byte: 2+2 pad p
 MAT3 byte: 3+1; MAT3 short: 6+2). :func:`element_layout` encodes that rule.
 
 Encoding: :func:`add_accessor` appends to buffer 0 (created if absent); :func:`remove_accessors`
-is in ``references.py`` and re-exported here. Component and target constants come from
-pygltflib (its named constants are the only part of it used here).
+is in ``references.py`` and re-exported here. Component and target constants are the glTF
+2.0 specification's enum values (the same numbers as pygltflib's names, which a test checks;
+importing pygltflib for them would cost every command 0.1-0.4 s of startup).
 """
 
 from __future__ import annotations
@@ -25,20 +26,14 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-from pygltflib import (
-    ARRAY_BUFFER,
-    BYTE,
-    ELEMENT_ARRAY_BUFFER,
-    FLOAT,
-    SHORT,
-    UNSIGNED_BYTE,
-    UNSIGNED_INT,
-    UNSIGNED_SHORT,
-)
 
 from psdbake.errors import GltfError
 from psdbake.gltf.document import Document
 from psdbake.gltf.references import remove_accessors
+
+# accessor.componentType and bufferView.target values (glTF 2.0, 5.1.3 and 5.11.4)
+BYTE, UNSIGNED_BYTE, SHORT, UNSIGNED_SHORT, UNSIGNED_INT, FLOAT = 5120, 5121, 5122, 5123, 5125, 5126
+ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
 
 # componentType -> little-endian numpy dtype of one component.
 COMPONENT_DTYPES: dict[int, np.dtype] = {

@@ -18,7 +18,7 @@ parent's fixed axes (extrinsic rotations; the Blender and Maya convention): ``eu
 rotates by ``a`` about X first, then by ``b`` about Y, then by ``c`` about Z, so its matrix
 is ``Rz(c) @ Ry(b) @ Rx(a)``. The three numbers are always the X, Y and Z angles whatever
 ORDER is (``euler:10,20,30:ZYX`` applies 30 about Z, then 20 about Y, then 10 about X).
-ORDER is case-insensitive. In scipy terms this is ``Rotation.from_euler(order.lower(),
+ORDER is case-insensitive. In scipy terms this is ``_scipy_rotation().from_euler(order.lower(),
 [angles in ORDER's order], degrees=True)`` (lower case = extrinsic).
 
 **Quaternions** must be unit: a norm within 1e-3 of 1 is normalized silently (rounded input
@@ -36,12 +36,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from psdbake.errors import InputError
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 DEFAULT_ORDER = "XYZ"
 #: How far a quaternion's norm may be from 1 and still be normalized silently.
@@ -55,18 +57,26 @@ MAPPING_FORMS = (
 _AXES = "XYZ"
 
 
+def _scipy_rotation() -> type[Rotation]:
+    """scipy's Rotation class, imported on first use (scipy.spatial is slow to import,
+    and ``psdbake --version`` / ``inspect`` need no rotations)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
+
+
 def euler_rotation(angles_deg: Sequence[float], order: str = DEFAULT_ORDER) -> Rotation:
     """Rotation from X, Y, Z angles in degrees applied in ``order`` about fixed axes."""
     order = _check_order(order)
     angles = _numbers(angles_deg, 3, "euler angles")
     by_axis = dict(zip(_AXES, angles, strict=True))
-    return Rotation.from_euler(order.lower(), [by_axis[a] for a in order], degrees=True)
+    return _scipy_rotation().from_euler(order.lower(), [by_axis[a] for a in order], degrees=True)
 
 
 def quaternion_rotation(quat: Sequence[float]) -> Rotation:
     """Rotation from an (x, y, z, w) quaternion, normalized if its norm is within
     :data:`UNIT_TOLERANCE` of 1."""
-    return Rotation.from_quat(normalize_quaternion(quat))
+    return _scipy_rotation().from_quat(normalize_quaternion(quat))
 
 
 def axis_angle_rotation(axis: Sequence[float], angle_deg: float) -> Rotation:
@@ -76,7 +86,7 @@ def axis_angle_rotation(axis: Sequence[float], angle_deg: float) -> Rotation:
     if norm == 0.0:
         raise InputError("rotation axis is zero; give a direction such as 0,0,1")
     (angle,) = _numbers([angle_deg], 1, "angle")
-    return Rotation.from_rotvec(a / norm * math.radians(angle))
+    return _scipy_rotation().from_rotvec(a / norm * math.radians(angle))
 
 
 def normalize_quaternion(quat: Sequence[float], tolerance: float = UNIT_TOLERANCE) -> np.ndarray:
@@ -99,7 +109,7 @@ def parse_rotation(text: str) -> Rotation:
     kind, sep, rest = raw.partition(":")
     kind = kind.strip().lower()
     if kind == "identity" and not sep:
-        return Rotation.identity()
+        return _scipy_rotation().identity()
     if not sep or kind not in ("euler", "quat", "axis"):
         raise InputError(f"rotation {text!r} is not understood; use {TEXT_FORMS}")
     try:
@@ -150,7 +160,7 @@ def rotation_from_mapping(value: Mapping[str, Any]) -> Rotation:
 
 def to_rotation(value: str | Mapping[str, Any] | Rotation) -> Rotation:
     """Any accepted form (text, mapping, or already a ``Rotation``) -> ``Rotation``."""
-    if isinstance(value, Rotation):
+    if isinstance(value, _scipy_rotation()):
         return value
     if isinstance(value, str):
         return parse_rotation(value)
