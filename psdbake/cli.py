@@ -27,6 +27,8 @@ from psdbake import __version__
 from psdbake.diff import DEFAULT_TOLERANCE
 from psdbake.errors import EXIT_FAILED, EXIT_INPUT, PsdbakeError
 from psdbake.gltf.document import load
+from psdbake.gltf.extensions import UnsupportedExtensionError
+from psdbake.gltf.extensions import describe as describe_unreadable
 from psdbake.meshio import writable_suffixes
 from psdbake.posing import PoseOptions, pose_document, write_pose
 from psdbake.rig.rotation import TEXT_FORMS, parse_joint_rotation
@@ -102,11 +104,18 @@ def inspect(
 ) -> None:
     """Show meshes, morph targets, skins (joint trees) and animations of a glTF file."""
     with _reporting(ctx):
-        summary = summarize(load(file), file=str(file))
+        try:
+            doc = load(file)
+        except UnsupportedExtensionError as error:
+            typer.echo(f"{file}: {describe_unreadable(error.gltf)}")  # then exit 2
+            raise
+        summary = summarize(doc, file=str(file))
         if as_json:
             typer.echo(json.dumps(summary.to_json(), indent=2))
         else:
             Console().print(render(summary))
+            if doc.decoded:
+                typer.echo(f"geometry decoded on read from {', '.join(doc.decoded)}")
 
 
 @app.command()

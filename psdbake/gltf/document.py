@@ -38,6 +38,7 @@ import numpy as np
 from psdbake.errors import GltfError
 from psdbake.gltf import uris
 from psdbake.gltf.container import MAGIC, build_glb, parse_glb
+from psdbake.gltf.extensions import MESHOPT, check_required
 from psdbake.gltf.packing import pack
 
 _VERSION = re.compile(r"2\.\d+")
@@ -52,7 +53,8 @@ class Document:
     relative to its folder (None for a document built in memory: URIs are then written as
     they are). ``resources``: every file read (the .gltf/.glb, .bin files, images found on
     disk), for depfiles. ``repack``: set when bufferViews were removed, so save() writes only
-    the bytes bufferViews still reference.
+    the bytes bufferViews still reference. ``decoded``: the compression extensions load()
+    decoded (see :mod:`psdbake.gltf.compression`); the document no longer uses them.
     """
 
     json: dict
@@ -60,6 +62,7 @@ class Document:
     path: Path | None = None
     resources: list[Path] = field(default_factory=list)
     repack: bool = False
+    decoded: list[str] = field(default_factory=list)
 
 
 # ---------------------------------------------------------------------------------- load
@@ -106,6 +109,16 @@ def _parse_json(raw: bytes, path: Path, what: str) -> dict:
     return gltf
 
 
+def is_meshopt_fallback(buffer: object) -> bool:
+    """A buffer that exists only as EXT_meshopt_compression's decode target (no bytes)."""
+    ext = buffer.get("extensions", {}) if isinstance(buffer, dict) else {}
+    return (
+        isinstance(ext, dict)
+        and isinstance(ext.get(MESHOPT), dict)
+        and bool(ext[MESHOPT].get("fallback"))
+    )
+
+
 def _buffer_bytes(
     i: int, buf: object, bin_chunk: bytes | None, path: Path, resources: list[Path]
 ) -> bytearray:
@@ -114,6 +127,8 @@ def _buffer_bytes(
         raise GltfError(f"buffer {i} has no integer byteLength", path=path)
     length = buf["byteLength"]
     uri = buf.get("uri")
+    if uri is None and is_meshopt_fallback(buf):
+        return bytearray(length)  # no bytes in the file: compression.decode fills it
     if uri is None:
         if i != 0 or bin_chunk is None:
             where = "and the GLB has no BIN chunk" if i == 0 else "(only buffer 0 may use GLB BIN)"
@@ -148,10 +163,12 @@ def _buffer_bytes(
 def load(path: str | PathLike[str]) -> Document:
     """Load a .gltf (external .bin files, data: URIs) or .glb file.
 
-    The format is recognized by the GLB magic, so a misnamed file still loads. Raises
-    :class:`GltfError` naming the file for unreadable, truncated or non-glTF input and for a
-    missing or short buffer file. Missing images are not an error (they are not recorded in
-    ``resources``).
+    The format is recognized by the GLB magic, so a misnamed file still loads. Draco and
+    meshopt compression are decoded here (``Document.decoded`` says which). Raises
+    :class:`GltfError` naming the file for unreadable, truncated or non-glTF input, for a
+    missing or short buffer file, and for a required extension psdbake does not decode
+    (:class:`~psdbake.gltf.extensions.UnsupportedExtensionError`). Missing images are not an
+    error (they are not recorded in ``resources``).
     """
     path = Path(path)
     data = _read(path, "glTF", path)
@@ -163,6 +180,9 @@ def load(path: str | PathLike[str]) -> Document:
     else:
         bin_chunk = None
         gltf = _parse_json(data, path, "file")
+    from psdbake.gltf import compression  # it builds on Document
+
+    check_required(gltf, path, compression.available())
     resources = [path]
     buffers_json = gltf.get("buffers", [])
     if not isinstance(buffers_json, list):
@@ -174,7 +194,9 @@ def load(path: str | PathLike[str]) -> Document:
             file = uris.resolve(uri, path.parent)
             if file.is_file():
                 resources.append(file)
-    return Document(json=gltf, buffers=buffers, path=path, resources=resources)
+    doc = Document(json=gltf, buffers=buffers, path=path, resources=resources)
+    doc.decoded = compression.decode(doc)
+    return doc
 
 
 # ---------------------------------------------------------------------------------- save

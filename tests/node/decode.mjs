@@ -1,0 +1,23 @@
+// Decode a glTF file with glTF Transform (the reference reader), write it uncompressed.
+// Usage: node decode.mjs IN OUT. What `gltf-transform copy` does, with the Draco and meshopt
+// extensions disposed before writing (copy alone would compress the output again).
+import { NodeIO } from '@gltf-transform/core';
+import { ALL_EXTENSIONS } from '@gltf-transform/extensions';
+import draco3d from 'draco3dgltf';
+import { MeshoptDecoder } from 'meshoptimizer';
+
+const [input, output] = process.argv.slice(2);
+await MeshoptDecoder.ready;
+const io = new NodeIO()
+  .registerExtensions(ALL_EXTENSIONS)
+  .registerDependencies({
+    'draco3d.decoder': await draco3d.createDecoderModule(),
+    'meshopt.decoder': MeshoptDecoder,
+  });
+const doc = await io.read(input);
+for (const ext of doc.getRoot().listExtensionsUsed()) {
+  if (['KHR_draco_mesh_compression', 'EXT_meshopt_compression'].includes(ext.extensionName)) {
+    ext.dispose();
+  }
+}
+await io.write(output, doc);
