@@ -20,7 +20,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from psdbake.bake.drivers import ExistingChannel, MergedChannel, merge_weights, narrow
+from psdbake.bake.drivers import (
+    INTERPOLATIONS,
+    ExistingChannel,
+    merge_weights,
+    sample_existing,
+)
+from psdbake.errors import GltfError
 from psdbake.gltf.accessors import ARRAY_BUFFER, add_accessor, read_accessor
 from psdbake.gltf.document import Document
 from psdbake.gltf.references import accessor_refs, remove_accessors
@@ -201,78 +207,207 @@ def drop_unused_accessors(doc: Document, candidates: Iterable[int]) -> None:
 
 
 # --------------------------------------------------------------------------- strip
+#
+# A re-bake may get a file that other tools rewrote since psdbake wrote it (gltf-transform
+# resample, reorder, dedup, prune, meshopt...): keys resampled, accessors merged, indices
+# renumbered. So the strip trusts only what such tools keep: psdbake's target *names*
+# (mesh.extras.targetNames) and the glTF rule that a weights channel has one column per
+# target. Every check runs before the first change (plan, then apply): a file whose
+# metadata no longer matches fails whole, never half-stripped.
+
+
+@dataclass(frozen=True)
+class _ChannelPlan:
+    animation: int
+    channel: int
+    node: int
+    values: ExistingChannel | None  # None: delete the channel
 
 
 def strip_bake(doc: Document, mesh_index: int) -> int:
     """Take a previous psdbake bake out of the mesh; return how many targets it had (0: none).
 
-    Restores widened channels with :func:`~psdbake.bake.drivers.narrow`, deletes created
-    channels, removes psdbake's targets from every primitive and from targetNames /
-    mesh.weights / node.weights, and deletes the containers psdbake created.
+    psdbake's targets are found by their recorded names in ``mesh.extras.targetNames``; they
+    leave every primitive, targetNames, mesh.weights and node.weights. Every weights channel
+    of a node using the mesh loses those columns, whatever its keys now are (a channel left
+    with no column is deleted). Where the channel still has the keys psdbake wrote, the
+    original keys come back bit for bit (see :func:`_narrowed`). Raises :class:`GltfError`
+    naming what is missing when the metadata no longer matches the file.
     """
     mesh = doc.json["meshes"][mesh_index]
     extras = mesh.get("extras")
     meta = extras.get(META_KEY) if isinstance(extras, dict) else None
     if not isinstance(meta, dict) or "targets" not in meta:
         return 0
-    first, count = int(meta["targets"]["first"]), int(meta["targets"]["count"])
-    dead: list[int] = []
-    for record in sorted(meta.get("channels", []), key=lambda r: -r["animation"]):
-        dead += _restore_channel(doc, record, first)
+    columns = _psdbake_columns(doc, mesh_index, meta)
+    plans = _plan_channels(doc, mesh_index, meta, columns)
+    dead = _apply_channels(doc, plans)
+    drop = set(columns)
     for prim in mesh["primitives"]:
-        removed = prim["targets"][first : first + count]
-        del prim["targets"][first : first + count]
-        dead += [acc for target in removed for acc in target.values()]
+        targets = prim["targets"]
+        dead += [acc for t in columns for acc in targets[t].values()]
+        prim["targets"] = [t for i, t in enumerate(targets) if i not in drop]
         if not prim["targets"]:
             del prim["targets"]
-    created = meta.get("created", {})
-    extras = mesh["extras"]
+    created = meta.get("created", {}) if isinstance(meta.get("created"), dict) else {}
     del extras[META_KEY]
     if created.get("targetNames"):
         extras.pop("targetNames", None)
-    elif "targetNames" in extras:
-        del extras["targetNames"][first : first + count]
+    else:
+        extras["targetNames"] = [v for i, v in enumerate(extras["targetNames"]) if i not in drop]
     if created.get("weights"):
         mesh.pop("weights", None)
-    elif "weights" in mesh:
-        del mesh["weights"][first : first + count]
+    elif isinstance(mesh.get("weights"), list):
+        mesh["weights"] = [v for i, v in enumerate(mesh["weights"]) if i not in drop]
     if created.get("extras") and not extras:
         del mesh["extras"]
-    for n in meta.get("nodes", []):
+    width = len(mesh["primitives"][0].get("targets", [])) + len(columns)
+    for n in _mesh_nodes(doc, mesh_index):
         node = doc.json["nodes"][n]
-        if "weights" in node:
-            del node["weights"][first : first + count]
+        if isinstance(node.get("weights"), list) and len(node["weights"]) == width:
+            node["weights"] = [v for i, v in enumerate(node["weights"]) if i not in drop]
     drop_unused_accessors(doc, dead)
-    return count
+    return len(columns)
 
 
-def _restore_channel(doc: Document, record: dict, first: int) -> list[int]:
-    a, node = int(record["animation"]), int(record["node"])
-    channel = find_weights_channel(doc, a, node)
-    if channel is None:
-        return []
-    anim = doc.json["animations"][a]
-    if record.get("created"):
-        s = anim["channels"][channel]["sampler"]
-        sampler = anim["samplers"][s]
-        del anim["channels"][channel]
-        if _sampler_users(anim, s) == 0:
-            del anim["samplers"][s]
-            for ch in anim["channels"]:
-                if ch["sampler"] > s:
-                    ch["sampler"] -= 1
-        return [sampler["input"], sampler["output"]]
-    stored = read_channel(doc, a, channel)
-    merged = MergedChannel(
-        stored.times,
-        stored.values,
-        stored.interpolation,
-        np.asarray(record["original_keys"], dtype=np.int64),
-        int(record["targets_before"]),
-        record["original_interpolation"],
+def _mesh_nodes(doc: Document, mesh_index: int) -> list[int]:
+    return [i for i, n in enumerate(doc.json.get("nodes", [])) if n.get("mesh") == mesh_index]
+
+
+def _metadata_error(doc: Document, mesh_index: int, problem: str) -> GltfError:
+    return GltfError(
+        f"mesh {mesh_index}: the previous psdbake bake recorded in extras.psdbake no longer "
+        f"matches the file: {problem}; re-bake from the file psdbake baked first (or restore "
+        "what another tool renamed or removed)",
+        path=doc.path,
     )
-    original = narrow(merged)
-    assert original is not None
-    return write_channel(
-        doc, a, node, original.times, original.values, original.interpolation, channel
-    )
+
+
+def _psdbake_columns(doc: Document, mesh_index: int, meta: dict) -> list[int]:
+    """Indices of psdbake's targets, found by name; every mismatch is an error."""
+    mesh = doc.json["meshes"][mesh_index]
+    names = meta["targets"].get("names") if isinstance(meta["targets"], dict) else None
+    if not isinstance(names, list) or not names:
+        raise _metadata_error(doc, mesh_index, "it records no target names")
+    current = mesh.get("extras", {}).get("targetNames")
+    if not isinstance(current, list):
+        raise _metadata_error(
+            doc, mesh_index, f"extras.targetNames is gone, so targets {names} cannot be found"
+        )
+    counts = {len(p.get("targets", [])) for p in mesh["primitives"]}
+    if counts != {len(current)}:
+        raise _metadata_error(
+            doc, mesh_index, f"{len(current)} targetNames but {sorted(counts)} targets"
+        )
+    missing = [n for n in names if n not in current]
+    if missing:
+        raise _metadata_error(
+            doc, mesh_index, f"target(s) {', '.join(map(repr, missing))} not in targetNames"
+        )
+    twice = [n for n in names if current.count(n) > 1]
+    if twice:
+        raise _metadata_error(doc, mesh_index, f"target {twice[0]!r} appears twice")
+    return sorted(current.index(n) for n in names)
+
+
+def _plan_channels(
+    doc: Document, mesh_index: int, meta: dict, columns: list[int]
+) -> list[_ChannelPlan]:
+    """The new content of every weights channel on the mesh's nodes (reads everything)."""
+    width = len(doc.json["meshes"][mesh_index]["primitives"][0].get("targets", []))
+    nodes = set(_mesh_nodes(doc, mesh_index))
+    records = {
+        (r.get("animation"), r.get("node")): r
+        for r in meta.get("channels", [])
+        if isinstance(r, dict)
+    }
+    plans = []
+    for a, anim in enumerate(doc.json.get("animations", [])):
+        for c, channel in enumerate(anim.get("channels", [])):
+            target = channel.get("target", {})
+            if target.get("path") != "weights" or target.get("node") not in nodes:
+                continue
+            stored = read_channel(doc, a, c)
+            if stored.values.shape[-1] != width:
+                raise _metadata_error(
+                    doc,
+                    mesh_index,
+                    f"animation {a} channel {c} has {stored.values.shape[-1]} weights per key "
+                    f"for {width} targets",
+                )
+            record = records.get((a, target["node"]), {})
+            values = _narrowed(stored, columns, record)
+            if values is not None and record.get("created"):
+                values = _unless_default(doc, mesh_index, target["node"], values, columns)
+            plans.append(_ChannelPlan(a, c, target["node"], values))
+    return plans
+
+
+def _narrowed(stored: ExistingChannel, columns: list[int], record: dict) -> ExistingChannel | None:
+    """``stored`` without ``columns``, or None when nothing is left.
+
+    When the channel still holds the keys psdbake wrote, its recorded ``original_keys`` are
+    exactly the original channel (psdbake only inserted keys lying on the original curve), so
+    they are used when sampling them at every stored key gives the narrowed values (to 1e-6,
+    float32 rounding): the pre-bake channel comes back bit for bit. Otherwise (a tool
+    resampled the keys) every stored key is kept: the same curve, more keys.
+    """
+    keep = np.setdiff1d(np.arange(stored.values.shape[-1]), columns)
+    if keep.size == 0:
+        return None
+    narrowed = ExistingChannel(stored.times, stored.values[..., keep], stored.interpolation)
+    keys = np.asarray(record.get("original_keys", []), dtype=np.int64)
+    interp = record.get("original_interpolation")
+    if keys.size == 0 or keys.max() >= len(stored.times) or interp not in INTERPOLATIONS:
+        return narrowed
+    if int(record.get("targets_before", -1)) != keep.size:
+        return narrowed
+    original = ExistingChannel(stored.times[keys].copy(), narrowed.values[keys].copy(), interp)
+    t = np.asarray(stored.times, dtype=np.float64)
+    gap = np.abs(sample_existing(original, t) - sample_existing(narrowed, t)).max()
+    return original if gap <= 1e-6 else narrowed
+
+
+def _unless_default(
+    doc: Document, mesh_index: int, node: int, values: ExistingChannel, columns: list[int]
+) -> ExistingChannel | None:
+    """None (delete) for a channel psdbake created that now only holds the default weights of
+    the other targets at every key: deleting it plays the same, and restores the file."""
+    weights = doc.json["nodes"][node].get("weights")
+    if not isinstance(weights, list):
+        weights = doc.json["meshes"][mesh_index].get("weights")
+    if not isinstance(weights, list):
+        return values
+    keep = np.delete(np.asarray(weights, dtype=np.float32), columns)
+    v = np.asarray(values.values)
+    rows = v[:, 1] if values.interpolation == "CUBICSPLINE" else v
+    flat = values.interpolation != "CUBICSPLINE" or not np.any(v[:, [0, 2]])
+    return None if flat and keep.shape == rows.shape[1:] and np.all(rows == keep) else values
+
+
+def _apply_channels(doc: Document, plans: list[_ChannelPlan]) -> list[int]:
+    """Write the planned channels (deletions last to first); the accessors now maybe unused."""
+    dead: list[int] = []
+    for plan in plans:
+        if plan.values is not None:
+            v = plan.values
+            dead += write_channel(
+                doc, plan.animation, plan.node, v.times, v.values, v.interpolation, plan.channel
+            )
+    for plan in sorted(plans, key=lambda p: (-p.animation, -p.channel)):
+        if plan.values is None:
+            dead += _delete_channel(doc, plan.animation, plan.channel)
+    return dead
+
+
+def _delete_channel(doc: Document, animation: int, channel: int) -> list[int]:
+    anim = doc.json["animations"][animation]
+    s = anim["channels"][channel]["sampler"]
+    sampler = anim["samplers"][s]
+    del anim["channels"][channel]
+    if _sampler_users(anim, s) == 0:
+        del anim["samplers"][s]
+        for ch in anim["channels"]:
+            if ch["sampler"] > s:
+                ch["sampler"] -= 1
+    return [sampler["input"], sampler["output"]]
