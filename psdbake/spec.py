@@ -227,6 +227,7 @@ class OutputSpec(_Model):
     target_prefix: str = "psd_"
     sparse: Literal["auto", "always", "never"] = "auto"
     max_targets: Annotated[int, Field(ge=1, le=1024)] = 64
+    compression: Literal["none", "meshopt"] = "none"
 
 
 class Spec(_Model):

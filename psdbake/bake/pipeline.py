@@ -40,7 +40,8 @@ from psdbake.bake.report import BakeReport, ClipReport, ExampleReport
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
 from psdbake.bake.threads import fixed_blas_threads
 from psdbake.errors import BakeFailed, GltfError, InputError, SolveError, SpecError
-from psdbake.gltf.document import Document, load, save
+from psdbake.gltf.compression import decompressed_note, save_compressed
+from psdbake.gltf.document import Document, load
 from psdbake.psd.solve import IllConditionedWarning, PSDSolver
 from psdbake.psd.solve import build as build_psd
 from psdbake.psd.solve import solve as solve_psd
@@ -124,6 +125,8 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
             if stripped
             else []
         )
+        if spec.output.compression == "none":
+            notes += decompressed_note(doc)
         rig = load_rig(doc, mesh_index)
         binding = bind_pose_space(spec, rig)
         tolerance = (
@@ -586,12 +589,14 @@ def bake_file(
     timer = _Timer(on_stage)
     with timer("load"):
         spec = load_spec(spec_path)
+        if spec.output.compression == "meshopt" and output_path.suffix.lower() != ".glb":
+            raise spec.error("output.compression", "meshopt needs a .glb output")
         doc = load(input_path)
     with fixed_blas_threads():  # the same bytes whatever the BLAS thread count
         prep = prepare(doc, spec, timer)
         report = bake_document(prep, timer)
     with timer("save"):
-        save(prep.doc, output_path)
+        save_compressed(prep.doc, output_path, spec.output.compression)
     report.seconds = dict(timer.seconds)
     report.input, report.spec, report.output = str(input_path), str(spec_path), str(output_path)
     report.read_files = (

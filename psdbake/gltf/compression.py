@@ -25,12 +25,22 @@ writes only bytes that bufferViews still use (the compressed streams are dropped
 from __future__ import annotations
 
 import importlib.util
+import json
+import os
+from pathlib import Path
 
 import numpy as np
 
 from psdbake.errors import GltfError
-from psdbake.gltf.accessors import COMPONENT_DTYPES, TYPE_SIZES, add_accessor, buffer_view_bytes
-from psdbake.gltf.document import Document, is_meshopt_fallback
+from psdbake.gltf.accessors import (
+    COMPONENT_DTYPES,
+    TYPE_SIZES,
+    add_accessor,
+    buffer_view_bytes,
+    element_layout,
+)
+from psdbake.gltf.container import build_glb, parse_glb
+from psdbake.gltf.document import Document, is_meshopt_fallback, save
 from psdbake.gltf.extensions import DRACO, MESHOPT
 from psdbake.gltf.references import buffer_view_refs
 
@@ -188,3 +198,128 @@ def _drop_views(doc: Document, views: set[int]) -> None:
         container[key] -= int(np.searchsorted(dropped, container[key]))
     gone = set(dropped.tolist())
     doc.json["bufferViews"] = [v for i, v in enumerate(doc.json["bufferViews"]) if i not in gone]
+
+
+#: the command that compresses a file again, per decoded extension (gltf-transform 4)
+RECOMPRESS = {
+    MESHOPT: "gltf-transform meshopt OUT.glb OUT.glb",
+    DRACO: "gltf-transform draco OUT.glb OUT.glb",
+}
+
+
+def decompressed_note(doc: Document) -> list[str]:
+    """The one-line note for a bake whose input was compressed (empty when it was not)."""
+    if not doc.decoded:
+        return []
+    commands = " or ".join(f"`{RECOMPRESS[name]}`" for name in doc.decoded)
+    return [
+        f"the input was compressed ({', '.join(doc.decoded)}); the output is written "
+        f"uncompressed: compress it afterwards with {commands}"
+        + (" (or set output.compression: meshopt)" if MESHOPT in doc.decoded else "")
+    ]
+
+
+# ------------------------------------------------------------------------ meshopt output
+
+
+def meshopt_glb(glb: bytes, path: Path | None = None) -> bytes:
+    """The GLB file ``glb`` (``path`` names it in errors) with EXT_meshopt_compression on
+    every bufferView that can take it.
+
+    Lossless: no filter, no quantization (ATTRIBUTES for vertex, target and animation data,
+    INDICES for index buffers), so decoding gives the uncompressed bytes back exactly. A
+    view qualifies when only accessors use it, each at byteOffset 0 and not sparse, with one
+    element size (the view's byteStride, else the element size) that meshopt accepts: a
+    multiple of 4 up to 256 bytes, or 2 / 4 bytes for indices. Others (images, interleaved
+    or odd-sized data) stay in the BIN chunk as they were. The compressed streams are in
+    buffer 0 (the BIN chunk); buffer 1 is the fallback, with no bytes in the file.
+    """
+    import meshopt
+
+    gltf_bytes, blob = parse_glb(glb, path)
+    gltf = json.loads(gltf_bytes)
+    blob = blob or b""
+    strides = _meshopt_strides(gltf)
+    out, fallback = bytearray(), 0
+    for i, view in enumerate(gltf.get("bufferViews", [])):
+        start, length = int(view.get("byteOffset", 0)), int(view["byteLength"])
+        data = blob[start : start + length]
+        plan = strides.get(i)
+        if plan is None:
+            out.extend(b"\0" * ((start - len(out)) % 8))  # keep each offset's residue mod 8
+            view["byteOffset"] = len(out)
+            out.extend(data)
+            continue
+        mode, stride = plan
+        rows = np.frombuffer(data, dtype=np.uint8).reshape(-1, stride)
+        if mode == "INDICES":
+            packed = meshopt.encode_gltf_buffer(rows.view(f"<u{stride}").reshape(-1), mode)
+        else:
+            packed = meshopt.encode_gltf_buffer(rows, mode)
+        out.extend(b"\0" * (-len(out) % 4))
+        fallback += (start - fallback) % 8
+        ext = {"buffer": 0, "byteOffset": len(out), "byteLength": len(packed)}
+        ext.update({"byteStride": stride, "count": length // stride, "mode": mode})
+        out.extend(packed)
+        view.update({"buffer": 1, "byteOffset": fallback})
+        view.setdefault("extensions", {})[MESHOPT] = ext
+        fallback += length
+    if strides:
+        gltf["buffers"] = [
+            {**gltf["buffers"][0], "byteLength": len(out)},
+            {"byteLength": fallback, "extensions": {MESHOPT: {"fallback": True}}},
+        ]
+        for key in ("extensionsUsed", "extensionsRequired"):
+            gltf[key] = [*[n for n in gltf.get(key, []) if n != MESHOPT], MESHOPT]
+    text = json.dumps(gltf, ensure_ascii=False, separators=(",", ":"), allow_nan=False)
+    return build_glb(text.encode("utf-8"), bytes(out) if gltf.get("buffers") else None)
+
+
+def _meshopt_strides(gltf: dict) -> dict[int, tuple[str, int]]:
+    """bufferView -> (mode, element size) for the views :func:`meshopt_glb` compresses."""
+    views = gltf.get("bufferViews", [])
+    users: dict[int, set[int]] = {}
+    for acc in gltf.get("accessors", []):
+        if "bufferView" in acc:
+            size = element_layout(acc["type"], acc["componentType"])[2]
+            if acc.get("byteOffset", 0) or "sparse" in acc:
+                size = -1  # not a plain array of rows: leave the view alone
+            users.setdefault(acc["bufferView"], set()).add(size)
+    indices = {
+        gltf["accessors"][p["indices"]].get("bufferView")
+        for m in gltf.get("meshes", [])
+        for p in m.get("primitives", [])
+        if "indices" in p
+    }
+    other = {c[k] for c, k, _ in buffer_view_refs(gltf) if c is not None and "type" not in c}
+    plans = {}
+    for i, sizes in users.items():
+        if len(sizes) != 1 or i in other or not 0 <= i < len(views):
+            continue
+        stride = int(views[i].get("byteStride", next(iter(sizes))))
+        length = int(views[i]["byteLength"])
+        if stride <= 0 or length % stride or not length:
+            continue
+        if i in indices and stride in (2, 4) and "byteStride" not in views[i]:
+            plans[i] = ("INDICES", stride)
+        elif i not in indices and stride % 4 == 0 and stride <= 256:
+            plans[i] = ("ATTRIBUTES", stride)
+    return plans
+
+
+def save_compressed(doc: Document, path: Path, compression: str) -> None:
+    """save() with ``compression`` (:data:`COMPRESSIONS`); meshopt needs a .glb ``path``."""
+    if compression == "none":
+        save(doc, path)
+        return
+    if path.suffix.lower() != ".glb":
+        raise GltfError("output.compression: meshopt needs a .glb output", path=path)
+    # save() first, beside the output, so image URIs are rebased for the output's folder
+    tmp = path.parent / f".{path.name}.{os.getpid()}.plain.glb"
+    try:
+        save(doc, tmp)
+        tmp.write_bytes(meshopt_glb(tmp.read_bytes(), path))
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise GltfError(f"cannot write: {exc.strerror or exc}", path=path) from None
