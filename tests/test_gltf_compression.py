@@ -212,6 +212,18 @@ def test_bake_writes_meshopt_when_asked(tmp_path: Path) -> None:
     assert "output is written uncompressed" not in again.stderr  # it is compressed again
     bad = _psdbake("bake", ELBOW, spec, "-o", tmp_path / "out.gltf")
     assert bad.returncode == 2 and "output.compression" in bad.stderr
+    # A compressed input, the default spec: written uncompressed, and the note says how to
+    # compress it again.
+    packed = tmp_path / "packed.glb"
+    save_compressed(load(ELBOW), packed, "meshopt")
+    plain_spec = tmp_path / "plain.yaml"
+    plain_spec.write_text(text.replace("sculpts/", f"{folder}/sculpts/"))
+    plain = _psdbake("bake", packed, plain_spec, "-o", tmp_path / "plain.glb", "--quiet")
+    assert plain.returncode == 0, plain.stderr
+    assert "output is written uncompressed" in plain.stderr
+    assert "gltf-transform meshopt" in plain.stderr
+    assert "extensionsRequired" not in load(tmp_path / "plain.glb").json
+    assert "EXT_meshopt_compression" not in (tmp_path / "plain.glb").read_bytes().decode("latin-1")
 
 
 def _with_output(text: str, line: str) -> str:
