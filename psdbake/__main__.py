@@ -1,6 +1,6 @@
 """``python -m psdbake``."""
 
-from psdbake.cli import main
+from psdbake.app.cli import main
 
 if __name__ == "__main__":
     main()

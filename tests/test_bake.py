@@ -14,12 +14,12 @@ import pytest
 from gltf_validator import validator_codes
 from test_rig_three import compare_with_three
 
+from psdbake.app.pose import PoseOptions, pose_document
 from psdbake.bake.drivers import ExistingChannel, sample_existing
 from psdbake.bake.metadata import DriverEvaluator
 from psdbake.bake.pipeline import bake_file
 from psdbake.bake.write import read_channel
 from psdbake.gltf.document import load
-from psdbake.posing import PoseOptions, pose_document
 from psdbake.rig.clips import read_clips, sample_clip
 from psdbake.rig.evaluate import pose_mesh
 from psdbake.rig.mesh import find_mesh, read_mesh
@@ -351,7 +351,7 @@ def test_live_drivers_default_unlisted_controls_to_rest(elbow_psd) -> None:
 
 def test_inspect_describes_the_bake(elbow_psd) -> None:
     """inspect --json reports the psdbake block of a baked mesh (and null elsewhere)."""
-    from psdbake.summary import summarize
+    from psdbake.app.inspect import summarize
 
     _, _, out, report = elbow_psd
     baked = summarize(load(out)).to_json()["meshes"][0]["psdbake"]

@@ -224,7 +224,7 @@ def test_clip_outside_the_selection_still_gets_every_target(
 def test_nothing_to_bake_is_an_input_error(case) -> None:
     src, spec, out = case
     for a in (45, 90, 120):  # sculpt = the LBS pose itself: no corrective anywhere
-        from psdbake.posing import PoseOptions, pose_document
+        from psdbake.app.pose import PoseOptions, pose_document
         from psdbake.rig.rotation import parse_rotation
 
         posed = pose_document(

@@ -23,11 +23,11 @@ from test_rig_three import compare_with_three
 
 from psdbake.bake.metadata import DriverEvaluator
 from psdbake.bake.pipeline import bake_file
+from psdbake.bake.spec import load_spec
 from psdbake.gltf.document import load
 from psdbake.rig.evaluate import pose_mesh
 from psdbake.rig.mesh import find_mesh, read_mesh
 from psdbake.rig.skeleton import read_skeleton, read_skin
-from psdbake.spec import load_spec
 
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
@@ -55,7 +55,7 @@ def check_output(src: Path, spec_path: Path, out: Path, tolerance: float) -> Non
     first = block["targets"]["first"]
     from psdbake.bake.examples import resolve_pose
     from psdbake.bake.rigging import load_rig
-    from psdbake.meshio import read_positions
+    from psdbake.bake.sculpts import read_positions
 
     rig = load_rig(doc, mesh.index)
     for i, example in enumerate(spec.examples):

@@ -15,8 +15,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from psdbake.bake.pipeline import bake_file
-from psdbake.buildtools import (
+from psdbake.app.buildtools import (
     build_relative,
     depfile_text,
     escape_dep_path,
@@ -24,7 +23,8 @@ from psdbake.buildtools import (
     run_jobs,
     write_depfile,
 )
-from psdbake.cli import app
+from psdbake.app.cli import app
+from psdbake.bake.pipeline import bake_file
 from psdbake.errors import InputError
 from psdbake.gltf.document import load, save
 

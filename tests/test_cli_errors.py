@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-import psdbake.cli
-from psdbake.cli import app
+import psdbake.app.cli
+from psdbake.app.cli import app
 
 # Runs the installed command in subprocesses: make test-fast skips this module.
 pytestmark = pytest.mark.slow
@@ -133,7 +133,7 @@ def test_internal_errors_are_one_line_exit_1(monkeypatch: pytest.MonkeyPatch) ->
     def boom(*args, **kwargs):
         raise ZeroDivisionError("simulated bug")
 
-    monkeypatch.setattr(psdbake.cli, "summarize", boom)
+    monkeypatch.setattr(psdbake.app.cli, "summarize", boom)
     result = runner.invoke(app, ["inspect", str(ELBOW)])
     line = assert_one_line_error(result, "internal error", "simulated bug", "--debug", code=1)
     assert "ZeroDivisionError" in line

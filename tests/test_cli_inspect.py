@@ -9,7 +9,7 @@ import pytest
 from conftest import sample_files
 from typer.testing import CliRunner
 
-from psdbake.cli import app
+from psdbake.app.cli import app
 
 ROOT = Path(__file__).resolve().parent.parent
 FIXTURES = {

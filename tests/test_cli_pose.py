@@ -12,8 +12,8 @@ from conftest import sample_files
 from typer.testing import CliRunner
 
 from psdbake import __version__
-from psdbake.cli import app
-from psdbake.meshio import read_positions
+from psdbake.app.cli import app
+from psdbake.bake.sculpts import read_positions
 
 ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from psdbake.app.cli import app
+from psdbake.app.diff import DEFAULT_TOLERANCE, DIFF_VERSION, diff_documents, diff_files
 from psdbake.bake.pipeline import bake_file
-from psdbake.cli import app
-from psdbake.diff import DEFAULT_TOLERANCE, DIFF_VERSION, diff_documents, diff_files
 from psdbake.errors import GltfError, InputError
 from psdbake.gltf.accessors import add_accessor, read_accessor
 from psdbake.gltf.document import Document, load, save

@@ -23,10 +23,10 @@ from fixtures.truth import (  # noqa: E402
     skinning_inputs,
     truth_pose,
 )
-from psdbake.meshio import read_positions  # noqa: E402
+from psdbake.bake.sculpts import read_positions  # noqa: E402
+from psdbake.bake.spec import load_spec  # noqa: E402
 from psdbake.rig.skeleton import find_node  # noqa: E402
 from psdbake.rig.skinning import lbs  # noqa: E402
-from psdbake.spec import load_spec  # noqa: E402
 
 FIXTURES = ROOT / "fixtures"
 NAMES = list(sculpts.TABLES)

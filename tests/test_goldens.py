@@ -2,7 +2,7 @@
 
 tests/goldens/manifest.yaml lists the bakes (one per fixture spec); ``make goldens`` runs it
 (``psdbake bake --manifest``) to regenerate the goldens. Each test re-bakes one job into a
-temporary folder and compares it with the golden through :func:`psdbake.diff.diff_files`.
+temporary folder and compares it with the golden through :func:`psdbake.app.diff.diff_files`.
 
 Tolerance :data:`GOLDEN_TOL` = 1e-6, absolute, on every number: at least 2 float32 ulps
 for every value stored in the goldens' accessors (|v| <= 4), so another CPU's BLAS kernels
@@ -21,9 +21,9 @@ from pathlib import Path
 
 import pytest
 
+from psdbake.app.buildtools import load_manifest
+from psdbake.app.diff import diff_files
 from psdbake.bake.pipeline import bake_file
-from psdbake.buildtools import load_manifest
-from psdbake.diff import diff_files
 
 ROOT = Path(__file__).resolve().parent.parent
 GOLDENS = ROOT / "tests" / "goldens"

@@ -28,14 +28,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from psdbake.bake.rigging import BakeRig, find_target
+from psdbake.bake.sculpts import read_positions
+from psdbake.bake.spec import ExampleSpec, PoseSpec, Spec
 from psdbake.errors import GltfError, InputError, SpecError
-from psdbake.meshio import read_positions
 from psdbake.rig.clips import find_clip, sample_clip
 from psdbake.rig.evaluate import morph_weights, morphed_positions
 from psdbake.rig.rotation import as_quat, rotation_from_mapping
 from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
 from psdbake.rig.skinning import InversionReport, invert_lbs, lbs
-from psdbake.spec import ExampleSpec, PoseSpec, Spec
 
 NOISE_FLOOR = 1e-2
 

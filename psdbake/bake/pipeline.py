@@ -38,6 +38,7 @@ from psdbake.bake.normals import (
 )
 from psdbake.bake.report import BakeReport, ClipReport, ExampleReport
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
+from psdbake.bake.spec import Spec, load_spec
 from psdbake.bake.threads import fixed_blas_threads
 from psdbake.errors import BakeFailed, GltfError, InputError, SolveError, SpecError
 from psdbake.gltf.document import Document, load, save
@@ -46,7 +47,6 @@ from psdbake.psd.solve import build as build_psd
 from psdbake.psd.solve import solve as solve_psd
 from psdbake.rig.clips import Clip, find_clip, sample_clip
 from psdbake.rig.mesh import find_mesh
-from psdbake.spec import Spec, load_spec
 
 #: tolerance: auto = this fraction of the bind-pose bounding-box diagonal
 AUTO_TOLERANCE = 1e-4

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from psdbake.bake.spec import ControlSpec, Spec
 from psdbake.errors import GltfError, InputError
 from psdbake.gltf.document import Document
 from psdbake.psd.pose_space import Control, PoseSpace
@@ -28,7 +29,6 @@ from psdbake.rig.clips import Clip, read_clips
 from psdbake.rig.evaluate import morph_weights
 from psdbake.rig.mesh import MeshData, find_mesh, read_mesh
 from psdbake.rig.skeleton import NodePose, Skeleton, Skin, find_node, read_skeleton, read_skin
-from psdbake.spec import ControlSpec, Spec
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """How bake results look on a terminal: rich tables, the progress display, JSON files.
 
-Kept apart from :mod:`psdbake.cli` so the CLI stays parsing and dispatch only, and apart
+Kept apart from :mod:`psdbake.app.cli` so the CLI stays parsing and dispatch only, and apart
 from :mod:`psdbake.bake` so the library prints nothing.
 """
 

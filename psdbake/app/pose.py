@@ -26,9 +26,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from psdbake import __version__
+from psdbake.bake.sculpts import write_posed
 from psdbake.errors import GltfError, InputError
 from psdbake.gltf.document import Document
-from psdbake.meshio import write_posed
 from psdbake.rig.clips import find_clip, read_clips, sample_clip
 from psdbake.rig.evaluate import morph_weights, pose_mesh
 from psdbake.rig.mesh import MeshData, find_mesh, read_mesh
@@ -151,7 +151,7 @@ def pose_document(doc: Document, options: PoseOptions | None = None) -> PosedMes
 
 
 def write_pose(posed: PosedMesh, out: str | Path, source: str | Path | None = None) -> Path:
-    """Write ``posed`` to ``out`` (format by extension, see :mod:`psdbake.meshio`)."""
+    """Write ``posed`` to ``out`` (format by extension, see :mod:`psdbake.bake.sculpts`)."""
     header = (
         f"posed by psdbake {__version__} from {source or 'a glTF document'}: "
         f"{posed.description}\n"

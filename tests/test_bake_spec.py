@@ -6,8 +6,8 @@ import json
 
 import pytest
 
+from psdbake.bake.spec import Spec, json_schema, load_spec, parse_spec
 from psdbake.errors import SpecError
-from psdbake.spec import Spec, json_schema, load_spec, parse_spec
 
 MINIMAL = """\
 psdbake: 1

@@ -232,8 +232,8 @@ def bake_outputs(
     """:func:`~psdbake.bake.pipeline.bake_file`, then the report and the depfile (in that
     order, each atomic; the depfile last, so its presence means the output is complete).
     Returns the BakeReport."""
+    from psdbake.app.views import write_json
     from psdbake.bake.pipeline import bake_file
-    from psdbake.views import write_json
 
     result = bake_file(input_path, spec_path, output, force=force, on_stage=on_stage)
     if report is not None:

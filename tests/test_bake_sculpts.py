@@ -1,4 +1,4 @@
-"""psdbake.meshio: sculpt readers and posed-mesh writers by extension."""
+"""psdbake.bake.sculpts: sculpt readers and posed-mesh writers by extension."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from psdbake.bake.sculpts import read_positions, readable_suffixes, writable_suffixes, write_posed
 from psdbake.errors import InputError, SculptError
-from psdbake.meshio import read_positions, readable_suffixes, writable_suffixes, write_posed
 
 ROOT = Path(__file__).resolve().parent.parent
 ELBOW = ROOT / "fixtures" / "elbow" / "elbow.glb"

@@ -24,14 +24,14 @@ import typer
 from rich.console import Console
 
 from psdbake import __version__
-from psdbake.diff import DEFAULT_TOLERANCE
+from psdbake.app.diff import DEFAULT_TOLERANCE
+from psdbake.app.inspect import render, summarize
+from psdbake.app.pose import PoseOptions, pose_document, write_pose
+from psdbake.app.views import bake_progress, render_check, render_report
+from psdbake.bake.sculpts import writable_suffixes
 from psdbake.errors import EXIT_FAILED, EXIT_INPUT, PsdbakeError
 from psdbake.gltf.document import load
-from psdbake.meshio import writable_suffixes
-from psdbake.posing import PoseOptions, pose_document, write_pose
 from psdbake.rig.rotation import TEXT_FORMS, parse_joint_rotation
-from psdbake.summary import render, summarize
-from psdbake.views import bake_progress, render_check, render_report
 
 app = typer.Typer(
     name="psdbake",
@@ -97,7 +97,7 @@ def inspect(
     ctx: typer.Context,
     file: Path = typer.Argument(..., metavar="FILE", help="A .gltf or .glb file."),
     as_json: bool = typer.Option(
-        False, "--json", help="Print the documented JSON object (psdbake.summary) instead."
+        False, "--json", help="Print the documented JSON object (psdbake.app.inspect) instead."
     ),
 ) -> None:
     """Show meshes, morph targets, skins (joint trees) and animations of a glTF file."""
@@ -214,7 +214,7 @@ def bake(
 
     Exit 0 success, 1 bake failed (manifest: any job failed), 2 usage or input error.
     """
-    from psdbake import buildtools
+    from psdbake.app import buildtools
 
     if manifest is not None:
         given = [
@@ -297,14 +297,14 @@ def diff(
         help="Skip members whose JSON pointer matches this fnmatch pattern (repeatable).",
     ),
     as_json: bool = typer.Option(
-        False, "--json", help="Print the documented JSON object (psdbake.diff) instead."
+        False, "--json", help="Print the documented JSON object (psdbake.app.diff) instead."
     ),
 ) -> None:
     """Compare two glTF files by meaning (geometry, targets, skins, sampled clips, JSON).
 
     Exit 0 equal within T, 1 different, 2 input error.
     """
-    from psdbake.diff import diff_files
+    from psdbake.app.diff import diff_files
 
     with _reporting(ctx):
         result = diff_files(a, b, tol=tol, ignore=ignore or ())
@@ -335,7 +335,7 @@ def check(
 @app.command()
 def schema() -> None:
     """Print the bake spec's JSON Schema."""
-    from psdbake.spec import schema_text
+    from psdbake.bake.spec import schema_text
 
     typer.echo(schema_text())
 
