@@ -35,6 +35,7 @@ demo: $(STAMP)
 test: $(DEVSTAMP) $(NODE_STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports --no-cache
 	HYPOTHESIS_PROFILE=ci $(BIN)/python -m pytest -q
 
 # The in-process subset (no subprocess CLI runs, no Node checkers): the edit-test loop.

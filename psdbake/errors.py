@@ -12,6 +12,9 @@ from __future__ import annotations
 
 from os import PathLike
 
+#: Where an error is: a path, or None. Anything else is formatted with ``str``.
+ErrorPath = str | PathLike[str] | None
+
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_INPUT = 2
@@ -22,7 +25,7 @@ class PsdbakeError(Exception):
 
     exit_code: int = EXIT_INPUT
 
-    def __init__(self, message: str, *, path: str | PathLike[str] | None = None) -> None:
+    def __init__(self, message: str, *, path: ErrorPath = None) -> None:
         self.message = message
         self.path = None if path is None else str(path)
         super().__init__(f"{self.path}: {message}" if self.path else message)

@@ -17,6 +17,7 @@ scalar controls, which act on the whole mesh.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -124,8 +125,8 @@ class PoseSpaceBinding:
             if c.kind == "scalar":
                 out[:, ci] = 1.0
                 continue
-            slot = joint_slot.get(c.node)
-            if slot is not None:
+            slot = None if c.node is None else joint_slot.get(c.node)
+            if slot is not None and mesh.joints is not None and mesh.weights is not None:
                 out[:, ci] = np.where(mesh.joints == slot, mesh.weights, 0.0).sum(axis=1)
         return out
 
@@ -157,6 +158,7 @@ def bind_pose_space(spec: Spec, rig: BakeRig) -> PoseSpaceBinding:
                     f"used by one node; {rig.mesh.name!r} is used by nodes "
                     f"{rig.mesh.nodes}",
                 )
+            assert c.morph_weight is not None  # c.kind == "scalar"
             target = find_target(rig.mesh, c.morph_weight, spec, f"{where}.morph_weight")
             name = f"morph:{rig.mesh.target_names[target]}"
             binding = ControlBinding(c, name, "scalar", None, target)
@@ -176,7 +178,7 @@ def bind_pose_space(spec: Spec, rig: BakeRig) -> PoseSpaceBinding:
                 binding.name,
                 kind=binding.kind,
                 parameterization=c.rotation,
-                twist_axis=c.twist_axis if isinstance(c.twist_axis, str) else tuple(c.twist_axis),
+                twist_axis=c.twist_axis if isinstance(c.twist_axis, str) else _axis3(c.twist_axis),
                 scale=c.scale,
             )
         except InputError as exc:
@@ -198,3 +200,9 @@ def find_target(mesh: MeshData, ref: int | str, spec: Spec, where: str) -> int:
         return names.index(ref)
     shown = ", ".join(names) if names else "none"
     raise spec.error(where, f"mesh {mesh.name!r} has no morph target {ref!r} (targets: {shown})")
+
+
+def _axis3(axis: Sequence[float]) -> tuple[float, float, float]:
+    """A spec twist axis as a 3-tuple (the spec model checks it has three components)."""
+    x, y, z = axis
+    return (x, y, z)

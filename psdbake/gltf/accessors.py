@@ -101,8 +101,9 @@ def element_layout(
 
 def _item(doc: Document, kind: str, index: object) -> dict:
     """``doc.json[kind][index]`` as a dict, or a GltfError naming what is missing."""
-    items = doc.json.get(kind)
-    n = len(items) if isinstance(items, list) else 0
+    found = doc.json.get(kind)
+    items: list = found if isinstance(found, list) else []
+    n = len(items)
     if isinstance(index, bool) or not isinstance(index, int) or not 0 <= index < n:
         raise GltfError(f"{kind[:-1]} {index!r} does not exist (the file has {n})", path=doc.path)
     item = items[index]
@@ -118,7 +119,7 @@ def _uint(value: object, what: str, doc: Document) -> int:
     return value
 
 
-def _view_range(doc: Document, index: int) -> tuple[bytearray, int, int, int | None]:
+def _view_range(doc: Document, index: object) -> tuple[bytearray, int, int, int | None]:
     """``(buffer bytes, start, byteLength, byteStride)`` of bufferView ``index``, checked."""
     view = _item(doc, "bufferViews", index)
     b = view.get("buffer")
@@ -160,7 +161,7 @@ def _strided(
 def _read_elements(
     doc: Document,
     what: str,
-    view_index: int,
+    view_index: object,
     byte_offset: int,
     count: int,
     shape,

@@ -16,6 +16,8 @@ offset's alignment modulo 4 and 8 exactly as it was.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from psdbake.errors import GltfError
 
 ALIGN = 8
@@ -32,6 +34,7 @@ def _view_range(view: object, index: int, sizes: list[int], path) -> tuple[int, 
                 f"bufferView {index} {name} is {value!r}, expected a non-negative integer",
                 path=path,
             )
+    assert isinstance(buf, int) and isinstance(start, int) and isinstance(length, int)
     if buf >= len(sizes):
         raise GltfError(f"bufferView {index} refers to missing buffer {buf}", path=path)
     end = start + length
@@ -55,7 +58,7 @@ def _set_offset(view: dict, offset: int) -> dict:
 
 def pack(
     views_json: list[dict],
-    buffers: list[bytes | bytearray],
+    buffers: Sequence[bytes | bytearray],
     *,
     repack: bool = False,
     path=None,

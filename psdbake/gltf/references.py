@@ -14,12 +14,15 @@ KHR_draco_mesh_compression that use the same name), except inside ``extras`` (us
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
+from typing import Any
 
 import numpy as np
 
 from psdbake.errors import GltfError
 
-Ref = tuple[dict | list, str | int, str]  # (container, key, JSON pointer for messages)
+# (container, key, JSON pointer for messages); the container is a JSON dict or list, indexed by
+# its key, so it is typed Any: mypy cannot tie the key type to the container type.
+Ref = tuple[Any, str | int, str]
 
 
 def accessor_refs(gltf: dict) -> Iterator[Ref]:

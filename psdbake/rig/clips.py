@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from psdbake.errors import GltfError
+from psdbake.errors import ErrorPath, GltfError
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
 from psdbake.rig.skeleton import NodePose, Skeleton
@@ -160,7 +160,7 @@ def read_clips(doc: Document) -> list[Clip]:
     return clips
 
 
-def find_clip(clips: Sequence[Clip], ref: int | str, *, path: object = None) -> Clip:
+def find_clip(clips: Sequence[Clip], ref: int | str, *, path: ErrorPath = None) -> Clip:
     """Clip by index or name."""
     if isinstance(ref, int | np.integer) and not isinstance(ref, bool):
         if 0 <= ref < len(clips):
@@ -257,5 +257,5 @@ def sample_clip(skeleton: Skeleton, clip: Clip, times: np.ndarray | float) -> No
             weights[ch.node] = value
         else:
             trs[ch.path][:, ch.node] = value
-            mask[ch.node] = False
+            mask[ch.node] = False  # type: ignore[index]  # rest_pose() always sets the mask
     return NodePose(pose.translation, pose.rotation, pose.scale, weights, mask)

@@ -152,12 +152,122 @@ def _mesh_skin(
     return skins[0] if skins else None
 
 
-def read_mesh(doc: Document, mesh_index: int, *, node: int | None = None) -> MeshData:
-    """Read mesh ``mesh_index`` into one :class:`MeshData` (see module doc).
+@dataclass
+class _Primitive:
+    """One primitive's arrays, before the primitives are concatenated."""
 
-    ``node``: the instancing node whose skin applies (needed only when the mesh is instanced
-    by nodes with different skins, as in RecursiveSkeletons).
-    """
+    positions: np.ndarray
+    normals: np.ndarray | None
+    tangents: np.ndarray | None
+    joints: np.ndarray
+    weights: np.ndarray
+    targets: list[dict[str, np.ndarray]]
+    triangles: np.ndarray  # local indices
+
+
+def _primitive_index(doc: Document, name: str, pi: int, prim: dict, count: int) -> np.ndarray:
+    """The primitive's vertex indices (its ``indices`` accessor, or 0..count-1), checked."""
+    if "indices" not in prim:
+        return np.arange(count, dtype=np.int64)
+    index = np.asarray(read_accessor(doc, prim["indices"]), dtype=np.int64).reshape(-1)
+    if index.size and (index.min() < 0 or index.max() >= count):
+        raise GltfError(
+            f"mesh {name!r} primitive {pi}: index out of range ({count} vertices)", path=doc.path
+        )
+    return index
+
+
+def _read_primitive(
+    doc: Document, name: str, pi: int, prim: dict, sets: int, notes: list[str]
+) -> _Primitive:
+    """Decode primitive ``pi``: attributes, ``sets`` JOINTS/WEIGHTS sets (missing ones are
+    weight 0), morph target attributes and triangles."""
+    attrs = prim.get("attributes", {})
+    if "POSITION" not in attrs:
+        raise GltfError(f"mesh {name!r} primitive {pi} has no POSITION", path=doc.path)
+    p = np.asarray(read_accessor(doc, attrs["POSITION"]), dtype=np.float64)
+    count = p.shape[0]
+    pj = np.zeros((count, 4 * sets), dtype=np.int64)
+    pw = np.zeros((count, 4 * sets))
+    have = min(_set_count(attrs, "JOINTS"), _set_count(attrs, "WEIGHTS"))
+    for s in range(have):
+        pj[:, 4 * s : 4 * s + 4] = read_accessor(doc, attrs[f"JOINTS_{s}"])
+        pw[:, 4 * s : 4 * s + 4] = read_accessor(doc, attrs[f"WEIGHTS_{s}"])
+    if sets and have < sets:
+        notes.append(
+            f"primitive {pi}: {have} of {sets} JOINTS/WEIGHTS sets; "
+            "missing influences filled with weight 0"
+        )
+    targets = [
+        {attr: np.asarray(read_accessor(doc, acc), dtype=np.float64) for attr, acc in t.items()}
+        for t in prim.get("targets", [])
+    ]
+    mode = prim.get("mode", TRIANGLES)
+    if mode not in (TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN):
+        notes.append(f"primitive {pi}: mode {mode} (points/lines) has no faces")
+    return _Primitive(
+        positions=p,
+        normals=read_accessor(doc, attrs["NORMAL"]) if "NORMAL" in attrs else None,
+        tangents=read_accessor(doc, attrs["TANGENT"]) if "TANGENT" in attrs else None,
+        joints=pj,
+        weights=pw,
+        targets=targets,
+        triangles=_triangles(mode, _primitive_index(doc, name, pi, prim, count)),
+    )
+
+
+def _concat(
+    parts: list[np.ndarray | None], counts: list[int], width: int, label: str, notes: list[str]
+) -> np.ndarray | None:
+    """Per-primitive arrays concatenated; a primitive that lacks the attribute gets zeros
+    (noted), and None when no primitive has it."""
+    if all(x is None for x in parts):
+        return None
+    missing = [i for i, x in enumerate(parts) if x is None]
+    if missing:
+        notes.append(f"{label} missing on primitives {missing}: filled with zeros")
+    return np.concatenate(
+        [
+            np.zeros((c, width)) if x is None else np.asarray(x, dtype=np.float64)
+            for x, c in zip(parts, counts, strict=True)
+        ]
+    )
+
+
+def _concat_targets(
+    prims: list[_Primitive], counts: list[int], n_targets: int, notes: list[str]
+) -> list[dict[str, np.ndarray]]:
+    targets: list[dict[str, np.ndarray]] = []
+    for t in range(n_targets):
+        attrs = list(dict.fromkeys(a for p in prims for a in p.targets[t]))  # file order
+        td: dict[str, np.ndarray] = {}
+        for attr in attrs:
+            parts = [p.targets[t].get(attr) for p in prims]
+            width = next(x.shape[1] for x in parts if x is not None)
+            merged = _concat(parts, counts, width, f"target {t} {attr}", notes)
+            assert merged is not None  # some primitive has the attribute
+            td[attr] = merged
+        targets.append(td)
+    return targets
+
+
+def _target_names(md: dict, n_targets: int, notes: list[str]) -> list[str]:
+    """``mesh.extras.targetNames`` when it matches the target count, else target_0.."""
+    extras = md.get("extras")
+    names = extras.get("targetNames") if isinstance(extras, dict) else None
+    if (
+        isinstance(names, list)
+        and len(names) == n_targets
+        and all(isinstance(x, str) for x in names)
+    ):
+        return list(names)
+    if names is not None:
+        notes.append("extras.targetNames does not match the target count: ignored")
+    return [f"target_{i}" for i in range(n_targets)]
+
+
+def _mesh_json(doc: Document, mesh_index: int) -> tuple[dict, str, list[dict], int, int]:
+    """(mesh JSON, name, primitives, target count, JOINTS/WEIGHTS sets), checked."""
     meshes = doc.json.get("meshes", [])
     if not 0 <= mesh_index < len(meshes):
         raise GltfError(f"mesh {mesh_index} out of range ({len(meshes)} meshes)", path=doc.path)
@@ -166,128 +276,58 @@ def read_mesh(doc: Document, mesh_index: int, *, node: int | None = None) -> Mes
     prims = md.get("primitives", [])
     if not prims:
         raise GltfError(f"mesh {name!r} has no primitives", path=doc.path)
-    notes: list[str] = []
-
     target_counts = {len(p.get("targets", [])) for p in prims}
     if len(target_counts) > 1:
         raise GltfError(
             f"mesh {name!r}: primitives have different morph target counts {sorted(target_counts)}",
             path=doc.path,
         )
-    n_targets = target_counts.pop()
     sets = max(
         min(_set_count(p["attributes"], "JOINTS"), _set_count(p["attributes"], "WEIGHTS"))
         for p in prims
     )
+    return md, name, prims, target_counts.pop(), sets
 
-    pos, nrm, tan, jnt, wgt, tris = [], [], [], [], [], []
-    tgt: list[dict[str, list[np.ndarray | None]]] = [{} for _ in range(n_targets)]
-    ranges: list[tuple[int, int]] = []
-    start = 0
-    for pi, prim in enumerate(prims):
-        attrs = prim.get("attributes", {})
-        if "POSITION" not in attrs:
-            raise GltfError(f"mesh {name!r} primitive {pi} has no POSITION", path=doc.path)
-        p = np.asarray(read_accessor(doc, attrs["POSITION"]), dtype=np.float64)
-        count = p.shape[0]
-        pos.append(p)
-        nrm.append(read_accessor(doc, attrs["NORMAL"]) if "NORMAL" in attrs else None)
-        tan.append(read_accessor(doc, attrs["TANGENT"]) if "TANGENT" in attrs else None)
-        pj = np.zeros((count, 4 * sets), dtype=np.int64)
-        pw = np.zeros((count, 4 * sets))
-        have = min(_set_count(attrs, "JOINTS"), _set_count(attrs, "WEIGHTS"))
-        for s in range(have):
-            pj[:, 4 * s : 4 * s + 4] = read_accessor(doc, attrs[f"JOINTS_{s}"])
-            pw[:, 4 * s : 4 * s + 4] = read_accessor(doc, attrs[f"WEIGHTS_{s}"])
-        if sets and have < sets:
-            notes.append(
-                f"primitive {pi}: {have} of {sets} JOINTS/WEIGHTS sets; "
-                "missing influences filled with weight 0"
-            )
-        jnt.append(pj)
-        wgt.append(pw)
-        for t, target in enumerate(prim.get("targets", [])):
-            for attr, acc in target.items():
-                tgt[t].setdefault(attr, [None] * len(prims))[pi] = np.asarray(
-                    read_accessor(doc, acc), dtype=np.float64
-                )
-        mode = prim.get("mode", TRIANGLES)
-        if "indices" in prim:
-            index = np.asarray(read_accessor(doc, prim["indices"]), dtype=np.int64).reshape(-1)
-            if index.size and (index.min() < 0 or index.max() >= count):
-                raise GltfError(
-                    f"mesh {name!r} primitive {pi}: index out of range ({count} vertices)",
-                    path=doc.path,
-                )
-        else:
-            index = np.arange(count, dtype=np.int64)
-        if mode not in (TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN):
-            notes.append(f"primitive {pi}: mode {mode} (points/lines) has no faces")
-        tris.append(_triangles(mode, index) + start)
-        ranges.append((start, start + count))
-        start += count
 
-    counts = [b - a for a, b in ranges]
+def read_mesh(doc: Document, mesh_index: int, *, node: int | None = None) -> MeshData:
+    """Read mesh ``mesh_index`` into one :class:`MeshData` (see module doc).
 
-    def fill(parts: list[np.ndarray | None], width: int, label: str) -> np.ndarray | None:
-        if all(x is None for x in parts):
-            return None
-        missing = [i for i, x in enumerate(parts) if x is None]
-        if missing:
-            notes.append(f"{label} missing on primitives {missing}: filled with zeros")
-        return np.concatenate(
-            [
-                np.zeros((c, width)) if x is None else np.asarray(x, dtype=np.float64)
-                for x, c in zip(parts, counts, strict=True)
-            ]
-        )
-
-    targets: list[dict[str, np.ndarray]] = []
-    for t in range(n_targets):
-        td: dict[str, np.ndarray] = {}
-        for attr, parts in tgt[t].items():
-            width = next(x.shape[1] for x in parts if x is not None)
-            td[attr] = fill(parts, width, f"target {t} {attr}")
-        targets.append(td)
-
-    extras = md.get("extras")
-    names = extras.get("targetNames") if isinstance(extras, dict) else None
-    if not (
-        isinstance(names, list)
-        and len(names) == n_targets
-        and all(isinstance(x, str) for x in names)
-    ):
-        if names is not None:
-            notes.append("extras.targetNames does not match the target count: ignored")
-        names = [f"target_{i}" for i in range(n_targets)]
+    ``node``: the instancing node whose skin applies (needed only when the mesh is instanced
+    by nodes with different skins, as in RecursiveSkeletons).
+    """
+    md, name, prim_json, n_targets, sets = _mesh_json(doc, mesh_index)
+    notes: list[str] = []
+    prims = [_read_primitive(doc, name, pi, p, sets, notes) for pi, p in enumerate(prim_json)]
+    counts = [len(p.positions) for p in prims]
+    starts = np.concatenate([[0], np.cumsum(counts)]).astype(int).tolist()
+    ranges = [(starts[i], starts[i + 1]) for i in range(len(prims))]
+    targets = _concat_targets(prims, counts, n_targets, notes)
     default = np.asarray(md.get("weights", np.zeros(n_targets)), dtype=np.float64)
     if default.shape != (n_targets,):
         raise GltfError(
             f"mesh {name!r}: {default.size} weights for {n_targets} targets", path=doc.path
         )
-
     nodes = mesh_nodes(doc, mesh_index)
     skin = _mesh_skin(doc, name, nodes, node, notes)
     if skin is not None and not sets:
         raise GltfError(
             f"mesh {name!r} is skinned (skin {skin}) but has no JOINTS_0/WEIGHTS_0", path=doc.path
         )
-
-    joints = np.concatenate(jnt) if sets else None
-    weights = np.concatenate(wgt) if sets else None
     return MeshData(
         index=mesh_index,
         name=name,
-        positions=np.concatenate(pos),
-        normals=fill(nrm, 3, "NORMAL"),
-        tangents=fill(tan, 4, "TANGENT"),
-        joints=joints,
-        weights=weights,
+        positions=np.concatenate([p.positions for p in prims]),
+        normals=_concat([p.normals for p in prims], counts, 3, "NORMAL", notes),
+        tangents=_concat([p.tangents for p in prims], counts, 4, "TANGENT", notes),
+        joints=np.concatenate([p.joints for p in prims]) if sets else None,
+        weights=np.concatenate([p.weights for p in prims]) if sets else None,
         targets=targets,
-        target_names=list(names),
+        target_names=_target_names(md, n_targets, notes),
         default_weights=default,
         primitive_ranges=ranges,
-        triangles=np.concatenate(tris).astype(np.int64),
+        triangles=np.concatenate(
+            [p.triangles + s for p, s in zip(prims, starts, strict=False)]
+        ).astype(np.int64),
         skin=skin,
         nodes=nodes,
         notes=notes,

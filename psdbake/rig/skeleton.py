@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from psdbake.errors import GltfError
+from psdbake.errors import ErrorPath, GltfError
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
 
@@ -277,19 +277,19 @@ def read_skeleton(doc: Document) -> Skeleton:
     mesh = np.array([node.get("mesh", -1) for node in nodes], dtype=np.int64)
     skin = np.array([node.get("skin", -1) for node in nodes], dtype=np.int64)
     default_weights: dict[int, np.ndarray] = {}
-    for i in np.flatnonzero(mesh >= 0):
-        count = _mesh_target_count(doc, int(mesh[i]))
+    for node_index in np.flatnonzero(mesh >= 0).tolist():
+        count = _mesh_target_count(doc, int(mesh[node_index]))
         if count == 0:
             continue
-        w = nodes[i].get("weights", doc.json["meshes"][mesh[i]].get("weights"))
+        w = nodes[node_index].get("weights", doc.json["meshes"][mesh[node_index]].get("weights"))
         w = np.zeros(count) if w is None else np.asarray(w, dtype=np.float64)
         if w.shape != (count,):
             raise GltfError(
-                f"node {_node_name(nodes[i], int(i))!r}: {w.size} morph weights for "
+                f"node {_node_name(nodes[node_index], node_index)!r}: {w.size} morph weights for "
                 f"{count} targets",
                 path=doc.path,
             )
-        default_weights[int(i)] = w
+        default_weights[node_index] = w
     return Skeleton(
         names=[_node_name(node, i) for i, node in enumerate(nodes)],
         parents=parents,
@@ -307,7 +307,7 @@ def read_skeleton(doc: Document) -> Skeleton:
     )
 
 
-def find_node(skeleton: Skeleton, ref: int | str, *, path: object = None) -> int:
+def find_node(skeleton: Skeleton, ref: int | str, *, path: ErrorPath = None) -> int:
     """Node index from an index or a name (exact match; ambiguous names are an error)."""
     if isinstance(ref, int | np.integer) and not isinstance(ref, bool):
         if 0 <= ref < skeleton.node_count:
