@@ -264,8 +264,9 @@ def test_reported_residual_equals_a_full_posing(elbow_psd) -> None:
 def test_tangent_deltas_written_where_the_mesh_has_tangents(tmp_path: Path) -> None:
     """A mesh with TANGENT gets TANGENT deltas that keep (t + dt) orthogonal to the
     corrected normal (n + dn), and a normal delta wherever the shape changed."""
-    from psdbake.gltf.accessors import ARRAY_BUFFER, add_accessor
+    from psdbake.gltf.accessors import ARRAY_BUFFER
     from psdbake.gltf.document import save
+    from psdbake.gltf.encoding import add_accessor
 
     doc = load(ELBOW)
     mesh0 = read_mesh(doc, 0)

@@ -16,8 +16,9 @@ from psdbake.app.cli import app
 from psdbake.app.diff import DEFAULT_TOLERANCE, DIFF_VERSION, diff_documents, diff_files
 from psdbake.bake.pipeline import bake_file
 from psdbake.errors import GltfError, InputError
-from psdbake.gltf.accessors import add_accessor, read_accessor
+from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document, load, save
+from psdbake.gltf.encoding import add_accessor
 from psdbake.gltf.references import accessor_refs
 from psdbake.rig.clips import read_clips, sample_channel
 

@@ -13,13 +13,13 @@ from hypothesis import strategies as st
 from psdbake.errors import GltfError
 from psdbake.gltf.accessors import (
     COMPONENT_DTYPES,
-    add_accessor,
     buffer_view_bytes,
     element_layout,
     read_accessor,
     remove_accessors,
 )
 from psdbake.gltf.document import Document, load, save
+from psdbake.gltf.encoding import add_accessor
 
 BYTE, UBYTE, SHORT, USHORT, UINT, FLOAT = 5120, 5121, 5122, 5123, 5125, 5126
 

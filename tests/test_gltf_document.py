@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 
 from psdbake.errors import GltfError
-from psdbake.gltf.accessors import add_accessor, read_accessor
+from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.container import build_glb, parse_glb
 from psdbake.gltf.document import WRITERS, Document, load, save, to_glb_bytes
+from psdbake.gltf.encoding import add_accessor
 
 
 def minimal_json(**extra) -> dict:

@@ -28,8 +28,9 @@ import numpy as np
 import pytest
 from conftest import sample_files
 
-from psdbake.gltf.accessors import add_accessor, read_accessor
+from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import load, save
+from psdbake.gltf.encoding import add_accessor
 from psdbake.rig.clips import read_clips, sample_clip
 from psdbake.rig.evaluate import pose_mesh_frames
 from psdbake.rig.mesh import read_mesh

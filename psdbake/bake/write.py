@@ -21,8 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from psdbake.bake.drivers import ExistingChannel, MergedChannel, merge_weights, narrow
-from psdbake.gltf.accessors import ARRAY_BUFFER, add_accessor, read_accessor
+from psdbake.gltf.accessors import ARRAY_BUFFER, read_accessor
 from psdbake.gltf.document import Document
+from psdbake.gltf.encoding import add_accessor
 from psdbake.gltf.references import accessor_refs, remove_accessors
 
 META_KEY = "psdbake"
