@@ -26,6 +26,7 @@ Programming errors (shapes, unsorted times, non-finite values) raise ``ValueErro
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -126,24 +127,9 @@ def reduce_keys(
     as integers; the check is monotone then, so the greedy runs are maximal). Returns sorted
     (n,) int64 indices.
     """
-    t = np.asarray(times, dtype=np.float64)
-    v = np.asarray(values, dtype=np.float64)
-    scale = np.asarray(error_scale, dtype=np.float64)
-    if t.ndim != 1 or v.ndim != 2 or len(v) != len(t):
-        raise ValueError(f"need times (K,) and values (K, M), got {t.shape}, {v.shape}")
-    if scale.shape != (v.shape[1],) or not np.all(np.isfinite(scale)) or np.any(scale < 0):
-        raise ValueError(f"error_scale must be finite, >= 0, shape ({v.shape[1]},)")
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
-        raise ValueError("times and values must be finite")
-    if not (np.isfinite(tolerance) and tolerance >= 0):
-        raise ValueError(f"tolerance must be >= 0, got {tolerance}")
-    k_count = len(t)
-    forced = np.zeros(k_count, dtype=bool)
-    if keep is not None:
-        forced[:] = np.asarray(keep, dtype=bool).reshape(k_count)
-    if k_count <= 2:
-        return np.arange(k_count, dtype=np.int64)
-    forced[0] = forced[-1] = True
+    t, v, scale, forced = _reduce_inputs(times, values, error_scale, tolerance, keep)
+    if len(t) <= 2:
+        return np.arange(len(t), dtype=np.int64)
     if stored_dtype is not None:
         ts = t.astype(stored_dtype).astype(np.float64)
         vs = v.astype(stored_dtype).astype(np.float64)
@@ -161,15 +147,49 @@ def reduce_keys(
         line = (vs[i] * (tj - tt) + vs[j] * (tt - ti)) / (tj - ti)
         return bool(np.max(np.abs(v[i + 1 : j] - line) @ scale) <= tolerance)
 
+    return _greedy_scan(fits, forced)
+
+
+def _reduce_inputs(
+    times: ArrayLike,
+    values: ArrayLike,
+    error_scale: ArrayLike,
+    tolerance: float,
+    keep: ArrayLike | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``reduce_keys`` arguments as float64 arrays, checked, and the forced-key mask (first
+    and last keys always)."""
+    t = np.asarray(times, dtype=np.float64)
+    v = np.asarray(values, dtype=np.float64)
+    scale = np.asarray(error_scale, dtype=np.float64)
+    if t.ndim != 1 or v.ndim != 2 or len(v) != len(t):
+        raise ValueError(f"need times (K,) and values (K, M), got {t.shape}, {v.shape}")
+    if scale.shape != (v.shape[1],) or not np.all(np.isfinite(scale)) or np.any(scale < 0):
+        raise ValueError(f"error_scale must be finite, >= 0, shape ({v.shape[1]},)")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
+        raise ValueError("times and values must be finite")
+    if not (np.isfinite(tolerance) and tolerance >= 0):
+        raise ValueError(f"tolerance must be >= 0, got {tolerance}")
+    forced = np.zeros(len(t), dtype=bool)
+    if keep is not None:
+        forced[:] = np.asarray(keep, dtype=bool).reshape(len(t))
+    if len(t):
+        forced[0] = forced[-1] = True
+    return t, v, scale, forced
+
+
+def _greedy_scan(fits: Callable[[int, int], bool], forced: np.ndarray) -> NDArray[np.int64]:
+    """Kept key indices: from each kept key, the farthest end ``j`` (up to the next forced
+    key) with ``fits(i, j)``, found by doubling the span until a check fails, then bisection."""
+    k_count = len(forced)
     forced_idx = np.flatnonzero(forced)
     kept = [0]
     i = 0
     while i < k_count - 1:
         limit = int(forced_idx[np.searchsorted(forced_idx, i, side="right")])
         good, bad = i + 1, None
-        # Doubling: probe i+2, i+4, i+8, ... up to the next forced key.
         dist = 1
-        while good < limit:
+        while good < limit:  # probe i+2, i+4, i+8, ... up to the next forced key
             dist *= 2
             probe = min(i + dist, limit)
             if not fits(i, probe):
@@ -177,8 +197,7 @@ def reduce_keys(
                 break
             good = probe
         if bad is not None:
-            # Bisection between a fitting end and a failing one.
-            while bad - good > 1:
+            while bad - good > 1:  # bisection between a fitting end and a failing one
                 mid = (good + bad) // 2
                 if fits(i, mid):
                     good = mid
@@ -301,6 +320,25 @@ def merge_weights(
       key's out-tangent), inert until now, is non-zero, a guard key one float32 step outside
       holds the value, confining that tangent's effect to one ulp of time.
     """
+    nt, nv, default = _merge_inputs(new_times, new_values, n_existing_targets, default_existing)
+    m0 = len(default)
+    if existing is None:
+        values = np.hstack([np.broadcast_to(default.astype(F32), (len(nt), m0)), nv])
+        return MergedChannel(nt, values, "LINEAR", np.zeros(0, np.int64), m0, None)
+    if existing.n_targets != m0:
+        raise ValueError(f"existing channel has {existing.n_targets} targets, expected {m0}")
+    et = np.asarray(existing.times, dtype=np.float64).astype(F32)
+    ev = np.asarray(existing.values, dtype=np.float64).astype(F32)
+    exact = ExistingChannel(et, ev, existing.interpolation)
+    if existing.interpolation in ("LINEAR", "STEP"):
+        return _merge_linear(exact, nt, nv)
+    return _merge_cubic(exact, nt, nv)
+
+
+def _merge_inputs(
+    new_times: ArrayLike, new_values: ArrayLike, m0: int, default_existing: ArrayLike
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """New keys as float32 (times, values) and the existing columns' defaults, checked."""
     nt = np.asarray(new_times, dtype=np.float64).reshape(-1).astype(F32)
     nv = np.asarray(new_values, dtype=np.float64)
     if nv.ndim != 2 or len(nv) != len(nt) or len(nt) == 0:
@@ -309,38 +347,35 @@ def merge_weights(
         raise ValueError("new times and values must be finite")
     if np.any(np.diff(nt) <= 0):
         raise ValueError("new_times must be strictly increasing as float32")
-    nv = nv.astype(F32)
-    m0 = int(n_existing_targets)
     default = np.asarray(default_existing, dtype=np.float64).reshape(-1)
-    if default.shape != (m0,) or not np.all(np.isfinite(default)):
-        raise ValueError(f"default_existing must be finite with shape ({m0},)")
+    if default.shape != (int(m0),) or not np.all(np.isfinite(default)):
+        raise ValueError(f"default_existing must be finite with shape ({int(m0)},)")
+    return nt, nv.astype(F32), default
 
-    if existing is None:
-        values = np.hstack([np.broadcast_to(default.astype(F32), (len(nt), m0)), nv])
-        return MergedChannel(nt, values, "LINEAR", np.zeros(0, np.int64), m0, None)
-    if existing.n_targets != m0:
-        raise ValueError(f"existing channel has {existing.n_targets} targets, expected {m0}")
 
-    et = np.asarray(existing.times, dtype=np.float64).astype(F32)
-    ev = np.asarray(existing.values, dtype=np.float64).astype(F32)
-    exact = ExistingChannel(et, ev, existing.interpolation)
-    new_linear = ExistingChannel(nt, nv, "LINEAR")
+def _merge_linear(exact: ExistingChannel, nt: np.ndarray, nv: np.ndarray) -> MergedChannel:
+    """LINEAR or STEP existing channel (float32 keys) widened; the output is LINEAR, with
+    a guard key one float32 step before every STEP change."""
+    et, ev = exact.times, exact.values
+    extra = np.zeros(0, F32)
+    if exact.interpolation == "STEP":
+        changes = np.flatnonzero(np.any(ev[1:] != ev[:-1], axis=1)) + 1
+        extra = np.nextafter(et[changes], F32(-np.inf))
+    times = np.union1d(np.union1d(et, nt), extra)
+    original = np.searchsorted(times, et).astype(np.int64)
+    old_cols = sample_existing(exact, times).astype(F32)
+    old_cols[original] = ev  # bit for bit, not merely "equal after rounding"
+    new_cols = sample_existing(ExistingChannel(nt, nv, "LINEAR"), times).astype(F32)
+    new_cols[np.searchsorted(times, nt)] = nv
+    values = np.hstack([old_cols, new_cols])
+    return MergedChannel(times, values, "LINEAR", original, ev.shape[1], exact.interpolation)
 
-    if existing.interpolation in ("LINEAR", "STEP"):
-        extra = np.zeros(0, F32)
-        if existing.interpolation == "STEP":
-            changes = np.flatnonzero(np.any(ev[1:] != ev[:-1], axis=1)) + 1
-            extra = np.nextafter(et[changes], F32(-np.inf))
-        times = np.union1d(np.union1d(et, nt), extra)
-        original = np.searchsorted(times, et).astype(np.int64)
-        old_cols = sample_existing(exact, times).astype(F32)
-        old_cols[original] = ev  # bit for bit, not merely "equal after rounding"
-        new_cols = sample_existing(new_linear, times).astype(F32)
-        new_cols[np.searchsorted(times, nt)] = nv
-        values = np.hstack([old_cols, new_cols])
-        return MergedChannel(times, values, "LINEAR", original, m0, existing.interpolation)
 
-    # CUBICSPLINE
+def _merge_cubic(exact: ExistingChannel, nt: np.ndarray, nv: np.ndarray) -> MergedChannel:
+    """CUBICSPLINE existing channel (float32 keys) split at the new times (see
+    :func:`merge_weights`); the new columns are straight Hermite segments."""
+    et, ev = exact.times, exact.values
+    m0 = ev.shape[2]
     guards = []
     if nt[0] < et[0] and np.any(ev[0, 0] != 0):
         guards.append(np.nextafter(et[0], F32(-np.inf)))
@@ -352,17 +387,16 @@ def merge_weights(
 
     old = np.zeros((len(times), 3, m0), dtype=F32)
     inside = (tt > et[0]) & (tt < et[-1])
-    value = sample_existing(exact, tt)
     slope = sample_existing_derivative(exact, tt)
     # Outside the original range: the clamped value with zero tangents. Inside: the cubic's
     # value and derivative (in == out, the curve is C1 at a split point).
-    old[:, 1] = value
+    old[:, 1] = sample_existing(exact, tt)
     old[inside, 0] = slope[inside]
     old[inside, 2] = slope[inside]
     old[original] = ev
 
     new = np.zeros((len(times), 3, nv.shape[1]), dtype=F32)
-    new[:, 1] = sample_existing(new_linear, tt)
+    new[:, 1] = sample_existing(ExistingChannel(nt, nv, "LINEAR"), tt)
     new[np.searchsorted(times, nt), 1] = nv
     seg_slope = np.diff(nv.astype(np.float64), axis=0) / np.diff(nt.astype(np.float64))[:, None]
     # In-slope: the new segment just left of the time; out-slope: just right of it.
