@@ -219,60 +219,9 @@ def read_skeleton(doc: Document) -> Skeleton:
     Errors: a node listed as child of two parents, a child index out of range, a cycle.
     """
     nodes = doc.json.get("nodes", [])
-    n = len(nodes)
-    parents = np.full(n, -1, dtype=np.int64)
-    for i, node in enumerate(nodes):
-        for c in node.get("children", []):
-            if not 0 <= c < n:
-                raise GltfError(f"node {i} has child {c} out of range ({n} nodes)", path=doc.path)
-            if parents[c] != -1:
-                raise GltfError(
-                    f"node {c} has two parents ({int(parents[c])} and {i})", path=doc.path
-                )
-            parents[c] = i
-    depth = np.full(n, -1, dtype=np.int64)
-    frontier = np.flatnonzero(parents == -1)
-    level = 0
-    while frontier.size:  # breadth-first over levels (loop over depth, not vertices)
-        depth[frontier] = level
-        frontier = np.flatnonzero(np.isin(parents, frontier))
-        level += 1
-    if (depth < 0).any():
-        bad = np.flatnonzero(depth < 0)[:5].tolist()
-        raise GltfError(f"node hierarchy has a cycle (nodes {bad})", path=doc.path)
-    order = np.argsort(depth, kind="stable")
-
-    trans = np.zeros((n, 3))
-    rot = np.tile(IDENTITY_QUAT, (n, 1))
-    scale = np.ones((n, 3))
-    has_matrix = np.zeros(n, dtype=bool)
+    parents, depth, order = _hierarchy(doc, nodes)
     notes: list[str] = []
-    matrices: dict[int, np.ndarray] = {}
-    for i, node in enumerate(nodes):
-        if "matrix" in node:
-            # glTF stores matrices column-major: reshape gives the transpose.
-            m = np.asarray(node["matrix"], dtype=np.float64).reshape(4, 4).T
-            t, q, s, exact = decompose_matrix(m)
-            trans[i], rot[i], scale[i] = t, q, s
-            has_matrix[i] = True
-            matrices[i] = m
-            if not exact:
-                notes.append(
-                    f"node {_node_name(node, i)!r}: matrix has shear; its TRS "
-                    "decomposition is approximate (rest keeps the exact matrix)"
-                )
-        else:
-            trans[i] = node.get("translation", (0.0, 0.0, 0.0))
-            q = np.asarray(node.get("rotation", IDENTITY_QUAT), dtype=np.float64)
-            if not np.linalg.norm(q) > 0:
-                raise GltfError(
-                    f"node {_node_name(node, i)!r} has a zero rotation quaternion", path=doc.path
-                )
-            rot[i] = q
-            scale[i] = node.get("scale", (1.0, 1.0, 1.0))
-    rest = compose_trs(trans, rot, scale)
-    for i, m in matrices.items():
-        rest[i] = m
+    trans, rot, scale, has_matrix, rest = _rest_transforms(doc, nodes, notes)
 
     mesh = np.array([node.get("mesh", -1) for node in nodes], dtype=np.int64)
     skin = np.array([node.get("skin", -1) for node in nodes], dtype=np.int64)
@@ -305,6 +254,74 @@ def read_skeleton(doc: Document) -> Skeleton:
         default_weights=default_weights,
         notes=notes,
     )
+
+
+def _hierarchy(doc: Document, nodes: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(parents, depth, topological order) of the node forest; -1 parent for roots.
+
+    Errors: a node listed as child of two parents, a child index out of range, a cycle.
+    """
+    n = len(nodes)
+    parents = np.full(n, -1, dtype=np.int64)
+    for i, node in enumerate(nodes):
+        for c in node.get("children", []):
+            if not 0 <= c < n:
+                raise GltfError(f"node {i} has child {c} out of range ({n} nodes)", path=doc.path)
+            if parents[c] != -1:
+                raise GltfError(
+                    f"node {c} has two parents ({int(parents[c])} and {i})", path=doc.path
+                )
+            parents[c] = i
+    depth = np.full(n, -1, dtype=np.int64)
+    frontier = np.flatnonzero(parents == -1)
+    level = 0
+    while frontier.size:  # breadth-first over levels (loop over depth, not vertices)
+        depth[frontier] = level
+        frontier = np.flatnonzero(np.isin(parents, frontier))
+        level += 1
+    if (depth < 0).any():
+        bad = np.flatnonzero(depth < 0)[:5].tolist()
+        raise GltfError(f"node hierarchy has a cycle (nodes {bad})", path=doc.path)
+    return parents, depth, np.argsort(depth, kind="stable")
+
+
+def _rest_transforms(
+    doc: Document, nodes: list, notes: list[str]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Rest (translation, rotation, scale, has_matrix, matrix) of every node. A node given
+    by ``matrix`` keeps that exact matrix; its TRS is a decomposition (noted when sheared)."""
+    n = len(nodes)
+    trans = np.zeros((n, 3))
+    rot = np.tile(IDENTITY_QUAT, (n, 1))
+    scale = np.ones((n, 3))
+    has_matrix = np.zeros(n, dtype=bool)
+    matrices: dict[int, np.ndarray] = {}
+    for i, node in enumerate(nodes):
+        if "matrix" in node:
+            # glTF stores matrices column-major: reshape gives the transpose.
+            m = np.asarray(node["matrix"], dtype=np.float64).reshape(4, 4).T
+            t, q, s, exact = decompose_matrix(m)
+            trans[i], rot[i], scale[i] = t, q, s
+            has_matrix[i] = True
+            matrices[i] = m
+            if not exact:
+                notes.append(
+                    f"node {_node_name(node, i)!r}: matrix has shear; its TRS "
+                    "decomposition is approximate (rest keeps the exact matrix)"
+                )
+        else:
+            trans[i] = node.get("translation", (0.0, 0.0, 0.0))
+            q = np.asarray(node.get("rotation", IDENTITY_QUAT), dtype=np.float64)
+            if not np.linalg.norm(q) > 0:
+                raise GltfError(
+                    f"node {_node_name(node, i)!r} has a zero rotation quaternion", path=doc.path
+                )
+            rot[i] = q
+            scale[i] = node.get("scale", (1.0, 1.0, 1.0))
+    rest = compose_trs(trans, rot, scale)
+    for i, m in matrices.items():
+        rest[i] = m
+    return trans, rot, scale, has_matrix, rest
 
 
 def find_node(skeleton: Skeleton, ref: int | str, *, path: ErrorPath = None) -> int:
