@@ -154,6 +154,64 @@ def add_accessor(
     Raises ValueError for a shape, dtype or value range that does not fit (a caller bug).
     """
     data = np.asarray(array)
+    accessor_type = _check_add(data, accessor_type, component_type, target, sparse)
+    count = len(data)
+    stored = _encode(data, component_type, normalized)
+    if accessor_type in MATRIX_ORDER:
+        stored = stored.transpose(0, 2, 1)  # math [k, row, col] -> stored [k, col, row]
+    elif accessor_type == "SCALAR":
+        stored = stored.reshape(count, 1)
+    shape, strides, nbytes = element_layout(accessor_type, component_type)
+    components = stored.reshape(count, -1)  # storage order, for min/max and zero tests
+
+    acc: dict = {}
+    nonzero = np.flatnonzero(np.any(components != 0, axis=1))
+    dense_stride = nbytes if (target != ARRAY_BUFFER or nbytes % 4 == 0) else _align4(nbytes)
+    index_type = _sparse_index_type(sparse, nonzero, nbytes, count * dense_stride)
+    acc_sparse = None
+    if index_type is not None and len(nonzero):
+        ind_view = _append_view(doc, nonzero.astype(COMPONENT_DTYPES[index_type]).tobytes())
+        val_view = _append_view(doc, _pack(stored[nonzero], shape, strides, nbytes, nbytes))
+        acc_sparse = {
+            "count": len(nonzero),
+            "indices": {"bufferView": ind_view, "componentType": index_type},
+            "values": {"bufferView": val_view},
+        }
+    elif index_type is None:
+        acc["bufferView"] = _append_view(
+            doc,
+            _pack(stored, shape, strides, nbytes, dense_stride),
+            target=target,
+            byte_stride=dense_stride if dense_stride != nbytes else None,
+        )
+    # (sparse and all zeros: no bufferView and no sparse, the spec's zeros)
+    acc["componentType"] = component_type
+    if normalized:
+        acc["normalized"] = True
+    acc["count"] = count
+    acc["type"] = accessor_type
+    if min_max:
+        # tolist() turns float32 into the exactly equal Python float, as the spec asks.
+        acc["max"] = components.max(axis=0).tolist()
+        acc["min"] = components.min(axis=0).tolist()
+    if acc_sparse is not None:
+        acc["sparse"] = acc_sparse
+    if name is not None:
+        acc["name"] = name
+    accessors = doc.json.setdefault("accessors", [])
+    accessors.append(acc)
+    return len(accessors) - 1
+
+
+def _check_add(
+    data: np.ndarray,
+    accessor_type: str | None,
+    component_type: int,
+    target: int | None,
+    sparse: str,
+) -> str:
+    """The accessor type (inferred from the shape when None); ValueError for arguments
+    that do not fit (a caller bug)."""
     accessor_type = accessor_type or _infer_type(data.shape)
     if accessor_type not in TYPE_SIZES:
         raise ValueError(f"unknown accessor type {accessor_type!r}")
@@ -169,60 +227,24 @@ def add_accessor(
             f"{accessor_type} accessor needs shape {_expected_shape(accessor_type, max(count, 1))}"
             f" with count >= 1, got {data.shape}"
         )
-    stored = _encode(data, component_type, normalized)
-    if accessor_type in MATRIX_ORDER:
-        stored = stored.transpose(0, 2, 1)  # math [k, row, col] -> stored [k, col, row]
-    elif accessor_type == "SCALAR":
-        stored = stored.reshape(count, 1)
-    shape, strides, nbytes = element_layout(accessor_type, component_type)
-    components = stored.reshape(count, -1)  # storage order, for min/max and zero tests
+    return accessor_type
 
-    acc: dict = {}
-    nonzero = np.flatnonzero(np.any(components != 0, axis=1))
-    dense_stride = nbytes if (target != ARRAY_BUFFER or nbytes % 4 == 0) else _align4(nbytes)
-    use_sparse = False
-    if sparse != "never":
-        max_index = int(nonzero[-1]) if len(nonzero) else 0
-        index_type = next(
-            t for t in SPARSE_INDEX_TYPES if max_index <= np.iinfo(COMPONENT_DTYPES[t]).max
-        )
-        isize = COMPONENT_DTYPES[index_type].itemsize
-        sparse_bytes = _align4(len(nonzero) * isize) + len(nonzero) * nbytes
-        use_sparse = sparse == "always" or sparse_bytes < count * dense_stride
-    if use_sparse and len(nonzero) == 0:
-        pass  # all zeros: no bufferView, no sparse
-    elif use_sparse:
-        itype = COMPONENT_DTYPES[index_type]
-        ind_view = _append_view(doc, nonzero.astype(itype).tobytes())
-        val_view = _append_view(doc, _pack(stored[nonzero], shape, strides, nbytes, nbytes))
-        acc_sparse = {
-            "count": len(nonzero),
-            "indices": {"bufferView": ind_view, "componentType": index_type},
-            "values": {"bufferView": val_view},
-        }
-    else:
-        acc["bufferView"] = _append_view(
-            doc,
-            _pack(stored, shape, strides, nbytes, dense_stride),
-            target=target,
-            byte_stride=dense_stride if dense_stride != nbytes else None,
-        )
-    acc["componentType"] = component_type
-    if normalized:
-        acc["normalized"] = True
-    acc["count"] = count
-    acc["type"] = accessor_type
-    if min_max:
-        # tolist() turns float32 into the exactly equal Python float, as the spec asks.
-        acc["max"] = components.max(axis=0).tolist()
-        acc["min"] = components.min(axis=0).tolist()
-    if use_sparse and len(nonzero):
-        acc["sparse"] = acc_sparse
-    if name is not None:
-        acc["name"] = name
-    accessors = doc.json.setdefault("accessors", [])
-    accessors.append(acc)
-    return len(accessors) - 1
+
+def _sparse_index_type(
+    sparse: str, nonzero: np.ndarray, nbytes: int, dense_bytes: int
+) -> int | None:
+    """The sparse index componentType to write with, or None for dense storage: "always",
+    or "auto" when indices (the smallest unsigned type that fits) plus values take fewer
+    bytes than the dense data."""
+    if sparse == "never":
+        return None
+    max_index = int(nonzero[-1]) if len(nonzero) else 0
+    index_type = next(
+        t for t in SPARSE_INDEX_TYPES if max_index <= np.iinfo(COMPONENT_DTYPES[t]).max
+    )
+    isize = COMPONENT_DTYPES[index_type].itemsize
+    sparse_bytes = _align4(len(nonzero) * isize) + len(nonzero) * nbytes
+    return index_type if sparse == "always" or sparse_bytes < dense_bytes else None
 
 
 __all__ = ["SparseMode", "add_accessor"]
