@@ -37,6 +37,9 @@ from pathlib import Path
 import numpy as np
 
 from psdbake.errors import InputError, PsdbakeError, SculptError
+from psdbake.gltf.accessors import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, UNSIGNED_INT, UNSIGNED_SHORT
+from psdbake.gltf.document import Document, to_glb_bytes
+from psdbake.gltf.encoding import add_accessor
 
 PathArg = str | PathLike[str]
 
@@ -137,67 +140,32 @@ def _write_npy(
 def _write_glb(
     positions: np.ndarray, triangles: np.ndarray, normals: np.ndarray | None, header: str
 ) -> bytes:
-    import pygltflib as g
-
+    """A static one-mesh GLB through the same document writer as the bake."""
     from psdbake import __version__
 
-    blob = bytearray()
-    views: list[g.BufferView] = []
-    accessors: list[g.Accessor] = []
-
-    def add(data: np.ndarray, kind: str, component: int, target: int, minmax: bool) -> int:
-        while len(blob) % 4:
-            blob.append(0)
-        views.append(
-            g.BufferView(buffer=0, byteOffset=len(blob), byteLength=data.nbytes, target=target)
-        )
-        blob.extend(data.tobytes())
-        accessor = g.Accessor(
-            bufferView=len(views) - 1, componentType=component, count=len(data), type=kind
-        )
-        if minmax:
-            accessor.min = [float(v) for v in data.min(axis=0)]
-            accessor.max = [float(v) for v in data.max(axis=0)]
-        accessors.append(accessor)
-        return len(accessors) - 1
-
-    p32 = positions.astype("<f4")
-    attributes = g.Attributes(POSITION=add(p32, g.VEC3, g.FLOAT, g.ARRAY_BUFFER, True))
+    doc = Document(json={"asset": {"version": "2.0", "generator": f"psdbake {__version__}"}})
+    attributes = {"POSITION": add_accessor(doc, positions, target=ARRAY_BUFFER, min_max=True)}
     if normals is not None:
         n = normals.astype(np.float64)
         length = np.linalg.norm(n, axis=1, keepdims=True)
         n = np.divide(n, length, out=np.tile([0.0, 0.0, 1.0], (len(n), 1)), where=length > 0)
-        attributes.NORMAL = add(n.astype("<f4"), g.VEC3, g.FLOAT, g.ARRAY_BUFFER, False)
+        attributes["NORMAL"] = add_accessor(doc, n, target=ARRAY_BUFFER)
     small = len(positions) < 65535
-    index = triangles.reshape(-1).astype("<u2" if small else "<u4")
-    indices = add(
-        index,
-        g.SCALAR,
-        g.UNSIGNED_SHORT if small else g.UNSIGNED_INT,
-        g.ELEMENT_ARRAY_BUFFER,
-        False,
+    indices = add_accessor(
+        doc,
+        triangles.reshape(-1),
+        component_type=UNSIGNED_SHORT if small else UNSIGNED_INT,
+        target=ELEMENT_ARRAY_BUFFER,
     )
-    while len(blob) % 4:
-        blob.append(0)
     name = header.splitlines()[0] if header else "posed"
-    gltf = g.GLTF2(
-        asset=g.Asset(version="2.0", generator=f"psdbake {__version__}"),
+    primitive = {"attributes": attributes, "indices": indices, "mode": 4}
+    doc.json.update(
         scene=0,
-        scenes=[g.Scene(nodes=[0])],
-        nodes=[g.Node(name="posed", mesh=0)],
-        meshes=[
-            g.Mesh(
-                name="posed",
-                primitives=[g.Primitive(attributes=attributes, indices=indices, mode=4)],
-                extras={"psdbake": name},
-            )
-        ],
-        accessors=accessors,
-        bufferViews=views,
-        buffers=[g.Buffer(byteLength=len(blob))],
+        scenes=[{"nodes": [0]}],
+        nodes=[{"name": "posed", "mesh": 0}],
+        meshes=[{"name": "posed", "primitives": [primitive], "extras": {"psdbake": name}}],
     )
-    gltf.set_binary_blob(bytes(blob))
-    return b"".join(gltf.save_to_bytes())
+    return to_glb_bytes(doc)
 
 
 FORMATS: dict[str, MeshFormat] = {
