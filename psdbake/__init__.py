@@ -1,10 +1,52 @@
-"""psdbake: bake pose space deformation into glTF morph targets and driver curves."""
+"""psdbake: bake pose space deformation into glTF morph targets and driver curves.
 
+The public API for scripts and other tools (imported lazily, so ``import psdbake`` and
+``psdbake --version`` stay fast)::
+
+    import psdbake
+    report = psdbake.bake_file("body.glb", "body.psd.yaml", "body_psd.glb")
+    report.to_json()                      # what --report writes
+    psdbake.check_file("body.glb", "body.psd.yaml")   # validate; writes nothing
+    doc = psdbake.load("body.glb")         # the lossless glTF document
+    psdbake.save(doc, "copy.glb")
+    spec = psdbake.load_spec("body.psd.yaml")          # the typed spec models
+
+Errors a user can cause are :class:`psdbake.errors.PsdbakeError` (``exit_code`` 2 for bad
+input, 1 for a bake that missed its contract).
+"""
+
+from __future__ import annotations
+
+from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
+from typing import Any
 
 try:
     __version__ = version("psdbake")
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"
 
-__all__ = ["__version__"]
+#: public name -> the module that defines it
+_API = {
+    "bake_file": "psdbake.bake.pipeline",
+    "check_file": "psdbake.bake.pipeline",
+    "load": "psdbake.gltf.document",
+    "save": "psdbake.gltf.document",
+    "Document": "psdbake.gltf.document",
+    "load_spec": "psdbake.bake.spec",
+    "Spec": "psdbake.bake.spec",
+    "PsdbakeError": "psdbake.errors",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _API:
+        return getattr(import_module(_API[name]), name)
+    raise AttributeError(f"module 'psdbake' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_API])
+
+
+__all__ = ["__version__", *_API]
