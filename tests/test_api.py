@@ -22,8 +22,7 @@ def test_every_public_name_resolves() -> None:
 def test_import_does_not_load_the_bake() -> None:
     # A fresh interpreter: `import psdbake` alone must not import numpy or the pipeline.
     code = (
-        "import sys, psdbake; "
-        "print('numpy' in sys.modules, 'psdbake.bake.pipeline' in sys.modules)"
+        "import sys, psdbake; print('numpy' in sys.modules, 'psdbake.bake.pipeline' in sys.modules)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
