@@ -43,6 +43,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -223,7 +224,7 @@ class _Comparer:
     def ignored(self, path: str) -> bool:
         return any(fnmatch.fnmatchcase(path, p) for p in self.ignore)
 
-    def add(self, path: str, kind: str, message: str, **extra: object) -> None:
+    def add(self, path: str, kind: str, message: str, **extra: Any) -> None:
         self.result.differences.append(Difference(path, kind, message, **extra))
 
     # ---------------------------------------------------------------- arrays
