@@ -27,8 +27,9 @@ from psdbake.bake.drivers import (
     sample_existing,
 )
 from psdbake.errors import GltfError
-from psdbake.gltf.accessors import ARRAY_BUFFER, add_accessor, read_accessor
+from psdbake.gltf.accessors import ARRAY_BUFFER, read_accessor
 from psdbake.gltf.document import Document
+from psdbake.gltf.encoding import add_accessor
 from psdbake.gltf.references import accessor_refs, remove_accessors
 
 META_KEY = "psdbake"

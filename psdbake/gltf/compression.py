@@ -35,12 +35,12 @@ from psdbake.errors import GltfError
 from psdbake.gltf.accessors import (
     COMPONENT_DTYPES,
     TYPE_SIZES,
-    add_accessor,
     buffer_view_bytes,
     element_layout,
 )
 from psdbake.gltf.container import build_glb, parse_glb
 from psdbake.gltf.document import Document, is_meshopt_fallback, save
+from psdbake.gltf.encoding import add_accessor
 from psdbake.gltf.extensions import DRACO, MESHOPT
 from psdbake.gltf.references import buffer_view_refs
 
