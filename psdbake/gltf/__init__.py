@@ -2,8 +2,9 @@
 
 Modules: ``container`` (GLB chunks), ``uris`` (data:/relative URIs), ``packing`` (buffer merge
 for save), ``document`` (Document, load, save), ``accessors`` (tables and decoding),
-``encoding`` (add_accessor: dense or sparse), ``references`` (who refers to which
-accessor or bufferView; removal).
+``encoding`` (add_accessor: dense or sparse), ``extensions`` (the extensionsRequired
+rule), ``compression`` (Draco / meshopt decode on load, meshopt output), ``references``
+(who refers to which accessor or bufferView; removal).
 """
 
 from psdbake.gltf.accessors import (

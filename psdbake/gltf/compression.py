@@ -62,7 +62,7 @@ def decode(doc: Document) -> list[str]:
         decoded.append(MESHOPT)
     if _decode_draco(doc):
         decoded.append(DRACO)
-    for name in decoded:
+    for name in (MESHOPT, DRACO):  # decoded, or listed but used nowhere: stale either way
         for key in ("extensionsUsed", "extensionsRequired"):
             names = doc.json.get(key)
             if isinstance(names, list) and name in names:
