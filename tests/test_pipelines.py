@@ -18,6 +18,9 @@ Checked per file:
 - for the transformed psdbake output: the bake replaces the previous one (strip by name),
   every output is validator-clean (no error or warning the input lacked), and three.js plays
   it like psdbake within 1e-5 of the diagonal;
+- three.js plays each transformed psdbake output (its glTF Transform decode) like psdbake,
+  within 1e-5 of the diagonal (Draco: within its weight quantization, see THREE);
+- `psdbake pose` on each compressed file writes exactly the rest pose of the reference;
 - the transformed psdbake output still plays like the original bake, as vertex sets
   (weld/reorder/draco/optimize renumber vertices): within 1e-6 of the diagonal after the
   lossless transforms, within each lossy transform's own error (below).
@@ -68,8 +71,9 @@ CASES = [(i, t) for i in INPUTS for t in TRANSFORMS]
 
 # three.js against psdbake on a bake of a transformed file, fraction of the diagonal (1e-5
 # unless listed). Draco stores skin weights at 12 bits (gltf-transform default), so they no
-# longer sum to 1 exactly; three.js renormalizes float weights on load, psdbake (like the
-# spec) uses them as stored: the two differ by up to one weight step, 2^-12 = 2.4e-4.
+# longer sum to 1 exactly (measured: off by up to 1.2e-4, half a step); three.js
+# renormalizes float weights on load, psdbake uses them as stored: the two may differ by
+# about a weight step (2^-12 = 2.4e-4) times a vertex's lever (measured 5.2e-5).
 THREE = {"draco": 2.5e-4}
 
 # Fraction of the bounding-box diagonal by which a transformed psdbake output may pose away
@@ -236,3 +240,36 @@ def test_psdbake_output_survives(transform: str, matrix: dict, node_tools: Path)
         worst = max(worst, there, back)
     print(f"FoxBaked-{transform}: survives within {worst / diag:.3g} of the diagonal")
     assert worst / diag <= SURVIVES.get(transform, LOSSLESS), worst / diag
+
+
+@pytest.mark.parametrize("transform", TRANSFORMS)
+def test_three_plays_the_transformed_bake(
+    transform: str, matrix: dict, node_tools: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """three.js plays the transformed psdbake output (its glTF Transform decode, which
+    psdbake reads exactly like the compressed file) like psdbake does."""
+    tolerance = THREE.get(transform, 1e-5)
+    monkeypatch.setattr(test_rig_three, "TOLERANCE", tolerance)
+    path = matrix["FoxBaked", transform].with_suffix(".ref.glb")
+    assert compare_with_three(node_tools, path) <= tolerance
+
+
+COMPRESSED = [(i, t) for i in INPUTS for t in ("draco", "meshopt", "optimize")]
+
+
+@pytest.mark.parametrize(
+    ("source", "transform"), COMPRESSED, ids=[f"{i}-{t}" for i, t in COMPRESSED]
+)
+def test_pose_command_reads_compressed_files(
+    source: str, transform: str, matrix: dict, node_tools: Path, tmp_path: Path
+) -> None:
+    """`psdbake pose` on the compressed file writes the rest pose of glTF Transform's decode."""
+    path = matrix[source, transform]
+    out = tmp_path / "rest.npy"
+    exe = Path(sys.executable).parent / "psdbake"
+    proc = subprocess.run(
+        [str(exe), "pose", str(path), "-o", str(out)], capture_output=True, text=True, check=False
+    )
+    assert proc.returncode == 0, proc.stderr
+    want = posed_frames(path.with_suffix(".ref.glb"))[0]
+    assert np.array_equal(np.load(out), want.astype(np.float32))

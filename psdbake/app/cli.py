@@ -107,7 +107,8 @@ def inspect(
         try:
             doc = load(file)
         except UnsupportedExtensionError as error:
-            typer.echo(f"{file}: {describe_unreadable(error.gltf)}")  # then exit 2
+            if not as_json:  # stdout stays JSON-only for scripts
+                typer.echo(f"{file}: {describe_unreadable(error.gltf)}")  # then exit 2
             raise
         summary = summarize(doc, file=str(file))
         if as_json:
