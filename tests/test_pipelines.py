@@ -273,3 +273,23 @@ def test_pose_command_reads_compressed_files(
     assert proc.returncode == 0, proc.stderr
     want = posed_frames(path.with_suffix(".ref.glb"))[0]
     assert np.array_equal(np.load(out), want.astype(np.float32))
+
+
+def test_meshopt_output_is_read_by_gltf_transform(
+    matrix: dict, node_tools: Path, tmp_path: Path
+) -> None:
+    """`output.compression: meshopt`: validator-clean, and glTF Transform's decoder reads
+    exactly what psdbake wrote (and reads back)."""
+    src = matrix["Fox", "source"]
+    spec = _spec_for(src, tmp_path)
+    spec.write_text(spec.read_text() + "output:\n  compression: meshopt\n")
+    out = tmp_path / "out.glb"
+    bake_file(src, spec, out)
+    assert load(out).decoded == ["EXT_meshopt_compression"]
+    ref = tmp_path / "out.ref.glb"
+    _run(["node", str(NODE_DIR / "decode.mjs"), str(out), str(ref)])
+    assert np.array_equal(posed_frames(out), posed_frames(ref))
+    reports = validate_many([src, out], node_tools)
+    assert _errors_and_warnings(reports[out.resolve()]) <= _errors_and_warnings(
+        reports[src.resolve()]
+    )
