@@ -230,3 +230,24 @@ def _with_output(text: str, line: str) -> str:
     if "\noutput:" in text:
         return text.replace("\noutput:", f"\noutput:\n  {line}", 1)
     return text + f"output:\n  {line}\n"
+
+
+@pytest.mark.slow
+def test_rebake_of_a_damaged_bake_names_the_missing_target(tmp_path: Path) -> None:
+    doc = load(MORPHS_BAKED)
+    mesh = doc.json["meshes"][_baked_mesh(doc)]
+    block = mesh["extras"]["psdbake"]
+    name = block["targets"]["names"][1]
+    mesh["extras"]["targetNames"][block["targets"]["first"] + 1] = "renamed_by_a_tool"
+    damaged = tmp_path / "damaged.glb"
+    save(doc, damaged)
+    folder = ROOT / "fixtures" / "morphs"
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(
+        (folder / "morphs.psd.yaml").read_text().replace("sculpts/", f"{folder}/sculpts/")
+    )
+    out = tmp_path / "out.glb"
+    proc = _psdbake("bake", damaged, spec, "-o", out)
+    assert proc.returncode == 2, proc.stderr
+    assert repr(name) in proc.stderr and "no longer matches" in proc.stderr
+    assert not out.exists()
