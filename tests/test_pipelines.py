@@ -28,6 +28,7 @@ Checked per file:
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -44,6 +45,7 @@ from test_bake_fixtures import _errors_and_warnings
 from test_rig_three import compare_with_three
 
 from psdbake.bake.pipeline import bake_file
+from psdbake.gltf.container import build_glb, parse_glb
 from psdbake.gltf.document import load
 from psdbake.rig.clips import read_clips, sample_clip
 from psdbake.rig.evaluate import pose_mesh_frames
@@ -293,3 +295,38 @@ def test_meshopt_output_is_read_by_gltf_transform(
     assert _errors_and_warnings(reports[out.resolve()]) <= _errors_and_warnings(
         reports[src.resolve()]
     )
+
+
+@pytest.mark.parametrize("transform", ["draco", "meshopt"])
+def test_a_corrupt_stream_is_an_input_error(
+    transform: str, matrix: dict, node_tools: Path, tmp_path: Path
+) -> None:
+    """Zeroed compressed bytes: exit 2 naming the extension, never a wrong mesh."""
+    gltf_raw, blob = parse_glb(matrix["Fox", transform].read_bytes())
+    gltf = json.loads(gltf_raw)
+    blob = bytearray(blob)
+    for view in gltf["bufferViews"]:
+        ext = view.get("extensions", {}).get("EXT_meshopt_compression")
+        if ext:
+            start = ext.get("byteOffset", 0)
+            blob[start : start + ext["byteLength"]] = bytes(ext["byteLength"])
+    for mesh in gltf["meshes"]:
+        for prim in mesh["primitives"]:
+            draco = prim.get("extensions", {}).get("KHR_draco_mesh_compression")
+            if draco:
+                view = gltf["bufferViews"][draco["bufferView"]]
+                start = view.get("byteOffset", 0)
+                blob[start : start + view["byteLength"]] = bytes(view["byteLength"])
+    bad = tmp_path / "bad.glb"
+    bad.write_bytes(build_glb(json.dumps(gltf).encode(), bytes(blob)))
+    exe = Path(sys.executable).parent / "psdbake"
+    proc = subprocess.run(
+        [str(exe), "pose", str(bad), "-o", str(tmp_path / "p.npy")],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 2, proc.stderr
+    name = "KHR_draco_mesh_compression" if transform == "draco" else "EXT_meshopt_compression"
+    assert name in proc.stderr and "cannot decode" in proc.stderr
+    assert not (tmp_path / "p.npy").exists()

@@ -141,7 +141,7 @@ def _decode_draco(doc: Document) -> bool:
             mesh = DracoPy.decode(buffer_view_bytes(doc, int(ext["bufferView"])))
             ids = ext["attributes"].items()
             attrs = {n: mesh.get_attribute_by_unique_id(int(u)) for n, u in ids}
-        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
+        except (KeyError, TypeError, ValueError, RuntimeError, DracoPy.FileTypeException) as exc:
             raise GltfError(f"{where}: cannot decode {DRACO} ({exc})", path=doc.path) from None
         for name, attr in attrs.items():
             if name not in prim.get("attributes", {}) or attr is None:
