@@ -1,13 +1,49 @@
-"""psdbake: bake pose space deformation into glTF morph targets and driver curves."""
+"""psdbake: bake pose space deformation into glTF morph targets and driver curves.
 
-__all__ = ["__version__"]
+The public API for scripts and other tools (imported lazily, so ``import psdbake`` and
+``psdbake --version`` stay fast)::
+
+    import psdbake
+    report = psdbake.bake_file("body.glb", "body.psd.yaml", "body_psd.glb")
+    report.to_json()                      # what --report writes
+    psdbake.check_file("body.glb", "body.psd.yaml")   # validate; writes nothing
+    doc = psdbake.load("body.glb")         # the lossless glTF document
+    psdbake.save(doc, "copy.glb")
+    spec = psdbake.load_spec("body.psd.yaml")          # the typed spec models
+
+Errors a user can cause are :class:`psdbake.errors.PsdbakeError` (``exit_code`` 2 for bad
+input, 1 for a bake that missed its contract).
+"""
+
+from __future__ import annotations
+
+from importlib import import_module
+from typing import Any
+
+#: public name -> the module that defines it
+_API = {
+    "bake_file": "psdbake.bake.pipeline",
+    "check_file": "psdbake.bake.pipeline",
+    "load": "psdbake.gltf.document",
+    "save": "psdbake.gltf.document",
+    "Document": "psdbake.gltf.document",
+    "load_spec": "psdbake.bake.spec",
+    "Spec": "psdbake.bake.spec",
+    "PsdbakeError": "psdbake.errors",
+}
 
 
-def __getattr__(name: str) -> str:
-    # The version is looked up on first use: importlib.metadata is slow to import, and
-    # every ``psdbake`` command imports this package first.
-    if name != "__version__":
-        raise AttributeError(f"module 'psdbake' has no attribute {name!r}")
+def __getattr__(name: str) -> Any:
+    if name == "__version__":
+        return _version()
+    if name in _API:
+        return getattr(import_module(_API[name]), name)
+    raise AttributeError(f"module 'psdbake' has no attribute {name!r}")
+
+
+def _version() -> str:
+    # Looked up on first use: importlib.metadata is slow to import, and every ``psdbake``
+    # command imports this package first.
     from importlib.metadata import PackageNotFoundError, version
 
     try:
@@ -16,3 +52,10 @@ def __getattr__(name: str) -> str:
         value = "0.0.0+unknown"
     globals()["__version__"] = value
     return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_API, "__version__"})
+
+
+__all__ = ["__version__", *_API]

@@ -16,10 +16,10 @@ from scipy.spatial.transform import Rotation
 
 from psdbake.bake import normals
 from psdbake.bake.pipeline import _largest_moves, bake_file
+from psdbake.bake.sculpts import map_positions, read_positions
 from psdbake.errors import SculptError
 from psdbake.gltf.container import build_glb, glb_parts
 from psdbake.gltf.document import load, save, to_glb_bytes
-from psdbake.meshio import map_positions, read_positions
 from psdbake.rig.skinning import blend_matrices, invert_lbs, invert_lbs_many
 
 ROOT = Path(__file__).resolve().parent.parent

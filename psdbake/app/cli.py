@@ -22,11 +22,13 @@ from typing import NoReturn
 
 import typer
 
-from psdbake.diff import DEFAULT_TOLERANCE
+from psdbake.app.diff import DEFAULT_TOLERANCE
+from psdbake.app.pose import PoseOptions, pose_document, write_pose
+from psdbake.bake.sculpts import writable_suffixes
 from psdbake.errors import EXIT_FAILED, EXIT_INPUT, PsdbakeError
 from psdbake.gltf.document import load
-from psdbake.meshio import writable_suffixes
-from psdbake.posing import PoseOptions, pose_document, write_pose
+from psdbake.gltf.extensions import UnsupportedExtensionError
+from psdbake.gltf.extensions import describe as describe_unreadable
 from psdbake.rig.rotation import TEXT_FORMS, parse_joint_rotation
 
 app = typer.Typer(
@@ -102,18 +104,26 @@ def inspect(
     ctx: typer.Context,
     file: Path = typer.Argument(..., metavar="FILE", help="A .gltf or .glb file."),
     as_json: bool = typer.Option(
-        False, "--json", help="Print the documented JSON object (psdbake.summary) instead."
+        False, "--json", help="Print the documented JSON object (psdbake.app.inspect) instead."
     ),
 ) -> None:
     """Show meshes, morph targets, skins (joint trees) and animations of a glTF file."""
-    from psdbake.summary import render, summarize
+    from psdbake.app.inspect import render, summarize
 
     with _reporting(ctx):
-        summary = summarize(load(file), file=str(file))
+        try:
+            doc = load(file)
+        except UnsupportedExtensionError as error:
+            if not as_json:  # stdout stays JSON-only for scripts
+                typer.echo(f"{file}: {describe_unreadable(error.gltf)}")  # then exit 2
+            raise
+        summary = summarize(doc, file=str(file))
         if as_json:
             typer.echo(json.dumps(summary.to_json(), indent=2))
         else:
             _console().print(render(summary))
+            if doc.decoded:
+                typer.echo(f"geometry decoded on read from {', '.join(doc.decoded)}")
 
 
 @app.command()
@@ -221,7 +231,7 @@ def bake(
 
     Exit 0 success, 1 bake failed (manifest: any job failed), 2 usage or input error.
     """
-    from psdbake import buildtools
+    from psdbake.app import buildtools
 
     if manifest is not None:
         given = [
@@ -272,7 +282,7 @@ def bake(
             "see psdbake bake -h"
         )
     assert file is not None and spec is not None and out is not None
-    from psdbake.views import bake_progress, render_report
+    from psdbake.app.views import bake_progress, render_report
 
     with _reporting(ctx), bake_progress(enabled=not quiet) as on_stage:
         result = buildtools.bake_outputs(
@@ -306,14 +316,14 @@ def diff(
         help="Skip members whose JSON pointer matches this fnmatch pattern (repeatable).",
     ),
     as_json: bool = typer.Option(
-        False, "--json", help="Print the documented JSON object (psdbake.diff) instead."
+        False, "--json", help="Print the documented JSON object (psdbake.app.diff) instead."
     ),
 ) -> None:
     """Compare two glTF files by meaning (geometry, targets, skins, sampled clips, JSON).
 
     Exit 0 equal within T, 1 different, 2 input error.
     """
-    from psdbake.diff import diff_files
+    from psdbake.app.diff import diff_files
 
     with _reporting(ctx):
         result = diff_files(a, b, tol=tol, ignore=ignore or ())
@@ -332,8 +342,8 @@ def check(
     spec: Path = typer.Argument(..., metavar="SPEC", help="The bake spec (YAML, psdbake: 1)."),
 ) -> None:
     """Validate SPEC against IN (mesh, joints, clips, sculpts, solvability); write nothing."""
+    from psdbake.app.views import render_check
     from psdbake.bake.pipeline import check_file
-    from psdbake.views import render_check
 
     with _reporting(ctx):
         prepared = check_file(file, spec)
@@ -345,7 +355,7 @@ def check(
 @app.command()
 def schema() -> None:
     """Print the bake spec's JSON Schema."""
-    from psdbake.spec import schema_text
+    from psdbake.bake.spec import schema_text
 
     typer.echo(schema_text())
 

@@ -25,9 +25,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from psdbake.bake.sculpts import write_posed
 from psdbake.errors import GltfError, InputError
 from psdbake.gltf.document import Document
-from psdbake.meshio import write_posed
 from psdbake.rig.clips import find_clip, read_clips, sample_clip
 from psdbake.rig.evaluate import morph_weights, pose_mesh
 from psdbake.rig.mesh import MeshData, find_mesh, read_mesh
@@ -153,7 +153,7 @@ def pose_document(doc: Document, options: PoseOptions | None = None) -> PosedMes
 
 
 def write_pose(posed: PosedMesh, out: str | Path, source: str | Path | None = None) -> Path:
-    """Write ``posed`` to ``out`` (format by extension, see :mod:`psdbake.meshio`)."""
+    """Write ``posed`` to ``out`` (format by extension, see :mod:`psdbake.bake.sculpts`)."""
     from psdbake import __version__  # here: the version lookup is slow to import
 
     header = (
