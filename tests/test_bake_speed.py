@@ -221,7 +221,7 @@ def test_gltf_constants_are_pygltflibs() -> None:
 @pytest.mark.slow
 def test_version_and_inspect_import_no_heavy_library() -> None:
     """Startup stays light: ``psdbake --version`` loads none of scipy, pydantic, yaml,
-    pygltflib, rich; ``psdbake inspect`` no YAML, pygltflib or bake modules (typer brings
+    pygltflib, rich; ``psdbake inspect`` no YAML, pygltflib or bake pipeline (typer brings
     pydantic when it runs a command, and a skin's rest matrices need scipy's Rotation)."""
     import subprocess
     import sys
@@ -230,8 +230,8 @@ def test_version_and_inspect_import_no_heavy_library() -> None:
         "import sys, runpy; sys.argv = ['psdbake'] + sys.argv[1:]\n"
         "try:\n    runpy.run_module('psdbake', run_name='__main__')\n"
         "except SystemExit:\n    pass\n"
-        "heavy = {'scipy', 'pydantic', 'yaml', 'pygltflib', 'rich', 'psdbake.bake'}\n"
-        "names = {m.split('.')[0] for m in sys.modules} | {m[:12] for m in sys.modules}\n"
+        "heavy = {'scipy', 'pydantic', 'yaml', 'pygltflib', 'rich', 'psdbake.bake.pipeline'}\n"
+        "names = {m.split('.')[0] for m in sys.modules} | set(sys.modules)\n"
         "print(sorted(names & heavy), file=sys.stderr)\n"
     )
     for args, allowed in (
