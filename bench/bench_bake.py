@@ -60,8 +60,6 @@ SOURCES = ("fixtures/chain.py", "fixtures/rigs.py", "fixtures/truth.py")
 
 def chain_case(vertices: int, examples: int, *, clip_seconds: float = 10.0) -> dict[str, Path]:
     """The chain tube at this size (generated once; a stamp names its sources' hash)."""
-    from fixtures.chain import ChainCase, write_case
-
     folder = OUT / f"chain_{vertices}_{examples}_{clip_seconds:g}s"
     digest = hashlib.sha256()
     for name in SOURCES:
@@ -74,10 +72,16 @@ def chain_case(vertices: int, examples: int, *, clip_seconds: float = 10.0) -> d
         "sculpts": folder / "sculpts",
     }
     if not (stamp.exists() and stamp.read_text() == digest.hexdigest()):
-        case = ChainCase(
-            vertices=vertices, primitives=2, examples=examples, clip_seconds=clip_seconds
+        # In a child: a child's ru_maxrss counts the memory of the process it was forked
+        # from, so the bench itself must stay small.
+        code = (
+            "import sys; from pathlib import Path; sys.path.insert(0, sys.argv[1]); "
+            "from fixtures.chain import ChainCase, write_case; "
+            "write_case(Path(sys.argv[2]), ChainCase(vertices=int(sys.argv[3]), primitives=2, "
+            "examples=int(sys.argv[4]), clip_seconds=float(sys.argv[5])), kernel='gaussian')"
         )
-        write_case(folder, case, kernel="gaussian")
+        args = [str(ROOT), str(folder), str(vertices), str(examples), str(clip_seconds)]
+        subprocess.run([sys.executable, "-c", code, *args], check=True, cwd=ROOT)
         stamp.write_text(digest.hexdigest())
     return paths
 

@@ -20,7 +20,8 @@ from psdbake.bake.sculpts import map_positions, read_positions
 from psdbake.errors import SculptError
 from psdbake.gltf.container import build_glb, glb_parts
 from psdbake.gltf.document import load, save, to_glb_bytes
-from psdbake.rig.skinning import blend_matrices, invert_lbs, invert_lbs_many
+from psdbake.rig.inversion import invert_lbs, invert_lbs_many
+from psdbake.rig.skinning import blend_matrices
 
 ROOT = Path(__file__).resolve().parent.parent
 

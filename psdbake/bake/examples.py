@@ -35,9 +35,10 @@ from psdbake.bake.threads import worker_count
 from psdbake.errors import GltfError, InputError, SpecError
 from psdbake.rig.clips import find_clip, sample_clip
 from psdbake.rig.evaluate import morph_weights, morphed_positions
+from psdbake.rig.inversion import InversionReport, invert_lbs_many
 from psdbake.rig.rotation import as_quat, rotation_from_mapping
 from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
-from psdbake.rig.skinning import InversionReport, invert_lbs_many, lbs
+from psdbake.rig.skinning import lbs
 
 NOISE_FLOOR = 1e-2
 

@@ -527,29 +527,36 @@ def _weight_range(w: np.ndarray) -> tuple[float, float]:
 
 def _example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
     """Residual at each example's pose of the baked targets (float32) driven by the
-    example's exact target weights, against the sculpt."""
+    example's exact target weights, against the sculpt. The examples are independent and
+    each is computed the same way on any thread: :func:`worker_count` threads take them."""
     mesh = prep.rig.mesh
     stored = enc.targets.astype(np.float32).astype(np.float64)
     offset = 0 if prep.solver.rest_index is None else 1
-    out = []
-    for k, e in enumerate(prep.examples):
+
+    def one(k: int) -> ExampleReport:
+        e = prep.examples[k]
         delta = np.zeros((mesh.vertex_count, 3))
         if enc.support.size:
             delta[enc.support] = np.tensordot(enc.example_weights[k + offset], stored, axes=1)
         inv = e.inversion
-        out.append(
-            ExampleReport(
-                name=e.name,
-                source=e.source,
-                residual=residual(prep.rig, e, delta),
-                vertices_touched=int(np.any(e.corrective != 0, axis=1).sum()),
-                regularized_vertices=0 if inv is None else int(inv.regularized.size),
-                worst_condition=None
-                if inv is None
-                else float(np.max(inv.condition[np.isfinite(inv.condition)], initial=1.0)),
-            )
+        return ExampleReport(
+            name=e.name,
+            source=e.source,
+            residual=residual(prep.rig, e, delta),
+            vertices_touched=int(np.any(e.corrective != 0, axis=1).sum()),
+            regularized_vertices=0 if inv is None else int(inv.regularized.size),
+            worst_condition=None
+            if inv is None
+            else float(np.max(inv.condition[np.isfinite(inv.condition)], initial=1.0)),
         )
-    return out
+
+    workers = worker_count()
+    if workers > 1 and len(prep.examples) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            return list(pool.map(one, range(len(prep.examples))))
+    return [one(k) for k in range(len(prep.examples))]
 
 
 def _collect_warnings(prep: Prepared, report: BakeReport) -> None:
