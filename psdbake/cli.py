@@ -26,7 +26,7 @@ from rich.console import Console
 from psdbake import __version__
 from psdbake.diff import DEFAULT_TOLERANCE
 from psdbake.errors import EXIT_FAILED, EXIT_INPUT, PsdbakeError
-from psdbake.gltf.document import load
+from psdbake.gltf.document import Document, load
 from psdbake.meshio import writable_suffixes
 from psdbake.posing import PoseOptions, pose_document, write_pose
 from psdbake.rig.rotation import TEXT_FORMS, parse_joint_rotation
@@ -99,14 +99,33 @@ def inspect(
     as_json: bool = typer.Option(
         False, "--json", help="Print the documented JSON object (psdbake.summary) instead."
     ),
+    curves: bool = typer.Option(
+        False, "--curves", help="Show psdbake's driver curves instead: a table per target."
+    ),
 ) -> None:
     """Show meshes, morph targets, skins (joint trees) and animations of a glTF file."""
     with _reporting(ctx):
+        if curves:
+            _inspect_curves(load(file), file, as_json)
+            return
         summary = summarize(load(file), file=str(file))
         if as_json:
             typer.echo(json.dumps(summary.to_json(), indent=2))
         else:
             Console().print(render(summary))
+
+
+def _inspect_curves(doc: Document, file: Path, as_json: bool) -> None:
+    from psdbake.summary import curve_rows
+    from psdbake.views import render_curves
+
+    rows = curve_rows(doc)
+    if as_json:
+        typer.echo(json.dumps({"psdbake_curves": 1, "file": str(file), "curves": rows}, indent=2))
+    elif rows:
+        Console().print(render_curves(rows))
+    else:
+        typer.echo(f"{file}: no psdbake driver curves (no baked mesh with weights channels)")
 
 
 @app.command()

@@ -87,6 +87,27 @@ def render_report(report: BakeReport) -> Group:
     return Group(head, examples, clips)
 
 
+def render_curves(rows: list[dict]) -> Group:
+    """``inspect --curves``: a table per psdbake target (rows from summary.curve_rows)."""
+    tables = []
+    for mesh, target in dict.fromkeys((r["mesh"], r["target"]) for r in rows):
+        table = Table(title=f"{target} (mesh {mesh})", title_justify="left")
+        for col in ("clip", "node", "keys", "min", "max", "peak at"):
+            table.add_column(col, justify="left" if col in ("clip", "node") else "right")
+        for r in rows:
+            if (r["mesh"], r["target"]) == (mesh, target):
+                table.add_row(
+                    r["clip"],
+                    r["node"],
+                    str(r["keys"]),
+                    f"{r['min']:.4g}",
+                    f"{r['max']:.4g}",
+                    f"{r['peak_time']:.3f} s",
+                )
+        tables.append(table)
+    return Group(*tables)
+
+
 def render_check(prep: Prepared) -> Group:
     head = Table.grid(padding=(0, 2))
     head.add_row("ok", f"{prep.spec.path} fits {prep.doc.path}")

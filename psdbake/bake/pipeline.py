@@ -444,8 +444,10 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
     with timer("verify"):
         errors = enc.error_of(np.concatenate(baked_weights)) if baked_weights else np.zeros(0)
         offset = 0
-        for report in clip_reports:
-            report.max_error = float(errors[offset : offset + report.samples].max(initial=0.0))
+        for report, f in zip(clip_reports, frames, strict=True):
+            clip_errors = errors[offset : offset + report.samples]
+            report.max_error = float(clip_errors.max(initial=0.0))
+            report.frame_times, report.frame_errors = f.times.tolist(), clip_errors.tolist()
             offset += report.samples
         example_reports = _example_reports(prep, enc)
     drivers_meta = metadata.driver_block(prep.solver, prep.binding, rig, enc.mixing)

@@ -4,8 +4,9 @@
 per example its residual at its own pose (max vertex distance, model units, between the
 baked mesh posed morph-then-skin and the sculpt) and the vertices it touches; per clip the
 samples, the keys kept after reduction, the max vertex error against exact PSD/WPSD and the
-range of the driver weights; totals (targets added, bytes added to the binary buffer, max
-bake error, seconds per stage) and warnings.
+range of the driver weights, and the error at every sampled frame (``frame_times`` seconds,
+``frame_errors`` model units: what ``psdbake plot --report`` draws); totals (targets added,
+bytes added to the binary buffer, max bake error, seconds per stage) and warnings.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ class ClipReport:
     keys: int
     max_error: float
     weight_range: tuple[float, float]
+    frame_times: list[float] = field(default_factory=list)
+    frame_errors: list[float] = field(default_factory=list)
 
 
 @dataclass
