@@ -7,7 +7,7 @@ DEVSTAMP := $(VENV)/.installed-dev
 NODE_DIR := tests/node
 NODE_STAMP := $(NODE_DIR)/node_modules/.installed
 
-.PHONY: demo test test-fast lint fixtures bench quality goldens clean
+.PHONY: demo test test-fast lint fixtures bench quality goldens clean browser
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	touch $@
 
 $(DEVSTAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,plots]'
 	touch $@ $(STAMP)
 
 $(NODE_STAMP): $(NODE_DIR)/package.json $(NODE_DIR)/package-lock.json
@@ -31,8 +31,16 @@ demo: $(STAMP)
 	$(BIN)/psdbake bake fixtures/elbow/elbow.glb fixtures/elbow/elbow.psd.yaml -o out/elbow_baked.glb --report out/elbow_report.json
 	@echo "demo: baked glTF written to out/elbow_baked.glb (report: out/elbow_report.json)"
 
+# Headless Chromium for the preview page tests (Debian's package; needs root and apt-get).
+# Never fails: where it cannot be installed, those tests skip and say why.
+browser:
+	@command -v chromium >/dev/null 2>&1 || { apt-get update -qq >/dev/null 2>&1 && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null 2>&1 && \
+	  echo "make: installed chromium (Debian)"; } || \
+	  echo "make: chromium missing and not installable here: the browser tests will skip"
+
 # The whole suite, with derandomized property tests (hypothesis profile `ci`).
-test: $(DEVSTAMP) $(NODE_STAMP)
+test: $(DEVSTAMP) $(NODE_STAMP) browser
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	HYPOTHESIS_PROFILE=ci $(BIN)/python -m pytest -q

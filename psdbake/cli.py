@@ -359,6 +359,25 @@ def schema() -> None:
     typer.echo(schema_text())
 
 
+@app.command()
+def plot(
+    ctx: typer.Context,
+    file: Path = typer.Argument(..., metavar="FILE", help="A baked .gltf or .glb file."),
+    out: Path = typer.Option(..., "-o", "--out", metavar="OUT.png", help="The PNG to write."),
+    clip: str | None = typer.Option(
+        None, "--clip", metavar="NAME", help="Only this clip (default: every baked clip)."
+    ),
+    report: Path | None = typer.Option(
+        None, "--report", metavar="R.json", help="The bake's report: adds the error per frame."
+    ),
+) -> None:
+    """Draw the driver curves of a bake (and its error per frame) into a PNG (matplotlib)."""
+    from psdbake.app.plot import write_plot
+
+    with _reporting(ctx):
+        typer.echo(f"wrote {write_plot(file, out, clip=clip, report_path=report)}")
+
+
 def main() -> None:
     """Console-script entry point (``psdbake`` and ``python -m psdbake``)."""
     app(prog_name="psdbake")  # standalone mode: exits with the command's status

@@ -74,10 +74,20 @@ class BakeView:
     kernel: str
     sigma: float
     controls: list[str]
-    examples: list[str]
+    examples: list[str]  # every example of the pose space, the rest pose included
+    rest_index: int | None  # the rest example's index in ``examples`` (None: no rest)
     target_names: list[str]
     first_target: int
     curves: list[DriverCurve]
+
+    def describe(self) -> str:
+        """One line: method, examples, kernel and sigma."""
+        sculpted = len(self.examples) - (self.rest_index is not None)
+        rest = " + rest" if self.rest_index is not None else ""
+        return (
+            f"{self.method.upper()}, {sculpted} examples{rest}, kernel {self.kernel}, "
+            f"sigma {self.sigma:.3g}"
+        )
 
     def clips(self) -> list[str]:
         """Clip names with driver curves, in file order."""
@@ -136,6 +146,7 @@ def _view(doc: Document, index: int, block: dict, clips: list[Clip]) -> BakeView
         sigma=float(drivers["sigma"]),
         controls=[str(c["name"]) for c in drivers["controls"]],
         examples=[str(n) for n in drivers["examples"]],
+        rest_index=None if drivers.get("rest_index") is None else int(drivers["rest_index"]),
         target_names=names,
         first_target=first,
         curves=curves,
