@@ -1,6 +1,7 @@
 """The ``psdbake`` command line (typer). Parsing, calls into the library, printing; no logic.
 
-Commands: ``inspect``, ``pose``, ``bake``, ``check``, ``schema``, ``diff``. Global options
+Commands: ``inspect``, ``pose``, ``bake``, ``check``, ``schema``, ``diff``, ``plot``,
+``preview``. Global options
 ``--version`` and ``--debug`` come before the command.
 
 Errors: a :class:`~psdbake.errors.PsdbakeError` prints one line ``psdbake: <message>`` on
@@ -376,6 +377,26 @@ def plot(
 
     with _reporting(ctx):
         typer.echo(f"wrote {write_plot(file, out, clip=clip, report_path=report)}")
+
+
+@app.command()
+def preview(
+    ctx: typer.Context,
+    file: Path = typer.Argument(..., metavar="FILE", help="A baked .gltf or .glb file."),
+    out: Path = typer.Option(..., "-o", "--out", metavar="OUT.html", help="The page to write."),
+    original: Path | None = typer.Option(
+        None, "--original", metavar="IN.glb", help="The bake's input, shown as the LBS mesh."
+    ),
+    report: Path | None = typer.Option(
+        None, "--report", metavar="R.json", help="The bake's report: adds the error per clip."
+    ),
+) -> None:
+    """Write one self-contained HTML page that plays the bake next to LBS (three.js)."""
+    from psdbake.app.preview import write_preview
+
+    with _reporting(ctx):
+        written = write_preview(file, out, original=original, report_path=report)
+        typer.echo(f"wrote {written} ({written.stat().st_size:,} bytes)")
 
 
 def main() -> None:
