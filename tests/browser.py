@@ -15,6 +15,7 @@ import os
 import queue
 import shutil
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -35,6 +36,16 @@ FLAGS = [
 ]
 
 
+# Puts the pipe ends on fds 3 and 4, then becomes chromium. The ends go above 10 first, so
+# dup2 onto 3 or 4 cannot clobber one of them (dash's redirections stop at fd 9).
+_TRAMPOLINE = (
+    "import fcntl, os, sys\n"
+    "r, w = (fcntl.fcntl(int(a), fcntl.F_DUPFD, 10) for a in sys.argv[1:3])\n"
+    "os.dup2(r, 3); os.dup2(w, 4); os.close(r); os.close(w)\n"
+    "os.execv(sys.argv[3], sys.argv[3:])\n"
+)
+
+
 def find_chromium() -> str | None:
     for name in ("chromium", "chromium-browser", "google-chrome"):
         exe = shutil.which(name)
@@ -52,13 +63,13 @@ class Browser:
         self._profile = tempfile.mkdtemp(prefix="psdbake-chromium-")
         to_child_r, self._to_child = os.pipe()
         self._from_child, from_child_w = os.pipe()
-        script = f'exec "$0" "$@" 3<&{to_child_r} 4>&{from_child_w}'
+        self.log = tempfile.TemporaryFile()
         self.proc = subprocess.Popen(
-            ["sh", "-c", script, exe, *FLAGS, "--remote-debugging-pipe",
-             f"--user-data-dir={self._profile}", "about:blank"],
+            [sys.executable, "-c", _TRAMPOLINE, str(to_child_r), str(from_child_w), exe, *FLAGS,
+             "--remote-debugging-pipe", f"--user-data-dir={self._profile}", "about:blank"],
             pass_fds=(to_child_r, from_child_w),
             stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
+            stderr=self.log,
         )  # fmt: skip
         os.close(to_child_r)
         os.close(from_child_w)
@@ -75,6 +86,10 @@ class Browser:
         self.session = attached["sessionId"]
         for domain in ("Page", "Runtime", "Network", "Log"):
             self.call(f"{domain}.enable")
+        self.call(
+            "Emulation.setDeviceMetricsOverride",
+            {"width": 1280, "height": 800, "deviceScaleFactor": 1, "mobile": False},
+        )
 
     def _read(self) -> None:
         buffer = b""
@@ -105,7 +120,10 @@ class Browser:
         sid = self.session if session == "" else session
         if sid:
             message["sessionId"] = sid
-        os.write(self._to_child, json.dumps(message).encode() + b"\0")
+        try:
+            os.write(self._to_child, json.dumps(message).encode() + b"\0")
+        except BrokenPipeError:
+            raise RuntimeError(f"chromium exited ({self.proc.poll()}): {self.stderr()}") from None
         try:
             reply = box.get(timeout=self.timeout)
         except queue.Empty:
@@ -113,6 +131,11 @@ class Browser:
         if "error" in reply:
             raise RuntimeError(f"{method}: {reply['error']}")
         return reply.get("result", {})
+
+    def stderr(self) -> str:
+        """The last lines chromium wrote on stderr."""
+        self.log.seek(0)
+        return " | ".join(self.log.read().decode(errors="replace").splitlines()[-5:])
 
     def evaluate(self, expression: str) -> Any:
         """The JSON value of ``expression`` (promises awaited); page exceptions raise."""
@@ -174,6 +197,7 @@ class Browser:
             self.proc.kill()
             self.proc.wait()
         os.close(self._to_child)
+        self.log.close()
         shutil.rmtree(self._profile, ignore_errors=True)
 
     def __enter__(self) -> Browser:

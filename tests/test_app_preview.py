@@ -1,0 +1,192 @@
+"""``psdbake preview``: the page in a real browser (headless Chromium, software WebGL2).
+
+The page is written by the installed command and opened from a file:// URL. The test plays
+the clip for half a second, pauses, and reads the meshes back from the page: three.js's
+CPU-side skinning + morph evaluation (``SkinnedMesh.getVertexPosition``) of the baked mesh
+must equal ``psdbake pose`` of the baked file at the same time within 1e-5 of the posed
+mesh's bounding-box diagonal (three keeps keys and vertices in float32), and the LBS mesh
+must equal ``psdbake pose`` of the input. At the chosen times the bake differs from LBS by
+far more than that, so a page that showed LBS for both would fail. The weights the page
+applies and its colour map (per-vertex corrective length) are checked against numpy. No
+console error or warning, no request but the page itself, a screenshot that is not blank.
+
+Chromium comes from Debian (``make test`` installs it where it can); without it these tests
+skip and say so.
+"""
+
+from __future__ import annotations
+
+import io
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from browser import Browser, file_url, find_chromium
+from typer.testing import CliRunner
+
+from psdbake.bake.curves import read_bake
+from psdbake.bake.pipeline import bake_file
+from psdbake.cli import app
+from psdbake.gltf.document import load
+from psdbake.rig.mesh import read_mesh
+
+pytestmark = pytest.mark.slow
+ROOT = Path(__file__).resolve().parent.parent
+FIXTURES = ROOT / "fixtures"
+TOLERANCE = 1e-5  # of the posed mesh's bounding-box diagonal
+CASES = {  # rig, spec
+    "finger": ("finger", "finger.psd.yaml"),
+    "morphs": ("morphs", "morphs.psd.yaml"),  # widened channel, the file's own morphs
+    "elbow_wpsd": ("elbow", "elbow.wpsd.yaml"),
+}
+runner = CliRunner()
+
+
+def _exe() -> str:
+    exe = shutil.which("psdbake", path=str(ROOT / ".venv" / "bin"))
+    assert exe is not None
+    return exe
+
+
+@pytest.fixture(scope="module")
+def chromium() -> str:
+    exe = find_chromium()
+    if exe is None:
+        pytest.skip("no chromium (make test installs Debian's chromium where apt-get can)")
+    return exe
+
+
+@pytest.fixture(scope="module")
+def pages(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Path]]:
+    out = tmp_path_factory.mktemp("preview")
+    made = {}
+    for case, (rig, spec) in CASES.items():
+        src = FIXTURES / rig / f"{rig}.glb"
+        baked, report, page = out / f"{case}.glb", out / f"{case}.json", out / f"{case}.html"
+        import json
+
+        report.write_text(json.dumps(bake_file(src, FIXTURES / rig / spec, baked).to_json()))
+        proc = subprocess.run(
+            [_exe(), "preview", str(baked), "-o", str(page), "--original", str(src),
+             "--report", str(report)],
+            capture_output=True, text=True, check=False,
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+        assert proc.stdout.startswith(f"wrote {page} (")
+        made[case] = {"input": src, "baked": baked, "report": report, "page": page}
+    return made
+
+
+def _pose(path: Path, clip: str, t: float, out: Path) -> np.ndarray:
+    proc = subprocess.run(
+        [_exe(), "pose", str(path), "-o", str(out), "--animation", clip, "--time", repr(t)],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    return np.load(out).astype(np.float64)
+
+
+def _page_state(browser: Browser) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    baked = np.asarray(browser.evaluate("psdbake.positions('baked')")).reshape(-1, 3)
+    lbs = np.asarray(browser.evaluate("psdbake.positions('original')")).reshape(-1, 3)
+    weights = np.asarray(browser.evaluate("psdbake.weights()"))
+    magnitudes = np.asarray(browser.evaluate("psdbake.magnitudes()"))
+    return baked, lbs, weights, magnitudes
+
+
+def _check_frame(case: dict[str, Path], clip: str, t: float, got, tmp: Path) -> float:
+    """Asserts the page's state at clip time t; returns bake-vs-LBS distance / diagonal."""
+    baked, lbs, weights, magnitudes = got
+    want = _pose(case["baked"], clip, t, tmp / "baked.npy")
+    want_lbs = _pose(case["input"], clip, t, tmp / "lbs.npy")
+    diagonal = float(np.linalg.norm(np.ptp(want, axis=0)))
+    assert baked.shape == want.shape
+    assert np.abs(baked - want).max() <= TOLERANCE * diagonal, f"baked mesh at t={t}"
+    assert np.abs(lbs - want_lbs).max() <= TOLERANCE * diagonal, f"LBS mesh at t={t}"
+    view = read_bake(load(case["baked"]))
+    curves = view.curves_of(clip)
+    expected = np.array([c.sample(np.array([t]))[0] for c in curves])
+    np.testing.assert_allclose(weights, expected, atol=1e-6, rtol=0)
+    mesh = read_mesh(load(case["baked"]), view.mesh_index)
+    targets = np.stack([mesh.targets[c.target_index]["POSITION"] for c in curves])
+    corrective = np.einsum("m,mvk->vk", expected, targets)
+    scale = np.linalg.norm(targets, axis=2).max()
+    np.testing.assert_allclose(magnitudes, np.linalg.norm(corrective, axis=1), atol=1e-6 * scale)
+    return float(np.linalg.norm(want - want_lbs, axis=1).max() / diagonal)
+
+
+def _not_blank(png: bytes, rect: list[float]) -> None:
+    """The WebGL canvas (``rect``: left, top, width, height in CSS px) shows a scene."""
+    import matplotlib.image as mpimg
+
+    image = mpimg.imread(io.BytesIO(png))[:, :, :3]
+    assert image.shape[:2] == (800, 1280)
+    left, top, width, height = (int(round(v)) for v in rect)
+    assert width > 600 and height > 300
+    scene = image[top : top + height, left : left + width]
+    background = np.array([0xF2, 0xF3, 0xF5]) / 255
+    drawn = np.linalg.norm(scene - background, axis=2) > 0.05
+    assert drawn.mean() > 0.02, f"only {drawn.mean():.1%} of the canvas differs from the background"
+    assert len(np.unique((scene * 255).astype(np.uint8).reshape(-1, 3), axis=0)) > 50
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_page_in_chromium_matches_psdbake_pose(
+    chromium: str, pages: dict[str, dict[str, Path]], name: str, tmp_path: Path
+) -> None:
+    case = pages[name]
+    view = read_bake(load(case["baked"]))
+    (clip,) = view.clips()
+    with Browser(chromium) as browser:
+        browser.open(file_url(case["page"]))
+        browser.evaluate("psdbake.ready.then(() => true)")
+        assert browser.evaluate("psdbake.clips()") == [clip]
+        start = browser.evaluate("psdbake.time()")
+        browser.evaluate("psdbake.play()")
+        time.sleep(0.5)
+        played = browser.evaluate("psdbake.pause()")
+        assert played > start + 0.1, "the clip did not play"
+        apart = [_check_frame(case, clip, played, _page_state(browser), tmp_path)]
+        # the time where the largest driver weight peaks, and the clip's end
+        peak_t, _ = max((c.peak() for c in view.curves_of(clip)), key=lambda p: p[1])
+        end = float(view.curves_of(clip)[0].times[-1])
+        for t in (peak_t, end):
+            t = browser.evaluate(f"psdbake.seek({t!r})")
+            apart.append(_check_frame(case, clip, t, _page_state(browser), tmp_path))
+        # the bake moves the mesh far more than the tolerance: the check can tell them apart
+        assert max(apart) > 100 * TOLERANCE
+        browser.evaluate(f"psdbake.seek({peak_t!r})")
+        time.sleep(0.3)  # a frame is drawn on the next animation frame
+        rect = browser.evaluate(
+            "(() => { const r = document.getElementById('scene').getBoundingClientRect();"
+            " return [r.left, r.top, r.width, r.height]; })()"
+        )
+        _not_blank(browser.screenshot(), rect)
+        requests = browser.requests()
+        problems = browser.problems()
+    assert requests == [file_url(case["page"])], requests
+    assert problems == []
+
+
+def test_page_without_original_holds_psdbake_targets_at_zero(
+    chromium: str, pages: dict[str, dict[str, Path]], tmp_path: Path
+) -> None:
+    case = pages["morphs"]
+    page = tmp_path / "plain.html"
+    result = runner.invoke(app, ["preview", str(case["baked"]), "-o", str(page)])
+    assert result.exit_code == 0, result.output
+    (clip,) = read_bake(load(case["baked"])).clips()
+    with Browser(chromium) as browser:
+        browser.open(file_url(page))
+        browser.evaluate("psdbake.ready.then(() => true)")
+        t = browser.evaluate("psdbake.seek(0.75)")
+        apart = _check_frame(case, clip, t, _page_state(browser), tmp_path)
+        # by hand: weights come from the sliders, not the clip
+        browser.evaluate("psdbake.handPose([1, 0, 0, 0])")
+        assert browser.evaluate("psdbake.weights()") == [1, 0, 0, 0]
+        problems = browser.problems()
+    assert apart > 100 * TOLERANCE
+    assert problems == []
