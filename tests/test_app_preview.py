@@ -16,7 +16,10 @@ skip and say so.
 
 from __future__ import annotations
 
+import base64
 import io
+import json
+import re
 import shutil
 import subprocess
 import time
@@ -30,6 +33,7 @@ from typer.testing import CliRunner
 from psdbake.bake.curves import read_bake
 from psdbake.bake.pipeline import bake_file
 from psdbake.cli import app
+from psdbake.gltf.container import parse_glb
 from psdbake.gltf.document import load
 from psdbake.rig.mesh import read_mesh
 
@@ -66,8 +70,6 @@ def pages(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Path]
     for case, (rig, spec) in CASES.items():
         src = FIXTURES / rig / f"{rig}.glb"
         baked, report, page = out / f"{case}.glb", out / f"{case}.json", out / f"{case}.html"
-        import json
-
         report.write_text(json.dumps(bake_file(src, FIXTURES / rig / spec, baked).to_json()))
         proc = subprocess.run(
             [_exe(), "preview", str(baked), "-o", str(page), "--original", str(src),
@@ -120,7 +122,7 @@ def _check_frame(case: dict[str, Path], clip: str, t: float, got, tmp: Path) -> 
 
 def _not_blank(png: bytes, rect: list[float]) -> None:
     """The WebGL canvas (``rect``: left, top, width, height in CSS px) shows a scene."""
-    import matplotlib.image as mpimg
+    mpimg = pytest.importorskip("matplotlib.image", reason="the screenshot check reads PNGs")
 
     image = mpimg.imread(io.BytesIO(png))[:, :, :3]
     assert image.shape[:2] == (800, 1280)
@@ -190,3 +192,51 @@ def test_page_without_original_holds_psdbake_targets_at_zero(
         problems = browser.problems()
     assert apart > 100 * TOLERANCE
     assert problems == []
+
+
+def _embedded_json(page: Path, element: str) -> str:
+    text = page.read_text(encoding="utf-8")
+    start = text.index(f'id="{element}">') + len(f'id="{element}">')
+    return text[start : text.index("</script>", start)]
+
+
+def test_page_is_one_file_that_fetches_nothing(pages: dict[str, dict[str, Path]]) -> None:
+    case = pages["finger"]
+    text = case["page"].read_text(encoding="utf-8")
+    assert "default-src 'none'" in text and "connect-src data: blob:" in text
+    assert not re.search(r"<(script|link|img|iframe)[^>]*\s(src|href)=", text)
+    assert "Copyright 2010-2026 Three.js Authors" in text  # the vendored licence header
+    glb = base64.b64decode(_embedded_json(case["page"], "glb-baked"))
+    gltf = json.loads(parse_glb(glb)[0])
+    assert not {"materials", "images", "textures", "samplers"} & set(gltf)
+    assert gltf["meshes"][0]["extras"]["psdbake"]["targets"]["count"] == 4
+    data = json.loads(_embedded_json(case["page"], "psdbake-data"))
+    report = json.loads(case["report"].read_text())
+    (row,) = data["clipErrors"]["rows"]
+    assert row[0] == "Curl" and row[2] == f"{report['clips'][0]['max_error']:.3g}"
+    assert data["targets"] == read_bake(load(case["baked"])).target_names
+
+
+def test_preview_input_errors(pages: dict[str, dict[str, Path]], tmp_path: Path) -> None:
+    case = pages["finger"]
+    out = tmp_path / "p.html"
+    cases = [
+        (["preview", str(case["baked"]), "-o", str(tmp_path / "p.txt")], "must end in .html"),
+        (["preview", str(case["input"]), "-o", str(out)], "no psdbake bake in this file"),
+        (
+            ["preview", str(case["baked"]), "-o", str(out), "--original",
+             str(FIXTURES / "elbow" / "elbow.glb")],
+            "--original mesh 0 has 960 vertices, the baked mesh 'Finger' has 576",
+        ),
+        (
+            ["preview", str(case["baked"]), "-o", str(out), "--report",
+             str(pages["morphs"]["report"])],
+            "the report is for mesh 'Limb', the file's bake is mesh 'Finger'",
+        ),
+        (["preview", str(case["baked"]), "-o", str(tmp_path / "no" / "p.html")], "does not exist"),
+    ]  # fmt: skip
+    for args, message in cases:
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2, (args, result.output)
+        assert message in result.output and result.output.count("\n") == 1, result.output
+    assert not out.exists()
