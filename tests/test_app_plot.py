@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from psdbake.app.cli import app
 from psdbake.bake.curves import read_bake
 from psdbake.bake.pipeline import bake_file
-from psdbake.cli import app
 from psdbake.gltf.document import load
 from psdbake.rig.clips import read_clips
 
@@ -169,7 +169,7 @@ def test_installed_command_and_missing_matplotlib(baked: dict[str, Path], tmp_pa
     # matplotlib made unimportable: one line naming the extra, exit 2, no file
     blocked = (
         "import sys; sys.modules['matplotlib'] = None; "
-        "from psdbake.cli import main; sys.argv[0] = 'psdbake'; main()"
+        "from psdbake.app.cli import main; sys.argv[0] = 'psdbake'; main()"
     )
     missing = tmp_path / "missing.png"
     proc = subprocess.run(

@@ -30,9 +30,9 @@ import pytest
 from browser import Browser, file_url, find_chromium
 from typer.testing import CliRunner
 
+from psdbake.app.cli import app
 from psdbake.bake.curves import read_bake
 from psdbake.bake.pipeline import bake_file
-from psdbake.cli import app
 from psdbake.gltf.container import parse_glb
 from psdbake.gltf.document import load
 from psdbake.rig.mesh import read_mesh

@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from psdbake.app.cli import app
 from psdbake.bake.curves import read_bake, read_bakes
 from psdbake.bake.metadata import DriverEvaluator
 from psdbake.bake.pipeline import bake_file
-from psdbake.cli import app
 from psdbake.errors import InputError
 from psdbake.gltf.document import load, save
 from psdbake.rig.clips import read_clips, sample_clip

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from psdbake.errors import GltfError
+from psdbake.errors import ErrorPath, GltfError
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
 
@@ -219,6 +219,48 @@ def read_skeleton(doc: Document) -> Skeleton:
     Errors: a node listed as child of two parents, a child index out of range, a cycle.
     """
     nodes = doc.json.get("nodes", [])
+    parents, depth, order = _hierarchy(doc, nodes)
+    notes: list[str] = []
+    trans, rot, scale, has_matrix, rest = _rest_transforms(doc, nodes, notes)
+
+    mesh = np.array([node.get("mesh", -1) for node in nodes], dtype=np.int64)
+    skin = np.array([node.get("skin", -1) for node in nodes], dtype=np.int64)
+    default_weights: dict[int, np.ndarray] = {}
+    for node_index in np.flatnonzero(mesh >= 0).tolist():
+        count = _mesh_target_count(doc, int(mesh[node_index]))
+        if count == 0:
+            continue
+        w = nodes[node_index].get("weights", doc.json["meshes"][mesh[node_index]].get("weights"))
+        w = np.zeros(count) if w is None else np.asarray(w, dtype=np.float64)
+        if w.shape != (count,):
+            raise GltfError(
+                f"node {_node_name(nodes[node_index], node_index)!r}: {w.size} morph weights for "
+                f"{count} targets",
+                path=doc.path,
+            )
+        default_weights[node_index] = w
+    return Skeleton(
+        names=[_node_name(node, i) for i, node in enumerate(nodes)],
+        parents=parents,
+        order=order,
+        depth=depth,
+        rest_translation=trans,
+        rest_rotation=rot,
+        rest_scale=scale,
+        rest_matrix=rest,
+        has_matrix=has_matrix,
+        mesh=mesh,
+        skin=skin,
+        default_weights=default_weights,
+        notes=notes,
+    )
+
+
+def _hierarchy(doc: Document, nodes: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(parents, depth, topological order) of the node forest; -1 parent for roots.
+
+    Errors: a node listed as child of two parents, a child index out of range, a cycle.
+    """
     n = len(nodes)
     parents = np.full(n, -1, dtype=np.int64)
     for i, node in enumerate(nodes):
@@ -240,13 +282,19 @@ def read_skeleton(doc: Document) -> Skeleton:
     if (depth < 0).any():
         bad = np.flatnonzero(depth < 0)[:5].tolist()
         raise GltfError(f"node hierarchy has a cycle (nodes {bad})", path=doc.path)
-    order = np.argsort(depth, kind="stable")
+    return parents, depth, np.argsort(depth, kind="stable")
 
+
+def _rest_transforms(
+    doc: Document, nodes: list, notes: list[str]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Rest (translation, rotation, scale, has_matrix, matrix) of every node. A node given
+    by ``matrix`` keeps that exact matrix; its TRS is a decomposition (noted when sheared)."""
+    n = len(nodes)
     trans = np.zeros((n, 3))
     rot = np.tile(IDENTITY_QUAT, (n, 1))
     scale = np.ones((n, 3))
     has_matrix = np.zeros(n, dtype=bool)
-    notes: list[str] = []
     matrices: dict[int, np.ndarray] = {}
     for i, node in enumerate(nodes):
         if "matrix" in node:
@@ -273,41 +321,10 @@ def read_skeleton(doc: Document) -> Skeleton:
     rest = compose_trs(trans, rot, scale)
     for i, m in matrices.items():
         rest[i] = m
-
-    mesh = np.array([node.get("mesh", -1) for node in nodes], dtype=np.int64)
-    skin = np.array([node.get("skin", -1) for node in nodes], dtype=np.int64)
-    default_weights: dict[int, np.ndarray] = {}
-    for i in np.flatnonzero(mesh >= 0):
-        count = _mesh_target_count(doc, int(mesh[i]))
-        if count == 0:
-            continue
-        w = nodes[i].get("weights", doc.json["meshes"][mesh[i]].get("weights"))
-        w = np.zeros(count) if w is None else np.asarray(w, dtype=np.float64)
-        if w.shape != (count,):
-            raise GltfError(
-                f"node {_node_name(nodes[i], int(i))!r}: {w.size} morph weights for "
-                f"{count} targets",
-                path=doc.path,
-            )
-        default_weights[int(i)] = w
-    return Skeleton(
-        names=[_node_name(node, i) for i, node in enumerate(nodes)],
-        parents=parents,
-        order=order,
-        depth=depth,
-        rest_translation=trans,
-        rest_rotation=rot,
-        rest_scale=scale,
-        rest_matrix=rest,
-        has_matrix=has_matrix,
-        mesh=mesh,
-        skin=skin,
-        default_weights=default_weights,
-        notes=notes,
-    )
+    return trans, rot, scale, has_matrix, rest
 
 
-def find_node(skeleton: Skeleton, ref: int | str, *, path: object = None) -> int:
+def find_node(skeleton: Skeleton, ref: int | str, *, path: ErrorPath = None) -> int:
     """Node index from an index or a name (exact match; ambiguous names are an error)."""
     if isinstance(ref, int | np.integer) and not isinstance(ref, bool):
         if 0 <= ref < skeleton.node_count:
