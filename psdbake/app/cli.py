@@ -117,8 +117,8 @@ def inspect(
 
 
 def _inspect_curves(doc: Document, file: Path, as_json: bool) -> None:
-    from psdbake.app.inspect import curve_rows
     from psdbake.app.views import render_curves
+    from psdbake.bake.curves import curve_rows
 
     rows = curve_rows(doc)
     if as_json:

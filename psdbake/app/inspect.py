@@ -66,7 +66,6 @@ from rich.table import Table
 from rich.text import Text
 from rich.tree import Tree
 
-from psdbake.bake.curves import read_bakes
 from psdbake.gltf.document import Document
 from psdbake.rig.clips import read_clips
 from psdbake.rig.mesh import read_mesh
@@ -334,31 +333,6 @@ def summarize(doc: Document, file: str | None = None) -> Summary:
         skins=skins,
         animations=animations,
     )
-
-
-def curve_rows(doc: Document) -> list[dict[str, Any]]:
-    """``inspect --curves``: one row per psdbake target, clip and instancing node.
-
-    Keys: mesh, target, clip, node (names), keys (count), min, max (weights over the keys;
-    exact for LINEAR), peak_time (seconds of the first largest key), interpolation."""
-    rows = []
-    for view in read_bakes(doc):
-        for c in view.curves:
-            peak_time, _ = c.peak()
-            rows.append(
-                {
-                    "mesh": view.mesh_name,
-                    "target": c.target,
-                    "clip": c.clip,
-                    "node": c.node_name,
-                    "keys": c.keys,
-                    "min": float(c.values.min()),
-                    "max": float(c.values.max()),
-                    "peak_time": peak_time,
-                    "interpolation": c.interpolation,
-                }
-            )
-    return rows
 
 
 # ----------------------------------------------------------------------------- rendering

@@ -13,6 +13,7 @@ keeps its interpolation, so :meth:`DriverCurve.sample` goes through the glTF sam
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -186,3 +187,28 @@ def read_bake(doc: Document) -> BakeView:
             path=doc.path,
         )
     return views[0]
+
+
+def curve_rows(doc: Document) -> list[dict[str, Any]]:
+    """``inspect --curves``: one row per psdbake target, clip and instancing node.
+
+    Keys: mesh, target, clip, node (names), keys (count), min, max (weights over the keys;
+    exact for LINEAR), peak_time (seconds of the first largest key), interpolation."""
+    rows = []
+    for view in read_bakes(doc):
+        for c in view.curves:
+            peak_time, _ = c.peak()
+            rows.append(
+                {
+                    "mesh": view.mesh_name,
+                    "target": c.target,
+                    "clip": c.clip,
+                    "node": c.node_name,
+                    "keys": c.keys,
+                    "min": float(c.values.min()),
+                    "max": float(c.values.max()),
+                    "peak_time": peak_time,
+                    "interpolation": c.interpolation,
+                }
+            )
+    return rows
