@@ -99,7 +99,7 @@
     sliders.forEach(([input, label], m) => {
       const w = state.weights[m];
       if (!state.hand) input.value = w;
-      label.textContent = w.toFixed(3);
+      label.textContent = (Math.abs(w) < 5e-4 ? 0 : w).toFixed(3);
     });
     $('scrub').value = state.time;
     $('time').textContent = `${state.time.toFixed(3)} s`;

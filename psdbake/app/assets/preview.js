@@ -218,7 +218,11 @@
     baked.holder.position.copy(axis).multiplyScalar(gap / 2);
     if (original) original.model.holder.position.copy(axis).multiplyScalar(-gap / 2);
     view.target.copy(centre);
-    view.radius = 1.6 * (size.length() + gap) + 1e-6;
+    // fit the motion's extent (plus the gap) in the view, with a 30% margin
+    const across = wide ? [size.x, size.y + gap] : [size.x + gap, size.y];
+    const half = Math.tan(THREE.MathUtils.degToRad(camera.fov / 2));
+    view.radius = 1.3 * (0.5 * Math.max(across[1], across[0] / camera.aspect) / half
+      + 0.5 * size.z) + 1e-6;
     camera.near = view.radius / 100;
     camera.far = view.radius * 100;
     camera.updateProjectionMatrix();
