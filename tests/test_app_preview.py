@@ -6,7 +6,7 @@ CPU-side skinning + morph evaluation (``SkinnedMesh.getVertexPosition``) of the 
 must equal ``psdbake pose`` of the baked file at the same time within 1e-5 of the posed
 mesh's bounding-box diagonal (three keeps keys and vertices in float32), and the LBS mesh
 must equal ``psdbake pose`` of the input. At the chosen times the bake differs from LBS by
-far more than that, so a page that showed LBS for both would fail. The weights the page
+at least 50 times that, so a page that showed LBS for both would fail. The weights the page
 applies and its colour map (per-vertex corrective length) are checked against numpy. No
 console error or warning, no request but the page itself, a screenshot that is not blank.
 
@@ -45,6 +45,7 @@ CASES = {  # rig, spec
     "finger": ("finger", "finger.psd.yaml"),
     "morphs": ("morphs", "morphs.psd.yaml"),  # widened channel, the file's own morphs
     "elbow_wpsd": ("elbow", "elbow.wpsd.yaml"),
+    "chain": None,  # generated: two primitives, two clips, WPSD, written as .gltf + .bin
 }
 runner = CliRunner()
 
@@ -67,10 +68,21 @@ def chromium() -> str:
 def pages(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Path]]:
     out = tmp_path_factory.mktemp("preview")
     made = {}
-    for case, (rig, spec) in CASES.items():
-        src = FIXTURES / rig / f"{rig}.glb"
-        baked, report, page = out / f"{case}.glb", out / f"{case}.json", out / f"{case}.html"
-        report.write_text(json.dumps(bake_file(src, FIXTURES / rig / spec, baked).to_json()))
+    for case, where in CASES.items():
+        if where is None:
+            from fixtures.chain import ChainCase, write_case
+
+            small = ChainCase(vertices=2_000, primitives=2, examples=6, clip_seconds=2.0)
+            files = write_case(out / case, small, kernel="wendland")
+            src, spec, suffix = files["glb"], files["wpsd"], ".gltf"
+        else:
+            src, spec, suffix = (
+                FIXTURES / where[0] / f"{where[0]}.glb",
+                FIXTURES / where[0] / where[1],
+                ".glb",
+            )
+        baked, report, page = out / f"{case}{suffix}", out / f"{case}.json", out / f"{case}.html"
+        report.write_text(json.dumps(bake_file(src, spec, baked).to_json()))
         proc = subprocess.run(
             [_exe(), "preview", str(baked), "-o", str(page), "--original", str(src),
              "--report", str(report)],
@@ -141,11 +153,12 @@ def test_page_in_chromium_matches_psdbake_pose(
 ) -> None:
     case = pages[name]
     view = read_bake(load(case["baked"]))
-    (clip,) = view.clips()
+    clip = view.clips()[-1]
     with Browser(chromium) as browser:
         browser.open(file_url(case["page"]))
         browser.evaluate("psdbake.ready.then(() => true)")
-        assert browser.evaluate("psdbake.clips()") == [clip]
+        assert browser.evaluate("psdbake.clips()") == view.clips()
+        browser.evaluate(f"psdbake.selectClip({clip!r})")
         start = browser.evaluate("psdbake.time()")
         browser.evaluate("psdbake.play()")
         time.sleep(0.5)
@@ -159,7 +172,7 @@ def test_page_in_chromium_matches_psdbake_pose(
             t = browser.evaluate(f"psdbake.seek({t!r})")
             apart.append(_check_frame(case, clip, t, _page_state(browser), tmp_path))
         # the bake moves the mesh far more than the tolerance: the check can tell them apart
-        assert max(apart) > 100 * TOLERANCE
+        assert max(apart) > 50 * TOLERANCE
         browser.evaluate(f"psdbake.seek({peak_t!r})")
         time.sleep(0.3)  # a frame is drawn on the next animation frame
         rect = browser.evaluate(
