@@ -1,7 +1,7 @@
 """``psdbake preview``: the page in a real browser (headless Chromium, software WebGL2).
 
 The page is written by the installed command and opened from a file:// URL. The test plays
-the clip for half a second, pauses, and reads the meshes back from the page: three.js's
+the clip until it has advanced 0.1 s, pauses, and reads the meshes back from the page: three.js's
 CPU-side skinning + morph evaluation (``SkinnedMesh.getVertexPosition``) of the baked mesh
 must equal ``psdbake pose`` of the baked file at the same time within 1e-5 of the posed
 mesh's bounding-box diagonal (three keeps keys and vertices in float32), and the LBS mesh
@@ -161,7 +161,9 @@ def test_page_in_chromium_matches_psdbake_pose(
         browser.evaluate(f"psdbake.selectClip({clip!r})")
         start = browser.evaluate("psdbake.time()")
         browser.evaluate("psdbake.play()")
-        time.sleep(0.5)
+        deadline = time.monotonic() + 30  # software rendering on a shared CPU: frames are slow
+        while browser.evaluate("psdbake.time()") < start + 0.1 and time.monotonic() < deadline:
+            time.sleep(0.1)
         played = browser.evaluate("psdbake.pause()")
         assert played > start + 0.1, "the clip did not play"
         apart = [_check_frame(case, clip, played, _page_state(browser), tmp_path)]
