@@ -201,9 +201,31 @@ def test_page_without_original_holds_psdbake_targets_at_zero(
         browser.evaluate("psdbake.ready.then(() => true)")
         t = browser.evaluate("psdbake.seek(0.75)")
         apart = _check_frame(case, clip, t, _page_state(browser), tmp_path)
-        # by hand: weights come from the sliders, not the clip
-        browser.evaluate("psdbake.handPose([1, 0, 0, 0])")
-        assert browser.evaluate("psdbake.weights()") == [1, 0, 0, 0]
+        # overlay: both meshes in place, LBS drawn as wireframe; the bake is unchanged
+        browser.evaluate(
+            "(() => { const r = document.querySelector('input[value=overlay]');"
+            " r.checked = true; r.dispatchEvent(new Event('change')); })()"
+        )
+        layout = browser.evaluate(
+            "(() => { const m = psdbakePage.models(); return [m.baked.holder.position.length(),"
+            " m.original.model.holder.position.length(),"
+            " m.original.model.meshes.every((x) => x.material.wireframe)]; })()"
+        )
+        assert layout == [0, 0, True]
+        _check_frame(case, clip, t, _page_state(browser), tmp_path)
+        # one slider per psdbake target; moving one poses that weight by hand
+        names = browser.evaluate(
+            "Array.from(document.querySelectorAll('#sliders input')).map((s) => s.title)"
+        )
+        assert names == read_bake(load(case["baked"])).target_names
+        before = browser.evaluate("psdbake.weights()")
+        browser.evaluate(
+            "(() => { const s = document.querySelectorAll('#sliders input')[1];"
+            " s.value = '0.625'; s.dispatchEvent(new Event('input')); })()"
+        )
+        after = browser.evaluate("psdbake.weights()")
+        assert after == [before[0], 0.625, *before[2:]]
+        assert browser.evaluate("document.getElementById('hand').checked") is True
         problems = browser.problems()
     assert apart > 100 * TOLERANCE
     assert problems == []
