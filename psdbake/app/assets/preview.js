@@ -147,6 +147,11 @@
       const d = targets[DATA.first + m];
       const w = mesh.morphTargetInfluences[DATA.first + m];
       if (!d || w === 0) continue;
+      if (!d.isInterleavedBufferAttribute && !d.normalized && d.itemSize === 3) {
+        const a = d.array; // the common case, without a call per component
+        for (let k = 0; k < 3 * n; k++) sum[k] += w * a[k];
+        continue;
+      }
       for (let i = 0; i < n; i++) {
         sum[3 * i] += w * d.getX(i);
         sum[3 * i + 1] += w * d.getY(i);
