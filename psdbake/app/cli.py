@@ -1,8 +1,7 @@
 """The ``psdbake`` command line (typer). Parsing, calls into the library, printing; no logic.
 
 Commands: ``inspect``, ``pose``, ``bake``, ``check``, ``schema``, ``diff``, ``plot``,
-``preview``. Global options
-``--version`` and ``--debug`` come before the command.
+``preview``. Global options ``--version`` and ``--debug`` come before the command.
 
 Errors: a :class:`~psdbake.errors.PsdbakeError` prints one line ``psdbake: <message>`` on
 stderr (the message names the file) and exits with ``error.exit_code`` (2 for input errors,

@@ -88,7 +88,7 @@ def render_report(report: BakeReport) -> Group:
 
 
 def render_curves(rows: list[dict]) -> Group:
-    """``inspect --curves``: a table per psdbake target (rows from summary.curve_rows)."""
+    """``inspect --curves``: a table per psdbake target (rows from bake.curves.curve_rows)."""
     tables = []
     for mesh, target in dict.fromkeys((r["mesh"], r["target"]) for r in rows):
         table = Table(title=f"{target} (mesh {mesh})", title_justify="left")
