@@ -258,7 +258,7 @@ def meshopt_glb(glb: bytes, path: Path | None = None) -> bytes:
             packed = meshopt.encode_gltf_buffer(rows, mode)
         out.extend(b"\0" * (-len(out) % 4))
         fallback += (start - fallback) % 8
-        ext = {"buffer": 0, "byteOffset": len(out), "byteLength": len(packed)}
+        ext: dict[str, int | str] = {"buffer": 0, "byteOffset": len(out), "byteLength": len(packed)}
         ext.update({"byteStride": stride, "count": length // stride, "mode": mode})
         out.extend(packed)
         view.update({"buffer": 1, "byteOffset": fallback})
