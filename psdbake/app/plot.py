@@ -117,12 +117,13 @@ def figure(view: BakeView, clip: str | None = None, report: dict | None = None) 
         clips = [clip]
     if not clips:
         raise InputError(f"plot: mesh {view.mesh_name!r} has no driver curves (no clip baked)")
-    panels = []
+    panels: list[tuple[str, str, dict | None]] = []
     for name in clips:
-        panels.append(("weights", name))
-        if report_clip(report, name) is not None:
-            panels.append(("error", name))
-    heights = [PANEL_INCHES[1] if kind == "weights" else ERROR_INCHES for kind, _ in panels]
+        panels.append(("weights", name, None))
+        entry = report_clip(report, name)
+        if report is not None and entry is not None:
+            panels.append(("error", name, {**entry, "tolerance": float(report["tolerance"])}))
+    heights = [PANEL_INCHES[1] if kind == "weights" else ERROR_INCHES for kind, _, _ in panels]
     fig, axes = plt.subplots(
         len(panels),
         1,
@@ -133,13 +134,13 @@ def figure(view: BakeView, clip: str | None = None, report: dict | None = None) 
     )
     cmap = plt.get_cmap("tab10" if len(view.target_names) <= 10 else "tab20")
     colors = [cmap(m % cmap.N) for m in range(len(view.target_names))]
-    for ax, (kind, name) in zip(axes[:, 0], panels, strict=True):
+    for ax, (_kind, name, errors) in zip(axes[:, 0], panels, strict=True):
         curves = view.curves_of(name)
-        if kind == "weights":
+        if errors is None:
             _weights_panel(ax, curves, colors)
             ax.set_title(f"clip {name!r}: driver curves of {len(curves)} psdbake targets")
         else:
-            _error_panel(ax, report_clip(report, name), float(report["tolerance"]))
+            _error_panel(ax, errors, errors["tolerance"])
             ax.set_xlim(*axes_limits(curves))
         ax.set_xlabel("time (s)")
     fig.suptitle(f"mesh {view.mesh_name!r}: {view.describe()}")
