@@ -227,6 +227,11 @@ class OutputSpec(_Model):
     target_prefix: str = "psd_"
     sparse: Literal["auto", "always", "never"] = "auto"
     max_targets: Annotated[int, Field(ge=1, le=1024)] = 64
+    #: morph_targets: correctives as targets + driver curves; joints: helper joints (skinning
+    #: only, an approximation; bake.helpers_bake)
+    encoding: Literal["morph_targets", "joints"] = "morph_targets"
+    #: joints: how many helper joints (auto: the fewest of 2, 4, 8, 16 that suffice)
+    helper_joints: Literal["auto"] | Annotated[int, Field(ge=1, le=64)] = "auto"
 
 
 class Spec(_Model):

@@ -173,6 +173,15 @@ class DriverEvaluator:
     ) -> np.ndarray:
         """Target weights (P, M) from local node rotations (x, y, z, w), translations and the
         mesh's morph weights, keyed by node name; unlisted nodes are at rest."""
+        return self.weights(self.values_from_locals(rotations, translations, morph_weights))
+
+    def values_from_locals(
+        self,
+        rotations: dict[str, ArrayLike] | None = None,
+        translations: dict[str, ArrayLike] | None = None,
+        morph_weights: ArrayLike | None = None,
+    ) -> list[np.ndarray]:
+        """Per-control values (step 1) from local node TRS, as :meth:`weights_from_locals`."""
         rotations = {k: np.atleast_2d(v) for k, v in (rotations or {}).items()}
         translations = {k: np.atleast_2d(v) for k, v in (translations or {}).items()}
         given = [*rotations.values(), *translations.values()]
@@ -196,4 +205,4 @@ class DriverEvaluator:
                     np.atleast_2d(morph_weights), (poses, len(np.atleast_2d(morph_weights)[0]))
                 )
                 values.append(w[:, c["target"]] - c["rest_value"])
-        return self.weights(values)
+        return values

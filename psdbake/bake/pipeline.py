@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from psdbake.bake import drivers, metadata, write
+from psdbake.bake import drivers, helpers_run, metadata, write
 from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
 from psdbake.bake.examples import NOISE_FLOOR, Example, residual, resolve_example
 from psdbake.bake.normals import (
@@ -422,6 +422,8 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
             "to bake; are the sculpts the posed mesh itself?",
             path=spec.path,
         )
+    if spec.output.encoding == "joints":  # helper joints instead of targets
+        return helpers_run.bake_helpers(prep, frames, enc, timer)
     if spec.solver.method == "psd":
         names = [
             f"{spec.output.target_prefix}{n}"

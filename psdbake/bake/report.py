@@ -57,6 +57,8 @@ class BakeReport:
     spec: str | None = None
     output: str | None = None
     read_files: list[str] = field(default_factory=list)
+    #: output.encoding joints: helper count, influences, per-clip max/RMS errors (bake.helpers_bake)
+    helpers: dict | None = None
 
     def to_json(self) -> dict:
         data = asdict(self)

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from psdbake.bake.drivers import ExistingChannel, MergedChannel, merge_weights, narrow
+from psdbake.bake.helpers_write import strip_joints_bake
 from psdbake.gltf.accessors import ARRAY_BUFFER, add_accessor, read_accessor
 from psdbake.gltf.document import Document
 from psdbake.gltf.references import accessor_refs, remove_accessors
@@ -213,6 +214,8 @@ def strip_bake(doc: Document, mesh_index: int) -> int:
     mesh = doc.json["meshes"][mesh_index]
     extras = mesh.get("extras")
     meta = extras.get(META_KEY) if isinstance(extras, dict) else None
+    if (helpers := strip_joints_bake(doc, mesh_index, meta)) is not None:
+        return helpers
     if not isinstance(meta, dict) or "targets" not in meta:
         return 0
     first, count = int(meta["targets"]["first"]), int(meta["targets"]["count"])
