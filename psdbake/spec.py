@@ -232,6 +232,9 @@ class OutputSpec(_Model):
     encoding: Literal["morph_targets", "joints"] = "morph_targets"
     #: joints: how many helper joints (auto: the fewest of 2, 4, 8, 16 that suffice)
     helper_joints: Literal["auto"] | Annotated[int, Field(ge=1, le=64)] = "auto"
+    #: joints: most influences per vertex, helpers included (4: JOINTS_0 only, for engines
+    #: that read one set, such as three.js and glTFast)
+    max_influences: Annotated[int, Field(ge=4, le=8)] = 8
 
 
 class Spec(_Model):

@@ -86,6 +86,8 @@ class FitInput:
     joint_mats: np.ndarray
     inverse_binds: np.ndarray
     residual: np.ndarray
+    #: (S,) helper influences each vertex may take (None: as many as the fit allows)
+    free_slots: np.ndarray | None = None
 
     def parent_weight(self, joint: int) -> np.ndarray:
         """(S,) the original weight of every vertex on skin joint ``joint``."""
@@ -168,7 +170,10 @@ def _candidates(
     order = np.argsort(d2, axis=1, kind="stable")[:, :slots]
     ok = np.isfinite(np.take_along_axis(d2, order, axis=1))
     # vertices carrying no residual keep no helper (no influence slot spent on nothing)
-    ok &= (labels >= 0)[:, None] | (np.take_along_axis(d2, order, axis=1) < 0)
+    energy = (data.residual**2).sum(axis=(0, 2))
+    ok &= (energy > ENERGY_FLOOR * energy.max(initial=0.0))[:, None]
+    if data.free_slots is not None:
+        ok &= np.arange(order.shape[1])[None] < data.free_slots[:, None]
     cand = np.where(ok, order, -1)
     return cand, upper
 
@@ -176,8 +181,8 @@ def _candidates(
 def _one(b, rot, trans, u, pivot, h: int, idx: np.ndarray) -> np.ndarray:
     """(F, n, 3) ``B_fh (D_fh u_ih - u_ih)`` per unit weight, helper h on vertices idx."""
     rel = u[idx, h] - pivot[h]
-    moved = np.einsum("fab,nb->fna", rot[:, h], rel) - rel[None] + trans[:, h, None]
-    return np.einsum("fab,fnb->fna", b[:, h], moved)
+    moved = rel @ rot[:, h].transpose(0, 2, 1) - rel[None] + trans[:, h, None]
+    return moved @ b[:, h].transpose(0, 2, 1)
 
 
 def _model(parts: tuple, weights: np.ndarray, idx: np.ndarray) -> np.ndarray:
@@ -197,8 +202,8 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, a: np.ndarray) -> tuple[np.ndarray
     """Weighted rigid fit per frame: ``R src + T ~ dst``; src (n, 3), dst (F, n, 3), a (n,)."""
     a = a / a.sum()
     s_mean = a @ src
-    d_mean = np.einsum("n,fna->fa", a, dst)
-    cov = np.einsum("n,na,fnb->fab", a, src - s_mean, dst - d_mean[:, None])
+    d_mean = a @ dst  # (F, 3)
+    cov = ((src - s_mean) * a[:, None]).T @ (dst - d_mean[:, None])  # (F, 3, 3)
     uu, _, vt = np.linalg.svd(cov)
     v, ut = vt.transpose(0, 2, 1), uu.transpose(0, 2, 1)
     fix = np.ones((cov.shape[0], 3))
@@ -219,7 +224,7 @@ def _fit_transforms(data: FitInput, parts: tuple, weights: np.ndarray, model: np
             rot[:, h], trans[:, h] = np.eye(3), 0.0
         else:
             rem = data.residual[:, members] - (model[:, members] - old)
-            local = np.einsum("fab,fnb->fna", np.linalg.inv(b[:, h]), rem)
+            local = rem @ np.linalg.inv(b[:, h]).transpose(0, 2, 1)
             src = u[members, h]
             r, t = _kabsch(src, src[None] + local / w[None, :, None], w**2)
             # D u = R u + (c + t - R c) = R u + T
@@ -244,8 +249,9 @@ def _fit_weights(
             vi, mi = np.nonzero(valid & (c == h))
             if vi.size:
                 a[:, vi, mi] = _one(b, rot, trans, u, pivot, h, vi + s)
-        gram = np.einsum("fnka,fnla->nkl", a, a)
-        rhs = np.einsum("fnka,fna->nk", a, data.residual[:, s:e])
+        flat = a.transpose(1, 2, 0, 3).reshape(e - s, slots, -1)  # (n, slots, 3F)
+        gram = flat @ flat.transpose(0, 2, 1)
+        rhs = (flat @ data.residual[:, s:e].transpose(1, 0, 2).reshape(e - s, -1, 1))[..., 0]
         diag = np.einsum("nkk->nk", gram)
         gram += WEIGHT_RIDGE * (diag.mean(axis=1) + 1e-30)[:, None, None] * np.eye(slots)
         ub = np.where(valid, np.take_along_axis(upper[s:e], c, axis=1), 0.0)
@@ -276,6 +282,7 @@ def displacement(
         data.joint_mats[frames],
         data.inverse_binds,
         data.residual[frames],
+        data.free_slots,
     )
     b, u = _frames(sub, fit.parent)
     parts = (b, u, fit.pivot, rotation, translation)

@@ -46,7 +46,12 @@ class HelperProblem:
 
 
 def helper_input(
-    rig, poses: list[NodePose], deltas: np.ndarray, support: np.ndarray, clip_frames: int
+    rig,
+    poses: list[NodePose],
+    deltas: np.ndarray,
+    support: np.ndarray,
+    clip_frames: int,
+    max_influences: int = MAX_INFLUENCES,
 ) -> HelperProblem:
     """Fit input at the frames of ``poses`` (stacked: clip samples, then example poses).
 
@@ -61,8 +66,8 @@ def helper_input(
     for f in range(len(mats)):  # per frame, vectorized over the vertices
         lin = blend_matrices(joints, weights, mats[f])[:, :, :3]
         residual[f] = posed_residual(lin[None], deltas[f][None])[0]
-    used = (weights > 0).sum(axis=1).max(initial=0)
-    slots = int(min(MAX_HELPER_SLOTS, MAX_INFLUENCES - used))
+    free = np.clip(max_influences - (weights > 0).sum(axis=1), 0, MAX_HELPER_SLOTS)
+    slots = int(free.max(initial=0))
     data = FitInput(
         mesh.positions[support],
         joints,
@@ -70,8 +75,9 @@ def helper_input(
         mats,
         rig.skin.inverse_binds,
         residual,
+        free,
     )
-    return HelperProblem(data, support, clip_frames, max(slots, 0))
+    return HelperProblem(data, support, clip_frames, slots)
 
 
 def choose_helpers(problem: HelperProblem, setting: int | str, tolerance: float) -> HelperFit:

@@ -20,7 +20,6 @@ from psdbake.bake import helpers_write as hw
 from psdbake.bake import metadata
 from psdbake.bake.helpers import HelperFit, displacement
 from psdbake.bake.helpers_bake import (
-    MAX_INFLUENCES,
     HelperProblem,
     choose_helpers,
     curve_deltas,
@@ -47,12 +46,14 @@ def bake_helpers(prep, frames, enc, timer) -> BakeReport:
     rig, spec, mesh = prep.rig, prep.spec, prep.rig.mesh
     n_clip = sum(len(f.times) for f in frames)
     with timer("helpers"):
+        limit = spec.output.max_influences
         problem = helper_input(
-            rig, fit_poses(prep, frames), frame_deltas(enc, n_clip), enc.support, n_clip
+            rig, fit_poses(prep, frames), frame_deltas(enc, n_clip), enc.support, n_clip, limit
         )
         if problem.slots < 1:
             raise SpecError(
-                f"mesh {mesh.name!r} already uses {MAX_INFLUENCES} influences per vertex: "
+                f"mesh {mesh.name!r} already uses {limit} influences per vertex "
+                "(output.max_influences): "
                 "no slot is left for helper joints; use output.encoding: morph_targets",
                 path=spec.path,
             )

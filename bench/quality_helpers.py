@@ -1,0 +1,277 @@
+"""Helper-joint bake (output.encoding: joints) against the truth, LBS and the morph bake.
+
+`python bench/quality_helpers.py [--quick]` (`make quality-helpers`). For each rig:
+
+- **Fox, CesiumMan** (Khronos samples in ../shared/gltf-samples; skipped when absent): the
+  truth is dual-quaternion skinning (fixtures/truth.py, no bulge). Examples are the even
+  keyframes of the clips (sculpt = the truth there), controls: every skin joint (rotvec).
+  Held-out poses are the odd keyframes, which no sculpt saw.
+- **elbow, shoulder, finger** (procedural fixtures, `make fixtures`): the fixtures' own PSD
+  specs and sculpts (DQS + crease bulge); held-out poses are the clip's keyframes and the
+  midpoints between them, minus the example poses.
+
+Each rig is baked twice with `bake_file`: `morph_targets` (exact PSD) and `joints` with
+K helpers (K in the sweep; <= 8 influences per vertex). The baked files are read back and
+posed at the held-out times (`pose_mesh_frames`), so what is measured is what a file
+plays. Errors: vertex distance relative to the bind-pose bounding-box diagonal, RMS over
+all vertices and held-out poses, and the max; "x LBS" divides by LBS alone's RMS. Bake
+seconds are in-process stage sums from the reports (noisy on a shared machine: compare the
+two encodings of one rig, measured back to back).
+
+Writes bench/out/quality_helpers/results.json and tables.md, and the plot
+bench/plots/error_vs_helpers.png (held-out RMS / LBS against K per rig).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from fixtures.sculpts import TABLES  # noqa: E402
+from fixtures.truth import lbs_pose, load_rig, truth_pose  # noqa: E402
+from psdbake.bake.pipeline import bake_file  # noqa: E402
+from psdbake.rig.clips import sample_clip  # noqa: E402
+from psdbake.rig.evaluate import pose_mesh_frames  # noqa: E402
+
+OUT = ROOT / "bench" / "out" / "quality_helpers"
+PLOTS = ROOT / "bench" / "plots"
+SAMPLES = ROOT.parent / "shared" / "gltf-samples"
+SWEEP = (1, 2, 4, 8, 16)
+GOAL_K, GOAL_RATIO = 16, 0.5
+
+
+def _sample_case(name: str, path: Path, folder: Path) -> dict:
+    """Examples at the even keyframes of every clip (DQS sculpts); held out: the odd ones."""
+    rig = load_rig(path)
+    folder.mkdir(parents=True, exist_ok=True)
+    examples, held = [], []
+    for clip in rig.clips:
+        keys = clip.keyframe_times()
+        for i, t in enumerate(keys):
+            if i % 2:
+                held.append((clip.index, float(t)))
+                continue
+            pose = sample_clip(rig.skeleton, clip, np.array([t]))
+            sculpt = folder / f"{clip.index}_{i}.npy"
+            np.save(sculpt, truth_pose(rig, pose).astype(np.float32))
+            examples.append(
+                {
+                    "name": f"c{clip.index}_k{i}",
+                    "pose": {"animation": clip.index, "time": float(t)},
+                    "sculpt": str(sculpt),
+                }
+            )
+    spec = {
+        "psdbake": 1,
+        "mesh": 0,
+        "solver": {"method": "psd"},
+        "controls": "all",
+        "examples": examples,
+    }
+    return {"name": name, "glb": path, "spec": spec, "held": held, "bulges": ()}
+
+
+def _fixture_case(name: str) -> dict:
+    folder = ROOT / "fixtures" / name
+    spec = yaml.safe_load((folder / f"{name}.psd.yaml").read_text())
+    for e in spec["examples"]:
+        if "sculpt" in e:
+            e["sculpt"] = str(folder / e["sculpt"])
+    rig = load_rig(folder / f"{name}.glb")
+    example_times = {(e["pose"].get("animation"), e["pose"].get("time")) for e in spec["examples"]}
+    held = []
+    for clip in rig.clips:
+        keys = clip.keyframe_times()
+        times = np.unique(np.concatenate([keys, 0.5 * (keys[1:] + keys[:-1])]))
+        held += [
+            (clip.index, float(t))
+            for t in times
+            if (clip.name, float(t)) not in example_times and t > 0
+        ]
+    return {
+        "name": name,
+        "glb": folder / f"{name}.glb",
+        "spec": spec,
+        "held": held,
+        "bulges": TABLES[name].bulges,
+    }
+
+
+def _poses(rig, held: list[tuple[int, float]]):
+    for clip_index, t in held:
+        clip = next(c for c in rig.clips if c.index == clip_index)
+        yield sample_clip(rig.skeleton, clip, np.array([t]))
+
+
+def _played(glb: Path, held) -> np.ndarray:
+    """(P, V, 3) what the baked file plays at the held-out times."""
+    rig = load_rig(glb)
+    return np.stack(
+        [
+            pose_mesh_frames(rig.mesh, rig.skeleton, rig.skin, p, rig.mesh_node)[0]
+            for p in _poses(rig, held)
+        ]
+    )
+
+
+def _stats(err: np.ndarray, diag: float) -> tuple[float, float]:
+    return float(np.sqrt(np.mean(err**2)) / diag), float(err.max() / diag)
+
+
+def _bake(case: dict, output: dict, folder: Path, tag: str) -> tuple[Path, dict]:
+    spec = dict(case["spec"], output=output)
+    spec_path = folder / f"{tag}.yaml"
+    spec_path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    out = folder / f"{tag}.glb"
+    report = bake_file(case["glb"], spec_path, out, force=True).to_json()
+    return out, report
+
+
+def run_case(case: dict, sweep: tuple[int, ...]) -> list[dict]:
+    folder = OUT / case["name"]
+    folder.mkdir(parents=True, exist_ok=True)
+    rig = load_rig(case["glb"])
+    diag = rig.bbox_diagonal()
+    truth = np.stack([truth_pose(rig, p, case["bulges"]) for p in _poses(rig, case["held"])])
+    lbs = np.stack([lbs_pose(rig, p) for p in _poses(rig, case["held"])])
+    lbs_rms, lbs_max = _stats(np.linalg.norm(lbs - truth, axis=2), diag)
+    rows = []
+    t0 = time.perf_counter()
+    glb, rep = _bake(case, {"encoding": "morph_targets"}, folder, "morph")
+    morph_s = time.perf_counter() - t0
+    err = np.linalg.norm(_played(glb, case["held"]) - truth, axis=2)
+    rms, mx = _stats(err, diag)
+    base = {"rig": case["name"], "held_out": len(case["held"]), "lbs_rms": lbs_rms}
+    base["lbs_max"] = lbs_max
+    rows.append(
+        {
+            **base,
+            "encoding": "morph_targets",
+            "helpers": 0,
+            "rms": rms,
+            "max": mx,
+            "targets": rep["totals"]["targets_added"],
+            "seconds": morph_s,
+            "influences": None,
+        }
+    )
+    for k in sweep:
+        t0 = time.perf_counter()
+        glb, rep = _bake(case, {"encoding": "joints", "helper_joints": k}, folder, f"joints_{k}")
+        secs = time.perf_counter() - t0
+        err = np.linalg.norm(_played(glb, case["held"]) - truth, axis=2)
+        rms, mx = _stats(err, diag)
+        clips = rep["helpers"]["clips"]
+        rows.append(
+            {
+                **base,
+                "encoding": "joints",
+                "helpers": rep["helpers"]["count"],
+                "rms": rms,
+                "max": mx,
+                "targets": rep["totals"]["targets_added"],
+                "seconds": secs,
+                "influences": rep["helpers"]["influences"],
+                "vs_exact_max": max(c["max_error"] for c in clips) / diag,
+                "vs_exact_rms": float(np.sqrt(np.mean([c["rms_error"] ** 2 for c in clips])))
+                / diag,
+                "live_rms": float(np.sqrt(np.mean([c["live_rms_error"] ** 2 for c in clips])))
+                / diag,
+                "x_morph_seconds": secs / morph_s,
+            }
+        )
+        print(
+            f"{case['name']:10s} K={k:2d} held RMS {rms:.3e} ({rms / lbs_rms:.3f}x LBS) "
+            f"{secs:.1f}s ({secs / morph_s:.1f}x morph)",
+            flush=True,
+        )
+    return rows
+
+
+def tables(rows: list[dict]) -> str:
+    out = [
+        "| rig | held-out poses | LBS RMS | morph (exact PSD) RMS | K | influences | helpers RMS "
+        "| x LBS | helpers max | vs exact max / RMS | live RMS | bake s (x morph) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---|",
+    ]
+    for rig in dict.fromkeys(r["rig"] for r in rows):
+        morph = next(r for r in rows if r["rig"] == rig and r["encoding"] == "morph_targets")
+        for r in (r for r in rows if r["rig"] == rig and r["encoding"] == "joints"):
+            out.append(
+                f"| {rig} | {r['held_out']} | {r['lbs_rms']:.2e} | {morph['rms']:.2e} "
+                f"({morph['rms'] / r['lbs_rms']:.2f}x) | {r['helpers']} | {r['influences']} | "
+                f"{r['rms']:.2e} | **{r['rms'] / r['lbs_rms']:.2f}** | {r['max']:.2e} | "
+                f"{r['vs_exact_max']:.2e} / {r['vs_exact_rms']:.2e} | {r['live_rms']:.2e} | "
+                f"{r['seconds']:.1f} ({r['x_morph_seconds']:.1f}x) |"
+            )
+    return "\n".join(out) + "\n"
+
+
+def plot(rows: list[dict]) -> Path | None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib missing: no plot")
+        return None
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for rig in dict.fromkeys(r["rig"] for r in rows):
+        pts = [
+            (r["helpers"], r["rms"] / r["lbs_rms"])
+            for r in rows
+            if r["rig"] == rig and r["encoding"] == "joints"
+        ]
+        morph = next(r for r in rows if r["rig"] == rig and r["encoding"] == "morph_targets")
+        line = ax.plot(*zip(*pts, strict=True), marker="o", label=rig)[0]
+        ax.axhline(morph["rms"] / morph["lbs_rms"], color=line.get_color(), ls=":", lw=1)
+    ax.axhline(GOAL_RATIO, color="k", ls="--", lw=1, label="goal 0.5x LBS")
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("helper joints K")
+    ax.set_ylabel("held-out RMS / LBS RMS")
+    ax.set_title("Helper-joint bake vs truth (dotted: exact morph-target bake)")
+    ax.legend(fontsize=8)
+    PLOTS.mkdir(parents=True, exist_ok=True)
+    path = PLOTS / "error_vs_helpers.png"
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="elbow only, K in 2, 8")
+    args = parser.parse_args(argv)
+    cases = [_fixture_case("elbow")]
+    sweep = (2, 8) if args.quick else SWEEP
+    if not args.quick:
+        cases += [_fixture_case("shoulder"), _fixture_case("finger")]
+        for name, rel in (
+            ("Fox", "Fox/glTF-Binary/Fox.glb"),
+            ("CesiumMan", "CesiumMan/glTF-Binary/CesiumMan.glb"),
+        ):
+            if (SAMPLES / rel).exists():
+                cases.insert(0, _sample_case(name, SAMPLES / rel, OUT / name / "sculpts"))
+            else:
+                print(f"{SAMPLES / rel} absent: {name} skipped")
+    rows = [row for case in cases for row in run_case(case, sweep)]
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "results.json").write_text(json.dumps(rows, indent=1, default=str))
+    (OUT / "tables.md").write_text(tables(rows))
+    print(tables(rows))
+    print(plot(rows))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,263 @@
+"""output.encoding: joints: the helper-joint fit, the written rig, live drivers, re-bake.
+
+The elbow fixture with its own DQS + bulge sculpts (fixtures/elbow/elbow.psd.yaml) is baked
+with ``encoding: joints``; the exact reference is the same spec baked as morph targets (exact
+PSD within its tolerance, 2e-4 model units here).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from gltf_validator import validate_many
+from scipy.spatial.transform import Rotation
+from test_rig_three import compare_with_three
+
+from psdbake.bake.helpers import FitInput, fit_helpers
+from psdbake.bake.helpers_meta import HelperEvaluator
+from psdbake.bake.helpers_write import influence_table
+from psdbake.bake.pipeline import bake_file, prepare
+from psdbake.errors import SpecError
+from psdbake.gltf.document import load
+from psdbake.rig.clips import read_clips, sample_clip
+from psdbake.rig.evaluate import pose_mesh_frames
+from psdbake.rig.mesh import read_mesh
+from psdbake.rig.skeleton import read_skeleton, read_skin
+from psdbake.spec import load_spec
+
+ROOT = Path(__file__).resolve().parent.parent
+ELBOW = ROOT / "fixtures" / "elbow"
+
+
+def _spec(tmp: Path, name: str, **output) -> Path:
+    spec = yaml.safe_load((ELBOW / "elbow.psd.yaml").read_text())
+    for e in spec["examples"]:
+        e["sculpt"] = str(ELBOW / e["sculpt"])
+    spec["output"] = {**spec.get("output", {}), **output}
+    path = tmp / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    return path
+
+
+def _posed(path: Path, times: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(T, V, 3) the file posed along its first clip at ``times`` (default: 40 times)."""
+    doc = load(path)
+    mesh, skeleton = read_mesh(doc, 0), read_skeleton(doc)
+    clip = read_clips(doc)[0]
+    t = np.linspace(clip.start, clip.start + clip.duration, 40) if times is None else times
+    pose = sample_clip(skeleton, clip, t)
+    return t, pose_mesh_frames(mesh, skeleton, read_skin(doc, mesh.skin), pose, mesh.nodes[0])
+
+
+@pytest.fixture(scope="module")
+def baked(tmp_path_factory) -> dict:
+    tmp = tmp_path_factory.mktemp("helpers")
+    out = {"tmp": tmp}
+    for name, output in {
+        "morph": {},
+        "joints": {"encoding": "joints", "helper_joints": 4},
+        "joints4": {"encoding": "joints", "helper_joints": 4, "max_influences": 4},
+    }.items():
+        spec = _spec(tmp, name, **output)
+        glb = tmp / f"{name}.glb"
+        out[name] = (spec, glb, bake_file(ELBOW / "elbow.glb", spec, glb))
+    return out
+
+
+# --------------------------------------------------------------------------- the fit
+
+
+def _synthetic(seed: int = 3) -> tuple[FitInput, np.ndarray]:
+    """Two joints along x; the residual is what one known helper (parent joint 1, rigid
+    rotation about a pivot, weight = 0.6 x the parent weight) makes at 6 frames."""
+    rng = np.random.default_rng(seed)
+    p = rng.uniform([-1, -0.2, -0.2], [1, 0.2, 0.2], (300, 3))
+    w1 = np.clip(0.5 + p[:, 0], 0, 1)
+    joints = np.tile([0, 1], (300, 1))
+    weights = np.stack([1 - w1, w1], axis=1)
+    ibm = np.tile(np.eye(4), (2, 1, 1))
+    mats = np.tile(np.eye(4), (6, 2, 1, 1))
+    angles = np.linspace(0.1, 0.6, 6)
+    mats[:, 1, :3, :3] = Rotation.from_rotvec(np.outer(angles, [0, 0, 1])).as_matrix()
+    pivot = np.array([0.3, 0.0, 0.0])
+    d_rot = Rotation.from_rotvec(np.outer(angles * 0.5, [0, 1, 0])).as_matrix()
+    true_w = 0.6 * w1
+    # B = Lin(M_1 Q_1) = the joint rotation; displacement w B (R (u - c) - (u - c))
+    rel = p - pivot
+    disp = np.einsum("fab,nb->fna", d_rot, rel) - rel[None]
+    residual = true_w[None, :, None] * np.einsum("fab,fnb->fna", mats[:, 1, :3, :3], disp)
+    return FitInput(p, joints, weights, mats, ibm, residual), true_w
+
+
+def test_one_helper_recovers_a_helper_made_deformation() -> None:
+    data, _ = _synthetic()
+    scale = np.linalg.norm(data.residual, axis=2).max()
+    fit = fit_helpers(data, 1, 2)
+    assert fit.count == 1 and fit.parent.tolist() == [1]
+    # the model can represent the data exactly; alternating least squares converges slowly
+    # along the weight-vs-angle direction, so 12 iterations leave 1.4% (48 leave 1.0%)
+    assert fit.error.max() < 0.02 * scale
+    # helper weight is taken out of the parent's: never above it, never negative
+    parent_w = data.weights[:, 1]
+    assert np.all(fit.weights >= 0) and np.all(fit.weights[:, 0] <= parent_w + 1e-12)
+
+
+def test_more_helpers_fit_no_worse_on_the_elbow_and_beat_the_residual(baked) -> None:
+    """What the bake fits (report encoding_error) shrinks from LBS (the residual itself)."""
+    rep = baked["joints"][2]
+    assert rep.helpers["count"] == 4
+    assert rep.targets_added == 0
+    # the residual (LBS vs exact) on the elbow is 0.083 max; 4 helpers leave well under half
+    assert rep.encoding_error < 0.5 * 0.0833
+
+
+def test_influence_table_sorts_pads_and_normalizes() -> None:
+    j = np.array([[3, 1, 0, 0, 7, 8], [2, 0, 0, 0, 0, 0]])
+    w = np.array([[0.2, 0.5, 0.0, 0.0, 0.1, 0.2], [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
+    tj, tw = influence_table(j, w)
+    assert tj.shape == (2, 4)  # 4 non-zero at most: one set of four
+    assert tj[0].tolist()[:2] == [1, 3] or tj[0].tolist()[:2] == [1, 8]
+    assert tw.dtype == np.float32
+    assert np.all(np.abs(tw.sum(axis=1, dtype=np.float64) - 1) < 2e-7)
+    assert tj[1].tolist() == [2, 0, 0, 0]
+
+
+# --------------------------------------------------------------------------- the file
+
+
+def test_written_rig_plays_what_the_report_says(baked) -> None:
+    """Posing the written file (psdbake's reader: helpers as nodes, JOINTS_1/WEIGHTS_1) at
+    the clip's samples gives the error the report claims against exact PSD."""
+    _, morph_glb, _ = baked["morph"]
+    _, glb, rep = baked["joints"]
+    doc = load(glb)
+    assert all("targets" not in p for p in doc.json["meshes"][0]["primitives"])
+    mesh = read_mesh(doc, 0)
+    assert mesh.joints.shape[1] == rep.helpers["influences"] == 8
+    names = read_skeleton(doc).names
+    assert sum(n.startswith("psd_helper_") for n in names) == 4
+    t, helpers = _posed(glb)
+    _, exact = _posed(morph_glb, t)
+    err = np.linalg.norm(helpers - exact, axis=2).max()
+    claim = rep.helpers["clips"][0]["max_error"]
+    # the report's samples are 30 Hz + keys, these are 40 others: same size within 25%
+    # plus the exact bake's own tolerance
+    assert err <= 1.25 * claim + rep.tolerance
+    assert err >= 0.5 * claim
+
+
+def test_rest_pose_is_plain_skinning(baked) -> None:
+    """Helpers at rest: the file is the original mesh (weights moved, nothing else)."""
+    _, glb, _ = baked["joints"]
+    doc, doc0 = load(glb), load(ELBOW / "elbow.glb")
+    for d in (doc, doc0):
+        mesh, skel = read_mesh(d, 0), read_skeleton(d)
+        d.posed = pose_mesh_frames(mesh, skel, read_skin(d, mesh.skin), skel.rest_pose())[0]
+    diag = np.linalg.norm(np.ptp(doc0.posed, axis=0))
+    assert np.abs(doc.posed - doc0.posed).max() < 1e-6 * diag
+
+
+def test_live_drivers_reproduce_the_example_transforms(baked) -> None:
+    """At every example pose the metadata's PSD drivers give the fitted helper transforms;
+    at the rest pose, the rest transform (pivot, identity)."""
+    spec, glb, _ = baked["joints"]
+    doc = load(glb)
+    block = doc.json["meshes"][0]["extras"]["psdbake"]
+    ev = HelperEvaluator.from_block(block)
+    t_rest, q_rest = ev.locals_from_pose()
+    assert np.allclose(t_rest[0], ev.pivots, atol=1e-12)
+    assert np.allclose(np.abs(q_rest[0, :, 3]), 1.0, atol=1e-12)
+    prep = prepare(load(ELBOW / "elbow.glb"), load_spec(spec))
+    node = prep.rig.skeleton.names.index("lowerarm")
+    offset = 1  # solver order: rest first
+    for k, e in enumerate(prep.examples):
+        t, q = ev.locals_from_pose({"lowerarm": e.pose.rotation[0, node]})
+        assert np.allclose(t[0], ev.pivots + ev.translation[k + offset], atol=1e-6)
+        rv = Rotation.from_quat(q[0]).as_rotvec()
+        assert np.allclose(rv, ev.rotvec[k + offset], atol=1e-6)
+
+
+def test_bad_encoding_is_a_spec_error(tmp_path: Path) -> None:
+    spec = _spec(tmp_path, "bad", encoding="bones")
+    with pytest.raises(SpecError, match="encoding"):
+        load_spec(spec)
+    spec = _spec(tmp_path, "bad2", encoding="joints", helper_joints=0)
+    with pytest.raises(SpecError, match="helper_joints"):
+        load_spec(spec)
+
+
+def test_rebake_removes_helpers_exactly(baked) -> None:
+    """A morph bake of the joints file equals the morph bake of the original; a joints bake
+    of the joints file equals the first joints bake (nodes, skins, attributes, channels)."""
+    tmp = baked["tmp"]
+    morph_spec, morph_glb, _ = baked["morph"]
+    joints_spec, joints_glb, _ = baked["joints"]
+    again = tmp / "again_morph.glb"
+    rep = bake_file(joints_glb, morph_spec, again)
+    assert rep.rebaked
+    twice = tmp / "again_joints.glb"
+    assert bake_file(joints_glb, joints_spec, twice).rebaked
+    for a, b in ((morph_glb, again), (joints_glb, twice)):
+        ja, jb = load(a).json, load(b).json
+        for key in ("meshes", "animations", "nodes", "skins", "accessors", "scenes"):
+            assert ja[key] == jb[key], (b.name, key)
+    # and the original comes back: strip alone, then compare with the source file
+    from psdbake.bake.write import strip_bake
+
+    doc, src = load(joints_glb), load(ELBOW / "elbow.glb")
+    assert strip_bake(doc, 0) == 4
+    for key in ("meshes", "animations", "nodes", "skins", "scenes"):
+        assert doc.json[key] == src.json[key], key
+
+
+def test_validator_is_clean(baked, node_tools: Path) -> None:
+    src = ELBOW / "elbow.glb"
+    paths = [baked["joints"][1], baked["joints4"][1], src]
+    reports = validate_many(paths, node_tools)
+    for p in paths[:2]:
+        issues = reports[p.resolve()]["issues"]
+        assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"][:5]
+        # the original JOINTS/WEIGHTS/IBM accessors stay, unused, for an exact strip (infos)
+        codes = {m["code"] for m in issues["messages"]}
+        assert codes <= {"UNUSED_OBJECT"}
+
+
+def test_three_js_plays_a_four_influence_bake_like_psdbake(baked, node_tools: Path) -> None:
+    """three.js reads one JOINTS/WEIGHTS set: with max_influences 4 it agrees with psdbake."""
+    _, glb, rep = baked["joints4"]
+    assert rep.helpers["influences"] == 4
+    assert compare_with_three(node_tools, glb) < 1e-5
+
+
+@pytest.mark.slow
+def test_cli_bakes_joints_and_reports_helpers(tmp_path: Path) -> None:
+    spec = _spec(tmp_path, "cli", encoding="joints", helper_joints=2)
+    out, report = tmp_path / "o.glb", tmp_path / "r.json"
+    exe = Path(__file__).resolve().parent.parent / ".venv" / "bin" / "psdbake"
+    proc = subprocess.run(
+        [
+            str(exe),
+            "bake",
+            str(ELBOW / "elbow.glb"),
+            str(spec),
+            "-o",
+            str(out),
+            "--report",
+            str(report),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(report.read_text())
+    assert data["helpers"]["count"] == 2
+    assert data["totals"]["targets_added"] == 0
+    clip = data["helpers"]["clips"][0]
+    assert clip["rms_error"] < clip["max_error"]
+    assert "helper joints approximate" in proc.stderr
