@@ -4,7 +4,10 @@
 
 - **Fox, CesiumMan** (Khronos samples in ../shared/gltf-samples; skipped when absent): the
   truth is dual-quaternion skinning (fixtures/truth.py, no bulge). Examples are the even
-  keyframes of the clips (sculpt = the truth there), controls: every skin joint (rotvec).
+  keyframes of the clips (sculpt = the truth there; a looping clip's last key, equal to
+  its first, is left out), controls: every skin joint (rotvec), WPSD (with PSD and these
+  controls the exact morph bake itself reaches only 0.59x LBS on the Fox: the helpers
+  cannot beat the corrective they approximate; `--solver '{"method": "psd"}'`).
   Held-out poses are the odd keyframes, which no sculpt saw.
 - **elbow, shoulder, finger** (procedural fixtures, `make fixtures`): the fixtures' own PSD
   specs and sculpts (DQS + crease bulge); held-out poses are the clip's keyframes and the
@@ -49,7 +52,7 @@ SWEEP = (1, 2, 4, 8, 16)
 GOAL_K, GOAL_RATIO = 16, 0.5
 
 
-def _sample_case(name: str, path: Path, folder: Path) -> dict:
+def _sample_case(name: str, path: Path, folder: Path, method: str) -> dict:
     """Examples at the even keyframes of every clip (DQS sculpts); held out: the odd ones."""
     rig = load_rig(path)
     folder.mkdir(parents=True, exist_ok=True)
@@ -57,6 +60,8 @@ def _sample_case(name: str, path: Path, folder: Path) -> dict:
     for clip in rig.clips:
         keys = clip.keyframe_times()
         for i, t in enumerate(keys):
+            if i == len(keys) - 1 and i > 0:
+                continue  # a looping clip ends where it starts: a duplicate example pose
             if i % 2:
                 held.append((clip.index, float(t)))
                 continue
@@ -73,11 +78,20 @@ def _sample_case(name: str, path: Path, folder: Path) -> dict:
     spec = {
         "psdbake": 1,
         "mesh": 0,
-        "solver": {"method": "psd"},
+        "solver": {"method": method},
         "controls": "all",
         "examples": examples,
     }
-    return {"name": name, "glb": path, "spec": spec, "held": held, "bulges": ()}
+    # WPSD's low-rank basis needs more than the default 64 targets on CesiumMan
+    output = {"max_targets": 256} if method == "wpsd" else {}
+    return {
+        "name": f"{name} {method.upper()}",
+        "glb": path,
+        "spec": spec,
+        "held": held,
+        "bulges": (),
+        "output": output,
+    }
 
 
 def _fixture_case(name: str) -> dict:
@@ -128,7 +142,7 @@ def _stats(err: np.ndarray, diag: float) -> tuple[float, float]:
 
 
 def _bake(case: dict, output: dict, folder: Path, tag: str) -> tuple[Path, dict]:
-    spec = dict(case["spec"], output=output)
+    spec = dict(case["spec"], output={**case.get("output", {}), **output})
     spec_path = folder / f"{tag}.yaml"
     spec_path.write_text(yaml.safe_dump(spec, sort_keys=False))
     out = folder / f"{tag}.glb"
@@ -137,7 +151,7 @@ def _bake(case: dict, output: dict, folder: Path, tag: str) -> tuple[Path, dict]
 
 
 def run_case(case: dict, sweep: tuple[int, ...]) -> list[dict]:
-    folder = OUT / case["name"]
+    folder = OUT / case["name"].replace(" ", "_")
     folder.mkdir(parents=True, exist_ok=True)
     rig = load_rig(case["glb"])
     diag = rig.bbox_diagonal()
@@ -252,6 +266,8 @@ def plot(rows: list[dict]) -> Path | None:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="elbow only, K in 2, 8")
+    parser.add_argument("--rigs", nargs="*", help="only these rigs (names as in the table)")
+    parser.add_argument("--helpers", nargs="*", type=int, help="helper counts to sweep")
     args = parser.parse_args(argv)
     cases = [_fixture_case("elbow")]
     sweep = (2, 8) if args.quick else SWEEP
@@ -262,9 +278,13 @@ def main(argv: list[str] | None = None) -> None:
             ("CesiumMan", "CesiumMan/glTF-Binary/CesiumMan.glb"),
         ):
             if (SAMPLES / rel).exists():
-                cases.insert(0, _sample_case(name, SAMPLES / rel, OUT / name / "sculpts"))
+                for method in ("wpsd", "psd"):
+                    cases.insert(0, _sample_case(name, SAMPLES / rel, OUT / name, method))
             else:
                 print(f"{SAMPLES / rel} absent: {name} skipped")
+    if args.rigs:
+        cases = [c for c in cases if c["name"] in args.rigs]
+    sweep = tuple(args.helpers) if args.helpers else sweep
     rows = [row for case in cases for row in run_case(case, sweep)]
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "results.json").write_text(json.dumps(rows, indent=1, default=str))

@@ -230,7 +230,7 @@ class OutputSpec(_Model):
     #: morph_targets: correctives as targets + driver curves; joints: helper joints (skinning
     #: only, an approximation; bake.helpers_bake)
     encoding: Literal["morph_targets", "joints"] = "morph_targets"
-    #: joints: how many helper joints (auto: the fewest of 2, 4, 8, 16 that suffice)
+    #: joints: how many helper joints (auto: 4, or 16 where that is 10% better)
     helper_joints: Literal["auto"] | Annotated[int, Field(ge=1, le=64)] = "auto"
     #: joints: most influences per vertex, helpers included (4: JOINTS_0 only, for engines
     #: that read one set, such as three.js and glTFast)

@@ -240,18 +240,19 @@ def _fit_weights(
     b, u, pivot, rot, trans = parts
     s_count, slots = cand.shape
     out = np.zeros((s_count, pivot.shape[0]))
+    flat_residual = data.residual.transpose(1, 0, 2).reshape(s_count, -1)
     safe = np.where(cand >= 0, cand, 0)
     for s in range(0, s_count, CHUNK):
         e = min(s + CHUNK, s_count)
         c, valid = safe[s:e], cand[s:e] >= 0
-        a = np.zeros((rot.shape[0], e - s, slots, 3))
+        a = np.zeros((e - s, slots, rot.shape[0], 3))  # vertex-major: reshapes are views
         for h in range(pivot.shape[0]):
             vi, mi = np.nonzero(valid & (c == h))
             if vi.size:
-                a[:, vi, mi] = _one(b, rot, trans, u, pivot, h, vi + s)
-        flat = a.transpose(1, 2, 0, 3).reshape(e - s, slots, -1)  # (n, slots, 3F)
+                a[vi, mi] = _one(b, rot, trans, u, pivot, h, vi + s).transpose(1, 0, 2)
+        flat = a.reshape(e - s, slots, -1)  # (n, slots, 3F)
         gram = flat @ flat.transpose(0, 2, 1)
-        rhs = (flat @ data.residual[:, s:e].transpose(1, 0, 2).reshape(e - s, -1, 1))[..., 0]
+        rhs = (flat @ flat_residual[s:e, :, None])[..., 0]
         diag = np.einsum("nkk->nk", gram)
         gram += WEIGHT_RIDGE * (diag.mean(axis=1) + 1e-30)[:, None, None] * np.eye(slots)
         ub = np.where(valid, np.take_along_axis(upper[s:e], c, axis=1), 0.0)
@@ -289,25 +290,51 @@ def displacement(
     return _model(parts, fit.weights, np.arange(len(data.positions)))
 
 
-def fit_helpers(data: FitInput, count: int, slots: int, *, seed: int = 0) -> HelperFit:
-    """Fit ``count`` helpers with at most ``slots`` helper influences per vertex."""
+def _rows(data: FitInput, rows: np.ndarray) -> FitInput:
+    return FitInput(
+        data.positions,
+        data.joints,
+        data.weights,
+        data.joint_mats[rows],
+        data.inverse_binds,
+        data.residual[rows],
+        data.free_slots,
+    )
+
+
+def fit_helpers(
+    data: FitInput, count: int, slots: int, *, rows: np.ndarray | None = None, seed: int = 0
+) -> HelperFit:
+    """Fit ``count`` helpers with at most ``slots`` helper influences per vertex.
+
+    ``rows``: the frames the placement and weights are fitted on (default all); the
+    per-frame transforms of every frame are then fitted with those weights (two
+    Gauss-Seidel passes over the helpers), so the cost of the alternation scales with
+    ``len(rows)`` instead of every sampled frame.
+    """
+    sub = data if rows is None else _rows(data, rows)
     rng = np.random.default_rng(seed)
-    parent, labels = _place(data, count, rng)
-    k, f = parent.size, data.residual.shape[0]
-    b, u = _frames(data, parent)
+    parent, labels = _place(sub, count, rng)
+    k = parent.size
+    b, u = _frames(sub, parent)
     pivot = np.stack([u[labels == h, h].mean(axis=0) for h in range(k)]) if k else np.zeros((0, 3))
-    cand, upper = _candidates(data, parent, labels, slots)
+    cand, upper = _candidates(sub, parent, labels, slots)
     weights = np.zeros((len(labels), k))
     own = np.flatnonzero(labels >= 0)
     weights[own, labels[own]] = 0.5 * upper[own, labels[own]]
+    f = sub.residual.shape[0]
     parts = (b, u, pivot, np.tile(np.eye(3), (f, k, 1, 1)), np.zeros((f, k, 3)))
-    model = np.zeros_like(data.residual)
+    model = np.zeros_like(sub.residual)
     all_vertices = np.arange(len(labels))
     for _ in range(ITERATIONS if k else 0):
-        _fit_transforms(data, parts, weights, model)
-        weights = _fit_weights(data, parts, cand, upper, parent)
+        _fit_transforms(sub, parts, weights, model)
+        weights = _fit_weights(sub, parts, cand, upper, parent)
         model = _model(parts, weights, all_vertices)
-    if k:
+    f = data.residual.shape[0]
+    b, _ = _frames(data, parent)
+    parts = (b, u, pivot, np.tile(np.eye(3), (f, k, 1, 1)), np.zeros((f, k, 3)))
+    model = np.zeros_like(data.residual)
+    for _ in range(2 if k else 0):
         _fit_transforms(data, parts, weights, model)
     err = np.linalg.norm(model - data.residual, axis=2)
     return HelperFit(parent, pivot, parts[3], parts[4], weights, err)

@@ -4,7 +4,7 @@
 encoding of the exact corrective) into the fit's input: the posed-space residual
 ``r_fi = Lin(A_fi) d_fi`` on the support vertices at every clip sample and example pose.
 :func:`choose_helpers` fits K helpers (``output.helper_joints``: a number, or ``auto`` =
-the first of 2, 4, 8, 16 whose max error is within the tolerance, or that gains less than
+the first of 4, 16 whose max error is within the tolerance, or that gains less than
 10% RMS over the previous one). :func:`bake_helpers` writes them (nodes, skin, channels,
 metadata; :mod:`psdbake.bake.helpers_write`) and returns the report.
 
@@ -24,13 +24,15 @@ from psdbake.rig.skeleton import NodePose, joint_matrices
 from psdbake.rig.skinning import blend_matrices
 
 #: the helper counts ``auto`` tries, in order
-AUTO_LADDER = (2, 4, 8, 16)
+AUTO_LADDER = (4, 16)
 #: ``auto`` stops when doubling K improves the RMS error by less than this fraction
 AUTO_MIN_GAIN = 0.1
 #: most influences per vertex the bake writes (two glTF sets)
 MAX_INFLUENCES = 8
 #: most helper influences per vertex
 MAX_HELPER_SLOTS = 4
+#: frames the helper weights are fitted on (examples first, then clip samples spread evenly)
+FIT_FRAMES = 120
 
 
 @dataclass(frozen=True)
@@ -80,13 +82,24 @@ def helper_input(
     return HelperProblem(data, support, clip_frames, slots)
 
 
+def fit_rows(problem: HelperProblem) -> np.ndarray:
+    """The frames the weights are fitted on: every example pose, plus clip samples evenly
+    spread so that there are at most FIT_FRAMES in all."""
+    total = problem.data.residual.shape[0]
+    examples = np.arange(problem.clip_frames, total)
+    n = max(FIT_FRAMES - examples.size, 2)
+    clip = np.unique(np.linspace(0, problem.clip_frames - 1, n).round().astype(np.int64))
+    return np.unique(np.concatenate([clip[clip >= 0], examples]))
+
+
 def choose_helpers(problem: HelperProblem, setting: int | str, tolerance: float) -> HelperFit:
     """Fit ``setting`` helpers, or the ``auto`` count (see the module docstring)."""
+    rows = fit_rows(problem)
     if setting != "auto":
-        return fit_helpers(problem.data, int(setting), problem.slots)
+        return fit_helpers(problem.data, int(setting), problem.slots, rows=rows)
     best: HelperFit | None = None
     for count in AUTO_LADDER:
-        fit = fit_helpers(problem.data, count, problem.slots)
+        fit = fit_helpers(problem.data, count, problem.slots, rows=rows)
         if best is not None and _rms(fit.error) > (1 - AUTO_MIN_GAIN) * _rms(best.error):
             return best if _rms(best.error) <= _rms(fit.error) else fit
         best = fit
