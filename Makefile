@@ -7,7 +7,7 @@ DEVSTAMP := $(VENV)/.installed-dev
 NODE_DIR := tests/node
 NODE_STAMP := $(NODE_DIR)/node_modules/.installed
 
-.PHONY: demo test test-fast lint fixtures bench quality goldens clean
+.PHONY: demo test test-fast lint fixtures bench quality quality-helpers goldens clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -52,6 +52,10 @@ bench: $(DEVSTAMP)
 
 quality: $(DEVSTAMP)
 	$(BIN)/python bench/quality.py
+
+# Helper-joint bake (output.encoding: joints) on Fox, CesiumMan and the procedural rigs.
+quality-helpers: $(DEVSTAMP)
+	$(BIN)/python bench/quality_helpers.py
 
 # Regenerate the golden bakes in tests/goldens/ (only for an intended change of output:
 # see docs/build-systems.md), then review `git diff --stat tests/goldens` and commit.

@@ -18,8 +18,8 @@ K helpers (K in the sweep; <= 8 influences per vertex). The baked files are read
 posed at the held-out times (`pose_mesh_frames`), so what is measured is what a file
 plays. Errors: vertex distance relative to the bind-pose bounding-box diagonal, RMS over
 all vertices and held-out poses, and the max; "x LBS" divides by LBS alone's RMS. Bake
-seconds are in-process stage sums from the reports (noisy on a shared machine: compare the
-two encodings of one rig, measured back to back).
+seconds are this process's CPU seconds for `bake_file` (BLAS pinned to one thread by the
+bake, so CPU ~ wall without the other jobs' contention of a shared machine).
 
 Writes bench/out/quality_helpers/results.json and tables.md, and the plot
 bench/plots/error_vs_helpers.png (held-out RMS / LBS against K per rig).
@@ -159,9 +159,9 @@ def run_case(case: dict, sweep: tuple[int, ...]) -> list[dict]:
     lbs = np.stack([lbs_pose(rig, p) for p in _poses(rig, case["held"])])
     lbs_rms, lbs_max = _stats(np.linalg.norm(lbs - truth, axis=2), diag)
     rows = []
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     glb, rep = _bake(case, {"encoding": "morph_targets"}, folder, "morph")
-    morph_s = time.perf_counter() - t0
+    morph_s = time.process_time() - t0
     err = np.linalg.norm(_played(glb, case["held"]) - truth, axis=2)
     rms, mx = _stats(err, diag)
     base = {"rig": case["name"], "held_out": len(case["held"]), "lbs_rms": lbs_rms}
@@ -179,9 +179,9 @@ def run_case(case: dict, sweep: tuple[int, ...]) -> list[dict]:
         }
     )
     for k in sweep:
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         glb, rep = _bake(case, {"encoding": "joints", "helper_joints": k}, folder, f"joints_{k}")
-        secs = time.perf_counter() - t0
+        secs = time.process_time() - t0
         err = np.linalg.norm(_played(glb, case["held"]) - truth, axis=2)
         rms, mx = _stats(err, diag)
         clips = rep["helpers"]["clips"]
@@ -214,7 +214,7 @@ def run_case(case: dict, sweep: tuple[int, ...]) -> list[dict]:
 def tables(rows: list[dict]) -> str:
     out = [
         "| rig | held-out poses | LBS RMS | morph (exact PSD) RMS | K | influences | helpers RMS "
-        "| x LBS | helpers max | vs exact max / RMS | live RMS | bake s (x morph) |",
+        "| x LBS | helpers max | vs exact max / RMS | live RMS | bake CPU s (x morph) |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---|",
     ]
     for rig in dict.fromkeys(r["rig"] for r in rows):

@@ -169,14 +169,16 @@ def test_live_drivers_reproduce_the_example_transforms(baked) -> None:
     doc = load(glb)
     block = doc.json["meshes"][0]["extras"]["psdbake"]
     ev = HelperEvaluator.from_block(block)
-    t_rest, q_rest = ev.locals_from_pose()
+    t_rest, q_rest, s_rest = ev.locals_from_pose()
+    assert np.allclose(s_rest, 1.0, atol=1e-12)
     assert np.allclose(t_rest[0], ev.pivots, atol=1e-12)
     assert np.allclose(np.abs(q_rest[0, :, 3]), 1.0, atol=1e-12)
     prep = prepare(load(ELBOW / "elbow.glb"), load_spec(spec))
     node = prep.rig.skeleton.names.index("lowerarm")
     offset = 1  # solver order: rest first
     for k, e in enumerate(prep.examples):
-        t, q = ev.locals_from_pose({"lowerarm": e.pose.rotation[0, node]})
+        t, q, s = ev.locals_from_pose({"lowerarm": e.pose.rotation[0, node]})
+        assert np.allclose(np.log(s[0]), ev.log_scale[k + offset], atol=1e-9)
         assert np.allclose(t[0], ev.pivots + ev.translation[k + offset], atol=1e-6)
         rv = Rotation.from_quat(q[0]).as_rotvec()
         assert np.allclose(rv, ev.rotvec[k + offset], atol=1e-6)
@@ -234,30 +236,42 @@ def test_three_js_plays_a_four_influence_bake_like_psdbake(baked, node_tools: Pa
     assert compare_with_three(node_tools, glb) < 1e-5
 
 
-@pytest.mark.slow
-def test_cli_bakes_joints_and_reports_helpers(tmp_path: Path) -> None:
-    spec = _spec(tmp_path, "cli", encoding="joints", helper_joints=2)
-    out, report = tmp_path / "o.glb", tmp_path / "r.json"
+def _cli(*args: str) -> subprocess.CompletedProcess:
     exe = Path(__file__).resolve().parent.parent / ".venv" / "bin" / "psdbake"
-    proc = subprocess.run(
-        [
-            str(exe),
-            "bake",
-            str(ELBOW / "elbow.glb"),
-            str(spec),
-            "-o",
-            str(out),
-            "--report",
-            str(report),
-        ],
-        capture_output=True,
-        text=True,
-        check=False,
+    return subprocess.run([str(exe), *args], capture_output=True, text=True, check=False)
+
+
+@pytest.mark.slow
+def test_cli_bakes_joints_reports_helpers_and_rebakes(tmp_path: Path) -> None:
+    """The README's promises through the installed command: no target added, helpers and
+    per-clip max/RMS in the report, a warning over the tolerance, a second set (and its
+    warning) above four influences, one set with max_influences 4, and a morph re-bake of
+    the joints file equal to a morph bake of the original."""
+    spec = _spec(tmp_path, "cli", encoding="joints", helper_joints=4)
+    out, report = tmp_path / "o.glb", tmp_path / "r.json"
+    proc = _cli(
+        "bake", str(ELBOW / "elbow.glb"), str(spec), "-o", str(out), "--report", str(report)
     )
     assert proc.returncode == 0, proc.stderr
     data = json.loads(report.read_text())
-    assert data["helpers"]["count"] == 2
-    assert data["totals"]["targets_added"] == 0
+    assert data["helpers"]["count"] == 4 and data["totals"]["targets_added"] == 0
     clip = data["helpers"]["clips"][0]
-    assert clip["rms_error"] < clip["max_error"]
+    assert 0 < clip["rms_error"] < clip["max_error"]
     assert "helper joints approximate" in proc.stderr
+    assert data["helpers"]["influences"] == 8 and "JOINTS_1/WEIGHTS_1" in proc.stderr
+    four = _spec(tmp_path, "four", encoding="joints", helper_joints=2, max_influences=4)
+    proc = _cli(
+        "bake",
+        str(ELBOW / "elbow.glb"),
+        str(four),
+        "-o",
+        str(tmp_path / "f.glb"),
+        "--report",
+        str(report),
+    )
+    assert proc.returncode == 0 and json.loads(report.read_text())["helpers"]["influences"] == 4
+    morph = _spec(tmp_path, "morph")
+    a, b = tmp_path / "a.glb", tmp_path / "b.glb"
+    assert _cli("bake", str(ELBOW / "elbow.glb"), str(morph), "-o", str(a)).returncode == 0
+    assert _cli("bake", str(out), str(morph), "-o", str(b)).returncode == 0
+    assert _cli("diff", str(a), str(b)).returncode == 0

@@ -6,11 +6,12 @@ The exact bake adds a corrective ``d_fi`` before skinning, so at frame f vertex 
 
 Model. Helper h is a new node parented to skin joint ``j = parent[h]``, its rest local
 transform a translation to its pivot ``c_h`` (parent node coordinates) and its inverse bind
-matrix ``T(-c_h) IBM_j``. Its animated local transform is rigid, ``T(c_h + t_fh) R_fh``, so
-its joint matrix is ``M_fh = M_fj Q_j D_fh Q_j^-1`` with ``Q_j = IBM_j^-1`` and the *delta*
-``D_fh u = R_fh (u - c_h) + c_h + t_fh`` acting on ``u = IBM_j p`` (the vertex in the parent's
-bind frame). A helper's skin weight ``w_ih`` is taken out of its parent's weight
-(``0 <= sum_{h: parent j} w_ih <= w_ij``), so
+matrix ``T(-c_h) IBM_j``. Its animated local transform is a similarity,
+``T(c_h + t_fh) R_fh S(s_fh)`` (uniform scale s: volume where LBS collapses), so its joint
+matrix is ``M_fh = M_fj Q_j D_fh Q_j^-1`` with ``Q_j = IBM_j^-1`` and the *delta*
+``D_fh u = s_fh R_fh (u - c_h) + c_h + t_fh`` acting on ``u = IBM_j p`` (the vertex in the
+parent's bind frame). The fit carries ``s R`` as one matrix. A helper's skin weight
+``w_ih`` is taken out of its parent's weight (``0 <= sum_{h: parent j} w_ih <= w_ij``), so
 
     posed_fi = LBS_f(p_i) + sum_h w_ih B_fh (D_fh u_ih - u_ih),   B_fh = Lin(M_fj Q_j),
 
@@ -24,7 +25,7 @@ example poses):
 - **placement**: every vertex goes to its dominant parent joint; the K helpers are shared
   among joints in proportion to the residual energy ``sum_f |r_fi|^2`` their vertices carry
   and placed by weighted k-means (bind positions) inside each joint's vertices;
-- **transforms** (per helper, others fixed): weighted Kabsch per frame on
+- **transforms** (per helper, others fixed): weighted Kabsch/Umeyama per frame on
   ``D u_i ~ u_i + B^-1 r_rem,i / w_ih`` with weights ``w_ih^2``;
 - **weights** (per vertex, transforms fixed): box-constrained least squares over the
   vertex's ``slots`` nearest candidate helpers (projected coordinate descent, vectorized over
@@ -49,6 +50,8 @@ WEIGHT_RIDGE = 1e-6
 CHUNK = 4096
 #: vertices whose residual energy is below this fraction of the largest get no helper
 ENERGY_FLOOR = 1e-4
+#: range of a helper's uniform scale (a glTF scale channel [s, s, s])
+SCALE_MIN, SCALE_MAX = 0.5, 2.0
 
 
 @dataclass(frozen=True)
@@ -56,7 +59,7 @@ class HelperFit:
     """K fitted helpers on the support vertices S.
 
     ``parent`` (K,) skin joint index; ``pivot`` (K, 3) in the parent's node coordinates;
-    ``rotation`` (F, K, 3, 3) and ``translation`` (F, K, 3) the per-frame delta ``D_fh``
+    ``rotation`` (F, K, 3, 3) (``s R``, scaled) and ``translation`` (F, K, 3) the delta ``D_fh``
     (local translation channel = ``pivot + translation``); ``weights`` (S, K) skin weights
     (dense, at most ``slots`` non-zero per row); ``error`` (F, S) posed distance of the
     model from the exact result.
@@ -199,7 +202,9 @@ def _model(parts: tuple, weights: np.ndarray, idx: np.ndarray) -> np.ndarray:
 
 
 def _kabsch(src: np.ndarray, dst: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted rigid fit per frame: ``R src + T ~ dst``; src (n, 3), dst (F, n, 3), a (n,)."""
+    """Weighted similarity fit per frame (Umeyama 1991): ``s R src + T ~ dst`` with R a
+    rotation and s in [SCALE_MIN, SCALE_MAX]; src (n, 3), dst (F, n, 3), a (n,). Returns
+    (s R (F, 3, 3), T (F, 3))."""
     a = a / a.sum()
     s_mean = a @ src
     d_mean = a @ dst  # (F, 3)
@@ -209,6 +214,10 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, a: np.ndarray) -> tuple[np.ndarray
     fix = np.ones((cov.shape[0], 3))
     fix[:, 2] = np.where(np.linalg.det(v @ ut) < 0, -1.0, 1.0)
     r = v @ (fix[:, :, None] * ut)
+    spread = a @ ((src - s_mean) ** 2).sum(axis=1)
+    sv = np.linalg.svd(cov, compute_uv=False)
+    scale = np.clip((sv * fix).sum(axis=1) / max(spread, 1e-300), SCALE_MIN, SCALE_MAX)
+    r = r * scale[:, None, None]
     return r, d_mean - np.einsum("fab,b->fa", r, s_mean)
 
 

@@ -135,11 +135,18 @@ def fit_poses(prep, frames) -> list[NodePose]:
     return poses + [e.pose for e in prep.examples]
 
 
+def split_scale(rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``s R`` (..., 3, 3) -> (R, s) with ``s = det^(1/3)``."""
+    s = np.cbrt(np.linalg.det(rotation))
+    return rotation / s[..., None, None], s
+
+
 def quaternions(rotation: np.ndarray) -> np.ndarray:
-    """(T, K, 3, 3) -> (T, K, 4) xyzw, each helper's sequence on one hemisphere (a LINEAR
-    curve between antipodal keys would swing the long way in engines that lerp)."""
+    """(T, K, 3, 3) ``s R`` -> (T, K, 4) xyzw of R, each helper's sequence on one hemisphere
+    (a LINEAR curve between antipodal keys would swing the long way in engines that lerp)."""
     from scipy.spatial.transform import Rotation
 
+    rotation = split_scale(rotation)[0]
     q = Rotation.from_matrix(rotation.reshape(-1, 3, 3)).as_quat().reshape(*rotation.shape[:2], 4)
     for t in range(1, len(q)):
         q[t] *= np.where((q[t] * q[t - 1]).sum(axis=1) < 0, -1.0, 1.0)[:, None]
@@ -154,6 +161,7 @@ class ClipCurves:
     kept: np.ndarray
     translation: np.ndarray  # (T, K, 3) local translation (pivot + delta) at the samples
     rotation: np.ndarray  # (T, K, 4) xyzw at the samples
+    scale: np.ndarray  # (T, K) uniform scale at the samples
 
 
 def reduce_curves(
@@ -163,13 +171,15 @@ def reduce_curves(
 
     Error scale per curve component (a bound on the vertex motion per unit of it):
     translation ``w_max |B|``, quaternion ``2 w_max r_max |B|`` (a quaternion change of
-    delta turns by about ``2 delta`` radians), ``w_max`` the helper's largest weight,
+    delta turns by about ``2 delta`` radians), scale ``w_max r_max |B|``, ``w_max`` the
+    helper's largest weight,
     ``r_max`` its farthest vertex from the pivot, ``|B|`` the parent's largest global scale.
     """
     from psdbake.bake.drivers import reduce_keys
 
     trans = fit.pivot[None] + fit.translation[rows]
     quat = quaternions(fit.rotation[rows])
+    scale_value = split_scale(fit.rotation[rows])[1][..., None]
     k = fit.count
     b, u = (
         data.joint_mats[rows][:, fit.parent][..., :3, :3],
@@ -186,14 +196,19 @@ def reduce_curves(
     )
     g = gain * wmax
     scale = np.concatenate(
-        [np.repeat(g, 3).reshape(k, 3), np.repeat(2 * g * radius, 4).reshape(k, 4)], axis=1
+        [
+            np.repeat(g, 3).reshape(k, 3),
+            np.repeat(2 * g * radius, 4).reshape(k, 4),
+            (g * radius)[:, None],
+        ],
+        axis=1,
     )
-    values = np.concatenate([trans, quat], axis=2).reshape(len(times), -1)
+    values = np.concatenate([trans, quat, scale_value], axis=2).reshape(len(times), -1)
     kept = reduce_keys(times, values, scale.reshape(-1), budget)
-    stored = _lerp(times, kept, values).reshape(len(times), k, 7)
-    q = stored[:, :, 3:]
+    stored = _lerp(times, kept, values).reshape(len(times), k, 8)
+    q = stored[:, :, 3:7]
     q /= np.linalg.norm(q, axis=2, keepdims=True)
-    return ClipCurves(times, kept, stored[:, :, :3], q)
+    return ClipCurves(times, kept, stored[:, :, :3], q, stored[:, :, 7])
 
 
 def _lerp(times: np.ndarray, kept: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -207,13 +222,13 @@ def _lerp(times: np.ndarray, kept: np.ndarray, values: np.ndarray) -> np.ndarray
 
 
 def curve_deltas(fit: HelperFit, curves: ClipCurves) -> tuple[np.ndarray, np.ndarray]:
-    """The deltas (rotation (T, K, 3, 3), translation (T, K, 3)) the stored curves play:
-    ``D u = R (u - c) + t_local`` with ``t_local = c + t``."""
+    """The deltas (``s R`` (T, K, 3, 3), translation (T, K, 3)) the stored curves play:
+    ``D u = s R (u - c) + t_local`` with ``t_local = c + t``."""
     from scipy.spatial.transform import Rotation
 
     k = fit.count
     rot = Rotation.from_quat(curves.rotation.reshape(-1, 4)).as_matrix().reshape(-1, k, 3, 3)
-    return rot, curves.translation - fit.pivot[None]
+    return rot * curves.scale[..., None, None], curves.translation - fit.pivot[None]
 
 
 def stored_influences(

@@ -27,6 +27,7 @@ from psdbake.bake.helpers_bake import (
     frame_deltas,
     helper_input,
     reduce_curves,
+    split_scale,
     stored_influences,
     written_weights,
 )
@@ -135,7 +136,13 @@ def _write_clips(prep, fit: HelperFit, problem: HelperProblem, frames, nodes: li
         curves = reduce_curves(fit, problem.data, f.times, rows, budget)
         k = curves.kept
         hw.write_channels(
-            prep.doc, f.clip.index, nodes, f.times[k], curves.translation[k], curves.rotation[k]
+            prep.doc,
+            f.clip.index,
+            nodes,
+            f.times[k],
+            curves.translation[k],
+            curves.rotation[k],
+            curves.scale[k],
         )
         rot, trans = curve_deltas(fit, curves)
         err = _error(problem, fit, rows, rot, trans)
@@ -177,6 +184,7 @@ def _example_transforms(prep, fit: HelperFit, problem: HelperProblem):
 def _live(prep, fit: HelperFit, problem: HelperProblem, frames) -> list[tuple[float, float]]:
     """Error of the live drivers (PSD blend of the example transforms) per clip."""
     rot, trans = _example_transforms(prep, fit, problem)
+    rot, scale = split_scale(rot)
     rv = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_rotvec().reshape(*trans.shape)
     out, offset = [], 0
     for f in frames:
@@ -185,6 +193,7 @@ def _live(prep, fit: HelperFit, problem: HelperProblem, frames) -> list[tuple[fl
         c = prep.solver.evaluate(f.features)
         blend = np.einsum("pn,nka->pka", c, rv)
         r = Rotation.from_rotvec(blend.reshape(-1, 3)).as_matrix().reshape(*blend.shape, 3)
+        r = r * np.exp(c @ np.log(scale).reshape(len(scale), -1))[..., None, None]
         err = _error(problem, fit, rows, r, np.einsum("pn,nka->pka", c, trans))
         out.append((_max(err), _rms(err, prep.rig.mesh.vertex_count)))
     return out

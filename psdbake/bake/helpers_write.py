@@ -12,7 +12,7 @@ What :func:`write_helpers` adds (everything recorded in ``mesh.extras.psdbake.he
   sum to 1 (the residual rounding goes to the largest); as many sets of four as the widest
   vertex needs (helpers use free slots first). The original accessors stay in the file,
   unreferenced, so a strip restores them bit for bit;
-- per baked clip a LINEAR ``translation`` and ``rotation`` channel per helper.
+- per baked clip a LINEAR ``translation``, ``rotation`` and ``scale`` channel per helper.
 
 :func:`strip_helpers` undoes all of it: channels (and their samplers), attributes, skin
 joints and inverse binds, nodes (references to later nodes renumbered), and the accessors
@@ -125,12 +125,18 @@ def write_channels(
     times: np.ndarray,
     translations: np.ndarray,
     rotations: np.ndarray,
+    scales: np.ndarray,
 ) -> None:
-    """LINEAR translation (T, K, 3) and rotation (T, K, 4 xyzw) channels for every helper."""
+    """LINEAR translation (T, K, 3), rotation (T, K, 4 xyzw) and scale (T, K) -> [s, s, s]
+    channels for every helper."""
     anim = doc.json["animations"][animation]
     inp = add_accessor(doc, np.asarray(times, dtype=np.float32), min_max=True)
     for h, node in enumerate(nodes):
-        for path, values in (("translation", translations[:, h]), ("rotation", rotations[:, h])):
+        for path, values in (
+            ("translation", translations[:, h]),
+            ("rotation", rotations[:, h]),
+            ("scale", np.repeat(scales[:, h, None], 3, axis=1)),
+        ):
             out = add_accessor(doc, np.asarray(values, dtype=np.float32))
             anim["samplers"].append({"input": inp, "interpolation": "LINEAR", "output": out})
             anim["channels"].append(
