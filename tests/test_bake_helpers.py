@@ -275,3 +275,14 @@ def test_cli_bakes_joints_reports_helpers_and_rebakes(tmp_path: Path) -> None:
     assert _cli("bake", str(ELBOW / "elbow.glb"), str(morph), "-o", str(a)).returncode == 0
     assert _cli("bake", str(out), str(morph), "-o", str(b)).returncode == 0
     assert _cli("diff", str(a), str(b)).returncode == 0
+
+
+def test_a_fit_too_large_for_memory_is_one_clear_error(tmp_path: Path, monkeypatch) -> None:
+    import psdbake.bake.helpers_run as run
+
+    monkeypatch.setattr(run, "MAX_FIT_BYTES", 1 << 20)
+    spec = _spec(tmp_path, "big", encoding="joints")
+    out = tmp_path / "o.glb"
+    with pytest.raises(SpecError, match=r"moved vertices x \d+ frames need about"):
+        bake_file(ELBOW / "elbow.glb", spec, out)
+    assert not out.exists()

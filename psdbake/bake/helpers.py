@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 #: alternating iterations (transforms then weights)
-ITERATIONS = 12
+ITERATIONS = 8
 #: projected coordinate-descent sweeps per weight update
 WEIGHT_SWEEPS = 25
 #: ridge on the helper weights, relative to the mean diagonal of their normal equations

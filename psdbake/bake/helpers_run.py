@@ -40,12 +40,27 @@ from psdbake.errors import SpecError
 REDUCTION_SHARE = 0.9
 #: influences per vertex that engines such as glTFast read (JOINTS_0/WEIGHTS_0 only)
 ENGINE_INFLUENCES = 4
+#: working memory of the fit per (frame, vertex, axis) value: the residual, the model and
+#: the corrective deltas (float64), plus temporaries
+FIT_BYTES_PER_VALUE = 40
+#: most working memory the helper fit may take
+MAX_FIT_BYTES = 3 << 30
 
 
 def bake_helpers(prep, frames, enc, timer) -> BakeReport:
     """Write helper joints for the exact deformation ``enc`` into ``prep.doc``."""
     rig, spec, mesh = prep.rig, prep.spec, prep.rig.mesh
     n_clip = sum(len(f.times) for f in frames)
+    frame_count = n_clip + prep.solver.n_examples
+    need = FIT_BYTES_PER_VALUE * frame_count * enc.support.size * 3
+    if need > MAX_FIT_BYTES:
+        raise SpecError(
+            f"output.encoding: joints: {enc.support.size} moved vertices x {frame_count} "
+            f"frames need about {need / 2**30:.1f} GiB for the helper fit (limit "
+            f"{MAX_FIT_BYTES / 2**30:.0f} GiB): lower output.sample_rate, bake fewer "
+            "animations, or use morph_targets",
+            path=spec.path,
+        )
     with timer("helpers"):
         limit = spec.output.max_influences
         problem = helper_input(
