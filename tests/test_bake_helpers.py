@@ -286,3 +286,25 @@ def test_a_fit_too_large_for_memory_is_one_clear_error(tmp_path: Path, monkeypat
     with pytest.raises(SpecError, match=r"moved vertices x \d+ frames need about"):
         bake_file(ELBOW / "elbow.glb", spec, out)
     assert not out.exists()
+
+
+def test_auto_picks_four_or_sixteen_and_skin_without_inverse_binds_strips(tmp_path: Path) -> None:
+    """helper_joints: auto fits 4, then 16 only when that is 10% better (RMS); a skin with
+    no inverseBindMatrices gets one for the helpers and loses it again on a strip."""
+    from psdbake.bake.write import strip_bake
+    from psdbake.gltf.document import save
+
+    doc = load(ELBOW / "elbow.glb")
+    # identity binds: another rig (the sculpts now imply large correctives), which is all a
+    # strip test needs
+    del doc.json["skins"][0]["inverseBindMatrices"]
+    src = tmp_path / "noibm.glb"
+    save(doc, src)
+    spec = _spec(tmp_path, "auto", encoding="joints")
+    out = tmp_path / "o.glb"
+    rep = bake_file(src, spec, out)
+    assert rep.helpers["count"] in (4, 16)
+    baked = load(out)
+    assert "inverseBindMatrices" in baked.json["skins"][0]
+    assert strip_bake(baked, 0) == rep.helpers["count"]
+    assert baked.json["skins"] == load(src).json["skins"]
