@@ -339,10 +339,18 @@ def fit_helpers(
         _fit_transforms(sub, parts, weights, model)
         weights = _fit_weights(sub, parts, cand, upper, parent)
         model = _model(parts, weights, all_vertices)
+    # every frame starts from the transforms of the nearest fitted frame (itself when it
+    # was fitted), then two Gauss-Seidel passes over the helpers with the final weights
     f = data.residual.shape[0]
+    fitted = np.arange(f) if rows is None else np.asarray(rows)
+    near = np.clip(np.searchsorted(fitted, np.arange(f)), 0, fitted.size - 1)
+    left = np.clip(near - 1, 0, fitted.size - 1)
+    near = np.where(
+        np.abs(fitted[left] - np.arange(f)) < np.abs(fitted[near] - np.arange(f)), left, near
+    )
     b, _ = _frames(data, parent)
-    parts = (b, u, pivot, np.tile(np.eye(3), (f, k, 1, 1)), np.zeros((f, k, 3)))
-    model = np.zeros_like(data.residual)
+    parts = (b, u, pivot, parts[3][near], parts[4][near])
+    model = _model(parts, weights, all_vertices)
     for _ in range(2 if k else 0):
         _fit_transforms(data, parts, weights, model)
     err = np.linalg.norm(model - data.residual, axis=2)
