@@ -30,10 +30,10 @@ sys.path.insert(0, str(ROOT))
 from psdbake.bake import pipeline as P  # noqa: E402
 from psdbake.bake.helpers import fit_helpers  # noqa: E402
 from psdbake.bake.helpers_bake import fit_poses, frame_deltas, helper_input  # noqa: E402
+from psdbake.bake.spec import load_spec  # noqa: E402
 from psdbake.gltf.document import load  # noqa: E402
 from psdbake.rig.skeleton import joint_matrices  # noqa: E402
 from psdbake.rig.skinning import lbs  # noqa: E402
-from psdbake.spec import load_spec  # noqa: E402
 
 K = 4
 

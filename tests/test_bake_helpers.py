@@ -22,13 +22,13 @@ from psdbake.bake.helpers import FitInput, fit_helpers
 from psdbake.bake.helpers_meta import HelperEvaluator
 from psdbake.bake.helpers_write import influence_table
 from psdbake.bake.pipeline import bake_file, prepare
+from psdbake.bake.spec import load_spec
 from psdbake.errors import SpecError
 from psdbake.gltf.document import load
 from psdbake.rig.clips import read_clips, sample_clip
 from psdbake.rig.evaluate import pose_mesh_frames
 from psdbake.rig.mesh import read_mesh
 from psdbake.rig.skeleton import read_skeleton, read_skin
-from psdbake.spec import load_spec
 
 ROOT = Path(__file__).resolve().parent.parent
 ELBOW = ROOT / "fixtures" / "elbow"

@@ -25,8 +25,9 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from psdbake.gltf.accessors import ARRAY_BUFFER, add_accessor
+from psdbake.gltf.accessors import ARRAY_BUFFER
 from psdbake.gltf.document import Document
+from psdbake.gltf.encoding import add_accessor
 from psdbake.gltf.references import accessor_refs, remove_accessors
 
 UNSIGNED_BYTE, UNSIGNED_SHORT = 5121, 5123
