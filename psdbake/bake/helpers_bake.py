@@ -16,11 +16,18 @@ RMS over every vertex of the mesh and every sample.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from psdbake.bake.helpers import FitInput, HelperFit, fit_helpers, posed_residual
 from psdbake.rig.skeleton import NodePose, joint_matrices
+
+if TYPE_CHECKING:  # the pipeline imports this module
+    from psdbake.bake.encode import Encoding
+    from psdbake.bake.pipeline import ClipFrames, Prepared
+    from psdbake.bake.rigging import BakeRig
+    from psdbake.rig.mesh import MeshData
 from psdbake.rig.skinning import blend_matrices
 
 #: the helper counts ``auto`` tries, in order
@@ -48,7 +55,7 @@ class HelperProblem:
 
 
 def helper_input(
-    rig,
+    rig: BakeRig,
     poses: list[NodePose],
     deltas: np.ndarray,
     support: np.ndarray,
@@ -116,7 +123,7 @@ def _rms(err: np.ndarray) -> float:
 # --------------------------------------------------------------------------- the bake
 
 
-def frame_deltas(enc, n_clip: int) -> np.ndarray:
+def frame_deltas(enc: Encoding, n_clip: int) -> np.ndarray:
     """(F, S, 3) exact bind-space corrective at every clip sample, then every example pose
     (solver order, rest included): the WPSD encoding holds both, PSD's the clip samples and
     the example weights apart."""
@@ -125,7 +132,7 @@ def frame_deltas(enc, n_clip: int) -> np.ndarray:
     return np.einsum("fm,msa->fsa", w, enc.targets)
 
 
-def fit_poses(prep, frames) -> list[NodePose]:
+def fit_poses(prep: Prepared, frames: list[ClipFrames]) -> list[NodePose]:
     """The skeleton poses of the fit frames, in :func:`frame_deltas` order."""
     from psdbake.rig.clips import sample_clip
 
@@ -232,7 +239,7 @@ def curve_deltas(fit: HelperFit, curves: ClipCurves) -> tuple[np.ndarray, np.nda
 
 
 def stored_influences(
-    mesh, fit: HelperFit, support: np.ndarray, joint_count: int
+    mesh: MeshData, fit: HelperFit, support: np.ndarray, joint_count: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Every vertex's influences (V, I + K): the original ones with each parent's weight
     reduced by what its helpers took (``w_ij (1 - taken / w_ij)``), then the helpers

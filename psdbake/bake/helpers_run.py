@@ -12,6 +12,8 @@ encoding is the exact one): it warns.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -36,6 +38,10 @@ from psdbake.bake.report import BakeReport, ClipReport, ExampleReport
 from psdbake.bake.write import META_KEY
 from psdbake.errors import SpecError
 
+if TYPE_CHECKING:  # the pipeline imports this module
+    from psdbake.bake.encode import Encoding
+    from psdbake.bake.pipeline import ClipFrames, Prepared, _Timer
+
 #: share of the tolerance the helper curve reduction may use
 REDUCTION_SHARE = 0.9
 #: influences per vertex that engines such as glTFast read (JOINTS_0/WEIGHTS_0 only)
@@ -47,7 +53,9 @@ FIT_BYTES_PER_VALUE = 40
 MAX_FIT_BYTES = 3 << 30
 
 
-def bake_helpers(prep, frames, enc, timer) -> BakeReport:
+def bake_helpers(
+    prep: Prepared, frames: list[ClipFrames], enc: Encoding, timer: _Timer
+) -> BakeReport:
     """Write helper joints for the exact deformation ``enc`` into ``prep.doc``."""
     rig, spec, mesh = prep.rig, prep.spec, prep.rig.mesh
     n_clip = sum(len(f.times) for f in frames)
