@@ -123,7 +123,8 @@ def _place(data: FitInput, count: int, rng: np.random.Generator) -> tuple[np.nda
     for _ in range(count):  # greedy: the joint with the most energy per helper gets one more
         gain = per_joint[order] / (share[order] + 1.0) ** 2
         share[order[np.argmax(gain)]] += 1
-    parents, labels = [], np.full(len(energy), -1, dtype=np.int64)
+    parents: list[int] = []
+    labels = np.full(len(energy), -1, dtype=np.int64)
     for joint in order:
         members = np.flatnonzero(active & (dominant == joint))
         k = int(min(share[joint], members.size))

@@ -70,6 +70,7 @@ def helper_input(
     mats = np.concatenate(
         [joint_matrices(rig.skin, rig.skeleton.global_matrices(p)) for p in poses]
     )
+    assert mesh.joints is not None and mesh.weights is not None  # load_rig: skinned
     joints, weights = mesh.joints[support], mesh.weights[support]
     residual = np.empty_like(deltas)
     for f in range(len(mats)):  # per frame, vectorized over the vertices
@@ -245,6 +246,7 @@ def stored_influences(
     reduced by what its helpers took (``w_ij (1 - taken / w_ij)``), then the helpers
     (skin joints ``joint_count + h``)."""
     v, k = mesh.vertex_count, fit.count
+    assert mesh.joints is not None and mesh.weights is not None  # load_rig: skinned
     orig_j, orig_w = mesh.joints, np.asarray(mesh.weights, dtype=np.float64)
     joints = np.concatenate([orig_j, np.broadcast_to(joint_count + np.arange(k), (v, k))], axis=1)
     sub_j, sub_w = orig_j[support], orig_w[support].copy()

@@ -87,4 +87,4 @@ class HelperEvaluator:
         (x, y, z, w) / translations by node name (unlisted: at rest), as
         :meth:`DriverEvaluator.weights_from_locals` takes them."""
         values = self.drivers.values_from_locals(rotations, translations, morph_weights)
-        return self.from_cardinal(self.drivers.cardinal(values))
+        return self.from_cardinal(self.drivers.cardinal(list(values)))

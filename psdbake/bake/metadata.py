@@ -180,7 +180,7 @@ class DriverEvaluator:
         rotations: dict[str, ArrayLike] | None = None,
         translations: dict[str, ArrayLike] | None = None,
         morph_weights: ArrayLike | None = None,
-    ) -> list[np.ndarray]:
+    ) -> list[ArrayLike]:
         """Per-control values (step 1) from local node TRS, as :meth:`weights_from_locals`."""
         rotations = {k: np.atleast_2d(v) for k, v in (rotations or {}).items()}
         translations = {k: np.atleast_2d(v) for k, v in (translations or {}).items()}
@@ -188,7 +188,7 @@ class DriverEvaluator:
         if morph_weights is not None:
             given.append(np.atleast_2d(morph_weights))
         poses = max((len(v) for v in given), default=1)
-        values: list[np.ndarray] = []
+        values: list[ArrayLike] = []
         for c in self.controls:
             if c["kind"] == "rotation":
                 rest = np.asarray(c["rest_rotation"])
