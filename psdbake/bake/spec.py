@@ -228,6 +228,14 @@ class OutputSpec(_Model):
     sparse: Literal["auto", "always", "never"] = "auto"
     max_targets: Annotated[int, Field(ge=1, le=1024)] = 64
     compression: Literal["none", "meshopt"] = "none"
+    #: morph_targets: correctives as targets + driver curves; joints: helper joints (skinning
+    #: only, an approximation; bake.helpers_bake)
+    encoding: Literal["morph_targets", "joints"] = "morph_targets"
+    #: joints: how many helper joints (auto: 4, or 16 where that is 10% better)
+    helper_joints: Literal["auto"] | Annotated[int, Field(ge=1, le=64)] = "auto"
+    #: joints: most influences per vertex, helpers included (4: JOINTS_0 only, for engines
+    #: that read one set, such as three.js and glTFast)
+    max_influences: Annotated[int, Field(ge=4, le=8)] = 8
 
 
 class Spec(_Model):
