@@ -1,7 +1,7 @@
 """The ``psdbake`` command line (typer). Parsing, calls into the library, printing; no logic.
 
-Commands: ``inspect``, ``pose``, ``bake``, ``check``, ``schema``, ``diff``. Global options
-``--version`` and ``--debug`` come before the command.
+Commands: ``inspect``, ``pose``, ``init``, ``bake``, ``check``, ``schema``, ``diff``. Global
+options ``--version`` and ``--debug``; ``--debug`` is also accepted after the command.
 
 Errors: a :class:`~psdbake.errors.PsdbakeError` prints one line ``psdbake: <message>`` on
 stderr (the message names the file) and exits with ``error.exit_code`` (2 for input errors,
@@ -14,6 +14,7 @@ codes: psdbake errors keep theirs, bugs exit 1).
 from __future__ import annotations
 
 import json
+import sys
 import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -29,7 +30,7 @@ from psdbake.errors import EXIT_FAILED, EXIT_INPUT, PsdbakeError
 from psdbake.gltf.document import load
 from psdbake.meshio import writable_suffixes
 from psdbake.posing import PoseOptions, pose_document, write_pose
-from psdbake.rig.rotation import TEXT_FORMS, parse_joint_rotation
+from psdbake.rig.rotation import TEXT_FORMS, parse_joint_override
 from psdbake.summary import render, summarize
 from psdbake.views import bake_progress, render_check, render_report
 
@@ -154,14 +155,14 @@ def pose(
         None,
         "--joint",
         "-j",
-        metavar="NAME=ROTATION",
-        help=f"NAME=ROTATION, repeatable; replaces the joint's local rotation. "
-        f"ROTATION: {TEXT_FORMS}.",
+        metavar="NAME+=ROT",
+        help=f"NAME+=ROT turns the joint by ROT from its rest rotation; NAME=ROT replaces "
+        f"its local rotation. Repeatable. ROT: {TEXT_FORMS}.",
     ),
 ) -> None:
     """Write a mesh posed at a clip time and/or with joint rotations (OBJ, NPY or GLB)."""
     with _reporting(ctx):
-        joints = dict(parse_joint_rotation(text) for text in joint or [])
+        joints = dict(parse_joint_override(text) for text in joint or [])
         given = {
             "mesh": mesh,
             "node": node,
@@ -174,6 +175,7 @@ def pose(
         posed = pose_document(load(file), options)
         written = write_pose(posed, out, source=file)
         typer.echo(f"wrote {written}: {posed.mesh.vertex_count} vertices, {posed.description}")
+        typer.echo(f"spec example pose: {posed.spec_pose}")
 
 
 @app.command()
@@ -340,9 +342,19 @@ def schema() -> None:
     typer.echo(schema_text())
 
 
+def _hoist_debug(argv: list[str]) -> list[str]:
+    """``--debug`` anywhere before a ``--`` moves in front of the command (a global option
+    that people type after the command too)."""
+    end = argv.index("--") if "--" in argv else len(argv)
+    if "--debug" not in argv[:end]:
+        return argv
+    return ["--debug"] + [a for a in argv[:end] if a != "--debug"] + argv[end:]
+
+
 def main() -> None:
     """Console-script entry point (``psdbake`` and ``python -m psdbake``)."""
-    app(prog_name="psdbake")  # standalone mode: exits with the command's status
+    # standalone mode: exits with the command's status
+    app(args=_hoist_debug(sys.argv[1:]), prog_name="psdbake")
 
 
 if __name__ == "__main__":

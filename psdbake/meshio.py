@@ -5,9 +5,10 @@ A registry by file extension (lower-cased suffix):
 ========  ==========================================  ==========================================
 suffix    read (``read_positions``)                   write (``write_posed``)
 ========  ==========================================  ==========================================
-``.obj``  ``v`` lines in file order (extra columns     ``v`` (+ ``vn``) lines and 1-based ``f``
-          such as vertex colours ignored; ``vt``,     faces, a ``#`` header naming the source
-          ``vn``, ``f``, groups ignored)
+``.obj``  ``v`` lines in file order (extra columns     ``v`` (+ ``vt`` UVs, ``vn``) lines and
+          such as vertex colours ignored; ``f``       1-based ``f`` faces, a ``#`` header
+          faces give the edges for the vertex-order  naming the source
+          check, ``read_sculpt``)
 ``.npy``  a real (V, 3) array (``allow_pickle`` off)   float32 (V, 3)
 ``.glb``  POSITION of the first mesh, primitives      a static mesh: POSITION (+ NORMAL) and
           concatenated (psdbake's vertex order)       uint16/uint32 triangle indices
@@ -51,12 +52,49 @@ class MeshFormat:
     writer: Callable[..., bytes] | None
 
 
+@dataclass(frozen=True)
+class SculptFile:
+    """A sculpt as read: ``positions`` (V, 3) float64 and, for an OBJ with faces, its
+    polygon ``edges`` (E, 2) int64 0-based (each polygon's boundary), else None."""
+
+    path: Path
+    positions: np.ndarray
+    edges: np.ndarray | None
+
+
 # ----------------------------------------------------------------------------- readers
 def _read_obj(path: Path) -> np.ndarray:
+    return _read_obj_file(path).positions
+
+
+def _obj_edges(faces: list[list[str]], count: int, path: Path) -> np.ndarray | None:
+    """Boundary edges of the OBJ's polygons (``f`` lines, ``v/vt/vn`` forms, negative
+    indices relative to the vertices read so far are not supported beyond the end)."""
+    edges: list[tuple[int, int]] = []
+    for face in faces:
+        try:
+            idx = [int(corner.split("/")[0]) for corner in face]
+        except ValueError:
+            raise SculptError(f"bad face {' '.join(face)!r}", path=path) from None
+        idx = [i - 1 if i > 0 else count + i for i in idx]
+        edges += zip(idx, idx[1:] + idx[:1], strict=True)
+    if not edges:
+        return None
+    out = np.asarray(edges, dtype=np.int64)
+    if out.min() < 0 or out.max() >= count:
+        raise SculptError(f"a face refers to a vertex past the {count} 'v' lines", path=path)
+    return out
+
+
+def _read_obj_file(path: Path) -> SculptFile:
     rows: list[list[float]] = []
+    faces: list[list[str]] = []
     text = _read_bytes(path).decode("utf-8", errors="replace")
     for number, line in enumerate(text.splitlines(), start=1):
         parts = line.split()
+        if parts and parts[0] == "f":
+            faces.append(parts[1:])
+            continue
         if not parts or parts[0] != "v":
             continue
         try:
@@ -67,7 +105,8 @@ def _read_obj(path: Path) -> np.ndarray:
             raise SculptError(f"line {number}: vertex needs x y z, got {line.strip()!r}", path=path)
     if not rows:
         raise SculptError("no vertices ('v' lines); is this an OBJ file?", path=path)
-    return np.asarray(rows, dtype=np.float64)
+    positions = np.asarray(rows, dtype=np.float64)
+    return SculptFile(path, positions, _obj_edges(faces, len(positions), path))
 
 
 def _read_npy(path: Path) -> np.ndarray:
@@ -111,23 +150,41 @@ def _read_bytes(path: Path) -> bytes:
 
 # ----------------------------------------------------------------------------- writers
 def _write_obj(
-    positions: np.ndarray, triangles: np.ndarray, normals: np.ndarray | None, header: str
+    positions: np.ndarray,
+    triangles: np.ndarray,
+    normals: np.ndarray | None,
+    header: str,
+    uvs: np.ndarray | None = None,
 ) -> bytes:
+    """OBJ with one ``v`` (and ``vt``/``vn``) per vertex, so every index is the vertex's own:
+    ``f a/a/a``. ``uvs`` are glTF TEXCOORD_0 (origin top left); OBJ's ``vt`` has its origin
+    bottom left, so ``vt = (u, 1 - v)``."""
     out = io.StringIO()
     for line in header.splitlines() or [""]:
         out.write(f"# {line}\n".replace("# \n", "#\n"))
     out.write(f"# {len(positions)} vertices, {len(triangles)} triangles\n")
     np.savetxt(out, positions, fmt="v %.9g %.9g %.9g")
+    if uvs is not None:
+        np.savetxt(out, np.column_stack([uvs[:, 0], 1.0 - uvs[:, 1]]), fmt="vt %.7g %.7g")
     if normals is not None:
         np.savetxt(out, normals, fmt="vn %.6g %.6g %.6g")
-        np.savetxt(out, np.repeat(triangles + 1, 2, axis=1), fmt="f %d//%d %d//%d %d//%d")
-    else:
-        np.savetxt(out, triangles + 1, fmt="f %d %d %d")
+    corner = {(False, False): "%d", (True, False): "%d/%d", (False, True): "%d//%d"}.get(
+        (uvs is not None, normals is not None), "%d/%d/%d"
+    )
+    repeats = corner.count("%d")
+    if len(triangles):
+        np.savetxt(
+            out, np.repeat(triangles + 1, repeats, axis=1), fmt="f " + " ".join([corner] * 3)
+        )
     return out.getvalue().encode("utf-8")
 
 
 def _write_npy(
-    positions: np.ndarray, triangles: np.ndarray, normals: np.ndarray | None, header: str
+    positions: np.ndarray,
+    triangles: np.ndarray,
+    normals: np.ndarray | None,
+    header: str,
+    uvs: np.ndarray | None = None,
 ) -> bytes:
     out = io.BytesIO()
     np.save(out, positions.astype(np.float32), allow_pickle=False)
@@ -135,7 +192,11 @@ def _write_npy(
 
 
 def _write_glb(
-    positions: np.ndarray, triangles: np.ndarray, normals: np.ndarray | None, header: str
+    positions: np.ndarray,
+    triangles: np.ndarray,
+    normals: np.ndarray | None,
+    header: str,
+    uvs: np.ndarray | None = None,
 ) -> bytes:
     import pygltflib as g
 
@@ -244,13 +305,28 @@ def read_positions(path: PathArg, expected_vertices: int | None = None) -> np.nd
             "(was the vertex order or count changed?)",
             path=path,
         )
+    _check_finite(positions, path)
+    return positions
+
+
+def read_sculpt(path: PathArg) -> SculptFile:
+    """A sculpt file with what it says about topology (OBJ faces), format by extension;
+    the vertex count is not checked here (see :mod:`psdbake.bake.sculpt_checks`)."""
+    path = Path(path)
+    if path.suffix.lower() == ".obj":
+        sculpt = _read_obj_file(path)
+        _check_finite(sculpt.positions, path)
+        return sculpt
+    return SculptFile(path, read_positions(path), None)
+
+
+def _check_finite(positions: np.ndarray, path: Path) -> None:
     bad = ~np.isfinite(positions).all(axis=1)
     if bad.any():
         first = int(np.flatnonzero(bad)[0])
         raise SculptError(
             f"{int(bad.sum())} vertices are NaN or infinite (first: vertex {first})", path=path
         )
-    return positions
 
 
 def write_posed(
@@ -260,6 +336,7 @@ def write_posed(
     *,
     normals: np.ndarray | None = None,
     header: str = "",
+    uvs: np.ndarray | None = None,
 ) -> Path:
     """Write a posed mesh, format by extension (see the module table); returns the path.
 
@@ -280,7 +357,11 @@ def write_posed(
         normals = np.asarray(normals, dtype=np.float64)
         if normals.shape != positions.shape:
             raise ValueError(f"normals must be {positions.shape}, got {normals.shape}")
-    data = fmt.writer(positions, triangles, normals, header)
+    if uvs is not None:
+        uvs = np.asarray(uvs, dtype=np.float64)
+        if uvs.shape != (len(positions), 2):
+            raise ValueError(f"uvs must be ({len(positions)}, 2), got {uvs.shape}")
+    data = fmt.writer(positions, triangles, normals, header, uvs)
     _atomic_write(path, data)
     return path
 

@@ -7,8 +7,13 @@ The pose is built in this order:
    (``frame`` counts from t = 0 at ``fps`` frames per second, default 30; it is *not* an
    index into the clip's keyframes). With neither, the clip's first keyframe time. Times
    outside the clip clamp to its first/last key, as the glTF spec says;
-3. ``joints``: each named node's local rotation is *replaced* by the given rotation (not
-   composed with the rest or clip rotation); translation and scale stay as they were.
+3. ``joints``: each named node's local rotation is *replaced* by the given rotation
+   (``--joint NAME=ROT``), or set to the rest rotation composed with it (``--joint
+   NAME+=ROT``, :class:`~psdbake.rig.rotation.JointRotation`); translation and scale stay.
+
+``PosedMesh.spec_pose`` is the pose as a spec snippet (``pose: {...}``) to paste into an
+example. OBJ output carries the mesh's TEXCOORD_0 as ``vt`` and its normals as ``vn``, so a
+sculpting tool keeps the UV layout.
 
 Then the mesh is morphed and skinned (``rig.evaluate``); a skinned mesh comes out in world
 space, an unskinned one in mesh space. Normals (when the mesh has them) are morphed with the
@@ -18,6 +23,8 @@ The vertex order is psdbake's (primitives concatenated).
 
 from __future__ import annotations
 
+import json
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,12 +34,13 @@ from scipy.spatial.transform import Rotation
 
 from psdbake import __version__
 from psdbake.errors import GltfError, InputError
+from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
 from psdbake.meshio import write_posed
 from psdbake.rig.clips import find_clip, read_clips, sample_clip
 from psdbake.rig.evaluate import morph_weights, pose_mesh
 from psdbake.rig.mesh import MeshData, find_mesh, read_mesh
-from psdbake.rig.rotation import as_quat, format_rotation
+from psdbake.rig.rotation import JointRotation, format_rotation
 from psdbake.rig.skeleton import find_node, joint_matrices, read_skeleton, read_skin
 from psdbake.rig.skinning import lbs_normals
 
@@ -51,7 +59,7 @@ class PoseOptions:
     time: float | None = None
     frame: int | None = None
     fps: float = 30.0
-    joints: Mapping[str, Rotation] = field(default_factory=dict)
+    joints: Mapping[str, Rotation | JointRotation] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -64,6 +72,8 @@ class PosedMesh:
     normals: np.ndarray | None
     time: float | None
     description: str
+    spec_pose: str = "pose: {}"
+    uvs: np.ndarray | None = None
 
 
 def _ref(value: int | str, names: list[str]) -> int | str:
@@ -116,6 +126,7 @@ def pose_document(doc: Document, options: PoseOptions | None = None) -> PosedMes
         node = mesh.nodes[0] if mesh.nodes else None
     pose = skeleton.rest_pose()
     parts = [f"mesh {mesh.name!r}"]
+    snippet: list[str] = []
     time = None
     if options.animation is not None:
         clips = read_clips(doc)
@@ -128,12 +139,19 @@ def pose_document(doc: Document, options: PoseOptions | None = None) -> PosedMes
             time = clip.start
         pose = sample_clip(skeleton, clip, np.array([time]))
         parts.append(f"animation {clip.name!r} at t={time:g} s")
+        snippet += [f"animation: {_yaml_key(clip.name)}", f"time: {time:g}"]
     else:
         parts.append("rest pose")
-    for name, rotation in options.joints.items():
+    joint_texts = []
+    for name, given in options.joints.items():
         joint = find_node(skeleton, name, path=doc.path)
-        pose = pose.with_rotation(joint, as_quat(rotation))
-        parts.append(f"{name}={format_rotation(rotation)}")
+        rotation = given if isinstance(given, JointRotation) else JointRotation(given)
+        pose = pose.with_rotation(joint, rotation.local(skeleton.rest_rotation[joint]))
+        text = rotation.text if rotation.text is not None else format_rotation(rotation.rotation)
+        parts.append(f"{name}{'+=' if rotation.relative else '='}{text}")
+        joint_texts.append(f"{_yaml_key(name)}: {rotation.spec_text()}")
+    if joint_texts:
+        snippet.append("joints: {" + ", ".join(joint_texts) + "}")
 
     skin = None if mesh.skin is None else read_skin(doc, mesh.skin)
     positions = pose_mesh(mesh, skeleton, skin, pose, node)
@@ -147,7 +165,28 @@ def pose_document(doc: Document, options: PoseOptions | None = None) -> PosedMes
         if skin is not None and mesh.joints is not None and mesh.weights is not None:
             mats = joint_matrices(skin, skeleton.global_matrices(pose))[0]
             normals = lbs_normals(normals, mesh.joints, mesh.weights, mats)
-    return PosedMesh(mesh, positions, normals, time, ", ".join(parts))
+    spec_pose = "pose: {" + ", ".join(snippet) + "}"
+    return PosedMesh(
+        mesh, positions, normals, time, ", ".join(parts), spec_pose, _texcoords(doc, mesh)
+    )
+
+
+def _yaml_key(name: str) -> str:
+    """A name as a YAML flow scalar: plain when safe, else double-quoted (JSON)."""
+    return name if re.fullmatch(r"[A-Za-z_][\w.-]*", name) else json.dumps(name)
+
+
+def _texcoords(doc: Document, mesh: MeshData) -> np.ndarray | None:
+    """TEXCOORD_0 (V, 2) in psdbake's vertex order, or None unless every primitive has it."""
+    prims = doc.json["meshes"][mesh.index].get("primitives", [])
+    parts = []
+    for prim in prims:
+        index = prim.get("attributes", {}).get("TEXCOORD_0")
+        if index is None:
+            return None
+        parts.append(np.asarray(read_accessor(doc, index), dtype=np.float64).reshape(-1, 2))
+    uvs = np.concatenate(parts) if parts else None
+    return uvs if uvs is not None and len(uvs) == mesh.vertex_count else None
 
 
 def write_pose(posed: PosedMesh, out: str | Path, source: str | Path | None = None) -> Path:
@@ -159,5 +198,10 @@ def write_pose(posed: PosedMesh, out: str | Path, source: str | Path | None = No
         f"{posed.mesh.vertex_count} vertices"
     )
     return write_posed(
-        out, posed.positions, posed.mesh.triangles, normals=posed.normals, header=header
+        out,
+        posed.positions,
+        posed.mesh.triangles,
+        normals=posed.normals,
+        header=header + f"\nspec snippet: {posed.spec_pose}",
+        uvs=posed.uvs,
     )

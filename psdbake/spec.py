@@ -55,17 +55,22 @@ from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
+    Discriminator,
     Field,
     PrivateAttr,
+    Tag,
     ValidationError,
     field_validator,
     model_validator,
 )
 
-from psdbake.errors import SpecError
+from psdbake.errors import InputError, SpecError
+from psdbake.names import did_you_mean
 from psdbake.psd.kernels import DEFAULT_KERNEL
+from psdbake.rig.rotation import JointRotation, parse_rotation, rotation_from_mapping
 
 SPEC_VERSION = 1
 Ref = str | int  # a name, or an index into the glTF array
@@ -171,6 +176,63 @@ class JointRotationSpec(_Model):
         return self
 
 
+def _check_rotation_text(value: str) -> str:
+    from psdbake.rig.rotation import parse_rotation
+
+    try:
+        parse_rotation(value)
+    except InputError as exc:
+        raise ValueError(exc.message) from None
+    return value
+
+
+RotationText = Annotated[
+    str,
+    AfterValidator(_check_rotation_text),
+    Field(
+        description="A rotation as text, the same forms as `pose --joint`: "
+        "euler:X,Y,Z[:ORDER] (degrees), quat:x,y,z,w, axis:x,y,z,DEG or identity.",
+        examples=["euler:0,0,90", "axis:0,0,1,90"],
+    ),
+]
+
+
+class RelativeRotationSpec(_Model):
+    """A rotation composed onto the joint's *rest* rotation (``q_rest * q``): it turns the
+    joint about its own rest axes, as ``pose --joint NAME+=ROT`` does. The form to prefer:
+    a bend of 90 degrees is ``{relative: "euler:0,0,90"}`` whatever the rest rotation is."""
+
+    relative: Annotated[
+        Annotated[RotationText, Tag("<text>")] | Annotated[JointRotationSpec, Tag("<mapping>")],
+        Discriminator(lambda v: "<mapping>" if isinstance(v, dict) else "<text>"),
+    ] = Field(description="The rotation to compose onto the rest rotation (text or mapping).")
+
+
+def _joint_form(value: Any) -> str:
+    if isinstance(value, dict):
+        return "<relative>" if "relative" in value else "<mapping>"
+    return "<text>"
+
+
+#: tags of the rotation forms (dropped from error locations)
+_FORM_TAGS = ("<text>", "<relative>", "<mapping>")
+JointPose = Annotated[
+    Annotated[RotationText, Tag("<text>")]
+    | Annotated[RelativeRotationSpec, Tag("<relative>")]
+    | Annotated[JointRotationSpec, Tag("<mapping>")],
+    Discriminator(_joint_form),
+]
+
+
+def joint_rotation(value: str | JointRotationSpec | RelativeRotationSpec) -> JointRotation:
+    """A validated ``pose.joints`` value -> :class:`~psdbake.rig.rotation.JointRotation`."""
+    relative = isinstance(value, RelativeRotationSpec)
+    inner = value.relative if isinstance(value, RelativeRotationSpec) else value
+    if isinstance(inner, str):
+        return JointRotation(parse_rotation(inner), relative, inner)
+    return JointRotation(rotation_from_mapping(inner.model_dump(exclude_unset=True)), relative)
+
+
 class PoseSpec(_Model):
     """A pose: a clip at a time or frame, then joint rotations and morph weights over it.
 
@@ -181,7 +243,12 @@ class PoseSpec(_Model):
     time: float | None = None
     frame: Annotated[int, Field(ge=0)] | None = None
     fps: Annotated[float, Field(gt=0)] = 30.0
-    joints: dict[Ref, JointRotationSpec] = Field(default_factory=dict)
+    joints: dict[Ref, JointPose] = Field(
+        default_factory=dict,
+        description="Joint rotations by node name or index: text (euler:0,0,90), a mapping "
+        "({euler_deg: [0, 0, 90]}), both absolute (they replace the local rotation), or "
+        "{relative: ROT}, composed onto the rest rotation (the form to prefer).",
+    )
     translations: dict[Ref, Annotated[list[float], Field(min_length=3, max_length=3)]] = Field(
         default_factory=dict
     )
@@ -276,16 +343,114 @@ def json_schema() -> dict[str, Any]:
 # --- loading with file:line:field errors -------------------------------------------------
 
 
+#: most YAML nodes a spec may expand to through aliases (a real spec has a few hundred; a
+#: "billion laughs" alias bomb has 9^9); checked on the composed graph before expanding
+MAX_YAML_NODES = 100_000
+
+
 def _node_lines(node: yaml.Node, path: tuple[Any, ...] = ()) -> Iterator[tuple[tuple, int]]:
-    """Yield (field path, 1-based line) for every node of a composed YAML document."""
+    """Yield (field path, 1-based line) for every node of a composed YAML document; a
+    mapping value's path gets its key's line (a block value starts on the next line)."""
     yield path, node.start_mark.line + 1
     if isinstance(node, yaml.MappingNode):
         for key, value in node.value:
             yield (*path, key.value), key.start_mark.line + 1
-            yield from _node_lines(value, (*path, key.value))
+            for sub, line in _node_lines(value, (*path, key.value)):
+                if sub != (*path, key.value):
+                    yield sub, line
     elif isinstance(node, yaml.SequenceNode):
         for i, item in enumerate(node.value):
             yield from _node_lines(item, (*path, i))
+
+
+def _expanded_size(root: yaml.Node, path: Path) -> int:
+    """Nodes the document expands to (aliases counted at every use), without expanding:
+    a memoized walk of the composed graph. A recursive alias, or more than
+    :data:`MAX_YAML_NODES`, is a SpecError naming the line."""
+    sizes: dict[int, int] = {}
+    active: set[int] = set()
+
+    def size(node: yaml.Node) -> int:
+        key = id(node)
+        if key in sizes:
+            return sizes[key]
+        if key in active:
+            raise SpecError(f"{path}:{node.start_mark.line + 1}: a YAML alias refers to itself")
+        active.add(key)
+        children: list[yaml.Node] = []
+        if isinstance(node, yaml.MappingNode):
+            children = [n for pair in node.value for n in pair]
+        elif isinstance(node, yaml.SequenceNode):
+            children = list(node.value)
+        total = 1 + sum(size(c) for c in children)
+        active.discard(key)
+        if total > MAX_YAML_NODES:
+            raise SpecError(
+                f"{path}:{node.start_mark.line + 1}: YAML aliases here expand to more than "
+                f"{MAX_YAML_NODES:,} values (an alias bomb?); write the values out instead of "
+                "nesting aliases"
+            )
+        sizes[key] = total
+        return total
+
+    return size(root)
+
+
+def _duplicate_keys(node: yaml.Node, path: Path) -> None:
+    """YAML keeps the last of two equal keys silently; a spec must not (SpecError)."""
+    stack, seen_nodes = [node], set()
+    while stack:
+        n = stack.pop()
+        if id(n) in seen_nodes:
+            continue
+        seen_nodes.add(id(n))
+        if isinstance(n, yaml.MappingNode):
+            keys: dict[Any, int] = {}
+            for key, value in n.value:
+                if isinstance(key, yaml.ScalarNode):
+                    line = key.start_mark.line + 1
+                    if key.value in keys:
+                        raise SpecError(
+                            f"{path}:{line}: key {key.value!r} appears twice in this mapping "
+                            f"(first at line {keys[key.value]}); YAML would keep only the last"
+                        )
+                    keys[key.value] = line
+                stack.append(value)
+        elif isinstance(n, yaml.SequenceNode):
+            stack.extend(n.value)
+
+
+def _compose(text: str, path: Path) -> tuple[yaml.Node | None, Any]:
+    """(composed node graph, constructed data), alias expansion bounded first."""
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None, None
+        _expanded_size(node, path)
+        _duplicate_keys(node, path)
+        return node, loader.construct_document(node)
+    finally:
+        loader.dispose()
+
+
+def _duplicate_example_names(data: dict, lines: dict[tuple, int], path: Path) -> None:
+    """Two examples with one name: the error names the second one's line."""
+    examples = data.get("examples")
+    if not isinstance(examples, list):
+        return
+    first: dict[str, int] = {}
+    for i, example in enumerate(examples):
+        name = example.get("name") if isinstance(example, dict) else None
+        if not isinstance(name, str):
+            continue
+        if name in first:
+            line = lines.get(("examples", i, "name"), lines.get(("examples", i)))
+            raise SpecError(
+                f"{path}:{line}: examples[{i}].name: example name {name!r} is already used by "
+                f"examples[{first[name]}]; give each example its own name"
+            )
+        first[name] = i
 
 
 def _format_loc(loc: tuple[Any, ...]) -> str:
@@ -298,15 +463,16 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
 def _clean_loc(loc: tuple[Any, ...]) -> tuple[Any, ...]:
     """Drop pydantic's union-branch labels (``list[...]``, ``literal[...]``) from a location."""
     return tuple(
-        p for p in loc if not (isinstance(p, str) and ("[" in p or p in ("int", "str", "float")))
+        p
+        for p in loc
+        if not (isinstance(p, str) and ("[" in p or p in ("int", "str", "float", *_FORM_TAGS)))
     )
 
 
 def parse_spec(text: str, path: str | Path = "<spec>") -> Spec:
     """Parse and validate spec text; errors name ``path:line: field: problem``."""
     try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
+        node, data = _compose(text, Path(path))
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f":{mark.line + 1}" if mark is not None else ""
@@ -322,10 +488,11 @@ def parse_spec(text: str, path: str | Path = "<spec>") -> Spec:
             f"'psdbake: {SPEC_VERSION}'",
             path=path,
         )
+    lines = dict(_node_lines(node)) if node is not None else {}
+    _duplicate_example_names(data, lines, Path(path))
     try:
         spec = Spec.model_validate(data)
     except ValidationError as exc:
-        lines = dict(_node_lines(node)) if node is not None else {}
         # In a union (``"all" | [controls]``) the deepest error is the one about what the
         # user actually wrote, not the branch they did not mean.
         errors = exc.errors(include_url=False)
@@ -335,16 +502,24 @@ def parse_spec(text: str, path: str | Path = "<spec>") -> Spec:
         msg = err["msg"].removeprefix("Value error, ")
         if err["type"] == "extra_forbidden":
             msg = f"unknown field (allowed here: {_allowed_fields(loc)})"
+            msg += did_you_mean(str(loc[-1]), _allowed_fields(loc).replace(",", " ").split())
+        elif len(loc) >= 2 and loc[-2] == "joints" and err["type"] == "string_type":
+            msg = (
+                'a joint rotation is text such as "euler:0,0,90", a mapping such as '
+                '{euler_deg: [0, 0, 90]}, or {relative: "euler:0,0,90"} (onto the rest rotation)'
+            )
         more = f" (and {exc.error_count() - 1} more problems)" if exc.error_count() > 1 else ""
         where = f"{Path(path)}:{line}" if line else str(Path(path))
         raise SpecError(f"{where}: {_format_loc(loc)}: {msg}{more}") from exc
     spec._path = Path(path)
-    spec._lines = {_format_loc(loc): line for loc, line in _node_lines(node)}
+    spec._lines = {_format_loc(loc): line for loc, line in lines.items()}
     return spec
 
 
 def _allowed_fields(loc: tuple[Any, ...]) -> str:
     """The field names a model accepts at ``loc`` (for 'unknown field' messages)."""
+    if len(loc) >= 3 and loc[-3] == "joints" or len(loc) >= 4 and loc[-4] == "joints":
+        return "euler_deg (with order), quaternion, axis (with angle_deg), or relative"
     model: type[BaseModel] = Spec
     for part in loc[:-1]:
         if isinstance(part, int):

@@ -131,7 +131,9 @@ def test_yaml_syntax_error_names_line(tmp_path) -> None:
 
 def test_duplicate_example_names_rejected() -> None:
     text = MINIMAL + "  - name: flex\n    pose: {}\n    sculpt: b.obj\n"
-    with pytest.raises(SpecError, match="'flex' is used twice"):
+    with pytest.raises(
+        SpecError, match=r"<spec>:7: examples\[1\].name: example name 'flex' is already used"
+    ):
         parse_spec(text)
 
 

@@ -32,10 +32,9 @@ from psdbake.errors import GltfError, InputError, SpecError
 from psdbake.meshio import read_positions
 from psdbake.rig.clips import find_clip, sample_clip
 from psdbake.rig.evaluate import morph_weights, morphed_positions
-from psdbake.rig.rotation import as_quat, rotation_from_mapping
 from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
 from psdbake.rig.skinning import InversionReport, invert_lbs, lbs
-from psdbake.spec import ExampleSpec, PoseSpec, Spec
+from psdbake.spec import ExampleSpec, PoseSpec, Spec, joint_rotation
 
 NOISE_FLOOR = 1e-2
 
@@ -72,7 +71,7 @@ def resolve_pose(pose: PoseSpec, rig: BakeRig, spec: Spec, where: str) -> NodePo
     for ref, rotation in pose.joints.items():
         try:
             node = find_node(skeleton, ref)
-            quat = as_quat(rotation_from_mapping(rotation.model_dump(exclude_unset=True)))
+            quat = joint_rotation(rotation).local(skeleton.rest_rotation[node])
         except (GltfError, InputError) as exc:
             raise fail(exc, f"joints.{ref}") from None
         result = result.with_rotation(node, quat)

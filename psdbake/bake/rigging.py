@@ -23,6 +23,7 @@ import numpy as np
 
 from psdbake.errors import GltfError, InputError
 from psdbake.gltf.document import Document
+from psdbake.names import did_you_mean
 from psdbake.psd.pose_space import Control, PoseSpace
 from psdbake.rig.clips import Clip, read_clips
 from psdbake.rig.evaluate import morph_weights
@@ -197,4 +198,7 @@ def find_target(mesh: MeshData, ref: int | str, spec: Spec, where: str) -> int:
     if ref in names:
         return names.index(ref)
     shown = ", ".join(names) if names else "none"
-    raise spec.error(where, f"mesh {mesh.name!r} has no morph target {ref!r} (targets: {shown})")
+    hint = did_you_mean(ref, names)
+    raise spec.error(
+        where, f"mesh {mesh.name!r} has no morph target {ref!r}{hint} (targets: {shown})"
+    )

@@ -29,6 +29,7 @@ from scipy.spatial.transform import Rotation
 from psdbake.errors import GltfError
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
+from psdbake.names import did_you_mean
 from psdbake.rig.skeleton import NodePose, Skeleton
 
 PATH_WIDTHS = {"translation": 3, "rotation": 4, "scale": 3}
@@ -170,7 +171,8 @@ def find_clip(clips: Sequence[Clip], ref: int | str, *, path: object = None) -> 
         if clip.name == ref:
             return clip
     names = ", ".join(c.name for c in clips) or "none"
-    raise GltfError(f"animation {ref!r} not found (animations: {names})", path=path)
+    hint = did_you_mean(ref, [c.name for c in clips])
+    raise GltfError(f"animation {ref!r} not found{hint} (animations: {names})", path=path)
 
 
 def _segments(keys: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -19,6 +19,7 @@ import numpy as np
 from psdbake.errors import GltfError
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
+from psdbake.names import did_you_mean
 
 TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN = 4, 5, 6
 
@@ -89,7 +90,8 @@ def find_mesh(doc: Document, ref: int | str) -> int:
             f"mesh name {ref!r} is ambiguous (meshes {hits}); use an index", path=doc.path
         )
     listed = ", ".join(names) if names else "none"
-    raise GltfError(f"mesh {ref!r} not found (meshes: {listed})", path=doc.path)
+    hint = did_you_mean(ref, names)
+    raise GltfError(f"mesh {ref!r} not found{hint} (meshes: {listed})", path=doc.path)
 
 
 def mesh_nodes(doc: Document, mesh_index: int) -> list[int]:

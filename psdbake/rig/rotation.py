@@ -25,8 +25,12 @@ ORDER is case-insensitive. In scipy terms this is ``Rotation.from_euler(order.lo
 such as ``quat:0,0,0.7071,0.7071``); anything else is an error, as is the zero quaternion.
 ``q`` and ``-q`` are the same rotation; quaternions returned here have ``w >= 0``.
 
-A ``pose --joint`` rotation *replaces* the joint's local rotation (rest or clip), as a glTF
-node's ``rotation`` does; it is not composed with it.
+**Absolute and rest-relative.** ``pose --joint NAME=ROT`` (and a bare rotation in the spec)
+*replaces* the joint's local rotation (rest or clip), as a glTF node's ``rotation`` does.
+``pose --joint NAME+=ROT`` (spec: ``NAME: {relative: ROT}``) composes ROT onto the joint's
+*rest* rotation: ``q_local = q_rest * q_rot``, i.e. ROT turns the joint about its own rest
+axes (the axes ``inspect`` prints the bone axis in). That is also what a rotation control
+measures (``q_rest^-1 * q_local``), so a relative example's pose-space value is ROT itself.
 
 Every malformed input raises :class:`~psdbake.errors.InputError` naming what was given and
 listing the allowed forms.
@@ -36,6 +40,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -163,18 +168,51 @@ def as_quat(rotation: Rotation) -> np.ndarray:
     return np.where(q[..., 3:] < 0, -q, q)
 
 
-def parse_joint_rotation(text: str) -> tuple[str, Rotation]:
-    """``NAME=ROTATION`` (the ``pose --joint`` argument) -> (name, rotation).
+@dataclass(frozen=True)
+class JointRotation:
+    """A rotation given for a joint: absolute (replaces the local rotation) or ``relative``
+    (composed onto the rest rotation); ``text`` is how it was written, when it was text."""
 
-    The name is everything before the first ``=`` (names may contain ``:``).
-    """
+    rotation: Rotation
+    relative: bool = False
+    text: str | None = None
+
+    def local(self, rest: Sequence[float] | np.ndarray) -> np.ndarray:
+        """The joint's local (x, y, z, w) quaternion given its rest quaternion."""
+        if not self.relative:
+            return as_quat(self.rotation)
+        return as_quat(Rotation.from_quat(np.asarray(rest, dtype=np.float64)) * self.rotation)
+
+    def spec_text(self) -> str:
+        """The spec's YAML value for this rotation (``"euler:..."`` or ``{relative: ...}``)."""
+        text = self.text if self.text is not None else format_rotation(self.rotation)
+        return f'{{relative: "{text}"}}' if self.relative else f'"{text}"'
+
+
+def parse_joint_override(text: str) -> tuple[str, JointRotation]:
+    """``NAME=ROT`` (absolute) or ``NAME+=ROT`` (rest-relative), the ``pose --joint``
+    argument -> (name, rotation). The name is everything before the first ``=`` (less a
+    trailing ``+``); names may contain ``:``."""
     name, sep, rotation = text.partition("=")
-    if not sep or not name.strip():
-        raise InputError(f"--joint {text!r} is not NAME=ROTATION; ROTATION is one of {TEXT_FORMS}")
+    relative = name.endswith("+")
+    name = name.removesuffix("+").strip()
+    if not sep or not name:
+        raise InputError(
+            f"--joint {text!r} is not NAME=ROT (absolute) or NAME+=ROT (onto the rest "
+            f"rotation); ROT is one of {TEXT_FORMS}"
+        )
     try:
-        return name.strip(), parse_rotation(rotation)
+        return name, JointRotation(parse_rotation(rotation), relative, rotation.strip())
     except InputError as error:
-        raise InputError(f"--joint {name.strip()}: {error.message}") from error
+        raise InputError(f"--joint {name}: {error.message}") from error
+
+
+def parse_joint_rotation(text: str) -> tuple[str, Rotation]:
+    """``NAME=ROTATION`` -> (name, rotation); see :func:`parse_joint_override` for ``+=``."""
+    name, joint = parse_joint_override(text)
+    if joint.relative:
+        raise InputError(f"--joint {text!r}: a relative rotation needs the rest rotation")
+    return name, joint.rotation
 
 
 def format_rotation(rotation: Rotation, digits: int = 6) -> str:

@@ -25,6 +25,7 @@ from scipy.spatial.transform import Rotation
 from psdbake.errors import GltfError
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
+from psdbake.names import did_you_mean
 
 IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
 
@@ -318,7 +319,11 @@ def find_node(skeleton: Skeleton, ref: int | str, *, path: object = None) -> int
         return hits[0]
     if hits:
         raise GltfError(f"node name {ref!r} is ambiguous (nodes {hits}); use an index", path=path)
-    raise GltfError(f"node {ref!r} not found ({_sample_names(skeleton.names)})", path=path)
+    raise GltfError(
+        f"node {ref!r} not found{did_you_mean(ref, skeleton.names)} "
+        f"({_sample_names(skeleton.names)})",
+        path=path,
+    )
 
 
 def _sample_names(names: Sequence[str], limit: int = 12) -> str:
