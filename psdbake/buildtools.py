@@ -231,16 +231,63 @@ def bake_outputs(
 ):
     """:func:`~psdbake.bake.pipeline.bake_file`, then the report and the depfile (in that
     order, each atomic; the depfile last, so its presence means the output is complete).
-    Returns the BakeReport."""
-    from psdbake.bake.pipeline import bake_file
+    Returns the BakeReport.
+
+    Nothing is written unless everything can be: every output's folder is checked before
+    the bake (InputError, exit 2), and if writing the report or the depfile fails, the
+    outputs already written are removed. A bake that fails its contract (exit 1) writes no
+    output and no depfile, but still writes the report, with the reason in ``error``."""
+    from psdbake.bake.pipeline import ReportedFailure, bake_file
     from psdbake.views import write_json
 
-    result = bake_file(input_path, spec_path, output, force=force, on_stage=on_stage)
-    if report is not None:
-        write_json(report, result.to_json())
+    check_output_paths({"-o": output, "--report": report, "--depfile": depfile})
     if depfile is not None:
-        write_depfile(depfile, str(output), [build_relative(f) for f in result.read_files])
+        escape_dep_path(str(output))
+    try:
+        result = bake_file(input_path, spec_path, output, force=force, on_stage=on_stage)
+    except ReportedFailure as failure:
+        if report is not None:
+            write_json(report, failure.report.to_json())
+        raise
+    written = [Path(output)]
+    try:
+        if report is not None:
+            write_json(report, result.to_json())
+            written.append(Path(report))
+        if depfile is not None:
+            write_depfile(depfile, str(output), [build_relative(f) for f in result.read_files])
+    except BaseException:
+        for path in written:  # never a fresh output without its report and depfile
+            path.unlink(missing_ok=True)
+            if path.suffix.lower() == ".gltf":
+                path.with_suffix(".bin").unlink(missing_ok=True)
+        raise
     return result
+
+
+def check_output_paths(paths: dict[str, Path | None]) -> None:
+    """Every output can be written: its folder exists and is writable, it is not a folder
+    itself, and no two outputs are the same file (InputError naming the option)."""
+    seen: dict[str, str] = {}
+    for option, path in paths.items():
+        if path is None:
+            continue
+        path = Path(path)
+        folder = path.parent if str(path.parent) else Path(".")
+        if not folder.is_dir():
+            raise InputError(
+                f"{option}: folder {str(folder)!r} does not exist; create it first "
+                f"(mkdir -p {folder})",
+                path=path,
+            )
+        if path.is_dir():
+            raise InputError(f"{option}: is a folder, give a file name", path=path)
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise InputError(f"{option}: folder {str(folder)!r} is not writable", path=path)
+        key = os.path.normcase(os.path.abspath(path))
+        if key in seen:
+            raise InputError(f"{option} and {seen[key]} are the same file", path=path)
+        seen[key] = option
 
 
 def build_relative(path: str) -> str:

@@ -26,7 +26,7 @@ from rich.console import Console
 
 from psdbake import __version__
 from psdbake.diff import DEFAULT_TOLERANCE
-from psdbake.errors import EXIT_FAILED, EXIT_INPUT, PsdbakeError
+from psdbake.errors import EXIT_FAILED, EXIT_INPUT, BakeFailed, PsdbakeError
 from psdbake.gltf.document import load
 from psdbake.meshio import writable_suffixes
 from psdbake.posing import PoseOptions, pose_document, write_pose
@@ -268,9 +268,15 @@ def bake(
         )
     assert file is not None and spec is not None and out is not None
     with _reporting(ctx), bake_progress(enabled=not quiet) as on_stage:
-        result = buildtools.bake_outputs(
-            file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage
-        )
+        try:
+            result = buildtools.bake_outputs(
+                file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage
+            )
+        except BakeFailed as failure:  # exit 1: --json still explains it
+            failed = getattr(failure, "report", None)
+            if as_json and failed is not None:
+                typer.echo(json.dumps(failed.to_json(), indent=2))
+            raise
     with _reporting(ctx):
         for warning in result.warnings:
             typer.echo(f"psdbake: warning: {warning}", err=True)

@@ -41,6 +41,7 @@ Example (every field, with its default where it has one)::
       target_prefix: "psd_"       # names of the morph targets psdbake adds
       sparse: auto                # auto | always | never: sparse accessors for targets
       max_targets: 64             # wpsd: upper bound on basis targets
+      lost_correctives: fail      # wpsd: fail | warn when an example's corrective is lost
 
 Errors are :class:`psdbake.errors.SpecError` whose message reads
 ``spec.yaml:12: examples[1].pose.time: Input should be a valid number``.
@@ -70,7 +71,12 @@ from pydantic import (
 from psdbake.errors import InputError, SpecError
 from psdbake.names import did_you_mean
 from psdbake.psd.kernels import DEFAULT_KERNEL
-from psdbake.rig.rotation import JointRotation, parse_rotation, rotation_from_mapping
+from psdbake.rig.rotation import (
+    JointRotation,
+    euler_form,
+    parse_rotation,
+    rotation_from_mapping,
+)
 
 SPEC_VERSION = 1
 Ref = str | int  # a name, or an index into the glTF array
@@ -229,8 +235,9 @@ def joint_rotation(value: str | JointRotationSpec | RelativeRotationSpec) -> Joi
     relative = isinstance(value, RelativeRotationSpec)
     inner = value.relative if isinstance(value, RelativeRotationSpec) else value
     if isinstance(inner, str):
-        return JointRotation(parse_rotation(inner), relative, inner)
-    return JointRotation(rotation_from_mapping(inner.model_dump(exclude_unset=True)), relative)
+        return JointRotation(parse_rotation(inner), relative, inner, euler_form(inner))
+    mapping = inner.model_dump(exclude_unset=True)
+    return JointRotation(rotation_from_mapping(mapping), relative, None, euler_form(mapping))
 
 
 class PoseSpec(_Model):
@@ -294,6 +301,12 @@ class OutputSpec(_Model):
     target_prefix: str = "psd_"
     sparse: Literal["auto", "always", "never"] = "auto"
     max_targets: Annotated[int, Field(ge=1, le=1024)] = 64
+    lost_correctives: Literal["fail", "warn"] = Field(
+        "fail",
+        description="WPSD: an example whose baked result misses its sculpt by more than the "
+        "tolerance (its vertices are not bound to the controls it moves) fails the bake "
+        "(exit 1); 'warn' accepts it with a warning.",
+    )
 
 
 class Spec(_Model):

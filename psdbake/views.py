@@ -7,9 +7,7 @@ from :mod:`psdbake.bake` so the library prints nothing.
 from __future__ import annotations
 
 import json
-import os
 import sys
-import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -20,7 +18,6 @@ from rich.table import Table
 
 from psdbake.bake.pipeline import Prepared
 from psdbake.bake.report import BakeReport
-from psdbake.errors import InputError
 
 STAGES = ("load", "examples", "solve", "sample", "encode", "targets", "curves", "verify", "save")
 
@@ -113,19 +110,8 @@ def render_check(prep: Prepared) -> Group:
 
 
 def write_json(path: Path, data: dict) -> None:
-    """Write ``data`` as JSON atomically (temporary file in the same folder, then rename)."""
-    path = Path(path)
-    try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.")
-    except OSError as exc:
-        raise InputError(f"cannot write: {exc.strerror}", path=path) from None
-    done = False
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(data, f, indent=2)
-            f.write("\n")
-        os.replace(tmp, path)
-        done = True
-    finally:
-        if not done:  # never leave a half-written report behind
-            Path(tmp).unlink(missing_ok=True)
+    """Write ``data`` as JSON atomically (temporary file in the same folder, then rename),
+    with the user's umask like every file psdbake writes."""
+    from psdbake.buildtools import atomic_write_text
+
+    atomic_write_text(Path(path), json.dumps(data, indent=2) + "\n")

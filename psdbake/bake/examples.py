@@ -27,9 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from psdbake.bake import sculpt_checks
 from psdbake.bake.rigging import BakeRig, find_target
 from psdbake.errors import GltfError, InputError, SpecError
-from psdbake.meshio import read_positions
 from psdbake.rig.clips import find_clip, sample_clip
 from psdbake.rig.evaluate import morph_weights, morphed_positions
 from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
@@ -50,6 +50,7 @@ class Example:
     source: str
     sculpt: np.ndarray | None
     inversion: InversionReport | None
+    notes: tuple[str, ...] = ()  # warnings from reading the sculpt (bake.sculpt_checks)
 
 
 def resolve_pose(pose: PoseSpec, rig: BakeRig, spec: Spec, where: str) -> NodePose:
@@ -113,12 +114,19 @@ def resolve_example(
             example.name, pose, delta, f"morph_target:{mesh.target_names[target]}", None, None
         )
     sculpt_path = (spec.path.parent / example.sculpt).resolve()
-    sculpt = read_positions(sculpt_path, expected_vertices=mesh.vertex_count)
     mats, base = skinning_at(rig, pose)
+    sculpt, notes = sculpt_checks.load_sculpt(
+        sculpt_path,
+        rig,
+        lbs(base, mesh.joints, mesh.weights, mats),
+        example.name,
+        NOISE_FLOOR * tolerance,
+        lambda message: spec.error(f"{where}.sculpt", message),
+    )
     delta, report = invert_lbs(
         sculpt, base, mesh.joints, mesh.weights, mats, floor=NOISE_FLOOR * tolerance
     )
-    return Example(example.name, pose, delta, str(sculpt_path), sculpt, report)
+    return Example(example.name, pose, delta, str(sculpt_path), sculpt, report, tuple(notes))
 
 
 def residual(rig: BakeRig, example: Example, delta: np.ndarray) -> float:

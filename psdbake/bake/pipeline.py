@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from psdbake.bake import drivers, metadata, write
+from psdbake.bake import drivers, metadata, sculpt_checks, write
 from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
 from psdbake.bake.examples import NOISE_FLOOR, Example, residual, resolve_example
 from psdbake.bake.normals import (
@@ -140,6 +140,9 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
         examples = [
             resolve_example(e, i, rig, spec, tolerance) for i, e in enumerate(spec.examples)
         ]
+        notes += [n for e in examples for n in e.notes]
+        sculpt_checks.check_pose_space(spec, binding, rig, examples)
+        notes += sculpt_checks.pose_warnings(rig, spec, examples, tolerance)
     with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
     return Prepared(
@@ -478,13 +481,33 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         warnings=list(prep.warnings),
     )
     _collect_warnings(prep, report)
+    if spec.solver.method == "psd":
+        report.warnings += sculpt_checks.dead_correctives(
+            [e.name for e in prep.examples], enc.frame_weights, len(prep.clips)
+        )
+    lost = sculpt_checks.lost_correctives(report, prep.tolerance) if report.method == "wpsd" else []
+    report.warnings += lost
+    if lost and spec.output.lost_correctives == "fail":
+        more = f" (and {len(lost) - 1} more examples)" if len(lost) > 1 else ""
+        raise ReportedFailure(f"{spec.path}: {lost[0]}{more}", report)
     if report.max_bake_error > prep.tolerance:
-        raise BakeFailed(
+        raise ReportedFailure(
             f"baked result is {report.max_bake_error:.3g} from exact "
             f"{spec.solver.method.upper()}, over the tolerance "
-            f"{prep.tolerance:.3g}"
+            f"{prep.tolerance:.3g}",
+            report,
         )
     return report
+
+
+class ReportedFailure(BakeFailed):
+    """A failed bake (exit 1) that still has its report (``report.error`` says why), so
+    ``--report`` and ``--json`` can explain the failure."""
+
+    def __init__(self, message: str, report: BakeReport) -> None:
+        super().__init__(message)
+        self.report = report
+        report.ok, report.error = False, message
 
 
 def _weight_range(w: np.ndarray) -> tuple[float, float]:
@@ -526,16 +549,10 @@ def _collect_warnings(prep: Prepared, report: BakeReport) -> None:
                 f"skin blend (worst condition {e.worst_condition:.3g}); their corrective was "
                 "regularized"
             )
-        if e.residual > prep.tolerance:
-            why = (
-                "vertices with no skin weight on the controls this example moves cannot "
-                "follow it under WPSD: add controls or use method: psd"
-                if report.method == "wpsd"
-                else "see the inversion warnings"
-            )
+        if e.residual > prep.tolerance and report.method == "psd":
             report.warnings.append(
                 f"example {e.name!r}: the baked mesh is {e.residual:.3g} from the sculpt at "
-                f"its pose (tolerance {prep.tolerance:.3g}); {why}"
+                f"its pose (tolerance {prep.tolerance:.3g}); see the inversion warnings"
             )
     for c in report.clips if report.method == "psd" else ():  # wpsd weights are a basis
         lo, hi = c.weight_range
@@ -589,7 +606,12 @@ def bake_file(
         doc = load(input_path)
     with fixed_blas_threads():  # the same bytes whatever the BLAS thread count
         prep = prepare(doc, spec, timer)
-        report = bake_document(prep, timer)
+        try:
+            report = bake_document(prep, timer)
+        except ReportedFailure as failure:
+            failure.report.seconds = dict(timer.seconds)
+            failure.report.input, failure.report.spec = str(input_path), str(spec_path)
+            raise
     with timer("save"):
         save(prep.doc, output_path)
     report.seconds = dict(timer.seconds)

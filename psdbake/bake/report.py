@@ -57,6 +57,8 @@ class BakeReport:
     spec: str | None = None
     output: str | None = None
     read_files: list[str] = field(default_factory=list)
+    ok: bool = True  # False: the bake failed its contract (exit 1) and ``error`` says why
+    error: str | None = None
 
     def to_json(self) -> dict:
         data = asdict(self)

@@ -98,6 +98,32 @@ def normalize_quaternion(quat: Sequence[float], tolerance: float = UNIT_TOLERANC
     return -q if q[3] < 0 else q
 
 
+def euler_intrinsic(angles_deg: Sequence[float], order: str = DEFAULT_ORDER) -> Rotation:
+    """The *other* common reading of the same Euler angles: ``order`` applied about the
+    rotating (intrinsic) axes, ``Rotation.from_euler(order.upper(), ...)``; what a sculpt
+    posed by a tool with that convention used (see :mod:`psdbake.bake.sculpt_checks`)."""
+    order = _check_order(order)
+    by_axis = dict(zip(_AXES, _numbers(angles_deg, 3, "euler angles"), strict=True))
+    return Rotation.from_euler(order, [by_axis[a] for a in order], degrees=True)
+
+
+def euler_form(value: str | Mapping[str, Any]) -> tuple[list[float], str] | None:
+    """(X, Y, Z angles in degrees, ORDER) when ``value`` is an Euler form, else None."""
+    if isinstance(value, str):
+        kind, _, rest = value.strip().partition(":")
+        if kind.strip().lower() != "euler":
+            return None
+        numbers, osep, order = rest.partition(":")
+        return _numbers(_split(numbers), 3, "euler angles"), (
+            order.strip().upper() if osep else DEFAULT_ORDER
+        )
+    if isinstance(value, Mapping) and value.get("euler_deg") is not None:
+        return _numbers(value["euler_deg"], 3, "euler angles"), str(
+            value.get("order", DEFAULT_ORDER)
+        ).upper()
+    return None
+
+
 def parse_rotation(text: str) -> Rotation:
     """Rotation from one of the text forms in the module docstring."""
     raw = text.strip()
@@ -176,6 +202,8 @@ class JointRotation:
     rotation: Rotation
     relative: bool = False
     text: str | None = None
+    #: (X, Y, Z degrees, ORDER) when given as Euler angles (for the convention check)
+    euler: tuple[list[float], str] | None = None
 
     def local(self, rest: Sequence[float] | np.ndarray) -> np.ndarray:
         """The joint's local (x, y, z, w) quaternion given its rest quaternion."""
@@ -202,7 +230,8 @@ def parse_joint_override(text: str) -> tuple[str, JointRotation]:
             f"rotation); ROT is one of {TEXT_FORMS}"
         )
     try:
-        return name, JointRotation(parse_rotation(rotation), relative, rotation.strip())
+        rot = parse_rotation(rotation)
+        return name, JointRotation(rot, relative, rotation.strip(), euler_form(rotation))
     except InputError as error:
         raise InputError(f"--joint {name}: {error.message}") from error
 

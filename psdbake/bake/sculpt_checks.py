@@ -1,0 +1,427 @@
+"""Checks that catch the sculpt mistakes people make, before they bake into nonsense.
+
+A sculpt ``S`` (V, 3) is the posed mesh as the artist wants it at an example pose. With
+``P = LBS(b)`` the mesh skinned at that pose and ``R = LBS(p)`` the mesh at rest (both
+world space, model units), a sound sculpt stays close to ``P``: its corrective ``S - P``
+is a fix of the skinning, rarely larger than the skinning's own motion ``P - R``.
+
+Reading (:func:`load_sculpt`, errors exit 2 and name the example's spec line):
+
+- **Vertex count and welding.** A sculpt with fewer vertices whose count is the mesh's
+  number of distinct bind positions was welded by the tool (seams merged). Its vertices are
+  matched to the mesh's position groups in order of first occurrence (what "merge by
+  distance" keeps) and accepted with a warning when that matching agrees with the posed mesh
+  (median vertex distance under :data:`WELD_MATCH` of the diagonal); otherwise an error says
+  how to export without welding.
+- **Vertex order.** When the OBJ has faces, its polygon edges must be the mesh's triangle
+  edges: below :data:`MIN_EDGE_MATCH` of them, the vertices were reordered (error).
+- **Units and axes.** ``S`` is fitted as ``s Q P + t`` over the 48 signed axis permutations
+  ``Q`` (least squares in ``s`` and ``t``). When the best non-trivial fit leaves less than
+  :data:`SIMILARITY_GAIN` of the plain residual ``rms(S - P)`` and that residual is over
+  :data:`FAR_OFF` of the diagonal, the sculpt is the posed mesh rescaled, re-axed (Y-up
+  against Z-up) or moved: an error names the transform.
+- **Seams.** Coincident vertices with identical skin weights (UV or normal seams) must stay
+  coincident; a sculpt that moves them apart by more than the noise floor is averaged per
+  group, with a warning.
+
+After the examples are read (:func:`pose_warnings`, warnings only):
+
+- **Wrong pose.** Each sculpt is compared with the mesh skinned at other poses: the rest
+  pose, every other example's pose, the same Euler angles read intrinsically, and the same
+  rotations absolute instead of rest-relative (or the reverse). When one of them is closer
+  than :data:`BETTER_FIT` x the example's own pose, the warning names it. Otherwise, a
+  corrective over :data:`LARGE_CORRECTIVE` x the largest skinning displacement is reported.
+  Both run on at most :data:`SAMPLE` vertices (the most displaced ones and an even spread).
+
+Also here: :func:`check_pose_space` (an example that only poses non-controls sits at rest in
+the pose space), :func:`dead_correctives` and :func:`lost_correctives`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import weakref
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from psdbake.bake.rigging import BakeRig
+from psdbake.errors import PsdbakeError
+from psdbake.meshio import SculptFile, read_sculpt
+from psdbake.rig.evaluate import morph_weights, morphed_positions
+from psdbake.rig.rotation import JointRotation, euler_intrinsic
+from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
+from psdbake.rig.skinning import lbs
+
+#: a welded sculpt is accepted when its matched vertices' median distance to the posed
+#: mesh is under this fraction of the bounding-box diagonal
+WELD_MATCH = 0.02
+#: fewer OBJ polygon edges than this fraction found among the mesh's edges: reordered
+MIN_EDGE_MATCH = 0.9
+#: a similarity transform is named when it leaves under this share of the plain residual
+SIMILARITY_GAIN = 0.1
+#: ... and the plain residual is over this fraction of the diagonal
+FAR_OFF = 0.02
+#: another pose "fits better" when its rms distance to the sculpt is under this share
+BETTER_FIT = 0.5
+#: a corrective larger than this multiple of the skinning's own displacement is reported
+LARGE_CORRECTIVE = 2.0
+#: most vertices the pose checks look at
+SAMPLE = 4096
+
+Fail = Callable[[str], PsdbakeError]
+
+
+# ----------------------------------------------------------------------------- reading
+def load_sculpt(
+    path: Path,
+    rig: BakeRig,
+    posed: np.ndarray,
+    name: str,
+    floor: float,
+    fail: Fail,
+) -> tuple[np.ndarray, list[str]]:
+    """The sculpt (V, 3) in the mesh's vertex order, checked as the module docstring says,
+    and the warnings. ``posed`` is the mesh skinned at the example pose (V, 3); ``floor``
+    the noise floor (model units); ``fail(message)`` builds the error to raise."""
+    sculpt = read_sculpt(path)
+    mesh = rig.mesh
+    notes: list[str] = []
+    positions, edges = sculpt.positions, sculpt.edges
+    if len(positions) != mesh.vertex_count:
+        positions, edges = _unweld(sculpt, rig, posed, fail)
+        notes.append(
+            f"example {name!r}: {path.name} is welded ({len(sculpt.positions)} vertices for "
+            f"the mesh's {mesh.vertex_count}); matched by position. Export without merging "
+            "vertices to keep seams apart"
+        )
+    if edges is not None and mesh.triangles.size:
+        _check_order(edges, mesh.triangles, mesh.vertex_count, path, fail)
+    _check_similarity(positions, posed, rig.bbox_diagonal(), path, fail)
+    positions, note = _close_seams(positions, rig, floor, name)
+    return positions, notes + note
+
+
+def _groups(rig: BakeRig) -> tuple[np.ndarray, np.ndarray]:
+    """(first vertex of each distinct bind position in order (G,), group of each vertex
+    (V,)), cached per mesh: welding and seams both need it."""
+    return _cached(rig, "positions", lambda: _group_rows(rig.mesh.positions))
+
+
+def _seam_groups(rig: BakeRig) -> tuple[np.ndarray, np.ndarray]:
+    """As :func:`_groups` over (position, skin joints, skin weights): seam duplicates."""
+    mesh = rig.mesh
+    key = np.column_stack([mesh.positions, mesh.joints, mesh.weights])
+    return _cached(rig, "seams", lambda: _group_rows(key))
+
+
+_CACHE: dict[tuple[int, str], tuple[weakref.ref, tuple[np.ndarray, np.ndarray]]] = {}
+
+
+def _cached(rig: BakeRig, kind: str, make: Callable[[], tuple[np.ndarray, np.ndarray]]):
+    entry = _CACHE.get((id(rig.mesh), kind))
+    if entry is not None and entry[0]() is rig.mesh:
+        return entry[1]
+    value = make()
+    for key in [k for k, (ref, _) in _CACHE.items() if ref() is None]:
+        del _CACHE[key]
+    _CACHE[(id(rig.mesh), kind)] = (weakref.ref(rig.mesh), value)
+    return value
+
+
+def _group_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    _, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # groups in order of first occurrence
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return first[order], rank[inverse.reshape(-1)]
+
+
+def _unweld(
+    sculpt: SculptFile, rig: BakeRig, posed: np.ndarray, fail: Fail
+) -> tuple[np.ndarray, np.ndarray | None]:
+    first, group = _groups(rig)
+    count, vertices = len(sculpt.positions), rig.mesh.vertex_count
+    if count != len(first):
+        raise fail(
+            f"{sculpt.path}: has {count} vertices, the mesh has {vertices} "
+            f"({len(first)} distinct positions): was the vertex order or count changed? "
+            "Sculpt on the file psdbake pose wrote and keep its vertices"
+        )
+    full = sculpt.positions[group]
+    off = np.median(np.linalg.norm(full - posed, axis=1))
+    if off > WELD_MATCH * rig.bbox_diagonal():
+        raise fail(
+            f"{sculpt.path}: has {count} vertices for the mesh's {vertices}: it was welded "
+            "(seam vertices merged) and its order cannot be matched to the mesh; export "
+            "without merging vertices (Blender: no Merge by Distance; keep vertex order)"
+        )
+    edges = None if sculpt.edges is None else first[sculpt.edges]
+    return full, edges
+
+
+def _check_order(
+    edges: np.ndarray, triangles: np.ndarray, vertices: int, path: Path, fail: Fail
+) -> None:
+    """OBJ polygon edges against the mesh's triangle edges (as sorted index pairs)."""
+    tri = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    mesh_keys = np.unique(np.sort(tri, axis=1) @ np.array([vertices, 1]))
+    obj_keys = np.unique(np.sort(edges, axis=1) @ np.array([vertices, 1]))
+    share = float(np.isin(obj_keys, mesh_keys).mean()) if obj_keys.size else 1.0
+    if share < MIN_EDGE_MATCH:
+        raise fail(
+            f"{path}: its faces do not match the mesh's triangles (only {share:.0%} of its "
+            "edges are mesh edges): the vertices were reordered; re-export keeping the vertex "
+            "order of the file psdbake pose wrote (README: sculpting tools)"
+        )
+
+
+def _signed_permutations() -> list[np.ndarray]:
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            q = np.zeros((3, 3))
+            q[range(3), perm] = signs
+            out.append(q)
+    return out
+
+
+_PERMUTATIONS = _signed_permutations()
+
+
+def _check_similarity(
+    sculpt: np.ndarray, posed: np.ndarray, diagonal: float, path: Path, fail: Fail
+) -> None:
+    """Name a uniform scale, axis swap/flip or offset between the sculpt and the posed mesh."""
+    idx = _spread(len(sculpt), SAMPLE)
+    s, p = sculpt[idx], posed[idx]
+    plain = _rms(s - p)
+    if not plain > FAR_OFF * diagonal:
+        return
+    sc, pc = s - s.mean(axis=0), p - p.mean(axis=0)
+    best = (np.inf, 1.0, np.eye(3))
+    for q in _PERMUTATIONS:
+        qp = pc @ q.T
+        denom = float((qp * qp).sum())
+        scale = float((sc * qp).sum()) / denom if denom > 0 else 0.0
+        if scale > 0:
+            err = _rms(sc - scale * qp)
+            if err < best[0]:
+                best = (err, scale, q)
+    err, scale, q = best
+    if not err < SIMILARITY_GAIN * plain:
+        return
+    shift = s.mean(axis=0) - scale * (p.mean(axis=0) @ q.T)
+    parts = []
+    if abs(np.log(scale)) > np.log(1.01):
+        power = round(float(np.log10(scale)))
+        shown = f"{10.0**power:g}" if abs(np.log10(scale) - power) < 0.01 else f"{scale:.4g}"
+        unit = " (centimetres against metres?)" if abs(power) == 2 and shown[0] == "1" else ""
+        parts.append(f"scaled by {shown}{unit}")
+    if not np.array_equal(q, np.eye(3)):
+        axes = ", ".join(
+            f"{'xyz'[i]} = {'-' if q[i].sum() < 0 else ''}{'xyz'[int(np.argmax(abs(q[i])))]}"
+            for i in range(3)
+        )
+        yz = " (Y-up against Z-up)" if abs(q[1, 2]) == 1 and abs(q[2, 1]) == 1 else ""
+        parts.append(f"with its axes changed ({axes}){yz}")
+    if not parts or np.linalg.norm(shift) > FAR_OFF * diagonal * scale:
+        parts.append(f"moved by ({', '.join(f'{v:.3g}' for v in shift)})")
+    raise fail(
+        f"{path}: is the posed mesh {' and '.join(parts)} (that fits it to {err:.3g} rms, "
+        f"as it is it is {plain:.3g} off); export it in the glTF's units and axes (scale 1, "
+        "Y up, no object transform), as psdbake pose wrote it"
+    )
+
+
+def _close_seams(
+    sculpt: np.ndarray, rig: BakeRig, floor: float, name: str
+) -> tuple[np.ndarray, list[str]]:
+    """Average seam duplicates the sculpt moved apart (see the module docstring)."""
+    if rig.mesh.joints is None:
+        return sculpt, []
+    first, group = _seam_groups(rig)
+    if len(first) == len(sculpt):
+        return sculpt, []
+    counts = np.bincount(group, minlength=len(first)).astype(np.float64)
+    mean = np.stack([np.bincount(group, sculpt[:, k], len(first)) for k in range(3)], axis=1)
+    mean /= counts[:, None]
+    spread = np.linalg.norm(sculpt - mean[group], axis=1)
+    moved = spread > floor
+    if not moved.any():
+        return sculpt, []
+    note = (
+        f"example {name!r}: the sculpt moves {int(moved.sum())} seam vertices (coincident, "
+        f"same skin weights) apart, by up to {2 * spread.max():.3g}; they were averaged so "
+        "the seams stay closed"
+    )
+    return mean[group], [note]
+
+
+# ----------------------------------------------------------------------- after reading
+def pose_warnings(rig: BakeRig, spec, examples: Sequence, tolerance: float) -> list[str]:
+    """Warnings for sculpts that fit another pose better, or whose corrective dwarfs the
+    skinning's own motion (see the module docstring). ``examples`` are
+    :class:`psdbake.bake.examples.Example` in spec order."""
+    sculpted = [(k, e) for k, e in enumerate(examples) if e.sculpt is not None]
+    if not sculpted:
+        return []
+    rest = rig.skeleton.rest_pose()
+    idx = _pose_sample(rig, [e for _, e in sculpted])
+    at_rest = _skinned(rig, rest, idx)
+    posed = {k: _skinned(rig, e.pose, idx) for k, e in sculpted}
+    notes = []
+    for k, e in sculpted:
+        s = e.sculpt[idx]
+        own = _rms(s - posed[k])
+        if own <= tolerance:
+            continue
+        candidates = {"the rest pose": at_rest}
+        candidates |= {f"example {examples[j].name!r}'s pose": posed[j] for j, _ in sculpted}
+        del candidates[f"example {e.name!r}'s pose"]
+        for label, pose in _variants(rig, spec.examples[k].pose.joints, e.pose).items():
+            candidates[label] = _skinned(rig, pose, idx)
+        label, best = min(((n, _rms(s - p)) for n, p in candidates.items()), key=lambda c: c[1])
+        where = f"example {e.name!r} ({_line(spec, k)})"
+        if best < BETTER_FIT * own:
+            notes.append(
+                f"{where}: the sculpt fits {label} better than its own (rms {best:.3g} "
+                f"against {own:.3g}): was it sculpted at another pose?"
+            )
+            continue
+        corr = float(np.linalg.norm(s - posed[k], axis=1).max())
+        motion = float(np.linalg.norm(posed[k] - at_rest, axis=1).max())
+        if corr > LARGE_CORRECTIVE * max(motion, tolerance):
+            notes.append(
+                f"{where}: the sculpt is up to {corr:.3g} from the skinned mesh at its pose, "
+                f"{corr / max(motion, tolerance):.2g}x the skinning's own motion ({motion:.3g})"
+                ": was it sculpted at this pose? (psdbake pose prints the pose it used)"
+            )
+    return notes
+
+
+def _variants(rig: BakeRig, joints: dict, pose: NodePose) -> dict[str, NodePose]:
+    """The example's pose with its rotations read another common way."""
+    from psdbake.spec import joint_rotation
+
+    skeleton = rig.skeleton
+    intrinsic, flipped = pose, pose
+    any_euler = False
+    for ref, value in joints.items():
+        try:
+            node = find_node(skeleton, ref)
+        except PsdbakeError:
+            return {}
+        jr = joint_rotation(value)
+        rest = skeleton.rest_rotation[node]
+        if jr.euler is not None:
+            any_euler = True
+            alt = JointRotation(euler_intrinsic(*jr.euler), jr.relative)
+            intrinsic = intrinsic.with_rotation(node, alt.local(rest))
+        other = JointRotation(jr.rotation, not jr.relative)
+        flipped = flipped.with_rotation(node, other.local(rest))
+    if not joints:
+        return {}
+    relative = any(joint_rotation(v).relative for v in joints.values())
+    out = {
+        "the same rotations taken as absolute (drop 'relative:')"
+        if relative
+        else "the same rotations taken relative to the rest rotation "
+        "(write {relative: ...}, pose --joint NAME+=ROT)": flipped
+    }
+    if any_euler:
+        out[
+            "the same Euler angles read as intrinsic rotations (psdbake reads euler:X,Y,Z:XYZ "
+            "as X first about the parent's fixed axes; for intrinsic angles reverse ORDER)"
+        ] = intrinsic
+    return out
+
+
+def _line(spec, k: int) -> str:
+    line = spec._lines.get(f"examples[{k}]")
+    return f"{spec.path}:{line}" if line else str(spec.path)
+
+
+def _pose_sample(rig: BakeRig, examples: Sequence) -> np.ndarray:
+    """Up to SAMPLE vertices: the ones the sculpts move most, and an even spread."""
+    count = rig.mesh.vertex_count
+    if count <= SAMPLE:
+        return np.arange(count)
+    spread = _spread(count, SAMPLE // 2)
+    moved = np.zeros(count)
+    for e in examples:
+        np.maximum(moved, np.linalg.norm(e.corrective, axis=1), out=moved)
+    top = np.argpartition(-moved, SAMPLE // 2)[: SAMPLE // 2]
+    return np.union1d(spread, top)
+
+
+def _skinned(rig: BakeRig, pose: NodePose, idx: np.ndarray) -> np.ndarray:
+    mesh = rig.mesh
+    mats = joint_matrices(rig.skin, rig.skeleton.global_matrices(pose))[0]
+    base = morphed_positions(mesh, morph_weights(mesh, rig.skeleton, pose, rig.mesh_node)[0])
+    return lbs(base[idx], mesh.joints[idx], mesh.weights[idx], mats)
+
+
+def check_pose_space(spec, binding, rig: BakeRig, examples: Sequence) -> None:
+    """An example whose pose-space value is the rest pose's although it poses joints: they
+    are not controls. SpecError naming the example's line and the fix."""
+    rest = binding.features(rig, rig.skeleton.rest_pose())[0]
+    controlled = {c.node for c in binding.controls if getattr(c, "node", None) is not None}
+    for k, e in enumerate(examples):
+        pose = spec.examples[k].pose
+        if not pose.joints and not pose.translations:
+            continue
+        if np.abs(binding.features(rig, e.pose)[0] - rest).max(initial=0.0) > 1e-12:
+            continue
+        loose = []
+        for ref in [*pose.joints, *pose.translations]:
+            try:
+                node = find_node(rig.skeleton, ref)
+            except PsdbakeError:
+                continue
+            if node not in controlled:
+                loose.append(rig.skeleton.names[node])
+        if loose:
+            names = ", ".join(repr(n) for n in dict.fromkeys(loose))
+            first = next(iter(dict.fromkeys(loose)))
+            raise spec.error(
+                f"examples[{k}].pose",
+                f"example {e.name!r} poses {names}, which is not a control, so in the pose "
+                f"space it is the rest pose; add '- joint: {first}' to controls, or pose a "
+                "control joint",
+            )
+
+
+def dead_correctives(names: Sequence[str], frame_weights: np.ndarray, clips: int) -> list[str]:
+    """PSD targets whose driver weight stays at most 1e-9 over every clip frame."""
+    if clips == 0 or frame_weights.size == 0:
+        return []
+    peak = np.abs(frame_weights).max(axis=0)
+    return [
+        f"example {n!r}: no clip drives its corrective (driver weight at most {p:.2g}); it "
+        "plays only where live drivers evaluate the pose. Is its pose one the clips reach?"
+        for n, p in zip(names, peak, strict=True)
+        if p <= 1e-9
+    ]
+
+
+def lost_correctives(report, tolerance: float) -> list[str]:
+    """WPSD examples whose baked result misses the sculpt by more than the tolerance."""
+    return [
+        f"example {e.name!r}: WPSD loses its corrective (the baked mesh is {e.residual:.3g} "
+        f"from the sculpt at its pose, tolerance {tolerance:.3g}): its vertices have no skin "
+        "weight on the controls it moves; add controls, use method: psd, or accept it with "
+        "output.lost_correctives: warn"
+        for e in report.examples
+        if e.residual > tolerance
+    ]
+
+
+# ----------------------------------------------------------------------------- helpers
+def _rms(d: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=-1)))) if d.size else 0.0
+
+
+def _spread(count: int, most: int) -> np.ndarray:
+    return np.unique(np.linspace(0, count - 1, min(count, most)).astype(np.int64))
