@@ -179,6 +179,27 @@ def pose(
 
 
 @app.command()
+def init(
+    ctx: typer.Context,
+    file: Path = typer.Argument(..., metavar="IN", help="A .gltf or .glb with a skinned mesh."),
+    out: Path = typer.Option(..., "-o", "--out", metavar="SPEC", help="The spec to write."),
+    mesh: str | None = typer.Option(
+        None, "--mesh", metavar="MESH", help="Mesh name or index (default: the first skinned)."
+    ),
+    force: bool = typer.Option(False, "--force", help="Overwrite SPEC if it exists."),
+) -> None:
+    """Write a starter spec (controls, one example, its pose command) that check accepts."""
+    from psdbake.app.init import write_starter
+
+    with _reporting(ctx):
+        starter, sculpt = write_starter(load(file), str(file), out, mesh=mesh, force=force)
+        typer.echo(f"wrote {out}: {starter.spec.count('- joint:')} controls, 1 example")
+        if sculpt is not None:
+            typer.echo(f"wrote {sculpt}: the posed mesh to sculpt on ({starter.joint_argument})")
+        typer.echo(f"next: edit {out.parent / starter.sculpt}, then psdbake check {file} {out}")
+
+
+@app.command()
 def bake(
     ctx: typer.Context,
     file: Path | None = typer.Argument(None, metavar="IN", help="Input .gltf or .glb."),

@@ -41,7 +41,9 @@ removals or meaning changes bump ``psdbake_inspect``::
       "skins": [{
         "index": int, "name": str, "joint_count": int,
         "inverse_bind_matrices": bool, "skeleton": str|null,
-        "joints": [{"name": str, "node": int, "children": [<joint>...]}]   # a forest:
+        "joints": [{"name": str, "node": int, "children": [<joint>...],      # a forest:
+                    "rest_rotation": [x, y, z, w], "rest_euler_deg": [x, y, z],
+                    "bone_axis": [x, y, z] | null}]     # psdbake.rig.bones
                                             # parent = nearest ancestor that is a joint
       }],
       "animations": [{
@@ -67,6 +69,7 @@ from rich.text import Text
 from rich.tree import Tree
 
 from psdbake.gltf.document import Document
+from psdbake.rig.bones import JointFrame, describe, joint_frames
 from psdbake.rig.clips import read_clips
 from psdbake.rig.mesh import read_mesh
 from psdbake.rig.skeleton import Skeleton, read_skeleton, read_skin
@@ -134,6 +137,9 @@ class JointSummary:
     name: str
     node: int
     children: list[JointSummary] = field(default_factory=list)
+    rest_rotation: tuple[float, ...] = ()  # x, y, z, w (psdbake.rig.bones)
+    rest_euler_deg: tuple[float, ...] = ()  # the same as euler:X,Y,Z
+    bone_axis: tuple[float, ...] | None = None  # to the child joint, joint's local frame
 
 
 @dataclass
@@ -196,7 +202,17 @@ def _name(obj: dict, fallback: str) -> str:
 def _joint_forest(skeleton: Skeleton, joints: list[int]) -> list[JointSummary]:
     """Joints as trees: each joint hangs under its nearest ancestor that is a joint."""
     members = set(joints)
-    items = {j: JointSummary(skeleton.names[j], j) for j in joints}
+    frames = joint_frames(skeleton, joints)
+    items = {
+        j: JointSummary(
+            skeleton.names[j],
+            j,
+            rest_rotation=frames[j].rest_rotation,
+            rest_euler_deg=frames[j].rest_euler_deg,
+            bone_axis=frames[j].bone_axis,
+        )
+        for j in joints
+    }
     roots: list[JointSummary] = []
     for j in joints:
         parent = int(skeleton.parents[j])
@@ -346,7 +362,10 @@ def _short(items: list, noun: str, limit: int = 2) -> str:
 
 def _tree(parent: Tree, joints: list[JointSummary]) -> None:
     for joint in joints:
-        _tree(parent.add(Text(joint.name)), joint.children)
+        frame = JointFrame(joint.node, joint.rest_rotation, joint.rest_euler_deg, joint.bone_axis)
+        label = Text(joint.name)
+        label.append(f"  {describe(frame)}", style="dim")
+        _tree(parent.add(label), joint.children)
 
 
 def render(summary: Summary, max_skins: int = 8, max_channels: int = 40) -> RenderableType:

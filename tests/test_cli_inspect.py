@@ -52,6 +52,7 @@ PRIM_KEYS = {
     "attributes",
     "target_attributes",
 }
+JOINT_KEYS = {"name", "node", "children", "rest_rotation", "rest_euler_deg", "bone_axis"}
 SKIN_KEYS = {"index", "name", "joint_count", "inverse_bind_matrices", "skeleton", "joints"}
 ANIM_KEYS = {"index", "name", "start", "duration", "keyframes", "interpolations", "channels"}
 CHANNEL_KEYS = {"node", "node_index", "path", "interpolation", "keyframes", "start", "end"}
@@ -82,7 +83,7 @@ def check_schema(data: dict) -> None:
     for skin in data["skins"]:
         assert set(skin) == SKIN_KEYS
         assert len(_joints(skin["joints"])) == skin["joint_count"]
-        assert all(set(j) == {"name", "node", "children"} for j in _joints(skin["joints"]))
+        assert all(set(j) == JOINT_KEYS for j in _joints(skin["joints"]))
     for anim in data["animations"]:
         assert set(anim) == ANIM_KEYS
         for ch in anim["channels"]:
@@ -103,11 +104,16 @@ def test_elbow_json() -> None:
     )
     assert mesh["primitives"][0]["attributes"] == ["JOINTS_0", "NORMAL", "POSITION", "WEIGHTS_0"]
     (skin,) = data["skins"]
+    rest = {"rest_rotation": [0.0, 0.0, 0.0, 1.0], "rest_euler_deg": [0.0, 0.0, 0.0]}
     assert skin["joints"] == [
         {
             "name": "upperarm",
             "node": 1,
-            "children": [{"name": "lowerarm", "node": 2, "children": []}],
+            "children": [
+                {"name": "lowerarm", "node": 2, "children": [], **rest, "bone_axis": None}
+            ],
+            **rest,
+            "bone_axis": [1.0, 0.0, 0.0],  # the arm lies along +x
         }
     ]
     (anim,) = data["animations"]

@@ -1,0 +1,1 @@
+"""The front end: commands (cli), inspect, pose, init and their views."""
