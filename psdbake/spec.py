@@ -50,6 +50,7 @@ Errors are :class:`psdbake.errors.SpecError` whose message reads
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -469,8 +470,17 @@ def _duplicate_example_names(data: dict, lines: dict[tuple, int], path: Path) ->
 def _format_loc(loc: tuple[Any, ...]) -> str:
     out = ""
     for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+        if isinstance(part, str) and not re.fullmatch(r"[^\s\[\].]+", part):
+            out += f"[{part!r}]"  # a key with spaces, dots or newlines stays one readable line
+        elif isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += f".{part}" if out else str(part)
     return out or "(top level)"
+
+
+#: pydantic's labels for union branches in error locations: list[...], literal[...], ...
+_UNION_LABEL = re.compile(r"[a-z_-]+\[.*\]")
 
 
 def _clean_loc(loc: tuple[Any, ...]) -> tuple[Any, ...]:
@@ -478,7 +488,10 @@ def _clean_loc(loc: tuple[Any, ...]) -> tuple[Any, ...]:
     return tuple(
         p
         for p in loc
-        if not (isinstance(p, str) and ("[" in p or p in ("int", "str", "float", *_FORM_TAGS)))
+        if not (
+            isinstance(p, str)
+            and (_UNION_LABEL.fullmatch(p) or p in ("int", "str", "float", *_FORM_TAGS))
+        )
     )
 
 
@@ -489,7 +502,7 @@ def parse_spec(text: str, path: str | Path = "<spec>") -> Spec:
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f":{mark.line + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc)
+        problem = " ".join(str(getattr(exc, "problem", None) or exc).split())  # one line
         raise SpecError(f"{Path(path)}{where}: not valid YAML: {problem}") from exc
     if not isinstance(data, dict):
         raise SpecError("the spec must be a YAML mapping with 'psdbake: 1' at the top", path=path)
@@ -509,13 +522,18 @@ def parse_spec(text: str, path: str | Path = "<spec>") -> Spec:
         # In a union (``"all" | [controls]``) the deepest error is the one about what the
         # user actually wrote, not the branch they did not mean.
         errors = exc.errors(include_url=False)
-        err = max(errors, key=lambda e: len(_clean_loc(tuple(e["loc"]))))
+        # An unknown field (a typo) explains the other errors best: it comes first.
+        err = max(
+            errors,
+            key=lambda e: (e["type"] == "extra_forbidden", len(_clean_loc(tuple(e["loc"])))),
+        )
         loc = _clean_loc(tuple(err["loc"]))
         line = next((lines[loc[:n]] for n in range(len(loc), -1, -1) if loc[:n] in lines), None)
         msg = err["msg"].removeprefix("Value error, ")
         if err["type"] == "extra_forbidden":
             msg = f"unknown field (allowed here: {_allowed_fields(loc)})"
-            msg += did_you_mean(str(loc[-1]), _allowed_fields(loc).replace(",", " ").split())
+            if loc:
+                msg += did_you_mean(str(loc[-1]), _allowed_fields(loc).replace(",", " ").split())
         elif len(loc) >= 2 and loc[-2] == "joints" and err["type"] == "string_type":
             msg = (
                 'a joint rotation is text such as "euler:0,0,90", a mapping such as '

@@ -88,16 +88,18 @@ def load_sculpt(
     sculpt = read_sculpt(path)
     mesh = rig.mesh
     notes: list[str] = []
-    positions, edges = sculpt.positions, sculpt.edges
+    positions, triangles, count = sculpt.positions, mesh.triangles, mesh.vertex_count
     if len(positions) != mesh.vertex_count:
-        positions, edges = _unweld(sculpt, rig, posed, fail)
+        positions = _unweld(sculpt, rig, posed, fail)
+        _, group = _groups(rig)  # the welded file's faces index position groups
+        triangles, count = group[mesh.triangles], len(sculpt.positions)
         notes.append(
             f"example {name!r}: {path.name} is welded ({len(sculpt.positions)} vertices for "
             f"the mesh's {mesh.vertex_count}); matched by position. Export without merging "
             "vertices to keep seams apart"
         )
-    if edges is not None and mesh.triangles.size:
-        _check_order(edges, mesh.triangles, mesh.vertex_count, path, fail)
+    if sculpt.edges is not None and triangles.size:
+        _check_order(sculpt.edges, triangles, count, path, fail)
     _check_similarity(positions, posed, rig.bbox_diagonal(), path, fail)
     positions, note = _close_seams(positions, rig, floor, name)
     return positions, notes + note
@@ -138,9 +140,7 @@ def _group_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return first[order], rank[inverse.reshape(-1)]
 
 
-def _unweld(
-    sculpt: SculptFile, rig: BakeRig, posed: np.ndarray, fail: Fail
-) -> tuple[np.ndarray, np.ndarray | None]:
+def _unweld(sculpt: SculptFile, rig: BakeRig, posed: np.ndarray, fail: Fail) -> np.ndarray:
     first, group = _groups(rig)
     count, vertices = len(sculpt.positions), rig.mesh.vertex_count
     if count != len(first):
@@ -157,8 +157,7 @@ def _unweld(
             "(seam vertices merged) and its order cannot be matched to the mesh; export "
             "without merging vertices (Blender: no Merge by Distance; keep vertex order)"
         )
-    edges = None if sculpt.edges is None else first[sculpt.edges]
-    return full, edges
+    return full
 
 
 def _check_order(
@@ -213,6 +212,7 @@ def _check_similarity(
     if not err < SIMILARITY_GAIN * plain:
         return
     shift = s.mean(axis=0) - scale * (p.mean(axis=0) @ q.T)
+    shift[np.abs(shift) < 1e-2 * np.abs(shift).max()] = 0.0  # (0, 0.5, 0), not 1e-3 noise
     parts = []
     if abs(np.log(scale)) > np.log(1.01):
         power = round(float(np.log10(scale)))
