@@ -606,3 +606,22 @@ def test_authoring_loop(tmp_path: Path, model: str) -> None:
     assert report["examples"][0]["residual"] <= report["tolerance"]
     data = json.loads(run("inspect", out, "--json").stdout)
     assert data["meshes"][0]["psdbake"]["targets"] == 1
+
+
+def test_sculpt_of_another_example_is_warned(elbow: Path) -> None:
+    spec = spec_with(elbow, "s.yaml", {"sculpts/flex_120.npy": "sculpts/flex_45.npy"})
+    result = run("check", elbow / "elbow.glb", spec)
+    assert result.returncode == 0, result.stderr
+    (warning,) = warnings_of(result)
+    assert "example 'flex_120'" in warning and "fits example 'flex_45''s pose better" in warning
+
+
+def test_corrective_far_beyond_the_skinning_is_warned(elbow: Path) -> None:
+    flex = np.load(elbow / "sculpts" / "flex_90.npy").astype(np.float64)
+    flex[:10] += [0.0, 5.0, 0.0]  # 5 units on a 1.55-diagonal arm: no pose explains it
+    np.save(elbow / "sculpts" / "spike.npy", flex)
+    spec = spec_with(elbow, "s.yaml", {"sculpts/flex_90.npy": "sculpts/spike.npy"})
+    result = run("check", elbow / "elbow.glb", spec)
+    assert result.returncode == 0, result.stderr
+    (warning,) = warnings_of(result)
+    assert "example 'flex_90'" in warning and "x the skinning's own motion" in warning
