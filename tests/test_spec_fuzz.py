@@ -131,3 +131,18 @@ def test_alias_bomb_is_refused_before_expansion() -> None:
         assert str(error).startswith("bomb.yaml:")
     else:  # pragma: no cover
         raise AssertionError("an alias bomb was accepted")
+
+
+def test_every_schema_field_has_a_description() -> None:
+    """Editors with YAML schema support show these on hover (issue 12)."""
+    from psdbake.spec import json_schema
+
+    schema = json_schema()
+    models = [("Spec", schema), *schema["$defs"].items()]
+    missing = [
+        f"{name}.{field}"
+        for name, model in models
+        for field, prop in model.get("properties", {}).items()
+        if not prop.get("description")
+    ]
+    assert missing == []
