@@ -445,7 +445,8 @@ def test_lost_wpsd_corrective_fails_with_a_report(elbow: Path) -> None:
     result = run(
         "bake", elbow / "elbow.glb", spec, "-o", out, "--report", report, "--json", "--quiet"
     )
-    line = one_line(result, 1, str(spec), "example 'flex_90': WPSD loses its corrective")
+    where = f"{spec}:{line_of(spec, 'name: flex_90')}"
+    line = one_line(result, 1, f"{where}: example 'flex_90': WPSD loses its corrective")
     assert "output.lost_correctives: warn" in line
     assert not out.exists()
     data = json.loads(report.read_text())
@@ -553,6 +554,13 @@ def test_init_writes_a_spec_check_accepts(elbow: Path) -> None:
     assert run("check", elbow / "elbow.glb", spec).returncode == 0
     again = run("init", elbow / "elbow.glb", "-o", spec)
     one_line(again, 2, str(spec), "exists; pass --force")
+
+
+def test_schema_describes_the_fields() -> None:
+    schema = json.loads(run("schema").stdout)
+    relative = schema["$defs"]["RelativeRotationSpec"]["properties"]["relative"]
+    assert "rest rotation" in relative["description"]
+    assert "description" in schema["$defs"]["ControlSpec"]["properties"]["twist_axis"]
 
 
 def test_inspect_shows_rest_rotation_and_bone_axis() -> None:

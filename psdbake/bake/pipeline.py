@@ -485,11 +485,15 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         report.warnings += sculpt_checks.dead_correctives(
             [e.name for e in prep.examples], enc.frame_weights, len(prep.clips)
         )
-    lost = sculpt_checks.lost_correctives(report, prep.tolerance) if report.method == "wpsd" else []
+    lost = (
+        sculpt_checks.lost_correctives(report, prep.tolerance, spec)
+        if report.method == "wpsd"
+        else []
+    )
     report.warnings += lost
     if lost and spec.output.lost_correctives == "fail":
         more = f" (and {len(lost) - 1} more examples)" if len(lost) > 1 else ""
-        raise ReportedFailure(f"{spec.path}: {lost[0]}{more}", report)
+        raise ReportedFailure(f"{lost[0]}{more}", report)
     if report.max_bake_error > prep.tolerance:
         raise ReportedFailure(
             f"baked result is {report.max_bake_error:.3g} from exact "

@@ -406,14 +406,15 @@ def dead_correctives(names: Sequence[str], frame_weights: np.ndarray, clips: int
     ]
 
 
-def lost_correctives(report, tolerance: float) -> list[str]:
+def lost_correctives(report, tolerance: float, spec) -> list[str]:
     """WPSD examples whose baked result misses the sculpt by more than the tolerance."""
     return [
-        f"example {e.name!r}: WPSD loses its corrective (the baked mesh is {e.residual:.3g} "
+        f"{_line(spec, k)}: example {e.name!r}: WPSD loses its corrective (the baked mesh "
+        f"is {e.residual:.3g} "
         f"from the sculpt at its pose, tolerance {tolerance:.3g}): its vertices have no skin "
         "weight on the controls it moves; add controls, use method: psd, or accept it with "
         "output.lost_correctives: warn"
-        for e in report.examples
+        for k, e in enumerate(report.examples)
         if e.residual > tolerance
     ]
 
