@@ -288,16 +288,10 @@ def bake(
             "see psdbake bake -h"
         )
     assert file is not None and spec is not None and out is not None
-    with _reporting(ctx), bake_progress(enabled=not quiet) as on_stage:
-        try:
-            result = buildtools.bake_outputs(
-                file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage
-            )
-        except BakeFailed as failure:  # exit 1: --json still explains it
-            failed = getattr(failure, "report", None)
-            if as_json and failed is not None:
-                typer.echo(json.dumps(failed.to_json(), indent=2))
-            raise
+    with _reporting(ctx), bake_progress(enabled=not quiet) as on_stage, _failed_json(as_json):
+        result = buildtools.bake_outputs(
+            file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage
+        )
     with _reporting(ctx):
         for warning in result.warnings:
             typer.echo(f"psdbake: warning: {warning}", err=True)
@@ -305,6 +299,18 @@ def bake(
             typer.echo(json.dumps(result.to_json(), indent=2))
         elif not quiet:
             Console().print(render_report(result))
+
+
+@contextmanager
+def _failed_json(enabled: bool) -> Iterator[None]:
+    """A failed bake (exit 1) that has its report still prints it with ``--json``."""
+    try:
+        yield
+    except BakeFailed as failure:
+        failed = getattr(failure, "report", None)
+        if enabled and failed is not None:
+            typer.echo(json.dumps(failed.to_json(), indent=2))
+        raise
 
 
 @app.command()

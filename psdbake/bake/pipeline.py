@@ -481,15 +481,21 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         warnings=list(prep.warnings),
     )
     _collect_warnings(prep, report)
+    _check_contract(prep, enc, report)
+    return report
+
+
+def _check_contract(prep: Prepared, enc: Encoding, report: BakeReport) -> None:
+    """Dead correctives warned; lost WPSD correctives (unless accepted) and a bake error
+    over the tolerance fail with the report attached (:class:`ReportedFailure`)."""
+    spec = prep.spec
     if spec.solver.method == "psd":
         report.warnings += sculpt_checks.dead_correctives(
             [e.name for e in prep.examples], enc.frame_weights, len(prep.clips)
         )
-    lost = (
-        sculpt_checks.lost_correctives(report, prep.tolerance, spec)
-        if report.method == "wpsd"
-        else []
-    )
+    lost = []
+    if report.method == "wpsd":
+        lost = sculpt_checks.lost_correctives(report, prep.tolerance, spec)
     report.warnings += lost
     if lost and spec.output.lost_correctives == "fail":
         more = f" (and {len(lost) - 1} more examples)" if len(lost) > 1 else ""
@@ -501,7 +507,6 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
             f"{prep.tolerance:.3g}",
             report,
         )
-    return report
 
 
 class ReportedFailure(BakeFailed):
