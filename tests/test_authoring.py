@@ -621,7 +621,9 @@ def test_sculpt_of_another_example_is_warned(elbow: Path) -> None:
     result = run("check", elbow / "elbow.glb", spec)
     assert result.returncode == 0, result.stderr
     (warning,) = warnings_of(result)
-    assert "example 'flex_120'" in warning and "fits example 'flex_45''s pose better" in warning
+    assert (
+        "example 'flex_120'" in warning and "fits the pose of example 'flex_45' better" in warning
+    )
 
 
 def test_corrective_far_beyond_the_skinning_is_warned(elbow: Path) -> None:

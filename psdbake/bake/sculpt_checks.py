@@ -278,8 +278,9 @@ def pose_warnings(rig: BakeRig, spec, examples: Sequence, tolerance: float) -> l
         if own <= tolerance:
             continue
         candidates = {"the rest pose": at_rest}
-        candidates |= {f"example {examples[j].name!r}'s pose": posed[j] for j, _ in sculpted}
-        del candidates[f"example {e.name!r}'s pose"]
+        candidates |= {
+            f"the pose of example {examples[j].name!r}": posed[j] for j, _ in sculpted if j != k
+        }
         for label, pose in _variants(rig, spec.examples[k].pose.joints, e.pose).items():
             candidates[label] = _skinned(rig, pose, idx)
         label, best = min(((n, _rms(s - p)) for n, p in candidates.items()), key=lambda c: c[1])
