@@ -102,7 +102,7 @@ def test_missing_input_file(tmp_path: Path) -> None:
         (["--animation", "Wave"], ["Wave", "Flex", str(ELBOW)]),
         (["--joint", "lowerarm=euler:0,90"], ["euler:X,Y,Z", "quat:x,y,z,w"]),
         (["--joint", "lowerarm=quat:0,0,0,2"], ["not unit"]),
-        (["--joint", "lowerarm"], ["NAME=ROTATION"]),
+        (["--joint", "lowerarm"], ["NAME=ROT"]),
         (["--time", "1"], ["--animation"]),
         (["-a", "Flex", "--time", "1", "--frame", "3"], ["--time or --frame"]),
         (["-a", "Flex", "--frame", "3", "--fps", "0"], ["--fps"]),
