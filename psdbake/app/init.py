@@ -17,6 +17,7 @@ parent's).
 from __future__ import annotations
 
 import json
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -97,7 +98,7 @@ def starter_spec(doc: Document, source: str, mesh_ref: int | str | None = None) 
         lines.append(f"  - joint: {_key(names[j])}    # {describe(frames[j])}")
     lines += [
         "examples:",
-        "  # One example per sculpt. Make the sculpt with",
+        "  # One example per sculpt. Make the sculpt with (from this spec's folder)",
         f"  #   psdbake pose {source} -o {sculpt} --joint {names[pick]}+={rot}",
         "  # (+= turns the joint from its rest rotation), edit the OBJ in a sculpting tool",
         "  # keeping its vertex order, then `psdbake bake`.",
@@ -133,6 +134,8 @@ def write_starter(
         raise InputError("exists; pass --force to overwrite it", path=out)
     if out.suffix.lower() not in (".yaml", ".yml"):
         raise InputError("the spec must end in .yaml or .yml", path=out)
+    # the pose command in the spec runs from the spec's folder: name the input from there
+    source = os.path.relpath(os.path.abspath(source), os.path.abspath(out.parent))
     starter = starter_spec(doc, source, mesh)
     sculpt = out.parent / starter.sculpt
     written = None
