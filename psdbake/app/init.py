@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from psdbake.buildtools import atomic_write_text
+from psdbake.app.buildtools import atomic_write_text
 from psdbake.errors import GltfError, InputError
 from psdbake.gltf.document import Document
 from psdbake.rig.bones import axis_name, describe, joint_frames
@@ -126,7 +126,7 @@ def write_starter(
 ) -> tuple[Starter, Path | None]:
     """Write the starter spec to ``out`` and its example's sculpt beside it (unless that
     exists). Returns the starter and the sculpt path written (None when it was kept)."""
-    from psdbake.posing import PoseOptions, pose_document, write_pose
+    from psdbake.app.pose import PoseOptions, pose_document, write_pose
     from psdbake.rig.rotation import parse_joint_override
 
     out = Path(out)

@@ -29,12 +29,12 @@ import numpy as np
 
 from psdbake.bake import sculpt_checks
 from psdbake.bake.rigging import BakeRig, find_target
+from psdbake.bake.spec import ExampleSpec, PoseSpec, Spec, joint_rotation
 from psdbake.errors import GltfError, InputError, SpecError
 from psdbake.rig.clips import find_clip, sample_clip
 from psdbake.rig.evaluate import morph_weights, morphed_positions
 from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
 from psdbake.rig.skinning import InversionReport, invert_lbs, lbs
-from psdbake.spec import ExampleSpec, PoseSpec, Spec, joint_rotation
 
 NOISE_FLOOR = 1e-2
 

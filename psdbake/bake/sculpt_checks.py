@@ -47,8 +47,8 @@ from pathlib import Path
 import numpy as np
 
 from psdbake.bake.rigging import BakeRig
+from psdbake.bake.sculpts import SculptFile, read_sculpt
 from psdbake.errors import PsdbakeError
-from psdbake.meshio import SculptFile, read_sculpt
 from psdbake.rig.evaluate import morph_weights, morphed_positions
 from psdbake.rig.rotation import JointRotation, euler_intrinsic
 from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
@@ -304,7 +304,7 @@ def pose_warnings(rig: BakeRig, spec, examples: Sequence, tolerance: float) -> l
 
 def _variants(rig: BakeRig, joints: dict, pose: NodePose) -> dict[str, NodePose]:
     """The example's pose with its rotations read another common way."""
-    from psdbake.spec import joint_rotation
+    from psdbake.bake.spec import joint_rotation
 
     skeleton = rig.skeleton
     intrinsic, flipped = pose, pose

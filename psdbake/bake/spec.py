@@ -343,7 +343,7 @@ class Spec(_Model):
 
 def json_schema() -> dict[str, Any]:
     """The spec's JSON Schema (draft 2020-12), as ``psdbake schema`` prints it."""
-    from psdbake.spec_docs import describe_schema
+    from psdbake.bake.spec_docs import describe_schema
 
     schema = describe_schema(Spec.model_json_schema())
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
@@ -358,15 +358,15 @@ MAX_YAML_NODES = 100_000
 
 def parse_spec(text: str, path: str | Path = "<spec>") -> Spec:
     """Parse and validate spec text; errors name ``path:line: field: problem``
-    (:mod:`psdbake.spec_yaml`)."""
-    from psdbake.spec_yaml import parse_spec as parse
+    (:mod:`psdbake.bake.spec_yaml`)."""
+    from psdbake.bake.spec_yaml import parse_spec as parse
 
     return parse(text, path)
 
 
 def load_spec(path: str | Path) -> Spec:
-    """Read and validate a spec file (:mod:`psdbake.spec_yaml`)."""
-    from psdbake.spec_yaml import load_spec as load
+    """Read and validate a spec file (:mod:`psdbake.bake.spec_yaml`)."""
+    from psdbake.bake.spec_yaml import load_spec as load
 
     return load(path)
 

@@ -2,7 +2,7 @@
 
 Editors with YAML schema support (VS Code's YAML extension, JetBrains IDEs) show them on
 hover and completion. Kept in one table, apart from the models, so field docs read as a
-reference; :func:`psdbake.spec.json_schema` fills in every property that has no
+reference; :func:`psdbake.bake.spec.json_schema` fills in every property that has no
 ``description`` of its own. Defaults are not repeated here: the schema carries them.
 """
 

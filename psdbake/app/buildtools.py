@@ -237,8 +237,8 @@ def bake_outputs(
     the bake (InputError, exit 2), and if writing the report or the depfile fails, the
     outputs already written are removed. A bake that fails its contract (exit 1) writes no
     output and no depfile, but still writes the report, with the reason in ``error``."""
+    from psdbake.app.views import write_json
     from psdbake.bake.pipeline import ReportedFailure, bake_file
-    from psdbake.views import write_json
 
     check_output_paths({"-o": output, "--report": report, "--depfile": depfile})
     if depfile is not None:

@@ -12,8 +12,8 @@ import yaml
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+from psdbake.bake.spec import MAX_YAML_NODES, Spec, parse_spec
 from psdbake.errors import SpecError
-from psdbake.spec import MAX_YAML_NODES, Spec, parse_spec
 
 VALID = {
     "psdbake": 1,
@@ -135,7 +135,7 @@ def test_alias_bomb_is_refused_before_expansion() -> None:
 
 def test_every_schema_field_has_a_description() -> None:
     """Editors with YAML schema support show these on hover (issue 12)."""
-    from psdbake.spec import json_schema
+    from psdbake.bake.spec import json_schema
 
     schema = json_schema()
     models = [("Spec", schema), *schema["$defs"].items()]

@@ -1,4 +1,4 @@
-"""Loading a spec file: YAML with line numbers into the :mod:`psdbake.spec` models.
+"""Loading a spec file: YAML with line numbers into the :mod:`psdbake.bake.spec` models.
 
 Errors are one :class:`~psdbake.errors.SpecError` line, ``spec.yaml:LINE: field: problem``
 (the line of the field, or of its closest enclosing one; an unknown field is reported
@@ -19,9 +19,9 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ValidationError
 
+from psdbake.bake.spec import _FORM_TAGS, MAX_YAML_NODES, SPEC_VERSION, Spec
 from psdbake.errors import SpecError
 from psdbake.names import did_you_mean
-from psdbake.spec import _FORM_TAGS, MAX_YAML_NODES, SPEC_VERSION, Spec
 
 
 def _node_lines(node: yaml.Node, path: tuple[Any, ...] = ()) -> Iterator[tuple[tuple, int]]:

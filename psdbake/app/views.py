@@ -1,6 +1,6 @@
 """How bake results look on a terminal: rich tables, the progress display, JSON files.
 
-Kept apart from :mod:`psdbake.cli` so the CLI stays parsing and dispatch only, and apart
+Kept apart from :mod:`psdbake.app.cli` so the CLI stays parsing and dispatch only, and apart
 from :mod:`psdbake.bake` so the library prints nothing.
 """
 
@@ -112,6 +112,6 @@ def render_check(prep: Prepared) -> Group:
 def write_json(path: Path, data: dict) -> None:
     """Write ``data`` as JSON atomically (temporary file in the same folder, then rename),
     with the user's umask like every file psdbake writes."""
-    from psdbake.buildtools import atomic_write_text
+    from psdbake.app.buildtools import atomic_write_text
 
     atomic_write_text(Path(path), json.dumps(data, indent=2) + "\n")
