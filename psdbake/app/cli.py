@@ -32,6 +32,8 @@ from psdbake.app.views import bake_progress, render_check, render_report
 from psdbake.bake.sculpts import writable_suffixes
 from psdbake.errors import EXIT_FAILED, EXIT_INPUT, BakeFailed, PsdbakeError
 from psdbake.gltf.document import load
+from psdbake.gltf.extensions import UnsupportedExtensionError
+from psdbake.gltf.extensions import describe as describe_unreadable
 from psdbake.rig.rotation import TEXT_FORMS, parse_joint_override
 
 app = typer.Typer(
@@ -103,11 +105,19 @@ def inspect(
 ) -> None:
     """Show meshes, morph targets, skins (joint trees) and animations of a glTF file."""
     with _reporting(ctx):
-        summary = summarize(load(file), file=str(file))
+        try:
+            doc = load(file)
+        except UnsupportedExtensionError as error:
+            if not as_json:  # stdout stays JSON-only for scripts
+                typer.echo(f"{file}: {describe_unreadable(error.gltf)}")  # then exit 2
+            raise
+        summary = summarize(doc, file=str(file))
         if as_json:
             typer.echo(json.dumps(summary.to_json(), indent=2))
         else:
             Console().print(render(summary))
+            if doc.decoded:
+                typer.echo(f"geometry decoded on read from {', '.join(doc.decoded)}")
 
 
 @app.command()

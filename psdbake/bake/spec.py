@@ -303,6 +303,7 @@ class OutputSpec(_Model):
         "tolerance (its vertices are not bound to the controls it moves) fails the bake "
         "(exit 1); 'warn' accepts it with a warning.",
     )
+    compression: Literal["none", "meshopt"] = "none"
 
 
 class Spec(_Model):

@@ -75,6 +75,7 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "target_prefix": "Prefix of the morph target names psdbake adds.",
         "sparse": "Sparse accessors for the targets: auto (where smaller), always, never.",
         "max_targets": "wpsd: most basis targets allowed.",
+        "compression": "none, or meshopt: a lossless EXT_meshopt_compression GLB (.glb only).",
     },
 }
 
