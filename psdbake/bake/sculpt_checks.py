@@ -43,16 +43,22 @@ import itertools
 import weakref
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from psdbake.bake.rigging import BakeRig
+from psdbake.bake.rigging import BakeRig, PoseSpaceBinding
 from psdbake.bake.sculpts import SculptFile, read_sculpt
 from psdbake.errors import PsdbakeError
 from psdbake.rig.evaluate import morph_weights, morphed_positions
 from psdbake.rig.rotation import JointRotation, euler_intrinsic
 from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
 from psdbake.rig.skinning import lbs
+
+if TYPE_CHECKING:  # examples.py imports this module; the types only annotate
+    from psdbake.bake.examples import Example
+    from psdbake.bake.report import BakeReport
+    from psdbake.bake.spec import Spec
 
 #: a welded sculpt is accepted when its matched vertices' median distance to the posed
 #: mesh is under this fraction of the bounding-box diagonal
@@ -121,7 +127,9 @@ def _seam_groups(rig: BakeRig) -> tuple[np.ndarray, np.ndarray]:
 _CACHE: dict[tuple[int, str], tuple[weakref.ref, tuple[np.ndarray, np.ndarray]]] = {}
 
 
-def _cached(rig: BakeRig, kind: str, make: Callable[[], tuple[np.ndarray, np.ndarray]]):
+def _cached(
+    rig: BakeRig, kind: str, make: Callable[[], tuple[np.ndarray, np.ndarray]]
+) -> tuple[np.ndarray, np.ndarray]:
     entry = _CACHE.get((id(rig.mesh), kind))
     if entry is not None and entry[0]() is rig.mesh:
         return entry[1]
@@ -260,7 +268,9 @@ def _close_seams(
 
 
 # ----------------------------------------------------------------------- after reading
-def pose_warnings(rig: BakeRig, spec, examples: Sequence, tolerance: float) -> list[str]:
+def pose_warnings(
+    rig: BakeRig, spec: Spec, examples: Sequence[Example], tolerance: float
+) -> list[str]:
     """Warnings for sculpts that fit another pose better, or whose corrective dwarfs the
     skinning's own motion (see the module docstring). ``examples`` are
     :class:`psdbake.bake.examples.Example` in spec order."""
@@ -339,12 +349,12 @@ def _variants(rig: BakeRig, joints: dict, pose: NodePose) -> dict[str, NodePose]
     return out
 
 
-def _line(spec, k: int) -> str:
+def _line(spec: Spec, k: int) -> str:
     line = spec._lines.get(f"examples[{k}]")
     return f"{spec.path}:{line}" if line else str(spec.path)
 
 
-def _pose_sample(rig: BakeRig, examples: Sequence) -> np.ndarray:
+def _pose_sample(rig: BakeRig, examples: Sequence[Example]) -> np.ndarray:
     """Up to SAMPLE vertices: the ones the sculpts move most, and an even spread."""
     count = rig.mesh.vertex_count
     if count <= SAMPLE:
@@ -364,7 +374,9 @@ def _skinned(rig: BakeRig, pose: NodePose, idx: np.ndarray) -> np.ndarray:
     return lbs(base[idx], mesh.joints[idx], mesh.weights[idx], mats)
 
 
-def check_pose_space(spec, binding, rig: BakeRig, examples: Sequence) -> None:
+def check_pose_space(
+    spec: Spec, binding: PoseSpaceBinding, rig: BakeRig, examples: Sequence[Example]
+) -> None:
     """An example whose pose-space value is the rest pose's although it poses joints: they
     are not controls. SpecError naming the example's line and the fix."""
     rest = binding.features(rig, rig.skeleton.rest_pose())[0]
@@ -407,7 +419,7 @@ def dead_correctives(names: Sequence[str], frame_weights: np.ndarray, clips: int
     ]
 
 
-def lost_correctives(report, tolerance: float, spec) -> list[str]:
+def lost_correctives(report: BakeReport, tolerance: float, spec: Spec) -> list[str]:
     """WPSD examples whose baked result misses the sculpt by more than the tolerance."""
     return [
         f"{_line(spec, k)}: example {e.name!r}: WPSD loses its corrective (the baked mesh "
