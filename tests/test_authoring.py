@@ -635,3 +635,25 @@ def test_corrective_far_beyond_the_skinning_is_warned(elbow: Path) -> None:
     assert result.returncode == 0, result.stderr
     (warning,) = warnings_of(result)
     assert "example 'flex_90'" in warning and "x the skinning's own motion" in warning
+
+
+def test_clip_pose_snippet_pastes_into_a_spec(elbow: Path) -> None:
+    out = elbow / "sculpts" / "clip.npy"
+    result = run(
+        "pose", elbow / "elbow.glb", "-o", out, "-a", "Flex", "-t", "0.5",
+        "--joint", "upperarm+=axis:0,1,0,20",
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    snippet = next(ln for ln in result.stdout.splitlines() if "pose: {" in ln)
+    pose = snippet[snippet.index("pose: {") :]
+    assert pose == (
+        'pose: {animation: Flex, time: 0.5, joints: {upperarm: {relative: "axis:0,1,0,20"}}}'
+    )
+    spec = elbow / "s.yaml"
+    spec.write_text(
+        "psdbake: 1\nmesh: Arm\nexamples:\n"
+        f"  - name: clip\n    {pose}\n    sculpt: sculpts/clip.npy\n"
+    )
+    result = run("check", elbow / "elbow.glb", spec)
+    assert result.returncode == 0, result.stderr
+    assert warnings_of(result) == []  # the unedited sculpt fits its own pose exactly
