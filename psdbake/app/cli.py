@@ -1,7 +1,8 @@
 """The ``psdbake`` command line (typer). Parsing, calls into the library, printing; no logic.
 
-Commands: ``inspect``, ``pose``, ``bake``, ``check``, ``schema``, ``diff``, ``plot``,
-``preview``. Global options ``--version`` and ``--debug`` come before the command.
+Commands: ``inspect``, ``pose``, ``init``, ``bake``, ``check``, ``schema``, ``diff``, ``plot``,
+``preview``. Global options ``--version`` and ``--debug``; ``--debug`` is also accepted after
+the command.
 
 Errors: a :class:`~psdbake.errors.PsdbakeError` prints one line ``psdbake: <message>`` on
 stderr (the message names the file) and exits with ``error.exit_code`` (2 for input errors,
@@ -14,6 +15,7 @@ codes: psdbake errors keep theirs, bugs exit 1).
 from __future__ import annotations
 
 import json
+import sys
 import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -29,11 +31,11 @@ from psdbake.app.inspect import render, summarize
 from psdbake.app.pose import PoseOptions, pose_document, write_pose
 from psdbake.app.views import bake_progress, render_check, render_report
 from psdbake.bake.sculpts import writable_suffixes
-from psdbake.errors import EXIT_FAILED, EXIT_INPUT, PsdbakeError
+from psdbake.errors import EXIT_FAILED, EXIT_INPUT, BakeFailed, PsdbakeError
 from psdbake.gltf.document import Document, load
 from psdbake.gltf.extensions import UnsupportedExtensionError
 from psdbake.gltf.extensions import describe as describe_unreadable
-from psdbake.rig.rotation import TEXT_FORMS, parse_joint_rotation
+from psdbake.rig.rotation import TEXT_FORMS, parse_joint_override
 
 app = typer.Typer(
     name="psdbake",
@@ -183,14 +185,14 @@ def pose(
         None,
         "--joint",
         "-j",
-        metavar="NAME=ROTATION",
-        help=f"NAME=ROTATION, repeatable; replaces the joint's local rotation. "
-        f"ROTATION: {TEXT_FORMS}.",
+        metavar="NAME+=ROT",
+        help=f"NAME+=ROT turns the joint by ROT from its rest rotation; NAME=ROT replaces "
+        f"its local rotation. Repeatable. ROT: {TEXT_FORMS}.",
     ),
 ) -> None:
     """Write a mesh posed at a clip time and/or with joint rotations (OBJ, NPY or GLB)."""
     with _reporting(ctx):
-        joints = dict(parse_joint_rotation(text) for text in joint or [])
+        joints = dict(parse_joint_override(text) for text in joint or [])
         given = {
             "mesh": mesh,
             "node": node,
@@ -203,6 +205,28 @@ def pose(
         posed = pose_document(load(file), options)
         written = write_pose(posed, out, source=file)
         typer.echo(f"wrote {written}: {posed.mesh.vertex_count} vertices, {posed.description}")
+        typer.echo(f"spec example pose: {posed.spec_pose}")
+
+
+@app.command()
+def init(
+    ctx: typer.Context,
+    file: Path = typer.Argument(..., metavar="IN", help="A .gltf or .glb with a skinned mesh."),
+    out: Path = typer.Option(..., "-o", "--out", metavar="SPEC", help="The spec to write."),
+    mesh: str | None = typer.Option(
+        None, "--mesh", metavar="MESH", help="Mesh name or index (default: the first skinned)."
+    ),
+    force: bool = typer.Option(False, "--force", help="Overwrite SPEC if it exists."),
+) -> None:
+    """Write a starter spec (controls, one example, its pose command) that check accepts."""
+    from psdbake.app.init import write_starter
+
+    with _reporting(ctx):
+        starter, sculpt = write_starter(load(file), str(file), out, mesh=mesh, force=force)
+        typer.echo(f"wrote {out}: {starter.spec.count('- joint:')} controls, 1 example")
+        if sculpt is not None:
+            typer.echo(f"wrote {sculpt}: the posed mesh to sculpt on ({starter.joint_argument})")
+        typer.echo(f"next: edit {out.parent / starter.sculpt}, then psdbake check {file} {out}")
 
 
 @app.command()
@@ -294,7 +318,7 @@ def bake(
             "see psdbake bake -h"
         )
     assert file is not None and spec is not None and out is not None
-    with _reporting(ctx), bake_progress(enabled=not quiet) as on_stage:
+    with _reporting(ctx), bake_progress(enabled=not quiet) as on_stage, _failed_json(as_json):
         result = buildtools.bake_outputs(
             file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage
         )
@@ -305,6 +329,18 @@ def bake(
             typer.echo(json.dumps(result.to_json(), indent=2))
         elif not quiet:
             Console().print(render_report(result))
+
+
+@contextmanager
+def _failed_json(enabled: bool) -> Iterator[None]:
+    """A failed bake (exit 1) that has its report still prints it with ``--json``."""
+    try:
+        yield
+    except BakeFailed as failure:
+        failed = getattr(failure, "report", None)
+        if enabled and failed is not None:
+            typer.echo(json.dumps(failed.to_json(), indent=2))
+        raise
 
 
 @app.command()
@@ -406,11 +442,19 @@ def preview(
     with _reporting(ctx):
         written = write_preview(file, out, original=original, report_path=report)
         typer.echo(f"wrote {written} ({written.stat().st_size:,} bytes)")
+def _hoist_debug(argv: list[str]) -> list[str]:
+    """``--debug`` anywhere before a ``--`` moves in front of the command (a global option
+    that people type after the command too)."""
+    end = argv.index("--") if "--" in argv else len(argv)
+    if "--debug" not in argv[:end]:
+        return argv
+    return ["--debug"] + [a for a in argv[:end] if a != "--debug"] + argv[end:]
 
 
 def main() -> None:
     """Console-script entry point (``psdbake`` and ``python -m psdbake``)."""
-    app(prog_name="psdbake")  # standalone mode: exits with the command's status
+    # standalone mode: exits with the command's status
+    app(args=_hoist_debug(sys.argv[1:]), prog_name="psdbake")
 
 
 if __name__ == "__main__":

@@ -41,6 +41,7 @@ Example (every field, with its default where it has one)::
       target_prefix: "psd_"       # names of the morph targets psdbake adds
       sparse: auto                # auto | always | never: sparse accessors for targets
       max_targets: 64             # wpsd: upper bound on basis targets
+      lost_correctives: fail      # wpsd: fail | warn when an example's corrective is lost
 
 Errors are :class:`psdbake.errors.SpecError` whose message reads
 ``spec.yaml:12: examples[1].pose.time: Input should be a valid number``.
@@ -49,23 +50,29 @@ Errors are :class:`psdbake.errors.SpecError` whose message reads
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
+    Discriminator,
     Field,
     PrivateAttr,
-    ValidationError,
+    Tag,
     field_validator,
     model_validator,
 )
 
-from psdbake.errors import SpecError
+from psdbake.errors import InputError, SpecError
 from psdbake.psd.kernels import DEFAULT_KERNEL
+from psdbake.rig.rotation import (
+    JointRotation,
+    euler_form,
+    parse_rotation,
+    rotation_from_mapping,
+)
 
 SPEC_VERSION = 1
 Ref = str | int  # a name, or an index into the glTF array
@@ -171,6 +178,64 @@ class JointRotationSpec(_Model):
         return self
 
 
+def _check_rotation_text(value: str) -> str:
+    from psdbake.rig.rotation import parse_rotation
+
+    try:
+        parse_rotation(value)
+    except InputError as exc:
+        raise ValueError(exc.message) from None
+    return value
+
+
+RotationText = Annotated[
+    str,
+    AfterValidator(_check_rotation_text),
+    Field(
+        description="A rotation as text, the same forms as `pose --joint`: "
+        "euler:X,Y,Z[:ORDER] (degrees), quat:x,y,z,w, axis:x,y,z,DEG or identity.",
+        examples=["euler:0,0,90", "axis:0,0,1,90"],
+    ),
+]
+
+
+class RelativeRotationSpec(_Model):
+    """A rotation composed onto the joint's *rest* rotation (``q_rest * q``): it turns the
+    joint about its own rest axes, as ``pose --joint NAME+=ROT`` does. The form to prefer:
+    a bend of 90 degrees is ``{relative: "euler:0,0,90"}`` whatever the rest rotation is."""
+
+    relative: Annotated[
+        Annotated[RotationText, Tag("<text>")] | Annotated[JointRotationSpec, Tag("<mapping>")],
+        Discriminator(lambda v: "<mapping>" if isinstance(v, dict) else "<text>"),
+    ] = Field(description="The rotation to compose onto the rest rotation (text or mapping).")
+
+
+def _joint_form(value: Any) -> str:
+    if isinstance(value, dict):
+        return "<relative>" if "relative" in value else "<mapping>"
+    return "<text>"
+
+
+#: tags of the rotation forms (dropped from error locations)
+_FORM_TAGS = ("<text>", "<relative>", "<mapping>")
+JointPose = Annotated[
+    Annotated[RotationText, Tag("<text>")]
+    | Annotated[RelativeRotationSpec, Tag("<relative>")]
+    | Annotated[JointRotationSpec, Tag("<mapping>")],
+    Discriminator(_joint_form),
+]
+
+
+def joint_rotation(value: str | JointRotationSpec | RelativeRotationSpec) -> JointRotation:
+    """A validated ``pose.joints`` value -> :class:`~psdbake.rig.rotation.JointRotation`."""
+    relative = isinstance(value, RelativeRotationSpec)
+    inner = value.relative if isinstance(value, RelativeRotationSpec) else value
+    if isinstance(inner, str):
+        return JointRotation(parse_rotation(inner), relative, inner, euler_form(inner))
+    mapping = inner.model_dump(exclude_unset=True)
+    return JointRotation(rotation_from_mapping(mapping), relative, None, euler_form(mapping))
+
+
 class PoseSpec(_Model):
     """A pose: a clip at a time or frame, then joint rotations and morph weights over it.
 
@@ -181,7 +246,12 @@ class PoseSpec(_Model):
     time: float | None = None
     frame: Annotated[int, Field(ge=0)] | None = None
     fps: Annotated[float, Field(gt=0)] = 30.0
-    joints: dict[Ref, JointRotationSpec] = Field(default_factory=dict)
+    joints: dict[Ref, JointPose] = Field(
+        default_factory=dict,
+        description="Joint rotations by node name or index: text (euler:0,0,90), a mapping "
+        "({euler_deg: [0, 0, 90]}), both absolute (they replace the local rotation), or "
+        "{relative: ROT}, composed onto the rest rotation (the form to prefer).",
+    )
     translations: dict[Ref, Annotated[list[float], Field(min_length=3, max_length=3)]] = Field(
         default_factory=dict
     )
@@ -227,6 +297,12 @@ class OutputSpec(_Model):
     target_prefix: str = "psd_"
     sparse: Literal["auto", "always", "never"] = "auto"
     max_targets: Annotated[int, Field(ge=1, le=1024)] = 64
+    lost_correctives: Literal["fail", "warn"] = Field(
+        "fail",
+        description="WPSD: an example whose baked result misses its sculpt by more than the "
+        "tolerance (its vertices are not bound to the controls it moves) fails the bake "
+        "(exit 1); 'warn' accepts it with a warning.",
+    )
     compression: Literal["none", "meshopt"] = "none"
     #: morph_targets: correctives as targets + driver curves; joints: helper joints (skinning
     #: only, an approximation; bake.helpers_bake)
@@ -276,119 +352,32 @@ class Spec(_Model):
 
 def json_schema() -> dict[str, Any]:
     """The spec's JSON Schema (draft 2020-12), as ``psdbake schema`` prints it."""
-    schema = Spec.model_json_schema()
+    from psdbake.bake.spec_docs import describe_schema
+
+    schema = describe_schema(Spec.model_json_schema())
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     schema["title"] = "psdbake spec, format 1"
     return schema
 
 
-# --- loading with file:line:field errors -------------------------------------------------
-
-
-def _node_lines(node: yaml.Node, path: tuple[Any, ...] = ()) -> Iterator[tuple[tuple, int]]:
-    """Yield (field path, 1-based line) for every node of a composed YAML document."""
-    yield path, node.start_mark.line + 1
-    if isinstance(node, yaml.MappingNode):
-        for key, value in node.value:
-            yield (*path, key.value), key.start_mark.line + 1
-            yield from _node_lines(value, (*path, key.value))
-    elif isinstance(node, yaml.SequenceNode):
-        for i, item in enumerate(node.value):
-            yield from _node_lines(item, (*path, i))
-
-
-def _format_loc(loc: tuple[Any, ...]) -> str:
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "(top level)"
-
-
-def _clean_loc(loc: tuple[Any, ...]) -> tuple[Any, ...]:
-    """Drop pydantic's union-branch labels (``list[...]``, ``literal[...]``) from a location."""
-    return tuple(
-        p for p in loc if not (isinstance(p, str) and ("[" in p or p in ("int", "str", "float")))
-    )
+#: most YAML nodes a spec may expand to through aliases (a real spec has a few hundred; a
+#: "billion laughs" alias bomb has 9^9); checked on the composed graph before expanding
+MAX_YAML_NODES = 100_000
 
 
 def parse_spec(text: str, path: str | Path = "<spec>") -> Spec:
-    """Parse and validate spec text; errors name ``path:line: field: problem``."""
-    try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f":{mark.line + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise SpecError(f"{Path(path)}{where}: not valid YAML: {problem}") from exc
-    if not isinstance(data, dict):
-        raise SpecError("the spec must be a YAML mapping with 'psdbake: 1' at the top", path=path)
-    if "psdbake" not in data:
-        raise SpecError("missing 'psdbake: 1' (the spec format version)", path=path)
-    if data["psdbake"] != SPEC_VERSION:
-        raise SpecError(
-            f"spec format version {data['psdbake']!r} is not supported; this psdbake reads "
-            f"'psdbake: {SPEC_VERSION}'",
-            path=path,
-        )
-    try:
-        spec = Spec.model_validate(data)
-    except ValidationError as exc:
-        lines = dict(_node_lines(node)) if node is not None else {}
-        # In a union (``"all" | [controls]``) the deepest error is the one about what the
-        # user actually wrote, not the branch they did not mean.
-        errors = exc.errors(include_url=False)
-        err = max(errors, key=lambda e: len(_clean_loc(tuple(e["loc"]))))
-        loc = _clean_loc(tuple(err["loc"]))
-        line = next((lines[loc[:n]] for n in range(len(loc), -1, -1) if loc[:n] in lines), None)
-        msg = err["msg"].removeprefix("Value error, ")
-        if err["type"] == "extra_forbidden":
-            msg = f"unknown field (allowed here: {_allowed_fields(loc)})"
-        more = f" (and {exc.error_count() - 1} more problems)" if exc.error_count() > 1 else ""
-        where = f"{Path(path)}:{line}" if line else str(Path(path))
-        raise SpecError(f"{where}: {_format_loc(loc)}: {msg}{more}") from exc
-    spec._path = Path(path)
-    spec._lines = {_format_loc(loc): line for loc, line in _node_lines(node)}
-    return spec
+    """Parse and validate spec text; errors name ``path:line: field: problem``
+    (:mod:`psdbake.bake.spec_yaml`)."""
+    from psdbake.bake.spec_yaml import parse_spec as parse
 
-
-def _allowed_fields(loc: tuple[Any, ...]) -> str:
-    """The field names a model accepts at ``loc`` (for 'unknown field' messages)."""
-    model: type[BaseModel] = Spec
-    for part in loc[:-1]:
-        if isinstance(part, int):
-            continue
-        field = model.model_fields.get(part)
-        if field is None:
-            break
-        inner = _model_in(field.annotation)
-        if inner is None:
-            break
-        model = inner
-    return ", ".join(model.model_fields)
-
-
-def _model_in(annotation: Any) -> type[BaseModel] | None:
-    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-        return annotation
-    for arg in getattr(annotation, "__args__", ()) or ():
-        found = _model_in(arg)
-        if found is not None:
-            return found
-    meta = getattr(annotation, "__origin__", None)
-    return _model_in(meta) if meta is not None and meta is not annotation else None
+    return parse(text, path)
 
 
 def load_spec(path: str | Path) -> Spec:
-    """Read and validate a spec file."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise SpecError(f"cannot read spec: {exc.strerror}", path=path) from exc
-    except UnicodeDecodeError as exc:
-        raise SpecError("the spec is not UTF-8 text", path=path) from exc
-    return parse_spec(text, path)
+    """Read and validate a spec file (:mod:`psdbake.bake.spec_yaml`)."""
+    from psdbake.bake.spec_yaml import load_spec as load
+
+    return load(path)
 
 
 def schema_text() -> str:
