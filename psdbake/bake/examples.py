@@ -6,7 +6,7 @@ before skinning, so the sculpt is pulled back through linear blend skinning: per
 ``A_i = sum_j w_ij M_j`` is affine, and the bind-space corrective is
 ``e_i = L_i^-1 (s_i - A_i [b_i; 1])`` with ``L_i`` the 3x3 part of ``A_i`` and ``b_i`` the
 morphed bind position at that pose (``p_i + sum_t m_t T_ti``). Near-singular ``L_i`` (strong
-twists) are regularized by :func:`psdbake.rig.skinning.invert_lbs_many` and reported.
+twists) are regularized by :func:`psdbake.rig.inversion.invert_lbs_many` and reported.
 
 An example given as ``corrective: {morph_target: ...}`` uses that target's POSITION deltas as
 they are (already bind space).
@@ -28,15 +28,14 @@ from pathlib import Path
 
 import numpy as np
 
+from psdbake.bake import sculpt_checks
 from psdbake.bake.rigging import BakeRig, find_target
-from psdbake.bake.sculpts import map_positions
-from psdbake.bake.spec import PoseSpec, Spec
+from psdbake.bake.spec import PoseSpec, Spec, joint_rotation
 from psdbake.bake.threads import worker_count
 from psdbake.errors import GltfError, InputError, SpecError
 from psdbake.rig.clips import find_clip, sample_clip
 from psdbake.rig.evaluate import morph_weights, morphed_positions
 from psdbake.rig.inversion import InversionReport, invert_lbs_many
-from psdbake.rig.rotation import as_quat, rotation_from_mapping
 from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
 from psdbake.rig.skinning import lbs
 
@@ -54,6 +53,7 @@ class Example:
     source: str
     sculpt: np.ndarray | None
     inversion: InversionReport | None
+    notes: tuple[str, ...] = ()  # warnings from reading the sculpt (bake.sculpt_checks)
 
 
 def resolve_pose(pose: PoseSpec, rig: BakeRig, spec: Spec, where: str) -> NodePose:
@@ -75,7 +75,7 @@ def resolve_pose(pose: PoseSpec, rig: BakeRig, spec: Spec, where: str) -> NodePo
     for ref, rotation in pose.joints.items():
         try:
             node = find_node(skeleton, ref)
-            quat = as_quat(rotation_from_mapping(rotation.model_dump(exclude_unset=True)))
+            quat = joint_rotation(rotation).local(skeleton.rest_rotation[node])
         except (GltfError, InputError) as exc:
             raise fail(exc, f"joints.{ref}") from None
         result = result.with_rotation(node, quat)
@@ -103,12 +103,13 @@ def skinning_at(rig: BakeRig, pose: NodePose) -> tuple[np.ndarray, np.ndarray]:
 
 
 def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example]:
-    """Every example of the spec: poses resolved, sculpts memory-mapped and pulled back
-    through the skin in one pass over the vertices (:func:`invert_lbs_many`, on
+    """Every example of the spec: poses resolved, sculpts read and checked
+    (:func:`sculpt_checks.load_sculpt`) and pulled back through the skin in one pass over
+    the vertices (:func:`invert_lbs_many`, on
     :func:`worker_count` threads; the result does not depend on their number)."""
     mesh = rig.mesh
     out: list[Example] = []
-    sculpted: list[tuple[int, Path, np.ndarray]] = []
+    sculpted: list[tuple[int, Path, np.ndarray, np.ndarray, np.ndarray]] = []
     # Row 0 zeros (the rest example's corrective), row 1 + i example i's: the solver's
     # layout, so the bake uses the block as it is (:func:`stacked_correctives`).
     block = np.zeros((1 + len(spec.examples), mesh.vertex_count, 3))
@@ -116,8 +117,19 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
         pose = resolve_pose(example.pose, rig, spec, f"examples[{i}].pose")
         if example.corrective is None:
             path = (spec.path.parent / example.sculpt).resolve()
-            sculpted.append((i, path, map_positions(path, expected_vertices=mesh.vertex_count)))
-            out.append(Example(example.name, pose, np.zeros((0, 3)), str(path), None, None))
+            mats, base = skinning_at(rig, pose)
+            sculpt, notes = sculpt_checks.load_sculpt(
+                path,
+                rig,
+                lbs(base, mesh.joints, mesh.weights, mats),
+                example.name,
+                NOISE_FLOOR * tolerance,
+                lambda message, i=i: spec.error(f"examples[{i}].sculpt", message),
+            )
+            sculpted.append((i, path, sculpt, mats, base))
+            out.append(
+                Example(example.name, pose, np.zeros((0, 3)), str(path), None, None, tuple(notes))
+            )
             continue
         target = find_target(
             mesh, example.corrective.morph_target, spec, f"examples[{i}].corrective.morph_target"
@@ -136,18 +148,17 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
         )
     if not sculpted:
         return out
-    rigs = [skinning_at(rig, out[i].pose) for i, _, _ in sculpted]
     results = invert_lbs_many(
-        [sculpt for _, _, sculpt in sculpted],
-        [base for _, base in rigs],
+        [s[2] for s in sculpted],
+        [s[4] for s in sculpted],
         mesh.joints,
         mesh.weights,
-        np.stack([mats for mats, _ in rigs]),
+        np.stack([s[3] for s in sculpted]),
         floor=NOISE_FLOOR * tolerance,
         workers=worker_count(),
-        out=[block[1 + i] for i, _, _ in sculpted],
+        out=[block[1 + s[0]] for s in sculpted],
     )
-    for (i, _, sculpt), (delta, report) in zip(sculpted, results, strict=True):
+    for (i, _, sculpt, _, _), (delta, report) in zip(sculpted, results, strict=True):
         out[i] = replace(out[i], corrective=delta, sculpt=sculpt, inversion=report)
     return out
 

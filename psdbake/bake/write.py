@@ -26,6 +26,7 @@ from psdbake.bake.drivers import (
     merge_weights,
     sample_existing,
 )
+from psdbake.bake.helpers_write import strip_joints_bake
 from psdbake.errors import GltfError
 from psdbake.gltf.accessors import ARRAY_BUFFER, read_accessor
 from psdbake.gltf.document import Document
@@ -238,6 +239,8 @@ def strip_bake(doc: Document, mesh_index: int) -> int:
     mesh = doc.json["meshes"][mesh_index]
     extras = mesh.get("extras")
     meta = extras.get(META_KEY) if isinstance(extras, dict) else None
+    if (helpers := strip_joints_bake(doc, mesh_index, meta)) is not None:
+        return helpers
     if not isinstance(meta, dict) or "targets" not in meta:
         return 0
     columns = _psdbake_columns(doc, mesh_index, meta)

@@ -25,6 +25,7 @@ import numpy as np
 from psdbake.errors import ErrorPath, GltfError
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
+from psdbake.names import did_you_mean
 
 if TYPE_CHECKING:
     from scipy.spatial.transform import Rotation
@@ -344,7 +345,11 @@ def find_node(skeleton: Skeleton, ref: int | str, *, path: ErrorPath = None) -> 
         return hits[0]
     if hits:
         raise GltfError(f"node name {ref!r} is ambiguous (nodes {hits}); use an index", path=path)
-    raise GltfError(f"node {ref!r} not found ({_sample_names(skeleton.names)})", path=path)
+    raise GltfError(
+        f"node {ref!r} not found{did_you_mean(ref, skeleton.names)} "
+        f"({_sample_names(skeleton.names)})",
+        path=path,
+    )
 
 
 def _sample_names(names: Sequence[str], limit: int = 12) -> str:
