@@ -322,6 +322,14 @@ def fit_helpers(
     Gauss-Seidel passes over the helpers), so the cost of the alternation scales with
     ``len(rows)`` instead of every sampled frame.
     """
+    return finish_frames(data, fit_on_rows(data, count, slots, rows=rows, seed=seed), rows)
+
+
+def fit_on_rows(
+    data: FitInput, count: int, slots: int, *, rows: np.ndarray | None = None, seed: int = 0
+) -> HelperFit:
+    """The alternation on the frames ``rows`` only: placement, weights, and the transforms
+    and errors of those frames (what :func:`finish_frames` extends to every frame)."""
     sub = data if rows is None else _rows(data, rows)
     rng = np.random.default_rng(seed)
     parent, labels = _place(sub, count, rng)
@@ -340,19 +348,25 @@ def fit_helpers(
         _fit_transforms(sub, parts, weights, model)
         weights = _fit_weights(sub, parts, cand, upper, parent)
         model = _model(parts, weights, all_vertices)
-    # every frame starts from the transforms of the nearest fitted frame (itself when it
-    # was fitted), then two Gauss-Seidel passes over the helpers with the final weights
-    f = data.residual.shape[0]
+    err = np.linalg.norm(model - sub.residual, axis=2)
+    return HelperFit(parent, pivot, parts[3], parts[4], weights, err)
+
+
+def finish_frames(data: FitInput, partial: HelperFit, rows: np.ndarray | None) -> HelperFit:
+    """Every frame's transforms for the weights of ``partial`` (fitted on ``rows``): each
+    frame starts from the transforms of the nearest fitted frame (itself when it was
+    fitted), then two Gauss-Seidel passes over the helpers."""
+    f, k = data.residual.shape[0], partial.count
     fitted = np.arange(f) if rows is None else np.asarray(rows)
     near = np.clip(np.searchsorted(fitted, np.arange(f)), 0, fitted.size - 1)
     left = np.clip(near - 1, 0, fitted.size - 1)
     near = np.where(
         np.abs(fitted[left] - np.arange(f)) < np.abs(fitted[near] - np.arange(f)), left, near
     )
-    b, _ = _frames(data, parent)
-    parts = (b, u, pivot, parts[3][near], parts[4][near])
-    model = _model(parts, weights, all_vertices)
+    b, u = _frames(data, partial.parent)
+    parts = (b, u, partial.pivot, partial.rotation[near], partial.translation[near])
+    model = _model(parts, partial.weights, np.arange(len(data.positions)))
     for _ in range(2 if k else 0):
-        _fit_transforms(data, parts, weights, model)
+        _fit_transforms(data, parts, partial.weights, model)
     err = np.linalg.norm(model - data.residual, axis=2)
-    return HelperFit(parent, pivot, parts[3], parts[4], weights, err)
+    return HelperFit(partial.parent, partial.pivot, parts[3], parts[4], partial.weights, err)

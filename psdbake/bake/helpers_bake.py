@@ -20,7 +20,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from psdbake.bake.helpers import FitInput, HelperFit, fit_helpers, posed_residual
+from psdbake.bake.helpers import (
+    FitInput,
+    HelperFit,
+    finish_frames,
+    fit_helpers,
+    fit_on_rows,
+    posed_residual,
+)
 from psdbake.rig.skeleton import NodePose, joint_matrices
 
 if TYPE_CHECKING:  # the pipeline imports this module
@@ -101,20 +108,22 @@ def fit_rows(problem: HelperProblem) -> np.ndarray:
 
 
 def choose_helpers(problem: HelperProblem, setting: int | str, tolerance: float) -> HelperFit:
-    """Fit ``setting`` helpers, or the ``auto`` count (see the module docstring)."""
+    """Fit ``setting`` helpers, or the ``auto`` count (see the module docstring; ``auto``
+    compares the candidates on the fitted frames and finishes only the one it keeps)."""
     rows = fit_rows(problem)
     if setting != "auto":
         return fit_helpers(problem.data, int(setting), problem.slots, rows=rows)
     best: HelperFit | None = None
     for count in AUTO_LADDER:
-        fit = fit_helpers(problem.data, count, problem.slots, rows=rows)
+        fit = fit_on_rows(problem.data, count, problem.slots, rows=rows)
         if best is not None and _rms(fit.error) > (1 - AUTO_MIN_GAIN) * _rms(best.error):
-            return best if _rms(best.error) <= _rms(fit.error) else fit
+            best = best if _rms(best.error) <= _rms(fit.error) else fit
+            break
         best = fit
         if float(fit.error.max(initial=0.0)) <= tolerance:
             break
     assert best is not None
-    return best
+    return finish_frames(problem.data, best, rows)
 
 
 def _rms(err: np.ndarray) -> float:
