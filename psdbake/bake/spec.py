@@ -304,13 +304,9 @@ class OutputSpec(_Model):
         "(exit 1); 'warn' accepts it with a warning.",
     )
     compression: Literal["none", "meshopt"] = "none"
-    #: morph_targets: correctives as targets + driver curves; joints: helper joints (skinning
-    #: only, an approximation; bake.helpers_bake)
+    # Field descriptions for the schema are in spec_docs.py.
     encoding: Literal["morph_targets", "joints"] = "morph_targets"
-    #: joints: how many helper joints (auto: 4, or 16 where that is 10% better)
     helper_joints: Literal["auto"] | Annotated[int, Field(ge=1, le=64)] = "auto"
-    #: joints: most influences per vertex, helpers included (4: JOINTS_0 only, for engines
-    #: that read one set, such as three.js and glTFast)
     max_influences: Annotated[int, Field(ge=4, le=8)] = 8
 
 

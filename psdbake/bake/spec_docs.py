@@ -76,6 +76,12 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "sparse": "Sparse accessors for the targets: auto (where smaller), always, never.",
         "max_targets": "wpsd: most basis targets allowed.",
         "compression": "none, or meshopt: a lossless EXT_meshopt_compression GLB (.glb only).",
+        "encoding": "morph_targets (exact: targets and driver curves) or joints (helper "
+        "joints: plain skinning, an approximation reported per clip).",
+        "helper_joints": "joints: how many helper joints; auto = 4, or 16 where that is 10% "
+        "more accurate.",
+        "max_influences": "joints: most skin influences per vertex, helpers included (4 keeps "
+        "JOINTS_0 only, for engines that read one set).",
     },
 }
 
