@@ -62,6 +62,8 @@ class BakeReport:
     read_files: list[str] = field(default_factory=list)
     #: output.encoding joints: helper count, influences, per-clip max/RMS errors (bake.helpers_bake)
     helpers: dict | None = None
+    ok: bool = True  # False: the bake failed its contract (exit 1) and ``error`` says why
+    error: str | None = None
 
     def to_json(self) -> dict:
         data = asdict(self)
