@@ -290,7 +290,8 @@ def main(argv: list[str] | None = None) -> None:
     (OUT / "results.json").write_text(json.dumps(rows, indent=1, default=str))
     (OUT / "tables.md").write_text(tables(rows))
     print(tables(rows))
-    print(plot(rows))
+    if not (args.quick or args.rigs or args.helpers):  # the plot shows the full sweep only
+        print(plot(rows))
 
 
 if __name__ == "__main__":
