@@ -15,7 +15,7 @@ from collections.abc import Sequence
 def close_names(ref: str, names: Sequence[str], limit: int = 3) -> list[str]:
     """Up to ``limit`` names from ``names`` that ``ref`` was probably meant to be."""
     wanted = str(ref).lower()
-    lowered = {}
+    lowered: dict[str, str] = {}
     for name in names:
         lowered.setdefault(name.lower(), name)
     if wanted in lowered:  # only the case differs: that is the one

@@ -64,7 +64,7 @@ def starter_spec(doc: Document, source: str, mesh_ref: int | str | None = None) 
         ref = int(mesh_ref) if str(mesh_ref).isdigit() else mesh_ref
         index = find_mesh(doc, ref)
     mesh = read_mesh(doc, index)
-    if mesh.skin is None or mesh.weights is None:
+    if mesh.skin is None or mesh.weights is None or mesh.joints is None:
         raise InputError(f"mesh {mesh.name!r} is not skinned; psdbake bakes skinned meshes")
     skeleton = read_skeleton(doc)
     skin = read_skin(doc, mesh.skin)
@@ -77,9 +77,9 @@ def starter_spec(doc: Document, source: str, mesh_ref: int | str | None = None) 
     parent_of = {j: _joint_parent(skeleton, j, set(joints)) for j in joints}
     hinges = [j for j in weighted if parent_of[j] is not None] or weighted
     pick = max(hinges, key=lambda j: load[joints.index(j)])
-    axis = frames[pick].bone_axis
-    if axis is None and parent_of[pick] is not None:
-        axis = frames[parent_of[pick]].bone_axis
+    axis, parent = frames[pick].bone_axis, parent_of[pick]
+    if axis is None and parent is not None:
+        axis = frames[parent].bone_axis
     bend = "x" if axis_name(axis) in ("+z", "-z") else "z"
     angles = [BEND_DEG if a == bend else 0.0 for a in "xyz"]
     rot = "euler:" + ",".join(f"{a:g}" for a in angles)

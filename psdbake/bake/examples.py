@@ -114,6 +114,7 @@ def resolve_example(
             example.name, pose, delta, f"morph_target:{mesh.target_names[target]}", None, None
         )
     sculpt_path = (spec.path.parent / example.sculpt).resolve()
+    assert mesh.joints is not None and mesh.weights is not None  # a BakeRig is skinned
     mats, base = skinning_at(rig, pose)
     sculpt, notes = sculpt_checks.load_sculpt(
         sculpt_path,

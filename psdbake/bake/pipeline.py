@@ -450,9 +450,11 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
     with timer("verify"):
         errors = enc.error_of(np.concatenate(baked_weights)) if baked_weights else np.zeros(0)
         offset = 0
-        for report in clip_reports:
-            report.max_error = float(errors[offset : offset + report.samples].max(initial=0.0))
-            offset += report.samples
+        for clip_report in clip_reports:
+            clip_report.max_error = float(
+                errors[offset : offset + clip_report.samples].max(initial=0.0)
+            )
+            offset += clip_report.samples
         example_reports = _example_reports(prep, enc)
     drivers_meta = metadata.driver_block(prep.solver, prep.binding, rig, enc.mixing)
     block = metadata.bake_block(

@@ -120,6 +120,7 @@ def _groups(rig: BakeRig) -> tuple[np.ndarray, np.ndarray]:
 def _seam_groups(rig: BakeRig) -> tuple[np.ndarray, np.ndarray]:
     """As :func:`_groups` over (position, skin joints, skin weights): seam duplicates."""
     mesh = rig.mesh
+    assert mesh.joints is not None and mesh.weights is not None  # a BakeRig is skinned
     key = np.column_stack([mesh.positions, mesh.joints, mesh.weights])
     return _cached(rig, "seams", lambda: _group_rows(key))
 
@@ -253,8 +254,8 @@ def _close_seams(
     if len(first) == len(sculpt):
         return sculpt, []
     counts = np.bincount(group, minlength=len(first)).astype(np.float64)
-    mean = np.stack([np.bincount(group, sculpt[:, k], len(first)) for k in range(3)], axis=1)
-    mean /= counts[:, None]
+    sums = [np.bincount(group, sculpt[:, k], len(first)).astype(np.float64) for k in range(3)]
+    mean = np.stack(sums, axis=1) / counts[:, None]
     spread = np.linalg.norm(sculpt - mean[group], axis=1)
     moved = spread > floor
     if not moved.any():
@@ -283,6 +284,7 @@ def pose_warnings(
     posed = {k: _skinned(rig, e.pose, idx) for k, e in sculpted}
     notes = []
     for k, e in sculpted:
+        assert e.sculpt is not None
         s = e.sculpt[idx]
         own = _rms(s - posed[k])
         if own <= tolerance:
@@ -371,6 +373,7 @@ def _skinned(rig: BakeRig, pose: NodePose, idx: np.ndarray) -> np.ndarray:
     mesh = rig.mesh
     mats = joint_matrices(rig.skin, rig.skeleton.global_matrices(pose))[0]
     base = morphed_positions(mesh, morph_weights(mesh, rig.skeleton, pose, rig.mesh_node)[0])
+    assert mesh.joints is not None and mesh.weights is not None  # a BakeRig is skinned
     return lbs(base[idx], mesh.joints[idx], mesh.weights[idx], mats)
 
 

@@ -298,7 +298,7 @@ class OutputSpec(_Model):
     sparse: Literal["auto", "always", "never"] = "auto"
     max_targets: Annotated[int, Field(ge=1, le=1024)] = 64
     lost_correctives: Literal["fail", "warn"] = Field(
-        "fail",
+        default="fail",
         description="WPSD: an example whose baked result misses its sculpt by more than the "
         "tolerance (its vertices are not bound to the controls it moves) fails the bake "
         "(exit 1); 'warn' accepts it with a warning.",

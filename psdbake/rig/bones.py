@@ -28,9 +28,9 @@ class JointFrame:
     ``euler:X,Y,Z`` (extrinsic XYZ) angles; ``bone_axis`` (3,) unit vector or None."""
 
     node: int
-    rest_rotation: tuple[float, float, float, float]
-    rest_euler_deg: tuple[float, float, float]
-    bone_axis: tuple[float, float, float] | None
+    rest_rotation: tuple[float, ...]  # 4
+    rest_euler_deg: tuple[float, ...]  # 3
+    bone_axis: tuple[float, ...] | None  # 3
 
 
 def joint_frames(skeleton: Skeleton, joints: Sequence[int]) -> dict[int, JointFrame]:
@@ -40,7 +40,7 @@ def joint_frames(skeleton: Skeleton, joints: Sequence[int]) -> dict[int, JointFr
     out = {}
     for j in joints:
         j = int(j)
-        axis = None
+        axis: tuple[float, float, float] | None = None
         for child in sorted(members):
             parent = int(skeleton.parents[child])
             while parent >= 0 and parent not in members:
@@ -50,16 +50,14 @@ def joint_frames(skeleton: Skeleton, joints: Sequence[int]) -> dict[int, JointFr
             local = np.linalg.solve(globals_[j], globals_[child][:, 3])[:3]
             length = float(np.linalg.norm(local))
             if length > 0:
-                axis = tuple(float(round(v, 6)) + 0.0 for v in local / length)
+                x, y, z = (float(round(v, 6)) + 0.0 for v in local / length)
+                axis = (x, y, z)
                 break
         quat = np.asarray(skeleton.rest_rotation[j], dtype=np.float64)
         euler = Rotation.from_quat(quat).as_euler("xyz", degrees=True)
-        out[j] = JointFrame(
-            j,
-            tuple(float(round(v, 7)) + 0.0 for v in quat),
-            tuple(float(round(v, 3)) + 0.0 for v in euler),
-            axis,
-        )
+        qx, qy, qz, qw = (float(round(v, 7)) + 0.0 for v in quat)
+        ex, ey, ez = (float(round(v, 3)) + 0.0 for v in euler)
+        out[j] = JointFrame(j, (qx, qy, qz, qw), (ex, ey, ez), axis)
     return out
 
 
