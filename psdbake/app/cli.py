@@ -1,7 +1,8 @@
 """The ``psdbake`` command line (typer). Parsing, calls into the library, printing; no logic.
 
-Commands: ``inspect``, ``pose``, ``init``, ``bake``, ``check``, ``schema``, ``diff``. Global
-options ``--version`` and ``--debug``; ``--debug`` is also accepted after the command.
+Commands: ``inspect``, ``pose``, ``init``, ``bake``, ``check``, ``schema``, ``diff``, ``plot``,
+``preview``. Global options ``--version`` and ``--debug``; ``--debug`` is also accepted after
+the command.
 
 Errors: a :class:`~psdbake.errors.PsdbakeError` prints one line ``psdbake: <message>`` on
 stderr (the message names the file) and exits with ``error.exit_code`` (2 for input errors,
@@ -31,7 +32,7 @@ from psdbake.app.pose import PoseOptions, pose_document, write_pose
 from psdbake.app.views import bake_progress, render_check, render_report
 from psdbake.bake.sculpts import writable_suffixes
 from psdbake.errors import EXIT_FAILED, EXIT_INPUT, BakeFailed, PsdbakeError
-from psdbake.gltf.document import load
+from psdbake.gltf.document import Document, load
 from psdbake.gltf.extensions import UnsupportedExtensionError
 from psdbake.gltf.extensions import describe as describe_unreadable
 from psdbake.rig.rotation import TEXT_FORMS, parse_joint_override
@@ -102,6 +103,9 @@ def inspect(
     as_json: bool = typer.Option(
         False, "--json", help="Print the documented JSON object (psdbake.app.inspect) instead."
     ),
+    curves: bool = typer.Option(
+        False, "--curves", help="Show psdbake's driver curves instead: a table per target."
+    ),
 ) -> None:
     """Show meshes, morph targets, skins (joint trees) and animations of a glTF file."""
     with _reporting(ctx):
@@ -111,6 +115,9 @@ def inspect(
             if not as_json:  # stdout stays JSON-only for scripts
                 typer.echo(f"{file}: {describe_unreadable(error.gltf)}")  # then exit 2
             raise
+        if curves:
+            _inspect_curves(doc, file, as_json)
+            return
         summary = summarize(doc, file=str(file))
         if as_json:
             typer.echo(json.dumps(summary.to_json(), indent=2))
@@ -118,6 +125,19 @@ def inspect(
             Console().print(render(summary))
             if doc.decoded:
                 typer.echo(f"geometry decoded on read from {', '.join(doc.decoded)}")
+
+
+def _inspect_curves(doc: Document, file: Path, as_json: bool) -> None:
+    from psdbake.app.views import render_curves
+    from psdbake.bake.curves import curve_rows
+
+    rows = curve_rows(doc)
+    if as_json:
+        typer.echo(json.dumps({"psdbake_curves": 1, "file": str(file), "curves": rows}, indent=2))
+    elif rows:
+        Console().print(render_curves(rows))
+    else:
+        typer.echo(f"{file}: no psdbake driver curves (no baked mesh with weights channels)")
 
 
 @app.command()
@@ -385,6 +405,43 @@ def schema() -> None:
     typer.echo(schema_text())
 
 
+@app.command()
+def plot(
+    ctx: typer.Context,
+    file: Path = typer.Argument(..., metavar="FILE", help="A baked .gltf or .glb file."),
+    out: Path = typer.Option(..., "-o", "--out", metavar="OUT.png", help="The PNG to write."),
+    clip: str | None = typer.Option(
+        None, "--clip", metavar="NAME", help="Only this clip (default: every baked clip)."
+    ),
+    report: Path | None = typer.Option(
+        None, "--report", metavar="R.json", help="The bake's report: adds the error per frame."
+    ),
+) -> None:
+    """Draw the driver curves of a bake (and its error per frame) into a PNG (matplotlib)."""
+    from psdbake.app.plot import write_plot
+
+    with _reporting(ctx):
+        typer.echo(f"wrote {write_plot(file, out, clip=clip, report_path=report)}")
+
+
+@app.command()
+def preview(
+    ctx: typer.Context,
+    file: Path = typer.Argument(..., metavar="FILE", help="A baked .gltf or .glb file."),
+    out: Path = typer.Option(..., "-o", "--out", metavar="OUT.html", help="The page to write."),
+    original: Path | None = typer.Option(
+        None, "--original", metavar="IN.glb", help="The bake's input, shown as the LBS mesh."
+    ),
+    report: Path | None = typer.Option(
+        None, "--report", metavar="R.json", help="The bake's report: adds the error per clip."
+    ),
+) -> None:
+    """Write one self-contained HTML page that plays the bake next to LBS (three.js)."""
+    from psdbake.app.preview import write_preview
+
+    with _reporting(ctx):
+        written = write_preview(file, out, original=original, report_path=report)
+        typer.echo(f"wrote {written} ({written.stat().st_size:,} bytes)")
 def _hoist_debug(argv: list[str]) -> list[str]:
     """``--debug`` anywhere before a ``--`` moves in front of the command (a global option
     that people type after the command too)."""

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from psdbake.bake import drivers, metadata, sculpt_checks, write
+from psdbake.bake import drivers, helpers_run, metadata, sculpt_checks, write
 from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
 from psdbake.bake.examples import NOISE_FLOOR, Example, residual, resolve_example
 from psdbake.bake.normals import (
@@ -428,6 +428,8 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
             "to bake; are the sculpts the posed mesh itself?",
             path=spec.path,
         )
+    if spec.output.encoding == "joints":  # helper joints instead of targets
+        return helpers_run.bake_helpers(prep, frames, enc, timer)
     if spec.solver.method == "psd":
         names = [
             f"{spec.output.target_prefix}{n}"
@@ -450,10 +452,11 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
     with timer("verify"):
         errors = enc.error_of(np.concatenate(baked_weights)) if baked_weights else np.zeros(0)
         offset = 0
-        for clip_report in clip_reports:
-            clip_report.max_error = float(
-                errors[offset : offset + clip_report.samples].max(initial=0.0)
-            )
+        for clip_report, f in zip(clip_reports, frames, strict=True):
+            clip_errors = errors[offset : offset + clip_report.samples]
+            clip_report.max_error = float(clip_errors.max(initial=0.0))
+            clip_report.frame_times = f.times.tolist()
+            clip_report.frame_errors = clip_errors.tolist()
             offset += clip_report.samples
         example_reports = _example_reports(prep, enc)
     drivers_meta = metadata.driver_block(prep.solver, prep.binding, rig, enc.mixing)

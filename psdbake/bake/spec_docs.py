@@ -76,6 +76,12 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "sparse": "Sparse accessors for the targets: auto (where smaller), always, never.",
         "max_targets": "wpsd: most basis targets allowed.",
         "compression": "none, or meshopt: a lossless EXT_meshopt_compression GLB (.glb only).",
+        "encoding": "morph_targets: correctives as morph targets with driver curves; joints: "
+        "helper joints (skinning only, an approximation).",
+        "helper_joints": "encoding joints: how many helper joints (auto: 4, or 16 where that "
+        "is 10% better).",
+        "max_influences": "encoding joints: most influences per vertex, helpers included (4: "
+        "JOINTS_0 only, for engines that read one set, such as three.js and glTFast).",
     },
 }
 
