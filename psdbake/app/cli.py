@@ -442,6 +442,8 @@ def preview(
     with _reporting(ctx):
         written = write_preview(file, out, original=original, report_path=report)
         typer.echo(f"wrote {written} ({written.stat().st_size:,} bytes)")
+
+
 def _hoist_debug(argv: list[str]) -> list[str]:
     """``--debug`` anywhere before a ``--`` moves in front of the command (a global option
     that people type after the command too)."""

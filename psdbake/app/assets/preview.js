@@ -114,6 +114,7 @@
   function positions(model) {
     const v = new THREE.Vector3();
     const offset = model.holder.position;
+    model.holder.updateMatrixWorld(true); // a layout change moves the holder before a render
     const out = [];
     for (const mesh of model.meshes) {
       const n = mesh.geometry.attributes.position.count;
