@@ -14,7 +14,8 @@ Example (every field, with its default where it has one)::
       sigma: auto                 # auto = mean pairwise distance of the example poses
       regularization: 1.0e-8      # ridge lambda added to the kernel matrix diagonal
       polynomial: null            # null = the kernel's minimum degree; or 0 / 1
-      normalize: null             # none | always | above_one; null = none (psd), above_one (wpsd)
+      normalize: null             # none | always | above_one | bounded; null = per method
+      falloff: auto               # auto | none | fade width (pose-space units); psd.falloff
       clamp: false                # clamp driver weights to [0, 1]
       rest_example: true          # add the rest pose as an example with a zero corrective
     controls:                     # or the string "all": every joint of the skin, rotvec
@@ -65,12 +66,14 @@ from pydantic import (
 )
 
 from psdbake.errors import SpecError
+from psdbake.psd.falloff import DEFAULT_FALLOFF
 from psdbake.psd.kernels import DEFAULT_KERNEL
 
 SPEC_VERSION = 1
 Ref = str | int  # a name, or an index into the glTF array
 Rotation = Literal["rotvec", "swing_twist", "swing", "twist", "quaternion"]
-Normalize = Literal["none", "always", "above_one"]
+Normalize = Literal["none", "always", "above_one", "bounded"]
+Falloff = Literal["auto", "none"] | Annotated[float, Field(gt=0)]
 
 
 class _Model(BaseModel):
@@ -84,6 +87,7 @@ class SolverSpec(_Model):
     regularization: Annotated[float, Field(ge=0)] = 1.0e-8
     polynomial: Literal[0, 1] | None = None
     normalize: Normalize | None = None
+    falloff: Falloff = DEFAULT_FALLOFF
     clamp: bool = False
     rest_example: bool = True
 

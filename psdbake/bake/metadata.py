@@ -14,6 +14,7 @@ Block layout (format 1; all numbers plain JSON floats, matrices as nested row li
                       "rest_rotation": [x, y, z, w], "rest_translation": [x, y, z],
                       "target", "rest_value"}],
         "kernel", "sigma", "degree", "ridge", "clamp", "normalize",
+        "falloff": null | {"radii": N, "widths": N},   # psdbake.psd.falloff
         "examples": [names, rest first], "rest_index": 0 | null,
         "features": N x D, "matrix": N x N (A), "powers": R x D, "poly_matrix": R x N (B),
         "target_weights": N x M  # E: psdbake's target weights = c(x) E (step 5 below)
@@ -31,7 +32,10 @@ Evaluating the drivers at a pose (what an engine does live, every frame):
    rotations, summed in quadrature), kernel ``phi(r_k)`` with ``sigma``
    (:mod:`psdbake.psd.kernels`);
 4. cardinal weights ``c = phi A + p(x / sigma) B`` (``p``: the monomials ``powers``), then
-   clamp to [0, 1] if ``clamp``, then normalize per ``normalize``;
+   clamp to [0, 1] if ``clamp``, then normalize per ``normalize``, then times the coverage
+   ``f = 1 - prod_k (1 - g((r_k - h_k) / w_k))`` when ``falloff`` is given (``h`` =
+   ``radii``, ``w`` = ``widths``, g the C1 smoothstep from 1 to 0; a radius "none" never
+   covers, "all" always does; :mod:`psdbake.psd.falloff`);
 5. target weights ``w = c E``.
 
 For PSD, ``E`` selects each example's own target (exact: the baked curves are step 5
@@ -50,6 +54,7 @@ from numpy.typing import ArrayLike
 
 from psdbake import __version__
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, relative_rotation
+from psdbake.psd.falloff import Falloff
 from psdbake.psd.pose_space import Control, PoseSpace
 from psdbake.psd.solve import PSDSolver, postprocess
 
@@ -116,6 +121,7 @@ class DriverEvaluator:
     clamp: bool
     normalize: str
     target_weights: np.ndarray
+    falloff: Falloff | None = None
 
     @classmethod
     def from_block(cls, drivers: dict) -> DriverEvaluator:
@@ -146,6 +152,7 @@ class DriverEvaluator:
             bool(drivers["clamp"]),
             drivers["normalize"],
             np.asarray(drivers["target_weights"], dtype=np.float64).reshape(n, -1),
+            Falloff.from_block(drivers.get("falloff")),
         )
 
     def cardinal(self, values: list[ArrayLike]) -> np.ndarray:
@@ -153,13 +160,12 @@ class DriverEvaluator:
         from psdbake.psd.kernels import evaluate_kernel, polynomial_matrix
 
         x = self.space.features(values)
-        c = (
-            evaluate_kernel(self.kernel, self.space.distance_matrix(x, self.features), self.sigma)
-            @ self.matrix
-        )
+        r = self.space.distance_matrix(x, self.features)
+        c = evaluate_kernel(self.kernel, r, self.sigma) @ self.matrix
         if self.powers.shape[0]:
             c = c + polynomial_matrix(x / self.sigma, self.powers) @ self.poly_matrix
-        return postprocess(c, self.clamp, self.normalize)
+        c = postprocess(c, self.clamp, self.normalize)
+        return c if self.falloff is None else c * self.falloff(r)[:, None]
 
     def weights(self, values: list[ArrayLike]) -> np.ndarray:
         """Target weights (P, M) of psdbake's targets."""

@@ -192,6 +192,7 @@ def _solve_psd(
             include_rest=s.rest_example,
             clamp=s.clamp,
             normalize=s.normalize_mode() if s.method == "psd" else "none",
+            falloff=s.falloff,
         )
         solver = solve_psd(system)
     notes += [str(w.message) for w in caught]
@@ -281,6 +282,7 @@ def _encode(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray) -
         include_rest=s.rest_example,
         clamp=s.clamp,
         normalize=s.normalize_mode(),
+        falloff=s.falloff,
     )
     return encode_wpsd(
         prep.binding.space,

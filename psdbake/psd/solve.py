@@ -21,13 +21,21 @@ features, the pose-space description (distance per control), kernel name, sigma,
 ``matrix`` (A) and ``poly_matrix`` (B) with ``powers`` (the monomials), plus the clamp and
 normalize post-processing.
 
-Post-processing (applied in this order, both off by default):
+Post-processing (applied in this order):
 - ``clamp``: c_k <- min(max(c_k, 0), 1).
 - ``normalize``: "none" | "always" (c <- c / sum_k c_k) | "above_one" (only where the sum
-  exceeds 1). Rows whose sum is ~0 are left as they are.
-Both keep the exact interpolation at the examples (the weights there are already 0/1 with
-sum 1) and change values only where they act: clamping only where a weight left [0, 1],
-normalization only where the sum differs from 1 (or exceeds it).
+  exceeds 1) | "bounded" (c <- c / m(sum_k |c_k|), m a C1 max(1, .), :func:`soft_max_one`).
+  Rows whose sum is ~0 are left as they are.
+- ``falloff``: c <- f(x) c with the coverage f of :mod:`psdbake.psd.falloff` (1 at and
+  between the examples, 0 far from all of them).
+All keep the exact interpolation at the examples (the weights there are already 0/1 with
+sum 1, and f = 1) and change values only where they act.
+
+Why "bounded": it makes sum_k |c_k(x)| <= BOUND_FACTOR (1.048) at *every* pose, so
+|delta_i(x)| <= 1.048 max_k |d_ik| for every vertex, whatever the kernel, sigma or
+conditioning: an ill-conditioned system can no longer turn large cancelling weights into
+large displacements far from the examples. "above_one" bounds only the signed sum, which
+such weights (e.g. [-1943, 2216]) keep near 1.
 
 The rest pose is added as example 0 with a zero corrective unless ``include_rest=False``
 (:attr:`PSDSolver.rest_index`); its weight is returned like the others and the caller
@@ -44,6 +52,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from psdbake.errors import InputError, SolveError
+from psdbake.psd.falloff import Falloff, parse_falloff
 from psdbake.psd.kernels import (
     DEFAULT_KERNEL,
     auto_sigma,
@@ -56,7 +65,12 @@ from psdbake.psd.kernels import (
 )
 from psdbake.psd.pose_space import PoseSpace
 
-NORMALIZE_MODES = ("none", "always", "above_one")
+NORMALIZE_MODES = ("none", "always", "above_one", "bounded")
+#: "bounded" divides by a C1 max(1, sum |c|): identity while sum |c| <= 1, a quadratic
+#: blend over (1, 1 + 2 BOUND_BAND), then sum |c| - BOUND_BAND; so sum |c| stays below
+#: BOUND_FACTOR (the maximum of s / m(s), at s = sqrt(1 + 4 b))
+BOUND_BAND = 0.05
+BOUND_FACTOR = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * BOUND_BAND))  # 1.0477
 
 #: two examples closer than this times sigma are reported as duplicates (for the Gaussian a
 #: pair at distance eps * sigma puts an eigenvalue ~ eps^2 in Phi).
@@ -164,11 +178,19 @@ def check_condition(condition: float, what: str, warn: float, maximum: float) ->
         )
 
 
+def soft_max_one(s: np.ndarray, band: float = BOUND_BAND) -> np.ndarray:
+    """C1 max(1, s): 1 for s <= 1, 1 + (s - 1)^2 / (4 band) up to 1 + 2 band, then s - band."""
+    u = s - 1.0
+    return np.where(u <= 0.0, 1.0, np.where(u < 2.0 * band, 1.0 + u * u / (4.0 * band), s - band))
+
+
 def postprocess(weights: np.ndarray, clamp: bool, normalize: str) -> np.ndarray:
     """Clamp to [0, 1] and/or normalize rows of ``weights`` (..., N) (see module doc)."""
     c = np.clip(weights, 0.0, 1.0) if clamp else weights
     if normalize == "none":
         return c
+    if normalize == "bounded":
+        return c / soft_max_one(np.abs(c).sum(axis=-1, keepdims=True))
     total = c.sum(axis=-1, keepdims=True)
     # near-zero sums (far from every example with clamping) would blow up: keep those rows.
     ok = np.abs(total) > 1e-12
@@ -201,6 +223,7 @@ class PSDSystem:
     lhs: np.ndarray
     clamp: bool
     normalize: str
+    falloff: Falloff | None = None
 
 
 def build(
@@ -217,6 +240,7 @@ def build(
     rest_name: str = DEFAULT_REST_NAME,
     clamp: bool = False,
     normalize: str = "none",
+    falloff: str | float | None = "none",
     duplicate_tolerance: float = DUPLICATE_TOLERANCE,
 ) -> PSDSystem:
     """Validate the examples and assemble the augmented kernel system M.
@@ -224,7 +248,8 @@ def build(
     ``features`` (N, D) are the example poses in ``space`` feature units (plain Euclidean
     when ``space`` is None), ``names`` their names (used in every error message).
     ``sigma`` None: :func:`auto_sigma` (mean pairwise example distance, rest included).
-    ``degree`` None: the kernel's minimum. Raises :class:`SolveError` for duplicate poses
+    ``degree`` None: the kernel's minimum. ``falloff``: auto | none | a fade width in
+    feature units (:mod:`psdbake.psd.falloff`). Raises :class:`SolveError` for duplicate poses
     (distance <= duplicate_tolerance * sigma) and :class:`InputError` for bad options.
     """
     info = kernel_info(kernel)
@@ -256,7 +281,8 @@ def build(
         pm = polynomial_matrix(ex.features / s, powers)
         lhs[:n, n:] = pm
         lhs[n:, :n] = pm.T
-    return PSDSystem(ex, kernel, s, deg, powers, lam, lhs, bool(clamp), normalize)
+    fade = Falloff.build(parse_falloff(falloff), dist, ex.rest_index)
+    return PSDSystem(ex, kernel, s, deg, powers, lam, lhs, bool(clamp), normalize, fade)
 
 
 def solve(
@@ -303,6 +329,7 @@ def solve(
         condition=condition,
         clamp=system.clamp,
         normalize=system.normalize,
+        falloff=system.falloff,
     )
 
 
@@ -313,7 +340,8 @@ class PSDSolver:
     Attributes: ``features`` (N, D) example features (rest first when included),
     ``names``, ``rest_index``, ``kernel``, ``sigma`` (feature units), ``degree``,
     ``powers`` (R, D) monomial exponents, ``ridge``, ``matrix`` A (N, N), ``poly_matrix``
-    B (R, N), ``condition`` (2-norm condition number of M), ``clamp``, ``normalize``.
+    B (R, N), ``condition`` (2-norm condition number of M), ``clamp``, ``normalize``,
+    ``falloff`` (None: off).
     """
 
     space: PoseSpace
@@ -330,6 +358,7 @@ class PSDSolver:
     condition: float
     clamp: bool
     normalize: str
+    falloff: Falloff | None = None
 
     @property
     def n_examples(self) -> int:
@@ -343,15 +372,22 @@ class PSDSolver:
         )
 
     def evaluate(self, x: ArrayLike, *, raw: bool = False) -> np.ndarray:
-        """Cardinal weights (P, N) at query features x (P, D); ``raw`` skips clamp/normalize.
+        """Cardinal weights (P, N) at query features x (P, D); ``raw`` skips clamp, normalize
+        and falloff.
 
         Cost O(P N (N + D)); memory O(P N).
         """
         xq = self.space.check_features(x, "query features")
-        c = self.kernel_vectors(xq) @ self.matrix
+        r = self.space.distance_matrix(xq, self.features)
+        c = evaluate_kernel(self.kernel, r, self.sigma) @ self.matrix
         if self.powers.shape[0]:
             c += polynomial_matrix(xq / self.sigma, self.powers) @ self.poly_matrix
-        return c if raw else postprocess(c, self.clamp, self.normalize)
+        if raw:
+            return c
+        c = postprocess(c, self.clamp, self.normalize)
+        if self.falloff is not None:
+            c *= self.falloff(r)[:, None]
+        return c
 
     def evaluate_deltas(
         self,
@@ -389,6 +425,7 @@ class PSDSolver:
             "ridge": self.ridge,
             "clamp": self.clamp,
             "normalize": self.normalize,
+            "falloff": None if self.falloff is None else self.falloff.describe(),
             "controls": self.space.describe(),
             "examples": list(self.names),
             "rest_index": self.rest_index,

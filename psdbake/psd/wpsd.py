@@ -8,9 +8,17 @@ per-control squared distances d_c(x, x_k)^2 of :meth:`PoseSpace.control_sq_dista
     Phi_i,ab  = phi(r_i(x_a, x_b) / sigma_i) + lambda [a == b]
     c_i(x)    = Phi_i^-1 phi_i(x)          (degree -1)        or the [[Phi, 1], [1^T, 0]]
                                                               system for degree 0
-    c_i(x)   <- c_i(x) / sum_k c_ik(x)     (``normalize``: "always" per K&M; the default
-                                              "above_one" only where the sum exceeds 1)
+    c_i(x)   <- c_i(x) / sum_k c_ik(x)     (``normalize``: "always" per K&M; "above_one"
+                                              only where the sum exceeds 1; "bounded":
+                                              by a C1 max(1, sum_k |c_ik|), see solve)
+    c_i(x)   <- f_i(x) c_i(x)              (``falloff``: coverage in row i's own metric,
+                                              :mod:`psdbake.psd.falloff`)
     delta_i(x) = sum_k c_ik(x) d_ik
+
+Bound. With "bounded", sum_k |c_ik(x)| <= 1.048 at every pose, so |delta_i(x)| <= 1.048
+max_k |d_ik| whatever the conditioning of row i's system: the weight explosions of an
+ill-conditioned Gaussian row (a vertex that barely sees a control) cannot move it further
+than its largest example corrective.
 
 Equal rows on every control (w_ic = w for all c) give r = sqrt(w) * (the PSD distance),
 so WPSD then equals normalized PSD with sigma_PSD = sigma_WPSD / sqrt(w).
@@ -58,9 +66,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.sparse.csgraph import connected_components
 
 from psdbake.errors import InputError
+from psdbake.psd.falloff import coverage, exclude_rest, parse_falloff
 from psdbake.psd.kernels import (
     DEFAULT_KERNEL,
     auto_sigma,
@@ -81,8 +89,18 @@ from psdbake.psd.solve import (
     postprocess,
     prepare_examples,
 )
+from psdbake.psd.wpsd_rows import (
+    ROW_TOLERANCE,
+    Structure,
+    merge_structure,
+    row_auto_sigma,
+    row_radii,
+    structure_runs,
+    unique_rows,
+)
 
-ROW_TOLERANCE = 1e-9
+__all__ = ["ROW_TOLERANCE", "WPSDSolver", "WPSDSystem", "build", "solve", "unique_rows"]
+
 #: Kurihara & Miyata normalize always; "above_one" keeps their partition of unity wherever
 #: the weights overshoot but lets them fade to zero away from the examples, which answers
 #: Lewis's objection (normalized weights saturate on the nearest, however far, example) and
@@ -110,63 +128,6 @@ def _single_blas_thread() -> Iterator[None]:
         yield
 
 
-def unique_rows(
-    weights: np.ndarray, tolerance: float = ROW_TOLERANCE
-) -> tuple[np.ndarray, np.ndarray]:
-    """Unique rows of ``weights`` (V, C) rounded to ``tolerance``: (rows (U, C), inverse (V,)).
-
-    ``rows[inverse]`` equals the rounded weights. Rows are ordered by a hash, not
-    lexicographically.
-    """
-    q = np.rint(weights / tolerance).astype(np.int64)
-    rng = np.random.default_rng(0x5EED)
-    mult = rng.integers(1, 2**62, size=q.shape[1], dtype=np.int64) | 1
-    with np.errstate(over="ignore"):
-        h = (q * mult).sum(axis=1)  # wraps modulo 2^64: a hash, verified below
-    _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
-    rows_q = q[first]
-    if not np.array_equal(rows_q[inverse], q):  # a hash collision: do it the slow way
-        rows_q, inverse = np.unique(q, axis=0, return_inverse=True)
-    return rows_q * tolerance, inverse.reshape(-1)
-
-
-@dataclass(frozen=True)
-class _Structure:
-    """How examples merge for rows with one support pattern: per example its group
-    ``label`` (N,), the group representatives ``reps`` (K,), and ``share`` (N,) of the
-    group's weight each example receives."""
-
-    labels: np.ndarray
-    reps: np.ndarray
-    share: np.ndarray
-
-    @property
-    def merged(self) -> bool:
-        return self.reps.shape[0] < self.labels.shape[0]
-
-
-def _structure(d2_support: np.ndarray, tol2: float, rest_index: int | None) -> _Structure:
-    adjacency = d2_support <= tol2
-    _, labels = connected_components(adjacency, directed=False)
-    # representatives: the first example of each group, groups numbered by first example
-    _, reps, labels = np.unique(labels, return_index=True, return_inverse=True)
-    order = np.argsort(reps)
-    relabel = np.empty_like(order)
-    relabel[order] = np.arange(order.size)
-    labels = relabel[labels.reshape(-1)]
-    reps = reps[order]
-    sizes = np.bincount(labels, minlength=reps.size).astype(np.float64)
-    share = 1.0 / sizes[labels]
-    if rest_index is not None:
-        group = labels == labels[rest_index]
-        share[group] = 0.0
-        share[rest_index] = 1.0
-    reps = reps.copy()
-    if rest_index is not None:  # rest represents its group, so rest stays exact
-        reps[labels[rest_index]] = rest_index
-    return _Structure(labels.astype(np.int64), reps.astype(np.int64), share)
-
-
 @dataclass(frozen=True)
 class WPSDSystem:
     """Validated WPSD inputs, unique rows and merge structures. Create with :func:`build`."""
@@ -182,8 +143,10 @@ class WPSDSystem:
     rows: np.ndarray  # (U, C) unique rows, sorted by structure
     row_index: np.ndarray  # (V,) vertex -> unique row
     row_structure: np.ndarray  # (U,) -> index into structures
-    structures: tuple[_Structure, ...]
+    structures: tuple[Structure, ...]
     row_sigma: np.ndarray  # (U,) kernel scale per unique row
+    row_radii: np.ndarray | None = None  # (U, N) falloff radii h_ik (None: no falloff)
+    row_widths: np.ndarray | None = None  # (U, N) falloff widths w_ik
 
 
 def build(
@@ -201,6 +164,7 @@ def build(
     rest_name: str = DEFAULT_REST_NAME,
     normalize: bool | str = DEFAULT_NORMALIZE,
     clamp: bool = False,
+    falloff: str | float | None = "none",
     row_tolerance: float = ROW_TOLERANCE,
     duplicate_tolerance: float = DUPLICATE_TOLERANCE,
 ) -> WPSDSystem:
@@ -208,7 +172,9 @@ def build(
 
     ``features`` (N, D) example features in ``space`` (Euclidean columns = controls when
     ``space`` is None); ``skin_weights`` (V, C) non-negative per-control weights.
-    ``sigma`` None: a per-row automatic scale (see the module docstring). Kernels are
+    ``sigma`` None: a per-row automatic scale (see the module docstring). ``falloff``:
+    auto | none | a width, applied in each row's weighted metric
+    (:mod:`psdbake.psd.falloff`). Kernels are
     limited to polynomial degree <= 0 (a constant), because higher tails would need a
     per-vertex weighted feature embedding. Raises :class:`SolveError` for duplicate poses.
     """
@@ -263,11 +229,11 @@ def build(
     support = rows > 0.0
     supports, support_index = unique_rows(support.astype(np.float64), 0.5)
     tol2 = (duplicate_tolerance * s) ** 2
-    structures: list[_Structure] = []
+    structures: list[Structure] = []
     keys: dict[bytes, int] = {}
     support_structure = np.empty(supports.shape[0], dtype=np.int64)
     for i, sup in enumerate(supports > 0.5):  # loop over support patterns, not vertices
-        st = _structure(d2[:, :, sup].sum(axis=-1), tol2, ex.rest_index)
+        st = merge_structure(d2[:, :, sup].sum(axis=-1), tol2, ex.rest_index)
         key = st.labels.tobytes()
         if key not in keys:
             keys[key] = len(structures)
@@ -280,9 +246,14 @@ def build(
     rank[order] = np.arange(order.size)
     rows, row_structure = rows[order], row_structure[order]
     if sigma is None:
-        row_sigma = _row_auto_sigma(d2, rows, row_structure, structures)
+        row_sigma = row_auto_sigma(d2, rows, row_structure, structures)
     else:
         row_sigma = np.full(rows.shape[0], s)
+    rule = parse_falloff(falloff)
+    radii = widths = None
+    if rule.active:
+        h = row_radii(d2, rows, duplicate_tolerance * s)
+        radii, widths = exclude_rest(h, rule.widths(h), ex.rest_index)
     return WPSDSystem(
         examples=ex,
         kernel=kernel,
@@ -297,35 +268,9 @@ def build(
         row_structure=row_structure,
         structures=tuple(structures),
         row_sigma=row_sigma,
+        row_radii=radii,
+        row_widths=widths,
     )
-
-
-def _structure_runs(struct_ids: np.ndarray) -> list[tuple[int, int]]:
-    """[lo, hi) runs of equal structure id."""
-    cuts = np.flatnonzero(np.diff(struct_ids)) + 1
-    return list(zip(np.r_[0, cuts].tolist(), np.r_[cuts, struct_ids.size].tolist(), strict=True))
-
-
-def _row_auto_sigma(
-    d2: np.ndarray,
-    rows: np.ndarray,
-    row_structure: np.ndarray,
-    structures: Sequence[_Structure],
-) -> np.ndarray:
-    """Per row: mean pairwise weighted distance between its distinguishable examples."""
-    out = np.ones(rows.shape[0])
-    for lo, hi in _structure_runs(row_structure):
-        reps = structures[int(row_structure[lo])].reps
-        k = reps.size
-        if k < 2:
-            continue  # nothing to tell apart: Phi = [phi(0)], any scale works
-        iu, ju = np.triu_indices(k, k=1)
-        pair_d2 = d2[reps[iu], reps[ju]]  # (pairs, C)
-        step = max(1, CHUNK_BYTES // (8 * pair_d2.shape[0]))
-        for a in range(lo, hi, step):
-            b = min(hi, a + step)
-            out[a:b] = np.sqrt(rows[a:b] @ pair_d2.T).mean(axis=1)
-    return out
 
 
 def _row_matrices(
@@ -342,7 +287,7 @@ def _row_matrices(
     b_full = np.zeros((u, n))
     cond = np.empty(u)
     struct_ids = system.row_structure[start:stop]
-    for lo, hi in _structure_runs(struct_ids):  # rows are sorted by structure
+    for lo, hi in structure_runs(struct_ids):  # rows are sorted by structure
         st = system.structures[int(struct_ids[lo])]
         reps = st.reps
         k = reps.size
@@ -532,7 +477,12 @@ class WPSDSolver:
         a, b = self._matrices(start, stop)
         cw = np.matmul(phi, a)
         cw += b[:, None, :]
-        return postprocess(cw, self.system.clamp, self.system.normalize)
+        cw = postprocess(cw, self.system.clamp, self.system.normalize)
+        h, wid = self.system.row_radii, self.system.row_widths
+        if h is not None and wid is not None:
+            r = np.sqrt(np.maximum(r2, 0.0))
+            cw *= coverage(r, h[start:stop, None, :], wid[start:stop, None, :])[..., None]
+        return cw
 
     def evaluate_weights(self, x: ArrayLike, rows: ArrayLike | None = None) -> np.ndarray:
         """Cardinal weights (P, U', N) at query features x (P, D) for unique ``rows``.

@@ -1,0 +1,197 @@
+"""Falloff: correctives fade to zero away from the region the examples cover.
+
+The seed asks for ``delta -> 0 away from the data, with a selectable falloff width``. An RBF
+interpolant alone does not do it: between examples it is exact, but a pose outside the
+examples' hull gets whatever the kernel extrapolates (a Gaussian system with wide sigma
+rings, a compact kernel switches off abruptly). The falloff multiplies the (normalized)
+cardinal weights by a *coverage* ``f(x)`` in [0, 1]:
+
+    h_k     = second-smallest r(x_k, x_l), l != k       the example's own radius: the distance
+                                                        to its second-nearest other example
+                                                        (rest included), pose-space units
+    t_k(x)  = (r(x, x_k) - h_k) / w_k                   w_k: the fade width
+    g(t)    = 1 for t <= 0,  1 - 3t^2 + 2t^3 on [0, 1],  0 for t >= 1     (C1 smoothstep)
+    f(x)    = 1 - prod_k (1 - g(t_k(x)))
+
+* **Exactly 1 at every example** and on the ball of radius h_k around it: there
+  ``t_k <= 0`` so one factor of the product is 0. Held-out poses between two neighbouring
+  examples lie in those balls, so the falloff costs nothing where the examples speak (the
+  plain fade ``1 - smoothstep(min_k r_k / sigma)`` is 1 only *at* the examples and already
+  discounts the poses between them).
+* **0 beyond h_k + w_k of every example**: the mesh falls back to plain skinning there.
+* **C1**: g is C1 (zero slope at both ends), r(x, x_k) is smooth except at x = x_k, where
+  g is flat, and a product of C1 functions is C1; so driver curves stay smooth. (The
+  geodesic rotation distance also has a kink at 180 degrees, its cut locus.) A min over
+  examples (the "nearest example" fade) is only C0 on the set equidistant to two
+  examples; the product is the smooth union of the balls.
+* **Why the second-nearest**: examples taken from a clip come in near-pairs (a cycle
+  passes a pose twice, a turning point samples one pose on both sides). With the nearest
+  neighbour such a pair gets a tiny radius and the held-out key at the turn is left
+  uncovered (measured on RiggedSimple: held-out error 0.63x LBS with the nearest, 0.000x
+  with the second-nearest, the same as with no falloff).
+* **Monotone in the data**: adding an example only adds a factor <= 1, so coverage never
+  drops.
+
+The rest example is a neighbour but covers nothing (:func:`exclude_rest`).
+
+Widths. ``auto``: w_k = AUTO_WIDTH_RATIO * h_k, so each example's influence reaches zero
+at twice its nearest-neighbour distance: a scale each example sets for itself, so dense
+clusters fade quickly and sparse examples reach far. A number is one width in pose-space
+units for every example. ``none`` turns the falloff off (f = 1).
+
+How the anchors do it. Unreal's Pose Driver gives each target a radius and a falloff
+curve (linear, gaussian, exponential...) on the distance to that target, then normalizes:
+a pose outside every radius keeps the normalized weights of whatever is nearest (the
+"saturation" Lewis objects to). weightDriver and Maya's Pose Interpolator likewise fade
+each pose by its own distance ("radius" / "falloff" per pose) and offer to clamp negative
+weights; none of them keeps exactness between poses *and* fades outside. Here the radius
+h_k comes from the examples (a plateau, not a cone), and the fade sits on top of an exact
+interpolant instead of replacing it.
+
+WPSD. Each vertex row i has its own metric r_i (see :mod:`psdbake.psd.wpsd`), so it gets
+its own radii h_ik and coverage f_i(x): a vertex bound to the elbow does not fade because
+the shoulder moved. Examples at distance 0 in a row's metric (indistinguishable for it) do
+not count as neighbours; a row that tells no examples apart is never faded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from psdbake.errors import InputError
+
+#: fade width / own radius for ``falloff: auto`` (docs/defaults.md has the evidence)
+AUTO_WIDTH_RATIO = 1.0
+FALLOFF_MODES = ("auto", "none")
+#: the spec's default ``solver.falloff`` (docs/defaults.md has the evidence)
+DEFAULT_FALLOFF = "auto"
+
+
+@dataclass(frozen=True)
+class FalloffRule:
+    """``falloff`` resolved: ``ratio`` (auto: width = ratio * h_k) or ``width`` (absolute)."""
+
+    ratio: float | None = None
+    width: float | None = None
+
+    @property
+    def active(self) -> bool:
+        return self.ratio is not None or self.width is not None
+
+    def widths(self, radii: np.ndarray) -> np.ndarray:
+        """Fade widths for own radii ``radii`` (any shape, inf where a row sees nothing)."""
+        if self.width is not None:
+            return np.full_like(radii, self.width, dtype=np.float64)
+        return np.asarray(radii, dtype=np.float64) * float(self.ratio or 0.0)
+
+
+NO_FALLOFF = FalloffRule()
+
+
+def parse_falloff(value: str | float | None) -> FalloffRule:
+    """``auto`` | ``none`` | a positive width in pose-space units (None means none)."""
+    if value is None or value == "none":
+        return NO_FALLOFF
+    if value == "auto":
+        return FalloffRule(ratio=AUTO_WIDTH_RATIO)
+    if isinstance(value, str):
+        raise InputError(f"falloff must be auto, none or a positive number, got {value!r}")
+    w = float(value)
+    if not np.isfinite(w) or w <= 0.0:
+        raise InputError(f"falloff width must be a positive finite number, got {value!r}")
+    return FalloffRule(width=w)
+
+
+def own_radii(distances: np.ndarray, tolerance: float = 0.0) -> np.ndarray:
+    """h_k: distance from each example to its second-nearest other one (the nearest when
+    only one is in reach), (..., N, N) -> (..., N).
+
+    Distances <= ``tolerance`` (the diagonal, examples a WPSD row cannot tell apart) are
+    ignored; an example with no other example in reach gets inf.
+    """
+    d = np.asarray(distances, dtype=np.float64)
+    d = np.where(d > tolerance, d, np.inf)
+    if d.shape[-1] < 2:
+        return d.min(axis=-1)
+    two = np.partition(d, 1, axis=-1)[..., :2]
+    return np.where(np.isfinite(two[..., 1]), two[..., 1], two[..., 0])
+
+
+def coverage(r: np.ndarray, radii: np.ndarray, widths: np.ndarray) -> np.ndarray:
+    """f = 1 - prod_k (1 - g((r_k - h_k) / w_k)) over the last axis.
+
+    ``r`` (..., P, N) query-to-example distances, ``radii`` / ``widths`` broadcastable to
+    (..., 1, N). Returns (..., P). Radius +inf: the example covers everything (a WPSD row
+    that tells no examples apart); -inf: it covers nothing (the rest example).
+    """
+    h = np.asarray(radii, dtype=np.float64)
+    w = np.asarray(widths, dtype=np.float64)
+    finite = np.isfinite(h)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(finite, (r - np.where(finite, h, 0.0)) / np.where(finite, w, 1.0), -1.0)
+    t = np.where(h == -np.inf, 1.0, t)  # an example that covers nothing (the rest pose)
+    t = np.clip(t, 0.0, 1.0)
+    outside = t * t * (3.0 - 2.0 * t)  # 1 - g(t)
+    return 1.0 - np.prod(outside, axis=-1)
+
+
+@dataclass(frozen=True)
+class Falloff:
+    """Resolved falloff of one example set: own radii h (N,) and widths w (N,)."""
+
+    radii: np.ndarray
+    widths: np.ndarray
+
+    @classmethod
+    def build(
+        cls, rule: FalloffRule, distances: np.ndarray, rest_index: int | None = None
+    ) -> Falloff | None:
+        if not rule.active:
+            return None
+        h = own_radii(distances)
+        w = rule.widths(h)
+        return cls(*exclude_rest(h, w, rest_index))
+
+    def __call__(self, r: np.ndarray) -> np.ndarray:
+        """Coverage (P,) from query-to-example distances r (P, N)."""
+        return coverage(r, self.radii, self.widths)
+
+    def describe(self) -> dict[str, list]:
+        """JSON-ready: radii as numbers, "all" (+inf: covers everything) or "none" (-inf:
+        covers nothing, the rest example); widths as numbers (1 where unused)."""
+
+        def enc(v: float) -> float | str:
+            return float(v) if np.isfinite(v) else ("all" if v > 0 else "none")
+
+        return {
+            "radii": [enc(v) for v in self.radii],
+            "widths": [float(v) if np.isfinite(v) else 1.0 for v in self.widths],
+        }
+
+    @classmethod
+    def from_block(cls, block: dict | None) -> Falloff | None:
+        if not block:
+            return None
+        dec = {"all": np.inf, "none": -np.inf}
+        radii = [dec[v] if isinstance(v, str) else float(v) for v in block["radii"]]
+        return cls(np.asarray(radii), np.asarray(block["widths"], dtype=np.float64))
+
+
+def exclude_rest(
+    radii: np.ndarray, widths: np.ndarray, rest_index: int | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The rest example is a neighbour (it bounds the others' radii) but covers nothing.
+
+    Its corrective is zero, so exactness there does not need f = 1; and its own radius,
+    the distance to the nearest sculpted example, is often the largest of all (a walk
+    cycle never passes through rest), so letting it cover would keep every pose between
+    rest and the examples corrected: exactly the poses (standing, idling) where a
+    corrective extrapolated from the gait does harm.
+    """
+    if rest_index is None:
+        return radii, widths
+    h, w = radii.copy(), np.where(np.isfinite(widths), widths, 1.0)
+    h[..., rest_index] = -np.inf
+    return h, w
