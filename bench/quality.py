@@ -24,6 +24,10 @@ sculpt files and a spec written to ``bench/out/quality/``, read back with psdbak
 layer and posed morph-then-skin at the ``Quality`` clip's key times (the held-out and far
 poses), and compared with the in-memory result of the same configuration.
 
+Then :mod:`quality_defaults`: falloff, normalization, kernel and sigma candidates on the
+Khronos sample rigs (skipped when ``../shared`` is absent) and on these rigs, and the bound
+on the chain rig (``bench/out/quality/defaults.md`` / ``defaults.json``).
+
 Outputs: ``bench/out/quality/results.json`` (every configuration), ``tables.md`` (the
 tables of bench/README.md), plots in ``bench/plots/`` (matplotlib optional).
 Run: ``.venv/bin/python bench/quality.py [--quick]``.
@@ -451,12 +455,8 @@ def rule_sigma(rule: str, dist: np.ndarray) -> float:
     n = dist.shape[0]
     iu = np.triu_indices(n, k=1)
     mean = float(np.mean(dist[iu]))
-    if rule == "mean":
-        return mean
-    if rule == "0.5mean":
-        return 0.5 * mean
-    if rule == "2mean":
-        return 2.0 * mean
+    if rule.endswith("mean"):  # "mean", "0.5mean", "2mean", ...
+        return float(rule.removesuffix("mean") or 1.0) * mean
     if rule == "nn":
         d = dist + np.diag(np.full(n, np.inf))
         return float(np.mean(d.min(axis=1)))
@@ -466,11 +466,10 @@ def rule_sigma(rule: str, dist: np.ndarray) -> float:
 def wpsd_row_sigma(system: wpsd.WPSDSystem, rule: str) -> np.ndarray:
     """Per-row sigma for ``rule``, on the per-row weighted distances (the core's default
     ``row`` base is rule ``mean``)."""
-    if rule == "mean":
-        return system.row_sigma
-    if rule in ("0.5mean", "2mean"):
-        return system.row_sigma * (0.5 if rule == "0.5mean" else 2.0)
-    out = system.row_sigma.copy()
+    mean = system.row_sigma / wpsd.AUTO_SIGMA_SCALE  # the plain per-row mean distance
+    if rule.endswith("mean"):
+        return mean * float(rule.removesuffix("mean") or 1.0)
+    out = mean.copy()
     d2 = system.example_sq_distances
     for u in range(system.rows.shape[0]):
         reps = system.structures[int(system.row_structure[u])].reps
@@ -688,6 +687,8 @@ def write_bake_inputs(data: RigData, method: str, folder: Path, param: str = "ro
         f"  method: {method}",
         "  kernel: gaussian",
         "  sigma: auto",
+        "  falloff: none",  # like-for-like with solve_config (falloff: quality_defaults)
+        "  normalize: " + ("above_one" if method == "wpsd" else "none"),
         f"  regularization: {RIDGE!r}",
         "controls:",
     ]
@@ -767,7 +768,7 @@ def bake_check(data: RigData, glb: Path, method: str) -> dict:
         data,
         method,
         "gaussian",
-        "mean",
+        f"{wpsd.AUTO_SIGMA_SCALE:g}mean" if method == "wpsd" else "mean",  # = sigma: auto
         "rotvec",
         case.n_default,
         "row" if method == "wpsd" else None,
@@ -1289,6 +1290,9 @@ def main(argv: list[str] | None = None) -> None:
             default=float,
         )
     print(text)
+    import quality_defaults  # falloff / normalization / defaults on real rigs + the chain
+
+    print(quality_defaults.run(datas, quick=args.quick), flush=True)
     if not args.quick and len(datas) == len(CASES):
         for p in (plot_error_vs_n(rows, datas), plot_driver_weights(datas)):
             if p is not None:

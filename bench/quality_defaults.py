@@ -80,7 +80,7 @@ def predict(rr, cfg: Config, sets: list[Poses]) -> list[np.ndarray]:
     fx = space.features(rr.examples.values)
     names = rr.examples.names
     falloff = "none" if cfg.falloff == "plain" else cfg.falloff
-    scale = 0.5 if cfg.sigma == "0.5mean" else 1.0
+    scale = 1.0 if cfg.sigma == "mean" else float(cfg.sigma.removesuffix("mean"))
     psd = solve(build(fx, names, space=space, kernel=cfg.kernel, ridge=1e-8))
     sigma = psd.sigma * scale
     if cfg.method == "psd":
@@ -107,10 +107,11 @@ def predict(rr, cfg: Config, sets: list[Poses]) -> list[np.ndarray]:
             normalize=cfg.normalize,
             falloff=falloff,
         )
-        if scale != 1.0:
+        if scale != wpsd.AUTO_SIGMA_SCALE:  # labels are multiples of the plain mean
             from dataclasses import replace
 
-            system = replace(system, row_sigma=system.row_sigma * scale)
+            factor = scale / wpsd.AUTO_SIGMA_SCALE
+            system = replace(system, row_sigma=system.row_sigma * factor)
         solver = wpsd.solve(system)
     out = []
     for ps in sets:
@@ -222,7 +223,7 @@ class ProcRig:
 def candidates() -> list[Config]:
     out = []
     for kernel in ("gaussian", "wendland", "inverse_multiquadric"):
-        for sigma in ("mean", "0.5mean"):
+        for sigma in ("0.5mean", "mean", "1.5mean", "2mean"):
             for falloff in ("none", "plain", "auto"):
                 for normalize in ("none", "bounded"):
                     out.append(Config("psd", kernel, sigma, falloff, normalize))
@@ -233,10 +234,12 @@ def candidates() -> list[Config]:
 
 def spec_default(method: str, kernel: str | None = None) -> Config:
     """The defaults of ``psdbake.spec.SolverSpec`` (the one place they live)."""
+    from psdbake.psd.wpsd import AUTO_SIGMA_SCALE
     from psdbake.spec import SolverSpec
 
-    s = SolverSpec(method=method)
-    return Config(method, kernel or s.kernel, "mean", str(s.falloff), s.normalize_mode())
+    s = SolverSpec(method=method, kernel=kernel) if kernel else SolverSpec(method=method)
+    sigma = "mean" if method == "psd" else f"{AUTO_SIGMA_SCALE:g}mean"
+    return Config(method, kernel or s.kernel, sigma, str(s.falloff), s.normalize_mode())
 
 
 def _geo(values: list[float]) -> float | None:
@@ -338,6 +341,12 @@ def run(proc_datas: dict | None = None, quick: bool = False, chain: bool = True)
             for method in ("psd", "wpsd"):
                 cfg = spec_default(method, kernel)
                 chains.append({"config": cfg.label, **chain_bound(ch, cfg)})
+        # the contrast: Gaussian WPSD with above_one (the issue's failure), no falloff
+        for cfg in (
+            Config("wpsd", "gaussian", "mean", "none", "above_one"),
+            Config("wpsd", "gaussian", "mean", "auto", "above_one"),
+        ):
+            chains.append({"config": cfg.label, **chain_bound(ch, cfg)})
         parts += [
             "",
             f"## Chain rig ({ch.rig.mesh.vertex_count} vertices, {ch.frames.frames} clip "

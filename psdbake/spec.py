@@ -14,7 +14,8 @@ Example (every field, with its default where it has one)::
       sigma: auto                 # auto = mean pairwise distance of the example poses
       regularization: 1.0e-8      # ridge lambda added to the kernel matrix diagonal
       polynomial: null            # null = the kernel's minimum degree; or 0 / 1
-      normalize: null             # none | always | above_one | bounded; null = per method
+      normalize: null             # none | always | above_one | bounded; null = none (psd),
+                                  # wpsd: above_one (wendland), bounded (other kernels)
       falloff: auto               # auto | none | fade width (pose-space units); psd.falloff
       clamp: false                # clamp driver weights to [0, 1]
       rest_example: true          # add the rest pose as an example with a zero corrective
@@ -101,11 +102,18 @@ class SolverSpec(_Model):
         return value
 
     def normalize_mode(self) -> Normalize:
-        """The normalization in effect: the explicit one, else none (psd) / above_one (wpsd,
-        see :data:`psdbake.psd.wpsd.DEFAULT_NORMALIZE`)."""
+        """The normalization in effect: the explicit one, else none (psd); for wpsd
+        above_one with a compactly supported kernel (see
+        :data:`psdbake.psd.wpsd.DEFAULT_NORMALIZE`) and bounded with any other, which
+        keeps every vertex within its largest example corrective (docs/defaults.md: a
+        Gaussian WPSD moved 1735 vertices of the chain rig beyond it with above_one)."""
+        from psdbake.psd.kernels import kernel_info
+
         if self.normalize is not None:
             return self.normalize
-        return "above_one" if self.method == "wpsd" else "none"
+        if self.method == "psd":
+            return "none"
+        return "above_one" if kernel_info(self.kernel).compact else "bounded"
 
 
 TwistAxis = Literal["x", "y", "z"] | Annotated[list[float], Field(min_length=3, max_length=3)]

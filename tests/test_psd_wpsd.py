@@ -46,7 +46,7 @@ def _naive(solver: wpsd.WPSDSolver, x: np.ndarray, normalize: bool = True) -> np
     iu = np.triu_indices(f.shape[0], k=1)
     out = []
     for w in weights:
-        sigma = np.sqrt(d2 @ w)[iu].mean()  # per-vertex automatic scale
+        sigma = wpsd.AUTO_SIGMA_SCALE * np.sqrt(d2 @ w)[iu].mean()  # per-vertex automatic scale
         phi = evaluate_kernel(solver.kernel, np.sqrt(d2 @ w), sigma)
         rhs = evaluate_kernel(solver.kernel, np.sqrt(dq @ w), sigma)
         c = np.linalg.solve(phi, rhs.T).T
@@ -82,7 +82,10 @@ def test_equal_rows_reduce_to_normalized_psd() -> None:
     assert ws.rows.shape[0] == 1
     # and with the automatic scales on both sides
     ws = wpsd.solve(wpsd.build(f, names, w, space=_space(), normalize="always"))
-    ps = solve(build(f, names, space=_space(), normalize="always"))
+    auto = solve(build(f, names, space=_space())).sigma
+    ps = solve(
+        build(f, names, space=_space(), sigma=wpsd.AUTO_SIGMA_SCALE * auto, normalize="always")
+    )
     assert ws.row_sigma[0] * np.sqrt(n_controls) == pytest.approx(ps.sigma)
     np.testing.assert_allclose(ws.evaluate_weights(q)[:, 0, :], ps.evaluate(q), atol=1e-10)
 

@@ -54,7 +54,7 @@ examples:
 output: {animations: all, sample_rate: 30, tolerance: auto}
 """
     spec = parse_spec(text)
-    assert spec.solver.normalize_mode() == "above_one"  # wpsd default
+    assert spec.solver.normalize_mode() == "bounded"  # wpsd default for a non-compact kernel
     assert [c.kind for c in spec.controls] == ["rotation", "rotation", "scalar"]
     assert spec.controls[0].twist_axis == "y"
     assert spec.examples[1].pose.clip_time() == 0.5
