@@ -233,9 +233,9 @@ def candidates() -> list[Config]:
 
 
 def spec_default(method: str, kernel: str | None = None) -> Config:
-    """The defaults of ``psdbake.spec.SolverSpec`` (the one place they live)."""
+    """The defaults of ``psdbake.bake.spec.SolverSpec`` (the one place they live)."""
+    from psdbake.bake.spec import SolverSpec
     from psdbake.psd.wpsd import AUTO_SIGMA_SCALE
-    from psdbake.spec import SolverSpec
 
     s = SolverSpec(method=method, kernel=kernel) if kernel else SolverSpec(method=method)
     sigma = "mean" if method == "psd" else f"{AUTO_SIGMA_SCALE:g}mean"

@@ -184,7 +184,7 @@ def test_postprocess_bounded_leaves_partitions_of_unity() -> None:
 def test_spec_falloff_field() -> None:
     from pydantic import ValidationError
 
-    from psdbake.spec import SolverSpec
+    from psdbake.bake.spec import SolverSpec
 
     assert SolverSpec().falloff == "auto"
     assert SolverSpec(falloff="none").falloff == "none"
