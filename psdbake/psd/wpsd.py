@@ -143,26 +143,7 @@ def build(
     limited to polynomial degree <= 0 (a constant), because higher tails would need a
     per-vertex weighted feature embedding. Raises :class:`SolveError` for duplicate poses.
     """
-    kernel_info(kernel)  # validates the name
-    deg = resolve_degree(kernel, degree)
-    if deg > 0:
-        raise InputError(
-            f"WPSD supports polynomial degree -1 or 0; kernel {kernel!r} with degree {deg} "
-            "needs a linear tail: use gaussian, inverse_multiquadric, wendland, linear or "
-            "multiquadric"
-        )
-
-    mode = {True: "always", False: "none"}.get(normalize, normalize)  # type: ignore[call-overload]
-    if mode not in NORMALIZE_MODES:
-        raise InputError(
-            f"normalize must be one of {', '.join(NORMALIZE_MODES)}, got {normalize!r}"
-        )
-    lam = float(ridge)
-    if not np.isfinite(lam) or lam < 0.0:
-        raise InputError(f"ridge lambda must be >= 0, got {ridge!r}")
-    tol = float(row_tolerance)
-    if not np.isfinite(tol) or tol <= 0.0:
-        raise InputError(f"row_tolerance must be > 0, got {row_tolerance!r}")
+    deg, mode, lam, tol = _check_options(kernel, degree, normalize, ridge, row_tolerance)
     ex = prepare_examples(
         features,
         names,
@@ -171,19 +152,7 @@ def build(
         rest_features=rest_features,
         rest_name=rest_name,
     )
-    w = np.asarray(skin_weights, dtype=np.float64)
-    c = ex.space.n_controls
-    if w.ndim != 2 or w.shape[1] != c:
-        raise InputError(
-            f"skin weights must be (V, {c}) for controls {', '.join(ex.space.control_names)}, "
-            f"got {w.shape}"
-        )
-    if not np.all(np.isfinite(w)):
-        raise InputError("skin weights must be finite")
-    if w.size and w.min() < -tol:
-        v = int(np.argmin(w.min(axis=1)))
-        raise InputError(f"skin weights must be >= 0 (vertex {v} has {w[v].min():.3g})")
-    w = np.clip(w, 0.0, None)
+    w = _checked_weights(skin_weights, ex.space, tol)
 
     d2 = ex.space.control_sq_distances(ex.features, ex.features)
     dist = np.sqrt(d2.sum(axis=-1))
@@ -191,20 +160,7 @@ def build(
     check_duplicates(dist, ex.names, duplicate_tolerance * s)
 
     rows, row_index = unique_rows(w, tol)
-    support = rows > 0.0
-    supports, support_index = unique_rows(support.astype(np.float64), 0.5)
-    tol2 = (duplicate_tolerance * s) ** 2
-    structures: list[Structure] = []
-    keys: dict[bytes, int] = {}
-    support_structure = np.empty(supports.shape[0], dtype=np.int64)
-    for i, sup in enumerate(supports > 0.5):  # loop over support patterns, not vertices
-        st = merge_structure(d2[:, :, sup].sum(axis=-1), tol2, ex.rest_index)
-        key = st.labels.tobytes()
-        if key not in keys:
-            keys[key] = len(structures)
-            structures.append(st)
-        support_structure[i] = keys[key]
-    row_structure = support_structure[support_index]
+    row_structure, structures = _row_structures(d2, rows, duplicate_tolerance * s, ex.rest_index)
     # sort rows by structure so that chunks of consecutive rows share few structures
     order = np.argsort(row_structure, kind="stable")
     rank = np.empty_like(order)
@@ -231,11 +187,76 @@ def build(
         rows=rows,
         row_index=rank[row_index],
         row_structure=row_structure,
-        structures=tuple(structures),
+        structures=structures,
         row_sigma=row_sigma,
         row_radii=radii,
         row_widths=widths,
     )
+
+
+def _check_options(
+    kernel: str, degree: int | None, normalize: bool | str, ridge: float, row_tolerance: float
+) -> tuple[int, str, float, float]:
+    """(degree, normalize mode, ridge, row tolerance) validated, or :class:`InputError`."""
+    kernel_info(kernel)  # validates the name
+    deg = resolve_degree(kernel, degree)
+    if deg > 0:
+        raise InputError(
+            f"WPSD supports polynomial degree -1 or 0; kernel {kernel!r} with degree {deg} "
+            "needs a linear tail: use gaussian, inverse_multiquadric, wendland, linear or "
+            "multiquadric"
+        )
+    mode = {True: "always", False: "none"}.get(normalize, normalize)  # type: ignore[call-overload]
+    if mode not in NORMALIZE_MODES:
+        raise InputError(
+            f"normalize must be one of {', '.join(NORMALIZE_MODES)}, got {normalize!r}"
+        )
+    lam = float(ridge)
+    if not np.isfinite(lam) or lam < 0.0:
+        raise InputError(f"ridge lambda must be >= 0, got {ridge!r}")
+    tol = float(row_tolerance)
+    if not np.isfinite(tol) or tol <= 0.0:
+        raise InputError(f"row_tolerance must be > 0, got {row_tolerance!r}")
+    return deg, mode, lam, tol
+
+
+def _checked_weights(skin_weights: ArrayLike, space: PoseSpace, tol: float) -> np.ndarray:
+    """(V, C) finite, non-negative per-control weights (tiny negatives clipped to 0)."""
+    w = np.asarray(skin_weights, dtype=np.float64)
+    c = space.n_controls
+    if w.ndim != 2 or w.shape[1] != c:
+        raise InputError(
+            f"skin weights must be (V, {c}) for controls {', '.join(space.control_names)}, "
+            f"got {w.shape}"
+        )
+    if not np.all(np.isfinite(w)):
+        raise InputError("skin weights must be finite")
+    if w.size and w.min() < -tol:
+        v = int(np.argmin(w.min(axis=1)))
+        raise InputError(f"skin weights must be >= 0 (vertex {v} has {w[v].min():.3g})")
+    return np.clip(w, 0.0, None)
+
+
+def _row_structures(
+    d2: np.ndarray, rows: np.ndarray, tolerance: float, rest_index: int | None
+) -> tuple[np.ndarray, tuple[Structure, ...]]:
+    """Per unique row, the index of its merge structure, and the distinct structures.
+
+    Examples closer than ``tolerance`` on a row's supported controls merge; rows with the
+    same support pattern share a structure (the loop is over patterns, not vertices).
+    """
+    supports, support_index = unique_rows((rows > 0.0).astype(np.float64), 0.5)
+    structures: list[Structure] = []
+    keys: dict[bytes, int] = {}
+    support_structure = np.empty(supports.shape[0], dtype=np.int64)
+    for i, sup in enumerate(supports > 0.5):
+        st = merge_structure(d2[:, :, sup].sum(axis=-1), tolerance**2, rest_index)
+        key = st.labels.tobytes()
+        if key not in keys:
+            keys[key] = len(structures)
+            structures.append(st)
+        support_structure[i] = keys[key]
+    return support_structure[support_index], tuple(structures)
 
 
 def solve(
