@@ -105,10 +105,10 @@ __all__ = ["ROW_TOLERANCE", "WPSDSolver", "WPSDSystem", "build", "solve", "uniqu
 #: last support still gets that example's full corrective, and one step further none.
 DEFAULT_NORMALIZE = "above_one"
 #: ``sigma=None``: each row's scale is this times its mean pairwise weighted example
-#: distance. With the falloff and "above_one" guarding the poses outside the examples, a
-#: wider wendland support interpolates more smoothly between them (docs/defaults.md: Fox
-#: held-out 0.160x -> 0.114x LBS, none of 115 far poses harmed, the chain rig within the
-#: bound; at 2x, 0.089x but 6 chain vertices beyond it)
+#: distance. A wider wendland support interpolates more smoothly between the examples
+#: (docs/defaults.md: Fox held-out 0.160x -> 0.114x LBS, none of 135 far poses harmed,
+#: the chain rig within the bound; at 2x, 0.089x but 3 far poses harmed and 6 chain
+#: vertices beyond the bound)
 AUTO_SIGMA_SCALE = 1.5
 CHUNK_BYTES = 64 * 2**20
 CACHE_BYTES = 512 * 2**20
