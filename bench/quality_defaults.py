@@ -249,7 +249,7 @@ def _geo(values: list[float]) -> float | None:
 
 def totals(rows: list[dict]) -> dict:
     ok = [r for r in rows if r.get("status") == "ok"]
-    if len(ok) < len(rows):
+    if not ok or len(ok) < len(rows):
         return {"held": None, "far": None, "harmed": None, "failed": len(rows) - len(ok)}
     return {
         "held": _geo([r["held"] for r in ok]),
@@ -288,6 +288,8 @@ def summary_table(results: dict[str, dict[str, list[dict]]], configs: list[Confi
 
 
 def per_rig_table(rows: list[dict]) -> str:
+    if not rows:
+        return "(no rigs)"
     lines = [
         "| rig | held/LBS | far/LBS | far harmed | worst far pose/LBS | examples/LBS | bound |",
         "|---|---|---|---|---|---|---|",
