@@ -206,7 +206,7 @@ def _check_options(
             "needs a linear tail: use gaussian, inverse_multiquadric, wendland, linear or "
             "multiquadric"
         )
-    mode = {True: "always", False: "none"}.get(normalize, normalize)  # type: ignore[call-overload]
+    mode = normalize if isinstance(normalize, str) else ("always" if normalize else "none")
     if mode not in NORMALIZE_MODES:
         raise InputError(
             f"normalize must be one of {', '.join(NORMALIZE_MODES)}, got {normalize!r}"
