@@ -7,9 +7,7 @@ from :mod:`psdbake.bake` so the library prints nothing.
 from __future__ import annotations
 
 import json
-import os
 import sys
-import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -20,7 +18,6 @@ from rich.table import Table
 
 from psdbake.bake.pipeline import Prepared
 from psdbake.bake.report import BakeReport
-from psdbake.errors import InputError
 
 STAGES = ("load", "examples", "solve", "sample", "encode", "targets", "curves", "verify", "save")
 
@@ -87,6 +84,27 @@ def render_report(report: BakeReport) -> Group:
     return Group(head, examples, clips)
 
 
+def render_curves(rows: list[dict]) -> Group:
+    """``inspect --curves``: a table per psdbake target (rows from bake.curves.curve_rows)."""
+    tables = []
+    for mesh, target in dict.fromkeys((r["mesh"], r["target"]) for r in rows):
+        table = Table(title=f"{target} (mesh {mesh})", title_justify="left")
+        for col in ("clip", "node", "keys", "min", "max", "peak at"):
+            table.add_column(col, justify="left" if col in ("clip", "node") else "right")
+        for r in rows:
+            if (r["mesh"], r["target"]) == (mesh, target):
+                table.add_row(
+                    r["clip"],
+                    r["node"],
+                    str(r["keys"]),
+                    f"{r['min']:.4g}",
+                    f"{r['max']:.4g}",
+                    f"{r['peak_time']:.3f} s",
+                )
+        tables.append(table)
+    return Group(*tables)
+
+
 def render_check(prep: Prepared) -> Group:
     head = Table.grid(padding=(0, 2))
     head.add_row("ok", f"{prep.spec.path} fits {prep.doc.path}")
@@ -113,19 +131,8 @@ def render_check(prep: Prepared) -> Group:
 
 
 def write_json(path: Path, data: dict) -> None:
-    """Write ``data`` as JSON atomically (temporary file in the same folder, then rename)."""
-    path = Path(path)
-    try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.")
-    except OSError as exc:
-        raise InputError(f"cannot write: {exc.strerror}", path=path) from None
-    done = False
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(data, f, indent=2)
-            f.write("\n")
-        os.replace(tmp, path)
-        done = True
-    finally:
-        if not done:  # never leave a half-written report behind
-            Path(tmp).unlink(missing_ok=True)
+    """Write ``data`` as JSON atomically (temporary file in the same folder, then rename),
+    with the user's umask like every file psdbake writes."""
+    from psdbake.app.buildtools import atomic_write_text
+
+    atomic_write_text(Path(path), json.dumps(data, indent=2) + "\n")
