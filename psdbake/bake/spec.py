@@ -14,7 +14,9 @@ Example (every field, with its default where it has one)::
       sigma: auto                 # auto = mean pairwise distance of the example poses
       regularization: 1.0e-8      # ridge lambda added to the kernel matrix diagonal
       polynomial: null            # null = the kernel's minimum degree; or 0 / 1
-      normalize: null             # none | always | above_one; null = none (psd), above_one (wpsd)
+      normalize: null             # none | always | above_one | bounded; null = none (psd),
+                                  # wpsd: above_one (wendland), bounded (other kernels)
+      falloff: auto               # auto | none | fade width (pose-space units); psd.falloff
       clamp: false                # clamp driver weights to [0, 1]
       rest_example: true          # add the rest pose as an example with a zero corrective
     controls:                     # or the string "all": every joint of the skin, rotvec
@@ -66,6 +68,7 @@ from pydantic import (
 )
 
 from psdbake.errors import InputError, SpecError
+from psdbake.psd.falloff import DEFAULT_FALLOFF
 from psdbake.psd.kernels import DEFAULT_KERNEL
 from psdbake.rig.rotation import (
     JointRotation,
@@ -77,7 +80,8 @@ from psdbake.rig.rotation import (
 SPEC_VERSION = 1
 Ref = str | int  # a name, or an index into the glTF array
 Rotation = Literal["rotvec", "swing_twist", "swing", "twist", "quaternion"]
-Normalize = Literal["none", "always", "above_one"]
+Normalize = Literal["none", "always", "above_one", "bounded"]
+Falloff = Literal["auto", "none"] | Annotated[float, Field(gt=0)]
 
 
 class _Model(BaseModel):
@@ -91,6 +95,7 @@ class SolverSpec(_Model):
     regularization: Annotated[float, Field(ge=0)] = 1.0e-8
     polynomial: Literal[0, 1] | None = None
     normalize: Normalize | None = None
+    falloff: Falloff = DEFAULT_FALLOFF
     clamp: bool = False
     rest_example: bool = True
 
@@ -104,11 +109,18 @@ class SolverSpec(_Model):
         return value
 
     def normalize_mode(self) -> Normalize:
-        """The normalization in effect: the explicit one, else none (psd) / above_one (wpsd,
-        see :data:`psdbake.psd.wpsd.DEFAULT_NORMALIZE`)."""
+        """The normalization in effect: the explicit one, else none (psd); for wpsd
+        above_one with a compactly supported kernel (see
+        :data:`psdbake.psd.wpsd.DEFAULT_NORMALIZE`) and bounded with any other, which
+        keeps every vertex within its largest example corrective (docs/defaults.md: a
+        Gaussian WPSD moved 936 vertices of the chain rig beyond it with above_one)."""
+        from psdbake.psd.kernels import kernel_info
+
         if self.normalize is not None:
             return self.normalize
-        return "above_one" if self.method == "wpsd" else "none"
+        if self.method == "psd":
+            return "none"
+        return "above_one" if kernel_info(self.kernel).compact else "bounded"
 
 
 TwistAxis = Literal["x", "y", "z"] | Annotated[list[float], Field(min_length=3, max_length=3)]

@@ -25,11 +25,17 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "examples), gaussian, linear, cubic, quintic, thin_plate, multiquadric, "
         "inverse_multiquadric.",
         "sigma": "Kernel width in pose-space units (radians x scale), or auto = mean "
-        "pairwise distance of the example poses, rest included.",
+        "pairwise distance of the example poses, rest included (wpsd: 1.5 x each weight "
+        "row's own mean weighted distance).",
         "regularization": "Ridge lambda added to the kernel matrix diagonal.",
         "polynomial": "Polynomial tail degree; null = the kernel's minimum (0 or 1).",
-        "normalize": "none | always | above_one (weights scaled to sum to at most one); "
-        "null = none for psd, above_one for wpsd.",
+        "normalize": "none | always | above_one (weights scaled to sum to at most one) | "
+        "bounded (absolute weights sum to at most 1.048: no vertex moves further than its "
+        "largest example corrective); null = none for psd; for wpsd above_one with "
+        "wendland, bounded with other kernels.",
+        "falloff": "auto | none | a fade width in pose-space units: correctives fade "
+        "smoothly to zero away from the region the examples cover (exactly 1 at and "
+        "between them; per vertex for wpsd).",
         "clamp": "Clamp driver weights to [0, 1] (not a cure for overshoot).",
         "rest_example": "Add the rest pose as an example with a zero corrective.",
     },
