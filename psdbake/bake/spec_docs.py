@@ -25,11 +25,17 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "examples), gaussian, linear, cubic, quintic, thin_plate, multiquadric, "
         "inverse_multiquadric.",
         "sigma": "Kernel width in pose-space units (radians x scale), or auto = mean "
-        "pairwise distance of the example poses, rest included.",
+        "pairwise distance of the example poses, rest included (wpsd: 1.5 x each weight "
+        "row's own mean weighted distance).",
         "regularization": "Ridge lambda added to the kernel matrix diagonal.",
         "polynomial": "Polynomial tail degree; null = the kernel's minimum (0 or 1).",
-        "normalize": "none | always | above_one (weights scaled to sum to at most one); "
-        "null = none for psd, above_one for wpsd.",
+        "normalize": "none | always | above_one (weights scaled to sum to at most one) | "
+        "bounded (absolute weights sum to at most 1.048: no vertex moves further than its "
+        "largest example corrective); null = none for psd; for wpsd above_one with "
+        "wendland, bounded with other kernels.",
+        "falloff": "auto | none | a fade width in pose-space units: correctives fade "
+        "smoothly to zero away from the region the examples cover (exactly 1 at and "
+        "between them; per vertex for wpsd).",
         "clamp": "Clamp driver weights to [0, 1] (not a cure for overshoot).",
         "rest_example": "Add the rest pose as an example with a zero corrective.",
     },
@@ -76,12 +82,12 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "sparse": "Sparse accessors for the targets: auto (where smaller), always, never.",
         "max_targets": "wpsd: most basis targets allowed.",
         "compression": "none, or meshopt: a lossless EXT_meshopt_compression GLB (.glb only).",
-        "encoding": "morph_targets: correctives as morph targets with driver curves; joints: "
-        "helper joints (skinning only, an approximation).",
-        "helper_joints": "encoding joints: how many helper joints (auto: 4, or 16 where that "
-        "is 10% better).",
-        "max_influences": "encoding joints: most influences per vertex, helpers included (4: "
-        "JOINTS_0 only, for engines that read one set, such as three.js and glTFast).",
+        "encoding": "morph_targets (exact: targets and driver curves) or joints (helper "
+        "joints: plain skinning, an approximation reported per clip).",
+        "helper_joints": "joints: how many helper joints; auto = 4, or 16 where that is 10% "
+        "more accurate.",
+        "max_influences": "joints: most skin influences per vertex, helpers included (4 keeps "
+        "JOINTS_0 only, for engines that read one set).",
     },
 }
 
