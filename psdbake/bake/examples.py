@@ -148,6 +148,7 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
         )
     if not sculpted:
         return out
+    assert mesh.joints is not None and mesh.weights is not None  # a BakeRig is skinned
     results = invert_lbs_many(
         [s[2] for s in sculpted],
         [s[4] for s in sculpted],

@@ -205,6 +205,7 @@ def _solve_psd(
             include_rest=s.rest_example,
             clamp=s.clamp,
             normalize=s.normalize_mode() if s.method == "psd" else "none",
+            falloff=s.falloff,
         )
         solver = solve_psd(system)
     notes += [str(w.message) for w in caught]
@@ -310,6 +311,7 @@ def _encode(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray) -
         include_rest=s.rest_example,
         clamp=s.clamp,
         normalize=s.normalize_mode(),
+        falloff=s.falloff,
     )
     return encode_wpsd(
         prep.binding.space,
@@ -483,11 +485,12 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
     with timer("verify"):
         errors = enc.error_of(np.concatenate(baked_weights)) if baked_weights else np.zeros(0)
         offset = 0
-        for report, f in zip(clip_reports, frames, strict=True):
-            clip_errors = errors[offset : offset + report.samples]
-            report.max_error = float(clip_errors.max(initial=0.0))
-            report.frame_times, report.frame_errors = f.times.tolist(), clip_errors.tolist()
-            offset += report.samples
+        for clip_report, f in zip(clip_reports, frames, strict=True):
+            clip_errors = errors[offset : offset + clip_report.samples]
+            clip_report.max_error = float(clip_errors.max(initial=0.0))
+            clip_report.frame_times = f.times.tolist()
+            clip_report.frame_errors = clip_errors.tolist()
+            offset += clip_report.samples
         example_reports = _example_reports(prep, enc)
     drivers_meta = metadata.driver_block(prep.solver, prep.binding, rig, enc.mixing)
     block = metadata.bake_block(
