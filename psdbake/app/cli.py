@@ -20,7 +20,7 @@ import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 import typer
 
@@ -200,7 +200,8 @@ def pose(
     """Write a mesh posed at a clip time and/or with joint rotations (OBJ, NPY or GLB)."""
     with _reporting(ctx):
         joints = dict(parse_joint_override(text) for text in joint or [])
-        given = {
+        # Options left unset keep PoseOptions' own defaults (one place for them).
+        given: dict[str, Any] = {
             "mesh": mesh,
             "node": node,
             "animation": animation,

@@ -32,7 +32,7 @@ from psdbake.bake import sculpt_checks
 from psdbake.bake.rigging import BakeRig, find_target
 from psdbake.bake.spec import PoseSpec, Spec, joint_rotation
 from psdbake.bake.threads import worker_count
-from psdbake.errors import GltfError, InputError, SpecError
+from psdbake.errors import GltfError, InputError, PsdbakeError, SpecError
 from psdbake.rig.clips import find_clip, sample_clip
 from psdbake.rig.evaluate import morph_weights, morphed_positions
 from psdbake.rig.inversion import InversionReport, invert_lbs_many
@@ -116,15 +116,16 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
     for i, example in enumerate(spec.examples):
         pose = resolve_pose(example.pose, rig, spec, f"examples[{i}].pose")
         if example.corrective is None:
+            assert example.sculpt is not None  # the spec model requires sculpt or corrective
             path = (spec.path.parent / example.sculpt).resolve()
             mats, base = skinning_at(rig, pose)
             sculpt, notes = sculpt_checks.load_sculpt(
                 path,
                 rig,
-                lbs(base, mesh.joints, mesh.weights, mats),
+                lbs(base, *rig.influences, mats),
                 example.name,
                 NOISE_FLOOR * tolerance,
-                lambda message, i=i: spec.error(f"examples[{i}].sculpt", message),
+                _sculpt_error(spec, i),
             )
             sculpted.append((i, path, sculpt, mats, base))
             out.append(
@@ -191,8 +192,8 @@ def residual(rig: BakeRig, example: Example, delta: np.ndarray) -> float:
     """
     moved = np.flatnonzero(np.any(delta != 0, axis=1) | np.any(example.corrective != 0, axis=1))
     mats, base = skinning_at(rig, example.pose)
-    mesh = rig.mesh
-    j, w = mesh.joints[moved], mesh.weights[moved]
+    joints, weights = rig.influences
+    j, w = joints[moved], weights[moved]
     result = lbs(base[moved] + delta[moved], j, w, mats)
     if example.sculpt is not None:
         reference = example.sculpt[moved]
@@ -201,3 +202,12 @@ def residual(rig: BakeRig, example: Example, delta: np.ndarray) -> float:
     inside = float(np.max(np.linalg.norm(result - reference, axis=1), initial=0.0))
     outside = example.inversion.zero_residual if example.inversion is not None else 0.0
     return max(inside, outside)
+
+
+def _sculpt_error(spec: Spec, i: int) -> sculpt_checks.Fail:
+    """The error builder for example ``i``'s sculpt: a SpecError at its spec line."""
+
+    def fail(message: str) -> PsdbakeError:
+        return spec.error(f"examples[{i}].sculpt", message)
+
+    return fail

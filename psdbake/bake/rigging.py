@@ -46,6 +46,14 @@ class BakeRig:
         """The node whose morph weights drive the mesh (the first instancing node)."""
         return self.mesh.nodes[0]
 
+    @property
+    def influences(self) -> tuple[np.ndarray, np.ndarray]:
+        """(JOINTS (V, K) skin-joint slots, WEIGHTS (V, K)): a bake rig is always skinned
+        (:func:`load_rig` refuses a mesh without them)."""
+        joints, weights = self.mesh.joints, self.mesh.weights
+        assert joints is not None and weights is not None
+        return joints, weights
+
     def bbox_diagonal(self) -> float:
         p = self.mesh.positions
         return float(np.linalg.norm(p.max(axis=0) - p.min(axis=0))) if len(p) else 0.0

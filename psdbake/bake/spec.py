@@ -282,7 +282,10 @@ class PoseSpec(_Model):
         """Seconds into the clip: ``time``, or ``frame / fps``."""
         if self.animation is None:
             return None
-        return float(self.time) if self.time is not None else self.frame / self.fps
+        if self.time is not None:
+            return float(self.time)
+        assert self.frame is not None  # the validator requires one of time, frame
+        return self.frame / self.fps
 
 
 class CorrectiveSpec(_Model):

@@ -30,7 +30,7 @@ from psdbake.bake.helpers_write import strip_joints_bake
 from psdbake.errors import GltfError
 from psdbake.gltf.accessors import ARRAY_BUFFER, read_accessor
 from psdbake.gltf.document import Document
-from psdbake.gltf.encoding import add_accessor
+from psdbake.gltf.encoding import SparseMode, add_accessor
 from psdbake.gltf.references import accessor_refs, remove_accessors
 
 META_KEY = "psdbake"
@@ -50,7 +50,7 @@ def add_targets(
     primitive_ranges: list[tuple[int, int]],
     targets: list[TargetData],
     *,
-    sparse: str = "auto",
+    sparse: SparseMode = "auto",
 ) -> int:
     """Append ``targets`` to every primitive of the mesh; return the first new target index.
 
@@ -190,7 +190,7 @@ def widen_channel(
     previous = write_channel(
         doc, animation, node, merged.times, merged.values, merged.interpolation, channel
     )
-    record = {
+    record: dict[str, object] = {
         "animation": animation,
         "node": node,
         "created": existing is None,

@@ -74,7 +74,7 @@ def pack(
 
 def pack_parts(
     views_json: list[dict],
-    buffers: list[bytes | bytearray],
+    buffers: Sequence[bytes | bytearray],
     *,
     repack: bool = False,
     path=None,

@@ -57,6 +57,7 @@ not count as neighbours; a row that tells no examples apart is never faded.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -66,7 +67,7 @@ from psdbake.errors import InputError
 AUTO_WIDTH_RATIO = 1.0
 FALLOFF_MODES = ("auto", "none")
 #: the spec's default ``solver.falloff`` (docs/defaults.md has the evidence)
-DEFAULT_FALLOFF = "auto"
+DEFAULT_FALLOFF: Literal["auto", "none"] = "auto"
 
 
 @dataclass(frozen=True)

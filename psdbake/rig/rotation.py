@@ -70,7 +70,7 @@ def _scipy_rotation() -> type[Rotation]:
     return Rotation
 
 
-def euler_rotation(angles_deg: Sequence[float], order: str = DEFAULT_ORDER) -> Rotation:
+def euler_rotation(angles_deg: Sequence[float | str], order: str = DEFAULT_ORDER) -> Rotation:
     """Rotation from X, Y, Z angles in degrees applied in ``order`` about fixed axes."""
     order = _check_order(order)
     angles = _numbers(angles_deg, 3, "euler angles")
@@ -78,13 +78,13 @@ def euler_rotation(angles_deg: Sequence[float], order: str = DEFAULT_ORDER) -> R
     return _scipy_rotation().from_euler(order.lower(), [by_axis[a] for a in order], degrees=True)
 
 
-def quaternion_rotation(quat: Sequence[float]) -> Rotation:
+def quaternion_rotation(quat: Sequence[float | str]) -> Rotation:
     """Rotation from an (x, y, z, w) quaternion, normalized if its norm is within
     :data:`UNIT_TOLERANCE` of 1."""
     return _scipy_rotation().from_quat(normalize_quaternion(quat))
 
 
-def axis_angle_rotation(axis: Sequence[float], angle_deg: float) -> Rotation:
+def axis_angle_rotation(axis: Sequence[float | str], angle_deg: float | str) -> Rotation:
     """Rotation of ``angle_deg`` degrees about ``axis`` (any non-zero length)."""
     a = np.asarray(_numbers(axis, 3, "axis"))
     norm = float(np.linalg.norm(a))
@@ -94,7 +94,9 @@ def axis_angle_rotation(axis: Sequence[float], angle_deg: float) -> Rotation:
     return _scipy_rotation().from_rotvec(a / norm * math.radians(angle))
 
 
-def normalize_quaternion(quat: Sequence[float], tolerance: float = UNIT_TOLERANCE) -> np.ndarray:
+def normalize_quaternion(
+    quat: Sequence[float | str], tolerance: float = UNIT_TOLERANCE
+) -> np.ndarray:
     """Unit (x, y, z, w) quaternion with ``w >= 0``; error when the norm is off by more
     than ``tolerance``."""
     q = np.asarray(_numbers(quat, 4, "quaternion (x, y, z, w)"))
