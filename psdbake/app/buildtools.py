@@ -38,7 +38,6 @@ from __future__ import annotations
 import multiprocessing
 import os
 import re
-import tempfile
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -48,6 +47,7 @@ from pathlib import Path
 import yaml
 
 from psdbake.errors import EXIT_FAILED, EXIT_OK, InputError, PsdbakeError
+from psdbake.files import atomic_write
 
 MANIFEST_RESULTS_VERSION = 1
 JOB_FIELDS = ("input", "spec", "output")
@@ -75,34 +75,9 @@ def depfile_text(target: str, deps: Iterable[str]) -> str:
     return " \\\n".join(lines) + "\n"
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same folder and a rename."""
-    path = Path(path)
-    try:
-        fd, tmp = tempfile.mkstemp(
-            dir=path.parent if str(path.parent) else ".", prefix=f".{path.name}.", suffix=".tmp"
-        )
-    except OSError as exc:
-        raise InputError(f"cannot write: {exc.strerror or exc}", path=path) from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except OSError as exc:
-        Path(tmp).unlink(missing_ok=True)
-        raise InputError(f"cannot write: {exc.strerror or exc}", path=path) from None
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def write_depfile(path: str | os.PathLike[str], target: str, deps: Iterable[str]) -> None:
     """Write the depfile for ``target`` listing ``deps`` at ``path`` (atomically)."""
-    atomic_write_text(Path(path), depfile_text(target, deps))
+    atomic_write(path, depfile_text(target, deps))
 
 
 # ---------------------------------------------------------------------------- manifests

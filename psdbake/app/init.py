@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from psdbake.app.buildtools import atomic_write_text
 from psdbake.errors import GltfError, InputError
+from psdbake.files import atomic_write
 from psdbake.gltf.document import Document
 from psdbake.rig.bones import axis_name, describe, joint_frames
 from psdbake.rig.mesh import find_mesh, read_mesh
@@ -147,5 +147,5 @@ def write_starter(
                 raise InputError(f"folder {str(out.parent)!r} does not exist", path=out)
             sculpt.parent.mkdir()
         written = write_pose(posed, sculpt, source=source)
-    atomic_write_text(out, starter.spec)
+    atomic_write(out, starter.spec)
     return starter, written

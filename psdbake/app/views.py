@@ -18,6 +18,7 @@ from rich.table import Table
 
 from psdbake.bake.pipeline import Prepared
 from psdbake.bake.report import BakeReport
+from psdbake.files import atomic_write
 
 STAGES = ("load", "examples", "solve", "sample", "encode", "targets", "curves", "verify", "save")
 
@@ -133,6 +134,4 @@ def render_check(prep: Prepared) -> Group:
 def write_json(path: Path, data: dict) -> None:
     """Write ``data`` as JSON atomically (temporary file in the same folder, then rename),
     with the user's umask like every file psdbake writes."""
-    from psdbake.app.buildtools import atomic_write_text
-
-    atomic_write_text(Path(path), json.dumps(data, indent=2) + "\n")
+    atomic_write(path, json.dumps(data, indent=2) + "\n")

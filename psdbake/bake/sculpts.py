@@ -28,8 +28,6 @@ Writes are atomic (a temporary file in the target folder renamed over the target
 from __future__ import annotations
 
 import io
-import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from os import PathLike
@@ -38,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from psdbake.errors import InputError, PsdbakeError, SculptError
+from psdbake.files import atomic_write
 from psdbake.gltf.accessors import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, UNSIGNED_INT, UNSIGNED_SHORT
 from psdbake.gltf.document import Document, to_glb_bytes
 from psdbake.gltf.encoding import add_accessor
@@ -351,25 +350,5 @@ def write_posed(
         if uvs.shape != (len(positions), 2):
             raise ValueError(f"uvs must be ({len(positions)}, 2), got {uvs.shape}")
     data = fmt.writer(positions, triangles, normals, header, uvs)
-    _atomic_write(path, data)
+    atomic_write(path, data)
     return path
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    folder = path.parent if str(path.parent) else Path(".")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    except FileNotFoundError:
-        raise InputError("cannot write: the folder does not exist", path=path) from None
-    except OSError as error:
-        raise InputError(f"cannot write ({error.strerror or error})", path=path) from None
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the usual permissions
-        os.replace(tmp, path)
-    except OSError as error:
-        Path(tmp).unlink(missing_ok=True)
-        raise InputError(f"cannot write ({error.strerror or error})", path=path) from None

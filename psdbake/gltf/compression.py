@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from psdbake.errors import GltfError
+from psdbake.files import atomic_write
 from psdbake.gltf.accessors import (
     COMPONENT_DTYPES,
     TYPE_SIZES,
@@ -318,8 +319,9 @@ def save_compressed(doc: Document, path: Path, compression: str) -> None:
     tmp = path.parent / f".{path.name}.{os.getpid()}.plain.glb"
     try:
         save(doc, tmp)
-        tmp.write_bytes(meshopt_glb(tmp.read_bytes(), path))
-        os.replace(tmp, path)
+        data = meshopt_glb(tmp.read_bytes(), path)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
         raise GltfError(f"cannot write: {exc.strerror or exc}", path=path) from None
+    finally:
+        tmp.unlink(missing_ok=True)
+    atomic_write(path, data, error=GltfError)

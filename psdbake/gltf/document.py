@@ -26,9 +26,7 @@ The binary data is streamed: the file is written piece by piece from views of th
 from __future__ import annotations
 
 import json
-import os
 import re
-import secrets
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from os import PathLike
@@ -38,6 +36,7 @@ from urllib.parse import quote
 import numpy as np
 
 from psdbake.errors import GltfError
+from psdbake.files import atomic_write
 from psdbake.gltf import uris
 from psdbake.gltf.container import MAGIC, glb_parts, parse_glb
 from psdbake.gltf.extensions import MESHOPT, check_required
@@ -274,24 +273,8 @@ def _output_json(
 
 def _atomic_write(path: Path, data: bytes | list[bytes | memoryview]) -> None:
     """Write ``data`` (bytes, or pieces written one after another: nothing is joined in
-    memory) to a temporary file beside ``path``, then rename it over ``path``."""
-    folder = path.parent
-    if not folder.is_dir():
-        raise GltfError(f"output folder {str(folder)!r} does not exist", path=path)
-    tmp = folder / f".{path.name}.{secrets.token_hex(6)}.tmp"
-    try:
-        # os.open with 0o666 so the umask applies as for a normally created file
-        # (tempfile.mkstemp would leave it 0o600).
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
-        with os.fdopen(fd, "wb") as fh:
-            for part in [data] if isinstance(data, bytes | bytearray) else data:
-                fh.write(part)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise GltfError(f"cannot write: {exc.strerror or exc}", path=path) from None
+    memory) atomically with the user's umask (:func:`psdbake.files.atomic_write`)."""
+    atomic_write(path, data, error=GltfError)
 
 
 def to_glb_bytes(doc: Document) -> bytes:
