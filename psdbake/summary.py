@@ -34,6 +34,7 @@ removals or meaning changes bump ``psdbake_inspect``::
         "target_names_from_file": bool,     # false: names are "target_<i>" fallbacks
         "psdbake": null | {                 # a psdbake bake of this mesh (mesh.extras.psdbake)
           "method": "psd"|"wpsd", "generator": str, "first_target": int, "targets": int,
+          "wpsd_encoding": null|"svd"|"weighted_svd",   # the WPSD basis the bake chose
           "controls": [str], "examples": [str], "kernel": str, "sigma": float,
           "channels": int                   # weights channels it created or widened
         }
@@ -258,6 +259,7 @@ def _bake_summary(block: object) -> dict[str, Any] | None:
         drivers = block["drivers"]
         return {
             "method": str(block["method"]),
+            "wpsd_encoding": block.get("wpsd_encoding"),
             "generator": str(block.get("generator", "")),
             "first_target": int(block["targets"]["first"]),
             "targets": int(block["targets"]["count"]),
@@ -443,7 +445,7 @@ def render(summary: Summary, max_skins: int = 8, max_channels: int = 40) -> Rend
                 b = m.psdbake
                 bakes.add_row(
                     m.name,
-                    b["method"],
+                    b["method"] + (f" ({b['wpsd_encoding']})" if b["wpsd_encoding"] else ""),
                     f"{b['first_target']}..{b['first_target'] + b['targets'] - 1}",
                     _short(b["controls"], "controls", 4),
                     _short(b["examples"], "examples", 4),

@@ -58,7 +58,10 @@ def _g(x: float) -> str:
 def render_report(report: BakeReport) -> Group:
     head = Table.grid(padding=(0, 2))
     head.add_row("mesh", f"{report.mesh} ({report.vertices} vertices)")
-    head.add_row("method", f"{report.method}, kernel {report.kernel}, sigma {_g(report.sigma)}")
+    encoding = f" ({report.wpsd_encoding} basis)" if report.wpsd_encoding else ""
+    head.add_row(
+        "method", f"{report.method}{encoding}, kernel {report.kernel}, sigma {_g(report.sigma)}"
+    )
     head.add_row(
         "targets",
         f"{report.targets_added} added ({report.total_targets} in all), {report.bytes_added} bytes",
@@ -74,7 +77,7 @@ def render_report(report: BakeReport) -> Group:
             e.name, _g(e.residual), str(e.vertices_touched), str(e.regularized_vertices), e.source
         )
     clips = Table(title="driver curves", title_justify="left")
-    for col in ("clip", "samples", "keys", "max error", "weights"):
+    for col in ("clip", "samples", "keys", "max error", "rms error", "weights"):
         clips.add_column(col)
     for c in report.clips:
         clips.add_row(
@@ -82,6 +85,7 @@ def render_report(report: BakeReport) -> Group:
             str(c.samples),
             str(c.keys),
             _g(c.max_error),
+            _g(c.rms_error),
             f"[{_g(c.weight_range[0])}, {_g(c.weight_range[1])}]",
         )
     return Group(head, examples, clips)

@@ -4,6 +4,7 @@ Block layout (format 1; all numbers plain JSON floats, matrices as nested row li
 
     {
       "version": 1, "generator": "psdbake 0.1.0", "method": "psd" | "wpsd",
+      "wpsd_encoding": "svd" | "weighted_svd",   # WPSD only: the basis the bake chose
       "targets": {"first": F, "count": M, "names": [...]},   # morph targets psdbake appended
       "nodes": [...],            # nodes instancing the mesh (their weights were extended)
       "created": {"extras": bool, "targetNames": bool, "weights": bool},
@@ -88,7 +89,9 @@ def bake_block(
     created: dict[str, bool],
     channels: list[dict],
     drivers: dict,
+    wpsd_encoding: str | None = None,
 ) -> dict:
+    extra = {} if wpsd_encoding is None else {"wpsd_encoding": wpsd_encoding}
     return {
         "version": FORMAT_VERSION,
         "generator": f"psdbake {__version__}",
@@ -98,6 +101,7 @@ def bake_block(
         "created": created,
         "channels": channels,
         "drivers": drivers,
+        **extra,
     }
 
 

@@ -8,10 +8,12 @@ merge), ``verify`` (error of what was written against the exact result, residual
 example poses), ``save``.
 
 Error budget: ``tolerance`` (model units) bounds the max vertex error of the baked result
-against exact PSD / WPSD at every sampled frame. WPSD spends at most half of it on the
-basis; the curve reduction gets what remains (for PSD, all of it, less float32 headroom).
-The verify stage measures the error of the curves as written (float32, reduced) and the
-bake fails (exit 1) if it is over.
+against exact PSD / WPSD at every sampled frame. WPSD spends half of it on the basis when
+``output.max_targets`` allows (:mod:`psdbake.bake.encode_wpsd`); the curve reduction gets
+what remains (for PSD, all of it, less float32 headroom). The verify stage measures the
+error of the curves as written (float32, reduced), max and RMS per clip. Over the
+tolerance, an explicit tolerance fails the bake (exit 1); ``tolerance: auto`` bakes the
+best encoding within the budget and warns.
 """
 
 from __future__ import annotations
@@ -50,8 +52,8 @@ from psdbake.spec import Spec, load_spec
 
 #: tolerance: auto = this fraction of the bind-pose bounding-box diagonal
 AUTO_TOLERANCE = 1e-4
-#: share of the tolerance WPSD may spend on the low-rank basis
-WPSD_BASIS_SHARE = 0.5
+#: with the basis over the tolerance (auto), the share the curve reduction still gets
+OVER_BUDGET_REDUCTION = 0.05
 #: share of the remaining tolerance the curve reduction may use (the rest absorbs float32)
 REDUCTION_SHARE = 0.9
 #: driver weights outside [-WEIGHT_SLACK, 1 + WEIGHT_SLACK] are reported
@@ -290,7 +292,8 @@ def _encode(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray) -
         prep.binding.skin_weights(prep.rig),
         np.concatenate([clip_features, example_features]),
         clip_features.shape[0],
-        budget=WPSD_BASIS_SHARE * prep.tolerance,
+        tolerance=prep.tolerance,
+        strict=prep.spec.output.tolerance != "auto",
         max_targets=prep.spec.output.max_targets,
         solver_options=options,
     )
@@ -360,7 +363,9 @@ def _write_curves(
     mesh = prep.rig.mesh
     n_targets = enc.targets.shape[0]
     scale = np.sqrt((enc.targets**2).sum(axis=2)).max(axis=1)  # largest move per target
-    budget = REDUCTION_SHARE * max(prep.tolerance - enc.exact_error, 0.0)
+    budget = REDUCTION_SHARE * max(
+        prep.tolerance - enc.exact_error, OVER_BUDGET_REDUCTION * prep.tolerance
+    )
     records: list[dict] = []
     dead: list[int] = []
 
@@ -387,7 +392,7 @@ def _write_curves(
         kept = drivers.reduce_keys(f.times, w, scale, budget)
         baked.append(_lerp_keys(f.times, kept, w))
         widen(f.clip, mesh.nodes, f.times[kept], w[kept])
-        reports.append(ClipReport(f.clip.name, len(f.times), len(kept), 0.0, _weight_range(w)))
+        reports.append(ClipReport(f.clip.name, len(f.times), len(kept), 0.0, _weight_range(w), 0.0))
     # A clip outside output.animations that animates this mesh's weights must still write
     # every target: the new ones hold 0 there (their default).
     selected = {c.index for c in prep.clips}
@@ -442,11 +447,7 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
     with timer("curves"):
         records, clip_reports, baked_weights = _write_curves(prep, enc, frames)
     with timer("verify"):
-        errors = enc.error_of(np.concatenate(baked_weights)) if baked_weights else np.zeros(0)
-        offset = 0
-        for report in clip_reports:
-            report.max_error = float(errors[offset : offset + report.samples].max(initial=0.0))
-            offset += report.samples
+        _clip_errors(enc, baked_weights, clip_reports)
         example_reports = _example_reports(prep, enc)
     drivers_meta = metadata.driver_block(prep.solver, prep.binding, rig, enc.mixing)
     block = metadata.bake_block(
@@ -457,6 +458,7 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         created=created,
         channels=records,
         drivers=drivers_meta,
+        wpsd_encoding=None if spec.solver.method == "psd" else enc.name,
     )
     prep.doc.json["meshes"][mesh.index].setdefault("extras", {})[write.META_KEY] = block
     report = BakeReport(
@@ -471,6 +473,8 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         total_targets=mesh.target_count + n_targets,
         bytes_added=sum(len(b) for b in prep.doc.buffers) - bytes_before,
         encoding_error=enc.exact_error,
+        encoding_bound=enc.lower_bound,
+        wpsd_encoding=None if spec.solver.method == "psd" else enc.name,
         max_bake_error=max([c.max_error for c in clip_reports], default=0.0),
         examples=example_reports,
         clips=clip_reports,
@@ -478,13 +482,27 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         warnings=list(prep.warnings),
     )
     _collect_warnings(prep, report)
-    if report.max_bake_error > prep.tolerance:
+    if report.max_bake_error > prep.tolerance and spec.output.tolerance != "auto":
         raise BakeFailed(
             f"baked result is {report.max_bake_error:.3g} from exact "
             f"{spec.solver.method.upper()}, over the tolerance "
             f"{prep.tolerance:.3g}"
         )
     return report
+
+
+def _clip_errors(enc: Encoding, baked: list[np.ndarray], reports: list[ClipReport]) -> None:
+    """Per clip: max vertex error and RMS vertex error over its samples and the support
+    vertices (the vertices any example moves), of the baked curves against exact."""
+    if not baked:
+        return
+    errors = enc.error_of(np.concatenate(baked))
+    offset, count = 0, max(enc.support.size, 1)
+    for report in reports:
+        part = slice(offset, offset + report.samples)
+        report.max_error = float(errors.frame_max[part].max(initial=0.0))
+        report.rms_error = float(np.sqrt(errors.frame_sumsq[part].sum() / (report.samples * count)))
+        offset += report.samples
 
 
 def _weight_range(w: np.ndarray) -> tuple[float, float]:

@@ -3,9 +3,12 @@
 ``BakeReport.to_json()`` is the ``--report R.json`` document (format ``psdbake_report: 1``):
 per example its residual at its own pose (max vertex distance, model units, between the
 baked mesh posed morph-then-skin and the sculpt) and the vertices it touches; per clip the
-samples, the keys kept after reduction, the max vertex error against exact PSD/WPSD and the
-range of the driver weights; totals (targets added, bytes added to the binary buffer, max
-bake error, seconds per stage) and warnings.
+samples, the keys kept after reduction, the max and RMS vertex error against exact PSD/WPSD
+(RMS over the clip's samples and the vertices the bake moves) and the range of the driver
+weights; ``wpsd_encoding`` the WPSD encoding chosen (``svd`` or ``weighted_svd``; null for
+PSD); totals (targets added, bytes added to the binary buffer, max bake error,
+``encoding_error``: the basis' own max error over every frame, ``encoding_bound``: the max
+error no encoding with as many targets can beat, seconds per stage) and warnings.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ class ClipReport:
     keys: int
     max_error: float
     weight_range: tuple[float, float]
+    rms_error: float = 0.0
 
 
 @dataclass
@@ -51,6 +55,8 @@ class BakeReport:
     examples: list[ExampleReport]
     clips: list[ClipReport]
     rebaked: bool
+    encoding_bound: float = 0.0
+    wpsd_encoding: str | None = None
     warnings: list[str] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     input: str | None = None
@@ -68,6 +74,7 @@ class BakeReport:
                 "bytes_added",
                 "max_bake_error",
                 "encoding_error",
+                "encoding_bound",
                 "seconds",
             )
         }

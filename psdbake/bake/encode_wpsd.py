@@ -1,0 +1,249 @@
+"""WPSD in plain morph targets: a low-rank encoding of the exact field, chosen per bake.
+
+The exact per-frame WPSD correctives ``A`` (F frames x 3S values; S = the vertices any
+example moves; frames = every sample of every baked clip, then every example pose) are
+factored as ``A ~ W T``: M targets T and per-frame weights W (the baked curves). Two
+encodings are measured against each other (:mod:`psdbake.bake.lowrank`):
+
+- ``svd``: the truncated SVD (least squares; the basis of the Gram matrix over frames);
+- ``weighted_svd``: an IRLS-reweighted SVD that trades RMS for a lower *max* vertex error
+  (on the 10k chain rig: 2 to 4x lower max error at the same number of targets).
+
+Budget. ``output.max_targets`` caps M; the basis may spend ``BASIS_SHARE`` of the tolerance
+(the curve reduction gets the rest), or up to ``BASIS_CEILING`` when that is the only way
+to meet it. The smallest M within the budget is searched (bisection, every step measured
+exactly on the max vertex error over all frames), starting from the spectrum's bounds:
+no encoding with M targets beats ``sqrt(tail_M / (F S))`` and the SVD never exceeds
+``sqrt(tail_M)``. With an explicit tolerance that the lower bound says is out of reach at
+the budget, the bake stops right after the Gram pass, naming the error achievable and the
+budget that would do. With ``tolerance: auto`` it never stops: the best encoding at the
+budget is baked and its error reported.
+
+Columns are rescaled so each weight curve peaks at magnitude 1 (artist-readable weights).
+Memory: the Gram matrix F^2, the coefficients K x 3S (K <= max_targets + SUBSPACE_EXTRA)
+and the exact correctives (float32 cache when they fit ``CACHE_BYTES``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from psdbake.bake import lowrank
+from psdbake.errors import BakeFailed
+from psdbake.psd import wpsd
+from psdbake.psd.pose_space import PoseSpace
+
+#: bytes of exact WPSD correctives kept in memory between passes, as float32 (rounding 6e-8
+#: relative, far below any tolerance); larger ones are recomputed every pass
+CACHE_BYTES = 3 << 30
+#: bytes of one vertex chunk of exact correctives (float64 while it is computed)
+CHUNK_BYTES = 128 << 20
+#: share of the tolerance the basis aims for (the curve reduction gets the rest)
+BASIS_SHARE = 0.5
+#: the most of the tolerance the basis may use when BASIS_SHARE is out of reach
+BASIS_CEILING = 0.9
+#: extra singular directions the weighted SVD may draw on beyond the rank it fits
+SUBSPACE_EXTRA = 32
+#: at most this many weighted-SVD ranks are tried in the search below the SVD's rank
+WEIGHTED_PROBES = 4
+
+
+class _ExactWPSD:
+    """Exact WPSD correctives (F, 3 |chunk|) over vertex chunks, cached when they fit."""
+
+    def __init__(
+        self,
+        build: Callable[[np.ndarray], wpsd.WPSDSolver],
+        frames: np.ndarray,
+        correctives: np.ndarray,
+        support: np.ndarray,
+    ) -> None:
+        self.build, self.frames, self.support = build, frames, support
+        self.correctives = correctives
+        per_vertex = frames.shape[0] * 3 * 8
+        size = max(1, CHUNK_BYTES // per_vertex)
+        self.chunks = [support[i : i + size] for i in range(0, support.size, size)]
+        total = support.size * per_vertex // 2  # float32
+        self.cache: list[np.ndarray] | None = [] if total <= CACHE_BYTES else None
+
+    def __iter__(self) -> Iterator[tuple[slice, np.ndarray]]:
+        """(columns, block (F, 3 |chunk|)): float64 when just computed, float32 from the
+        cache; callers cast as their accuracy needs."""
+        start = 0
+        for i, verts in enumerate(self.chunks):
+            if self.cache is not None and i < len(self.cache):
+                block = self.cache[i]
+            else:
+                solver = self.build(verts)
+                block = solver.evaluate_deltas(self.frames, self.correctives[:, verts])
+                block = block.reshape(self.frames.shape[0], -1)
+                if self.cache is not None:
+                    self.cache.append(block.astype(np.float32))
+            yield slice(3 * start, 3 * (start + verts.size)), block
+            start += verts.size
+
+
+@dataclass(frozen=True)
+class Basis:
+    """A chosen factorization: ``weights`` (F, M), ``targets`` (M, 3S), its measured
+    errors, the encoding's name and the spectrum's lower bound at M."""
+
+    name: str
+    weights: np.ndarray
+    targets: np.ndarray
+    errors: lowrank.Errors
+    lower_bound: float
+
+
+class _Search:
+    """Measured candidates by (name, rank), memoized: each measurement is a pass."""
+
+    def __init__(self, exact: _ExactWPSD, spec: lowrank.Spectrum, coeffs: np.ndarray) -> None:
+        self.exact, self.spec, self.coeffs = exact, spec, coeffs
+        self.n_vertices = coeffs.shape[1] // 3
+        self.found: dict[tuple[str, int], tuple[np.ndarray, np.ndarray, lowrank.Errors]] = {}
+
+    def svd(self, rank: int) -> tuple[np.ndarray, np.ndarray, lowrank.Errors]:
+        if ("svd", rank) not in self.found:
+            u, t = self.spec.vectors[:, :rank], self.coeffs[:rank]
+            self.found["svd", rank] = (
+                u,
+                np.eye(rank, self.coeffs.shape[0]),
+                lowrank.measure(self.exact, u, t, self.n_vertices),
+            )
+        return self.found["svd", rank]
+
+    def weighted(self, rank: int) -> tuple[np.ndarray, np.ndarray, lowrank.Errors]:
+        if ("weighted_svd", rank) not in self.found:
+            k = min(self.coeffs.shape[0], rank + SUBSPACE_EXTRA)
+            self.found["weighted_svd", rank] = lowrank.weighted_svd(
+                self.exact, self.spec, self.coeffs[:k], rank
+            )
+        return self.found["weighted_svd", rank]
+
+    def smallest(self, method: Callable, lo: int, hi: int, budget: float, probes: int) -> int:
+        """Smallest rank in (lo, hi] within ``budget`` (hi if none is measured to be),
+        assuming the error falls with the rank; at most ``probes`` measurements."""
+        while hi - lo > 1 and probes > 0:
+            mid = (lo + hi) // 2
+            probes -= 1
+            if method(mid)[2].max <= budget:
+                hi = mid
+            else:
+                lo = mid
+        return hi
+
+
+def choose_basis(
+    exact: _ExactWPSD, n_frames: int, tolerance: float, *, strict: bool, max_targets: int
+) -> Basis:
+    """The encoding with the fewest targets within the budget (module docstring)."""
+    n_vertices = exact.support.size
+    spec = lowrank.spectrum(exact, n_frames, n_vertices)
+    cap = max(1, min(max_targets, spec.numeric_rank))
+    aim, ceiling = BASIS_SHARE * tolerance, BASIS_CEILING * tolerance
+    if strict and spec.lower_bound(cap) > ceiling:
+        raise BakeFailed(_out_of_reach(spec, cap, tolerance, None))
+    k = min(spec.values.size, cap + SUBSPACE_EXTRA)
+    search = _Search(exact, spec, lowrank.coefficients(exact, spec.vectors[:, :k], 3 * n_vertices))
+    floor = max(0, spec.rank_for(aim, upper=False) - 1)  # no encoding meets aim at <= floor
+    top = min(cap, max(1, spec.rank_for(aim, upper=True)))
+    rank = search.smallest(search.svd, min(floor, top - 1), top, aim, probes=64)
+    while search.svd(rank)[2].max > aim and rank < cap:  # eigenvalue rounding at the bound
+        rank += 1
+    candidates = [("svd", rank)]
+    if search.svd(rank)[2].max <= aim:
+        if rank - 1 > floor:  # can the weighted SVD do with fewer targets?
+            r_w = search.smallest(search.weighted, floor, rank, aim, probes=WEIGHTED_PROBES)
+            if r_w < rank and search.weighted(r_w)[2].max <= aim:
+                candidates.append(("weighted_svd", r_w))
+    else:  # over the aim at the budget: the better of the two at the cap
+        candidates.append(("weighted_svd", cap))
+        search.weighted(cap)
+    # fewest targets first, then the lowest measured max error
+    name, rank = min(candidates, key=lambda c: (c[1], search.found[c][2].max))
+    weights, r_mat, errors = search.found[name, rank]
+    if strict and errors.max > ceiling:
+        raise BakeFailed(_out_of_reach(spec, cap, tolerance, errors.max))
+    targets = r_mat @ search.coeffs[: r_mat.shape[1]]
+    return Basis(name, weights, targets, errors, spec.lower_bound(rank))
+
+
+def _out_of_reach(
+    spec: lowrank.Spectrum, cap: int, tolerance: float, measured: float | None
+) -> str:
+    need_lo = spec.rank_for(BASIS_CEILING * tolerance, upper=False)
+    need_hi = spec.rank_for(BASIS_SHARE * tolerance, upper=True)
+    at_cap = (
+        f"{measured:.3g} measured"
+        if measured is not None
+        else f"at least {spec.lower_bound(cap):.3g} (spectrum bound)"
+    )
+    return (
+        f"WPSD cannot stay within output.tolerance {tolerance:.3g} with at most {cap} "
+        f"targets (output.max_targets): the error achievable there is {at_cap}; "
+        f"the tolerance needs between {max(need_lo, cap + 1)} and {max(need_hi, cap + 1)} "
+        "targets (spectrum bounds); raise output.max_targets, or use tolerance: auto "
+        "(bakes the best encoding within the budget and reports its error), or method: psd"
+    )
+
+
+def encode_wpsd(
+    space: PoseSpace,
+    names: list[str],
+    example_features: np.ndarray,
+    correctives: np.ndarray,
+    skin_weights: np.ndarray,
+    frames: np.ndarray,
+    n_clip_frames: int,
+    *,
+    tolerance: float,
+    strict: bool,
+    max_targets: int,
+    solver_options: dict,
+):
+    """Encoding of exact WPSD (see the module docstring).
+
+    ``example_features`` (N, D) without rest (the solver adds it per ``solver_options``);
+    ``correctives`` (N', V, 3) in solver order (rest row included when the solver has one);
+    ``frames`` (F, D): clip samples first (``n_clip_frames``), then the example poses in
+    solver order. ``tolerance`` (model units) bounds basis + curves; ``strict``: fail
+    (explicit tolerance) rather than bake the best within ``max_targets`` (auto).
+    """
+    from psdbake.bake.encode import Encoding, empty_encoding, support_of
+
+    support = support_of(correctives)
+    n_frames = frames.shape[0]
+    if support.size == 0:  # no example moves anything: nothing to encode
+        return empty_encoding(correctives.shape[0], n_frames)
+
+    def build(verts: np.ndarray) -> wpsd.WPSDSolver:
+        return wpsd.solve(
+            wpsd.build(example_features, names, skin_weights[verts], space=space, **solver_options)
+        )
+
+    exact = _ExactWPSD(build, frames, correctives, support)
+    basis = choose_basis(exact, n_frames, tolerance, strict=strict, max_targets=max_targets)
+    scale = np.abs(basis.weights).max(axis=0)
+    scale[scale == 0] = 1.0
+    weights = basis.weights / scale
+    targets = basis.targets * scale[:, None]
+
+    def error_of(w: np.ndarray) -> lowrank.Errors:
+        return lowrank.measure(exact, w, targets, support.size)
+
+    example_weights = weights[n_clip_frames:]
+    return Encoding(
+        support,
+        targets.reshape(-1, support.size, 3),
+        weights,
+        example_weights,
+        example_weights,
+        basis.errors.max,
+        error_of,
+        name=basis.name,
+        lower_bound=basis.lower_bound,
+    )
