@@ -227,7 +227,7 @@ def test_wpsd_bake_is_within_tolerance_and_reported(tmp_path: Path) -> None:
     report = bake_file(src, spec, out)
     assert report.method == "wpsd"
     assert 0 < report.targets_added <= 64
-    assert report.encoding_error <= 0.5 * report.tolerance
+    assert report.encoding_error <= 0.8 * report.tolerance
     assert report.max_bake_error <= report.tolerance
     block = load(out).json["meshes"][0]["extras"]["psdbake"]
     assert block["method"] == "wpsd" and block["targets"]["count"] == report.targets_added

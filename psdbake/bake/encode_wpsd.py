@@ -10,8 +10,8 @@ encodings are measured against each other (:mod:`psdbake.bake.lowrank`):
   (on the 10k chain rig: 2 to 4x lower max error at the same number of targets).
 
 Budget. ``output.max_targets`` caps M; the basis may spend ``BASIS_SHARE`` of the tolerance
-(the curve reduction gets the rest), or up to ``BASIS_CEILING`` when that is the only way
-to meet it. The smallest M within the budget is searched (bisection, every step measured
+(the curve reduction gets the rest: targets are what engines and files pay for, keys are
+cheap). The smallest M within the budget is searched (bisection, every step measured
 exactly on the max vertex error over all frames), starting from the spectrum's bounds:
 no encoding with M targets beats ``sqrt(tail_M / (F S))`` and the SVD never exceeds
 ``sqrt(tail_M)``. With an explicit tolerance that the lower bound says is out of reach at
@@ -41,10 +41,8 @@ from psdbake.psd.pose_space import PoseSpace
 CACHE_BYTES = 3 << 30
 #: bytes of one vertex chunk of exact correctives (float64 while it is computed)
 CHUNK_BYTES = 128 << 20
-#: share of the tolerance the basis aims for (the curve reduction gets the rest)
-BASIS_SHARE = 0.5
-#: the most of the tolerance the basis may use when BASIS_SHARE is out of reach
-BASIS_CEILING = 0.9
+#: share of the tolerance the basis may use (the curve reduction gets the rest)
+BASIS_SHARE = 0.8
 #: extra singular directions the weighted SVD may draw on beyond the rank it fits
 SUBSPACE_EXTRA = 32
 #: at most this many weighted-SVD ranks are tried in the search below the SVD's rank
@@ -144,8 +142,8 @@ def choose_basis(
     n_vertices = exact.support.size
     spec = lowrank.spectrum(exact, n_frames, n_vertices)
     cap = max(1, min(max_targets, spec.numeric_rank))
-    aim, ceiling = BASIS_SHARE * tolerance, BASIS_CEILING * tolerance
-    if strict and spec.lower_bound(cap) > ceiling:
+    aim = BASIS_SHARE * tolerance
+    if strict and spec.lower_bound(cap) > aim:
         raise BakeFailed(_out_of_reach(spec, cap, tolerance, None))
     k = min(spec.values.size, cap + SUBSPACE_EXTRA)
     search = _Search(exact, spec, lowrank.coefficients(exact, spec.vectors[:, :k], 3 * n_vertices))
@@ -166,7 +164,7 @@ def choose_basis(
     # fewest targets first, then the lowest measured max error
     name, rank = min(candidates, key=lambda c: (c[1], search.found[c][2].max))
     weights, r_mat, errors = search.found[name, rank]
-    if strict and errors.max > ceiling:
+    if strict and errors.max > aim:
         raise BakeFailed(_out_of_reach(spec, cap, tolerance, errors.max))
     targets = r_mat @ search.coeffs[: r_mat.shape[1]]
     return Basis(name, weights, targets, errors, spec.lower_bound(rank))
@@ -175,7 +173,7 @@ def choose_basis(
 def _out_of_reach(
     spec: lowrank.Spectrum, cap: int, tolerance: float, measured: float | None
 ) -> str:
-    need_lo = spec.rank_for(BASIS_CEILING * tolerance, upper=False)
+    need_lo = spec.rank_for(BASIS_SHARE * tolerance, upper=False)
     need_hi = spec.rank_for(BASIS_SHARE * tolerance, upper=True)
     at_cap = (
         f"{measured:.3g} measured"

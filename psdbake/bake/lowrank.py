@@ -40,6 +40,10 @@ BLOCK_BYTES = 32 << 20
 #: the 3rd to 6th; more rarely helps and each costs one exact pass)
 WEIGHTED_ITERATIONS = 5
 
+#: eigenvalues of G = A A^T below this fraction of the largest are rounding (G squares
+#: the condition number: float64 resolves singular values down to ~1e-8 of the largest)
+GRAM_NOISE = 1e-14
+
 Blocks = Iterable[tuple[slice, np.ndarray]]
 
 
@@ -57,8 +61,11 @@ class Spectrum:
         return int(np.sum(v > v[0] * 1e-24)) if v.size and v[0] > 0 else 0
 
     def tail(self, rank: int) -> float:
-        """Squared Frobenius norm left by the best rank-``rank`` approximation."""
-        return float(np.maximum(self.values[rank:], 0.0).sum())
+        """Squared Frobenius norm left by the best rank-``rank`` approximation; eigenvalues
+        below ``GRAM_NOISE`` of the largest are the Gram matrix's rounding, counted as 0."""
+        v = self.values[rank:]
+        floor = GRAM_NOISE * self.values[0] if self.values.size else 0.0
+        return float(v[v > floor].sum())
 
     def lower_bound(self, rank: int) -> float:
         """Max vertex error no rank-``rank`` encoding can beat (the optimal RMS)."""

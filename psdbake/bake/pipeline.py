@@ -563,6 +563,16 @@ def _collect_warnings(prep: Prepared, report: BakeReport) -> None:
                 "[0, 1]: examples close together for this sigma ring between them; consider "
                 "solver.clamp, examples farther apart, or a different sigma"
             )
+    if report.max_bake_error > prep.tolerance:  # only with tolerance: auto (else it fails)
+        worst = max(report.clips, key=lambda c: c.max_error)
+        report.warnings.append(
+            f"the baked result is {report.max_bake_error:.3g} from exact "
+            f"{report.method.upper()} (clip {worst.name!r}, RMS {worst.rms_error:.3g}), over "
+            f"1e-4 of the bounding-box diagonal ({prep.tolerance:.3g}) with "
+            f"{report.targets_added} targets (output.max_targets "
+            f"{prep.spec.output.max_targets}; no encoding with as many targets does better "
+            f"than {report.encoding_bound:.3g}): raise output.max_targets"
+        )
     if report.total_targets > ENGINE_TARGET_LIMIT:
         report.warnings.append(
             f"mesh {report.mesh!r} now has {report.total_targets} morph targets; engines "
