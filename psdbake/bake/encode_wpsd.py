@@ -158,11 +158,12 @@ def choose_basis(
             r_w = search.smallest(search.weighted, floor, rank, aim, probes=WEIGHTED_PROBES)
             if r_w < rank and search.weighted(r_w)[2].max <= aim:
                 candidates.append(("weighted_svd", r_w))
-    else:  # over the aim at the budget: the better of the two at the cap
-        candidates.append(("weighted_svd", cap))
-        search.weighted(cap)
+    else:  # the SVD is over the aim at the budget: the weighted SVD's smallest rank
+        r_w = search.smallest(search.weighted, floor, cap, aim, probes=WEIGHTED_PROBES)
+        candidates.append(("weighted_svd", r_w))
+    measured = {c: (search.svd if c[0] == "svd" else search.weighted)(c[1]) for c in candidates}
     # fewest targets first, then the lowest measured max error
-    name, rank = min(candidates, key=lambda c: (c[1], search.found[c][2].max))
+    name, rank = min(candidates, key=lambda c: (c[1], measured[c][2].max))
     weights, r_mat, errors = search.found[name, rank]
     if strict and errors.max > aim:
         raise BakeFailed(_out_of_reach(spec, cap, tolerance, errors.max))

@@ -120,8 +120,12 @@ class Errors:
 
 def vertex_norms(flat: np.ndarray) -> np.ndarray:
     """(F, c) vertex norms of (F, 3c) rows."""
-    d = flat.reshape(flat.shape[0], -1, 3)
-    return np.sqrt(np.einsum("fvi,fvi->fv", d, d))
+    return np.sqrt(_vertex_squares(flat))
+
+
+def _vertex_squares(flat: np.ndarray) -> np.ndarray:
+    sq = np.square(flat)
+    return sq[:, 0::3] + sq[:, 1::3] + sq[:, 2::3]  # strided adds beat einsum here
 
 
 def measure(
@@ -136,24 +140,23 @@ def measure(
     frame_max, frame_sumsq = np.zeros(p), np.zeros(p)
     vertex_max = np.zeros(n_vertices)
     w = coeffs.astype(np.float32)
+    t32 = targets.astype(np.float32)
     step = 3 * max(1, BLOCK_BYTES // (24 * max(p, 1)))
     for cols, block in blocks:
         width = cols.stop - cols.start
         for lo in range(0, width, step):
             hi = min(width, lo + step)
-            t = targets[:, cols.start + lo : cols.start + hi].astype(np.float32)
-            r = w @ t
+            r = w @ t32[:, cols.start + lo : cols.start + hi]
             if block is not None:
-                r = block[:p, lo:hi].astype(np.float32, copy=False) - r
-            e = vertex_norms(r).astype(np.float64)
-            if e.size:
-                frame_max = np.maximum(frame_max, e.max(axis=1))
-                frame_sumsq += (e**2).sum(axis=1)
+                np.subtract(block[:p, lo:hi], r, out=r)
+            e2 = _vertex_squares(r)
+            if e2.size:
+                frame_max = np.maximum(frame_max, e2.max(axis=1))
+                frame_sumsq += e2.sum(axis=1, dtype=np.float64)
                 v0 = (cols.start + lo) // 3
-                vertex_max[v0 : v0 + e.shape[1]] = np.maximum(
-                    vertex_max[v0 : v0 + e.shape[1]], e.max(axis=0)
-                )
-    return Errors(frame_max, vertex_max, frame_sumsq)
+                seg = vertex_max[v0 : v0 + e2.shape[1]]
+                np.maximum(seg, e2.max(axis=0), out=seg)
+    return Errors(np.sqrt(frame_max), np.sqrt(vertex_max), frame_sumsq)
 
 
 def weighted_svd(
@@ -168,6 +171,7 @@ def weighted_svd(
     n_vertices = coeffs.shape[1] // 3
     p, q = np.ones(basis.shape[0]), np.ones(n_vertices)
     best: tuple[np.ndarray, np.ndarray, Errors] | None = None
+    stale = 0
     for _ in range(WEIGHTED_ITERATIONS):
         h = (coeffs * np.repeat(q, 3)[None]) @ coeffs.T  # C Q C^T (K x K)
         qy, ry = np.linalg.qr(np.sqrt(p)[:, None] * basis)  # P^1/2 U_K = Qy Ry
@@ -177,9 +181,11 @@ def weighted_svd(
         gram_t = r_mat @ h @ r_mat.T  # T Q T^T
         # per-frame weights: q-weighted least squares of each frame on the targets
         w = np.linalg.lstsq(gram_t, (basis @ h @ r_mat.T).T, rcond=None)[0].T
-        err = measure(blocks, w @ r_mat, coeffs, n_vertices)
+        err = measure(blocks, w, r_mat @ coeffs, n_vertices)
         if best is None or err.max < best[2].max:
-            best = (w, r_mat, err)
+            best, stale = (w, r_mat, err), 0
+        elif (stale := stale + 1) >= 2:  # two iterations without progress: done
+            break
         q = q * _relative(err.vertex_max)
         p = p * _relative(err.frame_max)
         q, p = q / q.mean(), p / p.mean()
