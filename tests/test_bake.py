@@ -14,12 +14,12 @@ import pytest
 from gltf_validator import validator_codes
 from test_rig_three import compare_with_three
 
+from psdbake.app.pose import PoseOptions, pose_document
 from psdbake.bake.drivers import ExistingChannel, sample_existing
 from psdbake.bake.metadata import DriverEvaluator
 from psdbake.bake.pipeline import bake_file
 from psdbake.bake.write import read_channel
 from psdbake.gltf.document import load
-from psdbake.posing import PoseOptions, pose_document
 from psdbake.rig.clips import read_clips, sample_clip
 from psdbake.rig.evaluate import pose_mesh
 from psdbake.rig.mesh import find_mesh, read_mesh
@@ -264,8 +264,9 @@ def test_reported_residual_equals_a_full_posing(elbow_psd) -> None:
 def test_tangent_deltas_written_where_the_mesh_has_tangents(tmp_path: Path) -> None:
     """A mesh with TANGENT gets TANGENT deltas that keep (t + dt) orthogonal to the
     corrected normal (n + dn), and a normal delta wherever the shape changed."""
-    from psdbake.gltf.accessors import ARRAY_BUFFER, add_accessor
+    from psdbake.gltf.accessors import ARRAY_BUFFER
     from psdbake.gltf.document import save
+    from psdbake.gltf.encoding import add_accessor
 
     doc = load(ELBOW)
     mesh0 = read_mesh(doc, 0)
@@ -351,7 +352,7 @@ def test_live_drivers_default_unlisted_controls_to_rest(elbow_psd) -> None:
 
 def test_inspect_describes_the_bake(elbow_psd) -> None:
     """inspect --json reports the psdbake block of a baked mesh (and null elsewhere)."""
-    from psdbake.summary import summarize
+    from psdbake.app.inspect import summarize
 
     _, _, out, report = elbow_psd
     baked = summarize(load(out)).to_json()["meshes"][0]["psdbake"]
