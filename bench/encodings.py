@@ -28,9 +28,9 @@ import numpy as np
 
 from psdbake.bake import encode_wpsd, lowrank
 from psdbake.bake import pipeline as P
+from psdbake.bake.spec import load_spec
 from psdbake.gltf.document import load
 from psdbake.psd import wpsd
-from psdbake.spec import load_spec
 
 ROOT = Path(__file__).resolve().parent.parent
 RANKS = (8, 16, 32, 48, 64)

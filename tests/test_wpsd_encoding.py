@@ -24,17 +24,17 @@ from conftest import ROOT
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from psdbake.app.inspect import summarize
 from psdbake.bake import lowrank
 from psdbake.bake import pipeline as P
 from psdbake.bake.metadata import DriverEvaluator
+from psdbake.bake.spec import load_spec
 from psdbake.errors import BakeFailed
-from psdbake.gltf.accessors import add_accessor
 from psdbake.gltf.document import load, save
+from psdbake.gltf.encoding import add_accessor
 from psdbake.psd import wpsd
 from psdbake.rig.clips import read_clips, sample_clip
 from psdbake.rig.mesh import read_mesh
-from psdbake.spec import load_spec
-from psdbake.summary import summarize
 
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
