@@ -15,7 +15,8 @@ entries, as a multiple of the bake's tolerance (1e-4 of the bounding-box diagona
   of the pure row e_j (C x N targets; the weights as WPSD gives them, and refitted);
 - ``bound``: sqrt(tail_M / (F S)), below which no M-target encoding can go.
 
-usage: .venv/bin/python -m bench.encodings [--rigs chain,fixtures,samples] [--out FILE]
+usage: .venv/bin/python -m bench.encodings [--rigs chain,fixtures] [--out FILE]
+       .venv/bin/python -m bench.encodings --live GLB SPEC BAKED   (live drivers' accuracy)
 """
 
 from __future__ import annotations
@@ -177,6 +178,56 @@ def _skin_split(f: dict) -> tuple[dict[int, float], dict[int, float]]:
     return {m: _max(a, weights, targets) / tol}, {m: _max(a, _ls(a, targets), targets) / tol}
 
 
+def live_accuracy(glb: Path, spec_path: Path, baked: Path) -> list[str]:
+    """Per clip of ``baked``: max / RMS vertex error against exact WPSD at the clip's keys of
+    the baked curves, of the live drivers (DriverEvaluator from extras.psdbake) and of no
+    corrective at all (the size of the exact field), over the vertices the bake moves."""
+    from psdbake.bake.metadata import DriverEvaluator
+    from psdbake.rig.clips import read_clips, sample_clip
+    from psdbake.rig.mesh import read_mesh
+
+    prep = P.prepare(load(glb), load_spec(spec_path))
+    corr = P._solver_correctives(prep.solver, prep.examples, prep.rig.mesh.vertex_count)
+    s, rest = prep.spec.solver, int(prep.solver.rest_index is not None)
+    solver = wpsd.solve(
+        wpsd.build(
+            prep.solver.features[rest:],
+            list(prep.solver.names[rest:]),
+            prep.binding.skin_weights(prep.rig),
+            space=prep.binding.space,
+            kernel=s.kernel,
+            sigma=None if s.sigma == "auto" else float(s.sigma),
+            degree=s.polynomial,
+            ridge=s.regularization,
+            include_rest=s.rest_example,
+            clamp=s.clamp,
+            normalize=s.normalize_mode(),
+        )
+    )
+    sup = np.flatnonzero(np.any(corr != 0, axis=(0, 2)))
+    doc = load(baked)
+    mesh = read_mesh(doc, prep.rig.mesh.index)
+    block = doc.json["meshes"][mesh.index]["extras"]["psdbake"]
+    first = block["targets"]["first"]
+    targets = np.stack([t["POSITION"] for t in mesh.targets[first:]])[:, sup]
+    live = DriverEvaluator.from_block(block["drivers"])
+    names = prep.rig.skeleton.names
+    out = []
+    for clip in read_clips(doc):
+        times = np.unique(np.concatenate([c.input for c in clip.channels if c.path != "weights"]))
+        pose = sample_clip(prep.rig.skeleton, clip, times)
+        exact = solver.evaluate_deltas(prep.binding.features(prep.rig, pose), corr)[:, sup]
+        rot = {names[c["node"]]: pose.rotation[:, c["node"]] for c in block["drivers"]["controls"]}
+        w_live = live.weights_from_locals(rotations=rot)
+        w_baked = pose.weights[mesh.nodes[0]][:, first:]
+        cells = []
+        for w in (w_baked, w_live, np.zeros_like(w_live)):
+            e = np.linalg.norm(exact - np.einsum("tm,mvi->tvi", w, targets), axis=2)
+            cells.append(f"{e.max():.3g} / {np.sqrt((e**2).mean()):.3g}")
+        out.append(f"| {clip.name} | {len(times)} | " + " | ".join(cells) + " |")
+    return out
+
+
 def rigs(which: set[str], tmp: Path) -> list[tuple[str, Path, Path]]:
     out = []
     if "chain" in which:
@@ -196,7 +247,13 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--rigs", default="chain,fixtures")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "encodings.md")
+    ap.add_argument("--live", nargs=3, type=Path, metavar=("GLB", "SPEC", "BAKED"))
     args = ap.parse_args()
+    if args.live:
+        print("| clip | keys | baked max / RMS | live max / RMS | no corrective max / RMS |")
+        print("|---|---|---|---|---|")
+        print("\n".join(live_accuracy(*args.live)))
+        return
     lines = []
     with tempfile.TemporaryDirectory() as tmp:
         for name, glb, spec in rigs(set(args.rigs.split(",")), Path(tmp)):

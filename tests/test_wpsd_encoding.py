@@ -86,7 +86,11 @@ def _exact_and_baked(chain: dict) -> list[tuple[str, np.ndarray, np.ndarray, np.
             prep.binding.skin_weights(prep.rig),
             space=prep.binding.space,
             kernel=s.kernel,
+            sigma=None if s.sigma == "auto" else float(s.sigma),
+            degree=s.polynomial,
+            ridge=s.regularization,
             include_rest=s.rest_example,
+            clamp=s.clamp,
             normalize=s.normalize_mode(),
         )
     )
@@ -213,3 +217,38 @@ def test_spectrum_bounds_hold(frames: int, vertices: int, rank: int, seed: int) 
     assert spec.lower_bound(rank) <= weighted + slack
     assert weighted <= svd + slack
     assert svd <= spec.upper_bound(rank) + slack
+
+
+@pytest.mark.slow
+def test_cli_budget_promises(chain: dict) -> None:
+    """Through the installed command: an explicit tolerance out of reach exits 1 with one
+    line and writes nothing; auto within a small budget exits 0, warns, and its --json
+    names the encoding and each clip's max and RMS error."""
+    import subprocess
+
+    exe = Path(sys.executable).parent / "psdbake"
+    strict = _variant(chain, "  tolerance: 1.0e-4\n  max_targets: 8\n", "cli_strict.yaml")
+    out = chain["folder"] / "cli_strict.glb"
+    run = subprocess.run(
+        [str(exe), "bake", str(chain["glb"]), str(strict), "-o", str(out)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert run.returncode == 1, run.stderr
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and "needs between" in lines[0] and "Traceback" not in run.stderr
+    assert not out.exists()
+    small = _variant(chain, "  max_targets: 4\n", "cli_small.yaml")
+    run = subprocess.run(
+        [str(exe), "bake", str(chain["glb"]), str(small), "-o", str(out), "--json", "-q"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert run.returncode == 0, run.stderr
+    data = json.loads(run.stdout)
+    assert data["wpsd_encoding"] in ("svd", "weighted_svd")
+    assert data["totals"]["targets_added"] == 4
+    assert all(0 < c["rms_error"] < c["max_error"] for c in data["clips"])
+    assert "over 1e-4 of the bounding-box diagonal" in run.stderr
