@@ -39,7 +39,13 @@ For PSD, ``E`` selects each example's own target (exact: the baked curves are st
 sampled along the clips). For WPSD the targets are a basis of the exact per-vertex result
 and row k of ``E`` is the basis coefficients at example k, so live evaluation at new poses
 is an approximation (PSD blending of the examples' WPSD shapes); baked clips hold the exact
-WPSD coefficients.
+WPSD coefficients. Row k of ``E`` is the chosen encoding's (``svd`` or ``weighted_svd``)
+weights at example k, so live and baked agree exactly at the example poses (three.js,
+playing the live weights at the 32 example poses of the chain rig, is within 0.014x the
+LBS error of the sculpts). Between and away from the examples the live result is PSD's,
+not WPSD's: on the 10k chain rig (wendland) at the clip frames it is 9.8e-3 max / 1.9e-3
+RMS from exact WPSD, where the WPSD correction itself is 1.4e-2 / 3.1e-3 and the baked
+curves 1.2e-4 / 3.4e-5 (``python -m bench.encodings --live``).
 """
 
 from __future__ import annotations
