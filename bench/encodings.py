@@ -202,6 +202,7 @@ def live_accuracy(glb: Path, spec_path: Path, baked: Path) -> list[str]:
             include_rest=s.rest_example,
             clamp=s.clamp,
             normalize=s.normalize_mode(),
+            falloff=s.falloff,
         )
     )
     sup = np.flatnonzero(np.any(corr != 0, axis=(0, 2)))

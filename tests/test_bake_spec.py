@@ -54,7 +54,7 @@ examples:
 output: {animations: all, sample_rate: 30, tolerance: auto}
 """
     spec = parse_spec(text)
-    assert spec.solver.normalize_mode() == "above_one"  # wpsd default
+    assert spec.solver.normalize_mode() == "bounded"  # wpsd default for a non-compact kernel
     assert [c.kind for c in spec.controls] == ["rotation", "rotation", "scalar"]
     assert spec.controls[0].twist_axis == "y"
     assert spec.examples[1].pose.clip_time() == 0.5
@@ -131,7 +131,9 @@ def test_yaml_syntax_error_names_line(tmp_path) -> None:
 
 def test_duplicate_example_names_rejected() -> None:
     text = MINIMAL + "  - name: flex\n    pose: {}\n    sculpt: b.obj\n"
-    with pytest.raises(SpecError, match="'flex' is used twice"):
+    with pytest.raises(
+        SpecError, match=r"<spec>:7: examples\[1\].name: example name 'flex' is already used"
+    ):
         parse_spec(text)
 
 

@@ -92,6 +92,7 @@ def _exact_and_baked(chain: dict) -> list[tuple[str, np.ndarray, np.ndarray, np.
             include_rest=s.rest_example,
             clamp=s.clamp,
             normalize=s.normalize_mode(),
+            falloff=s.falloff,
         )
     )
     support = np.flatnonzero(np.any(corr != 0, axis=(0, 2)))

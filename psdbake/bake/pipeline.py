@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from psdbake.bake import drivers, metadata, write
+from psdbake.bake import drivers, helpers_run, metadata, sculpt_checks, write
 from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
 from psdbake.bake.examples import NOISE_FLOOR, Example, residual, resolve_example
 from psdbake.bake.normals import (
@@ -145,6 +145,9 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
         examples = [
             resolve_example(e, i, rig, spec, tolerance) for i, e in enumerate(spec.examples)
         ]
+        notes += [n for e in examples for n in e.notes]
+        sculpt_checks.check_pose_space(spec, binding, rig, examples)
+        notes += sculpt_checks.pose_warnings(rig, spec, examples, tolerance)
     with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
     return Prepared(
@@ -197,6 +200,7 @@ def _solve_psd(
             include_rest=s.rest_example,
             clamp=s.clamp,
             normalize=s.normalize_mode() if s.method == "psd" else "none",
+            falloff=s.falloff,
         )
         solver = solve_psd(system)
     notes += [str(w.message) for w in caught]
@@ -286,6 +290,7 @@ def _encode(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray) -
         include_rest=s.rest_example,
         clamp=s.clamp,
         normalize=s.normalize_mode(),
+        falloff=s.falloff,
     )
     return encode_wpsd(
         prep.binding.space,
@@ -430,6 +435,8 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
             "to bake; are the sculpts the posed mesh itself?",
             path=spec.path,
         )
+    if spec.output.encoding == "joints":  # helper joints instead of targets
+        return helpers_run.bake_helpers(prep, frames, enc, timer)
     if spec.solver.method == "psd":
         names = [
             f"{spec.output.target_prefix}{n}"
@@ -450,7 +457,7 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
     with timer("curves"):
         records, clip_reports, baked_weights = _write_curves(prep, enc, frames)
     with timer("verify"):
-        _clip_errors(enc, baked_weights, clip_reports)
+        _clip_errors(enc, baked_weights, clip_reports, frames)
         example_reports = _example_reports(prep, enc)
     drivers_meta = metadata.driver_block(prep.solver, prep.binding, rig, enc.mixing)
     block = metadata.bake_block(
@@ -485,25 +492,61 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         warnings=list(prep.warnings),
     )
     _collect_warnings(prep, report)
-    if report.max_bake_error > prep.tolerance and spec.output.tolerance != "auto":
-        raise BakeFailed(
-            f"baked result is {report.max_bake_error:.3g} from exact "
-            f"{spec.solver.method.upper()}, over the tolerance "
-            f"{prep.tolerance:.3g}"
-        )
+    _check_contract(prep, enc, report)
     return report
 
 
-def _clip_errors(enc: Encoding, baked: list[np.ndarray], reports: list[ClipReport]) -> None:
-    """Per clip: max vertex error and RMS vertex error over its samples and the support
-    vertices (the vertices any example moves), of the baked curves against exact."""
+def _check_contract(prep: Prepared, enc: Encoding, report: BakeReport) -> None:
+    """Dead correctives warned; lost WPSD correctives (unless accepted) and a bake error
+    over the tolerance fail with the report attached (:class:`ReportedFailure`)."""
+    spec = prep.spec
+    if spec.solver.method == "psd":
+        report.warnings += sculpt_checks.dead_correctives(
+            [e.name for e in prep.examples], enc.frame_weights, len(prep.clips)
+        )
+    lost = []
+    if report.method == "wpsd":
+        # a basis over the tolerance (auto, budget-bound) misses the examples by its own
+        # error, already reported and warned: only what exceeds that is a lost corrective
+        over = enc.exact_error if enc.exact_error > prep.tolerance else 0.0
+        lost = sculpt_checks.lost_correctives(report, prep.tolerance + over, spec)
+    report.warnings += lost
+    if lost and spec.output.lost_correctives == "fail":
+        more = f" (and {len(lost) - 1} more examples)" if len(lost) > 1 else ""
+        raise ReportedFailure(f"{lost[0]}{more}", report)
+    if report.max_bake_error > prep.tolerance and spec.output.tolerance != "auto":
+        raise ReportedFailure(
+            f"baked result is {report.max_bake_error:.3g} from exact "
+            f"{spec.solver.method.upper()}, over the tolerance "
+            f"{prep.tolerance:.3g}",
+            report,
+        )
+
+
+class ReportedFailure(BakeFailed):
+    """A failed bake (exit 1) that still has its report (``report.error`` says why), so
+    ``--report`` and ``--json`` can explain the failure."""
+
+    def __init__(self, message: str, report: BakeReport) -> None:
+        super().__init__(message)
+        self.report = report
+        report.ok, report.error = False, message
+
+
+def _clip_errors(
+    enc: Encoding, baked: list[np.ndarray], reports: list[ClipReport], frames: list[ClipFrames]
+) -> None:
+    """Per clip: max vertex error (and per frame) and RMS vertex error over its samples and
+    the support vertices (the vertices any example moves), of the baked curves against
+    exact."""
     if not baked:
         return
     errors = enc.error_of(np.concatenate(baked))
     offset, count = 0, max(enc.support.size, 1)
-    for report in reports:
+    for report, f in zip(reports, frames, strict=True):
         part = slice(offset, offset + report.samples)
         report.max_error = float(errors.frame_max[part].max(initial=0.0))
+        report.frame_times, report.frame_errors = f.times.tolist(), errors.frame_max[part].tolist()
         report.rms_error = float(np.sqrt(errors.frame_sumsq[part].sum() / (report.samples * count)))
         offset += report.samples
 
@@ -547,16 +590,10 @@ def _collect_warnings(prep: Prepared, report: BakeReport) -> None:
                 f"skin blend (worst condition {e.worst_condition:.3g}); their corrective was "
                 "regularized"
             )
-        if e.residual > prep.tolerance:
-            why = (
-                "vertices with no skin weight on the controls this example moves cannot "
-                "follow it under WPSD: add controls or use method: psd"
-                if report.method == "wpsd"
-                else "see the inversion warnings"
-            )
+        if e.residual > prep.tolerance and report.method == "psd":
             report.warnings.append(
                 f"example {e.name!r}: the baked mesh is {e.residual:.3g} from the sculpt at "
-                f"its pose (tolerance {prep.tolerance:.3g}); {why}"
+                f"its pose (tolerance {prep.tolerance:.3g}); see the inversion warnings"
             )
     for c in report.clips if report.method == "psd" else ():  # wpsd weights are a basis
         lo, hi = c.weight_range
@@ -622,7 +659,12 @@ def bake_file(
         doc = load(input_path)
     with fixed_blas_threads():  # the same bytes whatever the BLAS thread count
         prep = prepare(doc, spec, timer)
-        report = bake_document(prep, timer)
+        try:
+            report = bake_document(prep, timer)
+        except ReportedFailure as failure:
+            failure.report.seconds = dict(timer.seconds)
+            failure.report.input, failure.report.spec = str(input_path), str(spec_path)
+            raise
     with timer("save"):
         save_compressed(prep.doc, output_path, spec.output.compression)
     report.seconds = dict(timer.seconds)

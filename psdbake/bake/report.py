@@ -5,10 +5,12 @@ per example its residual at its own pose (max vertex distance, model units, betw
 baked mesh posed morph-then-skin and the sculpt) and the vertices it touches; per clip the
 samples, the keys kept after reduction, the max and RMS vertex error against exact PSD/WPSD
 (RMS over the clip's samples and the vertices the bake moves) and the range of the driver
-weights; ``wpsd_encoding`` the WPSD encoding chosen (``svd`` or ``weighted_svd``; null for
-PSD); totals (targets added, bytes added to the binary buffer, max bake error,
-``encoding_error``: the basis' own max error over every frame, ``encoding_bound``: the max
-error no encoding with as many targets can beat, seconds per stage) and warnings.
+weights, and the max error at every sampled frame (``frame_times`` seconds,
+``frame_errors`` model units: what ``psdbake plot --report`` draws); ``wpsd_encoding`` the
+WPSD encoding chosen (``svd`` or ``weighted_svd``; null for PSD); totals (targets added,
+bytes added to the binary buffer, max bake error, ``encoding_error``: the basis' own max
+error over every frame, ``encoding_bound``: the max error no encoding with as many
+targets can beat, seconds per stage) and warnings.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ class ClipReport:
     max_error: float
     weight_range: tuple[float, float]
     rms_error: float = 0.0
+    frame_times: list[float] = field(default_factory=list)
+    frame_errors: list[float] = field(default_factory=list)
 
 
 @dataclass
@@ -63,6 +67,10 @@ class BakeReport:
     spec: str | None = None
     output: str | None = None
     read_files: list[str] = field(default_factory=list)
+    #: output.encoding joints: helper count, influences, per-clip max/RMS errors (bake.helpers_bake)
+    helpers: dict | None = None
+    ok: bool = True  # False: the bake failed its contract (exit 1) and ``error`` says why
+    error: str | None = None
 
     def to_json(self) -> dict:
         data = asdict(self)
