@@ -7,7 +7,7 @@ encodings are measured against each other (:mod:`psdbake.bake.lowrank`):
 
 - ``svd``: the truncated SVD (least squares; the basis of the Gram matrix over frames);
 - ``weighted_svd``: an IRLS-reweighted SVD that trades RMS for a lower *max* vertex error
-  (on the 10k chain rig: 2 to 4x lower max error at the same number of targets).
+  (on the 10k chain rig: 1.6 to 3x lower max error at the same number of targets).
 
 Budget. ``output.max_targets`` caps M; the basis may spend ``BASIS_SHARE`` of the tolerance
 (the curve reduction gets the rest: targets are what engines and files pay for, keys are
