@@ -18,13 +18,7 @@ input, 1 for a bake that missed its contract).
 from __future__ import annotations
 
 from importlib import import_module
-from importlib.metadata import PackageNotFoundError, version
 from typing import Any
-
-try:
-    __version__ = version("psdbake")
-except PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0.0.0+unknown"
 
 #: public name -> the module that defines it
 _API = {
@@ -40,13 +34,28 @@ _API = {
 
 
 def __getattr__(name: str) -> Any:
+    if name == "__version__":
+        return _version()
     if name in _API:
         return getattr(import_module(_API[name]), name)
     raise AttributeError(f"module 'psdbake' has no attribute {name!r}")
 
 
+def _version() -> str:
+    # Looked up on first use: importlib.metadata is slow to import, and every ``psdbake``
+    # command imports this package first.
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        value = version("psdbake")
+    except PackageNotFoundError:  # running from a source tree that is not installed
+        value = "0.0.0+unknown"
+    globals()["__version__"] = value
+    return value
+
+
 def __dir__() -> list[str]:
-    return sorted([*globals(), *_API])
+    return sorted({*globals(), *_API, "__version__"})
 
 
 __all__ = ["__version__", *_API]

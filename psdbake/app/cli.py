@@ -20,16 +20,12 @@ import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 import typer
-from rich.console import Console
 
-from psdbake import __version__
 from psdbake.app.diff import DEFAULT_TOLERANCE
-from psdbake.app.inspect import render, summarize
 from psdbake.app.pose import PoseOptions, pose_document, write_pose
-from psdbake.app.views import bake_progress, render_check, render_report
 from psdbake.bake.sculpts import writable_suffixes
 from psdbake.errors import EXIT_FAILED, EXIT_INPUT, BakeFailed, PsdbakeError
 from psdbake.gltf.document import Document, load
@@ -47,8 +43,17 @@ app = typer.Typer(
 )
 
 
+def _console():
+    """A rich console (imported here: rich is slow to import and --version needs none)."""
+    from rich.console import Console
+
+    return Console()
+
+
 def _version(value: bool) -> None:
     if value:
+        from psdbake import __version__
+
         typer.echo(f"psdbake {__version__}")
         raise typer.Exit()
 
@@ -108,6 +113,8 @@ def inspect(
     ),
 ) -> None:
     """Show meshes, morph targets, skins (joint trees) and animations of a glTF file."""
+    from psdbake.app.inspect import render, summarize
+
     with _reporting(ctx):
         try:
             doc = load(file)
@@ -122,7 +129,7 @@ def inspect(
         if as_json:
             typer.echo(json.dumps(summary.to_json(), indent=2))
         else:
-            Console().print(render(summary))
+            _console().print(render(summary))
             if doc.decoded:
                 typer.echo(f"geometry decoded on read from {', '.join(doc.decoded)}")
 
@@ -135,7 +142,7 @@ def _inspect_curves(doc: Document, file: Path, as_json: bool) -> None:
     if as_json:
         typer.echo(json.dumps({"psdbake_curves": 1, "file": str(file), "curves": rows}, indent=2))
     elif rows:
-        Console().print(render_curves(rows))
+        _console().print(render_curves(rows))
     else:
         typer.echo(f"{file}: no psdbake driver curves (no baked mesh with weights channels)")
 
@@ -193,7 +200,8 @@ def pose(
     """Write a mesh posed at a clip time and/or with joint rotations (OBJ, NPY or GLB)."""
     with _reporting(ctx):
         joints = dict(parse_joint_override(text) for text in joint or [])
-        given = {
+        # Options left unset keep PoseOptions' own defaults (one place for them).
+        given: dict[str, Any] = {
             "mesh": mesh,
             "node": node,
             "animation": animation,
@@ -305,7 +313,7 @@ def bake(
             if as_json:
                 typer.echo(json.dumps(buildtools.results_json(results), indent=2))
             elif not quiet:
-                Console().print(buildtools.render_results(results))
+                _console().print(buildtools.render_results(results))
         if not all(r.ok for r in results):
             raise typer.Exit(EXIT_FAILED)
         return
@@ -318,6 +326,8 @@ def bake(
             "see psdbake bake -h"
         )
     assert file is not None and spec is not None and out is not None
+    from psdbake.app.views import bake_progress, render_report
+
     with _reporting(ctx), bake_progress(enabled=not quiet) as on_stage, _failed_json(as_json):
         result = buildtools.bake_outputs(
             file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage
@@ -328,7 +338,7 @@ def bake(
         if as_json:
             typer.echo(json.dumps(result.to_json(), indent=2))
         elif not quiet:
-            Console().print(render_report(result))
+            _console().print(render_report(result))
 
 
 @contextmanager
@@ -388,13 +398,14 @@ def check(
     spec: Path = typer.Argument(..., metavar="SPEC", help="The bake spec (YAML, psdbake: 1)."),
 ) -> None:
     """Validate SPEC against IN (mesh, joints, clips, sculpts, solvability); write nothing."""
+    from psdbake.app.views import render_check
     from psdbake.bake.pipeline import check_file
 
     with _reporting(ctx):
         prepared = check_file(file, spec)
         for warning in prepared.warnings:
             typer.echo(f"psdbake: warning: {warning}", err=True)
-        Console().print(render_check(prepared))
+        _console().print(render_check(prepared))
 
 
 @app.command()

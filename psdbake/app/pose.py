@@ -28,11 +28,10 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from psdbake import __version__
 from psdbake.bake.sculpts import write_posed
 from psdbake.errors import GltfError, InputError
 from psdbake.gltf.accessors import read_accessor
@@ -43,6 +42,9 @@ from psdbake.rig.mesh import MeshData, find_mesh, read_mesh
 from psdbake.rig.rotation import JointRotation, format_rotation
 from psdbake.rig.skeleton import find_node, joint_matrices, read_skeleton, read_skin
 from psdbake.rig.skinning import lbs_normals
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 
 @dataclass(frozen=True)
@@ -191,6 +193,8 @@ def _texcoords(doc: Document, mesh: MeshData) -> np.ndarray | None:
 
 def write_pose(posed: PosedMesh, out: str | Path, source: str | Path | None = None) -> Path:
     """Write ``posed`` to ``out`` (format by extension, see :mod:`psdbake.bake.sculpts`)."""
+    from psdbake import __version__  # here: the version lookup is slow to import
+
     header = (
         f"posed by psdbake {__version__} from {source or 'a glTF document'}: "
         f"{posed.description}\n"

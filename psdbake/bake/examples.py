@@ -6,7 +6,7 @@ before skinning, so the sculpt is pulled back through linear blend skinning: per
 ``A_i = sum_j w_ij M_j`` is affine, and the bind-space corrective is
 ``e_i = L_i^-1 (s_i - A_i [b_i; 1])`` with ``L_i`` the 3x3 part of ``A_i`` and ``b_i`` the
 morphed bind position at that pose (``p_i + sum_t m_t T_ti``). Near-singular ``L_i`` (strong
-twists) are regularized by :func:`psdbake.rig.skinning.invert_lbs` and reported.
+twists) are regularized by :func:`psdbake.rig.inversion.invert_lbs_many` and reported.
 
 An example given as ``corrective: {morph_target: ...}`` uses that target's POSITION deltas as
 they are (already bind space).
@@ -23,18 +23,21 @@ the reported residuals.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
 from psdbake.bake import sculpt_checks
 from psdbake.bake.rigging import BakeRig, find_target
-from psdbake.bake.spec import ExampleSpec, PoseSpec, Spec, joint_rotation
-from psdbake.errors import GltfError, InputError, SpecError
+from psdbake.bake.spec import PoseSpec, Spec, joint_rotation
+from psdbake.bake.threads import worker_count
+from psdbake.errors import GltfError, InputError, PsdbakeError, SpecError
 from psdbake.rig.clips import find_clip, sample_clip
 from psdbake.rig.evaluate import morph_weights, morphed_positions
+from psdbake.rig.inversion import InversionReport, invert_lbs_many
 from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
-from psdbake.rig.skinning import InversionReport, invert_lbs, lbs
+from psdbake.rig.skinning import lbs
 
 NOISE_FLOOR = 1e-2
 
@@ -99,34 +102,84 @@ def skinning_at(rig: BakeRig, pose: NodePose) -> tuple[np.ndarray, np.ndarray]:
     return mats, base
 
 
-def resolve_example(
-    example: ExampleSpec, index: int, rig: BakeRig, spec: Spec, tolerance: float
-) -> Example:
-    where = f"examples[{index}]"
-    pose = resolve_pose(example.pose, rig, spec, f"{where}.pose")
+def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example]:
+    """Every example of the spec: poses resolved, sculpts read and checked
+    (:func:`sculpt_checks.load_sculpt`) and pulled back through the skin in one pass over
+    the vertices (:func:`invert_lbs_many`, on
+    :func:`worker_count` threads; the result does not depend on their number)."""
     mesh = rig.mesh
-    if example.corrective is not None:
+    out: list[Example] = []
+    sculpted: list[tuple[int, Path, np.ndarray, np.ndarray, np.ndarray]] = []
+    # Row 0 zeros (the rest example's corrective), row 1 + i example i's: the solver's
+    # layout, so the bake uses the block as it is (:func:`stacked_correctives`).
+    block = np.zeros((1 + len(spec.examples), mesh.vertex_count, 3))
+    for i, example in enumerate(spec.examples):
+        pose = resolve_pose(example.pose, rig, spec, f"examples[{i}].pose")
+        if example.corrective is None:
+            assert example.sculpt is not None  # the spec model requires sculpt or corrective
+            path = (spec.path.parent / example.sculpt).resolve()
+            mats, base = skinning_at(rig, pose)
+            sculpt, notes = sculpt_checks.load_sculpt(
+                path,
+                rig,
+                lbs(base, *rig.influences, mats),
+                example.name,
+                NOISE_FLOOR * tolerance,
+                _sculpt_error(spec, i),
+            )
+            sculpted.append((i, path, sculpt, mats, base))
+            out.append(
+                Example(example.name, pose, np.zeros((0, 3)), str(path), None, None, tuple(notes))
+            )
+            continue
         target = find_target(
-            mesh, example.corrective.morph_target, spec, f"{where}.corrective.morph_target"
+            mesh, example.corrective.morph_target, spec, f"examples[{i}].corrective.morph_target"
         )
-        delta = mesh.targets[target].get("POSITION", np.zeros_like(mesh.positions)).copy()
-        return Example(
-            example.name, pose, delta, f"morph_target:{mesh.target_names[target]}", None, None
+        if "POSITION" in mesh.targets[target]:
+            block[1 + i] = mesh.targets[target]["POSITION"]
+        out.append(
+            Example(
+                example.name,
+                pose,
+                block[1 + i],
+                f"morph_target:{mesh.target_names[target]}",
+                None,
+                None,
+            )
         )
-    sculpt_path = (spec.path.parent / example.sculpt).resolve()
-    mats, base = skinning_at(rig, pose)
-    sculpt, notes = sculpt_checks.load_sculpt(
-        sculpt_path,
-        rig,
-        lbs(base, mesh.joints, mesh.weights, mats),
-        example.name,
-        NOISE_FLOOR * tolerance,
-        lambda message: spec.error(f"{where}.sculpt", message),
+    if not sculpted:
+        return out
+    assert mesh.joints is not None and mesh.weights is not None  # a BakeRig is skinned
+    results = invert_lbs_many(
+        [s[2] for s in sculpted],
+        [s[4] for s in sculpted],
+        mesh.joints,
+        mesh.weights,
+        np.stack([s[3] for s in sculpted]),
+        floor=NOISE_FLOOR * tolerance,
+        workers=worker_count(),
+        out=[block[1 + s[0]] for s in sculpted],
     )
-    delta, report = invert_lbs(
-        sculpt, base, mesh.joints, mesh.weights, mats, floor=NOISE_FLOOR * tolerance
-    )
-    return Example(example.name, pose, delta, str(sculpt_path), sculpt, report, tuple(notes))
+    for (i, _, sculpt, _, _), (delta, report) in zip(sculpted, results, strict=True):
+        out[i] = replace(out[i], corrective=delta, sculpt=sculpt, inversion=report)
+    return out
+
+
+def stacked_correctives(examples: list[Example]) -> np.ndarray | None:
+    """The (1 + N, V, 3) block :func:`resolve_examples` keeps the correctives in (row 0
+    zeros, example k at row 1 + k), or None when ``examples`` do not come from one."""
+    if not examples:
+        return None
+    block = examples[0].corrective.base
+    if not isinstance(block, np.ndarray) or block.ndim != 3 or len(block) != 1 + len(examples):
+        return None
+    start = block.__array_interface__["data"][0]
+    step = block.strides[0]
+    for k, e in enumerate(examples):
+        c = e.corrective
+        if c.base is not block or c.__array_interface__["data"][0] != start + (1 + k) * step:
+            return None
+    return block
 
 
 def residual(rig: BakeRig, example: Example, delta: np.ndarray) -> float:
@@ -139,8 +192,8 @@ def residual(rig: BakeRig, example: Example, delta: np.ndarray) -> float:
     """
     moved = np.flatnonzero(np.any(delta != 0, axis=1) | np.any(example.corrective != 0, axis=1))
     mats, base = skinning_at(rig, example.pose)
-    mesh = rig.mesh
-    j, w = mesh.joints[moved], mesh.weights[moved]
+    joints, weights = rig.influences
+    j, w = joints[moved], weights[moved]
     result = lbs(base[moved] + delta[moved], j, w, mats)
     if example.sculpt is not None:
         reference = example.sculpt[moved]
@@ -149,3 +202,12 @@ def residual(rig: BakeRig, example: Example, delta: np.ndarray) -> float:
     inside = float(np.max(np.linalg.norm(result - reference, axis=1), initial=0.0))
     outside = example.inversion.zero_residual if example.inversion is not None else 0.0
     return max(inside, outside)
+
+
+def _sculpt_error(spec: Spec, i: int) -> sculpt_checks.Fail:
+    """The error builder for example ``i``'s sculpt: a SpecError at its spec line."""
+
+    def fail(message: str) -> PsdbakeError:
+        return spec.error(f"examples[{i}].sculpt", message)
+
+    return fail

@@ -30,7 +30,13 @@ import numpy as np
 
 from psdbake.bake import drivers, helpers_run, metadata, sculpt_checks, write
 from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
-from psdbake.bake.examples import NOISE_FLOOR, Example, residual, resolve_example
+from psdbake.bake.examples import (
+    NOISE_FLOOR,
+    Example,
+    residual,
+    resolve_examples,
+    stacked_correctives,
+)
 from psdbake.bake.normals import (
     detect_normal_scheme,
     normal_deltas,
@@ -41,7 +47,7 @@ from psdbake.bake.normals import (
 from psdbake.bake.report import BakeReport, ClipReport, ExampleReport
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
 from psdbake.bake.spec import Spec, load_spec
-from psdbake.bake.threads import fixed_blas_threads
+from psdbake.bake.threads import fixed_blas_threads, worker_count
 from psdbake.errors import BakeFailed, GltfError, InputError, SolveError, SpecError
 from psdbake.gltf.compression import decompressed_note, save_compressed
 from psdbake.gltf.document import Document, load
@@ -66,6 +72,9 @@ ENGINE_TARGET_LIMIT = 8
 REFINE_SHARE = 0.5
 #: at most this many halvings of the sample spacing (30 Hz -> 960 Hz)
 REFINE_DEPTH = 5
+#: normal deltas share one region when the targets' union of moved vertices is at most
+#: this many times the largest target's (else each target gets its own, smaller region)
+SHARED_REGION = 2
 
 Stage = Callable[[str], object]
 
@@ -142,9 +151,7 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
             )
         clips = _selected_clips(spec, rig)
     with timer("examples"):
-        examples = [
-            resolve_example(e, i, rig, spec, tolerance) for i, e in enumerate(spec.examples)
-        ]
+        examples = resolve_examples(rig, spec, tolerance)
         notes += [n for e in examples for n in e.notes]
         sculpt_checks.check_pose_space(spec, binding, rig, examples)
         notes += sculpt_checks.pose_warnings(rig, spec, examples, tolerance)
@@ -208,12 +215,28 @@ def _solve_psd(
 
 
 def _solver_correctives(solver: PSDSolver, examples: list[Example], vertices: int) -> np.ndarray:
-    """(N, V, 3) correctives in solver order (rest first when present, zeros)."""
-    out = np.zeros((solver.n_examples, vertices, 3))
+    """(N, V, 3) correctives in solver order (rest first when present, zeros): the block
+    the examples' correctives already live in when its layout is that (no copy)."""
     offset = 0 if solver.rest_index is None else 1
+    block = stacked_correctives(examples)
+    if block is not None and offset == 1 and block.shape == (solver.n_examples, vertices, 3):
+        return block
+    out = np.zeros((solver.n_examples, vertices, 3))
     for k, e in enumerate(examples):
         out[k + offset] = e.corrective
     return out
+
+
+def _largest_moves(correctives: np.ndarray, block: int = 65536) -> np.ndarray:
+    """max_i |d_ki| per example of (N, V, 3) correctives, in vertex blocks; sqrt of the
+    largest squared length, which is the largest length bit for bit (sqrt is monotonic
+    and correctly rounded), with the squares summed in ``np.linalg.norm``'s order."""
+    out = np.zeros(correctives.shape[0])
+    for s in range(0, correctives.shape[1], block):
+        c = correctives[:, s : s + block]
+        sq = (c[..., 0] * c[..., 0] + c[..., 1] * c[..., 1]) + c[..., 2] * c[..., 2]
+        out = np.maximum(out, sq.max(axis=1, initial=0.0))
+    return np.sqrt(out)
 
 
 def _clip_frames(prep: Prepared, scale: np.ndarray) -> list[ClipFrames]:
@@ -321,14 +344,22 @@ def _target_data(prep: Prepared, enc: Encoding, names: list[str]) -> list[write.
             )
     groups = weld_groups(mesh.positions) if scheme is not None and scheme.weld else None
     positions = np.zeros((len(names), mesh.vertex_count, 3))
-    positions[:, enc.support] = enc.targets
-    # What is stored is float32: normals follow the stored shape, not the float64 one.
-    positions = positions.astype(np.float32).astype(np.float64)
+    for m in range(len(names)):  # one target at a time: no second full-size copy
+        # What is stored is float32: normals follow the stored shape, not the float64 one.
+        positions[m, enc.support] = enc.targets[m].astype(np.float32)
     shared = None
-    if scheme is not None and prep.spec.solver.method == "wpsd":
-        # a WPSD basis: every target spans the same support, so share its region
+    moved = np.any(positions != 0, axis=2)  # (M, V)
+    union = int(moved.any(axis=0).sum())
+    if scheme is not None and union <= SHARED_REGION * max(moved.sum(axis=1).max(initial=0), 1):
+        # the targets share most of their support (a WPSD basis, or examples that all move
+        # the same region): one region, one incidence matrix, the targets on both cores
         shared = normal_deltas_shared(
-            mesh.positions, mesh.triangles, positions, scheme, groups=groups
+            mesh.positions,
+            mesh.triangles,
+            positions,
+            scheme,
+            groups=groups,
+            workers=worker_count(),
         )
     out = []
     for m, name in enumerate(names):
@@ -423,7 +454,7 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
     mesh = rig.mesh
     correctives = _solver_correctives(prep.solver, prep.examples, mesh.vertex_count)
     with timer("sample"):
-        example_scale = np.linalg.norm(correctives, axis=2).max(axis=1, initial=0.0)
+        example_scale = _largest_moves(correctives)
         frames = _clip_frames(prep, example_scale)
     with timer("encode"), _in_spec(spec):
         enc = _encode(prep, frames, correctives)
@@ -557,29 +588,36 @@ def _weight_range(w: np.ndarray) -> tuple[float, float]:
 
 def _example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
     """Residual at each example's pose of the baked targets (float32) driven by the
-    example's exact target weights, against the sculpt."""
+    example's exact target weights, against the sculpt. The examples are independent and
+    each is computed the same way on any thread: :func:`worker_count` threads take them."""
     mesh = prep.rig.mesh
     stored = enc.targets.astype(np.float32).astype(np.float64)
     offset = 0 if prep.solver.rest_index is None else 1
-    out = []
-    for k, e in enumerate(prep.examples):
+
+    def one(k: int) -> ExampleReport:
+        e = prep.examples[k]
         delta = np.zeros((mesh.vertex_count, 3))
         if enc.support.size:
             delta[enc.support] = np.tensordot(enc.example_weights[k + offset], stored, axes=1)
         inv = e.inversion
-        out.append(
-            ExampleReport(
-                name=e.name,
-                source=e.source,
-                residual=residual(prep.rig, e, delta),
-                vertices_touched=int(np.any(e.corrective != 0, axis=1).sum()),
-                regularized_vertices=0 if inv is None else int(inv.regularized.size),
-                worst_condition=None
-                if inv is None
-                else float(np.max(inv.condition[np.isfinite(inv.condition)], initial=1.0)),
-            )
+        return ExampleReport(
+            name=e.name,
+            source=e.source,
+            residual=residual(prep.rig, e, delta),
+            vertices_touched=int(np.any(e.corrective != 0, axis=1).sum()),
+            regularized_vertices=0 if inv is None else int(inv.regularized.size),
+            worst_condition=None
+            if inv is None
+            else float(np.max(inv.condition[np.isfinite(inv.condition)], initial=1.0)),
         )
-    return out
+
+    workers = worker_count()
+    if workers > 1 and len(prep.examples) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            return list(pool.map(one, range(len(prep.examples))))
+    return [one(k) for k in range(len(prep.examples))]
 
 
 def _collect_warnings(prep: Prepared, report: BakeReport) -> None:

@@ -282,7 +282,10 @@ class PoseSpec(_Model):
         """Seconds into the clip: ``time``, or ``frame / fps``."""
         if self.animation is None:
             return None
-        return float(self.time) if self.time is not None else self.frame / self.fps
+        if self.time is not None:
+            return float(self.time)
+        assert self.frame is not None  # the validator requires one of time, frame
+        return self.frame / self.fps
 
 
 class CorrectiveSpec(_Model):
@@ -310,7 +313,7 @@ class OutputSpec(_Model):
     sparse: Literal["auto", "always", "never"] = "auto"
     max_targets: Annotated[int, Field(ge=1, le=1024)] = 64
     lost_correctives: Literal["fail", "warn"] = Field(
-        "fail",
+        default="fail",
         description="WPSD: an example whose baked result misses its sculpt by more than the "
         "tolerance (its vertices are not bound to the controls it moves) fails the bake "
         "(exit 1); 'warn' accepts it with a warning.",

@@ -41,12 +41,14 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from psdbake.errors import InputError
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 DEFAULT_ORDER = "XYZ"
 #: How far a quaternion's norm may be from 1 and still be normalized silently.
@@ -60,31 +62,41 @@ MAPPING_FORMS = (
 _AXES = "XYZ"
 
 
-def euler_rotation(angles_deg: Sequence[float], order: str = DEFAULT_ORDER) -> Rotation:
+def _scipy_rotation() -> type[Rotation]:
+    """scipy's Rotation class, imported on first use (scipy.spatial is slow to import,
+    and ``psdbake --version`` / ``inspect`` need no rotations)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
+
+
+def euler_rotation(angles_deg: Sequence[float | str], order: str = DEFAULT_ORDER) -> Rotation:
     """Rotation from X, Y, Z angles in degrees applied in ``order`` about fixed axes."""
     order = _check_order(order)
     angles = _numbers(angles_deg, 3, "euler angles")
     by_axis = dict(zip(_AXES, angles, strict=True))
-    return Rotation.from_euler(order.lower(), [by_axis[a] for a in order], degrees=True)
+    return _scipy_rotation().from_euler(order.lower(), [by_axis[a] for a in order], degrees=True)
 
 
-def quaternion_rotation(quat: Sequence[float]) -> Rotation:
+def quaternion_rotation(quat: Sequence[float | str]) -> Rotation:
     """Rotation from an (x, y, z, w) quaternion, normalized if its norm is within
     :data:`UNIT_TOLERANCE` of 1."""
-    return Rotation.from_quat(normalize_quaternion(quat))
+    return _scipy_rotation().from_quat(normalize_quaternion(quat))
 
 
-def axis_angle_rotation(axis: Sequence[float], angle_deg: float) -> Rotation:
+def axis_angle_rotation(axis: Sequence[float | str], angle_deg: float | str) -> Rotation:
     """Rotation of ``angle_deg`` degrees about ``axis`` (any non-zero length)."""
     a = np.asarray(_numbers(axis, 3, "axis"))
     norm = float(np.linalg.norm(a))
     if norm == 0.0:
         raise InputError("rotation axis is zero; give a direction such as 0,0,1")
     (angle,) = _numbers([angle_deg], 1, "angle")
-    return Rotation.from_rotvec(a / norm * math.radians(angle))
+    return _scipy_rotation().from_rotvec(a / norm * math.radians(angle))
 
 
-def normalize_quaternion(quat: Sequence[float], tolerance: float = UNIT_TOLERANCE) -> np.ndarray:
+def normalize_quaternion(
+    quat: Sequence[float | str], tolerance: float = UNIT_TOLERANCE
+) -> np.ndarray:
     """Unit (x, y, z, w) quaternion with ``w >= 0``; error when the norm is off by more
     than ``tolerance``."""
     q = np.asarray(_numbers(quat, 4, "quaternion (x, y, z, w)"))
@@ -104,7 +116,7 @@ def euler_intrinsic(angles_deg: Sequence[float], order: str = DEFAULT_ORDER) -> 
     posed by a tool with that convention used (see :mod:`psdbake.bake.sculpt_checks`)."""
     order = _check_order(order)
     by_axis = dict(zip(_AXES, _numbers(angles_deg, 3, "euler angles"), strict=True))
-    return Rotation.from_euler(order, [by_axis[a] for a in order], degrees=True)
+    return _scipy_rotation().from_euler(order, [by_axis[a] for a in order], degrees=True)
 
 
 def euler_form(value: str | Mapping[str, Any]) -> tuple[list[float], str] | None:
@@ -130,7 +142,7 @@ def parse_rotation(text: str) -> Rotation:
     kind, sep, rest = raw.partition(":")
     kind = kind.strip().lower()
     if kind == "identity" and not sep:
-        return Rotation.identity()
+        return _scipy_rotation().identity()
     if not sep or kind not in ("euler", "quat", "axis"):
         raise InputError(f"rotation {text!r} is not understood; use {TEXT_FORMS}")
     try:
@@ -181,7 +193,7 @@ def rotation_from_mapping(value: Mapping[str, Any]) -> Rotation:
 
 def to_rotation(value: str | Mapping[str, Any] | Rotation) -> Rotation:
     """Any accepted form (text, mapping, or already a ``Rotation``) -> ``Rotation``."""
-    if isinstance(value, Rotation):
+    if isinstance(value, _scipy_rotation()):
         return value
     if isinstance(value, str):
         return parse_rotation(value)
@@ -209,7 +221,9 @@ class JointRotation:
         """The joint's local (x, y, z, w) quaternion given its rest quaternion."""
         if not self.relative:
             return as_quat(self.rotation)
-        return as_quat(Rotation.from_quat(np.asarray(rest, dtype=np.float64)) * self.rotation)
+        return as_quat(
+            _scipy_rotation().from_quat(np.asarray(rest, dtype=np.float64)) * self.rotation
+        )
 
     def spec_text(self) -> str:
         """The spec's YAML value for this rotation (``"euler:..."`` or ``{relative: ...}``)."""

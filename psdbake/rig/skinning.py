@@ -1,4 +1,4 @@
-"""Linear blend skinning (LBS) and its per-vertex inverse, on plain arrays.
+"""Linear blend skinning (LBS) on plain arrays (the inverse: :mod:`psdbake.rig.inversion`).
 
 Notation (column vectors, math convention ``M @ v``):
 
@@ -19,17 +19,10 @@ the (chunk, K, 3, 4) gather stays bounded for meshes of a million vertices.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
 #: Vertices per chunk. (65536, 8, 3, 4) float64 gathers are ~50 MB: fast and bounded.
 DEFAULT_CHUNK = 65536
-
-#: Default bound on cond(L_i) above which ``invert_lbs`` regularizes a vertex. cond(L_i) is the
-#: worst-case amplification of the posed-space residual into the bind-space delta: 1e3 flags a
-#: 50/50 two-joint blend twisted beyond ~179.9 degrees (cond ~ 1/cos(theta/2)).
-DEFAULT_COND_LIMIT = 1e3
 
 
 def _chunks(n: int, chunk: int) -> range:
@@ -61,17 +54,15 @@ def blend_matrices(
     ``joints`` (V, K) int, ``weights`` (V, K) float, ``joint_mats`` (J, 4, 4).
     Returns (V, 3, 4) float64.
     """
-    joints = np.asarray(joints)
-    weights = np.asarray(weights, dtype=np.float64)
     mats = np.asarray(joint_mats, dtype=np.float64)[:, :3, :]
-    _check_influences(joints, weights, mats.shape[0])
-    # Unused influences may carry any index (validators allow it); point them at joint 0 so
-    # the gather stays in range; their weight is 0 so they add nothing.
-    safe = np.where(weights != 0, joints, 0)
-    out = np.empty((joints.shape[0], 3, 4))
-    for s in _chunks(joints.shape[0], chunk):
-        e = s + chunk
-        out[s:e] = np.einsum("vk,vkab->vab", weights[s:e], mats[safe[s:e]])
+    # One sparse product (W @ M, :func:`influence_matrix`): the sums of the per-vertex
+    # gather it replaced, in the same order, an order of magnitude faster.
+    influence = influence_matrix(joints, weights, mats.shape[0])
+    flat = np.ascontiguousarray(mats).reshape(mats.shape[0], 12)
+    out = np.empty((influence.shape[0], 3, 4))
+    for s in _chunks(influence.shape[0], chunk):
+        e = min(s + chunk, influence.shape[0])
+        out[s:e] = (influence[s:e] @ flat).reshape(e - s, 3, 4)
     return out
 
 
@@ -132,183 +123,35 @@ def lbs_normals(
     return out
 
 
-@dataclass(frozen=True)
-class InversionReport:
-    """What ``invert_lbs`` had to regularize.
+def influence_matrix(joints: np.ndarray, weights: np.ndarray, joint_count: int):
+    """The skin weights as a (V, J) sparse matrix: row i holds ``w_ik`` at column ``j_ik``.
 
-    ``condition`` holds cond(L_i) = sigma_max / sigma_min per vertex (inf when singular, NaN
-    where a ``floor`` let ``invert_lbs`` skip the vertex).
-    ``regularized`` lists the vertices with cond above ``cond_limit`` (their deltas are damped,
-    so ``lbs(p + e)`` misses the sculpt there by up to ``max_residual``, in mesh units).
-    ``zero_residual``: the largest posed residual ``|s_i - lbs(p_i)|`` among vertices left
-    with ``e_i = 0`` (what the sculpt asked there and the result does not do), mesh units.
+    Every influence is stored (zero weights too, at joint 0, and repeated joints as repeated
+    entries, in influence order), so a row of ``W @ M`` adds ``w_ik M_{j_ik}`` for
+    k = 1..K one after another from zero: the order of the per-vertex gather-and-sum
+    (``einsum("vk,vkab->vab")``) it replaces, so the blend matrices keep their bits.
     """
+    import scipy.sparse  # here: keeps ``import psdbake`` light
 
-    vertex_count: int
-    cond_limit: float
-    condition: np.ndarray = field(repr=False)
-    regularized: np.ndarray
-    max_residual: float
-    zero_residual: float = 0.0
-
-    @property
-    def count(self) -> int:
-        """Number of regularized vertices."""
-        return int(self.regularized.size)
-
-    @property
-    def worst_condition(self) -> float:
-        """Largest cond(L_i) over the inverted vertices (0.0 when none)."""
-        return float(np.nanmax(self.condition, initial=0.0))
-
-    @property
-    def worst_vertex(self) -> int | None:
-        """Index of the vertex with the largest condition number."""
-        if np.isnan(self.condition).all():
-            return None
-        return int(np.nanargmax(self.condition))
-
-
-def _condition(lin: np.ndarray, cof: np.ndarray, det: np.ndarray, cond_limit: float) -> np.ndarray:
-    """2-norm condition numbers (n,) of 3x3 ``lin``, given its cofactors and determinants.
-
-    A batched SVD is the slow part of inverting a skin, so it is kept for the few vertices
-    that need it. The Frobenius condition ``||L||_F ||cof L||_F / |det L|`` bounds cond_2
-    from above (cond_2 <= cond_F <= 3 cond_2); where it is within ``cond_limit`` the exact
-    cond_2 = sqrt(l_max / l_min) comes from the closed-form eigenvalues of the symmetric
-    L^T L (Smith 1961), with l_min = det(L)^2 / (l_max l_mid) to avoid cancellation; it is
-    accurate there because l_max / l_min <= cond_limit^2. The others get the SVD.
-    """
-    with np.errstate(divide="ignore", invalid="ignore"):
-        bound = np.linalg.norm(lin, axis=(1, 2)) * np.linalg.norm(cof, axis=(1, 2)) / np.abs(det)
-    cond = np.full(lin.shape[0], np.inf)
-    easy = np.isfinite(bound) & (bound <= cond_limit)
-    if easy.any():
-        a = np.einsum("vki,vkj->vij", lin[easy], lin[easy])  # L^T L
-        q = np.trace(a, axis1=1, axis2=2) / 3.0
-        off = a[:, 0, 1] ** 2 + a[:, 0, 2] ** 2 + a[:, 1, 2] ** 2
-        diag = a[:, [0, 1, 2], [0, 1, 2]] - q[:, None]
-        p = np.sqrt(((diag**2).sum(axis=1) + 2.0 * off) / 6.0)
-        safe = np.where(p > 0, p, 1.0)
-        b = (a - q[:, None, None] * np.eye(3)) / safe[:, None, None]
-        r = np.clip(np.linalg.det(b) / 2.0, -1.0, 1.0)
-        phi = np.arccos(r) / 3.0
-        l_max = np.where(p > 0, q + 2.0 * p * np.cos(phi), q)
-        l_mid = np.where(p > 0, q + 2.0 * p * np.cos(phi + 4.0 * np.pi / 3.0), q)
-        l_min = det[easy] ** 2 / (l_max * l_mid)
-        cond[easy] = np.sqrt(l_max / l_min)
-    hard = ~easy
-    if hard.any():
-        sv = np.linalg.svd(lin[hard], compute_uv=False)  # descending
-        with np.errstate(divide="ignore", invalid="ignore"):
-            cond[hard] = np.where(sv[:, 2] > 0, sv[:, 0] / sv[:, 2], np.inf)
-    return cond
-
-
-def invert_lbs(
-    sculpt: np.ndarray,
-    positions: np.ndarray,
-    joints: np.ndarray,
-    weights: np.ndarray,
-    joint_mats: np.ndarray,
-    *,
-    cond_limit: float = DEFAULT_COND_LIMIT,
-    chunk: int = DEFAULT_CHUNK,
-    floor: float = 0.0,
-) -> tuple[np.ndarray, InversionReport]:
-    """Bind-space deltas ``e_i`` such that ``lbs(p + e) == sculpt``.
-
-    LBS is affine per vertex, ``A_i [p_i + e_i; 1] = A_i [p_i; 1] + L_i e_i``, so the exact
-    pre-skinning corrective is ``e_i = L_i^-1 r_i`` with ``r_i = s_i - A_i [p_i; 1]`` (posed
-    residual, mesh units). Solved in closed form, batched: ``L^-1 = cof(L)^T / det(L)``.
-
-    Where ``cond(L_i) > cond_limit`` (strong twists collapse the blend: a 50/50 blend of two
-    joints twisted 180 degrees apart has rank 1) the exact solve would amplify the residual
-    without bound, so those vertices use a damped pseudo-inverse ``L^+ = V diag(f(s)) U^T``
-    with ``f(s) = 1/s`` for ``s >= s_floor`` and ``f(s) = s / s_floor^2`` below, where
-    ``s_floor = sigma_max / cond_limit``: exact along well-determined directions, continuous
-    at the floor, and zero along fully collapsed ones (which no delta can reach anyway).
-    A vertex with an all-zero blend (no weight) gets ``e = 0`` and ``cond = inf``.
-
-    ``floor`` (mesh units, default 0): deltas shorter than it are set to exactly 0, and
-    vertices whose exact delta is shorter are not examined further (``condition`` NaN: not
-    computed); damping only shortens a delta, so their result is zero either way. A sculpt
-    usually moves a region, so this skips the conditioning work on most of the mesh.
-
-    Returns ``(deltas (V, 3), InversionReport)``.
-    """
-    sculpt = np.asarray(sculpt, dtype=np.float64)
-    positions = np.asarray(positions, dtype=np.float64)
-    if sculpt.shape != positions.shape:
-        raise ValueError(f"sculpt {sculpt.shape} and positions {positions.shape} differ")
-    if not cond_limit > 1:
-        raise ValueError(f"cond_limit must be > 1, got {cond_limit}")
-    n = positions.shape[0]
-    deltas = np.zeros((n, 3))
-    condition = np.empty(n)
-    max_residual = 0.0
-    zero_residual = 0.0
-    for s in _chunks(n, chunk):
-        e = s + chunk
-        blend = blend_matrices(joints[s:e], weights[s:e], joint_mats, chunk=chunk)
-        lin = blend[:, :, :3]
-        resid = sculpt[s:e] - apply_blend(blend, positions[s:e])
-        cof = _cofactor(lin)
-        det = np.einsum("va,va->v", lin[:, :, 0], cof[:, :, 0])
-        if floor > 0:
-            # The damped inverse never lengthens a delta (f(s) <= 1/s), so a vertex whose
-            # exact delta is below the floor ends at zero either way: skip it.
-            with np.errstate(divide="ignore", invalid="ignore"):
-                exact = np.einsum("vba,vb->va", cof, resid) / det[:, None]
-                short = np.einsum("va,va->v", exact, exact) < floor * floor
-            active = np.flatnonzero(~short)  # NaN / inf (singular) stay active
-            condition[s:e] = np.nan
-            if short.any():
-                zero_residual = max(
-                    zero_residual, float(np.linalg.norm(resid[short], axis=1).max())
-                )
-            lin, resid, cof, det = lin[active], resid[active], cof[active], det[active]
-            rows = active + s
-        else:
-            rows = np.arange(s, min(e, n))
-        cond = _condition(lin, cof, det, cond_limit)
-        condition[rows] = cond
-        ok = cond <= cond_limit
-        if ok.any():  # e = L^-1 r = cof(L)^T r / det(L)
-            deltas[rows[ok]] = np.einsum("vba,vb->va", cof[ok], resid[ok]) / det[ok, None]
-        bad = ~ok
-        if bad.any():
-            u, sig, vt = np.linalg.svd(lin[bad])
-            s_floor = sig[:, :1] / cond_limit
-            with np.errstate(divide="ignore", invalid="ignore"):
-                f = np.where(sig >= s_floor, 1.0 / sig, sig / s_floor**2)
-            f = np.where((sig > 0) & np.isfinite(f), f, 0.0)
-            coeff = np.einsum("vba,vb->va", u, resid[bad]) * f  # U^T r scaled by f(s)
-            d = np.einsum("vab,va->vb", vt, coeff)  # V coeff
-            deltas[rows[bad]] = d
-            left = resid[bad] - np.einsum("vab,vb->va", lin[bad], d)
-            max_residual = max(max_residual, float(np.linalg.norm(left, axis=1).max()))
-    if floor > 0:
-        below = np.linalg.norm(deltas, axis=1) < floor
-        below &= ~np.isnan(condition)  # the skipped ones are counted above
-        if below.any():
-            zero_residual = max(
-                zero_residual,
-                float(
-                    np.linalg.norm(
-                        sculpt[below]
-                        - lbs(positions[below], joints[below], weights[below], joint_mats),
-                        axis=1,
-                    ).max()
-                ),
-            )
-        deltas[below] = 0.0
-    report = InversionReport(
-        vertex_count=n,
-        cond_limit=float(cond_limit),
-        condition=condition,
-        regularized=np.flatnonzero(condition > cond_limit),
-        max_residual=max_residual,
-        zero_residual=zero_residual,
+    joints = np.asarray(joints)
+    weights = np.asarray(weights, dtype=np.float64)
+    _check_influences(joints, weights, joint_count)
+    v, k = weights.shape
+    safe = np.where(weights != 0, joints, 0).astype(np.int32)
+    return scipy.sparse.csr_matrix(
+        (weights.reshape(-1), safe.reshape(-1), np.arange(0, v * k + 1, k, dtype=np.int64)),
+        shape=(v, joint_count),
     )
-    return deltas, report
+
+
+_INVERSION = ("InversionReport", "invert_lbs", "invert_lbs_many", "DEFAULT_COND_LIMIT")
+
+
+def __getattr__(name: str):
+    # The LBS inverse lives in psdbake.rig.inversion (which builds on this module); these
+    # names stay importable from here.
+    if name in _INVERSION:
+        from psdbake.rig import inversion
+
+        return getattr(inversion, name)
+    raise AttributeError(f"module 'psdbake.rig.skinning' has no attribute {name!r}")
