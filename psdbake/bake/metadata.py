@@ -4,6 +4,7 @@ Block layout (format 1; all numbers plain JSON floats, matrices as nested row li
 
     {
       "version": 1, "generator": "psdbake 0.1.0", "method": "psd" | "wpsd",
+      "wpsd_encoding": "svd" | "weighted_svd",   # WPSD only: the basis the bake chose
       "targets": {"first": F, "count": M, "names": [...]},   # morph targets psdbake appended
       "nodes": [...],            # nodes instancing the mesh (their weights were extended)
       "created": {"extras": bool, "targetNames": bool, "weights": bool},
@@ -42,7 +43,13 @@ For PSD, ``E`` selects each example's own target (exact: the baked curves are st
 sampled along the clips). For WPSD the targets are a basis of the exact per-vertex result
 and row k of ``E`` is the basis coefficients at example k, so live evaluation at new poses
 is an approximation (PSD blending of the examples' WPSD shapes); baked clips hold the exact
-WPSD coefficients.
+WPSD coefficients. Row k of ``E`` is the chosen encoding's (``svd`` or ``weighted_svd``)
+weights at example k, so live and baked agree exactly at the example poses (three.js,
+playing the live weights at the 32 example poses of the chain rig, is within 0.014x the
+LBS error of the sculpts). Between and away from the examples the live result is PSD's,
+not WPSD's: on the 10k chain rig (wendland) at the clip frames it is 9.8e-3 max / 1.9e-3
+RMS from exact WPSD, where the WPSD correction itself is 1.4e-2 / 3.1e-3 and the baked
+curves 1.2e-4 / 3.4e-5 (``python -m bench.encodings --live``).
 """
 
 from __future__ import annotations
@@ -93,7 +100,9 @@ def bake_block(
     created: dict[str, bool],
     channels: list[dict],
     drivers: dict,
+    wpsd_encoding: str | None = None,
 ) -> dict:
+    extra = {} if wpsd_encoding is None else {"wpsd_encoding": wpsd_encoding}
     return {
         "version": FORMAT_VERSION,
         "generator": f"psdbake {__version__}",
@@ -103,6 +112,7 @@ def bake_block(
         "created": created,
         "channels": channels,
         "drivers": drivers,
+        **extra,
     }
 
 
