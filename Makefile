@@ -44,6 +44,7 @@ test: $(DEVSTAMP) $(NODE_STAMP) browser
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports --no-cache
+	$(BIN)/mypy
 	HYPOTHESIS_PROFILE=ci $(BIN)/python -m pytest -q
 
 # The in-process subset (no subprocess CLI runs, no Node checkers): the edit-test loop.

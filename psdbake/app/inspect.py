@@ -462,6 +462,7 @@ def render(summary: Summary, max_skins: int = 8, max_channels: int = 40) -> Rend
                 bakes.add_column(col)
             for m in baked:
                 b = m.psdbake
+                assert b is not None  # ``baked`` holds the meshes with a psdbake block
                 bakes.add_row(
                     m.name,
                     b["method"] + (f" ({b['wpsd_encoding']})" if b["wpsd_encoding"] else ""),

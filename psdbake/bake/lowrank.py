@@ -136,7 +136,7 @@ def measure(
     None: A = 0 (the error of a weight difference on exact targets)."""
     p = coeffs.shape[0]
     if blocks is None:
-        blocks = [(slice(0, targets.shape[1]), None)]
+        blocks = [(slice(0, targets.shape[1]), None)]  # type: ignore[list-item]  # A = 0
     frame_max, frame_sumsq = np.zeros(p), np.zeros(p)
     vertex_max = np.zeros(n_vertices)
     w = coeffs.astype(np.float32)

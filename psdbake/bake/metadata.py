@@ -74,7 +74,8 @@ def driver_block(
     """The ``drivers`` member: ``solver.describe()`` plus the controls' nodes and rests."""
     block = solver.describe()
     controls = []
-    for described, c in zip(block["controls"], binding.controls, strict=True):
+    described_controls: list[dict] = block["controls"]  # type: ignore[assignment]
+    for described, c in zip(described_controls, binding.controls, strict=True):
         entry = dict(described)
         entry["node"] = c.node
         entry["node_name"] = None if c.node is None else rig.skeleton.names[c.node]
@@ -203,7 +204,7 @@ class DriverEvaluator:
         given = [*rotations.values(), *translations.values()]
         if morph_weights is not None:
             given.append(np.atleast_2d(morph_weights))
-        poses = max((len(v) for v in given), default=1)
+        poses = max((np.shape(v)[0] for v in given), default=1)
         values: list[ArrayLike] = []
         for c in self.controls:
             if c["kind"] == "rotation":

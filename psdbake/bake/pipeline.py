@@ -373,7 +373,7 @@ def _target_data(prep: Prepared, enc: Encoding, names: list[str]) -> list[write.
                 )
             )
             attrs["NORMAL"] = dn
-            if mesh.tangents is not None:
+            if mesh.tangents is not None and mesh.normals is not None:
                 attrs["TANGENT"] = tangent_deltas(mesh.normals, mesh.tangents, dn)
         out.append(write.TargetData(name, attrs))
     return out
