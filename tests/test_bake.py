@@ -15,7 +15,7 @@ from gltf_validator import validator_codes
 from test_rig_three import compare_with_three
 
 from psdbake.app.pose import PoseOptions, pose_document
-from psdbake.bake.drivers import ExistingChannel, sample_existing
+from psdbake.bake.channels import ExistingChannel, sample_existing
 from psdbake.bake.metadata import DriverEvaluator
 from psdbake.bake.pipeline import bake_file
 from psdbake.bake.write import read_channel

@@ -16,7 +16,7 @@ sys.path.insert(0, str(ROOT))
 
 from fixtures.chain import BONES, ChainCase, example_rotations, write_case  # noqa: E402
 from fixtures.truth import load_rig, skinning_inputs  # noqa: E402
-from psdbake.bake.drivers import sample_existing  # noqa: E402
+from psdbake.bake.channels import sample_existing  # noqa: E402
 from psdbake.bake.write import read_channel  # noqa: E402
 from psdbake.rig.clips import sample_clip  # noqa: E402
 from psdbake.rig.skeleton import joint_matrices  # noqa: E402

@@ -13,16 +13,15 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.interpolate import CubicHermiteSpline
 
-from psdbake.bake.drivers import (
+from psdbake.bake.channels import (
     ExistingChannel,
     MergedChannel,
     merge_weights,
     narrow,
-    reduce_keys,
     sample_existing,
     sample_existing_derivative,
-    sample_times,
 )
+from psdbake.bake.drivers import reduce_keys, sample_times
 
 F32 = np.float32
 

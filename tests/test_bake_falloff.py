@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 from test_bake import ELBOW, _rig, write_case
 
-from psdbake.bake.drivers import sample_existing
+from psdbake.bake.channels import sample_existing
 from psdbake.bake.metadata import DriverEvaluator
 from psdbake.bake.pipeline import bake_file
 from psdbake.bake.write import read_channel

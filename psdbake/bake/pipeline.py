@@ -277,7 +277,7 @@ def _clip_frames(prep: Prepared, scale: np.ndarray) -> list[ClipFrames]:
 
 def _with_step_edges(clip: Clip, times: np.ndarray) -> np.ndarray:
     """Add the float32 time just before every STEP key, so driver curves jump where the
-    pose does (within one float32 step), as :func:`drivers.merge_weights` makes existing
+    pose does (within one float32 step), as :func:`channels.merge_weights` makes existing
     STEP weights do; a LINEAR curve between two samples would otherwise ramp across it."""
     edges = [c.input[1:] for c in clip.channels if c.interpolation == "STEP"]
     if not edges:

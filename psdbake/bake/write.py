@@ -2,7 +2,7 @@
 
 Everything psdbake adds to a mesh is recorded in ``mesh.extras.psdbake`` (see
 :mod:`psdbake.bake.metadata`): the targets it appended, the weights channels it created or
-widened (with what :func:`psdbake.bake.drivers.narrow` needs to restore a widened one), and
+widened (with what :func:`psdbake.bake.channels.narrow` needs to restore a widened one), and
 which containers it created (``extras``, ``targetNames``, ``mesh.weights``). A re-bake first
 calls :func:`strip_bake`, which returns the document to what it was before psdbake touched
 it, then bakes again, so baking twice never duplicates anything.
@@ -20,12 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from psdbake.bake.drivers import (
-    INTERPOLATIONS,
-    ExistingChannel,
-    merge_weights,
-    sample_existing,
-)
+from psdbake.bake.channels import INTERPOLATIONS, ExistingChannel, merge_weights, sample_existing
 from psdbake.bake.helpers_write import strip_joints_bake
 from psdbake.errors import GltfError
 from psdbake.gltf.accessors import ARRAY_BUFFER, read_accessor

@@ -1,0 +1,49 @@
+"""The shape of the code base: the tree ARCHITECTURE.md describes is the tree on disk, and
+no module or function grows past one screen's worth of reading.
+
+Limits (issue 15): a module in ``psdbake/`` is at most 450 lines, a function at most 80
+(docstring included). ARCHITECTURE.md names every module of the package by its path
+relative to ``psdbake/`` (``gltf/accessors.py``), and names no module that does not exist.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGE = ROOT / "psdbake"
+MAX_MODULE_LINES = 450
+MAX_FUNCTION_LINES = 80
+
+
+def modules() -> list[Path]:
+    return sorted(p for p in PACKAGE.rglob("*.py") if "__pycache__" not in p.parts)
+
+
+@pytest.mark.parametrize("path", modules(), ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_module_and_function_sizes(path: Path) -> None:
+    text = path.read_text(encoding="utf-8")
+    assert len(text.splitlines()) <= MAX_MODULE_LINES, f"{path.name} is over {MAX_MODULE_LINES}"
+    long = [
+        f"{node.name} ({node.end_lineno - node.lineno + 1} lines)"
+        for node in ast.walk(ast.parse(text))
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
+        and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
+    ]
+    assert not long, f"functions over {MAX_FUNCTION_LINES} lines: {long}"
+
+
+def test_architecture_names_every_module() -> None:
+    text = (ROOT / "ARCHITECTURE.md").read_text(encoding="utf-8")
+    on_disk = {
+        str(p.relative_to(PACKAGE))
+        for p in modules()
+        if p.name not in ("__init__.py", "__main__.py")
+    }
+    named = set(re.findall(r"`((?:[a-z_]+/)?[a-z_]+\.py)`", text))
+    assert not on_disk - named, f"ARCHITECTURE.md does not describe {sorted(on_disk - named)}"
+    assert not named - on_disk, f"ARCHITECTURE.md names missing modules {sorted(named - on_disk)}"
