@@ -42,7 +42,7 @@ def problem():
     spec = load_spec(ROOT / "fixtures/elbow/elbow.psd.yaml")
     prep = P.prepare(load(ROOT / "fixtures/elbow/elbow.glb"), spec)
     corr = P._solver_correctives(prep.solver, prep.examples, prep.rig.mesh.vertex_count)
-    frames = P._clip_frames(prep, np.linalg.norm(corr, axis=2).max(axis=1, initial=0.0))
+    frames = P.clip_frames(prep, np.linalg.norm(corr, axis=2).max(axis=1, initial=0.0))
     enc = P._encode(prep, frames, corr)
     n = sum(len(f.times) for f in frames)
     return prep, helper_input(

@@ -45,7 +45,7 @@ def exact_field(glb: Path, spec_path: Path) -> dict:
     """The bake's exact WPSD field and what the candidates need."""
     prep = P.prepare(load(glb), load_spec(spec_path))
     corr = P._solver_correctives(prep.solver, prep.examples, prep.rig.mesh.vertex_count)
-    frames = P._clip_frames(prep, np.linalg.norm(corr, axis=2).max(axis=1, initial=0.0))
+    frames = P.clip_frames(prep, np.linalg.norm(corr, axis=2).max(axis=1, initial=0.0))
     got: dict = {}
     original = encode_wpsd.choose_basis
 

@@ -15,7 +15,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from psdbake.bake import normals
-from psdbake.bake.pipeline import _largest_moves, bake_file
+from psdbake.bake.frames import largest_moves as _largest_moves
+from psdbake.bake.pipeline import bake_file
 from psdbake.bake.sculpts import map_positions, read_positions
 from psdbake.errors import SculptError
 from psdbake.gltf.container import build_glb, glb_parts

@@ -1,0 +1,159 @@
+"""The verify stage: the bake's error measured against its contract, and its warnings.
+
+The tolerance (model units) bounds the max vertex error of what was written (float32,
+reduced curves) against the exact PSD / WPSD result at every sampled frame; the example
+residuals say how far each example's baked result is from its sculpt at its own pose.
+A bake that misses the tolerance it was given fails (exit 1) after its report is built.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from psdbake.bake import sculpt_checks
+from psdbake.bake.encode import Encoding
+from psdbake.bake.examples import (
+    residual,
+)
+from psdbake.bake.report import BakeReport, ClipReport, ExampleReport
+from psdbake.bake.state import ClipFrames, Prepared
+from psdbake.bake.threads import worker_count
+from psdbake.errors import BakeFailed
+
+#: driver weights outside [-WEIGHT_SLACK, 1 + WEIGHT_SLACK] are reported
+WEIGHT_SLACK = 0.5
+#: targets beyond which some engines' fixed morph paths drop targets (glTF's minimum of
+#: 8 morphed attributes; three.js WebGL1 and older engines)
+ENGINE_TARGET_LIMIT = 8
+
+
+def check_contract(prep: Prepared, enc: Encoding, report: BakeReport) -> None:
+    """Dead correctives warned; lost WPSD correctives (unless accepted) and a bake error
+    over the tolerance fail with the report attached (:class:`ReportedFailure`)."""
+    spec = prep.spec
+    if spec.solver.method == "psd":
+        report.warnings += sculpt_checks.dead_correctives(
+            [e.name for e in prep.examples], enc.frame_weights, len(prep.clips)
+        )
+    lost = []
+    if report.method == "wpsd":
+        # a basis over the tolerance (auto, budget-bound) misses the examples by its own
+        # error, already reported and warned: only what exceeds that is a lost corrective
+        over = enc.exact_error if enc.exact_error > prep.tolerance else 0.0
+        lost = sculpt_checks.lost_correctives(report, prep.tolerance + over, spec)
+    report.warnings += lost
+    if lost and spec.output.lost_correctives == "fail":
+        more = f" (and {len(lost) - 1} more examples)" if len(lost) > 1 else ""
+        raise ReportedFailure(f"{lost[0]}{more}", report)
+    if report.max_bake_error > prep.tolerance and spec.output.tolerance != "auto":
+        raise ReportedFailure(
+            f"baked result is {report.max_bake_error:.3g} from exact "
+            f"{spec.solver.method.upper()}, over the tolerance "
+            f"{prep.tolerance:.3g}",
+            report,
+        )
+
+
+class ReportedFailure(BakeFailed):
+    """A failed bake (exit 1) that still has its report (``report.error`` says why), so
+    ``--report`` and ``--json`` can explain the failure."""
+
+    def __init__(self, message: str, report: BakeReport) -> None:
+        super().__init__(message)
+        self.report = report
+        report.ok, report.error = False, message
+
+
+def clip_errors(
+    enc: Encoding, baked: list[np.ndarray], reports: list[ClipReport], frames: list[ClipFrames]
+) -> None:
+    """Per clip: max vertex error (and per frame) and RMS vertex error over its samples and
+    the support vertices (the vertices any example moves), of the baked curves against
+    exact."""
+    if not baked:
+        return
+    errors = enc.error_of(np.concatenate(baked))
+    offset, count = 0, max(enc.support.size, 1)
+    for report, f in zip(reports, frames, strict=True):
+        part = slice(offset, offset + report.samples)
+        report.max_error = float(errors.frame_max[part].max(initial=0.0))
+        report.frame_times, report.frame_errors = f.times.tolist(), errors.frame_max[part].tolist()
+        report.rms_error = float(np.sqrt(errors.frame_sumsq[part].sum() / (report.samples * count)))
+        offset += report.samples
+
+
+def weight_range(w: np.ndarray) -> tuple[float, float]:
+    return (float(w.min(initial=0.0)), float(w.max(initial=0.0)))
+
+
+def example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
+    """Residual at each example's pose of the baked targets (float32) driven by the
+    example's exact target weights, against the sculpt. The examples are independent and
+    each is computed the same way on any thread: :func:`worker_count` threads take them."""
+    mesh = prep.rig.mesh
+    stored = enc.targets.astype(np.float32).astype(np.float64)
+    offset = 0 if prep.solver.rest_index is None else 1
+
+    def one(k: int) -> ExampleReport:
+        e = prep.examples[k]
+        delta = np.zeros((mesh.vertex_count, 3))
+        if enc.support.size:
+            delta[enc.support] = np.tensordot(enc.example_weights[k + offset], stored, axes=1)
+        inv = e.inversion
+        return ExampleReport(
+            name=e.name,
+            source=e.source,
+            residual=residual(prep.rig, e, delta),
+            vertices_touched=int(np.any(e.corrective != 0, axis=1).sum()),
+            regularized_vertices=0 if inv is None else int(inv.regularized.size),
+            worst_condition=None
+            if inv is None
+            else float(np.max(inv.condition[np.isfinite(inv.condition)], initial=1.0)),
+        )
+
+    workers = worker_count()
+    if workers > 1 and len(prep.examples) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            return list(pool.map(one, range(len(prep.examples))))
+    return [one(k) for k in range(len(prep.examples))]
+
+
+def collect_warnings(prep: Prepared, report: BakeReport) -> None:
+    for e in report.examples:
+        if e.regularized_vertices:
+            report.warnings.append(
+                f"example {e.name!r}: {e.regularized_vertices} vertices have a near-singular "
+                f"skin blend (worst condition {e.worst_condition:.3g}); their corrective was "
+                "regularized"
+            )
+        if e.residual > prep.tolerance and report.method == "psd":
+            report.warnings.append(
+                f"example {e.name!r}: the baked mesh is {e.residual:.3g} from the sculpt at "
+                f"its pose (tolerance {prep.tolerance:.3g}); see the inversion warnings"
+            )
+    for c in report.clips if report.method == "psd" else ():  # wpsd weights are a basis
+        lo, hi = c.weight_range
+        if lo < -WEIGHT_SLACK or hi > 1 + WEIGHT_SLACK:
+            report.warnings.append(
+                f"clip {c.name!r}: driver weights reach [{lo:.3g}, {hi:.3g}], far outside "
+                "[0, 1]: examples close together for this sigma ring between them; consider "
+                "solver.clamp, examples farther apart, or a different sigma"
+            )
+    if report.max_bake_error > prep.tolerance:  # only with tolerance: auto (else it fails)
+        worst = max(report.clips, key=lambda c: c.max_error)
+        report.warnings.append(
+            f"the baked result is {report.max_bake_error:.3g} from exact "
+            f"{report.method.upper()} (clip {worst.name!r}, RMS {worst.rms_error:.3g}), over "
+            f"1e-4 of the bounding-box diagonal ({prep.tolerance:.3g}) with "
+            f"{report.targets_added} targets (output.max_targets "
+            f"{prep.spec.output.max_targets}; no encoding with as many targets does better "
+            f"than {report.encoding_bound:.3g}): raise output.max_targets"
+        )
+    if report.total_targets > ENGINE_TARGET_LIMIT:
+        report.warnings.append(
+            f"mesh {report.mesh!r} now has {report.total_targets} morph targets; engines "
+            f"limited to {ENGINE_TARGET_LIMIT} active targets (the glTF minimum, WebGL1 "
+            "paths) may drop some; three.js (WebGL2) and Babylon.js have no fixed cap"
+        )
