@@ -113,7 +113,8 @@ def inspect(
     ),
 ) -> None:
     """Show meshes, morph targets, skins (joint trees) and animations of a glTF file."""
-    from psdbake.app.inspect import render, summarize
+    from psdbake.app.inspect import summarize
+    from psdbake.app.inspect_view import render
 
     with _reporting(ctx):
         try:
