@@ -16,18 +16,16 @@ from __future__ import annotations
 
 import json
 import sys
-import traceback
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 import typer
 
 from psdbake.app.diff import DEFAULT_TOLERANCE
 from psdbake.app.pose import PoseOptions, pose_document, write_pose
+from psdbake.app.reporting import console, failed_json, hoist_debug, reporting, usage_error
 from psdbake.bake.sculpts import writable_suffixes
-from psdbake.errors import EXIT_FAILED, EXIT_INPUT, BakeFailed, PsdbakeError
+from psdbake.errors import EXIT_FAILED
 from psdbake.gltf.document import Document, load
 from psdbake.gltf.extensions import UnsupportedExtensionError
 from psdbake.gltf.extensions import describe as describe_unreadable
@@ -41,13 +39,6 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
-
-
-def _console():
-    """A rich console (imported here: rich is slow to import and --version needs none)."""
-    from rich.console import Console
-
-    return Console()
 
 
 def _version(value: bool) -> None:
@@ -70,37 +61,6 @@ def root(
     ctx.obj = {"debug": debug}
 
 
-@contextmanager
-def _reporting(ctx: typer.Context) -> Iterator[None]:
-    """Map library errors to one stderr line and an exit code (see the module docstring)."""
-    debug = bool((ctx.obj or {}).get("debug"))
-    try:
-        yield
-    except PsdbakeError as error:
-        if debug:
-            traceback.print_exc()
-        else:
-            typer.echo("psdbake: " + " ".join(str(error).split("\n")), err=True)
-        raise typer.Exit(error.exit_code) from None
-    except (typer.Exit, typer.Abort, KeyboardInterrupt):
-        raise
-    except Exception as error:  # a bug: never a bare traceback without --debug
-        if debug:
-            raise
-        typer.echo(
-            f"psdbake: internal error: {type(error).__name__}: {error} "
-            "(rerun with --debug for the traceback)",
-            err=True,
-        )
-        raise typer.Exit(EXIT_FAILED) from None
-
-
-def _usage_error(message: str) -> NoReturn:
-    """A usage error found after parsing: one stderr line, exit 2 (like click's own)."""
-    typer.echo(f"psdbake: {message}", err=True)
-    raise typer.Exit(EXIT_INPUT)
-
-
 @app.command()
 def inspect(
     ctx: typer.Context,
@@ -116,7 +76,7 @@ def inspect(
     from psdbake.app.inspect import summarize
     from psdbake.app.inspect_view import render
 
-    with _reporting(ctx):
+    with reporting(ctx):
         try:
             doc = load(file)
         except UnsupportedExtensionError as error:
@@ -130,7 +90,7 @@ def inspect(
         if as_json:
             typer.echo(json.dumps(summary.to_json(), indent=2))
         else:
-            _console().print(render(summary))
+            console().print(render(summary))
             if doc.decoded:
                 typer.echo(f"geometry decoded on read from {', '.join(doc.decoded)}")
 
@@ -143,7 +103,7 @@ def _inspect_curves(doc: Document, file: Path, as_json: bool) -> None:
     if as_json:
         typer.echo(json.dumps({"psdbake_curves": 1, "file": str(file), "curves": rows}, indent=2))
     elif rows:
-        _console().print(render_curves(rows))
+        console().print(render_curves(rows))
     else:
         typer.echo(f"{file}: no psdbake driver curves (no baked mesh with weights channels)")
 
@@ -199,7 +159,7 @@ def pose(
     ),
 ) -> None:
     """Write a mesh posed at a clip time and/or with joint rotations (OBJ, NPY or GLB)."""
-    with _reporting(ctx):
+    with reporting(ctx):
         joints = dict(parse_joint_override(text) for text in joint or [])
         # Options left unset keep PoseOptions' own defaults (one place for them).
         given: dict[str, Any] = {
@@ -230,7 +190,7 @@ def init(
     """Write a starter spec (controls, one example, its pose command) that check accepts."""
     from psdbake.app.init import write_starter
 
-    with _reporting(ctx):
+    with reporting(ctx):
         starter, sculpt = write_starter(load(file), str(file), out, mesh=mesh, force=force)
         typer.echo(f"wrote {out}: {starter.spec.count('- joint:')} controls, 1 example")
         if sculpt is not None:
@@ -276,8 +236,6 @@ def bake(
 
     Exit 0 success, 1 bake failed (manifest: any job failed), 2 usage or input error.
     """
-    from psdbake.app import buildtools
-
     if manifest is not None:
         given = [
             name
@@ -291,67 +249,65 @@ def bake(
             if value is not None
         ]
         if given:
-            _usage_error(
+            usage_error(
                 f"bake: --manifest cannot be combined with {', '.join(given)} "
                 "(give report and depfile per job in the manifest)"
             )
-        with _reporting(ctx):
-            job_list = buildtools.load_manifest(manifest)
-
-            def progress(result: buildtools.JobResult) -> None:
-                if not quiet and not as_json:
-                    typer.echo(
-                        f"psdbake: [{result.status}] {result.name} ({result.seconds:.1f} s)",
-                        err=True,
-                    )
-
-            results = buildtools.run_jobs(job_list, jobs, force=force, on_done=progress)
-            for result in results:
-                for warning in result.warnings:
-                    typer.echo(f"psdbake: warning: {result.name}: {warning}", err=True)
-                if not result.ok:
-                    typer.echo(f"psdbake: {result.name}: {result.message}", err=True)
-            if as_json:
-                typer.echo(json.dumps(buildtools.results_json(results), indent=2))
-            elif not quiet:
-                _console().print(buildtools.render_results(results))
-        if not all(r.ok for r in results):
-            raise typer.Exit(EXIT_FAILED)
+        _bake_manifest(ctx, manifest, jobs, force=force, quiet=quiet, as_json=as_json)
         return
     missing = [
         name for name, value in (("IN", file), ("SPEC", spec), ("-o OUT", out)) if value is None
     ]
     if missing:
-        _usage_error(
+        usage_error(
             f"bake: missing {' and '.join(missing)} (or give --manifest M.yaml); "
             "see psdbake bake -h"
         )
     assert file is not None and spec is not None and out is not None
+    from psdbake.app import buildtools
     from psdbake.app.views import bake_progress, render_report
 
-    with _reporting(ctx), bake_progress(enabled=not quiet) as on_stage, _failed_json(as_json):
+    with reporting(ctx), bake_progress(enabled=not quiet) as on_stage, failed_json(as_json):
         result = buildtools.bake_outputs(
             file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage
         )
-    with _reporting(ctx):
+    with reporting(ctx):
         for warning in result.warnings:
             typer.echo(f"psdbake: warning: {warning}", err=True)
         if as_json:
             typer.echo(json.dumps(result.to_json(), indent=2))
         elif not quiet:
-            _console().print(render_report(result))
+            console().print(render_report(result))
 
 
-@contextmanager
-def _failed_json(enabled: bool) -> Iterator[None]:
-    """A failed bake (exit 1) that has its report still prints it with ``--json``."""
-    try:
-        yield
-    except BakeFailed as failure:
-        failed = getattr(failure, "report", None)
-        if enabled and failed is not None:
-            typer.echo(json.dumps(failed.to_json(), indent=2))
-        raise
+def _bake_manifest(
+    ctx: typer.Context, manifest: Path, jobs: int, *, force: bool, quiet: bool, as_json: bool
+) -> None:
+    """``bake --manifest``: every job in ``jobs`` processes; exit 1 when any job failed."""
+    from psdbake.app import buildtools
+
+    with reporting(ctx):
+        job_list = buildtools.load_manifest(manifest)
+
+        def progress(result: buildtools.JobResult) -> None:
+            if not quiet and not as_json:
+                typer.echo(
+                    f"psdbake: [{result.status}] {result.name} ({result.seconds:.1f} s)",
+                    err=True,
+                )
+
+        results = buildtools.run_jobs(job_list, jobs, force=force, on_done=progress)
+        for result in results:
+            for warning in result.warnings:
+                typer.echo(f"psdbake: warning: {result.name}: {warning}", err=True)
+            if not result.ok:
+                typer.echo(f"psdbake: {result.name}: {result.message}", err=True)
+        if as_json:
+            typer.echo(json.dumps(buildtools.results_json(results), indent=2))
+        elif not quiet:
+            console().print(buildtools.render_results(results))
+    if not all(r.ok for r in results):
+        raise typer.Exit(EXIT_FAILED)
 
 
 @app.command()
@@ -382,7 +338,7 @@ def diff(
     """
     from psdbake.app.diff import diff_files
 
-    with _reporting(ctx):
+    with reporting(ctx):
         result = diff_files(a, b, tol=tol, ignore=ignore or ())
         if as_json:
             typer.echo(json.dumps(result.to_json(), indent=2))
@@ -402,11 +358,11 @@ def check(
     from psdbake.app.views import render_check
     from psdbake.bake.pipeline import check_file
 
-    with _reporting(ctx):
+    with reporting(ctx):
         prepared = check_file(file, spec)
         for warning in prepared.warnings:
             typer.echo(f"psdbake: warning: {warning}", err=True)
-        _console().print(render_check(prepared))
+        console().print(render_check(prepared))
 
 
 @app.command()
@@ -432,7 +388,7 @@ def plot(
     """Draw the driver curves of a bake (and its error per frame) into a PNG (matplotlib)."""
     from psdbake.app.plot import write_plot
 
-    with _reporting(ctx):
+    with reporting(ctx):
         typer.echo(f"wrote {write_plot(file, out, clip=clip, report_path=report)}")
 
 
@@ -451,24 +407,15 @@ def preview(
     """Write one self-contained HTML page that plays the bake next to LBS (three.js)."""
     from psdbake.app.preview import write_preview
 
-    with _reporting(ctx):
+    with reporting(ctx):
         written = write_preview(file, out, original=original, report_path=report)
         typer.echo(f"wrote {written} ({written.stat().st_size:,} bytes)")
-
-
-def _hoist_debug(argv: list[str]) -> list[str]:
-    """``--debug`` anywhere before a ``--`` moves in front of the command (a global option
-    that people type after the command too)."""
-    end = argv.index("--") if "--" in argv else len(argv)
-    if "--debug" not in argv[:end]:
-        return argv
-    return ["--debug"] + [a for a in argv[:end] if a != "--debug"] + argv[end:]
 
 
 def main() -> None:
     """Console-script entry point (``psdbake`` and ``python -m psdbake``)."""
     # standalone mode: exits with the command's status
-    app(args=_hoist_debug(sys.argv[1:]), prog_name="psdbake")
+    app(args=hoist_debug(sys.argv[1:]), prog_name="psdbake")
 
 
 if __name__ == "__main__":

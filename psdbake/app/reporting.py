@@ -1,0 +1,79 @@
+"""How the command line reports: one stderr line and an exit code per error, usage errors,
+``--json`` output of a failed bake, and ``--debug`` accepted after the command.
+
+Errors: a :class:`~psdbake.errors.PsdbakeError` prints one line ``psdbake: <message>`` on
+stderr (the message names the file) and exits with ``error.exit_code`` (2 for input errors,
+1 for a failed bake); any other exception is a bug and prints one ``internal error`` line
+(exit 1). ``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import json
+import traceback
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import NoReturn
+
+import typer
+
+from psdbake.errors import EXIT_FAILED, EXIT_INPUT, BakeFailed, PsdbakeError
+
+
+def console():
+    """A rich console (imported here: rich is slow to import and --version needs none)."""
+    from rich.console import Console
+
+    return Console()
+
+
+@contextmanager
+def reporting(ctx: typer.Context) -> Iterator[None]:
+    """Map library errors to one stderr line and an exit code (see the module docstring)."""
+    debug = bool((ctx.obj or {}).get("debug"))
+    try:
+        yield
+    except PsdbakeError as error:
+        if debug:
+            traceback.print_exc()
+        else:
+            typer.echo("psdbake: " + " ".join(str(error).split("\n")), err=True)
+        raise typer.Exit(error.exit_code) from None
+    except (typer.Exit, typer.Abort, KeyboardInterrupt):
+        raise
+    except Exception as error:  # a bug: never a bare traceback without --debug
+        if debug:
+            raise
+        typer.echo(
+            f"psdbake: internal error: {type(error).__name__}: {error} "
+            "(rerun with --debug for the traceback)",
+            err=True,
+        )
+        raise typer.Exit(EXIT_FAILED) from None
+
+
+def usage_error(message: str) -> NoReturn:
+    """A usage error found after parsing: one stderr line, exit 2 (like click's own)."""
+    typer.echo(f"psdbake: {message}", err=True)
+    raise typer.Exit(EXIT_INPUT)
+
+
+@contextmanager
+def failed_json(enabled: bool) -> Iterator[None]:
+    """A failed bake (exit 1) that has its report still prints it with ``--json``."""
+    try:
+        yield
+    except BakeFailed as failure:
+        failed = getattr(failure, "report", None)
+        if enabled and failed is not None:
+            typer.echo(json.dumps(failed.to_json(), indent=2))
+        raise
+
+
+def hoist_debug(argv: list[str]) -> list[str]:
+    """``--debug`` anywhere before a ``--`` moves in front of the command (a global option
+    that people type after the command too)."""
+    end = argv.index("--") if "--" in argv else len(argv)
+    if "--debug" not in argv[:end]:
+        return argv
+    return ["--debug"] + [a for a in argv[:end] if a != "--debug"] + argv[end:]
