@@ -272,15 +272,8 @@ def invert_lbs_many(
     float64 arrays to write the deltas into (returned as the deltas), else new ones.
     """
     mats = np.asarray(joint_mats, dtype=np.float64)
-    n_ex = len(sculpts)
-    if mats.ndim != 4 or mats.shape[0] != n_ex or len(positions) != n_ex:
-        raise ValueError(f"{n_ex} sculpts, {len(positions)} positions, mats {mats.shape}")
-    n = np.asarray(joints).shape[0]
-    for sc, p in zip(sculpts, positions, strict=True):
-        if sc.shape != (n, 3) or p.shape != (n, 3):
-            raise ValueError(f"sculpt {sc.shape} and positions {p.shape} differ from ({n}, 3)")
-    if not cond_limit > 1:
-        raise ValueError(f"cond_limit must be > 1, got {cond_limit}")
+    n_ex, n = len(sculpts), np.asarray(joints).shape[0]
+    _check_many(sculpts, positions, mats, n, cond_limit)
     influence = influence_matrix(joints, weights, mats.shape[1])
     chunk = max(1, int(chunk or MANY_ROWS // max(n_ex, 1)))
     stacked = np.ascontiguousarray(mats[:, :, :3, :].transpose(1, 0, 2, 3)).reshape(
@@ -319,17 +312,45 @@ def invert_lbs_many(
             maxima = list(pool.map(block, starts))
     else:
         maxima = [block(s) for s in starts]
+    return _many_results(deltas, conditions, maxima, cond_limit)
+
+
+def _check_many(
+    sculpts: Sequence[np.ndarray],
+    positions: Sequence[np.ndarray],
+    mats: np.ndarray,
+    n: int,
+    cond_limit: float,
+) -> None:
+    """ValueError (a caller bug) unless E sculpts, positions (n, 3) and (E, J, 4, 4) agree."""
+    n_ex = len(sculpts)
+    if mats.ndim != 4 or mats.shape[0] != n_ex or len(positions) != n_ex:
+        raise ValueError(f"{n_ex} sculpts, {len(positions)} positions, mats {mats.shape}")
+    for sc, p in zip(sculpts, positions, strict=True):
+        if sc.shape != (n, 3) or p.shape != (n, 3):
+            raise ValueError(f"sculpt {sc.shape} and positions {p.shape} differ from ({n}, 3)")
+    if not cond_limit > 1:
+        raise ValueError(f"cond_limit must be > 1, got {cond_limit}")
+
+
+def _many_results(
+    deltas: list[np.ndarray],
+    conditions: list[np.ndarray],
+    maxima: list[tuple[np.ndarray, np.ndarray]],
+    cond_limit: float,
+) -> list[tuple[np.ndarray, InversionReport]]:
+    """(delta, report) per example from the per-chunk (damped, zero-delta) residual maxima."""
     damped_max = np.max([m[0] for m in maxima], axis=0, initial=0.0) if maxima else None
     zero_max = np.max([m[1] for m in maxima], axis=0, initial=0.0) if maxima else None
     results = []
-    for k in range(n_ex):
+    for k, (delta, condition) in enumerate(zip(deltas, conditions, strict=True)):
         report = InversionReport(
-            vertex_count=n,
+            vertex_count=len(condition),
             cond_limit=float(cond_limit),
-            condition=conditions[k],
-            regularized=np.flatnonzero(conditions[k] > cond_limit),
+            condition=condition,
+            regularized=np.flatnonzero(condition > cond_limit),
             max_residual=0.0 if damped_max is None else float(damped_max[k]),
             zero_residual=0.0 if zero_max is None else float(zero_max[k]),
         )
-        results.append((deltas[k], report))
+        results.append((delta, report))
     return results
