@@ -44,6 +44,8 @@ def test_architecture_names_every_module() -> None:
         for p in modules()
         if p.name not in ("__init__.py", "__main__.py")
     }
-    named = set(re.findall(r"`((?:[a-z_]+/)?[a-z_]+\.py)`", text))
+    # Module paths relative to psdbake/ (`gltf/accessors.py`, `errors.py`); other files
+    # the page mentions (tests/..., pyproject.toml) are not modules of the package.
+    named = set(re.findall(r"`((?:gltf/|rig/|psd/|bake/|app/)?[a-z_]+\.py)`", text))
     assert not on_disk - named, f"ARCHITECTURE.md does not describe {sorted(on_disk - named)}"
     assert not named - on_disk, f"ARCHITECTURE.md names missing modules {sorted(named - on_disk)}"
