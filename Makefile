@@ -58,14 +58,14 @@ fixtures: $(STAMP)
 	$(BIN)/python fixtures/make_fixtures.py
 
 bench: $(DEVSTAMP)
-	$(BIN)/python bench/run.py
+	$(BIN)/python -m bench.run
 
 quality: $(DEVSTAMP)
-	$(BIN)/python bench/quality.py
+	$(BIN)/python -m bench.quality
 
 # Helper-joint bake (output.encoding: joints) on Fox, CesiumMan and the procedural rigs.
 quality-helpers: $(DEVSTAMP)
-	$(BIN)/python bench/quality_helpers.py
+	$(BIN)/python -m bench.quality_helpers
 
 # Regenerate the golden bakes in tests/goldens/ (only for an intended change of output:
 # see docs/build-systems.md), then review `git diff --stat tests/goldens` and commit.

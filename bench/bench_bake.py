@@ -1,6 +1,6 @@
 """End-to-end bake benchmark: ``psdbake bake`` against the I/O floor, plus a scaling table.
 
-Not a test. ``python bench/bench_bake.py [--quick] [--repeat N] [--profile] [--json F]
+Not a test. ``python -m bench.bench_bake [--quick] [--repeat N] [--profile] [--json F]
 [--no-wpsd] [--no-scaling] [--big]``; ``main()`` is what ``bench/run.py`` calls.
 
 **Rig** (issue 11): the random-pose chain tube of :mod:`fixtures.chain`, 500,250 vertices
@@ -40,9 +40,6 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 BENCH = Path(__file__).resolve().parent
-for p in (str(ROOT), str(BENCH)):
-    if p not in sys.path:
-        sys.path.insert(0, p)
 
 OUT = BENCH / "out"
 GOALS = {"psd": 2.0, "wpsd": 5.0}  # issue 11: bake wall / floor wall
@@ -75,7 +72,7 @@ def chain_case(vertices: int, examples: int, *, clip_seconds: float = 10.0) -> d
         # In a child: a child's ru_maxrss counts the memory of the process it was forked
         # from, so the bench itself must stay small.
         code = (
-            "import sys; from pathlib import Path; sys.path.insert(0, sys.argv[1]); "
+            "import sys; from pathlib import Path; "
             "from fixtures.chain import ChainCase, write_case; "
             "write_case(Path(sys.argv[2]), ChainCase(vertices=int(sys.argv[3]), primitives=2, "
             "examples=int(sys.argv[4]), clip_seconds=float(sys.argv[5])), kernel='gaussian')"
@@ -87,7 +84,7 @@ def chain_case(vertices: int, examples: int, *, clip_seconds: float = 10.0) -> d
 
 
 def big_case(quick: bool) -> dict[str, Path]:
-    import make_big_rig
+    from bench import make_big_rig
 
     size = make_big_rig.QUICK if quick else make_big_rig.FULL
     paths = make_big_rig.write_case(OUT / ("big_quick" if quick else "big"), size)
@@ -270,7 +267,7 @@ def _median(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 def machine() -> dict[str, Any]:
     """bench_core's machine description plus pygltflib's version and the load average."""
-    from bench_core import machine as core_machine
+    from bench.bench_core import machine as core_machine
 
     try:
         gltf = version("pygltflib")

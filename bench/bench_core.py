@@ -1,6 +1,6 @@
 """Solver-core benchmark: PSD and WPSD build + evaluate, against two baselines.
 
-Not a test. ``python bench/bench_core.py [--quick]`` prints a Markdown table; ``main()`` is
+Not a test. ``python -m bench.bench_core [--quick]`` prints a Markdown table; ``main()`` is
 what ``bench/run.py`` calls. Every measurement runs in its own subprocess (fresh process,
 so ``ru_maxrss`` is per run) and reports:
 
@@ -40,8 +40,6 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 N_CONTROLS = 16
 POSE_BATCH = 10  # scipy baseline: poses per call

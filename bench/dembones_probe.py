@@ -1,6 +1,6 @@
 """Why the helper fit is psdbake's own: Dem Bones (py-dem-bones 0.13.1) on the same problem.
 
-`python bench/dembones_probe.py` (needs `pip install py-dem-bones`; not a dependency).
+`python -m bench.dembones_probe` (needs `pip install py-dem-bones`; not a dependency).
 The elbow fixture's PSD spec (fixtures/elbow/elbow.psd.yaml): the exact corrected mesh at
 every clip sample and example pose (175 frames, 192 moved vertices) is given to Dem Bones'
 solver (Le & Deng's SSDR) with the rig's 2 bones locked (``lockM``) at their joint matrices
@@ -17,23 +17,21 @@ applies. psdbake takes each helper's weight out of its parent's, so it does.
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from psdbake.bake import pipeline as P
+from psdbake.bake.helpers import fit_helpers
+from psdbake.bake.helpers_bake import fit_poses, frame_deltas, helper_input
+from psdbake.bake.spec import load_spec
+from psdbake.gltf.document import load
+from psdbake.rig.skeleton import joint_matrices
+from psdbake.rig.skinning import lbs
 
-from psdbake.bake import pipeline as P  # noqa: E402
-from psdbake.bake.helpers import fit_helpers  # noqa: E402
-from psdbake.bake.helpers_bake import fit_poses, frame_deltas, helper_input  # noqa: E402
-from psdbake.bake.spec import load_spec  # noqa: E402
-from psdbake.gltf.document import load  # noqa: E402
-from psdbake.rig.skeleton import joint_matrices  # noqa: E402
-from psdbake.rig.skinning import lbs  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 K = 4
 

@@ -27,17 +27,12 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-from fixtures.rigs import (  # noqa: E402
+from fixtures.rigs import (
     FLOAT,
     IDENTITY_QUAT,
     Channel,
@@ -52,6 +47,8 @@ from fixtures.rigs import (  # noqa: E402
     to_gltf,
     tube,
 )
+
+ROOT = Path(__file__).resolve().parent.parent
 
 X, Y, Z = np.eye(3)
 CONTROL_BONES = (2, 5, 8, 11)  # 1-based joint numbers on each chain used as controls

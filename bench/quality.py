@@ -30,7 +30,7 @@ on the chain rig (``bench/out/quality/defaults.md`` / ``defaults.json``).
 
 Outputs: ``bench/out/quality/results.json`` (every configuration), ``tables.md`` (the
 tables of bench/README.md), plots in ``bench/plots/`` (matplotlib optional).
-Run: ``.venv/bin/python bench/quality.py [--quick]``.
+Run: ``.venv/bin/python -m bench.quality [--quick]``.
 """
 
 from __future__ import annotations
@@ -38,7 +38,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 import warnings
 from collections.abc import Callable
@@ -48,27 +47,24 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from bench import quality_rigs as qr
+from fixtures import rigs as fr
+from fixtures.truth import Bulge, FixtureRig, load_rig, skinning_inputs, truth_pose
+from psdbake.bake.spec import SolverSpec
+from psdbake.errors import PsdbakeError
+from psdbake.psd import wpsd
+from psdbake.psd.pose_space import Control, PoseSpace
+from psdbake.psd.solve import IllConditionedWarning
+from psdbake.psd.solve import build as psd_build
+from psdbake.psd.solve import solve as psd_solve
+from psdbake.rig.skinning import apply_blend, blend_matrices, invert_lbs
+
 ROOT = Path(__file__).resolve().parent.parent
-for p in (ROOT, ROOT / "bench"):
-    if str(p) not in sys.path:
-        sys.path.insert(0, str(p))
-
-import quality_rigs as qr  # noqa: E402
-
-from fixtures import rigs as fr  # noqa: E402
-from fixtures.truth import Bulge, FixtureRig, load_rig, skinning_inputs, truth_pose  # noqa: E402
-from psdbake.errors import PsdbakeError  # noqa: E402
-from psdbake.psd import wpsd  # noqa: E402
-from psdbake.psd.pose_space import Control, PoseSpace  # noqa: E402
-from psdbake.psd.solve import IllConditionedWarning  # noqa: E402
-from psdbake.psd.solve import build as psd_build  # noqa: E402
-from psdbake.psd.solve import solve as psd_solve  # noqa: E402
-from psdbake.rig.skinning import apply_blend, blend_matrices, invert_lbs  # noqa: E402
 
 OUT = ROOT / "bench" / "out" / "quality"
 PLOTS = ROOT / "bench" / "plots"
 
-RIDGE = 1e-8  # the spec's default regularization
+RIDGE = SolverSpec.model_fields["regularization"].default  # the spec's, not a copy
 KERNELS = ["gaussian", "inverse_multiquadric", "wendland", "thin_plate", "cubic", "linear"]
 SIGMA_RULES = ["mean", "0.5mean", "2mean", "nn"]
 PARAMS = ["rotvec", "swing_twist", "quaternion"]
@@ -1290,7 +1286,7 @@ def main(argv: list[str] | None = None) -> None:
             default=float,
         )
     print(text)
-    import quality_defaults  # falloff / normalization / defaults on real rigs + the chain
+    from bench import quality_defaults  # falloff / normalization / defaults on real rigs + the chain
 
     print(quality_defaults.run(datas, quick=args.quick), flush=True)
     if not args.quick and len(datas) == len(CASES):

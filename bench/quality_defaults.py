@@ -24,7 +24,6 @@ beyond BOUND_FACTOR times their largest example corrective (+ 1e-5 of the diagon
 from __future__ import annotations
 
 import json
-import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -32,13 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-for p in (ROOT, ROOT / "bench"):
-    if str(p) not in sys.path:
-        sys.path.insert(0, str(p))
+from bench import quality_real as real
+from bench.quality_real import BOUND_FACTOR, ChainRig, Poses
 
-import quality_real as real  # noqa: E402
-from quality_real import BOUND_FACTOR, ChainRig, Poses  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 OUT = ROOT / "bench" / "out" / "quality"
 #: vertices whose largest example corrective is below this fraction of the diagonal are
@@ -373,7 +369,7 @@ def run(proc_datas: dict | None = None, quick: bool = False, chain: bool = True)
 def main(argv: list[str] | None = None) -> None:
     import argparse
 
-    import quality
+    from bench import quality
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="the defaults only")

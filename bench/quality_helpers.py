@@ -1,6 +1,6 @@
 """Helper-joint bake (output.encoding: joints) against the truth, LBS and the morph bake.
 
-`python bench/quality_helpers.py [--quick]` (`make quality-helpers`). For each rig:
+`python -m bench.quality_helpers [--quick]` (`make quality-helpers`). For each rig:
 
 - **Fox, CesiumMan** (Khronos samples in ../shared/gltf-samples; skipped when absent): the
   truth is dual-quaternion skinning (fixtures/truth.py, no bulge). Examples are the even
@@ -29,21 +29,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import yaml
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from fixtures.sculpts import TABLES
+from fixtures.truth import lbs_pose, load_rig, truth_pose
+from psdbake.bake.pipeline import bake_file
+from psdbake.rig.clips import sample_clip
+from psdbake.rig.evaluate import pose_mesh_frames
 
-from fixtures.sculpts import TABLES  # noqa: E402
-from fixtures.truth import lbs_pose, load_rig, truth_pose  # noqa: E402
-from psdbake.bake.pipeline import bake_file  # noqa: E402
-from psdbake.rig.clips import sample_clip  # noqa: E402
-from psdbake.rig.evaluate import pose_mesh_frames  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 OUT = ROOT / "bench" / "out" / "quality_helpers"
 PLOTS = ROOT / "bench" / "plots"

@@ -25,23 +25,19 @@ it.
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-ROOT = Path(__file__).resolve().parent.parent
-for p in (ROOT, ROOT / "bench"):
-    if str(p) not in sys.path:
-        sys.path.insert(0, str(p))
+from fixtures.truth import dqs, load_rig
+from psdbake.psd.pose_space import Control, PoseSpace
+from psdbake.rig.clips import sample_clip
+from psdbake.rig.skeleton import NodePose, joint_matrices
+from psdbake.rig.skinning import apply_blend, blend_matrices, invert_lbs
 
-from fixtures.truth import dqs, load_rig  # noqa: E402
-from psdbake.psd.pose_space import Control, PoseSpace  # noqa: E402
-from psdbake.rig.clips import sample_clip  # noqa: E402
-from psdbake.rig.skeleton import NodePose, joint_matrices  # noqa: E402
-from psdbake.rig.skinning import apply_blend, blend_matrices, invert_lbs  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 SAMPLES = ROOT.parent / "shared" / "gltf-samples"
 #: the bound of item 2 of issue 9: posed displacement <= factor * largest posed corrective

@@ -23,16 +23,13 @@ benchmark's held-out and far poses.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+from fixtures import rigs as fr
 
-from fixtures import rigs as fr  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 #: seconds between the keys of the ``Quality`` clip
 KEY_DT = 0.5

@@ -1,6 +1,6 @@
 """``make bench``: the solver-core benchmark, then the end-to-end bake benchmark.
 
-Not a test. ``python bench/run.py [--quick] [--only core|bake]``. ``--quick`` runs both at
+Not a test. ``python -m bench.run [--quick] [--only core|bake]``. ``--quick`` runs both at
 small sizes (a smoke run); without it the full sizes run (the bake bench alone takes
 several minutes on 2 cores; it also writes ``bench/out/bake.json`` and the cProfile table
 ``bench/out/profile_psd.txt``). Figures and how to read them: ``bench/README.md``.
@@ -15,9 +15,6 @@ from pathlib import Path
 
 BENCH = Path(__file__).resolve().parent
 ROOT = BENCH.parent
-for p in (str(ROOT), str(BENCH)):
-    if p not in sys.path:
-        sys.path.insert(0, p)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -28,14 +25,14 @@ def main(argv: list[str] | None = None) -> int:
     flags = ["--quick"] if args.quick else []
     status = 0
     if args.only in (None, "core"):
-        import bench_core
+        from bench import bench_core
 
         t0 = time.perf_counter()
         print("## solver core (bench/bench_core.py)\n", flush=True)
         status |= int(bench_core.main(flags) or 0)
         print(f"\n(solver core: {time.perf_counter() - t0:.0f} s)\n", flush=True)
     if args.only in (None, "bake"):
-        import bench_bake
+        from bench import bench_bake
 
         t0 = time.perf_counter()
         print("## bake end to end (bench/bench_bake.py)\n", flush=True)
