@@ -64,6 +64,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from psdbake.bake.metadata import headline as bake_headline
 from psdbake.gltf.document import Document
 from psdbake.rig.bones import joint_frames
 from psdbake.rig.clips import read_clips
@@ -258,30 +259,8 @@ def _mesh_summary(doc: Document, index: int, skeleton: Skeleton) -> MeshSummary:
             for t, name in enumerate(data.target_names)
         ],
         target_names_from_file=bool(from_file and data.target_count),
-        psdbake=_bake_summary(extras.get("psdbake") if isinstance(extras, dict) else None),
+        psdbake=bake_headline(extras.get("psdbake") if isinstance(extras, dict) else None),
     )
-
-
-def _bake_summary(block: object) -> dict[str, Any] | None:
-    """The headline of a psdbake metadata block (see psdbake.bake.metadata), if valid."""
-    if not isinstance(block, dict):
-        return None
-    try:
-        drivers = block["drivers"]
-        return {
-            "method": str(block["method"]),
-            "wpsd_encoding": block.get("wpsd_encoding"),
-            "generator": str(block.get("generator", "")),
-            "first_target": int(block["targets"]["first"]),
-            "targets": int(block["targets"]["count"]),
-            "controls": [str(c["name"]) for c in drivers["controls"]],
-            "examples": [str(n) for n in drivers["examples"]],
-            "kernel": str(drivers["kernel"]),
-            "sigma": float(drivers["sigma"]),
-            "channels": len(block.get("channels", [])),
-        }
-    except (KeyError, TypeError, ValueError):
-        return None  # someone else's "psdbake" extras: not ours to describe
 
 
 def summarize(doc: Document, file: str | None = None) -> Summary:
