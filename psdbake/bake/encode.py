@@ -65,13 +65,13 @@ def empty_encoding(n_examples: int, n_frames: int) -> Encoding:
         return lowrank.Errors(np.zeros(w.shape[0]), np.zeros(0), np.zeros(w.shape[0]))
 
     return Encoding(
-        np.zeros(0, dtype=np.int64),
-        np.zeros((0, 0, 3)),
-        np.zeros((n_frames, 0)),
-        empty,
-        empty,
-        0.0,
-        error_of,
+        support=np.zeros(0, dtype=np.int64),
+        targets=np.zeros((0, 0, 3)),
+        frame_weights=np.zeros((n_frames, 0)),
+        example_weights=empty,
+        mixing=empty,
+        exact_error=0.0,
+        error_of=error_of,
     )
 
 
@@ -96,5 +96,11 @@ def encode_psd(solver: PSDSolver, correctives: np.ndarray, frames: np.ndarray) -
         return lowrank.measure(None, -diff, flat, support.size)
 
     return Encoding(
-        support, targets, exact, example_weights, np.eye(solver.n_examples)[:, keep], 0.0, error_of
+        support=support,
+        targets=targets,
+        frame_weights=exact,
+        example_weights=example_weights,
+        mixing=np.eye(solver.n_examples)[:, keep],
+        exact_error=0.0,
+        error_of=error_of,
     )

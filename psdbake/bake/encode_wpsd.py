@@ -236,13 +236,13 @@ def encode_wpsd(
 
     example_weights = weights[n_clip_frames:]
     return Encoding(
-        support,
-        targets.reshape(-1, support.size, 3),
-        weights,
-        example_weights,
-        example_weights,
-        basis.errors.max,
-        error_of,
+        support=support,
+        targets=targets.reshape(-1, support.size, 3),
+        frame_weights=weights,
+        example_weights=example_weights,
+        mixing=example_weights,  # live drivers: c(x) times the basis coefficients at the examples
+        exact_error=basis.errors.max,
+        error_of=error_of,
         name=basis.name,
         lower_bound=basis.lower_bound,
     )
