@@ -1286,7 +1286,8 @@ def main(argv: list[str] | None = None) -> None:
             default=float,
         )
     print(text)
-    from bench import quality_defaults  # falloff / normalization / defaults on real rigs + the chain
+    # falloff, normalization and the defaults on the real rigs and the chain
+    from bench import quality_defaults
 
     print(quality_defaults.run(datas, quick=args.quick), flush=True)
     if not args.quick and len(datas) == len(CASES):
