@@ -195,14 +195,7 @@ def live_accuracy(glb: Path, spec_path: Path, baked: Path) -> list[str]:
             list(prep.solver.names[rest:]),
             prep.binding.skin_weights(prep.rig),
             space=prep.binding.space,
-            kernel=s.kernel,
-            sigma=None if s.sigma == "auto" else float(s.sigma),
-            degree=s.polynomial,
-            ridge=s.regularization,
-            include_rest=s.rest_example,
-            clamp=s.clamp,
-            normalize=s.normalize_mode(),
-            falloff=s.falloff,
+            **s.wpsd_options(),
         )
     )
     sup = np.flatnonzero(np.any(corr != 0, axis=(0, 2)))

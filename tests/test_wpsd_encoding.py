@@ -79,6 +79,8 @@ def _exact_and_baked(chain: dict) -> list[tuple[str, np.ndarray, np.ndarray, np.
     corr = P._solver_correctives(prep.solver, prep.examples, prep.rig.mesh.vertex_count)
     s = prep.spec.solver
     rest = prep.solver.rest_index is not None
+    # The spec's solver fields spelled out here, not through SolverSpec.wpsd_options: the
+    # reference stays independent of the mapping the bake uses.
     solver = wpsd.solve(
         wpsd.build(
             prep.solver.features[int(rest) :],

@@ -195,18 +195,7 @@ def _encode(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray) -
     example_features = prep.solver.features
     names = list(prep.solver.names)
     start = 0 if prep.solver.rest_index is None else 1
-    # sigma auto: WPSD takes each weight row's own mean pairwise distance in its weighted
-    # metric (a global sigma leaves vertices bound to one control near-singular).
-    options = dict(
-        kernel=s.kernel,
-        sigma=None if s.sigma == "auto" else float(s.sigma),
-        degree=s.polynomial,
-        ridge=s.regularization,
-        include_rest=s.rest_example,
-        clamp=s.clamp,
-        normalize=s.normalize_mode(),
-        falloff=s.falloff,
-    )
+    options = s.wpsd_options()
     return encode_wpsd(
         prep.binding.space,
         names[start:],

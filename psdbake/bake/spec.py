@@ -122,6 +122,22 @@ class SolverSpec(_Model):
             return "none"
         return "above_one" if kernel_info(self.kernel).compact else "bounded"
 
+    def wpsd_options(self) -> dict[str, Any]:
+        """The keyword arguments of :func:`psdbake.psd.wpsd.build` this solver section
+        means. ``sigma: auto`` is None: WPSD takes each weight row's own mean pairwise
+        distance in its weighted metric (a global sigma leaves vertices bound to one
+        control near-singular)."""
+        return {
+            "kernel": self.kernel,
+            "sigma": None if self.sigma == "auto" else float(self.sigma),
+            "degree": self.polynomial,
+            "ridge": self.regularization,
+            "include_rest": self.rest_example,
+            "clamp": self.clamp,
+            "normalize": self.normalize_mode(),
+            "falloff": self.falloff,
+        }
+
 
 TwistAxis = Literal["x", "y", "z"] | Annotated[list[float], Field(min_length=3, max_length=3)]
 
