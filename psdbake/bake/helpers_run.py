@@ -94,13 +94,7 @@ def bake_helpers(
         s.update(live_max_error=lmax, live_rms_error=lrms)
     _store_block(prep, fit, problem, nodes, record)
     report = BakeReport(
-        method=spec.solver.method,
-        mesh=mesh.name,
-        vertices=mesh.vertex_count,
-        tolerance=prep.tolerance,
-        sigma=prep.solver.sigma,
-        kernel=prep.solver.kernel,
-        condition=prep.solver.condition,
+        **prep.report_head(),
         targets_added=0,
         total_targets=mesh.target_count,
         bytes_added=sum(len(b) for b in prep.doc.buffers) - bytes_before,

@@ -335,13 +335,7 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
     )
     prep.doc.json["meshes"][mesh.index].setdefault("extras", {})[write.META_KEY] = block
     report = BakeReport(
-        method=spec.solver.method,
-        mesh=mesh.name,
-        vertices=mesh.vertex_count,
-        tolerance=prep.tolerance,
-        sigma=prep.solver.sigma,
-        kernel=prep.solver.kernel,
-        condition=prep.solver.condition,
+        **prep.report_head(),
         targets_added=n_targets,
         total_targets=mesh.target_count + n_targets,
         bytes_added=sum(len(b) for b in prep.doc.buffers) - bytes_before,

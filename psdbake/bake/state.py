@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from psdbake.bake.examples import (
-    Example,
-)
+from psdbake.bake.examples import Example
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding
 from psdbake.bake.spec import Spec
 from psdbake.gltf.document import Document
@@ -30,6 +29,18 @@ class Prepared:
     tolerance: float
     stripped: bool
     warnings: list[str] = field(default_factory=list)
+
+    def report_head(self) -> dict[str, Any]:
+        """The report fields every bake shares, whatever it writes (targets or joints)."""
+        return {
+            "method": self.spec.solver.method,
+            "mesh": self.rig.mesh.name,
+            "vertices": self.rig.mesh.vertex_count,
+            "tolerance": self.tolerance,
+            "sigma": self.solver.sigma,
+            "kernel": self.solver.kernel,
+            "condition": self.solver.condition,
+        }
 
 
 @dataclass(frozen=True)
