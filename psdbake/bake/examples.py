@@ -122,7 +122,7 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
             sculpt, notes = sculpt_checks.load_sculpt(
                 path,
                 rig,
-                lbs(base, *rig.influences, mats),
+                _posed_at(rig, mats, base),
                 example.name,
                 NOISE_FLOOR * tolerance,
                 _sculpt_error(spec, i),
@@ -163,6 +163,16 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
     for (i, _, sculpt, _, _), (delta, report) in zip(sculpted, results, strict=True):
         out[i] = replace(out[i], corrective=delta, sculpt=sculpt, inversion=report)
     return out
+
+
+def _posed_at(rig: BakeRig, mats: np.ndarray, base: np.ndarray) -> sculpt_checks.Posed:
+    """The mesh skinned with ``mats`` from ``base``, at the vertex indices asked for."""
+    joints, weights = rig.influences
+
+    def posed(rows: np.ndarray) -> np.ndarray:
+        return lbs(base[rows], joints[rows], weights[rows], mats)
+
+    return posed
 
 
 def stacked_correctives(examples: list[Example]) -> np.ndarray | None:

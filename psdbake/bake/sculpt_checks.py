@@ -48,7 +48,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding
-from psdbake.bake.sculpts import SculptFile, read_sculpt
+from psdbake.bake.sculpts import SculptFile, map_positions, read_sculpt
 from psdbake.errors import PsdbakeError
 from psdbake.rig.evaluate import morph_weights, morphed_positions
 from psdbake.rig.rotation import JointRotation, euler_intrinsic
@@ -77,21 +77,27 @@ LARGE_CORRECTIVE = 2.0
 SAMPLE = 4096
 
 Fail = Callable[[str], PsdbakeError]
+#: the mesh skinned at the example pose, at the given vertex indices: (rows,) -> (rows, 3)
+Posed = Callable[[np.ndarray], np.ndarray]
 
 
 # ----------------------------------------------------------------------------- reading
 def load_sculpt(
     path: Path,
     rig: BakeRig,
-    posed: np.ndarray,
+    posed: Posed,
     name: str,
     floor: float,
     fail: Fail,
 ) -> tuple[np.ndarray, list[str]]:
     """The sculpt (V, 3) in the mesh's vertex order, checked as the module docstring says,
-    and the warnings. ``posed`` is the mesh skinned at the example pose (V, 3); ``floor``
-    the noise floor (model units); ``fail(message)`` builds the error to raise."""
-    sculpt = read_sculpt(path)
+    and the warnings. ``posed(rows)`` is the mesh skinned at the example pose at those
+    vertex indices (rows, 3): the checks pose only the vertices they compare (a sample,
+    or every vertex of a welded file). ``floor`` the noise floor (model units);
+    ``fail(message)`` builds the error to raise. A ``.npy`` sculpt comes back
+    memory-mapped in its own float dtype unless seams were averaged (float64 then):
+    converting it to float64 gives the values of a whole read."""
+    sculpt = _read(path)
     mesh = rig.mesh
     notes: list[str] = []
     positions, triangles, count = sculpt.positions, mesh.triangles, mesh.vertex_count
@@ -111,6 +117,13 @@ def load_sculpt(
     return positions, notes + note
 
 
+def _read(path: Path) -> SculptFile:
+    """:func:`read_sculpt`, but a ``.npy`` file memory-mapped (:func:`map_positions`)."""
+    if path.suffix.lower() != ".npy":
+        return read_sculpt(path)
+    return SculptFile(path, map_positions(path), None)
+
+
 def _groups(rig: BakeRig) -> tuple[np.ndarray, np.ndarray]:
     """(first vertex of each distinct bind position in order (G,), group of each vertex
     (V,)), cached per mesh: welding and seams both need it."""
@@ -121,8 +134,23 @@ def _seam_groups(rig: BakeRig) -> tuple[np.ndarray, np.ndarray]:
     """As :func:`_groups` over (position, skin joints, skin weights): seam duplicates."""
     mesh = rig.mesh
     assert mesh.joints is not None and mesh.weights is not None  # a BakeRig is skinned
-    key = np.column_stack([mesh.positions, mesh.joints, mesh.weights])
-    return _cached(rig, "seams", lambda: _group_rows(key))
+    return _cached(
+        rig,
+        "seams",
+        lambda: _group_rows(np.column_stack([mesh.positions, mesh.joints, mesh.weights])),
+    )
+
+
+def _seam_rows(rig: BakeRig) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices in a seam group of two or more, in order (R,); their group's local id (R,)),
+    cached per mesh: only these rows can move apart."""
+
+    def make() -> tuple[np.ndarray, np.ndarray]:
+        first, group = _seam_groups(rig)
+        rows = np.flatnonzero(np.bincount(group, minlength=len(first))[group] > 1)
+        return rows, np.unique(group[rows], return_inverse=True)[1].reshape(-1)
+
+    return _cached(rig, "seam_rows", make)
 
 
 _CACHE: dict[tuple[int, str], tuple[weakref.ref, tuple[np.ndarray, np.ndarray]]] = {}
@@ -149,7 +177,7 @@ def _group_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return first[order], rank[inverse.reshape(-1)]
 
 
-def _unweld(sculpt: SculptFile, rig: BakeRig, posed: np.ndarray, fail: Fail) -> np.ndarray:
+def _unweld(sculpt: SculptFile, rig: BakeRig, posed: Posed, fail: Fail) -> np.ndarray:
     first, group = _groups(rig)
     count, vertices = len(sculpt.positions), rig.mesh.vertex_count
     if count != len(first):
@@ -158,8 +186,8 @@ def _unweld(sculpt: SculptFile, rig: BakeRig, posed: np.ndarray, fail: Fail) -> 
             f"({len(first)} distinct positions): was the vertex order or count changed? "
             "Sculpt on the file psdbake pose wrote and keep its vertices"
         )
-    full = sculpt.positions[group]
-    off = np.median(np.linalg.norm(full - posed, axis=1))
+    full = np.asarray(sculpt.positions, dtype=np.float64)[group]
+    off = np.median(np.linalg.norm(full - posed(np.arange(vertices)), axis=1))
     if off > WELD_MATCH * rig.bbox_diagonal():
         raise fail(
             f"{sculpt.path}: has {count} vertices for the mesh's {vertices}: it was welded "
@@ -199,11 +227,11 @@ _PERMUTATIONS = _signed_permutations()
 
 
 def _check_similarity(
-    sculpt: np.ndarray, posed: np.ndarray, diagonal: float, path: Path, fail: Fail
+    sculpt: np.ndarray, posed: Posed, diagonal: float, path: Path, fail: Fail
 ) -> None:
     """Name a uniform scale, axis swap/flip or offset between the sculpt and the posed mesh."""
     idx = _spread(len(sculpt), SAMPLE)
-    s, p = sculpt[idx], posed[idx]
+    s, p = np.asarray(sculpt[idx], dtype=np.float64), posed(idx)
     plain = _rms(s - p)
     if not plain > FAR_OFF * diagonal:
         return
@@ -247,16 +275,23 @@ def _check_similarity(
 def _close_seams(
     sculpt: np.ndarray, rig: BakeRig, floor: float, name: str
 ) -> tuple[np.ndarray, list[str]]:
-    """Average seam duplicates the sculpt moved apart (see the module docstring)."""
+    """Average seam duplicates the sculpt moved apart (see the module docstring).
+
+    Only vertices of seam groups with two or more members are read: a lone vertex is its
+    group's mean, so it never moves. The means add the members in vertex order, as a
+    bincount over the whole mesh would."""
     if rig.mesh.joints is None:
         return sculpt, []
-    first, group = _seam_groups(rig)
+    first, _ = _seam_groups(rig)
     if len(first) == len(sculpt):
         return sculpt, []
-    counts = np.bincount(group, minlength=len(first)).astype(np.float64)
-    sums = [np.bincount(group, sculpt[:, k], len(first)).astype(np.float64) for k in range(3)]
+    rows, local = _seam_rows(rig)
+    n_local = int(local.max()) + 1 if local.size else 0
+    part = np.asarray(sculpt[rows], dtype=np.float64)
+    counts = np.bincount(local, minlength=n_local).astype(np.float64)
+    sums = [np.bincount(local, part[:, k], n_local) for k in range(3)]
     mean = np.stack(sums, axis=1) / counts[:, None]
-    spread = np.linalg.norm(sculpt - mean[group], axis=1)
+    spread = np.linalg.norm(part - mean[local], axis=1)
     moved = spread > floor
     if not moved.any():
         return sculpt, []
@@ -265,7 +300,9 @@ def _close_seams(
         f"same skin weights) apart, by up to {2 * spread.max():.3g}; they were averaged so "
         "the seams stay closed"
     )
-    return mean[group], [note]
+    out = np.array(sculpt, dtype=np.float64)
+    out[rows] = mean[local]
+    return out, [note]
 
 
 # ----------------------------------------------------------------------- after reading
@@ -285,7 +322,7 @@ def pose_warnings(
     notes = []
     for k, e in sculpted:
         assert e.sculpt is not None
-        s = e.sculpt[idx]
+        s = np.asarray(e.sculpt[idx], dtype=np.float64)
         own = _rms(s - posed[k])
         if own <= tolerance:
             continue
