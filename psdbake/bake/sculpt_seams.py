@@ -1,0 +1,102 @@
+"""Vertex groups of a mesh that a sculpt must keep together, and the seam averaging.
+
+Two groupings, cached per mesh (the bake reads one sculpt per example against the same
+mesh): by bind position (what a tool that welds vertices merges) and by (bind position,
+skin joints, skin weights) (UV or normal seams: coincident copies that skin alike and must
+stay coincident). :func:`close_seams` averages a sculpt's copies the sculpt moved apart.
+"""
+
+from __future__ import annotations
+
+import weakref
+from collections.abc import Callable
+
+import numpy as np
+
+from psdbake.bake.rigging import BakeRig
+
+
+def groups(rig: BakeRig) -> tuple[np.ndarray, np.ndarray]:
+    """(first vertex of each distinct bind position in order (G,), group of each vertex
+    (V,)), cached per mesh: welding and seams both need it."""
+    return _cached(rig, "positions", lambda: _group_rows(rig.mesh.positions))
+
+
+def seam_groups(rig: BakeRig) -> tuple[np.ndarray, np.ndarray]:
+    """As :func:`groups` over (position, skin joints, skin weights): seam duplicates."""
+    mesh = rig.mesh
+    assert mesh.joints is not None and mesh.weights is not None  # a BakeRig is skinned
+    return _cached(
+        rig,
+        "seams",
+        lambda: _group_rows(np.column_stack([mesh.positions, mesh.joints, mesh.weights])),
+    )
+
+
+def _seam_rows(rig: BakeRig) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices in a seam group of two or more, in order (R,); their group's local id (R,)),
+    cached per mesh: only these rows can move apart."""
+
+    def make() -> tuple[np.ndarray, np.ndarray]:
+        first, group = seam_groups(rig)
+        rows = np.flatnonzero(np.bincount(group, minlength=len(first))[group] > 1)
+        return rows, np.unique(group[rows], return_inverse=True)[1].reshape(-1)
+
+    return _cached(rig, "seam_rows", make)
+
+
+_CACHE: dict[tuple[int, str], tuple[weakref.ref, tuple[np.ndarray, np.ndarray]]] = {}
+
+
+def _cached(
+    rig: BakeRig, kind: str, make: Callable[[], tuple[np.ndarray, np.ndarray]]
+) -> tuple[np.ndarray, np.ndarray]:
+    entry = _CACHE.get((id(rig.mesh), kind))
+    if entry is not None and entry[0]() is rig.mesh:
+        return entry[1]
+    value = make()
+    for key in [k for k, (ref, _) in _CACHE.items() if ref() is None]:
+        del _CACHE[key]
+    _CACHE[(id(rig.mesh), kind)] = (weakref.ref(rig.mesh), value)
+    return value
+
+
+def _group_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    _, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # groups in order of first occurrence
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return first[order], rank[inverse.reshape(-1)]
+
+
+def close_seams(
+    sculpt: np.ndarray, rig: BakeRig, floor: float, name: str
+) -> tuple[np.ndarray, list[str]]:
+    """Average seam duplicates the sculpt moved apart (see the module docstring).
+
+    Only vertices of seam groups with two or more members are read: a lone vertex is its
+    group's mean, so it never moves. The means add the members in vertex order, as a
+    bincount over the whole mesh would."""
+    if rig.mesh.joints is None:
+        return sculpt, []
+    first, _ = seam_groups(rig)
+    if len(first) == len(sculpt):
+        return sculpt, []
+    rows, local = _seam_rows(rig)
+    n_local = int(local.max()) + 1 if local.size else 0
+    part = np.asarray(sculpt[rows], dtype=np.float64)
+    counts = np.bincount(local, minlength=n_local).astype(np.float64)
+    sums = [np.bincount(local, part[:, k], n_local) for k in range(3)]
+    mean = np.stack(sums, axis=1) / counts[:, None]
+    spread = np.linalg.norm(part - mean[local], axis=1)
+    moved = spread > floor
+    if not moved.any():
+        return sculpt, []
+    note = (
+        f"example {name!r}: the sculpt moves {int(moved.sum())} seam vertices (coincident, "
+        f"same skin weights) apart, by up to {2 * spread.max():.3g}; they were averaged so "
+        "the seams stay closed"
+    )
+    out = np.array(sculpt, dtype=np.float64)
+    out[rows] = mean[local]
+    return out, [note]
