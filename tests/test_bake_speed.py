@@ -146,6 +146,19 @@ def test_shared_normal_deltas_equal_per_target_on_any_thread_count(weighting, we
             assert np.array_equal(shared[m], expected)
 
 
+@pytest.mark.parametrize("weighting", ["area", "angle"])
+def test_float32_normal_deltas_are_the_float64_ones_rounded(weighting) -> None:
+    """float32 position deltas in, float32 normal deltas out (what the bake stores): the
+    float64 path on the same (widened) values, rounded once."""
+    p, tri, deltas = _mesh(2)
+    scheme = normals.NormalScheme(weighting, True, 0.0, 0.0, True)
+    d32 = deltas.astype(np.float32)
+    wide = normals.normal_deltas_shared(p, tri, d32.astype(np.float64), scheme)
+    narrow = normals.normal_deltas_shared(p, tri, d32, scheme, dtype=np.float32, workers=2)
+    assert narrow.dtype == np.float32 and np.any(narrow != 0)
+    assert np.array_equal(narrow, wide.astype(np.float32))
+
+
 def test_largest_moves_is_the_norm_maximum() -> None:
     c = np.random.default_rng(5).normal(0, 1, (6, 1001, 3))
     c[3] = 0.0

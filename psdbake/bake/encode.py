@@ -83,7 +83,14 @@ def encode_psd(solver: PSDSolver, correctives: np.ndarray, frames: np.ndarray) -
     """
     keep = [k for k in range(solver.n_examples) if k != solver.rest_index]
     support = support_of(correctives)
-    targets = np.ascontiguousarray(correctives[keep][:, support])
+    # keep is a run of rows (the rest row first or absent): slice it, so only the support
+    # rows are copied, not every example's whole mesh first
+    rows = (
+        correctives[keep[0] : keep[-1] + 1]
+        if keep and keep == list(range(keep[0], keep[-1] + 1))
+        else correctives[keep]
+    )
+    targets = np.ascontiguousarray(rows[:, support])
     exact = solver.evaluate(frames)[:, keep]
     # What the drivers give at each example pose: one-hot up to the ridge, clamp and
     # normalization, which the example residuals must include.

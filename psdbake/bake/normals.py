@@ -231,24 +231,27 @@ def normal_deltas_shared(
     groups: NDArray[np.int64] | None = None,
     min_delta: float = 1e-7,
     workers: int = 1,
-) -> NDArray[np.float64]:
+    dtype: type[np.floating] = np.float64,
+) -> NDArray[np.floating]:
     """:func:`normal_deltas` of every target in ``position_deltas`` (M, V, 3), with the
     touched region and the base normals N(p) computed once over the union of the targets'
     moved vertices. The same numbers as one call per target (faces no corner of which a
     target moves contribute identically to both sums, so their rows stay exactly zero),
     faster when the targets share a support (a WPSD basis). The region's vertex-face
     incidence is a sparse matrix built once; ``workers`` threads take the targets (the
-    result does not depend on their number). Returns (M, V, 3).
+    result does not depend on their number). float32 ``position_deltas`` are widened per
+    target (the sums of a float64 copy). Returns (M, V, 3) ``dtype`` (float32: stored).
     """
     p = np.asarray(positions, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)
-    d = np.asarray(position_deltas, dtype=np.float64)
+    d = np.asarray(position_deltas)
+    d = d if d.dtype in (np.float32, np.float64) else d.astype(np.float64)
     _check_positions(p)
     _check_triangles(tri, len(p))
     if d.ndim != 3 or d.shape[1:] != p.shape or not np.all(np.isfinite(d)):
         raise ValueError(f"position_deltas must be finite (M, {len(p)}, 3), got {d.shape}")
     _check_weighting(scheme.weighting)
-    out = np.zeros(d.shape)
+    out = np.zeros(d.shape, dtype=dtype)
     moved = np.any(d != 0, axis=(0, 2))
     if not moved.any() or len(tri) == 0:
         return out
@@ -275,7 +278,7 @@ def normal_deltas_shared(
     at = np.searchsorted(local_ids, group[rows])
 
     def one(m: int) -> None:
-        moved_p = base + d[m][verts]  # the same sums as (p + d[m])[verts]
+        moved_p = base + d[m][verts].astype(np.float64)  # the sums of (p + d[m])[verts]
         after = _normalize(scatter(_face_contributions(moved_p, corner_verts, scheme.weighting)))
         delta = (after - before)[at]
         delta[np.max(np.abs(delta), axis=1) < min_delta] = 0.0

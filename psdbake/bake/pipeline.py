@@ -317,6 +317,7 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         created = write.extend_target_lists(
             prep.doc, mesh.index, mesh.nodes, mesh.target_names, names
         )
+        del targets  # written: the full-mesh delta arrays are not needed any more
     with timer("curves"):
         records, clip_reports, baked_weights = _write_curves(prep, enc, frames)
     with timer("verify"):

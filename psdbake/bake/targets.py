@@ -41,10 +41,14 @@ def target_data(prep: Prepared, enc: Encoding, names: list[str]) -> list[write.T
                 " normal deltas carry the shape change onto them"
             )
     groups = weld_groups(mesh.positions) if scheme is not None and scheme.weld else None
-    positions = np.zeros((len(names), mesh.vertex_count, 3))
+    # What is stored is float32: normals follow the stored shape, not the float64 one.
+    # Held as float32 (the writer's values exactly), converted per target where used.
+    positions = np.zeros((len(names), mesh.vertex_count, 3), dtype=np.float32)
     for m in range(len(names)):  # one target at a time: no second full-size copy
-        # What is stored is float32: normals follow the stored shape, not the float64 one.
-        positions[m, enc.support] = enc.targets[m].astype(np.float32)
+        positions[m, enc.support] = enc.targets[m]
+    # NORMAL deltas are stored as float32 too; TANGENT deltas are computed from the
+    # float64 ones, so with tangents they stay float64
+    normal_dtype = np.float64 if mesh.tangents is not None else np.float32
     shared = None
     moved = np.any(positions != 0, axis=2)  # (M, V)
     union = int(moved.any(axis=0).sum())
@@ -58,6 +62,7 @@ def target_data(prep: Prepared, enc: Encoding, names: list[str]) -> list[write.T
             scheme,
             groups=groups,
             workers=worker_count(),
+            dtype=normal_dtype,
         )
     out = []
     for m, name in enumerate(names):
