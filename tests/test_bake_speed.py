@@ -159,6 +159,31 @@ def test_float32_normal_deltas_are_the_float64_ones_rounded(weighting) -> None:
     assert np.array_equal(narrow, wide.astype(np.float32))
 
 
+@pytest.mark.parametrize("weld", [False, True])
+@pytest.mark.parametrize("weighting", ["area", "angle", "uniform"])
+def test_normal_deltas_equal_the_row_layout_reference(weighting, weld) -> None:
+    """The structure-of-arrays path (normal_area.Region: area, angle) against
+    N(p + d) - N(p) computed with the (n, 3) row functions it replaced, whole mesh."""
+    p, tri, deltas = _mesh(3)
+    scheme = normals.NormalScheme(weighting, weld, 0.0, 0.0, True)
+    group = normals.weld_groups(p) if weld else np.arange(len(p))
+    n_ids = int(group.max()) + 1
+
+    def unit(q):
+        return normals._normalize(
+            normals._scatter(
+                normals._face_contributions(q, tri, weighting, per_face=False), group[tri], n_ids
+            )
+        )[group]
+
+    shared = normals.normal_deltas_shared(p, tri, deltas, scheme, workers=2)
+    for m, d in enumerate(deltas):
+        expected = unit(p + d) - unit(p)
+        expected[np.max(np.abs(expected), axis=1) < 1e-7] = 0.0
+        assert np.any(shared[m] != 0)
+        assert np.array_equal(shared[m], expected)
+
+
 def test_largest_moves_is_the_norm_maximum() -> None:
     c = np.random.default_rng(5).normal(0, 1, (6, 1001, 3))
     c[3] = 0.0

@@ -24,6 +24,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from psdbake.bake.normal_area import Region, _Scatter
+
 Weighting = Literal["area", "angle", "uniform"]
 
 #: Candidate recipes in order of preference. When several reproduce the stored normals equally
@@ -273,9 +275,17 @@ def normal_deltas_shared(
     local_ids, local = np.unique(group[sub], return_inverse=True)
     scatter = _Scatter(local.reshape(sub.shape), len(local_ids), scheme.weighting)
     base = p[verts]
-    before = _normalize(scatter(_face_contributions(base, corner_verts, scheme.weighting)))
     rows = np.flatnonzero(touched)
     at = np.searchsorted(local_ids, group[rows])
+    if scheme.weighting != "uniform":  # structure of arrays, the same bits
+        region = Region(base, corner_verts, scatter, at)
+
+        def one(m: int) -> None:
+            out[m, rows] = region.deltas(d[m][verts], min_delta)
+
+        _run(one, range(d.shape[0]), workers)
+        return out
+    before = _normalize(scatter(_face_contributions(base, corner_verts, scheme.weighting)))
 
     def one(m: int) -> None:
         moved_p = base + d[m][verts].astype(np.float64)  # the sums of (p + d[m])[verts]
@@ -299,36 +309,6 @@ def _run(fn: Callable[[int], None], items: range, workers: int) -> None:
     else:
         for i in items:
             fn(i)
-
-
-class _Scatter:
-    """Sum of per-corner (or, for face-constant weightings, per-face) vectors into ids, as a
-    sparse (ids x faces) incidence product.
-
-    The incidence rows list each id's corners in increasing corner order, and a CSR product
-    adds a row's terms one after another from zero: exactly the order ``np.bincount`` adds
-    them in, so the sums are bit for bit those of :func:`_scatter`. Built once per region,
-    applied to every target; (F, 3) face contributions need no 3x repeat.
-    """
-
-    def __init__(self, corner_ids: NDArray[np.int64], n_ids: int, weighting: str) -> None:
-        import scipy.sparse  # here: keeps ``import psdbake`` light
-
-        ids = corner_ids.reshape(-1)
-        order = np.argsort(ids, kind="stable")
-        self.per_face = weighting != "angle"
-        cols = order // 3 if self.per_face else order
-        n_cols = corner_ids.shape[0] * (1 if self.per_face else 3)
-        indptr = np.concatenate([[0], np.cumsum(np.bincount(ids, minlength=n_ids))])
-        self.matrix = scipy.sparse.csr_matrix(
-            (np.ones(len(ids)), cols.astype(np.int64), indptr), shape=(n_ids, n_cols)
-        )
-
-    def __call__(self, contrib: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(F * 3, 3) corner contributions in face-major order (or (F, 3) per face)."""
-        if self.per_face and len(contrib) == 3 * self.matrix.shape[1]:
-            contrib = contrib[::3]
-        return np.asarray(self.matrix @ contrib, dtype=np.float64)
 
 
 def tangent_deltas(
