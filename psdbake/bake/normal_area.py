@@ -51,19 +51,26 @@ class _Scatter:
 
 
 class Region:
-    """A region's area- or angle-weighted normals before and after each target's deltas.
+    """A region's weighted vertex normals before and after each target's deltas.
 
     ``base`` (n, 3) the region's vertex positions (model units), ``corners`` (F, 3) local
-    vertex indices of its faces, ``scatter`` its :class:`_Scatter` (per face for "area",
-    per corner for "angle"), ``at`` (R,) the id of each output row.
+    vertex indices of its faces, ``scatter`` its :class:`_Scatter` for ``weighting``
+    ("area", "angle" or "uniform"), ``at`` (R,) the id of each output row.
     """
 
-    def __init__(self, base: np.ndarray, corners: np.ndarray, scatter: _Scatter, at: np.ndarray):
+    def __init__(
+        self,
+        base: np.ndarray,
+        corners: np.ndarray,
+        scatter: _Scatter,
+        at: np.ndarray,
+        weighting: str,
+    ) -> None:
         self.base = [np.ascontiguousarray(base[:, k], dtype=np.float64) for k in range(3)]
         self.corners = [np.ascontiguousarray(corners[:, c]) for c in range(3)]
-        self.angle = not scatter.per_face
+        self.weighting = weighting
         self.matrix = scatter.matrix
-        if self.angle:
+        if weighting == "angle":
             # columns renumbered corner-major (c F + f) so each corner's contributions are
             # one contiguous block; every row keeps its terms in their old order
             import scipy.sparse
@@ -72,21 +79,41 @@ class Region:
             cols = (m.indices % 3) * n_faces + m.indices // 3
             self.matrix = scipy.sparse.csr_matrix((m.data, cols, m.indptr), shape=m.shape)
         self.at = at
-        self.before = self.normals(self.base)
+        self._before: Columns | None = None
 
-    def normals(self, p: Columns) -> Columns:
-        """Unit normal per id (zero where the sum is zero), dimensionless."""
+    @property
+    def before(self) -> Columns:
+        """The base positions' unit normal per id."""
+        if self._before is None:
+            self._before = self.normals(self.base)
+        return self._before
+
+    def contributions(self, p: Columns) -> Columns:
+        """Weighted face normals: per face ("area": the cross product, twice the area
+        times the unit normal; "uniform": the unit normal) or, for "angle", per corner
+        (corner-major, (3 F,) per axis)."""
         t0, t1, t2 = self.corners
         p0 = [x[t0] for x in p]
         e1 = [x[t1] - y for x, y in zip(p, p0, strict=True)]
         e2 = [x[t2] - y for x, y in zip(p, p0, strict=True)]
-        cross = _cross(e1, e2)  # |cross| = 2 * area
-        if self.angle:
-            cross = _angle_weighted(p, p0, e1, e2, cross, t1, t2)
-        sums = [np.asarray(self.matrix @ c, dtype=np.float64) for c in cross]
+        cross = _cross(e1, e2)
+        if self.weighting == "area":
+            return cross
+        if self.weighting == "uniform":
+            length = np.sqrt(_einsum_dot(cross, cross))
+            return [np.divide(c, length, out=np.zeros_like(c), where=length > 0) for c in cross]
+        return _angle_weighted(p, e1, e2, cross, t1, t2)
+
+    def unit_sums(self, contrib: Columns) -> Columns:
+        """The contributions summed per id and normalised (zero where the sum is zero)."""
+        sums = [np.asarray(self.matrix @ c, dtype=np.float64) for c in contrib]
         length = np.sqrt(_dot(sums, sums))
         ok = length > 0
         return [np.divide(s, length, out=np.zeros_like(s), where=ok) for s in sums]
+
+    def normals(self, p: Columns) -> Columns:
+        """Unit normal per id of the region at positions ``p``, dimensionless."""
+        return self.unit_sums(self.contributions(p))
 
     def deltas(self, d: np.ndarray, min_delta: float) -> np.ndarray:
         """(R, 3) float64 normal deltas of the region's vertex deltas ``d`` (n, 3), rows
@@ -98,7 +125,7 @@ class Region:
 
 
 def _angle_weighted(
-    p: Columns, p0: Columns, e1: Columns, e2: Columns, cross: Columns, t1, t2
+    p: Columns, e1: Columns, e2: Columns, cross: Columns, t1: np.ndarray, t2: np.ndarray
 ) -> Columns:
     """Per corner (corner-major, (3 F,) per axis): the unit face normal times the corner
     angle atan2(2 area, dot of the corner's two edges)."""

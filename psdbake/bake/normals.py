@@ -161,15 +161,18 @@ def detect_normal_scheme(
     valid_stored = np.any(stored_unit != 0, axis=1)
     vertex_ids = np.arange(len(p), dtype=np.int64)
     n_groups = int(groups.max()) + 1 if len(groups) else 0
-    contrib: dict[str, NDArray[np.float64]] = {}
+    scatters: dict[tuple[bool, bool], _Scatter] = {}
+    contrib: dict[str, list[NDArray[np.float64]]] = {}
     for weighting, weld in CANDIDATES:
+        ids = groups if weld else vertex_ids
+        key = (weighting != "angle", weld)
+        if key not in scatters:
+            scatters[key] = _Scatter(ids[tri], n_groups if weld else len(p), weighting)
+        region = Region(p, tri, scatters[key], ids, weighting)
         # Face contributions depend only on the weighting: compute each once.
         if weighting not in contrib:
-            contrib[weighting] = _face_contributions(p, tri, weighting, per_face=False)
-        if weld:
-            n = _normalize(_scatter(contrib[weighting], groups[tri], n_groups))[groups]
-        else:
-            n = _normalize(_scatter(contrib[weighting], vertex_ids[tri], len(p)))
+            contrib[weighting] = region.contributions(region.base)
+        n = np.stack(region.unit_sums(contrib[weighting]), axis=1)[ids]
         valid = np.any(n != 0, axis=1) & valid_stored
         if not valid.any():
             results[(weighting, weld)] = (float("nan"), float("nan"))
@@ -277,22 +280,10 @@ def normal_deltas_shared(
     base = p[verts]
     rows = np.flatnonzero(touched)
     at = np.searchsorted(local_ids, group[rows])
-    if scheme.weighting != "uniform":  # structure of arrays, the same bits
-        region = Region(base, corner_verts, scatter, at)
-
-        def one(m: int) -> None:
-            out[m, rows] = region.deltas(d[m][verts], min_delta)
-
-        _run(one, range(d.shape[0]), workers)
-        return out
-    before = _normalize(scatter(_face_contributions(base, corner_verts, scheme.weighting)))
+    region = Region(base, corner_verts, scatter, at, scheme.weighting)
 
     def one(m: int) -> None:
-        moved_p = base + d[m][verts].astype(np.float64)  # the sums of (p + d[m])[verts]
-        after = _normalize(scatter(_face_contributions(moved_p, corner_verts, scheme.weighting)))
-        delta = (after - before)[at]
-        delta[np.max(np.abs(delta), axis=1) < min_delta] = 0.0
-        out[m, rows] = delta
+        out[m, rows] = region.deltas(d[m][verts], min_delta)
 
     _run(one, range(d.shape[0]), workers)
     return out

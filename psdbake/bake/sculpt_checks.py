@@ -112,7 +112,7 @@ def load_sculpt(
         )
     if sculpt.edges is not None and triangles.size:
         _check_order(sculpt.edges, triangles, count, path, fail)
-    _check_similarity(positions, posed, rig.bbox_diagonal(), path, fail)
+    _check_similarity(positions, posed, sculpt_seams.diagonal(rig), path, fail)
     positions, note = sculpt_seams.close_seams(positions, rig, floor, name)
     return positions, notes + note
 
@@ -135,7 +135,7 @@ def _unweld(sculpt: SculptFile, rig: BakeRig, posed: Posed, fail: Fail) -> np.nd
         )
     full = np.asarray(sculpt.positions, dtype=np.float64)[group]
     off = np.median(np.linalg.norm(full - posed(np.arange(vertices)), axis=1))
-    if off > WELD_MATCH * rig.bbox_diagonal():
+    if off > WELD_MATCH * sculpt_seams.diagonal(rig):
         raise fail(
             f"{sculpt.path}: has {count} vertices for the mesh's {vertices}: it was welded "
             "(seam vertices merged) and its order cannot be matched to the mesh; export "

@@ -1,9 +1,10 @@
 """Vertex groups of a mesh that a sculpt must keep together, and the seam averaging.
 
-Two groupings, cached per mesh (the bake reads one sculpt per example against the same
-mesh): by bind position (what a tool that welds vertices merges) and by (bind position,
-skin joints, skin weights) (UV or normal seams: coincident copies that skin alike and must
-stay coincident). :func:`close_seams` averages a sculpt's copies the sculpt moved apart.
+Cached per mesh (the bake reads one sculpt per example against the same mesh): the
+bounding-box diagonal, and two groupings: by bind position (what a tool that welds
+vertices merges) and by (bind position, skin joints, skin weights) (UV or normal seams:
+coincident copies that skin alike and must stay coincident). :func:`close_seams`
+averages a sculpt's copies the sculpt moved apart.
 """
 
 from __future__ import annotations
@@ -20,6 +21,11 @@ def groups(rig: BakeRig) -> tuple[np.ndarray, np.ndarray]:
     """(first vertex of each distinct bind position in order (G,), group of each vertex
     (V,)), cached per mesh: welding and seams both need it."""
     return _cached(rig, "positions", lambda: _group_rows(rig.mesh.positions))
+
+
+def diagonal(rig: BakeRig) -> float:
+    """``rig.bbox_diagonal()`` (model units), cached per mesh: every sculpt's checks use it."""
+    return float(_cached(rig, "diagonal", lambda: (np.array(rig.bbox_diagonal()), np.empty(0)))[0])
 
 
 def seam_groups(rig: BakeRig) -> tuple[np.ndarray, np.ndarray]:
