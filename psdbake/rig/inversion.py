@@ -21,8 +21,10 @@ from psdbake.rig.skinning import DEFAULT_CHUNK, _chunks, influence_matrix
 #: 50/50 two-joint blend twisted beyond ~179.9 degrees (cond ~ 1/cos(theta/2)).
 DEFAULT_COND_LIMIT = 1e3
 #: Rows (examples x vertices) per chunk of :func:`invert_lbs_many`: each temporary is a
-#: 256 kB row of float64, so the ~100 of them of a chunk stay in the CPU caches.
-MANY_ROWS = 32768
+#: 128 kB row of float64, so the ~100 of them of a chunk stay in the CPU caches (on the
+#: 500k x 32 bench rig, one thread: inversion CPU 4.3-4.5 s at 8192-16384 rows, 5.5 s at
+#: 32768, 8.0 s at 131072; the chunk size does not change any bit).
+MANY_ROWS = 16384
 
 
 @dataclass(frozen=True)
