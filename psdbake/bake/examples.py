@@ -192,15 +192,20 @@ def stacked_correctives(examples: list[Example]) -> np.ndarray | None:
     return block
 
 
-def residual(rig: BakeRig, example: Example, delta: np.ndarray) -> float:
+def residual(
+    rig: BakeRig, example: Example, delta: np.ndarray, moved_mask: np.ndarray | None = None
+) -> float:
     """Max vertex distance between the sculpt and the mesh posed with ``delta`` (model units).
 
     For a morph-target example, the reference is the pose with its own corrective. Posed
     exactly where ``delta`` or the example's corrective is non-zero; elsewhere both are zero
     and the distance is the sculpt's unmatched residual, which the inversion measured
-    (``InversionReport.zero_residual``).
+    (``InversionReport.zero_residual``). ``moved_mask`` (V,) bool: that union, when the
+    caller has it (a caller knowing where ``delta`` can be non-zero finds it cheaper).
     """
-    moved = np.flatnonzero(np.any(delta != 0, axis=1) | np.any(example.corrective != 0, axis=1))
+    if moved_mask is None:
+        moved_mask = np.any(delta != 0, axis=1) | np.any(example.corrective != 0, axis=1)
+    moved = np.flatnonzero(moved_mask)
     mats, base = skinning_at(rig, example.pose)
     joints, weights = rig.influences
     j, w = joints[moved], weights[moved]

@@ -97,14 +97,18 @@ def example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
     def one(k: int) -> ExampleReport:
         e = prep.examples[k]
         delta = np.zeros((mesh.vertex_count, 3))
-        if enc.support.size:
-            delta[enc.support] = np.tensordot(enc.example_weights[k + offset], stored, axes=1)
+        touched = np.any(e.corrective != 0, axis=1)
+        moved = touched.copy()
+        if enc.support.size:  # the delta is zero off the support
+            part = np.tensordot(enc.example_weights[k + offset], stored, axes=1)
+            delta[enc.support] = part
+            moved[enc.support] |= np.any(part != 0, axis=1)
         inv = e.inversion
         return ExampleReport(
             name=e.name,
             source=e.source,
-            residual=residual(prep.rig, e, delta),
-            vertices_touched=int(np.any(e.corrective != 0, axis=1).sum()),
+            residual=residual(prep.rig, e, delta, moved),
+            vertices_touched=int(touched.sum()),
             regularized_vertices=0 if inv is None else int(inv.regularized.size),
             worst_condition=None
             if inv is None
