@@ -33,6 +33,7 @@ import numpy as np
 
 from bench import quality_real as real
 from bench.quality_real import BOUND_FACTOR, ChainRig, Poses
+from psdbake.psd.bound import apply_bound
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -53,12 +54,13 @@ class Config:
     falloff: str = "none"  # none | auto | plain (bench-only: 1 - smoothstep(min r / sigma))
     normalize: str = "none"
     ridge: float = 1e-8
+    bound: bool = False  # solver.bound: the posed-space bound of psdbake.psd.bound
 
     @property
     def label(self) -> str:
         return (
             f"{self.method} {self.kernel} {self.sigma} fo={self.falloff} n={self.normalize}"
-            f" l={self.ridge:g}"
+            f" l={self.ridge:g}" + (" bound" if self.bound else "")
         )
 
 
@@ -110,14 +112,27 @@ def predict(rr, cfg: Config, sets: list[Poses]) -> list[np.ndarray]:
             system = replace(system, row_sigma=system.row_sigma * factor)
         solver = wpsd.solve(system)
     out = []
+    limit = posed_limit(rr) if cfg.bound else None
     for ps in sets:
         fq = space.features(ps.values)
         d = solver.evaluate_deltas(fq, rr.correctives)
         if cfg.falloff == "plain":
             r = space.distance_matrix(fq, psd.features)
             d *= _smoothstep_fade(r.min(axis=1), psd.sigma)[:, None, None]
+        if limit is not None:
+            apply_bound(d, _moved(ps, d), limit)
         out.append(d)
     return out
+
+
+def _moved(ps: Poses, deltas: np.ndarray) -> np.ndarray:
+    """|L_i(x) delta_i(x)| (P, V): how far each vertex moves from LBS, posed space."""
+    return np.linalg.norm(np.einsum("pvab,pvb->pva", ps.blends[..., :3], deltas), axis=2)
+
+
+def posed_limit(rr) -> np.ndarray:
+    """b_i = max_k |L_i(x_k) d_ik| (V,), as :mod:`psdbake.bake.posed_bound` computes it."""
+    return _moved(rr.examples, rr.correctives[1:]).max(axis=0)
 
 
 def posed_errors(ps: Poses, deltas: np.ndarray, diag: float) -> np.ndarray:
@@ -128,7 +143,7 @@ def posed_errors(ps: Poses, deltas: np.ndarray, diag: float) -> np.ndarray:
 
 def bound_ratio(ps: Poses, deltas: np.ndarray, bound: np.ndarray, diag: float) -> float:
     """max over poses and vertices of |L_i(x) delta_i(x)| / max_k |posed corrective_ik|."""
-    moved = np.linalg.norm(np.einsum("pvab,pvb->pva", ps.blends[..., :3], deltas), axis=2)
+    moved = _moved(ps, deltas)
     return float(np.max(moved / np.maximum(bound, BOUND_FLOOR * diag)[None]))
 
 
@@ -225,6 +240,8 @@ def candidates() -> list[Config]:
                     out.append(Config("psd", kernel, sigma, falloff, normalize))
                 for normalize in ("above_one", "always", "bounded"):
                     out.append(Config("wpsd", kernel, sigma, falloff, normalize))
+                    if falloff == "auto" and normalize != "always":
+                        out.append(Config("wpsd", kernel, sigma, falloff, normalize, bound=True))
     return out
 
 
@@ -235,7 +252,9 @@ def spec_default(method: str, kernel: str | None = None) -> Config:
 
     s = SolverSpec(method=method, kernel=kernel) if kernel else SolverSpec(method=method)
     sigma = "mean" if method == "psd" else f"{AUTO_SIGMA_SCALE:g}mean"
-    return Config(method, kernel or s.kernel, sigma, str(s.falloff), s.normalize_mode())
+    return Config(
+        method, kernel or s.kernel, sigma, str(s.falloff), s.normalize_mode(), bound=s.bound_mode()
+    )
 
 
 def _geo(values: list[float]) -> float | None:
@@ -343,6 +362,8 @@ def run(proc_datas: dict | None = None, quick: bool = False, chain: bool = True)
         for cfg in (
             Config("wpsd", "gaussian", "mean", "none", "above_one"),
             Config("wpsd", "gaussian", "mean", "auto", "above_one"),
+            Config("wpsd", "gaussian", "mean", "none", "above_one", bound=True),
+            Config("wpsd", "gaussian", "1.5mean", "auto", "above_one", bound=True),
         ):
             chains.append({"config": cfg.label, **chain_bound(ch, cfg)})
         parts += [

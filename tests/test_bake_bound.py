@@ -95,3 +95,42 @@ def test_no_vertex_beyond_the_bound(chain, method: str, kernel: str, tmp_path: P
     slack = 2e-4 * diag
     beyond = moved > FACTOR * bound + slack
     assert not beyond.any(), (int(beyond.sum()), float(np.max(moved - FACTOR * bound)) / diag)
+
+
+def _bake_wpsd(chain, tmp_path: Path, solver: str) -> tuple[np.ndarray, np.ndarray, float, dict]:
+    import json
+
+    folder, paths, bound = chain
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(
+        paths["wpsd"].read_text().replace("  kernel: gaussian\n", solver)
+        .replace("sculpts/", f"{folder}/sculpts/")
+        + "output:\n  max_targets: 256\n"
+    )  # fmt: skip
+    out, report = tmp_path / "out.glb", tmp_path / "report.json"
+    run = subprocess.run(
+        [sys.executable, "-m", "psdbake", "bake", str(paths["glb"]), str(spec), "-o", str(out),
+         "--report", str(report), "--quiet"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    moved, diag = _moved(out)
+    return moved, bound, diag, json.loads(report.read_text())
+
+
+# the issue's failing configuration: Gaussian WPSD, weights normalized only above one, no fade
+EXPLODING = "  kernel: gaussian\n  normalize: above_one\n  falloff: none\n"
+
+
+def test_solver_bound_is_what_holds_an_exploding_wpsd_within_the_bound(chain, tmp_path) -> None:
+    moved, bound, diag, report = _bake_wpsd(chain, tmp_path, EXPLODING)
+    beyond = moved > FACTOR * bound + 2e-4 * diag
+    assert not beyond.any(), (int(beyond.sum()), float(np.max(moved / np.maximum(bound, 1e-9))))
+    assert report["bounded_vertices"] > 0  # it acted, and the report says so
+
+
+def test_without_solver_bound_the_same_bake_leaves_the_bound(chain, tmp_path) -> None:
+    """The contrast: the property above is the bound's doing, not the rig's."""
+    moved, bound, diag, report = _bake_wpsd(chain, tmp_path, EXPLODING + "  bound: false\n")
+    assert (moved > FACTOR * bound + 2e-4 * diag).sum() > 100
+    assert report["bounded_vertices"] is None

@@ -26,6 +26,7 @@ def test_minimal_spec_takes_documented_defaults() -> None:
     assert spec.solver.sigma == "auto"
     assert spec.solver.regularization == 1e-8
     assert spec.solver.normalize_mode() == "none"
+    assert spec.solver.bound_mode() is False  # not expressible in PSD's shared weights
     assert spec.controls == "all"
     assert spec.output.sample_rate == 30
     assert spec.output.tolerance == "auto"
@@ -55,6 +56,7 @@ output: {animations: all, sample_rate: 30, tolerance: auto}
 """
     spec = parse_spec(text)
     assert spec.solver.normalize_mode() == "bounded"  # wpsd default for a non-compact kernel
+    assert spec.solver.bound_mode() is True  # wpsd default: the posed bound
     assert [c.kind for c in spec.controls] == ["rotation", "rotation", "scalar"]
     assert spec.controls[0].twist_axis == "y"
     assert spec.examples[1].pose.clip_time() == 0.5
@@ -104,6 +106,12 @@ def test_frame_is_converted_with_fps() -> None:
             3,
             "solver.kernel",
             "allowed: gaussian",
+        ),
+        (
+            MINIMAL.replace("mesh: Arm", "mesh: Arm\nsolver: {bound: true}"),
+            3,
+            "solver",
+            "bound: true needs method: wpsd",
         ),
     ],
 )

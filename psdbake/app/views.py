@@ -65,6 +65,8 @@ def render_report(report: BakeReport) -> Group:
         f"{report.targets_added} added ({report.total_targets} in all), {report.bytes_added} bytes",
     )
     head.add_row("error", f"max {_g(report.max_bake_error)} (tolerance {_g(report.tolerance)})")
+    if report.bounded_vertices:
+        head.add_row("bound", f"{report.bounded_vertices} vertices shortened (solver.bound)")
     if report.output:
         head.add_row("output", report.output)
     examples = Table(title="examples", title_justify="left")

@@ -58,8 +58,9 @@ class _ExactWPSD:
         frames: np.ndarray,
         correctives: np.ndarray,
         support: np.ndarray,
+        bound: Callable[[np.ndarray, np.ndarray], None] | None = None,
     ) -> None:
-        self.build, self.frames, self.support = build, frames, support
+        self.build, self.frames, self.support, self.bound = build, frames, support, bound
         self.correctives = correctives
         per_vertex = frames.shape[0] * 3 * 8
         size = max(1, CHUNK_BYTES // per_vertex)
@@ -77,6 +78,8 @@ class _ExactWPSD:
             else:
                 solver = self.build(verts)
                 block = solver.evaluate_deltas(self.frames, self.correctives[:, verts])
+                if self.bound is not None:
+                    self.bound(verts, block)
                 block = block.reshape(self.frames.shape[0], -1)
                 if self.cache is not None:
                     self.cache.append(block.astype(np.float32))
@@ -203,6 +206,7 @@ def encode_wpsd(
     strict: bool,
     max_targets: int,
     solver_options: dict,
+    bound: Callable[[np.ndarray, np.ndarray], None] | None = None,
 ):
     """Encoding of exact WPSD (see the module docstring).
 
@@ -211,6 +215,8 @@ def encode_wpsd(
     ``frames`` (F, D): clip samples first (``n_clip_frames``), then the example poses in
     solver order. ``tolerance`` (model units) bounds basis + curves; ``strict``: fail
     (explicit tolerance) rather than bake the best within ``max_targets`` (auto).
+    ``bound(verts, block)``: applied in place to every chunk (F, |verts|, 3) of exact
+    correctives as it is computed (the posed bound, :mod:`psdbake.bake.posed_bound`).
     """
     from psdbake.bake.encode import Encoding, empty_encoding, support_of
 
@@ -224,7 +230,7 @@ def encode_wpsd(
             wpsd.build(example_features, names, skin_weights[verts], space=space, **solver_options)
         )
 
-    exact = _ExactWPSD(build, frames, correctives, support)
+    exact = _ExactWPSD(build, frames, correctives, support, bound)
     basis = choose_basis(exact, n_frames, tolerance, strict=strict, max_targets=max_targets)
     scale = np.abs(basis.weights).max(axis=0)
     scale[scale == 0] = 1.0

@@ -40,6 +40,7 @@ from psdbake.bake.frames import (
     largest_moves,
     selected_clips,
 )
+from psdbake.bake.posed_bound import posed_bound
 from psdbake.bake.report import BakeReport, ClipReport
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
 from psdbake.bake.spec import Spec, load_spec
@@ -183,7 +184,10 @@ def _solver_correctives(solver: PSDSolver, examples: list[Example], vertices: in
     return out
 
 
-def _encode(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray) -> Encoding:
+def _encode(
+    prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray
+) -> tuple[Encoding, int | None]:
+    """The encoding, and (WPSD with solver.bound) how many vertices the bound shortened."""
     clip_features = (
         np.concatenate([f.features for f in frames])
         if frames
@@ -191,12 +195,13 @@ def _encode(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray) -
     )
     s = prep.spec.solver
     if s.method == "psd":
-        return encode_psd(prep.solver, correctives, clip_features)
+        return encode_psd(prep.solver, correctives, clip_features), None
     example_features = prep.solver.features
     names = list(prep.solver.names)
     start = 0 if prep.solver.rest_index is None else 1
     options = s.wpsd_options()
-    return encode_wpsd(
+    bound = posed_bound(prep, frames, correctives) if s.bound_mode() else None
+    enc = encode_wpsd(
         prep.binding.space,
         names[start:],
         example_features[start:],
@@ -208,7 +213,9 @@ def _encode(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray) -
         strict=prep.spec.output.tolerance != "auto",
         max_targets=prep.spec.output.max_targets,
         solver_options=options,
+        bound=None if bound is None else bound.apply,
     )
+    return enc, None if bound is None else bound.vertices_shortened
 
 
 def _lerp_keys(times: np.ndarray, kept: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -289,7 +296,7 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         example_scale = largest_moves(correctives)
         frames = clip_frames(prep, example_scale)
     with timer("encode"), _in_spec(spec):
-        enc = _encode(prep, frames, correctives)
+        enc, bounded = _encode(prep, frames, correctives)
     n_targets = enc.targets.shape[0]
     if n_targets == 0 or not enc.support.size:
         raise SpecError(
@@ -342,6 +349,7 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         encoding_error=enc.exact_error,
         encoding_bound=enc.lower_bound,
         wpsd_encoding=None if spec.solver.method == "psd" else enc.name,
+        bounded_vertices=bounded,
         max_bake_error=max([c.max_error for c in clip_reports], default=0.0),
         examples=examples_report,
         clips=clip_reports,

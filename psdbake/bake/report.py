@@ -10,7 +10,9 @@ weights, and the max error at every sampled frame (``frame_times`` seconds,
 WPSD encoding chosen (``svd`` or ``weighted_svd``; null for PSD); totals (targets added,
 bytes added to the binary buffer, max bake error, ``encoding_error``: the basis' own max
 error over every frame, ``encoding_bound``: the max error no encoding with as many
-targets can beat, seconds per stage) and warnings.
+targets can beat, seconds per stage), ``bounded_vertices`` (WPSD with ``solver.bound``: the
+vertices whose corrective the posed bound shortened at some frame; null otherwise) and
+warnings.
 """
 
 from __future__ import annotations
@@ -61,6 +63,8 @@ class BakeReport:
     rebaked: bool
     encoding_bound: float = 0.0
     wpsd_encoding: str | None = None
+    #: WPSD with solver.bound: vertices the posed bound shortened at some frame (psd.bound)
+    bounded_vertices: int | None = None
     warnings: list[str] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     input: str | None = None

@@ -17,6 +17,8 @@ Example (every field, with its default where it has one)::
       normalize: null             # none | always | above_one | bounded; null = none (psd),
                                   # wpsd: above_one (wendland), bounded (other kernels)
       falloff: auto               # auto | none | fade width (pose-space units); psd.falloff
+      bound: null                 # null = true for wpsd: no vertex moves further (posed)
+                                  # than its largest example corrective; psd.bound
       clamp: false                # clamp driver weights to [0, 1]
       rest_example: true          # add the rest pose as an example with a zero corrective
     controls:                     # or the string "all": every joint of the skin, rotvec
@@ -96,6 +98,7 @@ class SolverSpec(_Model):
     polynomial: Literal[0, 1] | None = None
     normalize: Normalize | None = None
     falloff: Falloff = DEFAULT_FALLOFF
+    bound: bool | None = None
     clamp: bool = False
     rest_example: bool = True
 
@@ -121,6 +124,21 @@ class SolverSpec(_Model):
         if self.method == "psd":
             return "none"
         return "above_one" if kernel_info(self.kernel).compact else "bounded"
+
+    @model_validator(mode="after")
+    def _bound_needs_wpsd(self) -> SolverSpec:
+        if self.bound and self.method == "psd":
+            raise ValueError(
+                "bound: true needs method: wpsd (PSD's targets share one weight per example "
+                "across all vertices, so a per-vertex bound cannot be baked into them)"
+            )
+        return self
+
+    def bound_mode(self) -> bool:
+        """Whether the posed-space bound of :mod:`psdbake.psd.bound` applies: the explicit
+        value, else on for wpsd (docs/defaults.md: it holds the bound at 1.05 on every rig
+        and costs nothing between the examples) and off for psd (not expressible)."""
+        return self.method == "wpsd" if self.bound is None else self.bound
 
     def wpsd_options(self) -> dict[str, Any]:
         """The keyword arguments of :func:`psdbake.psd.wpsd.build` this solver section

@@ -36,6 +36,9 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "falloff": "auto | none | a fade width in pose-space units: correctives fade "
         "smoothly to zero away from the region the examples cover (exactly 1 at and "
         "between them; per vertex for wpsd).",
+        "bound": "wpsd: shorten the corrective, smoothly and only where needed, so that no "
+        "vertex moves away from skinning (posed space) further than 1.048 x the largest "
+        "corrective any example gave it; null = true for wpsd (not available for psd).",
         "clamp": "Clamp driver weights to [0, 1] (not a cure for overshoot).",
         "rest_example": "Add the rest pose as an example with a zero corrective.",
     },

@@ -90,6 +90,47 @@ def lbs(
     return out
 
 
+#: (pose, vertex) pairs per gather in :func:`posed_lengths` ((c, K, 3, 3) float64: ~75 MB)
+PAIR_CHUNK = 262144
+
+
+def posed_lengths(
+    deltas: np.ndarray,
+    joints: np.ndarray,
+    weights: np.ndarray,
+    linear: np.ndarray,
+    *,
+    below: np.ndarray | None = None,
+) -> np.ndarray:
+    """m_pi = |L_i(x_p) delta_pi|: bind-space offsets (P, V, 3) as seen after skinning.
+
+    ``joints`` / ``weights`` (V, K) influences, ``linear`` (P, J, 3, 3) the joint matrices'
+    linear parts at each pose. Returns (P, V), model units.
+
+    With ``below`` (V,): ||L_i(x_p)|| <= sum_k |w_ik| max_j ||L_pj||_2, so where that upper
+    bound times |delta_pi| is <= below_i the entry is *known* to be within it and is
+    returned as the upper bound; only the other pairs are computed exactly (for a bound
+    that rarely acts, almost none).
+    """
+    d = np.asarray(deltas, dtype=np.float64)
+    lin = np.asarray(linear, dtype=np.float64)
+    length = np.sqrt(np.einsum("pva,pva->pv", d, d))
+    if below is None:
+        out = length
+        pose, vert = np.nonzero(np.ones(length.shape, dtype=bool))
+    else:
+        spectral = np.linalg.norm(lin, ord=2, axis=(-2, -1)).max(axis=1)  # (P,)
+        wsum = np.abs(weights).sum(axis=1)  # (V,)
+        out = length * spectral[:, None] * wsum[None, :]
+        pose, vert = np.nonzero(out > np.asarray(below)[None, :])
+    for s in range(0, pose.size, PAIR_CHUNK):
+        p, v = pose[s : s + PAIR_CHUNK], vert[s : s + PAIR_CHUNK]
+        blend = np.einsum("ck,ckab->cab", weights[v], lin[p[:, None], joints[v]])
+        moved = np.einsum("cab,cb->ca", blend, d[p, v])
+        out[p, v] = np.sqrt(np.einsum("ca,ca->c", moved, moved))
+    return out
+
+
 def _cofactor(m: np.ndarray) -> np.ndarray:
     """Cofactor matrices of (V, 3, 3): ``cof(L) = det(L) L^-T``, defined even when singular."""
     c0, c1, c2 = m[:, :, 0], m[:, :, 1], m[:, :, 2]

@@ -1,0 +1,80 @@
+"""The posed-space bound (:mod:`psdbake.psd.bound`) on the exact WPSD field the bake encodes.
+
+``solver.bound`` (on by default for wpsd): at every frame the encoding samples, a vertex may
+move away from skinning by at most BOUND_FACTOR (1.048) times the largest posed corrective
+any example gave it. This module supplies what the pure core cannot know: the skinning at
+those frames (joint matrices of the clips' samples and of the example poses) and each
+vertex's limit b_i = max_k |L_i(x_k) d_ik| (model units).
+
+The WPSD encoder calls :meth:`PosedBound.apply` on every chunk of exact correctives it
+computes, so the basis, the curves and the verification all see the bounded field. The
+live driver metadata of a WPSD bake is PSD's approximation of it (see
+:mod:`psdbake.bake.metadata`) and does not carry the bound.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from psdbake.bake.rigging import BakeRig
+from psdbake.bake.state import ClipFrames, Prepared
+from psdbake.psd.bound import apply_bound
+from psdbake.rig.clips import sample_clip
+from psdbake.rig.skeleton import NodePose, joint_matrices
+from psdbake.rig.skinning import posed_lengths
+
+
+def _linear(rig: BakeRig, pose: NodePose) -> np.ndarray:
+    """(T, J, 3, 3): the joint matrices' linear parts at the T frames of ``pose``."""
+    return joint_matrices(rig.skin, rig.skeleton.global_matrices(pose))[..., :3, :3]
+
+
+@dataclass
+class PosedBound:
+    """The bound for one bake: influences (V, K), joint linear parts at every encoded frame
+    (F, J, 3, 3) and the per-vertex limit (V,); counts what it shortened."""
+
+    joints: np.ndarray
+    weights: np.ndarray
+    linear: np.ndarray
+    limit: np.ndarray
+    shortened: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.shortened = np.zeros(self.limit.shape[0], dtype=bool)
+
+    def apply(self, verts: np.ndarray, block: np.ndarray) -> None:
+        """Bound ``block`` (F, |verts|, 3), exact correctives of ``verts``, in place."""
+        j, w, b = self.joints[verts], self.weights[verts], self.limit[verts]
+        moved = posed_lengths(block, j, w, self.linear, below=b)
+        if apply_bound(block, moved, b):
+            self.shortened[verts] |= (moved > b[None]).any(axis=0)
+
+    @property
+    def vertices_shortened(self) -> int:
+        return int(np.count_nonzero(self.shortened))
+
+
+def posed_bound(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray) -> PosedBound:
+    """The bound at the clip frames (in ``frames`` order) then the example poses in solver
+    order (rest first when the solver has it): the frame order of the WPSD encoder.
+
+    ``correctives`` (N', V, 3) in solver order; the limit is their posed length at their own
+    example pose, the displacement the bake reproduces there.
+    """
+    rig = prep.rig
+    joints, weights = rig.influences
+    joints = np.where(weights != 0, joints, 0)  # unused slots may hold any index
+    clip_linear = [_linear(rig, sample_clip(rig.skeleton, f.clip, f.times)) for f in frames]
+    example_poses = [e.pose for e in prep.examples]
+    if prep.solver.rest_index is not None:
+        example_poses.insert(prep.solver.rest_index, rig.skeleton.rest_pose())
+    example_linear = np.concatenate([_linear(rig, p) for p in example_poses])
+    limit = np.zeros(rig.mesh.vertex_count)
+    for k in range(correctives.shape[0]):
+        moved = posed_lengths(correctives[k : k + 1], joints, weights, example_linear[k : k + 1])
+        np.maximum(limit, moved[0], out=limit)
+    linear = np.concatenate([*clip_linear, example_linear])
+    return PosedBound(joints, weights, linear, limit)

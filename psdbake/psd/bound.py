@@ -1,0 +1,68 @@
+"""Bounded correction in posed space: no vertex moves further than its largest sculpt did.
+
+Issue 9's bound: at any pose x, vertex i may move away from plain skinning by at most
+BOUND_FACTOR times the largest corrective any example gave it, measured where it is seen
+(posed space):
+
+    m_i(x) = | L_i(x) delta_i(x) |        posed displacement (model units): L_i(x) the 3x3
+                                           linear part of vertex i's LBS blend at x, delta_i
+                                           the interpolated bind-space corrective
+    b_i    = max_k | L_i(x_k) d_ik |       the largest posed corrective of any example k (the
+                                           displacement the bake reproduces at x_k)
+    delta_i(x) <- delta_i(x) / M(m_i(x) / b_i)          M = :func:`soft_max_one`, a C1 max(1, .)
+
+Properties:
+
+* **Identity wherever the bound already holds** (m_i <= b_i): at every example (m_i(x_k)
+  = |L_i(x_k) d_ik| <= b_i), so exactness is untouched, and everywhere the interpolant
+  stays within its examples.
+* **m_i(x) <= BOUND_FACTOR b_i everywhere** (1.048): u / M(u) peaks at u = sqrt(1 + 4
+  band), whatever the kernel, sigma, conditioning or normalization produced.
+* **C1 in the pose** wherever delta_i is: M is C1 and |.| is smooth away from 0 (where M
+  is 1 anyway).
+* The direction of delta_i is kept: only its length is normalized.
+
+Why posed space and not the weights. ``normalize: bounded`` bounds sum_k |c_ik|, which
+bounds |delta_i| by max_k |d_ik| in *bind* space. Two things escape it. (1) The LBS inverse
+amplifies: d_ik = L_i(x_k)^-1 e_ik is longer than the sculpted e_ik where the blend at x_k
+is nearly singular (a twisting forearm; up to 1.46x on CesiumMan), and applied at a pose
+where the blend is not singular it moves the vertex that much further than any sculpt
+did. (2) It costs accuracy wherever the exact interpolant relies on cancelling weights
+(near-duplicate examples: large |c| with opposite signs, a small, correct sum). This
+normalization acts on the quantity the bound is about, so it does neither.
+
+Only per-vertex fields can carry it: WPSD's low-rank encoding samples the exact field
+(:mod:`psdbake.bake.encode_wpsd`). PSD's targets share one weight per example across all
+vertices, so a per-vertex length normalization is not expressible there.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from psdbake.psd.solve import BOUND_FACTOR, soft_max_one
+
+__all__ = ["BOUND_FACTOR", "bound_scale", "apply_bound"]
+
+
+def bound_scale(moved: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """1 / M(m / b): the length factor per pose and vertex, (P, V) from moved (P, V) and
+    limit (V,) (model units). A vertex with limit 0 has no corrective; its factor is 1."""
+    b = np.asarray(limit, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.where(b > 0.0, np.asarray(moved, dtype=np.float64) / np.where(b > 0, b, 1.0), 0.0)
+    return 1.0 / soft_max_one(u)
+
+
+def apply_bound(deltas: np.ndarray, moved: np.ndarray, limit: np.ndarray) -> int:
+    """Scale ``deltas`` (P, V, 3) in place so that |L delta| <= BOUND_FACTOR * limit.
+
+    ``moved`` (P, V) = |L_i(x_p) delta_pi| before scaling; returns how many (pose, vertex)
+    entries were shortened (0: the field was within its bound everywhere, unchanged).
+    """
+    s = bound_scale(moved, limit)
+    hit = s < 1.0
+    count = int(np.count_nonzero(hit))
+    if count:
+        deltas *= s[..., None]
+    return count

@@ -1,0 +1,107 @@
+"""The posed-space bound (psdbake.psd.bound, rig.skinning.posed_lengths): what it promises.
+
+- identity wherever |L delta| <= the limit (so at every example), bit for bit;
+- |L delta| <= BOUND_FACTOR * limit after it, whatever came in;
+- continuous (C1) in the length it normalizes;
+- posed_lengths equals |blend @ delta| computed the long way, and its cheap upper bound
+  never hides an entry that exceeds the limit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from conftest import FIXTURES
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+from scipy.spatial.transform import Rotation
+
+from psdbake.psd.bound import BOUND_FACTOR, apply_bound, bound_scale
+from psdbake.rig.skeleton import joint_matrices
+from psdbake.rig.skinning import blend_matrices, posed_lengths
+
+
+def test_identity_within_the_limit_bit_for_bit() -> None:
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(5, 40, 3))
+    moved = np.linalg.norm(d, axis=2)
+    limit = moved.max(axis=0)  # every entry within: the field an example reproduces
+    before = d.copy()
+    assert apply_bound(d, moved, limit) == 0
+    assert np.array_equal(d, before)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    u=hnp.arrays(np.float64, 50, elements=st.floats(0.0, 1e6)),
+    limit=st.floats(1e-9, 1e3),
+)
+def test_after_the_bound_no_length_exceeds_the_factor(u: np.ndarray, limit: float) -> None:
+    moved = u * limit
+    scaled = moved * bound_scale(moved[None], np.full(50, limit))[0]
+    assert np.all(scaled <= BOUND_FACTOR * limit * (1 + 1e-12))
+    # and nothing within the limit is touched
+    inside = moved <= limit
+    assert np.array_equal(scaled[inside], moved[inside])
+
+
+def test_scale_is_c1_in_the_length() -> None:
+    u = np.linspace(0.0, 4.0, 400_001)
+    s = bound_scale(u[None], np.ones(u.size))[0] * u  # the length after the bound
+    slope = np.diff(s) / np.diff(u)
+    # no jump in the slope anywhere (a C0 kink would jump by O(1) in one step of 1e-5)
+    assert np.max(np.abs(np.diff(slope))) < 1e-3
+    assert s.max() <= BOUND_FACTOR + 1e-12
+
+
+def test_zero_limit_means_no_corrective_and_scale_one() -> None:
+    s = bound_scale(np.array([[0.0, 1.0]]), np.array([0.0, 0.0]))
+    assert np.array_equal(s, np.ones((1, 2)))
+
+
+def _rig(rng: np.random.Generator, v: int, j: int, p: int, scale: float = 1.0):
+    joints = rng.integers(0, j, size=(v, 4))
+    weights = rng.dirichlet(np.ones(4), size=v)
+    weights[rng.random(v) < 0.3, 3] = 0.0  # unused slots
+    mats = np.zeros((p, j, 4, 4))
+    mats[..., :3, :3] = Rotation.random(p * j, random_state=1).as_matrix().reshape(p, j, 3, 3)
+    mats[..., :3, :3] *= scale
+    mats[..., :3, 3] = rng.normal(size=(p, j, 3))
+    mats[..., 3, 3] = 1.0
+    return joints, weights, mats
+
+
+def _brute(d, joints, weights, mats) -> np.ndarray:
+    out = np.empty(d.shape[:2])
+    for t in range(d.shape[0]):
+        lin = blend_matrices(joints, weights, mats[t])[:, :, :3]
+        out[t] = np.linalg.norm(np.einsum("vab,vb->va", lin, d[t]), axis=1)
+    return out
+
+
+def test_posed_lengths_match_the_blend_computed_the_long_way() -> None:
+    rng = np.random.default_rng(11)
+    joints, weights, mats = _rig(rng, 300, 5, 7, scale=1.3)  # scaled joints: ||L|| > 1
+    d = rng.normal(size=(7, 300, 3))
+    exact = _brute(d, joints, weights, mats)
+    got = posed_lengths(d, joints, weights, mats[..., :3, :3])
+    np.testing.assert_allclose(got, exact, rtol=1e-12, atol=1e-14)
+    # with a limit: entries that exceed it are exact, the others are an upper bound <= it
+    below = np.quantile(exact, 0.7, axis=0)
+    cheap = posed_lengths(d, joints, weights, mats[..., :3, :3], below=below)
+    over = exact > below[None]
+    np.testing.assert_allclose(cheap[over], exact[over], rtol=1e-12)
+    assert np.all(cheap >= exact * (1 - 1e-12))
+    assert np.all(cheap[~over & (cheap > below[None])] == exact[~over & (cheap > below[None])])
+
+
+def test_joint_matrices_of_a_real_skeleton_feed_posed_lengths() -> None:
+    """The bake's path: joint matrices from a skeleton (fixtures' elbow), linear parts."""
+    from fixtures.truth import load_rig
+
+    rig = load_rig(FIXTURES / "elbow" / "elbow.glb")
+    pose = rig.skeleton.rest_pose(2)
+    mats = joint_matrices(rig.skin, rig.skeleton.global_matrices(pose))
+    d = np.random.default_rng(0).normal(size=(2, rig.mesh.vertex_count, 3))
+    got = posed_lengths(d, rig.mesh.joints, rig.mesh.weights, mats[..., :3, :3])
+    np.testing.assert_allclose(got, _brute(d, rig.mesh.joints, rig.mesh.weights, mats), rtol=1e-12)
