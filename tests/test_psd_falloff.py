@@ -192,3 +192,71 @@ def test_spec_falloff_field() -> None:
     for bad in ("wide", -1.0, 0):
         with pytest.raises(ValidationError):
             SolverSpec(falloff=bad)
+
+
+# ---------------------------------------------------------------------- the rest share
+def _share(r0: np.ndarray, near: np.ndarray) -> np.ndarray:
+    """rest_share_fade of a two-column problem: rest at r0, one sculpted example at near."""
+    from psdbake.psd.falloff import DEFAULT_REST_SHARE, rest_share_fade
+
+    r = np.stack([r0, near], axis=-1)
+    rest = np.zeros_like(r, dtype=bool)
+    rest[..., 0] = True
+    return rest_share_fade(r, rest, *DEFAULT_REST_SHARE)
+
+
+def test_rest_share_is_one_at_examples_zero_near_rest_and_c1() -> None:
+    from psdbake.psd.falloff import REST_SHARE
+
+    # on the segment rest -> example (length 1): rho is the fraction of the way
+    s = np.linspace(0.0, 1.0, 200_001)
+    f = _share(s, 1.0 - s)
+    assert f[-1] == 1.0 and f[0] == 0.0
+    assert np.all(f[s >= REST_SHARE[1]] == 1.0) and np.all(f[s <= REST_SHARE[0]] == 0.0)
+    slope = np.diff(f) / np.diff(s)
+    assert np.max(np.abs(np.diff(slope))) < 1e-2  # no jump in the slope (C1)
+    assert np.all(np.diff(f) >= 0.0)  # monotone along the way out of rest
+    # nothing sees either (a WPSD row at rest that tells nothing apart): no fade
+    assert _share(np.array([0.0]), np.array([0.0]))[0] == 1.0
+
+
+def test_rest_share_smooth_minimum_of_many_examples_stays_near_the_nearest() -> None:
+    from psdbake.psd.falloff import DEFAULT_REST_SHARE, rest_share_fade
+
+    # 21 examples equally near (the Fox gait count): the smooth min is within 0.91 of it
+    r = np.concatenate([[1.0], np.full(21, 1.0)])[None]
+    rest = np.zeros_like(r, dtype=bool)
+    rest[0, 0] = True
+    f = rest_share_fade(r, rest, *DEFAULT_REST_SHARE)
+    rho = 1.0 / (1.0 + 21 ** (-1 / DEFAULT_REST_SHARE[2]))
+    t = (rho - DEFAULT_REST_SHARE[0]) / (DEFAULT_REST_SHARE[1] - DEFAULT_REST_SHARE[0])
+    assert f[0] == pytest.approx(min(1.0, t * t * (3 - 2 * t)), rel=1e-12)
+    assert 1.0 / (1.0 + 21 ** (-1 / DEFAULT_REST_SHARE[2])) < 0.53
+
+
+def test_psd_corrective_fades_where_the_pose_is_nearer_rest_than_any_example() -> None:
+    """A pose off every example's direction, nearer rest: PSD's weights are exactly zero
+    there (the Fox Survey failure), while a pose on the way to an example keeps them."""
+    space = _space(2)
+    quats = [np.array([[0.0, 0.0, np.sin(0.6), np.cos(0.6)]]), np.array([[0.0, 0.0, 0.0, 1.0]])]
+    solver = solve(build(space.features(quats), ["ex"], space=space, falloff="auto"))
+    off = [np.array([[0.0, 0.0, 0.0, 1.0]]), np.array([[np.sin(0.25), 0.0, 0.0, np.cos(0.25)]])]
+    on = [np.array([[0.0, 0.0, np.sin(0.5), np.cos(0.5)]]), np.array([[0.0, 0.0, 0.0, 1.0]])]
+    assert np.all(solver.evaluate(space.features(off)) == 0.0)
+    nofade = solve(build(space.features(quats), ["ex"], space=space, falloff="none"))
+    np.testing.assert_array_equal(
+        solver.evaluate(space.features(on)), nofade.evaluate(space.features(on))
+    )
+
+
+def test_falloff_blocks_round_trip_and_old_blocks_have_no_rest_share() -> None:
+    h, w = np.array([-np.inf, 1.0]), np.array([1.0, 1.0])
+    fade = Falloff(h, w)
+    again = Falloff.from_block(fade.describe())
+    assert again is not None and again.rest_share == fade.rest_share
+    r = np.array([[0.3, 0.9]])  # nearer rest than the example: the rest share is 0
+    assert fade(r)[0] == 0.0 and again(r)[0] == 0.0
+    old = {k: v for k, v in fade.describe().items() if not k.startswith("rest_")}
+    before = Falloff.from_block(old)  # a file baked before the rest share existed
+    assert before is not None and before.rest_share is None
+    assert before(r)[0] == coverage(r, h, w, None)[0] == 1.0

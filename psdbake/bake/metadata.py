@@ -15,7 +15,8 @@ Block layout (format 1; all numbers plain JSON floats, matrices as nested row li
                       "rest_rotation": [x, y, z, w], "rest_translation": [x, y, z],
                       "target", "rest_value"}],
         "kernel", "sigma", "degree", "ridge", "clamp", "normalize",
-        "falloff": null | {"radii": N, "widths": N},   # psdbake.psd.falloff
+        "falloff": null | {"radii": N, "widths": N,    # psdbake.psd.falloff
+                           "rest_share": [a, b], "rest_power": p},
         "examples": [names, rest first], "rest_index": 0 | null,
         "features": N x D, "matrix": N x N (A), "powers": R x D, "poly_matrix": R x N (B),
         "target_weights": N x M  # E: psdbake's target weights = c(x) E (step 5 below)
@@ -34,9 +35,12 @@ Evaluating the drivers at a pose (what an engine does live, every frame):
    (:mod:`psdbake.psd.kernels`);
 4. cardinal weights ``c = phi A + p(x / sigma) B`` (``p``: the monomials ``powers``), then
    clamp to [0, 1] if ``clamp``, then normalize per ``normalize``, then times the coverage
-   ``f = 1 - prod_k (1 - g((r_k - h_k) / w_k))`` when ``falloff`` is given (``h`` =
-   ``radii``, ``w`` = ``widths``, g the C1 smoothstep from 1 to 0; a radius "none" never
-   covers, "all" always does; :mod:`psdbake.psd.falloff`);
+   ``f = (1 - prod_k (1 - g((r_k - h_k) / w_k))) * G((rho - a) / (b - a))`` when
+   ``falloff`` is given (``h`` = ``radii``, ``w`` = ``widths``, g the C1 smoothstep from 1
+   to 0, G = 1 - g; a radius "none" never covers, "all" always does; the example whose
+   radius is "none" is rest, ``rho = r_rest / (r_rest + (sum_k r_k^-p)^(-1/p))`` over the
+   other examples, 1 when both are 0, ``[a, b]`` = ``rest_share``, ``p`` = ``rest_power``;
+   a block without ``rest_share`` has no G factor; :mod:`psdbake.psd.falloff`);
 5. target weights ``w = c E``.
 
 For PSD, ``E`` selects each example's own target (exact: the baked curves are step 5

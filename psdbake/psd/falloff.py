@@ -14,7 +14,8 @@ cardinal weights by a *coverage* ``f(x)`` in [0, 1]:
     f(x)    = 1 - prod_k (1 - g(t_k(x)))
 
 * **Exactly 1 at every example** and on the ball of radius h_k around it: there
-  ``t_k <= 0`` so one factor of the product is 0. Held-out poses between two neighbouring
+  ``t_k <= 0`` so one factor of the product is 0 (times the rest share below, which is 1
+  wherever the pose is nearer an example than rest). Held-out poses between two neighbouring
   examples lie in those balls, so the falloff costs nothing where the examples speak (the
   plain fade ``1 - smoothstep(min_k r_k / sigma)`` is 1 only *at* the examples and already
   discounts the poses between them).
@@ -33,6 +34,27 @@ cardinal weights by a *coverage* ``f(x)`` in [0, 1]:
   drops.
 
 The rest example is a neighbour but covers nothing (:func:`exclude_rest`).
+
+**Rest share.** The coverage is multiplied by s_rest(x), a fade on how much nearer the
+pose is to rest than to any sculpted example:
+
+    rho(x)    = r_0 / (r_0 + r_near)              r_0 = r(x, rest), r_near = (sum_k r_k^-p)^(-1/p)
+                                                  over the sculpted examples (smooth minimum,
+                                                  p = REST_POWER)
+    s_rest(x) = G((rho - a) / (b - a))            G the C1 smoothstep from 0 to 1,
+                                                  (a, b) = REST_SHARE = (0.35, 0.55)
+
+rho is 1 at every example (r_near = 0), so s_rest = 1 there and wherever the pose is nearer
+an example than rest by 1.22x or more; 0 where it is nearer rest by 1.86x or more. Why: rest
+is an example too (its corrective is zero), but a wide kernel still hands a pose near rest
+most of the sculpted correctives when the pose leaves rest in a direction no example took.
+Measured on Fox, PSD: its Survey poses (standing, looking around) are 0.66-0.98 from rest and
+1.54-2.63 from the nearest gait example, inside every coverage ball (0.86-0.93 h_k), and the
+cardinal weights there still sum to 0.79 (median) of gait correctives: 79 of 91 far poses
+harmed. With the rest share: none, and nothing changes between the examples on any rig
+(docs/defaults.md). On the segment from rest to an example, rho is the fraction of the way
+(r_0 = s D, r_near = (1 - s) D), so the fade spends only the first third to half of it,
+where the corrective an interpolant gives is small anyway.
 
 Widths. ``auto``: w_k = AUTO_WIDTH_RATIO * h_k, so each example's influence reaches zero
 at twice its nearest-neighbour distance: a scale each example sets for itself, so dense
@@ -57,7 +79,7 @@ not count as neighbours; a row that tells no examples apart is never faded.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -66,6 +88,15 @@ from psdbake.errors import InputError
 #: fade width / own radius for ``falloff: auto`` (docs/defaults.md has the evidence)
 AUTO_WIDTH_RATIO = 1.0
 FALLOFF_MODES = ("auto", "none")
+#: rest share rho = r_0 / (r_0 + r_near) over which the correctives fade in: 0 below
+#: REST_SHARE[0] (the pose is nearer rest than the nearest example by 1.86x or more), 1 above
+#: REST_SHARE[1] (nearer an example by 1.22x or more); docs/defaults.md has the evidence
+REST_SHARE = (0.35, 0.55)
+#: exponent of the smooth minimum r_near = (sum_k r_k^-p)^(-1/p) (C-infinity, and within
+#: 2^(-1/32) = 0.978 of the plain minimum when two examples are equally near, 0.91 for
+#: 21); docs/defaults.md: p = 8 let 38 Fox far poses be harmed with PSD gaussian, 32 lets 7
+REST_POWER = 32.0
+DEFAULT_REST_SHARE = (*REST_SHARE, REST_POWER)
 #: the spec's default ``solver.falloff`` (docs/defaults.md has the evidence)
 DEFAULT_FALLOFF: Literal["auto", "none"] = "auto"
 
@@ -120,30 +151,79 @@ def own_radii(distances: np.ndarray, tolerance: float = 0.0) -> np.ndarray:
     return np.where(np.isfinite(two[..., 1]), two[..., 1], two[..., 0])
 
 
-def coverage(r: np.ndarray, radii: np.ndarray, widths: np.ndarray) -> np.ndarray:
-    """f = 1 - prod_k (1 - g((r_k - h_k) / w_k)) over the last axis.
+def coverage(
+    r: np.ndarray,
+    radii: np.ndarray,
+    widths: np.ndarray,
+    rest_share: tuple[float, float, float] | None = DEFAULT_REST_SHARE,
+) -> np.ndarray:
+    """f = (1 - prod_k (1 - g((r_k - h_k) / w_k))) * s_rest over the last axis.
+
+    ``rest_share`` (a, b, p) of :func:`rest_share_fade`; None: no rest share (files baked
+    before it existed).
 
     ``r`` (..., P, N) query-to-example distances, ``radii`` / ``widths`` broadcastable to
     (..., 1, N). Returns (..., P). Radius +inf: the example covers everything (a WPSD row
-    that tells no examples apart); -inf: it covers nothing (the rest example).
+    that tells no examples apart); -inf: it covers nothing (the rest example), and marks the
+    column :func:`rest_share_fade` measures against.
     """
     h = np.asarray(radii, dtype=np.float64)
     w = np.asarray(widths, dtype=np.float64)
     finite = np.isfinite(h)
     with np.errstate(invalid="ignore", divide="ignore"):
         t = np.where(finite, (r - np.where(finite, h, 0.0)) / np.where(finite, w, 1.0), -1.0)
-    t = np.where(h == -np.inf, 1.0, t)  # an example that covers nothing (the rest pose)
+    rest = h == -np.inf
+    t = np.where(rest, 1.0, t)  # an example that covers nothing (the rest pose)
     t = np.clip(t, 0.0, 1.0)
     outside = t * t * (3.0 - 2.0 * t)  # 1 - g(t)
-    return 1.0 - np.prod(outside, axis=-1)
+    f = 1.0 - np.prod(outside, axis=-1)
+    if rest_share is not None and np.any(rest):
+        f *= rest_share_fade(r, np.broadcast_to(rest, r.shape), *rest_share)
+    return f
+
+
+def _smooth_min(r: np.ndarray, mask: np.ndarray, power: float) -> np.ndarray:
+    """(sum_k r_k^-p)^(-1/p) over the columns ``mask`` leaves in (C-infinity where every
+    r_k > 0, 0 when one is 0, inf when none is left), computed as m (sum (m / r_k)^p)^(-1/p)
+    with m the plain minimum, so nothing overflows."""
+    big = np.where(mask, r, np.inf)
+    m = big.min(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = np.where(mask, np.where(m[..., None] > 0, m[..., None] / big, 1.0), 0.0)
+        s = (q**power).sum(axis=-1)
+        out = np.where(m > 0, m * s ** (-1.0 / power), m)
+    return np.where(np.isfinite(m), out, np.inf)
+
+
+def rest_share_fade(
+    r: np.ndarray, rest: np.ndarray, a: float, b: float, power: float
+) -> np.ndarray:
+    """s_rest = G((rho - a) / (b - a)), rho = r_0 / (r_0 + r_near): 0 where the pose is
+    clearly nearer rest than any sculpted example, 1 where it is not (see the module doc).
+
+    ``r`` (..., P, N) distances, ``rest`` (..., P, N) bool marking the rest column (one per
+    row), (a, b) the share range of the fade, p the smooth minimum's exponent. r_near is
+    the smooth minimum over the other examples; 0 / 0 (a metric that sees
+    neither, a WPSD row at rest) is rho = 1: no fade.
+    """
+    r0 = np.where(rest, r, 0.0).sum(axis=-1)
+    near = _smooth_min(r, ~rest, power)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        total = r0 + near
+        rho = np.where(total > 0, r0 / np.where(total > 0, total, 1.0), 1.0)
+    rho = np.where(np.isinf(near), 0.0, rho)  # no sculpted example at all: nothing to keep
+    t = np.clip((rho - a) / (b - a), 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
 
 
 @dataclass(frozen=True)
 class Falloff:
-    """Resolved falloff of one example set: own radii h (N,) and widths w (N,)."""
+    """Resolved falloff of one example set: own radii h (N,), widths w (N,) and the rest
+    share fade (a, b, p), None in files baked before it existed (no rest share)."""
 
     radii: np.ndarray
     widths: np.ndarray
+    rest_share: tuple[float, float, float] | None = DEFAULT_REST_SHARE
 
     @classmethod
     def build(
@@ -157,11 +237,12 @@ class Falloff:
 
     def __call__(self, r: np.ndarray) -> np.ndarray:
         """Coverage (P,) from query-to-example distances r (P, N)."""
-        return coverage(r, self.radii, self.widths)
+        return coverage(r, self.radii, self.widths, self.rest_share)
 
-    def describe(self) -> dict[str, list]:
+    def describe(self) -> dict[str, Any]:
         """JSON-ready: radii as numbers, "all" (+inf: covers everything) or "none" (-inf:
-        covers nothing, the rest example); widths as numbers (1 where unused)."""
+        covers nothing, the rest example); widths as numbers (1 where unused); the rest
+        share fade as ``rest_share: [a, b]`` and ``rest_power: p``."""
 
         def enc(v: float) -> float | str:
             return float(v) if np.isfinite(v) else ("all" if v > 0 else "none")
@@ -169,6 +250,14 @@ class Falloff:
         return {
             "radii": [enc(v) for v in self.radii],
             "widths": [float(v) if np.isfinite(v) else 1.0 for v in self.widths],
+            **(
+                {}
+                if self.rest_share is None
+                else {
+                    "rest_share": [self.rest_share[0], self.rest_share[1]],
+                    "rest_power": self.rest_share[2],
+                }
+            ),
         }
 
     @classmethod
@@ -177,7 +266,13 @@ class Falloff:
             return None
         dec = {"all": np.inf, "none": -np.inf}
         radii = [dec[v] if isinstance(v, str) else float(v) for v in block["radii"]]
-        return cls(np.asarray(radii), np.asarray(block["widths"], dtype=np.float64))
+        share = block.get("rest_share")
+        rest = (
+            None
+            if share is None
+            else (float(share[0]), float(share[1]), float(block["rest_power"]))
+        )
+        return cls(np.asarray(radii), np.asarray(block["widths"], dtype=np.float64), rest)
 
 
 def exclude_rest(
