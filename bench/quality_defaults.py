@@ -72,6 +72,7 @@ def _smoothstep_fade(r_min: np.ndarray, radius: float) -> np.ndarray:
 def predict(rr, cfg: Config, sets: list[Poses]) -> list[np.ndarray]:
     """Bind-space correctives (P, V, 3) of ``cfg`` at each pose set."""
     from psdbake.psd import wpsd
+    from psdbake.psd.kernels import auto_sigma
     from psdbake.psd.solve import build, solve
 
     space = rr.space()
@@ -80,7 +81,8 @@ def predict(rr, cfg: Config, sets: list[Poses]) -> list[np.ndarray]:
     falloff = "none" if cfg.falloff == "plain" else cfg.falloff
     scale = 1.0 if cfg.sigma == "mean" else float(cfg.sigma.removesuffix("mean"))
     psd = solve(build(fx, names, space=space, kernel=cfg.kernel, ridge=1e-8))
-    sigma = psd.sigma * scale
+    mean = auto_sigma(space.distance_matrix(psd.features, psd.features))  # the plain mean
+    sigma = mean * scale
     if cfg.method == "psd":
         solver = solve(
             build(
@@ -118,7 +120,7 @@ def predict(rr, cfg: Config, sets: list[Poses]) -> list[np.ndarray]:
         d = solver.evaluate_deltas(fq, rr.correctives)
         if cfg.falloff == "plain":
             r = space.distance_matrix(fq, psd.features)
-            d *= _smoothstep_fade(r.min(axis=1), psd.sigma)[:, None, None]
+            d *= _smoothstep_fade(r.min(axis=1), mean)[:, None, None]
         if limit is not None:
             apply_bound(d, _moved(ps, d), limit)
         out.append(d)
@@ -248,10 +250,16 @@ def candidates() -> list[Config]:
 def spec_default(method: str, kernel: str | None = None) -> Config:
     """The defaults of ``psdbake.bake.spec.SolverSpec`` (the one place they live)."""
     from psdbake.bake.spec import SolverSpec
+    from psdbake.psd.kernels import kernel_info
     from psdbake.psd.wpsd import AUTO_SIGMA_SCALE
 
     s = SolverSpec(method=method, kernel=kernel) if kernel else SolverSpec(method=method)
-    sigma = "mean" if method == "psd" else f"{AUTO_SIGMA_SCALE:g}mean"
+    psd_scale = kernel_info(s.kernel).auto_scale
+    sigma = (
+        ("mean" if psd_scale == 1.0 else f"{psd_scale:g}mean")
+        if method == "psd"
+        else f"{AUTO_SIGMA_SCALE:g}mean"
+    )
     return Config(
         method, kernel or s.kernel, sigma, str(s.falloff), s.normalize_mode(), bound=s.bound_mode()
     )

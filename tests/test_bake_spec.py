@@ -22,7 +22,11 @@ examples:
 def test_minimal_spec_takes_documented_defaults() -> None:
     spec = parse_spec(MINIMAL, "s.yaml")
     assert spec.solver.method == "psd"
-    assert spec.solver.kernel == "wendland"
+    assert spec.solver.kernel == "gaussian"  # psd's default; wpsd's is wendland
+    assert (
+        parse_spec(MINIMAL.replace("mesh: Arm", "mesh: Arm\nsolver: {method: wpsd}")).solver.kernel
+        == "wendland"
+    )
     assert spec.solver.sigma == "auto"
     assert spec.solver.regularization == 1e-8
     assert spec.solver.normalize_mode() == "none"

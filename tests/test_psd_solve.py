@@ -88,11 +88,16 @@ def test_evaluate_deltas_is_weights_times_correctives() -> None:
     np.testing.assert_allclose(at_examples, corr, atol=1e-9)
 
 
-def test_auto_sigma_is_mean_pairwise_distance_with_rest() -> None:
+@pytest.mark.parametrize(("kernel", "scale"), [("gaussian", 0.5), ("wendland", 1.0)])
+def test_auto_sigma_is_the_kernels_multiple_of_the_mean_distance_with_rest(
+    kernel: str, scale: float
+) -> None:
+    """sigma auto = KERNELS[kernel].auto_scale x the mean pairwise distance, rest included."""
     space, f = _rig_poses(6, seed=3)
-    system = build(f, _names(6), space=space)
+    system = build(f, _names(6), space=space, kernel=kernel)
     allf = np.concatenate([space.rest_features()[None], f])
-    assert system.sigma == pytest.approx(auto_sigma(space.distance_matrix(allf, allf)))
+    mean = auto_sigma(space.distance_matrix(allf, allf))
+    assert system.sigma == pytest.approx(scale * mean, rel=1e-12)
 
 
 def test_duplicate_poses_name_both_examples() -> None:

@@ -75,16 +75,31 @@ def test_equal_rows_reduce_to_normalized_psd() -> None:
     ws = wpsd.solve(wpsd.build(f, names, w, space=_space(), sigma=sigma_w, normalize="always"))
     # r_wpsd^2 = (1/C) r_psd^2, so sigma_psd = sigma_wpsd * sqrt(C)
     ps = solve(
-        build(f, names, space=_space(), sigma=sigma_w * np.sqrt(n_controls), normalize="always")
+        build(
+            f,
+            names,
+            space=_space(),
+            kernel=wpsd.DEFAULT_KERNELS["wpsd"],  # the same kernel on both sides
+            sigma=sigma_w * np.sqrt(n_controls),
+            normalize="always",
+        )
     )
     q = _poses(9, seed=5)
     np.testing.assert_allclose(ws.evaluate_weights(q)[:, 0, :], ps.evaluate(q), atol=1e-10)
     assert ws.rows.shape[0] == 1
     # and with the automatic scales on both sides
     ws = wpsd.solve(wpsd.build(f, names, w, space=_space(), normalize="always"))
-    auto = solve(build(f, names, space=_space())).sigma
+    kernel = wpsd.DEFAULT_KERNELS["wpsd"]
+    auto = solve(build(f, names, space=_space(), kernel=kernel)).sigma
     ps = solve(
-        build(f, names, space=_space(), sigma=wpsd.AUTO_SIGMA_SCALE * auto, normalize="always")
+        build(
+            f,
+            names,
+            space=_space(),
+            kernel=kernel,
+            sigma=wpsd.AUTO_SIGMA_SCALE * auto,
+            normalize="always",
+        )
     )
     assert ws.row_sigma[0] * np.sqrt(n_controls) == pytest.approx(ps.sigma)
     np.testing.assert_allclose(ws.evaluate_weights(q)[:, 0, :], ps.evaluate(q), atol=1e-10)

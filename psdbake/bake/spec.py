@@ -10,8 +10,10 @@ Example (every field, with its default where it has one)::
     mesh: Arm                     # mesh name or index; all its primitives are baked together
     solver:
       method: psd                 # psd | wpsd
-      kernel: wendland            # see psdbake.psd.kernels.KERNELS (why: docs/defaults.md)
-      sigma: auto                 # auto = mean pairwise distance of the example poses
+      kernel: gaussian            # psd: gaussian, wpsd: wendland; psdbake.psd.kernels.KERNELS
+                                  # (why: docs/defaults.md)
+      sigma: auto                 # auto = 0.5 x (gaussian; others 1 x) the mean pairwise
+                                  # distance of the example poses; wpsd: per weight row
       regularization: 1.0e-8      # ridge lambda added to the kernel matrix diagonal
       polynomial: null            # null = the kernel's minimum degree; or 0 / 1
       normalize: null             # none | always | above_one | bounded; null = none (psd),
@@ -71,7 +73,7 @@ from pydantic import (
 
 from psdbake.errors import InputError, SpecError
 from psdbake.psd.falloff import DEFAULT_FALLOFF
-from psdbake.psd.kernels import DEFAULT_KERNEL
+from psdbake.psd.kernels import DEFAULT_KERNELS
 from psdbake.rig.rotation import (
     JointRotation,
     euler_form,
@@ -92,7 +94,7 @@ class _Model(BaseModel):
 
 class SolverSpec(_Model):
     method: Literal["psd", "wpsd"] = "psd"
-    kernel: str = DEFAULT_KERNEL
+    kernel: str = DEFAULT_KERNELS["psd"]  # wpsd: DEFAULT_KERNELS["wpsd"] (_method_kernel)
     sigma: Literal["auto"] | Annotated[float, Field(gt=0)] = "auto"
     regularization: Annotated[float, Field(ge=0)] = 1.0e-8
     polynomial: Literal[0, 1] | None = None
@@ -101,6 +103,16 @@ class SolverSpec(_Model):
     bound: bool | None = None
     clamp: bool = False
     rest_example: bool = True
+
+    @model_validator(mode="before")
+    @classmethod
+    def _method_kernel(cls, data: Any) -> Any:
+        """No ``kernel`` given: the method's default (docs/defaults.md has the evidence)."""
+        if isinstance(data, dict) and data.get("kernel") is None:
+            method = data.get("method", "psd")
+            if method in DEFAULT_KERNELS:
+                data = {**data, "kernel": DEFAULT_KERNELS[method]}
+        return data
 
     @field_validator("kernel")
     @classmethod

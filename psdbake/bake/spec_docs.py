@@ -21,12 +21,12 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
     "SolverSpec": {
         "method": "psd: one morph target per example, exact; wpsd: pose distance weighted "
         "per vertex by its skin weights, encoded as a low-rank basis.",
-        "kernel": "Radial basis function: wendland (compact, does no harm far from the "
-        "examples), gaussian, linear, cubic, quintic, thin_plate, multiquadric, "
-        "inverse_multiquadric.",
-        "sigma": "Kernel width in pose-space units (radians x scale), or auto = mean "
-        "pairwise distance of the example poses, rest included (wpsd: 1.5 x each weight "
-        "row's own mean weighted distance).",
+        "kernel": "Radial basis function: gaussian (the psd default), wendland (compact; the "
+        "wpsd default), inverse_multiquadric, inverse_quadratic, linear, cubic, quintic, "
+        "thin_plate, multiquadric.",
+        "sigma": "Kernel width in pose-space units (radians x scale), or auto = the mean "
+        "pairwise distance of the example poses, rest included, times 0.5 for gaussian "
+        "(wpsd: 1.5 x each weight row's own mean weighted distance).",
         "regularization": "Ridge lambda added to the kernel matrix diagonal.",
         "polynomial": "Polynomial tail degree; null = the kernel's minimum (0 or 1).",
         "normalize": "none | always | above_one (weights scaled to sum to at most one) | "

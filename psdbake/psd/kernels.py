@@ -6,19 +6,25 @@ is the kernel scale in the same units. The scale convention is chosen so that ea
 equals scipy's :class:`scipy.interpolate.RBFInterpolator` kernel of the same name at
 ``epsilon = EPSILON_PER_INV_SIGMA[name] / sigma``:
 
-=====================  ===========================  =========  ===========  ==============
-name                   phi(rho), rho = r / sigma    min degree compact      scipy epsilon
-=====================  ===========================  =========  ===========  ==============
-gaussian (default)     exp(-rho^2 / 2)              -1         no           1/(sigma*sqrt2)
-inverse_multiquadric   1 / sqrt(1 + rho^2)          -1         no           1/sigma
-inverse_quadratic      1 / (1 + rho^2)              -1         no           1/sigma
-wendland               (1 - rho)_+^4 (4 rho + 1)    -1         yes (r<sig)  (not in scipy)
-multiquadric           -sqrt(1 + rho^2)              0         no           1/sigma
-linear                 -rho                          0         no           1/sigma
-thin_plate             rho^2 log(rho)                1         no           1/sigma
-cubic                  rho^3                         1         no           1/sigma
-quintic                -rho^5                        2         no           1/sigma
-=====================  ===========================  =========  ===========  ==============
+=====================  ===========================  =========  ===========  ==============  =====
+name                   phi(rho), rho = r / sigma    min degree compact      scipy epsilon   auto
+=====================  ===========================  =========  ===========  ==============  =====
+gaussian (psd default) exp(-rho^2 / 2)              -1         no           1/(sigma*sqrt2) 0.5
+inverse_multiquadric   1 / sqrt(1 + rho^2)          -1         no           1/sigma         1
+inverse_quadratic      1 / (1 + rho^2)              -1         no           1/sigma         1
+wendland (wpsd default)(1 - rho)_+^4 (4 rho + 1)    -1         yes (r<sig)  (not in scipy)  1
+multiquadric           -sqrt(1 + rho^2)              0         no           1/sigma         1
+linear                 -rho                          0         no           1/sigma         1
+thin_plate             rho^2 log(rho)                1         no           1/sigma         1
+cubic                  rho^3                         1         no           1/sigma         1
+quintic                -rho^5                        2         no           1/sigma         1
+=====================  ===========================  =========  ===========  ==============  =====
+
+``auto``: ``sigma: auto`` for PSD is this multiple of the mean pairwise example distance
+(:func:`auto_sigma`; WPSD has its own per-row rule, :mod:`psdbake.psd.wpsd`). The Gaussian's
+mean-distance width extrapolates (docs/defaults.md: 7 of 115 real far poses harmed, the
+candy-wrapper forearm 4x LBS); at half of it, none of 135 far poses is harmed on the real
+and procedural rigs and the real rigs' held-out error is 9x lower than wendland's.
 
 Why these signs: they are scipy's. With them the (conditionally) positive definite kernels
 have a kernel matrix that is positive definite on the subspace orthogonal to the
@@ -106,6 +112,7 @@ class KernelInfo:
     minimum polynomial tail degree (-1: none). ``compact``: phi(rho) = 0 for rho >= 1.
     ``scipy_name`` / ``epsilon_factor``: scipy's RBFInterpolator kernel equal to this one at
     ``epsilon = epsilon_factor / sigma`` (None when scipy has no such kernel).
+    ``auto_scale``: PSD's ``sigma: auto`` = this x the mean pairwise example distance.
     """
 
     function: KernelFunction
@@ -113,11 +120,12 @@ class KernelInfo:
     compact: bool
     scipy_name: str | None
     epsilon_factor: float | None
+    auto_scale: float = 1.0
 
 
 #: kernel name -> facts. The single source of truth for kernel names.
 KERNELS: dict[str, KernelInfo] = {
-    "gaussian": KernelInfo(_gaussian, -1, False, "gaussian", 1.0 / np.sqrt(2.0)),
+    "gaussian": KernelInfo(_gaussian, -1, False, "gaussian", 1.0 / np.sqrt(2.0), 0.5),
     "inverse_multiquadric": KernelInfo(
         _inverse_multiquadric, -1, False, "inverse_multiquadric", 1.0
     ),
@@ -130,7 +138,10 @@ KERNELS: dict[str, KernelInfo] = {
     "quintic": KernelInfo(_quintic, 2, False, "quintic", 1.0),
 }
 
-DEFAULT_KERNEL = "wendland"  # from evidence: docs/defaults.md
+#: the default kernel per method, from the evidence in docs/defaults.md: PSD's Gaussian at half
+#: the mean distance is 9x more accurate between the examples of the real rigs than wendland
+#: and harms no far pose; WPSD's per-row Gaussian harms far poses that wendland does not
+DEFAULT_KERNELS = {"psd": "gaussian", "wpsd": "wendland"}
 
 
 def kernel_info(name: str) -> KernelInfo:

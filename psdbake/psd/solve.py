@@ -54,7 +54,7 @@ from numpy.typing import ArrayLike
 from psdbake.errors import InputError, SolveError
 from psdbake.psd.falloff import Falloff, parse_falloff
 from psdbake.psd.kernels import (
-    DEFAULT_KERNEL,
+    DEFAULT_KERNELS,
     auto_sigma,
     evaluate_kernel,
     kernel_info,
@@ -231,7 +231,7 @@ def build(
     names: Sequence[str],
     *,
     space: PoseSpace | None = None,
-    kernel: str = DEFAULT_KERNEL,
+    kernel: str = DEFAULT_KERNELS["psd"],
     sigma: float | None = None,
     degree: int | None = None,
     ridge: float = 0.0,
@@ -247,7 +247,8 @@ def build(
 
     ``features`` (N, D) are the example poses in ``space`` feature units (plain Euclidean
     when ``space`` is None), ``names`` their names (used in every error message).
-    ``sigma`` None: :func:`auto_sigma` (mean pairwise example distance, rest included).
+    ``sigma`` None: the kernel's ``auto_scale`` x :func:`auto_sigma` (mean pairwise example
+    distance, rest included; :data:`psdbake.psd.kernels.KERNELS`).
     ``degree`` None: the kernel's minimum. ``falloff``: auto | none | a fade width in
     feature units (:mod:`psdbake.psd.falloff`). Raises :class:`SolveError` for duplicate poses
     (distance <= duplicate_tolerance * sigma) and :class:`InputError` for bad options.
@@ -264,7 +265,7 @@ def build(
         rest_name=rest_name,
     )
     dist = ex.space.distance_matrix(ex.features, ex.features)
-    s = auto_sigma(dist) if sigma is None else validate_sigma(sigma)
+    s = info.auto_scale * auto_sigma(dist) if sigma is None else validate_sigma(sigma)
     check_duplicates(dist, ex.names, duplicate_tolerance * s)
     powers = monomial_powers(ex.features.shape[1], deg)
     n, r = ex.features.shape[0], powers.shape[0]

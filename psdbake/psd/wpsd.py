@@ -69,7 +69,7 @@ from numpy.typing import ArrayLike
 from psdbake.errors import InputError
 from psdbake.psd.falloff import exclude_rest, parse_falloff
 from psdbake.psd.kernels import (
-    DEFAULT_KERNEL,
+    DEFAULT_KERNELS,
     auto_sigma,
     kernel_info,
     resolve_degree,
@@ -120,7 +120,7 @@ def build(
     skin_weights: ArrayLike,
     *,
     space: PoseSpace | None = None,
-    kernel: str = DEFAULT_KERNEL,
+    kernel: str = DEFAULT_KERNELS["wpsd"],
     sigma: float | None = None,
     degree: int | None = None,
     ridge: float = 0.0,
