@@ -1,7 +1,7 @@
 """End-to-end bake benchmark: ``psdbake bake`` against the I/O floor, plus a scaling table.
 
 Not a test. ``python -m bench.bench_bake [--quick] [--repeat N] [--profile] [--json F]
-[--no-wpsd] [--no-scaling] [--big]``; ``main()`` is what ``bench/run.py`` calls.
+[--no-wpsd] [--no-scaling] [--big] [--baseline DIR]``; ``main()`` is what ``bench/run.py`` calls.
 
 **Rig** (issue 11): the random-pose chain tube of :mod:`fixtures.chain`, 500,250 vertices
 in two primitives, 3 joints, 32 examples at random poses (float32 ``.npy`` sculpts), two
@@ -172,12 +172,21 @@ def bake_cmd(paths: dict[str, Path], method: str) -> tuple[list[str], Path, Path
     return [*cmd, "-o", str(out), "--report", str(report), "--quiet"], out, report
 
 
-def run_bake(paths: dict[str, Path], method: str, timeout: float) -> dict[str, Any]:
+def run_bake(
+    paths: dict[str, Path], method: str, timeout: float, baseline: Path | None = None
+) -> dict[str, Any]:
+    """One bake; with ``baseline`` (a source tree of other psdbake code, first on
+    PYTHONPATH) that code's bake, its output kept as ``baked_<method>_baseline.glb``."""
     cmd, out, report_path = bake_cmd(paths, method)
     report_path.unlink(missing_ok=True)
+    if baseline is not None:  # (-m would put the worktree's psdbake first on sys.path)
+        start = f"import sys; sys.path.insert(0, {str(baseline)!r}); sys.argv[0] = 'psdbake'; "
+        cmd = [cmd[0], "-c", start + "from psdbake.app.cli import main; main()", *cmd[3:]]
     r = measure(cmd, timeout)
     if "error" in r:
         return r
+    if baseline is not None:
+        out = out.replace(out.with_name(out.stem + "_baseline.glb"))
     report = json.loads(report_path.read_text())
     totals = report["totals"]
     r.update(
@@ -220,15 +229,22 @@ def profile_bake(paths: dict[str, Path], method: str, top: int = 30) -> Path:
 
 
 def run_case(
-    paths: dict[str, Path], methods: list[str], repeat: int, timeout: float
+    paths: dict[str, Path],
+    methods: list[str],
+    repeat: int,
+    timeout: float,
+    baseline: Path | None = None,
 ) -> dict[str, Any]:
-    """Bakes first (the floor needs their output), then the floor, ``repeat`` times."""
-    runs: dict[str, list[dict[str, Any]]] = {m: [] for m in [*methods, "floor"]}
+    """Bakes first (the floor needs their output), then the floor, ``repeat`` times; with
+    ``baseline``, that code's PSD bake (case ``psd_baseline``) right before this code's."""
+    cases = [("psd_baseline", "psd")] if baseline is not None and "psd" in methods else []
+    cases += [(m, m) for m in methods]
+    runs: dict[str, list[dict[str, Any]]] = {c: [] for c, _ in [*cases, ("floor", "")]}
     for i in range(repeat):
-        for method in methods:
-            r = run_bake(paths, method, timeout)
-            runs[method].append(r)
-            _progress(paths, method, i, repeat, r)
+        for case, method in cases:
+            r = run_bake(paths, method, timeout, baseline if case == "psd_baseline" else None)
+            runs[case].append(r)
+            _progress(paths, case, i, repeat, r)
         baked = next((r["output"] for m in methods for r in runs[m][-1:] if "output" in r), None)
         if baked is None:
             runs["floor"].append(dict(error="no bake output to load and save"))
@@ -283,7 +299,7 @@ def main_table(results: dict[str, Any]) -> str:
         "| RSS / output |",
         "|---|---:|---:|---:|---:|---|---:|---:|",
     ]
-    for case in ("floor", "psd", "wpsd"):
+    for case in ("floor", "psd_baseline", "psd", "wpsd"):
         r = results.get(case)
         if r is None:
             continue
@@ -291,7 +307,7 @@ def main_table(results: dict[str, Any]) -> str:
             lines.append(f"| {case} | ({r['error'][:120]}) | | | | | | |")
             continue
         ratio = r["wall"] / floor["wall"] if "wall" in floor else float("nan")
-        goal = GOALS.get(case)
+        goal = GOALS.get(case.removesuffix("_baseline"))
         verdict = "-" if goal is None else f"<= {goal:g}x: {'met' if ratio <= goal else 'NOT met'}"
         size = r.get("output_bytes")
         out_mb = f"{size / 1e6:.1f}" if size else "-"
@@ -304,7 +320,7 @@ def main_table(results: dict[str, Any]) -> str:
 
 
 def stage_table(results: dict[str, Any]) -> str:
-    cases = [c for c in ("psd", "wpsd") if "stages" in results.get(c, {})]
+    cases = [c for c in ("psd_baseline", "psd", "wpsd") if "stages" in results.get(c, {})]
     stages: list[str] = []
     for c in cases:
         stages += [k for k in results[c]["stages"] if k not in stages]
@@ -359,7 +375,11 @@ def scaling_table(rows: list[tuple[int, int, dict[str, Any]]]) -> str:
 
 def details(results: dict[str, Any]) -> str:
     out = []
-    for case in ("psd", "wpsd"):
+    base, psd = results.get("psd_baseline", {}), results.get("psd", {})
+    if "sha256" in base and "sha256" in psd:
+        same = "the same bytes" if base["sha256"] == psd["sha256"] else "DIFFERENT bytes"
+        out.append(f"psd against the baseline's output: {same}")
+    for case in ("psd_baseline", "psd", "wpsd"):
         r = results.get(case)
         if r is None or "error" in r:
             continue
@@ -382,6 +402,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--profile", action="store_true", help="cProfile the PSD bake once")
     parser.add_argument("--timeout", type=float, default=1800.0, help="seconds per run")
     parser.add_argument("--json", type=Path, help="also write the raw results here")
+    parser.add_argument(
+        "--baseline",
+        type=Path,
+        help="a source tree of other psdbake code (git archive REV | tar -x -C DIR): its "
+        "500k PSD bake runs right before this code's, same sitting, outputs compared",
+    )
     parser.add_argument("--floor", nargs=4, type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.floor:
@@ -399,7 +425,9 @@ def main(argv: list[str] | None = None) -> int:
         flush=True,
     )
     methods = ["psd"] if args.no_wpsd else ["psd", "wpsd"]
-    results: dict[str, Any] = {"main": run_case(paths, methods, args.repeat, args.timeout)}
+    results: dict[str, Any] = {
+        "main": run_case(paths, methods, args.repeat, args.timeout, args.baseline)
+    }
     print("\n" + main_table(results["main"]) + "\n\n" + stage_table(results["main"]))
     print("\n" + details(results["main"]), flush=True)
     if args.profile:
