@@ -17,19 +17,20 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 
-from psdbake.app.diff import DEFAULT_TOLERANCE
-from psdbake.app.pose import PoseOptions, pose_document, write_pose
+# Only numpy-free modules at the top: typer builds every command (and its help) on each
+# start, so what these imports cost, --version pays. Each command imports its own modules.
+from psdbake.app.option_defaults import DEFAULT_FPS, DEFAULT_TOLERANCE
 from psdbake.app.reporting import console, failed_json, hoist_debug, reporting, usage_error
-from psdbake.bake.sculpts import writable_suffixes
+from psdbake.bake.sculpt_formats import writable_suffixes
 from psdbake.errors import EXIT_FAILED
-from psdbake.gltf.document import Document, load
-from psdbake.gltf.extensions import UnsupportedExtensionError
-from psdbake.gltf.extensions import describe as describe_unreadable
-from psdbake.rig.rotation import TEXT_FORMS, parse_joint_override
+from psdbake.rig.rotation_forms import TEXT_FORMS
+
+if TYPE_CHECKING:
+    from psdbake.gltf.document import Document
 
 app = typer.Typer(
     name="psdbake",
@@ -74,7 +75,9 @@ def inspect(
 ) -> None:
     """Show meshes, morph targets, skins (joint trees) and animations of a glTF file."""
     from psdbake.app.inspect import summarize
-    from psdbake.app.inspect_view import render
+    from psdbake.gltf.document import load
+    from psdbake.gltf.extensions import UnsupportedExtensionError
+    from psdbake.gltf.extensions import describe as describe_unreadable
 
     with reporting(ctx):
         try:
@@ -90,6 +93,8 @@ def inspect(
         if as_json:
             typer.echo(json.dumps(summary.to_json(), indent=2))
         else:
+            from psdbake.app.inspect_view import render  # rich: not for --json
+
             console().print(render(summary))
             if doc.decoded:
                 typer.echo(f"geometry decoded on read from {', '.join(doc.decoded)}")
@@ -147,7 +152,7 @@ def pose(
         None,
         "--fps",
         metavar="FPS",
-        help=f"Frames per second for --frame (default {PoseOptions.fps:g}).",
+        help=f"Frames per second for --frame (default {DEFAULT_FPS:g}).",
     ),
     joint: list[str] | None = typer.Option(
         None,
@@ -159,6 +164,10 @@ def pose(
     ),
 ) -> None:
     """Write a mesh posed at a clip time and/or with joint rotations (OBJ, NPY or GLB)."""
+    from psdbake.app.pose import PoseOptions, pose_document, write_pose
+    from psdbake.gltf.document import load
+    from psdbake.rig.rotation import parse_joint_override
+
     with reporting(ctx):
         joints = dict(parse_joint_override(text) for text in joint or [])
         # Options left unset keep PoseOptions' own defaults (one place for them).
@@ -189,6 +198,7 @@ def init(
 ) -> None:
     """Write a starter spec (controls, one example, its pose command) that check accepts."""
     from psdbake.app.init import write_starter
+    from psdbake.gltf.document import load
 
     with reporting(ctx):
         starter, sculpt = write_starter(load(file), str(file), out, mesh=mesh, force=force)

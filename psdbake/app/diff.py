@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from psdbake.app.option_defaults import DEFAULT_TOLERANCE
 from psdbake.errors import GltfError, InputError
 from psdbake.gltf import uris
 from psdbake.gltf.accessors import buffer_view_bytes, read_accessor
@@ -55,7 +56,6 @@ from psdbake.gltf.references import accessor_refs
 from psdbake.rig.clips import Channel, read_clips, sample_channel
 
 DIFF_VERSION = 1
-DEFAULT_TOLERANCE = 1e-6
 #: top-level members that only describe the binary layout
 LAYOUT_MEMBERS = ("buffers", "bufferViews", "accessors")
 

@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from psdbake.app.option_defaults import DEFAULT_FPS
 from psdbake.bake.sculpts import write_posed
 from psdbake.errors import GltfError, InputError
 from psdbake.gltf.accessors import read_accessor
@@ -60,7 +61,7 @@ class PoseOptions:
     animation: int | str | None = None
     time: float | None = None
     frame: int | None = None
-    fps: float = 30.0
+    fps: float = DEFAULT_FPS
     joints: Mapping[str, Rotation | JointRotation] = field(default_factory=dict)
 
 

@@ -55,7 +55,6 @@ curves 1.2e-4 / 3.4e-5 (``python -m bench.encodings --live``).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -224,26 +223,3 @@ class DriverEvaluator:
                 )
                 values.append(w[:, c["target"]] - c["rest_value"])
         return values
-
-
-def headline(block: object) -> dict[str, Any] | None:
-    """The headline of a ``mesh.extras.psdbake`` block (what ``inspect`` shows), or None
-    when the block is not one this module wrote."""
-    if not isinstance(block, dict):
-        return None
-    try:
-        drivers = block["drivers"]
-        return {
-            "method": str(block["method"]),
-            "wpsd_encoding": block.get("wpsd_encoding"),
-            "generator": str(block.get("generator", "")),
-            "first_target": int(block["targets"]["first"]),
-            "targets": int(block["targets"]["count"]),
-            "controls": [str(c["name"]) for c in drivers["controls"]],
-            "examples": [str(n) for n in drivers["examples"]],
-            "kernel": str(drivers["kernel"]),
-            "sigma": float(drivers["sigma"]),
-            "channels": len(block.get("channels", [])),
-        }
-    except (KeyError, TypeError, ValueError):
-        return None  # someone else's "psdbake" extras: not ours to describe

@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from psdbake.bake.sculpt_formats import SUFFIXES, readable_suffixes, writable_suffixes
 from psdbake.errors import InputError, PsdbakeError, SculptError
 from psdbake.files import atomic_write
 from psdbake.gltf.accessors import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, UNSIGNED_INT, UNSIGNED_SHORT
@@ -228,22 +229,24 @@ def _write_glb(
     return to_glb_bytes(doc)
 
 
-FORMATS: dict[str, MeshFormat] = {
-    ".obj": MeshFormat(".obj", "Wavefront OBJ", _read_obj, _write_obj),
-    ".npy": MeshFormat(".npy", "NumPy float array (V, 3)", _read_npy, _write_npy),
-    ".glb": MeshFormat(".glb", "binary glTF", _read_gltf, _write_glb),
-    ".gltf": MeshFormat(".gltf", "glTF (read only)", _read_gltf, None),
+_READERS: dict[str, Callable[[Path], np.ndarray]] = {
+    ".obj": _read_obj,
+    ".npy": _read_npy,
+    ".glb": _read_gltf,
+    ".gltf": _read_gltf,
 }
-
-
-def readable_suffixes() -> list[str]:
-    """Extensions ``read_positions`` accepts."""
-    return [s for s, f in FORMATS.items() if f.reader is not None]
-
-
-def writable_suffixes() -> list[str]:
-    """Extensions ``write_posed`` accepts."""
-    return [s for s, f in FORMATS.items() if f.writer is not None]
+_WRITERS: dict[str, Callable[..., bytes]] = {
+    ".obj": _write_obj,
+    ".npy": _write_npy,
+    ".glb": _write_glb,
+}
+#: the registry: every suffix of :data:`~psdbake.bake.sculpt_formats.SUFFIXES` with its codecs
+FORMATS: dict[str, MeshFormat] = {
+    suffix: MeshFormat(
+        suffix, what, _READERS[suffix] if reads else None, _WRITERS[suffix] if writes else None
+    )
+    for suffix, (what, reads, writes) in SUFFIXES.items()
+}
 
 
 def _format(path: Path, write: bool) -> MeshFormat:

@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from psdbake.errors import InputError
+from psdbake.rig.rotation_forms import TEXT_FORMS
 
 if TYPE_CHECKING:
     from scipy.spatial.transform import Rotation
@@ -53,8 +54,6 @@ if TYPE_CHECKING:
 DEFAULT_ORDER = "XYZ"
 #: How far a quaternion's norm may be from 1 and still be normalized silently.
 UNIT_TOLERANCE = 1e-3
-#: The text forms, for error messages and help text.
-TEXT_FORMS = "euler:X,Y,Z[:ORDER] (degrees, ORDER e.g. XYZ), quat:x,y,z,w, axis:x,y,z,DEG, identity"
 MAPPING_FORMS = (
     "{euler_deg: [x, y, z], order: XYZ}, {quaternion: [x, y, z, w]} or "
     "{axis: [x, y, z], angle_deg: a}"

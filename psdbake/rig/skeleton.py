@@ -33,15 +33,42 @@ if TYPE_CHECKING:
 IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
 
 
+def quaternion_matrices(quat: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) of (..., 4) xyzw quaternions, normalized first.
+
+    ``q / |q|``, then ``R = [[x2 - y2 - z2 + w2, 2 (xy - zw), 2 (xz + yw)], ...]``: scipy's
+    ``Rotation.from_quat(q).as_matrix()`` with its operations in its order, so the bits are
+    scipy's (a test holds them to it), without importing scipy (``psdbake inspect``).
+    ValueError for a zero quaternion (a GltfError upstream, as for scipy).
+    """
+    q = np.asarray(quat, dtype=np.float64)
+    norm = np.sqrt(
+        q[..., 0] * q[..., 0]
+        + q[..., 1] * q[..., 1]
+        + q[..., 2] * q[..., 2]
+        + q[..., 3] * q[..., 3]
+    )
+    if np.any(norm == 0):
+        raise ValueError("found zero norm quaternions")
+    x, y, z, w = (q[..., i] / norm for i in range(4))
+    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    rows = (
+        (x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw)),
+        (2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw)),
+        (2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2),
+    )
+    return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
+
+
 def compose_trs(translation: np.ndarray, rotation: np.ndarray, scale: np.ndarray) -> np.ndarray:
     """``T(t) @ R(q) @ S(s)``: (..., 3), (..., 4) xyzw, (..., 3) -> (..., 4, 4).
 
-    Quaternions are normalized (scipy does); a zero quaternion is a GltfError upstream.
+    Quaternions are normalized (:func:`quaternion_matrices`); a zero quaternion is a
+    GltfError upstream.
     """
     lead = translation.shape[:-1]
-    from scipy.spatial.transform import Rotation  # here: keeps `psdbake inspect` light
-
-    rot = Rotation.from_quat(np.asarray(rotation, dtype=np.float64).reshape(-1, 4)).as_matrix()
+    rot = quaternion_matrices(np.asarray(rotation, dtype=np.float64).reshape(-1, 4))
     out = np.zeros((*lead, 4, 4))
     out[..., :3, :3] = rot.reshape(*lead, 3, 3) * scale[..., None, :]
     out[..., :3, 3] = translation
