@@ -26,8 +26,9 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from psdbake.gltf.document import load
-from psdbake.rig.bones import euler_xyz_deg, joint_frames
-from psdbake.rig.skeleton import compose_trs, quaternion_matrices, read_skeleton, read_skin
+from psdbake.rig.bones import joint_frames
+from psdbake.rig.rotation_math import euler_xyz_deg, matrix_quaternion, quaternion_matrices
+from psdbake.rig.skeleton import compose_trs, read_skeleton, read_skin
 
 ROOT = Path(__file__).resolve().parent.parent
 ELBOW = ROOT / "fixtures" / "elbow" / "elbow.glb"
@@ -105,6 +106,23 @@ def test_quaternion_matrices_reject_zero_and_keep_shape() -> None:
     m = compose_trs(t, q, np.full((3, 4, 3), 2.0))
     assert np.array_equal(m[..., :3, :3], quaternion_matrices(q) * 2.0)
     assert np.array_equal(m[..., :3, 3], t) and np.all(m[..., 3, :] == [0, 0, 0, 1])
+
+
+@given(
+    st.integers(0, 2**32 - 1),
+    st.sampled_from([0.0, 1e-13, 1e-9, 1e-7, 1e-4]),
+)
+@example(0, 0.0)
+def test_matrix_quaternion_is_scipys_bits(seed: int, noise: float) -> None:
+    """Rotation blocks as a glTF node ``matrix`` holds them: exact, or off by the rounding of
+    a few printed digits (the SVD path), including the 180-degree turns and the identity
+    (ties in Shepperd's choice)."""
+    rng = np.random.default_rng(seed)
+    blocks = [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0])]
+    blocks += list(Rotation.random(8, random_state=seed).as_matrix())
+    for block in blocks:
+        m = block + noise * rng.normal(size=(3, 3))
+        assert np.array_equal(matrix_quaternion(m), Rotation.from_matrix(m).as_quat())
 
 
 def _scipy_euler(quat: tuple[float, ...]) -> np.ndarray:

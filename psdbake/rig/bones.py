@@ -10,12 +10,12 @@ names it ``+x``/``-y``/... when it is within :data:`AXIS_SNAP_DEG` of a principa
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from psdbake.rig.rotation_math import euler_xyz_deg
 from psdbake.rig.skeleton import Skeleton
 
 #: a bone axis this close (degrees) to +-x/y/z is named after it
@@ -59,39 +59,6 @@ def joint_frames(skeleton: Skeleton, joints: Sequence[int]) -> dict[int, JointFr
         ex, ey, ez = (float(round(v, 3)) + 0.0 for v in euler)
         out[j] = JointFrame(j, (qx, qy, qz, qw), (ex, ey, ez), axis)
     return out
-
-
-def euler_xyz_deg(quat: Sequence[float]) -> tuple[float, float, float]:
-    """Extrinsic XYZ Euler angles in degrees (psdbake's ``euler:X,Y,Z``) of an (x, y, z, w)
-    quaternion, normalized first; each angle in [-180, 180].
-
-    scipy's ``Rotation.from_quat(q).as_euler("xyz", degrees=True)`` without importing scipy
-    (``psdbake inspect``): the same method (Bernardes & Viollario 2022) with scipy's
-    operations in scipy's order, in libm's ``atan2``/``hypot`` as scipy's compiled code uses
-    them; a test holds it within 1e-12 degrees of scipy (mostly the same bits). With
-    ``Y = +-90`` (gimbal lock) the third angle is 0 and the first takes the whole turn.
-    """
-    x, y, z, w = (float(v) for v in quat)
-    norm = math.sqrt(x * x + y * y + z * z + w * w)
-    x, y, z, w = x / norm, y / norm, z / norm, w / norm
-    # The quaternion permuted so that the extrinsic x-y-z sequence reads as a symmetric one.
-    a, b, c, d = w - y, x + z, y + w, z - x
-    half_sum, half_diff = math.atan2(b, a), math.atan2(d, c)
-    middle = 2 * math.atan2(math.hypot(c, d), math.hypot(a, b))
-    if abs(middle) <= 1e-7:  # gimbal lock, Y = -90: only first + third is defined
-        first, third = 2 * half_sum, 0.0
-    elif abs(middle - math.pi) <= 1e-7:  # gimbal lock, Y = +90: only first - third
-        first, third = -2 * half_diff, 0.0
-    else:
-        first, third = half_sum - half_diff, half_sum + half_diff
-    out = []
-    for angle in (first, middle - math.pi / 2, third):
-        if angle < -math.pi:
-            angle += 2 * math.pi
-        elif angle > math.pi:
-            angle -= 2 * math.pi
-        out.append(angle * (180.0 / math.pi))
-    return out[0], out[1], out[2]
 
 
 def axis_name(axis: Sequence[float] | None) -> str | None:

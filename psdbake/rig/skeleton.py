@@ -26,39 +26,12 @@ from psdbake.errors import ErrorPath, GltfError
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
 from psdbake.names import did_you_mean
+from psdbake.rig.rotation_math import matrix_quaternion, quaternion_matrices
 
 if TYPE_CHECKING:
     from scipy.spatial.transform import Rotation
 
 IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
-
-
-def quaternion_matrices(quat: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) of (..., 4) xyzw quaternions, normalized first.
-
-    ``q / |q|``, then ``R = [[x2 - y2 - z2 + w2, 2 (xy - zw), 2 (xz + yw)], ...]``: scipy's
-    ``Rotation.from_quat(q).as_matrix()`` with its operations in its order, so the bits are
-    scipy's (a test holds them to it), without importing scipy (``psdbake inspect``).
-    ValueError for a zero quaternion (a GltfError upstream, as for scipy).
-    """
-    q = np.asarray(quat, dtype=np.float64)
-    norm = np.sqrt(
-        q[..., 0] * q[..., 0]
-        + q[..., 1] * q[..., 1]
-        + q[..., 2] * q[..., 2]
-        + q[..., 3] * q[..., 3]
-    )
-    if np.any(norm == 0):
-        raise ValueError("found zero norm quaternions")
-    x, y, z, w = (q[..., i] / norm for i in range(4))
-    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
-    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
-    rows = (
-        (x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw)),
-        (2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw)),
-        (2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2),
-    )
-    return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
 
 
 def compose_trs(translation: np.ndarray, rotation: np.ndarray, scale: np.ndarray) -> np.ndarray:
@@ -94,9 +67,7 @@ def decompose_matrix(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
     if np.any(scale == 0):
         quat = IDENTITY_QUAT.copy()  # degenerate scale: no rotation recoverable
     else:
-        from scipy.spatial.transform import Rotation
-
-        quat = Rotation.from_matrix(rot).as_quat()
+        quat = matrix_quaternion(rot)
     translation = m[:3, 3].copy()
     recomposed = compose_trs(translation, quat, scale)
     exact = bool(np.allclose(recomposed, m, rtol=0, atol=1e-9 * max(1.0, float(np.abs(m).max()))))
