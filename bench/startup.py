@@ -3,8 +3,10 @@
 Not a test. ``python -m bench.startup [--runs N] [--imports]``. Each command below runs
 ``N`` times (default 15), the commands interleaved round-robin so that load from other
 processes spreads over all of them; the table gives the median, minimum and maximum wall
-seconds (process start to exit, output to /dev/null) and the load average before and after.
-The goal (issue 11) is a median under 0.3 s on a quiet machine for every row.
+seconds (process start to exit, output to /dev/null), the median CPU seconds (user +
+system of the child and its threads: what the wall time would be on an idle core, less
+sensitive to other load than the wall time) and the load average before and after. The
+goal (issue 11) is a wall median under 0.3 s on a quiet machine for every row.
 
 ``--imports`` adds, per command, the ten costliest top-level packages under
 ``python -X importtime`` (the self times of a package's modules summed, measured in one
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -48,22 +51,28 @@ def _psdbake() -> str:
     return str(script) if script.exists() else "psdbake"
 
 
-def _wall(argv: list[str]) -> float:
+def _run(argv: list[str]) -> tuple[float, float]:
+    """Wall seconds and CPU seconds (user + system, all its threads) of one child run."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
+    return wall, cpu
 
 
-def time_commands(runs: int) -> dict[str, list[float]]:
-    """Wall seconds of ``runs`` runs of every command, interleaved (one warm-up each)."""
+def time_commands(runs: int) -> dict[str, list[tuple[float, float]]]:
+    """(wall, CPU) seconds of ``runs`` runs of every command, interleaved (one warm-up
+    each, not counted)."""
     exe = _psdbake()
     rows = commands()
     for args in rows.values():  # warm the page cache and .pyc files
-        _wall([exe, *args])
-    times: dict[str, list[float]] = {label: [] for label in rows}
+        _run([exe, *args])
+    times: dict[str, list[tuple[float, float]]] = {label: [] for label in rows}
     for _ in range(runs):
         for label, args in rows.items():
-            times[label].append(_wall([exe, *args]))
+            times[label].append(_run([exe, *args]))
     return times
 
 
@@ -99,16 +108,17 @@ def report(runs: int, imports: bool) -> int:
     times = time_commands(runs)
     after = _load()
     print(f"psdbake startup, {runs} runs each, wall seconds (load average {before} -> {after})\n")
-    print("| command | median | min | max | goal < 0.3 s |")
-    print("|---|---:|---:|---:|---|")
+    print("| command | wall median | wall min | wall max | CPU median | goal < 0.3 s |")
+    print("|---|---:|---:|---:|---:|---|")
     status = 0
-    for label, values in times.items():
-        median = statistics.median(values)
+    for label, pairs in times.items():
+        walls = [wall for wall, _ in pairs]
+        median = statistics.median(walls)
         met = median < GOAL_SECONDS
         status |= 0 if met else 1
         print(
-            f"| `psdbake {label}` | {median:.3f} | {min(values):.3f} | {max(values):.3f} "
-            f"| {'met' if met else 'missed'} |"
+            f"| `psdbake {label}` | {median:.3f} | {min(walls):.3f} | {max(walls):.3f} "
+            f"| {statistics.median(cpu for _, cpu in pairs):.3f} | {'met' if met else 'missed'} |"
         )
     if imports:
         for label, args in commands().items():

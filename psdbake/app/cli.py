@@ -15,6 +15,7 @@ codes: psdbake errors keep theirs, bugs exit 1).
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -424,6 +425,10 @@ def preview(
 
 def main() -> None:
     """Console-script entry point (``psdbake`` and ``python -m psdbake``)."""
+    # One BLAS thread unless the user set one: OpenBLAS starts a worker thread per core when
+    # numpy loads, which costs a short command more than its own work (bench/README.md),
+    # and a bake pins BLAS to one thread anyway (psdbake.bake.threads).
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     # standalone mode: exits with the command's status
     app(args=hoist_debug(sys.argv[1:]), prog_name="psdbake")
 
