@@ -8,9 +8,12 @@ system of the child and its threads: what the wall time would be on an idle core
 sensitive to other load than the wall time) and the load average before and after. The
 goal (issue 11) is a wall median under 0.3 s on a quiet machine for every row.
 
-``--imports`` adds, per command, the ten costliest top-level packages under
-``python -X importtime`` (the self times of a package's modules summed, measured in one
-run, so noisy), and which of numpy, scipy, pydantic, rich, yaml, pygltflib it imported.
+``--against TREE`` times the console script's entry on another psdbake source tree (say a
+``git worktree`` of main) and on this one instead, interleaved in the same run, so that a
+before/after ratio sees the same load. ``--imports`` adds, per command, the ten costliest
+top-level packages under ``python -X importtime`` (the self times of a package's modules
+summed, measured in one run, so noisy), and which of numpy, scipy, pydantic, rich, yaml,
+pygltflib it imported.
 """
 
 from __future__ import annotations
@@ -51,28 +54,47 @@ def _psdbake() -> str:
     return str(script) if script.exists() else "psdbake"
 
 
-def _run(argv: list[str]) -> tuple[float, float]:
+# What the console script runs, for a source tree given on PYTHONPATH (``--against``).
+ENTRY = "import sys; from psdbake.app.cli import main; sys.exit(main())"
+
+
+def _run(argv: list[str], env: dict[str, str] | None = None) -> tuple[float, float]:
     """Wall seconds and CPU seconds (user + system, all its threads) of one child run."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)
+    subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True, env=env)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
     return wall, cpu
 
 
-def time_commands(runs: int) -> dict[str, list[tuple[float, float]]]:
-    """(wall, CPU) seconds of ``runs`` runs of every command, interleaved (one warm-up
-    each, not counted)."""
-    exe = _psdbake()
-    rows = commands()
-    for args in rows.values():  # warm the page cache and .pyc files
-        _run([exe, *args])
+def _variants(against: Path | None) -> dict[str, tuple[list[str], dict[str, str] | None]]:
+    """Name -> (command prefix, environment): the installed command; with ``against``, the
+    console script's entry run on this tree and on that one (PYTHONPATH), side by side."""
+    if against is None:
+        return {"": ([_psdbake()], None)}
+    entry = [sys.executable, "-P", "-c", ENTRY]  # -P: not the current folder on sys.path
+    return {
+        f"{tree.name}: ": (entry, {**os.environ, "PYTHONPATH": str(tree)})
+        for tree in (against.resolve(), ROOT)
+    }
+
+
+def time_commands(runs: int, against: Path | None = None) -> dict[str, list[tuple[float, float]]]:
+    """(wall, CPU) seconds of ``runs`` runs of every command (and variant), interleaved
+    (one warm-up each, not counted)."""
+    rows = {
+        f"{name}`psdbake {label}`": (prefix + args, env)
+        for name, (prefix, env) in _variants(against).items()
+        for label, args in commands().items()
+    }
+    for argv, env in rows.values():  # warm the page cache and .pyc files
+        _run(argv, env)
     times: dict[str, list[tuple[float, float]]] = {label: [] for label in rows}
     for _ in range(runs):
-        for label, args in rows.items():
-            times[label].append(_run([exe, *args]))
+        for label, (argv, env) in rows.items():
+            times[label].append(_run(argv, env))
     return times
 
 
@@ -102,10 +124,10 @@ def _load() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def report(runs: int, imports: bool) -> int:
+def report(runs: int, imports: bool, against: Path | None = None) -> int:
     """Print the table (and the import costs); 0 when every median meets the goal."""
     before = _load()
-    times = time_commands(runs)
+    times = time_commands(runs, against)
     after = _load()
     print(f"psdbake startup, {runs} runs each, wall seconds (load average {before} -> {after})\n")
     print("| command | wall median | wall min | wall max | CPU median | goal < 0.3 s |")
@@ -117,7 +139,7 @@ def report(runs: int, imports: bool) -> int:
         met = median < GOAL_SECONDS
         status |= 0 if met else 1
         print(
-            f"| `psdbake {label}` | {median:.3f} | {min(walls):.3f} | {max(walls):.3f} "
+            f"| {label} | {median:.3f} | {min(walls):.3f} | {max(walls):.3f} "
             f"| {statistics.median(cpu for _, cpu in pairs):.3f} | {'met' if met else 'missed'} |"
         )
     if imports:
@@ -134,8 +156,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=int, default=15, help="runs per command (default 15)")
     parser.add_argument("--quick", action="store_true", help="3 runs per command (smoke run)")
     parser.add_argument("--imports", action="store_true", help="also the import costs")
+    parser.add_argument(
+        "--against",
+        type=Path,
+        metavar="TREE",
+        help="also run the commands on the psdbake source tree TREE (e.g. a git worktree of "
+        "main) and on this one, side by side in one run (a before/after ratio)",
+    )
     args = parser.parse_args(argv)
-    report(3 if args.quick else args.runs, args.imports)
+    report(3 if args.quick else args.runs, args.imports, args.against)
     return 0  # a missed goal is a figure to read, not a failed benchmark
 
 
