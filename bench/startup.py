@@ -6,14 +6,16 @@ processes spreads over all of them; the table gives the median, minimum and maxi
 seconds (process start to exit, output to /dev/null), the median CPU seconds (user +
 system of the child and its threads: what the wall time would be on an idle core, less
 sensitive to other load than the wall time) and the load average before and after. The
-goal (issue 11) is a wall median under 0.3 s on a quiet machine for every row.
+children read compiled .pyc files (a temporary PYTHONPYCACHEPREFIX, written by the warm-up
+run), as an installed psdbake has them. The goal (issue 11) is a wall median under 0.3 s
+on a quiet machine for every row.
 
 ``--against TREE`` times the console script's entry on another psdbake source tree (say a
 ``git worktree`` of main) and on this one instead, interleaved in the same run, so that a
 before/after ratio sees the same load. ``--imports`` adds, per command, the ten costliest
 top-level packages under ``python -X importtime`` (the self times of a package's modules
-summed, measured in one run, so noisy), and which of numpy, scipy, pydantic, rich, yaml,
-pygltflib it imported.
+summed, the least of three runs after a warm-up, still noisy), and which of numpy, scipy,
+pydantic, rich, yaml, pygltflib it imported.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -69,14 +72,22 @@ def _run(argv: list[str], env: dict[str, str] | None = None) -> tuple[float, flo
     return wall, cpu
 
 
-def _variants(against: Path | None) -> dict[str, tuple[list[str], dict[str, str] | None]]:
+def _child_env(pycache: Path, **extra: str) -> dict[str, str]:
+    """The children's environment: .pyc files written and read under ``pycache``, as an
+    installed package has them compiled (an editable install under
+    PYTHONDONTWRITEBYTECODE would compile psdbake's sources on every run instead)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    return {**env, "PYTHONPYCACHEPREFIX": str(pycache), **extra}
+
+
+def _variants(against: Path | None, pycache: Path) -> dict[str, tuple[list[str], dict[str, str]]]:
     """Name -> (command prefix, environment): the installed command; with ``against``, the
-    console script's entry run on this tree and on that one (PYTHONPATH), side by side."""
+    console script's entry run on that tree and on this one (PYTHONPATH), side by side."""
     if against is None:
-        return {"": ([_psdbake()], None)}
+        return {"": ([_psdbake()], _child_env(pycache))}
     entry = [sys.executable, "-P", "-c", ENTRY]  # -P: not the current folder on sys.path
     return {
-        f"{tree.name}: ": (entry, {**os.environ, "PYTHONPATH": str(tree)})
+        f"{tree.name}: ": (entry, _child_env(pycache, PYTHONPATH=str(tree)))
         for tree in (against.resolve(), ROOT)
     }
 
@@ -84,40 +95,56 @@ def _variants(against: Path | None) -> dict[str, tuple[list[str], dict[str, str]
 def time_commands(runs: int, against: Path | None = None) -> dict[str, list[tuple[float, float]]]:
     """(wall, CPU) seconds of ``runs`` runs of every command (and variant), interleaved
     (one warm-up each, not counted)."""
-    rows = {
-        f"{name}`psdbake {label}`": (prefix + args, env)
-        for name, (prefix, env) in _variants(against).items()
-        for label, args in commands().items()
-    }
-    for argv, env in rows.values():  # warm the page cache and .pyc files
-        _run(argv, env)
-    times: dict[str, list[tuple[float, float]]] = {label: [] for label in rows}
-    for _ in range(runs):
-        for label, (argv, env) in rows.items():
-            times[label].append(_run(argv, env))
+    with tempfile.TemporaryDirectory(prefix="psdbake-pyc-") as pycache:
+        rows = {
+            f"{name}`psdbake {label}`": (prefix + args, env)
+            for name, (prefix, env) in _variants(against, Path(pycache)).items()
+            for label, args in commands().items()
+        }
+        for argv, env in rows.values():  # warm the page cache and write the .pyc files
+            _run(argv, env)
+        times: dict[str, list[tuple[float, float]]] = {label: [] for label in rows}
+        for _ in range(runs):
+            for label, (argv, env) in rows.items():
+                times[label].append(_run(argv, env))
     return times
 
 
-def import_costs(args: list[str], top: int = 10) -> tuple[list[tuple[str, int]], list[str]]:
-    """The ``top`` costliest packages of one ``psdbake`` run under ``-X importtime``: the
-    self time (us) of every module summed per top-level package (so the rows add up, no
-    double counting), and which of :data:`WATCHED` it imported."""
+def import_costs(
+    args: list[str], tree: Path = ROOT, top: int = 10, repeat: int = 4
+) -> tuple[list[tuple[str, int]], list[str]]:
+    """The ``top`` costliest packages of a ``psdbake ARGS`` run (source tree ``tree``) under
+    ``-X importtime``: the self time (us) of every module summed per top-level package (so
+    the rows add up, no double counting), the least over ``repeat - 1`` runs (the first
+    one writes the .pyc files the others read, as for the timings), and which of
+    :data:`WATCHED` it imported."""
     code = f"import sys; from psdbake.app.cli import main; sys.argv[1:] = {args!r}; main()"
-    done = subprocess.run(
-        [sys.executable, "-X", "importtime", "-c", code],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    costs: dict[str, int] = {}
-    for line in done.stderr.splitlines():
-        parts = line[len("import time:") :].split("|")
-        if not line.startswith("import time:") or len(parts) != 3 or not parts[0].strip().isdigit():
-            continue  # the header line, or a program's own output
-        package = parts[2].strip().split(".")[0]
-        costs[package] = costs.get(package, 0) + int(parts[0])
-    ranked = sorted(costs.items(), key=lambda item: -item[1])[:top]
-    return ranked, [name for name in WATCHED if name in costs]
+    with tempfile.TemporaryDirectory(prefix="psdbake-pyc-") as pycache:
+        env = _child_env(Path(pycache), PYTHONPATH=str(tree))
+        runs = [
+            subprocess.run(
+                [sys.executable, "-P", "-X", "importtime", "-c", code],
+                capture_output=True,
+                text=True,
+                check=False,
+                env=env,
+            ).stderr
+            for _ in range(repeat)
+        ]
+    best: dict[str, int] = {}
+    for stderr in runs[1:]:
+        costs: dict[str, int] = {}
+        for line in stderr.splitlines():
+            parts = line[len("import time:") :].split("|")
+            if not line.startswith("import time:") or len(parts) != 3:
+                continue
+            if not parts[0].strip().isdigit():
+                continue  # the header line
+            package = parts[2].strip().split(".")[0]
+            costs[package] = costs.get(package, 0) + int(parts[0])
+        best = {k: min(v, best.get(k, v)) for k, v in costs.items()}
+    ranked = sorted(best.items(), key=lambda item: -item[1])[:top]
+    return ranked, [name for name in WATCHED if name in best]
 
 
 def _load() -> str:
@@ -142,10 +169,14 @@ def report(runs: int, imports: bool, against: Path | None = None) -> int:
             f"| {label} | {median:.3f} | {min(walls):.3f} | {max(walls):.3f} "
             f"| {statistics.median(cpu for _, cpu in pairs):.3f} | {'met' if met else 'missed'} |"
         )
-    if imports:
+    trees = [ROOT] if against is None else [against.resolve(), ROOT]
+    for tree in trees if imports else []:
         for label, args in commands().items():
-            ranked, seen = import_costs(args)
-            print(f"\n`psdbake {label}` imports: {', '.join(seen) or 'none of ' + str(WATCHED)}")
+            ranked, seen = import_costs(args, tree)
+            print(
+                f"\n{tree.name}: `psdbake {label}` imports: "
+                f"{', '.join(seen) or 'none of ' + ', '.join(WATCHED)}"
+            )
             for name, us in ranked:
                 print(f"  {us / 1000:8.1f} ms  {name}")
     return status
