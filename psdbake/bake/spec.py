@@ -10,13 +10,17 @@ Example (every field, with its default where it has one)::
     mesh: Arm                     # mesh name or index; all its primitives are baked together
     solver:
       method: psd                 # psd | wpsd
-      kernel: wendland            # see psdbake.psd.kernels.KERNELS (why: docs/defaults.md)
-      sigma: auto                 # auto = mean pairwise distance of the example poses
+      kernel: gaussian            # psd: gaussian, wpsd: wendland; psdbake.psd.kernels.KERNELS
+                                  # (why: docs/defaults.md)
+      sigma: auto                 # auto = 0.5 x (gaussian; others 1 x) the mean pairwise
+                                  # distance of the example poses; wpsd: per weight row
       regularization: 1.0e-8      # ridge lambda added to the kernel matrix diagonal
       polynomial: null            # null = the kernel's minimum degree; or 0 / 1
       normalize: null             # none | always | above_one | bounded; null = none (psd),
                                   # wpsd: above_one (wendland), bounded (other kernels)
       falloff: auto               # auto | none | fade width (pose-space units); psd.falloff
+      bound: null                 # null = true for wpsd: no vertex moves further (posed)
+                                  # than its largest example corrective; psd.bound
       clamp: false                # clamp driver weights to [0, 1]
       rest_example: true          # add the rest pose as an example with a zero corrective
     controls:                     # or the string "all": every joint of the skin, rotvec
@@ -69,7 +73,7 @@ from pydantic import (
 
 from psdbake.errors import InputError, SpecError
 from psdbake.psd.falloff import DEFAULT_FALLOFF
-from psdbake.psd.kernels import DEFAULT_KERNEL
+from psdbake.psd.kernels import DEFAULT_KERNELS
 from psdbake.rig.rotation import (
     JointRotation,
     euler_form,
@@ -90,14 +94,25 @@ class _Model(BaseModel):
 
 class SolverSpec(_Model):
     method: Literal["psd", "wpsd"] = "psd"
-    kernel: str = DEFAULT_KERNEL
+    kernel: str = DEFAULT_KERNELS["psd"]  # wpsd: DEFAULT_KERNELS["wpsd"] (_method_kernel)
     sigma: Literal["auto"] | Annotated[float, Field(gt=0)] = "auto"
     regularization: Annotated[float, Field(ge=0)] = 1.0e-8
     polynomial: Literal[0, 1] | None = None
     normalize: Normalize | None = None
     falloff: Falloff = DEFAULT_FALLOFF
+    bound: bool | None = None
     clamp: bool = False
     rest_example: bool = True
+
+    @model_validator(mode="before")
+    @classmethod
+    def _method_kernel(cls, data: Any) -> Any:
+        """No ``kernel`` given: the method's default (docs/defaults.md has the evidence)."""
+        if isinstance(data, dict) and data.get("kernel") is None:
+            method = data.get("method", "psd")
+            if method in DEFAULT_KERNELS:
+                data = {**data, "kernel": DEFAULT_KERNELS[method]}
+        return data
 
     @field_validator("kernel")
     @classmethod
@@ -121,6 +136,21 @@ class SolverSpec(_Model):
         if self.method == "psd":
             return "none"
         return "above_one" if kernel_info(self.kernel).compact else "bounded"
+
+    @model_validator(mode="after")
+    def _bound_needs_wpsd(self) -> SolverSpec:
+        if self.bound and self.method == "psd":
+            raise ValueError(
+                "bound: true needs method: wpsd (PSD's targets share one weight per example "
+                "across all vertices, so a per-vertex bound cannot be baked into them)"
+            )
+        return self
+
+    def bound_mode(self) -> bool:
+        """Whether the posed-space bound of :mod:`psdbake.psd.bound` applies: the explicit
+        value, else on for wpsd (docs/defaults.md: it holds the bound at 1.05 on every rig
+        and costs nothing between the examples) and off for psd (not expressible)."""
+        return self.method == "wpsd" if self.bound is None else self.bound
 
     def wpsd_options(self) -> dict[str, Any]:
         """The keyword arguments of :func:`psdbake.psd.wpsd.build` this solver section
