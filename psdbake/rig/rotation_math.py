@@ -74,7 +74,7 @@ def matrix_quaternion(rotation: np.ndarray) -> np.ndarray:
     return np.array([x / norm, y / norm, z / norm, w / norm])
 
 
-def euler_xyz_deg(quat: Sequence[float]) -> tuple[float, float, float]:
+def euler_xyz_deg(quat: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
     """Extrinsic XYZ Euler angles in degrees (psdbake's ``euler:X,Y,Z``) of an (x, y, z, w)
     quaternion, normalized first; each angle in [-180, 180].
 
