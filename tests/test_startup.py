@@ -13,6 +13,7 @@ held to scipy: the same bits for the matrices (the bake uses them too), and with
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import warnings
@@ -171,3 +172,24 @@ def test_joint_frames_are_what_scipy_gave(path: Path) -> None:
         quat = np.asarray(skeleton.rest_rotation[j], dtype=np.float64)
         euler = tuple(float(round(v, 3)) + 0.0 for v in _scipy_euler(tuple(quat)))
         assert frames[j].rest_euler_deg == euler, skeleton.names[j]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("given", "seen"), [(None, "1"), ("2", "2")])
+def test_the_command_runs_one_blas_thread_unless_told(given: str | None, seen: str) -> None:
+    """``psdbake`` sets OPENBLAS_NUM_THREADS=1 before numpy loads (OpenBLAS's worker thread
+    costs a short command more than its work); a value the user set is kept."""
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if given is not None:
+        env["OPENBLAS_NUM_THREADS"] = given
+    probe = PROBE.replace(
+        "json.dumps(sorted(sys.modules))", "json.dumps(os.environ.get('OPENBLAS_NUM_THREADS'))"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", "import os\n" + probe, "--version"],
+        capture_output=True,
+        text=True,
+        check=True,
+        env=env,
+    )
+    assert json.loads(run.stderr.strip().splitlines()[-1]) == seen
