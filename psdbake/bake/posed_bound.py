@@ -50,7 +50,7 @@ class PosedBound:
         j, w, b = self.joints[verts], self.weights[verts], self.limit[verts]
         moved = posed_lengths(block, j, w, self.linear, below=b)
         if apply_bound(block, moved, b):
-            self.shortened[verts] |= (moved > b[None]).any(axis=0)
+            self.shortened[verts] |= ((moved > b[None]) & (b[None] > 0)).any(axis=0)
 
     @property
     def vertices_shortened(self) -> int:
@@ -72,9 +72,6 @@ def posed_bound(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarra
     if prep.solver.rest_index is not None:
         example_poses.insert(prep.solver.rest_index, rig.skeleton.rest_pose())
     example_linear = np.concatenate([_linear(rig, p) for p in example_poses])
-    limit = np.zeros(rig.mesh.vertex_count)
-    for k in range(correctives.shape[0]):
-        moved = posed_lengths(correctives[k : k + 1], joints, weights, example_linear[k : k + 1])
-        np.maximum(limit, moved[0], out=limit)
+    limit = posed_lengths(correctives, joints, weights, example_linear).max(axis=0)
     linear = np.concatenate([*clip_linear, example_linear])
     return PosedBound(joints, weights, linear, limit)

@@ -46,8 +46,8 @@ __all__ = ["BOUND_FACTOR", "bound_scale", "apply_bound"]
 
 
 def bound_scale(moved: np.ndarray, limit: np.ndarray) -> np.ndarray:
-    """1 / M(m / b): the length factor per pose and vertex, (P, V) from moved (P, V) and
-    limit (V,) (model units). A vertex with limit 0 has no corrective; its factor is 1."""
+    """1 / M(m / b): the length factor, elementwise for moved and limit of one shape (or
+    moved (P, V) and limit (V,)), model units. Limit 0: no corrective, factor 1."""
     b = np.asarray(limit, dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
         u = np.where(b > 0.0, np.asarray(moved, dtype=np.float64) / np.where(b > 0, b, 1.0), 0.0)
@@ -57,12 +57,12 @@ def bound_scale(moved: np.ndarray, limit: np.ndarray) -> np.ndarray:
 def apply_bound(deltas: np.ndarray, moved: np.ndarray, limit: np.ndarray) -> int:
     """Scale ``deltas`` (P, V, 3) in place so that |L delta| <= BOUND_FACTOR * limit.
 
-    ``moved`` (P, V) = |L_i(x_p) delta_pi| before scaling; returns how many (pose, vertex)
-    entries were shortened (0: the field was within its bound everywhere, unchanged).
+    ``moved`` (P, V) = |L_i(x_p) delta_pi| before scaling (an upper bound where it is <=
+    the limit is as good); returns how many (pose, vertex) entries were shortened (0: the
+    field was within its bound everywhere, unchanged). Only those entries are touched.
     """
-    s = bound_scale(moved, limit)
-    hit = s < 1.0
-    count = int(np.count_nonzero(hit))
-    if count:
-        deltas *= s[..., None]
-    return count
+    b = np.asarray(limit, dtype=np.float64)
+    pose, vert = np.nonzero((moved > b[None, :]) & (b[None, :] > 0.0))
+    if pose.size:
+        deltas[pose, vert] *= bound_scale(moved[pose, vert], b[vert])[:, None]
+    return int(pose.size)

@@ -90,10 +90,6 @@ def lbs(
     return out
 
 
-#: (pose, vertex) pairs per gather in :func:`posed_lengths` ((c, K, 3, 3) float64: ~75 MB)
-PAIR_CHUNK = 262144
-
-
 def posed_lengths(
     deltas: np.ndarray,
     joints: np.ndarray,
@@ -109,25 +105,28 @@ def posed_lengths(
 
     With ``below`` (V,): ||L_i(x_p)|| <= sum_k |w_ik| max_j ||L_pj||_2, so where that upper
     bound times |delta_pi| is <= below_i the entry is *known* to be within it and is
-    returned as the upper bound; only the other pairs are computed exactly (for a bound
-    that rarely acts, almost none).
+    returned as the upper bound; only the other entries are computed exactly (for a bound
+    that rarely acts, almost none). Exact entries are computed pose by pose from one sparse
+    product ``W[rows] @ L_p`` (:func:`influence_matrix`).
     """
     d = np.asarray(deltas, dtype=np.float64)
     lin = np.asarray(linear, dtype=np.float64)
     length = np.sqrt(np.einsum("pva,pva->pv", d, d))
+    influence = influence_matrix(joints, weights, lin.shape[1])
     if below is None:
+        exact = np.ones(length.shape, dtype=bool)
         out = length
-        pose, vert = np.nonzero(np.ones(length.shape, dtype=bool))
     else:
         spectral = np.linalg.norm(lin, ord=2, axis=(-2, -1)).max(axis=1)  # (P,)
-        wsum = np.abs(weights).sum(axis=1)  # (V,)
-        out = length * spectral[:, None] * wsum[None, :]
-        pose, vert = np.nonzero(out > np.asarray(below)[None, :])
-    for s in range(0, pose.size, PAIR_CHUNK):
-        p, v = pose[s : s + PAIR_CHUNK], vert[s : s + PAIR_CHUNK]
-        blend = np.einsum("ck,ckab->cab", weights[v], lin[p[:, None], joints[v]])
-        moved = np.einsum("cab,cb->ca", blend, d[p, v])
-        out[p, v] = np.sqrt(np.einsum("ca,ca->c", moved, moved))
+        wsum = np.abs(np.asarray(weights, dtype=np.float64)).sum(axis=1)  # (V,)
+        out = length * spectral[:, None]
+        out *= wsum[None, :]
+        exact = out > np.asarray(below)[None, :]
+    for p in np.flatnonzero(exact.any(axis=1)):
+        rows = np.flatnonzero(exact[p])
+        blend = (influence[rows] @ lin[p].reshape(-1, 9)).reshape(-1, 3, 3)
+        moved = np.einsum("cab,cb->ca", blend, d[p, rows])
+        out[p, rows] = np.sqrt(np.einsum("ca,ca->c", moved, moved))
     return out
 
 
