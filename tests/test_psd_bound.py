@@ -105,3 +105,24 @@ def test_joint_matrices_of_a_real_skeleton_feed_posed_lengths() -> None:
     d = np.random.default_rng(0).normal(size=(2, rig.mesh.vertex_count, 3))
     got = posed_lengths(d, rig.mesh.joints, rig.mesh.weights, mats[..., :3, :3])
     np.testing.assert_allclose(got, _brute(d, rig.mesh.joints, rig.mesh.weights, mats), rtol=1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    spread=st.floats(0.1, 100.0),
+    scale=st.floats(0.5, 2.0),
+)
+def test_bound_holds_on_random_rigs_at_far_poses(seed: int, spread: float, scale: float) -> None:
+    """The bake's sequence (posed lengths with the cheap filter, then apply_bound) on a
+    random rig: afterwards no vertex moves further than BOUND_FACTOR x its limit, measured
+    the long way, whatever the deltas (up to 100x the examples' size) and joint scales."""
+    rng = np.random.default_rng(seed)
+    joints, weights, mats = _rig(rng, 120, 4, 6, scale=scale)
+    examples = rng.normal(size=(3, 120, 3)) * 0.01
+    limit = posed_lengths(examples, joints, weights, mats[:3, :, :3, :3]).max(axis=0)
+    d = rng.normal(size=(6, 120, 3)) * 0.01 * spread
+    moved = posed_lengths(d, joints, weights, mats[..., :3, :3], below=limit)
+    apply_bound(d, moved, limit)
+    after = _brute(d, joints, weights, mats)
+    assert np.all(after <= BOUND_FACTOR * limit[None] * (1 + 1e-9))
