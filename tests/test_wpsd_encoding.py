@@ -203,6 +203,40 @@ def test_auto_within_a_small_budget_bakes_and_warns(chain: dict) -> None:
     assert data["totals"]["max_bake_error"] == max(c["max_error"] for c in data["clips"])
 
 
+class _Field:
+    """An exact field as the encoder iterates it: (columns, block (F, 3S)) chunks."""
+
+    def __init__(self, a: np.ndarray) -> None:
+        self.a, self.support = a, np.arange(a.shape[1] // 3)
+
+    def __iter__(self):  # type: ignore[no-untyped-def]
+        yield slice(0, self.a.shape[1]), self.a
+
+
+def test_over_the_budget_the_weighted_svd_runs_once_at_the_cap(monkeypatch) -> None:
+    """When neither encoding meets the aim at max_targets, the encoder takes the weighted
+    SVD at the cap without bisecting below it (where every probe is over the aim too): a
+    smooth rank-5 field plus 10 vertices of per-frame noise, whose RMS lower bound is far
+    below the max error any rank under 30 leaves."""
+    from psdbake.bake import encode_wpsd, lowrank
+
+    rng = np.random.default_rng(7)
+    f, s = 60, 2000
+    a = 0.01 * rng.normal(size=(f, 5)) @ rng.normal(size=(5, 3 * s))
+    a[:, :30] += rng.normal(size=(f, 30))
+    ranks: list[int] = []
+    original = lowrank.weighted_svd
+
+    def counting(blocks, spec, coeffs, rank):  # type: ignore[no-untyped-def]
+        ranks.append(rank)
+        return original(blocks, spec, coeffs, rank)
+
+    monkeypatch.setattr(lowrank, "weighted_svd", counting)
+    basis = encode_wpsd.choose_basis(_Field(a), f, 0.1, strict=False, max_targets=20)
+    assert basis.errors.max > encode_wpsd.BASIS_SHARE * 0.1  # over the aim at the budget
+    assert ranks == [20] and basis.weights.shape[1] == 20
+
+
 @settings(max_examples=25, deadline=None)
 @given(st.integers(4, 30), st.integers(10, 40), st.integers(1, 6), st.integers(0, 2**31 - 1))
 def test_spectrum_bounds_hold(frames: int, vertices: int, rank: int, seed: int) -> None:

@@ -161,6 +161,8 @@ def choose_basis(
             r_w = search.smallest(search.weighted, floor, rank, aim, probes=WEIGHTED_PROBES)
             if r_w < rank and search.weighted(r_w)[2].max <= aim:
                 candidates.append(("weighted_svd", r_w))
+    elif search.weighted(cap)[2].max > aim:  # over the aim at the budget either way: the
+        candidates.append(("weighted_svd", cap))  # best there (the error falls with the rank)
     else:  # the SVD is over the aim at the budget: the weighted SVD's smallest rank
         r_w = search.smallest(search.weighted, floor, cap, aim, probes=WEIGHTED_PROBES)
         candidates.append(("weighted_svd", r_w))
