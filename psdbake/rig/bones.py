@@ -14,8 +14,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
+from psdbake.rig.rotation_math import euler_xyz_deg
 from psdbake.rig.skeleton import Skeleton
 
 #: a bone axis this close (degrees) to +-x/y/z is named after it
@@ -54,7 +54,7 @@ def joint_frames(skeleton: Skeleton, joints: Sequence[int]) -> dict[int, JointFr
                 axis = (x, y, z)
                 break
         quat = np.asarray(skeleton.rest_rotation[j], dtype=np.float64)
-        euler = Rotation.from_quat(quat).as_euler("xyz", degrees=True)
+        euler = euler_xyz_deg(quat)
         qx, qy, qz, qw = (float(round(v, 7)) + 0.0 for v in quat)
         ex, ey, ez = (float(round(v, 3)) + 0.0 for v in euler)
         out[j] = JointFrame(j, (qx, qy, qz, qw), (ex, ey, ez), axis)

@@ -26,6 +26,7 @@ from psdbake.errors import ErrorPath, GltfError
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
 from psdbake.names import did_you_mean
+from psdbake.rig.rotation_math import matrix_quaternion, quaternion_matrices
 
 if TYPE_CHECKING:
     from scipy.spatial.transform import Rotation
@@ -36,12 +37,11 @@ IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
 def compose_trs(translation: np.ndarray, rotation: np.ndarray, scale: np.ndarray) -> np.ndarray:
     """``T(t) @ R(q) @ S(s)``: (..., 3), (..., 4) xyzw, (..., 3) -> (..., 4, 4).
 
-    Quaternions are normalized (scipy does); a zero quaternion is a GltfError upstream.
+    Quaternions are normalized (:func:`quaternion_matrices`); a zero quaternion is a
+    GltfError upstream.
     """
     lead = translation.shape[:-1]
-    from scipy.spatial.transform import Rotation  # here: keeps `psdbake inspect` light
-
-    rot = Rotation.from_quat(np.asarray(rotation, dtype=np.float64).reshape(-1, 4)).as_matrix()
+    rot = quaternion_matrices(np.asarray(rotation, dtype=np.float64).reshape(-1, 4))
     out = np.zeros((*lead, 4, 4))
     out[..., :3, :3] = rot.reshape(*lead, 3, 3) * scale[..., None, :]
     out[..., :3, 3] = translation
@@ -67,9 +67,7 @@ def decompose_matrix(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
     if np.any(scale == 0):
         quat = IDENTITY_QUAT.copy()  # degenerate scale: no rotation recoverable
     else:
-        from scipy.spatial.transform import Rotation
-
-        quat = Rotation.from_matrix(rot).as_quat()
+        quat = matrix_quaternion(rot)
     translation = m[:3, 3].copy()
     recomposed = compose_trs(translation, quat, scale)
     exact = bool(np.allclose(recomposed, m, rtol=0, atol=1e-9 * max(1.0, float(np.abs(m).max()))))
