@@ -200,9 +200,19 @@ def run_bake(
         vertices=report["vertices"],
         samples=sum(c["samples"] for c in report["clips"]),
         keys=sum(c["keys"] for c in report["clips"]),
-        sha256=hashlib.sha256(out.read_bytes()).hexdigest(),
+        sha256=_sha256(out),
     )
     return r
+
+
+def _sha256(path: Path) -> str:
+    """Streamed: reading a 238 MB output whole would grow this process, and a child's
+    ru_maxrss starts from its parent's size at the fork."""
+    digest = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def profile_bake(paths: dict[str, Path], method: str, top: int = 30) -> Path:
