@@ -184,6 +184,52 @@ def test_normal_deltas_equal_the_row_layout_reference(weighting, weld) -> None:
         assert np.array_equal(shared[m], expected)
 
 
+class _Mesh:  # what sculpt_seams reads of a mesh (weak-referenceable, unlike a namespace)
+    def __init__(self, positions, joints, weights):
+        self.positions, self.joints, self.weights = positions, joints, weights
+
+
+class _Rig:
+    def __init__(self, mesh):
+        self.mesh = mesh
+
+    @property
+    def influences(self):
+        return self.mesh.joints, self.mesh.weights
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_seam_averaging_over_seam_rows_equals_the_whole_mesh_average(dtype) -> None:
+    """close_seams reads only vertices of seam groups with two or more members: the same
+    result and note as averaging every group of the mesh (the code it replaced)."""
+    from psdbake.bake import sculpt_seams
+
+    rng = np.random.default_rng(7)
+    p = rng.normal(0, 1, (400, 3))
+    dup = rng.choice(400, 60, replace=False)  # seam copies: same position and skin
+    positions = np.concatenate([p, p[dup], p[dup[:10]]])
+    joints = rng.integers(0, 4, (400, 2))
+    weights = rng.dirichlet([1, 1], 400)
+    joints, weights = (
+        np.concatenate([joints, joints[dup], joints[dup[:10]]]),
+        np.concatenate([weights, weights[dup], weights[dup[:10]]]),
+    )
+    weights[-1] = [0.3, 0.7]  # a copy with other weights is not part of that seam
+    rig = _Rig(_Mesh(positions, joints, weights))
+    sculpt = (positions + rng.normal(0, 1e-2, positions.shape)).astype(dtype)
+    first, group = sculpt_seams.seam_groups(rig)
+    counts = np.bincount(group, minlength=len(first)).astype(np.float64)
+    sums = [np.bincount(group, sculpt[:, k], len(first)) for k in range(3)]
+    mean = np.stack(sums, axis=1) / counts[:, None]
+    spread = np.linalg.norm(sculpt - mean[group], axis=1)
+    out, notes = sculpt_seams.close_seams(sculpt, rig, 1e-3, "ex")
+    assert np.array_equal(out, mean[group]) and out.dtype == np.float64
+    assert notes and f"moves {int((spread > 1e-3).sum())} seam vertices" in notes[0]
+    assert f"{2 * spread.max():.3g}" in notes[0]
+    kept, none = sculpt_seams.close_seams(positions.astype(dtype), rig, 1e-3, "ex")
+    assert kept.dtype == dtype and not none  # nothing moved apart: the sculpt as it is
+
+
 def test_largest_moves_is_the_norm_maximum() -> None:
     c = np.random.default_rng(5).normal(0, 1, (6, 1001, 3))
     c[3] = 0.0

@@ -30,13 +30,8 @@ def diagonal(rig: BakeRig) -> float:
 
 def seam_groups(rig: BakeRig) -> tuple[np.ndarray, np.ndarray]:
     """As :func:`groups` over (position, skin joints, skin weights): seam duplicates."""
-    mesh = rig.mesh
-    assert mesh.joints is not None and mesh.weights is not None  # a BakeRig is skinned
-    return _cached(
-        rig,
-        "seams",
-        lambda: _group_rows(np.column_stack([mesh.positions, mesh.joints, mesh.weights])),
-    )
+    positions, (joints, weights) = rig.mesh.positions, rig.influences
+    return _cached(rig, "seams", lambda: _group_rows(np.column_stack([positions, joints, weights])))
 
 
 def _seam_rows(rig: BakeRig) -> tuple[np.ndarray, np.ndarray]:
