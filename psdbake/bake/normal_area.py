@@ -1,14 +1,16 @@
 """Normal sums over a mesh region: the sparse incidence (:class:`_Scatter`) and the
-area-weighted vertex normals in structure-of-arrays form (:class:`AreaRegion`).
+weighted vertex normals in structure-of-arrays form (:class:`Region`).
 
-The hot loop of :func:`psdbake.bake.normals.normal_deltas_shared` for the area weighting
-(the one most meshes use): per target, the region's face normals ``(p1 - p0) x (p2 - p0)``
-(twice the area times the unit normal), summed per normal id through the region's sparse
-vertex-face incidence and normalised. Each coordinate is one contiguous array, so every
-step is one pass over a contiguous row instead of strided (n, 3) columns. The arithmetic
-is the (n, 3) path's term for term (the same products, differences and sums in the same
-order; a CSR product adds a row's terms one after another from zero either way), so the
-normals are bit for bit the same (``tests/test_bake_speed.py``).
+The hot loop of :func:`psdbake.bake.normals.normal_deltas_shared` and of the normal-scheme
+detection: per target, the region's face normals ``(p1 - p0) x (p2 - p0)`` (twice the area
+times the unit normal), weighted by area, corner angle or not at all, summed per normal id
+through the region's sparse vertex-face incidence and normalised. Each coordinate is one
+contiguous array, so every step is one pass over a contiguous row instead of strided
+(n, 3) columns. The arithmetic is the (n, 3) path's term for term: the same products,
+differences and sums in the same order (``np.einsum("ij,ij->i")`` adds a 3-vector dot as
+x, z, then y, ``np.linalg.norm(axis=1)`` as x, y, z; a CSR product adds a row's terms one
+after another from zero), so the normals are bit for bit the same
+(``tests/test_bake_speed.py``).
 """
 
 from __future__ import annotations
