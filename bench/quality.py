@@ -53,6 +53,7 @@ from fixtures.truth import Bulge, FixtureRig, load_rig, skinning_inputs, truth_p
 from psdbake.bake.spec import SolverSpec
 from psdbake.errors import PsdbakeError
 from psdbake.psd import wpsd
+from psdbake.psd.kernels import kernel_info
 from psdbake.psd.pose_space import Control, PoseSpace
 from psdbake.psd.solve import IllConditionedWarning
 from psdbake.psd.solve import build as psd_build
@@ -685,6 +686,7 @@ def write_bake_inputs(data: RigData, method: str, folder: Path, param: str = "ro
         "  sigma: auto",
         "  falloff: none",  # like-for-like with solve_config (falloff: quality_defaults)
         "  normalize: " + ("above_one" if method == "wpsd" else "none"),
+        *(["  bound: false"] if method == "wpsd" else []),  # solve_config has no bound
         f"  regularization: {RIDGE!r}",
         "controls:",
     ]
@@ -764,7 +766,10 @@ def bake_check(data: RigData, glb: Path, method: str) -> dict:
         data,
         method,
         "gaussian",
-        f"{wpsd.AUTO_SIGMA_SCALE:g}mean" if method == "wpsd" else "mean",  # = sigma: auto
+        # = sigma: auto (per row for WPSD; the kernel's auto_scale x the mean for PSD)
+        f"{wpsd.AUTO_SIGMA_SCALE:g}mean"
+        if method == "wpsd"
+        else f"{kernel_info('gaussian').auto_scale:g}mean",
         "rotvec",
         case.n_default,
         "row" if method == "wpsd" else None,
