@@ -307,8 +307,9 @@ def test_gltf_constants_are_pygltflibs() -> None:
 @pytest.mark.slow
 def test_version_and_inspect_import_no_heavy_library() -> None:
     """Startup stays light: ``psdbake --version`` loads none of scipy, pydantic, yaml,
-    pygltflib, rich; ``psdbake inspect`` no YAML, pygltflib or bake pipeline (typer brings
-    pydantic when it runs a command, and a skin's rest matrices need scipy's Rotation)."""
+    pygltflib, rich; ``psdbake inspect`` no scipy, YAML, pygltflib or bake pipeline (typer
+    brings pydantic when it runs a command; tests/test_startup.py pins each command's
+    imports in detail)."""
     import subprocess
     import sys
 
@@ -322,7 +323,7 @@ def test_version_and_inspect_import_no_heavy_library() -> None:
     )
     for args, allowed in (
         (["--version"], set()),
-        (["inspect", str(ROOT / "fixtures/elbow/elbow.glb")], {"rich", "scipy", "pydantic"}),
+        (["inspect", str(ROOT / "fixtures/elbow/elbow.glb")], {"rich", "pydantic"}),
     ):
         run = subprocess.run(
             [sys.executable, "-c", probe, *args], capture_output=True, text=True, check=True
