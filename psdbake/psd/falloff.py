@@ -49,12 +49,13 @@ an example than rest by 1.22x or more; 0 where it is nearer rest by 1.86x or mor
 is an example too (its corrective is zero), but a wide kernel still hands a pose near rest
 most of the sculpted correctives when the pose leaves rest in a direction no example took.
 Measured on Fox, PSD: its Survey poses (standing, looking around) are 0.66-0.98 from rest and
-1.54-2.63 from the nearest gait example, inside every coverage ball (0.86-0.93 h_k), and the
-cardinal weights there still sum to 0.79 (median) of gait correctives: 79 of 91 far poses
-harmed. With the rest share: none, and nothing changes between the examples on any rig
-(docs/defaults.md). On the segment from rest to an example, rho is the fraction of the way
-(r_0 = s D, r_near = (1 - s) D), so the fade spends only the first third to half of it,
-where the corrective an interpolant gives is small anyway.
+1.54-2.63 from the nearest gait example, inside that example's coverage ball (at 0.86-0.93
+of its h_k), and the cardinal weights there still sum to 0.79 (median) of gait
+correctives: 79 of 91 far poses harmed. With the rest share: none, and the held-out error
+on the real rigs is unchanged (docs/defaults.md). On the segment from rest to an example,
+rho is the fraction of the way (r_0 = s D, r_near = (1 - s) D): the corrective is zero over
+the first 35% of the way and fully on from 55%, the part near rest where the corrective an
+interpolant gives is small anyway.
 
 Widths. ``auto``: w_k = AUTO_WIDTH_RATIO * h_k, so each example's influence reaches zero
 at twice its nearest-neighbour distance: a scale each example sets for itself, so dense
