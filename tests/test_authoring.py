@@ -657,3 +657,36 @@ def test_clip_pose_snippet_pastes_into_a_spec(elbow: Path) -> None:
     result = run("check", elbow / "elbow.glb", spec)
     assert result.returncode == 0, result.stderr
     assert warnings_of(result) == []  # the unedited sculpt fits its own pose exactly
+
+
+@pytest.mark.parametrize(
+    ("solver", "cause"),
+    [
+        ("{method: wpsd, kernel: gaussian}", "normalize: bounded gives up exactness"),
+        ("{method: wpsd}", "no skin weight on the controls it moves"),
+    ],
+)
+def test_lost_corrective_message_names_the_normalization_when_it_is_bounded(
+    solver: str, cause: str
+) -> None:
+    """With normalize: bounded (the default for a non-compact WPSD kernel) the loss comes
+    from the normalization, measured on the 100k Gaussian chain: the message says so and
+    names the fix; otherwise it names missing skin weight."""
+    from psdbake.bake import sculpt_checks
+    from psdbake.bake.report import BakeReport, ExampleReport
+    from psdbake.bake.spec import parse_spec
+
+    spec = parse_spec(
+        "psdbake: 1\nmesh: Arm\nsolver: " + solver + "\nexamples:\n  - name: flex\n"
+        "    pose: {joints: {lowerarm: {euler_deg: [0, 0, 90]}}}\n    sculpt: flex.obj\n",
+        "s.yaml",
+    )
+    report = BakeReport(
+        method="wpsd", mesh="Arm", vertices=1, tolerance=1e-4, sigma=1.0, kernel="gaussian",
+        condition=1.0, targets_added=1, total_targets=1, bytes_added=0, encoding_error=0.0,
+        max_bake_error=0.0, clips=[], rebaked=False,
+        examples=[ExampleReport("flex", "flex.obj", 2e-3, 1, 0, None)],
+    )  # fmt: skip
+    (message,) = sculpt_checks.lost_correctives(report, 1e-4, spec)
+    assert cause in message and "example 'flex'" in message, message
+    assert message.endswith("or accept it with output.lost_correctives: warn")

@@ -373,14 +373,28 @@ def dead_correctives(names: Sequence[str], frame_weights: np.ndarray, clips: int
     ]
 
 
+#: why an example's corrective is lost, by the normalization in effect. With ``bounded`` the
+#: weights give up exactness where examples nearly coincide in a vertex's weighted metric:
+#: measured on the 100k Gaussian chain, exact WPSD missed example ex_27 by 4.1e-4 with it
+#: and by 2.0e-6 with above_one (bench/README.md)
+LOST_BECAUSE = {
+    "bounded": "normalize: bounded gives up exactness at examples that nearly coincide in a "
+    "vertex's weighted metric (the likely cause); set normalize: above_one (solver.bound "
+    "still keeps every vertex within its largest corrective),",
+}
+LOST_OTHERWISE = "its vertices have no skin weight on the controls it moves; add controls,"
+
+
 def lost_correctives(report: BakeReport, tolerance: float, spec: Spec) -> list[str]:
-    """WPSD examples whose baked result misses the sculpt by more than the tolerance."""
+    """WPSD examples whose baked result misses the sculpt by more than the tolerance, with
+    the likely cause: the normalization when it trades exactness away, else missing skin
+    weight."""
+    why = LOST_BECAUSE.get(spec.solver.normalize_mode(), LOST_OTHERWISE)
     return [
         f"{_line(spec, k)}: example {e.name!r}: WPSD loses its corrective (the baked mesh "
         f"is {e.residual:.3g} "
-        f"from the sculpt at its pose, tolerance {tolerance:.3g}): its vertices have no skin "
-        "weight on the controls it moves; add controls, use method: psd, or accept it with "
-        "output.lost_correctives: warn"
+        f"from the sculpt at its pose, tolerance {tolerance:.3g}): {why} use method: psd, "
+        "or accept it with output.lost_correctives: warn"
         for k, e in enumerate(report.examples)
         if e.residual > tolerance
     ]
