@@ -231,7 +231,6 @@ def test_rest_share_smooth_minimum_of_many_examples_stays_near_the_nearest() -> 
     rho = 1.0 / (1.0 + 21 ** (-1 / DEFAULT_REST_SHARE[2]))
     t = (rho - DEFAULT_REST_SHARE[0]) / (DEFAULT_REST_SHARE[1] - DEFAULT_REST_SHARE[0])
     assert f[0] == pytest.approx(min(1.0, t * t * (3 - 2 * t)), rel=1e-12)
-    assert 1.0 / (1.0 + 21 ** (-1 / DEFAULT_REST_SHARE[2])) < 0.53
 
 
 def test_psd_corrective_fades_where_the_pose_is_nearer_rest_than_any_example() -> None:

@@ -6,25 +6,28 @@ is the kernel scale in the same units. The scale convention is chosen so that ea
 equals scipy's :class:`scipy.interpolate.RBFInterpolator` kernel of the same name at
 ``epsilon = EPSILON_PER_INV_SIGMA[name] / sigma``:
 
-=====================  ===========================  =========  ===========  ==============  =====
-name                   phi(rho), rho = r / sigma    min degree compact      scipy epsilon   auto
-=====================  ===========================  =========  ===========  ==============  =====
-gaussian (psd default) exp(-rho^2 / 2)              -1         no           1/(sigma*sqrt2) 0.5
-inverse_multiquadric   1 / sqrt(1 + rho^2)          -1         no           1/sigma         1
-inverse_quadratic      1 / (1 + rho^2)              -1         no           1/sigma         1
-wendland (wpsd default)(1 - rho)_+^4 (4 rho + 1)    -1         yes (r<sig)  (not in scipy)  1
-multiquadric           -sqrt(1 + rho^2)              0         no           1/sigma         1
-linear                 -rho                          0         no           1/sigma         1
-thin_plate             rho^2 log(rho)                1         no           1/sigma         1
-cubic                  rho^3                         1         no           1/sigma         1
-quintic                -rho^5                        2         no           1/sigma         1
-=====================  ===========================  =========  ===========  ==============  =====
+====================  ===========================  ==========  ===========  ===============  ====
+name                  phi(rho), rho = r / sigma    min degree  compact      scipy epsilon    auto
+====================  ===========================  ==========  ===========  ===============  ====
+gaussian              exp(-rho^2 / 2)              -1          no           1/(sigma*sqrt2)  0.5
+inverse_multiquadric  1 / sqrt(1 + rho^2)          -1          no           1/sigma          1
+inverse_quadratic     1 / (1 + rho^2)              -1          no           1/sigma          1
+wendland              (1 - rho)_+^4 (4 rho + 1)    -1          yes (r<sig)  (not in scipy)   1
+multiquadric          -sqrt(1 + rho^2)             0           no           1/sigma          1
+linear                -rho                         0           no           1/sigma          1
+thin_plate            rho^2 log(rho)               1           no           1/sigma          1
+cubic                 rho^3                        1           no           1/sigma          1
+quintic               -rho^5                       2           no           1/sigma          1
+====================  ===========================  ==========  ===========  ===============  ====
+
+Defaults (:data:`DEFAULT_KERNELS`): gaussian for PSD, wendland for WPSD.
 
 ``auto``: ``sigma: auto`` for PSD is this multiple of the mean pairwise example distance
 (:func:`auto_sigma`; WPSD has its own per-row rule, :mod:`psdbake.psd.wpsd`). The Gaussian's
 mean-distance width extrapolates (docs/defaults.md: 7 of 115 real far poses harmed, the
-candy-wrapper forearm 4x LBS); at half of it, none of 135 far poses is harmed on the real
-and procedural rigs and the real rigs' held-out error is 9x lower than wendland's.
+candy-wrapper forearm 3.7x LBS between its examples); at half of it, none of 135 far poses
+is harmed on the real and procedural rigs and the real rigs' held-out error is 9x lower
+than wendland's.
 
 Why these signs: they are scipy's. With them the (conditionally) positive definite kernels
 have a kernel matrix that is positive definite on the subspace orthogonal to the
