@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from psdbake.bake import lowrank
+from psdbake.bake.threads import ordered_map
 from psdbake.errors import BakeFailed
 from psdbake.psd import wpsd
 from psdbake.psd.pose_space import PoseSpace
@@ -50,7 +51,13 @@ WEIGHTED_PROBES = 4
 
 
 class _ExactWPSD:
-    """Exact WPSD correctives (F, 3 |chunk|) over vertex chunks, cached when they fit."""
+    """Exact WPSD correctives (F, 3 |chunk|) over vertex chunks, cached when they fit.
+
+    Chunks not in the cache are computed on :func:`~psdbake.bake.threads.worker_count`
+    threads (each chunk's systems are built on the calling thread, in order, so warnings
+    come in chunk order) and yielded in chunk order: every chunk is computed the same way
+    on any thread count, so the bytes do not depend on it.
+    """
 
     def __init__(
         self,
@@ -59,30 +66,41 @@ class _ExactWPSD:
         correctives: np.ndarray,
         support: np.ndarray,
         bound: Callable[[np.ndarray, np.ndarray], None] | None = None,
+        workers: int | None = None,
     ) -> None:
         self.build, self.frames, self.support, self.bound = build, frames, support, bound
-        self.correctives = correctives
+        self.correctives, self.workers = correctives, workers
         per_vertex = frames.shape[0] * 3 * 8
         size = max(1, CHUNK_BYTES // per_vertex)
         self.chunks = [support[i : i + size] for i in range(0, support.size, size)]
         total = support.size * per_vertex // 2  # float32
         self.cache: list[np.ndarray] | None = [] if total <= CACHE_BYTES else None
 
+    def _compute(
+        self, job: tuple[np.ndarray, wpsd.WPSDSolver]
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """(block float64 (F, 3 |verts|), its float32 copy for the cache or None)."""
+        verts, solver = job
+        block = solver.evaluate_deltas(self.frames, self.correctives[:, verts])
+        if self.bound is not None:
+            self.bound(verts, block)
+        block = block.reshape(self.frames.shape[0], -1)
+        return block, None if self.cache is None else block.astype(np.float32)
+
     def __iter__(self) -> Iterator[tuple[slice, np.ndarray]]:
         """(columns, block (F, 3 |chunk|)): float64 when just computed, float32 from the
         cache; callers cast as their accuracy needs."""
+        cached = 0 if self.cache is None else len(self.cache)
+        jobs = ((verts, self.build(verts)) for verts in self.chunks[cached:])
+        fresh = ordered_map(self._compute, jobs, self.workers, ahead=1)
         start = 0
         for i, verts in enumerate(self.chunks):
-            if self.cache is not None and i < len(self.cache):
+            if self.cache is not None and i < cached:
                 block = self.cache[i]
             else:
-                solver = self.build(verts)
-                block = solver.evaluate_deltas(self.frames, self.correctives[:, verts])
-                if self.bound is not None:
-                    self.bound(verts, block)
-                block = block.reshape(self.frames.shape[0], -1)
-                if self.cache is not None:
-                    self.cache.append(block.astype(np.float32))
+                block, small = next(fresh)
+                if self.cache is not None and small is not None:
+                    self.cache.append(small)
             yield slice(3 * start, 3 * (start + verts.size)), block
             start += verts.size
 

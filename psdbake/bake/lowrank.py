@@ -29,10 +29,12 @@ costs one K x K x 3S product and one exact error pass, not an F x F Gram pass.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
+
+from psdbake.bake.threads import ordered_map
 
 #: bytes of the temporaries of one error-measuring product
 BLOCK_BYTES = 32 << 20
@@ -100,10 +102,16 @@ def spectrum(blocks: Blocks, n_frames: int, n_vertices: int) -> Spectrum:
 
 
 def coefficients(blocks: Blocks, basis: np.ndarray, width: int) -> np.ndarray:
-    """``C = basis^T A`` (K x width) in one pass."""
+    """``C = basis^T A`` (K x width) in one pass (blocks on several threads, each column
+    block computed alone: the same bits on any thread count)."""
     out = np.zeros((basis.shape[1], width))
-    for cols, block in blocks:
+
+    def one(item: tuple[slice, np.ndarray]) -> None:
+        cols, block = item
         out[:, cols] = basis.T @ block.astype(np.float64, copy=False)
+
+    for _ in ordered_map(one, blocks):
+        pass
     return out
 
 
@@ -128,12 +136,31 @@ def _vertex_squares(flat: np.ndarray) -> np.ndarray:
     return sq[:, 0::3] + sq[:, 1::3] + sq[:, 2::3]  # strided adds beat einsum here
 
 
+def _vertex_squares_inplace(flat: np.ndarray) -> np.ndarray:
+    """:func:`_vertex_squares` (the same bits: (x^2 + y^2) + z^2), squaring ``flat``
+    in place: one temporary fewer."""
+    np.square(flat, out=flat)
+    e2 = flat[:, 0::3] + flat[:, 1::3]
+    e2 += flat[:, 2::3]
+    return e2
+
+
+#: one sub-block's share of :class:`Errors`: (frame max of squares, frame sum of squares,
+#: first vertex, vertex max of squares), or None when it is empty
+_Part = tuple[np.ndarray, np.ndarray, int, np.ndarray] | None
+
+
 def measure(
     blocks: Blocks | None, coeffs: np.ndarray, targets: np.ndarray, n_vertices: int
 ) -> Errors:
     """Errors of ``A[:P] - coeffs @ targets`` (coeffs (P, M), targets (M, 3S)); float32
     products, whose rounding (~1e-7 relative) is far below any tolerance. ``blocks``
-    None: A = 0 (the error of a weight difference on exact targets)."""
+    None: A = 0 (the error of a weight difference on exact targets).
+
+    Column sub-blocks are measured on several threads; the frame sums are added in
+    sub-block order and maxima do not depend on order, so the bits do not depend on the
+    thread count.
+    """
     p = coeffs.shape[0]
     if blocks is None:
         blocks = [(slice(0, targets.shape[1]), None)]  # type: ignore[list-item]  # A = 0
@@ -142,20 +169,32 @@ def measure(
     w = coeffs.astype(np.float32)
     t32 = targets.astype(np.float32)
     step = 3 * max(1, BLOCK_BYTES // (24 * max(p, 1)))
-    for cols, block in blocks:
-        width = cols.stop - cols.start
-        for lo in range(0, width, step):
-            hi = min(width, lo + step)
-            r = w @ t32[:, cols.start + lo : cols.start + hi]
-            if block is not None:
-                np.subtract(block[:p, lo:hi], r, out=r)
-            e2 = _vertex_squares(r)
-            if e2.size:
-                frame_max = np.maximum(frame_max, e2.max(axis=1))
-                frame_sumsq += e2.sum(axis=1, dtype=np.float64)
-                v0 = (cols.start + lo) // 3
-                seg = vertex_max[v0 : v0 + e2.shape[1]]
-                np.maximum(seg, e2.max(axis=0), out=seg)
+
+    def parts() -> Iterator[tuple[int, int, np.ndarray | None]]:
+        for cols, block in blocks:
+            width = cols.stop - cols.start
+            for lo in range(0, width, step):
+                hi = min(width, lo + step)
+                yield cols.start + lo, cols.start + hi, None if block is None else block[:p, lo:hi]
+
+    def one(item: tuple[int, int, np.ndarray | None]) -> _Part:
+        lo, hi, a = item
+        r = w @ t32[:, lo:hi]
+        if a is not None:
+            np.subtract(a, r, out=r)
+        e2 = _vertex_squares_inplace(r)
+        if not e2.size:
+            return None
+        return e2.max(axis=1), e2.sum(axis=1, dtype=np.float64), lo // 3, e2.max(axis=0)
+
+    for part in ordered_map(one, parts()):
+        if part is None:
+            continue
+        f_max, f_sum, v0, v_max = part
+        np.maximum(frame_max, f_max, out=frame_max)
+        frame_sumsq += f_sum
+        seg = vertex_max[v0 : v0 + v_max.size]
+        np.maximum(seg, v_max, out=seg)
     return Errors(np.sqrt(frame_max), np.sqrt(vertex_max), frame_sumsq)
 
 

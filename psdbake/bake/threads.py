@@ -17,8 +17,14 @@ running bakes side by side instead (``psdbake bake --manifest M -j N``, make -j,
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
+from itertools import islice
+from typing import TypeVar
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 #: BLAS/OpenMP threads used inside a bake (1: the result is the single-threaded one)
 BAKE_THREADS = 1
@@ -47,3 +53,34 @@ def fixed_blas_threads(threads: int = BAKE_THREADS) -> Iterator[None]:
 
     with threadpool_limits(limits=threads):
         yield
+
+
+def ordered_map(
+    fn: Callable[[T], R], items: Iterable[T], workers: int | None = None, ahead: int = 0
+) -> Iterator[R]:
+    """``fn(item)`` for every item, yielded in item order, on ``workers`` threads
+    (default :func:`worker_count`; 1: in this thread, lazily).
+
+    At most ``workers + ahead`` items are in flight, so memory stays bounded by that many
+    results; items are drawn from ``items`` lazily, in order, on the calling thread. Each
+    result is the same whatever the thread count (``fn`` sees one item at a time), so a
+    caller that combines them in the order yielded gets the same bits on any count.
+    """
+    count = worker_count() if workers is None else max(1, int(workers))
+    if count == 1:
+        yield from map(fn, items)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    source = iter(items)
+    with ThreadPoolExecutor(max_workers=count) as pool:
+        pending = deque(pool.submit(fn, x) for x in islice(source, count + ahead))
+        try:
+            while pending:
+                result = pending.popleft().result()
+                for x in islice(source, 1):
+                    pending.append(pool.submit(fn, x))
+                yield result
+        finally:  # an abandoned or failed iteration: drop what has not started
+            for f in pending:
+                f.cancel()

@@ -301,14 +301,23 @@ class WPSDSolver:
         counts = np.diff(offsets)
         u_total = self.system.rows.shape[0]
         piece = max(1, int(self.chunk_bytes // (8 * (3 * n + p * n + 3 * p))))
+        in_place = out.flags.c_contiguous
+        flat_out = out.reshape(p, -1) if in_place else out
         for start in range(0, u_total, step):
             stop = min(u_total, start + step)
             cw = self._weights_chunk(dq, start, stop)  # (u, P, N)
             large = np.flatnonzero(counts[start:stop] >= _LARGE_GROUP)
             for r in large:  # one BLAS product per shared row (pieces bound the gather)
                 verts = order[offsets[start + r] : offsets[start + r + 1]]
+                # consecutive vertices (a ring of a tube): the same product on views of d
+                # and out, without the gather and the scatter (the same bits)
+                run = in_place and int(verts[-1]) - int(verts[0]) + 1 == verts.size
                 for lo in range(0, verts.size, big_piece):
                     vv = verts[lo : lo + big_piece]
+                    if run:
+                        a, b = int(vv[0]), int(vv[-1]) + 1
+                        np.matmul(cw[r], d[:, a:b].reshape(n, -1), out=flat_out[:, 3 * a : 3 * b])
+                        continue
                     g = gather[: n * vv.size * 3].reshape(n, vv.size, 3)
                     np.take(d, vv, axis=1, out=g)
                     res = result[: p * vv.size * 3].reshape(p, vv.size * 3)
