@@ -120,8 +120,18 @@ class Basis:
 class _Search:
     """Measured candidates by (name, rank), memoized: each measurement is a pass."""
 
-    def __init__(self, exact: _ExactWPSD, spec: lowrank.Spectrum, coeffs: np.ndarray) -> None:
-        self.exact, self.spec, self.coeffs = exact, spec, coeffs
+    #: decide SVD probes from :func:`lowrank.svd_bounds` where they settle it (tests turn
+    #: it off to compare with measuring every probe)
+    use_bounds = True
+
+    def __init__(
+        self,
+        exact: _ExactWPSD,
+        spec: lowrank.Spectrum,
+        coeffs: np.ndarray,
+        norms: np.ndarray | None = None,
+    ) -> None:
+        self.exact, self.spec, self.coeffs, self.norms = exact, spec, coeffs, norms
         self.n_vertices = coeffs.shape[1] // 3
         self.found: dict[tuple[str, int], tuple[np.ndarray, np.ndarray, lowrank.Errors]] = {}
 
@@ -135,6 +145,20 @@ class _Search:
             )
         return self.found["svd", rank]
 
+    def svd_within(self, rank: int, budget: float) -> bool:
+        """Whether the measured max error of svd(rank) is within ``budget``: from the
+        bounds when they settle it (the same answer, no pass), else measured."""
+        if self.use_bounds and self.norms is not None and ("svd", rank) not in self.found:
+            low, high = lowrank.svd_bounds(
+                self.norms, self.coeffs, rank, self.spec.vectors.shape[0]
+            )
+            if low > budget or high <= budget:
+                return high <= budget
+        return self.svd(rank)[2].max <= budget
+
+    def weighted_within(self, rank: int, budget: float) -> bool:
+        return self.weighted(rank)[2].max <= budget
+
     def weighted(self, rank: int) -> tuple[np.ndarray, np.ndarray, lowrank.Errors]:
         if ("weighted_svd", rank) not in self.found:
             k = min(self.coeffs.shape[0], rank + SUBSPACE_EXTRA)
@@ -143,13 +167,15 @@ class _Search:
             )
         return self.found["weighted_svd", rank]
 
-    def smallest(self, method: Callable, lo: int, hi: int, budget: float, probes: int) -> int:
+    def smallest(
+        self, within: Callable[[int, float], bool], lo: int, hi: int, budget: float, probes: int
+    ) -> int:
         """Smallest rank in (lo, hi] within ``budget`` (hi if none is measured to be),
         assuming the error falls with the rank; at most ``probes`` measurements."""
         while hi - lo > 1 and probes > 0:
             mid = (lo + hi) // 2
             probes -= 1
-            if method(mid)[2].max <= budget:
+            if within(mid, budget):
                 hi = mid
             else:
                 lo = mid
@@ -167,22 +193,24 @@ def choose_basis(
     if strict and spec.lower_bound(cap) > aim:
         raise BakeFailed(_out_of_reach(spec, cap, tolerance, None))
     k = min(spec.values.size, cap + SUBSPACE_EXTRA)
-    search = _Search(exact, spec, lowrank.coefficients(exact, spec.vectors[:, :k], 3 * n_vertices))
+    norms = np.zeros(n_vertices)
+    coeffs = lowrank.coefficients(exact, spec.vectors[:, :k], 3 * n_vertices, norms)
+    search = _Search(exact, spec, coeffs, norms)
     floor = max(0, spec.rank_for(aim, upper=False) - 1)  # no encoding meets aim at <= floor
     top = min(cap, max(1, spec.rank_for(aim, upper=True)))
-    rank = search.smallest(search.svd, min(floor, top - 1), top, aim, probes=64)
-    while search.svd(rank)[2].max > aim and rank < cap:  # eigenvalue rounding at the bound
+    rank = search.smallest(search.svd_within, min(floor, top - 1), top, aim, probes=64)
+    while not search.svd_within(rank, aim) and rank < cap:  # eigenvalue rounding at the bound
         rank += 1
     candidates = [("svd", rank)]
-    if search.svd(rank)[2].max <= aim:
+    if search.svd_within(rank, aim):
         if rank - 1 > floor:  # can the weighted SVD do with fewer targets?
-            r_w = search.smallest(search.weighted, floor, rank, aim, probes=WEIGHTED_PROBES)
+            r_w = search.smallest(search.weighted_within, floor, rank, aim, probes=WEIGHTED_PROBES)
             if r_w < rank and search.weighted(r_w)[2].max <= aim:
                 candidates.append(("weighted_svd", r_w))
     elif search.weighted(cap)[2].max > aim:  # over the aim at the budget either way: the
         candidates.append(("weighted_svd", cap))  # best there (the error falls with the rank)
     else:  # the SVD is over the aim at the budget: the weighted SVD's smallest rank
-        r_w = search.smallest(search.weighted, floor, cap, aim, probes=WEIGHTED_PROBES)
+        r_w = search.smallest(search.weighted_within, floor, cap, aim, probes=WEIGHTED_PROBES)
         candidates.append(("weighted_svd", r_w))
     measured = {c: (search.svd if c[0] == "svd" else search.weighted)(c[1]) for c in candidates}
     # fewest targets first, then the lowest measured max error

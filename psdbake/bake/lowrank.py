@@ -101,18 +101,59 @@ def spectrum(blocks: Blocks, n_frames: int, n_vertices: int) -> Spectrum:
     return Spectrum(values, vectors, n_frames * n_vertices)
 
 
-def coefficients(blocks: Blocks, basis: np.ndarray, width: int) -> np.ndarray:
+def coefficients(
+    blocks: Blocks, basis: np.ndarray, width: int, norms: np.ndarray | None = None
+) -> np.ndarray:
     """``C = basis^T A`` (K x width) in one pass (blocks on several threads, each column
-    block computed alone: the same bits on any thread count)."""
+    block computed alone: the same bits on any thread count). ``norms`` (width / 3,), if
+    given, receives each vertex's ``sum_f |A_fv|^2`` (float64, for :func:`svd_bounds`)."""
     out = np.zeros((basis.shape[1], width))
 
     def one(item: tuple[slice, np.ndarray]) -> None:
         cols, block = item
-        out[:, cols] = basis.T @ block.astype(np.float64, copy=False)
+        b = block.astype(np.float64, copy=False)
+        out[:, cols] = basis.T @ b
+        if norms is not None:
+            sq = np.einsum("fc,fc->c", b, b)
+            norms[cols.start // 3 : cols.stop // 3] = sq[0::3] + sq[1::3] + sq[2::3]
 
     for _ in ordered_map(one, blocks):
         pass
     return out
+
+
+#: relative float64 rounding allowed on sum_f |A_fv|^2 - sum_k C_kv^2 (sums of <= ~1e3
+#: terms round at ~1e-13 of the larger; 10x that)
+_CANCEL = 1e-12
+#: slack on the float32 rounding model of :func:`measure` in :func:`svd_bounds`
+_MEASURE_SLACK = 4.0
+
+
+def svd_bounds(
+    norms: np.ndarray, coeffs: np.ndarray, rank: int, n_frames: int
+) -> tuple[float, float]:
+    """(lower, upper) bounds on what :func:`measure` returns as the max error of the
+    truncated SVD at ``rank`` over all ``n_frames`` frames (weights ``U_r``, targets
+    ``C[:rank]``), without a pass over A.
+
+    For orthonormal ``U_r`` and ``C = U^T A`` the residual of vertex v over the F frames
+    has ``sum_f |R_fv|^2 = |A_v|^2 - |C_rv|^2 =: s_v`` (``norms`` holds |A_v|^2), so its
+    max over frames lies in [sqrt(s_v / F), sqrt(s_v)]. :func:`measure` rounds to float32:
+    per coordinate the product ``u_f . c`` is off by at most about (rank + 2) 2^-24
+    |u_f| |c| <= (rank + 2) 2^-24 |A_v| (|u_f| <= 1, |c| <= |A_v|), so a vertex's
+    measured error is within dev_v = sqrt(3) (rank + 2) 2^-24 |A_v| (times
+    ``_MEASURE_SLACK``) of the exact one. A lower bound above a budget means the
+    measurement would exceed it too; an upper bound within it, that it would not.
+    """
+    c = coeffs[:rank]
+    c2 = np.einsum("kc,kc->c", c, c)
+    resid = norms - (c2[0::3] + c2[1::3] + c2[2::3])
+    slack = _CANCEL * norms
+    dev = _MEASURE_SLACK * np.sqrt(3.0) * (rank + 2) * 2.0**-24 * np.sqrt(norms)
+    low = np.sqrt(np.maximum(resid - slack, 0.0) / max(n_frames, 1)) - dev
+    high = np.sqrt(np.maximum(resid + slack, 0.0)) + dev
+    rel = 1e-6  # the float32 squares, sums and the final sqrt: ~4e-7 relative
+    return float(low.max(initial=0.0)) * (1 - rel), float(high.max(initial=0.0)) * (1 + rel)
 
 
 @dataclass(frozen=True)
