@@ -192,11 +192,18 @@ _Part = tuple[np.ndarray, np.ndarray, int, np.ndarray] | None
 
 
 def measure(
-    blocks: Blocks | None, coeffs: np.ndarray, targets: np.ndarray, n_vertices: int
+    blocks: Blocks | None,
+    coeffs: np.ndarray,
+    targets: np.ndarray,
+    n_vertices: int,
+    mix: np.ndarray | None = None,
 ) -> Errors:
     """Errors of ``A[:P] - coeffs @ targets`` (coeffs (P, M), targets (M, 3S)); float32
     products, whose rounding (~1e-7 relative) is far below any tolerance. ``blocks``
-    None: A = 0 (the error of a weight difference on exact targets).
+    None: A = 0 (the error of a weight difference on exact targets). ``mix`` (M, K): the
+    targets are ``mix @ targets`` (targets then (K, 3S)), formed column block by column
+    block (each column's product is the same whatever the columns beside it: the bits of
+    forming them whole, without the (M, 3S) temporaries).
 
     Column sub-blocks are measured on several threads; the frame sums are added in
     sub-block order and maxima do not depend on order, so the bits do not depend on the
@@ -208,7 +215,6 @@ def measure(
     frame_max, frame_sumsq = np.zeros(p), np.zeros(p)
     vertex_max = np.zeros(n_vertices)
     w = coeffs.astype(np.float32)
-    t32 = targets.astype(np.float32)
     step = 3 * max(1, BLOCK_BYTES // (24 * max(p, 1)))
 
     def parts() -> Iterator[tuple[int, int, np.ndarray | None]]:
@@ -220,7 +226,8 @@ def measure(
 
     def one(item: tuple[int, int, np.ndarray | None]) -> _Part:
         lo, hi, a = item
-        r = w @ t32[:, lo:hi]
+        t = targets[:, lo:hi] if mix is None else mix @ targets[:, lo:hi]
+        r = w @ t.astype(np.float32)
         if a is not None:
             np.subtract(a, r, out=r)
         e2 = _vertex_squares_inplace(r)
@@ -252,8 +259,9 @@ def weighted_svd(
     p, q = np.ones(basis.shape[0]), np.ones(n_vertices)
     best: tuple[np.ndarray, np.ndarray, Errors] | None = None
     stale = 0
+    scaled = np.empty_like(coeffs)  # C Q, reused: a fresh (K, 3S) page-faults every time
     for _ in range(WEIGHTED_ITERATIONS):
-        h = (coeffs * np.repeat(q, 3)[None]) @ coeffs.T  # C Q C^T (K x K)
+        h = np.multiply(coeffs, np.repeat(q, 3)[None], out=scaled) @ coeffs.T  # C Q C^T
         qy, ry = np.linalg.qr(np.sqrt(p)[:, None] * basis)  # P^1/2 U_K = Qy Ry
         values, vectors = np.linalg.eigh(ry @ h @ ry.T)
         u = qy @ vectors[:, np.argsort(values)[::-1][:rank]]  # (F, r), orthonormal
@@ -261,7 +269,7 @@ def weighted_svd(
         gram_t = r_mat @ h @ r_mat.T  # T Q T^T
         # per-frame weights: q-weighted least squares of each frame on the targets
         w = np.linalg.lstsq(gram_t, (basis @ h @ r_mat.T).T, rcond=None)[0].T
-        err = measure(blocks, w, r_mat @ coeffs, n_vertices)
+        err = measure(blocks, w, coeffs, n_vertices, mix=r_mat)
         if best is None or err.max < best[2].max:
             best, stale = (w, r_mat, err), 0
         elif (stale := stale + 1) >= 2:  # two iterations without progress: done
