@@ -100,6 +100,21 @@ def test_svd_bounds_bracket_the_measured_error(
     assert np.allclose(norms, sq[0::3] + sq[1::3] + sq[2::3], rtol=1e-12, atol=0)
 
 
+def test_measure_with_mix_equals_the_formed_targets() -> None:
+    """Targets formed per column block inside the pass: the errors of forming them whole,
+    bit for bit (ragged last block, blocks narrower than a chunk)."""
+    rng = np.random.default_rng(11)
+    a = _field(11, 50, 333, 3)
+    coeffs = rng.normal(size=(12, a.shape[1]))
+    mix = rng.normal(size=(7, 12))
+    w = rng.normal(size=(50, 7))
+    for chunk in (333, 40, 7):
+        whole = lowrank.measure(_Field(a, chunk), w, mix @ coeffs, 333)
+        parts = lowrank.measure(_Field(a, chunk), w, coeffs, 333, mix=mix)
+        for field in ("frame_max", "vertex_max", "frame_sumsq"):
+            assert np.array_equal(getattr(whole, field), getattr(parts, field))
+
+
 @pytest.mark.parametrize(
     ("seed", "tolerance", "max_targets"),
     [(0, 0.02, 20), (1, 2e-3, 24), (2, 5e-4, 12), (3, 1e-2, 40)],
@@ -200,14 +215,26 @@ def test_wpsd_bake_bytes_do_not_depend_on_the_thread_count(
     gaussian_chain: dict[str, Path], tmp_path: Path, monkeypatch
 ) -> None:
     """Small chunks and blocks (many run at once): the same file on 1, 2 and 3 threads,
-    and the same with the bounds' shortcut off (every SVD probe measured)."""
+    with the bounds' shortcut off (every SVD probe measured), and with the cache spilled
+    to a file before the verification (spill threshold 0) or kept in memory."""
     monkeypatch.setattr(encode_wpsd, "CHUNK_BYTES", 1 << 18)
     monkeypatch.setattr(lowrank, "BLOCK_BYTES", 1 << 16)
+    spills: list[bool] = []
+    original = encode_wpsd._ExactWPSD.spill
+
+    def spill(self) -> None:  # type: ignore[no-untyped-def]
+        original(self)
+        spills.append(self.spilled is not None)
+
+    monkeypatch.setattr(encode_wpsd._ExactWPSD, "spill", spill)
     outputs = []
-    for threads_, bounds in (("1", False), ("1", True), ("2", True), ("3", True)):
+    runs = [("1", False, 1 << 40), ("1", True, 0), ("2", True, 1 << 40), ("3", True, 0)]
+    for threads_, bounds, spill_bytes in runs:
         monkeypatch.setenv("PSDBAKE_THREADS", threads_)
         monkeypatch.setattr(encode_wpsd._Search, "use_bounds", bounds)
-        out = tmp_path / f"chain_{threads_}_{bounds}.glb"
+        monkeypatch.setattr(encode_wpsd, "SPILL_BYTES", spill_bytes)
+        out = tmp_path / f"chain_{threads_}_{bounds}_{spill_bytes}.glb"
         P.bake_file(gaussian_chain["glb"], gaussian_chain["wpsd"], out)
         outputs.append(out.read_bytes())
     assert all(o == outputs[0] for o in outputs[1:])
+    assert spills == [False, True, False, True]

@@ -21,13 +21,22 @@ budget is baked and its error reported.
 
 Columns are rescaled so each weight curve peaks at magnitude 1 (artist-readable weights).
 Memory: the Gram matrix F^2, the coefficients K x 3S (K <= max_targets + SUBSPACE_EXTRA)
-and the exact correctives (float32 cache when they fit ``CACHE_BYTES``).
+and the exact correctives (float32 cache when they fit ``CACHE_BYTES``; once the basis is
+chosen a large cache moves to an unnamed temporary file until the verification has read
+it, so the targets stage does not run beside it).
+
+Cores: the exact chunks (the WPSD evaluation and the posed bound) run on
+``PSDBAKE_THREADS`` threads, and every pass over the field splits its column blocks across
+them; each chunk and block is computed alone and combined in a fixed order, so the bytes
+do not depend on the thread count.
 """
 
 from __future__ import annotations
 
+import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import IO
 
 import numpy as np
 
@@ -42,6 +51,9 @@ from psdbake.psd.pose_space import PoseSpace
 CACHE_BYTES = 3 << 30
 #: bytes of one vertex chunk of exact correctives (float64 while it is computed)
 CHUNK_BYTES = 128 << 20
+#: a float32 cache above this many bytes moves to a temporary file once the basis is
+#: chosen (only the verification reads it again; the stages in between need the memory)
+SPILL_BYTES = 256 << 20
 #: share of the tolerance the basis may use (the curve reduction gets the rest)
 BASIS_SHARE = 0.8
 #: extra singular directions the weighted SVD may draw on beyond the rank it fits
@@ -75,6 +87,26 @@ class _ExactWPSD:
         self.chunks = [support[i : i + size] for i in range(0, support.size, size)]
         total = support.size * per_vertex // 2  # float32
         self.cache: list[np.ndarray] | None = [] if total <= CACHE_BYTES else None
+        self.spilled: IO[bytes] | None = None  # the cache, moved to a file by spill()
+
+    def spill(self) -> None:
+        """Move a complete float32 cache larger than ``SPILL_BYTES`` to an unnamed
+        temporary file (deleted when closed, whatever happens), read back chunk by chunk
+        by later passes: the same values, out of the process's memory while the stages
+        between the encoding and the verification run."""
+        if self.cache is None or len(self.cache) < len(self.chunks):
+            return
+        if sum(b.nbytes for b in self.cache) <= SPILL_BYTES:
+            return
+        f = tempfile.TemporaryFile()
+        try:
+            for b in self.cache:
+                f.write(memoryview(np.ascontiguousarray(b)).cast("B"))
+            f.flush()
+        except OSError:  # no room for it: keep the cache in memory
+            f.close()
+            return
+        self.spilled, self.cache = f, None
 
     def _compute(
         self, job: tuple[np.ndarray, wpsd.WPSDSolver]
@@ -90,6 +122,9 @@ class _ExactWPSD:
     def __iter__(self) -> Iterator[tuple[slice, np.ndarray]]:
         """(columns, block (F, 3 |chunk|)): float64 when just computed, float32 from the
         cache; callers cast as their accuracy needs."""
+        if self.spilled is not None:
+            yield from self._read_spilled()
+            return
         cached = 0 if self.cache is None else len(self.cache)
         jobs = ((verts, self.build(verts)) for verts in self.chunks[cached:])
         fresh = ordered_map(self._compute, jobs, self.workers, ahead=1)
@@ -101,6 +136,17 @@ class _ExactWPSD:
                 block, small = next(fresh)
                 if self.cache is not None and small is not None:
                     self.cache.append(small)
+            yield slice(3 * start, 3 * (start + verts.size)), block
+            start += verts.size
+
+    def _read_spilled(self) -> Iterator[tuple[slice, np.ndarray]]:
+        f, n_frames, start = self.spilled, self.frames.shape[0], 0
+        assert f is not None
+        f.seek(0)
+        for verts in self.chunks:
+            block = np.empty((n_frames, 3 * verts.size), dtype=np.float32)
+            if f.readinto(memoryview(block).cast("B")) != block.nbytes:
+                raise OSError(f"the spilled WPSD correctives were cut short ({f.name})")
             yield slice(3 * start, 3 * (start + verts.size)), block
             start += verts.size
 
@@ -280,6 +326,7 @@ def encode_wpsd(
 
     exact = _ExactWPSD(build, frames, correctives, support, bound)
     basis = choose_basis(exact, n_frames, tolerance, strict=strict, max_targets=max_targets)
+    exact.spill()
     scale = np.abs(basis.weights).max(axis=0)
     scale[scale == 0] = 1.0
     weights = basis.weights / scale
