@@ -41,7 +41,7 @@ from typing import IO
 import numpy as np
 
 from psdbake.bake import lowrank
-from psdbake.bake.threads import ordered_map
+from psdbake.bake.threads import ThreadBuffers, ordered_map
 from psdbake.errors import BakeFailed
 from psdbake.psd import wpsd
 from psdbake.psd.pose_space import PoseSpace
@@ -54,6 +54,10 @@ CHUNK_BYTES = 128 << 20
 #: a float32 cache above this many bytes moves to a temporary file once the basis is
 #: chosen (only the verification reads it again; the stages in between need the memory)
 SPILL_BYTES = 256 << 20
+#: work space of the WPSD evaluation of one chunk: temporaries this small (a few MB) are
+#: reused by the allocator rather than page-faulted in for every chunk (the rows, their
+#: products and pieces are computed one by one whatever it is: the same bits)
+SOLVER_CHUNK_BYTES = 16 << 20
 #: share of the tolerance the basis may use (the curve reduction gets the rest)
 BASIS_SHARE = 0.8
 #: extra singular directions the weighted SVD may draw on beyond the rank it fits
@@ -109,15 +113,40 @@ class _ExactWPSD:
         self.spilled, self.cache = f, None
 
     def _compute(
-        self, job: tuple[np.ndarray, wpsd.WPSDSolver]
+        self, job: tuple[np.ndarray, wpsd.WPSDSolver], out: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        """(block float64 (F, 3 |verts|), its float32 copy for the cache or None)."""
+        """(block float64 (F, 3 |verts|) (in ``out`` if given), its float32 copy for the
+        cache or None)."""
         verts, solver = job
-        block = solver.evaluate_deltas(self.frames, self.correctives[:, verts])
+        block = solver.evaluate_deltas(self.frames, self.correctives[:, verts], out=out)
         if self.bound is not None:
             self.bound(verts, block)
         block = block.reshape(self.frames.shape[0], -1)
         return block, None if self.cache is None else block.astype(np.float32)
+
+    def gram_parts(self) -> Iterator[np.ndarray]:
+        """``b @ b.T`` (F, F) of every chunk's float64 block, in chunk order: the first
+        pass, which fills the cache. The blocks are computed into per-thread buffers
+        reused from chunk to chunk, and their Gram parts on the worker threads too."""
+        if self.spilled is not None or (self.cache is not None and len(self.cache) > 0):
+            for _, block in self:
+                b = block.astype(np.float64, copy=False)
+                yield b @ b.T
+            return
+        buffers = ThreadBuffers()
+        n_frames = self.frames.shape[0]
+
+        def one(job: tuple[np.ndarray, wpsd.WPSDSolver]) -> tuple[np.ndarray, np.ndarray | None]:
+            verts, solver = job
+            out = buffers.get((n_frames, verts.size, 3), np.float64)
+            block, small = self._compute(job, out)
+            return block @ block.T, small
+
+        jobs = ((verts, self.build(verts)) for verts in self.chunks)
+        for part, small in ordered_map(one, jobs, self.workers, ahead=1):
+            if self.cache is not None and small is not None:
+                self.cache.append(small)
+            yield part
 
     def __iter__(self) -> Iterator[tuple[slice, np.ndarray]]:
         """(columns, block (F, 3 |chunk|)): float64 when just computed, float32 from the
@@ -320,9 +349,9 @@ def encode_wpsd(
         return empty_encoding(correctives.shape[0], n_frames)
 
     def build(verts: np.ndarray) -> wpsd.WPSDSolver:
-        return wpsd.solve(
-            wpsd.build(example_features, names, skin_weights[verts], space=space, **solver_options)
-        )
+        weights = skin_weights[verts]
+        system = wpsd.build(example_features, names, weights, space=space, **solver_options)
+        return wpsd.solve(system, chunk_bytes=SOLVER_CHUNK_BYTES)
 
     exact = _ExactWPSD(build, frames, correctives, support, bound)
     basis = choose_basis(exact, n_frames, tolerance, strict=strict, max_targets=max_targets)

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from psdbake.bake.threads import ordered_map
+from psdbake.bake.threads import ThreadBuffers, ordered_map
 
 #: bytes of the temporaries of one error-measuring product
 BLOCK_BYTES = 32 << 20
@@ -90,15 +90,21 @@ def spectrum(blocks: Blocks, n_frames: int, n_vertices: int) -> Spectrum:
     """Gram matrix over the blocks, eigenvectors sign-fixed (largest entry positive) so
     the basis does not depend on the LAPACK build."""
     gram = np.zeros((n_frames, n_frames))
-    for _, block in blocks:
-        b = block.astype(np.float64, copy=False)
-        gram += b @ b.T
+    parts = getattr(blocks, "gram_parts", None)  # the field may compute them itself
+    for part in parts() if parts is not None else _gram_parts(blocks):
+        gram += part
     values, vectors = np.linalg.eigh(gram)
     order = np.argsort(values)[::-1]
     values, vectors = values[order], vectors[:, order]
     peak = vectors[np.argmax(np.abs(vectors), axis=0), np.arange(vectors.shape[1])]
     vectors = vectors * np.where(peak < 0, -1.0, 1.0)
     return Spectrum(values, vectors, n_frames * n_vertices)
+
+
+def _gram_parts(blocks: Blocks) -> Iterator[np.ndarray]:
+    for _, block in blocks:
+        b = block.astype(np.float64, copy=False)
+        yield b @ b.T
 
 
 def coefficients(
@@ -108,10 +114,14 @@ def coefficients(
     block computed alone: the same bits on any thread count). ``norms`` (width / 3,), if
     given, receives each vertex's ``sum_f |A_fv|^2`` (float64, for :func:`svd_bounds`)."""
     out = np.zeros((basis.shape[1], width))
+    buffers = ThreadBuffers()
 
     def one(item: tuple[slice, np.ndarray]) -> None:
         cols, block = item
-        b = block.astype(np.float64, copy=False)
+        b = block
+        if block.dtype != np.float64:  # the float64 copy in a reused buffer
+            b = buffers.get(block.shape, np.float64)
+            np.copyto(b, block)
         out[:, cols] = basis.T @ b
         if norms is not None:
             sq = np.einsum("fc,fc->c", b, b)

@@ -25,6 +25,9 @@ from psdbake.rig.clips import sample_clip
 from psdbake.rig.skeleton import NodePose, joint_matrices
 from psdbake.rig.skinning import posed_lengths
 
+#: bytes of one (frames, vertices) float64 temporary of :meth:`PosedBound.apply`
+SLAB_BYTES = 2 << 20
+
 
 def _linear(rig: BakeRig, pose: NodePose) -> np.ndarray:
     """(T, J, 3, 3): the joint matrices' linear parts at the T frames of ``pose``."""
@@ -46,11 +49,21 @@ class PosedBound:
         self.shortened = np.zeros(self.limit.shape[0], dtype=bool)
 
     def apply(self, verts: np.ndarray, block: np.ndarray) -> None:
-        """Bound ``block`` (F, |verts|, 3), exact correctives of ``verts``, in place."""
+        """Bound ``block`` (F, |verts|, 3), exact correctives of ``verts``, in place.
+
+        Frames are taken in slabs of about ``SLAB_BYTES`` per (F, |verts|) temporary:
+        every entry is computed as for the whole block (each is its own pose's and
+        vertex's), and temporaries that small are reused by the allocator instead of
+        being page-faulted in afresh for every chunk (measured: 3.6 s of kernel time
+        over the 500k chain's 26 chunks, whole).
+        """
         j, w, b = self.joints[verts], self.weights[verts], self.limit[verts]
-        moved = posed_lengths(block, j, w, self.linear, below=b)
-        if apply_bound(block, moved, b):
-            self.shortened[verts] |= ((moved > b[None]) & (b[None] > 0)).any(axis=0)
+        step = max(1, SLAB_BYTES // (8 * max(1, verts.size)))
+        for lo in range(0, block.shape[0], step):
+            part = block[lo : lo + step]
+            moved = posed_lengths(part, j, w, self.linear[lo : lo + step], below=b)
+            if apply_bound(part, moved, b):
+                self.shortened[verts] |= ((moved > b[None]) & (b[None] > 0)).any(axis=0)
 
     @property
     def vertices_shortened(self) -> int:

@@ -11,7 +11,9 @@ curve reduction's keep/drop decisions at the tolerance, could differ too.
 :func:`fixed_blas_threads` pins every BLAS/OpenMP pool loaded in the process to
 :data:`BAKE_THREADS` for the duration of a bake (threadpoolctl), whatever
 OPENBLAS_NUM_THREADS, OMP_NUM_THREADS or MKL_NUM_THREADS say. Parallelism comes from
-running bakes side by side instead (``psdbake bake --manifest M -j N``, make -j, ninja).
+psdbake's own loops instead (:func:`ordered_map` over independent chunks, on
+:func:`worker_count` threads, each unit computed the same way whatever the count) and from
+running bakes side by side (``psdbake bake --manifest M -j N``, make -j, ninja).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from itertools import islice
-from typing import TypeVar
+from typing import Any, TypeVar
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -84,3 +86,27 @@ def ordered_map(
         finally:  # an abandoned or failed iteration: drop what has not started
             for f in pending:
                 f.cancel()
+
+
+class ThreadBuffers:
+    """Flat scratch arrays, one per thread that asks, reused from call to call: a fresh
+    large array is page-faulted in on every use (measured: about a third of the WPSD
+    encoder's CPU time was the kernel zeroing fresh pages). Dropping the object frees
+    them; hold it only for one pass."""
+
+    def __init__(self) -> None:
+        import threading
+
+        self._local = threading.local()
+
+    def get(self, shape: tuple[int, ...], dtype: object) -> Any:
+        """An uninitialized C-contiguous array of ``shape`` owned by this thread (valid
+        until its next ``get``)."""
+        import numpy as np
+
+        size = int(np.prod(shape))
+        dt = np.dtype(dtype)  # type: ignore[call-overload]
+        buf = getattr(self._local, "buf", None)
+        if buf is None or buf.dtype != dt or buf.size < size:
+            buf = self._local.buf = np.empty(size, dtype=dt)
+        return buf[:size].reshape(shape)
