@@ -766,8 +766,9 @@ def bake_check(data: RigData, glb: Path, method: str) -> dict:
         data,
         method,
         "gaussian",
-        # = sigma: auto (per row for WPSD; the kernel's auto_scale x the mean for PSD)
-        f"{wpsd.AUTO_SIGMA_SCALE:g}mean"
+        # = sigma: auto (per row for WPSD, the multiple leave-one-out chose, which the
+        # report names; the kernel's auto_scale x the mean for PSD)
+        f"{report.sigma_scale:g}mean"
         if method == "wpsd"
         else f"{kernel_info('gaussian').auto_scale:g}mean",
         "rotvec",

@@ -50,7 +50,8 @@ class Config:
 
     method: str
     kernel: str
-    sigma: str = "mean"  # mean | 0.5mean (of the auto sigma, per row for WPSD)
+    sigma: str = "mean"  # mean | 0.5mean (of the auto sigma, per row for WPSD) | loo (WPSD:
+    # the multiple psdbake.psd.wpsd_loo chooses, as the bake's sigma: auto)
     falloff: str = "none"  # none | auto | plain (bench-only: 1 - smoothstep(min r / sigma))
     normalize: str = "none"
     ridge: float = 1e-8
@@ -79,7 +80,7 @@ def predict(rr, cfg: Config, sets: list[Poses]) -> list[np.ndarray]:
     fx = space.features(rr.examples.values)
     names = rr.examples.names
     falloff = "none" if cfg.falloff == "plain" else cfg.falloff
-    scale = 1.0 if cfg.sigma == "mean" else float(cfg.sigma.removesuffix("mean"))
+    scale = 1.0 if cfg.sigma in ("mean", "loo") else float(cfg.sigma.removesuffix("mean"))
     psd = solve(build(fx, names, space=space, kernel=cfg.kernel, ridge=1e-8))
     mean = auto_sigma(space.distance_matrix(psd.features, psd.features))  # the plain mean
     sigma = mean * scale
@@ -97,21 +98,17 @@ def predict(rr, cfg: Config, sets: list[Poses]) -> list[np.ndarray]:
             )
         )
     else:
-        system = wpsd.build(
-            fx,
-            names,
-            rr.skin_weights,
-            space=space,
-            kernel=cfg.kernel,
-            ridge=cfg.ridge,
-            normalize=cfg.normalize,
-            falloff=falloff,
-        )
-        if scale != wpsd.AUTO_SIGMA_SCALE:  # labels are multiples of the plain mean
-            from dataclasses import replace
+        options = dict(kernel=cfg.kernel, ridge=cfg.ridge, normalize=cfg.normalize, falloff=falloff)
+        if cfg.sigma == "loo":
+            from psdbake.bake.pipeline import AUTO_TOLERANCE
+            from psdbake.psd.wpsd_loo import TOLERANCE_SHARE, choose_scale
 
-            factor = scale / wpsd.AUTO_SIGMA_SCALE
-            system = replace(system, row_sigma=system.row_sigma * factor)
+            limit = TOLERANCE_SHARE * AUTO_TOLERANCE * rr.diag  # as the bake's tolerance: auto
+            chosen = choose_scale(
+                fx, names, rr.skin_weights, rr.correctives, space=space, max_offset=limit, **options
+            )
+            scale = chosen.scale
+        system = wpsd.build(fx, names, rr.skin_weights, space=space, sigma_scale=scale, **options)
         solver = wpsd.solve(system)
     out = []
     limit = posed_limit(rr) if cfg.bound else None
@@ -244,6 +241,10 @@ def candidates() -> list[Config]:
                     out.append(Config("wpsd", kernel, sigma, falloff, normalize))
                     if falloff == "auto" and normalize != "always":
                         out.append(Config("wpsd", kernel, sigma, falloff, normalize, bound=True))
+        # the scale chosen by leave-one-out (psdbake.psd.wpsd_loo, WPSD's sigma: auto)
+        for normalize in ("above_one", "bounded"):
+            out.append(Config("wpsd", kernel, "loo", "auto", normalize, bound=True))
+    out.append(Config("wpsd", "wendland", "3mean", "auto", "above_one", bound=True))
     return out
 
 
@@ -251,15 +252,10 @@ def spec_default(method: str, kernel: str | None = None) -> Config:
     """The defaults of ``psdbake.bake.spec.SolverSpec`` (the one place they live)."""
     from psdbake.bake.spec import SolverSpec
     from psdbake.psd.kernels import kernel_info
-    from psdbake.psd.wpsd import AUTO_SIGMA_SCALE
 
     s = SolverSpec(method=method, kernel=kernel) if kernel else SolverSpec(method=method)
     psd_scale = kernel_info(s.kernel).auto_scale
-    sigma = (
-        ("mean" if psd_scale == 1.0 else f"{psd_scale:g}mean")
-        if method == "psd"
-        else f"{AUTO_SIGMA_SCALE:g}mean"
-    )
+    sigma = ("mean" if psd_scale == 1.0 else f"{psd_scale:g}mean") if method == "psd" else "loo"
     return Config(
         method, kernel or s.kernel, sigma, str(s.falloff), s.normalize_mode(), bound=s.bound_mode()
     )
@@ -358,6 +354,11 @@ def run(proc_datas: dict | None = None, quick: bool = False, chain: bool = True)
     for cfg in defaults:
         rows = results["real"].get(cfg.label, []) + results["proc"].get(cfg.label, [])
         parts += ["", f"## Defaults, {cfg.method.upper()}: {cfg.label}", "", per_rig_table(rows)]
+    if reals:
+        from bench.quality_limits import table
+
+        parts += ["", "## What any solver could reach (real rigs; / LBS)", ""]
+        parts += [table(reals, posed_limit)]
     chains = []
     if chain:
         t1 = time.perf_counter()

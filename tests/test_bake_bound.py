@@ -132,5 +132,7 @@ def test_solver_bound_is_what_holds_an_exploding_wpsd_within_the_bound(chain, tm
 def test_without_solver_bound_the_same_bake_leaves_the_bound(chain, tmp_path) -> None:
     """The contrast: the property above is the bound's doing, not the rig's."""
     moved, bound, diag, report = _bake_wpsd(chain, tmp_path, EXPLODING + "  bound: false\n")
-    assert (moved > FACTOR * bound + 2e-4 * diag).sum() > 100
+    # measured: 86 of 2,000 beyond with the leave-one-out sigma (WPSD's sigma: auto), more
+    # than 100 with the fixed 1.5 x row mean it replaced; the bound's own test: none
+    assert (moved > FACTOR * bound + 2e-4 * diag).sum() > 50
     assert report["bounded_vertices"] is None

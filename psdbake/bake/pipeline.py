@@ -61,6 +61,7 @@ from psdbake.gltf.document import Document, load
 from psdbake.psd.solve import IllConditionedWarning, PSDSolver
 from psdbake.psd.solve import build as build_psd
 from psdbake.psd.solve import solve as solve_psd
+from psdbake.psd.wpsd_loo import TOLERANCE_SHARE, choose_scale
 from psdbake.rig.clips import Clip
 from psdbake.rig.mesh import find_mesh
 
@@ -186,8 +187,9 @@ def _solver_correctives(solver: PSDSolver, examples: list[Example], vertices: in
 
 def _encode(
     prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray
-) -> tuple[Encoding, int | None]:
-    """The encoding, and (WPSD with solver.bound) how many vertices the bound shortened."""
+) -> tuple[Encoding, int | None, float | None]:
+    """The encoding, (WPSD with solver.bound) how many vertices the bound shortened, and
+    (WPSD with sigma: auto) the kernel-scale multiple leave-one-out chose."""
     clip_features = (
         np.concatenate([f.features for f in frames])
         if frames
@@ -195,18 +197,32 @@ def _encode(
     )
     s = prep.spec.solver
     if s.method == "psd":
-        return encode_psd(prep.solver, correctives, clip_features), None
+        return encode_psd(prep.solver, correctives, clip_features), None, None
     example_features = prep.solver.features
     names = list(prep.solver.names)
     start = 0 if prep.solver.rest_index is None else 1
     options = s.wpsd_options()
+    skin_weights = prep.binding.skin_weights(prep.rig)
+    scale = None
+    if options["sigma"] is None:
+        build_options = {k: v for k, v in options.items() if k != "sigma"}
+        scale = choose_scale(
+            example_features[start:],
+            names[start:],
+            skin_weights,
+            correctives,
+            space=prep.binding.space,
+            max_offset=TOLERANCE_SHARE * prep.tolerance,
+            **build_options,
+        ).scale
+        options["sigma_scale"] = scale
     bound = posed_bound(prep, frames, correctives) if s.bound_mode() else None
     enc = encode_wpsd(
         prep.binding.space,
         names[start:],
         example_features[start:],
         correctives,
-        prep.binding.skin_weights(prep.rig),
+        skin_weights,
         np.concatenate([clip_features, example_features]),
         clip_features.shape[0],
         tolerance=prep.tolerance,
@@ -215,7 +231,7 @@ def _encode(
         solver_options=options,
         bound=None if bound is None else bound.apply,
     )
-    return enc, None if bound is None else bound.vertices_shortened
+    return enc, None if bound is None else bound.vertices_shortened, scale
 
 
 def _lerp_keys(times: np.ndarray, kept: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -296,7 +312,7 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         example_scale = largest_moves(correctives)
         frames = clip_frames(prep, example_scale)
     with timer("encode"), _in_spec(spec):
-        enc, bounded = _encode(prep, frames, correctives)
+        enc, bounded, sigma_scale = _encode(prep, frames, correctives)
     n_targets = enc.targets.shape[0]
     if n_targets == 0 or not enc.support.size:
         raise SpecError(
@@ -351,6 +367,7 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         encoding_bound=enc.lower_bound,
         wpsd_encoding=None if spec.solver.method == "psd" else enc.name,
         bounded_vertices=bounded,
+        sigma_scale=sigma_scale,
         max_bake_error=max([c.max_error for c in clip_reports], default=0.0),
         examples=examples_report,
         clips=clip_reports,

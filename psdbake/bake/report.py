@@ -11,8 +11,10 @@ WPSD encoding chosen (``svd`` or ``weighted_svd``; null for PSD); totals (target
 bytes added to the binary buffer, max bake error, ``encoding_error``: the basis' own max
 error over every frame, ``encoding_bound``: the max error no encoding with as many
 targets can beat, seconds per stage), ``bounded_vertices`` (WPSD with ``solver.bound``: the
-vertices whose corrective the posed bound shortened at some frame; null otherwise) and
-warnings.
+vertices whose corrective the posed bound shortened at some frame; null otherwise),
+``sigma_scale`` (WPSD with ``sigma: auto``: the multiple of each weight row's mean
+weighted example distance that leave-one-out chose, :mod:`psdbake.psd.wpsd_loo`; null
+otherwise) and warnings.
 """
 
 from __future__ import annotations
@@ -65,6 +67,9 @@ class BakeReport:
     wpsd_encoding: str | None = None
     #: WPSD with solver.bound: vertices the posed bound shortened at some frame (psd.bound)
     bounded_vertices: int | None = None
+    #: WPSD with sigma: auto: the multiple of each row's mean weighted example distance
+    #: that leave-one-out chose (psd.wpsd_loo); null otherwise
+    sigma_scale: float | None = None
     warnings: list[str] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     input: str | None = None

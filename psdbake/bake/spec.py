@@ -13,7 +13,8 @@ Example (every field, with its default where it has one)::
       kernel: gaussian            # psd: gaussian, wpsd: wendland; psdbake.psd.kernels.KERNELS
                                   # (why: docs/defaults.md)
       sigma: auto                 # auto = 0.5 x (gaussian; others 1 x) the mean pairwise
-                                  # distance of the example poses; wpsd: per weight row
+                                  # distance of the example poses; wpsd: per weight row,
+                                  # 1-3 x its mean, the multiple by leave-one-out
       regularization: 1.0e-8      # ridge lambda added to the kernel matrix diagonal
       polynomial: null            # null = the kernel's minimum degree; or 0 / 1
       normalize: null             # none | always | above_one | bounded; null = none (psd),
@@ -154,7 +155,8 @@ class SolverSpec(_Model):
 
     def wpsd_options(self) -> dict[str, Any]:
         """The keyword arguments of :func:`psdbake.psd.wpsd.build` this solver section
-        means. ``sigma: auto`` is None: WPSD takes each weight row's own mean pairwise
+        means. ``sigma: auto`` is None: WPSD takes a multiple (chosen by leave-one-out in
+        the bake, :mod:`psdbake.psd.wpsd_loo`) of each weight row's own mean pairwise
         distance in its weighted metric (a global sigma leaves vertices bound to one
         control near-singular)."""
         return {

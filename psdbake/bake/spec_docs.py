@@ -26,7 +26,9 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "thin_plate, multiquadric.",
         "sigma": "Kernel width in pose-space units (radians x scale), or auto = the mean "
         "pairwise distance of the example poses, rest included, times 0.5 for gaussian "
-        "(wpsd: 1.5 x each weight row's own mean weighted distance).",
+        "(wpsd: each weight row's own mean weighted distance times the multiple of 1, 1.5, "
+        "2 or 3 with the least leave-one-out error of the examples; the report's "
+        "sigma_scale).",
         "regularization": "Ridge lambda added to the kernel matrix diagonal.",
         "polynomial": "Polynomial tail degree; null = the kernel's minimum (0 or 1).",
         "normalize": "none | always | above_one (weights scaled to sum to at most one) | "

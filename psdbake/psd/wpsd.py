@@ -24,8 +24,10 @@ Equal rows on every control (w_ic = w for all c) give r = sqrt(w) * (the PSD dis
 so WPSD then equals normalized PSD with sigma_PSD = sigma_WPSD / sqrt(w).
 
 Kernel scale. An explicit ``sigma`` is used for every vertex. The default (``sigma=None``)
-is a per-row automatic scale: sigma_i = AUTO_SIGMA_SCALE (1.5) x the mean pairwise weighted
-distance r_i(x_a, x_b) over the examples vertex i can tell apart. Why per row: a vertex
+is a per-row automatic scale: sigma_i = ``sigma_scale`` (AUTO_SIGMA_SCALE = 1.5 unless the
+caller passes one; the bake's ``sigma: auto`` chooses it by leave-one-out,
+:mod:`psdbake.psd.wpsd_loo`) x the mean pairwise weighted distance r_i(x_a, x_b) over the
+examples vertex i can tell apart. Why per row: a vertex
 bound to one joint sees only that joint's spread of the examples, which is much smaller
 than the full pose-space spread; a global sigma makes its Gaussian system nearly singular
 (condition numbers ~1e16 were seen on a 1-control row with 7 examples). With equal rows
@@ -104,11 +106,9 @@ __all__ = ["ROW_TOLERANCE", "WPSDSolver", "WPSDSystem", "build", "solve", "uniqu
 #: keeps compactly supported kernels continuous: with "always", a pose at the edge of the
 #: last support still gets that example's full corrective, and one step further none.
 DEFAULT_NORMALIZE = "above_one"
-#: ``sigma=None``: each row's scale is this times its mean pairwise weighted example
-#: distance. A wider wendland support interpolates more smoothly between the examples
-#: (docs/defaults.md: Fox held-out 0.160x -> 0.114x LBS, none of 135 far poses harmed,
-#: the chain rig within the bound; at 2x, 0.089x but 3 far poses harmed and 6 chain
-#: vertices beyond the bound)
+#: ``sigma=None`` without a ``sigma_scale``: each row's scale is this times its mean
+#: pairwise weighted example distance (the library default and the scale of an empty score;
+#: the bake chooses the multiple from the data: psd.wpsd_loo, docs/defaults.md)
 AUTO_SIGMA_SCALE = 1.5
 CHUNK_BYTES = 64 * 2**20
 CACHE_BYTES = 512 * 2**20
@@ -122,6 +122,7 @@ def build(
     space: PoseSpace | None = None,
     kernel: str = DEFAULT_KERNELS["wpsd"],
     sigma: float | None = None,
+    sigma_scale: float = AUTO_SIGMA_SCALE,
     degree: int | None = None,
     ridge: float = 0.0,
     include_rest: bool = True,
@@ -137,13 +138,14 @@ def build(
 
     ``features`` (N, D) example features in ``space`` (Euclidean columns = controls when
     ``space`` is None); ``skin_weights`` (V, C) non-negative per-control weights.
-    ``sigma`` None: a per-row automatic scale (see the module docstring). ``falloff``:
-    auto | none | a width, applied in each row's weighted metric
-    (:mod:`psdbake.psd.falloff`). Kernels are
+    ``sigma`` None: per row, ``sigma_scale`` x its mean pairwise weighted example distance
+    (the bake's multiple: :mod:`psdbake.psd.wpsd_loo`). ``falloff``: auto | none | a
+    width, in each row's weighted metric (:mod:`psdbake.psd.falloff`). Kernels are
     limited to polynomial degree <= 0 (a constant), because higher tails would need a
     per-vertex weighted feature embedding. Raises :class:`SolveError` for duplicate poses.
     """
     deg, mode, lam, tol = _check_options(kernel, degree, normalize, ridge, row_tolerance)
+    _check_scale(sigma_scale)
     ex = prepare_examples(
         features,
         names,
@@ -167,7 +169,7 @@ def build(
     rank[order] = np.arange(order.size)
     rows, row_structure = rows[order], row_structure[order]
     if sigma is None:
-        row_sigma = AUTO_SIGMA_SCALE * row_auto_sigma(d2, rows, row_structure, structures)
+        row_sigma = float(sigma_scale) * row_auto_sigma(d2, rows, row_structure, structures)
     else:
         row_sigma = np.full(rows.shape[0], s)
     rule = parse_falloff(falloff)
@@ -218,6 +220,11 @@ def _check_options(
     if not np.isfinite(tol) or tol <= 0.0:
         raise InputError(f"row_tolerance must be > 0, got {row_tolerance!r}")
     return deg, mode, lam, tol
+
+
+def _check_scale(sigma_scale: float) -> None:
+    if not (np.isfinite(sigma_scale) and sigma_scale > 0.0):
+        raise InputError(f"sigma_scale must be > 0, got {sigma_scale!r}")
 
 
 def _checked_weights(skin_weights: ArrayLike, space: PoseSpace, tol: float) -> np.ndarray:

@@ -1,0 +1,166 @@
+"""WPSD kernel scale from the data: Rippa's leave-one-out rule over a short grid.
+
+Math. For one weight row u with (reduced, merged) kernel system M_u (the K x K kernel
+matrix Phi_u + lambda I, bordered by a constant for degree 0) and inverse block
+A_u = (M_u^-1)[:K, :K], the RBF coefficients of a vertex i on that row are
+lambda_i = A_u D_i, D_i (K, 3) its group correctives (example j's corrective times its
+group share, summed per group). Rippa (1999, "An algorithm for selecting a good value for
+the parameter c in radial basis function interpolation") shows that the interpolant built
+without example g misses d_ig by exactly
+
+    e_ig = lambda_ig / (A_u)_gg                                 (model units, bind space)
+
+so the leave-one-out error of every example costs one inverse, not K refits. The bake
+scores each candidate scale s of :data:`SIGMA_SCALES` (row sigma_u = s x the row's mean
+pairwise weighted example distance, :func:`psdbake.psd.wpsd_rows.row_auto_sigma`) by
+
+    E(s) = sum_i sum_g |e_ig(s)|^2
+
+over the vertices that carry a corrective (at most :data:`LOO_VERTICES` of them, a fixed
+stride, so the choice is deterministic and independent of the encoder's chunks), and
+takes the smallest E: one scale for the whole mesh, so neighbouring vertices never get
+different kernels (no seams between the examples).
+
+Why (docs/defaults.md): wendland WPSD at 1.5 x the row mean (the fixed rule before this)
+reads Fox 0.114x / CesiumMan 0.047x LBS between its examples; a wider support interpolates
+the gait better, but the candy-wrapper forearm, whose correctives flip across the 180
+degree twist, then overshoots between its examples. The rule sees that from the
+examples alone: it picks 3 x on every real rig (Fox 0.063x, CesiumMan 0.030x) and 1.5 x on
+the forearm. The score is that of the plain interpolant (before normalization, falloff and
+bound), which is what the kernel width changes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from psdbake.psd.wpsd_rows import structure_runs
+from psdbake.psd.wpsd_solver import WPSDSystem, row_matrices
+
+#: candidate multiples of each row's mean pairwise weighted example distance
+#: (docs/defaults.md: adding 4 x gained 17% between the real rigs' examples and harmed a
+#: finger and a hand far pose; without 3 x, 0.014x instead of 0.010x there)
+SIGMA_SCALES = (1.0, 1.5, 2.0, 3.0)
+#: the score's vertex sample (a fixed stride over the vertices with a corrective)
+LOO_VERTICES = 20_000
+#: the bake's ``max_offset``: the ridge may move an example by at most this share of the
+#: bake tolerance (it then costs the lost-corrective check nothing measurable)
+TOLERANCE_SHARE = 0.01
+#: vertices per block of the score (K x K matrices gathered per vertex)
+_BLOCK = 4096
+
+
+@dataclass(frozen=True)
+class ScaleChoice:
+    """The chosen multiple of the row mean; per candidate E(s) (model units^2) and the
+    ridge offset R(s) (model units)."""
+
+    scale: float
+    scales: tuple[float, ...]
+    scores: tuple[float, ...]
+    offsets: tuple[float, ...]
+
+
+def score_vertices(correctives: np.ndarray, limit: int = LOO_VERTICES) -> np.ndarray:
+    """Indices of the vertices the score uses: those with a nonzero corrective in any
+    example, every k-th so that at most ``limit`` remain. ``correctives`` (N, V, 3)."""
+    moved = np.flatnonzero(np.any(correctives != 0.0, axis=(0, 2)))
+    step = max(1, -(-moved.size // max(1, int(limit))))
+    return moved[::step]
+
+
+def loo_error(system: WPSDSystem, correctives: np.ndarray) -> tuple[float, float]:
+    """(E, R): E = sum_i sum_g |e_ig|^2 of the module docstring for ``system`` as built,
+    and R = max_ig lambda_ridge |lambda_ig|, how far the ridge moves the interpolant off
+    the examples themselves (the fitted value is d_ig - lambda_ridge lambda_ig).
+
+    ``correctives`` (N, V, 3) in the system's example order (rest included when it is an
+    example), for the system's V vertices. Returns (inf, inf) when a row's system is
+    singular.
+    """
+    total, off = 0.0, 0.0
+    order = np.argsort(system.row_index, kind="stable")
+    rows_sorted = system.row_index[order]
+    for lo, hi in structure_runs(system.row_structure):
+        st = system.structures[int(system.row_structure[lo])]
+        a_full, _, _ = row_matrices(system, lo, hi)
+        # back to the reduced K x K block: columns of a_full carry each group's share
+        share = st.share[st.reps]
+        a_red = a_full[:, st.reps][:, :, st.reps] / share[None, None, :]
+        if not np.all(np.isfinite(a_red)):
+            return float("inf"), float("inf")
+        diag = np.einsum("ukk->uk", a_red)
+        # group data: D_g = sum_{j in g} share_j d_j
+        groups = np.zeros((st.reps.size, st.labels.size))
+        groups[st.labels, np.arange(st.labels.size)] = st.share
+        a, b = np.searchsorted(rows_sorted, [lo, hi])
+        verts = order[a:b]
+        for c in range(0, verts.size, _BLOCK):
+            v = verts[c : c + _BLOCK]
+            u = system.row_index[v] - lo
+            d = np.einsum("gj,jvk->vgk", groups, correctives[:, v, :])
+            lam = np.einsum("vgh,vhk->vgk", a_red[u], d)
+            e = lam / diag[u][:, :, None]
+            total += float(np.sum(e * e))
+            if lam.size:
+                off = max(off, system.ridge * float(np.linalg.norm(lam, axis=2).max()))
+    return total, off
+
+
+def select_scale(
+    system: WPSDSystem,
+    correctives: np.ndarray,
+    base_sigma: np.ndarray,
+    scales: tuple[float, ...] = SIGMA_SCALES,
+    max_offset: float | None = None,
+) -> ScaleChoice:
+    """Score ``system`` with row sigma = s x ``base_sigma`` (U,) for each s in ``scales``
+    and return the smallest E (ties: the smaller scale) among the scales whose ridge
+    offset R stays within ``max_offset`` (model units; None: no limit). A wide kernel
+    is ill-conditioned, so the ridge then moves the interpolant off its own examples
+    (measured: Gaussian WPSD at 3 x on the elbow, 2.1e-4 at an example against a
+    2.0e-4 bake tolerance). When no scale qualifies, the one with the smallest R."""
+    measured = [
+        loo_error(replace(system, row_sigma=float(s) * base_sigma), correctives) for s in scales
+    ]
+    scores = np.array([m[0] for m in measured])
+    offsets = np.array([m[1] for m in measured])
+    ok = np.ones(len(scales), bool) if max_offset is None else offsets <= max_offset
+    best = int(np.argmin(np.where(ok, scores, np.inf))) if ok.any() else int(np.argmin(offsets))
+    return ScaleChoice(
+        float(scales[best]),
+        tuple(float(s) for s in scales),
+        tuple(float(v) for v in scores),
+        tuple(float(v) for v in offsets),
+    )
+
+
+def choose_scale(
+    features: np.ndarray,
+    names: list[str],
+    skin_weights: np.ndarray,
+    correctives: np.ndarray,
+    *,
+    scales: tuple[float, ...] = SIGMA_SCALES,
+    limit: int = LOO_VERTICES,
+    max_offset: float | None = None,
+    **build_options,
+) -> ScaleChoice:
+    """The multiple of :data:`SIGMA_SCALES` for ``sigma: auto`` from the examples alone.
+
+    ``features`` (N, D) / ``names`` as :func:`psdbake.psd.wpsd.build` takes them,
+    ``skin_weights`` (V, C), ``correctives`` (N', V, 3) in solver order (rest included when
+    the solver has one), ``build_options`` the other keywords of ``build`` (``sigma`` must
+    be None), ``max_offset`` as :func:`select_scale`. The score runs on
+    :func:`score_vertices` only.
+    """
+    from psdbake.psd import wpsd
+
+    verts = score_vertices(correctives, limit)
+    if verts.size == 0:
+        zero = tuple(0.0 for _ in scales)
+        return ScaleChoice(wpsd.AUTO_SIGMA_SCALE, tuple(scales), zero, zero)
+    system = wpsd.build(features, names, skin_weights[verts], sigma_scale=1.0, **build_options)
+    return select_scale(system, correctives[:, verts], system.row_sigma, scales, max_offset)

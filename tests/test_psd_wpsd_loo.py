@@ -1,0 +1,142 @@
+"""WPSD's ``sigma: auto`` (psd.wpsd_loo): Rippa's closed form is the leave-one-out error of
+explicit refits, the choice follows the data, and the bake reports what it chose."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
+
+from psdbake.psd import wpsd
+from psdbake.psd.wpsd_loo import SIGMA_SCALES, choose_scale, loo_error, score_vertices
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _case(n: int, v: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Examples (n, 2) in a Euclidean space, full-support weights (v, 2), data (n, v, 3)."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1.0, 1.0, size=(n, 2))
+    w = np.round(rng.uniform(0.2, 1.0, size=(v, 2)) * 4) / 4  # few unique rows, shared
+    d = rng.normal(size=(n, v, 3))
+    return x, w, d
+
+
+def _refit_error(x, w, d, kernel: str, sigma: float, ridge: float) -> float:
+    """sum over vertices and examples of |interpolant without example k, at x_k - d_k|^2."""
+    n = x.shape[0]
+    total = 0.0
+    for k in range(n):
+        keep = np.delete(np.arange(n), k)
+        solver = wpsd.solve(
+            wpsd.build(
+                x[keep], [f"e{j}" for j in keep], w, kernel=kernel, sigma=sigma, ridge=ridge,
+                include_rest=False, normalize="none",
+            )
+        )  # fmt: skip
+        got = solver.evaluate_deltas(x[k : k + 1], d[keep])[0]
+        total += float(np.sum((got - d[k]) ** 2))
+    return total
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    n=st.integers(3, 7),
+    seed=st.integers(0, 2**16),
+    kernel=st.sampled_from(["gaussian", "wendland", "inverse_multiquadric"]),
+    sigma=st.floats(0.5, 3.0),
+)
+@example(n=3, seed=0, kernel="wendland", sigma=0.5)
+def test_closed_form_is_the_error_of_explicit_refits(n, seed, kernel, sigma) -> None:
+    x, w, d = _case(n, 12, seed)
+    ridge = 1e-6
+    system = wpsd.build(
+        x, [f"e{j}" for j in range(n)], w, kernel=kernel, sigma=sigma, ridge=ridge,
+        include_rest=False, normalize="none",
+    )  # fmt: skip
+    got, offset = loo_error(system, d)
+    want = _refit_error(x, w, d, kernel, sigma, ridge)
+    # relative 1e-6: both solve the same (n-1) systems, the closed form by one inverse
+    assert got == pytest.approx(want, rel=1e-6, abs=1e-12)
+    # R is how far the full interpolant misses its own examples (the ridge's doing)
+    fitted = wpsd.solve(system).evaluate_deltas(x, d)
+    miss = float(np.linalg.norm(fitted - d, axis=2).max())
+    assert offset == pytest.approx(miss, rel=1e-4, abs=1e-12)
+
+
+def _twist_case(flip: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One control, examples 0, +-0.75, +-1.5 (rest first) and a smooth even corrective;
+    ``flip``: the two extremes' correctives point opposite ways (as a candy-wrapper twist's
+    tangential corrective does across 180 degrees)."""
+    x = np.array([[0.75], [-0.75], [1.5], [-1.5]])
+    v = 8
+    base = np.linspace(0.5, 1.0, v)[:, None] * np.array([1.0, 0.3, 0.0])
+    mag = (np.concatenate([[0.0], x[:, 0]]) ** 2)[:, None, None]
+    d = mag * base[None]
+    if flip:
+        d[4] *= -1.0  # the -1.5 example
+    return x, np.ones((v, 1)), d
+
+
+def test_the_choice_widens_for_smooth_data_and_narrows_for_a_flip() -> None:
+    opts = dict(kernel="wendland", ridge=1e-8, normalize="above_one", falloff="auto")
+    names = ["a", "b", "c", "d"]
+    x, w, d = _twist_case(False)
+    smooth = choose_scale(x, names, w, d, **opts)
+    x, w, d = _twist_case(True)
+    flip = choose_scale(x, names, w, d, **opts)
+    assert smooth.scale == max(SIGMA_SCALES), smooth
+    assert flip.scale < smooth.scale, flip
+    assert flip.scores[SIGMA_SCALES.index(flip.scale)] == min(flip.scores)
+
+
+def test_scales_whose_ridge_moves_the_examples_are_not_chosen() -> None:
+    opts = dict(kernel="gaussian", ridge=1e-6, normalize="above_one", falloff="auto")
+    x, w, d = _twist_case(False)
+    free = choose_scale(x, ["a", "b", "c", "d"], w, d, **opts)
+    assert free.scale == SIGMA_SCALES[-1]
+    assert np.all(np.diff(free.offsets) > 0)  # a wider Gaussian leans more on the ridge
+    limit = free.offsets[1] * 1.0001
+    held = choose_scale(x, ["a", "b", "c", "d"], w, d, max_offset=limit, **opts)
+    assert held.scale == SIGMA_SCALES[1]  # the best score among the scales within it
+    none = choose_scale(x, ["a", "b", "c", "d"], w, d, max_offset=0.0, **opts)
+    assert none.scale == SIGMA_SCALES[0]  # none within: the smallest offset
+
+
+def test_the_score_sample_is_a_fixed_stride_over_moved_vertices() -> None:
+    corr = np.zeros((3, 100, 3))
+    corr[1, 10:90, 0] = 1.0
+    assert score_vertices(corr, limit=1000).tolist() == list(range(10, 90))
+    picked = score_vertices(corr, limit=20)
+    assert picked.size <= 20 and picked[0] == 10 and np.all(np.diff(picked) == 4)
+
+
+def _bake(tmp_path: Path, edit: str = "") -> dict:
+    spec = tmp_path / "spec.yaml"
+    text = (ROOT / "fixtures" / "elbow" / "elbow.wpsd.yaml").read_text()
+    spec.write_text(text.replace("  sigma: auto\n", edit) if edit else text)
+    for f in (ROOT / "fixtures" / "elbow").iterdir():  # sculpts resolve next to the spec
+        if f.is_dir():
+            (tmp_path / f.name).symlink_to(f)
+    out, report = tmp_path / "out.glb", tmp_path / "report.json"
+    run = subprocess.run(
+        [sys.executable, "-m", "psdbake", "bake", str(ROOT / "fixtures" / "elbow" / "elbow.glb"),
+         str(spec), "-o", str(out), "--report", str(report), "--quiet"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    return json.loads(report.read_text())
+
+
+@pytest.mark.slow
+def test_the_bake_reports_the_scale_it_chose(tmp_path: Path) -> None:
+    (tmp_path / "auto").mkdir()
+    (tmp_path / "fixed").mkdir()
+    assert _bake(tmp_path / "auto")["sigma_scale"] in SIGMA_SCALES
+    assert _bake(tmp_path / "fixed", "  sigma: 0.8\n")["sigma_scale"] is None
