@@ -57,9 +57,12 @@ def render_report(report: BakeReport) -> Group:
     head = Table.grid(padding=(0, 2))
     head.add_row("mesh", f"{report.mesh} ({report.vertices} vertices)")
     encoding = f" ({report.wpsd_encoding} basis)" if report.wpsd_encoding else ""
-    head.add_row(
-        "method", f"{report.method}{encoding}, kernel {report.kernel}, sigma {_g(report.sigma)}"
+    sigma = (
+        f"sigma {report.sigma_scale:g} x row mean (leave-one-out)"
+        if report.sigma_scale
+        else f"sigma {_g(report.sigma)}"
     )
+    head.add_row("method", f"{report.method}{encoding}, kernel {report.kernel}, {sigma}")
     head.add_row(
         "targets",
         f"{report.targets_added} added ({report.total_targets} in all), {report.bytes_added} bytes",
