@@ -188,14 +188,17 @@ def live_accuracy(glb: Path, spec_path: Path, baked: Path) -> list[str]:
 
     prep = P.prepare(load(glb), load_spec(spec_path))
     corr = P._solver_correctives(prep.solver, prep.examples, prep.rig.mesh.vertex_count)
-    s, rest = prep.spec.solver, int(prep.solver.rest_index is not None)
+    from psdbake.bake.wpsd_scale import wpsd_options
+
+    rest = int(prep.solver.rest_index is not None)
+    options, _ = wpsd_options(prep, corr)  # what the bake solved, sigma: auto resolved
     solver = wpsd.solve(
         wpsd.build(
             prep.solver.features[rest:],
             list(prep.solver.names[rest:]),
             prep.binding.skin_weights(prep.rig),
             space=prep.binding.space,
-            **s.wpsd_options(),
+            **options,
         )
     )
     sup = np.flatnonzero(np.any(corr != 0, axis=(0, 2)))

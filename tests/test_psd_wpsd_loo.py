@@ -45,29 +45,61 @@ def _refit_error(x, w, d, kernel: str, sigma: float, ridge: float) -> float:
     return total
 
 
-@settings(max_examples=25, deadline=None)
+KERNELS = ["gaussian", "wendland", "inverse_multiquadric", "linear", "multiquadric"]
+
+
+@settings(max_examples=30, deadline=None)
 @given(
     n=st.integers(3, 7),
     seed=st.integers(0, 2**16),
-    kernel=st.sampled_from(["gaussian", "wendland", "inverse_multiquadric"]),
+    kernel=st.sampled_from(KERNELS),  # the last two have a constant tail (bordered system)
     sigma=st.floats(0.5, 3.0),
+    rest=st.booleans(),
 )
-@example(n=3, seed=0, kernel="wendland", sigma=0.5)
-def test_closed_form_is_the_error_of_explicit_refits(n, seed, kernel, sigma) -> None:
+@example(n=3, seed=0, kernel="wendland", sigma=0.5, rest=False)
+@example(n=3, seed=1, kernel="linear", sigma=1.0, rest=True)
+def test_closed_form_is_the_error_of_explicit_refits(n, seed, kernel, sigma, rest) -> None:
     x, w, d = _case(n, 12, seed)
     ridge = 1e-6
+    names = [f"e{j}" for j in range(n)]
+    if rest:  # the rest example is scored like the others: its own refit predicts 0
+        d = np.concatenate([np.zeros((1, *d.shape[1:])), d])
     system = wpsd.build(
-        x, [f"e{j}" for j in range(n)], w, kernel=kernel, sigma=sigma, ridge=ridge,
-        include_rest=False, normalize="none",
+        x, names, w, kernel=kernel, sigma=sigma, ridge=ridge, include_rest=rest,
+        normalize="none",
     )  # fmt: skip
     got, offset = loo_error(system, d)
-    want = _refit_error(x, w, d, kernel, sigma, ridge)
+    xs = np.concatenate([np.zeros((1, 2)), x]) if rest else x  # rest at the origin
+    want = _refit_error(xs, w, d, kernel, sigma, ridge)
     # relative 1e-6: both solve the same (n-1) systems, the closed form by one inverse
     assert got == pytest.approx(want, rel=1e-6, abs=1e-12)
     # R is how far the full interpolant misses its own examples (the ridge's doing)
-    fitted = wpsd.solve(system).evaluate_deltas(x, d)
+    fitted = wpsd.solve(system).evaluate_deltas(xs, d)
     miss = float(np.linalg.norm(fitted - d, axis=2).max())
     assert offset == pytest.approx(miss, rel=1e-4, abs=1e-12)
+
+
+@pytest.mark.parametrize("kernel", ["wendland", "linear"])
+def test_rows_whose_examples_all_merge_are_skipped(kernel) -> None:
+    """A vertex weighted only on a control no example moves sees every example as rest
+    (one group, K = 1): it says nothing about the width. With a constant tail its A_gg
+    is 0, which must not turn every score into NaN."""
+    x, w, d = _case(5, 12, 3)
+    x = np.concatenate([x, np.zeros((5, 1))], axis=1)  # a third control, never moved
+    w = np.concatenate([w, np.zeros((12, 1))], axis=1)
+    lone = np.zeros((4, 3))
+    lone[:, 2] = 1.0  # four vertices on that control only
+    d = np.concatenate([np.zeros((1, 12, 3)), d], axis=0)  # rest first
+    d_all = np.concatenate([d, np.ones((6, 4, 3))], axis=1)
+    opts = dict(kernel=kernel, sigma=1.0, ridge=1e-8, normalize="none")
+    names = [f"e{j}" for j in range(5)]
+    with_lone = wpsd.build(x, names, np.concatenate([w, lone]), **opts)
+    without = wpsd.build(x, names, w, **opts)
+    assert loo_error(with_lone, d_all)[0] == pytest.approx(loo_error(without, d)[0], rel=1e-9)
+    choice = choose_scale(x, names, np.concatenate([w, lone]), d_all, kernel=kernel)
+    assert np.all(np.isfinite(choice.scores))
+    if kernel == "linear":  # scale invariant: every width ties, the fixed 1.5 is kept
+        assert choice.scale == 1.5
 
 
 def _twist_case(flip: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -138,5 +170,7 @@ def _bake(tmp_path: Path, edit: str = "") -> dict:
 def test_the_bake_reports_the_scale_it_chose(tmp_path: Path) -> None:
     (tmp_path / "auto").mkdir()
     (tmp_path / "fixed").mkdir()
-    assert _bake(tmp_path / "auto")["sigma_scale"] in SIGMA_SCALES
+    # the fixture elbow's wendland WPSD scores 3 x best (measured: E = 1.153, 0.910,
+    # 0.711, 0.535 for 1, 1.5, 2, 3); the value is the report's, not a default
+    assert _bake(tmp_path / "auto")["sigma_scale"] == 3.0
     assert _bake(tmp_path / "fixed", "  sigma: 0.8\n")["sigma_scale"] is None

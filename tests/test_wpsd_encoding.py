@@ -89,7 +89,8 @@ def _exact_and_baked(chain: dict) -> list[tuple[str, np.ndarray, np.ndarray, np.
             space=prep.binding.space,
             kernel=s.kernel,
             sigma=None if s.sigma == "auto" else float(s.sigma),
-            sigma_scale=chain["report"].sigma_scale,  # what leave-one-out chose
+            # what leave-one-out chose (null with an explicit sigma, then unused)
+            sigma_scale=chain["report"].sigma_scale or wpsd.AUTO_SIGMA_SCALE,
             degree=s.polynomial,
             ridge=s.regularization,
             include_rest=s.rest_example,

@@ -55,13 +55,13 @@ from psdbake.bake.verify import (
     example_reports,
     weight_range,
 )
+from psdbake.bake.wpsd_scale import wpsd_options
 from psdbake.errors import GltfError, InputError, SolveError, SpecError
 from psdbake.gltf.compression import decompressed_note, save_compressed
 from psdbake.gltf.document import Document, load
 from psdbake.psd.solve import IllConditionedWarning, PSDSolver
 from psdbake.psd.solve import build as build_psd
 from psdbake.psd.solve import solve as solve_psd
-from psdbake.psd.wpsd_loo import TOLERANCE_SHARE, choose_scale
 from psdbake.rig.clips import Clip
 from psdbake.rig.mesh import find_mesh
 
@@ -201,21 +201,8 @@ def _encode(
     example_features = prep.solver.features
     names = list(prep.solver.names)
     start = 0 if prep.solver.rest_index is None else 1
-    options = s.wpsd_options()
+    options, scale = wpsd_options(prep, correctives)
     skin_weights = prep.binding.skin_weights(prep.rig)
-    scale = None
-    if options["sigma"] is None:
-        build_options = {k: v for k, v in options.items() if k != "sigma"}
-        scale = choose_scale(
-            example_features[start:],
-            names[start:],
-            skin_weights,
-            correctives,
-            space=prep.binding.space,
-            max_offset=TOLERANCE_SHARE * prep.tolerance,
-            **build_options,
-        ).scale
-        options["sigma_scale"] = scale
     bound = posed_bound(prep, frames, correctives) if s.bound_mode() else None
     enc = encode_wpsd(
         prep.binding.space,
@@ -322,7 +309,9 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
             path=spec.path,
         )
     if spec.output.encoding == "joints":  # helper joints instead of targets
-        return helpers_run.bake_helpers(prep, frames, enc, timer)
+        report = helpers_run.bake_helpers(prep, frames, enc, timer)
+        report.bounded_vertices, report.sigma_scale = bounded, sigma_scale
+        return report
     if spec.solver.method == "psd":
         names = [
             f"{spec.output.target_prefix}{n}"

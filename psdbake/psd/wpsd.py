@@ -31,7 +31,7 @@ examples vertex i can tell apart. Why per row: a vertex
 bound to one joint sees only that joint's spread of the examples, which is much smaller
 than the full pose-space spread; a global sigma makes its Gaussian system nearly singular
 (condition numbers ~1e16 were seen on a 1-control row with 7 examples). With equal rows
-the per-row scale is sqrt(w) times PSD's automatic sigma (times AUTO_SIGMA_SCALE), so the
+the per-row scale is sqrt(w) times PSD's automatic sigma (times ``sigma_scale``), so the
 reduction to normalized PSD above holds for the defaults too.
 
 Sharing. Vertices whose rows agree after rounding to ``row_tolerance`` (default 1e-9,

@@ -36,7 +36,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from psdbake.psd.wpsd_rows import structure_runs
+from psdbake.psd.wpsd import AUTO_SIGMA_SCALE, build
+from psdbake.psd.wpsd_rows import CHUNK_BYTES, Structure, structure_runs
 from psdbake.psd.wpsd_solver import WPSDSystem, row_matrices
 
 #: candidate multiples of each row's mean pairwise weighted example distance
@@ -48,6 +49,8 @@ LOO_VERTICES = 20_000
 #: the bake's ``max_offset``: the ridge may move an example by at most this share of the
 #: bake tolerance (it then costs the lost-corrective check nothing measurable)
 TOLERANCE_SHARE = 0.01
+#: relative difference of scores below which they are a tie
+TIE = 1e-9
 #: vertices per block of the score (K x K matrices gathered per vertex)
 _BLOCK = 4096
 
@@ -71,41 +74,71 @@ def score_vertices(correctives: np.ndarray, limit: int = LOO_VERTICES) -> np.nda
     return moved[::step]
 
 
-def loo_error(system: WPSDSystem, correctives: np.ndarray) -> tuple[float, float]:
+def loo_error(
+    system: WPSDSystem, correctives: np.ndarray, chunk_bytes: int = CHUNK_BYTES
+) -> tuple[float, float]:
     """(E, R): E = sum_i sum_g |e_ig|^2 of the module docstring for ``system`` as built,
     and R = max_ig lambda_ridge |lambda_ig|, how far the ridge moves the interpolant off
     the examples themselves (the fitted value is d_ig - lambda_ridge lambda_ig).
 
     ``correctives`` (N, V, 3) in the system's example order (rest included when it is an
-    example), for the system's V vertices. Returns (inf, inf) when a row's system is
-    singular.
+    example), for the system's V vertices. The rest example is scored like any other:
+    leaving it out asks how well the others predict its zero corrective. Rows whose
+    examples merge into one group (K = 1: a vertex on controls no example moves) say
+    nothing about the width and are skipped (with a constant tail their A_gg is 0).
+    Row matrices are formed ``chunk_bytes`` at a time. Returns (inf, inf) when a row's
+    system is singular.
     """
     total, off = 0.0, 0.0
     order = np.argsort(system.row_index, kind="stable")
     rows_sorted = system.row_index[order]
+    n = system.examples.features.shape[0]
+    step = max(1, chunk_bytes // (8 * 4 * (n + 1) ** 2))
     for lo, hi in structure_runs(system.row_structure):
         st = system.structures[int(system.row_structure[lo])]
-        a_full, _, _ = row_matrices(system, lo, hi)
-        # back to the reduced K x K block: columns of a_full carry each group's share
-        share = st.share[st.reps]
-        a_red = a_full[:, st.reps][:, :, st.reps] / share[None, None, :]
-        if not np.all(np.isfinite(a_red)):
-            return float("inf"), float("inf")
-        diag = np.einsum("ukk->uk", a_red)
+        if st.reps.size < 2:
+            continue
         # group data: D_g = sum_{j in g} share_j d_j
         groups = np.zeros((st.reps.size, st.labels.size))
         groups[st.labels, np.arange(st.labels.size)] = st.share
-        a, b = np.searchsorted(rows_sorted, [lo, hi])
-        verts = order[a:b]
-        for c in range(0, verts.size, _BLOCK):
-            v = verts[c : c + _BLOCK]
-            u = system.row_index[v] - lo
-            d = np.einsum("gj,jvk->vgk", groups, correctives[:, v, :])
-            lam = np.einsum("vgh,vhk->vgk", a_red[u], d)
-            e = lam / diag[u][:, :, None]
-            total += float(np.sum(e * e))
-            if lam.size:
-                off = max(off, system.ridge * float(np.linalg.norm(lam, axis=2).max()))
+        for a in range(lo, hi, step):
+            b = min(hi, a + step)
+            e2, r = _run_error(system, correctives, st, groups, a, b, order, rows_sorted)
+            if not np.isfinite(e2):
+                return float("inf"), float("inf")
+            total, off = total + e2, max(off, r)
+    return total, off
+
+
+def _run_error(
+    system: WPSDSystem,
+    correctives: np.ndarray,
+    st: Structure,
+    groups: np.ndarray,
+    lo: int,
+    hi: int,
+    order: np.ndarray,
+    rows_sorted: np.ndarray,
+) -> tuple[float, float]:
+    """(sum |e|^2, max ridge offset) over the vertices of rows lo..hi (one structure)."""
+    a_full, _, _ = row_matrices(system, lo, hi)
+    # back to the reduced K x K block: columns of a_full carry each group's share
+    a_red = a_full[:, st.reps][:, :, st.reps] / st.share[st.reps][None, None, :]
+    if not np.all(np.isfinite(a_red)):
+        return float("inf"), float("inf")
+    diag = np.einsum("ukk->uk", a_red)
+    a, b = np.searchsorted(rows_sorted, [lo, hi])
+    verts = order[a:b]
+    total, off = 0.0, 0.0
+    for c in range(0, verts.size, _BLOCK):
+        v = verts[c : c + _BLOCK]
+        u = system.row_index[v] - lo
+        d = np.einsum("gj,jvk->vgk", groups, correctives[:, v, :])
+        lam = np.einsum("vgh,vhk->vgk", a_red[u], d)
+        e = lam / diag[u][:, :, None]
+        total += float(np.sum(e * e))
+        if lam.size:
+            off = max(off, system.ridge * float(np.linalg.norm(lam, axis=2).max()))
     return total, off
 
 
@@ -117,18 +150,28 @@ def select_scale(
     max_offset: float | None = None,
 ) -> ScaleChoice:
     """Score ``system`` with row sigma = s x ``base_sigma`` (U,) for each s in ``scales``
-    and return the smallest E (ties: the smaller scale) among the scales whose ridge
-    offset R stays within ``max_offset`` (model units; None: no limit). A wide kernel
-    is ill-conditioned, so the ridge then moves the interpolant off its own examples
-    (measured: Gaussian WPSD at 3 x on the elbow, 2.1e-4 at an example against a
-    2.0e-4 bake tolerance). When no scale qualifies, the one with the smallest R."""
+    and return the smallest E (ties within TIE: AUTO_SIGMA_SCALE if tied, else the
+    smaller scale) among the scales whose ridge offset R stays within ``max_offset``
+    (model units; None: no limit). A wide kernel is ill-conditioned, so the ridge then
+    moves the interpolant off its own examples
+    (measured: Gaussian WPSD at 3 x on `make quality`'s procedural elbow, 2.1e-4 at an
+    example against a 2.0e-4 bake tolerance). When no scale qualifies, the one with the
+    smallest R."""
     measured = [
         loo_error(replace(system, row_sigma=float(s) * base_sigma), correctives) for s in scales
     ]
     scores = np.array([m[0] for m in measured])
     offsets = np.array([m[1] for m in measured])
-    ok = np.ones(len(scales), bool) if max_offset is None else offsets <= max_offset
-    best = int(np.argmin(np.where(ok, scores, np.inf))) if ok.any() else int(np.argmin(offsets))
+    ok = np.isfinite(scores) & (True if max_offset is None else offsets <= max_offset)
+    if ok.any():
+        # scores equal to TIE are a tie (a scale-invariant kernel such as linear gives the
+        # same interpolant at every width): keep the library's fixed multiple then
+        least = np.min(scores[ok])
+        tied = np.flatnonzero(ok & (scores <= least * (1.0 + TIE) + 1e-300))
+        fixed = [k for k in tied if scales[k] == AUTO_SIGMA_SCALE]
+        best = int(fixed[0] if fixed else tied[0])
+    else:
+        best = int(np.argmin(np.where(np.isfinite(offsets), offsets, np.inf)))
     return ScaleChoice(
         float(scales[best]),
         tuple(float(s) for s in scales),
@@ -156,11 +199,9 @@ def choose_scale(
     be None), ``max_offset`` as :func:`select_scale`. The score runs on
     :func:`score_vertices` only.
     """
-    from psdbake.psd import wpsd
-
     verts = score_vertices(correctives, limit)
     if verts.size == 0:
         zero = tuple(0.0 for _ in scales)
-        return ScaleChoice(wpsd.AUTO_SIGMA_SCALE, tuple(scales), zero, zero)
-    system = wpsd.build(features, names, skin_weights[verts], sigma_scale=1.0, **build_options)
+        return ScaleChoice(AUTO_SIGMA_SCALE, tuple(scales), zero, zero)
+    system = build(features, names, skin_weights[verts], sigma_scale=1.0, **build_options)
     return select_scale(system, correctives[:, verts], system.row_sigma, scales, max_offset)
