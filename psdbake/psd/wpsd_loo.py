@@ -44,8 +44,10 @@ from psdbake.psd.wpsd_solver import WPSDSystem, row_matrices
 #: (docs/defaults.md: adding 4 x gained 17% between the real rigs' examples and harmed a
 #: finger and a hand far pose; without 3 x, 0.014x instead of 0.010x there)
 SIGMA_SCALES = (1.0, 1.5, 2.0, 3.0)
-#: the score's vertex sample (a fixed stride over the vertices with a corrective)
-LOO_VERTICES = 20_000
+#: the score's vertex sample (a fixed stride over the vertices with a corrective). Its cost
+#: grows with the unique weight rows it meets: 2.8 s with 4,096 unique rows of 41
+#: examples, 21.5 s with 20,000 (4 candidates, one core, machine under load)
+LOO_VERTICES = 4096
 #: the bake's ``max_offset``: the ridge may move an example by at most this share of the
 #: bake tolerance (it then costs the lost-corrective check nothing measurable)
 TOLERANCE_SHARE = 0.01
