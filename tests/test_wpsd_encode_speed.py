@@ -238,3 +238,35 @@ def test_wpsd_bake_bytes_do_not_depend_on_the_thread_count(
         outputs.append(out.read_bytes())
     assert all(o == outputs[0] for o in outputs[1:])
     assert spills == [False, True, False, True]
+
+
+def test_spill_gives_back_the_arrays_even_when_writing_fails(monkeypatch) -> None:
+    """Read back in order bit for bit; when the file runs out of room after the first
+    array, the rest stays in memory and still comes back."""
+    from psdbake.bake import spill
+
+    rng = np.random.default_rng(2)
+    arrays = [rng.normal(size=(5, n)).astype(np.float32) for n in (7, 1, 30)]
+    copies = [a.copy() for a in arrays]
+    assert all(np.array_equal(a, b) for a, b in zip(spill.Spill(list(arrays)), copies, strict=True))
+
+    real = spill.tempfile.TemporaryFile
+
+    class Full:
+        """A file with room for one array."""
+
+        def __init__(self) -> None:
+            self.f, self.writes = real(), 0
+            self.name, self.seek, self.readinto = self.f.name, self.f.seek, self.f.readinto
+            self.flush, self.close = self.f.flush, self.f.close
+
+        def write(self, data):  # type: ignore[no-untyped-def]
+            self.writes += 1
+            if self.writes > 1:
+                raise OSError(28, "No space left on device")
+            return self.f.write(data)
+
+    monkeypatch.setattr(spill.tempfile, "TemporaryFile", Full)
+    s = spill.Spill(list(arrays))
+    assert all(np.array_equal(a, b) for a, b in zip(s, copies, strict=True))
+    s.close()

@@ -33,14 +33,13 @@ do not depend on the thread count.
 
 from __future__ import annotations
 
-import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import IO
 
 import numpy as np
 
 from psdbake.bake import lowrank
+from psdbake.bake.spill import Spill
 from psdbake.bake.threads import ThreadBuffers, ordered_map
 from psdbake.errors import BakeFailed
 from psdbake.psd import wpsd
@@ -91,26 +90,18 @@ class _ExactWPSD:
         self.chunks = [support[i : i + size] for i in range(0, support.size, size)]
         total = support.size * per_vertex // 2  # float32
         self.cache: list[np.ndarray] | None = [] if total <= CACHE_BYTES else None
-        self.spilled: IO[bytes] | None = None  # the cache, moved to a file by spill()
+        self.spilled: Spill | None = None  # the cache, moved to a file by spill()
 
     def spill(self) -> None:
-        """Move a complete float32 cache larger than ``SPILL_BYTES`` to an unnamed
-        temporary file (deleted when closed, whatever happens), read back chunk by chunk
-        by later passes: the same values, out of the process's memory while the stages
-        between the encoding and the verification run."""
+        """Move a complete float32 cache larger than ``SPILL_BYTES`` to a temporary file
+        in the background (:class:`~psdbake.bake.spill.Spill`), read back chunk by chunk
+        by later passes: the same values, out of memory while the stages between the
+        encoding and the verification run."""
         if self.cache is None or len(self.cache) < len(self.chunks):
             return
         if sum(b.nbytes for b in self.cache) <= SPILL_BYTES:
             return
-        f = tempfile.TemporaryFile()
-        try:
-            for b in self.cache:
-                f.write(memoryview(np.ascontiguousarray(b)).cast("B"))
-            f.flush()
-        except OSError:  # no room for it: keep the cache in memory
-            f.close()
-            return
-        self.spilled, self.cache = f, None
+        self.spilled, self.cache = Spill(self.cache), None
 
     def _compute(
         self, job: tuple[np.ndarray, wpsd.WPSDSolver], out: np.ndarray | None = None
@@ -169,13 +160,9 @@ class _ExactWPSD:
             start += verts.size
 
     def _read_spilled(self) -> Iterator[tuple[slice, np.ndarray]]:
-        f, n_frames, start = self.spilled, self.frames.shape[0], 0
-        assert f is not None
-        f.seek(0)
-        for verts in self.chunks:
-            block = np.empty((n_frames, 3 * verts.size), dtype=np.float32)
-            if f.readinto(memoryview(block).cast("B")) != block.nbytes:
-                raise OSError(f"the spilled WPSD correctives were cut short ({f.name})")
+        assert self.spilled is not None
+        start = 0
+        for verts, block in zip(self.chunks, self.spilled, strict=True):
             yield slice(3 * start, 3 * (start + verts.size)), block
             start += verts.size
 
