@@ -57,6 +57,10 @@ SPILL_BYTES = 256 << 20
 #: reused by the allocator rather than page-faulted in for every chunk (the rows, their
 #: products and pieces are computed one by one whatever it is: the same bits)
 SOLVER_CHUNK_BYTES = 16 << 20
+#: an SVD probe the bounds do not settle is first measured on this share of the support
+#: vertices (at least PROBE_MIN), those with the largest residual energy
+PROBE_SHARE = 0.01
+PROBE_MIN = 256
 #: share of the tolerance the basis may use (the curve reduction gets the rest)
 BASIS_SHARE = 0.8
 #: extra singular directions the weighted SVD may draw on beyond the rank it fits
@@ -167,6 +171,17 @@ class _ExactWPSD:
             start += verts.size
 
 
+def _columns(blocks: _ExactWPSD, verts: np.ndarray) -> Iterator[tuple[slice, np.ndarray]]:
+    """The columns of sorted support positions ``verts`` from every block, as blocks of
+    the sub-field (columns renumbered 0 .. 3 |verts|)."""
+    for cols, block in blocks:
+        v0, v1 = cols.start // 3, cols.stop // 3
+        lo, hi = np.searchsorted(verts, [v0, v1])
+        if lo < hi:
+            local = (3 * (verts[lo:hi] - v0)[:, None] + np.arange(3)).reshape(-1)
+            yield slice(3 * int(lo), 3 * int(hi)), block[:, local]
+
+
 @dataclass(frozen=True)
 class Basis:
     """A chosen factorization: ``weights`` (F, M), ``targets`` (M, 3S), its measured
@@ -209,13 +224,27 @@ class _Search:
 
     def svd_within(self, rank: int, budget: float) -> bool:
         """Whether the measured max error of svd(rank) is within ``budget``: from the
-        bounds when they settle it (the same answer, no pass), else measured."""
+        bounds when they settle it, else from the vertices most likely over it (the
+        ``PROBE_SHARE`` with the largest residual energy, measured alone: a vertex's
+        errors do not depend on the others) when one of them is over it, else measured
+        in full. The same answer as measuring, without most of a pass."""
         if self.use_bounds and self.norms is not None and ("svd", rank) not in self.found:
-            low, high = lowrank.svd_bounds(
-                self.norms, self.coeffs, rank, self.spec.vectors.shape[0]
-            )
-            if low > budget or high <= budget:
-                return high <= budget
+            n_frames = self.spec.vectors.shape[0]
+            low, high, dev = lowrank.svd_vertex_bounds(self.norms, self.coeffs, rank, n_frames)
+            rel = 1e-6  # as in lowrank.svd_bounds
+            if low.max(initial=0.0) * (1 - rel) > budget:
+                return False
+            if high.max(initial=0.0) * (1 + rel) <= budget:
+                return True
+            cache = getattr(self.exact, "cache", None)  # only a field held in memory
+            if cache is not None and len(cache) == len(self.exact.chunks):
+                k = min(high.size, max(PROBE_MIN, int(PROBE_SHARE * high.size)))
+                verts = np.sort(np.argpartition(high, high.size - k)[high.size - k :])
+                cols = (3 * verts[:, None] + np.arange(3)).reshape(-1)
+                u, t = self.spec.vectors[:, :rank], self.coeffs[:rank, cols]
+                part = lowrank.measure(_columns(self.exact, verts), u, t, verts.size)
+                if (part.vertex_max * (1 - rel) - dev[verts]).max(initial=0.0) > budget:
+                    return False
         return self.svd(rank)[2].max <= budget
 
     def weighted_within(self, rank: int, budget: float) -> bool:

@@ -155,6 +155,16 @@ def svd_bounds(
     ``_MEASURE_SLACK``) of the exact one. A lower bound above a budget means the
     measurement would exceed it too; an upper bound within it, that it would not.
     """
+    low, high, _ = svd_vertex_bounds(norms, coeffs, rank, n_frames)
+    rel = 1e-6  # the float32 squares, sums and the final sqrt: ~4e-7 relative
+    return float(low.max(initial=0.0)) * (1 - rel), float(high.max(initial=0.0)) * (1 + rel)
+
+
+def svd_vertex_bounds(
+    norms: np.ndarray, coeffs: np.ndarray, rank: int, n_frames: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per vertex (S,): the lower and upper bounds of :func:`svd_bounds` on its measured
+    max error over frames, and dev_v, how far float32 rounding may move it."""
     c = coeffs[:rank]
     c2 = np.einsum("kc,kc->c", c, c)
     resid = norms - (c2[0::3] + c2[1::3] + c2[2::3])
@@ -162,8 +172,7 @@ def svd_bounds(
     dev = _MEASURE_SLACK * np.sqrt(3.0) * (rank + 2) * 2.0**-24 * np.sqrt(norms)
     low = np.sqrt(np.maximum(resid - slack, 0.0) / max(n_frames, 1)) - dev
     high = np.sqrt(np.maximum(resid + slack, 0.0)) + dev
-    rel = 1e-6  # the float32 squares, sums and the final sqrt: ~4e-7 relative
-    return float(low.max(initial=0.0)) * (1 - rel), float(high.max(initial=0.0)) * (1 + rel)
+    return low, high, dev
 
 
 @dataclass(frozen=True)
