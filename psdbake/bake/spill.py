@@ -32,7 +32,7 @@ class Spill:
     def _write(self) -> None:
         try:
             while self._pending:
-                self._file.write(memoryview(np.ascontiguousarray(self._pending[0])).cast("B"))
+                self._file.write(np.ascontiguousarray(self._pending[0]).data.cast("B"))
                 self._pending.pop(0)
                 self._written += 1
             self._file.flush()
@@ -48,7 +48,7 @@ class Spill:
                 yield self._pending[i - self._written]
                 continue
             out = np.empty(shape, dtype=dtype)
-            if self._file.readinto(memoryview(out).cast("B")) != out.nbytes:
+            if self._file.readinto(out.data.cast("B")) != out.nbytes:
                 raise OSError(f"a spilled array was cut short ({self._file.name})")
             yield out
 
