@@ -273,3 +273,45 @@ def test_spill_gives_back_the_arrays_even_when_writing_fails(monkeypatch) -> Non
     s = spill.Spill(list(arrays))
     assert all(np.array_equal(a, b) for a, b in zip(s, copies, strict=True))
     s.close()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_bound_limits_on_the_moved_vertices_equal_the_whole_mesh(seed: int) -> None:
+    """The posed bound's per-vertex limits computed on the moved vertices only: the bits
+    of posed_lengths over the whole mesh (zeros where nothing moves), and its slabs of
+    frames bound a block as the whole block would."""
+    from scipy.spatial.transform import Rotation
+
+    from psdbake.bake import posed_bound
+    from psdbake.psd.bound import apply_bound
+    from psdbake.rig.skinning import posed_lengths
+
+    rng = np.random.default_rng(seed)
+    v, j, n, f = 900, 5, 6, 40
+    joints = rng.integers(0, j, (v, 3))
+    weights = rng.uniform(0, 1, (v, 3))
+    weights /= weights.sum(axis=1, keepdims=True)
+    lin = Rotation.random(n * j, random_state=seed).as_matrix().reshape(n, j, 3, 3)
+    lin *= rng.uniform(0.8, 1.2, (n, j, 1, 1))
+    corr = rng.normal(size=(n, v, 3))
+    corr[:, rng.uniform(size=v) < 0.4] = 0.0
+    whole = posed_lengths(corr, joints, weights, lin).max(axis=0)
+    assert np.array_equal(posed_bound._limits(corr, joints, weights, lin), whole)
+
+    frames = Rotation.random(f * j, random_state=seed + 9).as_matrix().reshape(f, j, 3, 3)
+    bound = posed_bound.PosedBound(joints, weights, frames, whole)
+    verts = np.arange(100, 700)
+    block = 3.0 * rng.normal(size=(f, verts.size, 3))
+    ref = block.copy()
+    b = whole[verts]
+    moved = posed_lengths(ref, joints[verts], weights[verts], frames, below=b)
+    assert apply_bound(ref, moved, b) > 0  # the bound acts on this block
+    old = posed_bound.SLAB_BYTES
+    try:
+        posed_bound.SLAB_BYTES = 8 * verts.size * 7  # 7 frames a slab: a ragged last one
+        bound.apply(verts, block)
+    finally:
+        posed_bound.SLAB_BYTES = old
+    assert np.array_equal(block, ref)
+    expect = ((moved > b[None]) & (b[None] > 0)).any(axis=0)
+    assert np.array_equal(bound.shortened[verts], expect)

@@ -85,6 +85,21 @@ def posed_bound(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarra
     if prep.solver.rest_index is not None:
         example_poses.insert(prep.solver.rest_index, rig.skeleton.rest_pose())
     example_linear = np.concatenate([_linear(rig, p) for p in example_poses])
-    limit = posed_lengths(correctives, joints, weights, example_linear).max(axis=0)
     linear = np.concatenate([*clip_linear, example_linear])
-    return PosedBound(joints, weights, linear, limit)
+    return PosedBound(
+        joints, weights, linear, _limits(correctives, joints, weights, example_linear)
+    )
+
+
+def _limits(
+    correctives: np.ndarray, joints: np.ndarray, weights: np.ndarray, linear: np.ndarray
+) -> np.ndarray:
+    """b_i = max_k |L_i(x_k) d_ik| (V,), computed on the vertices some example moves only:
+    elsewhere every d_ik is 0 and so is b_i (each vertex's lengths are its own: the same
+    bits as over the whole mesh)."""
+    moved = np.flatnonzero(np.any(correctives != 0.0, axis=(0, 2)))
+    limit = np.zeros(correctives.shape[1])
+    if moved.size:
+        lengths = posed_lengths(correctives[:, moved], joints[moved], weights[moved], linear)
+        limit[moved] = lengths.max(axis=0)
+    return limit
