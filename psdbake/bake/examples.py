@@ -159,6 +159,7 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
         floor=NOISE_FLOOR * tolerance,
         workers=worker_count(),
         out=[block[1 + s[0]] for s in sculpted],
+        keep_condition=False,  # the report needs the summaries only
     )
     for (i, _, sculpt, _, _), (delta, report) in zip(sculpted, results, strict=True):
         out[i] = replace(out[i], corrective=delta, sculpt=sculpt, inversion=report)

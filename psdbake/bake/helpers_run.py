@@ -232,9 +232,7 @@ def _example_reports(prep, fit: HelperFit, problem: HelperProblem) -> list[Examp
                 residual=_max(err[k + offset]),
                 vertices_touched=int(np.any(e.corrective != 0, axis=1).sum()),
                 regularized_vertices=0 if inv is None else int(inv.regularized.size),
-                worst_condition=None
-                if inv is None
-                else float(np.max(inv.condition[np.isfinite(inv.condition)], initial=1.0)),
+                worst_condition=None if inv is None else inv.finite_condition,
             )
         )
     return out

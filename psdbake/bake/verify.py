@@ -110,9 +110,7 @@ def example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
             residual=residual(prep.rig, e, delta, moved),
             vertices_touched=int(touched.sum()),
             regularized_vertices=0 if inv is None else int(inv.regularized.size),
-            worst_condition=None
-            if inv is None
-            else float(np.max(inv.condition[np.isfinite(inv.condition)], initial=1.0)),
+            worst_condition=None if inv is None else inv.finite_condition,
         )
 
     workers = worker_count()

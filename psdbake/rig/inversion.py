@@ -32,36 +32,54 @@ class InversionReport:
     """What ``invert_lbs`` had to regularize.
 
     ``condition`` holds cond(L_i) = sigma_max / sigma_min per vertex (inf when singular, NaN
-    where a ``floor`` let ``invert_lbs`` skip the vertex).
+    where a ``floor`` let ``invert_lbs`` skip the vertex), or None when the caller asked
+    only for the summaries (``keep_condition=False``: the bake, where it is E x V float64).
     ``regularized`` lists the vertices with cond above ``cond_limit`` (their deltas are damped,
     so ``lbs(p + e)`` misses the sculpt there by up to ``max_residual``, in mesh units).
     ``zero_residual``: the largest posed residual ``|s_i - lbs(p_i)|`` among vertices left
     with ``e_i = 0`` (what the sculpt asked there and the result does not do), mesh units.
+    ``worst_condition`` / ``worst_vertex``: the largest cond (inf included, NaN skipped;
+    0.0 / None when none was computed) and its first vertex; ``finite_condition``: the
+    largest finite cond (1.0 when none), what the bake reports.
     """
 
     vertex_count: int
     cond_limit: float
-    condition: np.ndarray = field(repr=False)
+    condition: np.ndarray | None = field(repr=False)
     regularized: np.ndarray
     max_residual: float
     zero_residual: float = 0.0
+    worst_condition: float = 0.0
+    worst_vertex: int | None = None
+    finite_condition: float = 1.0
 
     @property
     def count(self) -> int:
         """Number of regularized vertices."""
         return int(self.regularized.size)
 
-    @property
-    def worst_condition(self) -> float:
-        """Largest cond(L_i) over the inverted vertices (0.0 when none)."""
-        return float(np.nanmax(self.condition, initial=0.0))
 
-    @property
-    def worst_vertex(self) -> int | None:
-        """Index of the vertex with the largest condition number."""
-        if np.isnan(self.condition).all():
-            return None
-        return int(np.nanargmax(self.condition))
+@dataclass(frozen=True)
+class _Summary:
+    """One chunk's condition summaries for one example (vertex indices are global)."""
+
+    worst: float  # nanmax (inf counts), -inf when every row is NaN
+    worst_at: int  # its first vertex, -1 when none
+    finite: float  # max finite cond, 1.0 when none
+    regularized: np.ndarray
+
+    @staticmethod
+    def of(cond: np.ndarray, start: int, cond_limit: float) -> _Summary:
+        computed = ~np.isnan(cond)
+        if computed.any():
+            at = int(np.nanargmax(cond))
+            worst = float(cond[at])
+        else:
+            at, worst = -1, -np.inf
+        finite = float(np.max(cond[np.isfinite(cond)], initial=1.0))
+        return _Summary(
+            worst, at + start if at >= 0 else -1, finite, np.flatnonzero(cond > cond_limit) + start
+        )
 
 
 def _invert_rows(
@@ -260,6 +278,7 @@ def invert_lbs_many(
     floor: float = 0.0,
     workers: int = 1,
     out: Sequence[np.ndarray] | None = None,
+    keep_condition: bool = True,
 ) -> list[tuple[np.ndarray, InversionReport]]:
     """:func:`invert_lbs` of E sculpts at E poses in one pass over the vertices.
 
@@ -272,6 +291,8 @@ def invert_lbs_many(
     computed the same way whatever their number, so the result is bit-identical.
     ``chunk``: vertices per chunk (default: :data:`MANY_ROWS` / E). ``out``: E (V, 3)
     float64 arrays to write the deltas into (returned as the deltas), else new ones.
+    ``keep_condition`` False: the reports hold the per-example summaries of the condition
+    numbers only (``condition`` None), not E x V float64 (128 MB at 500k x 32).
     """
     mats = np.asarray(joint_mats, dtype=np.float64)
     n_ex, n = len(sculpts), np.asarray(joints).shape[0]
@@ -283,11 +304,12 @@ def invert_lbs_many(
     )  # (J, E * 12)
 
     deltas = [np.zeros((n, 3)) for _ in range(n_ex)] if out is None else list(out)
-    conditions = [np.empty(n) for _ in range(n_ex)]
+    conditions = [np.empty(n) for _ in range(n_ex)] if keep_condition else None
 
-    def block(s: int) -> tuple[np.ndarray, np.ndarray]:
+    def block(s: int) -> tuple[np.ndarray, np.ndarray, list[_Summary]]:
         """Invert vertices s..s+chunk of every example into its rows of the outputs;
-        returns the chunk's (E,) largest damped and zero-delta residuals."""
+        returns the chunk's (E,) largest damped and zero-delta residuals and per example
+        its condition summary."""
         e = min(s + chunk, n)
         c = e - s
         # (c, E * 12) -> (12, E * c): one row per blend entry, examples one after another
@@ -300,10 +322,12 @@ def invert_lbs_many(
         cond = cond.reshape(n_ex, c)
         for k in range(n_ex):
             deltas[k][s:e] = d[:, k].T
-            conditions[k][s:e] = cond[k]
+            if conditions is not None:
+                conditions[k][s:e] = cond[k]
         return (
             damped.reshape(n_ex, c).max(axis=1, initial=0.0),
             zero.reshape(n_ex, c).max(axis=1, initial=0.0),
+            [_Summary.of(cond[k], s, cond_limit) for k in range(n_ex)],
         )
 
     starts = list(_chunks(n, chunk))
@@ -314,7 +338,7 @@ def invert_lbs_many(
             maxima = list(pool.map(block, starts))
     else:
         maxima = [block(s) for s in starts]
-    return _many_results(deltas, conditions, maxima, cond_limit)
+    return _many_results(deltas, conditions, maxima, n, cond_limit)
 
 
 def _check_many(
@@ -337,22 +361,31 @@ def _check_many(
 
 def _many_results(
     deltas: list[np.ndarray],
-    conditions: list[np.ndarray],
-    maxima: list[tuple[np.ndarray, np.ndarray]],
+    conditions: list[np.ndarray] | None,
+    maxima: list[tuple[np.ndarray, np.ndarray, list[_Summary]]],
+    n: int,
     cond_limit: float,
 ) -> list[tuple[np.ndarray, InversionReport]]:
-    """(delta, report) per example from the per-chunk (damped, zero-delta) residual maxima."""
+    """(delta, report) per example from the per-chunk residual maxima and condition
+    summaries (chunks in vertex order: the first worst vertex wins a tie, as nanargmax)."""
     damped_max = np.max([m[0] for m in maxima], axis=0, initial=0.0) if maxima else None
     zero_max = np.max([m[1] for m in maxima], axis=0, initial=0.0) if maxima else None
     results = []
-    for k, (delta, condition) in enumerate(zip(deltas, conditions, strict=True)):
+    for k, delta in enumerate(deltas):
+        parts = [m[2][k] for m in maxima]
+        worst = max(parts, key=lambda p: p.worst, default=None)  # max() keeps the first
         report = InversionReport(
-            vertex_count=len(condition),
+            vertex_count=n,
             cond_limit=float(cond_limit),
-            condition=condition,
-            regularized=np.flatnonzero(condition > cond_limit),
+            condition=None if conditions is None else conditions[k],
+            regularized=np.concatenate([p.regularized for p in parts])
+            if parts
+            else np.zeros(0, dtype=np.int64),
             max_residual=0.0 if damped_max is None else float(damped_max[k]),
             zero_residual=0.0 if zero_max is None else float(zero_max[k]),
+            worst_condition=0.0 if worst is None or worst.worst_at < 0 else worst.worst,
+            worst_vertex=None if worst is None or worst.worst_at < 0 else worst.worst_at,
+            finite_condition=max((p.finite for p in parts), default=1.0),
         )
         results.append((delta, report))
     return results
