@@ -49,7 +49,7 @@ class Example:
 
     name: str
     pose: NodePose
-    corrective: np.ndarray
+    corrective: np.ndarray | None  # None once the bake has no more use for it (released)
     source: str
     sculpt: np.ndarray | None
     inversion: InversionReport | None
@@ -191,6 +191,21 @@ def stacked_correctives(examples: list[Example]) -> np.ndarray | None:
         if c.base is not block or c.__array_interface__["data"][0] != start + (1 + k) * step:
             return None
     return block
+
+
+def release_correctives(examples: list[Example]) -> list[Example]:
+    """The examples without their correctives (``corrective`` None), so that the
+    (1 + N, V, 3) float64 block they live in can be freed: the PSD bake does it once its
+    encoding holds every non-zero row (``Encoding.targets``, see :func:`on_support`)."""
+    return [replace(e, corrective=None) for e in examples]
+
+
+def on_support(vertices: int, support: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """A (V, 3) corrective rebuilt from its ``rows`` (S, 3) on the ``support`` vertices
+    (zero elsewhere): exactly the released one when the support holds all its non-zero rows."""
+    out = np.zeros((vertices, 3))
+    out[support] = rows
+    return out
 
 
 def residual(

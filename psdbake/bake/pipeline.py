@@ -32,6 +32,7 @@ from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
 from psdbake.bake.examples import (
     NOISE_FLOOR,
     Example,
+    release_correctives,
     resolve_examples,
     stacked_correctives,
 )
@@ -307,6 +308,9 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         )
     if spec.output.encoding == "joints":  # helper joints instead of targets
         return helpers_run.bake_helpers(prep, frames, enc, timer)
+    if spec.solver.method == "psd":  # enc.targets holds every non-zero corrective row
+        prep.examples = release_correctives(prep.examples)
+        del correctives  # the (1 + N, V, 3) float64 block: 400 MB at 500k x 32
     if spec.solver.method == "psd":
         names = [
             f"{spec.output.target_prefix}{n}"

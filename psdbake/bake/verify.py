@@ -8,13 +8,13 @@ A bake that misses the tolerance it was given fails (exit 1) after its report is
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from psdbake.bake import sculpt_checks
 from psdbake.bake.encode import Encoding
-from psdbake.bake.examples import (
-    residual,
-)
+from psdbake.bake.examples import on_support, residual
 from psdbake.bake.report import BakeReport, ClipReport, ExampleReport
 from psdbake.bake.state import ClipFrames, Prepared
 from psdbake.bake.threads import worker_count
@@ -96,6 +96,8 @@ def example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
 
     def one(k: int) -> ExampleReport:
         e = prep.examples[k]
+        if e.corrective is None:  # released by the PSD bake: target k holds its rows
+            e = replace(e, corrective=on_support(mesh.vertex_count, enc.support, enc.targets[k]))
         delta = np.zeros((mesh.vertex_count, 3))
         touched = np.any(e.corrective != 0, axis=1)
         moved = touched.copy()
