@@ -3,11 +3,20 @@ replace (bit for bit), whatever the thread count."""
 
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from psdbake.bake import pipeline, targets
+from psdbake.bake.pipeline import bake_file
+from psdbake.gltf.document import load
 from psdbake.rig.inversion import invert_lbs_many
+from tests import reference_targets
 from tests.test_bake_speed import _rig
+
+ELBOW = Path(__file__).resolve().parent.parent / "fixtures" / "elbow"
 
 
 @pytest.mark.parametrize("floor", [0.0, 2e-4])
@@ -51,3 +60,81 @@ def test_condition_summaries_when_nothing_is_computed() -> None:
         keep_condition=False,
     )
     assert (r.worst_condition, r.worst_vertex, r.finite_condition, r.count) == (0.0, None, 1.0, 0)
+
+
+# --------------------------------------------------------------------------- targets stage
+
+
+@pytest.fixture(scope="module")
+def chain2(tmp_path_factory) -> dict[str, Path]:
+    """The two-primitive chain tube (issue 11's rig, small): 8 examples, 2 s clips."""
+    from fixtures.chain import ChainCase, write_case
+
+    folder = tmp_path_factory.mktemp("chain2")
+    return write_case(folder, ChainCase(vertices=10_050, primitives=2, examples=8, clip_seconds=2))
+
+
+def _elbow_with_tangents(folder: Path) -> tuple[Path, Path]:
+    """The elbow fixture with a TANGENT attribute (so TANGENT deltas are written)."""
+    from psdbake.gltf.accessors import ARRAY_BUFFER
+    from psdbake.gltf.document import save
+    from psdbake.gltf.encoding import add_accessor
+    from psdbake.rig.mesh import read_mesh
+
+    doc = load(ELBOW / "elbow.glb")
+    n = read_mesh(doc, 0).normals
+    t = np.cross(n, [0.0, 0.0, 1.0])
+    t[np.linalg.norm(t, axis=1) < 1e-6] = [1.0, 0.0, 0.0]
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    tangents = np.concatenate([t, np.ones((len(t), 1))], axis=1).astype(np.float32)
+    prim = doc.json["meshes"][0]["primitives"][0]
+    prim["attributes"]["TANGENT"] = add_accessor(doc, tangents, target=ARRAY_BUFFER)
+    src = folder / "elbow_t.glb"
+    save(doc, src)
+    spec = folder / "elbow.psd.yaml"
+    spec.write_text((ELBOW / "elbow.psd.yaml").read_text())
+    shutil.copytree(ELBOW / "sculpts", folder / "sculpts")  # where the spec names them
+    return src, spec
+
+
+def _reference_targets(prep, enc, names, *, sparse="auto") -> int:
+    mesh = prep.rig.mesh
+    data = reference_targets.target_data(prep, enc, names)
+    return reference_targets.add_targets(
+        prep.doc, mesh.index, mesh.primitive_ranges, data, sparse=sparse
+    )
+
+
+def _case(name: str, chain2: dict[str, Path], folder: Path) -> tuple[Path, Path]:
+    if name == "chain2 psd":
+        return chain2["glb"], chain2["psd"]
+    if name == "chain2 wpsd":
+        return chain2["glb"], chain2["wpsd"]
+    if name == "elbow tangents":
+        return _elbow_with_tangents(folder)
+    return ELBOW / "elbow.glb", ELBOW / "elbow.psd.yaml"
+
+
+@pytest.mark.parametrize("shared", [True, False], ids=["shared region", "region per target"])
+@pytest.mark.parametrize("case", ["chain2 psd", "chain2 wpsd", "elbow", "elbow tangents"])
+def test_streamed_targets_are_the_held_targets_bytes(
+    case: str, shared: bool, chain2, tmp_path: Path, monkeypatch
+) -> None:
+    """The streamed targets stage writes the bytes of the one it replaced (every target's
+    full-mesh deltas held, then all accessors appended), on 1, 2 and 3 threads."""
+    src, spec = _case(case, chain2, tmp_path)
+    if not shared:  # never one shared region: each target gets its own
+        monkeypatch.setattr(targets, "SHARED_REGION", 0)
+        monkeypatch.setattr(reference_targets, "SHARED_REGION", 0)
+    monkeypatch.setenv("PSDBAKE_THREADS", "1")
+    with monkeypatch.context() as m:
+        m.setattr(pipeline, "write_targets", _reference_targets)
+        bake_file(src, spec, tmp_path / "reference.glb")
+    reference = (tmp_path / "reference.glb").read_bytes()
+    if case == "elbow tangents":
+        assert b'"TANGENT"' in reference.split(b"BIN")[0].split(b"targets", 1)[1]
+    for threads in ("1", "2", "3"):
+        monkeypatch.setenv("PSDBAKE_THREADS", threads)
+        out = tmp_path / f"streamed_{threads}.glb"
+        bake_file(src, spec, out)
+        assert out.read_bytes() == reference, f"{case}, {threads} threads"

@@ -257,9 +257,42 @@ def normal_deltas_shared(
         raise ValueError(f"position_deltas must be finite (M, {len(p)}, 3), got {d.shape}")
     _check_weighting(scheme.weighting)
     out = np.zeros(d.shape, dtype=dtype)
-    moved = np.any(d != 0, axis=(0, 2))
-    if not moved.any() or len(tri) == 0:
+    shared = shared_region(p, tri, np.any(d != 0, axis=(0, 2)), scheme, groups)
+    if shared is None:
         return out
+
+    def one(m: int) -> None:
+        out[m, shared.rows] = shared.deltas(d[m], min_delta)
+
+    _run(one, range(d.shape[0]), workers)
+    return out
+
+
+@dataclass(frozen=True)
+class SharedRegion:
+    """The normals' region around a set of moved vertices, built once for every target
+    whose moved vertices it covers (:func:`normal_deltas_shared`): ``rows`` the vertices
+    whose normal can change, ``verts`` the region's vertices."""
+
+    region: Region
+    rows: NDArray[np.int64]
+    verts: NDArray[np.int64]
+
+    def deltas(self, d: NDArray[np.floating], min_delta: float) -> NDArray[np.float64]:
+        """(len(rows), 3) normal deltas of one target's (V, 3) position deltas ``d``."""
+        return self.region.deltas(d[self.verts], min_delta)
+
+
+def shared_region(
+    p: NDArray[np.float64],
+    tri: NDArray[np.int64],
+    moved: NDArray[np.bool_],
+    scheme: NormalScheme,
+    groups: NDArray[np.int64] | None,
+) -> SharedRegion | None:
+    """The region of the (V,) ``moved`` vertices; None when none moves (or no face)."""
+    if not moved.any() or len(tri) == 0:
+        return None
     group = (
         (weld_groups(p) if groups is None else np.asarray(groups, dtype=np.int64))
         if scheme.weld
@@ -280,13 +313,7 @@ def normal_deltas_shared(
     base = p[verts]
     rows = np.flatnonzero(touched)
     at = np.searchsorted(local_ids, group[rows])
-    region = Region(base, corner_verts, scatter, at, scheme.weighting)
-
-    def one(m: int) -> None:
-        out[m, rows] = region.deltas(d[m][verts], min_delta)
-
-    _run(one, range(d.shape[0]), workers)
-    return out
+    return SharedRegion(Region(base, corner_verts, scatter, at, scheme.weighting), rows, verts)
 
 
 def _run(fn: Callable[[int], None], items: range, workers: int) -> None:

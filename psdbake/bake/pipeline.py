@@ -46,7 +46,7 @@ from psdbake.bake.report import BakeReport, ClipReport
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
 from psdbake.bake.spec import Spec, load_spec
 from psdbake.bake.state import ClipFrames, Prepared
-from psdbake.bake.targets import target_data
+from psdbake.bake.targets import write_targets
 from psdbake.bake.threads import fixed_blas_threads
 from psdbake.bake.verify import (
     ReportedFailure,
@@ -321,14 +321,10 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         names = [f"{spec.output.target_prefix}basis_{m}" for m in range(n_targets)]
     bytes_before = sum(len(b) for b in prep.doc.buffers)
     with timer("targets"):
-        targets = target_data(prep, enc, names)
-        first = write.add_targets(
-            prep.doc, mesh.index, mesh.primitive_ranges, targets, sparse=spec.output.sparse
-        )
+        first = write_targets(prep, enc, names, sparse=spec.output.sparse)
         created = write.extend_target_lists(
             prep.doc, mesh.index, mesh.nodes, mesh.target_names, names
         )
-        del targets  # written: the full-mesh delta arrays are not needed any more
     with timer("curves"):
         records, clip_reports, baked_weights = _write_curves(prep, enc, frames)
     with timer("verify"):

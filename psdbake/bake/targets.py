@@ -5,6 +5,15 @@ recomputed from the corrected shape with the recipe that reproduces the mesh's o
 (:mod:`psdbake.bake.normals`); the targets share one normal region when their moved
 vertices overlap enough (``SHARED_REGION``), which costs one pass for all of them.
 TANGENT deltas keep each tangent orthogonal to its corrected normal.
+
+Streamed (issue 11): one target at a time, on :func:`worker_count` threads, its full-mesh
+deltas are built, encoded per primitive (:func:`psdbake.gltf.encoding.encode_accessor`:
+float32, sparse where smaller, POSITION min/max) and dropped; the main thread appends the
+accessors in the order of one pass per primitive over the targets
+(:func:`psdbake.bake.write.append_targets`). So what is held is the encoded bytes waiting
+for their turn (at most the output's share of the later primitives), not (M, V, 3) float
+deltas; each target is computed the same way on any thread, so the bytes do not depend on
+the thread count.
 """
 
 from __future__ import annotations
@@ -14,69 +23,135 @@ import numpy as np
 from psdbake.bake import write
 from psdbake.bake.encode import Encoding
 from psdbake.bake.normals import (
+    NormalScheme,
+    SharedRegion,
     detect_normal_scheme,
     normal_deltas,
-    normal_deltas_shared,
+    shared_region,
     tangent_deltas,
     weld_groups,
 )
 from psdbake.bake.state import Prepared
 from psdbake.bake.threads import worker_count
+from psdbake.gltf.accessors import ARRAY_BUFFER
+from psdbake.gltf.encoding import Encoded, SparseMode, encode_accessor
 
 #: normal deltas share one region when the targets' union of moved vertices is at most
 #: this many times the largest target's (else each target gets its own, smaller region)
 SHARED_REGION = 2
+#: normal deltas below this (about one float32 ulp of a unit vector) are stored as 0
+NORMAL_MIN_DELTA = 1e-7
 
 
-def target_data(prep: Prepared, enc: Encoding, names: list[str]) -> list[write.TargetData]:
-    """Full-mesh POSITION deltas plus NORMAL/TANGENT deltas recomputed like the mesh's."""
+def write_targets(
+    prep: Prepared, enc: Encoding, names: list[str], *, sparse: SparseMode = "auto"
+) -> int:
+    """Append the new targets (POSITION deltas with min/max; NORMAL/TANGENT deltas
+    recomputed like the mesh's, where a primitive has them) to every primitive of the
+    mesh; returns the first new target index."""
     mesh = prep.rig.mesh
-    scheme = None
-    if mesh.normals is not None and mesh.triangles.size:
-        scheme = detect_normal_scheme(mesh.positions, mesh.triangles, mesh.normals)
-        if not scheme.reproduces:
-            prep.warnings.append(
-                f"the mesh's normals match no standard recipe (closest: {scheme.weighting}"
-                f"{', welded' if scheme.weld else ''}, max {scheme.max_angle_deg:.2g} deg off);"
-                " normal deltas carry the shape change onto them"
-            )
-    groups = weld_groups(mesh.positions) if scheme is not None and scheme.weld else None
-    # What is stored is float32: normals follow the stored shape, not the float64 one.
-    # Held as float32 (the writer's values exactly), converted per target where used.
-    positions = np.zeros((len(names), mesh.vertex_count, 3), dtype=np.float32)
-    for m in range(len(names)):  # one target at a time: no second full-size copy
-        positions[m, enc.support] = enc.targets[m]
-    # NORMAL deltas are stored as float32 too; TANGENT deltas are computed from the
-    # float64 ones, so with tangents they stay float64
-    normal_dtype = np.float64 if mesh.tangents is not None else np.float32
-    shared = None
-    moved = np.any(positions != 0, axis=2)  # (M, V)
-    union = int(moved.any(axis=0).sum())
-    if scheme is not None and union <= SHARED_REGION * max(moved.sum(axis=1).max(initial=0), 1):
-        # the targets share most of their support (a WPSD basis, or examples that all move
-        # the same region): one region, one incidence matrix, the targets on both cores
-        shared = normal_deltas_shared(
-            mesh.positions,
-            mesh.triangles,
-            positions,
-            scheme,
-            groups=groups,
-            workers=worker_count(),
-            dtype=normal_dtype,
-        )
-    out = []
-    for m, name in enumerate(names):
-        attrs = {"POSITION": positions[m]}
-        if scheme is not None:
-            dn = (
-                shared[m]
-                if shared is not None
-                else normal_deltas(
-                    mesh.positions, mesh.triangles, positions[m], scheme, groups=groups
+    scheme = _normal_scheme(prep)
+    build = _TargetBuilder(prep, enc, scheme)
+    prims = prep.doc.json["meshes"][mesh.index]["primitives"]
+    have = [set(prim["attributes"]) for prim in prims]
+
+    def one(m: int) -> list[list[tuple[str, Encoded]]]:
+        attrs = build(m)
+        return [
+            [
+                (
+                    attr,
+                    encode_accessor(
+                        np.asarray(delta[start:stop], dtype=np.float32),
+                        target=ARRAY_BUFFER,
+                        min_max=attr == "POSITION",
+                        sparse=sparse,
+                    ),
                 )
+                for attr, delta in attrs.items()
+                if attr == "POSITION" or attr in have[p]
+            ]
+            for p, (start, stop) in enumerate(mesh.primitive_ranges)
+        ]
+
+    workers = worker_count()
+    if workers > 1 and len(names) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            # map yields in target order: the accessor order does not depend on threads
+            return write.append_targets(prep.doc, mesh.index, pool.map(one, range(len(names))))
+    return write.append_targets(prep.doc, mesh.index, map(one, range(len(names))))
+
+
+def _normal_scheme(prep: Prepared) -> NormalScheme | None:
+    """The recipe that reproduces the mesh's normals (warned when none does), or None
+    when the mesh has no normals (no NORMAL deltas then)."""
+    mesh = prep.rig.mesh
+    if mesh.normals is None or not mesh.triangles.size:
+        return None
+    scheme = detect_normal_scheme(mesh.positions, mesh.triangles, mesh.normals)
+    if not scheme.reproduces:
+        prep.warnings.append(
+            f"the mesh's normals match no standard recipe (closest: {scheme.weighting}"
+            f"{', welded' if scheme.weld else ''}, max {scheme.max_angle_deg:.2g} deg off);"
+            " normal deltas carry the shape change onto them"
+        )
+    return scheme
+
+
+class _TargetBuilder:
+    """One target's full-mesh deltas: ``POSITION`` the encoding's target as stored
+    (float32: the normals follow the stored shape, not the float64 one), ``NORMAL`` the
+    recomputed normals' change, ``TANGENT`` where the mesh has tangents."""
+
+    def __init__(self, prep: Prepared, enc: Encoding, scheme: NormalScheme | None) -> None:
+        mesh = prep.rig.mesh
+        self.mesh, self.enc, self.scheme = mesh, enc, scheme
+        self.groups = weld_groups(mesh.positions) if scheme is not None and scheme.weld else None
+        # NORMAL deltas are stored as float32 too; TANGENT deltas are computed from the
+        # float64 ones, so with tangents they stay float64
+        self.normal_dtype = np.float64 if mesh.tangents is not None else np.float32
+        self.shared = False
+        self.region: SharedRegion | None = None
+        if scheme is None:
+            return
+        moved = (
+            np.stack(  # (M, S): the rows each stored (float32) target moves
+                [np.any(t.astype(np.float32) != 0, axis=1) for t in enc.targets]
             )
-            attrs["NORMAL"] = dn
-            if mesh.tangents is not None and mesh.normals is not None:
-                attrs["TANGENT"] = tangent_deltas(mesh.normals, mesh.tangents, dn)
-        out.append(write.TargetData(name, attrs))
-    return out
+            if len(enc.targets)
+            else np.zeros((0, enc.support.size), dtype=bool)
+        )
+        union = moved.any(axis=0)
+        # the targets share most of their support (a WPSD basis, or examples that all
+        # move the same region): one region, one incidence matrix for all of them
+        if int(union.sum()) <= SHARED_REGION * max(moved.sum(axis=1).max(initial=0), 1):
+            self.shared = True
+            full = np.zeros(mesh.vertex_count, dtype=bool)
+            full[enc.support[union]] = True
+            self.region = shared_region(
+                np.asarray(mesh.positions, dtype=np.float64),
+                np.asarray(mesh.triangles, dtype=np.int64),
+                full,
+                scheme,
+                self.groups,
+            )
+
+    def __call__(self, m: int) -> dict[str, np.ndarray]:
+        mesh, scheme = self.mesh, self.scheme
+        position = np.zeros((mesh.vertex_count, 3), dtype=np.float32)
+        position[self.enc.support] = self.enc.targets[m]
+        attrs = {"POSITION": position}
+        if scheme is None:
+            return attrs
+        if self.shared:
+            dn = np.zeros((mesh.vertex_count, 3), dtype=self.normal_dtype)
+            if self.region is not None:
+                dn[self.region.rows] = self.region.deltas(position, NORMAL_MIN_DELTA)
+        else:
+            dn = normal_deltas(mesh.positions, mesh.triangles, position, scheme, groups=self.groups)
+        attrs["NORMAL"] = dn
+        if mesh.tangents is not None and mesh.normals is not None:
+            attrs["TANGENT"] = tangent_deltas(mesh.normals, mesh.tangents, dn)
+        return attrs

@@ -23,54 +23,38 @@ import numpy as np
 from psdbake.bake.channels import INTERPOLATIONS, ExistingChannel, merge_weights, sample_existing
 from psdbake.bake.helpers_write import strip_joints_bake
 from psdbake.errors import GltfError
-from psdbake.gltf.accessors import ARRAY_BUFFER, read_accessor
+from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
-from psdbake.gltf.encoding import SparseMode, add_accessor
+from psdbake.gltf.encoding import Encoded, add_accessor, append_accessor
 from psdbake.gltf.references import accessor_refs, remove_accessors
 
 META_KEY = "psdbake"
 
 
-@dataclass(frozen=True)
-class TargetData:
-    """One new morph target over the whole mesh: name and attribute -> (V, 3) deltas."""
-
-    name: str
-    attributes: dict[str, np.ndarray]
-
-
-def add_targets(
-    doc: Document,
-    mesh_index: int,
-    primitive_ranges: list[tuple[int, int]],
-    targets: list[TargetData],
-    *,
-    sparse: SparseMode = "auto",
+def append_targets(
+    doc: Document, mesh_index: int, targets: Iterable[list[list[tuple[str, Encoded]]]]
 ) -> int:
-    """Append ``targets`` to every primitive of the mesh; return the first new target index.
+    """Append new targets to every primitive of the mesh; return the first new index.
 
-    A primitive gets only the attributes it has (NORMAL / TANGENT deltas where the primitive
-    has NORMAL / TANGENT); POSITION always, with min/max. Zero deltas become accessors with
-    no bufferView (the spec's zeros), non-zero ones sparse where that is smaller.
+    ``targets`` yields, per target in order, per primitive its ``(attribute, accessor)``
+    pairs (:func:`psdbake.gltf.encoding.encode_accessor`). The accessors are appended in
+    the order of one pass per primitive over the targets (every primitive gets the same
+    targets in the same order): the first primitive's as each target arrives, the others'
+    once the last has, each dropped when copied into the buffer.
     """
-    mesh = doc.json["meshes"][mesh_index]
-    prims = mesh["primitives"]
+    prims = doc.json["meshes"][mesh_index]["primitives"]
     first = len(prims[0].get("targets", []))
-    for prim, (start, stop) in zip(prims, primitive_ranges, strict=True):
-        prim_targets = prim.setdefault("targets", [])
-        for target in targets:
-            entry: dict[str, int] = {}
-            for attr, delta in target.attributes.items():
-                if attr != "POSITION" and attr not in prim["attributes"]:
-                    continue
-                entry[attr] = add_accessor(
-                    doc,
-                    np.asarray(delta[start:stop], dtype=np.float32),
-                    target=ARRAY_BUFFER,
-                    min_max=attr == "POSITION",
-                    sparse=sparse,
-                )
-            prim_targets.append(entry)
+    lists = [prim.setdefault("targets", []) for prim in prims]
+    later: list[list[list[tuple[str, Encoded]] | None]] = []
+    for per_prim in targets:
+        lists[0].append({attr: append_accessor(doc, acc) for attr, acc in per_prim[0]})
+        later.append(list(per_prim[1:]))
+    for p in range(1, len(prims)):
+        for rest in later:
+            pairs = rest[p - 1]
+            assert pairs is not None
+            lists[p].append({attr: append_accessor(doc, acc) for attr, acc in pairs})
+            rest[p - 1] = None  # its bytes are in the buffer now
     return first
 
 

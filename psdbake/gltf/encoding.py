@@ -9,6 +9,7 @@ target deltas touch a region of a mesh, so they are usually smaller sparse.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -90,13 +91,13 @@ def _encode(data: np.ndarray, component_type: int, normalized: bool) -> np.ndarr
     return data.astype(dtype)
 
 
-def _pack(stored: np.ndarray, shape, strides, nbytes: int, stride: int) -> bytes:
+def _pack(stored: np.ndarray, shape, strides, nbytes: int, stride: int) -> bytearray:
     """Bytes of ``stored`` (count, *shape) laid out with element ``stride`` and column padding."""
     count = len(stored)
     out = bytearray(count * stride)  # zero padding between columns/elements
     if count:
         _strided(out, 0, count, stride, shape, strides, stored.dtype)[...] = stored
-    return bytes(out)
+    return out  # not bytes(out): that would copy it once more
 
 
 def _append_view(
@@ -153,6 +154,54 @@ def add_accessor(
 
     Raises ValueError for a shape, dtype or value range that does not fit (a caller bug).
     """
+    return append_accessor(
+        doc,
+        encode_accessor(
+            array,
+            accessor_type=accessor_type,
+            component_type=component_type,
+            normalized=normalized,
+            target=target,
+            min_max=min_max,
+            sparse=sparse,
+            name=name,
+        ),
+    )
+
+
+@dataclass(frozen=True)
+class Encoded:
+    """An accessor ready to append (:func:`encode_accessor`): its JSON fields but the
+    bufferView references, and the bytes of its views. ``layout``: "dense" (one view,
+    ``target`` and ``byte_stride`` its own), "sparse" (indices then values) or "zeros"."""
+
+    layout: Literal["dense", "sparse", "zeros"]
+    fields: dict
+    views: tuple[bytes | bytearray, ...]
+    target: int | None = None
+    byte_stride: int | None = None
+    sparse_count: int = 0
+    index_type: int = 0
+    name: str | None = None
+
+    @property
+    def nbytes(self) -> int:
+        return sum(len(v) for v in self.views)
+
+
+def encode_accessor(
+    array: np.ndarray,
+    *,
+    accessor_type: str | None = None,
+    component_type: int = FLOAT,
+    normalized: bool = False,
+    target: int | None = None,
+    min_max: bool = False,
+    sparse: SparseMode = "never",
+    name: str | None = None,
+) -> Encoded:
+    """What :func:`add_accessor` appends, computed without a document (no shared state:
+    threads may encode accessors in parallel and append them in order)."""
     data = np.asarray(array)
     accessor_type = _check_add(data, accessor_type, component_type, target, sparse)
     count = len(data)
@@ -164,40 +213,64 @@ def add_accessor(
     shape, strides, nbytes = element_layout(accessor_type, component_type)
     components = stored.reshape(count, -1)  # storage order, for min/max and zero tests
 
-    acc: dict = {}
     nonzero = np.flatnonzero(np.any(components != 0, axis=1))
     dense_stride = nbytes if (target != ARRAY_BUFFER or nbytes % 4 == 0) else _align4(nbytes)
     index_type = _sparse_index_type(sparse, nonzero, nbytes, count * dense_stride)
-    acc_sparse = None
-    if index_type is not None and len(nonzero):
-        ind_view = _append_view(doc, nonzero.astype(COMPONENT_DTYPES[index_type]).tobytes())
-        val_view = _append_view(doc, _pack(stored[nonzero], shape, strides, nbytes, nbytes))
-        acc_sparse = {
-            "count": len(nonzero),
-            "indices": {"bufferView": ind_view, "componentType": index_type},
-            "values": {"bufferView": val_view},
-        }
-    elif index_type is None:
-        acc["bufferView"] = _append_view(
-            doc,
-            _pack(stored, shape, strides, nbytes, dense_stride),
-            target=target,
-            byte_stride=dense_stride if dense_stride != nbytes else None,
-        )
-    # (sparse and all zeros: no bufferView and no sparse, the spec's zeros)
-    acc["componentType"] = component_type
+    fields: dict = {"componentType": component_type}
     if normalized:
-        acc["normalized"] = True
-    acc["count"] = count
-    acc["type"] = accessor_type
+        fields["normalized"] = True
+    fields["count"] = count
+    fields["type"] = accessor_type
     if min_max:
         # tolist() turns float32 into the exactly equal Python float, as the spec asks.
-        acc["max"] = components.max(axis=0).tolist()
-        acc["min"] = components.min(axis=0).tolist()
+        fields["max"] = components.max(axis=0).tolist()
+        fields["min"] = components.min(axis=0).tolist()
+    if index_type is not None and len(nonzero):
+        indices = nonzero.astype(COMPONENT_DTYPES[index_type]).tobytes()
+        values = _pack(stored[nonzero], shape, strides, nbytes, nbytes)
+        return Encoded(
+            "sparse",
+            fields,
+            (indices, values),
+            sparse_count=len(nonzero),
+            index_type=index_type,
+            name=name,
+        )
+    if index_type is None:
+        data_bytes = _pack(stored, shape, strides, nbytes, dense_stride)
+        return Encoded(
+            "dense",
+            fields,
+            (data_bytes,),
+            target=target,
+            byte_stride=dense_stride if dense_stride != nbytes else None,
+            name=name,
+        )
+    return Encoded("zeros", fields, (), name=name)  # no bufferView, no sparse: zeros
+
+
+def append_accessor(doc: Document, encoded: Encoded) -> int:
+    """Append an :class:`Encoded` accessor and its views to buffer 0; its index (the JSON
+    :func:`add_accessor` writes, key for key)."""
+    acc: dict = {}
+    acc_sparse = None
+    if encoded.layout == "sparse":
+        ind_view = _append_view(doc, encoded.views[0])
+        val_view = _append_view(doc, encoded.views[1])
+        acc_sparse = {
+            "count": encoded.sparse_count,
+            "indices": {"bufferView": ind_view, "componentType": encoded.index_type},
+            "values": {"bufferView": val_view},
+        }
+    elif encoded.layout == "dense":
+        acc["bufferView"] = _append_view(
+            doc, encoded.views[0], target=encoded.target, byte_stride=encoded.byte_stride
+        )
+    acc.update(encoded.fields)
     if acc_sparse is not None:
         acc["sparse"] = acc_sparse
-    if name is not None:
-        acc["name"] = name
+    if encoded.name is not None:
+        acc["name"] = encoded.name
     accessors = doc.json.setdefault("accessors", [])
     accessors.append(acc)
     return len(accessors) - 1
@@ -247,4 +320,4 @@ def _sparse_index_type(
     return index_type if sparse == "always" or sparse_bytes < dense_bytes else None
 
 
-__all__ = ["SparseMode", "add_accessor"]
+__all__ = ["Encoded", "SparseMode", "add_accessor", "append_accessor", "encode_accessor"]
