@@ -4,7 +4,8 @@
 ``bake_file`` with a thread reading ``/proc/self/statm`` every 5 ms and prints the peak
 resident size (MB) reached in each stage. ``--snapshot-at MB`` also traces allocations
 (``tracemalloc``; numpy reports its array buffers to it) and, the first time RSS reaches
-MB, prints the largest live allocations by where they were made. Memory-mapped sculpts are
+MB (in ``--stage`` only, if given), prints the largest live allocations by where they
+were made. Memory-mapped sculpts are
 in RSS (their page cache) but not in the trace.
 """
 
@@ -28,13 +29,14 @@ def rss_mb() -> float:
 class Sampler(threading.Thread):
     """Peak RSS per stage; optionally one tracemalloc snapshot at a threshold."""
 
-    def __init__(self, snapshot_at: float | None) -> None:
+    def __init__(self, snapshot_at: float | None, stage: str | None = None) -> None:
         super().__init__(daemon=True)
         self.stage = "start"
         self.peaks: dict[str, float] = {}
         self.snapshot_at = snapshot_at
         self.snapshot: tracemalloc.Snapshot | None = None
         self.snapshot_stage = ""
+        self.only_stage = stage
         self.stop = threading.Event()
 
     def on_stage(self, name: str) -> None:
@@ -44,7 +46,13 @@ class Sampler(threading.Thread):
         while not self.stop.is_set():
             r = rss_mb()
             self.peaks[self.stage] = max(self.peaks.get(self.stage, 0.0), r)
-            if self.snapshot_at is not None and self.snapshot is None and r >= self.snapshot_at:
+            wanted = self.only_stage in (None, self.stage)
+            if (
+                self.snapshot_at is not None
+                and self.snapshot is None
+                and r >= self.snapshot_at
+                and wanted
+            ):
                 self.snapshot = tracemalloc.take_snapshot()
                 self.snapshot_stage = self.stage
             time.sleep(0.005)
@@ -57,12 +65,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("output", type=Path)
     parser.add_argument("--snapshot-at", type=float, help="RSS (MB) at which to list live blocks")
     parser.add_argument("--frames", type=int, default=8, help="traceback frames per block")
+    parser.add_argument("--stage", help="take the snapshot in this stage only")
     args = parser.parse_args(argv)
     from psdbake.bake.pipeline import bake_file
 
     if args.snapshot_at is not None:
         tracemalloc.start(args.frames)
-    sampler = Sampler(args.snapshot_at)
+    sampler = Sampler(args.snapshot_at, args.stage)
     sampler.start()
     start = time.perf_counter()
     report = bake_file(args.input, args.spec, args.output, force=True, on_stage=sampler.on_stage)

@@ -138,3 +138,42 @@ def test_streamed_targets_are_the_held_targets_bytes(
         out = tmp_path / f"streamed_{threads}.glb"
         bake_file(src, spec, out)
         assert out.read_bytes() == reference, f"{case}, {threads} threads"
+
+
+# --------------------------------------------------------------------------- sculpts
+
+
+def _mapped_kb(path: Path) -> int | None:
+    """Resident kB of the mappings of ``path`` in this process (Linux), else None."""
+    try:
+        text = Path("/proc/self/smaps").read_text()
+    except OSError:
+        return None
+    total, inside = 0, False
+    for line in text.splitlines():
+        if line and not line[0].isupper():  # a mapping's header line
+            inside = line.rstrip().endswith(str(path))
+        elif inside and line.startswith("Rss:"):
+            total += int(line.split()[1])
+    return total
+
+
+def test_released_sculpt_pages_read_the_same_values(tmp_path: Path) -> None:
+    from psdbake.bake.sculpts import map_positions, release_pages
+
+    values = np.random.default_rng(0).normal(size=(200_000, 3)).astype(np.float32)
+    path = tmp_path / "s.npy"
+    np.save(path, values)
+    mapped = map_positions(path)
+    assert np.array_equal(np.asarray(mapped), values)  # every page read
+    before = _mapped_kb(path)
+    release_pages(mapped, 1000, 150_000)
+    assert np.array_equal(np.asarray(mapped[:2000]), values[:2000])
+    release_pages(mapped)
+    after = _mapped_kb(path)
+    if before is not None and after is not None:
+        assert before >= 2000 and after < 64  # 2.4 MB resident, then (almost) none
+    assert np.array_equal(np.asarray(mapped), values)
+    plain = values.copy()
+    release_pages(plain)  # not mapped: left alone
+    assert np.array_equal(plain, values)

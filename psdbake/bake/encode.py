@@ -90,7 +90,7 @@ def encode_psd(solver: PSDSolver, correctives: np.ndarray, frames: np.ndarray) -
         if keep and keep == list(range(keep[0], keep[-1] + 1))
         else correctives[keep]
     )
-    targets = np.ascontiguousarray(rows[:, support])
+    targets = np.take(rows, support, axis=1)  # C-contiguous: no second (N, S, 3) copy
     exact = solver.evaluate(frames)[:, keep]
     # What the drivers give at each example pose: one-hot up to the ridge, clamp and
     # normalization, which the example residuals must include.

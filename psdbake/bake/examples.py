@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from psdbake.bake import sculpt_checks
+from psdbake.bake import sculpt_checks, sculpts
 from psdbake.bake.rigging import BakeRig, find_target
 from psdbake.bake.spec import PoseSpec, Spec, joint_rotation
 from psdbake.bake.threads import worker_count
@@ -127,6 +127,7 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
                 NOISE_FLOOR * tolerance,
                 _sculpt_error(spec, i),
             )
+            sculpts.release_pages(sculpt)  # read by the checks; the inversion reads it again
             sculpted.append((i, path, sculpt, mats, base))
             out.append(
                 Example(example.name, pose, np.zeros((0, 3)), str(path), None, None, tuple(notes))
@@ -151,7 +152,7 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
         return out
     assert mesh.joints is not None and mesh.weights is not None  # a BakeRig is skinned
     results = invert_lbs_many(
-        [s[2] for s in sculpted],
+        [_ReleasedRows(s[2]) for s in sculpted],
         [s[4] for s in sculpted],
         mesh.joints,
         mesh.weights,
@@ -164,6 +165,20 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
     for (i, _, sculpt, _, _), (delta, report) in zip(sculpted, results, strict=True):
         out[i] = replace(out[i], corrective=delta, sculpt=sculpt, inversion=report)
     return out
+
+
+class _ReleasedRows:
+    """A sculpt as :func:`invert_lbs_many` reads it (``shape``, row slices): each chunk's
+    rows are copied, then their mapped pages released (:func:`sculpts.release_pages`), so
+    the pass does not leave every sculpt resident."""
+
+    def __init__(self, array: np.ndarray) -> None:
+        self.array, self.shape = array, array.shape
+
+    def __getitem__(self, rows: slice) -> np.ndarray:
+        out = np.array(self.array[rows])
+        sculpts.release_pages(self.array, rows.start or 0, rows.stop)
+        return out
 
 
 def _posed_at(rig: BakeRig, mats: np.ndarray, base: np.ndarray) -> sculpt_checks.Posed:

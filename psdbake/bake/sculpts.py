@@ -28,6 +28,7 @@ Writes are atomic (a temporary file in the target folder renamed over the target
 from __future__ import annotations
 
 import io
+import mmap
 from collections.abc import Callable
 from dataclasses import dataclass
 from os import PathLike
@@ -287,6 +288,34 @@ def map_positions(path: PathArg, expected_vertices: int | None = None) -> np.nda
     if array.shape[1] != 3:
         raise SculptError(f"expected shape (V, 3), got {array.shape}", path=path)
     return _checked(array, path, expected_vertices)
+
+
+def release_pages(array: np.ndarray, start: int = 0, stop: int | None = None) -> None:
+    """Drop rows ``start:stop`` of a memory-mapped sculpt (:func:`map_positions`) from this
+    process's resident memory; anything else is left alone. The pages are clean and
+    read-only, so ``MADV_DONTNEED`` only unmaps them: a later read faults the same bytes
+    back from the page cache. The bake holds every sculpt to the end (32 x 6 MB at 500k
+    vertices), but reads each one in a few passes."""
+    mm = getattr(array, "_mmap", None)
+    if mm is None or not hasattr(mmap, "MADV_DONTNEED") or array.ndim != 2:
+        return
+    if not array.flags.c_contiguous:
+        return
+    stop = len(array) if stop is None else min(stop, len(array))
+    if stop <= start:
+        return
+    try:
+        view = np.frombuffer(mm, dtype=np.uint8)
+        origin = view.__array_interface__["data"][0]
+        del view  # (an exported buffer would keep the mapping from closing)
+        row = array.strides[0]
+        first = array.__array_interface__["data"][0] - origin + start * row
+        lo = first - first % mmap.PAGESIZE
+        hi = min(-(-(first + (stop - start) * row) // mmap.PAGESIZE) * mmap.PAGESIZE, len(mm))
+        if 0 <= lo < hi:
+            mm.madvise(mmap.MADV_DONTNEED, lo, hi - lo)
+    except (ValueError, OSError, BufferError):  # a closed map, or no madvise: keep them
+        return
 
 
 def _checked(positions: np.ndarray, path: Path, expected_vertices: int | None) -> np.ndarray:

@@ -12,7 +12,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from psdbake.bake import sculpt_checks
+from psdbake.bake import sculpt_checks, sculpts
 from psdbake.bake.encode import Encoding
 from psdbake.bake.examples import on_support, residual
 from psdbake.bake.report import BakeReport, ClipReport, ExampleReport
@@ -106,10 +106,13 @@ def example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
             delta[enc.support] = part
             moved[enc.support] |= np.any(part != 0, axis=1)
         inv = e.inversion
+        distance = residual(prep.rig, e, delta, moved)
+        if e.sculpt is not None:  # its last reader: drop its mapped pages again
+            sculpts.release_pages(e.sculpt)
         return ExampleReport(
             name=e.name,
             source=e.source,
-            residual=residual(prep.rig, e, delta, moved),
+            residual=distance,
             vertices_touched=int(touched.sum()),
             regularized_vertices=0 if inv is None else int(inv.regularized.size),
             worst_condition=None if inv is None else inv.finite_condition,

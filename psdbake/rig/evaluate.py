@@ -25,14 +25,17 @@ FRAME_CHUNK = 64
 
 
 def morphed_positions(mesh: MeshData, weights: np.ndarray) -> np.ndarray:
-    """``p + sum_t w_t D_t``: (targets,) weights -> (V, 3); (F, targets) -> (F, V, 3)."""
+    """``p + sum_t w_t D_t``: (targets,) weights -> (V, 3); (F, targets) -> (F, V, 3).
+
+    A mesh without targets gets a read-only view of its bind positions (no copy per pose:
+    the bake holds one base per example, 12 MB each at 500k vertices)."""
     w = np.asarray(weights, dtype=np.float64)
     if w.shape[-1] != mesh.target_count:
         raise ValueError(
             f"{w.shape[-1]} morph weights for {mesh.target_count} targets of mesh {mesh.name!r}"
         )
     if mesh.target_count == 0:
-        return np.broadcast_to(mesh.positions, (*w.shape[:-1], *mesh.positions.shape)).copy()
+        return np.broadcast_to(mesh.positions, (*w.shape[:-1], *mesh.positions.shape))
     deltas = mesh.target_positions()  # (T, V, 3)
     return mesh.positions + np.tensordot(w, deltas, axes=([-1], [0]))
 
