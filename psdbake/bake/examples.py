@@ -152,7 +152,7 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
         return out
     assert mesh.joints is not None and mesh.weights is not None  # a BakeRig is skinned
     results = invert_lbs_many(
-        [_ReleasedRows(s[2]) for s in sculpted],
+        [s[2] for s in sculpted],
         [s[4] for s in sculpted],
         mesh.joints,
         mesh.weights,
@@ -163,22 +163,9 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
         keep_condition=False,  # the report needs the summaries only
     )
     for (i, _, sculpt, _, _), (delta, report) in zip(sculpted, results, strict=True):
+        sculpts.release_pages(sculpt)  # read whole by the pass; next read: the residual
         out[i] = replace(out[i], corrective=delta, sculpt=sculpt, inversion=report)
     return out
-
-
-class _ReleasedRows:
-    """A sculpt as :func:`invert_lbs_many` reads it (``shape``, row slices): each chunk's
-    rows are copied, then their mapped pages released (:func:`sculpts.release_pages`), so
-    the pass does not leave every sculpt resident."""
-
-    def __init__(self, array: np.ndarray) -> None:
-        self.array, self.shape = array, array.shape
-
-    def __getitem__(self, rows: slice) -> np.ndarray:
-        out = np.array(self.array[rows])
-        sculpts.release_pages(self.array, rows.start or 0, rows.stop)
-        return out
 
 
 def _posed_at(rig: BakeRig, mats: np.ndarray, base: np.ndarray) -> sculpt_checks.Posed:

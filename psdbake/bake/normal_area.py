@@ -95,16 +95,19 @@ class Region:
         times the unit normal; "uniform": the unit normal) or, for "angle", per corner
         (corner-major, (3 F,) per axis)."""
         t0, t1, t2 = self.corners
+        # each temporary is (F,) float64 per axis (8 MB per million faces): a list the
+        # callee empties, so they are freed as soon as the last use is done
         p0 = [x[t0] for x in p]
-        e1 = [x[t1] - y for x, y in zip(p, p0, strict=True)]
-        e2 = [x[t2] - y for x, y in zip(p, p0, strict=True)]
-        cross = _cross(e1, e2)
+        edges = [[x[t] - y for x, y in zip(p, p0, strict=True)] for t in (t1, t2)]
+        del p0
+        if self.weighting == "angle":
+            return _angle_weighted(p, edges, t1, t2)
+        cross = _cross(*edges)
+        del edges
         if self.weighting == "area":
             return cross
-        if self.weighting == "uniform":
-            length = np.sqrt(_einsum_dot(cross, cross))
-            return [np.divide(c, length, out=np.zeros_like(c), where=length > 0) for c in cross]
-        return _angle_weighted(p, e1, e2, cross, t1, t2)
+        length = np.sqrt(_einsum_dot(cross, cross))  # "uniform"
+        return [np.divide(c, length, out=np.zeros_like(c), where=length > 0) for c in cross]
 
     def unit_sums(self, contrib: Columns) -> Columns:
         """The contributions summed per id and normalised (zero where the sum is zero)."""
@@ -126,17 +129,25 @@ class Region:
         return delta
 
 
-def _angle_weighted(
-    p: Columns, e1: Columns, e2: Columns, cross: Columns, t1: np.ndarray, t2: np.ndarray
-) -> Columns:
+def _angle_weighted(p: Columns, edges: list[Columns], t1: np.ndarray, t2: np.ndarray) -> Columns:
     """Per corner (corner-major, (3 F,) per axis): the unit face normal times the corner
-    angle atan2(2 area, dot of the corner's two edges)."""
-    e3 = [x[t2] - x[t1] for x in p]
+    angle atan2(2 area, dot of the corner's two edges). ``edges`` [e1, e2] (emptied)."""
+    e1, e2 = edges
+    edges.clear()
+    cross = _cross(e1, e2)
     length = np.sqrt(_einsum_dot(cross, cross))
     unit = [np.divide(c, length, out=np.zeros_like(c), where=length > 0) for c in cross]
+    del cross
+    e3 = [x[t2] - x[t1] for x in p]
     dots = (_einsum_dot(e1, e2), -_einsum_dot(e1, e3), _einsum_dot(e2, e3))
+    del e1, e2, e3
     angles = [np.arctan2(length, d) for d in dots]
-    return [np.concatenate([u * a for a in angles]) for u in unit]
+    del dots, length
+    out = [np.empty(3 * len(u)) for u in unit]
+    for o, u in zip(out, unit, strict=True):
+        for c, a in enumerate(angles):
+            np.multiply(u, a, out=o[c * len(u) : (c + 1) * len(u)])
+    return out
 
 
 def _cross(a: Columns, b: Columns) -> Columns:
