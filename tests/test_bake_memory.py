@@ -177,3 +177,33 @@ def test_released_sculpt_pages_read_the_same_values(tmp_path: Path) -> None:
     plain = values.copy()
     release_pages(plain)  # not mapped: left alone
     assert np.array_equal(plain, values)
+
+
+# --------------------------------------------------------------------------- correctives
+
+
+@pytest.mark.parametrize("case", ["morphs", "elbow", "chain2 psd"])
+def test_released_correctives_give_the_same_report(case: str, chain2, monkeypatch) -> None:
+    """The PSD bake frees the corrective block after encoding; the example residuals,
+    touched counts and everything else in the report are those of the bake keeping it
+    (the morphs fixture has a ``corrective: {morph_target: ...}`` example)."""
+    from psdbake.bake.pipeline import bake_document, prepare
+    from psdbake.bake.spec import load_spec
+
+    if case == "morphs":
+        src = ELBOW.parent / "morphs" / "morphs.glb"
+        spec = ELBOW.parent / "morphs" / "morphs.psd.yaml"
+    else:
+        src, spec = _case(case, chain2, Path())
+
+    def report() -> dict:
+        r = bake_document(prepare(load(src), load_spec(spec))).to_json()
+        r.pop("seconds", None)
+        return r
+
+    released = report()
+    with monkeypatch.context() as m:
+        m.setattr(pipeline, "release_correctives", lambda examples: examples)
+        kept = report()
+    assert released == kept
+    assert any(e["vertices_touched"] for e in released["examples"])

@@ -97,9 +97,14 @@ def example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
     def one(k: int) -> ExampleReport:
         e = prep.examples[k]
         if e.corrective is None:  # released by the PSD bake: target k holds its rows
-            e = replace(e, corrective=on_support(mesh.vertex_count, enc.support, enc.targets[k]))
+            touched = np.zeros(mesh.vertex_count, dtype=bool)
+            touched[enc.support] = np.any(enc.targets[k] != 0, axis=1)
+            if e.sculpt is None:  # a morph-target example: its own pose is the reference
+                rows = enc.targets[k]
+                e = replace(e, corrective=on_support(mesh.vertex_count, enc.support, rows))
+        else:
+            touched = np.any(e.corrective != 0, axis=1)
         delta = np.zeros((mesh.vertex_count, 3))
-        touched = np.any(e.corrective != 0, axis=1)
         moved = touched.copy()
         if enc.support.size:  # the delta is zero off the support
             part = np.tensordot(enc.example_weights[k + offset], stored, axes=1)
