@@ -207,3 +207,21 @@ def test_released_correctives_give_the_same_report(case: str, chain2, monkeypatc
         kept = report()
     assert released == kept
     assert any(e["vertices_touched"] for e in released["examples"])
+
+
+def test_curve_error_is_the_same_on_any_thread_count() -> None:
+    from psdbake.bake import lowrank
+
+    rng = np.random.default_rng(5)
+    coeffs = rng.normal(size=(1000, 32))  # 1000 frames: column steps of 4,194 values
+    targets = rng.normal(size=(32, 3 * 6_001))
+    one = lowrank.measure(None, coeffs, targets, 6_001)
+    for workers in (2, 3):
+        many = lowrank.measure(None, coeffs, targets, 6_001, workers=workers)
+        assert np.array_equal(one.frame_max, many.frame_max)
+        assert np.array_equal(one.vertex_max, many.vertex_max)
+        assert np.array_equal(one.frame_sumsq, many.frame_sumsq)
+    # against a plain float32 product (the measure's own precision)
+    r = coeffs.astype(np.float32) @ targets.astype(np.float32)
+    norms = np.sqrt(r[:, 0::3] ** 2 + r[:, 1::3] ** 2 + r[:, 2::3] ** 2)
+    np.testing.assert_allclose(one.frame_max, norms.max(axis=1), rtol=1e-6)

@@ -18,6 +18,7 @@ import numpy as np
 
 from psdbake.bake import lowrank
 from psdbake.bake.encode_wpsd import encode_wpsd
+from psdbake.bake.threads import worker_count
 from psdbake.psd.solve import PSDSolver
 
 __all__ = ["Encoding", "encode_psd", "encode_wpsd", "support_of"]
@@ -100,7 +101,7 @@ def encode_psd(solver: PSDSolver, correctives: np.ndarray, frames: np.ndarray) -
     def error_of(weights: np.ndarray) -> lowrank.Errors:
         # the error of weights w is (w - exact) T: measured against a zero field
         diff = weights - exact[: len(weights)]
-        return lowrank.measure(None, -diff, flat, support.size)
+        return lowrank.measure(None, -diff, flat, support.size, workers=worker_count())
 
     return Encoding(
         support=support,

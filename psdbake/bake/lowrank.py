@@ -129,11 +129,18 @@ def _vertex_squares(flat: np.ndarray) -> np.ndarray:
 
 
 def measure(
-    blocks: Blocks | None, coeffs: np.ndarray, targets: np.ndarray, n_vertices: int
+    blocks: Blocks | None,
+    coeffs: np.ndarray,
+    targets: np.ndarray,
+    n_vertices: int,
+    *,
+    workers: int = 1,
 ) -> Errors:
     """Errors of ``A[:P] - coeffs @ targets`` (coeffs (P, M), targets (M, 3S)); float32
     products, whose rounding (~1e-7 relative) is far below any tolerance. ``blocks``
-    None: A = 0 (the error of a weight difference on exact targets)."""
+    None: A = 0 (the error of a weight difference on exact targets); then ``workers``
+    threads take the column steps (each computed alike, the sums added in step order:
+    the same bits on any count)."""
     p = coeffs.shape[0]
     if blocks is None:
         blocks = [(slice(0, targets.shape[1]), None)]  # type: ignore[list-item]  # A = 0
@@ -142,20 +149,36 @@ def measure(
     w = coeffs.astype(np.float32)
     t32 = targets.astype(np.float32)
     step = 3 * max(1, BLOCK_BYTES // (24 * max(p, 1)))
+
+    def part(cols: slice, block: np.ndarray | None, lo: int) -> np.ndarray:
+        hi = min(cols.stop - cols.start, lo + step)
+        r = w @ t32[:, cols.start + lo : cols.start + hi]
+        if block is not None:
+            np.subtract(block[:p, lo:hi], r, out=r)
+        return _vertex_squares(r)
+
+    def add(e2: np.ndarray, v0: int) -> None:
+        nonlocal frame_max
+        if e2.size:
+            frame_max = np.maximum(frame_max, e2.max(axis=1))
+            frame_sumsq[...] += e2.sum(axis=1, dtype=np.float64)
+            seg = vertex_max[v0 : v0 + e2.shape[1]]
+            np.maximum(seg, e2.max(axis=0), out=seg)
+
     for cols, block in blocks:
-        width = cols.stop - cols.start
-        for lo in range(0, width, step):
-            hi = min(width, lo + step)
-            r = w @ t32[:, cols.start + lo : cols.start + hi]
-            if block is not None:
-                np.subtract(block[:p, lo:hi], r, out=r)
-            e2 = _vertex_squares(r)
-            if e2.size:
-                frame_max = np.maximum(frame_max, e2.max(axis=1))
-                frame_sumsq += e2.sum(axis=1, dtype=np.float64)
-                v0 = (cols.start + lo) // 3
-                seg = vertex_max[v0 : v0 + e2.shape[1]]
-                np.maximum(seg, e2.max(axis=0), out=seg)
+        starts = range(0, cols.stop - cols.start, step)
+        if block is None and workers > 1 and len(starts) > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                for i in range(0, len(starts), workers):  # a few steps at a time: bounded
+                    batch = starts[i : i + workers]
+                    done = pool.map(part, [cols] * len(batch), [None] * len(batch), batch)
+                    for lo, e2 in zip(batch, done, strict=True):
+                        add(e2, (cols.start + lo) // 3)
+            continue
+        for lo in starts:
+            add(part(cols, block, lo), (cols.start + lo) // 3)
     return Errors(np.sqrt(frame_max), np.sqrt(vertex_max), frame_sumsq)
 
 
