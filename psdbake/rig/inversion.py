@@ -61,24 +61,29 @@ class InversionReport:
 
 @dataclass(frozen=True)
 class _Summary:
-    """One chunk's condition summaries for one example (vertex indices are global)."""
+    """One chunk's condition summaries, (E,) per example (vertex indices are global)."""
 
-    worst: float  # nanmax (inf counts), -inf when every row is NaN
-    worst_at: int  # its first vertex, -1 when none
-    finite: float  # max finite cond, 1.0 when none
-    regularized: np.ndarray
+    worst: np.ndarray  # nanmax (inf counts), -inf where every row is NaN
+    worst_at: np.ndarray  # its first vertex, -1 where none
+    finite: np.ndarray  # max finite cond, 1.0 where none
+    regularized: list[np.ndarray]
 
     @staticmethod
     def of(cond: np.ndarray, start: int, cond_limit: float) -> _Summary:
-        computed = ~np.isnan(cond)
-        if computed.any():
-            at = int(np.nanargmax(cond))
-            worst = float(cond[at])
-        else:
-            at, worst = -1, -np.inf
-        finite = float(np.max(cond[np.isfinite(cond)], initial=1.0))
+        """Of (E, c) condition numbers of vertices start..start+c (nanargmax's rule:
+        NaN read as -inf, the first maximum)."""
+        filled = np.where(np.isnan(cond), -np.inf, cond)
+        at = filled.argmax(axis=1)
+        worst = filled[np.arange(len(cond)), at]
+        none = np.isnan(cond).all(axis=1)
+        finite = np.maximum(np.where(np.isfinite(cond), cond, -np.inf).max(axis=1), 1.0)
+        rows, cols = np.nonzero(cond > cond_limit)
+        split = np.searchsorted(rows, np.arange(1, len(cond)))
         return _Summary(
-            worst, at + start if at >= 0 else -1, finite, np.flatnonzero(cond > cond_limit) + start
+            np.where(none, -np.inf, worst),
+            np.where(none, -1, at + start),
+            finite,
+            np.split(cols + start, split),
         )
 
 
@@ -306,7 +311,7 @@ def invert_lbs_many(
     deltas = [np.zeros((n, 3)) for _ in range(n_ex)] if out is None else list(out)
     conditions = [np.empty(n) for _ in range(n_ex)] if keep_condition else None
 
-    def block(s: int) -> tuple[np.ndarray, np.ndarray, list[_Summary]]:
+    def block(s: int) -> tuple[np.ndarray, np.ndarray, _Summary]:
         """Invert vertices s..s+chunk of every example into its rows of the outputs;
         returns the chunk's (E,) largest damped and zero-delta residuals and per example
         its condition summary."""
@@ -327,7 +332,7 @@ def invert_lbs_many(
         return (
             damped.reshape(n_ex, c).max(axis=1, initial=0.0),
             zero.reshape(n_ex, c).max(axis=1, initial=0.0),
-            [_Summary.of(cond[k], s, cond_limit) for k in range(n_ex)],
+            _Summary.of(cond, s, cond_limit),
         )
 
     starts = list(_chunks(n, chunk))
@@ -362,7 +367,7 @@ def _check_many(
 def _many_results(
     deltas: list[np.ndarray],
     conditions: list[np.ndarray] | None,
-    maxima: list[tuple[np.ndarray, np.ndarray, list[_Summary]]],
+    maxima: list[tuple[np.ndarray, np.ndarray, _Summary]],
     n: int,
     cond_limit: float,
 ) -> list[tuple[np.ndarray, InversionReport]]:
@@ -370,22 +375,26 @@ def _many_results(
     summaries (chunks in vertex order: the first worst vertex wins a tie, as nanargmax)."""
     damped_max = np.max([m[0] for m in maxima], axis=0, initial=0.0) if maxima else None
     zero_max = np.max([m[1] for m in maxima], axis=0, initial=0.0) if maxima else None
+    n_ex = len(deltas)
+    worst = np.array([m[2].worst for m in maxima]).reshape(-1, n_ex)  # (chunks, E)
+    worst_at = np.array([m[2].worst_at for m in maxima]).reshape(-1, n_ex)
+    finite = np.array([m[2].finite for m in maxima]).reshape(-1, n_ex)
+    first = worst.argmax(axis=0) if len(worst) else np.zeros(n_ex, dtype=np.int64)
     results = []
     for k, delta in enumerate(deltas):
-        parts = [m[2][k] for m in maxima]
-        worst = max(parts, key=lambda p: p.worst, default=None)  # max() keeps the first
+        at = int(worst_at[first[k], k]) if len(worst) else -1  # argmax keeps the first
         report = InversionReport(
             vertex_count=n,
             cond_limit=float(cond_limit),
             condition=None if conditions is None else conditions[k],
-            regularized=np.concatenate([p.regularized for p in parts])
-            if parts
+            regularized=np.concatenate([m[2].regularized[k] for m in maxima])
+            if maxima
             else np.zeros(0, dtype=np.int64),
             max_residual=0.0 if damped_max is None else float(damped_max[k]),
             zero_residual=0.0 if zero_max is None else float(zero_max[k]),
-            worst_condition=0.0 if worst is None or worst.worst_at < 0 else worst.worst,
-            worst_vertex=None if worst is None or worst.worst_at < 0 else worst.worst_at,
-            finite_condition=max((p.finite for p in parts), default=1.0),
+            worst_condition=0.0 if at < 0 else float(worst[first[k], k]),
+            worst_vertex=None if at < 0 else at,
+            finite_condition=float(finite[:, k].max(initial=1.0)),
         )
         results.append((delta, report))
     return results
