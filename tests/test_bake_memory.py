@@ -225,3 +225,12 @@ def test_curve_error_is_the_same_on_any_thread_count() -> None:
     r = coeffs.astype(np.float32) @ targets.astype(np.float32)
     norms = np.sqrt(r[:, 0::3] ** 2 + r[:, 1::3] ** 2 + r[:, 2::3] ** 2)
     np.testing.assert_allclose(one.frame_max, norms.max(axis=1), rtol=1e-6)
+
+
+def test_one_shared_base_gives_the_deltas_of_one_base_per_example() -> None:
+    p, joints, weights, mats, sculpts = _rig(1)
+    shared = invert_lbs_many(sculpts, [p] * len(sculpts), joints, weights, mats, workers=2)
+    copies = invert_lbs_many(sculpts, [p.copy() for _ in sculpts], joints, weights, mats)
+    for (d1, r1), (d2, r2) in zip(shared, copies, strict=True):
+        assert np.array_equal(d1, d2)
+        assert np.array_equal(r1.condition, r2.condition, equal_nan=True)

@@ -310,6 +310,8 @@ def invert_lbs_many(
 
     deltas = [np.zeros((n, 3)) for _ in range(n_ex)] if out is None else list(out)
     conditions = [np.empty(n) for _ in range(n_ex)] if keep_condition else None
+    first = np.asarray(positions[0]).__array_interface__ if n_ex else None
+    one_base = all(np.asarray(x).__array_interface__ == first for x in positions)
 
     def block(s: int) -> tuple[np.ndarray, np.ndarray, _Summary]:
         """Invert vertices s..s+chunk of every example into its rows of the outputs;
@@ -321,7 +323,10 @@ def invert_lbs_many(
         blend = (influence[s:e] @ stacked).reshape(c, n_ex, 12).transpose(2, 1, 0)
         blend = np.ascontiguousarray(blend).reshape(12, n_ex * c)
         sc = np.concatenate([np.asarray(x[s:e], dtype=np.float64).T for x in sculpts], axis=1)
-        ps = np.concatenate([np.asarray(x[s:e], dtype=np.float64).T for x in positions], axis=1)
+        if one_base:  # the same bind positions for every example (a mesh without targets)
+            ps = np.tile(np.asarray(positions[0][s:e], dtype=np.float64).T, n_ex)
+        else:
+            ps = np.concatenate([np.asarray(x[s:e], dtype=np.float64).T for x in positions], axis=1)
         d, cond, damped, zero = _invert_rows(blend, sc, ps, cond_limit, floor)
         d = d.reshape(3, n_ex, c)
         cond = cond.reshape(n_ex, c)
