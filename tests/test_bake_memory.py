@@ -234,3 +234,13 @@ def test_one_shared_base_gives_the_deltas_of_one_base_per_example() -> None:
     for (d1, r1), (d2, r2) in zip(shared, copies, strict=True):
         assert np.array_equal(d1, d2)
         assert np.array_equal(r1.condition, r2.condition, equal_nan=True)
+
+
+def test_normal_scheme_results_stay_in_preference_order() -> None:
+    from psdbake.bake.normals import CANDIDATES, detect_normal_scheme
+    from psdbake.rig.mesh import read_mesh
+
+    mesh = read_mesh(load(ELBOW / "elbow.glb"), 0)
+    scheme = detect_normal_scheme(mesh.positions, mesh.triangles, mesh.normals)
+    assert list(scheme.results) == list(CANDIDATES)  # evaluated grouped by weighting
+    assert scheme.reproduces

@@ -11,8 +11,8 @@ Conventions
 * ``positions`` (V, 3) float, model units; ``triangles`` (F, 3) int indices into it, counter-
   clockwise front faces (glTF), so the face normal is ``(p1 - p0) x (p2 - p0)`` normalised.
 * Normals are unit vectors (dimensionless); deltas are differences of unit vectors.
-* Programming errors (wrong shapes, non-finite input) raise ``ValueError``; the bake pipeline
-  validates user data before calling in here.
+* Programming errors (wrong shapes, non-finite input) raise ``ValueError`` (the bake checks
+  user data first).
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ Weighting = Literal["area", "angle", "uniform"]
 #: well (a regular grid gives the same normals under every weighting), the first one wins:
 #: area weighting is what three.js ``computeVertexNormals`` and most generators produce, and
 #: not welding is the cheaper and more common default.
+_WEIGHTINGS = ("area", "uniform", "angle")  # area and uniform share per-face scatters
 CANDIDATES: tuple[tuple[Weighting, bool], ...] = (
     ("area", False),
     ("angle", False),
@@ -163,15 +164,17 @@ def detect_normal_scheme(
     n_groups = int(groups.max()) + 1 if len(groups) else 0
     scatters: dict[tuple[bool, bool], _Scatter] = {}
     contrib: dict[str, list[NDArray[np.float64]]] = {}
-    for weighting, weld in CANDIDATES:
+    # One weighting at a time (contributions kept for both welds, then dropped): each
+    # candidate is computed alone, so the order changes no number, only memory held
+    for weighting, weld in sorted(CANDIDATES, key=lambda c: _WEIGHTINGS.index(c[0])):
         ids = groups if weld else vertex_ids
         key = (weighting != "angle", weld)
         if key not in scatters:
+            scatters = {k: v for k, v in scatters.items() if k[0] == key[0]}
             scatters[key] = _Scatter(ids[tri], n_groups if weld else len(p), weighting)
         region = Region(p, tri, scatters[key], ids, weighting)
-        # Face contributions depend only on the weighting: compute each once.
         if weighting not in contrib:
-            contrib[weighting] = region.contributions(region.base)
+            contrib = {weighting: region.contributions(region.base)}
         n = np.stack(region.unit_sums(contrib[weighting]), axis=1)[ids]
         valid = np.any(n != 0, axis=1) & valid_stored
         if not valid.any():
@@ -181,6 +184,7 @@ def detect_normal_scheme(
         ang = np.degrees(np.arctan2(np.linalg.norm(_cross(a, b), axis=1), np.sum(a * b, axis=1)))
         results[(weighting, weld)] = (float(ang.max()), float(ang.mean()))
 
+    results = {c: results[c] for c in CANDIDATES}  # in preference order
     means = np.array([results[c][1] for c in CANDIDATES])
     if np.all(np.isnan(means)):
         return NormalScheme("area", False, float("nan"), float("nan"), False, results)
@@ -270,9 +274,8 @@ def normal_deltas_shared(
 
 @dataclass(frozen=True)
 class SharedRegion:
-    """The normals' region around a set of moved vertices, built once for every target
-    whose moved vertices it covers (:func:`normal_deltas_shared`): ``rows`` the vertices
-    whose normal can change, ``verts`` the region's vertices."""
+    """The normals' region of some moved vertices, built once for all targets moving them:
+    ``rows`` the vertices whose normal can change, ``verts`` the region's vertices."""
 
     region: Region
     rows: NDArray[np.int64]
@@ -317,8 +320,7 @@ def shared_region(
 
 
 def _run(fn: Callable[[int], None], items: range, workers: int) -> None:
-    """``fn`` on every item, on ``workers`` threads (numpy and scipy.sparse release the GIL
-    in their loops); each item writes its own rows, so the result is the same either way."""
+    """``fn`` on every item, on ``workers`` threads (each writes its own rows)."""
     if workers > 1 and len(items) > 1:
         from concurrent.futures import ThreadPoolExecutor
 

@@ -257,7 +257,8 @@ def _write_curves(
     """
     mesh = prep.rig.mesh
     n_targets = enc.targets.shape[0]
-    scale = np.sqrt((enc.targets**2).sum(axis=2)).max(axis=1)  # largest move per target
+    # largest move per target, one target at a time (no (M, S, 3) square held)
+    scale = np.array([np.sqrt((t**2).sum(axis=1)).max() for t in enc.targets])
     budget = REDUCTION_SHARE * max(
         prep.tolerance - enc.exact_error, OVER_BUDGET_REDUCTION * prep.tolerance
     )
