@@ -242,5 +242,5 @@ def test_normal_scheme_results_stay_in_preference_order() -> None:
 
     mesh = read_mesh(load(ELBOW / "elbow.glb"), 0)
     scheme = detect_normal_scheme(mesh.positions, mesh.triangles, mesh.normals)
-    assert list(scheme.results) == list(CANDIDATES)  # evaluated grouped by weighting
+    assert list(scheme.candidates) == list(CANDIDATES)  # evaluated grouped by weighting
     assert scheme.reproduces
