@@ -336,6 +336,8 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         ]
     else:
         names = [f"{spec.output.target_prefix}basis_{m}" for m in range(n_targets)]
+    with timer("verify"):  # the example residuals first: no output buffer is held yet
+        examples_report = example_reports(prep, enc)
     bytes_before = sum(len(b) for b in prep.doc.buffers)
     with timer("targets"):
         first = write_targets(prep, enc, names, sparse=spec.output.sparse)
@@ -346,7 +348,6 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         records, clip_reports, baked_weights = _write_curves(prep, enc, frames)
     with timer("verify"):
         clip_errors(enc, baked_weights, clip_reports, frames)
-        examples_report = example_reports(prep, enc)
     drivers_meta = metadata.driver_block(prep.solver, prep.binding, rig, enc.mixing)
     block = metadata.bake_block(
         method=spec.solver.method,
