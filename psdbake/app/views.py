@@ -131,6 +131,7 @@ def render_check(prep: Prepared) -> Group:
         examples.add_column(col)
     for e in prep.examples:
         inv = e.inversion
+        assert e.corrective is not None  # only a bake past its encode stage releases it
         examples.add_row(
             e.name,
             str(int((e.corrective != 0).any(axis=1).sum())),

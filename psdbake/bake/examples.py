@@ -181,16 +181,20 @@ def _posed_at(rig: BakeRig, mats: np.ndarray, base: np.ndarray) -> sculpt_checks
 def stacked_correctives(examples: list[Example]) -> np.ndarray | None:
     """The (1 + N, V, 3) block :func:`resolve_examples` keeps the correctives in (row 0
     zeros, example k at row 1 + k), or None when ``examples`` do not come from one."""
-    if not examples:
+    if not examples or any(e.corrective is None for e in examples):
         return None
-    block = examples[0].corrective.base
+    block = examples[0].corrective.base  # type: ignore[union-attr]  # (checked above)
     if not isinstance(block, np.ndarray) or block.ndim != 3 or len(block) != 1 + len(examples):
         return None
     start = block.__array_interface__["data"][0]
     step = block.strides[0]
     for k, e in enumerate(examples):
         c = e.corrective
-        if c.base is not block or c.__array_interface__["data"][0] != start + (1 + k) * step:
+        if (
+            c is None
+            or c.base is not block
+            or c.__array_interface__["data"][0] != start + (1 + k) * step
+        ):
             return None
     return block
 
@@ -221,8 +225,10 @@ def residual(
     (``InversionReport.zero_residual``). ``moved_mask`` (V,) bool: that union, when the
     caller has it (a caller knowing where ``delta`` can be non-zero finds it cheaper).
     """
+    corrective = example.corrective
     if moved_mask is None:
-        moved_mask = np.any(delta != 0, axis=1) | np.any(example.corrective != 0, axis=1)
+        assert corrective is not None  # a released example needs its moved_mask given
+        moved_mask = np.any(delta != 0, axis=1) | np.any(corrective != 0, axis=1)
     moved = np.flatnonzero(moved_mask)
     mats, base = skinning_at(rig, example.pose)
     joints, weights = rig.influences
@@ -231,7 +237,8 @@ def residual(
     if example.sculpt is not None:
         reference = example.sculpt[moved]
     else:
-        reference = lbs(base[moved] + example.corrective[moved], j, w, mats)
+        assert corrective is not None  # a morph-target example keeps (or gets) its own
+        reference = lbs(base[moved] + corrective[moved], j, w, mats)
     inside = float(np.max(np.linalg.norm(result - reference, axis=1), initial=0.0))
     outside = example.inversion.zero_residual if example.inversion is not None else 0.0
     return max(inside, outside)

@@ -315,6 +315,7 @@ def _pose_sample(rig: BakeRig, examples: Sequence[Example]) -> np.ndarray:
     spread = _spread(count, SAMPLE // 2)
     moved = np.zeros(count)
     for e in examples:
+        assert e.corrective is not None  # released only after the encode stage
         np.maximum(moved, np.linalg.norm(e.corrective, axis=1), out=moved)
     top = np.argpartition(-moved, SAMPLE // 2)[: SAMPLE // 2]
     return np.union1d(spread, top)

@@ -142,9 +142,10 @@ class _TargetBuilder:
         mesh, scheme = self.mesh, self.scheme
         position = np.zeros((mesh.vertex_count, 3), dtype=np.float32)
         position[self.enc.support] = self.enc.targets[m]
-        attrs = {"POSITION": position}
+        attrs: dict[str, np.ndarray] = {"POSITION": position}
         if scheme is None:
             return attrs
+        dn: np.ndarray
         if self.shared:
             dn = np.zeros((mesh.vertex_count, 3), dtype=self.normal_dtype)
             if self.region is not None:

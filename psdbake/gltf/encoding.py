@@ -101,7 +101,11 @@ def _pack(stored: np.ndarray, shape, strides, nbytes: int, stride: int) -> bytea
 
 
 def _append_view(
-    doc: Document, data: bytes, *, target: int | None = None, byte_stride: int | None = None
+    doc: Document,
+    data: bytes | bytearray,
+    *,
+    target: int | None = None,
+    byte_stride: int | None = None,
 ) -> int:
     """Append ``data`` to buffer 0 at a 4-byte aligned offset as a new bufferView; its index."""
     if not doc.json.get("buffers"):
