@@ -244,3 +244,26 @@ def test_normal_scheme_results_stay_in_preference_order() -> None:
     scheme = detect_normal_scheme(mesh.positions, mesh.triangles, mesh.normals)
     assert list(scheme.candidates) == list(CANDIDATES)  # evaluated grouped by weighting
     assert scheme.reproduces
+
+
+def test_zero_chunks_are_not_written_and_the_bits_stay() -> None:
+    """A chunk whose deltas are all +0.0 leaves the (zero-filled) output untouched: a
+    marker in ``out`` survives exactly there, and every written bit is the default's."""
+    p, joints, weights, mats, sculpts = _rig(2)
+    from psdbake.rig.skinning import lbs
+
+    far = [s.copy() for s in sculpts]
+    for e, s in enumerate(far):  # moved: the first 1,000 vertices; the rest invert to 0
+        s[1000:] = lbs(p, joints, weights, mats[e])[1000:]
+    reference = invert_lbs_many(far, [p] * len(far), joints, weights, mats, floor=1e-3)
+    out = [np.full((len(p), 3), np.nan) for _ in far]
+    marked = invert_lbs_many(
+        far, [p] * len(far), joints, weights, mats, floor=1e-3, chunk=100, out=out
+    )
+    skipped = 0
+    for (d1, _), (d2, _) in zip(reference, marked, strict=True):
+        kept = np.isnan(d2).any(axis=1)
+        skipped += int(kept.sum())
+        assert not d1[kept].view(np.uint64).any()  # only all-+0.0 rows were skipped
+        assert np.array_equal(d1[~kept].view(np.uint64), d2[~kept].view(np.uint64))
+    assert skipped > 0

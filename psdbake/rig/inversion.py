@@ -295,7 +295,8 @@ def invert_lbs_many(
     threads take interleaved chunks (numpy releases the GIL in its loops); every chunk is
     computed the same way whatever their number, so the result is bit-identical.
     ``chunk``: vertices per chunk (default: :data:`MANY_ROWS` / E). ``out``: E (V, 3)
-    float64 arrays to write the deltas into (returned as the deltas), else new ones.
+    zero-filled float64 arrays to write the deltas into (returned as the deltas; a chunk
+    whose deltas are all +0.0 is not written), else new ones.
     ``keep_condition`` False: the reports hold the per-example summaries of the condition
     numbers only (``condition`` None), not E x V float64 (128 MB at 500k x 32).
     """
@@ -330,9 +331,12 @@ def invert_lbs_many(
         d, cond, damped, zero = _invert_rows(blend, sc, ps, cond_limit, floor)
         d = d.reshape(3, n_ex, c)
         cond = cond.reshape(n_ex, c)
-        for k in range(n_ex):
-            deltas[k][s:e] = d[:, k].T
-            if conditions is not None:
+        # all-zero bits need no write into the zero-filled outputs: their pages stay
+        # untouched (calloc'ed), so a sculpt moving a region costs RSS for that region only
+        for w in np.flatnonzero(d.view(np.uint64).any(axis=(0, 2))).tolist():
+            deltas[w][s:e] = d[:, w].T
+        if conditions is not None:
+            for k in range(n_ex):
                 conditions[k][s:e] = cond[k]
         return (
             damped.reshape(n_ex, c).max(axis=1, initial=0.0),
