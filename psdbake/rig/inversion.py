@@ -292,13 +292,11 @@ def invert_lbs_many(
     the blend matrices of every example come from one sparse product
     ``W @ [M_1 .. M_E]`` (:func:`influence_matrix`: the same sums as
     :func:`blend_matrices`), and every example's rows are inverted together. ``workers``
-    threads take interleaved chunks (numpy releases the GIL in its loops); every chunk is
-    computed the same way whatever their number, so the result is bit-identical.
+    threads take chunks, each computed alike: the result does not depend on their number.
     ``chunk``: vertices per chunk (default: :data:`MANY_ROWS` / E). ``out``: E (V, 3)
-    zero-filled float64 arrays to write the deltas into (returned as the deltas; a chunk
-    whose deltas are all +0.0 is not written), else new ones.
-    ``keep_condition`` False: the reports hold the per-example summaries of the condition
-    numbers only (``condition`` None), not E x V float64 (128 MB at 500k x 32).
+    zero-filled float64 arrays to write the deltas into (returned; a chunk whose deltas
+    are all +0.0 is not written), else new ones. ``keep_condition`` False: the reports hold
+    per-example summaries of the condition numbers (``condition`` None), not E x V float64.
     """
     mats = np.asarray(joint_mats, dtype=np.float64)
     n_ex, n = len(sculpts), np.asarray(joints).shape[0]
