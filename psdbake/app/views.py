@@ -20,7 +20,9 @@ from psdbake.bake.pipeline import Prepared
 from psdbake.bake.report import BakeReport
 from psdbake.files import atomic_write
 
-STAGES = ("load", "examples", "solve", "sample", "encode", "targets", "curves", "verify", "save")
+#: the bake's stages in the order they first start (verify starts with the example
+#: residuals, before the targets, and ends with the curve errors)
+STAGES = ("load", "examples", "solve", "sample", "encode", "verify", "targets", "curves", "save")
 
 
 @contextmanager
@@ -38,11 +40,14 @@ def bake_progress(enabled: bool = True) -> Iterator[Callable[[str], None] | None
     )
     task = progress.add_task("bake", total=len(STAGES))
     seen: list[str] = []
+    done = 0
 
     def on_stage(name: str) -> None:
+        nonlocal done
         if name not in seen:
             seen.append(name)
-            done = STAGES.index(name) if name in STAGES else len(seen)
+            # never backwards: another encoding may run its stages in another order
+            done = max(done, STAGES.index(name) if name in STAGES else len(seen))
             progress.update(task, completed=done, description=f"bake: {name}")
 
     with progress:
