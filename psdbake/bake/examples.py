@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from psdbake.bake import sculpt_checks
+from psdbake.bake import sculpt_checks, sculpts
 from psdbake.bake.rigging import BakeRig, find_target
 from psdbake.bake.spec import PoseSpec, Spec, joint_rotation
 from psdbake.bake.threads import worker_count
@@ -49,7 +49,7 @@ class Example:
 
     name: str
     pose: NodePose
-    corrective: np.ndarray
+    corrective: np.ndarray | None  # None once the bake has no more use for it (released)
     source: str
     sculpt: np.ndarray | None
     inversion: InversionReport | None
@@ -127,6 +127,7 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
                 NOISE_FLOOR * tolerance,
                 _sculpt_error(spec, i),
             )
+            sculpts.release_pages(sculpt)  # read by the checks; the inversion reads it again
             sculpted.append((i, path, sculpt, mats, base))
             out.append(
                 Example(example.name, pose, np.zeros((0, 3)), str(path), None, None, tuple(notes))
@@ -159,8 +160,10 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
         floor=NOISE_FLOOR * tolerance,
         workers=worker_count(),
         out=[block[1 + s[0]] for s in sculpted],
+        keep_condition=False,  # the report needs the summaries only
     )
     for (i, _, sculpt, _, _), (delta, report) in zip(sculpted, results, strict=True):
+        sculpts.release_pages(sculpt)  # read whole by the pass; next read: the residual
         out[i] = replace(out[i], corrective=delta, sculpt=sculpt, inversion=report)
     return out
 
@@ -178,18 +181,37 @@ def _posed_at(rig: BakeRig, mats: np.ndarray, base: np.ndarray) -> sculpt_checks
 def stacked_correctives(examples: list[Example]) -> np.ndarray | None:
     """The (1 + N, V, 3) block :func:`resolve_examples` keeps the correctives in (row 0
     zeros, example k at row 1 + k), or None when ``examples`` do not come from one."""
-    if not examples:
+    if not examples or any(e.corrective is None for e in examples):
         return None
-    block = examples[0].corrective.base
+    block = examples[0].corrective.base  # type: ignore[union-attr]  # (checked above)
     if not isinstance(block, np.ndarray) or block.ndim != 3 or len(block) != 1 + len(examples):
         return None
     start = block.__array_interface__["data"][0]
     step = block.strides[0]
     for k, e in enumerate(examples):
         c = e.corrective
-        if c.base is not block or c.__array_interface__["data"][0] != start + (1 + k) * step:
+        if (
+            c is None
+            or c.base is not block
+            or c.__array_interface__["data"][0] != start + (1 + k) * step
+        ):
             return None
     return block
+
+
+def release_correctives(examples: list[Example]) -> list[Example]:
+    """The examples without their correctives (``corrective`` None), so that the
+    (1 + N, V, 3) float64 block they live in can be freed: the PSD bake does it once its
+    encoding holds every non-zero row (``Encoding.targets``, see :func:`on_support`)."""
+    return [replace(e, corrective=None) for e in examples]
+
+
+def on_support(vertices: int, support: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """A (V, 3) corrective rebuilt from its ``rows`` (S, 3) on the ``support`` vertices
+    (zero elsewhere): exactly the released one when the support holds all its non-zero rows."""
+    out = np.zeros((vertices, 3))
+    out[support] = rows
+    return out
 
 
 def residual(
@@ -203,8 +225,10 @@ def residual(
     (``InversionReport.zero_residual``). ``moved_mask`` (V,) bool: that union, when the
     caller has it (a caller knowing where ``delta`` can be non-zero finds it cheaper).
     """
+    corrective = example.corrective
     if moved_mask is None:
-        moved_mask = np.any(delta != 0, axis=1) | np.any(example.corrective != 0, axis=1)
+        assert corrective is not None  # a released example needs its moved_mask given
+        moved_mask = np.any(delta != 0, axis=1) | np.any(corrective != 0, axis=1)
     moved = np.flatnonzero(moved_mask)
     mats, base = skinning_at(rig, example.pose)
     joints, weights = rig.influences
@@ -213,7 +237,8 @@ def residual(
     if example.sculpt is not None:
         reference = example.sculpt[moved]
     else:
-        reference = lbs(base[moved] + example.corrective[moved], j, w, mats)
+        assert corrective is not None  # a morph-target example keeps (or gets) its own
+        reference = lbs(base[moved] + corrective[moved], j, w, mats)
     inside = float(np.max(np.linalg.norm(result - reference, axis=1), initial=0.0))
     outside = example.inversion.zero_residual if example.inversion is not None else 0.0
     return max(inside, outside)

@@ -216,6 +216,8 @@ def measure(
     targets: np.ndarray,
     n_vertices: int,
     mix: np.ndarray | None = None,
+    *,
+    workers: int | None = None,
 ) -> Errors:
     """Errors of ``A[:P] - coeffs @ targets`` (coeffs (P, M), targets (M, 3S)); float32
     products, whose rounding (~1e-7 relative) is far below any tolerance. ``blocks``
@@ -224,9 +226,9 @@ def measure(
     block (each column's product is the same whatever the columns beside it: the bits of
     forming them whole, without the (M, 3S) temporaries).
 
-    Column sub-blocks are measured on several threads; the frame sums are added in
-    sub-block order and maxima do not depend on order, so the bits do not depend on the
-    thread count.
+    Column sub-blocks are measured on ``workers`` threads (default
+    :func:`~psdbake.bake.threads.worker_count`); the frame sums are added in sub-block
+    order and maxima do not depend on order, so the bits do not depend on the count.
     """
     p = coeffs.shape[0]
     if blocks is None:
@@ -254,7 +256,7 @@ def measure(
             return None
         return e2.max(axis=1), e2.sum(axis=1, dtype=np.float64), lo // 3, e2.max(axis=0)
 
-    for part in ordered_map(one, parts()):
+    for part in ordered_map(one, parts(), workers):
         if part is None:
             continue
         f_max, f_sum, v0, v_max = part

@@ -32,6 +32,7 @@ from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
 from psdbake.bake.examples import (
     NOISE_FLOOR,
     Example,
+    release_correctives,
     resolve_examples,
     stacked_correctives,
 )
@@ -45,7 +46,7 @@ from psdbake.bake.report import BakeReport, ClipReport
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
 from psdbake.bake.spec import Spec, load_spec
 from psdbake.bake.state import ClipFrames, Prepared
-from psdbake.bake.targets import target_data
+from psdbake.bake.targets import write_targets
 from psdbake.bake.threads import fixed_blas_threads
 from psdbake.bake.verify import (
     ReportedFailure,
@@ -243,7 +244,8 @@ def _write_curves(
     """
     mesh = prep.rig.mesh
     n_targets = enc.targets.shape[0]
-    scale = np.sqrt((enc.targets**2).sum(axis=2)).max(axis=1)  # largest move per target
+    # largest move per target, one target at a time (no (M, S, 3) square held)
+    scale = np.array([np.sqrt((t**2).sum(axis=1)).max() for t in enc.targets])
     budget = REDUCTION_SHARE * max(
         prep.tolerance - enc.exact_error, OVER_BUDGET_REDUCTION * prep.tolerance
     )
@@ -312,6 +314,9 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         report = helpers_run.bake_helpers(prep, frames, enc, timer)
         report.bounded_vertices, report.sigma_scale = bounded, sigma_scale
         return report
+    if spec.solver.method == "psd":  # enc.targets holds every non-zero corrective row
+        prep.examples = release_correctives(prep.examples)
+        del correctives  # the (1 + N, V, 3) float64 block: 400 MB at 500k x 32
     if spec.solver.method == "psd":
         names = [
             f"{spec.output.target_prefix}{n}"
@@ -320,21 +325,18 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         ]
     else:
         names = [f"{spec.output.target_prefix}basis_{m}" for m in range(n_targets)]
+    with timer("verify"):  # the example residuals first: no output buffer is held yet
+        examples_report = example_reports(prep, enc)
     bytes_before = sum(len(b) for b in prep.doc.buffers)
     with timer("targets"):
-        targets = target_data(prep, enc, names)
-        first = write.add_targets(
-            prep.doc, mesh.index, mesh.primitive_ranges, targets, sparse=spec.output.sparse
-        )
+        first = write_targets(prep, enc, names, sparse=spec.output.sparse)
         created = write.extend_target_lists(
             prep.doc, mesh.index, mesh.nodes, mesh.target_names, names
         )
-        del targets  # written: the full-mesh delta arrays are not needed any more
     with timer("curves"):
         records, clip_reports, baked_weights = _write_curves(prep, enc, frames)
     with timer("verify"):
         clip_errors(enc, baked_weights, clip_reports, frames)
-        examples_report = example_reports(prep, enc)
     drivers_meta = metadata.driver_block(prep.solver, prep.binding, rig, enc.mixing)
     block = metadata.bake_block(
         method=spec.solver.method,

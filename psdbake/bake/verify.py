@@ -8,13 +8,13 @@ A bake that misses the tolerance it was given fails (exit 1) after its report is
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
-from psdbake.bake import sculpt_checks
+from psdbake.bake import sculpt_checks, sculpts
 from psdbake.bake.encode import Encoding
-from psdbake.bake.examples import (
-    residual,
-)
+from psdbake.bake.examples import on_support, residual
 from psdbake.bake.report import BakeReport, ClipReport, ExampleReport
 from psdbake.bake.state import ClipFrames, Prepared
 from psdbake.bake.threads import worker_count
@@ -96,23 +96,31 @@ def example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
 
     def one(k: int) -> ExampleReport:
         e = prep.examples[k]
+        if e.corrective is None:  # released by the PSD bake: target k holds its rows
+            touched = np.zeros(mesh.vertex_count, dtype=bool)
+            touched[enc.support] = np.any(enc.targets[k] != 0, axis=1)
+            if e.sculpt is None:  # a morph-target example: its own pose is the reference
+                rows = enc.targets[k]
+                e = replace(e, corrective=on_support(mesh.vertex_count, enc.support, rows))
+        else:
+            touched = np.any(e.corrective != 0, axis=1)
         delta = np.zeros((mesh.vertex_count, 3))
-        touched = np.any(e.corrective != 0, axis=1)
         moved = touched.copy()
         if enc.support.size:  # the delta is zero off the support
             part = np.tensordot(enc.example_weights[k + offset], stored, axes=1)
             delta[enc.support] = part
             moved[enc.support] |= np.any(part != 0, axis=1)
         inv = e.inversion
+        distance = residual(prep.rig, e, delta, moved)
+        if e.sculpt is not None:  # its last reader: drop its mapped pages again
+            sculpts.release_pages(e.sculpt)
         return ExampleReport(
             name=e.name,
             source=e.source,
-            residual=residual(prep.rig, e, delta, moved),
+            residual=distance,
             vertices_touched=int(touched.sum()),
             regularized_vertices=0 if inv is None else int(inv.regularized.size),
-            worst_condition=None
-            if inv is None
-            else float(np.max(inv.condition[np.isfinite(inv.condition)], initial=1.0)),
+            worst_condition=None if inv is None else inv.finite_condition,
         )
 
     workers = worker_count()

@@ -32,36 +32,59 @@ class InversionReport:
     """What ``invert_lbs`` had to regularize.
 
     ``condition`` holds cond(L_i) = sigma_max / sigma_min per vertex (inf when singular, NaN
-    where a ``floor`` let ``invert_lbs`` skip the vertex).
+    where a ``floor`` let ``invert_lbs`` skip the vertex), or None when the caller asked
+    only for the summaries (``keep_condition=False``: the bake, where it is E x V float64).
     ``regularized`` lists the vertices with cond above ``cond_limit`` (their deltas are damped,
     so ``lbs(p + e)`` misses the sculpt there by up to ``max_residual``, in mesh units).
     ``zero_residual``: the largest posed residual ``|s_i - lbs(p_i)|`` among vertices left
     with ``e_i = 0`` (what the sculpt asked there and the result does not do), mesh units.
+    ``worst_condition`` / ``worst_vertex``: the largest cond (inf included, NaN skipped;
+    0.0 / None when none was computed) and its first vertex; ``finite_condition``: the
+    largest finite cond (1.0 when none), what the bake reports.
     """
 
     vertex_count: int
     cond_limit: float
-    condition: np.ndarray = field(repr=False)
+    condition: np.ndarray | None = field(repr=False)
     regularized: np.ndarray
     max_residual: float
     zero_residual: float = 0.0
+    worst_condition: float = 0.0
+    worst_vertex: int | None = None
+    finite_condition: float = 1.0
 
     @property
     def count(self) -> int:
         """Number of regularized vertices."""
         return int(self.regularized.size)
 
-    @property
-    def worst_condition(self) -> float:
-        """Largest cond(L_i) over the inverted vertices (0.0 when none)."""
-        return float(np.nanmax(self.condition, initial=0.0))
 
-    @property
-    def worst_vertex(self) -> int | None:
-        """Index of the vertex with the largest condition number."""
-        if np.isnan(self.condition).all():
-            return None
-        return int(np.nanargmax(self.condition))
+@dataclass(frozen=True)
+class _Summary:
+    """One chunk's condition summaries, (E,) per example (vertex indices are global)."""
+
+    worst: np.ndarray  # nanmax (inf counts), -inf where every row is NaN
+    worst_at: np.ndarray  # its first vertex, -1 where none
+    finite: np.ndarray  # max finite cond, 1.0 where none
+    regularized: list[np.ndarray]
+
+    @staticmethod
+    def of(cond: np.ndarray, start: int, cond_limit: float) -> _Summary:
+        """Of (E, c) condition numbers of vertices start..start+c (nanargmax's rule:
+        NaN read as -inf, the first maximum)."""
+        filled = np.where(np.isnan(cond), -np.inf, cond)
+        at = filled.argmax(axis=1)
+        worst = filled[np.arange(len(cond)), at]
+        none = np.isnan(cond).all(axis=1)
+        finite = np.maximum(np.where(np.isfinite(cond), cond, -np.inf).max(axis=1), 1.0)
+        rows, cols = np.nonzero(cond > cond_limit)
+        split = np.searchsorted(rows, np.arange(1, len(cond)))
+        return _Summary(
+            np.where(none, -np.inf, worst),
+            np.where(none, -1, at + start),
+            finite,
+            np.split(cols + start, split),
+        )
 
 
 def _invert_rows(
@@ -260,6 +283,7 @@ def invert_lbs_many(
     floor: float = 0.0,
     workers: int = 1,
     out: Sequence[np.ndarray] | None = None,
+    keep_condition: bool = True,
 ) -> list[tuple[np.ndarray, InversionReport]]:
     """:func:`invert_lbs` of E sculpts at E poses in one pass over the vertices.
 
@@ -268,10 +292,11 @@ def invert_lbs_many(
     the blend matrices of every example come from one sparse product
     ``W @ [M_1 .. M_E]`` (:func:`influence_matrix`: the same sums as
     :func:`blend_matrices`), and every example's rows are inverted together. ``workers``
-    threads take interleaved chunks (numpy releases the GIL in its loops); every chunk is
-    computed the same way whatever their number, so the result is bit-identical.
+    threads take chunks, each computed alike: the result does not depend on their number.
     ``chunk``: vertices per chunk (default: :data:`MANY_ROWS` / E). ``out``: E (V, 3)
-    float64 arrays to write the deltas into (returned as the deltas), else new ones.
+    zero-filled float64 arrays to write the deltas into (returned; a chunk whose deltas
+    are all +0.0 is not written), else new ones. ``keep_condition`` False: the reports hold
+    per-example summaries of the condition numbers (``condition`` None), not E x V float64.
     """
     mats = np.asarray(joint_mats, dtype=np.float64)
     n_ex, n = len(sculpts), np.asarray(joints).shape[0]
@@ -283,27 +308,38 @@ def invert_lbs_many(
     )  # (J, E * 12)
 
     deltas = [np.zeros((n, 3)) for _ in range(n_ex)] if out is None else list(out)
-    conditions = [np.empty(n) for _ in range(n_ex)]
+    conditions = [np.empty(n) for _ in range(n_ex)] if keep_condition else None
+    first = np.asarray(positions[0]).__array_interface__ if n_ex else None
+    one_base = all(np.asarray(x).__array_interface__ == first for x in positions)
 
-    def block(s: int) -> tuple[np.ndarray, np.ndarray]:
+    def block(s: int) -> tuple[np.ndarray, np.ndarray, _Summary]:
         """Invert vertices s..s+chunk of every example into its rows of the outputs;
-        returns the chunk's (E,) largest damped and zero-delta residuals."""
+        returns the chunk's (E,) largest damped and zero-delta residuals and per example
+        its condition summary."""
         e = min(s + chunk, n)
         c = e - s
         # (c, E * 12) -> (12, E * c): one row per blend entry, examples one after another
         blend = (influence[s:e] @ stacked).reshape(c, n_ex, 12).transpose(2, 1, 0)
         blend = np.ascontiguousarray(blend).reshape(12, n_ex * c)
         sc = np.concatenate([np.asarray(x[s:e], dtype=np.float64).T for x in sculpts], axis=1)
-        ps = np.concatenate([np.asarray(x[s:e], dtype=np.float64).T for x in positions], axis=1)
+        if one_base:  # the same bind positions for every example (a mesh without targets)
+            ps = np.tile(np.asarray(positions[0][s:e], dtype=np.float64).T, n_ex)
+        else:
+            ps = np.concatenate([np.asarray(x[s:e], dtype=np.float64).T for x in positions], axis=1)
         d, cond, damped, zero = _invert_rows(blend, sc, ps, cond_limit, floor)
         d = d.reshape(3, n_ex, c)
         cond = cond.reshape(n_ex, c)
-        for k in range(n_ex):
-            deltas[k][s:e] = d[:, k].T
-            conditions[k][s:e] = cond[k]
+        # all-zero bits need no write into the zero-filled outputs: their pages stay
+        # untouched (calloc'ed), so a sculpt moving a region costs RSS for that region only
+        for w in np.flatnonzero(d.view(np.uint64).any(axis=(0, 2))).tolist():
+            deltas[w][s:e] = d[:, w].T
+        if conditions is not None:
+            for k in range(n_ex):
+                conditions[k][s:e] = cond[k]
         return (
             damped.reshape(n_ex, c).max(axis=1, initial=0.0),
             zero.reshape(n_ex, c).max(axis=1, initial=0.0),
+            _Summary.of(cond, s, cond_limit),
         )
 
     starts = list(_chunks(n, chunk))
@@ -314,7 +350,7 @@ def invert_lbs_many(
             maxima = list(pool.map(block, starts))
     else:
         maxima = [block(s) for s in starts]
-    return _many_results(deltas, conditions, maxima, cond_limit)
+    return _many_results(deltas, conditions, maxima, n, cond_limit)
 
 
 def _check_many(
@@ -337,22 +373,35 @@ def _check_many(
 
 def _many_results(
     deltas: list[np.ndarray],
-    conditions: list[np.ndarray],
-    maxima: list[tuple[np.ndarray, np.ndarray]],
+    conditions: list[np.ndarray] | None,
+    maxima: list[tuple[np.ndarray, np.ndarray, _Summary]],
+    n: int,
     cond_limit: float,
 ) -> list[tuple[np.ndarray, InversionReport]]:
-    """(delta, report) per example from the per-chunk (damped, zero-delta) residual maxima."""
+    """(delta, report) per example from the per-chunk residual maxima and condition
+    summaries (chunks in vertex order: the first worst vertex wins a tie, as nanargmax)."""
     damped_max = np.max([m[0] for m in maxima], axis=0, initial=0.0) if maxima else None
     zero_max = np.max([m[1] for m in maxima], axis=0, initial=0.0) if maxima else None
+    n_ex = len(deltas)
+    worst = np.array([m[2].worst for m in maxima]).reshape(-1, n_ex)  # (chunks, E)
+    worst_at = np.array([m[2].worst_at for m in maxima]).reshape(-1, n_ex)
+    finite = np.array([m[2].finite for m in maxima]).reshape(-1, n_ex)
+    first = worst.argmax(axis=0) if len(worst) else np.zeros(n_ex, dtype=np.int64)
     results = []
-    for k, (delta, condition) in enumerate(zip(deltas, conditions, strict=True)):
+    for k, delta in enumerate(deltas):
+        at = int(worst_at[first[k], k]) if len(worst) else -1  # argmax keeps the first
         report = InversionReport(
-            vertex_count=len(condition),
+            vertex_count=n,
             cond_limit=float(cond_limit),
-            condition=condition,
-            regularized=np.flatnonzero(condition > cond_limit),
+            condition=None if conditions is None else conditions[k],
+            regularized=np.concatenate([m[2].regularized[k] for m in maxima])
+            if maxima
+            else np.zeros(0, dtype=np.int64),
             max_residual=0.0 if damped_max is None else float(damped_max[k]),
             zero_residual=0.0 if zero_max is None else float(zero_max[k]),
+            worst_condition=0.0 if at < 0 else float(worst[first[k], k]),
+            worst_vertex=None if at < 0 else at,
+            finite_condition=float(finite[:, k].max(initial=1.0)),
         )
         results.append((delta, report))
     return results
