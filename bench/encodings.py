@@ -191,12 +191,13 @@ def live_accuracy(glb: Path, spec_path: Path, baked: Path) -> list[str]:
     from psdbake.bake.wpsd_scale import wpsd_options
 
     rest = int(prep.solver.rest_index is not None)
-    options, _ = wpsd_options(prep, corr)  # what the bake solved, sigma: auto resolved
+    skin = prep.binding.skin_weights(prep.rig)
+    options, _ = wpsd_options(prep, corr, skin)  # what the bake solved, sigma: auto resolved
     solver = wpsd.solve(
         wpsd.build(
             prep.solver.features[rest:],
             list(prep.solver.names[rest:]),
-            prep.binding.skin_weights(prep.rig),
+            skin,
             space=prep.binding.space,
             **options,
         )

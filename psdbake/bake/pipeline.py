@@ -202,8 +202,8 @@ def _encode(
     example_features = prep.solver.features
     names = list(prep.solver.names)
     start = 0 if prep.solver.rest_index is None else 1
-    options, scale = wpsd_options(prep, correctives)
     skin_weights = prep.binding.skin_weights(prep.rig)
+    options, scale = wpsd_options(prep, correctives, skin_weights)
     bound = posed_bound(prep, frames, correctives) if s.bound_mode() else None
     enc = encode_wpsd(
         prep.binding.space,

@@ -17,10 +17,13 @@ from psdbake.bake.state import Prepared
 from psdbake.psd.wpsd_loo import TOLERANCE_SHARE, choose_scale
 
 
-def wpsd_options(prep: Prepared, correctives: np.ndarray) -> tuple[dict[str, Any], float | None]:
+def wpsd_options(
+    prep: Prepared, correctives: np.ndarray, skin_weights: np.ndarray
+) -> tuple[dict[str, Any], float | None]:
     """(keyword arguments of :func:`psdbake.psd.wpsd.build`, the chosen multiple or None).
 
-    ``correctives`` (N', V, 3) in solver order (rest first when the solver has it). The
+    ``correctives`` (N', V, 3) in solver order (rest first when the solver has it),
+    ``skin_weights`` (V, C) the binding's per-control weights the solver uses. The
     multiple is None with an explicit ``sigma``; the ridge may move an example by at most
     TOLERANCE_SHARE of the bake tolerance.
     """
@@ -32,7 +35,7 @@ def wpsd_options(prep: Prepared, correctives: np.ndarray) -> tuple[dict[str, Any
     scale = choose_scale(
         prep.solver.features[start:],
         list(prep.solver.names[start:]),
-        prep.binding.skin_weights(prep.rig),
+        skin_weights,
         correctives,
         space=prep.binding.space,
         max_offset=TOLERANCE_SHARE * prep.tolerance,
