@@ -9,11 +9,13 @@ structure-of-arrays form (one contiguous row per matrix entry), on several threa
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from psdbake.rig.inversion_rows import SCRATCH_ROWS, Rows, invert_rows
 from psdbake.rig.skinning import DEFAULT_CHUNK, _chunks, influence_matrix
 
 #: Default bound on cond(L_i) above which ``invert_lbs`` regularizes a vertex. cond(L_i) is the
@@ -94,136 +96,18 @@ def _invert_rows(
     ``A[a, b]`` in row ``4 a + b``, ``sculpt`` and ``positions`` (3, n).
 
     Returns deltas (3, n), cond (n,) (NaN where skipped), and per row the residual the
-    damped inverse leaves and the residual left where the delta is zero (else 0).
-    The sums are ordered as numpy's einsum orders them for the (n, 3, 4) layout this
-    replaced, so the deltas are bit for bit the ones it gave.
+    damped inverse leaves and the residual left where the delta is zero (else 0): the row
+    kernel of :mod:`psdbake.rig.inversion_rows` on fresh scratch (the sums ordered as
+    numpy's einsum orders them for the (n, 3, 4) layout, so the deltas keep its bits).
     """
     n = m.shape[1]
-    col = [[m[4 * k + j] for k in range(3)] for j in range(3)]  # col[j][k] = L[k, j]
-    resid = [
-        sculpt[a]
-        - (
-            ((m[4 * a] * positions[0] + m[4 * a + 2] * positions[2]) + m[4 * a + 1] * positions[1])
-            + m[4 * a + 3]
-        )
-        for a in range(3)
-    ]
-    cof = [_cross3(col[1], col[2]), _cross3(col[2], col[0]), _cross3(col[0], col[1])]
-    det = (col[0][0] * cof[0][0] + col[0][1] * cof[0][1]) + col[0][2] * cof[0][2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        exact = np.stack(
-            [
-                ((cof[a][0] * resid[0] + cof[a][1] * resid[1]) + cof[a][2] * resid[2]) / det
-                for a in range(3)
-            ]
-        )
-    damped = np.zeros(n)
-    if floor > 0:
-        # The damped inverse never lengthens a delta (f(s) <= 1/s), so a vertex whose
-        # exact delta is below the floor ends at zero either way: skip it.
-        sq = exact * exact
-        active = ~((sq[0] + sq[2]) + sq[1] < floor * floor)  # NaN (singular) stays active
-    else:
-        active = np.ones(n, dtype=bool)
-    # Gathering rows costs as much as computing them: compact only a sparse active set.
-    condition = np.full(n, np.nan)
-    if active.sum() >= n // 2:
-        cond = _condition_soa(m, cof, det, cond_limit)
-        condition[active] = cond[active]
-    else:
-        rows = np.flatnonzero(active)
-        condition[rows] = _condition_soa(
-            m[:, rows], [[c[rows] for c in cc] for cc in cof], det[rows], cond_limit
-        )
-    ok = condition <= cond_limit
-    deltas = np.where(ok, exact, 0.0)  # e = L^-1 r = cof(L)^T r / det(L)
-    bad = np.flatnonzero(active & ~ok)
-    if bad.size:
-        lin = m[:, bad].reshape(3, 4, -1).transpose(2, 0, 1)[:, :, :3]
-        r = np.stack([x[bad] for x in resid], axis=1)
-        d = _damped_solve(lin, r, cond_limit)
-        deltas[:, bad] = d.T
-        damped[bad] = np.linalg.norm(r - np.einsum("vab,vb->va", lin, d), axis=1)
-    zero = np.zeros(n)
-    if floor > 0:
-        sq = deltas * deltas
-        below = np.sqrt((sq[0] + sq[1]) + sq[2]) < floor
-        below |= np.isnan(condition)
-        deltas[:, below] = 0.0
-        r2 = [x[below] * x[below] for x in resid]
-        zero[below] = np.sqrt((r2[0] + r2[1]) + r2[2])
-    return deltas, condition, damped, zero
-
-
-def _cross3(a: list[np.ndarray], b: list[np.ndarray]) -> list[np.ndarray]:
-    """``a x b`` for 3-vectors given as three arrays (numpy's own cross, term order)."""
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-
-
-def _condition_soa(
-    m: np.ndarray, cof: list[list[np.ndarray]], det: np.ndarray, cond_limit: float
-) -> np.ndarray:
-    """2-norm condition numbers (n,) of the 3x3 parts of (12, n) blends, given their
-        cofactors and determinants (structure of arrays).
-    2-norm condition numbers (n,) of 3x3 ``lin``, given its cofactors and determinants.
-
-        A batched SVD is the slow part of inverting a skin, so it is kept for the few vertices
-        that need it. The Frobenius condition ``||L||_F ||cof L||_F / |det L|`` bounds cond_2
-        from above (cond_2 <= cond_F <= 3 cond_2); where it is within ``cond_limit`` the exact
-        cond_2 = sqrt(l_max / l_min) comes from the closed-form eigenvalues of the symmetric
-        L^T L (Smith 1961), with l_min = det(L)^2 / (l_max l_mid) to avoid cancellation; it is
-        accurate there because l_max / l_min <= cond_limit^2. The others get the SVD.
-    """
-    lin = [[m[4 * a + b] for b in range(3)] for a in range(3)]
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        fro = sum(x * x for row in lin for x in row)
-        fro_cof = sum(x * x for row in cof for x in row)
-        bound = np.sqrt(fro) * np.sqrt(fro_cof) / np.abs(det)
-    cond = np.full(det.shape, np.inf)
-    easy = np.flatnonzero(np.isfinite(bound) & (bound <= cond_limit))
-    if easy.size:
-        cond[easy] = _closed_form_condition([[x[easy] for x in row] for row in lin], det[easy])
-    hard = np.flatnonzero(~(np.isfinite(bound) & (bound <= cond_limit)))
-    if hard.size:
-        sv = np.linalg.svd(
-            m[:, hard].reshape(3, 4, -1).transpose(2, 0, 1)[:, :, :3], compute_uv=False
-        )
-        with np.errstate(divide="ignore", invalid="ignore"):
-            cond[hard] = np.where(sv[:, 2] > 0, sv[:, 0] / sv[:, 2], np.inf)
-    return cond
-
-
-def _closed_form_condition(lin: list[list[np.ndarray]], det: np.ndarray) -> np.ndarray:
-    """cond_2 = sqrt(l_max / l_min) from the closed-form eigenvalues of L^T L (Smith 1961),
-    l_min = det(L)^2 / (l_max l_mid) to avoid cancellation (``lin[a][b]`` = L[a, b])."""
-    a = [[sum(lin[k][i] * lin[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
-    q = (a[0][0] + a[1][1] + a[2][2]) / 3.0
-    off = a[0][1] ** 2 + a[0][2] ** 2 + a[1][2] ** 2
-    d = [a[i][i] - q for i in range(3)]
-    p = np.sqrt((d[0] ** 2 + d[1] ** 2 + d[2] ** 2 + 2.0 * off) / 6.0)
-    inv = 1.0 / np.where(p > 0, p, 1.0)
-    b = [[(d[i] if i == j else a[i][j]) * inv for j in range(3)] for i in range(3)]
-    det_b = (
-        b[0][0] * (b[1][1] * b[2][2] - b[1][2] * b[2][1])
-        - b[0][1] * (b[1][0] * b[2][2] - b[1][2] * b[2][0])
-        + b[0][2] * (b[1][0] * b[2][1] - b[1][1] * b[2][0])
+    rows = Rows(np.empty(SCRATCH_ROWS * n), n)
+    rows.fill_blends(m)
+    np.copyto(rows.sculpt, sculpt)
+    d, cond, damped, zero, _ = invert_rows(
+        rows, np.asarray(positions, dtype=np.float64)[:, None, :], (1, n), cond_limit, floor
     )
-    phi = np.arccos(np.clip(det_b / 2.0, -1.0, 1.0)) / 3.0
-    l_max = np.where(p > 0, q + 2.0 * p * np.cos(phi), q)
-    l_mid = np.where(p > 0, q + 2.0 * p * np.cos(phi + 4.0 * np.pi / 3.0), q)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.sqrt(l_max / (det**2 / (l_max * l_mid)))
-
-
-def _damped_solve(lin: np.ndarray, resid: np.ndarray, cond_limit: float) -> np.ndarray:
-    """``L^+ r`` with the damped pseudo-inverse of :func:`invert_lbs`."""
-    u, sig, vt = np.linalg.svd(lin)
-    s_floor = sig[:, :1] / cond_limit
-    with np.errstate(divide="ignore", invalid="ignore"):
-        f = np.where(sig >= s_floor, 1.0 / sig, sig / s_floor**2)
-    f = np.where((sig > 0) & np.isfinite(f), f, 0.0)
-    coeff = np.einsum("vba,vb->va", u, resid) * f  # U^T r scaled by f(s)
-    return np.einsum("vab,va->vb", vt, coeff)  # V coeff
+    return d.copy(), cond, damped, zero
 
 
 def invert_lbs(
@@ -284,6 +168,7 @@ def invert_lbs_many(
     workers: int = 1,
     out: Sequence[np.ndarray] | None = None,
     keep_condition: bool = True,
+    moves: np.ndarray | None = None,
 ) -> list[tuple[np.ndarray, InversionReport]]:
     """:func:`invert_lbs` of E sculpts at E poses in one pass over the vertices.
 
@@ -297,6 +182,8 @@ def invert_lbs_many(
     zero-filled float64 arrays to write the deltas into (returned; a chunk whose deltas
     are all +0.0 is not written), else new ones. ``keep_condition`` False: the reports hold
     per-example summaries of the condition numbers (``condition`` None), not E x V float64.
+    ``moves``: a (V,) float64 array to receive, per vertex, the largest length of its
+    deltas over the examples (``numpy.linalg.norm`` along a row gives the same bits).
     """
     mats = np.asarray(joint_mats, dtype=np.float64)
     n_ex, n = len(sculpts), np.asarray(joints).shape[0]
@@ -312,27 +199,35 @@ def invert_lbs_many(
     first = np.asarray(positions[0]).__array_interface__ if n_ex else None
     one_base = all(np.asarray(x).__array_interface__ == first for x in positions)
 
+    scratch = threading.local()  # one scratch array per worker, reused from block to block
+
     def block(s: int) -> tuple[np.ndarray, np.ndarray, _Summary]:
         """Invert vertices s..s+chunk of every example into its rows of the outputs;
         returns the chunk's (E,) largest damped and zero-delta residuals and per example
         its condition summary."""
         e = min(s + chunk, n)
         c = e - s
-        # (c, E * 12) -> (12, E * c): one row per blend entry, examples one after another
-        blend = (influence[s:e] @ stacked).reshape(c, n_ex, 12).transpose(2, 1, 0)
-        blend = np.ascontiguousarray(blend).reshape(12, n_ex * c)
-        sc = np.concatenate([np.asarray(x[s:e], dtype=np.float64).T for x in sculpts], axis=1)
+        rows = _scratch_rows(scratch, n_ex * c)
+        # (c, E * 12) -> (12, E, c): one row per blend entry, examples one after another
+        rows.fill_blends((influence[s:e] @ stacked).reshape(c, n_ex, 12).transpose(2, 1, 0))
+        sc = rows.sculpt.reshape(3, n_ex, c)
+        for k, x in enumerate(sculpts):
+            sc[:, k] = x[s:e].T  # float32 -> float64: the values of a whole conversion
         if one_base:  # the same bind positions for every example (a mesh without targets)
-            ps = np.tile(np.asarray(positions[0][s:e], dtype=np.float64).T, n_ex)
+            ps = np.asarray(positions[0][s:e], dtype=np.float64).T[:, None, :]
         else:
-            ps = np.concatenate([np.asarray(x[s:e], dtype=np.float64).T for x in positions], axis=1)
-        d, cond, damped, zero = _invert_rows(blend, sc, ps, cond_limit, floor)
+            ps = np.stack([np.asarray(x[s:e], dtype=np.float64).T for x in positions], axis=1)
+        d, cond, damped, zero, length = invert_rows(
+            rows, ps, (n_ex, c), cond_limit, floor, lengths=moves is not None
+        )
         d = d.reshape(3, n_ex, c)
-        cond = cond.reshape(n_ex, c)
+        if moves is not None and length is not None:
+            length.reshape(n_ex, c).max(axis=0, out=moves[s:e])
         # all-zero bits need no write into the zero-filled outputs: their pages stay
         # untouched (calloc'ed), so a sculpt moving a region costs RSS for that region only
         for w in np.flatnonzero(d.view(np.uint64).any(axis=(0, 2))).tolist():
             deltas[w][s:e] = d[:, w].T
+        cond = cond.reshape(n_ex, c)
         if conditions is not None:
             for k in range(n_ex):
                 conditions[k][s:e] = cond[k]
@@ -351,6 +246,15 @@ def invert_lbs_many(
     else:
         maxima = [block(s) for s in starts]
     return _many_results(deltas, conditions, maxima, n, cond_limit)
+
+
+def _scratch_rows(local: threading.local, n: int) -> Rows:
+    """:class:`Rows` for n blends on this thread's scratch (grown when too small): a
+    fresh array per block would be page-faulted in each time."""
+    buf = getattr(local, "buf", None)
+    if buf is None or buf.size < SCRATCH_ROWS * n:
+        buf = local.buf = np.empty(SCRATCH_ROWS * n)
+    return Rows(buf, n)
 
 
 def _check_many(
