@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import reference_inversion as ref
-from test_bake_speed import _rig
 
 from psdbake.rig.inversion import _invert_rows, invert_lbs_many
+from tests import reference_inversion as ref
+from tests.test_bake_speed import _rig
 
 
 def _same(a, b) -> None:

@@ -102,11 +102,16 @@ def skinning_at(rig: BakeRig, pose: NodePose) -> tuple[np.ndarray, np.ndarray]:
     return mats, base
 
 
-def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example]:
+def resolve_examples(
+    rig: BakeRig, spec: Spec, tolerance: float, moves: np.ndarray | None = None
+) -> list[Example]:
     """Every example of the spec: poses resolved, sculpts read and checked
     (:func:`sculpt_checks.load_sculpt`) and pulled back through the skin in one pass over
     the vertices (:func:`invert_lbs_many`, on
-    :func:`worker_count` threads; the result does not depend on their number)."""
+    :func:`worker_count` threads; the result does not depend on their number).
+    ``moves`` (V,): filled with each vertex's largest corrective length over the sculpted
+    examples (:func:`sculpt_checks.largest_move`'s bits, from the same pass), for
+    :func:`sculpt_checks.pose_warnings`; left alone when no example has a sculpt."""
     mesh = rig.mesh
     out: list[Example] = []
     sculpted: list[tuple[int, Path, np.ndarray, np.ndarray, np.ndarray]] = []
@@ -161,6 +166,7 @@ def resolve_examples(rig: BakeRig, spec: Spec, tolerance: float) -> list[Example
         workers=worker_count(),
         out=[block[1 + s[0]] for s in sculpted],
         keep_condition=False,  # the report needs the summaries only
+        moves=moves,
     )
     for (i, _, sculpt, _, _), (delta, report) in zip(sculpted, results, strict=True):
         sculpts.release_pages(sculpt)  # read whole by the pass; next read: the residual

@@ -125,10 +125,11 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
             )
         clips = selected_clips(spec, rig)
     with timer("examples"):
-        examples = resolve_examples(rig, spec, tolerance)
+        moves = np.zeros(rig.mesh.vertex_count)  # the pose checks' sample, from the pass
+        examples = resolve_examples(rig, spec, tolerance, moves)
         notes += [n for e in examples for n in e.notes]
         sculpt_checks.check_pose_space(spec, binding, rig, examples)
-        notes += sculpt_checks.pose_warnings(rig, spec, examples, tolerance)
+        notes += sculpt_checks.pose_warnings(rig, spec, examples, tolerance, moves)
     with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
     return Prepared(

@@ -221,16 +221,22 @@ def _check_similarity(
 
 # ----------------------------------------------------------------------- after reading
 def pose_warnings(
-    rig: BakeRig, spec: Spec, examples: Sequence[Example], tolerance: float
+    rig: BakeRig,
+    spec: Spec,
+    examples: Sequence[Example],
+    tolerance: float,
+    moves: np.ndarray | None = None,
 ) -> list[str]:
     """Warnings for sculpts that fit another pose better, or whose corrective dwarfs the
     skinning's own motion (see the module docstring). ``examples`` are
-    :class:`psdbake.bake.examples.Example` in spec order."""
+    :class:`psdbake.bake.examples.Example` in spec order; ``moves`` (V,): per vertex the
+    largest corrective length over the sculpted examples, when the caller has it
+    (:func:`psdbake.bake.examples.resolve_examples`), else measured here."""
     sculpted = [(k, e) for k, e in enumerate(examples) if e.sculpt is not None]
     if not sculpted:
         return []
     rest = rig.skeleton.rest_pose()
-    idx = _pose_sample(rig, [e for _, e in sculpted])
+    idx = _pose_sample(rig, [e for _, e in sculpted], moves)
     at_rest = _skinned(rig, rest, idx)
     posed = {k: _skinned(rig, e.pose, idx) for k, e in sculpted}
     notes = []
@@ -307,18 +313,26 @@ def _line(spec: Spec, k: int) -> str:
     return f"{spec.path}:{line}" if line else str(spec.path)
 
 
-def _pose_sample(rig: BakeRig, examples: Sequence[Example]) -> np.ndarray:
+def _pose_sample(
+    rig: BakeRig, examples: Sequence[Example], moves: np.ndarray | None = None
+) -> np.ndarray:
     """Up to SAMPLE vertices: the ones the sculpts move most, and an even spread."""
     count = rig.mesh.vertex_count
     if count <= SAMPLE:
         return np.arange(count)
     spread = _spread(count, SAMPLE // 2)
+    moved = largest_move(count, examples) if moves is None else moves
+    top = np.argpartition(-moved, SAMPLE // 2)[: SAMPLE // 2]
+    return np.union1d(spread, top)
+
+
+def largest_move(count: int, examples: Sequence[Example]) -> np.ndarray:
+    """(count,) per vertex the largest corrective length over ``examples`` (model units)."""
     moved = np.zeros(count)
     for e in examples:
         assert e.corrective is not None  # released only after the encode stage
         np.maximum(moved, np.linalg.norm(e.corrective, axis=1), out=moved)
-    top = np.argpartition(-moved, SAMPLE // 2)[: SAMPLE // 2]
-    return np.union1d(spread, top)
+    return moved
 
 
 def _skinned(rig: BakeRig, pose: NodePose, idx: np.ndarray) -> np.ndarray:

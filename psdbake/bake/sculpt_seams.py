@@ -63,6 +63,49 @@ def _cached(
 
 
 def _group_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(first row of each group of equal rows, in order of first occurrence (G,); group of
+    each row (V,)): :func:`_group_rows_hashed`, or :func:`_group_rows_sorted` when a hash
+    collision or a NaN leaves the answer to it (the same result either way)."""
+    return _group_rows_hashed(rows) or _group_rows_sorted(rows)
+
+
+#: odd 64-bit multiplier of the row hash (any odd constant works; this one mixes well)
+_MIX = np.uint64(0x9E3779B97F4A7C15)
+
+
+def _group_rows_hashed(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The groups of :func:`_group_rows_sorted` from one stable sort of a 64-bit hash of
+    each row's bits (500k x 11 rows: 0.05 s against 0.65 s for ``np.unique(axis=0)``'s
+    sort of structured rows). Rows equal as floats have equal bits once -0.0 is +0.0, so
+    equal rows hash alike; rows of one hash are checked equal, else None."""
+    x = np.asarray(rows, dtype=np.float64).reshape(len(rows), -1) + 0.0  # -0.0 -> +0.0
+    bits = np.ascontiguousarray(x).view(np.uint64)
+    h = np.zeros(len(x), dtype=np.uint64)
+    for col in bits.T:
+        h ^= col
+        h *= _MIX
+        h ^= h >> np.uint64(29)
+    order = np.argsort(h, kind="stable")  # a run of equal hashes keeps row order
+    hs = h[order]
+    new = np.empty(len(x), dtype=bool)
+    new[:1] = True
+    np.not_equal(hs[1:], hs[:-1], out=new[1:])
+    pair = np.flatnonzero(~new[1:])  # sorted row pair + 1 shares the hash of pair
+    if not (x[order[pair + 1]] == x[order[pair]]).all():  # a collision, or NaN (never equal)
+        return None
+    run = np.cumsum(new) - 1  # group of each sorted row, in hash order
+    first = order[new]  # each run's smallest row index (stable sort)
+    by_first = np.argsort(first, kind="stable")
+    rank = np.empty_like(by_first)
+    rank[by_first] = np.arange(len(by_first))
+    group = np.empty(len(x), dtype=rank.dtype)
+    group[order] = rank[run]
+    return first[by_first], group
+
+
+def _group_rows_sorted(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The reference: ``np.unique(axis=0)`` (float equality per column), groups
+    renumbered in order of first occurrence."""
     _, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
     order = np.argsort(first, kind="stable")  # groups in order of first occurrence
     rank = np.empty_like(order)

@@ -80,12 +80,16 @@ class _Summary:
         none = np.isnan(cond).all(axis=1)
         finite = np.maximum(np.where(np.isfinite(cond), cond, -np.inf).max(axis=1), 1.0)
         rows, cols = np.nonzero(cond > cond_limit)
-        split = np.searchsorted(rows, np.arange(1, len(cond)))
+        if rows.size:
+            split = np.searchsorted(rows, np.arange(1, len(cond)))
+            regularized = np.split(cols + start, split)
+        else:  # the common chunk: no E-way split (31k views in Python at 500k x 32)
+            regularized = [cols] * len(cond)
         return _Summary(
             np.where(none, -np.inf, worst),
             np.where(none, -1, at + start),
             finite,
-            np.split(cols + start, split),
+            regularized,
         )
 
 
@@ -188,6 +192,8 @@ def invert_lbs_many(
     mats = np.asarray(joint_mats, dtype=np.float64)
     n_ex, n = len(sculpts), np.asarray(joints).shape[0]
     _check_many(sculpts, positions, mats, n, cond_limit)
+    # plain views: slicing an np.memmap costs ~4 us in its Python __getitem__, 31k times
+    sculpts = [np.asarray(x) for x in sculpts]
     influence = influence_matrix(joints, weights, mats.shape[1])
     chunk = max(1, int(chunk or MANY_ROWS // max(n_ex, 1)))
     stacked = np.ascontiguousarray(mats[:, :, :3, :].transpose(1, 0, 2, 3)).reshape(

@@ -143,7 +143,7 @@ def condition_rows(rows: Rows, sel: np.ndarray | None, cond_limit: float) -> np.
     elif easy.size:
         lin, det = m9[:, :, base[easy]], rows.det[base[easy]]
     if easy.size:
-        cond[easy] = closed_form_condition([[lin[a, b] for b in range(3)] for a in range(3)], det)
+        cond[easy] = closed_form_condition(lin, det)
     hard = np.flatnonzero(~within)
     if hard.size:
         at = base[hard]
@@ -179,24 +179,39 @@ def frobenius_bound(rows: Rows, sel: np.ndarray | None) -> np.ndarray:
     return fro
 
 
-def closed_form_condition(lin: list[list[np.ndarray]], det: np.ndarray) -> np.ndarray:
-    """cond_2 = sqrt(l_max / l_min) from the closed-form eigenvalues of L^T L (Smith 1961),
-    l_min = det(L)^2 / (l_max l_mid) to avoid cancellation (``lin[a][b]`` = L[a, b])."""
-    a = [[sum(lin[k][i] * lin[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
-    q = (a[0][0] + a[1][1] + a[2][2]) / 3.0
-    off = a[0][1] ** 2 + a[0][2] ** 2 + a[1][2] ** 2
-    d = [a[i][i] - q for i in range(3)]
-    p = np.sqrt((d[0] ** 2 + d[1] ** 2 + d[2] ** 2 + 2.0 * off) / 6.0)
+#: the Gram matrix entries the closed form reads: (0, 0) (1, 1) (2, 2) (0, 1) (0, 2) (1, 2)
+_GRAM_I = np.array([0, 1, 2, 0, 0, 1])
+_GRAM_J = np.array([0, 1, 2, 1, 2, 2])
+
+
+def closed_form_condition(lin: np.ndarray, det: np.ndarray) -> np.ndarray:
+    """cond_2 = sqrt(l_max / l_min) from the closed-form eigenvalues of A = L^T L (Smith
+    1961), l_min = det(L)^2 / (l_max l_mid) to avoid cancellation; ``lin`` (3, 3, k) holds
+    L[a, b], ``det`` (k,). Each value is formed as the one-expression-per-entry code it
+    replaced formed it (its sums started from Python's 0, which turns -0.0 into +0.0), in
+    about 40 ufunc calls instead of 80."""
+    g = lin[:, _GRAM_I] * lin[:, _GRAM_J]  # (3 k, 6, n): L[k, i] L[k, j]
+    a = g[0] + 0.0
+    a += g[1]
+    a += g[2]  # a[0:3] the diagonal, a[3:6] = A01, A02, A12 (A is symmetric bit for bit)
+    q = ((a[0] + a[1]) + a[2]) / 3.0
+    sq = a[3:6] * a[3:6]
+    off = (sq[0] + sq[1]) + sq[2]
+    d = a[0:3] - q
+    dd = d * d
+    p = np.sqrt((((dd[0] + dd[1]) + dd[2]) + 2.0 * off) / 6.0)
     inv = 1.0 / np.where(p > 0, p, 1.0)
-    b = [[(d[i] if i == j else a[i][j]) * inv for j in range(3)] for i in range(3)]
+    b00, b11, b22 = d * inv
+    b01, b02, b12 = a[3:6] * inv
     det_b = (
-        b[0][0] * (b[1][1] * b[2][2] - b[1][2] * b[2][1])
-        - b[0][1] * (b[1][0] * b[2][2] - b[1][2] * b[2][0])
-        + b[0][2] * (b[1][0] * b[2][1] - b[1][1] * b[2][0])
+        b00 * (b11 * b22 - b12 * b12)
+        - b01 * (b01 * b22 - b12 * b02)
+        + b02 * (b01 * b12 - b11 * b02)
     )
     phi = np.arccos(np.clip(det_b / 2.0, -1.0, 1.0)) / 3.0
-    l_max = np.where(p > 0, q + 2.0 * p * np.cos(phi), q)
-    l_mid = np.where(p > 0, q + 2.0 * p * np.cos(phi + 4.0 * np.pi / 3.0), q)
+    angles = np.stack([phi, phi + 4.0 * np.pi / 3.0])
+    lam = q + (2.0 * p) * np.cos(angles)  # l_max, l_mid where p > 0
+    l_max, l_mid = np.where(p > 0, lam, q)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.sqrt(l_max / (det**2 / (l_max * l_mid)))
 

@@ -1,0 +1,102 @@
+"""The examples stage's serial checks after issue 11 part E give the results of the code
+they replaced: the hashed seam grouping equals ``np.unique(axis=0)``'s, the finiteness
+fast path finds what the per-row test found, and the pose checks' sample from the
+inversion pass equals the one measured from the correctives."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
+
+from psdbake.bake import sculpt_seams
+from psdbake.bake.sculpts import _check_finite
+from psdbake.errors import SculptError
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _rows(seed: int, n: int, signed_zero: bool, nan: bool) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    base = rng.integers(-2, 3, (max(1, n // 3), 5)).astype(np.float64) * 0.5
+    rows = base[rng.integers(0, len(base), n)]
+    if signed_zero:  # -0.0 and +0.0 are equal rows for np.unique
+        rows[rng.integers(0, n, max(1, n // 4))] *= -1.0
+    if nan:
+        rows[rng.integers(0, n), 2] = np.nan
+    return rows
+
+
+def _same_groups(rows: np.ndarray) -> None:
+    got = sculpt_seams._group_rows(rows)
+    want = sculpt_seams._group_rows_sorted(rows)
+    for g, w in zip(got, want, strict=True):
+        assert g.dtype == w.dtype
+        assert np.array_equal(g, w)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    n=st.integers(1, 400),
+    signed_zero=st.booleans(),
+    nan=st.booleans(),
+)
+@example(seed=0, n=1, signed_zero=False, nan=False)
+@example(seed=1, n=50, signed_zero=True, nan=True)
+def test_hashed_grouping_equals_unique(seed: int, n: int, signed_zero: bool, nan: bool) -> None:
+    _same_groups(_rows(seed, n, signed_zero, nan))
+
+
+def test_hash_collisions_fall_back(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every row hashing alike (a zero multiplier) leaves the answer to the sort."""
+    rows = _rows(3, 300, True, False)
+    monkeypatch.setattr(sculpt_seams, "_MIX", np.uint64(0))
+    assert sculpt_seams._group_rows_hashed(rows) is None
+    _same_groups(rows)
+
+
+def test_grouping_of_a_skinned_mesh() -> None:
+    """The bake's seam rows (position, joints, weights) of the elbow fixture."""
+    from psdbake.bake.rigging import load_rig
+    from psdbake.gltf.document import load
+
+    rig = load_rig(load(ROOT / "fixtures" / "elbow" / "elbow.glb"), 0)
+    joints, weights = rig.influences
+    rows = np.column_stack([rig.mesh.positions, joints, weights])
+    _same_groups(rows)
+    _same_groups(rig.mesh.positions)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_finite_fast_path_finds_what_the_row_test_found(dtype, bad: float) -> None:
+    positions = np.random.default_rng(0).normal(size=(1000, 3)).astype(dtype)
+    _check_finite(positions, Path("s.npy"))  # finite: no error
+    _check_finite(positions[:0], Path("s.npy"))  # empty: no error
+    positions[[17, 400], [1, 2]] = bad
+    with pytest.raises(SculptError, match=r"2 vertices are NaN or infinite \(first: vertex 17\)"):
+        _check_finite(positions, Path("s.npy"))
+
+
+@pytest.mark.parametrize("rig_name", ["elbow", "shoulder"])
+def test_pose_sample_from_the_inversion_pass(rig_name: str) -> None:
+    """``resolve_examples(moves=)`` fills what ``largest_move`` measures, so the pose
+    checks sample the same vertices and warn alike."""
+    from psdbake.bake import sculpt_checks
+    from psdbake.bake.examples import resolve_examples
+    from psdbake.bake.pipeline import check_file
+
+    folder = ROOT / "fixtures" / rig_name
+    prep = check_file(folder / f"{rig_name}.glb", folder / f"{rig_name}.psd.yaml")
+    moves = np.full(prep.rig.mesh.vertex_count, np.nan)
+    examples = resolve_examples(prep.rig, prep.spec, prep.tolerance, moves)
+    sculpted = [e for e in examples if e.sculpt is not None]
+    assert sculpted
+    assert np.array_equal(moves, sculpt_checks.largest_move(len(moves), sculpted))
+    assert sculpt_checks.pose_warnings(
+        prep.rig, prep.spec, examples, prep.tolerance, moves
+    ) == sculpt_checks.pose_warnings(prep.rig, prep.spec, examples, prep.tolerance)
