@@ -100,3 +100,46 @@ def test_pose_sample_from_the_inversion_pass(rig_name: str) -> None:
     assert sculpt_checks.pose_warnings(
         prep.rig, prep.spec, examples, prep.tolerance, moves
     ) == sculpt_checks.pose_warnings(prep.rig, prep.spec, examples, prep.tolerance)
+
+
+@pytest.fixture(scope="module")
+def chain_case(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A two-primitive chain (50 seam pairs where the primitives meet), 4 examples."""
+    from fixtures.chain import ChainCase, write_case
+
+    return write_case(
+        tmp_path_factory.mktemp("chain"), ChainCase(vertices=2000, primitives=2, examples=4)
+    )
+
+
+@pytest.mark.parametrize("threads", ["1", "2", "3"])
+def test_examples_read_on_threads_keep_the_serial_errors_and_notes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, chain_case: dict[str, Path], threads: str
+) -> None:
+    """The sculpts are read on worker threads: the notes come in spec order and the error
+    is the first broken example's in spec order, on any thread count."""
+    import shutil
+
+    from psdbake.bake.pipeline import check_file
+    from psdbake.errors import PsdbakeError
+
+    monkeypatch.setenv("PSDBAKE_THREADS", threads)
+    folder = tmp_path / "chain"
+    shutil.copytree(chain_case["glb"].parent, folder)
+    glb, spec = folder / "chain.glb", folder / "psd.yaml"
+    rows, local = sculpt_seams._seam_rows(check_file(glb, spec).rig)
+    one = rows[np.unique(local, return_index=True)[1]]  # one vertex of each seam group
+    for name in ("ex_03", "ex_01"):  # seams moved apart: a note each, in spec order
+        s = np.load(folder / "sculpts" / f"{name}.npy")
+        s[one, 1] += 0.01
+        np.save(folder / "sculpts" / f"{name}.npy", s)
+    notes = [n for n in check_file(glb, spec).warnings if "seam vertices" in n]
+    assert [n.split("'")[1] for n in notes] == ["ex_01", "ex_03"]
+    # a wrong vertex count in ex_02, NaN in ex_01 and ex_03: ex_01 is named
+    np.save(folder / "sculpts" / "ex_02.npy", np.zeros((5, 3), np.float32))
+    for name in ("ex_01", "ex_03"):
+        s = np.load(folder / "sculpts" / f"{name}.npy")
+        s[7] = np.nan
+        np.save(folder / "sculpts" / f"{name}.npy", s)
+    with pytest.raises(PsdbakeError, match=r"ex_01\.npy.*NaN"):
+        check_file(glb, spec)

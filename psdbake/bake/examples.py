@@ -28,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from psdbake.bake import sculpt_checks, sculpts
+from psdbake.bake import sculpt_checks, sculpt_seams, sculpts
 from psdbake.bake.rigging import BakeRig, find_target
 from psdbake.bake.spec import PoseSpec, Spec, joint_rotation
-from psdbake.bake.threads import worker_count
+from psdbake.bake.threads import ordered_map, worker_count
 from psdbake.errors import GltfError, InputError, PsdbakeError, SpecError
 from psdbake.rig.clips import find_clip, sample_clip
 from psdbake.rig.evaluate import morph_weights, morphed_positions
@@ -113,46 +113,22 @@ def resolve_examples(
     examples (:func:`sculpt_checks.largest_move`'s bits, from the same pass), for
     :func:`sculpt_checks.pose_warnings`; left alone when no example has a sculpt."""
     mesh = rig.mesh
-    out: list[Example] = []
-    sculpted: list[tuple[int, Path, np.ndarray, np.ndarray, np.ndarray]] = []
     # Row 0 zeros (the rest example's corrective), row 1 + i example i's: the solver's
     # layout, so the bake uses the block as it is (:func:`stacked_correctives`).
     block = np.zeros((1 + len(spec.examples), mesh.vertex_count, 3))
-    for i, example in enumerate(spec.examples):
-        pose = resolve_pose(example.pose, rig, spec, f"examples[{i}].pose")
-        if example.corrective is None:
-            assert example.sculpt is not None  # the spec model requires sculpt or corrective
-            path = (spec.path.parent / example.sculpt).resolve()
-            mats, base = skinning_at(rig, pose)
-            sculpt, notes = sculpt_checks.load_sculpt(
-                path,
-                rig,
-                _posed_at(rig, mats, base),
-                example.name,
-                NOISE_FLOOR * tolerance,
-                _sculpt_error(spec, i),
-            )
-            sculpts.release_pages(sculpt)  # read by the checks; the inversion reads it again
-            sculpted.append((i, path, sculpt, mats, base))
-            out.append(
-                Example(example.name, pose, np.zeros((0, 3)), str(path), None, None, tuple(notes))
-            )
-            continue
-        target = find_target(
-            mesh, example.corrective.morph_target, spec, f"examples[{i}].corrective.morph_target"
-        )
-        if "POSITION" in mesh.targets[target]:
-            block[1 + i] = mesh.targets[target]["POSITION"]
-        out.append(
-            Example(
-                example.name,
-                pose,
-                block[1 + i],
-                f"morph_target:{mesh.target_names[target]}",
-                None,
-                None,
-            )
-        )
+    if any(e.corrective is None for e in spec.examples):
+        sculpt_seams.seam_groups(rig)  # cached once here, not raced by the workers
+    # The examples are read on the worker threads, results (and the first error) in spec
+    # order: each read is independent, so the notes and errors are the serial ones.
+    read = ordered_map(
+        lambda i: _read_example(i, rig, spec, tolerance, block), range(len(block) - 1)
+    )
+    out: list[Example] = []
+    sculpted: list[tuple[int, Path, np.ndarray, np.ndarray, np.ndarray]] = []
+    for i, (example, loaded) in enumerate(read):
+        out.append(example)
+        if loaded is not None:
+            sculpted.append((i, *loaded))
     if not sculpted:
         return out
     assert mesh.joints is not None and mesh.weights is not None  # a BakeRig is skinned
@@ -172,6 +148,39 @@ def resolve_examples(
         sculpts.release_pages(sculpt)  # read whole by the pass; next read: the residual
         out[i] = replace(out[i], corrective=delta, sculpt=sculpt, inversion=report)
     return out
+
+
+def _read_example(
+    i: int, rig: BakeRig, spec: Spec, tolerance: float, block: np.ndarray
+) -> tuple[Example, tuple[Path, np.ndarray, np.ndarray, np.ndarray] | None]:
+    """Example i with its pose, and for a sculpt (path, sculpt, joint matrices, morphed
+    base) read and checked (:func:`sculpt_checks.load_sculpt`; its corrective comes from
+    the inversion pass); a morph-target corrective is copied into ``block[1 + i]``."""
+    example = spec.examples[i]
+    mesh = rig.mesh
+    pose = resolve_pose(example.pose, rig, spec, f"examples[{i}].pose")
+    if example.corrective is None:
+        assert example.sculpt is not None  # the spec model requires sculpt or corrective
+        path = (spec.path.parent / example.sculpt).resolve()
+        mats, base = skinning_at(rig, pose)
+        sculpt, notes = sculpt_checks.load_sculpt(
+            path,
+            rig,
+            _posed_at(rig, mats, base),
+            example.name,
+            NOISE_FLOOR * tolerance,
+            _sculpt_error(spec, i),
+        )
+        sculpts.release_pages(sculpt)  # read by the checks; the inversion reads it again
+        shell = Example(example.name, pose, np.zeros((0, 3)), str(path), None, None, tuple(notes))
+        return shell, (path, sculpt, mats, base)
+    target = find_target(
+        mesh, example.corrective.morph_target, spec, f"examples[{i}].corrective.morph_target"
+    )
+    if "POSITION" in mesh.targets[target]:
+        block[1 + i] = mesh.targets[target]["POSITION"]
+    source = f"morph_target:{mesh.target_names[target]}"
+    return Example(example.name, pose, block[1 + i], source, None, None), None
 
 
 def _posed_at(rig: BakeRig, mats: np.ndarray, base: np.ndarray) -> sculpt_checks.Posed:
