@@ -1,9 +1,9 @@
 """Startup stays light (issue 11) and the light code gives what the heavy code gave.
 
 ``psdbake --version`` and ``--help`` import no numpy; ``psdbake inspect`` imports no scipy,
-no spec models, no solver core; ``inspect --json`` no rich either. (typer itself imports
-pydantic to coerce a command's arguments, so ``inspect`` may load pydantic, never the
-spec.) Timing is not asserted here: ``python -m bench.startup`` measures it.
+no spec models, no solver core, no pydantic (typer 0.29 would import it to coerce every
+argument: the reason for the pin in pyproject.toml); ``inspect --json`` no rich either.
+Timing is not asserted here: ``python -m bench.startup`` measures it.
 
 The numpy replacements of scipy on the inspect path (rest matrices, rest Euler angles) are
 held to scipy: the same bits for the matrices (the bake uses them too), and within
@@ -60,10 +60,7 @@ def _loaded(*args: str) -> set[str]:
 @pytest.mark.parametrize("args", [["--version"], ["--help"], ["inspect", "--help"]])
 def test_version_and_help_import_no_numpy(args: list[str]) -> None:
     loaded = _loaded(*args)
-    # A command's --help runs the root callback first, whose --debug typer coerces with
-    # pydantic; the top level's --help and --version coerce nothing.
-    allowed = {"pydantic"} if args[0] == "inspect" else set()
-    heavy = loaded & (NEVER | {"numpy", "pydantic"} | BAKE_STACK) - allowed
+    heavy = loaded & (NEVER | {"numpy", "pydantic"} | BAKE_STACK)
     assert not heavy, (args, sorted(heavy))
     if args == ["--version"]:
         assert "rich" not in loaded  # typer draws --help with rich; --version needs none
@@ -78,7 +75,7 @@ def test_inspect_imports_no_scipy_nor_the_bake(as_json: bool, tmp_path: Path) ->
     bake_file(ELBOW, ROOT / "fixtures" / "elbow" / "elbow.psd.yaml", baked)
     for path in (ELBOW, baked):
         loaded = _loaded("inspect", *(["--json"] if as_json else []), str(path))
-        heavy = loaded & (NEVER | BAKE_STACK | ({"rich"} if as_json else set()))
+        heavy = loaded & (NEVER | BAKE_STACK | {"pydantic"} | ({"rich"} if as_json else set()))
         assert not heavy, (path.name, sorted(heavy))
         assert {"numpy", "psdbake.app.inspect", "psdbake.rig.bones"} <= loaded  # it ran
 
