@@ -4,19 +4,23 @@ LBS is affine per vertex (:mod:`psdbake.rig.skinning`): ``A_i [p_i + e_i; 1] = A
 + L_i e_i``, so the pre-skinning corrective of a sculpt ``s_i`` is ``e_i = L_i^-1 r_i`` with
 ``r_i = s_i - A_i [p_i; 1]`` (mesh units), regularized where ``L_i`` is near-singular.
 :func:`invert_lbs_many` does it for every example in one pass over the vertices, in
-structure-of-arrays form (one contiguous row per matrix entry), on several threads.
+structure-of-arrays form (one contiguous row per matrix entry), on several threads; the
+per-row arithmetic is :mod:`psdbake.rig.inversion_rows`.
 """
 
 from __future__ import annotations
 
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 
 from psdbake.rig.inversion_rows import SCRATCH_ROWS, Rows, invert_rows
 from psdbake.rig.skinning import DEFAULT_CHUNK, _chunks, influence_matrix
+
+_T = TypeVar("_T")
 
 #: Default bound on cond(L_i) above which ``invert_lbs`` regularizes a vertex. cond(L_i) is the
 #: worst-case amplification of the posed-space residual into the bind-space delta: 1e3 flags a
@@ -216,23 +220,13 @@ def invert_lbs_many(
         rows = _scratch_rows(scratch, n_ex * c)
         # (c, E * 12) -> (12, E, c): one row per blend entry, examples one after another
         rows.fill_blends((influence[s:e] @ stacked).reshape(c, n_ex, 12).transpose(2, 1, 0))
-        sc = rows.sculpt.reshape(3, n_ex, c)
-        for k, x in enumerate(sculpts):
-            sc[:, k] = x[s:e].T  # float32 -> float64: the values of a whole conversion
-        if one_base:  # the same bind positions for every example (a mesh without targets)
-            ps = np.asarray(positions[0][s:e], dtype=np.float64).T[:, None, :]
-        else:
-            ps = np.stack([np.asarray(x[s:e], dtype=np.float64).T for x in positions], axis=1)
+        ps = _fill_inputs(rows, sculpts, positions if not one_base else positions[:1], s, e)
         d, cond, damped, zero, length = invert_rows(
             rows, ps, (n_ex, c), cond_limit, floor, lengths=moves is not None
         )
-        d = d.reshape(3, n_ex, c)
         if moves is not None and length is not None:
             length.reshape(n_ex, c).max(axis=0, out=moves[s:e])
-        # all-zero bits need no write into the zero-filled outputs: their pages stay
-        # untouched (calloc'ed), so a sculpt moving a region costs RSS for that region only
-        for w in np.flatnonzero(d.view(np.uint64).any(axis=(0, 2))).tolist():
-            deltas[w][s:e] = d[:, w].T
+        _write_deltas(d.reshape(3, n_ex, c), deltas, s)
         cond = cond.reshape(n_ex, c)
         if conditions is not None:
             for k in range(n_ex):
@@ -243,15 +237,40 @@ def invert_lbs_many(
             _Summary.of(cond, s, cond_limit),
         )
 
-    starts = list(_chunks(n, chunk))
+    maxima = _map_chunks(block, list(_chunks(n, chunk)), workers)
+    return _many_results(deltas, conditions, maxima, n, cond_limit)
+
+
+def _map_chunks(block: Callable[[int], _T], starts: list[int], workers: int) -> list[_T]:
+    """``block(s)`` for every chunk start, in order, on ``workers`` threads."""
     if workers > 1 and len(starts) > 1:
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(max_workers=workers) as pool:
-            maxima = list(pool.map(block, starts))
-    else:
-        maxima = [block(s) for s in starts]
-    return _many_results(deltas, conditions, maxima, n, cond_limit)
+            return list(pool.map(block, starts))
+    return [block(s) for s in starts]
+
+
+def _fill_inputs(
+    rows: Rows, sculpts: Sequence[np.ndarray], positions: Sequence[np.ndarray], s: int, e: int
+) -> np.ndarray:
+    """Rows s..e of every sculpt into ``rows.sculpt`` (3, E, c) as float64 (the values of
+    a whole conversion); returns the bind positions (3, E, c), or (3, 1, c) when one
+    base serves every example (``positions`` of length 1: a mesh without targets)."""
+    sc = rows.sculpt.reshape(3, len(sculpts), e - s)
+    for k, x in enumerate(sculpts):
+        sc[:, k] = x[s:e].T
+    if len(positions) == 1:
+        return np.asarray(positions[0][s:e], dtype=np.float64).T[:, None, :]
+    return np.stack([np.asarray(x[s:e], dtype=np.float64).T for x in positions], axis=1)
+
+
+def _write_deltas(d: np.ndarray, deltas: list[np.ndarray], s: int) -> None:
+    """(3, E, c) deltas into rows s..s+c of each example's (V, 3) output. All-zero bits
+    need no write into the zero-filled outputs: their pages stay untouched (calloc'ed), so
+    a sculpt moving a region costs RSS for that region only."""
+    for w in np.flatnonzero(d.view(np.uint64).any(axis=(0, 2))).tolist():
+        deltas[w][s : s + d.shape[2]] = d[:, w].T
 
 
 def _scratch_rows(local: threading.local, n: int) -> Rows:
