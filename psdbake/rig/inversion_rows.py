@@ -4,8 +4,9 @@ against n sculpts, structure of arrays, into reused scratch rows.
 Every value is computed with the same IEEE operations in the same order as the one-row-
 per-entry form it replaces (``tests/reference_inversion.py``): ufuncs are elementwise and
 correctly rounded, so stacking three rows into one call, or writing into a scratch row
-with ``out=``, changes no bit. What it changes is the count: about 60 ufunc calls per
-block instead of ~150, none of which allocates. On two threads each call releases and
+with ``out=``, changes no bit (numpy's ufuncs do not fuse a multiply and an add). What
+it changes is the count: about 60 ufunc calls per block instead of ~150, and the full-row
+passes write into scratch rows instead of fresh arrays. On two threads each call releases and
 retakes the GIL, and each fresh temporary above malloc's mmap threshold is page-faulted in
 (measured on the 500k x 32 bench rig at 8192-vertex chunks: 1M minor faults, 2.8 s of
 system time), so both counts set how far a second thread helps.
