@@ -18,7 +18,12 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from psdbake.bake.threads import ThreadBuffers
+
 Columns = list[np.ndarray]  # three (n,) float64 arrays: x, y, z
+
+#: faces per block of :meth:`Region.contributions` (its temporaries: ~30 x 128 KB)
+FACE_BLOCK = 16384
 
 
 class _Scatter:
@@ -82,6 +87,9 @@ class Region:
             self.matrix = scipy.sparse.csr_matrix((m.data, cols, m.indptr), shape=m.shape)
         self.at = at
         self._before: Columns | None = None
+        # the contributions' (3, F) or (3, 3 F) array, one per thread, reused from target
+        # to target (fresh pages cost the kernel's zeroing on every target)
+        self._scratch = ThreadBuffers()
 
     @property
     def before(self) -> Columns:
@@ -90,24 +98,49 @@ class Region:
             self._before = self.normals(self.base)
         return self._before
 
-    def contributions(self, p: Columns) -> Columns:
+    def contributions(self, p: Columns, out: np.ndarray | None = None) -> Columns:
         """Weighted face normals: per face ("area": the cross product, twice the area
         times the unit normal; "uniform": the unit normal) or, for "angle", per corner
-        (corner-major, (3 F,) per axis)."""
-        t0, t1, t2 = self.corners
-        # each temporary is (F,) float64 per axis (8 MB per million faces): a list the
-        # callee empties, so they are freed as soon as the last use is done
-        p0 = [x[t0] for x in p]
-        edges = [[x[t] - y for x, y in zip(p, p0, strict=True)] for t in (t1, t2)]
-        del p0
-        if self.weighting == "angle":
-            return _angle_weighted(p, edges, t1, t2)
-        cross = _cross(*edges)
-        del edges
+        (corner-major, (3 F,) per axis). ``out``: a (3, F) or (3, 3 F) float64 array to
+        write them into (else a fresh one).
+
+        Computed in blocks of :data:`FACE_BLOCK` faces: each face's terms are elementwise
+        in the face's own values, so the blocks give the whole-array bits, while the
+        block's ~30 temporaries stay in cache instead of each making a pass over memory
+        (measured: about half the time of the whole-array passes at a million faces)."""
+        n_faces = len(self.corners[0])
+        width = 3 * n_faces if self.weighting == "angle" else n_faces
+        if out is None:
+            out = np.empty((3, width))
+        rows = list(out[:, :width])
+        for s in range(0, n_faces, FACE_BLOCK):
+            self._block(p, s, min(s + FACE_BLOCK, n_faces), rows)
+        return rows
+
+    def _block(self, p: Columns, s: int, e: int, out: Columns) -> None:
+        """Faces s:e of :meth:`contributions` written into ``out``."""
+        p0, p1, p2 = ([x[c[s:e]] for x in p] for c in self.corners)
+        e1 = [x - y for x, y in zip(p1, p0, strict=True)]
+        e2 = [x - y for x, y in zip(p2, p0, strict=True)]
         if self.weighting == "area":
-            return cross
-        length = np.sqrt(_einsum_dot(cross, cross))  # "uniform"
-        return [np.divide(c, length, out=np.zeros_like(c), where=length > 0) for c in cross]
+            _cross(e1, e2, [o[s:e] for o in out])
+            return
+        cross = _cross(e1, e2)
+        length = np.sqrt(_einsum_dot(cross, cross))
+        ok = length > 0
+        if self.weighting == "uniform":
+            for c, o in zip(cross, out, strict=True):
+                o[s:e] = 0.0  # where the face is degenerate
+                np.divide(c, length, out=o[s:e], where=ok)
+            return
+        unit = [np.divide(c, length, out=np.zeros_like(c), where=ok) for c in cross]
+        e3 = [x - y for x, y in zip(p2, p1, strict=True)]
+        dots = (_einsum_dot(e1, e2), -_einsum_dot(e1, e3), _einsum_dot(e2, e3))
+        n = len(out[0]) // 3
+        for c, d in enumerate(dots):
+            angle = np.arctan2(length, d)  # angle_c = atan2(2 area, the corner's edge dot)
+            for o, u in zip(out, unit, strict=True):
+                np.multiply(u, angle, out=o[c * n + s : c * n + e])
 
     def unit_sums(self, contrib: Columns) -> Columns:
         """The contributions summed per id and normalised (zero where the sum is zero)."""
@@ -118,7 +151,8 @@ class Region:
 
     def normals(self, p: Columns) -> Columns:
         """Unit normal per id of the region at positions ``p``, dimensionless."""
-        return self.unit_sums(self.contributions(p))
+        width = len(self.corners[0]) * (3 if self.weighting == "angle" else 1)
+        return self.unit_sums(self.contributions(p, self._scratch.get((3, width), np.float64)))
 
     def deltas(self, d: np.ndarray, min_delta: float) -> np.ndarray:
         """(R, 3) float64 normal deltas of the region's vertex deltas ``d`` (n, 3), rows
@@ -129,29 +163,13 @@ class Region:
         return delta
 
 
-def _angle_weighted(p: Columns, edges: list[Columns], t1: np.ndarray, t2: np.ndarray) -> Columns:
-    """Per corner (corner-major, (3 F,) per axis): the unit face normal times the corner
-    angle atan2(2 area, dot of the corner's two edges). ``edges`` [e1, e2] (emptied)."""
-    e1, e2 = edges
-    edges.clear()
-    cross = _cross(e1, e2)
-    length = np.sqrt(_einsum_dot(cross, cross))
-    unit = [np.divide(c, length, out=np.zeros_like(c), where=length > 0) for c in cross]
-    del cross
-    e3 = [x[t2] - x[t1] for x in p]
-    dots = (_einsum_dot(e1, e2), -_einsum_dot(e1, e3), _einsum_dot(e2, e3))
-    del e1, e2, e3
-    angles = [np.arctan2(length, d) for d in dots]
-    del dots, length
-    out = [np.empty(3 * len(u)) for u in unit]
-    for o, u in zip(out, unit, strict=True):
-        for c, a in enumerate(angles):
-            np.multiply(u, a, out=o[c * len(u) : (c + 1) * len(u)])
+def _cross(a: Columns, b: Columns, out: Columns | None = None) -> Columns:
+    """Row-wise a x b per axis (into ``out`` when given)."""
+    if out is None:
+        return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    for o, (i, j) in zip(out, ((1, 2), (2, 0), (0, 1)), strict=True):
+        np.subtract(a[i] * b[j], a[j] * b[i], out=o)
     return out
-
-
-def _cross(a: Columns, b: Columns) -> Columns:
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
 def _dot(a: Columns, b: Columns) -> np.ndarray:

@@ -32,7 +32,6 @@ Weighting = Literal["area", "angle", "uniform"]
 #: well (a regular grid gives the same normals under every weighting), the first one wins:
 #: area weighting is what three.js ``computeVertexNormals`` and most generators produce, and
 #: not welding is the cheaper and more common default.
-_WEIGHTINGS = ("area", "uniform", "angle")  # area and uniform share per-face scatters
 CANDIDATES: tuple[tuple[Weighting, bool], ...] = (
     ("area", False),
     ("angle", False),
@@ -155,35 +154,9 @@ def detect_normal_scheme(
     _check_triangles(tri, len(p))
     if stored.shape != p.shape or not np.all(np.isfinite(stored)):
         raise ValueError(f"normals must be finite with shape {p.shape}, got {stored.shape}")
-    stored_unit = _normalize(stored)
-    groups = weld_groups(p)
+    from psdbake.bake.normal_scheme import candidate_errors  # here: it imports this module
 
-    results: dict[tuple[Weighting, bool], tuple[float, float]] = {}
-    valid_stored = np.any(stored_unit != 0, axis=1)
-    vertex_ids = np.arange(len(p), dtype=np.int64)
-    n_groups = int(groups.max()) + 1 if len(groups) else 0
-    scatters: dict[tuple[bool, bool], _Scatter] = {}
-    contrib: dict[str, list[NDArray[np.float64]]] = {}
-    # One weighting at a time (contributions kept for both welds, then dropped): each
-    # candidate is computed alone, so the order changes no number, only memory held
-    for weighting, weld in sorted(CANDIDATES, key=lambda c: _WEIGHTINGS.index(c[0])):
-        ids = groups if weld else vertex_ids
-        key = (weighting != "angle", weld)
-        if key not in scatters:
-            scatters = {k: v for k, v in scatters.items() if k[0] == key[0]}
-            scatters[key] = _Scatter(ids[tri], n_groups if weld else len(p), weighting)
-        region = Region(p, tri, scatters[key], ids, weighting)
-        if weighting not in contrib:
-            contrib = {weighting: region.contributions(region.base)}
-        n = np.stack(region.unit_sums(contrib[weighting]), axis=1)[ids]
-        valid = np.any(n != 0, axis=1) & valid_stored
-        if not valid.any():
-            results[(weighting, weld)] = (float("nan"), float("nan"))
-            continue
-        a, b = n[valid], stored_unit[valid]
-        ang = np.degrees(np.arctan2(np.linalg.norm(_cross(a, b), axis=1), np.sum(a * b, axis=1)))
-        results[(weighting, weld)] = (float(ang.max()), float(ang.mean()))
-
+    results = candidate_errors(p, tri, _normalize(stored), weld_groups(p))
     results = {c: results[c] for c in CANDIDATES}  # in preference order
     means = np.array([results[c][1] for c in CANDIDATES])
     if np.all(np.isnan(means)):

@@ -9,8 +9,9 @@ target deltas touch a region of a mesh, so they are usually smaller sparse.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -217,7 +218,7 @@ def encode_accessor(
     shape, strides, nbytes = element_layout(accessor_type, component_type)
     components = stored.reshape(count, -1)  # storage order, for min/max and zero tests
 
-    nonzero = np.flatnonzero(np.any(components != 0, axis=1))
+    nonzero = np.flatnonzero(_nonzero_rows(components))
     dense_stride = nbytes if (target != ARRAY_BUFFER or nbytes % 4 == 0) else _align4(nbytes)
     index_type = _sparse_index_type(sparse, nonzero, nbytes, count * dense_stride)
     fields: dict = {"componentType": component_type}
@@ -227,8 +228,8 @@ def encode_accessor(
     fields["type"] = accessor_type
     if min_max:
         # tolist() turns float32 into the exactly equal Python float, as the spec asks.
-        fields["max"] = components.max(axis=0).tolist()
-        fields["min"] = components.min(axis=0).tolist()
+        fields["max"] = _column_extreme(components, np.max).tolist()
+        fields["min"] = _column_extreme(components, np.min).tolist()
     if index_type is not None and len(nonzero):
         indices = nonzero.astype(COMPONENT_DTYPES[index_type]).tobytes()
         values = _pack(stored[nonzero], shape, strides, nbytes, nbytes)
@@ -305,6 +306,21 @@ def _check_add(
             f" with count >= 1, got {data.shape}"
         )
     return accessor_type
+
+
+def _nonzero_rows(components: np.ndarray) -> np.ndarray:
+    """(count,) bool: rows with any component != 0 (``np.any(c != 0, axis=1)``, one
+    column at a time: a reduction over 3 elements per row is ~4x slower)."""
+    rows = components[:, 0] != 0
+    for j in range(1, components.shape[1]):
+        rows |= components[:, j] != 0
+    return rows
+
+
+def _column_extreme(components: np.ndarray, fn: Callable[[np.ndarray], Any]) -> np.ndarray:
+    """Per-column ``fn`` (np.max or np.min) of (count, k): the values of ``fn(c, axis=0)``
+    (an extreme is exact in any order), one column at a time (~10x faster for k = 3)."""
+    return np.array([fn(components[:, j]) for j in range(components.shape[1])], components.dtype)
 
 
 def _sparse_index_type(

@@ -1,0 +1,112 @@
+"""Issue 11 part F: the targets and verify stages' fast paths give the bits of the paths
+they replaced (``np.array_equal`` / ``==`` on floats, not a tolerance).
+
+- the normal-scheme detection (welded recipes only on the seams, the comparison per axis)
+  against ``tests/reference_normals.py`` (every recipe over the whole mesh, row layout);
+- the normal contributions in face blocks against one whole-array block;
+- the accessor encoder's zero-row test and min/max one column at a time;
+- the bake itself on 1, 2 and 3 threads is covered by ``tests/test_bake_memory.py``
+  (streamed targets against the held reference, PSD and WPSD) and below.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from psdbake.bake import normal_area, normals
+from psdbake.gltf import encoding
+from tests import reference_normals
+from tests.test_bake_normals import MESHES
+from tests.test_bake_normals import reference_normals as naive_normals
+
+
+def _candidates_equal(got: dict, want: dict) -> bool:
+    """The same keys in the same order and the same floats (NaN equal to NaN)."""
+    return list(got) == list(want) and all(
+        np.array_equal(np.array(got[k]), np.array(want[k]), equal_nan=True) for k in want
+    )
+
+
+def _with_isolated_seam(pos: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two extra vertices at one new position (a weld group) in no face, and one extra
+    copy of a face vertex in no face (its group has members in faces)."""
+    extra = np.array([[5.0, 5.0, 5.0], [5.0, 5.0, 5.0], pos[faces[0, 0]]])
+    return np.concatenate([pos, extra]), faces
+
+
+@pytest.mark.parametrize("isolated", [False, True])
+@pytest.mark.parametrize("seam", [True, False])
+@pytest.mark.parametrize("mesh", MESHES)
+@pytest.mark.parametrize("weighting,weld", normals.CANDIDATES)
+def test_detection_gives_the_whole_mesh_candidate_errors(mesh, weighting, weld, seam, isolated):
+    pos, faces = MESHES[mesh](seam=seam)
+    if isolated:
+        pos, faces = _with_isolated_seam(pos, faces)
+    stored = naive_normals(pos, faces, weighting, weld).astype(np.float32)
+    if isolated:
+        stored[-3:] = [0.0, 0.0, 1.0]
+    got = normals.detect_normal_scheme(pos, faces, stored)
+    want = reference_normals.candidate_errors(pos, faces, stored)
+    assert _candidates_equal(got.candidates, want)
+
+
+def test_detection_on_noisy_normals_and_no_faces() -> None:
+    pos, faces = MESHES["sphere"](seam=True)
+    rng = np.random.default_rng(3)
+    stored = naive_normals(pos, faces, "area", True) + 0.05 * rng.standard_normal(pos.shape)
+    stored[::9] = 0.0  # no stored normal there
+    got = normals.detect_normal_scheme(pos, faces, stored)
+    assert _candidates_equal(got.candidates, reference_normals.candidate_errors(pos, faces, stored))
+    none = np.zeros((0, 3), dtype=np.int64)
+    flat = np.tile([0.0, 0.0, 1.0], (len(pos), 1))
+    got = normals.detect_normal_scheme(pos, none, flat)
+    assert _candidates_equal(got.candidates, reference_normals.candidate_errors(pos, none, flat))
+
+
+@pytest.mark.parametrize("weighting", ["area", "angle", "uniform"])
+def test_face_blocks_give_the_whole_array_contributions(weighting, monkeypatch) -> None:
+    pos, faces = MESHES["sphere"](seam=True)  # the poles' degenerate faces included
+    scheme = normals.NormalScheme(weighting, False, 0.0, 0.0, True)
+    region = normals.shared_region(pos, faces, np.ones(len(pos), bool), scheme, None)
+    assert region is not None
+    rng = np.random.default_rng(4)
+    moved = [b + rng.normal(0, 0.01, len(b)) for b in region.region.base]
+    monkeypatch.setattr(normal_area, "FACE_BLOCK", 10**9)
+    whole = region.region.contributions(moved)
+    for block in (1, 7, 64):
+        monkeypatch.setattr(normal_area, "FACE_BLOCK", block)
+        for got, want in zip(region.region.contributions(moved), whole, strict=True):
+            assert np.array_equal(got, want)
+
+
+_floats = st.sampled_from([0.0, -0.0, 1.0, -2.5, 1e-30, np.inf, -np.inf, 3.4e38])
+
+
+@settings(max_examples=200)
+@given(
+    hnp.arrays(
+        np.float32,
+        st.tuples(st.integers(1, 40), st.sampled_from([1, 2, 3, 4, 16])),
+        elements=_floats,
+    )
+)
+@example(np.array([[-0.0, 0.0, -0.0]], dtype=np.float32))
+def test_encoder_zero_rows_and_extremes_are_the_axis_reductions(c: np.ndarray) -> None:
+    assert np.array_equal(encoding._nonzero_rows(c), np.any(c != 0, axis=1))
+    for fn in (np.max, np.min):
+        got = encoding._column_extreme(c, fn)
+        want = fn(c, axis=0)
+        assert got.dtype == want.dtype and got.tobytes() == want.tobytes()
+        assert got.tolist() == want.tolist()
+
+
+def test_encoder_extremes_keep_nan_and_integer_types() -> None:
+    c = np.array([[1.0, np.nan], [-3.0, 2.0]], dtype=np.float32)
+    assert np.array_equal(encoding._column_extreme(c, np.max), c.max(axis=0), equal_nan=True)
+    ints = np.array([[3, 65535], [0, 7]], dtype=np.uint16)
+    assert encoding._column_extreme(ints, np.min).tolist() == [0, 7]
+    assert encoding._column_extreme(ints, np.min).dtype == np.uint16
