@@ -114,33 +114,8 @@ class Region:
             out = np.empty((3, width))
         rows = list(out[:, :width])
         for s in range(0, n_faces, FACE_BLOCK):
-            self._block(p, s, min(s + FACE_BLOCK, n_faces), rows)
+            face_terms(p, self.corners, self.weighting, s, min(s + FACE_BLOCK, n_faces), rows)
         return rows
-
-    def _block(self, p: Columns, s: int, e: int, out: Columns) -> None:
-        """Faces s:e of :meth:`contributions` written into ``out``."""
-        p0, p1, p2 = ([x[c[s:e]] for x in p] for c in self.corners)
-        e1 = [x - y for x, y in zip(p1, p0, strict=True)]
-        e2 = [x - y for x, y in zip(p2, p0, strict=True)]
-        if self.weighting == "area":
-            _cross(e1, e2, [o[s:e] for o in out])
-            return
-        cross = _cross(e1, e2)
-        length = np.sqrt(_einsum_dot(cross, cross))
-        ok = length > 0
-        if self.weighting == "uniform":
-            for c, o in zip(cross, out, strict=True):
-                o[s:e] = 0.0  # where the face is degenerate
-                np.divide(c, length, out=o[s:e], where=ok)
-            return
-        unit = [np.divide(c, length, out=np.zeros_like(c), where=ok) for c in cross]
-        e3 = [x - y for x, y in zip(p2, p1, strict=True)]
-        dots = (_einsum_dot(e1, e2), -_einsum_dot(e1, e3), _einsum_dot(e2, e3))
-        n = len(out[0]) // 3
-        for c, d in enumerate(dots):
-            angle = np.arctan2(length, d)  # angle_c = atan2(2 area, the corner's edge dot)
-            for o, u in zip(out, unit, strict=True):
-                np.multiply(u, angle, out=o[c * n + s : c * n + e])
 
     def unit_sums(self, contrib: Columns) -> Columns:
         """The contributions summed per id and normalised (zero where the sum is zero)."""
@@ -158,9 +133,53 @@ class Region:
         """(R, 3) float64 normal deltas of the region's vertex deltas ``d`` (n, 3), rows
         whose largest component is under ``min_delta`` set to exactly 0."""
         after = self.normals([b + d[:, k].astype(np.float64) for k, b in enumerate(self.base)])
-        delta = np.stack([(a - b)[self.at] for a, b in zip(after, self.before, strict=True)], 1)
-        delta[np.max(np.abs(delta), axis=1) < min_delta] = 0.0
+        cols = [a - b for a, b in zip(after, self.before, strict=True)]
+        del after
+        if not _is_identity(self.at, len(cols[0])):
+            cols = [c[self.at] for c in cols]
+        # the largest |component| per row, one column at a time (np.max(axis=1)'s values)
+        small = np.maximum(np.maximum(np.abs(cols[0]), np.abs(cols[1])), np.abs(cols[2]))
+        small = small < min_delta
+        delta = np.stack(cols, 1)
+        delta[small] = 0.0
         return delta
+
+
+def _is_identity(index: np.ndarray, n: int) -> bool:
+    """``index`` is 0, 1, ..., n - 1 (then gathering with it is a copy)."""
+    return (
+        len(index) == n
+        and (n == 0 or (index[0] == 0 and index[-1] == n - 1))
+        and bool(np.all(np.diff(index) == 1))
+    )
+
+
+def face_terms(p: Columns, corners: Columns, weighting: str, s: int, e: int, out: Columns) -> None:
+    """Faces s:e of :meth:`Region.contributions` written into ``out``: ``corners`` the
+    faces' three corner columns (indices into the positions ``p``), ``out`` per axis
+    (F,) per face, or (3 F,) corner-major for "angle"."""
+    p0, p1, p2 = ([x[c[s:e]] for x in p] for c in corners)
+    e1 = [x - y for x, y in zip(p1, p0, strict=True)]
+    e2 = [x - y for x, y in zip(p2, p0, strict=True)]
+    if weighting == "area":
+        _cross(e1, e2, [o[s:e] for o in out])
+        return
+    cross = _cross(e1, e2)
+    length = np.sqrt(_einsum_dot(cross, cross))
+    ok = length > 0
+    if weighting == "uniform":
+        for c, o in zip(cross, out, strict=True):
+            o[s:e] = 0.0  # where the face is degenerate
+            np.divide(c, length, out=o[s:e], where=ok)
+        return
+    unit = [np.divide(c, length, out=np.zeros_like(c), where=ok) for c in cross]
+    e3 = [x - y for x, y in zip(p2, p1, strict=True)]
+    dots = (_einsum_dot(e1, e2), -_einsum_dot(e1, e3), _einsum_dot(e2, e3))
+    n = len(out[0]) // 3
+    for c, d in enumerate(dots):
+        angle = np.arctan2(length, d)  # angle_c = atan2(2 area, the corner's edge dot)
+        for o, u in zip(out, unit, strict=True):
+            np.multiply(u, angle, out=o[c * n + s : c * n + e])
 
 
 def _cross(a: Columns, b: Columns, out: Columns | None = None) -> Columns:

@@ -20,11 +20,13 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from psdbake.bake.normal_area import Columns, Region, _cross, _dot, _Scatter
-from psdbake.bake.normals import Weighting
+from psdbake.bake.normal_area import Columns, _cross, _dot, face_terms
+from psdbake.bake.normals import NormalScheme, Weighting, shared_region
 
-#: the weightings in the order they are computed (area and uniform share a scatter)
+#: the weightings in the order they are computed
 ORDER: tuple[Weighting, ...] = ("area", "uniform", "angle")
+#: vertices per block (a block's faces, contributions and sums: a few MB)
+VERTEX_BLOCK = 32768
 
 
 def candidate_errors(
@@ -39,55 +41,96 @@ def candidate_errors(
     valid_stored = np.any(stored_unit != 0, axis=1)
     stored = [np.ascontiguousarray(stored_unit[:, k]) for k in range(3)]
     counts = np.bincount(groups, minlength=int(groups.max()) + 1 if len(groups) else 0)
-    seam = np.flatnonzero(counts[groups] > 1)  # vertices sharing their weld group
-    scatter: _Scatter | None = None
+    seam = np.zeros(len(p), dtype=bool)
+    seam[counts[groups] > 1] = True  # vertices sharing their weld group
+    pos = [np.ascontiguousarray(p[:, k], dtype=np.float64) for k in range(3)]
+    rows = _Rows(tri, len(p))
     results: dict[tuple[Weighting, bool], tuple[float, float]] = {}
     for weighting in ORDER:
-        if scatter is None or scatter.per_face != (weighting != "angle"):
-            scatter = _Scatter(tri, len(p), weighting)
-        region = Region(p, tri, scatter, np.arange(len(p)), weighting)
-        contrib = region.contributions(region.base)
-        alone = region.unit_sums(contrib)
+        alone = rows.unit_normals(pos, weighting)
         results[(weighting, False)] = _errors(alone, stored, valid_stored)
-        if len(seam):  # the unwelded normals are the welded ones off the seams
-            welded = _seam_normals(p, tri, groups, seam, contrib, weighting)
-            for x, w in zip(alone, welded, strict=True):
-                x[seam] = w
+        if seam.any():  # the unwelded normals are the welded ones off the seams
+            _weld_seams(alone, p, tri, groups, seam, weighting)
             results[(weighting, True)] = _errors(alone, stored, valid_stored)
         else:  # no two vertices share a position: welding is the identity
             results[(weighting, True)] = results[(weighting, False)]
-        del contrib, alone
+        del alone
     return results
 
 
-def _seam_normals(
+class _Rows:
+    """Each vertex's corners in increasing corner order (the sparse incidence's rows,
+    :class:`psdbake.bake.normal_area._Scatter`): ``order`` the corners sorted by vertex
+    (stable), ``starts`` (V + 1,) where each vertex's run begins."""
+
+    def __init__(self, tri: NDArray[np.int64], n: int) -> None:
+        self.tri = tri
+        ids = tri.reshape(-1)
+        self.order = np.argsort(ids, kind="stable")
+        self.starts = np.concatenate([[0], np.cumsum(np.bincount(ids, minlength=n))])
+        self.n = n
+
+    def unit_normals(self, pos: Columns, weighting: str) -> Columns:
+        """The unwelded unit normal of every vertex, per axis, a block of vertices at a
+        time: the block's faces' contributions, summed per vertex over its corners in
+        order (a CSR product of the block's rows, the whole incidence's row terms)."""
+        import scipy.sparse
+
+        out = [np.zeros(self.n) for _ in range(3)]
+        for v0 in range(0, self.n, VERTEX_BLOCK):
+            v1 = min(v0 + VERTEX_BLOCK, self.n)
+            a, b = int(self.starts[v0]), int(self.starts[v1])
+            if a == b:
+                continue
+            corners = self.order[a:b]
+            faces, local = _compact(corners // 3)
+            cols = local if weighting != "angle" else (corners % 3) * len(faces) + local
+            width = len(faces) * (3 if weighting == "angle" else 1)
+            terms = [np.empty(width) for _ in range(3)]
+            face_terms(pos, [self.tri[faces, c] for c in range(3)], weighting, 0, len(faces), terms)
+            block = scipy.sparse.csr_matrix(
+                (np.ones(b - a), cols, self.starts[v0 : v1 + 1] - a), shape=(v1 - v0, width)
+            )
+            sums = [np.asarray(block @ t, dtype=np.float64) for t in terms]
+            length = np.sqrt(_dot(sums, sums))
+            ok = length > 0
+            for o, x in zip(out, sums, strict=True):
+                np.divide(x, length, out=o[v0:v1], where=ok)
+        return out
+
+
+def _compact(f: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``np.unique(f, return_inverse=True)`` by marking the span of ``f`` (no sort)."""
+    lo = int(f.min())
+    mark = np.zeros(int(f.max()) - lo + 1, dtype=bool)
+    mark[f - lo] = True
+    faces = np.flatnonzero(mark)
+    rank = np.cumsum(mark) - 1
+    return faces + lo, rank[f - lo]
+
+
+def _weld_seams(
+    normals: Columns,
     p: NDArray[np.float64],
     tri: NDArray[np.int64],
     groups: NDArray[np.int64],
-    seam: NDArray[np.int64],
-    contrib: Columns,
-    weighting: str,
-) -> Columns:
-    """The welded unit normals of the ``seam`` vertices, per axis: each group's
-    contributions (``contrib``, the whole mesh's, in :meth:`Region.contributions` layout)
-    summed over the faces touching the seam, in mesh order."""
-    on_seam = np.zeros(len(p), dtype=bool)
-    on_seam[seam] = True
-    faces = np.flatnonzero(on_seam[tri].any(axis=1))  # increasing: the mesh's order
-    local_ids, local = np.unique(groups[tri[faces]], return_inverse=True)
-    scatter = _Scatter(local.reshape(-1, 3), len(local_ids), weighting)
-    sub = Region(p[:0], tri[faces], scatter, np.zeros(0, dtype=np.int64), weighting)
-    if weighting == "angle":  # corner-major (c F + f): each corner's block of the faces
-        n = len(tri)
-        part = [np.concatenate([x[c * n + faces] for c in range(3)]) for x in contrib]
-    else:
-        part = [x[faces] for x in contrib]
-    sums = sub.unit_sums(part)
-    if not len(local_ids):  # no face touches the seams: no normal there
-        return [np.zeros(len(seam)) for _ in sums]
-    at = np.minimum(np.searchsorted(local_ids, groups[seam]), len(local_ids) - 1)
-    found = local_ids[at] == groups[seam]  # a group none of whose members is in a face
-    return [np.where(found, x[at], 0.0) for x in sums]
+    seam: NDArray[np.bool_],
+    weighting: Weighting,
+) -> None:
+    """Overwrite the ``seam`` rows of the unwelded ``normals`` with their welded ones: the
+    normals' region of the seam vertices (every face touching a group member, in mesh
+    order, summed per group), whose base normals are the whole mesh's welded ones there."""
+    region = shared_region(p, tri, seam, NormalScheme(weighting, True, 0, 0, True), groups)
+    rows = np.flatnonzero(seam)
+    if region is None:
+        welded = [np.zeros(len(rows)) for _ in range(3)]
+    else:  # a seam vertex in no face (and no member in one) is outside the region
+        at = np.minimum(np.searchsorted(region.rows, rows), len(region.rows) - 1)
+        found = region.rows[at] == rows
+        before = [x[region.region.at] for x in region.region.before]
+        welded = [np.where(found, x[at], 0.0) for x in before]
+    for x, w in zip(normals, welded, strict=True):
+        x[rows] = w
 
 
 def _errors(n: Columns, stored: Columns, valid_stored: NDArray[np.bool_]) -> tuple[float, float]:
@@ -97,11 +140,16 @@ def _errors(n: Columns, stored: Columns, valid_stored: NDArray[np.bool_]) -> tup
     it replaced (``np.linalg.norm(c, axis=1)`` and ``np.sum(a * b, axis=1)`` add x, y,
     then z: :func:`psdbake.bake.normal_area._dot`), so the angles are its bits and so
     their max and mean (``tests/test_targets_speed.py``)."""
-    valid = ((n[0] != 0) | (n[1] != 0) | (n[2] != 0)) & valid_stored
-    if not valid.any():
+    parts = []
+    for v0 in range(0, len(valid_stored), VERTEX_BLOCK):  # a few MB of temporaries
+        rows = slice(v0, v0 + VERTEX_BLOCK)
+        nb = [x[rows] for x in n]
+        valid = ((nb[0] != 0) | (nb[1] != 0) | (nb[2] != 0)) & valid_stored[rows]
+        a = [x[valid] for x in nb]
+        b = [x[rows][valid] for x in stored]
+        cross = _cross(a, b)
+        parts.append(np.degrees(np.arctan2(np.sqrt(_dot(cross, cross)), _dot(a, b))))
+    ang = np.concatenate(parts) if parts else np.zeros(0)
+    if not len(ang):
         return (float("nan"), float("nan"))
-    a = [x[valid] for x in n]
-    b = [x[valid] for x in stored]
-    cross = _cross(a, b)
-    ang = np.degrees(np.arctan2(np.sqrt(_dot(cross, cross)), _dot(a, b)))
-    return (float(ang.max()), float(ang.mean()))
+    return (float(ang.max()), float(ang.mean()))  # over the whole array: its bits

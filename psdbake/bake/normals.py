@@ -256,7 +256,8 @@ class SharedRegion:
 
     def deltas(self, d: NDArray[np.floating], min_delta: float) -> NDArray[np.float64]:
         """(len(rows), 3) normal deltas of one target's (V, 3) position deltas ``d``."""
-        return self.region.deltas(d[self.verts], min_delta)
+        whole = len(self.verts) == len(d) and self.verts[-1] == len(d) - 1  # sorted, unique
+        return self.region.deltas(d if whole else d[self.verts], min_delta)
 
 
 def shared_region(

@@ -46,7 +46,7 @@ from psdbake.bake.report import BakeReport, ClipReport
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
 from psdbake.bake.spec import Spec, load_spec
 from psdbake.bake.state import ClipFrames, Prepared
-from psdbake.bake.targets import write_targets
+from psdbake.bake.targets import detect_soon, write_targets
 from psdbake.bake.threads import fixed_blas_threads
 from psdbake.bake.verify import (
     ReportedFailure,
@@ -296,6 +296,8 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
     timer = timer or _Timer(None)
     rig, spec = prep.rig, prep.spec
     mesh = rig.mesh
+    # the normal scheme needs only the bind mesh: detected beside the stages before targets
+    scheme = detect_soon(prep) if spec.output.encoding != "joints" else None
     correctives = _solver_correctives(prep.solver, prep.examples, mesh.vertex_count)
     with timer("sample"):
         example_scale = largest_moves(correctives)
@@ -329,7 +331,7 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         examples_report = example_reports(prep, enc)
     bytes_before = sum(len(b) for b in prep.doc.buffers)
     with timer("targets"):
-        first = write_targets(prep, enc, names, sparse=spec.output.sparse)
+        first = write_targets(prep, enc, names, sparse=spec.output.sparse, scheme=scheme)
         created = write.extend_target_lists(
             prep.doc, mesh.index, mesh.nodes, mesh.target_names, names
         )

@@ -18,6 +18,8 @@ the thread count.
 
 from __future__ import annotations
 
+from concurrent.futures import Future
+
 import numpy as np
 
 from psdbake.bake import write
@@ -43,14 +45,35 @@ SHARED_REGION = 2
 NORMAL_MIN_DELTA = 1e-7
 
 
+def detect_soon(prep: Prepared) -> Future[NormalScheme] | None:
+    """Start the mesh's normal-scheme detection on a thread of its own (it reads only the
+    bind mesh), so that it overlaps the stages before the targets stage instead of
+    running serially inside it; None when there is nothing to detect or one worker."""
+    mesh = prep.rig.mesh
+    if mesh.normals is None or not mesh.triangles.size or worker_count() == 1:
+        return None
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="psdbake-normals")
+    future = pool.submit(detect_normal_scheme, mesh.positions, mesh.triangles, mesh.normals)
+    pool.shutdown(wait=False)  # the thread ends with its one task
+    return future
+
+
 def write_targets(
-    prep: Prepared, enc: Encoding, names: list[str], *, sparse: SparseMode = "auto"
+    prep: Prepared,
+    enc: Encoding,
+    names: list[str],
+    *,
+    sparse: SparseMode = "auto",
+    scheme: Future[NormalScheme] | None = None,
 ) -> int:
     """Append the new targets (POSITION deltas with min/max; NORMAL/TANGENT deltas
     recomputed like the mesh's, where a primitive has them) to every primitive of the
-    mesh; returns the first new target index."""
+    mesh; returns the first new target index. ``scheme``: the detection started by
+    :func:`detect_soon` (else it runs here)."""
     mesh = prep.rig.mesh
-    scheme = _normal_scheme(prep)
+    scheme = _normal_scheme(prep, scheme)
     build = _TargetBuilder(prep, enc, scheme)
     prims = prep.doc.json["meshes"][mesh.index]["primitives"]
     have = [set(prim["attributes"]) for prim in prims]
@@ -84,13 +107,16 @@ def write_targets(
     return write.append_targets(prep.doc, mesh.index, map(one, range(len(names))))
 
 
-def _normal_scheme(prep: Prepared) -> NormalScheme | None:
+def _normal_scheme(prep: Prepared, pending: Future[NormalScheme] | None) -> NormalScheme | None:
     """The recipe that reproduces the mesh's normals (warned when none does), or None
     when the mesh has no normals (no NORMAL deltas then)."""
     mesh = prep.rig.mesh
     if mesh.normals is None or not mesh.triangles.size:
         return None
-    scheme = detect_normal_scheme(mesh.positions, mesh.triangles, mesh.normals)
+    if pending is not None:  # the same function on the same arrays: the same result
+        scheme = pending.result()
+    else:
+        scheme = detect_normal_scheme(mesh.positions, mesh.triangles, mesh.normals)
     if not scheme.reproduces:
         prep.warnings.append(
             f"the mesh's normals match no standard recipe (closest: {scheme.weighting}"
@@ -117,9 +143,7 @@ class _TargetBuilder:
         if scheme is None:
             return
         moved = (
-            np.stack(  # (M, S): the rows each stored (float32) target moves
-                [np.any(t.astype(np.float32) != 0, axis=1) for t in enc.targets]
-            )
+            np.stack([_moved(t) for t in enc.targets])  # (M, S)
             if len(enc.targets)
             else np.zeros((0, enc.support.size), dtype=bool)
         )
@@ -140,19 +164,32 @@ class _TargetBuilder:
 
     def __call__(self, m: int) -> dict[str, np.ndarray]:
         mesh, scheme = self.mesh, self.scheme
-        position = np.zeros((mesh.vertex_count, 3), dtype=np.float32)
-        position[self.enc.support] = self.enc.targets[m]
+        if self.enc.support.size == mesh.vertex_count:  # sorted and unique: every vertex
+            position = self.enc.targets[m].astype(np.float32)
+        else:
+            position = np.zeros((mesh.vertex_count, 3), dtype=np.float32)
+            position[self.enc.support] = self.enc.targets[m]
         attrs: dict[str, np.ndarray] = {"POSITION": position}
         if scheme is None:
             return attrs
         dn: np.ndarray
         if self.shared:
-            dn = np.zeros((mesh.vertex_count, 3), dtype=self.normal_dtype)
-            if self.region is not None:
-                dn[self.region.rows] = self.region.deltas(position, NORMAL_MIN_DELTA)
+            if self.region is not None and len(self.region.rows) == mesh.vertex_count:
+                dn = self.region.deltas(position, NORMAL_MIN_DELTA).astype(self.normal_dtype)
+            else:
+                dn = np.zeros((mesh.vertex_count, 3), dtype=self.normal_dtype)
+                if self.region is not None:
+                    dn[self.region.rows] = self.region.deltas(position, NORMAL_MIN_DELTA)
         else:
             dn = normal_deltas(mesh.positions, mesh.triangles, position, scheme, groups=self.groups)
         attrs["NORMAL"] = dn
         if mesh.tangents is not None and mesh.normals is not None:
             attrs["TANGENT"] = tangent_deltas(mesh.normals, mesh.tangents, dn)
         return attrs
+
+
+def _moved(t: np.ndarray) -> np.ndarray:
+    """(S,) bool: the rows of a (S, 3) target whose stored (float32) value is non-zero
+    (``np.any(t.astype(np.float32) != 0, axis=1)``, a column at a time)."""
+    f = t.astype(np.float32)
+    return (f[:, 0] != 0) | (f[:, 1] != 0) | (f[:, 2] != 0)
