@@ -96,7 +96,7 @@ _floats = st.sampled_from([0.0, -0.0, 1.0, -2.5, 1e-30, np.inf, -np.inf, 3.4e38]
 )
 @example(np.array([[-0.0, 0.0, -0.0]], dtype=np.float32))
 def test_encoder_zero_rows_and_extremes_are_the_axis_reductions(c: np.ndarray) -> None:
-    assert np.array_equal(encoding._nonzero_rows(c), np.any(c != 0, axis=1))
+    assert np.array_equal(encoding.nonzero_rows(c), np.any(c != 0, axis=1))
     for fn in (np.max, np.min):
         got = encoding._column_extreme(c, fn)
         want = fn(c, axis=0)

@@ -54,8 +54,14 @@ class Encoding:
 
 
 def support_of(correctives: np.ndarray) -> np.ndarray:
-    """Vertices (S,) moved by any example; correctives (N, V, 3)."""
-    return np.flatnonzero(np.any(correctives != 0.0, axis=(0, 2)))
+    """Vertices (S,) moved by any example; correctives (N, V, 3). One example at a time
+    (``np.any(c != 0, axis=(0, 2))`` made an (N, V, 3) bool temporary and reduced it
+    over a short axis: 5x slower at 500k x 33)."""
+    n, v = correctives.shape[0], correctives.shape[1]
+    flat = np.zeros(v * 3, dtype=bool)
+    for k in range(n):
+        flat |= np.not_equal(correctives[k], 0.0).reshape(-1)
+    return np.flatnonzero(flat[0::3] | flat[1::3] | flat[2::3])
 
 
 def empty_encoding(n_examples: int, n_frames: int) -> Encoding:

@@ -36,7 +36,7 @@ from psdbake.bake.normals import (
 from psdbake.bake.state import Prepared
 from psdbake.bake.threads import worker_count
 from psdbake.gltf.accessors import ARRAY_BUFFER
-from psdbake.gltf.encoding import Encoded, SparseMode, encode_accessor
+from psdbake.gltf.encoding import Encoded, SparseMode, encode_accessor, nonzero_rows
 
 #: normal deltas share one region when the targets' union of moved vertices is at most
 #: this many times the largest target's (else each target gets its own, smaller region)
@@ -189,7 +189,5 @@ class _TargetBuilder:
 
 
 def _moved(t: np.ndarray) -> np.ndarray:
-    """(S,) bool: the rows of a (S, 3) target whose stored (float32) value is non-zero
-    (``np.any(t.astype(np.float32) != 0, axis=1)``, a column at a time)."""
-    f = t.astype(np.float32)
-    return (f[:, 0] != 0) | (f[:, 1] != 0) | (f[:, 2] != 0)
+    """(S,) bool: the rows of a (S, 3) target whose stored (float32) value is non-zero."""
+    return nonzero_rows(t.astype(np.float32))

@@ -19,6 +19,7 @@ from psdbake.bake.report import BakeReport, ClipReport, ExampleReport
 from psdbake.bake.state import ClipFrames, Prepared
 from psdbake.bake.threads import worker_count
 from psdbake.errors import BakeFailed
+from psdbake.gltf.encoding import nonzero_rows
 
 #: driver weights outside [-WEIGHT_SLACK, 1 + WEIGHT_SLACK] are reported
 WEIGHT_SLACK = 0.5
@@ -98,18 +99,18 @@ def example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
         e = prep.examples[k]
         if e.corrective is None:  # released by the PSD bake: target k holds its rows
             touched = np.zeros(mesh.vertex_count, dtype=bool)
-            touched[enc.support] = np.any(enc.targets[k] != 0, axis=1)
+            touched[enc.support] = nonzero_rows(enc.targets[k])
             if e.sculpt is None:  # a morph-target example: its own pose is the reference
                 rows = enc.targets[k]
                 e = replace(e, corrective=on_support(mesh.vertex_count, enc.support, rows))
         else:
-            touched = np.any(e.corrective != 0, axis=1)
+            touched = nonzero_rows(e.corrective)
         delta = np.zeros((mesh.vertex_count, 3))
         moved = touched.copy()
         if enc.support.size:  # the delta is zero off the support
             part = np.tensordot(enc.example_weights[k + offset], stored, axes=1)
             delta[enc.support] = part
-            moved[enc.support] |= np.any(part != 0, axis=1)
+            moved[enc.support] |= nonzero_rows(part)
         inv = e.inversion
         distance = residual(prep.rig, e, delta, moved)
         if e.sculpt is not None:  # its last reader: drop its mapped pages again

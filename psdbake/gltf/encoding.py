@@ -218,7 +218,7 @@ def encode_accessor(
     shape, strides, nbytes = element_layout(accessor_type, component_type)
     components = stored.reshape(count, -1)  # storage order, for min/max and zero tests
 
-    nonzero = np.flatnonzero(_nonzero_rows(components))
+    nonzero = np.flatnonzero(nonzero_rows(components))
     dense_stride = nbytes if (target != ARRAY_BUFFER or nbytes % 4 == 0) else _align4(nbytes)
     index_type = _sparse_index_type(sparse, nonzero, nbytes, count * dense_stride)
     fields: dict = {"componentType": component_type}
@@ -308,19 +308,25 @@ def _check_add(
     return accessor_type
 
 
-def _nonzero_rows(components: np.ndarray) -> np.ndarray:
-    """(count,) bool: rows with any component != 0 (``np.any(c != 0, axis=1)``, one
-    column at a time: a reduction over 3 elements per row is ~4x slower)."""
+def nonzero_rows(components: np.ndarray) -> np.ndarray:
+    """(count,) bool: rows of (count, k) with any component != 0 (the values of
+    ``np.any(c != 0, axis=1)``, one column at a time: a reduction over 3 elements per
+    row is ~4x slower)."""
     rows = components[:, 0] != 0
     for j in range(1, components.shape[1]):
         rows |= components[:, j] != 0
     return rows
 
 
-def _column_extreme(components: np.ndarray, fn: Callable[[np.ndarray], Any]) -> np.ndarray:
-    """Per-column ``fn`` (np.max or np.min) of (count, k): the values of ``fn(c, axis=0)``
-    (an extreme is exact in any order), one column at a time (~10x faster for k = 3)."""
-    return np.array([fn(components[:, j]) for j in range(components.shape[1])], components.dtype)
+def _column_extreme(components: np.ndarray, fn: Callable[..., Any]) -> np.ndarray:
+    """``fn(components, axis=0)`` (np.max or np.min) of (count, k), one column at a time
+    (~10x faster for k = 3). An extreme is one number in any order except where it is a
+    zero (+0.0 and -0.0 compare equal, and which one a reduction keeps depends on its
+    order) or NaN (its payload): there the axis reduction itself decides."""
+    out = np.array([fn(components[:, j]) for j in range(components.shape[1])], components.dtype)
+    if out.dtype.kind == "f" and (np.any(out == 0) or np.any(np.isnan(out))):
+        return np.asarray(fn(components, axis=0))
+    return out
 
 
 def _sparse_index_type(
@@ -340,4 +346,11 @@ def _sparse_index_type(
     return index_type if sparse == "always" or sparse_bytes < dense_bytes else None
 
 
-__all__ = ["Encoded", "SparseMode", "add_accessor", "append_accessor", "encode_accessor"]
+__all__ = [
+    "Encoded",
+    "SparseMode",
+    "add_accessor",
+    "append_accessor",
+    "encode_accessor",
+    "nonzero_rows",
+]
