@@ -39,11 +39,11 @@ def candidate_errors(
     ``stored_unit`` (V, 3), over the vertices where both are non-zero (NaN, NaN where
     there is none), keyed by (weighting, weld)."""
     valid_stored = np.any(stored_unit != 0, axis=1)
-    stored = [np.ascontiguousarray(stored_unit[:, k]) for k in range(3)]
+    stored = [stored_unit[:, k] for k in range(3)]  # views: memory held beside the bake
     counts = np.bincount(groups, minlength=int(groups.max()) + 1 if len(groups) else 0)
     seam = np.zeros(len(p), dtype=bool)
     seam[counts[groups] > 1] = True  # vertices sharing their weld group
-    pos = [np.ascontiguousarray(p[:, k], dtype=np.float64) for k in range(3)]
+    pos = [p[:, k] for k in range(3)]
     rows = _Rows(tri, len(p))
     results: dict[tuple[Weighting, bool], tuple[float, float]] = {}
     for weighting in ORDER:
@@ -66,7 +66,8 @@ class _Rows:
     def __init__(self, tri: NDArray[np.int64], n: int) -> None:
         self.tri = tri
         ids = tri.reshape(-1)
-        self.order = np.argsort(ids, kind="stable")
+        order = np.argsort(ids, kind="stable")
+        self.order = order.astype(np.int32) if len(order) < 2**31 else order
         self.starts = np.concatenate([[0], np.cumsum(np.bincount(ids, minlength=n))])
         self.n = n
 
