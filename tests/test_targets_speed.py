@@ -11,13 +11,16 @@ they replaced (``np.array_equal`` / ``==`` on floats, not a tolerance).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from psdbake.bake import normal_area, normals
+from psdbake.bake import normal_area, normals, pipeline, targets
+from psdbake.bake.pipeline import bake_file
 from psdbake.gltf import encoding
 from tests import reference_normals
 from tests.test_bake_normals import MESHES
@@ -110,3 +113,41 @@ def test_encoder_extremes_keep_nan_and_integer_types() -> None:
     ints = np.array([[3, 65535], [0, 7]], dtype=np.uint16)
     assert encoding._column_extreme(ints, np.min).tolist() == [0, 7]
     assert encoding._column_extreme(ints, np.min).dtype == np.uint16
+
+
+@pytest.fixture(scope="module")
+def chain2(tmp_path_factory) -> dict[str, Path]:
+    """The two-primitive chain tube (issue 11's rig, small): 8 examples, 2 s clips."""
+    from fixtures.chain import ChainCase, write_case
+
+    folder = tmp_path_factory.mktemp("chain2f")
+    return write_case(folder, ChainCase(vertices=10_050, primitives=2, examples=8, clip_seconds=2))
+
+
+def _report(report) -> dict:
+    data = report.to_json()
+    data.pop("output", None)  # the path written
+    data.get("totals", {}).pop("seconds", None)
+    return data
+
+
+@pytest.mark.parametrize("method", ["psd", "wpsd"])
+def test_detection_beside_the_bake_gives_the_inline_bytes(method, chain2, tmp_path, monkeypatch):
+    """The scheme detected on its own thread from the start of the bake (2 and 3 workers)
+    writes the bytes and the report of the detection run inline in the targets stage."""
+    futures = []
+
+    def record(prep):
+        futures.append(targets.detect_soon(prep))
+        return futures[-1]
+
+    monkeypatch.setenv("PSDBAKE_THREADS", "1")
+    inline = bake_file(chain2["glb"], chain2[method], tmp_path / "inline.glb")
+    monkeypatch.setattr(pipeline, "detect_soon", record)
+    for threads in ("2", "3"):
+        monkeypatch.setenv("PSDBAKE_THREADS", threads)
+        out = tmp_path / f"beside_{threads}.glb"
+        beside = bake_file(chain2["glb"], chain2[method], out)
+        assert futures[-1] is not None  # detected on its own thread
+        assert out.read_bytes() == (tmp_path / "inline.glb").read_bytes()
+        assert _report(beside) == _report(inline)

@@ -22,8 +22,9 @@ from psdbake.bake.threads import ThreadBuffers
 
 Columns = list[np.ndarray]  # three (n,) float64 arrays: x, y, z
 
-#: faces per block of :meth:`Region.contributions` (its temporaries: ~30 x 128 KB)
-FACE_BLOCK = 16384
+#: faces per block of :meth:`Region.contributions` (its temporaries: ~30 x 256 KB; on two
+#: threads 32768 measured best of 2048-131072: smaller blocks pay the GIL per call)
+FACE_BLOCK = 32768
 
 
 class _Scatter:
