@@ -66,7 +66,7 @@ def _encode(data: np.ndarray, component_type: int, normalized: bool) -> np.ndarr
         if not (np.issubdtype(data.dtype, np.floating) or np.issubdtype(data.dtype, np.integer)):
             raise ValueError(f"FLOAT accessor needs a real array, got {data.dtype}")
         with np.errstate(over="ignore"):  # overflow becomes inf, reported just below
-            out = data.astype(dtype)
+            out = data.astype(dtype, copy=False)  # read only: the bytes are copied out
         if not np.all(np.isfinite(out)):
             raise ValueError("FLOAT accessor data has NaN or values beyond float32 range")
         return out
