@@ -151,3 +151,33 @@ def test_detection_beside_the_bake_gives_the_inline_bytes(method, chain2, tmp_pa
         assert futures[-1] is not None  # detected on its own thread
         assert out.read_bytes() == (tmp_path / "inline.glb").read_bytes()
         assert _report(beside) == _report(inline)
+
+
+@settings(max_examples=100)
+@given(
+    hnp.arrays(
+        np.int64,
+        st.tuples(st.integers(0, 30), st.sampled_from([1, 3])),
+        elements=st.integers(0, 50),
+    )
+)
+def test_compact_is_unique_with_inverse(f: np.ndarray) -> None:
+    values, inverse = normal_area.compact(f)
+    want_values, want_inverse = np.unique(f, return_inverse=True)
+    assert np.array_equal(values, want_values) and values.dtype == want_values.dtype
+    assert inverse.shape == f.shape and np.array_equal(
+        inverse.reshape(-1), want_inverse.reshape(-1)
+    )
+
+
+def test_moved_vertices_in_no_face_give_no_region() -> None:
+    pos, faces = MESHES["cylinder"](seam=True)
+    pos = np.concatenate([pos, [[9.0, 9.0, 9.0]]])  # a vertex in no face
+    moved = np.zeros(len(pos), dtype=bool)
+    moved[-1] = True
+    scheme = normals.NormalScheme("angle", True, 0.0, 0.0, True)
+    d = np.zeros_like(pos)
+    d[-1] = 0.5
+    assert np.array_equal(normals.normal_deltas(pos, faces, d, scheme), np.zeros_like(pos))
+    region = normals.shared_region(pos, faces, moved, scheme, None)
+    assert region is None or len(region.rows) == 0

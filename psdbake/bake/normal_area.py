@@ -146,6 +146,19 @@ class Region:
         return delta
 
 
+def compact(f: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``np.unique(f, return_inverse=True)`` of non-negative ints (the inverse shaped
+    like ``f``), by marking the span of ``f``: no sort (O(len(f) + span))."""
+    if not f.size:
+        return np.zeros(0, dtype=f.dtype), np.zeros(f.shape, dtype=np.int64)
+    lo = int(f.min())
+    mark = np.zeros(int(f.max()) - lo + 1, dtype=bool)
+    mark[f - lo] = True
+    faces = np.flatnonzero(mark)
+    rank = np.cumsum(mark) - 1
+    return faces + lo, rank[f - lo]
+
+
 def _is_identity(index: np.ndarray, n: int) -> bool:
     """``index`` is 0, 1, ..., n - 1 (then gathering with it is a copy)."""
     return (

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from psdbake.bake.normal_area import Columns, _cross, _dot, face_terms
+from psdbake.bake.normal_area import Columns, _cross, _dot, compact, face_terms
 from psdbake.bake.normals import NormalScheme, Weighting, shared_region
 
 #: the weightings in the order they are computed
@@ -84,7 +84,7 @@ class _Rows:
             if a == b:
                 continue
             corners = self.order[a:b]
-            faces, local = _compact(corners // 3)
+            faces, local = compact(corners // 3)
             cols = local if weighting != "angle" else (corners % 3) * len(faces) + local
             width = len(faces) * (3 if weighting == "angle" else 1)
             terms = [np.empty(width) for _ in range(3)]
@@ -98,16 +98,6 @@ class _Rows:
             for o, x in zip(out, sums, strict=True):
                 np.divide(x, length, out=o[v0:v1], where=ok)
         return out
-
-
-def _compact(f: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """``np.unique(f, return_inverse=True)`` by marking the span of ``f`` (no sort)."""
-    lo = int(f.min())
-    mark = np.zeros(int(f.max()) - lo + 1, dtype=bool)
-    mark[f - lo] = True
-    faces = np.flatnonzero(mark)
-    rank = np.cumsum(mark) - 1
-    return faces + lo, rank[f - lo]
 
 
 def _weld_seams(

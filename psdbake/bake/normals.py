@@ -24,7 +24,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from psdbake.bake.normal_area import Region, _Scatter
+from psdbake.bake.normal_area import Region, _Scatter, compact
 
 Weighting = Literal["area", "angle", "uniform"]
 
@@ -283,9 +283,8 @@ def shared_region(
         touched = g_touched[group]
     sub = tri[touched[tri].any(axis=1)]
     # Compact the region: its vertices (local positions) and its normal ids (groups).
-    verts, corner_verts = np.unique(sub, return_inverse=True)
-    corner_verts = corner_verts.reshape(sub.shape)
-    local_ids, local = np.unique(group[sub], return_inverse=True)
+    verts, corner_verts = compact(sub)
+    local_ids, local = compact(group[sub])
     scatter = _Scatter(local.reshape(sub.shape), len(local_ids), scheme.weighting)
     base = p[verts]
     rows = np.flatnonzero(touched)
