@@ -8,6 +8,7 @@ A bake that misses the tolerance it was given fails (exit 1) after its report is
 
 from __future__ import annotations
 
+import threading
 from dataclasses import replace
 
 import numpy as np
@@ -94,6 +95,9 @@ def example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
     mesh = prep.rig.mesh
     stored = enc.targets.astype(np.float32).astype(np.float64)
     offset = 0 if prep.solver.rest_index is None else 1
+    # one (V, 3) delta per thread: off the support it stays zero, the support rows are
+    # written for every example (a fresh array each time was 12 MB of page faults at 500k)
+    local = threading.local()
 
     def one(k: int) -> ExampleReport:
         e = prep.examples[k]
@@ -105,7 +109,9 @@ def example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
                 e = replace(e, corrective=on_support(mesh.vertex_count, enc.support, rows))
         else:
             touched = nonzero_rows(e.corrective)
-        delta = np.zeros((mesh.vertex_count, 3))
+        delta = getattr(local, "delta", None)
+        if delta is None:
+            delta = local.delta = np.zeros((mesh.vertex_count, 3))
         moved = touched.copy()
         if enc.support.size:  # the delta is zero off the support
             part = np.tensordot(enc.example_weights[k + offset], stored, axes=1)
