@@ -97,7 +97,7 @@ def _elbow_with_tangents(folder: Path) -> tuple[Path, Path]:
     return src, spec
 
 
-def _reference_targets(prep, enc, names, *, sparse="auto", scheme=None) -> int:
+def _reference_targets(prep, enc, names, *, sparse="auto", pending=None) -> int:
     mesh = prep.rig.mesh
     data = reference_targets.target_data(prep, enc, names)
     return reference_targets.add_targets(

@@ -146,7 +146,7 @@ class Region:
         return delta
 
 
-def compact(f: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def compact(f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``np.unique(f, return_inverse=True)`` of non-negative ints (the inverse shaped
     like ``f``), by marking the span of ``f``: no sort (O(len(f) + span))."""
     if not f.size:
@@ -189,11 +189,12 @@ def face_terms(p: Columns, corners: Columns, weighting: str, s: int, e: int, out
     unit = [np.divide(c, length, out=np.zeros_like(c), where=ok) for c in cross]
     e3 = [x - y for x, y in zip(p2, p1, strict=True)]
     dots = (_einsum_dot(e1, e2), -_einsum_dot(e1, e3), _einsum_dot(e2, e3))
-    n = len(out[0]) // 3
-    for c, d in enumerate(dots):
+    width = len(out[0]) // 3
+    for corner, d in enumerate(dots):
         angle = np.arctan2(length, d)  # angle_c = atan2(2 area, the corner's edge dot)
+        at = corner * width
         for o, u in zip(out, unit, strict=True):
-            np.multiply(u, angle, out=o[c * n + s : c * n + e])
+            np.multiply(u, angle, out=o[at + s : at + e])
 
 
 def _cross(a: Columns, b: Columns, out: Columns | None = None) -> Columns:

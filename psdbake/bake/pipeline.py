@@ -331,7 +331,7 @@ def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
         examples_report = example_reports(prep, enc)
     bytes_before = sum(len(b) for b in prep.doc.buffers)
     with timer("targets"):
-        first = write_targets(prep, enc, names, sparse=spec.output.sparse, scheme=scheme)
+        first = write_targets(prep, enc, names, sparse=spec.output.sparse, pending=scheme)
         created = write.extend_target_lists(
             prep.doc, mesh.index, mesh.nodes, mesh.target_names, names
         )

@@ -66,14 +66,14 @@ def write_targets(
     names: list[str],
     *,
     sparse: SparseMode = "auto",
-    scheme: Future[NormalScheme] | None = None,
+    pending: Future[NormalScheme] | None = None,
 ) -> int:
     """Append the new targets (POSITION deltas with min/max; NORMAL/TANGENT deltas
     recomputed like the mesh's, where a primitive has them) to every primitive of the
-    mesh; returns the first new target index. ``scheme``: the detection started by
+    mesh; returns the first new target index. ``pending``: the detection started by
     :func:`detect_soon` (else it runs here)."""
     mesh = prep.rig.mesh
-    scheme = _normal_scheme(prep, scheme)
+    scheme = _normal_scheme(prep, pending)
     build = _TargetBuilder(prep, enc, scheme)
     prims = prep.doc.json["meshes"][mesh.index]["primitives"]
     have = [set(prim["attributes"]) for prim in prims]
