@@ -1,18 +1,20 @@
 """The normal-scheme detection's passes (:func:`psdbake.bake.normals.detect_normal_scheme`):
 every recipe of ``CANDIDATES`` against the stored normals, with the welded recipes
-computed only where welding changes anything.
+computed only where welding changes anything, a block of vertices at a time.
 
 Why that gives the bits of computing each welded recipe over the whole mesh: a welded
 normal sums the contributions of every corner of its weld group, in increasing corner
 order (the sparse incidence's row order). For a vertex alone in its group that is its own
 corners in the same order, so its welded normal *is* its unwelded one, bit for bit. Only
 the vertices of groups with several members (the seams) get their own sums, over just the
-faces touching them, with the contributions already computed for the unwelded recipe and
-the faces kept in their mesh order (so each row adds the same terms in the same order).
-The comparison with the stored normals then runs on the whole (V, 3) array as before, so
-every (max, mean) pair is the one the whole-mesh computation gives. Cost: three recipes'
-passes over the mesh instead of six (the 500k tube, one thread, one run: 0.86 s against
-3.2 s for the whole-mesh reference of ``tests/reference_normals.py``).
+faces touching them, kept in their mesh order (so each row adds the same terms in the
+same order). Every step is row by row (a vertex's sums, its normalisation, its angle to
+its stored normal, in the operation order of the (V, 3) code), so blocks of vertices give
+the whole array's angles; their max and mean are taken over the whole concatenated array,
+so every (max, mean) pair is the one the whole-mesh computation gives. Cost: three
+recipes' passes over the mesh instead of six (the 500k tube, one thread: 0.73-0.98 s
+against 1.5-1.9 s before, and 2.9-3.5 s for the row-layout reference of
+``tests/reference_normals.py``), and a few MB per block beside the whole-mesh arrays.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from psdbake.bake.normal_area import Columns, _cross, _dot, compact, face_terms
-from psdbake.bake.normals import NormalScheme, Weighting, shared_region
+from psdbake.bake.normals import NormalScheme, Weighting, _normalize, shared_region
 
 #: the weightings in the order they are computed
 ORDER: tuple[Weighting, ...] = ("area", "uniform", "angle")
@@ -32,29 +34,40 @@ VERTEX_BLOCK = 32768
 def candidate_errors(
     p: NDArray[np.float64],
     tri: NDArray[np.int64],
-    stored_unit: NDArray[np.float64],
+    stored: NDArray[np.float64],
     groups: NDArray[np.int64],
 ) -> dict[tuple[Weighting, bool], tuple[float, float]]:
-    """(max, mean) angle in degrees between every candidate's normals and the unit
-    ``stored_unit`` (V, 3), over the vertices where both are non-zero (NaN, NaN where
-    there is none), keyed by (weighting, weld)."""
-    valid_stored = np.any(stored_unit != 0, axis=1)
-    stored = [stored_unit[:, k] for k in range(3)]  # views: memory held beside the bake
+    """(max, mean) angle in degrees between every candidate's normals and the ``stored``
+    ones (V, 3; normalised here, a block at a time), over the vertices where both are
+    non-zero (NaN, NaN where there is none), keyed by (weighting, weld)."""
     counts = np.bincount(groups, minlength=int(groups.max()) + 1 if len(groups) else 0)
-    seam = np.zeros(len(p), dtype=bool)
-    seam[counts[groups] > 1] = True  # vertices sharing their weld group
-    pos = [p[:, k] for k in range(3)]
+    seam = np.flatnonzero(counts[groups] > 1)  # vertices sharing their weld group
+    pos = [p[:, k] for k in range(3)]  # views: memory held beside the bake
     rows = _Rows(tri, len(p))
     results: dict[tuple[Weighting, bool], tuple[float, float]] = {}
     for weighting in ORDER:
-        alone = rows.unit_normals(pos, weighting)
-        results[(weighting, False)] = _errors(alone, stored, valid_stored)
-        if seam.any():  # the unwelded normals are the welded ones off the seams
-            _weld_seams(alone, p, tri, groups, seam, weighting)
-            results[(weighting, True)] = _errors(alone, stored, valid_stored)
-        else:  # no two vertices share a position: welding is the identity
-            results[(weighting, True)] = results[(weighting, False)]
-        del alone
+        welded = _seam_normals(p, tri, groups, seam, weighting) if len(seam) else None
+        alone: list[np.ndarray] = []
+        weld: list[np.ndarray] = []
+        for v0 in range(0, len(p), VERTEX_BLOCK):
+            v1 = min(v0 + VERTEX_BLOCK, len(p))
+            n = rows.unit_normals(pos, weighting, v0, v1)
+            unit = _normalize(stored[v0:v1])
+            target = ([unit[:, k] for k in range(3)], np.any(unit != 0, axis=1))
+            alone.append(_angles(n, *target))
+            if welded is None:
+                continue
+            lo, hi = np.searchsorted(seam, [v0, v1])
+            if lo == hi:  # no seam here: the welded normals are these
+                weld.append(alone[-1])
+                continue
+            for x, w in zip(n, welded, strict=True):
+                x[seam[lo:hi] - v0] = w[lo:hi]
+            weld.append(_angles(n, *target))
+        results[(weighting, False)] = _summary(alone)
+        results[(weighting, True)] = (
+            results[(weighting, False)] if welded is None else _summary(weld)
+        )
     return results
 
 
@@ -71,76 +84,70 @@ class _Rows:
         self.starts = np.concatenate([[0], np.cumsum(np.bincount(ids, minlength=n))])
         self.n = n
 
-    def unit_normals(self, pos: Columns, weighting: str) -> Columns:
-        """The unwelded unit normal of every vertex, per axis, a block of vertices at a
-        time: the block's faces' contributions, summed per vertex over its corners in
-        order (a CSR product of the block's rows, the whole incidence's row terms)."""
+    def unit_normals(self, pos: Columns, weighting: str, v0: int, v1: int) -> Columns:
+        """The unwelded unit normals of vertices v0:v1, per axis: their faces'
+        contributions, summed per vertex over its corners in order (a CSR product of
+        those rows of the whole incidence, so the same terms in the same order)."""
         import scipy.sparse
 
-        out = [np.zeros(self.n) for _ in range(3)]
-        for v0 in range(0, self.n, VERTEX_BLOCK):
-            v1 = min(v0 + VERTEX_BLOCK, self.n)
-            a, b = int(self.starts[v0]), int(self.starts[v1])
-            if a == b:
-                continue
-            corners = self.order[a:b]
-            faces, local = compact(corners // 3)
-            cols = local if weighting != "angle" else (corners % 3) * len(faces) + local
-            width = len(faces) * (3 if weighting == "angle" else 1)
-            terms = [np.empty(width) for _ in range(3)]
-            face_terms(pos, [self.tri[faces, c] for c in range(3)], weighting, 0, len(faces), terms)
-            block = scipy.sparse.csr_matrix(
-                (np.ones(b - a), cols, self.starts[v0 : v1 + 1] - a), shape=(v1 - v0, width)
-            )
-            sums = [np.asarray(block @ t, dtype=np.float64) for t in terms]
-            length = np.sqrt(_dot(sums, sums))
-            ok = length > 0
-            for o, x in zip(out, sums, strict=True):
-                np.divide(x, length, out=o[v0:v1], where=ok)
+        out = [np.zeros(v1 - v0) for _ in range(3)]
+        a, b = int(self.starts[v0]), int(self.starts[v1])
+        if a == b:
+            return out
+        corners = self.order[a:b]
+        faces, local = compact(corners // 3)
+        cols = local if weighting != "angle" else (corners % 3) * len(faces) + local
+        width = len(faces) * (3 if weighting == "angle" else 1)
+        terms = [np.empty(width) for _ in range(3)]
+        face_terms(pos, [self.tri[faces, c] for c in range(3)], weighting, 0, len(faces), terms)
+        block = scipy.sparse.csr_matrix(
+            (np.ones(b - a), cols, self.starts[v0 : v1 + 1] - a), shape=(v1 - v0, width)
+        )
+        sums = [np.asarray(block @ t, dtype=np.float64) for t in terms]
+        length = np.sqrt(_dot(sums, sums))
+        ok = length > 0
+        for o, x in zip(out, sums, strict=True):
+            np.divide(x, length, out=o, where=ok)
         return out
 
 
-def _weld_seams(
-    normals: Columns,
+def _seam_normals(
     p: NDArray[np.float64],
     tri: NDArray[np.int64],
     groups: NDArray[np.int64],
-    seam: NDArray[np.bool_],
+    seam: NDArray[np.int64],
     weighting: Weighting,
-) -> None:
-    """Overwrite the ``seam`` rows of the unwelded ``normals`` with their welded ones: the
-    normals' region of the seam vertices (every face touching a group member, in mesh
-    order, summed per group), whose base normals are the whole mesh's welded ones there."""
-    region = shared_region(p, tri, seam, NormalScheme(weighting, True, 0, 0, True), groups)
-    rows = np.flatnonzero(seam)
-    if region is None:
-        welded = [np.zeros(len(rows)) for _ in range(3)]
-    else:  # a seam vertex in no face (and no member in one) is outside the region
-        at = np.minimum(np.searchsorted(region.rows, rows), len(region.rows) - 1)
-        found = region.rows[at] == rows
-        before = [x[region.region.at] for x in region.region.before]
-        welded = [np.where(found, x[at], 0.0) for x in before]
-    for x, w in zip(normals, welded, strict=True):
-        x[rows] = w
+) -> Columns:
+    """The welded unit normals of the ``seam`` vertices (sorted), per axis: the normals'
+    region of those vertices (every face touching a group member, in mesh order, summed
+    per group), whose base normals are the whole mesh's welded ones there."""
+    moved = np.zeros(len(p), dtype=bool)
+    moved[seam] = True
+    region = shared_region(p, tri, moved, NormalScheme(weighting, True, 0, 0, True), groups)
+    if region is None or not len(region.rows):
+        return [np.zeros(len(seam)) for _ in range(3)]
+    # a seam vertex in no face (and no member in one) is outside the region: no normal
+    at = np.minimum(np.searchsorted(region.rows, seam), len(region.rows) - 1)
+    found = region.rows[at] == seam
+    before = [x[region.region.at] for x in region.region.before]
+    return [np.where(found, x[at], 0.0) for x in before]
 
 
-def _errors(n: Columns, stored: Columns, valid_stored: NDArray[np.bool_]) -> tuple[float, float]:
-    """(max, mean) of atan2(|a x b|, a . b) in degrees over the rows where both are set.
+def _angles(n: Columns, stored: Columns, valid_stored: NDArray[np.bool_]) -> np.ndarray:
+    """atan2(|a x b|, a . b) in degrees over the rows where both are set, per axis in the
+    operation order of the (V, 3) form it replaced (``np.linalg.norm(c, axis=1)`` and
+    ``np.sum(a * b, axis=1)`` add x, y, then z: :func:`psdbake.bake.normal_area._dot`),
+    so the angles are its bits (``tests/test_targets_speed.py``)."""
+    valid = ((n[0] != 0) | (n[1] != 0) | (n[2] != 0)) & valid_stored
+    a = [x[valid] for x in n]
+    b = [x[valid] for x in stored]
+    cross = _cross(a, b)
+    return np.degrees(np.arctan2(np.sqrt(_dot(cross, cross)), _dot(a, b)))
 
-    Per axis (``n`` and ``stored`` as columns), in the operation order of the (V, 3) form
-    it replaced (``np.linalg.norm(c, axis=1)`` and ``np.sum(a * b, axis=1)`` add x, y,
-    then z: :func:`psdbake.bake.normal_area._dot`), so the angles are its bits and so
-    their max and mean (``tests/test_targets_speed.py``)."""
-    parts = []
-    for v0 in range(0, len(valid_stored), VERTEX_BLOCK):  # a few MB of temporaries
-        rows = slice(v0, v0 + VERTEX_BLOCK)
-        nb = [x[rows] for x in n]
-        valid = ((nb[0] != 0) | (nb[1] != 0) | (nb[2] != 0)) & valid_stored[rows]
-        a = [x[valid] for x in nb]
-        b = [x[rows][valid] for x in stored]
-        cross = _cross(a, b)
-        parts.append(np.degrees(np.arctan2(np.sqrt(_dot(cross, cross)), _dot(a, b))))
+
+def _summary(parts: list[np.ndarray]) -> tuple[float, float]:
+    """(max, mean) over the blocks' angles joined in vertex order: the whole array's."""
     ang = np.concatenate(parts) if parts else np.zeros(0)
     if not len(ang):
         return (float("nan"), float("nan"))
-    return (float(ang.max()), float(ang.mean()))  # over the whole array: its bits
+    return (float(ang.max()), float(ang.mean()))

@@ -156,7 +156,7 @@ def detect_normal_scheme(
         raise ValueError(f"normals must be finite with shape {p.shape}, got {stored.shape}")
     from psdbake.bake.normal_scheme import candidate_errors  # here: it imports this module
 
-    results = candidate_errors(p, tri, _normalize(stored), weld_groups(p))
+    results = candidate_errors(p, tri, stored, weld_groups(p))
     results = {c: results[c] for c in CANDIDATES}  # in preference order
     means = np.array([results[c][1] for c in CANDIDATES])
     if np.all(np.isnan(means)):
