@@ -24,7 +24,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from psdbake.bake.normal_area import Region, _Scatter
+from psdbake.bake.normal_area import Region, _Scatter, compact
 
 Weighting = Literal["area", "angle", "uniform"]
 
@@ -32,7 +32,6 @@ Weighting = Literal["area", "angle", "uniform"]
 #: well (a regular grid gives the same normals under every weighting), the first one wins:
 #: area weighting is what three.js ``computeVertexNormals`` and most generators produce, and
 #: not welding is the cheaper and more common default.
-_WEIGHTINGS = ("area", "uniform", "angle")  # area and uniform share per-face scatters
 CANDIDATES: tuple[tuple[Weighting, bool], ...] = (
     ("area", False),
     ("angle", False),
@@ -155,35 +154,9 @@ def detect_normal_scheme(
     _check_triangles(tri, len(p))
     if stored.shape != p.shape or not np.all(np.isfinite(stored)):
         raise ValueError(f"normals must be finite with shape {p.shape}, got {stored.shape}")
-    stored_unit = _normalize(stored)
-    groups = weld_groups(p)
+    from psdbake.bake.normal_scheme import candidate_errors  # here: it imports this module
 
-    results: dict[tuple[Weighting, bool], tuple[float, float]] = {}
-    valid_stored = np.any(stored_unit != 0, axis=1)
-    vertex_ids = np.arange(len(p), dtype=np.int64)
-    n_groups = int(groups.max()) + 1 if len(groups) else 0
-    scatters: dict[tuple[bool, bool], _Scatter] = {}
-    contrib: dict[str, list[NDArray[np.float64]]] = {}
-    # One weighting at a time (contributions kept for both welds, then dropped): each
-    # candidate is computed alone, so the order changes no number, only memory held
-    for weighting, weld in sorted(CANDIDATES, key=lambda c: _WEIGHTINGS.index(c[0])):
-        ids = groups if weld else vertex_ids
-        key = (weighting != "angle", weld)
-        if key not in scatters:
-            scatters = {k: v for k, v in scatters.items() if k[0] == key[0]}
-            scatters[key] = _Scatter(ids[tri], n_groups if weld else len(p), weighting)
-        region = Region(p, tri, scatters[key], ids, weighting)
-        if weighting not in contrib:
-            contrib = {weighting: region.contributions(region.base)}
-        n = np.stack(region.unit_sums(contrib[weighting]), axis=1)[ids]
-        valid = np.any(n != 0, axis=1) & valid_stored
-        if not valid.any():
-            results[(weighting, weld)] = (float("nan"), float("nan"))
-            continue
-        a, b = n[valid], stored_unit[valid]
-        ang = np.degrees(np.arctan2(np.linalg.norm(_cross(a, b), axis=1), np.sum(a * b, axis=1)))
-        results[(weighting, weld)] = (float(ang.max()), float(ang.mean()))
-
+    results = candidate_errors(p, tri, stored, weld_groups(p))
     results = {c: results[c] for c in CANDIDATES}  # in preference order
     means = np.array([results[c][1] for c in CANDIDATES])
     if np.all(np.isnan(means)):
@@ -283,7 +256,8 @@ class SharedRegion:
 
     def deltas(self, d: NDArray[np.floating], min_delta: float) -> NDArray[np.float64]:
         """(len(rows), 3) normal deltas of one target's (V, 3) position deltas ``d``."""
-        return self.region.deltas(d[self.verts], min_delta)
+        whole = len(self.verts) == len(d) and self.verts[-1] == len(d) - 1  # sorted, unique
+        return self.region.deltas(d if whole else d[self.verts], min_delta)
 
 
 def shared_region(
@@ -309,9 +283,8 @@ def shared_region(
         touched = g_touched[group]
     sub = tri[touched[tri].any(axis=1)]
     # Compact the region: its vertices (local positions) and its normal ids (groups).
-    verts, corner_verts = np.unique(sub, return_inverse=True)
-    corner_verts = corner_verts.reshape(sub.shape)
-    local_ids, local = np.unique(group[sub], return_inverse=True)
+    verts, corner_verts = compact(sub)
+    local_ids, local = compact(group[sub])
     scatter = _Scatter(local.reshape(sub.shape), len(local_ids), scheme.weighting)
     base = p[verts]
     rows = np.flatnonzero(touched)

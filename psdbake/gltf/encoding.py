@@ -9,8 +9,9 @@ target deltas touch a region of a mesh, so they are usually smaller sparse.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -65,7 +66,7 @@ def _encode(data: np.ndarray, component_type: int, normalized: bool) -> np.ndarr
         if not (np.issubdtype(data.dtype, np.floating) or np.issubdtype(data.dtype, np.integer)):
             raise ValueError(f"FLOAT accessor needs a real array, got {data.dtype}")
         with np.errstate(over="ignore"):  # overflow becomes inf, reported just below
-            out = data.astype(dtype)
+            out = data.astype(dtype, copy=False)  # read only: the bytes are copied out
         if not np.all(np.isfinite(out)):
             raise ValueError("FLOAT accessor data has NaN or values beyond float32 range")
         return out
@@ -217,7 +218,7 @@ def encode_accessor(
     shape, strides, nbytes = element_layout(accessor_type, component_type)
     components = stored.reshape(count, -1)  # storage order, for min/max and zero tests
 
-    nonzero = np.flatnonzero(np.any(components != 0, axis=1))
+    nonzero = np.flatnonzero(nonzero_rows(components))
     dense_stride = nbytes if (target != ARRAY_BUFFER or nbytes % 4 == 0) else _align4(nbytes)
     index_type = _sparse_index_type(sparse, nonzero, nbytes, count * dense_stride)
     fields: dict = {"componentType": component_type}
@@ -227,8 +228,8 @@ def encode_accessor(
     fields["type"] = accessor_type
     if min_max:
         # tolist() turns float32 into the exactly equal Python float, as the spec asks.
-        fields["max"] = components.max(axis=0).tolist()
-        fields["min"] = components.min(axis=0).tolist()
+        fields["max"] = _column_extreme(components, np.max).tolist()
+        fields["min"] = _column_extreme(components, np.min).tolist()
     if index_type is not None and len(nonzero):
         indices = nonzero.astype(COMPONENT_DTYPES[index_type]).tobytes()
         values = _pack(stored[nonzero], shape, strides, nbytes, nbytes)
@@ -307,6 +308,27 @@ def _check_add(
     return accessor_type
 
 
+def nonzero_rows(components: np.ndarray) -> np.ndarray:
+    """(count,) bool: rows of (count, k) with any component != 0 (the values of
+    ``np.any(c != 0, axis=1)``, one column at a time: a reduction over 3 elements per
+    row is ~4x slower)."""
+    rows = components[:, 0] != 0
+    for j in range(1, components.shape[1]):
+        rows |= components[:, j] != 0
+    return rows
+
+
+def _column_extreme(components: np.ndarray, fn: Callable[..., Any]) -> np.ndarray:
+    """``fn(components, axis=0)`` (np.max or np.min) of (count, k), one column at a time
+    (~10x faster for k = 3). An extreme is one number in any order except where it is a
+    zero (+0.0 and -0.0 compare equal, and which one a reduction keeps depends on its
+    order) or NaN (its payload): there the axis reduction itself decides."""
+    out = np.array([fn(components[:, j]) for j in range(components.shape[1])], components.dtype)
+    if out.dtype.kind == "f" and (np.any(out == 0) or np.any(np.isnan(out))):
+        return np.asarray(fn(components, axis=0))
+    return out
+
+
 def _sparse_index_type(
     sparse: str, nonzero: np.ndarray, nbytes: int, dense_bytes: int
 ) -> int | None:
@@ -324,4 +346,11 @@ def _sparse_index_type(
     return index_type if sparse == "always" or sparse_bytes < dense_bytes else None
 
 
-__all__ = ["Encoded", "SparseMode", "add_accessor", "append_accessor", "encode_accessor"]
+__all__ = [
+    "Encoded",
+    "SparseMode",
+    "add_accessor",
+    "append_accessor",
+    "encode_accessor",
+    "nonzero_rows",
+]
