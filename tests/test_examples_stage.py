@@ -143,3 +143,53 @@ def test_examples_read_on_threads_keep_the_serial_errors_and_notes(
         np.save(folder / "sculpts" / f"{name}.npy", s)
     with pytest.raises(PsdbakeError, match=r"ex_01\.npy.*NaN"):
         check_file(glb, spec)
+
+
+def test_the_seam_caches_take_concurrent_misses() -> None:
+    """The examples stage reads sculpts on worker threads, which all miss the per-mesh
+    caches at once (diagonal, seam rows, welded positions) while dead entries of an earlier
+    mesh wait to be swept: no error, and one value per mesh and kind. (Before the cache
+    had a lock this raised KeyError or "dictionary changed size" within a few trials.)"""
+    import gc
+    import sys
+    import threading
+
+    class Mesh:
+        pass
+
+    class Rig:
+        def __init__(self) -> None:
+            self.mesh = Mesh()
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    errors: list[BaseException] = []
+    values: list[tuple] = []
+    try:
+        for _ in range(200):
+            dead = [Rig() for _ in range(20)]
+            for r in dead:
+                sculpt_seams._cached(r, "diagonal", lambda: (np.zeros(1), np.zeros(0)))
+            del dead, r
+            gc.collect()
+            rig = Rig()
+            start = threading.Barrier(4)
+
+            def one(kind: str, rig: Rig = rig, start: threading.Barrier = start) -> None:
+                start.wait()
+                try:
+                    values.append((kind, sculpt_seams._cached(rig, kind, lambda: (np.zeros(1),))))
+                except Exception as error:  # the test's subject: any error at all
+                    errors.append(error)
+
+            kinds = ("diagonal", "seam_rows", "positions", "diagonal")
+            threads = [threading.Thread(target=one, args=(k,)) for k in kinds]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+            assert not errors, errors[:3]
+            same = [v for k, v in values[-4:] if k == "diagonal"]
+            assert same[0] is same[1]  # both threads got the one cached value
+    finally:
+        sys.setswitchinterval(interval)

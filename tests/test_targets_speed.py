@@ -11,6 +11,8 @@ they replaced (``np.array_equal`` / ``==`` on floats, not a tolerance).
 
 from __future__ import annotations
 
+import contextlib
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +21,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from psdbake.bake import normal_area, normals, pipeline, targets
+from psdbake.bake import normal_area, normal_scheme, normals, pipeline, targets
 from psdbake.bake.pipeline import bake_file
 from psdbake.gltf import encoding
 from tests import reference_normals
@@ -55,6 +57,20 @@ def test_detection_gives_the_whole_mesh_candidate_errors(mesh, weighting, weld, 
     got = normals.detect_normal_scheme(pos, faces, stored)
     want = reference_normals.candidate_errors(pos, faces, stored)
     assert _candidates_equal(got.candidates, want)
+
+
+@pytest.mark.parametrize("block", [1, 7, 64])
+@pytest.mark.parametrize("mesh", MESHES)
+def test_detection_in_vertex_blocks_gives_the_whole_mesh_errors(mesh, block, monkeypatch):
+    """Seams that straddle vertex blocks, blocks with no seam vertex, and a block of one
+    vertex: the same candidates as the whole-mesh reference (the bake's meshes above
+    32768 vertices take this path; the fixtures here are smaller than one block)."""
+    pos, faces = _with_isolated_seam(*MESHES[mesh](seam=True))
+    stored = naive_normals(pos, faces, "angle", True).astype(np.float32)
+    stored[-3:] = [0.0, 0.0, 1.0]
+    monkeypatch.setattr(normal_scheme, "VERTEX_BLOCK", block)
+    got = normals.detect_normal_scheme(pos, faces, stored)
+    assert _candidates_equal(got.candidates, reference_normals.candidate_errors(pos, faces, stored))
 
 
 def test_detection_on_noisy_normals_and_no_faces() -> None:
@@ -137,9 +153,11 @@ def test_detection_beside_the_bake_gives_the_inline_bytes(method, chain2, tmp_pa
     writes the bytes and the report of the detection run inline in the targets stage."""
     futures = []
 
-    def record(prep):
-        futures.append(targets.detect_soon(prep))
-        return futures[-1]
+    @contextlib.contextmanager
+    def record(prep, enabled=True):
+        with targets.detect_soon(prep, enabled) as pending:
+            futures.append(pending)
+            yield pending
 
     monkeypatch.setenv("PSDBAKE_THREADS", "1")
     inline = bake_file(chain2["glb"], chain2[method], tmp_path / "inline.glb")
@@ -151,6 +169,33 @@ def test_detection_beside_the_bake_gives_the_inline_bytes(method, chain2, tmp_pa
         assert futures[-1] is not None  # detected on its own thread
         assert out.read_bytes() == (tmp_path / "inline.glb").read_bytes()
         assert _report(beside) == _report(inline)
+
+
+def test_a_failed_bake_stops_the_detection_beside_it(chain2, monkeypatch):
+    """An error after the detection started (here in the encode stage) stops it at its next
+    vertex block and waits for its thread: the bake's own error comes out, and no detection
+    work goes on after bake_file returns."""
+    pending = []
+
+    @contextlib.contextmanager
+    def record(prep, enabled=True):
+        with targets.detect_soon(prep, enabled) as scheme:
+            pending.append(scheme)
+            yield scheme
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("the encode stage failed")
+
+    monkeypatch.setenv("PSDBAKE_THREADS", "2")
+    monkeypatch.setattr(normal_scheme, "VERTEX_BLOCK", 1)  # 10,050 blocks: still running
+    monkeypatch.setattr(pipeline, "detect_soon", record)
+    monkeypatch.setattr(pipeline, "_encode", fail)
+    with pytest.raises(RuntimeError, match="the encode stage failed"):
+        bake_file(chain2["glb"], chain2["psd"], chain2["glb"].with_name("never.glb"))
+    assert pending and pending[0] is not None
+    assert pending[0].future.done()
+    assert isinstance(pending[0].future.exception(), normal_scheme.DetectionStopped)
+    assert not [t for t in threading.enumerate() if t.name.startswith("psdbake-normals")]
 
 
 @settings(max_examples=100)

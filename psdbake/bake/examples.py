@@ -117,7 +117,7 @@ def resolve_examples(
     # layout, so the bake uses the block as it is (:func:`stacked_correctives`).
     block = np.zeros((1 + len(spec.examples), mesh.vertex_count, 3))
     if any(e.corrective is None for e in spec.examples):
-        sculpt_seams.seam_groups(rig)  # cached once here, not raced by the workers
+        sculpt_seams.seam_groups(rig)  # made once here, before the workers all want it
     # The examples are read on the worker threads, results (and the first error) in spec
     # order: each read is independent, so the notes and errors are the serial ones.
     read = ordered_map(

@@ -19,6 +19,8 @@ against 1.5-1.9 s before, and 2.9-3.5 s for the row-layout reference of
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -31,15 +33,22 @@ ORDER: tuple[Weighting, ...] = ("area", "uniform", "angle")
 VERTEX_BLOCK = 32768
 
 
+class DetectionStopped(Exception):
+    """Raised by :func:`candidate_errors` when its ``stop`` event is set (the bake that
+    started it failed: nothing waits for the result)."""
+
+
 def candidate_errors(
     p: NDArray[np.float64],
     tri: NDArray[np.int64],
     stored: NDArray[np.float64],
     groups: NDArray[np.int64],
+    stop: threading.Event | None = None,
 ) -> dict[tuple[Weighting, bool], tuple[float, float]]:
     """(max, mean) angle in degrees between every candidate's normals and the ``stored``
     ones (V, 3; normalised here, a block at a time), over the vertices where both are
-    non-zero (NaN, NaN where there is none), keyed by (weighting, weld)."""
+    non-zero (NaN, NaN where there is none), keyed by (weighting, weld). ``stop``: checked
+    before every vertex block; once set, :class:`DetectionStopped` is raised."""
     counts = np.bincount(groups, minlength=int(groups.max()) + 1 if len(groups) else 0)
     seam = np.flatnonzero(counts[groups] > 1)  # vertices sharing their weld group
     pos = [p[:, k] for k in range(3)]  # views: memory held beside the bake
@@ -50,6 +59,8 @@ def candidate_errors(
         alone: list[np.ndarray] = []
         weld: list[np.ndarray] = []
         for v0 in range(0, len(p), VERTEX_BLOCK):
+            if stop is not None and stop.is_set():
+                raise DetectionStopped
             v1 = min(v0 + VERTEX_BLOCK, len(p))
             n = rows.unit_normals(pos, weighting, v0, v1)
             unit = _normalize(stored[v0:v1])

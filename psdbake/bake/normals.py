@@ -17,6 +17,7 @@ Conventions
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
@@ -130,6 +131,7 @@ def detect_normal_scheme(
     normals: ArrayLike,
     *,
     tolerance_deg: float = 0.1,
+    stop: threading.Event | None = None,
 ) -> NormalScheme:
     """Find the recipe of :data:`CANDIDATES` that best reproduces the stored ``normals``.
 
@@ -145,7 +147,8 @@ def detect_normal_scheme(
     NaN angles and ``reproduces=False``.
 
     Not detected: stored normals pointing against the winding (they show up as ~180 deg and
-    ``reproduces=False``).
+    ``reproduces=False``). ``stop``: an event that ends the detection early (it raises
+    :class:`~psdbake.bake.normal_scheme.DetectionStopped`), for a detection run beside a bake.
     """
     p = np.asarray(positions, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)
@@ -156,7 +159,7 @@ def detect_normal_scheme(
         raise ValueError(f"normals must be finite with shape {p.shape}, got {stored.shape}")
     from psdbake.bake.normal_scheme import candidate_errors  # here: it imports this module
 
-    results = candidate_errors(p, tri, stored, weld_groups(p))
+    results = candidate_errors(p, tri, stored, weld_groups(p), stop)
     results = {c: results[c] for c in CANDIDATES}  # in preference order
     means = np.array([results[c][1] for c in CANDIDATES])
     if np.all(np.isnan(means)):

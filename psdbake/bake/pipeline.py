@@ -46,7 +46,7 @@ from psdbake.bake.report import BakeReport, ClipReport
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
 from psdbake.bake.spec import Spec, load_spec
 from psdbake.bake.state import ClipFrames, Prepared
-from psdbake.bake.targets import detect_soon, write_targets
+from psdbake.bake.targets import PendingScheme, detect_soon, write_targets
 from psdbake.bake.threads import fixed_blas_threads
 from psdbake.bake.verify import (
     ReportedFailure,
@@ -294,11 +294,15 @@ def _write_curves(
 
 def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
     """Write the bake into ``prep.doc`` (in memory) and return the report."""
-    timer = timer or _Timer(None)
+    # the normal scheme needs only the bind mesh: detected beside the stages before targets
+    with detect_soon(prep, enabled=prep.spec.output.encoding != "joints") as scheme:
+        return _bake_stages(prep, timer or _Timer(None), scheme)
+
+
+def _bake_stages(prep: Prepared, timer: _Timer, scheme: PendingScheme | None) -> BakeReport:
+    """The stages after :func:`prepare`: sample, encode, verify, targets, curves."""
     rig, spec = prep.rig, prep.spec
     mesh = rig.mesh
-    # the normal scheme needs only the bind mesh: detected beside the stages before targets
-    scheme = detect_soon(prep) if spec.output.encoding != "joints" else None
     correctives = _solver_correctives(prep.solver, prep.examples, mesh.vertex_count)
     with timer("sample"):
         example_scale = largest_moves(correctives)

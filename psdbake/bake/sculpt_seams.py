@@ -9,6 +9,7 @@ averages a sculpt's copies the sculpt moved apart.
 
 from __future__ import annotations
 
+import threading
 import weakref
 from collections.abc import Callable
 
@@ -47,18 +48,27 @@ def _seam_rows(rig: BakeRig) -> tuple[np.ndarray, np.ndarray]:
 
 
 _CACHE: dict[tuple[int, str], tuple[weakref.ref, tuple[np.ndarray, np.ndarray]]] = {}
+# The examples stage reads sculpts on worker threads: every look at _CACHE holds this lock
+# (the sweep of dead entries would otherwise iterate while another thread inserts).
+_LOCK = threading.Lock()
 
 
 def _cached(
     rig: BakeRig, kind: str, make: Callable[[], tuple[np.ndarray, np.ndarray]]
 ) -> tuple[np.ndarray, np.ndarray]:
-    entry = _CACHE.get((id(rig.mesh), kind))
-    if entry is not None and entry[0]() is rig.mesh:
-        return entry[1]
-    value = make()
-    for key in [k for k, (ref, _) in _CACHE.items() if ref() is None]:
-        del _CACHE[key]
-    _CACHE[(id(rig.mesh), kind)] = (weakref.ref(rig.mesh), value)
+    key = (id(rig.mesh), kind)
+    with _LOCK:
+        entry = _CACHE.get(key)
+        if entry is not None and entry[0]() is rig.mesh:
+            return entry[1]
+    value = make()  # outside the lock: make() may look up another kind (seam_rows)
+    with _LOCK:
+        entry = _CACHE.get(key)
+        if entry is not None and entry[0]() is rig.mesh:
+            return entry[1]  # another thread made it meanwhile: every caller gets one value
+        for dead in [k for k, (ref, _) in _CACHE.items() if ref() is None]:
+            del _CACHE[dead]
+        _CACHE[key] = (weakref.ref(rig.mesh), value)
     return value
 
 

@@ -18,7 +18,11 @@ the thread count.
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Iterator
 from concurrent.futures import Future
+from contextlib import contextmanager
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -45,19 +49,40 @@ SHARED_REGION = 2
 NORMAL_MIN_DELTA = 1e-7
 
 
-def detect_soon(prep: Prepared) -> Future[NormalScheme] | None:
+@dataclass(frozen=True)
+class PendingScheme:
+    """The normal-scheme detection running on a thread of its own (:func:`detect_soon`)."""
+
+    future: Future[NormalScheme]
+
+    def result(self) -> NormalScheme:
+        """The scheme (waits for it; raises what the detection raised)."""
+        return self.future.result()
+
+
+@contextmanager
+def detect_soon(prep: Prepared, enabled: bool = True) -> Iterator[PendingScheme | None]:
     """Start the mesh's normal-scheme detection on a thread of its own (it reads only the
     bind mesh), so that it overlaps the stages before the targets stage instead of
-    running serially inside it; None when there is nothing to detect or one worker."""
+    running serially inside it; yields None when there is nothing to detect, one worker,
+    or not ``enabled``. Leaving the block, normally or by an error, stops the detection at
+    its next vertex block and waits for its thread: no work outlives the bake."""
     mesh = prep.rig.mesh
-    if mesh.normals is None or not mesh.triangles.size or worker_count() == 1:
-        return None
+    if not enabled or mesh.normals is None or not mesh.triangles.size or worker_count() == 1:
+        yield None
+        return
     from concurrent.futures import ThreadPoolExecutor
 
+    stop = threading.Event()
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="psdbake-normals")
-    future = pool.submit(detect_normal_scheme, mesh.positions, mesh.triangles, mesh.normals)
-    pool.shutdown(wait=False)  # the thread ends with its one task
-    return future
+    try:
+        future = pool.submit(
+            detect_normal_scheme, mesh.positions, mesh.triangles, mesh.normals, stop=stop
+        )
+        yield PendingScheme(future)
+    finally:
+        stop.set()  # a finished detection ignores it; a running one ends at its next block
+        pool.shutdown(wait=True)
 
 
 def write_targets(
@@ -66,7 +91,7 @@ def write_targets(
     names: list[str],
     *,
     sparse: SparseMode = "auto",
-    pending: Future[NormalScheme] | None = None,
+    pending: PendingScheme | None = None,
 ) -> int:
     """Append the new targets (POSITION deltas with min/max; NORMAL/TANGENT deltas
     recomputed like the mesh's, where a primitive has them) to every primitive of the
@@ -107,7 +132,7 @@ def write_targets(
     return write.append_targets(prep.doc, mesh.index, map(one, range(len(names))))
 
 
-def _normal_scheme(prep: Prepared, pending: Future[NormalScheme] | None) -> NormalScheme | None:
+def _normal_scheme(prep: Prepared, pending: PendingScheme | None) -> NormalScheme | None:
     """The recipe that reproduces the mesh's normals (warned when none does), or None
     when the mesh has no normals (no NORMAL deltas then)."""
     mesh = prep.rig.mesh
