@@ -147,21 +147,26 @@ def _report(report) -> dict:
     return data
 
 
-@pytest.mark.parametrize("method", ["psd", "wpsd"])
-def test_detection_beside_the_bake_gives_the_inline_bytes(method, chain2, tmp_path, monkeypatch):
-    """The scheme detected on its own thread from the start of the bake (2 and 3 workers)
-    writes the bytes and the report of the detection run inline in the targets stage."""
-    futures = []
+def _recording(started: list):
+    """:func:`targets.detect_soon` that also appends what it yields to ``started``."""
 
     @contextlib.contextmanager
     def record(prep, enabled=True):
         with targets.detect_soon(prep, enabled) as pending:
-            futures.append(pending)
+            started.append(pending)
             yield pending
 
+    return record
+
+
+@pytest.mark.parametrize("method", ["psd", "wpsd"])
+def test_detection_beside_the_bake_gives_the_inline_bytes(method, chain2, tmp_path, monkeypatch):
+    """The scheme detected on its own thread from the start of the bake (2 and 3 workers)
+    writes the bytes and the report of the detection run inline in the targets stage."""
+    futures: list = []
     monkeypatch.setenv("PSDBAKE_THREADS", "1")
     inline = bake_file(chain2["glb"], chain2[method], tmp_path / "inline.glb")
-    monkeypatch.setattr(pipeline, "detect_soon", record)
+    monkeypatch.setattr(pipeline, "detect_soon", _recording(futures))
     for threads in ("2", "3"):
         monkeypatch.setenv("PSDBAKE_THREADS", threads)
         out = tmp_path / f"beside_{threads}.glb"
@@ -175,20 +180,14 @@ def test_a_failed_bake_stops_the_detection_beside_it(chain2, monkeypatch):
     """An error after the detection started (here in the encode stage) stops it at its next
     vertex block and waits for its thread: the bake's own error comes out, and no detection
     work goes on after bake_file returns."""
-    pending = []
-
-    @contextlib.contextmanager
-    def record(prep, enabled=True):
-        with targets.detect_soon(prep, enabled) as scheme:
-            pending.append(scheme)
-            yield scheme
+    pending: list = []
 
     def fail(*args, **kwargs):
         raise RuntimeError("the encode stage failed")
 
     monkeypatch.setenv("PSDBAKE_THREADS", "2")
     monkeypatch.setattr(normal_scheme, "VERTEX_BLOCK", 1)  # 10,050 blocks: still running
-    monkeypatch.setattr(pipeline, "detect_soon", record)
+    monkeypatch.setattr(pipeline, "detect_soon", _recording(pending))
     monkeypatch.setattr(pipeline, "_encode", fail)
     with pytest.raises(RuntimeError, match="the encode stage failed"):
         bake_file(chain2["glb"], chain2["psd"], chain2["glb"].with_name("never.glb"))
