@@ -87,7 +87,9 @@ def _group_rows_hashed(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None
     """The groups of :func:`_group_rows_sorted` from one stable sort of a 64-bit hash of
     each row's bits (500k x 11 rows: 0.05 s against 0.65 s for ``np.unique(axis=0)``'s
     sort of structured rows). Rows equal as floats have equal bits once -0.0 is +0.0, so
-    equal rows hash alike; rows of one hash are checked equal, else None."""
+    equal rows hash alike; rows of one hash are checked equal, else None. Rows are compared
+    as float64, as :func:`_group_rows_sorted` gets them from the callers here (integers,
+    such as joint indices, are exact in float64 below 2**53)."""
     x = np.asarray(rows, dtype=np.float64).reshape(len(rows), -1) + 0.0  # -0.0 -> +0.0
     bits = np.ascontiguousarray(x).view(np.uint64)
     h = np.zeros(len(x), dtype=np.uint64)
