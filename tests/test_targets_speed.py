@@ -102,7 +102,15 @@ def test_face_blocks_give_the_whole_array_contributions(weighting, monkeypatch) 
             assert np.array_equal(got, want)
 
 
-_floats = st.sampled_from([0.0, -0.0, 1.0, -2.5, 1e-30, np.inf, -np.inf, 3.4e38])
+# Each value drawn as np.float32 (hypothesis rejects a float the dtype cannot hold exactly):
+# a denormal-adjacent tiny, the largest finite float32 and the infinities are the edges that
+# the per-column fast path must reduce like np.max / np.min along the axis.
+_floats = st.sampled_from(
+    [
+        np.float32(v)
+        for v in (0.0, -0.0, 1.0, -2.5, 1e-30, np.inf, -np.inf, np.finfo(np.float32).max)
+    ]
+)
 
 
 @settings(max_examples=200)
