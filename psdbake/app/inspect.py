@@ -66,7 +66,7 @@ from typing import Any
 
 from psdbake.bake.metadata_headline import headline as bake_headline
 from psdbake.gltf.document import Document
-from psdbake.rig.bones import joint_frames
+from psdbake.rig.bones import joint_frames, joint_parents
 from psdbake.rig.clips import read_clips
 from psdbake.rig.mesh import read_mesh
 from psdbake.rig.skeleton import Skeleton, read_skeleton, read_skin
@@ -198,7 +198,6 @@ def _name(obj: dict, fallback: str) -> str:
 
 def _joint_forest(skeleton: Skeleton, joints: list[int]) -> list[JointSummary]:
     """Joints as trees: each joint hangs under its nearest ancestor that is a joint."""
-    members = set(joints)
     frames = joint_frames(skeleton, joints)
     items = {
         j: JointSummary(
@@ -211,10 +210,9 @@ def _joint_forest(skeleton: Skeleton, joints: list[int]) -> list[JointSummary]:
         for j in joints
     }
     roots: list[JointSummary] = []
+    up = joint_parents(skeleton, joints).tolist()  # O(nodes), whatever the depth
     for j in joints:
-        parent = int(skeleton.parents[j])
-        while parent >= 0 and parent not in members:
-            parent = int(skeleton.parents[parent])
+        parent = up[j]
         (roots if parent < 0 else items[parent].children).append(items[j])
     return roots
 

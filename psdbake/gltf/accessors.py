@@ -205,6 +205,10 @@ def _apply_sparse(doc: Document, index: int, acc: dict, data: np.ndarray, layout
     if not isinstance(ind, dict) or not isinstance(val, dict):
         raise GltfError(f"{what} lacks indices/values objects", path=doc.path)
     n = _uint(sparse.get("count"), f"{what} count", doc)
+    if n > len(data):
+        raise GltfError(
+            f"{what} count is {n}, more than the accessor's count {len(data)}", path=doc.path
+        )
     ind_view, val_view = ind.get("bufferView"), val.get("bufferView")
     ind_type = ind.get("componentType")
     if isinstance(ind_type, bool) or ind_type not in SPARSE_INDEX_TYPES:
@@ -256,6 +260,9 @@ def read_accessor(doc: Document, index: int) -> np.ndarray:
     layout = element_layout(atype, ctype)
     shape, strides, nbytes = layout
     view_index = acc.get("bufferView")
+    # Before any allocation: the float64/int64 result against the decode budget (an accessor
+    # with no bufferView is zeros of any declared count; each accessor is charged once).
+    doc.budget.charge(count * TYPE_SIZES[atype] * 8, f"accessor {index} count {count}", key=index)
     if view_index is None:
         data = np.zeros((count, *shape), dtype)
     else:
@@ -294,6 +301,25 @@ def read_accessor(doc: Document, index: int) -> np.ndarray:
     return out
 
 
+def read_finite(doc: Document, index: int, what: str) -> np.ndarray:
+    """:func:`read_accessor` for data that must be finite (positions, weights, matrices,
+    key times and values): a NaN or infinity is a GltfError naming the accessor, ``what``
+    it is, and the first bad element (row index)."""
+    data = read_accessor(doc, index)
+    # min/max propagate NaN and keep +-inf: two flat passes settle the all-finite case
+    if data.dtype.kind != "f" or not data.size:
+        return data
+    if np.isfinite(data.min()) and np.isfinite(data.max()):
+        return data
+    bad = ~np.isfinite(data.reshape(len(data), -1)).all(axis=1)
+    first = int(np.flatnonzero(bad)[0])
+    raise GltfError(
+        f"accessor {index} ({what}) has {int(bad.sum())} NaN or infinite elements "
+        f"(first: element {first})",
+        path=doc.path,
+    )
+
+
 __all__ = [
     "ARRAY_BUFFER",
     "ELEMENT_ARRAY_BUFFER",
@@ -305,5 +331,6 @@ __all__ = [
     "element_layout",
     "buffer_view_bytes",
     "read_accessor",
+    "read_finite",
     "remove_accessors",
 ]

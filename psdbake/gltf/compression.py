@@ -78,23 +78,66 @@ def decode(doc: Document) -> list[str]:
 # ------------------------------------------------------------------------------- meshopt
 
 
+#: most bytes one byte of a meshopt stream decodes to: the attribute codec spends at least
+#: 2 bits per byte channel of a 256-row block (1024x), the index codecs at least 4 bits per
+#: triangle; a count past it is refused before the decoder allocates anything
+MESHOPT_MAX_RATIO = 1024
+
+
+def _meshopt_plan(doc: Document, i: int, view: dict) -> tuple[bytes, int, int, str, str]:
+    """``(stream, count, stride, mode, filter)`` of meshopt view ``i``, every size checked
+    against the stream and the view before anything is allocated."""
+    ext = view["extensions"][MESHOPT]
+    src = doc.buffers[ext["buffer"]]
+    start, length = int(ext.get("byteOffset", 0)), int(ext["byteLength"])
+    count, stride = int(ext["count"]), int(ext["byteStride"])
+    if min(start, length, count, stride) < 0 or start + length > len(src):
+        raise ValueError(f"stream bytes {start}..{start + length} of a {len(src)}-byte buffer")
+    size = count * stride
+    if size != view.get("byteLength"):
+        raise ValueError(f"count {count} x byteStride {stride} is not the view's byteLength")
+    if size > MESHOPT_MAX_RATIO * length + 4096:
+        raise ValueError(f"count {count} x byteStride {stride} cannot come from {length} bytes")
+    mode, filt = ext.get("mode", "ATTRIBUTES"), ext.get("filter", "NONE")
+    return bytes(src[start : start + length]), count, stride, mode, filt
+
+
+def _fallback_sizes(doc: Document, todo: list[tuple[int, dict]]) -> None:
+    """Give each fallback buffer the bytes its meshopt views decode into (no more: an unused
+    fallback declaring 2^40 bytes costs nothing), charged to the decode budget."""
+    ends: dict[int, int] = {}
+    for i, view in todo:
+        b, offset, length = view.get("buffer"), view.get("byteOffset", 0), view.get("byteLength")
+        if not all(isinstance(v, int) and not isinstance(v, bool) for v in (b, offset, length)):
+            raise GltfError(f"bufferView {i} has no integer buffer/byteOffset/byteLength", path=doc.path)
+        if not 0 <= b < len(doc.buffers) or min(offset, length) < 0:
+            raise GltfError(f"bufferView {i} refers to missing buffer {b}", path=doc.path)
+        ends[b] = max(ends.get(b, 0), offset + length)
+    for b, buffer in enumerate(doc.json.get("buffers", [])):
+        if is_meshopt_fallback(buffer):
+            need = min(ends.get(b, 0), buffer["byteLength"])
+            doc.budget.charge(need, f"buffer {b} ({MESHOPT} fallback)")
+            doc.buffers[b] = bytearray(need)
+
+
 def _decode_meshopt(doc: Document) -> bool:
     views = doc.json.get("bufferViews", [])
-    todo = [(i, v) for i, v in enumerate(views) if MESHOPT in v.get("extensions", {})]
+    todo = [
+        (i, v)
+        for i, v in enumerate(views if isinstance(views, list) else [])
+        if isinstance(v, dict) and isinstance(v.get("extensions"), dict) and MESHOPT in v["extensions"]
+    ]
+    _fallback_sizes(doc, todo)
     if not todo:
         return False
     import meshopt
 
     for i, view in todo:
-        ext = view["extensions"][MESHOPT]
         try:
-            src = doc.buffers[ext["buffer"]]
-            start, length = int(ext.get("byteOffset", 0)), int(ext["byteLength"])
-            count, stride = int(ext["count"]), int(ext["byteStride"])
-            mode, filt = ext.get("mode", "ATTRIBUTES"), ext.get("filter", "NONE")
-            data = bytes(src[start : start + length])
+            data, count, stride, mode, filt = _meshopt_plan(doc, i, view)
+            doc.budget.charge(count * stride, f"bufferView {i} ({MESHOPT})")
             rows = meshopt.decode_gltf_buffer(data, count, stride, mode, filt)
-        except (KeyError, TypeError, IndexError, ValueError, RuntimeError) as exc:
+        except (KeyError, TypeError, IndexError, ValueError, RuntimeError, MemoryError) as exc:
             raise GltfError(
                 f"bufferView {i}: cannot decode {MESHOPT} ({exc})", path=doc.path
             ) from None
@@ -142,7 +185,14 @@ def _decode_draco(doc: Document) -> bool:
             mesh = DracoPy.decode(buffer_view_bytes(doc, int(ext["bufferView"])))
             ids = ext["attributes"].items()
             attrs = {n: mesh.get_attribute_by_unique_id(int(u)) for n, u in ids}
-        except (KeyError, TypeError, ValueError, RuntimeError, DracoPy.FileTypeException) as exc:
+        except (
+            KeyError,
+            TypeError,
+            ValueError,
+            RuntimeError,
+            MemoryError,
+            DracoPy.FileTypeException,
+        ) as exc:
             raise GltfError(f"{where}: cannot decode {DRACO} ({exc})", path=doc.path) from None
         for name, attr in attrs.items():
             if name not in prim.get("attributes", {}) or attr is None:

@@ -41,6 +41,7 @@ from psdbake.gltf import uris
 from psdbake.gltf.container import MAGIC, glb_parts, parse_glb
 from psdbake.gltf.extensions import MESHOPT, check_required
 from psdbake.gltf.packing import pack_parts
+from psdbake.reading import Budget, check_inside, read_regular
 
 _VERSION = re.compile(r"2\.\d+")
 
@@ -64,19 +65,18 @@ class Document:
     resources: list[Path] = field(default_factory=list)
     repack: bool = False
     decoded: list[str] = field(default_factory=list)
+    #: what decoding this document may still allocate (:class:`psdbake.reading.Budget`)
+    budget: Budget = field(default_factory=Budget, repr=False, compare=False)
 
 
 # ---------------------------------------------------------------------------------- load
 
 
-def _read(path: Path, what: str, doc_path: Path) -> bytes:
-    try:
-        return path.read_bytes()
-    except FileNotFoundError:
-        raise GltfError(f"{what}: missing file {str(path)!r}", path=doc_path) from None
-    except OSError as exc:
-        reason = exc.strerror or exc
-        raise GltfError(f"{what}: cannot read {str(path)!r} ({reason})", path=doc_path) from None
+def _read(
+    path: Path, what: str, doc_path: Path, budget: Budget, size: int | None = None
+) -> bytes:
+    """A regular file's bytes, at most ``size`` (:func:`psdbake.reading.read_regular`)."""
+    return read_regular(path, what, size=size, error=GltfError, path=doc_path, budget=budget)
 
 
 def _parse_json(raw: bytes, path: Path, what: str) -> dict:
@@ -121,15 +121,17 @@ def is_meshopt_fallback(buffer: object) -> bool:
 
 
 def _buffer_bytes(
-    i: int, buf: object, bin_chunk: bytes | None, path: Path, resources: list[Path]
+    i: int, buf: object, bin_chunk: bytes | None, path: Path, resources: list[Path], budget: Budget
 ) -> bytearray:
-    """Resolve buffer ``i``: GLB BIN chunk, data: URI or a file relative to ``path``."""
-    if not isinstance(buf, dict) or not isinstance(buf.get("byteLength"), int):
-        raise GltfError(f"buffer {i} has no integer byteLength", path=path)
-    length = buf["byteLength"]
+    """Resolve buffer ``i``: GLB BIN chunk, data: URI or a file relative to ``path``, read
+    inside the reading policy (:mod:`psdbake.reading`) and no further than byteLength."""
+    length = buf.get("byteLength") if isinstance(buf, dict) else None
+    if isinstance(length, bool) or not isinstance(length, int) or length < 0:
+        raise GltfError(f"buffer {i} has no non-negative integer byteLength", path=path)
+    assert isinstance(buf, dict)
     uri = buf.get("uri")
     if uri is None and is_meshopt_fallback(buf):
-        return bytearray(length)  # no bytes in the file: compression.decode fills it
+        return bytearray()  # no bytes in the file: compression.decode sizes and fills it
     if uri is None:
         if i != 0 or bin_chunk is None:
             where = "and the GLB has no BIN chunk" if i == 0 else "(only buffer 0 may use GLB BIN)"
@@ -144,8 +146,12 @@ def _buffer_bytes(
             raise GltfError(f"buffer {i}: {exc}", path=path) from None
         source = "its data: URI"
     elif uris.is_relative_reference(uri):
-        file = uris.resolve(uri, path.parent)
-        data = _read(file, f"buffer {i}", path)
+        try:
+            file = uris.resolve(uri, path.parent)
+        except ValueError as exc:
+            raise GltfError(f"buffer {i}: {exc}; only relative paths are read", path=path) from None
+        check_inside(file, path.parent, f"buffer {i} uri", error=GltfError, path=path)
+        data = _read(file, f"buffer {i}", path, budget, size=length)
         resources.append(file)
         source = repr(str(file))
     else:
@@ -172,7 +178,8 @@ def load(path: str | PathLike[str]) -> Document:
     error (they are not recorded in ``resources``).
     """
     path = Path(path)
-    data = _read(path, "glTF", path)
+    budget = Budget.from_policy(path, GltfError)
+    data = _read(path, "glTF", path, budget)
     if data[:4] == MAGIC or path.suffix.lower() == ".glb":
         json_raw, bin_chunk = parse_glb(data, path)
         # Some exporters pad the JSON chunk with NULs instead of spaces: tolerate it on read.
@@ -188,16 +195,29 @@ def load(path: str | PathLike[str]) -> Document:
     buffers_json = gltf.get("buffers", [])
     if not isinstance(buffers_json, list):
         raise GltfError("buffers is not a list", path=path)
-    buffers = [_buffer_bytes(i, b, bin_chunk, path, resources) for i, b in enumerate(buffers_json)]
+    buffers = [
+        _buffer_bytes(i, b, bin_chunk, path, resources, budget) for i, b in enumerate(buffers_json)
+    ]
+    resources += _image_files(gltf, path)
+    doc = Document(json=gltf, buffers=buffers, path=path, resources=resources, budget=budget)
+    doc.decoded = compression.decode(doc)
+    return doc
+
+
+def _image_files(gltf: dict, path: Path) -> list[Path]:
+    """The image files a glTF names that exist, for depfiles: images are never opened (only
+    stat'ed), so the reading policy's folder rule does not apply to them."""
+    found = []
     for image in gltf.get("images", []) if isinstance(gltf.get("images"), list) else []:
         uri = image.get("uri") if isinstance(image, dict) else None
         if isinstance(uri, str) and uris.is_relative_reference(uri):
-            file = uris.resolve(uri, path.parent)
+            try:
+                file = uris.resolve(uri, path.parent)
+            except ValueError:  # an encoded absolute path: not a relative reference
+                continue
             if file.is_file():
-                resources.append(file)
-    doc = Document(json=gltf, buffers=buffers, path=path, resources=resources)
-    doc.decoded = compression.decode(doc)
-    return doc
+                found.append(file)
+    return found
 
 
 # ---------------------------------------------------------------------------------- save

@@ -38,8 +38,19 @@ def decode_data_uri(uri: str) -> bytes:
 
 
 def resolve(uri: str, base_dir: Path) -> Path:
-    """Filesystem path of a relative URI reference, resolved against ``base_dir``."""
-    return base_dir / unquote(uri)
+    """Filesystem path of a relative URI reference, resolved against ``base_dir``.
+
+    The URI is percent-decoded first and checked after decoding: ``%2Ftmp%2Fx.bin`` is the
+    absolute path ``/tmp/x.bin``, refused like ``/tmp/x.bin`` (ValueError), as is a NUL or a
+    drive letter. Whether the result stays in ``base_dir`` (``../``) is the reading policy's
+    question (:func:`psdbake.reading.check_inside`).
+    """
+    decoded = unquote(uri)
+    if "\0" in decoded:
+        raise ValueError(f"uri {uri[:60]!r} decodes to a path with a NUL byte")
+    if decoded.startswith(("/", "\\")) or urlsplit(decoded).scheme or Path(decoded).is_absolute():
+        raise ValueError(f"uri {uri[:60]!r} decodes to the absolute path {decoded[:60]!r}")
+    return base_dir / decoded
 
 
 def to_relative_uri(target: Path, out_dir: Path) -> str:
@@ -65,4 +76,7 @@ def rebase(uri: str, src_dir: Path | None, out_dir: Path | None) -> str:
         return uri
     if os.path.abspath(src_dir) == os.path.abspath(out_dir):
         return uri
-    return to_relative_uri(resolve(uri, src_dir), out_dir)
+    try:
+        return to_relative_uri(resolve(uri, src_dir), out_dir)
+    except ValueError:  # an encoded absolute path: not a file psdbake reads, kept as written
+        return uri

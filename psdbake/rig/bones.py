@@ -33,31 +33,54 @@ class JointFrame:
     bone_axis: tuple[float, ...] | None  # 3
 
 
+def joint_parents(skeleton: Skeleton, joints: Sequence[int]) -> np.ndarray:
+    """(N,) for every node, its nearest proper ancestor that is in ``joints`` (-1 for none).
+
+    One pass over the nodes in topological order (parents first), so O(N) whatever the
+    depth: ``up[n] = parent`` when the parent is a joint, else ``up[parent]``.
+    """
+    member = np.zeros(skeleton.node_count, dtype=bool)
+    member[np.asarray(list(joints), dtype=np.int64)] = True
+    parents = skeleton.parents.tolist()
+    is_member = member.tolist()
+    up = [-1] * skeleton.node_count
+    for n in skeleton.order.tolist():  # a loop over nodes (the hierarchy), not vertices
+        p = parents[n]
+        if p >= 0:
+            up[n] = p if is_member[p] else up[p]
+    return np.asarray(up, dtype=np.int64)
+
+
 def joint_frames(skeleton: Skeleton, joints: Sequence[int]) -> dict[int, JointFrame]:
-    """:class:`JointFrame` of every joint in ``joints`` (node indices)."""
+    """:class:`JointFrame` of every joint in ``joints`` (node indices).
+
+    Linear in the node count: the joint parent of every joint comes from
+    :func:`joint_parents`, and every bone axis from one batched solve over the
+    (joint parent, joint) pairs; a joint's axis is that of its lowest-index child joint at a
+    non-zero distance.
+    """
     globals_ = skeleton.global_matrices(skeleton.rest_pose())[0]
-    members = set(int(j) for j in joints)
+    joints = [int(j) for j in joints]
+    children = np.unique(np.asarray(joints, dtype=np.int64))  # ascending node index
+    owner = joint_parents(skeleton, joints)[children]
+    keep = owner >= 0
+    children, owner = children[keep], owner[keep]
+    local = np.linalg.solve(globals_[owner], globals_[children][:, :, 3:4])[:, :3, 0]
+    length = np.linalg.norm(local, axis=1)
+    moving = length > 0
+    owner, local, length = owner[moving], local[moving], length[moving]
+    first_owner, first = np.unique(owner, return_index=True)  # lowest child per joint
+    axes = {
+        int(j): tuple(float(round(v, 6)) + 0.0 for v in local[k] / length[k])
+        for j, k in zip(first_owner.tolist(), first.tolist(), strict=True)
+    }
     out = {}
     for j in joints:
-        j = int(j)
-        axis: tuple[float, float, float] | None = None
-        for child in sorted(members):
-            parent = int(skeleton.parents[child])
-            while parent >= 0 and parent not in members:
-                parent = int(skeleton.parents[parent])
-            if parent != j:
-                continue
-            local = np.linalg.solve(globals_[j], globals_[child][:, 3])[:3]
-            length = float(np.linalg.norm(local))
-            if length > 0:
-                x, y, z = (float(round(v, 6)) + 0.0 for v in local / length)
-                axis = (x, y, z)
-                break
         quat = np.asarray(skeleton.rest_rotation[j], dtype=np.float64)
         euler = euler_xyz_deg(quat)
         qx, qy, qz, qw = (float(round(v, 7)) + 0.0 for v in quat)
         ex, ey, ez = (float(round(v, 3)) + 0.0 for v in euler)
-        out[j] = JointFrame(j, (qx, qy, qz, qw), (ex, ey, ez), axis)
+        out[j] = JointFrame(j, (qx, qy, qz, qw), (ex, ey, ez), axes.get(j))  # type: ignore[arg-type]
     return out
 
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from psdbake.errors import ErrorPath, GltfError
-from psdbake.gltf.accessors import read_accessor
+from psdbake.gltf.accessors import read_finite
 from psdbake.gltf.document import Document
 from psdbake.names import did_you_mean
 from psdbake.rig.skeleton import NodePose, Skeleton
@@ -133,9 +133,11 @@ def read_clips(doc: Document) -> list[Clip]:
                     f"animation {name!r} sampler {si}: unknown interpolation {interp!r}",
                     path=doc.path,
                 )
-            times = np.asarray(read_accessor(doc, sampler["input"]), dtype=np.float64)
-            times = times.reshape(-1)
-            values = np.asarray(read_accessor(doc, sampler["output"]), dtype=np.float64)
+            what = f"animation {name!r} sampler {si}"
+            times = read_finite(doc, sampler["input"], f"key times of {what}")
+            times = np.asarray(times, dtype=np.float64).reshape(-1)
+            values = read_finite(doc, sampler["output"], f"{path} keys of {what}")
+            values = np.asarray(values, dtype=np.float64)
             rows = times.size * (3 if interp == "CUBICSPLINE" else 1)
             if path == "weights":
                 width = _mesh_target_count(doc, nodes[node])
@@ -155,9 +157,25 @@ def read_clips(doc: Document) -> list[Clip]:
                 raise GltfError(
                     f"animation {name!r} channel {ci}: input times decrease", path=doc.path
                 )
-            channels.append(Channel(node, path, interp, times, values.reshape(rows, width)))
+            values = values.reshape(rows, width)
+            if path == "rotation":
+                _check_unit_keys(values, interp, f"animation {name!r} channel {ci}", doc)
+            channels.append(Channel(node, path, interp, times, values))
         clips.append(Clip(name, ai, channels, notes))
     return clips
+
+
+def _check_unit_keys(values: np.ndarray, interp: str, where: str, doc: Document) -> None:
+    """Rotation keys are unit quaternions (glTF); a zero one has no rotation to slerp to.
+    CUBICSPLINE rows are (in-tangent, value, out-tangent): only the values are checked."""
+    keys = values[1::3] if interp == "CUBICSPLINE" else values
+    zero = np.flatnonzero(np.einsum("ij,ij->i", keys, keys) < 1e-12)
+    if zero.size:
+        raise GltfError(
+            f"{where}: rotation key {int(zero[0])} is a zero quaternion "
+            f"({zero.size} such keys); rotation keys must be unit quaternions",
+            path=doc.path,
+        )
 
 
 def find_clip(clips: Sequence[Clip], ref: int | str, *, path: ErrorPath = None) -> Clip:

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from psdbake.errors import GltfError
-from psdbake.gltf.accessors import read_accessor
+from psdbake.gltf.accessors import read_accessor, read_finite
 from psdbake.gltf.document import Document
 from psdbake.names import did_you_mean
 
@@ -187,22 +187,26 @@ def _read_primitive(
     attrs = prim.get("attributes", {})
     if "POSITION" not in attrs:
         raise GltfError(f"mesh {name!r} primitive {pi} has no POSITION", path=doc.path)
-    p = np.asarray(read_accessor(doc, attrs["POSITION"]), dtype=np.float64)
+    where = f"mesh {name!r} primitive {pi}"
+    p = np.asarray(read_finite(doc, attrs["POSITION"], f"POSITION of {where}"), dtype=np.float64)
     count = p.shape[0]
     pj = np.zeros((count, 4 * sets), dtype=np.int64)
     pw = np.zeros((count, 4 * sets))
     have = min(_set_count(attrs, "JOINTS"), _set_count(attrs, "WEIGHTS"))
     for s in range(have):
         pj[:, 4 * s : 4 * s + 4] = read_accessor(doc, attrs[f"JOINTS_{s}"])
-        pw[:, 4 * s : 4 * s + 4] = read_accessor(doc, attrs[f"WEIGHTS_{s}"])
+        pw[:, 4 * s : 4 * s + 4] = read_finite(doc, attrs[f"WEIGHTS_{s}"], f"WEIGHTS_{s} of {where}")
     if sets and have < sets:
         notes.append(
             f"primitive {pi}: {have} of {sets} JOINTS/WEIGHTS sets; "
             "missing influences filled with weight 0"
         )
     targets = [
-        {attr: np.asarray(read_accessor(doc, acc), dtype=np.float64) for attr, acc in t.items()}
-        for t in prim.get("targets", [])
+        {
+            attr: np.asarray(read_finite(doc, acc, f"{attr} of {where} target {ti}"), np.float64)
+            for attr, acc in t.items()
+        }
+        for ti, t in enumerate(prim.get("targets", []))
     ]
     mode = prim.get("mode", TRIANGLES)
     if mode not in (TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN):

@@ -16,6 +16,7 @@ such a node switches it to TRS.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
@@ -23,7 +24,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from psdbake.errors import ErrorPath, GltfError
-from psdbake.gltf.accessors import read_accessor
+from psdbake.gltf.accessors import read_finite
 from psdbake.gltf.document import Document
 from psdbake.names import did_you_mean
 from psdbake.rig.rotation_math import matrix_quaternion, quaternion_matrices
@@ -205,10 +206,20 @@ class Skeleton:
             raise ValueError(f"pose has {pose.node_count} nodes, skeleton {self.node_count}")
         glob = pose.local_matrices(self.rest_matrix)
         # One matmul per depth level: every node of a level has its parent already final.
-        for level in range(1, int(self.depth.max(initial=0)) + 1):
-            nodes = np.flatnonzero(self.depth == level)
+        # The levels are slices of the topological order (sorted by depth), so the whole
+        # traversal is O(N) plus one small matmul per level (a 100k chain: 100k of them).
+        for nodes in self.levels()[1:]:
             glob[:, nodes] = glob[:, self.parents[nodes]] @ glob[:, nodes]
         return glob
+
+    def levels(self) -> list[np.ndarray]:
+        """The nodes of each depth, level 0 (roots) first: ``order`` cut where depth changes."""
+        cached = self.__dict__.get("_levels")
+        if cached is None:
+            cuts = np.flatnonzero(np.diff(self.depth[self.order])) + 1
+            cached = np.split(self.order, cuts) if len(self.order) else []
+            object.__setattr__(self, "_levels", cached)  # frozen: a cache, not state
+        return cached
 
 
 def _node_name(node: dict, index: int) -> str:
@@ -273,24 +284,35 @@ def _hierarchy(doc: Document, nodes: list) -> tuple[np.ndarray, np.ndarray, np.n
     parents = np.full(n, -1, dtype=np.int64)
     for i, node in enumerate(nodes):
         for c in node.get("children", []):
-            if not 0 <= c < n:
-                raise GltfError(f"node {i} has child {c} out of range ({n} nodes)", path=doc.path)
+            if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c < n:
+                raise GltfError(f"node {i} has child {c!r} out of range ({n} nodes)", path=doc.path)
             if parents[c] != -1:
                 raise GltfError(
                     f"node {c} has two parents ({int(parents[c])} and {i})", path=doc.path
                 )
             parents[c] = i
-    depth = np.full(n, -1, dtype=np.int64)
-    frontier = np.flatnonzero(parents == -1)
-    level = 0
-    while frontier.size:  # breadth-first over levels (loop over depth, not vertices)
-        depth[frontier] = level
-        frontier = np.flatnonzero(np.isin(parents, frontier))
-        level += 1
+    depth = _depths(nodes, parents)
     if (depth < 0).any():
         bad = np.flatnonzero(depth < 0)[:5].tolist()
         raise GltfError(f"node hierarchy has a cycle (nodes {bad})", path=doc.path)
     return parents, depth, np.argsort(depth, kind="stable")
+
+
+def _depths(nodes: list, parents: np.ndarray) -> np.ndarray:
+    """Depth of every node, -1 for nodes on a cycle: breadth-first from the roots over the
+    children lists, each node visited once (O(N) for any shape; a level-by-level scan of
+    the parents array was O(N x depth), minutes for a 100k chain)."""
+    depth = [-1] * len(nodes)
+    queue = deque(np.flatnonzero(parents == -1).tolist())
+    for root in queue:
+        depth[root] = 0
+    while queue:  # a loop over nodes (the hierarchy), not vertices
+        i = queue.popleft()
+        for c in nodes[i].get("children", []):
+            if depth[c] < 0:
+                depth[c] = depth[i] + 1
+                queue.append(c)
+    return np.asarray(depth, dtype=np.int64)
 
 
 def _rest_transforms(
@@ -383,7 +405,8 @@ def read_skin(doc: Document, index: int) -> Skin:
     if joints.size and (joints.min() < 0 or joints.max() >= n_nodes):
         raise GltfError(f"skin {index} has a joint out of range ({n_nodes} nodes)", path=doc.path)
     if "inverseBindMatrices" in sd:
-        ibm = np.asarray(read_accessor(doc, sd["inverseBindMatrices"]), dtype=np.float64)
+        what = f"inverseBindMatrices of skin {index}"
+        ibm = np.asarray(read_finite(doc, sd["inverseBindMatrices"], what), dtype=np.float64)
         if ibm.shape != (joints.size, 4, 4):
             raise GltfError(
                 f"skin {index}: inverseBindMatrices has shape {ibm.shape}, "
