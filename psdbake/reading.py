@@ -134,11 +134,11 @@ def regular_size(file: str | PathLike[str], what: str, *, error: type[InputError
     except FileNotFoundError:
         raise error(f"{what}: missing file {str(file)!r}", path=path) from None
     except OSError as exc:
-        raise error(f"{what}: cannot read {str(file)!r} ({exc.strerror or exc})", path=path) from None
-    if not stat.S_ISREG(st.st_mode):
         raise error(
-            f"{what}: {str(file)!r} is {_kind(st.st_mode)}, not a regular file", path=path
-        )
+            f"{what}: cannot read {str(file)!r} ({exc.strerror or exc})", path=path
+        ) from None
+    if not stat.S_ISREG(st.st_mode):
+        raise error(f"{what}: {str(file)!r} is {_kind(st.st_mode)}, not a regular file", path=path)
     return st.st_size
 
 
@@ -160,7 +160,9 @@ def read_regular(
     except FileNotFoundError:
         raise error(f"{what}: missing file {str(file)!r}", path=path) from None
     except OSError as exc:
-        raise error(f"{what}: cannot read {str(file)!r} ({exc.strerror or exc})", path=path) from None
+        raise error(
+            f"{what}: cannot read {str(file)!r} ({exc.strerror or exc})", path=path
+        ) from None
     try:
         st = os.fstat(fd)
         if not stat.S_ISREG(st.st_mode):
@@ -179,7 +181,9 @@ def read_regular(
             got += n
         return bytes(data[:got]) if got < want else bytes(data)
     except OSError as exc:
-        raise error(f"{what}: cannot read {str(file)!r} ({exc.strerror or exc})", path=path) from None
+        raise error(
+            f"{what}: cannot read {str(file)!r} ({exc.strerror or exc})", path=path
+        ) from None
     finally:
         os.close(fd)
 

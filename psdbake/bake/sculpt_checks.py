@@ -97,7 +97,7 @@ def load_sculpt(
     ``fail(message)`` builds the error to raise. A ``.npy`` sculpt comes back
     memory-mapped in its own float dtype unless seams were averaged (float64 then):
     converting it to float64 gives the values of a whole read."""
-    sculpt = _read(path)
+    sculpt = _read(path, rig.mesh.vertex_count)
     mesh = rig.mesh
     notes: list[str] = []
     positions, triangles, count = sculpt.positions, mesh.triangles, mesh.vertex_count
@@ -117,11 +117,13 @@ def load_sculpt(
     return positions, notes + note
 
 
-def _read(path: Path) -> SculptFile:
-    """:func:`read_sculpt`, but a ``.npy`` file memory-mapped (:func:`map_positions`)."""
+def _read(path: Path, vertices: int) -> SculptFile:
+    """:func:`read_sculpt`, but a ``.npy`` file memory-mapped (:func:`map_positions`); a
+    file with more vertices than the mesh's ``vertices`` (welded sculpts have fewer) is
+    refused from its header or while it is read, before it is mapped or held."""
     if path.suffix.lower() != ".npy":
-        return read_sculpt(path)
-    return SculptFile(path, map_positions(path), None)
+        return read_sculpt(path, max_vertices=vertices)
+    return SculptFile(path, map_positions(path, max_vertices=vertices), None)
 
 
 def _unweld(sculpt: SculptFile, rig: BakeRig, posed: Posed, fail: Fail) -> np.ndarray:

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from psdbake.bake.sculpt_formats import SUFFIXES, readable_suffixes, writable_suffixes
+from psdbake.bake.sculpt_readers import SculptFile, npy_header, read_bytes, read_obj
 from psdbake.errors import InputError, PsdbakeError, SculptError
 from psdbake.files import atomic_write
 from psdbake.gltf.accessors import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, UNSIGNED_INT, UNSIGNED_SHORT
@@ -56,66 +57,16 @@ class MeshFormat:
     writer: Callable[..., bytes] | None
 
 
-@dataclass(frozen=True)
-class SculptFile:
-    """A sculpt as read: ``positions`` (V, 3) float64 and, for an OBJ with faces, its
-    polygon ``edges`` (E, 2) int64 0-based (each polygon's boundary), else None."""
-
-    path: Path
-    positions: np.ndarray
-    edges: np.ndarray | None
-
-
 # ----------------------------------------------------------------------------- readers
 def _read_obj(path: Path) -> np.ndarray:
-    return _read_obj_file(path).positions
+    return read_obj(path).positions
 
 
-def _obj_edges(faces: list[list[str]], count: int, path: Path) -> np.ndarray | None:
-    """Boundary edges of the OBJ's polygons (``f`` lines, ``v/vt/vn`` forms, negative
-    indices relative to the vertices read so far are not supported beyond the end)."""
-    edges: list[tuple[int, int]] = []
-    for face in faces:
-        try:
-            idx = [int(corner.split("/")[0]) for corner in face]
-        except ValueError:
-            raise SculptError(f"bad face {' '.join(face)!r}", path=path) from None
-        idx = [i - 1 if i > 0 else count + i for i in idx]
-        edges += zip(idx, idx[1:] + idx[:1], strict=True)
-    if not edges:
-        return None
-    out = np.asarray(edges, dtype=np.int64)
-    if out.min() < 0 or out.max() >= count:
-        raise SculptError(f"a face refers to a vertex past the {count} 'v' lines", path=path)
-    return out
-
-
-def _read_obj_file(path: Path) -> SculptFile:
-    rows: list[list[float]] = []
-    faces: list[list[str]] = []
-    text = _read_bytes(path).decode("utf-8", errors="replace")
-    for number, line in enumerate(text.splitlines(), start=1):
-        parts = line.split()
-        if parts and parts[0] == "f":
-            faces.append(parts[1:])
-            continue
-        if not parts or parts[0] != "v":
-            continue
-        try:
-            rows.append([float(x) for x in parts[1:4]])
-        except ValueError:
-            raise SculptError(f"line {number}: bad vertex {line.strip()!r}", path=path) from None
-        if len(rows[-1]) != 3:
-            raise SculptError(f"line {number}: vertex needs x y z, got {line.strip()!r}", path=path)
-    if not rows:
-        raise SculptError("no vertices ('v' lines); is this an OBJ file?", path=path)
-    positions = np.asarray(rows, dtype=np.float64)
-    return SculptFile(path, positions, _obj_edges(faces, len(positions), path))
-
-
-def _read_npy(path: Path) -> np.ndarray:
+def _read_npy(path: Path, max_vertices: int | None = None) -> np.ndarray:
+    shape, dtype, _, offset = npy_header(path, max_vertices)
+    data = read_bytes(path, offset + shape[0] * 3 * dtype.itemsize)  # no trailing bytes
     try:
-        array = np.load(io.BytesIO(_read_bytes(path)), allow_pickle=False)
+        array = np.load(io.BytesIO(data), allow_pickle=False)
     except (ValueError, OSError, EOFError) as error:
         raise SculptError(f"not a readable .npy array ({error})", path=path) from None
     if not isinstance(array, np.ndarray) or array.dtype.kind not in "fiu":
@@ -139,17 +90,6 @@ def _read_gltf(path: Path) -> np.ndarray:
         raise
     except PsdbakeError as error:
         raise SculptError(error.message, path=error.path or path) from error
-
-
-def _read_bytes(path: Path) -> bytes:
-    try:
-        return path.read_bytes()
-    except FileNotFoundError:
-        raise SculptError("no such file", path=path) from None
-    except IsADirectoryError:
-        raise SculptError("is a directory, not a file", path=path) from None
-    except OSError as error:
-        raise SculptError(f"cannot read ({error.strerror or error})", path=path) from None
 
 
 # ----------------------------------------------------------------------------- writers
@@ -272,13 +212,17 @@ def read_positions(path: PathArg, expected_vertices: int | None = None) -> np.nd
     return _checked(fmt.reader(path), path, expected_vertices)
 
 
-def map_positions(path: PathArg, expected_vertices: int | None = None) -> np.ndarray:
+def map_positions(
+    path: PathArg, expected_vertices: int | None = None, *, max_vertices: int | None = None
+) -> np.ndarray:
     """:func:`read_positions`, but a ``.npy`` file is memory-mapped and returned in its own
     float dtype (float32 or float64, read-only): nothing is copied, and a caller converting
-    slices to float64 gets the same values ``read_positions`` gives."""
+    slices to float64 gets the same values ``read_positions`` gives. The header is checked
+    first (:func:`npy_header`; at most ``max_vertices`` rows, data present in the file)."""
     path = Path(path)
     if path.suffix.lower() != ".npy":
         return read_positions(path, expected_vertices)
+    npy_header(path, max_vertices)
     try:
         array = np.load(path, mmap_mode="r", allow_pickle=False)
     except (ValueError, OSError, EOFError):
@@ -329,12 +273,13 @@ def _checked(positions: np.ndarray, path: Path, expected_vertices: int | None) -
     return positions
 
 
-def read_sculpt(path: PathArg) -> SculptFile:
+def read_sculpt(path: PathArg, *, max_vertices: int | None = None) -> SculptFile:
     """A sculpt file with what it says about topology (OBJ faces), format by extension;
-    the vertex count is not checked here (see :mod:`psdbake.bake.sculpt_checks`)."""
+    the vertex count is not checked here (see :mod:`psdbake.bake.sculpt_checks`), beyond
+    ``max_vertices``: an OBJ with more ``v`` lines is refused while it is read."""
     path = Path(path)
     if path.suffix.lower() == ".obj":
-        sculpt = _read_obj_file(path)
+        sculpt = read_obj(path, max_vertices)
         _check_finite(sculpt.positions, path)
         return sculpt
     return SculptFile(path, read_positions(path), None)

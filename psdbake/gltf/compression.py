@@ -109,7 +109,9 @@ def _fallback_sizes(doc: Document, todo: list[tuple[int, dict]]) -> None:
     for i, view in todo:
         b, offset, length = view.get("buffer"), view.get("byteOffset", 0), view.get("byteLength")
         if not all(isinstance(v, int) and not isinstance(v, bool) for v in (b, offset, length)):
-            raise GltfError(f"bufferView {i} has no integer buffer/byteOffset/byteLength", path=doc.path)
+            raise GltfError(
+                f"bufferView {i} has no integer buffer/byteOffset/byteLength", path=doc.path
+            )
         if not 0 <= b < len(doc.buffers) or min(offset, length) < 0:
             raise GltfError(f"bufferView {i} refers to missing buffer {b}", path=doc.path)
         ends[b] = max(ends.get(b, 0), offset + length)
@@ -125,7 +127,9 @@ def _decode_meshopt(doc: Document) -> bool:
     todo = [
         (i, v)
         for i, v in enumerate(views if isinstance(views, list) else [])
-        if isinstance(v, dict) and isinstance(v.get("extensions"), dict) and MESHOPT in v["extensions"]
+        if isinstance(v, dict)
+        and isinstance(v.get("extensions"), dict)
+        and MESHOPT in v["extensions"]
     ]
     _fallback_sizes(doc, todo)
     if not todo:

@@ -72,9 +72,7 @@ class Document:
 # ---------------------------------------------------------------------------------- load
 
 
-def _read(
-    path: Path, what: str, doc_path: Path, budget: Budget, size: int | None = None
-) -> bytes:
+def _read(path: Path, what: str, doc_path: Path, budget: Budget, size: int | None = None) -> bytes:
     """A regular file's bytes, at most ``size`` (:func:`psdbake.reading.read_regular`)."""
     return read_regular(path, what, size=size, error=GltfError, path=doc_path, budget=budget)
 

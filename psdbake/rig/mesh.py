@@ -195,7 +195,9 @@ def _read_primitive(
     have = min(_set_count(attrs, "JOINTS"), _set_count(attrs, "WEIGHTS"))
     for s in range(have):
         pj[:, 4 * s : 4 * s + 4] = read_accessor(doc, attrs[f"JOINTS_{s}"])
-        pw[:, 4 * s : 4 * s + 4] = read_finite(doc, attrs[f"WEIGHTS_{s}"], f"WEIGHTS_{s} of {where}")
+        pw[:, 4 * s : 4 * s + 4] = read_finite(
+            doc, attrs[f"WEIGHTS_{s}"], f"WEIGHTS_{s} of {where}"
+        )
     if sets and have < sets:
         notes.append(
             f"primitive {pi}: {have} of {sets} JOINTS/WEIGHTS sets; "
