@@ -64,6 +64,11 @@ def current() -> ReadPolicy:
     return _POLICY[-1]
 
 
+def set_policy(policy: ReadPolicy) -> None:
+    """Make ``policy`` the process's policy (the CLI, once per run)."""
+    _POLICY[-1] = policy
+
+
 @contextmanager
 def using(policy: ReadPolicy) -> Iterator[ReadPolicy]:
     """Run a block under ``policy`` (restored afterwards)."""
@@ -240,5 +245,6 @@ __all__ = [
     "parse_size",
     "read_regular",
     "regular_size",
+    "set_policy",
     "using",
 ]

@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from urllib.parse import unquote
 
 import pytest
 import yaml
@@ -129,7 +130,7 @@ def _weird_case(tmp_path: Path) -> tuple[Path, Path, set[str]]:
     assert len(sculpts) >= 3
     expected = {
         str(src),
-        str(folder / "el bow.bin"),
+        str(folder / unquote(json.loads(src.read_text())["buffers"][0]["uri"])),  # content-named
         str(folder / "tex #1.png"),
         str(spec),
         *sculpts,

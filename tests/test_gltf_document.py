@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import copy
+import hashlib
 import json
 import struct
 from pathlib import Path
@@ -216,7 +217,8 @@ def test_save_does_not_mutate_and_is_deterministic(tmp_path):
     save(doc, tmp_path / "a.gltf")
     assert (tmp_path / "a.gltf").read_bytes() == first
     assert to_glb_bytes(doc) == (tmp_path / "a.glb").read_bytes()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.bin", "a.glb", "a.gltf", "b.glb"]
+    bin_name = "a." + hashlib.sha256(bytes(doc.buffers[0])).hexdigest()[:16] + ".bin"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [bin_name, "a.glb", "a.gltf", "b.glb"]
 
 
 def test_json_is_compact_utf8_in_loaded_key_order(tmp_path):
@@ -230,21 +232,22 @@ def test_json_is_compact_utf8_in_loaded_key_order(tmp_path):
     assert not (tmp_path / "out.bin").exists()  # no buffers, no .bin
 
 
-def test_gltf_output_writes_stem_bin(tmp_path):
+def test_gltf_output_writes_content_named_stem_bin(tmp_path):
     doc = small_doc()
     doc.json["buffers"][0]["name"] = "main"
     doc.json["buffers"][0]["extras"] = {"x": 1}
     save(doc, tmp_path / "my model.gltf")
     out = json.loads((tmp_path / "my model.gltf").read_text())
+    digest = hashlib.sha256(bytes(doc.buffers[0])).hexdigest()[:16]
     assert out["buffers"] == [
         {
-            "uri": "my%20model.bin",
+            "uri": f"my%20model.{digest}.bin",
             "byteLength": len(doc.buffers[0]),
             "name": "main",
             "extras": {"x": 1},
         }
     ]
-    assert (tmp_path / "my model.bin").read_bytes() == bytes(doc.buffers[0])
+    assert (tmp_path / f"my model.{digest}.bin").read_bytes() == bytes(doc.buffers[0])
     back = load(tmp_path / "my model.gltf")
     np.testing.assert_array_equal(read_accessor(back, 0), read_accessor(doc, 0))
     save(back, tmp_path / "again.glb")

@@ -27,27 +27,29 @@ with a ``jobs`` list::
         depfile: out/finger.glb.d   # optional: a depfile as above
 
 Paths are relative to the manifest's folder. Two jobs may not write the same output.
-:func:`run_jobs` runs the jobs in N worker processes (``concurrent.futures`` with a
+:func:`run_jobs` runs the jobs N at a time, each in a process of its own (started from a
 ``forkserver`` context where the platform has it, else ``spawn``; never ``fork``, which
-copies the parent's BLAS thread state), keeps going past a failed job and returns one
-:class:`JobResult` per job in manifest order. With N = 1 the jobs run in this process.
+copies the parent's BLAS thread state), keeps going past a failed job, or a process that
+died (its job alone fails, named), and returns one :class:`JobResult` per job in manifest
+order. With N = 1 the jobs run in this process.
 """
 
 from __future__ import annotations
 
-import multiprocessing
+import json
 import os
 import re
 import time
-from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import yaml
 
+from psdbake.bake.spec_yaml import MAX_SPEC_BYTES, safe_load
 from psdbake.errors import EXIT_FAILED, EXIT_OK, InputError, PsdbakeError
-from psdbake.files import atomic_write
+from psdbake.files import Transaction, atomic_write
+from psdbake.reading import read_regular
 
 MANIFEST_RESULTS_VERSION = 1
 JOB_FIELDS = ("input", "spec", "output")
@@ -99,14 +101,17 @@ class Job:
 def load_manifest(path: str | os.PathLike[str]) -> list[Job]:
     """Read and check a manifest (InputError naming the file and job field: exit 2)."""
     path = Path(path)
+    if not path.exists():
+        raise InputError("manifest not found", path=path)
+    raw = read_regular(path, "manifest", path=path, size=MAX_SPEC_BYTES + 1)
+    if len(raw) > MAX_SPEC_BYTES:
+        raise InputError(f"the manifest is over {MAX_SPEC_BYTES:,} bytes", path=path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError("manifest not found", path=path) from None
-    except (OSError, UnicodeDecodeError) as exc:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
         raise InputError(f"cannot read the manifest: {exc}", path=path) from None
     try:
-        data = yaml.safe_load(text)
+        data = safe_load(text, path, InputError)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
@@ -204,40 +209,86 @@ def bake_outputs(
     depfile: Path | None = None,
     on_stage: Callable[[str], object] | None = None,
 ):
-    """:func:`~psdbake.bake.pipeline.bake_file`, then the report and the depfile (in that
-    order, each atomic; the depfile last, so its presence means the output is complete).
-    Returns the BakeReport.
+    """:func:`~psdbake.bake.pipeline.bake_file`, its report and its depfile as one
+    transaction (:class:`~psdbake.files.Transaction`): the output (a .gltf's content-named
+    .bin, then the .gltf), the report, then the depfile are all written to temporary files
+    first and renamed only when every one is written. Returns the BakeReport.
 
-    Nothing is written unless everything can be: every output's folder is checked before
-    the bake (InputError, exit 2), and if writing the report or the depfile fails, the
-    outputs already written are removed. A bake that fails its contract (exit 1) writes no
-    output and no depfile, but still writes the report, with the reason in ``error``."""
-    from psdbake.app.views import write_json
+    A failure at any point (a bad input, a full disk for the report) leaves every previous
+    file as it was. Before the bake, every output's folder is checked, and no output may be
+    the input (without ``force``), the spec, or another output; before the renames, no file
+    written may be one the bake read (a buffer, a sculpt): InputError, exit 2. A bake that
+    fails its contract (exit 1) writes no output and no depfile, but still writes the
+    report, with the reason in ``error``."""
     from psdbake.bake.pipeline import ReportedFailure, bake_file
 
-    check_output_paths({"-o": output, "--report": report, "--depfile": depfile})
+    outputs = {"-o": output, "--report": report, "--depfile": depfile}
+    check_output_paths(outputs)
+    check_not_inputs(outputs, {"IN": input_path, "SPEC": spec_path}, force=force)
     if depfile is not None:
         escape_dep_path(str(output))
-    try:
-        result = bake_file(input_path, spec_path, output, force=force, on_stage=on_stage)
-    except ReportedFailure as failure:
+    with Transaction() as tx:
+        try:
+            result = bake_file(
+                input_path, spec_path, output, force=force, on_stage=on_stage, transaction=tx
+            )
+        except ReportedFailure as failure:
+            tx.abort()
+            if report is not None:
+                atomic_write(report, _json_text(failure.report.to_json()))
+            raise
+        written = {f"the output's {Path(t).suffix} file": t for t in tx.targets()}
+        read = {f"the input file {f}": Path(f) for f in result.read_files}
+        check_not_inputs(written, read, force=force, allowed=Path(input_path))
         if report is not None:
-            write_json(report, failure.report.to_json())
-        raise
-    written = [Path(output)]
-    try:
-        if report is not None:
-            write_json(report, result.to_json())
-            written.append(Path(report))
+            tx.stage(report, _json_text(result.to_json()))
         if depfile is not None:
-            write_depfile(depfile, str(output), [build_relative(f) for f in result.read_files])
-    except BaseException:
-        for path in written:  # never a fresh output without its report and depfile
-            path.unlink(missing_ok=True)
-            if path.suffix.lower() == ".gltf":
-                path.with_suffix(".bin").unlink(missing_ok=True)
-        raise
+            deps = [build_relative(f) for f in result.read_files]
+            tx.stage(depfile, depfile_text(str(output), deps))
+        tx.commit()
     return result
+
+
+def _json_text(data: dict) -> str:
+    """The report as :func:`psdbake.app.views.write_json` writes it."""
+    return json.dumps(data, indent=2) + "\n"
+
+
+def _same(a: Path, b: Path) -> bool:
+    """One file: the same absolute path, or (both existing) the same inode."""
+    if os.path.normcase(os.path.abspath(a)) == os.path.normcase(os.path.abspath(b)):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def check_not_inputs(
+    outputs: Mapping[str, Path | None],
+    inputs: Mapping[str, Path],
+    *,
+    force: bool = False,
+    allowed: Path | None = None,
+) -> None:
+    """No output is an input (InputError naming both, exit 2); with ``force``, ``-o`` may
+    be the input glTF itself (``allowed``, or the one named IN)."""
+    for option, out in outputs.items():
+        if out is None:
+            continue
+        for name, source in inputs.items():
+            if not _same(Path(out), Path(source)):
+                continue
+            own = allowed is not None and _same(Path(source), allowed) or name == "IN"
+            if (
+                force
+                and own
+                and option in ("-o", "the output's .glb file", "the output's .gltf file")
+            ):
+                continue
+            if name == "IN" and option == "-o":
+                raise InputError("output is the input file; pass --force to overwrite it", path=out)
+            raise InputError(f"{option} would overwrite {name}", path=out)
 
 
 def check_output_paths(paths: dict[str, Path | None]) -> None:
@@ -320,15 +371,6 @@ def run_job(job: Job, force: bool = False) -> JobResult:
     )
 
 
-def _context() -> multiprocessing.context.BaseContext:
-    methods = multiprocessing.get_all_start_methods()
-    if "forkserver" in methods:
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["psdbake.bake.pipeline"])
-        return ctx
-    return multiprocessing.get_context("spawn")
-
-
 def run_jobs(
     jobs: Sequence[Job],
     workers: int = 1,
@@ -339,7 +381,8 @@ def run_jobs(
     """Run every job, ``workers`` at a time, past failures; results in job order.
 
     ``on_done`` is called in this process as each job finishes (completion order).
-    A worker that dies (crash, out of memory) fails its job; the others still run.
+    A worker that dies (crash, out of memory, a kill) fails its job alone, with a message
+    naming it; the other jobs still run, each in a new process.
     """
     if workers < 1:
         raise InputError(f"-j must be at least 1, got {workers}")
@@ -354,25 +397,9 @@ def run_jobs(
         for job in jobs:
             done(run_job(job, force))
     else:
-        with ProcessPoolExecutor(
-            max_workers=min(workers, len(jobs)), mp_context=_context()
-        ) as pool:
-            futures = {pool.submit(run_job, job, force): job for job in jobs}
-            for future in as_completed(futures):
-                job = futures[future]
-                try:
-                    result = future.result()
-                except Exception as error:  # BrokenProcessPool and the like
-                    result = JobResult(
-                        job.index,
-                        job.name,
-                        str(job.output),
-                        "failed",
-                        EXIT_FAILED,
-                        0.0,
-                        f"worker process failed: {type(error).__name__}: {error}",
-                    )
-                done(result)
+        from psdbake.app.workers import run_processes
+
+        run_processes(jobs, min(workers, len(jobs)), force, done)
     return [results[job.index] for job in jobs]
 
 

@@ -1,8 +1,8 @@
 """The ``psdbake`` command line (typer). Parsing, calls into the library, printing; no logic.
 
 Commands: ``inspect``, ``pose``, ``init``, ``bake``, ``check``, ``schema``, ``diff``, ``plot``,
-``preview``. Global options ``--version`` and ``--debug``; ``--debug`` is also accepted after
-the command.
+``preview``. Global options ``--version``, ``--debug`` and the reading policy's
+(``--allow-outside``, ``--read-root``, ``--max-decoded``), also accepted after the command.
 
 Errors: a :class:`~psdbake.errors.PsdbakeError` prints one line ``psdbake: <message>`` on
 stderr (the message names the file) and exits with ``error.exit_code`` (2 for input errors,
@@ -24,8 +24,15 @@ import typer
 
 # Only numpy-free modules at the top: typer builds every command (and its help) on each
 # start, so what these imports cost, --version pays. Each command imports its own modules.
-from psdbake.app.option_defaults import DEFAULT_FPS, DEFAULT_TOLERANCE
-from psdbake.app.reporting import console, failed_json, hoist_debug, reporting, usage_error
+from psdbake.app.option_defaults import DEFAULT_FPS, DEFAULT_MAX_DECODED, DEFAULT_TOLERANCE
+from psdbake.app.reporting import (
+    console,
+    failed_json,
+    hoist_debug,
+    read_policy,
+    reporting,
+    usage_error,
+)
 from psdbake.bake.sculpt_formats import writable_suffixes
 from psdbake.errors import EXIT_FAILED
 from psdbake.rig.rotation_forms import TEXT_FORMS
@@ -33,6 +40,7 @@ from psdbake.rig.rotation_forms import TEXT_FORMS
 if TYPE_CHECKING:
     from psdbake.gltf.document import Document
 
+MAX_DECODED_HELP = "Most bytes one glTF may decode (512M, 4G; auto: 256 MiB or 64x its files)."
 app = typer.Typer(
     name="psdbake",
     help="Bake pose space deformation (PSD / weighted PSD) into glTF morph targets.",
@@ -58,9 +66,19 @@ def root(
     version: bool = typer.Option(
         False, "--version", callback=_version, is_eager=True, help="Print the version."
     ),
+    allow_outside: bool = typer.Option(
+        False, "--allow-outside", help="Let buffer URIs lead outside the glTF's folder."
+    ),
+    read_root: list[Path] | None = typer.Option(
+        None, "--read-root", metavar="DIR", help="A folder buffer URIs may also lead into."
+    ),
+    max_decoded: str = typer.Option(
+        DEFAULT_MAX_DECODED, "--max-decoded", metavar="SIZE", help=MAX_DECODED_HELP
+    ),
 ) -> None:
     """psdbake: bake pose space deformation into glTF."""
     ctx.obj = {"debug": debug}
+    read_policy(allow_outside, read_root or [], max_decoded)
 
 
 @app.command()
@@ -248,17 +266,8 @@ def bake(
     Exit 0 success, 1 bake failed (manifest: any job failed), 2 usage or input error.
     """
     if manifest is not None:
-        given = [
-            name
-            for name, value in (
-                ("IN", file),
-                ("SPEC", spec),
-                ("-o", out),
-                ("--report", report),
-                ("--depfile", depfile),
-            )
-            if value is not None
-        ]
+        named = {"IN": file, "SPEC": spec, "-o": out, "--report": report, "--depfile": depfile}
+        given = [name for name, value in named.items() if value is not None]
         if given:
             usage_error(
                 f"bake: --manifest cannot be combined with {', '.join(given)} "

@@ -11,3 +11,6 @@ from __future__ import annotations
 DEFAULT_TOLERANCE = 1e-6
 #: ``psdbake pose --fps``: frames per second that turn ``--frame`` into seconds
 DEFAULT_FPS = 30.0
+#: ``psdbake --max-decoded``: the decode budget per document (psdbake.reading: ``auto`` is
+#: the larger of 256 MiB and 64 x the bytes of the files read)
+DEFAULT_MAX_DECODED = "auto"

@@ -70,10 +70,41 @@ def failed_json(enabled: bool) -> Iterator[None]:
         raise
 
 
+#: global options people type after the command too: flags, and options with a value
+GLOBAL_FLAGS = ("--debug", "--allow-outside")
+GLOBAL_VALUED = ("--read-root", "--max-decoded")
+
+
 def hoist_debug(argv: list[str]) -> list[str]:
-    """``--debug`` anywhere before a ``--`` moves in front of the command (a global option
-    that people type after the command too)."""
+    """The global options (:data:`GLOBAL_FLAGS`, :data:`GLOBAL_VALUED` with their value,
+    ``--opt value`` or ``--opt=value``) anywhere before a ``--`` move in front of the
+    command, in their order."""
     end = argv.index("--") if "--" in argv else len(argv)
-    if "--debug" not in argv[:end]:
+    front: list[str] = []
+    rest: list[str] = []
+    i = 0
+    while i < end:
+        arg = argv[i]
+        if arg in GLOBAL_FLAGS or arg.split("=", 1)[0] in GLOBAL_VALUED and "=" in arg:
+            front.append(arg)
+        elif arg in GLOBAL_VALUED and i + 1 < end:
+            front += argv[i : i + 2]
+            i += 1
+        else:
+            rest.append(arg)
+        i += 1
+    if not front:
         return argv
-    return ["--debug"] + [a for a in argv[:end] if a != "--debug"] + argv[end:]
+    return front + rest + argv[end:]
+
+
+def read_policy(allow_outside: bool, roots: list, max_decoded: str) -> None:
+    """Set the process's reading policy (:mod:`psdbake.reading`) from the global options;
+    a bad ``--max-decoded`` is a usage error."""
+    from psdbake.reading import ReadPolicy, parse_size, set_policy
+
+    try:
+        limit = parse_size(max_decoded)
+    except PsdbakeError as error:
+        usage_error(error.message)
+    set_policy(ReadPolicy(allow_outside, tuple(roots), limit))

@@ -161,7 +161,7 @@ def _read_example(
     pose = resolve_pose(example.pose, rig, spec, f"examples[{i}].pose")
     if example.corrective is None:
         assert example.sculpt is not None  # the spec model requires sculpt or corrective
-        path = (spec.path.parent / example.sculpt).resolve()
+        path = spec.path.parent / example.sculpt  # as the spec gave it: symlinks kept
         mats, base = skinning_at(rig, pose)
         sculpt, notes = sculpt_checks.load_sculpt(
             path,

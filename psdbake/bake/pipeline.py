@@ -58,6 +58,7 @@ from psdbake.bake.verify import (
 )
 from psdbake.bake.wpsd_scale import wpsd_options
 from psdbake.errors import GltfError, InputError, SolveError, SpecError
+from psdbake.files import Transaction
 from psdbake.gltf.compression import decompressed_note, save_compressed
 from psdbake.gltf.document import Document, load
 from psdbake.psd.solve import IllConditionedWarning, PSDSolver
@@ -400,8 +401,12 @@ def bake_file(
     *,
     force: bool = False,
     on_stage: Stage | None = None,
+    transaction: Transaction | None = None,
 ) -> BakeReport:
-    """Bake ``input_path`` with ``spec_path`` into ``output_path`` (written atomically)."""
+    """Bake ``input_path`` with ``spec_path`` into ``output_path`` (written atomically).
+
+    With ``transaction`` the output's files are only staged in it (the caller commits them
+    with its report and depfile); without, they are committed here."""
     input_path, spec_path, output_path = Path(input_path), Path(spec_path), Path(output_path)
     if _same_file(input_path, output_path) and not force:
         raise InputError("output is the input file; pass --force to overwrite it", path=output_path)
@@ -421,11 +426,14 @@ def bake_file(
             failure.report.seconds = dict(timer.seconds)
             failure.report.input, failure.report.spec = str(input_path), str(spec_path)
             raise
-    with timer("save"):
-        save_compressed(prep.doc, output_path, spec.output.compression)
+    with timer("save"), Transaction(GltfError) as own:
+        tx = own if transaction is None else transaction
+        save_compressed(prep.doc, output_path, spec.output.compression, transaction=tx)
+        if transaction is None:
+            own.commit()
     report.seconds = dict(timer.seconds)
     report.input, report.spec, report.output = str(input_path), str(spec_path), str(output_path)
-    report.read_files = (
+    report.read_files = (  # as given (symlinks kept): what a build system knows them by
         [str(p) for p in doc.resources]
         + [str(spec_path)]
         + [e.source for e in prep.examples if e.sculpt is not None]

@@ -66,7 +66,8 @@ def npy_header(
             elif version == (2, 0):
                 shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
             else:
-                shape, fortran, dtype = np.lib.format._read_array_header(fh, version)
+                read = np.lib.format._read_array_header  # type: ignore[attr-defined]
+                shape, fortran, dtype = read(fh, version)
             offset = fh.tell()
     except (ValueError, OSError, EOFError, SyntaxError) as error:
         raise SculptError(f"not a readable .npy array ({error})", path=path) from None

@@ -20,8 +20,12 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from psdbake.bake.spec import _FORM_TAGS, MAX_YAML_NODES, SPEC_VERSION, Spec
-from psdbake.errors import SpecError
+from psdbake.errors import InputError, SpecError
 from psdbake.names import did_you_mean
+from psdbake.reading import read_regular
+
+#: a spec or manifest is text a person writes: past 16 MiB it is not one (read no further)
+MAX_SPEC_BYTES = 16 * 2**20
 
 
 def _node_lines(node: yaml.Node, path: tuple[Any, ...] = ()) -> Iterator[tuple[tuple, int]]:
@@ -96,8 +100,37 @@ def _duplicate_keys(node: yaml.Node, path: Path) -> None:
             stack.extend(n.value)
 
 
+#: deepest nesting of YAML collections a spec or a manifest may have (a spec needs about 6):
+#: PyYAML composes recursively, so 10,000 nested brackets would exhaust the Python stack
+MAX_YAML_DEPTH = 64
+
+
+def check_depth(text: str, path: Path, error: type[InputError] = SpecError) -> None:
+    """Refuse YAML nested deeper than :data:`MAX_YAML_DEPTH`, from the event stream (the
+    parser is iterative; only the composer recurses), naming the line."""
+    depth = 0
+    for event in yaml.parse(text, Loader=yaml.SafeLoader):
+        if isinstance(event, yaml.CollectionStartEvent):
+            depth += 1
+            if depth > MAX_YAML_DEPTH:
+                line = event.start_mark.line + 1 if event.start_mark is not None else 0
+                raise error(f"{path}:{line}: YAML nested deeper than {MAX_YAML_DEPTH} levels")
+        elif isinstance(event, yaml.CollectionEndEvent):
+            depth -= 1
+
+
+def safe_load(text: str, path: Path, error: type[InputError] = SpecError) -> Any:
+    """``yaml.safe_load`` with the nesting bounded first (:func:`check_depth`)."""
+    check_depth(text, path, error)
+    try:
+        return yaml.safe_load(text)
+    except RecursionError:  # (bounded above; a last resort)
+        raise error(f"{path}: YAML nested too deeply") from None
+
+
 def _compose(text: str, path: Path) -> tuple[yaml.Node | None, Any]:
-    """(composed node graph, constructed data), alias expansion bounded first."""
+    """(composed node graph, constructed data), nesting and alias expansion bounded first."""
+    check_depth(text, path)
     loader = yaml.SafeLoader(text)
     try:
         node = loader.get_single_node()
@@ -241,10 +274,11 @@ def _model_in(annotation: Any) -> type[BaseModel] | None:
 def load_spec(path: str | Path) -> Spec:
     """Read and validate a spec file."""
     path = Path(path)
+    raw = read_regular(path, "spec", error=SpecError, path=path, size=MAX_SPEC_BYTES + 1)
+    if len(raw) > MAX_SPEC_BYTES:
+        raise SpecError(f"the spec is over {MAX_SPEC_BYTES:,} bytes; is it a spec?", path=path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise SpecError(f"cannot read spec: {exc.strerror}", path=path) from exc
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise SpecError("the spec is not UTF-8 text", path=path) from exc
     return parse_spec(text, path)

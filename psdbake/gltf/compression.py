@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from psdbake.errors import GltfError
-from psdbake.files import atomic_write
+from psdbake.files import Transaction, atomic_write
 from psdbake.gltf.accessors import (
     COMPONENT_DTYPES,
     TYPE_SIZES,
@@ -107,11 +107,12 @@ def _fallback_sizes(doc: Document, todo: list[tuple[int, dict]]) -> None:
     fallback declaring 2^40 bytes costs nothing), charged to the decode budget."""
     ends: dict[int, int] = {}
     for i, view in todo:
-        b, offset, length = view.get("buffer"), view.get("byteOffset", 0), view.get("byteLength")
-        if not all(isinstance(v, int) and not isinstance(v, bool) for v in (b, offset, length)):
+        fields = (view.get("buffer"), view.get("byteOffset", 0), view.get("byteLength"))
+        if not all(isinstance(v, int) and not isinstance(v, bool) for v in fields):
             raise GltfError(
                 f"bufferView {i} has no integer buffer/byteOffset/byteLength", path=doc.path
             )
+        b, offset, length = (int(v) for v in fields)  # type: ignore[arg-type]
         if not 0 <= b < len(doc.buffers) or min(offset, length) < 0:
             raise GltfError(f"bufferView {i} refers to missing buffer {b}", path=doc.path)
         ends[b] = max(ends.get(b, 0), offset + length)
@@ -362,10 +363,13 @@ def _meshopt_strides(gltf: dict) -> dict[int, tuple[str, int]]:
     return plans
 
 
-def save_compressed(doc: Document, path: Path, compression: str) -> None:
-    """save() with ``compression`` (:data:`COMPRESSIONS`); meshopt needs a .glb ``path``."""
+def save_compressed(
+    doc: Document, path: Path, compression: str, *, transaction: Transaction | None = None
+) -> None:
+    """save() with ``compression`` (:data:`COMPRESSIONS`); meshopt needs a .glb ``path``.
+    The files are staged in ``transaction`` when given (see :func:`save`)."""
     if compression == "none":
-        save(doc, path)
+        save(doc, path, transaction=transaction)
         return
     if path.suffix.lower() != ".glb":
         raise GltfError("output.compression: meshopt needs a .glb output", path=path)
@@ -378,4 +382,7 @@ def save_compressed(doc: Document, path: Path, compression: str) -> None:
         raise GltfError(f"cannot write: {exc.strerror or exc}", path=path) from None
     finally:
         tmp.unlink(missing_ok=True)
-    atomic_write(path, data, error=GltfError)
+    if transaction is not None:
+        transaction.stage(path, data, error=GltfError)
+    else:
+        atomic_write(path, data, error=GltfError)

@@ -9,7 +9,9 @@ What save() rewrites, and nothing else:
 
 * **Buffers.** All buffers are merged into one (``packing.pack``: each source buffer starts
   at a multiple of 8 bytes; ``bufferView.buffer``/``byteOffset`` rewritten). It is the GLB
-  BIN chunk, or ``<stem>.bin`` beside a ``.gltf``. Buffer 0's other fields (name, extras,
+  BIN chunk, or ``<stem>.<hash>.bin`` beside a ``.gltf`` (:func:`bin_name`: named by its
+  content, so the previous .gltf keeps its own .bin until the new .gltf replaces it; the
+  previous content-named .bin is removed after that). Buffer 0's other fields (name, extras,
   extensions) are kept; the other buffer objects disappear. When ``Document.repack`` is set
   (by ``accessors.remove_accessors``) only bytes that bufferViews still use are written.
 * **Image URIs.** A relative image URI is rewritten relative to the output's folder so it
@@ -18,7 +20,8 @@ What save() rewrites, and nothing else:
 
 JSON is written compactly (no spaces), UTF-8 without escaping (``ensure_ascii=False``), keys
 in their loaded order: the same document always gives the same bytes. Writes are atomic: a
-temporary file in the target folder is renamed over the target (for .gltf the .bin first).
+temporary file in the target folder is renamed over the target (for .gltf the .bin first),
+as one :class:`~psdbake.files.Transaction` with the caller's other outputs.
 The binary data is streamed: the file is written piece by piece from views of the buffers
 (``packing.pack_parts``, ``container.glb_parts``), never joined into one copy in memory.
 """
@@ -36,7 +39,7 @@ from urllib.parse import quote
 import numpy as np
 
 from psdbake.errors import GltfError
-from psdbake.files import atomic_write
+from psdbake.files import Transaction
 from psdbake.gltf import uris
 from psdbake.gltf.container import MAGIC, glb_parts, parse_glb
 from psdbake.gltf.extensions import MESHOPT, check_required
@@ -289,12 +292,6 @@ def _output_json(
     return out, parts
 
 
-def _atomic_write(path: Path, data: bytes | list[bytes | memoryview]) -> None:
-    """Write ``data`` (bytes, or pieces written one after another: nothing is joined in
-    memory) atomically with the user's umask (:func:`psdbake.files.atomic_write`)."""
-    atomic_write(path, data, error=GltfError)
-
-
 def to_glb_bytes(doc: Document) -> bytes:
     """The document as GLB bytes (image URIs stay relative to ``doc.path``'s folder)."""
     out_dir = doc.path.parent if doc.path is not None else None
@@ -302,34 +299,72 @@ def to_glb_bytes(doc: Document) -> bytes:
     return b"".join(glb_parts(_dump_json(gltf, doc.path), blob if gltf.get("buffers") else None))
 
 
-def _write_glb(doc: Document, path: Path) -> None:
+def _write_glb(doc: Document, path: Path, tx: Transaction) -> None:
     gltf, blob = _output_json(doc, path.parent, bin_uri=None)
-    _atomic_write(
-        path, glb_parts(_dump_json(gltf, doc.path), blob if gltf.get("buffers") else None)
-    )
+    tx.stage(path, glb_parts(_dump_json(gltf, doc.path), blob if gltf.get("buffers") else None))
 
 
-def _write_gltf(doc: Document, path: Path) -> None:
-    bin_path = path.with_suffix(".bin")
-    gltf, blob = _output_json(doc, path.parent, bin_uri=quote(bin_path.name))
-    text = _dump_json(gltf, doc.path)
-    if gltf.get("buffers"):
-        _atomic_write(bin_path, blob)  # first, so the .gltf never names a stale .bin
-    _atomic_write(path, text)
+def bin_name(gltf_path: Path, digest: str) -> str:
+    """The .bin of a .gltf output, named by its content: ``<stem>.<16 hex of sha256>.bin``.
+    A new .bin never replaces the one the previous .gltf names, so a reader (or a process
+    killed between the two renames) never sees a .gltf with a .bin it does not describe."""
+    return f"{gltf_path.stem}.{digest[:16]}.bin"
 
 
-WRITERS: dict[str, Callable[[Document, Path], None]] = {".glb": _write_glb, ".gltf": _write_gltf}
+def _old_bin(path: Path) -> Path | None:
+    """The content-named .bin (:func:`bin_name`) the .gltf now at ``path`` names, if any."""
+    try:
+        if not path.is_file() or path.stat().st_size > 64 * 2**20:
+            return None
+        uri = json.loads(path.read_bytes()).get("buffers", [{}])[0].get("uri")
+    except (OSError, ValueError, AttributeError, IndexError, TypeError):
+        return None
+    if not isinstance(uri, str) or not _BIN_NAME.fullmatch(uri):
+        return None
+    old = path.parent / uri
+    return old if old.name.startswith(path.stem + ".") else None
 
 
-def save(doc: Document, path: str | PathLike[str]) -> None:
+_BIN_NAME = re.compile(r"[^/\\%]+\.[0-9a-f]{16}\.bin")
+
+
+def _write_gltf(doc: Document, path: Path, tx: Transaction) -> None:
+    gltf, blob = _output_json(doc, path.parent, bin_uri="")
+    if gltf.get("buffers"):  # the .bin first, under its content's name, then the .gltf
+        bin_path = tx.stage_named(
+            path.parent, blob, lambda digest: bin_name(path, digest), error=GltfError
+        )
+        gltf["buffers"][0]["uri"] = quote(bin_path.name)
+        old = _old_bin(path)
+        if old is not None and old.name != bin_path.name:
+            tx.after_commit.append(lambda: old.unlink(missing_ok=True))
+    tx.stage(path, _dump_json(gltf, doc.path), error=GltfError)
+
+
+WRITERS: dict[str, Callable[[Document, Path, Transaction], None]] = {
+    ".glb": _write_glb,
+    ".gltf": _write_gltf,
+}
+
+
+def save(
+    doc: Document, path: str | PathLike[str], *, transaction: Transaction | None = None
+) -> None:
     """Write ``doc`` to ``path``, format chosen by extension (:data:`WRITERS`).
 
-    See the module docstring for what is rewritten. ``doc`` is not modified. Raises
-    :class:`GltfError` for an unknown extension or a failed write.
+    See the module docstring for what is rewritten. ``doc`` is not modified. The files are
+    staged in ``transaction`` (committed by its owner with the bake's other outputs), or in
+    one of their own, committed here. Raises :class:`GltfError` for an unknown extension or
+    a failed write.
     """
     path = Path(path)
     writer = WRITERS.get(path.suffix.lower())
     if writer is None:
         known = ", ".join(WRITERS)
         raise GltfError(f"cannot write {path.suffix or 'no extension'!r}: use {known}", path=path)
-    writer(doc, path)
+    if transaction is not None:
+        writer(doc, path, transaction)
+        return
+    with Transaction(GltfError) as tx:
+        writer(doc, path, tx)
+        tx.commit()

@@ -80,7 +80,7 @@ def joint_frames(skeleton: Skeleton, joints: Sequence[int]) -> dict[int, JointFr
         euler = euler_xyz_deg(quat)
         qx, qy, qz, qw = (float(round(v, 7)) + 0.0 for v in quat)
         ex, ey, ez = (float(round(v, 3)) + 0.0 for v in euler)
-        out[j] = JointFrame(j, (qx, qy, qz, qw), (ex, ey, ez), axes.get(j))  # type: ignore[arg-type]
+        out[j] = JointFrame(j, (qx, qy, qz, qw), (ex, ey, ez), axes.get(j))
     return out
 
 
