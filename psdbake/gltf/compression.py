@@ -132,14 +132,21 @@ def _decode_meshopt(doc: Document) -> bool:
         and isinstance(v.get("extensions"), dict)
         and MESHOPT in v["extensions"]
     ]
+    plans = []
+    for i, view in todo:  # every size checked before the fallbacks or rows are allocated
+        try:
+            plans.append((i, view, _meshopt_plan(doc, i, view)))
+        except (KeyError, TypeError, IndexError, ValueError) as exc:
+            raise GltfError(
+                f"bufferView {i}: cannot decode {MESHOPT} ({exc})", path=doc.path
+            ) from None
     _fallback_sizes(doc, todo)
     if not todo:
         return False
     import meshopt
 
-    for i, view in todo:
+    for i, view, (data, count, stride, mode, filt) in plans:
         try:
-            data, count, stride, mode, filt = _meshopt_plan(doc, i, view)
             doc.budget.charge(count * stride, f"bufferView {i} ({MESHOPT})")
             rows = meshopt.decode_gltf_buffer(data, count, stride, mode, filt)
         except (KeyError, TypeError, IndexError, ValueError, RuntimeError, MemoryError) as exc:

@@ -348,10 +348,38 @@ def _rest_transforms(
                 )
             rot[i] = q
             scale[i] = node.get("scale", (1.0, 1.0, 1.0))
+    _check_finite_rest(doc, nodes, trans, rot, scale, matrices)
     rest = compose_trs(trans, rot, scale)
     for i, m in matrices.items():
         rest[i] = m
     return trans, rot, scale, has_matrix, rest
+
+
+def _check_finite_rest(
+    doc: Document,
+    nodes: list,
+    trans: np.ndarray,
+    rot: np.ndarray,
+    scale: np.ndarray,
+    matrices: dict[int, np.ndarray],
+) -> None:
+    """A node's TRS or matrix with NaN or infinity (JSON's ``1e999`` reads as inf) is a
+    GltfError naming the node and the field."""
+    fields = {"translation": trans, "rotation": rot, "scale": scale}
+    for key, values in fields.items():
+        bad = np.flatnonzero(~np.isfinite(values).all(axis=1))
+        if bad.size:
+            i = int(bad[0])
+            raise GltfError(
+                f"node {_node_name(nodes[i], i)!r} ({i}) has a {key} that is not finite",
+                path=doc.path,
+            )
+    for i, m in matrices.items():
+        if not np.isfinite(m).all():
+            raise GltfError(
+                f"node {_node_name(nodes[i], i)!r} ({i}) has a matrix that is not finite",
+                path=doc.path,
+            )
 
 
 def find_node(skeleton: Skeleton, ref: int | str, *, path: ErrorPath = None) -> int:

@@ -1,0 +1,184 @@
+"""The probe harness of issue 29: the installed ``psdbake`` under a 4 GiB address-space cap
+and a timeout, its peak memory measured, on the fixture elbow and its mutations.
+
+:func:`run` starts the console script beside this interpreter (``.venv/bin/psdbake``) with
+``RLIMIT_AS`` set in the child (``preexec_fn``), kills it at the timeout, and reads the
+child's own peak resident set from ``os.wait4``. :func:`elbow_asset` copies the elbow into
+a folder as ``elbow.gltf`` + ``elbow.bin`` + spec + sculpts, for mutations.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from urllib.parse import unquote
+
+import numpy as np
+
+from psdbake.gltf.document import load, save
+
+ROOT = Path(__file__).resolve().parent.parent
+ELBOW_DIR = ROOT / "fixtures" / "elbow"
+PSDBAKE = Path(sys.executable).parent / "psdbake"
+#: the address-space cap of every probe (issue 29), and its time limit
+AS_LIMIT = 4 * 2**30
+TIMEOUT = 10.0
+#: the memory goal for inputs under 1 MB
+RSS_GOAL_MB = 500
+
+
+@dataclass
+class Probe:
+    code: int
+    stdout: str
+    stderr: str
+    seconds: float
+    rss_mb: float
+    timed_out: bool
+
+    def lines(self) -> list[str]:
+        return [line for line in self.stderr.splitlines() if line.strip()]
+
+
+def _limit() -> None:  # in the child, before exec
+    resource.setrlimit(resource.RLIMIT_AS, (AS_LIMIT, AS_LIMIT))
+    signal.signal(signal.SIGXFSZ, signal.SIG_DFL)
+
+
+def run(
+    *args: str | os.PathLike[str],
+    timeout: float = TIMEOUT,
+    cwd: Path | None = None,
+    preexec=None,
+) -> Probe:
+    """``psdbake *args`` bounded (see the module docstring)."""
+    start = time.monotonic()
+    proc = subprocess.Popen(
+        [str(PSDBAKE), *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        preexec_fn=preexec or _limit,
+        cwd=cwd,
+    )
+    out: dict[str, bytes] = {}
+    readers = [
+        threading.Thread(target=lambda k=k, f=f: out.__setitem__(k, f.read()))
+        for k, f in (("out", proc.stdout), ("err", proc.stderr))
+    ]
+    for r in readers:
+        r.start()
+    killed = threading.Event()
+
+    def kill() -> None:
+        killed.set()
+        proc.kill()
+
+    timer = threading.Timer(timeout, kill)
+    timer.start()
+    _, status, usage = os.wait4(proc.pid, 0)
+    timer.cancel()
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    for r in readers:
+        r.join()
+    return Probe(
+        proc.returncode,
+        out["out"].decode("utf-8", "replace"),
+        out["err"].decode("utf-8", "replace"),
+        time.monotonic() - start,
+        usage.ru_maxrss / 1024,
+        killed.is_set(),
+    )
+
+
+def assert_refused(probe: Probe, *words: str, file: str | None = None) -> str:
+    """Exit 2 with one ``psdbake: FILE: ...`` line containing ``words``, in time and memory,
+    no internal error; returns the line."""
+    assert not probe.timed_out, f"still running after {TIMEOUT} s"
+    lines = probe.lines()
+    assert probe.code == 2, (probe.code, probe.stderr[-2000:])
+    assert len(lines) == 1, lines
+    line = lines[0]
+    assert line.startswith("psdbake: ") and "internal error" not in line, line
+    for word in words:
+        assert word in line, (word, line)
+    if file is not None:
+        assert file in line, (file, line)
+    assert probe.seconds < TIMEOUT
+    assert probe.rss_mb < RSS_GOAL_MB, probe.rss_mb
+    return line
+
+
+def assert_ok(probe: Probe) -> None:
+    assert not probe.timed_out, f"still running after {TIMEOUT} s"
+    assert probe.code == 0, (probe.code, probe.stderr[-2000:])
+    assert "internal error" not in probe.stderr
+
+
+@dataclass
+class Asset:
+    """The elbow as ``folder/elbow.gltf`` + ``elbow.bin``, ``elbow.psd.yaml`` and sculpts."""
+
+    folder: Path
+    gltf: Path
+    bin: Path
+    spec: Path
+    json: dict
+
+    def write(self) -> Path:
+        self.gltf.write_text(json.dumps(self.json))
+        return self.gltf
+
+    def accessor(self, index: int) -> tuple[int, int, int]:
+        """(byte offset in elbow.bin, element stride, count) of accessor ``index``."""
+        acc = self.json["accessors"][index]
+        view = self.json["bufferViews"][acc["bufferView"]]
+        offset = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+        width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}[acc["type"]]
+        return offset, view.get("byteStride", 4 * width), acc["count"]
+
+    def poke_float(self, index: int, element: int, component: int, value: float) -> None:
+        """Overwrite one float32 component of accessor ``index`` in elbow.bin."""
+        offset, stride, _ = self.accessor(index)
+        data = bytearray(self.bin.read_bytes())
+        struct.pack_into("<f", data, offset + stride * element + 4 * component, value)
+        self.bin.write_bytes(bytes(data))
+
+    def mesh_attribute(self, name: str) -> int:
+        return self.json["meshes"][0]["primitives"][0]["attributes"][name]
+
+    def bake(self, out: Path, *extra: str, timeout: float = TIMEOUT) -> Probe:
+        return run("bake", self.gltf, self.spec, "-o", out, "--quiet", *extra, timeout=timeout)
+
+
+def elbow_asset(folder: Path) -> Asset:
+    folder.mkdir(parents=True, exist_ok=True)
+    shutil.copytree(ELBOW_DIR / "sculpts", folder / "sculpts")
+    spec = folder / "elbow.psd.yaml"
+    shutil.copy(ELBOW_DIR / "elbow.psd.yaml", spec)
+    gltf = folder / "elbow.gltf"
+    save(load(ELBOW_DIR / "elbow.glb"), gltf)
+    data = json.loads(gltf.read_text())
+    named = folder / unquote(data["buffers"][0]["uri"])
+    named.rename(folder / "elbow.bin")
+    data["buffers"][0]["uri"] = "elbow.bin"
+    asset = Asset(folder, gltf, folder / "elbow.bin", spec, data)
+    asset.write()
+    return asset
+
+
+def npy_header_only(path: Path, shape: tuple[int, ...], dtype: str = "<f4") -> None:
+    """A .npy file whose header says ``shape`` but which holds (next to) no data."""
+    header = {"descr": dtype, "fortran_order": False, "shape": shape}
+    with open(path, "wb") as fh:
+        np.lib.format.write_array_header_1_0(fh, header)
+        fh.write(b"\0" * 64)
