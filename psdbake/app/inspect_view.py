@@ -41,12 +41,22 @@ def _short(items: list, noun: str, limit: int = 2) -> str:
     return ", ".join(str(x) for x in items) if len(items) <= limit else f"{len(items)} {noun}"
 
 
-def _tree(parent: Tree, joints: list[JointSummary]) -> None:
+#: joints drawn per skin tree: a terminal draws a 100k-line tree in minutes (rich: 107 s
+#: of inspect's 120 s on a 100k-joint skin) and nobody reads it; --json has every joint
+MAX_TREE_JOINTS = 200
+
+
+def _tree(parent: Tree, joints: list[JointSummary], budget: list[int]) -> None:
+    """The joints depth first, until ``budget[0]`` joints are drawn (no deeper recursion
+    than that: a 100k chain stops at the budget too)."""
     for joint in joints:
+        if budget[0] <= 0:
+            return
+        budget[0] -= 1
         frame = JointFrame(joint.node, joint.rest_rotation, joint.rest_euler_deg, joint.bone_axis)
         label = Text(joint.name)
         label.append(f"  {describe(frame)}", style="dim")
-        _tree(parent.add(label), joint.children)
+        _tree(parent.add(label), joint.children, budget)
 
 
 def _overview(summary: Summary) -> Table:
@@ -148,7 +158,11 @@ def _skins(summary: Summary, max_skins: int) -> list[RenderableType]:
     for s in summary.skins[:max_skins]:
         ibm = "" if s.inverse_bind_matrices else ", no inverseBindMatrices"
         tree = Tree(Text(f"SKIN {s.index} {s.name!r}: {s.joint_count} joints{ibm}", style="bold"))
-        _tree(tree, s.joints)
+        budget = [MAX_TREE_JOINTS]
+        _tree(tree, s.joints, budget)
+        if budget[0] <= 0 and s.joint_count > MAX_TREE_JOINTS:
+            more = s.joint_count - MAX_TREE_JOINTS
+            tree.add(Text(f"... {more:,} more joints (--json lists every one)", style="dim"))
         parts.append(tree)
     if len(summary.skins) > max_skins:
         hidden = len(summary.skins) - max_skins

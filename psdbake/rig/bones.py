@@ -70,16 +70,18 @@ def joint_frames(skeleton: Skeleton, joints: Sequence[int]) -> dict[int, JointFr
     moving = length > 0
     owner, local, length = owner[moving], local[moving], length[moving]
     first_owner, first = np.unique(owner, return_index=True)  # lowest child per joint
+    unit = (local[first] / length[first, None]).tolist()
+    # rounded as Python floats: numpy scalars' round() costs 4 us each (inspect, 100k joints)
     axes = {
-        int(j): tuple(float(round(v, 6)) + 0.0 for v in local[k] / length[k])
-        for j, k in zip(first_owner.tolist(), first.tolist(), strict=True)
+        j: tuple(round(v, 6) + 0.0 for v in axis)
+        for j, axis in zip(first_owner.tolist(), unit, strict=True)
     }
     out = {}
-    for j in joints:
-        quat = np.asarray(skeleton.rest_rotation[j], dtype=np.float64)
+    quats = np.asarray(skeleton.rest_rotation, dtype=np.float64)[joints].tolist()
+    for j, quat in zip(joints, quats, strict=True):
         euler = euler_xyz_deg(quat)
-        qx, qy, qz, qw = (float(round(v, 7)) + 0.0 for v in quat)
-        ex, ey, ez = (float(round(v, 3)) + 0.0 for v in euler)
+        qx, qy, qz, qw = (round(v, 7) + 0.0 for v in quat)
+        ex, ey, ez = (round(float(v), 3) + 0.0 for v in euler)
         out[j] = JointFrame(j, (qx, qy, qz, qw), (ex, ey, ez), axes.get(j))
     return out
 

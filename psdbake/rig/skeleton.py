@@ -208,8 +208,13 @@ class Skeleton:
         # One matmul per depth level: every node of a level has its parent already final.
         # The levels are slices of the topological order (sorted by depth), so the whole
         # traversal is O(N) plus one small matmul per level (a 100k chain: 100k of them).
+        parents = self.parents.tolist()
         for nodes in self.levels()[1:]:
-            glob[:, nodes] = glob[:, self.parents[nodes]] @ glob[:, nodes]
+            if len(nodes) == 1:  # a chain link: basic indexing (views), a third of the cost
+                n = int(nodes[0])
+                np.matmul(glob[:, parents[n]], glob[:, n], out=glob[:, n])
+            else:
+                glob[:, nodes] = glob[:, self.parents[nodes]] @ glob[:, nodes]
         return glob
 
     def levels(self) -> list[np.ndarray]:
@@ -340,15 +345,19 @@ def _rest_transforms(
                     "decomposition is approximate (rest keeps the exact matrix)"
                 )
         else:
-            trans[i] = node.get("translation", (0.0, 0.0, 0.0))
-            q = np.asarray(node.get("rotation", IDENTITY_QUAT), dtype=np.float64)
-            if not np.linalg.norm(q) > 0:
-                raise GltfError(
-                    f"node {_node_name(node, i)!r} has a zero rotation quaternion", path=doc.path
-                )
-            rot[i] = q
-            scale[i] = node.get("scale", (1.0, 1.0, 1.0))
+            if "translation" in node:
+                trans[i] = node["translation"]
+            if "rotation" in node:
+                rot[i] = node["rotation"]
+            if "scale" in node:
+                scale[i] = node["scale"]
     _check_finite_rest(doc, nodes, trans, rot, scale, matrices)
+    zero = np.flatnonzero(~(np.einsum("ij,ij->i", rot, rot) > 0) & ~has_matrix)
+    if zero.size:  # one vectorized test (100k nodes: a norm per node took 1 s)
+        i = int(zero[0])
+        raise GltfError(
+            f"node {_node_name(nodes[i], i)!r} has a zero rotation quaternion", path=doc.path
+        )
     rest = compose_trs(trans, rot, scale)
     for i, m in matrices.items():
         rest[i] = m
