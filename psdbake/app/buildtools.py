@@ -237,14 +237,15 @@ def bake_outputs(
             if report is not None:
                 atomic_write(report, _json_text(failure.report.to_json()))
             raise
-        written = {f"the output's {Path(t).suffix} file": t for t in tx.targets()}
-        read = {f"the input file {f}": Path(f) for f in result.read_files}
-        check_not_inputs(written, read, force=force, allowed=Path(input_path))
         if report is not None:
             tx.stage(report, _json_text(result.to_json()))
         if depfile is not None:
             deps = [build_relative(f) for f in result.read_files]
             tx.stage(depfile, depfile_text(str(output), deps))
+        given = {_key(p): o for o, p in outputs.items() if p is not None}
+        written = {given.get(_key(t), "-o (its .bin)"): t for t in tx.targets()}
+        read = {f"the input file {f}": Path(f) for f in result.read_files}
+        check_not_inputs(written, read, force=force, allowed=Path(input_path))
         tx.commit()
     return result
 
@@ -254,9 +255,13 @@ def _json_text(data: dict) -> str:
     return json.dumps(data, indent=2) + "\n"
 
 
+def _key(path: Path) -> str:
+    return os.path.normcase(os.path.abspath(path))
+
+
 def _same(a: Path, b: Path) -> bool:
     """One file: the same absolute path, or (both existing) the same inode."""
-    if os.path.normcase(os.path.abspath(a)) == os.path.normcase(os.path.abspath(b)):
+    if _key(a) == _key(b):
         return True
     try:
         return os.path.samefile(a, b)
