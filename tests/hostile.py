@@ -45,6 +45,7 @@ class Probe:
     seconds: float
     rss_mb: float
     timed_out: bool
+    cpu_seconds: float = 0.0
 
     def lines(self) -> list[str]:
         return [line for line in self.stderr.splitlines() if line.strip()]
@@ -97,6 +98,7 @@ def run(
         time.monotonic() - start,
         usage.ru_maxrss / 1024,
         killed.is_set(),
+        usage.ru_utime + usage.ru_stime,
     )
 
 
@@ -182,3 +184,58 @@ def npy_header_only(path: Path, shape: tuple[int, ...], dtype: str = "<f4") -> N
     with open(path, "wb") as fh:
         np.lib.format.write_array_header_1_0(fh, header)
         fh.write(b"\0" * 64)
+
+
+def skin_tree(folder: Path, joints: int) -> Asset:
+    """The elbow plus a skin of ``joints`` joints in a random tree (each joint's parent a
+    random earlier one: depth about ln(joints)), unused by the mesh."""
+    asset = elbow_asset(folder)
+    nodes = asset.json["nodes"]
+    base = len(nodes)
+    rng = np.random.default_rng(29)
+    nodes += [{"name": f"j{k}", "translation": [0.0, 0.01, 0.0]} for k in range(joints)]
+    for k, parent in enumerate(rng.integers(0, np.arange(1, joints)), start=1):
+        nodes[base + int(parent)].setdefault("children", []).append(base + k)
+    asset.json["scenes"][0]["nodes"].append(base)
+    asset.json["skins"].append({"name": "big", "joints": list(range(base, base + joints))})
+    asset.write()
+    return asset
+
+
+def deep_chain(folder: Path, depth: int) -> Asset:
+    """The elbow plus a chain of ``depth`` nodes under a new scene root."""
+    asset = elbow_asset(folder)
+    nodes = asset.json["nodes"]
+    base = len(nodes)
+    nodes += [
+        {"name": f"c{k}", "translation": [0.0, 0.001, 0.0], "children": [base + k + 1]}
+        for k in range(depth)
+    ]
+    del nodes[-1]["children"]
+    asset.json["scenes"][0]["nodes"].append(base)
+    asset.write()
+    return asset
+
+
+def long_clip(asset: Asset, keys: int) -> None:
+    """Replace the elbow's Flex clip with ``keys`` keys of the same flex, in clip.bin."""
+    times = np.linspace(0.0, 2.0, keys, dtype=np.float32)
+    angle = np.radians(120) * 0.5 * (1 - np.cos(np.pi * times / 2.0))
+    quats = np.zeros((keys, 4), np.float32)
+    quats[:, 2], quats[:, 3] = np.sin(angle / 2), np.cos(angle / 2)
+    blob = times.tobytes() + quats.tobytes()
+    (asset.folder / "clip.bin").write_bytes(blob)
+    gltf = asset.json
+    gltf["buffers"].append({"uri": "clip.bin", "byteLength": len(blob)})
+    b, v, a = len(gltf["buffers"]) - 1, len(gltf["bufferViews"]), len(gltf["accessors"])
+    gltf["bufferViews"] += [
+        {"buffer": b, "byteOffset": 0, "byteLength": times.nbytes},
+        {"buffer": b, "byteOffset": times.nbytes, "byteLength": quats.nbytes},
+    ]
+    gltf["accessors"] += [
+        {"bufferView": v, "componentType": 5126, "count": keys, "type": "SCALAR"},
+        {"bufferView": v + 1, "componentType": 5126, "count": keys, "type": "VEC4"},
+    ]
+    sampler = gltf["animations"][0]["samplers"][0]
+    sampler["input"], sampler["output"] = a, a + 1
+    asset.write()

@@ -170,36 +170,38 @@ def _outputs_consistent(out: Path, report: Path, dep: Path, old: dict, new: dict
     """Each file old or new, whole; the .gltf loads with the .bin it names."""
     for path in (report, dep, out):
         assert _content(path) in (old[path], new[path]), path
-    doc = load(out)
-    assert len(doc.buffers[0]) == json.loads(out.read_text())["buffers"][0]["byteLength"]
+    doc = load(out)  # a .gltf loads with the .bin it names
+    assert len(doc.buffers[0]) == doc.json["buffers"][0]["byteLength"]
     leftovers = [p.name for p in out.parent.iterdir() if p.name.endswith(".tmp")]
     assert not leftovers or all(p.startswith(".") for p in leftovers)
 
 
-def _two_versions(asset: Asset, tmp_path: Path):
-    out, report, dep = tmp_path / "o.gltf", tmp_path / "o.json", tmp_path / "o.d"
+def _two_versions(asset: Asset, tmp_path: Path, suffix: str = ".gltf"):
+    out, report, dep = tmp_path / f"o{suffix}", tmp_path / "o.json", tmp_path / "o.d"
     args_new = ["bake", str(asset.gltf), str(_wpsd(asset)), "-o", str(out)]
     args_new += ["--report", str(report), "--depfile", str(dep), "--quiet"]
     assert_ok(run(*args_new, timeout=60))
     new = _snapshot(out, report, dep)
-    new_bin = _bin_of(out).read_bytes()
+    new_bin = _bin_of(out).read_bytes() if suffix == ".gltf" else new[out]
     assert_ok(asset.bake(out, "--report", str(report), "--depfile", str(dep), timeout=60))
     old = _snapshot(out, report, dep)
     assert all(old[p] != new[p] for p in old)
     return out, report, dep, old, new, new_bin, args_new
 
 
-def test_kill_between_every_two_renames(asset: Asset, tmp_path: Path) -> None:
-    out, report, dep, old, new, new_bin, args = _two_versions(asset, tmp_path)
-    # the renames of one bake: the .bin, the .gltf, the report, the depfile
-    for n in range(4):
+@pytest.mark.parametrize("suffix", [".gltf", ".glb"])
+def test_kill_between_every_two_renames(asset: Asset, tmp_path: Path, suffix: str) -> None:
+    out, report, dep, old, new, new_bin, args = _two_versions(asset, tmp_path, suffix)
+    # the renames of one bake: (the .bin,) the .gltf or .glb, the report, the depfile
+    first = 2 if suffix == ".gltf" else 1
+    for n in range(first + 2):
         done = subprocess.run(
             [sys.executable, "-c", _KILL_AFTER, str(n), *args], capture_output=True, timeout=60
         )
         assert done.returncode == -signal.SIGKILL, done.stderr[-500:]
         _outputs_consistent(out, report, dep, old, new)
         renamed = [_content(p) == new[p] for p in (out, report, dep)]
-        assert renamed == [n >= 2, n >= 3, False], (n, renamed)
+        assert renamed == [n >= first, n >= first + 1, False], (n, renamed)
         assert_ok(asset.bake(out, "--report", str(report), "--depfile", str(dep), timeout=60))
     assert _snapshot(out, report, dep) == old and len(new_bin) > 0
 

@@ -21,6 +21,10 @@ from psdbake.rig.clips import Clip, find_clip, sample_clip
 REFINE_SHARE = 0.5
 #: at most this many halvings of the sample spacing (30 Hz -> 960 Hz)
 REFINE_DEPTH = 5
+#: most frames a bake samples per clip (keys plus the sample-rate grid, before refining):
+#: the sample stage holds about 850 bytes per frame (measured on the elbow: 1M keys bake
+#: in 18.6 s at 855 MB peak), so 10M keys would need 8.5 GB; past this, exit 2
+MAX_CLIP_FRAMES = 2_000_000
 
 
 def selected_clips(spec: Spec, rig: BakeRig) -> list[Clip]:
@@ -66,6 +70,12 @@ def clip_frames(prep: Prepared, scale: np.ndarray) -> list[ClipFrames]:
             clip.keyframe_times(), clip.start, clip.duration, prep.spec.output.sample_rate
         )
         times = with_step_edges(clip, times)
+        if times.size > MAX_CLIP_FRAMES:
+            raise InputError(
+                f"animation {clip.name!r}: {times.size:,} frames to sample (its keys and the "
+                f"sample-rate grid), more than the {MAX_CLIP_FRAMES:,} a bake samples per clip",
+                path=prep.doc.path,
+            )
         weights = prep.solver.evaluate(features_at(prep, clip, times))
         for _ in range(REFINE_DEPTH):
             mid = 0.5 * (times[:-1] + times[1:])
