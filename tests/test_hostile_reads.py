@@ -259,3 +259,20 @@ def test_deep_yaml_spec_and_manifest(asset: Asset, tmp_path: Path) -> None:
     block = "".join("  " * i + "a:\n" for i in range(3000))
     spec.write_text("psdbake: 1\n" + block)
     assert_refused(run("check", asset.gltf, spec), "nested deeper than 64")
+
+
+# ------------------------------------------------------------------ the budget option
+def test_max_decoded_is_settable(asset: Asset) -> None:
+    line = assert_refused(run("inspect", asset.gltf, "--max-decoded", "1k"), "decode budget")
+    assert "--max-decoded 1024" in line
+    assert_ok(run("--max-decoded", "64M", "inspect", asset.gltf))
+    probe = run("inspect", asset.gltf, "--max-decoded", "lots")
+    assert probe.code == 2 and "not a size" in probe.stderr
+
+
+def test_a_huge_spec_is_not_read_whole(asset: Asset, tmp_path: Path) -> None:
+    spec = tmp_path / "huge.psd.yaml"
+    with open(spec, "wb") as fh:
+        fh.write(b"psdbake: 1\n")
+        fh.truncate(17 * 2**20)
+    assert_refused(run("check", asset.gltf, spec), "over 16,777,216 bytes", file=str(spec))

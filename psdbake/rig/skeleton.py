@@ -16,7 +16,6 @@ such a node switches it to TRS.
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
@@ -27,6 +26,7 @@ from psdbake.errors import ErrorPath, GltfError
 from psdbake.gltf.accessors import read_finite
 from psdbake.gltf.document import Document
 from psdbake.names import did_you_mean
+from psdbake.rig.node_checks import check_finite_rest, depths
 from psdbake.rig.rotation_math import matrix_quaternion, quaternion_matrices
 
 if TYPE_CHECKING:
@@ -296,28 +296,11 @@ def _hierarchy(doc: Document, nodes: list) -> tuple[np.ndarray, np.ndarray, np.n
                     f"node {c} has two parents ({int(parents[c])} and {i})", path=doc.path
                 )
             parents[c] = i
-    depth = _depths(nodes, parents)
+    depth = depths(nodes, parents)
     if (depth < 0).any():
         bad = np.flatnonzero(depth < 0)[:5].tolist()
         raise GltfError(f"node hierarchy has a cycle (nodes {bad})", path=doc.path)
     return parents, depth, np.argsort(depth, kind="stable")
-
-
-def _depths(nodes: list, parents: np.ndarray) -> np.ndarray:
-    """Depth of every node, -1 for nodes on a cycle: breadth-first from the roots over the
-    children lists, each node visited once (O(N) for any shape; a level-by-level scan of
-    the parents array was O(N x depth), minutes for a 100k chain)."""
-    depth = [-1] * len(nodes)
-    queue = deque(np.flatnonzero(parents == -1).tolist())
-    for root in queue:
-        depth[root] = 0
-    while queue:  # a loop over nodes (the hierarchy), not vertices
-        i = queue.popleft()
-        for c in nodes[i].get("children", []):
-            if depth[c] < 0:
-                depth[c] = depth[i] + 1
-                queue.append(c)
-    return np.asarray(depth, dtype=np.int64)
 
 
 def _rest_transforms(
@@ -351,7 +334,7 @@ def _rest_transforms(
                 rot[i] = node["rotation"]
             if "scale" in node:
                 scale[i] = node["scale"]
-    _check_finite_rest(doc, nodes, trans, rot, scale, matrices)
+    check_finite_rest(doc, nodes, trans, rot, scale, matrices)
     zero = np.flatnonzero(~(np.einsum("ij,ij->i", rot, rot) > 0) & ~has_matrix)
     if zero.size:  # one vectorized test (100k nodes: a norm per node took 1 s)
         i = int(zero[0])
@@ -362,33 +345,6 @@ def _rest_transforms(
     for i, m in matrices.items():
         rest[i] = m
     return trans, rot, scale, has_matrix, rest
-
-
-def _check_finite_rest(
-    doc: Document,
-    nodes: list,
-    trans: np.ndarray,
-    rot: np.ndarray,
-    scale: np.ndarray,
-    matrices: dict[int, np.ndarray],
-) -> None:
-    """A node's TRS or matrix with NaN or infinity (JSON's ``1e999`` reads as inf) is a
-    GltfError naming the node and the field."""
-    fields = {"translation": trans, "rotation": rot, "scale": scale}
-    for key, values in fields.items():
-        bad = np.flatnonzero(~np.isfinite(values).all(axis=1))
-        if bad.size:
-            i = int(bad[0])
-            raise GltfError(
-                f"node {_node_name(nodes[i], i)!r} ({i}) has a {key} that is not finite",
-                path=doc.path,
-            )
-    for i, m in matrices.items():
-        if not np.isfinite(m).all():
-            raise GltfError(
-                f"node {_node_name(nodes[i], i)!r} ({i}) has a matrix that is not finite",
-                path=doc.path,
-            )
 
 
 def find_node(skeleton: Skeleton, ref: int | str, *, path: ErrorPath = None) -> int:
