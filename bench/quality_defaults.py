@@ -4,7 +4,7 @@ procedural rigs, and the bound on the chain rig (part of ``make quality``).
 Rigs: the Khronos skinned sample models of :mod:`quality_real` (Fox, CesiumMan,
 RiggedFigure, RiggedSimple; DQS truth; examples at clip keyframes, held-out = the keys
 between them, far = other clips + random poses) and the procedural rigs of
-:mod:`quality` (elbow, forearm, shoulder, finger, hand; DQS + crease bulge truth) at their
+:mod:`quality_cases` (elbow, forearm, shoulder, finger, hand; DQS + crease bulge truth) at their
 default N. Every configuration of :data:`CANDIDATES` runs on every rig in memory (the
 solver core, then morph-then-LBS against the truth).
 
@@ -204,7 +204,7 @@ def chain_bound(chain: ChainRig, cfg: Config) -> dict:
 
 # ------------------------------------------------------------------- procedural adapter
 class ProcRig:
-    """A procedural rig of :mod:`quality` at its default N, shaped like a RealRig."""
+    """A procedural rig of :mod:`quality_cases` at its default N, shaped like a RealRig."""
 
     def __init__(self, data) -> None:
         from psdbake.rig.skinning import apply_blend
@@ -399,18 +399,20 @@ def run(proc_datas: dict | None = None, quick: bool = False, chain: bool = True)
 def main(argv: list[str] | None = None) -> None:
     import argparse
 
-    from bench import quality
+    from bench import quality_rigs as qr
+    from bench.quality_cases import CASES
+    from bench.quality_sweep import RigData
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="the defaults only")
     parser.add_argument("--no-chain", action="store_true")
     args = parser.parse_args(argv)
     datas = {}
-    for make in quality.CASES:
+    for make in CASES:
         case = make()
         poses = [{}] + [p for _, p in case.held_out] + [p for _, p in case.far]
-        glb = quality.qr.write_rig(case.name, poses, OUT)
-        datas[case.name] = quality.RigData(case, glb)
+        glb = qr.write_rig(case.name, poses, OUT)
+        datas[case.name] = RigData(case, glb)
     print(run(datas, quick=args.quick, chain=not args.no_chain))
 
 

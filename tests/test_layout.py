@@ -49,3 +49,16 @@ def test_architecture_names_every_module() -> None:
     named = set(re.findall(r"`((?:gltf/|rig/|psd/|bake/|app/)?[a-z_]+\.py)`", text))
     assert not on_disk - named, f"ARCHITECTURE.md does not describe {sorted(on_disk - named)}"
     assert not named - on_disk, f"ARCHITECTURE.md names missing modules {sorted(named - on_disk)}"
+
+
+BENCH = ROOT / "bench"
+
+
+def bench_modules() -> list[Path]:
+    return sorted(p for p in BENCH.glob("*.py"))
+
+
+@pytest.mark.parametrize("path", bench_modules(), ids=lambda p: f"bench/{p.name}")
+def test_bench_module_and_function_sizes(path: Path) -> None:
+    """The same limits for the benchmarks in bench/ (issue 28)."""
+    test_module_and_function_sizes(path)
