@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from browser import Browser, file_url, find_chromium
+from conftest import MISSING_CHROMIUM
 from typer.testing import CliRunner
 
 from psdbake.app.cli import app
@@ -60,7 +61,7 @@ def _exe() -> str:
 def chromium() -> str:
     exe = find_chromium()
     if exe is None:
-        pytest.skip("no chromium (make test installs Debian's chromium where apt-get can)")
+        pytest.skip(MISSING_CHROMIUM)
     return exe
 
 

@@ -15,20 +15,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_samples
 
 pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parent.parent
 ELBOW = ROOT / "fixtures" / "elbow"
-SAMPLES = ROOT.parent / "shared" / "gltf-samples"
 EXE = Path(sys.executable).parent / "psdbake"
 
 
 def sample(name: str) -> Path:
-    path = SAMPLES / name / "glTF-Binary" / f"{name}.glb"
-    if not path.is_file():
-        pytest.skip("../shared/gltf-samples is absent (fresh clone)")
-    return path
+    """A Khronos sample's .glb (tests calling this are marked ``samples``)."""
+    return require_samples() / name / "glTF-Binary" / f"{name}.glb"
 
 
 def run(*args: str | Path, cwd: Path | None = None, umask: int | None = None):
@@ -96,6 +94,7 @@ def line_of(path: Path, needle: str) -> int:
 
 
 # ------------------------------------------------------------------------- pose syntax
+@pytest.mark.samples
 def test_relative_joint_rotation_composes_onto_rest(tmp_path: Path) -> None:
     figure = sample("RiggedFigure")
     rest = tmp_path / "rest.npy"
@@ -128,6 +127,7 @@ def test_pose_prints_a_spec_snippet_that_check_accepts(elbow: Path) -> None:
     assert result.returncode == 0, result.stderr
 
 
+@pytest.mark.samples
 def test_obj_export_has_uvs_and_normals(tmp_path: Path) -> None:
     man = sample("CesiumMan")
     out = tmp_path / "m.obj"
@@ -196,6 +196,7 @@ def test_alias_bomb_exits_2(elbow: Path) -> None:
     one_line(run("check", elbow / "elbow.glb", spec), 2, f"{spec}:", "alias", "write the values")
 
 
+@pytest.mark.samples
 def test_not_found_names_suggest_the_right_one(elbow: Path) -> None:
     figure = sample("RiggedFigure")
     result = run("pose", figure, "-o", elbow / "x.obj", "--joint", "arm_joint_l_2+=identity")
@@ -345,6 +346,7 @@ def test_intrinsic_euler_sculpts_are_warned(tmp_path: Path) -> None:
     assert warnings_of(run("check", out["glb"], out["psd"])) == []
 
 
+@pytest.mark.samples
 def test_absolute_rotation_meant_as_relative_is_warned(tmp_path: Path) -> None:
     figure = sample("RiggedFigure")
     obj = tmp_path / "bend.obj"
@@ -361,6 +363,7 @@ def test_absolute_rotation_meant_as_relative_is_warned(tmp_path: Path) -> None:
     assert "taken relative to the rest rotation" in warning and "NAME+=ROT" in warning
 
 
+@pytest.mark.samples
 def test_welded_sculpt_is_matched_or_explained(tmp_path: Path) -> None:
     figure = sample("RiggedFigure")  # 370 vertices, 130 distinct positions (flat shading)
     obj = tmp_path / "bend.obj"
@@ -396,6 +399,7 @@ def test_welded_sculpt_is_matched_or_explained(tmp_path: Path) -> None:
     one_line(run("check", figure, spec), 2, f"{spec}:8:", "welded", "export without merging")
 
 
+@pytest.mark.samples
 def test_seam_duplicates_moved_apart_are_averaged(tmp_path: Path) -> None:
     figure = sample("RiggedFigure")
     obj = tmp_path / "bend.obj"
@@ -563,6 +567,7 @@ def test_schema_describes_the_fields() -> None:
     assert "description" in schema["$defs"]["ControlSpec"]["properties"]["twist_axis"]
 
 
+@pytest.mark.samples
 def test_inspect_shows_rest_rotation_and_bone_axis() -> None:
     figure = sample("RiggedFigure")
     result = run("inspect", figure, "--json")
@@ -578,6 +583,7 @@ def test_inspect_shows_rest_rotation_and_bone_axis() -> None:
     assert "arm_joint_L_2  rest euler:4.252,15.518,32.447  bone +y" in human
 
 
+@pytest.mark.samples
 @pytest.mark.parametrize("model", ["RiggedFigure", "CesiumMan"])
 def test_authoring_loop(tmp_path: Path, model: str) -> None:
     """init, relative pose to OBJ, edit, check, bake, inspect: what a new user does."""

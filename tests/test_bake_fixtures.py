@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, SAMPLES
+from conftest import MISSING_SAMPLES, REQUIRE_ALL, ROOT, SAMPLES, sample_files
 from gltf_validator import validate_many
 from test_rig_three import compare_with_three
 
@@ -156,8 +156,15 @@ def test_khronos_sample_bakes(
     assert compare_with_three(node_tools, out) < 1e-5
 
 
-def test_sample_paths_exist_when_shared_present() -> None:
+@pytest.mark.samples
+def test_the_sample_rigs_are_there() -> None:
+    """The Khronos bakes above need these files. Without ../shared this is the one test that
+    does not skip under ``PSDBAKE_REQUIRE_ALL=1`` (CI): there a skip would hide that every
+    sample bake was skipped. With it, each file is one ``sample_files()`` finds."""
     if not SAMPLES.is_dir():
-        pytest.skip("../shared/gltf-samples is absent (fresh clone)")
+        if REQUIRE_ALL:
+            pytest.fail(f"{MISSING_SAMPLES}, and PSDBAKE_REQUIRE_ALL=1 needs the sample bakes")
+        pytest.skip(MISSING_SAMPLES)
+    found = set(sample_files())
     for model, rel in SAMPLE_RIGS:
-        assert (SAMPLES / model / rel).is_file(), model
+        assert SAMPLES / model / rel in found, model

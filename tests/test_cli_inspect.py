@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
-from conftest import sample_files
+from conftest import sample_files, sample_params
 from typer.testing import CliRunner
 
 from psdbake.app.cli import app
@@ -182,10 +182,7 @@ def test_json_is_deterministic() -> None:
     assert a == b
 
 
-SAMPLES = sample_files()
-
-
-@pytest.mark.parametrize("path", SAMPLES, ids=[p.name for p in SAMPLES])
+@pytest.mark.parametrize("path", sample_params(sample_files()))
 def test_inspect_every_sample(path: Path, samples_dir: Path) -> None:
     data = inspect_json(path)
     check_schema(data)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import sample_files
+from conftest import sample_files, sample_params
 from typer.testing import CliRunner
 
 from psdbake import __version__
@@ -165,7 +165,7 @@ SKINNED = [
 
 
 @pytest.mark.parametrize(
-    "path", SKINNED, ids=[f"{p.parent.parent.name}-{p.suffix}" for p in SKINNED]
+    "path", sample_params(SKINNED, ids=lambda p: f"{p.parent.parent.name}-{p.suffix}")
 )
 def test_pose_samples_round_trip(tmp_path: Path, path: Path, samples_dir: Path) -> None:
     npy = pose(path, "-o", tmp_path / "s.npy", "-a", "0", "-t", "0.5")

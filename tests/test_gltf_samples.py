@@ -19,25 +19,25 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import FIXTURES, sample_files
+from conftest import FIXTURES, SAMPLES, sample_files, sample_params
 from gltf_validator import summarize, validate_many
 
 from psdbake.gltf import uris
 from psdbake.gltf.accessors import buffer_view_bytes, read_accessor
 from psdbake.gltf.document import load, save
 
-
-def _models() -> list[Path]:
-    fixtures = (
-        sorted(p for p in FIXTURES.rglob("*") if p.suffix in (".gltf", ".glb"))
-        if FIXTURES.is_dir()
-        else []
-    )
-    return sample_files() + fixtures
+FIXTURE_MODELS = sorted(p for p in FIXTURES.rglob("*") if p.suffix in (".gltf", ".glb"))
+MODELS = sample_files() + FIXTURE_MODELS
 
 
-MODELS = _models()
-IDS = [f"{p.parent.parent.name}/{p.parent.name}/{p.name}" for p in MODELS]
+def _id(p: Path) -> str:
+    return f"{p.parent.parent.name}/{p.parent.name}/{p.name}"
+
+
+#: the samples (marked ``samples``; one skip without ../shared) and the committed fixtures
+PARAMS = sample_params(sample_files(), ids=_id) + [
+    pytest.param(p, id=_id(p)) for p in FIXTURE_MODELS
+]
 
 
 @pytest.fixture(scope="module")
@@ -71,12 +71,21 @@ def normalized(gltf: dict, base_dir: Path) -> dict:
     return g
 
 
-def test_there_are_models_or_skip():
-    if not MODELS:
-        pytest.skip("no sample models (../shared absent) and no fixtures yet")
+def test_the_round_trips_cover_the_fixtures_and_every_sample():
+    """The parametrization below is never empty: the committed fixtures are always in it,
+    and with ../shared every sample file; without it one skipped sample parameter says so."""
+    committed = {FIXTURES / "elbow" / "elbow.glb", FIXTURES / "finger" / "finger.glb"}
+    assert committed <= set(FIXTURE_MODELS)
+    values = [p.values[0] for p in PARAMS]
+    assert set(FIXTURE_MODELS) <= set(values)
+    samples = [v for v in values if v not in FIXTURE_MODELS]
+    if SAMPLES.is_dir():
+        assert samples == sample_files() and samples, "no sample file under ../shared"
+    else:
+        assert samples == [None]  # the skipped placeholder
 
 
-@pytest.mark.parametrize("model", MODELS, ids=IDS)
+@pytest.mark.parametrize("model", PARAMS)
 def test_round_trip_is_lossless(model: Path, out_root: Path):
     orig = load(model)
     expected = json.dumps(normalized(orig.json, model.parent), ensure_ascii=False)
@@ -101,7 +110,7 @@ def test_round_trip_is_lossless(model: Path, out_root: Path):
             assert new.get("byteOffset", 0) % 8 == old.get("byteOffset", 0) % 8
 
 
-@pytest.mark.parametrize("model", MODELS, ids=IDS)
+@pytest.mark.parametrize("model", PARAMS)
 def test_save_is_deterministic(model: Path, tmp_path: Path):
     doc = load(model)
     for folder in ("a", "b"):  # sibling folders: rebased image URIs are the same too
@@ -120,7 +129,7 @@ def _all_reports(out_root: Path, node_dir: Path) -> dict[Path, dict]:
     return {p: summarize(r) for p, r in validate_many(files, node_dir).items()}
 
 
-@pytest.mark.parametrize("model", MODELS, ids=IDS)
+@pytest.mark.parametrize("model", PARAMS)
 def test_validator_report_unchanged(model: Path, out_root: Path, node_tools: Path):
     reports = _all_reports(out_root, node_tools)
     before = reports[model.resolve()]

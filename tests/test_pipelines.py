@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import test_rig_three
-from conftest import NODE_DIR, ROOT, SAMPLES
+from conftest import MISSING_NODE, NODE_DIR, ROOT, SAMPLES, require_samples
 from gltf_validator import validate_many
 from scipy.spatial import cKDTree
 from test_bake_fixtures import _errors_and_warnings
@@ -58,7 +58,7 @@ if str(ROOT) not in sys.path:
 from fixtures.truth import lbs_pose  # noqa: E402
 from fixtures.truth import load_rig as load_truth_rig  # noqa: E402
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.samples]
 
 GLTF_TRANSFORM = NODE_DIR / "node_modules" / ".bin" / "gltf-transform"
 TRANSFORMS = ["draco", "meshopt", "quantize", "optimize", "weld", "reorder", "prune", "dedup"]
@@ -134,10 +134,9 @@ def _spec_for(path: Path, folder: Path) -> Path:
 @pytest.fixture(scope="module")
 def matrix(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, str], Path]:
     """Every (input, transform) file, and beside each its glTF Transform decode (.ref.glb)."""
-    if not SAMPLES.is_dir():
-        pytest.skip("../shared/gltf-samples is absent (fresh clone)")
+    require_samples()
     if shutil.which("node") is None or not GLTF_TRANSFORM.exists():
-        pytest.skip("node or tests/node/node_modules (gltf-transform) missing (run make test)")
+        pytest.skip(f"{MISSING_NODE}: gltf-transform")
     root = tmp_path_factory.mktemp("pipelines")
     sources = {name: SAMPLES / rel for name, rel in SOURCES.items()}
     baked = root / "FoxBaked"

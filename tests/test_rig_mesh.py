@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pygltflib
 import pytest
-from conftest import sample_files
+from conftest import sample_files, sample_params
 from test_rig_support import DocBuilder
 
 from psdbake.errors import GltfError
@@ -142,10 +142,8 @@ def _pygltflib_accessor(gltf: pygltflib.GLTF2, index: int) -> np.ndarray:
     return np.array(rows, dtype=np.float64)
 
 
-@pytest.mark.parametrize("path", [p for p in sample_files() if p.suffix == ".glb"] or [None])
+@pytest.mark.parametrize("path", sample_params(p for p in sample_files() if p.suffix == ".glb"))
 def test_samples_match_pygltflib(path, samples_dir) -> None:
-    if path is None:
-        pytest.skip("no samples")
     doc = load(path)
     gltf = pygltflib.GLTF2().load(str(path))
     for mi, mesh in enumerate(gltf.meshes):

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import sample_files
+from conftest import sample_files, sample_params
 
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import load, save
@@ -125,17 +125,17 @@ def compare_with_three(node_dir: Path, path: Path) -> float:
     return worst
 
 
-@pytest.mark.parametrize("path", SKINNED or [None], ids=_ids(SKINNED) or ["none"])
-def test_pose_matches_three(path: Path | None, node_tools: Path, samples_dir: Path) -> None:
-    if path is None:
-        pytest.skip("no skinned samples")
+def _id(path: Path) -> str:
+    return str(path.relative_to(path.parents[2]))
+
+
+@pytest.mark.parametrize("path", sample_params(SKINNED, ids=_id))
+def test_pose_matches_three(path: Path, node_tools: Path, samples_dir: Path) -> None:
     compare_with_three(node_tools, path)
 
 
-@pytest.mark.parametrize("path", FIXTURES or [None], ids=_ids(FIXTURES) or ["none"])
-def test_fixture_pose_matches_three(path: Path | None, node_tools: Path) -> None:
-    if path is None:
-        pytest.skip("no fixtures generated")
+@pytest.mark.parametrize("path", FIXTURES, ids=_ids(FIXTURES))  # committed: never empty
+def test_fixture_pose_matches_three(path: Path, node_tools: Path) -> None:
     compare_with_three(node_tools, path)
 
 
@@ -162,16 +162,17 @@ def _rewrite_samplers(doc, interpolation: str, seed: int) -> None:
             sampler["output"] = add_accessor(doc, triplets)
 
 
-INTERPOLATED = [p for p in (FIXTURES + SKINNED) if p.suffix == ".glb"]
+INTERPOLATED = [
+    *(pytest.param(p, id=_id(p)) for p in FIXTURES if p.suffix == ".glb"),
+    *sample_params((p for p in SKINNED if p.suffix == ".glb"), ids=_id),
+]
 
 
 @pytest.mark.parametrize("interpolation", ["STEP", "CUBICSPLINE"])
-@pytest.mark.parametrize("path", INTERPOLATED or [None], ids=_ids(INTERPOLATED) or ["none"])
+@pytest.mark.parametrize("path", INTERPOLATED)
 def test_interpolation_matches_three(
-    path: Path | None, interpolation: str, node_tools: Path, tmp_path: Path
+    path: Path, interpolation: str, node_tools: Path, tmp_path: Path
 ) -> None:
-    if path is None:
-        pytest.skip("no skinned files")
     doc = load(path)
     _rewrite_samplers(doc, interpolation, seed=len(path.name))
     out = tmp_path / f"{path.stem}_{interpolation}.glb"

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import sample_files
+from conftest import sample_files, sample_params
 from hypothesis import example, given
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -153,7 +153,9 @@ def test_euler_matches_scipy(quat: tuple[float, float, float, float]) -> None:
     assert np.array_equal(np.round(got, 3) + 0.0, np.round(ref, 3) + 0.0)  # what inspect shows
 
 
-@pytest.mark.parametrize("path", [ELBOW, *sample_files()], ids=lambda p: p.name)
+@pytest.mark.parametrize(
+    "path", [pytest.param(ELBOW, id=ELBOW.name), *sample_params(sample_files())]
+)
 def test_joint_frames_are_what_scipy_gave(path: Path) -> None:
     """inspect's joint lines: every skin's rest rotations, Euler angles and bone axes as the
     scipy code computed them (rest matrices from scipy's Rotation, as_euler)."""
