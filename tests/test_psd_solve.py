@@ -115,12 +115,21 @@ def test_ill_conditioning_is_reported() -> None:
     x = np.array([[0.0], [1.0], [1.0 + 1e-4]])
     with pytest.raises(SolveError, match="condition number"):
         solve(build(x, ["a", "b", "c"], kernel="gaussian", sigma=50.0, include_rest=False))
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        solve(
+    # ridge 1e-10: condition number 3.0e10, between the warning (1e10) and the error (1e13)
+    system = build(
+        x, ["a", "b", "c"], kernel="gaussian", sigma=50.0, ridge=1e-10, include_rest=False
+    )
+    with pytest.warns(IllConditionedWarning, match=r"condition number 3e\+10") as caught:
+        solver = solve(system)
+    assert len(caught) == 1
+    assert 1e10 < solver.condition < 1e13
+    # ridge 1e-4: condition number 3.0e4, no warning at all
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        solver = solve(
             build(x, ["a", "b", "c"], kernel="gaussian", sigma=50.0, ridge=1e-4, include_rest=False)
         )
-    assert not caught or all(issubclass(w.category, IllConditionedWarning) for w in caught)
+    assert solver.condition == pytest.approx(3.0e4, rel=1e-3)
 
 
 def test_bad_options() -> None:
