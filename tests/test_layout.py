@@ -62,3 +62,72 @@ def bench_modules() -> list[Path]:
 def test_bench_module_and_function_sizes(path: Path) -> None:
     """The same limits for the benchmarks in bench/ (issue 28)."""
     test_module_and_function_sizes(path)
+
+
+#: calls that check on their own: pytest.raises / warns / fail, and every ``assert*`` helper
+#: (``np.testing.assert_allclose``, ``assert_array_equal``, ...)
+CHECKING_CALLS = {"raises", "warns", "fail", "deprecated_call"}
+
+
+def _called(fn: ast.AST) -> set[str]:
+    out = set()
+    for node in ast.walk(fn):
+        if isinstance(node, ast.Call):
+            f = node.func
+            out.add(
+                f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else ""
+            )
+    return out
+
+
+def _asserting_functions() -> tuple[dict[str, dict[str, ast.AST]], set[tuple[str, str]]]:
+    """Every function of tests/*.py by module, and the (module, name) pairs that check
+    something: an ``assert``, a checking call, or a call of a function of its own module (or
+    imported by name from another tests/ module) that does, to any depth."""
+    tests = ROOT / "tests"
+    defs: dict[str, dict[str, ast.AST]] = {}
+    imports: dict[str, dict[str, tuple[str, str]]] = {}
+    for path in sorted(tests.glob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        defs[path.stem] = {
+            n.name: n
+            for n in ast.walk(tree)
+            if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef)
+        }
+        imports[path.stem] = {
+            a.asname or a.name: (n.module, a.name)
+            for n in tree.body
+            if isinstance(n, ast.ImportFrom) and n.module and (tests / f"{n.module}.py").is_file()
+            for a in n.names
+        }
+    checks = {
+        (m, name)
+        for m, fns in defs.items()
+        for name, fn in fns.items()
+        if any(isinstance(n, ast.Assert) for n in ast.walk(fn))
+        or any(c.startswith("assert") or c in CHECKING_CALLS for c in _called(fn))
+    }
+    grew = True
+    while grew:
+        grew = False
+        for m, fns in defs.items():
+            for name, fn in fns.items():
+                if (m, name) in checks:
+                    continue
+                if any((m, c) in checks or imports[m].get(c) in checks for c in _called(fn)):
+                    checks.add((m, name))
+                    grew = True
+    return defs, checks
+
+
+def test_every_test_asserts() -> None:
+    """No test passes by construction for want of a check (issue 28)."""
+    defs, checks = _asserting_functions()
+    empty = [
+        f"{m}.py::{name}"
+        for m, fns in defs.items()
+        if m.startswith("test_")
+        for name in fns
+        if name.startswith("test") and (m, name) not in checks
+    ]
+    assert not empty, f"tests that check nothing: {empty}"
