@@ -1,5 +1,8 @@
 """The per-vertex inverse of linear blend skinning: posed sculpts -> bind-space deltas.
 
+A frozen copy of ``psdbake.rig.inversion`` before its row kernel was rewritten (issue 11
+part E); it imports nothing from psdbake.
+
 LBS is affine per vertex (:mod:`psdbake.rig.skinning`): ``A_i [p_i + e_i; 1] = A_i [p_i; 1]
 + L_i e_i``, so the pre-skinning corrective of a sculpt ``s_i`` is ``e_i = L_i^-1 r_i`` with
 ``r_i = s_i - A_i [p_i; 1]`` (mesh units), regularized where ``L_i`` is near-singular.
@@ -14,7 +17,34 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from psdbake.rig.skinning import DEFAULT_CHUNK, _chunks, influence_matrix
+# Frozen copies of what this reference took from psdbake.rig.skinning (issue 28): a
+# reference that imports the package it checks moves with it and stops being an oracle.
+DEFAULT_CHUNK = 65536
+
+
+def _chunks(n: int, chunk: int) -> range:
+    return range(0, n, max(int(chunk), 1))
+
+
+def influence_matrix(joints: np.ndarray, weights: np.ndarray, joint_count: int):
+    """The skin weights as a (V, J) sparse matrix: row i holds ``w_ik`` at column ``j_ik``
+    (every influence stored, zero weights at joint 0, in influence order)."""
+    import scipy.sparse
+
+    joints = np.asarray(joints)
+    weights = np.asarray(weights, dtype=np.float64)
+    if joints.shape != weights.shape or joints.ndim != 2:
+        raise ValueError(f"joints {joints.shape} and weights {weights.shape} must both be (V, K)")
+    used = weights != 0
+    if used.any() and (joints[used].min() < 0 or joints[used].max() >= joint_count):
+        raise ValueError("joint index out of range")
+    v, k = weights.shape
+    safe = np.where(weights != 0, joints, 0).astype(np.int32)
+    return scipy.sparse.csr_matrix(
+        (weights.reshape(-1), safe.reshape(-1), np.arange(0, v * k + 1, k, dtype=np.int64)),
+        shape=(v, joint_count),
+    )
+
 
 #: Default bound on cond(L_i) above which ``invert_lbs`` regularizes a vertex. cond(L_i) is the
 #: worst-case amplification of the posed-space residual into the bind-space delta: 1e3 flags a

@@ -131,3 +131,17 @@ def test_every_test_asserts() -> None:
         if name.startswith("test") and (m, name) not in checks
     ]
     assert not empty, f"tests that check nothing: {empty}"
+
+
+@pytest.mark.parametrize(
+    "path", sorted((ROOT / "tests").glob("reference_*.py")), ids=lambda p: p.name
+)
+def test_frozen_references_import_nothing_from_psdbake(path: Path) -> None:
+    """A frozen reference is an oracle only while it does not import what it checks."""
+    names = [
+        a.name if isinstance(n, ast.Import) else n.module or ""
+        for n in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
+        if isinstance(n, ast.Import | ast.ImportFrom)
+        for a in (n.names if isinstance(n, ast.Import) else [n])
+    ]
+    assert not [m for m in names if m.split(".")[0] == "psdbake"], names
