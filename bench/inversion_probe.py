@@ -7,7 +7,7 @@
 skin, the joint matrices, the noise floor), then times that call again per run: wall,
 process CPU, user / system seconds and minor page faults (fresh zero-filled outputs each
 run), and a sha256 of every delta and report summary, which must not depend on the run.
-Not part of ``make bench``; bench/README.md (Part E) quotes it.
+Not part of ``make bench``; bench/HISTORY.md (Part E) quotes it.
 """
 
 from __future__ import annotations

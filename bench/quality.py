@@ -29,7 +29,8 @@ Khronos sample rigs (skipped when ``../shared`` is absent) and on these rigs, an
 on the chain rig (``bench/out/quality/defaults.md`` / ``defaults.json``).
 
 Outputs: ``bench/out/quality/results.json`` (every configuration), ``tables.md`` (the
-tables of bench/README.md), plots in ``bench/plots/`` (matplotlib optional).
+tables bench/README.md and bench/HISTORY.md quote), plots in ``bench/plots/``
+(matplotlib optional).
 Run: ``.venv/bin/python -m bench.quality [--quick]``.
 """
 
