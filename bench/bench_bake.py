@@ -37,8 +37,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench.bake_tables import details, machine, main_table, scaling_table, stage_table
-
 ROOT = Path(__file__).resolve().parent.parent
 BENCH = Path(__file__).resolve().parent
 
@@ -315,6 +313,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.floor:
         floor_child(*args.floor)
         return 0
+    # here, not at the top: the floor child runs this file as a script and imports nothing more
+    from bench.bake_tables import details, machine, main_table, scaling_table, stage_table
+
     info = machine()
     print("machine: " + ", ".join(f"{k}={v}" for k, v in info.items()), flush=True)
     main_size = QUICK_MAIN if args.quick else MAIN
