@@ -6,20 +6,42 @@ STAMP  := $(VENV)/.installed
 DEVSTAMP := $(VENV)/.installed-dev
 NODE_DIR := tests/node
 NODE_STAMP := $(NODE_DIR)/node_modules/.installed
+# The Python toolchain, locked: exact versions of everything `make test` installs (the
+# runtime dependencies, the dev and plots extras, and pip/setuptools themselves), made by
+# `make lock` from the ranges in pyproject.toml. tests/test_lock.py fails when the two disagree.
+LOCK   := requirements-dev.txt
+UV_VERSION := 0.13.15
+# What the build backend needs (pyproject's [build-system] requires) and pip, locked too:
+# the package is installed without build isolation so that nothing unlocked is fetched.
+BUILD_TOOLS := pip 'setuptools>=68'
+LATEST := .venv-latest
 
-.PHONY: demo test test-fast lint fixtures bench quality quality-helpers goldens clean browser
+.PHONY: demo test test-fast test-latest lint lock fixtures bench quality quality-helpers goldens clean browser
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet $$(grep -E '^pip==' $(LOCK))
 
-$(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e .
+# The demo environment: the runtime and the plots extra (every command of the README's
+# table runs in it), at the locked versions.
+$(STAMP): pyproject.toml $(LOCK) | $(BIN)/python
+	$(BIN)/python -m pip install --quiet $$(grep -E '^(setuptools|wheel)==' $(LOCK))
+	$(BIN)/python -m pip install --quiet --no-build-isolation -c $(LOCK) -e '.[plots]'
 	touch $@
 
-$(DEVSTAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e '.[dev,plots]'
+# The test environment: exactly the lock, then psdbake itself without resolving anything.
+$(DEVSTAMP): pyproject.toml $(LOCK) | $(BIN)/python
+	$(BIN)/python -m pip install --quiet -r $(LOCK)
+	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	$(BIN)/python -m pip check
 	touch $@ $(STAMP)
+
+# Refresh the lock after a change of pyproject.toml's ranges (or to move to newer releases
+# on purpose), then run `make test` and commit both files.
+lock: | $(BIN)/python
+	$(BIN)/python -m pip install --quiet uv==$(UV_VERSION)
+	printf '%s\n' $(BUILD_TOOLS) | $(BIN)/uv pip compile pyproject.toml - --extra dev \
+	  --extra plots --universal --python-version 3.11 --quiet -o $(LOCK)
 
 $(NODE_STAMP): $(NODE_DIR)/package.json $(NODE_DIR)/package-lock.json
 	cd $(NODE_DIR) && npm ci --no-audit --no-fund --loglevel=error
@@ -30,6 +52,8 @@ demo: $(STAMP)
 	$(BIN)/psdbake inspect fixtures/elbow/elbow.glb
 	$(BIN)/psdbake bake fixtures/elbow/elbow.glb fixtures/elbow/elbow.psd.yaml -o out/elbow_baked.glb --report out/elbow_report.json
 	@echo "demo: baked glTF written to out/elbow_baked.glb (report: out/elbow_report.json)"
+	@echo "demo: the one warning is expected: the fixture's twist_90 sculpt sits at a pose its only"
+	@echo "      clip (Flex, a bend) never reaches, so no baked curve drives it; psdbake says so."
 
 # Headless Chromium for the preview page tests (Debian's package; needs root and apt-get).
 # Never fails: where it cannot be installed, those tests skip and say why.
@@ -50,6 +74,16 @@ test: $(DEVSTAMP) $(NODE_STAMP) browser
 # The in-process subset (no subprocess CLI runs, no Node checkers): the edit-test loop.
 test-fast: $(DEVSTAMP)
 	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(BIN)/python -m pytest -q -m "not slow and not node"
+
+# The newest releases within pyproject.toml's ranges (not the lock), in a venv of their own:
+# finds on purpose the break a user who installs psdbake today would meet. Not run by CI.
+test-latest:
+	rm -rf $(LATEST)
+	$(PYTHON) -m venv $(LATEST)
+	$(LATEST)/bin/python -m pip install --quiet --upgrade pip
+	$(LATEST)/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager -e '.[dev,plots]'
+	$(LATEST)/bin/python -m pip list --format=freeze > $(LATEST)/versions.txt
+	PSDBAKE_UNLOCKED=1 HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(LATEST)/bin/python -m pytest -q -m "not slow and not node"
 
 lint: $(DEVSTAMP)
 	$(BIN)/ruff check .
@@ -73,4 +107,4 @@ goldens: $(STAMP)
 	$(BIN)/psdbake bake --manifest tests/goldens/manifest.yaml -j 2 --quiet
 
 clean:
-	rm -rf $(VENV) $(NODE_DIR)/node_modules out
+	rm -rf $(VENV) $(LATEST) $(NODE_DIR)/node_modules out

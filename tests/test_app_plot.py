@@ -178,6 +178,7 @@ def test_installed_command_and_missing_matplotlib(baked: dict[str, Path], tmp_pa
     )  # fmt: skip
     assert proc.returncode == 2
     assert proc.stderr == (
-        "psdbake: plot needs matplotlib, which is not installed: pip install 'psdbake[plots]'\n"
+        "psdbake: plot needs matplotlib, which is not installed: pip install matplotlib "
+        "(in a psdbake clone, make demo installs it)\n"
     )
     assert not missing.exists()

@@ -39,7 +39,8 @@ def _pyplot() -> Any:
         import matplotlib
     except ImportError:
         raise InputError(
-            "plot needs matplotlib, which is not installed: pip install 'psdbake[plots]'"
+            "plot needs matplotlib, which is not installed: pip install matplotlib "
+            "(in a psdbake clone, make demo installs it)"
         ) from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
