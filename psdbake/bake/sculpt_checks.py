@@ -391,7 +391,7 @@ def dead_correctives(names: Sequence[str], frame_weights: np.ndarray, clips: int
 #: why an example's corrective is lost, by the normalization in effect. With ``bounded`` the
 #: weights give up exactness where examples nearly coincide in a vertex's weighted metric:
 #: measured on the 100k Gaussian chain, exact WPSD missed example ex_27 by 4.1e-4 with it,
-#: by 2.0e-6 with above_one and by 2e-10 with wendland and above_one (bench/README.md)
+#: by 2.0e-6 with above_one and by 2e-10 with wendland and above_one (bench/HISTORY.md)
 LOST_BECAUSE = {
     "bounded": "normalize: bounded gives up exactness at examples that nearly coincide in a "
     "vertex's weighted metric (the likely cause); the WPSD default kernel: wendland keeps it, "
