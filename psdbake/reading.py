@@ -207,7 +207,13 @@ class Budget:
 
     @classmethod
     def from_policy(cls, path: ErrorPath, error: type[InputError]) -> Budget:
+        """The budget of a file read now, under the process's policy."""
         return cls(current().max_decoded, path, error)
+
+    @classmethod
+    def unlimited(cls) -> Budget:
+        """No limit (a document psdbake built in memory)."""
+        return cls(limit=2**62)
 
     @property
     def allowed(self) -> int:

@@ -10,6 +10,7 @@ bits: the Gram matrix and its eigenvectors depend on OpenBLAS's thread partition
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -89,7 +90,7 @@ def test_same_bytes_across_processes_seeds_and_threads(
         a, b = (out.parent / name for out in outs)
         assert a.read_bytes() == b.read_bytes(), f"{name} differs between the two runs"
     if suffix == ".gltf":
-        assert "out.bin" in files[0]
+        assert any(re.fullmatch(r"out\.[0-9a-f]{16}\.bin", name) for name in files[0])
 
 
 def test_bake_pins_blas_threads() -> None:

@@ -68,8 +68,9 @@ class Document:
     resources: list[Path] = field(default_factory=list)
     repack: bool = False
     decoded: list[str] = field(default_factory=list)
-    #: what decoding this document may still allocate (:class:`psdbake.reading.Budget`)
-    budget: Budget = field(default_factory=Budget, repr=False, compare=False)
+    #: what decoding this document may still allocate (:class:`psdbake.reading.Budget`);
+    #: a document built in memory is psdbake's own: no limit
+    budget: Budget = field(default_factory=Budget.unlimited, repr=False, compare=False)
 
 
 # ---------------------------------------------------------------------------------- load
