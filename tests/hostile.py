@@ -91,6 +91,7 @@ def run(
     proc.returncode = os.waitstatus_to_exitcode(status)
     for r in readers:
         r.join()
+    _log(args, proc.returncode, time.monotonic() - start, usage)
     return Probe(
         proc.returncode,
         out["out"].decode("utf-8", "replace"),
@@ -100,6 +101,23 @@ def run(
         killed.is_set(),
         usage.ru_utime + usage.ru_stime,
     )
+
+
+def _log(args, code: int, seconds: float, usage) -> None:
+    """With ``PSDBAKE_PROBE_LOG`` set, one JSON line per probe (the numbers of a report)."""
+    log = os.environ.get("PSDBAKE_PROBE_LOG")
+    if not log:
+        return
+    record = {
+        "test": os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0],
+        "command": str(args[0]) if args else "",
+        "code": code,
+        "wall_s": round(seconds, 2),
+        "cpu_s": round(usage.ru_utime + usage.ru_stime, 2),
+        "rss_mb": round(usage.ru_maxrss / 1024, 1),
+    }
+    with open(log, "a") as fh:
+        fh.write(json.dumps(record) + "\n")
 
 
 def assert_refused(probe: Probe, *words: str, file: str | None = None) -> str:

@@ -29,6 +29,7 @@ from tests.hostile import (
     Asset,
     assert_ok,
     assert_refused,
+    deep_chain,
     elbow_asset,
     run,
 )
@@ -244,12 +245,26 @@ def _descendants(pid: int) -> dict[int, int]:
     return found
 
 
+def _age(pid: int) -> float:
+    """Seconds since process ``pid`` started (0 when it is gone)."""
+    try:
+        start = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19])
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 0.0
+    return uptime - start / os.sysconf("SC_CLK_TCK")
+
+
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to find the workers")
 def test_a_killed_manifest_worker_fails_its_job_alone(asset: Asset, tmp_path: Path) -> None:
+    """Eight jobs on two workers; job 2 bakes a 100k-deep chain (seconds, where the others
+    take a fraction of one), and its worker is killed while it runs."""
+    chain = deep_chain(tmp_path / "chain", 100_000)
     jobs = [
         {"input": str(asset.gltf), "spec": str(asset.spec), "output": str(tmp_path / f"o{i}.glb")}
         for i in range(8)
     ]
+    jobs[2]["input"], jobs[2]["spec"] = str(chain.gltf), str(chain.spec)
     manifest = tmp_path / "m.yaml"
     manifest.write_text(json.dumps({"jobs": jobs}))
     proc = subprocess.Popen(
@@ -258,22 +273,23 @@ def test_a_killed_manifest_worker_fails_its_job_alone(asset: Asset, tmp_path: Pa
         stderr=subprocess.PIPE,
     )
     killed = None
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 90
     while killed is None and time.monotonic() < deadline:
         tree = _descendants(proc.pid)
         workers = [p for p, parent in tree.items() if parent != proc.pid]  # under the server
-        if workers and (tmp_path / "o0.glb").exists():  # the first job done: mid-manifest
-            killed = workers[0]
+        old = [p for p in workers if _age(p) > 4.0]  # the chain's worker: elbows take < 2 s
+        if old:
+            killed = old[0]
             os.kill(killed, signal.SIGKILL)
-        time.sleep(0.05)
-    out, err = proc.communicate(timeout=120)
+        time.sleep(0.1)
+    out, err = proc.communicate(timeout=180)
     assert killed is not None
     assert proc.returncode == 1, err[-1000:]
     results = json.loads(out)
     failed = [j for j in results["jobs"] if j["status"] != "ok"]
-    assert len(failed) == 1, results
+    assert [j["index"] for j in failed] == [2], results
     assert "worker process died (killed by SIGKILL)" in failed[0]["message"]
-    assert str(asset.gltf) in failed[0]["message"]
+    assert str(chain.gltf) in failed[0]["message"]
     for job in results["jobs"]:
         if job["status"] == "ok":
             assert load(job["output"]).buffers
