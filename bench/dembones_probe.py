@@ -24,9 +24,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from psdbake.bake import pipeline as P
-from psdbake.bake.helpers import fit_helpers
-from psdbake.bake.helpers_bake import fit_poses, frame_deltas, helper_input
-from psdbake.bake.spec import load_spec
+from psdbake.bake.joints.fit import fit_helpers
+from psdbake.bake.joints.prepare import fit_poses, frame_deltas, helper_input
+from psdbake.bake.spec.loader import load_spec
 from psdbake.gltf.document import load
 from psdbake.rig.skeleton import joint_matrices
 from psdbake.rig.skinning import lbs

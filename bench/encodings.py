@@ -6,7 +6,7 @@ candidate encoding with M targets is scored by its max vertex error over all F x
 entries, as a multiple of the bake's tolerance (1e-4 of the bounding-box diagonal):
 
 - ``svd``: truncated SVD of A (least squares; the bake's first candidate);
-- ``weighted_svd``: IRLS-reweighted SVD (:mod:`psdbake.bake.lowrank`), the second;
+- ``weighted_svd``: IRLS-reweighted SVD (:mod:`psdbake.bake.encode.lowrank`), the second;
 - ``regions``: a separate SVD per region of vertices with the same set of influencing
   controls (EigenSkin-style supports), ranks given greedily to the worst region;
 - ``psd+residual``: the N example correctives as targets with least-squares weights per
@@ -27,9 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from psdbake.bake import encode_wpsd, lowrank
 from psdbake.bake import pipeline as P
-from psdbake.bake.spec import load_spec
+from psdbake.bake.encode import lowrank
+from psdbake.bake.encode import wpsd as encode_wpsd
+from psdbake.bake.spec.loader import load_spec
 from psdbake.gltf.document import load
 from psdbake.psd import wpsd
 
@@ -182,13 +183,13 @@ def live_accuracy(glb: Path, spec_path: Path, baked: Path) -> list[str]:
     """Per clip of ``baked``: max / RMS vertex error against exact WPSD at the clip's keys of
     the baked curves, of the live drivers (DriverEvaluator from extras.psdbake) and of no
     corrective at all (the size of the exact field), over the vertices the bake moves."""
-    from psdbake.bake.metadata import DriverEvaluator
+    from psdbake.bake.write.metadata import DriverEvaluator
     from psdbake.rig.clips import read_clips, sample_clip
     from psdbake.rig.mesh import read_mesh
 
     prep = P.prepare(load(glb), load_spec(spec_path))
     corr = P._solver_correctives(prep.solver, prep.examples, prep.rig.mesh.vertex_count)
-    from psdbake.bake.wpsd_scale import wpsd_options
+    from psdbake.bake.encode.wpsd_scale import wpsd_options
 
     rest = int(prep.solver.rest_index is not None)
     skin = prep.binding.skin_weights(prep.rig)

@@ -23,9 +23,10 @@ import numpy as np
 
 def capture(folder: Path) -> tuple[tuple, dict]:
     """(args, kwargs) of the bake's ``invert_lbs_many`` call on ``folder``'s rig."""
-    import psdbake.bake.examples as examples
-    from psdbake.bake.pipeline import _Timer, prepare
-    from psdbake.bake.spec import load_spec
+    import psdbake.bake.examples.correctives as examples
+    from psdbake.bake.pipeline import prepare
+    from psdbake.bake.spec.loader import load_spec
+    from psdbake.bake.state import Timer
     from psdbake.bake.threads import fixed_blas_threads
     from psdbake.gltf.document import load
 
@@ -39,7 +40,7 @@ def capture(folder: Path) -> tuple[tuple, dict]:
     examples.invert_lbs_many = grab
     try:
         with fixed_blas_threads():
-            prepare(load(folder / "chain.glb"), load_spec(folder / "psd.yaml"), _Timer(None))
+            prepare(load(folder / "chain.glb"), load_spec(folder / "psd.yaml"), Timer(None))
     finally:
         examples.invert_lbs_many = original
     return seen["call"]

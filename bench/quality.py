@@ -50,7 +50,7 @@ from scipy.spatial.transform import Rotation
 from bench import quality_rigs as qr
 from fixtures import rigs as fr
 from fixtures.truth import Bulge, FixtureRig, load_rig, skinning_inputs, truth_pose
-from psdbake.bake.spec import SolverSpec
+from psdbake.bake.spec.model import SolverSpec
 from psdbake.errors import PsdbakeError
 from psdbake.psd import wpsd
 from psdbake.psd.kernels import kernel_info

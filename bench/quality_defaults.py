@@ -130,7 +130,7 @@ def _moved(ps: Poses, deltas: np.ndarray) -> np.ndarray:
 
 
 def posed_limit(rr) -> np.ndarray:
-    """b_i = max_k |L_i(x_k) d_ik| (V,), as :mod:`psdbake.bake.posed_bound` computes it."""
+    """b_i = max_k |L_i(x_k) d_ik| (V,), as :mod:`psdbake.bake.encode.posed_bound` computes it."""
     return _moved(rr.examples, rr.correctives[1:]).max(axis=0)
 
 
@@ -249,8 +249,8 @@ def candidates() -> list[Config]:
 
 
 def spec_default(method: str, kernel: str | None = None) -> Config:
-    """The defaults of ``psdbake.bake.spec.SolverSpec`` (the one place they live)."""
-    from psdbake.bake.spec import SolverSpec
+    """The defaults of ``psdbake.bake.spec.model.SolverSpec`` (the one place they live)."""
+    from psdbake.bake.spec.model import SolverSpec
     from psdbake.psd.kernels import kernel_info
 
     s = SolverSpec(method=method, kernel=kernel) if kernel else SolverSpec(method=method)

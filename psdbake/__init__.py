@@ -27,8 +27,8 @@ _API = {
     "load": "psdbake.gltf.document",
     "save": "psdbake.gltf.document",
     "Document": "psdbake.gltf.document",
-    "load_spec": "psdbake.bake.spec",
-    "Spec": "psdbake.bake.spec",
+    "load_spec": "psdbake.bake.spec.loader",
+    "Spec": "psdbake.bake.spec.model",
     "PsdbakeError": "psdbake.errors",
 }
 

@@ -1,5 +1,5 @@
 """The normal-scheme detection as it was before issue 11 part F: every candidate recipe's
-normals over the whole mesh (the row-layout :func:`psdbake.bake.normals.vertex_normals`),
+normals over the whole mesh (the row-layout :func:`psdbake.bake.targets.normals.vertex_normals`),
 each compared with the stored normals. The reference the detection must reproduce bit for
 bit (``tests/test_targets_speed.py``)."""
 
@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from psdbake.bake.normals import CANDIDATES, _cross, _normalize, vertex_normals, weld_groups
+from psdbake.bake.targets.normals import CANDIDATES, _cross, vertex_normals, weld_groups
+from psdbake.bake.targets.normals import normalize as _normalize
 
 
 def candidate_errors(

@@ -8,16 +8,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from psdbake.bake.encode import Encoding
-from psdbake.bake.normals import (
-    detect_normal_scheme,
+from psdbake.bake.encode.encoding import Encoding
+from psdbake.bake.state import Prepared
+from psdbake.bake.targets.normals import (
     normal_deltas,
     normal_deltas_shared,
     tangent_deltas,
     weld_groups,
 )
-from psdbake.bake.state import Prepared
-from psdbake.bake.targets import SHARED_REGION
+from psdbake.bake.targets.scheme import detect_normal_scheme
+from psdbake.bake.targets.stream import SHARED_REGION
 from psdbake.bake.threads import worker_count
 from psdbake.gltf.accessors import ARRAY_BUFFER
 from psdbake.gltf.document import Document

@@ -21,7 +21,7 @@ import pytest
 from typer.testing import CliRunner
 
 from psdbake.app.cli import app
-from psdbake.bake.curves import read_bake
+from psdbake.bake.curves.readback import read_bake
 from psdbake.bake.pipeline import bake_file
 from psdbake.gltf.document import load
 from psdbake.rig.clips import read_clips

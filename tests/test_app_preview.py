@@ -31,7 +31,7 @@ from browser import Browser, file_url, find_chromium
 from typer.testing import CliRunner
 
 from psdbake.app.cli import app
-from psdbake.bake.curves import read_bake
+from psdbake.bake.curves.readback import read_bake
 from psdbake.bake.pipeline import bake_file
 from psdbake.gltf.container import parse_glb
 from psdbake.gltf.document import load

@@ -672,9 +672,9 @@ def test_lost_corrective_message_names_the_normalization_when_it_is_bounded(
     """With normalize: bounded (the default for a non-compact WPSD kernel) the loss comes
     from the normalization, measured on the 100k Gaussian chain: the message says so and
     names the fix; otherwise it names missing skin weight."""
-    from psdbake.bake import sculpt_checks
-    from psdbake.bake.report import BakeReport, ExampleReport
-    from psdbake.bake.spec import parse_spec
+    from psdbake.bake import verify
+    from psdbake.bake.spec.loader import parse_spec
+    from psdbake.bake.write.report import BakeReport, ExampleReport
 
     spec = parse_spec(
         "psdbake: 1\nmesh: Arm\nsolver: " + solver + "\nexamples:\n  - name: flex\n"
@@ -687,6 +687,6 @@ def test_lost_corrective_message_names_the_normalization_when_it_is_bounded(
         max_bake_error=0.0, clips=[], rebaked=False,
         examples=[ExampleReport("flex", "flex.obj", 2e-3, 1, 0, None)],
     )  # fmt: skip
-    (message,) = sculpt_checks.lost_correctives(report, 1e-4, spec)
+    (message,) = verify.lost_correctives(report, 1e-4, spec)
     assert cause in message and "example 'flex'" in message, message
     assert message.endswith("or accept it with output.lost_correctives: warn")

@@ -15,10 +15,10 @@ from gltf_validator import validator_codes
 from test_rig_three import compare_with_three
 
 from psdbake.app.pose import PoseOptions, pose_document
-from psdbake.bake.channels import ExistingChannel, sample_existing
-from psdbake.bake.metadata import DriverEvaluator
 from psdbake.bake.pipeline import bake_file
-from psdbake.bake.write import read_channel
+from psdbake.bake.write.channels import ExistingChannel, sample_existing
+from psdbake.bake.write.document import read_channel
+from psdbake.bake.write.metadata import DriverEvaluator
 from psdbake.gltf.document import load
 from psdbake.rig.clips import read_clips, sample_clip
 from psdbake.rig.evaluate import pose_mesh

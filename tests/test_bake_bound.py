@@ -16,8 +16,8 @@ sys.path.insert(0, str(ROOT))
 
 from fixtures.chain import BONES, ChainCase, example_rotations, write_case  # noqa: E402
 from fixtures.truth import load_rig, skinning_inputs  # noqa: E402
-from psdbake.bake.channels import sample_existing  # noqa: E402
-from psdbake.bake.write import read_channel  # noqa: E402
+from psdbake.bake.write.channels import sample_existing  # noqa: E402
+from psdbake.bake.write.document import read_channel  # noqa: E402
 from psdbake.rig.clips import sample_clip  # noqa: E402
 from psdbake.rig.skeleton import joint_matrices  # noqa: E402
 from psdbake.rig.skinning import blend_matrices, lbs  # noqa: E402

@@ -1,4 +1,4 @@
-"""Reading a bake back (psdbake.bake.curves) and ``psdbake inspect --curves``.
+"""Reading a bake back (psdbake.bake.curves.readback) and ``psdbake inspect --curves``.
 
 The curves read back must be the bake's own driver weights: at every kept key they equal the
 live driver evaluation from the metadata block alone (PSD: the baked keys are exact samples
@@ -18,9 +18,9 @@ import pytest
 from typer.testing import CliRunner
 
 from psdbake.app.cli import app
-from psdbake.bake.curves import read_bake, read_bakes
-from psdbake.bake.metadata import DriverEvaluator
+from psdbake.bake.curves.readback import read_bake, read_bakes
 from psdbake.bake.pipeline import bake_file
+from psdbake.bake.write.metadata import DriverEvaluator
 from psdbake.errors import InputError
 from psdbake.gltf.document import load, save
 from psdbake.rig.clips import read_clips, sample_clip

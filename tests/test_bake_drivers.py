@@ -1,4 +1,4 @@
-"""Tests for psdbake.bake.drivers.
+"""Tests for psdbake.bake.curves.drivers.
 
 Reference samplers here are independent of the module: ``np.interp`` for LINEAR, a
 searchsorted lookup for STEP, and ``scipy.interpolate.CubicHermiteSpline`` built segment by
@@ -13,7 +13,8 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.interpolate import CubicHermiteSpline
 
-from psdbake.bake.channels import (
+from psdbake.bake.curves.drivers import reduce_keys, sample_times
+from psdbake.bake.write.channels import (
     ExistingChannel,
     MergedChannel,
     merge_weights,
@@ -21,7 +22,6 @@ from psdbake.bake.channels import (
     sample_existing,
     sample_existing_derivative,
 )
-from psdbake.bake.drivers import reduce_keys, sample_times
 
 F32 = np.float32
 

@@ -208,7 +208,7 @@ def test_clip_outside_the_selection_still_gets_every_target(
     channel must be widened (new targets at 0) or the file is invalid."""
     from gltf_validator import validator_codes
 
-    from psdbake.bake.write import read_channel
+    from psdbake.bake.write.document import read_channel
 
     src, spec = _morphs_copy(tmp_path)
     _edit(spec, "animations: all", "animations: []")

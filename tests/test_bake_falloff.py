@@ -9,10 +9,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 from test_bake import ELBOW, _rig, write_case
 
-from psdbake.bake.channels import sample_existing
-from psdbake.bake.metadata import DriverEvaluator
 from psdbake.bake.pipeline import bake_file
-from psdbake.bake.write import read_channel
+from psdbake.bake.write.channels import sample_existing
+from psdbake.bake.write.document import read_channel
+from psdbake.bake.write.metadata import DriverEvaluator
 from psdbake.rig.clips import read_clips, sample_clip
 
 

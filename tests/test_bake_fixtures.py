@@ -21,9 +21,9 @@ from conftest import ROOT, SAMPLES
 from gltf_validator import validate_many
 from test_rig_three import compare_with_three
 
-from psdbake.bake.metadata import DriverEvaluator
 from psdbake.bake.pipeline import bake_file
-from psdbake.bake.spec import load_spec
+from psdbake.bake.spec.loader import load_spec
+from psdbake.bake.write.metadata import DriverEvaluator
 from psdbake.gltf.document import load
 from psdbake.rig.evaluate import pose_mesh
 from psdbake.rig.mesh import find_mesh, read_mesh
@@ -53,9 +53,9 @@ def check_output(src: Path, spec_path: Path, out: Path, tolerance: float) -> Non
     block = doc.json["meshes"][mesh.index]["extras"]["psdbake"]
     drivers = DriverEvaluator.from_block(block["drivers"])
     first = block["targets"]["first"]
-    from psdbake.bake.examples import resolve_pose
-    from psdbake.bake.rigging import load_rig
-    from psdbake.bake.sculpts import read_positions
+    from psdbake.bake.examples.correctives import resolve_pose
+    from psdbake.bake.sculpts.formats import read_positions
+    from psdbake.bake.spec.rigging import load_rig
 
     rig = load_rig(doc, mesh.index)
     for i, example in enumerate(spec.examples):

@@ -18,11 +18,11 @@ from gltf_validator import validate_many
 from scipy.spatial.transform import Rotation
 from test_rig_three import compare_with_three
 
-from psdbake.bake.helpers import FitInput, fit_helpers
-from psdbake.bake.helpers_meta import HelperEvaluator
-from psdbake.bake.helpers_write import influence_table
+from psdbake.bake.joints.fit import FitInput, fit_helpers
+from psdbake.bake.joints.live import HelperEvaluator
 from psdbake.bake.pipeline import bake_file, prepare
-from psdbake.bake.spec import load_spec
+from psdbake.bake.spec.loader import load_spec
+from psdbake.bake.write.joints import influence_table
 from psdbake.errors import SpecError
 from psdbake.gltf.document import load
 from psdbake.rig.clips import read_clips, sample_clip
@@ -209,7 +209,7 @@ def test_rebake_removes_helpers_exactly(baked) -> None:
         for key in ("meshes", "animations", "nodes", "skins", "accessors", "scenes"):
             assert ja[key] == jb[key], (b.name, key)
     # and the original comes back: strip alone, then compare with the source file
-    from psdbake.bake.write import strip_bake
+    from psdbake.bake.write.document import strip_bake
 
     doc, src = load(joints_glb), load(ELBOW / "elbow.glb")
     assert strip_bake(doc, 0) == 4
@@ -278,7 +278,7 @@ def test_cli_bakes_joints_reports_helpers_and_rebakes(tmp_path: Path) -> None:
 
 
 def test_a_fit_too_large_for_memory_is_one_clear_error(tmp_path: Path, monkeypatch) -> None:
-    import psdbake.bake.helpers_run as run
+    import psdbake.bake.joints.run as run
 
     monkeypatch.setattr(run, "MAX_FIT_BYTES", 1 << 20)
     spec = _spec(tmp_path, "big", encoding="joints")
@@ -291,7 +291,7 @@ def test_a_fit_too_large_for_memory_is_one_clear_error(tmp_path: Path, monkeypat
 def test_auto_picks_four_or_sixteen_and_skin_without_inverse_binds_strips(tmp_path: Path) -> None:
     """helper_joints: auto fits 4, then 16 only when that is 10% better (RMS); a skin with
     no inverseBindMatrices gets one for the helpers and loses it again on a strip."""
-    from psdbake.bake.write import strip_bake
+    from psdbake.bake.write.document import strip_bake
     from psdbake.gltf.document import save
 
     doc = load(ELBOW / "elbow.glb")

@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from psdbake.bake import pipeline, targets
+from psdbake.bake import pipeline
 from psdbake.bake.pipeline import bake_file
+from psdbake.bake.targets import stream as targets
 from psdbake.gltf.document import load
 from psdbake.rig.inversion import invert_lbs_many
 from tests import reference_targets
@@ -159,7 +160,7 @@ def _mapped_kb(path: Path) -> int | None:
 
 
 def test_released_sculpt_pages_read_the_same_values(tmp_path: Path) -> None:
-    from psdbake.bake.sculpts import map_positions, release_pages
+    from psdbake.bake.sculpts.formats import map_positions, release_pages
 
     values = np.random.default_rng(0).normal(size=(200_000, 3)).astype(np.float32)
     path = tmp_path / "s.npy"
@@ -188,7 +189,7 @@ def test_released_correctives_give_the_same_report(case: str, chain2, monkeypatc
     touched counts and everything else in the report are those of the bake keeping it
     (the morphs fixture has a ``corrective: {morph_target: ...}`` example)."""
     from psdbake.bake.pipeline import bake_document, prepare
-    from psdbake.bake.spec import load_spec
+    from psdbake.bake.spec.loader import load_spec
 
     if case == "morphs":
         src = ELBOW.parent / "morphs" / "morphs.glb"
@@ -210,7 +211,7 @@ def test_released_correctives_give_the_same_report(case: str, chain2, monkeypatc
 
 
 def test_curve_error_is_the_same_on_any_thread_count() -> None:
-    from psdbake.bake import lowrank
+    from psdbake.bake.encode import lowrank
 
     rng = np.random.default_rng(5)
     coeffs = rng.normal(size=(1000, 32))  # 1000 frames: column steps of 4,194 values
@@ -237,7 +238,8 @@ def test_one_shared_base_gives_the_deltas_of_one_base_per_example() -> None:
 
 
 def test_normal_scheme_results_stay_in_preference_order() -> None:
-    from psdbake.bake.normals import CANDIDATES, detect_normal_scheme
+    from psdbake.bake.targets.normals import CANDIDATES
+    from psdbake.bake.targets.scheme import detect_normal_scheme
     from psdbake.rig.mesh import read_mesh
 
     mesh = read_mesh(load(ELBOW / "elbow.glb"), 0)

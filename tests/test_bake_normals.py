@@ -1,4 +1,4 @@
-"""Tests for psdbake.bake.normals.
+"""Tests for psdbake.bake.targets.normals.
 
 Meshes are built here (jittered UV spheres and cylinders, with a UV seam split into duplicate
 vertices). Stored normals come from a deliberately naive per-triangle Python loop, an
@@ -12,15 +12,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from psdbake.bake.normals import (
+from psdbake.bake.targets.normals import (
     CANDIDATES,
     NormalScheme,
-    detect_normal_scheme,
     normal_deltas,
     tangent_deltas,
     vertex_normals,
     weld_groups,
 )
+from psdbake.bake.targets.scheme import detect_normal_scheme
 
 # ------------------------------------------------------------------------------ mesh builders
 
@@ -366,7 +366,7 @@ def test_tangent_parallel_to_new_normal_gets_zero_delta():
 def test_shared_region_gives_the_same_deltas_as_one_call_per_target() -> None:
     """normal_deltas_shared == normal_deltas per target, bit for bit, for targets with
     overlapping and disjoint supports, welded or not."""
-    from psdbake.bake.normals import normal_deltas_shared
+    from psdbake.bake.targets.normals import normal_deltas_shared
 
     rng = np.random.default_rng(5)
     p, tri = jittered_sphere(n_lat=12, n_lon=16, seam=True, seed=3)

@@ -1,4 +1,4 @@
-"""psdbake.bake.sculpts: sculpt readers and posed-mesh writers by extension."""
+"""psdbake.bake.sculpts.formats: sculpt readers and posed-mesh writers by extension."""
 
 from __future__ import annotations
 
@@ -7,7 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from psdbake.bake.sculpts import read_positions, readable_suffixes, writable_suffixes, write_posed
+from psdbake.bake.sculpts.formats import (
+    read_positions,
+    readable_suffixes,
+    writable_suffixes,
+    write_posed,
+)
 from psdbake.errors import InputError, SculptError
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -6,7 +6,8 @@ import json
 
 import pytest
 
-from psdbake.bake.spec import Spec, json_schema, load_spec, parse_spec
+from psdbake.bake.spec.loader import load_spec, parse_spec
+from psdbake.bake.spec.model import Spec, json_schema
 from psdbake.errors import SpecError
 
 MINIMAL = """\

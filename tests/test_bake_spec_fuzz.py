@@ -12,7 +12,8 @@ import yaml
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from psdbake.bake.spec import MAX_YAML_NODES, Spec, parse_spec
+from psdbake.bake.spec.loader import MAX_YAML_NODES, parse_spec
+from psdbake.bake.spec.model import Spec
 from psdbake.errors import SpecError
 
 VALID = {
@@ -135,7 +136,7 @@ def test_alias_bomb_is_refused_before_expansion() -> None:
 
 def test_every_schema_field_has_a_description() -> None:
     """Editors with YAML schema support show these on hover (issue 12)."""
-    from psdbake.bake.spec import json_schema
+    from psdbake.bake.spec.model import json_schema
 
     schema = json_schema()
     models = [("Spec", schema), *schema["$defs"].items()]

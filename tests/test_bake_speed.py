@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from psdbake.bake import normals
-from psdbake.bake.frames import largest_moves as _largest_moves
+from psdbake.bake.curves.frames import largest_moves as _largest_moves
 from psdbake.bake.pipeline import bake_file
-from psdbake.bake.sculpts import map_positions, read_positions
+from psdbake.bake.sculpts.formats import map_positions, read_positions
+from psdbake.bake.targets import normals
 from psdbake.errors import SculptError
 from psdbake.gltf.container import build_glb, glb_parts
 from psdbake.gltf.document import load, save, to_glb_bytes
@@ -202,7 +202,7 @@ class _Rig:
 def test_seam_averaging_over_seam_rows_equals_the_whole_mesh_average(dtype) -> None:
     """close_seams reads only vertices of seam groups with two or more members: the same
     result and note as averaging every group of the mesh (the code it replaced)."""
-    from psdbake.bake import sculpt_seams
+    from psdbake.bake.sculpts import seams as sculpt_seams
 
     rng = np.random.default_rng(7)
     p = rng.normal(0, 1, (400, 3))

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from psdbake import __version__
 from psdbake.app.cli import app
-from psdbake.bake.sculpts import read_positions
+from psdbake.bake.sculpts.formats import read_positions
 
 ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:

@@ -12,8 +12,8 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from psdbake.bake import sculpt_seams
-from psdbake.bake.sculpts import _check_finite
+from psdbake.bake.sculpts import seams as sculpt_seams
+from psdbake.bake.sculpts.formats import _check_finite
 from psdbake.errors import SculptError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -61,7 +61,7 @@ def test_hash_collisions_fall_back(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def test_grouping_of_a_skinned_mesh() -> None:
     """The bake's seam rows (position, joints, weights) of the elbow fixture."""
-    from psdbake.bake.rigging import load_rig
+    from psdbake.bake.spec.rigging import load_rig
     from psdbake.gltf.document import load
 
     rig = load_rig(load(ROOT / "fixtures" / "elbow" / "elbow.glb"), 0)
@@ -86,8 +86,8 @@ def test_finite_fast_path_finds_what_the_row_test_found(dtype, bad: float) -> No
 def test_pose_sample_from_the_inversion_pass(rig_name: str) -> None:
     """``resolve_examples(moves=)`` fills what ``largest_move`` measures, so the pose
     checks sample the same vertices and warn alike."""
-    from psdbake.bake import sculpt_checks
-    from psdbake.bake.examples import resolve_examples
+    from psdbake.bake.examples import pose_checks
+    from psdbake.bake.examples.correctives import resolve_examples
     from psdbake.bake.pipeline import check_file
 
     folder = ROOT / "fixtures" / rig_name
@@ -96,10 +96,10 @@ def test_pose_sample_from_the_inversion_pass(rig_name: str) -> None:
     examples = resolve_examples(prep.rig, prep.spec, prep.tolerance, moves)
     sculpted = [e for e in examples if e.sculpt is not None]
     assert sculpted
-    assert np.array_equal(moves, sculpt_checks.largest_move(len(moves), sculpted))
-    assert sculpt_checks.pose_warnings(
+    assert np.array_equal(moves, pose_checks.largest_move(len(moves), sculpted))
+    assert pose_checks.pose_warnings(
         prep.rig, prep.spec, examples, prep.tolerance, moves
-    ) == sculpt_checks.pose_warnings(prep.rig, prep.spec, examples, prep.tolerance)
+    ) == pose_checks.pose_warnings(prep.rig, prep.spec, examples, prep.tolerance)
 
 
 @pytest.fixture(scope="module")

@@ -23,8 +23,8 @@ from fixtures.truth import (  # noqa: E402
     skinning_inputs,
     truth_pose,
 )
-from psdbake.bake.sculpts import read_positions  # noqa: E402
-from psdbake.bake.spec import load_spec  # noqa: E402
+from psdbake.bake.sculpts.formats import read_positions  # noqa: E402
+from psdbake.bake.spec.loader import load_spec  # noqa: E402
 from psdbake.rig.skeleton import find_node  # noqa: E402
 from psdbake.rig.skinning import lbs  # noqa: E402
 

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from psdbake.bake.channels import sample_existing
-from psdbake.bake.write import read_channel, strip_bake, write_channel
+from psdbake.bake.write.channels import sample_existing
+from psdbake.bake.write.document import read_channel, strip_bake, write_channel
 from psdbake.errors import GltfError
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.compression import save_compressed

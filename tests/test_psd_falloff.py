@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from psdbake.bake.metadata import DriverEvaluator
+from psdbake.bake.write.metadata import DriverEvaluator
 from psdbake.errors import InputError
 from psdbake.psd import Control, PoseSpace, build, solve, wpsd
 from psdbake.psd.falloff import Falloff, coverage, own_radii, parse_falloff
@@ -184,7 +184,7 @@ def test_postprocess_bounded_leaves_partitions_of_unity() -> None:
 def test_spec_falloff_field() -> None:
     from pydantic import ValidationError
 
-    from psdbake.bake.spec import SolverSpec
+    from psdbake.bake.spec.model import SolverSpec
 
     assert SolverSpec().falloff == "auto"
     assert SolverSpec(falloff="none").falloff == "none"

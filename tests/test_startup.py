@@ -44,7 +44,12 @@ PROBE = (
     "print(json.dumps(sorted(sys.modules)), file=sys.stderr)\n"
 )
 NEVER = {"scipy", "yaml", "pygltflib", "matplotlib"}
-BAKE_STACK = {"psdbake.bake.spec", "psdbake.bake.pipeline", "psdbake.bake.metadata", "psdbake.psd"}
+BAKE_STACK = {
+    "psdbake.bake.spec.model",
+    "psdbake.bake.pipeline",
+    "psdbake.bake.write.metadata",
+    "psdbake.psd",
+}
 
 
 def _loaded(*args: str) -> set[str]:

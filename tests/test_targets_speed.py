@@ -21,8 +21,12 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from psdbake.bake import normal_area, normal_scheme, normals, pipeline, targets
+from psdbake.bake import pipeline
 from psdbake.bake.pipeline import bake_file
+from psdbake.bake.targets import area as normal_area
+from psdbake.bake.targets import normals
+from psdbake.bake.targets import scheme as normal_scheme
+from psdbake.bake.targets import stream as targets
 from psdbake.gltf import encoding
 from tests import reference_normals
 from tests.test_bake_normals import MESHES
@@ -54,7 +58,7 @@ def test_detection_gives_the_whole_mesh_candidate_errors(mesh, weighting, weld, 
     stored = naive_normals(pos, faces, weighting, weld).astype(np.float32)
     if isolated:
         stored[-3:] = [0.0, 0.0, 1.0]
-    got = normals.detect_normal_scheme(pos, faces, stored)
+    got = normal_scheme.detect_normal_scheme(pos, faces, stored)
     want = reference_normals.candidate_errors(pos, faces, stored)
     assert _candidates_equal(got.candidates, want)
 
@@ -69,7 +73,7 @@ def test_detection_in_vertex_blocks_gives_the_whole_mesh_errors(mesh, block, mon
     stored = naive_normals(pos, faces, "angle", True).astype(np.float32)
     stored[-3:] = [0.0, 0.0, 1.0]
     monkeypatch.setattr(normal_scheme, "VERTEX_BLOCK", block)
-    got = normals.detect_normal_scheme(pos, faces, stored)
+    got = normal_scheme.detect_normal_scheme(pos, faces, stored)
     assert _candidates_equal(got.candidates, reference_normals.candidate_errors(pos, faces, stored))
 
 
@@ -78,11 +82,11 @@ def test_detection_on_noisy_normals_and_no_faces() -> None:
     rng = np.random.default_rng(3)
     stored = naive_normals(pos, faces, "area", True) + 0.05 * rng.standard_normal(pos.shape)
     stored[::9] = 0.0  # no stored normal there
-    got = normals.detect_normal_scheme(pos, faces, stored)
+    got = normal_scheme.detect_normal_scheme(pos, faces, stored)
     assert _candidates_equal(got.candidates, reference_normals.candidate_errors(pos, faces, stored))
     none = np.zeros((0, 3), dtype=np.int64)
     flat = np.tile([0.0, 0.0, 1.0], (len(pos), 1))
-    got = normals.detect_normal_scheme(pos, none, flat)
+    got = normal_scheme.detect_normal_scheme(pos, none, flat)
     assert _candidates_equal(got.candidates, reference_normals.candidate_errors(pos, none, flat))
 
 

@@ -21,8 +21,10 @@ from conftest import ROOT
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from psdbake.bake import encode_wpsd, lowrank, threads
 from psdbake.bake import pipeline as P
+from psdbake.bake import threads
+from psdbake.bake.encode import lowrank
+from psdbake.bake.encode import wpsd as encode_wpsd
 from psdbake.psd import wpsd
 
 if str(ROOT) not in sys.path:
@@ -246,7 +248,7 @@ def test_wpsd_bake_bytes_do_not_depend_on_the_thread_count(
 def test_spill_gives_back_the_arrays_even_when_writing_fails(monkeypatch) -> None:
     """Read back in order bit for bit; when the file runs out of room after the first
     array, the rest stays in memory and still comes back."""
-    from psdbake.bake import spill
+    from psdbake.bake.encode import spill
 
     rng = np.random.default_rng(2)
     arrays = [rng.normal(size=(5, n)).astype(np.float32) for n in (7, 1, 30)]
@@ -282,7 +284,7 @@ def test_bound_limits_on_the_moved_vertices_equal_the_whole_mesh(seed: int) -> N
     frames bound a block as the whole block would."""
     from scipy.spatial.transform import Rotation
 
-    from psdbake.bake import posed_bound
+    from psdbake.bake.encode import posed_bound
     from psdbake.psd.bound import apply_bound
     from psdbake.rig.skinning import posed_lengths
 

@@ -25,10 +25,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from psdbake.app.inspect import summarize
-from psdbake.bake import lowrank
 from psdbake.bake import pipeline as P
-from psdbake.bake.metadata import DriverEvaluator
-from psdbake.bake.spec import load_spec
+from psdbake.bake.encode import lowrank
+from psdbake.bake.spec.loader import load_spec
+from psdbake.bake.write.metadata import DriverEvaluator
 from psdbake.errors import BakeFailed
 from psdbake.gltf.document import load, save
 from psdbake.gltf.encoding import add_accessor
@@ -220,7 +220,8 @@ def test_over_the_budget_the_weighted_svd_runs_once_at_the_cap(monkeypatch) -> N
     SVD at the cap without bisecting below it (where every probe is over the aim too): a
     smooth rank-5 field plus 10 vertices of per-frame noise, whose RMS lower bound is far
     below the max error any rank under 30 leaves."""
-    from psdbake.bake import encode_wpsd, lowrank
+    from psdbake.bake.encode import lowrank
+    from psdbake.bake.encode import wpsd as encode_wpsd
 
     rng = np.random.default_rng(7)
     f, s = 60, 2000

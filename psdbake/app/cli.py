@@ -26,7 +26,7 @@ import typer
 # start, so what these imports cost, --version pays. Each command imports its own modules.
 from psdbake.app.option_defaults import DEFAULT_FPS, DEFAULT_TOLERANCE
 from psdbake.app.reporting import console, failed_json, hoist_debug, reporting, usage_error
-from psdbake.bake.sculpt_formats import writable_suffixes
+from psdbake.bake.sculpts.suffixes import writable_suffixes
 from psdbake.errors import EXIT_FAILED
 from psdbake.rig.rotation_forms import TEXT_FORMS
 
@@ -103,7 +103,7 @@ def inspect(
 
 def _inspect_curves(doc: Document, file: Path, as_json: bool) -> None:
     from psdbake.app.views import render_curves
-    from psdbake.bake.curves import curve_rows
+    from psdbake.bake.curves.readback import curve_rows
 
     rows = curve_rows(doc)
     if as_json:
@@ -379,7 +379,7 @@ def check(
 @app.command()
 def schema() -> None:
     """Print the bake spec's JSON Schema."""
-    from psdbake.bake.spec import schema_text
+    from psdbake.bake.spec.model import schema_text
 
     typer.echo(schema_text())
 

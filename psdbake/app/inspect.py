@@ -64,7 +64,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from psdbake.bake.metadata_headline import headline as bake_headline
+from psdbake.bake.write.headline import headline as bake_headline
 from psdbake.gltf.document import Document
 from psdbake.rig.bones import joint_frames
 from psdbake.rig.clips import read_clips

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from psdbake.bake.curves import BakeView, DriverCurve, read_bake
+from psdbake.bake.curves.readback import BakeView, DriverCurve, read_bake
 from psdbake.errors import InputError
 from psdbake.gltf.document import load
 

@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from psdbake.app.option_defaults import DEFAULT_FPS
-from psdbake.bake.sculpts import write_posed
+from psdbake.bake.sculpts.formats import write_posed
 from psdbake.errors import GltfError, InputError
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
@@ -193,7 +193,7 @@ def _texcoords(doc: Document, mesh: MeshData) -> np.ndarray | None:
 
 
 def write_pose(posed: PosedMesh, out: str | Path, source: str | Path | None = None) -> Path:
-    """Write ``posed`` to ``out`` (format by extension, see :mod:`psdbake.bake.sculpts`)."""
+    """Write ``posed`` to ``out`` (format by extension, see :mod:`psdbake.bake.sculpts.formats`)."""
     from psdbake import __version__  # here: the version lookup is slow to import
 
     header = (

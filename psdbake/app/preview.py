@@ -25,7 +25,7 @@ from pathlib import Path
 
 from psdbake import __version__
 from psdbake.app.plot import load_report, report_clip
-from psdbake.bake.curves import BakeView, read_bake
+from psdbake.bake.curves.readback import BakeView, read_bake
 from psdbake.errors import InputError
 from psdbake.gltf.document import Document, load, to_glb_bytes
 

@@ -16,8 +16,8 @@ from rich.console import Console, Group
 from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from psdbake.bake.pipeline import Prepared
-from psdbake.bake.report import BakeReport
+from psdbake.bake.state import Prepared
+from psdbake.bake.write.report import BakeReport
 from psdbake.files import atomic_write
 
 #: the bake's stages in the order they first start (verify starts with the example

@@ -9,7 +9,7 @@ example poses), ``save``.
 
 Error budget: ``tolerance`` (model units) bounds the max vertex error of the baked result
 against exact PSD / WPSD at every sampled frame. WPSD spends half of it on the basis when
-``output.max_targets`` allows (:mod:`psdbake.bake.encode_wpsd`); the curve reduction gets
+``output.max_targets`` allows (:mod:`psdbake.bake.encode.wpsd`); the curve reduction gets
 what remains (for PSD, all of it, less float32 headroom). The verify stage measures the
 error of the curves as written (float32, reduced), max and RMS per clip. Over the
 tolerance, an explicit tolerance fails the bake (exit 1); ``tolerance: auto`` bakes the
@@ -19,34 +19,34 @@ best encoding within the budget and warns.
 from __future__ import annotations
 
 import os
-import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from psdbake.bake import drivers, helpers_run, metadata, sculpt_checks, write
-from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
-from psdbake.bake.examples import (
+from psdbake.bake.curves import drivers
+from psdbake.bake.curves.frames import clip_frames, largest_moves, selected_clips
+from psdbake.bake.encode.encoding import Encoding
+from psdbake.bake.encode.posed_bound import posed_bound
+from psdbake.bake.encode.psd import encode_psd
+from psdbake.bake.encode.wpsd import encode_wpsd
+from psdbake.bake.encode.wpsd_scale import wpsd_options
+from psdbake.bake.examples import pose_checks
+from psdbake.bake.examples.correctives import (
     NOISE_FLOOR,
     Example,
     release_correctives,
     resolve_examples,
     stacked_correctives,
 )
-from psdbake.bake.frames import (
-    clip_frames,
-    largest_moves,
-    selected_clips,
-)
-from psdbake.bake.posed_bound import posed_bound
-from psdbake.bake.report import BakeReport, ClipReport
-from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
-from psdbake.bake.spec import Spec, load_spec
-from psdbake.bake.state import ClipFrames, Prepared
-from psdbake.bake.targets import PendingScheme, detect_soon, write_targets
+from psdbake.bake.joints import run as helpers_run
+from psdbake.bake.spec.loader import load_spec
+from psdbake.bake.spec.model import Spec
+from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
+from psdbake.bake.state import ClipFrames, Prepared, Stage, Timer
+from psdbake.bake.targets.stream import PendingScheme, detect_soon, write_targets
 from psdbake.bake.threads import fixed_blas_threads
 from psdbake.bake.verify import (
     ReportedFailure,
@@ -56,7 +56,9 @@ from psdbake.bake.verify import (
     example_reports,
     weight_range,
 )
-from psdbake.bake.wpsd_scale import wpsd_options
+from psdbake.bake.write import document as write
+from psdbake.bake.write import metadata
+from psdbake.bake.write.report import BakeReport, ClipReport
 from psdbake.errors import GltfError, InputError, SolveError, SpecError
 from psdbake.gltf.compression import decompressed_note, save_compressed
 from psdbake.gltf.document import Document, load
@@ -73,28 +75,10 @@ OVER_BUDGET_REDUCTION = 0.05
 #: share of the remaining tolerance the curve reduction may use (the rest absorbs float32)
 REDUCTION_SHARE = 0.9
 
-Stage = Callable[[str], object]
 
-
-class _Timer:
-    def __init__(self, on_stage: Stage | None) -> None:
-        self.seconds: dict[str, float] = {}
-        self.on_stage = on_stage
-
-    @contextmanager
-    def __call__(self, name: str) -> Iterator[None]:
-        if self.on_stage is not None:
-            self.on_stage(name)
-        start = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
-
-
-def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
+def prepare(doc: Document, spec: Spec, timer: Timer | None = None) -> Prepared:
     """Resolve the rig, the pose space, the examples and the PSD system (no writing)."""
-    timer = timer or _Timer(None)
+    timer = timer or Timer(None)
     with timer("load"):
         try:
             mesh_index = find_mesh(doc, spec.mesh)
@@ -128,8 +112,8 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
         moves = np.zeros(rig.mesh.vertex_count)  # the pose checks' sample, from the pass
         examples = resolve_examples(rig, spec, tolerance, moves)
         notes += [n for e in examples for n in e.notes]
-        sculpt_checks.check_pose_space(spec, binding, rig, examples)
-        notes += sculpt_checks.pose_warnings(rig, spec, examples, tolerance, moves)
+        pose_checks.check_pose_space(spec, binding, rig, examples)
+        notes += pose_checks.pose_warnings(rig, spec, examples, tolerance, moves)
     with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
     return Prepared(
@@ -292,14 +276,14 @@ def _write_curves(
     return records, reports, baked
 
 
-def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
+def bake_document(prep: Prepared, timer: Timer | None = None) -> BakeReport:
     """Write the bake into ``prep.doc`` (in memory) and return the report."""
     # the normal scheme needs only the bind mesh: detected beside the stages before targets
     with detect_soon(prep, enabled=prep.spec.output.encoding != "joints") as scheme:
-        return _bake_stages(prep, timer or _Timer(None), scheme)
+        return _bake_stages(prep, timer or Timer(None), scheme)
 
 
-def _bake_stages(prep: Prepared, timer: _Timer, scheme: PendingScheme | None) -> BakeReport:
+def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> BakeReport:
     """The stages after :func:`prepare`: sample, encode, verify, targets, curves."""
     rig, spec = prep.rig, prep.spec
     mesh = rig.mesh
@@ -407,7 +391,7 @@ def bake_file(
         raise InputError("output is the input file; pass --force to overwrite it", path=output_path)
     if output_path.suffix.lower() not in (".glb", ".gltf"):
         raise InputError("output must end in .glb or .gltf", path=output_path)
-    timer = _Timer(on_stage)
+    timer = Timer(on_stage)
     with timer("load"):
         spec = load_spec(spec_path)
         if spec.output.compression == "meshopt" and output_path.suffix.lower() != ".glb":

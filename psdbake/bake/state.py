@@ -1,15 +1,19 @@
-"""What the bake's stages hand each other: the prepared inputs and the sampled clip frames."""
+"""What the bake's stages hand each other: the prepared inputs and the sampled clip frames,
+and the timer that measures each stage."""
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from psdbake.bake.examples import Example
-from psdbake.bake.rigging import BakeRig, PoseSpaceBinding
-from psdbake.bake.spec import Spec
+from psdbake.bake.examples.correctives import Example
+from psdbake.bake.spec.model import Spec
+from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding
 from psdbake.gltf.document import Document
 from psdbake.psd.solve import PSDSolver
 from psdbake.rig.clips import Clip
@@ -48,3 +52,25 @@ class ClipFrames:
     clip: Clip
     times: np.ndarray
     features: np.ndarray
+
+
+Stage = Callable[[str], object]
+
+
+class Timer:
+    """Seconds spent per stage (``timer(name)`` is a context that adds to ``seconds[name]``;
+    ``on_stage(name)`` is told as each stage starts: the CLI's progress line)."""
+
+    def __init__(self, on_stage: Stage | None) -> None:
+        self.seconds: dict[str, float] = {}
+        self.on_stage = on_stage
+
+    @contextmanager
+    def __call__(self, name: str) -> Iterator[None]:
+        if self.on_stage is not None:
+            self.on_stage(name)
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start

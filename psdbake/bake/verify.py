@@ -9,16 +9,19 @@ A bake that misses the tolerance it was given fails (exit 1) after its report is
 from __future__ import annotations
 
 import threading
+from collections.abc import Sequence
 from dataclasses import replace
 
 import numpy as np
 
-from psdbake.bake import sculpt_checks, sculpts
-from psdbake.bake.encode import Encoding
-from psdbake.bake.examples import on_support, residual
-from psdbake.bake.report import BakeReport, ClipReport, ExampleReport
+from psdbake.bake.encode.encoding import Encoding
+from psdbake.bake.examples.correctives import on_support, residual
+from psdbake.bake.examples.pose_checks import spec_line
+from psdbake.bake.sculpts.formats import release_pages
+from psdbake.bake.spec.model import Spec
 from psdbake.bake.state import ClipFrames, Prepared
 from psdbake.bake.threads import worker_count
+from psdbake.bake.write.report import BakeReport, ClipReport, ExampleReport
 from psdbake.errors import BakeFailed
 from psdbake.gltf.encoding import nonzero_rows
 
@@ -34,7 +37,7 @@ def check_contract(prep: Prepared, enc: Encoding, report: BakeReport) -> None:
     over the tolerance fail with the report attached (:class:`ReportedFailure`)."""
     spec = prep.spec
     if spec.solver.method == "psd":
-        report.warnings += sculpt_checks.dead_correctives(
+        report.warnings += dead_correctives(
             [e.name for e in prep.examples], enc.frame_weights, len(prep.clips)
         )
     lost = []
@@ -42,7 +45,7 @@ def check_contract(prep: Prepared, enc: Encoding, report: BakeReport) -> None:
         # a basis over the tolerance (auto, budget-bound) misses the examples by its own
         # error, already reported and warned: only what exceeds that is a lost corrective
         over = enc.exact_error if enc.exact_error > prep.tolerance else 0.0
-        lost = sculpt_checks.lost_correctives(report, prep.tolerance + over, spec)
+        lost = lost_correctives(report, prep.tolerance + over, spec)
     report.warnings += lost
     if lost and spec.output.lost_correctives == "fail":
         more = f" (and {len(lost) - 1} more examples)" if len(lost) > 1 else ""
@@ -120,7 +123,7 @@ def example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
         inv = e.inversion
         distance = residual(prep.rig, e, delta, moved)
         if e.sculpt is not None:  # its last reader: drop its mapped pages again
-            sculpts.release_pages(e.sculpt)
+            release_pages(e.sculpt)
         return ExampleReport(
             name=e.name,
             source=e.source,
@@ -176,3 +179,44 @@ def collect_warnings(prep: Prepared, report: BakeReport) -> None:
             f"limited to {ENGINE_TARGET_LIMIT} active targets (the glTF minimum, WebGL1 "
             "paths) may drop some; three.js (WebGL2) and Babylon.js have no fixed cap"
         )
+
+
+def dead_correctives(names: Sequence[str], frame_weights: np.ndarray, clips: int) -> list[str]:
+    """PSD targets whose driver weight stays at most 1e-9 over every clip frame."""
+    if clips == 0 or frame_weights.size == 0:
+        return []
+    peak = np.abs(frame_weights).max(axis=0)
+    return [
+        f"example {n!r}: no clip drives its corrective (driver weight at most {p:.2g}); it "
+        "plays only where live drivers evaluate the pose. Is its pose one the clips reach?"
+        for n, p in zip(names, peak, strict=True)
+        if p <= 1e-9
+    ]
+
+
+#: why an example's corrective is lost, by the normalization in effect. With ``bounded`` the
+#: weights give up exactness where examples nearly coincide in a vertex's weighted metric:
+#: measured on the 100k Gaussian chain, exact WPSD missed example ex_27 by 4.1e-4 with it,
+#: by 2.0e-6 with above_one and by 2e-10 with wendland and above_one (bench/README.md)
+LOST_BECAUSE = {
+    "bounded": "normalize: bounded gives up exactness at examples that nearly coincide in a "
+    "vertex's weighted metric (the likely cause); the WPSD default kernel: wendland keeps it, "
+    "as does normalize: above_one (solver.bound still holds every vertex within its largest "
+    "corrective, but far poses may get worse),",
+}
+LOST_OTHERWISE = "its vertices have no skin weight on the controls it moves; add controls,"
+
+
+def lost_correctives(report: BakeReport, tolerance: float, spec: Spec) -> list[str]:
+    """WPSD examples whose baked result misses the sculpt by more than the tolerance, with
+    the likely cause: the normalization when it trades exactness away, else missing skin
+    weight."""
+    why = LOST_BECAUSE.get(spec.solver.normalize_mode(), LOST_OTHERWISE)
+    return [
+        f"{spec_line(spec, k)}: example {e.name!r}: WPSD loses its corrective (the baked mesh "
+        f"is {e.residual:.3g} "
+        f"from the sculpt at its pose, tolerance {tolerance:.3g}): {why} use method: psd, "
+        "or accept it with output.lost_correctives: warn"
+        for k, e in enumerate(report.examples)
+        if e.residual > tolerance
+    ]

@@ -32,7 +32,7 @@ did. (2) It costs accuracy wherever the exact interpolant relies on cancelling w
 normalization acts on the quantity the bound is about, so it does neither.
 
 Only per-vertex fields can carry it: WPSD's low-rank encoding samples the exact field
-(:mod:`psdbake.bake.encode_wpsd`). PSD's targets share one weight per example across all
+(:mod:`psdbake.bake.encode.wpsd`). PSD's targets share one weight per example across all
 vertices, so a per-vertex length normalization is not expressible there.
 """
 

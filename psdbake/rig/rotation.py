@@ -112,7 +112,7 @@ def normalize_quaternion(
 def euler_intrinsic(angles_deg: Sequence[float], order: str = DEFAULT_ORDER) -> Rotation:
     """The *other* common reading of the same Euler angles: ``order`` applied about the
     rotating (intrinsic) axes, ``Rotation.from_euler(order.upper(), ...)``; what a sculpt
-    posed by a tool with that convention used (see :mod:`psdbake.bake.sculpt_checks`)."""
+    posed by a tool with that convention used (see :mod:`psdbake.bake.sculpts.checks`)."""
     order = _check_order(order)
     by_axis = dict(zip(_AXES, _numbers(angles_deg, 3, "euler angles"), strict=True))
     return _scipy_rotation().from_euler(order, [by_axis[a] for a in order], degrees=True)

@@ -1,0 +1,2 @@
+"""The examples stage: example poses and their sculpts pulled back to bind-space
+correctives, and the checks over the examples together."""

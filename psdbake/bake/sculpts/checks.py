@@ -1,0 +1,207 @@
+"""Checks that catch the sculpt mistakes people make, before they bake into nonsense.
+
+A sculpt ``S`` (V, 3) is the posed mesh as the artist wants it at an example pose. With
+``P = LBS(b)`` the mesh skinned at that pose and ``R = LBS(p)`` the mesh at rest (both
+world space, model units), a sound sculpt stays close to ``P``: its corrective ``S - P``
+is a fix of the skinning, rarely larger than the skinning's own motion ``P - R``.
+
+Reading (:func:`load_sculpt`, errors exit 2 and name the example's spec line):
+
+- **Vertex count and welding.** A sculpt with fewer vertices whose count is the mesh's
+  number of distinct bind positions was welded by the tool (seams merged). Its vertices are
+  matched to the mesh's position groups in order of first occurrence (what "merge by
+  distance" keeps) and accepted with a warning when that matching agrees with the posed mesh
+  (median vertex distance under :data:`WELD_MATCH` of the diagonal); otherwise an error says
+  how to export without welding.
+- **Vertex order.** When the OBJ has faces, its polygon edges must be the mesh's triangle
+  edges: below :data:`MIN_EDGE_MATCH` of them, the vertices were reordered (error).
+- **Units and axes.** ``S`` is fitted as ``s Q P + t`` over the 48 signed axis permutations
+  ``Q`` (least squares in ``s`` and ``t``). When the best non-trivial fit leaves less than
+  :data:`SIMILARITY_GAIN` of the plain residual ``rms(S - P)`` and that residual is over
+  :data:`FAR_OFF` of the diagonal, the sculpt is the posed mesh rescaled, re-axed (Y-up
+  against Z-up) or moved: an error names the transform.
+- **Seams.** Coincident vertices with identical skin weights (UV or normal seams) must stay
+  coincident; a sculpt that moves them apart by more than the noise floor is averaged per
+  group, with a warning.
+
+The checks over all the examples together are in
+:mod:`psdbake.bake.examples.pose_checks`.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from psdbake.bake.sculpts import seams as sculpt_seams
+from psdbake.bake.sculpts.formats import SculptFile, map_positions, read_sculpt
+from psdbake.bake.spec.rigging import BakeRig
+from psdbake.errors import PsdbakeError
+
+#: a welded sculpt is accepted when its matched vertices' median distance to the posed
+#: mesh is under this fraction of the bounding-box diagonal
+WELD_MATCH = 0.02
+#: fewer OBJ polygon edges than this fraction found among the mesh's edges: reordered
+MIN_EDGE_MATCH = 0.9
+#: a similarity transform is named when it leaves under this share of the plain residual
+SIMILARITY_GAIN = 0.1
+#: ... and the plain residual is over this fraction of the diagonal
+FAR_OFF = 0.02
+#: most vertices the similarity and pose checks look at
+SAMPLE = 4096
+
+Fail = Callable[[str], PsdbakeError]
+#: the mesh skinned at the example pose, at the given vertex indices: (rows,) -> (rows, 3)
+Posed = Callable[[np.ndarray], np.ndarray]
+
+
+# ----------------------------------------------------------------------------- reading
+def load_sculpt(
+    path: Path,
+    rig: BakeRig,
+    posed: Posed,
+    name: str,
+    floor: float,
+    fail: Fail,
+) -> tuple[np.ndarray, list[str]]:
+    """The sculpt (V, 3) in the mesh's vertex order, checked as the module docstring says,
+    and the warnings. ``posed(rows)`` is the mesh skinned at the example pose at those
+    vertex indices (rows, 3): the checks pose only the vertices they compare (a sample,
+    or every vertex of a welded file). ``floor`` the noise floor (model units);
+    ``fail(message)`` builds the error to raise. A ``.npy`` sculpt comes back
+    memory-mapped in its own float dtype unless seams were averaged (float64 then):
+    converting it to float64 gives the values of a whole read."""
+    sculpt = _read(path)
+    mesh = rig.mesh
+    notes: list[str] = []
+    positions, triangles, count = sculpt.positions, mesh.triangles, mesh.vertex_count
+    if len(positions) != mesh.vertex_count:
+        positions = _unweld(sculpt, rig, posed, fail)
+        _, group = sculpt_seams.groups(rig)  # the welded file's faces index position groups
+        triangles, count = group[mesh.triangles], len(sculpt.positions)
+        notes.append(
+            f"example {name!r}: {path.name} is welded ({len(sculpt.positions)} vertices for "
+            f"the mesh's {mesh.vertex_count}); matched by position. Export without merging "
+            "vertices to keep seams apart"
+        )
+    if sculpt.edges is not None and triangles.size:
+        _check_order(sculpt.edges, triangles, count, path, fail)
+    _check_similarity(positions, posed, sculpt_seams.diagonal(rig), path, fail)
+    positions, note = sculpt_seams.close_seams(positions, rig, floor, name)
+    return positions, notes + note
+
+
+def _read(path: Path) -> SculptFile:
+    """:func:`read_sculpt`, but a ``.npy`` file memory-mapped (:func:`map_positions`)."""
+    if path.suffix.lower() != ".npy":
+        return read_sculpt(path)
+    return SculptFile(path, map_positions(path), None)
+
+
+def _unweld(sculpt: SculptFile, rig: BakeRig, posed: Posed, fail: Fail) -> np.ndarray:
+    first, group = sculpt_seams.groups(rig)
+    count, vertices = len(sculpt.positions), rig.mesh.vertex_count
+    if count != len(first):
+        raise fail(
+            f"{sculpt.path}: has {count} vertices, the mesh has {vertices} "
+            f"({len(first)} distinct positions): was the vertex order or count changed? "
+            "Sculpt on the file psdbake pose wrote and keep its vertices"
+        )
+    full = np.asarray(sculpt.positions, dtype=np.float64)[group]
+    off = np.median(np.linalg.norm(full - posed(np.arange(vertices)), axis=1))
+    if off > WELD_MATCH * sculpt_seams.diagonal(rig):
+        raise fail(
+            f"{sculpt.path}: has {count} vertices for the mesh's {vertices}: it was welded "
+            "(seam vertices merged) and its order cannot be matched to the mesh; export "
+            "without merging vertices (Blender: no Merge by Distance; keep vertex order)"
+        )
+    return full
+
+
+def _check_order(
+    edges: np.ndarray, triangles: np.ndarray, vertices: int, path: Path, fail: Fail
+) -> None:
+    """OBJ polygon edges against the mesh's triangle edges (as sorted index pairs)."""
+    tri = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    mesh_keys = np.unique(np.sort(tri, axis=1) @ np.array([vertices, 1]))
+    obj_keys = np.unique(np.sort(edges, axis=1) @ np.array([vertices, 1]))
+    share = float(np.isin(obj_keys, mesh_keys).mean()) if obj_keys.size else 1.0
+    if share < MIN_EDGE_MATCH:
+        raise fail(
+            f"{path}: its faces do not match the mesh's triangles (only {share:.0%} of its "
+            "edges are mesh edges): the vertices were reordered; re-export keeping the vertex "
+            "order of the file psdbake pose wrote (README: sculpting tools)"
+        )
+
+
+def _signed_permutations() -> list[np.ndarray]:
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            q = np.zeros((3, 3))
+            q[range(3), perm] = signs
+            out.append(q)
+    return out
+
+
+_PERMUTATIONS = _signed_permutations()
+
+
+def _check_similarity(
+    sculpt: np.ndarray, posed: Posed, diagonal: float, path: Path, fail: Fail
+) -> None:
+    """Name a uniform scale, axis swap/flip or offset between the sculpt and the posed mesh."""
+    idx = spread(len(sculpt), SAMPLE)
+    s, p = np.asarray(sculpt[idx], dtype=np.float64), posed(idx)
+    plain = rms(s - p)
+    if not plain > FAR_OFF * diagonal:
+        return
+    sc, pc = s - s.mean(axis=0), p - p.mean(axis=0)
+    best = (np.inf, 1.0, np.eye(3))
+    for q in _PERMUTATIONS:
+        qp = pc @ q.T
+        denom = float((qp * qp).sum())
+        scale = float((sc * qp).sum()) / denom if denom > 0 else 0.0
+        if scale > 0:
+            err = rms(sc - scale * qp)
+            if err < best[0]:
+                best = (err, scale, q)
+    err, scale, q = best
+    if not err < SIMILARITY_GAIN * plain:
+        return
+    shift = s.mean(axis=0) - scale * (p.mean(axis=0) @ q.T)
+    shift[np.abs(shift) < 1e-2 * np.abs(shift).max()] = 0.0  # (0, 0.5, 0), not 1e-3 noise
+    parts = []
+    if abs(np.log(scale)) > np.log(1.01):
+        power = round(float(np.log10(scale)))
+        shown = f"{10.0**power:g}" if abs(np.log10(scale) - power) < 0.01 else f"{scale:.4g}"
+        unit = " (centimetres against metres?)" if abs(power) == 2 and shown[0] == "1" else ""
+        parts.append(f"scaled by {shown}{unit}")
+    if not np.array_equal(q, np.eye(3)):
+        axes = ", ".join(
+            f"{'xyz'[i]} = {'-' if q[i].sum() < 0 else ''}{'xyz'[int(np.argmax(abs(q[i])))]}"
+            for i in range(3)
+        )
+        yz = " (Y-up against Z-up)" if abs(q[1, 2]) == 1 and abs(q[2, 1]) == 1 else ""
+        parts.append(f"with its axes changed ({axes}){yz}")
+    if not parts or np.linalg.norm(shift) > FAR_OFF * diagonal * scale:
+        parts.append(f"moved by ({', '.join(f'{v:.3g}' for v in shift)})")
+    raise fail(
+        f"{path}: is the posed mesh {' and '.join(parts)} (that fits it to {err:.3g} rms, "
+        f"as it is it is {plain:.3g} off); export it in the glTF's units and axes (scale 1, "
+        "Y up, no object transform), as psdbake pose wrote it"
+    )
+
+
+# ----------------------------------------------------------------------------- helpers
+def rms(d: np.ndarray) -> float:
+    """Root mean square of the row lengths of ``d`` (..., 3); 0 for no rows."""
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=-1)))) if d.size else 0.0
+
+
+def spread(count: int, most: int) -> np.ndarray:
+    """At most ``most`` indices spread evenly over ``range(count)``, sorted, unique."""
+    return np.unique(np.linspace(0, count - 1, min(count, most)).astype(np.int64))
