@@ -51,7 +51,7 @@ class Config:
     method: str
     kernel: str
     sigma: str = "mean"  # mean | 0.5mean (of the auto sigma, per row for WPSD) | loo (WPSD:
-    # the multiple psdbake.psd.wpsd_loo chooses, as the bake's sigma: auto)
+    # the multiple psdbake.psd.wpsd.loo chooses, as the bake's sigma: auto)
     falloff: str = "none"  # none | auto | plain (bench-only: 1 - smoothstep(min r / sigma))
     normalize: str = "none"
     ridge: float = 1e-8
@@ -101,7 +101,7 @@ def predict(rr, cfg: Config, sets: list[Poses]) -> list[np.ndarray]:
         options = dict(kernel=cfg.kernel, ridge=cfg.ridge, normalize=cfg.normalize, falloff=falloff)
         if cfg.sigma == "loo":
             from psdbake.bake.pipeline import AUTO_TOLERANCE
-            from psdbake.psd.wpsd_loo import TOLERANCE_SHARE, choose_scale
+            from psdbake.psd.wpsd.loo import TOLERANCE_SHARE, choose_scale
 
             limit = TOLERANCE_SHARE * AUTO_TOLERANCE * rr.diag  # as the bake's tolerance: auto
             chosen = choose_scale(
@@ -241,7 +241,7 @@ def candidates() -> list[Config]:
                     out.append(Config("wpsd", kernel, sigma, falloff, normalize))
                     if falloff == "auto" and normalize != "always":
                         out.append(Config("wpsd", kernel, sigma, falloff, normalize, bound=True))
-        # the scale chosen by leave-one-out (psdbake.psd.wpsd_loo, WPSD's sigma: auto)
+        # the scale chosen by leave-one-out (psdbake.psd.wpsd.loo, WPSD's sigma: auto)
         for normalize in ("above_one", "bounded"):
             out.append(Config("wpsd", kernel, "loo", "auto", normalize, bound=True))
     out.append(Config("wpsd", "wendland", "3mean", "auto", "above_one", bound=True))

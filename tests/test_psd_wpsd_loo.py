@@ -1,4 +1,4 @@
-"""WPSD's ``sigma: auto`` (psd.wpsd_loo): Rippa's closed form is the leave-one-out error of
+"""WPSD's ``sigma: auto`` (psd.wpsd.loo): Rippa's closed form is the leave-one-out error of
 explicit refits, the choice follows the data, and the bake reports what it chose."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from psdbake.psd import wpsd
-from psdbake.psd.wpsd_loo import SIGMA_SCALES, choose_scale, loo_error, score_vertices
+from psdbake.psd.wpsd.loo import SIGMA_SCALES, choose_scale, loo_error, score_vertices
 
 ROOT = Path(__file__).resolve().parent.parent
 

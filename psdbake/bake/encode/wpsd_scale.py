@@ -1,7 +1,7 @@
 """The WPSD solver options a bake means: the spec's, with ``sigma: auto`` resolved.
 
 ``sigma: auto`` for WPSD is a multiple of each weight row's mean weighted example
-distance that :mod:`psdbake.psd.wpsd_loo` chooses from the examples' correctives (the
+distance that :mod:`psdbake.psd.wpsd.loo` chooses from the examples' correctives (the
 least leave-one-out error). Every consumer of a bake's exact WPSD field (the encoder, and
 benchmarks or checks that rebuild it) takes its options from :func:`wpsd_options`, so
 they all solve the same system as the baked file.
@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from psdbake.bake.state import Prepared
-from psdbake.psd.wpsd_loo import TOLERANCE_SHARE, choose_scale
+from psdbake.psd.wpsd.loo import TOLERANCE_SHARE, choose_scale
 
 
 def wpsd_options(

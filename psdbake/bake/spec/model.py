@@ -156,7 +156,7 @@ class SolverSpec(_Model):
     def wpsd_options(self) -> dict[str, Any]:
         """The keyword arguments of :func:`psdbake.psd.wpsd.build` this solver section
         means. ``sigma: auto`` is None: WPSD takes a multiple (chosen by leave-one-out in
-        the bake, :mod:`psdbake.psd.wpsd_loo`) of each weight row's own mean pairwise
+        the bake, :mod:`psdbake.psd.wpsd.loo`) of each weight row's own mean pairwise
         distance in its weighted metric (a global sigma leaves vertices bound to one
         control near-singular)."""
         return {

@@ -13,7 +13,7 @@ error over every frame, ``encoding_bound``: the max error no encoding with as ma
 targets can beat, seconds per stage), ``bounded_vertices`` (WPSD with ``solver.bound``: the
 vertices whose corrective the posed bound shortened at some frame; null otherwise),
 ``sigma_scale`` (WPSD with ``sigma: auto``: the multiple of each weight row's mean
-weighted example distance that leave-one-out chose, :mod:`psdbake.psd.wpsd_loo`; null
+weighted example distance that leave-one-out chose, :mod:`psdbake.psd.wpsd.loo`; null
 otherwise) and warnings.
 """
 
@@ -68,7 +68,7 @@ class BakeReport:
     #: WPSD with solver.bound: vertices the posed bound shortened at some frame (psd.bound)
     bounded_vertices: int | None = None
     #: WPSD with sigma: auto: the multiple of each row's mean weighted example distance
-    #: that leave-one-out chose (psd.wpsd_loo); null otherwise
+    #: that leave-one-out chose (psd.wpsd.loo); null otherwise
     sigma_scale: float | None = None
     warnings: list[str] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)

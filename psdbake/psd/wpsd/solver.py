@@ -1,7 +1,7 @@
-"""Weighted PSD: the assembled system and the solver that evaluates it (chunked).
-
-Split from :mod:`psdbake.psd.wpsd` (which documents the math and builds / solves the
-system); import both names from there.
+"""Weighted PSD: the assembled system (:class:`WPSDSystem`) and the solver that evaluates
+it chunk by chunk (:class:`WPSDSolver`); :func:`row_matrices` the per-row kernel systems.
+The math is in :mod:`psdbake.psd.wpsd`; ``build`` and ``solve`` in
+:mod:`psdbake.psd.wpsd.build`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from psdbake.psd.falloff import coverage
 from psdbake.psd.kernels import kernel_info
 from psdbake.psd.pose_space import PoseSpace
 from psdbake.psd.solve import Examples, postprocess
-from psdbake.psd.wpsd_rows import Structure, structure_runs
+from psdbake.psd.wpsd.rows import Structure, structure_runs
 
 #: rows with at least this many vertices are applied with one BLAS product each; smaller
 #: ones are gathered into batched products.

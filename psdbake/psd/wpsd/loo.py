@@ -12,7 +12,7 @@ without example g misses d_ig by exactly
 
 so the leave-one-out error of every example costs one inverse, not K refits. The bake
 scores each candidate scale s of :data:`SIGMA_SCALES` (row sigma_u = s x the row's mean
-pairwise weighted example distance, :func:`psdbake.psd.wpsd_rows.row_auto_sigma`) by
+pairwise weighted example distance, :func:`psdbake.psd.wpsd.rows.row_auto_sigma`) by
 
     E(s) = sum_i sum_g |e_ig(s)|^2
 
@@ -36,9 +36,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from psdbake.psd.wpsd import AUTO_SIGMA_SCALE, build
-from psdbake.psd.wpsd_rows import CHUNK_BYTES, Structure, structure_runs
-from psdbake.psd.wpsd_solver import WPSDSystem, row_matrices
+from psdbake.psd.wpsd.build import AUTO_SIGMA_SCALE, build
+from psdbake.psd.wpsd.rows import CHUNK_BYTES, Structure, structure_runs
+from psdbake.psd.wpsd.solver import WPSDSystem, row_matrices
 
 #: candidate multiples of each row's mean pairwise weighted example distance
 #: (docs/defaults.md: adding 4 x gained 17% between the real rigs' examples and harmed a
