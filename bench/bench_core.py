@@ -133,7 +133,7 @@ def _run_wpsd(d: dict[str, Any], p: int) -> dict[str, Any]:
         check=float(res[:, ::997].sum()),
         unique_rows=int(solver.rows.shape[0]),
         cached=solver.cached,
-        condition=solver.max_condition,
+        condition=solver.worst_condition,
         merged_rows=solver.merged_rows,
     )
 

@@ -538,7 +538,7 @@ def solve_config(
             solver = wpsd.solve(system)
             dh = solver.evaluate_deltas(fh, corr)
             df = solver.evaluate_deltas(ff, corr)
-            wr, cond = None, solver.max_condition
+            wr, cond = None, solver.worst_condition
     ill = any(issubclass(w.category, IllConditionedWarning) for w in caught)
     return Solved(dh, df, wr, sigma, float(cond), ill)
 

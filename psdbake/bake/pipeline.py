@@ -304,6 +304,7 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
     if spec.output.encoding == "joints":  # helper joints instead of targets
         report = helpers_run.bake_helpers(prep, frames, enc, timer)
         report.bounded_vertices, report.sigma_scale = bounded, sigma_scale
+        _kernel_used(report, enc)
         return report
     if spec.solver.method == "psd":  # enc.targets holds every non-zero corrective row
         prep.examples = release_correctives(prep.examples)
@@ -356,9 +357,18 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
         rebaked=prep.stripped,
         warnings=list(prep.warnings),
     )
+    _kernel_used(report, enc)
     collect_warnings(prep, report)
     check_contract(prep, enc, report)
     return report
+
+
+def _kernel_used(report: BakeReport, enc: Encoding) -> None:
+    """WPSD: the report's sigma and condition are the rows' (the largest width, the
+    highest condition number) with their ranges, not the PSD system's (report.py)."""
+    if enc.sigma_range is not None and enc.condition_range is not None:
+        report.sigma, report.condition = enc.sigma_range[1], enc.condition_range[1]
+        report.sigma_range, report.condition_range = enc.sigma_range, enc.condition_range
 
 
 # --------------------------------------------------------------------------- files

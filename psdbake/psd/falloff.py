@@ -88,7 +88,6 @@ from psdbake.errors import InputError
 
 #: fade width / own radius for ``falloff: auto`` (docs/defaults.md has the evidence)
 AUTO_WIDTH_RATIO = 1.0
-FALLOFF_MODES = ("auto", "none")
 #: rest share rho = r_0 / (r_0 + r_near) over which the correctives fade in: 0 below
 #: REST_SHARE[0] (the pose is nearer rest than the nearest example by 1.86x or more), 1 above
 #: REST_SHARE[1] (nearer an example by 1.22x or more); docs/defaults.md has the evidence

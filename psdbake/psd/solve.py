@@ -103,13 +103,11 @@ def prepare_examples(
     space: PoseSpace | None = None,
     *,
     include_rest: bool = True,
-    rest_features: ArrayLike | None = None,
-    rest_name: str = DEFAULT_REST_NAME,
 ) -> Examples:
-    """Validate example features and names; prepend the rest pose as example 0.
+    """Validate example features and names; prepend the rest pose
+    (``space.rest_features()``, named :data:`DEFAULT_REST_NAME`) as example 0.
 
     ``space`` None means plain Euclidean features (one scalar control per column).
-    ``rest_features`` defaults to ``space.rest_features()``.
     """
     f = np.asarray(features, dtype=np.float64)
     if f.ndim != 2:
@@ -120,6 +118,7 @@ def prepare_examples(
     names = tuple(str(n) for n in names)
     if len(names) != f.shape[0]:
         raise InputError(f"{f.shape[0]} example poses but {len(names)} example names")
+    rest_name = DEFAULT_REST_NAME
     all_names = ((rest_name,) if include_rest else ()) + names
     seen: set[str] = set()
     for n in all_names:
@@ -129,8 +128,7 @@ def prepare_examples(
         seen.add(n)
     rest_index: int | None = None
     if include_rest:
-        rest = space.rest_features() if rest_features is None else rest_features
-        rest = space.check_features(rest, "rest features")
+        rest = space.check_features(space.rest_features(), "rest features")
         f = np.concatenate([rest, f], axis=0)
         rest_index = 0
     if f.shape[0] < 1:
@@ -161,7 +159,9 @@ def check_duplicates(distances: np.ndarray, names: Sequence[str], tolerance: flo
     )
 
 
-def check_condition(condition: float, what: str, warn: float, maximum: float) -> None:
+def check_condition(
+    condition: float, what: str, warn: float = WARN_CONDITION, maximum: float = MAX_CONDITION
+) -> None:
     """Warn above ``warn``, raise :class:`SolveError` above ``maximum``."""
     if not np.isfinite(condition) or condition > maximum:
         raise SolveError(
@@ -199,15 +199,18 @@ def postprocess(weights: np.ndarray, clamp: bool, normalize: str) -> np.ndarray:
     return np.where(ok, c / np.where(ok, total, 1.0), c)
 
 
-def _check_options(ridge: float, normalize: str) -> float:
+def check_options(ridge: float, normalize: object) -> tuple[float, str]:
+    """(ridge lambda, normalize mode) validated for PSD and WPSD alike, or
+    :class:`InputError`: ``ridge`` finite and >= 0; ``normalize`` one of
+    :data:`NORMALIZE_MODES` (a string: a bool is refused, as is anything else)."""
     lam = float(ridge)
     if not np.isfinite(lam) or lam < 0.0:
         raise InputError(f"ridge lambda must be >= 0, got {ridge!r}")
-    if normalize not in NORMALIZE_MODES:
+    if not isinstance(normalize, str) or normalize not in NORMALIZE_MODES:
         raise InputError(
             f"normalize must be one of {', '.join(NORMALIZE_MODES)}, got {normalize!r}"
         )
-    return lam
+    return lam, normalize
 
 
 @dataclass(frozen=True)
@@ -236,12 +239,9 @@ def build(
     degree: int | None = None,
     ridge: float = 0.0,
     include_rest: bool = True,
-    rest_features: ArrayLike | None = None,
-    rest_name: str = DEFAULT_REST_NAME,
     clamp: bool = False,
     normalize: str = "none",
     falloff: str | float | None = "none",
-    duplicate_tolerance: float = DUPLICATE_TOLERANCE,
 ) -> PSDSystem:
     """Validate the examples and assemble the augmented kernel system M.
 
@@ -251,22 +251,15 @@ def build(
     distance, rest included; :data:`psdbake.psd.kernels.KERNELS`).
     ``degree`` None: the kernel's minimum. ``falloff``: auto | none | a fade width in
     feature units (:mod:`psdbake.psd.falloff`). Raises :class:`SolveError` for duplicate poses
-    (distance <= duplicate_tolerance * sigma) and :class:`InputError` for bad options.
+    (distance <= :data:`DUPLICATE_TOLERANCE` x sigma) and :class:`InputError` for bad options.
     """
     info = kernel_info(kernel)
-    lam = _check_options(ridge, normalize)
+    lam, normalize = check_options(ridge, normalize)
     deg = resolve_degree(kernel, degree)
-    ex = prepare_examples(
-        features,
-        names,
-        space,
-        include_rest=include_rest,
-        rest_features=rest_features,
-        rest_name=rest_name,
-    )
+    ex = prepare_examples(features, names, space, include_rest=include_rest)
     dist = ex.space.distance_matrix(ex.features, ex.features)
     s = info.auto_scale * auto_sigma(dist) if sigma is None else validate_sigma(sigma)
-    check_duplicates(dist, ex.names, duplicate_tolerance * s)
+    check_duplicates(dist, ex.names, DUPLICATE_TOLERANCE * s)
     powers = monomial_powers(ex.features.shape[1], deg)
     n, r = ex.features.shape[0], powers.shape[0]
     if r > n:
@@ -286,17 +279,12 @@ def build(
     return PSDSystem(ex, kernel, s, deg, powers, lam, lhs, bool(clamp), normalize, fade)
 
 
-def solve(
-    system: PSDSystem,
-    *,
-    warn_condition: float = WARN_CONDITION,
-    max_condition: float = MAX_CONDITION,
-) -> PSDSolver:
+def solve(system: PSDSystem) -> PSDSolver:
     """Factor the system once and return the cardinal-weight solver.
 
-    Raises :class:`SolveError` when the condition number exceeds ``max_condition`` (and
-    warns with :class:`IllConditionedWarning` above ``warn_condition``); the message says
-    what to change.
+    Raises :class:`SolveError` when the condition number exceeds :data:`MAX_CONDITION` (and
+    warns with :class:`IllConditionedWarning` above :data:`WARN_CONDITION`); the message
+    says what to change.
     """
     n = system.examples.features.shape[0]
     lhs = system.lhs
@@ -308,7 +296,7 @@ def solve(
             f"examples (rank {rank} of {system.powers.shape[0]}): the examples lie in a "
             "lower-dimensional subspace; use degree 0 or a kernel that needs no polynomial"
         )
-    check_condition(condition, "the PSD kernel matrix", warn_condition, max_condition)
+    check_condition(condition, "the PSD kernel matrix")
     rhs = np.zeros((lhs.shape[0], n))
     rhs[:n] = np.eye(n)
     try:

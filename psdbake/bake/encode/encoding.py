@@ -30,7 +30,10 @@ class Encoding:
     ``error_of(weights)`` measures the errors (per-frame max and sum of squares over the
     support vertices) of other weights (the reduced, float32 curves) against the exact
     result; ``name`` the encoding (``psd``, ``svd``, ``weighted_svd``); ``lower_bound``
-    the max error no encoding with this many targets can beat (0 for PSD).
+    the max error no encoding with this many targets can beat (0 for PSD). WPSD only
+    (None for PSD), measured over every row system the encoder solved: ``sigma_range``
+    (smallest, largest) row kernel width (``sigma_scale`` included, feature units) and
+    ``condition_range`` (lowest, highest) row condition number.
     """
 
     support: np.ndarray
@@ -42,6 +45,8 @@ class Encoding:
     error_of: Callable[[np.ndarray], lowrank.Errors]
     name: str = "psd"
     lower_bound: float = 0.0
+    sigma_range: tuple[float, float] | None = None
+    condition_range: tuple[float, float] | None = None
 
 
 def support_of(correctives: np.ndarray) -> np.ndarray:

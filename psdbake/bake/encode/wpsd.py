@@ -33,6 +33,7 @@ do not depend on the thread count.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
@@ -333,6 +334,26 @@ def _out_of_reach(
     )
 
 
+class _Ranges:
+    """The (smallest, largest) row sigma and row condition number over every chunk's
+    solver (chunks are solved on worker threads, some more than once: min/max do not
+    care)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.sigma: tuple[float, float] | None = None
+        self.condition: tuple[float, float] | None = None
+
+    def add(self, solver: wpsd.WPSDSolver) -> None:
+        with self._lock:
+            self.sigma = _widen(self.sigma, solver.sigma_range)
+            self.condition = _widen(self.condition, solver.condition_range)
+
+
+def _widen(a: tuple[float, float] | None, b: tuple[float, float]) -> tuple[float, float]:
+    return b if a is None else (min(a[0], b[0]), max(a[1], b[1]))
+
+
 def encode_wpsd(
     space: PoseSpace,
     names: list[str],
@@ -363,10 +384,14 @@ def encode_wpsd(
     if support.size == 0:  # no example moves anything: nothing to encode
         return empty_encoding(correctives.shape[0], n_frames)
 
+    ranges = _Ranges()
+
     def build(verts: np.ndarray) -> wpsd.WPSDSolver:
         weights = skin_weights[verts]
         system = wpsd.build(example_features, names, weights, space=space, **solver_options)
-        return wpsd.solve(system, chunk_bytes=SOLVER_CHUNK_BYTES)
+        solver = wpsd.solve(system, chunk_bytes=SOLVER_CHUNK_BYTES)
+        ranges.add(solver)
+        return solver
 
     exact = _ExactWPSD(build, frames, correctives, support, bound)
     basis = choose_basis(exact, n_frames, tolerance, strict=strict, max_targets=max_targets)
@@ -390,4 +415,6 @@ def encode_wpsd(
         error_of=error_of,
         name=basis.name,
         lower_bound=basis.lower_bound,
+        sigma_range=ranges.sigma,
+        condition_range=ranges.condition,
     )

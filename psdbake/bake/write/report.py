@@ -15,6 +15,14 @@ vertices whose corrective the posed bound shortened at some frame; null otherwis
 ``sigma_scale`` (WPSD with ``sigma: auto``: the multiple of each weight row's mean
 weighted example distance that leave-one-out chose, :mod:`psdbake.psd.wpsd.loo`; null
 otherwise) and warnings.
+
+The kernel the bake used: ``kernel``; ``sigma`` its width (feature units) and ``condition``
+the condition number of its system. PSD: the one width and the 2-norm condition number of
+the kernel matrix. WPSD: every weight row has a system of its own (its width is
+``sigma_scale`` times the row's mean weighted example distance, or the explicit
+``solver.sigma``), so ``sigma`` is the largest row width and ``condition`` the highest row
+(1-norm) condition number, with ``sigma_range`` and ``condition_range`` giving [lowest,
+highest] over the rows of every system the encoder solved (null for PSD).
 """
 
 from __future__ import annotations
@@ -70,6 +78,10 @@ class BakeReport:
     #: WPSD with sigma: auto: the multiple of each row's mean weighted example distance
     #: that leave-one-out chose (psd.wpsd.loo); null otherwise
     sigma_scale: float | None = None
+    #: WPSD: [smallest, largest] row kernel width used (sigma_scale included); null for PSD
+    sigma_range: tuple[float, float] | None = None
+    #: WPSD: [lowest, highest] row condition number; null for PSD
+    condition_range: tuple[float, float] | None = None
     warnings: list[str] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     input: str | None = None
@@ -97,4 +109,7 @@ class BakeReport:
         }
         for clip in data["clips"]:
             clip["weight_range"] = list(clip["weight_range"])
+        for key in ("sigma_range", "condition_range"):
+            if data[key] is not None:
+                data[key] = list(data[key])
         return {"psdbake_report": REPORT_VERSION, **data, "totals": totals}

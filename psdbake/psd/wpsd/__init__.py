@@ -41,7 +41,7 @@ than the full pose-space spread; a global sigma makes its Gaussian system nearly
 the per-row scale is sqrt(w) times PSD's automatic sigma (times ``sigma_scale``), so the
 reduction to normalized PSD above holds for the defaults too.
 
-Sharing. Vertices whose rows agree after rounding to ``row_tolerance`` (default 1e-9,
+Sharing. Vertices whose rows agree after rounding to ``ROW_TOLERANCE`` (1e-9,
 absolute, on the weights) share one system: U unique rows, usually U << V for painted
 skins. The rows are found by hashing the rounded rows (verified exactly, falling back to
 ``np.unique(axis=0)`` on a hash collision) because ``np.unique(axis=0)`` sorts whole rows
@@ -49,7 +49,7 @@ and takes seconds for 1M vertices.
 
 Examples a vertex cannot tell apart. For a vertex bound only to the elbow, two examples that
 differ only at the shoulder are at distance 0 in its metric and Phi_i is singular. Such
-examples (distance on the vertex's *supported* controls <= duplicate_tolerance * sigma) are
+examples (distance on the vertex's *supported* controls <= DUPLICATE_TOLERANCE * sigma) are
 merged for that vertex: one system row per group, and the group's weight goes to the rest
 example when the group contains it (the rest pose stays untouched), else it is split
 equally (their correctives are averaged there: the least-squares answer for conflicting

@@ -20,13 +20,10 @@ from psdbake.psd.kernels import (
 )
 from psdbake.psd.pose_space import PoseSpace
 from psdbake.psd.solve import (
-    DEFAULT_REST_NAME,
     DUPLICATE_TOLERANCE,
-    MAX_CONDITION,
-    NORMALIZE_MODES,
-    WARN_CONDITION,
     check_condition,
     check_duplicates,
+    check_options,
     prepare_examples,
 )
 from psdbake.psd.wpsd.rows import (
@@ -65,13 +62,9 @@ def build(
     degree: int | None = None,
     ridge: float = 0.0,
     include_rest: bool = True,
-    rest_features: ArrayLike | None = None,
-    rest_name: str = DEFAULT_REST_NAME,
-    normalize: bool | str = DEFAULT_NORMALIZE,
+    normalize: str = DEFAULT_NORMALIZE,
     clamp: bool = False,
     falloff: str | float | None = "none",
-    row_tolerance: float = ROW_TOLERANCE,
-    duplicate_tolerance: float = DUPLICATE_TOLERANCE,
 ) -> WPSDSystem:
     """Validate, find the unique weight rows and how examples merge for each.
 
@@ -83,25 +76,20 @@ def build(
     limited to polynomial degree <= 0 (a constant), because higher tails would need a
     per-vertex weighted feature embedding. Raises :class:`SolveError` for duplicate poses.
     """
-    deg, mode, lam, tol = _check_options(kernel, degree, normalize, ridge, row_tolerance)
+    deg = _check_degree(kernel, degree)
+    lam, mode = check_options(ridge, normalize)
     _check_scale(sigma_scale)
-    ex = prepare_examples(
-        features,
-        names,
-        space,
-        include_rest=include_rest,
-        rest_features=rest_features,
-        rest_name=rest_name,
-    )
+    tol = ROW_TOLERANCE
+    ex = prepare_examples(features, names, space, include_rest=include_rest)
     w = _checked_weights(skin_weights, ex.space, tol)
 
     d2 = ex.space.control_sq_distances(ex.features, ex.features)
     dist = np.sqrt(d2.sum(axis=-1))
     s = auto_sigma(dist) if sigma is None else validate_sigma(sigma)
-    check_duplicates(dist, ex.names, duplicate_tolerance * s)
+    check_duplicates(dist, ex.names, DUPLICATE_TOLERANCE * s)
 
     rows, row_index = unique_rows(w, tol)
-    row_structure, structures = _row_structures(d2, rows, duplicate_tolerance * s, ex.rest_index)
+    row_structure, structures = _row_structures(d2, rows, DUPLICATE_TOLERANCE * s, ex.rest_index)
     # sort rows by structure so that chunks of consecutive rows share few structures
     order = np.argsort(row_structure, kind="stable")
     rank = np.empty_like(order)
@@ -114,7 +102,7 @@ def build(
     rule = parse_falloff(falloff)
     radii = widths = None
     if rule.active:
-        h = row_radii(d2, rows, duplicate_tolerance * s)
+        h = row_radii(d2, rows, DUPLICATE_TOLERANCE * s)
         radii, widths = exclude_rest(h, rule.widths(h), ex.rest_index)
     return WPSDSystem(
         examples=ex,
@@ -135,10 +123,9 @@ def build(
     )
 
 
-def _check_options(
-    kernel: str, degree: int | None, normalize: bool | str, ridge: float, row_tolerance: float
-) -> tuple[int, str, float, float]:
-    """(degree, normalize mode, ridge, row tolerance) validated, or :class:`InputError`."""
+def _check_degree(kernel: str, degree: int | None) -> int:
+    """The polynomial degree (-1 or 0: WPSD has no per-vertex feature embedding for a
+    linear tail), or :class:`InputError`; the kernel name validated."""
     kernel_info(kernel)  # validates the name
     deg = resolve_degree(kernel, degree)
     if deg > 0:
@@ -147,18 +134,7 @@ def _check_options(
             "needs a linear tail: use gaussian, inverse_multiquadric, wendland, linear or "
             "multiquadric"
         )
-    mode = normalize if isinstance(normalize, str) else ("always" if normalize else "none")
-    if mode not in NORMALIZE_MODES:
-        raise InputError(
-            f"normalize must be one of {', '.join(NORMALIZE_MODES)}, got {normalize!r}"
-        )
-    lam = float(ridge)
-    if not np.isfinite(lam) or lam < 0.0:
-        raise InputError(f"ridge lambda must be >= 0, got {ridge!r}")
-    tol = float(row_tolerance)
-    if not np.isfinite(tol) or tol <= 0.0:
-        raise InputError(f"row_tolerance must be > 0, got {row_tolerance!r}")
-    return deg, mode, lam, tol
+    return deg
 
 
 def _check_scale(sigma_scale: float) -> None:
@@ -206,19 +182,15 @@ def _row_structures(
 
 
 def solve(
-    system: WPSDSystem,
-    *,
-    chunk_bytes: int = CHUNK_BYTES,
-    cache_bytes: int = CACHE_BYTES,
-    warn_condition: float = WARN_CONDITION,
-    max_condition: float = MAX_CONDITION,
+    system: WPSDSystem, *, chunk_bytes: int = CHUNK_BYTES, cache_bytes: int = CACHE_BYTES
 ) -> WPSDSolver:
     """Factor every unique row's system (batched, chunked); check their conditioning.
 
     The per-row matrices are kept when U * N^2 * 8 <= ``cache_bytes``; otherwise they are
     recomputed chunk by chunk at every evaluation (same results, bounded memory).
     Raises :class:`SolveError` naming a vertex, its weights and its closest examples when a
-    row's condition number exceeds ``max_condition``.
+    row's condition number exceeds :data:`~psdbake.psd.solve.MAX_CONDITION` (and warns
+    above :data:`~psdbake.psd.solve.WARN_CONDITION`).
     """
     n = system.examples.features.shape[0]
     u_total = system.rows.shape[0]
@@ -226,20 +198,22 @@ def solve(
     keep = u_total * n * n * 8 <= cache_bytes
     a_cache = np.empty((u_total, n, n)) if keep else None
     b_cache = np.empty((u_total, n)) if keep else None
-    worst, worst_row = 0.0, -1
+    worst, worst_row, best = 0.0, -1, np.inf
     for start in range(0, u_total, chunk_rows):
         stop = min(u_total, start + chunk_rows)
         a, b, cond = row_matrices(system, start, stop)
         bad = ~np.isfinite(cond)
+        best = min(best, float(np.min(np.where(bad, np.inf, cond))))
         i = int(np.argmax(np.where(bad, np.inf, cond)))
         if bad[i] or cond[i] > worst:
             worst, worst_row = (np.inf if bad[i] else float(cond[i])), start + i
         if keep:
             a_cache[start:stop] = a  # type: ignore[index]
             b_cache[start:stop] = b  # type: ignore[index]
-    solver = WPSDSolver(system, a_cache, b_cache, worst, chunk_bytes)
+    measured = (min(best, worst), worst)  # (lowest, highest) row condition numbers
+    solver = WPSDSolver(system, a_cache, b_cache, measured, chunk_bytes)
     if worst_row >= 0:
-        check_condition(worst, _describe_row(system, worst_row), warn_condition, max_condition)
+        check_condition(worst, _describe_row(system, worst_row))
     return solver
 
 

@@ -109,8 +109,10 @@ class WPSDSolver:
     """Per-unique-row cardinal weights and chunked evaluation of WPSD correctives.
 
     ``rows`` (U, C), ``row_index`` (V,) vertex -> row, ``names`` / ``rest_index`` of the
-    examples, ``sigma`` (full-space), ``row_sigma`` (U,), ``kernel``, ``max_condition``
-    (worst 1-norm condition number over the rows).
+    examples, ``sigma`` (full-space), ``row_sigma`` (U,), ``kernel``; measured:
+    ``condition_range`` (lowest, highest) 1-norm condition number over the rows, and
+    ``worst_condition`` its highest (what the conditioning check compares with
+    :data:`~psdbake.psd.solve.MAX_CONDITION`).
     """
 
     def __init__(
@@ -118,13 +120,13 @@ class WPSDSolver:
         system: WPSDSystem,
         a_cache: np.ndarray | None,
         b_cache: np.ndarray | None,
-        max_condition: float,
+        condition_range: tuple[float, float],
         chunk_bytes: int,
     ) -> None:
         self.system = system
         self._a = a_cache
         self._b = b_cache
-        self.max_condition = max_condition
+        self.condition_range = (float(condition_range[0]), float(condition_range[1]))
         self.chunk_bytes = int(chunk_bytes)
         order = np.argsort(system.row_index, kind="stable")
         counts = np.bincount(system.row_index, minlength=system.rows.shape[0])
@@ -132,6 +134,18 @@ class WPSDSolver:
         self._row_offsets = np.concatenate([[0], np.cumsum(counts)])
 
     # -- properties ---------------------------------------------------------------------
+
+    @property
+    def worst_condition(self) -> float:
+        """The highest row condition number (a measurement, not a threshold)."""
+        return self.condition_range[1]
+
+    @property
+    def sigma_range(self) -> tuple[float, float]:
+        """(smallest, largest) kernel width the rows use (``row_sigma``, which includes
+        ``sigma_scale``), feature units."""
+        r = self.system.row_sigma
+        return (float(r.min()), float(r.max())) if r.size else (self.system.sigma,) * 2
 
     @property
     def space(self) -> PoseSpace:
