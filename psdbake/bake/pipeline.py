@@ -1,11 +1,12 @@
 """The bake: spec + rig + solver core -> new targets, driver curves and metadata.
 
-Stages (each timed for the report): ``load`` (glTF, spec, strip a previous bake),
-``examples`` (poses, sculpts pulled back through the skin), ``solve`` (the PSD system),
-``sample`` (clip frames -> pose features), ``encode`` (PSD targets, or the WPSD basis),
-``targets`` (POSITION/NORMAL/TANGENT deltas written), ``curves`` (reduction, channel
-merge), ``verify`` (error of what was written against the exact result, residuals at the
-example poses), ``save``.
+Stages (each timed for the report), in the order they run: ``load`` (glTF, spec, strip a
+previous bake), ``examples`` (poses, sculpts pulled back through the skin), ``solve`` (the
+PSD system), ``sample`` (clip frames -> pose features), ``encode`` (PSD targets, or the
+WPSD basis), ``verify`` (first part: the residuals at the example poses, before any
+output buffer is held), ``targets`` (POSITION/NORMAL/TANGENT deltas written), ``curves``
+(reduction, channel merge), ``verify`` (second part: the error of what was written
+against the exact result, per clip; the contract), ``save``.
 
 Error budget: ``tolerance`` (model units) bounds the max vertex error of the baked result
 against exact PSD / WPSD at every sampled frame. WPSD spends half of it on the basis when
@@ -43,7 +44,7 @@ from psdbake.bake.examples.correctives import (
 )
 from psdbake.bake.joints import run as helpers_run
 from psdbake.bake.spec.loader import load_spec
-from psdbake.bake.spec.model import Spec
+from psdbake.bake.spec.model import AUTO_TOLERANCE, Spec
 from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
 from psdbake.bake.state import ClipFrames, Prepared, Stage, Timer
 from psdbake.bake.targets.stream import PendingScheme, detect_soon, write_targets
@@ -68,8 +69,6 @@ from psdbake.psd.solve import solve as solve_psd
 from psdbake.rig.clips import Clip
 from psdbake.rig.mesh import find_mesh
 
-#: tolerance: auto = this fraction of the bind-pose bounding-box diagonal
-AUTO_TOLERANCE = 1e-4
 #: with the basis over the tolerance (auto), the share the curve reduction still gets
 OVER_BUDGET_REDUCTION = 0.05
 #: share of the remaining tolerance the curve reduction may use (the rest absorbs float32)

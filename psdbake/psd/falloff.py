@@ -58,7 +58,8 @@ the first 35% of the way and fully on from 55%, the part near rest where the cor
 interpolant gives is small anyway.
 
 Widths. ``auto``: w_k = AUTO_WIDTH_RATIO * h_k, so each example's influence reaches zero
-at twice its nearest-neighbour distance: a scale each example sets for itself, so dense
+at twice h_k, its distance to its second-nearest other example (:func:`own_radii`; the
+nearest when only one is in reach): a scale each example sets for itself, so dense
 clusters fade quickly and sparse examples reach far. A number is one width in pose-space
 units for every example. ``none`` turns the falloff off (f = 1).
 

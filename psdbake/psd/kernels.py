@@ -3,8 +3,8 @@
 Every kernel is written as a function of the *scaled* radius ``rho = r / sigma`` where ``r``
 is a pose-space distance (feature units, see :mod:`psdbake.psd.pose_space`) and ``sigma``
 is the kernel scale in the same units. The scale convention is chosen so that each kernel
-equals scipy's :class:`scipy.interpolate.RBFInterpolator` kernel of the same name at
-``epsilon = EPSILON_PER_INV_SIGMA[name] / sigma``:
+equals scipy's :class:`scipy.interpolate.RBFInterpolator` kernel of the same name at the
+``epsilon`` of the table's scipy column (:func:`scipy_epsilon`):
 
 ====================  ===========================  ==========  ===========  ===============  ====
 name                  phi(rho), rho = r / sigma    min degree  compact      scipy epsilon    auto

@@ -388,7 +388,8 @@ class PSDSolver:
         """delta(x) = sum_k c_k(x) d_k: (P, V, 3) from correctives (N, V, 3) (rest row zeros).
 
         One BLAS product (P, N) x (N, 3V); memory: the output P * V * 3 * 8 bytes (pass
-        ``out`` to reuse a buffer) plus the (P, N) weights.
+        ``out`` to reuse a buffer: any (P, V, 3) float64 array, a non-contiguous one through
+        a temporary of its size) plus the (P, N) weights.
         """
         d = np.asarray(correctives, dtype=np.float64)
         if d.ndim != 3 or d.shape[0] != self.n_examples or d.shape[2] != 3:
@@ -402,7 +403,11 @@ class PSDSolver:
             out = np.empty(shape)
         elif out.shape != shape:
             raise InputError(f"out must have shape {shape}, got {out.shape}")
-        np.matmul(c, d.reshape(d.shape[0], -1), out=out.reshape(shape[0], -1))
+        flat = d.reshape(d.shape[0], -1)
+        if out.flags.c_contiguous:  # its (P, 3V) reshape is a view: the product lands in it
+            np.matmul(c, flat, out=out.reshape(shape[0], -1))
+        else:  # a reshape would be a copy (the product lost): write it through
+            out[...] = (c @ flat).reshape(shape)
         return out
 
     def describe(self) -> dict[str, object]:

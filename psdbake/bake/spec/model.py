@@ -353,6 +353,10 @@ class ExampleSpec(_Model):
         return self
 
 
+#: ``output.tolerance: auto`` = this fraction of the bind-pose bounding-box diagonal
+AUTO_TOLERANCE = 1e-4
+
+
 class OutputSpec(_Model):
     animations: Literal["all"] | list[Ref] = "all"
     sample_rate: Annotated[float, Field(gt=0, le=1000)] = 30.0

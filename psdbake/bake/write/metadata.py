@@ -67,7 +67,7 @@ from psdbake import __version__
 from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding, relative_rotation
 from psdbake.psd.falloff import Falloff
 from psdbake.psd.pose_space import Control, PoseSpace
-from psdbake.psd.solve import PSDSolver, postprocess
+from psdbake.psd.solve import PSDSolver
 
 FORMAT_VERSION = 1
 
@@ -170,17 +170,33 @@ class DriverEvaluator:
             Falloff.from_block(drivers.get("falloff")),
         )
 
-    def cardinal(self, values: list[ArrayLike]) -> np.ndarray:
-        """Cardinal weights (P, N) from per-control values (see the module docstring)."""
-        from psdbake.psd.kernels import evaluate_kernel, polynomial_matrix
+    def solver(self) -> PSDSolver:
+        """The PSD solver the block describes (what the bake solved; its
+        :meth:`~psdbake.psd.solve.PSDSolver.evaluate` is the cardinal weights). Fields the
+        evaluation does not read (names, rest index, ridge, condition) are placeholders."""
+        n = self.features.shape[0]
+        return PSDSolver(
+            space=self.space,
+            features=self.features,
+            names=tuple(str(k) for k in range(n)),
+            rest_index=None,
+            kernel=self.kernel,
+            sigma=self.sigma,
+            degree=int(self.powers.sum(axis=1).max()) if self.powers.shape[0] else -1,
+            powers=self.powers,
+            ridge=0.0,
+            matrix=self.matrix,
+            poly_matrix=self.poly_matrix,
+            condition=float("nan"),
+            clamp=self.clamp,
+            normalize=self.normalize,
+            falloff=self.falloff,
+        )
 
-        x = self.space.features(values)
-        r = self.space.distance_matrix(x, self.features)
-        c = evaluate_kernel(self.kernel, r, self.sigma) @ self.matrix
-        if self.powers.shape[0]:
-            c = c + polynomial_matrix(x / self.sigma, self.powers) @ self.poly_matrix
-        c = postprocess(c, self.clamp, self.normalize)
-        return c if self.falloff is None else c * self.falloff(r)[:, None]
+    def cardinal(self, values: list[ArrayLike]) -> np.ndarray:
+        """Cardinal weights (P, N) from per-control values (see the module docstring): the
+        solver's own evaluation at the values' features."""
+        return self.solver().evaluate(self.space.features(values))
 
     def weights(self, values: list[ArrayLike]) -> np.ndarray:
         """Target weights (P, M) of psdbake's targets."""

@@ -34,7 +34,7 @@ class WPSDSystem:
     sigma: float  # full-space scale: the duplicate test, and every row when given explicitly
     degree: int
     ridge: float
-    normalize: str  # none | always | above_one
+    normalize: str  # none | always | above_one | bounded
     clamp: bool
     example_sq_distances: np.ndarray  # (N, N, C)
     rows: np.ndarray  # (U, C) unique rows, sorted by structure
