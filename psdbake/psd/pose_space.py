@@ -71,14 +71,15 @@ from numpy.typing import ArrayLike
 
 from psdbake.errors import InputError
 from psdbake.psd.quaternions import (
-    _angle_between,
-    _canonical,
-    _geodesic_angle,
-    _quat_exp,
-    _quat_log,
-    _quat_multiply,
-    _rotate_by_rotvec,
-    _wrap_abs,
+    SMALL,
+    angle_between,
+    canonical,
+    geodesic_angle,
+    quat_exp,
+    quat_log,
+    quat_multiply,
+    rotate_by_rotvec,
+    wrap_abs,
 )
 
 #: control kind -> number of input values per pose (rotation: a quaternion x, y, z, w).
@@ -105,8 +106,6 @@ AXES: dict[str, tuple[float, float, float]] = {
 #: input quaternions whose norm differs from 1 by more than this are rejected (they are
 #: normalized otherwise: glTF writers store float32 quaternions).
 QUATERNION_NORM_TOLERANCE = 1e-3
-
-_SMALL = 1e-12
 
 
 def _perpendicular_basis(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -192,12 +191,12 @@ class Control:
 
     def _swing_twist(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(swing rotation vectors (P, 3), twist angles (P,)) of unit quaternions (P, 4)."""
-        q = _canonical(q)
+        q = canonical(q)
         t = self.axis
         vt = q[:, :3] @ t
         w = q[:, 3]
         norm = np.hypot(vt, w)
-        degenerate = norm < _SMALL  # 180 deg swing: twist undefined, take identity
+        degenerate = norm < SMALL  # 180 deg swing: twist undefined, take identity
         safe = np.where(degenerate, 1.0, norm)
         twist_q = np.concatenate(
             [
@@ -210,7 +209,7 @@ class Control:
         # tau is in [-pi, pi] because w >= 0 on the canonical hemisphere; map -pi to pi.
         tau = np.where(tau <= -np.pi, np.pi, tau)
         conj = twist_q * np.array([-1.0, -1.0, -1.0, 1.0])
-        swing = _quat_log(_quat_multiply(q, conj))
+        swing = quat_log(quat_multiply(q, conj))
         return swing, tau
 
     def _swing_features(self, swing: np.ndarray) -> np.ndarray:
@@ -234,9 +233,9 @@ class Control:
             return values * self.scale
         p = self.parameterization
         if p == "rotvec":
-            f = _quat_log(values)
+            f = quat_log(values)
         elif p == "quaternion":
-            f = 2.0 * _canonical(values)
+            f = 2.0 * canonical(values)
         else:
             swing, tau = self._swing_twist(values)
             if p == "twist":
@@ -266,16 +265,16 @@ class Control:
             return np.minimum(minus, plus)
         a, b = fa / s, fb / s
         if p == "rotvec":
-            d = _geodesic_angle(_quat_exp(a)[:, None, :], _quat_exp(b)[None, :, :])
+            d = geodesic_angle(quat_exp(a)[:, None, :], quat_exp(b)[None, :, :])
             return (s * d) ** 2
         total = np.zeros((fa.shape[0], fb.shape[0]))
         if p in ("swing", "swing_twist"):
             n = self.swing_dims
-            ua = _rotate_by_rotvec(self._swing_vector(a[:, :n]), self.axis)
-            ub = _rotate_by_rotvec(self._swing_vector(b[:, :n]), self.axis)
-            total += _angle_between(ua[:, None, :], ub[None, :, :]) ** 2
+            ua = rotate_by_rotvec(self._swing_vector(a[:, :n]), self.axis)
+            ub = rotate_by_rotvec(self._swing_vector(b[:, :n]), self.axis)
+            total += angle_between(ua[:, None, :], ub[None, :, :]) ** 2
         if p in ("twist", "swing_twist"):
-            total += _wrap_abs(a[:, None, -1] - b[None, :, -1]) ** 2
+            total += wrap_abs(a[:, None, -1] - b[None, :, -1]) ** 2
         return total * (s * s)
 
 
