@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from psdbake.rig.skinning import DEFAULT_CHUNK, _chunks, influence_matrix
+from psdbake.rig.skinning import DEFAULT_CHUNK, influence_matrix
+from psdbake.rig.skinning import chunks as _chunks
 
 #: Default bound on cond(L_i) above which ``invert_lbs`` regularizes a vertex. cond(L_i) is the
 #: worst-case amplification of the posed-space residual into the bind-space delta: 1e3 flags a

@@ -67,7 +67,8 @@ SPARSE_INDEX_TYPES: tuple[int, ...] = (UNSIGNED_BYTE, UNSIGNED_SHORT, UNSIGNED_I
 TARGETS = (ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER)  # 34962 vertex data, 34963 indices
 
 
-def _align4(n: int) -> int:
+def align4(n: int) -> int:
+    """``n`` rounded up to a multiple of 4 (glTF's buffer alignment)."""
     return n + (-n % 4)
 
 
@@ -84,7 +85,7 @@ def element_layout(
     n = MATRIX_ORDER.get(accessor_type)
     if n is None:
         return (TYPE_SIZES[accessor_type],), (size,), TYPE_SIZES[accessor_type] * size
-    column = _align4(n * size)
+    column = align4(n * size)
     return (n, n), (column, size), n * column
 
 
@@ -141,7 +142,7 @@ def buffer_view_bytes(doc: Document, index: int) -> bytes:
 # ------------------------------------------------------------------------------------ decoding
 
 
-def _strided(
+def strided(
     buf: bytearray, offset: int, count: int, stride: int, shape, strides, dtype: np.dtype
 ) -> np.ndarray:
     """Writable ndarray of ``count`` elements over ``buf`` (no copy): shape (count, *shape)."""
@@ -182,7 +183,7 @@ def _read_elements(
         )
     if count == 0:
         return np.zeros((0, *shape), dtype)
-    return _strided(buf, start + byte_offset, count, stride, shape, strides, dtype).copy()
+    return strided(buf, start + byte_offset, count, stride, shape, strides, dtype).copy()
 
 
 def _accessor_meta(doc: Document, index: int) -> tuple[dict, str, int, int]:

@@ -24,9 +24,9 @@ from psdbake.gltf.accessors import (
     SPARSE_INDEX_TYPES,
     TARGETS,
     TYPE_SIZES,
-    _align4,
-    _strided,
+    align4,
     element_layout,
+    strided,
 )
 from psdbake.gltf.document import Document
 
@@ -97,7 +97,7 @@ def _pack(stored: np.ndarray, shape, strides, nbytes: int, stride: int) -> bytea
     count = len(stored)
     out = bytearray(count * stride)  # zero padding between columns/elements
     if count:
-        _strided(out, 0, count, stride, shape, strides, stored.dtype)[...] = stored
+        strided(out, 0, count, stride, shape, strides, stored.dtype)[...] = stored
     return out  # not bytes(out): that would copy it once more
 
 
@@ -219,7 +219,7 @@ def encode_accessor(
     components = stored.reshape(count, -1)  # storage order, for min/max and zero tests
 
     nonzero = np.flatnonzero(nonzero_rows(components))
-    dense_stride = nbytes if (target != ARRAY_BUFFER or nbytes % 4 == 0) else _align4(nbytes)
+    dense_stride = nbytes if (target != ARRAY_BUFFER or nbytes % 4 == 0) else align4(nbytes)
     index_type = _sparse_index_type(sparse, nonzero, nbytes, count * dense_stride)
     fields: dict = {"componentType": component_type}
     if normalized:
@@ -342,7 +342,7 @@ def _sparse_index_type(
         t for t in SPARSE_INDEX_TYPES if max_index <= np.iinfo(COMPONENT_DTYPES[t]).max
     )
     isize = COMPONENT_DTYPES[index_type].itemsize
-    sparse_bytes = _align4(len(nonzero) * isize) + len(nonzero) * nbytes
+    sparse_bytes = align4(len(nonzero) * isize) + len(nonzero) * nbytes
     return index_type if sparse == "always" or sparse_bytes < dense_bytes else None
 
 

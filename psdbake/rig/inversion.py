@@ -18,7 +18,7 @@ from typing import TypeVar
 import numpy as np
 
 from psdbake.rig.inversion_rows import SCRATCH_ROWS, Rows, invert_rows
-from psdbake.rig.skinning import DEFAULT_CHUNK, _chunks, influence_matrix
+from psdbake.rig.skinning import DEFAULT_CHUNK, chunks, influence_matrix
 
 _T = TypeVar("_T")
 
@@ -237,7 +237,7 @@ def invert_lbs_many(
             _Summary.of(cond, s, cond_limit),
         )
 
-    maxima = _map_chunks(block, list(_chunks(n, chunk)), workers)
+    maxima = _map_chunks(block, list(chunks(n, chunk)), workers)
     return _many_results(deltas, conditions, maxima, n, cond_limit)
 
 

@@ -25,7 +25,8 @@ import numpy as np
 DEFAULT_CHUNK = 65536
 
 
-def _chunks(n: int, chunk: int) -> range:
+def chunks(n: int, chunk: int) -> range:
+    """Start indices of ``chunk``-sized blocks of ``range(n)`` (at least 1 per block)."""
     return range(0, n, max(int(chunk), 1))
 
 
@@ -60,7 +61,7 @@ def blend_matrices(
     influence = influence_matrix(joints, weights, mats.shape[0])
     flat = np.ascontiguousarray(mats).reshape(mats.shape[0], 12)
     out = np.empty((influence.shape[0], 3, 4))
-    for s in _chunks(influence.shape[0], chunk):
+    for s in chunks(influence.shape[0], chunk):
         e = min(s + chunk, influence.shape[0])
         out[s:e] = (influence[s:e] @ flat).reshape(e - s, 3, 4)
     return out
@@ -82,7 +83,7 @@ def lbs(
     """Skinned positions ``A_i [p_i; 1]`` (V, 3), same units as ``positions``."""
     positions = np.asarray(positions, dtype=np.float64)
     out = np.empty_like(positions)
-    for s in _chunks(positions.shape[0], chunk):
+    for s in chunks(positions.shape[0], chunk):
         e = s + chunk
         out[s:e] = apply_blend(
             blend_matrices(joints[s:e], weights[s:e], joint_mats, chunk=chunk), positions[s:e]
@@ -153,7 +154,7 @@ def lbs_normals(
     """
     normals = np.asarray(normals, dtype=np.float64)
     out = np.empty_like(normals)
-    for s in _chunks(normals.shape[0], chunk):
+    for s in chunks(normals.shape[0], chunk):
         e = s + chunk
         lin = blend_matrices(joints[s:e], weights[s:e], joint_mats, chunk=chunk)[:, :, :3]
         sign = np.where(np.linalg.det(lin) < 0, -1.0, 1.0)
