@@ -42,7 +42,7 @@ from psdbake.bake.examples.correctives import (
     resolve_examples,
     stacked_correctives,
 )
-from psdbake.bake.joints import run as helpers_run
+from psdbake.bake.joints import run as joints
 from psdbake.bake.spec.loader import load_spec
 from psdbake.bake.spec.model import AUTO_TOLERANCE, Spec
 from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
@@ -301,7 +301,7 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
             path=spec.path,
         )
     if spec.output.encoding == "joints":  # helper joints instead of targets
-        report = helpers_run.bake_helpers(prep, frames, enc, timer)
+        report = joints.bake_helpers(prep, frames, enc, timer)
         report.bounded_vertices, report.sigma_scale = bounded, sigma_scale
         _kernel_used(report, enc)
         return report

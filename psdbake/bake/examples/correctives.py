@@ -28,9 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from psdbake.bake.sculpts import checks as sculpt_checks
+from psdbake.bake.sculpts import checks, seams
 from psdbake.bake.sculpts import formats as sculpts
-from psdbake.bake.sculpts import seams as sculpt_seams
 from psdbake.bake.spec.model import PoseSpec, Spec, joint_rotation
 from psdbake.bake.spec.rigging import BakeRig, find_target
 from psdbake.bake.threads import ordered_map, worker_count
@@ -55,7 +54,7 @@ class Example:
     source: str
     sculpt: np.ndarray | None
     inversion: InversionReport | None
-    notes: tuple[str, ...] = ()  # warnings from reading the sculpt (bake.sculpt_checks)
+    notes: tuple[str, ...] = ()  # warnings from reading the sculpt (psdbake.bake.sculpts.checks)
 
 
 def resolve_pose(pose: PoseSpec, rig: BakeRig, spec: Spec, where: str) -> NodePose:
@@ -108,7 +107,7 @@ def resolve_examples(
     rig: BakeRig, spec: Spec, tolerance: float, moves: np.ndarray | None = None
 ) -> list[Example]:
     """Every example of the spec: poses resolved, sculpts read and checked
-    (:func:`sculpt_checks.load_sculpt`) and pulled back through the skin in one pass over
+    (:func:`checks.load_sculpt`) and pulled back through the skin in one pass over
     the vertices (:func:`invert_lbs_many`, on
     :func:`worker_count` threads; the result does not depend on their number).
     ``moves`` (V,): filled with each vertex's largest corrective length over the sculpted
@@ -120,7 +119,7 @@ def resolve_examples(
     # layout, so the bake uses the block as it is (:func:`stacked_correctives`).
     block = np.zeros((1 + len(spec.examples), mesh.vertex_count, 3))
     if any(e.corrective is None for e in spec.examples):
-        sculpt_seams.seam_groups(rig)  # made once here, before the workers all want it
+        seams.seam_groups(rig)  # made once here, before the workers all want it
     # The examples are read on the worker threads, results (and the first error) in spec
     # order: each read is independent, so the notes and errors are the serial ones.
     read = ordered_map(
@@ -157,7 +156,7 @@ def _read_example(
     i: int, rig: BakeRig, spec: Spec, tolerance: float, block: np.ndarray
 ) -> tuple[Example, tuple[Path, np.ndarray, np.ndarray, np.ndarray] | None]:
     """Example i with its pose, and for a sculpt (path, sculpt, joint matrices, morphed
-    base) read and checked (:func:`sculpt_checks.load_sculpt`; its corrective comes from
+    base) read and checked (:func:`checks.load_sculpt`; its corrective comes from
     the inversion pass); a morph-target corrective is copied into ``block[1 + i]``."""
     example = spec.examples[i]
     mesh = rig.mesh
@@ -166,7 +165,7 @@ def _read_example(
         assert example.sculpt is not None  # the spec model requires sculpt or corrective
         path = (spec.path.parent / example.sculpt).resolve()
         mats, base = skinning_at(rig, pose)
-        sculpt, notes = sculpt_checks.load_sculpt(
+        sculpt, notes = checks.load_sculpt(
             path,
             rig,
             _posed_at(rig, mats, base),
@@ -186,7 +185,7 @@ def _read_example(
     return Example(example.name, pose, block[1 + i], source, None, None), None
 
 
-def _posed_at(rig: BakeRig, mats: np.ndarray, base: np.ndarray) -> sculpt_checks.Posed:
+def _posed_at(rig: BakeRig, mats: np.ndarray, base: np.ndarray) -> checks.Posed:
     """The mesh skinned with ``mats`` from ``base``, at the vertex indices asked for."""
     joints, weights = rig.influences
 
@@ -262,7 +261,7 @@ def residual(
     return max(inside, outside)
 
 
-def _sculpt_error(spec: Spec, i: int) -> sculpt_checks.Fail:
+def _sculpt_error(spec: Spec, i: int) -> checks.Fail:
     """The error builder for example ``i``'s sculpt: a SpecError at its spec line."""
 
     def fail(message: str) -> PsdbakeError:

@@ -10,7 +10,7 @@
       "example_translation": N x K x 3,          # t_kh, the delta at example k (rest: 0)
       "example_rotation": N x K x 3,             # r_kh, rotation vector (radians)
       "example_log_scale": N x K,                # ln s_kh, uniform scale (rest: 0)
-      "skin": {...}, "primitives": [...],        # what a strip restores (bake.helpers_write)
+      "skin": {...}, "primitives": [...],        # what a strip restores (psdbake.bake.write.joints)
       "influences": W, "clips": [...]
     }
 

@@ -1,12 +1,13 @@
-"""``output.encoding: joints``: the bake's exact deformation as helper joints, end to end.
+"""``output.encoding: joints``: what the fit needs from the bake, and what the branch
+(:mod:`psdbake.bake.joints.run`) does with its result.
 
 :func:`helper_input` turns the pipeline's state (examples, sampled clip frames and the
 encoding of the exact corrective) into the fit's input: the posed-space residual
 ``r_fi = Lin(A_fi) d_fi`` on the support vertices at every clip sample and example pose.
 :func:`choose_helpers` fits K helpers (``output.helper_joints``: a number, or ``auto`` =
 the first of 4, 16 whose max error is within the tolerance, or that gains less than
-10% RMS over the previous one). :func:`bake_helpers` writes them (nodes, skin, channels,
-metadata; :mod:`psdbake.bake.write.joints`) and returns the report.
+10% RMS over the previous one). :func:`psdbake.bake.joints.run.bake_helpers` writes them
+(nodes, skin, channels, metadata; :mod:`psdbake.bake.write.joints`) and returns the report.
 
 Errors are vertex distances in posed space (model units) between the written helper rig
 (float32 weights, reduced float32 channels) and the exact corrected mesh, per clip max and

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from psdbake.bake.sculpts import seams as sculpt_seams
+from psdbake.bake.sculpts import seams
 from psdbake.bake.sculpts.formats import SculptFile, map_positions, read_sculpt
 from psdbake.bake.spec.rigging import BakeRig
 from psdbake.errors import PsdbakeError
@@ -80,7 +80,7 @@ def load_sculpt(
     positions, triangles, count = sculpt.positions, mesh.triangles, mesh.vertex_count
     if len(positions) != mesh.vertex_count:
         positions = _unweld(sculpt, rig, posed, fail)
-        _, group = sculpt_seams.groups(rig)  # the welded file's faces index position groups
+        _, group = seams.groups(rig)  # the welded file's faces index position groups
         triangles, count = group[mesh.triangles], len(sculpt.positions)
         notes.append(
             f"example {name!r}: {path.name} is welded ({len(sculpt.positions)} vertices for "
@@ -89,8 +89,8 @@ def load_sculpt(
         )
     if sculpt.edges is not None and triangles.size:
         _check_order(sculpt.edges, triangles, count, path, fail)
-    _check_similarity(positions, posed, sculpt_seams.diagonal(rig), path, fail)
-    positions, note = sculpt_seams.close_seams(positions, rig, floor, name)
+    _check_similarity(positions, posed, seams.diagonal(rig), path, fail)
+    positions, note = seams.close_seams(positions, rig, floor, name)
     return positions, notes + note
 
 
@@ -102,7 +102,7 @@ def _read(path: Path) -> SculptFile:
 
 
 def _unweld(sculpt: SculptFile, rig: BakeRig, posed: Posed, fail: Fail) -> np.ndarray:
-    first, group = sculpt_seams.groups(rig)
+    first, group = seams.groups(rig)
     count, vertices = len(sculpt.positions), rig.mesh.vertex_count
     if count != len(first):
         raise fail(
@@ -112,7 +112,7 @@ def _unweld(sculpt: SculptFile, rig: BakeRig, posed: Posed, fail: Fail) -> np.nd
         )
     full = np.asarray(sculpt.positions, dtype=np.float64)[group]
     off = np.median(np.linalg.norm(full - posed(np.arange(vertices)), axis=1))
-    if off > WELD_MATCH * sculpt_seams.diagonal(rig):
+    if off > WELD_MATCH * seams.diagonal(rig):
         raise fail(
             f"{sculpt.path}: has {count} vertices for the mesh's {vertices}: it was welded "
             "(seam vertices merged) and its order cannot be matched to the mesh; export "

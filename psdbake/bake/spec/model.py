@@ -371,7 +371,7 @@ class OutputSpec(_Model):
         "(exit 1); 'warn' accepts it with a warning.",
     )
     compression: Literal["none", "meshopt"] = "none"
-    # Field descriptions for the schema are in spec_docs.py.
+    # Field descriptions for the schema are in docs.py (psdbake.bake.spec.docs).
     encoding: Literal["morph_targets", "joints"] = "morph_targets"
     helper_joints: Literal["auto"] | Annotated[int, Field(ge=1, le=64)] = "auto"
     max_influences: Annotated[int, Field(ge=4, le=8)] = 8

@@ -88,7 +88,8 @@ class BakeReport:
     spec: str | None = None
     output: str | None = None
     read_files: list[str] = field(default_factory=list)
-    #: output.encoding joints: helper count, influences, per-clip max/RMS errors (bake.helpers_bake)
+    #: output.encoding joints: helper count, influences, per-clip max/RMS errors
+    #: (bake.joints.prepare)
     helpers: dict | None = None
     ok: bool = True  # False: the bake failed its contract (exit 1) and ``error`` says why
     error: str | None = None
