@@ -129,7 +129,7 @@ def _mesh(seed: int):
 def test_sparse_scatter_adds_in_bincount_order(weighting: str) -> None:
     p, tri, _ = _mesh(0)
     contrib = normals._face_contributions(p, tri, weighting, per_face=False)
-    scatter = normals._Scatter(tri, len(p), weighting)
+    scatter = normals.Scatter(tri, len(p), weighting)
     mine = scatter(normals._face_contributions(p, tri, weighting))
     assert np.array_equal(mine, normals._scatter(contrib, tri, len(p)))
 
@@ -170,7 +170,7 @@ def test_normal_deltas_equal_the_row_layout_reference(weighting, weld) -> None:
     n_ids = int(group.max()) + 1
 
     def unit(q):
-        return normals._normalize(
+        return normals.normalize(
             normals._scatter(
                 normals._face_contributions(q, tri, weighting, per_face=False), group[tri], n_ids
             )
