@@ -22,7 +22,7 @@ from __future__ import annotations
 import hashlib
 import os
 import secrets
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from os import PathLike
 from pathlib import Path
 
@@ -80,10 +80,6 @@ def _write_temp(tmp: Path, data: Data, digest: hashlib._Hash | None = None) -> N
         os.fsync(fh.fileno())
 
 
-def _key(path: Path) -> str:
-    return os.path.normcase(os.path.abspath(path))
-
-
 class Transaction:
     """Every file of one result (a bake's .gltf + .bin, report, depfile), written first to
     temporary files beside their targets and renamed over them only when all are written.
@@ -114,7 +110,7 @@ class Transaction:
             raise error(
                 f"cannot write: the output folder does not exist ({str(path.parent)!r})", path=path
             )
-        if any(_key(path) == _key(t) for t in self.targets()):
+        if any(path_key(path) == path_key(t) for t in self.targets()):
             raise error("two outputs of one run are this same file", path=path)
 
     def stage(
@@ -231,4 +227,74 @@ def _sync_folders(paths: list[Path]) -> None:
             os.close(fd)
 
 
-__all__ = ["Transaction", "atomic_write"]
+# ---------------------------------------------------------------- outputs vs inputs
+
+
+def path_key(path: Path) -> str:
+    """A path as a comparable key: absolute, normalized, case-folded where the OS is."""
+    return os.path.normcase(os.path.abspath(path))
+
+
+def _same(a: Path, b: Path) -> bool:
+    """One file: the same absolute path, or (both existing) the same inode."""
+    if path_key(a) == path_key(b):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def check_not_inputs(
+    outputs: Mapping[str, Path | None],
+    inputs: Mapping[str, Path],
+    *,
+    force: bool = False,
+    allowed: Path | None = None,
+) -> None:
+    """No output is an input (InputError naming both, exit 2); with ``force``, ``-o`` may
+    be the input glTF itself (``allowed``, or the one named IN)."""
+    for option, out in outputs.items():
+        if out is None:
+            continue
+        for name, source in inputs.items():
+            if not _same(Path(out), Path(source)):
+                continue
+            own = allowed is not None and _same(Path(source), allowed) or name == "IN"
+            if (
+                force
+                and own
+                and option in ("-o", "the output's .glb file", "the output's .gltf file")
+            ):
+                continue
+            if name == "IN" and option == "-o":
+                raise InputError("output is the input file; pass --force to overwrite it", path=out)
+            raise InputError(f"{option} would overwrite {name}", path=out)
+
+
+def check_output_paths(paths: dict[str, Path | None]) -> None:
+    """Every output can be written: its folder exists and is writable, it is not a folder
+    itself, and no two outputs are the same file (InputError naming the option)."""
+    seen: dict[str, str] = {}
+    for option, path in paths.items():
+        if path is None:
+            continue
+        path = Path(path)
+        folder = path.parent if str(path.parent) else Path(".")
+        if not folder.is_dir():
+            raise InputError(
+                f"{option}: folder {str(folder)!r} does not exist; create it first "
+                f"(mkdir -p {folder})",
+                path=path,
+            )
+        if path.is_dir():
+            raise InputError(f"{option}: is a folder, give a file name", path=path)
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise InputError(f"{option}: folder {str(folder)!r} is not writable", path=path)
+        key = os.path.normcase(os.path.abspath(path))
+        if key in seen:
+            raise InputError(f"{option} and {seen[key]} are the same file", path=path)
+        seen[key] = option
+
+
+__all__ = ["Transaction", "atomic_write", "check_not_inputs", "check_output_paths", "path_key"]

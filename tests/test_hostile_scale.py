@@ -43,7 +43,7 @@ def test_a_100k_deep_chain_bakes_under_30_seconds(tmp_path: Path) -> None:
 
 
 def test_a_clip_past_the_frame_limit_is_refused(tmp_path: Path) -> None:
-    from psdbake.bake.frames import MAX_CLIP_FRAMES
+    from psdbake.bake.curves.frames import MAX_CLIP_FRAMES
 
     asset = elbow_asset(tmp_path / "clip")
     long_clip(asset, MAX_CLIP_FRAMES + 1)

@@ -37,19 +37,23 @@ order. With N = 1 the jobs run in this process.
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import re
+import signal
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
+from multiprocessing.connection import Connection, wait
 from pathlib import Path
+from typing import Any
 
 import yaml
 
-from psdbake.bake.spec_yaml import MAX_SPEC_BYTES, safe_load
+from psdbake.bake.spec.loader import MAX_SPEC_BYTES, safe_load
 from psdbake.errors import EXIT_FAILED, EXIT_OK, InputError, PsdbakeError
-from psdbake.files import Transaction, atomic_write
-from psdbake.reading import read_regular
+from psdbake.files import Transaction, atomic_write, check_not_inputs, check_output_paths, path_key
+from psdbake.reading import ReadPolicy, current, read_regular, using
 
 MANIFEST_RESULTS_VERSION = 1
 JOB_FIELDS = ("input", "spec", "output")
@@ -242,8 +246,8 @@ def bake_outputs(
         if depfile is not None:
             deps = [build_relative(f) for f in result.read_files]
             tx.stage(depfile, depfile_text(str(output), deps))
-        given = {_key(p): o for o, p in outputs.items() if p is not None}
-        written = {given.get(_key(t), "-o (its .bin)"): t for t in tx.targets()}
+        given = {path_key(p): o for o, p in outputs.items() if p is not None}
+        written = {given.get(path_key(t), "-o (its .bin)"): t for t in tx.targets()}
         read = {f"the input file {f}": Path(f) for f in result.read_files}
         check_not_inputs(written, read, force=force, allowed=Path(input_path))
         tx.commit()
@@ -253,72 +257,6 @@ def bake_outputs(
 def _json_text(data: dict) -> str:
     """The report as :func:`psdbake.app.views.write_json` writes it."""
     return json.dumps(data, indent=2) + "\n"
-
-
-def _key(path: Path) -> str:
-    return os.path.normcase(os.path.abspath(path))
-
-
-def _same(a: Path, b: Path) -> bool:
-    """One file: the same absolute path, or (both existing) the same inode."""
-    if _key(a) == _key(b):
-        return True
-    try:
-        return os.path.samefile(a, b)
-    except OSError:
-        return False
-
-
-def check_not_inputs(
-    outputs: Mapping[str, Path | None],
-    inputs: Mapping[str, Path],
-    *,
-    force: bool = False,
-    allowed: Path | None = None,
-) -> None:
-    """No output is an input (InputError naming both, exit 2); with ``force``, ``-o`` may
-    be the input glTF itself (``allowed``, or the one named IN)."""
-    for option, out in outputs.items():
-        if out is None:
-            continue
-        for name, source in inputs.items():
-            if not _same(Path(out), Path(source)):
-                continue
-            own = allowed is not None and _same(Path(source), allowed) or name == "IN"
-            if (
-                force
-                and own
-                and option in ("-o", "the output's .glb file", "the output's .gltf file")
-            ):
-                continue
-            if name == "IN" and option == "-o":
-                raise InputError("output is the input file; pass --force to overwrite it", path=out)
-            raise InputError(f"{option} would overwrite {name}", path=out)
-
-
-def check_output_paths(paths: dict[str, Path | None]) -> None:
-    """Every output can be written: its folder exists and is writable, it is not a folder
-    itself, and no two outputs are the same file (InputError naming the option)."""
-    seen: dict[str, str] = {}
-    for option, path in paths.items():
-        if path is None:
-            continue
-        path = Path(path)
-        folder = path.parent if str(path.parent) else Path(".")
-        if not folder.is_dir():
-            raise InputError(
-                f"{option}: folder {str(folder)!r} does not exist; create it first "
-                f"(mkdir -p {folder})",
-                path=path,
-            )
-        if path.is_dir():
-            raise InputError(f"{option}: is a folder, give a file name", path=path)
-        if not os.access(folder, os.W_OK | os.X_OK):
-            raise InputError(f"{option}: folder {str(folder)!r} is not writable", path=path)
-        key = os.path.normcase(os.path.abspath(path))
-        if key in seen:
-            raise InputError(f"{option} and {seen[key]} are the same file", path=path)
-        seen[key] = option
 
 
 def build_relative(path: str) -> str:
@@ -402,8 +340,6 @@ def run_jobs(
         for job in jobs:
             done(run_job(job, force))
     else:
-        from psdbake.app.workers import run_processes
-
         run_processes(jobs, min(workers, len(jobs)), force, done)
     return [results[job.index] for job in jobs]
 
@@ -418,17 +354,80 @@ def results_json(results: Sequence[JobResult]) -> dict:
     }
 
 
-def render_results(results: Sequence[JobResult]):
-    """The summary table of a manifest run (rich): job, status, seconds, message."""
-    from rich.table import Table
+# ------------------------------------------------------------ worker processes
 
-    failed = sum(not r.ok for r in results)
-    table = Table(title=f"{len(results)} jobs, {failed} failed", title_justify="left")
-    for column in ("job", "status", "seconds", "message"):
-        table.add_column(
-            column, justify="right" if column == "seconds" else "left", overflow="fold"
-        )
-    for r in results:
-        status = "ok" if r.ok else f"[bold red]{r.status}[/] (exit {r.exit_code})"
-        table.add_row(r.name, status, f"{r.seconds:.2f}", r.message)
-    return table
+
+def _context() -> Any:
+    methods = multiprocessing.get_all_start_methods()
+    if "forkserver" in methods:
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["psdbake.bake.pipeline"])
+        return ctx
+    return multiprocessing.get_context("spawn")
+
+
+def _child(job: Job, force: bool, policy: ReadPolicy, conn: Connection) -> None:
+    """A worker process: one job under the parent's reading policy, its result sent back."""
+    with using(policy):
+        result = run_job(job, force)
+    conn.send(result)
+    conn.close()
+
+
+def _died(job: Job, exitcode: int | None, seconds: float) -> JobResult:
+    """The failed result of a job whose process ended without sending one."""
+    if exitcode is not None and exitcode < 0:
+        try:
+            how = f"killed by {signal.Signals(-exitcode).name}"
+        except ValueError:
+            how = f"killed by signal {-exitcode}"
+    else:
+        how = f"exited with status {exitcode}"
+    return JobResult(
+        job.index,
+        job.name,
+        str(job.output),
+        "failed",
+        EXIT_FAILED,
+        seconds,
+        f"worker process died ({how}) while baking {job.input}: out of memory, or killed?",
+    )
+
+
+def run_processes(
+    jobs: Sequence[Job], workers: int, force: bool, done: Callable[[JobResult], None]
+) -> None:
+    """Every job in a process of its own (forked from the warm forkserver), ``workers`` at
+    a time: a process that dies fails its job alone, named, and the next job starts in a
+    new process (a shared pool would fail every pending job with BrokenProcessPool)."""
+    ctx = _context()
+    policy = current()
+    pending = list(jobs)
+    running: dict[int, tuple[Job, Any, Connection, float]] = {}
+    try:
+        while pending or running:
+            while pending and len(running) < workers:
+                job = pending.pop(0)
+                receive, send = ctx.Pipe(duplex=False)
+                process = ctx.Process(target=_child, args=(job, force, policy, send))
+                process.start()
+                send.close()  # the child's end: EOF here once the child is gone
+                running[process.sentinel] = (job, process, receive, time.perf_counter())
+            for ready in wait(list(running)):
+                job, process, receive, started = running.pop(ready)  # type: ignore[arg-type]
+                result = None
+                try:
+                    if receive.poll():
+                        result = receive.recv()
+                except (EOFError, OSError):
+                    result = None
+                process.join()
+                receive.close()
+                if result is None:
+                    result = _died(job, process.exitcode, time.perf_counter() - started)
+                done(result)
+    finally:  # an interrupt: no orphan bakes left running
+        for _, process, receive, _ in running.values():
+            process.terminate()
+            process.join()
+            receive.close()

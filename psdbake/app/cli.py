@@ -33,7 +33,7 @@ from psdbake.app.reporting import (
     reporting,
     usage_error,
 )
-from psdbake.bake.sculpt_formats import writable_suffixes
+from psdbake.bake.sculpts.suffixes import writable_suffixes
 from psdbake.errors import EXIT_FAILED
 from psdbake.rig.rotation_forms import TEXT_FORMS
 
@@ -121,7 +121,7 @@ def inspect(
 
 def _inspect_curves(doc: Document, file: Path, as_json: bool) -> None:
     from psdbake.app.views import render_curves
-    from psdbake.bake.curves import curve_rows
+    from psdbake.bake.curves.readback import curve_rows
 
     rows = curve_rows(doc)
     if as_json:
@@ -305,6 +305,7 @@ def _bake_manifest(
 ) -> None:
     """``bake --manifest``: every job in ``jobs`` processes; exit 1 when any job failed."""
     from psdbake.app import buildtools
+    from psdbake.app.views import render_results
 
     with reporting(ctx):
         job_list = buildtools.load_manifest(manifest)
@@ -325,7 +326,7 @@ def _bake_manifest(
         if as_json:
             typer.echo(json.dumps(buildtools.results_json(results), indent=2))
         elif not quiet:
-            console().print(buildtools.render_results(results))
+            console().print(render_results(results))
     if not all(r.ok for r in results):
         raise typer.Exit(EXIT_FAILED)
 
@@ -388,7 +389,7 @@ def check(
 @app.command()
 def schema() -> None:
     """Print the bake spec's JSON Schema."""
-    from psdbake.bake.spec import schema_text
+    from psdbake.bake.spec.model import schema_text
 
     typer.echo(schema_text())
 

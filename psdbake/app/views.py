@@ -8,17 +8,21 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rich.console import Console, Group
 from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from psdbake.bake.pipeline import Prepared
-from psdbake.bake.report import BakeReport
+from psdbake.bake.state import Prepared
+from psdbake.bake.write.report import BakeReport
 from psdbake.files import atomic_write
+
+if TYPE_CHECKING:
+    from psdbake.app.buildtools import JobResult
 
 #: the bake's stages in the order they first start (verify starts with the example
 #: residuals, before the targets, and ends with the curve errors)
@@ -150,3 +154,19 @@ def write_json(path: Path, data: dict) -> None:
     """Write ``data`` as JSON atomically (temporary file in the same folder, then rename),
     with the user's umask like every file psdbake writes."""
     atomic_write(path, json.dumps(data, indent=2) + "\n")
+
+
+def render_results(results: Sequence[JobResult]):
+    """The summary table of a manifest run (rich): job, status, seconds, message."""
+    from rich.table import Table
+
+    failed = sum(not r.ok for r in results)
+    table = Table(title=f"{len(results)} jobs, {failed} failed", title_justify="left")
+    for column in ("job", "status", "seconds", "message"):
+        table.add_column(
+            column, justify="right" if column == "seconds" else "left", overflow="fold"
+        )
+    for r in results:
+        status = "ok" if r.ok else f"[bold red]{r.status}[/] (exit {r.exit_code})"
+        table.add_row(r.name, status, f"{r.seconds:.2f}", r.message)
+    return table
