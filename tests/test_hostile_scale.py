@@ -55,7 +55,7 @@ def test_a_clip_past_the_frame_limit_is_refused(tmp_path: Path) -> None:
 
 _OBJ_PEAK = """
 import resource, sys
-from psdbake.bake.sculpts import read_sculpt
+from psdbake.bake.sculpts.formats import read_sculpt
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 sculpt = read_sculpt(sys.argv[1])
 after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
