@@ -46,6 +46,7 @@ test: $(DEVSTAMP) $(NODE_STAMP) browser
 	$(BIN)/lint-imports --no-cache
 	$(BIN)/mypy
 	HYPOTHESIS_PROFILE=ci $(BIN)/python -m pytest -q
+	node --test runtime/js/test/
 
 # The in-process subset (no subprocess CLI runs, no Node checkers): the edit-test loop.
 test-fast: $(DEVSTAMP)

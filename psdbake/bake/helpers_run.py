@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from psdbake import __version__
 from psdbake.bake import helpers_write as hw
-from psdbake.bake import metadata
+from psdbake.bake import live, metadata
 from psdbake.bake.helpers import HelperFit, displacement
 from psdbake.bake.helpers_bake import (
     HelperProblem,
@@ -251,8 +251,12 @@ def _store_block(prep, fit: HelperFit, problem: HelperProblem, nodes, record: di
         "primitives": record["primitives"],
         "influences": record["influences"],
     }
-    drivers = metadata.driver_block(
-        prep.solver, prep.binding, prep.rig, np.zeros((prep.solver.n_examples, 0))
+    drivers = live.driver_block(
+        prep.solver,
+        prep.binding,
+        prep.rig,
+        np.zeros((prep.solver.n_examples, 0)),
+        prep.examples,
     )
     mesh_json.setdefault("extras", {})[META_KEY] = {
         "version": metadata.FORMAT_VERSION,

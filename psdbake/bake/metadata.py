@@ -58,6 +58,7 @@ curves 1.2e-4 / 3.4e-5 (``python -m bench.encodings --live``).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -195,6 +196,23 @@ class DriverEvaluator:
         """Target weights (P, M) from local node rotations (x, y, z, w), translations and the
         mesh's morph weights, keyed by node name; unlisted nodes are at rest."""
         return self.weights(self.values_from_locals(rotations, translations, morph_weights))
+
+    def values_from_inputs(self, inputs: Sequence[ArrayLike]) -> list[ArrayLike]:
+        """Per-control values (step 1) from per-control local inputs, in control order:
+        rotation (P, 4) the node's local rotation (x, y, z, w), translation (P, 3) its
+        local translation, scalar (P,) the morph weight of the control's ``target``. This
+        is the form of the test vectors' ``inputs`` (:mod:`psdbake.bake.live`) and of the
+        JavaScript runtime's ``Driver.inputs`` (runtime/js)."""
+        values: list[ArrayLike] = []
+        for c, given in zip(self.controls, inputs, strict=True):
+            a = np.asarray(given, dtype=np.float64)
+            if c["kind"] == "rotation":
+                values.append(relative_rotation(np.asarray(c["rest_rotation"]), a.reshape(-1, 4)))
+            elif c["kind"] == "translation":
+                values.append(a.reshape(-1, 3) - np.asarray(c["rest_translation"]))
+            else:
+                values.append(a.reshape(-1) - c["rest_value"])
+        return values
 
     def values_from_locals(
         self,

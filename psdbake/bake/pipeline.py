@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from psdbake.bake import drivers, helpers_run, metadata, sculpt_checks, write
+from psdbake.bake import drivers, helpers_run, live, metadata, sculpt_checks, write
 from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
 from psdbake.bake.examples import (
     NOISE_FLOOR,
@@ -344,7 +344,7 @@ def _bake_stages(prep: Prepared, timer: _Timer, scheme: PendingScheme | None) ->
         records, clip_reports, baked_weights = _write_curves(prep, enc, frames)
     with timer("verify"):
         clip_errors(enc, baked_weights, clip_reports, frames)
-    drivers_meta = metadata.driver_block(prep.solver, prep.binding, rig, enc.mixing)
+    drivers_meta = live.driver_block(prep.solver, prep.binding, rig, enc.mixing, prep.examples)
     block = metadata.bake_block(
         method=spec.solver.method,
         first=first,
