@@ -163,6 +163,12 @@ def pose(
         help=f"NAME+=ROT turns the joint by ROT from its rest rotation; NAME=ROT replaces "
         f"its local rotation. Repeatable. ROT: {TEXT_FORMS}.",
     ),
+    drive: bool = typer.Option(
+        False,
+        "--drive",
+        help="Evaluate psdbake's drivers (extras.psdbake) at the pose and apply their "
+        "weights, so a baked file shows its corrective at any pose.",
+    ),
 ) -> None:
     """Write a mesh posed at a clip time and/or with joint rotations (OBJ, NPY or GLB)."""
     from psdbake.app.pose import PoseOptions, pose_document, write_pose
@@ -180,7 +186,9 @@ def pose(
             "frame": frame,
             "fps": fps,
         }
-        options = PoseOptions(joints=joints, **{k: v for k, v in given.items() if v is not None})
+        options = PoseOptions(
+            joints=joints, drive=drive, **{k: v for k, v in given.items() if v is not None}
+        )
         posed = pose_document(load(file), options)
         written = write_pose(posed, out, source=file)
         typer.echo(f"wrote {written}: {posed.mesh.vertex_count} vertices, {posed.description}")

@@ -9,7 +9,11 @@ The pose is built in this order:
    outside the clip clamp to its first/last key, as the glTF spec says;
 3. ``joints``: each named node's local rotation is *replaced* by the given rotation
    (``--joint NAME=ROT``), or set to the rest rotation composed with it (``--joint
-   NAME+=ROT``, :class:`~psdbake.rig.rotation.JointRotation`); translation and scale stay.
+   NAME+=ROT``, :class:`~psdbake.rig.rotation.JointRotation`); translation and scale stay;
+4. ``drive`` (``--drive``, a psdbake bake): the mesh's drivers (``extras.psdbake``)
+   evaluated at this pose set the weights of psdbake's targets, in place of what the
+   baked channels give (:func:`psdbake.bake.live.drive_pose`), so the output shows the
+   corrective at any pose, as a live runtime (runtime/js) would.
 
 ``PosedMesh.spec_pose`` is the pose as a spec snippet (``pose: {...}``) to paste into an
 example. OBJ output carries the mesh's TEXCOORD_0 as ``vt`` and its normals as ``vn``, so a
@@ -33,6 +37,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from psdbake.app.option_defaults import DEFAULT_FPS
+from psdbake.bake.live import drive_pose
 from psdbake.bake.sculpts import write_posed
 from psdbake.errors import GltfError, InputError
 from psdbake.gltf.accessors import read_accessor
@@ -63,6 +68,7 @@ class PoseOptions:
     frame: int | None = None
     fps: float = DEFAULT_FPS
     joints: Mapping[str, Rotation | JointRotation] = field(default_factory=dict)
+    drive: bool = False
 
 
 @dataclass(frozen=True)
@@ -156,6 +162,13 @@ def pose_document(doc: Document, options: PoseOptions | None = None) -> PosedMes
     if joint_texts:
         snippet.append("joints: {" + ", ".join(joint_texts) + "}")
 
+    if options.drive:
+        block = doc.json["meshes"][mesh.index].get("extras", {}).get("psdbake")
+        try:
+            pose = drive_pose(block, mesh, skeleton, pose, node)
+        except InputError as exc:
+            raise InputError(exc.message, path=doc.path) from None
+        parts.append("psdbake drivers evaluated")
     skin = None if mesh.skin is None else read_skin(doc, mesh.skin)
     positions = pose_mesh(mesh, skeleton, skin, pose, node)
     normals = None
