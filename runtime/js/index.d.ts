@@ -112,3 +112,5 @@ export function createDriver(block: PsdbakeBlock): Driver;
 export function evaluate(driver: Driver, inputs: ArrayLike<number>, out?: Float64Array): Float64Array;
 export function selfTest(driverOrBlock: Driver | PsdbakeBlock, tolerance?: number): SelfTestResult;
 export function findBlocks(gltfJson: { meshes?: { extras?: { psdbake?: PsdbakeBlock } }[] }): { mesh: number; block: PsdbakeBlock }[];
+/** The JSON of a .glb (or a .gltf's text), parsed. */
+export function glbJson(data: ArrayBuffer | ArrayBufferView): any;

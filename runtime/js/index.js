@@ -767,3 +767,17 @@ export function findBlocks(gltfJson) {
   });
   return out;
 }
+
+/**
+ * The JSON of a .glb (ArrayBuffer or typed array), or of a .gltf's text, parsed: for
+ * engines whose loader does not hand the glTF JSON over.
+ */
+export function glbJson(data) {
+  const bytes = data instanceof ArrayBuffer ? new Uint8Array(data) : new Uint8Array(data.buffer, data.byteOffset, data.byteLength);
+  const view = new DataView(bytes.buffer, bytes.byteOffset, bytes.byteLength);
+  const text = (start, length) => new TextDecoder().decode(bytes.subarray(start, start + length));
+  if (bytes.length < 20 || view.getUint32(0, true) !== 0x46546c67) return JSON.parse(text(0, bytes.length));
+  const length = view.getUint32(12, true);
+  if (view.getUint32(16, true) !== 0x4e4f534a) throw new BlockError('the GLB has no JSON chunk first');
+  return JSON.parse(text(20, length));
+}
