@@ -60,6 +60,7 @@ fixtures: $(STAMP)
 
 bench: $(DEVSTAMP)
 	$(BIN)/python -m bench.run
+	node bench/runtime_js.mjs
 
 quality: $(DEVSTAMP)
 	$(BIN)/python -m bench.quality

@@ -280,6 +280,28 @@ export function parseBlock(block) {
 const IN = new Float64Array(4);
 const OUT = new Float64Array(1);
 
+// atan(x) for 0 <= x <= 1: fdlibm's s_atan.c (V8's Math.atan is the same code, so the
+// results are the same bits), written in JavaScript so that the optimising compiler
+// inlines it into the distance loop instead of calling out per example. With p > 0 and
+// m >= 0 (as in the geodesic angle, where m <= p), fdlibm's atan2(m, p) is atan(m / p).
+const AT = [3.33333333333329318027e-01, -1.99999999998764832476e-01, 1.42857142725034663711e-01,
+  -1.11111104054623557880e-01, 9.09088713343650656196e-02, -7.69187620504482999495e-02,
+  6.66107313738753120669e-02, -5.83357013379057348645e-02, 4.97687799461593236017e-02,
+  -3.65315727442169155270e-02, 1.62858201153657823623e-02];
+const [AT0, AT1, AT2, AT3, AT4, AT5, AT6, AT7, AT8, AT9, AT10] = AT;
+function atan01(x) {
+  let hi = 0, lo = 0, reduced = false;
+  if (x >= 0.4375) {
+    reduced = true;
+    if (x < 0.6875) { hi = 4.63647609000806093515e-01; lo = 2.26987774529616870924e-17; x = (2 * x - 1) / (2 + x); }
+    else { hi = 7.85398163397448278999e-01; lo = 3.06161699786838301793e-17; x = (x - 1) / (x + 1); }
+  } else if (x < 3.725290298461914e-9) return x; // 2^-28: atan(x) = x to the last bit
+  const z = x * x, w = z * z;
+  const s1 = z * (AT0 + w * (AT2 + w * (AT4 + w * (AT6 + w * (AT8 + w * AT10)))));
+  const s2 = w * (AT1 + w * (AT3 + w * (AT5 + w * (AT7 + w * AT9))));
+  return reduced ? hi - ((x * (s1 + s2) - lo) - x) : x - x * (s1 + s2);
+}
+
 // numpy's sinc(x) = sin(pi x) / (pi x), 1 at 0 (numpy evaluates pi * 1e-20 there), inlined
 // below as: y = PI * (x === 0 ? 1e-20 : x); Math.sin(y) / y
 
@@ -411,6 +433,7 @@ export class Driver {
     // Per rotation control, what step 3 needs of every example, computed once: the
     // quaternion (rotvec) or the rotated twist axis (swing, swing_twist).
     this._exampleQuat = controls.map((c) => (c.kind === 0 && c.param === 0 ? new Float64Array(N * 4) : null));
+    this._exampleNorm2 = controls.map((c) => (c.kind === 0 && c.param === 0 ? new Float64Array(N) : null));
     this._exampleAxis = controls.map((c) => (c.kind === 0 && (c.param === 1 || c.param === 2) ? new Float64Array(N * 3) : null));
     const f = spec.features;
     controls.forEach((c, ci) => {
@@ -419,6 +442,8 @@ export class Driver {
         if (this._exampleQuat[ci]) {
           IN[0] = f[base] / c.scale; IN[1] = f[base + 1] / c.scale; IN[2] = f[base + 2] / c.scale;
           quatExp(this._exampleQuat[ci], 4 * k);
+          const q = this._exampleQuat[ci];
+          this._exampleNorm2[ci][k] = q[4 * k] ** 2 + q[4 * k + 1] ** 2 + q[4 * k + 2] ** 2 + q[4 * k + 3] ** 2;
         }
         if (this._exampleAxis[ci]) this._swingAxis(c, f, base, this._exampleAxis[ci], 3 * k);
       }
@@ -543,10 +568,22 @@ export class Driver {
       IN[0] = f[col] / s; IN[1] = f[col + 1] / s; IN[2] = f[col + 2] / s;
       quatExp(tmp, 0);
       const eq = this._exampleQuat[ci];
+      const en = this._exampleNorm2[ci];
+      const ax = tmp[0], ay = tmp[1], az = tmp[2], aw = tmp[3];
+      const na = ax * ax + ay * ay + az * az + aw * aw;
+      const s2 = s * s;
+      // the geodesic angle (psdbake.psd.quaternions._geodesic_angle) to every example,
+      // 4 atan2(|a - sb|, |a + sb|), written out here: the hot loop of a frame (N x C).
+      // |a + sb|^2 = 2 (|a|^2 + |b|^2) - |a - sb|^2 (>= 2: no cancellation), and fdlibm's
+      // atan2(m, p) = atan(m / p) for p > 0, m >= 0.
       for (let k = 0; k < N; k++) {
-        geodesic(tmp, 0, eq, 4 * k);
-        const d = s * OUT[0];
-        sq[k] += d * d;
+        const o = 4 * k;
+        const bx = eq[o], by = eq[o + 1], bz = eq[o + 2], bw = eq[o + 3];
+        const sg = ax * bx + ay * by + az * bz + aw * bw < 0 ? -1 : 1;
+        const mx = ax - sg * bx, my = ay - sg * by, mz = az - sg * bz, mw = aw - sg * bw;
+        const mm = mx * mx + my * my + mz * mz + mw * mw;
+        const theta = 4 * atan01(Math.sqrt(mm / (2 * (na + en[k]) - mm)));
+        sq[k] += s2 * (theta * theta);
       }
       return;
     }

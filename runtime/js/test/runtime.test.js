@@ -8,6 +8,7 @@ import { fileURLToPath } from 'node:url';
 import { Session } from 'node:inspector/promises';
 import { createDriver, evaluate, findBlocks, parseBlock, selfTest, BlockError } from '../index.js';
 import { readGltfJson } from './glb.js';
+import { block as syntheticBlock } from './synthetic.js';
 
 const here = path.dirname(fileURLToPath(import.meta.url));
 const goldens = path.resolve(here, '../../../tests/goldens');
@@ -80,10 +81,13 @@ test('evaluate() and update() agree and the driver starts at rest', () => {
 // too, and attributed to this package's frames: a per-frame allocation (one boxed double is
 // 16 bytes) would show as >= 16 bytes per frame; what remains after warm-up is the
 // optimising compiler's occasional re-compilation (measured: 0-7 kB per 100,000 frames).
-for (const f of ['shoulder.psd.glb', 'elbow.wpsd.glb', 'morphs.psd.glb']) {
+// The goldens use swing_twist controls; the synthetic block (bench/runtime_js.mjs's) rotvec.
+for (const f of ['shoulder.psd.glb', 'elbow.wpsd.glb', 'morphs.psd.glb', 'synthetic 64 x 20']) {
   test(`update() allocates nothing per frame (${f})`, async () => {
-    const driver = createDriver(goldenBlock(f));
-    const vectors = driver.testVectors;
+    const driver = createDriver(f.startsWith('synthetic') ? syntheticBlock(64, 20, 1) : goldenBlock(f));
+    const vectors = f.startsWith('synthetic')
+      ? [0, 1, 2].map((k) => ({ inputs: Float64Array.from({ length: 80 }, (_, j) => Math.cos(j + 7 * k)) }))
+      : driver.testVectors;
     const frame = (i) => {
       const v = vectors[i % vectors.length].inputs;
       for (let j = 0; j < v.length; j++) driver.inputs[j] = v[j];
