@@ -29,7 +29,15 @@ from psdbake.bake.curves import BakeView, read_bake
 from psdbake.errors import InputError
 from psdbake.gltf.document import Document, load, to_glb_bytes
 
-ASSETS = ("preview.html", "preview.css", "preview.js", "preview-ui.js", "three.preview.min.js")
+ASSETS = (
+    "preview.html",
+    "preview.css",
+    "preview.js",
+    "preview-live.js",
+    "preview-ui.js",
+    "three.preview.min.js",
+    "psdbake-runtime.js",
+)
 _DROPPED = ("materials", "textures", "images", "samplers")
 _SLOT = re.compile(r"\{\{([A-Z_]+)\}\}")
 
@@ -122,6 +130,19 @@ def page_data(view: BakeView, file: Path, report: dict | None, original: Path | 
     }
 
 
+def runtime_script() -> str:
+    """``assets/psdbake-runtime.js`` (a copy of runtime/js/index.js, an ES module) as a
+    classic script defining ``window.psdbakeRuntime``: the page is one file with inline
+    classic scripts (see ``assets/README.md``), so the ``export`` keywords go."""
+    text = _asset("psdbake-runtime.js")
+    text = re.sub(r"^export \{[^}]*\};\n", "", text, flags=re.MULTILINE)
+    text = re.sub(r"^export (?=(?:const|function|class) )", "", text, flags=re.MULTILINE)
+    names = "createDriver, parseBlock, selfTest, evaluate, findBlocks, SUPPORTED_VERSIONS"
+    return (
+        f"window.psdbakeRuntime = (() => {{\n'use strict';\n{text}\nreturn {{ {names} }};\n}})();\n"
+    )
+
+
 def _script_safe(text: str) -> str:
     """Text that cannot close its <script> element early."""
     return text.replace("</", "<\\/")
@@ -137,7 +158,16 @@ def render_page(data: dict, baked_glb: bytes, original_glb: bytes | None) -> str
         "GLB_BAKED": base64.b64encode(baked_glb).decode("ascii"),
         "GLB_ORIGINAL": base64.b64encode(original_glb).decode("ascii") if original_glb else "",
         "THREE": _script_safe(_asset("three.preview.min.js")),
-        "APP": _script_safe(_asset("preview.js") + "\n" + _asset("preview-ui.js")),
+        "APP": _script_safe(
+            "\n".join(
+                [
+                    runtime_script(),
+                    _asset("preview.js"),
+                    _asset("preview-live.js"),
+                    _asset("preview-ui.js"),
+                ]
+            )
+        ),
     }
     # one pass over the template: inserted text is never scanned for slots again
     return _SLOT.sub(lambda m: slots[m.group(1)], _asset("preview.html"))

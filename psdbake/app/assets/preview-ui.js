@@ -196,6 +196,7 @@
     baked.scale = page.correctiveScale();
     page.drawRamp();
     page.hooks.afterUpdate = syncControls;
+    page.live.setup(baked, original);
     buildSliders();
     buildSummary();
     wire();
@@ -220,5 +221,9 @@
     weights: () => Array.from(state.weights),
     magnitudes: () => page.models().baked.meshes.flatMap((mesh) => Array.from(page.magnitudes(mesh))),
     handPose: (values) => { state.hand = true; $('hand').checked = true; state.manual.set(values); page.update(); },
+    liveTurns: (turns) => { page.live.setTurns(turns); return Array.from(state.weights); },
+    liveOff: () => page.live.off(),
+    liveSelfTest: () => page.live.selfTest(),
+    liveInputs: () => page.live.inputs(),
   };
 })();

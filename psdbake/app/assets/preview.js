@@ -22,7 +22,7 @@
     manual: new Float64Array(M), weights: new Float64Array(M), dirty: true, last: 0 };
   let baked = null;
   let original = null;
-  const hooks = { afterUpdate: null };
+  const hooks = { afterUpdate: null, afterPose: null };
 
   function fail(message) {
     const banner = $('banner');
@@ -89,6 +89,7 @@
       action.play();
       model.mixer.setTime(state.time);
     }
+    if (hooks.afterPose) hooks.afterPose(model); // preview-live.js: joint turns, live drivers
     for (const mesh of model.meshes) {
       const w = mesh.morphTargetInfluences;
       if (!w) continue;
