@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from browser import Browser, file_url, find_chromium
-from conftest import ROOT
+from conftest import MISSING_CHROMIUM, ROOT
 from scipy.spatial.transform import Rotation
 
 from psdbake.app.preview import write_preview
@@ -45,7 +45,7 @@ def test_vendored_runtime_is_runtime_js() -> None:
 def chromium() -> str:
     exe = find_chromium()
     if exe is None:
-        pytest.skip("no chromium (make test installs Debian's chromium where apt-get can)")
+        pytest.skip(MISSING_CHROMIUM)
     return exe
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import SAMPLES
+from conftest import require_samples
 from live_rigs import RIGS, bake_live_rig
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -26,14 +26,14 @@ from psdbake.bake.rigging import load_rig
 from psdbake.gltf.document import load
 from psdbake.rig.clips import find_clip, sample_clip
 
+pytestmark = pytest.mark.samples
 CLIPS = {"Fox": [("Walk", 0.3), ("Run", 0.2), ("Survey", 1.0)], "CesiumMan": [("animation_0", 0.7)]}
 FADES = {"Fox": ("Walk", "Run"), "CesiumMan": ("animation_0", "animation_0")}
 
 
 @pytest.fixture(scope="module")
 def bakes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    if not SAMPLES.is_dir():
-        pytest.skip("../shared/gltf-samples is absent (fresh clone)")
+    require_samples()
     root = tmp_path_factory.mktemp("liveb")
     return {name: bake_live_rig(rig, root / name) for name, rig in RIGS.items()}
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, SAMPLES
+from conftest import ROOT, require_samples
 from live_rigs import RIGS, bake_live_rig
 from scipy.spatial.transform import Rotation
 
@@ -165,10 +165,10 @@ def test_runtime_equals_python_on_fixture_bakes(
     print(f"{spec_path.name}: max |JS - Python| {diffs}")
 
 
+@pytest.mark.samples
 @pytest.mark.parametrize("model", list(RIGS))
 def test_runtime_equals_python_on_sample_rigs(model: str, tmp_path: Path, node_tools: Path) -> None:
-    if not SAMPLES.is_dir():
-        pytest.skip("../shared/gltf-samples is absent (fresh clone)")
+    require_samples()
     out = bake_live_rig(RIGS[model], tmp_path / model)
     diffs = check_block(_mesh_block(out), node_tools, tmp_path, seed=11)
     print(f"{model}: max |JS - Python| {diffs}")

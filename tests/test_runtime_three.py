@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from browser import Browser, find_chromium
-from conftest import NODE_DIR, ROOT, SAMPLES
+from conftest import MISSING_CHROMIUM, MISSING_NODE, NODE_DIR, ROOT, require_samples
 from live_rigs import RIGS, bake_live_rig
 from scipy.spatial.transform import Rotation
 
@@ -46,6 +46,7 @@ if str(ROOT) not in sys.path:
 
 from fixtures.truth import lbs_pose, truth_pose  # noqa: E402
 
+pytestmark = [pytest.mark.samples, pytest.mark.browser]
 BIN = Path(sys.executable).parent
 LIMIT = 1e-5  # of the bounding-box diagonal
 CROSSFADES = {
@@ -88,16 +89,15 @@ class _Handler(http.server.SimpleHTTPRequestHandler):
 def chromium() -> str:
     exe = find_chromium()
     if exe is None:
-        pytest.skip("no chromium (make test installs Debian's chromium where apt-get can)")
+        pytest.skip(MISSING_CHROMIUM)
     if not (NODE_DIR / "node_modules/three").is_dir():
-        pytest.skip("tests/node/node_modules missing (run make test)")
+        pytest.skip(MISSING_NODE)
     return exe
 
 
 @pytest.fixture(scope="module")
 def bakes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    if not SAMPLES.is_dir():
-        pytest.skip("../shared/gltf-samples is absent (fresh clone)")
+    require_samples()
     root = tmp_path_factory.mktemp("live3")
     return {name: bake_live_rig(rig, root / name) for name, rig in RIGS.items()}
 

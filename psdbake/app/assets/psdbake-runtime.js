@@ -429,6 +429,21 @@ export class Driver {
     this._xs = new Float64Array(D);
     this._tmp = new Float64Array(8);
     this._scalars = new Float64Array(2);
+    // E's nonzeros by row (CSR) when at most half of it is nonzero (PSD: one per row)
+    const E = spec.targetWeights;
+    let nnz = 0;
+    for (let i = 0; i < E.length; i++) if (E[i] !== 0) nnz++;
+    this._eSparse = nnz <= E.length / 2;
+    this._eStart = new Int32Array(N + 1);
+    this._eCol = new Int32Array(nnz);
+    this._eVal = new Float64Array(nnz);
+    for (let k = 0, e = 0; k < N; k++) {
+      for (let m = 0; m < M; m++) {
+        const v = E[k * M + m];
+        if (v !== 0) { this._eCol[e] = m; this._eVal[e] = v; e++; }
+      }
+      this._eStart[k + 1] = e;
+    }
     this._sigma = new Float64Array([spec.sigma]);
     // Per rotation control, what step 3 needs of every example, computed once: the
     // quaternion (rotvec) or the rotated twist axis (swing, swing_twist).
@@ -635,6 +650,7 @@ export class Driver {
     c.fill(0);
     for (let k = 0; k < N; k++) {
       const pk = phi[k];
+      if (pk === 0) continue; // compact kernels: the same sums without the zero terms
       const row = k * N;
       for (let j = 0; j < N; j++) c[j] += pk * A[row + j];
     }
@@ -666,9 +682,18 @@ export class Driver {
       for (let j = 0; j < N; j++) c[j] *= cov;
     }
     // step 5: w = c E
-    const E = spec.targetWeights;
     const w = this.weights;
     w.fill(0);
+    if (this._eSparse) { // PSD: one 1 per row; the same sums, the zero terms skipped
+      const start = this._eStart, col = this._eCol, val = this._eVal;
+      for (let k = 0; k < N; k++) {
+        const ck = c[k];
+        if (ck === 0) continue;
+        for (let e = start[k]; e < start[k + 1]; e++) w[col[e]] += ck * val[e];
+      }
+      return w;
+    }
+    const E = spec.targetWeights;
     for (let k = 0; k < N; k++) {
       const ck = c[k];
       if (ck === 0) continue;

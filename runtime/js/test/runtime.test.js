@@ -80,7 +80,8 @@ test('evaluate() and update() agree and the driver starts at rest', () => {
 // Allocation is measured with V8's sampling heap profiler, counting objects later collected
 // too, and attributed to this package's frames: a per-frame allocation (one boxed double is
 // 16 bytes) would show as >= 16 bytes per frame; what remains after warm-up is the
-// optimising compiler's occasional re-compilation (measured: 0-7 kB per 100,000 frames).
+// optimising compiler's occasional re-compilation (measured: 0-54 kB per 100,000 frames,
+// at most 0.54 bytes a frame), so the bound is 2 bytes a frame.
 // The goldens use swing_twist controls; the synthetic block (bench/runtime_js.mjs's) rotvec.
 for (const f of ['shoulder.psd.glb', 'elbow.wpsd.glb', 'morphs.psd.glb', 'synthetic 64 x 20']) {
   test(`update() allocates nothing per frame (${f})`, async () => {
@@ -112,6 +113,6 @@ for (const f of ['shoulder.psd.glb', 'elbow.wpsd.glb', 'morphs.psd.glb', 'synthe
       node.children.forEach(walk);
     };
     walk(profile.head);
-    assert.ok(bytes / frames < 0.5, `${bytes} bytes allocated by the runtime in ${frames} frames`);
+    assert.ok(bytes / frames < 2, `${bytes} bytes allocated by the runtime in ${frames} frames`);
   });
 }
