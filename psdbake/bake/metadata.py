@@ -19,9 +19,13 @@ Block layout (format 1; all numbers plain JSON floats, matrices as nested row li
                            "rest_share": [a, b], "rest_power": p},
         "examples": [names, rest first], "rest_index": 0 | null,
         "features": N x D, "matrix": N x N (A), "powers": R x D, "poly_matrix": R x N (B),
-        "target_weights": N x M  # E: psdbake's target weights = c(x) E (step 5 below)
+        "target_weights": N x M,  # E: psdbake's target weights = c(x) E (step 5 below)
+        "test_vectors": [{"name", "inputs", "cardinal", "weights"}]  # psdbake.bake.live
       }
     }
+
+The format's specification for other runtimes: docs/drivers-format.md (JSON Schema
+docs/drivers.schema.json); the JavaScript runtime: runtime/js.
 
 Evaluating the drivers at a pose (what an engine does live, every frame):
 
