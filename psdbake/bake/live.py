@@ -135,13 +135,13 @@ def make_test_vectors(
     out = []
     for name, inputs in named:
         flat = [np.asarray(v, dtype=np.float64).reshape(1, -1) for v in inputs]
-        c = evaluator.cardinal(evaluator.values_from_inputs(flat))[0]
+        values = evaluator.values_from_inputs(flat)
         out.append(
             {
                 "name": name,
                 "inputs": [f[0].tolist() for f in flat],
-                "cardinal": c.tolist(),
-                "weights": (c @ evaluator.target_weights).tolist(),
+                "cardinal": evaluator.cardinal(values)[0].tolist(),
+                "weights": evaluator.weights(values)[0].tolist(),  # step 5, whatever it holds
             }
         )
     return out
