@@ -1,6 +1,7 @@
 """The JavaScript runtime (runtime/js) equals the Python reference ``DriverEvaluator``.
 
-On every fixture bake, the Fox and CesiumMan bakes of tests/live_rigs.py, and synthetic
+On every fixture bake, a helper-joints bake, the Fox and CesiumMan bakes of
+tests/live_rigs.py, and synthetic
 blocks covering every kernel, rotation parameterization, swing_dims, twist axis, translation
 and scalar controls, the polynomial tail, clamp, every normalize mode and the falloff: at
 the block's test vectors (the runtime's ``selfTest()``) and at 1,000 random poses per block
@@ -313,3 +314,17 @@ def test_make_test_vectors_are_deterministic_and_blender_safe() -> None:
     assert types(a) <= {str, float}
     assert [v["name"] for v in a] == ["rest", "example:x", *(f"random:{k}" for k in range(4))]
     assert all(len(v["cardinal"]) == len(drivers["features"]) for v in a)
+
+
+def test_runtime_equals_python_on_a_helper_joints_bake(tmp_path: Path, node_tools: Path) -> None:
+    """output.encoding: joints: no targets (E is N x 0), the runtime's cardinal weights are
+    what the helpers blend (psdbake.bake.helpers_meta)."""
+    from test_bake_helpers import ELBOW, _spec
+
+    spec = _spec(tmp_path, "joints", encoding="joints", helper_joints=4)
+    out = tmp_path / "joints.glb"
+    bake_file(ELBOW / "elbow.glb", spec, out)
+    block = _mesh_block(out)
+    assert block["encoding"] == "joints" and block["drivers"]["test_vectors"]
+    diffs = check_block(block, node_tools, tmp_path, seed=3)
+    print(f"helper joints: max |JS - Python| {diffs}")
