@@ -1,9 +1,9 @@
 """The JavaScript runtime (runtime/js) equals the Python reference ``DriverEvaluator``.
 
 On every fixture bake, a helper-joints bake, the Fox and CesiumMan bakes of
-tests/live_rigs.py, and synthetic
-blocks covering every kernel, rotation parameterization, swing_dims, twist axis, translation
-and scalar controls, the polynomial tail, clamp, every normalize mode and the falloff: at
+tests/live_rigs.py, and synthetic blocks covering every kernel, rotation parameterization,
+swing_dims, twist axis, translation and scalar controls, the polynomial tail, clamp, every
+normalize mode and the falloff: at
 the block's test vectors (the runtime's ``selfTest()``) and at 1,000 random poses per block
 (near the examples, uniform random rotations, and translations/scalars far beyond the
 examples), the cardinal and target weights agree within 1e-9 absolute.
