@@ -328,3 +328,44 @@ def test_runtime_equals_python_on_a_helper_joints_bake(tmp_path: Path, node_tool
     assert block["encoding"] == "joints" and block["drivers"]["test_vectors"]
     diffs = check_block(block, node_tools, tmp_path, seed=3)
     print(f"helper joints: max |JS - Python| {diffs}")
+
+
+def test_three_adapter_overrides_only_psdbakes_targets(node_tools: Path) -> None:
+    """runtime/js/three.js under Node on the morphs golden (a scalar control on the mesh's own
+    morph target, two targets of its own before psdbake's): after AnimationMixer plays each
+    clip, live.update() leaves the mesh's own weights exactly as the mixer set them and
+    sets psdbake's to the reference's at three's pose (1e-9)."""
+    from psdbake.bake.live import drive_pose
+    from psdbake.bake.rigging import load_rig
+
+    path = ROOT / "tests/goldens/morphs.psd.glb"
+    doc = load(path)
+    rig = load_rig(doc, 0)
+    block = _mesh_block(path)
+    first = block["targets"]["first"]
+    assert first > 0 and any(c["kind"] == "scalar" for c in block["drivers"]["controls"])
+    jobs = [{"clip": c.index, "times": [0.1, 0.3, 0.55, 0.8]} for c in rig.clips]
+    done = subprocess.run(
+        ["node", str(node_tools / "three_live.mjs"), str(path), json.dumps(jobs)],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    assert out["selfTest"][0]["ok"]
+    worst, moved = 0.0, 0.0
+    for frame in out["frames"]:
+        before, after = np.asarray(frame["before"]), np.asarray(frame["after"])
+        assert np.array_equal(before[:first], after[:first])  # the mesh's own morphs
+        pose = rig.skeleton.rest_pose()
+        for n, q in frame["rotations"].items():
+            pose = pose.with_rotation(int(n), np.asarray(q))
+        pose = pose.with_weights(rig.mesh_node, before)
+        driven = drive_pose(block, rig.mesh, rig.skeleton, pose, rig.mesh_node)
+        expected = driven.weights[rig.mesh_node][0, first:]
+        worst = max(worst, float(np.abs(after[first:] - expected).max()))
+        moved = max(moved, float(np.abs(after[first:] - before[first:]).max()))
+    assert worst <= TOLERANCE, worst
+    assert moved > 0  # the live weights replaced the baked channel's (they differ a little)
