@@ -8,7 +8,8 @@
 // kernel, the default falloff (own radii, rest share), E selecting one target per
 // non-rest example (PSD). A and the radii are random: the cost does not depend on their
 // values. One frame = fill the inputs (a local quaternion per control, cycling through 64
-// prepared poses) + update(). Per cell: 5 runs of max(2,000, 2e6 / (N C)) frames after a
+// prepared poses) + update(). Also "moved 2": each example moves 2 controls, the others
+// at rest (sculpted examples). Per cell: 5 runs of max(2,000, 2e6 / (N C)) frames after a
 // warm-up; the median run's CPU time is reported, in microseconds per frame (and its wall
 // time, which on a loaded machine also counts other processes' turns).
 import { block, rng, unitQuat } from '../runtime/js/test/synthetic.js';
@@ -17,8 +18,8 @@ import { block, rng, unitQuat } from '../runtime/js/test/synthetic.js';
 const at = process.argv.indexOf('--runtime');
 const { createDriver } = await import(at > 0 ? process.argv[at + 1] : '../runtime/js/index.js');
 
-function measure(n, controls) {
-  const driver = createDriver(block(n, controls, 1000 * n + controls));
+function measure(n, controls, moved) {
+  const driver = createDriver(block(n, controls, 1000 * n + controls, moved));
   const r = rng(7);
   const poses = Array.from({ length: 64 }, () => {
     const p = new Float64Array(4 * controls);
@@ -43,17 +44,19 @@ function measure(n, controls) {
   const runs = [run(), run(), run(), run(), run()];
   const cpu = runs.map((x) => x.cpu).sort((a, b) => a - b);
   const wall = runs.map((x) => x.wall).sort((a, b) => a - b);
-  return { examples: n, controls, frames, microseconds: cpu[2], min: cpu[0], max: cpu[4], wall: wall[2] };
+  return { examples: n, controls, moved: moved ?? controls, frames, microseconds: cpu[2], min: cpu[0], max: cpu[4], wall: wall[2] };
 }
 
 const rows = [];
 for (const n of [16, 64, 256]) for (const c of [4, 20, 60]) rows.push(measure(n, c));
+// sculpted examples: each moves 2 controls, the others stay at rest
+for (const n of [64, 256]) for (const c of [20, 60]) rows.push(measure(n, c, 2));
 if (process.argv.includes('--json')) {
   process.stdout.write(JSON.stringify({ node: process.version, rows }, null, 2) + '\n');
 } else {
   console.log(`psdbake runtime (runtime/js), node ${process.version}: CPU microseconds per frame (median of 5 runs)`);
-  console.log('examples  controls  us/frame   (min-max)    wall us/frame');
+  console.log('examples  controls  moved  us/frame   (min-max)    wall us/frame');
   for (const row of rows) {
-    console.log(`${String(row.examples).padStart(8)}  ${String(row.controls).padStart(8)}  ${row.microseconds.toFixed(2).padStart(8)}   (${row.min.toFixed(2)}-${row.max.toFixed(2)})  ${row.wall.toFixed(2).padStart(8)}`);
+    console.log(`${String(row.examples).padStart(8)}  ${String(row.controls).padStart(8)}  ${String(row.moved).padStart(5)}  ${row.microseconds.toFixed(2).padStart(8)}   (${row.min.toFixed(2)}-${row.max.toFixed(2)})  ${row.wall.toFixed(2).padStart(8)}`);
   }
 }

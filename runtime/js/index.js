@@ -429,6 +429,22 @@ export class Driver {
     this._xs = new Float64Array(D);
     this._tmp = new Float64Array(8);
     this._scalars = new Float64Array(2);
+    // per control, the examples grouped by their value of it (its feature columns, exactly)
+    this._group = new Float64Array(N);
+    this._groupOf = [];
+    this._reps = [];
+    for (const c of controls) {
+      const seen = new Map();
+      const groupOf = new Int32Array(N);
+      const reps = [];
+      for (let k = 0; k < N; k++) {
+        const key = Array.from(spec.features.subarray(k * D + c.column, k * D + c.column + c.dims)).join(',');
+        if (!seen.has(key)) { seen.set(key, reps.length); reps.push(k); }
+        groupOf[k] = seen.get(key);
+      }
+      this._groupOf.push(groupOf);
+      this._reps.push(Int32Array.from(reps));
+    }
     // E's nonzeros by row (CSR) when at most half of it is nonzero (PSD: one per row)
     const E = spec.targetWeights;
     let nnz = 0;
@@ -550,36 +566,42 @@ export class Driver {
   }
 
   // step 3 for one control: add its squared distance to every example into this._sq
+  // step 3 for one control: add its squared distance to every example into this._sq. The
+  // distance is computed once per distinct example value of the control (sculpted examples
+  // leave most controls at rest: all those examples share one value) into _group, then
+  // added to every example holding that value: the same numbers, fewer evaluations.
   _addSqDistances(c, ci) {
     const { N, D } = this.spec;
     const ex = this.spec.features;
     const f = this.features;
     const sq = this._sq;
+    const g = this._group;
+    const reps = this._reps[ci];
+    const groupOf = this._groupOf[ci];
+    const U = reps.length;
     const col = c.column;
     const dims = c.dims;
-    if (c.kind !== 0) {
-      for (let k = 0; k < N; k++) {
-        let acc = 0;
-        for (let j = 0; j < dims; j++) { const d = f[col + j] - ex[k * D + col + j]; acc += d * d; }
-        sq[k] += acc;
-      }
-      return;
-    }
     const s = c.scale;
     const tmp = this._tmp;
-    if (c.param === 4) {
-      for (let k = 0; k < N; k++) {
+    if (c.kind !== 0) {
+      for (let u = 0; u < U; u++) {
+        const k = reps[u];
+        let acc = 0;
+        for (let j = 0; j < dims; j++) { const d = f[col + j] - ex[k * D + col + j]; acc += d * d; }
+        g[u] = acc;
+      }
+    } else if (c.param === 4) {
+      for (let u = 0; u < U; u++) {
+        const k = reps[u];
         let minus = 0, plus = 0;
         for (let j = 0; j < 4; j++) {
           const a = f[col + j], b = ex[k * D + col + j];
           minus += (a - b) * (a - b);
           plus += (a + b) * (a + b);
         }
-        sq[k] += Math.min(minus, plus);
+        g[u] = Math.min(minus, plus);
       }
-      return;
-    }
-    if (c.param === 0) {
+    } else if (c.param === 0) {
       IN[0] = f[col] / s; IN[1] = f[col + 1] / s; IN[2] = f[col + 2] / s;
       quatExp(tmp, 0);
       const eq = this._exampleQuat[ci];
@@ -591,35 +613,38 @@ export class Driver {
       // 4 atan2(|a - sb|, |a + sb|), written out here: the hot loop of a frame (N x C).
       // |a + sb|^2 = 2 (|a|^2 + |b|^2) - |a - sb|^2 (>= 2: no cancellation), and fdlibm's
       // atan2(m, p) = atan(m / p) for p > 0, m >= 0.
-      for (let k = 0; k < N; k++) {
+      for (let u = 0; u < U; u++) {
+        const k = reps[u];
         const o = 4 * k;
         const bx = eq[o], by = eq[o + 1], bz = eq[o + 2], bw = eq[o + 3];
         const sg = ax * bx + ay * by + az * bz + aw * bw < 0 ? -1 : 1;
         const mx = ax - sg * bx, my = ay - sg * by, mz = az - sg * bz, mw = aw - sg * bw;
         const mm = mx * mx + my * my + mz * mz + mw * mw;
         const theta = 4 * atan01(Math.sqrt(mm / (2 * (na + en[k]) - mm)));
-        sq[k] += s2 * (theta * theta);
+        g[u] = s2 * (theta * theta);
       }
-      return;
-    }
-    const hasSwing = c.param === 1 || c.param === 2;
-    const hasTwist = c.param === 1 || c.param === 3;
-    if (hasSwing) this._swingAxis(c, f, col, tmp, 4);
-    const ea = this._exampleAxis[ci];
-    const last = col + dims - 1;
-    for (let k = 0; k < N; k++) {
-      let total = 0;
-      if (hasSwing) { angleBetween(tmp, 4, ea, 3 * k); total += OUT[0] * OUT[0]; }
-      if (hasTwist) {
-        // psdbake.psd.quaternions._wrap_abs: |d| wrapped to [0, pi]; numpy's remainder
-        // takes the divisor's sign
-        let m = (f[last] / s - ex[k * D + last] / s + PI) % (2 * PI);
-        if (m !== 0 && m < 0) m += 2 * PI;
-        const t = Math.abs(m - PI);
-        total += t * t;
+    } else {
+      const hasSwing = c.param === 1 || c.param === 2;
+      const hasTwist = c.param === 1 || c.param === 3;
+      if (hasSwing) this._swingAxis(c, f, col, tmp, 4);
+      const ea = this._exampleAxis[ci];
+      const last = col + dims - 1;
+      for (let u = 0; u < U; u++) {
+        const k = reps[u];
+        let total = 0;
+        if (hasSwing) { angleBetween(tmp, 4, ea, 3 * k); total += OUT[0] * OUT[0]; }
+        if (hasTwist) {
+          // psdbake.psd.quaternions._wrap_abs: |d| wrapped to [0, pi]; numpy's remainder
+          // takes the divisor's sign
+          let m = (f[last] / s - ex[k * D + last] / s + PI) % (2 * PI);
+          if (m !== 0 && m < 0) m += 2 * PI;
+          const t = Math.abs(m - PI);
+          total += t * t;
+        }
+        g[u] = total * (s * s);
       }
-      sq[k] += total * (s * s);
     }
+    for (let k = 0; k < N; k++) sq[k] += g[groupOf[k]];
   }
 
   /** Evaluate at the current `inputs`; returns `weights` (also fills `cardinal`). */

@@ -20,7 +20,9 @@ export function unitQuat(r) {
   return q.map((v) => v / n);
 }
 
-export function block(n, controls, seed) {
+// moved: each non-rest example moves only this many controls (the others at rest), as
+// sculpted examples do; undefined: every control moves (examples from clips)
+export function block(n, controls, seed, moved) {
   const r = rng(seed);
   const ctl = [];
   for (let c = 0; c < controls; c++) {
@@ -31,7 +33,14 @@ export function block(n, controls, seed) {
   }
   const d = 3 * controls;
   const features = [new Array(d).fill(0)];
-  for (let k = 1; k < n; k++) features.push(Array.from({ length: d }, () => (r() - 0.5) * 2));
+  for (let k = 1; k < n; k++) {
+    const row = Array.from({ length: d }, () => (r() - 0.5) * 2);
+    if (moved !== undefined) {
+      const keep = new Set(Array.from({ length: moved }, (_, i) => (k * 7 + i * 3) % controls));
+      for (let c = 0; c < controls; c++) if (!keep.has(c)) row.fill(0, 3 * c, 3 * c + 3);
+    }
+    features.push(row);
+  }
   const matrix = Array.from({ length: n }, () => Array.from({ length: n }, () => r() - 0.5));
   const radii = ['none', ...Array.from({ length: n - 1 }, () => 0.5 + r())];
   const widths = radii.map((v) => (v === 'none' ? 1 : v));
