@@ -21,8 +21,8 @@ from conftest import ROOT, require_samples
 from live_rigs import RIGS, bake_live_rig
 from scipy.spatial.transform import Rotation
 
-from psdbake.bake.live import make_test_vectors
-from psdbake.bake.metadata import FORMAT_VERSION, DriverEvaluator
+from psdbake.bake.write.live import make_test_vectors
+from psdbake.bake.write.metadata import FORMAT_VERSION, DriverEvaluator
 from psdbake.bake.pipeline import bake_file
 from psdbake.gltf.document import load
 from psdbake.psd.pose_space import Control, PoseSpace
@@ -291,7 +291,7 @@ def test_runtime_equals_python_on_synthetic_blocks(
 def test_make_test_vectors_are_deterministic_and_blender_safe() -> None:
     """Same vectors on a second call; only str / float / lists of floats (no nulls, no
     mixed-type lists), as Blender custom properties keep them."""
-    from psdbake.bake.rigging import load_rig
+    from psdbake.bake.spec.rigging import load_rig
 
     doc = load(ROOT / "tests/goldens/elbow.psd.glb")
     block = _mesh_block(ROOT / "tests/goldens/elbow.psd.glb")
@@ -335,8 +335,8 @@ def test_three_adapter_overrides_only_psdbakes_targets(node_tools: Path) -> None
     morph target, two targets of its own before psdbake's): after AnimationMixer plays each
     clip, live.update() leaves the mesh's own weights exactly as the mixer set them and
     sets psdbake's to the reference's at three's pose (1e-9)."""
-    from psdbake.bake.live import drive_pose
-    from psdbake.bake.rigging import load_rig
+    from psdbake.bake.write.live import drive_pose
+    from psdbake.bake.spec.rigging import load_rig
 
     path = ROOT / "tests/goldens/morphs.psd.glb"
     doc = load(path)

@@ -9,7 +9,7 @@ gives), the adapter's update() run after the mixer. The page's skinned vertex po
 bounding-box diagonal:
 
 - procedural poses: the installed ``psdbake pose --joint NAME=quat:... --drive``;
-- cross-fades: the same library path (:func:`psdbake.bake.live.drive_pose`, then
+- cross-fades: the same library path (:func:`psdbake.bake.write.live.drive_pose`, then
   ``pose_mesh``) at the page's blended node TRS (``pose`` has no option to set a
   translation, and Walk/Run move the hip).
 
@@ -34,9 +34,9 @@ from conftest import MISSING_CHROMIUM, MISSING_NODE, NODE_DIR, ROOT, require_sam
 from live_rigs import RIGS, bake_live_rig
 from scipy.spatial.transform import Rotation
 
-from psdbake.bake.live import drive_pose
-from psdbake.bake.rigging import load_rig
-from psdbake.bake.sculpts import read_positions
+from psdbake.bake.write.live import drive_pose
+from psdbake.bake.spec.rigging import load_rig
+from psdbake.bake.sculpts.formats import read_positions
 from psdbake.gltf.document import load
 from psdbake.rig.clips import find_clip, sample_clip
 from psdbake.rig.evaluate import pose_mesh

@@ -12,7 +12,7 @@ The pose is built in this order:
    NAME+=ROT``, :class:`~psdbake.rig.rotation.JointRotation`); translation and scale stay;
 4. ``drive`` (``--drive``, a psdbake bake): the mesh's drivers (``extras.psdbake``)
    evaluated at this pose set the weights of psdbake's targets, in place of what the
-   baked channels give (:func:`psdbake.bake.live.drive_pose`), so the output shows the
+   baked channels give (:func:`psdbake.bake.write.live.drive_pose`), so the output shows the
    corrective at any pose, as a live runtime (runtime/js) would.
 
 ``PosedMesh.spec_pose`` is the pose as a spec snippet (``pose: {...}``) to paste into an
@@ -37,8 +37,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from psdbake.app.option_defaults import DEFAULT_FPS
-from psdbake.bake.live import drive_pose
-from psdbake.bake.sculpts import write_posed
+from psdbake.bake.sculpts.formats import write_posed
+from psdbake.bake.write.live import drive_pose
 from psdbake.errors import GltfError, InputError
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
@@ -206,7 +206,7 @@ def _texcoords(doc: Document, mesh: MeshData) -> np.ndarray | None:
 
 
 def write_pose(posed: PosedMesh, out: str | Path, source: str | Path | None = None) -> Path:
-    """Write ``posed`` to ``out`` (format by extension, see :mod:`psdbake.bake.sculpts`)."""
+    """Write ``posed`` to ``out`` (format by extension, see :mod:`psdbake.bake.sculpts.formats`)."""
     from psdbake import __version__  # here: the version lookup is slow to import
 
     header = (
