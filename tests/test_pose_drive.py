@@ -22,9 +22,9 @@ from scipy.spatial.transform import Rotation
 from psdbake.app.pose import PoseOptions, pose_document
 from psdbake.bake.examples.correctives import resolve_pose
 from psdbake.bake.pipeline import bake_file
-from psdbake.bake.spec.rigging import load_rig
 from psdbake.bake.sculpts.formats import read_positions
 from psdbake.bake.spec.loader import load_spec
+from psdbake.bake.spec.rigging import load_rig
 from psdbake.errors import InputError
 from psdbake.gltf.document import load
 from psdbake.rig.clips import read_clips

@@ -22,11 +22,11 @@ from conftest import MISSING_CHROMIUM, ROOT
 from scipy.spatial.transform import Rotation
 
 from psdbake.app.preview import write_preview
+from psdbake.bake.pipeline import bake_file
+from psdbake.bake.sculpts.formats import read_positions
+from psdbake.bake.spec.rigging import load_rig
 from psdbake.bake.write.live import control_inputs
 from psdbake.bake.write.metadata import DriverEvaluator
-from psdbake.bake.pipeline import bake_file
-from psdbake.bake.spec.rigging import load_rig
-from psdbake.bake.sculpts.formats import read_positions
 from psdbake.gltf.document import load
 from psdbake.rig.clips import sample_clip
 

@@ -21,8 +21,8 @@ from conftest import require_samples
 from live_rigs import RIGS, bake_live_rig
 from scipy.spatial.transform import Rotation, Slerp
 
-from psdbake.bake.write.live import drive_pose
 from psdbake.bake.spec.rigging import load_rig
+from psdbake.bake.write.live import drive_pose
 from psdbake.gltf.document import load
 from psdbake.rig.clips import find_clip, sample_clip
 

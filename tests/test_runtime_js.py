@@ -21,9 +21,9 @@ from conftest import ROOT, require_samples
 from live_rigs import RIGS, bake_live_rig
 from scipy.spatial.transform import Rotation
 
+from psdbake.bake.pipeline import bake_file
 from psdbake.bake.write.live import make_test_vectors
 from psdbake.bake.write.metadata import FORMAT_VERSION, DriverEvaluator
-from psdbake.bake.pipeline import bake_file
 from psdbake.gltf.document import load
 from psdbake.psd.pose_space import Control, PoseSpace
 from psdbake.psd.solve import build, solve
@@ -335,8 +335,8 @@ def test_three_adapter_overrides_only_psdbakes_targets(node_tools: Path) -> None
     morph target, two targets of its own before psdbake's): after AnimationMixer plays each
     clip, live.update() leaves the mesh's own weights exactly as the mixer set them and
     sets psdbake's to the reference's at three's pose (1e-9)."""
-    from psdbake.bake.write.live import drive_pose
     from psdbake.bake.spec.rigging import load_rig
+    from psdbake.bake.write.live import drive_pose
 
     path = ROOT / "tests/goldens/morphs.psd.glb"
     doc = load(path)

@@ -34,9 +34,9 @@ from conftest import MISSING_CHROMIUM, MISSING_NODE, NODE_DIR, ROOT, require_sam
 from live_rigs import RIGS, bake_live_rig
 from scipy.spatial.transform import Rotation
 
-from psdbake.bake.write.live import drive_pose
-from psdbake.bake.spec.rigging import load_rig
 from psdbake.bake.sculpts.formats import read_positions
+from psdbake.bake.spec.rigging import load_rig
+from psdbake.bake.write.live import drive_pose
 from psdbake.gltf.document import load
 from psdbake.rig.clips import find_clip, sample_clip
 from psdbake.rig.evaluate import pose_mesh

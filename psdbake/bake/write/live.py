@@ -32,10 +32,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from psdbake.bake.write import metadata
 from psdbake.bake.examples.correctives import Example
-from psdbake.bake.write.metadata import DriverEvaluator
 from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding
+from psdbake.bake.write import metadata
+from psdbake.bake.write.metadata import DriverEvaluator
 from psdbake.errors import InputError
 from psdbake.psd.solve import PSDSolver
 from psdbake.rig.evaluate import morph_weights
@@ -129,9 +129,10 @@ def make_test_vectors(
         chosen = examples
     named += [(f"example:{name}", inputs) for name, inputs in chosen]
     rng = np.random.default_rng(SEED)
-    values = [inputs for _, inputs in examples]
+    example_inputs = [inputs for _, inputs in examples]
     for k in range(RANDOM_VECTORS):
-        named.append((f"random:{k}", _random_inputs(controls, values, rng, near=k % 2 == 0)))
+        near = k % 2 == 0
+        named.append((f"random:{k}", _random_inputs(controls, example_inputs, rng, near=near)))
     out = []
     for name, inputs in named:
         flat = [np.asarray(v, dtype=np.float64).reshape(1, -1) for v in inputs]
