@@ -58,7 +58,7 @@ from psdbake.bake.verify import (
     weight_range,
 )
 from psdbake.bake.write import document as write
-from psdbake.bake.write import metadata
+from psdbake.bake.write import live, metadata
 from psdbake.bake.write.report import BakeReport, ClipReport
 from psdbake.errors import GltfError, InputError, SolveError, SpecError
 from psdbake.files import Transaction
@@ -329,7 +329,7 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
         records, clip_reports, baked_weights = _write_curves(prep, enc, frames)
     with timer("verify"):
         clip_errors(enc, baked_weights, clip_reports, frames)
-    drivers_meta = metadata.driver_block(prep.solver, prep.binding, rig, enc.mixing)
+    drivers_meta = live.driver_block(prep.solver, prep.binding, rig, enc.mixing, prep.examples)
     block = metadata.bake_block(
         method=spec.solver.method,
         first=first,
