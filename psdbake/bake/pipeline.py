@@ -23,6 +23,7 @@ import os
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +60,7 @@ from psdbake.bake.verify import (
 )
 from psdbake.bake.write import document as write
 from psdbake.bake.write import live, metadata
+from psdbake.bake.write.interactivity import write_live
 from psdbake.bake.write.report import BakeReport, ClipReport
 from psdbake.errors import GltfError, InputError, SolveError, SpecError
 from psdbake.files import Transaction
@@ -341,6 +343,8 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
         wpsd_encoding=None if spec.solver.method == "psd" else enc.name,
     )
     prep.doc.json["meshes"][mesh.index].setdefault("extras", {})[write.META_KEY] = block
+    fail = partial(spec.error, "output.live")  # the live graph (KHR_interactivity) or none
+    write_live(prep.doc.json, block, spec.output.live, rig.mesh_node, mesh.nodes, fail)
     report = BakeReport(
         **prep.report_head(),
         targets_added=n_targets,

@@ -375,6 +375,13 @@ class OutputSpec(_Model):
     encoding: Literal["morph_targets", "joints"] = "morph_targets"
     helper_joints: Literal["auto"] | Annotated[int, Field(ge=1, le=64)] = "auto"
     max_influences: Annotated[int, Field(ge=4, le=8)] = 8
+    live: Literal["off", "interactivity"] = "off"
+
+    @model_validator(mode="after")
+    def _live_targets(self) -> OutputSpec:
+        if self.live == "interactivity" and self.encoding == "joints":
+            raise ValueError("live: interactivity drives morph targets (encoding: morph_targets)")
+        return self
 
 
 class Spec(_Model):
