@@ -75,7 +75,7 @@ for (const job of JSON.parse(fs.readFileSync(jobsFile, 'utf8'))) {
   if (job.frames !== undefined) {
     const frames = [];
     for (let f = 0; f < job.frames; f++) {
-      // the graph runs on the tick, the pose is read before the next frame's animation
+      await new Promise((resolve) => setTimeout(resolve, job.interval || 20)); // clock time
       scene.render();
       frames.push(sample());
     }

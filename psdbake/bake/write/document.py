@@ -26,6 +26,7 @@ from psdbake.bake.write.channels import (
     merge_weights,
     sample_existing,
 )
+from psdbake.bake.write.interactivity import strip_live
 from psdbake.bake.write.joints import strip_joints_bake
 from psdbake.errors import GltfError
 from psdbake.gltf.accessors import read_accessor
@@ -220,6 +221,7 @@ def strip_bake(doc: Document, mesh_index: int) -> int:
     original keys come back bit for bit (see :func:`_narrowed`). Raises :class:`GltfError`
     naming what is missing when the metadata no longer matches the file.
     """
+    strip_live(doc.json)  # psdbake's KHR_interactivity graph and its clip copies
     mesh = doc.json["meshes"][mesh_index]
     extras = mesh.get("extras")
     meta = extras.get(META_KEY) if isinstance(extras, dict) else None

@@ -306,17 +306,62 @@ def update_document(doc_json: dict, graph: dict | None) -> None:
         used.append(EXTENSION)
 
 
+def strip_live(doc_json: dict) -> None:
+    """Take psdbake's graph and its live copies of clips out of the file (a re-bake
+    writes them again when asked)."""
+    update_document(doc_json, None)
+    animations = doc_json.get("animations", [])
+    kept = [
+        a
+        for a in animations
+        if "live_copy_of" not in ((a.get("extras") or {}).get("psdbake") or {})
+    ]
+    if len(kept) != len(animations):
+        if kept:
+            doc_json["animations"] = kept
+        else:
+            del doc_json["animations"]
+
+
+def live_copy(doc_json: dict, clip: int, nodes: list[int]) -> int | None:
+    """Append a copy of animation ``clip`` without the weights channels of ``nodes`` (the
+    samplers and accessors shared, so a few hundred bytes of JSON) and return its index,
+    or None when nothing would be left. The graph plays the copy: the weights are the
+    graph's, and Babylon.js stops (and disposes) a running animation whose channel the
+    graph's ``pointer/set`` writes. Viewers without KHR_interactivity list the copy as
+    one more clip; clip ``clip`` itself keeps the baked curves."""
+    source = doc_json["animations"][clip]
+    channels = [
+        ch
+        for ch in source["channels"]
+        if not (ch["target"].get("path") == "weights" and ch["target"].get("node") in nodes)
+    ]
+    if not channels:
+        return None
+    used = sorted({ch["sampler"] for ch in channels})
+    remap = {old: new for new, old in enumerate(used)}
+    copy = {
+        "name": f"{source.get('name', f'animation_{clip}')} (live drivers)",
+        "channels": [{**ch, "sampler": remap[ch["sampler"]]} for ch in channels],
+        "samplers": [dict(source["samplers"][k]) for k in used],
+        "extras": {"psdbake": {"live_copy_of": clip}},
+    }
+    doc_json["animations"].append(copy)
+    return len(doc_json["animations"]) - 1
+
+
 def write_live(
     doc_json: dict, block: dict, live: str, mesh_node: int, nodes: list[int], fail
 ) -> None:  # noqa: ANN001
     """The bake's ``output.live``: psdbake's graph written (``interactivity``) or any
     previous one removed (``off``); ``fail(message)`` returns the spec error raised for
     a block the graph cannot evaluate (before anything is saved)."""
+    strip_live(doc_json)
     if live != "interactivity":
-        update_document(doc_json, None)
         return
     try:
-        clip = 0 if doc_json.get("animations") else None
+        check_supported(block["drivers"])  # before the file is changed
+        clip = live_copy(doc_json, 0, nodes) if doc_json.get("animations") else None
         update_document(doc_json, build_graph(block, mesh_node, nodes, clip))
     except UnsupportedLive as exc:
         raise fail(f"interactivity cannot evaluate {exc}") from None
