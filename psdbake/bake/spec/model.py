@@ -93,6 +93,10 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+#: the kernels a KHR_interactivity live graph evaluates (no polynomial tail; output.live)
+LIVE_GRAPH_KERNELS = ("gaussian", "wendland", "inverse_quadratic", "inverse_multiquadric")
+
+
 class SolverSpec(_Model):
     method: Literal["psd", "wpsd"] = "psd"
     kernel: str = DEFAULT_KERNELS["psd"]  # wpsd: DEFAULT_KERNELS["wpsd"] (_method_kernel)
@@ -409,6 +413,20 @@ class Spec(_Model):
             field = field.rsplit("[", 1)[0] if field.endswith("]") else field.rpartition(".")[0]
         line = self._lines.get(field)
         return SpecError(f"{self._path}{f':{line}' if line else ''}: {where}: {message}")
+
+    @model_validator(mode="after")
+    def _live_graph(self) -> Spec:
+        """output.live: interactivity evaluates kernels without a polynomial tail: refused
+        here, before the bake, rather than after the solve (bake/write/interactivity.py)."""
+        if self.output.live != "interactivity":
+            return self
+        if self.solver.kernel not in LIVE_GRAPH_KERNELS or self.solver.polynomial is not None:
+            raise ValueError(
+                "output.live: interactivity evaluates the kernels without a polynomial tail "
+                f"({', '.join(LIVE_GRAPH_KERNELS)}, solver.polynomial: null); this spec has "
+                f"kernel {self.solver.kernel!r}, polynomial {self.solver.polynomial}"
+            )
+        return self
 
     @model_validator(mode="after")
     def _unique_names(self) -> Spec:

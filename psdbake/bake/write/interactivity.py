@@ -21,9 +21,9 @@ Layout (the cost is in the graph's node pulls, not the arithmetic):
   coefficient; the split leaves ~1e-14.
 
 Exact to the reference except for two rewritten angles (the same value, not the same
-bits): the geodesic angle ``4 atan(sqrt((1 - |a.b|) / (1 + |a.b|)))`` and the swing angle
-``atan2(sqrt(1 - d^2), d)`` of unit vectors, off by at most ~1e-8 rad at coincident
-poses, where every supported kernel is flat. Supported: rotation (every
+bits): the geodesic angle ``2 acos(|a.b|)`` and the swing angle ``acos(a.b)`` of unit
+vectors, off by at most ~1e-8 rad at coincident poses (acos near 1), where every supported
+kernel is flat (phi'(0) = 0). Supported: rotation (every
 parameterization), translation and scalar controls; the kernels without a polynomial tail
 (gaussian, wendland, inverse_quadratic, inverse_multiquadric); clamp, every normalize
 mode and the falloff. Other blocks raise :class:`UnsupportedLive`.

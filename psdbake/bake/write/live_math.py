@@ -5,10 +5,10 @@ its pose values from ``pointer/get``) and a function that, from those cached val
 builds the control's squared distances ``s^2 d_k^2`` to the N examples in float4 groups
 (psdbake.psd.pose_space.Control.sq_distances):
 
-- rotvec: ``d = 4 atan(sqrt((1 - |q.q_k|) / (1 + |q.q_k|)))`` (the geodesic angle);
+- rotvec: ``d = 2 acos(|q.q_k|)`` (the geodesic angle);
 - quaternion: ``|2q - 2q_k|^2`` on the nearer hemisphere, ``4 (2 - 2 |q.q_k|)``;
 - swing: the angle between the twist axis turned by q and by the example's swing,
-  ``atan2(sqrt(1 - d^2), d)`` (q's twist leaves the axis where it is);
+  ``acos(d)`` (q's twist leaves the axis where it is);
 - twist: ``|tau - tau_k|`` wrapped to [0, pi], tau = 2 atan2(v.t, w) with w >= 0;
 - translation, scalar: per feature column ``(x - x_k)^2``.
 """
@@ -19,11 +19,12 @@ from collections.abc import Callable
 
 import numpy as np
 
+from psdbake.bake.spec.model import LIVE_GRAPH_KERNELS
 from psdbake.bake.write.graph import Graph, Out, Value
 from psdbake.psd.pose_space import Control
 from psdbake.psd.quaternions import quat_exp, rotate_by_rotvec
 
-KERNELS = ("gaussian", "wendland", "inverse_quadratic", "inverse_multiquadric")
+KERNELS = LIVE_GRAPH_KERNELS
 PI = float(np.pi)
 
 Cached = list[tuple[str, Out]]
@@ -94,13 +95,11 @@ def control_terms(g: Graph, c: dict, features: np.ndarray, mesh_node: int) -> tu
             out: list[Value] = []
             for d in _dots(g, gets[0], examples):
                 a = g.op("math/min", a=g.fn("abs", d), b=(1.0,) * 4)
-                one = (1.0,) * 4
-                if p == "quaternion":
-                    out.append(g.mul(g.sub(one, a), (8.0 * s * s,) * 4))
+                if p == "quaternion":  # |2q - 2q_k|^2 = 4 (2 - 2 |q.q_k|) for unit q
+                    out.append(g.mul(g.sub((1.0,) * 4, a), (8.0 * s * s,) * 4))
                     continue
-                ratio = g.fn("sqrt", g.div(g.sub(one, a), g.add(one, a)))
-                theta = g.mul(g.fn("atan", ratio), (4.0,) * 4)
-                out.append(g.mul(g.mul(theta, theta), (s * s,) * 4))
+                theta = g.mul(g.fn("acos", a), (2.0 * s,) * 4)  # s times the geodesic angle
+                out.append(g.mul(theta, theta))
             return out
 
         return [("float4", q)], near
@@ -132,9 +131,7 @@ def _swing_twist_terms(
         total: list[Value] = []
         if has_swing:
             for d in _dots(g, gets[0], axes):
-                d = g.op("math/clamp", a=d, b=(-1.0,) * 4, c=(1.0,) * 4)
-                sine = g.fn("sqrt", g.sub((1.0,) * 4, g.mul(d, d)))
-                angle = g.op("math/atan2", a=sine, b=d)
+                angle = g.fn("acos", g.op("math/clamp", a=d, b=(-1.0,) * 4, c=(1.0,) * 4))
                 total.append(g.mul(angle, angle))
         if has_twist:
             tau4 = gets[-1]
