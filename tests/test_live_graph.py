@@ -119,8 +119,15 @@ def test_graph_plays_on_load(node_tools: Path, tmp_path: Path) -> None:
     assert max(_error(f) for f in frames) <= TOLERANCE
 
 
+@pytest.mark.slow
 def test_graph_file_is_valid_and_optional(node_tools: Path, tmp_path: Path) -> None:
-    glb = bake_live("elbow.psd", tmp_path)
+    """Through the installed command (the README's promise)."""
+    glb = tmp_path / "elbow.live.glb"
+    source = FIXTURES / "elbow/elbow.glb"
+    spec = _live_spec("elbow.psd", tmp_path)
+    cmd = [str(ROOT / ".venv/bin/psdbake"), "bake", str(source), str(spec), "-o", str(glb)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
     doc = load(glb)
     assert "KHR_interactivity" in doc.json["extensionsUsed"]
     assert "KHR_interactivity" not in doc.json.get("extensionsRequired", [])

@@ -416,15 +416,13 @@ class Spec(_Model):
 
     @model_validator(mode="after")
     def _live_graph(self) -> Spec:
-        """output.live: interactivity evaluates kernels without a polynomial tail: refused
-        here, before the bake, rather than after the solve (bake/write/interactivity.py)."""
-        if self.output.live != "interactivity":
-            return self
-        if self.solver.kernel not in LIVE_GRAPH_KERNELS or self.solver.polynomial is not None:
+        """The live graph's kernels (no polynomial tail): checked before the bake."""
+        live = self.output.live == "interactivity"
+        tail = self.solver.polynomial
+        if live and (self.solver.kernel not in LIVE_GRAPH_KERNELS or tail is not None):
             raise ValueError(
-                "output.live: interactivity evaluates the kernels without a polynomial tail "
-                f"({', '.join(LIVE_GRAPH_KERNELS)}, solver.polynomial: null); this spec has "
-                f"kernel {self.solver.kernel!r}, polynomial {self.solver.polynomial}"
+                f"output.live: interactivity evaluates {', '.join(LIVE_GRAPH_KERNELS)} (no "
+                f"polynomial tail); not kernel {self.solver.kernel!r}, polynomial {tail}"
             )
         return self
 
