@@ -457,7 +457,7 @@ def test_lost_wpsd_corrective_fails_with_a_report(elbow: Path) -> None:
     assert data["ok"] is False and "WPSD loses its corrective" in data["error"]
     assert json.loads(result.stdout)["error"] == data["error"]
     spec = _lost_wpsd(elbow, "warn")
-    result = run("bake", elbow / "elbow.glb", spec, "-o", out, "--quiet")
+    result = run("bake", elbow / "elbow.glb", spec, "-o", out)
     assert result.returncode == 0, result.stderr
     assert any("WPSD loses its corrective" in w for w in warnings_of(result)) and out.exists()
 
@@ -473,7 +473,7 @@ def test_corrective_no_clip_drives_is_warned(elbow: Path) -> None:
             )
         },
     )
-    result = run("bake", elbow / "elbow.glb", spec, "-o", elbow / "o.glb", "--quiet")
+    result = run("bake", elbow / "elbow.glb", spec, "-o", elbow / "o.glb")
     assert result.returncode == 0, result.stderr
     dead = [w for w in warnings_of(result) if "no clip drives its corrective" in w]
     assert len(dead) == 1 and "'twist_90'" in dead[0]

@@ -238,7 +238,7 @@ def bake(
         1, "-j", "--jobs", metavar="N", min=1, help="Manifest jobs run in N processes."
     ),
     force: bool = typer.Option(False, "--force", help="Allow OUT to be IN."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar and no summary."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress, summary or warnings."),
     as_json: bool = typer.Option(
         False, "--json", help="Print the report JSON (manifest: the results JSON) on stdout."
     ),
@@ -283,7 +283,7 @@ def bake(
             file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage
         )
     with reporting(ctx):
-        for warning in result.warnings:
+        for warning in [] if quiet else result.warnings:  # --json and --report keep them
             typer.echo(f"psdbake: warning: {warning}", err=True)
         if as_json:
             typer.echo(json.dumps(result.to_json(), indent=2))
@@ -309,7 +309,7 @@ def _bake_manifest(
 
         results = buildtools.run_jobs(job_list, jobs, force=force, on_done=progress)
         for result in results:
-            for warning in result.warnings:
+            for warning in [] if quiet else result.warnings:
                 typer.echo(f"psdbake: warning: {result.name}: {warning}", err=True)
             if not result.ok:
                 typer.echo(f"psdbake: {result.name}: {result.message}", err=True)

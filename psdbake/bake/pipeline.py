@@ -20,7 +20,6 @@ best encoding within the budget and warns.
 from __future__ import annotations
 
 import os
-import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -63,7 +62,7 @@ from psdbake.bake.write.report import BakeReport, ClipReport
 from psdbake.errors import GltfError, InputError, SolveError, SpecError
 from psdbake.gltf.compression import decompressed_note, save_compressed
 from psdbake.gltf.document import Document, load
-from psdbake.psd.solve import IllConditionedWarning, PSDSolver
+from psdbake.psd.solve import PSDSolver
 from psdbake.psd.solve import build as build_psd
 from psdbake.psd.solve import solve as solve_psd
 from psdbake.rig.clips import Clip
@@ -137,23 +136,22 @@ def _solve_psd(
     """The cardinal PSD system over the examples (also the WPSD drivers' live fallback)."""
     s = spec.solver
     features = np.concatenate([binding.features(rig, e.pose) for e in examples])
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", IllConditionedWarning)
-        system = build_psd(
-            features,
-            [e.name for e in examples],
-            space=binding.space,
-            kernel=s.kernel,
-            sigma=None if s.sigma == "auto" else float(s.sigma),
-            degree=s.polynomial,
-            ridge=s.regularization,
-            include_rest=s.rest_example,
-            clamp=s.clamp,
-            normalize=s.normalize_mode() if s.method == "psd" else "none",
-            falloff=s.falloff,
-        )
-        solver = solve_psd(system)
-    notes += [str(w.message) for w in caught]
+    system = build_psd(
+        features,
+        [e.name for e in examples],
+        space=binding.space,
+        kernel=s.kernel,
+        sigma=None if s.sigma == "auto" else float(s.sigma),
+        degree=s.polynomial,
+        ridge=s.regularization,
+        include_rest=s.rest_example,
+        clamp=s.clamp,
+        normalize=s.normalize_mode() if s.method == "psd" else "none",
+        falloff=s.falloff,
+    )
+    solver = solve_psd(system, warn=False)  # its warning is reported, not printed
+    if solver.condition_note is not None:
+        notes.append(solver.condition_note)
     return solver
 
 
@@ -368,6 +366,8 @@ def _kernel_used(report: BakeReport, enc: Encoding) -> None:
     if enc.sigma_range is not None and enc.condition_range is not None:
         report.sigma, report.condition = enc.sigma_range[1], enc.condition_range[1]
         report.sigma_range, report.condition_range = enc.sigma_range, enc.condition_range
+    if enc.condition_note is not None:
+        report.warnings.append(enc.condition_note)
 
 
 # --------------------------------------------------------------------------- files

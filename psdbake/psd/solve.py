@@ -160,22 +160,32 @@ def check_duplicates(distances: np.ndarray, names: Sequence[str], tolerance: flo
 
 
 def check_condition(
-    condition: float, what: str, warn: float = WARN_CONDITION, maximum: float = MAX_CONDITION
-) -> None:
-    """Warn above ``warn``, raise :class:`SolveError` above ``maximum``."""
+    condition: float,
+    what: str,
+    warn: float = WARN_CONDITION,
+    maximum: float = MAX_CONDITION,
+    *,
+    emit: bool = True,
+) -> str | None:
+    """Raise :class:`SolveError` above ``maximum``; above ``warn`` return the one-line
+    warning (naming ``what`` and the fix) and, with ``emit``, also warn with
+    :class:`IllConditionedWarning` (library callers; the bake reports the line itself)."""
     if not np.isfinite(condition) or condition > maximum:
         raise SolveError(
             f"{what} is ill-conditioned (condition number {condition:.3g} > {maximum:.3g}); "
             "examples are nearly indistinguishable at this kernel scale: use a smaller "
             "sigma, a ridge lambda > 0, or remove near-duplicate examples"
         )
-    if condition > warn:
-        warnings.warn(
-            f"{what} has condition number {condition:.3g}; exact interpolation holds only to "
-            f"about {condition * 1e-16:.1g}",
-            IllConditionedWarning,
-            stacklevel=3,
-        )
+    if condition <= warn:
+        return None
+    note = (
+        f"{what} has condition number {condition:.3g}; exact interpolation holds only to "
+        f"about {condition * 1e-16:.1g}: a smaller solver.sigma or solver.regularization "
+        "> 0 makes it better conditioned"
+    )
+    if emit:
+        warnings.warn(note, IllConditionedWarning, stacklevel=3)
+    return note
 
 
 def soft_max_one(s: np.ndarray, band: float = BOUND_BAND) -> np.ndarray:
@@ -279,12 +289,12 @@ def build(
     return PSDSystem(ex, kernel, s, deg, powers, lam, lhs, bool(clamp), normalize, fade)
 
 
-def solve(system: PSDSystem) -> PSDSolver:
+def solve(system: PSDSystem, *, warn: bool = True) -> PSDSolver:
     """Factor the system once and return the cardinal-weight solver.
 
-    Raises :class:`SolveError` when the condition number exceeds :data:`MAX_CONDITION` (and
-    warns with :class:`IllConditionedWarning` above :data:`WARN_CONDITION`); the message
-    says what to change.
+    Raises :class:`SolveError` when the condition number exceeds :data:`MAX_CONDITION`;
+    above :data:`WARN_CONDITION` the solver's ``condition_note`` says so and what to change
+    (and, with ``warn``, an :class:`IllConditionedWarning` is issued too).
     """
     n = system.examples.features.shape[0]
     lhs = system.lhs
@@ -296,7 +306,7 @@ def solve(system: PSDSystem) -> PSDSolver:
             f"examples (rank {rank} of {system.powers.shape[0]}): the examples lie in a "
             "lower-dimensional subspace; use degree 0 or a kernel that needs no polynomial"
         )
-    check_condition(condition, "the PSD kernel matrix")
+    note = check_condition(condition, "the PSD kernel matrix", emit=warn)
     rhs = np.zeros((lhs.shape[0], n))
     rhs[:n] = np.eye(n)
     try:
@@ -319,6 +329,7 @@ def solve(system: PSDSystem) -> PSDSolver:
         clamp=system.clamp,
         normalize=system.normalize,
         falloff=system.falloff,
+        condition_note=note,
     )
 
 
@@ -330,7 +341,7 @@ class PSDSolver:
     ``names``, ``rest_index``, ``kernel``, ``sigma`` (feature units), ``degree``,
     ``powers`` (R, D) monomial exponents, ``ridge``, ``matrix`` A (N, N), ``poly_matrix``
     B (R, N), ``condition`` (2-norm condition number of M), ``clamp``, ``normalize``,
-    ``falloff`` (None: off).
+    ``falloff`` (None: off), ``condition_note`` (the ill-conditioning warning, or None).
     """
 
     space: PoseSpace
@@ -348,6 +359,7 @@ class PSDSolver:
     clamp: bool
     normalize: str
     falloff: Falloff | None = None
+    condition_note: str | None = None
 
     @property
     def n_examples(self) -> int:

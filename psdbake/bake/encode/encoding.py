@@ -33,7 +33,8 @@ class Encoding:
     the max error no encoding with this many targets can beat (0 for PSD). WPSD only
     (None for PSD), measured over every row system the encoder solved: ``sigma_range``
     (smallest, largest) row kernel width (``sigma_scale`` included, feature units) and
-    ``condition_range`` (lowest, highest) row condition number.
+    ``condition_range`` (lowest, highest) row condition number, ``condition_note`` the
+    worst row's ill-conditioning warning (None: every row well conditioned).
     """
 
     support: np.ndarray
@@ -47,6 +48,7 @@ class Encoding:
     lower_bound: float = 0.0
     sigma_range: tuple[float, float] | None = None
     condition_range: tuple[float, float] | None = None
+    condition_note: str | None = None
 
 
 def support_of(correctives: np.ndarray) -> np.ndarray:

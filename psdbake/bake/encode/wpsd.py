@@ -337,17 +337,22 @@ def _out_of_reach(
 class _Ranges:
     """The (smallest, largest) row sigma and row condition number over every chunk's
     solver (chunks are solved on worker threads, some more than once: min/max do not
-    care)."""
+    care), and the worst chunk's ill-conditioning warning (reported by the bake, never a
+    Python warning: ``warnings`` is not thread-safe and would print a source line)."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self.sigma: tuple[float, float] | None = None
         self.condition: tuple[float, float] | None = None
+        self.note: tuple[float, str] | None = None
 
     def add(self, solver: wpsd.WPSDSolver) -> None:
         with self._lock:
             self.sigma = _widen(self.sigma, solver.sigma_range)
             self.condition = _widen(self.condition, solver.condition_range)
+            worst, note = solver.condition_range[1], solver.condition_note
+            if note is not None and (self.note is None or worst > self.note[0]):
+                self.note = (worst, note)
 
 
 def _widen(a: tuple[float, float] | None, b: tuple[float, float]) -> tuple[float, float]:
@@ -389,7 +394,7 @@ def encode_wpsd(
     def build(verts: np.ndarray) -> wpsd.WPSDSolver:
         weights = skin_weights[verts]
         system = wpsd.build(example_features, names, weights, space=space, **solver_options)
-        solver = wpsd.solve(system, chunk_bytes=SOLVER_CHUNK_BYTES)
+        solver = wpsd.solve(system, chunk_bytes=SOLVER_CHUNK_BYTES, warn=False)
         ranges.add(solver)
         return solver
 
@@ -417,4 +422,5 @@ def encode_wpsd(
         lower_bound=basis.lower_bound,
         sigma_range=ranges.sigma,
         condition_range=ranges.condition,
+        condition_note=None if ranges.note is None else ranges.note[1],
     )

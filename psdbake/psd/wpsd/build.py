@@ -182,15 +182,20 @@ def _row_structures(
 
 
 def solve(
-    system: WPSDSystem, *, chunk_bytes: int = CHUNK_BYTES, cache_bytes: int = CACHE_BYTES
+    system: WPSDSystem,
+    *,
+    chunk_bytes: int = CHUNK_BYTES,
+    cache_bytes: int = CACHE_BYTES,
+    warn: bool = True,
 ) -> WPSDSolver:
     """Factor every unique row's system (batched, chunked); check their conditioning.
 
     The per-row matrices are kept when U * N^2 * 8 <= ``cache_bytes``; otherwise they are
     recomputed chunk by chunk at every evaluation (same results, bounded memory).
     Raises :class:`SolveError` naming a vertex, its weights and its closest examples when a
-    row's condition number exceeds :data:`~psdbake.psd.solve.MAX_CONDITION` (and warns
-    above :data:`~psdbake.psd.solve.WARN_CONDITION`).
+    row's condition number exceeds :data:`~psdbake.psd.solve.MAX_CONDITION`; above
+    :data:`~psdbake.psd.solve.WARN_CONDITION` the solver's ``condition_note`` names that
+    vertex and the fix (and, with ``warn``, an ``IllConditionedWarning`` is issued too).
     """
     n = system.examples.features.shape[0]
     u_total = system.rows.shape[0]
@@ -213,7 +218,7 @@ def solve(
     measured = (min(best, worst), worst)  # (lowest, highest) row condition numbers
     solver = WPSDSolver(system, a_cache, b_cache, measured, chunk_bytes)
     if worst_row >= 0:
-        check_condition(worst, _describe_row(system, worst_row))
+        solver.condition_note = check_condition(worst, _describe_row(system, worst_row), emit=warn)
     return solver
 
 

@@ -127,6 +127,7 @@ class WPSDSolver:
         self._a = a_cache
         self._b = b_cache
         self.condition_range = (float(condition_range[0]), float(condition_range[1]))
+        self.condition_note: str | None = None  # the ill-conditioning warning (solve)
         self.chunk_bytes = int(chunk_bytes)
         order = np.argsort(system.row_index, kind="stable")
         counts = np.bincount(system.row_index, minlength=system.rows.shape[0])
