@@ -22,7 +22,9 @@ def machine() -> dict[str, Any]:
     return {**core_machine(), "pygltflib": gltf, "loadavg": os.getloadavg()}
 
 
-def main_table(results: dict[str, Any]) -> str:
+def main_table(results: dict[str, Any], goals: dict[str, float] | None = None) -> str:
+    """The cases against the floor; ``goals`` (case -> x floor) instead of GOALS."""
+    goals = GOALS if goals is None else goals
     floor = results["floor"]
     lines = [
         "| case | wall s | CPU s | peak RSS MB | x floor (wall) | goal | output MB "
@@ -37,7 +39,7 @@ def main_table(results: dict[str, Any]) -> str:
             lines.append(f"| {case} | ({r['error'][:120]}) | | | | | | |")
             continue
         ratio = r["wall"] / floor["wall"] if "wall" in floor else float("nan")
-        goal = GOALS.get(case.removesuffix("_baseline"))
+        goal = goals.get(case.removesuffix("_baseline"))
         verdict = "-" if goal is None else f"<= {goal:g}x: {'met' if ratio <= goal else 'NOT met'}"
         size = r.get("output_bytes")
         out_mb = f"{size / 1e6:.1f}" if size else "-"

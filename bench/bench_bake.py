@@ -89,6 +89,21 @@ def big_case(quick: bool) -> dict[str, Path]:
     return {**paths, "sculpts": paths["glb"].parent / "sculpts"}
 
 
+def character_case() -> dict[str, Path]:
+    """The production character of :mod:`bench.make_character` (issue 26): 67 joints,
+    about 16k vertices, 7 clips, 17 examples; its goal is a PSD bake within
+    CHARACTER_GOAL of the floor."""
+    from bench import make_character
+
+    paths = make_character.write_case(OUT / "character")
+    return {**paths, "sculpts": paths["glb"].parent / "sculpts"}
+
+
+#: issue 26: the character's PSD bake at most this share of the floor's wall time
+CHARACTER_GOAL = 0.3
+CHARACTER_REPEAT = 3
+
+
 # ---------------------------------------------------------------------------------------
 # measured runs
 # ---------------------------------------------------------------------------------------
@@ -292,6 +307,24 @@ def _median(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def run_character(repeat: int, timeout: float) -> dict[str, Any]:
+    """The character case (issue 26) against its floor, median of at least
+    CHARACTER_REPEAT runs, printed with its goal."""
+    from bench.bake_tables import main_table, stage_table
+
+    repeat = max(repeat, CHARACTER_REPEAT)
+    result = run_case(character_case(), ["psd"], repeat, timeout)
+    print(
+        f"\ncharacter case (67 joints, 7 clips, 17 examples; goal <= {CHARACTER_GOAL}x "
+        f"the floor, median of {repeat}):\n"
+        + main_table(result, {"psd": CHARACTER_GOAL})
+        + "\n\n"
+        + stage_table(result),
+        flush=True,
+    )
+    return result
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small sizes (a smoke run)")
@@ -299,6 +332,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-wpsd", action="store_true", help="skip the WPSD bake")
     parser.add_argument("--no-scaling", action="store_true", help="skip the scaling table")
     parser.add_argument("--big", action="store_true", help="also the 25-joint make_big_rig case")
+    parser.add_argument(
+        "--no-character", action="store_true", help="skip the 67-joint character (issue 26)"
+    )
     parser.add_argument("--profile", action="store_true", help="cProfile the PSD bake once")
     parser.add_argument("--timeout", type=float, default=1800.0, help="seconds per run")
     parser.add_argument("--json", type=Path, help="also write the raw results here")
@@ -346,6 +382,8 @@ def main(argv: list[str] | None = None) -> int:
             )
         results["scaling"] = [{"vertices": v, "examples": n, **res} for v, n, res in rows]
         print("\n" + scaling_table(rows), flush=True)
+    if not args.no_character:
+        results["character"] = run_character(args.repeat, args.timeout)
     if args.big:
         results["big"] = run_case(big_case(args.quick), methods, args.repeat, args.timeout)
         print("\nmake_big_rig case:\n" + main_table(results["big"]), flush=True)

@@ -70,6 +70,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from psdbake.errors import InputError
+from psdbake.psd.pose_batch import RotvecGroup
 from psdbake.psd.quaternions import (
     SMALL,
     angle_between,
@@ -305,6 +306,8 @@ class PoseSpace:
         self.controls: tuple[Control, ...] = controls
         self.slices: tuple[slice, ...] = tuple(self._slices())
         self.n_features: int = sum(c.dims for c in controls)
+        # the rotvec controls, computed together (pose_batch), and the others one by one
+        self._batch = RotvecGroup.of(controls, self.slices)
 
     @classmethod
     def euclidean(cls, ndim: int, name: str = "x") -> PoseSpace:
@@ -381,9 +384,10 @@ class PoseSpace:
         scalar (P,) or (P, 1).
         """
         vals = self._validate(values)
-        return np.concatenate(
-            [c.features(v) for c, v in zip(self.controls, vals, strict=True)], axis=1
-        )
+        out = np.empty((vals[0].shape[0], self.n_features))
+        for i in self._batch.features(vals, out):  # the rest, one control at a time
+            out[:, self.slices[i]] = self.controls[i].features(vals[i])
+        return out
 
     def rest_features(self) -> np.ndarray:
         """Features (D,) of the rest pose."""
@@ -408,8 +412,9 @@ class PoseSpace:
         a = self.check_features(fa)
         b = self.check_features(fb)
         out = np.empty((a.shape[0], b.shape[0], self.n_controls))
-        for i, (c, sl) in enumerate(zip(self.controls, self.slices, strict=True)):
-            out[:, :, i] = c.sq_distances(a[:, sl], b[:, sl])
+        for i in self._batch.sq_distances(a, b, out):  # the rest, one control at a time
+            sl = self.slices[i]
+            out[:, :, i] = self.controls[i].sq_distances(a[:, sl], b[:, sl])
         return out
 
     def sq_distance_matrix(self, fa: ArrayLike, fb: ArrayLike) -> np.ndarray:

@@ -66,23 +66,28 @@ def clip_frames(prep: Prepared, scale: np.ndarray) -> list[ClipFrames]:
             clip.keyframe_times(), clip.start, clip.duration, prep.spec.output.sample_rate
         )
         times = with_step_edges(clip, times)
-        weights = prep.solver.evaluate(features_at(prep, clip, times))
+        # the features of every frame are kept as they are computed (each frame's row is
+        # the same computed alone or in any batch): no second pass over the clip
+        features = features_at(prep, clip, times)
+        weights = prep.solver.evaluate(features)
         for _ in range(REFINE_DEPTH):
             mid = 0.5 * (times[:-1] + times[1:])
             mid32 = mid.astype(np.float32).astype(np.float64)
             usable = (mid32 > times[:-1]) & (mid32 < times[1:])
             if not usable.any():
                 break
-            w_mid = prep.solver.evaluate(features_at(prep, clip, mid32[usable]))
+            f_mid = features_at(prep, clip, mid32[usable])
+            w_mid = prep.solver.evaluate(f_mid)
             chord = 0.5 * (weights[:-1][usable] + weights[1:][usable])
             bad = np.abs(w_mid - chord) @ scale > limit
             if not bad.any():
                 break
             times = np.concatenate([times, mid32[usable][bad]])
             weights = np.concatenate([weights, w_mid[bad]])
+            features = np.concatenate([features, f_mid[bad]])
             order = np.argsort(times, kind="stable")
-            times, weights = times[order], weights[order]
-        out.append(ClipFrames(clip, times, features_at(prep, clip, times)))
+            times, weights, features = times[order], weights[order], features[order]
+        out.append(ClipFrames(clip, times, features))
     return out
 
 

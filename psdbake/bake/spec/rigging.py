@@ -102,10 +102,17 @@ class PoseSpaceBinding:
         """Per-control raw values at every frame of ``pose`` (see the module docstring)."""
         out: list[np.ndarray] = []
         weights = None
+        # every rotation control's q_rest^-1 q_local in one scipy call (per control, its
+        # fixed cost was most of a 67-joint rig's sampling); row for row the same bits
+        nodes = [int(c.node) for c in self.controls if c.kind == "rotation" and c.node is not None]
+        rotations = iter(
+            relative_rotations(rig.skeleton.rest_rotation[nodes], pose.rotation[:, nodes])
+            if nodes
+            else ()
+        )
         for c in self.controls:
             if c.kind == "rotation":
-                rest = rig.skeleton.rest_rotation[c.node]
-                out.append(relative_rotation(rest, pose.rotation[:, c.node]))
+                out.append(next(rotations))
             elif c.kind == "translation":
                 out.append(pose.translation[:, c.node] - rig.skeleton.rest_translation[c.node])
             else:
@@ -138,6 +145,18 @@ class PoseSpaceBinding:
             if slot is not None and mesh.joints is not None and mesh.weights is not None:
                 out[:, ci] = np.where(mesh.joints == slot, mesh.weights, 0.0).sum(axis=1)
         return out
+
+
+def relative_rotations(rest: np.ndarray, local: np.ndarray) -> list[np.ndarray]:
+    """:func:`relative_rotation` of C controls at once: rest (C, 4), local (T, C, 4); per
+    control the (T, 4) values."""
+    from scipy.spatial.transform import Rotation
+
+    t, c = local.shape[0], rest.shape[0]
+    rests = np.broadcast_to(rest, (t, c, 4)).reshape(-1, 4)
+    rel = Rotation.from_quat(rests).inv() * Rotation.from_quat(local.reshape(-1, 4))
+    q = rel.as_quat().reshape(t, c, 4)
+    return [q[:, i] for i in range(c)]
 
 
 def relative_rotation(rest: np.ndarray, local: np.ndarray) -> np.ndarray:

@@ -11,7 +11,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse.csgraph import connected_components
 
 from psdbake.psd.falloff import own_radii
 
@@ -56,6 +55,8 @@ class Structure:
 
 def merge_structure(d2_support: np.ndarray, tol2: float, rest_index: int | None) -> Structure:
     adjacency = d2_support <= tol2
+    from scipy.sparse.csgraph import connected_components  # here: a PSD bake needs none
+
     _, labels = connected_components(adjacency, directed=False)
     # representatives: the first example of each group, groups numbered by first example
     _, reps, labels = np.unique(labels, return_index=True, return_inverse=True)
