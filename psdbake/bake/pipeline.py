@@ -37,6 +37,7 @@ from psdbake.bake.examples import pose_checks
 from psdbake.bake.examples.correctives import (
     NOISE_FLOOR,
     Example,
+    auto_tolerance,
     release_correctives,
     resolve_examples,
     stacked_correctives,
@@ -112,6 +113,8 @@ def prepare(doc: Document, spec: Spec, timer: Timer | None = None) -> Prepared:
         notes += [n for e in examples for n in e.notes]
         pose_checks.check_pose_space(spec, binding, rig, examples)
         notes += pose_checks.pose_warnings(rig, spec, examples, tolerance, moves)
+        if spec.output.tolerance == "auto":  # the bake's: scaled to what the sculpts correct
+            tolerance = auto_tolerance(tolerance, examples)
     with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
     return Prepared(

@@ -18,7 +18,7 @@ from psdbake.bake.encode.encoding import Encoding
 from psdbake.bake.examples.correctives import on_support, residual
 from psdbake.bake.examples.pose_checks import spec_line
 from psdbake.bake.sculpts.formats import release_pages
-from psdbake.bake.spec.model import AUTO_TOLERANCE, Spec
+from psdbake.bake.spec.model import Spec
 from psdbake.bake.state import ClipFrames, Prepared
 from psdbake.bake.threads import worker_count
 from psdbake.bake.write.report import BakeReport, ClipReport, ExampleReport
@@ -168,8 +168,7 @@ def collect_warnings(prep: Prepared, report: BakeReport) -> None:
         report.warnings.append(
             f"the baked result is {report.max_bake_error:.3g} from exact "
             f"{report.method.upper()} (clip {worst.name!r}, RMS {worst.rms_error:.3g}), over "
-            f"{AUTO_TOLERANCE:.0e}".replace("e-0", "e-")
-            + f" of the bounding-box diagonal ({prep.tolerance:.3g}) with "
+            f"the tolerance ({prep.tolerance:.3g}, auto) with "
             f"{report.targets_added} targets (output.max_targets "
             f"{prep.spec.output.max_targets}; no encoding with as many targets does better "
             f"than {report.encoding_bound:.3g}): raise output.max_targets"

@@ -41,6 +41,9 @@ from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
 from psdbake.rig.skinning import lbs
 
 NOISE_FLOOR = 1e-2
+#: ``tolerance: auto`` is at most this share of the smallest example's largest corrective
+#: (so every sculpt is kept, however small: docs/defaults.md, "Tolerance")
+SCULPT_SHARE = 0.1
 
 
 @dataclass(frozen=True)
@@ -268,3 +271,22 @@ def _sculpt_error(spec: Spec, i: int) -> checks.Fail:
         return spec.error(f"examples[{i}].sculpt", message)
 
     return fail
+
+
+def auto_tolerance(mesh_tolerance: float, examples: list[Example]) -> float:
+    """``tolerance: auto``: min(``mesh_tolerance`` (1e-4 of the diagonal), SCULPT_SHARE x
+    min_k max_i |d_ik|) over the examples k with a corrective (d_ik: bind space, model
+    units), never below the noise floor NOISE_FLOOR x ``mesh_tolerance`` (1e-6 of the
+    diagonal, the sculpt files' own precision). On the sample rigs and fixtures the
+    smallest example corrects at least 4.6e-3 of the diagonal, so the rule is the mesh's;
+    a character whose sculpts correct 7e-5 of it gets a tolerance 14x smaller."""
+    sizes = [
+        float(np.einsum("ij,ij->i", e.corrective, e.corrective).max(initial=0.0))
+        for e in examples
+        if e.corrective is not None and e.corrective.size
+    ]
+    smallest = min((x for x in sizes if x > 0.0), default=None)
+    if smallest is None:
+        return mesh_tolerance
+    share = SCULPT_SHARE * float(np.sqrt(smallest))
+    return max(NOISE_FLOOR * mesh_tolerance, min(mesh_tolerance, share))

@@ -82,7 +82,8 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "animations": "Clips that get driver curves: all, or a list of names or indices.",
         "sample_rate": "Driver-curve samples per second, plus every keyframe.",
         "tolerance": "Max vertex error of the bake in model units; auto = 1e-4 x the "
-        "bind-pose bounding-box diagonal.",
+        "bind-pose bounding-box diagonal, or 0.1 x the smallest sculpt's largest corrective "
+        "when that is smaller.",
         "target_prefix": "Prefix of the morph target names psdbake adds.",
         "sparse": "Sparse accessors for the targets: auto (where smaller), always, never.",
         "max_targets": "wpsd: most basis targets allowed.",
