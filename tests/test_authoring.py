@@ -668,16 +668,16 @@ def test_clip_pose_snippet_pastes_into_a_spec(elbow: Path) -> None:
 @pytest.mark.parametrize(
     ("solver", "cause"),
     [
-        ("{method: wpsd, kernel: gaussian}", "normalize: bounded gives up exactness"),
+        ("{method: wpsd, kernel: gaussian, normalize: bounded}", "normalize: bounded gives up"),
         ("{method: wpsd}", "no skin weight on the controls it moves"),
     ],
 )
 def test_lost_corrective_message_names_the_normalization_when_it_is_bounded(
     solver: str, cause: str
 ) -> None:
-    """With normalize: bounded (the default for a non-compact WPSD kernel) the loss comes
-    from the normalization, measured on the 100k Gaussian chain: the message says so and
-    names the fix; otherwise it names missing skin weight."""
+    """With normalize: bounded (given; no default since issue 26) the loss comes from the
+    normalization, measured on the 100k Gaussian chain: the message says so and names the
+    fix; otherwise it names missing skin weight."""
     from psdbake.bake import verify
     from psdbake.bake.spec.loader import parse_spec
     from psdbake.bake.write.report import BakeReport, ExampleReport

@@ -60,7 +60,7 @@ examples:
 output: {animations: all, sample_rate: 30, tolerance: auto}
 """
     spec = parse_spec(text)
-    assert spec.solver.normalize_mode() == "bounded"  # wpsd default for a non-compact kernel
+    assert spec.solver.normalize_mode() == "above_one"  # wpsd default for every kernel
     assert spec.solver.bound_mode() is True  # wpsd default: the posed bound
     assert [c.kind for c in spec.controls] == ["rotation", "rotation", "scalar"]
     assert spec.controls[0].twist_axis == "y"

@@ -33,8 +33,8 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "polynomial": "Polynomial tail degree; null = the kernel's minimum (0 or 1).",
         "normalize": "none | always | above_one (weights scaled to sum to at most one) | "
         "bounded (absolute weights sum to at most 1.048: no vertex moves further than its "
-        "largest example corrective); null = none for psd; for wpsd above_one with "
-        "wendland, bounded with other kernels.",
+        "largest example corrective, but not exact at every example); null = none for psd, "
+        "above_one for wpsd.",
         "falloff": "auto | none | a fade width in pose-space units: correctives fade "
         "smoothly to zero away from the region the examples cover (exactly 1 at and "
         "between them; per vertex for wpsd).",

@@ -18,7 +18,7 @@ Example (every field, with its default where it has one)::
       regularization: 1.0e-8      # ridge lambda added to the kernel matrix diagonal
       polynomial: null            # null = the kernel's minimum degree; or 0 / 1
       normalize: null             # none | always | above_one | bounded; null = none (psd),
-                                  # wpsd: above_one (wendland), bounded (other kernels)
+                                  # wpsd: above_one (every kernel)
       falloff: auto               # auto | none | fade width (pose-space units); psd.falloff
       bound: null                 # null = true for wpsd: no vertex moves further (posed)
                                   # than its largest example corrective; psd.bound
@@ -125,18 +125,14 @@ class SolverSpec(_Model):
         return value
 
     def normalize_mode(self) -> Normalize:
-        """The normalization in effect: the explicit one, else none (psd); for wpsd
-        above_one with a compactly supported kernel (see
-        :data:`psdbake.psd.wpsd.DEFAULT_NORMALIZE`) and bounded with any other, which
-        keeps every vertex within its largest example corrective (docs/defaults.md: a
-        Gaussian WPSD moved 936 vertices of the chain rig beyond it with above_one)."""
-        from psdbake.psd.kernels import kernel_info
-
+        """The normalization in effect: the explicit one, else none (psd) and above_one
+        (wpsd, every kernel). ``bounded`` is no default since issue 26: it gives up
+        exactness at the examples (Gaussian WPSD held-out 0.82x LBS on Fox against 0.062x
+        with above_one); the posed bound (``solver.bound``, on for wpsd) keeps every vertex
+        within its largest example corrective instead (docs/defaults.md)."""
         if self.normalize is not None:
             return self.normalize
-        if self.method == "psd":
-            return "none"
-        return "above_one" if kernel_info(self.kernel).compact else "bounded"
+        return "none" if self.method == "psd" else "above_one"
 
     @model_validator(mode="after")
     def _bound_needs_wpsd(self) -> SolverSpec:
