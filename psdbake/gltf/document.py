@@ -9,7 +9,9 @@ What save() rewrites, and nothing else:
 
 * **Buffers.** All buffers are merged into one (``packing.pack``: each source buffer starts
   at a multiple of 8 bytes; ``bufferView.buffer``/``byteOffset`` rewritten). It is the GLB
-  BIN chunk, or ``<stem>.bin`` beside a ``.gltf``. Buffer 0's other fields (name, extras,
+  BIN chunk, or ``<stem>.<hash>.bin`` beside a ``.gltf`` (:func:`bin_name`: named by its
+  content, so the previous .gltf keeps its own .bin until the new .gltf replaces it; the
+  previous content-named .bin is removed after that). Buffer 0's other fields (name, extras,
   extensions) are kept; the other buffer objects disappear. When ``Document.repack`` is set
   (by ``accessors.remove_accessors``) only bytes that bufferViews still use are written.
 * **Image URIs.** A relative image URI is rewritten relative to the output's folder so it
@@ -18,7 +20,8 @@ What save() rewrites, and nothing else:
 
 JSON is written compactly (no spaces), UTF-8 without escaping (``ensure_ascii=False``), keys
 in their loaded order: the same document always gives the same bytes. Writes are atomic: a
-temporary file in the target folder is renamed over the target (for .gltf the .bin first).
+temporary file in the target folder is renamed over the target (for .gltf the .bin first),
+as one :class:`~psdbake.files.Transaction` with the caller's other outputs.
 The binary data is streamed: the file is written piece by piece from views of the buffers
 (``packing.pack_parts``, ``container.glb_parts``), never joined into one copy in memory.
 """
@@ -36,11 +39,12 @@ from urllib.parse import quote
 import numpy as np
 
 from psdbake.errors import GltfError
-from psdbake.files import atomic_write
+from psdbake.files import Transaction
 from psdbake.gltf import uris
 from psdbake.gltf.container import MAGIC, glb_parts, parse_glb
 from psdbake.gltf.extensions import MESHOPT, check_required
 from psdbake.gltf.packing import pack_parts
+from psdbake.reading import Budget, check_inside, read_regular
 
 _VERSION = re.compile(r"2\.\d+")
 
@@ -64,19 +68,17 @@ class Document:
     resources: list[Path] = field(default_factory=list)
     repack: bool = False
     decoded: list[str] = field(default_factory=list)
+    #: what decoding this document may still allocate (:class:`psdbake.reading.Budget`);
+    #: a document built in memory is psdbake's own: no limit
+    budget: Budget = field(default_factory=Budget.unlimited, repr=False, compare=False)
 
 
 # ---------------------------------------------------------------------------------- load
 
 
-def _read(path: Path, what: str, doc_path: Path) -> bytes:
-    try:
-        return path.read_bytes()
-    except FileNotFoundError:
-        raise GltfError(f"{what}: missing file {str(path)!r}", path=doc_path) from None
-    except OSError as exc:
-        reason = exc.strerror or exc
-        raise GltfError(f"{what}: cannot read {str(path)!r} ({reason})", path=doc_path) from None
+def _read(path: Path, what: str, doc_path: Path, budget: Budget, size: int | None = None) -> bytes:
+    """A regular file's bytes, at most ``size`` (:func:`psdbake.reading.read_regular`)."""
+    return read_regular(path, what, size=size, error=GltfError, path=doc_path, budget=budget)
 
 
 def _parse_json(raw: bytes, path: Path, what: str) -> dict:
@@ -121,15 +123,17 @@ def is_meshopt_fallback(buffer: object) -> bool:
 
 
 def _buffer_bytes(
-    i: int, buf: object, bin_chunk: bytes | None, path: Path, resources: list[Path]
+    i: int, buf: object, bin_chunk: bytes | None, path: Path, resources: list[Path], budget: Budget
 ) -> bytearray:
-    """Resolve buffer ``i``: GLB BIN chunk, data: URI or a file relative to ``path``."""
-    if not isinstance(buf, dict) or not isinstance(buf.get("byteLength"), int):
-        raise GltfError(f"buffer {i} has no integer byteLength", path=path)
-    length = buf["byteLength"]
+    """Resolve buffer ``i``: GLB BIN chunk, data: URI or a file relative to ``path``, read
+    inside the reading policy (:mod:`psdbake.reading`) and no further than byteLength."""
+    length = buf.get("byteLength") if isinstance(buf, dict) else None
+    if isinstance(length, bool) or not isinstance(length, int) or length < 0:
+        raise GltfError(f"buffer {i} has no non-negative integer byteLength", path=path)
+    assert isinstance(buf, dict)
     uri = buf.get("uri")
     if uri is None and is_meshopt_fallback(buf):
-        return bytearray(length)  # no bytes in the file: compression.decode fills it
+        return bytearray()  # no bytes in the file: compression.decode sizes and fills it
     if uri is None:
         if i != 0 or bin_chunk is None:
             where = "and the GLB has no BIN chunk" if i == 0 else "(only buffer 0 may use GLB BIN)"
@@ -144,8 +148,12 @@ def _buffer_bytes(
             raise GltfError(f"buffer {i}: {exc}", path=path) from None
         source = "its data: URI"
     elif uris.is_relative_reference(uri):
-        file = uris.resolve(uri, path.parent)
-        data = _read(file, f"buffer {i}", path)
+        try:
+            file = uris.resolve(uri, path.parent)
+        except ValueError as exc:
+            raise GltfError(f"buffer {i}: {exc}; only relative paths are read", path=path) from None
+        check_inside(file, path.parent, f"buffer {i} uri", error=GltfError, path=path)
+        data = _read(file, f"buffer {i}", path, budget, size=length)
         resources.append(file)
         source = repr(str(file))
     else:
@@ -172,7 +180,8 @@ def load(path: str | PathLike[str]) -> Document:
     error (they are not recorded in ``resources``).
     """
     path = Path(path)
-    data = _read(path, "glTF", path)
+    budget = Budget.from_policy(path, GltfError)
+    data = _read(path, "glTF", path, budget)
     if data[:4] == MAGIC or path.suffix.lower() == ".glb":
         json_raw, bin_chunk = parse_glb(data, path)
         # Some exporters pad the JSON chunk with NULs instead of spaces: tolerate it on read.
@@ -188,16 +197,29 @@ def load(path: str | PathLike[str]) -> Document:
     buffers_json = gltf.get("buffers", [])
     if not isinstance(buffers_json, list):
         raise GltfError("buffers is not a list", path=path)
-    buffers = [_buffer_bytes(i, b, bin_chunk, path, resources) for i, b in enumerate(buffers_json)]
+    buffers = [
+        _buffer_bytes(i, b, bin_chunk, path, resources, budget) for i, b in enumerate(buffers_json)
+    ]
+    resources += _image_files(gltf, path)
+    doc = Document(json=gltf, buffers=buffers, path=path, resources=resources, budget=budget)
+    doc.decoded = compression.decode(doc)
+    return doc
+
+
+def _image_files(gltf: dict, path: Path) -> list[Path]:
+    """The image files a glTF names that exist, for depfiles: images are never opened (only
+    stat'ed), so the reading policy's folder rule does not apply to them."""
+    found = []
     for image in gltf.get("images", []) if isinstance(gltf.get("images"), list) else []:
         uri = image.get("uri") if isinstance(image, dict) else None
         if isinstance(uri, str) and uris.is_relative_reference(uri):
-            file = uris.resolve(uri, path.parent)
+            try:
+                file = uris.resolve(uri, path.parent)
+            except ValueError:  # an encoded absolute path: not a relative reference
+                continue
             if file.is_file():
-                resources.append(file)
-    doc = Document(json=gltf, buffers=buffers, path=path, resources=resources)
-    doc.decoded = compression.decode(doc)
-    return doc
+                found.append(file)
+    return found
 
 
 # ---------------------------------------------------------------------------------- save
@@ -271,12 +293,6 @@ def _output_json(
     return out, parts
 
 
-def _atomic_write(path: Path, data: bytes | list[bytes | memoryview]) -> None:
-    """Write ``data`` (bytes, or pieces written one after another: nothing is joined in
-    memory) atomically with the user's umask (:func:`psdbake.files.atomic_write`)."""
-    atomic_write(path, data, error=GltfError)
-
-
 def to_glb_bytes(doc: Document) -> bytes:
     """The document as GLB bytes (image URIs stay relative to ``doc.path``'s folder)."""
     out_dir = doc.path.parent if doc.path is not None else None
@@ -284,34 +300,80 @@ def to_glb_bytes(doc: Document) -> bytes:
     return b"".join(glb_parts(_dump_json(gltf, doc.path), blob if gltf.get("buffers") else None))
 
 
-def _write_glb(doc: Document, path: Path) -> None:
+def _write_glb(doc: Document, path: Path, tx: Transaction) -> None:
     gltf, blob = _output_json(doc, path.parent, bin_uri=None)
-    _atomic_write(
-        path, glb_parts(_dump_json(gltf, doc.path), blob if gltf.get("buffers") else None)
-    )
+    tx.stage(path, glb_parts(_dump_json(gltf, doc.path), blob if gltf.get("buffers") else None))
 
 
-def _write_gltf(doc: Document, path: Path) -> None:
-    bin_path = path.with_suffix(".bin")
-    gltf, blob = _output_json(doc, path.parent, bin_uri=quote(bin_path.name))
-    text = _dump_json(gltf, doc.path)
-    if gltf.get("buffers"):
-        _atomic_write(bin_path, blob)  # first, so the .gltf never names a stale .bin
-    _atomic_write(path, text)
+def bin_name(gltf_path: Path, digest: str) -> str:
+    """The .bin of a .gltf output, named by its content: ``<stem>.<16 hex of sha256>.bin``.
+    A new .bin never replaces the one the previous .gltf names, so a reader (or a process
+    killed between the two renames) never sees a .gltf with a .bin it does not describe."""
+    return f"{gltf_path.stem}.{digest[:16]}.bin"
 
 
-WRITERS: dict[str, Callable[[Document, Path], None]] = {".glb": _write_glb, ".gltf": _write_gltf}
+def _old_bin(path: Path) -> Path | None:
+    """The content-named .bin (:func:`bin_name`) the .gltf now at ``path`` names, if any."""
+    try:
+        if not path.is_file() or path.stat().st_size > 64 * 2**20:
+            return None
+        uri = json.loads(path.read_bytes()).get("buffers", [{}])[0].get("uri")
+    except (OSError, ValueError, AttributeError, IndexError, TypeError):
+        return None
+    if not isinstance(uri, str) or not _BIN_NAME.fullmatch(uri):
+        return None
+    old = path.parent / uri
+    return old if old.name.startswith(path.stem + ".") else None
 
 
-def save(doc: Document, path: str | PathLike[str]) -> None:
+def _remove_unnamed(old: Path, gltf: Path) -> None:
+    """Remove the previous .bin, unless the .gltf now in place names it (a concurrent bake
+    of the same output may have put back a .gltf that does)."""
+    current = _old_bin(gltf)
+    if current is None or current.name != old.name:
+        old.unlink(missing_ok=True)
+
+
+_BIN_NAME = re.compile(r"[^/\\%]+\.[0-9a-f]{16}\.bin")
+
+
+def _write_gltf(doc: Document, path: Path, tx: Transaction) -> None:
+    gltf, blob = _output_json(doc, path.parent, bin_uri="")
+    if gltf.get("buffers"):  # the .bin first, under its content's name, then the .gltf
+        bin_path = tx.stage_named(
+            path.parent, blob, lambda digest: bin_name(path, digest), error=GltfError
+        )
+        gltf["buffers"][0]["uri"] = quote(bin_path.name)
+        old = _old_bin(path)
+        if old is not None and old.name != bin_path.name:
+            tx.after_commit.append(lambda: _remove_unnamed(old, path))
+    tx.stage(path, _dump_json(gltf, doc.path), error=GltfError)
+
+
+WRITERS: dict[str, Callable[[Document, Path, Transaction], None]] = {
+    ".glb": _write_glb,
+    ".gltf": _write_gltf,
+}
+
+
+def save(
+    doc: Document, path: str | PathLike[str], *, transaction: Transaction | None = None
+) -> None:
     """Write ``doc`` to ``path``, format chosen by extension (:data:`WRITERS`).
 
-    See the module docstring for what is rewritten. ``doc`` is not modified. Raises
-    :class:`GltfError` for an unknown extension or a failed write.
+    See the module docstring for what is rewritten. ``doc`` is not modified. The files are
+    staged in ``transaction`` (committed by its owner with the bake's other outputs), or in
+    one of their own, committed here. Raises :class:`GltfError` for an unknown extension or
+    a failed write.
     """
     path = Path(path)
     writer = WRITERS.get(path.suffix.lower())
     if writer is None:
         known = ", ".join(WRITERS)
         raise GltfError(f"cannot write {path.suffix or 'no extension'!r}: use {known}", path=path)
-    writer(doc, path)
+    if transaction is not None:
+        writer(doc, path, transaction)
+        return
+    with Transaction(GltfError) as tx:
+        writer(doc, path, tx)
+        tx.commit()
