@@ -28,12 +28,14 @@ import numpy as np
 
 from psdbake.bake.encode.encoding import Encoding
 from psdbake.bake.state import Prepared
+from psdbake.bake.targets.fallback import WARN_DEG, FallbackMeter
 from psdbake.bake.targets.normals import (
     NormalScheme,
     SharedRegion,
     normal_deltas,
     shared_region,
     tangent_deltas,
+    vertex_normals,
     weld_groups,
 )
 from psdbake.bake.targets.scheme import detect_normal_scheme
@@ -128,13 +130,34 @@ def write_targets(
 
         with ThreadPoolExecutor(max_workers=workers) as pool:
             # map yields in target order: the accessor order does not depend on threads
-            return write.append_targets(prep.doc, mesh.index, pool.map(one, range(len(names))))
-    return write.append_targets(prep.doc, mesh.index, map(one, range(len(names))))
+            first = write.append_targets(prep.doc, mesh.index, pool.map(one, range(len(names))))
+    else:
+        first = write.append_targets(prep.doc, mesh.index, map(one, range(len(names))))
+    _fallback_warning(prep, scheme, build.meter, names)
+    return first
+
+
+def _fallback_warning(
+    prep: Prepared, scheme: NormalScheme | None, meter: FallbackMeter | None, names: list[str]
+) -> None:
+    """Where the mesh's normals match no recipe: a warning only when the NORMAL deltas
+    are measurably off (:data:`fallback.WARN_DEG`), saying by how much and what to do."""
+    if scheme is None or meter is None or meter.worst[0] <= WARN_DEG:
+        return
+    angle, target = meter.worst
+    prep.warnings.append(
+        f"the mesh's normals match no standard recipe (closest: {scheme.weighting}"
+        f"{', welded' if scheme.weld else ''}, max {scheme.max_angle_deg:.2g} deg off): the "
+        f"NORMAL deltas of target {names[target]!r} leave its normals up to {angle:.2g} deg "
+        "from the authored normals turned with the surface; export the mesh with normals "
+        "its DCC recomputes (smooth shading, no custom split normals) for exact NORMAL "
+        "deltas, or keep these where the shading looks right"
+    )
 
 
 def _normal_scheme(prep: Prepared, pending: PendingScheme | None) -> NormalScheme | None:
-    """The recipe that reproduces the mesh's normals (warned when none does), or None
-    when the mesh has no normals (no NORMAL deltas then)."""
+    """The recipe that reproduces the mesh's normals (else the closest), or None when the
+    mesh has no normals (no NORMAL deltas then)."""
     mesh = prep.rig.mesh
     if mesh.normals is None or not mesh.triangles.size:
         return None
@@ -142,13 +165,7 @@ def _normal_scheme(prep: Prepared, pending: PendingScheme | None) -> NormalSchem
         scheme = pending.result()
     else:
         scheme = detect_normal_scheme(mesh.positions, mesh.triangles, mesh.normals)
-    if not scheme.reproduces:
-        prep.warnings.append(
-            f"the mesh's normals match no standard recipe (closest: {scheme.weighting}"
-            f"{', welded' if scheme.weld else ''}, max {scheme.max_angle_deg:.2g} deg off);"
-            " normal deltas carry the shape change onto them"
-        )
-    return scheme
+    return scheme  # not reproduced: measured per target, warned after them (fallback.py)
 
 
 class _TargetBuilder:
@@ -165,8 +182,18 @@ class _TargetBuilder:
         self.normal_dtype = np.float64 if mesh.tangents is not None else np.float32
         self.shared = False
         self.region: SharedRegion | None = None
+        self.meter: FallbackMeter | None = None
         if scheme is None:
             return
+        if not scheme.reproduces and mesh.normals is not None:  # the fallback, measured
+            recipe = vertex_normals(
+                mesh.positions,
+                mesh.triangles,
+                weighting=scheme.weighting,
+                weld=scheme.weld,
+                groups=self.groups,
+            )
+            self.meter = FallbackMeter(mesh.normals, recipe)
         moved = (
             np.stack([_moved(t) for t in enc.targets])  # (M, S)
             if len(enc.targets)
@@ -208,6 +235,8 @@ class _TargetBuilder:
         else:
             dn = normal_deltas(mesh.positions, mesh.triangles, position, scheme, groups=self.groups)
         attrs["NORMAL"] = dn
+        if self.meter is not None:
+            self.meter.add(m, dn)
         if mesh.tangents is not None and mesh.normals is not None:
             attrs["TANGENT"] = tangent_deltas(mesh.normals, mesh.tangents, dn)
         return attrs
