@@ -200,7 +200,7 @@ def test_auto_within_a_small_budget_bakes_and_warns(chain: dict) -> None:
     assert report.targets_added == 4
     assert report.max_bake_error > report.tolerance
     assert report.encoding_bound <= report.encoding_error
-    assert [w for w in report.warnings if "over 1e-4 of the bounding-box diagonal" in w]
+    assert [w for w in report.warnings if f"over the tolerance ({report.tolerance:.3g}, auto)" in w]
     data = json.loads(json.dumps(report.to_json()))
     assert data["totals"]["max_bake_error"] == max(c["max_error"] for c in data["clips"])
 
