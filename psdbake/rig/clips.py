@@ -260,32 +260,36 @@ def sample_channel(channel: Channel, times: np.ndarray | float) -> np.ndarray:
     return out
 
 
-def _slerp_channels(channels: Sequence[Channel], times: np.ndarray) -> dict[int, np.ndarray]:
-    """The LINEAR rotation channels (by position in ``channels``) sampled at ``times`` in
-    one slerp over all of them (per channel: a production clip keys every joint, and
-    scipy's per-call cost was most of the sample stage). Row for row the same arithmetic
-    as :func:`sample_channel`, so the same bits."""
-    picked = [
-        i
-        for i, ch in enumerate(channels)
-        if ch.path == "rotation" and ch.interpolation == "LINEAR" and ch.input.size > 1
-    ]
-    if not picked:
-        return {}
-    q0, q1, s = [], [], []
+def _linear_channels(channels: Sequence[Channel], times: np.ndarray) -> dict[int, np.ndarray]:
+    """The LINEAR rotation, translation and scale channels (by position in ``channels``)
+    sampled at ``times``: every rotation in one slerp, every 3-vector in one lerp (per
+    channel, a production clip keying every joint paid numpy's and scipy's per-call cost
+    hundreds of times: most of the sample stage). Row for row the arithmetic of
+    :func:`sample_channel`, so the same bits."""
+    groups: dict[str, list[int]] = {"rotation": [], "vector": []}
+    for i, ch in enumerate(channels):
+        if ch.interpolation == "LINEAR" and ch.input.size > 1 and ch.path in PATH_WIDTHS:
+            groups["rotation" if ch.path == "rotation" else "vector"].append(i)
     segments: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-    for i in picked:
-        keys = channels[i].input  # channels often share one input accessor: found once
-        key = keys.tobytes()
-        if key not in segments:
-            segments[key] = _segments(keys, times)
-        k, frac, _ = segments[key]
-        vals = channels[i].values()
-        q0.append(vals[k])
-        q1.append(vals[k + 1])
-        s.append(frac)
-    out = _slerp(np.concatenate(q0), np.concatenate(q1), np.concatenate(s))
-    return {i: out[n * times.size : (n + 1) * times.size] for n, i in enumerate(picked)}
+    out: dict[int, np.ndarray] = {}
+    for kind, picked in groups.items():
+        if not picked:
+            continue
+        v0, v1, s = [], [], []
+        for i in picked:
+            keys = channels[i].input  # channels often share one input accessor: found once
+            key = keys.tobytes()
+            if key not in segments:
+                segments[key] = _segments(keys, times)
+            k, frac, _ = segments[key]
+            vals = channels[i].values()
+            v0.append(vals[k])
+            v1.append(vals[k + 1])
+            s.append(frac)
+        a, b, f = np.concatenate(v0), np.concatenate(v1), np.concatenate(s)
+        value = _slerp(a, b, f) if kind == "rotation" else a * (1 - f)[:, None] + b * f[:, None]
+        out.update({i: value[n * times.size : (n + 1) * times.size] for n, i in enumerate(picked)})
+    return out
 
 
 def sample_clip(skeleton: Skeleton, clip: Clip, times: np.ndarray | float) -> NodePose:
@@ -300,9 +304,9 @@ def sample_clip(skeleton: Skeleton, clip: Clip, times: np.ndarray | float) -> No
     trs = {"translation": pose.translation, "rotation": pose.rotation, "scale": pose.scale}
     weights = dict(pose.weights)
     mask = pose.use_rest_matrix
-    slerped = _slerp_channels(clip.channels, times)
+    batched = _linear_channels(clip.channels, times)
     for i, ch in enumerate(clip.channels):
-        value = slerped[i] if i in slerped else sample_channel(ch, times)
+        value = batched[i] if i in batched else sample_channel(ch, times)
         if ch.path == "weights":
             weights[ch.node] = value
         else:
