@@ -457,7 +457,7 @@ def test_lost_wpsd_corrective_fails_with_a_report(elbow: Path) -> None:
     assert data["ok"] is False and "WPSD loses its corrective" in data["error"]
     assert json.loads(result.stdout)["error"] == data["error"]
     spec = _lost_wpsd(elbow, "warn")
-    result = run("bake", elbow / "elbow.glb", spec, "-o", out, "--quiet")
+    result = run("bake", elbow / "elbow.glb", spec, "-o", out)
     assert result.returncode == 0, result.stderr
     assert any("WPSD loses its corrective" in w for w in warnings_of(result)) and out.exists()
 
@@ -473,7 +473,7 @@ def test_corrective_no_clip_drives_is_warned(elbow: Path) -> None:
             )
         },
     )
-    result = run("bake", elbow / "elbow.glb", spec, "-o", elbow / "o.glb", "--quiet")
+    result = run("bake", elbow / "elbow.glb", spec, "-o", elbow / "o.glb")
     assert result.returncode == 0, result.stderr
     dead = [w for w in warnings_of(result) if "no clip drives its corrective" in w]
     assert len(dead) == 1 and "'twist_90'" in dead[0]
@@ -668,16 +668,16 @@ def test_clip_pose_snippet_pastes_into_a_spec(elbow: Path) -> None:
 @pytest.mark.parametrize(
     ("solver", "cause"),
     [
-        ("{method: wpsd, kernel: gaussian}", "normalize: bounded gives up exactness"),
+        ("{method: wpsd, kernel: gaussian, normalize: bounded}", "normalize: bounded gives up"),
         ("{method: wpsd}", "no skin weight on the controls it moves"),
     ],
 )
 def test_lost_corrective_message_names_the_normalization_when_it_is_bounded(
     solver: str, cause: str
 ) -> None:
-    """With normalize: bounded (the default for a non-compact WPSD kernel) the loss comes
-    from the normalization, measured on the 100k Gaussian chain: the message says so and
-    names the fix; otherwise it names missing skin weight."""
+    """With normalize: bounded (given; no default since issue 26) the loss comes from the
+    normalization, measured on the 100k Gaussian chain: the message says so and names the
+    fix; otherwise it names missing skin weight."""
     from psdbake.bake import verify
     from psdbake.bake.spec.loader import parse_spec
     from psdbake.bake.write.report import BakeReport, ExampleReport

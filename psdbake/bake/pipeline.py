@@ -20,7 +20,6 @@ best encoding within the budget and warns.
 from __future__ import annotations
 
 import os
-import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import partial
@@ -39,6 +38,7 @@ from psdbake.bake.examples import pose_checks
 from psdbake.bake.examples.correctives import (
     NOISE_FLOOR,
     Example,
+    auto_tolerance,
     release_correctives,
     resolve_examples,
     stacked_correctives,
@@ -66,7 +66,7 @@ from psdbake.errors import GltfError, InputError, SolveError, SpecError
 from psdbake.files import Transaction
 from psdbake.gltf.compression import decompressed_note, save_compressed
 from psdbake.gltf.document import Document, load
-from psdbake.psd.solve import IllConditionedWarning, PSDSolver
+from psdbake.psd.solve import PSDSolver
 from psdbake.psd.solve import build as build_psd
 from psdbake.psd.solve import solve as solve_psd
 from psdbake.rig.clips import Clip
@@ -116,6 +116,8 @@ def prepare(doc: Document, spec: Spec, timer: Timer | None = None) -> Prepared:
         notes += [n for e in examples for n in e.notes]
         pose_checks.check_pose_space(spec, binding, rig, examples)
         notes += pose_checks.pose_warnings(rig, spec, examples, tolerance, moves)
+        if spec.output.tolerance == "auto":  # the bake's: scaled to what the sculpts correct
+            tolerance = auto_tolerance(tolerance, examples)
     with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
     return Prepared(
@@ -140,23 +142,22 @@ def _solve_psd(
     """The cardinal PSD system over the examples (also the WPSD drivers' live fallback)."""
     s = spec.solver
     features = np.concatenate([binding.features(rig, e.pose) for e in examples])
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", IllConditionedWarning)
-        system = build_psd(
-            features,
-            [e.name for e in examples],
-            space=binding.space,
-            kernel=s.kernel,
-            sigma=None if s.sigma == "auto" else float(s.sigma),
-            degree=s.polynomial,
-            ridge=s.regularization,
-            include_rest=s.rest_example,
-            clamp=s.clamp,
-            normalize=s.normalize_mode() if s.method == "psd" else "none",
-            falloff=s.falloff,
-        )
-        solver = solve_psd(system)
-    notes += [str(w.message) for w in caught]
+    system = build_psd(
+        features,
+        [e.name for e in examples],
+        space=binding.space,
+        kernel=s.kernel,
+        sigma=None if s.sigma == "auto" else float(s.sigma),
+        degree=s.polynomial,
+        ridge=s.regularization,
+        include_rest=s.rest_example,
+        clamp=s.clamp,
+        normalize=s.normalize_mode() if s.method == "psd" else "none",
+        falloff=s.falloff,
+    )
+    solver = solve_psd(system, warn=False)  # its warning is reported, not printed
+    if solver.condition_note is not None:
+        notes.append(solver.condition_note)
     return solver
 
 
@@ -373,6 +374,8 @@ def _kernel_used(report: BakeReport, enc: Encoding) -> None:
     if enc.sigma_range is not None and enc.condition_range is not None:
         report.sigma, report.condition = enc.sigma_range[1], enc.condition_range[1]
         report.sigma_range, report.condition_range = enc.sigma_range, enc.condition_range
+    if enc.condition_note is not None:
+        report.warnings.append(enc.condition_note)
 
 
 # --------------------------------------------------------------------------- files
