@@ -129,11 +129,20 @@ def _normalizer(g: Graph, mode: str, total: Value, abs_total: Value | None) -> V
     return g.select(ok, g.div(1.0, total), 1.0)
 
 
+def _radius_modes(falloff: dict) -> list:
+    """Per example its radius, or "all" / "none" (format 1 mixes them in ``radii``;
+    format 2 has numbers there and the modes in ``radius_modes``)."""
+    modes = falloff.get("radius_modes")
+    if modes is None:
+        return list(falloff["radii"])
+    return [r if m == "radius" else m for r, m in zip(falloff["radii"], modes, strict=True)]
+
+
 def _coverage(g: Graph, falloff: dict, r: list[Value], n: int) -> Value:
     """psdbake.psd.falloff.coverage: 1 - prod_k smoothstep-down((r_k - h_k) / w_k), times
     the rest-share fade."""
     slope, offset = np.zeros(4 * len(r)), np.ones(4 * len(r))  # padding: g = 1 (neutral)
-    radii = falloff["radii"]
+    radii = _radius_modes(falloff)
     for k in range(n):
         h = radii[k]
         if h == "all":
@@ -216,11 +225,15 @@ def _weights(g: Graph, d: dict, phi: list[Out], r: list[Out], chain: list[int]) 
     if d.get("falloff") is not None:
         cov = _coverage(g, d["falloff"], list(r), n)
         factor = cov if isinstance(factor, float) else g.mul(factor, cov)
-    if isinstance(factor, float):
-        return _stage(g, "float4", raw, chain)
-    (scale,) = _stage(g, "float", [factor], chain)
-    wide = g.broadcast4(scale)
-    return _stage(g, "float4", [g.mul(x, wide) for x in raw], chain)
+    if not isinstance(factor, float):
+        (scale,) = _stage(g, "float", [factor], chain)
+        wide = g.broadcast4(scale)
+        raw = [g.mul(x, wide) for x in raw]
+    offset = np.zeros(4 * len(raw))  # format 2: w = c E + o (the unit encoding's offset)
+    offset[: e.shape[1]] = d.get("target_offset", np.zeros(e.shape[1]))
+    for j in np.flatnonzero(np.any(offset.reshape(-1, 4) != 0, axis=1)):
+        raw[j] = g.add(raw[j], offset[4 * j : 4 * j + 4])
+    return _stage(g, "float4", raw, chain)
 
 
 def build_graph(block: dict, mesh_node: int, nodes: list[int], clip: int | None) -> dict:

@@ -52,8 +52,8 @@ def _control(c: dict) -> Control:
     return Control(
         c["name"],
         kind=c["kind"],
-        parameterization=c["parameterization"] or "rotvec",
-        twist_axis=tuple(c["twist_axis"]) if c["twist_axis"] else "x",
+        parameterization=c.get("parameterization") or "rotvec",  # format 2: absent
+        twist_axis=tuple(c["twist_axis"]) if c.get("twist_axis") else "x",
         swing_dims=int(c["swing_dims"]),
         scale=float(c["scale"]),
     )
