@@ -163,3 +163,34 @@ class Graph:
             "nodes": self.nodes,
         }
         return {k: v for k, v in out.items() if v}  # no empty lists (the schema's minItems)
+
+
+def _blocks(matrix: np.ndarray) -> dict[tuple[int, int], np.ndarray]:
+    """The nonzero 4x4 blocks of ``matrix`` (zero-padded to multiples of 4) by (K, J)."""
+    rows, cols = -(-matrix.shape[0] // 4) * 4, -(-matrix.shape[1] // 4) * 4
+    padded = np.zeros((rows, cols))
+    padded[: matrix.shape[0], : matrix.shape[1]] = matrix
+    out = {}
+    for k in range(rows // 4):
+        for j in range(cols // 4):
+            block = padded[4 * k : 4 * k + 4, 4 * j : 4 * j + 4]
+            if np.any(block != 0):
+                out[(k, j)] = block
+    return out
+
+
+def vecmat(g: Graph, x: list[Value], matrix: np.ndarray) -> list[Value]:
+    """``y = x @ matrix`` for x in float4 groups: per nonzero block one ``math/transform``
+    of the float32 part and one of the float32 rest. Block (K, J) as a column-major
+    float4x4 ``m`` with ``m[4 j + i] = B[j, i]`` is ``B`` row-major, and ``m @ x_K`` is
+    ``x_K @ B``."""
+    n_out = -(-matrix.shape[1] // 4)
+    terms: list[list[Value]] = [[] for _ in range(n_out)]
+    for (k, j), block in _blocks(matrix).items():
+        hi = block.astype(np.float32).astype(np.float64)
+        lo = (block - hi).astype(np.float32).astype(np.float64)
+        terms[j].append(g.op("math/transform", a=x[k], b=hi.ravel()))
+        if np.any(lo != 0):
+            terms[j].append(g.op("math/transform", a=x[k], b=lo.ravel()))
+    zero = (0.0, 0.0, 0.0, 0.0)
+    return [g.sum(t) if t else zero for t in terms]

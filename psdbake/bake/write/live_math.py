@@ -20,7 +20,7 @@ from collections.abc import Callable
 import numpy as np
 
 from psdbake.bake.spec.model import LIVE_GRAPH_KERNELS
-from psdbake.bake.write.graph import Graph, Out, Value
+from psdbake.bake.write.graph import Graph, Out, Value, vecmat
 from psdbake.psd.pose_space import Control
 from psdbake.psd.quaternions import quat_exp, rotate_by_rotvec
 
@@ -41,8 +41,6 @@ def _groups(columns: np.ndarray) -> np.ndarray:
 
 def _dots(g: Graph, x: Value, vectors: np.ndarray) -> list[Value]:
     """x . v_k for the examples' vectors (N, <=4), four per float4 (vecmat hi + lo)."""
-    from psdbake.bake.write.interactivity import vecmat
-
     mat = np.zeros((4, vectors.shape[0]))
     mat[: vectors.shape[1]] = vectors.T
     return vecmat(g, [x], mat)
