@@ -6,8 +6,11 @@ STAMP  := $(VENV)/.installed
 DEVSTAMP := $(VENV)/.installed-dev
 NODE_DIR := tests/node
 NODE_STAMP := $(NODE_DIR)/node_modules/.installed
+# Blender (bpy) for tests/test_blender.py, in a venv of its own: bpy 5.0.1 pins numpy<2
+BLENDER_VENV := .venv-blender
+BLENDER_STAMP := $(BLENDER_VENV)/.installed
 
-.PHONY: demo test test-fast lint fixtures bench quality quality-helpers goldens clean browser
+.PHONY: demo test test-fast lint fixtures bench quality quality-helpers goldens clean browser blender
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -20,6 +23,11 @@ $(STAMP): pyproject.toml | $(BIN)/python
 $(DEVSTAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[dev,plots]'
 	touch $@ $(STAMP)
+
+$(BLENDER_STAMP): pyproject.toml
+	$(PYTHON) -m venv $(BLENDER_VENV)
+	$(BLENDER_VENV)/bin/python -m pip install --quiet 'bpy==5.0.1'
+	touch $@
 
 $(NODE_STAMP): $(NODE_DIR)/package.json $(NODE_DIR)/package-lock.json
 	cd $(NODE_DIR) && npm ci --no-audit --no-fund --loglevel=error
@@ -39,6 +47,9 @@ browser:
 	  echo "make: installed chromium (Debian)"; } || \
 	  echo "make: chromium missing and not installable here: the browser tests will skip"
 
+# Blender as a Python module (about 1 GB); where it cannot be installed the Blender tests skip.
+blender: $(BLENDER_STAMP)
+
 # The whole suite, with derandomized property tests (hypothesis profile `ci`).
 test: $(DEVSTAMP) $(NODE_STAMP) browser
 	$(BIN)/ruff check .
@@ -49,7 +60,7 @@ test: $(DEVSTAMP) $(NODE_STAMP) browser
 
 # The in-process subset (no subprocess CLI runs, no Node checkers): the edit-test loop.
 test-fast: $(DEVSTAMP)
-	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(BIN)/python -m pytest -q -m "not slow and not node"
+	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(BIN)/python -m pytest -q -m "not slow and not node and not blender"
 
 lint: $(DEVSTAMP)
 	$(BIN)/ruff check .
@@ -73,4 +84,4 @@ goldens: $(STAMP)
 	$(BIN)/psdbake bake --manifest tests/goldens/manifest.yaml -j 2 --quiet
 
 clean:
-	rm -rf $(VENV) $(NODE_DIR)/node_modules out
+	rm -rf $(VENV) $(BLENDER_VENV) $(NODE_DIR)/node_modules out

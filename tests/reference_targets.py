@@ -50,11 +50,19 @@ def target_data(prep: Prepared, enc: Encoding, names: list[str]) -> list[TargetD
     positions = np.zeros((len(names), mesh.vertex_count, 3), dtype=np.float32)
     for m in range(len(names)):  # one target at a time: no second full-size copy
         positions[m, enc.support] = enc.targets[m]
+    # output.weights: unit (psdbake.bake.encode_unit): the normals are those of the signed
+    # targets, mixed linearly (target k: s_k times its own, the constant: sum_k a_k times)
+    unit = enc.unit
+    shapes = positions
+    if unit is not None:
+        shapes = np.zeros((unit.low.size, mesh.vertex_count, 3), dtype=np.float32)
+        for k in range(unit.low.size):
+            shapes[k, enc.support] = enc.targets[k] / unit.span[k]
     # NORMAL deltas are stored as float32 too; TANGENT deltas are computed from the
     # float64 ones, so with tangents they stay float64
     normal_dtype = np.float64 if mesh.tangents is not None else np.float32
     shared = None
-    moved = np.any(positions != 0, axis=2)  # (M, V)
+    moved = np.any(positions != 0, axis=2)  # (M, V): the stored targets decide the region
     union = int(moved.any(axis=0).sum())
     if scheme is not None and union <= SHARED_REGION * max(moved.sum(axis=1).max(initial=0), 1):
         # the targets share most of their support (a WPSD basis, or examples that all move
@@ -62,7 +70,7 @@ def target_data(prep: Prepared, enc: Encoding, names: list[str]) -> list[TargetD
         shared = normal_deltas_shared(
             mesh.positions,
             mesh.triangles,
-            positions,
+            shapes,
             scheme,
             groups=groups,
             workers=worker_count(),
@@ -72,13 +80,23 @@ def target_data(prep: Prepared, enc: Encoding, names: list[str]) -> list[TargetD
     for m, name in enumerate(names):
         attrs = {"POSITION": positions[m]}
         if scheme is not None:
-            dn = (
-                shared[m]
-                if shared is not None
-                else normal_deltas(
-                    mesh.positions, mesh.triangles, positions[m], scheme, groups=groups
+
+            def signed(k: int) -> np.ndarray:
+                if shared is not None:
+                    return shared[k]
+                return normal_deltas(
+                    mesh.positions, mesh.triangles, shapes[k], scheme, groups=groups
                 )
-            )
+
+            if unit is None:
+                dn = signed(m)
+            elif m < unit.low.size:
+                dn = unit.span[m] * signed(m)
+            else:
+                dn = np.zeros((mesh.vertex_count, 3), dtype=normal_dtype)
+                for k in np.flatnonzero(unit.low):
+                    dn += unit.low[k] * signed(k)
+            dn = dn.astype(normal_dtype, copy=False)
             attrs["NORMAL"] = dn
             if mesh.tangents is not None and mesh.normals is not None:
                 attrs["TANGENT"] = tangent_deltas(mesh.normals, mesh.tangents, dn)

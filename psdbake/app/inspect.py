@@ -35,6 +35,7 @@ removals or meaning changes bump ``psdbake_inspect``::
         "psdbake": null | {                 # a psdbake bake of this mesh (mesh.extras.psdbake)
           "method": "psd"|"wpsd", "generator": str, "first_target": int, "targets": int,
           "wpsd_encoding": null|"svd"|"weighted_svd",   # the WPSD basis the bake chose
+          "weights": "unit"|"signed",   # output.weights (unit: every stored weight in [0, 1])
           "controls": [str], "examples": [str], "kernel": str, "sigma": float,
           "channels": int                   # weights channels it created or widened
         }

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from psdbake.bake.metadata_refs import StaleReference, channel_refs, target_names, version_of
 from psdbake.bake.write import META_KEY
 from psdbake.errors import InputError
 from psdbake.gltf.document import Document
@@ -116,12 +117,19 @@ def _mesh_name(doc: Document, index: int) -> str:
 
 def _view(doc: Document, index: int, block: dict, clips: list[Clip]) -> BakeView:
     nodes = doc.json.get("nodes", [])
-    first = int(block["targets"]["first"])
-    names = [str(n) for n in block["targets"]["names"]]
+    names = target_names(block)
+    first = _first_target(doc, index, block, names)
     curves: list[DriverCurve] = []
-    for record in block.get("channels", []):
-        clip = clips[int(record["animation"])]
-        node = int(record["node"])
+    try:
+        refs = channel_refs(doc.json, block, index)
+    except StaleReference as exc:
+        raise InputError(
+            f"mesh {_mesh_name(doc, index)!r}: psdbake metadata names a weights channel the "
+            f"file does not have: {exc}",
+            path=doc.path,
+        ) from None
+    for animation, node, _ in refs:
+        clip = clips[animation]
         channel = _weights_channel(clip, node)
         if channel is None or channel.width < first + len(names):
             raise InputError(
@@ -138,6 +146,7 @@ def _view(doc: Document, index: int, block: dict, clips: list[Clip]) -> BakeView
                 )
             )  # fmt: skip
     drivers = block["drivers"]
+    rest = drivers.get("rest_index")
     return BakeView(
         mesh_index=index,
         mesh_name=_mesh_name(doc, index),
@@ -147,11 +156,38 @@ def _view(doc: Document, index: int, block: dict, clips: list[Clip]) -> BakeView
         sigma=float(drivers["sigma"]),
         controls=[str(c["name"]) for c in drivers["controls"]],
         examples=[str(n) for n in drivers["examples"]],
-        rest_index=None if drivers.get("rest_index") is None else int(drivers["rest_index"]),
+        rest_index=None if rest is None or int(rest) < 0 else int(rest),
         target_names=names,
         first_target=first,
         curves=curves,
     )
+
+
+def _first_target(doc: Document, index: int, block: dict, names: list[str]) -> int:
+    """Where psdbake's targets start: found by name in ``targetNames`` (format 2; they are
+    contiguous, in order), the recorded ``first`` only a hint (format 1: as recorded)."""
+    first = int(block["targets"]["first"])
+    if version_of(block) < 2:
+        return first
+    current = doc.json["meshes"][index].get("extras", {}).get("targetNames")
+    if not isinstance(current, list) or not names:
+        raise InputError(
+            f"mesh {_mesh_name(doc, index)!r}: extras.targetNames is gone, so psdbake's "
+            f"targets {names} cannot be found",
+            path=doc.path,
+        )
+    if current[first : first + len(names)] == names:
+        return first
+    starts = [
+        i for i in range(len(current) - len(names) + 1) if current[i : i + len(names)] == names
+    ]
+    if len(starts) != 1:
+        raise InputError(
+            f"mesh {_mesh_name(doc, index)!r}: psdbake's targets {names} are "
+            f"{'not' if not starts else 'more than once'} in extras.targetNames in order",
+            path=doc.path,
+        )
+    return starts[0]
 
 
 def read_bakes(doc: Document) -> list[BakeView]:

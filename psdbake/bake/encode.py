@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,6 +21,9 @@ from psdbake.bake import lowrank
 from psdbake.bake.encode_wpsd import encode_wpsd
 from psdbake.bake.threads import worker_count
 from psdbake.psd.solve import PSDSolver
+
+if TYPE_CHECKING:
+    from psdbake.bake.encode_unit import UnitMap
 
 __all__ = ["Encoding", "encode_psd", "encode_wpsd", "support_of"]
 
@@ -39,7 +43,10 @@ class Encoding:
     ``error_of(weights)`` measures the errors (per-frame max and sum of squares over the
     support vertices) of other weights (the reduced, float32 curves) against the exact
     result; ``name`` the encoding (``psd``, ``svd``, ``weighted_svd``); ``lower_bound``
-    the max error no encoding with this many targets can beat (0 for PSD).
+    the max error no encoding with this many targets can beat (0 for PSD); ``offset``
+    (M,) live target weights = c(x) E + offset (None: zeros; ``output.weights: unit``
+    gives each target its weight at signed weight 0, and the default weights are
+    :attr:`defaults`); ``unit`` the unit map (:mod:`psdbake.bake.encode_unit`) or None.
     """
 
     support: np.ndarray
@@ -51,6 +58,14 @@ class Encoding:
     error_of: Callable[[np.ndarray], lowrank.Errors]
     name: str = "psd"
     lower_bound: float = 0.0
+    offset: np.ndarray | None = None
+    unit: UnitMap | None = None
+
+    @property
+    def defaults(self) -> np.ndarray:
+        """(M,) the default weights of the targets (``mesh.weights``): the rest pose."""
+        m = self.targets.shape[0]
+        return np.zeros(m) if self.offset is None else np.asarray(self.offset, dtype=float)
 
 
 def support_of(correctives: np.ndarray) -> np.ndarray:

@@ -259,7 +259,10 @@ def _store_block(prep, fit: HelperFit, problem: HelperProblem, nodes, record: di
         "generator": f"psdbake {__version__}",
         "method": prep.spec.solver.method,
         "encoding": "joints",
-        "nodes": list(prep.rig.mesh.nodes),
+        "nodes": [
+            {"name": prep.doc.json["nodes"][n].get("name") or "", "index": int(n)}
+            for n in prep.rig.mesh.nodes
+        ],
         "created": {"extras": created},
         "helpers": helpers,
         "drivers": drivers,

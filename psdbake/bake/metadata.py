@@ -1,27 +1,41 @@
 """The driver metadata block in ``mesh.extras.psdbake``, and a live evaluator that uses only it.
 
-Block layout (format 1; all numbers plain JSON floats, matrices as nested row lists)::
+Block layout (format 2; plain JSON numbers, strings, booleans, objects and arrays of one
+type, matrices as nested row lists; no ``null`` anywhere, so that Blender custom properties,
+Babylon.js metadata and three.js ``userData`` keep it)::
 
     {
-      "version": 1, "generator": "psdbake 0.1.0", "method": "psd" | "wpsd",
+      "version": 2, "generator": "psdbake 0.1.0", "method": "psd" | "wpsd",
       "wpsd_encoding": "svd" | "weighted_svd",   # WPSD only: the basis the bake chose
-      "targets": {"first": F, "count": M, "names": [...]},   # morph targets psdbake appended
-      "nodes": [...],            # nodes instancing the mesh (their weights were extended)
+      "weights": "unit" | "signed",              # output.weights (bake.encode_unit)
+      "targets": {"first": F, "count": M, "names": [...],   # morph targets psdbake appended
+                  "constant": name | ""},        # unit: the constant target (weight 1)
+      "nodes": [{"name", "index"}],  # nodes instancing the mesh (their weights were extended)
       "created": {"extras": bool, "targetNames": bool, "weights": bool},
-      "channels": [...],         # weights channels created / widened (see bake.write)
+      "channels": [{"animation", "animation_name", "node", "node_name", "created",
+                    "targets_before", ...}],    # weights channels created / widened
       "drivers": {
-        "controls": [{"name", "kind", "parameterization", "twist_axis", "swing_dims",
-                      "scale", "columns": [start, stop], "node", "node_name",
-                      "rest_rotation": [x, y, z, w], "rest_translation": [x, y, z],
-                      "target", "rest_value"}],
-        "kernel", "sigma", "degree", "ridge", "clamp", "normalize",
-        "falloff": null | {"radii": N, "widths": N,    # psdbake.psd.falloff
-                           "rest_share": [a, b], "rest_power": p},
-        "examples": [names, rest first], "rest_index": 0 | null,
+        "controls": [{"name", "kind", "swing_dims", "scale", "columns": [start, stop],
+                      rotation: "parameterization", "twist_axis", "node", "node_name",
+                      "rest_rotation": [x, y, z, w]; translation: "node", "node_name",
+                      "rest_translation": [x, y, z]; scalar: "target", "rest_value"}],
+        "kernel", "sigma", "degree" (-1: no polynomial), "ridge", "clamp", "normalize",
+        "falloff": {"radii": N numbers, "radius_modes": N of "radius" | "all" | "none",
+                    "widths": N, "rest_share": [a, b], "rest_power": p},  # absent: none
+        "examples": [names, rest first], "rest_index": 0 | -1 (no rest example),
         "features": N x D, "matrix": N x N (A), "powers": R x D, "poly_matrix": R x N (B),
-        "target_weights": N x M  # E: psdbake's target weights = c(x) E (step 5 below)
+        "target_weights": N x M,  # E: psdbake's target weights = c(x) E + o (step 5 below)
+        "target_offset": M         # o
       }
     }
+
+Names are the references; every ``index``, ``node``, ``animation`` and ``targets.first`` is
+a hint, used when the object there still has the name (:mod:`psdbake.bake.metadata_refs`).
+Booleans may come back as 0/1 and ints as floats: read loosely. Format 1 (still read):
+``nodes`` a list of indices; channels by index only; ``null`` for a control's absent
+``node``/``target``/``parameterization``/``twist_axis``, for ``falloff`` and ``rest_index``;
+falloff ``radii`` mixing numbers with "all"/"none"; ``degree`` null; no ``weights``,
+``constant`` or ``target_offset`` (signed, o = 0).
 
 Evaluating the drivers at a pose (what an engine does live, every frame):
 
@@ -37,11 +51,14 @@ Evaluating the drivers at a pose (what an engine does live, every frame):
    clamp to [0, 1] if ``clamp``, then normalize per ``normalize``, then times the coverage
    ``f = (1 - prod_k (1 - g((r_k - h_k) / w_k))) * G((rho - a) / (b - a))`` when
    ``falloff`` is given (``h`` = ``radii``, ``w`` = ``widths``, g the C1 smoothstep from 1
-   to 0, G = 1 - g; a radius "none" never covers, "all" always does; the example whose
-   radius is "none" is rest, ``rho = r_rest / (r_rest + (sum_k r_k^-p)^(-1/p))`` over the
-   other examples, 1 when both are 0, ``[a, b]`` = ``rest_share``, ``p`` = ``rest_power``;
-   a block without ``rest_share`` has no G factor; :mod:`psdbake.psd.falloff`);
-5. target weights ``w = c E``.
+   to 0, G = 1 - g; a radius mode "none" never covers, "all" always does; the example
+   whose mode is "none" is rest, ``rho = r_rest / (r_rest + (sum_k r_k^-p)^(-1/p))`` over
+   the other examples, 1 when both are 0, ``[a, b]`` = ``rest_share``, ``p`` =
+   ``rest_power``; a block without ``rest_share`` has no G factor;
+   :mod:`psdbake.psd.falloff`);
+5. target weights ``w = c E + o``, not clamped (with ``weights: unit`` they lie in [0, 1]
+   at every baked frame; at other poses they may leave it, and clamping would change the
+   deformation: :mod:`psdbake.bake.encode_unit`).
 
 For PSD, ``E`` selects each example's own target (exact: the baked curves are step 5
 sampled along the clips). For WPSD the targets are a basis of the exact per-vertex result
@@ -64,36 +81,76 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from psdbake import __version__
+from psdbake.bake.metadata_refs import flag
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, relative_rotation
 from psdbake.psd.falloff import Falloff
 from psdbake.psd.pose_space import Control, PoseSpace
 from psdbake.psd.solve import PSDSolver, postprocess
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 def driver_block(
-    solver: PSDSolver, binding: PoseSpaceBinding, rig: BakeRig, target_weights: np.ndarray
+    solver: PSDSolver,
+    binding: PoseSpaceBinding,
+    rig: BakeRig,
+    target_weights: np.ndarray,
+    target_offset: np.ndarray | None = None,
 ) -> dict:
-    """The ``drivers`` member: ``solver.describe()`` plus the controls' nodes and rests."""
-    block = solver.describe()
+    """The ``drivers`` member (format 2): ``solver.describe()`` plus the controls' nodes and
+    rests, without ``null``s (see the module docstring)."""
+    block = v2_drivers(solver.describe())
     controls = []
-    described_controls: list[dict] = block["controls"]  # type: ignore[assignment]
-    for described, c in zip(described_controls, binding.controls, strict=True):
-        entry = dict(described)
-        entry["node"] = c.node
-        entry["node_name"] = None if c.node is None else rig.skeleton.names[c.node]
-        entry["target"] = c.target
+    for entry, c in zip(block["controls"], binding.controls, strict=True):
+        if c.node is not None:
+            entry["node"] = int(c.node)
+            entry["node_name"] = rig.skeleton.names[c.node] or ""
+        if c.target is not None:
+            entry["target"] = int(c.target)
         if c.kind == "rotation":
             entry["rest_rotation"] = rig.skeleton.rest_rotation[c.node].tolist()
         if c.kind == "translation":
             entry["rest_translation"] = rig.skeleton.rest_translation[c.node].tolist()
         if c.kind == "scalar":
-            entry["rest_value"] = binding.rest_value(rig, c)
+            entry["rest_value"] = float(binding.rest_value(rig, c))
         controls.append(entry)
     block["controls"] = controls
-    block["target_weights"] = np.asarray(target_weights, dtype=np.float64).tolist()
+    e = np.asarray(target_weights, dtype=np.float64)
+    block["target_weights"] = e.tolist()
+    o = np.zeros(e.shape[1]) if target_offset is None else np.asarray(target_offset, dtype=float)
+    block["target_offset"] = [float(v) for v in o]
     return block
+
+
+def v2_drivers(described: dict) -> dict:
+    """``PSDSolver.describe()`` in format 2: absent members instead of ``null``, falloff
+    radii as numbers with their modes, ``rest_index`` -1 and ``degree`` -1 for none."""
+    block = {k: v for k, v in described.items() if v is not None}
+    block["controls"] = [
+        {k: v for k, v in c.items() if v is not None} for c in described["controls"]
+    ]
+    block["rest_index"] = -1 if described["rest_index"] is None else int(described["rest_index"])
+    block["degree"] = -1 if described.get("degree") is None else int(described["degree"])
+    falloff = described.get("falloff")
+    if falloff is not None:
+        radii = falloff["radii"]
+        block["falloff"] = {
+            **falloff,
+            "radii": [0.0 if isinstance(r, str) else float(r) for r in radii],
+            "radius_modes": [r if isinstance(r, str) else "radius" for r in radii],
+        }
+    return block
+
+
+def v1_falloff(block: dict | None) -> dict | None:
+    """A format-2 falloff back in the solver's form (radii "all" / "none" among numbers)."""
+    if not block:
+        return None
+    modes = block.get("radius_modes")
+    if modes is None:
+        return block
+    radii = [r if m == "radius" else m for r, m in zip(block["radii"], modes, strict=True)]
+    return {**block, "radii": radii}
 
 
 def bake_block(
@@ -102,18 +159,29 @@ def bake_block(
     first: int,
     names: list[str],
     nodes: list[int],
+    node_names: list[str],
     created: dict[str, bool],
     channels: list[dict],
     drivers: dict,
     wpsd_encoding: str | None = None,
+    weights: str = "signed",
+    constant: str = "",
 ) -> dict:
+    """The whole block (format 2). ``channels``: the records of :mod:`psdbake.bake.write`,
+    which name their animation and node."""
     extra = {} if wpsd_encoding is None else {"wpsd_encoding": wpsd_encoding}
     return {
         "version": FORMAT_VERSION,
         "generator": f"psdbake {__version__}",
         "method": method,
-        "targets": {"first": first, "count": len(names), "names": list(names)},
-        "nodes": list(nodes),
+        "weights": weights,
+        "targets": {
+            "first": first,
+            "count": len(names),
+            "names": list(names),
+            "constant": constant,
+        },
+        "nodes": [{"name": n, "index": int(i)} for i, n in zip(nodes, node_names, strict=True)],
         "created": created,
         "channels": channels,
         "drivers": drivers,
@@ -137,6 +205,7 @@ class DriverEvaluator:
     normalize: str
     target_weights: np.ndarray
     falloff: Falloff | None = None
+    target_offset: np.ndarray | None = None
 
     @classmethod
     def from_block(cls, drivers: dict) -> DriverEvaluator:
@@ -146,8 +215,8 @@ class DriverEvaluator:
                 Control(
                     c["name"],
                     kind=c["kind"],
-                    parameterization=c["parameterization"] or "rotvec",
-                    twist_axis=tuple(c["twist_axis"]) if c["twist_axis"] else "x",
+                    parameterization=c.get("parameterization") or "rotvec",
+                    twist_axis=tuple(c["twist_axis"]) if c.get("twist_axis") else "x",
                     swing_dims=int(c["swing_dims"]),
                     scale=float(c["scale"]),
                 )
@@ -155,6 +224,7 @@ class DriverEvaluator:
             ]
         )
         n = len(drivers["features"])
+        offset = drivers.get("target_offset")
         return cls(
             space,
             controls,
@@ -164,10 +234,11 @@ class DriverEvaluator:
             np.asarray(drivers["matrix"], dtype=np.float64).reshape(n, n),
             np.asarray(drivers["powers"], dtype=np.int64).reshape(-1, space.n_features),
             np.asarray(drivers["poly_matrix"], dtype=np.float64).reshape(-1, n),
-            bool(drivers["clamp"]),
+            flag(drivers["clamp"]),
             drivers["normalize"],
             np.asarray(drivers["target_weights"], dtype=np.float64).reshape(n, -1),
-            Falloff.from_block(drivers.get("falloff")),
+            Falloff.from_block(v1_falloff(drivers.get("falloff"))),
+            None if offset is None else np.asarray(offset, dtype=np.float64),
         )
 
     def cardinal(self, values: list[ArrayLike]) -> np.ndarray:
@@ -183,8 +254,9 @@ class DriverEvaluator:
         return c if self.falloff is None else c * self.falloff(r)[:, None]
 
     def weights(self, values: list[ArrayLike]) -> np.ndarray:
-        """Target weights (P, M) of psdbake's targets."""
-        return self.cardinal(values) @ self.target_weights
+        """Target weights (P, M) of psdbake's targets: ``c E + o`` (not clamped)."""
+        w = self.cardinal(values) @ self.target_weights
+        return w if self.target_offset is None else w + self.target_offset
 
     def weights_from_locals(
         self,
@@ -211,13 +283,14 @@ class DriverEvaluator:
         poses = max((np.shape(v)[0] for v in given), default=1)
         values: list[ArrayLike] = []
         for c in self.controls:
+            node = str(c.get("node_name", ""))
             if c["kind"] == "rotation":
                 rest = np.asarray(c["rest_rotation"])
-                local = np.broadcast_to(rotations.get(c["node_name"], rest), (poses, 4))
+                local = np.broadcast_to(rotations.get(node, rest), (poses, 4))
                 values.append(relative_rotation(rest, local))
             elif c["kind"] == "translation":
                 rest = np.asarray(c["rest_translation"])
-                local = np.broadcast_to(translations.get(c["node_name"], rest), (poses, 3))
+                local = np.broadcast_to(translations.get(node, rest), (poses, 3))
                 values.append(local - rest)
             elif morph_weights is None:  # at rest: no offset from the rest weight
                 values.append(np.zeros(poses))
@@ -225,5 +298,5 @@ class DriverEvaluator:
                 w = np.broadcast_to(
                     np.atleast_2d(morph_weights), (poses, len(np.atleast_2d(morph_weights)[0]))
                 )
-                values.append(w[:, c["target"]] - c["rest_value"])
+                values.append(w[:, int(c["target"])] - float(c["rest_value"]))
         return values

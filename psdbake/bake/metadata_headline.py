@@ -20,6 +20,7 @@ def headline(block: object) -> dict[str, Any] | None:
         return {
             "method": str(block["method"]),
             "wpsd_encoding": block.get("wpsd_encoding"),
+            "weights": str(block.get("weights", "signed")),
             "generator": str(block.get("generator", "")),
             "first_target": int(block["targets"]["first"]),
             "targets": int(block["targets"]["count"]),

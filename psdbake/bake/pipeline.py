@@ -29,6 +29,7 @@ import numpy as np
 
 from psdbake.bake import drivers, helpers_run, metadata, sculpt_checks, write
 from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
+from psdbake.bake.encode_unit import basis_cap, constant_name, to_unit
 from psdbake.bake.examples import (
     NOISE_FLOOR,
     Example,
@@ -216,7 +217,7 @@ def _encode(
         clip_features.shape[0],
         tolerance=prep.tolerance,
         strict=prep.spec.output.tolerance != "auto",
-        max_targets=prep.spec.output.max_targets,
+        max_targets=basis_cap(prep.spec),
         solver_options=options,
         bound=None if bound is None else bound.apply,
     )
@@ -278,7 +279,7 @@ def _write_curves(
         widen(f.clip, mesh.nodes, f.times[kept], w[kept])
         reports.append(ClipReport(f.clip.name, len(f.times), len(kept), 0.0, weight_range(w), 0.0))
     # A clip outside output.animations that animates this mesh's weights must still write
-    # every target: the new ones hold 0 there (their default).
+    # every target: the new ones hold their default there (the rest pose).
     selected = {c.index for c in prep.clips}
     for clip in prep.rig.clips:
         if clip.index not in selected:
@@ -287,7 +288,7 @@ def _write_curves(
                 for n in mesh.nodes
                 if write.find_weights_channel(prep.doc, clip.index, n) is not None
             ]
-            widen(clip, animated, np.array([clip.start]), np.zeros((1, n_targets)))
+            widen(clip, animated, np.array([clip.start]), enc.defaults[None, :n_targets])
     write.drop_unused_accessors(prep.doc, dead)
     return records, reports, baked
 
@@ -332,33 +333,43 @@ def _bake_stages(prep: Prepared, timer: _Timer, scheme: PendingScheme | None) ->
         ]
     else:
         names = [f"{spec.output.target_prefix}basis_{m}" for m in range(n_targets)]
+    if spec.output.weights == "unit":
+        enc = to_unit(enc)[0]
+        if enc.unit is not None and enc.unit.constant:
+            names.append(constant_name(spec.output.target_prefix, names))
+            n_targets += 1
     with timer("verify"):  # the example residuals first: no output buffer is held yet
         examples_report = example_reports(prep, enc)
     bytes_before = sum(len(b) for b in prep.doc.buffers)
     with timer("targets"):
         first = write_targets(prep, enc, names, sparse=spec.output.sparse, pending=scheme)
         created = write.extend_target_lists(
-            prep.doc, mesh.index, mesh.nodes, mesh.target_names, names
+            prep.doc, mesh.index, mesh.nodes, mesh.target_names, names, enc.defaults
         )
     with timer("curves"):
         records, clip_reports, baked_weights = _write_curves(prep, enc, frames)
     with timer("verify"):
         clip_errors(enc, baked_weights, clip_reports, frames)
-    drivers_meta = metadata.driver_block(prep.solver, prep.binding, rig, enc.mixing)
+    drivers_meta = metadata.driver_block(prep.solver, prep.binding, rig, enc.mixing, enc.defaults)
     block = metadata.bake_block(
         method=spec.solver.method,
         first=first,
         names=names,
         nodes=mesh.nodes,
+        node_names=[prep.doc.json["nodes"][n].get("name") or "" for n in mesh.nodes],
         created=created,
         channels=records,
         drivers=drivers_meta,
         wpsd_encoding=None if spec.solver.method == "psd" else enc.name,
+        weights=spec.output.weights,
+        constant=names[-1] if enc.unit is not None and enc.unit.constant else "",
     )
     prep.doc.json["meshes"][mesh.index].setdefault("extras", {})[write.META_KEY] = block
     report = BakeReport(
         **prep.report_head(),
         targets_added=n_targets,
+        weights=spec.output.weights,
+        constant_target=enc.unit is not None and enc.unit.constant,
         total_targets=mesh.target_count + n_targets,
         bytes_added=sum(len(b) for b in prep.doc.buffers) - bytes_before,
         encoding_error=enc.exact_error,

@@ -70,6 +70,10 @@ class BakeReport:
     #: WPSD with sigma: auto: the multiple of each row's mean weighted example distance
     #: that leave-one-out chose (psd.wpsd_loo); null otherwise
     sigma_scale: float | None = None
+    #: output.weights (unit: every stored weight in [0, 1], bake.encode_unit) and whether
+    #: that added the constant target (counted in targets_added)
+    weights: str = "signed"
+    constant_target: bool = False
     warnings: list[str] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     input: str | None = None

@@ -47,7 +47,8 @@ Example (every field, with its default where it has one)::
       tolerance: auto             # model units; auto = 1e-4 x bounding-box diagonal
       target_prefix: "psd_"       # names of the morph targets psdbake adds
       sparse: auto                # auto | always | never: sparse accessors for targets
-      max_targets: 64             # wpsd: upper bound on basis targets
+      max_targets: 64             # wpsd: upper bound on targets (unit's constant included)
+      weights: unit               # unit: every stored weight in [0, 1] | signed
       lost_correctives: fail      # wpsd: fail | warn when an example's corrective is lost
 
 Errors are :class:`psdbake.errors.SpecError` whose message reads
@@ -360,6 +361,7 @@ class OutputSpec(_Model):
     target_prefix: str = "psd_"
     sparse: Literal["auto", "always", "never"] = "auto"
     max_targets: Annotated[int, Field(ge=1, le=1024)] = 64
+    weights: Literal["unit", "signed"] = "unit"
     lost_correctives: Literal["fail", "warn"] = Field(
         default="fail",
         description="WPSD: an example whose baked result misses its sculpt by more than the "

@@ -85,7 +85,11 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "bind-pose bounding-box diagonal.",
         "target_prefix": "Prefix of the morph target names psdbake adds.",
         "sparse": "Sparse accessors for the targets: auto (where smaller), always, never.",
-        "max_targets": "wpsd: most basis targets allowed.",
+        "max_targets": "wpsd: most targets allowed (with weights: unit, its constant target "
+        "counts).",
+        "weights": "unit (default): every stored weight and default in [0, 1] (targets "
+        "scaled, plus one constant target at weight 1 where a weight is negative), which "
+        "Blender and engines that clamp play right; signed: the raw cardinal / basis weights.",
         "compression": "none, or meshopt: a lossless EXT_meshopt_compression GLB (.glb only).",
         "encoding": "morph_targets (exact: targets and driver curves) or joints (helper "
         "joints: plain skinning, an approximation reported per clip).",

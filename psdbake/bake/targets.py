@@ -154,7 +154,8 @@ def _normal_scheme(prep: Prepared, pending: PendingScheme | None) -> NormalSchem
 class _TargetBuilder:
     """One target's full-mesh deltas: ``POSITION`` the encoding's target as stored
     (float32: the normals follow the stored shape, not the float64 one), ``NORMAL`` the
-    recomputed normals' change, ``TANGENT`` where the mesh has tangents."""
+    recomputed normals' change (a unit encoding's: the signed targets' changes mixed
+    linearly, :mod:`psdbake.bake.encode_unit`), ``TANGENT`` where the mesh has tangents."""
 
     def __init__(self, prep: Prepared, enc: Encoding, scheme: NormalScheme | None) -> None:
         mesh = prep.rig.mesh
@@ -188,29 +189,50 @@ class _TargetBuilder:
             )
 
     def __call__(self, m: int) -> dict[str, np.ndarray]:
-        mesh, scheme = self.mesh, self.scheme
-        if self.enc.support.size == mesh.vertex_count:  # sorted and unique: every vertex
-            position = self.enc.targets[m].astype(np.float32)
-        else:
-            position = np.zeros((mesh.vertex_count, 3), dtype=np.float32)
-            position[self.enc.support] = self.enc.targets[m]
+        mesh = self.mesh
+        position = self._full(self.enc.targets[m])
         attrs: dict[str, np.ndarray] = {"POSITION": position}
-        if scheme is None:
+        if self.scheme is None:
             return attrs
+        unit = self.enc.unit
         dn: np.ndarray
-        if self.shared:
-            if self.region is not None and len(self.region.rows) == mesh.vertex_count:
-                dn = self.region.deltas(position, NORMAL_MIN_DELTA).astype(self.normal_dtype)
-            else:
-                dn = np.zeros((mesh.vertex_count, 3), dtype=self.normal_dtype)
-                if self.region is not None:
-                    dn[self.region.rows] = self.region.deltas(position, NORMAL_MIN_DELTA)
-        else:
-            dn = normal_deltas(mesh.positions, mesh.triangles, position, scheme, groups=self.groups)
+        if unit is None:
+            dn = self._normals(position)
+        elif m < unit.low.size:  # s_m times the normal delta of the signed target
+            dn = unit.span[m] * self._normals(self._full(self.enc.targets[m] / unit.span[m]))
+        else:  # the constant target: sum_k a_k times the signed targets' normal deltas
+            dn = np.zeros((mesh.vertex_count, 3), dtype=self.normal_dtype)
+            for k in np.flatnonzero(unit.low):
+                signed = self._full(self.enc.targets[k] / unit.span[k])
+                dn += unit.low[k] * self._normals(signed)
+        dn = dn.astype(self.normal_dtype, copy=False)
         attrs["NORMAL"] = dn
         if mesh.tangents is not None and mesh.normals is not None:
             attrs["TANGENT"] = tangent_deltas(mesh.normals, mesh.tangents, dn)
         return attrs
+
+    def _full(self, rows: np.ndarray) -> np.ndarray:
+        """(V, 3) float32: a target's support rows as stored, zeros elsewhere."""
+        if self.enc.support.size == self.mesh.vertex_count:  # sorted and unique: all
+            return rows.astype(np.float32)
+        position = np.zeros((self.mesh.vertex_count, 3), dtype=np.float32)
+        position[self.enc.support] = rows
+        return position
+
+    def _normals(self, position: np.ndarray) -> np.ndarray:
+        """The NORMAL delta of the shape ``position`` (V, 3) (the scheme's recipe)."""
+        mesh, scheme = self.mesh, self.scheme
+        assert scheme is not None
+        if not self.shared:
+            return normal_deltas(
+                mesh.positions, mesh.triangles, position, scheme, groups=self.groups
+            )
+        if self.region is not None and len(self.region.rows) == mesh.vertex_count:
+            return self.region.deltas(position, NORMAL_MIN_DELTA).astype(self.normal_dtype)
+        dn = np.zeros((mesh.vertex_count, 3), dtype=self.normal_dtype)
+        if self.region is not None:
+            dn[self.region.rows] = self.region.deltas(position, NORMAL_MIN_DELTA)
+        return dn
 
 
 def _moved(t: np.ndarray) -> np.ndarray:

@@ -34,8 +34,9 @@ def check_contract(prep: Prepared, enc: Encoding, report: BakeReport) -> None:
     over the tolerance fail with the report attached (:class:`ReportedFailure`)."""
     spec = prep.spec
     if spec.solver.method == "psd":
+        signed = enc.frame_weights if enc.unit is None else enc.unit.signed(enc.frame_weights)
         report.warnings += sculpt_checks.dead_correctives(
-            [e.name for e in prep.examples], enc.frame_weights, len(prep.clips)
+            [e.name for e in prep.examples], signed, len(prep.clips)
         )
     lost = []
     if report.method == "wpsd":
@@ -105,7 +106,7 @@ def example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
             touched = np.zeros(mesh.vertex_count, dtype=bool)
             touched[enc.support] = nonzero_rows(enc.targets[k])
             if e.sculpt is None:  # a morph-target example: its own pose is the reference
-                rows = enc.targets[k]
+                rows = enc.targets[k] if enc.unit is None else enc.targets[k] / enc.unit.span[k]
                 e = replace(e, corrective=on_support(mesh.vertex_count, enc.support, rows))
         else:
             touched = nonzero_rows(e.corrective)

@@ -22,6 +22,7 @@ import numpy as np
 
 from psdbake.bake.channels import INTERPOLATIONS, ExistingChannel, merge_weights, sample_existing
 from psdbake.bake.helpers_write import strip_joints_bake
+from psdbake.bake.metadata_refs import channel_refs, flag
 from psdbake.errors import GltfError
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
@@ -64,8 +65,10 @@ def extend_target_lists(
     nodes: Iterable[int],
     old_names: list[str],
     new_names: list[str],
+    defaults: np.ndarray | None = None,
 ) -> dict[str, bool]:
-    """Extend targetNames, mesh.weights and node.weights with the new targets (weight 0).
+    """Extend targetNames, mesh.weights and node.weights with the new targets, at their
+    ``defaults`` (the rest pose; None: 0, what a signed bake has).
 
     Returns which of those containers this call created (so a strip can delete them).
     """
@@ -75,11 +78,12 @@ def extend_target_lists(
     created["targetNames"] = "targetNames" not in extras
     extras["targetNames"] = [*extras.get("targetNames", old_names), *new_names]
     created["weights"] = "weights" not in mesh
-    mesh["weights"] = [*mesh.get("weights", [0.0] * len(old_names)), *[0.0] * len(new_names)]
+    new = [0.0] * len(new_names) if defaults is None else [float(v) for v in defaults]
+    mesh["weights"] = [*mesh.get("weights", [0.0] * len(old_names)), *new]
     for n in nodes:
         node = doc.json["nodes"][n]
         if "weights" in node:
-            node["weights"] = [*node["weights"], *[0.0] * len(new_names)]
+            node["weights"] = [*node["weights"], *new]
     return created
 
 
@@ -171,7 +175,9 @@ def widen_channel(
     )
     record: dict[str, object] = {
         "animation": animation,
+        "animation_name": doc.json["animations"][animation].get("name") or "",
         "node": node,
+        "node_name": doc.json["nodes"][node].get("name") or "",
         "created": existing is None,
         "targets_before": n_existing,
     }
@@ -234,15 +240,15 @@ def strip_bake(doc: Document, mesh_index: int) -> int:
             del prim["targets"]
     created = meta.get("created", {}) if isinstance(meta.get("created"), dict) else {}
     del extras[META_KEY]
-    if created.get("targetNames"):
+    if flag(created.get("targetNames")):
         extras.pop("targetNames", None)
     else:
         extras["targetNames"] = [v for i, v in enumerate(extras["targetNames"]) if i not in drop]
-    if created.get("weights"):
+    if flag(created.get("weights")):
         mesh.pop("weights", None)
     elif isinstance(mesh.get("weights"), list):
         mesh["weights"] = [v for i, v in enumerate(mesh["weights"]) if i not in drop]
-    if created.get("extras") and not extras:
+    if flag(created.get("extras")) and not extras:
         del mesh["extras"]
     width = len(mesh["primitives"][0].get("targets", [])) + len(columns)
     for n in _mesh_nodes(doc, mesh_index):
@@ -299,11 +305,7 @@ def _plan_channels(
     """The new content of every weights channel on the mesh's nodes (reads everything)."""
     width = len(doc.json["meshes"][mesh_index]["primitives"][0].get("targets", []))
     nodes = set(_mesh_nodes(doc, mesh_index))
-    records = {
-        (r.get("animation"), r.get("node")): r
-        for r in meta.get("channels", [])
-        if isinstance(r, dict)
-    }
+    records = {(a, n): r for a, n, r in channel_refs(doc.json, meta, mesh_index, strict=False)}
     plans = []
     for a, anim in enumerate(doc.json.get("animations", [])):
         for c, channel in enumerate(anim.get("channels", [])):
@@ -320,7 +322,7 @@ def _plan_channels(
                 )
             record = records.get((a, target["node"]), {})
             values = _narrowed(stored, columns, record)
-            if values is not None and record.get("created"):
+            if values is not None and flag(record.get("created")):
                 values = _unless_default(doc, mesh_index, target["node"], values, columns)
             plans.append(_ChannelPlan(a, c, target["node"], values))
     return plans
