@@ -16,7 +16,7 @@ from test_rig_three import compare_with_three
 
 from psdbake.app.pose import PoseOptions, pose_document
 from psdbake.bake.channels import ExistingChannel, sample_existing
-from psdbake.bake.metadata import DriverEvaluator
+from psdbake.bake.metadata import DriverEvaluator, signed_weights, stored_weights
 from psdbake.bake.pipeline import bake_file
 from psdbake.bake.write import read_channel
 from psdbake.gltf.document import load
@@ -81,9 +81,11 @@ def _rig(path: Path):
     return doc, mesh, skeleton, read_skin(doc, mesh.skin)
 
 
-@pytest.fixture
-def elbow_psd(tmp_path: Path):
-    src, spec = write_case(tmp_path, ELBOW, "lowerarm")
+@pytest.fixture(params=["unit", "signed"])
+def elbow_psd(tmp_path: Path, request: pytest.FixtureRequest):
+    """The elbow PSD bake with each ``output.weights`` (unit: the default)."""
+    extra = "" if request.param == "unit" else "output: {weights: signed}\n"
+    src, spec = write_case(tmp_path, ELBOW, "lowerarm", extra=extra)
     out = tmp_path / "out.glb"
     report = bake_file(src, spec, out)
     return tmp_path, spec, out, report
@@ -101,7 +103,9 @@ def test_psd_reproduces_every_sculpt_at_its_pose(elbow_psd) -> None:
         rot = parse_rotation(f"euler:0,0,{a}").as_quat()
         w = evaluator.weights_from_locals(rotations={"lowerarm": rot})[0]
         # cardinal up to the default ridge: |c - e_k| <= lambda ||Phi^-1|| (1e-8 x ~30)
-        assert np.allclose(w, np.eye(len(ANGLES))[ANGLES.index(a)], atol=1e-6)
+        c = signed_weights(block, w)[0]
+        assert np.allclose(c, np.eye(len(ANGLES))[ANGLES.index(a)], atol=1e-6)
+        assert np.all((w >= -1e-12) & (w <= 1 + 1e-12)) or block["weights"] == "signed"
         pose = skeleton.rest_pose().with_rotation(skeleton.names.index("lowerarm"), rot)
         weights = np.zeros(mesh.target_count)
         weights[first : first + len(w)] = w
@@ -179,7 +183,7 @@ def test_rebake_replaces_instead_of_duplicating(elbow_psd, tmp_path: Path) -> No
     a, b = load(out).json, load(again).json
     for key in ("meshes", "animations", "nodes", "accessors", "asset"):
         assert a[key] == b[key], key
-    assert len(b["meshes"][0]["primitives"][0]["targets"]) == len(ANGLES)
+    assert len(b["meshes"][0]["primitives"][0]["targets"]) == first.targets_added
 
 
 def test_existing_weights_channel_keeps_its_values(tmp_path: Path) -> None:
@@ -240,7 +244,9 @@ def test_report_json_lists_examples_and_totals(elbow_psd) -> None:
     assert [e["name"] for e in data["examples"]] == [f"flex{a}" for a in ANGLES]
     assert all(e["vertices_touched"] > 0 for e in data["examples"])
     totals = data["totals"]
-    assert totals["targets_added"] == len(ANGLES) and totals["bytes_added"] > 0
+    # unit: the PSD weights overshoot [0, 1] between the examples, so one constant target
+    assert totals["targets_added"] == len(ANGLES) + data["constant_target"]
+    assert data["constant_target"] == (data["weights"] == "unit") and totals["bytes_added"] > 0
     assert set(totals["seconds"]) >= {"load", "examples", "solve", "curves", "save"}
 
 
@@ -249,11 +255,12 @@ def test_reported_residual_equals_a_full_posing(elbow_psd) -> None:
     the same number as posing the whole baked mesh and comparing with the sculpt."""
     tmp, _, out, report = elbow_psd
     doc, mesh, skeleton, skin = _rig(out)
-    first = doc.json["meshes"][0]["extras"]["psdbake"]["targets"]["first"]
+    block = doc.json["meshes"][0]["extras"]["psdbake"]
+    first = block["targets"]["first"]
     for k, a in enumerate(ANGLES):
         rot = parse_rotation(f"euler:0,0,{a}").as_quat()
         weights = np.zeros(mesh.target_count)
-        weights[first + k] = 1.0
+        weights[first:] = stored_weights(block, np.eye(len(ANGLES))[k])[0]
         pose = skeleton.rest_pose().with_rotation(skeleton.names.index("lowerarm"), rot)
         full = pose_mesh(mesh, skeleton, skin, pose.with_weights(mesh.nodes[0], weights))
         sculpt = np.load(tmp / f"s{a}.npy").astype(np.float64)
@@ -344,10 +351,13 @@ def test_live_drivers_default_unlisted_controls_to_rest(elbow_psd) -> None:
     _, _, out, _ = elbow_psd
     block = load(out).json["meshes"][0]["extras"]["psdbake"]
     evaluator = DriverEvaluator.from_block(block["drivers"])
-    np.testing.assert_allclose(evaluator.weights_from_locals(), 0.0, atol=1e-6)  # rest
+    rest = evaluator.weights_from_locals()
+    np.testing.assert_allclose(signed_weights(block, rest), 0.0, atol=1e-6)
+    defaults = load(out).json["meshes"][0]["weights"]  # the rest pose is the defaults
+    np.testing.assert_allclose(rest[0], defaults, atol=1e-6)
     q = parse_rotation("euler:0,0,90").as_quat()
     w = evaluator.weights_from_locals(rotations={"lowerarm": np.tile(q, (5, 1))})
-    assert w.shape == (5, len(ANGLES))
+    assert w.shape == (5, block["targets"]["count"])
 
 
 def test_inspect_describes_the_bake(elbow_psd) -> None:

@@ -49,7 +49,7 @@ def _live_weights(doc, view, clip_index: int, times: np.ndarray) -> np.ndarray:
     pose = sample_clip(skeleton, read_clips(doc)[clip_index], times)
     rotations = {n: pose.rotation[:, i] for i, n in enumerate(skeleton.names)}
     translations = {n: pose.translation[:, i] for i, n in enumerate(skeleton.names)}
-    node = doc.json["meshes"][view.mesh_index] and block["nodes"][0]
+    node = block["nodes"][0]["index"]
     morph = pose.weights.get(node)
     if morph is not None:
         morph = morph[:, : view.first_target]  # the weights before psdbake's targets
@@ -78,9 +78,10 @@ def test_widened_channel_keeps_existing_targets_out(baked: dict[str, Path]) -> N
     doc = load(baked["morphs"])
     view = read_bake(doc)
     assert view.first_target == 2  # morphs.glb has two targets of its own
-    assert [c.target_index for c in view.curves] == [2, 3, 4, 5]
+    n = len(view.target_names)  # the three examples' targets, plus unit's constant target
+    assert [c.target_index for c in view.curves] == list(range(2, 2 + n))
     channel = view.curves[0].channel
-    assert channel.width == 6
+    assert channel.width == 2 + n
     for m, c in enumerate(view.curves):
         np.testing.assert_array_equal(c.values, channel.values()[:, 2 + m])
 

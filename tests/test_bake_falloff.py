@@ -33,11 +33,12 @@ def test_live_drivers_apply_the_baked_falloff(tmp_path: Path, falloff: str) -> N
     out, report = _bake(tmp_path, "psd", falloff)
     doc, mesh, skeleton, _ = _rig(out)
     block = doc.json["meshes"][0]["extras"]["psdbake"]
-    fo = block["drivers"]["falloff"]
+    fo = block["drivers"].get("falloff")  # format 2: absent, never null
     if falloff == "none":
         assert fo is None
     else:
-        assert fo["radii"][0] == "none"  # the rest example covers nothing
+        assert fo["radius_modes"][0] == "none"  # the rest example covers nothing
+        assert all(isinstance(r, float) for r in fo["radii"])  # one type per array
         if falloff == "0.4":
             assert fo["widths"][1:] == [0.4] * 3
     evaluator = DriverEvaluator.from_block(block["drivers"])

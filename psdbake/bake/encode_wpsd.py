@@ -274,15 +274,23 @@ class _Search:
 
 
 def choose_basis(
-    exact: _ExactWPSD, n_frames: int, tolerance: float, *, strict: bool, max_targets: int
+    exact: _ExactWPSD,
+    n_frames: int,
+    tolerance: float,
+    *,
+    strict: bool,
+    max_targets: int,
+    reserved: int = 0,
 ) -> Basis:
-    """The encoding with the fewest targets within the budget (module docstring)."""
+    """The encoding with the fewest targets within the budget (module docstring);
+    ``reserved``: targets of ``output.max_targets`` kept for the unit constant target
+    (said in the messages)."""
     n_vertices = exact.support.size
     spec = lowrank.spectrum(exact, n_frames, n_vertices)
     cap = max(1, min(max_targets, spec.numeric_rank))
     aim = BASIS_SHARE * tolerance
     if strict and spec.lower_bound(cap) > aim:
-        raise BakeFailed(_out_of_reach(spec, cap, tolerance, None))
+        raise BakeFailed(_out_of_reach(spec, cap, tolerance, None, reserved))
     k = min(spec.values.size, cap + SUBSPACE_EXTRA)
     norms = np.zeros(n_vertices)
     coeffs = lowrank.coefficients(exact, spec.vectors[:, :k], 3 * n_vertices, norms)
@@ -308,25 +316,27 @@ def choose_basis(
     name, rank = min(candidates, key=lambda c: (c[1], measured[c][2].max))
     weights, r_mat, errors = search.found[name, rank]
     if strict and errors.max > aim:
-        raise BakeFailed(_out_of_reach(spec, cap, tolerance, errors.max))
+        raise BakeFailed(_out_of_reach(spec, cap, tolerance, errors.max, reserved))
     targets = r_mat @ search.coeffs[: r_mat.shape[1]]
     return Basis(name, weights, targets, errors, spec.lower_bound(rank))
 
 
 def _out_of_reach(
-    spec: lowrank.Spectrum, cap: int, tolerance: float, measured: float | None
+    spec: lowrank.Spectrum, cap: int, tolerance: float, measured: float | None, reserved: int
 ) -> str:
     need_lo = spec.rank_for(BASIS_SHARE * tolerance, upper=False)
     need_hi = spec.rank_for(BASIS_SHARE * tolerance, upper=True)
+    unit = f", {reserved} of them the constant target of output.weights: unit" if reserved else ""
     at_cap = (
         f"{measured:.3g} measured"
         if measured is not None
         else f"at least {spec.lower_bound(cap):.3g} (spectrum bound)"
     )
     return (
-        f"WPSD cannot stay within output.tolerance {tolerance:.3g} with at most {cap} "
-        f"targets (output.max_targets): the error achievable there is {at_cap}; "
-        f"the tolerance needs between {max(need_lo, cap + 1)} and {max(need_hi, cap + 1)} "
+        f"WPSD cannot stay within output.tolerance {tolerance:.3g} with at most "
+        f"{cap + reserved} targets (output.max_targets{unit}): the error achievable there is "
+        f"{at_cap}; the tolerance needs between {max(need_lo, cap + 1) + reserved} and "
+        f"{max(need_hi, cap + 1) + reserved} "
         "targets (spectrum bounds); raise output.max_targets, or use tolerance: auto "
         "(bakes the best encoding within the budget and reports its error), or method: psd"
     )
@@ -346,6 +356,7 @@ def encode_wpsd(
     max_targets: int,
     solver_options: dict,
     bound: Callable[[np.ndarray, np.ndarray], None] | None = None,
+    reserved: int = 0,
 ):
     """Encoding of exact WPSD (see the module docstring).
 
@@ -370,7 +381,9 @@ def encode_wpsd(
         return wpsd.solve(system, chunk_bytes=SOLVER_CHUNK_BYTES)
 
     exact = _ExactWPSD(build, frames, correctives, support, bound)
-    basis = choose_basis(exact, n_frames, tolerance, strict=strict, max_targets=max_targets)
+    basis = choose_basis(
+        exact, n_frames, tolerance, strict=strict, max_targets=max_targets, reserved=reserved
+    )
     exact.spill()
     scale = np.abs(basis.weights).max(axis=0)
     scale[scale == 0] = 1.0

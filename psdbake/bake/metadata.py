@@ -10,6 +10,8 @@ Babylon.js metadata and three.js ``userData`` keep it)::
       "weights": "unit" | "signed",              # output.weights (bake.encode_unit)
       "targets": {"first": F, "count": M, "names": [...],   # morph targets psdbake appended
                   "constant": name | ""},        # unit: the constant target (weight 1)
+      "unit": {"low": [a_k], "span": [s_k]},     # unit only, per signed target: target k
+                                                 # is s_k d_k, played at (w_k - a_k) / s_k
       "nodes": [{"name", "index"}],  # nodes instancing the mesh (their weights were extended)
       "created": {"extras": bool, "targetNames": bool, "weights": bool},
       "channels": [{"animation", "animation_name", "node", "node_name", "created",
@@ -166,10 +168,13 @@ def bake_block(
     wpsd_encoding: str | None = None,
     weights: str = "signed",
     constant: str = "",
+    unit: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> dict:
     """The whole block (format 2). ``channels``: the records of :mod:`psdbake.bake.write`,
     which name their animation and node."""
-    extra = {} if wpsd_encoding is None else {"wpsd_encoding": wpsd_encoding}
+    extra: dict = {} if wpsd_encoding is None else {"wpsd_encoding": wpsd_encoding}
+    if unit is not None:
+        extra["unit"] = {"low": [float(v) for v in unit[0]], "span": [float(v) for v in unit[1]]}
     return {
         "version": FORMAT_VERSION,
         "generator": f"psdbake {__version__}",
@@ -187,6 +192,31 @@ def bake_block(
         "drivers": drivers,
         **extra,
     }
+
+
+def signed_weights(block: dict, weights: ArrayLike) -> np.ndarray:
+    """The signed (cardinal / basis) weights (P, N) that a bake's stored target weights
+    (P, M) play: ``w_k = s_k u_k + a_k u_constant`` for a unit bake, as given otherwise."""
+    u = np.atleast_2d(np.asarray(weights, dtype=np.float64))
+    unit = block.get("unit")
+    if str(block.get("weights", "signed")) != "unit" or not isinstance(unit, dict):
+        return u
+    low, span = np.asarray(unit["low"], dtype=float), np.asarray(unit["span"], dtype=float)
+    held = u[:, low.size] if u.shape[1] > low.size else np.ones(u.shape[0])
+    return u[:, : low.size] * span + held[:, None] * low
+
+
+def stored_weights(block: dict, signed: ArrayLike) -> np.ndarray:
+    """The inverse of :func:`signed_weights`: what a bake stores for signed weights (P, N)."""
+    w = np.atleast_2d(np.asarray(signed, dtype=np.float64))
+    unit = block.get("unit")
+    if str(block.get("weights", "signed")) != "unit" or not isinstance(unit, dict):
+        return w
+    low, span = np.asarray(unit["low"], dtype=float), np.asarray(unit["span"], dtype=float)
+    u = (w - low) / span
+    if int(block["targets"]["count"]) > low.size:  # the constant target
+        u = np.concatenate([u, np.ones((u.shape[0], 1))], axis=1)
+    return u
 
 
 @dataclass(frozen=True)

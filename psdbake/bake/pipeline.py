@@ -218,6 +218,7 @@ def _encode(
         tolerance=prep.tolerance,
         strict=prep.spec.output.tolerance != "auto",
         max_targets=basis_cap(prep.spec),
+        reserved=prep.spec.output.max_targets - basis_cap(prep.spec),
         solver_options=options,
         bound=None if bound is None else bound.apply,
     )
@@ -363,6 +364,7 @@ def _bake_stages(prep: Prepared, timer: _Timer, scheme: PendingScheme | None) ->
         wpsd_encoding=None if spec.solver.method == "psd" else enc.name,
         weights=spec.output.weights,
         constant=names[-1] if enc.unit is not None and enc.unit.constant else "",
+        unit=None if enc.unit is None else (enc.unit.low, enc.unit.span),
     )
     prep.doc.json["meshes"][mesh.index].setdefault("extras", {})[write.META_KEY] = block
     report = BakeReport(

@@ -12,7 +12,9 @@ Reading (:func:`load_sculpt`, errors exit 2 and name the example's spec line):
   matched to the mesh's position groups in order of first occurrence (what "merge by
   distance" keeps) and accepted with a warning when that matching agrees with the posed mesh
   (median vertex distance under :data:`WELD_MATCH` of the diagonal); otherwise an error says
-  how to export without welding.
+  how to export without welding. Any other count: the mesh was welded or split since the
+  sculpt was made (gltf-transform optimize, a Blender export), matched by posed position
+  (:mod:`psdbake.bake.sculpt_match`), refused only when that is ambiguous.
 - **Vertex order.** When the OBJ has faces, its polygon edges must be the mesh's triangle
   edges: below :data:`MIN_EDGE_MATCH` of them, the vertices were reordered (error).
 - **Units and axes.** ``S`` is fitted as ``s Q P + t`` over the 48 signed axis permutations
@@ -48,6 +50,7 @@ import numpy as np
 
 from psdbake.bake import sculpt_seams
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding
+from psdbake.bake.sculpt_match import rematch
 from psdbake.bake.sculpts import SculptFile, map_positions, read_sculpt
 from psdbake.errors import PsdbakeError
 from psdbake.rig.evaluate import morph_weights, morphed_positions
@@ -102,14 +105,23 @@ def load_sculpt(
     notes: list[str] = []
     positions, triangles, count = sculpt.positions, mesh.triangles, mesh.vertex_count
     if len(positions) != mesh.vertex_count:
-        positions = _unweld(sculpt, rig, posed, fail)
-        _, group = sculpt_seams.groups(rig)  # the welded file's faces index position groups
-        triangles, count = group[mesh.triangles], len(sculpt.positions)
-        notes.append(
-            f"example {name!r}: {path.name} is welded ({len(sculpt.positions)} vertices for "
-            f"the mesh's {mesh.vertex_count}); matched by position. Export without merging "
-            "vertices to keep seams apart"
-        )
+        first, group = sculpt_seams.groups(rig)
+        if len(positions) == len(first):  # welded by the sculpting tool (an OBJ export)
+            positions = _unweld(sculpt, rig, posed, fail)
+            triangles, count = group[mesh.triangles], len(sculpt.positions)
+            notes.append(
+                f"example {name!r}: {path.name} is welded ({len(sculpt.positions)} vertices "
+                f"for the mesh's {mesh.vertex_count}); matched by position. Export without "
+                "merging vertices to keep seams apart"
+            )
+        else:  # the mesh was welded or split since the sculpt was made on it
+            positions = rematch(sculpt.path, sculpt.positions, rig, posed, fail, WELD_MATCH)
+            triangles = np.zeros((0, 3), dtype=np.int64)  # the sculpt's faces are not ours
+            notes.append(
+                f"example {name!r}: {path.name} has {len(sculpt.positions)} vertices, the "
+                f"mesh {mesh.vertex_count} (welded or split since the sculpt was made); "
+                "matched by posed position"
+            )
     if sculpt.edges is not None and triangles.size:
         _check_order(sculpt.edges, triangles, count, path, fail)
     _check_similarity(positions, posed, sculpt_seams.diagonal(rig), path, fail)
@@ -127,12 +139,6 @@ def _read(path: Path) -> SculptFile:
 def _unweld(sculpt: SculptFile, rig: BakeRig, posed: Posed, fail: Fail) -> np.ndarray:
     first, group = sculpt_seams.groups(rig)
     count, vertices = len(sculpt.positions), rig.mesh.vertex_count
-    if count != len(first):
-        raise fail(
-            f"{sculpt.path}: has {count} vertices, the mesh has {vertices} "
-            f"({len(first)} distinct positions): was the vertex order or count changed? "
-            "Sculpt on the file psdbake pose wrote and keep its vertices"
-        )
     full = np.asarray(sculpt.positions, dtype=np.float64)[group]
     off = np.median(np.linalg.norm(full - posed(np.arange(vertices)), axis=1))
     if off > WELD_MATCH * sculpt_seams.diagonal(rig):
