@@ -262,5 +262,9 @@ def test_blender_round_trip_keeps_the_bake(played: dict, name: str, tmp_path: Pa
     assert proc.returncode == 0, proc.stderr[-2000:]
     again = load(rebaked)
     names = again.json["meshes"][view.mesh_index]["extras"]["targetNames"]
-    assert len(names) == len(set(names)), "the re-bake duplicated targets (strip failed)"
-    assert read_bake(again).target_names == view.target_names
+    # the strip took the first bake out: the mesh holds the re-bake's targets only (the
+    # samples have none of their own); WPSD may choose another basis size on the mesh
+    # Blender split (CesiumMan: 3,273 -> 4,552 vertices)
+    assert names == read_bake(again).target_names
+    if name.endswith("_psd"):
+        assert names == view.target_names
