@@ -59,8 +59,21 @@ def _blender_gap(baked: Path) -> float | None:
     for frame in played["frames"]:
         curves = view.curves_of(frame["clip"])
         want = np.array([c.sample(np.array([frame["time"]]))[0] for c in curves])
-        worst = max(worst, float(np.abs(np.asarray(frame["values"][obj["name"]][first:]) - want).max()))
+        worst = max(
+            worst, float(np.abs(np.asarray(frame["values"][obj["name"]][first:]) - want).max())
+        )
     return worst
+
+
+def _split_targets(baked: Path) -> int:
+    """Targets a sign split would need: one per target, plus one per target with a
+    negative key in any clip (and, not counted, keys at every zero crossing)."""
+    from psdbake.bake.curves import read_bake
+    from psdbake.gltf.document import load
+
+    view = read_bake(load(baked))
+    negative = {c.target for c in view.curves if float(c.values.min()) < 0}
+    return len(view.target_names) + len(negative)
 
 
 def main() -> None:
@@ -78,8 +91,11 @@ def main() -> None:
     chain = write_case(tmp / "chain")
     cases["chain PSD"] = (chain["glb"], chain["psd"])
     cases["chain WPSD"] = (chain["glb"], chain["wpsd"])
-    rows = ["| bake | weights | targets | bytes | stored weights | bake error / tol | Blender max weight diff |"]
-    rows.append("|---|---|---|---|---|---|---|")
+    rows = [
+        "| bake | weights | targets | split signs | bytes | stored weights | bake error / tol "
+        "| Blender max weight diff |"
+    ]
+    rows.append("|---|---|---|---|---|---|---|---|")
     for name, (src, spec) in cases.items():
         for weights in ("signed", "unit"):
             out = tmp / f"{name.replace(' ', '_')}.{weights}.glb"
@@ -88,8 +104,9 @@ def main() -> None:
             hi = max(c["weight_range"][1] for c in r["clips"])
             t = r["totals"]
             gap = _blender_gap(out) if "chain" not in name else None
+            split = _split_targets(out) if weights == "signed" else "-"
             rows.append(
-                f"| {name} | {weights} | {t['targets_added']} | {t['bytes_added']} | "
+                f"| {name} | {weights} | {t['targets_added']} | {split} | {t['bytes_added']} | "
                 f"[{lo:.3g}, {hi:.3g}] | {t['max_bake_error'] / r['tolerance']:.3f} | "
                 f"{'-' if gap is None else f'{gap:.3g}'} |"
             )
