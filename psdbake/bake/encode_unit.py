@@ -42,6 +42,7 @@ import numpy as np
 from psdbake.bake import lowrank
 from psdbake.bake.encode import Encoding
 from psdbake.bake.spec import Spec
+from psdbake.bake.state import Prepared
 
 
 @dataclass(frozen=True)
@@ -129,3 +130,21 @@ def constant_name(prefix: str, names: list[str]) -> str:
     while name in names:
         name += "_"
     return name
+
+
+def written(prep: Prepared, enc: Encoding) -> tuple[Encoding, list[str]]:
+    """The encoding as written (``output.weights``: unit maps it, this module) and
+    its target names: ``{prefix}{example}`` (PSD) or ``{prefix}basis_{m}`` (WPSD), then the
+    unit constant target's."""
+    spec = prep.spec
+    prefix = spec.output.target_prefix
+    if spec.solver.method == "psd":
+        rest = prep.solver.rest_index
+        names = [f"{prefix}{n}" for k, n in enumerate(prep.solver.names) if k != rest]
+    else:
+        names = [f"{prefix}basis_{m}" for m in range(enc.targets.shape[0])]
+    if spec.output.weights == "unit":
+        enc = to_unit(enc)[0]
+        if enc.unit is not None and enc.unit.constant:
+            names.append(constant_name(prefix, names))
+    return enc, names

@@ -29,7 +29,7 @@ import numpy as np
 
 from psdbake.bake import drivers, helpers_run, metadata, sculpt_checks, write
 from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
-from psdbake.bake.encode_unit import basis_cap, constant_name, to_unit
+from psdbake.bake.encode_unit import basis_cap, written
 from psdbake.bake.examples import (
     NOISE_FLOOR,
     Example,
@@ -326,19 +326,8 @@ def _bake_stages(prep: Prepared, timer: _Timer, scheme: PendingScheme | None) ->
     if spec.solver.method == "psd":  # enc.targets holds every non-zero corrective row
         prep.examples = release_correctives(prep.examples)
         del correctives  # the (1 + N, V, 3) float64 block: 400 MB at 500k x 32
-    if spec.solver.method == "psd":
-        names = [
-            f"{spec.output.target_prefix}{n}"
-            for k, n in enumerate(prep.solver.names)
-            if k != prep.solver.rest_index
-        ]
-    else:
-        names = [f"{spec.output.target_prefix}basis_{m}" for m in range(n_targets)]
-    if spec.output.weights == "unit":
-        enc = to_unit(enc)[0]
-        if enc.unit is not None and enc.unit.constant:
-            names.append(constant_name(spec.output.target_prefix, names))
-            n_targets += 1
+    enc, names = written(prep, enc)
+    n_targets = len(names)
     with timer("verify"):  # the example residuals first: no output buffer is held yet
         examples_report = example_reports(prep, enc)
     bytes_before = sum(len(b) for b in prep.doc.buffers)
