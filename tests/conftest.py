@@ -45,6 +45,11 @@ FIXTURES = ROOT / "fixtures"
 MISSING_SAMPLES = "../shared/gltf-samples is absent (fresh clone)"
 MISSING_NODE = "node or tests/node/node_modules missing (run make test)"
 MISSING_CHROMIUM = "no chromium (make test installs Debian's chromium where apt-get can)"
+MISSING_BLENDER = (
+    "bpy (Blender 5.0 as a Python module) not installed in .venv-blender (make blender)"
+)
+#: the Python of the Blender venv (bpy 5.0.1 requires numpy<2: a venv of its own)
+BLENDER_PYTHON = Path(os.environ.get("PSDBAKE_BLENDER_PYTHON", ROOT / ".venv-blender/bin/python"))
 #: ``PSDBAKE_REQUIRE_ALL=1``: every group of GROUPS must run (CI sets it in .ci/run)
 REQUIRE_ALL = os.environ.get("PSDBAKE_REQUIRE_ALL") == "1"
 
@@ -69,6 +74,7 @@ GROUPS: tuple[Group, ...] = (
     Group("samples", ("samples_dir",), MISSING_SAMPLES),
     Group("node", ("node_tools",), MISSING_NODE),
     Group("browser", ("chromium",), MISSING_CHROMIUM),
+    Group("blender", ("blender_python",), MISSING_BLENDER),
 )
 
 
@@ -114,6 +120,21 @@ def node_tools() -> Path:
     if shutil.which("node") is None or not (NODE_DIR / "node_modules").is_dir():
         pytest.skip(MISSING_NODE)
     return NODE_DIR
+
+
+@pytest.fixture(scope="session")
+def blender_python() -> Path:
+    """The Python that imports ``bpy`` (tests/test_blender.py runs Blender in it)."""
+    import subprocess
+
+    if not BLENDER_PYTHON.exists():
+        pytest.skip(MISSING_BLENDER)
+    probe = subprocess.run(
+        [str(BLENDER_PYTHON), "-c", "import bpy"], capture_output=True, timeout=120, check=False
+    )
+    if probe.returncode != 0:
+        pytest.skip(f"{MISSING_BLENDER}: import bpy failed")
+    return BLENDER_PYTHON
 
 
 #: group markers per collected test id, and what the session saw of them

@@ -24,14 +24,20 @@ would downgrade the suite's numpy. Where it is not installed the module skips wi
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import FIXTURES, NODE_DIR, ROOT, SAMPLES
+from conftest import (
+    BLENDER_PYTHON,
+    FIXTURES,
+    MISSING_SAMPLES,
+    NODE_DIR,
+    ROOT,
+    SAMPLES,
+)
 from test_rig_three import _run_three
 
 from psdbake.bake.curves import read_bake
@@ -46,7 +52,6 @@ from fixtures.truth import truth_pose  # noqa: E402
 
 pytestmark = [pytest.mark.blender, pytest.mark.slow]
 
-BLENDER_PYTHON = Path(os.environ.get("PSDBAKE_BLENDER_PYTHON", ROOT / ".venv-blender/bin/python"))
 PSDBAKE = ROOT / ".venv" / "bin" / "psdbake"
 PROBE = Path(__file__).resolve().parent / "blender" / "probe.py"
 WEIGHT_TOLERANCE = 5e-5
@@ -145,14 +150,9 @@ def _tracks(path: Path, times: dict[str, list[float]]) -> list[dict]:
 
 
 @pytest.fixture(scope="module")
-def played(tmp_path_factory: pytest.TempPathFactory) -> dict:
+def played(tmp_path_factory: pytest.TempPathFactory, blender_python: Path) -> dict:
     """Every case baked, its source and bake played in Blender and in three.js, and the
     bake exported again from Blender."""
-    if not _have_bpy():
-        pytest.skip(f"bpy (Blender 5.0 as a module) not installed at {BLENDER_PYTHON}: "
-                    "make .venv-blender")  # fmt: skip
-    if not (NODE_DIR / "node_modules").is_dir():
-        pytest.skip("tests/node/node_modules missing (make tests/node/node_modules/.installed)")
     tmp = tmp_path_factory.mktemp("blender")
     cases, jobs, out = _cases(tmp), [], {}
     for name, (src, spec) in cases.items():
@@ -166,7 +166,7 @@ def played(tmp_path_factory: pytest.TempPathFactory) -> dict:
         jobs.append({"file": str(baked), "clips": clips, "export": str(out[name]["export"])})
         jobs.append({"file": str(src), "clips": clips, "export": ""})
     (tmp / "jobs.json").write_text(json.dumps(jobs))
-    proc = _run([str(BLENDER_PYTHON), str(PROBE), str(tmp / "jobs.json"), str(tmp / "out.json")])
+    proc = _run([str(blender_python), str(PROBE), str(tmp / "jobs.json"), str(tmp / "out.json")])
     assert proc.returncode == 0, proc.stderr[-3000:]
     results = json.loads((tmp / "out.json").read_text())
     for k, name in enumerate(cases):
@@ -175,13 +175,15 @@ def played(tmp_path_factory: pytest.TempPathFactory) -> dict:
 
 
 CASE_NAMES = ["elbow_psd", "elbow_wpsd"] + [
-    f"{m}_{method}" for m in SAMPLE_RIGS for method in ("psd", "wpsd")
+    pytest.param(f"{m}_{method}", marks=pytest.mark.samples)
+    for m in SAMPLE_RIGS
+    for method in ("psd", "wpsd")
 ]
 
 
 def _case(played: dict, name: str) -> dict:
     if name not in played:
-        pytest.skip("../shared/gltf-samples is absent (fresh clone)")
+        pytest.skip(MISSING_SAMPLES)
     return played[name]
 
 
@@ -227,7 +229,7 @@ def _blender_vs_three(result: dict, path: Path, times: dict[str, list[float]]) -
 
 
 @pytest.mark.parametrize("name", CASE_NAMES)
-def test_blender_geometry_equals_three(played: dict, name: str) -> None:
+def test_blender_geometry_equals_three(played: dict, name: str, node_tools: Path) -> None:
     """Blender's evaluated bake against three.js's, beyond what the two already differ by
     on the unbaked rig at the same times (vertex by vertex: the difference of the two
     differences), within 1e-4 of the diagonal."""

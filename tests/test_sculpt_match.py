@@ -4,14 +4,13 @@ the match is ambiguous, and Fox after the real ``gltf-transform optimize`` (test
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import NODE_DIR, ROOT, SAMPLES
+from conftest import NODE_DIR, ROOT
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -67,16 +66,13 @@ GLTF_TRANSFORM = NODE_DIR / "node_modules" / ".bin" / "gltf-transform"
 
 
 @pytest.mark.slow
-@pytest.mark.node
-def test_rebake_after_gltf_transform_optimize(tmp_path: Path) -> None:
+def test_rebake_after_gltf_transform_optimize(
+    tmp_path: Path, samples_dir: Path, node_tools: Path
+) -> None:
     """Fox welded by ``gltf-transform optimize`` (no simplify, no compression: 1,728 ->
     434 vertices) re-bakes with the sculpts made on the original: each matched sculpt is
     the DQS truth computed on the welded mesh itself (to float32), and the bake holds."""
-    if not SAMPLES.is_dir():
-        pytest.skip("../shared/gltf-samples is absent (fresh clone)")
-    if shutil.which("node") is None or not GLTF_TRANSFORM.exists():
-        pytest.skip("node or tests/node/node_modules (gltf-transform) missing")
-    src = SAMPLES / "Fox/glTF-Binary/Fox.glb"
+    src = samples_dir / "Fox/glTF-Binary/Fox.glb"
     welded = tmp_path / "fox_optimized.glb"
     cmd = [str(GLTF_TRANSFORM), "optimize", str(src), str(welded)]
     cmd += ["--texture-compress", "false", "--simplify", "false", "--compress", "false"]
