@@ -223,10 +223,9 @@ class _TargetBuilder:
         """The NORMAL delta of the shape ``position`` (V, 3) (the scheme's recipe)."""
         mesh, scheme = self.mesh, self.scheme
         assert scheme is not None
-        if not self.shared:
-            return normal_deltas(
-                mesh.positions, mesh.triangles, position, scheme, groups=self.groups
-            )
+        if not self.shared:  # stored precision first: a unit target scales the stored one
+            dn = normal_deltas(mesh.positions, mesh.triangles, position, scheme, groups=self.groups)
+            return dn.astype(self.normal_dtype, copy=False)
         if self.region is not None and len(self.region.rows) == mesh.vertex_count:
             return self.region.deltas(position, NORMAL_MIN_DELTA).astype(self.normal_dtype)
         dn = np.zeros((mesh.vertex_count, 3), dtype=self.normal_dtype)
