@@ -146,7 +146,7 @@ def test_khronos_sample_bakes(
     spec_path.write_text("\n".join(lines) + "\n")
     out = tmp_path / f"{model}_baked.glb"
     report = bake_file(src, spec_path, out)
-    assert report.targets_added == 3, name
+    assert report.targets_added == 3 + report.constant_target, name  # weights: unit
     assert report.max_bake_error <= report.tolerance
     check_output(src, spec_path, out, report.tolerance)
     reports = validate_many([src, out], node_tools)
