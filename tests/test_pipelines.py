@@ -205,7 +205,7 @@ def test_bakes_and_rebakes(
     spec = _spec_for(path, tmp_path)
     first, second = tmp_path / "first.glb", tmp_path / "second.glb"
     report = bake_file(path, spec, first)
-    assert report.targets_added == 3
+    assert report.targets_added == 3 + report.constant_target  # weights: unit
     assert report.max_bake_error <= report.tolerance
     assert report.rebaked == (source == "FoxBaked")
     compressed = transform in ("draco", "meshopt", "optimize")
@@ -241,6 +241,13 @@ def test_psdbake_output_survives(transform: str, matrix: dict, node_tools: Path)
         worst = max(worst, there, back)
     print(f"FoxBaked-{transform}: survives within {worst / diag:.3g} of the diagonal")
     assert worst / diag <= SURVIVES.get(transform, LOSSLESS), worst / diag
+    # extras.psdbake read back by name (format 2): the same targets and clips with curves
+    from psdbake.bake.curves import read_bake
+
+    before = read_bake(load(matrix["FoxBaked", "source"]))
+    after = read_bake(load(matrix["FoxBaked", transform]))
+    assert after.target_names == before.target_names
+    assert sorted(after.clips()) == sorted(before.clips())
 
 
 @pytest.mark.parametrize("transform", TRANSFORMS)
