@@ -68,9 +68,11 @@ def render_report(report: BakeReport) -> Group:
         else f"sigma {_g(report.sigma)}"
     )
     head.add_row("method", f"{report.method}{encoding}, kernel {report.kernel}, {sigma}")
+    constant = ", 1 constant (weights: unit)" if report.constant_target else ""
     head.add_row(
         "targets",
-        f"{report.targets_added} added ({report.total_targets} in all), {report.bytes_added} bytes",
+        f"{report.targets_added} added{constant} ({report.total_targets} in all), "
+        f"{report.bytes_added} bytes",
     )
     head.add_row("error", f"max {_g(report.max_bake_error)} (tolerance {_g(report.tolerance)})")
     if report.bounded_vertices:
