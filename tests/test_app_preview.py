@@ -247,7 +247,8 @@ def test_page_is_one_file_that_fetches_nothing(pages: dict[str, dict[str, Path]]
     glb = base64.b64decode(_embedded_json(case["page"], "glb-baked"))
     gltf = json.loads(parse_glb(glb)[0])
     assert not {"materials", "images", "textures", "samplers"} & set(gltf)
-    assert gltf["meshes"][0]["extras"]["psdbake"]["targets"]["count"] == 4
+    targets = gltf["meshes"][0]["extras"]["psdbake"]["targets"]
+    assert targets["count"] == 4 + (targets["constant"] != "")  # weights: unit
     data = json.loads(_embedded_json(case["page"], "psdbake-data"))
     report = json.loads(case["report"].read_text())
     (row,) = data["clipErrors"]["rows"]

@@ -150,7 +150,8 @@ def test_output_equal_to_input_needs_force(case, tmp_path: Path) -> None:
     assert copy.read_bytes() == src.read_bytes()
     ok = run("bake", str(copy), str(spec), "-o", str(copy), "--force", "--quiet")
     assert ok.returncode == 0, ok.stderr
-    assert load(copy).json["meshes"][0]["extras"]["psdbake"]["targets"]["count"] == 3
+    targets = load(copy).json["meshes"][0]["extras"]["psdbake"]["targets"]
+    assert targets["count"] == 3 + (targets["constant"] != "")  # weights: unit
 
 
 def test_debug_shows_the_traceback(case) -> None:
@@ -205,7 +206,8 @@ def test_clip_outside_the_selection_still_gets_every_target(
     tmp_path: Path, node_tools: Path
 ) -> None:
     """animations: [] adds no driver curves, but Pump animates the mesh's weights, so its
-    channel must be widened (new targets at 0) or the file is invalid."""
+    channel must be widened (new targets at their defaults, the rest pose) or the file is
+    invalid."""
     from gltf_validator import validator_codes
 
     from psdbake.bake.write import read_channel
@@ -216,9 +218,13 @@ def test_clip_outside_the_selection_still_gets_every_target(
     proc = run("bake", str(src), str(spec), "-o", str(out), "--quiet")
     assert proc.returncode == 0, proc.stderr
     assert not validator_codes(out), validator_codes(out)
-    channel = read_channel(load(out), 0, 0)
-    assert channel.values.shape[-1] == 2 + 4
-    assert np.all(channel.values[..., 2:] == 0.0)
+    doc = load(out)
+    channel = read_channel(doc, 0, 0)
+    block = doc.json["meshes"][0]["extras"]["psdbake"]
+    assert channel.values.shape[-1] == 2 + 4 + (block["targets"]["constant"] != "")
+    defaults = np.asarray(doc.json["meshes"][0]["weights"][2:], dtype=np.float32)
+    assert np.all(channel.values[..., 2:] == defaults)  # unit: the constant target at 1
+    assert block["targets"]["constant"] == "" or defaults[-1] == 1.0
 
 
 def test_nothing_to_bake_is_an_input_error(case) -> None:

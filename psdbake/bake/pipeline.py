@@ -278,7 +278,9 @@ def _write_curves(
         kept = drivers.reduce_keys(f.times, w, scale, budget)
         baked.append(_lerp_keys(f.times, kept, w))
         widen(f.clip, mesh.nodes, f.times[kept], w[kept])
+        signed = w if enc.unit is None else enc.unit.signed(w)
         reports.append(ClipReport(f.clip.name, len(f.times), len(kept), 0.0, weight_range(w), 0.0))
+        reports[-1].signed_range = weight_range(signed)
     # A clip outside output.animations that animates this mesh's weights must still write
     # every target: the new ones hold their default there (the rest pose).
     selected = {c.index for c in prep.clips}

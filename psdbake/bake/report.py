@@ -5,16 +5,17 @@ per example its residual at its own pose (max vertex distance, model units, betw
 baked mesh posed morph-then-skin and the sculpt) and the vertices it touches; per clip the
 samples, the keys kept after reduction, the max and RMS vertex error against exact PSD/WPSD
 (RMS over the clip's samples and the vertices the bake moves) and the range of the driver
-weights, and the max error at every sampled frame (``frame_times`` seconds,
-``frame_errors`` model units: what ``psdbake plot --report`` draws); ``wpsd_encoding`` the
-WPSD encoding chosen (``svd`` or ``weighted_svd``; null for PSD); totals (targets added,
-bytes added to the binary buffer, max bake error, ``encoding_error``: the basis' own max
-error over every frame, ``encoding_bound``: the max error no encoding with as many
-targets can beat, seconds per stage), ``bounded_vertices`` (WPSD with ``solver.bound``: the
-vertices whose corrective the posed bound shortened at some frame; null otherwise),
-``sigma_scale`` (WPSD with ``sigma: auto``: the multiple of each weight row's mean
-weighted example distance that leave-one-out chose, :mod:`psdbake.psd.wpsd_loo`; null
-otherwise) and warnings.
+weights as stored (``weight_range``) and as the cardinal / basis weights (``signed_range``;
+the same unless ``output.weights: unit``), and the max error at every sampled frame
+(``frame_times`` seconds, ``frame_errors`` model units: what ``psdbake plot --report``
+draws); ``wpsd_encoding`` the WPSD encoding chosen (``svd`` or ``weighted_svd``; null for
+PSD); totals (targets added, bytes added to the binary buffer, max bake error,
+``encoding_error``: the basis' own max error over every frame, ``encoding_bound``: the max
+error no encoding with as many targets can beat, seconds per stage), ``bounded_vertices``
+(WPSD with ``solver.bound``: the vertices whose corrective the posed bound shortened at some
+frame; null otherwise), ``sigma_scale`` (WPSD with ``sigma: auto``: the multiple of each
+weight row's mean weighted example distance that leave-one-out chose,
+:mod:`psdbake.psd.wpsd_loo`; null otherwise) and warnings.
 """
 
 from __future__ import annotations
@@ -44,6 +45,9 @@ class ClipReport:
     rms_error: float = 0.0
     frame_times: list[float] = field(default_factory=list)
     frame_errors: list[float] = field(default_factory=list)
+    #: the cardinal / basis weights' range (``weight_range`` is what the file stores:
+    #: [0, 1] with output.weights: unit); the far-outside warning reads this one
+    signed_range: tuple[float, float] | None = None
 
 
 @dataclass
@@ -101,4 +105,5 @@ class BakeReport:
         }
         for clip in data["clips"]:
             clip["weight_range"] = list(clip["weight_range"])
+            clip["signed_range"] = list(clip["signed_range"] or clip["weight_range"])
         return {"psdbake_report": REPORT_VERSION, **data, "totals": totals}

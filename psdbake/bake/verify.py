@@ -154,7 +154,7 @@ def collect_warnings(prep: Prepared, report: BakeReport) -> None:
                 f"its pose (tolerance {prep.tolerance:.3g}); see the inversion warnings"
             )
     for c in report.clips if report.method == "psd" else ():  # wpsd weights are a basis
-        lo, hi = c.weight_range
+        lo, hi = c.signed_range or c.weight_range
         if lo < -WEIGHT_SLACK or hi > 1 + WEIGHT_SLACK:
             report.warnings.append(
                 f"clip {c.name!r}: driver weights reach [{lo:.3g}, {hi:.3g}], far outside "
