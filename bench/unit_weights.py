@@ -43,7 +43,7 @@ def _blender_gap(baked: Path) -> float | None:
 
     if not tb._have_bpy():
         return None
-    from psdbake.bake.curves import read_bake
+    from psdbake.bake.curves.readback import read_bake
     from psdbake.gltf.document import load
 
     times = tb._times(baked)
@@ -68,7 +68,7 @@ def _blender_gap(baked: Path) -> float | None:
 def _split_targets(baked: Path) -> int:
     """Targets a sign split would need: one per target, plus one per target with a
     negative key in any clip (and, not counted, keys at every zero crossing)."""
-    from psdbake.bake.curves import read_bake
+    from psdbake.bake.curves.readback import read_bake
     from psdbake.gltf.document import load
 
     view = read_bake(load(baked))

@@ -40,7 +40,7 @@ from conftest import (
 )
 from test_rig_three import _run_three
 
-from psdbake.bake.curves import read_bake
+from psdbake.bake.curves.readback import read_bake
 from psdbake.gltf.document import load
 from psdbake.rig.clips import read_clips, sample_clip
 

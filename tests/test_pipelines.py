@@ -242,7 +242,7 @@ def test_psdbake_output_survives(transform: str, matrix: dict, node_tools: Path)
     print(f"FoxBaked-{transform}: survives within {worst / diag:.3g} of the diagonal")
     assert worst / diag <= SURVIVES.get(transform, LOSSLESS), worst / diag
     # extras.psdbake read back by name (format 2): the same targets and clips with curves
-    from psdbake.bake.curves import read_bake
+    from psdbake.bake.curves.readback import read_bake
 
     before = read_bake(load(matrix["FoxBaked", "source"]))
     after = read_bake(load(matrix["FoxBaked", transform]))

@@ -1,5 +1,5 @@
 """Sculpts made before a tool welded or split the mesh, matched by posed position
-(psdbake.bake.sculpt_match): a synthetic weld/split with known answer, the refusal when
+(psdbake.bake.sculpts.match): a synthetic weld/split with known answer, the refusal when
 the match is ambiguous, and Fox after the real ``gltf-transform optimize`` (tests/node)."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from conftest import NODE_DIR, ROOT
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from psdbake.bake.sculpt_match import AMBIGUOUS, match_by_position
+from psdbake.bake.sculpts.match import AMBIGUOUS, match_by_position
 from psdbake.rig.clips import sample_clip
 from psdbake.rig.skeleton import NodePose
 
@@ -106,7 +106,7 @@ def test_rebake_after_gltf_transform_optimize(
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr.count("matched by posed position") == 4
     from psdbake.bake.pipeline import prepare  # the matched sculpts themselves
-    from psdbake.bake.spec import load_spec
+    from psdbake.bake.spec.loader import load_spec
     from psdbake.gltf.document import load
 
     prep = prepare(load(welded), load_spec(spec))

@@ -1,4 +1,4 @@
-"""``output.weights: unit`` (psdbake.bake.encode_unit) and the metadata block's format 2.
+"""``output.weights: unit`` (psdbake.bake.encode.unit) and the metadata block's format 2.
 
 - The map itself (hypothesis): unit weights in [0, 1], the same deformation at every frame
   and along LINEAR interpolation between frames, the rest pose at the default weights.
@@ -21,15 +21,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_bake import ANGLES, ELBOW, write_case
 
-from psdbake.bake import lowrank
-from psdbake.bake.channels import sample_existing
-from psdbake.bake.curves import read_bake
-from psdbake.bake.encode import Encoding
-from psdbake.bake.encode_unit import to_unit
-from psdbake.bake.metadata import DriverEvaluator, signed_weights
-from psdbake.bake.metadata_headline import headline
+from psdbake.bake.curves.readback import read_bake
+from psdbake.bake.encode import lowrank
+from psdbake.bake.encode.encoding import Encoding
+from psdbake.bake.encode.unit import to_unit
 from psdbake.bake.pipeline import bake_file
-from psdbake.bake.write import find_weights_channel, read_channel, strip_bake
+from psdbake.bake.write.channels import sample_existing
+from psdbake.bake.write.document import find_weights_channel, read_channel, strip_bake
+from psdbake.bake.write.headline import headline
+from psdbake.bake.write.metadata import DriverEvaluator, signed_weights
 from psdbake.gltf.document import load, save
 from psdbake.rig.clips import read_clips, sample_clip
 from psdbake.rig.evaluate import pose_mesh
