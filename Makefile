@@ -76,11 +76,14 @@ browser:
 	  echo "make: installed chromium (Debian)"; } || \
 	  echo "make: chromium missing and not installable here: the browser tests will skip"
 
-# Blender as a Python module (about 1 GB); where it cannot be installed the Blender tests skip.
-blender: $(BLENDER_STAMP)
+# Blender as a Python module (bpy, about 1 GB, locked in requirements-blender.txt) for
+# tests/test_blender.py. Never fails: where it cannot be installed, those tests skip.
+blender:
+	@$(MAKE) --no-print-directory $(BLENDER_STAMP) || \
+	  echo "make: bpy not installable here: the Blender tests will skip"
 
 # The whole suite, with derandomized property tests (hypothesis profile `ci`).
-test: $(DEVSTAMP) $(NODE_STAMP) browser
+test: $(DEVSTAMP) $(NODE_STAMP) browser blender
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports --no-cache
