@@ -23,9 +23,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from psdbake.errors import ErrorPath, GltfError
-from psdbake.gltf.accessors import read_accessor
+from psdbake.gltf.accessors import read_finite
 from psdbake.gltf.document import Document
 from psdbake.names import did_you_mean
+from psdbake.rig.node_checks import check_finite_rest, depths
 from psdbake.rig.rotation_math import matrix_quaternion, quaternion_matrices
 
 if TYPE_CHECKING:
@@ -205,10 +206,25 @@ class Skeleton:
             raise ValueError(f"pose has {pose.node_count} nodes, skeleton {self.node_count}")
         glob = pose.local_matrices(self.rest_matrix)
         # One matmul per depth level: every node of a level has its parent already final.
-        for level in range(1, int(self.depth.max(initial=0)) + 1):
-            nodes = np.flatnonzero(self.depth == level)
-            glob[:, nodes] = glob[:, self.parents[nodes]] @ glob[:, nodes]
+        # The levels are slices of the topological order (sorted by depth), so the whole
+        # traversal is O(N) plus one small matmul per level (a 100k chain: 100k of them).
+        parents = self.parents.tolist()
+        for nodes in self.levels()[1:]:
+            if len(nodes) == 1:  # a chain link: basic indexing (views), a third of the cost
+                n = int(nodes[0])
+                np.matmul(glob[:, parents[n]], glob[:, n], out=glob[:, n])
+            else:
+                glob[:, nodes] = glob[:, self.parents[nodes]] @ glob[:, nodes]
         return glob
+
+    def levels(self) -> list[np.ndarray]:
+        """The nodes of each depth, level 0 (roots) first: ``order`` cut where depth changes."""
+        cached = self.__dict__.get("_levels")
+        if cached is None:
+            cuts = np.flatnonzero(np.diff(self.depth[self.order])) + 1
+            cached = np.split(self.order, cuts) if len(self.order) else []
+            object.__setattr__(self, "_levels", cached)  # frozen: a cache, not state
+        return cached
 
 
 def _node_name(node: dict, index: int) -> str:
@@ -273,20 +289,14 @@ def _hierarchy(doc: Document, nodes: list) -> tuple[np.ndarray, np.ndarray, np.n
     parents = np.full(n, -1, dtype=np.int64)
     for i, node in enumerate(nodes):
         for c in node.get("children", []):
-            if not 0 <= c < n:
-                raise GltfError(f"node {i} has child {c} out of range ({n} nodes)", path=doc.path)
+            if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c < n:
+                raise GltfError(f"node {i} has child {c!r} out of range ({n} nodes)", path=doc.path)
             if parents[c] != -1:
                 raise GltfError(
                     f"node {c} has two parents ({int(parents[c])} and {i})", path=doc.path
                 )
             parents[c] = i
-    depth = np.full(n, -1, dtype=np.int64)
-    frontier = np.flatnonzero(parents == -1)
-    level = 0
-    while frontier.size:  # breadth-first over levels (loop over depth, not vertices)
-        depth[frontier] = level
-        frontier = np.flatnonzero(np.isin(parents, frontier))
-        level += 1
+    depth = depths(nodes, parents)
     if (depth < 0).any():
         bad = np.flatnonzero(depth < 0)[:5].tolist()
         raise GltfError(f"node hierarchy has a cycle (nodes {bad})", path=doc.path)
@@ -318,14 +328,19 @@ def _rest_transforms(
                     "decomposition is approximate (rest keeps the exact matrix)"
                 )
         else:
-            trans[i] = node.get("translation", (0.0, 0.0, 0.0))
-            q = np.asarray(node.get("rotation", IDENTITY_QUAT), dtype=np.float64)
-            if not np.linalg.norm(q) > 0:
-                raise GltfError(
-                    f"node {_node_name(node, i)!r} has a zero rotation quaternion", path=doc.path
-                )
-            rot[i] = q
-            scale[i] = node.get("scale", (1.0, 1.0, 1.0))
+            if "translation" in node:
+                trans[i] = node["translation"]
+            if "rotation" in node:
+                rot[i] = node["rotation"]
+            if "scale" in node:
+                scale[i] = node["scale"]
+    check_finite_rest(doc, nodes, trans, rot, scale, matrices)
+    zero = np.flatnonzero(~(np.einsum("ij,ij->i", rot, rot) > 0) & ~has_matrix)
+    if zero.size:  # one vectorized test (100k nodes: a norm per node took 1 s)
+        i = int(zero[0])
+        raise GltfError(
+            f"node {_node_name(nodes[i], i)!r} has a zero rotation quaternion", path=doc.path
+        )
     rest = compose_trs(trans, rot, scale)
     for i, m in matrices.items():
         rest[i] = m
@@ -383,7 +398,8 @@ def read_skin(doc: Document, index: int) -> Skin:
     if joints.size and (joints.min() < 0 or joints.max() >= n_nodes):
         raise GltfError(f"skin {index} has a joint out of range ({n_nodes} nodes)", path=doc.path)
     if "inverseBindMatrices" in sd:
-        ibm = np.asarray(read_accessor(doc, sd["inverseBindMatrices"]), dtype=np.float64)
+        what = f"inverseBindMatrices of skin {index}"
+        ibm = np.asarray(read_finite(doc, sd["inverseBindMatrices"], what), dtype=np.float64)
         if ibm.shape != (joints.size, 4, 4):
             raise GltfError(
                 f"skin {index}: inverseBindMatrices has shape {ibm.shape}, "
