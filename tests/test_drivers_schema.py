@@ -123,7 +123,7 @@ def test_fixture_bake_blocks_follow_the_schema(path: Path) -> None:
 
 
 BROKEN = {
-    "version 2": (lambda b: b.update(version=2), "is not 1"),
+    "version 3": (lambda b: b.update(version=3), "not in [1, 2]"),
     "unknown kernel": (lambda b: b["drivers"].update(kernel="bessel"), "not in"),
     "null radius": (lambda b: b["drivers"]["falloff"]["radii"].__setitem__(0, None), "anyOf"),
     "no matrix": (lambda b: b["drivers"].pop("matrix"), "missing 'matrix'"),
