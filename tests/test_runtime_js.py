@@ -95,7 +95,8 @@ def python_weights(drivers: dict, poses: list) -> tuple[np.ndarray, np.ndarray, 
     r = ev.space.distance_matrix(ev.space.features(values), ev.features)
     between = ev.space.distance_matrix(ev.features, ev.features)
     spacing = np.median(np.where(np.eye(len(between), dtype=bool), np.inf, between).min(axis=1))
-    return c, c @ ev.target_weights, r.min(axis=1) / spacing
+    offset = 0.0 if ev.target_offset is None else ev.target_offset  # format 2: w = c E + o
+    return c, c @ ev.target_weights + offset, r.min(axis=1) / spacing
 
 
 def rounding_slack(drivers: dict, poses: list) -> np.ndarray:
