@@ -45,8 +45,8 @@ test('selfTest reports a vector the runtime does not reproduce', () => {
 
 test('an unsupported block version is refused with a message naming it', () => {
   const block = structuredClone(goldenBlock('elbow.psd.glb'));
-  block.version = 2;
-  assert.throws(() => createDriver(block), (e) => e instanceof BlockError && /version 2 is not supported/.test(e.message));
+  block.version = 3;
+  assert.throws(() => createDriver(block), (e) => e instanceof BlockError && /version 3 is not supported/.test(e.message));
 });
 
 test('malformed blocks are refused naming the field', () => {
