@@ -187,7 +187,8 @@ def test_sparse_npy_of_the_wrong_shape_is_refused_from_its_header(
     npy_header_only(path, (200_000_000, 3))
     with open(path, "ab") as fh:
         fh.truncate(200_000_000 * 12 + 128)  # 2.4 GB, sparse: no disk used
-    assert_refused(asset.bake(tmp_path / "o.glb"), "flex_45.npy", "more than the mesh's 960")
+    # a sculpt may have up to 8x the mesh's vertices (one made before the mesh was welded)
+    assert_refused(asset.bake(tmp_path / "o.glb"), "flex_45.npy", "more than the 7680")
 
 
 def test_obj_with_more_vertices_than_the_mesh_stops_reading(asset: Asset, tmp_path: Path) -> None:
@@ -198,7 +199,7 @@ def test_obj_with_more_vertices_than_the_mesh_stops_reading(asset: Asset, tmp_pa
             fh.write(line * 4096)
     asset.spec.write_text(asset.spec.read_text().replace("flex_45.npy", "flex_45.obj"))
     probe = asset.bake(tmp_path / "o.glb")
-    assert_refused(probe, "flex_45.obj", "more 'v' lines than the mesh's 960")
+    assert_refused(probe, "flex_45.obj", "more 'v' lines than the 7680")  # 8 x 960
     assert probe.rss_mb < 200
 
 

@@ -47,6 +47,9 @@ from psdbake.errors import PsdbakeError
 #: a welded sculpt is accepted when its matched vertices' median distance to the posed
 #: mesh is under this fraction of the bounding-box diagonal
 WELD_MATCH = 0.02
+#: a sculpt may have at most this many times the mesh's vertices (one made before a tool
+#: welded the mesh: sculpts.match)
+MAX_SPLIT = 8
 #: fewer OBJ polygon edges than this fraction found among the mesh's edges: reordered
 MIN_EDGE_MATCH = 0.9
 #: a similarity transform is named when it leaves under this share of the plain residual
@@ -108,11 +111,14 @@ def load_sculpt(
 
 def _read(path: Path, vertices: int) -> SculptFile:
     """:func:`read_sculpt`, but a ``.npy`` file memory-mapped (:func:`map_positions`); a
-    file with more vertices than the mesh's ``vertices`` (welded sculpts have fewer) is
-    refused from its header or while it is read, before it is mapped or held."""
+    file with more than :data:`MAX_SPLIT` times the mesh's ``vertices`` is refused from its
+    header or while it is read, before it is mapped or held (a sculpt made before a tool
+    welded the mesh has more vertices than it: Fox 1,728 against 434 after gltf-transform
+    optimize; a triangle soup welds to about a sixth)."""
+    limit = MAX_SPLIT * vertices
     if path.suffix.lower() != ".npy":
-        return read_sculpt(path, max_vertices=vertices)
-    return SculptFile(path, map_positions(path, max_vertices=vertices), None)
+        return read_sculpt(path, max_vertices=limit)
+    return SculptFile(path, map_positions(path, max_vertices=limit), None)
 
 
 def _unweld(sculpt: SculptFile, rig: BakeRig, posed: Posed, fail: Fail) -> np.ndarray:

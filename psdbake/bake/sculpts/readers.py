@@ -77,7 +77,9 @@ def npy_header(
         raise SculptError(f"expected shape (V, 3), got {shape}", path=path)
     if max_vertices is not None and shape[0] > max_vertices:
         raise SculptError(
-            f"header says {shape[0]} vertices, more than the mesh's {max_vertices}", path=path
+            f"header says {shape[0]} vertices, more than the {max_vertices} a sculpt of this "
+            "mesh may have",
+            path=path,
         )
     need = offset + shape[0] * 3 * dtype.itemsize
     if need > size:
@@ -149,7 +151,8 @@ def read_obj(path: Path, max_vertices: int | None = None) -> SculptFile:
                     raise SculptError(f"line {number}: vertex needs x y z, got {line!r}", path=path)
                 if max_vertices is not None and len(coords) > 3 * max_vertices:
                     raise SculptError(
-                        f"line {number}: more 'v' lines than the mesh's {max_vertices} vertices",
+                        f"line {number}: more 'v' lines than the {max_vertices} a sculpt of "
+                        "this mesh may have",
                         path=path,
                     )
     except OSError as error:
