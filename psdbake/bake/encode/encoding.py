@@ -57,10 +57,11 @@ class Encoding:
     the max error no encoding with this many targets can beat (0 for PSD). WPSD only
     (None for PSD), measured over every row system the encoder solved: ``sigma_range``
     (smallest, largest) row kernel width (``sigma_scale`` included, feature units) and
-    ``condition_range`` (lowest, highest) row condition number. ``offset`` (M,): live
-    target weights = c(x) E + offset (None: zeros; ``output.weights: unit`` gives each
-    target its weight at signed weight 0, and the default weights are :attr:`defaults`);
-    ``unit`` the unit map (:mod:`psdbake.bake.encode.unit`) or None.
+    ``condition_range`` (lowest, highest) row condition number, ``condition_note`` the
+    worst row's ill-conditioning warning (None: every row well conditioned). ``offset``
+    (M,): live target weights = c(x) E + offset (None: zeros; ``output.weights: unit``
+    gives each target its weight at signed weight 0, and the default weights are
+    :attr:`defaults`); ``unit`` the unit map (:mod:`psdbake.bake.encode.unit`) or None.
     """
 
     support: np.ndarray
@@ -74,6 +75,7 @@ class Encoding:
     lower_bound: float = 0.0
     sigma_range: tuple[float, float] | None = None
     condition_range: tuple[float, float] | None = None
+    condition_note: str | None = None
     offset: np.ndarray | None = None
     unit: UnitMap | None = None
 

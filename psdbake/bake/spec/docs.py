@@ -33,8 +33,8 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "polynomial": "Polynomial tail degree; null = the kernel's minimum (0 or 1).",
         "normalize": "none | always | above_one (weights scaled to sum to at most one) | "
         "bounded (absolute weights sum to at most 1.048: no vertex moves further than its "
-        "largest example corrective); null = none for psd; for wpsd above_one with "
-        "wendland, bounded with other kernels.",
+        "largest example corrective, but not exact at every example); null = none for psd, "
+        "above_one for wpsd.",
         "falloff": "auto | none | a fade width in pose-space units: correctives fade "
         "smoothly to zero away from the region the examples cover (exactly 1 at and "
         "between them; per vertex for wpsd).",
@@ -82,7 +82,8 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "animations": "Clips that get driver curves: all, or a list of names or indices.",
         "sample_rate": "Driver-curve samples per second, plus every keyframe.",
         "tolerance": "Max vertex error of the bake in model units; auto = 1e-4 x the "
-        "bind-pose bounding-box diagonal.",
+        "bind-pose bounding-box diagonal, or 0.1 x the smallest sculpt's largest corrective "
+        "when that is smaller.",
         "target_prefix": "Prefix of the morph target names psdbake adds.",
         "sparse": "Sparse accessors for the targets: auto (where smaller), always, never.",
         "max_targets": "wpsd: most targets allowed (with weights: unit, its constant target "
