@@ -32,6 +32,7 @@ from psdbake.bake.curves.frames import clip_frames, largest_moves, selected_clip
 from psdbake.bake.encode.encoding import Encoding
 from psdbake.bake.encode.posed_bound import posed_bound
 from psdbake.bake.encode.psd import encode_psd
+from psdbake.bake.encode.unit import basis_cap, written
 from psdbake.bake.encode.wpsd import encode_wpsd
 from psdbake.bake.encode.wpsd_scale import wpsd_options
 from psdbake.bake.examples import pose_checks
@@ -203,7 +204,8 @@ def _encode(
         clip_features.shape[0],
         tolerance=prep.tolerance,
         strict=prep.spec.output.tolerance != "auto",
-        max_targets=prep.spec.output.max_targets,
+        max_targets=basis_cap(prep.spec),
+        reserved=prep.spec.output.max_targets - basis_cap(prep.spec),
         solver_options=options,
         bound=None if bound is None else bound.apply,
     )
@@ -263,9 +265,11 @@ def _write_curves(
         kept = drivers.reduce_keys(f.times, w, scale, budget)
         baked.append(_lerp_keys(f.times, kept, w))
         widen(f.clip, mesh.nodes, f.times[kept], w[kept])
+        signed = w if enc.unit is None else enc.unit.signed(w)
         reports.append(ClipReport(f.clip.name, len(f.times), len(kept), 0.0, weight_range(w), 0.0))
+        reports[-1].signed_range = weight_range(signed)
     # A clip outside output.animations that animates this mesh's weights must still write
-    # every target: the new ones hold 0 there (their default).
+    # every target: the new ones hold their default there (the rest pose).
     selected = {c.index for c in prep.clips}
     for clip in prep.rig.clips:
         if clip.index not in selected:
@@ -274,7 +278,7 @@ def _write_curves(
                 for n in mesh.nodes
                 if write.find_weights_channel(prep.doc, clip.index, n) is not None
             ]
-            widen(clip, animated, np.array([clip.start]), np.zeros((1, n_targets)))
+            widen(clip, animated, np.array([clip.start]), enc.defaults[None, :n_targets])
     write.drop_unused_accessors(prep.doc, dead)
     return records, reports, baked
 
@@ -312,36 +316,36 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
     if spec.solver.method == "psd":  # enc.targets holds every non-zero corrective row
         prep.examples = release_correctives(prep.examples)
         del correctives  # the (1 + N, V, 3) float64 block: 400 MB at 500k x 32
-    if spec.solver.method == "psd":
-        names = [
-            f"{spec.output.target_prefix}{n}"
-            for k, n in enumerate(prep.solver.names)
-            if k != prep.solver.rest_index
-        ]
-    else:
-        names = [f"{spec.output.target_prefix}basis_{m}" for m in range(n_targets)]
+    enc, names = written(prep, enc)
+    n_targets = len(names)
     with timer("verify"):  # the example residuals first: no output buffer is held yet
         examples_report = example_reports(prep, enc)
     bytes_before = sum(len(b) for b in prep.doc.buffers)
     with timer("targets"):
         first = write_targets(prep, enc, names, sparse=spec.output.sparse, pending=scheme)
         created = write.extend_target_lists(
-            prep.doc, mesh.index, mesh.nodes, mesh.target_names, names
+            prep.doc, mesh.index, mesh.nodes, mesh.target_names, names, enc.defaults
         )
     with timer("curves"):
         records, clip_reports, baked_weights = _write_curves(prep, enc, frames)
     with timer("verify"):
         clip_errors(enc, baked_weights, clip_reports, frames)
-    drivers_meta = live.driver_block(prep.solver, prep.binding, rig, enc.mixing, prep.examples)
+    drivers_meta = live.driver_block(
+        prep.solver, prep.binding, rig, enc.mixing, prep.examples, enc.defaults
+    )
     block = metadata.bake_block(
         method=spec.solver.method,
         first=first,
         names=names,
         nodes=mesh.nodes,
+        node_names=[prep.doc.json["nodes"][n].get("name") or "" for n in mesh.nodes],
         created=created,
         channels=records,
         drivers=drivers_meta,
         wpsd_encoding=None if spec.solver.method == "psd" else enc.name,
+        weights=spec.output.weights,
+        constant=names[-1] if enc.unit is not None and enc.unit.constant else "",
+        unit=None if enc.unit is None else (enc.unit.low, enc.unit.span),
     )
     prep.doc.json["meshes"][mesh.index].setdefault("extras", {})[write.META_KEY] = block
     fail = partial(spec.error, "output.live")  # the live graph (KHR_interactivity) or none
@@ -349,6 +353,8 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
     report = BakeReport(
         **prep.report_head(),
         targets_added=n_targets,
+        weights=spec.output.weights,
+        constant_target=enc.unit is not None and enc.unit.constant,
         total_targets=mesh.target_count + n_targets,
         bytes_added=sum(len(b) for b in prep.doc.buffers) - bytes_before,
         encoding_error=enc.exact_error,

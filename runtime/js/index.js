@@ -1,6 +1,6 @@
 // psdbake live drivers: the weights of psdbake's corrective morph targets at any pose.
 //
-// Implements the `extras.psdbake` block of a psdbake bake (format version 1, documented in
+// Implements the `extras.psdbake` block of a psdbake bake (format versions 1 and 2, documented in
 // docs/drivers-format.md and psdbake/bake/metadata.py) exactly as psdbake's Python
 // reference `DriverEvaluator` does:
 //
@@ -11,14 +11,14 @@
 //      quadrature) and the kernel phi(r_k / sigma);
 //   4. cardinal weights c = phi A + p(x / sigma) B, clamp, normalize, times the falloff
 //      coverage f(r);
-//   5. target weights w = c E.
+//   5. target weights w = c E + o (o = drivers.target_offset; version 1: 0).
 //
 // No dependencies. `createDriver(block)` reads the block once (the only place that knows
 // the file format: `parseBlock`) into preallocated Float64Arrays; `driver.update()` then
 // evaluates without allocating.
 
 /** Block versions this runtime reads. */
-export const SUPPORTED_VERSIONS = Object.freeze([1]);
+export const SUPPORTED_VERSIONS = Object.freeze([1, 2]);
 
 const KERNELS = {
   gaussian: 0,
@@ -162,8 +162,11 @@ function parseFalloff(f, n) {
   if (typeof f !== 'object') fail('drivers.falloff must be null or an object');
   if (!Array.isArray(f.radii) || f.radii.length !== n) fail(`drivers.falloff.radii must have ${n} entries`);
   const radii = new Float64Array(n);
+  // version 2: numbers only, with radius_modes ("radius" | "all" | "none") beside them
+  const modes = Array.isArray(f.radius_modes) ? f.radius_modes : null;
+  if (modes !== null && modes.length !== n) fail(`drivers.falloff.radius_modes must have ${n} entries`);
   for (let k = 0; k < n; k++) {
-    const v = f.radii[k];
+    const v = modes !== null && modes[k] !== 'radius' ? modes[k] : f.radii[k];
     // version 1 encodes +inf ("covers everything") and -inf ("covers nothing": rest) as text
     if (v === 'all') radii[k] = Infinity;
     else if (v === 'none') radii[k] = -Infinity;
@@ -255,7 +258,7 @@ export function parseBlock(block) {
     kernel: choice(KERNELS, d.kernel, 'drivers.kernel'),
     kernelName: d.kernel,
     sigma,
-    clamp: d.clamp === true,
+    clamp: d.clamp === true || d.clamp === 1, // version 2 may come back 0/1 from a DCC
     normalize: choice(NORMALIZE, d.normalize, 'drivers.normalize'),
     features: matrix(d.features, N, D, 'drivers.features'),
     matrix: matrix(d.matrix, N, N, 'drivers.matrix'),
@@ -264,9 +267,11 @@ export function parseBlock(block) {
     targetWeights: matrix(E, N, M, 'drivers.target_weights'),
     falloff: parseFalloff(d.falloff, N),
     examples: (d.examples || []).map(String),
-    restIndex: Number.isInteger(d.rest_index) ? d.rest_index : null,
+    restIndex: Number.isInteger(d.rest_index) && d.rest_index >= 0 ? d.rest_index : null, // v2: -1
+    // version 2: w = c E + o (output.weights: unit); version 1: o = 0
+    targetOffset: d.target_offset === undefined ? new Float64Array(M) : vector(d.target_offset, M, 'drivers.target_offset'),
   };
-  if (typeof d.clamp !== 'boolean') fail('drivers.clamp must be true or false');
+  if (typeof d.clamp !== 'boolean' && d.clamp !== 0 && d.clamp !== 1) fail('drivers.clamp must be true or false');
   parsed.testVectors = parseTestVectors(d.test_vectors, controls, N, M);
   return parsed;
 }
@@ -706,7 +711,7 @@ export class Driver {
       const cov = this._scalars[0];
       for (let j = 0; j < N; j++) c[j] *= cov;
     }
-    // step 5: w = c E
+    // step 5: w = c E + o
     const w = this.weights;
     w.fill(0);
     if (this._eSparse) { // PSD: one 1 per row; the same sums, the zero terms skipped
@@ -716,6 +721,7 @@ export class Driver {
         if (ck === 0) continue;
         for (let e = start[k]; e < start[k + 1]; e++) w[col[e]] += ck * val[e];
       }
+      for (let m = 0; m < M; m++) w[m] += spec.targetOffset[m];
       return w;
     }
     const E = spec.targetWeights;
@@ -725,6 +731,7 @@ export class Driver {
       const row = k * M;
       for (let m = 0; m < M; m++) w[m] += ck * E[row + m];
     }
+    for (let m = 0; m < M; m++) w[m] += spec.targetOffset[m];
     return w;
   }
 

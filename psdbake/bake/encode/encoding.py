@@ -12,7 +12,31 @@ import numpy as np
 
 from psdbake.bake.encode import lowrank
 
-__all__ = ["Encoding", "empty_encoding", "support_of"]
+__all__ = ["Encoding", "UnitMap", "empty_encoding", "support_of"]
+
+
+@dataclass(frozen=True)
+class UnitMap:
+    """``output.weights: unit`` (:mod:`psdbake.bake.encode.unit`): ``low`` (M,) = a_k, ``span``
+    (M,) = s_k of the signed targets; ``constant``: whether the encoding has the
+    constant target (last, index M)."""
+
+    low: np.ndarray
+    span: np.ndarray
+    constant: bool
+
+    def signed(self, u: np.ndarray) -> np.ndarray:
+        """The signed weights (P, M) that unit weights ``u`` (P, M [+ 1]) play."""
+        m = self.low.size
+        u = np.asarray(u, dtype=np.float64)
+        held = u[:, m] if self.constant else np.ones(u.shape[0])
+        return u[:, :m] * self.span + held[:, None] * self.low
+
+    @property
+    def offset(self) -> np.ndarray:
+        """The live drivers' offset o (M [+ 1],): the unit weight at signed weight 0."""
+        o = -self.low / self.span
+        return np.append(o, 1.0) if self.constant else o
 
 
 @dataclass(frozen=True)
@@ -34,7 +58,10 @@ class Encoding:
     (None for PSD), measured over every row system the encoder solved: ``sigma_range``
     (smallest, largest) row kernel width (``sigma_scale`` included, feature units) and
     ``condition_range`` (lowest, highest) row condition number, ``condition_note`` the
-    worst row's ill-conditioning warning (None: every row well conditioned).
+    worst row's ill-conditioning warning (None: every row well conditioned). ``offset``
+    (M,): live target weights = c(x) E + offset (None: zeros; ``output.weights: unit``
+    gives each target its weight at signed weight 0, and the default weights are
+    :attr:`defaults`); ``unit`` the unit map (:mod:`psdbake.bake.encode.unit`) or None.
     """
 
     support: np.ndarray
@@ -49,6 +76,14 @@ class Encoding:
     sigma_range: tuple[float, float] | None = None
     condition_range: tuple[float, float] | None = None
     condition_note: str | None = None
+    offset: np.ndarray | None = None
+    unit: UnitMap | None = None
+
+    @property
+    def defaults(self) -> np.ndarray:
+        """(M,) the default weights of the targets (``mesh.weights``): the rest pose."""
+        m = self.targets.shape[0]
+        return np.zeros(m) if self.offset is None else np.asarray(self.offset, dtype=float)
 
 
 def support_of(correctives: np.ndarray) -> np.ndarray:
