@@ -22,7 +22,6 @@ from __future__ import annotations
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
-from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -292,8 +291,7 @@ def bake_document(prep: Prepared, timer: Timer | None = None) -> BakeReport:
 
 def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> BakeReport:
     """The stages after :func:`prepare`: sample, encode, verify, targets, curves."""
-    rig, spec = prep.rig, prep.spec
-    mesh = rig.mesh
+    rig, spec, mesh = prep.rig, prep.spec, prep.rig.mesh
     correctives = _solver_correctives(prep.solver, prep.examples, mesh.vertex_count)
     with timer("sample"):
         example_scale = largest_moves(correctives)
@@ -348,8 +346,7 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
         unit=None if enc.unit is None else (enc.unit.low, enc.unit.span),
     )
     prep.doc.json["meshes"][mesh.index].setdefault("extras", {})[write.META_KEY] = block
-    fail = partial(spec.error, "output.live")  # the live graph (KHR_interactivity) or none
-    write_live(prep.doc.json, block, spec.output.live, rig.mesh_node, mesh.nodes, fail)
+    write_live(prep.doc.json, block, spec, rig.mesh_node, mesh.nodes)  # KHR_interactivity
     report = BakeReport(
         **prep.report_head(),
         targets_added=n_targets,

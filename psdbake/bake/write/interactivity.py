@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from psdbake.bake.spec.model import Spec
 from psdbake.bake.write.graph import Graph, Out, Ref, Value, vecmat
 from psdbake.bake.write.live_math import KERNELS, control_terms
 
@@ -332,12 +333,11 @@ def live_copy(doc_json: dict, clip: int, nodes: list[int]) -> int | None:
     return len(doc_json["animations"]) - 1
 
 
-def write_live(
-    doc_json: dict, block: dict, live: str, mesh_node: int, nodes: list[int], fail
-) -> None:  # noqa: ANN001
+def write_live(doc_json: dict, block: dict, spec: Spec, mesh_node: int, nodes: list[int]) -> None:
     """The bake's ``output.live``: psdbake's graph written (``interactivity``) or any
-    previous one removed (``off``); ``fail(message)`` returns the spec error raised for
-    a block the graph cannot evaluate (before anything is saved)."""
+    previous one removed (``off``); a block the graph cannot evaluate is the spec's error
+    on ``output.live``, raised before anything is saved."""
+    live = spec.output.live
     strip_live(doc_json)
     if live != "interactivity":
         return
@@ -346,4 +346,4 @@ def write_live(
         clip = live_copy(doc_json, 0, nodes) if doc_json.get("animations") else None
         update_document(doc_json, build_graph(block, mesh_node, nodes, clip))
     except UnsupportedLive as exc:
-        raise fail(f"interactivity cannot evaluate {exc}") from None
+        raise spec.error("output.live", f"interactivity cannot evaluate {exc}") from None
