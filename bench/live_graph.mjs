@@ -51,10 +51,9 @@ async function sceneCost(file) {
     for (let c = 0; c < controls; c++) nodes[c].rotationQuaternion.set(...pose[c]);
     scene.render();
   });
-  const influences = [];
-  for (let k = 0; k < manager.numTargets; k++) influences.push(manager.getTarget(k).influence);
+  if (!(manager.numTargets > 0)) throw new Error('no morph targets loaded');
   engine.dispose();
-  return { us, influences };
+  return { us };
 }
 
 const graph = await sceneCost(withFile);
@@ -65,9 +64,4 @@ const runtime = cpuPerFrame((i) => {
   for (let c = 0; c < controls; c++) driver.inputs.set(pose[c], 4 * c);
   driver.update();
 });
-// the last frame's weights (pose (frames - 1) & 63): the graph's against the runtime's
-const last = poses[(frames - 1) & 63];
-for (let c = 0; c < controls; c++) driver.inputs.set(last[c], 4 * c);
-const reference = driver.update();
-const error = Math.max(...graph.influences.map((v, k) => Math.abs(v - reference[k])));
-process.stdout.write(JSON.stringify({ graphUs: graph.us - plain.us, withGraphUs: graph.us, withoutGraphUs: plain.us, runtimeUs: runtime, maxError: error }));
+process.stdout.write(JSON.stringify({ graphUs: graph.us - plain.us, withGraphUs: graph.us, withoutGraphUs: plain.us, runtimeUs: runtime }));

@@ -7,8 +7,9 @@ The blocks are runtime/js/test/synthetic.js's (rotvec controls, Gaussian kernel,
 default falloff with rest share, PSD target map); each is written into a one-triangle
 glTF with one node per control and N - 1 morph targets, once with psdbake's graph and once
 without, and timed by bench/live_graph.mjs (see there for what one frame is). Prints one
-row per cell: graph nodes, the graph's CPU microseconds per frame (with minus without),
-runtime/js's, and the graph's weights against the runtime's at the last frame.
+row per cell: graph nodes, the graph's CPU microseconds per frame (with minus without) and
+runtime/js's. (Correctness is tests/test_live_graph.py's: at these blocks' random poses the
+falloff leaves most weights at 0.)
 """
 
 from __future__ import annotations
@@ -80,7 +81,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=400)
     args = parser.parse_args()
-    print("examples  controls  nodes  graph us/frame  runtime/js us/frame  max |graph - runtime|")
+    print("examples  controls  nodes  graph us/frame  runtime/js us/frame")
     with tempfile.TemporaryDirectory() as tmp:
         for n, c in CELLS:
             with_graph, without, count = write_pair(synthetic_block(n, c), Path(tmp))
@@ -98,10 +99,7 @@ def main() -> None:
                 check=True,
             )
             r = json.loads(out.stdout)
-            print(
-                f"{n:8d}  {c:8d}  {count:5d}  {r['graphUs']:14.1f}  {r['runtimeUs']:19.2f}  "
-                f"{r['maxError']:.2e}"
-            )
+            print(f"{n:8d}  {c:8d}  {count:5d}  {r['graphUs']:14.1f}  {r['runtimeUs']:19.2f}")
 
 
 if __name__ == "__main__":
