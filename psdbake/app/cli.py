@@ -28,7 +28,7 @@ from psdbake.app.option_defaults import DEFAULT_FPS, DEFAULT_TOLERANCE
 from psdbake.app.reporting import console, failed_json, hoist_debug, reporting, usage_error
 from psdbake.bake.sculpt_formats import writable_suffixes
 from psdbake.errors import EXIT_FAILED
-from psdbake.rig.rotation_forms import TEXT_FORMS
+from psdbake.rig.rotation_forms import JOINT_FORMS
 
 if TYPE_CHECKING:
     from psdbake.gltf.document import Document
@@ -161,7 +161,7 @@ def pose(
         "-j",
         metavar="NAME+=ROT",
         help=f"NAME+=ROT turns the joint by ROT from its rest rotation; NAME=ROT replaces "
-        f"its local rotation. Repeatable. ROT: {TEXT_FORMS}.",
+        f"its local rotation. Repeatable. ROT: {JOINT_FORMS}.",
     ),
 ) -> None:
     """Write a mesh posed at a clip time and/or with joint rotations (OBJ, NPY or GLB)."""

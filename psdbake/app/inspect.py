@@ -44,8 +44,14 @@ removals or meaning changes bump ``psdbake_inspect``::
         "inverse_bind_matrices": bool, "skeleton": str|null,
         "joints": [{"name": str, "node": int, "children": [<joint>...],      # a forest:
                     "rest_rotation": [x, y, z, w], "rest_euler_deg": [x, y, z],
-                    "bone_axis": [x, y, z] | null}]     # psdbake.rig.bones
-                                            # parent = nearest ancestor that is a joint
+                    "bone_axis": [x, y, z] | null,      # psdbake.rig.bones
+                    "parent": str | null,               # nearest ancestor that is a joint
+                    "world_position": [x, y, z],        # at rest (bind), world space
+                    "motion": [{"clip": str, "axis": [x, y, z], "low_deg": float,
+                                "high_deg": float, "hinge": float}]}]
+                                            # per clip that rotates the joint: its main
+                                            # axis (local rest frame) and bend range, from
+                                            # psdbake.rig.joint_motion
       }],
       "animations": [{
         "index": int, "name": str,          # name falls back to "animation_<index>"
@@ -67,7 +73,8 @@ from typing import Any
 from psdbake.bake.metadata_headline import headline as bake_headline
 from psdbake.gltf.document import Document
 from psdbake.rig.bones import joint_frames
-from psdbake.rig.clips import read_clips
+from psdbake.rig.clips import Clip, read_clips
+from psdbake.rig.joint_motion import joint_motions
 from psdbake.rig.mesh import read_mesh
 from psdbake.rig.skeleton import Skeleton, read_skeleton, read_skin
 
@@ -137,6 +144,9 @@ class JointSummary:
     rest_rotation: tuple[float, ...] = ()  # x, y, z, w (psdbake.rig.bones)
     rest_euler_deg: tuple[float, ...] = ()  # the same as euler:X,Y,Z
     bone_axis: tuple[float, ...] | None = None  # to the child joint, joint's local frame
+    parent: str | None = None  # nearest ancestor that is a joint
+    world_position: tuple[float, ...] = ()  # at rest (bind), world space
+    motion: list[dict[str, Any]] = field(default_factory=list)  # per clip that rotates it
 
 
 @dataclass
@@ -196,26 +206,27 @@ def _name(obj: dict, fallback: str) -> str:
     return name if isinstance(name, str) and name else fallback
 
 
-def _joint_forest(skeleton: Skeleton, joints: list[int]) -> list[JointSummary]:
+def _joint_forest(skeleton: Skeleton, joints: list[int], clips: list[Clip]) -> list[JointSummary]:
     """Joints as trees: each joint hangs under its nearest ancestor that is a joint."""
-    members = set(joints)
     frames = joint_frames(skeleton, joints)
-    items = {
-        j: JointSummary(
+    motions = joint_motions(skeleton, joints, clips)
+    items = {}
+    for j in joints:
+        parent = motions[j].parent
+        items[j] = JointSummary(
             skeleton.names[j],
             j,
             rest_rotation=frames[j].rest_rotation,
             rest_euler_deg=frames[j].rest_euler_deg,
             bone_axis=frames[j].bone_axis,
+            parent=None if parent is None else skeleton.names[parent],
+            world_position=tuple(round(v, 6) + 0.0 for v in motions[j].world_position),
+            motion=[m.to_json() for m in motions[j].clips],
         )
-        for j in joints
-    }
     roots: list[JointSummary] = []
     for j in joints:
-        parent = int(skeleton.parents[j])
-        while parent >= 0 and parent not in members:
-            parent = int(skeleton.parents[parent])
-        (roots if parent < 0 else items[parent].children).append(items[j])
+        parent = motions[j].parent
+        (roots if parent is None else items[parent].children).append(items[j])
     return roots
 
 
@@ -269,6 +280,7 @@ def summarize(doc: Document, file: str | None = None) -> Summary:
     skeleton = read_skeleton(doc)
     asset = gltf.get("asset", {})
     path = file if file is not None else str(doc.path) if doc.path else ""
+    clips = read_clips(doc)
     skins = []
     for si in range(len(gltf.get("skins", []))):
         skin = read_skin(doc, si)
@@ -281,11 +293,11 @@ def summarize(doc: Document, file: str | None = None) -> Summary:
                 joint_count=skin.joint_count,
                 inverse_bind_matrices="inverseBindMatrices" in sd,
                 skeleton=None if root is None else skeleton.names[root],
-                joints=_joint_forest(skeleton, [int(j) for j in skin.joints]),
+                joints=_joint_forest(skeleton, [int(j) for j in skin.joints], clips),
             )
         )
     animations = []
-    for clip in read_clips(doc):
+    for clip in clips:
         channels = [
             ChannelSummary(
                 skeleton.names[c.node],

@@ -11,6 +11,7 @@ from rich.tree import Tree
 
 from psdbake.app.inspect import JointSummary, MeshSummary, Summary
 from psdbake.rig.bones import JointFrame, describe
+from psdbake.rig.joint_motion import ClipMotion
 
 
 def render(summary: Summary, max_skins: int = 8, max_channels: int = 40) -> RenderableType:
@@ -46,7 +47,19 @@ def _tree(parent: Tree, joints: list[JointSummary]) -> None:
         frame = JointFrame(joint.node, joint.rest_rotation, joint.rest_euler_deg, joint.bone_axis)
         label = Text(joint.name)
         label.append(f"  {describe(frame)}", style="dim")
+        label.append(f"\n  at bind {_position(joint.world_position)}", style="dim")
+        for m in joint.motion:
+            label.append(f"\n  {_motion(m)}", style="cyan")
         _tree(parent.add(label), joint.children)
+
+
+def _position(xyz: tuple[float, ...]) -> str:
+    return "(" + ", ".join(f"{v:.4g}" for v in xyz) + ")"
+
+
+def _motion(m: dict) -> str:
+    """``bends about local (0.936, 0.013, 0.352), 7°-160° in walk`` (joint_motion's)."""
+    return ClipMotion(m["clip"], m["axis"], m["low_deg"], m["high_deg"], m["hinge"]).describe()
 
 
 def _overview(summary: Summary) -> Table:
@@ -66,7 +79,7 @@ def _overview(summary: Summary) -> Table:
 
 def _meshes(meshes: list[MeshSummary]) -> Table:
     table = Table(title="MESHES", title_justify="left")
-    for col in ("#", "name", "prims", "vertices", "triangles", "targets", "skins", "nodes"):
+    for col in ("#", "name", "prims", "vertices", "triangles", "targets", "skin", "nodes"):
         right = col in ("#", "prims", "vertices", "triangles", "targets")
         table.add_column(col, justify="right" if right else "left")
     for m in meshes:
@@ -77,10 +90,17 @@ def _meshes(meshes: list[MeshSummary]) -> Table:
             f"{m.vertices:,}",
             f"{m.triangles:,}",
             str(len(m.morph_targets)),
-            _short(m.skins, "skins"),
+            _skins_cell(m.skins),
             _short(m.nodes, "nodes"),
         )
     return table
+
+
+def _skins_cell(skins: list[int]) -> str:
+    """``skin 0`` (a bare ``0`` under "skins" read like "no skins"), or ``unskinned``."""
+    if not skins:
+        return "unskinned"
+    return ", ".join(f"skin {s}" for s in skins) if len(skins) <= 2 else f"{len(skins)} skins"
 
 
 def _primitives(meshes: list[MeshSummary]) -> Table:

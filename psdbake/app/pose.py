@@ -39,6 +39,7 @@ from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
 from psdbake.rig.clips import find_clip, read_clips, sample_clip
 from psdbake.rig.evaluate import morph_weights, pose_mesh
+from psdbake.rig.joint_motion import resolve_joint_rotation
 from psdbake.rig.mesh import MeshData, find_mesh, read_mesh
 from psdbake.rig.rotation import JointRotation, format_rotation
 from psdbake.rig.skeleton import find_node, joint_matrices, read_skeleton, read_skin
@@ -146,9 +147,13 @@ def pose_document(doc: Document, options: PoseOptions | None = None) -> PosedMes
     else:
         parts.append("rest pose")
     joint_texts = []
+    measured = None
     for name, given in options.joints.items():
         joint = find_node(skeleton, name, path=doc.path)
         rotation = given if isinstance(given, JointRotation) else JointRotation(given)
+        if not rotation.resolved:  # bend:/world_axis: are measured on the rig and its clips
+            measured = read_clips(doc) if measured is None else measured
+            rotation = resolve_joint_rotation(rotation, skeleton, joint, measured, path=doc.path)
         pose = pose.with_rotation(joint, rotation.local(skeleton.rest_rotation[joint]))
         text = rotation.text if rotation.text is not None else format_rotation(rotation.rotation)
         parts.append(f"{name}{'+=' if rotation.relative else '='}{text}")

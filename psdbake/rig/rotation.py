@@ -7,6 +7,19 @@ Text forms (``parse_rotation``), angles in degrees, whitespace around numbers al
     axis:x,y,z,ANGLE        ANGLE degrees about the axis (x, y, z), right-handed
     identity                no rotation
 
+Forms measured on the rig, for a joint only (``--joint``, a spec pose's ``joints``), always
+turning the joint from its *rest* rotation (``=`` and ``+=`` mean the same for them)::
+
+    bend:DEG                DEG degrees about the joint's main axis in the clips: the axis
+                            ``psdbake inspect`` prints ("bends about local (...)"), signed
+                            so that the clip bends positively (psdbake.rig.joint_motion)
+    world_axis:X,Y,Z,DEG    DEG degrees about the world-space axis (X, Y, Z) at bind, i.e.
+                            about the local axis ``R^T (X, Y, Z)`` with ``R`` the rotation
+                            of the joint's world matrix at rest
+
+They are parsed here (:class:`RigForm`) and turned into a rotation by
+:func:`psdbake.rig.joint_motion.resolve_joint_rotation`, which knows the rig.
+
 Mapping forms (``rotation_from_mapping``, for the YAML spec), exactly one of::
 
     {euler_deg: [x, y, z], order: XYZ}       (order optional, default XYZ)
@@ -46,7 +59,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from psdbake.errors import InputError
-from psdbake.rig.rotation_forms import TEXT_FORMS
+from psdbake.rig.rotation_forms import JOINT_FORMS, TEXT_FORMS
 
 if TYPE_CHECKING:
     from scipy.spatial.transform import Rotation
@@ -135,11 +148,47 @@ def euler_form(value: str | Mapping[str, Any]) -> tuple[list[float], str] | None
     return None
 
 
+@dataclass(frozen=True)
+class RigForm:
+    """``bend:DEG`` (``axis`` None: the joint's measured main axis) or
+    ``world_axis:X,Y,Z,DEG`` (``axis`` the world-space axis, unit)."""
+
+    kind: str  # "bend" | "world_axis"
+    angle_deg: float
+    axis: tuple[float, float, float] | None = None
+
+
+def parse_rig_form(text: str) -> RigForm | None:
+    """:class:`RigForm` when ``text`` is ``bend:...`` or ``world_axis:...``, else None."""
+    kind, sep, rest = text.strip().partition(":")
+    kind = kind.strip().lower()
+    if not sep or kind not in ("bend", "world_axis"):
+        return None
+    try:
+        if kind == "bend":
+            (angle,) = _numbers(_split(rest), 1, "bend:DEG angle")
+            return RigForm("bend", angle)
+        values = _numbers(_split(rest), 4, "world_axis:X,Y,Z,DEG")
+        axis = np.asarray(values[:3])
+        norm = float(np.linalg.norm(axis))
+        if norm == 0.0:
+            raise InputError("world_axis: the axis is zero; give a direction such as 1,0,0")
+        x, y, z = (float(v) for v in axis / norm)
+        return RigForm("world_axis", values[3], (x, y, z))
+    except InputError as error:
+        raise InputError(f"rotation {text!r}: {error.message}; use {JOINT_FORMS}") from error
+
+
 def parse_rotation(text: str) -> Rotation:
     """Rotation from one of the text forms in the module docstring."""
     raw = text.strip()
     kind, sep, rest = raw.partition(":")
     kind = kind.strip().lower()
+    if parse_rig_form(raw) is not None:
+        raise InputError(
+            f"rotation {text!r} is measured on the rig, so it is for a joint only "
+            f"(pose --joint NAME+={raw}, or a spec pose's joints)"
+        )
     if kind == "identity" and not sep:
         return _scipy_rotation().identity()
     if not sep or kind not in ("euler", "quat", "axis"):
@@ -215,9 +264,19 @@ class JointRotation:
     text: str | None = None
     #: (X, Y, Z degrees, ORDER) when given as Euler angles (for the convention check)
     euler: tuple[list[float], str] | None = None
+    #: a form measured on the rig (``bend:``, ``world_axis:``); ``resolved`` once measured
+    rig: RigForm | None = None
+    resolved: bool = True
+
+    @classmethod
+    def of_rig_form(cls, form: RigForm, text: str) -> JointRotation:
+        """A rig form, not yet measured (its ``rotation`` is set by ``resolve``)."""
+        return cls(_scipy_rotation().identity(), True, text, None, form, False)
 
     def local(self, rest: Sequence[float] | np.ndarray) -> np.ndarray:
         """The joint's local (x, y, z, w) quaternion given its rest quaternion."""
+        if not self.resolved:
+            raise InputError(f"rotation {self.text!r} was not measured on the rig")
         if not self.relative:
             return as_quat(self.rotation)
         return as_quat(
@@ -240,9 +299,12 @@ def parse_joint_override(text: str) -> tuple[str, JointRotation]:
     if not sep or not name:
         raise InputError(
             f"--joint {text!r} is not NAME=ROT (absolute) or NAME+=ROT (onto the rest "
-            f"rotation); ROT is one of {TEXT_FORMS}"
+            f"rotation); ROT is one of {JOINT_FORMS}"
         )
     try:
+        form = parse_rig_form(rotation)
+        if form is not None:
+            return name, JointRotation.of_rig_form(form, rotation.strip())
         rot = parse_rotation(rotation)
         return name, JointRotation(rot, relative, rotation.strip(), euler_form(rotation))
     except InputError as error:
