@@ -37,3 +37,8 @@ def did_you_mean(ref: object, names: Sequence[str]) -> str:
     if not hits:
         return ""
     return "; did you mean " + " or ".join(repr(h) for h in hits) + "?"
+
+
+def plural(count: int, noun: str, many: str | None = None) -> str:
+    """``1 example``, ``2 examples`` (``many``: the plural when it is not noun + s)."""
+    return f"{count} {noun if count == 1 else (many or noun + 's')}"

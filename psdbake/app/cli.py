@@ -28,6 +28,7 @@ from psdbake.app.option_defaults import DEFAULT_FPS, DEFAULT_TOLERANCE
 from psdbake.app.reporting import console, failed_json, hoist_debug, reporting, usage_error
 from psdbake.bake.sculpt_formats import writable_suffixes
 from psdbake.errors import EXIT_FAILED
+from psdbake.names import plural
 from psdbake.rig.rotation_forms import JOINT_FORMS
 
 if TYPE_CHECKING:
@@ -203,7 +204,8 @@ def init(
 
     with reporting(ctx):
         starter, sculpt = write_starter(load(file), str(file), out, mesh=mesh, force=force)
-        typer.echo(f"wrote {out}: {starter.spec.count('- joint:')} controls, 1 example")
+        controls = plural(starter.spec.count("\n  - joint:"), "control")
+        typer.echo(f"wrote {out}: {controls}, 1 example")
         if sculpt is not None:
             typer.echo(f"wrote {sculpt}: the posed mesh to sculpt on ({starter.joint_argument})")
         typer.echo(f"next: edit {out.parent / starter.sculpt}, then psdbake check {file} {out}")

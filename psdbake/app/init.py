@@ -1,17 +1,23 @@
 """``psdbake init IN.glb [--mesh M] -o spec.yaml``: a starter spec that ``check`` accepts.
 
-The spec lists, for the mesh's skin, every joint that carries skin weight as a control
-(``rotvec``, the measured default), each with its rest rotation and bone axis as a comment
-(:mod:`psdbake.rig.bones`), and one example: a rest-relative bend of one joint, with the
-``psdbake pose`` command that makes its sculpt. ``init`` also writes that sculpt (the posed
-mesh, unedited, as OBJ) unless the file exists, so ``check`` passes at once and ``bake``
-says there is nothing to bake until the sculpt is edited. A commented second example shows
+The spec has one example: a rest-relative bend of one joint, with the ``psdbake pose``
+command that makes its sculpt, and that joint as the only control (``rotvec``, the measured
+default): every further control dilutes a PSD corrective (the corrective fades as the other
+controls leave their example values), so a starter with every joint in bakes a corrective
+that barely shows. Comments name the joint's parent (to add with ``method: wpsd``, which
+weighs each vertex by the joints that skin it) and the other joints the clips move.
+``init`` also writes that sculpt (the posed mesh, unedited, as OBJ) unless the file exists,
+so the spec reads at once and ``bake`` says there is nothing to bake until the sculpt is
+edited. A commented second example shows
 the form to copy.
 
-The example joint is the weighted joint with a parent joint that carries the most skin
-weight (an elbow rather than a root); it bends :data:`BEND_DEG` degrees about the axis
-perpendicular to its bone that comes first among z, x (the bone axis of a leaf joint is its
-parent's).
+The example joint is picked from the clips (:mod:`psdbake.rig.joint_motion`): among the
+weighted joints with a parent joint (a limb rather than a root), the one whose bend ranges
+most in any clip; it bends about that clip's main axis, by the clip's largest bend rounded
+down to 15 degrees and capped at :data:`BEND_DEG` (``axis:X,Y,Z,DEG``, what ``bend:DEG``
+means for it). Without clips that move such a joint: the one that carries the most skin
+weight, bent :data:`FALLBACK_DEG` about the axis perpendicular to its bone that comes first
+among z, x (the bone axis of a leaf joint is its parent's).
 """
 
 from __future__ import annotations
@@ -27,12 +33,16 @@ import numpy as np
 from psdbake.errors import GltfError, InputError
 from psdbake.files import atomic_write
 from psdbake.gltf.document import Document
-from psdbake.rig.bones import axis_name, describe, joint_frames
+from psdbake.rig.bones import JointFrame, axis_name, describe, joint_frames
+from psdbake.rig.clips import read_clips
+from psdbake.rig.joint_motion import JointMotion, joint_motions
 from psdbake.rig.mesh import find_mesh, read_mesh
 from psdbake.rig.skeleton import read_skeleton, read_skin
 
-#: the starter example's bend, degrees
-BEND_DEG = 45.0
+#: the starter example's largest bend about a measured axis, degrees
+BEND_DEG = 90.0
+#: the starter example's bend when no clip moves a limb joint, degrees
+FALLBACK_DEG = 45.0
 
 
 @dataclass(frozen=True)
@@ -74,15 +84,16 @@ def starter_spec(doc: Document, source: str, mesh_ref: int | str | None = None) 
     weighted = [j for k, j in enumerate(joints) if load[k] > 0]
     frames = joint_frames(skeleton, joints)
     names = skeleton.names
-    parent_of = {j: _joint_parent(skeleton, j, set(joints)) for j in joints}
-    hinges = [j for j in weighted if parent_of[j] is not None] or weighted
-    pick = max(hinges, key=lambda j: load[joints.index(j)])
-    axis, parent = frames[pick].bone_axis, parent_of[pick]
-    if axis is None and parent is not None:
-        axis = frames[parent].bone_axis
-    bend = "x" if axis_name(axis) in ("+z", "-z") else "z"
-    angles = [BEND_DEG if a == bend else 0.0 for a in "xyz"]
-    rot = "euler:" + ",".join(f"{a:g}" for a in angles)
+    motions = joint_motions(skeleton, joints, read_clips(doc))
+    hinges = [j for j in weighted if motions[j].parent is not None] or weighted
+    moving = [j for j in hinges if motions[j].main is not None]
+    if moving:
+        pick = max(moving, key=lambda j: (_range(motions[j]), load[joints.index(j)]))
+        rot, why = _measured_bend(names[pick], motions[pick])
+    else:
+        pick = max(hinges, key=lambda j: load[joints.index(j)])
+        rot, why = _fallback_bend(frames, pick, motions[pick].parent), "the most skin weight"
+    parent = motions[pick].parent
     example = f"bend_{re.sub(r'[^A-Za-z0-9_]+', '_', names[pick])}"
     sculpt = f"sculpts/{example}.obj"
     lines = [
@@ -93,9 +104,25 @@ def starter_spec(doc: Document, source: str, mesh_ref: int | str | None = None) 
         "solver:",
         "  method: psd        # psd | wpsd (weighted per vertex: regions that move apart)",
         "controls:           # joints whose rotation (relative to rest) drives the correctives",
+        f"  # {names[pick]}: the example's joint, the limb joint with {why}.",
+        "  # List only the joints a sculpt depends on: each further control dilutes every PSD",
+        "  # corrective (it fades as that control leaves its example value).",
+        f"  - joint: {_key(names[pick])}    # {describe(frames[pick])}",
     ]
-    for j in weighted:
-        lines.append(f"  - joint: {_key(names[j])}    # {describe(frames[j])}")
+    if parent is not None:
+        lines += [
+            "  # With method: wpsd, add the parent too: WPSD weighs each vertex by the joints",
+            "  # that skin it, and the vertices next to the joint are skinned to the parent.",
+            f"  # - joint: {_key(names[parent])}    # {describe(frames[parent])}",
+        ]
+    others = sorted(
+        (j for j in joints if j != pick and motions[j].main is not None),
+        key=lambda j: -_range(motions[j]),
+    )
+    if others:
+        listed = ", ".join(f"{names[j]} ({_range(motions[j]):.0f}°)" for j in others[:8])
+        more = f" and {len(others) - 8} more" if len(others) > 8 else ""
+        lines.append(f"  # Other joints the clips rotate (range): {listed}{more}.")
     lines += [
         "examples:",
         "  # One example per sculpt. Make the sculpt with (from this spec's folder)",
@@ -106,7 +133,7 @@ def starter_spec(doc: Document, source: str, mesh_ref: int | str | None = None) 
         f'    pose: {{joints: {{{_key(names[pick])}: {{relative: "{rot}"}}}}}}',
         f"    sculpt: {sculpt}",
         "  # - name: another_pose",
-        f'  #   pose: {{joints: {{{_key(names[pick])}: {{relative: "euler:0,0,90"}}}}}}',
+        f'  #   pose: {{joints: {{{_key(names[pick])}: {{relative: "{rot}"}}}}}}',
         "  #   sculpt: sculpts/another_pose.obj",
         "output:",
         "  tolerance: auto    # model units; auto = 1e-4 x the bounding-box diagonal",
@@ -114,11 +141,33 @@ def starter_spec(doc: Document, source: str, mesh_ref: int | str | None = None) 
     return Starter("\n".join(lines) + "\n", names[pick], f"{names[pick]}+={rot}", sculpt)
 
 
-def _joint_parent(skeleton, joint: int, members: set[int]) -> int | None:
-    parent = int(skeleton.parents[joint])
-    while parent >= 0 and parent not in members:
-        parent = int(skeleton.parents[parent])
-    return parent if parent >= 0 else None
+def _range(motion: JointMotion) -> float:
+    main = motion.main
+    return 0.0 if main is None else main.range_deg
+
+
+def _measured_bend(name: str, motion: JointMotion) -> tuple[str, str]:
+    """``axis:X,Y,Z,DEG`` about the joint's main axis, and why the joint was picked."""
+    main = motion.main
+    assert main is not None
+    peak = max(abs(main.low_deg), abs(main.high_deg))
+    angle = min(BEND_DEG, 15.0 * (peak // 15.0)) if peak >= 15.0 else round(peak)
+    if main.high_deg < abs(main.low_deg):  # the clip bends mostly the other way
+        angle = -angle
+    axis = ",".join(f"{v:g}" for v in main.axis)
+    why = (
+        f"the largest bend in the clips:\n  #   {main.describe()}\n  # (the example's "
+        f"axis:X,Y,Z,DEG is that axis: --joint {name}+=bend:{angle:g} poses the same)"
+    )
+    return f"axis:{axis},{angle:g}", why
+
+
+def _fallback_bend(frames: dict[int, JointFrame], pick: int, parent: int | None) -> str:
+    axis = frames[pick].bone_axis
+    if axis is None and parent is not None:
+        axis = frames[parent].bone_axis
+    bend = "x" if axis_name(axis) in ("+z", "-z") else "z"
+    return "euler:" + ",".join(f"{FALLBACK_DEG if a == bend else 0.0:g}" for a in "xyz")
 
 
 def write_starter(
