@@ -18,6 +18,9 @@ ErrorPath = str | PathLike[str] | None
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_INPUT = 2
+#: stdout was closed by its reader (``psdbake inspect ... | head -1``): 128 + SIGPIPE, the
+#: status of Unix tools that SIGPIPE ends, so ``set -o pipefail`` treats psdbake like them
+EXIT_CLOSED_PIPE = 141
 
 
 class PsdbakeError(Exception):

@@ -48,6 +48,7 @@ import yaml
 
 from psdbake.errors import EXIT_FAILED, EXIT_OK, InputError, PsdbakeError
 from psdbake.files import atomic_write
+from psdbake.names import did_you_mean
 
 MANIFEST_RESULTS_VERSION = 1
 JOB_FIELDS = ("input", "spec", "output")
@@ -114,7 +115,10 @@ def load_manifest(path: str | os.PathLike[str]) -> list[Job]:
     if isinstance(data, dict):
         unknown = sorted(set(data) - {"jobs"})
         if unknown:
-            raise InputError(f"unknown manifest member(s) {unknown}; expected 'jobs'", path=path)
+            hint = did_you_mean(unknown[0], ["jobs"])
+            raise InputError(
+                f"unknown manifest member(s) {unknown}{hint}; expected 'jobs'", path=path
+            )
         data = data.get("jobs")
     if not isinstance(data, list) or not data:
         raise InputError(
@@ -132,7 +136,10 @@ def load_manifest(path: str | os.PathLike[str]) -> list[Job]:
         unknown = sorted(set(entry) - set(JOB_FIELDS) - set(OPTIONAL_JOB_FIELDS))
         if unknown:
             allowed = ", ".join(JOB_FIELDS + OPTIONAL_JOB_FIELDS)
-            raise InputError(f"{where}: unknown field(s) {unknown}; allowed: {allowed}", path=path)
+            hint = did_you_mean(unknown[0], JOB_FIELDS + OPTIONAL_JOB_FIELDS)  # like the spec's
+            raise InputError(
+                f"{where}: unknown field(s) {unknown}{hint}; allowed: {allowed}", path=path
+            )
         values: dict[str, Path | None] = {}
         for key in JOB_FIELDS + ("report", "depfile"):
             value = entry.get(key)

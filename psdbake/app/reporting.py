@@ -5,11 +5,17 @@ Errors: a :class:`~psdbake.errors.PsdbakeError` prints one line ``psdbake: <mess
 stderr (the message names the file) and exits with ``error.exit_code`` (2 for input errors,
 1 for a failed bake); any other exception is a bug and prints one ``internal error`` line
 (exit 1). ``--debug`` shows the traceback instead.
+
+A reader that closes stdout early (``psdbake inspect FILE | head -1``) ends the command
+quietly with :data:`~psdbake.errors.EXIT_CLOSED_PIPE` (141, as a Unix tool ended by SIGPIPE):
+no message, no traceback (:func:`closed_pipe`).
 """
 
 from __future__ import annotations
 
 import json
+import os
+import sys
 import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -17,7 +23,7 @@ from typing import NoReturn
 
 import typer
 
-from psdbake.errors import EXIT_FAILED, EXIT_INPUT, BakeFailed, PsdbakeError
+from psdbake.errors import EXIT_CLOSED_PIPE, EXIT_FAILED, EXIT_INPUT, BakeFailed, PsdbakeError
 
 
 def console():
@@ -41,6 +47,8 @@ def reporting(ctx: typer.Context) -> Iterator[None]:
         raise typer.Exit(error.exit_code) from None
     except (typer.Exit, typer.Abort, KeyboardInterrupt):
         raise
+    except BrokenPipeError:
+        closed_pipe()
     except Exception as error:  # a bug: never a bare traceback without --debug
         if debug:
             raise
@@ -50,6 +58,19 @@ def reporting(ctx: typer.Context) -> Iterator[None]:
             err=True,
         )
         raise typer.Exit(EXIT_FAILED) from None
+
+
+def closed_pipe() -> NoReturn:
+    """stdout's reader went away: point stdout at /dev/null (so that Python's own flush at
+    exit does not print "Exception ignored ... BrokenPipeError") and exit 141, silently."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout is no real file (tests): nothing to silence
+        pass
+    finally:
+        os.close(devnull)
+    raise SystemExit(EXIT_CLOSED_PIPE)
 
 
 def usage_error(message: str) -> NoReturn:
