@@ -549,8 +549,9 @@ def test_init_writes_a_spec_check_accepts(elbow: Path) -> None:
     result = run("init", elbow / "elbow.glb", "-o", spec)
     assert result.returncode == 0, result.stderr
     text = spec.read_text()
-    assert "  - joint: upperarm" in text and "  - joint: lowerarm" in text
-    assert "--joint lowerarm+=euler:0,0,45" in text and "# - name: another_pose" in text
+    # the clip's bending joint is the one control; its parent is offered for WPSD
+    assert "  # - joint: upperarm" in text and "  - joint: lowerarm" in text
+    assert "--joint lowerarm+=axis:0,0,1,90" in text and "# - name: another_pose" in text
     assert run("check", elbow / "elbow.glb", spec).returncode == 0
     again = run("init", elbow / "elbow.glb", "-o", spec)
     one_line(again, 2, str(spec), "exists; pass --force")

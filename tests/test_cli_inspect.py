@@ -52,7 +52,10 @@ PRIM_KEYS = {
     "attributes",
     "target_attributes",
 }
-JOINT_KEYS = {"name", "node", "children", "rest_rotation", "rest_euler_deg", "bone_axis"}
+JOINT_KEYS = {
+    "name", "node", "children", "rest_rotation", "rest_euler_deg", "bone_axis",
+    "parent", "world_position", "motion",
+}  # fmt: skip
 SKIN_KEYS = {"index", "name", "joint_count", "inverse_bind_matrices", "skeleton", "joints"}
 ANIM_KEYS = {"index", "name", "start", "duration", "keyframes", "interpolations", "channels"}
 CHANNEL_KEYS = {"node", "node_index", "path", "interpolation", "keyframes", "start", "end"}
@@ -105,15 +108,36 @@ def test_elbow_json() -> None:
     assert mesh["primitives"][0]["attributes"] == ["JOINTS_0", "NORMAL", "POSITION", "WEIGHTS_0"]
     (skin,) = data["skins"]
     rest = {"rest_rotation": [0.0, 0.0, 0.0, 1.0], "rest_euler_deg": [0.0, 0.0, 0.0]}
-    assert skin["joints"] == [
+    assert skin["joints"] == [  # fmt: skip
         {
             "name": "upperarm",
             "node": 1,
             "children": [
-                {"name": "lowerarm", "node": 2, "children": [], **rest, "bone_axis": None}
+                {
+                    "name": "lowerarm",
+                    "node": 2,
+                    "children": [],
+                    **rest,
+                    "bone_axis": None,
+                    "parent": "upperarm",
+                    "world_position": [1.0, 0.0, 0.0],
+                    # Flex bends it 0 -> 120 -> 0 degrees about +z (fixtures/rigs.py)
+                    "motion": [
+                        {
+                            "clip": "Flex",
+                            "axis": [0.0, 0.0, 1.0],
+                            "low_deg": 0.0,
+                            "high_deg": 120.0,
+                            "hinge": 1.0,
+                        }
+                    ],
+                }
             ],
             **rest,
             "bone_axis": [1.0, 0.0, 0.0],  # the arm lies along +x
+            "parent": None,
+            "world_position": [0.0, 0.0, 0.0],
+            "motion": [],
         }
     ]
     (anim,) = data["animations"]

@@ -26,9 +26,9 @@ import typer
 # start, so what these imports cost, --version pays. Each command imports its own modules.
 from psdbake.app.option_defaults import DEFAULT_FPS, DEFAULT_TOLERANCE
 from psdbake.app.reporting import (
-    closed_pipe,
     console,
     failed_json,
+    flushed,
     hoist_debug,
     reporting,
     usage_error,
@@ -83,13 +83,13 @@ def inspect(
     ),
 ) -> None:
     """Show meshes, morph targets, skins (joint trees) and animations of a glTF file."""
-    from psdbake.app.inspect import summarize
+    from psdbake.app.inspect import refuse_spec, summarize
     from psdbake.gltf.document import load
     from psdbake.gltf.extensions import UnsupportedExtensionError
     from psdbake.gltf.extensions import describe as describe_unreadable
 
     with reporting(ctx):
-        _not_a_spec(file)
+        refuse_spec(file)
         try:
             doc = load(file)
         except UnsupportedExtensionError as error:
@@ -108,23 +108,6 @@ def inspect(
             console().print(render(summary))
             if doc.decoded:
                 typer.echo(f"geometry decoded on read from {', '.join(doc.decoded)}")
-
-
-def _not_a_spec(file: Path) -> None:
-    """A YAML file given where glTF goes: say what it is (not "file is not valid JSON")."""
-    if file.suffix.lower() not in (".yaml", ".yml"):
-        return
-    from psdbake.errors import InputError
-
-    try:
-        head = file.read_text(encoding="utf-8", errors="replace")[:4096]
-    except OSError:
-        return  # the loader names the problem (missing file, permissions)
-    if any(line.startswith("psdbake:") for line in head.splitlines()):
-        raise InputError(
-            f"this is a psdbake spec, not glTF: use psdbake check IN.glb {file}", path=file
-        )
-    raise InputError("this is a YAML file, not glTF (.gltf or .glb)", path=file)
 
 
 def _inspect_curves(doc: Document, file: Path, as_json: bool) -> None:
@@ -457,14 +440,8 @@ def main() -> None:
     # and a bake pins BLAS to one thread anyway (psdbake.bake.threads).
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     # standalone mode: exits with the command's status
-    try:
+    with flushed():  # a closed pipe at the last flush exits 141 quietly too
         app(args=hoist_debug(sys.argv[1:]), prog_name="psdbake")
-    except SystemExit:
-        try:  # the last output may still sit in the buffer: a closed pipe shows here
-            sys.stdout.flush()
-        except BrokenPipeError:
-            closed_pipe()
-        raise
 
 
 if __name__ == "__main__":

@@ -68,9 +68,11 @@ removals or meaning changes bump ``psdbake_inspect``::
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 from psdbake.bake.metadata_headline import headline as bake_headline
+from psdbake.errors import InputError
 from psdbake.gltf.document import Document
 from psdbake.rig.bones import joint_frames
 from psdbake.rig.clips import Clip, read_clips
@@ -272,6 +274,21 @@ def _mesh_summary(doc: Document, index: int, skeleton: Skeleton) -> MeshSummary:
         target_names_from_file=bool(from_file and data.target_count),
         psdbake=bake_headline(extras.get("psdbake") if isinstance(extras, dict) else None),
     )
+
+
+def refuse_spec(file: Path) -> None:
+    """A YAML file given where glTF goes: say what it is (not "file is not valid JSON")."""
+    if file.suffix.lower() not in (".yaml", ".yml"):
+        return
+    try:
+        head = file.read_text(encoding="utf-8", errors="replace")[:4096]
+    except OSError:
+        return  # the loader names the problem (missing file, permissions)
+    if any(line.startswith("psdbake:") for line in head.splitlines()):
+        raise InputError(
+            f"this is a psdbake spec, not glTF: use psdbake check IN.glb {file}", path=file
+        )
+    raise InputError("this is a YAML file, not glTF (.gltf or .glb)", path=file)
 
 
 def summarize(doc: Document, file: str | None = None) -> Summary:

@@ -30,7 +30,12 @@ def console():
     """A rich console (imported here: rich is slow to import and --version needs none)."""
     from rich.console import Console
 
-    return Console()
+    class _Console(Console):
+        def on_broken_pipe(self) -> None:  # rich's own exits 1: ours is the 141 of the rest
+            self.quiet = True
+            closed_pipe()
+
+    return _Console()
 
 
 @contextmanager
@@ -71,6 +76,18 @@ def closed_pipe() -> NoReturn:
     finally:
         os.close(devnull)
     raise SystemExit(EXIT_CLOSED_PIPE)
+
+
+@contextmanager
+def flushed() -> Iterator[None]:
+    """Around the whole command: stdout flushed at its exit, a closed pipe -> 141."""
+    try:
+        yield
+    finally:
+        try:  # the last output may still sit in the buffer: a closed pipe shows here
+            sys.stdout.flush()
+        except BrokenPipeError:
+            closed_pipe()
 
 
 def usage_error(message: str) -> NoReturn:

@@ -12,9 +12,9 @@ parallel to it. The **bend** about ``a`` at ``t`` is the twist angle of ``r(t)``
 ``2 atan2(r_xyz . a, r_w)`` (degrees), exact for a hinge and the part about ``a`` otherwise;
 ``a`` is signed so that the clip's mean bend is positive, so the range reads "7°-160°".
 ``hinge`` is the share of the motion about that axis, ``sum (v.a)^2 / sum |v|^2`` (1 for a
-pure hinge). Clips are sampled at their keyframe times and the midpoints between them (the
-extremes of a LINEAR or STEP hinge are at keys); the arithmetic is vectorized over joints and
-frames, in blocks of frames so that memory stays ``O(block x nodes)``.
+pure hinge). The sums run over the joint's rotation keys in the clip (the extremes of a
+LINEAR or STEP hinge are at keys; no slerp, so no scipy), vectorized over every key of every
+joint at once and reduced per joint by index: ``O(keys)`` time and memory.
 
 A joint **moves** in a clip when its rest-relative angle exceeds :data:`MOVE_DEG` somewhere.
 
@@ -29,14 +29,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from psdbake.errors import ErrorPath, InputError
-from psdbake.rig.clips import Clip, sample_clip
+from psdbake.rig.clips import Clip
 from psdbake.rig.rotation import JointRotation, axis_angle_rotation
 from psdbake.rig.skeleton import Skeleton
 
 #: a joint whose rest-relative rotation never exceeds this (degrees) does not move in a clip
 MOVE_DEG = 0.5
-#: frames sampled per block (times all nodes): bounds memory on large skeletons
-BLOCK_ELEMENTS = 2_000_000
 
 
 @dataclass(frozen=True)
@@ -128,19 +126,10 @@ def joint_motions(
     }
 
 
-def _sample_times(clip: Clip) -> np.ndarray:
-    keys = clip.keyframe_times()
-    if keys.size < 2:
-        return keys
-    return np.sort(np.concatenate([keys, 0.5 * (keys[1:] + keys[:-1])]))
-
-
-def _relative(skeleton: Skeleton, nodes: np.ndarray, clip: Clip, times: np.ndarray):
-    """Rest-relative quaternions (T, J, 4) (w >= 0) of ``nodes`` at ``times``."""
-    q = sample_clip(skeleton, clip, times).rotation[:, nodes]
-    rest = skeleton.rest_rotation[nodes]
+def _relative(rest: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Unit rest-relative quaternions ``rest^-1 * q`` (M, 4), w >= 0, rows paired."""
     rx, ry, rz, rw = -rest[:, 0], -rest[:, 1], -rest[:, 2], rest[:, 3]  # conjugate
-    qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    qx, qy, qz, qw = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
     out = np.stack(
         [
             rw * qx + rx * qw + ry * qz - rz * qy,
@@ -151,59 +140,56 @@ def _relative(skeleton: Skeleton, nodes: np.ndarray, clip: Clip, times: np.ndarr
         axis=-1,
     )
     out /= np.linalg.norm(out, axis=-1, keepdims=True)
-    return np.where(out[..., 3:] < 0, -out, out)
+    return np.where(out[:, 3:] < 0, -out, out)
 
 
 def _rotvec(rel: np.ndarray) -> np.ndarray:
-    """Rotation vectors (..., 3), radians, of unit quaternions with w >= 0."""
-    s = np.linalg.norm(rel[..., :3], axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(s, rel[..., 3:])
+    """Rotation vectors (M, 3), radians, of unit quaternions with w >= 0."""
+    s = np.linalg.norm(rel[:, :3], axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(s, rel[:, 3:])
     scale = np.divide(angle, s, out=np.full_like(s, 2.0), where=s > 1e-12)
-    return rel[..., :3] * scale
-
-
-def _blocks(skeleton: Skeleton, nodes: np.ndarray, clip: Clip):
-    times = _sample_times(clip)
-    step = max(1, BLOCK_ELEMENTS // max(1, skeleton.node_count))
-    for start in range(0, times.size, step):
-        yield _relative(skeleton, nodes, clip, times[start : start + step])
+    return rel[:, :3] * scale
 
 
 def _clip_motions(skeleton: Skeleton, nodes: np.ndarray, clip: Clip) -> dict[int, ClipMotion]:
-    """Main axis and bend range of every joint that ``clip`` rotates (two passes: the
-    second moment, then the angles about its top eigenvector)."""
-    animated = {c.node for c in clip.channels if c.path == "rotation"}
-    nodes = np.asarray([j for j in nodes if int(j) in animated], dtype=np.int64)
-    if nodes.size == 0 or clip.keyframe_times().size == 0:
+    """Main axis and bend range of every joint in ``nodes`` that ``clip`` rotates, from its
+    rotation keys: every key of every joint in one array, reduced per joint by index (the
+    extremes of a LINEAR or STEP hinge are at its keys; a CUBICSPLINE may pass them a
+    little between keys)."""
+    wanted = {int(j) for j in nodes}
+    channels = [c for c in clip.channels if c.path == "rotation" and c.node in wanted]
+    channels = [c for c in channels if c.input.size]
+    if not channels:
         return {}
-    moment = np.zeros((nodes.size, 3, 3))
-    peak = np.zeros(nodes.size)
-    for rel in _blocks(skeleton, nodes, clip):
-        v = _rotvec(rel)
-        moment += np.einsum("tji,tjk->jik", v, v)
-        peak = np.maximum(peak, np.linalg.norm(v, axis=-1).max(axis=0))
+    owners = np.asarray(sorted({c.node for c in channels}), dtype=np.int64)
+    slot = np.concatenate(
+        [np.full(c.input.size, np.searchsorted(owners, c.node)) for c in channels]
+    )
+    keys = np.concatenate([np.asarray(c.values(), dtype=np.float64) for c in channels])
+    rel = _relative(
+        skeleton.rest_rotation[owners[slot]], keys / np.linalg.norm(keys, axis=1)[:, None]
+    )
+    v = _rotvec(rel)
+    moment = np.zeros((owners.size, 3, 3))
+    np.add.at(moment, slot, v[:, :, None] * v[:, None, :])
+    peak = np.zeros(owners.size)
+    np.maximum.at(peak, slot, np.linalg.norm(v, axis=1))
     axis = np.linalg.eigh(moment)[1][..., -1]  # (J, 3), eigenvalues ascending
     total = np.trace(moment, axis1=1, axis2=2)
     along = np.einsum("ji,jik,jk->j", axis, moment, axis)
-    low, high = np.full(nodes.size, np.inf), np.full(nodes.size, -np.inf)
-    summed, count = np.zeros(nodes.size), 0
-    for rel in _blocks(skeleton, nodes, clip):
-        bend = np.degrees(
-            2.0 * np.arctan2(np.einsum("tji,ji->tj", rel[..., :3], axis), rel[..., 3])
-        )
-        bend = (bend + 180.0) % 360.0 - 180.0
-        low, high = np.minimum(low, bend.min(axis=0)), np.maximum(high, bend.max(axis=0))
-        summed += bend.sum(axis=0)
-        count += bend.shape[0]
-    flip = summed < 0  # sign the axis so that the clip bends positively about it
-    axis[flip] *= -1.0
+    bend = np.degrees(2.0 * np.arctan2(np.einsum("mi,mi->m", rel[:, :3], axis[slot]), rel[:, 3]))
+    bend = (bend + 180.0) % 360.0 - 180.0
+    low, high = np.full(owners.size, np.inf), np.full(owners.size, -np.inf)
+    np.minimum.at(low, slot, bend)
+    np.maximum.at(high, slot, bend)
+    flip = np.bincount(slot, weights=bend, minlength=owners.size) < 0
+    axis[flip] *= -1.0  # signed so that the clip bends positively about it
     low, high = np.where(flip, -high, low), np.where(flip, -low, high)
     hinge = np.divide(along, total, out=np.ones_like(total), where=total > 0)
-    moves = np.degrees(peak) > MOVE_DEG
     out = {}
-    for k in np.flatnonzero(moves):
+    for k in np.flatnonzero(np.degrees(peak) > MOVE_DEG):
         a = tuple(float(round(v, 6)) + 0.0 for v in axis[k])
-        out[int(nodes[k])] = ClipMotion(
+        out[int(owners[k])] = ClipMotion(
             clip.name,
             (a[0], a[1], a[2]),
             float(round(low[k], 3)) + 0.0,
