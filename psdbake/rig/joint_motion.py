@@ -108,8 +108,9 @@ def joint_motions(
     parents = joint_parents(skeleton, nodes.tolist())
     children: dict[int, list[int]] = {int(j): [] for j in nodes}
     for j in sorted(parents):
-        if parents[j] is not None:
-            children[parents[j]].append(j)
+        parent = parents[j]
+        if parent is not None:
+            children[parent].append(j)
     per_joint: dict[int, list[ClipMotion]] = {int(j): [] for j in nodes}
     for clip in clips:
         for j, motion in _clip_motions(skeleton, nodes, clip).items():
@@ -230,4 +231,4 @@ def resolve_joint_rotation(
         world = skeleton.global_matrices(skeleton.rest_pose())[0][node, :3, :3]
         u, _, vt = np.linalg.svd(world)  # the rotation nearest the (maybe scaled) matrix
         local = (u @ vt).T @ np.asarray(form.axis)
-    return replace(rotation, rotation=axis_angle_rotation(local, form.angle_deg), resolved=True)
+    return replace(rotation, rotation=axis_angle_rotation(local.tolist(), form.angle_deg), resolved=True)
