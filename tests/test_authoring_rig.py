@@ -9,6 +9,7 @@ Every expected figure below comes from the generator's own parameters, not from 
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -202,3 +203,38 @@ def test_manifest_unknown_field_suggests_the_known_one(tmp_path: Path) -> None:
     manifest = tmp_path / "jobs.yaml"
     manifest.write_text("jobs:\n  - {input: a.glb, spec: b.yaml, ouptut: c.glb}\n")
     one_line(run("bake", "--manifest", manifest), 2, "did you mean 'output'?")
+
+
+def test_readme_knee_walkthrough_runs_as_written(tmp_path: Path) -> None:
+    """The README's "A knee on a rig you do not know" block, command by command, and what
+    the prose says it shows."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    section = readme.split("**A knee on a rig you do not know.**", 1)[1]
+    block = section.split("```")[1].strip().splitlines()
+    prose = " ".join(section.split("```")[2].split())
+    shutil.copytree(ROOT / "fixtures" / "leg", tmp_path / "fixtures" / "leg")
+    outputs = {}
+    for command in block:
+        args = command.split()
+        if args[0] == "mkdir":
+            (tmp_path / args[-1]).mkdir(parents=True, exist_ok=True)
+            continue
+        assert args[0] == "psdbake", command
+        result = run(*args[1:], cwd=tmp_path)
+        assert result.returncode == 0, (command, result.stderr)
+        outputs[args[1]] = result.stdout
+    for quoted in (
+        "at bind (0.15, 0.5, 0)",
+        "bends about local (-0.230, 0.951, 0.204), 7°-160° in walk",
+    ):
+        assert quoted in prose and quoted in outputs["inspect"]
+    spec = (tmp_path / "out" / "leg.psd.yaml").read_text()
+    assert "  - joint: node_5" in spec
+    knee90 = obj_vertices(tmp_path / "out" / "sculpts" / "knee_90.obj")
+    sculpt = obj_vertices(tmp_path / "out" / "sculpts" / "bend_node_5.obj")
+    np.testing.assert_allclose(knee90, sculpt, atol=F32)  # init's example is bend:90
+
+
+def obj_vertices(path: Path) -> np.ndarray:
+    rows = [ln.split()[1:4] for ln in path.read_text().splitlines() if ln.startswith("v ")]
+    return np.asarray(rows, dtype=np.float64)
