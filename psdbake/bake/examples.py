@@ -35,6 +35,7 @@ from psdbake.bake.threads import ordered_map, worker_count
 from psdbake.errors import GltfError, InputError, PsdbakeError, SpecError
 from psdbake.rig.clips import find_clip, sample_clip
 from psdbake.rig.evaluate import morph_weights, morphed_positions
+from psdbake.rig.joint_motion import resolve_joint_rotation
 from psdbake.rig.inversion import InversionReport, invert_lbs_many
 from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
 from psdbake.rig.skinning import lbs
@@ -75,7 +76,8 @@ def resolve_pose(pose: PoseSpec, rig: BakeRig, spec: Spec, where: str) -> NodePo
     for ref, rotation in pose.joints.items():
         try:
             node = find_node(skeleton, ref)
-            quat = joint_rotation(rotation).local(skeleton.rest_rotation[node])
+            jr = resolve_joint_rotation(joint_rotation(rotation), skeleton, node, rig.clips)
+            quat = jr.local(skeleton.rest_rotation[node])
         except (GltfError, InputError) as exc:
             raise fail(exc, f"joints.{ref}") from None
         result = result.with_rotation(node, quat)

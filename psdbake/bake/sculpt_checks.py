@@ -284,6 +284,8 @@ def _variants(rig: BakeRig, joints: dict, pose: NodePose) -> dict[str, NodePose]
         except PsdbakeError:
             return {}
         jr = joint_rotation(value)
+        if jr.rig is not None:  # bend:/world_axis: start from rest however written
+            continue
         rest = skeleton.rest_rotation[node]
         if jr.euler is not None:
             any_euler = True

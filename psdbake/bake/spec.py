@@ -78,6 +78,7 @@ from psdbake.psd.kernels import DEFAULT_KERNELS
 from psdbake.rig.rotation import (
     JointRotation,
     euler_form,
+    parse_rig_form,
     parse_rotation,
     rotation_from_mapping,
 )
@@ -239,10 +240,11 @@ class JointRotationSpec(_Model):
 
 
 def _check_rotation_text(value: str) -> str:
-    from psdbake.rig.rotation import parse_rotation
+    from psdbake.rig.rotation import parse_rig_form, parse_rotation
 
     try:
-        parse_rotation(value)
+        if parse_rig_form(value) is None:  # bend:/world_axis: are measured on the rig
+            parse_rotation(value)
     except InputError as exc:
         raise ValueError(exc.message) from None
     return value
@@ -253,8 +255,11 @@ RotationText = Annotated[
     AfterValidator(_check_rotation_text),
     Field(
         description="A rotation as text, the same forms as `pose --joint`: "
-        "euler:X,Y,Z[:ORDER] (degrees), quat:x,y,z,w, axis:x,y,z,DEG or identity.",
-        examples=["euler:0,0,90", "axis:0,0,1,90"],
+        "euler:X,Y,Z[:ORDER] (degrees), quat:x,y,z,w, axis:x,y,z,DEG or identity; for a "
+        "joint also bend:DEG (about its main axis in the clips, as psdbake inspect shows it) "
+        "and world_axis:X,Y,Z,DEG (about a world-space axis at bind), both from the rest "
+        "rotation.",
+        examples=["euler:0,0,90", "axis:0,0,1,90", "bend:90", "world_axis:1,0,0,90"],
     ),
 ]
 
@@ -291,6 +296,9 @@ def joint_rotation(value: str | JointRotationSpec | RelativeRotationSpec) -> Joi
     relative = isinstance(value, RelativeRotationSpec)
     inner = value.relative if isinstance(value, RelativeRotationSpec) else value
     if isinstance(inner, str):
+        form = parse_rig_form(inner)
+        if form is not None:  # measured later, on the rig (rig.joint_motion)
+            return JointRotation.of_rig_form(form, inner)
         return JointRotation(parse_rotation(inner), relative, inner, euler_form(inner))
     mapping = inner.model_dump(exclude_unset=True)
     return JointRotation(rotation_from_mapping(mapping), relative, None, euler_form(mapping))
