@@ -544,7 +544,7 @@ def test_readme_quick_start_from_a_fresh_folder(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------- init and the loop
-def test_init_writes_a_spec_check_accepts(elbow: Path) -> None:
+def test_init_writes_a_spec_check_reads(elbow: Path) -> None:
     spec = elbow / "new.yaml"
     result = run("init", elbow / "elbow.glb", "-o", spec)
     assert result.returncode == 0, result.stderr
@@ -552,7 +552,8 @@ def test_init_writes_a_spec_check_accepts(elbow: Path) -> None:
     # the clip's bending joint is the one control; its parent is offered for WPSD
     assert "  # - joint: upperarm" in text and "  - joint: lowerarm" in text
     assert "--joint lowerarm+=axis:0,0,1,90" in text and "# - name: another_pose" in text
-    assert run("check", elbow / "elbow.glb", spec).returncode == 0
+    # the sculpt is the posed mesh until edited: check says what bake would (issue 27)
+    one_line(run("check", elbow / "elbow.glb", spec), 2, "nothing to bake", "sculpt it first")
     again = run("init", elbow / "elbow.glb", "-o", spec)
     one_line(again, 2, str(spec), "exists; pass --force")
 

@@ -150,7 +150,7 @@ def test_init_picks_the_knee_and_only_its_controls(tmp_path: Path) -> None:
     numbers = line.split('"')[1].removeprefix("axis:").split(",")
     assert [float(v) for v in numbers[:3]] == pytest.approx(leg.knee_local_axis(), abs=F32)
     assert float(numbers[3]) == 90.0
-    assert run("check", LEG, spec).returncode == 0
+    one_line(run("check", LEG, spec), 2, "nothing to bake")  # until the sculpt is edited
 
 
 def test_init_on_the_elbow_bends_it_about_its_clip_axis(tmp_path: Path) -> None:

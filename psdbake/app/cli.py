@@ -206,7 +206,7 @@ def init(
     ),
     force: bool = typer.Option(False, "--force", help="Overwrite SPEC if it exists."),
 ) -> None:
-    """Write a starter spec (controls, one example, its pose command) that check accepts."""
+    """Write a starter spec (controls, one example, its pose command) and its sculpt."""
     from psdbake.app.init import write_starter
     from psdbake.gltf.document import load
 

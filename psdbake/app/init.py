@@ -1,4 +1,4 @@
-"""``psdbake init IN.glb [--mesh M] -o spec.yaml``: a starter spec that ``check`` accepts.
+"""``psdbake init IN.glb [--mesh M] -o spec.yaml``: a starter spec and its first sculpt.
 
 The spec has one example: a rest-relative bend of one joint, with the ``psdbake pose``
 command that makes its sculpt, and that joint as the only control (``rotvec``, the measured
@@ -7,8 +7,8 @@ controls leave their example values), so a starter with every joint in bakes a c
 that barely shows. Comments name the joint's parent (to add with ``method: wpsd``, which
 weighs each vertex by the joints that skin it) and the other joints the clips move.
 ``init`` also writes that sculpt (the posed mesh, unedited, as OBJ) unless the file exists,
-so the spec reads at once and ``bake`` says there is nothing to bake until the sculpt is
-edited. A commented second example shows
+so the spec reads at once; until the sculpt is edited, ``check`` and ``bake`` both say
+there is nothing to bake. A commented second example shows
 the form to copy.
 
 The example joint is picked from the clips (:mod:`psdbake.rig.joint_motion`): among the

@@ -127,6 +127,8 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
     with timer("examples"):
         moves = np.zeros(rig.mesh.vertex_count)  # the pose checks' sample, from the pass
         examples = resolve_examples(rig, spec, tolerance, moves)
+        if examples and not any(e.corrective is None or e.corrective.any() for e in examples):
+            raise _nothing_to_bake(spec, tolerance)  # here, so that check says it too
         notes += [n for e in examples for n in e.notes]
         sculpt_checks.check_pose_space(spec, binding, rig, examples)
         notes += sculpt_checks.pose_warnings(rig, spec, examples, tolerance, moves)
@@ -134,6 +136,15 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
         solver = _solve_psd(spec, binding, rig, examples, notes)
     return Prepared(
         doc, spec, rig, binding, examples, solver, clips, tolerance, bool(stripped), notes
+    )
+
+
+def _nothing_to_bake(spec: Spec, tolerance: float) -> SpecError:
+    return SpecError(
+        "no example moves any vertex (every corrective is below the noise "
+        f"floor, {NOISE_FLOOR * tolerance:.3g} model units): nothing to bake; are the "
+        "sculpts the posed mesh itself? (psdbake init writes it unedited: sculpt it first)",
+        path=spec.path,
     )
 
 
@@ -311,12 +322,7 @@ def _bake_stages(prep: Prepared, timer: _Timer, scheme: PendingScheme | None) ->
         enc, bounded, sigma_scale = _encode(prep, frames, correctives)
     n_targets = enc.targets.shape[0]
     if n_targets == 0 or not enc.support.size:
-        raise SpecError(
-            "no example moves any vertex (every corrective is below the noise "
-            f"floor, {NOISE_FLOOR * prep.tolerance:.3g} model units): nothing "
-            "to bake; are the sculpts the posed mesh itself?",
-            path=spec.path,
-        )
+        raise _nothing_to_bake(spec, prep.tolerance)
     if spec.output.encoding == "joints":  # helper joints instead of targets
         report = helpers_run.bake_helpers(prep, frames, enc, timer)
         report.bounded_vertices, report.sigma_scale = bounded, sigma_scale
