@@ -210,6 +210,7 @@ def bake_outputs(
     report: Path | None = None,
     depfile: Path | None = None,
     on_stage: Callable[[str], object] | None = None,
+    strict: bool = False,
 ):
     """:func:`~psdbake.bake.pipeline.bake_file`, then the report and the depfile (in that
     order, each atomic; the depfile last, so its presence means the output is complete).
@@ -226,7 +227,9 @@ def bake_outputs(
     if depfile is not None:
         escape_dep_path(str(output))
     try:
-        result = bake_file(input_path, spec_path, output, force=force, on_stage=on_stage)
+        result = bake_file(
+            input_path, spec_path, output, force=force, on_stage=on_stage, strict=strict
+        )
     except ReportedFailure as failure:
         if report is not None:
             write_json(report, failure.report.to_json())

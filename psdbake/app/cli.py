@@ -18,13 +18,13 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import typer
 
 # Only numpy-free modules at the top: typer builds every command (and its help) on each
 # start, so what these imports cost, --version pays. Each command imports its own modules.
-from psdbake.app.option_defaults import DEFAULT_FPS, DEFAULT_TOLERANCE
+from psdbake.app.option_defaults import DEFAULT_FPS, DEFAULT_STRICT, DEFAULT_TOLERANCE, STRICT_HELP
 from psdbake.app.reporting import (
     console,
     failed_json,
@@ -37,9 +37,6 @@ from psdbake.bake.sculpt_formats import writable_suffixes
 from psdbake.errors import EXIT_FAILED
 from psdbake.names import plural
 from psdbake.rig.rotation_forms import JOINT_FORMS
-
-if TYPE_CHECKING:
-    from psdbake.gltf.document import Document
 
 app = typer.Typer(
     name="psdbake",
@@ -97,7 +94,9 @@ def inspect(
                 typer.echo(f"{file}: {describe_unreadable(error.gltf)}")  # then exit 2
             raise
         if curves:
-            _inspect_curves(doc, file, as_json)
+            from psdbake.app.views import print_curves
+
+            print_curves(doc, file, as_json)
             return
         summary = summarize(doc, file=str(file))
         if as_json:
@@ -108,19 +107,6 @@ def inspect(
             console().print(render(summary))
             if doc.decoded:
                 typer.echo(f"geometry decoded on read from {', '.join(doc.decoded)}")
-
-
-def _inspect_curves(doc: Document, file: Path, as_json: bool) -> None:
-    from psdbake.app.views import render_curves
-    from psdbake.bake.curves import curve_rows
-
-    rows = curve_rows(doc)
-    if as_json:
-        typer.echo(json.dumps({"psdbake_curves": 1, "file": str(file), "curves": rows}, indent=2))
-    elif rows:
-        console().print(render_curves(rows))
-    else:
-        typer.echo(f"{file}: no psdbake driver curves (no baked mesh with weights channels)")
 
 
 @app.command()
@@ -252,6 +238,7 @@ def bake(
     as_json: bool = typer.Option(
         False, "--json", help="Print the report JSON (manifest: the results JSON) on stdout."
     ),
+    strict: bool = typer.Option(DEFAULT_STRICT, "--strict", help=STRICT_HELP),
 ) -> None:
     """Solve PSD/WPSD from SPEC and write corrective morph targets and driver curves.
 
@@ -290,8 +277,9 @@ def bake(
 
     with reporting(ctx), bake_progress(enabled=not quiet) as on_stage, failed_json(as_json):
         result = buildtools.bake_outputs(
-            file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage
-        )
+            file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage,
+            strict=strict,
+        )  # fmt: skip
     with reporting(ctx):
         for warning in result.warnings:
             typer.echo(f"psdbake: warning: {warning}", err=True)
@@ -374,13 +362,14 @@ def check(
     ctx: typer.Context,
     file: Path = typer.Argument(..., metavar="IN", help="Input .gltf or .glb."),
     spec: Path = typer.Argument(..., metavar="SPEC", help="The bake spec (YAML, psdbake: 1)."),
+    strict: bool = typer.Option(DEFAULT_STRICT, "--strict", help=STRICT_HELP),
 ) -> None:
     """Validate SPEC against IN (mesh, joints, clips, sculpts, solvability); write nothing."""
     from psdbake.app.views import render_check
     from psdbake.bake.pipeline import check_file
 
     with reporting(ctx):
-        prepared = check_file(file, spec)
+        prepared = check_file(file, spec, strict=strict)
         for warning in prepared.warnings:
             typer.echo(f"psdbake: warning: {warning}", err=True)
         console().print(render_check(prepared))

@@ -11,3 +11,9 @@ from __future__ import annotations
 DEFAULT_TOLERANCE = 1e-6
 #: ``psdbake pose --fps``: frames per second that turn ``--frame`` into seconds
 DEFAULT_FPS = 30.0
+#: ``psdbake bake/check --strict``: warnings about the input fail (off: they are printed)
+DEFAULT_STRICT = False
+STRICT_HELP = (
+    "Fail (exit 2, nothing written) on any warning about the sculpts, the poses or the "
+    "weights, as output.strict: true does. For build steps."
+)

@@ -16,9 +16,11 @@ from rich.console import Console, Group
 from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from psdbake.app.reporting import console
 from psdbake.bake.pipeline import Prepared
 from psdbake.bake.report import BakeReport
 from psdbake.files import atomic_write
+from psdbake.gltf.document import Document
 
 #: the bake's stages in the order they first start (verify starts with the example
 #: residuals, before the targets, and ends with the curve errors)
@@ -150,3 +152,16 @@ def write_json(path: Path, data: dict) -> None:
     """Write ``data`` as JSON atomically (temporary file in the same folder, then rename),
     with the user's umask like every file psdbake writes."""
     atomic_write(path, json.dumps(data, indent=2) + "\n")
+
+
+def print_curves(doc: Document, file: Path, as_json: bool) -> None:
+    """``inspect --curves``: psdbake's driver curves as tables, or as JSON on stdout."""
+    from psdbake.bake.curves import curve_rows
+
+    rows = curve_rows(doc)
+    if as_json:
+        print(json.dumps({"psdbake_curves": 1, "file": str(file), "curves": rows}, indent=2))
+    elif rows:
+        console().print(render_curves(rows))  # a closed pipe exits 141 there too
+    else:
+        print(f"{file}: no psdbake driver curves (no baked mesh with weights channels)")

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from psdbake.bake import drivers, helpers_run, metadata, sculpt_checks, write
+from psdbake.bake import angle_checks, drivers, helpers_run, metadata, sculpt_checks, write
 from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
 from psdbake.bake.examples import (
     NOISE_FLOOR,
@@ -46,6 +46,7 @@ from psdbake.bake.report import BakeReport, ClipReport
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
 from psdbake.bake.spec import Spec, load_spec
 from psdbake.bake.state import ClipFrames, Prepared
+from psdbake.bake.strict import enforce as enforce_strict
 from psdbake.bake.targets import PendingScheme, detect_soon, write_targets
 from psdbake.bake.threads import fixed_blas_threads
 from psdbake.bake.verify import (
@@ -131,6 +132,8 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
             raise _nothing_to_bake(spec, tolerance)  # here, so that check says it too
         notes += [n for e in examples for n in e.notes]
         sculpt_checks.check_pose_space(spec, binding, rig, examples)
+        angle_checks.check_angles(rig, spec, binding, examples, tolerance)
+        notes += angle_checks.unit_hints(spec, binding)
         notes += sculpt_checks.pose_warnings(rig, spec, examples, tolerance, moves)
     with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
@@ -393,10 +396,14 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
-def check_file(input_path: Path, spec_path: Path) -> Prepared:
-    """Validate the spec against the file (everything up to the solve); writes nothing."""
+def check_file(input_path: Path, spec_path: Path, *, strict: bool = False) -> Prepared:
+    """Validate the spec against the file (everything up to the solve); writes nothing.
+    ``strict`` (or ``output.strict``): its warnings fail it (:mod:`psdbake.bake.strict`)."""
     spec = load_spec(spec_path)
-    return prepare(load(input_path), spec)
+    prep = prepare(load(input_path), spec)
+    if strict or spec.output.strict:
+        enforce_strict(prep.warnings, spec.path, "--strict" if strict else "output.strict")
+    return prep
 
 
 def bake_file(
@@ -406,8 +413,10 @@ def bake_file(
     *,
     force: bool = False,
     on_stage: Stage | None = None,
+    strict: bool = False,
 ) -> BakeReport:
-    """Bake ``input_path`` with ``spec_path`` into ``output_path`` (written atomically)."""
+    """Bake ``input_path`` with ``spec_path`` into ``output_path`` (written atomically).
+    ``strict`` (or ``output.strict``): any warning about the input fails it before the save."""
     input_path, spec_path, output_path = Path(input_path), Path(spec_path), Path(output_path)
     if _same_file(input_path, output_path) and not force:
         raise InputError("output is the input file; pass --force to overwrite it", path=output_path)
@@ -427,6 +436,8 @@ def bake_file(
             failure.report.seconds = dict(timer.seconds)
             failure.report.input, failure.report.spec = str(input_path), str(spec_path)
             raise
+    if strict or spec.output.strict:
+        enforce_strict(report.warnings, spec.path, "--strict" if strict else "output.strict")
     with timer("save"):
         save_compressed(prep.doc, output_path, spec.output.compression)
     report.seconds = dict(timer.seconds)

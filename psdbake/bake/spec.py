@@ -375,6 +375,11 @@ class OutputSpec(_Model):
         "(exit 1); 'warn' accepts it with a warning.",
     )
     compression: Literal["none", "meshopt"] = "none"
+    strict: bool = Field(
+        default=False,
+        description="Every warning about the sculpts, the poses or the weights fails the "
+        "bake (exit 2, nothing written), as --strict does; for build steps.",
+    )
     # Field descriptions for the schema are in spec_docs.py.
     encoding: Literal["morph_targets", "joints"] = "morph_targets"
     helper_joints: Literal["auto"] | Annotated[int, Field(ge=1, le=64)] = "auto"

@@ -231,4 +231,6 @@ def resolve_joint_rotation(
         world = skeleton.global_matrices(skeleton.rest_pose())[0][node, :3, :3]
         u, _, vt = np.linalg.svd(world)  # the rotation nearest the (maybe scaled) matrix
         local = (u @ vt).T @ np.asarray(form.axis)
-    return replace(rotation, rotation=axis_angle_rotation(local.tolist(), form.angle_deg), resolved=True)
+    return replace(
+        rotation, rotation=axis_angle_rotation(local.tolist(), form.angle_deg), resolved=True
+    )
