@@ -268,3 +268,13 @@ def _sculpt_error(spec: Spec, i: int) -> sculpt_checks.Fail:
         return spec.error(f"examples[{i}].sculpt", message)
 
     return fail
+
+
+def nothing_to_bake(spec: Spec, tolerance: float) -> SpecError:
+    """The error when no example moves any vertex (check and bake both raise it)."""
+    return SpecError(
+        "no example moves any vertex (every corrective is below the noise "
+        f"floor, {NOISE_FLOOR * tolerance:.3g} model units): nothing to bake; are the "
+        "sculpts the posed mesh itself? (psdbake init writes it unedited: sculpt it first)",
+        path=spec.path,
+    )

@@ -28,10 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from psdbake.bake import angle_checks, drivers, helpers_run, metadata, sculpt_checks, write
+from psdbake.bake.dilution import weak_correctives
 from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
 from psdbake.bake.examples import (
-    NOISE_FLOOR,
     Example,
+    nothing_to_bake,
     release_correctives,
     resolve_examples,
     stacked_correctives,
@@ -129,7 +130,7 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
         moves = np.zeros(rig.mesh.vertex_count)  # the pose checks' sample, from the pass
         examples = resolve_examples(rig, spec, tolerance, moves)
         if examples and not any(e.corrective is None or e.corrective.any() for e in examples):
-            raise _nothing_to_bake(spec, tolerance)  # here, so that check says it too
+            raise nothing_to_bake(spec, tolerance)  # here, so that check says it too
         notes += [n for e in examples for n in e.notes]
         sculpt_checks.check_pose_space(spec, binding, rig, examples)
         angle_checks.check_angles(rig, spec, binding, examples, tolerance)
@@ -139,15 +140,6 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
         solver = _solve_psd(spec, binding, rig, examples, notes)
     return Prepared(
         doc, spec, rig, binding, examples, solver, clips, tolerance, bool(stripped), notes
-    )
-
-
-def _nothing_to_bake(spec: Spec, tolerance: float) -> SpecError:
-    return SpecError(
-        "no example moves any vertex (every corrective is below the noise "
-        f"floor, {NOISE_FLOOR * tolerance:.3g} model units): nothing to bake; are the "
-        "sculpts the posed mesh itself? (psdbake init writes it unedited: sculpt it first)",
-        path=spec.path,
     )
 
 
@@ -325,7 +317,7 @@ def _bake_stages(prep: Prepared, timer: _Timer, scheme: PendingScheme | None) ->
         enc, bounded, sigma_scale = _encode(prep, frames, correctives)
     n_targets = enc.targets.shape[0]
     if n_targets == 0 or not enc.support.size:
-        raise _nothing_to_bake(spec, prep.tolerance)
+        raise nothing_to_bake(spec, prep.tolerance)
     if spec.output.encoding == "joints":  # helper joints instead of targets
         report = helpers_run.bake_helpers(prep, frames, enc, timer)
         report.bounded_vertices, report.sigma_scale = bounded, sigma_scale
@@ -382,6 +374,7 @@ def _bake_stages(prep: Prepared, timer: _Timer, scheme: PendingScheme | None) ->
         warnings=list(prep.warnings),
     )
     collect_warnings(prep, report)
+    report.warnings += weak_correctives(prep, enc.frame_weights, frames)
     check_contract(prep, enc, report)
     return report
 
