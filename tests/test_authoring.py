@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -448,6 +449,16 @@ def test_lost_wpsd_corrective_fails_with_a_report(elbow: Path) -> None:
     where = f"{spec}:{line_of(spec, 'name: flex_90')}"
     line = one_line(result, 1, f"{where}: example 'flex_90': WPSD loses its corrective")
     assert "output.lost_correctives: warn" in line
+    # the cause, counted from the mesh: the edited vertices have no lowerarm weight (WPSD
+    # sees them at rest); every one of them was moved by the edit
+    from psdbake.gltf.document import load
+    from psdbake.rig.mesh import read_mesh
+
+    mesh = read_mesh(load(elbow / "elbow.glb"), 0)
+    blind = int((((mesh.joints == 1) * mesh.weights).sum(axis=1) <= 1e-3).sum())
+    found = re.search(r"(\d+) of its (\d+) sculpted vertices are skinned to upperarm", line)
+    assert found and int(found[1]) == blind and int(found[2]) >= blind, line
+    assert "not to the controls its pose moves (lowerarm)" in line
     assert not out.exists()
     data = json.loads(report.read_text())
     assert data["ok"] is False and "WPSD loses its corrective" in data["error"]
@@ -455,7 +466,9 @@ def test_lost_wpsd_corrective_fails_with_a_report(elbow: Path) -> None:
     spec = _lost_wpsd(elbow, "warn")
     result = run("bake", elbow / "elbow.glb", spec, "-o", out, "--quiet")
     assert result.returncode == 0, result.stderr
-    assert any("WPSD loses its corrective" in w for w in warnings_of(result)) and out.exists()
+    lost = [w for w in warnings_of(result) if "WPSD loses its corrective" in w]
+    assert lost and out.exists()
+    assert "lost_correctives: warn" not in lost[0]  # it is set: the fix is not to set it
 
 
 def test_corrective_no_clip_drives_is_warned(elbow: Path) -> None:
@@ -674,8 +687,7 @@ def test_lost_corrective_message_names_the_normalization_when_it_is_bounded(
     """With normalize: bounded (the default for a non-compact WPSD kernel) the loss comes
     from the normalization, measured on the 100k Gaussian chain: the message says so and
     names the fix; otherwise it names missing skin weight."""
-    from psdbake.bake import sculpt_checks
-    from psdbake.bake.report import BakeReport, ExampleReport
+    from psdbake.bake.dilution import lost_message
     from psdbake.bake.spec import parse_spec
 
     spec = parse_spec(
@@ -683,12 +695,6 @@ def test_lost_corrective_message_names_the_normalization_when_it_is_bounded(
         "    pose: {joints: {lowerarm: {euler_deg: [0, 0, 90]}}}\n    sculpt: flex.obj\n",
         "s.yaml",
     )
-    report = BakeReport(
-        method="wpsd", mesh="Arm", vertices=1, tolerance=1e-4, sigma=1.0, kernel="gaussian",
-        condition=1.0, targets_added=1, total_targets=1, bytes_added=0, encoding_error=0.0,
-        max_bake_error=0.0, clips=[], rebaked=False,
-        examples=[ExampleReport("flex", "flex.obj", 2e-3, 1, 0, None)],
-    )  # fmt: skip
-    (message,) = sculpt_checks.lost_correctives(report, 1e-4, spec)
+    message = lost_message(spec, 0, "flex", 2e-3, 1e-4, None)  # every vertex sees the pose
     assert cause in message and "example 'flex'" in message, message
     assert message.endswith("or accept it with output.lost_correctives: warn")

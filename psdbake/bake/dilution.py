@@ -15,6 +15,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from psdbake.bake.examples import Example
+from psdbake.bake.report import BakeReport
+from psdbake.bake.rigging import BakeRig, PoseSpaceBinding
+from psdbake.bake.sculpt_checks import LOST_BECAUSE, LOST_OTHERWISE, spec_line
+from psdbake.bake.spec import Spec
 from psdbake.bake.state import ClipFrames, Prepared
 from psdbake.names import plural
 
@@ -67,3 +72,98 @@ def weak_correctives(
             f"baked clips ({clips}), under {WEAK_WEIGHT:g}: {why}"
         )
     return notes
+
+
+# ----------------------------------------------------------------------------- WPSD
+#: a vertex "sees" an example's pose through a control whose skin weight there exceeds this
+SEEN_WEIGHT = 1e-3
+#: joints named per lost-corrective message
+NAMED_JOINTS = 3
+
+
+def lost_correctives(prep: Prepared, report: BakeReport, tolerance: float) -> list[str]:
+    """WPSD examples whose baked result misses the sculpt by more than ``tolerance``, with
+    the cause and the fix that applies.
+
+    WPSD measures each vertex's distance to an example over the controls that skin it
+    (:meth:`~psdbake.bake.rigging.PoseSpaceBinding.skin_weights`). A sculpted vertex with
+    no weight (under :data:`SEEN_WEIGHT`) on any control the example's pose moves sees that
+    pose as the rest pose, so its corrective is lost there: the message counts those
+    vertices and names the joints they are skinned to (most weight first, with the summed
+    skin weight, in vertices, that each carries). When every
+    sculpted vertex sees the pose, the normalization is the likely cause
+    (:data:`psdbake.bake.sculpt_checks.LOST_BECAUSE`). With ``output.lost_correctives:
+    warn`` set, the message does not suggest setting it."""
+    spec, rig, binding = prep.spec, prep.rig, prep.binding
+    weights = None
+    out = []
+    for k, e in enumerate(report.examples):
+        if e.residual <= tolerance:
+            continue
+        if weights is None:
+            weights = binding.skin_weights(rig)
+        blind = _blind(rig, binding, prep.examples[k], weights)
+        out.append(lost_message(spec, k, e.name, e.residual, tolerance, blind))
+    return out
+
+
+def lost_message(
+    spec: Spec,
+    k: int,
+    name: str,
+    residual: float,
+    tolerance: float,
+    blind: tuple[int, int, str, str] | None,
+) -> str:
+    """The message for example ``k`` (see :func:`lost_correctives`); ``blind`` as
+    :func:`_blind` gives it."""
+    head = (
+        f"{spec_line(spec, k)}: example {name!r}: WPSD loses its corrective (the baked "
+        f"mesh is {residual:.3g} from the sculpt at its pose, tolerance {tolerance:.3g})"
+    )
+    if blind is None:
+        why = LOST_BECAUSE.get(spec.solver.normalize_mode(), LOST_OTHERWISE)
+        fix = f"{why} use method: psd"
+    else:
+        count, moved, joints, posed = blind
+        fix = (
+            f"{count} of its {moved} sculpted vertices are skinned to {joints}, not to "
+            f"the controls its pose moves ({posed}), so WPSD sees them at rest in this "
+            f"example; keep the sculpt to vertices that {posed} skins, or use method: psd"
+        )
+    if spec.output.lost_correctives == "fail":
+        fix += ", or accept it with output.lost_correctives: warn"
+    return f"{head}: {fix}"
+
+
+def _blind(
+    rig: BakeRig, binding: PoseSpaceBinding, example: Example, weights: np.ndarray
+) -> tuple[int, int, str, str] | None:
+    """(blind vertex count, sculpted vertex count, "node_8 (381), ...", posed controls)
+    for an example whose sculpted vertices do not see its pose, else None."""
+    if example.corrective is None:
+        return None
+    moved = np.flatnonzero(np.any(example.corrective != 0.0, axis=1))
+    own = binding.features(rig, example.pose)[0]
+    posed = [
+        c for c, sl in enumerate(binding.space.slices) if np.abs(own[sl]).max(initial=0.0) > 1e-9
+    ]
+    if not moved.size or not posed:
+        return None
+    seen = weights[moved][:, np.asarray(posed, dtype=np.int64)].sum(axis=1)
+    blind = moved[seen <= SEEN_WEIGHT]
+    mesh = rig.mesh
+    if not blind.size or mesh.joints is None or mesh.weights is None:
+        return None
+    carried = np.zeros(len(rig.skin.joints))
+    np.add.at(carried, mesh.joints[blind].ravel(), mesh.weights[blind].ravel())
+    order = [j for j in np.argsort(-carried, kind="stable") if carried[j] > 0]
+    names = rig.skeleton.names
+    top = [f"{names[int(rig.skin.joints[j])]} ({carried[j]:.0f})" for j in order[:NAMED_JOINTS]]
+    more = (
+        f" and {plural(len(order) - NAMED_JOINTS, 'more joint')}"
+        if len(order) > NAMED_JOINTS
+        else ""
+    )
+    controls = ", ".join(binding.controls[c].name for c in posed)
+    return int(blind.size), int(moved.size), ", ".join(top) + more, controls

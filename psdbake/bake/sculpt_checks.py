@@ -34,7 +34,8 @@ After the examples are read (:func:`pose_warnings`, warnings only):
   Both run on at most :data:`SAMPLE` vertices (the most displaced ones and an even spread).
 
 Also here: :func:`check_pose_space` (an example that only poses non-controls sits at rest in
-the pose space), :func:`dead_correctives` and :func:`lost_correctives`.
+the pose space), :func:`dead_correctives` (and the causes of a lost WPSD corrective that
+:func:`psdbake.bake.dilution.lost_correctives` names).
 """
 
 from __future__ import annotations
@@ -57,7 +58,6 @@ from psdbake.rig.skinning import lbs
 
 if TYPE_CHECKING:  # examples.py imports this module; the types only annotate
     from psdbake.bake.examples import Example
-    from psdbake.bake.report import BakeReport
     from psdbake.bake.spec import Spec
 
 #: a welded sculpt is accepted when its matched vertices' median distance to the posed
@@ -253,7 +253,7 @@ def pose_warnings(
         for label, pose in _variants(rig, spec.examples[k].pose.joints, e.pose).items():
             candidates[label] = _skinned(rig, pose, idx)
         label, best = min(((n, _rms(s - p)) for n, p in candidates.items()), key=lambda c: c[1])
-        where = f"example {e.name!r} ({_line(spec, k)})"
+        where = f"example {e.name!r} ({spec_line(spec, k)})"
         if best < BETTER_FIT * own:
             notes.append(
                 f"{where}: the sculpt fits {label} better than its own (rms {best:.3g} "
@@ -310,7 +310,7 @@ def _variants(rig: BakeRig, joints: dict, pose: NodePose) -> dict[str, NodePose]
     return out
 
 
-def _line(spec: Spec, k: int) -> str:
+def spec_line(spec: Spec, k: int) -> str:
     line = spec._lines.get(f"examples[{k}]")
     return f"{spec.path}:{line}" if line else str(spec.path)
 
@@ -401,21 +401,6 @@ LOST_BECAUSE = {
     "corrective, but far poses may get worse),",
 }
 LOST_OTHERWISE = "its vertices have no skin weight on the controls it moves; add controls,"
-
-
-def lost_correctives(report: BakeReport, tolerance: float, spec: Spec) -> list[str]:
-    """WPSD examples whose baked result misses the sculpt by more than the tolerance, with
-    the likely cause: the normalization when it trades exactness away, else missing skin
-    weight."""
-    why = LOST_BECAUSE.get(spec.solver.normalize_mode(), LOST_OTHERWISE)
-    return [
-        f"{_line(spec, k)}: example {e.name!r}: WPSD loses its corrective (the baked mesh "
-        f"is {e.residual:.3g} "
-        f"from the sculpt at its pose, tolerance {tolerance:.3g}): {why} use method: psd, "
-        "or accept it with output.lost_correctives: warn"
-        for k, e in enumerate(report.examples)
-        if e.residual > tolerance
-    ]
 
 
 # ----------------------------------------------------------------------------- helpers

@@ -14,6 +14,7 @@ from dataclasses import replace
 import numpy as np
 
 from psdbake.bake import sculpt_checks, sculpts
+from psdbake.bake.dilution import lost_correctives
 from psdbake.bake.encode import Encoding
 from psdbake.bake.examples import on_support, residual
 from psdbake.bake.report import BakeReport, ClipReport, ExampleReport
@@ -42,7 +43,7 @@ def check_contract(prep: Prepared, enc: Encoding, report: BakeReport) -> None:
         # a basis over the tolerance (auto, budget-bound) misses the examples by its own
         # error, already reported and warned: only what exceeds that is a lost corrective
         over = enc.exact_error if enc.exact_error > prep.tolerance else 0.0
-        lost = sculpt_checks.lost_correctives(report, prep.tolerance + over, spec)
+        lost = lost_correctives(prep, report, prep.tolerance + over)
     report.warnings += lost
     if lost and spec.output.lost_correctives == "fail":
         more = f" (and {len(lost) - 1} more examples)" if len(lost) > 1 else ""
