@@ -20,6 +20,7 @@ import numpy as np
 from psdbake.bake.write import META_KEY
 from psdbake.errors import InputError
 from psdbake.gltf.document import Document
+from psdbake.names import plural
 from psdbake.rig.clips import Channel, Clip, read_clips, sample_channel
 
 
@@ -86,7 +87,7 @@ class BakeView:
         sculpted = len(self.examples) - (self.rest_index is not None)
         rest = " + rest" if self.rest_index is not None else ""
         return (
-            f"{self.method.upper()}, {sculpted} examples{rest}, kernel {self.kernel}, "
+            f"{self.method.upper()}, {plural(sculpted, 'example')}{rest}, kernel {self.kernel}, "
             f"sigma {self.sigma:.3g}"
         )
 

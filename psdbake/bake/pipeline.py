@@ -282,7 +282,11 @@ def _write_curves(
         kept = drivers.reduce_keys(f.times, w, scale, budget)
         baked.append(_lerp_keys(f.times, kept, w))
         widen(f.clip, mesh.nodes, f.times[kept], w[kept])
-        reports.append(ClipReport(f.clip.name, len(f.times), len(kept), 0.0, weight_range(w), 0.0))
+        # the weights as stored (kept keys, float32): the figures inspect --curves reads
+        stored = w[kept].astype(np.float32).astype(np.float64)
+        reports.append(
+            ClipReport(f.clip.name, len(f.times), len(kept), 0.0, weight_range(stored), 0.0)
+        )
     # A clip outside output.animations that animates this mesh's weights must still write
     # every target: the new ones hold 0 there (their default).
     selected = {c.index for c in prep.clips}

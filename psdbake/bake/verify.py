@@ -86,7 +86,10 @@ def clip_errors(
 
 
 def weight_range(w: np.ndarray) -> tuple[float, float]:
-    return (float(w.min(initial=0.0)), float(w.max(initial=0.0)))
+    """(min, max) of weights as stored (float32): given the kept keys, the figures that
+    ``inspect --curves`` reads back from the file (a LINEAR curve's extremes are keys)."""
+    stored = np.asarray(w, dtype=np.float32)
+    return (float(stored.min(initial=0.0)), float(stored.max(initial=0.0)))
 
 
 def example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
