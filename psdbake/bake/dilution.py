@@ -16,9 +16,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from psdbake.bake.examples import Example
+from psdbake.bake.frames import clip_frames, largest_moves
 from psdbake.bake.report import BakeReport
 from psdbake.bake.rigging import BakeRig, PoseSpaceBinding
-from psdbake.bake.sculpt_checks import LOST_BECAUSE, LOST_OTHERWISE, spec_line
+from psdbake.bake.sculpt_checks import LOST_BECAUSE, LOST_OTHERWISE, dead_correctives, spec_line
 from psdbake.bake.spec import Spec
 from psdbake.bake.state import ClipFrames, Prepared
 from psdbake.names import plural
@@ -72,6 +73,21 @@ def weak_correctives(
             f"baked clips ({clips}), under {WEAK_WEIGHT:g}: {why}"
         )
     return notes
+
+
+def clip_warnings(prep: Prepared, correctives: np.ndarray) -> list[str]:
+    """What the bake warns about the examples from the clips (dead and weak PSD
+    correctives), for ``check``: the clips sampled as the bake samples them, the PSD
+    weights at those frames. ``correctives`` (N, V, 3) in the solver's example order."""
+    if prep.spec.solver.method != "psd" or not prep.clips:
+        return []
+    frames = clip_frames(prep, largest_moves(correctives))
+    keep = [k for k in range(prep.solver.n_examples) if k != prep.solver.rest_index]
+    weights = prep.solver.evaluate(np.concatenate([f.features for f in frames]))[:, keep]
+    names = [e.name for e in prep.examples]
+    return dead_correctives(names, weights, len(prep.clips)) + weak_correctives(
+        prep, weights, frames
+    )
 
 
 # ----------------------------------------------------------------------------- WPSD

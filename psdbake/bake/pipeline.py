@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from psdbake.bake import angle_checks, drivers, helpers_run, metadata, sculpt_checks, write
-from psdbake.bake.dilution import weak_correctives
+from psdbake.bake.dilution import clip_warnings, weak_correctives
 from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
 from psdbake.bake.examples import (
     Example,
@@ -378,8 +378,8 @@ def _bake_stages(prep: Prepared, timer: _Timer, scheme: PendingScheme | None) ->
         warnings=list(prep.warnings),
     )
     collect_warnings(prep, report)
+    check_contract(prep, enc, report)  # dead correctives warned (check's order), then weak
     report.warnings += weak_correctives(prep, enc.frame_weights, frames)
-    check_contract(prep, enc, report)
     return report
 
 
@@ -398,8 +398,9 @@ def check_file(input_path: Path, spec_path: Path, *, strict: bool = False) -> Pr
     ``strict`` (or ``output.strict``): its warnings fail it (:mod:`psdbake.bake.strict`)."""
     spec = load_spec(spec_path)
     prep = prepare(load(input_path), spec)
-    if strict or spec.output.strict:
-        enforce_strict(prep.warnings, spec.path, "--strict" if strict else "output.strict")
+    correctives = _solver_correctives(prep.solver, prep.examples, prep.rig.mesh.vertex_count)
+    prep.warnings += clip_warnings(prep, correctives)  # what bake warns from the clips
+    enforce_strict(prep.warnings, spec, strict)
     return prep
 
 
@@ -433,8 +434,7 @@ def bake_file(
             failure.report.seconds = dict(timer.seconds)
             failure.report.input, failure.report.spec = str(input_path), str(spec_path)
             raise
-    if strict or spec.output.strict:
-        enforce_strict(report.warnings, spec.path, "--strict" if strict else "output.strict")
+    enforce_strict(report.warnings, spec, strict)
     with timer("save"):
         save_compressed(prep.doc, output_path, spec.output.compression)
     report.seconds = dict(timer.seconds)

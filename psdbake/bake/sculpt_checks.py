@@ -7,12 +7,11 @@ is a fix of the skinning, rarely larger than the skinning's own motion ``P - R``
 
 Reading (:func:`load_sculpt`, errors exit 2 and name the example's spec line):
 
-- **Vertex count and welding.** A sculpt with fewer vertices whose count is the mesh's
-  number of distinct bind positions was welded by the tool (seams merged). Its vertices are
-  matched to the mesh's position groups in order of first occurrence (what "merge by
-  distance" keeps) and accepted with a warning when that matching agrees with the posed mesh
-  (median vertex distance under :data:`WELD_MATCH` of the diagonal); otherwise an error says
-  how to export without welding.
+- **Welding.** A sculpt with fewer vertices was welded (seams merged): matched through
+  its faces when they are the mesh's triangles in order (any weld of coincident vertices),
+  else, with one vertex per distinct bind position, in order of first occurrence; accepted
+  with a warning when it agrees with the posed mesh (median distance under
+  :data:`WELD_MATCH` of the diagonal), else an error says how to export without welding.
 - **Vertex order.** When the OBJ has faces, its polygon edges must be the mesh's triangle
   edges: below :data:`MIN_EDGE_MATCH` of them, the vertices were reordered (error).
 - **Units and axes.** ``S`` is fitted as ``s Q P + t`` over the 48 signed axis permutations
@@ -102,9 +101,9 @@ def load_sculpt(
     notes: list[str] = []
     positions, triangles, count = sculpt.positions, mesh.triangles, mesh.vertex_count
     if len(positions) != mesh.vertex_count:
-        positions = _unweld(sculpt, rig, posed, fail)
-        _, group = sculpt_seams.groups(rig)  # the welded file's faces index position groups
-        triangles, count = group[mesh.triangles], len(sculpt.positions)
+        positions, owner = _unweld(sculpt, rig, posed, fail)
+        # the welded file's faces index its own vertices: owner maps the mesh's to them
+        triangles, count = owner[mesh.triangles], len(sculpt.positions)
         notes.append(
             f"example {name!r}: {path.name} is welded ({len(sculpt.positions)} vertices for "
             f"the mesh's {mesh.vertex_count}); matched by position. Export without merging "
@@ -124,16 +123,26 @@ def _read(path: Path) -> SculptFile:
     return SculptFile(path, map_positions(path), None)
 
 
-def _unweld(sculpt: SculptFile, rig: BakeRig, posed: Posed, fail: Fail) -> np.ndarray:
+def _unweld(
+    sculpt: SculptFile, rig: BakeRig, posed: Posed, fail: Fail
+) -> tuple[np.ndarray, np.ndarray]:
+    """The welded sculpt spread back over the mesh's vertices (V, 3), and the sculpt vertex
+    of each mesh vertex (V,): through the file's faces when they are the mesh's triangles
+    in order (:func:`_weld_by_faces`, any weld that keeps every position), else one sculpt
+    vertex per distinct bind position in order of first occurrence."""
     first, group = sculpt_seams.groups(rig)
     count, vertices = len(sculpt.positions), rig.mesh.vertex_count
-    if count != len(first):
+    owner = _weld_by_faces(sculpt, rig, group)
+    if owner is None and count == len(first):
+        owner = group
+    if owner is None:
         raise fail(
             f"{sculpt.path}: has {count} vertices, the mesh has {vertices} "
             f"({len(first)} distinct positions): was the vertex order or count changed? "
-            "Sculpt on the file psdbake pose wrote and keep its vertices"
+            "Sculpt on the file psdbake pose wrote and keep its vertices (a tool that "
+            "merges coincident vertices is matched when it keeps the faces and their order)"
         )
-    full = np.asarray(sculpt.positions, dtype=np.float64)[group]
+    full = np.asarray(sculpt.positions, dtype=np.float64)[owner]
     off = np.median(np.linalg.norm(full - posed(np.arange(vertices)), axis=1))
     if off > WELD_MATCH * sculpt_seams.diagonal(rig):
         raise fail(
@@ -141,7 +150,36 @@ def _unweld(sculpt: SculptFile, rig: BakeRig, posed: Posed, fail: Fail) -> np.nd
             "(seam vertices merged) and its order cannot be matched to the mesh; export "
             "without merging vertices (Blender: no Merge by Distance; keep vertex order)"
         )
-    return full
+    return full, owner
+
+
+def _weld_by_faces(sculpt: SculptFile, rig: BakeRig, group: np.ndarray) -> np.ndarray | None:
+    """The sculpt vertex of each mesh vertex (V,) read from the file's triangles, when they
+    are the mesh's triangles in order and the weld only merged coincident vertices (each
+    sculpt vertex stands for mesh vertices of one bind position); else None. Mesh vertices
+    no triangle uses take the sculpt vertex of their position group."""
+    tri, edges, count = rig.mesh.triangles, sculpt.edges, len(sculpt.positions)
+    if edges is None or not tri.size or len(edges) != 3 * len(tri):
+        return None
+    corners = edges[:, 0].reshape(-1, 3)  # a triangle's boundary edges start at its corners
+    if not np.array_equal(edges[:, 1].reshape(-1, 3), np.roll(corners, -1, axis=1)):
+        return None  # not all triangles
+    owner = np.full(rig.mesh.vertex_count, -1, dtype=np.int64)
+    owner[tri.ravel()] = corners.ravel()
+    if not np.array_equal(owner[tri.ravel()], corners.ravel()):
+        return None  # a mesh vertex split over two sculpt vertices: not a weld
+    loose = owner < 0
+    if loose.any():
+        of_group = np.full(int(group.max()) + 1, -1, dtype=np.int64)
+        of_group[group[~loose]] = owner[~loose]
+        owner[loose] = of_group[group[loose]]
+        if (owner < 0).any():
+            return None
+    position = np.full(count, -1, dtype=np.int64)
+    position[owner] = group
+    if (position < 0).any() or not np.array_equal(position[owner], group):
+        return None  # a sculpt vertex unused, or standing for two bind positions
+    return owner
 
 
 def _check_order(

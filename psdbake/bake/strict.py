@@ -11,8 +11,8 @@ already chose (a target count engines may not play, a budget-bound ``tolerance: 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path
 
+from psdbake.bake.spec import Spec
 from psdbake.errors import SpecError
 from psdbake.names import plural
 
@@ -30,14 +30,18 @@ def blocking(warnings: Sequence[str]) -> list[str]:
     return [w for w in warnings if not any(part in w for part in NOT_ABOUT_THE_INPUT)]
 
 
-def enforce(warnings: Sequence[str], spec_path: str | Path | None, where: str) -> None:
-    """SpecError (exit 2) naming the first blocking warning and how many there are."""
+def enforce(warnings: Sequence[str], spec: Spec, strict: bool) -> None:
+    """With ``strict`` (``--strict``) or ``output.strict``: SpecError (exit 2) naming the
+    first blocking warning and how many more there are."""
+    if not (strict or spec.output.strict):
+        return
     failing = blocking(warnings)
     if not failing:
         return
+    where = "--strict" if strict else "output.strict"
     more = f" ({plural(len(failing) - 1, 'more warning')})" if len(failing) > 1 else ""
     raise SpecError(
         f"strict ({where}): {failing[0]}{more}; nothing written. Fix the input, or bake "
         "without strict to accept the warnings",
-        path=spec_path,
+        path=spec.path,
     )
