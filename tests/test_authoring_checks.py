@@ -127,14 +127,16 @@ def test_weak_corrective_names_the_controls_that_dilute_it(tmp_path: Path) -> No
     knee_sculpt(tmp_path, 90, "k90")
     controls = ("node_5", "node_4", "node_7", "node_3")
     spec = leg_spec(tmp_path, "bend:90", "k90", controls=controls)
-    spec.write_text(spec.read_text().replace("  method: psd\n", "  method: psd\n  sigma: 0.05\n"))
+    # a narrow kernel, so that the two moving controls the pose leaves at rest dilute it
+    spec.write_text(spec.read_text().replace("  method: psd\n", "  method: psd\n  sigma: 0.1\n"))
     report = tmp_path / "r.json"
     result = run("bake", LEG, spec, "-o", tmp_path / "o.glb", "--report", report, "--quiet")
     assert result.returncode == 0, result.stderr
     (weak,) = [w for w in warnings_of(result) if "peaks at a weight of" in w]
     peak = float(re.search(r"peaks at a weight of ([0-9.e+-]+)", weak)[1])
     curves = json.loads(run("inspect", tmp_path / "o.glb", "--curves", "--json").stdout)
-    assert peak < 0.1 and peak == pytest.approx(curves["curves"][0]["max"], rel=0.05, abs=1e-6)
+    # the figure is the one the file's curve reaches (its keys keep the peak here)
+    assert peak < 0.1 and peak == pytest.approx(curves["curves"][0]["max"], rel=1e-3)
     # node_3 does not move in the clip: it dilutes nothing and is not named
     assert "the controls node_7, node_4, which its pose leaves at rest" in weak
     assert "(node_5)" in weak
@@ -203,6 +205,16 @@ def test_weld_that_keeps_copies_is_matched_through_the_faces(tmp_path: Path) -> 
 
 
 # ----------------------------------------------------------------------------- item 6
+#: the elbow spec's examples replaced by one whose sculpt is the posed mesh itself
+ONLY_POSED = (
+    "  - name: flex_45\n"
+    "    pose: {joints: {lowerarm: {euler_deg: [0, 0, 45], order: XYZ}}}\n"
+    "    sculpt: sculpts/posed.npy\n"
+    "output:\n"
+    "  tolerance: auto\n"
+)
+
+
 def _bad_cases(folder: Path) -> dict[str, Path]:
     """Bad inputs, one spec each (the elbow's, edited): every kind the suite's bad-input
     tests use (tests/test_bake_errors.py, tests/test_authoring.py) and this issue's."""
@@ -211,16 +223,19 @@ def _bad_cases(folder: Path) -> dict[str, Path]:
     edits = {
         "mesh": ("mesh: Arm", "mesh: Body"),
         "joint": ("  - joint: lowerarm", "  - joint: elbow_L"),
-        "clip": ("  tolerance: auto", "  tolerance: auto\n  animations: [Walk]"),
-        "kernel": ("  method: psd", "  method: psd\n  kernel: gauss"),
-        "polynomial": ("  method: psd", "  method: psd\n  kernel: thin_plate"),
+        "clip": ("  animations: all", "  animations: [Walk]"),
+        "kernel": ("  kernel: wendland", "  kernel: gauss"),
+        "polynomial": ("  kernel: wendland", "  kernel: thin_plate"),
         "sculpt-missing": ("sculpts/flex_45.npy", "sculpts/missing.npy"),
         "sculpt-count": ("sculpts/flex_45.npy", "sculpts/short.npy"),
         "sculpt-nan": ("sculpts/flex_45.npy", "sculpts/nan.npy"),
-        "nothing-to-bake": ("sculpts/flex_45.npy", "sculpts/posed.npy"),
+        "nothing-to-bake": (base[base.index("  - name: flex_45"):], ONLY_POSED),
         "wrong-angle": ("sculpts/flex_45.npy", "sculpts/flex_90.npy"),
-        "bend-unmoved": ("{joints: {lowerarm: {euler_deg: [0, 0, 45]}}}", '{joints: {upperarm: "bend:45"}}'),
-        "strict": ("  tolerance: auto", "  tolerance: auto\n  strict: true"),
+        "bend-unmoved": (
+            "{joints: {lowerarm: {euler_deg: [0, 0, 45], order: XYZ}}}",
+            '{joints: {upperarm: "bend:45"}}',
+        ),
+        "weak-strict": ("  tolerance: auto", "  tolerance: auto\n  strict: true"),
         "yaml": ("psdbake: 1", "psdbake: 1\n  bad: [indent"),
     }  # fmt: skip
     np.save(folder / "sculpts" / "short.npy", np.zeros((10, 3), np.float32))
