@@ -122,7 +122,7 @@ def test_pose_prints_a_spec_snippet_that_check_accepts(elbow: Path) -> None:
     spec.write_text(
         "psdbake: 1\nmesh: Arm\ncontrols:\n  - joint: lowerarm\nexamples:\n"
         f"  - name: bend\n    {pose}\n    sculpt: sculpts/bend.obj\n"
-        '  - name: text_form\n    pose: {joints: {lowerarm: "euler:0,0,100"}}\n'
+        '  - name: text_form\n    pose: {joints: {lowerarm: "euler:0,0,90"}}\n'
         "    sculpt: sculpts/flex_90.npy\n"
     )
     result = run("check", elbow / "elbow.glb", spec)
@@ -295,16 +295,15 @@ def test_units_and_axes_are_named(elbow: Path, transform, needle: str) -> None:
     assert not (elbow / "o.glb").exists() and not (elbow / "r.json").exists()
 
 
-def test_rest_sculpt_for_a_bent_example_is_warned(elbow: Path) -> None:
+def test_rest_sculpt_for_a_bent_example_fails(elbow: Path) -> None:
+    # the rest pose is the example's own rotation at 0°: another angle, an error (issue 27)
     assert run("pose", elbow / "elbow.glb", "-o", elbow / "sculpts" / "rest.npy").returncode == 0
     spec = spec_with(elbow, "s.yaml", {"sculpts/flex_90.npy": "sculpts/rest.npy"})
     result = run("check", elbow / "elbow.glb", spec)
-    assert result.returncode == 0, result.stderr
-    (warning,) = [w for w in warnings_of(result) if "flex_90" in w]
-    assert "the sculpt fits the rest pose better than its own" in warning
-    assert f"{spec}:{line_of(spec, 'name: flex_90')}" in warning
+    where = f"{spec}:{line_of(spec, 'name: flex_90') + 1}: examples[1].pose"  # its pose line
+    one_line(result, 2, where, "example 'flex_90'", "lowerarm at 0°", "not at its pose's 90°")
     clean = run("check", elbow / "elbow.glb", elbow / "elbow.psd.yaml")
-    assert warnings_of(clean) == []
+    assert not [w for w in warnings_of(clean) if "sculpt" in w]
 
 
 def test_intrinsic_euler_sculpts_are_warned(tmp_path: Path) -> None:
@@ -340,10 +339,10 @@ def test_intrinsic_euler_sculpts_are_warned(tmp_path: Path) -> None:
     spec.write_text("\n".join(lines) + "\n")
     result = run("check", out["glb"], spec)
     assert result.returncode == 0, result.stderr
-    found = warnings_of(result)
+    found = [w for w in warnings_of(result) if "sculpt fits" in w]
     assert len(found) == 4
     assert all("the same Euler angles read as intrinsic rotations" in w for w in found)
-    assert warnings_of(run("check", out["glb"], out["psd"])) == []
+    assert not [w for w in warnings_of(run("check", out["glb"], out["psd"])) if "sculpt" in w]
 
 
 def test_absolute_rotation_meant_as_relative_is_warned(tmp_path: Path) -> None:
@@ -358,7 +357,7 @@ def test_absolute_rotation_meant_as_relative_is_warned(tmp_path: Path) -> None:
     )
     result = run("check", figure, spec)
     assert result.returncode == 0
-    (warning,) = warnings_of(result)
+    (warning,) = [w for w in warnings_of(result) if "sculpt fits" in w]
     assert "taken relative to the rest rotation" in warning and "NAME+=ROT" in warning
 
 
@@ -473,6 +472,16 @@ def test_lost_wpsd_corrective_fails_with_a_report(elbow: Path) -> None:
 
 def test_corrective_no_clip_drives_is_warned(elbow: Path) -> None:
     # the Flex clip bends lowerarm about z only; a bend about y is far from all of it
+    sculpt = elbow / "sculpts" / "twist_90.npy"  # sculpted at that pose: a small push
+    assert (
+        run(
+            "pose", elbow / "elbow.glb", "-o", sculpt, "--joint", "lowerarm=euler:0,-100,0"
+        ).returncode
+        == 0
+    )
+    posed = np.load(sculpt)
+    posed[:40] += np.float32(0.01)
+    np.save(sculpt, posed)
     spec = spec_with(
         elbow,
         "dead.yaml",
@@ -631,14 +640,11 @@ def test_authoring_loop(tmp_path: Path, model: str) -> None:
     assert data["meshes"][0]["psdbake"]["targets"] == 1
 
 
-def test_sculpt_of_another_example_is_warned(elbow: Path) -> None:
+def test_sculpt_of_another_example_fails(elbow: Path) -> None:
+    # flex_45's sculpt for flex_120: the same joint at another angle, an error (issue 27)
     spec = spec_with(elbow, "s.yaml", {"sculpts/flex_120.npy": "sculpts/flex_45.npy"})
     result = run("check", elbow / "elbow.glb", spec)
-    assert result.returncode == 0, result.stderr
-    (warning,) = warnings_of(result)
-    assert (
-        "example 'flex_120'" in warning and "fits the pose of example 'flex_45' better" in warning
-    )
+    one_line(result, 2, "example 'flex_120'", "lowerarm at 45°", "not at its pose's 120°")
 
 
 def test_corrective_far_beyond_the_skinning_is_warned(elbow: Path) -> None:
@@ -648,7 +654,7 @@ def test_corrective_far_beyond_the_skinning_is_warned(elbow: Path) -> None:
     spec = spec_with(elbow, "s.yaml", {"sculpts/flex_90.npy": "sculpts/spike.npy"})
     result = run("check", elbow / "elbow.glb", spec)
     assert result.returncode == 0, result.stderr
-    (warning,) = warnings_of(result)
+    (warning,) = [w for w in warnings_of(result) if "skinning's own motion" in w]
     assert "example 'flex_90'" in warning and "x the skinning's own motion" in warning
 
 
@@ -664,6 +670,9 @@ def test_clip_pose_snippet_pastes_into_a_spec(elbow: Path) -> None:
     assert pose == (
         'pose: {animation: Flex, time: 0.5, joints: {upperarm: {relative: "axis:0,1,0,20"}}}'
     )
+    posed = np.load(out)  # a small edit: an unedited sculpt has nothing to bake
+    posed[:40] += np.float32(1e-3)
+    np.save(out, posed)
     spec = elbow / "s.yaml"
     spec.write_text(
         "psdbake: 1\nmesh: Arm\nexamples:\n"
@@ -671,7 +680,8 @@ def test_clip_pose_snippet_pastes_into_a_spec(elbow: Path) -> None:
     )
     result = run("check", elbow / "elbow.glb", spec)
     assert result.returncode == 0, result.stderr
-    assert warnings_of(result) == []  # the unedited sculpt fits its own pose exactly
+    # the sculpt fits its own pose: no pose warning
+    assert not [w for w in warnings_of(result) if "sculpt" in w]
 
 
 @pytest.mark.parametrize(

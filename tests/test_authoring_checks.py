@@ -261,3 +261,21 @@ def test_check_and_bake_agree_on_every_bad_input(tmp_path: Path) -> None:
         assert checked.returncode == baked.returncode == 2, (name, checked.stderr, baked.stderr)
         assert checked.stderr.splitlines()[-1] == baked.stderr.splitlines()[-1], name
         assert not (tmp_path / "o.glb").exists(), name
+
+
+# ----------------------------------------------------------------------------- item 2, 5
+def test_spec_rig_forms_pose_what_pose_poses(tmp_path: Path) -> None:
+    """``bend:90`` and ``world_axis:1,0,0,90`` in a spec resolve to the rotation the sculpt
+    was posed at (``pose --joint node_5+=bend:90``): a wrong resolution would fail the angle
+    check. A notes-only re-bake passes ``--strict``."""
+    knee_sculpt(tmp_path, 90, "k90")
+    for form in ("bend:90", "world_axis:1,0,0,90"):
+        result = run("check", LEG, leg_spec(tmp_path, form, "k90"))
+        assert result.returncode == 0, (form, result.stderr)
+        assert warnings_of(result) == [], form
+    spec = leg_spec(tmp_path, "bend:90", "k90")
+    first, again = tmp_path / "a.glb", tmp_path / "b.glb"
+    assert run("bake", LEG, spec, "-o", first, "--quiet", "--strict").returncode == 0
+    result = run("bake", first, spec, "-o", again, "--strict")
+    assert result.returncode == 0, result.stderr
+    assert any("replaced the previous psdbake bake" in w for w in warnings_of(result))

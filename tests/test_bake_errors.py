@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_bake import ELBOW, write_case
+from test_bake import ELBOW, _bulged, write_case
 
 from psdbake.gltf.document import load, save
 
@@ -176,6 +176,9 @@ def test_warnings_go_to_stderr_and_report(case, tmp_path: Path) -> None:
     src, spec, out = case
     _edit(spec, "solver: {method: psd}", "solver: {method: psd, sigma: 2.0}")
     _edit(spec, "[0, 0, 45]", "[0, 0, 84]")
+    # its sculpt made at 84° too (a 45° sculpt would be the wrong angle: an error)
+    sculpt = _bulged(load(src), "lowerarm", "euler:0,0,84", 0.05 * 84 / 90)
+    np.save(spec.parent / "s45.npy", sculpt.astype(np.float32))
     report = tmp_path / "r.json"
     proc = run("bake", str(src), str(spec), "-o", str(out), "--report", str(report))
     assert proc.returncode == 0, proc.stderr

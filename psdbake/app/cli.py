@@ -242,8 +242,7 @@ def bake(
 ) -> None:
     """Solve PSD/WPSD from SPEC and write corrective morph targets and driver curves.
 
-    Exit 0 success, 1 bake failed (manifest: any job failed), 2 usage or input error.
-    """
+    Exit 0 success, 1 bake failed (manifest: any job failed), 2 usage or input error."""
     if manifest is not None:
         given = [
             name

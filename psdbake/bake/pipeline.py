@@ -133,11 +133,12 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
             raise nothing_to_bake(spec, tolerance)  # here, so that check says it too
         notes += [n for e in examples for n in e.notes]
         sculpt_checks.check_pose_space(spec, binding, rig, examples)
-        angle_checks.check_angles(rig, spec, binding, examples, tolerance)
         notes += angle_checks.unit_hints(spec, binding)
         notes += sculpt_checks.pose_warnings(rig, spec, examples, tolerance, moves)
     with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
+    with timer("examples"):  # after the solve: two examples at one pose say that first
+        angle_checks.check_angles(rig, spec, binding, examples, tolerance)
     return Prepared(
         doc, spec, rig, binding, examples, solver, clips, tolerance, bool(stripped), notes
     )

@@ -49,6 +49,7 @@ Example (every field, with its default where it has one)::
       sparse: auto                # auto | always | never: sparse accessors for targets
       max_targets: 64             # wpsd: upper bound on basis targets
       lost_correctives: fail      # wpsd: fail | warn when an example's corrective is lost
+      strict: false               # true: any warning about the input fails (build steps)
 
 Errors are :class:`psdbake.errors.SpecError` whose message reads
 ``spec.yaml:12: examples[1].pose.time: Input should be a valid number``.
@@ -82,6 +83,7 @@ from psdbake.rig.rotation import (
     parse_rotation,
     rotation_from_mapping,
 )
+from psdbake.rig.rotation_forms import JOINT_FORMS
 
 SPEC_VERSION = 1
 Ref = str | int  # a name, or an index into the glTF array
@@ -254,11 +256,7 @@ RotationText = Annotated[
     str,
     AfterValidator(_check_rotation_text),
     Field(
-        description="A rotation as text, the same forms as `pose --joint`: "
-        "euler:X,Y,Z[:ORDER] (degrees), quat:x,y,z,w, axis:x,y,z,DEG or identity; for a "
-        "joint also bend:DEG (about its main axis in the clips, as psdbake inspect shows it) "
-        "and world_axis:X,Y,Z,DEG (about a world-space axis at bind), both from the rest "
-        "rotation.",
+        description=f"A rotation as text, the same forms as `pose --joint`: {JOINT_FORMS}.",
         examples=["euler:0,0,90", "axis:0,0,1,90", "bend:90", "world_axis:1,0,0,90"],
     ),
 ]
@@ -375,11 +373,7 @@ class OutputSpec(_Model):
         "(exit 1); 'warn' accepts it with a warning.",
     )
     compression: Literal["none", "meshopt"] = "none"
-    strict: bool = Field(
-        default=False,
-        description="Every warning about the sculpts, the poses or the weights fails the "
-        "bake (exit 2, nothing written), as --strict does; for build steps.",
-    )
+    strict: bool = False
     # Field descriptions for the schema are in spec_docs.py.
     encoding: Literal["morph_targets", "joints"] = "morph_targets"
     helper_joints: Literal["auto"] | Annotated[int, Field(ge=1, le=64)] = "auto"

@@ -24,8 +24,8 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "kernel": "Radial basis function: gaussian (the psd default), wendland (compact; the "
         "wpsd default), inverse_multiquadric, inverse_quadratic, linear, cubic, quintic, "
         "thin_plate, multiquadric.",
-        "sigma": "Kernel width in pose-space units (radians x scale), or auto = the mean "
-        "pairwise distance of the example poses, rest included, times 0.5 for gaussian "
+        "sigma": "Kernel width in pose-space units (radians x scale, not degrees), or auto = "
+        "the mean pairwise distance of the example poses, rest included, times 0.5 for gaussian "
         "(wpsd: each weight row's own mean weighted distance times the multiple of 1, 1.5, "
         "2 or 3 with the least leave-one-out error of the examples; the report's "
         "sigma_scale).",
@@ -93,6 +93,8 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "more accurate.",
         "max_influences": "joints: most skin influences per vertex, helpers included (4 keeps "
         "JOINTS_0 only, for engines that read one set).",
+        "strict": "true: every warning about the sculpts, the poses or the weights fails the "
+        "bake and check (exit 2, nothing written), as --strict does; for build steps.",
     },
 }
 
