@@ -279,3 +279,15 @@ def test_spec_rig_forms_pose_what_pose_poses(tmp_path: Path) -> None:
     result = run("bake", first, spec, "-o", again, "--strict")
     assert result.returncode == 0, result.stderr
     assert any("replaced the previous psdbake bake" in w for w in warnings_of(result))
+
+
+def test_sculpt_path_from_the_working_folder_names_the_rule_and_the_fix(tmp_path: Path) -> None:
+    (tmp_path / "specs").mkdir()
+    knee_sculpt(tmp_path, 90, "k90")  # tmp/sculpts/k90.npy, the spec in tmp/specs/
+    spec = leg_spec(tmp_path, "bend:90", "k90")
+    moved = tmp_path / "specs" / "leg.yaml"
+    spec.rename(moved)
+    line = one_line(run("check", LEG, Path("specs") / "leg.yaml", cwd=tmp_path), 2)
+    assert "specs/leg.yaml:10: examples[0].sculpt:" in line  # the sculpt line
+    assert "relative to the spec's folder" in line
+    assert "write sculpt: ../sculpts/k90.npy" in line

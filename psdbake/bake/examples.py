@@ -23,6 +23,7 @@ the reported residuals.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -164,6 +165,8 @@ def _read_example(
     if example.corrective is None:
         assert example.sculpt is not None  # the spec model requires sculpt or corrective
         path = (spec.path.parent / example.sculpt).resolve()
+        if not path.exists():
+            raise _missing_sculpt(spec, i, path, example.sculpt)
         mats, base = skinning_at(rig, pose)
         sculpt, notes = sculpt_checks.load_sculpt(
             path,
@@ -268,6 +271,20 @@ def _sculpt_error(spec: Spec, i: int) -> sculpt_checks.Fail:
         return spec.error(f"examples[{i}].sculpt", message)
 
     return fail
+
+
+def _missing_sculpt(spec: Spec, i: int, path: Path, given: str) -> SpecError:
+    """A sculpt path that names no file, with the rule (relative to the spec's folder) and,
+    when the path names a file from the working folder, the path to write instead."""
+    hint = ""
+    if not Path(given).is_absolute() and Path(given).is_file():
+        fixed = os.path.relpath(Path(given).resolve(), spec.path.parent.resolve())
+        hint = f"; {given} is there from the working folder: write sculpt: {fixed}"
+    return spec.error(
+        f"examples[{i}].sculpt",
+        f"{path}: no such file (sculpt paths are relative to the spec's folder, "
+        f"{spec.path.parent}){hint}",
+    )
 
 
 def nothing_to_bake(spec: Spec, tolerance: float) -> SpecError:
