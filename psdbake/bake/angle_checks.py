@@ -94,34 +94,29 @@ def check_angles(
         own = _rms(sculpt - _skinned(rig, e.pose, idx)[0])
         if own <= tolerance:
             continue
-        for node in sorted(controls | _listed(rig, spec, k)):
+        listed = _listed(rig, spec, k)
+        for node in sorted(controls | listed):
             axis, theta0 = _turn(skeleton.rest_rotation[node], e.pose.rotation[0, node])
-            if theta0 < MIN_TURN_DEG and node not in _listed(rig, spec, k):
+            if theta0 < MIN_TURN_DEG and node not in listed:
                 continue
-            axes = [("its rotation's own axis", axis)]
+            axes = [("its pose's rotation axis", axis, True)]
             main = motions[node].main if node in motions else None
             if main is not None and _apart(axis, np.asarray(main.axis)):
-                axes.append((f"its main axis in {main.clip}", np.asarray(main.axis)))
-            for label, about in axes:
-                start = theta0 if label.startswith("its rotation") else 0.0
+                axes.append((f"its main axis in {main.clip}", np.asarray(main.axis), False))
+            for label, about, same_axis in axes:
                 theta, best = _sweep(rig, e.pose, node, about, sculpt, idx)
-                if best < BETTER_FIT * own and abs(theta - start) > ANGLE_SLACK_DEG:
-                    raise _wrong_angle(spec, k, e.name, skeleton.names[node], label, about,
-                                       theta, theta0, best, own)  # fmt: skip
+                # about another axis any angle is another pose; about its own, 5° away
+                if best < BETTER_FIT * own and (
+                    not same_axis or abs(theta - theta0) > ANGLE_SLACK_DEG
+                ):
+                    fit = (skeleton.names[node], label, about, theta, theta0, best, own)
+                    raise _wrong_angle(spec, k, e.name, fit)
 
 
-def _wrong_angle(
-    spec: Spec,
-    k: int,
-    name: str,
-    joint: str,
-    label: str,
-    axis: np.ndarray,
-    theta: float,
-    theta0: float,
-    best: float,
-    own: float,
-) -> SpecError:
+def _wrong_angle(spec: Spec, k: int, name: str, fit: tuple) -> SpecError:
+    """The error for example ``k``; ``fit`` = (joint, axis label, axis, best angle, the
+    pose's angle (degrees), best rms, own rms)."""
+    joint, label, axis, theta, theta0, best, own = fit
     about = ", ".join(f"{v:.3f}" for v in axis)
     hint = ""
     if (
