@@ -30,6 +30,8 @@ WEAK_WEIGHT = 0.1
 DEAD_WEIGHT = 1e-9
 #: controls named per warning
 NAMED = 4
+#: PSD driver weights outside [-WEIGHT_SLACK, 1 + WEIGHT_SLACK] are reported
+WEIGHT_SLACK = 0.5
 
 
 def weak_correctives(
@@ -75,19 +77,35 @@ def weak_correctives(
     return notes
 
 
+def weight_warnings(clip: str, lo: float, hi: float) -> list[str]:
+    """A PSD clip whose driver weights leave [-WEIGHT_SLACK, 1 + WEIGHT_SLACK]."""
+    if lo >= -WEIGHT_SLACK and hi <= 1 + WEIGHT_SLACK:
+        return []
+    return [
+        f"clip {clip!r}: driver weights reach [{lo:.3g}, {hi:.3g}], far outside [0, 1]: "
+        "examples close together for this sigma ring between them; consider solver.clamp, "
+        "examples farther apart, or a different sigma"
+    ]
+
+
 def clip_warnings(prep: Prepared, correctives: np.ndarray) -> list[str]:
-    """What the bake warns about the examples from the clips (dead and weak PSD
-    correctives), for ``check``: the clips sampled as the bake samples them, the PSD
-    weights at those frames. ``correctives`` (N, V, 3) in the solver's example order."""
+    """What the bake warns about the examples from the clips (weights far outside [0, 1],
+    dead and weak PSD correctives), for ``check``: the clips sampled as the bake samples
+    them, the PSD weights at those frames (exact: the bake's figures are the reduced keys',
+    within its tolerance). ``correctives`` (N, V, 3) in the solver's example order."""
     if prep.spec.solver.method != "psd" or not prep.clips:
         return []
     frames = clip_frames(prep, largest_moves(correctives))
     keep = [k for k in range(prep.solver.n_examples) if k != prep.solver.rest_index]
     weights = prep.solver.evaluate(np.concatenate([f.features for f in frames]))[:, keep]
+    out, start = [], 0
+    for f in frames:
+        w = weights[start : start + len(f.times)]
+        start += len(f.times)
+        out += weight_warnings(f.clip.name, float(w.min(initial=0.0)), float(w.max(initial=0.0)))
     names = [e.name for e in prep.examples]
-    return dead_correctives(names, weights, len(prep.clips)) + weak_correctives(
-        prep, weights, frames
-    )
+    out += dead_correctives(names, weights, len(prep.clips))
+    return out + weak_correctives(prep, weights, frames)
 
 
 # ----------------------------------------------------------------------------- WPSD

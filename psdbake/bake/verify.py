@@ -14,7 +14,7 @@ from dataclasses import replace
 import numpy as np
 
 from psdbake.bake import sculpt_checks, sculpts
-from psdbake.bake.dilution import lost_correctives
+from psdbake.bake.dilution import lost_correctives, weight_warnings
 from psdbake.bake.encode import Encoding
 from psdbake.bake.examples import on_support, residual
 from psdbake.bake.report import BakeReport, ClipReport, ExampleReport
@@ -23,8 +23,6 @@ from psdbake.bake.threads import worker_count
 from psdbake.errors import BakeFailed
 from psdbake.gltf.encoding import nonzero_rows
 
-#: driver weights outside [-WEIGHT_SLACK, 1 + WEIGHT_SLACK] are reported
-WEIGHT_SLACK = 0.5
 #: targets beyond which some engines' fixed morph paths drop targets (glTF's minimum of
 #: 8 morphed attributes; three.js WebGL1 and older engines)
 ENGINE_TARGET_LIMIT = 8
@@ -157,13 +155,7 @@ def collect_warnings(prep: Prepared, report: BakeReport) -> None:
                 f"its pose (tolerance {prep.tolerance:.3g}); see the inversion warnings"
             )
     for c in report.clips if report.method == "psd" else ():  # wpsd weights are a basis
-        lo, hi = c.weight_range
-        if lo < -WEIGHT_SLACK or hi > 1 + WEIGHT_SLACK:
-            report.warnings.append(
-                f"clip {c.name!r}: driver weights reach [{lo:.3g}, {hi:.3g}], far outside "
-                "[0, 1]: examples close together for this sigma ring between them; consider "
-                "solver.clamp, examples farther apart, or a different sigma"
-            )
+        report.warnings += weight_warnings(c.name, *c.weight_range)
     if report.max_bake_error > prep.tolerance:  # only with tolerance: auto (else it fails)
         worst = max(report.clips, key=lambda c: c.max_error)
         report.warnings.append(
