@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 from bench.quality_cases import Case, Pose
 from fixtures import rigs as fr
 from fixtures.truth import FixtureRig, load_rig, skinning_inputs, truth_pose
-from psdbake.bake.spec import SolverSpec
+from psdbake.bake.spec.model import SolverSpec
 from psdbake.errors import PsdbakeError
 from psdbake.psd import wpsd
 from psdbake.psd.pose_space import Control, PoseSpace
@@ -224,7 +224,7 @@ def solve_config(
             solver = wpsd.solve(system)
             dh = solver.evaluate_deltas(fh, corr)
             df = solver.evaluate_deltas(ff, corr)
-            wr, cond = None, solver.max_condition
+            wr, cond = None, solver.worst_condition
     ill = any(issubclass(w.category, IllConditionedWarning) for w in caught)
     return Solved(dh, df, wr, sigma, float(cond), ill)
 

@@ -703,8 +703,8 @@ def test_lost_corrective_message_names_the_normalization_when_it_is_bounded(
     """With normalize: bounded (the default for a non-compact WPSD kernel) the loss comes
     from the normalization, measured on the 100k Gaussian chain: the message says so and
     names the fix; otherwise it names missing skin weight."""
-    from psdbake.bake.dilution import lost_message
-    from psdbake.bake.spec import parse_spec
+    from psdbake.bake.spec.loader import parse_spec
+    from psdbake.bake.verify import lost_message
 
     spec = parse_spec(
         "psdbake: 1\nmesh: Arm\nsolver: " + solver + "\nexamples:\n  - name: flex\n"

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from psdbake.bake import normals
-from psdbake.bake.frames import largest_moves as _largest_moves
+from psdbake.bake.curves.frames import largest_moves as _largest_moves
 from psdbake.bake.pipeline import bake_file
-from psdbake.bake.sculpts import map_positions, read_positions
+from psdbake.bake.sculpts.formats import map_positions, read_positions
+from psdbake.bake.targets import normals
 from psdbake.errors import SculptError
 from psdbake.gltf.container import build_glb, glb_parts
 from psdbake.gltf.document import load, save, to_glb_bytes
@@ -129,7 +129,7 @@ def _mesh(seed: int):
 def test_sparse_scatter_adds_in_bincount_order(weighting: str) -> None:
     p, tri, _ = _mesh(0)
     contrib = normals._face_contributions(p, tri, weighting, per_face=False)
-    scatter = normals._Scatter(tri, len(p), weighting)
+    scatter = normals.Scatter(tri, len(p), weighting)
     mine = scatter(normals._face_contributions(p, tri, weighting))
     assert np.array_equal(mine, normals._scatter(contrib, tri, len(p)))
 
@@ -170,7 +170,7 @@ def test_normal_deltas_equal_the_row_layout_reference(weighting, weld) -> None:
     n_ids = int(group.max()) + 1
 
     def unit(q):
-        return normals._normalize(
+        return normals.normalize(
             normals._scatter(
                 normals._face_contributions(q, tri, weighting, per_face=False), group[tri], n_ids
             )
@@ -202,7 +202,7 @@ class _Rig:
 def test_seam_averaging_over_seam_rows_equals_the_whole_mesh_average(dtype) -> None:
     """close_seams reads only vertices of seam groups with two or more members: the same
     result and note as averaging every group of the mesh (the code it replaced)."""
-    from psdbake.bake import sculpt_seams
+    from psdbake.bake.sculpts import seams as sculpt_seams
 
     rng = np.random.default_rng(7)
     p = rng.normal(0, 1, (400, 3))

@@ -33,7 +33,7 @@ from psdbake.app.reporting import (
     reporting,
     usage_error,
 )
-from psdbake.bake.sculpt_formats import writable_suffixes
+from psdbake.bake.sculpts.suffixes import writable_suffixes
 from psdbake.errors import EXIT_FAILED
 from psdbake.names import plural
 from psdbake.rig.rotation_forms import JOINT_FORMS
@@ -377,7 +377,7 @@ def check(
 @app.command()
 def schema() -> None:
     """Print the bake spec's JSON Schema."""
-    from psdbake.bake.spec import schema_text
+    from psdbake.bake.spec.model import schema_text
 
     typer.echo(schema_text())
 

@@ -71,7 +71,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from psdbake.bake.metadata_headline import headline as bake_headline
+from psdbake.bake.write.headline import headline as bake_headline
 from psdbake.errors import InputError
 from psdbake.gltf.document import Document
 from psdbake.rig.bones import joint_frames

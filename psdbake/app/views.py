@@ -17,8 +17,8 @@ from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from psdbake.app.reporting import console
-from psdbake.bake.pipeline import Prepared
-from psdbake.bake.report import BakeReport
+from psdbake.bake.state import Prepared
+from psdbake.bake.write.report import BakeReport
 from psdbake.files import atomic_write
 from psdbake.gltf.document import Document
 
@@ -102,7 +102,7 @@ def render_report(report: BakeReport) -> Group:
 
 
 def render_curves(rows: list[dict]) -> Group:
-    """``inspect --curves``: a table per psdbake target (rows from bake.curves.curve_rows)."""
+    """``inspect --curves``: a table per psdbake target (rows: ``readback.curve_rows``)."""
     tables = []
     for mesh, target in dict.fromkeys((r["mesh"], r["target"]) for r in rows):
         table = Table(title=f"{target} (mesh {mesh})", title_justify="left")
@@ -156,7 +156,7 @@ def write_json(path: Path, data: dict) -> None:
 
 def print_curves(doc: Document, file: Path, as_json: bool) -> None:
     """``inspect --curves``: psdbake's driver curves as tables, or as JSON on stdout."""
-    from psdbake.bake.curves import curve_rows
+    from psdbake.bake.curves.readback import curve_rows
 
     rows = curve_rows(doc)
     if as_json:

@@ -1,15 +1,16 @@
 """The bake: spec + rig + solver core -> new targets, driver curves and metadata.
 
-Stages (each timed for the report): ``load`` (glTF, spec, strip a previous bake),
-``examples`` (poses, sculpts pulled back through the skin), ``solve`` (the PSD system),
-``sample`` (clip frames -> pose features), ``encode`` (PSD targets, or the WPSD basis),
-``targets`` (POSITION/NORMAL/TANGENT deltas written), ``curves`` (reduction, channel
-merge), ``verify`` (error of what was written against the exact result, residuals at the
-example poses), ``save``.
+Stages (each timed for the report), in the order they run: ``load`` (glTF, spec, strip a
+previous bake), ``examples`` (poses, sculpts pulled back through the skin), ``solve`` (the
+PSD system), ``sample`` (clip frames -> pose features), ``encode`` (PSD targets, or the
+WPSD basis), ``verify`` (first part: the residuals at the example poses, before any
+output buffer is held), ``targets`` (POSITION/NORMAL/TANGENT deltas written), ``curves``
+(reduction, channel merge), ``verify`` (second part: the error of what was written
+against the exact result, per clip; the contract), ``save``.
 
 Error budget: ``tolerance`` (model units) bounds the max vertex error of the baked result
 against exact PSD / WPSD at every sampled frame. WPSD spends half of it on the basis when
-``output.max_targets`` allows (:mod:`psdbake.bake.encode_wpsd`); the curve reduction gets
+``output.max_targets`` allows (:mod:`psdbake.bake.encode.wpsd`); the curve reduction gets
 what remains (for PSD, all of it, less float32 headroom). The verify stage measures the
 error of the curves as written (float32, reduced), max and RMS per clip. Over the
 tolerance, an explicit tolerance fails the bake (exit 1); ``tolerance: auto`` bakes the
@@ -19,46 +20,49 @@ best encoding within the budget and warns.
 from __future__ import annotations
 
 import os
-import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from psdbake.bake import angle_checks, drivers, helpers_run, metadata, sculpt_checks, write
-from psdbake.bake.dilution import clip_warnings, weak_correctives
-from psdbake.bake.encode import Encoding, encode_psd, encode_wpsd
-from psdbake.bake.examples import (
+from psdbake.bake.curves import drivers
+from psdbake.bake.curves.frames import clip_frames, largest_moves, selected_clips
+from psdbake.bake.encode.encoding import Encoding
+from psdbake.bake.encode.posed_bound import posed_bound
+from psdbake.bake.encode.psd import encode_psd
+from psdbake.bake.encode.wpsd import encode_wpsd
+from psdbake.bake.encode.wpsd_scale import wpsd_options
+from psdbake.bake.examples import angle_checks, pose_checks
+from psdbake.bake.examples.correctives import (
     Example,
     nothing_to_bake,
     release_correctives,
     resolve_examples,
     stacked_correctives,
 )
-from psdbake.bake.frames import (
-    clip_frames,
-    largest_moves,
-    selected_clips,
-)
-from psdbake.bake.posed_bound import posed_bound
-from psdbake.bake.report import BakeReport, ClipReport
-from psdbake.bake.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
-from psdbake.bake.spec import Spec, load_spec
-from psdbake.bake.state import ClipFrames, Prepared
-from psdbake.bake.strict import enforce as enforce_strict
-from psdbake.bake.targets import PendingScheme, detect_soon, write_targets
+from psdbake.bake.joints import run as joints
+from psdbake.bake.spec.loader import load_spec
+from psdbake.bake.spec.model import AUTO_TOLERANCE, Spec
+from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
+from psdbake.bake.spec.strict import enforce as enforce_strict
+from psdbake.bake.state import ClipFrames, Prepared, Stage, Timer
+from psdbake.bake.targets.stream import PendingScheme, detect_soon, write_targets
 from psdbake.bake.threads import fixed_blas_threads
 from psdbake.bake.verify import (
     ReportedFailure,
     check_contract,
     clip_errors,
+    clip_warnings,
     collect_warnings,
     example_reports,
+    weak_correctives,
     weight_range,
 )
-from psdbake.bake.wpsd_scale import wpsd_options
+from psdbake.bake.write import document as write
+from psdbake.bake.write import metadata
+from psdbake.bake.write.report import BakeReport, ClipReport
 from psdbake.errors import GltfError, InputError, SolveError, SpecError
 from psdbake.gltf.compression import decompressed_note, save_compressed
 from psdbake.gltf.document import Document, load
@@ -68,35 +72,15 @@ from psdbake.psd.solve import solve as solve_psd
 from psdbake.rig.clips import Clip
 from psdbake.rig.mesh import find_mesh
 
-#: tolerance: auto = this fraction of the bind-pose bounding-box diagonal
-AUTO_TOLERANCE = 1e-4
 #: with the basis over the tolerance (auto), the share the curve reduction still gets
 OVER_BUDGET_REDUCTION = 0.05
 #: share of the remaining tolerance the curve reduction may use (the rest absorbs float32)
 REDUCTION_SHARE = 0.9
 
-Stage = Callable[[str], object]
 
-
-class _Timer:
-    def __init__(self, on_stage: Stage | None) -> None:
-        self.seconds: dict[str, float] = {}
-        self.on_stage = on_stage
-
-    @contextmanager
-    def __call__(self, name: str) -> Iterator[None]:
-        if self.on_stage is not None:
-            self.on_stage(name)
-        start = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
-
-
-def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
+def prepare(doc: Document, spec: Spec, timer: Timer | None = None) -> Prepared:
     """Resolve the rig, the pose space, the examples and the PSD system (no writing)."""
-    timer = timer or _Timer(None)
+    timer = timer or Timer(None)
     with timer("load"):
         try:
             mesh_index = find_mesh(doc, spec.mesh)
@@ -132,9 +116,9 @@ def prepare(doc: Document, spec: Spec, timer: _Timer | None = None) -> Prepared:
         if examples and not any(e.corrective is None or e.corrective.any() for e in examples):
             raise nothing_to_bake(spec, tolerance)  # here, so that check says it too
         notes += [n for e in examples for n in e.notes]
-        sculpt_checks.check_pose_space(spec, binding, rig, examples)
+        pose_checks.check_pose_space(spec, binding, rig, examples)
         notes += angle_checks.unit_hints(spec, binding)
-        notes += sculpt_checks.pose_warnings(rig, spec, examples, tolerance, moves)
+        notes += pose_checks.pose_warnings(rig, spec, examples, tolerance, moves)
     with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
     with timer("examples"):  # after the solve: two examples at one pose say that first
@@ -283,11 +267,8 @@ def _write_curves(
         kept = drivers.reduce_keys(f.times, w, scale, budget)
         baked.append(_lerp_keys(f.times, kept, w))
         widen(f.clip, mesh.nodes, f.times[kept], w[kept])
-        # the weights as stored (kept keys, float32): the figures inspect --curves reads
-        stored = w[kept].astype(np.float32).astype(np.float64)
-        reports.append(
-            ClipReport(f.clip.name, len(f.times), len(kept), 0.0, weight_range(stored), 0.0)
-        )
+        span = weight_range(w[kept])  # the kept keys: the curve as written, as inspect reads it
+        reports.append(ClipReport(f.clip.name, len(f.times), len(kept), 0.0, span, 0.0))
     # A clip outside output.animations that animates this mesh's weights must still write
     # every target: the new ones hold 0 there (their default).
     selected = {c.index for c in prep.clips}
@@ -303,14 +284,14 @@ def _write_curves(
     return records, reports, baked
 
 
-def bake_document(prep: Prepared, timer: _Timer | None = None) -> BakeReport:
+def bake_document(prep: Prepared, timer: Timer | None = None) -> BakeReport:
     """Write the bake into ``prep.doc`` (in memory) and return the report."""
     # the normal scheme needs only the bind mesh: detected beside the stages before targets
     with detect_soon(prep, enabled=prep.spec.output.encoding != "joints") as scheme:
-        return _bake_stages(prep, timer or _Timer(None), scheme)
+        return _bake_stages(prep, timer or Timer(None), scheme)
 
 
-def _bake_stages(prep: Prepared, timer: _Timer, scheme: PendingScheme | None) -> BakeReport:
+def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> BakeReport:
     """The stages after :func:`prepare`: sample, encode, verify, targets, curves."""
     rig, spec = prep.rig, prep.spec
     mesh = rig.mesh
@@ -324,8 +305,9 @@ def _bake_stages(prep: Prepared, timer: _Timer, scheme: PendingScheme | None) ->
     if n_targets == 0 or not enc.support.size:
         raise nothing_to_bake(spec, prep.tolerance)
     if spec.output.encoding == "joints":  # helper joints instead of targets
-        report = helpers_run.bake_helpers(prep, frames, enc, timer)
+        report = joints.bake_helpers(prep, frames, enc, timer)
         report.bounded_vertices, report.sigma_scale = bounded, sigma_scale
+        _kernel_used(report, enc)
         return report
     if spec.solver.method == "psd":  # enc.targets holds every non-zero corrective row
         prep.examples = release_correctives(prep.examples)
@@ -378,10 +360,19 @@ def _bake_stages(prep: Prepared, timer: _Timer, scheme: PendingScheme | None) ->
         rebaked=prep.stripped,
         warnings=list(prep.warnings),
     )
+    _kernel_used(report, enc)
     collect_warnings(prep, report)
     check_contract(prep, enc, report)  # dead correctives warned (check's order), then weak
     report.warnings += weak_correctives(prep, enc.frame_weights, frames)
     return report
+
+
+def _kernel_used(report: BakeReport, enc: Encoding) -> None:
+    """WPSD: the report's sigma and condition are the rows' (the largest width, the
+    highest condition number) with their ranges, not the PSD system's (report.py)."""
+    if enc.sigma_range is not None and enc.condition_range is not None:
+        report.sigma, report.condition = enc.sigma_range[1], enc.condition_range[1]
+        report.sigma_range, report.condition_range = enc.sigma_range, enc.condition_range
 
 
 # --------------------------------------------------------------------------- files
@@ -396,7 +387,7 @@ def _same_file(a: Path, b: Path) -> bool:
 
 def check_file(input_path: Path, spec_path: Path, *, strict: bool = False) -> Prepared:
     """Validate the spec against the file (everything up to the solve); writes nothing.
-    ``strict`` (or ``output.strict``): its warnings fail it (:mod:`psdbake.bake.strict`)."""
+    ``strict`` (or ``output.strict``): its warnings fail it (:mod:`psdbake.bake.spec.strict`)."""
     spec = load_spec(spec_path)
     prep = prepare(load(input_path), spec)
     correctives = _solver_correctives(prep.solver, prep.examples, prep.rig.mesh.vertex_count)
@@ -421,7 +412,7 @@ def bake_file(
         raise InputError("output is the input file; pass --force to overwrite it", path=output_path)
     if output_path.suffix.lower() not in (".glb", ".gltf"):
         raise InputError("output must end in .glb or .gltf", path=output_path)
-    timer = _Timer(on_stage)
+    timer = Timer(on_stage)
     with timer("load"):
         spec = load_spec(spec_path)
         if spec.output.compression == "meshopt" and output_path.suffix.lower() != ".glb":
