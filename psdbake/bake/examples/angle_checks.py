@@ -8,7 +8,8 @@ example, every joint that its pose turns (a control with a rest-relative rotatio
 that joint turned ``theta`` about ``a`` (the spec's own rotation) and, when the clips rotate
 the joint about another axis, about its main axis ``m`` (:mod:`psdbake.rig.joint_motion`),
 ``theta`` every :data:`SWEEP_STEP_DEG` over [-180, 180] and then every
-:data:`REFINE_STEP_DEG` around the best, every other joint as in the example's pose. With
+:data:`REFINE_STEP_DEG` around the best, every other joint as in the example's pose (the
+joint's subtree turns rigidly, so one skinning of the sample serves the whole sweep). With
 ``own`` the sculpt's rms distance (model units, over the vertex sample of
 :func:`pose_sample`) to the mesh skinned at its own pose, a sweep angle whose rms is under
 :data:`BETTER_FIT` x ``own`` and more than :data:`ANGLE_SLACK_DEG` from ``theta0`` means the
@@ -36,28 +37,29 @@ from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding
 from psdbake.errors import PsdbakeError, SpecError
 from psdbake.rig.evaluate import morph_weights, morphed_positions
 from psdbake.rig.joint_motion import joint_motions
-from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
-from psdbake.rig.skinning import lbs
+from psdbake.rig.skeleton import NodePose, Skeleton, compose_trs, find_node, joint_matrices
 
-#: a sweep angle "fits much better" when its rms is under this share of the own pose's
-BETTER_FIT = 0.5
+#: a sweep angle "fits much better" when its rms is under this share of the own pose's.
+#: Measured: sculpts made at another angle of the same joint give 1e-8 to 0.016 (the knee
+#: at 60° for 90°, at 90° for 1.5708°, the elbow at rest, at 45° for 84° and 120°); a
+#: 3-bone chain sculpted with the intrinsic reading of its Euler angles gives 0.47 about
+#: one joint's axis (another mistake, that pose_checks names): 0.2 tells them apart
+BETTER_FIT = 0.2
 #: ... and lies more than this (degrees) from the example's angle
 ANGLE_SLACK_DEG = 5.0
-#: coarse and fine sweep steps, degrees
-SWEEP_STEP_DEG = 2.5
+#: coarse and fine sweep steps, degrees (72 then 41 poses)
+SWEEP_STEP_DEG = 5.0
 REFINE_STEP_DEG = 0.25
 #: a control turned less than this (degrees) from rest is not swept
 MIN_TURN_DEG = 1.0
-#: most vertices compared
-SAMPLE = 4096
+#: most vertices compared (the most moved half, and an even spread)
+SAMPLE = 1024
 #: a written angle of at most this many degrees looks like radians (2 pi)
 RADIAN_LIKE_DEG = 2.0 * math.pi
 #: the largest distance between two rotation vectors, radians (|v1 - v2| <= 2 pi)
 MAX_ROTATION_DISTANCE = 2.0 * math.pi
 #: a main axis within this angle (degrees) of the spec's axis is not swept again
 SAME_AXIS_DEG = 5.0
-#: frames x nodes per batch of swept poses (bounds memory on large skeletons)
-BATCH_ELEMENTS = 2_000_000
 
 
 def pose_sample(count: int, examples: Sequence[Example]) -> np.ndarray:
@@ -91,20 +93,23 @@ def check_angles(
     for k, e in sculpted:
         assert e.sculpt is not None
         sculpt = np.asarray(e.sculpt[idx], dtype=np.float64)
-        own = _rms(sculpt - _skinned(rig, e.pose, idx)[0])
-        if own <= tolerance:
-            continue
         listed = _listed(rig, spec, k)
+        own = None
         for node in sorted(controls | listed):
-            axis, theta0 = _turn(skeleton.rest_rotation[node], e.pose.rotation[0, node])
+            rest = skeleton.rest_rotation[node]
+            axis, theta0 = _turn(rest, e.pose.rotation[0, node])
             if theta0 < MIN_TURN_DEG and node not in listed:
                 continue
+            split = _Split(rig, e.pose, node, idx)
+            own = _rms(sculpt - split.at_pose()) if own is None else own
+            if own <= tolerance:
+                break  # the sculpt fits its own pose
             axes = [("its pose's rotation axis", axis, True)]
             main = motions[node].main if node in motions else None
             if main is not None and _apart(axis, np.asarray(main.axis)):
                 axes.append((f"its main axis in {main.clip}", np.asarray(main.axis), False))
             for label, about, same_axis in axes:
-                theta, best = _sweep(rig, e.pose, node, about, sculpt, idx)
+                theta, best = _sweep(split, rest, about, sculpt)
                 # about another axis any angle is another pose; about its own, 5° away
                 if best < BETTER_FIT * own and (
                     not same_axis or abs(theta - theta0) > ANGLE_SLACK_DEG
@@ -161,75 +166,98 @@ def _apart(a: np.ndarray, b: np.ndarray) -> bool:
     return abs(float(np.dot(a, b))) < math.cos(math.radians(SAME_AXIS_DEG))
 
 
+class _Split:
+    """The mesh at the sample, skinned at the example's pose, split by one joint's subtree:
+    ``x_v = a_v + b_v`` with ``a_v = sum_{k in subtree} w_vk M_k [p_v; 1]`` (the part that
+    moves with the joint) and ``b_v`` the rest; ``s_v`` the subtree's weight sum. Turning
+    the joint moves its subtree rigidly, by ``A = G(theta) G^-1`` in world space, so the
+    swept mesh is ``A[:3, :3] a_v + s_v A[:3, 3] + b_v``: the sweep costs one skinning."""
+
+    def __init__(self, rig: BakeRig, pose: NodePose, node: int, idx: np.ndarray) -> None:
+        mesh, skeleton = rig.mesh, rig.skeleton
+        assert mesh.joints is not None and mesh.weights is not None  # a BakeRig is skinned
+        globals_ = skeleton.global_matrices(pose)[0]
+        mats = joint_matrices(rig.skin, globals_[None])[0][:, :3, :]
+        below = _subtree(skeleton, node)[np.asarray(rig.skin.joints, dtype=np.int64)]
+        base = morphed_positions(mesh, morph_weights(mesh, skeleton, pose, rig.mesh_node)[0])
+        homogeneous = np.column_stack([base[idx], np.ones(len(idx))])
+        joints, weights = mesh.joints[idx], mesh.weights[idx]
+        self.a, self.b = np.zeros((len(idx), 3)), np.zeros((len(idx), 3))
+        self.s = np.zeros(len(idx))
+        for k in np.flatnonzero(weights.any(axis=0)):  # influence slots in use: a handful
+            x = weights[:, k, None] * np.einsum("vij,vj->vi", mats[joints[:, k]], homogeneous)
+            moves = below[joints[:, k]]
+            self.a[moves] += x[moves]
+            self.b[~moves] += x[~moves]
+            self.s += np.where(moves, weights[:, k], 0.0)
+        parent = int(skeleton.parents[node])
+        self.parent = globals_[parent] if parent >= 0 else np.eye(4)
+        self.inverse = np.linalg.inv(globals_[node])
+        self.translation, self.scale = pose.translation[0, node], pose.scale[0, node]
+
+    def at_pose(self) -> np.ndarray:
+        return self.a + self.b
+
+    def turned(self, quats: np.ndarray) -> np.ndarray:
+        """(T, n, 3): the joint's local rotation set to each of ``quats`` (T, 4)."""
+        t = len(quats)
+        local = compose_trs(
+            np.repeat(self.translation[None], t, axis=0),
+            quats,
+            np.repeat(self.scale[None], t, axis=0),
+        )
+        move = self.parent @ local @ self.inverse  # (T, 4, 4)
+        return (
+            np.matmul(move[:, :3, :3], self.a.T).transpose(0, 2, 1)  # BLAS, not einsum
+            + self.s[None, :, None] * move[:, None, :3, 3]
+            + self.b[None]
+        )
+
+
+def _subtree(skeleton: Skeleton, node: int) -> np.ndarray:
+    """(N,) bool: ``node`` and every node below it (a vectorized walk up, one parent
+    step per level)."""
+    up = np.arange(skeleton.node_count)
+    inside = up == node
+    for _ in range(int(skeleton.depth.max(initial=0))):
+        up = np.where(up >= 0, skeleton.parents[np.maximum(up, 0)], -1)
+        inside |= up == node
+    return inside
+
+
 def _sweep(
-    rig: BakeRig, pose: NodePose, node: int, axis: np.ndarray, sculpt: np.ndarray, idx: np.ndarray
+    split: _Split, rest: np.ndarray, axis: np.ndarray, sculpt: np.ndarray
 ) -> tuple[float, float]:
-    """(angle in degrees, rms) of the best fit of ``sculpt`` over turns of ``node`` about
-    ``axis`` (rest-relative), coarse then fine."""
+    """(angle in degrees, rms) of the best fit of ``sculpt`` over turns of the joint about
+    ``axis`` from its rest rotation ``rest``, coarse then fine."""
     coarse = np.arange(-180.0, 180.0, SWEEP_STEP_DEG)
-    errors = _errors(rig, pose, node, axis, coarse, sculpt, idx)
+    errors = _errors(split, rest, axis, coarse, sculpt)
     centre = float(coarse[int(np.argmin(errors))])
     fine = centre + np.arange(-SWEEP_STEP_DEG, SWEEP_STEP_DEG + 1e-9, REFINE_STEP_DEG)
-    errors = _errors(rig, pose, node, axis, fine, sculpt, idx)
+    errors = _errors(split, rest, axis, fine, sculpt)
     k = int(np.argmin(errors))
     return float((fine[k] + 180.0) % 360.0 - 180.0), float(errors[k])
 
 
 def _errors(
-    rig: BakeRig,
-    pose: NodePose,
-    node: int,
-    axis: np.ndarray,
-    degrees: np.ndarray,
-    sculpt: np.ndarray,
-    idx: np.ndarray,
+    split: _Split, rest: np.ndarray, axis: np.ndarray, degrees: np.ndarray, sculpt: np.ndarray
 ) -> np.ndarray:
-    """rms distance (model units) of ``sculpt`` to the mesh skinned with ``node`` turned
-    each of ``degrees`` about ``axis`` from its rest rotation, in batches of poses."""
+    """rms distance (model units) of ``sculpt`` to the mesh with the joint turned each of
+    ``degrees`` about ``axis`` from its rest rotation."""
     from scipy.spatial.transform import Rotation
 
-    rest = Rotation.from_quat(rig.skeleton.rest_rotation[node])
-    quats = (rest * Rotation.from_rotvec(np.radians(degrees)[:, None] * axis)).as_quat()
-    step = max(1, BATCH_ELEMENTS // max(1, rig.skeleton.node_count))
-    out = []
-    for s in range(0, len(degrees), step):
-        part = quats[s : s + step]
-        frames = _frames(pose, node, part)
-        out += [_rms(sculpt - p) for p in _skinned(rig, frames, idx)]
-    return np.asarray(out)
-
-
-def _frames(pose: NodePose, node: int, quats: np.ndarray) -> NodePose:
-    """``pose`` (one frame) repeated, with ``node``'s local rotation ``quats`` (T, 4)."""
-    t = len(quats)
-    rotation = np.repeat(pose.rotation[:1], t, axis=0)
-    rotation[:, node] = quats
-    rest_matrix = None if pose.use_rest_matrix is None else pose.use_rest_matrix.copy()
-    if rest_matrix is not None:
-        rest_matrix[node] = False
-    return NodePose(
-        np.repeat(pose.translation[:1], t, axis=0),
-        rotation,
-        np.repeat(pose.scale[:1], t, axis=0),
-        {n: np.repeat(w[:1], t, axis=0) for n, w in pose.weights.items()},
-        rest_matrix,
-    )
-
-
-def _skinned(rig: BakeRig, pose: NodePose, idx: np.ndarray) -> list[np.ndarray]:
-    """The mesh at ``idx`` skinned at every frame of ``pose``: T arrays (len(idx), 3)."""
-    mesh = rig.mesh
-    assert mesh.joints is not None and mesh.weights is not None  # a BakeRig is skinned
-    mats = joint_matrices(rig.skin, rig.skeleton.global_matrices(pose))
-    # the swept poses share the example's morph weights: morph once
-    base = morphed_positions(mesh, morph_weights(mesh, rig.skeleton, pose, rig.mesh_node)[0])
-    joints, weights, base = mesh.joints[idx], mesh.weights[idx], base[idx]
-    # a few hundred poses of a vertex sample: a loop over poses, not over vertices
-    return [lbs(base, joints, weights, mats[t]) for t in range(pose.frames)]
+    turn = Rotation.from_rotvec(np.radians(degrees)[:, None] * axis)
+    quats = (Rotation.from_quat(rest) * turn).as_quat()
+    return _rms_frames(sculpt[None] - split.turned(quats))
 
 
 def _rms(d: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(d * d, axis=-1)))) if d.size else 0.0
+
+
+def _rms_frames(d: np.ndarray) -> np.ndarray:
+    """rms over the vertices (axis 1) of (T, n, 3) differences: (T,)."""
+    return np.sqrt(np.mean(np.sum(d * d, axis=-1), axis=1))
 
 
 # ----------------------------------------------------------------------------- units
