@@ -53,7 +53,7 @@ REFINE_STEP_DEG = 0.25
 #: a control turned less than this (degrees) from rest is not swept
 MIN_TURN_DEG = 1.0
 #: most vertices compared (the most moved half, and an even spread)
-SAMPLE = 1024
+SAMPLE = 4096
 #: a written angle of at most this many degrees looks like radians (2 pi)
 RADIAN_LIKE_DEG = 2.0 * math.pi
 #: the largest distance between two rotation vectors, radians (|v1 - v2| <= 2 pi)
@@ -100,7 +100,8 @@ def check_angles(
             axis, theta0 = _turn(rest, e.pose.rotation[0, node])
             if theta0 < MIN_TURN_DEG and node not in listed:
                 continue
-            split = _Split(rig, e.pose, node, idx)
+            split = SubtreeSplit(rig, e.pose, node, idx)
+            split.fit(sculpt)
             own = _rms(sculpt - split.at_pose()) if own is None else own
             if own <= tolerance:
                 break  # the sculpt fits its own pose
@@ -166,7 +167,7 @@ def _apart(a: np.ndarray, b: np.ndarray) -> bool:
     return abs(float(np.dot(a, b))) < math.cos(math.radians(SAME_AXIS_DEG))
 
 
-class _Split:
+class SubtreeSplit:
     """The mesh at the sample, skinned at the example's pose, split by one joint's subtree:
     ``x_v = a_v + b_v`` with ``a_v = sum_{k in subtree} w_vk M_k [p_v; 1]`` (the part that
     moves with the joint) and ``b_v`` the rest; ``s_v`` the subtree's weight sum. Turning
@@ -198,20 +199,36 @@ class _Split:
     def at_pose(self) -> np.ndarray:
         return self.a + self.b
 
-    def turned(self, quats: np.ndarray) -> np.ndarray:
-        """(T, n, 3): the joint's local rotation set to each of ``quats`` (T, 4)."""
+    def fit(self, sculpt: np.ndarray) -> None:
+        """Fix the sculpt (n, 3) that :meth:`rms` measures against: with ``c = sculpt - b``
+        the swept squared distance ``sum_v |c_v - M a_v - s_v t|^2`` (``M``, ``t`` the
+        linear part and translation of ``A``) needs only these sums, so each swept angle
+        costs O(1) whatever the sample."""
+        c = sculpt - self.b
+        self.cc = float(np.sum(c * c))
+        self.aa, self.ac = self.a.T @ self.a, self.a.T @ c  # (3, 3): sum a a^T, sum a c^T
+        self.ss, self.sc, self.sa = float(self.s @ self.s), self.s @ c, self.s @ self.a
+
+    def rms(self, quats: np.ndarray) -> np.ndarray:
+        """(T,): the rms distance of the fitted sculpt to the mesh with the joint's local
+        rotation set to each of ``quats`` (T, 4)."""
         t = len(quats)
         local = compose_trs(
             np.repeat(self.translation[None], t, axis=0),
             quats,
             np.repeat(self.scale[None], t, axis=0),
         )
-        move = self.parent @ local @ self.inverse  # (T, 4, 4)
-        return (
-            np.matmul(move[:, :3, :3], self.a.T).transpose(0, 2, 1)  # BLAS, not einsum
-            + self.s[None, :, None] * move[:, None, :3, 3]
-            + self.b[None]
+        move = self.parent @ local @ self.inverse  # (T, 4, 4): the subtree's world motion
+        m, shift = move[:, :3, :3], move[:, :3, 3]
+        total = (
+            self.cc
+            + np.einsum("tki,tkj,ij->t", m, m, self.aa)  # |M a|^2
+            + self.ss * np.einsum("ti,ti->t", shift, shift)  # |s t|^2
+            - 2.0 * np.einsum("tij,ji->t", m, self.ac)  # c . M a
+            - 2.0 * shift @ self.sc  # c . s t
+            + 2.0 * np.einsum("ti,tij,j->t", shift, m, self.sa)  # M a . s t
         )
+        return np.sqrt(np.maximum(total, 0.0) / len(self.s))
 
 
 def _subtree(skeleton: Skeleton, node: int) -> np.ndarray:
@@ -226,7 +243,7 @@ def _subtree(skeleton: Skeleton, node: int) -> np.ndarray:
 
 
 def _sweep(
-    split: _Split, rest: np.ndarray, axis: np.ndarray, sculpt: np.ndarray
+    split: SubtreeSplit, rest: np.ndarray, axis: np.ndarray, sculpt: np.ndarray
 ) -> tuple[float, float]:
     """(angle in degrees, rms) of the best fit of ``sculpt`` over turns of the joint about
     ``axis`` from its rest rotation ``rest``, coarse then fine."""
@@ -240,24 +257,18 @@ def _sweep(
 
 
 def _errors(
-    split: _Split, rest: np.ndarray, axis: np.ndarray, degrees: np.ndarray, sculpt: np.ndarray
+    split: SubtreeSplit, rest: np.ndarray, axis: np.ndarray, degrees: np.ndarray, sculpt: np.ndarray
 ) -> np.ndarray:
     """rms distance (model units) of ``sculpt`` to the mesh with the joint turned each of
     ``degrees`` about ``axis`` from its rest rotation."""
     from scipy.spatial.transform import Rotation
 
     turn = Rotation.from_rotvec(np.radians(degrees)[:, None] * axis)
-    quats = (Rotation.from_quat(rest) * turn).as_quat()
-    return _rms_frames(sculpt[None] - split.turned(quats))
+    return split.rms((Rotation.from_quat(rest) * turn).as_quat())
 
 
 def _rms(d: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(d * d, axis=-1)))) if d.size else 0.0
-
-
-def _rms_frames(d: np.ndarray) -> np.ndarray:
-    """rms over the vertices (axis 1) of (T, n, 3) differences: (T,)."""
-    return np.sqrt(np.mean(np.sum(d * d, axis=-1), axis=1))
 
 
 # ----------------------------------------------------------------------------- units
