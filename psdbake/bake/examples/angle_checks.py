@@ -12,9 +12,11 @@ the joint about another axis, about its main axis ``m`` (:mod:`psdbake.rig.joint
 joint's subtree turns rigidly, so one skinning of the sample serves the whole sweep). With
 ``own`` the sculpt's rms distance (model units, over the vertex sample of
 :func:`pose_sample`) to the mesh skinned at its own pose, a sweep angle whose rms is under
-:data:`BETTER_FIT` x ``own`` and more than :data:`ANGLE_SLACK_DEG` from ``theta0`` means the
-sculpt was made at that angle: the error names it (and, when it is ``theta0`` read as
-radians, says so). Skipped when ``own`` is within the tolerance (the sculpt fits its pose).
+:data:`BETTER_FIT` x ``own`` and (about ``a``) more than :data:`ANGLE_SLACK_DEG` from
+``theta0`` means the sculpt was made at that angle: the error names it (and, when it is
+``theta0`` read as radians, says so). Skipped when ``own`` is within the tolerance (the
+sculpt fits its pose). Cost: one skinning of the sample per (example, joint), then O(1) per
+swept angle (:class:`SubtreeSplit`).
 
 **Units** (:func:`unit_hints`, warnings). A written rotation of 0 < angle <=
 :data:`RADIAN_LIKE_DEG` degrees (2 pi: what a radian value typed as degrees gives) is named
