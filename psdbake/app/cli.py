@@ -1,8 +1,8 @@
 """The ``psdbake`` command line (typer). Parsing, calls into the library, printing; no logic.
 
 Commands: ``inspect``, ``pose``, ``init``, ``bake``, ``check``, ``schema``, ``diff``, ``plot``,
-``preview``. Global options ``--version`` and ``--debug``; ``--debug`` is also accepted after
-the command.
+``preview``. Global options ``--version``, ``--debug`` and the reading policy's
+(``--allow-outside``, ``--read-root``, ``--max-decoded``), also accepted after the command.
 
 Errors: a :class:`~psdbake.errors.PsdbakeError` prints one line ``psdbake: <message>`` on
 stderr (the message names the file) and exits with ``error.exit_code`` (2 for input errors,
@@ -24,12 +24,14 @@ import typer
 
 # Only numpy-free modules at the top: typer builds every command (and its help) on each
 # start, so what these imports cost, --version pays. Each command imports its own modules.
-from psdbake.app.option_defaults import DEFAULT_FPS, DEFAULT_STRICT, DEFAULT_TOLERANCE, STRICT_HELP
+from psdbake.app import option_defaults as defaults
+from psdbake.app.option_defaults import DEFAULT_FPS, DEFAULT_MAX_DECODED, DEFAULT_TOLERANCE
 from psdbake.app.reporting import (
     console,
     failed_json,
     flushed,
     hoist_debug,
+    read_policy,
     reporting,
     usage_error,
 )
@@ -38,6 +40,7 @@ from psdbake.errors import EXIT_FAILED
 from psdbake.names import plural
 from psdbake.rig.rotation_forms import JOINT_FORMS
 
+MAX_DECODED_HELP = "Most bytes one glTF may decode (512M, 4G; auto: 256 MiB or 64x its files)."
 app = typer.Typer(
     name="psdbake",
     help="Bake pose space deformation (PSD / weighted PSD) into glTF morph targets.",
@@ -63,9 +66,19 @@ def root(
     version: bool = typer.Option(
         False, "--version", callback=_version, is_eager=True, help="Print the version."
     ),
+    allow_outside: bool = typer.Option(
+        False, "--allow-outside", help="Let buffer URIs lead outside the glTF's folder."
+    ),
+    read_root: list[Path] | None = typer.Option(
+        None, "--read-root", metavar="DIR", help="A folder buffer URIs may also lead into."
+    ),
+    max_decoded: str = typer.Option(
+        DEFAULT_MAX_DECODED, "--max-decoded", metavar="SIZE", help=MAX_DECODED_HELP
+    ),
 ) -> None:
     """psdbake: bake pose space deformation into glTF."""
     ctx.obj = {"debug": debug}
+    read_policy(allow_outside, read_root or [], max_decoded)
 
 
 @app.command()
@@ -158,6 +171,12 @@ def pose(
         help=f"NAME+=ROT turns the joint by ROT from its rest rotation; NAME=ROT replaces "
         f"its local rotation. Repeatable. ROT: {JOINT_FORMS}.",
     ),
+    drive: bool = typer.Option(
+        False,
+        "--drive",
+        help="Evaluate psdbake's drivers (extras.psdbake) at the pose and apply their "
+        "weights, so a baked file shows its corrective at any pose.",
+    ),
 ) -> None:
     """Write a mesh posed at a clip time and/or with joint rotations (OBJ, NPY or GLB)."""
     from psdbake.app.pose import PoseOptions, pose_document, write_pose
@@ -175,7 +194,9 @@ def pose(
             "frame": frame,
             "fps": fps,
         }
-        options = PoseOptions(joints=joints, **{k: v for k, v in given.items() if v is not None})
+        options = PoseOptions(
+            joints=joints, drive=drive, **{k: v for k, v in given.items() if v is not None}
+        )
         posed = pose_document(load(file), options)
         written = write_pose(posed, out, source=file)
         typer.echo(f"wrote {written}: {posed.mesh.vertex_count} vertices, {posed.description}")
@@ -238,23 +259,14 @@ def bake(
     as_json: bool = typer.Option(
         False, "--json", help="Print the report JSON (manifest: the results JSON) on stdout."
     ),
-    strict: bool = typer.Option(DEFAULT_STRICT, "--strict", help=STRICT_HELP),
+    strict: bool = typer.Option(defaults.DEFAULT_STRICT, "--strict", help=defaults.STRICT_HELP),
 ) -> None:
     """Solve PSD/WPSD from SPEC and write corrective morph targets and driver curves.
 
     Exit 0 success, 1 bake failed (manifest: any job failed), 2 usage or input error."""
     if manifest is not None:
-        given = [
-            name
-            for name, value in (
-                ("IN", file),
-                ("SPEC", spec),
-                ("-o", out),
-                ("--report", report),
-                ("--depfile", depfile),
-            )
-            if value is not None
-        ]
+        named = {"IN": file, "SPEC": spec, "-o": out, "--report": report, "--depfile": depfile}
+        given = [name for name, value in named.items() if value is not None]
         if given:
             usage_error(
                 f"bake: --manifest cannot be combined with {', '.join(given)} "
@@ -293,6 +305,7 @@ def _bake_manifest(
 ) -> None:
     """``bake --manifest``: every job in ``jobs`` processes; exit 1 when any job failed."""
     from psdbake.app import buildtools
+    from psdbake.app.views import render_results
 
     with reporting(ctx):
         job_list = buildtools.load_manifest(manifest)
@@ -313,7 +326,7 @@ def _bake_manifest(
         if as_json:
             typer.echo(json.dumps(buildtools.results_json(results), indent=2))
         elif not quiet:
-            console().print(buildtools.render_results(results))
+            console().print(render_results(results))
     if not all(r.ok for r in results):
         raise typer.Exit(EXIT_FAILED)
 
@@ -361,7 +374,7 @@ def check(
     ctx: typer.Context,
     file: Path = typer.Argument(..., metavar="IN", help="Input .gltf or .glb."),
     spec: Path = typer.Argument(..., metavar="SPEC", help="The bake spec (YAML, psdbake: 1)."),
-    strict: bool = typer.Option(DEFAULT_STRICT, "--strict", help=STRICT_HELP),
+    strict: bool = typer.Option(defaults.DEFAULT_STRICT, "--strict", help=defaults.STRICT_HELP),
 ) -> None:
     """Validate SPEC against IN (mesh, joints, clips, sculpts, solvability); write nothing."""
     from psdbake.app.views import render_check

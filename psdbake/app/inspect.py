@@ -74,7 +74,7 @@ from typing import Any
 from psdbake.bake.write.headline import headline as bake_headline
 from psdbake.errors import InputError
 from psdbake.gltf.document import Document
-from psdbake.rig.bones import joint_frames
+from psdbake.rig.bones import joint_frames, joint_parents
 from psdbake.rig.clips import Clip, read_clips
 from psdbake.rig.joint_motion import joint_motions
 from psdbake.rig.mesh import read_mesh
@@ -226,9 +226,10 @@ def _joint_forest(skeleton: Skeleton, joints: list[int], clips: list[Clip]) -> l
             motion=[m.to_json() for m in motions[j].clips],
         )
     roots: list[JointSummary] = []
+    up = joint_parents(skeleton, joints).tolist()  # O(nodes), whatever the depth
     for j in joints:
-        parent = motions[j].parent
-        (roots if parent is None else items[parent].children).append(items[j])
+        parent = up[j]
+        (roots if parent < 0 else items[parent].children).append(items[j])
     return roots
 
 

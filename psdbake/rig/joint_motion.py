@@ -29,6 +29,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from psdbake.errors import ErrorPath, InputError
+from psdbake.rig.bones import joint_parents
 from psdbake.rig.clips import Clip
 from psdbake.rig.rotation import JointRotation, axis_angle_rotation
 from psdbake.rig.skeleton import Skeleton
@@ -87,25 +88,14 @@ class JointMotion:
         return max(self.clips, key=lambda m: m.range_deg, default=None)
 
 
-def joint_parents(skeleton: Skeleton, joints: Sequence[int]) -> dict[int, int | None]:
-    """Each joint's nearest ancestor that is in ``joints`` (None for a root)."""
-    members = {int(j) for j in joints}
-    out: dict[int, int | None] = {}
-    for j in members:
-        parent = int(skeleton.parents[j])
-        while parent >= 0 and parent not in members:
-            parent = int(skeleton.parents[parent])
-        out[j] = parent if parent >= 0 else None
-    return out
-
-
 def joint_motions(
     skeleton: Skeleton, joints: Sequence[int], clips: Sequence[Clip]
 ) -> dict[int, JointMotion]:
     """:class:`JointMotion` of every joint in ``joints`` over ``clips``."""
     nodes = np.asarray([int(j) for j in joints], dtype=np.int64)
     world = skeleton.global_matrices(skeleton.rest_pose())[0][nodes, :3, 3]
-    parents = joint_parents(skeleton, nodes.tolist())
+    up = joint_parents(skeleton, nodes.tolist())  # O(nodes), whatever the depth
+    parents = {int(j): (int(up[j]) if up[j] >= 0 else None) for j in nodes}
     children: dict[int, list[int]] = {int(j): [] for j in nodes}
     for j in sorted(parents):
         parent = parents[j]

@@ -33,7 +33,7 @@ from psdbake.bake.joints.prepare import (
     written_weights,
 )
 from psdbake.bake.write import joints as hw
-from psdbake.bake.write import metadata
+from psdbake.bake.write import live, metadata
 from psdbake.bake.write.document import META_KEY
 from psdbake.bake.write.report import BakeReport, ClipReport, ExampleReport
 from psdbake.errors import SpecError
@@ -251,8 +251,12 @@ def _store_block(prep, fit: HelperFit, problem: HelperProblem, nodes, record: di
         "primitives": record["primitives"],
         "influences": record["influences"],
     }
-    drivers = metadata.driver_block(
-        prep.solver, prep.binding, prep.rig, np.zeros((prep.solver.n_examples, 0))
+    drivers = live.driver_block(
+        prep.solver,
+        prep.binding,
+        prep.rig,
+        np.zeros((prep.solver.n_examples, 0)),
+        prep.examples,
     )
     mesh_json.setdefault("extras", {})[META_KEY] = {
         "version": metadata.FORMAT_VERSION,
