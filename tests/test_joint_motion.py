@@ -1,4 +1,4 @@
-"""rig/joint_motion against rigs whose hinge is known by construction (issue 27).
+"""rig/bones against rigs whose hinge is known by construction (issue 27).
 
 A two-joint chain with a random rest rotation on each joint and a clip that turns the second
 joint by known angles about a random axis of its rest frame: the measured main axis is that
@@ -32,8 +32,8 @@ from fixtures.rigs import (  # noqa: E402
     tube,
 )
 from psdbake.gltf.document import load  # noqa: E402
+from psdbake.rig.bones import joint_motions  # noqa: E402
 from psdbake.rig.clips import read_clips  # noqa: E402
-from psdbake.rig.joint_motion import joint_motions  # noqa: E402
 from psdbake.rig.skeleton import read_skeleton, read_skin  # noqa: E402
 
 unit = st.tuples(*[st.floats(-1, 1)] * 3).filter(lambda v: np.linalg.norm(v) > 0.2)

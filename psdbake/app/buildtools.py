@@ -103,6 +103,11 @@ class Job:
     depfile: Path | None = None
 
 
+def _unknown(what: str, unknown: list, known: Sequence[str], rest: str, path: Path) -> InputError:
+    """An unknown manifest key, with "did you mean" like the spec's."""
+    return InputError(f"{what} {unknown}{did_you_mean(unknown[0], known)}; {rest}", path=path)
+
+
 def load_manifest(path: str | os.PathLike[str]) -> list[Job]:
     """Read and check a manifest (InputError naming the file and job field: exit 2)."""
     path = Path(path)
@@ -124,10 +129,7 @@ def load_manifest(path: str | os.PathLike[str]) -> list[Job]:
     if isinstance(data, dict):
         unknown = sorted(set(data) - {"jobs"})
         if unknown:
-            hint = did_you_mean(unknown[0], ["jobs"])
-            raise InputError(
-                f"unknown manifest member(s) {unknown}{hint}; expected 'jobs'", path=path
-            )
+            raise _unknown("unknown manifest member(s)", unknown, ["jobs"], "expected 'jobs'", path)
         data = data.get("jobs")
     if not isinstance(data, list) or not data:
         raise InputError(
@@ -144,11 +146,9 @@ def load_manifest(path: str | os.PathLike[str]) -> list[Job]:
             raise InputError(f"{where}: a job is a mapping with input, spec, output", path=path)
         unknown = sorted(set(entry) - set(JOB_FIELDS) - set(OPTIONAL_JOB_FIELDS))
         if unknown:
-            allowed = ", ".join(JOB_FIELDS + OPTIONAL_JOB_FIELDS)
-            hint = did_you_mean(unknown[0], JOB_FIELDS + OPTIONAL_JOB_FIELDS)  # like the spec's
-            raise InputError(
-                f"{where}: unknown field(s) {unknown}{hint}; allowed: {allowed}", path=path
-            )
+            known = JOB_FIELDS + OPTIONAL_JOB_FIELDS
+            allowed = f"allowed: {', '.join(known)}"
+            raise _unknown(f"{where}: unknown field(s)", unknown, known, allowed, path)
         values: dict[str, Path | None] = {}
         for key in JOB_FIELDS + ("report", "depfile"):
             value = entry.get(key)

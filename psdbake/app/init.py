@@ -11,7 +11,7 @@ so the spec reads at once; until the sculpt is edited, ``check`` and ``bake`` bo
 there is nothing to bake. A commented second example shows
 the form to copy.
 
-The example joint is picked from the clips (:mod:`psdbake.rig.joint_motion`): among the
+The example joint is picked from the clips (:mod:`psdbake.rig.bones`): among the
 weighted joints with a parent joint (a limb rather than a root), the one whose bend ranges
 most in any clip; it bends about that clip's main axis, by the clip's largest bend rounded
 down to 15 degrees and capped at :data:`BEND_DEG` (``axis:X,Y,Z,DEG``, what ``bend:DEG``
@@ -33,9 +33,15 @@ import numpy as np
 from psdbake.errors import GltfError, InputError
 from psdbake.files import atomic_write
 from psdbake.gltf.document import Document
-from psdbake.rig.bones import JointFrame, axis_name, describe, joint_frames
+from psdbake.rig.bones import (
+    JointFrame,
+    JointMotion,
+    axis_name,
+    describe,
+    joint_frames,
+    joint_motions,
+)
 from psdbake.rig.clips import read_clips
-from psdbake.rig.joint_motion import JointMotion, joint_motions
 from psdbake.rig.mesh import find_mesh, read_mesh
 from psdbake.rig.skeleton import read_skeleton, read_skin
 

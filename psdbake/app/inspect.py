@@ -51,7 +51,7 @@ removals or meaning changes bump ``psdbake_inspect``::
                                 "high_deg": float, "hinge": float}]}]
                                             # per clip that rotates the joint: its main
                                             # axis (local rest frame) and bend range, from
-                                            # psdbake.rig.joint_motion
+                                            # psdbake.rig.bones
       }],
       "animations": [{
         "index": int, "name": str,          # name falls back to "animation_<index>"
@@ -74,9 +74,8 @@ from typing import Any
 from psdbake.bake.write.headline import headline as bake_headline
 from psdbake.errors import InputError
 from psdbake.gltf.document import Document
-from psdbake.rig.bones import joint_frames, joint_parents
+from psdbake.rig.bones import joint_frames, joint_motions, joint_parents
 from psdbake.rig.clips import Clip, read_clips
-from psdbake.rig.joint_motion import joint_motions
 from psdbake.rig.mesh import read_mesh
 from psdbake.rig.skeleton import Skeleton, read_skeleton, read_skin
 

@@ -10,8 +10,7 @@ from rich.text import Text
 from rich.tree import Tree
 
 from psdbake.app.inspect import JointSummary, MeshSummary, Summary
-from psdbake.rig.bones import JointFrame, describe
-from psdbake.rig.joint_motion import ClipMotion
+from psdbake.rig.bones import ClipMotion, JointFrame, describe
 
 
 def render(summary: Summary, max_skins: int = 8, max_channels: int = 40) -> RenderableType:
@@ -68,7 +67,7 @@ def _position(xyz: tuple[float, ...]) -> str:
 
 
 def _motion(m: dict) -> str:
-    """``bends about local (0.936, 0.013, 0.352), 7°-160° in walk`` (joint_motion's)."""
+    """``bends about local (0.936, 0.013, 0.352), 7°-160° in walk`` (rig.bones.ClipMotion)."""
     return ClipMotion(m["clip"], m["axis"], m["low_deg"], m["high_deg"], m["hinge"]).describe()
 
 

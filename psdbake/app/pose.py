@@ -42,9 +42,9 @@ from psdbake.bake.write.live import drive_pose
 from psdbake.errors import GltfError, InputError
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
+from psdbake.rig.bones import resolve_joint_rotation
 from psdbake.rig.clips import find_clip, read_clips, sample_clip
 from psdbake.rig.evaluate import morph_weights, pose_mesh
-from psdbake.rig.joint_motion import resolve_joint_rotation
 from psdbake.rig.mesh import MeshData, find_mesh, read_mesh
 from psdbake.rig.rotation import JointRotation, format_rotation
 from psdbake.rig.skeleton import find_node, joint_matrices, read_skeleton, read_skin

@@ -12,13 +12,13 @@ turning the joint from its *rest* rotation (``=`` and ``+=`` mean the same for t
 
     bend:DEG                DEG degrees about the joint's main axis in the clips: the axis
                             ``psdbake inspect`` prints ("bends about local (...)"), signed
-                            so that the clip bends positively (psdbake.rig.joint_motion)
+                            so that the clip bends positively (psdbake.rig.bones)
     world_axis:X,Y,Z,DEG    DEG degrees about the world-space axis (X, Y, Z) at bind, i.e.
                             about the local axis ``R^T (X, Y, Z)`` with ``R`` the rotation
                             of the joint's world matrix at rest
 
 They are parsed here (:class:`RigForm`) and turned into a rotation by
-:func:`psdbake.rig.joint_motion.resolve_joint_rotation`, which knows the rig.
+:func:`psdbake.rig.bones.resolve_joint_rotation`, which knows the rig.
 
 Mapping forms (``rotation_from_mapping``, for the YAML spec), exactly one of::
 

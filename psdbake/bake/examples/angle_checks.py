@@ -6,7 +6,7 @@ example, every joint that its pose turns (a control with a rest-relative rotatio
 :data:`MIN_TURN_DEG`, or a joint its ``pose.joints`` lists) has the rest-relative rotation
 ``r = q_rest^-1 q`` = ``theta0`` degrees about the unit axis ``a``. The mesh is skinned with
 that joint turned ``theta`` about ``a`` (the spec's own rotation) and, when the clips rotate
-the joint about another axis, about its main axis ``m`` (:mod:`psdbake.rig.joint_motion`),
+the joint about another axis, about its main axis ``m`` (:mod:`psdbake.rig.bones`),
 ``theta`` every :data:`SWEEP_STEP_DEG` over [-180, 180] and then every
 :data:`REFINE_STEP_DEG` around the best, every other joint as in the example's pose (the
 joint's subtree turns rigidly, so one skinning of the sample serves the whole sweep). With
@@ -37,8 +37,8 @@ from psdbake.bake.examples.correctives import Example
 from psdbake.bake.spec.model import Spec, joint_rotation
 from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding
 from psdbake.errors import PsdbakeError, SpecError
+from psdbake.rig.bones import joint_motions
 from psdbake.rig.evaluate import morph_weights, morphed_positions
-from psdbake.rig.joint_motion import joint_motions
 from psdbake.rig.skeleton import NodePose, Skeleton, compose_trs, find_node, joint_matrices
 
 #: a sweep angle "fits much better" when its rms is under this share of the own pose's.

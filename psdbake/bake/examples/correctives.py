@@ -35,10 +35,10 @@ from psdbake.bake.spec.model import PoseSpec, Spec, joint_rotation
 from psdbake.bake.spec.rigging import BakeRig, find_target
 from psdbake.bake.threads import ordered_map, worker_count
 from psdbake.errors import GltfError, InputError, PsdbakeError, SpecError
+from psdbake.rig.bones import resolve_joint_rotation
 from psdbake.rig.clips import find_clip, sample_clip
 from psdbake.rig.evaluate import morph_weights, morphed_positions
 from psdbake.rig.inversion import InversionReport, invert_lbs_many
-from psdbake.rig.joint_motion import resolve_joint_rotation
 from psdbake.rig.skeleton import NodePose, find_node, joint_matrices
 from psdbake.rig.skinning import lbs
 

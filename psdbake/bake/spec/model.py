@@ -295,7 +295,7 @@ def joint_rotation(value: str | JointRotationSpec | RelativeRotationSpec) -> Joi
     inner = value.relative if isinstance(value, RelativeRotationSpec) else value
     if isinstance(inner, str):
         form = parse_rig_form(inner)
-        if form is not None:  # measured later, on the rig (rig.joint_motion)
+        if form is not None:  # measured later, on the rig (rig.bones)
             return JointRotation.of_rig_form(form, inner)
         return JointRotation(parse_rotation(inner), relative, inner, euler_form(inner))
     mapping = inner.model_dump(exclude_unset=True)
