@@ -8,10 +8,10 @@ joints the first (lowest node index) is used; a leaf joint has none. :func:`axis
 names it ``+x``/``-y``/... when it is within :data:`AXIS_SNAP_DEG` of a principal axis.
 
 **How joints move in the clips** (:func:`joint_motions`, for ``inspect``, ``init`` and
-``bend:DEG``). For a joint with rest rotation ``q_rest`` and clip rotation ``q(t)`` the **rest-relative
-rotation** is ``r(t) = q_rest^-1 * q(t)``: the rotation that ``--joint NAME+=ROT`` and a
-``{relative: ROT}`` pose give, in the joint's own rest frame. Its rotation vector is
-``v(t) = angle(t) * axis(t)`` (radians, shortest arc).
+``bend:DEG``). For a joint with rest rotation ``q_rest`` and clip rotation ``q(t)`` the
+**rest-relative rotation** is ``r(t) = q_rest^-1 * q(t)``: the rotation that ``--joint
+NAME+=ROT`` and a ``{relative: ROT}`` pose give, in the joint's own rest frame. Its rotation
+vector is ``v(t) = angle(t) * axis(t)`` (radians, shortest arc).
 
 The **main axis** of a joint in a clip is the unit ``a`` that maximizes ``sum_t (v(t).a)^2``:
 the top eigenvector of the second moment ``M = sum_t v(t) v(t)^T`` (not centred: a hinge
