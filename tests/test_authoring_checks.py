@@ -109,7 +109,9 @@ def test_radians_hints_are_warnings_strict_makes_them_fail(tmp_path: Path) -> No
     spec = leg_spec(tmp_path, "bend:3", "k3", extra="")
     text = spec.read_text().replace("  method: psd\n", "  method: psd\n  sigma: 45\n")
     spec.write_text(text)
-    result = run("bake", LEG, spec, "-o", tmp_path / "o.glb", "--quiet")
+    result = run(
+        "bake", LEG, spec, "-o", tmp_path / "o.glb"
+    )  # warnings on stderr (--quiet hides them)
     assert result.returncode == 0, result.stderr
     warned = warnings_of(result)
     assert any("turns node_5 only 3°" in w and "3 radians would be 172°" in w for w in warned)
@@ -130,7 +132,7 @@ def test_weak_corrective_names_the_controls_that_dilute_it(tmp_path: Path) -> No
     # a narrow kernel, so that the two moving controls the pose leaves at rest dilute it
     spec.write_text(spec.read_text().replace("  method: psd\n", "  method: psd\n  sigma: 0.1\n"))
     report = tmp_path / "r.json"
-    result = run("bake", LEG, spec, "-o", tmp_path / "o.glb", "--report", report, "--quiet")
+    result = run("bake", LEG, spec, "-o", tmp_path / "o.glb", "--report", report)
     assert result.returncode == 0, result.stderr
     (weak,) = [w for w in warnings_of(result) if "peaks at a weight of" in w]
     peak = float(re.search(r"peaks at a weight of ([0-9.e+-]+)", weak)[1])
@@ -142,7 +144,7 @@ def test_weak_corrective_names_the_controls_that_dilute_it(tmp_path: Path) -> No
     assert "(node_5)" in weak
     # the same example with its one control plays fully: no warning
     alone = leg_spec(tmp_path, "bend:90", "k90")
-    result = run("bake", LEG, alone, "-o", tmp_path / "o1.glb", "--quiet")
+    result = run("bake", LEG, alone, "-o", tmp_path / "o1.glb")
     assert result.returncode == 0 and not any("peaks at" in w for w in warnings_of(result))
 
 
