@@ -16,7 +16,13 @@ UV_VERSION := 0.13.15
 BUILD_TOOLS := pip 'setuptools>=68'
 LATEST := .venv-latest
 
-.PHONY: demo test test-fast test-latest lint lock fixtures bench quality quality-helpers goldens clean browser
+# Blender (bpy) for tests/test_blender.py, in a venv of its own: bpy 5.0.1 requires numpy<2,
+# which would downgrade the suite's numpy; its lock is requirements-blender.txt (make lock).
+BLENDER_VENV := .venv-blender
+BLENDER_STAMP := $(BLENDER_VENV)/.installed
+BLENDER_LOCK := requirements-blender.txt
+
+.PHONY: demo test test-fast test-latest lint lock fixtures bench quality quality-helpers goldens clean browser blender
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -36,12 +42,19 @@ $(DEVSTAMP): pyproject.toml $(LOCK) | $(BIN)/python
 	$(BIN)/python -m pip check
 	touch $@ $(STAMP)
 
+$(BLENDER_STAMP): $(BLENDER_LOCK)
+	$(PYTHON) -m venv $(BLENDER_VENV)
+	$(BLENDER_VENV)/bin/python -m pip install --quiet -r $(BLENDER_LOCK)
+	touch $@
+
 # Refresh the lock after a change of pyproject.toml's ranges (or to move to newer releases
 # on purpose), then run `make test` and commit both files.
 lock: | $(BIN)/python
 	$(BIN)/python -m pip install --quiet uv==$(UV_VERSION)
 	printf '%s\n' $(BUILD_TOOLS) | $(BIN)/uv pip compile pyproject.toml - --extra dev \
 	  --extra plots --universal --python-version 3.11 --quiet -o $(LOCK)
+	printf 'bpy==5.0.1\n' | $(BIN)/uv pip compile - --python-version 3.11 --quiet \
+	  -o $(BLENDER_LOCK)
 
 $(NODE_STAMP): $(NODE_DIR)/package.json $(NODE_DIR)/package-lock.json
 	cd $(NODE_DIR) && npm ci --no-audit --no-fund --loglevel=error
@@ -63,8 +76,14 @@ browser:
 	  echo "make: installed chromium (Debian)"; } || \
 	  echo "make: chromium missing and not installable here: the browser tests will skip"
 
+# Blender as a Python module (bpy, about 1 GB, locked in requirements-blender.txt) for
+# tests/test_blender.py. Never fails: where it cannot be installed, those tests skip.
+blender:
+	@$(MAKE) --no-print-directory $(BLENDER_STAMP) || \
+	  echo "make: bpy not installable here: the Blender tests will skip"
+
 # The whole suite, with derandomized property tests (hypothesis profile `ci`).
-test: $(DEVSTAMP) $(NODE_STAMP) browser
+test: $(DEVSTAMP) $(NODE_STAMP) browser blender
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports --no-cache
@@ -74,7 +93,7 @@ test: $(DEVSTAMP) $(NODE_STAMP) browser
 
 # The in-process subset (no subprocess CLI runs, no Node checkers): the edit-test loop.
 test-fast: $(DEVSTAMP)
-	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(BIN)/python -m pytest -q -m "not slow and not node"
+	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(BIN)/python -m pytest -q -m "not slow and not node and not blender"
 
 # The newest releases within pyproject.toml's ranges (not the lock), in a venv of their own:
 # finds on purpose the break a user who installs psdbake today would meet. Not run by CI.
@@ -84,7 +103,7 @@ test-latest:
 	$(LATEST)/bin/python -m pip install --quiet --upgrade pip
 	$(LATEST)/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager -e '.[dev,plots]'
 	$(LATEST)/bin/python -m pip list --format=freeze > $(LATEST)/versions.txt
-	PSDBAKE_UNLOCKED=1 HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(LATEST)/bin/python -m pytest -q -m "not slow and not node"
+	PSDBAKE_UNLOCKED=1 HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(LATEST)/bin/python -m pytest -q -m "not slow and not node and not blender"
 
 lint: $(DEVSTAMP)
 	$(BIN)/ruff check .
@@ -109,4 +128,4 @@ goldens: $(STAMP)
 	$(BIN)/psdbake bake --manifest tests/goldens/manifest.yaml -j 2 --quiet
 
 clean:
-	rm -rf $(VENV) $(LATEST) $(NODE_DIR)/node_modules out
+	rm -rf $(VENV) $(LATEST) $(BLENDER_VENV) $(NODE_DIR)/node_modules out

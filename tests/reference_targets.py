@@ -81,23 +81,39 @@ def target_data(prep: Any, enc: Any, names: list[str]) -> list[TargetData]:
     positions = np.zeros((len(names), mesh.vertex_count, 3), dtype=np.float32)
     for m in range(len(names)):
         positions[m, enc.support] = enc.targets[m]
+    # output.weights: unit (issue 23): the normals are those of the signed targets d_k,
+    # mixed linearly (target k = s_k d_k: s_k times its own; the constant: sum_k a_k times)
+    unit = getattr(enc, "unit", None)
+    shapes = positions
+    if unit is not None:
+        shapes = np.zeros((unit.low.size, mesh.vertex_count, 3), dtype=np.float32)
+        for k in range(unit.low.size):
+            shapes[k, enc.support] = enc.targets[k] / unit.span[k]
     normal_dtype = np.float64 if mesh.tangents is not None else np.float32
     shared = None
     moved = np.any(positions != 0, axis=2)  # (M, V)
     union = int(moved.any(axis=0).sum())
     if scheme is not None and union <= SHARED_REGION * max(moved.sum(axis=1).max(initial=0), 1):
-        shared = normal_deltas(p, mesh.triangles, positions, scheme, groups).astype(normal_dtype)
+        shared = normal_deltas(p, mesh.triangles, shapes, scheme, groups).astype(normal_dtype)
+
+    def signed(k: int) -> np.ndarray:
+        if shared is not None:
+            return shared[k]
+        one = normal_deltas(p, mesh.triangles, shapes[k : k + 1], scheme, groups)
+        return one[0].astype(normal_dtype)
+
     out = []
     for m, name in enumerate(names):
         attrs = {"POSITION": positions[m]}
         if scheme is not None:
-            dn = (
-                shared[m]
-                if shared is not None
-                else normal_deltas(p, mesh.triangles, positions[m : m + 1], scheme, groups)[
-                    0
-                ].astype(normal_dtype)
-            )
+            if unit is None:
+                dn = signed(m)
+            elif m < unit.low.size:
+                dn = (unit.span[m] * signed(m)).astype(normal_dtype)
+            else:
+                dn = np.zeros((mesh.vertex_count, 3), dtype=normal_dtype)
+                for k in np.flatnonzero(unit.low):
+                    dn += unit.low[k] * signed(k)
             attrs["NORMAL"] = dn
             if mesh.tangents is not None:
                 attrs["TANGENT"] = tangent_deltas(mesh.normals, mesh.tangents, dn)

@@ -47,8 +47,9 @@ def check_contract(prep: Prepared, enc: Encoding, report: BakeReport) -> None:
     over the tolerance fail with the report attached (:class:`ReportedFailure`)."""
     spec = prep.spec
     if spec.solver.method == "psd":
+        signed = enc.frame_weights if enc.unit is None else enc.unit.signed(enc.frame_weights)
         report.warnings += dead_correctives(
-            [e.name for e in prep.examples], enc.frame_weights, len(prep.clips)
+            [e.name for e in prep.examples], signed, len(prep.clips)
         )
     lost = []
     if report.method == "wpsd":
@@ -121,7 +122,7 @@ def example_reports(prep: Prepared, enc: Encoding) -> list[ExampleReport]:
             touched = np.zeros(mesh.vertex_count, dtype=bool)
             touched[enc.support] = nonzero_rows(enc.targets[k])
             if e.sculpt is None:  # a morph-target example: its own pose is the reference
-                rows = enc.targets[k]
+                rows = enc.targets[k] if enc.unit is None else enc.targets[k] / enc.unit.span[k]
                 e = replace(e, corrective=on_support(mesh.vertex_count, enc.support, rows))
         else:
             touched = nonzero_rows(e.corrective)
@@ -169,7 +170,7 @@ def collect_warnings(prep: Prepared, report: BakeReport) -> None:
                 f"its pose (tolerance {prep.tolerance:.3g}); see the inversion warnings"
             )
     for c in report.clips if report.method == "psd" else ():  # wpsd weights are a basis
-        report.warnings += weight_warnings(c.name, *c.weight_range)
+        report.warnings += weight_warnings(c.name, *(c.signed_range or c.weight_range))
     if report.max_bake_error > prep.tolerance:  # only with tolerance: auto (else it fails)
         worst = max(report.clips, key=lambda c: c.max_error)
         report.warnings.append(
@@ -279,14 +280,17 @@ def weight_warnings(clip: str, lo: float, hi: float) -> list[str]:
     ]
 
 
-def clip_warnings(prep: Prepared, correctives: np.ndarray) -> list[str]:
+def clip_warnings(prep: Prepared) -> list[str]:
     """What the bake warns about the examples from the clips (weights far outside [0, 1],
     dead and weak PSD correctives), for ``check``: the clips sampled as the bake samples
     them, the PSD weights at those frames (exact: the bake's figures are the reduced keys',
-    within its tolerance). ``correctives`` (N, V, 3) in the solver's example order."""
+    within its tolerance)."""
     if prep.spec.solver.method != "psd" or not prep.clips:
         return []
-    frames = clip_frames(prep, largest_moves(correctives))
+    rest = [np.zeros(1)] if prep.solver.rest_index is not None else []
+    # each example's largest move, the bake's bits (largest_moves works row by row)
+    moves = [largest_moves(e.corrective[None]) for e in prep.examples if e.corrective is not None]
+    frames = clip_frames(prep, np.concatenate(rest + moves))
     keep = [k for k in range(prep.solver.n_examples) if k != prep.solver.rest_index]
     weights = prep.solver.evaluate(np.concatenate([f.features for f in frames]))[:, keep]
     out, start = [], 0

@@ -119,7 +119,7 @@ def resolve_examples(
     ``moves`` (V,): filled with each vertex's largest corrective length over the sculpted
     examples (:func:`~psdbake.bake.examples.pose_checks.largest_move`'s bits, from the
     same pass), for :func:`~psdbake.bake.examples.pose_checks.pose_warnings`; left alone
-    when no example has a sculpt."""
+    when no example has a sculpt. :func:`nothing_to_bake` when every sculpt is its pose."""
     mesh = rig.mesh
     # Row 0 zeros (the rest example's corrective), row 1 + i example i's: the solver's
     # layout, so the bake uses the block as it is (:func:`stacked_correctives`).
@@ -155,6 +155,8 @@ def resolve_examples(
     for (i, _, sculpt, _, _), (delta, report) in zip(sculpted, results, strict=True):
         sculpts.release_pages(sculpt)  # read whole by the pass; next read: the residual
         out[i] = replace(out[i], corrective=delta, sculpt=sculpt, inversion=report)
+    if not any(e.corrective is None or e.corrective.any() for e in out):
+        raise nothing_to_bake(spec, tolerance)  # here, so that check says it too
     return out
 
 

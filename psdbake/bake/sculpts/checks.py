@@ -12,6 +12,9 @@ Reading (:func:`load_sculpt`, errors exit 2 and name the example's spec line):
   else, with one vertex per distinct bind position, in order of first occurrence; accepted
   with a warning when it agrees with the posed mesh (median distance under
   :data:`WELD_MATCH` of the diagonal), else an error says how to export without welding.
+  Any other count: the mesh was welded or split since the sculpt was made (gltf-transform
+  optimize, a Blender export), matched by posed position (:mod:`psdbake.bake.sculpts.match`),
+  refused only when that is ambiguous.
 - **Vertex order.** When the OBJ has faces, its polygon edges must be the mesh's triangle
   edges: below :data:`MIN_EDGE_MATCH` of them, the vertices were reordered (error).
 - **Units and axes.** ``S`` is fitted as ``s Q P + t`` over the 48 signed axis permutations
@@ -37,12 +40,16 @@ import numpy as np
 
 from psdbake.bake.sculpts import seams
 from psdbake.bake.sculpts.formats import SculptFile, map_positions, read_sculpt
+from psdbake.bake.sculpts.match import rematch
 from psdbake.bake.spec.rigging import BakeRig
 from psdbake.errors import PsdbakeError
 
 #: a welded sculpt is accepted when its matched vertices' median distance to the posed
 #: mesh is under this fraction of the bounding-box diagonal
 WELD_MATCH = 0.02
+#: a sculpt may have at most this many times the mesh's vertices (one made before a tool
+#: welded the mesh: sculpts.match)
+MAX_SPLIT = 8
 #: fewer OBJ polygon edges than this fraction found among the mesh's edges: reordered
 MIN_EDGE_MATCH = 0.9
 #: a similarity transform is named when it leaves under this share of the plain residual
@@ -78,14 +85,27 @@ def load_sculpt(
     notes: list[str] = []
     positions, triangles, count = sculpt.positions, mesh.triangles, mesh.vertex_count
     if len(positions) != mesh.vertex_count:
-        positions, owner = _unweld(sculpt, rig, posed, fail)
-        # the welded file's faces index its own vertices: owner maps the mesh's to them
-        triangles, count = owner[mesh.triangles], len(sculpt.positions)
-        notes.append(
-            f"example {name!r}: {path.name} is welded ({len(sculpt.positions)} vertices for "
-            f"the mesh's {mesh.vertex_count}); matched by position. Export without merging "
-            "vertices to keep seams apart"
-        )
+        first, group = seams.groups(rig)
+        owner = _weld_by_faces(sculpt, rig, group)
+        if owner is None and len(positions) == len(first):
+            owner = group  # one vertex per distinct position, in order of first occurrence
+        if owner is not None:  # welded by the sculpting tool (an OBJ export)
+            positions = _unweld(sculpt, rig, posed, fail, owner)
+            # the welded file's faces index its own vertices: owner maps the mesh's to them
+            triangles, count = owner[mesh.triangles], len(sculpt.positions)
+            notes.append(
+                f"example {name!r}: {path.name} is welded ({len(sculpt.positions)} vertices "
+                f"for the mesh's {mesh.vertex_count}); matched by position. Export without "
+                "merging vertices to keep seams apart"
+            )
+        else:  # the mesh was welded or split since the sculpt was made on it
+            positions = rematch(sculpt.path, sculpt.positions, rig, posed, fail, WELD_MATCH)
+            triangles = np.zeros((0, 3), dtype=np.int64)  # the sculpt's faces are not ours
+            notes.append(
+                f"example {name!r}: {path.name} has {len(sculpt.positions)} vertices, the "
+                f"mesh {mesh.vertex_count} (welded or split since the sculpt was made); "
+                "matched by posed position"
+            )
     if sculpt.edges is not None and triangles.size:
         _check_order(sculpt.edges, triangles, count, path, fail)
     _check_similarity(positions, posed, seams.diagonal(rig), path, fail)
@@ -95,32 +115,24 @@ def load_sculpt(
 
 def _read(path: Path, vertices: int) -> SculptFile:
     """:func:`read_sculpt`, but a ``.npy`` file memory-mapped (:func:`map_positions`); a
-    file with more vertices than the mesh's ``vertices`` (welded sculpts have fewer) is
-    refused from its header or while it is read, before it is mapped or held."""
+    file with more than :data:`MAX_SPLIT` times the mesh's ``vertices`` is refused from its
+    header or while it is read, before it is mapped or held (a sculpt made before a tool
+    welded the mesh has more vertices than it: Fox 1,728 against 434 after gltf-transform
+    optimize; a triangle soup welds to about a sixth)."""
+    limit = MAX_SPLIT * vertices
     if path.suffix.lower() != ".npy":
-        return read_sculpt(path, max_vertices=vertices)
-    return SculptFile(path, map_positions(path, max_vertices=vertices), None)
+        return read_sculpt(path, max_vertices=limit)
+    return SculptFile(path, map_positions(path, max_vertices=limit), None)
 
 
 def _unweld(
-    sculpt: SculptFile, rig: BakeRig, posed: Posed, fail: Fail
-) -> tuple[np.ndarray, np.ndarray]:
-    """The welded sculpt spread back over the mesh's vertices (V, 3), and the sculpt vertex
-    of each mesh vertex (V,): through the file's faces when they are the mesh's triangles
-    in order (:func:`_weld_by_faces`, any weld that keeps every position), else one sculpt
-    vertex per distinct bind position in order of first occurrence."""
-    first, group = seams.groups(rig)
+    sculpt: SculptFile, rig: BakeRig, posed: Posed, fail: Fail, owner: np.ndarray
+) -> np.ndarray:
+    """The welded sculpt spread back over the mesh's vertices (V, 3); ``owner`` (V,) the
+    sculpt vertex of each mesh vertex: through the file's faces when they are the mesh's
+    triangles in order (:func:`_weld_by_faces`, any weld that keeps every position), else
+    one sculpt vertex per distinct bind position in order of first occurrence."""
     count, vertices = len(sculpt.positions), rig.mesh.vertex_count
-    owner = _weld_by_faces(sculpt, rig, group)
-    if owner is None and count == len(first):
-        owner = group
-    if owner is None:
-        raise fail(
-            f"{sculpt.path}: has {count} vertices, the mesh has {vertices} "
-            f"({len(first)} distinct positions): was the vertex order or count changed? "
-            "Sculpt on the file psdbake pose wrote and keep its vertices (a tool that "
-            "merges coincident vertices is matched when it keeps the faces and their order)"
-        )
     full = np.asarray(sculpt.positions, dtype=np.float64)[owner]
     off = np.median(np.linalg.norm(full - posed(np.arange(vertices)), axis=1))
     if off > WELD_MATCH * seams.diagonal(rig):
@@ -129,7 +141,7 @@ def _unweld(
             "(seam vertices merged) and its order cannot be matched to the mesh; export "
             "without merging vertices (Blender: no Merge by Distance; keep vertex order)"
         )
-    return full, owner
+    return full
 
 
 def _weld_by_faces(sculpt: SculptFile, rig: BakeRig, group: np.ndarray) -> np.ndarray | None:

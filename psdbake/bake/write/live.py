@@ -10,7 +10,7 @@ engine) can check itself against the file (``selfTest()``). Each vector is::
                                   # rotation [x, y, z, w] | local translation [x, y, z] |
                                   # [morph weight of the control's target]
      "cardinal": [N floats],      # c(x), the example weights after clamp/normalize/falloff
-     "weights": [M floats]}       # w = c E, psdbake's target weights
+     "weights": [M floats]}       # w = c E + o, psdbake's target weights
 
 Only types a Blender custom property keeps: strings, floats, lists of floats, no nulls.
 
@@ -154,9 +154,10 @@ def driver_block(
     rig: BakeRig,
     target_weights: np.ndarray,
     examples: list[Example],
+    target_offset: np.ndarray | None = None,
 ) -> dict:
     """:func:`psdbake.bake.metadata.driver_block` with its ``test_vectors``."""
-    block = metadata.driver_block(solver, binding, rig, target_weights)
+    block = metadata.driver_block(solver, binding, rig, target_weights, target_offset)
     block["test_vectors"] = make_test_vectors(
         block, rig.skeleton, rig.mesh, rig.mesh_node, [(e.name, e.pose) for e in examples]
     )
