@@ -218,7 +218,7 @@ def test_bake_writes_meshopt_when_asked(tmp_path: Path) -> None:
     save_compressed(load(ELBOW), packed, "meshopt")
     plain_spec = tmp_path / "plain.yaml"
     plain_spec.write_text(text.replace("sculpts/", f"{folder}/sculpts/"))
-    plain = _psdbake("bake", packed, plain_spec, "-o", tmp_path / "plain.glb", "--quiet")
+    plain = _psdbake("bake", packed, plain_spec, "-o", tmp_path / "plain.glb")  # the note
     assert plain.returncode == 0, plain.stderr
     assert "output is written uncompressed" in plain.stderr
     assert "gltf-transform meshopt" in plain.stderr

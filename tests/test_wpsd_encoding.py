@@ -291,4 +291,6 @@ def test_cli_budget_promises(chain: dict) -> None:
     assert data["wpsd_encoding"] in ("svd", "weighted_svd")
     assert data["totals"]["targets_added"] == 4
     assert all(0 < c["rms_error"] < c["max_error"] for c in data["clips"])
-    assert "over 1e-4 of the bounding-box diagonal" in run.stderr
+    # --quiet silences the warning line on stderr; --json keeps it.
+    assert run.stderr == ""
+    assert any(f"over the tolerance ({data['tolerance']:.3g}, auto)" in w for w in data["warnings"])
