@@ -65,8 +65,9 @@ demo: $(STAMP)
 	$(BIN)/psdbake inspect fixtures/elbow/elbow.glb
 	$(BIN)/psdbake bake fixtures/elbow/elbow.glb fixtures/elbow/elbow.psd.yaml -o out/elbow_baked.glb --report out/elbow_report.json
 	@echo "demo: baked glTF written to out/elbow_baked.glb (report: out/elbow_report.json)"
-	@echo "demo: the one warning is expected: the fixture's twist_90 sculpt sits at a pose its only"
-	@echo "      clip (Flex, a bend) never reaches, so no baked curve drives it; psdbake says so."
+	@echo "demo: the two warnings are expected: the fixture's twist_90 and flex_90_twist_45 sculpts"
+	@echo "      sit at twists its only clip (Flex, a bend) never reaches, so the baked curves drive"
+	@echo "      them little or not at all (live drivers do: psdbake pose --drive); psdbake says so."
 
 # Headless Chromium for the preview page tests (Debian's package; needs root and apt-get).
 # Never fails: where it cannot be installed, those tests skip and say why.

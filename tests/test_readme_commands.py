@@ -88,3 +88,18 @@ def test_make_demo_installs_every_extra_the_commands_need() -> None:
     make = (ROOT / "Makefile").read_text(encoding="utf-8")
     stamp = make.split("$(STAMP):", 1)[1].split("\n\n", 1)[0]
     assert "'.[plots]'" in stamp, "make demo does not install the plots extra"
+
+
+def test_the_demo_bake_warns_only_what_the_readme_explains(tmp_path: Path) -> None:
+    """The README and ``make demo`` say the demo's bake warns twice, about the two twist
+    examples its bend-only clip never reaches; any other warning is a regression."""
+    exe = shutil.which("psdbake", path=str(Path(sys.executable).parent))
+    assert exe
+    argv = [exe, "bake", str(ELBOW / "elbow.glb"), str(ELBOW / "elbow.psd.yaml")]
+    run = subprocess.run([*argv, "-o", str(tmp_path / "o.glb")], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    warnings = [line for line in run.stderr.splitlines() if line.startswith("psdbake: warning:")]
+    assert len(warnings) == 2, warnings
+    assert "'twist_90'" in warnings[0] and "'flex_90_twist_45'" in warnings[1]
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert "two warnings on purpose" in readme and "`flex_90_twist_45`" in readme
