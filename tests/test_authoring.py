@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -120,7 +121,7 @@ def test_pose_prints_a_spec_snippet_that_check_accepts(elbow: Path) -> None:
     spec.write_text(
         "psdbake: 1\nmesh: Arm\ncontrols:\n  - joint: lowerarm\nexamples:\n"
         f"  - name: bend\n    {pose}\n    sculpt: sculpts/bend.obj\n"
-        '  - name: text_form\n    pose: {joints: {lowerarm: "euler:0,0,100"}}\n'
+        '  - name: text_form\n    pose: {joints: {lowerarm: "euler:0,0,90"}}\n'
         "    sculpt: sculpts/flex_90.npy\n"
     )
     result = run("check", elbow / "elbow.glb", spec)
@@ -295,16 +296,15 @@ def test_units_and_axes_are_named(elbow: Path, transform, needle: str) -> None:
     assert not (elbow / "o.glb").exists() and not (elbow / "r.json").exists()
 
 
-def test_rest_sculpt_for_a_bent_example_is_warned(elbow: Path) -> None:
+def test_rest_sculpt_for_a_bent_example_fails(elbow: Path) -> None:
+    # the rest pose is the example's own rotation at 0°: another angle, an error (issue 27)
     assert run("pose", elbow / "elbow.glb", "-o", elbow / "sculpts" / "rest.npy").returncode == 0
     spec = spec_with(elbow, "s.yaml", {"sculpts/flex_90.npy": "sculpts/rest.npy"})
     result = run("check", elbow / "elbow.glb", spec)
-    assert result.returncode == 0, result.stderr
-    (warning,) = [w for w in warnings_of(result) if "flex_90" in w]
-    assert "the sculpt fits the rest pose better than its own" in warning
-    assert f"{spec}:{line_of(spec, 'name: flex_90')}" in warning
+    where = f"{spec}:{line_of(spec, 'name: flex_90') + 1}: examples[1].pose"  # its pose line
+    one_line(result, 2, where, "example 'flex_90'", "lowerarm at 0°", "not at its pose's 90°")
     clean = run("check", elbow / "elbow.glb", elbow / "elbow.psd.yaml")
-    assert warnings_of(clean) == []
+    assert not [w for w in warnings_of(clean) if "sculpt" in w]
 
 
 def test_intrinsic_euler_sculpts_are_warned(tmp_path: Path) -> None:
@@ -340,10 +340,10 @@ def test_intrinsic_euler_sculpts_are_warned(tmp_path: Path) -> None:
     spec.write_text("\n".join(lines) + "\n")
     result = run("check", out["glb"], spec)
     assert result.returncode == 0, result.stderr
-    found = warnings_of(result)
+    found = [w for w in warnings_of(result) if "sculpt fits" in w]
     assert len(found) == 4
     assert all("the same Euler angles read as intrinsic rotations" in w for w in found)
-    assert warnings_of(run("check", out["glb"], out["psd"])) == []
+    assert not [w for w in warnings_of(run("check", out["glb"], out["psd"])) if "sculpt" in w]
 
 
 @pytest.mark.samples
@@ -359,7 +359,7 @@ def test_absolute_rotation_meant_as_relative_is_warned(tmp_path: Path) -> None:
     )
     result = run("check", figure, spec)
     assert result.returncode == 0
-    (warning,) = warnings_of(result)
+    (warning,) = [w for w in warnings_of(result) if "sculpt fits" in w]
     assert "taken relative to the rest rotation" in warning and "NAME+=ROT" in warning
 
 
@@ -452,6 +452,16 @@ def test_lost_wpsd_corrective_fails_with_a_report(elbow: Path) -> None:
     where = f"{spec}:{line_of(spec, 'name: flex_90')}"
     line = one_line(result, 1, f"{where}: example 'flex_90': WPSD loses its corrective")
     assert "output.lost_correctives: warn" in line
+    # the cause, counted from the mesh: the edited vertices have no lowerarm weight (WPSD
+    # sees them at rest); every one of them was moved by the edit
+    from psdbake.gltf.document import load
+    from psdbake.rig.mesh import read_mesh
+
+    mesh = read_mesh(load(elbow / "elbow.glb"), 0)
+    blind = int((((mesh.joints == 1) * mesh.weights).sum(axis=1) <= 1e-3).sum())
+    found = re.search(r"(\d+) of its (\d+) sculpted vertices are skinned to upperarm", line)
+    assert found and int(found[1]) == blind and int(found[2]) >= blind, line
+    assert "not to the controls its pose moves (lowerarm)" in line
     assert not out.exists()
     data = json.loads(report.read_text())
     assert data["ok"] is False and "WPSD loses its corrective" in data["error"]
@@ -459,11 +469,23 @@ def test_lost_wpsd_corrective_fails_with_a_report(elbow: Path) -> None:
     spec = _lost_wpsd(elbow, "warn")
     result = run("bake", elbow / "elbow.glb", spec, "-o", out)
     assert result.returncode == 0, result.stderr
-    assert any("WPSD loses its corrective" in w for w in warnings_of(result)) and out.exists()
+    lost = [w for w in warnings_of(result) if "WPSD loses its corrective" in w]
+    assert lost and out.exists()
+    assert "lost_correctives: warn" not in lost[0]  # it is set: the fix is not to set it
 
 
 def test_corrective_no_clip_drives_is_warned(elbow: Path) -> None:
     # the Flex clip bends lowerarm about z only; a bend about y is far from all of it
+    sculpt = elbow / "sculpts" / "twist_90.npy"  # sculpted at that pose: a small push
+    assert (
+        run(
+            "pose", elbow / "elbow.glb", "-o", sculpt, "--joint", "lowerarm=euler:0,-100,0"
+        ).returncode
+        == 0
+    )
+    posed = np.load(sculpt)
+    posed[:40] += np.float32(0.01)
+    np.save(sculpt, posed)
     spec = spec_with(
         elbow,
         "dead.yaml",
@@ -548,14 +570,16 @@ def test_readme_quick_start_from_a_fresh_folder(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------- init and the loop
-def test_init_writes_a_spec_check_accepts(elbow: Path) -> None:
+def test_init_writes_a_spec_check_reads(elbow: Path) -> None:
     spec = elbow / "new.yaml"
     result = run("init", elbow / "elbow.glb", "-o", spec)
     assert result.returncode == 0, result.stderr
     text = spec.read_text()
-    assert "  - joint: upperarm" in text and "  - joint: lowerarm" in text
-    assert "--joint lowerarm+=euler:0,0,45" in text and "# - name: another_pose" in text
-    assert run("check", elbow / "elbow.glb", spec).returncode == 0
+    # the clip's bending joint is the one control; its parent is offered for WPSD
+    assert "  # - joint: upperarm" in text and "  - joint: lowerarm" in text
+    assert "--joint lowerarm+=axis:0,0,1,90" in text and "# - name: another_pose" in text
+    # the sculpt is the posed mesh until edited: check says what bake would (issue 27)
+    one_line(run("check", elbow / "elbow.glb", spec), 2, "nothing to bake", "sculpt it first")
     again = run("init", elbow / "elbow.glb", "-o", spec)
     one_line(again, 2, str(spec), "exists; pass --force")
 
@@ -622,14 +646,11 @@ def test_authoring_loop(tmp_path: Path, model: str) -> None:
     assert data["meshes"][0]["psdbake"]["targets"] == 1
 
 
-def test_sculpt_of_another_example_is_warned(elbow: Path) -> None:
+def test_sculpt_of_another_example_fails(elbow: Path) -> None:
+    # flex_45's sculpt for flex_120: the same joint at another angle, an error (issue 27)
     spec = spec_with(elbow, "s.yaml", {"sculpts/flex_120.npy": "sculpts/flex_45.npy"})
     result = run("check", elbow / "elbow.glb", spec)
-    assert result.returncode == 0, result.stderr
-    (warning,) = warnings_of(result)
-    assert (
-        "example 'flex_120'" in warning and "fits the pose of example 'flex_45' better" in warning
-    )
+    one_line(result, 2, "example 'flex_120'", "lowerarm at 45°", "not at its pose's 120°")
 
 
 def test_corrective_far_beyond_the_skinning_is_warned(elbow: Path) -> None:
@@ -639,7 +660,7 @@ def test_corrective_far_beyond_the_skinning_is_warned(elbow: Path) -> None:
     spec = spec_with(elbow, "s.yaml", {"sculpts/flex_90.npy": "sculpts/spike.npy"})
     result = run("check", elbow / "elbow.glb", spec)
     assert result.returncode == 0, result.stderr
-    (warning,) = warnings_of(result)
+    (warning,) = [w for w in warnings_of(result) if "skinning's own motion" in w]
     assert "example 'flex_90'" in warning and "x the skinning's own motion" in warning
 
 
@@ -655,6 +676,9 @@ def test_clip_pose_snippet_pastes_into_a_spec(elbow: Path) -> None:
     assert pose == (
         'pose: {animation: Flex, time: 0.5, joints: {upperarm: {relative: "axis:0,1,0,20"}}}'
     )
+    posed = np.load(out)  # a small edit: an unedited sculpt has nothing to bake
+    posed[:40] += np.float32(1e-3)
+    np.save(out, posed)
     spec = elbow / "s.yaml"
     spec.write_text(
         "psdbake: 1\nmesh: Arm\nexamples:\n"
@@ -662,7 +686,8 @@ def test_clip_pose_snippet_pastes_into_a_spec(elbow: Path) -> None:
     )
     result = run("check", elbow / "elbow.glb", spec)
     assert result.returncode == 0, result.stderr
-    assert warnings_of(result) == []  # the unedited sculpt fits its own pose exactly
+    # the sculpt fits its own pose: no pose warning
+    assert not [w for w in warnings_of(result) if "sculpt" in w]
 
 
 @pytest.mark.parametrize(
@@ -678,21 +703,14 @@ def test_lost_corrective_message_names_the_normalization_when_it_is_bounded(
     """With normalize: bounded (given; no default since issue 26) the loss comes from the
     normalization, measured on the 100k Gaussian chain: the message says so and names the
     fix; otherwise it names missing skin weight."""
-    from psdbake.bake import verify
     from psdbake.bake.spec.loader import parse_spec
-    from psdbake.bake.write.report import BakeReport, ExampleReport
+    from psdbake.bake.verify import lost_message
 
     spec = parse_spec(
         "psdbake: 1\nmesh: Arm\nsolver: " + solver + "\nexamples:\n  - name: flex\n"
         "    pose: {joints: {lowerarm: {euler_deg: [0, 0, 90]}}}\n    sculpt: flex.obj\n",
         "s.yaml",
     )
-    report = BakeReport(
-        method="wpsd", mesh="Arm", vertices=1, tolerance=1e-4, sigma=1.0, kernel="gaussian",
-        condition=1.0, targets_added=1, total_targets=1, bytes_added=0, encoding_error=0.0,
-        max_bake_error=0.0, clips=[], rebaked=False,
-        examples=[ExampleReport("flex", "flex.obj", 2e-3, 1, 0, None)],
-    )  # fmt: skip
-    (message,) = verify.lost_correctives(report, 1e-4, spec)
+    message = lost_message(spec, 0, "flex", 2e-3, 1e-4, None)  # every vertex sees the pose
     assert cause in message and "example 'flex'" in message, message
     assert message.endswith("or accept it with output.lost_correctives: warn")

@@ -53,6 +53,7 @@ import yaml
 from psdbake.bake.spec.loader import MAX_SPEC_BYTES, safe_load
 from psdbake.errors import EXIT_FAILED, EXIT_OK, InputError, PsdbakeError
 from psdbake.files import Transaction, atomic_write, check_not_inputs, check_output_paths, path_key
+from psdbake.names import did_you_mean
 from psdbake.reading import ReadPolicy, current, read_regular, using
 
 MANIFEST_RESULTS_VERSION = 1
@@ -102,6 +103,11 @@ class Job:
     depfile: Path | None = None
 
 
+def _unknown(what: str, unknown: list, known: Sequence[str], rest: str, path: Path) -> InputError:
+    """An unknown manifest key, with "did you mean" like the spec's."""
+    return InputError(f"{what} {unknown}{did_you_mean(unknown[0], known)}; {rest}", path=path)
+
+
 def load_manifest(path: str | os.PathLike[str]) -> list[Job]:
     """Read and check a manifest (InputError naming the file and job field: exit 2)."""
     path = Path(path)
@@ -123,7 +129,7 @@ def load_manifest(path: str | os.PathLike[str]) -> list[Job]:
     if isinstance(data, dict):
         unknown = sorted(set(data) - {"jobs"})
         if unknown:
-            raise InputError(f"unknown manifest member(s) {unknown}; expected 'jobs'", path=path)
+            raise _unknown("unknown manifest member(s)", unknown, ["jobs"], "expected 'jobs'", path)
         data = data.get("jobs")
     if not isinstance(data, list) or not data:
         raise InputError(
@@ -140,8 +146,9 @@ def load_manifest(path: str | os.PathLike[str]) -> list[Job]:
             raise InputError(f"{where}: a job is a mapping with input, spec, output", path=path)
         unknown = sorted(set(entry) - set(JOB_FIELDS) - set(OPTIONAL_JOB_FIELDS))
         if unknown:
-            allowed = ", ".join(JOB_FIELDS + OPTIONAL_JOB_FIELDS)
-            raise InputError(f"{where}: unknown field(s) {unknown}; allowed: {allowed}", path=path)
+            known = JOB_FIELDS + OPTIONAL_JOB_FIELDS
+            allowed = f"allowed: {', '.join(known)}"
+            raise _unknown(f"{where}: unknown field(s)", unknown, known, allowed, path)
         values: dict[str, Path | None] = {}
         for key in JOB_FIELDS + ("report", "depfile"):
             value = entry.get(key)
@@ -212,6 +219,7 @@ def bake_outputs(
     report: Path | None = None,
     depfile: Path | None = None,
     on_stage: Callable[[str], object] | None = None,
+    strict: bool = False,
 ):
     """:func:`~psdbake.bake.pipeline.bake_file`, its report and its depfile as one
     transaction (:class:`~psdbake.files.Transaction`): the output (a .gltf's content-named
@@ -234,7 +242,13 @@ def bake_outputs(
     with Transaction() as tx:
         try:
             result = bake_file(
-                input_path, spec_path, output, force=force, on_stage=on_stage, transaction=tx
+                input_path,
+                spec_path,
+                output,
+                force=force,
+                on_stage=on_stage,
+                transaction=tx,
+                strict=strict,
             )
         except ReportedFailure as failure:
             tx.abort()

@@ -18,16 +18,18 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import typer
 
 # Only numpy-free modules at the top: typer builds every command (and its help) on each
 # start, so what these imports cost, --version pays. Each command imports its own modules.
+from psdbake.app import option_defaults as defaults
 from psdbake.app.option_defaults import DEFAULT_FPS, DEFAULT_MAX_DECODED, DEFAULT_TOLERANCE
 from psdbake.app.reporting import (
     console,
     failed_json,
+    flushed,
     hoist_debug,
     read_policy,
     reporting,
@@ -35,10 +37,8 @@ from psdbake.app.reporting import (
 )
 from psdbake.bake.sculpts.suffixes import writable_suffixes
 from psdbake.errors import EXIT_FAILED
-from psdbake.rig.rotation_forms import TEXT_FORMS
-
-if TYPE_CHECKING:
-    from psdbake.gltf.document import Document
+from psdbake.names import plural
+from psdbake.rig.rotation_forms import JOINT_FORMS
 
 MAX_DECODED_HELP = "Most bytes one glTF may decode (512M, 4G; auto: 256 MiB or 64x its files)."
 app = typer.Typer(
@@ -93,12 +93,13 @@ def inspect(
     ),
 ) -> None:
     """Show meshes, morph targets, skins (joint trees) and animations of a glTF file."""
-    from psdbake.app.inspect import summarize
+    from psdbake.app.inspect import refuse_spec, summarize
     from psdbake.gltf.document import load
     from psdbake.gltf.extensions import UnsupportedExtensionError
     from psdbake.gltf.extensions import describe as describe_unreadable
 
     with reporting(ctx):
+        refuse_spec(file)
         try:
             doc = load(file)
         except UnsupportedExtensionError as error:
@@ -106,7 +107,9 @@ def inspect(
                 typer.echo(f"{file}: {describe_unreadable(error.gltf)}")  # then exit 2
             raise
         if curves:
-            _inspect_curves(doc, file, as_json)
+            from psdbake.app.views import print_curves
+
+            print_curves(doc, file, as_json)
             return
         summary = summarize(doc, file=str(file))
         if as_json:
@@ -117,19 +120,6 @@ def inspect(
             console().print(render(summary))
             if doc.decoded:
                 typer.echo(f"geometry decoded on read from {', '.join(doc.decoded)}")
-
-
-def _inspect_curves(doc: Document, file: Path, as_json: bool) -> None:
-    from psdbake.app.views import render_curves
-    from psdbake.bake.curves.readback import curve_rows
-
-    rows = curve_rows(doc)
-    if as_json:
-        typer.echo(json.dumps({"psdbake_curves": 1, "file": str(file), "curves": rows}, indent=2))
-    elif rows:
-        console().print(render_curves(rows))
-    else:
-        typer.echo(f"{file}: no psdbake driver curves (no baked mesh with weights channels)")
 
 
 @app.command()
@@ -179,7 +169,7 @@ def pose(
         "-j",
         metavar="NAME+=ROT",
         help=f"NAME+=ROT turns the joint by ROT from its rest rotation; NAME=ROT replaces "
-        f"its local rotation. Repeatable. ROT: {TEXT_FORMS}.",
+        f"its local rotation. Repeatable. ROT: {JOINT_FORMS}.",
     ),
     drive: bool = typer.Option(
         False,
@@ -223,13 +213,14 @@ def init(
     ),
     force: bool = typer.Option(False, "--force", help="Overwrite SPEC if it exists."),
 ) -> None:
-    """Write a starter spec (controls, one example, its pose command) that check accepts."""
+    """Write a starter spec (controls, one example, its pose command) and its sculpt."""
     from psdbake.app.init import write_starter
     from psdbake.gltf.document import load
 
     with reporting(ctx):
         starter, sculpt = write_starter(load(file), str(file), out, mesh=mesh, force=force)
-        typer.echo(f"wrote {out}: {starter.spec.count('- joint:')} controls, 1 example")
+        controls = plural(starter.spec.count("\n  - joint:"), "control")
+        typer.echo(f"wrote {out}: {controls}, 1 example")
         if sculpt is not None:
             typer.echo(f"wrote {sculpt}: the posed mesh to sculpt on ({starter.joint_argument})")
         typer.echo(f"next: edit {out.parent / starter.sculpt}, then psdbake check {file} {out}")
@@ -268,11 +259,11 @@ def bake(
     as_json: bool = typer.Option(
         False, "--json", help="Print the report JSON (manifest: the results JSON) on stdout."
     ),
+    strict: bool = typer.Option(defaults.DEFAULT_STRICT, "--strict", help=defaults.STRICT_HELP),
 ) -> None:
     """Solve PSD/WPSD from SPEC and write corrective morph targets and driver curves.
 
-    Exit 0 success, 1 bake failed (manifest: any job failed), 2 usage or input error.
-    """
+    Exit 0 success, 1 bake failed (manifest: any job failed), 2 usage or input error."""
     if manifest is not None:
         named = {"IN": file, "SPEC": spec, "-o": out, "--report": report, "--depfile": depfile}
         given = [name for name, value in named.items() if value is not None]
@@ -297,8 +288,9 @@ def bake(
 
     with reporting(ctx), bake_progress(enabled=not quiet) as on_stage, failed_json(as_json):
         result = buildtools.bake_outputs(
-            file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage
-        )
+            file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage,
+            strict=strict,
+        )  # fmt: skip
     with reporting(ctx):
         for warning in [] if quiet else result.warnings:  # --json and --report keep them
             typer.echo(f"psdbake: warning: {warning}", err=True)
@@ -382,13 +374,14 @@ def check(
     ctx: typer.Context,
     file: Path = typer.Argument(..., metavar="IN", help="Input .gltf or .glb."),
     spec: Path = typer.Argument(..., metavar="SPEC", help="The bake spec (YAML, psdbake: 1)."),
+    strict: bool = typer.Option(defaults.DEFAULT_STRICT, "--strict", help=defaults.STRICT_HELP),
 ) -> None:
     """Validate SPEC against IN (mesh, joints, clips, sculpts, solvability); write nothing."""
     from psdbake.app.views import render_check
     from psdbake.bake.pipeline import check_file
 
     with reporting(ctx):
-        prepared = check_file(file, spec)
+        prepared = check_file(file, spec, strict=strict)
         for warning in prepared.warnings:
             typer.echo(f"psdbake: warning: {warning}", err=True)
         console().print(render_check(prepared))
@@ -448,7 +441,8 @@ def main() -> None:
     # and a bake pins BLAS to one thread anyway (psdbake.bake.threads).
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     # standalone mode: exits with the command's status
-    app(args=hoist_debug(sys.argv[1:]), prog_name="psdbake")
+    with flushed():  # a closed pipe at the last flush exits 141 quietly too
+        app(args=hoist_debug(sys.argv[1:]), prog_name="psdbake")
 
 
 if __name__ == "__main__":

@@ -45,8 +45,14 @@ removals or meaning changes bump ``psdbake_inspect``::
         "inverse_bind_matrices": bool, "skeleton": str|null,
         "joints": [{"name": str, "node": int, "children": [<joint>...],      # a forest:
                     "rest_rotation": [x, y, z, w], "rest_euler_deg": [x, y, z],
-                    "bone_axis": [x, y, z] | null}]     # psdbake.rig.bones
-                                            # parent = nearest ancestor that is a joint
+                    "bone_axis": [x, y, z] | null,      # psdbake.rig.bones
+                    "parent": str | null,               # nearest ancestor that is a joint
+                    "world_position": [x, y, z],        # at rest (bind), world space
+                    "motion": [{"clip": str, "axis": [x, y, z], "low_deg": float,
+                                "high_deg": float, "hinge": float}]}]
+                                            # per clip that rotates the joint: its main
+                                            # axis (local rest frame) and bend range, from
+                                            # psdbake.rig.bones
       }],
       "animations": [{
         "index": int, "name": str,          # name falls back to "animation_<index>"
@@ -63,12 +69,14 @@ removals or meaning changes bump ``psdbake_inspect``::
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 from psdbake.bake.write.headline import headline as bake_headline
+from psdbake.errors import InputError
 from psdbake.gltf.document import Document
-from psdbake.rig.bones import joint_frames, joint_parents
-from psdbake.rig.clips import read_clips
+from psdbake.rig.bones import joint_frames, joint_motions, joint_parents
+from psdbake.rig.clips import Clip, read_clips
 from psdbake.rig.mesh import read_mesh
 from psdbake.rig.skeleton import Skeleton, read_skeleton, read_skin
 
@@ -138,6 +146,9 @@ class JointSummary:
     rest_rotation: tuple[float, ...] = ()  # x, y, z, w (psdbake.rig.bones)
     rest_euler_deg: tuple[float, ...] = ()  # the same as euler:X,Y,Z
     bone_axis: tuple[float, ...] | None = None  # to the child joint, joint's local frame
+    parent: str | None = None  # nearest ancestor that is a joint
+    world_position: tuple[float, ...] = ()  # at rest (bind), world space
+    motion: list[dict[str, Any]] = field(default_factory=list)  # per clip that rotates it
 
 
 @dataclass
@@ -197,19 +208,23 @@ def _name(obj: dict, fallback: str) -> str:
     return name if isinstance(name, str) and name else fallback
 
 
-def _joint_forest(skeleton: Skeleton, joints: list[int]) -> list[JointSummary]:
+def _joint_forest(skeleton: Skeleton, joints: list[int], clips: list[Clip]) -> list[JointSummary]:
     """Joints as trees: each joint hangs under its nearest ancestor that is a joint."""
     frames = joint_frames(skeleton, joints)
-    items = {
-        j: JointSummary(
+    motions = joint_motions(skeleton, joints, clips)
+    items = {}
+    for j in joints:
+        parent = motions[j].parent
+        items[j] = JointSummary(
             skeleton.names[j],
             j,
             rest_rotation=frames[j].rest_rotation,
             rest_euler_deg=frames[j].rest_euler_deg,
             bone_axis=frames[j].bone_axis,
+            parent=None if parent is None else skeleton.names[parent],
+            world_position=tuple(round(v, 6) + 0.0 for v in motions[j].world_position),
+            motion=[m.to_json() for m in motions[j].clips],
         )
-        for j in joints
-    }
     roots: list[JointSummary] = []
     up = joint_parents(skeleton, joints).tolist()  # O(nodes), whatever the depth
     for j in joints:
@@ -262,12 +277,28 @@ def _mesh_summary(doc: Document, index: int, skeleton: Skeleton) -> MeshSummary:
     )
 
 
+def refuse_spec(file: Path) -> None:
+    """A YAML file given where glTF goes: say what it is (not "file is not valid JSON")."""
+    if file.suffix.lower() not in (".yaml", ".yml"):
+        return
+    try:
+        head = file.read_text(encoding="utf-8", errors="replace")[:4096]
+    except OSError:
+        return  # the loader names the problem (missing file, permissions)
+    if any(line.startswith("psdbake:") for line in head.splitlines()):
+        raise InputError(
+            f"this is a psdbake spec, not glTF: use psdbake check IN.glb {file}", path=file
+        )
+    raise InputError("this is a YAML file, not glTF (.gltf or .glb)", path=file)
+
+
 def summarize(doc: Document, file: str | None = None) -> Summary:
     """Summary of ``doc``; ``file`` is the path to report (default ``doc.path``)."""
     gltf = doc.json
     skeleton = read_skeleton(doc)
     asset = gltf.get("asset", {})
     path = file if file is not None else str(doc.path) if doc.path else ""
+    clips = read_clips(doc)
     skins = []
     for si in range(len(gltf.get("skins", []))):
         skin = read_skin(doc, si)
@@ -280,11 +311,11 @@ def summarize(doc: Document, file: str | None = None) -> Summary:
                 joint_count=skin.joint_count,
                 inverse_bind_matrices="inverseBindMatrices" in sd,
                 skeleton=None if root is None else skeleton.names[root],
-                joints=_joint_forest(skeleton, [int(j) for j in skin.joints]),
+                joints=_joint_forest(skeleton, [int(j) for j in skin.joints], clips),
             )
         )
     animations = []
-    for clip in read_clips(doc):
+    for clip in clips:
         channels = [
             ChannelSummary(
                 skeleton.names[c.node],

@@ -14,3 +14,9 @@ DEFAULT_FPS = 30.0
 #: ``psdbake --max-decoded``: the decode budget per document (psdbake.reading: ``auto`` is
 #: the larger of 256 MiB and 64 x the bytes of the files read)
 DEFAULT_MAX_DECODED = "auto"
+#: ``psdbake bake/check --strict``: warnings about the input fail (off: they are printed)
+DEFAULT_STRICT = False
+STRICT_HELP = (
+    "Fail (exit 2, nothing written) on any warning about the sculpts, the poses or the "
+    "weights, as output.strict: true does. For build steps."
+)

@@ -17,9 +17,11 @@ from rich.console import Console, Group
 from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from psdbake.app.reporting import console
 from psdbake.bake.state import Prepared
 from psdbake.bake.write.report import BakeReport
 from psdbake.files import atomic_write
+from psdbake.gltf.document import Document
 
 if TYPE_CHECKING:
     from psdbake.app.buildtools import JobResult
@@ -106,7 +108,7 @@ def render_report(report: BakeReport) -> Group:
 
 
 def render_curves(rows: list[dict]) -> Group:
-    """``inspect --curves``: a table per psdbake target (rows from bake.curves.curve_rows)."""
+    """``inspect --curves``: a table per psdbake target (rows: ``readback.curve_rows``)."""
     tables = []
     for mesh, target in dict.fromkeys((r["mesh"], r["target"]) for r in rows):
         table = Table(title=f"{target} (mesh {mesh})", title_justify="left")
@@ -172,3 +174,16 @@ def render_results(results: Sequence[JobResult]):
         status = "ok" if r.ok else f"[bold red]{r.status}[/] (exit {r.exit_code})"
         table.add_row(r.name, status, f"{r.seconds:.2f}", r.message)
     return table
+
+
+def print_curves(doc: Document, file: Path, as_json: bool) -> None:
+    """``inspect --curves``: psdbake's driver curves as tables, or as JSON on stdout."""
+    from psdbake.bake.curves.readback import curve_rows
+
+    rows = curve_rows(doc)
+    if as_json:
+        print(json.dumps({"psdbake_curves": 1, "file": str(file), "curves": rows}, indent=2))
+    elif rows:
+        console().print(render_curves(rows))  # a closed pipe exits 141 there too
+    else:
+        print(f"{file}: no psdbake driver curves (no baked mesh with weights channels)")

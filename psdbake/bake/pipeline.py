@@ -34,11 +34,11 @@ from psdbake.bake.encode.psd import encode_psd
 from psdbake.bake.encode.unit import basis_cap, written
 from psdbake.bake.encode.wpsd import encode_wpsd
 from psdbake.bake.encode.wpsd_scale import wpsd_options
-from psdbake.bake.examples import pose_checks
+from psdbake.bake.examples import angle_checks, pose_checks
 from psdbake.bake.examples.correctives import (
-    NOISE_FLOOR,
     Example,
     auto_tolerance,
+    nothing_to_bake,
     release_correctives,
     resolve_examples,
     stacked_correctives,
@@ -47,6 +47,7 @@ from psdbake.bake.joints import run as joints
 from psdbake.bake.spec.loader import load_spec
 from psdbake.bake.spec.model import AUTO_TOLERANCE, Spec
 from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
+from psdbake.bake.spec.strict import enforce as enforce_strict
 from psdbake.bake.state import ClipFrames, Prepared, Stage, Timer
 from psdbake.bake.targets.stream import PendingScheme, detect_soon, write_targets
 from psdbake.bake.threads import fixed_blas_threads
@@ -54,13 +55,14 @@ from psdbake.bake.verify import (
     ReportedFailure,
     check_contract,
     clip_errors,
+    clip_warnings,
     collect_warnings,
     example_reports,
+    weak_correctives,
     weight_range,
 )
 from psdbake.bake.write import document as write
-from psdbake.bake.write import live, metadata
-from psdbake.bake.write.interactivity import write_live
+from psdbake.bake.write import interactivity, live, metadata
 from psdbake.bake.write.report import BakeReport, ClipReport
 from psdbake.errors import GltfError, InputError, SolveError, SpecError
 from psdbake.files import Transaction
@@ -115,11 +117,13 @@ def prepare(doc: Document, spec: Spec, timer: Timer | None = None) -> Prepared:
         examples = resolve_examples(rig, spec, tolerance, moves)
         notes += [n for e in examples for n in e.notes]
         pose_checks.check_pose_space(spec, binding, rig, examples)
+        notes += angle_checks.unit_hints(spec, binding)
         notes += pose_checks.pose_warnings(rig, spec, examples, tolerance, moves)
         if spec.output.tolerance == "auto":  # the bake's: scaled to what the sculpts correct
             tolerance = auto_tolerance(tolerance, examples)
     with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
+    angle_checks.check_angles(rig, spec, binding, examples, tolerance)  # duplicates first
     return Prepared(
         doc, spec, rig, binding, examples, solver, clips, tolerance, bool(stripped), notes
     )
@@ -264,8 +268,9 @@ def _write_curves(
         kept = drivers.reduce_keys(f.times, w, scale, budget)
         baked.append(_lerp_keys(f.times, kept, w))
         widen(f.clip, mesh.nodes, f.times[kept], w[kept])
-        signed = w if enc.unit is None else enc.unit.signed(w)
-        reports.append(ClipReport(f.clip.name, len(f.times), len(kept), 0.0, weight_range(w), 0.0))
+        # span: the kept keys, the curve as written (what inspect --curves reads back)
+        span, signed = weight_range(w[kept]), w if enc.unit is None else enc.unit.signed(w)
+        reports.append(ClipReport(f.clip.name, len(f.times), len(kept), 0.0, span, 0.0))
         reports[-1].signed_range = weight_range(signed)
     # A clip outside output.animations that animates this mesh's weights must still write
     # every target: the new ones hold their default there (the rest pose).
@@ -300,12 +305,7 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
         enc, bounded, sigma_scale = _encode(prep, frames, correctives)
     n_targets = enc.targets.shape[0]
     if n_targets == 0 or not enc.support.size:
-        raise SpecError(
-            "no example moves any vertex (every corrective is below the noise "
-            f"floor, {NOISE_FLOOR * prep.tolerance:.3g} model units): nothing "
-            "to bake; are the sculpts the posed mesh itself?",
-            path=spec.path,
-        )
+        raise nothing_to_bake(spec, prep.tolerance)
     if spec.output.encoding == "joints":  # helper joints instead of targets
         report = joints.bake_helpers(prep, frames, enc, timer)
         report.bounded_vertices, report.sigma_scale = bounded, sigma_scale
@@ -346,7 +346,7 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
         unit=None if enc.unit is None else (enc.unit.low, enc.unit.span),
     )
     prep.doc.json["meshes"][mesh.index].setdefault("extras", {})[write.META_KEY] = block
-    write_live(prep.doc.json, block, spec, rig.mesh_node, mesh.nodes)  # KHR_interactivity
+    interactivity.write_live(prep.doc.json, block, spec, rig.mesh_node, mesh.nodes)
     report = BakeReport(
         **prep.report_head(),
         targets_added=n_targets,
@@ -367,7 +367,8 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
     )
     _kernel_used(report, enc)
     collect_warnings(prep, report)
-    check_contract(prep, enc, report)
+    check_contract(prep, enc, report)  # dead correctives warned (check's order), then weak
+    report.warnings += weak_correctives(prep, enc.frame_weights, frames)
     return report
 
 
@@ -391,10 +392,13 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
-def check_file(input_path: Path, spec_path: Path) -> Prepared:
-    """Validate the spec against the file (everything up to the solve); writes nothing."""
+def check_file(input_path: Path, spec_path: Path, *, strict: bool = False) -> Prepared:
+    """Validate the spec against the file (up to the solve, and the clips); writes nothing."""
     spec = load_spec(spec_path)
-    return prepare(load(input_path), spec)
+    prep = prepare(load(input_path), spec)
+    prep.warnings += clip_warnings(prep)  # what bake warns from the clips, check warns too
+    enforce_strict(prep.warnings, spec, strict)
+    return prep
 
 
 def bake_file(
@@ -405,11 +409,12 @@ def bake_file(
     force: bool = False,
     on_stage: Stage | None = None,
     transaction: Transaction | None = None,
+    strict: bool = False,
 ) -> BakeReport:
     """Bake ``input_path`` with ``spec_path`` into ``output_path`` (written atomically).
 
     With ``transaction`` the output's files are only staged in it (the caller commits them
-    with its report and depfile); without, they are committed here."""
+    with its report and depfile); without, they are committed here. ``strict``: as check."""
     input_path, spec_path, output_path = Path(input_path), Path(spec_path), Path(output_path)
     if _same_file(input_path, output_path) and not force:
         raise InputError("output is the input file; pass --force to overwrite it", path=output_path)
@@ -429,6 +434,7 @@ def bake_file(
             failure.report.seconds = dict(timer.seconds)
             failure.report.input, failure.report.spec = str(input_path), str(spec_path)
             raise
+    enforce_strict(report.warnings, spec, strict)
     with timer("save"), Transaction(GltfError) as own:
         tx = own if transaction is None else transaction
         save_compressed(prep.doc, output_path, spec.output.compression, transaction=tx)

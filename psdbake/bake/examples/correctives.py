@@ -23,6 +23,7 @@ the reported residuals.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -34,6 +35,7 @@ from psdbake.bake.spec.model import PoseSpec, Spec, joint_rotation
 from psdbake.bake.spec.rigging import BakeRig, find_target
 from psdbake.bake.threads import ordered_map, worker_count
 from psdbake.errors import GltfError, InputError, PsdbakeError, SpecError
+from psdbake.rig.bones import resolve_joint_rotation
 from psdbake.rig.clips import find_clip, sample_clip
 from psdbake.rig.evaluate import morph_weights, morphed_positions
 from psdbake.rig.inversion import InversionReport, invert_lbs_many
@@ -79,7 +81,8 @@ def resolve_pose(pose: PoseSpec, rig: BakeRig, spec: Spec, where: str) -> NodePo
     for ref, rotation in pose.joints.items():
         try:
             node = find_node(skeleton, ref)
-            quat = joint_rotation(rotation).local(skeleton.rest_rotation[node])
+            jr = resolve_joint_rotation(joint_rotation(rotation), skeleton, node, rig.clips)
+            quat = jr.local(skeleton.rest_rotation[node])
         except (GltfError, InputError) as exc:
             raise fail(exc, f"joints.{ref}") from None
         result = result.with_rotation(node, quat)
@@ -116,7 +119,7 @@ def resolve_examples(
     ``moves`` (V,): filled with each vertex's largest corrective length over the sculpted
     examples (:func:`~psdbake.bake.examples.pose_checks.largest_move`'s bits, from the
     same pass), for :func:`~psdbake.bake.examples.pose_checks.pose_warnings`; left alone
-    when no example has a sculpt."""
+    when no example has a sculpt. :func:`nothing_to_bake` when every sculpt is its pose."""
     mesh = rig.mesh
     # Row 0 zeros (the rest example's corrective), row 1 + i example i's: the solver's
     # layout, so the bake uses the block as it is (:func:`stacked_correctives`).
@@ -152,6 +155,8 @@ def resolve_examples(
     for (i, _, sculpt, _, _), (delta, report) in zip(sculpted, results, strict=True):
         sculpts.release_pages(sculpt)  # read whole by the pass; next read: the residual
         out[i] = replace(out[i], corrective=delta, sculpt=sculpt, inversion=report)
+    if not any(e.corrective is None or e.corrective.any() for e in out):
+        raise nothing_to_bake(spec, tolerance)  # here, so that check says it too
     return out
 
 
@@ -167,6 +172,8 @@ def _read_example(
     if example.corrective is None:
         assert example.sculpt is not None  # the spec model requires sculpt or corrective
         path = spec.path.parent / example.sculpt  # as the spec gave it: symlinks kept
+        if not path.exists():
+            raise _missing_sculpt(spec, i, path, example.sculpt)
         mats, base = skinning_at(rig, pose)
         sculpt, notes = checks.load_sculpt(
             path,
@@ -271,6 +278,30 @@ def _sculpt_error(spec: Spec, i: int) -> checks.Fail:
         return spec.error(f"examples[{i}].sculpt", message)
 
     return fail
+
+
+def _missing_sculpt(spec: Spec, i: int, path: Path, given: str) -> SpecError:
+    """A sculpt path that names no file, with the rule (relative to the spec's folder) and,
+    when the path names a file from the working folder, the path to write instead."""
+    hint = ""
+    if not Path(given).is_absolute() and Path(given).is_file():
+        fixed = os.path.relpath(Path(given).resolve(), spec.path.parent.resolve())
+        hint = f"; {given} is there from the working folder: write sculpt: {fixed}"
+    return spec.error(
+        f"examples[{i}].sculpt",
+        f"{path}: no such file (sculpt paths are relative to the spec's folder, "
+        f"{spec.path.parent}){hint}",
+    )
+
+
+def nothing_to_bake(spec: Spec, tolerance: float) -> SpecError:
+    """The error when no example moves any vertex (check and bake both raise it)."""
+    return SpecError(
+        "no example moves any vertex (every corrective is below the noise "
+        f"floor, {NOISE_FLOOR * tolerance:.3g} model units): nothing to bake; are the "
+        "sculpts the posed mesh itself? (psdbake init writes it unedited: sculpt it first)",
+        path=spec.path,
+    )
 
 
 def auto_tolerance(mesh_tolerance: float, examples: list[Example]) -> float:

@@ -7,14 +7,14 @@ is a fix of the skinning, rarely larger than the skinning's own motion ``P - R``
 
 Reading (:func:`load_sculpt`, errors exit 2 and name the example's spec line):
 
-- **Vertex count and welding.** A sculpt with fewer vertices whose count is the mesh's
-  number of distinct bind positions was welded by the tool (seams merged). Its vertices are
-  matched to the mesh's position groups in order of first occurrence (what "merge by
-  distance" keeps) and accepted with a warning when that matching agrees with the posed mesh
-  (median vertex distance under :data:`WELD_MATCH` of the diagonal); otherwise an error says
-  how to export without welding. Any other count: the mesh was welded or split since the
-  sculpt was made (gltf-transform optimize, a Blender export), matched by posed position
-  (:mod:`psdbake.bake.sculpts.match`), refused only when that is ambiguous.
+- **Welding.** A sculpt with fewer vertices was welded (seams merged): matched through
+  its faces when they are the mesh's triangles in order (any weld of coincident vertices),
+  else, with one vertex per distinct bind position, in order of first occurrence; accepted
+  with a warning when it agrees with the posed mesh (median distance under
+  :data:`WELD_MATCH` of the diagonal), else an error says how to export without welding.
+  Any other count: the mesh was welded or split since the sculpt was made (gltf-transform
+  optimize, a Blender export), matched by posed position (:mod:`psdbake.bake.sculpts.match`),
+  refused only when that is ambiguous.
 - **Vertex order.** When the OBJ has faces, its polygon edges must be the mesh's triangle
   edges: below :data:`MIN_EDGE_MATCH` of them, the vertices were reordered (error).
 - **Units and axes.** ``S`` is fitted as ``s Q P + t`` over the 48 signed axis permutations
@@ -86,9 +86,13 @@ def load_sculpt(
     positions, triangles, count = sculpt.positions, mesh.triangles, mesh.vertex_count
     if len(positions) != mesh.vertex_count:
         first, group = seams.groups(rig)
-        if len(positions) == len(first):  # welded by the sculpting tool (an OBJ export)
-            positions = _unweld(sculpt, rig, posed, fail)
-            triangles, count = group[mesh.triangles], len(sculpt.positions)
+        owner = _weld_by_faces(sculpt, rig, group)
+        if owner is None and len(positions) == len(first):
+            owner = group  # one vertex per distinct position, in order of first occurrence
+        if owner is not None:  # welded by the sculpting tool (an OBJ export)
+            positions = _unweld(sculpt, rig, posed, fail, owner)
+            # the welded file's faces index its own vertices: owner maps the mesh's to them
+            triangles, count = owner[mesh.triangles], len(sculpt.positions)
             notes.append(
                 f"example {name!r}: {path.name} is welded ({len(sculpt.positions)} vertices "
                 f"for the mesh's {mesh.vertex_count}); matched by position. Export without "
@@ -121,10 +125,15 @@ def _read(path: Path, vertices: int) -> SculptFile:
     return SculptFile(path, map_positions(path, max_vertices=limit), None)
 
 
-def _unweld(sculpt: SculptFile, rig: BakeRig, posed: Posed, fail: Fail) -> np.ndarray:
-    first, group = seams.groups(rig)
+def _unweld(
+    sculpt: SculptFile, rig: BakeRig, posed: Posed, fail: Fail, owner: np.ndarray
+) -> np.ndarray:
+    """The welded sculpt spread back over the mesh's vertices (V, 3); ``owner`` (V,) the
+    sculpt vertex of each mesh vertex: through the file's faces when they are the mesh's
+    triangles in order (:func:`_weld_by_faces`, any weld that keeps every position), else
+    one sculpt vertex per distinct bind position in order of first occurrence."""
     count, vertices = len(sculpt.positions), rig.mesh.vertex_count
-    full = np.asarray(sculpt.positions, dtype=np.float64)[group]
+    full = np.asarray(sculpt.positions, dtype=np.float64)[owner]
     off = np.median(np.linalg.norm(full - posed(np.arange(vertices)), axis=1))
     if off > WELD_MATCH * seams.diagonal(rig):
         raise fail(
@@ -133,6 +142,35 @@ def _unweld(sculpt: SculptFile, rig: BakeRig, posed: Posed, fail: Fail) -> np.nd
             "without merging vertices (Blender: no Merge by Distance; keep vertex order)"
         )
     return full
+
+
+def _weld_by_faces(sculpt: SculptFile, rig: BakeRig, group: np.ndarray) -> np.ndarray | None:
+    """The sculpt vertex of each mesh vertex (V,) read from the file's triangles, when they
+    are the mesh's triangles in order and the weld only merged coincident vertices (each
+    sculpt vertex stands for mesh vertices of one bind position); else None. Mesh vertices
+    no triangle uses take the sculpt vertex of their position group."""
+    tri, edges, count = rig.mesh.triangles, sculpt.edges, len(sculpt.positions)
+    if edges is None or not tri.size or len(edges) != 3 * len(tri):
+        return None
+    corners = edges[:, 0].reshape(-1, 3)  # a triangle's boundary edges start at its corners
+    if not np.array_equal(edges[:, 1].reshape(-1, 3), np.roll(corners, -1, axis=1)):
+        return None  # not all triangles
+    owner = np.full(rig.mesh.vertex_count, -1, dtype=np.int64)
+    owner[tri.ravel()] = corners.ravel()
+    if not np.array_equal(owner[tri.ravel()], corners.ravel()):
+        return None  # a mesh vertex split over two sculpt vertices: not a weld
+    loose = owner < 0
+    if loose.any():
+        of_group = np.full(int(group.max()) + 1, -1, dtype=np.int64)
+        of_group[group[~loose]] = owner[~loose]
+        owner[loose] = of_group[group[loose]]
+        if (owner < 0).any():
+            return None
+    position = np.full(count, -1, dtype=np.int64)
+    position[owner] = group
+    if (position < 0).any() or not np.array_equal(position[owner], group):
+        return None  # a sculpt vertex unused, or standing for two bind positions
+    return owner
 
 
 def _check_order(

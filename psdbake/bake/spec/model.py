@@ -50,6 +50,7 @@ Example (every field, with its default where it has one)::
       max_targets: 64             # wpsd: upper bound on targets (unit's constant included)
       weights: unit               # unit: every stored weight in [0, 1] | signed
       lost_correctives: fail      # wpsd: fail | warn when an example's corrective is lost
+      strict: false               # true: any warning about the input fails (build steps)
 
 Errors are :class:`psdbake.errors.SpecError` whose message reads
 ``spec.yaml:12: examples[1].pose.time: Input should be a valid number``.
@@ -79,9 +80,11 @@ from psdbake.psd.kernels import DEFAULT_KERNELS
 from psdbake.rig.rotation import (
     JointRotation,
     euler_form,
+    parse_rig_form,
     parse_rotation,
     rotation_from_mapping,
 )
+from psdbake.rig.rotation_forms import JOINT_FORMS
 
 SPEC_VERSION = 1
 Ref = str | int  # a name, or an index into the glTF array
@@ -240,10 +243,11 @@ class JointRotationSpec(_Model):
 
 
 def _check_rotation_text(value: str) -> str:
-    from psdbake.rig.rotation import parse_rotation
+    from psdbake.rig.rotation import parse_rig_form, parse_rotation
 
     try:
-        parse_rotation(value)
+        if parse_rig_form(value) is None:  # bend:/world_axis: are measured on the rig
+            parse_rotation(value)
     except InputError as exc:
         raise ValueError(exc.message) from None
     return value
@@ -253,9 +257,8 @@ RotationText = Annotated[
     str,
     AfterValidator(_check_rotation_text),
     Field(
-        description="A rotation as text, the same forms as `pose --joint`: "
-        "euler:X,Y,Z[:ORDER] (degrees), quat:x,y,z,w, axis:x,y,z,DEG or identity.",
-        examples=["euler:0,0,90", "axis:0,0,1,90"],
+        description=f"A rotation as text, the same forms as `pose --joint`: {JOINT_FORMS}.",
+        examples=["euler:0,0,90", "axis:0,0,1,90", "bend:90", "world_axis:1,0,0,90"],
     ),
 ]
 
@@ -292,6 +295,9 @@ def joint_rotation(value: str | JointRotationSpec | RelativeRotationSpec) -> Joi
     relative = isinstance(value, RelativeRotationSpec)
     inner = value.relative if isinstance(value, RelativeRotationSpec) else value
     if isinstance(inner, str):
+        form = parse_rig_form(inner)
+        if form is not None:  # measured later, on the rig (rig.bones)
+            return JointRotation.of_rig_form(form, inner)
         return JointRotation(parse_rotation(inner), relative, inner, euler_form(inner))
     mapping = inner.model_dump(exclude_unset=True)
     return JointRotation(rotation_from_mapping(mapping), relative, None, euler_form(mapping))
@@ -373,17 +379,12 @@ class OutputSpec(_Model):
         "(exit 1); 'warn' accepts it with a warning.",
     )
     compression: Literal["none", "meshopt"] = "none"
+    strict: bool = False
     # Field descriptions for the schema are in docs.py (psdbake.bake.spec.docs).
     encoding: Literal["morph_targets", "joints"] = "morph_targets"
     helper_joints: Literal["auto"] | Annotated[int, Field(ge=1, le=64)] = "auto"
     max_influences: Annotated[int, Field(ge=4, le=8)] = 8
     live: Literal["off", "interactivity"] = "off"
-
-    @model_validator(mode="after")
-    def _live_targets(self) -> OutputSpec:
-        if self.live == "interactivity" and self.encoding == "joints":
-            raise ValueError("live: interactivity drives morph targets (encoding: morph_targets)")
-        return self
 
 
 class Spec(_Model):
@@ -414,9 +415,10 @@ class Spec(_Model):
 
     @model_validator(mode="after")
     def _live_graph(self) -> Spec:
-        """The live graph's kernels (no polynomial tail): checked before the bake."""
-        live = self.output.live == "interactivity"
-        tail = self.solver.polynomial
+        """The live graph drives targets, kernels without a tail: checked before the bake."""
+        live, tail = self.output.live == "interactivity", self.solver.polynomial
+        if live and self.output.encoding == "joints":
+            raise ValueError("output.live: interactivity drives morph targets, not joints")
         if live and (self.solver.kernel not in LIVE_GRAPH_KERNELS or tail is not None):
             raise ValueError(
                 f"output.live: interactivity evaluates {', '.join(LIVE_GRAPH_KERNELS)} (no "
