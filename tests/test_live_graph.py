@@ -197,3 +197,15 @@ def test_graph_on_sample_rigs(model: str, node_tools: Path, tmp_path: Path) -> N
     errors = [_error(j) for j in out["jobs"]]
     assert max(float(np.max(np.abs(j["reference"]))) for j in out["jobs"]) > 0.05
     assert max(errors) <= TOLERANCE, errors
+
+
+def test_live_with_helper_joints_is_a_spec_error(tmp_path: Path) -> None:
+    from psdbake.bake.spec.loader import load_spec
+    from psdbake.errors import SpecError
+
+    spec = yaml.safe_load(_live_spec("elbow.psd", tmp_path).read_text())
+    spec["output"]["encoding"] = "joints"
+    path = tmp_path / "joints.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    with pytest.raises(SpecError, match="interactivity drives morph targets"):
+        load_spec(path)
