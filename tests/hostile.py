@@ -2,16 +2,16 @@
 and a timeout, its peak memory measured, on the fixture elbow and its mutations.
 
 :func:`run` starts the console script beside this interpreter (``.venv/bin/psdbake``) with
-``RLIMIT_AS`` set in the child (``preexec_fn``), kills it at the timeout, and reads the
-child's own peak resident set from ``os.wait4``. :func:`elbow_asset` copies the elbow into
-a folder as ``elbow.gltf`` + ``elbow.bin`` + spec + sculpts, for mutations.
+``RLIMIT_AS`` set in it, through a small parent that forks it and reads its own peak
+resident set from ``os.wait4`` (see ``_PARENT``), and kills both at the timeout.
+:func:`elbow_asset` copies the elbow into a folder as ``elbow.gltf`` + ``elbow.bin`` + spec
++ sculpts, for mutations.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import resource
 import shutil
 import signal
 import struct
@@ -51,26 +51,49 @@ class Probe:
         return [line for line in self.stderr.splitlines() if line.strip()]
 
 
-def _limit() -> None:  # in the child, before exec
-    resource.setrlimit(resource.RLIMIT_AS, (AS_LIMIT, AS_LIMIT))
+# The probe's own parent: a small Python that forks the psdbake process, sets the limits
+# in it, waits for it and writes its rusage to a pipe. Measured from the test process
+# itself, ru_maxrss would carry the test process's own size: Linux keeps the larger of a
+# process's peak and the peak of the memory it had before exec, and a child forked from a
+# 300 MB pytest starts with 300 MB. Forked from this small parent it starts at ~10 MB.
+_PARENT = """
+import os, resource, signal, sys
+limit, fd = int(sys.argv[1]), int(sys.argv[2])
+pid = os.fork()
+if pid == 0:
+    os.close(fd)
+    resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
     signal.signal(signal.SIGXFSZ, signal.SIG_DFL)
+    os.execv(sys.argv[3], sys.argv[3:])
+_, status, usage = os.wait4(pid, 0)
+os.write(fd, f"{status} {usage.ru_maxrss} {usage.ru_utime + usage.ru_stime}".encode())
+"""
+
+
+@dataclass
+class _Usage:
+    ru_maxrss: float  # KiB, as getrusage gives it
+    seconds: float  # CPU, user + system
 
 
 def run(
     *args: str | os.PathLike[str],
     timeout: float = TIMEOUT,
     cwd: Path | None = None,
-    preexec=None,
 ) -> Probe:
     """``psdbake *args`` bounded (see the module docstring)."""
     start = time.monotonic()
+    read_end, write_end = os.pipe()
     proc = subprocess.Popen(
-        [str(PSDBAKE), *map(str, args)],
+        [sys.executable, "-S", "-c", _PARENT, str(AS_LIMIT), str(write_end)]
+        + [str(PSDBAKE), *map(str, args)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
-        preexec_fn=preexec or _limit,
         cwd=cwd,
+        pass_fds=(write_end,),
+        start_new_session=True,  # the timeout kills the psdbake process with its parent
     )
+    os.close(write_end)
     out: dict[str, bytes] = {}
     readers = [
         threading.Thread(target=lambda k=k, f=f: out.__setitem__(k, f.read()))
@@ -82,13 +105,19 @@ def run(
 
     def kill() -> None:
         killed.set()
-        proc.kill()
+        os.killpg(proc.pid, signal.SIGKILL)
 
     timer = threading.Timer(timeout, kill)
     timer.start()
-    _, status, usage = os.wait4(proc.pid, 0)
+    proc.wait()
     timer.cancel()
-    proc.returncode = os.waitstatus_to_exitcode(status)
+    with os.fdopen(read_end, "rb") as fh:
+        report = fh.read().split()
+    if report:  # the psdbake process's own status and rusage
+        proc.returncode = os.waitstatus_to_exitcode(int(report[0]))
+        usage = _Usage(float(report[1]), float(report[2]))
+    else:  # killed at the timeout before its parent could report
+        usage = _Usage(0.0, 0.0)
     for r in readers:
         r.join()
     _log(args, proc.returncode, time.monotonic() - start, usage)
@@ -99,7 +128,7 @@ def run(
         time.monotonic() - start,
         usage.ru_maxrss / 1024,
         killed.is_set(),
-        usage.ru_utime + usage.ru_stime,
+        usage.seconds,
     )
 
 
@@ -113,7 +142,7 @@ def _log(args, code: int, seconds: float, usage) -> None:
         "command": str(args[0]) if args else "",
         "code": code,
         "wall_s": round(seconds, 2),
-        "cpu_s": round(usage.ru_utime + usage.ru_stime, 2),
+        "cpu_s": round(usage.seconds, 2),
         "rss_mb": round(usage.ru_maxrss / 1024, 1),
     }
     with open(log, "a") as fh:

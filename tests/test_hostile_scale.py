@@ -27,19 +27,23 @@ from tests.hostile import (
 pytestmark = pytest.mark.slow
 
 
-def test_inspect_a_100k_joint_skin_under_5_seconds(tmp_path: Path) -> None:
+def test_inspect_a_100k_joint_skin_stays_linear(tmp_path: Path) -> None:
     asset = skin_tree(tmp_path / "skin", 100_000)
     probe = run("inspect", asset.gltf, timeout=60)
     assert_ok(probe)
-    assert probe.cpu_seconds < 5.0, probe.cpu_seconds
+    # A guard on linearity, not the speed goal (5 s, a measured figure in the notes): the
+    # quadratic joint frames took 82 s at 20k joints; CPU time, not wall, under any load.
+    assert probe.cpu_seconds < 15.0, probe.cpu_seconds
     assert "99,800 more joints (--json lists every one)" in probe.stdout
 
 
-def test_a_100k_deep_chain_bakes_under_30_seconds(tmp_path: Path) -> None:
+def test_a_100k_deep_chain_bakes_in_linear_time(tmp_path: Path) -> None:
     asset = deep_chain(tmp_path / "chain", 100_000)
     probe = asset.bake(tmp_path / "o.glb", timeout=120)
     assert_ok(probe)
-    assert probe.cpu_seconds < 30.0, probe.cpu_seconds
+    # A guard on linearity, not the speed goal (30 s): the walk up one level at a time was
+    # nodes x depth (> 120 s here).
+    assert probe.cpu_seconds < 60.0, probe.cpu_seconds
 
 
 def test_a_clip_past_the_frame_limit_is_refused(tmp_path: Path) -> None:

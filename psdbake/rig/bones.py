@@ -31,7 +31,7 @@ No scipy here: ``inspect`` imports this module at startup.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -242,6 +242,23 @@ def _rotvec(rel: np.ndarray) -> np.ndarray:
     return rel[:, :3] * scale
 
 
+#: keys per block of the per-key passes: their temporaries stay a few tens of MB whatever
+#: the clip's length (a 2M-key clip otherwise held ~450 MB of them at once)
+KEY_BLOCK = 1 << 18
+
+
+def _relative_blocks(
+    skeleton: Skeleton, owners: np.ndarray, slot: np.ndarray, keys: np.ndarray
+) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """(owner slots, unit rest-relative quaternions) of ``keys`` in blocks of KEY_BLOCK."""
+    for s in range(0, len(keys), KEY_BLOCK):
+        part, q = slot[s : s + KEY_BLOCK], keys[s : s + KEY_BLOCK]
+        yield (
+            part,
+            _relative(skeleton.rest_rotation[owners[part]], q / np.linalg.norm(q, axis=1)[:, None]),
+        )
+
+
 def _clip_motions(skeleton: Skeleton, nodes: np.ndarray, clip: Clip) -> dict[int, ClipMotion]:
     """Main axis and bend range of every joint in ``nodes`` that ``clip`` rotates, from its
     rotation keys: every key of every joint in one array, reduced per joint by index (the
@@ -257,23 +274,26 @@ def _clip_motions(skeleton: Skeleton, nodes: np.ndarray, clip: Clip) -> dict[int
         [np.full(c.input.size, np.searchsorted(owners, c.node)) for c in channels]
     )
     keys = np.concatenate([np.asarray(c.values(), dtype=np.float64) for c in channels])
-    rel = _relative(
-        skeleton.rest_rotation[owners[slot]], keys / np.linalg.norm(keys, axis=1)[:, None]
-    )
-    v = _rotvec(rel)
     moment = np.zeros((owners.size, 3, 3))
-    np.add.at(moment, slot, v[:, :, None] * v[:, None, :])
     peak = np.zeros(owners.size)
-    np.maximum.at(peak, slot, np.linalg.norm(v, axis=1))
+    for part, rel in _relative_blocks(skeleton, owners, slot, keys):
+        v = _rotvec(rel)
+        np.add.at(moment, part, v[:, :, None] * v[:, None, :])
+        np.maximum.at(peak, part, np.linalg.norm(v, axis=1))
     axis = np.linalg.eigh(moment)[1][..., -1]  # (J, 3), eigenvalues ascending
     total = np.trace(moment, axis1=1, axis2=2)
     along = np.einsum("ji,jik,jk->j", axis, moment, axis)
-    bend = np.degrees(2.0 * np.arctan2(np.einsum("mi,mi->m", rel[:, :3], axis[slot]), rel[:, 3]))
-    bend = (bend + 180.0) % 360.0 - 180.0
     low, high = np.full(owners.size, np.inf), np.full(owners.size, -np.inf)
-    np.minimum.at(low, slot, bend)
-    np.maximum.at(high, slot, bend)
-    flip = np.bincount(slot, weights=bend, minlength=owners.size) < 0
+    signed = np.zeros(owners.size)
+    for part, rel in _relative_blocks(skeleton, owners, slot, keys):
+        bend = np.degrees(
+            2.0 * np.arctan2(np.einsum("mi,mi->m", rel[:, :3], axis[part]), rel[:, 3])
+        )
+        bend = (bend + 180.0) % 360.0 - 180.0
+        np.minimum.at(low, part, bend)
+        np.maximum.at(high, part, bend)
+        signed += np.bincount(part, weights=bend, minlength=owners.size)
+    flip = signed < 0
     axis[flip] *= -1.0  # signed so that the clip bends positively about it
     low, high = np.where(flip, -high, low), np.where(flip, -low, high)
     hinge = np.divide(along, total, out=np.ones_like(total), where=total > 0)

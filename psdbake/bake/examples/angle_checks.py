@@ -234,14 +234,17 @@ class SubtreeSplit:
 
 
 def _subtree(skeleton: Skeleton, node: int) -> np.ndarray:
-    """(N,) bool: ``node`` and every node below it (a vectorized walk up, one parent
-    step per level)."""
-    up = np.arange(skeleton.node_count)
-    inside = up == node
-    for _ in range(int(skeleton.depth.max(initial=0))):
-        up = np.where(up >= 0, skeleton.parents[np.maximum(up, 0)], -1)
-        inside |= up == node
-    return inside
+    """(N,) bool: ``node`` and every node below it, in one pass over the topological order
+    (parents first, so a node's parent is settled before it): linear in the node count,
+    where a walk up one level at a time costs nodes x depth (a 100k-deep chain: 1e10)."""
+    parents = skeleton.parents.tolist()
+    inside = [False] * skeleton.node_count
+    inside[node] = True
+    for n in skeleton.order.tolist():
+        p = parents[n]
+        if p >= 0 and inside[p]:
+            inside[n] = True
+    return np.array(inside, dtype=bool)
 
 
 def _sweep(
