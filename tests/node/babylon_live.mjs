@@ -9,34 +9,11 @@
 //   "locals": {node: [q..., t...]} (every node)}]}.
 // Images, textures and materials are dropped before loading (no DOM; geometry only).
 import fs from 'node:fs';
-import { NullEngine, Scene, LoadAssetContainerAsync, Logger, FreeCamera, Vector3 } from '@babylonjs/core';
-import '@babylonjs/loaders/glTF/index.js';
+import { loadStripped } from './babylon_load.mjs';
 import { attach } from '../../runtime/js/babylon.js';
-import { glbJson } from '../../runtime/js/index.js';
 
-Logger.LogLevels = Logger.ErrorLogLevel;
 const [file, jobsFile] = process.argv.slice(2);
-const bytes = fs.readFileSync(file);
-const json = glbJson(bytes);
-const binStart = 20 + bytes.readUInt32LE(12);
-const bin = bytes.subarray(binStart + 8, binStart + 8 + bytes.readUInt32LE(binStart));
-const stripped = structuredClone(json);
-for (const key of ['images', 'textures', 'samplers', 'materials']) delete stripped[key];
-for (const mesh of stripped.meshes || []) for (const p of mesh.primitives) delete p.material;
-let text = Buffer.from(JSON.stringify(stripped));
-text = Buffer.concat([text, Buffer.alloc((4 - (text.length % 4)) % 4, 0x20)]);
-const header = Buffer.alloc(12);
-header.writeUInt32LE(0x46546c67, 0);
-header.writeUInt32LE(2, 4);
-header.writeUInt32LE(12 + 8 + text.length + 8 + bin.length, 8);
-const chunk = (data, type) => { const h = Buffer.alloc(8); h.writeUInt32LE(data.length, 0); h.writeUInt32LE(type, 4); return [h, data]; };
-const glb = Buffer.concat([header, ...chunk(text, 0x4e4f534a), ...chunk(Buffer.from(bin), 0x004e4942)]);
-
-const engine = new NullEngine();
-const scene = new Scene(engine);
-new FreeCamera('camera', new Vector3(0, 0, -10), scene); // Scene.render needs one
-const container = await LoadAssetContainerAsync(new Uint8Array(glb), scene, { pluginExtension: '.glb' });
-container.addAllToScene();
+const { json, scene, engine } = await loadStripped(file);
 const live = attach(scene, json);
 const { objects } = live.drivers[0];
 const nodes = new Map();
