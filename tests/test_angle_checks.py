@@ -1,7 +1,9 @@
 """The wrong-angle sweep's closed form against skinning each swept pose (issue 27).
 
-:class:`~psdbake.bake.examples.angle_checks.SubtreeSplit` turns a joint's subtree rigidly
-and measures a sculpt's rms distance from sums over the sample; here it is compared with
+:class:`~psdbake.bake.examples.sweep.SubtreeSplit` turns a joint's subtree rigidly
+and measures a sculpt's rms distance from sums over the sample, at any rotation and, as
+the sweep does, as a quadratic form in the turn's sine and cosine (issue 26: every joint
+of an example in one pass); here both are compared with
 the mesh skinned at each swept pose by the rig layer (``lbs``), on the leg fixture, whose
 frames are tilted and whose root is a Z-up matrix.
 """
@@ -15,7 +17,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from psdbake.bake.examples.angle_checks import SubtreeSplit
+from psdbake.bake.examples.sweep import SubtreeSplit
 from psdbake.bake.spec.rigging import load_rig
 from psdbake.gltf.document import load
 from psdbake.rig.evaluate import morph_weights, morphed_positions
@@ -66,3 +68,6 @@ def test_closed_form_rms_is_the_skinned_distance(joint, start, degrees, seed) ->
     ]
     # the expanded sum loses ~1e-16 of |sculpt - b|^2 to rounding: 1e-9 model units
     np.testing.assert_allclose(split.rms(quats), direct, rtol=1e-6, atol=1e-9)
+    # the sweep's quadratic form in (1, sin, 1 - cos) of the turn: the same distances
+    turned = split.turned_rms(rest, axis, np.asarray(degrees))
+    np.testing.assert_allclose(turned, direct, rtol=1e-6, atol=1e-9)

@@ -15,8 +15,9 @@ joint's subtree turns rigidly, so one skinning of the sample serves the whole sw
 :data:`BETTER_FIT` x ``own`` and (about ``a``) more than :data:`ANGLE_SLACK_DEG` from
 ``theta0`` means the sculpt was made at that angle: the error names it (and, when it is
 ``theta0`` read as radians, says so). Skipped when ``own`` is within the tolerance (the
-sculpt fits its pose). Cost: one skinning of the sample per (example, joint), then O(1) per
-swept angle (:class:`SubtreeSplit`).
+sculpt fits its pose). Cost: one skinning of the sample per example, sums over it per joint
+pair of each vertex's influences, then O(1) per joint, axis and swept angle, every joint
+and axis of an example in one batched pass (:mod:`psdbake.bake.examples.sweep`).
 
 **Units** (:func:`unit_hints`, warnings). A written rotation of 0 < angle <=
 :data:`RADIAN_LIKE_DEG` degrees (2 pi: what a radian value typed as degrees gives) is named
@@ -34,12 +35,13 @@ from collections.abc import Sequence
 import numpy as np
 
 from psdbake.bake.examples.correctives import Example
+from psdbake.bake.examples.sweep import SubtreeSplits, sweep
 from psdbake.bake.spec.model import Spec, joint_rotation
 from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding
 from psdbake.errors import PsdbakeError, SpecError
+from psdbake.psd.quaternions import quat_log, quat_multiply
 from psdbake.rig.bones import joint_motions
-from psdbake.rig.evaluate import morph_weights, morphed_positions
-from psdbake.rig.skeleton import NodePose, Skeleton, compose_trs, find_node, joint_matrices
+from psdbake.rig.skeleton import find_node
 
 #: a sweep angle "fits much better" when its rms is under this share of the own pose's.
 #: Measured: sculpts made at another angle of the same joint give 1e-8 to 0.016 (the knee
@@ -84,7 +86,8 @@ def check_angles(
     tolerance: float,
 ) -> None:
     """SpecError for the first sculpt that another angle of its own joints fits much
-    better (see the module docstring)."""
+    better (see the module docstring). Per example, every swept joint and axis together:
+    one skinning of the sample, then the sweeps of all of them in one batched pass."""
     sculpted = [(k, e) for k, e in enumerate(examples) if e.sculpt is not None]
     if not sculpted:
         return
@@ -92,33 +95,42 @@ def check_angles(
     skeleton = rig.skeleton
     controls = {c.node for c in binding.controls if c.kind == "rotation" and c.node is not None}
     motions = joint_motions(skeleton, sorted(controls | _listed(rig, spec)), rig.clips)
+    below: dict[int, np.ndarray] = {}  # the subtrees, found once for every example
     for k, e in sculpted:
         assert e.sculpt is not None
-        sculpt = np.asarray(e.sculpt[idx], dtype=np.float64)
         listed = _listed(rig, spec, k)
-        own = None
-        for node in sorted(controls | listed):
-            rest = skeleton.rest_rotation[node]
-            axis, theta0 = _turn(rest, e.pose.rotation[0, node])
-            if theta0 < MIN_TURN_DEG and node not in listed:
-                continue
-            split = SubtreeSplit(rig, e.pose, node, idx)
-            split.fit(sculpt)
-            own = _rms(sculpt - split.at_pose()) if own is None else own
-            if own <= tolerance:
-                break  # the sculpt fits its own pose
-            axes = [("its pose's rotation axis", axis, True)]
+        nodes = np.array(sorted(controls | listed), dtype=np.int64)
+        if not nodes.size:
+            continue
+        axes, theta0 = _turns(skeleton.rest_rotation[nodes], e.pose.rotation[0, nodes])
+        keep = [i for i, n in enumerate(nodes.tolist()) if theta0[i] >= MIN_TURN_DEG or n in listed]
+        if not keep:
+            continue
+        sculpt = np.asarray(e.sculpt[idx], dtype=np.float64)
+        splits = SubtreeSplits(rig, e.pose, nodes[keep], idx, below)
+        own = _rms(sculpt - splits.at_pose())
+        if own <= tolerance:
+            continue  # the sculpt fits its own pose
+        splits.fit(sculpt)
+        jobs = []  # (split, joint, label, axis, the pose's angle or None: another axis)
+        for p, i in enumerate(keep):
+            node = int(nodes[i])
+            jobs.append((p, node, "its pose's rotation axis", axes[i], float(theta0[i])))
             main = motions[node].main if node in motions else None
-            if main is not None and _apart(axis, np.asarray(main.axis)):
-                axes.append((f"its main axis in {main.clip}", np.asarray(main.axis), False))
-            for label, about, same_axis in axes:
-                theta, best = _sweep(split, rest, about, sculpt)
-                # about another axis any angle is another pose; about its own, 5° away
-                if best < BETTER_FIT * own and (
-                    not same_axis or abs(theta - theta0) > ANGLE_SLACK_DEG
-                ):
-                    fit = (skeleton.names[node], label, about, theta, theta0, best, own)
-                    raise _wrong_angle(spec, k, e.name, fit)
+            if main is not None and _apart(axes[i], np.asarray(main.axis)):
+                jobs.append((p, node, f"its main axis in {main.clip}", np.asarray(main.axis), None))
+        which = np.array([j[0] for j in jobs], dtype=np.int64)
+        about = np.array([j[3] for j in jobs])
+        rest = skeleton.rest_rotation[nodes[keep]][which]
+        theta, best = sweep(splits, which, rest, about, SWEEP_STEP_DEG, REFINE_STEP_DEG)
+        for j, (_, node, label, axis, angle) in enumerate(jobs):
+            # about another axis any angle is another pose; about its own, 5 degrees away
+            if best[j] < BETTER_FIT * own and (
+                angle is None or abs(theta[j] - angle) > ANGLE_SLACK_DEG
+            ):
+                pose_angle = float(theta0[keep[which[j]]])
+                fit = (skeleton.names[node], label, axis, theta[j], pose_angle, best[j], own)
+                raise _wrong_angle(spec, k, e.name, fit)
 
 
 def _wrong_angle(spec: Spec, k: int, name: str, fit: tuple) -> SpecError:
@@ -156,120 +168,19 @@ def _listed(rig: BakeRig, spec: Spec, k: int | None = None) -> set[int]:
     return out
 
 
-def _turn(rest: np.ndarray, local: np.ndarray) -> tuple[np.ndarray, float]:
-    """(unit axis, degrees) of the rest-relative rotation ``rest^-1 * local``."""
-    from scipy.spatial.transform import Rotation
-
-    v = (Rotation.from_quat(rest).inv() * Rotation.from_quat(local)).as_rotvec()
-    angle = float(np.linalg.norm(v))
-    return (v / angle if angle > 1e-12 else np.array([1.0, 0.0, 0.0])), math.degrees(angle)
+def _turns(rest: np.ndarray, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(unit axes (P, 3), degrees (P,)) of the rest-relative rotations ``rest^-1 * local``
+    of (P, 4) quaternion pairs; the x axis where there is no turn."""
+    unit = [q / np.linalg.norm(q, axis=-1, keepdims=True) for q in (rest, local)]
+    v = quat_log(quat_multiply(unit[0] * [-1.0, -1.0, -1.0, 1.0], unit[1]))
+    angle = np.linalg.norm(v, axis=-1)
+    turned = angle > 1e-12
+    axes = np.where(turned[:, None], v / np.where(turned, angle, 1.0)[:, None], [1.0, 0.0, 0.0])
+    return axes, np.degrees(angle)
 
 
 def _apart(a: np.ndarray, b: np.ndarray) -> bool:
     return abs(float(np.dot(a, b))) < math.cos(math.radians(SAME_AXIS_DEG))
-
-
-class SubtreeSplit:
-    """The mesh at the sample, skinned at the example's pose, split by one joint's subtree:
-    ``x_v = a_v + b_v`` with ``a_v = sum_{k in subtree} w_vk M_k [p_v; 1]`` (the part that
-    moves with the joint) and ``b_v`` the rest; ``s_v`` the subtree's weight sum. Turning
-    the joint moves its subtree rigidly, by ``A = G(theta) G^-1`` in world space, so the
-    swept mesh is ``A[:3, :3] a_v + s_v A[:3, 3] + b_v``: the sweep costs one skinning."""
-
-    def __init__(self, rig: BakeRig, pose: NodePose, node: int, idx: np.ndarray) -> None:
-        mesh, skeleton = rig.mesh, rig.skeleton
-        assert mesh.joints is not None and mesh.weights is not None  # a BakeRig is skinned
-        globals_ = skeleton.global_matrices(pose)[0]
-        mats = joint_matrices(rig.skin, globals_[None])[0][:, :3, :]
-        below = _subtree(skeleton, node)[np.asarray(rig.skin.joints, dtype=np.int64)]
-        base = morphed_positions(mesh, morph_weights(mesh, skeleton, pose, rig.mesh_node)[0])
-        homogeneous = np.column_stack([base[idx], np.ones(len(idx))])
-        joints, weights = mesh.joints[idx], mesh.weights[idx]
-        self.a, self.b = np.zeros((len(idx), 3)), np.zeros((len(idx), 3))
-        self.s = np.zeros(len(idx))
-        for k in np.flatnonzero(weights.any(axis=0)):  # influence slots in use: a handful
-            x = weights[:, k, None] * np.einsum("vij,vj->vi", mats[joints[:, k]], homogeneous)
-            moves = below[joints[:, k]]
-            self.a[moves] += x[moves]
-            self.b[~moves] += x[~moves]
-            self.s += np.where(moves, weights[:, k], 0.0)
-        parent = int(skeleton.parents[node])
-        self.parent = globals_[parent] if parent >= 0 else np.eye(4)
-        self.inverse = np.linalg.inv(globals_[node])
-        self.translation, self.scale = pose.translation[0, node], pose.scale[0, node]
-
-    def at_pose(self) -> np.ndarray:
-        return self.a + self.b
-
-    def fit(self, sculpt: np.ndarray) -> None:
-        """Fix the sculpt (n, 3) that :meth:`rms` measures against: with ``c = sculpt - b``
-        the swept squared distance ``sum_v |c_v - M a_v - s_v t|^2`` (``M``, ``t`` the
-        linear part and translation of ``A``) needs only these sums, so each swept angle
-        costs O(1) whatever the sample."""
-        c = sculpt - self.b
-        self.cc = float(np.sum(c * c))
-        self.aa, self.ac = self.a.T @ self.a, self.a.T @ c  # (3, 3): sum a a^T, sum a c^T
-        self.ss, self.sc, self.sa = float(self.s @ self.s), self.s @ c, self.s @ self.a
-
-    def rms(self, quats: np.ndarray) -> np.ndarray:
-        """(T,): the rms distance of the fitted sculpt to the mesh with the joint's local
-        rotation set to each of ``quats`` (T, 4)."""
-        t = len(quats)
-        local = compose_trs(
-            np.repeat(self.translation[None], t, axis=0),
-            quats,
-            np.repeat(self.scale[None], t, axis=0),
-        )
-        move = self.parent @ local @ self.inverse  # (T, 4, 4): the subtree's world motion
-        m, shift = move[:, :3, :3], move[:, :3, 3]
-        total = (
-            self.cc
-            + np.einsum("tki,tkj,ij->t", m, m, self.aa)  # |M a|^2
-            + self.ss * np.einsum("ti,ti->t", shift, shift)  # |s t|^2
-            - 2.0 * np.einsum("tij,ji->t", m, self.ac)  # c . M a
-            - 2.0 * shift @ self.sc  # c . s t
-            + 2.0 * np.einsum("ti,tij,j->t", shift, m, self.sa)  # M a . s t
-        )
-        return np.sqrt(np.maximum(total, 0.0) / len(self.s))
-
-
-def _subtree(skeleton: Skeleton, node: int) -> np.ndarray:
-    """(N,) bool: ``node`` and every node below it, in one pass over the topological order
-    (parents first, so a node's parent is settled before it): linear in the node count,
-    where a walk up one level at a time costs nodes x depth (a 100k-deep chain: 1e10)."""
-    parents = skeleton.parents.tolist()
-    inside = [False] * skeleton.node_count
-    inside[node] = True
-    for n in skeleton.order.tolist():
-        p = parents[n]
-        if p >= 0 and inside[p]:
-            inside[n] = True
-    return np.array(inside, dtype=bool)
-
-
-def _sweep(
-    split: SubtreeSplit, rest: np.ndarray, axis: np.ndarray, sculpt: np.ndarray
-) -> tuple[float, float]:
-    """(angle in degrees, rms) of the best fit of ``sculpt`` over turns of the joint about
-    ``axis`` from its rest rotation ``rest``, coarse then fine."""
-    coarse = np.arange(-180.0, 180.0, SWEEP_STEP_DEG)
-    errors = _errors(split, rest, axis, coarse, sculpt)
-    centre = float(coarse[int(np.argmin(errors))])
-    fine = centre + np.arange(-SWEEP_STEP_DEG, SWEEP_STEP_DEG + 1e-9, REFINE_STEP_DEG)
-    errors = _errors(split, rest, axis, fine, sculpt)
-    k = int(np.argmin(errors))
-    return float((fine[k] + 180.0) % 360.0 - 180.0), float(errors[k])
-
-
-def _errors(
-    split: SubtreeSplit, rest: np.ndarray, axis: np.ndarray, degrees: np.ndarray, sculpt: np.ndarray
-) -> np.ndarray:
-    """rms distance (model units) of ``sculpt`` to the mesh with the joint turned each of
-    ``degrees`` about ``axis`` from its rest rotation."""
-    from scipy.spatial.transform import Rotation
-
-    turn = Rotation.from_rotvec(np.radians(degrees)[:, None] * axis)
-    return split.rms((Rotation.from_quat(rest) * turn).as_quat())
 
 
 def _rms(d: np.ndarray) -> float:
