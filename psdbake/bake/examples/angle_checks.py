@@ -112,7 +112,8 @@ def check_angles(
         if own <= tolerance:
             continue  # the sculpt fits its own pose
         splits.fit(sculpt)
-        jobs = []  # (split, joint, label, axis, the pose's angle or None: another axis)
+        # (split, joint, label, axis, the pose's angle or None: another axis)
+        jobs: list[tuple[int, int, str, np.ndarray, float | None]] = []
         for p, i in enumerate(keep):
             node = int(nodes[i])
             jobs.append((p, node, "its pose's rotation axis", axes[i], float(theta0[i])))
