@@ -20,7 +20,7 @@ Everything is vectorized over the sample times (``np.searchsorted``).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +29,13 @@ from psdbake.errors import ErrorPath, GltfError
 from psdbake.gltf.accessors import read_finite
 from psdbake.gltf.document import Document
 from psdbake.names import did_you_mean
+from psdbake.rig.rotation_math import (
+    scipy_as_rotvec,
+    scipy_from_rotvec,
+    scipy_inverse,
+    scipy_normalized,
+    scipy_product,
+)
 from psdbake.rig.skeleton import NodePose, Skeleton
 
 PATH_WIDTHS = {"translation": 3, "rotation": 4, "scale": 3}
@@ -206,17 +213,26 @@ def _segments(keys: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Shortest-arc slerp of (M, 4) quaternion pairs at fractions s (M,), via scipy.
+    """Shortest-arc slerp of (M, 4) quaternion pairs at fractions s (M,), scipy's bits.
 
-    ``q(s) = q0 * exp(s * log(q0^-1 q1))``; scipy's rotation vector has angle in [0, pi], so
+    ``q(s) = q0 * exp(s * log(q0^-1 q1))``; the rotation vector has angle in [0, pi], so
     the arc is the short one whatever the signs of q0, q1. Result signs follow q0 so that
-    s = 0 returns the key as stored.
+    s = 0 returns the key as stored. Each step is scipy's ``Rotation`` arithmetic
+    (:mod:`psdbake.rig.rotation_math`) on whole arrays.
     """
-    from scipy.spatial.transform import Rotation  # here: keeps `psdbake inspect` light
+    r0, rel = _relative_rotvecs(q0, q1)
+    return _slerp_at(q0, r0, rel, s)
 
-    r0 = Rotation.from_quat(q0)
-    rel = (r0.inv() * Rotation.from_quat(q1)).as_rotvec()
-    out = (r0 * Rotation.from_rotvec(rel * s[:, None])).as_quat()
+
+def _relative_rotvecs(q0: np.ndarray, q1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(unit q0 (M, 4), log(q0^-1 q1) (M, 3)): what a slerp between two keys needs."""
+    r0 = scipy_normalized(q0)
+    return r0, scipy_as_rotvec(scipy_product(scipy_inverse(r0), scipy_normalized(q1)))
+
+
+def _slerp_at(q0: np.ndarray, r0: np.ndarray, rel: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The slerp of :func:`_slerp` from the keys' :func:`_relative_rotvecs`."""
+    out = scipy_product(r0, scipy_from_rotvec(rel * s[:, None]))
     flip = np.sum(out * q0, axis=1) < 0
     out[flip] = -out[flip]
     return out
@@ -270,26 +286,52 @@ def _linear_channels(channels: Sequence[Channel], times: np.ndarray) -> dict[int
     for i, ch in enumerate(channels):
         if ch.interpolation == "LINEAR" and ch.input.size > 1 and ch.path in PATH_WIDTHS:
             groups["rotation" if ch.path == "rotation" else "vector"].append(i)
-    segments: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    found: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def segments(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        key = keys.tobytes()  # channels often share one input accessor: found once
+        if key not in found:
+            found[key] = _segments(keys, times)
+        return found[key][0], found[key][1]
+
     out: dict[int, np.ndarray] = {}
-    for kind, picked in groups.items():
-        if not picked:
-            continue
-        v0, v1, s = [], [], []
-        for i in picked:
-            keys = channels[i].input  # channels often share one input accessor: found once
-            key = keys.tobytes()
-            if key not in segments:
-                segments[key] = _segments(keys, times)
-            k, frac, _ = segments[key]
-            vals = channels[i].values()
-            v0.append(vals[k])
-            v1.append(vals[k + 1])
-            s.append(frac)
-        a, b, f = np.concatenate(v0), np.concatenate(v1), np.concatenate(s)
-        value = _slerp(a, b, f) if kind == "rotation" else a * (1 - f)[:, None] + b * f[:, None]
-        out.update({i: value[n * times.size : (n + 1) * times.size] for n, i in enumerate(picked)})
+    if groups["rotation"]:
+        value = _slerp_channels([channels[i] for i in groups["rotation"]], segments)
+        out.update({i: value[n] for n, i in enumerate(groups["rotation"])})
+    if groups["vector"]:
+        parts = [(channels[i].values(), *segments(channels[i].input)) for i in groups["vector"]]
+        a = np.concatenate([v[k] for v, k, _ in parts])
+        b = np.concatenate([v[k + 1] for v, k, _ in parts])
+        f = np.concatenate([frac for _, _, frac in parts])
+        value = (a * (1 - f)[:, None] + b * f[:, None]).reshape(len(parts), times.size, -1)
+        out.update({i: value[n] for n, i in enumerate(groups["vector"])})
     return out
+
+
+def _slerp_channels(
+    channels: Sequence[Channel],
+    segments: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+) -> np.ndarray:
+    """(C, T, 4): the C LINEAR rotation channels at the times of ``segments`` (a channel's
+    keys -> the segment k and fraction of each time), in one slerp. Each segment's
+    ``log(q0^-1 q1)`` is computed once (not once per time in it): the same function of
+    the same two keys, so the same bits."""
+    starts, ends, rows, q0, s = [], [], [], [], []
+    count = 0
+    for ch in channels:
+        vals = ch.values()
+        k, frac = segments(ch.input)
+        used, inverse = np.unique(k, return_inverse=True)
+        starts.append(vals[used])
+        ends.append(vals[used + 1])
+        rows.append(count + inverse)
+        count += used.size
+        q0.append(vals[k])
+        s.append(frac)
+    r0, rel = _relative_rotvecs(np.concatenate(starts), np.concatenate(ends))
+    at = np.concatenate(rows)
+    value = _slerp_at(np.concatenate(q0), r0[at], rel[at], np.concatenate(s))
+    return value.reshape(len(channels), -1, 4)
 
 
 def sample_clip(skeleton: Skeleton, clip: Clip, times: np.ndarray | float) -> NodePose:

@@ -105,3 +105,85 @@ def euler_xyz_deg(quat: Sequence[float] | np.ndarray) -> tuple[float, float, flo
             angle -= 2 * math.pi
         out.append(angle * (180.0 / math.pi))
     return out[0], out[1], out[2]
+
+
+# ------------------------------------------------- scipy's Rotation arithmetic, vectorized
+# scipy's compiled Rotation loops over rows and pays about a microsecond per quaternion for
+# a product (a buffer allocated per row); a 67-joint clip's sampling paid it ~100k times.
+# These are its row operations in its order (x, y, z, w), on whole arrays: the same bits
+# (tests/test_rotation_math.py holds them to scipy). The transcendental functions are
+# libm's: numpy's float64 sin and cos are libm's, its arctan2 is not (a SIMD kernel on
+# AVX-512), so atan2 runs through ``math``.
+
+
+def scipy_normalized(quat: np.ndarray) -> np.ndarray:
+    """``Rotation.from_quat(q).as_quat()``: (..., 4) divided by ``sqrt(((x x + y y) + z z)
+    + w w)``. ValueError for a zero quaternion, as scipy."""
+    q = np.asarray(quat, dtype=np.float64)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    norm = np.sqrt(x * x + y * y + z * z + w * w)
+    if np.any(norm == 0):
+        raise ValueError("found zero norm quaternions")
+    return q / norm[..., None]
+
+
+def scipy_inverse(quat: np.ndarray) -> np.ndarray:
+    """``Rotation.inv``: the vector part times -1 (so 0 becomes -0, as scipy's)."""
+    return np.asarray(quat, dtype=np.float64) * np.array([-1.0, -1.0, -1.0, 1.0])
+
+
+def scipy_product(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``(Rotation.from_quat(p) * Rotation.from_quat(q)).as_quat()`` for quaternions that
+    are already scipy-normalized (as scipy holds them): the Hamilton product ``p q``,
+    broadcast, then normalized."""
+    p0, p1, p2, p3 = (p[..., i] for i in range(4))
+    q0, q1, q2, q3 = (q[..., i] for i in range(4))
+    out = np.stack(
+        [
+            p3 * q0 + q3 * p0 + (p1 * q2 - p2 * q1),
+            p3 * q1 + q3 * p1 + (p2 * q0 - p0 * q2),
+            p3 * q2 + q3 * p2 + (p0 * q1 - p1 * q0),
+            p3 * q3 - p0 * q0 - p1 * q1 - p2 * q2,
+        ],
+        axis=-1,
+    )
+    return scipy_normalized(out)
+
+
+def scipy_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
+    """``Rotation.from_rotvec(v).as_quat()`` (M, 3) -> (M, 4): ``sin(a/2)/a * v`` and
+    ``cos(a/2)``, the Taylor series ``0.5 - a^2/48 + a^4/3840`` at ``a <= 1e-3``."""
+    v = np.asarray(rotvec, dtype=np.float64)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    angle = np.sqrt(x * x + y * y + z * z)
+    small = angle <= 1e-3
+    angle2 = angle * angle
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(
+            small, 0.5 - angle2 / 48 + angle2 * angle2 / 3840, np.sin(angle / 2) / angle
+        )
+    return np.stack([scale * x, scale * y, scale * z, np.cos(angle / 2)], axis=-1)
+
+
+_ATAN2 = np.frompyfunc(math.atan2, 2, 1)
+
+
+def scipy_as_rotvec(quat: np.ndarray) -> np.ndarray:
+    """``Rotation.from_quat(q).as_rotvec()`` of scipy-normalized (M, 4) quaternions: the
+    canonical sign (w > 0, else the first non-zero of w, x, y, z positive), ``a = 2
+    atan2(|v|, w)``, ``a / sin(a/2) * v``, the Taylor series ``2 + a^2/12 + 7 a^4/2880`` at
+    ``a <= 1e-3``."""
+    q = np.asarray(quat, dtype=np.float64)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    flip = (w < 0) | ((w == 0) & ((x < 0) | ((x == 0) & ((y < 0) | ((y == 0) & (z < 0))))))
+    q = np.where(flip[..., None], q * -1.0, q)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    norm = np.sqrt(x * x + y * y + z * z)
+    angle = 2 * np.asarray(_ATAN2(norm, w), dtype=np.float64)
+    small = angle <= 1e-3
+    angle2 = angle * angle
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(
+            small, 2 + angle2 / 12 + 7 * angle2 * angle2 / 2880, angle / np.sin(angle / 2)
+        )
+    return np.stack([scale * x, scale * y, scale * z], axis=-1)

@@ -30,6 +30,7 @@ from psdbake.psd.pose_space import Control, PoseSpace
 from psdbake.rig.clips import Clip, read_clips
 from psdbake.rig.evaluate import morph_weights
 from psdbake.rig.mesh import MeshData, find_mesh, read_mesh
+from psdbake.rig.rotation_math import scipy_inverse, scipy_normalized, scipy_product
 from psdbake.rig.skeleton import NodePose, Skeleton, Skin, find_node, read_skeleton, read_skin
 
 
@@ -150,22 +151,15 @@ class PoseSpaceBinding:
 def relative_rotations(rest: np.ndarray, local: np.ndarray) -> list[np.ndarray]:
     """:func:`relative_rotation` of C controls at once: rest (C, 4), local (T, C, 4); per
     control the (T, 4) values."""
-    from scipy.spatial.transform import Rotation
-
-    t, c = local.shape[0], rest.shape[0]
-    rests = np.broadcast_to(rest, (t, c, 4)).reshape(-1, 4)
-    rel = Rotation.from_quat(rests).inv() * Rotation.from_quat(local.reshape(-1, 4))
-    q = rel.as_quat().reshape(t, c, 4)
-    return [q[:, i] for i in range(c)]
+    q = relative_rotation(rest[None], local)
+    return [q[:, i] for i in range(rest.shape[0])]
 
 
 def relative_rotation(rest: np.ndarray, local: np.ndarray) -> np.ndarray:
     """q_rest^-1 * q_local for quaternions (x, y, z, w); rest (4,), local (T, 4): a rotation
-    control's value (see the module docstring)."""
-    from scipy.spatial.transform import Rotation
-
-    rel = Rotation.from_quat(rest).inv() * Rotation.from_quat(local)
-    return rel.as_quat()
+    control's value (see the module docstring). scipy's ``Rotation`` arithmetic on whole
+    arrays (its bits, :mod:`psdbake.rig.rotation_math`), broadcast."""
+    return scipy_product(scipy_inverse(scipy_normalized(rest)), scipy_normalized(local))
 
 
 def bind_pose_space(spec: Spec, rig: BakeRig) -> PoseSpaceBinding:
