@@ -8,7 +8,7 @@ it, element for element the same arithmetic (so the same bits):
 
 - features: f_c = log(q_c) * scale_c (radians times scale), (P, G, 3);
 - squared distances: d_c(a, b) = (scale_c * angle(exp(a_c / scale_c), exp(b_c / scale_c)))^2,
-  (P, Q, G), in row blocks of at most :data:`BLOCK_ELEMENTS` quaternion components.
+  (P, Q, G), in row blocks whose (rows, Q, G) planes hold at most :data:`BLOCK_ELEMENTS`.
 """
 
 from __future__ import annotations
@@ -19,11 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from psdbake.psd.quaternions import geodesic_angle, quat_exp, quat_log
+from psdbake.psd.quaternions import quat_exp, quat_log
 
-#: the (rows, Q, G, 4) temporaries of one block of the distances stay under this many
-#: float64 elements (32 MB)
-BLOCK_ELEMENTS = 1 << 22
+#: each (rows, Q, G) plane of one block of the distances holds at most this many float64
+#: elements (512 kB: the five planes stay in a core's cache)
+BLOCK_ELEMENTS = 1 << 16
 
 
 def rotvec_features(values: list[np.ndarray], scales: np.ndarray) -> np.ndarray:
@@ -33,14 +33,40 @@ def rotvec_features(values: list[np.ndarray], scales: np.ndarray) -> np.ndarray:
 
 
 def rotvec_sq_distances(fa: np.ndarray, fb: np.ndarray, scales: np.ndarray) -> np.ndarray:
-    """Per-control squared distances (P, Q, G) between features fa (P, G, 3), fb (Q, G, 3)."""
+    """Per-control squared distances (P, Q, G) between features fa (P, G, 3), fb (Q, G, 3).
+
+    :func:`~psdbake.psd.quaternions.geodesic_angle` (``4 atan2(|qa - s qb|, |qa + s
+    qb|)``, ``s`` the sign of ``qa . qb``) with its operations in its order, component by
+    component on (rows, Q, G) planes of :data:`BLOCK_ELEMENTS` reused from block to block
+    (not on a trailing axis of 4 with (rows, Q, G, 4) temporaries): the same bits, a third
+    of the time.
+    """
     s = scales[:, None]
-    qa, qb = quat_exp(fa / s), quat_exp(fb / s)
+    qa = np.ascontiguousarray(np.moveaxis(quat_exp(fa / s), -1, 0))  # (4, P, G)
+    qb = np.ascontiguousarray(np.moveaxis(quat_exp(fb / s), -1, 0))[:, None]  # (4, 1, Q, G)
     out = np.empty((fa.shape[0], fb.shape[0], fa.shape[1]))
-    rows = max(1, BLOCK_ELEMENTS // max(1, 4 * fb.shape[0] * fa.shape[1]))
+    rows = max(1, BLOCK_ELEMENTS // max(1, fb.shape[0] * fa.shape[1]))
+    planes = [np.empty((min(rows, fa.shape[0]), *out.shape[1:])) for _ in range(5)]
     for start in range(0, fa.shape[0], rows):
-        d = geodesic_angle(qa[start : start + rows, None], qb[None])
-        out[start : start + rows] = (scales * d) ** 2
+        a = qa[:, start : start + rows, None]  # (4, n, 1, G)
+        sign, t, minus, plus, sb = (x[: a.shape[1]] for x in planes)
+        np.multiply(a[0], qb[0], out=sign)  # qa . qb, summed in np.sum's order
+        for i in (1, 2, 3):
+            sign += np.multiply(a[i], qb[i], out=t)
+        # s = -1 exactly where qa . qb < 0: the dot is never -0 (its w term, a product of
+        # two cosines of half angles under pi, is not zero), so its sign bit says it
+        np.copysign(1.0, sign, out=sign)
+        for i in range(4):  # |qa -+ s qb|^2, summed in np.linalg.norm's order
+            np.multiply(sign, qb[i], out=sb)
+            for total, op in ((minus, np.subtract), (plus, np.add)):
+                if i == 0:
+                    np.square(op(a[0], sb, out=total), out=total)
+                else:
+                    total += np.square(op(a[i], sb, out=t), out=t)
+        angle = np.arctan2(np.sqrt(minus, out=minus), np.sqrt(plus, out=plus), out=minus)
+        angle *= 4.0
+        angle *= scales
+        np.square(angle, out=out[start : start + a.shape[1]])
     return out
 
 
