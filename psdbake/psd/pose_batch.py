@@ -70,6 +70,33 @@ def rotvec_sq_distances(fa: np.ndarray, fb: np.ndarray, scales: np.ndarray) -> n
     return out
 
 
+def validated_together(
+    widths: Sequence[int], rotations: Sequence[int], values: Sequence[Any], tolerance: float
+) -> list[np.ndarray] | None:
+    """Per-control values (P, width) as :meth:`PoseSpace._validate` makes them, checked
+    over all controls at once (per control, numpy's per-call cost times 67 controls was
+    most of a character's feature pass): float64, (P,) scalars as (P, 1), finite, the
+    ``rotations`` (indices) unit within ``tolerance`` and divided by their norm as there
+    (the same bits). None when any check fails: the per-control pass names the problem."""
+    arrays = [np.asarray(v, dtype=np.float64) for v in values]
+    for i, (width, a) in enumerate(zip(widths, arrays, strict=True)):
+        if width == 1 and a.ndim == 1:
+            arrays[i] = a = a[:, None]
+        if a.ndim != 2 or a.shape != (arrays[0].shape[0], width):
+            return None
+    if not all(np.isfinite(a.min()) and np.isfinite(a.max()) for a in arrays if a.size):
+        return None
+    if rotations:
+        q = np.stack([arrays[i] for i in rotations], axis=1)  # (P, R, 4)
+        norm = np.linalg.norm(q, axis=-1)
+        if np.any(np.abs(norm - 1.0) > tolerance):
+            return None
+        unit = q / norm[..., None]
+        for k, i in enumerate(rotations):
+            arrays[i] = unit[:, k]
+    return arrays
+
+
 @dataclass(frozen=True)
 class RotvecGroup:
     """The rotvec controls of a pose space (``indices``, at least two, else none), their

@@ -70,7 +70,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from psdbake.errors import InputError
-from psdbake.psd.pose_batch import RotvecGroup
+from psdbake.psd.pose_batch import RotvecGroup, validated_together
 from psdbake.psd.quaternions import (
     SMALL,
     angle_between,
@@ -308,6 +308,7 @@ class PoseSpace:
         self.n_features: int = sum(c.dims for c in controls)
         # the rotvec controls, computed together (pose_batch), and the others one by one
         self._batch = RotvecGroup.of(controls, self.slices)
+        self._rotations = [i for i, c in enumerate(controls) if c.kind == "rotation"]
 
     @classmethod
     def euclidean(cls, ndim: int, name: str = "x") -> PoseSpace:
@@ -344,6 +345,10 @@ class PoseSpace:
                 f"pose values: expected {self.n_controls} controls "
                 f"({', '.join(self.control_names)}), got {len(values)}"
             )
+        widths = [KIND_INPUT_DIMS[c.kind] for c in self.controls]
+        fast = validated_together(widths, self._rotations, values, QUATERNION_NORM_TOLERANCE)
+        if fast is not None:  # else the per-control pass names the first bad control
+            return fast
         out: list[np.ndarray] = []
         count: int | None = None
         for c, v in zip(self.controls, values, strict=True):

@@ -109,6 +109,7 @@ def read_clips(doc: Document) -> list[Clip]:
     KHR_animation_pointer) are skipped and noted on the clip."""
     nodes = doc.json.get("nodes", [])
     clips: list[Clip] = []
+    inputs: dict[int, np.ndarray] = {}  # key times by accessor, read once (shared, read-only)
     for ai, anim in enumerate(doc.json.get("animations", [])):
         name = anim.get("name") or f"animation_{ai}"
         samplers = anim.get("samplers", [])
@@ -141,8 +142,10 @@ def read_clips(doc: Document) -> list[Clip]:
                     path=doc.path,
                 )
             what = f"animation {name!r} sampler {si}"
-            times = read_finite(doc, sampler["input"], f"key times of {what}")
-            times = np.asarray(times, dtype=np.float64).reshape(-1)
+            if sampler["input"] not in inputs:  # a clip's channels often share their times
+                keys = read_finite(doc, sampler["input"], f"key times of {what}")
+                inputs[sampler["input"]] = np.asarray(keys, dtype=np.float64).reshape(-1)
+            times = inputs[sampler["input"]]
             values = read_finite(doc, sampler["output"], f"{path} keys of {what}")
             values = np.asarray(values, dtype=np.float64)
             rows = times.size * (3 if interp == "CUBICSPLINE" else 1)
@@ -298,13 +301,14 @@ def _linear_channels(channels: Sequence[Channel], times: np.ndarray) -> dict[int
     if groups["rotation"]:
         value = _slerp_channels([channels[i] for i in groups["rotation"]], segments)
         out.update({i: value[n] for n, i in enumerate(groups["rotation"])})
-    if groups["vector"]:
-        parts = [(channels[i].values(), *segments(channels[i].input)) for i in groups["vector"]]
-        a = np.concatenate([v[k] for v, k, _ in parts])
-        b = np.concatenate([v[k + 1] for v, k, _ in parts])
-        f = np.concatenate([frac for _, _, frac in parts])
-        value = (a * (1 - f)[:, None] + b * f[:, None]).reshape(len(parts), times.size, -1)
-        out.update({i: value[n] for n, i in enumerate(groups["vector"])})
+    shared: dict[bytes, list[int]] = {}  # one lerp per set of channels sharing key times
+    for i in groups["vector"]:
+        shared.setdefault(channels[i].input.tobytes(), []).append(i)
+    for members in shared.values():
+        k, frac = segments(channels[members[0]].input)
+        vals = np.stack([channels[i].values() for i in members])  # (C_g, K, 3)
+        value = vals[:, k] * (1 - frac)[:, None] + vals[:, k + 1] * frac[:, None]
+        out.update({i: value[n] for n, i in enumerate(members)})
     return out
 
 
@@ -313,25 +317,25 @@ def _slerp_channels(
     segments: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
 ) -> np.ndarray:
     """(C, T, 4): the C LINEAR rotation channels at the times of ``segments`` (a channel's
-    keys -> the segment k and fraction of each time), in one slerp. Each segment's
-    ``log(q0^-1 q1)`` is computed once (not once per time in it): the same function of
-    the same two keys, so the same bits."""
-    starts, ends, rows, q0, s = [], [], [], [], []
-    count = 0
-    for ch in channels:
-        vals = ch.values()
-        k, frac = segments(ch.input)
+    keys -> the segment k and fraction of each time), one slerp per set of channels that
+    share their key times (a clip's channels mostly do). Each segment's ``log(q0^-1 q1)``
+    is computed once, not once per time in it: the same function of the same two keys, so
+    the same bits."""
+    groups: dict[bytes, list[int]] = {}
+    for n, ch in enumerate(channels):
+        groups.setdefault(ch.input.tobytes(), []).append(n)
+    out = np.empty((len(channels), 0, 4))
+    for members in groups.values():
+        k, frac = segments(channels[members[0]].input)
+        vals = np.stack([channels[n].values() for n in members])  # (C_g, K, 4)
         used, inverse = np.unique(k, return_inverse=True)
-        starts.append(vals[used])
-        ends.append(vals[used + 1])
-        rows.append(count + inverse)
-        count += used.size
-        q0.append(vals[k])
-        s.append(frac)
-    r0, rel = _relative_rotvecs(np.concatenate(starts), np.concatenate(ends))
-    at = np.concatenate(rows)
-    value = _slerp_at(np.concatenate(q0), r0[at], rel[at], np.concatenate(s))
-    return value.reshape(len(channels), -1, 4)
+        r0, rel = _relative_rotvecs(vals[:, used].reshape(-1, 4), vals[:, used + 1].reshape(-1, 4))
+        at = (np.arange(len(members))[:, None] * used.size + inverse).reshape(-1)
+        value = _slerp_at(vals[:, k].reshape(-1, 4), r0[at], rel[at], np.tile(frac, len(members)))
+        if out.shape[1] != k.size:
+            out = np.empty((len(channels), k.size, 4))
+        out[members] = value.reshape(len(members), k.size, 4)
+    return out
 
 
 def sample_clip(skeleton: Skeleton, clip: Clip, times: np.ndarray | float) -> NodePose:
