@@ -43,7 +43,6 @@ from psdbake.bake.examples.correctives import (
     resolve_examples,
     stacked_correctives,
 )
-from psdbake.bake.joints import run as joints
 from psdbake.bake.spec.loader import load_spec
 from psdbake.bake.spec.model import AUTO_TOLERANCE, Spec
 from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
@@ -307,6 +306,8 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
     if n_targets == 0 or not enc.support.size:
         raise nothing_to_bake(spec, prep.tolerance)
     if spec.output.encoding == "joints":  # helper joints instead of targets
+        from psdbake.bake.joints import run as joints  # here: scipy.spatial, a PSD bake none
+
         report = joints.bake_helpers(prep, frames, enc, timer)
         report.bounded_vertices, report.sigma_scale = bounded, sigma_scale
         _kernel_used(report, enc)

@@ -30,7 +30,6 @@ baked channels gave, so the posed mesh shows the corrective at any pose.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from psdbake.bake.examples.correctives import Example
 from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding
@@ -40,6 +39,12 @@ from psdbake.errors import InputError
 from psdbake.psd.solve import PSDSolver
 from psdbake.rig.evaluate import morph_weights
 from psdbake.rig.mesh import MeshData
+from psdbake.rig.rotation_math import (
+    scipy_from_rotvec,
+    scipy_inverse,
+    scipy_normalized,
+    scipy_product,
+)
 from psdbake.rig.skeleton import NodePose, Skeleton
 
 #: the test vectors' random generator seed (fixed: bakes are byte-deterministic)
@@ -80,15 +85,17 @@ def _random_inputs(
     out: list[np.ndarray] = []
     for i, c in enumerate(controls):
         column = [e[i] for e in examples]
-        if c["kind"] == "rotation":
-            rest = Rotation.from_quat(c["rest_rotation"])
+        if c["kind"] == "rotation":  # scipy's Rotation arithmetic, its bits (rotation_math)
+            rest = scipy_normalized(np.asarray(c["rest_rotation"], dtype=np.float64))
             if base is not None:
-                turn = Rotation.from_rotvec(rng.normal(0.0, NEAR_SD, 3))
-                rel = rest.inv() * Rotation.from_quat(base[i]) * turn
+                turn = scipy_from_rotvec(rng.normal(0.0, NEAR_SD, 3))
+                rel = scipy_product(
+                    scipy_product(scipy_inverse(rest), scipy_normalized(base[i])), turn
+                )
             else:
                 q = rng.normal(size=4)
-                rel = Rotation.from_quat(q / np.linalg.norm(q))
-            out.append((rest * rel).as_quat())
+                rel = scipy_normalized(q / np.linalg.norm(q))
+            out.append(scipy_product(rest, rel))
             continue
         rest = np.asarray(
             c["rest_translation"] if c["kind"] == "translation" else [c["rest_value"]]
