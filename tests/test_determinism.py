@@ -9,6 +9,7 @@ bits: the Gram matrix and its eigenvectors depend on OpenBLAS's thread partition
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -112,3 +113,27 @@ def test_bake_pins_blas_threads() -> None:
     assert before and set(before) == {2}
     assert inside == [BAKE_THREADS] * len(before)
     assert after == before
+
+
+def test_scipys_blas_is_pinned_without_importing_scipy_linalg() -> None:
+    """A bake loads scipy's BLAS library itself (not scipy.linalg, 60-100 ms of imports a
+    PSD bake does not use), so a scipy.linalg imported inside the bake is limited too."""
+    probe = (
+        "import json, sys, numpy, threadpoolctl\n"
+        "from psdbake.bake.threads import fixed_blas_threads\n"
+        "with fixed_blas_threads():\n"
+        "    before = 'scipy.linalg' in sys.modules\n"
+        "    import scipy.linalg\n"
+        "    scipy.linalg.eigh(numpy.eye(3))\n"
+        "    pools = [(i['filepath'], i['num_threads']) for i in threadpoolctl.threadpool_info()\n"
+        "             if i['user_api'] == 'blas']\n"
+        "print(json.dumps([before, pools]))\n"
+    )
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "2"}
+    run = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, env=env
+    )
+    linalg_first, pools = json.loads(run.stdout)
+    assert not linalg_first
+    assert any("scipy.libs" in path for path, _ in pools), pools  # scipy's own, not numpy's
+    assert len(pools) >= 2 and all(n == BAKE_THREADS for _, n in pools), pools

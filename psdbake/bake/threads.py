@@ -49,12 +49,34 @@ def worker_count() -> int:
 
 @contextmanager
 def fixed_blas_threads(threads: int = BAKE_THREADS) -> Iterator[None]:
-    """Run the body with every loaded BLAS/OpenMP thread pool limited to ``threads``."""
-    import scipy.linalg  # noqa: F401  (load scipy's own BLAS before limiting it)
+    """Run the body with every loaded BLAS/OpenMP thread pool limited to ``threads``
+    (scipy's own BLAS loaded first, so that a scipy.linalg imported inside is limited)."""
+    _load_scipy_blas()
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=threads):
         yield
+
+
+def _load_scipy_blas() -> None:
+    """Load scipy's BLAS (a shared library of its own, not numpy's) so that the limit
+    covers it. Its file beside the scipy package (the wheel's ``scipy.libs``) is loaded
+    with ctypes, a few milliseconds where importing scipy.linalg to load it costs 60-100
+    ms (a PSD bake uses no scipy BLAS); scipy.linalg, when imported later, links to the
+    library already loaded, limited. Where there is no such file (another build of
+    scipy), scipy.linalg is imported."""
+    import ctypes
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.find_spec("scipy")
+    found = []
+    for folder in (spec.submodule_search_locations or []) if spec is not None else []:
+        found += sorted((Path(folder).parent / "scipy.libs").glob("libscipy_openblas*.so*"))
+    for path in found:
+        ctypes.CDLL(str(path))
+    if not found:
+        import scipy.linalg  # noqa: F401
 
 
 def ordered_map(
