@@ -18,7 +18,11 @@ child's own wall, CPU = user + system of all its threads, and peak RSS):
 - ``psd`` / ``wpsd``: ``python -m psdbake bake IN SPEC -o OUT --report R --quiet`` (the
   real CLI: interpreter start and imports included). Stage seconds from the report.
 
-The ratio is bake wall / floor wall of the same case, measured in the same run.
+Both children, the floor and the bake, run from one interpreter start each, and read
+compiled ``.pyc`` files (``PYCACHE``; ``--no-pyc``: as the environment has it, which under
+PYTHONDONTWRITEBYTECODE compiles an editable psdbake's sources on every run, while the
+floor's pygltflib is compiled in site-packages). The ratio is bake wall / floor wall of
+the same case, measured in the same run. ``--character-only`` runs the issue-26 case alone.
 ``--profile`` runs the 500k PSD bake once more under cProfile (top functions to
 ``bench/out/profile_psd.txt``; worker threads are not seen by cProfile).
 """
@@ -109,11 +113,26 @@ CHARACTER_REPEAT = 3
 # ---------------------------------------------------------------------------------------
 
 
+#: the children read compiled .pyc files from here, as an installed psdbake has them (an
+#: editable install under PYTHONDONTWRITEBYTECODE compiles its ~150 modules on every run:
+#: 0.3-0.5 s the floor's pygltflib, compiled in site-packages, never pays); ``--no-pyc``
+#: measures that way instead
+PYCACHE = OUT / "pycache"
+USE_PYC = True
+
+
+def child_env() -> dict[str, str]:
+    if not USE_PYC:
+        return dict(os.environ)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    return {**env, "PYTHONPYCACHEPREFIX": str(PYCACHE)}
+
+
 def measure(cmd: list[str], timeout: float) -> dict[str, Any]:
     """Run ``cmd`` as a child; wall, CPU (user + sys) and peak RSS of that child only."""
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=out, stderr=err, cwd=ROOT)
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, cwd=ROOT, env=child_env())
         deadline = t0 + timeout
         while True:
             pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
@@ -313,10 +332,13 @@ def run_character(repeat: int, timeout: float) -> dict[str, Any]:
     from bench.bake_tables import main_table, stage_table
 
     repeat = max(repeat, CHARACTER_REPEAT)
-    result = run_case(character_case(), ["psd"], repeat, timeout)
+    paths = character_case()
+    run_bake(paths, "psd", timeout)  # warm-up (not counted): the .pyc files written
+    result = run_case(paths, ["psd"], repeat, timeout)
+    pyc = "compiled .pyc" if USE_PYC else "sources compiled on every run (--no-pyc)"
     print(
         f"\ncharacter case (67 joints, 7 clips, 17 examples; goal <= {CHARACTER_GOAL}x "
-        f"the floor, median of {repeat}):\n"
+        f"the floor, median of {repeat}; {pyc}):\n"
         + main_table(result, {"psd": CHARACTER_GOAL})
         + "\n\n"
         + stage_table(result),
@@ -344,11 +366,25 @@ def main(argv: list[str] | None = None) -> int:
         help="a source tree of other psdbake code (git archive REV | tar -x -C DIR): its "
         "500k PSD bake runs right before this code's, same sitting, outputs compared",
     )
+    parser.add_argument(
+        "--no-pyc",
+        action="store_true",
+        help="children as the environment has them (PYTHONDONTWRITEBYTECODE kept: an "
+        "editable psdbake compiles its sources on every run)",
+    )
+    parser.add_argument(
+        "--character-only", action="store_true", help="only the 67-joint character case"
+    )
     parser.add_argument("--floor", nargs=4, type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.floor:
         floor_child(*args.floor)
         return 0
+    global USE_PYC
+    USE_PYC = not args.no_pyc
+    if args.character_only:
+        character = run_character(args.repeat, args.timeout)
+        return 1 if "error" in character.get("psd", {}) else 0
     # here, not at the top: the floor child runs this file as a script and imports nothing more
     from bench.bake_tables import details, machine, main_table, scaling_table, stage_table
 

@@ -14,6 +14,7 @@ codes: psdbake errors keep theirs, bugs exit 1).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
@@ -284,9 +285,14 @@ def bake(
         )
     assert file is not None and spec is not None and out is not None
     from psdbake.app import buildtools
-    from psdbake.app.views import bake_progress, render_report
 
-    with reporting(ctx), bake_progress(enabled=not quiet) as on_stage, failed_json(as_json):
+    if quiet or not sys.stderr.isatty():  # no progress display: rich is not imported
+        progress: Any = contextlib.nullcontext(None)
+    else:
+        from psdbake.app.views import bake_progress
+
+        progress = bake_progress()
+    with reporting(ctx), progress as on_stage, failed_json(as_json):
         result = buildtools.bake_outputs(
             file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage,
             strict=strict,
@@ -297,6 +303,8 @@ def bake(
         if as_json:
             typer.echo(json.dumps(result.to_json(), indent=2))
         elif not quiet:
+            from psdbake.app.views import render_report
+
             console().print(render_report(result))
 
 
