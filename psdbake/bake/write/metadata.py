@@ -81,7 +81,7 @@ curves 1.2e-4 / 3.4e-5 (``python -m bench.encodings --live``).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -326,10 +326,15 @@ class DriverEvaluator:
         is the form of the test vectors' ``inputs`` (:mod:`psdbake.bake.write.live`) and of the
         JavaScript runtime's ``Driver.inputs`` (runtime/js)."""
         values: list[ArrayLike] = []
-        for c, given in zip(self.controls, inputs, strict=True):
-            a = np.asarray(given, dtype=np.float64)
+        arrays = [np.asarray(given, dtype=np.float64) for given in inputs]
+        turns = _rotations_together(self.controls, arrays)
+        for c, a in zip(self.controls, arrays, strict=True):
             if c["kind"] == "rotation":
-                values.append(relative_rotation(np.asarray(c["rest_rotation"]), a.reshape(-1, 4)))
+                values.append(
+                    next(turns)
+                    if turns is not None
+                    else relative_rotation(np.asarray(c["rest_rotation"]), a.reshape(-1, 4))
+                )
             elif c["kind"] == "translation":
                 values.append(a.reshape(-1, 3) - np.asarray(c["rest_translation"]))
             else:
@@ -368,3 +373,15 @@ class DriverEvaluator:
                 )
                 values.append(w[:, int(c["target"])] - float(c["rest_value"]))
         return values
+
+
+def _rotations_together(controls: list[dict], arrays: list[np.ndarray]) -> Iterator | None:
+    """Every rotation control's value at once when their inputs have one pose count (one
+    product over all controls, row for row the per-control one: the same bits), else
+    None (then per control)."""
+    picked = [a for c, a in zip(controls, arrays, strict=True) if c["kind"] == "rotation"]
+    if len(picked) < 2 or len({a.size for a in picked}) != 1:
+        return None
+    rest = np.array([c["rest_rotation"] for c in controls if c["kind"] == "rotation"])
+    q = relative_rotation(rest[None], np.stack([a.reshape(-1, 4) for a in picked], axis=1))
+    return iter(q[:, i] for i in range(len(picked)))
