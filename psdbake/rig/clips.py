@@ -110,6 +110,7 @@ def read_clips(doc: Document) -> list[Clip]:
     nodes = doc.json.get("nodes", [])
     clips: list[Clip] = []
     inputs: dict[int, np.ndarray] = {}  # key times by accessor, read once (shared, read-only)
+    ordered: set[int] = set()  # the key times found non-decreasing
     for ai, anim in enumerate(doc.json.get("animations", [])):
         name = anim.get("name") or f"animation_{ai}"
         samplers = anim.get("samplers", [])
@@ -163,10 +164,12 @@ def read_clips(doc: Document) -> list[Clip]:
                     + (" x 3 (CUBICSPLINE)" if interp == "CUBICSPLINE" else ""),
                     path=doc.path,
                 )
-            if np.any(np.diff(times) < 0):
-                raise GltfError(
-                    f"animation {name!r} channel {ci}: input times decrease", path=doc.path
-                )
+            if sampler["input"] not in ordered:  # once per key times (the first user named)
+                if np.any(np.diff(times) < 0):
+                    raise GltfError(
+                        f"animation {name!r} channel {ci}: input times decrease", path=doc.path
+                    )
+                ordered.add(sampler["input"])
             values = values.reshape(rows, width)
             if path == "rotation":
                 _check_unit_keys(values, interp, f"animation {name!r} channel {ci}", doc)

@@ -215,10 +215,10 @@ def _both(masks: np.ndarray, pair_sums: np.ndarray) -> np.ndarray:
 
 
 def _sums(index: np.ndarray, values: np.ndarray, size: int) -> np.ndarray:
-    """(size, C): the rows of ``values`` (M, C) summed by ``index`` (M,)."""
-    return np.stack(
-        [np.bincount(index, values[:, c], minlength=size) for c in range(values.shape[1])], axis=1
-    )
+    """(size, C): the rows of ``values`` (M, C) summed by ``index`` (M,), in one pass."""
+    c = values.shape[1]
+    flat = (index[:, None] * c + np.arange(c)).ravel()
+    return np.bincount(flat, values.ravel(), minlength=size * c).reshape(size, c)
 
 
 def _subtree(skeleton: Skeleton, node: int) -> np.ndarray:
