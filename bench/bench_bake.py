@@ -347,7 +347,7 @@ def run_character(repeat: int, timeout: float) -> dict[str, Any]:
     return result
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small sizes (a smoke run)")
     parser.add_argument("--repeat", type=int, default=1, help="runs per case (median)")
@@ -376,7 +376,11 @@ def main(argv: list[str] | None = None) -> int:
         "--character-only", action="store_true", help="only the 67-joint character case"
     )
     parser.add_argument("--floor", nargs=4, type=Path, help=argparse.SUPPRESS)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     if args.floor:
         floor_child(*args.floor)
         return 0

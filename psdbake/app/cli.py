@@ -14,7 +14,6 @@ codes: psdbake errors keep theirs, bugs exit 1).
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import sys
@@ -32,6 +31,8 @@ from psdbake.app.reporting import (
     failed_json,
     flushed,
     hoist_debug,
+    print_report,
+    progress_display,
     read_policy,
     reporting,
     usage_error,
@@ -286,13 +287,7 @@ def bake(
     assert file is not None and spec is not None and out is not None
     from psdbake.app import buildtools
 
-    if quiet or not sys.stderr.isatty():  # no progress display: rich is not imported
-        progress: Any = contextlib.nullcontext(None)
-    else:
-        from psdbake.app.views import bake_progress
-
-        progress = bake_progress()
-    with reporting(ctx), progress as on_stage, failed_json(as_json):
+    with reporting(ctx), progress_display(quiet) as on_stage, failed_json(as_json):
         result = buildtools.bake_outputs(
             file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage,
             strict=strict,
@@ -303,9 +298,7 @@ def bake(
         if as_json:
             typer.echo(json.dumps(result.to_json(), indent=2))
         elif not quiet:
-            from psdbake.app.views import render_report
-
-            console().print(render_report(result))
+            print_report(result)
 
 
 def _bake_manifest(

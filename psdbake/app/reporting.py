@@ -18,8 +18,8 @@ import os
 import sys
 import traceback
 from collections.abc import Iterator
-from contextlib import contextmanager
-from typing import NoReturn
+from contextlib import contextmanager, nullcontext
+from typing import Any, NoReturn
 
 import typer
 
@@ -146,3 +146,21 @@ def read_policy(allow_outside: bool, roots: list, max_decoded: str) -> None:
     except PsdbakeError as error:
         usage_error(error.message)
     set_policy(ReadPolicy(allow_outside, tuple(roots), limit))
+
+
+def progress_display(quiet: bool) -> Any:
+    """The bake's progress display (:func:`psdbake.app.views.bake_progress`) as a context
+    giving the stage callback, or None without a terminal or with --quiet, and then
+    without importing rich (views)."""
+    if quiet or not sys.stderr.isatty():
+        return nullcontext(None)
+    from psdbake.app.views import bake_progress
+
+    return bake_progress()
+
+
+def print_report(result: Any) -> None:
+    """The bake's summary tables on stdout (rich, imported only here)."""
+    from psdbake.app.views import render_report
+
+    console().print(render_report(result))

@@ -2,11 +2,10 @@
 
 Stages (each timed for the report), in the order they run: ``load`` (glTF, spec, strip a
 previous bake), ``examples`` (poses, sculpts pulled back through the skin), ``solve`` (the
-PSD system), ``sample`` (clip frames -> pose features), ``encode`` (PSD targets, or the
-WPSD basis), ``verify`` (first part: the residuals at the example poses, before any
-output buffer is held), ``targets`` (POSITION/NORMAL/TANGENT deltas written), ``curves``
-(reduction, channel merge), ``verify`` (second part: the error of what was written
-against the exact result, per clip; the contract), ``save``.
+PSD system), ``sample`` (clip frames -> pose features), ``encode`` (PSD targets, or the WPSD
+basis), ``verify`` (first part: the residuals at the example poses, before any output
+buffer is held), ``targets`` (POSITION/NORMAL/TANGENT deltas written), ``curves`` (reduction,
+channel merge), ``verify`` (second part: the error as written, per clip: the contract), ``save``.
 
 Error budget: ``tolerance`` (model units) bounds the max vertex error of the baked result
 against exact PSD / WPSD at every sampled frame. WPSD spends half of it on the basis when
@@ -305,8 +304,8 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
     n_targets = enc.targets.shape[0]
     if n_targets == 0 or not enc.support.size:
         raise nothing_to_bake(spec, prep.tolerance)
-    if spec.output.encoding == "joints":  # helper joints instead of targets
-        from psdbake.bake.joints import run as joints  # here: scipy.spatial, a PSD bake none
+    if spec.output.encoding == "joints":  # helper joints instead of targets (scipy.spatial)
+        from psdbake.bake.joints import run as joints  # here: a PSD bake imports none of it
 
         report = joints.bake_helpers(prep, frames, enc, timer)
         report.bounded_vertices, report.sigma_scale = bounded, sigma_scale
