@@ -326,15 +326,17 @@ def _median(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def run_character(repeat: int, timeout: float) -> dict[str, Any]:
+def run_character(repeat: int, timeout: float, baseline: Path | None = None) -> dict[str, Any]:
     """The character case (issue 26) against its floor, median of at least
-    CHARACTER_REPEAT runs, printed with its goal."""
+    CHARACTER_REPEAT runs, printed with its goal; with ``baseline``, that code's bake
+    (``psd_baseline``) alternating with this code's."""
     from bench.bake_tables import main_table, stage_table
 
     repeat = max(repeat, CHARACTER_REPEAT)
     paths = character_case()
-    run_bake(paths, "psd", timeout)  # warm-up (not counted): the .pyc files written
-    result = run_case(paths, ["psd"], repeat, timeout)
+    for tree in [None] if baseline is None else [None, baseline]:  # warm-ups: .pyc written
+        run_bake(paths, "psd", timeout, tree)
+    result = run_case(paths, ["psd"], repeat, timeout, baseline)
     pyc = "compiled .pyc" if USE_PYC else "sources compiled on every run (--no-pyc)"
     print(
         f"\ncharacter case (67 joints, 7 clips, 17 examples; goal <= {CHARACTER_GOAL}x "
@@ -364,7 +366,8 @@ def _parser() -> argparse.ArgumentParser:
         "--baseline",
         type=Path,
         help="a source tree of other psdbake code (git archive REV | tar -x -C DIR): its "
-        "500k PSD bake runs right before this code's, same sitting, outputs compared",
+        "500k PSD bake (with --character-only: the character's) runs right before this "
+        "code's, same sitting, outputs compared",
     )
     parser.add_argument(
         "--no-pyc",
@@ -387,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
     global USE_PYC
     USE_PYC = not args.no_pyc
     if args.character_only:
-        character = run_character(args.repeat, args.timeout)
+        character = run_character(args.repeat, args.timeout, args.baseline)
         return 1 if "error" in character.get("psd", {}) else 0
     # here, not at the top: the floor child runs this file as a script and imports nothing more
     from bench.bake_tables import details, machine, main_table, scaling_table, stage_table
