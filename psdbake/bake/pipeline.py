@@ -87,15 +87,12 @@ def prepare(doc: Document, spec: Spec, timer: Timer | None = None) -> Prepared:
         except GltfError as exc:
             raise spec.error("mesh", f"{exc.message} in {doc.path}") from None
         stripped = write.strip_bake(doc, mesh_index)
-        notes = (
-            [
-                f"replaced the previous psdbake bake of mesh {mesh_index} ({stripped} "
-                "targets with their driver curves); a bake holds every region of a mesh, "
-                "so put all its examples in one spec"
-            ]
-            if stripped
-            else []
+        replaced = (
+            f"replaced the previous psdbake bake of mesh {mesh_index} ({stripped} targets "
+            "with their driver curves); a bake holds every region of a mesh, so put all its "
+            "examples in one spec"
         )
+        notes = [replaced] if stripped else []
         if spec.output.compression == "none":
             notes += decompressed_note(doc)
         rig = load_rig(doc, mesh_index)
@@ -121,7 +118,8 @@ def prepare(doc: Document, spec: Spec, timer: Timer | None = None) -> Prepared:
             tolerance = auto_tolerance(tolerance, examples)
     with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
-    angle_checks.check_angles(rig, spec, binding, examples, tolerance)  # duplicates first
+    with timer("examples"):  # the angle check, after the solve's duplicate-pose errors
+        angle_checks.check_angles(rig, spec, binding, examples, tolerance)
     return Prepared(
         doc, spec, rig, binding, examples, solver, clips, tolerance, bool(stripped), notes
     )
