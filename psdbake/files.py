@@ -21,11 +21,11 @@ from __future__ import annotations
 
 import hashlib
 import os
-import secrets
 from collections.abc import Callable, Iterable, Mapping
 from os import PathLike
 from pathlib import Path
 
+from psdbake import journal
 from psdbake.errors import InputError
 
 Data = bytes | bytearray | memoryview | str | Iterable[bytes | bytearray | memoryview]
@@ -39,39 +39,30 @@ def atomic_write(
     folder = path.parent
     if not folder.is_dir():
         raise error(f"cannot write: the output folder does not exist ({str(folder)!r})", path=path)
-    tmp = folder / f".{path.name}.{secrets.token_hex(6)}.tmp"
-    pieces = [data.encode("utf-8")] if isinstance(data, str) else data
-    if isinstance(pieces, bytes | bytearray | memoryview):
-        pieces = [pieces]
-    done = False
+    tmp: Path | None = None
+    fd = -1
     try:
-        flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
-        with os.fdopen(os.open(tmp, flags, 0o666), "wb") as fh:
-            for piece in pieces:
-                fh.write(piece)
-            fh.flush()
-            os.fsync(fh.fileno())
+        tmp, fd = journal.create_temp(folder, path.name)
+        _write_temp(fd, data)
         os.replace(tmp, path)
-        done = True
+        tmp = None
     except OSError as exc:
         raise error(f"cannot write: {exc.strerror or exc}", path=path) from None
     finally:
-        if not done:  # whatever stopped the write, no temporary file stays behind
+        if fd >= 0:
+            os.close(fd)
+        if tmp is not None:  # whatever stopped the write, no temporary file stays behind
             tmp.unlink(missing_ok=True)
     return path
 
 
-def _temp(folder: Path, name: str) -> Path:
-    return folder / f".{name}.{secrets.token_hex(6)}.tmp"
-
-
-def _write_temp(tmp: Path, data: Data, digest: hashlib._Hash | None = None) -> None:
-    """``data`` into the new file ``tmp`` (umask applies), flushed and fsynced."""
+def _write_temp(fd: int, data: Data, digest: hashlib._Hash | None = None) -> None:
+    """``data`` into the new file open as ``fd``, flushed and fsynced. ``fd`` stays open
+    (its ``flock`` tells a cleaner the file is alive) until the caller closes it."""
     pieces = [data.encode("utf-8")] if isinstance(data, str) else data
     if isinstance(pieces, bytes | bytearray | memoryview):
         pieces = [pieces]
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
-    with os.fdopen(os.open(tmp, flags, 0o666), "wb") as fh:
+    with os.fdopen(os.dup(fd), "wb") as fh:
         for piece in pieces:
             fh.write(piece)
             if digest is not None:
@@ -86,20 +77,26 @@ class Transaction:
 
     * A failure before :meth:`commit` (or :meth:`abort`) leaves every target as it was and
       no temporary file behind.
-    * :meth:`commit` renames in staging order (stage a .gltf's .bin before the .gltf, the
-      depfile last); each target's previous version is hard-linked aside first, so a
-      rename that fails puts back the ones already done. A process killed between two
-      renames leaves each file whole, old or new (and a ``.gltf`` with the ``.bin`` it
-      names: the .bin is named by its content, see :mod:`psdbake.gltf.document`).
+    * :meth:`commit` journals the set, then renames in staging order except the primary
+      output (the first file given to :meth:`stage`: the bake's ``-o``), which is renamed
+      last; see :mod:`psdbake.journal`. A rename that fails puts back the ones already done
+      (from hard-linked backups); a process killed between two renames leaves each file
+      whole, old or new, the primary new only if all are, and a journal from which the
+      next commit to that output (or :func:`recover`) completes the set first. A ``.gltf``
+      is never beside a ``.bin`` it does not describe (the .bin is named by its content).
     * Two staged files with one target are refused (``error``, exit 2) before anything is
-      renamed; ``after_commit`` callbacks (removing a replaced .bin) run once all renames
-      are done, and their failures are ignored.
+      renamed. ``obsolete`` callbacks, called at commit under the lock, name files the
+      commit replaces (the .bin the previous .gltf names): removed after the renames.
+      ``after_commit`` callbacks run once all is done; their failures are ignored.
     """
 
     def __init__(self, error: type[InputError] = InputError) -> None:
         self.error = error
         self.staged: list[tuple[Path, Path]] = []  # (temporary file, target)
+        self.primary: Path | None = None
+        self.obsolete: list[Callable[[], Path | None]] = []
         self.after_commit: list[Callable[[], object]] = []
+        self._fds: list[int] = []  # the staged files, open: their writer is alive
 
     def targets(self) -> list[Path]:
         """The files this transaction will write, in staging order."""
@@ -113,19 +110,32 @@ class Transaction:
         if any(path_key(path) == path_key(t) for t in self.targets()):
             raise error("two outputs of one run are this same file", path=path)
 
+    def _new_temp(
+        self, folder: Path, name: str, data: Data, path: Path, error: type[InputError], digest=None
+    ) -> Path:
+        tmp: Path | None = None
+        try:
+            if not folder.is_dir():
+                raise FileNotFoundError(2, "the output folder does not exist")
+            tmp, fd = journal.create_temp(folder, name)
+            self._fds.append(fd)
+            _write_temp(fd, data, digest)
+        except OSError as exc:
+            if tmp is not None:
+                tmp.unlink(missing_ok=True)
+            raise error(f"cannot write: {exc.strerror or exc}", path=path) from None
+        return tmp
+
     def stage(
         self, path: str | PathLike[str], data: Data, *, error: type[InputError] | None = None
     ) -> Path:
         """Write ``data`` for ``path`` to a temporary file beside it; returns ``path``."""
         path, error = Path(path), error or self.error
         self._claim(path, error)
-        tmp = _temp(path.parent, path.name)
-        try:
-            _write_temp(tmp, data)
-        except OSError as exc:
-            tmp.unlink(missing_ok=True)
-            raise error(f"cannot write: {exc.strerror or exc}", path=path) from None
+        tmp = self._new_temp(path.parent, path.name, data, path, error)
         self.staged.append((tmp, path))
+        if self.primary is None:
+            self.primary = path
         return path
 
     def stage_named(
@@ -139,15 +149,8 @@ class Transaction:
         """Stage ``data`` under the name ``name(sha256 hex digest of data)`` in ``folder``:
         a content-named file (hashed while it is written, so never held whole)."""
         error = error or self.error
-        tmp = _temp(folder, "named")
         digest = hashlib.sha256()
-        try:
-            if not folder.is_dir():
-                raise FileNotFoundError(2, "the output folder does not exist")
-            _write_temp(tmp, data, digest)
-        except OSError as exc:
-            tmp.unlink(missing_ok=True)
-            raise error(f"cannot write: {exc.strerror or exc}", path=folder) from None
+        tmp = self._new_temp(folder, "named", data, folder, error, digest)
         path = folder / name(digest.hexdigest())
         try:
             self._claim(path, error)
@@ -157,35 +160,39 @@ class Transaction:
         self.staged.append((tmp, path))
         return path
 
+    def _close(self) -> None:
+        for fd in self._fds:
+            os.close(fd)
+        self._fds.clear()
+
     def abort(self) -> None:
         """Drop every staged file; the targets are untouched."""
         for tmp, _ in self.staged:
             tmp.unlink(missing_ok=True)
         self.staged.clear()
+        self._close()
+
+    def _order(self) -> list[tuple[Path, Path]]:
+        """The renames: staging order, the primary output last."""
+        key = None if self.primary is None else path_key(self.primary)
+        last = [s for s in self.staged if path_key(s[1]) == key]
+        return [s for s in self.staged if path_key(s[1]) != key] + last
 
     def commit(self) -> list[Path]:
         """Rename every staged file over its target (see the class docstring)."""
-        done: list[tuple[Path, Path | None]] = []  # (target, its previous version aside)
-        try:
-            for tmp, target in self.staged:
-                aside: Path | None = _temp(target.parent, target.name + ".old")
-                try:
-                    os.link(target, aside)  # type: ignore[arg-type]
-                except OSError:  # no previous version (or no hard links here)
-                    aside = None
-                done.append((target, aside))
-                os.replace(tmp, target)
-        except OSError as exc:
-            self._roll_back(done[:-1])
-            self.abort()
-            raise self.error(f"cannot write: {exc.strerror or exc}", path=done[-1][0]) from None
-        finally:
-            for _, aside in done:
-                if aside is not None:
-                    aside.unlink(missing_ok=True)
         targets = self.targets()
-        self.staged.clear()
-        _sync_folders(targets)
+        if not targets:
+            return []
+        order = self._order()
+        primary = order[-1][1]
+        try:
+            with journal.folder_lock(primary.parent):
+                self._commit_locked(primary, order)
+        finally:  # staged files not renamed (an error) go; renamed ones are not there
+            for tmp, _ in self.staged:
+                tmp.unlink(missing_ok=True)
+            self.staged.clear()
+            self._close()
         for callback in self.after_commit:
             try:
                 callback()
@@ -193,16 +200,51 @@ class Transaction:
                 pass
         return targets
 
-    @staticmethod
-    def _roll_back(done: list[tuple[Path, Path | None]]) -> None:
-        for target, aside in reversed(done):
+    def _commit_locked(self, primary: Path, order: list[tuple[Path, Path]]) -> None:
+        keys = {path_key(t) for t in self.targets()}
+        journal.recover(primary, locked=True)  # a killed run's commit first: ours is newer
+        gone = [p for p in (f() for f in self.obsolete) if p is not None]
+        gone = [p for p in gone if path_key(p) not in keys]
+        if len(order) == 1:  # one rename is atomic by itself
+            self._rename_one(*order[0])
+            for path in gone:
+                path.unlink(missing_ok=True)
+            return
+        files = [(tmp, target, journal.backup_path(target)) for tmp, target in order]
+        where = journal.journal_path(primary)
+        data = journal.record(where, files, gone)
+        try:
+            journal.write(where, data)
+        except OSError as exc:
+            raise self.error(f"cannot write: {exc.strerror or exc}", path=where) from None
+        for _, target, backup in files:
             try:
-                if aside is not None:
-                    os.replace(aside, target)
-                else:
-                    target.unlink(missing_ok=True)
-            except OSError:
+                os.link(target, backup)
+            except OSError:  # no previous version (or no hard links here: no backup)
                 pass
+        try:
+            for tmp, target, _ in files:
+                journal.rename(tmp, target)
+        except OSError as exc:  # put back the ones done (the journal says so first)
+            back = {**data, "direction": "back"}
+            try:
+                journal.write(where, back)
+            finally:
+                journal.complete(where, back)
+            raise self.error(f"cannot write: {exc.strerror or exc}", path=target) from None
+        try:
+            journal.complete(where, data)  # the renames are done: syncs, removes, cleans up
+        except OSError as exc:
+            raise self.error(f"cannot write: {exc.strerror or exc}", path=where) from None
+
+    def _rename_one(self, tmp: Path, target: Path) -> None:
+        try:
+            journal.rename(tmp, target)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            raise self.error(f"cannot write: {exc.strerror or exc}", path=target) from None
+        journal.kill_point()
+        journal.sync_folders([target])
 
     def __enter__(self) -> Transaction:
         return self
@@ -212,19 +254,15 @@ class Transaction:
             self.abort()
 
 
-def _sync_folders(paths: list[Path]) -> None:
-    """fsync the folders of ``paths`` (the renames themselves durable), where possible."""
-    for folder in dict.fromkeys(p.parent for p in paths):
-        try:
-            fd = os.open(folder, os.O_RDONLY)
-        except OSError:
-            continue
-        try:
-            os.fsync(fd)
-        except OSError:
-            pass
-        finally:
-            os.close(fd)
+def recover(output: str | PathLike[str], others: Iterable[Path | None] = ()) -> list[Path] | None:
+    """Before a run writes ``output``: complete the commit a killed run left for it (see
+    :mod:`psdbake.journal`), then remove the temporary files of dead runs beside
+    ``output`` and the ``others`` it will write. Returns the files the journal listed, or
+    None when there was none. A journal that cannot be completed is an InputError (exit 2)."""
+    output = Path(output)
+    done = journal.recover(output)
+    journal.clean_stale([output, *(Path(p) for p in others if p is not None)])
+    return done
 
 
 # ---------------------------------------------------------------- outputs vs inputs
@@ -297,4 +335,11 @@ def check_output_paths(paths: dict[str, Path | None]) -> None:
         seen[key] = option
 
 
-__all__ = ["Transaction", "atomic_write", "check_not_inputs", "check_output_paths", "path_key"]
+__all__ = [
+    "Transaction",
+    "atomic_write",
+    "check_not_inputs",
+    "check_output_paths",
+    "path_key",
+    "recover",
+]

@@ -53,6 +53,7 @@ import yaml
 from psdbake.bake.spec.loader import MAX_SPEC_BYTES, safe_load
 from psdbake.errors import EXIT_FAILED, EXIT_OK, InputError, PsdbakeError
 from psdbake.files import Transaction, atomic_write, check_not_inputs, check_output_paths, path_key
+from psdbake.files import recover as recover_commit
 from psdbake.names import did_you_mean
 from psdbake.reading import ReadPolicy, current, read_regular, using
 
@@ -222,9 +223,8 @@ def bake_outputs(
     strict: bool = False,
 ):
     """:func:`~psdbake.bake.pipeline.bake_file`, its report and its depfile as one
-    transaction (:class:`~psdbake.files.Transaction`): the output (a .gltf's content-named
-    .bin, then the .gltf), the report, then the depfile are all written to temporary files
-    first and renamed only when every one is written. Returns the BakeReport.
+    transaction (:class:`~psdbake.files.Transaction`: staged, journaled, renamed with -o
+    last; a killed run's journal for ``output`` is completed first). Returns the BakeReport.
 
     A failure at any point (a bad input, a full disk for the report) leaves every previous
     file as it was. Before the bake, every output's folder is checked, and no output may be
@@ -239,6 +239,7 @@ def bake_outputs(
     check_not_inputs(outputs, {"IN": input_path, "SPEC": spec_path}, force=force)
     if depfile is not None:
         escape_dep_path(str(output))
+    recovered = recover_commit(output, (report, depfile))  # a killed run's, completed first
     with Transaction() as tx:
         try:
             result = bake_file(
@@ -265,6 +266,7 @@ def bake_outputs(
         read = {f"the input file {f}": Path(f) for f in result.read_files}
         check_not_inputs(written, read, force=force, allowed=Path(input_path))
         tx.commit()
+    result.warnings += [f"{output}: completed the commit of a killed run first"] * bool(recovered)
     return result
 
 

@@ -326,14 +326,6 @@ def _old_bin(path: Path) -> Path | None:
     return old if old.name.startswith(path.stem + ".") else None
 
 
-def _remove_unnamed(old: Path, gltf: Path) -> None:
-    """Remove the previous .bin, unless the .gltf now in place names it (a concurrent bake
-    of the same output may have put back a .gltf that does)."""
-    current = _old_bin(gltf)
-    if current is None or current.name != old.name:
-        old.unlink(missing_ok=True)
-
-
 _BIN_NAME = re.compile(r"[^/\\%]+\.[0-9a-f]{16}\.bin")
 
 
@@ -344,9 +336,8 @@ def _write_gltf(doc: Document, path: Path, tx: Transaction) -> None:
             path.parent, blob, lambda digest: bin_name(path, digest), error=GltfError
         )
         gltf["buffers"][0]["uri"] = quote(bin_path.name)
-        old = _old_bin(path)
-        if old is not None and old.name != bin_path.name:
-            tx.after_commit.append(lambda: _remove_unnamed(old, path))
+        # read at commit, under its lock: the .bin of the .gltf then in place goes
+        tx.obsolete.append(lambda: _old_bin(path))
     tx.stage(path, _dump_json(gltf, doc.path), error=GltfError)
 
 
