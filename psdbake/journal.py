@@ -29,8 +29,11 @@ lives, and created under a shared lock of their folder: a cleaner holding the fo
 exclusively (:func:`clean_stale`) can take the lock of a temporary file only if its writer
 is dead, and removes only those.
 
-``PSDBAKE_TEST_KILL_AFTER_RENAME=N`` (tests only) makes the process SIGKILL itself right
-after its N-th rename of a transaction or a recovery (0: just before the first).
+Two test hooks (the tests' only way in): ``PSDBAKE_TEST_KILL_AFTER_RENAME=N`` makes the
+process SIGKILL itself right after its N-th rename of a transaction or a recovery (0: just
+before the first); ``PSDBAKE_TEST_KILL_AFTER_SECONDS=S`` has it SIGKILLed S seconds after
+it creates its first temporary file (by a forked watchdog: at that moment, whatever the
+process is doing, a system call included).
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ import os
 import re
 import secrets
 import signal
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
@@ -53,6 +57,7 @@ except ImportError:  # no flock (Windows): no locks, and no temporary file is ev
 
 JOURNAL = ".psdbake-journal"
 KILL_ENV = "PSDBAKE_TEST_KILL_AFTER_RENAME"
+KILL_TIMER_ENV = "PSDBAKE_TEST_KILL_AFTER_SECONDS"
 _TEMP = re.compile(r"\.[0-9a-f]{12}\.tmp")  # the tail of every temporary name
 _renames = [0]  # renames made by this process (the test hook counts them)
 
@@ -90,6 +95,8 @@ def create_temp(folder: Path, name: str, *, locked: bool = False) -> tuple[Path,
     writing and ``flock``-ed by this process until the descriptor is closed. ``locked``: the
     caller already holds the folder's lock (exclusively)."""
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    if KILL_TIMER_ENV in os.environ:
+        _arm_watchdog(float(os.environ.pop(KILL_TIMER_ENV)))
     with nullcontext() if locked else folder_lock(folder, exclusive=False):
         tmp = folder / f".{name}.{secrets.token_hex(6)}.tmp"
         fd = os.open(tmp, flags, 0o666)
@@ -99,6 +106,16 @@ def create_temp(folder: Path, name: str, *, locked: bool = False) -> tuple[Path,
             except OSError:
                 pass
     return tmp, fd
+
+
+def _arm_watchdog(seconds: float) -> None:
+    """The timed test hook (module docstring): a forked child SIGKILLs this process."""
+    parent = os.getpid()
+    if os.fork() == 0:
+        time.sleep(seconds)
+        if os.getppid() == parent:
+            os.kill(parent, signal.SIGKILL)
+        os._exit(0)
 
 
 def _stale(path: Path) -> bool:
@@ -178,7 +195,7 @@ def inode(path: Path) -> list[int] | None:
 # ------------------------------------------------------------------------- the journal
 def write(journal: Path, record: dict) -> None:
     """``record`` as the journal, whole or not at all (the folder's lock is held)."""
-    tmp, fd = create_temp(journal.parent, journal.name, locked=True)
+    tmp, fd = create_temp(journal.parent, journal.name[1:], locked=True)  # .NAME.psdbake-journal.…
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(json.dumps(record, indent=1).encode())

@@ -16,13 +16,17 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import unquote
 
 import pytest
 
+from psdbake.files import recover
 from psdbake.gltf.document import load
+from psdbake.journal import KILL_ENV, KILL_TIMER_ENV
 from tests.hostile import (
     ELBOW_DIR,
     PSDBAKE,
@@ -150,77 +154,199 @@ def test_report_on_a_full_disk_keeps_the_previous_output(
 
 
 # ----------------------------------------------------------------------------- kills
-_KILL_AFTER = """
-import os, signal, sys
-import psdbake.files as files
-real, n = os.replace, int(sys.argv[1])
-calls = [0]
-def replace(a, b):
-    if calls[0] == n:
-        os.kill(os.getpid(), signal.SIGKILL)
-    calls[0] += 1
-    real(a, b)
-files.os.replace = replace
-sys.argv = ["psdbake", *sys.argv[2:]]
-from psdbake.app.cli import main
-main()
-"""
+def _set(out: Path, report: Path, dep: Path) -> dict[str, bytes | None]:
+    """The set of one bake: the output, the .bin a .gltf names, the report, the depfile."""
+    found = {"out": _content(out), "report": _content(report), "dep": _content(dep)}
+    found["bin"] = _bin_of(out).read_bytes() if out.suffix == ".gltf" else None
+    return found
 
 
-def _outputs_consistent(out: Path, report: Path, dep: Path, old: dict, new: dict) -> None:
-    """Each file old or new, whole; the .gltf loads with the .bin it names."""
-    for path in (report, dep, out):
-        assert _content(path) in (old[path], new[path]), path
-    doc = load(out)  # a .gltf loads with the .bin it names
+def _raw(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
+
+
+def _restore(folder: Path, raw: dict[str, bytes]) -> None:
+    """Put back a folder's files exactly as ``raw`` holds them (no other file left)."""
+    for p in folder.iterdir():
+        if p.is_file():
+            p.unlink()
+    for name, data in raw.items():
+        (folder / name).write_bytes(data)
+
+
+def _each_whole(out: Path, report: Path, dep: Path, old: dict, new: dict) -> None:
+    """After a kill: each file old or new, whole; the .gltf loads with the .bin it names;
+    the output, renamed last, new only if every file is."""
+    now = {"out": _content(out), "report": _content(report), "dep": _content(dep)}
+    for key, data in now.items():
+        assert data in (old[key], new[key]), key
+    doc = load(out)
     assert len(doc.buffers[0]) == doc.json["buffers"][0]["byteLength"]
-    leftovers = [p.name for p in out.parent.iterdir() if p.name.endswith(".tmp")]
-    assert not leftovers or all(p.startswith(".") for p in leftovers)
+    if now["out"] == new["out"]:
+        assert _set(out, report, dep) == new
 
 
-def _two_versions(asset: Asset, tmp_path: Path, suffix: str = ".gltf"):
-    out, report, dep = tmp_path / f"o{suffix}", tmp_path / "o.json", tmp_path / "o.d"
-    args_new = ["bake", str(asset.gltf), str(_wpsd(asset)), "-o", str(out)]
-    args_new += ["--report", str(report), "--depfile", str(dep), "--quiet"]
-    assert_ok(run(*args_new, timeout=60))
-    new = _snapshot(out, report, dep)
-    new_bin = _bin_of(out).read_bytes() if suffix == ".gltf" else new[out]
-    assert_ok(asset.bake(out, "--report", str(report), "--depfile", str(dep), timeout=60))
-    old = _snapshot(out, report, dep)
-    assert all(old[p] != new[p] for p in old)
-    return out, report, dep, old, new, new_bin, args_new
+def _recovered(out: Path, report: Path, dep: Path, old: dict, new: dict) -> dict:
+    """After the recovery: the set all old or all new, and no other file in the folder
+    (no temporary file, no journal, no backup, no unused .bin)."""
+    found = _set(out, report, dep)
+    assert found in (old, new), {k: found[k] == new[k] for k in found}
+    names = {out.name, report.name, dep.name} | ({_bin_of(out).name} if found["bin"] else set())
+    assert {p.name for p in out.parent.iterdir() if p.is_file()} == names
+    return found
+
+
+def _recover(out: Path, report: Path, dep: Path, kill: int | None = None) -> int:
+    """The recovery path alone (what the next bake of ``out`` runs first), in a child."""
+    env = {k: v for k, v in os.environ.items() if k != KILL_ENV}
+    if kill is not None:
+        env[KILL_ENV] = str(kill)
+    code = "import sys; from psdbake.files import recover; recover(sys.argv[1], sys.argv[2:])"
+    args = [sys.executable, "-c", code, str(out), str(report), str(dep)]
+    return subprocess.run(args, env=env, timeout=30).returncode
+
+
+@dataclass
+class Versions:
+    """One output kind baked twice into ``folder``: the WPSD set (new), then the PSD set
+    (old, left in place); ``raw_old`` the folder's files then, ``args`` the new bake."""
+
+    files: tuple[Path, Path, Path]  # the output, its report, its depfile
+    old: dict
+    new: dict
+    raw_old: dict[str, bytes]
+    args: list[str]
+    seconds: float  # the new bake's wall time
+
+    def reset(self) -> None:
+        _restore(self.files[0].parent, self.raw_old)
+
+
+@pytest.fixture(scope="module")
+def versions(tmp_path_factory) -> dict[str, Versions]:
+    """For ``.gltf`` and ``.glb``, made once for the kill tests (each resets the folder)."""
+    root = tmp_path_factory.mktemp("versions")
+    asset = elbow_asset(root / "asset")
+    made = {}
+    for suffix in (".gltf", ".glb"):
+        folder = root / suffix[1:]
+        folder.mkdir()
+        out, report, dep = folder / f"o{suffix}", folder / "o.json", folder / "o.d"
+        args = [str(PSDBAKE), "bake", str(asset.gltf), str(_wpsd(asset)), "-o", str(out)]
+        args += ["--report", str(report), "--depfile", str(dep), "--quiet"]
+        start = time.monotonic()
+        assert_ok(run(*args[1:], timeout=60))
+        seconds = time.monotonic() - start
+        new = _set(out, report, dep)
+        assert_ok(asset.bake(out, "--report", str(report), "--depfile", str(dep), timeout=60))
+        old = _set(out, report, dep)
+        assert all(old[k] != new[k] for k in ("out", "report", "dep"))
+        made[suffix] = Versions((out, report, dep), old, new, _raw(folder), args, seconds)
+    return made
+
+
+def _killed(args: list[str], n: int) -> None:
+    done = subprocess.run(args, env={**os.environ, KILL_ENV: str(n)}, capture_output=True)
+    assert done.returncode == -signal.SIGKILL, done.stderr[-500:]
 
 
 @pytest.mark.parametrize("suffix", [".gltf", ".glb"])
-def test_kill_between_every_two_renames(asset: Asset, tmp_path: Path, suffix: str) -> None:
-    out, report, dep, old, new, new_bin, args = _two_versions(asset, tmp_path, suffix)
-    # the renames of one bake: (the .bin,) the .gltf or .glb, the report, the depfile
-    first = 2 if suffix == ".gltf" else 1
-    for n in range(first + 2):
-        done = subprocess.run(
-            [sys.executable, "-c", _KILL_AFTER, str(n), *args], capture_output=True, timeout=60
-        )
-        assert done.returncode == -signal.SIGKILL, done.stderr[-500:]
-        _outputs_consistent(out, report, dep, old, new)
-        renamed = [_content(p) == new[p] for p in (out, report, dep)]
-        assert renamed == [n >= first, n >= first + 1, False], (n, renamed)
-        assert_ok(asset.bake(out, "--report", str(report), "--depfile", str(dep), timeout=60))
-    assert _snapshot(out, report, dep) == old and len(new_bin) > 0
+def test_kill_between_every_two_renames(versions: dict[str, Versions], suffix: str) -> None:
+    """A bake killed after its n-th rename (the journal's, then the .bin, the report, the
+    depfile, the output last), for every n; then recovery, itself killed before and after
+    each of its renames, and run again: the set all new once the journal was in place, else
+    all old. The next bake of the output completes the set first."""
+    v = versions[suffix]
+    v.reset()
+    files, old, new = v.files, v.old, v.new
+    renames = 5 if suffix == ".gltf" else 4
+    for n in range(renames + 1):
+        _killed(v.args, n)
+        _each_whole(*files, old, new)
+        # recoveries killed before their first rename, then after it, one per rename left
+        for k in [0] + [1] * (renames - n) if n else []:
+            assert _recover(*files, kill=k) == -signal.SIGKILL
+            _each_whole(*files, old, new)
+        assert _recover(*files) == 0
+        assert _recovered(*files, old, new) == (new if n else old), n
+        v.reset()
+    _killed(v.args, 2)  # then the next bake (of the old set): completes the new set first
+    old_args = [*v.args[:3], str(files[0].parent.parent / "asset" / "elbow.psd.yaml")]
+    done = subprocess.run([*old_args, *v.args[4:-1]], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-500:]
+    assert "completed the commit of a killed run first" in done.stderr
+    assert _recovered(*files, old, new) == old
 
 
-def test_fifty_random_kills_leave_whole_files(asset: Asset, tmp_path: Path) -> None:
-    out, report, dep, old, new, _, args = _two_versions(asset, tmp_path)
-    start = time.monotonic()
-    assert_ok(run(*args, timeout=60))
-    seconds = time.monotonic() - start
-    rng = random.Random(29)
-    for _ in range(50):
-        proc = subprocess.Popen([str(PSDBAKE), *args], stderr=subprocess.DEVNULL)
-        time.sleep(rng.uniform(0.0, seconds * 1.1))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-        _outputs_consistent(out, report, dep, old, new)  # every file old or new, whole
-        if rng.random() < 0.5:  # back to the old set half the time, so renames recur
-            assert_ok(asset.bake(out, "--report", str(report), "--depfile", str(dep)))
+#: the random kills' moments: up to this long after the bake's first temporary file (its
+#: write phase, first temporary file to exit, measured 10-40 ms on the elbow)
+KILL_WINDOW_S = 0.03
+
+
+def _random_kills(v: Versions, seed: int, kills: int) -> dict[str, int]:
+    """``kills`` SIGKILLs of the new bake at seeded random moments of its write phase
+    (``PSDBAKE_TEST_KILL_AFTER_SECONDS``); returns how many of them left staged files
+    (temporary files, no journal), a journal, or the bake done (killed at its exit)."""
+    rng = random.Random(seed)
+    seen = {"staged": 0, "journal": 0, "done": 0}
+    for _ in range(kills):
+        env = {**os.environ, KILL_TIMER_ENV: f"{rng.uniform(0.0, KILL_WINDOW_S):.4f}"}
+        done = subprocess.run(v.args, env=env, capture_output=True)
+        assert done.returncode in (0, -signal.SIGKILL), done.stderr[-500:]
+        _each_whole(*v.files, v.old, v.new)
+        names = os.listdir(v.files[0].parent)
+        journal = any(n.endswith(".psdbake-journal") for n in names)
+        seen["journal"] += journal
+        seen["staged"] += not journal and any(n.endswith(".tmp") for n in names)
+        recover(v.files[0], v.files[1:])
+        found = _recovered(*v.files, v.old, v.new)
+        seen["done"] += found == v.new and not journal
+        if found == v.new or rng.random() < 0.5:
+            v.reset()
+    return seen
+
+
+def test_fifty_random_kills_leave_one_set(versions: dict[str, Versions]) -> None:
+    """25 SIGKILLs per output kind (50 in all; the two kinds side by side, one per core) at
+    seeded random moments of the bake's write phase (staging, journal, renames, clean-up):
+    every file whole after each kill, and after the recovery the set all old or all new,
+    nothing else left."""
+    kinds = [versions[".gltf"], versions[".glb"]]
+    errors: list[BaseException] = []
+    seen: list[dict[str, int]] = []
+
+    def stream(v: Versions, seed: int) -> None:
+        try:
+            v.reset()
+            seen.append(_random_kills(v, seed, 25))
+        except BaseException as exc:  # noqa: BLE001 - raised in the test below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=stream, args=(v, 29 + k)) for k, v in enumerate(kinds)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
+    print("random kills:", seen)  # measured: see the report of issue 29
+    assert sum(k["staged"] + k["journal"] for k in seen) > 0  # some fell inside the commit
+
+
+def test_concurrent_bakes_of_one_output_leave_one_whole_set(
+    versions: dict[str, Versions],
+) -> None:
+    """Four bakes (two PSD, two WPSD) of one .gltf with its report and depfile at once:
+    the set left is one bake's, whole, and nothing else is left."""
+    v = versions[".gltf"]
+    v.reset()
+    old_args = [*v.args[:3], str(v.files[0].parent.parent / "asset" / "elbow.psd.yaml")]
+    procs = [
+        subprocess.Popen(a, stderr=subprocess.PIPE) for a in [v.args, old_args + v.args[4:]] * 2
+    ]
+    for proc in procs:
+        assert proc.wait(timeout=120) == 0, proc.stderr.read()[-500:] if proc.stderr else ""
+    _recovered(*v.files, v.old, v.new)
 
 
 # ------------------------------------------------------------------ manifest workers
