@@ -24,6 +24,7 @@ from urllib.parse import unquote
 
 import pytest
 
+from psdbake.errors import InputError
 from psdbake.files import recover
 from psdbake.gltf.document import load
 from psdbake.journal import KILL_ENV, KILL_TIMER_ENV
@@ -347,6 +348,48 @@ def test_concurrent_bakes_of_one_output_leave_one_whole_set(
     for proc in procs:
         assert proc.wait(timeout=120) == 0, proc.stderr.read()[-500:] if proc.stderr else ""
     _recovered(*v.files, v.old, v.new)
+
+
+@pytest.fixture
+def read_only_view(tmp_path: Path):
+    """``view(folder)``: a read-only bind mount of ``folder`` (root only: skipped where
+    mount is not allowed)."""
+    mounts: list[Path] = []
+
+    def view(folder: Path) -> Path:
+        target = tmp_path / f"ro{len(mounts)}"
+        target.mkdir()
+        for args in (["--bind", str(folder)], ["-o", "remount,bind,ro"]):
+            done = subprocess.run(["mount", *args, str(target)], capture_output=True)
+            if done.returncode != 0:
+                pytest.skip(f"cannot bind-mount read-only here ({done.stderr.decode().strip()})")
+            mounts.append(target) if args[0] == "--bind" else None
+        return target
+
+    yield view
+    for target in mounts:
+        subprocess.run(["umount", "-l", str(target)], check=False)
+
+
+def test_a_journal_in_a_read_only_folder(versions: dict[str, Versions], read_only_view):
+    """A killed bake's journal, then the folder made read-only: a reader still reads the
+    old .gltf with its .bin; the next bake and the recovery are exit 2 naming the problem,
+    and change nothing; once the folder is writable again the next bake completes it."""
+    v = versions[".gltf"]
+    v.reset()
+    _killed(v.args, 3)  # the .bin and the report renamed, the journal in place
+    before = _raw(v.files[0].parent)
+    ro = read_only_view(v.files[0].parent)
+    files = tuple(ro / p.name for p in v.files)
+    assert_ok(run("inspect", files[0]))
+    probe = run("bake", *v.args[2:4], "-o", files[0], "--report", files[1], "--quiet")
+    assert_refused(probe, "not writable")
+    with pytest.raises(InputError, match="cannot complete the commit") as error:
+        recover(files[0])
+    assert error.value.exit_code == 2 and ".o.gltf.psdbake-journal" in str(error.value)
+    assert _raw(v.files[0].parent) == before
+    assert_ok(run(*v.args[1:]))
+    assert _recovered(*v.files, v.old, v.new) == v.new
 
 
 # ------------------------------------------------------------------ manifest workers
