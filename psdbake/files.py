@@ -227,10 +227,11 @@ class Transaction:
                 journal.rename(tmp, target)
         except OSError as exc:  # put back the ones done (the journal says so first)
             back = {**data, "direction": "back"}
-            try:
-                journal.write(where, back)
-            finally:
-                journal.complete(where, back)
+            for step in (journal.write, journal.complete):
+                try:
+                    step(where, back)
+                except OSError:  # what is left, the next run's recovery completes
+                    pass
             raise self.error(f"cannot write: {exc.strerror or exc}", path=target) from None
         try:
             journal.complete(where, data)  # the renames are done: syncs, removes, cleans up
