@@ -59,6 +59,8 @@ JOURNAL = ".psdbake-journal"
 KILL_ENV = "PSDBAKE_TEST_KILL_AFTER_RENAME"
 KILL_TIMER_ENV = "PSDBAKE_TEST_KILL_AFTER_SECONDS"
 _TEMP = re.compile(r"\.[0-9a-f]{12}\.tmp")  # the tail of every temporary name
+_STAGED = re.compile(r"\.[^/\\]+\.[0-9a-f]{12}\.tmp")
+_BACKUP = re.compile(r"[0-9a-f]{12}\.psdbake-old")  # after ".<target name>."
 _renames = [0]  # renames made by this process (the test hook counts them)
 
 
@@ -230,14 +232,29 @@ def record(journal: Path, files: list[tuple[Path, Path, Path]], obsolete: list[P
     }
 
 
+def _check(data: dict) -> None:
+    """ValueError unless ``data`` is a journal psdbake writes: a temporary file and a
+    backup beside each target, with psdbake's names, and the files to remove in the
+    journal's own folder (a journal planted in a folder can do no more than its planter).
+    Explicit checks, not asserts: ``python -O`` keeps them."""
+    ok = data["psdbake_journal"] == 1 and data["direction"] in ("forward", "back")
+    for entry in data["files"]:
+        staged, target, backup = (Path(entry[k]) for k in ("staged", "target", "backup"))
+        ok = ok and staged.parent == target.parent == backup.parent
+        ok = ok and _STAGED.fullmatch(staged.name) is not None
+        ok = ok and backup.name.startswith(f".{target.name}.")
+        ok = ok and _BACKUP.fullmatch(backup.name[len(target.name) + 2 :]) is not None
+        for key in ("inode", "previous"):
+            ok = ok and (entry[key] is None or [type(v) for v in entry[key]] == [int, int])
+    if not (ok and all(Path(p).parent == Path(".") for p in data["obsolete"])):
+        raise ValueError("not a journal psdbake writes")
+
+
 def _read(journal: Path) -> dict:
     try:
         data = json.loads(journal.read_bytes())
-        assert data["psdbake_journal"] == 1 and data["direction"] in ("forward", "back")
-        for entry in data["files"]:
-            assert all(isinstance(entry[k], str) for k in ("staged", "target", "backup"))
-        assert all(isinstance(p, str) for p in data["obsolete"])
-    except (OSError, ValueError, KeyError, TypeError, AssertionError):
+        _check(data)
+    except (OSError, ValueError, KeyError, TypeError):
         raise InputError(
             "cannot recover: not a psdbake commit journal (remove it by hand)", path=journal
         ) from None
@@ -263,7 +280,8 @@ def complete(journal: Path, data: dict) -> str:
         elif not forward and backup.exists():
             rename(backup, target)
         elif not forward and e["previous"] is None and inode(target) == e["inode"]:
-            target.unlink(missing_ok=True)  # it had no previous version
+            if target.parent == journal.parent:  # it had no previous version (elsewhere,
+                target.unlink(missing_ok=True)  # a planted inode could name any file)
     kill_point()
     sync_folders([target for (_, target, _), _ in entries])
     if forward:

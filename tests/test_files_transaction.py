@@ -190,3 +190,30 @@ def test_concurrent_commits_to_one_output_are_each_whole(tmp_path: Path) -> None
     files = _files(tmp_path)
     k = int(files["a"].split()[0])
     assert files == {n: f"{k} {n}".encode() * (k + 1) for n in "abc"}
+
+
+def test_a_planted_journal_reaches_no_file_outside_its_folder(tmp_path: Path) -> None:
+    """A journal psdbake would not write (a file to remove outside the journal's folder, a
+    staged file away from its target) is refused whole: nothing renamed or removed."""
+    out, victim = tmp_path / "out", tmp_path / "victim"
+    out.mkdir()
+    victim.write_bytes(b"keep")
+    (out / "a").write_bytes(b"old a")
+    (out / ".a.0123456789ab.tmp").write_bytes(b"new a")
+    entry = {"staged": ".a.0123456789ab.tmp", "target": "a", "inode": None}
+    entry |= {"backup": ".a.0123456789ab.psdbake-old", "previous": None}
+    good = {"psdbake_journal": 1, "direction": "forward", "files": [entry], "obsolete": []}
+    bad = [
+        {**good, "obsolete": ["../victim"]},
+        {**good, "files": [{**entry, "staged": "../victim"}]},
+        {**good, "files": [{**entry, "backup": "../.a.0123456789ab.psdbake-old"}]},
+        {**good, "files": [{**entry, "inode": "x"}]},
+    ]
+    for data in bad:
+        (out / ".a.psdbake-journal").write_text(json.dumps(data))
+        with pytest.raises(InputError, match="not a psdbake commit journal"):
+            recover(out / "a")
+        assert victim.read_bytes() == b"keep" and (out / "a").read_bytes() == b"old a"
+    (out / ".a.psdbake-journal").write_text(json.dumps(good))  # the same, as psdbake writes
+    recover(out / "a")
+    assert _files(out) == {"a": b"new a"} and victim.read_bytes() == b"keep"
