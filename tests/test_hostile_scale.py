@@ -2,7 +2,7 @@
 through the installed command under the 4 GiB cap (:mod:`tests.hostile`).
 
 Goals (issue 29): ``inspect`` on a 100k-joint skin under 5 s, a 100k-deep chain bakes
-under 30 s; measured as the child's CPU time (user + system, from ``wait4``), which a busy
+under 30 s (and in bounded memory); measured as the child's CPU time (user + system, from ``wait4``), which a busy
 machine does not inflate the way it does wall time.
 """
 
@@ -44,6 +44,9 @@ def test_a_100k_deep_chain_bakes_in_linear_time(tmp_path: Path) -> None:
     # A guard on linearity, not the speed goal (30 s): the walk up one level at a time was
     # nodes x depth (> 120 s here).
     assert probe.cpu_seconds < 60.0, probe.cpu_seconds
+    # The clip's pose sampled 64 MiB at a time (bake/curves/frames.py): 357 MB peak, where
+    # its 184 frames of 100k nodes at once peaked at 1.7 GB.
+    assert probe.rss_mb < 600, probe.rss_mb
 
 
 def test_a_clip_past_the_frame_limit_is_refused(tmp_path: Path) -> None:

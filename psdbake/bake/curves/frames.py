@@ -25,6 +25,9 @@ REFINE_DEPTH = 5
 #: the sample stage holds about 850 bytes per frame (measured on the elbow: 1M keys bake
 #: in 18.6 s at 855 MB peak), so 10M keys would need 8.5 GB; past this, exit 2
 MAX_CLIP_FRAMES = 2_000_000
+#: most bytes of clip pose sampled at once (:func:`features_at`): a 100k-node scene takes 8
+#: frames at a time (all 184 of the elbow's clip at once held 1.5 GB)
+POSE_CHUNK_BYTES = 64 << 20
 
 
 def selected_clips(spec: Spec, rig: BakeRig) -> list[Clip]:
@@ -114,4 +117,13 @@ def with_step_edges(clip: Clip, times: np.ndarray) -> np.ndarray:
 
 
 def features_at(prep: Prepared, clip: Clip, times: np.ndarray) -> np.ndarray:
-    return prep.binding.features(prep.rig, sample_clip(prep.rig.skeleton, clip, times))
+    """The pose features (T, D) at ``times``, the clip sampled POSE_CHUNK_BYTES at a time:
+    its pose holds every node of the scene at every frame (80 bytes each), and each row is
+    the same in any batch."""
+    skeleton = prep.rig.skeleton
+    step = max(1, POSE_CHUNK_BYTES // (80 * max(1, skeleton.node_count)))
+    parts = [
+        prep.binding.features(prep.rig, sample_clip(skeleton, clip, times[s : s + step]))
+        for s in range(0, max(1, times.size), step)
+    ]
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
