@@ -2,8 +2,8 @@
 through the installed command under the 4 GiB cap (:mod:`tests.hostile`).
 
 Goals (issue 29): ``inspect`` on a 100k-joint skin under 5 s, a 100k-deep chain bakes
-under 30 s (and in bounded memory); measured as the child's CPU time (user + system, from ``wait4``), which a busy
-machine does not inflate the way it does wall time.
+under 30 s (and in bounded memory); measured as the child's CPU time (user + system, from
+``wait4``), which a busy machine does not inflate the way it does wall time.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.hostile import (
@@ -98,3 +99,22 @@ def test_obj_reading_is_linear_and_lean(tmp_path: Path) -> None:
     stated = (24 * n + 16 * 6 * n + 16 * 6 * n + 3 * 16 * 6 * n) / 2**20
     assert float(grown_mb) < stated, (grown_mb, stated, size_mb)
     assert float(grown_mb) < 5 * size_mb
+
+
+def test_a_clip_sampled_in_chunks_gives_the_same_features(monkeypatch) -> None:
+    """features_at in chunks of 3 frames (a 100k-node scene's chunk is 8): the same bits as
+    the whole clip at once."""
+    from psdbake.bake.curves import frames
+    from psdbake.bake.pipeline import prepare
+    from psdbake.bake.spec.loader import load_spec
+    from psdbake.gltf.document import load
+
+    elbow = Path(__file__).resolve().parent.parent / "fixtures" / "elbow"
+    prep = prepare(load(elbow / "elbow.glb"), load_spec(elbow / "elbow.psd.yaml"))
+    clip = prep.clips[0]
+    times = np.linspace(clip.start, clip.start + clip.duration, 50)
+    whole = frames.features_at(prep, clip, times)
+    monkeypatch.setattr(frames, "POSE_CHUNK_BYTES", 80 * prep.rig.skeleton.node_count * 3)
+    chunked = frames.features_at(prep, clip, times)
+    assert whole.shape[0] == 50
+    np.testing.assert_array_equal(chunked, whole)
