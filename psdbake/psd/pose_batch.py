@@ -82,7 +82,7 @@ def validated_together(
     for i, (width, a) in enumerate(zip(widths, arrays, strict=True)):
         if width == 1 and a.ndim == 1:
             arrays[i] = a = a[:, None]
-        if a.ndim != 2 or a.shape != (arrays[0].shape[0], width):
+        if a.ndim != 2 or a.shape != (arrays[0].shape[0], width):  # (arrays[0] 2-D by now)
             return None
     if not all(np.isfinite(a.min()) and np.isfinite(a.max()) for a in arrays if a.size):
         return None
