@@ -115,7 +115,7 @@ CHARACTER_REPEAT = 3
 
 #: the children read compiled .pyc files from here, as an installed psdbake has them (an
 #: editable install under PYTHONDONTWRITEBYTECODE compiles its ~150 modules on every run:
-#: 0.3-0.5 s the floor's pygltflib, compiled in site-packages, never pays); ``--no-pyc``
+#: 0.3-0.55 s of CPU the floor's pygltflib, compiled in site-packages, never pays); ``--no-pyc``
 #: measures that way instead
 PYCACHE = OUT / "pycache"
 USE_PYC = True

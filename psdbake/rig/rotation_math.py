@@ -111,9 +111,10 @@ def euler_xyz_deg(quat: Sequence[float] | np.ndarray) -> tuple[float, float, flo
 # scipy's compiled Rotation loops over rows and pays about a microsecond per quaternion for
 # a product (a buffer allocated per row); a 67-joint clip's sampling paid it ~100k times.
 # These are its row operations in its order (x, y, z, w), on whole arrays: the same bits
-# (tests/test_rotation_math.py holds them to scipy). The transcendental functions are
-# libm's: numpy's float64 sin and cos are libm's, its arctan2 is not (a SIMD kernel on
-# AVX-512), so atan2 runs through ``math``.
+# (tests/test_rotation_math.py holds them to scipy). The transcendental functions must be
+# libm's, as scipy's compiled loop calls them: numpy's float64 sin and cos gave libm's bits
+# on all of 700k angles here, its arctan2 differed on 2.8% (a SIMD kernel on AVX-512), so
+# atan2 runs through ``math``; the test would catch a numpy whose sin or cos differs.
 
 
 def scipy_normalized(quat: np.ndarray) -> np.ndarray:
