@@ -1,0 +1,120 @@
+"""Exact WPSD at any pose, factored for a vertex shader: a small per-row table per frame.
+
+Every step of :mod:`psdbake.psd.wpsd` before the last acts on one unique skin-weight row
+u, not on a vertex: the weighted distances r_uk(x) = sqrt(sum_c w_uc d_c(x, x_k)^2), the
+kernel phi(r_uk / sigma_u), the cardinal weights phi_u A_u + b_u, clamp and normalize (a
+function of the row's weights only, every mode: none, always, above_one, bounded) and the
+falloff coverage f_u(x) (radii h_uk and widths w_uk of the row's own metric). So
+
+    delta_i(x) = sum_k c_{u(i),k}(x) d_ik          c: (U, N), computed once per frame
+                                                   from the (C, N) per-control distances
+
+exactly, with u(i) vertex i's row and d_ik its bind-space corrective of example k. The one
+per-vertex step is the posed-space bound (``solver.bound``, :mod:`psdbake.psd.bound`): a
+length factor 1 / M(|L_i(x) delta_i(x)| / b_i) from vertex i's own LBS blend L_i(x) (the
+vertex stage has it: the skinning matrix) and one number per vertex, b_i. Memory per
+vertex on the GPU: N position and N normal corrective vectors (24 N bytes in float32)
+plus the row index and b_i (8 bytes).
+
+:func:`live_tables` reads what a runtime needs from a solved system; :func:`row_weights`
+is the per-frame table (numpy here, runtime/js/index.js in the browser);
+:func:`apply_rows` the per-vertex sum; :func:`bounded` the bound.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from psdbake.psd.bound import bound_scale
+from psdbake.psd.falloff import coverage
+from psdbake.psd.kernels import kernel_info
+from psdbake.psd.solve import postprocess
+from psdbake.psd.wpsd.solver import WPSDSolver, row_matrices
+
+
+@dataclass(frozen=True)
+class LiveTables:
+    """Per unique row u (U rows, N examples rest included, C controls): ``rows`` (U, C)
+    control weights, ``sigma`` (U,) kernel scale (feature units), ``a`` (U, N, N) and
+    ``b`` (U, N) the cardinal form c_u = phi_u A_u + b_u, ``radii`` / ``widths`` (U, N) the
+    falloff (None: no falloff; radius +inf covers every pose, -inf none: the rest example);
+    per vertex ``row_index`` (V,); the options ``kernel``, ``normalize``, ``clamp``."""
+
+    rows: np.ndarray
+    sigma: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    radii: np.ndarray | None
+    widths: np.ndarray | None
+    row_index: np.ndarray
+    kernel: str
+    normalize: str
+    clamp: bool
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(U, N, C)."""
+        return self.a.shape[0], self.a.shape[1], self.rows.shape[1]
+
+
+def live_tables(solver: WPSDSolver) -> LiveTables:
+    """The tables of a solved WPSD system (the same matrices its own evaluation uses)."""
+    s = solver.system
+    u = s.rows.shape[0]
+    if solver.cached:
+        a, b = solver._matrices(0, u)
+    else:
+        a, b, _ = row_matrices(s, 0, u)
+    return LiveTables(
+        rows=s.rows,
+        sigma=s.row_sigma,
+        a=np.asarray(a),
+        b=np.asarray(b),
+        radii=s.row_radii,
+        widths=s.row_widths,
+        row_index=s.row_index,
+        kernel=s.kernel,
+        normalize=s.normalize,
+        clamp=s.clamp,
+    )
+
+
+def row_weights(tables: LiveTables, sq_distances: np.ndarray) -> np.ndarray:
+    """The per-frame table c (P, U, N) from per-control squared distances (P, N, C).
+
+    ``sq_distances`` is :meth:`PoseSpace.control_sq_distances` of the poses to the
+    examples (feature units squared). Math: the package docstring of
+    :mod:`psdbake.psd.wpsd`, per row: r = sqrt(d2 . w_u), c = phi(r / sigma_u) A_u + b_u,
+    clamp / normalize, times the coverage f_u(r).
+    """
+    dq = np.asarray(sq_distances, dtype=np.float64)
+    r2 = np.einsum("pnc,uc->pun", dq, tables.rows)
+    r = np.sqrt(np.maximum(r2, 0.0))
+    phi = kernel_info(tables.kernel).function(r / tables.sigma[None, :, None])
+    c = np.einsum("pun,unk->puk", phi, tables.a) + tables.b[None]
+    c = postprocess(c, tables.clamp, tables.normalize)
+    if tables.radii is not None and tables.widths is not None:
+        # coverage reduces the last axis: rows to the front, poses next (its (..., P, N))
+        f = coverage(r.transpose(1, 0, 2), tables.radii[:, None, :], tables.widths[:, None, :])
+        c = c * f.T[..., None]
+    return c
+
+
+def apply_rows(c: np.ndarray, row_index: np.ndarray, correctives: np.ndarray) -> np.ndarray:
+    """delta (P, V, 3) = sum_k c[p, u(i), k] d[k, i]: ``c`` (P, U, N), ``row_index`` (V,),
+    ``correctives`` (N, V, 3) (bind space, model units)."""
+    per_vertex = c[:, row_index, :]  # (P, V, N)
+    return np.einsum("pvk,kvx->pvx", per_vertex, np.asarray(correctives, dtype=np.float64))
+
+
+def bounded(deltas: np.ndarray, linear: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """The posed-space bound per vertex: delta_i / M(|L_i delta_i| / b_i).
+
+    ``deltas`` (P, V, 3), ``linear`` (P, V, 3, 3) each vertex's blended LBS linear part
+    L_i(x) = sum_j w_ij J_j(x)[:3, :3], ``limit`` (V,) b_i = max_k |L_i(x_k) d_ik| (model
+    units; 0: no corrective, untouched). Returns a new array.
+    """
+    moved = np.linalg.norm(np.einsum("pvab,pvb->pva", linear, deltas), axis=-1)
+    return deltas * bound_scale(moved, np.broadcast_to(limit, moved.shape))[..., None]
