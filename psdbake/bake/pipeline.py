@@ -6,7 +6,7 @@ PSD system), ``sample`` (clip frames -> pose features), ``encode`` (PSD targets,
 WPSD basis), ``verify`` (first part: the residuals at the example poses, before any
 output buffer is held), ``targets`` (POSITION/NORMAL/TANGENT deltas written), ``curves``
 (reduction, channel merge), ``verify`` (second part: the error of what was written
-against the exact result, per clip; the contract), ``save``.
+against the exact result, per clip; the contract), ``output.live``, ``save``.
 
 Error budget: ``tolerance`` (model units) bounds the max vertex error of the baked result
 against exact PSD / WPSD at every sampled frame. WPSD spends half of it on the basis when
@@ -43,6 +43,7 @@ from psdbake.bake.examples.correctives import (
     resolve_examples,
     stacked_correctives,
 )
+from psdbake.bake.gpu.assemble import write_live_outputs
 from psdbake.bake.joints import run as joints
 from psdbake.bake.spec.loader import load_spec
 from psdbake.bake.spec.model import AUTO_TOLERANCE, Spec
@@ -62,7 +63,7 @@ from psdbake.bake.verify import (
     weight_range,
 )
 from psdbake.bake.write import document as write
-from psdbake.bake.write import interactivity, live, metadata
+from psdbake.bake.write import live, metadata
 from psdbake.bake.write.report import BakeReport, ClipReport
 from psdbake.errors import GltfError, InputError, SolveError, SpecError
 from psdbake.files import Transaction
@@ -303,8 +304,7 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
         frames = clip_frames(prep, example_scale)
     with timer("encode"), _in_spec(spec):
         enc, bounded, sigma_scale = _encode(prep, frames, correctives)
-    n_targets = enc.targets.shape[0]
-    if n_targets == 0 or not enc.support.size:
+    if enc.targets.shape[0] == 0 or not enc.support.size:
         raise nothing_to_bake(spec, prep.tolerance)
     if spec.output.encoding == "joints":  # helper joints instead of targets
         report = joints.bake_helpers(prep, frames, enc, timer)
@@ -313,7 +313,7 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
         return report
     if spec.solver.method == "psd":  # enc.targets holds every non-zero corrective row
         prep.examples = release_correctives(prep.examples)
-        del correctives  # the (1 + N, V, 3) float64 block: 400 MB at 500k x 32
+        correctives = correctives[:0].copy()  # frees the (1 + N, V, 3) block: 400 MB at 500k x 32
     enc, names = written(prep, enc)
     n_targets = len(names)
     with timer("verify"):  # the example residuals first: no output buffer is held yet
@@ -346,7 +346,7 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
         unit=None if enc.unit is None else (enc.unit.low, enc.unit.span),
     )
     prep.doc.json["meshes"][mesh.index].setdefault("extras", {})[write.META_KEY] = block
-    interactivity.write_live(prep.doc.json, block, spec, rig.mesh_node, mesh.nodes)
+    write_live_outputs(prep, block, correctives, sigma_scale, scheme)
     report = BakeReport(
         **prep.report_head(),
         targets_added=n_targets,

@@ -100,7 +100,9 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "JOINTS_0 only, for engines that read one set).",
         "live": "off, or interactivity: the live drivers also written as a KHR_interactivity "
         "graph (extensionsUsed only) that sets psdbake's weights from the pose every frame "
-        "and starts clip 0 looping; kernels without a polynomial tail.",
+        "and starts clip 0 looping; kernels without a polynomial tail. gpu (wpsd): the "
+        "exact WPSD tables for a vertex shader (runtime/js/three.js), accessors named from "
+        "extras.psdbake.gpu that other loaders ignore.",
         "strict": "true: every warning about the sculpts, the poses or the weights fails the "
         "bake and check (exit 2, nothing written), as --strict does; for build steps.",
     },

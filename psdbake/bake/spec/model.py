@@ -384,7 +384,7 @@ class OutputSpec(_Model):
     encoding: Literal["morph_targets", "joints"] = "morph_targets"
     helper_joints: Literal["auto"] | Annotated[int, Field(ge=1, le=64)] = "auto"
     max_influences: Annotated[int, Field(ge=4, le=8)] = 8
-    live: Literal["off", "interactivity"] = "off"
+    live: Literal["off", "interactivity", "gpu"] = "off"
 
 
 class Spec(_Model):
@@ -417,8 +417,13 @@ class Spec(_Model):
     def _live_graph(self) -> Spec:
         """The live graph drives targets, kernels without a tail: checked before the bake."""
         live, tail = self.output.live == "interactivity", self.solver.polynomial
-        if live and self.output.encoding == "joints":
-            raise ValueError("output.live: interactivity drives morph targets, not joints")
+        if self.output.live != "off" and self.output.encoding == "joints":
+            raise ValueError(f"output.live: {self.output.live} drives morph targets, not joints")
+        if self.output.live == "gpu" and self.solver.method != "wpsd":
+            raise ValueError(
+                "output.live: gpu evaluates WPSD (solver.method: wpsd); PSD's "
+                "live drivers are exact already"
+            )
         if live and (self.solver.kernel not in LIVE_GRAPH_KERNELS or tail is not None):
             raise ValueError(
                 f"output.live: interactivity evaluates {', '.join(LIVE_GRAPH_KERNELS)} (no "

@@ -26,6 +26,7 @@ from psdbake.bake.write.channels import (
     merge_weights,
     sample_existing,
 )
+from psdbake.bake.write.gpu import gpu_accessors
 from psdbake.bake.write.interactivity import strip_live
 from psdbake.bake.write.joints import strip_joints_bake
 from psdbake.bake.write.refs import channel_refs, flag
@@ -245,6 +246,7 @@ def strip_bake(doc: Document, mesh_index: int) -> int:
         prim["targets"] = [t for i, t in enumerate(targets) if i not in drop]
         if not prim["targets"]:
             del prim["targets"]
+    dead += gpu_accessors(meta)  # output.live: gpu (its accessors only the block names)
     created = meta.get("created", {}) if isinstance(meta.get("created"), dict) else {}
     del extras[META_KEY]
     if flag(created.get("targetNames")):

@@ -1,0 +1,137 @@
+"""``output.live: gpu``: what a vertex shader needs for exact live WPSD, in the file.
+
+The block ``mesh.extras.psdbake.gpu`` (docs/drivers-format.md, "Exact WPSD on the GPU")
+names four float32 accessors that nothing else in the file uses, so every loader ignores
+them and plays the baked targets (the Khronos validator reports each as an unused object,
+an info):
+
+- ``vertex`` VEC2 x V: per vertex (the mesh's vertex order: primitives concatenated) its
+  unique weight row u(i) (an integer stored as a float, exact below 2^24) and its bound
+  limit b_i = max_k |L_i(x_k) d_ik| (model units; 0: no bound);
+- ``positions`` VEC3 x (V N): d_ik, vertex-major (entry i N + k), bind space, model units;
+- ``normals`` VEC3 x (V N) (when the mesh has normals): the NORMAL delta of each example's
+  corrective alone, as the bake's morph targets carry them;
+- ``rows`` VEC2 x (U L): per unique row its record of L = C + 1 + N^2 + 4 N float64
+  numbers [w_u (C), sigma_u, A_u (N x N, row-major), b_u (N), h_u (N), w_u (N), mode_u
+  (N)], each split as (float32 part, float32 rest): their sum is the float64 to ~1e-14
+  relative. ``mode`` 0: radius h; 1: covers every pose (+inf); 2: covers none (-inf, the
+  rest example); the falloff radii and widths are 0 when ``falloff`` is false.
+
+The examples are the drivers block's, in its order (rest included), and the controls are
+its ``controls``: a runtime computes the per-control distances (C, N) as the drivers do,
+then the (U, N) table of :mod:`psdbake.psd.wpsd.live`, then per vertex the sum.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from psdbake.gltf.document import Document
+from psdbake.gltf.encoding import add_accessor
+from psdbake.psd.falloff import DEFAULT_REST_SHARE
+from psdbake.psd.wpsd.live import LiveTables
+
+#: the gpu block's own format version (docs/drivers-format.md)
+GPU_VERSION = 1
+#: accessor names (readers check them: a tool that renumbered accessors is detected)
+NAMES = {
+    "vertex": "psdbake_gpu_vertex",
+    "positions": "psdbake_gpu_positions",
+    "normals": "psdbake_gpu_normals",
+    "rows": "psdbake_gpu_rows",
+}
+
+
+def row_records(tables: LiveTables) -> np.ndarray:
+    """(U, L) float64: each row's record (see the module docstring)."""
+    u, n, c = tables.shape
+    radii = np.zeros((u, n)) if tables.radii is None else tables.radii
+    widths = np.zeros((u, n)) if tables.widths is None else tables.widths
+    mode = np.where(radii == np.inf, 1.0, np.where(radii == -np.inf, 2.0, 0.0))
+    finite = np.isfinite(radii)
+    return np.concatenate(
+        [
+            tables.rows,
+            tables.sigma[:, None],
+            tables.a.reshape(u, n * n),
+            tables.b,
+            np.where(finite, radii, 0.0),
+            np.where(np.isfinite(widths), widths, 0.0),
+            mode,
+        ],
+        axis=1,
+    )
+
+
+def split32(values: np.ndarray) -> np.ndarray:
+    """(..., 2) float32: x ~ hi + lo with hi = float32(x), lo = float32(x - hi)."""
+    hi = values.astype(np.float32)
+    lo = (values - hi.astype(np.float64)).astype(np.float32)
+    return np.stack([hi, lo], axis=-1)
+
+
+def write_gpu(
+    doc: Document,
+    tables: LiveTables,
+    correctives: np.ndarray,
+    normals: np.ndarray | None,
+    limit: np.ndarray | None,
+    falloff: bool,
+) -> dict[str, Any]:
+    """Append the accessors and return the block (``extras.psdbake.gpu``).
+
+    ``correctives`` (N, V, 3) bind-space d_ik in the drivers' example order (rest
+    included), ``normals`` (N, V, 3) their NORMAL deltas or None, ``limit`` (V,) the
+    bound's b_i or None (bound off), ``falloff``: whether the tables carry one.
+    """
+    u, n, c = tables.shape
+    v = tables.row_index.shape[0]
+    vertex = np.stack(
+        [tables.row_index.astype(np.float64), np.zeros(v) if limit is None else limit], axis=1
+    )
+    acc = {
+        "vertex": add_accessor(doc, vertex.astype(np.float32), name=NAMES["vertex"]),
+        "positions": add_accessor(
+            doc, _vertex_major(correctives), accessor_type="VEC3", name=NAMES["positions"]
+        ),
+        "rows": add_accessor(doc, split32(row_records(tables)).reshape(-1, 2), name=NAMES["rows"]),
+    }
+    if normals is not None:
+        acc["normals"] = add_accessor(
+            doc, _vertex_major(normals), accessor_type="VEC3", name=NAMES["normals"]
+        )
+    block: dict[str, Any] = {
+        "version": GPU_VERSION,
+        "examples": n,
+        "controls": c,
+        "rows": u,
+        "vertices": v,
+        "kernel": tables.kernel,
+        "normalize": tables.normalize,
+        "clamp": tables.clamp,
+        "falloff": bool(falloff),
+        "bound": limit is not None,
+        "accessors": acc,
+    }
+    if falloff:
+        a, b, p = DEFAULT_REST_SHARE
+        block["rest_share"] = [a, b]
+        block["rest_power"] = p
+    return block
+
+
+def _vertex_major(per_example: np.ndarray) -> np.ndarray:
+    """(N, V, 3) -> (V N, 3) float32, entry i N + k = example k of vertex i."""
+    d = np.asarray(per_example, dtype=np.float64)
+    return np.ascontiguousarray(d.transpose(1, 0, 2).reshape(-1, 3), dtype=np.float32)
+
+
+def gpu_accessors(meta: Any) -> list[int]:
+    """The accessors a previous bake's gpu block names (for the strip of a re-bake)."""
+    gpu = meta.get("gpu") if isinstance(meta, dict) else None
+    acc = gpu.get("accessors") if isinstance(gpu, dict) else None
+    if not isinstance(acc, dict):
+        return []
+    return [int(i) for i in acc.values() if isinstance(i, int) and not isinstance(i, bool)]
