@@ -652,19 +652,44 @@ export class Driver {
     for (let k = 0; k < N; k++) sq[k] += g[groupOf[k]];
   }
 
-  /** Evaluate at the current `inputs`; returns `weights` (also fills `cardinal`). */
-  update() {
-    const spec = this.spec;
-    const { N, D, R, M, controls } = spec;
+  // steps 1-2 at the current `inputs`: the scaled features into this.features
+  _features() {
+    const controls = this.controls;
     const f = this.features;
     const inp = this.inputs;
-    // steps 1-2: features
     for (let ci = 0; ci < controls.length; ci++) {
       const c = controls[ci];
       const o = this.inputOffsets[ci];
       if (c.kind === 0) this._rotationFeatures(c, o);
       else for (let j = 0; j < c.dims; j++) f[c.column + j] = (inp[o + j] - c.rest[j]) * c.scale;
     }
+  }
+
+  /**
+   * Steps 1-3 per control at the current `inputs`: `out[c * N + k]` = the squared
+   * distance on control c alone to example k (feature units squared; what WPSD weighs per
+   * vertex row). `out`: a Float64Array(C * N). Returns `out`.
+   */
+  controlSqDistances(out) {
+    const { N } = this.spec;
+    const controls = this.controls;
+    const sq = this._sq;
+    this._features();
+    for (let ci = 0; ci < controls.length; ci++) {
+      sq.fill(0);
+      this._addSqDistances(controls[ci], ci);
+      for (let k = 0; k < N; k++) out[ci * N + k] = sq[k];
+    }
+    return out;
+  }
+
+  /** Evaluate at the current `inputs`; returns `weights` (also fills `cardinal`). */
+  update() {
+    const spec = this.spec;
+    const { N, D, R, M, controls } = spec;
+    const f = this.features;
+    // steps 1-2: features
+    this._features();
     // step 3: distances and kernel
     const sq = this._sq;
     sq.fill(0);
@@ -823,6 +848,211 @@ export class Driver {
     this.update();
     return { ok: failures.length === 0 && this.testVectors.length > 0, count: this.testVectors.length, maxError, failures };
   }
+}
+
+// ------------------------------------------------------------------------ exact WPSD (gpu)
+
+/** The `extras.psdbake.gpu` versions this runtime reads (docs/drivers-format.md). */
+export const SUPPORTED_GPU_VERSIONS = Object.freeze([1]);
+
+/**
+ * Exact WPSD at the live pose, the part a CPU does per frame (`output.live: gpu`,
+ * docs/drivers-format.md "Exact WPSD on the GPU"): from the driver's per-control distances
+ * (C x N), every unique skin-weight row's example weights c_u (U x N: kernel, cardinal
+ * form, clamp, normalize, falloff), as psdbake.psd.wpsd.live.row_weights does. A vertex i
+ * then moves by sum_k c_{u(i),k} d_ik (the shader's part, runtime/js/three.js).
+ *
+ * `block`: `extras.psdbake` (with `gpu`); `rows`: the `gpu.accessors.rows` accessor's
+ * floats (U * L pairs of float32 part and rest). `update()` evaluates at the driver's
+ * current `inputs` into `table` (Float64Array U * N, row-major) and `table32` (its
+ * float32 copy, the texture's data). Nothing is allocated per call.
+ */
+export class WpsdRows {
+  constructor(driver, block, rows) {
+    const gpu = block && block.gpu;
+    if (gpu === null || typeof gpu !== 'object') fail('the block has no gpu section (bake with output.live: gpu)');
+    if (!SUPPORTED_GPU_VERSIONS.includes(gpu.version)) fail(`gpu.version ${JSON.stringify(gpu.version)} is not one this runtime reads (${SUPPORTED_GPU_VERSIONS.join(', ')})`);
+    const N = driver.spec.N;
+    const C = driver.controls.length;
+    if (gpu.examples !== N || gpu.controls !== C) fail(`gpu: ${gpu.examples} examples x ${gpu.controls} controls, the drivers have ${N} x ${C}`);
+    const U = gpu.rows;
+    if (!Number.isInteger(U) || U < 1) fail('gpu.rows must be a positive integer');
+    const L = C + 1 + N * N + 4 * N;
+    if (!rows || rows.length !== 2 * U * L) fail(`gpu rows accessor must hold ${2 * U * L} floats, got ${rows ? rows.length : 'none'}`);
+    this.driver = driver;
+    this.U = U; this.N = N; this.C = C;
+    this.kernel = choice(KERNELS, gpu.kernel, 'gpu.kernel');
+    this.normalize = choice(NORMALIZE, gpu.normalize, 'gpu.normalize');
+    this.clamp = gpu.clamp === true;
+    this.falloff = gpu.falloff === true;
+    this.bound = gpu.bound === true;
+    this.restShare = null;
+    if (this.falloff && gpu.rest_share !== undefined) {
+      const sh = vector(gpu.rest_share, 2, 'gpu.rest_share');
+      this.restShare = new Float64Array([sh[0], sh[1], finiteNumber(gpu.rest_power, 'gpu.rest_power')]);
+    }
+    this.w = new Float64Array(U * C);
+    this.sigma = new Float64Array(U);
+    this.A = new Float64Array(U * N * N);
+    this.b = new Float64Array(U * N);
+    this.radii = new Float64Array(U * N);
+    this.widths = new Float64Array(U * N);
+    for (let u = 0; u < U; u++) {
+      let o = u * L;
+      const at = (j) => rows[2 * (o + j)] + rows[2 * (o + j) + 1]; // float32 part + rest, in float64
+      for (let c = 0; c < C; c++) this.w[u * C + c] = at(c);
+      this.sigma[u] = at(C);
+      o += C + 1;
+      for (let j = 0; j < N * N; j++) this.A[u * N * N + j] = at(j);
+      o += N * N;
+      for (let k = 0; k < N; k++) {
+        this.b[u * N + k] = at(k);
+        const mode = at(3 * N + k);
+        this.radii[u * N + k] = mode === 1 ? Infinity : mode === 2 ? -Infinity : at(N + k);
+        this.widths[u * N + k] = at(2 * N + k);
+      }
+    }
+    this.sq = new Float64Array(C * N);
+    this.table = new Float64Array(U * N);
+    this.table32 = new Float32Array(U * N);
+    this._r = new Float64Array(N);
+    this._phi = new Float64Array(N);
+    this._sig = new Float64Array(1);
+    this._c = new Float64Array(N);
+    this._f = new Float64Array(2); // coverage, rest share (doubles returned box: written here)
+  }
+
+  /** The U x N table at the driver's current `inputs`; returns `table`. */
+  update() {
+    const { U, N, C } = this;
+    const sq = this.driver.controlSqDistances(this.sq);
+    const r = this._r, phi = this._phi, c = this._c, sig = this._sig;
+    const A = this.A, table = this.table;
+    for (let u = 0; u < U; u++) {
+      for (let k = 0; k < N; k++) {
+        let acc = 0;
+        for (let ci = 0; ci < C; ci++) acc += sq[ci * N + k] * this.w[u * C + ci];
+        r[k] = Math.sqrt(Math.max(acc, 0));
+      }
+      sig[0] = this.sigma[u];
+      kernelInto(this.kernel, r, sig, phi, N);
+      const base = u * N * N;
+      for (let j = 0; j < N; j++) c[j] = 0;
+      for (let k = 0; k < N; k++) {
+        const pk = phi[k];
+        if (pk === 0) continue;
+        const row = base + k * N;
+        for (let j = 0; j < N; j++) c[j] += pk * A[row + j];
+      }
+      for (let j = 0; j < N; j++) c[j] += this.b[u * N + j];
+      this._postprocess(c, N);
+      let f = 1;
+      if (this.falloff) { this._coverage(r, u * N, N); f = this._f[0]; }
+      for (let j = 0; j < N; j++) {
+        const v = c[j] * f;
+        table[u * N + j] = v;
+        this.table32[u * N + j] = v;
+      }
+    }
+    return table;
+  }
+
+  // psdbake.psd.solve.postprocess with the gpu block's options
+  _postprocess(c, N) {
+    if (this.clamp) for (let j = 0; j < N; j++) c[j] = Math.min(Math.max(c[j], 0), 1);
+    if (this.normalize === 0) return;
+    if (this.normalize === 3) {
+      let s = 0;
+      for (let j = 0; j < N; j++) s += Math.abs(c[j]);
+      const u = s - 1;
+      const m = u <= 0 ? 1 : u < 2 * BOUND_BAND ? 1 + (u * u) / (4 * BOUND_BAND) : s - BOUND_BAND;
+      for (let j = 0; j < N; j++) c[j] /= m;
+      return;
+    }
+    let total = 0;
+    for (let j = 0; j < N; j++) total += c[j];
+    let ok = Math.abs(total) > 1e-12;
+    if (this.normalize === 2) ok = ok && total > 1;
+    if (ok) for (let j = 0; j < N; j++) c[j] /= total;
+  }
+
+  // psdbake.psd.falloff.coverage of one row (radii/widths at offset o), into _f[0]
+  _coverage(r, o, N) {
+    const radii = this.radii, widths = this.widths;
+    let prod = 1;
+    let anyRest = false;
+    for (let k = 0; k < N; k++) {
+      const h = radii[o + k];
+      let t;
+      if (h === -Infinity) { t = 1; anyRest = true; } else if (Number.isFinite(h)) t = (r[k] - h) / widths[o + k];
+      else t = -1;
+      t = Math.min(Math.max(t, 0), 1);
+      prod *= t * t * (3 - 2 * t);
+    }
+    let f = 1 - prod;
+    if (this.restShare !== null && anyRest) { this._restShareFade(r, o, N); f *= this._f[1]; }
+    this._f[0] = f;
+  }
+
+  // psdbake.psd.falloff.rest_share_fade of one row, into _f[1]
+  _restShareFade(r, o, N) {
+    const radii = this.radii;
+    const a = this.restShare[0], b = this.restShare[1], p = this.restShare[2];
+    let r0 = 0;
+    let m = Infinity;
+    for (let k = 0; k < N; k++) {
+      if (radii[o + k] === -Infinity) r0 += r[k];
+      else if (r[k] < m) m = r[k];
+    }
+    let near;
+    if (!Number.isFinite(m)) near = Infinity;
+    else if (m > 0) {
+      let s = 0;
+      for (let k = 0; k < N; k++) if (radii[o + k] !== -Infinity) s += Math.pow(m / r[k], p);
+      near = m * Math.pow(s, -1 / p);
+    } else near = m;
+    const total = r0 + near;
+    let rho = total > 0 ? r0 / total : 1;
+    if (near === Infinity) rho = 0;
+    const t = Math.min(Math.max((rho - a) / (b - a), 0), 1);
+    this._f[1] = t * t * (3 - 2 * t);
+  }
+}
+
+/**
+ * psdbake's exact WPSD correctives of every vertex at the driver's current pose, on the
+ * CPU (the shader's sum, in float64: a reference and a fallback). `rows` a WpsdRows
+ * (updated here), `vertex` / `positions` the gpu accessors' floats (V x 2, V N x 3);
+ * `linear` (optional, V x 9 row-major) each vertex's LBS linear part for the bound; writes
+ * `out` (V x 3). Returns `out`.
+ */
+export function wpsdDeltas(rows, vertex, positions, out, linear) {
+  const table = rows.update();
+  const N = rows.N;
+  const V = vertex.length / 2;
+  for (let i = 0; i < V; i++) {
+    const u = Math.round(vertex[2 * i]);
+    let x = 0, y = 0, z = 0;
+    for (let k = 0; k < N; k++) {
+      const ck = table[u * N + k];
+      if (ck === 0) continue;
+      const t = 3 * (i * N + k);
+      x += ck * positions[t]; y += ck * positions[t + 1]; z += ck * positions[t + 2];
+    }
+    const limit = vertex[2 * i + 1];
+    if (linear && rows.bound && limit > 0) {
+      const L = 9 * i;
+      const mx = linear[L] * x + linear[L + 1] * y + linear[L + 2] * z;
+      const my = linear[L + 3] * x + linear[L + 4] * y + linear[L + 5] * z;
+      const mz = linear[L + 6] * x + linear[L + 7] * y + linear[L + 8] * z;
+      const s = Math.sqrt(mx * mx + my * my + mz * mz) / limit;
+      const d = s - 1;
+      const m = d <= 0 ? 1 : d < 2 * BOUND_BAND ? 1 + (d * d) / (4 * BOUND_BAND) : s - BOUND_BAND;
+      x /= m; y /= m; z /= m;
+    }
+    out[3 * i] = x; out[3 * i + 1] = y; out[3 * i + 2] = z;
+  }
+  return out;
 }
 
 /** A Driver for a `mesh.extras.psdbake` block. */

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
 from psdbake.gltf.encoding import add_accessor
 from psdbake.psd.falloff import DEFAULT_REST_SHARE
@@ -135,3 +136,33 @@ def gpu_accessors(meta: Any) -> list[int]:
     if not isinstance(acc, dict):
         return []
     return [int(i) for i in acc.values() if isinstance(i, int) and not isinstance(i, bool)]
+
+
+def read_gpu(doc: Document, block: dict) -> tuple[LiveTables, np.ndarray, np.ndarray | None]:
+    """The file's gpu block back: (tables as stored, positions (N, V, 3), limit (V,) or
+    None), float64 from the stored float32 (the rows' part + rest). For tests and tools
+    that evaluate the GPU path on the CPU; the normals are read like the positions."""
+    gpu = block["gpu"]
+    n, c, u, v = (int(gpu[k]) for k in ("examples", "controls", "rows", "vertices"))
+    acc = gpu["accessors"]
+    vertex = read_accessor(doc, acc["vertex"])
+    pairs = read_accessor(doc, acc["rows"])
+    rec = (pairs[:, 0] + pairs[:, 1]).reshape(u, -1)
+    o = c + 1 + n * n
+    mode = rec[:, o + 3 * n : o + 4 * n]
+    radii = np.where(mode == 1, np.inf, np.where(mode == 2, -np.inf, rec[:, o + n : o + 2 * n]))
+    falloff = bool(gpu["falloff"])
+    tables = LiveTables(
+        rows=rec[:, :c],
+        sigma=rec[:, c],
+        a=rec[:, c + 1 : o].reshape(u, n, n),
+        b=rec[:, o : o + n],
+        radii=radii if falloff else None,
+        widths=rec[:, o + 2 * n : o + 3 * n] if falloff else None,
+        row_index=np.rint(vertex[:, 0]).astype(np.int64),
+        kernel=str(gpu["kernel"]),
+        normalize=str(gpu["normalize"]),
+        clamp=bool(gpu["clamp"]),
+    )
+    positions = read_accessor(doc, acc["positions"]).reshape(v, n, 3).transpose(1, 0, 2)
+    return tables, positions, vertex[:, 1] if gpu["bound"] else None

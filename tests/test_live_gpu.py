@@ -1,0 +1,204 @@
+"""``output.live: gpu``: the exact WPSD tables in the file, read back, and the JS runtime's
+CPU part (runtime/js WpsdRows, wpsdDeltas) against psdbake's exact WPSD.
+
+Held: the file's tables give psdbake's exact WPSD at random poses within the float32
+storage of the correctives (FILE_TOL of the largest corrective); the JS runtime's row table
+equals the one Python computes from the file to JS_TOL (float64, reassociated); the
+baked file stays valid (Khronos validator: no errors, no warning a plain bake lacks); a
+re-bake without ``live: gpu`` removes the accessors; the spec refuses gpu for PSD and
+joints (exit 2). The GPU itself: tests/test_live_gpu_three.py.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import ROOT
+from gltf_validator import summarize, validate_many
+from live_gpu import Reference, random_pose
+
+from psdbake.bake.pipeline import bake_file
+from psdbake.bake.write.gpu import read_gpu
+from psdbake.bake.write.live import control_inputs
+from psdbake.bake.write.metadata import DriverEvaluator
+from psdbake.gltf.document import load
+from psdbake.psd.wpsd.live import apply_rows, bounded, row_weights
+
+#: file vs exact, relative to the largest corrective: d_ik stored as float32 (6e-8
+#: relative) times sum_k |c_k| (<= ~1.05 with the defaults)
+FILE_TOL = 3e-7
+#: JS table vs the Python table from the same file (float64 both)
+JS_TOL = 1e-12
+POSES = 12
+
+
+def _spec_with(path: Path, out: Path, live: str | None, extra: str = "") -> Path:
+    text = path.read_text()
+    if live is not None:
+        text = text.replace("output:\n", f"output:\n  live: {live}\n", 1)
+    text = text.replace("solver:\n", f"solver:\n{extra}", 1) if extra else text
+    out.write_text(text)
+    return out
+
+
+@pytest.fixture(scope="module")
+def elbow(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    folder = tmp_path_factory.mktemp("gpu") / "elbow"
+    shutil.copytree(ROOT / "fixtures/elbow", folder)
+    spec = _spec_with(folder / "elbow.wpsd.yaml", folder / "gpu.yaml", "gpu")
+    out = folder / "out.glb"
+    report = bake_file(folder / "elbow.glb", spec, out)
+    ref = Reference.of(folder / "elbow.glb", spec, report.sigma_scale)
+    return {"folder": folder, "spec": spec, "out": out, "report": report, "ref": ref}
+
+
+def _block(path: Path) -> dict:
+    doc = load(path)
+    return next(
+        m["extras"]["psdbake"] for m in doc.json["meshes"] if "psdbake" in m.get("extras", {})
+    )
+
+
+def _poses(ref: Reference, seed: int) -> list:
+    rng = np.random.default_rng(seed)
+    return [random_pose(ref.prep, rng, sd) for sd in np.linspace(0.2, 1.5, POSES)]
+
+
+def test_file_tables_give_exact_wpsd(elbow: dict) -> None:
+    ref: Reference = elbow["ref"]
+    doc = load(elbow["out"])
+    block = _block(elbow["out"])
+    tables, positions, limit = read_gpu(doc, block)
+    assert (limit is not None) == ref.prep.spec.solver.bound_mode()
+    evaluator = DriverEvaluator.from_block(block["drivers"])
+    rig = ref.prep.rig
+    scale = np.abs(ref.correctives).max()
+    worst, moved = 0.0, 0.0
+    for pose in _poses(ref, 1):
+        exact = ref.deltas(pose)
+        inputs = control_inputs(
+            block["drivers"]["controls"], rig.skeleton, rig.mesh, pose, rig.mesh_node
+        )
+        x = evaluator.space.features(evaluator.values_from_inputs(inputs))
+        dq = evaluator.space.control_sq_distances(x, evaluator.features)
+        got = apply_rows(row_weights(tables, dq), tables.row_index, positions)
+        if limit is not None:
+            got = bounded(got, ref.linear(pose), limit)
+        worst = max(worst, float(np.abs(got - exact).max()) / scale)
+        moved = max(moved, float(np.abs(exact).max()) / scale)
+    print(f"elbow: file tables vs exact WPSD {worst:.3g} of the largest corrective")
+    assert moved > 0.1  # the poses do drive correctives
+    assert worst <= FILE_TOL
+
+
+@pytest.mark.node
+def test_js_rows_equal_python(elbow: dict, node_tools: Path, tmp_path: Path) -> None:
+    ref: Reference = elbow["ref"]
+    doc = load(elbow["out"])
+    block = _block(elbow["out"])
+    tables, positions, limit = read_gpu(doc, block)
+    rig = ref.prep.rig
+    evaluator = DriverEvaluator.from_block(block["drivers"])
+    poses = _poses(ref, 2)
+    inputs = [
+        control_inputs(block["drivers"]["controls"], rig.skeleton, rig.mesh, p, rig.mesh_node)
+        for p in poses
+    ]
+    linear = [ref.linear(p)[0].reshape(-1).tolist() for p in poses]
+    mesh_index = rig.mesh.index
+    request = {
+        "file": str(elbow["out"]),
+        "mesh": mesh_index,
+        "poses": [[np.atleast_1d(v[0]).tolist() for v in inp] for inp in inputs],
+        "linear": linear,
+    }
+    path = tmp_path / "request.json"
+    path.write_text(json.dumps(request))
+    done = subprocess.run(
+        ["node", str(node_tools / "wpsd_rows.mjs"), str(path)],
+        capture_output=True, text=True, check=True, timeout=120,
+    )  # fmt: skip
+    result = json.loads(done.stdout)
+    scale = np.abs(positions).max()
+    worst_c, worst_d = 0.0, 0.0
+    for p, inp in enumerate(inputs):
+        x = evaluator.space.features(evaluator.values_from_inputs(inp))
+        c = row_weights(tables, evaluator.space.control_sq_distances(x, evaluator.features))[0]
+        worst_c = max(worst_c, float(np.abs(np.asarray(result["tables"][p]) - c.reshape(-1)).max()))
+        want = apply_rows(c[None], tables.row_index, positions)
+        if limit is not None:
+            want = bounded(want, ref.linear(poses[p]), limit)
+        got = np.asarray(result["deltas"][p]).reshape(-1, 3)
+        worst_d = max(worst_d, float(np.abs(got - want[0]).max()) / scale)
+    print(f"elbow: JS rows vs Python {worst_c:.3g}, JS deltas {worst_d:.3g} of the largest")
+    assert worst_c <= JS_TOL and worst_d <= JS_TOL
+
+
+@pytest.mark.node
+def test_validator_no_new_warnings(elbow: dict, node_tools: Path, tmp_path: Path) -> None:
+    folder = elbow["folder"]
+    plain = tmp_path / "plain.glb"
+    bake_file(folder / "elbow.glb", folder / "elbow.wpsd.yaml", plain)
+    reports = validate_many([elbow["out"], plain], node_tools)
+    gpu, base = (
+        summarize(reports[Path(elbow["out"]).resolve()]),
+        summarize(reports[plain.resolve()]),
+    )
+    assert gpu["numErrors"] == 0, gpu["codes"]
+    new = {k for k in gpu["codes"] if k[0] in ("error", "warning")} - set(base["codes"])
+    assert not new, new
+    # the four accessors only the block names: reported as unused (an info), nothing worse
+    infos = gpu["codes"][("info", "UNUSED_OBJECT")] - base["codes"].get(
+        ("info", "UNUSED_OBJECT"), 0
+    )
+    assert infos == 4, gpu["codes"]
+
+
+def test_rebake_without_gpu_removes_the_accessors(elbow: dict, tmp_path: Path) -> None:
+    folder = elbow["folder"]
+    plain = tmp_path / "plain.glb"
+    bake_file(folder / "elbow.glb", folder / "elbow.wpsd.yaml", plain)
+    again = tmp_path / "again.glb"
+    bake_file(elbow["out"], folder / "elbow.wpsd.yaml", again)
+    a, b = load(plain).json, load(again).json
+    assert "gpu" not in _block(again)
+    assert len(b["accessors"]) == len(a["accessors"])
+    assert not [x for x in b["accessors"] if str(x.get("name", "")).startswith("psdbake_gpu")]
+    # and a gpu re-bake of a gpu bake holds one set
+    twice = tmp_path / "twice.glb"
+    bake_file(elbow["out"], elbow["spec"], twice)
+    names = [x.get("name") for x in load(twice).json["accessors"]]
+    assert sorted(n for n in names if str(n).startswith("psdbake_gpu")) == sorted(
+        ["psdbake_gpu_vertex", "psdbake_gpu_positions", "psdbake_gpu_rows", "psdbake_gpu_normals"]
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "fixture, extra, message",
+    [
+        ("elbow.psd.yaml", "", "output.live: gpu evaluates WPSD"),
+        ("elbow.wpsd.yaml", "", "drives morph targets, not joints"),
+    ],
+)
+def test_spec_refuses_gpu(
+    elbow: dict, tmp_path: Path, fixture: str, extra: str, message: str
+) -> None:
+    folder = elbow["folder"]
+    spec = _spec_with(folder / fixture, tmp_path / "s.yaml", "gpu")
+    if "joints" in message:
+        spec.write_text(spec.read_text().replace("output:\n", "output:\n  encoding: joints\n", 1))
+    exe = Path(sys.executable).parent / "psdbake"
+    done = subprocess.run(
+        [str(exe), "bake", str(folder / "elbow.glb"), str(spec), "-o", str(tmp_path / "o.glb")],
+        capture_output=True, text=True, check=False, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    assert message in done.stderr and "Traceback" not in done.stderr
+    assert not (tmp_path / "o.glb").exists()
