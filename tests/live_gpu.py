@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from psdbake.bake import pipeline as P
 from psdbake.bake.encode.posed_bound import PosedBound, posed_bound
+from psdbake.bake.encode.wpsd_scale import wpsd_options
 from psdbake.bake.spec.loader import load_spec
 from psdbake.bake.state import Prepared
 from psdbake.gltf.document import load
@@ -43,6 +44,8 @@ class Reference:
         corr = P._solver_correctives(prep.solver, prep.examples, prep.rig.mesh.vertex_count)
         s = prep.spec.solver
         rest = int(prep.solver.rest_index is not None)
+        if sigma_scale is None and s.sigma == "auto":  # not given: leave-one-out's, again
+            sigma_scale = wpsd_options(prep, corr, prep.binding.skin_weights(prep.rig))[1]
         solver = wpsd.solve(
             wpsd.build(
                 prep.solver.features[rest:],

@@ -18,7 +18,7 @@
 // meshes, primitives}); for a clone of gltf.scene (SkeletonUtils.clone), pass
 // {root: clone}: objects without associations are then matched by node name (as
 // GLTFLoader sanitises it) and mesh primitives by their node.
-import { createDriver, findBlocks } from './index.js';
+import { createDriver, findBlocks, WpsdRows } from './index.js';
 
 // three's PropertyBinding.sanitizeNodeName: whitespace -> '_', reserved characters removed
 function sanitizeNodeName(name) {
@@ -56,6 +56,30 @@ function indexScene(gltf, root) {
   return { nodes, meshes };
 }
 
+// the control nodes' local pose (and a scalar control's morph weight) into driver.inputs
+function readInputs(driver, sources) {
+  const inputs = driver.inputs;
+  const offsets = driver.inputOffsets;
+  const controls = driver.controls;
+  for (let i = 0; i < controls.length; i++) {
+    const c = controls[i];
+    const s = sources[i];
+    const o = offsets[i];
+    if (c.kind === 0) { inputs[o] = s.x; inputs[o + 1] = s.y; inputs[o + 2] = s.z; inputs[o + 3] = s.w; }
+    else if (c.kind === 1) { inputs[o] = s.x; inputs[o + 1] = s.y; inputs[o + 2] = s.z; }
+    else inputs[o] = s[c.target];
+  }
+}
+
+function controlSources(driver, objects, nodes) {
+  return driver.controls.map((c) => {
+    if (c.kind === 2) return objects[0].morphTargetInfluences;
+    const obj = nodes.get(c.node);
+    if (!obj) throw new Error(`psdbake drivers: control ${c.name}: node ${c.node} (${c.nodeName}) is not in the scene`);
+    return c.kind === 0 ? obj.quaternion : obj.position;
+  });
+}
+
 /**
  * Drive psdbake's morph targets of `gltf` (GLTFLoader's result) from the live pose.
  * options.root: the scene to drive (default gltf.scene). Returns {drivers, update(),
@@ -70,29 +94,14 @@ export function attach(gltf, options = {}) {
     const driver = createDriver(block);
     const objects = meshes.get(mesh) || [];
     if (!objects.length) throw new Error(`psdbake drivers: mesh ${mesh} is not in the scene`);
-    const sources = driver.controls.map((c) => {
-      if (c.kind === 2) return objects[0].morphTargetInfluences;
-      const obj = nodes.get(c.node);
-      if (!obj) throw new Error(`psdbake drivers: control ${c.name}: node ${c.node} (${c.nodeName}) is not in the scene`);
-      return c.kind === 0 ? obj.quaternion : obj.position;
-    });
+    const sources = controlSources(driver, objects, nodes);
     bindings.push({ mesh, driver, objects, sources, first: driver.targets.first });
   }
 
   function update() {
     for (let b = 0; b < bindings.length; b++) {
       const { driver, sources, objects, first } = bindings[b];
-      const inputs = driver.inputs;
-      const offsets = driver.inputOffsets;
-      const controls = driver.controls;
-      for (let i = 0; i < controls.length; i++) {
-        const c = controls[i];
-        const s = sources[i];
-        const o = offsets[i];
-        if (c.kind === 0) { inputs[o] = s.x; inputs[o + 1] = s.y; inputs[o + 2] = s.z; inputs[o + 3] = s.w; }
-        else if (c.kind === 1) { inputs[o] = s.x; inputs[o + 1] = s.y; inputs[o + 2] = s.z; }
-        else inputs[o] = s[c.target];
-      }
+      readInputs(driver, sources);
       const w = driver.update();
       for (let j = 0; j < objects.length; j++) {
         const influences = objects[j].morphTargetInfluences;
@@ -106,4 +115,180 @@ export function attach(gltf, options = {}) {
   }
 
   return { drivers: bindings.map(({ mesh, driver, objects }) => ({ mesh, driver, objects })), update, selfTest };
+}
+
+// ------------------------------------------------------------------ exact WPSD on the GPU
+//
+//   import * as THREE from 'three';
+//   import { attachGpu } from 'psdbake-runtime/three';
+//   const live = await attachGpu(gltf, THREE);   // bakes with output.live: gpu
+//   // each frame: mixer.update(dt); IK; live.update(); renderer.render(...)
+//
+// Per frame the CPU computes the U x N row table (WpsdRows, index.js) from the control
+// nodes' pose and uploads it (one R32F texture); the vertex stage of each primitive's
+// material (onBeforeCompile; any built-in material with skinning) adds
+// sum_k c_{u(i),k} d_ik to the position and the normal before skinning, with the posed
+// bound of psdbake (solver.bound) from the vertex's own skin matrix. psdbake's baked
+// targets are set to weight 0 (the shader replaces them); other morph targets play.
+
+/** Texels per row of psdbake's data textures (at most 4096 wide everywhere WebGL2 runs). */
+export const TEXTURE_WIDTH = 4096;
+
+const GPU_PARS = `
+uniform highp sampler2D psdPos;
+uniform highp sampler2D psdNrm;
+uniform highp sampler2D psdVertex;
+uniform highp sampler2D psdRows;
+uniform int psdOffset;
+ivec2 psdAt(int t) { return ivec2(t % PSD_W, t / PSD_W); }
+`;
+
+// after skinbase_vertex (boneMat* known), before skinnormal_vertex (objectNormal skinned)
+const GPU_SUM = `
+vec3 psdDelta = vec3(0.0);
+vec3 psdDn = vec3(0.0);
+{
+  int vid = gl_VertexID + psdOffset;
+  vec2 vr = texelFetch(psdVertex, psdAt(vid), 0).xy;
+  int row = int(vr.x + 0.5) * PSD_N;
+  int t = vid * PSD_N;
+  for (int k = 0; k < PSD_N; k++) {
+    float ck = texelFetch(psdRows, psdAt(row + k), 0).r;
+    if (ck == 0.0) continue;
+    vec4 a = texelFetch(psdPos, psdAt(t + k), 0);
+    psdDelta += ck * a.xyz;
+    #ifdef PSD_NORMALS
+    psdDn += ck * vec3(a.w, texelFetch(psdNrm, psdAt(t + k), 0).xy);
+    #endif
+  }
+  #ifdef PSD_BOUND
+  if (vr.y > 0.0) {
+    mat4 psdSkin = skinWeight.x * boneMatX + skinWeight.y * boneMatY + skinWeight.z * boneMatZ + skinWeight.w * boneMatW;
+    float s = length(mat3(psdSkin) * mat3(bindMatrix) * psdDelta) / vr.y;
+    float d = s - 1.0;
+    float m = d <= 0.0 ? 1.0 : (d < 0.1 ? 1.0 + d * d / 0.2 : s - 0.05);
+    psdDelta /= m;
+    psdDn /= m;
+  }
+  #endif
+}
+#ifdef PSD_NORMALS
+objectNormal += psdDn;
+#endif
+`;
+
+function floatTexture(THREE, data, channels, count) {
+  const width = TEXTURE_WIDTH;
+  const height = Math.max(1, Math.ceil(count / width));
+  const padded = new Float32Array(width * height * channels);
+  padded.set(data.subarray(0, Math.min(data.length, padded.length)));
+  const format = [null, THREE.RedFormat, THREE.RGFormat, null, THREE.RGBAFormat][channels];
+  const tex = new THREE.DataTexture(padded, width, height, format, THREE.FloatType);
+  tex.minFilter = THREE.NearestFilter;
+  tex.magFilter = THREE.NearestFilter;
+  tex.generateMipmaps = false;
+  tex.needsUpdate = true;
+  return tex;
+}
+
+/** Patch `material` (a clone per primitive: its offset is its own) for psdbake's GPU WPSD. */
+export function patchMaterial(material, uniforms, defines) {
+  const previous = material.onBeforeCompile;
+  material.onBeforeCompile = (shader, renderer) => {
+    if (previous) previous.call(material, shader, renderer);
+    Object.assign(shader.uniforms, uniforms);
+    shader.defines = { ...(shader.defines || {}), ...defines };
+    shader.vertexShader = shader.vertexShader
+      .replace('#include <common>', `#include <common>\n${GPU_PARS}`)
+      .replace('#include <skinbase_vertex>', `#include <skinbase_vertex>\n${GPU_SUM}`)
+      .replace('#include <morphtarget_vertex>', '#include <morphtarget_vertex>\ntransformed += psdDelta;');
+  };
+  const key = `psdbake-gpu:${Object.entries(defines).map(([k, v]) => `${k}=${v}`).join(',')}`;
+  const previousKey = material.customProgramCacheKey.bind(material);
+  material.customProgramCacheKey = () => `${previousKey()}|${key}`;
+  material.needsUpdate = true;
+  return material;
+}
+
+/**
+ * Exact live WPSD of `gltf`'s psdbake meshes baked with `output.live: gpu`, drawn by
+ * three's own skinned materials. `THREE`: the three.js module (this file imports nothing
+ * from it). options.root as for attach(). Returns {bindings, update(), dispose()}; call
+ * update() each frame after AnimationMixer.update (and IK), before rendering. Meshes
+ * without a gpu section are left to attach().
+ */
+export async function attachGpu(gltf, THREE, options = {}) {
+  const root = options.root || gltf.scene;
+  const { nodes } = indexScene(gltf, root);
+  const json = gltf.parser.json;
+  const associations = gltf.parser.associations;
+  const bindings = [];
+  for (const { mesh, block } of findBlocks(json)) {
+    if (!block.gpu) continue;
+    const driver = createDriver(block);
+    const acc = block.gpu.accessors;
+    const get = async (i) => (await gltf.parser.getDependency('accessor', i)).array;
+    const rows = new WpsdRows(driver, block, await get(acc.rows));
+    const vertex = await get(acc.vertex);
+    const positions = await get(acc.positions);
+    const normals = acc.normals !== undefined ? await get(acc.normals) : null;
+    const { N, U } = rows;
+    const V = block.gpu.vertices;
+    // d_ik and the normal's x in one RGBA texel, the normal's y, z in an RG one
+    const pos4 = new Float32Array(V * N * 4);
+    const nrm2 = new Float32Array(normals ? V * N * 2 : 2);
+    for (let t = 0; t < V * N; t++) {
+      pos4[4 * t] = positions[3 * t]; pos4[4 * t + 1] = positions[3 * t + 1]; pos4[4 * t + 2] = positions[3 * t + 2];
+      if (normals) { pos4[4 * t + 3] = normals[3 * t]; nrm2[2 * t] = normals[3 * t + 1]; nrm2[2 * t + 1] = normals[3 * t + 2]; }
+    }
+    const textures = {
+      psdPos: floatTexture(THREE, pos4, 4, V * N),
+      psdNrm: floatTexture(THREE, nrm2, 2, normals ? V * N : 1),
+      psdVertex: floatTexture(THREE, vertex, 2, V),
+      psdRows: floatTexture(THREE, new Float32Array(U * N), 1, U * N),
+    };
+    const defines = { PSD_N: N, PSD_W: TEXTURE_WIDTH };
+    if (normals) defines.PSD_NORMALS = 1;
+    if (block.gpu.bound) defines.PSD_BOUND = 1;
+    // each primitive's first vertex in the mesh's order (primitives concatenated)
+    const offsets = [];
+    let total = 0;
+    for (const prim of json.meshes[mesh].primitives) { offsets.push(total); total += json.accessors[prim.attributes.POSITION].count; }
+    if (total !== V) throw new Error(`psdbake gpu: mesh ${mesh} has ${total} vertices, the gpu block ${V}`);
+    const objects = [];
+    root.traverse((obj) => {
+      const a = associations.get(obj);
+      if (!obj.isSkinnedMesh || !a || a.meshes !== mesh || a.primitives === undefined) return;
+      const uniforms = { psdOffset: { value: offsets[a.primitives] } };
+      for (const [k, tex] of Object.entries(textures)) uniforms[k] = { value: tex };
+      obj.material = patchMaterial(obj.material.clone(), uniforms, defines);
+      obj.userData.psdbakeGpu = { uniforms, defines }; // for other materials of this object
+      objects.push(obj);
+    });
+    if (!objects.length) throw new Error(`psdbake gpu: mesh ${mesh} has no skinned primitive in the scene`);
+    const sources = controlSources(driver, objects, nodes);
+    const first = block.targets.first;
+    const count = block.targets.count;
+    bindings.push({ mesh, driver, rows, objects, sources, first, count, textures, defines });
+  }
+
+  function update() {
+    for (let b = 0; b < bindings.length; b++) {
+      const { driver, rows, objects, sources, first, count, textures } = bindings[b];
+      readInputs(driver, sources);
+      rows.update();
+      textures.psdRows.image.data.set(rows.table32);
+      textures.psdRows.needsUpdate = true;
+      for (let j = 0; j < objects.length; j++) {
+        const influences = objects[j].morphTargetInfluences;
+        if (influences) for (let m = first; m < first + count; m++) influences[m] = 0;
+      }
+    }
+  }
+
+  function dispose() {
+    for (const b of bindings) for (const tex of Object.values(b.textures)) tex.dispose();
+  }
+
+  return { bindings, update, dispose };
 }

@@ -1,0 +1,188 @@
+"""psdbake's exact WPSD on the GPU: three.js in headless Chromium (SwiftShader, a CPU
+renderer) with runtime/js/three.js ``attachGpu`` (``output.live: gpu``).
+
+The page (tests/node/three_gpu.html) poses the model, runs the adapter's update and
+reads back what the vertex stage computed (each vertex drawn as a point into a float
+render target: the skinned world position, then the world normal). Held against
+psdbake's exact WPSD from Python at the page's pose (tests/live_gpu.py: the bake's WPSD
+system, its posed bound, LBS), at random poses and cross-faded clips, on the elbow
+fixture, the 10k chain rig and Fox: within GOAL of the mesh's diagonal (issue 25).
+"""
+
+from __future__ import annotations
+
+import http.server
+import json
+import shutil
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from browser import Browser, find_chromium
+from conftest import MISSING_CHROMIUM, MISSING_NODE, NODE_DIR, ROOT, SAMPLES
+from live_gpu import Reference
+from live_rigs import FOX, LiveRig, bake_live_rig
+from scipy.spatial.transform import Rotation
+
+from psdbake.bake.pipeline import bake_file
+from psdbake.gltf.document import load
+
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from fixtures.chain import write_case  # noqa: E402
+
+#: |GPU - exact| / bbox diagonal (issue 25's goal)
+GOAL = 1e-5
+#: the GPU's world normals vs the exact correctives' linearized normals: degrees
+NORMAL_DEG = 0.05
+
+FOX_WPSD = LiveRig(
+    "Fox",
+    FOX.source,
+    FOX.controls,
+    FOX.clip_examples,
+    [],
+    ["solver: {method: wpsd}", "output: {live: gpu}"],
+)
+CROSSFADES = {
+    "elbow": [("Flex", "Flex", t, 0.4) for t in (0.3, 1.1, 2.0)],
+    "chain": [("Sway", "Coil", t, 0.0) for t in (0.4, 1.3, 2.2)],
+    "Fox": [("Walk", "Run", t, 0.0) for t in (0.2, 0.45, 0.6)],
+}
+
+
+class _Handler(http.server.SimpleHTTPRequestHandler):
+    model: Path
+
+    def translate_path(self, path: str) -> str:
+        path = path.split("?", 1)[0]
+        if path.startswith("/three/"):
+            return str(NODE_DIR / "node_modules/three" / path[len("/three/") :])
+        if path.startswith("/runtime/"):
+            return str(ROOT / "runtime/js" / path[len("/runtime/") :])
+        if path == "/model.glb":
+            return str(self.model)
+        if path == "/":
+            return str(NODE_DIR / "three_gpu.html")
+        return "/dev/null"
+
+    def log_message(self, *args: object) -> None:
+        pass
+
+
+def _with_live(spec: Path, out: Path) -> Path:
+    out.write_text(spec.read_text().replace("output:\n", "output:\n  live: gpu\n", 1))
+    return out
+
+
+def _bake(name: str, root: Path) -> tuple[Path, Reference]:
+    folder = root / name
+    if name == "elbow":
+        shutil.copytree(ROOT / "fixtures/elbow", folder)
+        source, spec = (
+            folder / "elbow.glb",
+            _with_live(folder / "elbow.wpsd.yaml", folder / "g.yaml"),
+        )
+    elif name == "chain":
+        write_case(folder)
+        source, spec = folder / "chain.glb", _with_live(folder / "wpsd.yaml", folder / "g.yaml")
+    else:
+        if not (SAMPLES / "Fox").is_dir():
+            pytest.skip(f"glTF samples missing ({SAMPLES})")
+        out = bake_live_rig(FOX_WPSD, folder)
+        return out, Reference.of(FOX.source, folder / "spec.yaml", None)
+    out = folder / "out.glb"
+    report = bake_file(source, spec, out)
+    return out, Reference.of(source, spec, report.sigma_scale)
+
+
+@pytest.fixture(scope="module")
+def chromium() -> str:
+    exe = find_chromium()
+    if exe is None:
+        pytest.skip(MISSING_CHROMIUM)
+    if not (NODE_DIR / "node_modules/three").is_dir():
+        pytest.skip(MISSING_NODE)
+    return exe
+
+
+@pytest.fixture(scope="module")
+def page(chromium: str, request: pytest.FixtureRequest, tmp_path_factory) -> Iterator[dict]:
+    name = request.param
+    out, ref = _bake(name, tmp_path_factory.mktemp("gpu3"))
+    handler = type("Handler", (_Handler,), {"model": out})
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    browser = Browser(chromium)
+    try:
+        browser.open(f"http://127.0.0.1:{server.server_address[1]}/")
+        browser.evaluate(
+            "new Promise((ok, no) => { const t0 = Date.now(); (function wait() {"
+            " if (window.gpuReady) ok(true); else if (Date.now() - t0 > 60000)"
+            " no(new Error('page not ready')); else setTimeout(wait, 50); })(); })"
+        )
+        assert browser.problems() == [], browser.problems()
+        yield {"name": name, "browser": browser, "out": out, "ref": ref}
+    finally:
+        browser.close()
+        server.shutdown()
+
+
+def _pose(ref: Reference, state: dict):
+    pose = ref.prep.rig.skeleton.rest_pose()
+    for n, (q, t) in enumerate(zip(state["rotations"], state["translations"], strict=True)):
+        if q is not None:
+            pose = pose.with_rotation(n, np.asarray(q)).with_translation(n, np.asarray(t))
+    return pose
+
+
+def _jobs(page: dict) -> list[dict]:
+    ref: Reference = page["ref"]
+    rng = np.random.default_rng(7)
+    skeleton = ref.prep.rig.skeleton
+    jobs = [
+        {"kind": "crossfade", "a": a, "b": b, "time": t, "offset": o, "weight": 0.5}
+        for a, b, t, o in CROSSFADES[page["name"]]
+    ]
+    for sd in (0.3, 0.6, 1.0):
+        rotations = {}
+        for c in ref.prep.binding.controls:
+            if c.kind == "rotation" and c.node is not None:
+                r = Rotation.from_quat(skeleton.rest_rotation[c.node])
+                rotations[str(c.node)] = (
+                    (r * Rotation.from_rotvec(rng.normal(scale=sd, size=3))).as_quat().tolist()
+                )
+        jobs.append({"kind": "procedural", "rotations": rotations})
+    return jobs
+
+
+@pytest.mark.node
+@pytest.mark.browser
+@pytest.mark.parametrize("page", ["elbow", "chain", "Fox"], indirect=True)
+def test_gpu_positions_equal_exact_wpsd(page: dict) -> None:
+    ref: Reference = page["ref"]
+    block = next(
+        m["extras"]["psdbake"]
+        for m in load(page["out"]).json["meshes"]
+        if "psdbake" in m.get("extras", {})
+    )
+    first, count = block["targets"]["first"], block["targets"]["count"]
+    diag = ref.prep.rig.bbox_diagonal()
+    worst, moved = 0.0, 0.0
+    for job in _jobs(page):
+        state = page["browser"].evaluate(f"gpu.run({json.dumps(job)})")
+        gpu = np.asarray(state["positions"]).reshape(-1, 3)
+        pose = _pose(ref, state)
+        want = ref.posed(pose, first, count)[0]
+        worst = max(worst, float(np.linalg.norm(gpu - want, axis=1).max()) / diag)
+        moved = max(moved, float(np.linalg.norm(ref.deltas(pose)[0], axis=1).max()) / diag)
+    print(
+        f"{page['name']}: GPU vs exact WPSD {worst:.3g} of the diagonal "
+        f"(correctives up to {moved:.3g})"
+    )
+    assert moved > 1e-3  # the poses drive correctives
+    assert worst <= GOAL
