@@ -46,7 +46,7 @@ FOX_WPSD = LiveRig(
     FOX.controls,
     FOX.clip_examples,
     [],
-    ["solver: {method: wpsd}", "output: {live: gpu}"],
+    ["solver: {method: wpsd}", "output: {live: gpu, lost_correctives: warn}"],
 )
 CROSSFADES = {
     "elbow": [("Flex", "Flex", t, 0.4) for t in (0.3, 1.1, 2.0)],
@@ -75,7 +75,13 @@ class _Handler(http.server.SimpleHTTPRequestHandler):
 
 
 def _with_live(spec: Path, out: Path) -> Path:
-    out.write_text(spec.read_text().replace("output:\n", "output:\n  live: gpu\n", 1))
+    text = spec.read_text()
+    text = (
+        text.replace("output:\n", "output:\n  live: gpu\n", 1)
+        if "output:\n" in text
+        else text + "output:\n  live: gpu\n"
+    )
+    out.write_text(text)
     return out
 
 
