@@ -202,3 +202,27 @@ def test_spec_refuses_gpu(
     assert done.returncode == 2, done.stderr
     assert message in done.stderr and "Traceback" not in done.stderr
     assert not (tmp_path / "o.glb").exists()
+
+
+def test_gpu_block_follows_the_schema(elbow: dict) -> None:
+    from test_drivers_schema import SCHEMA, errors
+
+    block = _block(elbow["out"])
+    assert errors(block, SCHEMA) == []
+    broken = {**block, "gpu": {**block["gpu"], "version": 2}}
+    assert errors(broken, SCHEMA)
+
+
+@pytest.mark.slow
+def test_cli_bake_writes_the_gpu_block(elbow: dict, tmp_path: Path) -> None:
+    """README's ``live: gpu`` through the installed command."""
+    exe = Path(sys.executable).parent / "psdbake"
+    out = tmp_path / "cli.glb"
+    done = subprocess.run(
+        [str(exe), "bake", str(elbow["folder"] / "elbow.glb"), str(elbow["spec"]), "-o", str(out)],
+        capture_output=True, text=True, check=False, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    gpu = _block(out)["gpu"]
+    assert gpu["version"] == 1 and gpu["vertices"] == 960 and gpu["bound"] is True
+    assert set(gpu["accessors"]) == {"vertex", "positions", "normals", "rows"}

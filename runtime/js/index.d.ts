@@ -103,6 +103,8 @@ export class Driver {
   /** psdbake's target weights (M) of the last update */
   readonly weights: Float64Array;
   setRest(): void;
+  /** Steps 1-3 per control: out[c * N + k] the squared distance on control c to example k. */
+  controlSqDistances(out: Float64Array): Float64Array;
   /** Evaluate at `inputs`; returns `weights`. Allocation-free. */
   update(): Float64Array;
   selfTest(tolerance?: number): SelfTestResult;
@@ -114,3 +116,27 @@ export function selfTest(driverOrBlock: Driver | PsdbakeBlock, tolerance?: numbe
 export function findBlocks(gltfJson: { meshes?: { extras?: { psdbake?: PsdbakeBlock } }[] }): { mesh: number; block: PsdbakeBlock }[];
 /** The JSON of a .glb (or a .gltf's text), parsed. */
 export function glbJson(data: ArrayBuffer | ArrayBufferView): any;
+
+/** `extras.psdbake.gpu` versions this runtime reads. */
+export const SUPPORTED_GPU_VERSIONS: readonly number[];
+
+/** output.live: gpu: the per-frame U x N row table of exact WPSD (docs/drivers-format.md). */
+export class WpsdRows {
+  /** `rows`: the gpu `rows` accessor's floats (U * L pairs of float32 part and rest). */
+  constructor(driver: Driver, block: PsdbakeBlock, rows: Float32Array);
+  readonly driver: Driver;
+  readonly U: number;
+  readonly N: number;
+  readonly C: number;
+  readonly bound: boolean;
+  /** c (U x N, row-major) of the last update, and its float32 copy (the texture's data) */
+  readonly table: Float64Array;
+  readonly table32: Float32Array;
+  /** The table at the driver's current `inputs`. Allocation-free. */
+  update(): Float64Array;
+}
+
+/** Exact WPSD correctives (V x 3) on the CPU: `vertex` (V x 2) and `positions` (V N x 3)
+ * the gpu accessors' floats, `linear` (V x 9, row-major) each vertex's LBS linear part for
+ * the bound (omitted: no bound). */
+export function wpsdDeltas(rows: WpsdRows, vertex: Float32Array, positions: Float32Array, out: Float64Array, linear?: Float64Array): Float64Array;

@@ -1,0 +1,130 @@
+// node --test runtime/js/test: the CPU part of exact live WPSD (output.live: gpu):
+// Driver.controlSqDistances, WpsdRows (the U x N row table) and wpsdDeltas, on synthetic
+// blocks. The Python reference comparison on real bakes is tests/test_live_gpu.py.
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import { createDriver, WpsdRows, wpsdDeltas, BlockError } from '../index.js';
+import { block as syntheticBlock, rng } from './synthetic.js';
+
+const N = 6;
+const C = 3;
+
+// a gpu section and its rows accessor (float32 part + rest) for rows `w` (U x C); the
+// cardinal form, sigma and falloff are the drivers' own (so a row of all ones is PSD)
+function withGpu(block, w, extra = {}) {
+  const d = block.drivers;
+  const L = C + 1 + N * N + 4 * N;
+  const rec = new Float64Array(w.length * L);
+  w.forEach((row, u) => {
+    const o = u * L;
+    row.forEach((v, c) => { rec[o + c] = v; });
+    rec[o + C] = d.sigma;
+    d.matrix.forEach((r, a) => r.forEach((v, b) => { rec[o + C + 1 + a * N + b] = v; }));
+    for (let k = 0; k < N; k++) {
+      const h = d.falloff.radii[k];
+      rec[o + C + 1 + N * N + N + k] = h === 'none' ? 0 : h;
+      rec[o + C + 1 + N * N + 2 * N + k] = d.falloff.widths[k];
+      rec[o + C + 1 + N * N + 3 * N + k] = h === 'none' ? 2 : 0;
+    }
+  });
+  const rows = new Float32Array(2 * rec.length);
+  rec.forEach((v, j) => { rows[2 * j] = v; rows[2 * j + 1] = v - Math.fround(v); });
+  const gpu = {
+    version: 1, examples: N, controls: C, rows: w.length, vertices: 1, kernel: d.kernel,
+    normalize: d.normalize, clamp: d.clamp, falloff: true, rest_share: d.falloff.rest_share,
+    rest_power: d.falloff.rest_power, bound: true, accessors: {}, ...extra,
+  };
+  return { block: { ...block, gpu }, rows };
+}
+
+// a pose near a random example (its rotation vectors, each turned by up to 0.1 rad per
+// axis): the synthetic falloff leaves poses far from every example at weight 0
+function pose(driver, seed) {
+  const r = rng(seed);
+  const { N: n, D, features } = driver.spec;
+  const k = Math.floor(r() * n);
+  driver.controls.forEach((c, i) => {
+    const v = [0, 1, 2].map((j) => features[k * D + c.column + j] / c.scale + 0.2 * (r() - 0.5));
+    const a = Math.hypot(...v);
+    const s = a > 0 ? Math.sin(a / 2) / a : 0.5;
+    const [bx, by, bz, bw] = [v[0] * s, v[1] * s, v[2] * s, Math.cos(a / 2)];
+    const [ax, ay, az, aw] = c.rest;
+    const q = [ // q_rest * q
+      aw * bx + bw * ax + ay * bz - az * by,
+      aw * by + bw * ay + az * bx - ax * bz,
+      aw * bz + bw * az + ax * by - ay * bx,
+      aw * bw - ax * bx - ay * by - az * bz,
+    ];
+    for (let j = 0; j < 4; j++) driver.inputs[4 * i + j] = q[j];
+  });
+}
+
+test('per-control squared distances sum to the drivers\' distances', () => {
+  const driver = createDriver(syntheticBlock(N, C, 11));
+  const sq = new Float64Array(C * N);
+  for (let s = 0; s < 20; s++) {
+    pose(driver, 100 + s);
+    driver.controlSqDistances(sq);
+    driver.update();
+    for (let k = 0; k < N; k++) {
+      let total = 0;
+      for (let c = 0; c < C; c++) total += sq[c * N + k];
+      assert.ok(Math.abs(Math.sqrt(total) - driver.distances[k]) <= 1e-12, `${k}: ${Math.sqrt(total)} vs ${driver.distances[k]}`);
+    }
+  }
+});
+
+test('a row weighting every control by 1 is the PSD cardinal weights', () => {
+  const base = syntheticBlock(N, C, 12);
+  const { block, rows } = withGpu(base, [[0.5, 0, 0], [1, 1, 1]]);
+  const driver = createDriver(block);
+  const table = new WpsdRows(driver, block, rows);
+  let worst = 0;
+  let moved = 0;
+  for (let s = 0; s < 50; s++) {
+    pose(driver, 200 + s);
+    table.update();
+    driver.update();
+    for (let k = 0; k < N; k++) {
+      worst = Math.max(worst, Math.abs(table.table[N + k] - driver.cardinal[k]));
+      moved = Math.max(moved, Math.abs(driver.cardinal[k]));
+      assert.equal(table.table32[N + k], Math.fround(table.table[N + k]));
+    }
+  }
+  assert.ok(moved > 1e-3, `${moved}`);
+  assert.ok(worst <= 1e-13, `${worst}`);
+});
+
+test('wpsdDeltas: the per-vertex sum, and the bound shortens a vertex over its limit', () => {
+  const { block, rows } = withGpu(syntheticBlock(N, C, 13), [[1, 1, 1]], { vertices: 2 });
+  const driver = createDriver(block);
+  const table = new WpsdRows(driver, block, rows);
+  const positions = Float32Array.from({ length: 2 * N * 3 }, (_, j) => Math.sin(j));
+  const identity = Float64Array.from([1, 0, 0, 0, 1, 0, 0, 0, 1, 1, 0, 0, 0, 1, 0, 0, 0, 1]);
+  pose(driver, 300);
+  const free = wpsdDeltas(table, Float32Array.from([0, 0, 0, 0]), positions, new Float64Array(6), identity);
+  const c = table.table;
+  for (let i = 0; i < 2; i++) for (let x = 0; x < 3; x++) {
+    let want = 0;
+    for (let k = 0; k < N; k++) want += c[k] * positions[3 * (i * N + k) + x];
+    assert.ok(Math.abs(free[3 * i + x] - want) <= 1e-14);
+  }
+  const len = Math.hypot(free[0], free[1], free[2]);
+  const limit = 0.25 * len; // vertex 0 moved 4x its limit: shortened to <= 1.048 limit
+  const bounded = wpsdDeltas(table, Float32Array.from([0, limit, 0, 10 * len]), positions, new Float64Array(6), identity);
+  const after = Math.hypot(bounded[0], bounded[1], bounded[2]);
+  assert.ok(after <= 1.0478 * limit && after >= limit, `${after} vs ${limit}`);
+  assert.ok(Math.abs(bounded[0] / after - free[0] / len) <= 1e-12, `${bounded[0] / after} vs ${free[0] / len}`); // direction kept
+  for (let x = 3; x < 6; x++) assert.equal(bounded[x], free[x]); // within its limit: untouched
+});
+
+test('gpu sections this runtime cannot read are refused', () => {
+  const base = syntheticBlock(N, C, 14);
+  const { block, rows } = withGpu(base, [[1, 1, 1]]);
+  const driver = createDriver(block);
+  assert.throws(() => new WpsdRows(driver, base, rows), BlockError);
+  assert.throws(() => new WpsdRows(driver, { ...block, gpu: { ...block.gpu, version: 2 } }, rows), /gpu.version/);
+  assert.throws(() => new WpsdRows(driver, { ...block, gpu: { ...block.gpu, examples: N + 1 } }, rows), /examples/);
+  assert.throws(() => new WpsdRows(driver, block, rows.subarray(2)), /rows accessor/);
+  assert.throws(() => new WpsdRows(driver, { ...block, gpu: { ...block.gpu, kernel: 'nope' } }, rows), /gpu.kernel/);
+});
