@@ -98,6 +98,9 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "more accurate.",
         "max_influences": "joints: most skin influences per vertex, helpers included (4 keeps "
         "JOINTS_0 only, for engines that read one set).",
+        "lost_correctives": "WPSD: an example whose baked result misses its sculpt by more "
+        "than the tolerance (its vertices are not bound to the controls it moves) fails the "
+        "bake (exit 1); 'warn' accepts it with a warning.",
         "live": "off, or interactivity: the live drivers also written as a KHR_interactivity "
         "graph (extensionsUsed only) that sets psdbake's weights from the pose every frame "
         "and starts clip 0 looping; kernels without a polynomial tail. gpu (wpsd): the "

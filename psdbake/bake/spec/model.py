@@ -372,12 +372,7 @@ class OutputSpec(_Model):
     sparse: Literal["auto", "always", "never"] = "auto"
     max_targets: Annotated[int, Field(ge=1, le=1024)] = 64
     weights: Literal["unit", "signed"] = "unit"
-    lost_correctives: Literal["fail", "warn"] = Field(
-        default="fail",
-        description="WPSD: an example whose baked result misses its sculpt by more than the "
-        "tolerance (its vertices are not bound to the controls it moves) fails the bake "
-        "(exit 1); 'warn' accepts it with a warning.",
-    )
+    lost_correctives: Literal["fail", "warn"] = "fail"
     compression: Literal["none", "meshopt"] = "none"
     strict: bool = False
     # Field descriptions for the schema are in docs.py (psdbake.bake.spec.docs).
@@ -415,19 +410,16 @@ class Spec(_Model):
 
     @model_validator(mode="after")
     def _live_graph(self) -> Spec:
-        """The live graph drives targets, kernels without a tail: checked before the bake."""
-        live, tail = self.output.live == "interactivity", self.solver.polynomial
-        if self.output.live != "off" and self.output.encoding == "joints":
-            raise ValueError(f"output.live: {self.output.live} drives morph targets, not joints")
-        if self.output.live == "gpu" and self.solver.method != "wpsd":
-            raise ValueError(
-                "output.live: gpu evaluates WPSD (solver.method: wpsd); PSD's "
-                "live drivers are exact already"
-            )
-        if live and (self.solver.kernel not in LIVE_GRAPH_KERNELS or tail is not None):
+        """output.live drives targets: gpu for WPSD, the graph kernels without a tail."""
+        live, tail, k = self.output.live, self.solver.polynomial, self.solver.kernel
+        if live != "off" and self.output.encoding == "joints":
+            raise ValueError(f"output.live: {live} drives morph targets, not joints")
+        if live == "gpu" and self.solver.method != "wpsd":
+            raise ValueError("output.live: gpu evaluates WPSD (solver.method: wpsd), not PSD")
+        if live == "interactivity" and (k not in LIVE_GRAPH_KERNELS or tail is not None):
             raise ValueError(
                 f"output.live: interactivity evaluates {', '.join(LIVE_GRAPH_KERNELS)} (no "
-                f"polynomial tail); not kernel {self.solver.kernel!r}, polynomial {tail}"
+                f"polynomial tail); not kernel {k!r}, polynomial {tail}"
             )
         return self
 
