@@ -28,7 +28,12 @@ from live_rigs import FOX, LiveRig, bake_live_rig
 from scipy.spatial.transform import Rotation
 
 from psdbake.bake.pipeline import bake_file
+from psdbake.bake.write.gpu import read_gpu, read_gpu_normals
+from psdbake.bake.write.live import control_inputs
+from psdbake.bake.write.metadata import DriverEvaluator
 from psdbake.gltf.document import load
+from psdbake.psd.bound import bound_scale
+from psdbake.psd.wpsd.live import apply_rows, row_weights
 
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
@@ -192,3 +197,62 @@ def test_gpu_positions_equal_exact_wpsd(page: dict) -> None:
     )
     assert moved > 1e-3  # the poses drive correctives
     assert worst <= GOAL
+
+
+def _expected_normals(page: dict, block: dict, pose) -> np.ndarray:
+    """World normals the vertex stage should give: the mesh's normals plus
+    sum_k c_{u,k} n_ik (the file's NORMAL deltas, c from the file's tables at the pose)
+    times the bound's factor, turned by each vertex's skin matrix, normalized."""
+    ref: Reference = page["ref"]
+    doc = load(page["out"])
+    tables, positions, limit = read_gpu(doc, block)
+    dn_k = read_gpu_normals(doc, block)
+    rig = ref.prep.rig
+    ev = DriverEvaluator.from_block(block["drivers"])
+    inputs = control_inputs(
+        block["drivers"]["controls"], rig.skeleton, rig.mesh, pose, rig.mesh_node
+    )
+    x = ev.space.features(ev.values_from_inputs(inputs))
+    c = row_weights(tables, ev.space.control_sq_distances(x, ev.features))
+    lin = ref.linear(pose)[0]
+    raw = apply_rows(c, tables.row_index, positions)[0]
+    factor = np.ones(raw.shape[0])
+    if limit is not None:
+        factor = bound_scale(np.linalg.norm(np.einsum("vab,vb->va", lin, raw), axis=1), limit)
+    n = rig.mesh.normals + apply_rows(c, tables.row_index, dn_k)[0] * factor[:, None]
+    out = np.einsum("vab,vb->va", lin, n)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+@pytest.mark.node
+@pytest.mark.browser
+@pytest.mark.parametrize("page", ["elbow", "chain"], indirect=True)  # Fox has no normals
+def test_gpu_normals_follow(page: dict) -> None:
+    """The normals get the examples' NORMAL deltas, blended by the same c and bound (the
+    baked targets' linear rule), then skinning."""
+    ref: Reference = page["ref"]
+    block = next(
+        m["extras"]["psdbake"]
+        for m in load(page["out"]).json["meshes"]
+        if "psdbake" in m.get("extras", {})
+    )
+    assert ref.prep.rig.mesh.target_count == 0  # the source has no targets of its own
+    worst, turned = 0.0, 0.0
+    for job in _jobs(page)[:4]:
+        state = page["browser"].evaluate(f"gpu.run({json.dumps(job)})")
+        gpu = np.asarray(state["normals"]).reshape(-1, 3)
+        pose = _pose(ref, state)
+        want = _expected_normals(page, block, pose)
+        plain = ref.linear(pose)[0] @ ref.prep.rig.mesh.normals[..., None]
+        plain = plain[..., 0] / np.linalg.norm(plain[..., 0], axis=1, keepdims=True)
+        cos = np.clip(np.sum(gpu * want, axis=1), -1.0, 1.0)
+        worst = max(worst, float(np.degrees(np.arccos(cos)).max()))
+        turned = max(
+            turned, float(np.degrees(np.arccos(np.clip(np.sum(plain * want, axis=1), -1, 1))).max())
+        )
+    print(
+        f"{page['name']}: GPU normals vs expected {worst:.3g} deg "
+        f"(the correctives turn them {turned:.3g} deg)"
+    )
+    assert turned > 1.0  # the correctives do turn normals
+    assert worst <= NORMAL_DEG

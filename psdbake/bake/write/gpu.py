@@ -166,3 +166,13 @@ def read_gpu(doc: Document, block: dict) -> tuple[LiveTables, np.ndarray, np.nda
     )
     positions = read_accessor(doc, acc["positions"]).reshape(v, n, 3).transpose(1, 0, 2)
     return tables, positions, vertex[:, 1] if gpu["bound"] else None
+
+
+def read_gpu_normals(doc: Document, block: dict) -> np.ndarray | None:
+    """The gpu block's NORMAL deltas (N, V, 3) as stored, or None (a mesh without normals)."""
+    gpu = block["gpu"]
+    index = gpu["accessors"].get("normals")
+    if index is None:
+        return None
+    n, v = int(gpu["examples"]), int(gpu["vertices"])
+    return read_accessor(doc, index).reshape(v, n, 3).transpose(1, 0, 2)
