@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from browser import Browser, find_chromium
-from conftest import MISSING_CHROMIUM, MISSING_NODE, NODE_DIR, ROOT, SAMPLES
+from conftest import MISSING_CHROMIUM, MISSING_NODE, NODE_DIR, ROOT, require_samples
 from live_gpu import Reference
 from live_rigs import FOX, LiveRig, bake_live_rig
 from scipy.spatial.transform import Rotation
@@ -102,8 +102,7 @@ def _bake(name: str, root: Path) -> tuple[Path, Reference]:
         write_case(folder)
         source, spec = folder / "chain.glb", _with_live(folder / "wpsd.yaml", folder / "g.yaml")
     else:
-        if not (SAMPLES / "Fox").is_dir():
-            pytest.skip(f"glTF samples missing ({SAMPLES})")
+        require_samples()
         out = bake_live_rig(FOX_WPSD, folder)
         return out, Reference.of(FOX.source, folder / "spec.yaml", None)
     out = folder / "out.glb"
@@ -173,7 +172,9 @@ def _jobs(page: dict) -> list[dict]:
 
 @pytest.mark.node
 @pytest.mark.browser
-@pytest.mark.parametrize("page", ["elbow", "chain", "Fox"], indirect=True)
+@pytest.mark.parametrize(
+    "page", ["elbow", "chain", pytest.param("Fox", marks=pytest.mark.samples)], indirect=True
+)
 def test_gpu_positions_equal_exact_wpsd(page: dict) -> None:
     ref: Reference = page["ref"]
     block = next(

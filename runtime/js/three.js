@@ -213,7 +213,9 @@ export function patchMaterial(material, uniforms, defines) {
 /**
  * Exact live WPSD of `gltf`'s psdbake meshes baked with `output.live: gpu`, drawn by
  * three's own skinned materials. `THREE`: the three.js module (this file imports nothing
- * from it). options.root as for attach(). Returns {bindings, update(), dispose()}; call
+ * from it). options.root: a part of gltf.scene to drive (objects are matched through
+ * GLTFLoader's associations only: a SkeletonUtils.clone is not matched yet). Returns
+ * {bindings, update(), dispose()}; call
  * update() each frame after AnimationMixer.update (and IK), before rendering. Meshes
  * without a gpu section are left to attach().
  */
