@@ -226,3 +226,15 @@ def test_cli_bake_writes_the_gpu_block(elbow: dict, tmp_path: Path) -> None:
     gpu = _block(out)["gpu"]
     assert gpu["version"] == 1 and gpu["vertices"] == 960 and gpu["bound"] is True
     assert set(gpu["accessors"]) == {"vertex", "positions", "normals", "rows"}
+
+
+def test_renumbered_gpu_accessors_are_refused(elbow: dict) -> None:
+    """A tool that pruned or renumbered the accessors: read_gpu (and attachGpu, by the same
+    names) refuses the block instead of reading other data."""
+    from psdbake.errors import GltfError
+
+    doc = load(elbow["out"])
+    block = _block(elbow["out"])
+    block["gpu"]["accessors"]["rows"] = 0
+    with pytest.raises(GltfError, match="not psdbake's rows data"):
+        read_gpu(doc, block)

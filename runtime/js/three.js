@@ -229,6 +229,11 @@ export async function attachGpu(gltf, THREE, options = {}) {
     if (!block.gpu) continue;
     const driver = createDriver(block);
     const acc = block.gpu.accessors;
+    // a tool that pruned or renumbered accessors (gltf-transform prune): refuse clearly
+    for (const [key, i] of Object.entries(acc)) {
+      const a = (json.accessors || [])[i];
+      if (!a || a.name !== `psdbake_gpu_${key}`) throw new Error(`psdbake gpu: mesh ${mesh}: accessor ${i} is not psdbake's ${key} data (another tool removed or renumbered it): re-bake with output.live: gpu`);
+    }
     const get = async (i) => (await gltf.parser.getDependency('accessor', i)).array;
     const rows = new WpsdRows(driver, block, await get(acc.rows));
     const vertex = await get(acc.vertex);

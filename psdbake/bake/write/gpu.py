@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from psdbake.errors import GltfError
 from psdbake.gltf.accessors import read_accessor
 from psdbake.gltf.document import Document
 from psdbake.gltf.encoding import add_accessor
@@ -145,6 +146,18 @@ def read_gpu(doc: Document, block: dict) -> tuple[LiveTables, np.ndarray, np.nda
     gpu = block["gpu"]
     n, c, u, v = (int(gpu[k]) for k in ("examples", "controls", "rows", "vertices"))
     acc = gpu["accessors"]
+    for key, index in acc.items():
+        found = (
+            doc.json.get("accessors", [])[index]
+            if index < len(doc.json.get("accessors", []))
+            else {}
+        )
+        if found.get("name") != NAMES[key]:
+            raise GltfError(
+                f"extras.psdbake.gpu: accessor {index} is not psdbake's {key} data (another "
+                "tool removed or renumbered it); re-bake with output.live: gpu",
+                path=doc.path,
+            )
     vertex = read_accessor(doc, acc["vertex"])
     pairs = read_accessor(doc, acc["rows"])
     rec = (pairs[:, 0] + pairs[:, 1]).reshape(u, -1)
