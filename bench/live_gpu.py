@@ -84,6 +84,7 @@ def memory(out: Path) -> dict:
     )
     rows = acc[gpu["accessors"]["rows"]]["count"] * 8
     return {
+        "baked_targets": block["targets"]["count"],
         "examples": n,
         "rows": gpu["rows"],
         "file_bytes_per_vertex": per_vertex,

@@ -228,13 +228,40 @@ def test_cli_bake_writes_the_gpu_block(elbow: dict, tmp_path: Path) -> None:
     assert set(gpu["accessors"]) == {"vertex", "positions", "normals", "rows"}
 
 
-def test_renumbered_gpu_accessors_are_refused(elbow: dict) -> None:
-    """A tool that pruned or renumbered the accessors: read_gpu (and attachGpu, by the same
-    names) refuses the block instead of reading other data."""
+def test_gpu_accessors_found_by_name(elbow: dict) -> None:
+    """The names are the reference, the indices hints: a renumbered index still finds its
+    data; a removed accessor is refused (attachGpu does the same, by the same names)."""
     from psdbake.errors import GltfError
 
     doc = load(elbow["out"])
     block = _block(elbow["out"])
-    block["gpu"]["accessors"]["rows"] = 0
-    with pytest.raises(GltfError, match="not psdbake's rows data"):
+    want = read_gpu(doc, block)[1]
+    block["gpu"]["accessors"]["positions"] = 0  # a stale hint
+    np.testing.assert_array_equal(read_gpu(doc, block)[1], want)
+    index = next(
+        i for i, a in enumerate(doc.json["accessors"]) if a.get("name") == "psdbake_gpu_rows"
+    )
+    doc.json["accessors"][index]["name"] = "renamed"
+    with pytest.raises(GltfError, match="no accessor is named psdbake_gpu_rows"):
         read_gpu(doc, block)
+
+
+@pytest.mark.node
+def test_gpu_data_survives_gltf_transform(elbow: dict, node_tools: Path, tmp_path: Path) -> None:
+    """gltf-transform copy keeps the unused accessors and the extras but renumbers the
+    accessors: the names find the same data."""
+    copied = tmp_path / "copied.glb"
+    tool = node_tools / "node_modules/.bin/gltf-transform"
+    subprocess.run(
+        [str(tool), "copy", str(elbow["out"]), str(copied)],
+        cwd=node_tools, capture_output=True, text=True, check=True, timeout=300,
+    )  # fmt: skip
+    a, b = load(elbow["out"]), load(copied)
+    ta, pa, la = read_gpu(a, _block(elbow["out"]))
+    tb, pb, lb = read_gpu(b, _block(copied))
+    hints = _block(copied)["gpu"]["accessors"]
+    names = {k: b.json["accessors"][i].get("name") for k, i in hints.items()}
+    assert names != {k: f"psdbake_gpu_{k}" for k in hints}  # renumbered: the hints are stale
+    np.testing.assert_array_equal(pa, pb)
+    np.testing.assert_array_equal(ta.a, tb.a)
+    np.testing.assert_array_equal(la, lb)

@@ -191,6 +191,17 @@ function floatTexture(THREE, data, channels, count) {
   return tex;
 }
 
+// The accessor of the gpu block's `key`: its name is the reference, the index a hint (a
+// tool that rewrote the file, gltf-transform, may have renumbered the accessors).
+function gpuAccessor(json, mesh, acc, key) {
+  const name = `psdbake_gpu_${key}`;
+  const all = json.accessors || [];
+  if (all[acc[key]] && all[acc[key]].name === name) return acc[key];
+  const found = all.flatMap((a, i) => (a.name === name ? [i] : []));
+  if (found.length !== 1) throw new Error(`psdbake gpu: mesh ${mesh}: ${found.length ? 'several accessors are' : 'no accessor is'} named ${name} (another tool removed or copied psdbake's ${key} data): re-bake with output.live: gpu`);
+  return found[0];
+}
+
 /** Patch `material` (a clone per primitive: its offset is its own) for psdbake's GPU WPSD. */
 export function patchMaterial(material, uniforms, defines) {
   const previous = material.onBeforeCompile;
@@ -229,16 +240,11 @@ export async function attachGpu(gltf, THREE, options = {}) {
     if (!block.gpu) continue;
     const driver = createDriver(block);
     const acc = block.gpu.accessors;
-    // a tool that pruned or renumbered accessors (gltf-transform prune): refuse clearly
-    for (const [key, i] of Object.entries(acc)) {
-      const a = (json.accessors || [])[i];
-      if (!a || a.name !== `psdbake_gpu_${key}`) throw new Error(`psdbake gpu: mesh ${mesh}: accessor ${i} is not psdbake's ${key} data (another tool removed or renumbered it): re-bake with output.live: gpu`);
-    }
-    const get = async (i) => (await gltf.parser.getDependency('accessor', i)).array;
-    const rows = new WpsdRows(driver, block, await get(acc.rows));
-    const vertex = await get(acc.vertex);
-    const positions = await get(acc.positions);
-    const normals = acc.normals !== undefined ? await get(acc.normals) : null;
+    const get = async (key) => (await gltf.parser.getDependency('accessor', gpuAccessor(json, mesh, acc, key))).array;
+    const rows = new WpsdRows(driver, block, await get('rows'));
+    const vertex = await get('vertex');
+    const positions = await get('positions');
+    const normals = acc.normals !== undefined ? await get('normals') : null;
     const { N, U } = rows;
     const V = block.gpu.vertices;
     // d_ik and the normal's x in one RGBA texel, the normal's y, z in an RG one

@@ -146,18 +146,7 @@ def read_gpu(doc: Document, block: dict) -> tuple[LiveTables, np.ndarray, np.nda
     gpu = block["gpu"]
     n, c, u, v = (int(gpu[k]) for k in ("examples", "controls", "rows", "vertices"))
     acc = gpu["accessors"]
-    for key, index in acc.items():
-        found = (
-            doc.json.get("accessors", [])[index]
-            if index < len(doc.json.get("accessors", []))
-            else {}
-        )
-        if found.get("name") != NAMES[key]:
-            raise GltfError(
-                f"extras.psdbake.gpu: accessor {index} is not psdbake's {key} data (another "
-                "tool removed or renumbered it); re-bake with output.live: gpu",
-                path=doc.path,
-            )
+    acc = {key: gpu_accessor(doc, acc, key) for key in acc}
     vertex = read_accessor(doc, acc["vertex"])
     pairs = read_accessor(doc, acc["rows"])
     rec = (pairs[:, 0] + pairs[:, 1]).reshape(u, -1)
@@ -184,8 +173,27 @@ def read_gpu(doc: Document, block: dict) -> tuple[LiveTables, np.ndarray, np.nda
 def read_gpu_normals(doc: Document, block: dict) -> np.ndarray | None:
     """The gpu block's NORMAL deltas (N, V, 3) as stored, or None (a mesh without normals)."""
     gpu = block["gpu"]
-    index = gpu["accessors"].get("normals")
-    if index is None:
+    if "normals" not in gpu["accessors"]:
         return None
+    index = gpu_accessor(doc, gpu["accessors"], "normals")
     n, v = int(gpu["examples"]), int(gpu["vertices"])
     return read_accessor(doc, index).reshape(v, n, 3).transpose(1, 0, 2)
+
+
+def gpu_accessor(doc: Document, accessors: dict, key: str) -> int:
+    """The accessor of the block's ``key``: found by its name, the recorded index a hint (a
+    tool that rewrote the file may have renumbered the accessors); :class:`GltfError`
+    when no single accessor has the name (removed, or copied)."""
+    name, hint = NAMES[key], accessors[key]
+    every = doc.json.get("accessors", [])
+    if isinstance(hint, int) and 0 <= hint < len(every) and every[hint].get("name") == name:
+        return hint
+    found = [i for i, a in enumerate(every) if a.get("name") == name]
+    if len(found) != 1:
+        raise GltfError(
+            f"extras.psdbake.gpu: {'several accessors are' if found else 'no accessor is'} "
+            f"named {name} (another tool removed or copied psdbake's {key} data); re-bake "
+            "with output.live: gpu",
+            path=doc.path,
+        )
+    return found[0]
