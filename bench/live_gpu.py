@@ -72,6 +72,7 @@ def memory(out: Path) -> dict:
     )
     gpu = block["gpu"]
     n, v = gpu["examples"], gpu["vertices"]
+    k = n - (gpu["rest_index"] >= 0)  # stored a vertex: every example but rest
     acc = doc.json["accessors"]
     per_vertex = (
         sum(
@@ -86,9 +87,10 @@ def memory(out: Path) -> dict:
     return {
         "baked_targets": block["targets"]["count"],
         "examples": n,
+        "stored_examples": k,
         "rows": gpu["rows"],
         "file_bytes_per_vertex": per_vertex,
-        "texture_bytes_per_vertex": 16 * n + 8 * n + 8,  # RGBA32F + RG32F per example, RG32F
+        "texture_bytes_per_vertex": 16 * k + 8 * k + 8,  # RGBA32F + RG32F per example, RG32F
         "row_table_bytes": rows,
         "two_n_targets_position_normal": 2 * n * 24,
         "two_n_targets_position_only": 2 * n * 12,

@@ -128,6 +128,9 @@ export class WpsdRows {
   readonly U: number;
   readonly N: number;
   readonly C: number;
+  /** the example not stored per vertex (the rest one, zero corrective) or -1; K stored */
+  readonly rest: number;
+  readonly K: number;
   readonly bound: boolean;
   /** c (U x N, row-major) of the last update, and its float32 copy (the texture's data) */
   readonly table: Float64Array;
@@ -136,7 +139,7 @@ export class WpsdRows {
   update(): Float64Array;
 }
 
-/** Exact WPSD correctives (V x 3) on the CPU: `vertex` (V x 2) and `positions` (V N x 3)
+/** Exact WPSD correctives (V x 3) on the CPU: `vertex` (V x 2) and `positions` (V K x 3)
  * the gpu accessors' floats, `linear` (V x 9, row-major) each vertex's LBS linear part for
  * the bound (omitted: no bound). */
 export function wpsdDeltas(rows: WpsdRows, vertex: Float32Array, positions: Float32Array, out: Float64Array, linear?: Float64Array): Float64Array;

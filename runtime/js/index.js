@@ -881,6 +881,12 @@ export class WpsdRows {
     if (!rows || rows.length !== 2 * U * L) fail(`gpu rows accessor must hold ${2 * U * L} floats, got ${rows ? rows.length : 'none'}`);
     this.driver = driver;
     this.U = U; this.N = N; this.C = C;
+    // the rest example's corrective is zero: not stored; K entries a vertex (example k of
+    // stored entry j: j, or j + 1 from the rest index on)
+    const rest = gpu.rest_index === undefined ? -1 : gpu.rest_index;
+    if (!Number.isInteger(rest) || rest < -1 || rest >= N) fail(`gpu.rest_index must be -1 or an example index, got ${JSON.stringify(gpu.rest_index)}`);
+    this.rest = rest;
+    this.K = rest >= 0 ? N - 1 : N;
     this.kernel = choice(KERNELS, gpu.kernel, 'gpu.kernel');
     this.normalize = choice(NORMALIZE, gpu.normalize, 'gpu.normalize');
     this.clamp = gpu.clamp === true;
@@ -1022,21 +1028,22 @@ export class WpsdRows {
 /**
  * psdbake's exact WPSD correctives of every vertex at the driver's current pose, on the
  * CPU (the shader's sum, in float64: a reference and a fallback). `rows` a WpsdRows
- * (updated here), `vertex` / `positions` the gpu accessors' floats (V x 2, V N x 3);
+ * (updated here), `vertex` / `positions` the gpu accessors' floats (V x 2, V K x 3: the
+ * examples but the rest one, `rows.K` of them);
  * `linear` (optional, V x 9 row-major) each vertex's LBS linear part for the bound; writes
  * `out` (V x 3). Returns `out`.
  */
 export function wpsdDeltas(rows, vertex, positions, out, linear) {
   const table = rows.update();
-  const N = rows.N;
+  const { N, K, rest } = rows;
   const V = vertex.length / 2;
   for (let i = 0; i < V; i++) {
     const u = Math.round(vertex[2 * i]);
     let x = 0, y = 0, z = 0;
-    for (let k = 0; k < N; k++) {
-      const ck = table[u * N + k];
+    for (let j = 0; j < K; j++) {
+      const ck = table[u * N + (rest >= 0 && j >= rest ? j + 1 : j)];
       if (ck === 0) continue;
-      const t = 3 * (i * N + k);
+      const t = 3 * (i * K + j);
       x += ck * positions[t]; y += ck * positions[t + 1]; z += ck * positions[t + 2];
     }
     const limit = vertex[2 * i + 1];

@@ -151,14 +151,14 @@ vec3 psdDn = vec3(0.0);
   int vid = gl_VertexID + psdOffset;
   vec2 vr = texelFetch(psdVertex, psdAt(vid), 0).xy;
   int row = int(vr.x + 0.5) * PSD_N;
-  int t = vid * PSD_N;
-  for (int k = 0; k < PSD_N; k++) {
-    float ck = texelFetch(psdRows, psdAt(row + k), 0).r;
+  int t = vid * PSD_K;
+  for (int j = 0; j < PSD_K; j++) { // the stored examples: all but the rest one (PSD_REST)
+    float ck = texelFetch(psdRows, psdAt(row + j + (j >= PSD_REST ? 1 : 0)), 0).r;
     if (ck == 0.0) continue;
-    vec4 a = texelFetch(psdPos, psdAt(t + k), 0);
+    vec4 a = texelFetch(psdPos, psdAt(t + j), 0);
     psdDelta += ck * a.xyz;
     #ifdef PSD_NORMALS
-    psdDn += ck * vec3(a.w, texelFetch(psdNrm, psdAt(t + k), 0).xy);
+    psdDn += ck * vec3(a.w, texelFetch(psdNrm, psdAt(t + j), 0).xy);
     #endif
   }
   #ifdef PSD_BOUND
@@ -245,22 +245,23 @@ export async function attachGpu(gltf, THREE, options = {}) {
     const vertex = await get('vertex');
     const positions = await get('positions');
     const normals = acc.normals !== undefined ? await get('normals') : null;
-    const { N, U } = rows;
+    const { N, K, U } = rows;
     const V = block.gpu.vertices;
+    if (positions.length !== 3 * V * K) throw new Error(`psdbake gpu: mesh ${mesh}: ${positions.length / 3} position entries, not ${V} x ${K}`);
     // d_ik and the normal's x in one RGBA texel, the normal's y, z in an RG one
-    const pos4 = new Float32Array(V * N * 4);
-    const nrm2 = new Float32Array(normals ? V * N * 2 : 2);
-    for (let t = 0; t < V * N; t++) {
+    const pos4 = new Float32Array(V * K * 4);
+    const nrm2 = new Float32Array(normals ? V * K * 2 : 2);
+    for (let t = 0; t < V * K; t++) {
       pos4[4 * t] = positions[3 * t]; pos4[4 * t + 1] = positions[3 * t + 1]; pos4[4 * t + 2] = positions[3 * t + 2];
       if (normals) { pos4[4 * t + 3] = normals[3 * t]; nrm2[2 * t] = normals[3 * t + 1]; nrm2[2 * t + 1] = normals[3 * t + 2]; }
     }
     const textures = {
-      psdPos: floatTexture(THREE, pos4, 4, V * N),
-      psdNrm: floatTexture(THREE, nrm2, 2, normals ? V * N : 1),
+      psdPos: floatTexture(THREE, pos4, 4, V * K),
+      psdNrm: floatTexture(THREE, nrm2, 2, normals ? V * K : 1),
       psdVertex: floatTexture(THREE, vertex, 2, V),
       psdRows: floatTexture(THREE, new Float32Array(U * N), 1, U * N),
     };
-    const defines = { PSD_N: N, PSD_W: TEXTURE_WIDTH };
+    const defines = { PSD_N: N, PSD_K: K, PSD_REST: rows.rest >= 0 ? rows.rest : K, PSD_W: TEXTURE_WIDTH };
     if (normals) defines.PSD_NORMALS = 1;
     if (block.gpu.bound) defines.PSD_BOUND = 1;
     // each primitive's first vertex in the mesh's order (primitives concatenated)

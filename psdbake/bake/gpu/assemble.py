@@ -46,6 +46,7 @@ def write_live_outputs(
         example_normals(prep, correctives, scheme),
         limit,
         falloff=tables.radii is not None,
+        rest_index=prep.solver.rest_index,
     )
 
 

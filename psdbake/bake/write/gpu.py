@@ -8,8 +8,10 @@ an info):
 - ``vertex`` VEC2 x V: per vertex (the mesh's vertex order: primitives concatenated) its
   unique weight row u(i) (an integer stored as a float, exact below 2^24) and its bound
   limit b_i = max_k |L_i(x_k) d_ik| (model units; 0: no bound);
-- ``positions`` VEC3 x (V N): d_ik, vertex-major (entry i N + k), bind space, model units;
-- ``normals`` VEC3 x (V N) (when the mesh has normals): the NORMAL delta of each example's
+- ``positions`` VEC3 x (V K): d_ik, vertex-major (entry i K + j, j the stored examples:
+  every example but the rest one, ``rest_index``, whose corrective is zero; K = N - 1),
+  bind space, model units;
+- ``normals`` VEC3 x (V K) (when the mesh has normals): the NORMAL delta of each example's
   corrective alone, as the bake's morph targets carry them;
 - ``rows`` VEC2 x (U L): per unique row its record of L = C + 1 + N^2 + 4 N float64
   numbers [w_u (C), sigma_u, A_u (N x N, row-major), b_u (N), h_u (N), w_u (N), mode_u
@@ -17,6 +19,8 @@ an info):
   relative. ``mode`` 0: radius h; 1: covers every pose (+inf); 2: covers none (-inf, the
   rest example); the falloff radii and widths are 0 when ``falloff`` is false.
 
+Each accessor is named ``psdbake_gpu_<key>`` (:data:`NAMES`): the name is the reference,
+the recorded index a hint (:func:`gpu_accessor`; gltf-transform renumbers accessors).
 The examples are the drivers block's, in its order (rest included), and the controls are
 its ``controls``: a runtime computes the per-control distances (C, N) as the drivers do,
 then the (U, N) table of :mod:`psdbake.psd.wpsd.live`, then per vertex the sum.
@@ -81,15 +85,21 @@ def write_gpu(
     normals: np.ndarray | None,
     limit: np.ndarray | None,
     falloff: bool,
+    rest_index: int | None = None,
 ) -> dict[str, Any]:
     """Append the accessors and return the block (``extras.psdbake.gpu``).
 
     ``correctives`` (N, V, 3) bind-space d_ik in the drivers' example order (rest
     included), ``normals`` (N, V, 3) their NORMAL deltas or None, ``limit`` (V,) the
-    bound's b_i or None (bound off), ``falloff``: whether the tables carry one.
+    bound's b_i or None (bound off), ``falloff``: whether the tables carry one. The rest
+    example's row (``rest_index``, all zeros) is not stored: K = N - 1 entries a vertex.
     """
     u, n, c = tables.shape
     v = tables.row_index.shape[0]
+    rest = -1 if rest_index is None or np.any(correctives[rest_index]) else int(rest_index)
+    if rest >= 0:
+        correctives = np.delete(correctives, rest, axis=0)
+        normals = None if normals is None else np.delete(normals, rest, axis=0)
     vertex = np.stack(
         [tables.row_index.astype(np.float64), np.zeros(v) if limit is None else limit], axis=1
     )
@@ -110,6 +120,7 @@ def write_gpu(
         "controls": c,
         "rows": u,
         "vertices": v,
+        "rest_index": rest,
         "kernel": tables.kernel,
         "normalize": tables.normalize,
         "clamp": tables.clamp,
@@ -125,7 +136,7 @@ def write_gpu(
 
 
 def _vertex_major(per_example: np.ndarray) -> np.ndarray:
-    """(N, V, 3) -> (V N, 3) float32, entry i N + k = example k of vertex i."""
+    """(K, V, 3) -> (V K, 3) float32, entry i K + j = stored example j of vertex i."""
     d = np.asarray(per_example, dtype=np.float64)
     return np.ascontiguousarray(d.transpose(1, 0, 2).reshape(-1, 3), dtype=np.float32)
 
@@ -166,8 +177,16 @@ def read_gpu(doc: Document, block: dict) -> tuple[LiveTables, np.ndarray, np.nda
         normalize=str(gpu["normalize"]),
         clamp=bool(gpu["clamp"]),
     )
-    positions = read_accessor(doc, acc["positions"]).reshape(v, n, 3).transpose(1, 0, 2)
+    positions = _per_example(read_accessor(doc, acc["positions"]), gpu)
     return tables, positions, vertex[:, 1] if gpu["bound"] else None
+
+
+def _per_example(stored: np.ndarray, gpu: dict) -> np.ndarray:
+    """(V K, 3) as stored -> (N, V, 3), the rest example's zeros put back."""
+    n, v, rest = int(gpu["examples"]), int(gpu["vertices"]), int(gpu.get("rest_index", -1))
+    k = n - (rest >= 0)
+    out = stored.reshape(v, k, 3).transpose(1, 0, 2)
+    return np.insert(out, rest, 0.0, axis=0) if rest >= 0 else out
 
 
 def read_gpu_normals(doc: Document, block: dict) -> np.ndarray | None:
@@ -175,9 +194,7 @@ def read_gpu_normals(doc: Document, block: dict) -> np.ndarray | None:
     gpu = block["gpu"]
     if "normals" not in gpu["accessors"]:
         return None
-    index = gpu_accessor(doc, gpu["accessors"], "normals")
-    n, v = int(gpu["examples"]), int(gpu["vertices"])
-    return read_accessor(doc, index).reshape(v, n, 3).transpose(1, 0, 2)
+    return _per_example(read_accessor(doc, gpu_accessor(doc, gpu["accessors"], "normals")), gpu)
 
 
 def gpu_accessor(doc: Document, accessors: dict, key: str) -> int:

@@ -118,6 +118,24 @@ test('wpsdDeltas: the per-vertex sum, and the bound shortens a vertex over its l
   for (let x = 3; x < 6; x++) assert.equal(bounded[x], free[x]); // within its limit: untouched
 });
 
+test('the rest example not stored (rest_index): the same deltas', () => {
+  const made = withGpu(syntheticBlock(N, C, 15), [[1, 1, 1], [0.5, 0.25, 1]], { vertices: 3 });
+  const driver = createDriver(made.block);
+  const all = new WpsdRows(driver, made.block, made.rows);
+  const skipped = { ...made.block, gpu: { ...made.block.gpu, rest_index: 0 } };
+  const some = new WpsdRows(driver, skipped, made.rows);
+  assert.equal(some.K, N - 1);
+  const full = Float32Array.from({ length: 3 * N * 3 }, (_, j) => (j % (3 * N) < 3 ? 0 : Math.cos(j)));
+  const stored = full.filter((_, j) => j % (3 * N) >= 3); // vertex-major: entry 0 of each vertex out
+  const vertex = Float32Array.from([0, 0, 1, 0, 1, 0]);
+  const linear = new Float64Array(27);
+  pose(driver, 400);
+  const a = wpsdDeltas(all, vertex, full, new Float64Array(9), linear);
+  const b = wpsdDeltas(some, vertex, stored, new Float64Array(9), linear);
+  assert.ok(a.some((v) => Math.abs(v) > 1e-3));
+  assert.deepEqual(Array.from(b), Array.from(a));
+});
+
 test('gpu sections this runtime cannot read are refused', () => {
   const base = syntheticBlock(N, C, 14);
   const { block, rows } = withGpu(base, [[1, 1, 1]]);
@@ -127,4 +145,5 @@ test('gpu sections this runtime cannot read are refused', () => {
   assert.throws(() => new WpsdRows(driver, { ...block, gpu: { ...block.gpu, examples: N + 1 } }, rows), /examples/);
   assert.throws(() => new WpsdRows(driver, block, rows.subarray(2)), /rows accessor/);
   assert.throws(() => new WpsdRows(driver, { ...block, gpu: { ...block.gpu, kernel: 'nope' } }, rows), /gpu.kernel/);
+  assert.throws(() => new WpsdRows(driver, { ...block, gpu: { ...block.gpu, rest_index: N } }, rows), /rest_index/);
 });
