@@ -3,16 +3,17 @@ headless Chromium with SwiftShader (a CPU renderer: its vertex stage runs on the
 cores, so the figures are an upper bound of nothing a GPU does; they compare the two paths
 on one machine).
 
-    python -m bench.live_gpu [--vertices 30000] [--frames 60]
+    python -m bench.live_gpu [--vertices 30000] [--frames 20] [--repeat 5]
 
 The chain tube of fixtures/chain.py (32 random examples, three bones) at ``--vertices``,
 baked as WPSD with ``output.live: gpu``, played by tests/node/three_gpu.html (its
 ``gpu.bench``): each frame the Sway clip advances, then either runtime/js/three.js's
 ``attachGpu`` update (the U x N row table on the CPU, uploaded) and the patched draw, or
 the baked path (the same file's morph targets and curves, three's own materials). A frame
-is timed to a 1-pixel read that waits for the draw. Prints the medians, the rows and
-examples, and the memory per vertex of the gpu data (file and textures) against the bytes
-of 2N morph targets.
+is timed to a 1-pixel read that waits for the draw; each run's median over ``--frames``,
+the two paths alternated ``--repeat`` times (the shared machine's load drifts). Prints per
+path the least and the median run, the rows and examples, and the memory per vertex of the
+gpu data (file and textures) against the bytes of 2N morph targets.
 """
 
 from __future__ import annotations
@@ -100,7 +101,8 @@ def memory(out: Path) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--vertices", type=int, default=30_000)
-    parser.add_argument("--frames", type=int, default=60)
+    parser.add_argument("--frames", type=int, default=20)
+    parser.add_argument("--repeat", type=int, default=5)
     args = parser.parse_args()
     exe = find_chromium()
     if exe is None or not (NODE / "node_modules/three").is_dir():
@@ -118,9 +120,22 @@ def main() -> None:
                 "new Promise((ok) => { (function wait() { if (window.gpuReady) ok(true); "
                 "else setTimeout(wait, 50); })(); })"
             )
-            result = {"memory": memory(out), "load": os.getloadavg()[0]}
-            for mode in ("gpu", "baked"):
-                result[mode] = browser.evaluate(f"gpu.bench({args.frames}, '{mode}', 'Sway')")
+            result: dict = {"memory": memory(out), "load": [os.getloadavg()[0]]}
+            runs: dict[str, list[dict]] = {"gpu": [], "baked": []}
+            for _ in range(args.repeat):  # alternated: the machine's load drifts
+                for mode in runs:
+                    runs[mode].append(
+                        browser.evaluate(f"gpu.bench({args.frames}, '{mode}', 'Sway')")
+                    )
+            result["load"].append(os.getloadavg()[0])
+            for mode, rs in runs.items():
+                frames = sorted(r["frame"] for r in rs)
+                result[mode] = {
+                    "frame_ms_min": frames[0],
+                    "frame_ms_median": frames[len(frames) // 2],
+                    "update_ms_median": sorted(r["update"] for r in rs)[len(rs) // 2],
+                    "runs": [r["frame"] for r in rs],
+                }
         finally:
             browser.close()
             server.shutdown()
