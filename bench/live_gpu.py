@@ -91,7 +91,7 @@ def memory(out: Path) -> dict:
         "stored_examples": k,
         "rows": gpu["rows"],
         "file_bytes_per_vertex": per_vertex,
-        "texture_bytes_per_vertex": 16 * k + 8 * k + 8,  # RGBA32F + RG32F per example, RG32F
+        "texture_bytes_per_vertex": 16 * k + 4 * k + 8,  # RGBA32F + RG16F per example, RG32F
         "row_table_bytes": rows,
         "two_n_targets_position_normal": 2 * n * 24,
         "two_n_targets_position_only": 2 * n * 12,

@@ -177,13 +177,15 @@ objectNormal += psdDn;
 #endif
 `;
 
+// `data` Float32Array (FloatType) or Uint16Array of half floats (HalfFloatType)
 function floatTexture(THREE, data, channels, count) {
   const width = TEXTURE_WIDTH;
   const height = Math.max(1, Math.ceil(count / width));
-  const padded = new Float32Array(width * height * channels);
+  const half = data instanceof Uint16Array;
+  const padded = half ? new Uint16Array(width * height * channels) : new Float32Array(width * height * channels);
   padded.set(data.subarray(0, Math.min(data.length, padded.length)));
   const format = [null, THREE.RedFormat, THREE.RGFormat, null, THREE.RGBAFormat][channels];
-  const tex = new THREE.DataTexture(padded, width, height, format, THREE.FloatType);
+  const tex = new THREE.DataTexture(padded, width, height, format, half ? THREE.HalfFloatType : THREE.FloatType);
   tex.minFilter = THREE.NearestFilter;
   tex.magFilter = THREE.NearestFilter;
   tex.generateMipmaps = false;
@@ -248,12 +250,14 @@ export async function attachGpu(gltf, THREE, options = {}) {
     const { N, K, U } = rows;
     const V = block.gpu.vertices;
     if (positions.length !== 3 * V * K) throw new Error(`psdbake gpu: mesh ${mesh}: ${positions.length / 3} position entries, not ${V} x ${K}`);
-    // d_ik and the normal's x in one RGBA texel, the normal's y, z in an RG one
+    // d_ik and the normal's x in one RGBA32F texel, the normal's y, z in an RG16F one
+    // (half floats: 4.9e-4 relative, ~0.01 deg on a normal; 20 bytes a vertex and example)
+    const toHalf = THREE.DataUtils.toHalfFloat;
     const pos4 = new Float32Array(V * K * 4);
-    const nrm2 = new Float32Array(normals ? V * K * 2 : 2);
+    const nrm2 = new Uint16Array(normals ? V * K * 2 : 2);
     for (let t = 0; t < V * K; t++) {
       pos4[4 * t] = positions[3 * t]; pos4[4 * t + 1] = positions[3 * t + 1]; pos4[4 * t + 2] = positions[3 * t + 2];
-      if (normals) { pos4[4 * t + 3] = normals[3 * t]; nrm2[2 * t] = normals[3 * t + 1]; nrm2[2 * t + 1] = normals[3 * t + 2]; }
+      if (normals) { pos4[4 * t + 3] = normals[3 * t]; nrm2[2 * t] = toHalf(normals[3 * t + 1]); nrm2[2 * t + 1] = toHalf(normals[3 * t + 2]); }
     }
     const textures = {
       psdPos: floatTexture(THREE, pos4, 4, V * K),

@@ -13,8 +13,8 @@ exactly, with u(i) vertex i's row and d_ik its bind-space corrective of example 
 per-vertex step is the posed-space bound (``solver.bound``, :mod:`psdbake.psd.bound`): a
 length factor 1 / M(|L_i(x) delta_i(x)| / b_i) from vertex i's own LBS blend L_i(x) (the
 vertex stage has it: the skinning matrix) and one number per vertex, b_i. Memory per
-vertex on the GPU: N position and N normal corrective vectors (24 N bytes in float32)
-plus the row index and b_i (8 bytes).
+vertex: a position and a normal corrective vector per sculpted example plus the row index
+and b_i (docs/drivers-format.md has the layout and its bytes).
 
 :func:`live_tables` reads what a runtime needs from a solved system; :func:`row_weights`
 is the per-frame table (numpy here, runtime/js/index.js in the browser);
