@@ -31,6 +31,8 @@ from psdbake.app.reporting import (
     failed_json,
     flushed,
     hoist_debug,
+    print_report,
+    progress_display,
     read_policy,
     reporting,
     usage_error,
@@ -284,9 +286,8 @@ def bake(
         )
     assert file is not None and spec is not None and out is not None
     from psdbake.app import buildtools
-    from psdbake.app.views import bake_progress, render_report
 
-    with reporting(ctx), bake_progress(enabled=not quiet) as on_stage, failed_json(as_json):
+    with reporting(ctx), progress_display(quiet) as on_stage, failed_json(as_json):
         result = buildtools.bake_outputs(
             file, spec, out, force=force, report=report, depfile=depfile, on_stage=on_stage,
             strict=strict,
@@ -297,7 +298,7 @@ def bake(
         if as_json:
             typer.echo(json.dumps(result.to_json(), indent=2))
         elif not quiet:
-            console().print(render_report(result))
+            print_report(result)
 
 
 def _bake_manifest(

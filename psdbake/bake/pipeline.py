@@ -2,11 +2,11 @@
 
 Stages (each timed for the report), in the order they run: ``load`` (glTF, spec, strip a
 previous bake), ``examples`` (poses, sculpts pulled back through the skin), ``solve`` (the
-PSD system), ``sample`` (clip frames -> pose features), ``encode`` (PSD targets, or the
-WPSD basis), ``verify`` (first part: the residuals at the example poses, before any
-output buffer is held), ``targets`` (POSITION/NORMAL/TANGENT deltas written), ``curves``
-(reduction, channel merge), ``verify`` (second part: the error of what was written
-against the exact result, per clip; the contract), ``output.live``, ``save``.
+PSD system), ``sample`` (clip frames -> pose features), ``encode`` (PSD targets, or the WPSD
+basis), ``verify`` (first part: the residuals at the example poses, before any output
+buffer is held), ``targets`` (POSITION/NORMAL/TANGENT deltas written), ``curves`` (reduction,
+channel merge), ``verify`` (second part: the error as written, per clip: the contract),
+``output.live``, ``save``.
 
 Error budget: ``tolerance`` (model units) bounds the max vertex error of the baked result
 against exact PSD / WPSD at every sampled frame. WPSD spends half of it on the basis when
@@ -44,7 +44,6 @@ from psdbake.bake.examples.correctives import (
     stacked_correctives,
 )
 from psdbake.bake.gpu.assemble import write_live_outputs
-from psdbake.bake.joints import run as joints
 from psdbake.bake.spec.loader import load_spec
 from psdbake.bake.spec.model import AUTO_TOLERANCE, Spec
 from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
@@ -90,15 +89,12 @@ def prepare(doc: Document, spec: Spec, timer: Timer | None = None) -> Prepared:
         except GltfError as exc:
             raise spec.error("mesh", f"{exc.message} in {doc.path}") from None
         stripped = write.strip_bake(doc, mesh_index)
-        notes = (
-            [
-                f"replaced the previous psdbake bake of mesh {mesh_index} ({stripped} "
-                "targets with their driver curves); a bake holds every region of a mesh, "
-                "so put all its examples in one spec"
-            ]
-            if stripped
-            else []
+        replaced = (
+            f"replaced the previous psdbake bake of mesh {mesh_index} ({stripped} targets "
+            "with their driver curves); a bake holds every region of a mesh, so put all its "
+            "examples in one spec"
         )
+        notes = [replaced] if stripped else []
         if spec.output.compression == "none":
             notes += decompressed_note(doc)
         rig = load_rig(doc, mesh_index)
@@ -124,7 +120,8 @@ def prepare(doc: Document, spec: Spec, timer: Timer | None = None) -> Prepared:
             tolerance = auto_tolerance(tolerance, examples)
     with timer("solve"), _in_spec(spec):
         solver = _solve_psd(spec, binding, rig, examples, notes)
-    angle_checks.check_angles(rig, spec, binding, examples, tolerance)  # duplicates first
+    with timer("examples"):  # the angle check, after the solve's duplicate-pose errors
+        angle_checks.check_angles(rig, spec, binding, examples, tolerance)
     return Prepared(
         doc, spec, rig, binding, examples, solver, clips, tolerance, bool(stripped), notes
     )
@@ -306,7 +303,9 @@ def _bake_stages(prep: Prepared, timer: Timer, scheme: PendingScheme | None) -> 
         enc, bounded, sigma_scale = _encode(prep, frames, correctives)
     if enc.targets.shape[0] == 0 or not enc.support.size:
         raise nothing_to_bake(spec, prep.tolerance)
-    if spec.output.encoding == "joints":  # helper joints instead of targets
+    if spec.output.encoding == "joints":  # helper joints instead of targets (scipy.spatial)
+        from psdbake.bake.joints import run as joints  # here: a PSD bake imports none of it
+
         report = joints.bake_helpers(prep, frames, enc, timer)
         report.bounded_vertices, report.sigma_scale = bounded, sigma_scale
         _kernel_used(report, enc)
