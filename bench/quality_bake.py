@@ -19,6 +19,8 @@ from bench import quality_rigs as qr
 from bench.quality_sweep import RIDGE, PoseSet, RigData, node_pose, relative_values, solve_config
 from fixtures.truth import skinning_inputs, truth_pose
 from psdbake.psd.kernels import kernel_info
+from psdbake.psd.sigma_loo import choose_sigma
+from psdbake.psd.wpsd.loo import TOLERANCE_SHARE
 from psdbake.rig.skinning import blend_matrices
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -78,6 +80,21 @@ def write_bake_inputs(data: RigData, method: str, folder: Path, param: str = "ro
     return spec
 
 
+def _sigma_rule(data: RigData, method: str, report) -> str:
+    """The in-memory sigma rule of the bake's ``sigma: auto``: for WPSD the multiple
+    leave-one-out chose (the report's), for the PSD Gaussian its leave-one-out multiple of
+    the kernel's auto_scale x the mean (psdbake.psd.sigma_loo, recomputed: the same data)."""
+    if method == "wpsd":
+        return f"{report.sigma_scale:g}mean"
+    names, ex_values, corr, _ = data.examples(data.case.n_default)
+    space = data.space("rotvec")
+    choice = choose_sigma(
+        space.features(ex_values), names, corr, space=space, kernel="gaussian",
+        ridge=RIDGE, max_offset=TOLERANCE_SHARE * report.tolerance,
+    )  # fmt: skip
+    return f"{choice.multiple * kernel_info('gaussian').auto_scale!r}mean"
+
+
 def bake_check(data: RigData, glb: Path, method: str) -> dict:
     """Bake one configuration, read it back, pose it at the clip keys, compare."""
     from psdbake.bake.pipeline import bake_file
@@ -122,15 +139,12 @@ def bake_check(data: RigData, glb: Path, method: str) -> dict:
         [truth_pose(data.rig, sampled.frame(t), case.bulges) for t in range(len(times))]
     )
     ps = PoseSet([n for n, _ in poses], values, blends, bases, truths, np.zeros((1, 1)))
+    rule = _sigma_rule(data, method, report)
     s = solve_config(
         data,
         method,
         "gaussian",
-        # = sigma: auto (per row for WPSD, the multiple leave-one-out chose, which the
-        # report names; the kernel's auto_scale x the mean for PSD)
-        f"{report.sigma_scale:g}mean"
-        if method == "wpsd"
-        else f"{kernel_info('gaussian').auto_scale:g}mean",
+        rule,
         "rotvec",
         case.n_default,
         "row" if method == "wpsd" else None,

@@ -84,6 +84,16 @@ def predict(rr, cfg: Config, sets: list[Poses]) -> list[np.ndarray]:
     psd = solve(build(fx, names, space=space, kernel=cfg.kernel, ridge=1e-8))
     mean = auto_sigma(space.distance_matrix(psd.features, psd.features))  # the plain mean
     sigma = mean * scale
+    if cfg.method == "psd" and cfg.sigma == "loo":  # as the bake's sigma: auto
+        from psdbake.bake.spec.model import AUTO_TOLERANCE
+        from psdbake.psd.sigma_loo import choose_sigma
+        from psdbake.psd.wpsd.loo import TOLERANCE_SHARE
+
+        limit = TOLERANCE_SHARE * AUTO_TOLERANCE * rr.diag
+        sigma = choose_sigma(
+            fx, names, rr.correctives, space=space, kernel=cfg.kernel, ridge=cfg.ridge,
+            max_offset=limit,
+        ).sigma  # fmt: skip
     if cfg.method == "psd":
         solver = solve(
             build(
@@ -241,6 +251,8 @@ def candidates() -> list[Config]:
                     out.append(Config("wpsd", kernel, sigma, falloff, normalize))
                     if falloff == "auto" and normalize != "always":
                         out.append(Config("wpsd", kernel, sigma, falloff, normalize, bound=True))
+        # the multiple chosen by leave-one-out (psdbake.psd.sigma_loo, PSD's sigma: auto)
+        out.append(Config("psd", kernel, "loo", "auto", "none"))
         # the scale chosen by leave-one-out (psdbake.psd.wpsd.loo, WPSD's sigma: auto)
         for normalize in ("above_one", "bounded"):
             out.append(Config("wpsd", kernel, "loo", "auto", normalize, bound=True))
@@ -254,8 +266,12 @@ def spec_default(method: str, kernel: str | None = None) -> Config:
     from psdbake.psd.kernels import kernel_info
 
     s = SolverSpec(method=method, kernel=kernel) if kernel else SolverSpec(method=method)
+    from psdbake.psd.sigma_loo import LOO_KERNELS
+
     psd_scale = kernel_info(s.kernel).auto_scale
-    sigma = ("mean" if psd_scale == 1.0 else f"{psd_scale:g}mean") if method == "psd" else "loo"
+    sigma = "mean" if psd_scale == 1.0 else f"{psd_scale:g}mean"
+    if method == "wpsd" or s.kernel in LOO_KERNELS:
+        sigma = "loo"
     return Config(
         method, kernel or s.kernel, sigma, str(s.falloff), s.normalize_mode(), bound=s.bound_mode()
     )

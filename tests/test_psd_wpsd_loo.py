@@ -14,7 +14,15 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from psdbake.psd import wpsd
-from psdbake.psd.wpsd.loo import SIGMA_SCALES, choose_scale, loo_error, score_vertices
+from psdbake.psd.wpsd.loo import (
+    KERNEL_SIGMA_SCALES,
+    SIGMA_SCALES,
+    choose_scale,
+    loo_error,
+    score_vertices,
+)
+
+GAUSSIAN = KERNEL_SIGMA_SCALES["gaussian"]
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -132,13 +140,14 @@ def test_scales_whose_ridge_moves_the_examples_are_not_chosen() -> None:
     opts = dict(kernel="gaussian", ridge=1e-6, normalize="above_one", falloff="auto")
     x, w, d = _twist_case(False)
     free = choose_scale(x, ["a", "b", "c", "d"], w, d, **opts)
-    assert free.scale == SIGMA_SCALES[-1]
+    assert free.scales == GAUSSIAN  # the Gaussian's own grid
+    assert free.scale == GAUSSIAN[-1]
     assert np.all(np.diff(free.offsets) > 0)  # a wider Gaussian leans more on the ridge
     limit = free.offsets[1] * 1.0001
     held = choose_scale(x, ["a", "b", "c", "d"], w, d, max_offset=limit, **opts)
-    assert held.scale == SIGMA_SCALES[1]  # the best score among the scales within it
+    assert held.scale == GAUSSIAN[1]  # the best score among the scales within it
     none = choose_scale(x, ["a", "b", "c", "d"], w, d, max_offset=0.0, **opts)
-    assert none.scale == SIGMA_SCALES[0]  # none within: the smallest offset
+    assert none.scale == GAUSSIAN[0]  # none within: the smallest offset
 
 
 def test_the_score_sample_is_a_fixed_stride_over_moved_vertices() -> None:

@@ -31,6 +31,7 @@ from psdbake.bake.curves.frames import clip_frames, largest_moves, selected_clip
 from psdbake.bake.encode.encoding import Encoding
 from psdbake.bake.encode.posed_bound import posed_bound
 from psdbake.bake.encode.psd import encode_psd
+from psdbake.bake.encode.psd_system import solve_psd_system
 from psdbake.bake.encode.unit import basis_cap, written
 from psdbake.bake.encode.wpsd import encode_wpsd
 from psdbake.bake.encode.wpsd_scale import wpsd_options
@@ -46,7 +47,7 @@ from psdbake.bake.examples.correctives import (
 from psdbake.bake.joints import run as joints
 from psdbake.bake.spec.loader import load_spec
 from psdbake.bake.spec.model import AUTO_TOLERANCE, Spec
-from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding, bind_pose_space, load_rig
+from psdbake.bake.spec.rigging import bind_pose_space, load_rig
 from psdbake.bake.spec.strict import enforce as enforce_strict
 from psdbake.bake.state import ClipFrames, Prepared, Stage, Timer
 from psdbake.bake.targets.stream import PendingScheme, detect_soon, write_targets
@@ -69,8 +70,6 @@ from psdbake.files import Transaction
 from psdbake.gltf.compression import decompressed_note, save_compressed
 from psdbake.gltf.document import Document, load
 from psdbake.psd.solve import PSDSolver
-from psdbake.psd.solve import build as build_psd
-from psdbake.psd.solve import solve as solve_psd
 from psdbake.rig.clips import Clip
 from psdbake.rig.mesh import find_mesh
 
@@ -122,7 +121,7 @@ def prepare(doc: Document, spec: Spec, timer: Timer | None = None) -> Prepared:
         if spec.output.tolerance == "auto":  # the bake's: scaled to what the sculpts correct
             tolerance = auto_tolerance(tolerance, examples)
     with timer("solve"), _in_spec(spec):
-        solver = _solve_psd(spec, binding, rig, examples, notes)
+        solver = solve_psd_system(spec, binding, rig, examples, notes, tolerance)
     angle_checks.check_angles(rig, spec, binding, examples, tolerance)  # duplicates first
     return Prepared(
         doc, spec, rig, binding, examples, solver, clips, tolerance, bool(stripped), notes
@@ -138,31 +137,6 @@ def _in_spec(spec: Spec) -> Iterator[None]:
         if exc.path is not None:
             raise
         raise SpecError(exc.message, path=spec.path) from None
-
-
-def _solve_psd(
-    spec: Spec, binding: PoseSpaceBinding, rig: BakeRig, examples: list[Example], notes: list[str]
-) -> PSDSolver:
-    """The cardinal PSD system over the examples (also the WPSD drivers' live fallback)."""
-    s = spec.solver
-    features = np.concatenate([binding.features(rig, e.pose) for e in examples])
-    system = build_psd(
-        features,
-        [e.name for e in examples],
-        space=binding.space,
-        kernel=s.kernel,
-        sigma=None if s.sigma == "auto" else float(s.sigma),
-        degree=s.polynomial,
-        ridge=s.regularization,
-        include_rest=s.rest_example,
-        clamp=s.clamp,
-        normalize=s.normalize_mode() if s.method == "psd" else "none",
-        falloff=s.falloff,
-    )
-    solver = solve_psd(system, warn=False)  # its warning is reported, not printed
-    if solver.condition_note is not None:
-        notes.append(solver.condition_note)
-    return solver
 
 
 def _solver_correctives(solver: PSDSolver, examples: list[Example], vertices: int) -> np.ndarray:

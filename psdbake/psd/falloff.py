@@ -100,14 +100,24 @@ REST_POWER = 32.0
 DEFAULT_REST_SHARE = (*REST_SHARE, REST_POWER)
 #: the spec's default ``solver.falloff`` (docs/defaults.md has the evidence)
 DEFAULT_FALLOFF: Literal["auto", "none"] = "auto"
+#: (method, kernel) -> (auto width ratio, rest share (a, b)) where they differ from
+#: AUTO_WIDTH_RATIO / REST_SHARE (issue 26, docs/defaults.md "Far poses"): the Gaussian's
+#: wider sigma reaches poses nearer rest than any example, so its correctives fade in
+#: later on the way from rest; WPSD's Gaussian also fades out faster past its examples
+KERNEL_FALLOFF: dict[tuple[str, str], tuple[float, tuple[float, float]]] = {
+    ("psd", "gaussian"): (AUTO_WIDTH_RATIO, (0.45, 0.6)),
+    ("wpsd", "gaussian"): (0.5, (0.45, 0.65)),
+}
 
 
 @dataclass(frozen=True)
 class FalloffRule:
-    """``falloff`` resolved: ``ratio`` (auto: width = ratio * h_k) or ``width`` (absolute)."""
+    """``falloff`` resolved: ``ratio`` (auto: width = ratio * h_k) or ``width`` (absolute),
+    and the rest share (a, b, p) of :func:`rest_share_fade`."""
 
     ratio: float | None = None
     width: float | None = None
+    rest_share: tuple[float, float, float] = DEFAULT_REST_SHARE
 
     @property
     def active(self) -> bool:
@@ -123,18 +133,25 @@ class FalloffRule:
 NO_FALLOFF = FalloffRule()
 
 
-def parse_falloff(value: str | float | None) -> FalloffRule:
-    """``auto`` | ``none`` | a positive width in pose-space units (None means none)."""
+def parse_falloff(
+    value: str | float | None, method: str = "psd", kernel: str | None = None
+) -> FalloffRule:
+    """``auto`` | ``none`` | a positive width in pose-space units (None means none).
+
+    ``method`` and ``kernel`` pick the rest share and the auto width ratio
+    (:data:`KERNEL_FALLOFF`; ``kernel`` None: the plain defaults)."""
     if value is None or value == "none":
         return NO_FALLOFF
+    ratio, share = KERNEL_FALLOFF.get((method, kernel or ""), (AUTO_WIDTH_RATIO, REST_SHARE))
+    rest = (*share, REST_POWER)
     if value == "auto":
-        return FalloffRule(ratio=AUTO_WIDTH_RATIO)
+        return FalloffRule(ratio=ratio, rest_share=rest)
     if isinstance(value, str):
         raise InputError(f"falloff must be auto, none or a positive number, got {value!r}")
     w = float(value)
     if not np.isfinite(w) or w <= 0.0:
         raise InputError(f"falloff width must be a positive finite number, got {value!r}")
-    return FalloffRule(width=w)
+    return FalloffRule(width=w, rest_share=rest)
 
 
 def own_radii(distances: np.ndarray, tolerance: float = 0.0) -> np.ndarray:
@@ -234,7 +251,7 @@ class Falloff:
             return None
         h = own_radii(distances)
         w = rule.widths(h)
-        return cls(*exclude_rest(h, w, rest_index))
+        return cls(*exclude_rest(h, w, rest_index), rule.rest_share)
 
     def __call__(self, r: np.ndarray) -> np.ndarray:
         """Coverage (P,) from query-to-example distances r (P, N)."""

@@ -285,7 +285,7 @@ def build(
         pm = polynomial_matrix(ex.features / s, powers)
         lhs[:n, n:] = pm
         lhs[n:, :n] = pm.T
-    fade = Falloff.build(parse_falloff(falloff), dist, ex.rest_index)
+    fade = Falloff.build(parse_falloff(falloff, "psd", kernel), dist, ex.rest_index)
     return PSDSystem(ex, kernel, s, deg, powers, lam, lhs, bool(clamp), normalize, fade)
 
 

@@ -99,7 +99,7 @@ def build(
         row_sigma = float(sigma_scale) * row_auto_sigma(d2, rows, row_structure, structures)
     else:
         row_sigma = np.full(rows.shape[0], s)
-    rule = parse_falloff(falloff)
+    rule = parse_falloff(falloff, "wpsd", kernel)
     radii = widths = None
     if rule.active:
         h = row_radii(d2, rows, DUPLICATE_TOLERANCE * s)
@@ -120,6 +120,7 @@ def build(
         row_sigma=row_sigma,
         row_radii=radii,
         row_widths=widths,
+        rest_share=rule.rest_share,
     )
 
 

@@ -44,6 +44,10 @@ from psdbake.psd.wpsd.solver import WPSDSystem, row_matrices
 #: (docs/defaults.md: adding 4 x gained 17% between the real rigs' examples and harmed a
 #: finger and a hand far pose; without 3 x, 0.014x instead of 0.010x there)
 SIGMA_SCALES = (1.0, 1.5, 2.0, 3.0)
+#: per kernel where it differs (issue 26, docs/defaults.md "Far poses"): the Gaussian's
+#: tail reaches further than wendland's compact support, so its grid sits lower (from 1 x
+#: on, the candy-wrapper forearm overshoots between its examples: 1.66x LBS)
+KERNEL_SIGMA_SCALES = {"gaussian": (0.5, 0.75, 1.0, 1.5)}
 #: the score's vertex sample (a fixed stride over the vertices with a corrective). Its cost
 #: grows with the unique weight rows it meets: 2.8 s with 4,096 unique rows of 41
 #: examples, 21.5 s with 20,000 (4 candidates, one core, machine under load)
@@ -188,12 +192,13 @@ def choose_scale(
     skin_weights: np.ndarray,
     correctives: np.ndarray,
     *,
-    scales: tuple[float, ...] = SIGMA_SCALES,
+    scales: tuple[float, ...] | None = None,
     limit: int = LOO_VERTICES,
     max_offset: float | None = None,
     **build_options,
 ) -> ScaleChoice:
-    """The multiple of :data:`SIGMA_SCALES` for ``sigma: auto`` from the examples alone.
+    """The multiple of ``scales`` for ``sigma: auto`` from the examples alone (None: the
+    kernel's :data:`KERNEL_SIGMA_SCALES`, else :data:`SIGMA_SCALES`).
 
     ``features`` (N, D) / ``names`` as :func:`psdbake.psd.wpsd.build` takes them,
     ``skin_weights`` (V, C), ``correctives`` (N', V, 3) in solver order (rest included when
@@ -201,6 +206,8 @@ def choose_scale(
     be None), ``max_offset`` as :func:`select_scale`. The score runs on
     :func:`score_vertices` only.
     """
+    if scales is None:
+        scales = KERNEL_SIGMA_SCALES.get(str(build_options.get("kernel")), SIGMA_SCALES)
     verts = score_vertices(correctives, limit)
     if verts.size == 0:
         zero = tuple(0.0 for _ in scales)

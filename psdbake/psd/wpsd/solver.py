@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from psdbake.errors import InputError
-from psdbake.psd.falloff import coverage
+from psdbake.psd.falloff import DEFAULT_REST_SHARE, coverage
 from psdbake.psd.kernels import kernel_info
 from psdbake.psd.pose_space import PoseSpace
 from psdbake.psd.solve import Examples, postprocess
@@ -44,6 +44,7 @@ class WPSDSystem:
     row_sigma: np.ndarray  # (U,) kernel scale per unique row
     row_radii: np.ndarray | None = None  # (U, N) falloff radii h_ik (None: no falloff)
     row_widths: np.ndarray | None = None  # (U, N) falloff widths w_ik
+    rest_share: tuple[float, float, float] = DEFAULT_REST_SHARE  # psd.falloff rest share
 
 
 def row_matrices(
@@ -230,7 +231,9 @@ class WPSDSolver:
         h, wid = self.system.row_radii, self.system.row_widths
         if h is not None and wid is not None:
             r = np.sqrt(np.maximum(r2, 0.0))
-            cw *= coverage(r, h[start:stop, None, :], wid[start:stop, None, :])[..., None]
+            cw *= coverage(
+                r, h[start:stop, None, :], wid[start:stop, None, :], self.system.rest_share
+            )[..., None]
         return cw
 
     def evaluate_weights(self, x: ArrayLike, rows: ArrayLike | None = None) -> np.ndarray:
