@@ -53,8 +53,10 @@ KERNEL_SIGMA_SCALES = {"gaussian": (0.5, 0.75, 1.0, 1.5)}
 #: examples, 21.5 s with 20,000 (4 candidates, one core, machine under load)
 LOO_VERTICES = 4096
 #: the bake's ``max_offset``: the ridge may move an example by at most this share of the
-#: bake tolerance (it then costs the lost-corrective check nothing measurable)
-TOLERANCE_SHARE = 0.01
+#: bake tolerance (issue 26: 0.01 left the production character, whose auto tolerance is
+#: 1.92e-5 model units, no Gaussian width but the narrowest, held-out 0.118x LBS; at 0.1,
+#: 1.5 x: 0.030x, its examples still 0.005x)
+TOLERANCE_SHARE = 0.1
 #: relative difference of scores below which they are a tie
 TIE = 1e-9
 #: vertices per block of the score (K x K matrices gathered per vertex)
