@@ -50,13 +50,20 @@ SWEEP = (1, 2, 4, 8, 16)
 GOAL_K, GOAL_RATIO = 16, 0.5
 
 
-def _sample_case(name: str, path: Path, folder: Path, method: str) -> dict:
-    """Examples at the even keyframes of every clip (DQS sculpts); held out: the odd ones."""
+def _sample_case(
+    name: str, path: Path, folder: Path, method: str, example_clips: tuple[str, ...] = ()
+) -> dict:
+    """Examples at the even keyframes of every clip (DQS sculpts); held out: the odd ones.
+    ``example_clips``: only these clips give examples; every key of the others is a far
+    pose (the case's ``far``: a motion no example came from)."""
     rig = load_rig(path)
     folder.mkdir(parents=True, exist_ok=True)
-    examples, held = [], []
+    examples, held, far = [], [], []
     for clip in rig.clips:
         keys = clip.keyframe_times()
+        if example_clips and clip.name not in example_clips:
+            far += [(clip.index, float(t)) for t in keys]
+            continue
         for i, t in enumerate(keys):
             if i == len(keys) - 1 and i > 0:
                 continue  # a looping clip ends where it starts: a duplicate example pose
@@ -83,10 +90,11 @@ def _sample_case(name: str, path: Path, folder: Path, method: str) -> dict:
     # WPSD's low-rank basis needs more than the default 64 targets on CesiumMan
     output = {"max_targets": 256} if method == "wpsd" else {}
     return {
-        "name": f"{name} {method.upper()}",
+        "name": f"{name}{'-' + '+'.join(example_clips) if example_clips else ''} {method.upper()}",
         "glb": path,
         "spec": spec,
         "held": held,
+        "far": far,
         "bulges": (),
         "output": output,
     }
@@ -135,6 +143,25 @@ def _played(glb: Path, held) -> np.ndarray:
     )
 
 
+def _far_ratio(case: dict, rig, glb: Path) -> dict:
+    """Far poses (``case["far"]``): RMS / LBS's over them, and how many poses the bake
+    harms (RMS or max error more than 5% above LBS's); {} without far poses."""
+    if not case.get("far"):
+        return {}
+    truth = np.stack([truth_pose(rig, p, case["bulges"]) for p in _poses(rig, case["far"])])
+    lbs = np.linalg.norm(
+        np.stack([lbs_pose(rig, p) for p in _poses(rig, case["far"])]) - truth, axis=2
+    )
+    err = np.linalg.norm(_played(glb, case["far"]) - truth, axis=2)
+    rms_p, lbs_p = np.sqrt(np.mean(err**2, axis=1)), np.sqrt(np.mean(lbs**2, axis=1))
+    harmed = (rms_p > 1.05 * lbs_p) | (err.max(axis=1) > 1.05 * lbs.max(axis=1))
+    return {
+        "far": float(np.sqrt(np.mean(err**2)) / np.sqrt(np.mean(lbs**2))),
+        "far_harmed": int(harmed.sum()),
+        "far_poses": len(case["far"]),
+    }
+
+
 def _stats(err: np.ndarray, diag: float) -> tuple[float, float]:
     return float(np.sqrt(np.mean(err**2)) / diag), float(err.max() / diag)
 
@@ -174,6 +201,7 @@ def run_case(case: dict, sweep: tuple[int, ...]) -> list[dict]:
             "targets": rep["totals"]["targets_added"],
             "seconds": morph_s,
             "influences": None,
+            **_far_ratio(case, rig, glb),
         }
     )
     for k in sweep:
@@ -199,21 +227,26 @@ def run_case(case: dict, sweep: tuple[int, ...]) -> list[dict]:
                 "live_rms": float(np.sqrt(np.mean([c["live_rms_error"] ** 2 for c in clips])))
                 / diag,
                 "x_morph_seconds": secs / morph_s,
+                **_far_ratio(case, rig, glb),
             }
         )
+        far = rows[-1]
         print(
             f"{case['name']:10s} K={k:2d} held RMS {rms:.3e} ({rms / lbs_rms:.3f}x LBS) "
-            f"{secs:.1f}s ({secs / morph_s:.1f}x morph)",
+            + (f"far {far['far']:.3f}x LBS ({far['far_harmed']} of {far['far_poses']} harmed) "
+               if "far" in far else "")
+            + f"{secs:.1f}s ({secs / morph_s:.1f}x morph)",
             flush=True,
-        )
+        )  # fmt: skip
     return rows
 
 
 def tables(rows: list[dict]) -> str:
     out = [
         "| rig | held-out poses | LBS RMS | morph (exact PSD) RMS | K | influences | helpers RMS "
-        "| x LBS | helpers max | vs exact max / RMS | live RMS | bake CPU s (x morph) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---|",
+        "| x LBS | helpers max | vs exact max / RMS | live RMS | bake CPU s (x morph) "
+        "| far x LBS: morph / helpers (harmed) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---|---|",
     ]
     for rig in dict.fromkeys(r["rig"] for r in rows):
         morph = next(r for r in rows if r["rig"] == rig and r["encoding"] == "morph_targets")
@@ -223,7 +256,13 @@ def tables(rows: list[dict]) -> str:
                 f"({morph['rms'] / r['lbs_rms']:.2f}x) | {r['helpers']} | {r['influences']} | "
                 f"{r['rms']:.2e} | **{r['rms'] / r['lbs_rms']:.2f}** | {r['max']:.2e} | "
                 f"{r['vs_exact_max']:.2e} / {r['vs_exact_rms']:.2e} | {r['live_rms']:.2e} | "
-                f"{r['seconds']:.1f} ({r['x_morph_seconds']:.1f}x) |"
+                f"{r['seconds']:.1f} ({r['x_morph_seconds']:.1f}x) | "
+                + (
+                    f"{morph['far']:.3f} ({morph['far_harmed']}) / {r['far']:.3f} "
+                    f"({r['far_harmed']}) of {r['far_poses']} |"
+                    if "far" in r
+                    else "- |"
+                )
             )
     return "\n".join(out) + "\n"
 
@@ -278,6 +317,11 @@ def main(argv: list[str] | None = None) -> None:
             if (SAMPLES / rel).exists():
                 for method in ("wpsd", "psd"):
                     cases.insert(0, _sample_case(name, SAMPLES / rel, OUT / name, method))
+                if name == "Fox":  # its gait examples, and Survey: a far clip (issue 26)
+                    gait = ("Walk", "Run")
+                    cases.insert(
+                        0, _sample_case(name, SAMPLES / rel, OUT / "Fox-gait", "wpsd", gait)
+                    )
             else:
                 print(f"{SAMPLES / rel} absent: {name} skipped")
     if args.rigs:

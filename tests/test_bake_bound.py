@@ -118,8 +118,10 @@ def _bake_wpsd(chain, tmp_path: Path, solver: str) -> tuple[np.ndarray, np.ndarr
     return moved, bound, diag, json.loads(report.read_text())
 
 
-# the issue's failing configuration: Gaussian WPSD, weights normalized only above one, no fade
-EXPLODING = "  kernel: gaussian\n  normalize: above_one\n  falloff: none\n"
+# the issue's failing configuration: Gaussian WPSD, weights normalized only above one, no
+# fade; one wide sigma for every vertex (since issue 26 the Gaussian's sigma: auto grid,
+# 0.5-1.5 x each row's mean, no longer rings on the chain even without the falloff)
+EXPLODING = "  kernel: gaussian\n  sigma: 1.5\n  normalize: above_one\n  falloff: none\n"
 
 
 def test_solver_bound_is_what_holds_an_exploding_wpsd_within_the_bound(chain, tmp_path) -> None:
@@ -132,7 +134,6 @@ def test_solver_bound_is_what_holds_an_exploding_wpsd_within_the_bound(chain, tm
 def test_without_solver_bound_the_same_bake_leaves_the_bound(chain, tmp_path) -> None:
     """The contrast: the property above is the bound's doing, not the rig's."""
     moved, bound, diag, report = _bake_wpsd(chain, tmp_path, EXPLODING + "  bound: false\n")
-    # measured: 86 of 2,000 beyond with the leave-one-out sigma (WPSD's sigma: auto), more
-    # than 100 with the fixed 1.5 x row mean it replaced; the bound's own test: none
+    # more than 50 of 2,000 beyond at this sigma; the bound's own test: none
     assert (moved > FACTOR * bound + 2e-4 * diag).sum() > 50
     assert report["bounded_vertices"] is None
