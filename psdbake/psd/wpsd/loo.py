@@ -45,9 +45,9 @@ from psdbake.psd.wpsd.solver import WPSDSystem, row_matrices
 #: finger and a hand far pose; without 3 x, 0.014x instead of 0.010x there)
 SIGMA_SCALES = (1.0, 1.5, 2.0, 3.0)
 #: per kernel where it differs (issue 26, docs/defaults.md "Far poses"): the Gaussian's
-#: tail reaches further than wendland's compact support, so its grid sits lower (from 1 x
-#: on, the candy-wrapper forearm overshoots between its examples: 1.66x LBS)
-KERNEL_SIGMA_SCALES = {"gaussian": (0.5, 0.75, 1.0, 1.5)}
+#: tail reaches further than wendland's compact support, so its grid starts lower (from 1 x
+#: on, the candy-wrapper forearm overshoots between its examples: 1.66x LBS; it takes 0.5)
+KERNEL_SIGMA_SCALES = {"gaussian": (0.5, 0.75, 1.0, 1.5, 2.0, 3.0)}
 #: the score's vertex sample (a fixed stride over the vertices with a corrective). Its cost
 #: grows with the unique weight rows it meets: 2.8 s with 4,096 unique rows of 41
 #: examples, 21.5 s with 20,000 (4 candidates, one core, machine under load)
