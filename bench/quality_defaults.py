@@ -350,11 +350,12 @@ def run(proc_datas: dict | None = None, quick: bool = False, chain: bool = True)
     """Every candidate on every rig, the defaults' per-rig tables, the chain bound."""
     t0 = time.perf_counter()
     warnings.simplefilter("ignore")
-    reals = []
+    reals, absent = [], ""
     if real.available():
         reals = [real.RealRig(c) for c in real.CASES]
-    else:
-        print(f"quality_defaults: {real.SAMPLES} is absent; real rigs skipped", flush=True)
+    else:  # said in the tables too: a run without them reads like a full one otherwise
+        absent = f"**{real.SAMPLES} is absent: real rigs skipped** (run from /work/<tree>)"
+        print(f"quality_defaults: {absent}", flush=True)
     procs = [ProcRig(d) for d in (proc_datas or {}).values()]
     defaults = [spec_default("psd"), spec_default("wpsd")]
     configs = defaults if quick else candidates()
@@ -367,6 +368,7 @@ def run(proc_datas: dict | None = None, quick: bool = False, chain: bool = True)
             results["proc"][cfg.label] = [evaluate(r, cfg) for r in procs]
     print(f"quality_defaults: {len(configs)} configurations, {time.perf_counter() - t0:.1f} s")
     parts = ["## Solver defaults: every candidate (totals)", "", summary_table(results, configs)]
+    parts = ([absent, ""] if absent else []) + parts
     for cfg in defaults:
         rows = results["real"].get(cfg.label, []) + results["proc"].get(cfg.label, [])
         parts += ["", f"## Defaults, {cfg.method.upper()}: {cfg.label}", "", per_rig_table(rows)]
