@@ -12,9 +12,10 @@ Example (every field, with its default where it has one)::
       method: psd                 # psd | wpsd
       kernel: gaussian            # psd: gaussian, wpsd: wendland; psdbake.psd.kernels.KERNELS
                                   # (why: docs/defaults.md)
-      sigma: auto                 # auto = 0.5 x (gaussian; others 1 x) the mean pairwise
-                                  # distance of the example poses; wpsd: per weight row,
-                                  # 1-3 x its mean, the multiple by leave-one-out
+      sigma: auto                 # auto = the mean pairwise distance of the example poses
+                                  # times 0.25-1 (gaussian, by leave-one-out; others 1);
+                                  # wpsd: per weight row, 1-3 x its mean (gaussian
+                                  # 0.5-3), the multiple by leave-one-out
       regularization: 1.0e-8      # ridge lambda added to the kernel matrix diagonal
       polynomial: null            # null = the kernel's minimum degree; or 0 / 1
       normalize: null             # none | always | above_one | bounded; null = none (psd),
