@@ -343,8 +343,15 @@ def test_driver_curves_jump_where_a_step_clip_jumps(tmp_path: Path) -> None:
             if ch["target"]["path"] == "weights"
         ),
     )
-    edges = np.nextafter(rotation.input[1:].astype(np.float32), np.float32(-np.inf))
-    assert np.isin(edges, channel.times).all()
+    keys = rotation.input.astype(np.float32)
+    edges = np.nextafter(keys[1:], np.float32(-np.inf))
+    # a jump needs the key only where the weights change across it (poses the falloff's
+    # rest share fades out on both sides keep the same weights: measured, 2 of 8 keys)
+    values = channel.values.reshape(channel.times.size, -1)
+    at = np.stack([np.interp(keys, channel.times, v) for v in values.T], axis=1)
+    jumps = np.abs(at[1:] - at[:-1]).max(axis=1) > 1e-6
+    assert jumps.sum() >= 4, at  # the test still sees jumps
+    assert np.isin(edges[jumps], channel.times).all()
 
 
 def test_live_drivers_default_unlisted_controls_to_rest(elbow_psd) -> None:

@@ -12,10 +12,9 @@ Example (every field, with its default where it has one)::
       method: psd                 # psd | wpsd
       kernel: gaussian            # psd: gaussian, wpsd: wendland; psdbake.psd.kernels.KERNELS
                                   # (why: docs/defaults.md)
-      sigma: auto                 # auto = the mean pairwise distance of the example poses
-                                  # times 0.25-1 (gaussian, by leave-one-out; others 1);
-                                  # wpsd: per weight row, 1-3 x its mean (gaussian
-                                  # 0.5-3), the multiple by leave-one-out
+      sigma: auto                 # auto = mean pairwise example distance x 0.25-1 (gaussian,
+                                  # by leave-one-out; others 1); wpsd: per weight row, its
+                                  # mean x 1-3 (gaussian 0.5-3), by leave-one-out
       regularization: 1.0e-8      # ridge lambda added to the kernel matrix diagonal
       polynomial: null            # null = the kernel's minimum degree; or 0 / 1
       normalize: null             # none | always | above_one | bounded; null = none (psd),
