@@ -86,3 +86,17 @@ def test_falloff_defaults_per_method_and_kernel() -> None:
     for kernel, share in (("gaussian", psd_g[1]), ("wendland", DEFAULT_REST_SHARE[:2])):
         block = solve(build(x, names, kernel=kernel, falloff="auto")).describe()["falloff"]
         assert block["rest_share"] == list(share)  # what the runtimes and the live graph read
+
+
+def test_live_wpsd_tables_carry_the_kernels_rest_share() -> None:
+    """The GPU tables evaluate the falloff the bake used (psd.wpsd.live, bake/write/gpu)."""
+    from psdbake.psd import wpsd
+    from psdbake.psd.wpsd.live import live_tables
+
+    x, _ = _case(5, 1, 2)
+    w = np.full((4, 2), 0.5)
+    for kernel in ("gaussian", "wendland"):
+        system = wpsd.build(x, [f"e{k}" for k in range(5)], w, kernel=kernel, falloff="auto")
+        share = parse_falloff("auto", "wpsd", kernel).rest_share
+        assert live_tables(wpsd.solve(system)).rest_share == share
+    assert share == DEFAULT_REST_SHARE  # wendland: the plain default

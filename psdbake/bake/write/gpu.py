@@ -129,10 +129,18 @@ def write_gpu(
         "accessors": acc,
     }
     if falloff:
-        a, b, p = DEFAULT_REST_SHARE
+        a, b, p = tables.rest_share  # the kernel's (psdbake.psd.falloff.KERNEL_FALLOFF)
         block["rest_share"] = [a, b]
         block["rest_power"] = p
     return block
+
+
+def _rest_share(gpu: dict) -> tuple[float, float, float]:
+    """The block's rest share (a, b, p); absent (no falloff): the library default."""
+    if "rest_share" not in gpu:
+        return DEFAULT_REST_SHARE
+    a, b = (float(x) for x in gpu["rest_share"])
+    return a, b, float(gpu["rest_power"])
 
 
 def _vertex_major(per_example: np.ndarray) -> np.ndarray:
@@ -176,6 +184,7 @@ def read_gpu(doc: Document, block: dict) -> tuple[LiveTables, np.ndarray, np.nda
         kernel=str(gpu["kernel"]),
         normalize=str(gpu["normalize"]),
         clamp=bool(gpu["clamp"]),
+        rest_share=_rest_share(gpu),
     )
     positions = _per_example(read_accessor(doc, acc["positions"]), gpu)
     return tables, positions, vertex[:, 1] if gpu["bound"] else None

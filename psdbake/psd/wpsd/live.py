@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from psdbake.psd.bound import bound_scale
-from psdbake.psd.falloff import coverage
+from psdbake.psd.falloff import DEFAULT_REST_SHARE, coverage
 from psdbake.psd.kernels import kernel_info
 from psdbake.psd.solve import postprocess
 from psdbake.psd.wpsd.solver import WPSDSolver, row_matrices
@@ -40,7 +40,8 @@ class LiveTables:
     control weights, ``sigma`` (U,) kernel scale (feature units), ``a`` (U, N, N) and
     ``b`` (U, N) the cardinal form c_u = phi_u A_u + b_u, ``radii`` / ``widths`` (U, N) the
     falloff (None: no falloff; radius +inf covers every pose, -inf none: the rest example);
-    per vertex ``row_index`` (V,); the options ``kernel``, ``normalize``, ``clamp``."""
+    per vertex ``row_index`` (V,); the options ``kernel``, ``normalize``, ``clamp``; the
+    falloff's ``rest_share`` (a, b, p), per kernel (:data:`psdbake.psd.falloff.KERNEL_FALLOFF`)."""
 
     rows: np.ndarray
     sigma: np.ndarray
@@ -52,6 +53,7 @@ class LiveTables:
     kernel: str
     normalize: str
     clamp: bool
+    rest_share: tuple[float, float, float] = DEFAULT_REST_SHARE
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -78,6 +80,7 @@ def live_tables(solver: WPSDSolver) -> LiveTables:
         kernel=s.kernel,
         normalize=s.normalize,
         clamp=s.clamp,
+        rest_share=s.rest_share,
     )
 
 
@@ -97,7 +100,12 @@ def row_weights(tables: LiveTables, sq_distances: np.ndarray) -> np.ndarray:
     c = postprocess(c, tables.clamp, tables.normalize)
     if tables.radii is not None and tables.widths is not None:
         # coverage reduces the last axis: rows to the front, poses next (its (..., P, N))
-        f = coverage(r.transpose(1, 0, 2), tables.radii[:, None, :], tables.widths[:, None, :])
+        f = coverage(
+            r.transpose(1, 0, 2),
+            tables.radii[:, None, :],
+            tables.widths[:, None, :],
+            tables.rest_share,
+        )
         c = c * f.T[..., None]
     return c
 
