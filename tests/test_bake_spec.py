@@ -23,10 +23,10 @@ examples:
 def test_minimal_spec_takes_documented_defaults() -> None:
     spec = parse_spec(MINIMAL, "s.yaml")
     assert spec.solver.method == "psd"
-    assert spec.solver.kernel == "gaussian"  # psd's default; wpsd's is wendland
+    assert spec.solver.kernel == "gaussian"  # psd's default; wpsd's too (issue 26)
     assert (
         parse_spec(MINIMAL.replace("mesh: Arm", "mesh: Arm\nsolver: {method: wpsd}")).solver.kernel
-        == "wendland"
+        == "gaussian"
     )
     assert spec.solver.sigma == "auto"
     assert spec.solver.regularization == 1e-8

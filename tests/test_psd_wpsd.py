@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from psdbake.errors import InputError
 from psdbake.psd import Control, PoseSpace, build, solve, wpsd
-from psdbake.psd.kernels import evaluate_kernel
+from psdbake.psd.kernels import evaluate_kernel, kernel_info
 
 
 def _space() -> PoseSpace:
@@ -90,14 +90,17 @@ def test_equal_rows_reduce_to_normalized_psd() -> None:
     # and with the automatic scales on both sides
     ws = wpsd.solve(wpsd.build(f, names, w, space=_space(), normalize="always"))
     kernel = wpsd.DEFAULT_KERNELS["wpsd"]
-    auto = solve(build(f, names, space=_space(), kernel=kernel)).sigma
+    # PSD's auto is the kernel's own multiple of the mean distance, WPSD's AUTO_SIGMA_SCALE
+    mean = (
+        solve(build(f, names, space=_space(), kernel=kernel)).sigma / kernel_info(kernel).auto_scale
+    )
     ps = solve(
         build(
             f,
             names,
             space=_space(),
             kernel=kernel,
-            sigma=wpsd.AUTO_SIGMA_SCALE * auto,
+            sigma=wpsd.AUTO_SIGMA_SCALE * mean,
             normalize="always",
         )
     )
@@ -184,12 +187,15 @@ def test_bad_inputs() -> None:
 
 
 def test_default_normalization_fades_to_zero_continuously() -> None:
-    """Default wendland + above_one: exact at the examples, all weights exactly zero beyond
-    every support, and no jump at a support's edge (with "always" the last example in
-    reach would be fully on just inside its edge and off just outside)."""
+    """wendland (the default until issue 26) + the default above_one: exact at the
+    examples, all weights exactly zero beyond every support, and no jump at a support's
+    edge (with "always" the last example in reach would be fully on just inside its edge
+    and off just outside)."""
     f = np.array([[0.0], [1.0]])
     w = np.ones((1, 1))
-    solver = wpsd.solve(wpsd.build(f, ["a", "b"], w, include_rest=False, sigma=1.0))
+    solver = wpsd.solve(
+        wpsd.build(f, ["a", "b"], w, include_rest=False, sigma=1.0, kernel="wendland")
+    )
     assert solver.system.normalize == "above_one"
     np.testing.assert_allclose(solver.evaluate_weights(f)[:, 0, :], np.eye(2), atol=1e-12)
     x = np.linspace(1.9, 2.1, 401)[:, None]
@@ -197,6 +203,8 @@ def test_default_normalization_fades_to_zero_continuously() -> None:
     assert np.all(c[x[:, 0] >= 2.0] == 0.0)
     assert np.abs(np.diff(c, axis=0)).max() < 1e-4  # steps of 5e-4 in x: continuous
     always = wpsd.solve(
-        wpsd.build(f, ["a", "b"], w, include_rest=False, sigma=1.0, normalize="always")
+        wpsd.build(
+            f, ["a", "b"], w, include_rest=False, sigma=1.0, normalize="always", kernel="wendland"
+        )
     ).evaluate_weights(x)[:, 0, :]
     assert np.abs(np.diff(always, axis=0)).max() > 0.5  # the jump "above_one" avoids

@@ -48,14 +48,14 @@ CASE = ChainCase(vertices=1_250, clip_seconds=4.0)
 def chain(tmp_path_factory: pytest.TempPathFactory) -> dict:
     folder = tmp_path_factory.mktemp("chain")
     paths = write_case(folder, CASE, kernel="wendland")
-    spec = paths["wpsd"].read_text().replace("  kernel: wendland\n", "")  # the default
-    paths["wpsd"].write_text(spec)
+    # wendland spelled out (the WPSD default until issue 26): the independent reference
+    # below leaves out the posed bound, which wendland never reaches on this chain
     out = folder / "baked.glb"
     report = P.bake_file(paths["glb"], paths["wpsd"], out)
     return {**paths, "out": out, "report": report, "folder": folder}
 
 
-def test_chain_bakes_wpsd_with_the_defaults(chain: dict) -> None:
+def test_chain_bakes_wpsd_with_wendland(chain: dict) -> None:
     report = chain["report"]
     assert report.method == "wpsd" and report.kernel == "wendland"
     assert 0 < report.targets_added <= 64  # output.max_targets default

@@ -20,7 +20,7 @@ cubic                 rho^3                        1           no           1/si
 quintic               -rho^5                       2           no           1/sigma          1
 ====================  ===========================  ==========  ===========  ===============  ====
 
-Defaults (:data:`DEFAULT_KERNELS`): gaussian for PSD, wendland for WPSD.
+Defaults (:data:`DEFAULT_KERNELS`): gaussian for both methods (WPSD's since issue 26).
 
 ``auto``: ``sigma: auto`` for PSD is this multiple of the mean pairwise example distance
 (:func:`auto_sigma`; WPSD has its own per-row rule, :mod:`psdbake.psd.wpsd`). The Gaussian's
@@ -143,8 +143,10 @@ KERNELS: dict[str, KernelInfo] = {
 
 #: the default kernel per method, from the evidence in docs/defaults.md: PSD's Gaussian at half
 #: the mean distance is 9x more accurate between the examples of the real rigs than wendland
-#: and harms no far pose; WPSD's per-row Gaussian harms far poses that wendland does not
-DEFAULT_KERNELS = {"psd": "gaussian", "wpsd": "wendland"}
+#: and harms no far pose; WPSD's per-row Gaussian, with its own sigma grid, falloff and
+#: ridge guard (issue 26), is 2.6x more accurate between the examples than wendland over the
+#: nine rigs (0.025x against 0.064x LBS) and harms none of their 135 far poses (wendland: 1)
+DEFAULT_KERNELS = {"psd": "gaussian", "wpsd": "gaussian"}
 
 
 def kernel_info(name: str) -> KernelInfo:
