@@ -18,7 +18,7 @@ from gltf_validator import validate_many
 from scipy.spatial.transform import Rotation
 from test_rig_three import compare_with_three
 
-from psdbake.bake.joints.fit import FitInput, fit_helpers
+from psdbake.bake.joints.fit import FitInput, finish_frames, fit_helpers, fit_on_rows
 from psdbake.bake.joints.live import HelperEvaluator
 from psdbake.bake.pipeline import bake_file, prepare
 from psdbake.bake.spec.loader import load_spec
@@ -105,6 +105,31 @@ def test_one_helper_recovers_a_helper_made_deformation() -> None:
     # helper weight is taken out of the parent's: never above it, never negative
     parent_w = data.weights[:, 1]
     assert np.all(fit.weights >= 0) and np.all(fit.weights[:, 0] <= parent_w + 1e-12)
+
+
+def test_helpers_rest_where_the_exact_bake_fades_out() -> None:
+    """Frames whose residual is zero (the exact bake's correctives faded out) play plain
+    LBS, though the nearest fitted frame has every helper on (issue 26: Fox's Survey clip
+    played helpers where the morph bake plays LBS); the other frames keep their fit."""
+    data, _ = _synthetic()
+    f = data.residual.shape[0]
+    faded = FitInput(
+        data.positions,
+        data.joints,
+        data.weights,
+        np.concatenate([data.joint_mats, data.joint_mats[-1:].repeat(4, axis=0)]),
+        data.inverse_binds,
+        np.concatenate([data.residual, np.zeros((4, *data.residual.shape[1:]))]),
+    )
+    rows = np.arange(f)  # the fit sees only the frames with a corrective
+    partial = fit_on_rows(faded, 3, 3, rows=rows)
+    assert np.abs(partial.rotation[-1] - np.eye(3)).max() > 1e-3  # the last fitted frame: on
+    fit = finish_frames(faded, partial, rows)
+    assert np.array_equal(fit.rotation[f:], np.broadcast_to(np.eye(3), fit.rotation[f:].shape))
+    assert np.array_equal(fit.translation[f:], np.zeros_like(fit.translation[f:]))
+    assert np.array_equal(fit.error[f:], np.zeros_like(fit.error[f:]))
+    scale = np.linalg.norm(data.residual, axis=2).max()
+    assert fit.error[:f].max() < 0.05 * scale  # the fitted frames still fit
 
 
 def test_more_helpers_fit_no_worse_on_the_elbow_and_beat_the_residual(baked) -> None:

@@ -352,10 +352,36 @@ def fit_on_rows(
     return HelperFit(parent, pivot, parts[3], parts[4], weights, err)
 
 
+def _rest_where_nearer(
+    residual: np.ndarray, rotation: np.ndarray, translation: np.ndarray, model: np.ndarray
+) -> None:
+    """In place: every helper at rest (identity delta, zero displacement) in the frames f
+    where rest is at least as near the residual over the support, |r_f|^2 <=
+    |model_f - r_f|^2 (sums, model units^2), or where the fit misses some vertex by more
+    than the frame's largest corrective, max_i |model_fi - r_fi| > max_i |r_fi| (model
+    units). There the helpers play plain LBS, as the exact bake's faded correctives nearly
+    do, instead of a fit that is worse than no correction. Measured on Fox's Survey clip
+    (`bench.quality_helpers`, 16 helpers, WPSD defaults; issue 26): keys over 1.05x LBS
+    34 of 83 -> 7 with the sum test alone -> 0 with both; held-out 0.276x LBS unchanged."""
+    miss = np.linalg.norm(model - residual, axis=2)
+    rest = np.sum(residual**2, axis=(1, 2)) <= np.sum(miss**2, axis=1)
+    rest |= miss.max(axis=1, initial=0.0) > np.linalg.norm(residual, axis=2).max(
+        axis=1, initial=0.0
+    )
+    rotation[rest], translation[rest], model[rest] = np.eye(3), 0.0, 0.0
+
+
 def finish_frames(data: FitInput, partial: HelperFit, rows: np.ndarray | None) -> HelperFit:
     """Every frame's transforms for the weights of ``partial`` (fitted on ``rows``): each
     frame starts from the transforms of the nearest fitted frame (itself when it was
-    fitted), then two Gauss-Seidel passes over the helpers."""
+    fitted) or from rest (every helper's delta the identity), whichever is nearer the
+    frame's residual, then two Gauss-Seidel passes over the helpers.
+
+    Why rest: where the exact bake fades out (its residual is zero), the nearest fitted
+    frame may be one where the helpers were on; two passes from there do not bring all of
+    them back (each helper compensates for the others), so the file played helpers where
+    the morph bake plays LBS (measured on Fox's Survey clip, issue 26: 34 of 83 keys over
+    1.05x LBS's max error, in runs of a few keys next to fitted frames)."""
     f, k = data.residual.shape[0], partial.count
     fitted = np.arange(f) if rows is None else np.asarray(rows)
     near = np.clip(np.searchsorted(fitted, np.arange(f)), 0, fitted.size - 1)
@@ -364,9 +390,12 @@ def finish_frames(data: FitInput, partial: HelperFit, rows: np.ndarray | None) -
         np.abs(fitted[left] - np.arange(f)) < np.abs(fitted[near] - np.arange(f)), left, near
     )
     b, u = _frames(data, partial.parent)
-    parts = (b, u, partial.pivot, partial.rotation[near], partial.translation[near])
+    rotation, translation = partial.rotation[near], partial.translation[near]
+    parts = (b, u, partial.pivot, rotation, translation)
     model = _model(parts, partial.weights, np.arange(len(data.positions)))
+    _rest_where_nearer(data.residual, rotation, translation, model)
     for _ in range(2 if k else 0):
         _fit_transforms(data, parts, partial.weights, model)
+    _rest_where_nearer(data.residual, rotation, translation, model)
     err = np.linalg.norm(model - data.residual, axis=2)
     return HelperFit(partial.parent, partial.pivot, parts[3], parts[4], partial.weights, err)
