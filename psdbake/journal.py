@@ -21,8 +21,11 @@ complete before the journal was written, and it is the result the killed run was
 for); one already gone was renamed (its target has its inode). Only if a staged file is
 gone and its target is not it (someone removed the temporary file) is the set rolled back
 from the backups instead, and the journal first rewritten to say so, so that recovery
-killed half-way continues the same way. Every step is a rename whose source is gone once
-done, or an unlink: recovery is idempotent.
+killed half-way continues the same way. A target whose inode is neither its previous
+version's nor the staged file's was written since the kill by someone else: it is left as
+it is, newer than either set. Every step is a rename whose source is gone once done, or an
+unlink: recovery is idempotent. Paths are stored relative to the journal's folder with
+symlinked folders resolved, so `-o link/out.glb --report ../r.json` names the right file.
 
 Temporary files (:func:`create_temp`) are ``flock``-ed by their writer for as long as it
 lives, and created under a shared lock of their folder: a cleaner holding the folder
@@ -43,6 +46,7 @@ import os
 import re
 import secrets
 import signal
+import stat
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager, nullcontext
@@ -125,6 +129,8 @@ def _stale(path: Path) -> bool:
     if fcntl is None:
         return False
     try:
+        if not stat.S_ISREG(os.lstat(path).st_mode):  # psdbake writes regular files only
+            return False
         fd = os.open(path, os.O_RDONLY)
     except OSError:
         return False
@@ -155,7 +161,10 @@ def clean_stale(paths: list[Path], names: tuple[str, ...] = ("named",)) -> None:
                     continue
                 stem = entry[1 : tail.start()].removesuffix(JOURNAL)
                 if stem in stems and _stale(folder / entry):
-                    (folder / entry).unlink(missing_ok=True)
+                    try:  # a folder of that name, or a dead user's file in a sticky /tmp
+                        (folder / entry).unlink()
+                    except OSError:
+                        pass
 
 
 def kill_point() -> None:
@@ -211,9 +220,20 @@ def write(journal: Path, record: dict) -> None:
 
 def record(journal: Path, files: list[tuple[Path, Path, Path]], obsolete: list[Path]) -> dict:
     """The journal of renaming ``files`` (staged, target, backup) in that order, then
-    removing ``obsolete``: paths relative to the journal's folder, inodes to tell a staged
-    file renamed from one lost."""
-    rel = lambda p: os.path.relpath(p, journal.parent)  # noqa: E731
+    removing ``obsolete``: paths relative to the journal's folder (both real: symlinked
+    folders resolved), inodes to tell a staged file renamed from one lost and a target
+    changed since."""
+    base = os.path.realpath(journal.parent)
+
+    def rel(path: Path) -> str:
+        # from the folders' real paths: `-o link/out.glb --report ../r.json` with `link` a
+        # symlinked folder names a file that `link/../r.json` as text does not
+        real = os.path.join(os.path.realpath(path.parent), path.name)
+        try:
+            return os.path.relpath(real, base)
+        except ValueError:  # another drive (Windows): no relative path
+            return real
+
     entries = [
         {
             "staged": rel(staged),
@@ -238,6 +258,8 @@ def _check(data: dict) -> None:
     journal's own folder (a journal planted in a folder can do no more than its planter).
     Explicit checks, not asserts: ``python -O`` keeps them."""
     ok = data["psdbake_journal"] == 1 and data["direction"] in ("forward", "back")
+    names = [e[k] for e in data["files"] for k in ("staged", "target", "backup")]
+    ok = ok and all(isinstance(n, str) and "\x00" not in n for n in names + data["obsolete"])
     for entry in data["files"]:
         staged, target, backup = (Path(entry[k]) for k in ("staged", "target", "backup"))
         ok = ok and staged.parent == target.parent == backup.parent
@@ -261,8 +283,13 @@ def _read(journal: Path) -> dict:
     return data
 
 
+def _real_folder(journal: Path) -> Path:
+    return Path(os.path.realpath(journal.parent))
+
+
 def _paths(journal: Path, entry: dict) -> tuple[Path, Path, Path]:
-    staged, target, backup = (journal.parent / entry[k] for k in ("staged", "target", "backup"))
+    base = _real_folder(journal)  # as :func:`record` wrote them
+    staged, target, backup = (base / entry[k] for k in ("staged", "target", "backup"))
     return staged, target, backup
 
 
@@ -275,12 +302,14 @@ def complete(journal: Path, data: dict) -> str:
     if not forward and data["direction"] == "forward":
         write(journal, {**data, "direction": "back"})  # decided: a killed recovery goes on
     for (staged, target, backup), e in entries if forward else reversed(entries):
+        if inode(target) not in (e["previous"], e["inode"]):
+            continue  # changed since the kill (another run wrote it): newer than either set
         if forward and staged.exists():
             rename(staged, target)
         elif not forward and backup.exists():
             rename(backup, target)
         elif not forward and e["previous"] is None and inode(target) == e["inode"]:
-            if target.parent == journal.parent:  # it had no previous version (elsewhere,
+            if target.parent == _real_folder(journal):  # no previous version (elsewhere,
                 target.unlink(missing_ok=True)  # a planted inode could name any file)
     kill_point()
     sync_folders([target for (_, target, _), _ in entries])

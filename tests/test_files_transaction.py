@@ -170,7 +170,7 @@ def test_only_dead_writers_temporary_files_are_removed(tmp_path: Path) -> None:
 
 def test_concurrent_commits_to_one_output_are_each_whole(tmp_path: Path) -> None:
     """Eight threads commit {a, b, c} with their own bytes: the final set is one of them."""
-    errors: list[BaseException] = []
+    errors: list[Exception] = []
 
     def commit(k: int) -> None:
         try:
@@ -178,7 +178,7 @@ def test_concurrent_commits_to_one_output_are_each_whole(tmp_path: Path) -> None
                 for name in "abc":
                     tx.stage(tmp_path / name, f"{k} {name}".encode() * (k + 1))
                 tx.commit()
-        except BaseException as exc:  # noqa: BLE001 - reported below
+        except Exception as exc:  # noqa: BLE001 - reported below
             errors.append(exc)
 
     threads = [threading.Thread(target=commit, args=(k,)) for k in range(8)]
@@ -208,12 +208,56 @@ def test_a_planted_journal_reaches_no_file_outside_its_folder(tmp_path: Path) ->
         {**good, "files": [{**entry, "staged": "../victim"}]},
         {**good, "files": [{**entry, "backup": "../.a.0123456789ab.psdbake-old"}]},
         {**good, "files": [{**entry, "inode": "x"}]},
+        {**good, "files": [{**entry, "staged": ".a\x00.0123456789ab.tmp"}]},  # ValueError
     ]
     for data in bad:
         (out / ".a.psdbake-journal").write_text(json.dumps(data))
         with pytest.raises(InputError, match="not a psdbake commit journal"):
             recover(out / "a")
         assert victim.read_bytes() == b"keep" and (out / "a").read_bytes() == b"old a"
-    (out / ".a.psdbake-journal").write_text(json.dumps(good))  # the same, as psdbake writes
+    st = os.stat(out / "a")  # the same, as psdbake writes it: a's inode as it found it
+    good["files"][0]["previous"] = [st.st_dev, st.st_ino]
+    (out / ".a.psdbake-journal").write_text(json.dumps(good))
     recover(out / "a")
     assert _files(out) == {"a": b"new a"} and victim.read_bytes() == b"keep"
+
+
+def test_a_target_written_since_the_kill_is_left_as_it_is(tmp_path: Path) -> None:
+    """Recovery renames a staged file only over the version the killed run saw (or its own):
+    a file someone wrote after the kill is newer than either set and stays."""
+    _killed_commit(tmp_path, 2)  # b renamed; c and a still staged
+    (tmp_path / "c").unlink()
+    (tmp_path / "c").write_bytes(b"written since")
+    recover(tmp_path / "a")
+    assert _files(tmp_path) == {**NEW, "c": b"written since"}  # no journal, no temp left
+
+
+def test_targets_through_a_symlinked_folder_are_committed(tmp_path: Path) -> None:
+    """`-o link/a` with `link` a symlinked folder and `link/../r/b` (a report beside it as
+    text, elsewhere on disk): the journal names the real files, the commit writes both."""
+    (tmp_path / "phys" / "sub").mkdir(parents=True)
+    (tmp_path / "phys" / "r").mkdir()
+    (tmp_path / "r").mkdir()  # what `link/../r` means as text: not where it resolves
+    (tmp_path / "link").symlink_to(tmp_path / "phys" / "sub")
+    (tmp_path / "phys" / "sub" / "a").write_bytes(b"old a")
+    with Transaction() as tx:
+        tx.stage(tmp_path / "link" / "../r/b", b"new b")
+        tx.stage(tmp_path / "link" / "a", b"new a")
+        tx.commit()
+    assert _files(tmp_path / "phys" / "sub") == {"a": b"new a"}
+    assert _files(tmp_path / "phys" / "r") == {"b": b"new b"}
+    assert _files(tmp_path / "r") == {}
+
+
+def test_a_folder_named_like_a_temporary_file_is_left_alone(tmp_path: Path) -> None:
+    """The stale-file cleaner removes dead writers' regular files only: a folder with a
+    temporary file's name is no crash (it was an IsADirectoryError, exit 1)."""
+    (tmp_path / ".a.0123456789ab.tmp").mkdir()
+    (tmp_path / "a").write_bytes(b"old a")
+    recover(tmp_path / "a", [tmp_path / "b"])
+    with Transaction() as tx:
+        tx.stage(tmp_path / "a", b"new a")
+        tx.stage(tmp_path / "b", b"new b")
+        tx.commit()
+    assert (tmp_path / ".a.0123456789ab.tmp").is_dir()
+    assert (tmp_path / "a").read_bytes() == b"new a" and (tmp_path / "b").read_bytes() == b"new b"

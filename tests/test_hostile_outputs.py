@@ -313,14 +313,14 @@ def test_fifty_random_kills_leave_one_set(versions: dict[str, Versions]) -> None
     every file whole after each kill, and after the recovery the set all old or all new,
     nothing else left."""
     kinds = [versions[".gltf"], versions[".glb"]]
-    errors: list[BaseException] = []
+    errors: list[Exception] = []
     seen: list[dict[str, int]] = []
 
     def stream(v: Versions, seed: int) -> None:
         try:
             v.reset()
             seen.append(_random_kills(v, seed, 25))
-        except BaseException as exc:  # noqa: BLE001 - raised in the test below
+        except Exception as exc:  # noqa: BLE001 - raised in the test below
             errors.append(exc)
 
     threads = [threading.Thread(target=stream, args=(v, 29 + k)) for k, v in enumerate(kinds)]
