@@ -27,7 +27,7 @@ from psdbake.bake.pipeline import bake_file
 from psdbake.bake.write.gpu import read_gpu
 from psdbake.bake.write.live import control_inputs
 from psdbake.bake.write.metadata import DriverEvaluator
-from psdbake.gltf.document import load
+from psdbake.gltf.document import load, save
 from psdbake.psd.wpsd.live import apply_rows, bounded, row_weights
 
 #: file vs exact, relative to the largest corrective: d_ik stored as float32 (6e-8
@@ -174,8 +174,32 @@ def test_rebake_without_gpu_removes_the_accessors(elbow: dict, tmp_path: Path) -
     twice = tmp_path / "twice.glb"
     bake_file(elbow["out"], elbow["spec"], twice)
     names = [x.get("name") for x in load(twice).json["accessors"]]
+    keys = ["vertex", "positions", "rows", "normals"]
     assert sorted(n for n in names if str(n).startswith("psdbake_gpu")) == sorted(
-        ["psdbake_gpu_vertex", "psdbake_gpu_positions", "psdbake_gpu_rows", "psdbake_gpu_normals"]
+        f"psdbake_gpu_0_{k}" for k in keys
+    )
+    assert _block(twice)["gpu"]["names"] == {k: f"psdbake_gpu_0_{k}" for k in keys}
+
+
+def test_rebake_of_a_renumbered_copy_holds_one_set(elbow: dict, tmp_path: Path) -> None:
+    """The strip finds the old gpu data by name, as the readers do: hints that a tool's
+    renumbering left pointing at other accessors neither keep the old set nor remove
+    another accessor (it kept a second set, and read_gpu then found two of each name)."""
+    doc = load(elbow["out"])
+    block = doc.json["meshes"][0]["extras"]["psdbake"]
+    block["gpu"]["accessors"] = {k: 0 for k in block["gpu"]["accessors"]}  # stale hints
+    stale = tmp_path / "stale.glb"
+    save(doc, stale)
+    again = tmp_path / "again.glb"
+    bake_file(stale, elbow["spec"], again)
+    names = [x.get("name") for x in load(again).json["accessors"]]
+    assert sorted(n for n in names if str(n).startswith("psdbake_gpu")) == sorted(
+        block["gpu"]["names"].values()
+    )
+    assert len(names) == len(load(elbow["out"]).json["accessors"])  # accessor 0 kept
+    np.testing.assert_array_equal(
+        read_gpu(load(again), _block(again))[1],
+        read_gpu(load(elbow["out"]), _block(elbow["out"]))[1],
     )
 
 
@@ -239,10 +263,10 @@ def test_gpu_accessors_found_by_name(elbow: dict) -> None:
     block["gpu"]["accessors"]["positions"] = 0  # a stale hint
     np.testing.assert_array_equal(read_gpu(doc, block)[1], want)
     index = next(
-        i for i, a in enumerate(doc.json["accessors"]) if a.get("name") == "psdbake_gpu_rows"
+        i for i, a in enumerate(doc.json["accessors"]) if a.get("name") == "psdbake_gpu_0_rows"
     )
     doc.json["accessors"][index]["name"] = "renamed"
-    with pytest.raises(GltfError, match="no accessor is named psdbake_gpu_rows"):
+    with pytest.raises(GltfError, match="no accessor is named psdbake_gpu_0_rows"):
         read_gpu(doc, block)
 
 
@@ -261,7 +285,7 @@ def test_gpu_data_survives_gltf_transform(elbow: dict, node_tools: Path, tmp_pat
     tb, pb, lb = read_gpu(b, _block(copied))
     hints = _block(copied)["gpu"]["accessors"]
     names = {k: b.json["accessors"][i].get("name") for k, i in hints.items()}
-    assert names != {k: f"psdbake_gpu_{k}" for k in hints}  # renumbered: the hints are stale
+    assert names != _block(copied)["gpu"]["names"]  # renumbered: the hints are stale
     np.testing.assert_array_equal(pa, pb)
     np.testing.assert_array_equal(ta.a, tb.a)
     np.testing.assert_array_equal(la, lb)

@@ -195,8 +195,9 @@ function floatTexture(THREE, data, channels, count) {
 
 // The accessor of the gpu block's `key`: its name is the reference, the index a hint (a
 // tool that rewrote the file, gltf-transform, may have renumbered the accessors).
-function gpuAccessor(json, mesh, acc, key) {
-  const name = `psdbake_gpu_${key}`;
+function gpuAccessor(json, mesh, gpu, key) {
+  const name = (gpu.names && gpu.names[key]) || `psdbake_gpu_${key}`;
+  const acc = gpu.accessors;
   const all = json.accessors || [];
   if (all[acc[key]] && all[acc[key]].name === name) return acc[key];
   const found = all.flatMap((a, i) => (a.name === name ? [i] : []));
@@ -242,7 +243,7 @@ export async function attachGpu(gltf, THREE, options = {}) {
     if (!block.gpu) continue;
     const driver = createDriver(block);
     const acc = block.gpu.accessors;
-    const get = async (key) => (await gltf.parser.getDependency('accessor', gpuAccessor(json, mesh, acc, key))).array;
+    const get = async (key) => (await gltf.parser.getDependency('accessor', gpuAccessor(json, mesh, block.gpu, key))).array;
     const rows = new WpsdRows(driver, block, await get('rows'));
     const vertex = await get('vertex');
     const positions = await get('positions');

@@ -408,6 +408,72 @@ function kernelInto(code, r, sigma, phi, n) {
  * read `weights` (psdbake's M targets, in the order of `targets.names`) and `cardinal`
  * (the N example weights). Nothing is allocated per call.
  */
+// psdbake.psd.solve.postprocess of one weight row c (N): clamp, then normalize (0 none,
+// 1 always, 2 above_one, 3 bounded: soft_max_one, a C1 max(1, s)). The Driver and WpsdRows
+// share it, so the live drivers and the GPU rows cannot drift apart.
+function postprocess(c, N, clamp, normalize) {
+  if (clamp) for (let j = 0; j < N; j++) c[j] = Math.min(Math.max(c[j], 0), 1);
+  if (normalize === 0) return;
+  if (normalize === 3) {
+    let s = 0;
+    for (let j = 0; j < N; j++) s += Math.abs(c[j]);
+    const u = s - 1;
+    const m = u <= 0 ? 1 : u < 2 * BOUND_BAND ? 1 + (u * u) / (4 * BOUND_BAND) : s - BOUND_BAND;
+    for (let j = 0; j < N; j++) c[j] /= m;
+    return;
+  }
+  let total = 0;
+  for (let j = 0; j < N; j++) total += c[j];
+  let ok = Math.abs(total) > 1e-12;
+  if (normalize === 2) ok = ok && total > 1;
+  if (ok) for (let j = 0; j < N; j++) c[j] /= total;
+}
+
+// psdbake.psd.falloff.coverage at distances r (N) with the radii and widths from offset o,
+// into out[0] (a double returned from a function V8 does not inline is boxed: one
+// allocation per frame); the rest share's fade, when restShare is set, in out[1]
+function coverageInto(out, r, radii, widths, restShare, o, N) {
+  let prod = 1;
+  let anyRest = false;
+  for (let k = 0; k < N; k++) {
+    const h = radii[o + k];
+    let t;
+    if (h === -Infinity) { t = 1; anyRest = true; } else if (Number.isFinite(h)) t = (r[k] - h) / widths[o + k];
+    else t = -1;
+    t = Math.min(Math.max(t, 0), 1);
+    prod *= t * t * (3 - 2 * t);
+  }
+  let f = 1 - prod;
+  if (restShare !== null && anyRest) {
+    restShareFadeInto(out, r, radii, restShare, o, N);
+    f *= out[1];
+  }
+  out[0] = f;
+}
+
+// psdbake.psd.falloff.rest_share_fade at distances r (N), radii from offset o, into out[1]
+function restShareFadeInto(out, r, radii, restShare, o, N) {
+  const a = restShare[0], b = restShare[1], p = restShare[2];
+  let r0 = 0;
+  let m = Infinity;
+  for (let k = 0; k < N; k++) {
+    if (radii[o + k] === -Infinity) r0 += r[k];
+    else if (r[k] < m) m = r[k];
+  }
+  let near;
+  if (!Number.isFinite(m)) near = Infinity;
+  else if (m > 0) {
+    let s = 0;
+    for (let k = 0; k < N; k++) if (radii[o + k] !== -Infinity) s += Math.pow(m / r[k], p);
+    near = m * Math.pow(s, -1 / p);
+  } else near = m;
+  const total = r0 + near;
+  let rho = total > 0 ? r0 / total : 1;
+  if (near === Infinity) rho = 0;
+  const t = Math.min(Math.max((rho - a) / (b - a), 0), 1);
+  out[1] = t * t * (3 - 2 * t);
+}
+
 export class Driver {
   constructor(block) {
     const spec = parseBlock(block);
@@ -730,9 +796,10 @@ export class Driver {
         c[j] += acc;
       }
     }
-    this._postprocess(c, N);
+    postprocess(c, N, spec.clamp, spec.normalize);
     if (spec.falloff !== null) {
-      this._coverage(r, N);
+      const { radii, widths, restShare } = spec.falloff;
+      coverageInto(this._scalars, r, radii, widths, restShare, 0, N);
       const cov = this._scalars[0];
       for (let j = 0; j < N; j++) c[j] *= cov;
     }
@@ -758,72 +825,6 @@ export class Driver {
     }
     for (let m = 0; m < M; m++) w[m] += spec.targetOffset[m];
     return w;
-  }
-
-  _postprocess(c, N) {
-    const spec = this.spec;
-    if (spec.clamp) for (let j = 0; j < N; j++) c[j] = Math.min(Math.max(c[j], 0), 1);
-    if (spec.normalize === 0) return;
-    if (spec.normalize === 3) {
-      let s = 0;
-      for (let j = 0; j < N; j++) s += Math.abs(c[j]);
-      // psdbake.psd.solve.soft_max_one: a C1 max(1, s)
-      const u = s - 1;
-      const m = u <= 0 ? 1 : u < 2 * BOUND_BAND ? 1 + (u * u) / (4 * BOUND_BAND) : s - BOUND_BAND;
-      for (let j = 0; j < N; j++) c[j] /= m;
-      return;
-    }
-    let total = 0;
-    for (let j = 0; j < N; j++) total += c[j];
-    let ok = Math.abs(total) > 1e-12;
-    if (spec.normalize === 2) ok = ok && total > 1;
-    if (ok) for (let j = 0; j < N; j++) c[j] /= total;
-  }
-
-  // psdbake.psd.falloff.coverage for one pose, into _scalars[0] (a double returned from a
-  // function V8 does not inline is boxed: one allocation per frame)
-  _coverage(r, N) {
-    const { radii, widths, restShare } = this.spec.falloff;
-    let prod = 1;
-    let anyRest = false;
-    for (let k = 0; k < N; k++) {
-      const h = radii[k];
-      let t;
-      if (h === -Infinity) { t = 1; anyRest = true; } else if (Number.isFinite(h)) t = (r[k] - h) / widths[k];
-      else t = -1;
-      t = Math.min(Math.max(t, 0), 1);
-      prod *= t * t * (3 - 2 * t);
-    }
-    let f = 1 - prod;
-    if (restShare !== null && anyRest) {
-      this._restShareFade(r, N);
-      f *= this._scalars[1];
-    }
-    this._scalars[0] = f;
-  }
-
-  // psdbake.psd.falloff.rest_share_fade for one pose, into _scalars[1]
-  _restShareFade(r, N) {
-    const { radii, restShare } = this.spec.falloff;
-    const a = restShare[0], b = restShare[1], p = restShare[2];
-    let r0 = 0;
-    let m = Infinity;
-    for (let k = 0; k < N; k++) {
-      if (radii[k] === -Infinity) r0 += r[k];
-      else if (r[k] < m) m = r[k];
-    }
-    let near;
-    if (!Number.isFinite(m)) near = Infinity;
-    else if (m > 0) {
-      let s = 0;
-      for (let k = 0; k < N; k++) if (radii[k] !== -Infinity) s += Math.pow(m / r[k], p);
-      near = m * Math.pow(s, -1 / p);
-    } else near = m;
-    const total = r0 + near;
-    let rho = total > 0 ? r0 / total : 1;
-    if (near === Infinity) rho = 0;
-    const t = Math.min(Math.max((rho - a) / (b - a), 0), 1);
-    this._scalars[1] = t * t * (3 - 2 * t);
   }
 
   /**
@@ -951,9 +952,12 @@ export class WpsdRows {
         for (let j = 0; j < N; j++) c[j] += pk * A[row + j];
       }
       for (let j = 0; j < N; j++) c[j] += this.b[u * N + j];
-      this._postprocess(c, N);
+      postprocess(c, N, this.clamp, this.normalize);
       let f = 1;
-      if (this.falloff) { this._coverage(r, u * N, N); f = this._f[0]; }
+      if (this.falloff) {
+        coverageInto(this._f, r, this.radii, this.widths, this.restShare, u * N, N);
+        f = this._f[0];
+      }
       for (let j = 0; j < N; j++) {
         const v = c[j] * f;
         table[u * N + j] = v;
@@ -963,66 +967,6 @@ export class WpsdRows {
     return table;
   }
 
-  // psdbake.psd.solve.postprocess with the gpu block's options
-  _postprocess(c, N) {
-    if (this.clamp) for (let j = 0; j < N; j++) c[j] = Math.min(Math.max(c[j], 0), 1);
-    if (this.normalize === 0) return;
-    if (this.normalize === 3) {
-      let s = 0;
-      for (let j = 0; j < N; j++) s += Math.abs(c[j]);
-      const u = s - 1;
-      const m = u <= 0 ? 1 : u < 2 * BOUND_BAND ? 1 + (u * u) / (4 * BOUND_BAND) : s - BOUND_BAND;
-      for (let j = 0; j < N; j++) c[j] /= m;
-      return;
-    }
-    let total = 0;
-    for (let j = 0; j < N; j++) total += c[j];
-    let ok = Math.abs(total) > 1e-12;
-    if (this.normalize === 2) ok = ok && total > 1;
-    if (ok) for (let j = 0; j < N; j++) c[j] /= total;
-  }
-
-  // psdbake.psd.falloff.coverage of one row (radii/widths at offset o), into _f[0]
-  _coverage(r, o, N) {
-    const radii = this.radii, widths = this.widths;
-    let prod = 1;
-    let anyRest = false;
-    for (let k = 0; k < N; k++) {
-      const h = radii[o + k];
-      let t;
-      if (h === -Infinity) { t = 1; anyRest = true; } else if (Number.isFinite(h)) t = (r[k] - h) / widths[o + k];
-      else t = -1;
-      t = Math.min(Math.max(t, 0), 1);
-      prod *= t * t * (3 - 2 * t);
-    }
-    let f = 1 - prod;
-    if (this.restShare !== null && anyRest) { this._restShareFade(r, o, N); f *= this._f[1]; }
-    this._f[0] = f;
-  }
-
-  // psdbake.psd.falloff.rest_share_fade of one row, into _f[1]
-  _restShareFade(r, o, N) {
-    const radii = this.radii;
-    const a = this.restShare[0], b = this.restShare[1], p = this.restShare[2];
-    let r0 = 0;
-    let m = Infinity;
-    for (let k = 0; k < N; k++) {
-      if (radii[o + k] === -Infinity) r0 += r[k];
-      else if (r[k] < m) m = r[k];
-    }
-    let near;
-    if (!Number.isFinite(m)) near = Infinity;
-    else if (m > 0) {
-      let s = 0;
-      for (let k = 0; k < N; k++) if (radii[o + k] !== -Infinity) s += Math.pow(m / r[k], p);
-      near = m * Math.pow(s, -1 / p);
-    } else near = m;
-    const total = r0 + near;
-    let rho = total > 0 ? r0 / total : 1;
-    if (near === Infinity) rho = 0;
-    const t = Math.min(Math.max((rho - a) / (b - a), 0), 1);
-    this._f[1] = t * t * (3 - 2 * t);
-  }
 }
 
 /**

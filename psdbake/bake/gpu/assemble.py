@@ -47,6 +47,7 @@ def write_live_outputs(
         limit,
         falloff=tables.radii is not None,
         rest_index=prep.solver.rest_index,
+        mesh_index=prep.rig.mesh.index,
     )
 
 

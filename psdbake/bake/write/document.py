@@ -246,7 +246,7 @@ def strip_bake(doc: Document, mesh_index: int) -> int:
         prim["targets"] = [t for i, t in enumerate(targets) if i not in drop]
         if not prim["targets"]:
             del prim["targets"]
-    dead += gpu_accessors(meta)  # output.live: gpu (its accessors only the block names)
+    dead += gpu_accessors(doc, meta)  # output.live: gpu (its accessors only the block names)
     created = meta.get("created", {}) if isinstance(meta.get("created"), dict) else {}
     del extras[META_KEY]
     if flag(created.get("targetNames")):

@@ -14,13 +14,14 @@ an info):
 - ``normals`` VEC3 x (V K) (when the mesh has normals): the NORMAL delta of each example's
   corrective alone, as the bake's morph targets carry them;
 - ``rows`` VEC2 x (U L): per unique row its record of L = C + 1 + N^2 + 4 N float64
-  numbers [w_u (C), sigma_u, A_u (N x N, row-major), b_u (N), h_u (N), w_u (N), mode_u
-  (N)], each split as (float32 part, float32 rest): their sum is the float64 to ~1e-14
+  numbers [w_u (C), sigma_u, A_u (N x N, row-major), b_u (N), h_u (N), width_u (N),
+  mode_u (N)], each split as (float32 part, float32 rest): their sum is the float64 to ~1e-14
   relative. ``mode`` 0: radius h; 1: covers every pose (+inf); 2: covers none (-inf, the
   rest example); the falloff radii and widths are 0 when ``falloff`` is false.
 
-Each accessor is named ``psdbake_gpu_<key>`` (:data:`NAMES`): the name is the reference,
-the recorded index a hint (:func:`gpu_accessor`; gltf-transform renumbers accessors).
+Each accessor's name (``psdbake_gpu_<mesh>_<key>``, :func:`accessor_names`, recorded in the
+block's ``names``) is the reference, the recorded index a hint (:func:`gpu_accessor`;
+gltf-transform renumbers accessors).
 The examples are the drivers block's, in its order (rest included), and the controls are
 its ``controls``: a runtime computes the per-control distances (C, N) as the drivers do,
 then the (U, N) table of :mod:`psdbake.psd.wpsd.live`, then per vertex the sum.
@@ -42,12 +43,13 @@ from psdbake.psd.wpsd.live import LiveTables
 #: the gpu block's own format version (docs/drivers-format.md)
 GPU_VERSION = 1
 #: accessor names (readers check them: a tool that renumbered accessors is detected)
-NAMES = {
-    "vertex": "psdbake_gpu_vertex",
-    "positions": "psdbake_gpu_positions",
-    "normals": "psdbake_gpu_normals",
-    "rows": "psdbake_gpu_rows",
-}
+KEYS = ("vertex", "positions", "normals", "rows")
+
+
+def accessor_names(mesh: int, keys: list[str]) -> dict[str, str]:
+    """The accessors' names, ``psdbake_gpu_<mesh>_<key>`` with the mesh's index at the
+    bake: two baked meshes of one file (a body and a head) keep their data apart."""
+    return {key: f"psdbake_gpu_{mesh}_{key}" for key in keys}
 
 
 def row_records(tables: LiveTables) -> np.ndarray:
@@ -86,13 +88,16 @@ def write_gpu(
     limit: np.ndarray | None,
     falloff: bool,
     rest_index: int | None = None,
+    mesh_index: int = 0,
 ) -> dict[str, Any]:
     """Append the accessors and return the block (``extras.psdbake.gpu``).
 
     ``correctives`` (N, V, 3) bind-space d_ik in the drivers' example order (rest
     included), ``normals`` (N, V, 3) their NORMAL deltas or None, ``limit`` (V,) the
     bound's b_i or None (bound off), ``falloff``: whether the tables carry one. The rest
-    example's row (``rest_index``, all zeros) is not stored: K = N - 1 entries a vertex.
+    example's row (``rest_index``, all zeros) is not stored: K = N - 1 entries a vertex
+    (K = N when its corrective is not zero, or there is none). ``mesh_index`` names the
+    accessors (:func:`accessor_names`).
     """
     u, n, c = tables.shape
     v = tables.row_index.shape[0]
@@ -103,16 +108,17 @@ def write_gpu(
     vertex = np.stack(
         [tables.row_index.astype(np.float64), np.zeros(v) if limit is None else limit], axis=1
     )
+    names = accessor_names(mesh_index, [k for k in KEYS if k != "normals" or normals is not None])
     acc = {
-        "vertex": add_accessor(doc, vertex.astype(np.float32), name=NAMES["vertex"]),
+        "vertex": add_accessor(doc, vertex.astype(np.float32), name=names["vertex"]),
         "positions": add_accessor(
-            doc, _vertex_major(correctives), accessor_type="VEC3", name=NAMES["positions"]
+            doc, _vertex_major(correctives), accessor_type="VEC3", name=names["positions"]
         ),
-        "rows": add_accessor(doc, split32(row_records(tables)).reshape(-1, 2), name=NAMES["rows"]),
+        "rows": add_accessor(doc, split32(row_records(tables)).reshape(-1, 2), name=names["rows"]),
     }
     if normals is not None:
         acc["normals"] = add_accessor(
-            doc, _vertex_major(normals), accessor_type="VEC3", name=NAMES["normals"]
+            doc, _vertex_major(normals), accessor_type="VEC3", name=names["normals"]
         )
     block: dict[str, Any] = {
         "version": GPU_VERSION,
@@ -127,6 +133,7 @@ def write_gpu(
         "falloff": bool(falloff),
         "bound": limit is not None,
         "accessors": acc,
+        "names": names,
     }
     if falloff:
         a, b, p = tables.rest_share  # the kernel's (psdbake.psd.falloff.KERNEL_FALLOFF)
@@ -149,13 +156,20 @@ def _vertex_major(per_example: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(d.transpose(1, 0, 2).reshape(-1, 3), dtype=np.float32)
 
 
-def gpu_accessors(meta: Any) -> list[int]:
-    """The accessors a previous bake's gpu block names (for the strip of a re-bake)."""
+def _name(gpu: dict, key: str) -> str:
+    names = gpu.get("names")
+    name = names.get(key) if isinstance(names, dict) else None
+    return name if isinstance(name, str) else f"psdbake_gpu_{key}"
+
+
+def gpu_accessors(doc: Document, meta: Any) -> list[int]:
+    """The accessors a previous bake's gpu block names, found by name (for the strip of a
+    re-bake: a renumbered copy's hints may point at other data; every copy of a name goes)."""
     gpu = meta.get("gpu") if isinstance(meta, dict) else None
-    acc = gpu.get("accessors") if isinstance(gpu, dict) else None
-    if not isinstance(acc, dict):
+    if not isinstance(gpu, dict) or not isinstance(gpu.get("accessors"), dict):
         return []
-    return [int(i) for i in acc.values() if isinstance(i, int) and not isinstance(i, bool)]
+    names = {_name(gpu, key) for key in gpu["accessors"]}
+    return [i for i, a in enumerate(doc.json.get("accessors", [])) if a.get("name") in names]
 
 
 def read_gpu(doc: Document, block: dict) -> tuple[LiveTables, np.ndarray, np.ndarray | None]:
@@ -164,8 +178,7 @@ def read_gpu(doc: Document, block: dict) -> tuple[LiveTables, np.ndarray, np.nda
     that evaluate the GPU path on the CPU; the normals are read like the positions."""
     gpu = block["gpu"]
     n, c, u, v = (int(gpu[k]) for k in ("examples", "controls", "rows", "vertices"))
-    acc = gpu["accessors"]
-    acc = {key: gpu_accessor(doc, acc, key) for key in acc}
+    acc = {key: gpu_accessor(doc, gpu, key) for key in gpu["accessors"]}
     vertex = read_accessor(doc, acc["vertex"])
     pairs = read_accessor(doc, acc["rows"])
     rec = (pairs[:, 0] + pairs[:, 1]).reshape(u, -1)
@@ -203,14 +216,14 @@ def read_gpu_normals(doc: Document, block: dict) -> np.ndarray | None:
     gpu = block["gpu"]
     if "normals" not in gpu["accessors"]:
         return None
-    return _per_example(read_accessor(doc, gpu_accessor(doc, gpu["accessors"], "normals")), gpu)
+    return _per_example(read_accessor(doc, gpu_accessor(doc, gpu, "normals")), gpu)
 
 
-def gpu_accessor(doc: Document, accessors: dict, key: str) -> int:
+def gpu_accessor(doc: Document, gpu: dict, key: str) -> int:
     """The accessor of the block's ``key``: found by its name, the recorded index a hint (a
     tool that rewrote the file may have renumbered the accessors); :class:`GltfError`
     when no single accessor has the name (removed, or copied)."""
-    name, hint = NAMES[key], accessors[key]
+    name, hint = _name(gpu, key), gpu["accessors"][key]
     every = doc.json.get("accessors", [])
     if isinstance(hint, int) and 0 <= hint < len(every) and every[hint].get("name") == name:
         return hint
