@@ -72,7 +72,7 @@ def memory(out: Path) -> dict:
         m["extras"]["psdbake"] for m in doc.json["meshes"] if "psdbake" in m.get("extras", {})
     )
     gpu = block["gpu"]
-    n, v = gpu["examples"], gpu["vertices"]
+    n, v = gpu["example_count"], gpu["vertex_count"]
     k = n - (gpu["rest_index"] >= 0)  # stored a vertex: every example but rest
     acc = doc.json["accessors"]
     per_vertex = (
@@ -89,7 +89,7 @@ def memory(out: Path) -> dict:
         "baked_targets": block["targets"]["count"],
         "examples": n,
         "stored_examples": k,
-        "rows": gpu["rows"],
+        "rows": gpu["row_count"],
         "file_bytes_per_vertex": per_vertex,
         "texture_bytes_per_vertex": 16 * k + 4 * k + 8,  # RGBA32F + RG16F per example, RG32F
         "row_table_bytes": rows,

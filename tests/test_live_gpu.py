@@ -248,7 +248,7 @@ def test_cli_bake_writes_the_gpu_block(elbow: dict, tmp_path: Path) -> None:
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
     gpu = _block(out)["gpu"]
-    assert gpu["version"] == 1 and gpu["vertices"] == 960 and gpu["bound"] is True
+    assert gpu["version"] == 1 and gpu["vertex_count"] == 960 and gpu["bound"] is True
     assert set(gpu["accessors"]) == {"vertex", "positions", "normals", "rows"}
 
 

@@ -875,9 +875,9 @@ export class WpsdRows {
     if (!SUPPORTED_GPU_VERSIONS.includes(gpu.version)) fail(`gpu.version ${JSON.stringify(gpu.version)} is not one this runtime reads (${SUPPORTED_GPU_VERSIONS.join(', ')})`);
     const N = driver.spec.N;
     const C = driver.controls.length;
-    if (gpu.examples !== N || gpu.controls !== C) fail(`gpu: ${gpu.examples} examples x ${gpu.controls} controls, the drivers have ${N} x ${C}`);
-    const U = gpu.rows;
-    if (!Number.isInteger(U) || U < 1) fail('gpu.rows must be a positive integer');
+    if (gpu.example_count !== N || gpu.control_count !== C) fail(`gpu: ${gpu.example_count} examples x ${gpu.control_count} controls, the drivers have ${N} x ${C}`);
+    const U = gpu.row_count;
+    if (!Number.isInteger(U) || U < 1) fail('gpu.row_count must be a positive integer');
     const L = C + 1 + N * N + 4 * N;
     if (!rows || rows.length !== 2 * U * L) fail(`gpu rows accessor must hold ${2 * U * L} floats, got ${rows ? rows.length : 'none'}`);
     this.driver = driver;

@@ -249,7 +249,7 @@ export async function attachGpu(gltf, THREE, options = {}) {
     const positions = await get('positions');
     const normals = acc.normals !== undefined ? await get('normals') : null;
     const { N, K, U } = rows;
-    const V = block.gpu.vertices;
+    const V = block.gpu.vertex_count;
     if (positions.length !== 3 * V * K) throw new Error(`psdbake gpu: mesh ${mesh}: ${positions.length / 3} position entries, not ${V} x ${K}`);
     // d_ik and the normal's x in one RGBA32F texel, the normal's y, z in an RG16F one
     // (half floats: 4.9e-4 relative, ~0.01 deg on a normal; 20 bytes a vertex and example)

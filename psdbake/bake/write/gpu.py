@@ -122,10 +122,10 @@ def write_gpu(
         )
     block: dict[str, Any] = {
         "version": GPU_VERSION,
-        "examples": n,
-        "controls": c,
-        "rows": u,
-        "vertices": v,
+        "example_count": n,
+        "control_count": c,
+        "row_count": u,
+        "vertex_count": v,
         "rest_index": rest,
         "kernel": tables.kernel,
         "normalize": tables.normalize,
@@ -177,7 +177,7 @@ def read_gpu(doc: Document, block: dict) -> tuple[LiveTables, np.ndarray, np.nda
     None), float64 from the stored float32 (the rows' part + rest). For tests and tools
     that evaluate the GPU path on the CPU; the normals are read like the positions."""
     gpu = block["gpu"]
-    n, c, u, v = (int(gpu[k]) for k in ("examples", "controls", "rows", "vertices"))
+    n, c, u, v = (int(gpu[k]) for k in ("example_count", "control_count", "row_count", "vertex_count"))
     acc = {key: gpu_accessor(doc, gpu, key) for key in gpu["accessors"]}
     vertex = read_accessor(doc, acc["vertex"])
     pairs = read_accessor(doc, acc["rows"])
@@ -205,7 +205,7 @@ def read_gpu(doc: Document, block: dict) -> tuple[LiveTables, np.ndarray, np.nda
 
 def _per_example(stored: np.ndarray, gpu: dict) -> np.ndarray:
     """(V K, 3) as stored -> (N, V, 3), the rest example's zeros put back."""
-    n, v, rest = int(gpu["examples"]), int(gpu["vertices"]), int(gpu.get("rest_index", -1))
+    n, v, rest = int(gpu["example_count"]), int(gpu["vertex_count"]), int(gpu.get("rest_index", -1))
     k = n - (rest >= 0)
     out = stored.reshape(v, k, 3).transpose(1, 0, 2)
     return np.insert(out, rest, 0.0, axis=0) if rest >= 0 else out

@@ -30,7 +30,7 @@ function withGpu(block, w, extra = {}) {
   const rows = new Float32Array(2 * rec.length);
   rec.forEach((v, j) => { rows[2 * j] = v; rows[2 * j + 1] = v - Math.fround(v); });
   const gpu = {
-    version: 1, examples: N, controls: C, rows: w.length, vertices: 1, kernel: d.kernel,
+    version: 1, example_count: N, control_count: C, row_count: w.length, vertex_count: 1, kernel: d.kernel,
     normalize: d.normalize, clamp: d.clamp, falloff: true, rest_share: d.falloff.rest_share,
     rest_power: d.falloff.rest_power, bound: true, accessors: {}, ...extra,
   };
@@ -96,7 +96,7 @@ test('a row weighting every control by 1 is the PSD cardinal weights', () => {
 });
 
 test('wpsdDeltas: the per-vertex sum, and the bound shortens a vertex over its limit', () => {
-  const { block, rows } = withGpu(syntheticBlock(N, C, 13), [[1, 1, 1]], { vertices: 2 });
+  const { block, rows } = withGpu(syntheticBlock(N, C, 13), [[1, 1, 1]], { vertex_count: 2 });
   const driver = createDriver(block);
   const table = new WpsdRows(driver, block, rows);
   const positions = Float32Array.from({ length: 2 * N * 3 }, (_, j) => Math.sin(j));
@@ -119,7 +119,7 @@ test('wpsdDeltas: the per-vertex sum, and the bound shortens a vertex over its l
 });
 
 test('the rest example not stored (rest_index): the same deltas', () => {
-  const made = withGpu(syntheticBlock(N, C, 15), [[1, 1, 1], [0.5, 0.25, 1]], { vertices: 3 });
+  const made = withGpu(syntheticBlock(N, C, 15), [[1, 1, 1], [0.5, 0.25, 1]], { vertex_count: 3 });
   const driver = createDriver(made.block);
   const all = new WpsdRows(driver, made.block, made.rows);
   const skipped = { ...made.block, gpu: { ...made.block.gpu, rest_index: 0 } };
@@ -142,7 +142,7 @@ test('gpu sections this runtime cannot read are refused', () => {
   const driver = createDriver(block);
   assert.throws(() => new WpsdRows(driver, base, rows), BlockError);
   assert.throws(() => new WpsdRows(driver, { ...block, gpu: { ...block.gpu, version: 2 } }, rows), /gpu.version/);
-  assert.throws(() => new WpsdRows(driver, { ...block, gpu: { ...block.gpu, examples: N + 1 } }, rows), /examples/);
+  assert.throws(() => new WpsdRows(driver, { ...block, gpu: { ...block.gpu, example_count: N + 1 } }, rows), /examples/);
   assert.throws(() => new WpsdRows(driver, block, rows.subarray(2)), /rows accessor/);
   assert.throws(() => new WpsdRows(driver, { ...block, gpu: { ...block.gpu, kernel: 'nope' } }, rows), /gpu.kernel/);
   assert.throws(() => new WpsdRows(driver, { ...block, gpu: { ...block.gpu, rest_index: N } }, rows), /rest_index/);
