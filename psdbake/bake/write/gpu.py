@@ -177,7 +177,9 @@ def read_gpu(doc: Document, block: dict) -> tuple[LiveTables, np.ndarray, np.nda
     None), float64 from the stored float32 (the rows' part + rest). For tests and tools
     that evaluate the GPU path on the CPU; the normals are read like the positions."""
     gpu = block["gpu"]
-    n, c, u, v = (int(gpu[k]) for k in ("example_count", "control_count", "row_count", "vertex_count"))
+    n, c, u, v = (
+        int(gpu[k]) for k in ("example_count", "control_count", "row_count", "vertex_count")
+    )
     acc = {key: gpu_accessor(doc, gpu, key) for key in gpu["accessors"]}
     vertex = read_accessor(doc, acc["vertex"])
     pairs = read_accessor(doc, acc["rows"])
