@@ -195,8 +195,9 @@ function floatTexture(THREE, data, channels, count) {
 
 // The accessor of the gpu block's `key`: its name is the reference, the index a hint (a
 // tool that rewrote the file, gltf-transform, may have renumbered the accessors).
-function gpuAccessor(json, mesh, acc, key) {
-  const name = `psdbake_gpu_${key}`;
+function gpuAccessor(json, mesh, gpu, key) {
+  const name = (gpu.names && gpu.names[key]) || `psdbake_gpu_${key}`;
+  const acc = gpu.accessors;
   const all = json.accessors || [];
   if (all[acc[key]] && all[acc[key]].name === name) return acc[key];
   const found = all.flatMap((a, i) => (a.name === name ? [i] : []));
@@ -242,13 +243,13 @@ export async function attachGpu(gltf, THREE, options = {}) {
     if (!block.gpu) continue;
     const driver = createDriver(block);
     const acc = block.gpu.accessors;
-    const get = async (key) => (await gltf.parser.getDependency('accessor', gpuAccessor(json, mesh, acc, key))).array;
+    const get = async (key) => (await gltf.parser.getDependency('accessor', gpuAccessor(json, mesh, block.gpu, key))).array;
     const rows = new WpsdRows(driver, block, await get('rows'));
     const vertex = await get('vertex');
     const positions = await get('positions');
     const normals = acc.normals !== undefined ? await get('normals') : null;
     const { N, K, U } = rows;
-    const V = block.gpu.vertices;
+    const V = block.gpu.vertex_count;
     if (positions.length !== 3 * V * K) throw new Error(`psdbake gpu: mesh ${mesh}: ${positions.length / 3} position entries, not ${V} x ${K}`);
     // d_ik and the normal's x in one RGBA32F texel, the normal's y, z in an RG16F one
     // (half floats: 4.9e-4 relative, ~0.01 deg on a normal; 20 bytes a vertex and example)
