@@ -141,7 +141,9 @@ def test_chunked_uncached_matches_cached() -> None:
     w = _weights(500, seed=7, full_support=False)
     w[:20] = [1, 0, 0]
     w[20:25] = 0
-    system = wpsd.build(f, [f"e{i}" for i in range(6)], w, space=_space())
+    # wendland: the Gaussian at the library's fixed 1.5 x row mean is ill-conditioned here
+    # (a warning); the bake's sigma: auto would take a narrower width
+    system = wpsd.build(f, [f"e{i}" for i in range(6)], w, space=_space(), kernel="wendland")
     a = wpsd.solve(system)
     b = wpsd.solve(system, chunk_bytes=4000, cache_bytes=0)
     assert a.cached and not b.cached
