@@ -21,8 +21,8 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
     "SolverSpec": {
         "method": "psd: one morph target per example, exact; wpsd: pose distance weighted "
         "per vertex by its skin weights, encoded as a low-rank basis.",
-        "kernel": "Radial basis function: gaussian (the psd default), wendland (compact; the "
-        "wpsd default), inverse_multiquadric, inverse_quadratic, linear, cubic, quintic, "
+        "kernel": "Radial basis function: gaussian (the default of psd and wpsd), wendland "
+        "(compact), inverse_multiquadric, inverse_quadratic, linear, cubic, quintic, "
         "thin_plate, multiquadric.",
         "sigma": "Kernel width in pose-space units (radians x scale, not degrees), or auto = "
         "the mean pairwise distance of the example poses, rest included, times 0.5 for gaussian "

@@ -10,7 +10,7 @@ Example (every field, with its default where it has one)::
     mesh: Arm                     # mesh name or index; all its primitives are baked together
     solver:
       method: psd                 # psd | wpsd
-      kernel: gaussian            # psd: gaussian, wpsd: wendland; psdbake.psd.kernels.KERNELS
+      kernel: gaussian            # psd and wpsd: gaussian; psdbake.psd.kernels.KERNELS
                                   # (why: docs/defaults.md)
       sigma: auto                 # auto = mean pairwise example distance x 0.25-1 (gaussian,
                                   # by leave-one-out; others 1); wpsd: per weight row, its
