@@ -58,7 +58,7 @@ def blend_matrices(
     mats = np.asarray(joint_mats, dtype=np.float64)[:, :3, :]
     # One sparse product (W @ M, :func:`influence_matrix`): the sums of the per-vertex
     # gather it replaced, in the same order, an order of magnitude faster.
-    influence = influence_matrix(joints, weights, mats.shape[0])
+    influence = influence_matrix(joints, weights, mats.shape[0], 12)
     flat = np.ascontiguousarray(mats).reshape(mats.shape[0], 12)
     out = np.empty((influence.shape[0], 3, 4))
     for s in chunks(influence.shape[0], chunk):
@@ -113,7 +113,7 @@ def posed_lengths(
     d = np.asarray(deltas, dtype=np.float64)
     lin = np.asarray(linear, dtype=np.float64)
     length = np.sqrt(np.einsum("pva,pva->pv", d, d))
-    influence = influence_matrix(joints, weights, lin.shape[1])
+    influence = influence_matrix(joints, weights, lin.shape[1], 9)
     if below is None:
         exact = np.ones(length.shape, dtype=bool)
         out = length
@@ -164,21 +164,55 @@ def lbs_normals(
     return out
 
 
-def influence_matrix(joints: np.ndarray, weights: np.ndarray, joint_count: int):
+#: influence products of at most this many vertices x influences x columns are summed
+#: with numpy (:class:`Influence`); larger ones through scipy.sparse's CSR product, 3-6x
+#: faster per call, whose ~0.1 s import a character-sized bake does not pay back
+NUMPY_PRODUCT = 1 << 24
+
+
+class Influence:
+    """The skin weights as a (V, J) matrix without scipy: ``W @ M`` adds, per row,
+    ``w_ik M_{j_ik}`` for k = 1..K one after another from +0.0, as scipy's CSR product of
+    :func:`influence_matrix` does (the same products in the same order, so the same bits).
+    Indexing rows (a slice or an index array) gives the matrix of those rows."""
+
+    def __init__(self, joints: np.ndarray, weights: np.ndarray, joint_count: int) -> None:
+        self.joints, self.weights = joints, weights
+        self.shape = (weights.shape[0], joint_count)
+
+    def __getitem__(self, rows: slice | np.ndarray) -> Influence:
+        return Influence(self.joints[rows], self.weights[rows], self.shape[1])
+
+    def __matmul__(self, mats: np.ndarray) -> np.ndarray:
+        mats = np.asarray(mats, dtype=np.float64)
+        out = np.zeros((self.shape[0], mats.shape[1]))
+        term = np.empty_like(out)
+        for k in range(self.weights.shape[1]):
+            np.take(mats, self.joints[:, k], axis=0, out=term)
+            term *= self.weights[:, k, None]
+            out += term
+        return out
+
+
+def influence_matrix(joints: np.ndarray, weights: np.ndarray, joint_count: int, columns: int = 0):
     """The skin weights as a (V, J) sparse matrix: row i holds ``w_ik`` at column ``j_ik``.
 
     Every influence is stored (zero weights too, at joint 0, and repeated joints as repeated
     entries, in influence order), so a row of ``W @ M`` adds ``w_ik M_{j_ik}`` for
     k = 1..K one after another from zero: the order of the per-vertex gather-and-sum
     (``einsum("vk,vkab->vab")``) it replaces, so the blend matrices keep their bits.
+    ``columns``: the width of the products to come; when V K ``columns`` is at most
+    :data:`NUMPY_PRODUCT` the matrix is an :class:`Influence` (the same sums, no scipy).
     """
-    import scipy.sparse  # here: keeps ``import psdbake`` light
-
     joints = np.asarray(joints)
     weights = np.asarray(weights, dtype=np.float64)
     _check_influences(joints, weights, joint_count)
     v, k = weights.shape
     safe = np.where(weights != 0, joints, 0).astype(np.int32)
+    if columns and v * k * columns <= NUMPY_PRODUCT:
+        return Influence(safe, weights, joint_count)
+    import scipy.sparse  # here: keeps ``import psdbake`` light
+
     return scipy.sparse.csr_matrix(
         (weights.reshape(-1), safe.reshape(-1), np.arange(0, v * k + 1, k, dtype=np.int64)),
         shape=(v, joint_count),

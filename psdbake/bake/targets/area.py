@@ -27,9 +27,46 @@ Columns = list[np.ndarray]  # three (n,) float64 arrays: x, y, z
 FACE_BLOCK = 32768
 
 
+#: incidences of at most this many entries are summed with numpy (:class:`RowSums`);
+#: larger ones through scipy.sparse's CSR product, about twice as fast per call (measured:
+#: 14 against 26 ms at 3M entries), whose ~0.1 s import a character-sized bake does not
+#: pay back
+NUMPY_ENTRIES = 1 << 20
+
+
+class RowSums:
+    """An all-ones (n_rows x n_cols) incidence without scipy: entry e adds ``x[cols[e]]``
+    to row ``rows[e]`` (``rows`` nondecreasing). ``np.bincount`` adds a bin's weights one
+    after another from +0.0 in input order, so a row's terms are added in entry order, as
+    scipy's CSR product of the same entries adds them: the same bits."""
+
+    def __init__(self, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> None:
+        self.rows, self.indices, self.shape = rows, cols, shape
+
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        if x.ndim == 2:
+            return np.stack([self @ x[:, k] for k in range(x.shape[1])], axis=1)
+        sums = np.bincount(self.rows, weights=x[self.indices], minlength=self.shape[0])
+        return sums.astype(np.float64, copy=False)  # (int64 when there is no entry)
+
+    def renumbered(self, cols: np.ndarray) -> RowSums:
+        return RowSums(self.rows, cols, self.shape)
+
+
+def incidence(indptr: np.ndarray, cols: np.ndarray, shape: tuple[int, int]):
+    """The all-ones CSR matrix of ``indptr`` and ``cols``: a :class:`RowSums` when it has
+    at most :data:`NUMPY_ENTRIES` entries, else scipy's (the same sums either way)."""
+    if len(cols) <= NUMPY_ENTRIES:
+        rows = np.repeat(np.arange(shape[0], dtype=np.intp), np.diff(indptr))
+        return RowSums(rows, cols, shape)
+    import scipy.sparse  # here: keeps ``import psdbake`` light
+
+    return scipy.sparse.csr_matrix((np.ones(len(cols)), cols, indptr), shape=shape)
+
+
 class Scatter:
     """Sum of per-corner (or, for face-constant weightings, per-face) vectors into ids, as a
-    sparse (ids x faces) incidence product.
+    sparse (ids x faces) incidence product (:func:`incidence`).
 
     The incidence rows list each id's corners in increasing corner order, and a CSR product
     adds a row's terms one after another from zero: exactly the order ``np.bincount`` adds
@@ -39,17 +76,13 @@ class Scatter:
     """
 
     def __init__(self, corner_ids: NDArray[np.int64], n_ids: int, weighting: str) -> None:
-        import scipy.sparse  # here: keeps ``import psdbake`` light
-
         ids = corner_ids.reshape(-1)
         order = np.argsort(ids, kind="stable")
         self.per_face = weighting != "angle"
         cols = order // 3 if self.per_face else order
         n_cols = corner_ids.shape[0] * (1 if self.per_face else 3)
         indptr = np.concatenate([[0], np.cumsum(np.bincount(ids, minlength=n_ids))])
-        self.matrix = scipy.sparse.csr_matrix(
-            (np.ones(len(ids)), cols.astype(np.int64), indptr), shape=(n_ids, n_cols)
-        )
+        self.matrix = incidence(indptr, cols.astype(np.int64), (n_ids, n_cols))
 
     def __call__(self, contrib: NDArray[np.float64]) -> NDArray[np.float64]:
         """(F * 3, 3) corner contributions in face-major order (or (F, 3) per face)."""
@@ -81,11 +114,14 @@ class Region:
         if weighting == "angle":
             # columns renumbered corner-major (c F + f) so each corner's contributions are
             # one contiguous block; every row keeps its terms in their old order
-            import scipy.sparse
-
             m, n_faces = self.matrix, len(corners)
             cols = (m.indices % 3) * n_faces + m.indices // 3
-            self.matrix = scipy.sparse.csr_matrix((m.data, cols, m.indptr), shape=m.shape)
+            if isinstance(m, RowSums):
+                self.matrix = m.renumbered(cols)
+            else:
+                import scipy.sparse
+
+                self.matrix = scipy.sparse.csr_matrix((m.data, cols, m.indptr), shape=m.shape)
         self.at = at
         self._before: Columns | None = None
         # the contributions' (3, F) or (3, 3 F) array, one per thread, reused from target

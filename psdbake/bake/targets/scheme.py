@@ -24,7 +24,7 @@ import threading
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from psdbake.bake.targets.area import Columns, compact, cross, dot, face_terms
+from psdbake.bake.targets.area import Columns, compact, cross, dot, face_terms, incidence
 from psdbake.bake.targets.normals import (
     CANDIDATES,
     TIE_DEG,
@@ -154,8 +154,6 @@ class _Rows:
         """The unwelded unit normals of vertices v0:v1, per axis: their faces'
         contributions, summed per vertex over its corners in order (a CSR product of
         those rows of the whole incidence, so the same terms in the same order)."""
-        import scipy.sparse
-
         out = [np.zeros(v1 - v0) for _ in range(3)]
         a, b = int(self.starts[v0]), int(self.starts[v1])
         if a == b:
@@ -166,9 +164,7 @@ class _Rows:
         width = len(faces) * (3 if weighting == "angle" else 1)
         terms = [np.empty(width) for _ in range(3)]
         face_terms(pos, [self.tri[faces, c] for c in range(3)], weighting, 0, len(faces), terms)
-        block = scipy.sparse.csr_matrix(
-            (np.ones(b - a), cols, self.starts[v0 : v1 + 1] - a), shape=(v1 - v0, width)
-        )
+        block = incidence(self.starts[v0 : v1 + 1] - a, cols, (v1 - v0, width))
         sums = [np.asarray(block @ t, dtype=np.float64) for t in terms]
         length = np.sqrt(dot(sums, sums))
         ok = length > 0
