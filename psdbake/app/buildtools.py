@@ -37,14 +37,12 @@ order. With N = 1 the jobs run in this process.
 from __future__ import annotations
 
 import json
-import multiprocessing
 import os
 import re
 import signal
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
-from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Any
 
@@ -373,16 +371,18 @@ def results_json(results: Sequence[JobResult]) -> dict:
 # ------------------------------------------------------------ worker processes
 
 
-def _context() -> Any:
+def _context() -> tuple[Any, Callable[[list[int]], list[Any]]]:
+    import multiprocessing.connection  # here: one bake starts no process (~10 ms of import)
+
     methods = multiprocessing.get_all_start_methods()
     if "forkserver" in methods:
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload(["psdbake.bake.pipeline"])
-        return ctx
-    return multiprocessing.get_context("spawn")
+        return ctx, multiprocessing.connection.wait
+    return multiprocessing.get_context("spawn"), multiprocessing.connection.wait
 
 
-def _child(job: Job, force: bool, policy: ReadPolicy, conn: Connection) -> None:
+def _child(job: Job, force: bool, policy: ReadPolicy, conn: Any) -> None:
     """A worker process: one job under the parent's reading policy, its result sent back."""
     with using(policy):
         result = run_job(job, force)
@@ -416,10 +416,10 @@ def run_processes(
     """Every job in a process of its own (forked from the warm forkserver), ``workers`` at
     a time: a process that dies fails its job alone, named, and the next job starts in a
     new process (a shared pool would fail every pending job with BrokenProcessPool)."""
-    ctx = _context()
+    ctx, wait = _context()
     policy = current()
     pending = list(jobs)
-    running: dict[int, tuple[Job, Any, Connection, float]] = {}
+    running: dict[int, tuple[Job, Any, Any, float]] = {}
     try:
         while pending or running:
             while pending and len(running) < workers:
@@ -430,7 +430,7 @@ def run_processes(
                 send.close()  # the child's end: EOF here once the child is gone
                 running[process.sentinel] = (job, process, receive, time.perf_counter())
             for ready in wait(list(running)):
-                job, process, receive, started = running.pop(ready)  # type: ignore[arg-type]
+                job, process, receive, started = running.pop(ready)
                 result = None
                 try:
                     if receive.poll():
