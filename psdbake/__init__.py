@@ -44,12 +44,16 @@ def __getattr__(name: str) -> Any:
 def _version() -> str:
     # Looked up on first use: importlib.metadata is slow to import, and every ``psdbake``
     # command imports this package first.
-    from importlib.metadata import PackageNotFoundError, version
+    from importlib.metadata import PackageNotFoundError, distribution
 
     try:
-        value = version("psdbake")
+        # the METADATA file's "Version:" header, read without importlib.metadata's email
+        # parser (~15 ms to import on every bake, for the generator string)
+        text = distribution("psdbake").read_text("METADATA") or ""
     except PackageNotFoundError:  # running from a source tree that is not installed
-        value = "0.0.0+unknown"
+        text = ""
+    found = [line[8:].strip() for line in text.splitlines() if line.startswith("Version:")]
+    value = found[0] if found else "0.0.0+unknown"
     globals()["__version__"] = value
     return value
 

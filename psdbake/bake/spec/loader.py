@@ -112,8 +112,17 @@ MAX_YAML_DEPTH = 64
 def check_depth(text: str, path: Path, error: type[InputError] = SpecError) -> None:
     """Refuse YAML nested deeper than :data:`MAX_YAML_DEPTH`, from the event stream (the
     parser is iterative; only the composer recurses), naming the line."""
+    try:  # libyaml's events where it is built in (~0.2 ms against ~6 ms for a spec)
+        _check_depth(
+            yaml.parse(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader)), path, error
+        )
+    except yaml.YAMLError:  # PyYAML's own parser then, for its own error (as before)
+        _check_depth(yaml.parse(text, Loader=yaml.SafeLoader), path, error)
+
+
+def _check_depth(events: Iterator[yaml.Event], path: Path, error: type[InputError]) -> None:
     depth = 0
-    for event in yaml.parse(text, Loader=yaml.SafeLoader):
+    for event in events:
         if isinstance(event, yaml.CollectionStartEvent):
             depth += 1
             if depth > MAX_YAML_DEPTH:
