@@ -84,7 +84,8 @@ def validated_together(
             arrays[i] = a = a[:, None]
         if a.ndim != 2 or a.shape != (arrays[0].shape[0], width):  # (arrays[0] 2-D by now)
             return None
-    if not all(np.isfinite(a.min()) and np.isfinite(a.max()) for a in arrays if a.size):
+    # one pass over all of them (two reductions per control were most of this check)
+    if arrays and not np.isfinite(np.concatenate(arrays, axis=1)).all():
         return None
     if rotations:
         q = np.stack([arrays[i] for i in rotations], axis=1)  # (P, R, 4)
