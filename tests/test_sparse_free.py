@@ -38,9 +38,10 @@ def _influences(seed: int, v: int = 500, k: int = 4, j: int = 9):
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_influence_products_are_the_csr_bits(seed: int) -> None:
+def test_influence_products_are_the_csr_bits(seed: int, monkeypatch) -> None:
     joints, weights, mats = _influences(seed)
-    mine = skinning.influence_matrix(joints, weights, len(mats), columns=12)
+    mine = skinning.influence_matrix(joints, weights, len(mats))
+    monkeypatch.setattr(skinning, "NUMPY_VERTICES", 0)
     csr = skinning.influence_matrix(joints, weights, len(mats))
     assert isinstance(mine, skinning.Influence) and scipy.sparse.issparse(csr)
     rows = np.random.default_rng(seed).permutation(len(joints))[:77]
@@ -50,13 +51,11 @@ def test_influence_products_are_the_csr_bits(seed: int) -> None:
         assert np.array_equal(x.view(np.int64), np.asarray(y).view(np.int64))  # sign of 0
 
 
-def test_influence_products_above_the_size_go_through_scipy() -> None:
-    joints, weights, mats = _influences(0, v=64)
-    big = skinning.NUMPY_PRODUCT // (4 * 64) + 1
-    assert scipy.sparse.issparse(skinning.influence_matrix(joints, weights, 9, columns=big))
-    assert isinstance(
-        skinning.influence_matrix(joints, weights, 9, columns=big - 1), skinning.Influence
-    )
+def test_influence_above_the_size_goes_through_scipy() -> None:
+    joints, weights, _ = _influences(0, v=skinning.NUMPY_VERTICES + 1)
+    assert scipy.sparse.issparse(skinning.influence_matrix(joints, weights, 9))
+    small = skinning.influence_matrix(joints[:-1], weights[:-1], 9)
+    assert isinstance(small, skinning.Influence)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -72,6 +71,7 @@ def test_row_sums_are_the_csr_bits(seed: int) -> None:
     mine = area.incidence(indptr, cols, (n, m))
     csr = scipy.sparse.csr_matrix((np.ones(len(cols)), cols, indptr), shape=(n, m))
     assert isinstance(mine, area.RowSums)
+    assert scipy.sparse.issparse(area.incidence(indptr, cols, (n, m), area.NUMPY_ENTRIES + 1))
     for col in (x[:, 0], x):
         a, b = mine @ col, np.asarray(csr @ col)
         assert np.array_equal(a.view(np.int64), b.view(np.int64))

@@ -198,7 +198,7 @@ def invert_lbs_many(
     _check_many(sculpts, positions, mats, n, cond_limit)
     # plain views: slicing an np.memmap costs ~4 us in its Python __getitem__, 31k times
     sculpts = [np.asarray(x) for x in sculpts]
-    influence = influence_matrix(joints, weights, mats.shape[1], 12 * n_ex)
+    influence = influence_matrix(joints, weights, mats.shape[1])
     chunk = max(1, int(chunk or MANY_ROWS // max(n_ex, 1)))
     stacked = np.ascontiguousarray(mats[:, :, :3, :].transpose(1, 0, 2, 3)).reshape(
         mats.shape[1], -1

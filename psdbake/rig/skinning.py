@@ -58,7 +58,7 @@ def blend_matrices(
     mats = np.asarray(joint_mats, dtype=np.float64)[:, :3, :]
     # One sparse product (W @ M, :func:`influence_matrix`): the sums of the per-vertex
     # gather it replaced, in the same order, an order of magnitude faster.
-    influence = influence_matrix(joints, weights, mats.shape[0], 12)
+    influence = influence_matrix(joints, weights, mats.shape[0])
     flat = np.ascontiguousarray(mats).reshape(mats.shape[0], 12)
     out = np.empty((influence.shape[0], 3, 4))
     for s in chunks(influence.shape[0], chunk):
@@ -113,7 +113,7 @@ def posed_lengths(
     d = np.asarray(deltas, dtype=np.float64)
     lin = np.asarray(linear, dtype=np.float64)
     length = np.sqrt(np.einsum("pva,pva->pv", d, d))
-    influence = influence_matrix(joints, weights, lin.shape[1], 9)
+    influence = influence_matrix(joints, weights, lin.shape[1])
     if below is None:
         exact = np.ones(length.shape, dtype=bool)
         out = length
@@ -164,10 +164,11 @@ def lbs_normals(
     return out
 
 
-#: influence products of at most this many vertices x influences x columns are summed
-#: with numpy (:class:`Influence`); larger ones through scipy.sparse's CSR product, 3-6x
-#: faster per call, whose ~0.1 s import a character-sized bake does not pay back
-NUMPY_PRODUCT = 1 << 24
+#: skins of at most this many vertices are an :class:`Influence` (numpy sums), larger ones
+#: scipy.sparse's CSR matrix: its products are 3-6x faster (measured at 16k vertices: 1.1
+#: against 6 ms for 12 columns, 13 against 47 ms for 204), but its ~0.1 s import is more
+#: than a skin this size spends in them (issue 26's character: 15,932 vertices)
+NUMPY_VERTICES = 32768
 
 
 class Influence:
@@ -194,22 +195,21 @@ class Influence:
         return out
 
 
-def influence_matrix(joints: np.ndarray, weights: np.ndarray, joint_count: int, columns: int = 0):
+def influence_matrix(joints: np.ndarray, weights: np.ndarray, joint_count: int):
     """The skin weights as a (V, J) sparse matrix: row i holds ``w_ik`` at column ``j_ik``.
 
     Every influence is stored (zero weights too, at joint 0, and repeated joints as repeated
     entries, in influence order), so a row of ``W @ M`` adds ``w_ik M_{j_ik}`` for
     k = 1..K one after another from zero: the order of the per-vertex gather-and-sum
     (``einsum("vk,vkab->vab")``) it replaces, so the blend matrices keep their bits.
-    ``columns``: the width of the products to come; when V K ``columns`` is at most
-    :data:`NUMPY_PRODUCT` the matrix is an :class:`Influence` (the same sums, no scipy).
+    Up to :data:`NUMPY_VERTICES` rows it is an :class:`Influence` (the same sums, no scipy).
     """
     joints = np.asarray(joints)
     weights = np.asarray(weights, dtype=np.float64)
     _check_influences(joints, weights, joint_count)
     v, k = weights.shape
     safe = np.where(weights != 0, joints, 0).astype(np.int32)
-    if columns and v * k * columns <= NUMPY_PRODUCT:
+    if v <= NUMPY_VERTICES:
         return Influence(safe, weights, joint_count)
     import scipy.sparse  # here: keeps ``import psdbake`` light
 

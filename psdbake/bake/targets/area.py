@@ -27,11 +27,11 @@ Columns = list[np.ndarray]  # three (n,) float64 arrays: x, y, z
 FACE_BLOCK = 32768
 
 
-#: incidences of at most this many entries are summed with numpy (:class:`RowSums`);
-#: larger ones through scipy.sparse's CSR product, about twice as fast per call (measured:
-#: 14 against 26 ms at 3M entries), whose ~0.1 s import a character-sized bake does not
-#: pay back
-NUMPY_ENTRIES = 1 << 20
+#: incidences of at most this many entries (a mesh of about 20k vertices) are summed with
+#: numpy (:class:`RowSums`), larger ones by scipy.sparse's CSR product: about twice as fast
+#: per call (measured: 14 against 26 ms at 3M entries), but its ~0.1 s import is more than a
+#: mesh this size spends in them
+NUMPY_ENTRIES = 1 << 17
 
 
 class RowSums:
@@ -53,10 +53,11 @@ class RowSums:
         return RowSums(self.rows, cols, self.shape)
 
 
-def incidence(indptr: np.ndarray, cols: np.ndarray, shape: tuple[int, int]):
+def incidence(indptr: np.ndarray, cols: np.ndarray, shape: tuple[int, int], entries: int = 0):
     """The all-ones CSR matrix of ``indptr`` and ``cols``: a :class:`RowSums` when it has
-    at most :data:`NUMPY_ENTRIES` entries, else scipy's (the same sums either way)."""
-    if len(cols) <= NUMPY_ENTRIES:
+    (or ``entries``, the whole incidence it is a block of, has) at most
+    :data:`NUMPY_ENTRIES` entries, else scipy's (the same sums either way)."""
+    if max(entries, len(cols)) <= NUMPY_ENTRIES:
         rows = np.repeat(np.arange(shape[0], dtype=np.intp), np.diff(indptr))
         return RowSums(rows, cols, shape)
     import scipy.sparse  # here: keeps ``import psdbake`` light

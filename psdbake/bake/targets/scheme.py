@@ -164,7 +164,7 @@ class _Rows:
         width = len(faces) * (3 if weighting == "angle" else 1)
         terms = [np.empty(width) for _ in range(3)]
         face_terms(pos, [self.tri[faces, c] for c in range(3)], weighting, 0, len(faces), terms)
-        block = incidence(self.starts[v0 : v1 + 1] - a, cols, (v1 - v0, width))
+        block = incidence(self.starts[v0 : v1 + 1] - a, cols, (v1 - v0, width), self.tri.size)
         sums = [np.asarray(block @ t, dtype=np.float64) for t in terms]
         length = np.sqrt(dot(sums, sums))
         ok = length > 0
