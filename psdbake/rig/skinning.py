@@ -164,6 +164,37 @@ def lbs_normals(
     return out
 
 
+#: skins of at most this many vertices are an :class:`Influence` (numpy sums), larger ones
+#: scipy.sparse's CSR matrix: its products are 3-6x faster (measured at 16k vertices: 1.1
+#: against 6 ms for 12 columns, 13 against 47 ms for 204), but its ~0.1 s import is more
+#: than a skin this size spends in them (issue 26's character: 15,932 vertices)
+NUMPY_VERTICES = 32768
+
+
+class Influence:
+    """The skin weights as a (V, J) matrix without scipy: ``W @ M`` adds, per row,
+    ``w_ik M_{j_ik}`` for k = 1..K one after another from +0.0, as scipy's CSR product of
+    :func:`influence_matrix` does (the same products in the same order, so the same bits).
+    Indexing rows (a slice or an index array) gives the matrix of those rows."""
+
+    def __init__(self, joints: np.ndarray, weights: np.ndarray, joint_count: int) -> None:
+        self.joints, self.weights = joints, weights
+        self.shape = (weights.shape[0], joint_count)
+
+    def __getitem__(self, rows: slice | np.ndarray) -> Influence:
+        return Influence(self.joints[rows], self.weights[rows], self.shape[1])
+
+    def __matmul__(self, mats: np.ndarray) -> np.ndarray:
+        mats = np.asarray(mats, dtype=np.float64)
+        out = np.zeros((self.shape[0], mats.shape[1]))
+        term = np.empty_like(out)
+        for k in range(self.weights.shape[1]):
+            np.take(mats, self.joints[:, k], axis=0, out=term)
+            term *= self.weights[:, k, None]
+            out += term
+        return out
+
+
 def influence_matrix(joints: np.ndarray, weights: np.ndarray, joint_count: int):
     """The skin weights as a (V, J) sparse matrix: row i holds ``w_ik`` at column ``j_ik``.
 
@@ -171,14 +202,17 @@ def influence_matrix(joints: np.ndarray, weights: np.ndarray, joint_count: int):
     entries, in influence order), so a row of ``W @ M`` adds ``w_ik M_{j_ik}`` for
     k = 1..K one after another from zero: the order of the per-vertex gather-and-sum
     (``einsum("vk,vkab->vab")``) it replaces, so the blend matrices keep their bits.
+    Up to :data:`NUMPY_VERTICES` rows it is an :class:`Influence` (the same sums, no scipy).
     """
-    import scipy.sparse  # here: keeps ``import psdbake`` light
-
     joints = np.asarray(joints)
     weights = np.asarray(weights, dtype=np.float64)
     _check_influences(joints, weights, joint_count)
     v, k = weights.shape
     safe = np.where(weights != 0, joints, 0).astype(np.int32)
+    if v <= NUMPY_VERTICES:
+        return Influence(safe, weights, joint_count)
+    import scipy.sparse  # here: keeps ``import psdbake`` light
+
     return scipy.sparse.csr_matrix(
         (weights.reshape(-1), safe.reshape(-1), np.arange(0, v * k + 1, k, dtype=np.int64)),
         shape=(v, joint_count),
