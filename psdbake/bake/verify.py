@@ -208,7 +208,7 @@ def dead_correctives(names: Sequence[str], frame_weights: np.ndarray, clips: int
 #: by 2.0e-6 with above_one and by 2e-10 with wendland and above_one (bench/HISTORY.md)
 LOST_BECAUSE = {
     "bounded": "normalize: bounded gives up exactness at examples that nearly coincide in a "
-    "vertex's weighted metric (the likely cause); the WPSD default kernel: wendland keeps it, "
+    "vertex's weighted metric (the likely cause); kernel: wendland keeps it, "
     "as does normalize: above_one (solver.bound still holds every vertex within its largest "
     "corrective, but far poses may get worse),",
 }
