@@ -40,8 +40,9 @@ if str(ROOT) not in sys.path:
 
 from fixtures.chain import write_case  # noqa: E402
 
-#: |GPU - exact| / bbox diagonal (issue 25's goal)
-GOAL = 1e-5
+#: |GPU - exact| / bbox diagonal: 10x under issue 25's goal (1e-5); measured 5.9e-8 (Fox) to
+#: 1.7e-7 (chain) in SwiftShader's float32, so 6x headroom
+GOAL = 1e-6
 #: the GPU's world normals vs the exact correctives' linearized normals: degrees
 NORMAL_DEG = 0.05
 
