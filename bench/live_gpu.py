@@ -19,42 +19,22 @@ gpu data (file and textures) against the bytes of 2N morph targets.
 from __future__ import annotations
 
 import argparse
-import http.server
 import json
 import os
 import sys
 import tempfile
-import threading
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
-from browser import Browser, find_chromium  # noqa: E402
+from browser import Browser, find_chromium, serve_three  # noqa: E402
 
 from fixtures.chain import ChainCase, write_case  # noqa: E402
 from psdbake.bake.pipeline import bake_file  # noqa: E402
 from psdbake.gltf.document import load  # noqa: E402
 
 NODE = ROOT / "tests/node"
-
-
-def _handler(model: Path) -> type:
-    class Handler(http.server.SimpleHTTPRequestHandler):
-        def translate_path(self, path: str) -> str:
-            path = path.split("?", 1)[0]
-            if path.startswith("/three/"):
-                return str(NODE / "node_modules/three" / path[len("/three/") :])
-            if path.startswith("/runtime/"):
-                return str(ROOT / "runtime/js" / path[len("/runtime/") :])
-            if path == "/model.glb":
-                return str(model)
-            return str(NODE / "three_gpu.html") if path == "/" else "/dev/null"
-
-        def log_message(self, *args: object) -> None:
-            pass
-
-    return Handler
 
 
 def bake(folder: Path, vertices: int) -> Path:
@@ -111,11 +91,10 @@ def main() -> None:
         )
     with tempfile.TemporaryDirectory(prefix="psdbake-gpu-bench-") as tmp:
         out = bake(Path(tmp), args.vertices)
-        server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _handler(out))
-        threading.Thread(target=server.serve_forever, daemon=True).start()
+        server, url = serve_three("three_gpu.html", out)
         browser = Browser(exe, timeout=600)
         try:
-            browser.open(f"http://127.0.0.1:{server.server_address[1]}/")
+            browser.open(url)
             browser.evaluate(
                 "new Promise((ok) => { (function wait() { if (window.gpuReady) ok(true); "
                 "else setTimeout(wait, 50); })(); })"

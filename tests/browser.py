@@ -10,6 +10,7 @@ JavaScript in it. WebGL2 without a GPU: ``--use-angle=swiftshader
 from __future__ import annotations
 
 import base64
+import http.server
 import json
 import os
 import queue
@@ -52,6 +53,44 @@ def find_chromium() -> str | None:
         if exe:
             return exe
     return None
+
+
+_REPO = Path(__file__).resolve().parent.parent
+_NODE = _REPO / "tests/node"
+
+
+def serve_three(
+    page: str, model: Path, *, resources: bool = False
+) -> tuple[http.server.ThreadingHTTPServer, str]:
+    """Serve a three.js test page on localhost, quietly, in a daemon thread; returns the
+    server (``shutdown()`` it) and its URL. ``/`` is ``tests/node/<page>``, ``/three/`` three's
+    npm package, ``/runtime/`` runtime/js, ``/model.glb`` ``model``. With ``resources`` any
+    other path is a resource the bake names by a relative URI (CesiumMan's texture in
+    ../shared: the browser resolves it against /model.glb, i.e. to its absolute path);
+    otherwise, and for ``/favicon.ico`` (the browser asks), an empty answer."""
+
+    class Handler(http.server.SimpleHTTPRequestHandler):
+        def translate_path(self, path: str) -> str:
+            path = path.split("?", 1)[0]
+            if path.startswith("/three/"):
+                return str(_NODE / "node_modules/three" / path[len("/three/") :])
+            if path.startswith("/runtime/"):
+                return str(_REPO / "runtime/js" / path[len("/runtime/") :])
+            if path == "/model.glb":
+                return str(model)
+            if path == "/":
+                return str(_NODE / page)
+            if not resources or path == "/favicon.ico":
+                return "/dev/null"
+            local = Path(path)
+            return str(local) if local.is_relative_to(_REPO.parent) else str(model.parent / path)
+
+        def log_message(self, *args: object) -> None:  # quiet
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    return server, f"http://127.0.0.1:{server.server_address[1]}/"
 
 
 class Browser:

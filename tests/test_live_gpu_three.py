@@ -11,17 +11,15 @@ fixture, the 10k chain rig and Fox: within GOAL of the mesh's diagonal (issue 25
 
 from __future__ import annotations
 
-import http.server
 import json
 import shutil
 import sys
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
-from browser import Browser, find_chromium
+from browser import Browser, find_chromium, serve_three
 from conftest import MISSING_CHROMIUM, MISSING_NODE, NODE_DIR, ROOT, require_samples
 from live_gpu import Reference
 from live_rigs import FOX, LiveRig, bake_live_rig
@@ -59,25 +57,6 @@ CROSSFADES = {
     "chain": [("Sway", "Coil", t, 0.0) for t in (0.4, 1.3, 2.2)],
     "Fox": [("Walk", "Run", t, 0.0) for t in (0.2, 0.45, 0.6)],
 }
-
-
-class _Handler(http.server.SimpleHTTPRequestHandler):
-    model: Path
-
-    def translate_path(self, path: str) -> str:
-        path = path.split("?", 1)[0]
-        if path.startswith("/three/"):
-            return str(NODE_DIR / "node_modules/three" / path[len("/three/") :])
-        if path.startswith("/runtime/"):
-            return str(ROOT / "runtime/js" / path[len("/runtime/") :])
-        if path == "/model.glb":
-            return str(self.model)
-        if path == "/":
-            return str(NODE_DIR / "three_gpu.html")
-        return "/dev/null"
-
-    def log_message(self, *args: object) -> None:
-        pass
 
 
 def _with_live(spec: Path, out: Path) -> Path:
@@ -125,12 +104,10 @@ def chromium() -> str:
 def page(chromium: str, request: pytest.FixtureRequest, tmp_path_factory) -> Iterator[dict]:
     name = request.param
     out, ref = _bake(name, tmp_path_factory.mktemp("gpu3"))
-    handler = type("Handler", (_Handler,), {"model": out})
-    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
-    threading.Thread(target=server.serve_forever, daemon=True).start()
+    server, url = serve_three("three_gpu.html", out)
     browser = Browser(chromium)
     try:
-        browser.open(f"http://127.0.0.1:{server.server_address[1]}/")
+        browser.open(url)
         browser.evaluate(
             "new Promise((ok, no) => { const t0 = Date.now(); (function wait() {"
             " if (window.gpuReady) ok(true); else if (Date.now() - t0 > 60000)"

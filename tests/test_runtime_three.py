@@ -23,13 +23,12 @@ import http.server
 import json
 import subprocess
 import sys
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
-from browser import Browser, find_chromium
+from browser import Browser, find_chromium, serve_three
 from conftest import MISSING_CHROMIUM, MISSING_NODE, NODE_DIR, ROOT, require_samples
 from live_rigs import RIGS, bake_live_rig
 from scipy.spatial.transform import Rotation
@@ -58,33 +57,6 @@ CROSSFADES = {
 PROCEDURAL = {"Fox": ("Walk", (0.2, 0.5, 0.8)), "CesiumMan": ("animation_0", (0.4, 1.0, 1.6))}
 
 
-class _Handler(http.server.SimpleHTTPRequestHandler):
-    """/three/ -> three's npm package, /runtime/ -> runtime/js, /model.glb, / -> the page,
-    anything else -> the file (the bake's relative resources)."""
-
-    model: Path
-
-    def translate_path(self, path: str) -> str:
-        path = path.split("?", 1)[0]
-        if path.startswith("/three/"):
-            return str(NODE_DIR / "node_modules/three" / path[len("/three/") :])
-        if path.startswith("/runtime/"):
-            return str(ROOT / "runtime/js" / path[len("/runtime/") :])
-        if path == "/model.glb":
-            return str(self.model)
-        if path == "/":
-            return str(NODE_DIR / "three_live.html")
-        if path == "/favicon.ico":  # the browser asks; an empty answer keeps the log clean
-            return "/dev/null"
-        # resources the bake refers to by a relative URI (CesiumMan's texture in ../shared):
-        # the browser resolves them against /model.glb, i.e. to their absolute path
-        local = Path(path)
-        return str(local) if local.is_relative_to(ROOT.parent) else str(self.model.parent / path)
-
-    def log_message(self, *args: object) -> None:  # quiet
-        pass
-
-
 @pytest.fixture(scope="module")
 def chromium() -> str:
     exe = find_chromium()
@@ -103,10 +75,7 @@ def bakes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 def _serve(model: Path) -> tuple[http.server.ThreadingHTTPServer, str]:
-    handler = type("Handler", (_Handler,), {"model": model})
-    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
-    threading.Thread(target=server.serve_forever, daemon=True).start()
-    return server, f"http://127.0.0.1:{server.server_address[1]}/"
+    return serve_three("three_live.html", model, resources=True)
 
 
 @pytest.fixture(scope="module")
