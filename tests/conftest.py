@@ -197,3 +197,17 @@ def pytest_terminal_summary(terminalreporter: Any) -> None:
     else:
         counts = ", ".join(f"{g.marker} {_PASSED[g.marker]}" for g in GROUPS)
         terminalreporter.write_line(f"PSDBAKE_REQUIRE_ALL=1: passed per group: {counts}")
+
+
+@pytest.fixture(scope="session")
+def three_chromium() -> str:
+    """Chromium for the three.js pages (tests/browser.serve_three): skips without it or
+    without three's npm package in tests/node."""
+    from browser import find_chromium
+
+    exe = find_chromium()
+    if exe is None:
+        pytest.skip(MISSING_CHROMIUM)
+    if not (NODE_DIR / "node_modules/three").is_dir():
+        pytest.skip(MISSING_NODE)
+    return exe

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from browser import Browser, find_chromium, serve_three
-from conftest import MISSING_CHROMIUM, MISSING_NODE, NODE_DIR, ROOT, require_samples
+from browser import Browser, serve_three
+from conftest import ROOT, require_samples
 from live_gpu import Reference
 from live_rigs import FOX, LiveRig, bake_live_rig
 from scipy.spatial.transform import Rotation
@@ -91,21 +91,11 @@ def _bake(name: str, root: Path) -> tuple[Path, Reference]:
 
 
 @pytest.fixture(scope="module")
-def chromium() -> str:
-    exe = find_chromium()
-    if exe is None:
-        pytest.skip(MISSING_CHROMIUM)
-    if not (NODE_DIR / "node_modules/three").is_dir():
-        pytest.skip(MISSING_NODE)
-    return exe
-
-
-@pytest.fixture(scope="module")
-def page(chromium: str, request: pytest.FixtureRequest, tmp_path_factory) -> Iterator[dict]:
+def page(three_chromium: str, request: pytest.FixtureRequest, tmp_path_factory) -> Iterator[dict]:
     name = request.param
     out, ref = _bake(name, tmp_path_factory.mktemp("gpu3"))
     server, url = serve_three("three_gpu.html", out)
-    browser = Browser(chromium)
+    browser = Browser(three_chromium)
     try:
         browser.open(url)
         browser.evaluate(

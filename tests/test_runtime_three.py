@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from browser import Browser, find_chromium, serve_three
-from conftest import MISSING_CHROMIUM, MISSING_NODE, NODE_DIR, ROOT, require_samples
+from browser import Browser, serve_three
+from conftest import ROOT, require_samples
 from live_rigs import RIGS, bake_live_rig
 from scipy.spatial.transform import Rotation
 
@@ -58,16 +58,6 @@ PROCEDURAL = {"Fox": ("Walk", (0.2, 0.5, 0.8)), "CesiumMan": ("animation_0", (0.
 
 
 @pytest.fixture(scope="module")
-def chromium() -> str:
-    exe = find_chromium()
-    if exe is None:
-        pytest.skip(MISSING_CHROMIUM)
-    if not (NODE_DIR / "node_modules/three").is_dir():
-        pytest.skip(MISSING_NODE)
-    return exe
-
-
-@pytest.fixture(scope="module")
 def bakes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     require_samples()
     root = tmp_path_factory.mktemp("live3")
@@ -79,14 +69,14 @@ def _serve(model: Path) -> tuple[http.server.ThreadingHTTPServer, str]:
 
 
 @pytest.fixture(scope="module")
-def pages(chromium: str, bakes: dict[str, Path]) -> Iterator[dict[str, Browser]]:
+def pages(three_chromium: str, bakes: dict[str, Path]) -> Iterator[dict[str, Browser]]:
     opened: dict[str, Browser] = {}
     servers = []
     try:
         for name, path in bakes.items():
             server, url = _serve(path)
             servers.append(server)
-            browser = Browser(chromium)
+            browser = Browser(three_chromium)
             opened[name] = browser
             browser.open(url)
             browser.evaluate(
