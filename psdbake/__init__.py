@@ -49,7 +49,10 @@ def _version() -> str:
     try:
         # the METADATA file's "Version:" header, read without importlib.metadata's email
         # parser (~15 ms to import on every bake, for the generator string)
-        text = distribution("psdbake").read_text("METADATA") or ""
+        dist = distribution("psdbake")
+        # an .egg-info (a setuptools develop install, or one on sys.path first, as a source
+        # tree's is under `python -m psdbake`) has PKG-INFO, not METADATA: the same headers
+        text = dist.read_text("METADATA") or dist.read_text("PKG-INFO") or ""
     except PackageNotFoundError:  # running from a source tree that is not installed
         text = ""
     found = [line[8:].strip() for line in text.splitlines() if line.startswith("Version:")]
