@@ -33,7 +33,7 @@ import numpy as np
 
 from bench import quality_real as real
 from bench.quality_real import BOUND_FACTOR, ChainRig, Poses
-from psdbake.psd.bound import apply_bound
+from psdbake.psd.bound import apply_bound, between_limit
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -70,8 +70,9 @@ def _smoothstep_fade(r_min: np.ndarray, radius: float) -> np.ndarray:
     return 1.0 - t * t * (3.0 - 2.0 * t)
 
 
-def predict(rr, cfg: Config, sets: list[Poses]) -> list[np.ndarray]:
-    """Bind-space correctives (P, V, 3) of ``cfg`` at each pose set."""
+def predict(rr, cfg: Config, sets: list[Poses], shares: list | None = None) -> list[np.ndarray]:
+    """Bind-space correctives (P, V, 3) of ``cfg`` at each pose set; ``shares`` (if given)
+    receives per set the bound's between share (P, V) (None: the plain limit)."""
     from psdbake.psd import wpsd
     from psdbake.psd.kernels import auto_sigma
     from psdbake.psd.solve import build, solve
@@ -128,8 +129,11 @@ def predict(rr, cfg: Config, sets: list[Poses]) -> list[np.ndarray]:
         if cfg.falloff == "plain":
             r = space.distance_matrix(fq, psd.features)
             d *= _smoothstep_fade(r.min(axis=1), mean)[:, None, None]
-        if limit is not None:
-            apply_bound(d, _moved(ps, d), limit)
+        share = solver.between(fq) if limit is not None and cfg.method == "wpsd" else None
+        if limit is not None:  # looser between the examples (psdbake.psd.bound)
+            apply_bound(d, _moved(ps, d), between_limit(limit, share))
+        if shares is not None:
+            shares.append(share)
         out.append(d)
     return out
 
@@ -195,21 +199,29 @@ def evaluate(rr, cfg: Config) -> dict:
 
 def chain_bound(chain: ChainRig, cfg: Config) -> dict:
     """Worst |L delta| / (largest posed corrective) over every clip frame and vertex, and
-    far / LBS error, for one configuration."""
+    far / LBS error, for one configuration; "beyond": vertices over BOUND_FACTOR x their
+    limit at the frame (the plain b_i outside the examples' balls, up to BETWEEN_FACTOR b_i
+    between them: psdbake.psd.bound), "beyond_plain": over BOUND_FACTOR x b_i."""
     bound = chain.posed_correctives.max(axis=0)
-    worst, err2, lbs2, beyond_mask = 0.0, 0.0, 0.0, None
+    worst, err2, lbs2, beyond_mask, plain_mask = 0.0, 0.0, 0.0, None, None
     for ps in chain.far_chunks():
-        (d,) = predict(chain, cfg, [ps])
+        shares: list = []
+        (d,) = predict(chain, cfg, [ps], shares)
         moved = np.linalg.norm(np.einsum("pvab,pvb->pva", ps.blends[..., :3], d), axis=2)
         ratio = moved / np.maximum(bound, BOUND_FLOOR * chain.diag)[None]
         worst = max(worst, float(ratio.max()))
-        over = moved > BOUND_FACTOR * bound[None] + BOUND_FLOOR * chain.diag
+        lim = between_limit(bound, shares[0]) if cfg.bound else bound[None]
+        over = moved > BOUND_FACTOR * lim + BOUND_FLOOR * chain.diag
         beyond_mask = over.any(axis=0) if beyond_mask is None else beyond_mask | over.any(axis=0)
+        plain = (moved > BOUND_FACTOR * bound[None] + BOUND_FLOOR * chain.diag).any(axis=0)
+        plain_mask = plain if plain_mask is None else plain_mask | plain
         e = posed_errors(ps, d, chain.diag)
         err2 += float(np.sum(e**2))
         lbs2 += float(np.sum(ps.lbs_err**2))
     beyond = 0 if beyond_mask is None else int(beyond_mask.sum())
-    return {"bound": worst, "far": float(np.sqrt(err2 / lbs2)), "beyond": beyond}
+    plain_beyond = 0 if plain_mask is None else int(plain_mask.sum())
+    far = float(np.sqrt(err2 / lbs2))
+    return {"bound": worst, "far": far, "beyond": beyond, "beyond_plain": plain_beyond}
 
 
 # ------------------------------------------------------------------- procedural adapter
@@ -398,10 +410,12 @@ def run(proc_datas: dict | None = None, quick: bool = False, chain: bool = True)
             f"## Chain rig ({ch.rig.mesh.vertex_count} vertices, {ch.frames.frames} clip "
             f"frames): the bound, defaults with each kernel",
             "",
-            "| configuration | far/LBS | worst |L delta| / max_k |e_k| | vertices beyond |",
-            "|---|---|---|---|",
+            "| configuration | far/LBS | worst |L delta| / max_k |e_k| | vertices beyond "
+            "(own limit) | beyond 1.05 max_k |e_k| |",
+            "|---|---|---|---|---|",
             *[
-                f"| {c['config']} | {c['far']:.3f} | {c['bound']:.2f} | {c['beyond']} |"
+                f"| {c['config']} | {c['far']:.3f} | {c['bound']:.2f} | {c['beyond']} | "
+                f"{c['beyond_plain']} |"
                 for c in chains
             ],
         ]

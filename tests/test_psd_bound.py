@@ -126,3 +126,51 @@ def test_bound_holds_on_random_rigs_at_far_poses(seed: int, spread: float, scale
     apply_bound(d, moved, limit)
     after = _brute(d, joints, weights, mats)
     assert np.all(after <= BOUND_FACTOR * limit[None] * (1 + 1e-9))
+
+
+# -------------------------------------------------- issue 26: looser between the examples
+def _ball_case() -> tuple[np.ndarray, np.ndarray]:
+    """Two sculpted examples (own radius 1) and the rest column (-inf: covers nothing)."""
+    return np.array([1.0, 1.0, -np.inf]), np.array([0.0, 0.0, 2.0])
+
+
+def test_between_share_is_one_near_an_example_and_zero_beyond_its_ball() -> None:
+    from psdbake.psd.bound import BETWEEN_SHARE, between_share
+
+    radii, _ = _ball_case()
+    d = np.linspace(0.0, 2.0, 2001)  # distance to example 0; example 1 and rest far away
+    r = np.stack([d, np.full_like(d, 5.0), np.full_like(d, 5.0)], axis=1)
+    n = between_share(r, radii[None])
+    assert np.all(n[d <= BETWEEN_SHARE] == 1.0)
+    assert np.all(n[d >= 1.0] == 0.0)
+    assert np.all((n >= 0.0) & (n <= 1.0))
+    assert np.all(np.diff(n) <= 0.0)  # fades monotonically with the distance
+    slope = np.diff(n) / np.diff(d)
+    # C1: the slope (at most 3 here) changes by 6 / w^2 x 1e-3 = 0.024 a step, no jump
+    assert np.max(np.abs(np.diff(slope))) < 0.03
+
+
+def test_between_limit_is_never_below_the_plain_limit() -> None:
+    from psdbake.psd.bound import BETWEEN_FACTOR, between_limit
+
+    b = np.array([0.0, 1.0, 2.0])
+    share = np.array([[0.0, 0.0, 0.0], [1.0, 0.5, 1.0]])
+    got = between_limit(b, share)
+    assert np.array_equal(got[0], b)  # outside every ball: the plain limit, bit for bit
+    half = 1 + (BETWEEN_FACTOR - 1) / 2
+    assert np.allclose(got[1], b * np.array([BETWEEN_FACTOR, half, BETWEEN_FACTOR]))
+    assert np.array_equal(between_limit(b, None), b)
+
+
+def test_apply_bound_takes_a_limit_per_pose() -> None:
+    rng = np.random.default_rng(5)
+    d = rng.normal(size=(4, 30, 3))
+    moved = np.linalg.norm(d, axis=2)
+    limit = np.tile(moved.max(axis=0) / 3.0, (4, 1))
+    limit[1] *= 100.0  # pose 1 within its limit everywhere: untouched
+    before = d.copy()
+    apply_bound(d, moved, limit)
+    assert np.array_equal(d[1], before[1])
+    after = np.linalg.norm(d, axis=2)
+    assert np.all(after <= BOUND_FACTOR * limit * (1 + 1e-12))
+    assert not np.array_equal(d[0], before[0])

@@ -183,3 +183,25 @@ def test_the_bake_reports_the_scale_it_chose(tmp_path: Path) -> None:
     # 0.711, 0.535 for 1, 1.5, 2, 3); the value is the report's, not a default
     assert _bake(tmp_path / "auto")["sigma_scale"] == 3.0
     assert _bake(tmp_path / "fixed", "  sigma: 0.8\n")["sigma_scale"] is None
+
+
+def test_a_gaussian_score_on_a_cliff_takes_the_next_narrower_scale() -> None:
+    """Issue 26: a minimum whose next wider candidate scores 10x worse is the onset of
+    ringing (Fox: 83.5 at 1.5 x, 1,610 at 2 x), so the bake takes one step narrower; a
+    flat minimum (CesiumMan), the widest candidate and other kernels keep the least."""
+    from psdbake.psd.wpsd.loo import KERNEL_CLIFF, _narrower
+
+    s = GAUSSIAN  # (0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
+    ok = np.ones(len(s), dtype=bool)
+    fox = np.array([637.0, 262.0, 148.0, 83.5, 1610.0, 6.18e6])
+    assert _narrower("gaussian", s, fox, ok, 3) == 2  # 1.5 x -> 1 x
+    flat = np.array([7.5e-3, 3.3e-3, 2.58e-3, 2.49e-3, 2.62e-3, 4.5e-3])
+    assert _narrower("gaussian", s, flat, ok, 3) == 3
+    assert _narrower("gaussian", s, fox, ok, len(s) - 1) == len(s) - 1  # nothing wider
+    assert _narrower("wendland", s, fox, ok, 3) == 3
+    edge = fox.copy()
+    edge[4] = KERNEL_CLIFF["gaussian"] * edge[3]  # exactly at the factor: not over it
+    assert _narrower("gaussian", s, edge, ok, 3) == 3
+    skip = ok.copy()
+    skip[2] = False  # 1 x moves an example too far: the next qualifying narrower one
+    assert _narrower("gaussian", s, fox, skip, 3) == 1

@@ -317,3 +317,45 @@ def test_bound_limits_on_the_moved_vertices_equal_the_whole_mesh(seed: int) -> N
     assert np.array_equal(block, ref)
     expect = ((moved > b[None]) & (b[None] > 0)).any(axis=0)
     assert np.array_equal(bound.shortened[verts], expect)
+
+
+def test_bound_between_the_examples_uses_the_solver_share() -> None:
+    """Issue 26: with the frames' features the limit at frame f is b_i (1 + (BETWEEN_FACTOR
+    - 1) n_i(x_f)), n from the chunk's solver; without them, the plain b_i."""
+    from scipy.spatial.transform import Rotation
+
+    from psdbake.bake.encode import posed_bound
+    from psdbake.psd.bound import BETWEEN_FACTOR, BOUND_FACTOR
+
+    rng = np.random.default_rng(4)
+    v, j, f = 50, 3, 6
+    joints = rng.integers(0, j, (v, 2))
+    weights = np.full((v, 2), 0.5)
+    frames = Rotation.random(f * j, random_state=4).as_matrix().reshape(f, j, 3, 3)
+    limit = np.full(v, 1.0)
+    share = np.zeros((f, v))
+    share[1] = 1.0  # frame 1 deep between two examples, frame 2 half way out
+    share[2] = 0.5
+
+    class Solver:
+        def between(self, x: np.ndarray) -> np.ndarray:
+            assert x.shape == (f, 2)
+            return share
+
+    block = 10.0 * rng.normal(size=(f, v, 3))  # far over every limit
+    plain, loose = block.copy(), block.copy()
+    posed_bound.PosedBound(joints, weights, frames, limit).apply(np.arange(v), plain)
+    bound = posed_bound.PosedBound(joints, weights, frames, limit, np.zeros((f, 2)))
+    bound.apply(np.arange(v), loose, Solver())
+    lin = np.einsum("vk,fvkab->fvab", weights, frames[:, joints])
+    moved = [np.linalg.norm(np.einsum("fvab,fvb->fva", lin, d), axis=2) for d in (plain, loose)]
+    cap = BOUND_FACTOR * (1.0 + (BETWEEN_FACTOR - 1.0) * share)
+    assert np.all(moved[0] <= BOUND_FACTOR * (1 + 1e-9))
+    assert np.all(moved[1] <= cap * (1 + 1e-9))
+    # far over: each frame's longest entry ends just above its own limit b_i(x_f)
+    top = moved[1].max(axis=1)
+    assert np.all(top > cap[:, 0] / BOUND_FACTOR) and np.all(top <= cap[:, 0] * (1 + 1e-9))
+    assert np.all(top[1:3] > BOUND_FACTOR)  # beyond what the plain bound allows
+    assert np.array_equal(plain[0], loose[0])  # share 0: bit for bit the plain bound
+    with pytest.raises(ValueError, match="solver"):
+        bound.apply(np.arange(v), block.copy())

@@ -168,14 +168,17 @@ def _encode(
     start = 0 if prep.solver.rest_index is None else 1
     skin_weights = prep.binding.skin_weights(prep.rig)
     options, scale = wpsd_options(prep, correctives, skin_weights)
-    bound = posed_bound(prep, frames, correctives) if s.bound_mode() else None
+    encoded = np.concatenate([clip_features, example_features])
+    # the shader of output.live: gpu evaluates the plain limit b_i: so does its bake
+    between = None if prep.spec.output.live == "gpu" else encoded
+    bound = posed_bound(prep, frames, correctives, between) if s.bound_mode() else None
     enc = encode_wpsd(
         prep.binding.space,
         names[start:],
         example_features[start:],
         correctives,
         skin_weights,
-        np.concatenate([clip_features, example_features]),
+        encoded,
         clip_features.shape[0],
         tolerance=prep.tolerance,
         strict=prep.spec.output.tolerance != "auto",

@@ -31,6 +31,17 @@ did. (2) It costs accuracy wherever the exact interpolant relies on cancelling w
 (near-duplicate examples: large |c| with opposite signs, a small, correct sum). This
 normalization acts on the quantity the bound is about, so it does neither.
 
+**Between the examples** (issue 26) the limit is looser: b_i(x) = b_i (1 + (BETWEEN_FACTOR
+- 1) n_i(x)), n_i the *between share* of :func:`between_share`, 1 within BETWEEN_SHARE h_k of
+some sculpted example k (h_k its own radius in vertex i's WPSD metric, the falloff's ball,
+:mod:`psdbake.psd.falloff`) and 0 beyond h_k of every one. Why: the truth between two
+neighbouring examples legitimately exceeds both (Fox's held-out Walk/Run keys, against the
+DQS truth: up to 1.44 b_i at a vertex; a bound of 1.048 b_i there alone costs 0.035x LBS,
+with Gaussian WPSD at the row mean 0.046x instead of 0.031x unbounded), while the overshoot
+the bound exists for (the chain rig's 99 b_i, ill-conditioned cancelling weights) is
+far from the examples, outside every ball, where the limit stays b_i. The limit is b_i or
+more at every pose, so the bound is still the identity at every example.
+
 Only per-vertex fields can carry it: WPSD's low-rank encoding samples the exact field
 (:mod:`psdbake.bake.encode.wpsd`). PSD's targets share one weight per example across all
 vertices, so a per-vertex length normalization is not expressible there.
@@ -40,9 +51,50 @@ from __future__ import annotations
 
 import numpy as np
 
+from psdbake.psd.falloff import coverage
 from psdbake.psd.solve import BOUND_FACTOR, soft_max_one
 
-__all__ = ["BOUND_FACTOR", "bound_scale", "apply_bound"]
+__all__ = [
+    "BETWEEN_FACTOR",
+    "BETWEEN_SHARE",
+    "BOUND_FACTOR",
+    "apply_bound",
+    "between_limit",
+    "between_share",
+    "bound_scale",
+]
+
+#: the limit's multiple deep between the examples, n_i(x) = 1 (docs/defaults.md: Fox's
+#: held-out truth reaches 1.44 b_i; 1.5 recovers the unbounded held-out error there)
+BETWEEN_FACTOR = 1.5
+#: n_i(x) is 1 within this share of an example's own radius h_k, fading to 0 at h_k
+BETWEEN_SHARE = 0.5
+
+
+def between_share(r: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """n(x) = 1 - prod_k (1 - g((r_k - s h_k) / ((1 - s) h_k))), s = BETWEEN_SHARE, g the
+    C1 smoothstep fade of :func:`psdbake.psd.falloff.coverage` (1 for t <= 0, 0 for t >= 1)
+    over the last axis: 1 within s h_k of some example, 0 beyond h_k of every one, C1.
+
+    ``r`` (..., P, N) query-to-example distances (pose-space units), ``radii``
+    broadcastable to (..., 1, N) the falloff's own radii (+inf: a row that tells no two
+    examples apart, which the falloff never fades either: 1 everywhere; -inf: the rest
+    example, no ball). Returns (..., P) in [0, 1].
+    """
+    h = np.asarray(radii, dtype=np.float64)
+    finite = np.isfinite(h)
+    inner = np.where(finite, BETWEEN_SHARE * np.where(finite, h, 0.0), h)
+    width = np.where(finite, (1.0 - BETWEEN_SHARE) * np.where(finite, h, 1.0), 1.0)
+    return coverage(r, inner, width, None)
+
+
+def between_limit(limit: np.ndarray, share: np.ndarray | None) -> np.ndarray:
+    """b_i(x) = b_i (1 + (BETWEEN_FACTOR - 1) n_i(x)): ``limit`` (V,) model units, ``share``
+    (P, V) from :func:`between_share` (None: the plain limit). Returns (P, V) or (V,)."""
+    b = np.asarray(limit, dtype=np.float64)
+    if share is None:
+        return b
+    return b[None, :] * (1.0 + (BETWEEN_FACTOR - 1.0) * share)
 
 
 def bound_scale(moved: np.ndarray, limit: np.ndarray) -> np.ndarray:
@@ -57,12 +109,13 @@ def bound_scale(moved: np.ndarray, limit: np.ndarray) -> np.ndarray:
 def apply_bound(deltas: np.ndarray, moved: np.ndarray, limit: np.ndarray) -> int:
     """Scale ``deltas`` (P, V, 3) in place so that |L delta| <= BOUND_FACTOR * limit.
 
-    ``moved`` (P, V) = |L_i(x_p) delta_pi| before scaling (an upper bound where it is <=
-    the limit is as good); returns how many (pose, vertex) entries were shortened (0: the
-    field was within its bound everywhere, unchanged). Only those entries are touched.
+    ``limit`` (V,) or per pose (P, V) (:func:`between_limit`); ``moved`` (P, V) =
+    |L_i(x_p) delta_pi| before scaling (an upper bound where it is <= the limit is as
+    good); returns how many (pose, vertex) entries were shortened (0: the field was within
+    its bound everywhere, unchanged). Only those entries are touched.
     """
-    b = np.asarray(limit, dtype=np.float64)
-    pose, vert = np.nonzero((moved > b[None, :]) & (b[None, :] > 0.0))
+    b = np.broadcast_to(np.asarray(limit, dtype=np.float64), moved.shape)
+    pose, vert = np.nonzero((moved > b) & (b > 0.0))
     if pose.size:
-        deltas[pose, vert] *= bound_scale(moved[pose, vert], b[vert])[:, None]
+        deltas[pose, vert] *= bound_scale(moved[pose, vert], b[pose, vert])[:, None]
     return int(pose.size)

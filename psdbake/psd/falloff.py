@@ -104,9 +104,11 @@ DEFAULT_FALLOFF: Literal["auto", "none"] = "auto"
 #: AUTO_WIDTH_RATIO / REST_SHARE (issue 26, docs/defaults.md "Far poses"): the Gaussian's
 #: wider sigma reaches poses nearer rest than any example, so its correctives fade in
 #: later on the way from rest; WPSD's Gaussian also fades out faster past its examples
+#: (width 0.65 h_k since issue 26's bound between the examples: 0.5 left Fox 0.031x LBS
+#: held-out, 0.75 harmed 6 of the character's far keys; docs/defaults.md)
 KERNEL_FALLOFF: dict[tuple[str, str], tuple[float, tuple[float, float]]] = {
     ("psd", "gaussian"): (AUTO_WIDTH_RATIO, (0.45, 0.6)),
-    ("wpsd", "gaussian"): (0.5, (0.45, 0.65)),
+    ("wpsd", "gaussian"): (0.65, (0.45, 0.65)),
 }
 
 

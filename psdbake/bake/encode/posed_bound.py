@@ -6,6 +6,11 @@ any example gave it. This module supplies what the pure core cannot know: the sk
 those frames (joint matrices of the clips' samples and of the example poses) and each
 vertex's limit b_i = max_k |L_i(x_k) d_ik| (model units).
 
+Between the examples the limit is b_i(x) = b_i (1 + (BETWEEN_FACTOR - 1) n_i(x))
+(:func:`psdbake.psd.bound.between_limit`), n_i from the chunk solver's falloff balls at the
+encoded frames; a bake with ``output.live: gpu`` keeps the plain b_i, which is what its
+shader evaluates (the file's ``gpu`` block carries b_i only).
+
 The WPSD encoder calls :meth:`PosedBound.apply` on every chunk of exact correctives it
 computes, so the basis, the curves and the verification all see the bounded field. The
 live driver metadata of a WPSD bake is PSD's approximation of it (see
@@ -20,7 +25,8 @@ import numpy as np
 
 from psdbake.bake.spec.rigging import BakeRig
 from psdbake.bake.state import ClipFrames, Prepared
-from psdbake.psd.bound import apply_bound
+from psdbake.psd.bound import apply_bound, between_limit
+from psdbake.psd.wpsd import WPSDSolver
 from psdbake.rig.clips import sample_clip
 from psdbake.rig.skeleton import NodePose, joint_matrices
 from psdbake.rig.skinning import posed_lengths
@@ -37,19 +43,22 @@ def _linear(rig: BakeRig, pose: NodePose) -> np.ndarray:
 @dataclass
 class PosedBound:
     """The bound for one bake: influences (V, K), joint linear parts at every encoded frame
-    (F, J, 3, 3) and the per-vertex limit (V,); counts what it shortened."""
+    (F, J, 3, 3), the per-vertex limit (V,) and the encoded frames' features (F, D) for
+    the between share (None: the plain limit at every frame); counts what it shortened."""
 
     joints: np.ndarray
     weights: np.ndarray
     linear: np.ndarray
     limit: np.ndarray
+    features: np.ndarray | None = None
     shortened: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         self.shortened = np.zeros(self.limit.shape[0], dtype=bool)
 
-    def apply(self, verts: np.ndarray, block: np.ndarray) -> None:
-        """Bound ``block`` (F, |verts|, 3), exact correctives of ``verts``, in place.
+    def apply(self, verts: np.ndarray, block: np.ndarray, solver: WPSDSolver | None = None) -> None:
+        """Bound ``block`` (F, |verts|, 3), exact correctives of ``verts`` from ``solver``
+        (whose rows are those of ``verts``; needed with ``features`` only), in place.
 
         Frames are taken in slabs of about ``SLAB_BYTES`` per (F, |verts|) temporary:
         every entry is computed as for the whole block (each is its own pose's and
@@ -58,24 +67,36 @@ class PosedBound:
         over the 500k chain's 26 chunks, whole).
         """
         j, w, b = self.joints[verts], self.weights[verts], self.limit[verts]
+        share = None
+        if self.features is not None:
+            if solver is None:
+                raise ValueError("the between share needs the chunk's solver")
+            share = solver.between(self.features)
         step = max(1, SLAB_BYTES // (8 * max(1, verts.size)))
         for lo in range(0, block.shape[0], step):
             part = block[lo : lo + step]
             moved = posed_lengths(part, j, w, self.linear[lo : lo + step], below=b)
-            if apply_bound(part, moved, b):
-                self.shortened[verts] |= ((moved > b[None]) & (b[None] > 0)).any(axis=0)
+            lim = between_limit(b, None if share is None else share[lo : lo + step])
+            if apply_bound(part, moved, lim):
+                self.shortened[verts] |= ((moved > lim) & (lim > 0)).any(axis=0)
 
     @property
     def vertices_shortened(self) -> int:
         return int(np.count_nonzero(self.shortened))
 
 
-def posed_bound(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarray) -> PosedBound:
+def posed_bound(
+    prep: Prepared,
+    frames: list[ClipFrames],
+    correctives: np.ndarray,
+    features: np.ndarray | None = None,
+) -> PosedBound:
     """The bound at the clip frames (in ``frames`` order) then the example poses in solver
     order (rest first when the solver has it): the frame order of the WPSD encoder.
 
     ``correctives`` (N', V, 3) in solver order; the limit is their posed length at their own
-    example pose, the displacement the bake reproduces there.
+    example pose, the displacement the bake reproduces there. ``features`` (F, D) those
+    frames' pose features: the limit is looser between the examples (None: plain b_i).
     """
     rig = prep.rig
     joints, weights = rig.influences
@@ -86,9 +107,8 @@ def posed_bound(prep: Prepared, frames: list[ClipFrames], correctives: np.ndarra
         example_poses.insert(prep.solver.rest_index, rig.skeleton.rest_pose())
     example_linear = np.concatenate([_linear(rig, p) for p in example_poses])
     linear = np.concatenate([*clip_linear, example_linear])
-    return PosedBound(
-        joints, weights, linear, _limits(correctives, joints, weights, example_linear)
-    )
+    limit = _limits(correctives, joints, weights, example_linear)
+    return PosedBound(joints, weights, linear, limit, features)
 
 
 def _limits(

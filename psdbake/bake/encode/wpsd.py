@@ -86,7 +86,7 @@ class _ExactWPSD:
         frames: np.ndarray,
         correctives: np.ndarray,
         support: np.ndarray,
-        bound: Callable[[np.ndarray, np.ndarray], None] | None = None,
+        bound: Callable[[np.ndarray, np.ndarray, wpsd.WPSDSolver], None] | None = None,
         workers: int | None = None,
     ) -> None:
         self.build, self.frames, self.support, self.bound = build, frames, support, bound
@@ -117,7 +117,7 @@ class _ExactWPSD:
         verts, solver = job
         block = solver.evaluate_deltas(self.frames, self.correctives[:, verts], out=out)
         if self.bound is not None:
-            self.bound(verts, block)
+            self.bound(verts, block, solver)
         block = block.reshape(self.frames.shape[0], -1)
         return block, None if self.cache is None else block.astype(np.float32)
 
@@ -382,7 +382,7 @@ def encode_wpsd(
     strict: bool,
     max_targets: int,
     solver_options: dict,
-    bound: Callable[[np.ndarray, np.ndarray], None] | None = None,
+    bound: Callable[[np.ndarray, np.ndarray, wpsd.WPSDSolver], None] | None = None,
     reserved: int = 0,
 ):
     """Encoding of exact WPSD (see the module docstring).
@@ -392,8 +392,9 @@ def encode_wpsd(
     ``frames`` (F, D): clip samples first (``n_clip_frames``), then the example poses in
     solver order. ``tolerance`` (model units) bounds basis + curves; ``strict``: fail
     (explicit tolerance) rather than bake the best within ``max_targets`` (auto).
-    ``bound(verts, block)``: applied in place to every chunk (F, |verts|, 3) of exact
-    correctives as it is computed (the posed bound, :mod:`psdbake.bake.encode.posed_bound`).
+    ``bound(verts, block, solver)``: applied in place to every chunk (F, |verts|, 3) of
+    exact correctives as it is computed, with the chunk's solver (its rows' falloff balls;
+    the posed bound, :mod:`psdbake.bake.encode.posed_bound`).
     """
     support = support_of(correctives)
     n_frames = frames.shape[0]

@@ -59,6 +59,14 @@ LOO_VERTICES = 4096
 TOLERANCE_SHARE = 0.1
 #: relative difference of scores below which they are a tie
 TIE = 1e-9
+#: per kernel: when the next wider candidate scores more than this factor above the
+#: chosen one, the score's minimum sits at the onset of ringing, and the one narrower
+#: candidate is taken (issue 26, docs/defaults.md "WPSD between the examples"). The score
+#: leaves one example out, so every system it solves is sparser, and better conditioned
+#: at a given width, than the bake's own: the bake's system rings earlier. Fox's Gaussian
+#: scores 83.5 at 1.5 x and 1,610 at 2 x; at 1.5 x it reads 0.053x LBS between its
+#: examples, at 1 x 0.031x
+KERNEL_CLIFF = {"gaussian": 10.0}
 #: vertices per block of the score (K x K matrices gathered per vertex)
 _BLOCK = 4096
 
@@ -178,6 +186,7 @@ def select_scale(
         tied = np.flatnonzero(ok & (scores <= least * (1.0 + TIE) + 1e-300))
         fixed = [k for k in tied if scales[k] == AUTO_SIGMA_SCALE]
         best = int(fixed[0] if fixed else tied[0])
+        best = _narrower(system.kernel, scales, scores, ok, best)
     else:
         best = int(np.argmin(np.where(np.isfinite(offsets), offsets, np.inf)))
     return ScaleChoice(
@@ -186,6 +195,20 @@ def select_scale(
         tuple(float(v) for v in scores),
         tuple(float(v) for v in offsets),
     )
+
+
+def _narrower(
+    kernel: str, scales: tuple[float, ...], scores: np.ndarray, ok: np.ndarray, best: int
+) -> int:
+    """``best``, or the next narrower qualifying scale when the next wider one (``scales``
+    ascending) scores more than KERNEL_CLIFF x ``scores[best]`` (its ridge offset aside: a
+    cliff is a cliff), the kernel's rule (:data:`KERNEL_CLIFF`)."""
+    cliff = KERNEL_CLIFF.get(kernel)
+    wider = best + 1
+    if cliff is None or wider >= len(scales) or not scores[wider] > cliff * scores[best]:
+        return best
+    narrower = np.flatnonzero(ok[:best])
+    return int(narrower[-1]) if narrower.size else best
 
 
 def choose_scale(

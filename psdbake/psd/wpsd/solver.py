@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from psdbake.errors import InputError
+from psdbake.psd.bound import between_share
 from psdbake.psd.falloff import DEFAULT_REST_SHARE, coverage
 from psdbake.psd.kernels import kernel_info
 from psdbake.psd.pose_space import PoseSpace
@@ -262,6 +263,26 @@ class WPSDSolver:
             out[:, order[i:j], :] = cw[sorted_sel[i:j] - start].transpose(1, 0, 2)
             i = j
         return out
+
+    def between(self, x: ArrayLike) -> np.ndarray | None:
+        """The bound's between share n_i(x) (P, V) (:func:`psdbake.psd.bound.between_share`
+        on each row's distances and falloff radii), None without a falloff (no balls: the
+        plain limit everywhere)."""
+        h = self.system.row_radii
+        if h is None:
+            return None
+        xq = self.space.check_features(x, "query features")
+        dq = self.space.control_sq_distances(xq, self.features)
+        p, n, c = dq.shape
+        u_total = h.shape[0]
+        share = np.empty((u_total, p))
+        step = self._chunk_rows(p)
+        for start in range(0, u_total, step):
+            stop = min(u_total, start + step)
+            r2 = (dq.reshape(p * n, c) @ self.system.rows[start:stop].T).T
+            r = np.sqrt(np.maximum(r2, 0.0)).reshape(stop - start, p, n)
+            share[start:stop] = between_share(r, h[start:stop, None, :])
+        return share[self.system.row_index].T
 
     def evaluate_vertex_weights(self, x: ArrayLike, vertices: ArrayLike) -> np.ndarray:
         """Cardinal weights (P, len(vertices), N) for a few vertices."""
