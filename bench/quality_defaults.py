@@ -200,10 +200,10 @@ def evaluate(rr, cfg: Config) -> dict:
 def chain_bound(chain: ChainRig, cfg: Config) -> dict:
     """Worst |L delta| / (largest posed corrective) over every clip frame and vertex, and
     far / LBS error, for one configuration; "beyond": vertices over BOUND_FACTOR x their
-    limit at the frame (the plain b_i outside the examples' balls, up to BETWEEN_FACTOR b_i
-    between them: psdbake.psd.bound), "beyond_plain": over BOUND_FACTOR x b_i."""
+    limit at the frame (psdbake.psd.bound.between_limit), "beyond_plain": x b_i."""
     bound = chain.posed_correctives.max(axis=0)
-    worst, err2, lbs2, beyond_mask, plain_mask = 0.0, 0.0, 0.0, None, None
+    worst, err2, lbs2 = 0.0, 0.0, 0.0
+    beyond, plain = np.zeros(bound.shape, dtype=bool), np.zeros(bound.shape, dtype=bool)
     for ps in chain.far_chunks():
         shares: list = []
         (d,) = predict(chain, cfg, [ps], shares)
@@ -211,17 +211,13 @@ def chain_bound(chain: ChainRig, cfg: Config) -> dict:
         ratio = moved / np.maximum(bound, BOUND_FLOOR * chain.diag)[None]
         worst = max(worst, float(ratio.max()))
         lim = between_limit(bound, shares[0]) if cfg.bound else bound[None]
-        over = moved > BOUND_FACTOR * lim + BOUND_FLOOR * chain.diag
-        beyond_mask = over.any(axis=0) if beyond_mask is None else beyond_mask | over.any(axis=0)
-        plain = (moved > BOUND_FACTOR * bound[None] + BOUND_FLOOR * chain.diag).any(axis=0)
-        plain_mask = plain if plain_mask is None else plain_mask | plain
+        beyond |= (moved > BOUND_FACTOR * lim + BOUND_FLOOR * chain.diag).any(axis=0)
+        plain |= (moved > BOUND_FACTOR * bound[None] + BOUND_FLOOR * chain.diag).any(axis=0)
         e = posed_errors(ps, d, chain.diag)
         err2 += float(np.sum(e**2))
         lbs2 += float(np.sum(ps.lbs_err**2))
-    beyond = 0 if beyond_mask is None else int(beyond_mask.sum())
-    plain_beyond = 0 if plain_mask is None else int(plain_mask.sum())
-    far = float(np.sqrt(err2 / lbs2))
-    return {"bound": worst, "far": far, "beyond": beyond, "beyond_plain": plain_beyond}
+    out = {"bound": worst, "far": float(np.sqrt(err2 / lbs2)), "beyond": int(beyond.sum())}
+    return {**out, "beyond_plain": int(plain.sum())}
 
 
 # ------------------------------------------------------------------- procedural adapter

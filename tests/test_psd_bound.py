@@ -174,3 +174,26 @@ def test_apply_bound_takes_a_limit_per_pose() -> None:
     after = np.linalg.norm(d, axis=2)
     assert np.all(after <= BOUND_FACTOR * limit * (1 + 1e-12))
     assert not np.array_equal(d[0], before[0])
+
+
+def test_wpsd_between_share_is_one_at_the_examples_and_gaussian_only() -> None:
+    from psdbake.psd import wpsd
+
+    rng = np.random.default_rng(2)
+    x = rng.uniform(-1.0, 1.0, size=(6, 2))
+    w = np.round(rng.uniform(0.2, 1.0, size=(30, 2)) * 4) / 4
+    names = [f"e{k}" for k in range(6)]
+    far = np.full((1, 2), 50.0)
+    share = {}
+    for kernel in ("gaussian", "wendland"):
+        for falloff in ("auto", "none"):
+            system = wpsd.build(x, names, w, kernel=kernel, falloff=falloff, sigma_scale=1.0)
+            share[kernel, falloff] = wpsd.solve(system, warn=False).between(
+                np.concatenate([x, far])
+            )
+    got = share["gaussian", "auto"]
+    assert got is not None and got.shape == (7, 30)
+    assert np.all(got[:6] == 1.0)  # at every example: deep between
+    assert np.all(got[6] == 0.0)  # far from every example: the plain limit
+    assert share["gaussian", "none"] is None  # no falloff, no balls
+    assert share["wendland", "auto"] is None  # the plain limit for other kernels

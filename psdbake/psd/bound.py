@@ -31,8 +31,9 @@ did. (2) It costs accuracy wherever the exact interpolant relies on cancelling w
 (near-duplicate examples: large |c| with opposite signs, a small, correct sum). This
 normalization acts on the quantity the bound is about, so it does neither.
 
-**Between the examples** (issue 26) the limit is looser: b_i(x) = b_i (1 + (BETWEEN_FACTOR
-- 1) n_i(x)), n_i the *between share* of :func:`between_share`, 1 within BETWEEN_SHARE h_k of
+**Between the examples** (issue 26; Gaussian rows, :data:`BETWEEN_KERNELS`) the limit is
+looser: b_i(x) = b_i (1 + (BETWEEN_FACTOR - 1) n_i(x)), n_i the *between share* of
+:func:`between_share`, 1 within BETWEEN_SHARE h_k of
 some sculpted example k (h_k its own radius in vertex i's WPSD metric, the falloff's ball,
 :mod:`psdbake.psd.falloff`) and 0 beyond h_k of every one. Why: the truth between two
 neighbouring examples legitimately exceeds both (Fox's held-out Walk/Run keys, against the
@@ -56,6 +57,7 @@ from psdbake.psd.solve import BOUND_FACTOR, soft_max_one
 
 __all__ = [
     "BETWEEN_FACTOR",
+    "BETWEEN_KERNELS",
     "BETWEEN_SHARE",
     "BOUND_FACTOR",
     "apply_bound",
@@ -69,6 +71,10 @@ __all__ = [
 BETWEEN_FACTOR = 1.5
 #: n_i(x) is 1 within this share of an example's own radius h_k, fading to 0 at h_k
 BETWEEN_SHARE = 0.5
+#: the kernels whose bound is looser between the examples (docs/defaults.md: measured for
+#: the default, the Gaussian; wendland's and the inverse multiquadric's forearm got worse
+#: with it, 0.600 -> 0.638 and 1.14 -> 1.45x LBS held-out, so they keep the plain b_i)
+BETWEEN_KERNELS = frozenset({"gaussian"})
 
 
 def between_share(r: np.ndarray, radii: np.ndarray) -> np.ndarray:

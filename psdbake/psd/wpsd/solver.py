@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from psdbake.errors import InputError
-from psdbake.psd.bound import between_share
+from psdbake.psd.bound import BETWEEN_KERNELS, between_share
 from psdbake.psd.falloff import DEFAULT_REST_SHARE, coverage
 from psdbake.psd.kernels import kernel_info
 from psdbake.psd.pose_space import PoseSpace
@@ -267,9 +267,10 @@ class WPSDSolver:
     def between(self, x: ArrayLike) -> np.ndarray | None:
         """The bound's between share n_i(x) (P, V) (:func:`psdbake.psd.bound.between_share`
         on each row's distances and falloff radii), None without a falloff (no balls: the
-        plain limit everywhere)."""
+        plain limit everywhere) or for a kernel not in
+        :data:`~psdbake.psd.bound.BETWEEN_KERNELS`."""
         h = self.system.row_radii
-        if h is None:
+        if h is None or self.kernel not in BETWEEN_KERNELS:
             return None
         xq = self.space.check_features(x, "query features")
         dq = self.space.control_sq_distances(xq, self.features)
