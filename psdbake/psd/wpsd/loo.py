@@ -18,8 +18,9 @@ pairwise weighted example distance, :func:`psdbake.psd.wpsd.rows.row_auto_sigma`
 
 over the vertices that carry a corrective (at most :data:`LOO_VERTICES` of them, a fixed
 stride, so the choice is deterministic and independent of the encoder's chunks), and
-takes the smallest E: one scale for the whole mesh, so neighbouring vertices never get
-different kernels (no seams between the examples).
+takes the smallest E (the Gaussian: one candidate narrower when the next wider scores
+over :data:`KERNEL_CLIFF` x that, the onset of ringing): one scale for the whole mesh,
+so neighbouring vertices never get different kernels (no seams between the examples).
 
 Why (docs/defaults.md): wendland WPSD at 1.5 x the row mean (the fixed rule before this)
 reads Fox 0.114x / CesiumMan 0.047x LBS between its examples; a wider support interpolates
@@ -172,7 +173,7 @@ def select_scale(
     moves the interpolant off its own examples
     (measured: Gaussian WPSD at 3 x on `make quality`'s procedural elbow, 2.1e-4 at an
     example against a 2.0e-4 bake tolerance). When no scale qualifies, the one with the
-    smallest R."""
+    smallest R. Then the kernel's cliff rule (:func:`_narrower`, :data:`KERNEL_CLIFF`)."""
     measured = [
         loo_error(replace(system, row_sigma=float(s) * base_sigma), correctives) for s in scales
     ]
