@@ -40,7 +40,8 @@ FIELD_DOCS: dict[str, dict[str, str]] = {
         "between them; per vertex for wpsd).",
         "bound": "wpsd: shorten the corrective, smoothly and only where needed, so that no "
         "vertex moves away from skinning (posed space) further than 1.048 x the largest "
-        "corrective any example gave it; null = true for wpsd (not available for psd).",
+        "corrective any example gave it (the gaussian: up to 1.5 x that between the "
+        "examples); null = true for wpsd (not available for psd).",
         "clamp": "Clamp driver weights to [0, 1] (not a cure for overshoot).",
         "rest_example": "Add the rest pose as an example with a zero corrective.",
     },
