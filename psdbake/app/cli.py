@@ -15,7 +15,6 @@ codes: psdbake errors keep theirs, bugs exit 1).
 from __future__ import annotations
 
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -285,7 +284,9 @@ def bake(
             "see psdbake bake -h"
         )
     assert file is not None and spec is not None and out is not None
-    from psdbake.app import buildtools
+    with defaults.frozen_imports("psdbake.bake.pipeline"):
+        from psdbake.app import buildtools
+        from psdbake.bake import pipeline  # noqa: F401  (imported here: app/option_defaults.py)
 
     with reporting(ctx), progress_display(quiet) as on_stage, failed_json(as_json):
         result = buildtools.bake_outputs(
@@ -437,10 +438,7 @@ def preview(
 
 def main() -> None:
     """Console-script entry point (``psdbake`` and ``python -m psdbake``)."""
-    # One BLAS thread unless the user set one: OpenBLAS starts a worker thread per core when
-    # numpy loads, which costs a short command more than its own work (bench/README.md),
-    # and a bake pins BLAS to one thread anyway (psdbake.bake.threads).
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    defaults.process_defaults()  # one BLAS thread, no pydantic plugin scan (app/option_defaults.py)
     # standalone mode: exits with the command's status
     with flushed():  # a closed pipe at the last flush exits 141 quietly too
         app(args=hoist_debug(sys.argv[1:]), prog_name="psdbake")
