@@ -80,23 +80,24 @@ def control_inputs(
 def _random_inputs(
     controls: list[dict], examples: list[list[np.ndarray]], rng: np.random.Generator, near: bool
 ) -> list[np.ndarray]:
-    """One random pose's inputs (see the module docstring)."""
+    """One random pose's inputs (see the module docstring). The draws are made control by
+    control in control order; the rotations' arithmetic then runs on all of them at once
+    (element for element the per-control arithmetic: the same bits, one numpy call per step
+    instead of one per step and control)."""
     base = examples[int(rng.integers(len(examples)))] if near and examples else None
-    out: list[np.ndarray] = []
+    out: list[np.ndarray] = [np.empty(0)] * len(controls)
+    rotations: list[int] = []
+    draws: list[np.ndarray] = []
     for i, c in enumerate(controls):
-        column = [e[i] for e in examples]
-        if c["kind"] == "rotation":  # scipy's Rotation arithmetic, its bits (rotation_math)
-            rest = scipy_normalized(np.asarray(c["rest_rotation"], dtype=np.float64))
+        if c["kind"] == "rotation":
+            rotations.append(i)
             if base is not None:
-                turn = scipy_from_rotvec(rng.normal(0.0, NEAR_SD, 3))
-                rel = scipy_product(
-                    scipy_product(scipy_inverse(rest), scipy_normalized(base[i])), turn
-                )
+                draws.append(rng.normal(0.0, NEAR_SD, 3))  # a turn's rotation vector
             else:
                 q = rng.normal(size=4)
-                rel = scipy_normalized(q / np.linalg.norm(q))
-            out.append(scipy_product(rest, rel))
+                draws.append(q / np.linalg.norm(q))  # a 1-D norm, as scipy's caller had it
             continue
+        column = [e[i] for e in examples]
         rest = np.asarray(
             c["rest_translation"] if c["kind"] == "translation" else [c["rest_value"]]
         )
@@ -107,7 +108,18 @@ def _random_inputs(
             value = np.asarray(base[i]).reshape(-1) + rng.normal(0.0, 0.1 * span, rest.shape)
         else:
             value = rest + rng.uniform(-1.5 * span, 1.5 * span, rest.shape)
-        out.append(value)
+        out[i] = value
+    if rotations:  # scipy's Rotation arithmetic, its bits (rotation_math), (R, 4) at once
+        rests = [np.asarray(controls[i]["rest_rotation"], dtype=np.float64) for i in rotations]
+        rest = scipy_normalized(np.stack(rests))
+        if base is not None:
+            posed = scipy_normalized(np.stack([np.asarray(base[i]) for i in rotations]))
+            turn = scipy_from_rotvec(np.stack(draws))
+            rel = scipy_product(scipy_product(scipy_inverse(rest), posed), turn)
+        else:
+            rel = scipy_normalized(np.stack(draws))
+        for k, q in zip(rotations, scipy_product(rest, rel), strict=True):
+            out[k] = q
     return out
 
 
@@ -143,13 +155,18 @@ def make_test_vectors(
     out = []
     for name, inputs in named:
         flat = [np.asarray(v, dtype=np.float64).reshape(1, -1) for v in inputs]
-        values = evaluator.values_from_inputs(flat)
+        cardinal = evaluator.cardinal(evaluator.values_from_inputs(flat))
+        # step 5 as DriverEvaluator.weights computes it (c E + o, whatever the block holds),
+        # from the one evaluation of c: the same bits at half the cost
+        weights = cardinal @ evaluator.target_weights
+        if evaluator.target_offset is not None:
+            weights = weights + evaluator.target_offset
         out.append(
             {
                 "name": name,
                 "inputs": [f[0].tolist() for f in flat],
-                "cardinal": evaluator.cardinal(values)[0].tolist(),
-                "weights": evaluator.weights(values)[0].tolist(),  # step 5, whatever it holds
+                "cardinal": cardinal[0].tolist(),
+                "weights": weights[0].tolist(),
             }
         )
     return out
