@@ -130,3 +130,39 @@ def test_bad_output_count_is_an_error() -> None:
     doc = _animated_doc("CUBICSPLINE")  # 3 outputs cannot be 3 keys x 3 triplets
     with pytest.raises(GltfError, match="output values for 3 keys"):
         read_clips(doc)
+
+
+def _random_channels(seed: int) -> list[Channel]:
+    rng = np.random.default_rng(seed)
+    shared = [np.sort(rng.uniform(0, 2, n)) for n in (2, 5, 9)]
+    channels = []
+    for i in range(30):
+        path = ["rotation", "rotation", "translation", "scale"][i % 4]
+        keys = shared[i % 3] if i % 5 else np.sort(rng.uniform(-0.5, 2.5, 1 + i % 7))
+        width = 4 if path == "rotation" else 3
+        out = rng.normal(size=(keys.size, width))
+        if path == "rotation":
+            out /= np.linalg.norm(out, axis=1, keepdims=True)
+        interpolation = "STEP" if i == 7 else "LINEAR"
+        channels.append(Channel(i, path, interpolation, keys, out))
+    return channels
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_batched_linear_sampling_holds_each_channels_bits(seed: int) -> None:
+    """The clip's LINEAR channels sampled through its plan (made once, used for every
+    batch of times) are sample_channel's bits, channel by channel, for any times."""
+    from psdbake.rig.clips import LinearPlan, _linear_channels
+
+    channels = _random_channels(seed)
+    plan = LinearPlan.of(channels)
+    rng = np.random.default_rng(100 + seed)
+    for times in (rng.uniform(-1, 3, 40), np.array([0.5]), np.sort(rng.uniform(0, 2, 7))):
+        batched = _linear_channels(plan, times)
+        for i, ch in enumerate(channels):
+            if ch.interpolation != "LINEAR" or ch.input.size < 2:
+                assert i not in batched
+                continue
+            want = sample_channel(ch, times)
+            assert batched[i].shape == want.shape
+            assert batched[i].tobytes() == want.tobytes(), (i, ch.path)

@@ -20,7 +20,7 @@ Everything is vectorized over the sample times (``np.searchsorted``).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -72,6 +72,14 @@ class Clip:
     index: int
     channels: list[Channel]
     notes: list[str] = field(default_factory=list)
+    #: the LINEAR channels' time-independent sampling work, made on the first sampling
+    _plan: list[LinearPlan] = field(default_factory=list, compare=False, repr=False)
+
+    def linear_plan(self) -> LinearPlan:
+        """:class:`LinearPlan` of this clip's channels (made once: channels are fixed)."""
+        if not self._plan:
+            self._plan.append(LinearPlan.of(self.channels))
+        return self._plan[0]
 
     def keyframe_times(self) -> np.ndarray:
         """Sorted unique union of every channel's keyframe times (seconds)."""
@@ -282,62 +290,63 @@ def sample_channel(channel: Channel, times: np.ndarray | float) -> np.ndarray:
     return out
 
 
-def _linear_channels(channels: Sequence[Channel], times: np.ndarray) -> dict[int, np.ndarray]:
-    """The LINEAR rotation, translation and scale channels (by position in ``channels``)
-    sampled at ``times``: every rotation in one slerp, every 3-vector in one lerp (per
-    channel, a production clip keying every joint paid numpy's and scipy's per-call cost
-    hundreds of times: most of the sample stage). Row for row the arithmetic of
-    :func:`sample_channel`, so the same bits."""
-    groups: dict[str, list[int]] = {"rotation": [], "vector": []}
-    for i, ch in enumerate(channels):
-        if ch.interpolation == "LINEAR" and ch.input.size > 1 and ch.path in PATH_WIDTHS:
-            groups["rotation" if ch.path == "rotation" else "vector"].append(i)
+@dataclass(frozen=True)
+class LinearPlan:
+    """What sampling a clip's LINEAR rotation, translation and scale channels needs that
+    does not depend on the times, made once per clip (the sample stage samples a clip once
+    per refinement round). Channels sharing their key times form a group: ``keys``, the
+    members' positions in the clip's channels, their key values stacked (C_g, K, W) and,
+    for rotations, every segment's ``(unit q0, log(q0^-1 q1))`` of
+    :func:`_relative_rotvecs` ((C_g (K - 1), 4) and (.., 3), row ``c (K - 1) + k``)."""
+
+    rotations: list[tuple[np.ndarray, list[int], np.ndarray, np.ndarray, np.ndarray]]
+    vectors: list[tuple[np.ndarray, list[int], np.ndarray]]
+
+    @classmethod
+    def of(cls, channels: Sequence[Channel]) -> LinearPlan:
+        groups: dict[tuple[bool, bytes], list[int]] = {}
+        for i, ch in enumerate(channels):
+            if ch.interpolation == "LINEAR" and ch.input.size > 1 and ch.path in PATH_WIDTHS:
+                groups.setdefault((ch.path == "rotation", ch.input.tobytes()), []).append(i)
+        rotations, vectors = [], []
+        for (rotation, _), members in groups.items():
+            keys = channels[members[0]].input
+            vals = np.stack([channels[i].values() for i in members])  # (C_g, K, W)
+            if not rotation:
+                vectors.append((keys, members, vals))
+                continue
+            # the segment's rotation vector is the same function of its two keys at any
+            # time in it: computed for every segment once, the same bits as per time
+            r0, rel = _relative_rotvecs(vals[:, :-1].reshape(-1, 4), vals[:, 1:].reshape(-1, 4))
+            rotations.append((keys, members, vals, r0, rel))
+        return cls(rotations, vectors)
+
+
+def _linear_channels(plan: LinearPlan, times: np.ndarray) -> dict[int, np.ndarray]:
+    """The LINEAR rotation, translation and scale channels of ``plan`` (by position in the
+    clip's channels) sampled at ``times``: one slerp per group of rotations, one lerp per
+    group of 3-vectors (per channel, a production clip keying every joint paid numpy's and
+    scipy's per-call cost hundreds of times: most of the sample stage). Row for row the
+    arithmetic of :func:`sample_channel`, so the same bits."""
     found: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def segments(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        key = keys.tobytes()  # channels often share one input accessor: found once
+        key = keys.tobytes()  # rotations and vectors often share one input accessor
         if key not in found:
             found[key] = _segments(keys, times)
         return found[key][0], found[key][1]
 
     out: dict[int, np.ndarray] = {}
-    if groups["rotation"]:
-        value = _slerp_channels([channels[i] for i in groups["rotation"]], segments)
-        out.update({i: value[n] for n, i in enumerate(groups["rotation"])})
-    shared: dict[bytes, list[int]] = {}  # one lerp per set of channels sharing key times
-    for i in groups["vector"]:
-        shared.setdefault(channels[i].input.tobytes(), []).append(i)
-    for members in shared.values():
-        k, frac = segments(channels[members[0]].input)
-        vals = np.stack([channels[i].values() for i in members])  # (C_g, K, 3)
+    for keys, members, vals, r0, rel in plan.rotations:
+        k, frac = segments(keys)
+        at = (np.arange(len(members))[:, None] * (keys.size - 1) + k).reshape(-1)
+        value = _slerp_at(vals[:, k].reshape(-1, 4), r0[at], rel[at], np.tile(frac, len(members)))
+        value = value.reshape(len(members), k.size, 4)
+        out.update({i: value[n] for n, i in enumerate(members)})
+    for keys, members, vals in plan.vectors:
+        k, frac = segments(keys)
         value = vals[:, k] * (1 - frac)[:, None] + vals[:, k + 1] * frac[:, None]
         out.update({i: value[n] for n, i in enumerate(members)})
-    return out
-
-
-def _slerp_channels(
-    channels: Sequence[Channel],
-    segments: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
-) -> np.ndarray:
-    """(C, T, 4): the C LINEAR rotation channels at the times of ``segments`` (a channel's
-    keys -> the segment k and fraction of each time), one slerp per set of channels that
-    share their key times (a clip's channels mostly do). Each segment's ``log(q0^-1 q1)``
-    is computed once, not once per time in it: the same function of the same two keys, so
-    the same bits."""
-    groups: dict[bytes, list[int]] = {}
-    for n, ch in enumerate(channels):
-        groups.setdefault(ch.input.tobytes(), []).append(n)
-    out = np.empty((len(channels), 0, 4))
-    for members in groups.values():
-        k, frac = segments(channels[members[0]].input)
-        vals = np.stack([channels[n].values() for n in members])  # (C_g, K, 4)
-        used, inverse = np.unique(k, return_inverse=True)
-        r0, rel = _relative_rotvecs(vals[:, used].reshape(-1, 4), vals[:, used + 1].reshape(-1, 4))
-        at = (np.arange(len(members))[:, None] * used.size + inverse).reshape(-1)
-        value = _slerp_at(vals[:, k].reshape(-1, 4), r0[at], rel[at], np.tile(frac, len(members)))
-        if out.shape[1] != k.size:
-            out = np.empty((len(channels), k.size, 4))
-        out[members] = value.reshape(len(members), k.size, 4)
     return out
 
 
@@ -353,7 +362,7 @@ def sample_clip(skeleton: Skeleton, clip: Clip, times: np.ndarray | float) -> No
     trs = {"translation": pose.translation, "rotation": pose.rotation, "scale": pose.scale}
     weights = dict(pose.weights)
     mask = pose.use_rest_matrix
-    batched = _linear_channels(clip.channels, times)
+    batched = _linear_channels(clip.linear_plan(), times)
     for i, ch in enumerate(clip.channels):
         value = batched[i] if i in batched else sample_channel(ch, times)
         if ch.path == "weights":
