@@ -58,7 +58,7 @@ def _psdbake() -> str:
 
 
 # What the console script runs, for a source tree given on PYTHONPATH (``--against``).
-ENTRY = "import sys; from psdbake.app.cli import main; sys.exit(main())"
+ENTRY = "import sys; from psdbake.cli import main; sys.exit(main())"
 
 
 def _run(argv: list[str], env: dict[str, str] | None = None) -> tuple[float, float]:
@@ -118,7 +118,7 @@ def import_costs(
     the rows add up, no double counting), the least over ``repeat - 1`` runs (the first
     one writes the .pyc files the others read, as for the timings), and which of
     :data:`WATCHED` it imported."""
-    code = f"import sys; from psdbake.app.cli import main; sys.argv[1:] = {args!r}; main()"
+    code = f"import sys; from psdbake.cli import main; sys.argv[1:] = {args!r}; main()"
     with tempfile.TemporaryDirectory(prefix="psdbake-pyc-") as pycache:
         env = _child_env(Path(pycache), PYTHONPATH=str(tree))
         runs = [

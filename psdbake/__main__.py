@@ -1,6 +1,6 @@
 """``python -m psdbake``."""
 
-from psdbake.app.cli import main
+from psdbake.cli import main
 
 if __name__ == "__main__":
     main()

@@ -34,11 +34,11 @@ from psdbake.rig.skeleton import compose_trs, read_skeleton, read_skin
 ROOT = Path(__file__).resolve().parent.parent
 ELBOW = ROOT / "fixtures" / "elbow" / "elbow.glb"
 
-# What the console script does (``from psdbake.app.cli import main; main()``), then the
+# What the console script does (``from psdbake.cli import main; main()``), then the
 # names of the modules the run left in sys.modules, as JSON on stderr.
 PROBE = (
     "import json, sys\n"
-    "from psdbake.app.cli import main\n"
+    "from psdbake.cli import main\n"
     "sys.argv = ['psdbake', *sys.argv[1:]]\n"
     "try:\n    main()\nexcept SystemExit:\n    pass\n"
     "print(json.dumps(sorted(sys.modules)), file=sys.stderr)\n"
