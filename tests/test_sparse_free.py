@@ -37,9 +37,12 @@ def _influences(seed: int, v: int = 500, k: int = 4, j: int = 9):
     return joints, weights, mats
 
 
+@pytest.mark.parametrize("block_rows", [None, 37, 1])  # None: the default (one block here)
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_influence_products_are_the_csr_bits(seed: int, monkeypatch) -> None:
+def test_influence_products_are_the_csr_bits(seed: int, block_rows, monkeypatch) -> None:
     joints, weights, mats = _influences(seed)
+    if block_rows is not None:  # row blocks that do not divide the rows
+        monkeypatch.setattr(skinning, "BLOCK_BYTES", 8 * mats.shape[1] * block_rows)
     mine = skinning.influence_matrix(joints, weights, len(mats))
     monkeypatch.setattr(skinning, "NUMPY_VERTICES", 0)
     csr = skinning.influence_matrix(joints, weights, len(mats))

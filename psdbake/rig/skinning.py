@@ -169,6 +169,8 @@ def lbs_normals(
 #: against 6 ms for 12 columns, 13 against 47 ms for 204), but its ~0.1 s import is more
 #: than a skin this size spends in them (issue 26's character: 15,932 vertices)
 NUMPY_VERTICES = 32768
+#: :class:`Influence` products run over row blocks of about this many bytes of output
+BLOCK_BYTES = 1 << 17
 
 
 class Influence:
@@ -187,11 +189,16 @@ class Influence:
     def __matmul__(self, mats: np.ndarray) -> np.ndarray:
         mats = np.asarray(mats, dtype=np.float64)
         out = np.zeros((self.shape[0], mats.shape[1]))
-        term = np.empty_like(out)
-        for k in range(self.weights.shape[1]):
-            np.take(mats, self.joints[:, k], axis=0, out=term)
-            term *= self.weights[:, k, None]
-            out += term
+        # in row blocks of BLOCK_BYTES: the gathered terms and the sums stay in a core's
+        # cache across the K influences (whole (V, C) passes went to memory K times each)
+        rows = max(1, BLOCK_BYTES // (8 * max(1, mats.shape[1])))
+        term = np.empty((min(rows, out.shape[0]), mats.shape[1]))
+        for s in range(0, out.shape[0], rows):
+            block, t = out[s : s + rows], term[: min(rows, out.shape[0] - s)]
+            for k in range(self.weights.shape[1]):
+                np.take(mats, self.joints[s : s + rows, k], axis=0, out=t)
+                t *= self.weights[s : s + rows, k, None]
+                block += t
         return out
 
 
