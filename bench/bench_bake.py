@@ -221,7 +221,8 @@ def run_bake(
     report_path.unlink(missing_ok=True)
     if baseline is not None:  # (-m would put the worktree's psdbake first on sys.path)
         start = f"import sys; sys.path.insert(0, {str(baseline)!r}); sys.argv[0] = 'psdbake'; "
-        cmd = [cmd[0], "-c", start + "from psdbake.app.cli import main; main()", *cmd[3:]]
+        # that tree's own entry point, whichever module python -m psdbake runs there
+        cmd = [cmd[0], "-c", start + "from psdbake.__main__ import main; main()", *cmd[3:]]
     r = measure(cmd, timeout)
     if "error" in r:
         return r
