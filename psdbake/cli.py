@@ -2,9 +2,9 @@
 typer, every other command line through :func:`psdbake.app.cli.main`.
 
 A build system runs ``psdbake bake IN SPEC -o OUT --quiet`` once per asset, and importing
-typer and building its nine commands was ~50 ms of a 1 s character bake
-(bench/README.md, "Start-up"). :func:`quiet_bake_args` takes exactly that form: ``bake``,
-two positional arguments, ``-o``/``--out`` once, ``--quiet``/``-q``, and at most once each
+typer and building its nine commands was ~50 ms of a 1 s character bake (bench/README.md,
+the character's round 3). :func:`quiet_bake_args` takes exactly that form: ``bake``, two
+positional arguments, ``-o``/``--out`` once, ``--quiet``/``-q``, and at most once each
 ``--report R``, ``--depfile D``, ``--force``, ``--strict``; no other token starting with
 ``-`` (no global option, no ``--opt=value``, no ``--``), no value starting with ``-``, and
 no shell-completion request. Anything else goes through typer, unchanged.

@@ -7,7 +7,7 @@ so the values it shows must not pull in :mod:`psdbake.app.diff` or :mod:`psdbake
 
 The process settings (:func:`process_defaults`, :func:`frozen_imports`) are what a
 short-lived ``psdbake`` process does at its start that a library caller's process is left
-to choose for itself (bench/README.md, "Start-up"):
+to choose for itself (bench/README.md, the character's round 3):
 
 - One BLAS thread unless the user set one: OpenBLAS starts a worker thread per core when
   numpy loads, which costs a short command more than its own work, and a bake pins BLAS to
