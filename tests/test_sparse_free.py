@@ -111,7 +111,7 @@ def test_the_characters_psd_bake_imports_no_scipy(tmp_path: Path) -> None:
     paths = make_character.write_case(tmp_path / "character")
     probe = (
         "import json, sys\n"
-        "from psdbake.app.cli import main\n"
+        "from psdbake.cli import main\n"
         "sys.argv = ['psdbake', *sys.argv[1:]]\n"
         "try:\n    main()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
         "print(json.dumps(sorted(sys.modules)), file=sys.stderr)\n"
