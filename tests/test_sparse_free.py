@@ -37,9 +37,12 @@ def _influences(seed: int, v: int = 500, k: int = 4, j: int = 9):
     return joints, weights, mats
 
 
+@pytest.mark.parametrize("block_rows", [None, 37, 1])  # None: the default (one block here)
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_influence_products_are_the_csr_bits(seed: int, monkeypatch) -> None:
+def test_influence_products_are_the_csr_bits(seed: int, block_rows, monkeypatch) -> None:
     joints, weights, mats = _influences(seed)
+    if block_rows is not None:  # row blocks that do not divide the rows
+        monkeypatch.setattr(skinning, "BLOCK_BYTES", 8 * mats.shape[1] * block_rows)
     mine = skinning.influence_matrix(joints, weights, len(mats))
     monkeypatch.setattr(skinning, "NUMPY_VERTICES", 0)
     csr = skinning.influence_matrix(joints, weights, len(mats))
@@ -108,7 +111,7 @@ def test_the_characters_psd_bake_imports_no_scipy(tmp_path: Path) -> None:
     paths = make_character.write_case(tmp_path / "character")
     probe = (
         "import json, sys\n"
-        "from psdbake.app.cli import main\n"
+        "from psdbake.cli import main\n"
         "sys.argv = ['psdbake', *sys.argv[1:]]\n"
         "try:\n    main()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
         "print(json.dumps(sorted(sys.modules)), file=sys.stderr)\n"
