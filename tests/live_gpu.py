@@ -6,7 +6,9 @@ The reference is the bake's own exact field: the WPSD system built from the spec
 fields spelled out (not through ``SolverSpec.wpsd_options``, the mapping the bake uses)
 with the multiple leave-one-out chose (the report's ``sigma_scale``), evaluated by
 :meth:`WPSDSolver.evaluate_deltas`, then the posed bound of the encoder
-(:class:`~psdbake.bake.encode.posed_bound.PosedBound`) at the pose's own skinning.
+(:class:`~psdbake.bake.encode.posed_bound.PosedBound`) at the pose's own skinning, with
+the limit looser between the examples as the bake's (``between``; False: the plain b_i, to
+show a test would fail with it).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ class Reference:
     solver: wpsd.WPSDSolver
     correctives: np.ndarray  # (N, V, 3) solver order
     limit: np.ndarray | None  # (V,) the bound's b_i, None with the bound off
+    between: bool = True  # the limit looser between the examples (False: the plain b_i)
 
     @classmethod
     def of(cls, source: Path, spec_path: Path, sigma_scale: float | None) -> Reference:
@@ -84,7 +87,9 @@ class Reference:
             joints, weights = rig.influences
             joints = np.where(weights != 0, joints, 0)
             lin = joint_matrices(rig.skin, rig.skeleton.global_matrices(pose))[..., :3, :3]
-            PosedBound(joints, weights, lin, self.limit).apply(np.arange(out.shape[1]), out)
+            # looser between the examples (Gaussian rows with a falloff), as the bake's
+            bound = PosedBound(joints, weights, lin, self.limit, x if self.between else None)
+            bound.apply(np.arange(out.shape[1]), out, self.solver)
         return out
 
     def posed(self, pose: NodePose, first: int, count: int) -> np.ndarray:

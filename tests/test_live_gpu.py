@@ -22,13 +22,14 @@ import pytest
 from conftest import ROOT
 from gltf_validator import summarize, validate_many
 from live_gpu import Reference, random_pose
+from scipy.spatial.transform import Rotation
 
 from psdbake.bake.pipeline import bake_file
 from psdbake.bake.write.gpu import read_gpu
 from psdbake.bake.write.live import control_inputs
 from psdbake.bake.write.metadata import DriverEvaluator
 from psdbake.gltf.document import load, save
-from psdbake.psd.wpsd.live import apply_rows, bounded, row_weights
+from psdbake.psd.wpsd.live import apply_rows, bounded, row_weights, vertex_limits
 
 #: file vs exact, relative to the largest corrective: d_ik stored as float32 (6e-8
 #: relative) times sum_k |c_k| (<= ~1.05 with the defaults)
@@ -70,17 +71,58 @@ def _poses(ref: Reference, seed: int) -> list:
     return [random_pose(ref.prep, rng, sd) for sd in np.linspace(0.2, 1.5, POSES)]
 
 
-def test_file_tables_give_exact_wpsd(elbow: dict) -> None:
-    ref: Reference = elbow["ref"]
-    doc = load(elbow["out"])
-    block = _block(elbow["out"])
+@pytest.fixture(scope="module")
+def gaussian(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """The elbow with the Gaussian (WPSD's default kernel): its bound is looser between the
+    examples (issue 26), and active there on the elbow's twisted flexes."""
+    folder = tmp_path_factory.mktemp("gpu") / "elbow"
+    shutil.copytree(ROOT / "fixtures/elbow", folder)
+    text = (folder / "elbow.wpsd.yaml").read_text()
+    assert "kernel: wendland" in text
+    (folder / "g.wpsd.yaml").write_text(text.replace("kernel: wendland", "kernel: gaussian"))
+    spec = _spec_with(folder / "g.wpsd.yaml", folder / "gpu.yaml", "gpu")
+    out = folder / "out.glb"
+    report = bake_file(folder / "elbow.glb", spec, out)
+    ref = Reference.of(folder / "elbow.glb", spec, report.sigma_scale)
+    return {"folder": folder, "spec": spec, "out": out, "report": report, "ref": ref}
+
+
+def _between_poses(ref: Reference) -> list:
+    """The lower arm flexed 40-70 deg and twisted 75-90 deg (between flex_45, flex_90,
+    twist_90 and flex_90_twist_45, where the Gaussian elbow's bound shortens), and
+    flexed 130-140 deg, past flex_120."""
+    skeleton = ref.prep.rig.skeleton
+    node = ref.prep.binding.controls[-1].node
+    rest = Rotation.from_quat(skeleton.rest_rotation[node])
+    out = []
+    for flex, twist in [
+        (40, 90),
+        (50, 90),
+        (60, 90),
+        (70, 90),
+        (50, 75),
+        (60, 75),
+        (130, 30),
+        (140, 15),
+    ]:
+        q = (rest * Rotation.from_euler("XYZ", [twist, 0, flex], degrees=True)).as_quat()
+        out.append(skeleton.rest_pose().with_rotation(node, q[None]))
+    return out
+
+
+def _file_vs_exact(bake: dict, poses: list, between: bool = True) -> tuple[float, float]:
+    """Worst |file tables - exact| and |exact| over ``poses``, of the largest corrective;
+    ``between`` False: the file's bound evaluated with the plain b_i (an old shader)."""
+    ref: Reference = bake["ref"]
+    doc = load(bake["out"])
+    block = _block(bake["out"])
     tables, positions, limit = read_gpu(doc, block)
     assert (limit is not None) == ref.prep.spec.solver.bound_mode()
     evaluator = DriverEvaluator.from_block(block["drivers"])
     rig = ref.prep.rig
     scale = np.abs(ref.correctives).max()
     worst, moved = 0.0, 0.0
-    for pose in _poses(ref, 1):
+    for pose in poses:
         exact = ref.deltas(pose)
         inputs = control_inputs(
             block["drivers"]["controls"], rig.skeleton, rig.mesh, pose, rig.mesh_node
@@ -89,32 +131,58 @@ def test_file_tables_give_exact_wpsd(elbow: dict) -> None:
         dq = evaluator.space.control_sq_distances(x, evaluator.features)
         got = apply_rows(row_weights(tables, dq), tables.row_index, positions)
         if limit is not None:
-            got = bounded(got, ref.linear(pose), limit)
+            b = vertex_limits(tables, dq, limit) if between else limit
+            got = bounded(got, ref.linear(pose), b)
         worst = max(worst, float(np.abs(got - exact).max()) / scale)
         moved = max(moved, float(np.abs(exact).max()) / scale)
+    return worst, moved
+
+
+def test_file_tables_give_exact_wpsd(elbow: dict) -> None:
+    worst, moved = _file_vs_exact(elbow, _poses(elbow["ref"], 1))
+    assert "between_factor" not in _block(elbow["out"])["gpu"]  # wendland: the plain b_i
     print(f"elbow: file tables vs exact WPSD {worst:.3g} of the largest corrective")
     assert moved > 0.1  # the poses do drive correctives
     assert worst <= FILE_TOL
 
 
-@pytest.mark.node
-def test_js_rows_equal_python(elbow: dict, node_tools: Path, tmp_path: Path) -> None:
-    ref: Reference = elbow["ref"]
-    doc = load(elbow["out"])
-    block = _block(elbow["out"])
+def test_file_tables_give_exact_wpsd_bounded_between_the_examples(gaussian: dict) -> None:
+    """Issue 26: the Gaussian's limit between the examples, b_i (1 + (F - 1) n_u), in the
+    file (between_factor, between_share) gives the bake's exact field; the plain b_i (what
+    the shader evaluated before) misses it by far more than the tolerance there."""
+    from psdbake.psd.bound import BETWEEN_FACTOR, BETWEEN_SHARE
+
+    gpu = _block(gaussian["out"])["gpu"]
+    assert (gpu["between_factor"], gpu["between_share"]) == (BETWEEN_FACTOR, BETWEEN_SHARE)
+    poses = _between_poses(gaussian["ref"]) + _poses(gaussian["ref"], 1)
+    worst, moved = _file_vs_exact(gaussian, poses)
+    plain, _ = _file_vs_exact(gaussian, poses, between=False)
+    print(
+        f"gaussian elbow: file tables vs exact WPSD {worst:.3g} of the largest corrective "
+        f"(with the plain bound {plain:.3g})"
+    )
+    assert moved > 0.1
+    assert worst <= FILE_TOL
+    assert plain > 1e3 * FILE_TOL  # the poses are where the between limit matters
+
+
+def _js_vs_python(bake: dict, poses: list, node_tools: Path, tmp_path: Path) -> tuple:
+    """Worst |JS table - Python| and |JS deltas - Python| (of the largest corrective) from
+    the same file at ``poses``, and the largest row limit multiple the JS reported."""
+    ref: Reference = bake["ref"]
+    doc = load(bake["out"])
+    block = _block(bake["out"])
     tables, positions, limit = read_gpu(doc, block)
     rig = ref.prep.rig
     evaluator = DriverEvaluator.from_block(block["drivers"])
-    poses = _poses(ref, 2)
     inputs = [
         control_inputs(block["drivers"]["controls"], rig.skeleton, rig.mesh, p, rig.mesh_node)
         for p in poses
     ]
     linear = [ref.linear(p)[0].reshape(-1).tolist() for p in poses]
-    mesh_index = rig.mesh.index
     request = {
-        "file": str(elbow["out"]),
-        "mesh": mesh_index,
+        "file": str(bake["out"]),
+        "mesh": rig.mesh.index,
         "poses": [[np.atleast_1d(v[0]).tolist() for v in inp] for inp in inputs],
         "linear": linear,
     }
@@ -126,17 +194,37 @@ def test_js_rows_equal_python(elbow: dict, node_tools: Path, tmp_path: Path) -> 
     )  # fmt: skip
     result = json.loads(done.stdout)
     scale = np.abs(positions).max()
-    worst_c, worst_d = 0.0, 0.0
+    worst_c, worst_d, most = 0.0, 0.0, 1.0
     for p, inp in enumerate(inputs):
         x = evaluator.space.features(evaluator.values_from_inputs(inp))
-        c = row_weights(tables, evaluator.space.control_sq_distances(x, evaluator.features))[0]
+        dq = evaluator.space.control_sq_distances(x, evaluator.features)
+        c = row_weights(tables, dq)[0]
         worst_c = max(worst_c, float(np.abs(np.asarray(result["tables"][p]) - c.reshape(-1)).max()))
         want = apply_rows(c[None], tables.row_index, positions)
         if limit is not None:
-            want = bounded(want, ref.linear(poses[p]), limit)
+            want = bounded(want, ref.linear(poses[p]), vertex_limits(tables, dq, limit))
         got = np.asarray(result["deltas"][p]).reshape(-1, 3)
         worst_d = max(worst_d, float(np.abs(got - want[0]).max()) / scale)
+        most = max(most, max(result["scales"][p]))
+    return worst_c, worst_d, most
+
+
+@pytest.mark.node
+def test_js_rows_equal_python(elbow: dict, node_tools: Path, tmp_path: Path) -> None:
+    worst_c, worst_d, most = _js_vs_python(elbow, _poses(elbow["ref"], 2), node_tools, tmp_path)
     print(f"elbow: JS rows vs Python {worst_c:.3g}, JS deltas {worst_d:.3g} of the largest")
+    assert most == 1.0  # wendland: no between bound
+    assert worst_c <= JS_TOL and worst_d <= JS_TOL
+
+
+@pytest.mark.node
+def test_js_rows_equal_python_bounded_between_the_examples(
+    gaussian: dict, node_tools: Path, tmp_path: Path
+) -> None:
+    poses = _between_poses(gaussian["ref"]) + _poses(gaussian["ref"], 2)
+    worst_c, worst_d, most = _js_vs_python(gaussian, poses, node_tools, tmp_path)
+    print(f"gaussian elbow: JS rows vs Python {worst_c:.3g}, JS deltas {worst_d:.3g}")
+    assert most > 1.0  # some row's limit is looser between the examples
     assert worst_c <= JS_TOL and worst_d <= JS_TOL
 
 

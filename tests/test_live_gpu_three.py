@@ -31,7 +31,7 @@ from psdbake.bake.write.live import control_inputs
 from psdbake.bake.write.metadata import DriverEvaluator
 from psdbake.gltf.document import load
 from psdbake.psd.bound import bound_scale
-from psdbake.psd.wpsd.live import apply_rows, row_weights
+from psdbake.psd.wpsd.live import apply_rows, row_weights, vertex_limits
 
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
@@ -182,12 +182,14 @@ def _expected_normals(page: dict, block: dict, pose) -> np.ndarray:
         block["drivers"]["controls"], rig.skeleton, rig.mesh, pose, rig.mesh_node
     )
     x = ev.space.features(ev.values_from_inputs(inputs))
-    c = row_weights(tables, ev.space.control_sq_distances(x, ev.features))
+    dq = ev.space.control_sq_distances(x, ev.features)
+    c = row_weights(tables, dq)
     lin = ref.linear(pose)[0]
     raw = apply_rows(c, tables.row_index, positions)[0]
     factor = np.ones(raw.shape[0])
     if limit is not None:
-        factor = bound_scale(np.linalg.norm(np.einsum("vab,vb->va", lin, raw), axis=1), limit)
+        moved = np.linalg.norm(np.einsum("vab,vb->va", lin, raw), axis=1)
+        factor = bound_scale(moved, vertex_limits(tables, dq, limit)[0])
     n = rig.mesh.normals + apply_rows(c, tables.row_index, dn_k)[0] * factor[:, None]
     out = np.einsum("vab,vb->va", lin, n)
     return out / np.linalg.norm(out, axis=1, keepdims=True)

@@ -169,9 +169,8 @@ def _encode(
     skin_weights = prep.binding.skin_weights(prep.rig)
     options, scale = wpsd_options(prep, correctives, skin_weights)
     encoded = np.concatenate([clip_features, example_features])
-    # the shader of output.live: gpu evaluates the plain limit b_i: so does its bake
-    between = None if prep.spec.output.live == "gpu" else encoded
-    bound = posed_bound(prep, frames, correctives, between) if s.bound_mode() else None
+    # looser between the examples; output.live: gpu's shader evaluates the same limit
+    bound = posed_bound(prep, frames, correctives, encoded) if s.bound_mode() else None
     enc = encode_wpsd(
         prep.binding.space,
         names[start:],

@@ -77,20 +77,21 @@ BETWEEN_SHARE = 0.5
 BETWEEN_KERNELS = frozenset({"gaussian"})
 
 
-def between_share(r: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """n(x) = 1 - prod_k (1 - g((r_k - s h_k) / ((1 - s) h_k))), s = BETWEEN_SHARE, g the
+def between_share(r: np.ndarray, radii: np.ndarray, share: float = BETWEEN_SHARE) -> np.ndarray:
+    """n(x) = 1 - prod_k (1 - g((r_k - s h_k) / ((1 - s) h_k))), s = ``share``, g the
     C1 smoothstep fade of :func:`psdbake.psd.falloff.coverage` (1 for t <= 0, 0 for t >= 1)
     over the last axis: 1 within s h_k of some example, 0 beyond h_k of every one, C1.
 
     ``r`` (..., P, N) query-to-example distances (pose-space units), ``radii``
     broadcastable to (..., 1, N) the falloff's own radii (+inf: a row that tells no two
     examples apart, which the falloff never fades either: 1 everywhere; -inf: the rest
-    example, no ball). Returns (..., P) in [0, 1].
+    example, no ball). Returns (..., P) in [0, 1]. ``share`` is BETWEEN_SHARE for a bake;
+    a file's gpu block records the one it was baked with (:mod:`psdbake.psd.wpsd.live`).
     """
     h = np.asarray(radii, dtype=np.float64)
     finite = np.isfinite(h)
-    inner = np.where(finite, BETWEEN_SHARE * np.where(finite, h, 0.0), h)
-    width = np.where(finite, (1.0 - BETWEEN_SHARE) * np.where(finite, h, 1.0), 1.0)
+    inner = np.where(finite, share * np.where(finite, h, 0.0), h)
+    width = np.where(finite, (1.0 - share) * np.where(finite, h, 1.0), 1.0)
     return coverage(r, inner, width, None)
 
 

@@ -132,8 +132,15 @@ export class WpsdRows {
   readonly rest: number;
   readonly K: number;
   readonly bound: boolean;
-  /** c (U x N, row-major) of the last update, and its float32 copy (the texture's data) */
+  /** (between_factor, between_share) of the bound's looser limit between the examples,
+   * or null (the plain limit b_i) */
+  readonly between: Float64Array | null;
+  /** c (U x N, row-major) of the last update */
   readonly table: Float64Array;
+  /** per row the bound limit's multiple 1 + (F - 1) n_u of the last update (1 without
+   * `between`) */
+  readonly limitScale: Float64Array;
+  /** the texture's data: `table` as float32, then (with `between`) `limitScale` */
   readonly table32: Float32Array;
   /** The table at the driver's current `inputs`. Allocation-free. */
   update(): Float64Array;

@@ -865,8 +865,10 @@ export const SUPPORTED_GPU_VERSIONS = Object.freeze([1]);
  *
  * `block`: `extras.psdbake` (with `gpu`); `rows`: the `gpu.accessors.rows` accessor's
  * floats (U * L pairs of float32 part and rest). `update()` evaluates at the driver's
- * current `inputs` into `table` (Float64Array U * N, row-major) and `table32` (its
- * float32 copy, the texture's data). Nothing is allocated per call.
+ * current `inputs` into `table` (Float64Array U * N, row-major), `limitScale` (U: each
+ * row's bound limit multiple 1 + (F - 1) n_u between the examples, `gpu.between_factor` /
+ * `between_share`; all 1 without them) and `table32` (the float32 copy of the table, then
+ * with `between` the U multiples: the texture's data). Nothing is allocated per call.
  */
 export class WpsdRows {
   constructor(driver, block, rows) {
@@ -893,6 +895,15 @@ export class WpsdRows {
     this.clamp = gpu.clamp === true;
     this.falloff = gpu.falloff === true;
     this.bound = gpu.bound === true;
+    // the bound's limit between the examples, b_i (1 + (F - 1) n_u): issue 26 (absent: b_i)
+    this.between = null;
+    if (gpu.between_factor !== undefined || gpu.between_share !== undefined) {
+      const f = finiteNumber(gpu.between_factor, 'gpu.between_factor');
+      const sh = finiteNumber(gpu.between_share, 'gpu.between_share');
+      if (!(f >= 1) || !(sh >= 0 && sh < 1)) fail(`gpu.between_factor must be >= 1 and gpu.between_share in [0, 1), got ${f}, ${sh}`);
+      if (!this.falloff || !this.bound) fail('gpu.between_factor needs gpu.falloff and gpu.bound true');
+      this.between = new Float64Array([f, sh]);
+    }
     this.restShare = null;
     if (this.falloff && gpu.rest_share !== undefined) {
       const sh = vector(gpu.rest_share, 2, 'gpu.rest_share');
@@ -921,7 +932,10 @@ export class WpsdRows {
     }
     this.sq = new Float64Array(C * N);
     this.table = new Float64Array(U * N);
-    this.table32 = new Float32Array(U * N);
+    // per row the limit's multiple 1 + (F - 1) n_u (all 1 without a between bound); the
+    // texture's data: the U x N table, then (with a between bound) the U multiples
+    this.limitScale = new Float64Array(U).fill(1);
+    this.table32 = new Float32Array(this.between ? U * N + U : U * N);
     this._r = new Float64Array(N);
     this._phi = new Float64Array(N);
     this._sig = new Float64Array(1);
@@ -963,6 +977,22 @@ export class WpsdRows {
         table[u * N + j] = v;
         this.table32[u * N + j] = v;
       }
+      if (this.between) {
+        // psdbake.psd.bound.between_share: the coverage's fade, inner radius s h, width (1 - s) h
+        const sh = this.between[1];
+        let prod = 1;
+        for (let k = 0; k < N; k++) {
+          const h = this.radii[u * N + k];
+          let t;
+          if (h === -Infinity) t = 1; else if (Number.isFinite(h)) t = (r[k] - sh * h) / ((1 - sh) * h);
+          else t = -1;
+          t = Math.min(Math.max(t, 0), 1);
+          prod *= t * t * (3 - 2 * t);
+        }
+        const m = 1 + (this.between[0] - 1) * (1 - prod);
+        this.limitScale[u] = m;
+        this.table32[U * N + u] = m;
+      }
     }
     return table;
   }
@@ -974,7 +1004,8 @@ export class WpsdRows {
  * CPU (the shader's sum, in float64: a reference and a fallback). `rows` a WpsdRows
  * (updated here), `vertex` / `positions` the gpu accessors' floats (V x 2, V K x 3: the
  * examples but the rest one, `rows.K` of them);
- * `linear` (optional, V x 9 row-major) each vertex's LBS linear part for the bound; writes
+ * `linear` (optional, V x 9 row-major) each vertex's LBS linear part for the bound (its
+ * limit b_i times the row's `limitScale`, looser between the examples); writes
  * `out` (V x 3). Returns `out`.
  */
 export function wpsdDeltas(rows, vertex, positions, out, linear) {
@@ -990,7 +1021,7 @@ export function wpsdDeltas(rows, vertex, positions, out, linear) {
       const t = 3 * (i * K + j);
       x += ck * positions[t]; y += ck * positions[t + 1]; z += ck * positions[t + 2];
     }
-    const limit = vertex[2 * i + 1];
+    const limit = vertex[2 * i + 1] * rows.limitScale[u];
     if (linear && rows.bound && limit > 0) {
       const L = 9 * i;
       const mx = linear[L] * x + linear[L + 1] * y + linear[L + 2] * z;

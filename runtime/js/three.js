@@ -128,8 +128,10 @@ export function attach(gltf, options = {}) {
 // nodes' pose and uploads it (one R32F texture); the vertex stage of each primitive's
 // material (onBeforeCompile; any built-in material with skinning) adds
 // sum_k c_{u(i),k} d_ik to the position and the normal before skinning, with the posed
-// bound of psdbake (solver.bound) from the vertex's own skin matrix. psdbake's baked
-// targets are set to weight 0 (the shader replaces them); other morph targets play.
+// bound of psdbake (solver.bound) from the vertex's own skin matrix (its limit b_i times
+// the row's multiple between the examples, gpu.between_factor: the texture's last U
+// texels). psdbake's baked targets are set to weight 0 (the shader replaces them); other
+// morph targets play.
 
 /** Texels per row of psdbake's data textures (at most 4096 wide everywhere WebGL2 runs). */
 export const TEXTURE_WIDTH = 4096;
@@ -164,7 +166,12 @@ vec3 psdDn = vec3(0.0);
   #ifdef PSD_BOUND
   if (vr.y > 0.0) {
     mat4 psdSkin = skinWeight.x * boneMatX + skinWeight.y * boneMatY + skinWeight.z * boneMatZ + skinWeight.w * boneMatW;
-    float s = length(mat3(psdSkin) * mat3(bindMatrix) * psdDelta) / vr.y;
+    float psdLimit = vr.y;
+    #ifdef PSD_BETWEEN
+    // looser between the examples: the row's multiple, after the U x N table (WpsdRows)
+    psdLimit *= texelFetch(psdRows, psdAt(PSD_SCALES + int(vr.x + 0.5)), 0).r;
+    #endif
+    float s = length(mat3(psdSkin) * mat3(bindMatrix) * psdDelta) / psdLimit;
     float d = s - 1.0;
     float m = d <= 0.0 ? 1.0 : (d < 0.1 ? 1.0 + d * d / 0.2 : s - 0.05);
     psdDelta /= m;
@@ -264,11 +271,13 @@ export async function attachGpu(gltf, THREE, options = {}) {
       psdPos: floatTexture(THREE, pos4, 4, V * K),
       psdNrm: floatTexture(THREE, nrm2, 2, normals ? V * K : 1),
       psdVertex: floatTexture(THREE, vertex, 2, V),
-      psdRows: floatTexture(THREE, new Float32Array(U * N), 1, U * N),
+      psdRows: floatTexture(THREE, new Float32Array(rows.table32.length), 1, rows.table32.length),
     };
     const defines = { PSD_N: N, PSD_K: K, PSD_REST: rows.rest >= 0 ? rows.rest : K, PSD_W: TEXTURE_WIDTH };
     if (normals) defines.PSD_NORMALS = 1;
     if (block.gpu.bound) defines.PSD_BOUND = 1;
+    if (rows.between) defines.PSD_BETWEEN = 1;
+    if (rows.between) defines.PSD_SCALES = U * N; // the rows' limit multiples start here
     // each primitive's first vertex in the mesh's order (primitives concatenated)
     const offsets = [];
     let total = 0;

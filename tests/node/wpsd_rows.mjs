@@ -4,7 +4,8 @@
 // usage: node wpsd_rows.mjs REQUEST_JSON
 //   REQUEST_JSON: {"file": a .glb, "mesh": mesh index, "poses": [[inputs per control], ...],
 //                  "linear": [[V x 9 per pose] ...] | null}
-// Prints {"tables": [[U * N] per pose], "deltas": [[V * 3] per pose]}.
+// Prints {"tables": [[U * N] per pose], "deltas": [[V * 3] per pose], "scales": [[U] per
+// pose]} (scales: each row's bound limit multiple, 1 without a between bound).
 import fs from 'node:fs';
 import { createDriver, WpsdRows, wpsdDeltas } from '../../runtime/js/index.js';
 import { readGlb } from './glb_accessors.mjs';
@@ -20,6 +21,7 @@ const positions = accessor(acc.positions);
 const out = new Float64Array(vertex.length / 2 * 3);
 const tables = [];
 const deltas = [];
+const scales = [];
 request.poses.forEach((pose, p) => {
   let o = 0;
   for (const values of pose) for (const v of values) driver.inputs[o++] = v;
@@ -27,5 +29,6 @@ request.poses.forEach((pose, p) => {
   wpsdDeltas(rows, vertex, positions, out, linear);
   tables.push(Array.from(rows.table));
   deltas.push(Array.from(out));
+  scales.push(Array.from(rows.limitScale));
 });
-process.stdout.write(JSON.stringify({ tables, deltas }));
+process.stdout.write(JSON.stringify({ tables, deltas, scales }));

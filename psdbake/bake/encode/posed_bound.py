@@ -8,8 +8,8 @@ vertex's limit b_i = max_k |L_i(x_k) d_ik| (model units).
 
 Between the examples the limit is b_i(x) = b_i (1 + (BETWEEN_FACTOR - 1) n_i(x))
 (:func:`psdbake.psd.bound.between_limit`), n_i from the chunk solver's falloff balls at the
-encoded frames; a bake with ``output.live: gpu`` keeps the plain b_i, which is what its
-shader evaluates (the file's ``gpu`` block carries b_i only).
+encoded frames; ``output.live: gpu``'s shader evaluates the same limit (the file's ``gpu``
+block carries b_i and the between constants, :mod:`psdbake.bake.write.gpu`).
 
 The WPSD encoder calls :meth:`PosedBound.apply` on every chunk of exact correctives it
 computes, so the basis, the curves and the verification all see the bounded field. The

@@ -19,6 +19,12 @@ an info):
   relative. ``mode`` 0: radius h; 1: covers every pose (+inf); 2: covers none (-inf, the
   rest example); the falloff radii and widths are 0 when ``falloff`` is false.
 
+With the bound on and a falloff, Gaussian rows (:data:`psdbake.psd.bound.BETWEEN_KERNELS`)
+add ``between_factor`` F and ``between_share`` s: the limit at a pose is b_i (1 + (F - 1)
+n_u(x)), n_u the row's between share (:func:`psdbake.psd.bound.between_share`: the
+coverage's product fade with inner radius s h_uk and width (1 - s) h_uk, no rest share).
+A block without them (or baked before them) keeps the plain b_i.
+
 Each accessor's name (``psdbake_gpu_<mesh>_<key>``, :func:`accessor_names`, recorded in the
 block's ``names``) is the reference, the recorded index a hint (:func:`gpu_accessor`;
 gltf-transform renumbers accessors).
@@ -135,6 +141,8 @@ def write_gpu(
         "accessors": acc,
         "names": names,
     }
+    if limit is not None and falloff and tables.between is not None:
+        block["between_factor"], block["between_share"] = (float(x) for x in tables.between)
     if falloff:
         a, b, p = tables.rest_share  # the kernel's (psdbake.psd.falloff.KERNEL_FALLOFF)
         block["rest_share"] = [a, b]
@@ -148,6 +156,28 @@ def _rest_share(gpu: dict) -> tuple[float, float, float]:
         return DEFAULT_REST_SHARE
     a, b = (float(x) for x in gpu["rest_share"])
     return a, b, float(gpu["rest_power"])
+
+
+def _between(doc: Document, gpu: dict) -> tuple[float, float] | None:
+    """The block's (between_factor, between_share), checked; None when absent (the plain
+    bound: a block baked before them, or a kernel without it)."""
+    if "between_factor" not in gpu and "between_share" not in gpu:
+        return None
+    f, s = gpu.get("between_factor"), gpu.get("between_share")
+    ok = all(isinstance(x, int | float) and not isinstance(x, bool) for x in (f, s))
+    if not ok or not (np.isfinite(f) and f >= 1.0 and 0.0 <= s < 1.0):
+        raise GltfError(
+            "extras.psdbake.gpu: between_factor must be a number >= 1 and between_share one "
+            f"in [0, 1), both or neither (got {f!r}, {s!r}); re-bake with output.live: gpu",
+            path=doc.path,
+        )
+    if gpu.get("falloff") is not True or gpu.get("bound") is not True:
+        raise GltfError(
+            "extras.psdbake.gpu: between_factor needs falloff and bound true (the between "
+            "share is measured on the falloff's radii); re-bake with output.live: gpu",
+            path=doc.path,
+        )
+    return float(f), float(s)
 
 
 def _vertex_major(per_example: np.ndarray) -> np.ndarray:
@@ -175,7 +205,8 @@ def gpu_accessors(doc: Document, meta: Any) -> list[int]:
 def read_gpu(doc: Document, block: dict) -> tuple[LiveTables, np.ndarray, np.ndarray | None]:
     """The file's gpu block back: (tables as stored, positions (N, V, 3), limit (V,) or
     None), float64 from the stored float32 (the rows' part + rest). For tests and tools
-    that evaluate the GPU path on the CPU; the normals are read like the positions."""
+    that evaluate the GPU path on the CPU (the limit at a pose:
+    :func:`psdbake.psd.wpsd.live.vertex_limits`); the normals are read like the positions."""
     gpu = block["gpu"]
     n, c, u, v = (
         int(gpu[k]) for k in ("example_count", "control_count", "row_count", "vertex_count")
@@ -200,6 +231,7 @@ def read_gpu(doc: Document, block: dict) -> tuple[LiveTables, np.ndarray, np.nda
         normalize=str(gpu["normalize"]),
         clamp=bool(gpu["clamp"]),
         rest_share=_rest_share(gpu),
+        between=_between(doc, gpu),
     )
     positions = _per_example(read_accessor(doc, acc["positions"]), gpu)
     return tables, positions, vertex[:, 1] if gpu["bound"] else None

@@ -16,6 +16,12 @@ vertex stage has it: the skinning matrix) and one number per vertex, b_i. Memory
 vertex: a position and a normal corrective vector per sculpted example plus the row index
 and b_i (docs/drivers-format.md has the layout and its bytes).
 
+Between the examples the limit is b_i (1 + (F - 1) n_u(x)) (issue 26,
+:func:`psdbake.psd.bound.between_limit`, Gaussian rows): the between share n_u is, like the
+coverage, a function of the row's distances and own radii only (a product fade with inner
+radius s h_uk and width (1 - s) h_uk), so it is one more number per row and frame
+(:func:`row_limit_scale`), and the vertex stage multiplies its b_i by its row's.
+
 :func:`live_tables` reads what a runtime needs from a solved system; :func:`row_weights`
 is the per-frame table (numpy here, runtime/js/index.js in the browser);
 :func:`apply_rows` the per-vertex sum; :func:`bounded` the bound.
@@ -27,7 +33,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from psdbake.psd.bound import bound_scale
+from psdbake.psd.bound import (
+    BETWEEN_FACTOR,
+    BETWEEN_KERNELS,
+    BETWEEN_SHARE,
+    between_share,
+    bound_scale,
+)
 from psdbake.psd.falloff import DEFAULT_REST_SHARE, coverage
 from psdbake.psd.kernels import kernel_info
 from psdbake.psd.solve import postprocess
@@ -41,7 +53,10 @@ class LiveTables:
     ``b`` (U, N) the cardinal form c_u = phi_u A_u + b_u, ``radii`` / ``widths`` (U, N) the
     falloff (None: no falloff; radius +inf covers every pose, -inf none: the rest example);
     per vertex ``row_index`` (V,); the options ``kernel``, ``normalize``, ``clamp``; the
-    falloff's ``rest_share`` (a, b, p), per kernel (:data:`psdbake.psd.falloff.KERNEL_FALLOFF`)."""
+    falloff's ``rest_share`` (a, b, p), per kernel (:data:`psdbake.psd.falloff.KERNEL_FALLOFF`);
+    ``between`` (F, s) the bound's looser limit between the examples (BETWEEN_FACTOR,
+    BETWEEN_SHARE; None: the plain b_i at every pose, as without a falloff or for a kernel
+    outside :data:`~psdbake.psd.bound.BETWEEN_KERNELS`)."""
 
     rows: np.ndarray
     sigma: np.ndarray
@@ -54,6 +69,7 @@ class LiveTables:
     normalize: str
     clamp: bool
     rest_share: tuple[float, float, float] = DEFAULT_REST_SHARE
+    between: tuple[float, float] | None = None
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -81,6 +97,11 @@ def live_tables(solver: WPSDSolver) -> LiveTables:
         normalize=s.normalize,
         clamp=s.clamp,
         rest_share=s.rest_share,
+        between=(
+            (BETWEEN_FACTOR, BETWEEN_SHARE)
+            if s.row_radii is not None and s.kernel in BETWEEN_KERNELS
+            else None
+        ),
     )
 
 
@@ -110,6 +131,28 @@ def row_weights(tables: LiveTables, sq_distances: np.ndarray) -> np.ndarray:
     return c
 
 
+def row_limit_scale(tables: LiveTables, sq_distances: np.ndarray) -> np.ndarray | None:
+    """(P, U) each row's bound limit multiple 1 + (F - 1) n_u(x) at the poses, (F, s) =
+    ``tables.between`` and n_u :func:`psdbake.psd.bound.between_share` of the row's
+    distances r_uk (as in :func:`row_weights`) and radii; None when the tables have no
+    between bound (the plain b_i)."""
+    if tables.between is None or tables.radii is None:
+        return None
+    factor, share = tables.between
+    dq = np.asarray(sq_distances, dtype=np.float64)
+    r = np.sqrt(np.maximum(np.einsum("pnc,uc->upn", dq, tables.rows), 0.0))
+    n = between_share(r, tables.radii[:, None, :], share)  # (U, P)
+    return 1.0 + (factor - 1.0) * n.T
+
+
+def vertex_limits(tables: LiveTables, sq_distances: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """Per pose and vertex the bound's limit b_i(x) (P, V) = b_i times its row's
+    :func:`row_limit_scale`, or ``limit`` (V,) itself without a between bound."""
+    scale = row_limit_scale(tables, sq_distances)
+    b = np.asarray(limit, dtype=np.float64)
+    return b if scale is None else b[None, :] * scale[:, tables.row_index]
+
+
 def apply_rows(c: np.ndarray, row_index: np.ndarray, correctives: np.ndarray) -> np.ndarray:
     """delta (P, V, 3) = sum_k c[p, u(i), k] d[k, i]: ``c`` (P, U, N), ``row_index`` (V,),
     ``correctives`` (N, V, 3) (bind space, model units)."""
@@ -122,7 +165,8 @@ def bounded(deltas: np.ndarray, linear: np.ndarray, limit: np.ndarray) -> np.nda
 
     ``deltas`` (P, V, 3), ``linear`` (P, V, 3, 3) each vertex's blended LBS linear part
     L_i(x) = sum_j w_ij J_j(x)[:3, :3], ``limit`` (V,) b_i = max_k |L_i(x_k) d_ik| (model
-    units; 0: no corrective, untouched). Returns a new array.
+    units; 0: no corrective, untouched), or per pose (P, V) (:func:`vertex_limits`).
+    Returns a new array.
     """
     moved = np.linalg.norm(np.einsum("pvab,pvb->pva", linear, deltas), axis=-1)
     return deltas * bound_scale(moved, np.broadcast_to(limit, moved.shape))[..., None]

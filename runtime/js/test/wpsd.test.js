@@ -147,3 +147,67 @@ test('gpu sections this runtime cannot read are refused', () => {
   assert.throws(() => new WpsdRows(driver, { ...block, gpu: { ...block.gpu, kernel: 'nope' } }, rows), /gpu.kernel/);
   assert.throws(() => new WpsdRows(driver, { ...block, gpu: { ...block.gpu, rest_index: N } }, rows), /rest_index/);
 });
+
+// psdbake.psd.bound.between_share of one row at distances r (N), radii h (N), share s
+function betweenShare(r, h, s) {
+  let prod = 1;
+  for (let k = 0; k < r.length; k++) {
+    let t = h[k] === 'none' ? 1 : (r[k] - s * h[k]) / ((1 - s) * h[k]);
+    t = Math.min(Math.max(t, 0), 1);
+    prod *= t * t * (3 - 2 * t);
+  }
+  return 1 - prod;
+}
+
+test('between_factor: the limit is b_i (1 + (F - 1) n_u), n_u from the row\'s distances', () => {
+  const base = syntheticBlock(N, C, 16);
+  const plainMade = withGpu(base, [[1, 1, 1]], { vertex_count: 1 });
+  const made = withGpu(base, [[1, 1, 1]], { vertex_count: 1, between_factor: 1.5, between_share: 0.5 });
+  const driver = createDriver(made.block);
+  const plain = new WpsdRows(driver, plainMade.block, plainMade.rows);
+  const loose = new WpsdRows(driver, made.block, made.rows);
+  assert.equal(plain.between, null);
+  assert.equal(plain.table32.length, N);
+  assert.equal(loose.table32.length, N + 1); // the table, then the row's multiple
+  const positions = Float32Array.from({ length: N * 3 }, (_, j) => Math.sin(j + 1));
+  const identity = Float64Array.from([1, 0, 0, 0, 1, 0, 0, 0, 1]);
+  const radii = base.drivers.falloff.radii;
+  let inside = 0;
+  let between = 0;
+  for (let s = 0; s < 40; s++) {
+    pose(driver, 500 + s);
+    const free = wpsdDeltas(plain, Float32Array.from([0, 0]), positions, new Float64Array(3), identity);
+    const len = Math.hypot(free[0], free[1], free[2]);
+    if (len < 1e-6) continue;
+    const limit = 0.25 * len; // 4x over the plain limit: shortened by both
+    const a = wpsdDeltas(plain, Float32Array.from([0, limit]), positions, new Float64Array(3), identity);
+    const b = wpsdDeltas(loose, Float32Array.from([0, limit]), positions, new Float64Array(3), identity);
+    driver.update();
+    const m = 1 + 0.5 * betweenShare(driver.distances, radii, 0.5);
+    assert.ok(Math.abs(loose.limitScale[0] - m) <= 1e-12, `${loose.limitScale[0]} vs ${m}`);
+    assert.equal(loose.table32[N], Math.fround(m));
+    assert.equal(plain.limitScale[0], 1);
+    const la = Math.hypot(a[0], a[1], a[2]);
+    const lb = Math.hypot(b[0], b[1], b[2]);
+    assert.ok(la <= 1.0478 * limit && la >= limit, `${la} vs ${limit}`);
+    assert.ok(lb <= 1.0478 * m * limit && lb >= m * limit, `${lb} vs ${m * limit}`);
+    if (m > 1) between++;
+    if (m === 1.5) inside++;
+  }
+  assert.ok(between > 5 && inside > 0, `${between} poses between, ${inside} deep`);
+});
+
+test('between_factor / between_share that a runtime cannot use are refused', () => {
+  const base = syntheticBlock(N, C, 17);
+  const { block, rows } = withGpu(base, [[1, 1, 1]]);
+  const driver = createDriver(block);
+  const w = (extra) => new WpsdRows(driver, { ...block, gpu: { ...block.gpu, ...extra } }, rows);
+  assert.throws(() => w({ between_factor: 1.5 }), /between_share/);
+  assert.throws(() => w({ between_share: 0.5 }), /between_factor/);
+  assert.throws(() => w({ between_factor: 0.5, between_share: 0.5 }), /between_factor must be >= 1/);
+  assert.throws(() => w({ between_factor: 1.5, between_share: 1 }), /between_share in \[0, 1\)/);
+  assert.throws(() => w({ between_factor: '1.5', between_share: 0.5 }), /finite number/);
+  assert.throws(() => w({ between_factor: 1.5, between_share: 0.5, falloff: false }), /needs gpu.falloff/);
+  assert.throws(() => w({ between_factor: 1.5, between_share: 0.5, bound: false }), /needs gpu.falloff/);
+  assert.equal(w({ between_factor: 1.5, between_share: 0.5 }).between[0], 1.5);
+});
