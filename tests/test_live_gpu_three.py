@@ -6,11 +6,16 @@ reads back what the vertex stage computed (each vertex drawn as a point into a f
 render target: the skinned world position, then the world normal). Held against
 psdbake's exact WPSD from Python at the page's pose (tests/live_gpu.py: the bake's WPSD
 system, its posed bound, LBS), at random poses and cross-faded clips, on the elbow
-fixture, the 10k chain rig and Fox: within GOAL of the mesh's diagonal (issue 25).
+fixture (its wendland spec, and the Gaussian with poses between its examples), the 10k
+chain rig and Fox: within GOAL of the mesh's diagonal (issue 25). On the Gaussian rigs the
+bound's limit is looser between the examples (issue 26): the same GPU positions are more
+than 10 GOAL from the field with the plain limit b_i (measured: Gaussian elbow 0.021,
+chain 9.3e-4, Fox 4.6e-4 of the diagonal), so a shader with the plain bound fails.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import sys
@@ -52,8 +57,12 @@ FOX_WPSD = LiveRig(
     [],
     ["solver: {method: wpsd}", "output: {live: gpu, lost_correctives: warn}"],
 )
+#: pages whose bound is active between the examples (Gaussian rows): the plain b_i in the
+#: shader would fail them
+BETWEEN_PAGES = ("gaussian", "chain", "Fox")
 CROSSFADES = {
     "elbow": [("Flex", "Flex", t, 0.4) for t in (0.3, 1.1, 2.0)],
+    "gaussian": [("Flex", "Flex", t, 0.4) for t in (0.3, 1.1, 2.0)],
     "chain": [("Sway", "Coil", t, 0.0) for t in (0.4, 1.3, 2.2)],
     "Fox": [("Walk", "Run", t, 0.0) for t in (0.2, 0.45, 0.6)],
 }
@@ -72,12 +81,14 @@ def _with_live(spec: Path, out: Path) -> Path:
 
 def _bake(name: str, root: Path) -> tuple[Path, Reference]:
     folder = root / name
-    if name == "elbow":
+    if name in ("elbow", "gaussian"):
         shutil.copytree(ROOT / "fixtures/elbow", folder)
-        source, spec = (
-            folder / "elbow.glb",
-            _with_live(folder / "elbow.wpsd.yaml", folder / "g.yaml"),
-        )
+        wpsd_spec = folder / "elbow.wpsd.yaml"
+        if name == "gaussian":  # issue 26's bound between the examples: Gaussian rows
+            text = wpsd_spec.read_text().replace("kernel: wendland", "kernel: gaussian")
+            wpsd_spec = folder / "gaussian.wpsd.yaml"
+            wpsd_spec.write_text(text)
+        source, spec = folder / "elbow.glb", _with_live(wpsd_spec, folder / "g.yaml")
     elif name == "chain":
         write_case(folder)
         source, spec = folder / "chain.glb", _with_live(folder / "wpsd.yaml", folder / "g.yaml")
@@ -135,13 +146,21 @@ def _jobs(page: dict) -> list[dict]:
                     (r * Rotation.from_rotvec(rng.normal(scale=sd, size=3))).as_quat().tolist()
                 )
         jobs.append({"kind": "procedural", "rotations": rotations})
+    if page["name"] == "gaussian":  # flexed and twisted between the examples (lower arm)
+        node = ref.prep.binding.controls[-1].node
+        rest = Rotation.from_quat(skeleton.rest_rotation[node])
+        for flex, twist in [(40, 90), (50, 90), (60, 75), (140, 15)]:
+            q = rest * Rotation.from_euler("XYZ", [twist, 0, flex], degrees=True)
+            jobs.append({"kind": "procedural", "rotations": {str(node): q.as_quat().tolist()}})
     return jobs
 
 
 @pytest.mark.node
 @pytest.mark.browser
 @pytest.mark.parametrize(
-    "page", ["elbow", "chain", pytest.param("Fox", marks=pytest.mark.samples)], indirect=True
+    "page",
+    ["elbow", "gaussian", "chain", pytest.param("Fox", marks=pytest.mark.samples)],
+    indirect=True,
 )
 def test_gpu_positions_equal_exact_wpsd(page: dict) -> None:
     ref: Reference = page["ref"]
@@ -152,7 +171,8 @@ def test_gpu_positions_equal_exact_wpsd(page: dict) -> None:
     )
     first, count = block["targets"]["first"], block["targets"]["count"]
     diag = ref.prep.rig.bbox_diagonal()
-    worst, moved = 0.0, 0.0
+    plain_ref = dataclasses.replace(ref, between=False)  # the bound's plain limit b_i
+    worst, moved, plain = 0.0, 0.0, 0.0
     for job in _jobs(page):
         state = page["browser"].evaluate(f"gpu.run({json.dumps(job)})")
         gpu = np.asarray(state["positions"]).reshape(-1, 3)
@@ -160,12 +180,16 @@ def test_gpu_positions_equal_exact_wpsd(page: dict) -> None:
         want = ref.posed(pose, first, count)[0]
         worst = max(worst, float(np.linalg.norm(gpu - want, axis=1).max()) / diag)
         moved = max(moved, float(np.linalg.norm(ref.deltas(pose)[0], axis=1).max()) / diag)
+        other = plain_ref.posed(pose, first, count)[0]
+        plain = max(plain, float(np.linalg.norm(gpu - other, axis=1).max()) / diag)
     print(
         f"{page['name']}: GPU vs exact WPSD {worst:.3g} of the diagonal "
-        f"(correctives up to {moved:.3g})"
+        f"(correctives up to {moved:.3g}; vs the plain-bound field {plain:.3g})"
     )
     assert moved > 1e-3  # the poses drive correctives
     assert worst <= GOAL
+    if page["name"] in BETWEEN_PAGES:  # issue 26: the shader's limit is looser between
+        assert plain > 10 * GOAL
 
 
 def _expected_normals(page: dict, block: dict, pose) -> np.ndarray:
@@ -197,7 +221,7 @@ def _expected_normals(page: dict, block: dict, pose) -> np.ndarray:
 
 @pytest.mark.node
 @pytest.mark.browser
-@pytest.mark.parametrize("page", ["elbow", "chain"], indirect=True)  # Fox has no normals
+@pytest.mark.parametrize("page", ["elbow", "gaussian", "chain"], indirect=True)  # Fox: no normals
 def test_gpu_normals_follow(page: dict) -> None:
     """The normals get the examples' NORMAL deltas, blended by the same c and bound (the
     baked targets' linear rule), then skinning."""
