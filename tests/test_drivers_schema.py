@@ -24,7 +24,7 @@ SCHEMA = json.loads((ROOT / "docs/drivers.schema.json").read_text())
 KEYWORDS = {
     "$schema", "$id", "$ref", "$defs", "title", "description", "type", "const", "enum",
     "anyOf", "required", "properties", "additionalProperties", "items", "minItems",
-    "maxItems", "minimum", "exclusiveMinimum",
+    "maxItems", "minimum", "exclusiveMinimum", "exclusiveMaximum", "dependentRequired",
 }  # fmt: skip
 GOLDENS = sorted((ROOT / "tests/goldens").glob("*.glb"))
 TYPES = {
@@ -64,8 +64,13 @@ def errors(value: Any, schema: dict, where: str = "$") -> list[str]:
             out.append(f"{where}: {value} < {schema['minimum']}")
         if "exclusiveMinimum" in schema and value <= schema["exclusiveMinimum"]:
             out.append(f"{where}: {value} <= {schema['exclusiveMinimum']}")
+        if "exclusiveMaximum" in schema and value >= schema["exclusiveMaximum"]:
+            out.append(f"{where}: {value} >= {schema['exclusiveMaximum']}")
     if isinstance(value, dict):
         out += [f"{where}: missing {k!r}" for k in schema.get("required", []) if k not in value]
+        for k, needs in schema.get("dependentRequired", {}).items():
+            if k in value:
+                out += [f"{where}: {k!r} needs {n!r}" for n in needs if n not in value]
         props = schema.get("properties", {})
         for k, v in value.items():
             if k in props:
@@ -92,7 +97,8 @@ def _keywords(node: Any, under_properties: bool = False) -> set[str]:
     for k, v in node.items():
         if k in ("const", "enum"):
             continue
-        found |= _keywords(v, under_properties=k in ("properties", "$defs"))
+        # dependentRequired's keys are property names, like properties'
+        found |= _keywords(v, under_properties=k in ("properties", "$defs", "dependentRequired"))
     return found
 
 

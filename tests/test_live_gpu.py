@@ -377,3 +377,39 @@ def test_gpu_data_survives_gltf_transform(elbow: dict, node_tools: Path, tmp_pat
     np.testing.assert_array_equal(pa, pb)
     np.testing.assert_array_equal(ta.a, tb.a)
     np.testing.assert_array_equal(la, lb)
+
+
+def test_between_fields_follow_the_schema_and_are_checked(gaussian: dict) -> None:
+    """Issue 26's between_factor / between_share: in the schema (both or neither, F >= 1,
+    s in [0, 1)); read_gpu refuses what the schema refuses, and a block without them (an
+    older file) reads as the plain bound."""
+    from test_drivers_schema import SCHEMA, errors
+
+    from psdbake.errors import GltfError
+
+    doc = load(gaussian["out"])
+    block = _block(gaussian["out"])
+    assert errors(block, SCHEMA) == []
+    gpu = block["gpu"]
+    bad = [
+        {"between_factor": 0.9},
+        {"between_share": 1.0},
+        {"between_share": -0.1},
+        {"between_factor": True},
+        {"between_factor": "1.5"},
+    ]
+    for change in bad:
+        broken = {**block, "gpu": {**gpu, **change}}
+        assert errors(broken, SCHEMA), change
+        with pytest.raises(GltfError, match="between_factor must be a number >= 1"):
+            read_gpu(doc, broken)
+    lone = {k: v for k, v in gpu.items() if k != "between_share"}
+    assert errors({**block, "gpu": lone}, SCHEMA)
+    with pytest.raises(GltfError, match="both or neither"):
+        read_gpu(doc, {**block, "gpu": lone})
+    with pytest.raises(GltfError, match="needs falloff and bound true"):
+        read_gpu(doc, {**block, "gpu": {**gpu, "bound": False}})
+    old = {k: v for k, v in gpu.items() if not k.startswith("between_")}
+    assert errors({**block, "gpu": old}, SCHEMA) == []
+    assert read_gpu(doc, {**block, "gpu": old})[0].between is None
+    assert read_gpu(doc, block)[0].between == (gpu["between_factor"], gpu["between_share"])
