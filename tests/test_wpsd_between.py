@@ -5,7 +5,8 @@ sculpts: leave-one-out picks 1.5 x the row mean and the cliff rule takes 1 x
 (``sigma_scale`` in the report); over every key of every clip no vertex moves from
 skinning further than 1.5 x 1.048 x b_i (b_i its largest posed sculpted corrective), some
 vertex between the examples moves further than the plain 1.05 b_i, and every example is
-within the tolerance.
+within the tolerance. With ``output.live: gpu`` the same spec bakes the same targets and
+curves (the shader evaluates the same bound: tests/test_live_gpu*.py).
 """
 
 from __future__ import annotations
@@ -75,3 +76,46 @@ def test_fox_moves_past_the_plain_bound_between_its_examples_only(sample, tmp_pa
     slack = 2e-4 * diag  # the bake's tolerance (1e-4 diag) covers float32 and the encoding
     assert np.all(moved <= BETWEEN_FACTOR * BOUND_FACTOR * limit + slack)
     assert np.any(moved > 1.05 * limit + slack)  # looser than the plain bound somewhere
+
+
+@pytest.mark.parametrize("sample", sample_params([FOX]))
+def test_fox_with_live_gpu_bakes_the_same_targets_and_curves(sample, tmp_path) -> None:
+    """The bound between the examples in ``output.live: gpu`` too (its shader evaluates it):
+    the bake with the live block has every accessor and the rest of the file of the bake
+    without it, bit for bit, plus the gpu block and its accessors (before: the gpu bake
+    took the plain bound, 41 targets instead of 39 on this spec)."""
+    from psdbake.gltf.accessors import read_accessor
+    from psdbake.gltf.document import load
+
+    spec, _ = _spec(sample, tmp_path)
+    gpu_spec = tmp_path / "gpu.yaml"
+    gpu_spec.write_text(spec.read_text() + "output:\n  live: gpu\n")
+    docs = []
+    for name, s in (("plain", spec), ("gpu", gpu_spec)):
+        out = tmp_path / f"{name}.glb"
+        run = subprocess.run(
+            [str(EXE), "bake", str(sample), str(s), "-o", str(out), "--quiet"],
+            capture_output=True, text=True, timeout=600, check=False,
+        )  # fmt: skip
+        assert run.returncode == 0, run.stderr
+        docs.append(load(out))
+    plain, gpu = docs
+    names = [str(a.get("name", "")) for a in gpu.json["accessors"]]
+    ours = [i for i, n in enumerate(names) if not n.startswith("psdbake_gpu_")]
+    assert len(ours) == len(plain.json["accessors"]) < len(names)
+    for i, j in enumerate(ours):
+        np.testing.assert_array_equal(read_accessor(gpu, j), read_accessor(plain, i))
+    blocks = [
+        next(m["extras"]["psdbake"] for m in d.json["meshes"] if "psdbake" in m.get("extras", {}))
+        for d in docs
+    ]
+    assert "between_factor" in blocks[1].pop("gpu") and blocks[0] == blocks[1]
+
+    def rest(d):
+        return {
+            k: v
+            for k, v in d.json.items()
+            if k not in ("accessors", "bufferViews", "buffers", "meshes")
+        }
+
+    assert rest(plain) == rest(gpu)  # the animations' curves (accessor indices) too
