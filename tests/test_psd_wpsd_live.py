@@ -167,3 +167,42 @@ def test_bound_per_vertex_equals_apply_bound(seed: int) -> None:
     assert apply_bound(want, moved, limit) > 0
     got = bounded(deltas, linear, limit)
     assert np.abs(got - want).max() <= TOLERANCE * np.abs(d).max() * _term_scale(solver, x)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_row_limit_scale_equals_the_solver_between_share(seed: int) -> None:
+    """Issue 26: the per-row limit multiple the runtime evaluates, 1 + (F - 1) n_u from the
+    tables, is the bake's (WPSDSolver.between, per vertex) at every pose; with it the
+    bound per vertex equals apply_bound with between_limit. Kernels outside
+    BETWEEN_KERNELS and systems without a falloff have none (the plain b_i)."""
+    from psdbake.psd.bound import BETWEEN_FACTOR, BETWEEN_SHARE, between_limit
+    from psdbake.psd.wpsd.live import row_limit_scale, vertex_limits
+
+    rng = np.random.default_rng(seed)
+    solver, d, x = _case(seed, 6, "gaussian", "none", "auto", False)
+    x = np.concatenate([x, solver.features[1:] + 0.05 * rng.normal(size=solver.features[1:].shape)])
+    tables = live_tables(solver)
+    assert tables.between == (BETWEEN_FACTOR, BETWEEN_SHARE)
+    dq = solver.space.control_sq_distances(x, solver.features)
+    scale = row_limit_scale(tables, dq)
+    share = solver.between(x)
+    assert scale is not None and share is not None
+    want = 1.0 + (BETWEEN_FACTOR - 1.0) * share
+    np.testing.assert_allclose(scale[:, tables.row_index], want, rtol=0, atol=1e-14)
+    assert np.any((want > 1.0) & (want < BETWEEN_FACTOR)) and np.any(want == BETWEEN_FACTOR)
+    deltas = _factored(solver, d, x)
+    p, v = deltas.shape[:2]
+    linear = np.eye(3) + 0.4 * rng.normal(size=(p, v, 3, 3))
+    limit = 0.6 * np.linalg.norm(d, axis=-1).max(axis=0)
+    moved = np.linalg.norm(np.einsum("pvab,pvb->pva", linear, deltas), axis=-1)
+    ref = deltas.copy()
+    apply_bound(ref, moved, between_limit(limit, share))
+    got = bounded(deltas, linear, vertex_limits(tables, dq, limit))
+    assert np.abs(got - ref).max() <= TOLERANCE * np.abs(d).max() * _term_scale(solver, x)
+    plain = bounded(deltas, linear, limit)
+    assert np.abs(plain - ref).max() > 1e-3 * np.abs(d).max()  # the between limit matters
+    for kernel, falloff in (("wendland", "auto"), ("gaussian", "none")):
+        other, _, _ = _case(seed, 6, kernel, "none", falloff, False)
+        t = live_tables(other)
+        assert t.between is None and other.between(x) is None
+        assert row_limit_scale(t, other.space.control_sq_distances(x, other.features)) is None
