@@ -163,12 +163,13 @@ def _between(doc: Document, gpu: dict) -> tuple[float, float] | None:
     bound: a block baked before them, or a kernel without it)."""
     if "between_factor" not in gpu and "between_share" not in gpu:
         return None
-    f, s = gpu.get("between_factor"), gpu.get("between_share")
-    ok = all(isinstance(x, int | float) and not isinstance(x, bool) for x in (f, s))
-    if not ok or not (np.isfinite(f) and f >= 1.0 and 0.0 <= s < 1.0):
+    f, s = (_number(gpu.get(k)) for k in ("between_factor", "between_share"))
+    if f is None or s is None or not (np.isfinite(f) and f >= 1.0 and 0.0 <= s < 1.0):
         raise GltfError(
             "extras.psdbake.gpu: between_factor must be a number >= 1 and between_share one "
-            f"in [0, 1), both or neither (got {f!r}, {s!r}); re-bake with output.live: gpu",
+            "in [0, 1), both or neither (got "
+            f"{gpu.get('between_factor')!r}, {gpu.get('between_share')!r}); re-bake with "
+            "output.live: gpu",
             path=doc.path,
         )
     if gpu.get("falloff") is not True or gpu.get("bound") is not True:
@@ -177,7 +178,13 @@ def _between(doc: Document, gpu: dict) -> tuple[float, float] | None:
             "share is measured on the falloff's radii); re-bake with output.live: gpu",
             path=doc.path,
         )
-    return float(f), float(s)
+    return f, s
+
+
+def _number(value: Any) -> float | None:
+    """``value`` as a float when it is a JSON number (not a bool), else None."""
+    ok = isinstance(value, int | float) and not isinstance(value, bool)
+    return float(value) if ok else None
 
 
 def _vertex_major(per_example: np.ndarray) -> np.ndarray:
