@@ -95,6 +95,11 @@ def predict(rr, cfg: Config, sets: list[Poses]) -> list[np.ndarray]:
             max_offset=limit,
         ).sigma  # fmt: skip
     if cfg.method == "psd":
+        from psdbake.psd.falloff import REST_METRIC_FOR, rest_metric_weights
+
+        metric = None  # the rest share's joint-weighted metric, as the bake's psd_system
+        if (cfg.method, cfg.kernel) in REST_METRIC_FOR:
+            metric = rest_metric_weights(rr.correctives, rr.skin_weights)
         solver = solve(
             build(
                 fx,
@@ -105,6 +110,7 @@ def predict(rr, cfg: Config, sets: list[Poses]) -> list[np.ndarray]:
                 ridge=cfg.ridge,
                 normalize=cfg.normalize,
                 falloff=falloff,
+                rest_metric=metric,
             )
         )
     else:

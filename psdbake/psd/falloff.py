@@ -57,6 +57,23 @@ rho is the fraction of the way (r_0 = s D, r_near = (1 - s) D): the corrective i
 the first 35% of the way and fully on from 55%, the part near rest where the corrective an
 interpolant gives is small anyway.
 
+**The rest share's metric** (issue 26; PSD's Gaussian, :data:`REST_METRIC_FOR`). On a
+67-joint character an idle pose sways every joint a few degrees, so in the RBF's metric
+(every control alike) it is as far from rest as a gait example, though the joints the gait
+correctives depend on (the legs) sit near rest. So rho's r_0 and r_near are measured in
+
+    r_a(x, y) = sqrt(sum_c a_c d_c(x, y)^2)      a_c = max(m_c / max_c m_c, floor)
+    m_c       = sum_k sum_i |d_ik| w_ic           (:func:`rest_metric_weights`)
+
+d_c the control's own distance, d_ik example k's corrective at vertex i, w_ic the skin
+weight of vertex i on control c's joint: each control counts by how much of the sculpted
+correction sits on the vertices it moves. The RBF (kernel, sigma, the coverage balls h_k)
+keeps its own metric. rho stays exactly 1 at every example (r_near = 0 there, and 0 / 0
+reads as 1), whatever the weights; the floor keeps r_a a metric, so a pose that moves
+only controls no corrective sits on still leaves rest. Measured on the character: its
+idle keys' rho drops from up to 0.563 to 0.292, the held-out gait keys' rises from 0.590
+to 0.642 or more (docs/defaults.md).
+
 Widths. ``auto``: w_k = AUTO_WIDTH_RATIO * h_k, so each example's influence reaches zero
 at twice h_k, its distance to its second-nearest other example (:func:`own_radii`; the
 nearest when only one is in reach): a scale each example sets for itself, so dense
@@ -98,14 +115,24 @@ REST_SHARE = (0.35, 0.55)
 #: 21); docs/defaults.md: p = 8 let 38 Fox far poses be harmed with PSD gaussian, 32 lets 7
 REST_POWER = 32.0
 DEFAULT_REST_SHARE = (*REST_SHARE, REST_POWER)
+#: the rest share's joint-weighted metric (:func:`rest_metric_weights`, issue 26,
+#: docs/defaults.md "The rest share's metric"): control weights a_c = max(m_c / max m, floor),
+#: m_c the sum over examples and vertices of |d_ik|^power times the skin weight on c
+REST_METRIC_POWER = 1.0
+REST_METRIC_FLOOR = 0.05
+#: the (method, kernel) pairs whose rest share measures in that metric (the others keep
+#: the RBF's own metric, their rest shares were chosen in it)
+REST_METRIC_FOR = frozenset({("psd", "gaussian")})
 #: the spec's default ``solver.falloff`` (docs/defaults.md has the evidence)
 DEFAULT_FALLOFF: Literal["auto", "none"] = "auto"
 #: (method, kernel) -> (auto width ratio, rest share (a, b)) where they differ from
 #: AUTO_WIDTH_RATIO / REST_SHARE (issue 26, docs/defaults.md "Far poses"): the Gaussian's
 #: wider sigma reaches poses nearer rest than any example, so its correctives fade in
-#: later on the way from rest; WPSD's Gaussian also fades out faster past its examples
+#: later on the way from rest; WPSD's Gaussian also fades out faster past its examples.
+#: PSD's Gaussian measures rho in the joint-weighted metric (REST_METRIC_FOR), where
+#: 0.43-0.62 harms no far pose on the production character or the nine rigs
 KERNEL_FALLOFF: dict[tuple[str, str], tuple[float, tuple[float, float]]] = {
-    ("psd", "gaussian"): (AUTO_WIDTH_RATIO, (0.45, 0.6)),
+    ("psd", "gaussian"): (AUTO_WIDTH_RATIO, (0.43, 0.62)),
     ("wpsd", "gaussian"): (0.5, (0.45, 0.65)),
 }
 
@@ -174,11 +201,13 @@ def coverage(
     radii: np.ndarray,
     widths: np.ndarray,
     rest_share: tuple[float, float, float] | None = DEFAULT_REST_SHARE,
+    rest_r: np.ndarray | None = None,
 ) -> np.ndarray:
     """f = (1 - prod_k (1 - g((r_k - h_k) / w_k))) * s_rest over the last axis.
 
     ``rest_share`` (a, b, p) of :func:`rest_share_fade`; None: no rest share (files baked
-    before it existed).
+    before it existed). ``rest_r`` (..., P, N): the distances the rest share measures
+    (the joint-weighted metric of :func:`weighted_distances`); None: ``r`` itself.
 
     ``r`` (..., P, N) query-to-example distances, ``radii`` / ``widths`` broadcastable to
     (..., 1, N). Returns (..., P). Radius +inf: the example covers everything (a WPSD row
@@ -196,7 +225,8 @@ def coverage(
     outside = t * t * (3.0 - 2.0 * t)  # 1 - g(t)
     f = 1.0 - np.prod(outside, axis=-1)
     if rest_share is not None and np.any(rest):
-        f *= rest_share_fade(r, np.broadcast_to(rest, r.shape), *rest_share)
+        rr = r if rest_r is None else rest_r
+        f *= rest_share_fade(rr, np.broadcast_to(rest, rr.shape), *rest_share)
     return f
 
 
@@ -236,50 +266,65 @@ def rest_share_fade(
 
 @dataclass(frozen=True)
 class Falloff:
-    """Resolved falloff of one example set: own radii h (N,), widths w (N,) and the rest
-    share fade (a, b, p), None in files baked before it existed (no rest share)."""
+    """Resolved falloff of one example set: own radii h (N,), widths w (N,), the rest
+    share fade (a, b, p) (None in files baked before it existed: no rest share) and the
+    rest share's per-control metric weights (C,) (None: the RBF's own metric)."""
 
     radii: np.ndarray
     widths: np.ndarray
     rest_share: tuple[float, float, float] | None = DEFAULT_REST_SHARE
+    rest_metric: np.ndarray | None = None
 
     @classmethod
     def build(
-        cls, rule: FalloffRule, distances: np.ndarray, rest_index: int | None = None
+        cls,
+        rule: FalloffRule,
+        distances: np.ndarray,
+        rest_index: int | None = None,
+        rest_metric: np.ndarray | None = None,
     ) -> Falloff | None:
         if not rule.active:
             return None
         h = own_radii(distances)
         w = rule.widths(h)
-        return cls(*exclude_rest(h, w, rest_index), rule.rest_share)
+        metric = None if rest_metric is None else np.asarray(rest_metric, dtype=np.float64)
+        return cls(*exclude_rest(h, w, rest_index), rule.rest_share, metric)
 
-    def __call__(self, r: np.ndarray) -> np.ndarray:
-        """Coverage (P,) from query-to-example distances r (P, N)."""
-        return coverage(r, self.radii, self.widths, self.rest_share)
+    def __call__(self, r: np.ndarray, control_sq: np.ndarray | None = None) -> np.ndarray:
+        """Coverage (P,) from query-to-example distances r (P, N); ``control_sq`` (P, N, C)
+        the per-control squared distances r is the root of the sum of (needed when the
+        rest share has its own metric)."""
+        rest_r = None
+        if self.rest_metric is not None and self.rest_share is not None:
+            if control_sq is None:
+                raise ValueError("a weighted rest share needs the per-control distances")
+            rest_r = weighted_distances(control_sq, self.rest_metric)
+        return coverage(r, self.radii, self.widths, self.rest_share, rest_r)
 
     def describe(self) -> dict[str, Any]:
         """JSON-ready: radii as numbers, "all" (+inf: covers everything) or "none" (-inf:
         covers nothing, the rest example); widths as numbers (1 where unused); the rest
-        share fade as ``rest_share: [a, b]`` and ``rest_power: p``."""
+        share fade as ``rest_share: [a, b]`` and ``rest_power: p``, its metric weights
+        (when set) as ``rest_metric: [a_c]``."""
 
         def enc(v: float) -> float | str:
             return float(v) if np.isfinite(v) else ("all" if v > 0 else "none")
 
-        return {
+        out: dict[str, Any] = {
             "radii": [enc(v) for v in self.radii],
             "widths": [float(v) if np.isfinite(v) else 1.0 for v in self.widths],
-            **(
-                {}
-                if self.rest_share is None
-                else {
-                    "rest_share": [self.rest_share[0], self.rest_share[1]],
-                    "rest_power": self.rest_share[2],
-                }
-            ),
         }
+        if self.rest_share is not None:
+            out["rest_share"] = [self.rest_share[0], self.rest_share[1]]
+            out["rest_power"] = self.rest_share[2]
+            if self.rest_metric is not None:
+                out["rest_metric"] = [float(v) for v in self.rest_metric]
+        return out
 
     @classmethod
-    def from_block(cls, block: dict | None) -> Falloff | None:
+    def from_block(cls, block: dict | None, controls: int | None = None) -> Falloff | None:
+        """The falloff a metadata block describes (:meth:`describe`'s form); ``controls``
+        (C) checks ``rest_metric``'s length. A bad ``rest_metric``: :class:`InputError`."""
         if not block:
             return None
         dec = {"all": np.inf, "none": -np.inf}
@@ -290,7 +335,46 @@ class Falloff:
             if share is None
             else (float(share[0]), float(share[1]), float(block["rest_power"]))
         )
-        return cls(np.asarray(radii), np.asarray(block["widths"], dtype=np.float64), rest)
+        metric = block.get("rest_metric")
+        weights = None if metric is None or rest is None else check_rest_metric(metric, controls)
+        return cls(np.asarray(radii), np.asarray(block["widths"], dtype=np.float64), rest, weights)
+
+
+def check_rest_metric(value: object, controls: int | None = None) -> np.ndarray:
+    """``drivers.falloff.rest_metric`` as (C,) weights, or :class:`InputError`: a list of
+    finite numbers >= 0, at least one > 0, one per control when ``controls`` is given."""
+    what = "drivers.falloff.rest_metric"
+    if not isinstance(value, list | tuple) or not value:
+        raise InputError(f"{what} must be a non-empty list of numbers, got {value!r:.80}")
+    if any(isinstance(v, bool) or not isinstance(v, int | float) for v in value):
+        raise InputError(f"{what} must hold numbers only, got {value!r:.80}")
+    a = np.asarray(value, dtype=np.float64)
+    if controls is not None and a.size != controls:
+        raise InputError(f"{what} has {a.size} weights for {controls} controls")
+    if not np.all(np.isfinite(a)) or np.any(a < 0.0) or not np.any(a > 0.0):
+        raise InputError(f"{what} must be finite weights >= 0, not all 0, got {value!r:.80}")
+    return a
+
+
+def weighted_distances(control_sq: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """r_a = sqrt(sum_c a_c d_c^2): (..., C) per-control squared distances -> (...)."""
+    return np.sqrt(np.asarray(control_sq, dtype=np.float64) @ np.asarray(weights, dtype=float))
+
+
+def rest_metric_weights(
+    correctives: np.ndarray, skin_weights: np.ndarray, floor: float | None = None
+) -> np.ndarray:
+    """a_c = max(m_c / max_c m_c, floor), m_c = sum_k sum_i |d_ik|^q w_ic: each control's
+    share of the sculpted correctives (d (N, V, 3), model units; w (V, C) the skin weight
+    of vertex i on control c's joint), q = REST_METRIC_POWER; see the module doc. A rig
+    whose correctives touch no control's vertices gets all 1 (the plain metric)."""
+    d = np.asarray(correctives, dtype=np.float64)
+    size = np.sqrt(np.einsum("kij,kij->ki", d, d)) ** REST_METRIC_POWER  # (N, V)
+    m = size.sum(axis=0) @ np.asarray(skin_weights, dtype=np.float64)  # (C,)
+    top = float(m.max()) if m.size else 0.0
+    if not top > 0.0:
+        return np.ones(m.shape)
+    return np.maximum(m / top, REST_METRIC_FLOOR if floor is None else floor)
 
 
 def exclude_rest(

@@ -52,7 +52,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from psdbake.errors import InputError, SolveError
-from psdbake.psd.falloff import Falloff, parse_falloff
+from psdbake.psd.falloff import Falloff, check_rest_metric, parse_falloff
 from psdbake.psd.kernels import (
     DEFAULT_KERNELS,
     auto_sigma,
@@ -252,6 +252,7 @@ def build(
     clamp: bool = False,
     normalize: str = "none",
     falloff: str | float | None = "none",
+    rest_metric: ArrayLike | None = None,
 ) -> PSDSystem:
     """Validate the examples and assemble the augmented kernel system M.
 
@@ -260,8 +261,10 @@ def build(
     ``sigma`` None: the kernel's ``auto_scale`` x :func:`auto_sigma` (mean pairwise example
     distance, rest included; :data:`psdbake.psd.kernels.KERNELS`).
     ``degree`` None: the kernel's minimum. ``falloff``: auto | none | a fade width in
-    feature units (:mod:`psdbake.psd.falloff`). Raises :class:`SolveError` for duplicate poses
-    (distance <= :data:`DUPLICATE_TOLERANCE` x sigma) and :class:`InputError` for bad options.
+    feature units (:mod:`psdbake.psd.falloff`); ``rest_metric`` (C,) the per-control
+    weights of the falloff's rest share metric (None: the RBF's own). Raises
+    :class:`SolveError` for duplicate poses (distance <= :data:`DUPLICATE_TOLERANCE` x
+    sigma) and :class:`InputError` for bad options.
     """
     info = kernel_info(kernel)
     lam, normalize = check_options(ridge, normalize)
@@ -285,7 +288,10 @@ def build(
         pm = polynomial_matrix(ex.features / s, powers)
         lhs[:n, n:] = pm
         lhs[n:, :n] = pm.T
-    fade = Falloff.build(parse_falloff(falloff, "psd", kernel), dist, ex.rest_index)
+    metric = None
+    if rest_metric is not None:
+        metric = check_rest_metric(list(np.asarray(rest_metric, dtype=float)), ex.space.n_controls)
+    fade = Falloff.build(parse_falloff(falloff, "psd", kernel), dist, ex.rest_index, metric)
     return PSDSystem(ex, kernel, s, deg, powers, lam, lhs, bool(clamp), normalize, fade)
 
 
@@ -379,7 +385,9 @@ class PSDSolver:
         Cost O(P N (N + D)); memory O(P N).
         """
         xq = self.space.check_features(x, "query features")
-        r = self.space.distance_matrix(xq, self.features)
+        weighted = self.falloff is not None and self.falloff.rest_metric is not None
+        sq = self.space.control_sq_distances(xq, self.features) if weighted else None
+        r = self.space.distance_matrix(xq, self.features) if sq is None else np.sqrt(sq.sum(-1))
         c = evaluate_kernel(self.kernel, r, self.sigma) @ self.matrix
         if self.powers.shape[0]:
             c += polynomial_matrix(xq / self.sigma, self.powers) @ self.poly_matrix
@@ -387,7 +395,7 @@ class PSDSolver:
             return c
         c = postprocess(c, self.clamp, self.normalize)
         if self.falloff is not None:
-            c *= self.falloff(r)[:, None]
+            c *= self.falloff(r, sq)[:, None]
         return c
 
     def evaluate_deltas(

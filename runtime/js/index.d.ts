@@ -61,7 +61,7 @@ export interface ParsedBlock {
   powers: Int32Array; // R x D
   polyMatrix: Float64Array; // R x N (B)
   targetWeights: Float64Array; // N x M (E)
-  falloff: null | { radii: Float64Array; widths: Float64Array; restShare: [number, number, number] | null };
+  falloff: null | { radii: Float64Array; widths: Float64Array; restShare: Float64Array | null; restMetric: Float64Array | null };
   examples: string[];
   restIndex: number | null;
   testVectors: TestVector[];

@@ -157,7 +157,7 @@ function parseControl(c, i, column) {
   };
 }
 
-function parseFalloff(f, n) {
+function parseFalloff(f, n, C) {
   if (f === null || f === undefined) return null;
   if (typeof f !== 'object') fail('drivers.falloff must be null or an object');
   if (!Array.isArray(f.radii) || f.radii.length !== n) fail(`drivers.falloff.radii must have ${n} entries`);
@@ -178,7 +178,13 @@ function parseFalloff(f, n) {
     const s = vector(f.rest_share, 2, 'drivers.falloff.rest_share');
     restShare = new Float64Array([s[0], s[1], finiteNumber(f.rest_power, 'drivers.falloff.rest_power')]);
   }
-  return { radii, widths, restShare };
+  // the rest share's per-control metric weights a_c (absent: the kernel's own distances)
+  let restMetric = null;
+  if (restShare !== null && f.rest_metric !== undefined && f.rest_metric !== null) {
+    restMetric = vector(f.rest_metric, C, 'drivers.falloff.rest_metric');
+    if (restMetric.some((v) => v < 0) || !restMetric.some((v) => v > 0)) fail('drivers.falloff.rest_metric must be weights >= 0, not all 0');
+  }
+  return { radii, widths, restShare, restMetric };
 }
 
 function parseTestVectors(list, controls, n, m) {
@@ -265,7 +271,7 @@ export function parseBlock(block) {
     powers,
     polyMatrix: matrix(d.poly_matrix, R, N, 'drivers.poly_matrix'),
     targetWeights: matrix(E, N, M, 'drivers.target_weights'),
-    falloff: parseFalloff(d.falloff, N),
+    falloff: parseFalloff(d.falloff, N, controls.length),
     examples: (d.examples || []).map(String),
     restIndex: Number.isInteger(d.rest_index) && d.rest_index >= 0 ? d.rest_index : null, // v2: -1
     // version 2: w = c E + o (output.weights: unit); version 1: o = 0
@@ -432,7 +438,7 @@ function postprocess(c, N, clamp, normalize) {
 // psdbake.psd.falloff.coverage at distances r (N) with the radii and widths from offset o,
 // into out[0] (a double returned from a function V8 does not inline is boxed: one
 // allocation per frame); the rest share's fade, when restShare is set, in out[1]
-function coverageInto(out, r, radii, widths, restShare, o, N) {
+function coverageInto(out, r, radii, widths, restShare, o, N, rRest = null) {
   let prod = 1;
   let anyRest = false;
   for (let k = 0; k < N; k++) {
@@ -445,13 +451,14 @@ function coverageInto(out, r, radii, widths, restShare, o, N) {
   }
   let f = 1 - prod;
   if (restShare !== null && anyRest) {
-    restShareFadeInto(out, r, radii, restShare, o, N);
+    restShareFadeInto(out, rRest === null ? r : rRest, radii, restShare, o, N);
     f *= out[1];
   }
   out[0] = f;
 }
 
 // psdbake.psd.falloff.rest_share_fade at distances r (N), radii from offset o, into out[1]
+// (r: the rest metric's distances when the block has rest_metric)
 function restShareFadeInto(out, r, radii, restShare, o, N) {
   const a = restShare[0], b = restShare[1], p = restShare[2];
   let r0 = 0;
@@ -500,6 +507,11 @@ export class Driver {
     this._xs = new Float64Array(D);
     this._tmp = new Float64Array(8);
     this._scalars = new Float64Array(2);
+    // the rest share's joint-weighted metric (drivers.falloff.rest_metric): its squared
+    // distances accumulate beside the kernel's, control by control
+    this._restMetric = spec.falloff !== null ? spec.falloff.restMetric : null;
+    this._sqRest = new Float64Array(this._restMetric === null ? 0 : N);
+    this._rRest = new Float64Array(this._restMetric === null ? 0 : N);
     // per control, the examples grouped by their value of it (its feature columns, exactly)
     this._group = new Float64Array(N);
     this._groupOf = [];
@@ -716,6 +728,12 @@ export class Driver {
       }
     }
     for (let k = 0; k < N; k++) sq[k] += g[groupOf[k]];
+    const rw = this._restMetric;
+    if (rw !== null) {
+      const a = rw[ci];
+      const sr = this._sqRest;
+      for (let k = 0; k < N; k++) sr[k] += a * g[groupOf[k]];
+    }
   }
 
   // steps 1-2 at the current `inputs`: the scaled features into this.features
@@ -759,6 +777,7 @@ export class Driver {
     // step 3: distances and kernel
     const sq = this._sq;
     sq.fill(0);
+    this._sqRest.fill(0);
     for (let ci = 0; ci < controls.length; ci++) this._addSqDistances(controls[ci], ci);
     const r = this.distances;
     const phi = this._phi;
@@ -799,7 +818,12 @@ export class Driver {
     postprocess(c, N, spec.clamp, spec.normalize);
     if (spec.falloff !== null) {
       const { radii, widths, restShare } = spec.falloff;
-      coverageInto(this._scalars, r, radii, widths, restShare, 0, N);
+      let rRest = null;
+      if (this._restMetric !== null) {
+        rRest = this._rRest;
+        for (let k = 0; k < N; k++) rRest[k] = Math.sqrt(this._sqRest[k]);
+      }
+      coverageInto(this._scalars, r, radii, widths, restShare, 0, N, rRest);
       const cov = this._scalars[0];
       for (let j = 0; j < N; j++) c[j] *= cov;
     }

@@ -15,6 +15,7 @@ import numpy as np
 from psdbake.bake.examples.correctives import Example, stacked_correctives
 from psdbake.bake.spec.model import SolverSpec, Spec
 from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding
+from psdbake.psd.falloff import REST_METRIC_FOR, rest_metric_weights
 from psdbake.psd.pose_space import PoseSpace
 from psdbake.psd.sigma_loo import LOO_KERNELS, choose_sigma
 from psdbake.psd.solve import PSDSolver
@@ -66,6 +67,12 @@ def solve_psd_system(
     to ``notes`` (reported, not printed). ``tolerance``: the bake's (model units)."""
     s = spec.solver
     features = np.concatenate([binding.features(rig, e.pose) for e in examples])
+    metric = None
+    if (s.method, s.kernel) in REST_METRIC_FOR and examples:  # WPSD's fallback keeps its own
+        block = stacked_correctives(examples)  # rest row zeros: adds nothing
+        if block is None:
+            block = np.stack([np.asarray(e.corrective) for e in examples])
+        metric = rest_metric_weights(block, binding.skin_weights(rig))
     system = build_psd(
         features,
         [e.name for e in examples],
@@ -78,6 +85,7 @@ def solve_psd_system(
         clamp=s.clamp,
         normalize=s.normalize_mode() if s.method == "psd" else "none",
         falloff=s.falloff,
+        rest_metric=metric,
     )
     solver = solve_psd(system, warn=False)  # its warning is reported, not printed
     if solver.condition_note is not None:

@@ -108,9 +108,11 @@ def _radius_modes(falloff: dict) -> list:
     return [r if m == "radius" else m for r, m in zip(falloff["radii"], modes, strict=True)]
 
 
-def _coverage(g: Graph, falloff: dict, r: list[Value], n: int) -> Value:
+def _coverage(
+    g: Graph, falloff: dict, r: list[Value], n: int, r_rest: list[Value] | None = None
+) -> Value:
     """psdbake.psd.falloff.coverage: 1 - prod_k smoothstep-down((r_k - h_k) / w_k), times
-    the rest-share fade."""
+    the rest-share fade (measured on ``r_rest`` when given: ``rest_metric``)."""
     slope, offset = np.zeros(4 * len(r)), np.ones(4 * len(r))  # padding: g = 1 (neutral)
     radii = _radius_modes(falloff)
     for k in range(n):
@@ -132,7 +134,7 @@ def _coverage(g: Graph, falloff: dict, r: list[Value], n: int) -> Value:
     rest = [k for k in range(n) if radii[k] == "none"]
     if falloff.get("rest_share") is None or not rest:
         return f
-    return g.mul(f, _rest_share(g, falloff, r, n, rest))
+    return g.mul(f, _rest_share(g, falloff, r if r_rest is None else r_rest, n, rest))
 
 
 def _rest_share(g: Graph, falloff: dict, r: list[Value], n: int, rest: list[int]) -> Value:
@@ -171,8 +173,11 @@ def _stage(g: Graph, signature: str, values: list[Value], chain: list[int]) -> l
     return [g.get(v) for v in variables]
 
 
-def _weights(g: Graph, d: dict, phi: list[Out], r: list[Out], chain: list[int]) -> list[Out]:
-    """Steps 4-5: psdbake's target weights in float4 groups, cached."""
+def _weights(
+    g: Graph, d: dict, phi: list[Out], r: list[Out], chain: list[int], r_rest: list[Out] | None
+) -> list[Out]:
+    """Steps 4-5: psdbake's target weights in float4 groups, cached (``r_rest``: the rest
+    share's distances, None: ``r``)."""
     n = len(d["features"])
     a = np.asarray(d["matrix"], dtype=np.float64).reshape(n, n)
     e = np.asarray(d["target_weights"], dtype=np.float64).reshape(n, -1)
@@ -193,7 +198,7 @@ def _weights(g: Graph, d: dict, phi: list[Out], r: list[Out], chain: list[int]) 
         raw = vecmat(g, list(phi), a @ e)
     factor = _normalizer(g, mode, total, abs_total)
     if d.get("falloff") is not None:
-        cov = _coverage(g, d["falloff"], list(r), n)
+        cov = _coverage(g, d["falloff"], list(r), n, None if r_rest is None else list(r_rest))
         factor = cov if isinstance(factor, float) else g.mul(factor, cov)
     if not isinstance(factor, float):
         (scale,) = _stage(g, "float", [factor], chain)
@@ -223,16 +228,26 @@ def build_graph(block: dict, mesh_node: int, nodes: list[int], clip: int | None)
         cached.append(values)
         builders.append(terms)
     gets = _stage(g, "float4", [v for values in cached for _, v in values], chain)
+    metric = (d.get("falloff") or {}).get("rest_metric")
     sq: list[Value] | None = None
+    sq_rest: list[Value] | None = None  # the rest share's joint-weighted metric
     offset = 0
-    for values, terms in zip(cached, builders, strict=True):
+    for ci, (values, terms) in enumerate(zip(cached, builders, strict=True)):
         parts = terms(gets[offset : offset + len(values)])
         offset += len(values)
         sq = parts if sq is None else [g.add(x, y) for x, y in zip(sq, parts, strict=True)]
+        if metric is not None:
+            w: list[Value] = [g.mul(x, (float(metric[ci]),) * 4) for x in parts]
+            sq_rest = (
+                w if sq_rest is None else [g.add(x, y) for x, y in zip(sq_rest, w, strict=True)]
+            )
     assert sq is not None
     r = _stage(g, "float4", [g.fn("sqrt", x) for x in sq], chain)
+    r_rest = (
+        None if sq_rest is None else _stage(g, "float4", [g.fn("sqrt", x) for x in sq_rest], chain)
+    )
     phi = _stage(g, "float4", [_kernel(g, d["kernel"], x, float(d["sigma"])) for x in r], chain)
-    weights = _weights(g, d, phi, r, chain)
+    weights = _weights(g, d, phi, r, chain, r_rest)
     first, count = int(block["targets"]["first"]), int(block["targets"]["count"])
     lanes = [lane for w in weights for lane in g.lanes(w)]
     for n in nodes:

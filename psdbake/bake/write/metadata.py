@@ -23,7 +23,8 @@ Babylon.js metadata and three.js ``userData`` keep it)::
                       "rest_translation": [x, y, z]; scalar: "target", "rest_value"}],
         "kernel", "sigma", "degree" (-1: no polynomial), "ridge", "clamp", "normalize",
         "falloff": {"radii": N numbers, "radius_modes": N of "radius" | "all" | "none",
-                    "widths": N, "rest_share": [a, b], "rest_power": p},  # absent: none
+                    "widths": N, "rest_share": [a, b], "rest_power": p,
+                    "rest_metric": C},  # absent: none; rest_metric absent: unweighted
         "examples": [names, rest first], "rest_index": 0 | -1 (no rest example),
         "features": N x D, "matrix": N x N (A), "powers": R x D, "poly_matrix": R x N (B),
         "target_weights": N x M,  # E: psdbake's target weights = c(x) E + o (step 5 below)
@@ -60,7 +61,9 @@ Evaluating the drivers at a pose (what an engine does live, every frame):
    to 0, G = 1 - g; a radius mode "none" never covers, "all" always does; the example
    whose mode is "none" is rest, ``rho = r_rest / (r_rest + (sum_k r_k^-p)^(-1/p))`` over
    the other examples, 1 when both are 0, ``[a, b]`` = ``rest_share``, ``p`` =
-   ``rest_power``; a block without ``rest_share`` has no G factor;
+   ``rest_power``; with ``rest_metric`` (C weights a_c) rho's distances are
+   ``sqrt(sum_c a_c d_c^2)`` of the per-control distances d_c of step 3 instead of
+   ``r_k``; a block without ``rest_share`` has no G factor;
    :mod:`psdbake.psd.falloff`);
 5. target weights ``w = c E + o``, not clamped (with ``weights: unit`` they lie in [0, 1]
    at every baked frame; at other poses they may leave it, and clamping would change the
@@ -272,7 +275,7 @@ class DriverEvaluator:
             flag(drivers["clamp"]),
             drivers["normalize"],
             np.asarray(drivers["target_weights"], dtype=np.float64).reshape(n, -1),
-            Falloff.from_block(v1_falloff(drivers.get("falloff"))),
+            Falloff.from_block(v1_falloff(drivers.get("falloff")), space.n_controls),
             None if offset is None else np.asarray(offset, dtype=np.float64),
         )
 
