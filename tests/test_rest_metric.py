@@ -180,3 +180,48 @@ def test_installed_pose_drive_refuses_a_bad_rest_metric(tmp_path: Path) -> None:
         f"psdbake: {bad}: drivers.falloff.rest_metric has 2 weights for 1 controls"
     ]
     assert json.loads(json.dumps(falloff))  # the block stays plain JSON
+
+
+@pytest.mark.node
+@pytest.mark.samples
+def test_interactivity_graph_plays_the_weighted_rest_share(node_tools: Path, tmp_path: Path):
+    """Fox's live bake (four leg controls, PSD Gaussian): at its test vectors' poses, one of
+    which the rest metric moves by more than 0.1 in a cardinal weight, the
+    KHR_interactivity graph (Babylon.js) sets the weights the reference gives."""
+    import copy
+    import dataclasses
+
+    from conftest import require_samples
+    from live_rigs import RIGS, bake_live_rig
+    from test_live_graph import _error, run_graph
+
+    from psdbake.gltf.document import load
+
+    require_samples()
+    rig = dataclasses.replace(
+        RIGS["Fox"], solver=[*RIGS["Fox"].solver, "output: {live: interactivity}"]
+    )
+    glb = bake_live_rig(rig, tmp_path / "Fox")
+    doc = load(glb)
+    (block,) = [
+        m["extras"]["psdbake"] for m in doc.json["meshes"] if "psdbake" in m.get("extras", {})
+    ]
+    d = block["drivers"]
+    assert len(set(d["falloff"]["rest_metric"])) > 1  # not the plain metric
+    plain = copy.deepcopy(d)
+    del plain["falloff"]["rest_metric"]
+    ev, ev_plain = DriverEvaluator.from_block(d), DriverEvaluator.from_block(plain)
+    jobs, moved = [], 0.0
+    for v in d["test_vectors"]:
+        inputs = [np.asarray(x, dtype=float).reshape(1, -1) for x in v["inputs"]]
+        values = ev.values_from_inputs(inputs)
+        moved = max(moved, float(np.abs(ev.cardinal(values) - ev_plain.cardinal(values)).max()))
+        locals_ = {}
+        for c, x in zip(d["controls"], v["inputs"], strict=True):
+            t = doc.json["nodes"][c["node"]].get("translation", [0.0, 0.0, 0.0])
+            locals_[str(c["node"])] = [*x, *t]
+        jobs.append({"locals": locals_})
+    assert moved > 0.1, moved
+    out = run_graph(node_tools, glb, jobs, tmp_path)
+    errors = [_error(j) for j in out["jobs"]]
+    assert max(errors) <= 1e-9, errors
