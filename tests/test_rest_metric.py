@@ -98,14 +98,17 @@ def test_rho_is_one_at_every_example_under_any_weights(seed: int, c: int, n: int
 
 
 def test_the_metric_changes_only_the_rest_share_and_unit_weights_are_the_plain_metric():
+    import dataclasses
+
     rng = np.random.default_rng(7)
     c, n = 6, 8
     space = _space(c)
     f = _rotvecs(rng, n, c, moved=2)
     names = [f"e{k}" for k in range(n)]
     opts = dict(space=space, kernel="gaussian", falloff="auto", ridge=1e-8)
-    plain = solve(build(f, names, **opts), warn=False)
     ones = solve(build(f, names, rest_metric=np.ones(c), **opts), warn=False)
+    assert ones.falloff is not None
+    plain = dataclasses.replace(ones, falloff=dataclasses.replace(ones.falloff, rest_metric=None))
     a = np.array([1.0, 0.05, 0.05, 0.3, 0.05, 0.05])
     weighted = solve(build(f, names, rest_metric=a, **opts), warn=False)
     q = 0.4 * rng.normal(size=(200, 3 * c))
@@ -114,6 +117,25 @@ def test_the_metric_changes_only_the_rest_share_and_unit_weights_are_the_plain_m
     cov_w = weighted.evaluate(q) / weighted.evaluate(q, raw=True)
     cov_p = plain.evaluate(q) / plain.evaluate(q, raw=True)
     assert np.nanmax(np.abs(cov_w - cov_p)) > 0.1  # it does act
+
+
+def test_the_weighted_share_goes_with_the_weights_only() -> None:
+    """PSD's Gaussian fades over REST_METRIC_SHARE in the weighted metric, over
+    KERNEL_FALLOFF's share without it (a WPSD bake's PSD fallback: its bytes unchanged)."""
+    from psdbake.psd.falloff import KERNEL_FALLOFF, REST_METRIC_SHARE
+
+    space = _space(3)
+    f = _rotvecs(np.random.default_rng(3), 5, 3, moved=2)
+    names = [f"e{k}" for k in range(5)]
+    plain = build(f, names, space=space, kernel="gaussian", falloff="auto")
+    weighted = build(
+        f, names, space=space, kernel="gaussian", falloff="auto", rest_metric=[1, 0.5, 0.05]
+    )
+    assert plain.falloff is not None and weighted.falloff is not None
+    assert plain.falloff.rest_share[:2] == KERNEL_FALLOFF[("psd", "gaussian")][1]
+    assert weighted.falloff.rest_share[:2] == REST_METRIC_SHARE[("psd", "gaussian")]
+    assert plain.falloff.rest_metric is None
+    np.testing.assert_array_equal(weighted.falloff.rest_metric, [1, 0.5, 0.05])
 
 
 def test_metadata_round_trip_old_blocks_and_bad_fields() -> None:

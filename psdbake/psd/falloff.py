@@ -116,23 +116,24 @@ REST_SHARE = (0.35, 0.55)
 REST_POWER = 32.0
 DEFAULT_REST_SHARE = (*REST_SHARE, REST_POWER)
 #: the rest share's joint-weighted metric (:func:`rest_metric_weights`, issue 26,
-#: docs/defaults.md "The rest share's metric"): control weights a_c = max(m_c / max m, floor),
+#: docs/defaults.md "Far poses", round 3): control weights a_c = max(m_c / max m, floor),
 #: m_c the sum over examples and vertices of |d_ik|^power times the skin weight on c
 REST_METRIC_POWER = 1.0
 REST_METRIC_FLOOR = 0.05
-#: the (method, kernel) pairs whose rest share measures in that metric (the others keep
-#: the RBF's own metric, their rest shares were chosen in it)
-REST_METRIC_FOR = frozenset({("psd", "gaussian")})
+#: (method, kernel) -> the rest share (a, b) in that metric, for the pairs whose bakes
+#: measure it there (the others keep the RBF's own metric and KERNEL_FALLOFF's share, chosen
+#: in it; so does a PSD system built without the weights, e.g. a WPSD bake's live fallback)
+REST_METRIC_SHARE: dict[tuple[str, str], tuple[float, float]] = {("psd", "gaussian"): (0.43, 0.62)}
+REST_METRIC_FOR = frozenset(REST_METRIC_SHARE)
 #: the spec's default ``solver.falloff`` (docs/defaults.md has the evidence)
 DEFAULT_FALLOFF: Literal["auto", "none"] = "auto"
 #: (method, kernel) -> (auto width ratio, rest share (a, b)) where they differ from
 #: AUTO_WIDTH_RATIO / REST_SHARE (issue 26, docs/defaults.md "Far poses"): the Gaussian's
 #: wider sigma reaches poses nearer rest than any example, so its correctives fade in
 #: later on the way from rest; WPSD's Gaussian also fades out faster past its examples.
-#: PSD's Gaussian measures rho in the joint-weighted metric (REST_METRIC_FOR), where
-#: 0.43-0.62 harms no far pose on the production character or the nine rigs
+#: With the joint-weighted metric, PSD's Gaussian fades over REST_METRIC_SHARE instead
 KERNEL_FALLOFF: dict[tuple[str, str], tuple[float, tuple[float, float]]] = {
-    ("psd", "gaussian"): (AUTO_WIDTH_RATIO, (0.43, 0.62)),
+    ("psd", "gaussian"): (AUTO_WIDTH_RATIO, (0.45, 0.6)),
     ("wpsd", "gaussian"): (0.5, (0.45, 0.65)),
 }
 
@@ -161,15 +162,23 @@ NO_FALLOFF = FalloffRule()
 
 
 def parse_falloff(
-    value: str | float | None, method: str = "psd", kernel: str | None = None
+    value: str | float | None,
+    method: str = "psd",
+    kernel: str | None = None,
+    *,
+    weighted: bool = False,
 ) -> FalloffRule:
     """``auto`` | ``none`` | a positive width in pose-space units (None means none).
 
     ``method`` and ``kernel`` pick the rest share and the auto width ratio
-    (:data:`KERNEL_FALLOFF`; ``kernel`` None: the plain defaults)."""
+    (:data:`KERNEL_FALLOFF`; ``kernel`` None: the plain defaults); ``weighted``: the rest
+    share is measured in the joint-weighted metric (:data:`REST_METRIC_SHARE`'s share)."""
     if value is None or value == "none":
         return NO_FALLOFF
-    ratio, share = KERNEL_FALLOFF.get((method, kernel or ""), (AUTO_WIDTH_RATIO, REST_SHARE))
+    key = (method, kernel or "")
+    ratio, share = KERNEL_FALLOFF.get(key, (AUTO_WIDTH_RATIO, REST_SHARE))
+    if weighted:
+        share = REST_METRIC_SHARE.get(key, share)
     rest = (*share, REST_POWER)
     if value == "auto":
         return FalloffRule(ratio=ratio, rest_share=rest)

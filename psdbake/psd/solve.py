@@ -288,10 +288,10 @@ def build(
         pm = polynomial_matrix(ex.features / s, powers)
         lhs[:n, n:] = pm
         lhs[n:, :n] = pm.T
-    metric = None
-    if rest_metric is not None:
-        metric = check_rest_metric(list(np.asarray(rest_metric, dtype=float)), ex.space.n_controls)
-    fade = Falloff.build(parse_falloff(falloff, "psd", kernel), dist, ex.rest_index, metric)
+    n_c = ex.space.n_controls
+    metric = None if rest_metric is None else check_rest_metric(list(np.ravel(rest_metric)), n_c)
+    rule = parse_falloff(falloff, "psd", kernel, weighted=metric is not None)
+    fade = Falloff.build(rule, dist, ex.rest_index, metric)
     return PSDSystem(ex, kernel, s, deg, powers, lam, lhs, bool(clamp), normalize, fade)
 
 
