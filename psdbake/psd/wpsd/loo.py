@@ -18,8 +18,9 @@ pairwise weighted example distance, :func:`psdbake.psd.wpsd.rows.row_auto_sigma`
 
 over the vertices that carry a corrective (at most :data:`LOO_VERTICES` of them, a fixed
 stride, so the choice is deterministic and independent of the encoder's chunks), and
-takes the smallest E: one scale for the whole mesh, so neighbouring vertices never get
-different kernels (no seams between the examples).
+takes the smallest E (the Gaussian: one candidate narrower when the next wider scores
+over :data:`KERNEL_CLIFF` x that, the onset of ringing): one scale for the whole mesh,
+so neighbouring vertices never get different kernels (no seams between the examples).
 
 Why (docs/defaults.md): wendland WPSD at 1.5 x the row mean (the fixed rule before this)
 reads Fox 0.114x / CesiumMan 0.047x LBS between its examples; a wider support interpolates
@@ -59,6 +60,14 @@ LOO_VERTICES = 4096
 TOLERANCE_SHARE = 0.1
 #: relative difference of scores below which they are a tie
 TIE = 1e-9
+#: per kernel: when the next wider candidate scores more than this factor above the
+#: chosen one, the score's minimum sits at the onset of ringing, and the one narrower
+#: candidate is taken (issue 26, docs/defaults.md "WPSD between the examples"). The score
+#: leaves one example out, so every system it solves is sparser, and better conditioned
+#: at a given width, than the bake's own: the bake's system rings earlier. Fox's Gaussian
+#: scores 83.5 at 1.5 x and 1,610 at 2 x; at 1.5 x it reads 0.053x LBS between its
+#: examples, at 1 x 0.031x
+KERNEL_CLIFF = {"gaussian": 10.0}
 #: vertices per block of the score (K x K matrices gathered per vertex)
 _BLOCK = 4096
 
@@ -164,7 +173,7 @@ def select_scale(
     moves the interpolant off its own examples
     (measured: Gaussian WPSD at 3 x on `make quality`'s procedural elbow, 2.1e-4 at an
     example against a 2.0e-4 bake tolerance). When no scale qualifies, the one with the
-    smallest R."""
+    smallest R. Then the kernel's cliff rule (:func:`_narrower`, :data:`KERNEL_CLIFF`)."""
     measured = [
         loo_error(replace(system, row_sigma=float(s) * base_sigma), correctives) for s in scales
     ]
@@ -178,6 +187,7 @@ def select_scale(
         tied = np.flatnonzero(ok & (scores <= least * (1.0 + TIE) + 1e-300))
         fixed = [k for k in tied if scales[k] == AUTO_SIGMA_SCALE]
         best = int(fixed[0] if fixed else tied[0])
+        best = _narrower(system.kernel, scales, scores, ok, best)
     else:
         best = int(np.argmin(np.where(np.isfinite(offsets), offsets, np.inf)))
     return ScaleChoice(
@@ -186,6 +196,20 @@ def select_scale(
         tuple(float(v) for v in scores),
         tuple(float(v) for v in offsets),
     )
+
+
+def _narrower(
+    kernel: str, scales: tuple[float, ...], scores: np.ndarray, ok: np.ndarray, best: int
+) -> int:
+    """``best``, or the next narrower qualifying scale when the next wider one (``scales``
+    ascending) scores more than KERNEL_CLIFF x ``scores[best]`` (its ridge offset aside: a
+    cliff is a cliff), the kernel's rule (:data:`KERNEL_CLIFF`)."""
+    cliff = KERNEL_CLIFF.get(kernel)
+    wider = best + 1
+    if cliff is None or wider >= len(scales) or not scores[wider] > cliff * scores[best]:
+        return best
+    narrower = np.flatnonzero(ok[:best])
+    return int(narrower[-1]) if narrower.size else best
 
 
 def choose_scale(
