@@ -74,6 +74,7 @@ def predict(rr, cfg: Config, sets: list[Poses], shares: list | None = None) -> l
     """Bind-space correctives (P, V, 3) of ``cfg`` at each pose set; ``shares`` (if given)
     receives per set the bound's between share (P, V) (None: the plain limit)."""
     from psdbake.psd import wpsd
+    from psdbake.psd.falloff import rest_metric_for  # PSD's rest metric, as the bake's
     from psdbake.psd.kernels import auto_sigma
     from psdbake.psd.solve import build, solve
 
@@ -96,11 +97,6 @@ def predict(rr, cfg: Config, sets: list[Poses], shares: list | None = None) -> l
             max_offset=limit,
         ).sigma  # fmt: skip
     if cfg.method == "psd":
-        from psdbake.psd.falloff import REST_METRIC_FOR, rest_metric_weights
-
-        metric = None  # the rest share's joint-weighted metric, as the bake's psd_system
-        if (cfg.method, cfg.kernel) in REST_METRIC_FOR:
-            metric = rest_metric_weights(rr.correctives, rr.skin_weights)
         solver = solve(
             build(
                 fx,
@@ -111,7 +107,7 @@ def predict(rr, cfg: Config, sets: list[Poses], shares: list | None = None) -> l
                 ridge=cfg.ridge,
                 normalize=cfg.normalize,
                 falloff=falloff,
-                rest_metric=metric,
+                rest_metric=rest_metric_for("psd", cfg.kernel, rr.correctives, rr.skin_weights),
             )
         )
     else:

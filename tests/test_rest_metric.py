@@ -28,6 +28,7 @@ from psdbake.psd.falloff import (
     REST_METRIC_FLOOR,
     Falloff,
     check_rest_metric,
+    rest_metric_for,
     rest_metric_weights,
     rest_share_fade,
     weighted_distances,
@@ -61,6 +62,12 @@ def test_weights_are_each_controls_share_of_the_correctives_floored() -> None:
     np.testing.assert_allclose(a, [1.0, 1.0 / 6.0, REST_METRIC_FLOOR], rtol=1e-15)
     np.testing.assert_array_equal(rest_metric_weights(np.zeros_like(d), w), [1.0, 1.0, 1.0])
     np.testing.assert_allclose(rest_metric_weights(d, w, floor=0.5), [1.0, 0.5, 0.5])
+    # who measures in it: PSD's Gaussian only (WPSD and the other kernels: the RBF's metric)
+    np.testing.assert_array_equal(
+        rest_metric_for("psd", "gaussian", d, w), rest_metric_weights(d, w)
+    )
+    assert rest_metric_for("wpsd", "gaussian", d, w) is None
+    assert rest_metric_for("psd", "wendland", d, w) is None
 
 
 @given(

@@ -372,6 +372,16 @@ def weighted_distances(control_sq: np.ndarray, weights: np.ndarray) -> np.ndarra
     return np.sqrt(np.asarray(control_sq, dtype=np.float64) @ np.asarray(weights, dtype=float))
 
 
+def rest_metric_for(
+    method: str, kernel: str, correctives: np.ndarray, skin_weights: np.ndarray
+) -> np.ndarray | None:
+    """The rest metric's weights a bake of ``method`` with ``kernel`` measures the rest
+    share in (:func:`rest_metric_weights`), or None: the RBF's own metric."""
+    if (method, kernel) not in REST_METRIC_FOR:
+        return None
+    return rest_metric_weights(correctives, skin_weights)
+
+
 def rest_metric_weights(
     correctives: np.ndarray, skin_weights: np.ndarray, floor: float | None = None
 ) -> np.ndarray:
