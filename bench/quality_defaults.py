@@ -74,6 +74,7 @@ def predict(rr, cfg: Config, sets: list[Poses], shares: list | None = None) -> l
     """Bind-space correctives (P, V, 3) of ``cfg`` at each pose set; ``shares`` (if given)
     receives per set the bound's between share (P, V) (None: the plain limit)."""
     from psdbake.psd import wpsd
+    from psdbake.psd.falloff import rest_metric_for  # PSD's rest metric, as the bake's
     from psdbake.psd.kernels import auto_sigma
     from psdbake.psd.solve import build, solve
 
@@ -106,6 +107,7 @@ def predict(rr, cfg: Config, sets: list[Poses], shares: list | None = None) -> l
                 ridge=cfg.ridge,
                 normalize=cfg.normalize,
                 falloff=falloff,
+                rest_metric=rest_metric_for("psd", cfg.kernel, rr.correctives, rr.skin_weights),
             )
         )
     else:

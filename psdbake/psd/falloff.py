@@ -57,6 +57,23 @@ rho is the fraction of the way (r_0 = s D, r_near = (1 - s) D): the corrective i
 the first 35% of the way and fully on from 55%, the part near rest where the corrective an
 interpolant gives is small anyway.
 
+**The rest share's metric** (issue 26; PSD's Gaussian, :data:`REST_METRIC_FOR`). On a
+67-joint character an idle pose sways every joint a few degrees, so in the RBF's metric
+(every control alike) it is as far from rest as a gait example, though the joints the gait
+correctives depend on (the legs) sit near rest. So rho's r_0 and r_near are measured in
+
+    r_a(x, y) = sqrt(sum_c a_c d_c(x, y)^2)      a_c = max(m_c / max_c m_c, floor)
+    m_c       = sum_k sum_i |d_ik| w_ic           (:func:`rest_metric_weights`)
+
+d_c the control's own distance, d_ik example k's corrective at vertex i, w_ic the skin
+weight of vertex i on control c's joint: each control counts by how much of the sculpted
+correction sits on the vertices it moves. The RBF (kernel, sigma, the coverage balls h_k)
+keeps its own metric. rho stays exactly 1 at every example (r_near = 0 there, and 0 / 0
+reads as 1), whatever the weights; the floor keeps r_a a metric, so a pose that moves
+only controls no corrective sits on still leaves rest. Measured on the character: its
+idle keys' rho drops from up to 0.563 to 0.292, the held-out gait keys' rises from 0.590
+to 0.642 or more (docs/defaults.md).
+
 Widths. ``auto``: w_k = AUTO_WIDTH_RATIO * h_k, so each example's influence reaches zero
 at twice h_k, its distance to its second-nearest other example (:func:`own_radii`; the
 nearest when only one is in reach): a scale each example sets for itself, so dense
@@ -98,6 +115,16 @@ REST_SHARE = (0.35, 0.55)
 #: 21); docs/defaults.md: p = 8 let 38 Fox far poses be harmed with PSD gaussian, 32 lets 7
 REST_POWER = 32.0
 DEFAULT_REST_SHARE = (*REST_SHARE, REST_POWER)
+#: the rest share's joint-weighted metric (:func:`rest_metric_weights`, issue 26,
+#: docs/defaults.md "Far poses", round 3): control weights a_c = max(m_c / max m, floor),
+#: m_c the sum over examples and vertices of |d_ik|^power times the skin weight on c
+REST_METRIC_POWER = 1.0
+REST_METRIC_FLOOR = 0.05
+#: (method, kernel) -> the rest share (a, b) in that metric, for the pairs whose bakes
+#: measure it there (the others keep the RBF's own metric and KERNEL_FALLOFF's share, chosen
+#: in it; so does a PSD system built without the weights, e.g. a WPSD bake's live fallback)
+REST_METRIC_SHARE: dict[tuple[str, str], tuple[float, float]] = {("psd", "gaussian"): (0.43, 0.62)}
+REST_METRIC_FOR = frozenset(REST_METRIC_SHARE)
 #: the spec's default ``solver.falloff`` (docs/defaults.md has the evidence)
 DEFAULT_FALLOFF: Literal["auto", "none"] = "auto"
 #: (method, kernel) -> (auto width ratio, rest share (a, b)) where they differ from
@@ -105,7 +132,8 @@ DEFAULT_FALLOFF: Literal["auto", "none"] = "auto"
 #: wider sigma reaches poses nearer rest than any example, so its correctives fade in
 #: later on the way from rest; WPSD's Gaussian also fades out faster past its examples
 #: (width 0.65 h_k since issue 26's bound between the examples: 0.5 left Fox 0.031x LBS
-#: held-out, 0.75 harmed 6 of the character's far keys; docs/defaults.md)
+#: held-out, 0.75 harmed 6 of the character's far keys; docs/defaults.md).
+#: With the joint-weighted metric, PSD's Gaussian fades over REST_METRIC_SHARE instead
 KERNEL_FALLOFF: dict[tuple[str, str], tuple[float, tuple[float, float]]] = {
     ("psd", "gaussian"): (AUTO_WIDTH_RATIO, (0.45, 0.6)),
     ("wpsd", "gaussian"): (0.65, (0.45, 0.65)),
@@ -136,15 +164,23 @@ NO_FALLOFF = FalloffRule()
 
 
 def parse_falloff(
-    value: str | float | None, method: str = "psd", kernel: str | None = None
+    value: str | float | None,
+    method: str = "psd",
+    kernel: str | None = None,
+    *,
+    weighted: bool = False,
 ) -> FalloffRule:
     """``auto`` | ``none`` | a positive width in pose-space units (None means none).
 
     ``method`` and ``kernel`` pick the rest share and the auto width ratio
-    (:data:`KERNEL_FALLOFF`; ``kernel`` None: the plain defaults)."""
+    (:data:`KERNEL_FALLOFF`; ``kernel`` None: the plain defaults); ``weighted``: the rest
+    share is measured in the joint-weighted metric (:data:`REST_METRIC_SHARE`'s share)."""
     if value is None or value == "none":
         return NO_FALLOFF
-    ratio, share = KERNEL_FALLOFF.get((method, kernel or ""), (AUTO_WIDTH_RATIO, REST_SHARE))
+    key = (method, kernel or "")
+    ratio, share = KERNEL_FALLOFF.get(key, (AUTO_WIDTH_RATIO, REST_SHARE))
+    if weighted:
+        share = REST_METRIC_SHARE.get(key, share)
     rest = (*share, REST_POWER)
     if value == "auto":
         return FalloffRule(ratio=ratio, rest_share=rest)
@@ -176,11 +212,13 @@ def coverage(
     radii: np.ndarray,
     widths: np.ndarray,
     rest_share: tuple[float, float, float] | None = DEFAULT_REST_SHARE,
+    rest_r: np.ndarray | None = None,
 ) -> np.ndarray:
     """f = (1 - prod_k (1 - g((r_k - h_k) / w_k))) * s_rest over the last axis.
 
     ``rest_share`` (a, b, p) of :func:`rest_share_fade`; None: no rest share (files baked
-    before it existed).
+    before it existed). ``rest_r`` (..., P, N): the distances the rest share measures
+    (the joint-weighted metric of :func:`weighted_distances`); None: ``r`` itself.
 
     ``r`` (..., P, N) query-to-example distances, ``radii`` / ``widths`` broadcastable to
     (..., 1, N). Returns (..., P). Radius +inf: the example covers everything (a WPSD row
@@ -198,7 +236,8 @@ def coverage(
     outside = t * t * (3.0 - 2.0 * t)  # 1 - g(t)
     f = 1.0 - np.prod(outside, axis=-1)
     if rest_share is not None and np.any(rest):
-        f *= rest_share_fade(r, np.broadcast_to(rest, r.shape), *rest_share)
+        rr = r if rest_r is None else rest_r
+        f *= rest_share_fade(rr, np.broadcast_to(rest, rr.shape), *rest_share)
     return f
 
 
@@ -238,50 +277,65 @@ def rest_share_fade(
 
 @dataclass(frozen=True)
 class Falloff:
-    """Resolved falloff of one example set: own radii h (N,), widths w (N,) and the rest
-    share fade (a, b, p), None in files baked before it existed (no rest share)."""
+    """Resolved falloff of one example set: own radii h (N,), widths w (N,), the rest
+    share fade (a, b, p) (None in files baked before it existed: no rest share) and the
+    rest share's per-control metric weights (C,) (None: the RBF's own metric)."""
 
     radii: np.ndarray
     widths: np.ndarray
     rest_share: tuple[float, float, float] | None = DEFAULT_REST_SHARE
+    rest_metric: np.ndarray | None = None
 
     @classmethod
     def build(
-        cls, rule: FalloffRule, distances: np.ndarray, rest_index: int | None = None
+        cls,
+        rule: FalloffRule,
+        distances: np.ndarray,
+        rest_index: int | None = None,
+        rest_metric: np.ndarray | None = None,
     ) -> Falloff | None:
         if not rule.active:
             return None
         h = own_radii(distances)
         w = rule.widths(h)
-        return cls(*exclude_rest(h, w, rest_index), rule.rest_share)
+        metric = None if rest_metric is None else np.asarray(rest_metric, dtype=np.float64)
+        return cls(*exclude_rest(h, w, rest_index), rule.rest_share, metric)
 
-    def __call__(self, r: np.ndarray) -> np.ndarray:
-        """Coverage (P,) from query-to-example distances r (P, N)."""
-        return coverage(r, self.radii, self.widths, self.rest_share)
+    def __call__(self, r: np.ndarray, control_sq: np.ndarray | None = None) -> np.ndarray:
+        """Coverage (P,) from query-to-example distances r (P, N); ``control_sq`` (P, N, C)
+        the per-control squared distances r is the root of the sum of (needed when the
+        rest share has its own metric)."""
+        rest_r = None
+        if self.rest_metric is not None and self.rest_share is not None:
+            if control_sq is None:
+                raise ValueError("a weighted rest share needs the per-control distances")
+            rest_r = weighted_distances(control_sq, self.rest_metric)
+        return coverage(r, self.radii, self.widths, self.rest_share, rest_r)
 
     def describe(self) -> dict[str, Any]:
         """JSON-ready: radii as numbers, "all" (+inf: covers everything) or "none" (-inf:
         covers nothing, the rest example); widths as numbers (1 where unused); the rest
-        share fade as ``rest_share: [a, b]`` and ``rest_power: p``."""
+        share fade as ``rest_share: [a, b]`` and ``rest_power: p``, its metric weights
+        (when set) as ``rest_metric: [a_c]``."""
 
         def enc(v: float) -> float | str:
             return float(v) if np.isfinite(v) else ("all" if v > 0 else "none")
 
-        return {
+        out: dict[str, Any] = {
             "radii": [enc(v) for v in self.radii],
             "widths": [float(v) if np.isfinite(v) else 1.0 for v in self.widths],
-            **(
-                {}
-                if self.rest_share is None
-                else {
-                    "rest_share": [self.rest_share[0], self.rest_share[1]],
-                    "rest_power": self.rest_share[2],
-                }
-            ),
         }
+        if self.rest_share is not None:
+            out["rest_share"] = [self.rest_share[0], self.rest_share[1]]
+            out["rest_power"] = self.rest_share[2]
+            if self.rest_metric is not None:
+                out["rest_metric"] = [float(v) for v in self.rest_metric]
+        return out
 
     @classmethod
-    def from_block(cls, block: dict | None) -> Falloff | None:
+    def from_block(cls, block: dict | None, controls: int | None = None) -> Falloff | None:
+        """The falloff a metadata block describes (:meth:`describe`'s form); ``controls``
+        (C) checks ``rest_metric``'s length. A bad ``rest_metric``: :class:`InputError`."""
         if not block:
             return None
         dec = {"all": np.inf, "none": -np.inf}
@@ -292,7 +346,56 @@ class Falloff:
             if share is None
             else (float(share[0]), float(share[1]), float(block["rest_power"]))
         )
-        return cls(np.asarray(radii), np.asarray(block["widths"], dtype=np.float64), rest)
+        metric = block.get("rest_metric")
+        weights = None if metric is None or rest is None else check_rest_metric(metric, controls)
+        return cls(np.asarray(radii), np.asarray(block["widths"], dtype=np.float64), rest, weights)
+
+
+def check_rest_metric(value: object, controls: int | None = None) -> np.ndarray:
+    """``drivers.falloff.rest_metric`` as (C,) weights, or :class:`InputError`: a list of
+    finite numbers >= 0, at least one > 0, one per control when ``controls`` is given."""
+    what = "drivers.falloff.rest_metric"
+    if not isinstance(value, list | tuple) or not value:
+        raise InputError(f"{what} must be a non-empty list of numbers, got {value!r:.80}")
+    if any(isinstance(v, bool) or not isinstance(v, int | float) for v in value):
+        raise InputError(f"{what} must hold numbers only, got {value!r:.80}")
+    a = np.asarray(value, dtype=np.float64)
+    if controls is not None and a.size != controls:
+        raise InputError(f"{what} has {a.size} weights for {controls} controls")
+    if not np.all(np.isfinite(a)) or np.any(a < 0.0) or not np.any(a > 0.0):
+        raise InputError(f"{what} must be finite weights >= 0, not all 0, got {value!r:.80}")
+    return a
+
+
+def weighted_distances(control_sq: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """r_a = sqrt(sum_c a_c d_c^2): (..., C) per-control squared distances -> (...)."""
+    return np.sqrt(np.asarray(control_sq, dtype=np.float64) @ np.asarray(weights, dtype=float))
+
+
+def rest_metric_for(
+    method: str, kernel: str, correctives: np.ndarray, skin_weights: np.ndarray
+) -> np.ndarray | None:
+    """The rest metric's weights a bake of ``method`` with ``kernel`` measures the rest
+    share in (:func:`rest_metric_weights`), or None: the RBF's own metric."""
+    if (method, kernel) not in REST_METRIC_FOR:
+        return None
+    return rest_metric_weights(correctives, skin_weights)
+
+
+def rest_metric_weights(
+    correctives: np.ndarray, skin_weights: np.ndarray, floor: float | None = None
+) -> np.ndarray:
+    """a_c = max(m_c / max_c m_c, floor), m_c = sum_k sum_i |d_ik|^q w_ic: each control's
+    share of the sculpted correctives (d (N, V, 3), model units; w (V, C) the skin weight
+    of vertex i on control c's joint), q = REST_METRIC_POWER; see the module doc. A rig
+    whose correctives touch no control's vertices gets all 1 (the plain metric)."""
+    d = np.asarray(correctives, dtype=np.float64)
+    size = np.sqrt(np.einsum("kij,kij->ki", d, d)) ** REST_METRIC_POWER  # (N, V)
+    m = size.sum(axis=0) @ np.asarray(skin_weights, dtype=np.float64)  # (C,)
+    top = float(m.max()) if m.size else 0.0
+    if not top > 0.0:
+        return np.ones(m.shape)
+    return np.maximum(m / top, REST_METRIC_FLOOR if floor is None else floor)
 
 
 def exclude_rest(
