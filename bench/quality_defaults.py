@@ -78,9 +78,8 @@ def predict(rr, cfg: Config, sets: list[Poses], shares: list | None = None) -> l
     from psdbake.psd.kernels import auto_sigma
     from psdbake.psd.solve import build, solve
 
-    space = rr.space()
+    space, names = rr.space(), rr.examples.names
     fx = space.features(rr.examples.values)
-    names = rr.examples.names
     falloff = "none" if cfg.falloff == "plain" else cfg.falloff
     scale = 1.0 if cfg.sigma in ("mean", "loo") else float(cfg.sigma.removesuffix("mean"))
     psd = solve(build(fx, names, space=space, kernel=cfg.kernel, ridge=1e-8))
@@ -123,8 +122,8 @@ def predict(rr, cfg: Config, sets: list[Poses], shares: list | None = None) -> l
             scale = chosen.scale
         system = wpsd.build(fx, names, rr.skin_weights, space=space, sigma_scale=scale, **options)
         solver = wpsd.solve(system)
-    out = []
-    limit = posed_limit(rr) if cfg.bound else None
+    out, limit, pad = [], posed_limit(rr) if cfg.bound else None, ((1, 0), (0, 0))  # rest: 0
+    lengths = np.pad(_moved(rr.examples, rr.correctives[1:]), pad) if cfg.bound else None
     for ps in sets:
         fq = space.features(ps.values)
         d = solver.evaluate_deltas(fq, rr.correctives)
@@ -132,8 +131,9 @@ def predict(rr, cfg: Config, sets: list[Poses], shares: list | None = None) -> l
             r = space.distance_matrix(fq, psd.features)
             d *= _smoothstep_fade(r.min(axis=1), mean)[:, None, None]
         share = solver.between(fq) if limit is not None and cfg.method == "wpsd" else None
-        if limit is not None:  # looser between the examples (psdbake.psd.bound)
-            apply_bound(d, _moved(ps, d), between_limit(limit, share))
+        if limit is not None:  # looser between the examples, following b_ik (psd.bound)
+            follow = None if share is None else solver.interpolate_lengths(fq, lengths)
+            apply_bound(d, _moved(ps, d), between_limit(limit, share, follow))
         if shares is not None:
             shares.append(share)
         out.append(d)

@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from conftest import FIXTURES
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -197,3 +198,45 @@ def test_wpsd_between_share_is_one_at_the_examples_and_gaussian_only() -> None:
     assert np.all(got[6] == 0.0)  # far from every example: the plain limit
     assert share["gaussian", "none"] is None  # no falloff, no balls
     assert share["wendland", "auto"] is None  # the plain limit for other kernels
+
+
+def test_between_limit_follows_the_interpolated_lengths_deep_between_only() -> None:
+    """Issue 26 (the forearm): with the interpolated posed lengths l the limit is
+    (1 - n) B + n min(B, max(F l, s b)): B (the looser limit) outside every ball, never
+    above B, never below s b deep between the examples, F l where that is in between."""
+    from psdbake.psd.bound import LENGTH_FACTOR, LENGTH_FLOOR, between_limit
+
+    b = np.array([1.0, 1.0, 1.0, 1.0, 2.0])
+    share = np.array([[0.0] * 5, [1.0] * 5, [0.5] * 5])
+    lengths = np.tile([0.8, 0.2, -0.5, 5.0, 1.0], (3, 1))
+    loose = between_limit(b, share)
+    got = between_limit(b, share, lengths)
+    assert np.array_equal(got[0], loose[0])  # outside every ball: as without the lengths
+    assert np.all(got <= loose)
+    follow = np.maximum(LENGTH_FACTOR * lengths[1], LENGTH_FLOOR * b)
+    assert np.allclose(got[1], np.minimum(loose[1], follow))
+    assert got[1, 0] == pytest.approx(LENGTH_FACTOR * 0.8)  # F l binds
+    assert got[1, 1] == got[1, 2] == pytest.approx(LENGTH_FLOOR)  # a dip, a negative l
+    assert got[1, 3] == loose[1, 3]  # l above the looser limit: that limit
+    assert np.allclose(got[2], 0.5 * loose[2] + 0.5 * np.minimum(loose[2], follow))
+    # at an example l_i = b_ik >= the corrective's own posed length: never below it
+    assert np.all(between_limit(b, np.ones((1, 5)), b[None]) >= b)
+
+
+def test_wpsd_interpolate_lengths_is_the_weights_times_the_lengths() -> None:
+    from psdbake.psd import wpsd
+
+    rng = np.random.default_rng(7)
+    x = rng.uniform(-1.0, 1.0, size=(5, 2))
+    w = np.round(rng.uniform(0.2, 1.0, size=(40, 2)) * 4) / 4
+    system = wpsd.build(x, [f"e{k}" for k in range(5)], w, sigma_scale=1.0, falloff="auto")
+    solver = wpsd.solve(system, warn=False)
+    lengths = rng.uniform(0.0, 2.0, size=(solver.n_examples, 40))
+    lengths[solver.rest_index] = 0.0  # the rest example's corrective is zero (the bake's)
+    q = rng.uniform(-1.5, 1.5, size=(9, 2))
+    got = solver.interpolate_lengths(q, lengths)
+    c = solver.evaluate_weights(q)[:, solver.row_index]  # (P, V, N)
+    assert got.shape == (9, 40)
+    assert np.allclose(got, np.einsum("pvn,nv->pv", c, lengths), rtol=1e-12, atol=1e-12)
+    at = solver.interpolate_lengths(solver.features, lengths)
+    assert np.allclose(at, lengths, atol=1e-6)  # exact at the examples

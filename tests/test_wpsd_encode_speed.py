@@ -297,8 +297,9 @@ def test_bound_limits_on_the_moved_vertices_equal_the_whole_mesh(seed: int) -> N
     lin *= rng.uniform(0.8, 1.2, (n, j, 1, 1))
     corr = rng.normal(size=(n, v, 3))
     corr[:, rng.uniform(size=v) < 0.4] = 0.0
-    whole = posed_lengths(corr, joints, weights, lin).max(axis=0)
-    assert np.array_equal(posed_bound._limits(corr, joints, weights, lin), whole)
+    lengths = posed_lengths(corr, joints, weights, lin)
+    assert np.array_equal(posed_bound._lengths(corr, joints, weights, lin), lengths)
+    whole = lengths.max(axis=0)
 
     frames = Rotation.random(f * j, random_state=seed + 9).as_matrix().reshape(f, j, 3, 3)
     bound = posed_bound.PosedBound(joints, weights, frames, whole)

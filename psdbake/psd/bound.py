@@ -60,6 +60,8 @@ __all__ = [
     "BETWEEN_KERNELS",
     "BETWEEN_SHARE",
     "BOUND_FACTOR",
+    "LENGTH_FACTOR",
+    "LENGTH_FLOOR",
     "apply_bound",
     "between_limit",
     "between_share",
@@ -75,6 +77,16 @@ BETWEEN_SHARE = 0.5
 #: the default, the Gaussian; wendland's and the inverse multiquadric's forearm got worse
 #: with it, 0.600 -> 0.638 and 1.14 -> 1.45x LBS held-out, so they keep the plain b_i)
 BETWEEN_KERNELS = frozenset({"gaussian"})
+#: between the examples the limit is at most this times l_i(x), the interpolant of the
+#: examples' posed lengths (:func:`between_limit`; docs/defaults.md "WPSD's forearm": with
+#: LENGTH_FLOOR 0.7 the forearm goes 0.774x -> 0.570x LBS held-out, every other rig of
+#: ``make quality`` and the character as they were; 1.0 gives 0.545x but moves the hand's
+#: far 0.2157 -> 0.2152 and leaves no margin at the examples)
+LENGTH_FACTOR = 1.1
+#: ... and never below this share of b_i (l_i dips, or goes negative, where the examples'
+#: cardinal functions have negative lobes). 0.5 gives the forearm 0.540x, but the
+#: character's Crouch clip starts at 3.0x LBS's max error (its encoding: 20 targets)
+LENGTH_FLOOR = 0.7
 
 
 def between_share(r: np.ndarray, radii: np.ndarray, share: float = BETWEEN_SHARE) -> np.ndarray:
@@ -95,13 +107,33 @@ def between_share(r: np.ndarray, radii: np.ndarray, share: float = BETWEEN_SHARE
     return coverage(r, inner, width, None)
 
 
-def between_limit(limit: np.ndarray, share: np.ndarray | None) -> np.ndarray:
+def between_limit(
+    limit: np.ndarray, share: np.ndarray | None, lengths: np.ndarray | None = None
+) -> np.ndarray:
     """b_i(x) = b_i (1 + (BETWEEN_FACTOR - 1) n_i(x)): ``limit`` (V,) model units, ``share``
-    (P, V) from :func:`between_share` (None: the plain limit). Returns (P, V) or (V,)."""
+    (P, V) from :func:`between_share` (None: the plain limit). Returns (P, V) or (V,).
+
+    ``lengths`` (P, V): l_i(x) = sum_k c_ik(x) b_ik, the WPSD interpolant of the examples'
+    own posed lengths b_ik = |L_i(x_k) d_ik| (model units; the solver's weights c_ik,
+    normalization and falloff included: :meth:`WPSDSolver.interpolate_lengths`). With it,
+    deep between the examples the limit follows them:
+
+        b_i(x) = (1 - n) B_i(x) + n min(B_i(x), max(LENGTH_FACTOR l_i(x), LENGTH_FLOOR b_i))
+
+    B_i(x) the limit above. At an example x_k, l_i = b_ik >= |L_i(x_k) d_ik|: still the
+    identity there. Why (docs/defaults.md "WPSD's forearm"): where the bind-space
+    correctives grow much faster than the posed ones (the LBS inverse of a candy-wrapper
+    twist amplifies the larger twist's sculpt most), the Gaussian's cardinal functions,
+    whose negative lobes cancel, overshoot between the examples while staying within
+    B_i; the posed lengths grow slowly enough to interpolate."""
     b = np.asarray(limit, dtype=np.float64)
     if share is None:
         return b
-    return b[None, :] * (1.0 + (BETWEEN_FACTOR - 1.0) * share)
+    out = b[None, :] * (1.0 + (BETWEEN_FACTOR - 1.0) * share)
+    if lengths is None:
+        return out
+    follow = np.maximum(LENGTH_FACTOR * np.asarray(lengths, dtype=np.float64), LENGTH_FLOOR * b)
+    return out + share * np.minimum(follow - out, 0.0)
 
 
 def bound_scale(moved: np.ndarray, limit: np.ndarray) -> np.ndarray:

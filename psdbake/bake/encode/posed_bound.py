@@ -8,8 +8,10 @@ vertex's limit b_i = max_k |L_i(x_k) d_ik| (model units).
 
 Between the examples the limit is b_i(x) = b_i (1 + (BETWEEN_FACTOR - 1) n_i(x))
 (:func:`psdbake.psd.bound.between_limit`), n_i from the chunk solver's falloff balls at the
-encoded frames; ``output.live: gpu``'s shader evaluates the same limit (the file's ``gpu``
-block carries b_i and the between constants, :mod:`psdbake.bake.write.gpu`).
+encoded frames, and deep between them also at most LENGTH_FACTOR times the interpolant of
+the examples' posed lengths b_ik (same function). ``output.live: gpu``'s shader evaluates
+the first limit only (the file's ``gpu`` block carries b_i and the between constants,
+:mod:`psdbake.bake.write.gpu`; not the b_ik).
 
 The WPSD encoder calls :meth:`PosedBound.apply` on every chunk of exact correctives it
 computes, so the basis, the curves and the verification all see the bounded field. The
@@ -51,6 +53,9 @@ class PosedBound:
     linear: np.ndarray
     limit: np.ndarray
     features: np.ndarray | None = None
+    #: (N', V) each example's posed length b_ik = |L_i(x_k) d_ik| (None: the limit does
+    #: not follow them between the examples, :func:`psdbake.psd.bound.between_limit`)
+    lengths: np.ndarray | None = None
     shortened: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
@@ -72,11 +77,18 @@ class PosedBound:
             if solver is None:
                 raise ValueError("the between share needs the chunk's solver")
             share = solver.between(self.features)
+        follow = None
+        if share is not None and self.lengths is not None:
+            follow = solver.interpolate_lengths(self.features, self.lengths[:, verts])
         step = max(1, SLAB_BYTES // (8 * max(1, verts.size)))
         for lo in range(0, block.shape[0], step):
-            part = block[lo : lo + step]
-            moved = posed_lengths(part, j, w, self.linear[lo : lo + step], below=b)
-            lim = between_limit(b, None if share is None else share[lo : lo + step])
+            part, sl = block[lo : lo + step], slice(lo, lo + step)
+            lim = between_limit(
+                b, None if share is None else share[sl], None if follow is None else follow[sl]
+            )
+            # entries known to be within the lowest limit of their vertex need no exact length
+            below = b if follow is None else np.min(lim, axis=0)
+            moved = posed_lengths(part, j, w, self.linear[sl], below=below)
             if apply_bound(part, moved, lim):
                 self.shortened[verts] |= ((moved > lim) & (lim > 0)).any(axis=0)
 
@@ -107,19 +119,18 @@ def posed_bound(
         example_poses.insert(prep.solver.rest_index, rig.skeleton.rest_pose())
     example_linear = np.concatenate([_linear(rig, p) for p in example_poses])
     linear = np.concatenate([*clip_linear, example_linear])
-    limit = _limits(correctives, joints, weights, example_linear)
-    return PosedBound(joints, weights, linear, limit, features)
+    lengths = _lengths(correctives, joints, weights, example_linear)
+    return PosedBound(joints, weights, linear, lengths.max(axis=0), features, lengths)
 
 
-def _limits(
+def _lengths(
     correctives: np.ndarray, joints: np.ndarray, weights: np.ndarray, linear: np.ndarray
 ) -> np.ndarray:
-    """b_i = max_k |L_i(x_k) d_ik| (V,), computed on the vertices some example moves only:
-    elsewhere every d_ik is 0 and so is b_i (each vertex's lengths are its own: the same
-    bits as over the whole mesh)."""
+    """b_ik = |L_i(x_k) d_ik| (N', V) (b_i = their max over k), computed on the vertices
+    some example moves only: elsewhere every d_ik is 0 and so is b_ik (each vertex's
+    lengths are its own: the same bits as over the whole mesh)."""
     moved = np.flatnonzero(np.any(correctives != 0.0, axis=(0, 2)))
-    limit = np.zeros(correctives.shape[1])
+    out = np.zeros(correctives.shape[:2])
     if moved.size:
-        lengths = posed_lengths(correctives[:, moved], joints[moved], weights[moved], linear)
-        limit[moved] = lengths.max(axis=0)
-    return limit
+        out[:, moved] = posed_lengths(correctives[:, moved], joints[moved], weights[moved], linear)
+    return out

@@ -285,6 +285,16 @@ class WPSDSolver:
             share[start:stop] = between_share(r, h[start:stop, None, :])
         return share[self.system.row_index].T
 
+    def interpolate_lengths(self, x: ArrayLike, lengths: ArrayLike) -> np.ndarray:
+        """l_i(x) = sum_k c_ik(x) b_ik (P, V): the field's own interpolant of per-example
+        scalars ``lengths`` (N, V) (the bound's posed lengths b_ik = |L_i(x_k) d_ik|, model
+        units, :func:`psdbake.psd.bound.between_limit`), weights as in
+        :meth:`evaluate_deltas` (normalization and falloff included)."""
+        b = np.asarray(lengths, dtype=np.float64)
+        d = np.zeros((*b.shape, 3))
+        d[..., 0] = b
+        return self.evaluate_deltas(x, d)[..., 0]
+
     def evaluate_vertex_weights(self, x: ArrayLike, vertices: ArrayLike) -> np.ndarray:
         """Cardinal weights (P, len(vertices), N) for a few vertices."""
         v = np.asarray(vertices, dtype=np.int64)
