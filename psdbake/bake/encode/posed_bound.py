@@ -72,14 +72,13 @@ class PosedBound:
         over the 500k chain's 26 chunks, whole).
         """
         j, w, b = self.joints[verts], self.weights[verts], self.limit[verts]
-        share = None
+        share = follow = None
         if self.features is not None:
             if solver is None:
                 raise ValueError("the between share needs the chunk's solver")
             share = solver.between(self.features)
-        follow = None
-        if share is not None and self.lengths is not None:
-            follow = solver.interpolate_lengths(self.features, self.lengths[:, verts])
+            if share is not None and self.lengths is not None:
+                follow = solver.interpolate_lengths(self.features, self.lengths[:, verts])
         step = max(1, SLAB_BYTES // (8 * max(1, verts.size)))
         for lo in range(0, block.shape[0], step):
             part, sl = block[lo : lo + step], slice(lo, lo + step)
