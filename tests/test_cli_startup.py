@@ -14,8 +14,12 @@ from psdbake.app.option_defaults import frozen_imports, process_defaults
 
 
 def test_process_defaults_keep_what_the_user_set(monkeypatch) -> None:
+    monkeypatch.setattr("psdbake.app.option_defaults._COMMAND_LINE", False)
     monkeypatch.setenv("OPENBLAS_NUM_THREADS", "3")
-    monkeypatch.delenv("PYDANTIC_DISABLE_PLUGINS", raising=False)
+    # set, then removed: monkeypatch records the session's own value (unset) and restores it
+    # (a delenv of an unset name records nothing, and process_defaults' value leaked on)
+    monkeypatch.setenv("PYDANTIC_DISABLE_PLUGINS", "recorded")
+    monkeypatch.delenv("PYDANTIC_DISABLE_PLUGINS")
     process_defaults()
     assert os.environ["OPENBLAS_NUM_THREADS"] == "3"
     assert os.environ["PYDANTIC_DISABLE_PLUGINS"] == "__all__"
@@ -29,8 +33,13 @@ def test_frozen_imports_pauses_collection_and_freezes_once() -> None:
     code = textwrap.dedent(
         """
         import gc, sys
-        from psdbake.app.option_defaults import frozen_imports
+        from psdbake.app.option_defaults import frozen_imports, process_defaults
         assert gc.isenabled() and gc.get_freeze_count() == 0
+        with frozen_imports("json"):  # not the command line's process: nothing frozen
+            import json
+        assert gc.isenabled() and gc.get_freeze_count() == 0
+        del sys.modules["json"]
+        process_defaults()
         with frozen_imports("json"):
             assert not gc.isenabled()
             import json
@@ -56,3 +65,26 @@ def test_frozen_imports_does_nothing_for_a_loaded_module() -> None:
     with frozen_imports("os"):
         assert gc.isenabled()
     assert gc.get_freeze_count() == frozen
+
+
+def test_the_typer_app_run_in_process_freezes_none_of_the_callers_garbage(tmp_path) -> None:
+    """CliRunner (or any tool embedding the app) is not the command line's process: its
+    bake imports the pipeline and freezes nothing (gc.freeze would keep the caller's
+    pending cyclic garbage alive for good)."""
+    code = textwrap.dedent(
+        f"""
+        import gc
+        from typer.testing import CliRunner
+        from psdbake.app.cli import app
+        out = {str(tmp_path / "out.glb")!r}
+        done = CliRunner().invoke(app, ["bake", "nope.glb", "nope.yaml", "-o", out, "-q"])
+        import sys
+        assert "psdbake.bake.pipeline" in sys.modules
+        assert done.exit_code == 2, (done.exit_code, done.output)
+        assert gc.get_freeze_count() == 0, gc.get_freeze_count()
+        print("ok")
+        """
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "ok"

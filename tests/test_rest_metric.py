@@ -3,7 +3,7 @@
 - the rule: each control's share of the sculpted correctives through the skin weights,
   normalized to the largest, floored;
 - exactness: rho = 1 (so s_rest = 1 and the cardinal weights stay 0/1) at every example
-  under any weights, zeros included (hypothesis, derandomized in CI);
+  under any weights > 0 (hypothesis, derandomized in CI);
 - the RBF is untouched: only the rest share changes; unit weights are the plain metric;
 - the metadata field round-trips, an old block without it reads as before, a bad one is
   refused with one message (and by the installed ``pose --drive``: one line, exit 2).
@@ -74,15 +74,12 @@ def test_weights_are_each_controls_share_of_the_correctives_floored() -> None:
     seed=st.integers(0, 2**32 - 1),
     c=st.integers(1, 6),
     n=st.integers(1, 7),
-    zeros=st.booleans(),
 )
-def test_rho_is_one_at_every_example_under_any_weights(seed: int, c: int, n: int, zeros: bool):
+def test_rho_is_one_at_every_example_under_any_weights(seed: int, c: int, n: int):
     rng = np.random.default_rng(seed)
     space = _space(c)
     f = _rotvecs(rng, n, c, moved=int(rng.integers(1, c + 1)))
-    a = rng.uniform(0.0, 1.0, c)
-    if zeros:  # weights 0 (no floor): an example may then sit at rest in the metric
-        a[rng.random(c) < 0.5] = 0.0
+    a = rng.uniform(1e-6, 1.0, c)  # any weights > 0, tiny ones included (the floor off)
     a[int(rng.integers(c))] = 1.0
     try:
         system = build(f, [f"e{k}" for k in range(n)], space=space, kernel="gaussian",
@@ -158,8 +155,9 @@ def test_metadata_round_trip_old_blocks_and_bad_fields() -> None:
     assert before is not None and before.rest_metric is None
     for bad, message in [
         ([1.0], "drivers.falloff.rest_metric has 1 weights for 2 controls"),
-        ([1.0, -0.5], "drivers.falloff.rest_metric must be finite weights >= 0, not all 0"),
-        ([0.0, 0.0], "drivers.falloff.rest_metric must be finite weights >= 0, not all 0"),
+        ([1.0, -0.5], "drivers.falloff.rest_metric must be finite weights > 0"),
+        ([0.0, 0.0], "drivers.falloff.rest_metric must be finite weights > 0"),
+        ([1.0, 0.0], "drivers.falloff.rest_metric must be finite weights > 0"),
         ([1.0, "x"], "drivers.falloff.rest_metric must hold numbers only"),
         ("1, 1", "drivers.falloff.rest_metric must be a non-empty list of numbers"),
     ]:
@@ -167,6 +165,15 @@ def test_metadata_round_trip_old_blocks_and_bad_fields() -> None:
             Falloff.from_block({**block, "rest_metric": bad}, controls=2)
     with pytest.raises(InputError, match="must be finite"):
         check_rest_metric([float("nan"), 1.0])
+
+
+def test_a_files_weights_are_read_divided_by_the_largest() -> None:
+    """rho is homogeneous of degree 0 in the weights: a file's [2^1020, 2^1016] plays as
+    [1, 1/16] (a hand-edited [1e308, 1e308] once gave NaN positions at exit 0), and
+    psdbake's own weights, largest 1, read back bit for bit."""
+    np.testing.assert_array_equal(check_rest_metric([2.0**1020, 2.0**1016]), [1.0, 0.0625])
+    assert np.all(np.isfinite(check_rest_metric([1e308, 1e308])))
+    np.testing.assert_array_equal(check_rest_metric([0.05, 1.0, 0.3]), [0.05, 1.0, 0.3])
 
 
 def _gaussian_elbow(tmp_path: Path) -> Path:

@@ -284,7 +284,7 @@ def bake(
             "see psdbake bake -h"
         )
     assert file is not None and spec is not None and out is not None
-    with defaults.frozen_imports("psdbake.bake.pipeline"):
+    with reporting(ctx), defaults.frozen_imports("psdbake.bake.pipeline"):
         from psdbake.app import buildtools
         from psdbake.bake import pipeline  # noqa: F401  (imported here: app/option_defaults.py)
 

@@ -17,10 +17,11 @@ to choose for itself (bench/README.md, the character's round 3):
   distribution (~20 ms with importlib.metadata's import), and a broken one would print a raw
   Python warning, which the command line never does.
 - A command's modules imported with the cyclic garbage collector paused, then frozen
-  (:func:`frozen_imports`): importing them makes ~100k long-lived objects (pydantic's schemas,
-  numpy), and the collections that ran over them while they were being made were ~80 ms of
-  a character's 1.2 s bake; the objects are never garbage, so no collection needs to see
-  them again.
+  (:func:`frozen_imports`; the command line's own process only): importing them makes
+  ~66k long-lived objects (pydantic's schemas, numpy; ``gc.get_freeze_count()`` after a
+  quiet bake's imports), and the collections that ran over them while they were being
+  made were ~80 ms of a character's 1.2 s bake; the objects are never garbage, so no
+  collection needs to see them again.
 """
 
 from __future__ import annotations
@@ -46,8 +47,17 @@ STRICT_HELP = (
 )
 
 
+#: set by :func:`process_defaults`: this process is the command line's own, so
+#: :func:`frozen_imports` may freeze (a caller running the typer app in-process, CliRunner
+#: or an embedding tool, keeps its garbage collectable)
+_COMMAND_LINE = False
+
+
 def process_defaults() -> None:
-    """Environment defaults of the command line's process (kept where the user set them)."""
+    """Environment defaults of the command line's process (kept where the user set them);
+    marks the process as the command line's (:func:`frozen_imports`)."""
+    global _COMMAND_LINE
+    _COMMAND_LINE = True
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
 
@@ -56,10 +66,11 @@ def process_defaults() -> None:
 def frozen_imports(module: str) -> Iterator[None]:
     """Around a command's first import of its modules (``module`` the heaviest): the cyclic
     collector paused, and what the imports made moved to the collector's permanent
-    generation (``gc.freeze``) afterwards. Once ``module`` is loaded (a second command in
-    one process: tests, a manifest run in-process) nothing is done, so no later garbage is
-    ever frozen."""
-    if module in sys.modules:
+    generation (``gc.freeze``) afterwards. Only in the command line's own process
+    (:func:`process_defaults` ran): ``gc.freeze`` also freezes whatever garbage a caller's
+    process holds. Once ``module`` is loaded (a second command in one process: tests, a
+    manifest run in-process) nothing is done, so no later garbage is ever frozen."""
+    if not _COMMAND_LINE or module in sys.modules:
         yield
         return
     enabled = gc.isenabled()

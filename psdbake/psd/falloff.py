@@ -66,7 +66,8 @@ correctives depend on (the legs) sit near rest. So rho's r_0 and r_near are meas
     m_c       = sum_k sum_i |d_ik| w_ic           (:func:`rest_metric_weights`)
 
 d_c the control's own distance, d_ik example k's corrective at vertex i, w_ic the skin
-weight of vertex i on control c's joint: each control counts by how much of the sculpted
+weight of vertex i on control c's joint (a scalar control, which moves no joint, counts
+every vertex: w_ic = 1, so a_c = 1): each control counts by how much of the sculpted
 correction sits on the vertices it moves. The RBF (kernel, sigma, the coverage balls h_k)
 keeps its own metric. rho stays exactly 1 at every example (r_near = 0 there, and 0 / 0
 reads as 1), whatever the weights; the floor keeps r_a a metric, so a pose that moves
@@ -352,8 +353,13 @@ class Falloff:
 
 
 def check_rest_metric(value: object, controls: int | None = None) -> np.ndarray:
-    """``drivers.falloff.rest_metric`` as (C,) weights, or :class:`InputError`: a list of
-    finite numbers >= 0, at least one > 0, one per control when ``controls`` is given."""
+    """``drivers.falloff.rest_metric`` as (C,) weights a_c / max_c a_c, or
+    :class:`InputError`: a list of finite numbers > 0, one per control when ``controls`` is
+    given. Why > 0: a control of weight 0 lets an example that moves only it sit at rest in
+    the metric, and the fade jumps from 1 at it to well below 1 beside it. Why divided by
+    the largest: rho is homogeneous of degree 0 in the weights, so the fade is unchanged
+    (psdbake writes max 1, divided by 1.0: the same bits), and a file's 1e308 cannot
+    overflow the squared sums."""
     what = "drivers.falloff.rest_metric"
     if not isinstance(value, list | tuple) or not value:
         raise InputError(f"{what} must be a non-empty list of numbers, got {value!r:.80}")
@@ -362,9 +368,9 @@ def check_rest_metric(value: object, controls: int | None = None) -> np.ndarray:
     a = np.asarray(value, dtype=np.float64)
     if controls is not None and a.size != controls:
         raise InputError(f"{what} has {a.size} weights for {controls} controls")
-    if not np.all(np.isfinite(a)) or np.any(a < 0.0) or not np.any(a > 0.0):
-        raise InputError(f"{what} must be finite weights >= 0, not all 0, got {value!r:.80}")
-    return a
+    if not np.all(np.isfinite(a)) or not np.all(a > 0.0):
+        raise InputError(f"{what} must be finite weights > 0, got {value!r:.80}")
+    return a / a.max()
 
 
 def weighted_distances(control_sq: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -377,9 +383,16 @@ def rest_metric_for(
 ) -> np.ndarray | None:
     """The rest metric's weights a bake of ``method`` with ``kernel`` measures the rest
     share in (:func:`rest_metric_weights`), or None: the RBF's own metric."""
-    if (method, kernel) not in REST_METRIC_FOR:
+    if not uses_rest_metric(method, kernel):
         return None
     return rest_metric_weights(correctives, skin_weights)
+
+
+def uses_rest_metric(method: str, kernel: str) -> bool:
+    """Whether a bake of ``method`` with ``kernel`` measures its rest share in the
+    joint-weighted metric (:data:`REST_METRIC_FOR`): the one rule the bake, the bench and
+    the tests share."""
+    return (method, kernel) in REST_METRIC_FOR
 
 
 def rest_metric_weights(

@@ -182,7 +182,13 @@ function parseFalloff(f, n, C) {
   let restMetric = null;
   if (restShare !== null && f.rest_metric !== undefined && f.rest_metric !== null) {
     restMetric = vector(f.rest_metric, C, 'drivers.falloff.rest_metric');
-    if (restMetric.some((v) => v < 0) || !restMetric.some((v) => v > 0)) fail('drivers.falloff.rest_metric must be weights >= 0, not all 0');
+    // > 0: a zero weight makes the fade jump beside an example that moves only that
+    // control; divided by the largest: the fade is unchanged (rho is homogeneous of degree
+    // 0 in the weights; psdbake writes max 1) and a file's 1e308 cannot overflow
+    if (!restMetric.every((v) => v > 0)) fail('drivers.falloff.rest_metric must be finite weights > 0');
+    let top = 0;
+    for (const v of restMetric) top = Math.max(top, v);
+    for (let c = 0; c < restMetric.length; c++) restMetric[c] /= top;
   }
   return { radii, widths, restShare, restMetric };
 }

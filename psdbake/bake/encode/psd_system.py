@@ -15,7 +15,7 @@ import numpy as np
 from psdbake.bake.examples.correctives import Example, stacked_correctives
 from psdbake.bake.spec.model import SolverSpec, Spec
 from psdbake.bake.spec.rigging import BakeRig, PoseSpaceBinding
-from psdbake.psd.falloff import REST_METRIC_FOR, rest_metric_weights
+from psdbake.psd.falloff import rest_metric_weights, uses_rest_metric
 from psdbake.psd.pose_space import PoseSpace
 from psdbake.psd.sigma_loo import LOO_KERNELS, choose_sigma
 from psdbake.psd.solve import PSDSolver
@@ -68,7 +68,7 @@ def solve_psd_system(
     s = spec.solver
     features = np.concatenate([binding.features(rig, e.pose) for e in examples])
     metric = None
-    if (s.method, s.kernel) in REST_METRIC_FOR and examples:  # WPSD's fallback keeps its own
+    if examples and uses_rest_metric(s.method, s.kernel):  # WPSD's fallback keeps its own
         block = stacked_correctives(examples)  # rest row zeros: adds nothing
         if block is None:
             block = np.stack([np.asarray(e.corrective) for e in examples])

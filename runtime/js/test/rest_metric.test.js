@@ -77,12 +77,29 @@ test('rest_metric weighs the rest share only: it changes the fade near rest, nev
   assert.ok(changed > 0, 'the weighted metric moved no pose\'s fade');
 });
 
+test('a file\'s weights play divided by the largest: [1e308, ...] as [1, ...], never NaN', () => {
+  const old = nearRest(3);
+  const unit = structuredClone(old);
+  unit.drivers.falloff.rest_metric = [1, 0.05, 0.05, 0.05, 0.05, 0.05];
+  const huge = structuredClone(old);
+  huge.drivers.falloff.rest_metric = [1e308, 5e306, 5e306, 5e306, 5e306, 5e306];
+  const list = posesNear(old, 20, 9);
+  const a = play(unit, list);
+  const b = play(huge, list);
+  for (let p = 0; p < list.length; p++) {
+    for (let k = 0; k < N; k++) {
+      assert.ok(Number.isFinite(b[p].cardinal[k]));
+      assert.ok(Math.abs(a[p].cardinal[k] - b[p].cardinal[k]) <= 1e-12);
+    }
+  }
+});
+
 test('a bad rest_metric is refused naming the field', () => {
   const cases = [
     [(f) => { f.rest_metric = [1, 2]; }, /drivers\.falloff\.rest_metric must have 6 entries/],
     [(f) => { f.rest_metric = [1, 1, 1, 'x', 1, 1]; }, /drivers\.falloff\.rest_metric\[3\] must be a finite number/],
-    [(f) => { f.rest_metric = [1, 1, -1, 1, 1, 1]; }, /drivers\.falloff\.rest_metric must be weights >= 0, not all 0/],
-    [(f) => { f.rest_metric = new Array(C).fill(0); }, /drivers\.falloff\.rest_metric must be weights >= 0, not all 0/],
+    [(f) => { f.rest_metric = [1, 1, -1, 1, 1, 1]; }, /drivers\.falloff\.rest_metric must be finite weights > 0/],
+    [(f) => { f.rest_metric = new Array(C).fill(0); }, /drivers\.falloff\.rest_metric must be finite weights > 0/],
   ];
   for (const [mutate, pattern] of cases) {
     const b = nearRest(3);
