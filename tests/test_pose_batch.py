@@ -58,3 +58,41 @@ def test_group_is_each_controls_bits(seed: int, g: int, block: int) -> None:
             raw = raw / np.linalg.norm(raw, axis=1)[:, None]
         assert np.array_equal(fa[:, sl], c.features(raw))
         assert np.array_equal(got[:, :, i], c.sq_distances(fa[:, sl], fb[:, sl])), c.name
+
+
+@given(st.integers(0, 2**32 - 1), st.sampled_from([0, 1 << 22]))
+@example(0, 1 << 22)
+@example(2, 0)
+def test_kept_rows_are_the_computed_bits(seed: int, keep: int) -> None:
+    """The rows a group keeps between calls (a bake evaluates the same poses again) give
+    the bits of a fresh space's computation, whatever the rows' order, repeats and other
+    side; each distinct row is computed once per other side while the cache has room."""
+    rng = np.random.default_rng(seed)
+    g = 5
+    space = PoseSpace([Control(f"j{i}", scale=float(rng.choice([1.0, 0.37]))) for i in range(g)])
+    fa = space.features(_poses(seed, 30, g))
+    sides = [space.features(_poses(seed + k, 4 + k, g)) for k in (1, 2)]
+    calls = [np.arange(10), np.arange(5, 30), rng.integers(0, 30, 40), np.arange(30)[::-1]]
+    fresh = [
+        [PoseSpace(space.controls).control_sq_distances(fa[r], fb) for r in calls] for fb in sides
+    ]
+    computed: list[int] = []
+    real = pose_batch.rotvec_sq_distances
+
+    def counting(a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
+        computed.append(a.shape[0])
+        return real(a, b, s)
+
+    saved = pose_batch.CACHE_ELEMENTS, pose_batch.rotvec_sq_distances
+    pose_batch.CACHE_ELEMENTS, pose_batch.rotvec_sq_distances = keep, counting
+    try:
+        for fb, want in zip(sides, fresh, strict=True):
+            for rows, expected in zip(calls, want, strict=True):
+                got = space.control_sq_distances(fa[rows], fb)
+                assert np.array_equal(got.view(np.uint64), expected.view(np.uint64))
+    finally:
+        pose_batch.CACHE_ELEMENTS, pose_batch.rotvec_sq_distances = saved
+    if keep:
+        assert sum(computed) == 2 * 30  # every distinct row once against each side
+    else:
+        assert sum(computed) == 2 * sum(len(set(r.tolist())) for r in calls)

@@ -9,12 +9,18 @@ it, element for element the same arithmetic (so the same bits):
 - features: f_c = log(q_c) * scale_c (radians times scale), (P, G, 3);
 - squared distances: d_c(a, b) = (scale_c * angle(exp(a_c / scale_c), exp(b_c / scale_c)))^2,
   (P, Q, G), in row blocks whose (rows, Q, G) planes hold at most :data:`BLOCK_ELEMENTS`.
+
+A row of those distances depends only on its own features, the other side's and the
+scales (elementwise arithmetic, the same bits in any block and at any position), so
+:class:`RotvecGroup` keeps the rows it has computed against each other side: a bake
+evaluates the same poses more than once (a clip's samples in each refinement round and
+again in the encoder: 3,606 rows, 1,777 distinct, on the issue-26 character).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -24,6 +30,10 @@ from psdbake.psd.quaternions import quat_exp, quat_log
 #: each (rows, Q, G) plane of one block of the distances holds at most this many float64
 #: elements (512 kB: the five planes stay in a core's cache)
 BLOCK_ELEMENTS = 1 << 16
+
+#: :class:`RotvecGroup` stops keeping distance rows once it holds this many float64
+#: elements (32 MB; the issue-26 character's bake keeps 2.1 M)
+CACHE_ELEMENTS = 1 << 22
 
 
 def rotvec_features(values: list[np.ndarray], scales: np.ndarray) -> np.ndarray:
@@ -107,6 +117,12 @@ class RotvecGroup:
     others: tuple[int, ...]
     scales: np.ndarray
     columns: np.ndarray
+    #: other side's feature bytes -> {row's feature bytes: its (Q, G) distances}
+    _rows: dict[bytes, dict[bytes, np.ndarray]] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
+    #: float64 elements held in ``_rows`` (one-item list: the dataclass is frozen)
+    _held: list[int] = field(default_factory=lambda: [0], init=False, repr=False, compare=False)
 
     @classmethod
     def of(cls, controls: Sequence[Any], slices: Sequence[slice]) -> RotvecGroup:
@@ -140,5 +156,26 @@ class RotvecGroup:
             g = (len(self.indices), 3)
             fa = a[:, self.columns].reshape(-1, *g)
             fb = b[:, self.columns].reshape(-1, *g)
-            out[:, :, list(self.indices)] = rotvec_sq_distances(fa, fb, self.scales)
+            out[:, :, list(self.indices)] = self._cached(fa, fb)
         return self.others
+
+    def _cached(self, fa: np.ndarray, fb: np.ndarray) -> np.ndarray:
+        """:func:`rotvec_sq_distances` (P, Q, G), each distinct row of ``fa`` computed at
+        most once against this ``fb`` (rows are kept until :data:`CACHE_ELEMENTS`)."""
+        if not fa.shape[0]:
+            return rotvec_sq_distances(fa, fb, self.scales)
+        known = self._rows.setdefault(fb.tobytes(), {})
+        keys = [row.tobytes() for row in fa]  # P rows of pose features, not vertices
+        new: dict[bytes, int] = {}
+        for i, key in enumerate(keys):
+            if key not in known:
+                new.setdefault(key, i)
+        if new:
+            fresh = rotvec_sq_distances(fa[list(new.values())], fb, self.scales)
+            rows = dict(zip(new, fresh, strict=True))
+            if self._held[0] + fresh.size <= CACHE_ELEMENTS:
+                known.update(rows)
+                self._held[0] += fresh.size
+        else:
+            rows = {}
+        return np.stack([rows[k] if k in rows else known[k] for k in keys])
