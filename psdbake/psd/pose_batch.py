@@ -19,6 +19,7 @@ again in the encoder: 3,606 rows, 1,777 distinct, on the issue-26 character).
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -117,12 +118,13 @@ class RotvecGroup:
     others: tuple[int, ...]
     scales: np.ndarray
     columns: np.ndarray
-    #: other side's feature bytes -> {row's feature bytes: its (Q, G) distances}
-    _rows: dict[bytes, dict[bytes, np.ndarray]] = field(
+    #: other side's feature bytes -> the rows computed against it
+    _kept: dict[bytes, _KeptRows] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )
-    #: float64 elements held in ``_rows`` (one-item list: the dataclass is frozen)
-    _held: list[int] = field(default_factory=lambda: [0], init=False, repr=False, compare=False)
+    _lock: threading.Lock = field(
+        default_factory=threading.Lock, init=False, repr=False, compare=False
+    )
 
     @classmethod
     def of(cls, controls: Sequence[Any], slices: Sequence[slice]) -> RotvecGroup:
@@ -162,20 +164,58 @@ class RotvecGroup:
     def _cached(self, fa: np.ndarray, fb: np.ndarray) -> np.ndarray:
         """:func:`rotvec_sq_distances` (P, Q, G), each distinct row of ``fa`` computed at
         most once against this ``fb`` (rows are kept until :data:`CACHE_ELEMENTS`)."""
-        if not fa.shape[0]:
+        p = fa.shape[0]
+        if not p:
             return rotvec_sq_distances(fa, fb, self.scales)
-        known = self._rows.setdefault(fb.tobytes(), {})
-        keys = [row.tobytes() for row in fa]  # P rows of pose features, not vertices
-        new: dict[bytes, int] = {}
-        for i, key in enumerate(keys):
-            if key not in known:
-                new.setdefault(key, i)
-        if new:
-            fresh = rotvec_sq_distances(fa[list(new.values())], fb, self.scales)
-            rows = dict(zip(new, fresh, strict=True))
-            if self._held[0] + fresh.size <= CACHE_ELEMENTS:
-                known.update(rows)
-                self._held[0] += fresh.size
-        else:
-            rows = {}
-        return np.stack([rows[k] if k in rows else known[k] for k in keys])
+        fa = np.ascontiguousarray(fa)
+        # each row's bytes as one bytes object (a void view: one call, not P)
+        keys = fa.reshape(p, -1).view(np.dtype((np.void, fa[0].nbytes)))[:, 0].tolist()
+        out = np.empty((p, fb.shape[0], fa.shape[1]))
+        with self._lock:
+            kept = self._kept.setdefault(fb.tobytes(), _KeptRows())
+            at = [kept.index.get(k, -1) for k in keys]
+            kept.gather(at, out)
+        todo = [i for i, j in enumerate(at) if j < 0]
+        if todo:
+            first: dict[bytes, int] = {}  # a missing row's bytes -> its row of ``fresh``
+            reps: list[int] = []
+            which = []
+            for i in todo:
+                r = first.get(keys[i])
+                if r is None:
+                    r = first[keys[i]] = len(reps)
+                    reps.append(i)
+                which.append(r)
+            fresh = rotvec_sq_distances(fa[reps], fb, self.scales)
+            out[todo] = fresh[which]
+            with self._lock:
+                room = CACHE_ELEMENTS - sum(k.size for k in self._kept.values())
+                if fresh.size <= room:
+                    kept.add(first, fresh)
+        return out
+
+
+class _KeptRows:
+    """The distance rows (Q, G) a group computed against one other side, in the blocks
+    they were computed in (kept as they are: no copy): ``index`` maps a row of features'
+    bytes to ``block << 32 | row``."""
+
+    def __init__(self) -> None:
+        self.index: dict[bytes, int] = {}
+        self.blocks: list[np.ndarray] = []
+        self.size = 0  # float64 elements held
+
+    def gather(self, at: list[int], out: np.ndarray) -> None:
+        """``out[i]`` = the kept row coded ``at[i]``, where that is not -1."""
+        codes = np.array(at, dtype=np.int64)
+        for b in {c >> 32 for c in at if c >= 0}:
+            pos = np.flatnonzero((codes >= 0) & (codes >> 32 == b))
+            out[pos] = self.blocks[b][codes[pos] & 0xFFFFFFFF]
+
+    def add(self, first: dict[bytes, int], fresh: np.ndarray) -> None:
+        """Keep ``fresh`` (a block) for each key of ``first`` not kept yet."""
+        b = len(self.blocks) << 32
+        self.blocks.append(fresh)
+        self.size += fresh.size
+        for k, r in first.items():
+            self.index.setdefault(k, b | r)
