@@ -34,18 +34,21 @@ def _poses(seed: int, p: int, g: int) -> list[np.ndarray]:
 @given(st.integers(0, 2**32 - 1), st.integers(1, 9), st.sampled_from([1, 7, 1 << 16]))
 @example(0, 67, 1 << 16)
 @example(1, 3, 7)
+@example(2, 4, 1 << 16)  # the translation between rotvec controls (pos 2 of 5)
 def test_group_is_each_controls_bits(seed: int, g: int, block: int) -> None:
     rng = np.random.default_rng(seed)
     g = max(g, 2)  # the group needs two rotvec controls
     controls = [Control(f"j{i}", scale=float(rng.choice([1.0, 0.37, 2.5]))) for i in range(g)]
-    controls.append(Control("t", kind="translation"))
+    pos = seed % (g + 1)  # the translation among the rotvec controls: their columns split
+    controls.insert(pos, Control("t", kind="translation"))
     space = PoseSpace(controls)
     a_vals, b_vals = _poses(seed, 40, g), _poses(seed + 1, 6, g)
     b_vals = [np.concatenate([b, a[:3], -a[3:5]]) for a, b in zip(a_vals, b_vals, strict=True)]
     b_vals[0][-1] = np.array([1.0, 0.0, 0.0, 0.0])  # qa . qb = 0 against the rest rows
     t = rng.normal(size=(40, 3)), rng.normal(size=(len(b_vals[0]), 3))
-    fa = space.features([*a_vals, t[0]])
-    fb = space.features([*b_vals, t[1]])
+    a_all = [*a_vals[:pos], t[0], *a_vals[pos:]]
+    fa = space.features(a_all)
+    fb = space.features([*b_vals[:pos], t[1], *b_vals[pos:]])
     saved = pose_batch.BLOCK_ELEMENTS
     pose_batch.BLOCK_ELEMENTS = block
     try:
@@ -53,7 +56,7 @@ def test_group_is_each_controls_bits(seed: int, g: int, block: int) -> None:
     finally:
         pose_batch.BLOCK_ELEMENTS = saved
     for i, c in enumerate(controls):
-        sl, raw = space.slices[i], [*a_vals, t[0]][i]
+        sl, raw = space.slices[i], a_all[i]
         if c.kind == "rotation":  # as the space validates them
             raw = raw / np.linalg.norm(raw, axis=1)[:, None]
         assert np.array_equal(fa[:, sl], c.features(raw))

@@ -125,6 +125,13 @@ class RotvecGroup:
     _lock: threading.Lock = field(
         default_factory=threading.Lock, init=False, repr=False, compare=False
     )
+    #: ``columns`` and ``indices`` as slices where each is one ascending run (else lists)
+    _cols: slice | list[int] = field(init=False, repr=False, compare=False)
+    _controls: slice | list[int] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_cols", _span(self.columns))
+        object.__setattr__(self, "_controls", _span(self.indices))
 
     @classmethod
     def of(cls, controls: Sequence[Any], slices: Sequence[slice]) -> RotvecGroup:
@@ -148,7 +155,7 @@ class RotvecGroup:
         the controls left to the caller."""
         if self.indices:
             f = rotvec_features([values[i] for i in self.indices], self.scales)
-            out[:, self.columns] = f.reshape(f.shape[0], -1)
+            out[:, self._cols] = f.reshape(f.shape[0], -1)
         return self.others
 
     def sq_distances(self, a: np.ndarray, b: np.ndarray, out: np.ndarray) -> tuple[int, ...]:
@@ -156,9 +163,9 @@ class RotvecGroup:
         returns the controls left to the caller."""
         if self.indices:
             g = (len(self.indices), 3)
-            fa = a[:, self.columns].reshape(-1, *g)
-            fb = b[:, self.columns].reshape(-1, *g)
-            out[:, :, list(self.indices)] = self._cached(fa, fb)
+            fa = np.ascontiguousarray(a[:, self._cols]).reshape(-1, *g)
+            fb = np.ascontiguousarray(b[:, self._cols]).reshape(-1, *g)
+            out[:, :, self._controls] = self._cached(fa, fb)
         return self.others
 
     def _cached(self, fa: np.ndarray, fb: np.ndarray) -> np.ndarray:
@@ -193,6 +200,15 @@ class RotvecGroup:
                 if fresh.size <= room:
                     kept.add(first, fresh)
         return out
+
+
+def _span(index: Sequence[int] | np.ndarray) -> slice | list[int]:
+    """``index`` as a slice when it is one ascending run (a rig's all-rotvec controls: a
+    view and a plain copy instead of a gather and a scatter, the same elements), else a
+    list."""
+    if len(index) and all(int(k) == int(index[0]) + n for n, k in enumerate(index)):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return [int(k) for k in index]
 
 
 class _KeptRows:
