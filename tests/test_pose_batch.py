@@ -69,7 +69,8 @@ def test_group_is_each_controls_bits(seed: int, g: int, block: int) -> None:
 def test_kept_rows_are_the_computed_bits(seed: int, keep: int) -> None:
     """The rows a group keeps between calls (a bake evaluates the same poses again) give
     the bits of a fresh space's computation, whatever the rows' order, repeats and other
-    side; each distinct row is computed once per other side while the cache has room."""
+    side, per control and summed over the controls (``sq_distance_matrix``); each distinct
+    row is computed once per other side and kind while the cache has room."""
     rng = np.random.default_rng(seed)
     g = 5
     space = PoseSpace([Control(f"j{i}", scale=float(rng.choice([1.0, 0.37]))) for i in range(g)])
@@ -93,9 +94,12 @@ def test_kept_rows_are_the_computed_bits(seed: int, keep: int) -> None:
             for rows, expected in zip(calls, want, strict=True):
                 got = space.control_sq_distances(fa[rows], fb)
                 assert np.array_equal(got.view(np.uint64), expected.view(np.uint64))
+                # every control rotvec: the kept sums are the per-control rows' sums
+                sums = space.sq_distance_matrix(fa[rows], fb)
+                assert np.array_equal(sums.view(np.uint64), expected.sum(-1).view(np.uint64))
     finally:
         pose_batch.CACHE_ELEMENTS, pose_batch.rotvec_sq_distances = saved
-    if keep:
-        assert sum(computed) == 2 * 30  # every distinct row once against each side
+    if keep:  # every distinct row once against each side, per-control and summed
+        assert sum(computed) == 2 * 2 * 30
     else:
-        assert sum(computed) == 2 * sum(len(set(r.tolist())) for r in calls)
+        assert sum(computed) == 2 * 2 * sum(len(set(r.tolist())) for r in calls)

@@ -118,7 +118,7 @@ class RotvecGroup:
     others: tuple[int, ...]
     scales: np.ndarray
     columns: np.ndarray
-    #: other side's feature bytes -> the rows computed against it
+    #: other side's feature bytes (and whether summed) -> the rows computed against it
     _kept: dict[bytes, _KeptRows] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )
@@ -162,24 +162,36 @@ class RotvecGroup:
         """Fill the group's controls of ``out`` (P, Q, C) from features a (P, D), b (Q, D);
         returns the controls left to the caller."""
         if self.indices:
-            g = (len(self.indices), 3)
-            fa = np.ascontiguousarray(a[:, self._cols]).reshape(-1, *g)
-            fb = np.ascontiguousarray(b[:, self._cols]).reshape(-1, *g)
-            out[:, :, self._controls] = self._cached(fa, fb)
+            fa, fb = self._grouped(a), self._grouped(b)
+            out[:, :, self._controls] = self._cached(fa, fb, summed=False)
         return self.others
 
-    def _cached(self, fa: np.ndarray, fb: np.ndarray) -> np.ndarray:
-        """:func:`rotvec_sq_distances` (P, Q, G), each distinct row of ``fa`` computed at
-        most once against this ``fb`` (rows are kept until :data:`CACHE_ELEMENTS`)."""
+    def sq_sums(self, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+        """Squared pose distances (P, Q), the sum over controls, when the group holds every
+        control (else None): ``(P, Q, C)`` per-control distances ``.sum(axis=-1)`` row by
+        row (a reduction over each row's own contiguous C elements: the same bits in any
+        block), each distinct row of ``a`` computed once against ``b`` and only its Q sums
+        kept (PSD asks for no more)."""
+        if not self.indices or self.others:
+            return None
+        return self._cached(self._grouped(a), self._grouped(b), summed=True)
+
+    def _grouped(self, f: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(f[:, self._cols]).reshape(-1, len(self.indices), 3)
+
+    def _cached(self, fa: np.ndarray, fb: np.ndarray, *, summed: bool) -> np.ndarray:
+        """:func:`rotvec_sq_distances` (P, Q, G), or with ``summed`` its sums over G (P,
+        Q), each distinct row of ``fa`` computed at most once against this ``fb`` (rows
+        are kept until :data:`CACHE_ELEMENTS`)."""
         p = fa.shape[0]
         if not p:
-            return rotvec_sq_distances(fa, fb, self.scales)
-        fa = np.ascontiguousarray(fa)
+            fresh = rotvec_sq_distances(fa, fb, self.scales)
+            return fresh.sum(axis=-1) if summed else fresh
         # each row's bytes as one bytes object (a void view: one call, not P)
         keys = fa.reshape(p, -1).view(np.dtype((np.void, fa[0].nbytes)))[:, 0].tolist()
-        out = np.empty((p, fb.shape[0], fa.shape[1]))
+        out = np.empty((p, fb.shape[0]) if summed else (p, fb.shape[0], fa.shape[1]))
         with self._lock:
-            kept = self._kept.setdefault(fb.tobytes(), _KeptRows())
+            kept = self._kept.setdefault(fb.tobytes() + bytes([summed]), _KeptRows())
             at = [kept.index.get(k, -1) for k in keys]
             kept.gather(at, out)
         todo = [i for i, j in enumerate(at) if j < 0]
@@ -194,6 +206,8 @@ class RotvecGroup:
                     reps.append(i)
                 which.append(r)
             fresh = rotvec_sq_distances(fa[reps], fb, self.scales)
+            if summed:
+                fresh = fresh.sum(axis=-1)
             out[todo] = fresh[which]
             with self._lock:
                 room = CACHE_ELEMENTS - sum(k.size for k in self._kept.values())

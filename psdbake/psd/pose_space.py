@@ -424,7 +424,10 @@ class PoseSpace:
 
     def sq_distance_matrix(self, fa: ArrayLike, fb: ArrayLike) -> np.ndarray:
         """Squared pose distances (P, Q): the sum over controls."""
-        return self.control_sq_distances(fa, fb).sum(axis=-1)
+        a = self.check_features(fa)
+        b = self.check_features(fb)
+        sums = self._batch.sq_sums(a, b)  # all controls rotvec: kept sums (pose_batch)
+        return self.control_sq_distances(a, b).sum(axis=-1) if sums is None else sums
 
     def distance_matrix(self, fa: ArrayLike, fb: ArrayLike) -> np.ndarray:
         """Pose distances (P, Q) = sqrt(sum_c d_c^2), scaled feature units."""
