@@ -63,8 +63,8 @@ def test_group_is_each_controls_bits(seed: int, g: int, block: int) -> None:
         assert np.array_equal(got[:, :, i], c.sq_distances(fa[:, sl], fb[:, sl])), c.name
 
 
-@given(st.integers(0, 2**32 - 1), st.sampled_from([0, 1 << 22]))
-@example(0, 1 << 22)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([0, 1 << 21]))
+@example(0, 1 << 21)
 @example(2, 0)
 def test_kept_rows_are_the_computed_bits(seed: int, keep: int) -> None:
     """The rows a group keeps between calls (a bake evaluates the same poses again) give

@@ -33,8 +33,9 @@ from psdbake.psd.quaternions import quat_exp, quat_log
 BLOCK_ELEMENTS = 1 << 16
 
 #: :class:`RotvecGroup` stops keeping distance rows once it holds this many float64
-#: elements (32 MB; the issue-26 character's bake keeps 2.1 M)
-CACHE_ELEMENTS = 1 << 22
+#: elements (16 MB; the issue-26 character's PSD bake keeps 1.6 M, 12.5 MB, the peak RSS
+#: 10 MB over not keeping them, for ~40 ms of CPU)
+CACHE_ELEMENTS = 1 << 21
 
 
 def rotvec_features(values: list[np.ndarray], scales: np.ndarray) -> np.ndarray:
@@ -163,7 +164,10 @@ class RotvecGroup:
         returns the controls left to the caller."""
         if self.indices:
             fa, fb = self._grouped(a), self._grouped(b)
-            out[:, :, self._controls] = self._cached(fa, fb, summed=False)
+            if isinstance(self._controls, slice):  # written in place: no (P, Q, G) temporary
+                self._cached(fa, fb, summed=False, into=out[:, :, self._controls])
+            else:
+                out[:, :, self._controls] = self._cached(fa, fb, summed=False)
         return self.others
 
     def sq_sums(self, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
@@ -179,22 +183,28 @@ class RotvecGroup:
     def _grouped(self, f: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(f[:, self._cols]).reshape(-1, len(self.indices), 3)
 
-    def _cached(self, fa: np.ndarray, fb: np.ndarray, *, summed: bool) -> np.ndarray:
+    def _cached(
+        self, fa: np.ndarray, fb: np.ndarray, *, summed: bool, into: np.ndarray | None = None
+    ) -> np.ndarray:
         """:func:`rotvec_sq_distances` (P, Q, G), or with ``summed`` its sums over G (P,
         Q), each distinct row of ``fa`` computed at most once against this ``fb`` (rows
-        are kept until :data:`CACHE_ELEMENTS`)."""
+        are kept until :data:`CACHE_ELEMENTS`); written into ``into`` when given. Never
+        a kept array itself (a caller may write into what it gets)."""
         p = fa.shape[0]
+        out = into
         if not p:
             fresh = rotvec_sq_distances(fa, fb, self.scales)
             return fresh.sum(axis=-1) if summed else fresh
+        shape = (p, fb.shape[0]) if summed else (p, fb.shape[0], fa.shape[1])
         # each row's bytes as one bytes object (a void view: one call, not P)
         keys = fa.reshape(p, -1).view(np.dtype((np.void, fa[0].nbytes)))[:, 0].tolist()
-        out = np.empty((p, fb.shape[0]) if summed else (p, fb.shape[0], fa.shape[1]))
         with self._lock:
             kept = self._kept.setdefault(fb.tobytes() + bytes([summed]), _KeptRows())
             at = [kept.index.get(k, -1) for k in keys]
-            kept.gather(at, out)
-        todo = [i for i, j in enumerate(at) if j < 0]
+            todo = [i for i, j in enumerate(at) if j < 0]
+            if len(todo) < p:
+                out = np.empty(shape) if out is None else out
+                kept.gather(at, out)
         if todo:
             first: dict[bytes, int] = {}  # a missing row's bytes -> its row of ``fresh``
             reps: list[int] = []
@@ -208,11 +218,17 @@ class RotvecGroup:
             fresh = rotvec_sq_distances(fa[reps], fb, self.scales)
             if summed:
                 fresh = fresh.sum(axis=-1)
-            out[todo] = fresh[which]
             with self._lock:
                 room = CACHE_ELEMENTS - sum(k.size for k in self._kept.values())
-                if fresh.size <= room:
+                keep = fresh.size <= room
+                if keep:
                     kept.add(first, fresh)
+            if out is None and len(reps) == p and not keep:
+                out = fresh  # every row new and distinct, and not kept: the answer itself
+            else:
+                out = np.empty(shape) if out is None else out
+                out[todo] = fresh if len(reps) == len(todo) else fresh[which]
+        assert out is not None
         return out
 
 
