@@ -166,3 +166,21 @@ def test_batched_linear_sampling_holds_each_channels_bits(seed: int) -> None:
             want = sample_channel(ch, times)
             assert batched[i].shape == want.shape
             assert batched[i].tobytes() == want.tobytes(), (i, ch.path)
+
+
+def test_a_replaced_clip_samples_its_own_channels() -> None:
+    """Clip keeps its LINEAR sampling plan once made; a ``dataclasses.replace`` copy with
+    other channels must make its own, not play the original's (review finding)."""
+    import dataclasses
+
+    doc = _animated_doc()
+    clip = find_clip(read_clips(doc), "go")
+    sk = read_skeleton(doc)
+    before = sample_clip(sk, clip, [0.5]).translation[0, 0].copy()
+    moved = [
+        dataclasses.replace(c, output=c.output + 2.0) if c.path == "translation" else c
+        for c in clip.channels
+    ]
+    other = dataclasses.replace(clip, channels=moved)
+    np.testing.assert_array_equal(sample_clip(sk, other, [0.5]).translation[0, 0], before + 2.0)
+    np.testing.assert_array_equal(sample_clip(sk, clip, [0.5]).translation[0, 0], before)

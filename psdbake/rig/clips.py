@@ -73,7 +73,8 @@ class Clip:
     channels: list[Channel]
     notes: list[str] = field(default_factory=list)
     #: the LINEAR channels' time-independent sampling work, made on the first sampling
-    _plan: list[LinearPlan] = field(default_factory=list, compare=False, repr=False)
+    #: (not an init field: a ``dataclasses.replace`` copy with other channels makes its own)
+    _plan: list[LinearPlan] = field(default_factory=list, init=False, compare=False, repr=False)
 
     def linear_plan(self) -> LinearPlan:
         """:class:`LinearPlan` of this clip's channels (made once: channels are fixed)."""
