@@ -8,7 +8,8 @@ with the multiple leave-one-out chose (the report's ``sigma_scale``), evaluated 
 :meth:`WPSDSolver.evaluate_deltas`, then the posed bound of the encoder
 (:class:`~psdbake.bake.encode.posed_bound.PosedBound`) at the pose's own skinning, with
 the limit looser between the examples as the bake's (``between``; False: the plain b_i, to
-show a test would fail with it).
+show a test would fail with it) and, deep between them, following the examples' posed
+lengths (``follow``; False: the looser limit alone, the shader before issue 26's forearm).
 """
 
 from __future__ import annotations
@@ -40,6 +41,9 @@ class Reference:
     correctives: np.ndarray  # (N, V, 3) solver order
     limit: np.ndarray | None  # (V,) the bound's b_i, None with the bound off
     between: bool = True  # the limit looser between the examples (False: the plain b_i)
+    #: (N, V) the examples' posed lengths b_ik (the limit deep between follows them)
+    lengths: np.ndarray | None = None
+    follow: bool = True  # the limit follows them (False: the looser limit alone, as before)
 
     @classmethod
     def of(cls, source: Path, spec_path: Path, sigma_scale: float | None) -> Reference:
@@ -67,8 +71,10 @@ class Reference:
             ),
             warn=False,
         )
-        limit = posed_bound(prep, [], corr).limit if s.bound_mode() else None
-        return cls(prep, solver, corr, limit)
+        bound = posed_bound(prep, [], corr) if s.bound_mode() else None
+        if bound is None:
+            return cls(prep, solver, corr, None)
+        return cls(prep, solver, corr, bound.limit, lengths=bound.lengths)
 
     def linear(self, pose: NodePose) -> np.ndarray:
         """(T, V, 3, 3) each vertex's blended LBS linear part at the pose's frames."""
@@ -88,7 +94,10 @@ class Reference:
             joints = np.where(weights != 0, joints, 0)
             lin = joint_matrices(rig.skin, rig.skeleton.global_matrices(pose))[..., :3, :3]
             # looser between the examples (Gaussian rows with a falloff), as the bake's
-            bound = PosedBound(joints, weights, lin, self.limit, x if self.between else None)
+            follow = self.lengths if self.follow else None
+            bound = PosedBound(
+                joints, weights, lin, self.limit, x if self.between else None, follow
+            )
             bound.apply(np.arange(out.shape[1]), out, self.solver)
         return out
 
@@ -120,3 +129,45 @@ def random_pose(prep: Prepared, rng: np.random.Generator, sd: float) -> NodePose
         q = (rest * Rotation.from_rotvec(rng.normal(scale=sd, size=3))).as_quat()
         pose = pose.with_rotation(c.node, q[None])
     return pose
+
+
+def write_forearm(folder: Path, live: str | None = "gpu") -> tuple[Path, Path]:
+    """The candy-wrapper forearm of ``make quality`` (tests/test_wpsd_forearm.py's rig) as a
+    bake: its .glb (clip ``Quality``: rest, the held-out twists, the far poses), the DQS
+    truth at its default examples (+-75, +-150 deg of twist) as sculpts, and a WPSD spec
+    with the defaults (Gaussian, bounded: the limit between the examples follows their
+    posed lengths there) and ``output.live`` (None: not written). Returns (glb, spec)."""
+    import sys
+
+    from conftest import ROOT
+
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    from bench import quality_rigs as qr
+    from bench.quality_cases import CASES
+    from bench.quality_sweep import node_pose
+    from fixtures.truth import load_rig, truth_pose
+
+    case = next(make() for make in CASES if make.__name__ == "_forearm")
+    poses = [{}] + [p for _, p in case.held_out] + [p for _, p in case.far]
+    glb = qr.write_rig(case.name, poses, folder)
+    rig = load_rig(glb, case.mesh)
+    (glb.parent / "sculpts").mkdir(exist_ok=True)
+    lines = ["psdbake: 1", f"mesh: {case.mesh}", "solver:", "  method: wpsd", "controls:"]
+    lines += [f"  - joint: {j}" for j in case.joints]
+    lines.append("examples:")
+    for name, pose in case.examples(case.n_default):
+        npose = node_pose(rig, pose)
+        np.save(glb.parent / "sculpts" / f"{name}.npy", truth_pose(rig, npose, case.bulges))
+        joints = ", ".join(
+            f"{j}: {{quaternion: {npose.rotation[0, rig.skeleton.names.index(j)].tolist()}}}"
+            for j in pose
+        )
+        lines += [f"  - name: {name}", f"    pose: {{joints: {{{joints}}}}}"]
+        lines.append(f"    sculpt: sculpts/{name}.npy")
+    lines += ["output:", "  animations: all", "  sample_rate: 30"]
+    if live is not None:
+        lines.append(f"  live: {live}")
+    spec = glb.parent / ("gpu.yaml" if live else "plain.yaml")
+    spec.write_text("\n".join(lines) + "\n")
+    return glb, spec

@@ -24,7 +24,7 @@ SCHEMA = json.loads((ROOT / "docs/drivers.schema.json").read_text())
 KEYWORDS = {
     "$schema", "$id", "$ref", "$defs", "title", "description", "type", "const", "enum",
     "anyOf", "required", "properties", "additionalProperties", "items", "minItems",
-    "maxItems", "minimum", "exclusiveMinimum", "exclusiveMaximum", "dependentRequired",
+    "maxItems", "minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum", "dependentRequired",
 }  # fmt: skip
 GOLDENS = sorted((ROOT / "tests/goldens").glob("*.glb"))
 TYPES = {
@@ -62,6 +62,8 @@ def errors(value: Any, schema: dict, where: str = "$") -> list[str]:
     if TYPES["number"](value):
         if "minimum" in schema and value < schema["minimum"]:
             out.append(f"{where}: {value} < {schema['minimum']}")
+        if "maximum" in schema and value > schema["maximum"]:
+            out.append(f"{where}: {value} > {schema['maximum']}")
         if "exclusiveMinimum" in schema and value <= schema["exclusiveMinimum"]:
             out.append(f"{where}: {value} <= {schema['exclusiveMinimum']}")
         if "exclusiveMaximum" in schema and value >= schema["exclusiveMaximum"]:

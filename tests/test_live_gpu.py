@@ -21,11 +21,11 @@ import numpy as np
 import pytest
 from conftest import ROOT
 from gltf_validator import summarize, validate_many
-from live_gpu import Reference, random_pose
+from live_gpu import Reference, random_pose, write_forearm
 from scipy.spatial.transform import Rotation
 
 from psdbake.bake.pipeline import bake_file
-from psdbake.bake.write.gpu import read_gpu
+from psdbake.bake.write.gpu import read_gpu, read_gpu_lengths
 from psdbake.bake.write.live import control_inputs
 from psdbake.bake.write.metadata import DriverEvaluator
 from psdbake.gltf.document import load, save
@@ -110,13 +110,17 @@ def _between_poses(ref: Reference) -> list:
     return out
 
 
-def _file_vs_exact(bake: dict, poses: list, between: bool = True) -> tuple[float, float]:
+def _file_vs_exact(
+    bake: dict, poses: list, between: bool = True, follow: bool = True
+) -> tuple[float, float]:
     """Worst |file tables - exact| and |exact| over ``poses``, of the largest corrective;
-    ``between`` False: the file's bound evaluated with the plain b_i (an old shader)."""
+    ``between`` False: the file's bound evaluated with the plain b_i (an old shader);
+    ``follow`` False: the looser limit without the posed lengths (the shader before)."""
     ref: Reference = bake["ref"]
     doc = load(bake["out"])
     block = _block(bake["out"])
     tables, positions, limit = read_gpu(doc, block)
+    lengths = read_gpu_lengths(doc, block) if follow else None
     assert (limit is not None) == ref.prep.spec.solver.bound_mode()
     evaluator = DriverEvaluator.from_block(block["drivers"])
     rig = ref.prep.rig
@@ -131,7 +135,7 @@ def _file_vs_exact(bake: dict, poses: list, between: bool = True) -> tuple[float
         dq = evaluator.space.control_sq_distances(x, evaluator.features)
         got = apply_rows(row_weights(tables, dq), tables.row_index, positions)
         if limit is not None:
-            b = vertex_limits(tables, dq, limit) if between else limit
+            b = vertex_limits(tables, dq, limit, lengths) if between else limit
             got = bounded(got, ref.linear(pose), b)
         worst = max(worst, float(np.abs(got - exact).max()) / scale)
         moved = max(moved, float(np.abs(exact).max()) / scale)
@@ -166,6 +170,76 @@ def test_file_tables_give_exact_wpsd_bounded_between_the_examples(gaussian: dict
     assert plain > 1e3 * FILE_TOL  # the poses are where the between limit matters
 
 
+@pytest.fixture(scope="module")
+def forearm(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """tests/test_wpsd_forearm.py's candy-wrapper forearm, Gaussian WPSD defaults: deep
+    between its twists the bound's limit follows the examples' posed lengths."""
+    folder = tmp_path_factory.mktemp("gpu")
+    glb, spec = write_forearm(folder)
+    out = folder / "out.glb"
+    report = bake_file(glb, spec, out)
+    ref = Reference.of(glb, spec, report.sigma_scale)
+    return {"folder": folder, "glb": glb, "spec": spec, "out": out, "report": report, "ref": ref}
+
+
+def _twist_poses(ref: Reference) -> list:
+    """The wrist twisted between (and past) the forearm's examples at +-75 and +-150 deg."""
+    skeleton = ref.prep.rig.skeleton
+    node = ref.prep.binding.controls[0].node
+    rest = Rotation.from_quat(skeleton.rest_rotation[node])
+    out = []
+    for twist in (-170, -130, -110, -95, -40, 20, 40, 100, 115, 130, 165):
+        q = (rest * Rotation.from_euler("x", twist, degrees=True)).as_quat()
+        out.append(skeleton.rest_pose().with_rotation(node, q[None]))
+    return out
+
+
+def test_file_tables_give_exact_wpsd_following_the_posed_lengths(forearm: dict) -> None:
+    """Issue 26's forearm: deep between the examples the limit also follows the
+    interpolant of their posed lengths (length_factor, length_floor, the lengths accessor);
+    the file gives the bake's exact field, the looser limit alone (what the shader
+    evaluated before) misses it by far more than the tolerance there."""
+    gpu = _block(forearm["out"])["gpu"]
+    assert "lengths" in gpu["accessors"] and "length_factor" in gpu
+    poses = _twist_poses(forearm["ref"]) + _poses(forearm["ref"], 1)
+    worst, moved = _file_vs_exact(forearm, poses)
+    old, _ = _file_vs_exact(forearm, poses, follow=False)
+    print(
+        f"forearm: file tables vs exact WPSD {worst:.3g} of the largest corrective "
+        f"(with the looser limit alone {old:.3g})"
+    )
+    assert moved > 0.1
+    assert worst <= FILE_TOL
+    assert old > 1e3 * FILE_TOL  # the poses are where the length limit matters
+
+
+def _accessor_data(path: Path) -> dict[str, np.ndarray]:
+    """Every accessor's decoded data by (mesh/animation-free) position, gpu ones left out."""
+    from psdbake.gltf.accessors import read_accessor
+
+    doc = load(path)
+    out = {}
+    for i, a in enumerate(doc.json["accessors"]):
+        if not str(a.get("name", "")).startswith("psdbake_gpu"):
+            out[f"{len(out)}:{a.get('type')}:{a.get('count')}"] = read_accessor(doc, i)
+    return out
+
+
+def test_forearm_bakes_the_same_with_and_without_gpu(forearm: dict, tmp_path: Path) -> None:
+    """The baked targets and curves do not depend on output.live: gpu (the bound follows
+    the posed lengths in both); only the gpu block and its accessors differ."""
+    glb, plain_spec = write_forearm(tmp_path, live=None)
+    plain = tmp_path / "plain.glb"
+    bake_file(glb, plain_spec, plain)
+    a, b = _accessor_data(plain), _accessor_data(forearm["out"])
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    block_a, block_b = _block(plain), _block(forearm["out"])
+    assert {k: v for k, v in block_b.items() if k != "gpu"} == block_a
+    assert len(load(forearm["out"]).json["accessors"]) == len(a) + 5  # the gpu ones
+
+
 def _js_vs_python(bake: dict, poses: list, node_tools: Path, tmp_path: Path) -> tuple:
     """Worst |JS table - Python| and |JS deltas - Python| (of the largest corrective) from
     the same file at ``poses``, and the largest row limit multiple the JS reported."""
@@ -173,6 +247,7 @@ def _js_vs_python(bake: dict, poses: list, node_tools: Path, tmp_path: Path) -> 
     doc = load(bake["out"])
     block = _block(bake["out"])
     tables, positions, limit = read_gpu(doc, block)
+    lengths = read_gpu_lengths(doc, block)
     rig = ref.prep.rig
     evaluator = DriverEvaluator.from_block(block["drivers"])
     inputs = [
@@ -202,7 +277,7 @@ def _js_vs_python(bake: dict, poses: list, node_tools: Path, tmp_path: Path) -> 
         worst_c = max(worst_c, float(np.abs(np.asarray(result["tables"][p]) - c.reshape(-1)).max()))
         want = apply_rows(c[None], tables.row_index, positions)
         if limit is not None:
-            want = bounded(want, ref.linear(poses[p]), vertex_limits(tables, dq, limit))
+            want = bounded(want, ref.linear(poses[p]), vertex_limits(tables, dq, limit, lengths))
         got = np.asarray(result["deltas"][p]).reshape(-1, 3)
         worst_d = max(worst_d, float(np.abs(got - want[0]).max()) / scale)
         most = max(most, max(result["scales"][p]))
@@ -225,6 +300,17 @@ def test_js_rows_equal_python_bounded_between_the_examples(
     worst_c, worst_d, most = _js_vs_python(gaussian, poses, node_tools, tmp_path)
     print(f"gaussian elbow: JS rows vs Python {worst_c:.3g}, JS deltas {worst_d:.3g}")
     assert most > 1.0  # some row's limit is looser between the examples
+    assert worst_c <= JS_TOL and worst_d <= JS_TOL
+
+
+@pytest.mark.node
+def test_js_rows_equal_python_following_the_posed_lengths(
+    forearm: dict, node_tools: Path, tmp_path: Path
+) -> None:
+    poses = _twist_poses(forearm["ref"]) + _poses(forearm["ref"], 2)
+    worst_c, worst_d, most = _js_vs_python(forearm, poses, node_tools, tmp_path)
+    print(f"forearm: JS rows vs Python {worst_c:.3g}, JS deltas {worst_d:.3g}")
+    assert most > 1.0
     assert worst_c <= JS_TOL and worst_d <= JS_TOL
 
 
@@ -409,7 +495,51 @@ def test_between_fields_follow_the_schema_and_are_checked(gaussian: dict) -> Non
         read_gpu(doc, {**block, "gpu": lone})
     with pytest.raises(GltfError, match="needs falloff and bound true"):
         read_gpu(doc, {**block, "gpu": {**gpu, "bound": False}})
-    old = {k: v for k, v in gpu.items() if not k.startswith("between_")}
+    old = {k: v for k, v in gpu.items() if not k.startswith(("between_", "length_"))}
     assert errors({**block, "gpu": old}, SCHEMA) == []
     assert read_gpu(doc, {**block, "gpu": old})[0].between is None
     assert read_gpu(doc, block)[0].between == (gpu["between_factor"], gpu["between_share"])
+
+
+def test_length_fields_follow_the_schema_and_are_checked(gaussian: dict) -> None:
+    """Issue 26's forearm: length_factor / length_floor and the lengths accessor in the
+    schema (both or neither, G > 0, R in [0, 1], with between_factor); read_gpu refuses
+    what the schema refuses, and a block with the between fields but not these (baked
+    before them) reads as the looser limit alone."""
+    from test_drivers_schema import SCHEMA, errors
+
+    from psdbake.errors import GltfError
+    from psdbake.psd.bound import LENGTH_FACTOR, LENGTH_FLOOR
+
+    doc = load(gaussian["out"])
+    block = _block(gaussian["out"])
+    gpu = block["gpu"]
+    assert (gpu["length_factor"], gpu["length_floor"]) == (LENGTH_FACTOR, LENGTH_FLOOR)
+    assert gpu["names"]["lengths"] == "psdbake_gpu_0_lengths"
+    assert read_gpu(doc, block)[0].lengths == (LENGTH_FACTOR, LENGTH_FLOOR)
+    for change in [
+        {"length_factor": 0.0},
+        {"length_factor": -1.0},
+        {"length_floor": 1.5},
+        {"length_floor": -0.1},
+        {"length_factor": True},
+        {"length_floor": "0.7"},
+    ]:
+        broken = {**block, "gpu": {**gpu, **change}}
+        assert errors(broken, SCHEMA), change
+        with pytest.raises(GltfError, match="length_factor must be a number > 0"):
+            read_gpu(doc, broken)
+    lone = {k: v for k, v in gpu.items() if k != "length_floor"}
+    assert errors({**block, "gpu": lone}, SCHEMA)
+    with pytest.raises(GltfError, match="both or neither"):
+        read_gpu(doc, {**block, "gpu": lone})
+    no_between = {k: v for k, v in gpu.items() if not k.startswith("between_")}
+    assert errors({**block, "gpu": no_between}, SCHEMA)
+    with pytest.raises(GltfError, match="length_factor needs between_factor"):
+        read_gpu(doc, {**block, "gpu": no_between})
+    no_acc = {**gpu, "accessors": {k: v for k, v in gpu["accessors"].items() if k != "lengths"}}
+    with pytest.raises(GltfError, match="and a lengths accessor"):
+        read_gpu(doc, {**block, "gpu": no_acc})
+    old = {k: v for k, v in gpu.items() if not k.startswith("length_")}
+    assert errors({**block, "gpu": old}, SCHEMA) == []
+    assert read_gpu(doc, {**block, "gpu": old})[0].lengths is None

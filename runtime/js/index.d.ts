@@ -135,12 +135,18 @@ export class WpsdRows {
   /** (between_factor, between_share) of the bound's looser limit between the examples,
    * or null (the plain limit b_i) */
   readonly between: Float64Array | null;
+  /** (length_factor, length_floor): deep between the examples the limit also follows the
+   * interpolant of their posed lengths (the lengths accessor), or null (it does not) */
+  readonly lengths: Float64Array | null;
   /** c (U x N, row-major) of the last update */
   readonly table: Float64Array;
   /** per row the bound limit's multiple 1 + (F - 1) n_u of the last update (1 without
    * `between`) */
   readonly limitScale: Float64Array;
-  /** the texture's data: `table` as float32, then (with `between`) `limitScale` */
+  /** per row the between share n_u of the last update (0 without `between`) */
+  readonly share: Float64Array;
+  /** the texture's data: `table` as float32, then (with `between`) `limitScale`, then
+   * (with `lengths`) `share` */
   readonly table32: Float32Array;
   /** The table at the driver's current `inputs`. Allocation-free. */
   update(): Float64Array;
@@ -148,5 +154,6 @@ export class WpsdRows {
 
 /** Exact WPSD correctives (V x 3) on the CPU: `vertex` (V x 2) and `positions` (V K x 3)
  * the gpu accessors' floats, `linear` (V x 9, row-major) each vertex's LBS linear part for
- * the bound (omitted: no bound). */
-export function wpsdDeltas(rows: WpsdRows, vertex: Float32Array, positions: Float32Array, out: Float64Array, linear?: Float64Array): Float64Array;
+ * the bound (omitted: no bound), `lengths` (V K) the gpu lengths accessor's floats (needed
+ * with `rows.lengths` and `linear`). */
+export function wpsdDeltas(rows: WpsdRows, vertex: Float32Array, positions: Float32Array, out: Float64Array, linear?: Float64Array, lengths?: Float32Array): Float64Array;

@@ -897,8 +897,10 @@ export const SUPPORTED_GPU_VERSIONS = Object.freeze([1]);
  * floats (U * L pairs of float32 part and rest). `update()` evaluates at the driver's
  * current `inputs` into `table` (Float64Array U * N, row-major), `limitScale` (U: each
  * row's bound limit multiple 1 + (F - 1) n_u between the examples, `gpu.between_factor` /
- * `between_share`; all 1 without them) and `table32` (the float32 copy of the table, then
- * with `between` the U multiples: the texture's data). Nothing is allocated per call.
+ * `between_share`; all 1 without them), `share` (U: n_u itself, for the limit that
+ * follows the examples' posed lengths, `gpu.length_factor` / `length_floor`: `lengths`)
+ * and `table32` (the float32 copy of the table, then with `between` the U multiples, then
+ * with `lengths` the U shares: the texture's data). Nothing is allocated per call.
  */
 export class WpsdRows {
   constructor(driver, block, rows) {
@@ -934,6 +936,15 @@ export class WpsdRows {
       if (!this.falloff || !this.bound) fail('gpu.between_factor needs gpu.falloff and gpu.bound true');
       this.between = new Float64Array([f, sh]);
     }
+    // ... deep between them also following the examples' posed lengths (absent: not)
+    this.lengths = null;
+    if (gpu.length_factor !== undefined || gpu.length_floor !== undefined) {
+      const g = finiteNumber(gpu.length_factor, 'gpu.length_factor');
+      const r = finiteNumber(gpu.length_floor, 'gpu.length_floor');
+      if (!(g > 0) || !(r >= 0 && r <= 1)) fail(`gpu.length_factor must be > 0 and gpu.length_floor in [0, 1], got ${g}, ${r}`);
+      if (!this.between || !gpu.accessors || gpu.accessors.lengths === undefined) fail('gpu.length_factor needs gpu.between_factor and a lengths accessor');
+      this.lengths = new Float64Array([g, r]);
+    }
     this.restShare = null;
     if (this.falloff && gpu.rest_share !== undefined) {
       const sh = vector(gpu.rest_share, 2, 'gpu.rest_share');
@@ -965,7 +976,8 @@ export class WpsdRows {
     // per row the limit's multiple 1 + (F - 1) n_u (all 1 without a between bound); the
     // texture's data: the U x N table, then (with a between bound) the U multiples
     this.limitScale = new Float64Array(U).fill(1);
-    this.table32 = new Float32Array(this.between ? U * N + U : U * N);
+    this.share = new Float64Array(U);
+    this.table32 = new Float32Array(U * N + (this.between ? U : 0) + (this.lengths ? U : 0));
     this._r = new Float64Array(N);
     this._phi = new Float64Array(N);
     this._sig = new Float64Array(1);
@@ -1021,7 +1033,9 @@ export class WpsdRows {
         }
         const m = 1 + (this.between[0] - 1) * (1 - prod);
         this.limitScale[u] = m;
+        this.share[u] = 1 - prod;
         this.table32[U * N + u] = m;
+        if (this.lengths) this.table32[U * N + U + u] = 1 - prod;
       }
     }
     return table;
@@ -1035,23 +1049,34 @@ export class WpsdRows {
  * (updated here), `vertex` / `positions` the gpu accessors' floats (V x 2, V K x 3: the
  * examples but the rest one, `rows.K` of them);
  * `linear` (optional, V x 9 row-major) each vertex's LBS linear part for the bound (its
- * limit b_i times the row's `limitScale`, looser between the examples); writes
- * `out` (V x 3). Returns `out`.
+ * limit b_i times the row's `limitScale`, looser between the examples; with
+ * `rows.lengths`, deep between them at most max(G l_i, R b_i), l_i = sum_k c b_ik from
+ * `lengths`, the gpu lengths accessor's floats, V K: psdbake.psd.bound.between_limit);
+ * writes `out` (V x 3). Returns `out`.
  */
-export function wpsdDeltas(rows, vertex, positions, out, linear) {
+export function wpsdDeltas(rows, vertex, positions, out, linear, lengths) {
   const table = rows.update();
   const { N, K, rest } = rows;
   const V = vertex.length / 2;
+  const follow = linear && rows.bound && rows.lengths;
+  if (follow && (!lengths || lengths.length !== V * K)) fail(`wpsdDeltas: the gpu lengths accessor's ${V * K} floats are needed (gpu.length_factor)`);
   for (let i = 0; i < V; i++) {
     const u = Math.round(vertex[2 * i]);
-    let x = 0, y = 0, z = 0;
+    let x = 0, y = 0, z = 0, l = 0;
     for (let j = 0; j < K; j++) {
       const ck = table[u * N + (rest >= 0 && j >= rest ? j + 1 : j)];
       if (ck === 0) continue;
       const t = 3 * (i * K + j);
       x += ck * positions[t]; y += ck * positions[t + 1]; z += ck * positions[t + 2];
+      if (follow) l += ck * lengths[i * K + j];
     }
-    const limit = vertex[2 * i + 1] * rows.limitScale[u];
+    const b = vertex[2 * i + 1];
+    let limit = b * rows.limitScale[u];
+    if (follow) {
+      // psdbake.psd.bound.between_limit: B + n min(max(G l, R b) - B, 0)
+      const rule = Math.max(rows.lengths[0] * l, rows.lengths[1] * b);
+      limit += rows.share[u] * Math.min(rule - limit, 0);
+    }
     if (linear && rows.bound && limit > 0) {
       const L = 9 * i;
       const mx = linear[L] * x + linear[L + 1] * y + linear[L + 2] * z;

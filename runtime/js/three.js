@@ -129,8 +129,9 @@ export function attach(gltf, options = {}) {
 // material (onBeforeCompile; any built-in material with skinning) adds
 // sum_k c_{u(i),k} d_ik to the position and the normal before skinning, with the posed
 // bound of psdbake (solver.bound) from the vertex's own skin matrix (its limit b_i times
-// the row's multiple between the examples, gpu.between_factor: the texture's last U
-// texels). psdbake's baked targets are set to weight 0 (the shader replaces them); other
+// the row's multiple between the examples, gpu.between_factor: the U texels after the
+// table; deep between them at most max(G l_i, R b_i), gpu.length_factor / length_floor,
+// l_i the same row sum over the lengths accessor, n_u the next U texels). psdbake's baked targets are set to weight 0 (the shader replaces them); other
 // morph targets play.
 
 /** Texels per row of psdbake's data textures (at most 4096 wide everywhere WebGL2 runs). */
@@ -141,6 +142,8 @@ uniform highp sampler2D psdPos;
 uniform highp sampler2D psdNrm;
 uniform highp sampler2D psdVertex;
 uniform highp sampler2D psdRows;
+uniform highp sampler2D psdLen;
+uniform vec2 psdLengthRule;
 uniform int psdOffset;
 ivec2 psdAt(int t) { return ivec2(t % PSD_W, t / PSD_W); }
 `;
@@ -149,6 +152,7 @@ ivec2 psdAt(int t) { return ivec2(t % PSD_W, t / PSD_W); }
 const GPU_SUM = `
 vec3 psdDelta = vec3(0.0);
 vec3 psdDn = vec3(0.0);
+float psdL = 0.0; // sum_k c_ik b_ik: the examples' posed lengths interpolated (PSD_LENGTHS)
 {
   int vid = gl_VertexID + psdOffset;
   vec2 vr = texelFetch(psdVertex, psdAt(vid), 0).xy;
@@ -159,6 +163,9 @@ vec3 psdDn = vec3(0.0);
     if (ck == 0.0) continue;
     vec4 a = texelFetch(psdPos, psdAt(t + j), 0);
     psdDelta += ck * a.xyz;
+    #ifdef PSD_LENGTHS
+    psdL += ck * texelFetch(psdLen, psdAt(t + j), 0).r;
+    #endif
     #ifdef PSD_NORMALS
     psdDn += ck * vec3(a.w, texelFetch(psdNrm, psdAt(t + j), 0).xy);
     #endif
@@ -170,6 +177,12 @@ vec3 psdDn = vec3(0.0);
     #ifdef PSD_BETWEEN
     // looser between the examples: the row's multiple, after the U x N table (WpsdRows)
     psdLimit *= texelFetch(psdRows, psdAt(PSD_SCALES + int(vr.x + 0.5)), 0).r;
+    #ifdef PSD_LENGTHS
+    // deep between them at most max(G l_i, R b_i): psdbake.psd.bound.between_limit
+    float psdShare = texelFetch(psdRows, psdAt(PSD_SHARES + int(vr.x + 0.5)), 0).r;
+    float psdRule = max(psdLengthRule.x * psdL, psdLengthRule.y * vr.y);
+    psdLimit += psdShare * min(psdRule - psdLimit, 0.0);
+    #endif
     #endif
     float s = length(mat3(psdSkin) * mat3(bindMatrix) * psdDelta) / psdLimit;
     float d = s - 1.0;
@@ -255,6 +268,7 @@ export async function attachGpu(gltf, THREE, options = {}) {
     const vertex = await get('vertex');
     const positions = await get('positions');
     const normals = acc.normals !== undefined ? await get('normals') : null;
+    const lengths = rows.lengths ? await get('lengths') : null;
     const { N, K, U } = rows;
     const V = block.gpu.vertex_count;
     if (positions.length !== 3 * V * K) throw new Error(`psdbake gpu: mesh ${mesh}: ${positions.length / 3} position entries, not ${V} x ${K}`);
@@ -272,12 +286,16 @@ export async function attachGpu(gltf, THREE, options = {}) {
       psdNrm: floatTexture(THREE, nrm2, 2, normals ? V * K : 1),
       psdVertex: floatTexture(THREE, vertex, 2, V),
       psdRows: floatTexture(THREE, new Float32Array(rows.table32.length), 1, rows.table32.length),
+      psdLen: lengths ? floatTexture(THREE, lengths, 1, V * K) : floatTexture(THREE, new Float32Array(1), 1, 1),
     };
+    if (lengths && lengths.length !== V * K) throw new Error(`psdbake gpu: mesh ${mesh}: ${lengths.length} length entries, not ${V} x ${K}`);
     const defines = { PSD_N: N, PSD_K: K, PSD_REST: rows.rest >= 0 ? rows.rest : K, PSD_W: TEXTURE_WIDTH };
     if (normals) defines.PSD_NORMALS = 1;
     if (block.gpu.bound) defines.PSD_BOUND = 1;
     if (rows.between) defines.PSD_BETWEEN = 1;
     if (rows.between) defines.PSD_SCALES = U * N; // the rows' limit multiples start here
+    if (rows.lengths) defines.PSD_LENGTHS = 1;
+    if (rows.lengths) defines.PSD_SHARES = U * N + U; // the rows' between shares start here
     // each primitive's first vertex in the mesh's order (primitives concatenated)
     const offsets = [];
     let total = 0;
@@ -287,7 +305,8 @@ export async function attachGpu(gltf, THREE, options = {}) {
     root.traverse((obj) => {
       const a = associations.get(obj);
       if (!obj.isSkinnedMesh || !a || a.meshes !== mesh || a.primitives === undefined) return;
-      const uniforms = { psdOffset: { value: offsets[a.primitives] } };
+      const rule = rows.lengths ? [rows.lengths[0], rows.lengths[1]] : [0, 0];
+      const uniforms = { psdOffset: { value: offsets[a.primitives] }, psdLengthRule: { value: new THREE.Vector2(rule[0], rule[1]) } };
       for (const [k, tex] of Object.entries(textures)) uniforms[k] = { value: tex };
       obj.material = patchMaterial(obj.material.clone(), uniforms, defines);
       obj.userData.psdbakeGpu = { uniforms, defines }; // for other materials of this object

@@ -18,6 +18,7 @@ const acc = block.gpu.accessors;
 const rows = new WpsdRows(driver, block, accessor(acc.rows));
 const vertex = accessor(acc.vertex);
 const positions = accessor(acc.positions);
+const lengths = acc.lengths !== undefined ? accessor(acc.lengths) : undefined;
 const out = new Float64Array(vertex.length / 2 * 3);
 const tables = [];
 const deltas = [];
@@ -26,7 +27,7 @@ request.poses.forEach((pose, p) => {
   let o = 0;
   for (const values of pose) for (const v of values) driver.inputs[o++] = v;
   const linear = request.linear ? Float64Array.from(request.linear[p]) : undefined;
-  wpsdDeltas(rows, vertex, positions, out, linear);
+  wpsdDeltas(rows, vertex, positions, out, linear, lengths);
   tables.push(Array.from(rows.table));
   deltas.push(Array.from(out));
   scales.push(Array.from(rows.limitScale));

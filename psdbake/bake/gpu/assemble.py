@@ -1,5 +1,5 @@
 """``output.live: gpu``: the exact WPSD of the bake, factored (:mod:`psdbake.psd.wpsd.live`),
-with each example's NORMAL deltas and the bound's per-vertex limits, into the file
+with each example's NORMAL deltas and the bound's per-vertex limits and posed lengths, into the file
 (:mod:`psdbake.bake.write.gpu`).
 
 The system is the encoder's (:mod:`psdbake.bake.encode.wpsd`): the same examples, skin
@@ -38,16 +38,17 @@ def write_live_outputs(
     if spec.output.live != "gpu":
         return
     tables = exact_tables(prep, correctives, sigma_scale)
-    limit = posed_bound(prep, [], correctives).limit if spec.solver.bound_mode() else None
+    bound = posed_bound(prep, [], correctives) if spec.solver.bound_mode() else None
     block["gpu"] = gpu.write_gpu(
         prep.doc,
         tables,
         correctives,
         example_normals(prep, correctives, scheme),
-        limit,
+        None if bound is None else bound.limit,
         falloff=tables.radii is not None,
         rest_index=prep.solver.rest_index,
         mesh_index=prep.rig.mesh.index,
+        lengths=None if bound is None else bound.lengths,
     )
 
 

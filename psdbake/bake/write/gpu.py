@@ -1,7 +1,7 @@
 """``output.live: gpu``: what a vertex shader needs for exact live WPSD, in the file.
 
 The block ``mesh.extras.psdbake.gpu`` (docs/drivers-format.md, "Exact WPSD on the GPU")
-names four float32 accessors that nothing else in the file uses, so every loader ignores
+names four or five float32 accessors that nothing else in the file uses, so every loader ignores
 them and plays the baked targets (the Khronos validator reports each as an unused object,
 an info):
 
@@ -13,6 +13,8 @@ an info):
   bind space, model units;
 - ``normals`` VEC3 x (V K) (when the mesh has normals): the NORMAL delta of each example's
   corrective alone, as the bake's morph targets carry them;
+- ``lengths`` SCALAR x (V K) (with ``length_factor``, below): each example's posed
+  corrective length b_ik = |L_i(x_k) d_ik| (model units), vertex-major as ``positions``;
 - ``rows`` VEC2 x (U L): per unique row its record of L = C + 1 + N^2 + 4 N float64
   numbers [w_u (C), sigma_u, A_u (N x N, row-major), b_u (N), h_u (N), width_u (N),
   mode_u (N)], each split as (float32 part, float32 rest): their sum is the float64 to ~1e-14
@@ -23,7 +25,12 @@ With the bound on and a falloff, Gaussian rows (:data:`psdbake.psd.bound.BETWEEN
 add ``between_factor`` F and ``between_share`` s: the limit at a pose is b_i (1 + (F - 1)
 n_u(x)), n_u the row's between share (:func:`psdbake.psd.bound.between_share`: the
 coverage's product fade with inner radius s h_uk and width (1 - s) h_uk, no rest share).
-A block without them (or baked before them) keeps the plain b_i.
+A block without them (or baked before them) keeps the plain b_i. With them the block
+also carries ``length_factor`` G and ``length_floor`` R and the ``lengths`` accessor: deep
+between the examples the limit follows the interpolant of the examples' posed lengths,
+b_i(x) = B_i(x) + n_u min(max(G l_i(x), R b_i) - B_i(x), 0), B_i(x) the limit above and
+l_i(x) = sum_k c_{u(i),k} b_ik (:func:`psdbake.psd.bound.between_limit`); a block with the
+between fields but not these (baked before them) keeps B_i(x).
 
 Each accessor's name (``psdbake_gpu_<mesh>_<key>``, :func:`accessor_names`, recorded in the
 block's ``names``) is the reference, the recorded index a hint (:func:`gpu_accessor`;
@@ -49,7 +56,7 @@ from psdbake.psd.wpsd.live import LiveTables
 #: the gpu block's own format version (docs/drivers-format.md)
 GPU_VERSION = 1
 #: accessor names (readers check them: a tool that renumbered accessors is detected)
-KEYS = ("vertex", "positions", "normals", "rows")
+KEYS = ("vertex", "positions", "normals", "lengths", "rows")
 
 
 def accessor_names(mesh: int, keys: list[str]) -> dict[str, str]:
@@ -95,6 +102,7 @@ def write_gpu(
     falloff: bool,
     rest_index: int | None = None,
     mesh_index: int = 0,
+    lengths: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Append the accessors and return the block (``extras.psdbake.gpu``).
 
@@ -103,18 +111,23 @@ def write_gpu(
     bound's b_i or None (bound off), ``falloff``: whether the tables carry one. The rest
     example's row (``rest_index``, all zeros) is not stored: K = N - 1 entries a vertex
     (K = N when its corrective is not zero, or there is none). ``mesh_index`` names the
-    accessors (:func:`accessor_names`).
+    accessors (:func:`accessor_names`). ``lengths`` (N, V) the examples' posed lengths
+    b_ik (rest included), stored with ``tables.lengths`` and a between bound only.
     """
     u, n, c = tables.shape
     v = tables.row_index.shape[0]
     rest = -1 if rest_index is None or np.any(correctives[rest_index]) else int(rest_index)
+    follow = limit is not None and falloff and tables.between is not None
+    follow = follow and tables.lengths is not None and lengths is not None
     if rest >= 0:
         correctives = np.delete(correctives, rest, axis=0)
         normals = None if normals is None else np.delete(normals, rest, axis=0)
+        lengths = None if lengths is None else np.delete(lengths, rest, axis=0)
     vertex = np.stack(
         [tables.row_index.astype(np.float64), np.zeros(v) if limit is None else limit], axis=1
     )
-    names = accessor_names(mesh_index, [k for k in KEYS if k != "normals" or normals is not None])
+    stored = {"normals": normals is not None, "lengths": follow}
+    names = accessor_names(mesh_index, [k for k in KEYS if stored.get(k, True)])
     acc = {
         "vertex": add_accessor(doc, vertex.astype(np.float32), name=names["vertex"]),
         "positions": add_accessor(
@@ -126,6 +139,9 @@ def write_gpu(
         acc["normals"] = add_accessor(
             doc, _vertex_major(normals), accessor_type="VEC3", name=names["normals"]
         )
+    if follow and lengths is not None:
+        per = np.ascontiguousarray(np.asarray(lengths, dtype=np.float64).T.reshape(-1))
+        acc["lengths"] = add_accessor(doc, per.astype(np.float32), name=names["lengths"])
     block: dict[str, Any] = {
         "version": GPU_VERSION,
         "example_count": n,
@@ -143,6 +159,8 @@ def write_gpu(
     }
     if limit is not None and falloff and tables.between is not None:
         block["between_factor"], block["between_share"] = (float(x) for x in tables.between)
+        if follow and tables.lengths is not None:
+            block["length_factor"], block["length_floor"] = (float(x) for x in tables.lengths)
     if falloff:
         a, b, p = tables.rest_share  # the kernel's (psdbake.psd.falloff.KERNEL_FALLOFF)
         block["rest_share"] = [a, b]
@@ -179,6 +197,30 @@ def _between(doc: Document, gpu: dict) -> tuple[float, float] | None:
             path=doc.path,
         )
     return f, s
+
+
+def _lengths(doc: Document, gpu: dict, between: tuple[float, float] | None) -> tuple | None:
+    """The block's (length_factor, length_floor), checked; None when absent (the limit
+    between the examples does not follow the posed lengths: a block baked before them)."""
+    if "length_factor" not in gpu and "length_floor" not in gpu:
+        return None
+    g, r = (_number(gpu.get(k)) for k in ("length_factor", "length_floor"))
+    if g is None or r is None or not (np.isfinite(g) and g > 0.0 and 0.0 <= r <= 1.0):
+        raise GltfError(
+            "extras.psdbake.gpu: length_factor must be a number > 0 and length_floor one "
+            "in [0, 1], both or neither (got "
+            f"{gpu.get('length_factor')!r}, {gpu.get('length_floor')!r}); re-bake with "
+            "output.live: gpu",
+            path=doc.path,
+        )
+    accessors = gpu.get("accessors")
+    if between is None or not isinstance(accessors, dict) or "lengths" not in accessors:
+        raise GltfError(
+            "extras.psdbake.gpu: length_factor needs between_factor and a lengths accessor "
+            "(the examples' posed lengths); re-bake with output.live: gpu",
+            path=doc.path,
+        )
+    return g, r
 
 
 def _number(value: Any) -> float | None:
@@ -238,7 +280,8 @@ def read_gpu(doc: Document, block: dict) -> tuple[LiveTables, np.ndarray, np.nda
         normalize=str(gpu["normalize"]),
         clamp=bool(gpu["clamp"]),
         rest_share=_rest_share(gpu),
-        between=_between(doc, gpu),
+        between=(between := _between(doc, gpu)),
+        lengths=_lengths(doc, gpu, between),
     )
     positions = _per_example(read_accessor(doc, acc["positions"]), gpu)
     return tables, positions, vertex[:, 1] if gpu["bound"] else None
@@ -250,6 +293,15 @@ def _per_example(stored: np.ndarray, gpu: dict) -> np.ndarray:
     k = n - (rest >= 0)
     out = stored.reshape(v, k, 3).transpose(1, 0, 2)
     return np.insert(out, rest, 0.0, axis=0) if rest >= 0 else out
+
+
+def read_gpu_lengths(doc: Document, block: dict) -> np.ndarray | None:
+    """The gpu block's posed lengths b_ik (N, V) as stored (rest: 0), or None (absent)."""
+    gpu = block["gpu"]
+    if "lengths" not in gpu["accessors"]:
+        return None
+    stored = read_accessor(doc, gpu_accessor(doc, gpu, "lengths")).reshape(-1, 1)
+    return _per_example(np.repeat(stored, 3, axis=1), gpu)[..., 0]
 
 
 def read_gpu_normals(doc: Document, block: dict) -> np.ndarray | None:

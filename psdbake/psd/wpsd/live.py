@@ -21,6 +21,13 @@ Between the examples the limit is b_i (1 + (F - 1) n_u(x)) (issue 26,
 coverage, a function of the row's distances and own radii only (a product fade with inner
 radius s h_uk and width (1 - s) h_uk), so it is one more number per row and frame
 (:func:`row_limit_scale`), and the vertex stage multiplies its b_i by its row's.
+Deep between them the limit also follows the examples' posed lengths b_ik (issue 26's
+forearm, :func:`psdbake.psd.bound.between_limit`): l_i(x) = sum_k c_{u(i),k}(x) b_ik is
+the same row sum as the correctives' with one scalar per example and vertex, and
+
+    b_i(x) = B_i(x) + n_u(x) min(max(G l_i(x), R b_i) - B_i(x), 0),   B_i(x) = b_i (1 + (F - 1) n_u)
+
+(G, R) = ``tables.lengths`` (LENGTH_FACTOR, LENGTH_FLOOR), :func:`vertex_limits`.
 
 :func:`live_tables` reads what a runtime needs from a solved system; :func:`row_weights`
 is the per-frame table (numpy here, runtime/js/index.js in the browser);
@@ -37,6 +44,8 @@ from psdbake.psd.bound import (
     BETWEEN_FACTOR,
     BETWEEN_KERNELS,
     BETWEEN_SHARE,
+    LENGTH_FACTOR,
+    LENGTH_FLOOR,
     between_share,
     bound_scale,
 )
@@ -56,7 +65,9 @@ class LiveTables:
     falloff's ``rest_share`` (a, b, p), per kernel (:data:`psdbake.psd.falloff.KERNEL_FALLOFF`);
     ``between`` (F, s) the bound's looser limit between the examples (BETWEEN_FACTOR,
     BETWEEN_SHARE; None: the plain b_i at every pose, as without a falloff or for a kernel
-    outside :data:`~psdbake.psd.bound.BETWEEN_KERNELS`)."""
+    outside :data:`~psdbake.psd.bound.BETWEEN_KERNELS`); ``lengths`` (G, R) the limit's
+    rule deep between the examples, LENGTH_FACTOR and LENGTH_FLOOR (None: not followed,
+    a block baked before it; only with ``between``)."""
 
     rows: np.ndarray
     sigma: np.ndarray
@@ -70,6 +81,7 @@ class LiveTables:
     clamp: bool
     rest_share: tuple[float, float, float] = DEFAULT_REST_SHARE
     between: tuple[float, float] | None = None
+    lengths: tuple[float, float] | None = None
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -85,6 +97,11 @@ def live_tables(solver: WPSDSolver) -> LiveTables:
         a, b = solver._matrices(0, u)
     else:
         a, b, _ = row_matrices(s, 0, u)
+    between = (
+        (BETWEEN_FACTOR, BETWEEN_SHARE)
+        if s.row_radii is not None and s.kernel in BETWEEN_KERNELS
+        else None
+    )
     return LiveTables(
         rows=s.rows,
         sigma=s.row_sigma,
@@ -97,11 +114,8 @@ def live_tables(solver: WPSDSolver) -> LiveTables:
         normalize=s.normalize,
         clamp=s.clamp,
         rest_share=s.rest_share,
-        between=(
-            (BETWEEN_FACTOR, BETWEEN_SHARE)
-            if s.row_radii is not None and s.kernel in BETWEEN_KERNELS
-            else None
-        ),
+        between=between,
+        lengths=None if between is None else (LENGTH_FACTOR, LENGTH_FLOOR),
     )
 
 
@@ -131,33 +145,60 @@ def row_weights(tables: LiveTables, sq_distances: np.ndarray) -> np.ndarray:
     return c
 
 
-def row_limit_scale(tables: LiveTables, sq_distances: np.ndarray) -> np.ndarray | None:
-    """(P, U) each row's bound limit multiple 1 + (F - 1) n_u(x) at the poses, (F, s) =
-    ``tables.between`` and n_u :func:`psdbake.psd.bound.between_share` of the row's
-    distances r_uk (as in :func:`row_weights`) and radii; None when the tables have no
-    between bound (the plain b_i)."""
+def row_between_share(tables: LiveTables, sq_distances: np.ndarray) -> np.ndarray | None:
+    """(P, U) each row's between share n_u(x) at the poses: :func:`psdbake.psd.bound.
+    between_share` of the row's distances r_uk (as in :func:`row_weights`) and radii, s
+    from ``tables.between``; None when the tables have no between bound (the plain b_i)."""
     if tables.between is None or tables.radii is None:
         return None
-    factor, share = tables.between
     dq = np.asarray(sq_distances, dtype=np.float64)
     r = np.sqrt(np.maximum(np.einsum("pnc,uc->upn", dq, tables.rows), 0.0))
-    n = between_share(r, tables.radii[:, None, :], share)  # (U, P)
-    return 1.0 + (factor - 1.0) * n.T
+    return between_share(r, tables.radii[:, None, :], tables.between[1]).T  # (P, U)
 
 
-def vertex_limits(tables: LiveTables, sq_distances: np.ndarray, limit: np.ndarray) -> np.ndarray:
+def row_limit_scale(tables: LiveTables, sq_distances: np.ndarray) -> np.ndarray | None:
+    """(P, U) each row's bound limit multiple 1 + (F - 1) n_u(x) at the poses (F =
+    ``tables.between[0]``, n_u :func:`row_between_share`); None without a between bound."""
+    n = row_between_share(tables, sq_distances)
+    return None if n is None or tables.between is None else 1.0 + (tables.between[0] - 1.0) * n
+
+
+def vertex_limits(
+    tables: LiveTables,
+    sq_distances: np.ndarray,
+    limit: np.ndarray,
+    lengths: np.ndarray | None = None,
+) -> np.ndarray:
     """Per pose and vertex the bound's limit b_i(x) (P, V) = b_i times its row's
-    :func:`row_limit_scale`, or ``limit`` (V,) itself without a between bound."""
-    scale = row_limit_scale(tables, sq_distances)
+    :func:`row_limit_scale`, or ``limit`` (V,) itself without a between bound.
+
+    ``lengths`` (N, V) the examples' posed lengths b_ik (model units, rest included: 0),
+    with ``tables.lengths`` (G, R): deep between the examples the limit also follows their
+    interpolant l_i = sum_k c_{u(i),k} b_ik (the module docstring), as the bake's
+    :func:`psdbake.psd.bound.between_limit`. Without either: the looser limit alone."""
+    n = row_between_share(tables, sq_distances)
     b = np.asarray(limit, dtype=np.float64)
-    return b if scale is None else b[None, :] * scale[:, tables.row_index]
+    if n is None or tables.between is None:
+        return b
+    n_v = n[:, tables.row_index]
+    out = b[None, :] * (1.0 + (tables.between[0] - 1.0) * n_v)
+    if lengths is None or tables.lengths is None:
+        return out
+    factor, floor = tables.lengths
+    follow = apply_rows(row_weights(tables, sq_distances), tables.row_index, lengths)
+    rule = np.maximum(factor * follow, floor * b[None, :])
+    return out + n_v * np.minimum(rule - out, 0.0)
 
 
 def apply_rows(c: np.ndarray, row_index: np.ndarray, correctives: np.ndarray) -> np.ndarray:
     """delta (P, V, 3) = sum_k c[p, u(i), k] d[k, i]: ``c`` (P, U, N), ``row_index`` (V,),
-    ``correctives`` (N, V, 3) (bind space, model units)."""
+    ``correctives`` (N, V, 3) (bind space, model units), or (N, V) scalars (the posed
+    lengths b_ik: returns (P, V))."""
     per_vertex = c[:, row_index, :]  # (P, V, N)
-    return np.einsum("pvk,kvx->pvx", per_vertex, np.asarray(correctives, dtype=np.float64))
+    d = np.asarray(correctives, dtype=np.float64)
+    if d.ndim == 2:
+        return np.einsum("pvk,kv->pv", per_vertex, d)
+    return np.einsum("pvk,kvx->pvx", per_vertex, d)
 
 
 def bounded(deltas: np.ndarray, linear: np.ndarray, limit: np.ndarray) -> np.ndarray:
