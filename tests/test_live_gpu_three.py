@@ -7,10 +7,14 @@ render target: the skinned world position, then the world normal). Held against
 psdbake's exact WPSD from Python at the page's pose (tests/live_gpu.py: the bake's WPSD
 system, its posed bound, LBS), at random poses and cross-faded clips, on the elbow
 fixture (its wendland spec, and the Gaussian with poses between its examples), the 10k
-chain rig and Fox: within GOAL of the mesh's diagonal (issue 25). On the Gaussian rigs the
-bound's limit is looser between the examples (issue 26): the same GPU positions are more
-than 10 GOAL from the field with the plain limit b_i (measured: Gaussian elbow 0.021,
-chain 9.3e-4, Fox 4.6e-4 of the diagonal), so a shader with the plain bound fails.
+chain rig, Fox and the candy-wrapper forearm (tests/test_wpsd_forearm.py's rig): within
+GOAL of the mesh's diagonal (issue 25). On the Gaussian rigs the bound's limit is looser
+between the examples (issue 26): the same GPU positions are more than 10 GOAL from the
+field with the plain limit b_i (measured: Gaussian elbow 8.7e-3, chain 9.3e-4, Fox
+2.7e-4, forearm 1.9e-2 of the diagonal), so a shader with the plain bound fails; and deep
+between them the limit follows the examples' posed lengths (issue 26's forearm): more than
+10 GOAL from the looser limit alone (Gaussian elbow 2.4e-2, Fox 7.2e-4, forearm 2.5e-2;
+the chain's poses do not reach it, 1.7e-7), so a shader without the lengths fails.
 """
 
 from __future__ import annotations
@@ -26,12 +30,12 @@ import numpy as np
 import pytest
 from browser import Browser, serve_three
 from conftest import ROOT, require_samples
-from live_gpu import Reference
+from live_gpu import Reference, write_forearm
 from live_rigs import FOX, LiveRig, bake_live_rig
 from scipy.spatial.transform import Rotation
 
 from psdbake.bake.pipeline import bake_file
-from psdbake.bake.write.gpu import read_gpu, read_gpu_normals
+from psdbake.bake.write.gpu import read_gpu, read_gpu_lengths, read_gpu_normals
 from psdbake.bake.write.live import control_inputs
 from psdbake.bake.write.metadata import DriverEvaluator
 from psdbake.gltf.document import load
@@ -59,12 +63,16 @@ FOX_WPSD = LiveRig(
 )
 #: pages whose bound is active between the examples (Gaussian rows): the plain b_i in the
 #: shader would fail them
-BETWEEN_PAGES = ("gaussian", "chain", "Fox")
+BETWEEN_PAGES = ("gaussian", "chain", "Fox", "forearm")
+#: pages where the limit deep between the examples follows their posed lengths and is
+#: active there: the looser limit alone in the shader would fail them
+LENGTH_PAGES = ("gaussian", "forearm", "Fox")
 CROSSFADES = {
     "elbow": [("Flex", "Flex", t, 0.4) for t in (0.3, 1.1, 2.0)],
     "gaussian": [("Flex", "Flex", t, 0.4) for t in (0.3, 1.1, 2.0)],
     "chain": [("Sway", "Coil", t, 0.0) for t in (0.4, 1.3, 2.2)],
     "Fox": [("Walk", "Run", t, 0.0) for t in (0.2, 0.45, 0.6)],
+    "forearm": [("Quality", "Quality", t, 0.5) for t in (0.3, 0.9, 1.4)],
 }
 
 
@@ -89,6 +97,8 @@ def _bake(name: str, root: Path) -> tuple[Path, Reference]:
             wpsd_spec = folder / "gaussian.wpsd.yaml"
             wpsd_spec.write_text(text)
         source, spec = folder / "elbow.glb", _with_live(wpsd_spec, folder / "g.yaml")
+    elif name == "forearm":  # issue 26's forearm: the limit follows the posed lengths
+        source, spec = write_forearm(folder)
     elif name == "chain":
         write_case(folder)
         source, spec = folder / "chain.glb", _with_live(folder / "wpsd.yaml", folder / "g.yaml")
@@ -152,6 +162,12 @@ def _jobs(page: dict) -> list[dict]:
         for flex, twist in [(40, 90), (50, 90), (60, 75), (140, 15)]:
             q = rest * Rotation.from_euler("XYZ", [twist, 0, flex], degrees=True)
             jobs.append({"kind": "procedural", "rotations": {str(node): q.as_quat().tolist()}})
+    if page["name"] == "forearm":  # twisted between (and past) the examples, +-75 / +-150
+        node = ref.prep.binding.controls[0].node
+        rest = Rotation.from_quat(skeleton.rest_rotation[node])
+        for twist in (-130, -110, 40, 100, 115, 165):
+            q = rest * Rotation.from_euler("x", twist, degrees=True)
+            jobs.append({"kind": "procedural", "rotations": {str(node): q.as_quat().tolist()}})
     return jobs
 
 
@@ -159,7 +175,7 @@ def _jobs(page: dict) -> list[dict]:
 @pytest.mark.browser
 @pytest.mark.parametrize(
     "page",
-    ["elbow", "gaussian", "chain", pytest.param("Fox", marks=pytest.mark.samples)],
+    ["elbow", "gaussian", "chain", "forearm", pytest.param("Fox", marks=pytest.mark.samples)],
     indirect=True,
 )
 def test_gpu_positions_equal_exact_wpsd(page: dict) -> None:
@@ -172,7 +188,8 @@ def test_gpu_positions_equal_exact_wpsd(page: dict) -> None:
     first, count = block["targets"]["first"], block["targets"]["count"]
     diag = ref.prep.rig.bbox_diagonal()
     plain_ref = dataclasses.replace(ref, between=False)  # the bound's plain limit b_i
-    worst, moved, plain = 0.0, 0.0, 0.0
+    old_ref = dataclasses.replace(ref, follow=False)  # the looser limit alone
+    worst, moved, plain, old = 0.0, 0.0, 0.0, 0.0
     for job in _jobs(page):
         state = page["browser"].evaluate(f"gpu.run({json.dumps(job)})")
         gpu = np.asarray(state["positions"]).reshape(-1, 3)
@@ -182,14 +199,19 @@ def test_gpu_positions_equal_exact_wpsd(page: dict) -> None:
         moved = max(moved, float(np.linalg.norm(ref.deltas(pose)[0], axis=1).max()) / diag)
         other = plain_ref.posed(pose, first, count)[0]
         plain = max(plain, float(np.linalg.norm(gpu - other, axis=1).max()) / diag)
+        other = old_ref.posed(pose, first, count)[0]
+        old = max(old, float(np.linalg.norm(gpu - other, axis=1).max()) / diag)
     print(
         f"{page['name']}: GPU vs exact WPSD {worst:.3g} of the diagonal "
-        f"(correctives up to {moved:.3g}; vs the plain-bound field {plain:.3g})"
+        f"(correctives up to {moved:.3g}; vs the plain-bound field {plain:.3g}, "
+        f"the looser-limit-alone field {old:.3g})"
     )
     assert moved > 1e-3  # the poses drive correctives
     assert worst <= GOAL
     if page["name"] in BETWEEN_PAGES:  # issue 26: the shader's limit is looser between
         assert plain > 10 * GOAL
+    if page["name"] in LENGTH_PAGES:  # ... and deep between follows the posed lengths
+        assert old > 10 * GOAL
 
 
 def _expected_normals(page: dict, block: dict, pose) -> np.ndarray:
@@ -213,7 +235,8 @@ def _expected_normals(page: dict, block: dict, pose) -> np.ndarray:
     factor = np.ones(raw.shape[0])
     if limit is not None:
         moved = np.linalg.norm(np.einsum("vab,vb->va", lin, raw), axis=1)
-        factor = bound_scale(moved, vertex_limits(tables, dq, limit)[0])
+        lengths = read_gpu_lengths(doc, block)
+        factor = bound_scale(moved, vertex_limits(tables, dq, limit, lengths)[0])
     n = rig.mesh.normals + apply_rows(c, tables.row_index, dn_k)[0] * factor[:, None]
     out = np.einsum("vab,vb->va", lin, n)
     return out / np.linalg.norm(out, axis=1, keepdims=True)
@@ -221,7 +244,9 @@ def _expected_normals(page: dict, block: dict, pose) -> np.ndarray:
 
 @pytest.mark.node
 @pytest.mark.browser
-@pytest.mark.parametrize("page", ["elbow", "gaussian", "chain"], indirect=True)  # Fox: no normals
+@pytest.mark.parametrize(
+    "page", ["elbow", "gaussian", "chain", "forearm"], indirect=True
+)  # Fox: no normals
 def test_gpu_normals_follow(page: dict) -> None:
     """The normals get the examples' NORMAL deltas, blended by the same c and bound (the
     baked targets' linear rule), then skinning."""
