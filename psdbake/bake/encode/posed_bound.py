@@ -10,8 +10,8 @@ Between the examples the limit is b_i(x) = b_i (1 + (BETWEEN_FACTOR - 1) n_i(x))
 (:func:`psdbake.psd.bound.between_limit`), n_i from the chunk solver's falloff balls at the
 encoded frames, and deep between them also at most LENGTH_FACTOR times the interpolant of
 the examples' posed lengths b_ik (same function). ``output.live: gpu``'s shader evaluates
-the first limit only (the file's ``gpu`` block carries b_i and the between constants,
-:mod:`psdbake.bake.write.gpu`; not the b_ik).
+the same limit (the file's ``gpu`` block carries b_i, the b_ik and the rule's constants,
+:mod:`psdbake.bake.write.gpu`).
 
 The WPSD encoder calls :meth:`PosedBound.apply` on every chunk of exact correctives it
 computes, so the basis, the curves and the verification all see the bounded field. The
