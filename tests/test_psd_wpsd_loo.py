@@ -205,3 +205,18 @@ def test_a_gaussian_score_on_a_cliff_takes_the_next_narrower_scale() -> None:
     skip = ok.copy()
     skip[2] = False  # 1 x moves an example too far: the next qualifying narrower one
     assert _narrower("gaussian", s, fox, skip, 3) == 1
+    failed = fox.copy()
+    failed[4] = np.inf  # 2 x did not solve: no sign of ringing (review finding)
+    assert _narrower("gaussian", s, failed, ok, 3) == 3
+    perfect = fox.copy()
+    perfect[3] = 0.0  # a perfect least: nothing to step back from
+    assert _narrower("gaussian", s, perfect, ok, 3) == 3
+
+
+def test_select_scale_refuses_scales_out_of_order() -> None:
+    """The cliff rule reads the next wider candidate as the next one: the scales must be
+    ascending, or a caller's (2, 1) would step the wrong way."""
+    from psdbake.psd.wpsd.loo import select_scale
+
+    with pytest.raises(ValueError, match="strictly ascending"):
+        select_scale(None, np.zeros((1, 1, 3)), np.ones(1), (2.0, 1.0))  # type: ignore[arg-type]

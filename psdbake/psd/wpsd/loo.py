@@ -174,6 +174,8 @@ def select_scale(
     (measured: Gaussian WPSD at 3 x on `make quality`'s procedural elbow, 2.1e-4 at an
     example against a 2.0e-4 bake tolerance). When no scale qualifies, the one with the
     smallest R. Then the kernel's cliff rule (:func:`_narrower`, :data:`KERNEL_CLIFF`)."""
+    if any(not b > a for a, b in zip(scales, scales[1:], strict=False)):
+        raise ValueError(f"sigma scales must be strictly ascending, got {scales}")
     measured = [
         loo_error(replace(system, row_sigma=float(s) * base_sigma), correctives) for s in scales
     ]
@@ -203,10 +205,14 @@ def _narrower(
 ) -> int:
     """``best``, or the next narrower qualifying scale when the next wider one (``scales``
     ascending) scores more than KERNEL_CLIFF x ``scores[best]`` (its ridge offset aside: a
-    cliff is a cliff), the kernel's rule (:data:`KERNEL_CLIFF`)."""
+    cliff is a cliff), the kernel's rule (:data:`KERNEL_CLIFF`). A wider scale that could
+    not be scored (inf: its system did not solve) is no sign of ringing, and a perfect
+    ``best`` (score 0) no onset of it: both keep ``best``."""
     cliff = KERNEL_CLIFF.get(kernel)
     wider = best + 1
-    if cliff is None or wider >= len(scales) or not scores[wider] > cliff * scores[best]:
+    if cliff is None or wider >= len(scales) or not scores[best] > 0.0:
+        return best
+    if not np.isfinite(scores[wider]) or not scores[wider] > cliff * scores[best]:
         return best
     narrower = np.flatnonzero(ok[:best])
     return int(narrower[-1]) if narrower.size else best
