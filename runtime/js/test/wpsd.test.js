@@ -211,3 +211,57 @@ test('between_factor / between_share that a runtime cannot use are refused', () 
   assert.throws(() => w({ between_factor: 1.5, between_share: 0.5, bound: false }), /needs gpu.falloff/);
   assert.equal(w({ between_factor: 1.5, between_share: 0.5 }).between[0], 1.5);
 });
+
+test('length_factor: deep between the examples the limit follows sum_k c b_ik', () => {
+  const base = syntheticBlock(N, C, 18);
+  const rule = { between_factor: 1.5, between_share: 0.5, accessors: { lengths: 0 } };
+  const looseMade = withGpu(base, [[1, 1, 1]], { vertex_count: 1, between_factor: 1.5, between_share: 0.5 });
+  const made = withGpu(base, [[1, 1, 1]], { vertex_count: 1, ...rule, length_factor: 1.1, length_floor: 0.7 });
+  const driver = createDriver(made.block);
+  const loose = new WpsdRows(driver, looseMade.block, looseMade.rows);
+  const follow = new WpsdRows(driver, made.block, made.rows);
+  assert.equal(loose.lengths, null);
+  assert.equal(follow.table32.length, N + 2); // the table, the row's multiple, its share
+  const positions = Float32Array.from({ length: N * 3 }, (_, j) => Math.sin(j + 1));
+  const lengths = Float32Array.from({ length: N }, (_, k) => 0.05 * (k + 1));
+  const identity = Float64Array.from([1, 0, 0, 0, 1, 0, 0, 0, 1]);
+  assert.throws(() => wpsdDeltas(follow, Float32Array.from([0, 1]), positions, new Float64Array(3), identity), /lengths accessor/);
+  let held = 0;
+  for (let s = 0; s < 40; s++) {
+    pose(driver, 700 + s);
+    const free = wpsdDeltas(loose, Float32Array.from([0, 0]), positions, new Float64Array(3), identity);
+    const len = Math.hypot(free[0], free[1], free[2]);
+    if (len < 1e-6) continue;
+    const b = 0.5 * len;
+    const a = wpsdDeltas(loose, Float32Array.from([0, b]), positions, new Float64Array(3), identity);
+    const f = wpsdDeltas(follow, Float32Array.from([0, b]), positions, new Float64Array(3), identity, lengths);
+    let l = 0;
+    for (let k = 0; k < N; k++) l += follow.table[k] * lengths[k];
+    const n = betweenShare(driver.distances, base.drivers.falloff.radii, 0.5);
+    const outer = b * (1 + 0.5 * n);
+    const want = outer + n * Math.min(Math.max(1.1 * l, 0.7 * b) - outer, 0);
+    assert.ok(Math.abs(follow.share[0] - n) <= 1e-12 && follow.table32[N + 1] === Math.fround(n));
+    const la = Math.hypot(a[0], a[1], a[2]);
+    const lf = Math.hypot(f[0], f[1], f[2]);
+    assert.ok(lf <= 1.0478 * want * (1 + 1e-12), `${lf} vs ${want}`);
+    assert.ok(len <= want || lf >= want * (1 - 1e-12), `${lf} vs ${want}`);
+    if (want < outer - 1e-9 && lf < la - 1e-9) held++;
+  }
+  assert.ok(held > 0, 'some pose is held by the length rule');
+});
+
+test('length_factor / length_floor that a runtime cannot use are refused', () => {
+  const base = syntheticBlock(N, C, 19);
+  const between = { between_factor: 1.5, between_share: 0.5, accessors: { lengths: 0 } };
+  const { block, rows } = withGpu(base, [[1, 1, 1]], between);
+  const driver = createDriver(block);
+  const w = (extra) => new WpsdRows(driver, { ...block, gpu: { ...block.gpu, ...extra } }, rows);
+  assert.throws(() => w({ length_factor: 1.1 }), /length_floor/);
+  assert.throws(() => w({ length_floor: 0.7 }), /length_factor/);
+  assert.throws(() => w({ length_factor: 0, length_floor: 0.7 }), /length_factor must be > 0/);
+  assert.throws(() => w({ length_factor: 1.1, length_floor: 1.5 }), /length_floor in \[0, 1\]/);
+  assert.throws(() => w({ length_factor: '1.1', length_floor: 0.7 }), /finite number/);
+  assert.throws(() => w({ length_factor: 1.1, length_floor: 0.7, between_factor: undefined, between_share: undefined }), /needs gpu.between_factor/);
+  assert.throws(() => w({ length_factor: 1.1, length_floor: 0.7, accessors: {} }), /lengths accessor/);
+  assert.deepEqual(Array.from(w({ length_factor: 1.1, length_floor: 0.7 }).lengths), [1.1, 0.7]);
+});
