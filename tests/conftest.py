@@ -159,6 +159,18 @@ def _skip_reason(report: pytest.TestReport) -> str:
     return text.removeprefix("Skipped: ")
 
 
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """Freeze what collection made (every test module, fixture and item, and the libraries
+    they import): it lives for the whole session, and the cyclic collector's full passes
+    would otherwise rescan it after every few thousand allocations. What the command line
+    does for a bake's imports (psdbake.app.option_defaults.frozen_imports); psdbake no
+    longer does it for an in-process caller, so the suite does it for itself."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
+
+
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:
     """Count the passes per group; note every skip for a missing resource."""
     if report.passed and report.when == "call":

@@ -171,7 +171,10 @@ def test_the_seam_caches_take_concurrent_misses() -> None:
             for r in dead:
                 sculpt_seams._cached(r, "diagonal", lambda: (np.zeros(1), np.zeros(0)))
             del dead, r
-            gc.collect()
+            # the rigs hold no cycles, so they died at the del; a young-generation pass
+            # catches anything else (a full gc.collect() rescans the whole suite's heap,
+            # 200 times: 36 s of the suite)
+            gc.collect(0)
             rig = Rig()
             start = threading.Barrier(4)
 
