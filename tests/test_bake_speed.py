@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from tube_mesh import tube
 
 from psdbake.bake.curves.frames import largest_moves as _largest_moves
 from psdbake.bake.pipeline import bake_file
@@ -113,13 +114,7 @@ def test_one_pass_condition_is_the_2_norm_condition() -> None:
 
 def _mesh(seed: int):
     rng = np.random.default_rng(seed)
-    n = 24
-    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, n, endpoint=False), np.linspace(0, 1, n))
-    p = np.stack([np.cos(u), np.sin(u), v * 2], axis=-1).reshape(-1, 3)
-    idx = np.arange(n * n).reshape(n, n)
-    a, b = idx[:-1], np.roll(idx, -1, axis=1)[:-1]
-    c, d = idx[1:], np.roll(idx, -1, axis=1)[1:]
-    tri = np.concatenate([np.stack([a, b, c], -1), np.stack([b, d, c], -1)]).reshape(-1, 3)
+    p, tri = tube(24)
     tri = np.concatenate([tri, [[3, 3, 7]]])  # a degenerate face with a repeated vertex
     deltas = rng.normal(0, 0.05, (4, len(p), 3)) * (rng.uniform(size=(4, len(p), 1)) < 0.3)
     return p, tri, deltas

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.sparse
+from tube_mesh import tube
 
 from psdbake.bake.targets import area, normals
 from psdbake.rig import skinning
@@ -83,13 +84,7 @@ def test_row_sums_are_the_csr_bits(seed: int) -> None:
 @pytest.mark.parametrize("weighting", ["area", "angle", "uniform"])
 def test_region_normals_the_same_on_both_paths(weighting: str, monkeypatch) -> None:
     rng = np.random.default_rng(3)
-    n = 20
-    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, n, endpoint=False), np.linspace(0, 1, n))
-    p = np.stack([np.cos(u), np.sin(u), v * 2], axis=-1).reshape(-1, 3)
-    idx = np.arange(n * n).reshape(n, n)
-    a, b = idx[:-1], np.roll(idx, -1, axis=1)[:-1]
-    c, d = idx[1:], np.roll(idx, -1, axis=1)[1:]
-    tri = np.concatenate([np.stack([a, b, c], -1), np.stack([b, d, c], -1)]).reshape(-1, 3)
+    p, tri = tube(20)
     deltas = rng.normal(0, 0.05, (3, len(p), 3))
     scheme = normals.NormalScheme(weighting, True, 0.0, 0.0, True)
     numpy_path = normals.normal_deltas_shared(p, tri, deltas, scheme)
